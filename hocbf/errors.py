@@ -1,0 +1,57 @@
+"""All exceptions raised by hocbf, in one place.
+
+Each subclasses the built-in exception a user would catch anyway, so
+``except ValueError`` keeps working while ``except hocbf.NotAffineError``
+is available for precise handling.
+"""
+
+__all__ = [
+    "HocbfError",
+    "NotAffineError",
+    "RelativeDegreeError",
+    "ShapeError",
+    "NameMismatchError",
+    "PenaltyError",
+    "NonFiniteInputError",
+    "InfeasibleQPError",
+    "SolverError",
+]
+
+
+class HocbfError(Exception):
+    """Base class of every error raised by this package."""
+
+
+class NotAffineError(HocbfError, ValueError):
+    """The dynamics are not affine in the controls."""
+
+
+class RelativeDegreeError(HocbfError, ValueError):
+    """A barrier has no (or no uniform) relative degree for the system."""
+
+
+class ShapeError(HocbfError, ValueError):
+    """An array or expression has the wrong shape."""
+
+
+class NameMismatchError(HocbfError, KeyError):
+    """A state, control or parameter name is unknown or duplicated."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class PenaltyError(HocbfError, ValueError):
+    """A class-K penalty is not strictly positive."""
+
+
+class NonFiniteInputError(HocbfError, ValueError):
+    """An input contains NaN or infinity."""
+
+
+class InfeasibleQPError(HocbfError, RuntimeError):
+    """A QP has no feasible point (raised in ``infeasible='raise'`` mode)."""
+
+
+class SolverError(HocbfError, RuntimeError):
+    """A numerical solver failed for a reason other than infeasibility."""
