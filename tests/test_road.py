@@ -39,7 +39,8 @@ def test_heading_is_tangent_direction(road):
     h = 1e-4
     Xp, Yp = road.to_world(s + h, 0.0)
     Xm, Ym = road.to_world(s - h, 0.0)
-    np.testing.assert_allclose(np.arctan2(Yp - Ym, Xp - Xm), np.angle(np.exp(1j * road.heading(s))), atol=1e-7)
+    wrapped = np.angle(np.exp(1j * road.heading(s)))
+    np.testing.assert_allclose(np.arctan2(Yp - Ym, Xp - Xm), wrapped, atol=1e-7)
 
 
 def test_round_trip_world_curvilinear(road):

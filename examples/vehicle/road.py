@@ -118,7 +118,10 @@ class CurvatureProfile:
         return float(np.max(np.abs(self._k)))
 
     def __repr__(self) -> str:
-        return f"CurvatureProfile(length={self.length:g} m, knots={self._s.size}, max|kappa|={self.max_abs:.4g})"
+        return (
+            f"CurvatureProfile(length={self.length:g} m, knots={self._s.size}, "
+            f"max|kappa|={self.max_abs:.4g})"
+        )
 
     def __call__(self, s) -> np.ndarray:
         """Curvature at ``s`` (any shape, m) -> same shape (1/m)."""
@@ -376,7 +379,7 @@ class Road:
 
     # ------------------------------------------------------------------ geometry helpers
     def polyline(self, d: float = 0.0, s_start: float = 0.0, s_end: float | None = None, step: float = 1.0):
-        """World polyline at constant lateral offset ``d`` (m), shape (N, 2), from ``s_start`` to ``s_end``."""
+        """World polyline at lateral offset ``d`` (m) from ``s_start`` to ``s_end``; shape (N, 2) (m)."""
         s_end = self.length if s_end is None else float(s_end)
         if not s_end > s_start:
             raise ValueError(f"s_end must be > s_start ({s_start}); got {s_end}")
@@ -412,7 +415,7 @@ def s_bend(
     lead_out: float = 60.0,
     **road_kwargs,
 ) -> Road:
-    """An S-bend: straight, clothoid to ``+kappa``, arc, clothoid to ``-kappa``, arc, clothoid, straight (m)."""
+    """An S-bend: straight, clothoid to ``+kappa``, arc, clothoid to ``-kappa``, arc, clothoid, straight."""
     for name, v in [("lead_in", lead_in), ("arc_length", arc_length), ("lead_out", lead_out)]:
         if not v >= 0:
             raise ValueError(f"{name} must be >= 0; got {v}")
