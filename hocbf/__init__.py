@@ -1,0 +1,49 @@
+"""hocbf: high-order and differentiable control barrier functions from one symbolic definition.
+
+Define a control-affine system and barriers once in CasADi; get every Lie derivative, the HOCBF
+constraint rows, and fast evaluators in CasADi, NumPy, C and batched PyTorch.
+"""
+
+from hocbf.barrier import HOCBF, HOCBFTerms
+from hocbf.classk import ClassK, custom, linear, power
+from hocbf.constraints import ConstraintSet
+from hocbf.errors import (
+    HocbfError,
+    InfeasibleQPError,
+    NameMismatchError,
+    NonFiniteInputError,
+    NotAffineError,
+    PenaltyError,
+    RelativeDegreeError,
+    ShapeError,
+    SolverError,
+)
+from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.system import ControlAffineSystem
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ControlAffineSystem",
+    "HOCBF",
+    "HOCBFTerms",
+    "ConstraintSet",
+    "ClassK",
+    "linear",
+    "power",
+    "custom",
+    "RelativeDegree",
+    "relative_degree",
+    "lie_f",
+    "lie_g",
+    "lie_f_power",
+    "HocbfError",
+    "NotAffineError",
+    "RelativeDegreeError",
+    "ShapeError",
+    "NameMismatchError",
+    "PenaltyError",
+    "NonFiniteInputError",
+    "InfeasibleQPError",
+    "SolverError",
+]

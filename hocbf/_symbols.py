@@ -1,0 +1,88 @@
+"""Private helpers for CasADi symbols: normalising inputs, names, dependency checks."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from hocbf.errors import NameMismatchError, ShapeError
+
+SymbolsLike = ca.SX | Sequence[ca.SX] | None
+
+
+def as_column(value, what: str) -> ca.SX:
+    """Return ``value`` (an SX, a list of SX/numbers, or None) as an SX column vector."""
+    if value is None:
+        return ca.SX(0, 1)
+    if isinstance(value, ca.SX):
+        expr = value
+    elif isinstance(value, ca.MX):
+        raise TypeError(f"{what}: MX expressions are not supported; build the model with casadi.SX")
+    else:
+        items = list(value)
+        if not items:
+            return ca.SX(0, 1)
+        expr = ca.vertcat(*[ca.SX(v) for v in items])
+    if expr.is_empty():
+        return ca.SX(0, 1)
+    if not expr.is_column():
+        if expr.is_row():
+            expr = expr.T
+        else:
+            raise ShapeError(f"{what} must be a vector, got shape {expr.shape}")
+    return expr
+
+
+def as_symbols(value, what: str) -> tuple[ca.SX, tuple[str, ...]]:
+    """Return ``(column, names)`` for a collection of pure, distinct CasADi symbols."""
+    col = as_column(value, what)
+    names = []
+    for i in range(col.shape[0]):
+        entry = col[i]
+        if not entry.is_symbolic():
+            raise TypeError(f"{what}[{i}] = {entry} is not a pure symbol (create it with casadi.SX.sym)")
+        names.append(entry.name())
+    check_unique(names, what)
+    return col, tuple(names)
+
+
+def check_unique(names: Sequence[str], what: str) -> None:
+    seen = set()
+    for name in names:
+        if name in seen:
+            raise NameMismatchError(f"{what}: the name {name!r} is used twice; symbol names must be unique")
+        seen.add(name)
+
+
+def free_symbol_names(expr: ca.SX) -> set[str]:
+    """Names of the symbols an SX expression depends on."""
+    return {s.name() for s in ca.symvar(expr)}
+
+
+def check_depends_only_on(expr: ca.SX, allowed: Sequence[str], what: str, hint: str) -> None:
+    """Raise if ``expr`` uses a symbol whose name is not in ``allowed``."""
+    unknown = sorted(free_symbol_names(expr) - set(allowed))
+    if unknown:
+        raise NameMismatchError(f"{what} depends on unknown symbol(s) {unknown}; {hint}")
+
+
+def is_structural_zero(expr: ca.SX) -> bool:
+    """True when every entry of ``expr`` is identically zero (structurally, after simplification)."""
+    for i in range(expr.numel()):
+        entry = expr[i]
+        if entry.nnz() and not ca.simplify(entry).is_zero():
+            return False
+    return True
+
+
+def as_numeric(values, length: int, what: str, names: Sequence[str] = ()) -> np.ndarray:
+    """Validate a numeric array whose last axis has ``length`` entries; returns float64."""
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 0 and length == 1:
+        arr = arr.reshape(1)
+    if arr.shape[-1:] != (length,):
+        label = f" ({', '.join(names)})" if names else ""
+        raise ShapeError(f"{what} must have {length} entries{label} on its last axis, got shape {arr.shape}")
+    return arr

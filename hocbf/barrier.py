@@ -1,0 +1,226 @@
+"""High-order control barrier functions: the psi chain and the affine constraint row (paper eq. NCBF)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import cached_property
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from hocbf import _symbols as sym
+from hocbf.classk import ClassK, linear
+from hocbf.errors import PenaltyError, RelativeDegreeError, ShapeError
+from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.system import ControlAffineSystem, pack_named
+
+__all__ = ["HOCBF", "HOCBFTerms"]
+
+PenaltyLike = float | str | ca.SX | None
+
+
+class HOCBFTerms(NamedTuple):
+    """The terms of ``L_f^m b + (L_g L_f^{m-1} b) u + O(b) + p_m alpha_m(psi_{m-1}) >= 0``."""
+
+    lf_m_b: ca.SX       #: ``L_f^m b``, scalar
+    lg_lf_b: ca.SX      #: ``L_g L_f^{m-1} b``, row (1, q)
+    lower_order: ca.SX  #: ``O(b)``: the Lie derivatives of the lower class-K terms, scalar
+    class_k: ca.SX      #: ``p_m alpha_m(psi_{m-1})``, scalar
+
+
+class HOCBF:
+    """A (differentiable) high-order CBF for a control-affine system.
+
+    Builds ``psi_0 = b`` and ``psi_i = psi_{i-1}' + p_i alpha_i(psi_{i-1})`` for ``i = 1..m``, where
+    ``m`` is the structural relative degree of ``b``, and the affine row
+    ``psi_m = A(x, theta) u + c(x, theta) >= 0``.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    barrier : casadi.SX
+        Scalar ``b(x, theta)``; the safe set is ``b >= 0``.
+    class_k : ClassK or sequence of ClassK
+        ``alpha_1..alpha_m`` (one is repeated). Default: linear.
+    penalties : float, str, casadi.SX, None, or a sequence of them
+        ``p_1..p_m`` (one is repeated). A float is a fixed penalty (must be > 0); a str names a
+        symbolic parameter (dCBF: the value comes at evaluation time, e.g. from a network);
+        an SX symbol is used as such; None makes a symbolic parameter named ``{name}_p{i}``.
+    params : sequence of casadi.SX, optional
+        Extra symbols used in ``barrier`` that are not system parameters (obstacle position, radius...).
+    name : str
+        Name of the row and prefix of generated penalty parameters.
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> from hocbf import ControlAffineSystem
+    >>> p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
+    >>> di = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+    >>> cbf = HOCBF(di, 1 - p, penalties=[1.0, 2.0], name="wall")
+    >>> cbf.degree, cbf.param_names
+    (2, ())
+    """
+
+    def __init__(self, system: ControlAffineSystem, barrier, class_k: ClassK | Sequence[ClassK] | None = None,
+                 penalties: PenaltyLike | Sequence[PenaltyLike] = 1.0, params=None, name: str = "b"):
+        if not isinstance(system, ControlAffineSystem):
+            raise TypeError(f"system must be a ControlAffineSystem, got {type(system).__name__}")
+        self._system, self._name = system, str(name)
+        self._b = ca.SX(barrier)
+        if self._b.shape != (1, 1):
+            raise ShapeError(f"barrier {self._name!r} must be a scalar expression, got shape {self._b.shape}")
+        self._extra, extra_names = sym.as_symbols(params, f"params of barrier {self._name!r}")
+        sym.check_depends_only_on(
+            self._b, system.state_names + system.param_names + extra_names, f"barrier {self._name!r}",
+            "pass its symbols as params=[...] or declare them as system parameters",
+        )
+        try:
+            self._rd = relative_degree(system, self._b)
+        except RelativeDegreeError as err:
+            raise RelativeDegreeError(f"barrier {self._name!r}: {err}") from None
+        m = self._rd.degree
+        self._alphas = _broadcast(class_k if class_k is not None else linear(), m, "class_k", ClassK)
+        self._penalties = [self._penalty(p, i + 1) for i, p in enumerate(_broadcast(penalties, m, "penalties"))]
+        pen_syms = [p for p in self._penalties if isinstance(p, ca.SX)]
+        theta = [system.theta[i] for i in range(system.n_params)] + [self._extra[i] for i in range(self._extra.shape[0])]
+        theta += pen_syms
+        self._theta, self._param_names = sym.as_symbols(theta, f"parameters of barrier {self._name!r}")
+        sym.check_unique(system.state_names + system.control_names + self._param_names, f"barrier {self._name!r}")
+        self._build_chain()
+
+    def _penalty(self, p: PenaltyLike, i: int):
+        if p is None:
+            return ca.SX.sym(f"{self._name}_p{i}")
+        if isinstance(p, str):
+            return ca.SX.sym(p)
+        if isinstance(p, ca.SX):
+            if p.shape != (1, 1) or not p.is_symbolic():
+                raise PenaltyError(f"penalty p{i} of {self._name!r} must be a scalar symbol or a number, got {p}")
+            return p
+        value = float(p)
+        if not (np.isfinite(value) and value > 0):
+            raise PenaltyError(
+                f"penalty p{i} of barrier {self._name!r} must be a finite number > 0, got {p}: a non-positive "
+                "penalty flips the safety condition"
+            )
+        return value
+
+    def _build_chain(self) -> None:
+        sysm, m = self._system, self._rd.degree
+        psi = [self._b]
+        for i in range(1, m):
+            psi.append(lie_f(psi[-1], sysm) + self._penalties[i - 1] * self._alphas[i - 1](psi[-1]))
+        last = psi[-1]
+        self._psi = tuple(psi)
+        self._A = lie_g(last, sysm)
+        self._class_k_term = self._penalties[m - 1] * self._alphas[m - 1](last)
+        self._c = lie_f(last, sysm) + self._class_k_term
+        self._lf_m_b = lie_f_power(self._b, sysm, m)
+
+    # --- structure ---------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def system(self) -> ControlAffineSystem:
+        return self._system
+
+    @property
+    def barrier(self) -> ca.SX:
+        """``b(x, theta)``."""
+        return self._b
+
+    @property
+    def relative_degree(self) -> RelativeDegree:
+        return self._rd
+
+    @property
+    def degree(self) -> int:
+        """``m``, the relative degree (number of psi functions)."""
+        return self._rd.degree
+
+    @property
+    def psi(self) -> tuple[ca.SX, ...]:
+        """``(psi_0, ..., psi_{m-1})``; the sets ``C_i = {psi_{i-1} >= 0}``."""
+        return self._psi
+
+    @property
+    def A(self) -> ca.SX:
+        """Row ``L_g psi_{m-1} = L_g L_f^{m-1} b``, shape (1, q)."""
+        return self._A
+
+    @property
+    def c(self) -> ca.SX:
+        """``L_f psi_{m-1} + p_m alpha_m(psi_{m-1})``, scalar; the constraint is ``A u + c >= 0``."""
+        return self._c
+
+    @property
+    def theta(self) -> ca.SX:
+        """All parameters: system parameters, barrier parameters, symbolic penalties; shape (k, 1)."""
+        return self._theta
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return self._param_names
+
+    @property
+    def penalties(self) -> tuple[float | ca.SX, ...]:
+        """``p_1..p_m``: floats (fixed) or SX symbols (given at evaluation)."""
+        return tuple(self._penalties)
+
+    @property
+    def class_k(self) -> tuple[ClassK, ...]:
+        return tuple(self._alphas)
+
+    @cached_property
+    def terms(self) -> HOCBFTerms:
+        """The four terms of the paper's eq. (NCBF); ``A == lg_lf_b`` and ``c == lf_m_b + lower_order + class_k``."""
+        lg_lf_b = lie_g(lie_f_power(self._b, self._system, self.degree - 1), self._system)
+        lower = ca.simplify(self._c - self._class_k_term - self._lf_m_b)
+        return HOCBFTerms(self._lf_m_b, lg_lf_b, lower, self._class_k_term)
+
+    def __repr__(self) -> str:
+        pens = ", ".join(p.name() if isinstance(p, ca.SX) else f"{p:g}" for p in self._penalties)
+        alphas = ", ".join(a.name for a in self._alphas)
+        return f"HOCBF({self._name!r}, b={self._b}, m={self.degree}, class_k=[{alphas}], penalties=[{pens}])"
+
+    # --- numeric -----------------------------------------------------------------------------
+    @cached_property
+    def function(self) -> ca.Function:
+        """CasADi Function ``(x, theta) -> (A (1, q), c, psi (m, 1))``."""
+        return ca.Function(
+            self._name, [self._system.x, self._theta], [self._A, self._c, ca.vertcat(*self._psi)],
+            ["x", "theta"], ["A", "c", "psi"],
+        )
+
+    def params_vector(self, values) -> np.ndarray:
+        """Parameter values ordered like :attr:`param_names` (a mapping must name each one)."""
+        return pack_named(values, self._param_names, f"params of {self._name!r}")
+
+    def evaluate(self, x, params=None) -> tuple[np.ndarray, float, np.ndarray]:
+        """``(A (q,), c, psi (m,))`` at one state."""
+        x = sym.as_numeric(x, self._system.n_states, "x", self._system.state_names)
+        A, c, psi = self.function(x, self.params_vector(params))
+        return np.asarray(A).ravel(), float(c), np.asarray(psi).ravel()
+
+    def in_safe_sets(self, x, params=None, tol: float = 0.0) -> np.ndarray:
+        """For each ``C_i``, whether ``psi_{i-1}(x) >= -tol``; shape (m,) of bool.
+
+        Theorem 1 (forward invariance) needs the initial state in every ``C_i``.
+        """
+        return self.evaluate(x, params)[2] >= -tol
+
+
+def _broadcast(value, m: int, what: str, kind: type | None = None) -> list:
+    is_seq = isinstance(value, Sequence) and not isinstance(value, str)
+    items = list(value) if is_seq else [value] * m
+    if len(items) != m:
+        raise ShapeError(f"{what} needs {m} entries (one per relative-degree order), got {len(items)}")
+    if kind is not None:
+        for item in items:
+            if not isinstance(item, kind):
+                raise TypeError(f"{what} entries must be {kind.__name__}, got {type(item).__name__}")
+    return items

@@ -1,0 +1,152 @@
+"""Stacks of HOCBF rows: ``A(x, theta) u + c(x, theta) >= 0`` with ``A`` of shape (rows, q)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import cache, cached_property
+
+import casadi as ca
+import numpy as np
+
+from hocbf import _symbols as sym
+from hocbf.barrier import HOCBF
+from hocbf.errors import NameMismatchError, ShapeError
+from hocbf.system import ControlAffineSystem, pack_named
+
+__all__ = ["ConstraintSet"]
+
+
+class ConstraintSet:
+    """Several HOCBFs of one system stacked into ``A u + c >= 0``.
+
+    Parameters
+    ----------
+    constraints : sequence of HOCBF
+        Rows, in order. All must belong to the same system; parameters with the same name
+        must be the same CasADi symbol (they are shared across rows).
+    name : str
+
+    Notes
+    -----
+    The generated Function ``constraints(x, theta) -> (A, c, b)`` is the one source for every
+    backend (:meth:`evaluator`): ``A`` (rows, q), ``c`` (rows,), ``b`` (rows,) the barrier values.
+
+    Examples
+    --------
+    >>> cs = ConstraintSet([lane_left, lane_right, obstacle])     # doctest: +SKIP
+    >>> ev = cs.evaluator("torch")                                # doctest: +SKIP
+    >>> out = ev(x, theta)   # x: (B, n), theta: (B, k) -> out["A"]: (B, 3, q)  # doctest: +SKIP
+    """
+
+    def __init__(self, constraints: Sequence[HOCBF], name: str = "constraints"):
+        rows = list(constraints)
+        if not rows:
+            raise ShapeError("a ConstraintSet needs at least one constraint")
+        for r in rows:
+            if not isinstance(r, HOCBF):
+                raise TypeError(f"constraints must be HOCBF objects, got {type(r).__name__}")
+        system = rows[0].system
+        for r in rows[1:]:
+            if r.system is not system:
+                raise ValueError(
+                    f"constraint {r.name!r} belongs to system {r.system.name!r}, not {system.name!r}: "
+                    "all rows must be built on the same ControlAffineSystem object"
+                )
+        sym.check_unique([r.name for r in rows], "constraint names")
+        symbols: dict[str, ca.SX] = {}
+        for r in rows:
+            for i, pname in enumerate(r.param_names):
+                s = r.theta[i]
+                if pname in symbols and not ca.is_equal(symbols[pname], s):
+                    raise NameMismatchError(
+                        f"parameter {pname!r} of constraint {r.name!r} is a different symbol than the one of the "
+                        "same name in an earlier constraint; reuse the same casadi.SX symbol or rename it"
+                    )
+                symbols.setdefault(pname, s)
+        self._rows, self._system, self._name = tuple(rows), system, str(name)
+        self._param_names = tuple(symbols)
+        self._theta = ca.vertcat(*symbols.values()) if symbols else ca.SX(0, 1)
+
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def system(self) -> ControlAffineSystem:
+        return self._system
+
+    @property
+    def constraints(self) -> tuple[HOCBF, ...]:
+        return self._rows
+
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        return tuple(r.name for r in self._rows)
+
+    @property
+    def n_states(self) -> int:
+        return self._system.n_states
+
+    @property
+    def n_controls(self) -> int:
+        return self._system.n_controls
+
+    @property
+    def n_rows(self) -> int:
+        return len(self._rows)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return self._param_names
+
+    @property
+    def theta(self) -> ca.SX:
+        """All parameters, shape (k, 1), ordered like :attr:`param_names`."""
+        return self._theta
+
+    @property
+    def A(self) -> ca.SX:
+        return ca.vertcat(*[r.A for r in self._rows])
+
+    @property
+    def c(self) -> ca.SX:
+        return ca.vertcat(*[r.c for r in self._rows])
+
+    @property
+    def b(self) -> ca.SX:
+        return ca.vertcat(*[r.barrier for r in self._rows])
+
+    def __len__(self) -> int:
+        return len(self._rows)
+
+    def __repr__(self) -> str:
+        return f"ConstraintSet({self._name!r}, rows={list(self.row_names)}, params={list(self._param_names)})"
+
+    @cached_property
+    def function(self) -> ca.Function:
+        """CasADi Function ``(x (n,), theta (k,)) -> (A (rows, q), c (rows,), b (rows,))``."""
+        return ca.Function(
+            self._name, [self._system.x, self._theta], [self.A, self.c, self.b],
+            ["x", "theta"], ["A", "c", "b"],
+        )
+
+    def params_vector(self, values) -> np.ndarray:
+        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k)."""
+        return pack_named(values, self._param_names, f"params of {self._name!r}")
+
+    @cache  # noqa: B019 - one evaluator per backend, tied to this immutable set
+    def evaluator(self, backend: str = "numpy"):
+        """A batched evaluator of :attr:`function` for ``backend`` in {"numpy", "torch", "casadi"}.
+
+        Call it as ``ev(x, theta)`` with ``x`` (B, n) or (n,) and ``theta`` (B, k) or (k,);
+        it returns a dict with ``A`` (B, rows, q), ``c`` (B, rows), ``b`` (B, rows).
+        """
+        from hocbf.backends import evaluator
+
+        return evaluator(self.function, backend, {"A": (self.n_rows, self.n_controls)})
+
+    def evaluate(self, x, params=None) -> dict[str, np.ndarray]:
+        """``A`` (rows, q), ``c`` (rows,), ``b`` (rows,) at one state (CasADi)."""
+        x = sym.as_numeric(x, self.n_states, "x", self._system.state_names)
+        A, c, b = self.function(x, self.params_vector(params))
+        return {"A": np.asarray(A), "c": np.asarray(c).ravel(), "b": np.asarray(b).ravel()}

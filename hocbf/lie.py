@@ -1,0 +1,118 @@
+"""Lie derivatives and the structural relative degree of an output of a control-affine system."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+
+from hocbf import _symbols as sym
+from hocbf.errors import RelativeDegreeError, ShapeError
+from hocbf.system import ControlAffineSystem
+
+__all__ = ["lie_f", "lie_g", "lie_f_power", "RelativeDegree", "relative_degree"]
+
+
+def _scalar(expr, what: str) -> ca.SX:
+    expr = ca.SX(expr)
+    if expr.shape != (1, 1):
+        raise ShapeError(f"{what} must be a scalar expression, got shape {expr.shape}")
+    return expr
+
+
+def lie_f(expr, system: ControlAffineSystem) -> ca.SX:
+    """``L_f h = (dh/dx) f``, a scalar SX (parameters have zero time derivative)."""
+    expr = _scalar(expr, "expr")
+    return ca.mtimes(ca.jacobian(expr, system.x), system.f)
+
+
+def lie_g(expr, system: ControlAffineSystem) -> ca.SX:
+    """``L_g h = (dh/dx) g``, an SX row of shape (1, q)."""
+    expr = _scalar(expr, "expr")
+    return ca.mtimes(ca.jacobian(expr, system.x), system.g)
+
+
+def lie_f_power(expr, system: ControlAffineSystem, order: int) -> ca.SX:
+    """``L_f^order h`` (``order >= 0``)."""
+    if order < 0:
+        raise ValueError(f"order must be >= 0, got {order}")
+    out = _scalar(expr, "expr")
+    for _ in range(order):
+        out = lie_f(out, system)
+    return out
+
+
+@dataclass(frozen=True)
+class RelativeDegree:
+    """Structural relative degree of a scalar output.
+
+    Attributes
+    ----------
+    degree : int
+        ``m``: the first order at which some control appears (``L_g L_f^{m-1} h`` not identically 0).
+    per_input : tuple of (int or None)
+        For each control, the order at which it first appears; None if it never does within ``n`` orders.
+    control_names : tuple of str
+    """
+
+    degree: int
+    per_input: tuple[int | None, ...]
+    control_names: tuple[str, ...]
+
+    @property
+    def is_uniform(self) -> bool:
+        """True when every control appears at the same order ``m``."""
+        return all(k == self.degree for k in self.per_input)
+
+    def describe(self) -> str:
+        """One line: the degree, and per input where it differs."""
+        parts = [f"{c}: {'never' if k is None else k}" for c, k in zip(self.control_names, self.per_input)]
+        kind = "uniform" if self.is_uniform else "mixed"
+        return f"relative degree {self.degree} ({kind}; {', '.join(parts)})"
+
+
+def relative_degree(system: ControlAffineSystem, output, max_order: int | None = None) -> RelativeDegree:
+    """Decide the relative degree of ``output`` structurally, from the symbolic expressions.
+
+    A control ``u_j`` appears at order ``k`` when ``L_{g_j} L_f^{k-1} h`` is not identically zero
+    (checked on the simplified SX graph, never by sampling states).
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    output : casadi.SX
+        Scalar expression in the states and parameters.
+    max_order : int, optional
+        Highest order searched; defaults to the number of states ``n``.
+
+    Raises
+    ------
+    RelativeDegreeError
+        If no control appears within ``max_order`` derivatives.
+    """
+    output = _scalar(output, "output")
+    sym.check_depends_only_on(
+        output, system.state_names + system.param_names, "the output",
+        "an output may only use the system's states and parameters",
+    )
+    if ca.depends_on(output, system.u):
+        raise RelativeDegreeError("the output depends on the controls directly (relative degree 0)")
+    max_order = system.n_states if max_order is None else int(max_order)
+    per_input: list[int | None] = [None] * system.n_controls
+    lf_k = output
+    for k in range(1, max_order + 1):
+        lg = lie_g(lf_k, system)
+        for j in range(system.n_controls):
+            if per_input[j] is None and not sym.is_structural_zero(lg[0, j]):
+                per_input[j] = k
+        if all(p is not None for p in per_input):
+            break
+        lf_k = lie_f(lf_k, system)
+    found = [k for k in per_input if k is not None]
+    if not found:
+        raise RelativeDegreeError(
+            f"no control of {list(system.control_names)} appears in the first {max_order} time derivatives "
+            f"of {output}: the relative degree is undefined (is the barrier uncontrollable, e.g. constant "
+            "or a function of states the controls cannot reach?)"
+        )
+    return RelativeDegree(min(found), tuple(per_input), system.control_names)

@@ -1,0 +1,297 @@
+"""Control-affine systems ``x' = f(x, theta) + g(x, theta) u`` defined once, symbolically."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from hocbf import _symbols as sym
+from hocbf.errors import NameMismatchError, NotAffineError, ShapeError
+
+__all__ = ["ControlAffineSystem"]
+
+
+class ControlAffineSystem:
+    """A control-affine system ``x' = f(x, theta) + g(x, theta) u`` in CasADi SX.
+
+    Parameters
+    ----------
+    states, controls : casadi.SX or sequence of casadi.SX
+        Pure symbols (``casadi.SX.sym``); their names name the states and controls.
+    f : casadi.SX, shape (n,)
+        Drift vector field.
+    g : casadi.SX, shape (n, q)
+        Input matrix. It may depend on the states and parameters, never on the controls.
+    params : casadi.SX or sequence of casadi.SX, optional
+        Time-invariant parameters ``theta`` (masses, curvature, obstacle data, ...).
+    name : str
+        Name used for generated CasADi functions.
+
+    See Also
+    --------
+    ControlAffineSystem.from_dynamics : build from a full ``x_dot(x, u)``, verifying affinity.
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> p, v = ca.SX.sym("p"), ca.SX.sym("v")
+    >>> a = ca.SX.sym("a")
+    >>> sys = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+    >>> sys.state_names, sys.control_names
+    (('p', 'v'), ('a',))
+    """
+
+    def __init__(self, states, controls, f, g, params=None, name: str = "system"):
+        self._x, self._state_names = sym.as_symbols(states, "states")
+        self._u, self._control_names = sym.as_symbols(controls, "controls")
+        self._theta, self._param_names = sym.as_symbols(params, "params")
+        sym.check_unique(self._state_names + self._control_names + self._param_names, "states/controls/params")
+        n, q = self.n_states, self.n_controls
+        if n == 0 or q == 0:
+            raise ShapeError(f"a system needs at least one state and one control, got n={n}, q={q}")
+        f = sym.as_column(f, "f")
+        g = ca.SX(g)
+        if f.shape != (n, 1):
+            raise ShapeError(f"f must have shape ({n},) to match the {n} states, got {f.shape}")
+        if q == 1 and g.shape == (1, n) and n != 1:
+            g = g.T
+        if g.shape != (n, q):
+            raise ShapeError(f"g must have shape ({n}, {q}) (states x controls), got {g.shape}")
+        allowed = self._state_names + self._param_names
+        hint = "declare it as a state or a parameter"
+        sym.check_depends_only_on(f, allowed, "f", hint)
+        for j, cname in enumerate(self._control_names):
+            if ca.depends_on(g[:, j], self._u):
+                raise NotAffineError(f"g[:, {j}] (column of control {cname!r}) depends on the controls")
+        sym.check_depends_only_on(g, allowed, "g", hint)
+        self._f, self._g, self._name = f, g, str(name)
+
+    @classmethod
+    def from_dynamics(cls, states, controls, x_dot, params=None, name: str = "system") -> ControlAffineSystem:
+        """Split a full ``x_dot(x, u, theta)`` into ``f + g u``, verifying that it is affine in ``u``.
+
+        Raises
+        ------
+        NotAffineError
+            Naming the state equation and the control that enter non-affinely.
+        """
+        x_col, state_names = sym.as_symbols(states, "states")
+        u_col, control_names = sym.as_symbols(controls, "controls")
+        x_dot = sym.as_column(x_dot, "x_dot")
+        if x_dot.shape[0] != x_col.shape[0]:
+            raise ShapeError(f"x_dot has {x_dot.shape[0]} entries but there are {x_col.shape[0]} states")
+        g = ca.jacobian(x_dot, u_col)
+        for i in range(g.shape[0]):
+            for j in range(g.shape[1]):
+                if ca.depends_on(g[i, j], u_col):
+                    raise NotAffineError(
+                        f"x_dot[{i}] (d{state_names[i]}/dt = {x_dot[i]}) is not affine in control "
+                        f"{control_names[j]!r}: its derivative {g[i, j]} still depends on the controls"
+                    )
+        f = ca.substitute(x_dot, u_col, ca.DM.zeros(u_col.shape))
+        return cls(x_col, u_col, ca.simplify(f), g, params=params, name=name)
+
+    # --- read-only structure -------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def x(self) -> ca.SX:
+        """State symbols, shape (n, 1)."""
+        return self._x
+
+    @property
+    def u(self) -> ca.SX:
+        """Control symbols, shape (q, 1)."""
+        return self._u
+
+    @property
+    def theta(self) -> ca.SX:
+        """Parameter symbols, shape (k, 1)."""
+        return self._theta
+
+    @property
+    def f(self) -> ca.SX:
+        """Drift, shape (n, 1)."""
+        return self._f
+
+    @property
+    def g(self) -> ca.SX:
+        """Input matrix, shape (n, q)."""
+        return self._g
+
+    @property
+    def x_dot(self) -> ca.SX:
+        """``f + g u``, shape (n, 1)."""
+        return self._f + ca.mtimes(self._g, self._u)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self._state_names
+
+    @property
+    def control_names(self) -> tuple[str, ...]:
+        return self._control_names
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return self._param_names
+
+    @property
+    def n_states(self) -> int:
+        return self._x.shape[0]
+
+    @property
+    def n_controls(self) -> int:
+        return self._u.shape[0]
+
+    @property
+    def n_params(self) -> int:
+        return self._theta.shape[0]
+
+    def state(self, name: str) -> ca.SX:
+        """The symbol of state ``name``."""
+        return self._x[self._index(name, self._state_names, "state")]
+
+    def control(self, name: str) -> ca.SX:
+        """The symbol of control ``name``."""
+        return self._u[self._index(name, self._control_names, "control")]
+
+    def param(self, name: str) -> ca.SX:
+        """The symbol of parameter ``name``."""
+        return self._theta[self._index(name, self._param_names, "parameter")]
+
+    @staticmethod
+    def _index(name: str, names: Sequence[str], kind: str) -> int:
+        if name not in names:
+            raise NameMismatchError(f"unknown {kind} {name!r}; known: {list(names)}")
+        return names.index(name)
+
+    def __repr__(self) -> str:
+        return (
+            f"ControlAffineSystem({self._name!r}, states={list(self._state_names)}, "
+            f"controls={list(self._control_names)}, params={list(self._param_names)})"
+        )
+
+    # --- numeric evaluation ------------------------------------------------------------------
+    @cached_property
+    def dynamics_function(self) -> ca.Function:
+        """CasADi Function ``(x, u, theta) -> (x_dot, f, g)``."""
+        return ca.Function(
+            f"{self._name}_dynamics",
+            [self._x, self._u, self._theta],
+            [self.x_dot, self._f, self._g],
+            ["x", "u", "theta"],
+            ["x_dot", "f", "g"],
+        )
+
+    def params_vector(self, values: Mapping[str, float] | Sequence[float] | np.ndarray | None) -> np.ndarray:
+        """Parameter values as a vector ordered like :attr:`param_names` (a mapping must name each one)."""
+        return pack_named(values, self._param_names, "params")
+
+    def evaluate(self, x, u, params=None) -> np.ndarray:
+        """``x_dot`` at one state, shape (n,)."""
+        x = sym.as_numeric(x, self.n_states, "x", self._state_names)
+        u = sym.as_numeric(u, self.n_controls, "u", self._control_names)
+        out = self.dynamics_function(x, u, self.params_vector(params))[0]
+        return np.asarray(out).ravel()
+
+    def rk4_step(self, dt: float, substeps: int = 1) -> ca.Function:
+        """A zero-order-hold RK4 step ``(x, u, theta) -> x_next`` over ``dt`` seconds.
+
+        Parameters
+        ----------
+        dt : float
+            Step length (s), > 0.
+        substeps : int
+            Number of RK4 sub-steps of length ``dt / substeps``.
+        """
+        if not dt > 0:
+            raise ValueError(f"dt must be positive, got {dt}")
+        if int(substeps) < 1:
+            raise ValueError(f"substeps must be >= 1, got {substeps}")
+        h = dt / int(substeps)
+        dyn = ca.Function("xdot", [self._x, self._u, self._theta], [self.x_dot])
+        x = self._x
+        for _ in range(int(substeps)):
+            k1 = dyn(x, self._u, self._theta)
+            k2 = dyn(x + h / 2 * k1, self._u, self._theta)
+            k3 = dyn(x + h / 2 * k2, self._u, self._theta)
+            k4 = dyn(x + h * k3, self._u, self._theta)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function(
+            f"{self._name}_rk4", [self._x, self._u, self._theta], [x], ["x", "u", "theta"], ["x_next"]
+        )
+
+    def linearize(self, x0, u0, params=None) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobians ``(A, B) = (d x_dot/dx, d x_dot/du)`` at ``(x0, u0)``, shapes (n, n) and (n, q)."""
+        jac = ca.Function(
+            "lin", [self._x, self._u, self._theta],
+            [ca.jacobian(self.x_dot, self._x), ca.jacobian(self.x_dot, self._u)],
+        )
+        x0 = sym.as_numeric(x0, self.n_states, "x0", self._state_names)
+        u0 = sym.as_numeric(u0, self.n_controls, "u0", self._control_names)
+        a, b = jac(x0, u0, self.params_vector(params))
+        return np.asarray(a), np.asarray(b)
+
+    # --- transformations -----------------------------------------------------------------------
+    def dynamic_extension(self, controls: Sequence[str], new_controls: Sequence[str],
+                          name: str | None = None) -> ControlAffineSystem:
+        """Turn chosen controls into states driven by new controls (their time derivatives).
+
+        The extended state is ``(x, u_e)`` with ``u_e' = v``; the remaining controls keep their
+        places, followed by ``v``. The paper's 5-state layer model with controls ``(a, omega)``
+        becomes the 7-state expert model with controls ``(jerk, steering acceleration)``.
+
+        Parameters
+        ----------
+        controls : sequence of str
+            Names of the controls that become states.
+        new_controls : sequence of str
+            Names for their derivatives, one per entry of ``controls``.
+        """
+        controls, new_controls = list(controls), list(new_controls)
+        if len(controls) != len(new_controls) or not controls:
+            raise ShapeError(
+                f"need one new control name per extended control, got {controls} and {new_controls}"
+            )
+        idx = [self._index(c, self._control_names, "control") for c in controls]
+        if len(set(idx)) != len(idx):
+            raise NameMismatchError(f"controls to extend must be distinct, got {controls}")
+        keep = [j for j in range(self.n_controls) if j not in idx]
+        v = [ca.SX.sym(nm) for nm in new_controls]
+        ue = ca.vertcat(*[self._u[j] for j in idx])
+        x_new = ca.vertcat(self._x, ue)
+        f_new = ca.vertcat(self._f + ca.mtimes(self._g[:, idx], ue), ca.SX(len(idx), 1))
+        g_keep = ca.vertcat(self._g[:, keep], ca.SX(len(idx), len(keep))) if keep else ca.SX(x_new.shape[0], 0)
+        g_v = ca.vertcat(ca.SX(self.n_states, len(idx)), ca.SX.eye(len(idx)))
+        u_new = [self._u[j] for j in keep] + v
+        return ControlAffineSystem(
+            x_new, u_new, f_new, ca.horzcat(g_keep, g_v), params=self._theta,
+            name=name or f"{self._name}_extended",
+        )
+
+
+def pack_named(values, names: Sequence[str], what: str) -> np.ndarray:
+    """Order ``values`` (mapping name -> array, or an array whose last axis follows ``names``) by ``names``.
+
+    Mapping values may be scalars or arrays of shape (B,); the result has shape (k,) or (B, k).
+    """
+    if values is None:
+        if names:
+            raise NameMismatchError(f"{what}: values required for {list(names)}")
+        return np.zeros(0)
+    if isinstance(values, Mapping):
+        unknown = sorted(set(values) - set(names))
+        missing = [nm for nm in names if nm not in values]
+        if unknown or missing:
+            raise NameMismatchError(f"{what}: unknown names {unknown}, missing names {missing}; expected {list(names)}")
+        cols = [np.asarray(values[nm], dtype=float) for nm in names]
+        if not cols:
+            return np.zeros(0)
+        return np.stack(np.broadcast_arrays(*cols), axis=-1)
+    return sym.as_numeric(values, len(names), what, names)
