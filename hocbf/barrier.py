@@ -77,15 +77,15 @@ class HOCBF:
             "pass its symbols as params=[...] or declare them as system parameters",
         )
         try:
-            self._rd = relative_degree(system, self._b)
+            self._rd = relative_degree(system, self._b, params=self._extra)
         except RelativeDegreeError as err:
             raise RelativeDegreeError(f"barrier {self._name!r}: {err}") from None
         m = self._rd.degree
         self._alphas = _broadcast(class_k if class_k is not None else linear(), m, "class_k", ClassK)
         self._penalties = [self._penalty(p, i + 1) for i, p in enumerate(_broadcast(penalties, m, "penalties"))]
         pen_syms = [p for p in self._penalties if isinstance(p, ca.SX)]
-        theta = [system.theta[i] for i in range(system.n_params)] + [self._extra[i] for i in range(self._extra.shape[0])]
-        theta += pen_syms
+        theta = [system.theta[i] for i in range(system.n_params)]
+        theta += [self._extra[i] for i in range(self._extra.shape[0])] + pen_syms
         self._theta, self._param_names = sym.as_symbols(theta, f"parameters of barrier {self._name!r}")
         sym.check_unique(system.state_names + system.control_names + self._param_names, f"barrier {self._name!r}")
         self._build_chain()

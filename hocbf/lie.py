@@ -71,7 +71,8 @@ class RelativeDegree:
         return f"relative degree {self.degree} ({kind}; {', '.join(parts)})"
 
 
-def relative_degree(system: ControlAffineSystem, output, max_order: int | None = None) -> RelativeDegree:
+def relative_degree(system: ControlAffineSystem, output, max_order: int | None = None,
+                    params=None) -> RelativeDegree:
     """Decide the relative degree of ``output`` structurally, from the symbolic expressions.
 
     A control ``u_j`` appears at order ``k`` when ``L_{g_j} L_f^{k-1} h`` is not identically zero
@@ -84,6 +85,8 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
         Scalar expression in the states and parameters.
     max_order : int, optional
         Highest order searched; defaults to the number of states ``n``.
+    params : sequence of casadi.SX, optional
+        Extra time-invariant symbols the output may use besides the system parameters.
 
     Raises
     ------
@@ -91,9 +94,10 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
         If no control appears within ``max_order`` derivatives.
     """
     output = _scalar(output, "output")
+    _, extra = sym.as_symbols(params, "params")
     sym.check_depends_only_on(
-        output, system.state_names + system.param_names, "the output",
-        "an output may only use the system's states and parameters",
+        output, system.state_names + system.param_names + extra, "the output",
+        "an output may only use the system's states and parameters (pass others as params=[...])",
     )
     if ca.depends_on(output, system.u):
         raise RelativeDegreeError("the output depends on the controls directly (relative degree 0)")

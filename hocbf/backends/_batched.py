@@ -39,7 +39,9 @@ class BatchedFunction:
 
     def __call__(self, *inputs) -> dict:
         if len(inputs) != len(self._in_sizes):
-            raise TypeError(f"{self._fn.name()} takes {len(self._in_sizes)} inputs {self.input_names}, got {len(inputs)}")
+            raise TypeError(
+                f"{self._fn.name()} takes {len(self._in_sizes)} inputs {self.input_names}, got {len(inputs)}"
+            )
         arrays = self._convert(inputs)
         batch: tuple[int, ...] = ()
         for name, size, a in zip(self.input_names, self._in_sizes, arrays):
