@@ -118,10 +118,7 @@ class CurvatureProfile:
         return float(np.max(np.abs(self._k)))
 
     def __repr__(self) -> str:
-        return (
-            f"CurvatureProfile(length={self.length:g} m, knots={self._s.size}, "
-            f"max|kappa|={self.max_abs:.4g})"
-        )
+        return f"CurvatureProfile(length={self.length:g} m, knots={self._s.size}, max|kappa|={self.max_abs:.4g})"
 
     def __call__(self, s) -> np.ndarray:
         """Curvature at ``s`` (any shape, m) -> same shape (1/m)."""
@@ -206,9 +203,7 @@ class Road:
         if not lane_half_width > 0:
             raise ValueError(f"lane_half_width must be > 0; got {lane_half_width}")
         if not edge_half_width >= lane_half_width:
-            raise ValueError(
-                f"edge_half_width must be >= lane_half_width ({lane_half_width}); got {edge_half_width}"
-            )
+            raise ValueError(f"edge_half_width must be >= lane_half_width ({lane_half_width}); got {edge_half_width}")
         if not grid_step > 0:
             raise ValueError(f"grid_step must be > 0; got {grid_step}")
         origin = tuple(float(v) for v in _as_float_array("origin", origin).ravel())
@@ -495,9 +490,7 @@ def car_corners(X, Y, heading, length: float = CAR_LENGTH, width: float = CAR_WI
     ndarray, shape ``(*shape, 4, 2)``
         Corners counter-clockwise: rear-right, front-right, front-left, rear-left.
     """
-    X, Y, h = np.broadcast_arrays(
-        _as_float_array("X", X), _as_float_array("Y", Y), _as_float_array("heading", heading)
-    )
+    X, Y, h = np.broadcast_arrays(_as_float_array("X", X), _as_float_array("Y", Y), _as_float_array("heading", heading))
     lx = 0.5 * length * np.array([-1.0, 1.0, 1.0, -1.0])
     ly = 0.5 * width * np.array([-1.0, -1.0, 1.0, 1.0])
     c, sn = np.cos(h)[..., None], np.sin(h)[..., None]
