@@ -35,6 +35,20 @@ def as_column(value, what: str) -> ca.SX:
     return expr
 
 
+def as_matrix(value, what: str) -> ca.SX:
+    """Return ``value`` (an SX, a number, or nested lists of SX/numbers) as an SX matrix."""
+    if isinstance(value, ca.SX):
+        return value
+    if isinstance(value, ca.MX):
+        raise TypeError(f"{what}: MX expressions are not supported; build the model with casadi.SX")
+    if isinstance(value, (int, float, np.ndarray, ca.DM)):
+        return ca.SX(value)
+    rows = list(value)
+    if rows and all(isinstance(r, (list, tuple)) for r in rows):
+        return ca.vertcat(*[ca.horzcat(*[ca.SX(e) for e in r]) for r in rows])
+    return as_column(rows, what)
+
+
 def as_symbols(value, what: str) -> tuple[ca.SX, tuple[str, ...]]:
     """Return ``(column, names)`` for a collection of pure, distinct CasADi symbols."""
     col = as_column(value, what)
@@ -46,6 +60,20 @@ def as_symbols(value, what: str) -> tuple[ca.SX, tuple[str, ...]]:
         names.append(entry.name())
     check_unique(names, what)
     return col, tuple(names)
+
+
+def merge_symbols(symbols, what: str) -> tuple[ca.SX, tuple[str, ...]]:
+    """Union of scalar symbols by name, in first-seen order; a name must always mean the same symbol."""
+    merged: dict[str, ca.SX] = {}
+    for s in symbols:
+        name = s.name()
+        if name in merged and not ca.is_equal(merged[name], s):
+            raise NameMismatchError(
+                f"{what}: two different symbols are named {name!r}; reuse the same casadi.SX symbol or rename one"
+            )
+        merged.setdefault(name, s)
+    column = ca.vertcat(*merged.values()) if merged else ca.SX(0, 1)
+    return column, tuple(merged)
 
 
 def check_unique(names: Sequence[str], what: str) -> None:

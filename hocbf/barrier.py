@@ -86,7 +86,7 @@ class HOCBF:
         pen_syms = [p for p in self._penalties if isinstance(p, ca.SX)]
         theta = [system.theta[i] for i in range(system.n_params)]
         theta += [self._extra[i] for i in range(self._extra.shape[0])] + pen_syms
-        self._theta, self._param_names = sym.as_symbols(theta, f"parameters of barrier {self._name!r}")
+        self._theta, self._param_names = sym.merge_symbols(theta, f"parameters of barrier {self._name!r}")
         sym.check_unique(system.state_names + system.control_names + self._param_names, f"barrier {self._name!r}")
         self._build_chain()
 

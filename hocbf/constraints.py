@@ -10,7 +10,7 @@ import numpy as np
 
 from hocbf import _symbols as sym
 from hocbf.barrier import HOCBF
-from hocbf.errors import NameMismatchError, ShapeError
+from hocbf.errors import ShapeError
 from hocbf.system import ControlAffineSystem, pack_named
 
 __all__ = ["ConstraintSet"]
@@ -53,19 +53,10 @@ class ConstraintSet:
                     "all rows must be built on the same ControlAffineSystem object"
                 )
         sym.check_unique([r.name for r in rows], "constraint names")
-        symbols: dict[str, ca.SX] = {}
-        for r in rows:
-            for i, pname in enumerate(r.param_names):
-                s = r.theta[i]
-                if pname in symbols and not ca.is_equal(symbols[pname], s):
-                    raise NameMismatchError(
-                        f"parameter {pname!r} of constraint {r.name!r} is a different symbol than the one of the "
-                        "same name in an earlier constraint; reuse the same casadi.SX symbol or rename it"
-                    )
-                symbols.setdefault(pname, s)
+        self._theta, self._param_names = sym.merge_symbols(
+            [r.theta[i] for r in rows for i in range(r.theta.shape[0])], f"parameters of {name!r}"
+        )
         self._rows, self._system, self._name = tuple(rows), system, str(name)
-        self._param_names = tuple(symbols)
-        self._theta = ca.vertcat(*symbols.values()) if symbols else ca.SX(0, 1)
 
     @property
     def name(self) -> str:

@@ -53,7 +53,7 @@ class ControlAffineSystem:
         if n == 0 or q == 0:
             raise ShapeError(f"a system needs at least one state and one control, got n={n}, q={q}")
         f = sym.as_column(f, "f")
-        g = ca.SX(g)
+        g = sym.as_matrix(g, "g")
         if f.shape != (n, 1):
             raise ShapeError(f"f must have shape ({n},) to match the {n} states, got {f.shape}")
         if q == 1 and g.shape == (1, n) and n != 1:
