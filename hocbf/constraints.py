@@ -134,7 +134,8 @@ class ConstraintSet:
         """
         from hocbf.backends import evaluator
 
-        return evaluator(self.function, backend, {"A": (self.n_rows, self.n_controls)})
+        rows = self.n_rows
+        return evaluator(self.function, backend, {"A": (rows, self.n_controls), "c": (rows,), "b": (rows,)})
 
     def evaluate(self, x, params=None) -> dict[str, np.ndarray]:
         """``A`` (rows, q), ``c`` (rows,), ``b`` (rows,) at one state (CasADi)."""

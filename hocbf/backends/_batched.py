@@ -12,7 +12,7 @@ class BatchedFunction:
     """Base of generated evaluators: validates shapes, transposes inputs, reshapes outputs.
 
     Subclasses provide ``_namespace`` (the array functions), ``_convert`` (inputs -> arrays of one
-    dtype/device) and ``_transpose`` (move the last axis first, contiguous).
+    dtype/device) and ``_transpose`` (a view with the last axis first).
     """
 
     _namespace: dict = {}
@@ -23,7 +23,7 @@ class BatchedFunction:
         if not fn.is_a("SXFunction"):
             fn = fn.expand()
         self._fn = fn
-        self.source = generate_source(fn, NUMPY_NAMESPACE)
+        self.source = generate_source(_eliminate_common_subexpressions(fn), NUMPY_NAMESPACE)
         scope = dict(self._namespace)
         exec(compile(self.source, f"<hocbf generated {fn.name()}>", "exec"), scope)  # noqa: S102
         self._impl = scope["generated"]
@@ -62,3 +62,9 @@ class BatchedFunction:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self._fn.name()!r}, inputs={self.input_names}, outputs={self.output_names})"
+
+
+def _eliminate_common_subexpressions(fn: ca.Function) -> ca.Function:
+    """The same Function with repeated subexpressions shared (``casadi.cse``): fewer array operations."""
+    inputs = fn.sx_in()
+    return ca.Function(fn.name(), inputs, ca.cse(fn.call(inputs)), fn.name_in(), fn.name_out())

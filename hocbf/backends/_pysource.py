@@ -1,8 +1,8 @@
 """Translate a CasADi SX Function's instruction list into straight-line Python source.
 
 The source is backend-neutral: every call goes through names (``sin``, ``pow``, ``stack``...) that a
-backend namespace (NumPy or PyTorch) supplies. Inputs arrive transposed, one row per nonzero, so each
-symbol is a contiguous (B,) vector (or a 0-d value when that input is not batched).
+backend namespace (NumPy or PyTorch) supplies. Inputs arrive as transposed views, one row per nonzero, so
+each symbol is a (B,) vector (or a 0-d value when that input is not batched).
 """
 
 from __future__ import annotations

@@ -11,6 +11,8 @@ __all__ = ["NumpyFunction"]
 
 
 def _stack(items, shape):
+    if len(items) == 1:
+        return np.broadcast_to(items[0], shape)[..., None]
     return np.stack([np.broadcast_to(item, shape) for item in items], axis=-1)
 
 
@@ -32,4 +34,4 @@ class NumpyFunction(BatchedFunction):
 
     @staticmethod
     def _transpose(a):
-        return np.ascontiguousarray(np.moveaxis(a, -1, 0))
+        return np.moveaxis(a, -1, 0)

@@ -26,6 +26,8 @@ def _binary(op):
 
 
 def _stack(items, shape):
+    if len(items) == 1:
+        return items[0].expand(shape).unsqueeze(-1)
     return torch.stack([item.expand(shape) for item in items], dim=-1)
 
 
@@ -72,4 +74,4 @@ class TorchFunction(BatchedFunction):
 
     @staticmethod
     def _transpose(a):
-        return a.movedim(-1, 0).contiguous()
+        return a.movedim(-1, 0)

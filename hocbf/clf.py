@@ -1,0 +1,159 @@
+"""Control Lyapunov functions as relaxed QP rows (the "CLF" of the classic CLF-CBF-QP, Ames et al. 2014)."""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from hocbf import _symbols as sym
+from hocbf.errors import PenaltyError, RelativeDegreeError, ShapeError
+from hocbf.lie import lie_f, lie_g
+from hocbf.system import ControlAffineSystem, pack_named
+
+__all__ = ["CLF"]
+
+
+class CLF:
+    """A relaxed control Lyapunov function row ``L_f V + (L_g V) u + rate * V <= delta``.
+
+    In the QP of :class:`hocbf.filter.SafetyFilter` every CLF adds one free slack variable ``delta``
+    (units of V per second) with the objective term ``1/2 * slack_weight * delta^2``, so the row can
+    always be met and the CBF rows keep priority. It is stored like an HOCBF row,
+    ``A u + c + delta >= 0`` with ``A = -L_g V`` and ``c = -(L_f V + rate * V)``.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    V : casadi.SX
+        Scalar Lyapunov candidate ``V(x, theta) >= 0`` (e.g. ``(v - v_d)^2``). ``L_g V`` must not be
+        identically zero (relative degree 1).
+    rate : float or str or casadi.SX
+        Exponential decay rate (1/s), ``> 0``; a str names a symbolic parameter given at evaluation.
+    slack_weight : float
+        Weight of ``delta^2`` in the QP objective (``> 0``). Small values let the CLF yield readily.
+    params : sequence of casadi.SX, optional
+        Extra symbols used in ``V`` (e.g. a desired speed) that are not system parameters.
+    name : str
+        Row name.
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> from hocbf import ControlAffineSystem
+    >>> v, a = ca.SX.sym("v"), ca.SX.sym("a")
+    >>> sys1 = ControlAffineSystem.from_dynamics([v], [a], [a])
+    >>> clf = CLF(sys1, (v - 3) ** 2, rate=2.0, slack_weight=10.0, name="speed")
+    >>> A, c, V = clf.evaluate([1.0])
+    >>> A, c, V      # A = -2 (v - 3), c = -rate * V
+    (array([4.]), -8.0, 4.0)
+    """
+
+    def __init__(self, system: ControlAffineSystem, V, rate: float | str | ca.SX = 1.0, slack_weight: float = 1.0,
+                 params=None, name: str = "clf"):
+        if not isinstance(system, ControlAffineSystem):
+            raise TypeError(f"system must be a ControlAffineSystem, got {type(system).__name__}")
+        self._system, self._name = system, str(name)
+        self._V = ca.SX(V)
+        if self._V.shape != (1, 1):
+            raise ShapeError(f"V of CLF {self._name!r} must be a scalar expression, got shape {self._V.shape}")
+        self._extra, extra_names = sym.as_symbols(params, f"params of CLF {self._name!r}")
+        sym.check_depends_only_on(
+            self._V, system.state_names + system.param_names + extra_names, f"CLF {self._name!r}",
+            "pass its symbols as params=[...] or declare them as system parameters",
+        )
+        self._rate = self._rate_term(rate)
+        weight = float(slack_weight)
+        if not (np.isfinite(weight) and weight > 0):
+            raise ValueError(f"slack_weight of CLF {self._name!r} must be a finite number > 0, got {slack_weight}")
+        self._weight = weight
+        self._lgV = lie_g(self._V, system)
+        if sym.is_structural_zero(self._lgV):
+            raise RelativeDegreeError(
+                f"CLF {self._name!r}: L_g V is identically zero, so no control can decrease V directly; "
+                "a CLF row needs relative degree 1 (choose V depending on a state the controls drive)"
+            )
+        self._lfV = lie_f(self._V, system)
+        theta = [system.theta[i] for i in range(system.n_params)]
+        theta += [self._extra[i] for i in range(self._extra.shape[0])]
+        if isinstance(self._rate, ca.SX):
+            theta.append(self._rate)
+        self._theta, self._param_names = sym.as_symbols(theta, f"parameters of CLF {self._name!r}")
+        sym.check_unique(system.state_names + system.control_names + self._param_names, f"CLF {self._name!r}")
+
+    def _rate_term(self, rate):
+        if isinstance(rate, str):
+            return ca.SX.sym(rate)
+        if isinstance(rate, ca.SX):
+            if rate.shape != (1, 1) or not rate.is_symbolic():
+                raise PenaltyError(f"rate of CLF {self._name!r} must be a scalar symbol or a number, got {rate}")
+            return rate
+        value = float(rate)
+        if not (np.isfinite(value) and value > 0):
+            raise PenaltyError(f"rate of CLF {self._name!r} must be a finite number > 0, got {rate}")
+        return value
+
+    # --- structure ---------------------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self._name
+
+    @property
+    def system(self) -> ControlAffineSystem:
+        return self._system
+
+    @property
+    def V(self) -> ca.SX:
+        """``V(x, theta)``."""
+        return self._V
+
+    @property
+    def rate(self) -> float | ca.SX:
+        """Decay rate (1/s): a float, or the SX symbol given at evaluation."""
+        return self._rate
+
+    @property
+    def slack_weight(self) -> float:
+        """Weight ``w`` of the objective term ``1/2 w delta^2``."""
+        return self._weight
+
+    @property
+    def A(self) -> ca.SX:
+        """``-L_g V``, shape (1, q)."""
+        return -self._lgV
+
+    @property
+    def c(self) -> ca.SX:
+        """``-(L_f V + rate V)``; the row is ``A u + c + delta >= 0``."""
+        return -(self._lfV + self._rate * self._V)
+
+    @property
+    def theta(self) -> ca.SX:
+        """System parameters, extra parameters, symbolic rate; shape (k, 1)."""
+        return self._theta
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return self._param_names
+
+    def __repr__(self) -> str:
+        rate = self._rate.name() if isinstance(self._rate, ca.SX) else f"{self._rate:g}"
+        return f"CLF({self._name!r}, V={self._V}, rate={rate}, slack_weight={self._weight:g})"
+
+    # --- numeric -----------------------------------------------------------------------------
+    @cached_property
+    def function(self) -> ca.Function:
+        """CasADi Function ``(x, theta) -> (A (1, q), c, V)``."""
+        return ca.Function(self._name, [self._system.x, self._theta], [self.A, self.c, self._V],
+                           ["x", "theta"], ["A", "c", "V"])
+
+    def params_vector(self, values) -> np.ndarray:
+        """Parameter values ordered like :attr:`param_names` (a mapping must name each one)."""
+        return pack_named(values, self._param_names, f"params of CLF {self._name!r}")
+
+    def evaluate(self, x, params=None) -> tuple[np.ndarray, float, float]:
+        """``(A (q,), c, V)`` at one state."""
+        x = sym.as_numeric(x, self._system.n_states, "x", self._system.state_names)
+        A, c, V = self.function(x, self.params_vector(params))
+        return np.asarray(A).ravel(), float(c), float(V)

@@ -1,0 +1,191 @@
+"""Batched QP solver for larger problems: primal-dual interior point, then an exact active-set re-solve.
+
+Works in the whitened coordinates of :mod:`hocbf.qp._whiten` (``H`` becomes the identity, rows have unit
+length). A Mehrotra predictor-corrector interior point method runs on the whole batch (instances that have
+converged are frozen) until the residuals and the complementarity gap reach ``ip_tol``, or a Farkas
+certificate ``y >= 0, Wn^T y ~ 0, hn^T y < 0`` proves an instance infeasible. The active set is then
+identified as the rows with ``z_i > s_i`` and the equality-constrained problem on it is re-solved exactly
+(a regularised KKT solve with iterative refinement, so dependent rows at degenerate vertices stay finite).
+If the re-solved point violates a row or has a negative multiplier, the active set is corrected (add
+violated rows, drop negative ones) and re-solved, up to ``polish_rounds`` times. An instance whose
+re-solve cannot be verified keeps the interior point iterate and is reported ``INACCURATE``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+from hocbf.qp._whiten import unwhiten, whiten
+from hocbf.qp.status import Status
+
+__all__ = ["GeneralSolution", "solve_general", "compress"]
+
+
+class GeneralSolution(NamedTuple):
+    """Output of :func:`solve_general` (batch ``B``, ``m`` rows, ``k`` active slots)."""
+
+    u: torch.Tensor  # (B, q)
+    multipliers: torch.Tensor  # (B, m), original row scaling
+    active_index: torch.Tensor  # (B, k)
+    active_mask: torch.Tensor  # (B, k)
+    status: torch.Tensor  # (B,) int64
+    iterations: int
+    regularize: float
+
+
+def compress(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Indices (B, k) of the ``True`` entries of ``mask`` (B, m), padded, with ``k`` the largest count."""
+    k = int(mask.sum(dim=1).max()) if mask.numel() else 0
+    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :k]
+    return order, torch.gather(mask, 1, order)
+
+
+def _max_step(x: torch.Tensor, dx: torch.Tensor) -> torch.Tensor:
+    """Largest ``a`` in (0, 1] with ``x + a dx >= 0`` per instance (x > 0)."""
+    ratio = torch.where(dx < 0, -x / torch.where(dx < 0, dx, -torch.ones_like(dx)), torch.full_like(x, float("inf")))
+    return torch.clamp(ratio.amin(dim=-1), max=1.0) if x.shape[-1] else x.new_ones(x.shape[0])
+
+
+def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
+    """Mehrotra predictor-corrector on ``min 1/2||v - v0||^2 s.t. Wn v <= hn`` (all rows usable)."""
+    B, m, q = Wn.shape
+    eye = torch.eye(q, dtype=v0.dtype, device=v0.device)
+    Wt = Wn.mT
+    # Initial point: minimiser of 1/2||v - v0||^2 + 1/2||s||^2 with Wn v + s = hn, shifted inside.
+    M = eye + Wt @ Wn
+    v = torch.cholesky_solve((v0 + (Wt @ hn.unsqueeze(-1)).squeeze(-1)).unsqueeze(-1), torch.linalg.cholesky(M))
+    v = v.squeeze(-1)
+    s = hn - (Wn @ v.unsqueeze(-1)).squeeze(-1)
+    z = -s.clone()
+    s = s + torch.clamp(1.0 - s.amin(-1, keepdim=True), min=0.0) if m else s
+    z = z + torch.clamp(1.0 - z.amin(-1, keepdim=True), min=0.0) if m else z
+    scale_d = 1.0 + v0.abs().amax(-1)
+    scale_p = 1.0 + hn.abs().amax(-1) if m else torch.ones_like(scale_d)
+    done = torch.zeros(B, dtype=torch.bool, device=v0.device)
+    infeasible = torch.zeros_like(done)
+    converged = torch.zeros_like(done)
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 - iteration count reported
+        rd = v - v0 + (Wt @ z.unsqueeze(-1)).squeeze(-1)
+        rp = (Wn @ v.unsqueeze(-1)).squeeze(-1) + s - hn
+        mu = (s * z).sum(-1) / max(m, 1)
+        conv = (rd.abs().amax(-1) <= ip_tol * scale_d) & (mu <= ip_tol * scale_d * scale_p)
+        if m:
+            conv = conv & (rp.abs().amax(-1) <= ip_tol * scale_p)
+            y = z / z.sum(-1, keepdim=True)
+            farkas = ((Wt @ y.unsqueeze(-1)).squeeze(-1).abs().amax(-1) <= 1e-3 * ip_tol ** 0.5) & (
+                (hn * y).sum(-1) < -(ip_tol ** 0.5)
+            )
+            infeasible = infeasible | (farkas & ~done)
+        converged = converged | (conv & ~done)
+        done = converged | infeasible
+        if bool(done.all()):
+            break
+        D = z / s
+        chol, _ = torch.linalg.cholesky_ex(eye + Wt @ (D.unsqueeze(-1) * Wn))
+
+        def direction(rc, rd=rd, rp=rp, chol=chol, s=s, z=z):
+            rhs = -rd - (Wt @ ((rc + z * rp) / s).unsqueeze(-1)).squeeze(-1)
+            dv = torch.cholesky_solve(rhs.unsqueeze(-1), chol).squeeze(-1)
+            ds = -rp - (Wn @ dv.unsqueeze(-1)).squeeze(-1)
+            dz = (rc - z * ds) / s
+            return dv, ds, dz
+
+        dv_a, ds_a, dz_a = direction(-s * z)
+        a_aff = torch.minimum(_max_step(s, ds_a), _max_step(z, dz_a)).unsqueeze(-1)
+        mu_aff = ((s + a_aff * ds_a) * (z + a_aff * dz_a)).sum(-1) / max(m, 1)
+        sigma = (mu_aff / torch.clamp(mu, min=torch.finfo(mu.dtype).tiny)).clamp(0.0, 1.0) ** 3
+        dv, ds, dz = direction((sigma * mu).unsqueeze(-1) - s * z - ds_a * dz_a)
+        alpha = 0.99 * torch.minimum(_max_step(s, ds), _max_step(z, dz))
+        alpha = torch.where(done, torch.zeros_like(alpha), alpha).unsqueeze(-1)
+        v, s, z = v + alpha * dv, s + alpha * ds, z + alpha * dz
+        z = torch.clamp(z, min=torch.finfo(z.dtype).tiny)
+        s = torch.clamp(s, min=torch.finfo(s.dtype).tiny)
+    return v, s, z, converged, infeasible, it
+
+
+def _equality_projection(v0, Wn, hn, idx, amask, delta: float):
+    """Exact projection of ``v0`` onto ``{Wn_A v = hn_A}``: regularised KKT solve + 3 refinements."""
+    B, q = v0.shape
+    k = idx.shape[1]
+    Ws = torch.gather(Wn, 1, idx.unsqueeze(-1).expand(B, k, q)) * amask.unsqueeze(-1)
+    hs = torch.gather(hn, 1, idx) * amask
+    eye = torch.eye(q, dtype=v0.dtype, device=v0.device).expand(B, q, q)
+    K0 = torch.cat((torch.cat((eye, Ws.mT), -1), torch.cat((Ws, torch.diag_embed((~amask).to(v0.dtype))), -1)), 1)
+    K = K0 - torch.diag_embed(torch.cat((v0.new_zeros(B, q), delta * amask.to(v0.dtype)), 1))
+    rhs = torch.cat((v0, hs), 1).unsqueeze(-1)
+    LU, piv = torch.linalg.lu_factor(K)
+    sol = torch.linalg.lu_solve(LU, piv, rhs)
+    for _ in range(3):
+        sol = sol + torch.linalg.lu_solve(LU, piv, rhs - K0 @ sol)
+    sol = sol.squeeze(-1)
+    return sol[:, :q], sol[:, q:] * amask
+
+
+def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int = 3) -> GeneralSolution:
+    """Solve a batch of QPs of any size (trusted, canonical inputs).
+
+    Parameters
+    ----------
+    L : torch.Tensor, shape (1 or B, q, q)
+        Lower Cholesky factor of ``H``.
+    F : torch.Tensor, shape (B, q)
+    G : torch.Tensor, shape (1 or B, m, q)
+    h : torch.Tensor, shape (1 or B, m)
+        ``+inf`` entries are absent rows.
+    tol : float
+        Relative tolerance of the verification of the re-solved point.
+    max_iter : int
+        Interior point iteration limit.
+    polish_rounds : int
+        Active-set corrections after the first exact re-solve.
+
+    Returns
+    -------
+    GeneralSolution
+    """
+    B, q = F.shape
+    m = G.shape[-2]
+    eps = torch.finfo(F.dtype).eps
+    ip_tol = max(tol, eps ** (2 / 3))
+    delta = eps**0.7
+    wh = whiten(L, F, G, h, tol)
+    v0 = wh.v0
+    usable = wh.usable.expand(B, m)
+    Wn = wh.Wn.expand(B, m, q)
+    hn = torch.where(usable, wh.hn.expand(B, m), torch.ones_like(wh.hn.expand(B, m)))
+    Wn = Wn * usable.unsqueeze(-1)
+    v, s, z, converged, infeasible, iters = _interior_point(v0, Wn, hn, ip_tol, max_iter)
+    infeasible = infeasible | wh.zero_row_violated
+    active = (z > s) & usable
+    v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
+    ok = torch.zeros(B, dtype=torch.bool, device=F.device)
+    v_best, lam_best = v.clone(), torch.where(active, z, torch.zeros_like(z))
+    act_best = active.clone()
+    for _ in range(polish_rounds + 1):
+        idx, amask = compress(active)
+        vp, lam_s = _equality_projection(v0, Wn, hn, idx, amask, delta)
+        lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
+        vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
+        viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn
+        p_ok = ((viol <= tol * (hn.abs() + vn)) | ~usable).all(-1)
+        dtol = tol * (v0n + vn + torch.linalg.vector_norm(vp - v0, dim=-1, keepdim=True))
+        d_ok = ((lam >= -dtol) | ~active).all(-1)
+        new_ok = p_ok & d_ok & ~ok & ~infeasible & torch.isfinite(vp).all(-1)
+        v_best = torch.where(new_ok.unsqueeze(-1), vp, v_best)
+        lam_best = torch.where(new_ok.unsqueeze(-1), lam, lam_best)
+        act_best = torch.where(new_ok.unsqueeze(-1), active, act_best)
+        ok = ok | new_ok
+        if bool((ok | infeasible).all()):
+            break
+        active = torch.where(ok.unsqueeze(-1), active, ((active & (lam >= -dtol)) | (viol > 0)) & usable)
+    status = torch.full((B,), int(Status.INACCURATE), dtype=torch.long, device=F.device)
+    status = torch.where(ok, torch.full_like(status, int(Status.OPTIMAL)), status)
+    status = torch.where(infeasible & ~ok, torch.full_like(status, int(Status.INFEASIBLE)), status)
+    v_best = torch.where((status == Status.INFEASIBLE).unsqueeze(-1), v0, v_best)
+    act_best = act_best & (status != Status.INFEASIBLE).unsqueeze(-1)
+    lam_best = torch.where(act_best, lam_best, torch.zeros_like(lam_best)) / wh.norms.expand(B, m)
+    idx, amask = compress(act_best)
+    return GeneralSolution(unwhiten(L, v_best), lam_best, idx, amask, status, iters, delta)

@@ -1,0 +1,241 @@
+"""Public entry point: batched, differentiable QP solve with per-instance status and infeasibility modes."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from hocbf.errors import InfeasibleQPError, SolverError
+from hocbf.qp._validate import MESSAGES, Canonical, canonicalize, cholesky_checked, format_indices
+from hocbf.qp._whiten import default_tol
+from hocbf.qp.exact import MAX_EXACT_CONTROLS, solve_exact
+from hocbf.qp.general import solve_general
+from hocbf.qp.kkt import CoreSolution, QPFunction
+from hocbf.qp.status import QPResult, Status
+
+__all__ = ["solve_qp", "METHODS", "INFEASIBLE_MODES"]
+
+METHODS = ("auto", "exact", "general")
+INFEASIBLE_MODES = ("raise", "flag", "relax")
+
+
+def _exact_core(tol: float):
+    def solver(H, F, G, h) -> CoreSolution:
+        sol = solve_exact(cholesky_checked(H), F, G, h, tol)
+        status = torch.where(sol.feasible, int(Status.OPTIMAL), int(Status.INFEASIBLE)).to(torch.long)
+        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible, status, 0.0)
+
+    return solver
+
+
+def _general_core(tol: float, max_iter: int):
+    def solver(H, F, G, h) -> CoreSolution:
+        sol = solve_general(cholesky_checked(H), F, G, h, tol, max_iter)
+        solved = (sol.status == Status.OPTIMAL) | (sol.status == Status.INACCURATE)
+        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, solved, sol.status,
+                            sol.regularize)
+
+    return solver
+
+
+def _with_bounds(c: Canonical) -> tuple[torch.Tensor, torch.Tensor]:
+    """Stack ``G u <= h``, ``u <= hi``, ``-u <= -lo`` into one row set (1 or B leading dim)."""
+    q = c.F.shape[1]
+    Gs, hs = [c.G], [c.h]
+    eye = torch.eye(q, dtype=c.F.dtype, device=c.F.device).unsqueeze(0)
+    if c.hi is not None:
+        Gs.append(eye), hs.append(c.hi)
+    if c.lo is not None:
+        Gs.append(-eye), hs.append(-c.lo)
+    if len(Gs) == 1:
+        return c.G, c.h
+    bG = max(g.shape[0] for g in Gs)
+    bh = max(x.shape[0] for x in hs)
+    G = torch.cat([g.expand(bG, -1, -1) for g in Gs], 1)
+    h = torch.cat([x.expand(bh, -1) for x in hs], 1)
+    return G, h
+
+
+def _pick_method(method: str, q: int) -> str:
+    if method not in METHODS:
+        raise ValueError(MESSAGES["method"].format(got=method))
+    if method == "exact" and q > MAX_EXACT_CONTROLS:
+        raise ValueError(MESSAGES["exact_q"].format(max=MAX_EXACT_CONTROLS, q=q))
+    if method == "auto":
+        return "exact" if q <= MAX_EXACT_CONTROLS else "general"
+    return method
+
+
+def _split_rows(lam: torch.Tensor, c: Canonical, m: int) -> tuple[torch.Tensor, torch.Tensor]:
+    q = c.F.shape[1]
+    rows = lam[:, :m]
+    bound = lam.new_zeros(lam.shape[0], q)
+    offset = m
+    if c.hi is not None:
+        bound = bound + lam[:, offset : offset + q]
+        offset += q
+    if c.lo is not None:
+        bound = bound - lam[:, offset : offset + q]
+    return rows, bound
+
+
+def _relax(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter: int):
+    """Elastic relaxation of instances ``idx``: rows of G get a slack ``s`` with cost ``weight/2 ||s||^2``."""
+    n, q = idx.numel(), c.F.shape[1]
+    m = c.G.shape[1]
+
+    def take(t):
+        return None if t is None else (t.expand(c.F.shape[0], *t.shape[1:]) if t.shape[0] == 1 else t)[idx]
+
+    H, F, G, h, lo, hi = take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
+    zeros = F.new_zeros(n, q, m)
+    Haug = torch.cat((torch.cat((H, zeros), -1), torch.cat((zeros.mT, torch.diag_embed(F.new_full((n, m), weight))), -1)), 1)
+    Faug = torch.cat((F, F.new_zeros(n, m)), 1)
+    Gaug = torch.cat((G, -torch.eye(m, dtype=F.dtype, device=F.device).expand(n, m, m)), -1)
+    Gfull, hfull = Gaug, h
+    if hi is not None or lo is not None:
+        Gb, hb = _with_bounds(Canonical(H, F, G.new_zeros(n, 0, q), h.new_zeros(n, 0), lo, hi, True))
+        Gb = torch.cat((Gb, Gb.new_zeros(Gb.shape[0], Gb.shape[1], m)), -1)
+        Gfull = torch.cat((Gaug, Gb.expand(n, -1, -1)), 1)
+        hfull = torch.cat((h, hb.expand(n, -1)), 1)
+    w, lam, idx_k, amask_k, status = QPFunction.apply(Haug, Faug, Gfull, hfull, _general_core(tol, max_iter))
+    active = _active_rows(idx_k, amask_k, Gfull.shape[1])[:, :m]
+    slack = torch.clamp(w[:, q:].detach(), min=0.0)
+    return w[:, :q], slack, lam[:, :m], lam[:, m:], active, status
+
+
+def _active_rows(idx: torch.Tensor, amask: torch.Tensor, m: int) -> torch.Tensor:
+    """Boolean (B, m) active-row mask from padded indices (B, k) and their validity mask."""
+    out = torch.zeros(idx.shape[0], m, dtype=torch.long, device=idx.device)
+    return out.scatter_add_(1, idx, amask.long()) > 0
+
+
+def solve_qp(
+    H,
+    F,
+    G=None,
+    h=None,
+    *,
+    lo=None,
+    hi=None,
+    method: str = "auto",
+    infeasible: str = "raise",
+    relax_weight: float = 1e6,
+    tol: float | None = None,
+    solve_dtype: torch.dtype | None = None,
+    max_iter: int = 50,
+) -> QPResult:
+    """Solve ``min 1/2 u^T H u + F^T u  s.t.  G u <= h, lo <= u <= hi`` for a batch, differentiably.
+
+    Parameters
+    ----------
+    H : array_like or None, shape (q, q) or (B, q, q)
+        Symmetric positive definite Hessian (only its symmetric part is used). ``None`` means identity.
+    F : array_like, shape (q,) or (B, q)
+        Linear term. In a BarrierNet, ``F = -H u_ref``.
+    G : array_like or None, shape (m, q) or (B, m, q)
+        Inequality rows. For rows written ``A u + c >= 0`` pass ``G = -A``, ``h = c``.
+    h : array_like or None, shape (m,) or (B, m)
+        Right-hand sides; ``+inf`` marks an absent row (useful to pad a variable number of rows).
+    lo, hi : array_like or None, shape (), (q,) or (B, q)
+        Box bounds (``-inf`` / ``+inf`` entries mean unbounded); they become extra rows.
+    method : {"auto", "exact", "general"}
+        ``"exact"``: active-set enumeration, ``q <= 3`` (:mod:`hocbf.qp.exact`); ``"general"``: interior point
+        plus exact active-set re-solve (:mod:`hocbf.qp.general`); ``"auto"`` picks exact for ``q <= 3``.
+    infeasible : {"raise", "flag", "relax"}
+        What to do with infeasible instances. ``"raise"``: :class:`~hocbf.errors.InfeasibleQPError` naming
+        them (and :class:`~hocbf.errors.SolverError` for unverified ``INACCURATE`` instances). ``"flag"`` and
+        ``"relax"`` both return, for each infeasible instance, the solution of the elastic relaxation
+
+        ``min_{u,s} 1/2 u^T H u + F^T u + relax_weight/2 ||s||^2  s.t.  G u - s <= h,  lo <= u <= hi``
+
+        (equivalently the objective plus ``relax_weight/2 * sum_i max(0, g_i^T u - h_i)^2``; the box stays
+        hard), differentiable through its own KKT system; ``"flag"`` reports them as ``INFEASIBLE``,
+        ``"relax"`` as ``RELAXED``. Feasible instances are always solved exactly as posed.
+    relax_weight : float
+        Weight of the squared violation in the relaxation (absolute, in units of the objective).
+    tol : float, optional
+        Relative tolerance of feasibility and degeneracy tests (default ``1000 * eps`` of the solve dtype).
+    solve_dtype : torch.dtype, optional
+        Solve in this dtype (e.g. ``torch.float64`` for float32 inputs); ``u`` is cast back.
+    max_iter : int
+        Iteration limit of the interior point method (general method and relaxation).
+
+    Returns
+    -------
+    QPResult
+        ``u`` (B, q) differentiable; ``status`` (B,); ``active`` and ``multipliers`` (B, m) for the rows of
+        ``G``; ``bound_multipliers`` (B, q); ``slack`` (B, m). Unbatched inputs give unbatched outputs.
+
+    Raises
+    ------
+    ShapeError, NonFiniteInputError, TypeError, ValueError
+        Malformed input (messages name the argument); ``ValueError`` also for ``H`` not positive definite,
+        ``lo > hi`` and unknown options.
+    InfeasibleQPError, SolverError
+        In ``infeasible="raise"`` mode.
+
+    Notes
+    -----
+    Gradients are the implicit KKT gradients at the identified active set (:mod:`hocbf.qp.kkt`); inputs
+    broadcast over the batch receive the sum of the per-instance gradients.
+
+    Examples
+    --------
+    >>> import torch
+    >>> from hocbf.qp import solve_qp
+    >>> H, F = torch.eye(2, dtype=torch.float64), torch.tensor([-1.0, -1.0], dtype=torch.float64)
+    >>> G, h = torch.tensor([[1.0, 1.0]], dtype=torch.float64), torch.tensor([1.0], dtype=torch.float64)
+    >>> solve_qp(H, F, G, h).u
+    tensor([0.5000, 0.5000], dtype=torch.float64)
+    """
+    if infeasible not in INFEASIBLE_MODES:
+        raise ValueError(MESSAGES["infeasible_mode"].format(got=infeasible))
+    if not (isinstance(relax_weight, (int, float)) and math.isfinite(relax_weight) and relax_weight > 0):
+        raise ValueError(MESSAGES["relax_weight"].format(got=relax_weight))
+    if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol < 1):
+        raise ValueError(MESSAGES["tol"].format(got=tol))
+    c = canonicalize(H, F, G, h, lo, hi)
+    out_dtype = c.F.dtype
+    if solve_dtype is not None and solve_dtype != out_dtype:
+        c = Canonical(*(None if t is None else t.to(solve_dtype) for t in c[:6]), c.batched)
+    B, q = c.F.shape
+    m = c.G.shape[1]
+    tol = default_tol(c.F.dtype) if tol is None else float(tol)
+    chosen = _pick_method(method, q)
+    core = _exact_core(tol) if chosen == "exact" else _general_core(tol, max_iter)
+    Gf, hf = _with_bounds(c)
+    u, lam, idx_k, amask_k, status = QPFunction.apply(c.H, c.F, Gf, hf, core)
+    lam_rows, lam_bounds = _split_rows(lam, c, m)
+    active = _active_rows(idx_k, amask_k, Gf.shape[1])[:, :m]
+    slack = lam_rows.new_zeros(B, m)
+    bad = status == Status.INFEASIBLE
+    if infeasible == "raise":
+        if bad.any():
+            raise InfeasibleQPError(MESSAGES["infeasible"].format(count=int(bad.sum()), batch=B,
+                                                                  which=format_indices(bad)))
+        inacc = status == Status.INACCURATE
+        if inacc.any():
+            raise SolverError(MESSAGES["inaccurate"].format(count=int(inacc.sum()), batch=B,
+                                                            which=format_indices(inacc)))
+    elif bad.any():
+        idx = bad.nonzero().flatten()
+        u_r, s_r, lam_r, lam_b, act_r, st_r = _relax(c, idx, float(relax_weight), tol, max_iter)
+        u = u.index_put((idx,), u_r)
+        slack = slack.index_put((idx,), s_r)
+        lam_rows = lam_rows.index_put((idx,), lam_r)
+        _, lam_bb = _split_rows(torch.cat((lam_r, lam_b), 1), c, m)
+        lam_bounds = lam_bounds.index_put((idx,), lam_bb)
+        active = active.index_put((idx,), act_r)
+        label = Status.RELAXED if infeasible == "relax" else Status.INFEASIBLE
+        new = torch.where(st_r == Status.OPTIMAL, int(label), int(Status.INACCURATE)).to(status.dtype)
+        status = status.index_put((idx,), new)
+    if out_dtype != u.dtype:
+        u = u.to(out_dtype)
+        lam_rows, lam_bounds, slack = lam_rows.to(out_dtype), lam_bounds.to(out_dtype), slack.to(out_dtype)
+    result = QPResult(u, status, active, lam_rows, lam_bounds, slack)
+    if not c.batched:
+        result = QPResult(*(t.squeeze(0) for t in result))
+    return result
+
