@@ -629,6 +629,6 @@ def write_montage(path: str, rows: int = 6, cols: int = 4, seed: int = 0, scale:
             tile = cv2.resize(tiles[r][c], (W * scale, H * scale), interpolation=cv2.INTER_NEAREST)
             y0, x0 = gap + r * (H * scale + gap), gap + c * (W * scale + gap)
             sheet[y0 : y0 + H * scale, x0 : x0 + W * scale] = tile
-    if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR)):
+    if not cv2.imwrite(str(path), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9]):
         raise OSError(f"could not write {path!r}")
     return sheet
