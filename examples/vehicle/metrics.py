@@ -1,0 +1,312 @@
+"""The paper's closed-loop metrics (DESIGN section 4), one results object, tables, files and plots.
+
+Per episode: crash (ego/obstacle polygon overlap > 5 % of the ego's area) or off lane (``|d| > 2 m``), the minimum
+clearance between the ego and obstacle polygons, the fraction of steps with ``|d| > 1 m``, the minima of the
+ground-truth barriers (the CBF's 7.9 m off-centre disks of the real obstacles, and the 2 m lanes), controller
+status counts and solve times. :class:`Results` aggregates them; the paper's "crash rate" counts both crashes and
+off-lane ends.
+
+Example
+-------
+>>> res = Results.from_trajectories(traj)                     # doctest: +SKIP
+>>> print(format_table([res]))                                 # doctest: +SKIP
+>>> save_json([res], "out/metrics.json"); res.to_csv("out/nmpc.csv")   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from examples.vehicle.geometry import CRASH_OVERLAP, overlap_and_clearance
+from examples.vehicle.model import DISK_RADIUS, LANE_THRESHOLD, disk_centre
+
+__all__ = [
+    "LANE_DEVIATION", "CLEARANCE_GRID", "Results", "obstacle_barriers", "lane_barrier_values", "format_table",
+    "save_json", "plot_trajectories", "plot_clearance_curve", "overlap_and_clearance", "CRASH_OVERLAP",
+]
+
+LANE_DEVIATION = 1.0                            #: the lane-keeping figure's threshold on |d| (m)
+CLEARANCE_GRID = np.linspace(0.0, 2.0, 81)      #: lambda values of the clearance curve (m)
+
+
+def obstacle_barriers(traj, radius: float = DISK_RADIUS) -> np.ndarray:
+    """Ground-truth obstacle barriers ``(s - s_obs)^2 + (d - d_c)^2 - r^2`` (m^2), shape (B, T+1, M).
+
+    ``d_c = d_obs + sign(d_obs) 5 m`` (the off-centre disk); NaN for absent obstacles and ended steps.
+    """
+    sc = traj.scenarios
+    s, d = traj.states[..., 0:1], traj.states[..., 1:2]
+    s_obs = sc.obstacles[:, None, :, 0]
+    d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]
+    return (s - s_obs) ** 2 + (d - d_c) ** 2 - radius**2
+
+
+def lane_barrier_values(traj, threshold: float = LANE_THRESHOLD) -> np.ndarray:
+    """Lane barriers ``(threshold - d, threshold + d)`` (m), shape (B, T+1, 2); NaN for ended steps."""
+    d = traj.states[..., 1]
+    return np.stack([threshold - d, threshold + d], axis=-1)
+
+
+def _nanmin(a: np.ndarray, axis: tuple[int, ...]) -> np.ndarray:
+    """Minimum over ``axis`` ignoring NaN; NaN where every entry is NaN (no warning)."""
+    finite = np.isfinite(a)
+    return np.where(finite.any(axis=axis), np.min(np.where(finite, a, np.inf), axis=axis), np.nan)
+
+
+@dataclass
+class Results:
+    """Metrics of one controller over ``B`` episodes (per-episode arrays of shape (B,) and aggregates).
+
+    Attributes
+    ----------
+    controller : str
+    crashed, off_lane : ndarray of bool
+        Episode ended by an obstacle crash / by leaving the lane.
+    end_step : ndarray of int
+        Steps simulated.
+    min_clearance : ndarray
+        Smallest polygon distance to any obstacle over the episode (m); NaN without a tested obstacle.
+    deviation_fraction : ndarray
+        Fraction of the episode's states with ``|d| > 1 m``.
+    min_obstacle_barrier, min_lane_barrier : ndarray
+        Smallest ground-truth barrier values (m^2 and m); NaN where there is none.
+    progress : ndarray
+        Distance travelled along the road (m).
+    n_obstacles : ndarray of int
+    status_counts : dict of str -> int
+        Controller status counts over all simulated steps.
+    solve_time : ndarray
+        Controller wall times of all simulated steps (s).
+    steps, dt, wall_time : int, float, float
+        Step limit, period (s) and run wall time (s).
+    """
+
+    controller: str
+    crashed: np.ndarray
+    off_lane: np.ndarray
+    end_step: np.ndarray
+    min_clearance: np.ndarray
+    deviation_fraction: np.ndarray
+    min_obstacle_barrier: np.ndarray
+    min_lane_barrier: np.ndarray
+    progress: np.ndarray
+    n_obstacles: np.ndarray
+    status_counts: dict
+    solve_time: np.ndarray
+    steps: int
+    dt: float
+    wall_time: float
+    deviation_steps: int = 0
+    total_steps: int = 0
+    meta: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_trajectories(cls, traj, meta: dict | None = None) -> Results:
+        """Compute every metric from a :class:`~examples.vehicle.simulate.Trajectories`."""
+        states = traj.states
+        valid = np.isfinite(states[..., 0])
+        d = states[..., 1]
+        far = (np.abs(np.nan_to_num(d)) > LANE_DEVIATION) & valid
+        codes, counts = np.unique(traj.status[traj.status >= 0], return_counts=True)
+        names = traj.status_names
+        first = states[:, 0, 0]
+        last = states[np.arange(traj.n_episodes), traj.end_step, 0]
+        return cls(
+            controller=traj.controller,
+            crashed=traj.crashed.copy(),
+            off_lane=traj.off_lane.copy(),
+            end_step=traj.end_step.copy(),
+            min_clearance=_nanmin(traj.clearance, (1, 2)),
+            deviation_fraction=far.sum(axis=1) / np.maximum(valid.sum(axis=1), 1),
+            min_obstacle_barrier=_nanmin(obstacle_barriers(traj), (1, 2)),
+            min_lane_barrier=_nanmin(lane_barrier_values(traj), (1, 2)),
+            progress=last - first,
+            n_obstacles=traj.scenarios.n_obstacles.copy(),
+            status_counts={names.get(int(k), str(int(k))): int(v) for k, v in zip(codes, counts)},
+            solve_time=traj.solve_time[np.isfinite(traj.solve_time)],
+            steps=traj.n_steps,
+            dt=traj.dt,
+            wall_time=float(traj.wall_time),
+            deviation_steps=int(far.sum()),
+            total_steps=int(valid.sum()),
+            meta=dict(meta or {}),
+        )
+
+    # ------------------------------------------------------------------ aggregates
+    @property
+    def n_episodes(self) -> int:
+        return int(self.crashed.size)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """Crash or off lane: the paper's crash criterion, shape (B,) bool."""
+        return self.crashed | self.off_lane
+
+    def summary(self) -> dict:
+        """Aggregates as a JSON-ready dict (rates in [0, 1], distances in m, times in s)."""
+        with_obstacle = np.isfinite(self.min_clearance)
+        clear = self.min_clearance[with_obstacle]
+        times = self.solve_time
+        return {
+            "controller": self.controller,
+            "episodes": self.n_episodes,
+            "steps": self.steps,
+            "dt_s": self.dt,
+            "crash_rate": float(self.failed.mean()),
+            "collision_rate": float(self.crashed.mean()),
+            "off_lane_rate": float(self.off_lane.mean()),
+            "collisions": int(self.crashed.sum()),
+            "off_lane": int(self.off_lane.sum()),
+            "completed": int((self.end_step == self.steps).sum()),
+            "episodes_with_clearance": int(with_obstacle.sum()),
+            "min_clearance_mean_m": _float(clear.mean()) if clear.size else None,
+            "min_clearance_worst_m": _float(clear.min()) if clear.size else None,
+            "p_lane_deviation": float(self.deviation_steps / max(self.total_steps, 1)),
+            "min_obstacle_barrier_m2": _float(np.nanmin(self.min_obstacle_barrier))
+            if np.isfinite(self.min_obstacle_barrier).any() else None,
+            "min_lane_barrier_m": _float(np.nanmin(self.min_lane_barrier)),
+            "mean_progress_m": float(np.mean(self.progress)),
+            "status_counts": dict(self.status_counts),
+            "solve_time_median_ms": _float(np.median(times) * 1e3) if times.size else None,
+            "solve_time_p95_ms": _float(np.percentile(times, 95) * 1e3) if times.size else None,
+            "solve_time_max_ms": _float(np.max(times) * 1e3) if times.size else None,
+            "wall_time_s": self.wall_time,
+            **({"meta": self.meta} if self.meta else {}),
+        }
+
+    def clearance_curve(self, grid=CLEARANCE_GRID) -> tuple[np.ndarray, np.ndarray]:
+        """``(lambda, P(min clearance > lambda))`` over episodes with a tested obstacle (crashes count as 0 m)."""
+        grid = np.asarray(grid, dtype=float)
+        clear = np.where(self.crashed, 0.0, self.min_clearance)
+        clear = clear[np.isfinite(clear)]
+        if clear.size == 0:
+            return grid, np.full(grid.shape, np.nan)
+        return grid, (clear[None, :] > grid[:, None]).mean(axis=1)
+
+    # ------------------------------------------------------------------ files
+    def to_csv(self, path) -> Path:
+        """One row per episode."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cols = {
+            "episode": np.arange(self.n_episodes), "n_obstacles": self.n_obstacles, "end_step": self.end_step,
+            "crashed": self.crashed.astype(int), "off_lane": self.off_lane.astype(int),
+            "min_clearance_m": self.min_clearance, "lane_deviation_fraction": self.deviation_fraction,
+            "min_obstacle_barrier_m2": self.min_obstacle_barrier, "min_lane_barrier_m": self.min_lane_barrier,
+            "progress_m": self.progress,
+        }
+        with path.open("w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(cols)
+            for row in zip(*cols.values()):
+                writer.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in row])
+        return path
+
+
+def _float(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def format_table(results) -> str:
+    """A terminal table of several controllers' summaries."""
+    cols = [("controller", "controller", "{}"), ("episodes", "episodes", "{}"), ("crash", "crash_rate", "{:.3f}"),
+            ("collide", "collisions", "{}"), ("off-lane", "off_lane", "{}"),
+            ("clear mean", "min_clearance_mean_m", "{:.3f}"), ("clear min", "min_clearance_worst_m", "{:.3f}"),
+            ("P(|d|>1)", "p_lane_deviation", "{:.3f}"), ("b_obs min", "min_obstacle_barrier_m2", "{:.3g}"),
+            ("b_lane min", "min_lane_barrier_m", "{:.3g}"), ("t med ms", "solve_time_median_ms", "{:.3g}"),
+            ("t p95 ms", "solve_time_p95_ms", "{:.3g}"), ("wall s", "wall_time_s", "{:.1f}")]
+    rows = [[head for head, _, _ in cols]]
+    for res in results:
+        s = res.summary()
+        rows.append(["-" if s[key] is None else fmt.format(s[key]) for _, key, fmt in cols])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(cols))]
+    lines = ["  ".join(v.rjust(w) for v, w in zip(r, widths)) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    for res in results:
+        lines.append(f"{res.controller}: status {res.status_counts}")
+    return "\n".join(lines)
+
+
+def save_json(results, path, extra: dict | None = None) -> Path:
+    """Write ``{controller: summary}`` (plus ``extra`` under ``"run"``) as JSON."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {res.controller: res.summary() for res in results}
+    if extra:
+        payload = {"run": extra, **payload}
+    path.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    return path
+
+
+# ---------------------------------------------------------------------- plots
+def plot_trajectories(traj, path, n_episodes: int = 10) -> Path:
+    """Ego paths relative to the first obstacle (curvilinear) and one episode top-down over its road (world)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = traj.scenarios
+    fig, (ax_c, ax_w) = plt.subplots(1, 2, figsize=(13, 4.5))
+    shown = np.arange(min(n_episodes, traj.n_episodes))
+    for e in shown:
+        x = traj.states[e, : traj.end_step[e] + 1]
+        ref = sc.obstacles[e, 0, 0] if sc.present[e, 0] else x[0, 0]
+        colour = "tab:red" if traj.crashed[e] or traj.off_lane[e] else "tab:blue"
+        ax_c.plot(x[:, 0] - ref, x[:, 1], color=colour, lw=1, alpha=0.8)
+        for j in np.flatnonzero(sc.present[e]):
+            ds, dd = sc.obstacles[e, j, 0] - ref, sc.obstacles[e, j, 1]
+            ax_c.add_patch(plt.Rectangle((ds - 2.5, dd - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.4))
+    for y in (-LANE_THRESHOLD, LANE_THRESHOLD):
+        ax_c.axhline(y, color="k", ls="--", lw=0.8)
+    ax_c.set(xlabel="s - s_obstacle (m)", ylabel="d (m)", title=f"{traj.controller}: {len(shown)} episodes",
+             ylim=(-3.5, 3.5))
+    e = 0
+    road = sc.roads[e]
+    x = traj.states[e, : traj.end_step[e] + 1]
+    s_lo, s_hi = float(np.nanmin(x[:, 0])) - 5, float(np.nanmax(x[:, 0])) + 10
+    for off, style in ((-road.edge_half_width, "k-"), (road.edge_half_width, "k-"), (-road.lane_half_width, "k--"),
+                       (road.lane_half_width, "k--"), (0.0, "k:")):
+        pl = road.polyline(off, s_lo, s_hi, 1.0)
+        ax_w.plot(pl[:, 0], pl[:, 1], style, lw=0.8)
+    for j in np.flatnonzero(sc.present[e]):
+        corners = road.car_corners(sc.obstacles[e, j, 0], sc.obstacles[e, j, 1], 0.0)
+        ax_w.fill(corners[:, 0], corners[:, 1], fc="0.5", ec="k")
+    for t in range(0, traj.end_step[e] + 1, 5):
+        corners = road.car_corners(x[t, 0], x[t, 1], x[t, 2])
+        ax_w.fill(corners[:, 0], corners[:, 1], fc="none", ec="tab:blue", lw=0.6)
+    ax_w.set(aspect="equal", xlabel="X (m)", ylabel="Y (m)", title=f"episode {e} top-down")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_clearance_curve(results, path) -> Path:
+    """``P(min clearance > lambda)`` against ``lambda`` for each controller (the paper's clearance figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for res in results:
+        lam, p = res.clearance_curve()
+        ax.plot(lam, p, label=res.controller)
+    ax.set(xlabel="lambda (m)", ylabel="P(clearance > lambda)", ylim=(-0.02, 1.02), title="clearance")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,394 @@
+"""The privileged NMPC expert (paper Sec. V-A): CasADi, 7-state model, horizon 20 at 10 Hz.
+
+Decision variables are stage ordered ``(x_0, u_0, x_1, u_1, ..., x_N)``, with multiple shooting through the RK4
+step of :func:`~examples.vehicle.model.expert_model` (the simulator integrates the same symbolic model). Per stage
+``k >= 1``:
+
+- lane keeping ``|d_k| <= LANE_BOUND`` (hard, inside the 2 m off-lane threshold);
+- every disk ``(s_k - s_c)^2 + (d_k - d_c)^2 >= HARD_RADIUS^2`` (hard, a little larger than the CBF's 7.9 m disk
+  so the expert's states lie strictly inside the CBF safe set);
+- the expert disk ``... >= EXPERT_RADIUS^2`` (8 m) softened with an exact L1 penalty: at the tightest obstacle
+  offset (|d_obs| = 1 m, disk centre 6 m) an 8 m disk would leave no room inside the lane, so the expert keeps
+  8 m wherever the lane allows and never less than ``HARD_RADIUS``;
+- state bounds ``0 <= v <= 15 m/s``, ``|delta| <= 0.75 rad``, ``|a| <= 7 m/s^2``, ``|omega| <= 1 rad/s`` and
+  bounds on jerk and steering acceleration.
+
+Disks come as ``(s_c, d_c, moving)``: a moving (parked) disk's ``s_c`` follows the predicted ``s_k``.
+Curvature is a parameter per stage, evaluated along the previous prediction.
+
+Solvers: the fast path is fatrop with CasADi's automatic structure detection on the stage-ordered SX problem;
+the robust fallback is IPOPT on the same expanded problem, first warm, then cold. Every solve returns a
+:class:`SolveStatus` (solver, success, return status, iterations, wall time, constraint violation); a solve
+whose result violates the constraints is reported as failed even if the solver claims success.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from examples.vehicle.model import U_MAX, expert_model
+
+__all__ = [
+    "HORIZON", "DT", "EXPERT_RADIUS", "HARD_RADIUS", "LANE_BOUND", "SPEED_REF", "V_MAX", "DELTA_MAX",
+    "JERK_MAX", "STEER_ACC_MAX", "SOLVERS",
+    "NMPCWeights", "NMPCConfig", "SolveStatus", "NMPCSolution", "NMPC",
+]
+
+HORIZON = 20            #: prediction steps
+DT = 0.1                #: step (s), 10 Hz
+EXPERT_RADIUS = 8.0     #: expert disk radius (m), soft
+HARD_RADIUS = 7.92      #: hard disk radius (m): the CBF's 7.9 m plus 2 cm
+LANE_BOUND = 1.97       #: hard |d| bound (m): the 2 m off-lane threshold minus 3 cm
+SPEED_REF = 6.0         #: reference speed (m/s)
+V_MAX = 15.0            #: speed bound (m/s), 0 <= v <= V_MAX
+DELTA_MAX = 0.75        #: steering bound (rad)
+JERK_MAX = 20.0         #: |jerk| bound (m/s^3)
+STEER_ACC_MAX = 10.0    #: |steering acceleration| bound (rad/s^2)
+SLACK_WEIGHT = 20.0     #: L1 weight of the expert-disk slack (per m^2); low enough that passing beats stopping
+PASS_MARGIN = 0.05      #: lateral reference clears the expert disk by this much where the lane allows (m)
+PASS_BEFORE = 25.0      #: the passing reference starts this far before an obstacle (m)
+PASS_AFTER = 8.0        #: ... and ends this far after it (m)
+PASS_RAMP = 2.0         #: length scale of its smooth on/off ramps (m)
+VIOLATION_TOL = 1e-5    #: largest accepted constraint violation of a returned solution
+SOLVERS = ("fatrop", "ipopt")
+
+_NX, _NU = 7, 2         # expert model states (s, d, mu, v, delta, a, omega), controls (jerk, steer_acc)
+
+
+@dataclass(frozen=True)
+class NMPCWeights:
+    """Quadratic stage-cost weights (dimensionless multipliers of SI squares); terminal state cost x ``terminal``."""
+
+    d: float = 1.0
+    mu: float = 2.0
+    v: float = 1.0
+    delta: float = 1.0
+    a: float = 0.5
+    omega: float = 1.0
+    jerk: float = 0.05
+    steer_acc: float = 0.5
+    terminal: float = 5.0
+
+
+@dataclass(frozen=True)
+class NMPCConfig:
+    """Problem size, bounds and weights of the expert NMPC (see the module constants for units)."""
+
+    horizon: int = HORIZON
+    dt: float = DT
+    n_disks: int = 1
+    radius: float = EXPERT_RADIUS
+    hard_radius: float = HARD_RADIUS
+    lane_bound: float = LANE_BOUND
+    v_max: float = V_MAX
+    delta_max: float = DELTA_MAX
+    a_max: float = float(U_MAX[0])
+    omega_max: float = float(U_MAX[1])
+    jerk_max: float = JERK_MAX
+    steer_acc_max: float = STEER_ACC_MAX
+    slack_weight: float = SLACK_WEIGHT
+    weights: NMPCWeights = field(default_factory=NMPCWeights)
+
+    def __post_init__(self):
+        if int(self.horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if int(self.n_disks) < 0:
+            raise ValueError(f"n_disks must be >= 0, got {self.n_disks}")
+        for name in ("dt", "radius", "hard_radius", "lane_bound", "v_max", "delta_max", "a_max", "omega_max",
+                     "jerk_max", "steer_acc_max", "slack_weight"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.hard_radius > self.radius:
+            raise ValueError(f"hard_radius ({self.hard_radius}) must not exceed radius ({self.radius})")
+
+
+class SolveStatus(NamedTuple):
+    """What one NMPC solve did."""
+
+    success: bool          #: solution accepted (solver success and constraint violation <= VIOLATION_TOL)
+    solver: str            #: the solver that produced the returned solution
+    return_status: str     #: that solver's own status string
+    iterations: int
+    time_s: float          #: wall time of the whole solve, fallbacks included (s)
+    violation: float       #: largest bound/constraint violation of the returned solution
+    fallback: bool         #: whether the fast path failed and a fallback ran
+
+
+class NMPCSolution(NamedTuple):
+    """An NMPC solution: first control, predicted states (N+1, 7) and controls (N, 2), status."""
+
+    u: np.ndarray
+    X: np.ndarray
+    U: np.ndarray
+    status: SolveStatus
+
+
+class NMPC:
+    """The expert NMPC on :func:`~examples.vehicle.model.expert_model`.
+
+    Parameters
+    ----------
+    config : NMPCConfig, optional
+    solver : {"fatrop", "ipopt"}
+        The fast path; ``"fatrop"`` uses the stage structure, ``"ipopt"`` the expanded SX problem.
+    fallback : {"ipopt", None}
+        Robust fallback when the fast path fails (warm start, then a cold start).
+    max_iter : int
+        Iteration limit of each solver call.
+
+    Examples
+    --------
+    >>> mpc = NMPC(NMPCConfig(n_disks=1))
+    >>> x0 = [0.0, 0.5, 0.0, 6.0, 0.0, 0.0, 0.0]
+    >>> sol = mpc.solve(x0, disks=[[20.0, 6.2, 0.0]], kappa=0.0)
+    >>> sol.status.success, sol.X.shape
+    (True, (21, 7))
+    """
+
+    def __init__(self, config: NMPCConfig | None = None, solver: str = "fatrop", fallback: str | None = "ipopt",
+                 max_iter: int = 200):
+        self._cfg = config or NMPCConfig()
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        if fallback not in (None, "ipopt"):
+            raise ValueError(f"fallback must be 'ipopt' or None, got {fallback!r}")
+        self._solver_name, self._fallback_name, self._max_iter = solver, fallback, int(max_iter)
+        self._system = expert_model()
+        self._build()
+
+    # ------------------------------------------------------------------ structure
+    @property
+    def config(self) -> NMPCConfig:
+        return self._cfg
+
+    @property
+    def system(self):
+        """The 7-state expert :class:`~hocbf.ControlAffineSystem` the NMPC predicts with."""
+        return self._system
+
+    @property
+    def n_slack(self) -> int:
+        return self._cfg.n_disks
+
+    def _build(self) -> None:
+        cfg, w = self._cfg, self._cfg.weights
+        N, nd = int(cfg.horizon), int(cfg.n_disks)
+        nu = _NU + nd
+        step = self._system.rk4_step(cfg.dt)
+        kappa, v_ref = ca.SX.sym("kappa", N), ca.SX.sym("v_ref")
+        disks = ca.SX.sym("disks", 3 * nd)
+        X = [ca.SX.sym(f"x{k}", _NX) for k in range(N + 1)]
+        U = [ca.SX.sym(f"u{k}", nu) for k in range(N)]
+        xlb = [-ca.inf, -ca.inf, -ca.inf, 0.0, -cfg.delta_max, -cfg.a_max, -cfg.omega_max]
+        xub = [ca.inf, ca.inf, ca.inf, cfg.v_max, cfg.delta_max, cfg.a_max, cfg.omega_max]
+        ulb = [-cfg.jerk_max, -cfg.steer_acc_max] + [0.0] * nd
+        uub = [cfg.jerk_max, cfg.steer_acc_max] + [ca.inf] * nd
+
+        def d_ref(x):
+            """Lateral reference: the lane centre, or the free side of a disk while passing it."""
+            ref = 0
+            for i in range(nd):
+                s_c, d_c, moving = disks[3 * i], disks[3 * i + 1], disks[3 * i + 2]
+                need = ca.fmax(cfg.radius + PASS_MARGIN - ca.fabs(d_c), 0)
+                target = -ca.sign(d_c) * ca.fmin(need, cfg.lane_bound - 0.01)
+                ds = x[0] - s_c
+                rise, fall = ca.exp(-(ds + PASS_BEFORE) / PASS_RAMP), ca.exp((ds - PASS_AFTER) / PASS_RAMP)
+                window = 1 / ((1 + rise) * (1 + fall))                        # smooth 0 -> 1 -> 0 over s
+                ref += (1 - moving) * target * window
+            return ref
+
+        def state_cost(x):
+            return (w.d * (x[1] - d_ref(x)) ** 2 + w.mu * x[2] ** 2 + w.v * (x[3] - v_ref) ** 2 + w.delta * x[4] ** 2
+                    + w.a * x[5] ** 2 + w.omega * x[6] ** 2)
+
+        def path(x, u):
+            """Constraints of a stage k >= 1: lane, hard disks, soft disks (if the stage has slacks)."""
+            rows, lo, hi = [x[1]], [-cfg.lane_bound], [cfg.lane_bound]          # lane keeping
+            for i in range(nd):
+                s_c, d_c, moving = disks[3 * i], disks[3 * i + 1], disks[3 * i + 2]
+                s_c = (1 - moving) * s_c + moving * x[0]                         # parked disks follow the ego
+                dist2 = (x[0] - s_c) ** 2 + (x[1] - d_c) ** 2
+                rows.append(dist2 - cfg.hard_radius**2)                           # hard disk
+                lo.append(0.0)
+                hi.append(ca.inf)
+                if u is not None:
+                    rows.append(dist2 - cfg.radius**2 + u[_NU + i])              # expert disk, L1-softened
+                    lo.append(0.0)
+                    hi.append(ca.inf)
+            return rows, lo, hi
+
+        w_vars, lbx, ubx, g, lbg, ubg, J = [], [], [], [], [], [], 0
+        for k in range(N):
+            w_vars += [X[k], U[k]]
+            lbx += xlb + ulb
+            ubx += xub + uub
+            g.append(X[k + 1] - step(X[k], U[k][:_NU], kappa[k]))                 # multiple shooting gap
+            lbg += [0.0] * _NX
+            ubg += [0.0] * _NX
+            if k > 0:
+                rows, lo, hi = path(X[k], U[k])
+                g += rows
+                lbg += lo
+                ubg += hi
+            J += state_cost(X[k]) + w.jerk * U[k][0] ** 2 + w.steer_acc * U[k][1] ** 2
+            J += cfg.slack_weight * ca.sum1(U[k][_NU:]) if nd else 0
+        w_vars.append(X[N])
+        lbx += xlb
+        ubx += xub
+        rows, lo, hi = path(X[N], None)
+        g += rows
+        lbg += lo
+        ubg += hi
+        J += w.terminal * state_cost(X[N])
+        self._nlp = {"x": ca.vertcat(*w_vars), "p": ca.vertcat(kappa, v_ref, disks), "f": J, "g": ca.vertcat(*g)}
+        self._lbx, self._ubx = np.array(lbx, dtype=float), np.array(ubx, dtype=float)
+        self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
+        self._stride = _NX + nu
+        self._step = step
+        self._g_fn = ca.Function("g", [self._nlp["x"], self._nlp["p"]], [self._nlp["g"]])
+
+    @cached_property
+    def _solvers(self) -> dict[str, ca.Function]:
+        out = {self._solver_name: self._make_solver(self._solver_name)}
+        if self._fallback_name and self._fallback_name not in out:
+            out[self._fallback_name] = self._make_solver(self._fallback_name)
+        return out
+
+    def _make_solver(self, name: str) -> ca.Function:
+        common = {"expand": True, "print_time": False, "error_on_fail": False}
+        if name == "fatrop":
+            opts = {**common, "structure_detection": "auto", "equality": list(self._lbg == self._ubg),
+                    "fatrop": {"print_level": 0, "max_iter": self._max_iter}}
+        else:
+            opts = {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": self._max_iter}}
+        return ca.nlpsol(f"nmpc_{name}", name, self._nlp, opts)
+
+    # ------------------------------------------------------------------ guesses
+    def initial_guess(self, x0, kappa=0.0) -> np.ndarray:
+        """A cold start: roll the model out with zero jerk and steering acceleration, zero slacks."""
+        x0, kappa = self._check_x0(x0), self._check_kappa(kappa)
+        N = self._cfg.horizon
+        w = np.zeros(self._lbx.size)
+        x = x0.copy()
+        for k in range(N):
+            w[k * self._stride: k * self._stride + _NX] = x
+            x = np.asarray(self._step(x, np.zeros(_NU), kappa[k])).ravel()
+        w[N * self._stride:] = x
+        return w
+
+    def shift(self, solution: NMPCSolution) -> np.ndarray:
+        """Warm start from a previous solution shifted by one step (last control held, last state propagated)."""
+        X, U = np.asarray(solution.X, dtype=float), np.asarray(solution.U, dtype=float)
+        N, nd = self._cfg.horizon, self._cfg.n_disks
+        Xs = np.vstack([X[1:], np.asarray(self._step(X[-1], U[-1], 0.0)).reshape(1, -1)])
+        Us = np.vstack([U[1:], U[-1:]])
+        return self._pack(Xs, np.hstack([Us, np.zeros((N, nd))]))
+
+    def predicted_s(self, guess: np.ndarray) -> np.ndarray:
+        """Arc lengths ``s_0..s_{N-1}`` of a guess vector, shape (N,) (m): where to evaluate curvature."""
+        N = self._cfg.horizon
+        return np.asarray(guess)[np.arange(N) * self._stride]
+
+    def _pack(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        N = self._cfg.horizon
+        w = np.empty(self._lbx.size)
+        for k in range(N):
+            w[k * self._stride: k * self._stride + _NX] = X[k]
+            w[k * self._stride + _NX: (k + 1) * self._stride] = U[k]
+        w[N * self._stride:] = X[N]
+        return w
+
+    def _unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        N = self._cfg.horizon
+        body = w[: N * self._stride].reshape(N, self._stride)
+        X = np.vstack([body[:, :_NX], w[N * self._stride:].reshape(1, _NX)])
+        return X, body[:, _NX: _NX + _NU].copy()
+
+    # ------------------------------------------------------------------ solve
+    def parameters(self, kappa, disks, v_ref: float = SPEED_REF) -> np.ndarray:
+        """The parameter vector ``(kappa (N,), v_ref, disks (n_disks * 3,))``."""
+        kappa = self._check_kappa(kappa)
+        disks = self._check_disks(disks)
+        if not np.isfinite(v_ref) or not 0 <= v_ref <= self._cfg.v_max:
+            raise ValueError(f"v_ref must lie in [0, {self._cfg.v_max}] m/s, got {v_ref}")
+        return np.concatenate([kappa, [float(v_ref)], disks.ravel()])
+
+    def solve(self, x0, disks=None, kappa=0.0, v_ref: float = SPEED_REF, guess: np.ndarray | None = None,
+              ) -> NMPCSolution:
+        """Solve from state ``x0`` (7,) with disks ``(n_disks, 3)`` rows ``(s_c m, d_c m, moving 0/1)``.
+
+        Parameters
+        ----------
+        x0 : array_like, shape (7,)
+            ``(s, d, mu, v, delta, a, omega)``.
+        disks : array_like, shape (n_disks, 3)
+        kappa : float or array_like, shape (N,)
+            Road curvature per stage (1/m).
+        v_ref : float
+            Reference speed (m/s).
+        guess : ndarray, optional
+            Primal start (e.g. :meth:`shift` of the previous solution); default :meth:`initial_guess`.
+
+        Returns
+        -------
+        NMPCSolution
+            Check ``solution.status.success``: a failed solve is returned (with its status), never hidden.
+        """
+        x0 = self._check_x0(x0)
+        p = self.parameters(kappa, disks if disks is not None else np.zeros((0, 3)), v_ref)
+        cold = self.initial_guess(x0, p[: self._cfg.horizon])
+        guess = cold if guess is None else np.asarray(guess, dtype=float)
+        if guess.shape != self._lbx.shape:
+            raise ValueError(f"guess must have shape {self._lbx.shape}, got {guess.shape}")
+        lbx, ubx = self._lbx.copy(), self._ubx.copy()
+        lbx[:_NX] = ubx[:_NX] = x0                                                  # initial state
+        guess = np.clip(guess, lbx, ubx)
+        attempts = [(self._solver_name, guess)]
+        if self._fallback_name:
+            attempts += [(self._fallback_name, guess), (self._fallback_name, cold)]
+        start = time.perf_counter()
+        for i, (name, w0) in enumerate(attempts):
+            res = self._solvers[name](x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            stats = self._solvers[name].stats()
+            w = np.asarray(res["x"]).ravel()
+            violation = self._violation(w, p, lbx, ubx)
+            ok = bool(stats.get("success", False)) and violation <= VIOLATION_TOL and np.all(np.isfinite(w))
+            if ok or i == len(attempts) - 1:
+                X, U = self._unpack(w)
+                status = SolveStatus(ok, name, str(stats.get("return_status", "")), int(stats.get("iter_count", -1)),
+                                     time.perf_counter() - start, violation, i > 0)
+                return NMPCSolution(U[0].copy(), X, U, status)
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def _violation(self, w, p, lbx, ubx) -> float:
+        g = np.asarray(self._g_fn(w, p)).ravel()
+        viol = np.concatenate([self._lbg - g, g - self._ubg, lbx - w, w - ubx])
+        return float(np.max(viol, initial=0.0))
+
+    # ------------------------------------------------------------------ checks
+    def _check_x0(self, x0) -> np.ndarray:
+        x0 = np.asarray(x0, dtype=float).ravel()
+        if x0.shape != (_NX,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"x0 must be 7 finite numbers (s, d, mu, v, delta, a, omega), got {x0}")
+        return x0
+
+    def _check_kappa(self, kappa) -> np.ndarray:
+        kappa = np.broadcast_to(np.asarray(kappa, dtype=float), (self._cfg.horizon,)).copy()
+        if not np.all(np.isfinite(kappa)):
+            raise ValueError("kappa must be finite")
+        return kappa
+
+    def _check_disks(self, disks) -> np.ndarray:
+        disks = np.asarray(disks, dtype=float).reshape(-1, 3) if np.size(disks) else np.zeros((0, 3))
+        if disks.shape != (self._cfg.n_disks, 3):
+            raise ValueError(f"disks must have shape ({self._cfg.n_disks}, 3) rows (s_c, d_c, moving), "
+                             f"got {disks.shape}")
+        if not np.all(np.isfinite(disks)):
+            raise ValueError("disks must be finite")
+        return disks
