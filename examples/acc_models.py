@@ -1,0 +1,151 @@
+"""Adaptive cruise control models (DESIGN 4, classic CBF benchmarks), importable by examples and tests.
+
+State ``x = (p, v, z)``: ego position (m), ego speed (m/s), gap to the lead car (m). Control ``u``: wheel
+force (N). Dynamics ``p' = v``, ``v' = (u - F_r(v)) / m``, ``z' = v0 - v`` with rolling/aerodynamic
+resistance ``F_r = f0 + f1 v + f2 v^2`` and a lead car at constant speed ``v0``.
+
+* :func:`ames_acc`: Ames et al. 2014, CLF-CBF-QP with ``h = z - 1.8 v`` (relative degree 1).
+* :func:`hocbf_acc`: Xiao & Belta, HOCBF ``b = z - l_0`` (relative degree 2) with asymmetric bounds
+  ``-c_d m g <= u <= c_a m g``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, linear, power
+from hocbf.clf import CLF
+
+__all__ = [
+    "MASS", "GRAVITY", "F0", "F1", "F2", "LEAD_SPEED", "DESIRED_SPEED", "X0",
+    "ACCModel", "acc_system", "drag", "ames_acc", "hocbf_acc",
+]
+
+MASS = 1650.0         #: vehicle mass m (kg)
+GRAVITY = 9.81        #: g (m/s^2)
+F0 = 0.1              #: rolling resistance f0 (N)
+F1 = 5.0              #: f1 (N s/m)
+F2 = 0.25             #: aerodynamic drag f2 (N s^2/m^2)
+LEAD_SPEED = 13.89    #: lead car speed v0 (m/s)
+DESIRED_SPEED = 24.0  #: cruise speed v_d (m/s)
+X0 = np.array([0.0, 20.0, 100.0])  #: initial (p m, v m/s, z m)
+
+
+class ACCModel(NamedTuple):
+    """An ACC problem ready for :class:`hocbf.filter.SafetyFilter`.
+
+    Attributes
+    ----------
+    system : ControlAffineSystem
+        States ``(p, v, z)``, control ``u`` (N).
+    cbf : HOCBF
+        The safety constraint.
+    clf : CLF
+        Speed tracking ``V = (v - v_d)^2``, relaxed.
+    constraints : ConstraintSet
+        ``[cbf]``.
+    u_min, u_max : float
+        Force bounds (N).
+    H : ndarray, shape (1, 1)
+        QP weight of ``1/2 H (u - u_ref)^2`` (``2 / m^2``, as Ames et al.).
+    x0 : ndarray, shape (3,)
+        Initial state.
+    """
+
+    system: ControlAffineSystem
+    cbf: HOCBF
+    clf: CLF
+    constraints: ConstraintSet
+    u_min: float
+    u_max: float
+    H: np.ndarray
+    x0: np.ndarray
+
+    def nominal(self, x) -> np.ndarray:
+        """Reference force ``F_r(v)`` (N), shape (1,): the force that holds the current speed."""
+        return np.array([drag(np.asarray(x, dtype=float)[1])])
+
+
+def drag(v):
+    """``F_r(v) = f0 + f1 v + f2 v^2`` (N); works on floats, arrays and casadi.SX."""
+    return F0 + F1 * v + F2 * v**2
+
+
+def acc_system(lead_speed: float = LEAD_SPEED, mass: float = MASS) -> ControlAffineSystem:
+    """The ACC dynamics with states ``(p, v, z)`` and force ``u``."""
+    p, v, z, u = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("z"), ca.SX.sym("u")
+    x_dot = [
+        v,                          # p' (m/s)
+        (u - drag(v)) / mass,       # v' (m/s^2)
+        lead_speed - v,             # z' (m/s)
+    ]
+    return ControlAffineSystem.from_dynamics([p, v, z], [u], x_dot, name="acc")
+
+
+def _speed_clf(system: ControlAffineSystem, desired: float, rate: float, slack_weight: float) -> CLF:
+    v = system.state("v")
+    return CLF(system, (v - desired) ** 2, rate=rate, slack_weight=slack_weight, name="speed")
+
+
+def ames_acc(time_headway: float = 1.8, cbf_rate: float = 1.0, clf_rate: float = 5.0, slack_weight: float = 2e-2,
+             c: float = 0.3, desired_speed: float = DESIRED_SPEED) -> ACCModel:
+    """Ames et al. 2014: ``h = z - T_h v >= 0`` (relative degree 1), ``|u| <= c m g``.
+
+    Parameters
+    ----------
+    time_headway : float
+        ``T_h`` (s) of ``h = z - T_h v``.
+    cbf_rate : float
+        Linear class-K gain of the CBF (1/s): ``h' + cbf_rate h >= 0``.
+    clf_rate : float
+        CLF decay rate (1/s).
+    slack_weight : float
+        Weight of the CLF slack in the QP.
+    c : float
+        Force bound as a fraction of ``m g``.
+    desired_speed : float
+        Cruise speed (m/s).
+    """
+    system = acc_system()
+    v, z = system.state("v"), system.state("z")
+    cbf = HOCBF(system, z - time_headway * v, penalties=cbf_rate, name="headway")
+    clf = _speed_clf(system, desired_speed, clf_rate, slack_weight)
+    bound = c * MASS * GRAVITY
+    return ACCModel(system, cbf, clf, ConstraintSet([cbf], name="ames_acc"), -bound, bound,
+                    np.array([[2.0 / MASS**2]]), X0.copy())
+
+
+def hocbf_acc(c_a: float = 0.4, c_d: float = 0.3, penalties=(1.0, 1.0), class_k: str = "linear",
+              min_gap: float = 10.0, clf_rate: float = 10.0, slack_weight: float = 1.0,
+              desired_speed: float = DESIRED_SPEED) -> ACCModel:
+    """Xiao & Belta: ``b = z - l_0 >= 0`` (relative degree 2) with ``-c_d m g <= u <= c_a m g``.
+
+    Parameters
+    ----------
+    c_a, c_d : float
+        Acceleration and braking bounds as fractions of ``m g``.
+    penalties : (float, float) or (None, None)
+        ``p1, p2`` of the psi chain; ``None`` makes them symbolic parameters ``gap_p1``, ``gap_p2``.
+    class_k : {"linear", "quadratic"}
+        ``psi_1 = b' + p1 b`` (linear) or ``psi_1 = b' + p1 b^2`` (quadratic, the paper's ``p1 = 0.103``);
+        ``psi_2`` is linear in both cases.
+    min_gap : float
+        ``l_0`` (m).
+    clf_rate, slack_weight, desired_speed : float
+        Speed-tracking CLF.
+
+    Notes
+    -----
+    The row is ``F_r/m - u/m + (p1 + p2)(v0 - v) + p1 p2 (z - l_0) >= 0`` for the linear choice (DESIGN 3.4).
+    """
+    if class_k not in ("linear", "quadratic"):
+        raise ValueError(f"class_k must be 'linear' or 'quadratic', got {class_k!r}")
+    system = acc_system()
+    alphas = [linear(), linear()] if class_k == "linear" else [power(2), linear()]
+    cbf = HOCBF(system, system.state("z") - min_gap, class_k=alphas, penalties=list(penalties), name="gap")
+    clf = _speed_clf(system, desired_speed, clf_rate, slack_weight)
+    return ACCModel(system, cbf, clf, ConstraintSet([cbf], name="hocbf_acc"), -c_d * MASS * GRAVITY,
+                    c_a * MASS * GRAVITY, np.array([[2.0 / MASS**2]]), X0.copy())

@@ -1,0 +1,730 @@
+"""Safety filter for deployment: the CBF-QP (optionally CLF-CBF-QP) solved one state at a time.
+
+``SafetyFilter(constraints, u_min, u_max, H).filter(x, u_ref, params)`` returns the control closest to
+``u_ref`` (in the ``H`` metric) that satisfies every HOCBF row ``A(x) u + c(x) >= 0`` and the bounds:
+
+``min_{u, delta} 1/2 (u - u_ref)^T H (u - u_ref) + sum_j 1/2 w_j delta_j^2``
+``s.t.  A_i u + c_i >= 0 (HOCBF rows),  A_j u + c_j + delta_j >= 0 (CLF rows),  u_min <= u <= u_max``.
+
+Three solvers give the same answer:
+
+* ``"exact"`` (default): the active-set enumeration of DESIGN 3.3 written as one branch-free CasADi SX
+  Function together with the rows, compiled to C (cached on disk) and called through ctypes; a few
+  microseconds per call. :attr:`SafetyFilter.function` is that Function, ready for ``generate()``.
+* ``"casadi"``: the rows' CasADi Function and a conic solver shipped with CasADi (``daqp`` by default;
+  ``qpoases``, ``osqp``), which can also be generated as C.
+* ``"cvxpy"``: a cvxpy ``Parameter`` problem solved with Clarabel: the reference.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+
+from hocbf import _symbols as sym
+from hocbf._small_qp import candidate_count, exact_qp_sx
+from hocbf.barrier import HOCBF
+from hocbf.clf import CLF
+from hocbf.constraints import ConstraintSet
+from hocbf.errors import InfeasibleQPError, NameMismatchError, NonFiniteInputError, ShapeError, SolverError
+from hocbf.system import pack_named
+
+__all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES"]
+
+SOLVERS = ("exact", "casadi", "cvxpy")
+INFEASIBLE_MODES = ("raise", "flag", "relax")
+CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
+MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
+_CVXPY_ATTEMPTS = (   # reference solves, in order, until one reports optimal or infeasible
+    ("CLARABEL", {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400}),
+    ("CLARABEL", {}),
+    ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000}),
+)
+
+MESSAGES = {
+    "solver": "solver must be one of {choices}, got {got!r}",
+    "infeasible": "infeasible must be one of {choices}, got {got!r}",
+    "conic": "conic must be one of {choices}, got {got!r}",
+    "constraints": "constraints must be a ConstraintSet, an HOCBF or a sequence of HOCBFs, got {got}",
+    "clf": "clf must be a CLF or a sequence of CLFs, got {got}",
+    "clf_system": "CLF {name!r} belongs to system {got!r}, not {expected!r}: build it on the constraints' system",
+    "bound_shape": "{name} must be a number or have shape ({q},) (one entry per control {controls}), got {shape}",
+    "bound_nan": "{name} contains NaN; use -inf / +inf for an absent bound",
+    "bound_order": "u_min must not exceed u_max: control {control!r} has u_min={lo} > u_max={hi}",
+    "H_shape": "H must have shape ({q}, {q}) or ({q},) (a diagonal), got {shape}",
+    "H_finite": "H contains NaN or inf",
+    "H_pd": "H must be symmetric positive definite (smallest eigenvalue {eig:.3g}); the QP must be strictly convex",
+    "relax_weight": "relax_weight must be a finite number > 0, got {got!r}",
+    "exact_size": (
+        "solver='exact' would enumerate {count} active sets ({nz} QP variables, {rows} rows incl. bounds); "
+        "the limit is {limit}: use solver='casadi'"
+    ),
+    "vector_shape": "{name} must have shape ({size},) ({names}), got {shape}",
+    "nonfinite": "{name} contains NaN or inf at entries {where} ({names})",
+    "params_shape": "params must have shape ({size},) ordered like {names}, got {shape}",
+    "params_missing": "params are required: this filter has parameters {names}",
+    "infeasible_qp": (
+        "SafetyFilter: no control within the bounds satisfies every row at x={x}; least-violation margins "
+        "A u + c: {margins}. Pass infeasible='relax' (or 'flag') for the elastic relaxation, or add a "
+        "feasibility CBF (feasibility package) so the rows and the bounds stay compatible"
+    ),
+    "solver_failed": "{solver} failed at x={x}: {why}",
+}
+
+
+class FilterResult(NamedTuple):
+    """Outcome of one :meth:`SafetyFilter.filter` call (``q`` controls, ``r`` HOCBF rows, ``k`` CLFs).
+
+    Attributes
+    ----------
+    u : ndarray, shape (q,)
+        Safe control (units of the system's controls).
+    status : str
+        ``"optimal"`` (the QP as posed), ``"relaxed"`` (infeasible QP, elastic relaxation, ``infeasible="relax"``)
+        or ``"infeasible"`` (same relaxed ``u``, ``infeasible="flag"``).
+    active : ndarray of bool, shape (r,)
+        HOCBF rows holding with equality (margin within the activity tolerance).
+    active_bounds : ndarray of int8, shape (q,)
+        ``+1`` at the upper bound, ``-1`` at the lower bound, ``0`` in between.
+    margins : ndarray, shape (r,)
+        ``A u + c`` per HOCBF row (``psi_m`` at the returned control; ``>= 0`` unless relaxed).
+    b : ndarray, shape (r,)
+        Barrier values ``b(x)``.
+    slack : ndarray, shape (r,)
+        Violation ``max(0, -(A u + c))`` of each row in the relaxation; zeros when ``status == "optimal"``.
+    clf_values : ndarray, shape (k,)
+        ``V(x)`` of each CLF.
+    clf_slack : ndarray, shape (k,)
+        CLF relaxation ``delta`` (units of V per second).
+    u_ref : ndarray, shape (q,)
+        The reference control that was filtered.
+    solve_time : float
+        Wall time of the call (s), evaluation of the rows included.
+    """
+
+    u: np.ndarray
+    status: str
+    active: np.ndarray
+    active_bounds: np.ndarray
+    margins: np.ndarray
+    b: np.ndarray
+    slack: np.ndarray
+    clf_values: np.ndarray
+    clf_slack: np.ndarray
+    u_ref: np.ndarray
+    solve_time: float
+
+    @property
+    def optimal(self) -> bool:
+        """True when the QP was feasible and solved as posed."""
+        return self.status == "optimal"
+
+    @property
+    def modified(self) -> bool:
+        """True when the filter changed ``u_ref`` (beyond ``1e-9 (1 + |u_ref|)``)."""
+        return bool(np.any(np.abs(self.u - self.u_ref) > 1e-9 * (1.0 + np.abs(self.u_ref))))
+
+
+class SafetyFilter:
+    """A CBF-QP safety filter with control bounds, optional CLF rows and infeasibility handling.
+
+    Everything is prepared in ``__init__`` (symbolic QP, compiled C code, solver objects); a
+    :meth:`filter` call validates its inputs and runs the prepared solver.
+
+    Parameters
+    ----------
+    constraints : ConstraintSet or HOCBF or sequence of HOCBF
+        The HOCBF rows ``A(x, theta) u + c(x, theta) >= 0``.
+    u_min, u_max : float or array_like, shape (q,), optional
+        Control bounds (control units); ``-inf`` / ``+inf`` entries (or None) leave a side open.
+    H : array_like, shape (q, q) or (q,), optional
+        Symmetric positive definite weight of ``1/2 (u - u_ref)^T H (u - u_ref)``; a vector is a diagonal.
+        Default identity.
+    solver : {"exact", "casadi", "cvxpy"}
+        See the module docstring. ``"exact"`` needs few QP variables (controls plus CLFs, about 3).
+    infeasible : {"raise", "flag", "relax"}
+        Infeasible QP: ``"raise"`` :class:`~hocbf.errors.InfeasibleQPError`; ``"flag"`` and ``"relax"``
+        return the solution of the elastic relaxation (the same as :func:`hocbf.qp.solve_qp`'s)
+        ``min ... + relax_weight/2 ||s||^2  s.t.  A u + c + s >= 0``, bounds hard, with status
+        ``"infeasible"`` or ``"relaxed"``.
+    clf : CLF or sequence of CLF, optional
+        Relaxed CLF rows; each adds a slack variable to the QP.
+    relax_weight : float
+        Weight of the squared row violation in the relaxation.
+    conic : {"daqp", "qpoases", "osqp"}
+        CasADi conic solver of ``solver="casadi"`` and of the relaxation of ``solver="exact"``.
+    compile : {"auto", True, False}
+        ``solver="exact"``: compile the Function to C (``"auto"``: when a C compiler is found). Without it
+        the CasADi virtual machine evaluates the same Function (slower per call, same result).
+    active_tol : float
+        A row is reported active when ``A u + c <= active_tol * (1 + |c| + |A| |u|)``.
+
+    Notes
+    -----
+    A filter keeps fixed work buffers, so one instance must not be called from several threads at once.
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> from hocbf import ControlAffineSystem, HOCBF, ConstraintSet
+    >>> p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
+    >>> di = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+    >>> wall = HOCBF(di, 1 - p, penalties=[1.0, 1.0], name="wall")    # p <= 1
+    >>> sf = SafetyFilter(ConstraintSet([wall]), u_min=-2.0, u_max=2.0)
+    >>> u, res = sf.filter([0.0, 1.0], [1.0])       # row: -a - 2 v + (1 - p) >= 0  ->  a <= -1
+    >>> float(u[0]), res.status, bool(res.active[0])
+    (-1.0, 'optimal', True)
+    """
+
+    def __init__(self, constraints, u_min=None, u_max=None, H=None, solver: str = "exact",
+                 infeasible: str = "raise", clf=None, relax_weight: float = 1e6, conic: str = "daqp",
+                 compile: bool | str = "auto", active_tol: float = 1e-7):
+        self._cs = _as_constraint_set(constraints)
+        self._clfs = _as_clfs(clf, self._cs)
+        if solver not in SOLVERS:
+            raise ValueError(MESSAGES["solver"].format(choices=SOLVERS, got=solver))
+        if infeasible not in INFEASIBLE_MODES:
+            raise ValueError(MESSAGES["infeasible"].format(choices=INFEASIBLE_MODES, got=infeasible))
+        if conic not in CONIC_SOLVERS:
+            raise ValueError(MESSAGES["conic"].format(choices=CONIC_SOLVERS, got=conic))
+        if not (isinstance(relax_weight, (int, float)) and math.isfinite(relax_weight) and relax_weight > 0):
+            raise ValueError(MESSAGES["relax_weight"].format(got=relax_weight))
+        system = self._cs.system
+        self._n, self._q = system.n_states, system.n_controls
+        self._r, self._k = self._cs.n_rows, len(self._clfs)
+        self._lo, self._hi = _bounds(u_min, u_max, system.control_names)
+        self._H = _weight(H, self._q)
+        self._solver, self._mode, self._conic_name = solver, infeasible, conic
+        self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
+        self._w = np.array([c.slack_weight for c in self._clfs])
+        syms = [self._cs.theta[i] for i in range(self._cs.theta.shape[0])]
+        syms += [c.theta[i] for c in self._clfs for i in range(c.theta.shape[0])]
+        self._theta, self._param_names = sym.merge_symbols(syms, "parameters of the safety filter")
+        self._nz = self._q + self._k
+        self._P = np.zeros((self._nz, self._nz))
+        self._P[: self._q, : self._q] = self._H
+        self._P[self._q:, self._q:] = np.diag(self._w) if self._k else np.zeros((0, 0))
+        self._build_rows()
+        self._compiled = None
+        self._relaxer = None
+        if solver == "exact":
+            self._build_exact(compile)
+        elif solver == "casadi":
+            self._qp_conic = _ConicQP(self._P, self._q, self._k, self._r, conic, relax=False)
+        else:
+            self._cvx = _CvxpyQP(self._H, self._w, self._q, self._r, self._lo, self._hi, self._relax_weight)
+
+    # --- construction ------------------------------------------------------------------------
+    def _build_rows(self) -> None:
+        A = ca.vertcat(self._cs.A, *[c.A for c in self._clfs])
+        c = ca.vertcat(self._cs.c, *[c.c for c in self._clfs])
+        V = ca.vertcat(*[c.V for c in self._clfs]) if self._clfs else ca.SX(0, 1)
+        self._A_sx, self._c_sx = ca.densify(A), ca.densify(c)
+        self._rows_fn = ca.Function(
+            "safety_filter_rows", [self._cs.system.x, self._theta],
+            [ca.densify(ca.reshape(A.T, -1, 1)), self._c_sx, ca.densify(self._cs.b), ca.densify(V)],
+            ["x", "theta"], ["A", "c", "b", "V"],
+        )
+
+    def _qp_rows(self, A: ca.SX, c: ca.SX, lo: ca.SX, hi: ca.SX):
+        """``G z <= h`` over ``z = (u, delta)``: HOCBF rows, CLF rows, finite upper then lower bounds."""
+        q, k, rows, rhs, exclusive = self._q, self._k, [], [], set()
+        for i in range(self._r + k):
+            slack = ca.SX.zeros(1, k)
+            if i >= self._r:
+                slack[0, i - self._r] = -1
+            rows.append(ca.horzcat(-A[i, :], slack))
+            rhs.append(c[i])
+        upper = {}
+        for j in range(q):
+            if np.isfinite(self._hi[j]):
+                e = ca.SX.zeros(1, q + k)
+                e[0, j] = 1
+                upper[j] = len(rows)
+                rows.append(e)
+                rhs.append(hi[j])
+        for j in range(q):
+            if np.isfinite(self._lo[j]):
+                e = ca.SX.zeros(1, q + k)
+                e[0, j] = -1
+                if j in upper:
+                    exclusive.add(frozenset((upper[j], len(rows))))
+                rows.append(e)
+                rhs.append(-lo[j])
+        return ca.vertcat(*rows), ca.vertcat(*rhs), exclusive
+
+    def _build_exact(self, compile) -> None:
+        x, theta = self._cs.system.x, self._theta
+        u_ref, lo, hi = ca.SX.sym("u_ref", self._q), ca.SX.sym("u_min", self._q), ca.SX.sym("u_max", self._q)
+        G, h, exclusive = self._qp_rows(self._A_sx, self._c_sx, lo, hi)
+        count = candidate_count(G.shape[0], self._nz)
+        if count > MAX_EXACT_CANDIDATES:
+            raise ValueError(MESSAGES["exact_size"].format(count=count, nz=self._nz, rows=G.shape[0],
+                                                           limit=MAX_EXACT_CANDIDATES))
+        p = ca.vertcat(-ca.mtimes(ca.DM(self._H), u_ref), ca.SX.zeros(self._k, 1))
+        z, found, _ = exact_qp_sx(self._P, p, G, h, exclusive)
+        q, r = self._q, self._r
+        u = z[:q]
+        Ar, cr = self._A_sx[:r, :], self._c_sx[:r]
+        margins = ca.mtimes(Ar, u) + cr
+        active = margins <= self._active_tol * (1 + ca.fabs(cr) + ca.mtimes(ca.fabs(Ar), ca.fabs(u)))
+        tol_b = self._active_tol * (1 + ca.fabs(u))
+        at_bounds = (u >= hi - tol_b) - (u <= lo + tol_b)
+        V = ca.vertcat(*[c.V for c in self._clfs]) if self._clfs else ca.SX(0, 1)
+        parts = {"z": z, "found": found, "margins": margins, "active": active, "bounds": at_bounds,
+                 "b": self._cs.b, "V": V, "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx}
+        self._slices, offset = {}, 0
+        for name, part in parts.items():
+            self._slices[name] = slice(offset, offset + part.numel())
+            offset += part.numel()
+        packed = ca.densify(ca.vertcat(*parts.values()))
+        self._function = ca.Function(
+            "safety_filter", [x, theta, u_ref, lo, hi], [ca.densify(u), ca.densify(found), packed],
+            ["x", "theta", "u_ref", "u_min", "u_max"], ["u", "feasible", "packed"],
+        )
+        self._packed_fn = ca.Function("safety_filter_packed", [x, theta, u_ref, lo, hi], [packed])
+        use_c = compile
+        if compile == "auto":
+            from hocbf._compiled import compiler_available
+
+            use_c = compiler_available()
+        if use_c:
+            from hocbf._compiled import CompiledFunction
+
+            self._compiled = CompiledFunction(self._packed_fn)
+            ins = self._compiled.inputs
+            ins[3][:], ins[4][:] = self._lo, self._hi
+            self._c_x, self._c_theta, self._c_uref = ins[0], ins[1], ins[2]
+            self._c_out = self._compiled.outputs[0]
+
+    # --- read-only properties ----------------------------------------------------------------
+    @property
+    def constraints(self) -> ConstraintSet:
+        return self._cs
+
+    @property
+    def clfs(self) -> tuple[CLF, ...]:
+        return self._clfs
+
+    @property
+    def solver(self) -> str:
+        return self._solver
+
+    @property
+    def infeasible(self) -> str:
+        return self._mode
+
+    @property
+    def u_min(self) -> np.ndarray:
+        """Lower bounds, shape (q,) (``-inf`` where open)."""
+        return self._lo.copy()
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """Upper bounds, shape (q,) (``+inf`` where open)."""
+        return self._hi.copy()
+
+    @property
+    def H(self) -> np.ndarray:
+        """Objective weight, shape (q, q)."""
+        return self._H.copy()
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of the entries of ``params`` (HOCBF parameters, then new CLF parameters)."""
+        return self._param_names
+
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        """Names of the HOCBF rows (entries of ``margins``, ``active``, ``b``, ``slack``)."""
+        return self._cs.row_names
+
+    @property
+    def clf_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self._clfs)
+
+    @property
+    def compiled(self) -> bool:
+        """True when the exact solver runs compiled C code."""
+        return self._compiled is not None
+
+    @property
+    def function(self) -> ca.Function:
+        """The whole exact filter as one CasADi SX Function (``solver="exact"`` only).
+
+        ``(x (n,), theta (k,), u_ref (q,), u_min (q,), u_max (q,)) -> (u (q,), feasible, packed)``;
+        branch-free, so ``function.generate()`` gives self-contained C for an embedded target.
+        """
+        if self._solver != "exact":
+            raise AttributeError(f"SafetyFilter.function exists for solver='exact', not {self._solver!r}")
+        return self._function
+
+    def params_vector(self, values) -> np.ndarray:
+        """Parameter values as a vector ordered like :attr:`param_names`, shape (k,)."""
+        return pack_named(values, self._param_names, "params")
+
+    def __repr__(self) -> str:
+        return (f"SafetyFilter(rows={list(self.row_names)}, clf={list(self.clf_names)}, solver={self._solver!r}, "
+                f"infeasible={self._mode!r}, u_min={self._lo.tolist()}, u_max={self._hi.tolist()})")
+
+    # --- filtering ---------------------------------------------------------------------------
+    def filter(self, x, u_ref, params=None) -> tuple[np.ndarray, FilterResult]:
+        """The safe control closest to ``u_ref`` at state ``x``.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            State (units of the system's states).
+        u_ref : array_like, shape (q,)
+            Reference (nominal) control.
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names` (a mapping must name each one); an array is fastest.
+
+        Returns
+        -------
+        u : ndarray, shape (q,)
+            Safe control (a copy of ``result.u``).
+        result : FilterResult
+
+        Raises
+        ------
+        ShapeError, NonFiniteInputError, NameMismatchError
+            Malformed ``x``, ``u_ref`` or ``params`` (the message names the argument).
+        InfeasibleQPError
+            ``infeasible="raise"`` and no control satisfies every row within the bounds.
+        """
+        t0 = time.perf_counter()
+        x = _vector(x, self._n, "x", self._cs.system.state_names)
+        u_ref = _vector(u_ref, self._q, "u_ref", self._cs.system.control_names)
+        theta = self._params(params)
+        if self._solver == "exact":
+            p = self._solve_exact(x, theta, u_ref)
+            sl = self._slices
+            if p[self._nz] > 0.5:                       # fast path: everything came out of the C call
+                z = p[sl["z"]]
+                u = z[: self._q]
+                result = FilterResult(u, "optimal", p[sl["active"]] > 0.5, p[sl["bounds"]].astype(np.int8),
+                                      p[sl["margins"]], p[sl["b"]], np.zeros(self._r), p[sl["V"]], z[self._q:],
+                                      u_ref, time.perf_counter() - t0)
+                return u.copy(), result
+            A = p[sl["A"]].reshape(self._r + self._k, self._q)
+            out = (p[sl["z"]], False, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
+        elif self._solver == "casadi":
+            out = self._solve_casadi(x, theta, u_ref)
+        else:
+            out = self._solve_cvxpy(x, theta, u_ref)
+        result = self._result(x, theta, u_ref, out, t0)
+        return result.u.copy(), result
+
+    def __call__(self, x, u_ref, params=None) -> np.ndarray:
+        """Only the safe control of :meth:`filter`."""
+        return self.filter(x, u_ref, params)[0]
+
+    def _params(self, params) -> np.ndarray:
+        names = self._param_names
+        if params is None:
+            if names:
+                raise NameMismatchError(MESSAGES["params_missing"].format(names=list(names)))
+            return np.zeros(0)
+        if isinstance(params, Mapping):
+            theta = pack_named(params, names, "params")
+        else:
+            theta = np.asarray(params, dtype=float)
+        if theta.shape != (len(names),):
+            raise ShapeError(MESSAGES["params_shape"].format(size=len(names), names=list(names), shape=theta.shape))
+        _check_finite(theta, "params", names)
+        return theta
+
+    # --- solvers: each returns (z (nz,), feasible, A (r+k, q), c (r+k,), b (r,), V (k,)) ---------
+    def _solve_exact(self, x, theta, u_ref) -> np.ndarray:
+        """The packed output of the exact Function (layout in ``self._slices``)."""
+        if self._compiled is not None:
+            self._c_x[:] = x
+            self._c_theta[:] = theta
+            self._c_uref[:] = u_ref
+            self._compiled.run()
+            return self._c_out.copy()
+        return np.asarray(self._packed_fn(x, theta, u_ref, self._lo, self._hi)).ravel()
+
+    def _rows(self, x, theta):
+        A, c, b, V = self._rows_fn(x, theta)
+        A = np.asarray(A).reshape(self._r + self._k, self._q)
+        return A, np.asarray(c).ravel(), np.asarray(b).ravel(), np.asarray(V).ravel()
+
+    def _solve_casadi(self, x, theta, u_ref):
+        A, c, b, V = self._rows(x, theta)
+        z, ok = self._qp_conic.solve(A, c, -self._H @ u_ref, self._lo, self._hi)
+        return z, ok, A, c, b, V
+
+    def _solve_cvxpy(self, x, theta, u_ref):
+        A, c, b, V = self._rows(x, theta)
+        z, ok = self._cvx.solve(A, c, u_ref)
+        return z, ok, A, c, b, V
+
+    def _relaxed(self, A, c, u_ref):
+        if self._solver == "cvxpy":
+            return self._cvx.solve_relaxed(A, c, u_ref)
+        if self._relaxer is None:
+            P = np.zeros((self._nz + self._r,) * 2)
+            P[: self._nz, : self._nz] = self._P
+            P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
+            self._relaxer = _ConicQP(P, self._q, self._k, self._r, self._conic_name, relax=True)
+        z, ok = self._relaxer.solve(A, c, -self._H @ u_ref, self._lo, self._hi)
+        if not ok:
+            raise SolverError(MESSAGES["solver_failed"].format(solver=f"the {self._conic_name} relaxation",
+                                                               x=None, why="no solution returned"))
+        return z[: self._nz]
+
+    def _result(self, x, theta, u_ref, out, t0) -> FilterResult:
+        z, ok, A, c, b, V = out
+        q, r = self._q, self._r
+        status = "optimal"
+        if not ok:
+            z = self._relaxed(A, c, u_ref)
+            if self._mode == "raise":
+                margins = A[:r] @ z[:q] + c[:r]
+                text = ", ".join(f"{n}={m:.4g}" for n, m in zip(self.row_names, margins))
+                raise InfeasibleQPError(MESSAGES["infeasible_qp"].format(x=np.array2string(x, precision=4),
+                                                                         margins=text))
+            status = "relaxed" if self._mode == "relax" else "infeasible"
+        u = z[:q]
+        Ar, cr = A[:r], c[:r]
+        margins = Ar @ u + cr
+        scale = 1.0 + np.abs(cr) + np.abs(Ar) @ np.abs(u)
+        active = margins <= self._active_tol * scale
+        tol_b = self._active_tol * (1.0 + np.abs(u))
+        active_bounds = (u >= self._hi - tol_b).astype(np.int8) - (u <= self._lo + tol_b).astype(np.int8)
+        slack = np.maximum(-margins, 0.0) if status != "optimal" else np.zeros(r)
+        return FilterResult(u, status, active, active_bounds, margins, b, slack, V, z[q:], u_ref,
+                            time.perf_counter() - t0)
+
+
+# --- private helpers ---------------------------------------------------------------------------
+def _as_constraint_set(constraints) -> ConstraintSet:
+    if isinstance(constraints, ConstraintSet):
+        return constraints
+    if isinstance(constraints, HOCBF):
+        return ConstraintSet([constraints])
+    if isinstance(constraints, Sequence) and constraints and all(isinstance(r, HOCBF) for r in constraints):
+        return ConstraintSet(list(constraints))
+    raise TypeError(MESSAGES["constraints"].format(got=type(constraints).__name__))
+
+
+def _as_clfs(clf, cs: ConstraintSet) -> tuple[CLF, ...]:
+    if clf is None:
+        return ()
+    items = [clf] if isinstance(clf, CLF) else clf
+    if not isinstance(items, Sequence) or not all(isinstance(c, CLF) for c in items):
+        raise TypeError(MESSAGES["clf"].format(got=type(clf).__name__))
+    for c in items:
+        if c.system is not cs.system:
+            raise ValueError(MESSAGES["clf_system"].format(name=c.name, got=c.system.name, expected=cs.system.name))
+    sym.check_unique(list(cs.row_names) + [c.name for c in items], "row names (HOCBFs and CLFs)")
+    return tuple(items)
+
+
+def _bounds(u_min, u_max, controls) -> tuple[np.ndarray, np.ndarray]:
+    q = len(controls)
+    out = []
+    for name, value, fill in (("u_min", u_min, -np.inf), ("u_max", u_max, np.inf)):
+        arr = np.full(q, fill) if value is None else np.asarray(value, dtype=float)
+        if arr.ndim == 0:
+            arr = np.full(q, float(arr))
+        if arr.shape != (q,):
+            raise ShapeError(MESSAGES["bound_shape"].format(name=name, q=q, controls=list(controls), shape=arr.shape))
+        if np.isnan(arr).any():
+            raise NonFiniteInputError(MESSAGES["bound_nan"].format(name=name))
+        out.append(arr.copy())
+    lo, hi = out
+    bad = np.nonzero(lo > hi)[0]
+    if bad.size:
+        j = int(bad[0])
+        raise ValueError(MESSAGES["bound_order"].format(control=controls[j], lo=lo[j], hi=hi[j]))
+    return lo, hi
+
+
+def _weight(H, q: int) -> np.ndarray:
+    if H is None:
+        return np.eye(q)
+    arr = np.asarray(H, dtype=float)
+    if arr.shape == (q,):
+        arr = np.diag(arr)
+    elif arr.ndim == 0 and q == 1:
+        arr = arr.reshape(1, 1)
+    if arr.shape != (q, q):
+        raise ShapeError(MESSAGES["H_shape"].format(q=q, shape=np.shape(H)))
+    if not np.isfinite(arr).all():
+        raise NonFiniteInputError(MESSAGES["H_finite"])
+    arr = 0.5 * (arr + arr.T)
+    eig = float(np.linalg.eigvalsh(arr).min())
+    if not eig > 0:
+        raise ValueError(MESSAGES["H_pd"].format(eig=eig))
+    return arr
+
+
+def _check_finite(arr: np.ndarray, name: str, names) -> None:
+    if not math.isfinite(arr.sum()):
+        bad = np.nonzero(~np.isfinite(arr))[0]
+        if bad.size:
+            raise NonFiniteInputError(MESSAGES["nonfinite"].format(
+                name=name, where=bad.tolist(), names=", ".join(names[i] for i in bad)))
+
+
+def _vector(value, size: int, name: str, names) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,):
+        if arr.ndim == 0 and size == 1:
+            arr = arr.reshape(1)
+        else:
+            raise ShapeError(MESSAGES["vector_shape"].format(name=name, size=size, names=", ".join(names),
+                                                             shape=arr.shape))
+    _check_finite(arr, name, names)
+    return arr
+
+
+class _ConicQP:
+    """A CasADi conic solve of the filter QP over ``z = (u, delta[, s])`` with the rows as linear constraints."""
+
+    def __init__(self, P: np.ndarray, q: int, k: int, r: int, solver: str, relax: bool):
+        self._q, self._k, self._r, self._relax = q, k, r, relax
+        nz = P.shape[0]
+        self._P, self._nz = ca.DM(P), nz
+        opts = {"error_on_fail": False}
+        if solver == "qpoases":
+            opts.update(printLevel="none", sparse=False)
+        elif solver == "osqp":
+            opts["osqp"] = {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 20000}
+        self._solver = ca.conic("safety_filter_qp", solver, {"h": ca.Sparsity.dense(nz, nz),
+                                                             "a": ca.Sparsity.dense(r + k, nz)}, opts)
+        self._a = np.zeros((r + k, nz))
+        for j in range(k):
+            self._a[r + j, q + j] = 1.0
+        if relax:
+            self._a[:r, q + k:] = np.eye(r)
+        self._lbx, self._ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
+        self._g = np.zeros(nz)
+
+    def solve(self, A, c, g_u, lo, hi) -> tuple[np.ndarray, bool]:
+        q = self._q
+        self._a[:, :q] = A
+        self._g[:q] = g_u
+        self._lbx[:q], self._ubx[:q] = lo, hi
+        if self._relax:
+            self._lbx[q + self._k:] = 0.0
+        sol = self._solver(h=self._P, g=self._g, a=self._a, lba=-c, uba=np.inf, lbx=self._lbx, ubx=self._ubx)
+        ok = bool(self._solver.stats()["success"])
+        z = np.asarray(sol["x"]).ravel()
+        if ok:
+            z = self._polish(z, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), c)
+        return z, ok
+
+    def _polish(self, z, lam_a, lam_x, c):
+        """Re-solve exactly on the solver's active set (bounds fixed, scaled KKT); keep ``z`` if that fails."""
+        nz = self._nz
+        fixed = np.nonzero(lam_x)[0]
+        free = np.setdiff1d(np.arange(nz), fixed)
+        rows = np.nonzero(lam_a)[0]
+        if fixed.size + rows.size > nz:
+            return z
+        cand = np.zeros(nz)
+        cand[fixed] = np.where(lam_x[fixed] > 0, self._ubx[fixed], self._lbx[fixed])
+        if free.size:
+            P = np.asarray(self._P)
+            Pff = P[np.ix_(free, free)]
+            d = 1.0 / np.sqrt(np.diag(Pff))                      # symmetric diagonal scaling z_f = d * y
+            Q = Pff * np.outer(d, d)
+            g = d * (self._g[free] + P[np.ix_(free, fixed)] @ cand[fixed])
+            E = self._a[np.ix_(rows, free)] * d
+            e = -c[rows] - self._a[np.ix_(rows, fixed)] @ cand[fixed]
+            norm = np.maximum(np.linalg.norm(E, axis=1), 1e-300)
+            E, e = E / norm[:, None], e / norm
+            m = rows.size
+            K = np.zeros((free.size + m, free.size + m))
+            K[: free.size, : free.size] = Q
+            K[: free.size, free.size:], K[free.size:, : free.size] = E.T, E
+            try:
+                w = np.linalg.solve(K, np.concatenate([-g, e]))
+            except np.linalg.LinAlgError:
+                return z
+            cand[free] = d * w[: free.size]
+        tol = 1e-9 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(cand))
+        feasible = np.all(self._a @ cand + c >= -tol)
+        feasible &= np.all(cand >= self._lbx - 1e-9 * (1 + np.abs(cand)))
+        feasible &= np.all(cand <= self._ubx + 1e-9 * (1 + np.abs(cand)))
+        close = np.all(np.abs(cand - z) <= 1e-4 * (1.0 + np.abs(z)))
+        return cand if (feasible and close) else z
+
+
+class _CvxpyQP:
+    """The filter QP as a cvxpy Parameter problem (compiled once, re-solved with new parameter values)."""
+
+    def __init__(self, H, w, q, r, lo, hi, relax_weight):
+        import cvxpy as cp
+
+        self._cp, self._r = cp, r
+        k = len(w)
+        self._A = cp.Parameter((r + k, q), name="A")
+        self._c = cp.Parameter(r + k, name="c")
+        self._g = cp.Parameter(q, name="g")          # -H u_ref (keeps the problem DPP)
+        self._problem, self._u, self._delta = self._build(H, w, q, r, k, lo, hi, None)
+        self._relax_weight, self._args, self._H = relax_weight, (H, w, q, r, k, lo, hi), H
+        self._relaxed = None
+
+    def _build(self, H, w, q, r, k, lo, hi, relax_weight):
+        cp = self._cp
+        u = cp.Variable(q, name="u")
+        delta = cp.Variable(k, name="delta") if k else None
+        cost = 0.5 * cp.quad_form(u, cp.psd_wrap(H)) + self._g @ u
+        rows = self._A[:r] @ u + self._c[:r]
+        if relax_weight is not None:
+            s = cp.Variable(r, name="s")
+            cost = cost + 0.5 * relax_weight * cp.sum_squares(s)
+            rows = rows + s
+        cons = [rows >= 0]
+        if k:
+            cost = cost + 0.5 * cp.sum(cp.multiply(w, cp.square(delta)))
+            cons.append(self._A[r:] @ u + self._c[r:] + delta >= 0)
+        for j in range(q):
+            if np.isfinite(lo[j]):
+                cons.append(u[j] >= lo[j])
+            if np.isfinite(hi[j]):
+                cons.append(u[j] <= hi[j])
+        return cp.Problem(cp.Minimize(cost), cons), u, delta
+
+    def _run(self, problem, u, delta, A, c, u_ref):
+        self._A.value, self._c.value, self._g.value = A, c, -self._H @ u_ref
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": retried below
+            for solver, options in _CVXPY_ATTEMPTS:      # Clarabel stalls on some degenerate instances
+                try:
+                    problem.solve(solver=solver, **options)
+                except self._cp.error.SolverError:
+                    continue
+                if problem.status in ("optimal", "infeasible"):
+                    break
+        if problem.status in ("infeasible", "infeasible_inaccurate"):
+            return None
+        if problem.status not in ("optimal", "optimal_inaccurate"):
+            raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy/Clarabel", x=None, why=problem.status))
+        parts = [u.value] + ([delta.value] if delta is not None else [])
+        return np.concatenate(parts)
+
+    def solve(self, A, c, u_ref) -> tuple[np.ndarray, bool]:
+        z = self._run(self._problem, self._u, self._delta, A, c, u_ref)
+        if z is None:
+            return np.zeros(self._u.shape[0] + (self._delta.shape[0] if self._delta is not None else 0)), False
+        return z, True
+
+    def solve_relaxed(self, A, c, u_ref) -> np.ndarray:
+        if self._relaxed is None:
+            self._relaxed = self._build(*self._args, self._relax_weight)
+        z = self._run(*self._relaxed, A, c, u_ref)
+        if z is None:
+            raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy relaxation", x=None, why="infeasible"))
+        return z
