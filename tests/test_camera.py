@@ -216,3 +216,14 @@ def test_clip_near():
 def test_bad_arguments(call, exc, match):
     with pytest.raises(exc, match=match):
         call()
+
+
+def test_montage_cli(tmp_path):
+    from examples.vehicle.camera import main
+
+    out = tmp_path / "m.png"
+    assert main(["--montage", str(out), "--rows", "2", "--cols", "2", "--scale", "1"]) == 0
+    import cv2
+
+    img = cv2.imread(str(out))
+    assert img.shape == (2 * (80 + 2) + 2, 2 * (200 + 2) + 2, 3)

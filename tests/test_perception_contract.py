@@ -19,6 +19,20 @@ STATE_NAMES = ("s", "d", "mu", "v", "delta")
 B, H, W = 3, 16, 24
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Tiny networks: one thread is faster and immune to oversubscription on shared CI cores."""
+    try:
+        import torch
+    except ImportError:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 def _observation(seed: int = 0, batch: int = B) -> Observation:
     rng = np.random.default_rng(seed)
     return Observation(

@@ -11,6 +11,16 @@ H, W = 16, 32
 SMALL = {"channels": (8, 8, 16, 16, 16), "head": (16,), "dropout": 0.0}
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Tiny networks: one thread is faster and immune to oversubscription on shared CI cores."""
+    torch = pytest.importorskip("torch")
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
 def _synthetic(n: int, seed: int, T: int | None = None):
     """A bright bar at column x; targets (x in pixels / W, bar brightness)."""
     rng = np.random.default_rng(seed)

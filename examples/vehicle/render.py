@@ -454,7 +454,7 @@ def render_scene(scene: Scene, config: CameraConfig, appearance: Appearance) -> 
     edge = road.edge_half_width
     # verge patches (grass tufts, dirt), world-anchored
     if ap.verge_patch_contrast > 0:
-        vb, vv = _blobs(road, scene.seed, _VERGE, s0, s1, 24, (-4 * edge, 4 * edge), (0.5, 3.0))
+        vb, vv = _blobs(road, scene.seed, _VERGE, s0, s1, 14, (-4 * edge, 4 * edge), (0.6, 3.5))
         P.polys(vb, np.clip(ap.verge * (1.0 + 2 * ap.verge_patch_contrast * vv[:, None]), 0, 1))
 
     # asphalt and its repair patches
@@ -566,11 +566,7 @@ def render_batch(scenes: Sequence[Scene], config: CameraConfig, randomization: R
     for b, (sc, ap) in enumerate(zip(scenes, aps)):
         frng = np.random.default_rng([sc.seed, _FRAME, sc.frame])
         if ap.texture > 0:
-            trng = np.random.default_rng([sc.seed, _FRAME, 2**31])
-            low = trng.standard_normal((max(2, H // 6), max(2, W // 6)), dtype=np.float32)
-            tex = cv2.resize(low, (W, H), interpolation=cv2.INTER_CUBIC)
-            below = np.clip(np.arange(H) - config.horizon_row(config.pitch + ap.pitch), 0.0, 1.0)
-            img[b] *= (1.0 + ap.texture * tex * below[:, None])[..., None]
+            img[b] *= _texture(sc.seed, H, W, config.horizon_row(config.pitch + ap.pitch), ap.texture)
         if ap.weather == "snow":
             n = int(0.004 * H * W)
             r, c = frng.integers(0, H, n), frng.integers(0, W, n)
@@ -582,6 +578,18 @@ def render_batch(scenes: Sequence[Scene], config: CameraConfig, randomization: R
         if ap.blur_sigma > 0:
             img[b] = cv2.GaussianBlur(img[b], (0, 0), ap.blur_sigma)
     return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=1024)
+def _texture(seed: int, H: int, W: int, horizon: float, amount: float) -> np.ndarray:
+    """Per-episode low-frequency multiplicative texture below the horizon, ``(H, W, 1)``."""
+    rng = np.random.default_rng([seed, _FRAME, 2**31])
+    low = rng.standard_normal((max(2, H // 6), max(2, W // 6)), dtype=np.float32)
+    tex = cv2.resize(low, (W, H), interpolation=cv2.INTER_CUBIC)
+    below = np.clip(np.arange(H, dtype=np.float32) - horizon, 0.0, 1.0)
+    out = (1.0 + amount * tex * below[:, None])[..., None].astype(np.float32)
+    out.flags.writeable = False
+    return out
 
 
 _CACHE: dict = {}
