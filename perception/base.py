@@ -35,7 +35,7 @@ def _finite(arg: str, arr: np.ndarray) -> None:
         raise ObservationError(f"{arg} contains {bad} NaN or infinite entries")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Observation:
     """What an estimator sees at one step, batched over ``B`` episodes.
 
@@ -117,7 +117,7 @@ class Observation:
         return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Estimate:
     """Named state estimates for a batch of ``B`` episodes.
 

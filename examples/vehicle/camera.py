@@ -185,7 +185,7 @@ def clip_near(poly_cam: np.ndarray, near: float) -> np.ndarray:
     return cand[keep]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scene:
     """One frame to render.
 

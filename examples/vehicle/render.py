@@ -98,7 +98,7 @@ class Randomization:
         return hash(tuple((f.name, repr(getattr(self, f.name))) for f in fields(self)))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Appearance:
     """Concrete appearance of one episode (sampled by :func:`sample_appearance`); colours RGB in ``[0, 1]``."""
 
@@ -143,7 +143,22 @@ def _hsv(h, s, v) -> np.ndarray:
 
 
 def sample_appearance(seed: int, road: Road, randomization: Randomization) -> Appearance:
-    """The appearance of the episode with ``seed`` on ``road`` (deterministic)."""
+    """The appearance of the episode with ``seed`` on ``road`` (deterministic).
+
+    Parameters
+    ----------
+    seed : int
+        Episode seed (non-negative).
+    road : Road
+        Supplies the lane and edge half-widths where markings are painted (m).
+    randomization : Randomization
+        Ranges to sample from.
+
+    Returns
+    -------
+    Appearance
+        Colours, marking styles, sun, weather, camera offsets and jitter factors of the episode.
+    """
     r = randomization
     rng = np.random.default_rng([seed, _APPEARANCE])
     names = [w for w in _WEATHERS if w in r.weather]
