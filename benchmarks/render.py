@@ -85,6 +85,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RENDER_RESULTS.md"))
     args = p.parse_args(argv)
     cv2.setNumThreads(1)
+    load0 = os.getloadavg()
     rows = []
     for size in [(80, 200), (64, 160), (120, 320)]:
         cfg = CameraConfig(image_size=size)
@@ -106,6 +107,8 @@ def main(argv=None) -> int:
         f"- Command: `{cmd.strip()}`",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
         f"- Machine: {_cpu()}, {os.cpu_count()} logical CPUs (shared), one process, `cv2.setNumThreads(1)`",
+        f"- Load average before/after (other jobs share these cores; figures vary by about 2x): "
+        f"{load0[0]:.1f} / {os.getloadavg()[0]:.1f}",
         f"- Python {platform.python_version()}, NumPy {np.__version__}, OpenCV {cv2.__version__}",
         f"- Supersampling {CameraConfig().supersample}x, median of {args.repeats} repeats of {args.images} images",
         "",
