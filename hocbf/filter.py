@@ -65,7 +65,7 @@ MESSAGES = {
         "solver='exact' would enumerate {count} active sets ({nz} QP variables, {rows} rows incl. bounds); "
         "the limit is {limit}: use solver='casadi'"
     ),
-    "vector_shape": "{name} must have shape ({size},) ({names}), got {shape}",
+    "vector_shape": "{name} must have shape ({size},) ({names}), got shape {shape}",
     "nonfinite": "{name} contains NaN or inf at entries {where} ({names})",
     "params_shape": "params must have shape ({size},) ordered like {names}, got {shape}",
     "params_missing": "params are required: this filter has parameters {names}",
@@ -270,8 +270,9 @@ class SafetyFilter:
         p = ca.vertcat(-ca.mtimes(ca.DM(self._H), u_ref), ca.SX.zeros(self._k, 1))
         z, found, _ = exact_qp_sx(self._P, p, G, h, exclusive)
         q, r = self._q, self._r
-        u = z[:q]
-        Ar, cr = self._A_sx[:r, :], self._c_sx[:r]
+        u = ca.fmin(ca.fmax(z[:q], lo), hi)      # removes rounding (~1e-12) at active bounds, nothing else
+        z = ca.vertcat(u, *[z[q + j] for j in range(self._k)])
+        Ar, cr = self._A_sx[:r, :], self._c_sx[:r, 0]
         margins = ca.mtimes(Ar, u) + cr
         active = margins <= self._active_tol * (1 + ca.fabs(cr) + ca.mtimes(ca.fabs(Ar), ca.fabs(u)))
         tol_b = self._active_tol * (1 + ca.fabs(u))
@@ -662,43 +663,67 @@ class _ConicQP:
 
 
 class _CvxpyQP:
-    """The filter QP as a cvxpy Parameter problem (compiled once, re-solved with new parameter values)."""
+    """The filter QP as a cvxpy Parameter problem (compiled once, re-solved with new parameter values).
+
+    The same QP, diagonally preconditioned so that badly scaled models (forces in kN with ``H = 2/m^2``)
+    stay well posed for the conic solvers: ``u = y / s`` with ``s = sqrt(diag H)``, each CLF slack scaled by
+    ``sqrt(w)``, and every row (with its relaxation slack) divided by its norm.
+    """
 
     def __init__(self, H, w, q, r, lo, hi, relax_weight):
         import cvxpy as cp
 
-        self._cp, self._r = cp, r
-        k = len(w)
-        self._A = cp.Parameter((r + k, q), name="A")
+        self._cp, self._q, self._r, self._k = cp, q, r, len(w)
+        k = self._k
+        self._s = np.sqrt(np.diag(H))
+        self._Hs = H / np.outer(self._s, self._s)
+        self._sw, self._relax_weight = np.sqrt(w), relax_weight
+        self._H = H
+        self._A = cp.Parameter((r + k, q), name="A")       # rows of A / s, normalised
         self._c = cp.Parameter(r + k, name="c")
-        self._g = cp.Parameter(q, name="g")          # -H u_ref (keeps the problem DPP)
-        self._problem, self._u, self._delta = self._build(H, w, q, r, k, lo, hi, None)
-        self._relax_weight, self._args, self._H = relax_weight, (H, w, q, r, k, lo, hi), H
+        self._g = cp.Parameter(q, name="g")                # -(H u_ref) / s: linear term (keeps the problem DPP)
+        self._dcoef = cp.Parameter(k, name="delta_coef") if k else None
+        self._sweight = cp.Parameter(r, name="slack_weight", nonneg=True)   # relax_weight * row norm^2
+        self._bounds = (lo * self._s, hi * self._s)
+        self._problem = self._build(relax=False)
         self._relaxed = None
 
-    def _build(self, H, w, q, r, k, lo, hi, relax_weight):
-        cp = self._cp
-        u = cp.Variable(q, name="u")
-        delta = cp.Variable(k, name="delta") if k else None
-        cost = 0.5 * cp.quad_form(u, cp.psd_wrap(H)) + self._g @ u
-        rows = self._A[:r] @ u + self._c[:r]
-        if relax_weight is not None:
-            s = cp.Variable(r, name="s")
-            cost = cost + 0.5 * relax_weight * cp.sum_squares(s)
-            rows = rows + s
+    def _build(self, relax: bool):
+        cp, q, r, k = self._cp, self._q, self._r, self._k
+        y = cp.Variable(q, name="y")
+        e = cp.Variable(k, name="e") if k else None
+        cost = 0.5 * cp.quad_form(y, cp.psd_wrap(self._Hs)) + self._g @ y
+        rows = self._A[:r] @ y + self._c[:r]
+        sigma = None
+        if relax:
+            sigma = cp.Variable(r, name="sigma")              # slack / row norm
+            cost = cost + 0.5 * cp.sum(cp.multiply(self._sweight, cp.square(sigma)))
+            rows = rows + sigma
         cons = [rows >= 0]
         if k:
-            cost = cost + 0.5 * cp.sum(cp.multiply(w, cp.square(delta)))
-            cons.append(self._A[r:] @ u + self._c[r:] + delta >= 0)
+            cost = cost + 0.5 * cp.sum_squares(e)
+            cons.append(self._A[r:] @ y + self._c[r:] + cp.multiply(self._dcoef, e) >= 0)
+        lo, hi = self._bounds
         for j in range(q):
             if np.isfinite(lo[j]):
-                cons.append(u[j] >= lo[j])
+                cons.append(y[j] >= lo[j])
             if np.isfinite(hi[j]):
-                cons.append(u[j] <= hi[j])
-        return cp.Problem(cp.Minimize(cost), cons), u, delta
+                cons.append(y[j] <= hi[j])
+        return cp.Problem(cp.Minimize(cost), cons), y, e
 
-    def _run(self, problem, u, delta, A, c, u_ref):
-        self._A.value, self._c.value, self._g.value = A, c, -self._H @ u_ref
+    def _run(self, built, A, c, u_ref, can_be_infeasible: bool):
+        problem, y, e = built
+        r = self._r
+        As = A / self._s
+        norms = np.linalg.norm(As, axis=1)
+        if self._k:
+            norms[r:] = np.hypot(norms[r:], 1.0 / self._sw)
+        norms = np.where(norms > 0, norms, 1.0)
+        self._A.value, self._c.value = As / norms[:, None], c / norms
+        self._g.value = -(self._H @ u_ref) / self._s
+        if self._k:
+            self._dcoef.value = 1.0 / (self._sw * norms[r:])
+        self._sweight.value = self._relax_weight * norms[:r] ** 2
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": retried below
             for solver, options in _CVXPY_ATTEMPTS:      # Clarabel stalls on some degenerate instances
@@ -706,25 +731,22 @@ class _CvxpyQP:
                     problem.solve(solver=solver, **options)
                 except self._cp.error.SolverError:
                     continue
-                if problem.status in ("optimal", "infeasible"):
+                if problem.status == "optimal" or (problem.status == "infeasible" and can_be_infeasible):
                     break
-        if problem.status in ("infeasible", "infeasible_inaccurate"):
+        if problem.status in ("infeasible", "infeasible_inaccurate") and can_be_infeasible:
             return None
         if problem.status not in ("optimal", "optimal_inaccurate"):
-            raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy/Clarabel", x=None, why=problem.status))
-        parts = [u.value] + ([delta.value] if delta is not None else [])
+            raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy", x=None, why=problem.status))
+        parts = [y.value / self._s] + ([e.value / self._sw] if self._k else [])
         return np.concatenate(parts)
 
     def solve(self, A, c, u_ref) -> tuple[np.ndarray, bool]:
-        z = self._run(self._problem, self._u, self._delta, A, c, u_ref)
+        z = self._run(self._problem, A, c, u_ref, can_be_infeasible=True)
         if z is None:
-            return np.zeros(self._u.shape[0] + (self._delta.shape[0] if self._delta is not None else 0)), False
+            return np.zeros(self._q + self._k), False
         return z, True
 
     def solve_relaxed(self, A, c, u_ref) -> np.ndarray:
         if self._relaxed is None:
-            self._relaxed = self._build(*self._args, self._relax_weight)
-        z = self._run(*self._relaxed, A, c, u_ref)
-        if z is None:
-            raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy relaxation", x=None, why="infeasible"))
-        return z
+            self._relaxed = self._build(relax=True)
+        return self._run(self._relaxed, A, c, u_ref, can_be_infeasible=False)

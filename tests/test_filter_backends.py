@@ -1,0 +1,116 @@
+"""The three SafetyFilter solvers agree with each other, with cvxpy, and with hocbf.qp, on the vehicle QP and more."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from examples.acc_models import ames_acc, hocbf_acc
+from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
+from hocbf.filter import SOLVERS, SafetyFilter
+
+TOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def vehicle_filters():
+    cs = driving_constraints()
+    return {s: SafetyFilter(cs, U_MIN, U_MAX, solver=s, infeasible="relax") for s in SOLVERS}
+
+
+def vehicle_samples(n, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        x = rng.uniform([0, -1.5, -0.3, 2, -0.3], [30, 1.5, 0.3, 12, 0.3])
+        theta = rng.uniform([-0.01, 15, -6.5, 0.5, 0.5], [0.01, 40, 6.5, 3, 3])   # kappa, obs s, d, p1, p2
+        yield x, theta, rng.normal(size=2) * [3.0, 0.5]
+
+
+def test_vehicle_backends_agree_feasible_and_relaxed(vehicle_filters):
+    seen = set()
+    for x, theta, u_ref in vehicle_samples(120):
+        res = {s: f.filter(x, u_ref, theta)[1] for s, f in vehicle_filters.items()}
+        ref = res["exact"]
+        seen.add(ref.status)
+        for s in ("casadi", "cvxpy"):
+            assert res[s].status == ref.status, (s, x, theta, u_ref)
+            np.testing.assert_allclose(res[s].u, ref.u, atol=TOL, err_msg=s)
+            np.testing.assert_allclose(res[s].margins, ref.margins, atol=1e-5, rtol=1e-6, err_msg=s)
+            np.testing.assert_allclose(res[s].slack, ref.slack, atol=1e-4, rtol=1e-6, err_msg=s)
+        np.testing.assert_array_equal(res["casadi"].active, ref.active)   # both exact to ~1e-12
+        if ref.optimal:
+            assert np.all(ref.margins >= -1e-9) and np.all(ref.u >= U_MIN) and np.all(ref.u <= U_MAX)
+    assert seen == {"optimal", "relaxed"}   # both branches exercised
+
+
+def test_vehicle_exact_equals_a_fresh_cvxpy_problem(vehicle_filters):
+    """Independent of the filter's own cvxpy backend: a plain cvxpy problem per state, Clarabel/OSQP."""
+    cp = pytest.importorskip("cvxpy")
+    cs = driving_constraints()
+    count = 0
+    for x, theta, u_ref in vehicle_samples(60, seed=1):
+        ev = cs.evaluate(x, theta)
+        u = cp.Variable(2)
+        prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(u - u_ref)),
+                          [ev["A"] @ u + ev["c"] >= 0, u >= U_MIN, u <= U_MAX])
+        prob.solve(solver="OSQP", eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=100000)
+        if prob.status != "optimal":
+            continue
+        count += 1
+        np.testing.assert_allclose(vehicle_filters["exact"].filter(x, u_ref, theta)[0], u.value, atol=TOL)
+    assert count > 20
+
+
+def test_exact_filter_equals_hocbf_qp():
+    """The compiled enumeration and the project's torch solver (hocbf.qp) give the same u and statuses."""
+    pytest.importorskip("torch")
+    from hocbf.qp import solve_qp_numpy
+
+    cs = driving_constraints()
+    sf = SafetyFilter(cs, U_MIN, U_MAX, infeasible="relax")
+    for x, theta, u_ref in vehicle_samples(40, seed=2):
+        ev = cs.evaluate(x, theta)
+        ref = solve_qp_numpy(np.eye(2), -u_ref, -ev["A"], ev["c"], lo=U_MIN, hi=U_MAX, infeasible="relax")
+        u, res = sf.filter(x, u_ref, theta)
+        np.testing.assert_allclose(u, ref.u, atol=TOL)
+        assert res.optimal == (int(ref.status) == 0)
+
+
+@pytest.mark.parametrize("builder", [ames_acc, hocbf_acc])
+def test_clf_cbf_qp_backends_agree_along_acc_states(builder):
+    """Badly scaled (H = 2/m^2, forces in kN): compare relative to the force bound."""
+    mdl = builder()
+    filters = {s: SafetyFilter(mdl.constraints, mdl.u_min, mdl.u_max, H=mdl.H, clf=mdl.clf, solver=s,
+                               infeasible="relax") for s in SOLVERS}
+    rng = np.random.default_rng(4)
+    seen = set()
+    for _ in range(40):
+        x = rng.uniform([0, 10, 5], [300, 30, 110])
+        res = {s: f.filter(x, mdl.nominal(x))[1] for s, f in filters.items()}
+        seen.add(res["exact"].status)
+        np.testing.assert_allclose(res["casadi"].clf_slack, res["exact"].clf_slack, atol=1e-8, rtol=1e-8)
+        for s in ("casadi", "cvxpy"):
+            assert res[s].status == res["exact"].status
+            np.testing.assert_allclose(res[s].u / mdl.u_max, res["exact"].u / mdl.u_max, atol=TOL, err_msg=s)
+            if res["exact"].optimal:
+                np.testing.assert_allclose(res[s].clf_slack, res["exact"].clf_slack, atol=1e-4, rtol=1e-5,
+                                           err_msg=s)
+            # relaxed: delta's share of the objective is ~1e-8 of the violation term, below what an
+            # interior point resolves; only the exact (polished) solvers pin it down
+    assert seen == {"optimal", "relaxed"}
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-3, 3), min_size=2, max_size=2), st.lists(st.floats(-5, 5), min_size=2, max_size=2),
+       st.floats(0.2, 2.0), st.floats(-0.9, 0.9))
+def test_random_planar_qps_agree(x, u_ref, h11, h12):
+    """Disk + wall rows of a single integrator with random H (positive definite by construction)."""
+    from test_filter import planar
+
+    _, cs = planar()
+    H = np.array([[h11, h12 * np.sqrt(h11)], [h12 * np.sqrt(h11), 1.0]])
+    sfs = [SafetyFilter(cs, u_min=-4, u_max=4, H=H, solver=s, infeasible="flag", compile=False) for s in SOLVERS]
+    out = [sf.filter(x, u_ref, [0.5, 0.0])[1] for sf in sfs]
+    for r in out[1:]:
+        assert r.status == out[0].status
+        np.testing.assert_allclose(r.u, out[0].u, atol=TOL)
