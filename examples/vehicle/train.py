@@ -1,0 +1,185 @@
+"""Train the driving policy (:class:`examples.vehicle.policy.DrivingPolicy`) from NMPC-expert data.
+
+Losses (paper Sec. V, reference code): MSE on ``v_hat``, ``delta_hat`` (targets ``v + dt a``, ``delta + dt omega``
+from the expert), on the estimated ``d``, ``mu``, ``kappa``, on ``ds``, ``d_obs`` only inside the obstacle window
+(``ds_mask``), a logistic loss on obstacle presence, and MSE of the layer output against the expert's
+``(a, omega)``. Each term is normalised by its typical magnitude. Training drops the control bounds (the labels
+satisfy them); deployment puts them back with the feasibility CBF (:mod:`examples.vehicle.deploy`).
+
+Checkpoints are written atomically after every epoch with the optimiser state, so a re-run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from examples.vehicle.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
+
+__all__ = ["TrainConfig", "train_policy", "load_policy", "sequence_batches", "policy_loss"]
+
+DT = 0.1
+LABEL_SCALE = {"v_hat": 0.5, "delta_hat": 0.05}
+FIELDS = ("d", "mu", "ds", "d_obs", "kappa", "v", "delta", "present", "ds_mask", "a", "omega", "valid")
+
+
+@dataclass
+class TrainConfig:
+    """Hyper-parameters of :func:`train_policy` (CPU-sized defaults; ``full()`` for the paper's setting)."""
+
+    variant: str = "dcbf"
+    lane_cbf: bool = True
+    epochs: int = 8
+    steps_per_epoch: int = 60
+    batch: int = 16
+    seq: int = 16
+    lr: float = 1e-3
+    control_weight: float = 1.0
+    val_fraction: float = 0.1
+    seed: int = 0
+
+    @classmethod
+    def full(cls, **kw) -> TrainConfig:
+        """The reference setting: batch 64 x sequence 32, many more steps."""
+        return cls(**({"epochs": 40, "steps_per_epoch": 400, "batch": 64, "seq": 32} | kw))
+
+
+def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Held-out validation *episodes* (never frames of training episodes)."""
+    order = np.random.default_rng(seed).permutation(n)
+    n_val = max(1, int(round(val_fraction * n))) if n > 1 else 0
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng: np.random.Generator):
+    """Random windows: yields ``(images (B, T, 3, H, W) float, fields dict of (B, T) tensors)`` forever."""
+    valid_len = data["valid"][episodes].sum(axis=1).astype(int)
+    usable = episodes[valid_len >= seq]
+    if len(usable) == 0:
+        raise ValueError(f"no episode has {seq} valid steps; lower seq or generate longer episodes")
+    lengths = data["valid"][usable].sum(axis=1).astype(int)
+    while True:
+        pick = rng.integers(0, len(usable), batch)
+        starts = rng.integers(0, lengths[pick] - seq + 1)
+        idx = usable[pick][:, None], starts[:, None] + np.arange(seq)[None, :]
+        images = torch.from_numpy(data["images"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)
+        fields = {k: torch.from_numpy(np.asarray(data[k][idx], dtype=np.float32)) for k in FIELDS}
+        yield images, fields
+
+
+def policy_loss(out, fields, control_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
+    """Normalised multi-task loss of one batch; returns the total and its parts (floats)."""
+    valid = fields["valid"]
+    def mean(x, mask):
+        return (x * mask).sum() / mask.sum().clamp(min=1.0)
+    scale = torch.tensor(ESTIMATE_SCALE)
+    truth = torch.stack([fields[k] for k in ESTIMATED], -1)
+    err = ((out.estimates - truth) / scale) ** 2
+    window = fields["ds_mask"] * valid
+    parts = {
+        "state": mean(err[..., [0, 1, 4]].mean(-1), valid),
+        "obstacle": mean(err[..., [2, 3]].mean(-1), window),
+        "presence": mean(F.binary_cross_entropy_with_logits(out.presence, fields["present"], reduction="none"), valid),
+    }
+    v_lab = fields["v"] + DT * fields["a"]
+    d_lab = fields["delta"] + DT * fields["omega"]
+    parts["targets"] = mean(((out.targets[..., 0] - v_lab) / LABEL_SCALE["v_hat"]) ** 2
+                            + ((out.targets[..., 1] - d_lab) / LABEL_SCALE["delta_hat"]) ** 2, valid) / 2
+    u_lab = torch.stack([fields["a"], fields["omega"]], -1)
+    parts["control"] = mean((((out.u - u_lab) / torch.tensor([7.0, 1.0])) ** 2).mean(-1), valid)
+    total = parts["state"] + parts["obstacle"] + parts["presence"] + parts["targets"] + control_weight * parts["control"]
+    return total, {k: float(v) for k, v in parts.items()}
+
+
+def _forward(policy, images, fields):
+    measured = torch.stack([fields["v"], fields["delta"]], -1)
+    truth = None
+    if policy.variant == "dcbf_gt":
+        truth = (torch.stack([fields[k] for k in ESTIMATED], -1), fields["present"] > 0.5)
+    return policy(images, measured, truth=truth)
+
+
+def _save_atomic(obj, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    os.close(fd)
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progress: bool = True) -> dict:
+    """Train (or resume) a policy; writes ``checkpoint`` each epoch and returns the training history.
+
+    Parameters
+    ----------
+    data : dict of arrays
+        ``images`` (E, T, H, W, 3) uint8 and the per-step fields (E, T) of :mod:`examples.vehicle.dataset`.
+    config : TrainConfig
+    checkpoint : path
+        ``.pt`` file; if it exists with the same config, training resumes from it.
+    """
+    from tqdm import tqdm
+
+    missing = [k for k in ("images",) + FIELDS if k not in data]
+    if missing:
+        raise KeyError(f"dataset lacks fields {missing}")
+    checkpoint = Path(checkpoint)
+    torch.manual_seed(config.seed)
+    train_ep, val_ep = split_episodes(len(data["images"]), config.val_fraction, config.seed)
+    policy = DrivingPolicy(config.variant, config.lane_cbf)
+    optim = torch.optim.Adam(policy.parameters(), lr=config.lr)
+    history, start = [], 0
+    if checkpoint.exists():
+        state = torch.load(checkpoint, weights_only=False)
+        if state["config"] == asdict(config):
+            policy.load_state_dict(state["model"])
+            optim.load_state_dict(state["optim"])
+            history, start = state["history"], state["epoch"]
+    rng = np.random.default_rng(config.seed + start)
+    batches = sequence_batches(data, train_ep, config.batch, config.seq, rng)
+    val_rng = np.random.default_rng(10_000 + config.seed)
+    val_batches = [next(sequence_batches(data, val_ep, config.batch, config.seq, val_rng)) for _ in range(4)] \
+        if len(val_ep) else []
+    for epoch in range(start, config.epochs):
+        policy.train()
+        bar = tqdm(range(config.steps_per_epoch), desc=f"{config.variant} epoch {epoch + 1}/{config.epochs}",
+                   disable=not progress, leave=False)
+        losses = []
+        for _ in bar:
+            images, fields = next(batches)
+            loss, _ = policy_loss(_forward(policy, images, fields), fields, config.control_weight)
+            optim.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
+            optim.step()
+            losses.append(float(loss))
+            bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
+        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses))}
+        if val_batches:
+            policy.eval()
+            with torch.no_grad():
+                parts = [policy_loss(_forward(policy, im, fl), fl, config.control_weight) for im, fl in val_batches]
+            record["val_loss"] = float(np.mean([float(p[0]) for p in parts]))
+            record["val_parts"] = {k: float(np.mean([p[1][k] for p in parts])) for k in parts[0][1]}
+        history.append(record)
+        if progress:
+            print(json.dumps(record))
+        _save_atomic({"config": asdict(config), "model": policy.state_dict(), "optim": optim.state_dict(),
+                      "history": history, "epoch": epoch + 1}, checkpoint)
+    return {"history": history, "train_episodes": train_ep.tolist(), "val_episodes": val_ep.tolist()}
+
+
+def load_policy(checkpoint: str | Path, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
+    """A trained policy in eval mode; ``variant``/``lane_cbf`` may differ from training (same weights)."""
+    state = torch.load(Path(checkpoint), weights_only=False)
+    cfg = state["config"]
+    policy = DrivingPolicy(variant or cfg["variant"], cfg["lane_cbf"] if lane_cbf is None else lane_cbf)
+    policy.load_state_dict(state["model"])
+    return policy.eval()
