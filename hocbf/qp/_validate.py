@@ -7,6 +7,7 @@ from typing import NamedTuple
 import torch
 
 from hocbf.errors import NonFiniteInputError, ShapeError
+from hocbf.qp._linalg import cholesky
 
 __all__ = ["Canonical", "canonicalize", "cholesky_checked", "MESSAGES"]
 
@@ -101,7 +102,8 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
         raise ShapeError(MESSAGES["f_shape"].format(shape=tuple(F.shape)))
     q = F.shape[-1]
     if (G is None) != (h is None):
-        raise ShapeError(MESSAGES["g_pair"].format(g="None" if G is None else "given", h="None" if h is None else "given"))
+        given = {True: "None", False: "given"}
+        raise ShapeError(MESSAGES["g_pair"].format(g=given[G is None], h=given[h is None]))
     tensors = {"F": F}
     if H is not None:
         tensors["H"] = _as_tensor(H, "H", F)
@@ -193,8 +195,8 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
 
 def cholesky_checked(H: torch.Tensor) -> torch.Tensor:
     """Lower Cholesky factor of ``H`` (1 or B, q, q); raises ``ValueError`` naming non-PD instances."""
-    L, info = torch.linalg.cholesky_ex(H)
-    bad = info != 0
+    L, ok = cholesky(H)
+    bad = ~ok
     if bad.any():
         raise ValueError(MESSAGES["not_pd"].format(which=_list(bad)))
     return L

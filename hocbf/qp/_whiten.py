@@ -11,6 +11,8 @@ from typing import NamedTuple
 
 import torch
 
+from hocbf.qp._linalg import solve_lower, solve_upper_t
+
 __all__ = ["Whitened", "whiten", "unwhiten", "default_tol"]
 
 
@@ -44,23 +46,24 @@ def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, t
     tol : float
         Relative tolerance; rows shorter than ``tol`` times the longest row are treated as zero.
     """
-    v0 = -torch.linalg.solve_triangular(L, F.unsqueeze(-1), upper=False).squeeze(-1)
-    W = torch.linalg.solve_triangular(L, G.mT, upper=False).mT
+    v0 = -solve_lower(L, F)
+    W = solve_lower(L, G)
     norms = torch.linalg.vector_norm(W, dim=-1)
-    longest = norms.amax(dim=-1, keepdim=True) if norms.shape[-1] else norms
+    m = norms.shape[-1]
+    longest = norms.amax(dim=-1, keepdim=True) if m else norms
     nonzero = (norms > tol * longest) & (norms > torch.finfo(norms.dtype).tiny)
-    finite = torch.isfinite(h)
-    usable = nonzero & finite
+    usable = nonzero & torch.isfinite(h)
     safe = torch.where(nonzero, norms, torch.ones_like(norms))
-    Wn = torch.where(nonzero.unsqueeze(-1), W / safe.unsqueeze(-1), torch.zeros_like(W))
-    hn = torch.where(usable, h / safe, torch.zeros_like(h)) if h.numel() else h
-    h_finite = torch.where(finite, h, torch.zeros_like(h))
-    hscale = h_finite.abs().amax(dim=-1, keepdim=True) if h.shape[-1] else h_finite
-    bad = (~nonzero) & finite & (h_finite < -tol * hscale)
-    zero_row_violated = bad.any(dim=-1).expand(F.shape[0]) if bad.shape[-1] else F.new_zeros(F.shape[0], dtype=bool)
+    Wn = W * (nonzero / safe).unsqueeze(-1)
+    hn = torch.where(usable, h / safe, torch.zeros_like(h))
+    zero_row_violated = F.new_zeros(F.shape[0], dtype=torch.bool)
+    if m and not bool(nonzero.all()):  # rows 0 u <= h: feasible iff h >= 0 (to tolerance)
+        h_fin = torch.where(torch.isfinite(h), h, torch.zeros_like(h))
+        bad = (~nonzero) & (h_fin < -tol * h_fin.abs().amax(dim=-1, keepdim=True))
+        zero_row_violated = bad.any(dim=-1).expand(F.shape[0])
     return Whitened(v0, Wn, hn, safe, usable, zero_row_violated)
 
 
 def unwhiten(L: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """``u = L^{-T} v`` for ``v`` of shape (B, q)."""
-    return torch.linalg.solve_triangular(L.mT, v.unsqueeze(-1), upper=True).squeeze(-1)
+    return solve_upper_t(L, v)

@@ -26,7 +26,8 @@ from typing import NamedTuple
 
 import torch
 
-from hocbf.qp._whiten import Whitened, unwhiten, whiten
+from hocbf.qp._linalg import solve_upper_t, spd_solve
+from hocbf.qp._whiten import Whitened, whiten
 
 __all__ = ["MAX_EXACT_CONTROLS", "ExactSolution", "solve_exact", "n_candidates"]
 
@@ -66,32 +67,44 @@ def _safe(det: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, det, torch.ones_like(det))
 
 
-def _candidates(k: int, q: int, v0, Wn, hn, usable, idx, tol):
-    """Candidate points ``v`` (B, C, q), multipliers (B, C, k), validity (B, C), dual scale (B, C)."""
+def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor, idx: torch.Tensor, tol: float):
+    """Candidates with active sets of size ``k``.
+
+    Returns homogeneous points ``X`` (B, C, q + 1) (the point is ``X[..., :q] / X[..., q]``, last entry
+    > 0), validity ``ok`` (B, C), dual feasibility ``dual`` (B, C) and the distance moved from ``v0`` (B, C).
+    """
+    v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
     B = v0.shape[0]
+    C = idx.shape[0]
+    x0 = v0.unsqueeze(1)  # (B, 1, q)
     if k == 0:
-        v = v0.unsqueeze(1)
-        return v, v0.new_zeros(B, 1, 0), v0.new_ones(B, 1, dtype=torch.bool), v0.new_ones(B, 1)
-    w = [Wn[:, idx[:, j], :] for j in range(k)]  # each (Bw, C, q)
-    b = [hn[:, idx[:, j]] for j in range(k)]  # each (Bh, C)
+        X = torch.cat((x0, v0.new_ones(B, 1, 1)), -1)
+        true = v0.new_ones(B, 1, dtype=torch.bool)
+        return X, true, true, v0.new_zeros(B, 1)
+    if k == 1:  # projection onto each hyperplane (all rows, in order); multiplier r_i
+        X = torch.cat((x0 - r.unsqueeze(-1) * Wn, torch.ones_like(r).unsqueeze(-1)), -1)
+        dual = r >= -tol * (v0n + r.abs())
+        return X, usable.expand(B, C), dual, r.abs()
     ok = usable[:, idx[:, 0]]
     for j in range(1, k):
         ok = ok & usable[:, idx[:, j]]
-    x0 = v0.unsqueeze(1)  # (B, 1, q)
-    if k == 1:
-        r = _dot(w[0], x0) - b[0]  # (B, C)
-        v = x0 - r.unsqueeze(-1) * w[0]
-        lam = r.unsqueeze(-1)
-        det = torch.ones_like(r)
-    elif k == 2 and q == 2:
-        (a0, a1), (c0, c1) = w[0].unbind(-1), w[1].unbind(-1)
-        det = a0 * c1 - a1 * c0
-        ok = ok & (det.abs() > tol)
-        d = _safe(det, ok)
-        v = torch.stack(((b[0] * c1 - b[1] * a1) / d, (a0 * b[1] - c0 * b[0]) / d), dim=-1)
-        e0, e1 = (x0 - v).unbind(-1)
-        lam = torch.stack(((e0 * c1 - e1 * c0) / d, (a0 * e1 - a1 * e0) / d), dim=-1)
-    elif k == 2 and q == 3:
+    if k == 2 and q == 2:  # vertex of two lines: cross product of homogeneous lines (a, b, -c)
+        I, J = idx[:, 0], idx[:, 1]
+        pi = torch.cat((Wn[:, I], -hn[:, I].unsqueeze(-1)), -1)
+        pj = torch.cat((Wn[:, J], -hn[:, J].unsqueeze(-1)), -1)
+        N = _cross(pi, pj)
+        det = N[..., 2]
+        ok = (ok & (det.abs() > tol)).expand(B, C)
+        X = torch.where(ok.unsqueeze(-1), N * torch.sign(det).unsqueeze(-1), torch.cat((x0, v0.new_ones(B, 1, 1)), -1))
+        kij = _dot(Wn[:, I], Wn[:, J])
+        ri, rj = r[:, I], r[:, J]
+        slack = tol * (v0n + ri.abs() + rj.abs()) * det.abs()  # multipliers are (r_i - k r_j) / det^2
+        dual = (ri - kij * rj >= -slack) & (rj - kij * ri >= -slack)
+        moved = torch.linalg.vector_norm(X[..., :2] / X[..., 2:] - x0, dim=-1)
+        return X, ok, dual, moved
+    w = [Wn[:, idx[:, j], :] for j in range(k)]  # each (Bw, C, q)
+    b = [hn[:, idx[:, j]] for j in range(k)]  # each (Bh, C)
+    if k == 2 and q == 3:  # projection onto the line where two planes meet
         n = _cross(w[0], w[1])
         nn = _dot(n, n)
         det = nn.sqrt()
@@ -101,7 +114,7 @@ def _candidates(k: int, q: int, v0, Wn, hn, usable, idx, tol):
         v = p + n * (_dot(n, x0 - p).unsqueeze(-1) / nn)
         e = x0 - v
         lam = torch.stack((_dot(_cross(e, w[1]), n), _dot(_cross(w[0], e), n)), dim=-1) / nn
-    elif k == 3 and q == 3:
+    elif k == 3 and q == 3:  # vertex of three planes (Cramer with cross products)
         c12, c20, c01 = _cross(w[1], w[2]), _cross(w[2], w[0]), _cross(w[0], w[1])
         det = _dot(w[0], c12)
         ok = ok & (det.abs() > tol)
@@ -111,40 +124,112 @@ def _candidates(k: int, q: int, v0, Wn, hn, usable, idx, tol):
         lam = torch.stack((_dot(e, c12), _dot(e, c20), _dot(e, c01)), dim=-1) / d
     else:  # pragma: no cover - guarded by solve_exact
         raise AssertionError(f"no closed form for k={k}, q={q}")
-    v = torch.where(ok.unsqueeze(-1), v, x0.expand_as(v))
-    lam = torch.where(ok.unsqueeze(-1), lam, torch.zeros_like(lam))
-    return v, lam, ok.expand(B, -1), det.abs().expand(B, -1)
+    ok = ok.expand(B, C)
+    v = torch.where(ok.unsqueeze(-1), v.expand(B, C, q), x0)
+    moved = torch.linalg.vector_norm(v - x0, dim=-1)
+    vn = torch.linalg.vector_norm(v, dim=-1)
+    dscale = tol * (v0n + vn + moved) / torch.clamp(det.abs(), min=tol)
+    dual = (lam >= -dscale.unsqueeze(-1)).all(dim=-1)
+    return torch.cat((v, torch.ones_like(vn).unsqueeze(-1)), -1), ok, dual, moved
+
+
+@lru_cache(maxsize=64)
+def _pair_index(m: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Row indices ``(I, J)`` of the pairs ``i < j`` in the order of ``itertools.combinations``."""
+    pairs = torch.tensor(_subsets(m, 2), dtype=torch.long, device=device).reshape(-1, 2)
+    return pairs[:, 0].contiguous(), pairs[:, 1].contiguous()
+
+
+def _select_q2(wh: Whitened, tol: float):
+    """Candidates for two controls (struct-of-arrays, few passes over the data).
+
+    Returns homogeneous points ``X`` (B, C, 3), validity and dual feasibility (B, C), the row excess
+    ``r`` (B, m) at ``v0`` and ``||v0||`` (B, 1).
+    """
+    v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
+    B = v0.shape[0]
+    m = Wn.shape[-2]
+    a, b = Wn[..., 0], Wn[..., 1]
+    v0x, v0y = v0[:, :1], v0[:, 1:]
+    r = torch.addcmul(torch.addcmul(-hn, a, v0x), b, v0y)  # (B, m) row excess at v0 = single-row multiplier
+    v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
+    all_usable = bool(usable.all())
+    scale = tol * (v0n + r.abs().amax(-1, keepdim=True))  # (B, 1) tolerance of the multiplier signs
+    true = torch.ones(B, 1, dtype=torch.bool, device=v0.device)
+    one = v0.new_ones(()).expand(B, m)
+    X = [torch.cat((v0, v0.new_ones(B, 1)), -1).unsqueeze(1), torch.stack((v0x - r * a, v0y - r * b, one), -1)]
+    ok = [true, usable.expand(B, m)]
+    dual = [true, r >= -scale]
+    if m >= 2:
+        I, J = _pair_index(m, v0.device)
+        T = torch.stack((a.expand(B, m), b.expand(B, m), hn.expand(B, m), r), -1)
+        ai, bi, ci, ri = T.index_select(1, I).unbind(-1)
+        aj, bj, cj, rj = T.index_select(1, J).unbind(-1)
+        Nz = ai * bj - bi * aj  # vertex (Nx, Ny, Nz) = (a_i, b_i, -c_i) x (a_j, b_j, -c_j), |Nz| = sin(angle)
+        N = torch.stack((ci * bj - bi * cj, ai * cj - ci * aj, Nz), -1)
+        absz = Nz.abs()
+        okp = absz > tol
+        if not all_usable:
+            okp = okp & ok[1][:, I] & ok[1][:, J]
+        N = torch.where(okp.unsqueeze(-1), N * torch.sign(Nz).unsqueeze(-1), X[0])
+        K = ai * aj + bi * bj  # multipliers of the vertex are (r_i - K r_j) / Nz^2, (r_j - K r_i) / Nz^2
+        lo = torch.minimum(ri - K * rj, rj - K * ri)
+        X.append(N), ok.append(okp), dual.append(lo >= -scale * absz)
+    return torch.cat(X, 1), torch.cat(ok, 1), torch.cat(dual, 1), r, v0n
 
 
 def _select(wh: Whitened, tables, tol: float):
-    """Pick the solution candidate for each instance of one chunk."""
+    """Pick the solution candidate of each instance (one chunk of the batch)."""
     v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
     B, q = v0.shape
-    vs, lams, primal, dual, dist = [], [], [], [], []
-    v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)  # (B, 1)
-    for k, idx in enumerate(tables):
-        v, lam, ok, det = _candidates(k, q, v0, Wn, hn, usable, idx, tol)
-        slack = v @ Wn.mT - hn.unsqueeze(1)  # (B, C, m): row value minus bound, <= 0 when satisfied
-        vn = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
-        thresh = tol * (hn.abs().unsqueeze(1) + vn)
-        good = (slack <= thresh) | ~usable.unsqueeze(1)
-        p = ok & good.all(dim=-1)
-        moved = torch.linalg.vector_norm(v - v0.unsqueeze(1), dim=-1)
-        dscale = tol * (v0n + vn.squeeze(-1) + moved) / torch.clamp(det, min=tol)
-        d = (lam >= -dscale.unsqueeze(-1)).all(dim=-1) if k else torch.ones_like(p)
-        lam_pad = torch.nn.functional.pad(lam, (0, q - k))
-        vs.append(v), lams.append(lam_pad), primal.append(p), dual.append(p & d), dist.append(moved)
-    V, LAM = torch.cat(vs, 1), torch.cat(lams, 1)
-    P, KKT, rho = torch.cat(primal, 1), torch.cat(dual, 1), torch.cat(dist, 1)
-    first_kkt = torch.argmax(KKT.to(torch.int8), dim=1)  # first True: smallest active set
-    closest = torch.argmin(torch.where(P, rho, torch.full_like(rho, float("inf"))), dim=1)
-    choice = torch.where(KKT.any(dim=1), first_kkt, closest)
-    rows = torch.arange(B, device=v0.device)
+    big = torch.finfo(v0.dtype).max / 16
+    if q == 2:
+        X, ok, dual, r, v0n = _select_q2(wh, tol)
+        rho = None
+    else:
+        r = (Wn @ v0.unsqueeze(-1)).squeeze(-1) - hn  # (B, m): row excess at v0
+        v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
+        Xs, oks, duals, dists = [], [], [], []
+        for k, idx in enumerate(tables):
+            X, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
+            Xs.append(X), oks.append(ok), duals.append(dual), dists.append(moved)
+        X, ok, dual, rho = torch.cat(Xs, 1), torch.cat(oks, 1), torch.cat(duals, 1), torch.cat(dists, 1)
+    if Wn.shape[-2]:
+        # homogeneous rows [w_j, -(hn_j + tol |hn_j|)]: one matmul gives every candidate's worst row excess
+        shifted = torch.where(usable, hn + tol * hn.abs(), torch.full_like(hn, big))
+        rows_h = torch.cat((Wn.expand(*shifted.shape, q), -shifted.unsqueeze(-1)), -1)
+        excess = (rows_h @ X.mT).amax(-2)
+        xn = X[..., 0] ** 2
+        for j in range(1, q):
+            xn = xn + X[..., j] ** 2
+        P = ok & (excess <= tol * xn.sqrt())
+    else:
+        P = ok
+    KKT = P & dual
+    choice = torch.argmax(KKT.to(torch.int8), dim=1)  # first True: smallest active set
+    has_kkt = KKT.any(dim=1)
+    if not bool(has_kkt.all()):  # rounding left no KKT candidate: take the closest primal-feasible one
+        if rho is None:
+            rho = torch.linalg.vector_norm(X[..., :q] / X[..., q:] - v0.unsqueeze(1), dim=-1)
+        closest = torch.argmin(torch.where(P, rho, torch.full_like(rho, float("inf"))), dim=1)
+        choice = torch.where(has_kkt, choice, closest)
     feasible = P.any(dim=1) & ~wh.zero_row_violated
-    v = torch.where(feasible.unsqueeze(-1), V[rows, choice], v0)
-    return v, LAM[rows, choice], choice, feasible
+    Xc = torch.gather(X, 1, choice.view(B, 1, 1).expand(B, 1, q + 1)).squeeze(1)
+    v = torch.where(feasible.unsqueeze(-1), Xc[:, :q] / Xc[:, q:], v0)
+    return v, r, choice, feasible
 
 
+def _multipliers(wh: Whitened, r: torch.Tensor, idx: torch.Tensor, amask: torch.Tensor) -> torch.Tensor:
+    """Multipliers (B, k) of the chosen active sets: ``(W_S W_S^T) lam = r_S`` (unit rows)."""
+    B, k = idx.shape
+    q = wh.v0.shape[1]
+    Ws = torch.gather(wh.Wn.expand(B, -1, -1), 1, idx.unsqueeze(-1).expand(B, k, q)) * amask.unsqueeze(-1)
+    K = Ws @ Ws.mT + torch.diag_embed((~amask).to(Ws.dtype))
+    rs = torch.gather(r, 1, idx) * amask
+    return spd_solve(K, rs) * amask
+
+
+@lru_cache(maxsize=64)
 def _tables(q: int, m: int, device) -> tuple[list[torch.Tensor], torch.Tensor, torch.Tensor]:
     """Index tables per active-set size and the padded (C, q) table of all candidates."""
     per_k, flat, mask = [], [], []
@@ -190,13 +275,11 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
     for start in range(0, B, chunk):
         sl = slice(start, min(B, start + chunk))
         wh = whiten(_rows(L, sl), F[sl], _rows(G, sl), _rows(h, sl), tol)
-        v, lam, choice, feasible = _select(wh, per_k, tol)
-        idx = flat[choice]
-        scale = torch.gather(wh.norms.expand(v.shape[0], -1), 1, idx)
-        vs.append(v), lams.append(lam / scale), choices.append(choice), feas.append(feasible)
-    v, lam, choice, feasible = (torch.cat(t, 0) for t in (vs, lams, choices, feas))
-    idx, amask = flat[choice], mask[choice]
-    lam = torch.where(amask & feasible.unsqueeze(-1), lam, torch.zeros_like(lam))
-    amask = amask & feasible.unsqueeze(-1)
+        v, r, choice, feasible = _select(wh, per_k, tol)
+        idx, amask = flat[choice], mask[choice] & feasible.unsqueeze(-1)
+        lam = _multipliers(wh, r, idx, amask) / torch.gather(wh.norms.expand(v.shape[0], -1), 1, idx)
+        vs.append(v), lams.append(lam), choices.append(choice), feas.append(feasible)
+    v, lam, choice, feasible = (torch.cat(t, 0) if len(t) > 1 else t[0] for t in (vs, lams, choices, feas))
+    idx, amask = flat[choice], mask[choice] & feasible.unsqueeze(-1)
     multipliers = F.new_zeros(B, m).scatter_add_(1, idx, lam)
-    return ExactSolution(unwhiten(L, v), multipliers, idx, amask, feasible)
+    return ExactSolution(solve_upper_t(L, v), multipliers, idx, amask, feasible)

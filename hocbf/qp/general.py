@@ -71,7 +71,9 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
         rd = v - v0 + (Wt @ z.unsqueeze(-1)).squeeze(-1)
         rp = (Wn @ v.unsqueeze(-1)).squeeze(-1) + s - hn
         mu = (s * z).sum(-1) / max(m, 1)
-        conv = (rd.abs().amax(-1) <= ip_tol * scale_d) & (mu <= ip_tol * scale_d * scale_p)
+        sd = scale_d + (z.amax(-1) if m else 0.0)
+        gap_scale = 1.0 + 0.5 * ((v - v0) ** 2).sum(-1)
+        conv = (rd.abs().amax(-1) <= ip_tol * sd) & (mu * max(m, 1) <= ip_tol * gap_scale)
         if m:
             conv = conv & (rp.abs().amax(-1) <= ip_tol * scale_p)
             y = z / z.sum(-1, keepdim=True)
@@ -149,7 +151,7 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     B, q = F.shape
     m = G.shape[-2]
     eps = torch.finfo(F.dtype).eps
-    ip_tol = max(tol, eps ** (2 / 3))
+    ip_tol = max(tol, eps**0.5)
     delta = eps**0.7
     wh = whiten(L, F, G, h, tol)
     v0 = wh.v0
@@ -170,7 +172,8 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
         lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
         vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
         viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn
-        p_ok = ((viol <= tol * (hn.abs() + vn)) | ~usable).all(-1)
+        thresh = tol * (hn.abs() + vn)
+        p_ok = ((viol <= thresh) | ~usable).all(-1)
         dtol = tol * (v0n + vn + torch.linalg.vector_norm(vp - v0, dim=-1, keepdim=True))
         d_ok = ((lam >= -dtol) | ~active).all(-1)
         new_ok = p_ok & d_ok & ~ok & ~infeasible & torch.isfinite(vp).all(-1)
@@ -180,7 +183,7 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
         ok = ok | new_ok
         if bool((ok | infeasible).all()):
             break
-        active = torch.where(ok.unsqueeze(-1), active, ((active & (lam >= -dtol)) | (viol > 0)) & usable)
+        active = torch.where(ok.unsqueeze(-1), active, ((active & (lam >= -dtol)) | (viol > thresh)) & usable)
     status = torch.full((B,), int(Status.INACCURATE), dtype=torch.long, device=F.device)
     status = torch.where(ok, torch.full_like(status, int(Status.OPTIMAL)), status)
     status = torch.where(infeasible & ~ok, torch.full_like(status, int(Status.INFEASIBLE)), status)

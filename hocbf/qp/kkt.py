@@ -17,6 +17,8 @@ from typing import NamedTuple
 
 import torch
 
+from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
+
 __all__ = ["CoreSolution", "QPFunction", "kkt_backward"]
 
 
@@ -29,25 +31,32 @@ class CoreSolution(NamedTuple):
     active_mask: torch.Tensor  # (B, k) bool
     solved: torch.Tensor  # (B,) bool: u is an optimum (gradients flow)
     status: torch.Tensor  # (B,) int64
-    regularize: float  # relative regularisation of the backward KKT solve (0 for independent active rows)
+    chol: torch.Tensor  # (1 or B, q, q) lower Cholesky factor of H
+    regularize: float  # relative regularisation of the backward solve (0: active rows independent)
 
 
-def kkt_backward(H, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0.0):
+def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0.0):
     """Gradients of ``L`` with respect to ``(H, F, G, h)`` given ``grad_u = dL/du``.
+
+    Uses the Schur complement of the KKT matrix with ``H = L L^T``: with ``y = L^{-1} g`` and the active
+    rows whitened, ``W_A = G_A L^{-T}`` (scaled to unit rows), ``(W_A W_A^T) dlam = -W_A y`` and
+    ``dx = -L^{-T} (y + W_A^T dlam)``.
 
     Parameters
     ----------
-    H : torch.Tensor, shape (1 or B, q, q)
+    L : torch.Tensor, shape (1 or B, q, q)
+        Lower Cholesky factor of ``H``.
     G : torch.Tensor, shape (1 or B, m, q)
     u : torch.Tensor, shape (B, q)
     lam : torch.Tensor, shape (B, m)
     idx, amask : torch.Tensor, shape (B, k)
         Active rows (indices into ``G``) and which slots are real.
     solved : torch.Tensor, shape (B,), bool
+        Instances whose gradient is propagated (others get zero).
     grad_u : torch.Tensor, shape (B, q)
     regularize : float
-        ``> 0`` adds ``-regularize`` on the multiplier block (rows scaled to unit norm) and refines twice
-        against the unregularised system; use it when active rows may be linearly dependent.
+        ``> 0`` adds ``regularize * I`` to the (unit-diagonal) Gram matrix of the active rows and refines
+        twice against the unregularised system; needed when active rows may be linearly dependent.
 
     Returns
     -------
@@ -56,31 +65,30 @@ def kkt_backward(H, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0
     """
     B, q = u.shape
     k = idx.shape[1]
-    Gb = G.expand(B, -1, -1)
-    Gs = torch.gather(Gb, 1, idx.unsqueeze(-1).expand(B, k, q))
-    norms = torch.linalg.vector_norm(Gs, dim=-1)
-    live = amask & (norms > 0)
-    scale = torch.where(live, norms, torch.ones_like(norms))
-    Gs = torch.where(live.unsqueeze(-1), Gs / scale.unsqueeze(-1), torch.zeros_like(Gs))
-    Hb = H.expand(B, q, q)
-    hscale = torch.linalg.matrix_norm(Hb).reshape(B, 1)
-    corner0 = torch.diag_embed((~live).to(u.dtype))
-    K0 = torch.cat((torch.cat((Hb, Gs.mT), -1), torch.cat((Gs, corner0), -1)), 1)
     g = torch.where(solved.unsqueeze(-1), grad_u, torch.zeros_like(grad_u))
-    rhs = torch.cat((-g, g.new_zeros(B, k)), 1).unsqueeze(-1)
-    if regularize > 0 and k:
-        shift = torch.cat((u.new_zeros(B, q), live.to(u.dtype) * regularize * hscale), 1)
-        K = K0 - torch.diag_embed(shift)
-        LU, piv = torch.linalg.lu_factor(K)
-        sol = torch.linalg.lu_solve(LU, piv, rhs)
-        for _ in range(2):
-            sol = sol + torch.linalg.lu_solve(LU, piv, rhs - K0 @ sol)
+    y = solve_lower(L, g)
+    if k:
+        Gs = torch.gather(G.expand(B, -1, -1), 1, idx.unsqueeze(-1).expand(B, k, q))
+        Ws = solve_lower(L, Gs)
+        norms = torch.linalg.vector_norm(Ws, dim=-1)
+        live = amask & (norms > 0)
+        scale = torch.where(live, norms, torch.ones_like(norms))
+        Ws = Ws * (live / scale).unsqueeze(-1)
+        K0 = Ws @ Ws.mT + torch.diag_embed((~live).to(u.dtype))
+        rhs = (Ws @ y.unsqueeze(-1)).squeeze(-1)
+        if regularize > 0:
+            K = K0 + regularize * torch.eye(k, dtype=u.dtype, device=u.device)
+            t = spd_solve(K, rhs)
+            for _ in range(2):
+                t = t + spd_solve(K, rhs - (K0 @ t.unsqueeze(-1)).squeeze(-1))
+        else:
+            t = spd_solve(K0, rhs)
+        t = torch.where(live, t, torch.zeros_like(t))
+        dx = -solve_upper_t(L, y - (Ws.mT @ t.unsqueeze(-1)).squeeze(-1))
+        dlam = u.new_zeros(B, G.shape[-2]).scatter_add_(1, idx, -t / scale)
     else:
-        sol = torch.linalg.solve(K0, rhs)
-    sol = sol.squeeze(-1)
-    dx = sol[:, :q]
-    dl = torch.where(live, sol[:, q:] / scale, torch.zeros_like(scale))
-    dlam = u.new_zeros(B, G.shape[-2]).scatter_add_(1, idx, dl)
+        dx = -solve_upper_t(L, y)
+        dlam = u.new_zeros(B, G.shape[-2])
     grad_F = dx
     grad_h = -dlam
     grad_G = dlam.unsqueeze(-1) * u.unsqueeze(1) + lam.unsqueeze(-1) * dx.unsqueeze(1)
@@ -108,17 +116,18 @@ class QPFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, H, F, G, h, solver: Callable[..., CoreSolution]):
         sol = solver(H, F, G, h)
-        ctx.save_for_backward(H, G, h, sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.solved)
+        ctx.save_for_backward(H, G, h, sol.chol, sol.u, sol.multipliers, sol.active_index, sol.active_mask,
+                              sol.solved)
         ctx.regularize = sol.regularize
         ctx.mark_non_differentiable(sol.multipliers, sol.active_index, sol.active_mask, sol.status)
         return sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.status
 
     @staticmethod
     def backward(ctx, grad_u, *unused):
-        H, G, h, u, lam, idx, amask, solved = ctx.saved_tensors
+        H, G, h, L, u, lam, idx, amask, solved = ctx.saved_tensors
         if grad_u is None:
             return None, None, None, None, None
-        gH, gF, gG, gh = kkt_backward(H, G, u, lam, idx, amask, solved, grad_u, ctx.regularize)
+        gH, gF, gG, gh = kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, ctx.regularize)
         needs = ctx.needs_input_grad
         return (
             _reduce(gH, H) if needs[0] else None,

@@ -22,18 +22,20 @@ INFEASIBLE_MODES = ("raise", "flag", "relax")
 
 def _exact_core(tol: float):
     def solver(H, F, G, h) -> CoreSolution:
-        sol = solve_exact(cholesky_checked(H), F, G, h, tol)
-        status = torch.where(sol.feasible, int(Status.OPTIMAL), int(Status.INFEASIBLE)).to(torch.long)
-        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible, status, 0.0)
+        L = cholesky_checked(H)
+        sol = solve_exact(L, F, G, h, tol)
+        status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
+        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible, status, L, 0.0)
 
     return solver
 
 
 def _general_core(tol: float, max_iter: int):
     def solver(H, F, G, h) -> CoreSolution:
-        sol = solve_general(cholesky_checked(H), F, G, h, tol, max_iter)
-        solved = (sol.status == Status.OPTIMAL) | (sol.status == Status.INACCURATE)
-        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, solved, sol.status,
+        L = cholesky_checked(H)
+        sol = solve_general(L, F, G, h, tol, max_iter)
+        solved = sol.status != int(Status.INFEASIBLE)
+        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, solved, sol.status, L,
                             sol.regularize)
 
     return solver
@@ -90,7 +92,8 @@ def _relax(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter:
 
     H, F, G, h, lo, hi = take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
     zeros = F.new_zeros(n, q, m)
-    Haug = torch.cat((torch.cat((H, zeros), -1), torch.cat((zeros.mT, torch.diag_embed(F.new_full((n, m), weight))), -1)), 1)
+    slack_block = torch.diag_embed(F.new_full((n, m), weight))
+    Haug = torch.cat((torch.cat((H, zeros), -1), torch.cat((zeros.mT, slack_block), -1)), 1)
     Faug = torch.cat((F, F.new_zeros(n, m)), 1)
     Gaug = torch.cat((G, -torch.eye(m, dtype=F.dtype, device=F.device).expand(n, m, m)), -1)
     Gfull, hfull = Gaug, h
