@@ -48,18 +48,20 @@ class NMPCExpert:
     strict : bool
         Raise :class:`hocbf.SolverError` on a failed solve instead of applying the backup control (the previous
         plan's next control) and reporting status ``failed``.
+    compiled : bool
+        Run the fast path as generated, compiled C (cached on disk; the first build takes ~20 s).
     """
 
     status_names = NMPC_STATUS
 
     def __init__(self, config=None, solver: str = "fatrop", fallback: str | None = "ipopt", v_ref: float = SPEED_REF,
-                 strict: bool = False, name: str = "nmpc"):
+                 strict: bool = False, compiled: bool = False, name: str = "nmpc"):
         from examples.vehicle.nmpc import NMPC, NMPCConfig
 
         self._base = config or NMPCConfig()
         self._NMPC, self._NMPCConfig = NMPC, NMPCConfig
         self._solver, self._fallback = solver, fallback
-        self._v_ref, self._strict, self.name = float(v_ref), bool(strict), name
+        self._v_ref, self._strict, self._compiled, self.name = float(v_ref), bool(strict), bool(compiled), name
         self._mpc = None
         self._warm: dict[int, object] = {}
         self.system = self._make(self._base.n_disks).system
@@ -68,7 +70,8 @@ class NMPCExpert:
         if self._mpc is None or self._mpc.config.n_disks != n_disks:
             from dataclasses import replace
 
-            self._mpc = self._NMPC(replace(self._base, n_disks=n_disks), self._solver, self._fallback)
+            self._mpc = self._NMPC(replace(self._base, n_disks=n_disks), self._solver, self._fallback,
+                                   compiled=self._compiled)
         return self._mpc
 
     @property

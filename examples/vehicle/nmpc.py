@@ -24,9 +24,16 @@ whose result violates the constraints is reported as failed even if the solver c
 
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
 import time
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
+from pathlib import Path
 from typing import NamedTuple
 
 import casadi as ca
@@ -37,7 +44,7 @@ from examples.vehicle.model import U_MAX, expert_model
 __all__ = [
     "HORIZON", "DT", "EXPERT_RADIUS", "HARD_RADIUS", "LANE_BOUND", "SPEED_REF", "V_MAX", "DELTA_MAX",
     "JERK_MAX", "STEER_ACC_MAX", "SOLVERS",
-    "NMPCWeights", "NMPCConfig", "SolveStatus", "NMPCSolution", "NMPC",
+    "NMPCWeights", "NMPCConfig", "SolveStatus", "NMPCSolution", "NMPC", "stage_functions",
 ]
 
 HORIZON = 20            #: prediction steps
@@ -57,6 +64,9 @@ PASS_AFTER = 8.0        #: ... and ends this far after it (m)
 PASS_RAMP = 2.0         #: length scale of its smooth on/off ramps (m)
 VIOLATION_TOL = 1e-5    #: largest accepted constraint violation of a returned solution
 SOLVERS = ("fatrop", "ipopt")
+
+CACHE_ENV = "HOCBF_CACHE"  #: environment variable overriding the cache folder of compiled NMPC solvers
+_CFLAGS = ("-O1",)      # -O1 compiles the NMPC's functions in ~20 s; -O2/-O3 take much longer for little gain
 
 _NX, _NU = 7, 2         # expert model states (s, d, mu, v, delta, a, omega), controls (jerk, steer_acc)
 
@@ -129,6 +139,67 @@ class NMPCSolution(NamedTuple):
     status: SolveStatus
 
 
+def stage_functions(cfg: NMPCConfig, system=None) -> dict:
+    """The NMPC's building blocks as named CasADi Functions (SX), shared by every formulation.
+
+    ``stage_p`` is ``(v_ref, disks (3 n_disks))``; ``u`` is ``(jerk, steer_acc, slack_1..slack_n_disks)``.
+
+    Returns
+    -------
+    dict
+        ``step(x, u2, kappa) -> x_next`` (RK4 over ``dt``), ``cost(x, u, stage_p)``, ``terminal_cost(x, stage_p)``,
+        ``path(x, u, stage_p)`` (lane, hard disks, softened expert disks) and ``terminal_path(x, stage_p)`` (lane,
+        hard disks), their numeric bounds ``path_bounds``, ``terminal_path_bounds`` (lists lo, hi) and the variable
+        bounds ``bounds = (x_lo, x_hi, u_lo, u_hi)``.
+    """
+    system = system or expert_model()
+    w, nd = cfg.weights, int(cfg.n_disks)
+    x, u = ca.SX.sym("x", _NX), ca.SX.sym("u", _NU + nd)
+    stage_p = ca.SX.sym("stage_p", 1 + 3 * nd)
+    v_ref, disks = stage_p[0], stage_p[1:]
+
+    d_ref = 0                                     # lateral reference: lane centre, or a disk's free side
+    for i in range(nd):
+        s_c, d_c, moving = disks[3 * i], disks[3 * i + 1], disks[3 * i + 2]
+        need = ca.fmax(cfg.radius + PASS_MARGIN - ca.fabs(d_c), 0)
+        target = -ca.sign(d_c) * ca.fmin(need, cfg.lane_bound - 0.01)
+        ds = x[0] - s_c
+        rise, fall = ca.exp(-(ds + PASS_BEFORE) / PASS_RAMP), ca.exp((ds - PASS_AFTER) / PASS_RAMP)
+        d_ref += (1 - moving) * target / ((1 + rise) * (1 + fall))             # smooth 0 -> 1 -> 0 window
+    state_cost = (w.d * (x[1] - d_ref) ** 2 + w.mu * x[2] ** 2 + w.v * (x[3] - v_ref) ** 2 + w.delta * x[4] ** 2
+                  + w.a * x[5] ** 2 + w.omega * x[6] ** 2)
+    control_cost = w.jerk * u[0] ** 2 + w.steer_acc * u[1] ** 2 + cfg.slack_weight * ca.sum1(u[_NU:])
+
+    rows, lo, hi = [x[1]], [-cfg.lane_bound], [cfg.lane_bound]                  # lane keeping
+    soft = []
+    for i in range(nd):
+        s_c, d_c, moving = disks[3 * i], disks[3 * i + 1], disks[3 * i + 2]
+        s_c = (1 - moving) * s_c + moving * x[0]                                 # parked disks follow the ego
+        dist2 = (x[0] - s_c) ** 2 + (x[1] - d_c) ** 2
+        rows.append(dist2 - cfg.hard_radius**2)                                   # hard disk
+        lo.append(0.0)
+        hi.append(ca.inf)
+        soft.append(dist2 - cfg.radius**2 + u[_NU + i])                          # expert disk, L1-softened
+    hard = ca.vertcat(*rows)
+    names = ["x", "u", "stage_p"]
+    return {
+        "step": system.rk4_step(cfg.dt),
+        "cost": ca.Function("cost", [x, u, stage_p], [state_cost + control_cost], names, ["cost"]),
+        "terminal_cost": ca.Function("terminal_cost", [x, stage_p], [w.terminal * state_cost], ["x", "stage_p"],
+                                     ["cost"]),
+        "path": ca.Function("path", [x, u, stage_p], [ca.vertcat(hard, *soft)], names, ["g"]),
+        "terminal_path": ca.Function("terminal_path", [x, stage_p], [hard], ["x", "stage_p"], ["g"]),
+        "path_bounds": (lo + [0.0] * nd, hi + [ca.inf] * nd),
+        "terminal_path_bounds": (lo, hi),
+        "bounds": (
+            [-ca.inf, -ca.inf, -ca.inf, 0.0, -cfg.delta_max, -cfg.a_max, -cfg.omega_max],
+            [ca.inf, ca.inf, ca.inf, cfg.v_max, cfg.delta_max, cfg.a_max, cfg.omega_max],
+            [-cfg.jerk_max, -cfg.steer_acc_max] + [0.0] * nd,
+            [cfg.jerk_max, cfg.steer_acc_max] + [ca.inf] * nd,
+        ),
+    }
+
+
 class NMPC:
     """The expert NMPC on :func:`~examples.vehicle.model.expert_model`.
 
@@ -152,8 +223,9 @@ class NMPC:
     """
 
     def __init__(self, config: NMPCConfig | None = None, solver: str = "fatrop", fallback: str | None = "ipopt",
-                 max_iter: int = 200):
+                 max_iter: int = 200, compiled: bool = False, cache_dir: str | Path | None = None):
         self._cfg = config or NMPCConfig()
+        self._compiled, self._cache_dir = bool(compiled), cache_dir
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
         if fallback not in (None, "ipopt"):
@@ -161,6 +233,7 @@ class NMPC:
         self._solver_name, self._fallback_name, self._max_iter = solver, fallback, int(max_iter)
         self._system = expert_model()
         self._build()
+        self._solvers  # noqa: B018 - build (and compile) now, so solve times never include construction
 
     # ------------------------------------------------------------------ structure
     @property
@@ -177,81 +250,49 @@ class NMPC:
         return self._cfg.n_disks
 
     def _build(self) -> None:
-        cfg, w = self._cfg, self._cfg.weights
+        cfg = self._cfg
         N, nd = int(cfg.horizon), int(cfg.n_disks)
         nu = _NU + nd
-        step = self._system.rk4_step(cfg.dt)
-        kappa, v_ref = ca.SX.sym("kappa", N), ca.SX.sym("v_ref")
-        disks = ca.SX.sym("disks", 3 * nd)
+        self._stage = stage_functions(cfg, self._system)
+        step, cost, path = self._stage["step"], self._stage["cost"], self._stage["path"]
+        term_cost, term_path = self._stage["terminal_cost"], self._stage["terminal_path"]
+        kappa, stage_p = ca.SX.sym("kappa", N), ca.SX.sym("stage_p", 1 + 3 * nd)   # (v_ref, disks)
         X = [ca.SX.sym(f"x{k}", _NX) for k in range(N + 1)]
         U = [ca.SX.sym(f"u{k}", nu) for k in range(N)]
-        xlb = [-ca.inf, -ca.inf, -ca.inf, 0.0, -cfg.delta_max, -cfg.a_max, -cfg.omega_max]
-        xub = [ca.inf, ca.inf, ca.inf, cfg.v_max, cfg.delta_max, cfg.a_max, cfg.omega_max]
-        ulb = [-cfg.jerk_max, -cfg.steer_acc_max] + [0.0] * nd
-        uub = [cfg.jerk_max, cfg.steer_acc_max] + [ca.inf] * nd
-
-        def d_ref(x):
-            """Lateral reference: the lane centre, or the free side of a disk while passing it."""
-            ref = 0
-            for i in range(nd):
-                s_c, d_c, moving = disks[3 * i], disks[3 * i + 1], disks[3 * i + 2]
-                need = ca.fmax(cfg.radius + PASS_MARGIN - ca.fabs(d_c), 0)
-                target = -ca.sign(d_c) * ca.fmin(need, cfg.lane_bound - 0.01)
-                ds = x[0] - s_c
-                rise, fall = ca.exp(-(ds + PASS_BEFORE) / PASS_RAMP), ca.exp((ds - PASS_AFTER) / PASS_RAMP)
-                window = 1 / ((1 + rise) * (1 + fall))                        # smooth 0 -> 1 -> 0 over s
-                ref += (1 - moving) * target * window
-            return ref
-
-        def state_cost(x):
-            return (w.d * (x[1] - d_ref(x)) ** 2 + w.mu * x[2] ** 2 + w.v * (x[3] - v_ref) ** 2 + w.delta * x[4] ** 2
-                    + w.a * x[5] ** 2 + w.omega * x[6] ** 2)
-
-        def path(x, u):
-            """Constraints of a stage k >= 1: lane, hard disks, soft disks (if the stage has slacks)."""
-            rows, lo, hi = [x[1]], [-cfg.lane_bound], [cfg.lane_bound]          # lane keeping
-            for i in range(nd):
-                s_c, d_c, moving = disks[3 * i], disks[3 * i + 1], disks[3 * i + 2]
-                s_c = (1 - moving) * s_c + moving * x[0]                         # parked disks follow the ego
-                dist2 = (x[0] - s_c) ** 2 + (x[1] - d_c) ** 2
-                rows.append(dist2 - cfg.hard_radius**2)                           # hard disk
-                lo.append(0.0)
-                hi.append(ca.inf)
-                if u is not None:
-                    rows.append(dist2 - cfg.radius**2 + u[_NU + i])              # expert disk, L1-softened
-                    lo.append(0.0)
-                    hi.append(ca.inf)
-            return rows, lo, hi
-
+        xlb, xub, ulb, uub = self._stage["bounds"]
+        p_lo, p_hi = self._stage["path_bounds"]
+        t_lo, t_hi = self._stage["terminal_path_bounds"]
         w_vars, lbx, ubx, g, lbg, ubg, J = [], [], [], [], [], [], 0
-        for k in range(N):
+        for k in range(N):                       # stage order (x_k, u_k), constraints (gap_k, path_k): fatrop
             w_vars += [X[k], U[k]]
             lbx += xlb + ulb
             ubx += xub + uub
             g.append(X[k + 1] - step(X[k], U[k][:_NU], kappa[k]))                 # multiple shooting gap
             lbg += [0.0] * _NX
             ubg += [0.0] * _NX
-            if k > 0:
-                rows, lo, hi = path(X[k], U[k])
-                g += rows
-                lbg += lo
-                ubg += hi
-            J += state_cost(X[k]) + w.jerk * U[k][0] ** 2 + w.steer_acc * U[k][1] ** 2
-            J += cfg.slack_weight * ca.sum1(U[k][_NU:]) if nd else 0
+            if k > 0:                                                              # x_0 is fixed by its bounds
+                g.append(path(X[k], U[k], stage_p))
+                lbg += p_lo
+                ubg += p_hi
+            J += cost(X[k], U[k], stage_p)
         w_vars.append(X[N])
         lbx += xlb
         ubx += xub
-        rows, lo, hi = path(X[N], None)
-        g += rows
-        lbg += lo
-        ubg += hi
-        J += w.terminal * state_cost(X[N])
-        self._nlp = {"x": ca.vertcat(*w_vars), "p": ca.vertcat(kappa, v_ref, disks), "f": J, "g": ca.vertcat(*g)}
+        g.append(term_path(X[N], stage_p))
+        lbg += t_lo
+        ubg += t_hi
+        J += term_cost(X[N], stage_p)
+        self._nlp = {"x": ca.vertcat(*w_vars), "p": ca.vertcat(kappa, stage_p), "f": J, "g": ca.vertcat(*g)}
         self._lbx, self._ubx = np.array(lbx, dtype=float), np.array(ubx, dtype=float)
         self._lbg, self._ubg = np.array(lbg, dtype=float), np.array(ubg, dtype=float)
         self._stride = _NX + nu
         self._step = step
         self._g_fn = ca.Function("g", [self._nlp["x"], self._nlp["p"]], [self._nlp["g"]])
+
+    @property
+    def stage(self) -> dict:
+        """The named stage Functions and bounds of :func:`stage_functions` this NMPC is built from."""
+        return self._stage
 
     @cached_property
     def _solvers(self) -> dict[str, ca.Function]:
@@ -261,13 +302,23 @@ class NMPC:
         return out
 
     def _make_solver(self, name: str) -> ca.Function:
-        common = {"expand": True, "print_time": False, "error_on_fail": False}
+        common = {"print_time": False, "error_on_fail": False}
         if name == "fatrop":
             opts = {**common, "structure_detection": "auto", "equality": list(self._lbg == self._ubg),
                     "fatrop": {"print_level": 0, "max_iter": self._max_iter}}
         else:
             opts = {**common, "ipopt": {"print_level": 0, "sb": "yes", "max_iter": self._max_iter}}
-        return ca.nlpsol(f"nmpc_{name}", name, self._nlp, opts)
+        solver = ca.nlpsol(f"nmpc_{name}", name, self._nlp, {**opts, "expand": True})
+        if self._compiled and name == self._solver_name:
+            library = _compiled_library(solver, self._cache_dir)
+            if library is not None:
+                return ca.nlpsol(f"nmpc_{name}_c", name, str(library), opts)
+        return solver
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the fast path runs generated C code (falls back to the virtual machine without a compiler)."""
+        return self._compiled and _compiler() is not None
 
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, x0, kappa=0.0) -> np.ndarray:
@@ -392,3 +443,42 @@ class NMPC:
         if not np.all(np.isfinite(disks)):
             raise ValueError("disks must be finite")
         return disks
+
+
+def _compiler() -> str | None:
+    return shutil.which("gcc") or shutil.which("cc")
+
+
+def _compiled_library(solver: ca.Function, cache_dir) -> Path | None:
+    """Generate C for the NLP functions of ``solver``, compile once, cache by the hash of the source.
+
+    Returns None (and warns) when no C compiler is available or compiling fails.
+    """
+    compiler = _compiler()
+    if compiler is None:
+        warnings.warn("no C compiler found: the NMPC runs uncompiled", RuntimeWarning, stacklevel=3)
+        return None
+    root = Path(cache_dir or os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "hocbf") / "nmpc"
+    root.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        source = Path(tmp) / "nmpc_nlp.c"
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp)
+            solver.generate_dependencies(source.name)
+        finally:
+            os.chdir(cwd)
+        text = source.read_bytes()
+        key = hashlib.sha256(text + ca.__version__.encode() + " ".join(_CFLAGS).encode()).hexdigest()[:16]
+        library = root / f"nmpc_{key}.so"
+        if library.is_file():
+            return library
+        partial = root / f"nmpc_{key}.{os.getpid()}.so"
+        cmd = [compiler, "-fPIC", "-shared", *_CFLAGS, str(source), "-o", str(partial)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            warnings.warn(f"compiling the NMPC failed, running uncompiled: {proc.stderr[-500:]}", RuntimeWarning,
+                          stacklevel=3)
+            return None
+        partial.replace(library)                                 # atomic: concurrent builders agree
+    return library

@@ -1,0 +1,243 @@
+"""Command line of the vehicle case study: ``python -m examples.vehicle <command> ...``.
+
+Commands register themselves in :data:`COMMANDS` with :func:`command` (a name, a help line, a function that adds
+the arguments and a function that runs them), so later modules can add ``generate``, ``train``, ``demo`` or
+``reproduce`` without touching the existing ones.
+
+``simulate`` runs controllers in lockstep on seeded scenarios and writes ``DIR/metrics.json`` (one entry per
+controller, plus a ``run`` entry with the command, machine and date), ``DIR/<controller>.csv`` (per episode),
+``DIR/trajectories_<controller>.png``, ``DIR/clearance.png``, ``DIR/RESULTS.md`` and optionally ``.rrd``
+recordings. ``report`` turns one or more ``metrics.json`` files into a markdown results file.
+
+Examples
+--------
+``python -m examples.vehicle simulate --controller nominal filtered --episodes 1000 --steps 200 --seed 0 --out out``
+``python -m examples.vehicle report out/metrics.json --out examples/vehicle/RESULTS_SIM.md``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import sys
+import time
+from collections.abc import Callable
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import NamedTuple
+
+__all__ = ["COMMANDS", "CONTROLLERS", "Command", "command", "build_parser", "main", "make_controller"]
+
+CONTROLLERS = ("nmpc", "nominal", "filtered")
+
+
+class Command(NamedTuple):
+    """A CLI subcommand: ``add_arguments(parser)`` then ``run(args) -> exit code``."""
+
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+COMMANDS: dict[str, Command] = {}
+
+
+def command(name: str, help: str, add_arguments: Callable, run: Callable) -> None:
+    """Register subcommand ``name`` (raises ``ValueError`` if the name is taken)."""
+    if name in COMMANDS:
+        raise ValueError(f"command {name!r} is already registered")
+    COMMANDS[name] = Command(help, add_arguments, run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with one subparser per registered command."""
+    parser = argparse.ArgumentParser(prog="python -m examples.vehicle",
+                                     description="Vehicle case study of hocbf (paper Sec. V).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, cmd in COMMANDS.items():
+        p = sub.add_parser(name, help=cmd.help, description=cmd.help)
+        cmd.add_arguments(p)
+        p.set_defaults(_run=cmd.run)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen command; returns its exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    args._argv = argv
+    return int(args._run(args) or 0)
+
+
+# ---------------------------------------------------------------------- simulate
+def _obstacle_count(text: str):
+    try:
+        if "-" in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            return (lo, hi)
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--obstacles takes N or LOW-HIGH, got {text!r}") from None
+
+
+def _simulate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--controller", nargs="+", choices=CONTROLLERS, default=["filtered"],
+                   help="controllers to run on the same scenarios (default: filtered)")
+    p.add_argument("--episodes", type=int, default=100, help="number of episodes (default 100)")
+    p.add_argument("--steps", type=int, default=200, help="step limit per episode, 0.1 s each (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--obstacles", type=_obstacle_count, default=1, help="obstacles per episode: N or LOW-HIGH")
+    p.add_argument("--disks", type=int, default=None, help="disk HOCBF slots (default: max obstacles)")
+    p.add_argument("--road", choices=("random", "straight", "s_bend", "mixed"), default="random")
+    p.add_argument("--penalties", type=float, nargs=2, default=None, metavar=("P1", "P2"),
+                   help="fixed class-K penalties of the filter's obstacle rows")
+    p.add_argument("--radius-margin", type=float, default=0.0,
+                   help="added to the filter's 7.9 m disk radius (m) against sampling effects")
+    p.add_argument("--nmpc-solver", choices=("fatrop", "ipopt"), default="fatrop")
+    p.add_argument("--nmpc-uncompiled", action="store_true",
+                   help="run the NMPC in CasADi's virtual machine instead of compiled C (no compiler needed)")
+    p.add_argument("--record", type=int, default=0, help="write the first N episodes to DIR/<controller>.rrd")
+    p.add_argument("--plot-episodes", type=int, default=10, help="episodes drawn in the trajectory plot")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def make_controller(name: str, args: argparse.Namespace):
+    """Build controller ``name`` from the simulate arguments."""
+    from examples.vehicle import controllers as ctl
+    from examples.vehicle.model import DISK_RADIUS
+
+    if name == "nmpc":
+        return ctl.NMPCExpert(solver=args.nmpc_solver, compiled=not args.nmpc_uncompiled)
+    if name == "nominal":
+        return ctl.LaneLQR()
+    if name == "filtered":
+        penalties = tuple(args.penalties) if args.penalties else ctl.FILTER_PENALTIES
+        return ctl.SafetyFiltered(ctl.LaneLQR(), penalties=penalties, radius=DISK_RADIUS + args.radius_margin)
+    raise ValueError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
+
+
+def run_info(argv=None) -> dict:
+    """Command, date, machine and library versions of this run (for metrics.json and results files)."""
+    import casadi
+    import numpy
+
+    argv = sys.argv[1:] if argv is None else argv
+    return {
+        "command": "python -m examples.vehicle " + " ".join(shlex.quote(a) for a in argv),
+        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, {platform.system()}"
+                   .replace("  ", " "),
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "numpy": numpy.__version__,
+    }
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    from examples.vehicle import metrics as mx
+    from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
+    from examples.vehicle.simulate import simulate
+
+    if args.episodes < 1 or args.steps < 1:
+        raise SystemExit(f"--episodes and --steps must be >= 1, got {args.episodes}, {args.steps}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    info = run_info(getattr(args, "_argv", None))
+    config = ScenarioConfig(n_obstacles=args.obstacles, n_disks=args.disks, road=args.road)
+    t0 = time.perf_counter()
+    scenarios = sample_scenarios(args.episodes, args.seed, config)
+    info.update(episodes=args.episodes, steps=args.steps, seed=args.seed, obstacles=str(args.obstacles),
+                disks=scenarios.n_disks, road=args.road, scenario_time_s=round(time.perf_counter() - t0, 3))
+    results = []
+    for name in args.controller:
+        ctrl = make_controller(name, args)
+        traj = simulate(scenarios, ctrl, steps=args.steps, progress=not args.no_progress)
+        meta = {}
+        if name == "filtered":
+            meta = {"penalties": list(ctrl._penalties), "radius_m": ctrl._radius}
+        res = mx.Results.from_trajectories(traj, meta)
+        results.append(res)
+        res.to_csv(out / f"{name}.csv")
+        mx.plot_trajectories(traj, out / f"trajectories_{name}.png", args.plot_episodes)
+        if args.record:
+            from examples.vehicle.recording import record_episodes
+
+            pen = tuple(meta["penalties"]) if "penalties" in meta else None
+            record_episodes(traj, out / f"{name}.rrd", range(min(args.record, traj.n_episodes)), pen)
+        print(f"{name}: {traj.n_episodes} episodes in {traj.wall_time:.1f} s", file=sys.stderr)
+    mx.plot_clearance_curve(results, out / "clearance.png")
+    mx.save_json(results, out / "metrics.json", extra=info)
+    (out / "RESULTS.md").write_text(results_markdown([out / "metrics.json"]))
+    print(mx.format_table(results))
+    return 0
+
+
+# ---------------------------------------------------------------------- report
+def results_markdown(paths, title: str = "Vehicle closed-loop results") -> str:
+    """Markdown with one table per ``metrics.json`` and the command that produced it."""
+    lines = [f"# {title}", "", "Generated by `python -m examples.vehicle report` from the metrics files below; "
+             "do not edit by hand.", ""]
+    cols = [("controller", "controller"), ("episodes", "episodes"), ("steps", "steps"),
+            ("crash rate", "crash_rate"), ("collisions", "collisions"), ("off lane", "off_lane"),
+            ("min clearance mean (m)", "min_clearance_mean_m"), ("min clearance worst (m)", "min_clearance_worst_m"),
+            ("P(abs(d) > 1 m)", "p_lane_deviation"), ("min obstacle barrier (m^2)", "min_obstacle_barrier_m2"),
+            ("min lane barrier (m)", "min_lane_barrier_m"), ("solve median (ms)", "solve_time_median_ms"),
+            ("solve p95 (ms)", "solve_time_p95_ms"), ("status counts", "status_counts"), ("wall (s)", "wall_time_s")]
+    for path in paths:
+        data = json.loads(Path(path).read_text())
+        run = data.get("run", {})
+        lines += [f"## {Path(path).parent.name or path}", "", f"- command: `{run.get('command', '?')}`",
+                  f"- date: {run.get('date', '?')}; machine: {run.get('machine', '?')}; "
+                  f"python {run.get('python', '?')}, casadi {run.get('casadi', '?')}",
+                  f"- scenarios: seed {run.get('seed', '?')}, obstacles {run.get('obstacles', '?')}, "
+                  f"disk slots {run.get('disks', '?')}, road {run.get('road', '?')}", ""]
+        lines.append("| " + " | ".join(h for h, _ in cols) + " |")
+        lines.append("|" + "---|" * len(cols))
+        for key, summary in data.items():
+            if key == "run":
+                continue
+            cells = []
+            for _, k in cols:
+                v = summary.get(k)
+                if isinstance(v, float):
+                    cells.append(f"{v:.4g}")
+                elif isinstance(v, dict):
+                    cells.append(", ".join(f"{a}: {b}" for a, b in v.items()))
+                else:
+                    cells.append("-" if v is None else str(v))
+            lines.append("| " + " | ".join(cells) + " |")
+            if summary.get("meta"):
+                lines.append("")
+                lines.append(f"{key} settings: `{json.dumps(summary['meta'])}`")
+                lines.append("")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def _report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("metrics", nargs="+", type=Path, help="metrics.json files written by simulate")
+    p.add_argument("--out", type=Path, required=True, help="markdown file to write")
+    p.add_argument("--title", default="Vehicle closed-loop results")
+    p.add_argument("--note", action="append", default=[], help="a line of text appended to the file")
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    missing = [str(p) for p in args.metrics if not Path(p).is_file()]
+    if missing:
+        raise SystemExit(f"metrics files not found: {missing}")
+    text = results_markdown(args.metrics, args.title)
+    if args.note:
+        text += "\n".join(args.note) + "\n"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text)
+    print(f"wrote {args.out}", file=sys.stderr)
+    return 0
+
+
+command("simulate", "Closed-loop simulation of controllers on seeded scenarios; writes metrics and plots.",
+        _simulate_arguments, _run_simulate)
+command("report", "Write a markdown results file from metrics.json files.", _report_arguments, _run_report)

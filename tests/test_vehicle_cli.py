@@ -1,0 +1,68 @@
+"""CLI smoke run (2 episodes x 20 steps, every controller), the report command, the command registry, recordings."""
+
+import json
+import shutil
+import subprocess
+
+import pytest
+
+from examples.vehicle import cli
+from examples.vehicle.controllers import SafetyFiltered
+from examples.vehicle.recording import record_episodes
+from examples.vehicle.scenarios import sample_scenarios
+from examples.vehicle.simulate import simulate
+
+
+def test_simulate_smoke_run_writes_metrics_plots_and_recordings(tmp_path, capsys):
+    out = tmp_path / "run"
+    code = cli.main(["simulate", "--controller", "nmpc", "nominal", "filtered", "--episodes", "2", "--steps", "20",
+                     "--seed", "0", "--out", str(out), "--record", "1", "--no-progress", "--nmpc-uncompiled"])
+    assert code == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert list(data) == ["run", "nmpc", "nominal", "filtered"]
+    assert data["run"]["episodes"] == 2 and data["run"]["steps"] == 20 and "simulate" in data["run"]["command"]
+    for name in ("nmpc", "nominal", "filtered"):
+        assert data[name]["episodes"] == 2
+        assert (out / f"{name}.csv").is_file() and (out / f"trajectories_{name}.png").stat().st_size > 1000
+        assert (out / f"{name}.rrd").stat().st_size > 1000
+    assert data["nmpc"]["status_counts"] == {"solved": 40}
+    assert data["filtered"]["meta"]["penalties"] == [1.0, 1.0]
+    assert (out / "clearance.png").is_file() and "| nmpc |" in (out / "RESULTS.md").read_text()
+    assert "filtered" in capsys.readouterr().out
+
+    md = tmp_path / "RESULTS_SIM.md"
+    assert cli.main(["report", str(out / "metrics.json"), "--out", str(md), "--note", "a note"]) == 0
+    text = md.read_text()
+    assert "python -m examples.vehicle simulate" in text and "| filtered |" in text and text.endswith("a note\n")
+
+
+def test_parser_has_subcommands_and_rejects_bad_input(tmp_path):
+    parser = cli.build_parser()
+    assert {"simulate", "report"} <= set(cli.COMMANDS)
+    args = parser.parse_args(["simulate", "--out", str(tmp_path), "--obstacles", "0-3"])
+    assert args.obstacles == (0, 3) and args.controller == ["filtered"]
+    with pytest.raises(SystemExit):
+        parser.parse_args(["simulate", "--out", str(tmp_path), "--controller", "rl"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["simulate", "--out", str(tmp_path), "--obstacles", "many"])
+    with pytest.raises(SystemExit):
+        cli.main(["report", str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.md")])
+
+
+def test_commands_register_once():
+    with pytest.raises(ValueError, match="already registered"):
+        cli.command("simulate", "again", lambda p: None, lambda a: 0)
+
+
+def test_recording_contains_scene_and_series(tmp_path):
+    traj = simulate(sample_scenarios(2, seed=0), SafetyFiltered(), steps=15)
+    path = record_episodes(traj, tmp_path / "f.rrd", episodes=[1], penalties=(1.0, 1.0))
+    assert path.stat().st_size > 1000
+    with pytest.raises(ValueError, match="out of range"):
+        record_episodes(traj, tmp_path / "g.rrd", episodes=[5])
+    if shutil.which("rerun") is None:
+        pytest.skip("rerun CLI not on PATH")
+    printed = subprocess.run(["rerun", "rrd", "print", str(path)], capture_output=True, text=True, timeout=60).stdout
+    for entity in ("episode_1/scene/ego", "episode_1/scene/disks", "episode_1/controls/a",
+                   "episode_1/barriers/obstacle0", "episode_1/penalties/p1"):
+        assert entity in printed

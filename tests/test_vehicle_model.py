@@ -1,0 +1,83 @@
+"""The simulated vehicle model against independent references.
+
+- the simulator's RK4 (symbolic model, curvature looked up at every stage) against fine explicit-Euler
+  integrations (Richardson-extrapolated) of paper eq. 12 written out by hand in NumPy;
+- the curvilinear model against the road geometry: finite differences of the world position of a simulated
+  trajectory give speed ``v`` and direction ``heading(s) + mu + beta``;
+- the 7-state expert model is the dynamic extension of the 5-state layer model.
+"""
+
+import numpy as np
+
+from examples.vehicle import road as rd
+from examples.vehicle.model import L_F, L_R, expert_model, layer_model
+from examples.vehicle.scenarios import ScenarioBatch
+from examples.vehicle.simulate import _Integrator
+
+
+def _eq12(x, u, kappa):
+    """Paper eq. 12, by hand: x = (s, d, mu, v, delta), u = (a, omega)."""
+    s, d, mu, v, delta = x
+    beta = np.arctan(L_R / (L_R + L_F) * np.tan(delta))
+    D = 1.0 - d * kappa
+    return np.array([v * np.cos(mu + beta) / D, v * np.sin(mu + beta),
+                     v / L_R * np.sin(beta) - kappa * v * np.cos(mu + beta) / D, u[0], u[1]])
+
+
+def _batch(road, x0):
+    x0 = np.atleast_2d(x0)
+    return ScenarioBatch((road,) * len(x0), x0, np.full((len(x0), 1, 2), np.nan), np.zeros((len(x0), 1), bool), 1,
+                         0, np.arange(len(x0)))
+
+
+def test_rk4_matches_fine_euler_of_hand_written_eq12():
+    road = rd.random_road(7, length=200.0, kappa_max=0.04)
+    x0 = np.array([10.0, 0.4, 0.05, 7.0, 0.1])
+    batch = _batch(road, x0)
+    integrate = _Integrator(layer_model(), 0.1, substeps=1)
+    u = np.array([[0.8, -0.3]])
+    x = x0[None].copy()
+    for _ in range(20):                                   # 2 s
+        x = integrate(x, u, batch.kappa)
+    def euler(h):
+        z = x0.copy()
+        for _ in range(round(2.0 / h)):
+            z = z + h * _eq12(z, u[0], float(road.kappa(z[0])))
+        return z
+
+    reference = 2 * euler(5e-5) - euler(1e-4)             # Richardson: first-order error removed
+    np.testing.assert_allclose(x[0], reference, atol=1e-5)
+
+
+def test_curvilinear_motion_matches_road_geometry_by_finite_differences():
+    road = rd.s_bend(kappa=0.04)
+    x0 = np.array([[15.0, -0.8, 0.1, 6.0, 0.2]])
+    batch = _batch(road, x0)
+    integrate = _Integrator(layer_model(), 0.01, substeps=2)
+    x, traj = x0.copy(), [x0[0]]
+    for _ in range(300):
+        x = integrate(x, np.array([[0.3, -0.2]]), batch.kappa)
+        traj.append(x[0])
+    traj = np.array(traj)
+    X, Y, heading = road.to_world(traj[:, 0], traj[:, 1], traj[:, 2])
+    dt = 0.01
+    vx, vy = np.gradient(X, dt), np.gradient(Y, dt)
+    beta = np.arctan(0.5 * np.tan(traj[:, 4]))
+    inner = slice(2, -2)
+    np.testing.assert_allclose(np.hypot(vx, vy)[inner], traj[inner, 3], rtol=1e-3)
+    direction = np.angle(np.exp(1j * (np.arctan2(vy, vx) - heading - beta)))
+    np.testing.assert_allclose(direction[inner], 0.0, atol=1e-3)
+
+
+def test_expert_model_is_the_dynamic_extension():
+    layer, expert = layer_model(), expert_model()
+    assert expert.state_names == ("s", "d", "mu", "v", "delta", "a", "omega")
+    assert expert.control_names == ("jerk", "steer_acc")
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x = np.concatenate([rng.uniform(-1, 1, 3), [rng.uniform(0, 15)], rng.uniform(-0.7, 0.7, 1)])
+        ua, v = rng.uniform(-1, 1, 2), rng.uniform(-5, 5, 2)
+        kappa = {"kappa": rng.uniform(-0.05, 0.05)}
+        full = expert.evaluate(np.concatenate([x, ua]), v, kappa)
+        np.testing.assert_allclose(full[:5], layer.evaluate(x, ua, kappa), atol=1e-12)
+        np.testing.assert_allclose(full[5:], v, atol=1e-15)

@@ -1,0 +1,51 @@
+"""The issue's must-hold figures over the paper's 1000 episodes (``pytest -m slow``).
+
+- NMPC expert: zero crashes and zero off-lane ends (compiled fast path; ~15-60 min on 2 shared cores, so
+  ``HOCBF_NMPC_EPISODES`` may lower the count; the number run is part of the test id);
+- LQR + CBF safety filter with ground-truth states and fixed penalties, 1000 episodes x 200 steps: zero crashes and
+  ground-truth barriers >= 0 (about a minute); the same LQR without the filter crashes in most episodes.
+"""
+
+import os
+
+import numpy as np
+import pytest
+
+from examples.vehicle.controllers import LaneLQR, NMPCExpert, SafetyFiltered
+from examples.vehicle.metrics import Results
+from examples.vehicle.scenarios import sample_scenarios
+from examples.vehicle.simulate import simulate
+
+EPISODES = 1000
+STEPS = 200
+NMPC_EPISODES = int(os.environ.get("HOCBF_NMPC_EPISODES", EPISODES))
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def scenarios():
+    return sample_scenarios(EPISODES, seed=0)
+
+
+@pytest.mark.parametrize("episodes", [NMPC_EPISODES])
+def test_nmpc_expert_zero_crashes_zero_off_lane(scenarios, episodes):
+    traj = simulate(scenarios.subset(slice(0, episodes)), NMPCExpert(compiled=True), steps=STEPS)
+    s = Results.from_trajectories(traj).summary()
+    assert s["collisions"] == 0 and s["off_lane"] == 0
+    assert s["status_counts"].get("failed", 0) == 0
+    assert s["min_obstacle_barrier_m2"] > 0.0                                   # inside the CBF's 7.9 m disks
+
+
+def test_filter_zero_crashes_and_nonnegative_barriers(scenarios):
+    traj = simulate(scenarios, SafetyFiltered(LaneLQR()), steps=STEPS)
+    s = Results.from_trajectories(traj).summary()
+    assert s["collisions"] == 0 and s["off_lane"] == 0
+    assert s["min_obstacle_barrier_m2"] >= 0.0 and s["min_lane_barrier_m"] >= 0.0
+    assert s["status_counts"] == {"optimal": int(np.sum(traj.status >= 0))}
+    assert s["wall_time_s"] < 600
+
+
+def test_nominal_without_filter_crashes_often(scenarios):
+    s = Results.from_trajectories(simulate(scenarios, LaneLQR(), steps=STEPS)).summary()
+    assert s["collision_rate"] > 0.5
