@@ -623,6 +623,8 @@ class _ConicQP:
         z = np.asarray(sol["x"]).ravel()
         if ok:
             z = self._polish(z, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), c)
+            # the solvers skip rows that are identically zero; such a row with c < 0 is infeasible
+            ok = bool(np.all(self._a @ z + c >= -1e-7 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(z))))
         return z, ok
 
     def _polish(self, z, lam_a, lam_x, c):

@@ -121,6 +121,16 @@ def test_infeasible_flag_and_relax_return_the_least_violation_point(solver, mode
     assert res.active_bounds.tolist() == [-1]
 
 
+def test_zero_row_with_negative_c_is_infeasible_for_every_solver(solver):
+    """At the disk centre grad b = 0, so the disk row reads 0 u + 2 p b >= 0 with b < 0."""
+    _, cs = planar()
+    sf = SafetyFilter(cs, u_min=-4, u_max=4, solver=solver, infeasible="flag")
+    u, res = sf.filter([0.5, 0.0], [0.0, 0.0], [0.5, 0.0])
+    assert res.status == "infeasible"
+    np.testing.assert_allclose(res.slack, [2.0, 0.0], atol=1e-5)
+    np.testing.assert_allclose(u, [0.0, 0.0], atol=1e-5)
+
+
 # --- options and structure -------------------------------------------------------------------------
 def test_exact_without_compiler_equals_compiled():
     a = wall_filter("exact", u_min=-2, u_max=2, compile=True)

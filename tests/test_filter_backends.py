@@ -34,7 +34,8 @@ def test_vehicle_backends_agree_feasible_and_relaxed(vehicle_filters):
         seen.add(ref.status)
         for s in ("casadi", "cvxpy"):
             assert res[s].status == ref.status, (s, x, theta, u_ref)
-            np.testing.assert_allclose(res[s].u, ref.u, atol=TOL, err_msg=s)
+            atol = TOL if (ref.optimal or s == "casadi") else 1e-5   # relaxed: interior point ~1e-6 relative
+            np.testing.assert_allclose(res[s].u, ref.u, atol=atol, err_msg=s)
             np.testing.assert_allclose(res[s].margins, ref.margins, atol=1e-5, rtol=1e-6, err_msg=s)
             np.testing.assert_allclose(res[s].slack, ref.slack, atol=1e-4, rtol=1e-6, err_msg=s)
         np.testing.assert_array_equal(res["casadi"].active, ref.active)   # both exact to ~1e-12
@@ -100,17 +101,29 @@ def test_clf_cbf_qp_backends_agree_along_acc_states(builder):
     assert seen == {"optimal", "relaxed"}
 
 
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(-3, 3), min_size=2, max_size=2), st.lists(st.floats(-5, 5), min_size=2, max_size=2),
-       st.floats(0.2, 2.0), st.floats(-0.9, 0.9))
-def test_random_planar_qps_agree(x, u_ref, h11, h12):
-    """Disk + wall rows of a single integrator with random H (positive definite by construction)."""
-    from test_filter import planar
+PLANAR_H = {"identity": np.eye(2), "coupled": np.array([[0.5, 0.09], [0.09, 1.0]]), "stiff": np.diag([50.0, 0.2])}
+_PLANAR = {}
 
-    _, cs = planar()
-    H = np.array([[h11, h12 * np.sqrt(h11)], [h12 * np.sqrt(h11), 1.0]])
-    sfs = [SafetyFilter(cs, u_min=-4, u_max=4, H=H, solver=s, infeasible="flag", compile=False) for s in SOLVERS]
-    out = [sf.filter(x, u_ref, [0.5, 0.0])[1] for sf in sfs]
-    for r in out[1:]:
-        assert r.status == out[0].status
-        np.testing.assert_allclose(r.u, out[0].u, atol=TOL)
+
+def planar_filters(name):
+    if name not in _PLANAR:
+        from test_filter import planar
+
+        _, cs = planar()
+        _PLANAR[name] = [SafetyFilter(cs, u_min=-4, u_max=4, H=PLANAR_H[name], solver=s, infeasible="flag")
+                         for s in SOLVERS]
+    return _PLANAR[name]
+
+
+@pytest.mark.parametrize("h_name", sorted(PLANAR_H))
+@settings(max_examples=60, deadline=None)
+@given(x=st.lists(st.floats(-3, 3), min_size=2, max_size=2), u_ref=st.lists(st.floats(-5, 5), min_size=2, max_size=2))
+def test_random_planar_qps_agree(h_name, x, u_ref):
+    """Disk + wall rows of a single integrator, incl. states inside the disk (infeasible) and at its centre
+    (a zero row with c < 0: every solver must call it infeasible)."""
+    out = [sf.filter(x, u_ref, [0.5, 0.0])[1] for sf in planar_filters(h_name)]
+    exact, casadi, cvx = out
+    assert casadi.status == exact.status == cvx.status
+    np.testing.assert_allclose(casadi.u, exact.u, atol=1e-8)
+    # the relaxation's weight (1e6) leaves an interior point about 1e-6 relative accuracy on u
+    np.testing.assert_allclose(cvx.u, exact.u, atol=TOL if exact.optimal else 1e-5)
