@@ -96,3 +96,11 @@ def test_bad_controller_output_is_an_error():
         simulate(sample_scenarios(2), _Constant([0, 0]), steps=0)
     with pytest.raises(TypeError, match="ScenarioBatch"):
         simulate([1, 2], _Constant([0, 0]), steps=2)
+
+
+def test_batched_filter_equals_the_deployed_safety_filter():
+    sc = sample_scenarios(6, seed=3)
+    batched = simulate(sc, SafetyFiltered(LaneLQR()), steps=60)
+    one_by_one = simulate(sc, SafetyFiltered(LaneLQR(), engine="filter"), steps=60)
+    np.testing.assert_allclose(one_by_one.controls, batched.controls, atol=1e-7, equal_nan=True)
+    np.testing.assert_array_equal(one_by_one.status, batched.status)

@@ -192,11 +192,22 @@ class SafetyFiltered:
         Disk radius of the filter's obstacle rows (m); a margin above 7.9 m counters sampling effects.
     lane_threshold : float
         Lane-keeping threshold of the filter's lane rows (m).
+    relax_weight : float
+        Weight of the elastic relaxation of infeasible QPs.
+    engine : {"batched", "filter"}
+        ``"batched"``: one :func:`hocbf.qp.solve_qp_numpy` call for all episodes; ``"filter"``: a
+        :class:`hocbf.filter.SafetyFilter` (compiled exact solver) called one episode at a time, as deployed.
     """
 
     def __init__(self, nominal=None, penalties=FILTER_PENALTIES, radius: float = DISK_RADIUS,
-                 lane_threshold: float = LANE_THRESHOLD, relax_weight: float = 1e6, name: str = "filtered"):
+                 lane_threshold: float = LANE_THRESHOLD, relax_weight: float = 1e6, engine: str = "batched",
+                 name: str = "filtered"):
         from hocbf.qp import Status
+
+        if engine not in ("batched", "filter"):
+            raise ValueError(f"engine must be 'batched' or 'filter', got {engine!r}")
+        self._engine = engine
+        self._filters: dict[int, object] = {}
 
         self.nominal = nominal or LaneLQR()
         self.system = self.nominal.system
@@ -221,13 +232,22 @@ class SafetyFiltered:
             self._sets[n_disks] = ConstraintSet(rows, name="driving_filter")
         return self._sets[n_disks]
 
+    def safety_filter(self, n_disks: int):
+        """The :class:`hocbf.filter.SafetyFilter` of engine ``"filter"`` for ``n_disks`` disk rows."""
+        if n_disks not in self._filters:
+            from hocbf.filter import SafetyFilter
+
+            self._filters[n_disks] = SafetyFilter(self.constraints(n_disks), U_MIN, U_MAX, infeasible="relax",
+                                                  relax_weight=self._relax_weight)
+        return self._filters[n_disks]
+
     def reset(self, scenarios) -> None:
         self.nominal.reset(scenarios)
         self.constraints(scenarios.n_disks).evaluator("numpy")
+        if self._engine == "filter":
+            self.safety_filter(scenarios.n_disks)
 
     def __call__(self, x: np.ndarray, ctx: StepContext, active: np.ndarray) -> ControlStep:
-        from hocbf.qp import solve_qp_numpy
-
         ref = self.nominal(x, ctx, active)
         start = time.perf_counter()
         sc = ctx.scenarios
@@ -236,11 +256,22 @@ class SafetyFiltered:
         values = {"kappa": sc.kappa(x[:, 0])}
         for i in range(sc.n_disks):
             values[f"obs{i}_s"], values[f"obs{i}_d"] = disks.s[:, i], disks.d[:, i]
-        rows = cs.evaluator("numpy")(x, cs.params_vector(values))
+        theta = cs.params_vector(values)
+        rows = cs.evaluator("numpy")(x, theta)
         A, c = rows["A"], rows["c"]
-        res = solve_qp_numpy(None, -ref.u, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax",
-                             relax_weight=self._relax_weight)
+        if self._engine == "batched":
+            from hocbf.qp import solve_qp_numpy
+
+            res = solve_qp_numpy(None, -ref.u, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax",
+                                 relax_weight=self._relax_weight)
+            u, status = res.u, res.status.astype(np.int64)
+        else:
+            sf, codes = self.safety_filter(sc.n_disks), {v: k for k, v in self.status_names.items()}
+            u, status = np.empty_like(ref.u), np.empty(len(active), dtype=np.int64)
+            for i in range(len(active)):
+                u[i], out = sf.filter(x[i], ref.u[i], theta[i])
+                status[i] = codes[out.status]
         n = len(active)
         elapsed = (time.perf_counter() - start) / n
-        extras = {"u_ref": ref.u, "barrier": rows["b"], "margin": np.einsum("bij,bj->bi", A, res.u) + c}
-        return ControlStep(res.u, res.status.astype(np.int64), ref.solve_time + elapsed, extras)
+        extras = {"u_ref": ref.u, "barrier": rows["b"], "margin": np.einsum("bij,bj->bi", A, u) + c}
+        return ControlStep(u, status, ref.solve_time + elapsed, extras)
