@@ -1,0 +1,107 @@
+"""Private: normalise rows (HOCBF, sequences, ConstraintSet) and compile batched evaluators over ``z = (x, theta)``."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from hocbf.backends import evaluator
+from hocbf.barrier import HOCBF
+from hocbf.constraints import ConstraintSet
+
+RowsLike = HOCBF | ConstraintSet | Sequence[HOCBF]
+
+
+def as_constraint_set(rows: RowsLike, what: str = "rows") -> ConstraintSet:
+    """A ConstraintSet from one HOCBF, a sequence of them, or a ConstraintSet."""
+    if isinstance(rows, ConstraintSet):
+        return rows
+    if isinstance(rows, HOCBF):
+        return ConstraintSet([rows], name=rows.name)
+    if isinstance(rows, Sequence) and not isinstance(rows, str):
+        return ConstraintSet(list(rows), name=what)
+    raise TypeError(f"{what} must be an HOCBF, a sequence of HOCBFs or a ConstraintSet, got {type(rows).__name__}")
+
+
+def flat_rowmajor(mat: ca.SX) -> ca.SX:
+    """Entries of ``mat`` (r, c) as a column, row-major."""
+    return ca.vec(mat.T)
+
+
+class CompiledRows:
+    """Batched NumPy evaluators of a ConstraintSet over stacked points ``z = (x, theta)``.
+
+    Outputs at points ``z`` (N, n + k): ``A`` (N, R, q), ``c`` (N, R), ``psi`` (N, P) (every psi_i of every row,
+    ordered row by row; :attr:`psi_owner` maps each to its row).
+    """
+
+    def __init__(self, cs: ConstraintSet):
+        self.cs = cs
+        sysm = cs.system
+        self.z = ca.vertcat(sysm.x, cs.theta)
+        self.n_states, self.n_params = sysm.n_states, cs.theta.shape[0]
+        self.n_rows, self.n_controls = cs.n_rows, sysm.n_controls
+        psi, owner, labels = [], [], []
+        for r_i, row in enumerate(cs.constraints):
+            for k, p in enumerate(row.psi):
+                psi.append(p)
+                owner.append(r_i)
+                labels.append(f"{row.name}: psi_{k} (C_{k + 1})")
+        self.psi_expr = ca.vertcat(*psi)
+        self.psi_owner = np.array(owner)
+        self.psi_labels = tuple(labels)
+        self.A_expr, self.c_expr = cs.A, cs.c
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.cs.system.state_names + self.cs.param_names
+
+    @cached_property
+    def _eval(self):
+        fn = ca.Function(
+            f"{self.cs.name}_rows", [self.z], [flat_rowmajor(self.A_expr), self.c_expr, self.psi_expr],
+            ["z"], ["A", "c", "psi"],
+        )
+        return evaluator(fn, "numpy", {"A": (self.n_rows * self.n_controls,), "c": (self.n_rows,),
+                                       "psi": (self.psi_expr.shape[0],)})
+
+    def evaluate(self, z: np.ndarray) -> dict[str, np.ndarray]:
+        """``A`` (N, R, q), ``c`` (N, R), ``psi`` (N, P) at points ``z`` (N, n + k)."""
+        z = np.atleast_2d(np.asarray(z, dtype=float))
+        with np.errstate(all="ignore"):
+            out = self._eval(z)
+        n = z.shape[0]
+        return {
+            "A": np.asarray(out["A"]).reshape(n, self.n_rows, self.n_controls),
+            "c": np.asarray(out["c"]).reshape(n, self.n_rows),
+            "psi": np.asarray(out["psi"]).reshape(n, -1),
+        }
+
+    @cached_property
+    def gradient_function(self) -> ca.Function:
+        """``z -> (dA/dz, dc/dz)`` flattened row-major: ``(R*q*(n+k),)`` and ``(R*(n+k),)`` (SX, for intervals)."""
+        a = flat_rowmajor(self.A_expr)
+        return ca.Function(
+            f"{self.cs.name}_row_gradients", [self.z],
+            [flat_rowmajor(ca.jacobian(a, self.z)), flat_rowmajor(ca.jacobian(self.c_expr, self.z))],
+            ["z"], ["dA", "dc"],
+        )
+
+    @cached_property
+    def rows_function(self) -> ca.Function:
+        """``z -> (A flat row-major (R*q,), c (R,), psi (P,))`` as a CasADi SX Function."""
+        return ca.Function(
+            f"{self.cs.name}_rows_sx", [self.z], [flat_rowmajor(self.A_expr), self.c_expr, self.psi_expr],
+            ["z"], ["A", "c", "psi"],
+        )
+
+    def stack(self, x, params) -> np.ndarray:
+        """Stacked ``z`` (n + k,) from a state and parameter values (mapping or vector)."""
+        from hocbf import _symbols as sym
+
+        x = sym.as_numeric(x, self.n_states, "x", self.cs.system.state_names)
+        theta = self.cs.params_vector(params)
+        return np.concatenate([x.reshape(-1), np.asarray(theta, dtype=float).reshape(-1)])

@@ -1,0 +1,152 @@
+"""Small batched linear programs: the feasibility margins of ``A u + c >= 0, u_min <= u <= u_max``.
+
+Both margins are LPs ``max t s.t. G [u; t] <= h`` in ``q + 1`` variables whose feasible set is pointed and
+bounded above in ``t``, so the optimum is a vertex: for ``q <= 3`` every vertex (a choice of ``q + 1`` active
+constraints) is computed at once for the whole batch and the best feasible one kept (exact, vectorised,
+branch-free, like the exact QP of DESIGN 3.3). Larger ``q`` falls back to HiGHS (``scipy.optimize.linprog``)
+one instance at a time.
+
+* **slack margin** ``s*(x) = max_{u in box} min_i w_i (a_i u + c_i)`` (units of the rows times ``w``): the QP is
+  feasible iff ``s* >= 0``; for one row with ``w = 1`` it equals the feasibility constraint ``b_F``.
+* **Chebyshev margin** ``r*``: the radius of the largest ball inside the feasible set in box-normalised
+  coordinates ``u = mid + half * s`` (dimensionless; 1 = the whole box, < 0: infeasible, ``-inf``: a row with
+  ``a = 0`` and ``c < 0``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from functools import lru_cache
+
+import numpy as np
+
+__all__ = ["max_t_lp", "slack_margin", "chebyshev_margin", "MAX_ENUMERATED_CONTROLS"]
+
+MAX_ENUMERATED_CONTROLS = 3
+_CHUNK = 1 << 22
+_REL_TOL = 1e-9
+
+
+@lru_cache(maxsize=64)
+def _subsets(m: int, d: int) -> np.ndarray:
+    return np.array(list(itertools.combinations(range(m), d)), dtype=int)
+
+
+def max_t_lp(G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve ``max t s.t. G v <= h`` for ``v = (u, t)``, batched.
+
+    Parameters
+    ----------
+    G : numpy.ndarray, shape (N, m, d)
+        Constraint matrices; the last column multiplies ``t``. The LP must be pointed and bounded above in ``t``
+        (true for the margins of this module).
+    h : numpy.ndarray, shape (N, m)
+
+    Returns
+    -------
+    t : numpy.ndarray, shape (N,)
+        Optimal ``t``; ``-inf`` where no vertex is feasible (the LP is infeasible for every ``t``).
+    v : numpy.ndarray, shape (N, d)
+        A maximiser (NaN where ``t = -inf``).
+    """
+    G, h = np.asarray(G, dtype=float), np.asarray(h, dtype=float)
+    n, m, d = G.shape
+    if d - 1 > MAX_ENUMERATED_CONTROLS:
+        return _max_t_highs(G, h)
+    subsets = _subsets(m, d)
+    if subsets.size == 0:
+        return np.full(n, -np.inf), np.full((n, d), np.nan)
+    per_point = subsets.shape[0] * m * d
+    step = max(1, _CHUNK // max(per_point, 1))
+    t_out, v_out = np.empty(n), np.empty((n, d))
+    for start in range(0, n, step):
+        sl = slice(start, min(n, start + step))
+        t_out[sl], v_out[sl] = _enumerate(G[sl], h[sl], subsets)
+    return t_out, v_out
+
+
+def _enumerate(G, h, subsets):
+    n, m, d = G.shape
+    Gs = G[:, subsets, :]                                    # (n, C, d, d)
+    hs = h[:, subsets]                                       # (n, C, d)
+    norms = np.linalg.norm(Gs, axis=-1).prod(axis=-1)        # (n, C)
+    det = np.linalg.det(Gs)
+    regular = np.abs(det) > 1e-12 * np.maximum(norms, 1e-300)
+    safe = np.where(regular[..., None, None], Gs, np.eye(d))
+    v = np.linalg.solve(safe, hs[..., None])[..., 0]          # (n, C, d)
+    resid = np.einsum("nmd,ncd->ncm", G, v) - h[:, None, :]   # (n, C, m)
+    scale = 1.0 + np.abs(h)[:, None, :] + np.linalg.norm(G, axis=-1)[:, None, :] * np.linalg.norm(v, axis=-1)[..., None]
+    feasible = regular & np.all(resid <= _REL_TOL * scale, axis=-1)
+    t = np.where(feasible, v[..., -1], -np.inf)
+    best = np.argmax(t, axis=1)
+    t_best = t[np.arange(n), best]
+    v_best = v[np.arange(n), best]
+    v_best[~np.isfinite(t_best)] = np.nan
+    return t_best, v_best
+
+
+def _max_t_highs(G, h):
+    from scipy.optimize import linprog
+
+    n, m, d = G.shape
+    t_out, v_out = np.full(n, -np.inf), np.full((n, d), np.nan)
+    cost = np.zeros(d)
+    cost[-1] = -1.0
+    for i in range(n):
+        res = linprog(cost, A_ub=G[i], b_ub=h[i], bounds=[(None, None)] * d, method="highs")
+        if res.status == 0:
+            t_out[i], v_out[i] = res.x[-1], res.x
+    return t_out, v_out
+
+
+def slack_margin(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
+                 weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``max_{u in box} min_i w_i (a_i u + c_i)`` and a maximiser, batched.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (N, R, q)
+    c : numpy.ndarray, shape (N, R)
+    u_min, u_max : numpy.ndarray, shape (q,)
+    weights : numpy.ndarray, shape (R,), optional
+        Positive row weights ``w`` (default 1).
+
+    Returns
+    -------
+    margin : numpy.ndarray, shape (N,)
+    u : numpy.ndarray, shape (N, q)
+    """
+    A, c = np.asarray(A, dtype=float), np.asarray(c, dtype=float)
+    n, r, q = A.shape
+    w = np.ones(r) if weights is None else np.asarray(weights, dtype=float)
+    eye = np.eye(q)
+    G = np.concatenate([
+        np.concatenate([-w[None, :, None] * A, np.ones((n, r, 1))], axis=2),
+        np.broadcast_to(np.concatenate([eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
+        np.broadcast_to(np.concatenate([-eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
+    ], axis=1)
+    hvec = np.concatenate([w[None, :] * c, np.broadcast_to(u_max, (n, q)), np.broadcast_to(-u_min, (n, q))], axis=1)
+    t, v = max_t_lp(G, hvec)
+    return t, v[:, :q]
+
+
+def chebyshev_margin(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Chebyshev radius (box-normalised, dimensionless) and centre ``u`` (control units), batched.
+
+    Shapes as :func:`slack_margin`; the radius is at most 1 (the box itself).
+    """
+    A, c = np.asarray(A, dtype=float), np.asarray(c, dtype=float)
+    n, r, q = A.shape
+    mid, half = 0.5 * (u_min + u_max), 0.5 * (u_max - u_min)
+    a_s = A * half                                          # rows in s-coordinates
+    c_s = c + A @ mid                                       # (n, r)
+    eye = np.eye(q)
+    G = np.concatenate([
+        np.concatenate([-a_s, np.linalg.norm(a_s, axis=-1, keepdims=True)], axis=2),
+        np.broadcast_to(np.concatenate([eye, np.ones((q, 1))], axis=1), (n, q, q + 1)),
+        np.broadcast_to(np.concatenate([-eye, np.ones((q, 1))], axis=1), (n, q, q + 1)),
+    ], axis=1)
+    hvec = np.concatenate([c_s, np.ones((n, 2 * q))], axis=1)
+    t, v = max_t_lp(G, hvec)
+    return t, mid + half * v[:, :q]
