@@ -87,7 +87,8 @@ class DrivingPolicy(nn.Module):
     def extra_repr(self) -> str:
         return f"variant={self.variant!r}, lane_cbf={self.lane_cbf}, rows={list(self.constraints.row_names)}"
 
-    def forward(self, images: torch.Tensor, measured: torch.Tensor, truth=None, state=None) -> PolicyOutput:
+    def heads(self, images: torch.Tensor, measured: torch.Tensor, state=None) -> PolicyOutput:
+        """Everything before the dCBF layer; ``u`` is the reference control (what deployment filters)."""
         if images.ndim != 5 or images.shape[2] != 3:
             raise ValueError(f"images must have shape (B, T, 3, H, W), got {tuple(images.shape)}")
         if measured.shape != images.shape[:2] + (2,):
@@ -98,21 +99,25 @@ class DrivingPolicy(nn.Module):
         raw = self.state_head(z)
         estimates, presence = raw[..., :-1] * self.estimate_scale, raw[..., -1]
         zm = torch.cat([z, measured / torch.tensor([10.0, 0.5], device=z.device)], -1)
-        v, delta = measured.unbind(-1)
         targets = measured + self.control_head(zm) * torch.tensor([2.0, 0.2], device=z.device)
         u_ref = self.u_max * torch.tanh((targets - measured) / REF_DT / self.u_max)   # bounded derivative layer
         penalties = PENALTY_MAX * torch.sigmoid(self.penalty_head(zm))
+        status = torch.zeros(B, T, dtype=torch.long, device=u_ref.device)
+        return PolicyOutput(u_ref, u_ref, estimates, presence, targets, penalties, status, state)
+
+    def forward(self, images: torch.Tensor, measured: torch.Tensor, truth=None, state=None) -> PolicyOutput:
+        out = self.heads(images, measured, state)
         if self.variant == "none":
-            u, status = u_ref, torch.zeros(B, T, dtype=torch.long, device=u_ref.device)
+            return out
+        if self.variant == "dcbf_gt":
+            if truth is None:
+                raise ValueError("variant 'dcbf_gt' needs truth=(states (B, T, 5), presence (B, T))")
+            layer_states, present = truth
         else:
-            if self.variant == "dcbf_gt":
-                if truth is None:
-                    raise ValueError("variant 'dcbf_gt' needs truth=(states (B, T, 5), presence (B, T))")
-                layer_states, present = truth
-            else:
-                layer_states, present = estimates, presence > 0
-            u, status = self.barrier_layer(layer_states, present, v, delta, u_ref, penalties)
-        return PolicyOutput(u, u_ref, estimates, presence, targets, penalties, status, state)
+            layer_states, present = out.estimates, out.presence > 0
+        v, delta = measured.unbind(-1)
+        u, status = self.barrier_layer(layer_states, present, v, delta, out.u_ref, out.penalties)
+        return out._replace(u=u, status=status)
 
     def barrier_layer(self, states, present, v, delta, u_ref, penalties):
         """Solve the dCBF QP for every frame; returns ``u`` (B, T, 2) and the QP status (B, T)."""

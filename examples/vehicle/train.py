@@ -94,8 +94,8 @@ def policy_loss(out, fields, control_weight: float = 1.0) -> tuple[torch.Tensor,
                             + ((out.targets[..., 1] - d_lab) / LABEL_SCALE["delta_hat"]) ** 2, valid) / 2
     u_lab = torch.stack([fields["a"], fields["omega"]], -1)
     parts["control"] = mean((((out.u - u_lab) / torch.tensor([7.0, 1.0])) ** 2).mean(-1), valid)
-    total = parts["state"] + parts["obstacle"] + parts["presence"] + parts["targets"] + control_weight * parts["control"]
-    return total, {k: float(v) for k, v in parts.items()}
+    total = sum(v for k, v in parts.items() if k != "control") + control_weight * parts["control"]
+    return total, {k: float(v.detach()) for k, v in parts.items()}
 
 
 def _forward(policy, images, fields):
@@ -159,7 +159,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), 10.0)
             optim.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses))}
         if val_batches:

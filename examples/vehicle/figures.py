@@ -1,0 +1,138 @@
+"""Figures of the vision-policy evaluation (paper Sec. V-C), written as PNG files with matplotlib (Agg)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_lane_deviation", "plot_crash_vs_error", "plot_trajectory_pairs", "plot_penalties",
+           "camera_overlay"]
+
+ERROR_LABELS = ("d (m)", "mu (rad)", "ds (m)", "d_obs (m)")
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    _plt().close(fig)
+    return path
+
+
+def plot_lane_deviation(results: dict, path) -> Path:
+    """Bar chart of ``P(|d| > 1 m)`` (over all simulated states) per variant, e.g. with / without lane CBFs."""
+    plt = _plt()
+    names = list(results)
+    values = [results[n].summary()["p_lane_deviation"] for n in names]
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    bars = ax.bar(names, values, color=["tab:blue" if "no_lane" not in n else "tab:orange" for n in names])
+    ax.bar_label(bars, fmt="%.3f")
+    ax.set(ylabel="P(|d| > 1 m)", title="lane deviation")
+    return _save(fig, path)
+
+
+def plot_crash_vs_error(results: dict, diagnostics: dict, path, n_bins: int = 4) -> Path:
+    """Crash rate against binned per-episode state-estimation error of d, mu, ds, d_obs (one panel each)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.6), sharey=True)
+    for name, res in results.items():
+        err, failed = diagnostics[name].errors, res.failed
+        for j, ax in enumerate(axes):
+            e = err[:, j]
+            ok = np.isfinite(e)
+            if ok.sum() < n_bins:
+                continue
+            edges = np.unique(np.quantile(e[ok], np.linspace(0, 1, n_bins + 1)))
+            which = np.clip(np.digitize(e[ok], edges[1:-1]), 0, len(edges) - 2)
+            centres = [(edges[k] + edges[k + 1]) / 2 for k in range(len(edges) - 1)]
+            rates = [failed[ok][which == k].mean() if (which == k).any() else np.nan for k in range(len(centres))]
+            ax.plot(centres, rates, "o-", label=name)
+    for j, ax in enumerate(axes):
+        ax.set(xlabel=f"mean |error| of {ERROR_LABELS[j]}", title=ERROR_LABELS[j].split()[0])
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("crash rate")
+    if axes[0].get_legend_handles_labels()[0]:
+        axes[0].legend()
+    return _save(fig, path)
+
+
+def plot_trajectory_pairs(trajectories: dict, path) -> Path:
+    """Ego paths relative to the obstacle for the same initial states under several variants (one panel each)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(trajectories), figsize=(6.5 * len(trajectories), 3.8), sharey=True, squeeze=False)
+    for ax, (name, traj) in zip(axes[0], trajectories.items()):
+        sc = traj.scenarios
+        for e in range(traj.n_episodes):
+            x = traj.states[e, : traj.end_step[e] + 1]
+            ref = sc.obstacles[e, 0, 0] if sc.present[e, 0] else x[0, 0]
+            bad = traj.crashed[e] or traj.off_lane[e]
+            ax.plot(x[:, 0] - ref, x[:, 1], color="tab:red" if bad else "tab:blue", lw=1)
+            ax.plot(x[0, 0] - ref, x[0, 1], "k.", ms=4)
+            if sc.present[e, 0]:
+                ax.add_patch(plt.Rectangle((-2.5, sc.obstacles[e, 0, 1] - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.3))
+        for y in (-2.0, 2.0):
+            ax.axhline(y, color="k", ls="--", lw=0.8)
+        ax.set(xlabel="s - s_obstacle (m)", title=f"{name}: {int((traj.crashed | traj.off_lane).sum())} failures",
+               ylim=(-3.5, 3.5), xlim=(-30, 30))
+    axes[0, 0].set_ylabel("d (m)")
+    return _save(fig, path)
+
+
+def plot_penalties(traj, path, n_episodes: int = 8) -> Path:
+    """dCBF penalties p1, p2 against the distance to the obstacle ``ds = s_obs - s_ego``."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharex=True)
+    pen, ds = traj.extras["penalties"], traj.extras["truth"][..., 2]
+    present = traj.extras["present_true"] > 0.5
+    for e in range(min(n_episodes, traj.n_episodes)):
+        m = present[e] & np.isfinite(ds[e])
+        for k, ax in enumerate(axes):
+            ax.plot(ds[e][m], pen[e, m, k], lw=1)
+    for k, ax in enumerate(axes):
+        ax.set(xlabel="s_obs - s_ego (m)", ylabel=f"p{k + 1}", title=f"penalty p{k + 1}(z) near the obstacle")
+        ax.invert_xaxis()
+        ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def camera_overlay(camera, scene, estimate: np.ndarray, truth: np.ndarray, radius: float, path, scale: int = 4) -> Path:
+    """Camera frame with the true (green) and estimated (red) obstacle disks drawn on the ground.
+
+    ``estimate`` and ``truth`` are ``(ds, d_disk_centre)`` relative to the ego (m).
+    """
+    import cv2
+
+    from examples.vehicle.camera import world_to_camera
+
+    cfg = camera.config
+    image = camera.render([scene])[0]
+    big = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    road, (s, d, mu) = scene.road, scene.ego
+    X, Y, heading = road.to_world(s, d, mu)
+    for (ds, dc), colour in ((truth, (0, 200, 0)), (estimate, (230, 30, 30))):
+        ang = np.linspace(0, 2 * np.pi, 180)
+        pts_s, pts_d = s + ds + radius * np.cos(ang), dc + radius * np.sin(ang)
+        keep = np.abs(pts_d) < road.edge_half_width + 2
+        wx, wy = road.to_world(pts_s[keep], pts_d[keep])
+        cam = world_to_camera(np.column_stack([wx, wy, np.zeros(keep.sum())]), (X, Y, heading),
+                              height=cfg.height, pitch=cfg.pitch, forward=cfg.forward)
+        front = cam[:, 2] > cfg.near
+        if front.sum() < 2:
+            continue
+        px = (cfg.project(cam[front]) + 0.5) * scale
+        cv2.polylines(big, [px.astype(np.int32).reshape(-1, 1, 2)], False, colour, 2, cv2.LINE_AA)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+    return path

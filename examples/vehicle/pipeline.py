@@ -1,0 +1,216 @@
+"""The vision-policy pipeline on the command line: ``train``, ``evaluate``, ``demo`` and ``reproduce``.
+
+- ``train``: policies from an expert dataset (``generate``) -> ``DIR/policy_<key>.pt`` (keys ``none``, ``dcbf``).
+- ``evaluate``: closed-loop variants (:data:`examples.vehicle.evaluate.VARIANT_SPECS`) -> ``results.json``, the
+  table next to the paper's Table 1, figures and a ``.rrd`` recording.
+- ``demo``: ``evaluate`` on the small checkpoints shipped in ``examples/vehicle/assets`` with a short run.
+- ``reproduce``: ``generate`` -> ``train`` -> ``evaluate`` at a chosen size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from examples.vehicle.cli import command, run_info
+
+__all__ = ["ASSETS", "evaluate_all", "format_paper_table"]
+
+ASSETS = Path(__file__).with_name("assets")
+TRAIN_KEYS = ("none", "dcbf")
+
+
+# ---------------------------------------------------------------------- train
+def _train_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="dataset directory written by `generate`")
+    p.add_argument("--out", required=True, help="directory for policy_<key>.pt and training.json")
+    p.add_argument("--keys", nargs="+", default=list(TRAIN_KEYS), choices=TRAIN_KEYS,
+                   help="policies to train: 'none' (no dCBF layer) and/or 'dcbf'")
+    p.add_argument("--full", action="store_true", help="the reference setting (batch 64 x sequence 32, long)")
+    p.add_argument("--epochs", type=int, help="override the number of epochs")
+    p.add_argument("--steps-per-epoch", type=int, help="override the optimiser steps per epoch")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _run_train(args) -> int:
+    import torch
+
+    from examples.vehicle.dataset import load_dataset
+    from examples.vehicle.train import TrainConfig, train_policy
+
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    data = load_dataset(args.data)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {"run": run_info(getattr(args, "_argv", None)), "data": str(args.data)}
+    for key in args.keys:
+        overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch)) if v}
+        base = TrainConfig.full if args.full else TrainConfig
+        config = base(variant=key, seed=args.seed, **overrides)
+        t0 = time.perf_counter()
+        info = train_policy(data, config, out / f"policy_{key}.pt")
+        summary[key] = {"wall_time_s": time.perf_counter() - t0, "final": info["history"][-1],
+                        "val_episodes": len(info["val_episodes"])}
+    (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({k: v for k, v in summary.items() if k != "run"}, indent=2))
+    return 0
+
+
+# ---------------------------------------------------------------------- evaluate
+def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    from examples.vehicle.evaluate import VARIANT_SPECS
+
+    p.add_argument("--checkpoints", default=str(ASSETS), help="directory with policy_none.pt and policy_dcbf.pt")
+    p.add_argument("--variants", nargs="+", default=list(VARIANT_SPECS), choices=list(VARIANT_SPECS))
+    p.add_argument("--episodes", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--seed", type=int, default=1000, help="evaluation scenario seed (training used others)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", required=True)
+
+
+def format_paper_table(summaries: dict) -> str:
+    """Markdown table of our crash rate, clearance and lane deviation next to the paper's Table 1."""
+    from examples.vehicle.evaluate import PAPER_TABLE_1
+
+    lines = ["| variant | episodes | crash rate | paper crash rate | min clearance mean (m) | paper clearance (m) | "
+             "P(\\|d\\| > 1 m) | collisions | off lane |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, s in summaries.items():
+        paper = PAPER_TABLE_1.get(name, (None, None))
+        lines.append(f"| {name} | {s['episodes']} | {_fmt(s['crash_rate'])} | {_fmt(paper[0], '{:.2f}')} | "
+                     f"{_fmt(s['min_clearance_mean_m'])} | {_fmt(paper[1], '{:.2f}')} | {_fmt(s['p_lane_deviation'])} | "
+                     f"{s['collisions']} | {s['off_lane']} |")
+    return "\n".join(lines)
+
+
+def _fmt(v, f="{:.3f}") -> str:
+    return "-" if v is None else f.format(v)
+
+
+def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
+                 argv=None) -> dict:
+    """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``."""
+    from examples.vehicle import figures
+    from examples.vehicle.evaluate import VARIANT_SPECS, evaluate_variant
+    from examples.vehicle.metrics import format_table, plot_clearance_curve
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoints = Path(checkpoints)
+    results, diags = {}, {}
+    for name in variants:
+        ckpt = checkpoints / f"policy_{VARIANT_SPECS[name][0]}.pt"
+        if not ckpt.exists():
+            raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
+        results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers)
+    summaries = {n: r.summary() for n, r in results.items()}
+    print(format_table(list(results.values())))
+    table = format_paper_table(summaries)
+    print(table)
+    payload = {"run": run_info(argv), "checkpoints": str(checkpoints), "variants": summaries}
+    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
+    paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
+             figures.plot_lane_deviation(results, out / "lane_deviation.png"),
+             figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
+    paths += _episode_figures(checkpoints, variants, steps, seed, out)
+    notes = ["# Vision policy: closed-loop results", "", f"Command: `{payload['run'].get('command', '')}`  ",
+             f"Machine: {payload['run'].get('machine', '')}  ", f"Date: {payload['run'].get('date', '')}", "",
+             table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
+             *[f"- `{p.name}`" for p in paths]]
+    (out / "RESULTS.md").write_text("\n".join(notes) + "\n")
+    return payload
+
+
+def _episode_figures(checkpoints, variants, steps, seed, out) -> list[Path]:
+    """Trajectories from 10 initial states per variant, penalties near the obstacle, a camera overlay, a .rrd."""
+    from examples.vehicle import figures
+    from examples.vehicle.evaluate import VARIANT_SPECS
+    from examples.vehicle.model import DISK_RADIUS, disk_centre
+    from examples.vehicle.recording import record_episodes
+    from examples.vehicle.scenarios import sample_scenarios
+    from examples.vehicle.simulate import simulate
+    from examples.vehicle.train import load_policy
+    from examples.vehicle.vision import VisionController
+
+    shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
+    trajs = {}
+    for name in shown:
+        key, variant, lane = VARIANT_SPECS[name]
+        controller = VisionController(load_policy(Path(checkpoints) / f"policy_{key}.pt", variant, lane), name=name)
+        trajs[name] = simulate(sample_scenarios(10, seed + 1), controller, steps=steps)
+    paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
+    main = trajs.get("dcbf", next(iter(trajs.values())))
+    paths.append(figures.plot_penalties(main, out / "penalties.png"))
+    paths.append(record_episodes(main, out / "vision_policy.rrd", episodes=range(min(3, main.n_episodes))))
+    # camera view with the estimated and true disks, at the step closest to 12 m before the obstacle
+    truth, est = main.extras["truth"], main.extras["estimates"]
+    e = 0
+    t = int(np.nanargmin(np.abs(truth[e, :, 2] - 12.0)))
+    from examples.vehicle.camera import Camera, Scene
+
+    sc = main.scenarios
+    x = main.states[e, t]
+    scene = Scene(sc.roads[e], (x[0], x[1], x[2]), sc.obstacles[e][sc.present[e]],
+                  seed=int(sc.episode_ids[e]) + 7919 * sc.seed, frame=t)
+    paths.append(figures.camera_overlay(Camera(), scene, (est[e, t, 2], float(disk_centre(est[e, t, 3]))),
+                                        (truth[e, t, 2], float(disk_centre(truth[e, t, 3]))), DISK_RADIUS,
+                                        out / "camera_overlay.png"))
+    return paths
+
+
+def _run_evaluate(args) -> int:
+    evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
+                 getattr(args, "_argv", None))
+    return 0
+
+
+# ---------------------------------------------------------------------- demo / reproduce
+def _demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--episodes", type=int, default=40)
+    p.add_argument("--steps", type=int, default=120)
+    p.add_argument("--workers", type=int, default=2)
+
+
+def _run_demo(args) -> int:
+    from examples.vehicle.evaluate import VARIANT_SPECS
+
+    evaluate_all(ASSETS, list(VARIANT_SPECS), args.episodes, args.steps, 1000, args.workers, args.out,
+                 getattr(args, "_argv", None))
+    print(f"wrote {args.out}/results.json, RESULTS.md, figures and vision_policy.rrd")
+    return 0
+
+
+def _reproduce_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="out/reproduce")
+    p.add_argument("--episodes", type=int, default=200, help="expert episodes to generate")
+    p.add_argument("--steps", type=int, default=100, help="steps per expert episode")
+    p.add_argument("--eval-episodes", type=int, default=1000)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--full", action="store_true", help="reference training setting")
+
+
+def _run_reproduce(args) -> int:
+    from examples.vehicle.cli import main
+
+    out = Path(args.out)
+    data, ckpt = out / "data", out / "checkpoints"
+    main(["generate", "--out", str(data), "--episodes", str(args.episodes), "--steps", str(args.steps),
+          "--workers", str(args.workers)])
+    main(["train", "--data", str(data), "--out", str(ckpt)] + (["--full"] if args.full else []))
+    main(["evaluate", "--checkpoints", str(ckpt), "--episodes", str(args.eval_episodes), "--workers",
+          str(args.workers), "--out", str(out / "evaluation")])
+    return 0
+
+
+command("train", "train the vision policies (with / without dCBF) from an expert dataset", _train_arguments,
+        _run_train)
+command("evaluate", "closed-loop evaluation of the vision policy variants (paper Table 1 and figures)",
+        _evaluate_arguments, _run_evaluate)
+command("demo", "short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json",
+        _demo_arguments, _run_demo)
+command("reproduce", "the full pipeline: generate, train, evaluate", _reproduce_arguments, _run_reproduce)

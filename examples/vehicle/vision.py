@@ -1,0 +1,130 @@
+"""Closed-loop controller: camera images -> trained DrivingPolicy -> deployment CBF-QP -> (a, omega).
+
+At deployment the policy's reference control, penalties and (estimated or true) states feed the same HOCBF rows
+as in training, now *with* the actuator bounds ``U_MIN <= u <= U_MAX`` and the feasibility constraint of the
+obstacle row (:mod:`feasibility`), solved exactly for all active episodes at once; nothing is clipped after the
+QP. An infeasible instance gets the documented elastic relaxation and the status ``relaxed``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from examples.vehicle.camera import Camera, Scene
+from examples.vehicle.model import U_MAX, U_MIN, layer_model
+from examples.vehicle.policy import DISK_SHIFT, PARKED_D, DrivingPolicy
+from examples.vehicle.simulate import ControlStep, StepContext
+
+__all__ = ["PRESENT_WINDOW", "true_fields", "VisionController"]
+
+PRESENT_WINDOW = (-10.0, 60.0)   #: an obstacle counts as present while s_obs - s_ego is in this window (m)
+
+
+def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ground truth of the policy's estimates: ``(d, mu, ds, d_obs, kappa)`` (A, 5) and presence (A,) bool.
+
+    ``ds = s_obs - s_ego`` and ``d_obs`` (the car's lateral offset) of the nearest obstacle; zeros when absent.
+    """
+    disks = scenarios.disks(x[:, 0], 1)
+    real = ~disks.moving[:, 0]
+    rows = np.arange(len(x))
+    car = scenarios.obstacles[rows, np.maximum(disks.index[:, 0], 0)]
+    ds = np.where(real, car[:, 0] - x[:, 0], 0.0)
+    d_obs = np.where(real, car[:, 1], 0.0)
+    present = real & (ds >= PRESENT_WINDOW[0]) & (ds <= PRESENT_WINDOW[1])
+    kappa = scenarios.kappa(x[:, 0])
+    return np.column_stack([x[:, 1], x[:, 2], ds, d_obs, kappa]), present
+
+
+class VisionController:
+    """A :class:`~examples.vehicle.simulate.Controller` that sees the road only through the camera.
+
+    Parameters
+    ----------
+    policy : DrivingPolicy
+        Trained, any variant (``none`` drives on the reference control; ``dcbf`` / ``dcbf_gt`` through the QP).
+    camera : Camera, optional
+        Renderer (default: the dataset camera with domain randomisation).
+    feasibility : bool
+        Add the obstacle row's feasibility constraint (from :mod:`feasibility`) to the deployment QP.
+    name : str
+    """
+
+    def __init__(self, policy: DrivingPolicy, camera: Camera | None = None, feasibility: bool = True,
+                 name: str | None = None):
+        from hocbf.qp import Status
+
+        self.policy = policy.eval()
+        self.camera = camera or Camera()
+        self.system = layer_model()
+        self.name = name or policy.variant
+        self.status_names = {int(s): s.name.lower() for s in Status}
+        self._feasibility = _feasibility_rows(policy.constraints) if feasibility else None
+        self._state = None
+        self._rows = policy.constraints.evaluator("numpy")
+
+    def reset(self, scenarios) -> None:
+        hidden = self.policy.trunk.lstm.hidden_size
+        zeros = torch.zeros(1, len(scenarios), hidden)
+        self._state = (zeros, zeros.clone())
+
+    def __call__(self, x: np.ndarray, ctx: StepContext, active: np.ndarray) -> ControlStep:
+        start = time.perf_counter()
+        sc = ctx.scenarios
+        scenes = [
+            Scene(sc.roads[i], (x[i, 0], x[i, 1], x[i, 2]), sc.obstacles[i][sc.present[i]],
+                  seed=int(sc.episode_ids[i]) + 7919 * sc.seed, frame=ctx.step)
+            for i in range(len(x))
+        ]
+        images = torch.from_numpy(self.camera.render(scenes)).permute(0, 3, 1, 2).float().div_(255.0)[:, None]
+        measured = torch.from_numpy(x[:, 3:5]).float()[:, None]
+        truth_np, present_np = true_fields(sc, x)
+        h, c = (s[:, active] for s in self._state)
+        with torch.no_grad():
+            out = self.policy.heads(images, measured, state=(h, c))
+        self._state[0][:, active], self._state[1][:, active] = out.state
+        estimates = out.estimates[:, 0].double().numpy()
+        u_ref = out.u_ref[:, 0].double().numpy()
+        penalties = out.penalties[:, 0].double().numpy()
+        extras = {"u_ref": u_ref, "penalties": penalties, "estimates": estimates, "truth": truth_np,
+                  "present_true": present_np.astype(float)}
+        if self.policy.variant == "none":
+            u, status = u_ref, np.zeros(len(x), dtype=np.int64)
+        else:
+            if self.policy.variant == "dcbf_gt":
+                states, present = truth_np, present_np
+            else:
+                states, present = estimates, out.presence[:, 0].numpy() > 0
+            u, status, margin = self._deploy(x, states, present, u_ref, penalties)
+            extras["margin"] = margin
+        elapsed = np.full(len(x), (time.perf_counter() - start) / len(x))
+        return ControlStep(u, status, elapsed, extras)
+
+    def _deploy(self, x, states, present, u_ref, penalties):
+        from hocbf.qp import solve_qp_numpy
+
+        d, mu, ds, d_obs, kappa = states.T
+        layer_x = np.column_stack([np.zeros(len(x)), d, mu, x[:, 3], x[:, 4]])
+        side = np.where(d_obs >= 0, 1.0, -1.0)
+        theta = np.column_stack([kappa, np.where(present, ds, 0.0),
+                                 np.where(present, d_obs + side * DISK_SHIFT, PARKED_D), penalties])
+        rows = self._rows(layer_x, theta)
+        A, c = rows["A"], rows["c"]
+        if self._feasibility is not None:
+            Af, cf = self._feasibility(layer_x, theta)
+            A, c = np.concatenate([A, Af], 1), np.concatenate([c, cf], 1)
+        res = solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")
+        margin = np.einsum("bij,bj->bi", A, res.u) + c
+        return res.u, res.status.astype(np.int64), margin
+
+
+def _feasibility_rows(constraints):
+    """Batched ``(A_F, c_F)`` of the obstacle row's feasibility CBF under the actuator bounds (or None)."""
+    try:
+        from feasibility import vehicle_feasibility_rows
+    except ImportError:
+        return None
+    return vehicle_feasibility_rows(constraints, U_MIN, U_MAX)

@@ -1,0 +1,114 @@
+"""The vision driving policy: dCBF layer correctness, gradients, training/resume, closed-loop evaluation."""
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from examples.vehicle.policy import DrivingPolicy  # noqa: E402
+from examples.vehicle.train import FIELDS, TrainConfig, load_policy, policy_loss, train_policy  # noqa: E402
+
+
+def near_obstacle_inputs(B=6):
+    """States 10 m behind an obstacle disk, driving at it: the obstacle row must be active."""
+    states = torch.zeros(B, 1, 5, dtype=torch.float64)
+    states[..., 1] = torch.linspace(-0.5, 0.5, B)[:, None]     # d
+    states[..., 2] = 10.0                                       # ds (m)
+    states[..., 3] = 1.2                                        # d_obs (m)
+    present = torch.ones(B, 1, dtype=torch.bool)
+    v = torch.full((B, 1), 8.0, dtype=torch.float64)
+    delta = torch.zeros(B, 1, dtype=torch.float64)
+    u_ref = torch.tensor([[[3.0, 0.0]]], dtype=torch.float64).repeat(B, 1, 1)
+    return states, present, v, delta, u_ref
+
+
+def test_barrier_layer_enforces_the_rows_and_differentiates_penalties():
+    policy = DrivingPolicy("dcbf")
+    states, present, v, delta, u_ref = near_obstacle_inputs()
+    penalties = torch.full((6, 1, 2), 1.0, dtype=torch.float64, requires_grad=True)
+    u, status = policy.barrier_layer(states, present, v, delta, u_ref, penalties)
+    assert (status == 0).all()
+    assert not torch.allclose(u, u_ref), "the obstacle row should modify the reference control"
+    # rows at the solution: A u + c >= 0 for every row (to round-off)
+    d, mu, ds, d_obs, kappa = states.flatten(0, 1).unbind(-1)
+    x = torch.stack([torch.zeros_like(d), d, mu, v.flatten(), delta.flatten()], -1)
+    theta = torch.stack([kappa, ds, d_obs + 5.0, penalties[:, 0, 0], penalties[:, 0, 1]], -1)
+    rows = policy.constraints.evaluator("torch")(x, theta.detach())
+    margin = torch.einsum("bij,bj->bi", rows["A"], u.flatten(0, 1).detach()) + rows["c"]
+    assert margin.min() > -1e-8
+    u[..., 0].sum().backward()
+    assert penalties.grad.abs().sum() > 0, "penalties must receive gradient through the active obstacle row"
+
+
+def test_penalties_positive_and_variants():
+    torch.manual_seed(0)
+    images, measured = torch.rand(2, 3, 3, 48, 96), torch.tensor([6.0, 0.0]).repeat(2, 3, 1)
+    out = DrivingPolicy("none")(images, measured)
+    assert torch.equal(out.u, out.u_ref) and (out.penalties > 0).all()
+    assert (out.u_ref.abs() <= torch.tensor([7.0, 1.0])).all()
+    with pytest.raises(ValueError, match="needs truth"):
+        DrivingPolicy("dcbf_gt")(images, measured)
+    with pytest.raises(ValueError, match="variant must be one of"):
+        DrivingPolicy("barrier")
+    with pytest.raises(ValueError, match=r"images must have shape \(B, T, 3, H, W\)"):
+        DrivingPolicy("dcbf")(images[0], measured)
+
+
+def fake_dataset(E=4, T=20, H=48, W=96, seed=0):
+    rng = np.random.default_rng(seed)
+    data = {"images": rng.integers(0, 255, (E, T, H, W, 3), dtype=np.uint8)}
+    for k in FIELDS:
+        data[k] = np.zeros((E, T), dtype=np.float32)
+    data["v"][:] = 6.0
+    data["d"][:] = rng.uniform(-1, 1, (E, T))
+    data["a"][:] = rng.uniform(-1, 1, (E, T))
+    data["valid"][:] = 1.0
+    return data
+
+
+def test_training_checkpoints_and_resumes(tmp_path):
+    data = fake_dataset()
+    ckpt = tmp_path / "policy.pt"
+    config = TrainConfig(variant="dcbf", epochs=2, steps_per_epoch=3, batch=4, seq=8, val_fraction=0.25)
+    first = train_policy(data, config, ckpt, progress=False)
+    assert ckpt.exists() and len(first["history"]) == 2
+    again = train_policy(data, TrainConfig(**{**config.__dict__, "epochs": 3}), ckpt, progress=False)
+    assert len(again["history"]) == 3  # different config: starts over (3 fresh epochs)
+    resumed = train_policy(data, TrainConfig(**{**config.__dict__, "epochs": 3}), ckpt, progress=False)
+    assert resumed["history"] == again["history"]  # same config, already done: nothing retrained
+    policy = load_policy(ckpt, variant="none")
+    assert policy.variant == "none"
+    with pytest.raises(KeyError, match="lacks fields"):
+        train_policy({"images": data["images"]}, config, tmp_path / "x.pt", progress=False)
+
+
+def test_loss_is_zero_for_a_perfect_prediction():
+    data = fake_dataset(E=1, T=4)
+    fields = {k: torch.from_numpy(v[:, :4]) for k, v in data.items() if k != "images"}
+    from examples.vehicle.policy import ESTIMATED, PolicyOutput
+
+    est = torch.stack([fields[k] for k in ESTIMATED], -1)
+    u = torch.stack([fields["a"], fields["omega"]], -1)
+    targets = torch.stack([fields["v"] + 0.1 * fields["a"], fields["delta"] + 0.1 * fields["omega"]], -1)
+    presence = torch.full_like(fields["v"], -50.0)
+    out = PolicyOutput(u, u, est, presence, targets, None, None, None)
+    total, parts = policy_loss(out, fields)
+    assert float(total) < 1e-12 and set(parts) == {"state", "obstacle", "presence", "targets", "control"}
+
+
+def test_evaluate_writes_results_and_figures(tmp_path):
+    from examples.vehicle.pipeline import evaluate_all
+
+    data = fake_dataset(H=80, W=200)
+    for key in ("none", "dcbf"):
+        train_policy(data, TrainConfig(variant=key, epochs=1, steps_per_epoch=1, batch=2, seq=4), tmp_path /
+                     f"policy_{key}.pt", progress=False)
+    payload = evaluate_all(tmp_path, ["no_dcbf", "dcbf", "dcbf_gt"], episodes=2, steps=6, seed=5, workers=1,
+                           out=tmp_path / "eval")
+    saved = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert set(saved["variants"]) == {"no_dcbf", "dcbf", "dcbf_gt"} == set(payload["variants"])
+    for name in ("clearance.png", "lane_deviation.png", "crash_vs_error.png", "trajectories.png", "penalties.png",
+                 "camera_overlay.png", "vision_policy.rrd", "RESULTS.md"):
+        assert (tmp_path / "eval" / name).stat().st_size > 0, name
