@@ -1,5 +1,9 @@
 """NMPC expert: fast path (fatrop on the stage-ordered, expanded SX problem) vs a plain Opti + IPOPT formulation.
 
+Variants: the expert's default fast path (fatrop, NLP functions generated as C and compiled once, cached), the
+same uncompiled (CasADi virtual machine), IPOPT on the same expanded SX problem, and the baseline written the
+plain way with ``casadi.Opti`` (MX graph, not expanded) and IPOPT.
+
 Both formulations are built from the same named stage Functions (:func:`examples.vehicle.nmpc.stage_functions`),
 so they pose the same problem: same variables, dynamics, cost, constraints and bounds. The benchmark runs the
 same seeded closed-loop episodes with each solver as the expert's engine (every solve warm-started from the
@@ -109,7 +113,8 @@ class _OptiExpert(NMPCExpert):
 def run(episodes: int, steps: int, seed: int) -> dict:
     scenarios = sample_scenarios(episodes, seed)
     out = {}
-    for name, ctrl in (("fast (fatrop, expanded SX)", NMPCExpert(solver="fatrop", fallback="ipopt")),
+    for name, ctrl in (("fast (fatrop, compiled C)", NMPCExpert(solver="fatrop", fallback="ipopt", compiled=True)),
+                       ("fast (fatrop, expanded SX)", NMPCExpert(solver="fatrop", fallback="ipopt")),
                        ("fast (ipopt, expanded SX)", NMPCExpert(solver="ipopt", fallback=None)),
                        ("plain Opti + IPOPT", _OptiExpert(fallback=None))):
         traj = simulate(scenarios, ctrl, steps=steps, progress=False)

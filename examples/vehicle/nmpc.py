@@ -7,17 +7,25 @@ step of :func:`~examples.vehicle.model.expert_model` (the simulator integrates t
 - lane keeping ``|d_k| <= LANE_BOUND`` (hard, inside the 2 m off-lane threshold);
 - every disk ``(s_k - s_c)^2 + (d_k - d_c)^2 >= HARD_RADIUS^2`` (hard, a little larger than the CBF's 7.9 m disk
   so the expert's states lie strictly inside the CBF safe set);
-- the expert disk ``... >= EXPERT_RADIUS^2`` (8 m) softened with an exact L1 penalty: at the tightest obstacle
+- the expert disk ``... >= EXPERT_RADIUS^2`` (8 m) softened with an L1 slack penalty: at the tightest obstacle
   offset (|d_obs| = 1 m, disk centre 6 m) an 8 m disk would leave no room inside the lane, so the expert keeps
-  8 m wherever the lane allows and never less than ``HARD_RADIUS``;
+  8 m wherever the lane allows and never less than ``HARD_RADIUS``. The weight is low enough that squeezing past
+  costs less than stopping in front of the obstacle (with a large weight the expert stops instead of passing);
 - state bounds ``0 <= v <= 15 m/s``, ``|delta| <= 0.75 rad``, ``|a| <= 7 m/s^2``, ``|omega| <= 1 rad/s`` and
   bounds on jerk and steering acceleration.
+
+Cost: quadratic tracking of the lane centre, zero heading error and the reference speed, and small ``a``,
+``omega``, ``delta``, jerk and steering acceleration. While a disk is near (from ``PASS_BEFORE`` before to
+``PASS_AFTER`` after it, smooth ramps) the lateral reference moves to the disk's free side, just outside the
+expert disk where the lane allows; without it the 2 s horizon sees the narrow gap too late and the expert brakes
+to a stop in front of the obstacle.
 
 Disks come as ``(s_c, d_c, moving)``: a moving (parked) disk's ``s_c`` follows the predicted ``s_k``.
 Curvature is a parameter per stage, evaluated along the previous prediction.
 
-Solvers: the fast path is fatrop with CasADi's automatic structure detection on the stage-ordered SX problem;
-the robust fallback is IPOPT on the same expanded problem, first warm, then cold. Every solve returns a
+Solvers: the fast path is fatrop with CasADi's automatic structure detection on the stage-ordered SX problem,
+optionally (``compiled=True``) with the NLP functions generated as C, compiled once and cached on disk; the
+robust fallback is IPOPT on the same expanded problem, first warm, then cold. Every solve returns a
 :class:`SolveStatus` (solver, success, return status, iterations, wall time, constraint violation); a solve
 whose result violates the constraints is reported as failed even if the solver claims success.
 """
@@ -66,7 +74,7 @@ VIOLATION_TOL = 1e-5    #: largest accepted constraint violation of a returned s
 SOLVERS = ("fatrop", "ipopt")
 
 CACHE_ENV = "HOCBF_CACHE"  #: environment variable overriding the cache folder of compiled NMPC solvers
-_CFLAGS = ("-O1",)      # -O1 compiles the NMPC's functions in ~20 s; -O2/-O3 take much longer for little gain
+_CFLAGS = ("-O1",)      # keeps the one-off compile of the NMPC's functions at about 20 s
 
 _NX, _NU = 7, 2         # expert model states (s, d, mu, v, delta, a, omega), controls (jerk, steer_acc)
 
