@@ -90,9 +90,10 @@ class NMPCExpert:
         mpc, sc = self._mpc, ctx.scenarios
         N, dt = mpc.config.horizon, mpc.config.dt
         disks = sc.disks(x[:, 0], mpc.config.n_disks)
-        guesses = [self._warm.get(int(e)) for e in active]
-        s_pred = np.stack([
-            mpc.predicted_s(mpc.shift(g)) if g is not None else x[i, 0] + x[i, 3] * dt * np.arange(N)
+        previous = [self._warm.get(int(e)) for e in active]
+        guesses = [None if p is None else mpc.shift(p) for p in previous]
+        s_pred = np.stack([                                  # where the curvature of each stage is looked up
+            mpc.predicted_s(g) if g is not None else x[i, 0] + x[i, 3] * dt * np.arange(N)
             for i, g in enumerate(guesses)
         ])
         kappa = sc.kappa(s_pred)
@@ -101,8 +102,8 @@ class NMPCExpert:
         times = np.zeros(len(active))
         for i, e in enumerate(active):
             rows = np.stack([disks.s[i], disks.d[i], disks.moving[i].astype(float)], axis=-1)
-            prev = guesses[i]
-            sol = mpc.solve(x[i], rows, kappa[i], self._v_ref, None if prev is None else mpc.shift(prev))
+            prev = previous[i]
+            sol = mpc.solve(x[i], rows, kappa[i], self._v_ref, guesses[i])
             times[i] = sol.status.time_s
             if sol.status.success:
                 u[i] = sol.u
