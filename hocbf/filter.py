@@ -13,7 +13,7 @@ Three solvers give the same answer:
   microseconds per call. :attr:`SafetyFilter.function` is that Function, ready for ``generate()``.
 * ``"casadi"``: the rows' CasADi Function and a conic solver shipped with CasADi (``daqp`` by default;
   ``qpoases``, ``osqp``), which can also be generated as C.
-* ``"cvxpy"``: a cvxpy ``Parameter`` problem solved with Clarabel: the reference.
+* ``"cvxpy"``: a cvxpy ``Parameter`` problem (OSQP with polishing, Clarabel as fallback): the reference.
 """
 
 from __future__ import annotations
@@ -41,10 +41,14 @@ SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
 CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
 MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
-_CVXPY_ATTEMPTS = (   # reference solves, in order, until one reports optimal or infeasible
+# Reference solves, in order, until one reports optimal (or infeasible where that is possible). OSQP's
+# polishing step is an exact solve on the identified active set; an interior point (Clarabel) is accurate
+# to only ~1e-5 at degenerate optima (a bound active with a zero multiplier, u_ref on a bound) and in the
+# relaxation (objective dominated by relax_weight/2 |s|^2). Clarabel is the fallback when OSQP stops early.
+_CVXPY_ATTEMPTS = (
+    ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000}),
     ("CLARABEL", {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400}),
     ("CLARABEL", {}),
-    ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000}),
 )
 
 MESSAGES = {
@@ -595,7 +599,8 @@ class _ConicQP:
     def __init__(self, P: np.ndarray, q: int, k: int, r: int, solver: str, relax: bool):
         self._q, self._k, self._r, self._relax = q, k, r, relax
         nz = P.shape[0]
-        self._P, self._nz = ca.DM(P), nz
+        self._P, self._Pnp, self._nz = ca.DM(P), np.asarray(P, dtype=float), nz
+        self._dscale = 1.0 / np.sqrt(np.diag(P))
         opts = {"error_on_fail": False}
         if solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
@@ -629,38 +634,35 @@ class _ConicQP:
 
     def _polish(self, z, lam_a, lam_x, c):
         """Re-solve exactly on the solver's active set (bounds fixed, scaled KKT); keep ``z`` if that fails."""
-        nz = self._nz
-        fixed = np.nonzero(lam_x)[0]
-        free = np.setdiff1d(np.arange(nz), fixed)
-        rows = np.nonzero(lam_a)[0]
-        if fixed.size + rows.size > nz:
+        fixed, rows = lam_x != 0, lam_a != 0
+        n_fixed, m = int(fixed.sum()), int(rows.sum())
+        if n_fixed + m > self._nz:
             return z
-        cand = np.zeros(nz)
-        cand[fixed] = np.where(lam_x[fixed] > 0, self._ubx[fixed], self._lbx[fixed])
-        if free.size:
-            P = np.asarray(self._P)
-            Pff = P[np.ix_(free, free)]
-            d = 1.0 / np.sqrt(np.diag(Pff))                      # symmetric diagonal scaling z_f = d * y
-            Q = Pff * np.outer(d, d)
-            g = d * (self._g[free] + P[np.ix_(free, fixed)] @ cand[fixed])
-            E = self._a[np.ix_(rows, free)] * d
-            e = -c[rows] - self._a[np.ix_(rows, fixed)] @ cand[fixed]
-            norm = np.maximum(np.linalg.norm(E, axis=1), 1e-300)
+        cand = np.where(lam_x > 0, self._ubx, np.where(lam_x < 0, self._lbx, 0.0))
+        free = ~fixed
+        if n_fixed < self._nz:
+            P = self._Pnp
+            Pff = P[free][:, free]
+            d = self._dscale[free]                              # symmetric diagonal scaling z_f = d * y
+            g = d * (self._g[free] + P[free] @ cand)
+            E = self._a[rows][:, free] * d
+            e = -c[rows] - self._a[rows] @ cand
+            norm = np.sqrt(np.einsum("ij,ij->i", E, E))
+            norm[norm == 0] = 1.0
             E, e = E / norm[:, None], e / norm
-            m = rows.size
-            K = np.zeros((free.size + m, free.size + m))
-            K[: free.size, : free.size] = Q
-            K[: free.size, free.size:], K[free.size:, : free.size] = E.T, E
+            nf = self._nz - n_fixed
+            K = np.zeros((nf + m, nf + m))
+            K[:nf, :nf] = Pff * np.outer(d, d)
+            K[:nf, nf:], K[nf:, :nf] = E.T, E
             try:
                 w = np.linalg.solve(K, np.concatenate([-g, e]))
             except np.linalg.LinAlgError:
                 return z
-            cand[free] = d * w[: free.size]
-        tol = 1e-9 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(cand))
-        feasible = np.all(self._a @ cand + c >= -tol)
-        feasible &= np.all(cand >= self._lbx - 1e-9 * (1 + np.abs(cand)))
-        feasible &= np.all(cand <= self._ubx + 1e-9 * (1 + np.abs(cand)))
-        close = np.all(np.abs(cand - z) <= 1e-4 * (1.0 + np.abs(z)))
+            cand[free] = d * w[:nf]
+        tol = 1e-9 * (1.0 + np.abs(cand))
+        feasible = (self._a @ cand + c >= -1e-9 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(cand))).all()
+        feasible = feasible and (cand >= self._lbx - tol).all() and (cand <= self._ubx + tol).all()
+        close = (np.abs(cand - z) <= 1e-4 * (1.0 + np.abs(z))).all()
         return cand if (feasible and close) else z
 
 
@@ -728,7 +730,7 @@ class _CvxpyQP:
         self._sweight.value = self._relax_weight * norms[:r] ** 2
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": retried below
-            for solver, options in _CVXPY_ATTEMPTS:      # Clarabel stalls on some degenerate instances
+            for solver, options in _CVXPY_ATTEMPTS:
                 try:
                     problem.solve(solver=solver, **options)
                 except self._cp.error.SolverError:
