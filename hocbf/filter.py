@@ -217,6 +217,7 @@ class SafetyFilter:
         self._build_rows()
         self._compiled = None
         self._relaxer = None
+        self._conic_function = None
         if solver == "exact":
             self._build_exact(compile)
         elif solver == "casadi":
@@ -361,14 +362,21 @@ class SafetyFilter:
 
     @property
     def function(self) -> ca.Function:
-        """The whole exact filter as one CasADi SX Function (``solver="exact"`` only).
+        """The filter as one CasADi Function, for NMPC-style embedding or C code generation.
 
+        ``solver="exact"``: the branch-free SX Function
         ``(x (n,), theta (k,), u_ref (q,), u_min (q,), u_max (q,)) -> (u (q,), feasible, packed)``;
-        branch-free, so ``function.generate()`` gives self-contained C for an embedded target.
+        ``function.generate()`` gives self-contained C (no solver library) for an embedded target.
+        ``solver="casadi"``: an MX Function ``(x, theta, u_ref, u_min, u_max) -> u`` calling the conic solver
+        (C generation then needs that solver's sources). Not available for ``solver="cvxpy"``.
         """
-        if self._solver != "exact":
-            raise AttributeError(f"SafetyFilter.function exists for solver='exact', not {self._solver!r}")
-        return self._function
+        if self._solver == "exact":
+            return self._function
+        if self._solver == "casadi":
+            if self._conic_function is None:
+                self._conic_function = self._qp_conic.function(self._rows_fn, self._H, self._q, self._k, self._r)
+            return self._conic_function
+        raise AttributeError("SafetyFilter.function exists for solver='exact' or 'casadi', not 'cvxpy'")
 
     def params_vector(self, values) -> np.ndarray:
         """Parameter values as a vector ordered like :attr:`param_names`, shape (k,)."""
@@ -631,6 +639,21 @@ class _ConicQP:
             # the solvers skip rows that are identically zero; such a row with c < 0 is infeasible
             ok = bool(np.all(self._a @ z + c >= -1e-7 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(z))))
         return z, ok
+
+    def function(self, rows_fn: ca.Function, H: np.ndarray, q: int, k: int, r: int) -> ca.Function:
+        """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this conic solver."""
+        n, p = rows_fn.size1_in(0), rows_fn.size1_in(1)
+        x, theta = ca.MX.sym("x", n), ca.MX.sym("theta", p)
+        u_ref, lo, hi = ca.MX.sym("u_ref", q), ca.MX.sym("u_min", q), ca.MX.sym("u_max", q)
+        A_flat, c, _, _ = rows_fn(x, theta)
+        A = ca.reshape(A_flat, q, r + k).T
+        a = ca.horzcat(A, ca.DM(self._a[:, q:]))
+        g = ca.vertcat(-ca.mtimes(ca.DM(H), u_ref), ca.DM.zeros(self._nz - q))
+        free = ca.DM(self._nz - q, 1)
+        sol = self._solver(h=self._P, g=g, a=a, lba=-c, uba=ca.inf, lbx=ca.vertcat(lo, free - ca.inf),
+                           ubx=ca.vertcat(hi, free + ca.inf))
+        return ca.Function("safety_filter_conic", [x, theta, u_ref, lo, hi], [sol["x"][:q]],
+                           ["x", "theta", "u_ref", "u_min", "u_max"], ["u"])
 
     def _polish(self, z, lam_a, lam_x, c):
         """Re-solve exactly on the solver's active set (bounds fixed, scaled KKT); keep ``z`` if that fails."""

@@ -144,14 +144,42 @@ def test_exact_without_compiler_equals_compiled():
         assert ra.status == rb.status and (ra.active == rb.active).all()
 
 
+def test_import_is_light():
+    """hocbf.filter / clf / interop load neither torch, cvxpy, python-control nor matplotlib at import."""
+    import subprocess
+    import sys
+
+    code = ("import sys, hocbf.filter, hocbf.clf, hocbf.interop; "
+            "print([m for m in ('torch', 'cvxpy', 'control', 'matplotlib') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
 def test_exact_function_is_one_branch_free_casadi_function():
     sf = wall_filter("exact", u_min=-2, u_max=2)
     fn = sf.function
     assert fn.name_in() == ["x", "theta", "u_ref", "u_min", "u_max"]
     u, feasible, _ = fn([0.2, 0.3], [], [3.0], [-2.0], [2.0])
     assert float(u) == pytest.approx(0.2, abs=1e-12) and float(feasible) == 1.0
-    with pytest.raises(AttributeError, match="solver='exact'"):
-        _ = wall_filter("casadi").function
+    with pytest.raises(AttributeError, match="not 'cvxpy'"):
+        _ = wall_filter("cvxpy").function
+
+
+def test_casadi_function_embeds_the_conic_solver(tmp_path):
+    from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
+
+    cs = driving_constraints()
+    sf = SafetyFilter(cs, U_MIN, U_MAX, solver="casadi")
+    fn = sf.function
+    assert fn.name_in() == ["x", "theta", "u_ref", "u_min", "u_max"] and fn.name_out() == ["u"]
+    x, theta, u_ref = [10.0, 0.5, 0.05, 8.0, 0.02], [0.0, 25.0, 5.5, 1.0, 1.0], [1.0, 0.8]
+    u = np.asarray(fn(x, theta, u_ref, U_MIN, U_MAX)).ravel()
+    np.testing.assert_allclose(u, sf.filter(x, u_ref, theta)[0], atol=1e-8)
+    np.testing.assert_allclose(u, SafetyFilter(cs, U_MIN, U_MAX).filter(x, u_ref, theta)[0], atol=1e-8)
+    from hocbf.backends import generate_c
+
+    source = generate_c(fn, tmp_path)                   # C source for deployment (links against the solver)
+    assert source.stat().st_size > 1000
 
 
 def test_call_returns_only_the_control_and_params_by_name():
