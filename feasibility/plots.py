@@ -50,7 +50,8 @@ def slice_grid(constraints, box, region: Region, axes: Sequence[str], resolution
     -------
     dict
         ``X``, ``Y`` (ny, nx) coordinates, ``margin`` (ny, nx) slack margin, ``safe`` (ny, nx) bool (inside every
-        ``C_i``), ``single_row`` (ny, nx, R).
+        ``C_i``), ``single_row`` (ny, nx, R), ``fixed`` (the slice's values of every coordinate) and ``varying``
+        (names of the region's non-degenerate coordinates).
     """
     cs = as_constraint_set(constraints, "constraints")
     box = as_box(box, names=cs.system.control_names, n_controls=cs.n_controls)
@@ -74,7 +75,8 @@ def slice_grid(constraints, box, region: Region, axes: Sequence[str], resolution
     safe = np.all(ev["psi"] >= 0, axis=1)
     single = ev["c"] + box.support(ev["A"])
     return {"X": X, "Y": Y, "margin": margin.reshape(X.shape), "safe": safe.reshape(X.shape),
-            "single_row": single.reshape(X.shape + (cs.n_rows,)), "fixed": dict(zip(res.names, base.tolist()))}
+            "single_row": single.reshape(X.shape + (cs.n_rows,)), "fixed": dict(zip(res.names, base.tolist())),
+            "varying": res.varying_names}
 
 
 def plot_region_slice(constraints, box, region: Region, axes: Sequence[str], path: str | Path | None = None, *,
@@ -122,13 +124,14 @@ def plot_region_slice(constraints, box, region: Region, axes: Sequence[str], pat
     cmap = ListedColormap(["#d9d9d9", "#e8787a", "#8fd18b"])
     ext = [data["X"].min(), data["X"].max(), data["Y"].min(), data["Y"].max()]
     ax.imshow(cls, origin="lower", extent=ext, aspect="auto", cmap=cmap, vmin=0, vmax=2, interpolation="nearest")
-    if np.nanmin(data["margin"]) < 0 < np.nanmax(data["margin"]):
-        ax.contour(data["X"], data["Y"], data["margin"], levels=[0.0], colors="k", linewidths=1.2)
+    inside = np.where(data["safe"], data["margin"], np.nan)       # zero level inside the safe set only
+    if np.nanmin(inside, initial=np.inf) < 0 < np.nanmax(inside, initial=-np.inf):
+        ax.contour(data["X"], data["Y"], inside, levels=[0.0], colors="k", linewidths=1.2)
     if reference is not None:
         ref = slice_grid(reference, box, region, axes, resolution, fixed)
-        if np.nanmin(ref["margin"]) < 0 < np.nanmax(ref["margin"]):
-            ax.contour(ref["X"], ref["Y"], ref["margin"], levels=[0.0], colors="k", linewidths=1.0,
-                       linestyles="--")
+        ref_in = np.where(ref["safe"], ref["margin"], np.nan)
+        if np.nanmin(ref_in, initial=np.inf) < 0 < np.nanmax(ref_in, initial=-np.inf):
+            ax.contour(ref["X"], ref["Y"], ref_in, levels=[0.0], colors="k", linewidths=1.0, linestyles="--")
     if trajectory is not None:
         tr = np.asarray(trajectory)
         ax.plot(tr[:, 0], tr[:, 1], color="#1f4e9c", lw=1.6, label="closed loop")
@@ -145,7 +148,7 @@ def plot_region_slice(constraints, box, region: Region, axes: Sequence[str], pat
     lab = labels or axes
     ax.set_xlabel(lab[0])
     ax.set_ylabel(lab[1])
-    fixed_txt = ", ".join(f"{k}={v:.3g}" for k, v in data["fixed"].items() if k not in axes)
+    fixed_txt = ", ".join(f"{k}={v:.3g}" for k, v in data["fixed"].items() if k not in axes and k in data["varying"])
     ax.set_title((title + "\n" if title else "") + fixed_txt, fontsize=8)
     if path is not None and own:
         Path(path).parent.mkdir(parents=True, exist_ok=True)

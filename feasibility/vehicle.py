@@ -98,7 +98,9 @@ class VehicleFeasibility:
         Obstacle row (and lanes) plus the obstacle's feasibility CBF: ``enlargement.constraints`` is the
         ConstraintSet for the case study's SafetyFilter.
     enlarged : RegionVerification
-        The enlarged QP over the region.
+        Obstacle row and its feasibility CBF over the region.
+    joint_enlarged : RegionVerification or None
+        The whole enlarged QP (with the lane rows).
     region : Region
     box : ControlBox
     """
@@ -111,6 +113,7 @@ class VehicleFeasibility:
     joint: RegionVerification | None
     enlargement: Enlargement
     enlarged: RegionVerification
+    joint_enlarged: RegionVerification | None
     region: Region
     box: ControlBox
 
@@ -158,7 +161,9 @@ def vehicle_obstacle_feasibility(obstacle: HOCBF, lane_rows: Sequence[HOCBF] = (
     enl = enlarge(rows, box, rows=[obstacle.name], class_k=class_k, penalties=penalties, max_depth=1, region=region,
                   method="lse", lse_tolerance=lse_tolerance, stop_when_conflict_free=False, n_samples=n_samples,
                   rng=rng, name="vehicle_enlarged")
-    enlarged = verify_region(enl.constraints, box, region, n_samples=n_samples, rng=rng)
+    fcbf = enl.new_rows[0]
+    enlarged = verify_region([obstacle, fcbf], box, region, n_samples=n_samples, rng=rng)
+    joint_enlarged = verify_region(enl.constraints, box, region, n_samples=n_samples, rng=rng) if lane_rows else None
     rep = FeasibilityReport(f"vehicle obstacle HOCBF {obstacle.name!r} under {box!r}")
     rep.add("region", repr(region))
     rep.add("sign analysis", signs)
@@ -168,5 +173,7 @@ def vehicle_obstacle_feasibility(obstacle: HOCBF, lane_rows: Sequence[HOCBF] = (
     if joint is not None:
         rep.add("obstacle and lane rows", joint)
     rep.add("feasibility CBF", enl)
-    rep.add("enlarged QP", enlarged)
-    return VehicleFeasibility(rep, signs, fc, reg, ver, joint, enl, enlarged, region, box)
+    rep.add("obstacle row and its feasibility CBF", enlarged)
+    if joint_enlarged is not None:
+        rep.add("enlarged QP with the lane rows", joint_enlarged)
+    return VehicleFeasibility(rep, signs, fc, reg, ver, joint, enl, enlarged, joint_enlarged, region, box)
