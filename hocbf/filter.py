@@ -65,6 +65,8 @@ MESSAGES = {
     "H_finite": "H contains NaN or inf",
     "H_pd": "H must be symmetric positive definite (smallest eigenvalue {eig:.3g}); the QP must be strictly convex",
     "relax_weight": "relax_weight must be a finite number > 0, got {got!r}",
+    "active_tol": "active_tol must be a number in [0, 1), got {got!r}",
+    "compile": "compile must be True, False or 'auto', got {got!r}",
     "exact_size": (
         "solver='exact' would enumerate {count} active sets ({nz} QP variables, {rows} rows incl. bounds); "
         "the limit is {limit}: use solver='casadi'"
@@ -199,6 +201,10 @@ class SafetyFilter:
             raise ValueError(MESSAGES["conic"].format(choices=CONIC_SOLVERS, got=conic))
         if not (isinstance(relax_weight, (int, float)) and math.isfinite(relax_weight) and relax_weight > 0):
             raise ValueError(MESSAGES["relax_weight"].format(got=relax_weight))
+        if not (isinstance(active_tol, (int, float)) and 0 <= active_tol < 1):
+            raise ValueError(MESSAGES["active_tol"].format(got=active_tol))
+        if compile not in (True, False, "auto"):
+            raise ValueError(MESSAGES["compile"].format(got=compile))
         system = self._cs.system
         self._n, self._q = system.n_states, system.n_controls
         self._r, self._k = self._cs.n_rows, len(self._clfs)
