@@ -139,6 +139,9 @@ def as_box(box, names: Sequence[str] | None = None, n_controls: int | None = Non
                 )
             out = ControlBox(out.u_min, out.u_max, names=names)
     elif isinstance(box, (tuple, list)) and len(box) == 2:
+        size = np.atleast_1d(np.asarray(box[0], dtype=float)).size
+        if n_controls is not None and size != n_controls:
+            raise ShapeError(f"the control box has {size} entries but the system has {n_controls} controls")
         out = ControlBox(box[0], box[1], names=names)
     else:
         raise TypeError(f"box must be a ControlBox or a pair (u_min, u_max), got {type(box).__name__}")

@@ -257,6 +257,11 @@ _BINARY = {
 }
 
 
+#: operations computed exactly in floating point (no outward widening needed)
+_EXACT = {ca.OP_ASSIGN, ca.OP_NEG, ca.OP_FABS, ca.OP_SIGN, ca.OP_FLOOR, ca.OP_CEIL, ca.OP_NOT, ca.OP_FMIN,
+          ca.OP_FMAX, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_AND, ca.OP_OR, ca.OP_IF_ELSE_ZERO, ca.OP_TWICE}
+
+
 class IntervalFunction:
     """Interval enclosure of a CasADi SX ``Function`` with dense vector inputs.
 
@@ -358,10 +363,10 @@ class IntervalFunction:
                 outs[o][0][:, pos], outs[o][1][:, pos] = w_lo[dst], w_hi[dst]
             elif op in _UNARY:
                 r = _UNARY[op]((w_lo[args[0]], w_hi[args[0]]))
-                w_lo[dst], w_hi[dst] = _widen(*r) if op not in (ca.OP_ASSIGN, ca.OP_NEG) else r
+                w_lo[dst], w_hi[dst] = r if op in _EXACT else _widen(*r)
             else:
                 r = _BINARY[op]((w_lo[args[0]], w_hi[args[0]]), (w_lo[args[1]], w_hi[args[1]]))
-                w_lo[dst], w_hi[dst] = _widen(*r)
+                w_lo[dst], w_hi[dst] = r if op in _EXACT else _widen(*r)
         return outs
 
 

@@ -1,0 +1,151 @@
+"""Region verification, certified cells (soundness), regularity, Theorem 1, monitor, report, plots, public surface."""
+
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import feasibility as fz
+from examples.acc_models import hocbf_acc
+from hocbf import HOCBF, ControlAffineSystem
+from hocbf.errors import NameMismatchError
+
+
+def acc(c_d=0.3):
+    model = hocbf_acc(c_d=c_d)
+    return model, fz.ControlBox([model.u_min], [model.u_max])
+
+
+REGION = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
+
+
+def test_verify_region_matches_the_closed_form_bF():
+    model, box = acc()
+    ver = fz.verify_region(model.constraints, box, REGION, n_samples=3000, rng=1)
+    fc = fz.feasibility_constraint(model.cbf, box)
+    bF = np.array([fc.evaluate(z[:3])[0] for z in ver.points])
+    assert np.allclose(ver.margin, bF, rtol=1e-10, atol=1e-9)       # one row: slack margin == b_F
+    assert np.array_equal(ver.feasible, bF >= 0)
+    safe = ver.in_scope
+    assert ver.fraction_feasible == pytest.approx((bF[safe] >= 0).mean())
+    assert ver.worst_margin == pytest.approx(bF[safe].min())
+    for d in ver.counterexamples:
+        assert not d.feasible and d.certificate.verify() and d.conflicting == ("gap", "u_min[u]")
+    assert "counterexample" in ver.describe()
+    grid = fz.verify_region(model.constraints, box, REGION, grid=11, scope="all")
+    assert grid.n_points == 121 and grid.n_in_scope == 121
+
+
+def test_certified_cells_are_sound():
+    model, box = acc()
+    ver = fz.verify_region(model.constraints, box, REGION, n_samples=10, certify=True, divisions=6, max_cells=6000)
+    cert = ver.certificate
+    assert cert.certified > 0.5 and cert.refuted > 0
+    total = cert.certified + cert.refuted + cert.excluded + cert.undecided
+    assert total == pytest.approx(1.0)
+    fc = fz.feasibility_constraint(model.cbf, box)
+    rng = np.random.default_rng(3)
+    lo, hi = cert.cells["certified"]
+    pts = lo + (hi - lo) * rng.random(lo.shape)
+    assert all(fc.evaluate(z[:3])[1] >= 0 for z in pts[:2000])      # every certified point is feasible
+    lo, hi = cert.cells["excluded"]
+    if lo.shape[0]:
+        pts = lo + (hi - lo) * rng.random(lo.shape)
+        psi = np.array([model.cbf.evaluate(z[:3])[2] for z in pts[:500]])
+        assert np.all(np.any(psi < 0, axis=1))                     # excluded cells are outside the safe set
+    assert "certified cells" in cert.describe()
+
+
+def test_certified_cells_for_two_controls_are_sound():
+    x, y, ux, uy = (ca.SX.sym(n) for n in ("x", "y", "ux", "uy"))
+    s = ControlAffineSystem.from_dynamics([x, y], [ux, uy], [ux, uy], name="planar")
+    disk = HOCBF(s, (x - 1) ** 2 + y**2 - 1.0, penalties=1.0, name="disk")
+    wall = HOCBF(s, 2.0 - x - 0.3 * y, penalties=0.5, name="wall")
+    box = fz.ControlBox([-0.5, -0.5], [0.5, 0.5])
+    region = fz.Region({"x": (-3, 3), "y": (-3, 3)})
+    ver = fz.verify_region([disk, wall], box, region, n_samples=500, certify=True, max_cells=8000)
+    cert = ver.certificate
+    lo, hi = cert.cells["certified"]
+    assert lo.shape[0] > 0
+    rng = np.random.default_rng(0)
+    pts = lo + (hi - lo) * rng.random(lo.shape)
+    for z in pts[:300]:
+        assert fz.diagnose([disk, wall], box, z).feasible
+
+
+def test_regularity_and_initial_conditions():
+    model, box = acc()
+    reg = fz.check_regularity(model.cbf, REGION, n_samples=2000)
+    assert reg.regular and reg.n_boundary > 100 and reg.min_norm == pytest.approx(1 / 1650)
+    assert "relative degree 2" in reg.describe()
+    init = fz.check_initial_conditions(model.constraints, model.x0)
+    assert init.ok and "lies in every C_i" in init.describe()
+    bad = fz.check_initial_conditions(model.constraints, [0.0, 30.0, 12.0])    # in C_1, not in C_2
+    assert not bad.ok and bad.violations[0][:2] == ("gap", 2)
+    assert "not in C_2" in bad.describe()
+
+
+def test_regularity_flags_a_vanishing_row():
+    x, ux = ca.SX.sym("x"), ca.SX.sym("ux")
+    s = ControlAffineSystem.from_dynamics([x], [ux], [x * ux], name="bilinear")    # the control vanishes at x = 0
+    row = HOCBF(s, x, penalties=1.0, name="half")
+    reg = fz.check_regularity(row, fz.Region({"x": (-1, 1)}), n_samples=200, tol=1e-6)
+    assert not reg.regular and reg.singular_points.shape[0] > 0
+    assert "singular at" in reg.describe()
+
+
+def test_monitor_records_and_finds_first_infeasible_time():
+    from examples.acc_feasibility import hocbf_acc_run
+
+    run, _, _ = hocbf_acc_run(0.2, 0, compile=False)
+    mon = run.monitor
+    a = mon.arrays()
+    assert mon.first_infeasible_time == pytest.approx(7.5) and mon.n_infeasible > 0
+    k = mon.first_infeasible_index
+    assert a["status"][k] == "infeasible" and a["margin"][k] < 0 <= a["margin"][k - 1]
+    assert a["slack"][k, 0] > 0 and np.all(a["slack"][:k] == 0)
+    assert np.allclose(a["b"][:, 0], a["x"][:, 2] - 10.0)
+    assert "first at t = 7.5 s" in mon.describe()
+    empty = fz.SimulationMonitor(hocbf_acc().constraints)
+    with pytest.raises(ValueError, match="no step"):
+        empty.arrays()
+
+
+def test_report_and_plots(tmp_path):
+    pytest.importorskip("matplotlib")
+    model, box = acc(0.2)
+    rep = fz.FeasibilityReport("ACC")
+    rep.add("signs", fz.analyze_signs(model.cbf)).add("text", "hello")
+    p = tmp_path / "slice.png"
+    fz.plot_region_slice(model.constraints, box, REGION, ("v", "z"), p, resolution=(31, 21),
+                         trajectory=np.array([[20, 100], [24, 30]]), mark=np.array([24, 30]))
+    rep.add_figure(p, "a slice")
+    assert p.stat().st_size > 1000
+    text = rep.summary()
+    assert text.startswith("# ACC") and "## signs" in text and "slice.png" in text
+    assert rep.save(tmp_path / "r.md").read_text().startswith("# ACC")
+    data = fz.slice_grid(model.constraints, box, REGION, ("v", "z"), (5, 4))
+    assert data["margin"].shape == (4, 5) and data["safe"].dtype == bool
+    with pytest.raises(ValueError, match="must both have a range"):
+        fz.slice_grid(model.constraints, box, REGION, ("p", "z"))
+    with pytest.raises(NameMismatchError):
+        fz.slice_grid(model.constraints, box, REGION, ("q", "z"))
+    with pytest.raises(TypeError, match="describe"):
+        rep.add("bad", 3)
+
+
+def test_public_surface_and_lazy_matplotlib():
+    import feasibility.errors as errs
+
+    assert sorted(fz.__all__) == sorted(set(fz.__all__))
+    for name in fz.__all__:
+        assert getattr(fz, name) is not None
+    for name in errs.__all__:
+        assert name in fz.__all__
+    for exc in (fz.BoundsError, fz.SignChangeError, fz.SignUndeterminedError):
+        assert issubclass(exc, ValueError) and issubclass(exc, errs.HocbfError)
+    assert issubclass(fz.CertificateError, RuntimeError)
+    code = "import feasibility, sys; assert 'matplotlib' not in sys.modules; assert 'torch' not in sys.modules"
+    subprocess.run([sys.executable, "-c", code], check=True)
