@@ -108,6 +108,12 @@ def ames_acc(time_headway: float = 1.8, cbf_rate: float = 1.0, clf_rate: float =
         Force bound as a fraction of ``m g``.
     desired_speed : float
         Cruise speed (m/s).
+
+    Notes
+    -----
+    ``h = z - 1.8 v`` ignores the braking distance: near ``h = 0`` the row needs
+    ``v - v0 <= 1.8 (c g + F_r/m)`` (about 5.5 m/s), so a large ``cbf_rate`` lets the car close in too fast
+    and the QP turns infeasible (``cbf_rate = 2`` at about 7 s from ``x0``); ``cbf_rate = 1`` stays feasible.
     """
     system = acc_system()
     v, z = system.state("v"), system.state("z")
