@@ -1,0 +1,362 @@
+"""Train the CNN state estimator (:class:`perception.LearnedEstimator`) on the expert dataset, with honest metrics.
+
+Episodes (never frames) are split into train / validation / test sets, so the test frames come from roads,
+obstacles and appearances the network never saw. The network regresses ``d, mu, ds, d_obs, v, delta`` from one
+image (or, with ``recurrent=True``, from a sequence); ``ds`` and ``d_obs`` count only where ``ds_mask`` is 1, every
+output only where ``valid`` is 1. The epoch with the lowest validation loss is kept; the reported ``std`` per
+output is calibrated on the validation episodes (RMS error) and checked on the test episodes (ratio of the test
+RMS error to it, and the fraction of test errors within one and two ``std``).
+
+Writes ``OUT/estimator.pt`` (:meth:`~perception.LearnedEstimator.save`) and ``OUT/metrics.json`` beside it, and
+optionally a markdown results file (:func:`results_markdown`).
+
+Command line: ``python -m examples.vehicle train-estimator --data DIR --out DIR [--results FILE.md]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Sequence
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "ESTIMATOR_NAMES", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME", "METRICS_NAME", "split_episodes",
+    "frame_arrays", "sequence_arrays", "train_estimator", "results_markdown", "add_train_arguments", "run_train",
+]
+
+ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
+MASKED_BY_OBSTACLE = ("ds", "d_obs")                         #: these count only where ``ds_mask`` is 1
+TARGET_MAE = {"d": 0.15, "d_obs": 0.25}                      #: issue 6 targets on held-out episodes (m)
+CHECKPOINT_NAME = "estimator.pt"
+METRICS_NAME = "metrics.json"
+_UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad"}
+
+
+def split_episodes(n: int, val_fraction: float = 0.1, test_fraction: float = 0.1, seed: int = 0):
+    """Random disjoint episode indices ``(train, val, test)``, each sorted; val and test get at least one.
+
+    Parameters
+    ----------
+    n : int
+        Number of episodes (>= 3).
+    val_fraction, test_fraction : float
+        Shares of the episodes, each in (0, 1), together below 1.
+    seed : int
+    """
+    if n < 3:
+        raise ValueError(f"n must be >= 3 episodes to split into train/val/test, got {n}")
+    for name, f in (("val_fraction", val_fraction), ("test_fraction", test_fraction)):
+        if not 0 < f < 1:
+            raise ValueError(f"{name} must lie in (0, 1), got {f}")
+    if val_fraction + test_fraction >= 1:
+        raise ValueError(f"val_fraction + test_fraction must be < 1, got {val_fraction + test_fraction}")
+    order = np.random.default_rng([seed, 7]).permutation(n)
+    n_val = max(1, round(val_fraction * n))
+    n_test = max(1, round(test_fraction * n))
+    if n_val + n_test >= n:
+        raise ValueError(f"{n} episodes leave no training episode with these fractions")
+    return np.sort(order[n_val + n_test:]), np.sort(order[:n_val]), np.sort(order[n_val: n_val + n_test])
+
+
+def _targets(data: dict, names: Sequence[str]):
+    """Targets (E, T, k) and their mask (E, T, k) from the dataset fields."""
+    valid = data["valid"].astype(bool)
+    obstacle = valid & data["ds_mask"].astype(bool)
+    tgt = np.stack([data[n].astype(np.float64) for n in names], axis=-1)
+    mask = np.stack([obstacle if n in MASKED_BY_OBSTACLE else valid for n in names], axis=-1)
+    return np.where(mask, tgt, 0.0), mask
+
+
+def frame_arrays(data: dict, episodes, names: Sequence[str] = ESTIMATOR_NAMES, frame_stride: int = 1):
+    """Single frames of ``episodes``: images (N, H, W, 3) uint8, targets (N, k), mask (N, k) bool.
+
+    Only valid steps with ``t % frame_stride == 0`` are taken.
+    """
+    if int(frame_stride) < 1:
+        raise ValueError(f"frame_stride must be >= 1, got {frame_stride}")
+    rows = np.asarray(episodes, dtype=np.int64)
+    tgt, mask = _targets(data, names)
+    T = data["valid"].shape[1]
+    take = data["valid"][rows].astype(bool) & (np.arange(T) % int(frame_stride) == 0)[None, :]
+    e, t = np.nonzero(take)
+    e = rows[e]
+    return data["image"][e, t], tgt[e, t], mask[e, t]
+
+
+def sequence_arrays(data: dict, episodes, names: Sequence[str] = ESTIMATOR_NAMES, seq_len: int | None = None):
+    """Non-overlapping windows of ``seq_len`` steps (default whole episodes) that start at a valid step.
+
+    Returns images (N, L, H, W, 3) uint8, targets (N, L, k), mask (N, L, k) bool (False after an episode ended).
+    """
+    rows = np.asarray(episodes, dtype=np.int64)
+    tgt, mask = _targets(data, names)
+    T = data["valid"].shape[1]
+    L = T if seq_len is None else int(seq_len)
+    if not 1 <= L <= T:
+        raise ValueError(f"seq_len must lie in [1, {T}], got {seq_len}")
+    pairs = [(e, t0) for e in rows for t0 in range(0, T - L + 1, L) if data["valid"][e, t0]]
+    e = np.array([p[0] for p in pairs], dtype=np.int64)[:, None]
+    t = np.array([p[1] for p in pairs], dtype=np.int64)[:, None] + np.arange(L)[None, :]
+    return data["image"][e, t], tgt[e, t], mask[e, t]
+
+
+def _errors(est, images, targets, mask, names) -> dict:
+    """Errors of ``est`` per name (SI): MAE, RMSE, bias, median and 95th percentile of |error|, count."""
+    err = (est.predict(images) - targets).reshape(-1, len(names))
+    w = mask.reshape(-1, len(names))
+    out = {key: {} for key in ("mae", "rmse", "bias", "median_abs", "p95_abs", "count")}
+    for j, n in enumerate(names):
+        e = err[w[:, j], j]
+        out["count"][n] = int(e.size)
+        stats = (np.mean(np.abs(e)), np.sqrt(np.mean(e * e)), np.mean(e), np.median(np.abs(e)),
+                 np.percentile(np.abs(e), 95)) if e.size else (math.nan,) * 5
+        for key, val in zip(("mae", "rmse", "bias", "median_abs", "p95_abs"), stats):
+            out[key][n] = float(val)
+    return out, err, w
+
+
+def _calibration_check(err: np.ndarray, w: np.ndarray, std: np.ndarray, names) -> dict:
+    """On held-out errors: test RMSE / calibrated std, and the share of |error| within 1 and 2 std."""
+    out = {}
+    for j, n in enumerate(names):
+        e = err[w[:, j], j]
+        if not e.size:
+            out[n] = None
+            continue
+        out[n] = {"rmse_over_std": float(np.sqrt(np.mean(e * e)) / std[j]),
+                  "within_1std": float(np.mean(np.abs(e) <= std[j])),
+                  "within_2std": float(np.mean(np.abs(e) <= 2 * std[j]))}
+    return out
+
+
+def train_estimator(data_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
+                    names: Sequence[str] = ESTIMATOR_NAMES, epochs: int = 8, batch_size: int = 64,
+                    lr: float = 1e-3, weight_decay: float = 0.0, frame_stride: int = 1, val_fraction: float = 0.1,
+                    test_fraction: float = 0.1, recurrent: bool = False, seq_len: int = 16, seed: int = 0,
+                    network: dict | None = None, threads: int | None = None, progress: bool = False,
+                    command: str | None = None) -> dict:
+    """Train, validate, calibrate and save a :class:`perception.LearnedEstimator`; returns the metrics dict.
+
+    Parameters
+    ----------
+    data_dir : path
+        A dataset from :func:`examples.vehicle.dataset.generate`.
+    out_dir : path
+        Where ``estimator.pt`` and ``metrics.json`` go (created if needed).
+    names : sequence of str
+        Regressed fields (default :data:`ESTIMATOR_NAMES`).
+    epochs, batch_size, lr, weight_decay : number
+        Adam settings (reference: lr 1e-3, batch 64); ``batch_size`` counts sequences when recurrent.
+    frame_stride : int
+        Train on every ``frame_stride``-th step only (consecutive frames are nearly identical).
+    val_fraction, test_fraction : float
+        Shares of the episodes held out for model selection + calibration, and for the reported test metrics.
+    recurrent, seq_len : bool, int
+        Train the LSTM variant on windows of ``seq_len`` steps; validation/test run over whole episodes.
+    seed : int
+        Split, initialisation, shuffling and dropout seed.
+    network : dict, optional
+        Network keywords of :class:`perception.LearnedEstimator` (``channels``, ``kernels``, ``strides``...).
+    threads : int, optional
+        ``torch.set_num_threads``.
+    progress : bool
+        tqdm bar over epochs.
+    command : str, optional
+        Recorded in ``metrics.json``.
+
+    Returns
+    -------
+    dict
+        The content of ``metrics.json``: per-output ``test``/``val`` errors (SI), ``calibrated_std``,
+        ``calibration_test``, ``baseline_mae`` (predicting the training mean), ``targets``, split and settings.
+    """
+    import torch
+
+    from examples.vehicle.dataset import load_dataset, read_card
+    from perception import LearnedEstimator
+
+    names = tuple(names)
+    unknown = [n for n in names if n not in _UNITS]
+    if unknown:
+        raise ValueError(f"names has unknown estimator output(s) {unknown}; choose from {list(_UNITS)}")
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    card = read_card(data_dir)
+    data = load_dataset(data_dir, ["image", "valid", "ds_mask", *names])
+    E, T = data["valid"].shape
+    train, val, test = split_episodes(E, val_fraction, test_fraction, seed)
+    H, W = data["image"].shape[2:4]
+    network = dict(network or {})
+    est = LearnedEstimator(names, (H, W), recurrent=recurrent, seed=seed, **network)
+    if recurrent:
+        fit_data = sequence_arrays(data, train, names, seq_len)
+        val_data, test_data = sequence_arrays(data, val, names), sequence_arrays(data, test, names)
+    else:
+        fit_data = frame_arrays(data, train, names, frame_stride)
+        val_data, test_data = frame_arrays(data, val, names), frame_arrays(data, test, names)
+    for split, (_, _, m) in (("training", fit_data), ("validation", val_data), ("test", test_data)):
+        empty = [n for j, n in enumerate(names) if not m[..., j].any()]
+        if empty:
+            raise ValueError(f"the {split} episodes have no labelled frame for {empty} (ds, d_obs need an obstacle "
+                             "within ds_mask); generate more episodes or change val_fraction/test_fraction/seed")
+    t_loaded = time.perf_counter()
+    history = est.fit(*fit_data, val=val_data, epochs=epochs, batch_size=batch_size, lr=lr,
+                      weight_decay=weight_decay, seed=seed, progress=progress)
+    t_fit = time.perf_counter()
+    std = est.calibrate(*val_data)
+    val_err, _, _ = _errors(est, *val_data, names)
+    test_err, err, w = _errors(est, *test_data, names)
+    t_eval = time.perf_counter()
+    mean = np.array([fit_data[1][..., j][fit_data[2][..., j]].mean() for j in range(len(names))])
+    base = np.abs(test_data[1] - mean).reshape(-1, len(names))
+    baseline = {n: float(base[w[:, j], j].mean()) if w[:, j].any() else math.nan for j, n in enumerate(names)}
+    est.save(out_dir / CHECKPOINT_NAME)
+    metrics = {
+        "format": "hocbf.vehicle.estimator_metrics/1",
+        "checkpoint": CHECKPOINT_NAME,
+        "names": list(names),
+        "units": {n: _UNITS[n] for n in names},
+        "test": test_err,
+        "val": val_err,
+        "calibrated_std": {n: float(s) for n, s in zip(names, std)},
+        "calibration_test": _calibration_check(err, w, std, names),
+        "baseline_mae": baseline,
+        "targets": {n: {"mae_below": v, "test_mae": test_err["mae"][n], "met": bool(test_err["mae"][n] < v)}
+                    for n, v in TARGET_MAE.items() if n in names},
+        "dataset": {"dir": str(Path(data_dir).resolve()), "config": card["config"], "config_key": card["config_key"],
+                    "episodes": int(E), "steps": int(T), "images": card["counts"]["images"],
+                    "generation_runs": card.get("runs", [])},
+        "split": {"seed": seed, "train_episodes": int(train.size), "val_episodes": int(val.size),
+                  "test_episodes": int(test.size), "train_samples": int(fit_data[0].shape[0]),
+                  "val_frames": int(val_data[2][..., 0].sum()), "test_frames": int(test_data[2][..., 0].sum()),
+                  "test_episode_ids": [int(i) for i in test]},
+        "training": {"epochs": epochs, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
+                     "frame_stride": frame_stride, "recurrent": recurrent, "seq_len": seq_len if recurrent else None,
+                     "network": network, "threads": torch.get_num_threads(), "history": history},
+        "timings_s": {"load": round(t_loaded - t_start, 1), "fit": round(t_fit - t_loaded, 1),
+                      "evaluate": round(t_eval - t_fit, 1), "total": round(time.perf_counter() - t_start, 1)},
+        "run": {"command": command, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+                "machine": f"{platform.machine()}, {os.cpu_count()} cpus (shared), {platform.system()}",
+                "load_average": [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None,
+                "python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
+    }
+    text = json.dumps(metrics, indent=1, allow_nan=True) + "\n"
+    tmp = out_dir / f".{METRICS_NAME}.tmp{os.getpid()}"
+    tmp.write_text(text)
+    os.replace(tmp, out_dir / METRICS_NAME)
+    return metrics
+
+
+def results_markdown(metrics: dict, title: str = "CNN state estimator on the expert dataset") -> str:
+    """A markdown report of one ``metrics.json`` (as written by :func:`train_estimator`)."""
+    names = metrics["names"]
+    ds, tr, sp = metrics["dataset"], metrics["training"], metrics["split"]
+    gen = [r for r in ds.get("generation_runs", []) if r.get("shards_generated")]
+    lines = [f"# {title}", "",
+             "Generated by `python -m examples.vehicle train-estimator ... --results` from `metrics.json`; do not "
+             "edit by hand.", ""]
+    lines += ["## Dataset", ""]
+    cfg = ds["config"]
+    lines.append(f"- {ds['episodes']} episodes x {ds['steps']} steps, {ds['images']} images "
+                 f"{cfg['image_size'][0]}x{cfg['image_size'][1]}, seed {cfg['seed']}, obstacle fraction "
+                 f"{cfg['obstacle_fraction']}, road `{cfg['road']}`, "
+                 f"randomisation {'on' if cfg['randomize'] else 'off'}")
+    for r in gen:
+        lines.append(f"- generation: `{r.get('command')}`: {r['images_generated']} images in {r['wall_s']} s "
+                     f"= **{r['images_per_s']} images/s** ({r['executor']} executor, {r['workers']} workers)")
+    lines += ["", "## Training", "",
+              f"- command: `{metrics['run'].get('command')}`",
+              f"- date: {metrics['run']['date']}; machine: {metrics['run']['machine']}; load average at the end: "
+              f"{metrics['run'].get('load_average')}; torch {metrics['run']['torch']}, {tr['threads']} threads",
+              f"- split by episode (seed {sp['seed']}): {sp['train_episodes']} train / {sp['val_episodes']} "
+              f"validation (model selection, std calibration) / {sp['test_episodes']} test episodes; "
+              f"{sp['train_samples']} training {'sequences' if tr['recurrent'] else 'frames'}, "
+              f"{sp['test_frames']} test frames",
+              f"- {tr['epochs']} epochs, batch {tr['batch_size']}, Adam lr {tr['lr']}, frame stride "
+              f"{tr['frame_stride']}, recurrent {tr['recurrent']}, network {json.dumps(tr['network']) or '{}'}",
+              f"- wall time: {metrics['timings_s']}", ""]
+    lines += ["## Test episodes (held out)", "",
+              "| output | unit | MAE | RMSE | bias | median abs | p95 abs | predict-the-mean MAE | calibrated std "
+              "(val) | test RMSE / std | within 1 std | within 2 std | frames |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    te, cal = metrics["test"], metrics["calibration_test"]
+    for n in names:
+        c = cal.get(n) or {}
+        lines.append(f"| {n} | {metrics['units'][n]} | {te['mae'][n]:.4g} | {te['rmse'][n]:.4g} | "
+                     f"{te['bias'][n]:.3g} | {te['median_abs'][n]:.4g} | {te['p95_abs'][n]:.4g} | "
+                     f"{metrics['baseline_mae'][n]:.4g} | {metrics['calibrated_std'][n]:.4g} | "
+                     f"{c.get('rmse_over_std', math.nan):.3f} | {c.get('within_1std', math.nan):.3f} | "
+                     f"{c.get('within_2std', math.nan):.3f} | {te['count'][n]} |")
+    lines += ["", "`ds`, `d_obs` count only where an obstacle car is within ds in [-5, 40] m (`ds_mask`). A Gaussian "
+              "error with a matching std has RMSE / std = 1 and 68.3 % / 95.4 % within 1 / 2 std.", "",
+              "## Targets (issue 6)", ""]
+    for n, t in metrics["targets"].items():
+        lines.append(f"- MAE({n}) < {t['mae_below']} m: measured {t['test_mae']:.4g} m -> "
+                     f"**{'met' if t['met'] else 'NOT met'}**")
+    hist = tr["history"]
+    if hist.get("val_loss"):
+        lines += ["", "## Loss per epoch (standardised units)", "", "| epoch | train | validation |", "|---|---|---|"]
+        for i, (a, b) in enumerate(zip(hist["train_loss"], hist["val_loss"])):
+            lines.append(f"| {i + 1} | {a:.4f} | {b:.4f} |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- command line
+TRAIN_HELP = "Train the CNN state estimator on a generated dataset; writes estimator.pt and metrics.json."
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``train-estimator`` command."""
+    p.add_argument("--data", type=Path, required=True, help="dataset directory (from generate)")
+    p.add_argument("--out", type=Path, required=True, help="output directory for estimator.pt and metrics.json")
+    p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), help="regressed fields")
+    p.add_argument("--epochs", type=int, default=8)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--weight-decay", type=float, default=0.0)
+    p.add_argument("--frame-stride", type=int, default=1, help="train on every k-th step")
+    p.add_argument("--val-fraction", type=float, default=0.1)
+    p.add_argument("--test-fraction", type=float, default=0.1)
+    p.add_argument("--recurrent", action="store_true", help="train the CNN+LSTM on sequences")
+    p.add_argument("--seq-len", type=int, default=16, help="training window of the recurrent model (steps)")
+    p.add_argument("--strides", type=int, nargs="+", default=None,
+                   help="conv strides (default the reference 2 2 2 1 1; 4 2 2 1 1 is ~4x cheaper)")
+    p.add_argument("--channels", type=int, nargs="+", default=None, help="conv channels (default 24 36 48 64 64)")
+    p.add_argument("--kernels", type=int, nargs="+", default=None, help="conv kernel sizes (default 5 5 3 3 3)")
+    p.add_argument("--dropout", type=float, default=None, help="dropout (default 0.3)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--results", type=Path, default=None, help="also write a markdown results file here")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run the ``train-estimator`` command; prints the test MAE table, returns 0."""
+    keys = ("channels", "kernels", "strides", "dropout")
+    network = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
+    command = "python -m examples.vehicle train-estimator " + " ".join(getattr(args, "_argv", None)
+                                                                       or sys.argv[2:])
+    m = train_estimator(args.data, args.out, names=args.names, epochs=args.epochs, batch_size=args.batch_size,
+                        lr=args.lr, weight_decay=args.weight_decay, frame_stride=args.frame_stride,
+                        val_fraction=args.val_fraction, test_fraction=args.test_fraction, recurrent=args.recurrent,
+                        seq_len=args.seq_len, seed=args.seed, network=network, threads=args.threads,
+                        progress=not args.no_progress, command=command)
+    if args.results is not None:
+        args.results.parent.mkdir(parents=True, exist_ok=True)
+        args.results.write_text(results_markdown(m))
+    for n in m["names"]:
+        print(f"{n}: test MAE {m['test']['mae'][n]:.4g} {m['units'][n]}, calibrated std "
+              f"{m['calibrated_std'][n]:.4g}", file=sys.stderr)
+    return 0

@@ -1,0 +1,395 @@
+"""Expert dataset: determinism, atomic shards and resume, card, loader errors, field contracts, executors, CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from examples.vehicle import dataset as ds
+from examples.vehicle.dataset import (
+    DatasetConfig,
+    DatasetError,
+    DatasetNotFoundError,
+    generate,
+    iterate_sequences,
+    load_dataset,
+    read_card,
+    shard_path,
+)
+from examples.vehicle.simulate import DT
+
+CFG = DatasetConfig(episodes=5, steps=8, seed=1, shard_episodes=2, obstacle_fraction=0.6)
+
+
+def _arrays(directory) -> dict:
+    """Every array of every shard, keyed by (shard, name)."""
+    out = {}
+    for i in range(CFG.n_shards):
+        with np.load(shard_path(directory, i), allow_pickle=False) as z:
+            out.update({(i, k): z[k] for k in z.files})
+    return out
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=str(k))
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    out = tmp_path_factory.mktemp("base")
+    report = generate(out, CFG)
+    return out, report
+
+
+# ---------------------------------------------------------------------- determinism and executors
+def test_same_seed_same_shards(base, tmp_path):
+    out, report = base
+    assert report.generated == [0, 1, 2] and report.skipped == []
+    generate(tmp_path, CFG)
+    _assert_same(_arrays(out), _arrays(tmp_path))
+
+
+def test_other_seed_other_data(base, tmp_path):
+    generate(tmp_path, replace(CFG, seed=2, episodes=2))
+    a, b = load_dataset(base[0], ["d", "image"]), load_dataset(tmp_path, ["d", "image"])
+    assert not np.array_equal(a["d"][:2], b["d"])
+    assert not np.array_equal(a["image"][:2], b["image"])
+
+
+def test_two_workers_equal_one(base, tmp_path):
+    report = generate(tmp_path, CFG, workers=2)
+    assert sorted(report.generated) == [0, 1, 2]
+    _assert_same(_arrays(base[0]), _arrays(tmp_path))
+
+
+def test_ray_executor_equals_local(base, tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'ray[default]')")
+    try:
+        generate(tmp_path, CFG, workers=2, executor="ray")
+    except Exception as exc:  # pragma: no cover - depends on the machine
+        if ray.is_initialized():
+            ray.shutdown()
+        pytest.skip(f"a local Ray instance could not run here: {type(exc).__name__}: {exc}")
+    _assert_same(_arrays(base[0]), _arrays(tmp_path))
+
+
+def test_episode_content_independent_of_shard_size(base, tmp_path):
+    generate(tmp_path, replace(CFG, shard_episodes=3))
+    a, b = load_dataset(base[0]), load_dataset(tmp_path)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+# ---------------------------------------------------------------------- atomic shards and resume
+class _Stop(Exception):
+    pass
+
+
+def test_interrupted_run_resumes_without_duplicates(base, tmp_path):
+    def stop_after_first(index, path):
+        assert path.is_file()
+        raise _Stop
+
+    with pytest.raises(_Stop):
+        generate(tmp_path, CFG, on_shard=stop_after_first)
+    card = read_card(tmp_path)
+    assert not card["complete"] and [e["index"] for e in card["shards"]] == [0]
+    assert sorted(p.name for p in tmp_path.glob("shard-*.npz")) == ["shard-00000.npz"]
+    partial = tmp_path / ".shard-00001.npz.abc123.tmp"              # what a killed writer leaves behind
+    partial.write_bytes(b"PK\x03\x04 truncated")
+    mtime = shard_path(tmp_path, 0).stat().st_mtime_ns
+
+    report = generate(tmp_path, CFG)
+    assert report.skipped == [0] and report.generated == [1, 2]
+    assert not partial.exists()
+    assert shard_path(tmp_path, 0).stat().st_mtime_ns == mtime       # not rewritten
+    _assert_same(_arrays(base[0]), _arrays(tmp_path))
+    data = load_dataset(tmp_path, ["episode"])
+    np.testing.assert_array_equal(data["episode"], np.arange(CFG.episodes))
+    card = read_card(tmp_path)
+    assert card["complete"] and card["counts"]["episodes"] == CFG.episodes
+    assert [r["shards_generated"] for r in card["runs"]] == [1, 2]
+
+    again = generate(tmp_path, CFG)
+    assert again.generated == [] and again.skipped == [0, 1, 2]
+
+
+def test_extend_reuses_full_shards(base, tmp_path):
+    small = replace(CFG, episodes=3)
+    generate(tmp_path, small)
+    report = generate(tmp_path, CFG)
+    assert report.skipped == [0] and report.generated == [1, 2]     # shard 1 held 1 episode, now 2
+    _assert_same(_arrays(base[0]), _arrays(tmp_path))
+
+
+def test_shard_lost_from_card_is_recovered(base, tmp_path):
+    generate(tmp_path, CFG)
+    (tmp_path / "card.json").unlink()
+    with pytest.warns(RuntimeWarning, match="no card.json"):
+        report = generate(tmp_path, CFG)
+    assert report.generated == [] and read_card(tmp_path)["counts"] == read_card(base[0])["counts"]
+
+
+def test_other_settings_refused(base, tmp_path):
+    generate(tmp_path, replace(CFG, episodes=1))
+    other = replace(CFG, steps=9)
+    with pytest.raises(DatasetError, match="steps=8 there but 9 asked"):
+        generate(tmp_path, other)
+
+
+def test_files_are_not_private(base):
+    mode = shard_path(base[0], 0).stat().st_mode & 0o777
+    assert mode & 0o044 == 0o044 & ~_umask()
+
+
+def _umask():
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
+# ---------------------------------------------------------------------- card
+def test_card_contents(base):
+    out, _ = base
+    card = read_card(out)
+    data = load_dataset(out)
+    assert card["format"] == ds.FORMAT and card["generator_version"] == ds.GENERATOR_VERSION and card["complete"]
+    assert card["config"] == CFG.to_dict() and card["config_key"] == CFG.key
+    assert [e["episodes"] for e in card["shards"]] == [[0, 2], [2, 4], [4, 5]]
+    assert [e["file"] for e in card["shards"]] == ["shard-00000.npz", "shard-00001.npz", "shard-00002.npz"]
+    c = card["counts"]
+    assert c["episodes"] == 5 and c["steps_per_episode"] == 8 and c["shards_complete"] == c["shards_total"] == 3
+    assert c["images"] == int(data["valid"].sum()) and c["frames_stored"] == 40
+    assert c["episodes_with_obstacles"] == int((data["n_obstacles"] > 0).sum())
+    assert c["ds_mask_steps"] == int(data["ds_mask"].sum())
+    assert set(card["fields"]) == set(ds.STEP_FIELDS) | set(ds.EPISODE_FIELDS)
+    assert card["fields"]["d_obs"]["unit"] == "m" and card["fields"]["image"]["dtype"] == "uint8"
+    assert card["camera"]["image_size"] == [80, 200] and card["randomization"]["gamma"] == [0.5, 1.5]
+    assert card["seeds"]["base"] == 1 and card["dt_s"] == DT
+    valid = data["valid"].astype(bool)
+    for name in ("d", "v", "a", "omega", "kappa"):
+        assert card["ranges"][name] == pytest.approx([data[name][valid].min(), data[name][valid].max()])
+    for e in card["shards"]:
+        assert e["sha256"] == ds._sha256(out / e["file"]) and e["bytes"] == (out / e["file"]).stat().st_size
+    json.dumps(card, allow_nan=False)
+
+
+# ---------------------------------------------------------------------- field contracts
+def test_fields_shapes_and_dtypes(base):
+    data = load_dataset(base[0])
+    E, T = CFG.episodes, CFG.steps
+    assert data["image"].shape == (E, T, 80, 200, 3) and data["image"].dtype == np.uint8
+    for name, spec in ds.STEP_FIELDS.items():
+        assert data[name].dtype == np.dtype(spec.dtype), name
+        if name != "image":
+            assert data[name].shape == (E, T), name
+    assert data["obstacles"].shape == (E, 1, 2)
+    np.testing.assert_array_equal(data["episode"], np.arange(E))
+
+
+def test_field_ranges_sane(base):
+    data = load_dataset(base[0])
+    valid = data["valid"].astype(bool)
+    present, mask = data["present"].astype(bool), data["ds_mask"].astype(bool)
+    assert not (mask & ~present).any() and not (present & ~valid).any()
+    ds_ = data["ds"]
+    with np.errstate(invalid="ignore"):
+        np.testing.assert_array_equal(present, valid & (ds_ >= -10) & (ds_ <= 60))
+        np.testing.assert_array_equal(mask, present & (ds_ >= -5) & (ds_ <= 40))
+    has_obs = (data["n_obstacles"] > 0)[:, None] & valid
+    assert np.isfinite(ds_[has_obs]).all() and np.isnan(ds_[valid & ~has_obs]).all()
+    assert mask.any() and (valid & ~has_obs).any()                  # both kinds of episode occur
+    # d_obs is the car's offset (|d_obs| in [1, 1.5] m), not the shifted disk centre
+    assert np.all((np.abs(data["d_obs"][has_obs]) >= 1.0) & (np.abs(data["d_obs"][has_obs]) <= 1.5))
+    np.testing.assert_allclose(data["ds"][has_obs], (data["obstacles"][:, None, 0, 0] - data["s"])[has_obs],
+                               atol=1e-4)
+    assert np.all(np.abs(data["a"][valid]) <= 7.0) and np.all(np.abs(data["omega"][valid]) <= 1.0)
+    assert np.all(np.abs(data["delta"][valid]) <= 0.75) and np.all(data["v"][valid] >= 0)
+    # labels are the layer-model controls over the step: v(t+dt) = v + a dt, delta(t+dt) = delta + omega dt
+    both = valid[:, :-1] & valid[:, 1:]
+    np.testing.assert_allclose((data["v"][:, 1:] - data["v"][:, :-1])[both], DT * data["a"][:, :-1][both],
+                               atol=2e-5)
+    np.testing.assert_allclose((data["delta"][:, 1:] - data["delta"][:, :-1])[both],
+                               DT * data["omega"][:, :-1][both], atol=2e-5)
+    # the expert's own controls integrate to the same labels: a(t+dt) = a(t) + jerk dt
+    np.testing.assert_allclose(np.diff(data["a"], axis=1)[both],
+                               0.5 * DT * (data["jerk"][:, :-1] + data["jerk"][:, 1:])[both], atol=2e-5)
+    assert np.all(data["expert_status"][valid] >= 0)
+    assert data["image"][valid].reshape(valid.sum(), -1).std(axis=1).min() > 1.0
+    assert np.all(np.diff(data["s"], axis=1)[both] > 0)
+
+
+class _OffRoad:
+    """A controller on the expert model that steers hard until the ego leaves the lane."""
+
+    name = "off_road"
+    status_names = {0: "ok"}
+
+    def __init__(self):
+        from examples.vehicle.model import expert_model
+
+        self.system = expert_model()
+
+    def reset(self, scenarios):
+        pass
+
+    def __call__(self, x, ctx, active):
+        from examples.vehicle.simulate import ControlStep
+
+        n = len(active)
+        u = np.tile([0.0, 10.0], (n, 1))
+        return ControlStep(u, np.zeros(n, dtype=np.int64), np.zeros(n), {})
+
+
+def test_ended_episodes_are_marked_invalid(monkeypatch, tmp_path):
+    monkeypatch.setattr(ds, "_expert", lambda cfg: _OffRoad())
+    cfg = DatasetConfig(episodes=2, steps=30, seed=0, obstacle_fraction=0.0)
+    generate(tmp_path, cfg)
+    data = load_dataset(tmp_path)
+    valid = data["valid"].astype(bool)
+    assert (~valid).any() and valid[:, 0].all()
+    np.testing.assert_array_equal(valid.sum(axis=1), data["end_step"])
+    assert np.all(data["end_reason"] == 2)                            # off lane
+    for name in ("s", "d", "a", "jerk", "kappa"):
+        assert np.isnan(data[name][~valid]).all() and np.isfinite(data[name][valid]).all(), name
+    assert not data["image"][~valid].any() and data["image"][valid].any()
+    assert np.all(data["expert_status"][~valid] == -1)
+    card = read_card(tmp_path)
+    assert card["counts"]["off_lane"] == 2 and card["counts"]["images"] == int(valid.sum())
+
+
+# ---------------------------------------------------------------------- loader
+def test_loader_field_and_shard_selection(base):
+    part = load_dataset(base[0], ["d", "valid"], shards=[1])
+    full = load_dataset(base[0], ["d"])
+    assert set(part) == {"d", "valid"}
+    np.testing.assert_array_equal(part["d"], full["d"][2:4])
+    assert load_dataset(base[0], ["d"], verify=True)["d"].shape == (5, 8)
+
+
+def test_loader_errors(base, tmp_path):
+    with pytest.raises(DatasetNotFoundError, match="does not exist"):
+        load_dataset(tmp_path / "nowhere")
+    with pytest.raises(DatasetNotFoundError, match="has no card.json"):
+        load_dataset(tmp_path)
+    assert issubclass(DatasetNotFoundError, FileNotFoundError) and issubclass(DatasetError, ValueError)
+    (tmp_path / "card.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="not valid JSON"):
+        load_dataset(tmp_path)
+    (tmp_path / "card.json").write_text(json.dumps({"format": "something/else"}))
+    with pytest.raises(DatasetError, match="has format 'something/else'"):
+        load_dataset(tmp_path)
+    with pytest.raises(DatasetError, match="unknown name"):
+        load_dataset(base[0], ["d", "speed"])
+    with pytest.raises(DatasetError, match=r"shards \[7\] are not complete"):
+        load_dataset(base[0], shards=[7])
+
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for p in base[0].iterdir():
+        if p.is_file():
+            (copy / p.name).write_bytes(p.read_bytes())
+    card = read_card(copy)
+    (copy / "card.json").write_text(json.dumps({**card, "shards": []}))
+    with pytest.raises(DatasetError, match="no complete shard"):
+        load_dataset(copy)
+    (copy / "card.json").write_text(json.dumps(card))
+    victim = shard_path(copy, 1)
+    victim.write_bytes(victim.read_bytes()[:1000])                    # truncated
+    with pytest.raises(DatasetError, match="shard-00001.npz is corrupt"):
+        load_dataset(copy)
+    with pytest.raises(DatasetError, match="does not match its checksum"):
+        load_dataset(copy, verify=True)
+    victim.unlink()
+    with pytest.raises(DatasetError, match="shard-00001.npz is listed in card.json but missing"):
+        load_dataset(copy)
+
+
+def test_corrupt_shard_is_regenerated(base, tmp_path):
+    generate(tmp_path, CFG)
+    shard_path(tmp_path, 2).write_bytes(b"garbage")
+    with pytest.warns(RuntimeWarning, match="regenerating shard 2"):
+        report = generate(tmp_path, CFG)
+    assert report.generated == [2]
+    _assert_same(_arrays(base[0]), _arrays(tmp_path))
+
+
+def test_config_errors():
+    for kwargs, match in [({"episodes": 0}, "episodes must be an integer >= 1"),
+                          ({"steps": 2.5}, "steps must be an integer"),
+                          ({"obstacle_fraction": 1.5}, "obstacle_fraction must lie in"),
+                          ({"n_obstacles": 0}, "n_obstacles must be >= 1"),
+                          ({"road": "dirt"}, "road must be"),
+                          ({"image_size": (2, 200)}, "image_size must be"),
+                          ({"nmpc_solver": "osqp"}, "nmpc_solver must be")]:
+        with pytest.raises(ValueError, match=match):
+            DatasetConfig(**kwargs)
+    with pytest.raises(ValueError, match="workers must be"):
+        generate("unused", CFG, workers=0)
+    with pytest.raises(ValueError, match="executor must be"):
+        generate("unused", CFG, executor="dask")
+    with pytest.raises(TypeError, match="unknown DatasetConfig keys"):
+        DatasetConfig.from_dict({"episodes": 2, "colour": 1})
+    assert DatasetConfig.from_dict(CFG.to_dict()) == CFG
+
+
+# ---------------------------------------------------------------------- sequence batches
+def test_iterate_sequences(base):
+    torch = pytest.importorskip("torch")
+    data = load_dataset(base[0])
+    batches = list(iterate_sequences(data, batch_size=2, seq_len=5, seed=3))
+    assert [b[0].shape[0] for b in batches] == [2, 2, 1]
+    images, fields = batches[0]
+    assert images.dtype == torch.uint8 and tuple(images.shape) == (2, 5, 80, 200, 3)
+    assert fields["ds"].dtype == torch.float32 and tuple(fields["ds"].shape) == (2, 5)
+    assert not any(torch.isnan(v).any() for v in fields.values())
+    seen = []
+    for images, fields in iterate_sequences(data, batch_size=2, seq_len=5, seed=3, as_torch=False, fill_nan=None,
+                                            fields=["s", "valid"]):
+        for b in range(images.shape[0]):
+            e, t0 = np.argwhere(data["s"] == fields["s"][b, 0])[0]      # s identifies episode and step
+            np.testing.assert_array_equal(images[b], data["image"][e, t0: t0 + 5])
+            seen.append(e)
+    assert sorted(seen) == list(range(5))
+    whole = list(iterate_sequences(data, batch_size=5, shuffle=False, as_torch=False))
+    np.testing.assert_array_equal(whole[0][0], data["image"])
+    assert len(list(iterate_sequences(data, batch_size=2, drop_last=True, episodes=[0, 1, 2]))) == 1
+    with pytest.raises(ValueError, match="seq_len must lie in"):
+        next(iterate_sequences(data, seq_len=9))
+    with pytest.raises(IndexError, match="episodes must lie in"):
+        next(iterate_sequences(data, episodes=[5]))
+    with pytest.raises(DatasetError, match="not scalar step fields"):
+        next(iterate_sequences(data, fields=["image"]))
+
+
+# ---------------------------------------------------------------------- command line and estimator training
+def test_cli_generate_and_train(tmp_path, capsys):
+    pytest.importorskip("torch")
+    out = tmp_path / "data"
+    assert ds.main(["generate", "--out", str(out), "--episodes", "4", "--steps", "4", "--seed", "5",
+                    "--shard-episodes", "2", "--obstacle-fraction", "1", "--no-progress"]) == 0
+    card = read_card(out)
+    assert card["counts"]["episodes"] == 4 and card["config"]["seed"] == 5
+    assert card["runs"][-1]["command"].startswith("python -m examples.vehicle generate --out")
+    assert "4 episodes" in capsys.readouterr().err
+    est_dir, results = tmp_path / "est", tmp_path / "RESULTS.md"
+    assert ds.main(["train-estimator", "--data", str(out), "--out", str(est_dir), "--epochs", "1",
+                    "--channels", "4", "4", "--kernels", "3", "3", "--strides", "4", "2", "--val-fraction", "0.25",
+                    "--test-fraction", "0.25", "--threads", "1", "--results", str(results), "--no-progress"]) == 0
+    metrics = json.loads((est_dir / "metrics.json").read_text())
+    assert (est_dir / "estimator.pt").is_file()
+    assert set(metrics["test"]["mae"]) == {"d", "mu", "ds", "d_obs", "v", "delta"}
+    assert metrics["split"]["test_episodes"] == 1 and metrics["split"]["train_episodes"] == 2
+    assert metrics["targets"]["d"]["mae_below"] == 0.15
+    text = results.read_text()
+    assert "| d | m |" in text and "MAE(d) < 0.15 m" in text
+    from perception import LearnedEstimator
+
+    est = LearnedEstimator.load(est_dir / "estimator.pt")
+    assert est.calibrated_std.shape == (6,)
