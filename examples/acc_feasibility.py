@@ -153,7 +153,12 @@ def explain_failure(run: Run, enl: fz.Enlargement, box: fz.ControlBox, region: f
 
 
 def _visited_region(runs) -> fz.Region:
-    xs = np.vstack([r.monitor.arrays()["x"] for r in runs])
+    """The box of states the runs visit up to (and including) their first infeasible step."""
+    parts = []
+    for r in runs:
+        k = r.monitor.first_infeasible_index
+        parts.append(r.monitor.arrays()["x"][: None if k is None else k + 1])
+    xs = np.vstack(parts)
     return fz.Region({"p": 0.0, "v": (float(xs[:, 1].min()), float(xs[:, 1].max())),
                       "z": (float(xs[:, 2].min()), float(xs[:, 2].max()))})
 

@@ -77,7 +77,8 @@ class Region:
         def fmt(d):
             return ", ".join(f"{k}={v[0]:g}" if v[0] == v[1] else f"{k}=[{v[0]:g}, {v[1]:g}]" for k, v in d.items())
 
-        return f"Region(states: {fmt(self._states)}; params: {fmt(self._params)})"
+        params = f"; params: {fmt(self._params)}" if self._params else ""
+        return f"Region(states: {fmt(self._states)}{params})"
 
 
 class ResolvedRegion:

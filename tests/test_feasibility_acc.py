@@ -76,3 +76,16 @@ def test_acc_region_is_for_iterates():
     with pytest.raises(fz.SignUndeterminedError):
         fz.feasibility_constraint(h1, box)
     assert fz.feasibility_constraint(h1, box, region=ACC_REGION).signs.certain
+
+
+def test_enlargement_filter_is_a_safety_filter():
+    from examples.acc_models import hocbf_acc
+
+    model = hocbf_acc(c_d=0.3)
+    box = fz.ControlBox([model.u_min], [model.u_max])
+    enl = fz.enlarge(model.constraints, box)
+    sf = enl.filter(H=model.H, clf=model.clf, compile=False)
+    assert sf.row_names == ("gap", "gap_F1")
+    assert np.allclose(sf.u_min, box.u_min) and np.allclose(sf.u_max, box.u_max)
+    u, res = sf.filter(model.x0, model.nominal(model.x0))
+    assert res.status == "optimal" and box.contains(u)

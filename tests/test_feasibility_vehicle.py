@@ -49,3 +49,17 @@ def test_vehicle_region_names(rows):
     fixed = obstacle_barrier(layer_model(), 0, penalties=[1.0, 1.0])
     region = fz.vehicle_region(fixed, disk_d=6.25)
     assert set(region.params) == {"obs0_s", "obs0_d", "kappa"}
+
+
+def test_vehicle_enlarged_filter_runs(rows):
+    obs, lanes = rows
+    region = fz.vehicle_region(obs)
+    enl = fz.enlarge([obs, *lanes], (U_MIN, U_MAX), rows=["obs0"], region=region, method="lse", lse_tolerance=1.0,
+                     stop_when_conflict_free=False, n_samples=500)
+    sf = enl.filter(compile=False, infeasible="flag")
+    params = {"kappa": 0.0, "obs0_s": 20.0, "obs0_d": 6.25, "obs0_p1": 1.0, "obs0_p2": 1.0}
+    x = np.array([0.0, 0.0, 0.0, 8.0, 0.0])
+    u, res = sf.filter(x, [3.0, 0.0], sf.params_vector(params))
+    assert res.status == "optimal" and np.all(np.abs(u) <= U_MAX + 1e-9)
+    with pytest.raises(NameMismatchError, match="unknown row names"):
+        fz.enlarge([obs, *lanes], (U_MIN, U_MAX), rows=["obs9"])
