@@ -423,6 +423,8 @@ def _vehicle_table(veh, fixed) -> str:
                      ("obstacle + feasibility CBF, p1 = p2 = 1", fixed.enlarged)):
         if v is not None:
             lines.append(f"| {label} | {v.n_in_scope} | {100 * v.fraction_feasible:.2f}% | {v.worst_margin:.4g} |")
+    lines += ["", "Each fraction is over the samples inside that row set's own safe set (every C_i, which for the "
+              "feasibility CBF includes b_F >= 0)."]
     cert = fixed.verification.certificate
     if cert is not None:
         lines += ["", f"Certified cells (p1 = p2 = 1, d_c = 6.25 m): {cert.describe()}."]

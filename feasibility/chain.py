@@ -133,6 +133,16 @@ class Enlargement:
             lines.append(f"  level {lk.level}: {lk.constraint.describe()}; enforced by HOCBF {lk.hocbf.name!r} "
                          f"({rd}, class-K {[a.name for a in lk.hocbf.class_k]})")
         lines += [f"  {chk.describe()}" for chk in self.checks]
+        if self.checks and not self.checks[-1].conflict_free:
+            ver = self.checks[-1].verification
+            lines.append(f"  remaining after level {self.checks[-1].level}: QP infeasible on "
+                         f"{100 * (1 - ver.fraction_feasible):.2f}% of the safe samples (worst margin "
+                         f"{ver.worst_margin:.4g})")
+            lines += [f"    e.g. {d.describe()}" for d in ver.counterexamples[:1]]
+        for sa in self.remaining:
+            if not sa.constant_signs:
+                lines.append(f"  the next level would need the smooth form: {sa.describe().splitlines()[0]} "
+                             f"changes sign for {list(sa.changing)}")
         return "\n".join(lines)
 
 
