@@ -58,7 +58,7 @@ def test_penalties_positive_and_variants():
 
 def fake_dataset(E=4, T=20, H=48, W=96, seed=0):
     rng = np.random.default_rng(seed)
-    data = {"images": rng.integers(0, 255, (E, T, H, W, 3), dtype=np.uint8)}
+    data = {"image": rng.integers(0, 255, (E, T, H, W, 3), dtype=np.uint8)}
     for k in FIELDS:
         data[k] = np.zeros((E, T), dtype=np.float32)
     data["v"][:] = 6.0
@@ -81,12 +81,12 @@ def test_training_checkpoints_and_resumes(tmp_path):
     policy = load_policy(ckpt, variant="none")
     assert policy.variant == "none"
     with pytest.raises(KeyError, match="lacks fields"):
-        train_policy({"images": data["images"]}, config, tmp_path / "x.pt", progress=False)
+        train_policy({"image": data["image"]}, config, tmp_path / "x.pt", progress=False)
 
 
 def test_loss_is_zero_for_a_perfect_prediction():
     data = fake_dataset(E=1, T=4)
-    fields = {k: torch.from_numpy(v[:, :4]) for k, v in data.items() if k != "images"}
+    fields = {k: torch.from_numpy(v[:, :4]) for k, v in data.items() if k != "image"}
     from examples.vehicle.policy import ESTIMATED, PolicyOutput
 
     est = torch.stack([fields[k] for k in ESTIMATED], -1)

@@ -59,7 +59,7 @@ def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, 
 
 
 def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng: np.random.Generator):
-    """Random windows: yields ``(images (B, T, 3, H, W) float, fields dict of (B, T) tensors)`` forever."""
+    """Random windows: yields ``(images (B, T, 3, H, W) float in [0, 1], fields dict of (B, T) tensors)``."""
     valid_len = data["valid"][episodes].sum(axis=1).astype(int)
     usable = episodes[valid_len >= seq]
     if len(usable) == 0:
@@ -69,8 +69,8 @@ def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng
         pick = rng.integers(0, len(usable), batch)
         starts = rng.integers(0, lengths[pick] - seq + 1)
         idx = usable[pick][:, None], starts[:, None] + np.arange(seq)[None, :]
-        images = torch.from_numpy(data["images"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)
-        fields = {k: torch.from_numpy(np.asarray(data[k][idx], dtype=np.float32)) for k in FIELDS}
+        images = torch.from_numpy(data["image"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)
+        fields = {k: torch.from_numpy(np.nan_to_num(np.asarray(data[k][idx], dtype=np.float32))) for k in FIELDS}
         yield images, fields
 
 
@@ -120,19 +120,20 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
     Parameters
     ----------
     data : dict of arrays
-        ``images`` (E, T, H, W, 3) uint8 and the per-step fields (E, T) of :mod:`examples.vehicle.dataset`.
+        ``image`` (E, T, H, W, 3) uint8 and the per-step fields (E, T) of :mod:`examples.vehicle.dataset`
+        (NaN entries, e.g. ``ds`` without an obstacle, count as 0 and are masked by ``ds_mask`` / ``valid``).
     config : TrainConfig
     checkpoint : path
         ``.pt`` file; if it exists with the same config, training resumes from it.
     """
     from tqdm import tqdm
 
-    missing = [k for k in ("images",) + FIELDS if k not in data]
+    missing = [k for k in ("image",) + FIELDS if k not in data]
     if missing:
         raise KeyError(f"dataset lacks fields {missing}")
     checkpoint = Path(checkpoint)
     torch.manual_seed(config.seed)
-    train_ep, val_ep = split_episodes(len(data["images"]), config.val_fraction, config.seed)
+    train_ep, val_ep = split_episodes(len(data["image"]), config.val_fraction, config.seed)
     policy = DrivingPolicy(config.variant, config.lane_cbf)
     optim = torch.optim.Adam(policy.parameters(), lr=config.lr)
     history, start = [], 0
