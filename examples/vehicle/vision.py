@@ -49,7 +49,7 @@ class VisionController:
     camera : Camera, optional
         Renderer (default: the dataset camera with domain randomisation).
     feasibility : bool
-        Add the obstacle row's feasibility constraint (from :mod:`feasibility`) to the deployment QP.
+        Add the obstacle row's feasibility CBF (from :mod:`feasibility`) to the deployment QP.
     name : str
     """
 
@@ -62,9 +62,9 @@ class VisionController:
         self.system = layer_model()
         self.name = name or policy.variant
         self.status_names = {int(s): s.name.lower() for s in Status}
-        self._feasibility = _feasibility_rows(policy.constraints) if feasibility else None
+        self.constraints = _with_feasibility(policy.constraints) if feasibility else policy.constraints
         self._state = None
-        self._rows = policy.constraints.evaluator("numpy")
+        self._rows = self.constraints.evaluator("numpy")
 
     def reset(self, scenarios) -> None:
         hidden = self.policy.trunk.lstm.hidden_size
@@ -113,18 +113,14 @@ class VisionController:
                                  np.where(present, d_obs + side * DISK_SHIFT, PARKED_D), penalties])
         rows = self._rows(layer_x, theta)
         A, c = rows["A"], rows["c"]
-        if self._feasibility is not None:
-            Af, cf = self._feasibility(layer_x, theta)
-            A, c = np.concatenate([A, Af], 1), np.concatenate([c, cf], 1)
         res = solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")
         margin = np.einsum("bij,bj->bi", A, res.u) + c
         return res.u, res.status.astype(np.int64), margin
 
 
-def _feasibility_rows(constraints):
-    """Batched ``(A_F, c_F)`` of the obstacle row's feasibility CBF under the actuator bounds (or None)."""
-    try:
-        from feasibility import vehicle_feasibility_rows
-    except ImportError:
-        return None
-    return vehicle_feasibility_rows(constraints, U_MIN, U_MAX)
+def _with_feasibility(constraints):
+    """The rows plus the obstacle row's feasibility CBF under the actuator bounds (smooth log-sum-exp form: the
+    signs of ``L_g L_f b`` change over the road, see :mod:`feasibility.vehicle`)."""
+    from feasibility import enlarge
+
+    return enlarge(constraints, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0).constraints

@@ -11,8 +11,6 @@ __all__ = ["NumpyFunction"]
 
 
 def _stack(items, shape):
-    if len(items) == 1:
-        return np.broadcast_to(items[0], shape)[..., None]
     return np.stack([np.broadcast_to(item, shape) for item in items], axis=-1)
 
 
