@@ -66,3 +66,12 @@ def test_recording_contains_scene_and_series(tmp_path):
     for entity in ("episode_1/scene/ego", "episode_1/scene/disks", "episode_1/controls/a",
                    "episode_1/barriers/obstacle0", "episode_1/penalties/p1"):
         assert entity in printed
+
+
+def test_plugin_modules_are_loaded_and_missing_ones_skipped(monkeypatch):
+    monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin",))
+    parser = cli.build_parser()
+    assert parser.parse_args(["report", "m.json", "--out", "x.md"]).command == "report"
+    monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin.sub",))
+    with pytest.raises(ModuleNotFoundError):
+        cli.build_parser()

@@ -2,7 +2,8 @@
 
 Commands register themselves in :data:`COMMANDS` with :func:`command` (a name, a help line, a function that adds
 the arguments and a function that runs them), so later modules can add ``generate``, ``train``, ``demo`` or
-``reproduce`` without touching the existing ones.
+``reproduce`` without touching the existing ones: a module that registers commands is listed in :data:`PLUGINS`
+and imported when the parser is built (a listed module that does not exist is skipped).
 
 ``simulate`` runs controllers in lockstep on seeded scenarios and writes ``DIR/metrics.json`` (one entry per
 controller, plus a ``run`` entry with the command, machine and date), ``DIR/<controller>.csv`` (per episode),
@@ -29,9 +30,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import NamedTuple
 
-__all__ = ["COMMANDS", "CONTROLLERS", "Command", "command", "build_parser", "main", "make_controller"]
+__all__ = ["COMMANDS", "CONTROLLERS", "PLUGINS", "Command", "command", "build_parser", "main", "make_controller"]
 
 CONTROLLERS = ("nmpc", "nominal", "filtered")
+PLUGINS = ("examples.vehicle.dataset", "examples.vehicle.pipeline")  #: modules that register more commands
 
 
 class Command(NamedTuple):
@@ -52,8 +54,20 @@ def command(name: str, help: str, add_arguments: Callable, run: Callable) -> Non
     COMMANDS[name] = Command(help, add_arguments, run)
 
 
+def _load_plugins() -> None:
+    import importlib
+
+    for name in PLUGINS:
+        try:
+            importlib.import_module(name)
+        except ModuleNotFoundError as err:
+            if err.name != name:
+                raise
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with one subparser per registered command."""
+    """The top-level parser with one subparser per registered command (plugins imported first)."""
+    _load_plugins()
     parser = argparse.ArgumentParser(prog="python -m examples.vehicle",
                                      description="Vehicle case study of hocbf (paper Sec. V).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
