@@ -25,10 +25,10 @@ from examples.vehicle.simulate import DT
 CFG = DatasetConfig(episodes=5, steps=8, seed=1, shard_episodes=2, obstacle_fraction=0.6)
 
 
-def _arrays(directory) -> dict:
-    """Every array of every shard, keyed by (shard, name)."""
+def _arrays(directory, shards=range(CFG.n_shards)) -> dict:
+    """Every array of the shards, keyed by (shard, name)."""
     out = {}
-    for i in range(CFG.n_shards):
+    for i in shards:
         with np.load(shard_path(directory, i), allow_pickle=False) as z:
             out.update({(i, k): z[k] for k in z.files})
     return out
@@ -71,12 +71,13 @@ def test_two_workers_equal_one(base, tmp_path):
 def test_ray_executor_equals_local(base, tmp_path):
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'ray[default]')")
     try:
-        generate(tmp_path, CFG, workers=2, executor="ray")
+        generate(tmp_path, replace(CFG, episodes=4), workers=2, executor="ray")   # shards 0, 1 of CFG
     except Exception as exc:  # pragma: no cover - depends on the machine
         if ray.is_initialized():
             ray.shutdown()
         pytest.skip(f"a local Ray instance could not run here: {type(exc).__name__}: {exc}")
-    _assert_same(_arrays(base[0]), _arrays(tmp_path))
+    assert not ray.is_initialized()                                  # the instance it started is gone
+    _assert_same(_arrays(base[0], [0, 1]), _arrays(tmp_path, [0, 1]))
 
 
 def test_episode_content_independent_of_shard_size(base, tmp_path):
@@ -371,12 +372,15 @@ def test_iterate_sequences(base):
 # ---------------------------------------------------------------------- command line and estimator training
 def test_cli_generate_and_train(tmp_path, capsys):
     pytest.importorskip("torch")
+    from examples.vehicle import cli
+
     out = tmp_path / "data"
-    assert ds.main(["generate", "--out", str(out), "--episodes", "4", "--steps", "4", "--seed", "5",
-                    "--shard-episodes", "2", "--obstacle-fraction", "1", "--no-progress"]) == 0
+    assert cli.main(["generate", "--out", str(out), "--episodes", "4", "--steps", "4", "--seed", "5",
+                     "--shard-episodes", "2", "--obstacle-fraction", "1", "--no-progress"]) == 0
     card = read_card(out)
     assert card["counts"]["episodes"] == 4 and card["config"]["seed"] == 5
-    assert card["runs"][-1]["command"].startswith("python -m examples.vehicle generate --out")
+    assert card["runs"][-1]["command"] == (f"python -m examples.vehicle generate --out {out} --episodes 4 --steps 4 "
+                                           "--seed 5 --shard-episodes 2 --obstacle-fraction 1 --no-progress")
     assert "4 episodes" in capsys.readouterr().err
     est_dir, results = tmp_path / "est", tmp_path / "RESULTS.md"
     assert ds.main(["train-estimator", "--data", str(out), "--out", str(est_dir), "--epochs", "1",
@@ -393,3 +397,14 @@ def test_cli_generate_and_train(tmp_path, capsys):
 
     est = LearnedEstimator.load(est_dir / "estimator.pt")
     assert est.calibrated_std.shape == (6,)
+    assert metrics["run"]["command"].startswith("python -m examples.vehicle.dataset train-estimator --data")
+
+    from examples.vehicle.estimator_training import train_estimator
+
+    rec = train_estimator(out, tmp_path / "rec", names=("d", "ds"), epochs=1, recurrent=True, seq_len=2,
+                          val_fraction=0.25, test_fraction=0.25, threads=1,
+                          network={"channels": (4,), "kernels": (3,), "strides": (4,)})
+    assert rec["training"]["recurrent"] and rec["split"]["train_samples"] == 4     # 2 episodes x 2 windows
+    assert rec["test"]["count"]["d"] == 4 and LearnedEstimator.load(tmp_path / "rec" / "estimator.pt").recurrent
+    with pytest.raises(ValueError, match="names has unknown"):
+        train_estimator(out, tmp_path / "bad", names=("d", "speed"))

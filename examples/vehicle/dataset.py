@@ -75,8 +75,8 @@ import numpy as np
 __all__ = [
     "FORMAT", "GENERATOR_VERSION", "CARD_NAME", "SIZES", "PRESENT_WINDOW", "MASK_WINDOW", "STEP_FIELDS",
     "EPISODE_FIELDS", "DatasetError", "DatasetNotFoundError", "DatasetConfig", "GenerationReport", "generate",
-    "shard_path", "read_card", "load_dataset", "iterate_sequences", "add_generate_arguments", "run_generate",
-    "register", "main",
+    "shard_path", "code_version", "read_card", "load_dataset", "iterate_sequences", "add_generate_arguments",
+    "run_generate", "register", "main",
 ]
 
 FORMAT = "hocbf.vehicle.dataset/1"   #: ``format`` entry of the card and of every shard
@@ -367,9 +367,24 @@ def _generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
         end_reason=traj.end_reason.astype(np.int64), obstacles=scen.obstacles.astype(np.float32),
     )
     arrays["_meta"] = np.array(json.dumps({"format": FORMAT, "index": index, "episodes": [start, stop],
-                                           "key": cfg.key, "generator_version": GENERATOR_VERSION}))
+                                           "key": cfg.key, "generator_version": GENERATOR_VERSION,
+                                           "code_version": code_version()}))
     assert E == stop - start
     return index, arrays, {"simulate_s": t1 - t0, "render_s": time.perf_counter() - t1}
+
+
+_CODE_MODULES = ("camera", "render", "road", "scenarios", "simulate", "controllers", "nmpc", "model", "dataset")
+
+
+def code_version() -> str:
+    """Hash of the vehicle modules that determine a shard's content (recorded in the card and every shard).
+
+    Shards of one dataset written by different code are reported when generation resumes.
+    """
+    h = hashlib.sha256()
+    for name in _CODE_MODULES:
+        h.update((Path(__file__).parent / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _shard_task(cfg_dict: dict, index: int) -> tuple[int, dict, dict]:
@@ -576,6 +591,7 @@ def _card(cfg: DatasetConfig, entries: dict, runs: list, created: str) -> dict:
         "updated": _now(),
         "config": cfg.to_dict(),
         "config_key": cfg.key,
+        "code_version": code_version(),
         "dt_s": DT,
         "end_reasons": list(END_REASONS),
         "seeds": {
@@ -783,7 +799,12 @@ def _shard_complete(out: Path, config: DatasetConfig, index: int) -> bool:
     except DatasetError as exc:
         warnings.warn(f"regenerating shard {index}: {exc}", RuntimeWarning, stacklevel=3)
         return False
-    return meta.get("key") == config.key and meta.get("episodes") == list(config.shard_range(index))
+    ok = meta.get("key") == config.key and meta.get("episodes") == list(config.shard_range(index))
+    if ok and meta.get("code_version") != code_version():
+        warnings.warn(f"{path.name} was written by other code (code_version {meta.get('code_version')} vs "
+                      f"{code_version()}): reused, but its images or labels may differ from new shards; delete the "
+                      "shards to regenerate them all with this code", RuntimeWarning, stacklevel=3)
+    return ok
 
 
 # ---------------------------------------------------------------------- loading
@@ -986,7 +1007,7 @@ def run_generate(args: argparse.Namespace) -> int:
             compress=not args.no_compress)
     except ValueError as exc:
         raise SystemExit(f"generate: {exc}") from None
-    command = "python -m examples.vehicle generate " + " ".join(getattr(args, "_argv", None) or sys.argv[2:])
+    command = _command_line(args, "generate")
     report = generate(args.out, cfg, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
                       progress=not args.no_progress, command=command)
     c = report.card["counts"]
@@ -995,6 +1016,13 @@ def run_generate(args: argparse.Namespace) -> int:
           f"{c['images']} images; this run wrote {len(report.generated)} shards ({run['images_generated']} images, "
           f"{run['images_per_s']} images/s) and skipped {len(report.skipped)}", file=sys.stderr)
     return 0
+
+
+def _command_line(args: argparse.Namespace, name: str) -> str:
+    """The command line that ran ``name`` (for the card and results files)."""
+    prog = getattr(args, "_prog", "python -m examples.vehicle")
+    argv = getattr(args, "_argv", None)                   # the whole argv, command name first (as cli.main)
+    return f"{prog} " + " ".join(argv if argv is not None else [name, *sys.argv[2:]])
 
 
 def register(command: Callable) -> None:
@@ -1020,9 +1048,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     register(command)
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
-    args._argv = argv[1:]
+    args._argv, args._prog = argv, "python -m examples.vehicle.dataset"
     return int(args._run(args) or 0)
 
+
+def _register_with_vehicle_cli() -> None:
+    """``python -m examples.vehicle`` imports this module as a plugin (``cli.PLUGINS``): add our commands."""
+    from examples.vehicle import cli
+
+    if "generate" not in cli.COMMANDS:
+        register(cli.command)
+
+
+_register_with_vehicle_cli()
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -346,8 +346,9 @@ def run_train(args: argparse.Namespace) -> int:
     """Run the ``train-estimator`` command; prints the test MAE table, returns 0."""
     keys = ("channels", "kernels", "strides", "dropout")
     network = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
-    command = "python -m examples.vehicle train-estimator " + " ".join(getattr(args, "_argv", None)
-                                                                       or sys.argv[2:])
+    from examples.vehicle.dataset import _command_line
+
+    command = _command_line(args, "train-estimator")
     m = train_estimator(args.data, args.out, names=args.names, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, weight_decay=args.weight_decay, frame_stride=args.frame_stride,
                         val_fraction=args.val_fraction, test_fraction=args.test_fraction, recurrent=args.recurrent,
