@@ -20,7 +20,7 @@ from dataclasses import dataclass, field, fields
 import cv2
 import numpy as np
 
-from examples.vehicle.camera import CameraConfig, Scene, camera_rotation, clip_near
+from examples.vehicle.camera import CameraConfig, Scene, camera_rotation
 from examples.vehicle.road import CAR_LENGTH, CAR_WIDTH, Road
 
 __all__ = ["Randomization", "Appearance", "sample_appearance", "render_scene", "render_batch", "write_montage"]
@@ -248,117 +248,80 @@ def sample_appearance(seed: int, road: Road, randomization: Randomization) -> Ap
     )
 
 
-# ---------------------------------------------------------------------- drawing primitives
-class _Painter:
-    """Projects world polygons for one frame and fills them on a supersampled float canvas."""
+# ---------------------------------------------------------------------- per-episode constants
+@dataclass(frozen=True, eq=False)
+class _Episode:
+    """What every frame of an episode shares under one config: appearance, mounting, sky and fog rows."""
 
-    def __init__(self, config: CameraConfig, pose, height: float, pitch: float):
-        self.cfg = config
-        ss = config.supersample
-        H, W = config.image_size
-        self.size = (H * ss, W * ss)
-        self.ss = ss
-        self.f = config.fx * ss
-        self.cx = (config.cx + 0.5) * ss - 0.5
-        self.cy = (config.cy + 0.5) * ss - 0.5
-        self.pitch = pitch
-        self.R = camera_rotation(pitch)
-        X, Y, h = pose
-        self.heading = h
-        self.c, self.s = math.cos(h), math.sin(h)
-        self.origin = np.array([X + config.forward * self.c, Y + config.forward * self.s, height])
-        self.canvas = np.empty(self.size + (3,), np.float32)
-
-    def to_cam(self, pts: np.ndarray) -> np.ndarray:
-        d = pts - self.origin
-        f = self.c * d[..., 0] + self.s * d[..., 1]
-        left = -self.s * d[..., 0] + self.c * d[..., 1]
-        return np.stack([f, left, d[..., 2]], -1) @ self.R.T
-
-    def _pix(self, cam: np.ndarray) -> np.ndarray:
-        z = cam[..., 2]
-        uv = np.stack([self.f * cam[..., 0] / z + self.cx, self.f * cam[..., 1] / z + self.cy], -1)
-        return np.round(np.clip(uv, -1e5, 1e5) * 16).astype(np.int32)
-
-    def polys(self, polys_world: np.ndarray, colours, target: np.ndarray | None = None, disjoint=False) -> None:
-        """Fill world polygons ``(P, n, 3)`` with colours ``(3,)`` or ``(P, 3)`` (or a scalar into ``target``).
-
-        ``disjoint=True`` (polygons that do not overlap, one colour) fills them in one OpenCV call.
-        """
-        if len(polys_world) == 0:
-            return
-        target = self.canvas if target is None else target
-        cam = self.to_cam(np.asarray(polys_world, dtype=float))
-        cols = np.asarray(colours, dtype=float)
-        per_poly = cols.ndim == 2
-        near = self.cfg.near
-        z = cam[..., 2]
-        whole = z.min(axis=1) >= near
-        Hs, Ws = self.size
-        uv = self._pix(cam[whole])
-        lo, hi = uv.min(axis=1), uv.max(axis=1)
-        onscreen = (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < Ws * 16) & (lo[:, 1] < Hs * 16)
-        idx = list(np.flatnonzero(whole)[onscreen])
-        out = list(uv[onscreen])
-        for i in np.flatnonzero(~whole & (z.max(axis=1) >= near)):
-            poly = clip_near(cam[i], near)
-            if len(poly) >= 3:
-                idx.append(i)
-                out.append(self._pix(poly))
-        if not out:
-            return
-        if disjoint and not per_poly:
-            cv2.fillPoly(target, out, cols.tolist() if cols.ndim else float(cols), lineType=cv2.LINE_8, shift=4)
-            return
-        for i, pts in zip(idx, out, strict=True):
-            c = cols[i] if per_poly else cols
-            cv2.fillPoly(target, [pts], c.tolist() if c.ndim else float(c), lineType=cv2.LINE_8, shift=4)
-
-    def row_of_direction(self, fwd, left, up) -> np.ndarray:
-        """Pixel ``(col, row)`` of vehicle-frame directions (arrays of equal shape), assumed in front."""
-        cam = np.stack([fwd, left, up], -1) @ self.R.T
-        z = cam[..., 2]
-        return np.stack([self.f * cam[..., 0] / z + self.cx, self.f * cam[..., 1] / z + self.cy], -1)
+    ap: Appearance
+    height: float  # m, configured mounting height plus the episode's offset
+    pitch: float  # degrees, likewise
+    R: np.ndarray  # (3, 3) vehicle -> camera rotation
+    horizon: float  # canvas row of the horizon
+    sky: np.ndarray  # (Hs, 1, 3) float32 gradient
+    fog: np.ndarray | None  # (Hs, 1) float32 fog fraction per canvas row; None in clear air
+    fog_colour: np.ndarray  # (Ws * 3,) float32 fog colour repeated along a row
 
 
-def _strip(centre, d_lo: float, d_hi: float, chunk: int = 8) -> np.ndarray:
-    """Polygons ``(P, 2 chunk + 2, 3)`` covering ``d_lo <= d <= d_hi`` along centreline samples ``(X, Y, heading)``."""
-    Xc, Yc, th = centre
-    n = (len(Xc) - 1) // chunk
-    sn, cs = np.sin(th), np.cos(th)
-    lx, ly = Xc - d_hi * sn, Yc + d_hi * cs
-    rx, ry = Xc - d_lo * sn, Yc + d_lo * cs
-    idx = np.arange(n)[:, None] * chunk + np.arange(chunk + 1)[None, :]
+def _episode(config: CameraConfig, ap: Appearance) -> _Episode:
+    ss = config.supersample
+    Hs, Ws = config.image_size[0] * ss, config.image_size[1] * ss
+    f, cy = config.fx * ss, (config.cy + 0.5) * ss - 0.5
+    height, pitch = config.height + ap.height, config.pitch + ap.pitch
+    v_h = cy - f * math.tan(math.radians(pitch))
+    rows = np.arange(Hs, dtype=np.float32)
+    w = np.clip(rows / max(v_h, 1.0), 0.0, 1.0)[:, None]
+    sky = ((1 - w) * ap.sky_top + w * ap.sky_horizon)[:, None, :].astype(np.float32)
+    fog = None
+    if math.isfinite(ap.fog_visibility):  # blend towards the fog colour by the ground distance of each row
+        y = (rows - cy) / f
+        th = math.radians(pitch)
+        denom = math.sin(th) + y * math.cos(th)
+        dist = np.where(denom > 1e-6, height * (math.cos(th) - y * math.sin(th)) / np.maximum(denom, 1e-6), np.inf)
+        fog = (1.0 - np.exp(-dist / ap.fog_visibility)).astype(np.float32)[:, None]
+    fog_colour = np.tile(ap.fog_colour.astype(np.float32), Ws)
+    return _Episode(ap, height, pitch, camera_rotation(pitch), v_h, sky, fog, fog_colour)
+
+
+_CACHE: dict = {}
+
+
+def _episodes(scenes: Sequence[Scene], randomization: Randomization, config: CameraConfig) -> list[_Episode]:
+    """The (cached) episode constants of each scene."""
+    cache = _CACHE.setdefault((randomization, config), {})
+    out = []
+    for sc in scenes:
+        key = (sc.seed, sc.road.lane_half_width, sc.road.edge_half_width)
+        ep = cache.get(key)
+        if ep is None:
+            if len(cache) > 4096:
+                cache.clear()
+            ep = cache[key] = _episode(config, sample_appearance(sc.seed, sc.road, randomization))
+        out.append(ep)
+    return out
+
+
+# ---------------------------------------------------------------------- world geometry
+_DASH_T = np.linspace(0.0, 1.0, 4)
+
+
+def _dash_starts(s0: float, s1: float, marks) -> list[np.ndarray]:
+    """Arc lengths where the dashes of each ``(d, width, dash, gap, phase, ...)`` marking start (on the road)."""
+    out = []
+    for _, _, dash, gap, phase, *_ in marks:
+        period = dash + gap
+        k = np.arange(math.floor((s0 - phase) / period), math.ceil((s1 - phase) / period) + 1)
+        out.append(phase + k * period)
+    return out
+
+
+def _band(X, Y, sn, cs, d_lo, d_hi, idx) -> np.ndarray:
+    """Polygons ``(P, 2 m, 3)`` covering ``d_lo <= d <= d_hi`` (per sample) along samples ``idx`` ``(P, m)``."""
+    lx, ly = X - d_hi * sn, Y + d_hi * cs
+    rx, ry = X - d_lo * sn, Y + d_lo * cs
     xs = np.concatenate([lx[idx], rx[idx][:, ::-1]], axis=1)
     ys = np.concatenate([ly[idx], ry[idx][:, ::-1]], axis=1)
     return np.stack([xs, ys, np.zeros_like(xs)], axis=-1)
-
-
-def _dashes(road: Road, s0: float, s1: float, marks) -> list[np.ndarray]:
-    """World polygons ``(P, 8, 3)`` of the dashes of each dashed marking, anchored to the road (not the ego).
-
-    ``marks`` holds ``(d, width, dash, gap, phase)`` tuples; one centreline evaluation serves all of them.
-    """
-    t = np.linspace(0.0, 1.0, 4)
-    starts, spans = [], []
-    for _, _, dash, gap, phase in marks:
-        period = dash + gap
-        k = np.arange(math.floor((s0 - phase) / period), math.ceil((s1 - phase) / period) + 1)
-        starts.append(phase + k * period)
-        spans.append(dash)
-    ss = np.concatenate([st[:, None] + dash * t[None, :] for st, dash in zip(starts, spans)])
-    Xc, Yc, th = road.centre(ss)
-    out, i = [], 0
-    for (d, width, *_), st in zip(marks, starts):
-        sl = slice(i, i + len(st))
-        i += len(st)
-        sn, cs = np.sin(th[sl]), np.cos(th[sl])
-        lx, ly = Xc[sl] - (d + width / 2) * sn, Yc[sl] + (d + width / 2) * cs
-        rx, ry = Xc[sl] - (d - width / 2) * sn, Yc[sl] + (d - width / 2) * cs
-        xs = np.concatenate([lx, rx[:, ::-1]], axis=1)
-        ys = np.concatenate([ly, ry[:, ::-1]], axis=1)
-        out.append(np.stack([xs, ys, np.zeros_like(xs)], axis=-1))
-    return out
 
 
 @functools.lru_cache(maxsize=16384)
@@ -374,20 +337,36 @@ def _block_params(seed: int, stream: int, block: int, n: int, d_range, size_rang
     return out
 
 
-def _blobs(road: Road, seed: int, stream: int, s0: float, s1: float, per_block: int, d_range, size_range, n_vert=10):
-    """World-anchored random ellipses on the ground: polygons ``(P, n_vert, 3)`` and a value in [-1, 1] each."""
+@functools.lru_cache(maxsize=16384)
+def _blocks_params(seed: int, stream: int, b0: int, b1: int, n: int, d_range, size_range) -> np.ndarray:
+    """The parameters of blocks ``b0`` to ``b1`` (inclusive), concatenated."""
+    return np.concatenate([_block_params(seed, stream, b, n, d_range, size_range) for b in range(b0, b1 + 1)])
+
+
+def _blob_kinds(ap: Appearance, edge: float) -> list:
+    """World-anchored blobs of an episode: ``(stream, per block, d range, size range)`` of those present."""
+    kinds = [
+        (ap.verge_patch_contrast > 0, _VERGE, 14, (-4 * edge, 4 * edge), (0.6, 3.5)),  # grass tufts, dirt
+        (ap.asphalt_patch_contrast > 0, _ASPHALT, 8, (-0.7 * edge, 0.7 * edge), (0.4, 1.8)),  # repairs
+        (ap.snow_cover > 0, _SNOW, int(round(30 * ap.snow_cover)), (-edge * 0.9, edge * 0.9), (0.2, 1.2)),
+        (ap.tree_shadows, _SHADOW, 6, (-edge - 2.0, edge + 2.0), (1.5, 5.0)),
+    ]
+    return [(stream, *rest) for on, stream, *rest in kinds if on]
+
+
+@functools.lru_cache(maxsize=8)
+def _unit_circle(n_vert: int) -> tuple[np.ndarray, np.ndarray]:
     t = np.linspace(0, 2 * np.pi, n_vert, endpoint=False)
-    blocks = range(math.floor(s0 / _BLOCK), math.floor(s1 / _BLOCK) + 1)
-    params = [_block_params(seed, stream, b, per_block, tuple(d_range), tuple(size_range)) for b in blocks]
-    s, d, a, e, rot, v = np.concatenate(params).T
-    keep = (s >= s0 - 5.0) & (s <= s1)
-    s, d, a, e, rot, v = (x[keep] for x in (s, d, a, e, rot, v))
-    X, Y, h = road.to_world(s, d, rot)
-    ct, st = np.cos(t), np.sin(t)
+    return np.cos(t), np.sin(t)
+
+
+def _ellipses(X, Y, h, a, e, n_vert: int) -> np.ndarray:
+    """Ground ellipses at ``(X, Y)``, semi-axes ``a`` along heading ``h`` and ``e`` across: ``(P, n_vert, 3)``."""
+    ct, st = _unit_circle(n_vert)
     ch, sh = np.cos(h)[:, None], np.sin(h)[:, None]
     ex = a[:, None] * ct * ch - e[:, None] * st * sh
     ey = a[:, None] * ct * sh + e[:, None] * st * ch
-    return np.stack([X[:, None] + ex, Y[:, None] + ey, np.zeros_like(ex)], -1), v
+    return np.stack([X[:, None] + ex, Y[:, None] + ey, np.zeros_like(ex)], -1)
 
 
 # car geometry: boxes (centre x, half length, half width, z low, z high) in the car frame, with shade factors
@@ -396,157 +375,427 @@ _CAR_BOXES = (
     (0.0, 0.5 * CAR_LENGTH, 0.5 * CAR_WIDTH, 0.3, 1.0, 1.0),  # body
     (-0.3, 0.26 * CAR_LENGTH, 0.42 * CAR_WIDTH, 1.0, 1.5, 0.55),  # cabin / glass, darker
 )
+_BOX_X = np.array([cxo + hl * np.array([-1, 1, 1, -1, -1, 1, 1, -1]) for cxo, hl, *_ in _CAR_BOXES])  # (3, 8)
+_BOX_Y = np.array([hw * np.array([-1, -1, 1, 1, -1, -1, 1, 1]) for _, _, hw, *_ in _CAR_BOXES])
+_BOX_Z = np.array([[z0] * 4 + [z1] * 4 for *_, z0, z1, _ in _CAR_BOXES], dtype=float)
 _FACE_IDX = np.array([[0, 1, 2, 3], [4, 7, 6, 5], [0, 4, 5, 1], [1, 5, 6, 2], [2, 6, 7, 3], [3, 7, 4, 0]])
 _BODY_REAR = 6 + 5  # second box, rear face
 _FACE_N = np.array([[0, 0, -1], [0, 0, 1], [0, -1, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0]], dtype=float)
+_FACE_SHADE = np.repeat([box[-1] for box in _CAR_BOXES], 6)
+_WHEELS, _GLASS = _FACE_SHADE < 0.5, (_FACE_SHADE > 0.5) & (_FACE_SHADE < 0.9)
+_FOOT_X = 0.5 * CAR_LENGTH * np.array([-1, 1, 1, -1])
+_FOOT_Y = 0.5 * CAR_WIDTH * np.array([-1, -1, 1, 1])
+_TAIL_X = -0.5 * CAR_LENGTH - 0.01
+_TAIL_Y = np.array([side * np.array([0.55, 0.9, 0.9, 0.55]) for side in (-1.0, 1.0)])
+_TAIL_Z = np.array([0.65, 0.65, 0.9, 0.9])
 
 
-def _car_faces(X: float, Y: float, h: float):
-    """Faces of one car: polygons ``(F, 4, 3)``, outward normals ``(F, 3)``, shade ``(F,)`` (world frame)."""
-    c, s = math.cos(h), math.sin(h)
-    polys, normals, shade = [], [], []
-    for cxo, hl, hw, z0, z1, k in _CAR_BOXES:
-        lx = cxo + hl * np.array([-1, 1, 1, -1, -1, 1, 1, -1])
-        ly = hw * np.array([-1, -1, 1, 1, -1, -1, 1, 1])
-        lz = np.array([z0] * 4 + [z1] * 4)
-        corners = np.column_stack([X + c * lx - s * ly, Y + s * lx + c * ly, lz])
-        polys.append(corners[_FACE_IDX])
-        n = _FACE_N.copy()
-        n[:, :2] = np.column_stack([c * _FACE_N[:, 0] - s * _FACE_N[:, 1], s * _FACE_N[:, 0] + c * _FACE_N[:, 1]])
-        normals.append(n)
-        shade.append(np.full(6, k))
-    return np.concatenate(polys), np.concatenate(normals), np.concatenate(shade)
+def _cars(X, Y, h, cam_pos, suns, ambient, palette, horizon_sky):
+    """World geometry of cars ``(n,)`` seen from ``cam_pos`` ``(n, 3)``, lit by their episode's sun ``(n, 3)``.
+
+    Returns faces ``(n, 18, 4, 3)``, front-facing flags ``(n, 18)``, face colours ``(n, 18, 3)`` (Lambert
+    shading, near-black wheels, glass reflecting the sky), tail-light quads ``(n, 2, 4, 3)`` and ground shadows
+    (a list of polygons ``(1, m, 3)``, the box cast by the sun plus its footprint).
+    """
+    c = np.array([math.cos(v) for v in h])[:, None, None]
+    s = np.array([math.sin(v) for v in h])[:, None, None]
+    X, Y = X[:, None, None], Y[:, None, None]
+    corners = np.stack(np.broadcast_arrays(X + c * _BOX_X - s * _BOX_Y, Y + s * _BOX_X + c * _BOX_Y, _BOX_Z), -1)
+    faces = corners[:, :, _FACE_IDX].reshape(-1, 18, 4, 3)
+    nx, ny = c[:, 0] * _FACE_N[:, 0] - s[:, 0] * _FACE_N[:, 1], s[:, 0] * _FACE_N[:, 0] + c[:, 0] * _FACE_N[:, 1]
+    normals = np.tile(np.stack(np.broadcast_arrays(nx, ny, _FACE_N[:, 2]), -1), (1, 3, 1))
+    visible = np.einsum("nij,nij->ni", normals, cam_pos[:, None, :] - faces.mean(axis=2)) > 0
+    light = ambient[:, None] + (1 - ambient[:, None]) * np.clip(np.einsum("nij,nj->ni", normals, suns), 0.0, 1.0)
+    colours = np.clip(palette[:, None, :] * (_FACE_SHADE * light)[..., None], 0, 1)
+    colours[:, _WHEELS] = 0.08 * light[:, _WHEELS, None]
+    colours[:, _GLASS] = (0.35 * palette + 0.25 * horizon_sky)[:, None, :]
+    tails = np.stack(np.broadcast_arrays(X + c * _TAIL_X - s * _TAIL_Y, Y + s * _TAIL_X + c * _TAIL_Y, _TAIL_Z), -1)
+    c, s, X, Y = c[:, 0], s[:, 0], X[:, 0], Y[:, 0]
+    feet = np.stack([X + c * _FOOT_X - s * _FOOT_Y, Y + s * _FOOT_X + c * _FOOT_Y], -1)
+    throw = 1.3 * suns[:, :2] / np.maximum(suns[:, 2:], 0.2)  # 1.3 m of box height
+    shadows = []
+    for foot, t in zip(feet, throw):
+        hull = cv2.convexHull(np.concatenate([foot, foot - t]).astype(np.float32))[:, 0, :].astype(float)
+        shadows.append(np.column_stack([hull, np.zeros(len(hull))])[None])
+    return faces, visible, colours, tails, shadows
 
 
-def _car_shadow(X: float, Y: float, h: float, sun: np.ndarray) -> np.ndarray:
-    """Ground shadow polygon ``(1, n, 3)`` of a car box cast by the sun (plus its footprint)."""
-    c, s = math.cos(h), math.sin(h)
-    lx = 0.5 * CAR_LENGTH * np.array([-1, 1, 1, -1])
-    ly = 0.5 * CAR_WIDTH * np.array([-1, -1, 1, 1])
-    foot = np.column_stack([X + c * lx - s * ly, Y + s * lx + c * ly])
-    throw = 1.3 * sun[:2] / max(sun[2], 0.2)  # 1.3 m of box height
-    pts = np.concatenate([foot, foot - throw]).astype(np.float32)
-    hull = cv2.convexHull(pts)[:, 0, :].astype(float)
-    return np.column_stack([hull, np.zeros(len(hull))])[None]
+# ---------------------------------------------------------------------- batch geometry
+_EGO, _ROAD, _DASH, _OBSTACLE, _BLOB = range(5)  # tags of centreline samples; blobs: _BLOB + stream
 
 
-# ---------------------------------------------------------------------- one frame
+@dataclass(eq=False)
+class _Frame:
+    """One frame being drawn: camera pose, tree line, and layers of world polygons, back to front."""
+
+    scene: Scene
+    ep: _Episode
+    pose: tuple  # ego (X, Y, heading)
+    origin: np.ndarray  # camera position, world frame
+    treeline: np.ndarray | None = None  # (m, 2) int32 pixel polygon, 1/16 px
+    ground: list = field(default_factory=list)  # (polygons (P, n, 3), colour(s), disjoint)
+    shadows: list = field(default_factory=list)  # polygons (P, n, 3) into the shadow mask
+    cars: list = field(default_factory=list)  # (polygons (P, n, 3), colour(s)), far to near
+
+
+def _sample(scene: Scene, config: CameraConfig, ep: _Episode):
+    """Centreline arc lengths a frame needs, with their tags; its dashed markings and blob parameters."""
+    s_e, edge = scene.ego[0], scene.road.edge_half_width
+    s0, s1 = s_e - 15.0, s_e + config.draw_distance
+    road_s = np.concatenate([np.arange(s0, s_e + 40.0, 0.5), np.arange(s_e + 40.0, s1 + 1e-9, 2.0)])
+    dashed = [m for m in ep.ap.markings if m[2] > 0]
+    dash_s = [st[:, None] + m[2] * _DASH_T[None, :] for m, st in zip(dashed, _dash_starts(s0, s1, dashed))]
+    blobs = {}
+    for stream, n, d_range, size_range in _blob_kinds(ep.ap, edge):
+        p = _blocks_params(scene.seed, stream, math.floor(s0 / _BLOCK), math.floor(s1 / _BLOCK), n, d_range, size_range)
+        blobs[stream] = p[(p[:, 0] >= s0 - 5.0) & (p[:, 0] <= s1)]
+    parts = [(np.array([s_e]), _EGO), (road_s, _ROAD), *[(d.ravel(), _DASH) for d in dash_s]]
+    parts += [(p[:, 0], _BLOB + k) for k, p in blobs.items()] + [(scene.obstacles[:, 0], _OBSTACLE)]
+    s = np.concatenate([p for p, _ in parts])
+    tags = np.repeat([t for _, t in parts], [len(p) for p, _ in parts])
+    return s, tags, len(road_s), [(m, len(d)) for m, d in zip(dashed, dash_s)], blobs
+
+
+def _split(a: np.ndarray, counts) -> list[np.ndarray]:
+    """``a`` cut into consecutive pieces of ``counts`` rows."""
+    ends = np.cumsum(counts).tolist()
+    return [a[e - n : e] for e, n in zip(ends, counts)]
+
+
+def _runs(counts) -> tuple[np.ndarray, np.ndarray]:
+    """For runs of ``counts`` items: the run of each item and its index within its run."""
+    counts = np.asarray(counts, dtype=np.int64)
+    run = np.repeat(np.arange(len(counts)), counts)
+    return run, np.arange(len(run)) - (np.cumsum(counts) - counts)[run]
+
+
+def _frames(scenes: Sequence[Scene], config: CameraConfig, eps: Sequence[_Episode]) -> list[_Frame]:
+    """World geometry of a batch of frames: one centreline evaluation per road, arrays over the batch."""
+    plans = [_sample(sc, config, ep) for sc, ep in zip(scenes, eps)]
+    s = np.concatenate([p[0] for p in plans])
+    tags = np.concatenate([p[1] for p in plans])
+    roads = {id(sc.road): sc.road for sc in scenes}
+    if len(roads) == 1:
+        Xc, Yc, th = scenes[0].road.centre(s)
+    else:
+        which = np.repeat([id(sc.road) for sc in scenes], [len(p[0]) for p in plans])
+        Xc, Yc, th = np.empty_like(s), np.empty_like(s), np.empty_like(s)
+        for key, road in roads.items():
+            m = which == key
+            Xc[m], Yc[m], th[m] = road.centre(s[m])
+    sn, cs = np.sin(th), np.cos(th)
+    samples = {tag: [v[tags == tag] for v in (Xc, Yc, th, sn, cs)] for tag in np.unique(tags).tolist()}
+
+    X, Y, th_e, sn_e, cs_e = samples[_EGO]
+    ego = np.array([sc.ego for sc in scenes])
+    poses = zip((X - ego[:, 1] * sn_e).tolist(), (Y + ego[:, 1] * cs_e).tolist(), (th_e + ego[:, 2]).tolist())
+    frames = []
+    for sc, ep, (x, y, h) in zip(scenes, eps, poses):
+        origin = np.array([x + config.forward * math.cos(h), y + config.forward * math.sin(h), ep.height])
+        frames.append(_Frame(sc, ep, (x, y, h), origin))
+    _treelines(frames, config)
+    strips = _strips(frames, [p[2] for p in plans], samples[_ROAD])
+    dashes = _dashes([p[3] for p in plans], samples.get(_DASH))
+    blobs = {k: _blobs(frames, [p[4] for p in plans], k, samples.get(_BLOB + k)) for k in _BLOB_STREAMS}
+    for fr, strip, dash, *blob in zip(frames, strips, dashes, *blobs.values()):
+        _ground(fr, strip, dash, dict(zip(blobs, blob)))
+    if _OBSTACLE in samples:
+        _car_layers(frames, samples[_OBSTACLE])
+    return frames
+
+
+_BLOB_STREAMS = (_VERGE, _ASPHALT, _SNOW, _SHADOW)
+
+
+def _treelines(frames: list[_Frame], config: CameraConfig) -> None:
+    """Distant tree lines, anchored to world azimuth (they move with the ego's heading), as pixel polygons."""
+    ss = config.supersample
+    Ws, f = config.image_size[1] * ss, config.fx * ss
+    cx, cy = (config.cx + 0.5) * ss - 0.5, (config.cy + 0.5) * ss - 0.5
+    cols = np.linspace(-0.5, Ws - 0.5, 65)
+    alpha = np.arctan2(cx - cols, f)  # azimuth of each column, left positive (ignoring pitch)
+    a, k, ph = np.moveaxis(np.array([fr.ep.ap.treeline_shape for fr in frames]), 2, 0)[:, :, None, :]
+    world_az = np.array([fr.pose[2] for fr in frames])[:, None] + alpha
+    elev = 0.004 + np.abs((a * np.sin(k * world_az[..., None] + ph)).sum(-1))
+    dirs = np.stack([np.cos(elev) * np.cos(alpha), np.cos(elev) * np.sin(alpha), np.sin(elev)], -1)
+    cam = dirs @ np.array([fr.ep.R.T for fr in frames])
+    rows = f * cam[..., 1] / cam[..., 2] + cy
+    for fr, row in zip(frames, rows):
+        v_h = fr.ep.horizon
+        poly = np.concatenate([np.column_stack([cols, row]), [[Ws + 1.0, v_h + 2.0], [-1.0, v_h + 2.0]]])
+        fr.treeline = np.round(poly * 16).astype(np.int32)
+
+
+def _strips(frames: list[_Frame], n_samples: list[int], samples) -> list[list[np.ndarray]]:
+    """Per frame, polygons ``(P, 18, 3)`` of the asphalt, then of each solid marking, along the road samples."""
+    X, Y, _, sn, cs = samples
+    first = np.cumsum(n_samples) - n_samples
+    inst = []  # (frame, d_lo, d_hi) per strip
+    for b, fr in enumerate(frames):
+        edge = fr.scene.road.edge_half_width
+        inst += [(b, -edge, edge)] + [(b, d - wd / 2, d + wd / 2) for d, wd, dash, *_ in fr.ep.ap.markings if dash == 0]
+    b, d_lo, d_hi = (np.array(v) for v in zip(*inst))
+    n = np.asarray(n_samples)[b]
+    run, k = _runs(n)  # the strip of each of its samples, and the sample
+    g = first[b][run] + k
+    chunks = (n - 1) // 8
+    poly_run, c = _runs(chunks)
+    idx = ((np.cumsum(n) - n)[poly_run] + 8 * c)[:, None] + np.arange(9)
+    polys = _split(_band(X[g], Y[g], sn[g], cs[g], d_lo[run], d_hi[run], idx), chunks.tolist())
+    out = [[] for _ in frames]
+    for j, p in zip(b.tolist(), polys):
+        out[j].append(p)
+    return out
+
+
+def _dashes(plans, samples) -> list[list]:
+    """Per frame, ``(polygons (P, 8, 3), colour)`` for each dashed marking, anchored to the road."""
+    if samples is None:
+        return [[] for _ in plans]
+    marks = [m for plan in plans for m, _ in plan]
+    counts = [n for plan in plans for _, n in plan]
+    d, w = (np.repeat([m[i] for m in marks], counts)[:, None] for i in (0, 1))
+    X, Y, _, sn, cs = samples
+    polys = _split(_band(X, Y, sn, cs, np.repeat(d - w / 2, 4, 1).ravel(), np.repeat(d + w / 2, 4, 1).ravel(),
+                         np.arange(4 * sum(counts)).reshape(-1, 4)), counts)  # fmt: skip
+    out, j = [], 0
+    for plan in plans:
+        out.append([(polys[j + i], m[5].tolist(), True) for i, (m, _) in enumerate(plan)])
+        j += len(plan)
+    return out
+
+
+def _blobs(frames: list[_Frame], params: list[dict], stream: int, samples) -> list:
+    """Per frame, ``(polygons (P, n, 3), colours (P, 3))`` of one stream of world-anchored blobs (or None)."""
+    out = [None] * len(frames)
+    have = [j for j, p in enumerate(params) if stream in p]
+    if not have:
+        return out
+    p = np.concatenate([params[j][stream] for j in have])
+    counts = [len(params[j][stream]) for j in have]
+    Xc, Yc, th, sn, cs = samples
+    n_vert = 14 if stream == _SHADOW else 10
+    polys = _ellipses(Xc - p[:, 1] * sn, Yc + p[:, 1] * cs, th + p[:, 4], p[:, 2], p[:, 3], n_vert)
+    colours = _blob_colours(stream, [frames[j].ep.ap for j in have], counts, p[:, 5:])
+    for j, pp, cc in zip(have, _split(polys, counts), _split(colours, counts)):
+        out[j] = (pp, cc)
+    return out
+
+
+def _blob_colours(stream: int, aps: list, counts: list, v: np.ndarray) -> np.ndarray:
+    """Colours ``(P, 3)`` of blobs with values ``v`` ``(P, 1)``; ``counts[j]`` of them in the episode ``aps[j]``."""
+
+    def each(values):
+        return np.repeat(np.array(values, dtype=float), counts, axis=0)
+
+    if stream == _VERGE:  # grass tufts, dirt
+        k = each([2 * a.verge_patch_contrast for a in aps])[:, None]
+        return np.clip(each([a.verge for a in aps]) * (1.0 + k * v), 0, 1)
+    if stream == _ASPHALT:  # repairs
+        k = each([a.asphalt_patch_contrast for a in aps])[:, None]
+        return np.clip(each([a.asphalt for a in aps]) * (1.0 + k * v * 2), 0, 1)
+    if stream == _SNOW:
+        return np.clip(each([a.verge for a in aps]) * (0.97 + 0.03 * v), 0, 1)
+    return np.ones((len(v), 1))  # tree shadows: into the shadow mask
+
+
+def _ground(fr: _Frame, strips: list, dashes: list, blobs: dict) -> None:
+    """The frame's ground layers, back to front: verge, verge patches, asphalt, asphalt patches, lane markings
+    (dashed, then solid), snow; and its tree shadows."""
+    ap = fr.ep.ap
+    X, Y, R = fr.pose[0], fr.pose[1], 3000.0  # the verge: a huge square around the camera
+    verge = np.array([[[X - R, Y - R, 0], [X + R, Y - R, 0], [X + R, Y + R, 0], [X - R, Y + R, 0]]])
+    solid = [m for m in ap.markings if m[2] == 0]
+
+    def patches(stream):
+        return [(blobs[stream][0], blobs[stream][1].tolist(), False)] if blobs[stream] else []
+
+    fr.ground = [(verge, ap.verge.tolist(), False), *patches(_VERGE), (strips[0], ap.asphalt.tolist(), True)]
+    fr.ground += patches(_ASPHALT) + dashes + [(p, m[5].tolist(), True) for m, p in zip(solid, strips[1:])]
+    fr.ground += patches(_SNOW)
+    fr.shadows = [blobs[_SHADOW][0]] if blobs[_SHADOW] else []
+
+
+def _car_layers(frames: list[_Frame], samples) -> None:
+    """Add the obstacle cars of the batch: their ground shadows, then faces and tail lights far to near."""
+    Xc, Yc, th, sn, cs = samples
+    counts = [len(fr.scene.obstacles) for fr in frames]
+    o = np.concatenate([fr.scene.obstacles for fr in frames])
+    X, Y, h = Xc - o[:, 1] * sn, Yc + o[:, 1] * cs, th + o[:, 2]
+    run, k = _runs(counts)
+    cam = np.array([fr.origin for fr in frames])[run]
+    aps = [frames[j].ep.ap for j in run.tolist()]
+    faces, visible, colours, tails, shadows = _cars(
+        X, Y, h, cam, np.array([a.sun for a in aps]), np.array([a.ambient for a in aps]),
+        np.array([a.car_palette[i % len(a.car_palette)] for a, i in zip(aps, k.tolist())]),
+        np.array([a.sky_horizon for a in aps]),
+    )  # fmt: skip
+    dist = np.hypot(X - cam[:, 0], Y - cam[:, 1])
+    first = 0
+    for fr, n in zip(frames, counts):
+        fr.shadows += shadows[first : first + n]
+        for i in (first + np.argsort(-dist[first : first + n], kind="stable")).tolist():
+            fr.cars.append((faces[i][visible[i]], colours[i][visible[i]].tolist()))
+            if visible[i, _BODY_REAR]:  # tail lights on the rear face, when it faces the camera
+                fr.cars.append((tails[i], [0.85, 0.05, 0.05]))
+        first += n
+
+
+# ---------------------------------------------------------------------- projection
+def _project(frames: list[_Frame], config: CameraConfig) -> list[list[list]]:
+    """Pixel polygons (1/16 px) of every layer of every frame, by one vectorised projection of the batch.
+
+    Returns, per frame and layer, ``(index, points (m, 2) int32)`` pairs in drawing order: first the polygons
+    wholly in front of the near plane whose bounding box meets the canvas, then those crossing the plane, clipped
+    to it (kept with at least 3 vertices).
+    """
+    ss = config.supersample
+    Hs, Ws = config.image_size[0] * ss, config.image_size[1] * ss
+    layers = [[p for p, *_ in fr.ground] + fr.shadows + [p for p, _ in fr.cars] for fr in frames]
+    flat = [p for frame_layers in layers for p in frame_layers]
+    sizes = np.array([len(p) for p in flat])
+    counts = np.repeat([p.shape[1] for p in flat], sizes)
+    starts = np.cumsum(counts) - counts
+    verts = np.concatenate([p.reshape(-1, 3) for p in flat if len(p)] or [np.zeros((0, 3))])
+    per_frame = [sum(p.size // 3 for p in frame_layers) for frame_layers in layers]
+    cam = _to_camera(frames, verts, per_frame)
+    z = cam[:, 2]
+    out = [[[] for _ in frame_layers] for frame_layers in layers]
+    if not len(starts):
+        return out
+    near = config.near
+    whole = np.minimum.reduceat(z, starts) >= near
+    crossing = np.flatnonzero(~whole & (np.maximum.reduceat(z, starts) >= near))
+    with np.errstate(divide="ignore", invalid="ignore"):  # points behind the camera belong to unused polygons
+        uv = _pixels(cam, config)
+    lo, hi = np.minimum.reduceat(uv, starts), np.maximum.reduceat(uv, starts)
+    draw = whole & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < Ws * 16) & (lo[:, 1] < Hs * 16)
+    polys = [(i, uv[starts[i] : starts[i] + counts[i]]) for i in np.flatnonzero(draw).tolist()]
+    polys += zip(crossing.tolist(), _clip(cam, starts[crossing], counts[crossing], config))
+    first = np.cumsum(sizes) - sizes
+    slots = [(b, j) for b, frame_layers in enumerate(layers) for j in range(len(frame_layers))]
+    layer_of = np.searchsorted(first, [i for i, _ in polys], side="right") - 1
+    for layer, (i, pts) in zip(layer_of.tolist(), polys):
+        if len(pts) >= 3:
+            b, j = slots[layer]
+            out[b][j].append((i - first[layer], pts))
+    return out
+
+
+def _to_camera(frames: list[_Frame], verts: np.ndarray, per_frame: list[int]) -> np.ndarray:
+    """World points ``(N, 3)``, ``per_frame[b]`` consecutive ones of frame ``b`` -> camera frame ``(N, 3)``."""
+    run = np.repeat(np.arange(len(frames)), per_frame)
+    h = [fr.pose[2] for fr in frames]
+    c, s = np.array([math.cos(v) for v in h])[run], np.array([math.sin(v) for v in h])[run]
+    d = verts - np.array([fr.origin for fr in frames])[run]
+    flu = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
+    cam = np.empty_like(flu)
+    end = 0
+    for fr, n in zip(frames, per_frame):
+        cam[end : end + n] = flu[end : end + n] @ fr.ep.R.T
+        end += n
+    return cam
+
+
+def _pixels(cam: np.ndarray, config: CameraConfig) -> np.ndarray:
+    """Camera-frame points ``(N, 3)`` -> canvas pixel coordinates ``(N, 2)`` in 1/16 px, int32."""
+    ss = config.supersample
+    f, cx, cy = config.fx * ss, (config.cx + 0.5) * ss - 0.5, (config.cy + 0.5) * ss - 0.5
+    z = cam[..., 2]
+    uv = np.stack([f * cam[..., 0] / z + cx, f * cam[..., 1] / z + cy], -1)
+    return np.round(np.clip(uv, -1e5, 1e5) * 16).astype(np.int32)
+
+
+def _clip(cam: np.ndarray, starts: np.ndarray, counts: np.ndarray, config: CameraConfig) -> list[np.ndarray]:
+    """Pixel polygons of camera-frame polygons (vertex ranges of ``cam``) clipped at the near plane.
+
+    The Sutherland-Hodgman step of :func:`examples.vehicle.camera.clip_near`, for all of them at once.
+    """
+    if not len(starts):
+        return []
+    run, k = _runs(counts)
+    base = starts[run]
+    p, q = cam[base + k], cam[base + (k + 1) % counts[run]]
+    z, zq = p[:, 2] - config.near, q[:, 2] - config.near
+    inside = z >= 0
+    cross = inside != (zq >= 0)
+    t = np.where(cross, z / np.where(cross, z - zq, 1.0), 0.0)
+    hit = p + t[:, None] * (q - p)
+    # per edge (p_i -> p_{i+1}): p_i if inside, then the crossing point if the edge crosses
+    keep = np.stack([inside, cross], axis=1).reshape(-1)
+    pts = _pixels(np.stack([p, hit], axis=1).reshape(-1, 3)[keep], config)
+    return _split(pts, np.add.reduceat(inside + cross.astype(int), np.cumsum(counts) - counts).tolist())
+
+
+# ---------------------------------------------------------------------- painting
+def _fill(target: np.ndarray, polys: list[tuple[int, np.ndarray]], colour, disjoint: bool = False) -> None:
+    """Fill pixel polygons with one colour (a list of floats, or a float) or per-polygon ``colour[index]``.
+
+    ``disjoint=True`` (polygons that do not overlap, one colour) fills them in one OpenCV call.
+    """
+    if not polys:
+        return
+    if disjoint:
+        cv2.fillPoly(target, [pts for _, pts in polys], colour, lineType=cv2.LINE_8, shift=4)
+        return
+    per_poly = isinstance(colour, list) and isinstance(colour[0], list)
+    for i, pts in polys:
+        cv2.fillPoly(target, [pts], colour[i] if per_poly else colour, lineType=cv2.LINE_8, shift=4)
+
+
+def _paint(fr: _Frame, pix: list, config: CameraConfig, out: np.ndarray) -> None:
+    """Paint a frame from its pixel polygons into ``out`` (float32 ``(H, W, 3)``), before colour jitter."""
+    ep, ss = fr.ep, config.supersample
+    Hs, Ws = ep.sky.shape[0], config.image_size[1] * ss
+    cv = cv2.resize(ep.sky, (Ws, Hs), dst=out if ss == 1 else None, interpolation=cv2.INTER_NEAREST)
+    cv2.fillPoly(cv, [fr.treeline], ep.ap.treeline.tolist(), lineType=cv2.LINE_8, shift=4)
+    ng, ns = len(fr.ground), len(fr.shadows)
+    for (_, colour, disjoint), px in zip(fr.ground, pix):
+        _fill(cv, px, colour, disjoint)
+    _shadows(cv, pix[ng : ng + ns], ep.ap.shadow_strength, 0.7 * ss)
+    for (_, colour), px in zip(fr.cars, pix[ng + ns :]):
+        _fill(cv, px, colour)
+    if ep.fog is not None:
+        rows = cv.reshape(Hs, -1)
+        rows *= 1.0 - ep.fog
+        rows += ep.fog * ep.fog_colour
+    if ss > 1:
+        cv2.resize(cv, out.shape[1::-1], dst=out, interpolation=cv2.INTER_AREA)
+
+
+def _shadows(cv: np.ndarray, pix: list, strength: float, sigma: float) -> None:
+    """Darken ``cv`` under the shadow polygons, softened by a Gaussian blur (only around them)."""
+    pts = [p for layer in pix for _, p in layer]
+    if not pts:
+        return
+    Hs, Ws = cv.shape[:2]
+    allp = np.concatenate(pts)
+    pad = math.ceil(4 * sigma) + 2  # beyond the blur kernel's radius, the blurred mask is exactly 0
+    x0, y0 = np.maximum((allp.min(axis=0) >> 4) - pad, 0).tolist()
+    x1, y1 = np.minimum((allp.max(axis=0) >> 4) + pad + 2, (Ws, Hs)).tolist()
+    if x0 >= x1 or y0 >= y1:
+        return
+    mask = np.zeros((y1 - y0, x1 - x0), np.float32)
+    offset = np.array([x0 << 4, y0 << 4], np.int32)
+    for layer in pix:
+        _fill(mask, [(i, p - offset) for i, p in layer], 1.0)
+    if mask.any():
+        factor = 1.0 - strength * cv2.GaussianBlur(mask, (0, 0), sigma)
+        cv[y0:y1, x0:x1] *= cv2.cvtColor(factor, cv2.COLOR_GRAY2RGB)
+
+
+def _draw(scenes: Sequence[Scene], config: CameraConfig, eps: Sequence[_Episode], out: np.ndarray) -> None:
+    """Draw the scenes into ``out`` (float32 ``(B, H, W, 3)``), before colour jitter."""
+    frames = _frames(scenes, config, eps)
+    for b, (fr, pix) in enumerate(zip(frames, _project(frames, config))):
+        _paint(fr, pix, config, out[b])
+
+
 def render_scene(scene: Scene, config: CameraConfig, appearance: Appearance) -> np.ndarray:
     """Draw one scene before colour jitter: float32 RGB ``(H, W, 3)`` in ``[0, 1]``."""
-    road, (s_e, d_e, mu_e) = scene.road, scene.ego
-    ap = appearance
-    X, Y, hd = road.to_world(s_e, d_e, mu_e)
-    height = config.height + ap.height
-    pitch = config.pitch + ap.pitch
-    P = _Painter(config, (float(X), float(Y), float(hd)), height, pitch)
-    Hs, Ws = P.size
-    cv = P.canvas
-
-    # sky: vertical gradient down to the horizon
-    v_h = P.cy - P.f * math.tan(math.radians(pitch))
-    rows = np.arange(Hs, dtype=np.float32)
-    w = np.clip(rows / max(v_h, 1.0), 0.0, 1.0)[:, None]
-    cv[:] = ((1 - w) * ap.sky_top + w * ap.sky_horizon)[:, None, :].astype(np.float32)
-
-    # distant tree line, anchored to world azimuth (moves with the ego's heading)
-    cols = np.linspace(-0.5, Ws - 0.5, 65)
-    alpha = np.arctan2(P.cx - cols, P.f)  # azimuth of each column, left positive (ignoring pitch)
-    world_az = hd + alpha
-    a, k, ph = ap.treeline_shape.T
-    elev = 0.004 + np.abs((a[None, :] * np.sin(k[None, :] * world_az[:, None] + ph[None, :])).sum(1))
-    pts = P.row_of_direction(np.cos(elev) * np.cos(alpha), np.cos(elev) * np.sin(alpha), np.sin(elev))
-    top = np.column_stack([cols, pts[:, 1]])
-    poly = np.concatenate([top, [[Ws + 1.0, v_h + 2.0], [-1.0, v_h + 2.0]]])
-    cv2.fillPoly(cv, [np.round(poly * 16).astype(np.int32)], ap.treeline.tolist(), lineType=cv2.LINE_8, shift=4)
-
-    # ground plane (verge), as a huge square around the camera
-    R = 3000.0
-    ground = np.array([[[X - R, Y - R, 0], [X + R, Y - R, 0], [X + R, Y + R, 0], [X - R, Y + R, 0]]], float)
-    P.polys(ground, ap.verge)
-
-    s0, s1 = s_e - 15.0, s_e + config.draw_distance
-    s = np.concatenate([np.arange(s0, s_e + 40.0, 0.5), np.arange(s_e + 40.0, s1 + 1e-9, 2.0)])
-    edge = road.edge_half_width
-    # verge patches (grass tufts, dirt), world-anchored
-    if ap.verge_patch_contrast > 0:
-        vb, vv = _blobs(road, scene.seed, _VERGE, s0, s1, 14, (-4 * edge, 4 * edge), (0.6, 3.5))
-        P.polys(vb, np.clip(ap.verge * (1.0 + 2 * ap.verge_patch_contrast * vv[:, None]), 0, 1))
-
-    # asphalt and its repair patches
-    centre = road.centre(s)
-    P.polys(_strip(centre, -edge, edge), ap.asphalt, disjoint=True)
-    if ap.asphalt_patch_contrast > 0:
-        ab, av = _blobs(road, scene.seed, _ASPHALT, s0, s1, 8, (-0.7 * edge, 0.7 * edge), (0.4, 1.8))
-        P.polys(ab, np.clip(ap.asphalt * (1.0 + ap.asphalt_patch_contrast * av[:, None] * 2), 0, 1))
-
-    # lane markings (solid or dashed, anchored to the road)
-    dashed = [m for m in ap.markings if m[2] > 0]
-    for m, polys in zip(dashed, _dashes(road, s0, s1, [m[:5] for m in dashed]) if dashed else []):
-        P.polys(polys, m[5], disjoint=True)
-    for d, wd, dash, _, _, colour in ap.markings:
-        if dash == 0:
-            P.polys(_strip(centre, d - wd / 2, d + wd / 2), colour, disjoint=True)
-
-    # snow lying on the road
-    if ap.snow_cover > 0:
-        n = int(round(30 * ap.snow_cover))
-        sb, sv = _blobs(road, scene.seed, _SNOW, s0, s1, n, (-edge * 0.9, edge * 0.9), (0.2, 1.2))
-        P.polys(sb, np.clip(ap.verge[None, :] * (0.97 + 0.03 * sv[:, None]), 0, 1))
-
-    # shadows on the ground: trees beside the road, cars under the sun
-    mask = np.zeros((Hs, Ws), np.float32)
-    if ap.tree_shadows:
-        tb, _ = _blobs(road, scene.seed, _SHADOW, s0, s1, 6, (-edge - 2.0, edge + 2.0), (1.5, 5.0), n_vert=14)
-        P.polys(tb, 1.0, target=mask)
-    obs = scene.obstacles
-    if len(obs):
-        OX, OY, OH = road.to_world(obs[:, 0], obs[:, 1], obs[:, 2])
-    for i in range(len(obs)):
-        P.polys(_car_shadow(OX[i], OY[i], OH[i], ap.sun), 1.0, target=mask)
-    if mask.any():
-        mask = cv2.GaussianBlur(mask, (0, 0), 0.7 * P.ss)
-        cv *= (1.0 - ap.shadow_strength * mask)[..., None]
-
-    # obstacle cars: far to near, back faces culled, Lambert shading
-    if len(obs):
-        cam_pos = P.origin
-        dist = np.hypot(OX - cam_pos[0], OY - cam_pos[1])
-        for i in np.argsort(-dist, kind="stable"):
-            faces, normals, shade = _car_faces(OX[i], OY[i], OH[i])
-            centres = faces.mean(axis=1)
-            visible = np.einsum("ij,ij->i", normals, cam_pos - centres) > 0
-            base = ap.car_palette[i % len(ap.car_palette)]
-            light = ap.ambient + (1 - ap.ambient) * np.clip(normals @ ap.sun, 0.0, 1.0)
-            col = np.clip(base[None, :] * (shade * light)[:, None], 0, 1)
-            col[shade < 0.5] = 0.08 * light[shade < 0.5, None]  # wheels: near black
-            col[(shade > 0.5) & (shade < 0.9)] = 0.35 * base + 0.25 * ap.sky_horizon  # glass reflects the sky
-            P.polys(faces[visible], col[visible])
-            if visible[_BODY_REAR]:  # tail lights on the rear face, when it faces the camera
-                _tail_lights(P, OX[i], OY[i], OH[i])
-
-    # fog: blend towards the fog colour by ground distance of each row
-    if math.isfinite(ap.fog_visibility):
-        y = (rows - P.cy) / P.f
-        th = math.radians(pitch)
-        denom = math.sin(th) + y * math.cos(th)
-        dist = np.where(denom > 1e-6, height * (math.cos(th) - y * math.sin(th)) / np.maximum(denom, 1e-6), np.inf)
-        fog = (1.0 - np.exp(-dist / ap.fog_visibility)).astype(np.float32)[:, None, None]
-        cv *= 1.0 - fog
-        cv += fog * ap.fog_colour.astype(np.float32)
-
-    H, W = config.image_size
-    return cv2.resize(cv, (W, H), interpolation=cv2.INTER_AREA) if P.ss > 1 else cv.copy()
-
-
-def _tail_lights(P: _Painter, X: float, Y: float, h: float) -> None:
-    c, s = math.cos(h), math.sin(h)
-    x = -0.5 * CAR_LENGTH - 0.01
-    quads = []
-    for side in (-1.0, 1.0):
-        ly = side * np.array([0.55, 0.9, 0.9, 0.55])
-        lz = np.array([0.65, 0.65, 0.9, 0.9])
-        quads.append(np.column_stack([X + c * x - s * ly, Y + s * x + c * ly, lz]))
-    P.polys(np.array(quads), np.array([0.85, 0.05, 0.05]))
+    out = np.empty((1, *config.image_size, 3), np.float32)
+    _draw([scene], config, [_episode(config, appearance)], out)
+    return out[0]
 
 
 # ---------------------------------------------------------------------- batch post-processing
@@ -562,7 +811,7 @@ def _jitter(img: np.ndarray, ap: Appearance) -> np.ndarray:
         img *= ap.contrast
         img += grey
     if ap.saturation != 1.0:
-        lum = cv2.transform(img, _LUMA)[..., None]
+        lum = cv2.cvtColor(cv2.transform(img, _LUMA), cv2.COLOR_GRAY2RGB)
         img -= lum
         img *= ap.saturation
         img += lum
@@ -575,24 +824,31 @@ _LUMA = np.array([[0.299, 0.587, 0.114]], np.float32)
 def render_batch(scenes: Sequence[Scene], config: CameraConfig, randomization: Randomization) -> np.ndarray:
     """Scenes -> uint8 RGB ``(B, H, W, 3)``; see :class:`examples.vehicle.camera.Camera`."""
     H, W = config.image_size
-    aps = [_appearance(sc.seed, sc.road, randomization) for sc in scenes]
-    img = np.stack([render_scene(sc, config, ap) for sc, ap in zip(scenes, aps)])
-    # ground texture (per episode, low frequency) and snowflakes (per frame)
-    for b, (sc, ap) in enumerate(zip(scenes, aps)):
+    eps = _episodes(scenes, randomization, config)
+    img = np.empty((len(scenes), H, W, 3), np.float32)
+    _draw(scenes, config, eps, img)
+    for b, (sc, ep) in enumerate(zip(scenes, eps)):
+        ap = ep.ap
+        # ground texture (per episode, low frequency) and snowflakes (per frame)
         frng = np.random.default_rng([sc.seed, _FRAME, sc.frame])
         if ap.texture > 0:
-            img[b] *= _texture(sc.seed, H, W, config.horizon_row(config.pitch + ap.pitch), ap.texture)
+            tex = _texture(sc.seed, H, W, config.horizon_row(ep.pitch), ap.texture)
+            img[b] *= cv2.cvtColor(tex, cv2.COLOR_GRAY2RGB)
         if ap.weather == "snow":
             n = int(0.004 * H * W)
             r, c = frng.integers(0, H, n), frng.integers(0, W, n)
             img[b, r, c] = 0.5 * img[b, r, c] + 0.5
         if ap.noise_std > 0:
-            img[b] += np.float32(ap.noise_std) * frng.standard_normal((H, W, 3), dtype=np.float32)
-    for b, ap in enumerate(aps):
+            noise = frng.standard_normal((H, W, 3), dtype=np.float32)
+            noise *= np.float32(ap.noise_std)
+            img[b] += noise
         _jitter(img[b], ap)
         if ap.blur_sigma > 0:
             img[b] = cv2.GaussianBlur(img[b], (0, 0), ap.blur_sigma)
-    return np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    img *= 255.0
+    img += 0.5
+    np.clip(img, 0, 255, out=img)
+    return img.astype(np.uint8)
 
 
 @functools.lru_cache(maxsize=1024)
@@ -605,19 +861,6 @@ def _texture(seed: int, H: int, W: int, horizon: float, amount: float) -> np.nda
     out = (1.0 + amount * tex * below[:, None])[..., None].astype(np.float32)
     out.flags.writeable = False
     return out
-
-
-_CACHE: dict = {}
-
-
-def _appearance(seed: int, road: Road, randomization: Randomization) -> Appearance:
-    key = (seed, road.lane_half_width, road.edge_half_width, randomization)
-    ap = _CACHE.get(key)
-    if ap is None:
-        if len(_CACHE) > 4096:
-            _CACHE.clear()
-        ap = _CACHE[key] = sample_appearance(seed, road, randomization)
-    return ap
 
 
 # ---------------------------------------------------------------------- montage
