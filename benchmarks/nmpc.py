@@ -16,6 +16,7 @@ Run: ``python benchmarks/nmpc.py --episodes 10 --steps 120 --out benchmarks/NMPC
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -110,6 +111,21 @@ class _OptiExpert(NMPCExpert):
         return self._mpc
 
 
+def _timed(ctrl):
+    """Wrap the controller's NMPC ``solve`` to record the CPU time of every call (less sensitive to load)."""
+    mpc, cpu = ctrl.nmpc, []
+    solve = mpc.solve
+
+    def timed(*args, **kwargs):
+        start = time.thread_time()
+        out = solve(*args, **kwargs)
+        cpu.append(time.thread_time() - start)
+        return out
+
+    mpc.solve = timed
+    return cpu
+
+
 def run(episodes: int, steps: int, seed: int) -> dict:
     scenarios = sample_scenarios(episodes, seed)
     out = {}
@@ -117,11 +133,14 @@ def run(episodes: int, steps: int, seed: int) -> dict:
                        ("fast (fatrop, expanded SX)", NMPCExpert(solver="fatrop", fallback="ipopt")),
                        ("fast (ipopt, expanded SX)", NMPCExpert(solver="ipopt", fallback=None)),
                        ("plain Opti + IPOPT", _OptiExpert(fallback=None))):
+        ctrl.reset(scenarios)                  # builds the NMPC for these disk slots; simulate's reset keeps it
+        cpu = _timed(ctrl)
         traj = simulate(scenarios, ctrl, steps=steps, progress=False)
         t = traj.solve_time[np.isfinite(traj.solve_time)]
         codes = traj.status[traj.status >= 0]
-        out[name] = {"traj": traj, "times": t, "failed": int((codes == 2).sum()), "fallback": int((codes == 1).sum()),
-                     "crashes": int(traj.crashed.sum()), "off_lane": int(traj.off_lane.sum())}
+        out[name] = {"traj": traj, "times": t, "cpu": np.array(cpu), "failed": int((codes == 2).sum()),
+                     "fallback": int((codes == 1).sum()), "crashes": int(traj.crashed.sum()),
+                     "off_lane": int(traj.off_lane.sum())}
         print(f"{name}: median {np.median(t) * 1e3:.2f} ms, p95 {np.percentile(t, 95) * 1e3:.2f} ms, "
               f"{t.size} solves", file=sys.stderr)
     return out
@@ -142,24 +161,33 @@ def report(out: dict, args) -> str:
         f"{args.episodes} seeded closed-loop episodes x {args.steps} steps, every solve warm-started from the "
         "shifted previous solution; both formulations built from the same `stage_functions`.",
         "",
-        "| solver | solves | median (ms) | p95 (ms) | speed-up of median vs Opti | speed-up of p95 | failed | "
-        "fallback used | crashes | off lane | max closed-loop state difference vs Opti |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| solver | solves | wall median (ms) | wall p95 (ms) | speed-up median | speed-up p95 | CPU median (ms) | "
+        "CPU p95 (ms) | CPU speed-up median | CPU speed-up p95 | failed | fallback used | crashes | off lane | "
+        "max closed-loop state difference vs Opti |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in out.items():
         t = r["times"]
         both = np.isfinite(r["traj"].states[..., 0]) & np.isfinite(ref_states[..., 0])
         diff = np.max(np.abs(r["traj"].states[both][:, :5] - ref_states[both][:, :5]), initial=0.0)
+        c, cb = r["cpu"], base["cpu"]
         lines.append(
             f"| {name} | {t.size} | {np.median(t) * 1e3:.2f} | {np.percentile(t, 95) * 1e3:.2f} | "
             f"{np.median(base['times']) / np.median(t):.1f}x | "
-            f"{np.percentile(base['times'], 95) / np.percentile(t, 95):.1f}x | {r['failed']} | {r['fallback']} | "
+            f"{np.percentile(base['times'], 95) / np.percentile(t, 95):.1f}x | "
+            f"{np.median(c) * 1e3:.2f} | {np.percentile(c, 95) * 1e3:.2f} | {np.median(cb) / np.median(c):.1f}x | "
+            f"{np.percentile(cb, 95) / np.percentile(c, 95):.1f}x | {r['failed']} | {r['fallback']} | "
             f"{r['crashes']} | {r['off_lane']} | {diff:.2e} |")
-    lines += ["", "Times are wall time per solve around the solver call (Python call overhead included, "
-              "problem construction excluded). The state difference is the largest absolute difference of "
-              "(s, d, mu, v, delta) over all steps both runs simulated; the solvers stop at tolerance 1e-8 "
-              "(IPOPT) / fatrop's default, so small differences are solver tolerance, amplified by the closed "
-              "loop.", ""]
+    note = (
+        "Wall times are the solves' own reports (`SolveStatus.time_s`: the whole `NMPC.solve` call for the fast "
+        "variants, argument checks and the constraint check included; only `opti.solve()` for the Opti baseline); "
+        "CPU times are the thread CPU time of every whole `solve` call (set-up of the Opti parameters and initial "
+        "values included), which a loaded machine inflates less (this one is shared with other jobs; load average "
+        f"{os.getloadavg()[0]:.1f} at the end of the run). The state difference is the largest absolute difference "
+        "of (s, d, mu, v, delta) over all steps both runs simulated; the solvers stop at tolerance 1e-8 (IPOPT) / "
+        "fatrop's default, so small differences are solver tolerance, amplified by the closed loop."
+    )
+    lines += ["", note, ""]
     return "\n".join(lines)
 
 

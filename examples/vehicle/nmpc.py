@@ -399,20 +399,22 @@ class NMPC:
         NMPCSolution
             Check ``solution.status.success``: a failed solve is returned (with its status), never hidden.
         """
+        start = time.perf_counter()
         x0 = self._check_x0(x0)
         p = self.parameters(kappa, disks if disks is not None else np.zeros((0, 3)), v_ref)
-        cold = self.initial_guess(x0, p[: self._cfg.horizon])
-        guess = cold if guess is None else np.asarray(guess, dtype=float)
-        if guess.shape != self._lbx.shape:
-            raise ValueError(f"guess must have shape {self._lbx.shape}, got {guess.shape}")
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         lbx[:_NX] = ubx[:_NX] = x0                                                  # initial state
-        guess = np.clip(guess, lbx, ubx)
-        attempts = [(self._solver_name, guess)]
+        if guess is not None:
+            guess = np.asarray(guess, dtype=float)
+            if guess.shape != self._lbx.shape:
+                raise ValueError(f"guess must have shape {self._lbx.shape}, got {guess.shape}")
+            guess = np.clip(guess, lbx, ubx)
+        attempts = [(self._solver_name, guess)]                                   # None: cold start
         if self._fallback_name:
-            attempts += [(self._fallback_name, guess), (self._fallback_name, cold)]
-        start = time.perf_counter()
+            attempts += [(self._fallback_name, guess)] + ([(self._fallback_name, None)] if guess is not None else [])
         for i, (name, w0) in enumerate(attempts):
+            if w0 is None:
+                w0 = self.initial_guess(x0, p[: self._cfg.horizon])
             res = self._solvers[name](x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
             stats = self._solvers[name].stats()
             w = np.asarray(res["x"]).ravel()
