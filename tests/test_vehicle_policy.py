@@ -12,13 +12,13 @@ from examples.vehicle.train import FIELDS, TrainConfig, load_policy, policy_loss
 
 
 def near_obstacle_inputs(B=6):
-    """States 10 m behind an obstacle disk, driving at it: the obstacle row must be active."""
+    """States 14 m behind an obstacle disk, driving at it: the obstacle row must be active."""
     states = torch.zeros(B, 1, 5, dtype=torch.float64)
     states[..., 1] = torch.linspace(-0.5, 0.5, B)[:, None]     # d
-    states[..., 2] = 10.0                                       # ds (m)
+    states[..., 2] = 14.0                                       # ds (m)
     states[..., 3] = 1.2                                        # d_obs (m)
     present = torch.ones(B, 1, dtype=torch.bool)
-    v = torch.full((B, 1), 8.0, dtype=torch.float64)
+    v = torch.full((B, 1), 6.0, dtype=torch.float64)
     delta = torch.zeros(B, 1, dtype=torch.float64)
     u_ref = torch.tensor([[[3.0, 0.0]]], dtype=torch.float64).repeat(B, 1, 1)
     return states, present, v, delta, u_ref

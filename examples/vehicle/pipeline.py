@@ -34,6 +34,7 @@ def _train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epochs", type=int, help="override the number of epochs")
     p.add_argument("--steps-per-epoch", type=int, help="override the optimiser steps per epoch")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
 
 
 def _run_train(args) -> int:
@@ -42,7 +43,8 @@ def _run_train(args) -> int:
     from examples.vehicle.dataset import load_dataset
     from examples.vehicle.train import TrainConfig, train_policy
 
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    if args.threads:
+        torch.set_num_threads(args.threads)
     data = load_dataset(args.data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
