@@ -75,9 +75,11 @@ def test_training_checkpoints_and_resumes(tmp_path):
     first = train_policy(data, config, ckpt, progress=False)
     assert ckpt.exists() and len(first["history"]) == 2
     again = train_policy(data, TrainConfig(**{**config.__dict__, "epochs": 3}), ckpt, progress=False)
-    assert len(again["history"]) == 3  # different config: starts over (3 fresh epochs)
+    assert again["history"][:2] == first["history"] and len(again["history"]) == 3  # extended by one epoch
     resumed = train_policy(data, TrainConfig(**{**config.__dict__, "epochs": 3}), ckpt, progress=False)
     assert resumed["history"] == again["history"]  # same config, already done: nothing retrained
+    fresh = train_policy(data, TrainConfig(**{**config.__dict__, "lr": 5e-4}), ckpt, progress=False)
+    assert len(fresh["history"]) == 2  # another setting: starts over
     policy = load_policy(ckpt, variant="none")
     assert policy.variant == "none"
     with pytest.raises(KeyError, match="lacks fields"):

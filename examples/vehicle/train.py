@@ -6,7 +6,8 @@ from the expert), on the estimated ``d``, ``mu``, ``kappa``, on ``ds``, ``d_obs`
 ``(a, omega)``. Each term is normalised by its typical magnitude. Training drops the control bounds (the labels
 satisfy them); deployment puts them back with the feasibility CBF (:mod:`examples.vehicle.deploy`).
 
-Checkpoints are written atomically after every epoch with the optimiser state, so a re-run resumes.
+Checkpoints are written atomically after every epoch with the optimiser state, so a re-run resumes (or extends a
+run to more epochs).
 """
 
 from __future__ import annotations
@@ -114,6 +115,11 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _same_run(saved: dict, wanted: dict) -> bool:
+    """A checkpoint continues a run whose settings equal ``wanted`` except (possibly more) epochs."""
+    return {k: v for k, v in saved.items() if k != "epochs"} == {k: v for k, v in wanted.items() if k != "epochs"}
+
+
 def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progress: bool = True) -> dict:
     """Train (or resume) a policy; writes ``checkpoint`` each epoch and returns the training history.
 
@@ -124,7 +130,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
         (NaN entries, e.g. ``ds`` without an obstacle, count as 0 and are masked by ``ds_mask`` / ``valid``).
     config : TrainConfig
     checkpoint : path
-        ``.pt`` file; if it exists with the same config, training resumes from it.
+        ``.pt`` file; if it exists with the same config (the number of epochs may grow), training resumes from it.
     """
     from tqdm import tqdm
 
@@ -139,7 +145,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
     history, start = [], 0
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=False)
-        if state["config"] == asdict(config):
+        if _same_run(state["config"], asdict(config)):
             policy.load_state_dict(state["model"])
             optim.load_state_dict(state["optim"])
             history, start = state["history"], state["epoch"]
