@@ -6,6 +6,7 @@ constraint rows, and fast evaluators in CasADi, NumPy, C and batched PyTorch.
 
 from hocbf.barrier import HOCBF, HOCBFTerms
 from hocbf.classk import ClassK, custom, linear, power
+from hocbf.clf import CLF
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import (
     HocbfError,
@@ -19,6 +20,7 @@ from hocbf.errors import (
     SolverError,
 )
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.filter import FilterResult, SafetyFilter
 from hocbf.system import ControlAffineSystem
 
 __version__ = "0.1.0"
@@ -28,6 +30,9 @@ __all__ = [
     "HOCBF",
     "HOCBFTerms",
     "ConstraintSet",
+    "CLF",
+    "SafetyFilter",
+    "FilterResult",
     "ClassK",
     "linear",
     "power",

@@ -8,6 +8,8 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 def test_quick_start_runs(capsys):
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
-    assert blocks, "README has no python block"
-    exec(compile(blocks[0], "README quick start", "exec"), {})
+    assert len(blocks) >= 2, "README lost its python blocks"
+    scope: dict = {}
+    for i, block in enumerate(blocks):     # later blocks build on the quick start's names
+        exec(compile(block, f"README python block {i}", "exec"), scope)
     assert "relative degree 2" in capsys.readouterr().out
