@@ -2,7 +2,6 @@
 
 import sys
 
-import examples.vehicle.pipeline  # noqa: F401  (registers train, evaluate, demo, reproduce)
 from examples.vehicle.cli import main
 
 if __name__ == "__main__":
