@@ -19,6 +19,7 @@ from hocbf.errors import (
     ShapeError,
     SolverError,
 )
+from hocbf.interop import LQRController, closed_loop_iosystem, lqr_controller
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
 from hocbf.filter import FilterResult, SafetyFilter
 from hocbf.system import ControlAffineSystem
@@ -33,6 +34,9 @@ __all__ = [
     "CLF",
     "SafetyFilter",
     "FilterResult",
+    "LQRController",
+    "lqr_controller",
+    "closed_loop_iosystem",
     "ClassK",
     "linear",
     "power",
