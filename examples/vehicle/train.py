@@ -24,7 +24,7 @@ from torch.nn import functional as F
 
 from examples.vehicle.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
 
-__all__ = ["TrainConfig", "train_policy", "load_policy", "sequence_batches", "policy_loss"]
+__all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "sequence_batches", "policy_loss"]
 
 DT = 0.1
 LABEL_SCALE = {"v_hat": 0.5, "delta_hat": 0.05}
@@ -190,3 +190,11 @@ def load_policy(checkpoint: str | Path, variant: str | None = None, lane_cbf: bo
     policy = DrivingPolicy(variant or cfg["variant"], cfg["lane_cbf"] if lane_cbf is None else lane_cbf)
     policy.load_state_dict(state["model"])
     return policy.eval()
+
+
+def export_policy(checkpoint: str | Path, destination: str | Path) -> Path:
+    """Copy a checkpoint without its optimiser state (what ships in ``examples/vehicle/assets``)."""
+    state = torch.load(Path(checkpoint), weights_only=False)
+    slim = {k: state[k] for k in ("config", "model", "history", "epoch")}
+    _save_atomic(slim, Path(destination))
+    return Path(destination)
