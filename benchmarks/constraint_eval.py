@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import platform
 import time
 from pathlib import Path
@@ -96,7 +97,8 @@ def write(rows, command):
         f"Command: `{command}`  ",
         f"Machine: {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
         f"torch {torch.__version__}, float64, CPU  ",
-        f"Date: {datetime.date.today().isoformat()}",
+        f"Date: {datetime.date.today().isoformat()}; load average (1, 5, 15 min) {os.getloadavg()} on a shared "
+        "2-core machine: absolute times vary, the calls are timed round-robin so the ratios compare like with like",
         "",
         "Vehicle obstacle HOCBF row (A: (B, 2), c: (B,)), median wall time per batched call.",
         "",
