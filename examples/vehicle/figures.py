@@ -68,7 +68,10 @@ def plot_crash_vs_error(results: dict, diagnostics: dict, path, n_bins: int = 4)
 
 
 def plot_trajectory_pairs(trajectories: dict, path) -> Path:
-    """Ego paths relative to the obstacle for the same initial states under several variants (one panel each)."""
+    """Ego paths relative to the obstacle for the same initial states under several variants (one panel each).
+
+    Episodes are mirrored so that the obstacle is always on the left (``d_obs > 0``).
+    """
     plt = _plt()
     fig, axes = plt.subplots(1, len(trajectories), figsize=(6.5 * len(trajectories), 3.8), sharey=True, squeeze=False)
     for ax, (name, traj) in zip(axes[0], trajectories.items()):
@@ -76,16 +79,17 @@ def plot_trajectory_pairs(trajectories: dict, path) -> Path:
         for e in range(traj.n_episodes):
             x = traj.states[e, : traj.end_step[e] + 1]
             ref = sc.obstacles[e, 0, 0] if sc.present[e, 0] else x[0, 0]
+            flip = -1.0 if sc.present[e, 0] and sc.obstacles[e, 0, 1] < 0 else 1.0
             bad = traj.crashed[e] or traj.off_lane[e]
-            ax.plot(x[:, 0] - ref, x[:, 1], color="tab:red" if bad else "tab:blue", lw=1)
-            ax.plot(x[0, 0] - ref, x[0, 1], "k.", ms=4)
+            ax.plot(x[:, 0] - ref, flip * x[:, 1], color="tab:red" if bad else "tab:blue", lw=1)
+            ax.plot(x[0, 0] - ref, flip * x[0, 1], "k.", ms=4)
             if sc.present[e, 0]:
-                ax.add_patch(plt.Rectangle((-2.5, sc.obstacles[e, 0, 1] - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.3))
+                d_obs = flip * sc.obstacles[e, 0, 1]
+                ax.add_patch(plt.Rectangle((-2.5, d_obs - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.3))
         for y in (-2.0, 2.0):
             ax.axhline(y, color="k", ls="--", lw=0.8)
-        ax.set(xlabel="s - s_obstacle (m)", title=f"{name}: {int((traj.crashed | traj.off_lane).sum())} failures",
+        ax.set(xlabel="s - s_obstacle (m)", ylabel="d, mirrored (m)" if ax is axes[0, 0] else None, title=f"{name}: {int((traj.crashed | traj.off_lane).sum())} failures",
                ylim=(-3.5, 3.5), xlim=(-30, 30))
-    axes[0, 0].set_ylabel("d (m)")
     return _save(fig, path)
 
 
