@@ -88,8 +88,9 @@ def plot_trajectory_pairs(trajectories: dict, path) -> Path:
                 ax.add_patch(plt.Rectangle((-2.5, d_obs - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.3))
         for y in (-2.0, 2.0):
             ax.axhline(y, color="k", ls="--", lw=0.8)
-        ax.set(xlabel="s - s_obstacle (m)", ylabel="d, mirrored (m)" if ax is axes[0, 0] else None, title=f"{name}: {int((traj.crashed | traj.off_lane).sum())} failures",
-               ylim=(-3.5, 3.5), xlim=(-30, 30))
+        failures = int((traj.crashed | traj.off_lane).sum())
+        ax.set(xlabel="s - s_obstacle (m)", title=f"{name}: {failures} failures", ylim=(-3.5, 3.5), xlim=(-30, 30))
+    axes[0, 0].set_ylabel("d, mirrored (m)")
     return _save(fig, path)
 
 
