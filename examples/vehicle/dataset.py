@@ -715,8 +715,9 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
         for i in range(config.n_shards):
             if _shard_complete(out, config, i):
                 if i not in entries:                                  # written, but the card never saw it
-                    entries[i] = _summary(dict(np.load(shard_path(out, i))), shard_path(out, i), i,
-                                          config.shard_range(i), None)
+                    with np.load(shard_path(out, i), allow_pickle=False) as z:
+                        arrays = {k: z[k] for k in z.files}
+                    entries[i] = _summary(arrays, shard_path(out, i), i, config.shard_range(i), None)
                 skipped.append(i)
             else:
                 entries.pop(i, None)
