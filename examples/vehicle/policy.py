@@ -92,10 +92,9 @@ class DrivingPolicy(nn.Module):
         self.trunk.head = nn.Identity()      # keep conv encoder + LSTM; our heads follow
         # A global max-pool (the reference trunk) discards where things are in the image, yet d, mu and d_obs are
         # positions of lane markings and cars: keep a coarse grid of the feature map instead.
-        channels = self.trunk.encoder[-3].out_channels
+        cells = self.trunk.encoder[-3].out_channels * SPATIAL_GRID[0] * SPATIAL_GRID[1]
         self.spatial = nn.Sequential(nn.AdaptiveMaxPool2d(SPATIAL_GRID), nn.Flatten(),
-                                     nn.Linear(channels * SPATIAL_GRID[0] * SPATIAL_GRID[1], self.trunk.lstm.input_size),
-                                     nn.ReLU())
+                                     nn.Linear(cells, self.trunk.lstm.input_size), nn.ReLU())
         width = hidden + 2
         self.state_head = _mlp(hidden, len(ESTIMATED) + 1, dropout)
         self.control_head = _mlp(width, 2, dropout)
