@@ -26,13 +26,14 @@ from typing import NamedTuple
 
 import torch
 
-from hocbf.qp._linalg import solve_upper_t, spd_solve
+from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
 from hocbf.qp._whiten import Whitened, whiten
 
 __all__ = ["MAX_EXACT_CONTROLS", "ExactSolution", "solve_exact", "n_candidates"]
 
 MAX_EXACT_CONTROLS = 3
 _CHUNK_ELEMENTS = 1 << 21  # candidates x rows x batch handled per chunk (bounds memory at large batch)
+_TIE_ULPS = 16  # excess below this many ulps (of the candidate's scale) counts as holding a row exactly
 
 
 class ExactSolution(NamedTuple):
@@ -68,7 +69,7 @@ def _safe(det: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
 
 
 def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor, idx: torch.Tensor, tol: float):
-    """Candidates with active sets of size ``k``.
+    """Candidates with active sets of size ``k`` (any ``q`` for ``k <= 1``, ``q = 3`` for ``k = 2, 3``).
 
     Returns homogeneous points ``X`` (B, C, q + 1) (the point is ``X[..., :q] / X[..., q]``, last entry
     > 0), validity ``ok`` (B, C), dual feasibility ``dual`` (B, C) and the distance moved from ``v0`` (B, C).
@@ -88,40 +89,42 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
     ok = usable[:, idx[:, 0]]
     for j in range(1, k):
         ok = ok & usable[:, idx[:, j]]
-    if k == 2 and q == 2:  # vertex of two lines: cross product of homogeneous lines (a, b, -c)
-        I, J = idx[:, 0], idx[:, 1]
-        pi = torch.cat((Wn[:, I], -hn[:, I].unsqueeze(-1)), -1)
-        pj = torch.cat((Wn[:, J], -hn[:, J].unsqueeze(-1)), -1)
-        N = _cross(pi, pj)
-        det = N[..., 2]
-        ok = (ok & (det.abs() > tol)).expand(B, C)
-        X = torch.where(ok.unsqueeze(-1), N * torch.sign(det).unsqueeze(-1), torch.cat((x0, v0.new_ones(B, 1, 1)), -1))
-        kij = _dot(Wn[:, I], Wn[:, J])
-        ri, rj = r[:, I], r[:, J]
-        slack = tol * (v0n + ri.abs() + rj.abs()) * det.abs()  # multipliers are (r_i - k r_j) / det^2
-        dual = (ri - kij * rj >= -slack) & (rj - kij * ri >= -slack)
-        moved = torch.linalg.vector_norm(X[..., :2] / X[..., 2:] - x0, dim=-1)
-        return X, ok, dual, moved
     w = [Wn[:, idx[:, j], :] for j in range(k)]  # each (Bw, C, q)
     b = [hn[:, idx[:, j]] for j in range(k)]  # each (Bh, C)
+    # Orthonormal basis of the active rows (Gram-Schmidt, twice), coordinates of v in it, back substitution
+    # for the multipliers: residuals of the active rows stay at rounding level even for nearly parallel rows.
+    e1 = w[0]
+    u2 = w[1] - _dot(w[1], e1).unsqueeze(-1) * e1
+    u2 = u2 - _dot(u2, e1).unsqueeze(-1) * e1
+    s2 = torch.linalg.vector_norm(u2, dim=-1)
+    ok = ok & (s2 > tol)
+    e2 = u2 / _safe(s2, ok).unsqueeze(-1)
+    K12 = _dot(w[1], e1)
+    y1 = b[0]
+    y2 = (b[1] - K12 * y1) / _safe(s2, ok)
     if k == 2 and q == 3:  # projection onto the line where two planes meet
-        n = _cross(w[0], w[1])
-        nn = _dot(n, n)
-        det = nn.sqrt()
-        ok = ok & (det > tol)
-        nn = _safe(nn, ok).unsqueeze(-1)
-        p = _cross(b[0].unsqueeze(-1) * w[1] - b[1].unsqueeze(-1) * w[0], n) / nn
-        v = p + n * (_dot(n, x0 - p).unsqueeze(-1) / nn)
+        z1 = y1 - _dot(e1, x0)
+        z2 = y2 - _dot(e2, x0)
+        v = x0 + z1.unsqueeze(-1) * e1 + z2.unsqueeze(-1) * e2
+        mu1, mu2 = -z1, -z2  # coordinates of v0 - v
+        lam2 = mu2 / _safe(s2, ok)
+        lam = torch.stack((mu1 - K12 * lam2, lam2), -1)
+        det = s2
+    elif k == 3 and q == 3:  # vertex of three planes
+        p1, p2 = _dot(w[2], e1), _dot(w[2], e2)
+        u3 = w[2] - p1.unsqueeze(-1) * e1 - p2.unsqueeze(-1) * e2
+        u3 = u3 - _dot(u3, e1).unsqueeze(-1) * e1 - _dot(u3, e2).unsqueeze(-1) * e2
+        s3 = torch.linalg.vector_norm(u3, dim=-1)
+        ok = ok & (s3 > tol)
+        e3 = u3 / _safe(s3, ok).unsqueeze(-1)
+        y3 = (b[2] - p1 * y1 - p2 * y2) / _safe(s3, ok)
+        v = y1.unsqueeze(-1) * e1 + y2.unsqueeze(-1) * e2 + y3.unsqueeze(-1) * e3
         e = x0 - v
-        lam = torch.stack((_dot(_cross(e, w[1]), n), _dot(_cross(w[0], e), n)), dim=-1) / nn
-    elif k == 3 and q == 3:  # vertex of three planes (Cramer with cross products)
-        c12, c20, c01 = _cross(w[1], w[2]), _cross(w[2], w[0]), _cross(w[0], w[1])
-        det = _dot(w[0], c12)
-        ok = ok & (det.abs() > tol)
-        d = _safe(det, ok).unsqueeze(-1)
-        v = (b[0].unsqueeze(-1) * c12 + b[1].unsqueeze(-1) * c20 + b[2].unsqueeze(-1) * c01) / d
-        e = x0 - v
-        lam = torch.stack((_dot(e, c12), _dot(e, c20), _dot(e, c01)), dim=-1) / d
+        mu1, mu2, mu3 = _dot(e, e1), _dot(e, e2), _dot(e, e3)
+        lam3 = mu3 / _safe(s3, ok)
+        lam2 = (mu2 - p2 * lam3) / _safe(s2, ok)
+        lam = torch.stack((mu1 - K12 * lam2 - p1 * lam3, lam2, lam3), -1)
+        det = s2 * s3
     else:  # pragma: no cover - guarded by solve_exact
         raise AssertionError(f"no closed form for k={k}, q={q}")
     ok = ok.expand(B, C)
@@ -165,14 +168,18 @@ def _select_q2(wh: Whitened, tol: float):
         T = torch.stack((a.expand(B, m), b.expand(B, m), hn.expand(B, m), r), -1)
         ai, bi, ci, ri = T.index_select(1, I).unbind(-1)
         aj, bj, cj, rj = T.index_select(1, J).unbind(-1)
-        Nz = ai * bj - bi * aj  # vertex (Nx, Ny, Nz) = (a_i, b_i, -c_i) x (a_j, b_j, -c_j), |Nz| = sin(angle)
-        N = torch.stack((ci * bj - bi * cj, ai * cj - ci * aj, Nz), -1)
-        absz = Nz.abs()
+
+        # vertex on line i: v = c_i w_i + t w_i^perp with t from line j; rows i and j hold to rounding
+        det = ai * bj - bi * aj  # = w_i^perp . w_j = sin(angle between the rows)
+        K = ai * aj + bi * bj  # = cos(angle)
+        absz = det.abs()
         okp = absz > tol
         if not all_usable:
             okp = okp & ok[1][:, I] & ok[1][:, J]
-        N = torch.where(okp.unsqueeze(-1), N * torch.sign(Nz).unsqueeze(-1), X[0])
-        K = ai * aj + bi * bj  # multipliers of the vertex are (r_i - K r_j) / Nz^2, (r_j - K r_i) / Nz^2
+        t = (cj - K * ci) / torch.where(okp, det, torch.ones_like(det))
+        N = torch.stack((ci * ai - t * bi, ci * bi + t * ai, torch.ones_like(t)), -1)
+        N = torch.where(okp.unsqueeze(-1), N, X[0])
+        # multipliers of the vertex are (r_i - K r_j) / det^2 and (r_j - K r_i) / det^2
         lo = torch.minimum(ri - K * rj, rj - K * ri)
         X.append(N), ok.append(okp), dual.append(lo >= -scale * absz)
     return torch.cat(X, 1), torch.cat(ok, 1), torch.cat(dual, 1), r, v0n
@@ -194,25 +201,40 @@ def _select(wh: Whitened, tables, tol: float):
             X, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
             Xs.append(X), oks.append(ok), duals.append(dual), dists.append(moved)
         X, ok, dual, rho = torch.cat(Xs, 1), torch.cat(oks, 1), torch.cat(duals, 1), torch.cat(dists, 1)
+    # Worst row excess w_k . v - hn_k of every candidate in one matmul with homogeneous rows [w_k, -hn_k].
+    # Rows near a candidate have |hn_k| <~ ||v||, so the rounding of the excess is ~ eps (||v|| + ||v0||).
+    xn = X[..., 0] ** 2
+    for j in range(1, q):
+        xn = xn + X[..., j] ** 2
+    scale = xn.sqrt() + v0n
     if Wn.shape[-2]:
-        # homogeneous rows [w_j, -(hn_j + tol |hn_j|)]: one matmul gives every candidate's worst row excess
-        shifted = torch.where(usable, hn + tol * hn.abs(), torch.full_like(hn, big))
-        rows_h = torch.cat((Wn.expand(*shifted.shape, q), -shifted.unsqueeze(-1)), -1)
+        big = torch.finfo(v0.dtype).max / 16
+        far = torch.where(usable, hn, torch.full_like(hn, big))  # unusable rows never bind
+        rows_h = torch.cat((Wn.expand(*hn.shape, q), -far.unsqueeze(-1)), -1)
         excess = (rows_h @ X.mT).amax(-2)
-        xn = X[..., 0] ** 2
-        for j in range(1, q):
-            xn = xn + X[..., j] ** 2
-        P = ok & (excess <= tol * xn.sqrt())
     else:
-        P = ok
+        excess = torch.zeros_like(scale)
+    P = ok & (excess <= tol * scale)
     KKT = P & dual
-    choice = torch.argmax(KKT.to(torch.int8), dim=1)  # first True: smallest active set
-    has_kkt = KKT.any(dim=1)
-    if not bool(has_kkt.all()):  # rounding left no KKT candidate: take the closest primal-feasible one
+    # Preference: KKT candidates that hold every row to rounding level, smallest active set first (ties at
+    # degenerate vertices / weakly active rows); else the KKT candidate with the least excess; else the
+    # primal-feasible candidate closest to v0 (rounding left no KKT candidate).
+    ulps = excess / (torch.finfo(v0.dtype).eps * scale)
+    clean = KKT & (ulps <= _TIE_ULPS)
+    C = X.shape[1]
+    # within the clean ones, bins of 4 ulps of excess come first (a near-parallel row violated by 11 ulps loses
+    # to the vertex that holds it exactly), then the candidate order (smallest active set first)
+    bins = torch.clamp(torch.floor(ulps * 0.25), min=0.0, max=_TIE_ULPS / 4)
+    key = torch.where(clean, bins * C + torch.arange(C, device=v0.device, dtype=bins.dtype), torch.full_like(bins, 1e9))
+    choice = torch.argmin(key, dim=1)
+    has_clean = clean.any(dim=1)
+    if not bool(has_clean.all()):
+        inf = torch.full_like(excess, float("inf"))
+        least = torch.argmin(torch.where(KKT, excess / scale, inf), dim=1)
         if rho is None:
             rho = torch.linalg.vector_norm(X[..., :q] / X[..., q:] - v0.unsqueeze(1), dim=-1)
-        closest = torch.argmin(torch.where(P, rho, torch.full_like(rho, float("inf"))), dim=1)
-        choice = torch.where(has_kkt, choice, closest)
+        closest = torch.argmin(torch.where(P, rho, inf), dim=1)
+        choice = torch.where(has_clean, choice, torch.where(KKT.any(dim=1), least, closest))
     feasible = P.any(dim=1) & ~wh.zero_row_violated
     Xc = torch.gather(X, 1, choice.view(B, 1, 1).expand(B, 1, q + 1)).squeeze(1)
     v = torch.where(feasible.unsqueeze(-1), Xc[:, :q] / Xc[:, q:], v0)
@@ -268,6 +290,11 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
     m = G.shape[-2]
     if q > MAX_EXACT_CONTROLS:
         raise ValueError(f"the exact method handles at most {MAX_EXACT_CONTROLS} controls, got {q}")
+    if m == 0:
+        u = solve_upper_t(L, solve_lower(L, -F))
+        empty = torch.zeros(B, 0, dtype=torch.long, device=F.device)
+        feasible = torch.ones(B, dtype=torch.bool, device=F.device)
+        return ExactSolution(u, F.new_zeros(B, 0), empty, empty.bool(), feasible)
     per_k, flat, mask = _tables(q, m, F.device)
     C = flat.shape[0]
     chunk = max(1, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))

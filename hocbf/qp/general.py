@@ -101,15 +101,24 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
         sigma = (mu_aff / torch.clamp(mu, min=torch.finfo(mu.dtype).tiny)).clamp(0.0, 1.0) ** 3
         dv, ds, dz = direction((sigma * mu).unsqueeze(-1) - s * z - ds_a * dz_a)
         alpha = 0.99 * torch.minimum(_max_step(s, ds), _max_step(z, dz))
-        alpha = torch.where(done, torch.zeros_like(alpha), alpha).unsqueeze(-1)
-        v, s, z = v + alpha * dv, s + alpha * ds, z + alpha * dz
-        z = torch.clamp(z, min=torch.finfo(z.dtype).tiny)
-        s = torch.clamp(s, min=torch.finfo(s.dtype).tiny)
+        alpha = alpha.unsqueeze(-1)
+        finite = torch.isfinite(dv).all(-1) & torch.isfinite(ds).all(-1) & torch.isfinite(dz).all(-1)
+        keep = (done | ~finite).unsqueeze(-1)  # frozen instances / failed factorisations keep their iterate
+        tiny = torch.finfo(z.dtype).tiny
+        v = torch.where(keep, v, v + alpha * dv)
+        s = torch.where(keep, s, torch.clamp(s + alpha * ds, min=tiny))
+        z = torch.where(keep, z, torch.clamp(z + alpha * dz, min=tiny))
     return v, s, z, converged, infeasible, it
 
 
-def _equality_projection(v0, Wn, hn, idx, amask, delta: float):
-    """Exact projection of ``v0`` onto ``{Wn_A v = hn_A}``: regularised KKT solve + 3 refinements."""
+def _equality_projection(v0, Wn, hn, idx, amask, delta: float, v_init, z_init):
+    """Exact projection of ``v0`` onto ``{Wn_A v = hn_A}`` by refinement from the interior point iterate.
+
+    Each step solves the regularised KKT system ``[[I, W_A^T], [W_A, -delta I]]`` for the residual of the
+    exact one, starting from ``(v_init, z_init)``: a proximal-point iteration, so when the active rows are
+    dependent (degenerate vertex) the multipliers stay near the (non-negative) interior point ones instead of
+    jumping to the minimum-norm solution.
+    """
     B, q = v0.shape
     k = idx.shape[1]
     Ws = torch.gather(Wn, 1, idx.unsqueeze(-1).expand(B, k, q)) * amask.unsqueeze(-1)
@@ -119,8 +128,8 @@ def _equality_projection(v0, Wn, hn, idx, amask, delta: float):
     K = K0 - torch.diag_embed(torch.cat((v0.new_zeros(B, q), delta * amask.to(v0.dtype)), 1))
     rhs = torch.cat((v0, hs), 1).unsqueeze(-1)
     LU, piv = torch.linalg.lu_factor(K)
-    sol = torch.linalg.lu_solve(LU, piv, rhs)
-    for _ in range(3):
+    sol = torch.cat((v_init, torch.gather(z_init, 1, idx) * amask), 1).unsqueeze(-1)
+    for _ in range(4):
         sol = sol + torch.linalg.lu_solve(LU, piv, rhs - K0 @ sol)
     sol = sol.squeeze(-1)
     return sol[:, :q], sol[:, q:] * amask
@@ -168,11 +177,11 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     act_best = active.clone()
     for _ in range(polish_rounds + 1):
         idx, amask = compress(active)
-        vp, lam_s = _equality_projection(v0, Wn, hn, idx, amask, delta)
+        vp, lam_s = _equality_projection(v0, Wn, hn, idx, amask, delta, v, z)
         lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
         vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
         viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn
-        thresh = tol * (hn.abs() + vn)
+        thresh = tol * (hn.abs() + vn + v0n)
         p_ok = ((viol <= thresh) | ~usable).all(-1)
         dtol = tol * (v0n + vn + torch.linalg.vector_norm(vp - v0, dim=-1, keepdim=True))
         d_ok = ((lam >= -dtol) | ~active).all(-1)
