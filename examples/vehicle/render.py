@@ -16,6 +16,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -264,6 +265,7 @@ class _Episode:
 
 
 def _episode(config: CameraConfig, ap: Appearance) -> _Episode:
+    """The constants of an episode of appearance ``ap`` under ``config``."""
     ss = config.supersample
     Hs, Ws = config.image_size[0] * ss, config.image_size[1] * ss
     f, cy = config.fx * ss, (config.cy + 0.5) * ss - 0.5
@@ -438,8 +440,18 @@ class _Frame:
     cars: list = field(default_factory=list)  # (polygons (P, n, 3), colour(s)), far to near
 
 
-def _sample(scene: Scene, config: CameraConfig, ep: _Episode):
-    """Centreline arc lengths a frame needs, with their tags; its dashed markings and blob parameters."""
+class _Plan(NamedTuple):
+    """What a frame needs from the centreline: arc lengths ``s`` tagged by use, and what they are for."""
+
+    s: np.ndarray
+    tags: np.ndarray  # _EGO, _ROAD, _DASH, _OBSTACLE or _BLOB + stream, per arc length
+    n_road: int  # samples along the drawn stretch of road
+    dashed: list  # (marking, number of dashes) per dashed marking
+    blobs: dict  # stream -> blob parameters (n, 6) in range
+
+
+def _sample(scene: Scene, config: CameraConfig, ep: _Episode) -> _Plan:
+    """The centreline arc lengths a frame needs (see :class:`_Plan`)."""
     s_e, edge = scene.ego[0], scene.road.edge_half_width
     s0, s1 = s_e - 15.0, s_e + config.draw_distance
     road_s = np.concatenate([np.arange(s0, s_e + 40.0, 0.5), np.arange(s_e + 40.0, s1 + 1e-9, 2.0)])
@@ -453,7 +465,7 @@ def _sample(scene: Scene, config: CameraConfig, ep: _Episode):
     parts += [(p[:, 0], _BLOB + k) for k, p in blobs.items()] + [(scene.obstacles[:, 0], _OBSTACLE)]
     s = np.concatenate([p for p, _ in parts])
     tags = np.repeat([t for _, t in parts], [len(p) for p, _ in parts])
-    return s, tags, len(road_s), [(m, len(d)) for m, d in zip(dashed, dash_s)], blobs
+    return _Plan(s, tags, len(road_s), [(m, len(d)) for m, d in zip(dashed, dash_s)], blobs)
 
 
 def _split(a: np.ndarray, counts) -> list[np.ndarray]:
@@ -472,13 +484,13 @@ def _runs(counts) -> tuple[np.ndarray, np.ndarray]:
 def _frames(scenes: Sequence[Scene], config: CameraConfig, eps: Sequence[_Episode]) -> list[_Frame]:
     """World geometry of a batch of frames: one centreline evaluation per road, arrays over the batch."""
     plans = [_sample(sc, config, ep) for sc, ep in zip(scenes, eps)]
-    s = np.concatenate([p[0] for p in plans])
-    tags = np.concatenate([p[1] for p in plans])
+    s = np.concatenate([p.s for p in plans])
+    tags = np.concatenate([p.tags for p in plans])
     roads = {id(sc.road): sc.road for sc in scenes}
     if len(roads) == 1:
         Xc, Yc, th = scenes[0].road.centre(s)
     else:
-        which = np.repeat([id(sc.road) for sc in scenes], [len(p[0]) for p in plans])
+        which = np.repeat([id(sc.road) for sc in scenes], [len(p.s) for p in plans])
         Xc, Yc, th = np.empty_like(s), np.empty_like(s), np.empty_like(s)
         for key, road in roads.items():
             m = which == key
@@ -494,9 +506,9 @@ def _frames(scenes: Sequence[Scene], config: CameraConfig, eps: Sequence[_Episod
         origin = np.array([x + config.forward * math.cos(h), y + config.forward * math.sin(h), ep.height])
         frames.append(_Frame(sc, ep, (x, y, h), origin))
     _treelines(frames, config)
-    strips = _strips(frames, [p[2] for p in plans], samples[_ROAD])
-    dashes = _dashes([p[3] for p in plans], samples.get(_DASH))
-    blobs = {k: _blobs(frames, [p[4] for p in plans], k, samples.get(_BLOB + k)) for k in _BLOB_STREAMS}
+    strips = _strips(frames, [p.n_road for p in plans], samples[_ROAD])
+    dashes = _dashes([p.dashed for p in plans], samples.get(_DASH))
+    blobs = {k: _blobs(frames, [p.blobs for p in plans], k, samples.get(_BLOB + k)) for k in _BLOB_STREAMS}
     for fr, strip, dash, *blob in zip(frames, strips, dashes, *blobs.values()):
         _ground(fr, strip, dash, dict(zip(blobs, blob)))
     if _OBSTACLE in samples:
@@ -568,7 +580,7 @@ def _dashes(plans, samples) -> list[list]:
 def _blobs(frames: list[_Frame], params: list[dict], stream: int, samples) -> list:
     """Per frame, ``(polygons (P, n, 3), colours (P, 3))`` of one stream of world-anchored blobs (or None)."""
     out = [None] * len(frames)
-    have = [j for j, p in enumerate(params) if stream in p]
+    have = [j for j, p in enumerate(params) if len(p.get(stream, ()))]
     if not have:
         return out
     p = np.concatenate([params[j][stream] for j in have])
@@ -642,59 +654,42 @@ def _car_layers(frames: list[_Frame], samples) -> None:
 
 
 # ---------------------------------------------------------------------- projection
-def _project(frames: list[_Frame], config: CameraConfig) -> list[list[list]]:
-    """Pixel polygons (1/16 px) of every layer of every frame, by one vectorised projection of the batch.
+def _project(fr: _Frame, config: CameraConfig) -> list[list[tuple[int, np.ndarray]]]:
+    """Pixel polygons (1/16 px) of each layer of a frame, by one vectorised projection of all of them.
 
-    Returns, per frame and layer, ``(index, points (m, 2) int32)`` pairs in drawing order: first the polygons
-    wholly in front of the near plane whose bounding box meets the canvas, then those crossing the plane, clipped
-    to it (kept with at least 3 vertices).
+    Returns, per layer, ``(index, points (m, 2) int32)`` pairs in drawing order: first the polygons wholly in
+    front of the near plane whose bounding box meets the canvas, then those crossing the plane, clipped to it
+    (kept with at least 3 vertices).
     """
     ss = config.supersample
     Hs, Ws = config.image_size[0] * ss, config.image_size[1] * ss
-    layers = [[p for p, *_ in fr.ground] + fr.shadows + [p for p, _ in fr.cars] for fr in frames]
-    flat = [p for frame_layers in layers for p in frame_layers]
-    sizes = np.array([len(p) for p in flat])
-    counts = np.repeat([p.shape[1] for p in flat], sizes)
+    layers = [p for p, *_ in fr.ground] + fr.shadows + [p for p, _ in fr.cars]
+    sizes = [len(p) for p in layers]
+    counts = np.repeat([p.shape[1] for p in layers], sizes)
     starts = np.cumsum(counts) - counts
-    verts = np.concatenate([p.reshape(-1, 3) for p in flat if len(p)] or [np.zeros((0, 3))])
-    per_frame = [sum(p.size // 3 for p in frame_layers) for frame_layers in layers]
-    cam = _to_camera(frames, verts, per_frame)
-    z = cam[:, 2]
-    out = [[[] for _ in frame_layers] for frame_layers in layers]
-    if not len(starts):
-        return out
-    near = config.near
-    whole = np.minimum.reduceat(z, starts) >= near
-    crossing = np.flatnonzero(~whole & (np.maximum.reduceat(z, starts) >= near))
+    d = np.concatenate([p.reshape(-1, 3) for p in layers]) - fr.origin
+    c, s = math.cos(fr.pose[2]), math.sin(fr.pose[2])
+    flu = np.empty_like(d)
+    flu[:, 0] = c * d[:, 0] + s * d[:, 1]
+    flu[:, 1] = -s * d[:, 0] + c * d[:, 1]
+    flu[:, 2] = d[:, 2]
+    cam = flu @ fr.ep.R.T
     with np.errstate(divide="ignore", invalid="ignore"):  # points behind the camera belong to unused polygons
         uv = _pixels(cam, config)
-    lo, hi = np.minimum.reduceat(uv, starts), np.maximum.reduceat(uv, starts)
-    draw = whole & (hi[:, 0] >= 0) & (hi[:, 1] >= 0) & (lo[:, 0] < Ws * 16) & (lo[:, 1] < Hs * 16)
+    key = np.empty_like(cam)  # per vertex: depth and pixel coordinates, reduced per polygon
+    key[:, 0], key[:, 1:] = cam[:, 2], uv
+    lo, hi = np.minimum.reduceat(key, starts), np.maximum.reduceat(key, starts)
+    whole = lo[:, 0] >= config.near
+    crossing = np.flatnonzero(~whole & (hi[:, 0] >= config.near))
+    draw = whole & (hi[:, 1] >= 0) & (hi[:, 2] >= 0) & (lo[:, 1] < Ws * 16) & (lo[:, 2] < Hs * 16)
     polys = [(i, uv[starts[i] : starts[i] + counts[i]]) for i in np.flatnonzero(draw).tolist()]
     polys += zip(crossing.tolist(), _clip(cam, starts[crossing], counts[crossing], config))
     first = np.cumsum(sizes) - sizes
-    slots = [(b, j) for b, frame_layers in enumerate(layers) for j in range(len(frame_layers))]
-    layer_of = np.searchsorted(first, [i for i, _ in polys], side="right") - 1
-    for layer, (i, pts) in zip(layer_of.tolist(), polys):
+    out = [[] for _ in layers]
+    for layer, (i, pts) in zip((np.searchsorted(first, [i for i, _ in polys], side="right") - 1).tolist(), polys):
         if len(pts) >= 3:
-            b, j = slots[layer]
-            out[b][j].append((i - first[layer], pts))
+            out[layer].append((i - first[layer], pts))
     return out
-
-
-def _to_camera(frames: list[_Frame], verts: np.ndarray, per_frame: list[int]) -> np.ndarray:
-    """World points ``(N, 3)``, ``per_frame[b]`` consecutive ones of frame ``b`` -> camera frame ``(N, 3)``."""
-    run = np.repeat(np.arange(len(frames)), per_frame)
-    h = [fr.pose[2] for fr in frames]
-    c, s = np.array([math.cos(v) for v in h])[run], np.array([math.sin(v) for v in h])[run]
-    d = verts - np.array([fr.origin for fr in frames])[run]
-    flu = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
-    cam = np.empty_like(flu)
-    end = 0
-    for fr, n in zip(frames, per_frame):
-        cam[end : end + n] = flu[end : end + n] @ fr.ep.R.T
-        end += n
-    return cam
 
 
 def _pixels(cam: np.ndarray, config: CameraConfig) -> np.ndarray:
@@ -743,63 +738,107 @@ def _fill(target: np.ndarray, polys: list[tuple[int, np.ndarray]], colour, disjo
         cv2.fillPoly(target, [pts], colour[i] if per_poly else colour, lineType=cv2.LINE_8, shift=4)
 
 
-def _paint(fr: _Frame, pix: list, config: CameraConfig, out: np.ndarray) -> None:
-    """Paint a frame from its pixel polygons into ``out`` (float32 ``(H, W, 3)``), before colour jitter."""
-    ep, ss = fr.ep, config.supersample
-    Hs, Ws = ep.sky.shape[0], config.image_size[1] * ss
-    cv = cv2.resize(ep.sky, (Ws, Hs), dst=out if ss == 1 else None, interpolation=cv2.INTER_NEAREST)
+def _paint(fr: _Frame, pix: list, config: CameraConfig, canvas: np.ndarray, out: np.ndarray) -> None:
+    """Paint a frame from its pixel polygons on ``canvas`` (float32 ``(Hs, Ws, 3)``, supersampled; ``out`` itself
+    without supersampling), then downsample into ``out`` (float32 ``(H, W, 3)``), before colour jitter."""
+    ep = fr.ep
+    cv = cv2.resize(ep.sky, canvas.shape[1::-1], dst=canvas, interpolation=cv2.INTER_NEAREST)
     cv2.fillPoly(cv, [fr.treeline], ep.ap.treeline.tolist(), lineType=cv2.LINE_8, shift=4)
     ng, ns = len(fr.ground), len(fr.shadows)
     for (_, colour, disjoint), px in zip(fr.ground, pix):
         _fill(cv, px, colour, disjoint)
-    _shadows(cv, pix[ng : ng + ns], ep.ap.shadow_strength, 0.7 * ss)
+    _shadows(cv, pix[ng : ng + ns], ep.ap.shadow_strength, 0.7 * config.supersample)
     for (_, colour), px in zip(fr.cars, pix[ng + ns :]):
         _fill(cv, px, colour)
     if ep.fog is not None:
-        rows = cv.reshape(Hs, -1)
+        rows = cv.reshape(len(cv), -1)
         rows *= 1.0 - ep.fog
         rows += ep.fog * ep.fog_colour
-    if ss > 1:
+    if cv is not out:
         cv2.resize(cv, out.shape[1::-1], dst=out, interpolation=cv2.INTER_AREA)
 
 
 def _shadows(cv: np.ndarray, pix: list, strength: float, sigma: float) -> None:
     """Darken ``cv`` under the shadow polygons, softened by a Gaussian blur (only around them)."""
-    pts = [p for layer in pix for _, p in layer]
+    pts = [p for layer in pix for p in layer]
     if not pts:
         return
     Hs, Ws = cv.shape[:2]
-    allp = np.concatenate(pts)
+    allp = np.concatenate([p for _, p in pts])
     pad = math.ceil(4 * sigma) + 2  # beyond the blur kernel's radius, the blurred mask is exactly 0
     x0, y0 = np.maximum((allp.min(axis=0) >> 4) - pad, 0).tolist()
     x1, y1 = np.minimum((allp.max(axis=0) >> 4) + pad + 2, (Ws, Hs)).tolist()
     if x0 >= x1 or y0 >= y1:
         return
     mask = np.zeros((y1 - y0, x1 - x0), np.float32)
-    offset = np.array([x0 << 4, y0 << 4], np.int32)
-    for layer in pix:
-        _fill(mask, [(i, p - offset) for i, p in layer], 1.0)
+    for _, p in pts:
+        cv2.fillPoly(mask, [p], 1.0, lineType=cv2.LINE_8, shift=4, offset=(-x0 << 4, -y0 << 4))
     if mask.any():
         factor = 1.0 - strength * cv2.GaussianBlur(mask, (0, 0), sigma)
         cv[y0:y1, x0:x1] *= cv2.cvtColor(factor, cv2.COLOR_GRAY2RGB)
 
 
-def _draw(scenes: Sequence[Scene], config: CameraConfig, eps: Sequence[_Episode], out: np.ndarray) -> None:
-    """Draw the scenes into ``out`` (float32 ``(B, H, W, 3)``), before colour jitter."""
-    frames = _frames(scenes, config, eps)
-    for b, (fr, pix) in enumerate(zip(frames, _project(frames, config))):
-        _paint(fr, pix, config, out[b])
-
-
 def render_scene(scene: Scene, config: CameraConfig, appearance: Appearance) -> np.ndarray:
     """Draw one scene before colour jitter: float32 RGB ``(H, W, 3)`` in ``[0, 1]``."""
-    out = np.empty((1, *config.image_size, 3), np.float32)
-    _draw([scene], config, [_episode(config, appearance)], out)
-    return out[0]
+    work = _Work(config)
+    (fr,) = _frames([scene], config, [_episode(config, appearance)])
+    _paint(fr, _project(fr, config), config, work.canvas, work.image)
+    return work.image
 
 
-# ---------------------------------------------------------------------- batch post-processing
-def _jitter(img: np.ndarray, ap: Appearance) -> np.ndarray:
+class _Work:
+    """Arrays reused from frame to frame (fresh large arrays cost page faults and cache misses)."""
+
+    def __init__(self, config: CameraConfig):
+        ss, (H, W) = config.supersample, config.image_size
+        self.image = np.empty((H, W, 3), np.float32)
+        self.canvas = self.image if ss == 1 else np.empty((H * ss, W * ss, 3), np.float32)
+        self.noise, self.rgb = np.empty_like(self.image), np.empty_like(self.image)
+        self.grey = np.empty((H, W), np.float32)
+
+
+_CHUNK = 16  # frames whose geometry is built together: fewer NumPy calls, arrays still in cache
+
+
+def render_batch(scenes: Sequence[Scene], config: CameraConfig, randomization: Randomization) -> np.ndarray:
+    """Scenes -> uint8 RGB ``(B, H, W, 3)``; see :class:`examples.vehicle.camera.Camera`."""
+    eps = _episodes(scenes, randomization, config)
+    out = np.empty((len(scenes), *config.image_size, 3), np.uint8)
+    work = _Work(config)
+    for a in range(0, len(scenes), _CHUNK):
+        for b, fr in enumerate(_frames(scenes[a : a + _CHUNK], config, eps[a : a + _CHUNK]), a):
+            _paint(fr, _project(fr, config), config, work.canvas, work.image)
+            _finish(work, fr.scene, fr.ep, config)
+            np.copyto(out[b], work.image, casting="unsafe")
+    return out
+
+
+# ---------------------------------------------------------------------- post-processing
+def _finish(work: _Work, scene: Scene, ep: _Episode, config: CameraConfig) -> None:
+    """Ground texture, snowflakes, sensor noise, colour jitter and blur on the drawn ``work.image``, then scale
+    to ``[0, 255]`` (in place; truncating to uint8 gives the pixel values)."""
+    img, ap, (H, W) = work.image, ep.ap, config.image_size
+    frng = np.random.default_rng([scene.seed, _FRAME, scene.frame])
+    if ap.texture > 0:  # per episode, low frequency
+        tex = _texture(scene.seed, H, W, config.horizon_row(ep.pitch), ap.texture)
+        img *= cv2.cvtColor(tex, cv2.COLOR_GRAY2RGB, dst=work.rgb)
+    if ap.weather == "snow":
+        n = int(0.004 * H * W)
+        r, c = frng.integers(0, H, n), frng.integers(0, W, n)
+        img[r, c] = 0.5 * img[r, c] + 0.5
+    if ap.noise_std > 0:
+        noise = frng.standard_normal(dtype=np.float32, out=work.noise)
+        noise *= np.float32(ap.noise_std)
+        img += noise
+    _jitter(img, ap, work)
+    if ap.blur_sigma > 0:
+        cv2.GaussianBlur(img, (0, 0), ap.blur_sigma, dst=img)
+    img *= 255.0
+    img += 0.5
+    np.clip(img, 0, 255, out=img)
+
+
+def _jitter(img: np.ndarray, ap: Appearance, work: _Work) -> np.ndarray:
     """Gamma, brightness, contrast, saturation on one float image ``(H, W, 3)`` in [0, 1] (in place)."""
     np.clip(img, 0.0, 1.0, out=img)
     if ap.gamma != 1.0:
@@ -811,7 +850,7 @@ def _jitter(img: np.ndarray, ap: Appearance) -> np.ndarray:
         img *= ap.contrast
         img += grey
     if ap.saturation != 1.0:
-        lum = cv2.cvtColor(cv2.transform(img, _LUMA), cv2.COLOR_GRAY2RGB)
+        lum = cv2.cvtColor(cv2.transform(img, _LUMA, dst=work.grey), cv2.COLOR_GRAY2RGB, dst=work.rgb)
         img -= lum
         img *= ap.saturation
         img += lum
@@ -819,36 +858,6 @@ def _jitter(img: np.ndarray, ap: Appearance) -> np.ndarray:
 
 
 _LUMA = np.array([[0.299, 0.587, 0.114]], np.float32)
-
-
-def render_batch(scenes: Sequence[Scene], config: CameraConfig, randomization: Randomization) -> np.ndarray:
-    """Scenes -> uint8 RGB ``(B, H, W, 3)``; see :class:`examples.vehicle.camera.Camera`."""
-    H, W = config.image_size
-    eps = _episodes(scenes, randomization, config)
-    img = np.empty((len(scenes), H, W, 3), np.float32)
-    _draw(scenes, config, eps, img)
-    for b, (sc, ep) in enumerate(zip(scenes, eps)):
-        ap = ep.ap
-        # ground texture (per episode, low frequency) and snowflakes (per frame)
-        frng = np.random.default_rng([sc.seed, _FRAME, sc.frame])
-        if ap.texture > 0:
-            tex = _texture(sc.seed, H, W, config.horizon_row(ep.pitch), ap.texture)
-            img[b] *= cv2.cvtColor(tex, cv2.COLOR_GRAY2RGB)
-        if ap.weather == "snow":
-            n = int(0.004 * H * W)
-            r, c = frng.integers(0, H, n), frng.integers(0, W, n)
-            img[b, r, c] = 0.5 * img[b, r, c] + 0.5
-        if ap.noise_std > 0:
-            noise = frng.standard_normal((H, W, 3), dtype=np.float32)
-            noise *= np.float32(ap.noise_std)
-            img[b] += noise
-        _jitter(img[b], ap)
-        if ap.blur_sigma > 0:
-            img[b] = cv2.GaussianBlur(img[b], (0, 0), ap.blur_sigma)
-    img *= 255.0
-    img += 0.5
-    np.clip(img, 0, 255, out=img)
-    return img.astype(np.uint8)
 
 
 @functools.lru_cache(maxsize=1024)
