@@ -1,33 +1,40 @@
 """Camera rendering throughput (images per second, one process), written to ``benchmarks/RENDER_RESULTS.md``.
 
-Run: ``python benchmarks/render.py [--images 400] [--repeats 3] [--out benchmarks/RENDER_RESULTS.md]``.
+Run: ``python benchmarks/render.py [--images 256] [--repeats 5] [--baseline REV] [--out PATH]``.
 
 Cases: independent frames (a new episode seed per image: appearance sampled and world details generated every
 time) and episodes (a batch of B episodes stepped frame by frame, as the closed-loop simulator renders), each
-with full domain randomisation and nominal appearance. Reported: median over repeats.
+with full domain randomisation and nominal appearance, at three image sizes, and the default size without
+supersampling (``CameraConfig(supersample=1)``, the fast mode).
+
+With ``--baseline REV`` the renderer of git revision ``REV`` is measured too, interleaved with the working
+tree's: two worker processes (one per renderer, NumPy/BLAS/OpenCV threads pinned to 1) time the same case
+alternately, repeat after repeat, so both see the same machine load; each renderer's images of the first repeat
+are compared pixel by pixel. Reported: medians over repeats of wall-clock and CPU-time throughput.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
-import cv2
-import numpy as np
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-
-from examples.vehicle import road as rd  # noqa: E402
-from examples.vehicle.camera import Camera, CameraConfig, Scene  # noqa: E402
-from examples.vehicle.render import Randomization  # noqa: E402
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+SIZES = [(80, 200), (64, 160), (120, 320)]
+B = 32  # episodes per batch in the episodes workload
 
 
-def _scenes_independent(n: int, seed: int):
+# ---------------------------------------------------------------------- worker (imports the renderer under test)
+def _scenes_independent(rd, Scene, n: int, seed: int):
+    import numpy as np
+
     rng = np.random.default_rng(seed)
     roads = [rd.random_road(i, length=400.0) for i in range(4)]
     out = []
@@ -39,7 +46,9 @@ def _scenes_independent(n: int, seed: int):
     return out
 
 
-def _episode_frames(batch: int, steps: int, seed: int):
+def _episode_frames(rd, Scene, batch: int, steps: int, seed: int):
+    import numpy as np
+
     rng = np.random.default_rng(seed)
     roads = [rd.random_road(i, length=400.0) for i in range(4)]
     s0 = rng.uniform(10, 100, batch)
@@ -57,14 +66,65 @@ def _episode_frames(batch: int, steps: int, seed: int):
     return frames
 
 
-def _time(fn, repeats: int) -> float:
-    fn()  # warm up (imports, caches of the first blocks)
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+def _worker() -> None:
+    """Answer one JSON case per stdin line with ``{"wall": img/s, "cpu": img/s}`` on stdout."""
+    import cv2
+    import numpy as np
+
+    from examples.vehicle import road as rd
+    from examples.vehicle.camera import Camera, CameraConfig, Scene
+    from examples.vehicle.render import Randomization
+
+    cv2.setNumThreads(1)
+    for line in sys.stdin:
+        case = json.loads(line)
+        rand = Randomization() if case["appearance"] == "randomised" else Randomization.none()
+        cam = Camera(CameraConfig(image_size=tuple(case["size"]), supersample=case["supersample"]), rand)
+        if case["workload"] == "independent":
+            batches = [_scenes_independent(rd, Scene, case["images"], seed=1)]
+        else:
+            batches = _episode_frames(rd, Scene, B, max(1, case["images"] // B), seed=2)
+        n = sum(len(b) for b in batches)
+        images = [cam.render(b) for b in batches]  # warm-up: imports, caches of the first road blocks
+        t, c = time.perf_counter(), time.process_time()
+        for b in batches:
+            cam.render(b)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        if case.get("save"):
+            np.save(case["save"], np.concatenate(images))
+        print(json.dumps({"wall": n / wall, "cpu": n / cpu}), flush=True)
+
+
+# ---------------------------------------------------------------------- driver
+class _Renderer:
+    """A worker process rendering with the ``examples`` package found under ``root``."""
+
+    def __init__(self, root: str):
+        env = dict(os.environ, PYTHONPATH=root, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        self.proc = subprocess.Popen(
+            [sys.executable, os.path.abspath(__file__), "--worker"],
+            env=env, cwd=root, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+
+    def time(self, case: dict) -> dict:
+        self.proc.stdin.write(json.dumps(case) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"benchmark worker failed on {case}")
+        return json.loads(line)
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _checkout(rev: str, into: str) -> None:
+    """Extract the ``examples`` package of git revision ``rev`` under ``into``."""
+    archive = subprocess.run(
+        ["git", "-C", ROOT, "archive", rev, "examples/__init__.py", "examples/vehicle"], check=True, capture_output=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", into], input=archive, check=True)
 
 
 def _cpu() -> str:
@@ -78,51 +138,102 @@ def _cpu() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def _cases(images: int) -> list[dict]:
+    cases = []
+    for size, ss in [(s, 2) for s in SIZES] + [(SIZES[0], 1)]:
+        for appearance in ("randomised", "nominal"):
+            for workload in ("independent", "episodes"):
+                cases.append(dict(size=size, supersample=ss, appearance=appearance, workload=workload, images=images))
+    return cases
+
+
+def _label(case: dict) -> str:
+    steps = max(1, case["images"] // B)
+    workload = "independent frames" if case["workload"] == "independent" else f"episodes (B={B}, {steps} steps)"
+    size = f"{case['size'][0]}x{case['size'][1]}"
+    return f"| {size} | {case['supersample']}x | {case['appearance']} | {workload} |"
+
+
 def main(argv=None) -> int:
+    import numpy as np
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--images", type=int, default=400)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--images", type=int, default=256)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--baseline", help="git revision whose renderer is measured alongside the working tree's")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RENDER_RESULTS.md"))
+    p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    cv2.setNumThreads(1)
+    if args.worker:
+        _worker()
+        return 0
     load0 = os.getloadavg()
-    rows = []
-    for size in [(80, 200), (64, 160), (120, 320)]:
-        cfg = CameraConfig(image_size=size)
-        for label, rand in [("randomised", Randomization()), ("nominal", Randomization.none())]:
-            cam = Camera(cfg, rand)
-            scenes = _scenes_independent(args.images, seed=1)
-            dt = _time(lambda cam=cam, scenes=scenes: cam.render(scenes), args.repeats)
-            rows.append((f"{size[0]}x{size[1]}", label, "independent frames", args.images / dt))
-            B = 32
-            steps = max(1, args.images // B)
-            frames = _episode_frames(B, steps, seed=2)
-            dt = _time(lambda cam=cam, frames=frames: [cam.render(f) for f in frames], args.repeats)
-            rows.append((f"{size[0]}x{size[1]}", label, f"episodes (B={B}, {steps} steps)", B * steps / dt))
-            print(f"{rows[-2][0]:>8} {label:>10}: {rows[-2][3]:7.1f} img/s independent, {rows[-1][3]:7.1f} episodes")
+    with tempfile.TemporaryDirectory() as tmp:
+        roots = {"after": ROOT}
+        if args.baseline:
+            roots = {"before": os.path.join(tmp, "baseline"), **roots}
+            os.mkdir(roots["before"])
+            _checkout(args.baseline, roots["before"])
+        workers = {name: _Renderer(root) for name, root in roots.items()}
+        rows = []
+        for case in _cases(args.images):
+            runs = {name: [] for name in workers}
+            for r in range(args.repeats):
+                for name, w in workers.items():
+                    save = os.path.join(tmp, f"{name}.npy") if r == 0 else None
+                    runs[name].append(w.time(dict(case, save=save)))
+            med = {name: {k: statistics.median(x[k] for x in v) for k in ("wall", "cpu")} for name, v in runs.items()}
+            diff = None
+            if args.baseline:
+                a, b = (np.load(os.path.join(tmp, f"{name}.npy")).astype(np.int16) for name in ("before", "after"))
+                diff = np.abs(a - b)
+            rows.append((case, med, diff))
+            print(_label(case), {n: round(m["wall"]) for n, m in med.items()}, flush=True)
+        for w in workers.values():
+            w.close()
+    _write(args, argv, rows, load0)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _write(args, argv, rows, load0) -> None:
+    import cv2
+    import numpy as np
+
     cmd = "python benchmarks/render.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    baseline = f"; `before`: the renderer of `{args.baseline}`, `after`: the working tree, timed alternately"
+    baseline = baseline if args.baseline else ""
+    names = list(rows[0][1])
+    head = " | ".join(f"{n} wall | {n} CPU" for n in names)
+    extra = " | speed-up (wall) | speed-up (CPU) | pixel diff: mean / max |" if args.baseline else ""
     lines = [
         "# Camera rendering throughput",
         "",
         f"- Command: `{cmd.strip()}`",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
-        f"- Machine: {_cpu()}, {os.cpu_count()} logical CPUs (shared), one process, `cv2.setNumThreads(1)`",
-        f"- Load average before/after (other jobs share these cores; figures vary by about 2x): "
-        f"{load0[0]:.1f} / {os.getloadavg()[0]:.1f}",
+        f"- Machine: {_cpu()}, {os.cpu_count()} logical CPUs (shared with other jobs), one process per renderer, "
+        "NumPy/BLAS/OpenCV threads pinned to 1",
+        f"- Load average before/after: {load0[0]:.1f} / {os.getloadavg()[0]:.1f} (other jobs share these cores: wall "
+        "figures move with the load, CPU-time figures less so)",
         f"- Python {platform.python_version()}, NumPy {np.__version__}, OpenCV {cv2.__version__}",
-        f"- Supersampling {CameraConfig().supersample}x, median of {args.repeats} repeats of {args.images} images",
+        f"- Images per second, median of {args.repeats} repeats of {args.images} images" + baseline,
         "",
-        "| image (HxW) | appearance | workload | images/s |",
-        "|---|---|---|---|",
-        *[f"| {a} | {b} | {c} | {v:.0f} |" for a, b, c, v in rows],
+        f"| image (HxW) | supersampling | appearance | workload | {head}{extra}",
+        "|---|---|---|---|" + "---|" * (2 * len(names)) + ("---|---|---|" if args.baseline else ""),
+    ]  # fmt: skip
+    for case, med, diff in rows:
+        cells = " | ".join(f"{med[n]['wall']:.0f} | {med[n]['cpu']:.0f}" for n in names)
+        line = f"{_label(case)} {cells} |"
+        if diff is not None:
+            up = [med["after"][k] / med["before"][k] for k in ("wall", "cpu")]
+            line += f" {up[0]:.2f}x | {up[1]:.2f}x | {diff.mean():.4f} / {diff.max()} |"
+        lines.append(line)
+    lines += [
         "",
-        "Per-process figure; the dataset generator and the closed-loop simulator parallelise over processes.",
-        "",
+        "Per-process figures; the dataset generator and the closed-loop simulator parallelise over processes.",
     ]
     with open(args.out, "w") as f:
-        f.write("\n".join(lines))
-    print(f"wrote {args.out}")
-    return 0
+        f.write("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

@@ -227,3 +227,60 @@ def test_montage_cli(tmp_path):
 
     img = cv2.imread(str(out))
     assert img.shape == (2 * (80 + 2) + 2, 2 * (200 + 2) + 2, 3)
+
+
+def _reference_scenes():
+    return [
+        Scene(rd.s_bend(), (20.0, 0.5, 0.05), [(40.0, 1.2)], seed=2),  # clear, tree shadows, blur
+        Scene(rd.random_road(1), (10.0, -0.5, -0.05), [(30.0, -1.4), (45.0, 1.0)], seed=4, frame=2),  # fog
+        Scene(rd.straight(300.0), (100.0, 0.0, 0.0), [(100.5, 3.2), (90.0, 0.0), (97.0, -1.0)], seed=13, frame=5),
+        Scene(rd.arc(400.0, kappa=0.02), (50.0, 1.5, 0.3), seed=6, frame=1),
+        Scene(rd.random_road(2, length=200.0), (195.0, 0.2, 0.0), [(215.0, 0.0, 0.4)], seed=0, frame=9),
+        Scene(rd.s_bend(), (60.0, -1.0, -0.1), [(75.0, -1.0), (85.0, 1.5)], seed=3),
+    ]
+
+
+# SHA-256 prefixes and means of the images of _reference_scenes(), computed with the renderer of commit a6ad55e
+# (before it was vectorised): snow, fog, tree shadows, blur, cars alongside and behind, past the road's end.
+REFERENCE = {
+    "default": (
+        ["40e8d4220acf9bd1", "0ced9c2a384f218f", "265e765728b35c62", "3a71b99f0242e844", "e93b5d778f02f4e7",
+         "10fe0ccd2ada6cc7"],
+        [120.739, 92.011, 124.303, 136.921, 89.66, 97.965],
+    ),
+    "nominal": (
+        ["844d8b1b1edb1f36", "d4ce4fd7322456b7", "1bf747048e02120b", "201d5825f38ec2f8", "72e0ee328abb40b4",
+         "1c5086e42fcbdcf4"],
+        [106.294, 105.567, 102.287, 107.329, 106.607, 106.562],
+    ),
+    "supersample=1": (
+        ["04ff26cb09c263de", "b9fdf3d21bb00737", "199b5d995fffdbbd", "15a27bb46f45133f", "6c5efa04c2ead8d9",
+         "70bd5a5a32b4c2f7"],
+        [120.149, 92.174, 124.555, 136.769, 90.33, 97.947],
+    ),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_reproduces_the_reference_images(name):
+    import hashlib
+
+    camera = {"default": Camera(), "nominal": NOMINAL, "supersample=1": Camera(CameraConfig(supersample=1))}[name]
+    scenes = _reference_scenes()
+    images = camera.render(scenes * 3)  # more frames than one geometry chunk, mixed roads
+    first = images[: len(scenes)]
+    for k in (1, 2):
+        np.testing.assert_array_equal(images[k * len(scenes) : (k + 1) * len(scenes)], first)
+    hashes, means = REFERENCE[name]
+    np.testing.assert_allclose([im.mean() for im in first], means, atol=0.01)  # the same look ...
+    assert [hashlib.sha256(im.tobytes()).hexdigest()[:16] for im in first] == hashes  # ... to the bit
+
+
+def test_render_scene_is_the_nominal_image_before_quantisation():
+    from examples.vehicle.render import render_scene
+
+    scene = _reference_scenes()[2]
+    ap = sample_appearance(scene.seed, scene.road, Randomization.none())
+    img = render_scene(scene, NOMINAL.config, ap)
+    assert img.dtype == np.float32 and img.shape == (80, 200, 3)
+    np.testing.assert_array_equal(np.clip(img * 255.0 + 0.5, 0, 255).astype(np.uint8), NOMINAL.render([scene])[0])
