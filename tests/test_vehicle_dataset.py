@@ -406,5 +406,12 @@ def test_cli_generate_and_train(tmp_path, capsys):
                           network={"channels": (4,), "kernels": (3,), "strides": (4,)})
     assert rec["training"]["recurrent"] and rec["split"]["train_samples"] == 4     # 2 episodes x 2 windows
     assert rec["test"]["count"]["d"] == 4 and LearnedEstimator.load(tmp_path / "rec" / "estimator.pt").recurrent
+    more = train_estimator(out, tmp_path / "more", epochs=1, init=est_dir / "estimator.pt", val_fraction=0.25,
+                           test_fraction=0.25, threads=1)
+    assert more["training"]["epochs"] == 2 and len(more["training"]["history_all"]["val_loss"]) == 2
+    assert more["training"]["network"] == metrics["training"]["network"]
+    with pytest.raises(ValueError, match="another episode split"):
+        train_estimator(out, tmp_path / "leak", epochs=1, init=est_dir / "estimator.pt", val_fraction=0.25,
+                        test_fraction=0.25, seed=3)
     with pytest.raises(ValueError, match="names has unknown"):
         train_estimator(out, tmp_path / "bad", names=("d", "speed"))

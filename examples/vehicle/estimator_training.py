@@ -109,6 +109,30 @@ def sequence_arrays(data: dict, episodes, names: Sequence[str] = ESTIMATOR_NAMES
     return data["image"][e, t], tgt[e, t], mask[e, t]
 
 
+def _load_init(path: Path, names, size, recurrent: bool, test: np.ndarray):
+    """The checkpoint to continue from, its network keywords and what its metrics say about earlier training."""
+    from perception import LearnedEstimator
+
+    if not path.is_file():
+        raise FileNotFoundError(f"init checkpoint {path} does not exist")
+    est = LearnedEstimator.load(path)
+    if est.names != tuple(names) or est.image_size != tuple(size) or est.recurrent != recurrent:
+        raise ValueError(f"init checkpoint {path} estimates {est.names} from {est.image_size} images "
+                         f"(recurrent={est.recurrent}); this run asks {tuple(names)} from {tuple(size)} "
+                         f"(recurrent={recurrent})")
+    previous, network = None, {}
+    metrics_path = path.with_name(METRICS_NAME)
+    if metrics_path.is_file():
+        old = json.loads(metrics_path.read_text())
+        if old["split"]["test_episode_ids"] != [int(i) for i in test]:
+            raise ValueError(f"init checkpoint {path} was trained with another episode split (see {metrics_path}); "
+                             "use its seed, val_fraction and test_fraction so no test episode is trained on")
+        tr = old["training"]
+        previous = {"epochs": int(tr["epochs"]), "history_all": tr.get("history_all", tr["history"])}
+        network = tr.get("network", {})
+    return est, network, previous
+
+
 def _errors(est, images, targets, mask, names) -> dict:
     """Errors of ``est`` per name (SI): MAE, RMSE, bias, median and 95th percentile of |error|, count."""
     err = (est.predict(images) - targets).reshape(-1, len(names))
@@ -142,8 +166,8 @@ def train_estimator(data_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                     names: Sequence[str] = ESTIMATOR_NAMES, epochs: int = 8, batch_size: int = 64,
                     lr: float = 1e-3, weight_decay: float = 0.0, frame_stride: int = 1, val_fraction: float = 0.1,
                     test_fraction: float = 0.1, recurrent: bool = False, seq_len: int = 16, seed: int = 0,
-                    network: dict | None = None, threads: int | None = None, progress: bool = False,
-                    command: str | None = None) -> dict:
+                    network: dict | None = None, init: str | os.PathLike | None = None,
+                    threads: int | None = None, progress: bool = False, command: str | None = None) -> dict:
     """Train, validate, calibrate and save a :class:`perception.LearnedEstimator`; returns the metrics dict.
 
     Parameters
@@ -166,6 +190,11 @@ def train_estimator(data_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
         Split, initialisation, shuffling and dropout seed.
     network : dict, optional
         Network keywords of :class:`perception.LearnedEstimator` (``channels``, ``kernels``, ``strides``...).
+    init : path, optional
+        Continue training this checkpoint (``names``, image size and ``recurrent`` must match; ``network`` is
+        taken from it). If a ``metrics.json`` lies beside it, its split must be this one (else the test episodes
+        could have been trained on) and its epochs and loss history are carried into the new metrics. The best
+        epoch of *this* call is kept.
     threads : int, optional
         ``torch.set_num_threads``.
     progress : bool
@@ -199,7 +228,11 @@ def train_estimator(data_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
     train, val, test = split_episodes(E, val_fraction, test_fraction, seed)
     H, W = data["image"].shape[2:4]
     network = dict(network or {})
-    est = LearnedEstimator(names, (H, W), recurrent=recurrent, seed=seed, **network)
+    previous = None
+    if init is None:
+        est = LearnedEstimator(names, (H, W), recurrent=recurrent, seed=seed, **network)
+    else:
+        est, network, previous = _load_init(Path(init), names, (H, W), recurrent, test)
     if recurrent:
         fit_data = sequence_arrays(data, train, names, seq_len)
         val_data, test_data = sequence_arrays(data, val, names), sequence_arrays(data, test, names)
@@ -242,9 +275,14 @@ def train_estimator(data_dir: str | os.PathLike, out_dir: str | os.PathLike, *,
                   "test_episodes": int(test.size), "train_samples": int(fit_data[0].shape[0]),
                   "val_frames": int(val_data[2][..., 0].sum()), "test_frames": int(test_data[2][..., 0].sum()),
                   "test_episode_ids": [int(i) for i in test]},
-        "training": {"epochs": epochs, "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
+        "training": {"epochs": epochs + (previous["epochs"] if previous else 0), "epochs_this_run": epochs,
+                     "init": None if init is None else {"checkpoint": str(Path(init).resolve()),
+                                                        "epochs": previous["epochs"] if previous else None},
+                     "batch_size": batch_size, "lr": lr, "weight_decay": weight_decay,
                      "frame_stride": frame_stride, "recurrent": recurrent, "seq_len": seq_len if recurrent else None,
-                     "network": network, "threads": torch.get_num_threads(), "history": history},
+                     "network": network, "threads": torch.get_num_threads(), "history": history,
+                     "history_all": {k: (previous["history_all"][k] if previous else []) + v
+                                     for k, v in history.items()}},
         "timings_s": {"load": round(t_loaded - t_start, 1), "fit": round(t_fit - t_loaded, 1),
                       "evaluate": round(t_eval - t_fit, 1), "total": round(time.perf_counter() - t_start, 1)},
         "run": {"command": command, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
@@ -284,7 +322,7 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
               f"validation (model selection, std calibration) / {sp['test_episodes']} test episodes; "
               f"{sp['train_samples']} training {'sequences' if tr['recurrent'] else 'frames'}, "
               f"{sp['test_frames']} test frames",
-              f"- {tr['epochs']} epochs, batch {tr['batch_size']}, Adam lr {tr['lr']}, frame stride "
+              f"- {tr['epochs']} epochs{_resumed(tr)}, batch {tr['batch_size']}, Adam lr {tr['lr']}, frame stride "
               f"{tr['frame_stride']}, recurrent {tr['recurrent']}, network {json.dumps(tr['network']) or '{}'}",
               f"- wall time: {metrics['timings_s']}", ""]
     lines += ["## Test episodes (held out)", "",
@@ -305,12 +343,21 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
     for n, t in metrics["targets"].items():
         lines.append(f"- MAE({n}) < {t['mae_below']} m: measured {t['test_mae']:.4g} m -> "
                      f"**{'met' if t['met'] else 'NOT met'}**")
-    hist = tr["history"]
+    hist = tr.get("history_all", tr["history"])
     if hist.get("val_loss"):
         lines += ["", "## Loss per epoch (standardised units)", "", "| epoch | train | validation |", "|---|---|---|"]
         for i, (a, b) in enumerate(zip(hist["train_loss"], hist["val_loss"])):
             lines.append(f"| {i + 1} | {a:.4f} | {b:.4f} |")
     return "\n".join(lines) + "\n"
+
+
+def _resumed(tr: dict) -> str:
+    init = tr.get("init")
+    if not init:
+        return ""
+    before = init.get("epochs")
+    return f" ({before} in an earlier run, then {tr['epochs_this_run']} from its checkpoint)" if before else \
+        f" ({tr['epochs_this_run']} from checkpoint {init['checkpoint']})"
 
 
 # ---------------------------------------------------------------------- command line
@@ -337,6 +384,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--kernels", type=int, nargs="+", default=None, help="conv kernel sizes (default 5 5 3 3 3)")
     p.add_argument("--dropout", type=float, default=None, help="dropout (default 0.3)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init", type=Path, default=None,
+                   help="continue training this estimator.pt (same split; its metrics.json history is carried on)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--results", type=Path, default=None, help="also write a markdown results file here")
     p.add_argument("--no-progress", action="store_true")
@@ -352,7 +401,7 @@ def run_train(args: argparse.Namespace) -> int:
     m = train_estimator(args.data, args.out, names=args.names, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, weight_decay=args.weight_decay, frame_stride=args.frame_stride,
                         val_fraction=args.val_fraction, test_fraction=args.test_fraction, recurrent=args.recurrent,
-                        seq_len=args.seq_len, seed=args.seed, network=network, threads=args.threads,
+                        seq_len=args.seq_len, seed=args.seed, network=network, init=args.init, threads=args.threads,
                         progress=not args.no_progress, command=command)
     if args.results is not None:
         args.results.parent.mkdir(parents=True, exist_ok=True)
