@@ -76,8 +76,10 @@ def _worker() -> None:
     from examples.vehicle.render import Randomization
 
     cv2.setNumThreads(1)
+    last = None
     for line in sys.stdin:
         case = json.loads(line)
+        save = case.pop("save", None)
         rand = Randomization() if case["appearance"] == "randomised" else Randomization.none()
         cam = Camera(CameraConfig(image_size=tuple(case["size"]), supersample=case["supersample"]), rand)
         if case["workload"] == "independent":
@@ -85,13 +87,15 @@ def _worker() -> None:
         else:
             batches = _episode_frames(rd, Scene, B, max(1, case["images"] // B), seed=2)
         n = sum(len(b) for b in batches)
-        images = [cam.render(b) for b in batches]  # warm-up: imports, caches of the first road blocks
+        if case != last or save:  # warm-up: imports, caches of the first road blocks
+            images = [cam.render(b) for b in batches]
+            last = case
         t, c = time.perf_counter(), time.process_time()
         for b in batches:
             cam.render(b)
         wall, cpu = time.perf_counter() - t, time.process_time() - c
-        if case.get("save"):
-            np.save(case["save"], np.concatenate(images))
+        if save:
+            np.save(save, np.concatenate(images))
         print(json.dumps({"wall": n / wall, "cpu": n / cpu}), flush=True)
 
 

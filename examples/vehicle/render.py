@@ -8,6 +8,11 @@ at the near plane), then fog, downsampling, colour jitter, noise and blur.
 Everything random comes from the scene's ``seed`` (episode appearance) and ``frame`` (per-frame noise), through
 ``numpy.random.default_rng([seed, stream, ...])``; details on the ground are seeded per 50 m block of road, so
 they stay put in the world while the ego drives past.
+
+For speed, the world geometry of a chunk of frames is built with array operations over all of them (one
+centreline evaluation per road), each frame's polygons are projected and clipped in one go, and what an episode
+shares (appearance, sky, fog) is computed once; the arithmetic is that of drawing polygon by polygon, so the
+images are the same to the bit.
 """
 
 from __future__ import annotations
@@ -495,8 +500,14 @@ def _frames(scenes: Sequence[Scene], config: CameraConfig, eps: Sequence[_Episod
         for key, road in roads.items():
             m = which == key
             Xc[m], Yc[m], th[m] = road.centre(s[m])
+    order = np.argsort(tags, kind="stable")  # by use, each in frame order
+    Xc, Yc, th = Xc[order], Yc[order], th[order]
     sn, cs = np.sin(th), np.cos(th)
-    samples = {tag: [v[tags == tag] for v in (Xc, Yc, th, sn, cs)] for tag in np.unique(tags).tolist()}
+    used, first, count = np.unique(tags[order], return_index=True, return_counts=True)
+    samples = {
+        tag: [v[i : i + n] for v in (Xc, Yc, th, sn, cs)]
+        for tag, i, n in zip(used.tolist(), first.tolist(), count.tolist())
+    }
 
     X, Y, th_e, sn_e, cs_e = samples[_EGO]
     ego = np.array([sc.ego for sc in scenes])
@@ -733,9 +744,12 @@ def _fill(target: np.ndarray, polys: list[tuple[int, np.ndarray]], colour, disjo
     if disjoint:
         cv2.fillPoly(target, [pts for _, pts in polys], colour, lineType=cv2.LINE_8, shift=4)
         return
-    per_poly = isinstance(colour, list) and isinstance(colour[0], list)
-    for i, pts in polys:
-        cv2.fillPoly(target, [pts], colour[i] if per_poly else colour, lineType=cv2.LINE_8, shift=4)
+    if isinstance(colour, list) and isinstance(colour[0], list):
+        for i, pts in polys:
+            cv2.fillPoly(target, [pts], colour[i], cv2.LINE_8, 4)  # positional: a faster call
+    else:
+        for _, pts in polys:
+            cv2.fillPoly(target, [pts], colour, cv2.LINE_8, 4)
 
 
 def _paint(fr: _Frame, pix: list, config: CameraConfig, canvas: np.ndarray, out: np.ndarray) -> None:
