@@ -35,9 +35,14 @@ def _arrays(directory, shards=range(CFG.n_shards)) -> dict:
 
 
 def _assert_same(a: dict, b: dict) -> None:
+    """Equal shard arrays; in ``_meta`` the code version may differ (sources edited while the tests run)."""
     assert a.keys() == b.keys()
     for k in a:
-        np.testing.assert_array_equal(a[k], b[k], err_msg=str(k))
+        if k[1] == "_meta":
+            ma, mb = json.loads(str(a[k])), json.loads(str(b[k]))
+            assert {**ma, "code_version": None} == {**mb, "code_version": None}, k
+        else:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=str(k))
 
 
 @pytest.fixture(scope="module")

@@ -46,7 +46,13 @@ Example
 >>> data["image"].shape, data["d"].shape                               # doctest: +SKIP
 ((4, 10, 80, 200, 3), (4, 10))
 
-Command line: ``python -m examples.vehicle generate --out DIR --episodes N --steps T --seed S --workers W``
+Parallelism: ``workers`` local processes (``concurrent.futures``, spawn context), or Ray tasks
+(``executor="ray"``) on a fresh local instance or on a cluster (``ray_address``; every node must be able to import
+this repository, e.g. a checkout at the same path or an installed copy). Workers return shard arrays; only the
+calling process writes files, so the card has one writer.
+
+Command line (this module registers ``generate`` and ``train-estimator`` with :mod:`examples.vehicle.cli`):
+``python -m examples.vehicle generate --out DIR --episodes N --steps T --seed S --workers W [--executor ray]``
 (or ``python -m examples.vehicle.dataset generate ...``).
 """
 
@@ -389,6 +395,7 @@ def code_version() -> str:
 
 def _shard_task(cfg_dict: dict, index: int) -> tuple[int, dict, dict]:
     """Picklable worker entry point (local processes and Ray)."""
+    _worker_init()
     return _generate_shard(DatasetConfig.from_dict(cfg_dict), index)
 
 
@@ -410,7 +417,9 @@ def _run_local(cfg: DatasetConfig, pending: list[int], workers: int) -> Iterator
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    if not pending:
+        return
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=mp.get_context("spawn"))
     try:
         futures = [pool.submit(_shard_task, cfg.to_dict(), i) for i in pending]
         for fut in as_completed(futures):
@@ -428,6 +437,8 @@ def _run_ray(cfg: DatasetConfig, pending: list[int], workers: int, address: str 
         import ray
     except ImportError:
         raise ImportError("--executor ray needs Ray: pip install 'ray[default]'") from None
+    if not pending:
+        return
     started = False
     if not ray.is_initialized():
         path = os.pathsep.join(p for p in (_repo_root(), os.environ.get("PYTHONPATH", "")) if p)
