@@ -234,7 +234,9 @@ def _write(args, argv, rows, load0) -> None:
         lines.append(line)
     lines += [
         "",
-        "Per-process figures; the dataset generator and the closed-loop simulator parallelise over processes.",
+        "Per-process figures; the dataset generator and the closed-loop simulator parallelise over processes."
+        + " Pixel diff: mean and largest absolute difference (levels of 255) between the two renderers' images."
+        * bool(args.baseline),
     ]
     with open(args.out, "w") as f:
         f.write("\n".join(lines) + "\n")

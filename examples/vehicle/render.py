@@ -344,7 +344,7 @@ def _block_params(seed: int, stream: int, block: int, n: int, d_range, size_rang
     return out
 
 
-@functools.lru_cache(maxsize=16384)
+@functools.lru_cache(maxsize=4096)
 def _blocks_params(seed: int, stream: int, b0: int, b1: int, n: int, d_range, size_range) -> np.ndarray:
     """The parameters of blocks ``b0`` to ``b1`` (inclusive), concatenated."""
     return np.concatenate([_block_params(seed, stream, b, n, d_range, size_range) for b in range(b0, b1 + 1)])
