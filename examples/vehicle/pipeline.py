@@ -173,8 +173,8 @@ def _run_evaluate(args) -> int:
 # ---------------------------------------------------------------------- demo / reproduce
 def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="out/demo")
-    p.add_argument("--episodes", type=int, default=40)
-    p.add_argument("--steps", type=int, default=120)
+    p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--steps", type=int, default=100)
     p.add_argument("--workers", type=int, default=2)
 
 
