@@ -801,7 +801,7 @@ def render_scene(scene: Scene, config: CameraConfig, appearance: Appearance) -> 
 
 
 class _Work:
-    """Arrays reused from frame to frame (fresh large arrays cost page faults and cache misses)."""
+    """Image-sized arrays reused from frame to frame of a batch rather than allocated for each."""
 
     def __init__(self, config: CameraConfig):
         ss, (H, W) = config.supersample, config.image_size
