@@ -16,6 +16,13 @@ from hocbf.qp._validate import MESSAGES
 
 torch.set_default_dtype(torch.float64)
 
+
+@pytest.fixture(autouse=True)
+def _float64_default():
+    """This module's tests run with float64 as torch's default dtype (see tests/conftest.py)."""
+    torch.set_default_dtype(torch.float64)
+    yield
+
 H2 = torch.eye(2)
 F2 = torch.tensor([-1.0, -1.0])
 G2 = torch.tensor([[1.0, 1.0]])

@@ -12,6 +12,13 @@ from hocbf.qp import Status, solve_qp
 torch.set_default_dtype(torch.float64)
 
 
+@pytest.fixture(autouse=True)
+def _float64_default():
+    """This module's tests run with float64 as torch's default dtype (see tests/conftest.py)."""
+    torch.set_default_dtype(torch.float64)
+    yield
+
+
 def _planted_batch(q, m, seed, n_active=None, B=4):
     rng = np.random.default_rng(seed)
     ks = [n_active if n_active is not None else i % (q + 1) for i in range(B)]
