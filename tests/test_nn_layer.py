@@ -15,6 +15,13 @@ from hocbf.qp import Status, solve_qp
 
 torch.set_default_dtype(torch.float64)
 
+
+@pytest.fixture(autouse=True)
+def _float64_default():
+    """This module's tests run with float64 as torch's default dtype (see tests/conftest.py)."""
+    torch.set_default_dtype(torch.float64)
+    yield
+
 RADIUS = 1.0
 
 
@@ -40,7 +47,7 @@ def _hand_evaluator(x, theta):
     A_obs = torch.stack((2 * dx, 2 * dy), -1)
     c_obs = lf2b + (p1 + p2) * bdot + p1 * p2 * b
     A_wall = torch.stack((-torch.ones_like(px), torch.zeros_like(px)), -1)
-    c_wall = 3.0 * (1.0 * 2.0) - 2.0 * px * 0 - (1.0 + 2.0) * vx - 1.0 * 2.0 * px
+    c_wall = (1.0 + 2.0) * -vx + (1.0 * 2.0) * (3.0 - px)  # b = 3 - px, b' = -vx, L_f^2 b = 0
     return {"A": torch.stack((A_obs, A_wall), 1), "c": torch.stack((c_obs, c_wall), 1)}
 
 
