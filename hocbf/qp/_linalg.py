@@ -3,14 +3,14 @@
 For ``q <= 3`` the Cholesky factorisation and triangular solves are unrolled into elementwise tensor
 operations, which for batches of 2x2 / 3x3 systems is many times faster than the batched LAPACK calls;
 larger ``q`` use ``torch.linalg``. Leading dimensions broadcast: ``L`` is (Bh, q, q) and a right-hand side
-is (B, q) or (B, m, q) (a stack of ``m`` vectors per instance).
+is (B, q) or (B, m, q) (a stack of ``m`` vectors per instance). ``L = None`` stands for the identity.
 """
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["UNROLL_MAX", "cholesky", "solve_lower", "solve_upper_t", "spd_solve"]
+__all__ = ["UNROLL_MAX", "cholesky", "is_identity", "solve_lower", "solve_upper_t", "spd_solve"]
 
 UNROLL_MAX = 3
 
@@ -49,8 +49,15 @@ def cholesky(H: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return L, ok
 
 
+def is_identity(H: torch.Tensor) -> bool:
+    """True for a single (1, q, q) identity matrix (``H = I``: the factor is passed as ``None``)."""
+    return H.shape[0] == 1 and torch.equal(H[0], torch.eye(H.shape[-1], dtype=H.dtype, device=H.device))
+
+
 def solve_lower(L: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
     """``L^{-1} x`` for every vector ``x`` along the last dim of ``X`` (B, q) or (B, m, q)."""
+    if L is None:  # H = I
+        return X
     q = L.shape[-1]
     if q > UNROLL_MAX:
         if X.dim() == 2:
@@ -68,6 +75,8 @@ def solve_lower(L: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
 
 def solve_upper_t(L: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
     """``L^{-T} x`` for every vector ``x`` along the last dim of ``X`` (B, q) or (B, m, q)."""
+    if L is None:  # H = I
+        return X
     q = L.shape[-1]
     if q > UNROLL_MAX:
         if X.dim() == 2:

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import torch
 
 from hocbf.errors import NonFiniteInputError, ShapeError
-from hocbf.qp._linalg import cholesky
+from hocbf.qp._linalg import cholesky, is_identity
 
 __all__ = ["Canonical", "canonicalize", "cholesky_checked", "MESSAGES"]
 
@@ -80,18 +80,24 @@ def _as_tensor(x, name: str, like: torch.Tensor | None) -> torch.Tensor:
 
 
 def _check_finite(t: torch.Tensor, name: str, allow: str | None = None) -> None:
+    """NaN is never allowed; infinities only with the sign ``allow`` ("+" or "-")."""
+    if allow is None:
+        if t.numel() == 0 or bool(torch.isfinite(t).all()):  # fast path: one reduction
+            return
+    else:
+        if t.numel() == 0:
+            return
+        extreme = t.amin() if allow == "+" else t.amax()  # NaN propagates into the extreme
+        if bool(torch.isfinite(extreme)) or bool(extreme == (float("inf") if allow == "+" else -float("inf"))):
+            return
     if torch.isnan(t).any():
         raise NonFiniteInputError(MESSAGES["nan"].format(name=name))
     if allow is None:
-        if torch.isinf(t).any():
-            raise NonFiniteInputError(MESSAGES["inf"].format(name=name))
-        return
+        raise NonFiniteInputError(MESSAGES["inf"].format(name=name))
     bad_sign = "-" if allow == "+" else "+"
-    bad = torch.isneginf(t) if allow == "+" else torch.isposinf(t)
-    if bad.any():
-        hint = {"h": "use +inf for an absent row", "lo": "use -inf for no lower bound",
-                "hi": "use +inf for no upper bound"}[name]
-        raise NonFiniteInputError(MESSAGES["sign_inf"].format(name=name, sign=bad_sign, hint=hint))
+    hint = {"h": "use +inf for an absent row", "lo": "use -inf for no lower bound",
+            "hi": "use +inf for no upper bound"}[name]
+    raise NonFiniteInputError(MESSAGES["sign_inf"].format(name=name, sign=bad_sign, hint=hint))
 
 
 def canonicalize(H, F, G, h, lo, hi) -> Canonical:
@@ -193,8 +199,10 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
     return Canonical(Hm, F, Gm, hv, bounds["lo"], bounds["hi"], batched)
 
 
-def cholesky_checked(H: torch.Tensor) -> torch.Tensor:
-    """Lower Cholesky factor of ``H`` (1 or B, q, q); raises ``ValueError`` naming non-PD instances."""
+def cholesky_checked(H: torch.Tensor) -> torch.Tensor | None:
+    """Lower Cholesky factor of ``H`` (1 or B, q, q), ``None`` for ``H = I``; ``ValueError`` names non-PD instances."""
+    if is_identity(H):
+        return None
     L, ok = cholesky(H)
     bad = ~ok
     if bad.any():

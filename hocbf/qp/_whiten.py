@@ -37,8 +37,8 @@ def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, t
 
     Parameters
     ----------
-    L : torch.Tensor, shape (Bh, q, q)
-        Lower Cholesky factor of ``H`` (``Bh`` is 1 or B).
+    L : torch.Tensor or None, shape (Bh, q, q)
+        Lower Cholesky factor of ``H`` (``Bh`` is 1 or B); ``None`` for ``H = I``.
     F : torch.Tensor, shape (B, q)
     G : torch.Tensor, shape (Bg, m, q)
     h : torch.Tensor, shape (Bh2, m)
@@ -46,7 +46,7 @@ def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, t
     tol : float
         Relative tolerance; rows shorter than ``tol`` times the longest row are treated as zero.
     """
-    v0 = -solve_lower(L, F)
+    v0 = -solve_lower(L, F)  # no-ops for H = I (the BarrierNet default)
     W = solve_lower(L, G)
     norms = torch.linalg.vector_norm(W, dim=-1)
     m = norms.shape[-1]
@@ -55,7 +55,10 @@ def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, t
     usable = nonzero & torch.isfinite(h)
     safe = torch.where(nonzero, norms, torch.ones_like(norms))
     Wn = W * (nonzero / safe).unsqueeze(-1)
-    hn = torch.where(usable, h / safe, torch.zeros_like(h))
+    if bool(usable.all()):
+        hn = h / safe
+    else:
+        hn = torch.where(usable, h / safe, torch.zeros_like(h))
     zero_row_violated = F.new_zeros(F.shape[0], dtype=torch.bool)
     if m and not bool(nonzero.all()):  # rows 0 u <= h: feasible iff h >= 0 (to tolerance)
         h_fin = torch.where(torch.isfinite(h), h, torch.zeros_like(h))

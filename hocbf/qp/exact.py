@@ -28,6 +28,7 @@ import torch
 
 from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
 from hocbf.qp._whiten import Whitened, whiten
+from hocbf.qp.planar import solve_planar
 
 __all__ = ["MAX_EXACT_CONTROLS", "ExactSolution", "solve_exact", "n_candidates"]
 
@@ -136,71 +137,18 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
     return torch.cat((v, torch.ones_like(vn).unsqueeze(-1)), -1), ok, dual, moved
 
 
-@lru_cache(maxsize=64)
-def _pair_index(m: int, device) -> tuple[torch.Tensor, torch.Tensor]:
-    """Row indices ``(I, J)`` of the pairs ``i < j`` in the order of ``itertools.combinations``."""
-    pairs = torch.tensor(_subsets(m, 2), dtype=torch.long, device=device).reshape(-1, 2)
-    return pairs[:, 0].contiguous(), pairs[:, 1].contiguous()
-
-
-def _select_q2(wh: Whitened, tol: float):
-    """Candidates for two controls (struct-of-arrays, few passes over the data).
-
-    Returns homogeneous points ``X`` (B, C, 3), validity and dual feasibility (B, C), the row excess
-    ``r`` (B, m) at ``v0`` and ``||v0||`` (B, 1).
-    """
-    v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
-    B = v0.shape[0]
-    m = Wn.shape[-2]
-    a, b = Wn[..., 0], Wn[..., 1]
-    v0x, v0y = v0[:, :1], v0[:, 1:]
-    r = torch.addcmul(torch.addcmul(-hn, a, v0x), b, v0y)  # (B, m) row excess at v0 = single-row multiplier
-    v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
-    all_usable = bool(usable.all())
-    scale = tol * (v0n + r.abs().amax(-1, keepdim=True))  # (B, 1) tolerance of the multiplier signs
-    true = torch.ones(B, 1, dtype=torch.bool, device=v0.device)
-    one = v0.new_ones(()).expand(B, m)
-    X = [torch.cat((v0, v0.new_ones(B, 1)), -1).unsqueeze(1), torch.stack((v0x - r * a, v0y - r * b, one), -1)]
-    ok = [true, usable.expand(B, m)]
-    dual = [true, r >= -scale]
-    if m >= 2:
-        I, J = _pair_index(m, v0.device)
-        T = torch.stack((a.expand(B, m), b.expand(B, m), hn.expand(B, m), r), -1)
-        ai, bi, ci, ri = T.index_select(1, I).unbind(-1)
-        aj, bj, cj, rj = T.index_select(1, J).unbind(-1)
-
-        # vertex on line i: v = c_i w_i + t w_i^perp with t from line j; rows i and j hold to rounding
-        det = ai * bj - bi * aj  # = w_i^perp . w_j = sin(angle between the rows)
-        K = ai * aj + bi * bj  # = cos(angle)
-        absz = det.abs()
-        okp = absz > tol
-        if not all_usable:
-            okp = okp & ok[1][:, I] & ok[1][:, J]
-        t = (cj - K * ci) / torch.where(okp, det, torch.ones_like(det))
-        N = torch.stack((ci * ai - t * bi, ci * bi + t * ai, torch.ones_like(t)), -1)
-        N = torch.where(okp.unsqueeze(-1), N, X[0])
-        # multipliers of the vertex are (r_i - K r_j) / det^2 and (r_j - K r_i) / det^2
-        lo = torch.minimum(ri - K * rj, rj - K * ri)
-        X.append(N), ok.append(okp), dual.append(lo >= -scale * absz)
-    return torch.cat(X, 1), torch.cat(ok, 1), torch.cat(dual, 1), r, v0n
-
-
 def _select(wh: Whitened, tables, tol: float):
     """Pick the solution candidate of each instance (one chunk of the batch)."""
     v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
     B, q = v0.shape
     big = torch.finfo(v0.dtype).max / 16
-    if q == 2:
-        X, ok, dual, r, v0n = _select_q2(wh, tol)
-        rho = None
-    else:
-        r = (Wn @ v0.unsqueeze(-1)).squeeze(-1) - hn  # (B, m): row excess at v0
-        v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
-        Xs, oks, duals, dists = [], [], [], []
-        for k, idx in enumerate(tables):
-            X, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
-            Xs.append(X), oks.append(ok), duals.append(dual), dists.append(moved)
-        X, ok, dual, rho = torch.cat(Xs, 1), torch.cat(oks, 1), torch.cat(duals, 1), torch.cat(dists, 1)
+    r = (Wn @ v0.unsqueeze(-1)).squeeze(-1) - hn  # (B, m): row excess at v0
+    v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
+    Xs, oks, duals, dists = [], [], [], []
+    for k, idx in enumerate(tables):
+        X, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
+        Xs.append(X), oks.append(ok), duals.append(dual), dists.append(moved)
+    X, ok, dual, rho = torch.cat(Xs, 1), torch.cat(oks, 1), torch.cat(duals, 1), torch.cat(dists, 1)
     # Worst row excess w_k . v - hn_k of every candidate in one matmul with homogeneous rows [w_k, -hn_k].
     # Rows near a candidate have |hn_k| <~ ||v||, so the rounding of the excess is ~ eps (||v|| + ||v0||).
     xn = X[..., 0] ** 2
@@ -231,8 +179,6 @@ def _select(wh: Whitened, tables, tol: float):
     if not bool(has_clean.all()):
         inf = torch.full_like(excess, float("inf"))
         least = torch.argmin(torch.where(KKT, excess / scale, inf), dim=1)
-        if rho is None:
-            rho = torch.linalg.vector_norm(X[..., :q] / X[..., q:] - v0.unsqueeze(1), dim=-1)
         closest = torch.argmin(torch.where(P, rho, inf), dim=1)
         choice = torch.where(has_clean, choice, torch.where(KKT.any(dim=1), least, closest))
     feasible = P.any(dim=1) & ~wh.zero_row_violated
@@ -264,8 +210,8 @@ def _tables(q: int, m: int, device) -> tuple[list[torch.Tensor], torch.Tensor, t
     return per_k, torch.tensor(flat, dtype=torch.long, device=device), torch.tensor(mask, device=device)
 
 
-def _rows(t: torch.Tensor, sl: slice) -> torch.Tensor:
-    return t if t.shape[0] == 1 else t[sl]
+def _rows(t: torch.Tensor | None, sl: slice) -> torch.Tensor | None:
+    return t if t is None or t.shape[0] == 1 else t[sl]
 
 
 def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float) -> ExactSolution:
@@ -273,8 +219,8 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
 
     Parameters
     ----------
-    L : torch.Tensor, shape (1 or B, q, q)
-        Lower Cholesky factor of ``H``.
+    L : torch.Tensor or None, shape (1 or B, q, q)
+        Lower Cholesky factor of ``H`` (``None``: ``H = I``).
     F : torch.Tensor, shape (B, q)
     G : torch.Tensor, shape (1 or B, m, q)
     h : torch.Tensor, shape (1 or B, m)
@@ -290,6 +236,9 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
     m = G.shape[-2]
     if q > MAX_EXACT_CONTROLS:
         raise ValueError(f"the exact method handles at most {MAX_EXACT_CONTROLS} controls, got {q}")
+    if q == 2:  # the two-control fast path
+        sol = solve_planar(None if L is None else L @ L.mT, F, G, h, tol)
+        return ExactSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible)
     if m == 0:
         u = solve_upper_t(L, solve_lower(L, -F))
         empty = torch.zeros(B, 0, dtype=torch.long, device=F.device)
@@ -297,16 +246,17 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
         return ExactSolution(u, F.new_zeros(B, 0), empty, empty.bool(), feasible)
     per_k, flat, mask = _tables(q, m, F.device)
     C = flat.shape[0]
-    chunk = max(1, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))
+    chunk = max(64, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))
     vs, lams, choices, feas = [], [], [], []
     for start in range(0, B, chunk):
         sl = slice(start, min(B, start + chunk))
         wh = whiten(_rows(L, sl), F[sl], _rows(G, sl), _rows(h, sl), tol)
         v, r, choice, feasible = _select(wh, per_k, tol)
-        idx, amask = flat[choice], mask[choice] & feasible.unsqueeze(-1)
-        lam = _multipliers(wh, r, idx, amask) / torch.gather(wh.norms.expand(v.shape[0], -1), 1, idx)
+        idx, amask = flat.index_select(0, choice), mask.index_select(0, choice) & feasible.unsqueeze(-1)
+        lam = _multipliers(wh, r, idx, amask)
+        lam = lam / torch.gather(wh.norms.expand(v.shape[0], -1), 1, idx)
         vs.append(v), lams.append(lam), choices.append(choice), feas.append(feasible)
     v, lam, choice, feasible = (torch.cat(t, 0) if len(t) > 1 else t[0] for t in (vs, lams, choices, feas))
-    idx, amask = flat[choice], mask[choice] & feasible.unsqueeze(-1)
+    idx, amask = flat.index_select(0, choice), mask.index_select(0, choice) & feasible.unsqueeze(-1)
     multipliers = F.new_zeros(B, m).scatter_add_(1, idx, lam)
     return ExactSolution(solve_upper_t(L, v), multipliers, idx, amask, feasible)

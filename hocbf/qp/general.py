@@ -140,8 +140,8 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
 
     Parameters
     ----------
-    L : torch.Tensor, shape (1 or B, q, q)
-        Lower Cholesky factor of ``H``.
+    L : torch.Tensor or None, shape (1 or B, q, q)
+        Lower Cholesky factor of ``H`` (``None``: ``H = I``).
     F : torch.Tensor, shape (B, q)
     G : torch.Tensor, shape (1 or B, m, q)
     h : torch.Tensor, shape (1 or B, m)

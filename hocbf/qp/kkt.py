@@ -31,8 +31,9 @@ class CoreSolution(NamedTuple):
     active_mask: torch.Tensor  # (B, k) bool
     solved: torch.Tensor  # (B,) bool: u is an optimum (gradients flow)
     status: torch.Tensor  # (B,) int64
-    chol: torch.Tensor  # (1 or B, q, q) lower Cholesky factor of H
+    chol: torch.Tensor | None  # (1 or B, q, q) lower Cholesky factor of H, None for H = I
     regularize: float  # relative regularisation of the backward solve (0: active rows independent)
+    backward: Callable | None = None  # grad_u -> per-instance (grad_H, grad_F, grad_G, grad_h), replaces kkt_backward
 
 
 def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0.0):
@@ -44,8 +45,8 @@ def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0
 
     Parameters
     ----------
-    L : torch.Tensor, shape (1 or B, q, q)
-        Lower Cholesky factor of ``H``.
+    L : torch.Tensor or None, shape (1 or B, q, q)
+        Lower Cholesky factor of ``H`` (``None``: ``H = I``).
     G : torch.Tensor, shape (1 or B, m, q)
     u : torch.Tensor, shape (B, q)
     lam : torch.Tensor, shape (B, m)
@@ -65,14 +66,14 @@ def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0
     """
     B, q = u.shape
     k = idx.shape[1]
-    g = torch.where(solved.unsqueeze(-1), grad_u, torch.zeros_like(grad_u))
+    g = grad_u * solved.unsqueeze(-1)
     y = solve_lower(L, g)
     if k:
         Gs = torch.gather(G.expand(B, -1, -1), 1, idx.unsqueeze(-1).expand(B, k, q))
         Ws = solve_lower(L, Gs)
         norms = torch.linalg.vector_norm(Ws, dim=-1)
         live = amask & (norms > 0)
-        scale = torch.where(live, norms, torch.ones_like(norms))
+        scale = norms + (~live)  # 1 on padding slots
         Ws = Ws * (live / scale).unsqueeze(-1)
         K0 = Ws @ Ws.mT + torch.diag_embed((~live).to(u.dtype))
         rhs = (Ws @ y.unsqueeze(-1)).squeeze(-1)
@@ -83,7 +84,7 @@ def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0
                 t = t + spd_solve(K, rhs - (K0 @ t.unsqueeze(-1)).squeeze(-1))
         else:
             t = spd_solve(K0, rhs)
-        t = torch.where(live, t, torch.zeros_like(t))
+        t = t * live
         dx = -solve_upper_t(L, y - (Ws.mT @ t.unsqueeze(-1)).squeeze(-1))
         dlam = u.new_zeros(B, G.shape[-2]).scatter_add_(1, idx, -t / scale)
     else:
@@ -97,9 +98,9 @@ def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0
     return grad_H, grad_F, grad_G, grad_h
 
 
-def _reduce(grad: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-    """Sum a per-instance gradient over the batch where ``like`` was broadcast (leading size 1)."""
-    if like.shape[0] == 1 and grad.shape[0] != 1:
+def _reduce(grad: torch.Tensor, lead: int) -> torch.Tensor:
+    """Sum a per-instance gradient over the batch where the input was broadcast (leading size 1)."""
+    if lead == 1 and grad.shape[0] != 1:
         return grad.sum(0, keepdim=True)
     return grad
 
@@ -116,23 +117,29 @@ class QPFunction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, H, F, G, h, solver: Callable[..., CoreSolution]):
         sol = solver(H, F, G, h)
-        ctx.save_for_backward(H, G, h, sol.chol, sol.u, sol.multipliers, sol.active_index, sol.active_mask,
-                              sol.solved)
-        ctx.regularize = sol.regularize
+        ctx.lead = (H.shape[0], G.shape[0], h.shape[0])
+        ctx.custom = sol.backward
+        if sol.backward is None:
+            ctx.save_for_backward(G, sol.chol, sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.solved)
+            ctx.regularize = sol.regularize
         ctx.mark_non_differentiable(sol.multipliers, sol.active_index, sol.active_mask, sol.status)
         return sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.status
 
     @staticmethod
     def backward(ctx, grad_u, *unused):
-        H, G, h, L, u, lam, idx, amask, solved = ctx.saved_tensors
         if grad_u is None:
             return None, None, None, None, None
-        gH, gF, gG, gh = kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, ctx.regularize)
+        if ctx.custom is not None:
+            gH, gF, gG, gh = ctx.custom(grad_u)
+        else:
+            G, L, u, lam, idx, amask, solved = ctx.saved_tensors
+            gH, gF, gG, gh = kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, ctx.regularize)
         needs = ctx.needs_input_grad
+        nH, nG, nh = ctx.lead
         return (
-            _reduce(gH, H) if needs[0] else None,
+            _reduce(gH, nH) if needs[0] else None,
             gF if needs[1] else None,
-            _reduce(gG, G) if needs[2] else None,
-            _reduce(gh, h) if needs[3] else None,
+            _reduce(gG, nG) if needs[2] else None,
+            _reduce(gh, nh) if needs[3] else None,
             None,
         )

@@ -7,17 +7,34 @@ import math
 import torch
 
 from hocbf.errors import InfeasibleQPError, SolverError
+from hocbf.qp._linalg import is_identity
 from hocbf.qp._validate import MESSAGES, Canonical, canonicalize, cholesky_checked, format_indices
 from hocbf.qp._whiten import default_tol
 from hocbf.qp.exact import MAX_EXACT_CONTROLS, solve_exact
 from hocbf.qp.general import solve_general
 from hocbf.qp.kkt import CoreSolution, QPFunction
+from hocbf.qp.planar import planar_backward, solve_planar
 from hocbf.qp.status import QPResult, Status
 
 __all__ = ["solve_qp", "METHODS", "INFEASIBLE_MODES"]
 
 METHODS = ("auto", "exact", "general")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
+
+
+def _planar_core(tol: float):
+    def solver(H, F, G, h) -> CoreSolution:
+        sol = solve_planar(None if is_identity(H) else H, F, G, h, tol)
+        status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
+        m = G.shape[1]
+
+        def backward(grad_u):
+            return planar_backward(sol, sol.feasible, grad_u, m)
+
+        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible, status, None,
+                            0.0, backward)
+
+    return solver
 
 
 def _exact_core(tol: float):
@@ -111,6 +128,8 @@ def _relax(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter:
 def _active_rows(idx: torch.Tensor, amask: torch.Tensor, m: int) -> torch.Tensor:
     """Boolean (B, m) active-row mask from padded indices (B, k) and their validity mask."""
     out = torch.zeros(idx.shape[0], m, dtype=torch.long, device=idx.device)
+    if m == 0 or idx.shape[1] == 0:
+        return out > 0
     return out.scatter_add_(1, idx, amask.long()) > 0
 
 
@@ -207,7 +226,10 @@ def solve_qp(
     m = c.G.shape[1]
     tol = default_tol(c.F.dtype) if tol is None else float(tol)
     chosen = _pick_method(method, q)
-    core = _exact_core(tol) if chosen == "exact" else _general_core(tol, max_iter)
+    if chosen == "exact":
+        core = _planar_core(tol) if q == 2 else _exact_core(tol)
+    else:
+        core = _general_core(tol, max_iter)
     Gf, hf = _with_bounds(c)
     u, lam, idx_k, amask_k, status = QPFunction.apply(c.H, c.F, Gf, hf, core)
     lam_rows, lam_bounds = _split_rows(lam, c, m)

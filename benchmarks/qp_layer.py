@@ -1,0 +1,414 @@
+"""Differentiable QP layer benchmark: hocbf.qp vs qpth, cvxpylayers and proxsuite's QPLayer (DESIGN 5).
+
+Forward + backward of ``min 1/2 u^T H u + F^T u s.t. G u <= h`` in float64 on CPU, on the same random
+feasible instances for every solver: median wall time, ratio to hocbf, max error against a tight Clarabel
+solve, gradient error (hocbf against central finite differences, peers against hocbf), NaN count, and
+whether infeasible instances are flagged.
+
+Run ``python benchmarks/qp_layer.py`` (full, ~10 min on 2 cores) or ``--quick``; ``--out`` writes Markdown.
+Peers that are not installed are skipped (``pip install qpth cvxpylayers proxsuite``; qpth pins numpy<2 in its
+metadata but runs with numpy 2: install it with ``--no-deps``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime
+import io
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
+
+from hocbf.qp import Status, solve_qp  # noqa: E402
+
+SIZES = ((2, 3), (2, 6), (2, 8), (4, 8), (10, 20))
+BATCHES = (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536)
+QUICK_SIZES = ((2, 3), (2, 8), (10, 20))
+QUICK_BATCHES = (1, 64, 1024)
+N_REFERENCE = 32  # instances per (size, batch) checked against Clarabel
+N_FD = 3  # instances whose hocbf gradient is checked by central differences
+
+
+# ----------------------------------------------------------------------------------------------- problems
+def make_problems(q: int, m: int, B: int, seed: int):
+    """Random feasible QPs: SPD ``H`` (condition <= 10), ``G`` normal, ``h = G u_f + s`` with ``s`` in [0, 1]."""
+    gen = torch.Generator().manual_seed(seed)
+    A = torch.randn(B, q, q, generator=gen, dtype=torch.float64)
+    Q, _ = torch.linalg.qr(A)
+    eig = 1.0 + 9.0 * torch.rand(B, q, generator=gen, dtype=torch.float64)
+    H = (Q * eig.unsqueeze(1)) @ Q.mT
+    H = 0.5 * (H + H.mT)
+    F = 3.0 * torch.randn(B, q, generator=gen, dtype=torch.float64)
+    G = torch.randn(B, m, q, generator=gen, dtype=torch.float64)
+    u_f = 0.5 * torch.randn(B, q, generator=gen, dtype=torch.float64)
+    h = (G @ u_f.unsqueeze(-1)).squeeze(-1) + torch.rand(B, m, generator=gen, dtype=torch.float64)
+    w = torch.randn(B, q, generator=gen, dtype=torch.float64)  # loss weights: L = sum(w * u)
+    return H, F, G, h, w
+
+
+def make_infeasible(q: int, m: int, B: int, seed: int):
+    """Half of the instances get the contradictory rows ``g u <= -1`` and ``-g u <= -1``."""
+    H, F, G, h, w = make_problems(q, m, B, seed)
+    bad = torch.arange(B) % 2 == 1
+    G = G.clone()
+    h = h.clone()
+    G[bad, 1] = -G[bad, 0]
+    h[bad, 0] = -1.0
+    h[bad, 1] = -1.0
+    return H, F, G, h, bad
+
+
+# ------------------------------------------------------------------------------------------------ solvers
+class Solver:
+    """A differentiable QP layer: ``run(H, F, G, h)`` returns ``u`` (B, q) differentiable in all inputs."""
+
+    name = "?"
+    grads_H = True
+
+    def available(self) -> str | None:
+        return None
+
+    def run(self, H, F, G, h):
+        raise NotImplementedError
+
+
+class Hocbf(Solver):
+    name = "hocbf"
+
+    def run(self, H, F, G, h):
+        return solve_qp(H, F, G, h, infeasible="flag").u
+
+    def status(self, H, F, G, h):
+        with torch.no_grad():
+            return solve_qp(H, F, G, h, infeasible="flag").status
+
+
+class Qpth(Solver):
+    name = "qpth"
+
+    def available(self):
+        try:
+            from qpth.qp import QPFunction  # noqa: F401
+        except ImportError as exc:
+            return f"not installed ({exc})"
+        return None
+
+    def run(self, H, F, G, h):
+        from qpth.qp import QPFunction
+
+        e = torch.empty(0, dtype=H.dtype)
+        with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return QPFunction(verbose=-1)(H, F, G, h, e, e)
+
+
+class Cvxpylayers(Solver):
+    name = "cvxpylayers"
+    grads_H = False  # parametrised by the Cholesky factor, see run()
+
+    def __init__(self):
+        self._layers = {}
+
+    def available(self):
+        try:
+            import cvxpylayers.torch  # noqa: F401
+        except ImportError as exc:
+            return f"not installed ({exc})"
+        return None
+
+    def _layer(self, q, m):
+        if (q, m) not in self._layers:
+            import cvxpy as cp
+            from cvxpylayers.torch import CvxpyLayer
+
+            u = cp.Variable(q)
+            Lt, p, G, h = cp.Parameter((q, q)), cp.Parameter(q), cp.Parameter((m, q)), cp.Parameter(m)
+            prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(Lt @ u) + p @ u), [G @ u <= h])
+            self._layers[(q, m)] = CvxpyLayer(prob, parameters=[Lt, p, G, h], variables=[u])
+        return self._layers[(q, m)]
+
+    def run(self, H, F, G, h):
+        Lt = torch.linalg.cholesky(H).mT  # u^T H u = |L^T u|^2
+        (u,) = self._layer(F.shape[1], G.shape[1])(Lt, F, G, h)
+        return u
+
+
+class Proxsuite(Solver):
+    name = "proxsuite"
+
+    def available(self):
+        try:
+            from proxsuite.torch.qplayer import QPFunction  # noqa: F401
+        except ImportError as exc:
+            return f"not installed ({exc})"
+        return None
+
+    def run(self, H, F, G, h):
+        from proxsuite.torch.qplayer import QPFunction
+
+        e = torch.empty(0, dtype=H.dtype)
+        lower = torch.full_like(h, -1e20)
+        return QPFunction()(H, F, e, e, G, lower, h)[0]
+
+
+PEERS: dict[str, Callable[[], Solver]] = {"qpth": Qpth, "cvxpylayers": Cvxpylayers, "proxsuite": Proxsuite}
+
+
+# --------------------------------------------------------------------------------------------- references
+def clarabel_reference(H, F, G, h):
+    """Tight Clarabel solutions (rows of None where Clarabel does not report Solved)."""
+    import clarabel
+    import scipy.sparse as sp
+
+    out = []
+    for b in range(F.shape[0]):
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-12
+        settings.tol_ktratio = 1e-10
+        settings.max_iter = 300
+        P = sp.triu(sp.csc_matrix(H[b].numpy())).tocsc()
+        solver = clarabel.DefaultSolver(P, F[b].numpy(), sp.csc_matrix(G[b].numpy()), h[b].numpy(),
+                                        [clarabel.NonnegativeConeT(G.shape[1])], settings)
+        sol = solver.solve()
+        out.append(np.array(sol.x) if str(sol.status) == "Solved" else None)
+    return out
+
+
+def forward_backward(solver: Solver, H, F, G, h, w):
+    """One timed forward + backward; returns (seconds, u, grads)."""
+    leaves = [t.detach().clone().requires_grad_(True) for t in (H, F, G, h)]
+    t0 = time.perf_counter()
+    u = solver.run(*leaves)
+    (u * w).sum().backward()
+    elapsed = time.perf_counter() - t0
+    return elapsed, u.detach(), [t.grad for t in leaves]
+
+
+def fd_gradient_error(H, F, G, h, w, n: int, step: float = 1e-6) -> float:
+    """Max |autograd - central difference| of dL/dF and dL/dh for the first ``n`` instances of hocbf."""
+    H, F, G, h, w = (t[:n] for t in (H, F, G, h, w))
+    _, _, grads = forward_backward(Hocbf(), H, F, G, h, w)
+    worst = 0.0
+
+    def loss(F_, h_):
+        with torch.no_grad():
+            return float((solve_qp(H, F_, G, h_, infeasible="flag").u * w).sum())
+
+    for which, x in ((1, F), (3, h)):
+        for i in range(x.numel()):
+            xp, xm = x.clone(), x.clone()
+            xp.view(-1)[i] += step
+            xm.view(-1)[i] -= step
+            args_p = (xp, h) if which == 1 else (F, xp)
+            args_m = (xm, h) if which == 1 else (F, xm)
+            fd = (loss(*args_p) - loss(*args_m)) / (2 * step)
+            worst = max(worst, abs(fd - float(grads[which].view(-1)[i])))
+    return worst
+
+
+# ------------------------------------------------------------------------------------------------- runner
+def run(args) -> dict:
+    torch.set_num_threads(args.threads)
+    sizes = QUICK_SIZES if args.quick else SIZES
+    batches = QUICK_BATCHES if args.quick else BATCHES
+    if args.sizes:
+        sizes = tuple(tuple(int(v) for v in s.split("x")) for s in args.sizes.split(","))
+    if args.batches:
+        batches = tuple(int(b) for b in args.batches.split(","))
+    peers = [PEERS[p]() for p in args.peers.split(",") if p]
+    skipped = {p.name: p.available() for p in peers if p.available()}
+    peers = [p for p in peers if p.name not in skipped]
+    solvers: list[Solver] = [Hocbf(), *peers]
+    results = {"timing": [], "accuracy": {}, "infeasible": {}, "skipped": skipped, "fd": {}}
+    start = time.perf_counter()
+    for q, m in sizes:
+        stopped: dict[str, str] = {}
+        acc = {s.name: {"err": 0.0, "grad": 0.0, "nan": 0, "checked": 0} for s in solvers}
+        for B in batches:
+            H, F, G, h, w = make_problems(q, m, B, seed=args.seed + B)
+            reps = args.repeats if B <= 4096 else max(1, args.repeats // 2)
+            times: dict[str, list[float]] = {s.name: [] for s in solvers}
+            outputs: dict[str, tuple] = {}
+            for rep in range(reps + 1):  # first round warms up (also builds cvxpylayers problems)
+                for s in solvers:
+                    if s.name in stopped:
+                        continue
+                    try:
+                        t, u, grads = forward_backward(s, H, F, G, h, w)
+                    except Exception as exc:  # noqa: BLE001 - a peer failing is a result
+                        stopped[s.name] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:80]}"
+                        continue
+                    if rep:
+                        times[s.name].append(t)
+                    outputs[s.name] = (u, grads)
+                    if t * reps > args.cell_budget:
+                        stopped[s.name] = f"time budget ({args.cell_budget:.0f} s per cell) exceeded at B={B}"
+            row = {"size": (q, m), "batch": B}
+            for s in solvers:
+                ts = times[s.name]
+                row[s.name] = statistics.median(ts) if ts else None
+            results["timing"].append(row)
+            # accuracy on a subset
+            n = min(B, N_REFERENCE)
+            ref = clarabel_reference(H[:n], F[:n], G[:n], h[:n])
+            ours = outputs.get("hocbf")
+            for s in solvers:
+                if s.name not in outputs:
+                    continue
+                u, grads = outputs[s.name]
+                a = acc[s.name]
+                a["nan"] += int(torch.isnan(u).sum()) + sum(int(torch.isnan(g).sum()) for g in grads if g is not None)
+                for b, x in enumerate(ref):
+                    if x is not None:
+                        a["err"] = max(a["err"], float(np.abs(u[b].numpy() - x).max()))
+                        a["checked"] += 1
+                if s.name != "hocbf" and ours is not None:
+                    pairs = list(zip(grads, ours[1]))[0 if s.grads_H else 1 :]
+                    a["grad"] = max(a["grad"], max(float((g[:n] - r[:n]).abs().max()) for g, r in pairs))
+            if time.perf_counter() - start > args.total_budget:
+                print(f"total budget of {args.total_budget:.0f} s reached; stopping", file=sys.stderr)
+                break
+            print(f"{q}x{m} B={B}: " + ", ".join(
+                f"{k}={v * 1e3:.2f} ms" for k, v in row.items() if k not in ("size", "batch") and v is not None),
+                file=sys.stderr, flush=True)
+        H, F, G, h, w = make_problems(q, m, 16, seed=args.seed)
+        acc["hocbf"]["grad"] = fd_gradient_error(H, F, G, h, w, N_FD)
+        results["accuracy"][(q, m)] = acc
+        results["stopped_" + f"{q}x{m}"] = stopped
+        # infeasible instances
+        H, F, G, h, bad = make_infeasible(q, m, 16, seed=args.seed + 7)
+        inf = {}
+        for s in solvers:
+            inf[s.name] = infeasible_behaviour(s, H, F, G, h, bad)
+        results["infeasible"][(q, m)] = inf
+    results["elapsed"] = time.perf_counter() - start
+    return results
+
+
+def infeasible_behaviour(s: Solver, H, F, G, h, bad) -> str:
+    """How a solver reports the infeasible half of a batch."""
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            with contextlib.redirect_stdout(io.StringIO()) as out:
+                u = s.run(*(t.clone() for t in (H, F, G, h))).detach()
+    except Exception as exc:  # noqa: BLE001
+        return f"raises {type(exc).__name__} for the whole batch"
+    if isinstance(s, Hocbf):
+        status = s.status(H, F, G, h)
+        flagged = int((status[bad] == Status.INFEASIBLE).sum())
+        wrong = int((status[~bad] != Status.OPTIMAL).sum())
+        return f"flagged {flagged}/{int(bad.sum())} (status INFEASIBLE), {wrong} false alarms, finite output"
+    nan = int(torch.isnan(u[bad]).any(-1).sum())
+    viol = float(((G[bad] @ u[bad].unsqueeze(-1)).squeeze(-1) - h[bad]).clamp(min=0).max())
+    noise = "warning printed" if (caught or out.getvalue().strip()) else "no warning"
+    return f"not flagged ({noise}); returns {'NaN' if nan else 'finite'} u with max violation {viol:.2g}"
+
+
+# ------------------------------------------------------------------------------------------------- report
+def machine() -> str:
+    cpu = platform.processor() or "?"
+    with contextlib.suppress(OSError):
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    return f"{cpu}, {os.cpu_count()} cores visible (shared with other jobs), torch {torch.__version__}"
+
+
+def _fmt_ms(x):
+    return "—" if x is None else (f"{x * 1e3:.3g}" if x < 1 else f"{x * 1e3:,.0f}")
+
+
+def markdown(results: dict, args, command: str) -> str:
+    names = ["hocbf"] + [n for n in ("qpth", "cvxpylayers", "proxsuite") if n in args.peers.split(",")
+                         and n not in results["skipped"]]
+    lines = [
+        "# QP layer benchmark (forward + backward, float64, CPU)",
+        "",
+        f"- command: `{command}`",
+        f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}",
+        f"- machine: {machine()}; torch threads: {args.threads}",
+        f"- total run time: {results['elapsed']:.0f} s",
+        "- instances: random feasible QPs, SPD `H` (condition <= 10), `G ~ N(0, 1)`, `h = G u_f + U(0, 1)`;",
+        "  loss `sum(w * u)` backpropagated to `H, F, G, h`; the same tensors for every solver.",
+        "- times: median wall time in ms over repeats (peers interleaved with hocbf); ratio = peer / hocbf.",
+    ]
+    if results["skipped"]:
+        lines.append("- skipped: " + "; ".join(f"{k}: {v}" for k, v in results["skipped"].items()))
+    lines += ["", "## Time (ms) and ratio to hocbf", ""]
+    header = "| size (q, m) | batch | " + " | ".join(names) + " |"
+    lines += [header, "|" + "---|" * (len(names) + 2)]
+    for row in results["timing"]:
+        cells = []
+        base = row.get("hocbf")
+        for n in names:
+            t = row.get(n)
+            if n == "hocbf" or t is None or base is None:
+                cells.append(_fmt_ms(t))
+            else:
+                cells.append(f"{_fmt_ms(t)} ({t / base:.1f}x)")
+        lines.append(f"| {row['size']} | {row['batch']} | " + " | ".join(cells) + " |")
+    lines += ["", "## Accuracy", "",
+              "Max |u - u_Clarabel| over the checked instances (first 32 of every batch, Clarabel at 1e-12); "
+              "gradient error: hocbf vs central finite differences (dL/dF, dL/dh), peers vs hocbf "
+              "(dL/dH, dL/dF, dL/dG, dL/dh; cvxpylayers without dL/dH); NaN count in u and gradients.", "",
+              "| size | solver | instances | max error | gradient error | NaN |", "|---|---|---|---|---|---|"]
+    for size, acc in results["accuracy"].items():
+        for n in names:
+            a = acc.get(n)
+            if a and a["checked"]:
+                lines.append(f"| {size} | {n} | {a['checked']} | {a['err']:.1e} | {a['grad']:.1e} | {a['nan']} |")
+    lines += ["", "## Infeasible instances (16 per size, half infeasible)", "", "| size | solver | behaviour |",
+              "|---|---|---|"]
+    for size, inf in results["infeasible"].items():
+        for n in names:
+            if n in inf:
+                lines.append(f"| {size} | {n} | {inf[n]} |")
+    notes = [(k[8:], v) for k, v in results.items() if k.startswith("stopped_") and v]
+    if notes:
+        lines += ["", "## Cells not run", ""]
+        for size, stop in notes:
+            for n, why in stop.items():
+                lines.append(f"- {size} {n}: {why}")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="few sizes and batches (about a minute)")
+    parser.add_argument("--sizes", default="", help="e.g. 2x3,2x8 (controls x rows)")
+    parser.add_argument("--batches", default="", help="e.g. 1,64,1024")
+    parser.add_argument("--peers", default="qpth,cvxpylayers,proxsuite")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--cell-budget", type=float, default=20.0, help="seconds per (size, solver) before "
+                        "larger batches are skipped")
+    parser.add_argument("--total-budget", type=float, default=540.0, help="seconds for the whole run")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="", help="write the Markdown report here")
+    args = parser.parse_args(argv)
+    results = run(args)
+    text = markdown(results, args, "python benchmarks/qp_layer.py " + " ".join(argv if argv is not None
+                                                                                 else sys.argv[1:]))
+    print(text)
+    if args.out:
+        with open(args.out, "w") as fh:
+            fh.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
