@@ -87,7 +87,8 @@ def main(argv=None) -> int:
 
 
 # ---------------------------------------------------------------------- simulate
-def _obstacle_count(text: str):
+def obstacle_count(text: str):
+    """``--obstacles`` argument: ``"N"`` -> N, ``"LOW-HIGH"`` -> (LOW, HIGH)."""
     try:
         if "-" in text:
             lo, hi = (int(v) for v in text.split("-", 1))
@@ -104,7 +105,7 @@ def _simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=200, help="step limit per episode, 0.1 s each (default 200)")
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--obstacles", type=_obstacle_count, default=1, help="obstacles per episode: N or LOW-HIGH")
+    p.add_argument("--obstacles", type=obstacle_count, default=1, help="obstacles per episode: N or LOW-HIGH")
     p.add_argument("--disks", type=int, default=None, help="disk HOCBF slots (default: max obstacles)")
     p.add_argument("--road", choices=("random", "straight", "s_bend", "mixed"), default="random")
     p.add_argument("--penalties", type=float, nargs=2, default=None, metavar=("P1", "P2"),

@@ -972,18 +972,10 @@ def iterate_sequences(data: dict | str | os.PathLike, batch_size: int = 8, seq_l
 GENERATE_HELP = "Generate the NMPC-expert camera dataset (sharded, resumable)."
 
 
-def _obstacles_arg(text: str):
-    try:
-        if "-" in text:
-            lo, hi = (int(v) for v in text.split("-", 1))
-            return (lo, hi)
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--obstacles takes N or LOW-HIGH, got {text!r}") from None
-
-
 def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``generate`` command."""
+    from examples.vehicle.cli import obstacle_count
+
     p.add_argument("--out", type=Path, required=True, help="dataset directory (resumes if it exists)")
     p.add_argument("--size", choices=sorted(SIZES), default="small",
                    help="preset episodes x steps: " + ", ".join(f"{k} {e}x{t}" for k, (e, t) in SIZES.items()))
@@ -996,7 +988,7 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shard-episodes", type=int, default=16, help="episodes per shard (default 16)")
     p.add_argument("--obstacle-fraction", type=float, default=0.75,
                    help="fraction of episodes with obstacles; the rest are lane following only (default 0.75)")
-    p.add_argument("--obstacles", type=_obstacles_arg, default=1, help="cars per obstacle episode: N or LOW-HIGH")
+    p.add_argument("--obstacles", type=obstacle_count, default=1, help="cars per obstacle episode: N or LOW-HIGH")
     p.add_argument("--road", choices=("random", "straight", "s_bend", "mixed"), default="mixed")
     p.add_argument("--image-size", type=int, nargs=2, default=(80, 200), metavar=("H", "W"))
     p.add_argument("--no-randomization", action="store_true", help="nominal images (no domain randomisation)")
