@@ -16,7 +16,6 @@ import argparse
 import contextlib
 import datetime
 import io
-import math
 import os
 import platform
 import statistics
@@ -187,12 +186,12 @@ def clarabel_reference(H, F, G, h):
 
 
 def forward_backward(solver: Solver, H, F, G, h, w):
-    """One timed forward + backward; returns (seconds, u, grads)."""
+    """One timed forward + backward; returns ((cpu seconds, wall seconds), u, grads)."""
     leaves = [t.detach().clone().requires_grad_(True) for t in (H, F, G, h)]
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     u = solver.run(*leaves)
     (u * w).sum().backward()
-    elapsed = time.perf_counter() - t0
+    elapsed = (time.process_time() - c0, time.perf_counter() - t0)
     return elapsed, u.detach(), [t.grad for t in leaves]
 
 
@@ -239,27 +238,30 @@ def run(args) -> dict:
         for B in batches:
             H, F, G, h, w = make_problems(q, m, B, seed=args.seed + B)
             reps = args.repeats if B <= 4096 else max(1, args.repeats // 2)
-            times: dict[str, list[float]] = {s.name: [] for s in solvers}
+            times: dict[str, list[tuple[float, float]]] = {s.name: [] for s in solvers}
             outputs: dict[str, tuple] = {}
-            for rep in range(reps + 1):  # first round warms up (also builds cvxpylayers problems)
-                for s in solvers:
+            for s in solvers:  # each solver's repeats back to back (warm caches), first one a warm-up
+                for rep in range(reps + 1):
                     if s.name in stopped:
-                        continue
+                        break
                     try:
                         t, u, grads = forward_backward(s, H, F, G, h, w)
                     except Exception as exc:  # noqa: BLE001 - a peer failing is a result
                         stopped[s.name] = f"error: {type(exc).__name__}: {str(exc).splitlines()[0][:80]}"
-                        continue
+                        break
                     if rep:
                         times[s.name].append(t)
                     outputs[s.name] = (u, grads)
-                    if t * reps > args.cell_budget:
+                    if t[1] * reps > args.cell_budget:
                         stopped[s.name] = f"time budget ({args.cell_budget:.0f} s per cell) exceeded at B={B}"
             row = {"size": (q, m), "batch": B}
+            wall = {"size": (q, m), "batch": B}
             for s in solvers:
                 ts = times[s.name]
-                row[s.name] = statistics.median(ts) if ts else None
+                row[s.name] = statistics.median(t[0] for t in ts) if ts else None
+                wall[s.name] = statistics.median(t[1] for t in ts) if ts else None
             results["timing"].append(row)
+            results.setdefault("wall", []).append(wall)
             # accuracy on a subset
             n = min(B, N_REFERENCE)
             ref = clarabel_reference(H[:n], F[:n], G[:n], h[:n])
@@ -280,7 +282,7 @@ def run(args) -> dict:
             if time.perf_counter() - start > args.total_budget:
                 print(f"total budget of {args.total_budget:.0f} s reached; stopping", file=sys.stderr)
                 break
-            print(f"{q}x{m} B={B}: " + ", ".join(
+            print(f"{q}x{m} B={B} (cpu): " + ", ".join(
                 f"{k}={v * 1e3:.2f} ms" for k, v in row.items() if k not in ("size", "batch") and v is not None),
                 file=sys.stderr, flush=True)
         H, F, G, h, w = make_problems(q, m, 16, seed=args.seed)
@@ -332,6 +334,21 @@ def _fmt_ms(x):
     return "—" if x is None else (f"{x * 1e3:.3g}" if x < 1 else f"{x * 1e3:,.0f}")
 
 
+def _table(rows, names) -> list[str]:
+    lines = []
+    for row in rows:
+        cells = []
+        base = row.get("hocbf")
+        for n in names:
+            t = row.get(n)
+            if n == "hocbf" or t is None or base is None:
+                cells.append(_fmt_ms(t))
+            else:
+                cells.append(f"{_fmt_ms(t)} ({t / base:.1f}x)")
+        lines.append(f"| {row['size']} | {row['batch']} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def markdown(results: dict, args, command: str) -> str:
     names = ["hocbf"] + [n for n in ("qpth", "cvxpylayers", "proxsuite") if n in args.peers.split(",")
                          and n not in results["skipped"]]
@@ -344,23 +361,16 @@ def markdown(results: dict, args, command: str) -> str:
         f"- total run time: {results['elapsed']:.0f} s",
         "- instances: random feasible QPs, SPD `H` (condition <= 10), `G ~ N(0, 1)`, `h = G u_f + U(0, 1)`;",
         "  loss `sum(w * u)` backpropagated to `H, F, G, h`; the same tensors for every solver.",
-        "- times: median wall time in ms over repeats (peers interleaved with hocbf); ratio = peer / hocbf.",
+        "- times: median over repeats (run back to back after one warm-up) of the CPU time of forward + backward in ms",
+        "  (process time: robust to the other jobs on the shared cores); wall-clock medians in the second table;",
+        "  ratio = peer / hocbf.",
     ]
     if results["skipped"]:
         lines.append("- skipped: " + "; ".join(f"{k}: {v}" for k, v in results["skipped"].items()))
-    lines += ["", "## Time (ms) and ratio to hocbf", ""]
     header = "| size (q, m) | batch | " + " | ".join(names) + " |"
-    lines += [header, "|" + "---|" * (len(names) + 2)]
-    for row in results["timing"]:
-        cells = []
-        base = row.get("hocbf")
-        for n in names:
-            t = row.get(n)
-            if n == "hocbf" or t is None or base is None:
-                cells.append(_fmt_ms(t))
-            else:
-                cells.append(f"{_fmt_ms(t)} ({t / base:.1f}x)")
-        lines.append(f"| {row['size']} | {row['batch']} | " + " | ".join(cells) + " |")
+    for title, key in (("CPU time (ms) and ratio to hocbf", "timing"), ("Wall time (ms) and ratio to hocbf", "wall")):
+        lines += ["", f"## {title}", "", header, "|" + "---|" * (len(names) + 2)]
+        lines += _table(results.get(key, []), names)
     lines += ["", "## Accuracy", "",
               "Max |u - u_Clarabel| over the checked instances (first 32 of every batch, Clarabel at 1e-12); "
               "gradient error: hocbf vs central finite differences (dL/dF, dL/dh), peers vs hocbf "
@@ -393,7 +403,7 @@ def main(argv=None) -> int:
     parser.add_argument("--batches", default="", help="e.g. 1,64,1024")
     parser.add_argument("--peers", default="qpth,cvxpylayers,proxsuite")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the 2 cores are shared)")
     parser.add_argument("--cell-budget", type=float, default=20.0, help="seconds per (size, solver) before "
                         "larger batches are skipped")
     parser.add_argument("--total-budget", type=float, default=540.0, help="seconds for the whole run")

@@ -186,3 +186,30 @@ def test_hypothesis_integer_qps_match_clarabel(problem, method):
     else:
         assert int(res.status) == Status.INFEASIBLE
         assert ref is None, status
+
+
+def test_two_control_fast_path_matches_the_full_enumeration(monkeypatch):
+    """Large batches row-check only dual-feasible candidates; the choice must equal the full enumeration."""
+    import hocbf.qp.planar as planar
+
+    rng = np.random.default_rng(77)
+    B, m = 600, 8
+    H = torch.tensor(np.stack([random_spd(rng, 2, 10.0) for _ in range(B)]))
+    F = torch.tensor(3 * rng.standard_normal((B, 2)))
+    G = torch.tensor(rng.standard_normal((B, m, 2)))
+    h = torch.tensor(rng.standard_normal((B, m)) + 0.8)
+    G[::7, 1] = -G[::7, 0]  # some infeasible instances (g u <= -1 and -g u <= -1) ...
+    h[::7, :2] = -1.0
+    G[3::11, 2] = G[3::11, 3]  # ... and some exactly parallel / degenerate rows
+    h[3::11, 2] = h[3::11, 3]
+    fast = solve_qp(H, F, G, h, infeasible="flag")
+    monkeypatch.setattr(planar, "_COMPACT_MIN_BATCH", 10**9)
+    full = solve_qp(H, F, G, h, infeasible="flag")
+    assert torch.equal(fast.status, full.status) and (fast.status == Status.INFEASIBLE).sum() >= B // 7
+    assert torch.equal(fast.active, full.active)
+    assert (fast.u - full.u).abs().max() < 1e-12
+    for b in range(0, B, 37):
+        ref, status = clarabel_qp(H[b].numpy(), F[b].numpy(), G[b].numpy(), h[b].numpy())
+        assert (ref is None) == (int(fast.status[b]) != Status.OPTIMAL), status
+        if ref is not None:
+            assert np.abs(fast.u[b].numpy() - ref).max() < TOL

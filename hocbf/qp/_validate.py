@@ -124,7 +124,7 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
     dtype = deciders[0].dtype
     for t in deciders[1:]:
         dtype = torch.promote_types(dtype, t.dtype)
-    tensors = {k: t.to(dtype) for k, t in tensors.items()}
+    tensors = {k: (t if t.dtype == dtype else t.to(dtype)) for k, t in tensors.items()}
 
     batch_sizes = {}
     F = tensors["F"]
@@ -169,7 +169,8 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
         Hm = tensors["H"]
         _check_finite(Hm, "H")
         Hm = Hm if Hm.dim() == 3 else Hm.unsqueeze(0)
-        Hm = 0.5 * (Hm + Hm.mT)
+        if not torch.equal(Hm, Hm.mT):  # only the symmetric part matters; symmetrise so gradients are symmetric
+            Hm = 0.5 * (Hm + Hm.mT)
     else:
         Hm = torch.eye(q, dtype=dtype, device=F.device).unsqueeze(0)
     if "G" in tensors:

@@ -81,12 +81,11 @@ def _factor(H: torch.Tensor | None):
     if H is None:
         return None, None
     h00, h10, h11 = H[:, 0, 0], H[:, 1, 0], H[:, 1, 1]
-    scale = torch.maximum(h00.abs(), h11.abs())
-    l11 = torch.sqrt(torch.clamp(h00, min=0.0))
-    l21 = h10 / torch.where(l11 > 0, l11, torch.ones_like(l11))
-    d = h11 - l21 * l21
-    ok = (h00 > 1e-14 * scale) & (d > 1e-14 * scale)
-    return (l11, l21, torch.sqrt(torch.clamp(d, min=0.0))), ok
+    l11 = torch.sqrt(h00)  # NaN for h00 < 0: caught by ``ok``
+    l21 = h10 / l11
+    d = torch.addcmul(h11, l21, l21, value=-1.0)
+    ok = (d > 1e-14 * torch.maximum(h00, h11)) & (h00 > 0)
+    return (l11, l21, torch.sqrt(d)), ok
 
 
 def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float) -> _Rows:
@@ -112,8 +111,9 @@ def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: floa
     finite = bool(torch.isfinite(hT).all())
     all_nonzero = bool(nonzero.all())
     if all_nonzero:
-        a, b = (wa / n).expand(m, B).contiguous(), (wb / n).expand(m, B).contiguous()
-        c = (hT / n).expand(m, B).contiguous() if finite else None
+        inv = 1.0 / n
+        a, b = (wa * inv).expand(m, B).contiguous(), (wb * inv).expand(m, B).contiguous()
+        c = (hT * inv).expand(m, B).contiguous() if finite else None
     else:
         n = torch.where(nonzero, n, torch.ones_like(n))
         a = (wa * nonzero / n).expand(m, B).contiguous()

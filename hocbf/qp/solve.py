@@ -24,15 +24,17 @@ INFEASIBLE_MODES = ("raise", "flag", "relax")
 
 def _planar_core(tol: float):
     def solver(H, F, G, h) -> CoreSolution:
-        sol = solve_planar(None if is_identity(H) else H, F, G, h, tol)
-        status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
+        with torch.inference_mode():  # less dispatch overhead; outputs are cloned into normal tensors below
+            sol = solve_planar(None if is_identity(H) else H, F, G, h, tol)
+            status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
+        u, lam, idx, amask, status = (t.clone() for t in (sol.u, sol.multipliers, sol.active_index, sol.active_mask,
+                                                          status))
         m = G.shape[1]
 
         def backward(grad_u):
             return planar_backward(sol, sol.feasible, grad_u, m)
 
-        return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible, status, None,
-                            0.0, backward)
+        return CoreSolution(u, lam, idx, amask, sol.feasible, status, None, 0.0, backward)
 
     return solver
 
