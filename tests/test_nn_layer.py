@@ -13,8 +13,6 @@ from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
 from hocbf.nn import BarrierLayer, BarrierOutput, barrier_qp, positive_penalty
 from hocbf.qp import Status, solve_qp
 
-torch.set_default_dtype(torch.float64)
-
 
 @pytest.fixture(autouse=True)
 def _float64_default():

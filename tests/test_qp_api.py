@@ -14,8 +14,6 @@ from hocbf.errors import InfeasibleQPError, NonFiniteInputError, ShapeError, Sol
 from hocbf.qp import QPResult, Status, solve_qp, solve_qp_numpy
 from hocbf.qp._validate import MESSAGES
 
-torch.set_default_dtype(torch.float64)
-
 
 @pytest.fixture(autouse=True)
 def _float64_default():
@@ -23,10 +21,10 @@ def _float64_default():
     torch.set_default_dtype(torch.float64)
     yield
 
-H2 = torch.eye(2)
-F2 = torch.tensor([-1.0, -1.0])
-G2 = torch.tensor([[1.0, 1.0]])
-h2 = torch.tensor([1.0])
+H2 = torch.eye(2, dtype=torch.float64)
+F2 = torch.tensor([-1.0, -1.0], dtype=torch.float64)
+G2 = torch.tensor([[1.0, 1.0]], dtype=torch.float64)
+h2 = torch.tensor([1.0], dtype=torch.float64)
 
 
 def test_public_names():

@@ -9,8 +9,6 @@ from test_qp_reference import planted_qp
 
 from hocbf.qp import Status, solve_qp
 
-torch.set_default_dtype(torch.float64)
-
 
 @pytest.fixture(autouse=True)
 def _float64_default():
