@@ -1,7 +1,8 @@
 """Batched evaluation of the vehicle obstacle HOCBF row: generated torch vs hand-written torch vs CasADi map.
 
 The hand-written formula is the closed form of the reference BarrierNet driving code (DESIGN.md section 4).
-Run from the repository root: ``python -m benchmarks.constraint_eval [--quick]``; writes ``benchmarks/CONSTRAINT_EVAL_RESULTS.md``.
+Run from the repository root: ``python -m benchmarks.constraint_eval [--quick]``; writes
+``benchmarks/CONSTRAINT_EVAL_RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import datetime
 import os
 import platform
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -81,9 +83,8 @@ def run(batches, repeats):
         err_hand = max(_rel_err(out["A"][:, 0], A_h), _rel_err(out["c"][:, 0], c_h))
         err_map = max(_rel_err(out["A"], torch.tensor(ref["A"])), _rel_err(out["c"], torch.tensor(ref["c"])))
         reps = repeats if batch < 10_000 else max(5, repeats // 10)
-        t_gen, t_hand, t_map = paired_medians(
-            [lambda: gen(xt, tt), lambda: hand_written_row(xt, tt, 7.9), lambda: cmap(x, theta)], reps
-        )
+        calls = [partial(gen, xt, tt), partial(hand_written_row, xt, tt, 7.9), partial(cmap, x, theta)]
+        t_gen, t_hand, t_map = paired_medians(calls, reps)
         rows.append((batch, t_gen, t_hand, t_map, err_hand, err_map))
         print(f"B={batch:6d}  generated {t_gen * 1e3:8.3f} ms  hand {t_hand * 1e3:8.3f} ms  "
               f"casadi map {t_map * 1e3:8.3f} ms  gen/hand {t_gen / t_hand:5.2f}  err {max(err_hand, err_map):.1e}")

@@ -19,9 +19,9 @@ from hocbf.errors import (
     ShapeError,
     SolverError,
 )
+from hocbf.filter import FilterResult, SafetyFilter
 from hocbf.interop import LQRController, closed_loop_iosystem, lqr_controller
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
-from hocbf.filter import FilterResult, SafetyFilter
 from hocbf.system import ControlAffineSystem
 
 __version__ = "0.1.0"

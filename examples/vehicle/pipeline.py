@@ -84,8 +84,8 @@ def format_paper_table(summaries: dict) -> str:
     for name, s in summaries.items():
         paper = PAPER_TABLE_1.get(name, (None, None))
         lines.append(f"| {name} | {s['episodes']} | {_fmt(s['crash_rate'])} | {_fmt(paper[0], '{:.2f}')} | "
-                     f"{_fmt(s['min_clearance_mean_m'])} | {_fmt(paper[1], '{:.2f}')} | {_fmt(s['p_lane_deviation'])} | "
-                     f"{s['collisions']} | {s['off_lane']} |")
+                     f"{_fmt(s['min_clearance_mean_m'])} | {_fmt(paper[1], '{:.2f}')} | "
+                     f"{_fmt(s['p_lane_deviation'])} | {s['collisions']} | {s['off_lane']} |")
     return "\n".join(lines)
 
 
