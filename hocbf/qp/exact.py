@@ -1,21 +1,26 @@
 """Exact QP solution for up to three controls by enumerating active sets (DESIGN 3.3).
 
 In whitened coordinates (see :mod:`hocbf.qp._whiten`) the QP is the Euclidean projection of ``v0`` onto
-``{v : Wn v <= hn}``. Its solution is the equality-constrained projection onto the rows of some active set
-``S`` of at most ``q`` linearly independent rows. Every ``S`` with ``|S| <= q`` is a candidate, computed in
-closed form (geometric formulas that keep the conditioning of nearly parallel rows at ``1/sin(angle)``):
+``{v : Wn v <= hn}`` with unit rows. Its solution is the equality-constrained projection onto the rows of some
+active set ``S`` of at most ``q`` linearly independent rows. Every ``S`` with ``|S| <= q`` is a candidate,
+computed in closed form with an orthonormal basis of the rows of ``S`` (Gram-Schmidt, applied twice), so the
+rows of ``S`` hold to rounding even when they are nearly parallel (two controls: :mod:`hocbf.qp.planar`):
 
-* ``|S| = 0``: ``v = v0``;
-* ``|S| = 1``: projection onto the hyperplane;
-* ``|S| = q``: the vertex ``Wn_S v = hn_S`` by Cramer's rule (cross products for ``q = 3``);
-* ``|S| = 2, q = 3``: projection onto the line of intersection of two planes.
+* ``|S| = 0``: ``v = v0``;  ``|S| = 1``: projection onto the hyperplane;
+* ``|S| = 2, q = 3``: projection onto the line where two planes meet;  ``|S| = q``: the vertex.
 
-A candidate is *primal feasible* when every row holds to ``tol * (|hn_j| + ||v||)``, *dual feasible* when its
-multipliers are ``>= -tol`` (scaled by the distance moved over the candidate's determinant). The solution is
-the first candidate that is both (candidates are ordered by the size of ``S``, so ties at degenerate vertices
-and weakly active rows go to the smallest active set); if rounding leaves none, the primal-feasible candidate
-closest to ``v0``. No primal-feasible candidate means the QP is infeasible. Everything is vectorised over the
-batch with no data-dependent branches.
+Tests, with ``tol`` relative (default ``1000 eps``) and ``scale = ||v|| + ||v0||`` (rows near a candidate have
+``|hn| <~ ||v||``):
+
+* *primal feasible*: every row's excess ``w_k . v - hn_k <= tol * scale``;
+* *dual feasible*: multipliers ``>= -tol`` times (distance moved) / (conditioning of ``S``);
+* *clean*: primal and dual feasible with every row held to 16 ulps of ``scale``.
+
+The solution is the clean candidate with the least excess in bins of 4 ulps, then in candidate order
+(smallest active set first: ties at degenerate vertices and weakly active rows go to the smallest set). If
+rounding leaves no clean candidate: the primal and dual feasible one with the least excess, else the
+primal-feasible one closest to ``v0``. No primal-feasible candidate means the QP is infeasible. Everything
+is vectorised over the batch; the only data-dependent branches choose between code paths for the whole batch.
 """
 
 from __future__ import annotations

@@ -49,7 +49,11 @@ def _max_step(x: torch.Tensor, dx: torch.Tensor) -> torch.Tensor:
 
 
 def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
-    """Mehrotra predictor-corrector on ``min 1/2||v - v0||^2 s.t. Wn v <= hn`` (all rows usable)."""
+    """Mehrotra predictor-corrector on ``min 1/2||v - v0||^2 s.t. Wn v <= hn`` (all rows usable).
+
+    Instances leave the working set as soon as they converge or are proven infeasible, so a few slow
+    instances do not make the whole batch iterate.
+    """
     B, m, q = Wn.shape
     eye = torch.eye(q, dtype=v0.dtype, device=v0.device)
     Wt = Wn.mT
@@ -63,9 +67,11 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
     z = z + torch.clamp(1.0 - z.amin(-1, keepdim=True), min=0.0) if m else z
     scale_d = 1.0 + v0.abs().amax(-1)
     scale_p = 1.0 + hn.abs().amax(-1) if m else torch.ones_like(scale_d)
-    done = torch.zeros(B, dtype=torch.bool, device=v0.device)
-    infeasible = torch.zeros_like(done)
-    converged = torch.zeros_like(done)
+    out_v, out_s, out_z = v.clone(), s.clone(), z.clone()
+    converged = torch.zeros(B, dtype=torch.bool, device=v0.device)
+    infeasible = torch.zeros_like(converged)
+    work = torch.arange(B, device=v0.device)
+    tiny = torch.finfo(v0.dtype).tiny
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 - iteration count reported
         rd = v - v0 + (Wt @ z.unsqueeze(-1)).squeeze(-1)
@@ -74,21 +80,33 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
         sd = scale_d + (z.amax(-1) if m else 0.0)
         gap_scale = 1.0 + 0.5 * ((v - v0) ** 2).sum(-1)
         conv = (rd.abs().amax(-1) <= ip_tol * sd) & (mu * max(m, 1) <= ip_tol * gap_scale)
+        farkas = torch.zeros_like(conv)
         if m:
             conv = conv & (rp.abs().amax(-1) <= ip_tol * scale_p)
             y = z / z.sum(-1, keepdim=True)
-            farkas = ((Wt @ y.unsqueeze(-1)).squeeze(-1).abs().amax(-1) <= 1e-3 * ip_tol ** 0.5) & (
-                (hn * y).sum(-1) < -(ip_tol ** 0.5)
-            )
-            infeasible = infeasible | (farkas & ~done)
-        converged = converged | (conv & ~done)
-        done = converged | infeasible
-        if bool(done.all()):
-            break
+            farkas = ((Wt @ y.unsqueeze(-1)).squeeze(-1).abs().amax(-1) <= 1e-3 * ip_tol**0.5) & (
+                (hn * y).sum(-1) < -(ip_tol**0.5)
+            ) & ~conv
+        done = conv | farkas
+        if bool(done.any()):  # record the finished instances and drop them from the working set
+            fin = done.nonzero().flatten()
+            rows = work.index_select(0, fin)
+            out_v.index_copy_(0, rows, v.index_select(0, fin))
+            out_s.index_copy_(0, rows, s.index_select(0, fin))
+            out_z.index_copy_(0, rows, z.index_select(0, fin))
+            converged.index_copy_(0, rows, conv.index_select(0, fin))
+            infeasible.index_copy_(0, rows, farkas.index_select(0, fin))
+            left = (~done).nonzero().flatten()
+            if left.numel() == 0:
+                work = left
+                break
+            work = work.index_select(0, left)
+            v, s, z, v0, Wn, Wt, hn = (t.index_select(0, left) for t in (v, s, z, v0, Wn, Wt, hn))
+            rd, rp, mu, scale_d, scale_p = (t.index_select(0, left) for t in (rd, rp, mu, scale_d, scale_p))
         D = z / s
         chol, _ = torch.linalg.cholesky_ex(eye + Wt @ (D.unsqueeze(-1) * Wn))
 
-        def direction(rc, rd=rd, rp=rp, chol=chol, s=s, z=z):
+        def direction(rc, rd=rd, rp=rp, chol=chol, s=s, z=z, Wn=Wn, Wt=Wt):
             rhs = -rd - (Wt @ ((rc + z * rp) / s).unsqueeze(-1)).squeeze(-1)
             dv = torch.cholesky_solve(rhs.unsqueeze(-1), chol).squeeze(-1)
             ds = -rp - (Wn @ dv.unsqueeze(-1)).squeeze(-1)
@@ -98,17 +116,19 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
         dv_a, ds_a, dz_a = direction(-s * z)
         a_aff = torch.minimum(_max_step(s, ds_a), _max_step(z, dz_a)).unsqueeze(-1)
         mu_aff = ((s + a_aff * ds_a) * (z + a_aff * dz_a)).sum(-1) / max(m, 1)
-        sigma = (mu_aff / torch.clamp(mu, min=torch.finfo(mu.dtype).tiny)).clamp(0.0, 1.0) ** 3
+        sigma = (mu_aff / torch.clamp(mu, min=tiny)).clamp(0.0, 1.0) ** 3
         dv, ds, dz = direction((sigma * mu).unsqueeze(-1) - s * z - ds_a * dz_a)
-        alpha = 0.99 * torch.minimum(_max_step(s, ds), _max_step(z, dz))
-        alpha = alpha.unsqueeze(-1)
+        alpha = (0.99 * torch.minimum(_max_step(s, ds), _max_step(z, dz))).unsqueeze(-1)
         finite = torch.isfinite(dv).all(-1) & torch.isfinite(ds).all(-1) & torch.isfinite(dz).all(-1)
-        keep = (done | ~finite).unsqueeze(-1)  # frozen instances / failed factorisations keep their iterate
-        tiny = torch.finfo(z.dtype).tiny
+        keep = (~finite).unsqueeze(-1)  # a failed factorisation keeps its iterate
         v = torch.where(keep, v, v + alpha * dv)
         s = torch.where(keep, s, torch.clamp(s + alpha * ds, min=tiny))
         z = torch.where(keep, z, torch.clamp(z + alpha * dz, min=tiny))
-    return v, s, z, converged, infeasible, it
+    if work.numel():  # not finished within max_iter: keep the last iterate
+        out_v.index_copy_(0, work, v)
+        out_s.index_copy_(0, work, s)
+        out_z.index_copy_(0, work, z)
+    return out_v, out_s, out_z, converged, infeasible, it
 
 
 def _equality_projection(v0, Wn, hn, idx, amask, delta: float, v_init, z_init):
