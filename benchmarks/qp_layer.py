@@ -253,7 +253,8 @@ def run(args) -> dict:
                         times[s.name].append(t)
                     outputs[s.name] = (u, grads)
                     if t[1] * reps > args.cell_budget:
-                        stopped[s.name] = f"time budget ({args.cell_budget:.0f} s per cell) exceeded at B={B}"
+                        stopped[s.name] = (f"larger batches skipped: {reps} calls at B={B} would exceed the "
+                                           f"{args.cell_budget:.0f} s cell budget")
             row = {"size": (q, m), "batch": B}
             wall = {"size": (q, m), "batch": B}
             for s in solvers:
