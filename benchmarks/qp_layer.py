@@ -338,6 +338,8 @@ def _fmt_ms(x):
 def _table(rows, names) -> list[str]:
     lines = []
     for row in rows:
+        if all(row.get(n) is None for n in names):
+            continue
         cells = []
         base = row.get("hocbf")
         for n in names:

@@ -100,6 +100,22 @@ def _check_finite(t: torch.Tensor, name: str, allow: str | None = None) -> None:
     raise NonFiniteInputError(MESSAGES["sign_inf"].format(name=name, sign=bad_sign, hint=hint))
 
 
+def _check_all_finite(checks) -> None:
+    """One synchronising reduction for the common case; the detailed checks only when something is off."""
+    flags = []
+    for t, _, allow in checks:
+        if t.numel() == 0:
+            continue
+        if allow is None:
+            flags.append(torch.isfinite(t).all())
+        else:  # NaN propagates into the extreme; an infinity of the allowed sign is fine
+            extreme = t.amin() if allow == "+" else t.amax()
+            flags.append(torch.isfinite(extreme) | (extreme == (float("inf") if allow == "+" else -float("inf"))))
+    if flags and not bool(torch.stack(flags).all()):
+        for t, name, allow in checks:
+            _check_finite(t, name, allow)
+
+
 def canonicalize(H, F, G, h, lo, hi) -> Canonical:
     """Validate the QP data and give every input a leading batch dimension (no copies where possible)."""
     raw = {"H": H, "F": F, "G": G, "h": h, "lo": lo, "hi": hi}
@@ -163,20 +179,17 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
         if size not in (1, B):
             raise ShapeError(MESSAGES["batch"].format(name=name, got=size, batch=B))
 
-    _check_finite(F, "F")
+    checks = [(F, "F", None)]
     F = F.expand(B, q) if F.dim() == 2 else F.unsqueeze(0).expand(B, q)
     if "H" in tensors:
         Hm = tensors["H"]
-        _check_finite(Hm, "H")
-        Hm = Hm if Hm.dim() == 3 else Hm.unsqueeze(0)
-        if not torch.equal(Hm, Hm.mT):  # only the symmetric part matters; symmetrise so gradients are symmetric
-            Hm = 0.5 * (Hm + Hm.mT)
+        checks.append((Hm, "H", None))
+        Hm = Hm if Hm.dim() == 3 else Hm.unsqueeze(0)  # only its symmetric part is used (by the solvers)
     else:
         Hm = torch.eye(q, dtype=dtype, device=F.device).unsqueeze(0)
     if "G" in tensors:
         Gm, hv = tensors["G"], tensors["h"]
-        _check_finite(Gm, "G")
-        _check_finite(hv, "h", "+")
+        checks += [(Gm, "G", None), (hv, "h", "+")]
         Gm = Gm if Gm.dim() == 3 else Gm.unsqueeze(0)
         hv = hv if hv.dim() == 2 else hv.unsqueeze(0)
     else:
@@ -186,10 +199,11 @@ def canonicalize(H, F, G, h, lo, hi) -> Canonical:
     for name, sign in (("lo", "-"), ("hi", "+")):
         if name in tensors:
             b = tensors[name]
-            _check_finite(b, name, sign)
+            checks.append((b, name, sign))
             bounds[name] = b if b.dim() == 2 else b.unsqueeze(0)
         else:
             bounds[name] = None
+    _check_all_finite(checks)
     if bounds["lo"] is not None and bounds["hi"] is not None:
         crossed = bounds["lo"] > bounds["hi"]
         if crossed.any():
@@ -204,7 +218,7 @@ def cholesky_checked(H: torch.Tensor) -> torch.Tensor | None:
     """Lower Cholesky factor of ``H`` (1 or B, q, q), ``None`` for ``H = I``; ``ValueError`` names non-PD instances."""
     if is_identity(H):
         return None
-    L, ok = cholesky(H)
+    L, ok = cholesky(0.5 * (H + H.mT))  # only the symmetric part of H matters
     bad = ~ok
     if bad.any():
         raise ValueError(MESSAGES["not_pd"].format(which=_list(bad)))

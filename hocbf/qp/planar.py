@@ -80,7 +80,8 @@ def _factor(H: torch.Tensor | None):
     """Closed-form Cholesky ``H = L L^T`` of (Bh, 2, 2): ``(L11, L21, L22)`` and a positive-definite mask."""
     if H is None:
         return None, None
-    h00, h10, h11 = H[:, 0, 0], H[:, 1, 0], H[:, 1, 1]
+    h00, h11 = H[:, 0, 0], H[:, 1, 1]
+    h10 = 0.5 * (H[:, 1, 0] + H[:, 0, 1])  # only the symmetric part of H matters
     l11 = torch.sqrt(h00)  # NaN for h00 < 0: caught by ``ok``
     l21 = h10 / l11
     d = torch.addcmul(h11, l21, l21, value=-1.0)
@@ -152,7 +153,7 @@ def _common(R: _Rows, tol: float):
         i, j = torch.triu_indices(m, m, offset=1, device=a.device)
         okp = okp & R.usable.index_select(0, i) & R.usable.index_select(0, j)
     lo_p = torch.minimum(torch.addcmul(pi[3], K, pj[3], value=-1.0), torch.addcmul(pj[3], K, pi[3], value=-1.0))
-    return r, n0, mtol, pi, pj, det, K, okp, lo_p
+    return r, n0, mtol, pi, pj, det, K, okp, lo_p, S
 
 
 def _choose_full(R: _Rows, tol: float, common):
@@ -161,7 +162,7 @@ def _choose_full(R: _Rows, tol: float, common):
     m, B = a.shape
     dtype, device = a.dtype, a.device
     eps = torch.finfo(dtype).eps
-    r, n0, mtol, pi, pj, det, K, okp, lo_p = common
+    r, n0, mtol, pi, pj, det, K, okp, lo_p, _ = common
     C = 1 + m + pi[0].shape[0]
     all_ok = bool(okp.all())
     if all_ok:
@@ -205,7 +206,7 @@ def _choose_compact(R: _Rows, tol: float, common):
     m, B = a.shape
     dtype, device = a.dtype, a.device
     eps = torch.finfo(dtype).eps
-    r, n0, mtol, pi, pj, det, K, okp, lo_p = common
+    r, n0, mtol, pi, pj, det, K, okp, lo_p, _ = common
     P_ = pi[0].shape[0]
     C = 1 + m + P_
     D = torch.cat((torch.ones(1, B, dtype=torch.bool, device=device), r >= -mtol, okp & (lo_p >= -mtol * det.abs())))
@@ -297,14 +298,12 @@ def solve_planar(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: to
     amask = torch.stack((k1, k2), -1)
     x0, y0 = R.x0, R.y0
     if m:
-        r = common[0]
+        S = common[-1]  # [a; b; c; r] (4m, B)
         sel = idx.t()  # (2, B)
-        ga = R.a.gather(0, sel)
-        gb = R.b.gather(0, sel)
-        gc = R.c.gather(0, sel)
-        gr = r.gather(0, sel)
+        g8 = S.gather(0, torch.cat((sel, sel + m, sel + 2 * m, sel + 3 * m)))  # (8, B)
         gn = R.n.gather(0, sel)
-        a1, a2, b1, b2 = ga[0], ga[1], gb[0], gb[1]
+        a1, a2, b1, b2 = g8[0], g8[1], g8[2], g8[3]
+        gc, gr = g8[4:6], g8[6:8]
         single = k1 & ~k2
         det = torch.addcmul(a1 * b2, b1, a2, value=-1.0)
         dsafe = torch.where(k2, det, torch.ones_like(det))
