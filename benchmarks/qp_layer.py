@@ -40,14 +40,19 @@ N_FD = 3  # instances whose hocbf gradient is checked by central differences
 
 
 # ----------------------------------------------------------------------------------------------- problems
-def make_problems(q: int, m: int, B: int, seed: int):
-    """Random feasible QPs: SPD ``H`` (condition <= 10), ``G`` normal, ``h = G u_f + s`` with ``s`` in [0, 1]."""
+def make_problems(q: int, m: int, B: int, seed: int, hessian: str = "random"):
+    """Random feasible QPs: SPD ``H`` (condition <= 10), ``G`` normal, ``h = G u_f + s`` with ``s`` in [0, 1].
+
+    ``hessian="identity"``: ``H = I`` shared by the batch (unbatched (q, q)), as in BarrierNet.
+    """
     gen = torch.Generator().manual_seed(seed)
     A = torch.randn(B, q, q, generator=gen, dtype=torch.float64)
     Q, _ = torch.linalg.qr(A)
     eig = 1.0 + 9.0 * torch.rand(B, q, generator=gen, dtype=torch.float64)
     H = (Q * eig.unsqueeze(1)) @ Q.mT
     H = 0.5 * (H + H.mT)
+    if hessian == "identity":
+        H = torch.eye(q, dtype=torch.float64)
     F = 3.0 * torch.randn(B, q, generator=gen, dtype=torch.float64)
     G = torch.randn(B, m, q, generator=gen, dtype=torch.float64)
     u_f = 0.5 * torch.randn(B, q, generator=gen, dtype=torch.float64)
@@ -56,9 +61,9 @@ def make_problems(q: int, m: int, B: int, seed: int):
     return H, F, G, h, w
 
 
-def make_infeasible(q: int, m: int, B: int, seed: int):
+def make_infeasible(q: int, m: int, B: int, seed: int, hessian: str = "random"):
     """Half of the instances get the contradictory rows ``g u <= -1`` and ``-g u <= -1``."""
-    H, F, G, h, w = make_problems(q, m, B, seed)
+    H, F, G, h, w = make_problems(q, m, B, seed, hessian)
     bad = torch.arange(B) % 2 == 1
     G = G.clone()
     h = h.clone()
@@ -138,7 +143,7 @@ class Cvxpylayers(Solver):
         return self._layers[(q, m)]
 
     def run(self, H, F, G, h):
-        Lt = torch.linalg.cholesky(H).mT  # u^T H u = |L^T u|^2
+        Lt = torch.linalg.cholesky(H).mT  # u^T H u = |L^T u|^2 (unbatched when H is shared)
         (u,) = self._layer(F.shape[1], G.shape[1])(Lt, F, G, h)
         return u
 
@@ -197,7 +202,8 @@ def forward_backward(solver: Solver, H, F, G, h, w):
 
 def fd_gradient_error(H, F, G, h, w, n: int, step: float = 1e-6) -> float:
     """Max |autograd - central difference| of dL/dF and dL/dh for the first ``n`` instances of hocbf."""
-    H, F, G, h, w = (t[:n] for t in (H, F, G, h, w))
+    H = H if H.dim() == 2 else H[:n]
+    F, G, h, w = (t[:n] for t in (F, G, h, w))
     _, _, grads = forward_backward(Hocbf(), H, F, G, h, w)
     worst = 0.0
 
@@ -236,7 +242,7 @@ def run(args) -> dict:
         stopped: dict[str, str] = {}
         acc = {s.name: {"err": 0.0, "grad": 0.0, "nan": 0, "checked": 0} for s in solvers}
         for B in batches:
-            H, F, G, h, w = make_problems(q, m, B, seed=args.seed + B)
+            H, F, G, h, w = make_problems(q, m, B, seed=args.seed + B, hessian=args.hessian)
             reps = args.repeats if B <= 4096 else max(1, args.repeats // 2)
             times: dict[str, list[tuple[float, float]]] = {s.name: [] for s in solvers}
             outputs: dict[str, tuple] = {}
@@ -265,7 +271,7 @@ def run(args) -> dict:
             results.setdefault("wall", []).append(wall)
             # accuracy on a subset
             n = min(B, N_REFERENCE)
-            ref = clarabel_reference(H[:n], F[:n], G[:n], h[:n])
+            ref = clarabel_reference(H[:n] if H.dim() == 3 else H.expand(n, -1, -1), F[:n], G[:n], h[:n])
             ours = outputs.get("hocbf")
             for s in solvers:
                 if s.name not in outputs:
@@ -279,19 +285,20 @@ def run(args) -> dict:
                         a["checked"] += 1
                 if s.name != "hocbf" and ours is not None:
                     pairs = list(zip(grads, ours[1]))[0 if s.grads_H else 1 :]
-                    a["grad"] = max(a["grad"], max(float((g[:n] - r[:n]).abs().max()) for g, r in pairs))
+                    a["grad"] = max(a["grad"], max(float((g[:n] - r[:n]).abs().max() if g.dim() > 2 or i else
+                                                         (g - r).abs().max()) for i, (g, r) in enumerate(pairs)))
             if time.perf_counter() - start > args.total_budget:
                 print(f"total budget of {args.total_budget:.0f} s reached; stopping", file=sys.stderr)
                 break
             print(f"{q}x{m} B={B} (cpu): " + ", ".join(
                 f"{k}={v * 1e3:.2f} ms" for k, v in row.items() if k not in ("size", "batch") and v is not None),
                 file=sys.stderr, flush=True)
-        H, F, G, h, w = make_problems(q, m, 16, seed=args.seed)
+        H, F, G, h, w = make_problems(q, m, 16, seed=args.seed, hessian=args.hessian)
         acc["hocbf"]["grad"] = fd_gradient_error(H, F, G, h, w, N_FD)
         results["accuracy"][(q, m)] = acc
         results["stopped_" + f"{q}x{m}"] = stopped
         # infeasible instances
-        H, F, G, h, bad = make_infeasible(q, m, 16, seed=args.seed + 7)
+        H, F, G, h, bad = make_infeasible(q, m, 16, seed=args.seed + 7, hessian=args.hessian)
         inf = {}
         for s in solvers:
             inf[s.name] = infeasible_behaviour(s, H, F, G, h, bad)
@@ -356,13 +363,15 @@ def markdown(results: dict, args, command: str) -> str:
     names = ["hocbf"] + [n for n in ("qpth", "cvxpylayers", "proxsuite") if n in args.peers.split(",")
                          and n not in results["skipped"]]
     lines = [
-        "# QP layer benchmark (forward + backward, float64, CPU)",
+        "# QP layer benchmark (forward + backward, float64, CPU)" + (", H = I" if args.hessian == "identity" else ""),
         "",
         f"- command: `{command}`",
         f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}",
         f"- machine: {machine()}; torch threads: {args.threads}",
         f"- total run time: {results['elapsed']:.0f} s",
-        "- instances: random feasible QPs, SPD `H` (condition <= 10), `G ~ N(0, 1)`, `h = G u_f + U(0, 1)`;",
+        ("- instances: random feasible QPs, SPD `H` per instance (condition <= 10)" if args.hessian == "random" else
+         "- instances: random feasible QPs, `H = I` shared by the batch (BarrierNet)") +
+        ", `G ~ N(0, 1)`, `h = G u_f + U(0, 1)`;",
         "  loss `sum(w * u)` backpropagated to `H, F, G, h`; the same tensors for every solver.",
         "- times: median over repeats (run back to back after one warm-up) of the CPU time of forward + backward in ms",
         "  (process time: robust to the other jobs on the shared cores); wall-clock medians in the second table;",
@@ -411,6 +420,8 @@ def main(argv=None) -> int:
                         "larger batches are skipped")
     parser.add_argument("--total-budget", type=float, default=540.0, help="seconds for the whole run")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--hessian", choices=("random", "identity"), default="random",
+                        help="random SPD H per instance, or H = I shared by the batch (BarrierNet)")
     parser.add_argument("--out", default="", help="write the Markdown report here")
     args = parser.parse_args(argv)
     results = run(args)
