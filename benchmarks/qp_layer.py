@@ -186,8 +186,42 @@ def clarabel_reference(H, F, G, h):
         solver = clarabel.DefaultSolver(P, F[b].numpy(), sp.csc_matrix(G[b].numpy()), h[b].numpy(),
                                         [clarabel.NonnegativeConeT(G.shape[1])], settings)
         sol = solver.solve()
-        out.append(np.array(sol.x) if str(sol.status) == "Solved" else None)
+        if str(sol.status) != "Solved":
+            out.append(None)
+            continue
+        out.append(_polish(H[b].numpy(), F[b].numpy(), G[b].numpy(), h[b].numpy(), np.array(sol.x)))
     return out
+
+
+def _polish(H, F, G, h, x, tol=1e-7):
+    """Active-set polish of an interior point solution (as OSQP does), in NumPy.
+
+    Interior point methods reach only ~sqrt(tol) at weakly active rows; re-solve the equality-constrained
+    QP on the rows with slack < ``tol`` (then without those whose multiplier comes out negative) and keep
+    the result when it satisfies the KKT conditions better than ``x``.
+    """
+    def kkt(active):
+        Ga = G[active]
+        K = np.block([[H, Ga.T], [Ga, np.zeros((len(Ga), len(Ga)))]])
+        sol = np.linalg.lstsq(K, np.concatenate([-F, h[active]]), rcond=None)[0]
+        return sol[: len(F)], sol[len(F) :]
+
+    def residual(u, active, lam):
+        full = np.zeros(len(h))
+        full[active] = lam
+        return max(np.abs(H @ u + F + G.T @ full).max(), max(0.0, (G @ u - h).max()), max(0.0, -full.min(initial=0)))
+
+    best, best_r = x, None
+    active = np.flatnonzero(h - G @ x < tol * (1 + np.abs(h)))
+    for _ in range(3):
+        u, lam = kkt(active)
+        r = residual(u, active, lam)
+        if best_r is None or r < best_r:
+            best, best_r = u, r
+        if (lam >= 0).all():
+            break
+        active = active[lam >= 0]
+    return best
 
 
 def forward_backward(solver: Solver, H, F, G, h, w):
@@ -384,7 +418,9 @@ def markdown(results: dict, args, command: str) -> str:
         lines += ["", f"## {title}", "", header, "|" + "---|" * (len(names) + 2)]
         lines += _table(results.get(key, []), names)
     lines += ["", "## Accuracy", "",
-              "Max |u - u_Clarabel| over the checked instances (first 32 of every batch, Clarabel at 1e-12); "
+              "Max |u - u_ref| over the checked instances (first 32 of every batch; u_ref: Clarabel at 1e-12, "
+              "polished on its active set in NumPy, since an interior point method is only ~1e-8 accurate at "
+              "weakly active rows); "
               "gradient error: hocbf vs central finite differences (dL/dF, dL/dh), peers vs hocbf "
               "(dL/dH, dL/dF, dL/dG, dL/dh; cvxpylayers without dL/dH); NaN count in u and gradients.", "",
               "| size | solver | instances | max error | gradient error | NaN |", "|---|---|---|---|---|---|"]
