@@ -44,8 +44,10 @@ def compress(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 def _max_step(x: torch.Tensor, dx: torch.Tensor) -> torch.Tensor:
     """Largest ``a`` in (0, 1] with ``x + a dx >= 0`` per instance (x > 0)."""
-    ratio = torch.where(dx < 0, -x / torch.where(dx < 0, dx, -torch.ones_like(dx)), torch.full_like(x, float("inf")))
-    return torch.clamp(ratio.amin(dim=-1), max=1.0) if x.shape[-1] else x.new_ones(x.shape[0])
+    if not x.shape[-1]:
+        return x.new_ones(x.shape[0])
+    ratio = torch.where(dx < 0, -x / dx, float("inf"))  # the unselected branch may hold inf/NaN: never used
+    return torch.clamp(ratio.amin(dim=-1), max=1.0)
 
 
 def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
