@@ -14,6 +14,7 @@ from hocbf.errors import (
     NameMismatchError,
     NonFiniteInputError,
     NotAffineError,
+    NotPositiveDefiniteError,
     PenaltyError,
     RelativeDegreeError,
     ShapeError,
@@ -53,6 +54,7 @@ __all__ = [
     "NameMismatchError",
     "PenaltyError",
     "NonFiniteInputError",
+    "NotPositiveDefiniteError",
     "InfeasibleQPError",
     "SolverError",
 ]

@@ -13,6 +13,7 @@ __all__ = [
     "NameMismatchError",
     "PenaltyError",
     "NonFiniteInputError",
+    "NotPositiveDefiniteError",
     "InfeasibleQPError",
     "SolverError",
 ]
@@ -47,6 +48,10 @@ class PenaltyError(HocbfError, ValueError):
 
 class NonFiniteInputError(HocbfError, ValueError):
     """An input contains NaN or infinity."""
+
+
+class NotPositiveDefiniteError(HocbfError, ValueError):
+    """A QP Hessian is not symmetric positive definite."""
 
 
 class InfeasibleQPError(HocbfError, RuntimeError):

@@ -10,7 +10,7 @@ import torch
 from test_qp_reference import clarabel_qp
 
 import hocbf.qp as qp
-from hocbf.errors import InfeasibleQPError, NonFiniteInputError, ShapeError, SolverError
+from hocbf.errors import InfeasibleQPError, NonFiniteInputError, NotPositiveDefiniteError, ShapeError, SolverError
 from hocbf.qp import QPResult, Status, solve_qp, solve_qp_numpy
 from hocbf.qp._validate import MESSAGES
 
@@ -161,8 +161,8 @@ BAD_ARGS = [
      MESSAGES["sign_inf"].format(name="hi", sign="-", hint="use +inf for no upper bound")),
     (dict(lo=torch.tensor([0.0, 1.0]), hi=torch.tensor([0.0, 0.5])), ValueError,
      MESSAGES["bounds_order"].format(batch=0, index=1, lo=1.0, hi=0.5)),
-    (dict(H=torch.tensor([[1.0, 0.0], [0.0, -1.0]])), ValueError, MESSAGES["not_pd"].format(which="[0]")),
-    (dict(H=torch.zeros(2, 2)), ValueError, MESSAGES["not_pd"].format(which="[0]")),
+    (dict(H=torch.tensor([[1.0, 0.0], [0.0, -1.0]])), NotPositiveDefiniteError, MESSAGES["not_pd"].format(which="[0]")),
+    (dict(H=torch.zeros(2, 2)), NotPositiveDefiniteError, MESSAGES["not_pd"].format(which="[0]")),
     (dict(method="fast"), ValueError, MESSAGES["method"].format(got="fast")),
     (dict(infeasible="ignore"), ValueError, MESSAGES["infeasible_mode"].format(got="ignore")),
     (dict(relax_weight=-1.0), ValueError, MESSAGES["relax_weight"].format(got=-1.0)),

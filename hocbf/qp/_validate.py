@@ -6,7 +6,7 @@ from typing import NamedTuple
 
 import torch
 
-from hocbf.errors import NonFiniteInputError, ShapeError
+from hocbf.errors import NonFiniteInputError, NotPositiveDefiniteError, ShapeError
 from hocbf.qp._linalg import cholesky, is_identity
 
 __all__ = ["Canonical", "canonicalize", "cholesky_checked", "MESSAGES"]
@@ -221,7 +221,7 @@ def cholesky_checked(H: torch.Tensor) -> torch.Tensor | None:
     L, ok = cholesky(0.5 * (H + H.mT))  # only the symmetric part of H matters
     bad = ~ok
     if bad.any():
-        raise ValueError(MESSAGES["not_pd"].format(which=_list(bad)))
+        raise NotPositiveDefiniteError(MESSAGES["not_pd"].format(which=_list(bad)))
     return L
 
 

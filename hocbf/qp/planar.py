@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import torch
 
+from hocbf.errors import NotPositiveDefiniteError
 from hocbf.qp._validate import MESSAGES, format_indices
 
 __all__ = ["PlanarSolution", "solve_planar", "planar_backward"]
@@ -288,7 +289,7 @@ def solve_planar(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: to
     B, m = F.shape[0], G.shape[-2]
     factor, pd = _factor(H)
     if pd is not None and not bool(pd.all()):
-        raise ValueError(MESSAGES["not_pd"].format(which=format_indices(~pd)))
+        raise NotPositiveDefiniteError(MESSAGES["not_pd"].format(which=format_indices(~pd)))
     R = _whiten(factor, F, G, h, tol)
     choice, feasible, common = _select(R, tol)
     table = _slot_table(m, F.device) if m else torch.zeros(1, 2, dtype=torch.long, device=F.device)
