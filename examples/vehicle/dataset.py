@@ -80,7 +80,8 @@ import numpy as np
 
 __all__ = [
     "FORMAT", "GENERATOR_VERSION", "CARD_NAME", "SIZES", "PRESENT_WINDOW", "MASK_WINDOW", "STEP_FIELDS",
-    "EPISODE_FIELDS", "DatasetError", "DatasetNotFoundError", "DatasetConfig", "GenerationReport", "generate",
+    "EPISODE_FIELDS", "nearest_obstacle",
+    "DatasetError", "DatasetNotFoundError", "DatasetConfig", "GenerationReport", "generate",
     "shard_path", "code_version", "read_card", "load_dataset", "iterate_sequences", "add_generate_arguments",
     "run_generate", "register", "main",
 ]
@@ -307,7 +308,7 @@ def _scenarios(cfg: DatasetConfig, start: int, stop: int):
     return batch, np.array(appearance, dtype=np.int64)
 
 
-def _nearest_obstacle(s: np.ndarray, obstacles: np.ndarray, present: np.ndarray):
+def nearest_obstacle(s: np.ndarray, obstacles: np.ndarray, present: np.ndarray):
     """``ds`` (E, T) and ``d_obs`` (E, T) of the nearest present car by ``|s_obs - s|``; NaN without cars."""
     gap = obstacles[:, None, :, 0] - s[:, :, None]                       # (E, T, M)
     dist = np.where(present[:, None, :], np.abs(gap), np.inf)
@@ -352,7 +353,7 @@ def _generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
     x = traj.states                                                         # (E, T+1, 7), NaN after the end
     valid = np.arange(T)[None, :] < traj.end_step[:, None]
     s = np.where(valid, x[:, :T, 0], 0.0)
-    ds, d_obs = _nearest_obstacle(s, scen.obstacles, scen.present)
+    ds, d_obs = nearest_obstacle(s, scen.obstacles, scen.present)
     present = valid & (ds >= PRESENT_WINDOW[0]) & (ds <= PRESENT_WINDOW[1])     # NaN compares False
     out = {
         "s": x[:, :T, 0], "d": x[:, :T, 1], "mu": x[:, :T, 2], "v": x[:, :T, 3], "delta": x[:, :T, 4],

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from examples.vehicle.dataset import MASK_WINDOW
 from examples.vehicle.metrics import Results
 from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
 
@@ -50,7 +51,7 @@ def estimation_errors(traj) -> EpisodeDiagnostics:
     """Mean absolute estimation error per episode from the controller extras ``estimates`` and ``truth``."""
     est, truth = traj.extras["estimates"][..., :4], traj.extras["truth"][..., :4]
     present = traj.extras["present_true"] > 0.5
-    window = present & (truth[..., 2] > -5) & (truth[..., 2] < 40)
+    window = present & (truth[..., 2] >= MASK_WINDOW[0]) & (truth[..., 2] <= MASK_WINDOW[1])
     err = np.abs(est - truth)
     out = np.full((traj.n_episodes, 4), np.nan)
     for j in range(4):

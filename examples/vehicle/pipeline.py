@@ -103,6 +103,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     checkpoints = Path(checkpoints)
+    started = time.perf_counter()
     results, diags = {}, {}
     for name in variants:
         ckpt = checkpoints / f"policy_{VARIANT_SPECS[name][0]}.pt"
@@ -114,13 +115,15 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     table = format_paper_table(summaries)
     print(table)
     payload = {"run": run_info(argv), "checkpoints": str(checkpoints), "variants": summaries}
-    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),
              figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
     paths += _episode_figures(checkpoints, variants, steps, seed, out)
+    payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
+    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", f"Command: `{payload['run'].get('command', '')}`  ",
-             f"Machine: {payload['run'].get('machine', '')}  ", f"Date: {payload['run'].get('date', '')}", "",
+             f"Machine: {payload['run'].get('machine', '')}  ", f"Date: {payload['run'].get('date', '')}  ",
+             f"Wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)", "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
              *[f"- `{p.name}`" for p in paths]]
     (out / "RESULTS.md").write_text("\n".join(notes) + "\n")

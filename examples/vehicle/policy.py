@@ -28,7 +28,7 @@ from examples.vehicle.scenarios import PARK_GAP
 from hocbf.qp import solve_qp
 from perception._cnn import ImageRegressor
 
-__all__ = ["ESTIMATED", "ESTIMATE_SCALE", "VARIANTS", "PolicyOutput", "DrivingPolicy"]
+__all__ = ["ESTIMATED", "ESTIMATE_SCALE", "VARIANTS", "PolicyOutput", "DrivingPolicy", "layer_inputs"]
 
 ESTIMATED = ("d", "mu", "ds", "d_obs", "kappa")          #: quantities read from the image
 ESTIMATE_SCALE = (1.0, 0.2, 20.0, 1.0, 0.02)              #: their typical magnitudes (m, rad, m, m, 1/m)
@@ -147,20 +147,32 @@ class DrivingPolicy(nn.Module):
     def barrier_layer(self, states, present, v, delta, u_ref, penalties):
         """Solve the dCBF QP for every frame; returns ``u`` (B, T, 2) and the QP status (B, T)."""
         shape = u_ref.shape[:-1]
-        d, mu, ds, d_obs, kappa = states.double().flatten(0, -2).unbind(-1)
-        present = present.flatten()
-        zero = torch.zeros_like(d)
-        x = torch.stack([zero, d, mu, v.double().flatten(), delta.double().flatten()], -1)
-        side = torch.where(d_obs >= 0, 1.0, -1.0).to(d)
-        obs_d = torch.where(present, d_obs + side * DISK_SHIFT, torch.full_like(d, PARKED_D))
-        obs_s = torch.where(present, ds, zero)
-        p = penalties.double().flatten(0, -2)
-        theta = torch.stack([kappa, obs_s, obs_d, p[:, 0], p[:, 1]], -1)
+        x, theta = layer_inputs(states.flatten(0, -2), present.flatten(), v.flatten(), delta.flatten(),
+                                penalties.flatten(0, -2))
         rows = self._rows(x, theta)
         u_max = self.u_max.double()
         sol = solve_qp(None, -u_ref.double().flatten(0, -2), -rows["A"], rows["c"], lo=-u_max, hi=u_max,
                        infeasible="relax")
         return sol.u.to(u_ref.dtype).unflatten(0, shape), sol.status.unflatten(0, shape)
+
+
+def layer_inputs(states: torch.Tensor, present: torch.Tensor, v: torch.Tensor, delta: torch.Tensor,
+                 penalties: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The dCBF rows' inputs from ego-relative quantities (float64).
+
+    ``states`` (N, 5) are ``ESTIMATED``, ``present`` (N,) bool, ``v``, ``delta`` (N,), ``penalties`` (N, 2).
+    Returns the layer state ``x = (0, d, mu, v, delta)`` (N, 5) and ``theta = (kappa, s_c, d_c, p1, p2)`` (N, 5):
+    the disk centre is pushed ``DISK_SHIFT`` away from the lane centre, an absent obstacle's disk is parked
+    beside the ego (it then acts as lane keeping).
+    """
+    d, mu, ds, d_obs, kappa = states.double().unbind(-1)
+    zero = torch.zeros_like(d)
+    x = torch.stack([zero, d, mu, v.double(), delta.double()], -1)
+    side = torch.where(d_obs >= 0, 1.0, -1.0).to(d)
+    obs_d = torch.where(present, d_obs + side * DISK_SHIFT, torch.full_like(d, PARKED_D))
+    obs_s = torch.where(present, ds, zero)
+    p = penalties.double()
+    return x, torch.stack([kappa, obs_s, obs_d, p[:, 0], p[:, 1]], -1)
 
 
 def _mlp(width: int, n_out: int, dropout: float) -> nn.Sequential:

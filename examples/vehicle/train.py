@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -156,6 +157,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
         if len(val_ep) else []
     for epoch in range(start, config.epochs):
         policy.train()
+        t_epoch = time.perf_counter()
         bar = tqdm(range(config.steps_per_epoch), desc=f"{config.variant} epoch {epoch + 1}/{config.epochs}",
                    disable=not progress, leave=False)
         losses = []
@@ -168,7 +170,8 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
             optim.step()
             losses.append(float(loss.detach()))
             bar.set_postfix(loss=f"{np.mean(losses[-20:]):.3f}")
-        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses))}
+        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
+                  "wall_time_s": time.perf_counter() - t_epoch}
         if val_batches:
             policy.eval()
             with torch.no_grad():

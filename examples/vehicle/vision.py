@@ -14,29 +14,21 @@ import numpy as np
 import torch
 
 from examples.vehicle.camera import Camera, Scene
+from examples.vehicle.dataset import PRESENT_WINDOW, nearest_obstacle
 from examples.vehicle.model import U_MAX, U_MIN, layer_model
-from examples.vehicle.policy import DISK_SHIFT, PARKED_D, DrivingPolicy
+from examples.vehicle.policy import DrivingPolicy, layer_inputs
 from examples.vehicle.simulate import ControlStep, StepContext
 
-__all__ = ["PRESENT_WINDOW", "true_fields", "VisionController"]
-
-PRESENT_WINDOW = (-10.0, 60.0)   #: an obstacle counts as present while s_obs - s_ego is in this window (m)
-
+__all__ = ["true_fields", "VisionController"]
 
 def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ground truth of the policy's estimates: ``(d, mu, ds, d_obs, kappa)`` (A, 5) and presence (A,) bool.
-
-    ``ds = s_obs - s_ego`` and ``d_obs`` (the car's lateral offset) of the nearest obstacle; zeros when absent.
-    """
-    disks = scenarios.disks(x[:, 0], 1)
-    real = ~disks.moving[:, 0]
-    rows = np.arange(len(x))
-    car = scenarios.obstacles[rows, np.maximum(disks.index[:, 0], 0)]
-    ds = np.where(real, car[:, 0] - x[:, 0], 0.0)
-    d_obs = np.where(real, car[:, 1], 0.0)
-    present = real & (ds >= PRESENT_WINDOW[0]) & (ds <= PRESENT_WINDOW[1])
+    """Ground truth of the policy's estimates, as the dataset defines it: ``(d, mu, ds, d_obs, kappa)`` (A, 5)
+    and presence (A,) bool (:func:`examples.vehicle.dataset.nearest_obstacle`, ``PRESENT_WINDOW``); ``ds`` and
+    ``d_obs`` are 0 without an obstacle."""
+    ds, d_obs = (v[:, 0] for v in nearest_obstacle(x[:, :1], scenarios.obstacles, scenarios.present))
+    present = (ds >= PRESENT_WINDOW[0]) & (ds <= PRESENT_WINDOW[1])          # NaN compares False
     kappa = scenarios.kappa(x[:, 0])
-    return np.column_stack([x[:, 1], x[:, 2], ds, d_obs, kappa]), present
+    return np.column_stack([x[:, 1], x[:, 2], np.nan_to_num(ds), np.nan_to_num(d_obs), kappa]), present
 
 
 class VisionController:
@@ -106,11 +98,9 @@ class VisionController:
     def _deploy(self, x, states, present, u_ref, penalties):
         from hocbf.qp import solve_qp_numpy
 
-        d, mu, ds, d_obs, kappa = states.T
-        layer_x = np.column_stack([np.zeros(len(x)), d, mu, x[:, 3], x[:, 4]])
-        side = np.where(d_obs >= 0, 1.0, -1.0)
-        theta = np.column_stack([kappa, np.where(present, ds, 0.0),
-                                 np.where(present, d_obs + side * DISK_SHIFT, PARKED_D), penalties])
+        layer_x, theta = (t.numpy() for t in layer_inputs(
+            torch.from_numpy(states), torch.from_numpy(present), torch.from_numpy(x[:, 3]),
+            torch.from_numpy(x[:, 4]), torch.from_numpy(penalties)))
         rows = self._rows(layer_x, theta)
         A, c = rows["A"], rows["c"]
         res = solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")
