@@ -105,6 +105,22 @@ def is_structural_zero(expr: ca.SX) -> bool:
     return True
 
 
+def positive_or_symbol(value, what: str, why: str = ""):
+    """A gain given as a number (must be finite and > 0), a parameter name (-> new symbol) or a scalar SX symbol."""
+    from hocbf.errors import PenaltyError
+
+    if isinstance(value, str):
+        return ca.SX.sym(value)
+    if isinstance(value, ca.SX):
+        if value.shape != (1, 1) or not value.is_symbolic():
+            raise PenaltyError(f"{what} must be a scalar symbol or a number, got {value}")
+        return value
+    number = float(value)
+    if not (np.isfinite(number) and number > 0):
+        raise PenaltyError(f"{what} must be a finite number > 0, got {value}{why}")
+    return number
+
+
 def as_numeric(values, length: int, what: str, names: Sequence[str] = ()) -> np.ndarray:
     """Validate a numeric array whose last axis has ``length`` entries; returns float64."""
     arr = np.asarray(values, dtype=float)

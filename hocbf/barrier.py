@@ -11,7 +11,7 @@ import numpy as np
 
 from hocbf import _symbols as sym
 from hocbf.classk import ClassK, linear
-from hocbf.errors import PenaltyError, RelativeDegreeError, ShapeError
+from hocbf.errors import RelativeDegreeError, ShapeError
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
 from hocbf.system import ControlAffineSystem, pack_named
 
@@ -93,19 +93,8 @@ class HOCBF:
     def _penalty(self, p: PenaltyLike, i: int):
         if p is None:
             return ca.SX.sym(f"{self._name}_p{i}")
-        if isinstance(p, str):
-            return ca.SX.sym(p)
-        if isinstance(p, ca.SX):
-            if p.shape != (1, 1) or not p.is_symbolic():
-                raise PenaltyError(f"penalty p{i} of {self._name!r} must be a scalar symbol or a number, got {p}")
-            return p
-        value = float(p)
-        if not (np.isfinite(value) and value > 0):
-            raise PenaltyError(
-                f"penalty p{i} of barrier {self._name!r} must be a finite number > 0, got {p}: a non-positive "
-                "penalty flips the safety condition"
-            )
-        return value
+        return sym.positive_or_symbol(p, f"penalty p{i} of barrier {self._name!r}",
+                                      ": a non-positive penalty flips the safety condition")
 
     def _build_chain(self) -> None:
         sysm, m = self._system, self._rd.degree

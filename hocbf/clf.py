@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
-from hocbf.errors import PenaltyError, RelativeDegreeError, ShapeError
+from hocbf.errors import RelativeDegreeError, ShapeError
 from hocbf.lie import lie_f, lie_g
 from hocbf.system import ControlAffineSystem, pack_named
 
@@ -83,16 +83,7 @@ class CLF:
         sym.check_unique(system.state_names + system.control_names + self._param_names, f"CLF {self._name!r}")
 
     def _rate_term(self, rate):
-        if isinstance(rate, str):
-            return ca.SX.sym(rate)
-        if isinstance(rate, ca.SX):
-            if rate.shape != (1, 1) or not rate.is_symbolic():
-                raise PenaltyError(f"rate of CLF {self._name!r} must be a scalar symbol or a number, got {rate}")
-            return rate
-        value = float(rate)
-        if not (np.isfinite(value) and value > 0):
-            raise PenaltyError(f"rate of CLF {self._name!r} must be a finite number > 0, got {rate}")
-        return value
+        return sym.positive_or_symbol(rate, f"rate of CLF {self._name!r}")
 
     # --- structure ---------------------------------------------------------------------------
     @property
