@@ -100,25 +100,11 @@ def _features(x):
                         (x[:, 1] - OBSTACLE[1]) / 4, torch.cos(x[:, 2]), torch.sin(x[:, 2]), x[:, 3] / 1.5], -1)
 
 
-def _barrier_layer(cs: ConstraintSet):
-    """``(x (B, n), u_ref (B, q), penalties (B, k)) -> u (B, q)``: the differentiable HOCBF-QP (H = I)."""
-    import torch
-
-    from hocbf.qp import solve_qp
-
-    rows = cs.evaluator("torch")
-
-    class _Layer(torch.nn.Module):
-        def forward(self, x, u_ref, penalties):
-            out = rows(x, penalties)
-            return solve_qp(None, -u_ref, -out["A"], out["c"], infeasible="relax").u
-
-    return _Layer()
-
-
 def BarrierNetPolicy(cs: ConstraintSet, hidden: int = 64):  # noqa: N802 - a factory of a torch Module class
     """``x (B, 4) -> u (B, 2)``: an MLP gives ``u_ref`` and penalties ``p = 4 sigmoid(.)``, then the HOCBF-QP."""
     import torch
+
+    from hocbf.nn import BarrierLayer, positive_penalty
 
     class _Policy(torch.nn.Module):
         def __init__(self):
@@ -127,13 +113,13 @@ def BarrierNetPolicy(cs: ConstraintSet, hidden: int = 64):  # noqa: N802 - a fac
                                             torch.nn.Linear(hidden, hidden), torch.nn.Tanh())
             self.u_head = torch.nn.Linear(hidden, 2)
             self.p_head = torch.nn.Linear(hidden, 2)
-            self.layer = _barrier_layer(cs)
+            self.layer = BarrierLayer.from_constraints(cs)      # H = I, elastic relaxation if infeasible
 
         def forward(self, x):
             z = self.body(_features(x))
             u_ref = self.u_head(z) * torch.tensor([3.0, 2.0], dtype=x.dtype)
-            penalties = 4.0 * torch.sigmoid(self.p_head(z))      # positive by construction
-            return self.layer(x, u_ref, penalties), u_ref, penalties
+            penalties = positive_penalty(self.p_head(z))          # 4 sigmoid(.): positive by construction
+            return self.layer(x, u_ref, penalties).u, u_ref, penalties
 
     return _Policy().double()
 
