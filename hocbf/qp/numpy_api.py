@@ -35,7 +35,10 @@ def _to_torch(a):
     arr = np.asarray(a)
     if arr.dtype.kind in "biuf":
         arr = arr.astype(np.float64, copy=False)
-    return torch.from_numpy(np.ascontiguousarray(arr)) if arr.dtype.kind == "f" else a
+    if arr.dtype.kind != "f":
+        return a
+    arr = np.ascontiguousarray(arr)
+    return torch.from_numpy(arr if arr.flags.writeable else arr.copy())   # read-only views (broadcast_to) too
 
 
 def solve_qp_numpy(H, F, G=None, h=None, *, lo=None, hi=None, **options) -> NumpyQPResult:
