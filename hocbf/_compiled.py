@@ -19,7 +19,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["CompiledFunction", "cache_directory", "compiler_available"]
+__all__ = ["CompiledFunction", "build_library", "cache_directory", "compiler_available"]
 
 _CASADI_INT = ctypes.c_longlong
 _REAL_P = ctypes.POINTER(ctypes.c_double)
@@ -104,23 +104,32 @@ class CompiledFunction:
 
 
 def _build(fn: ca.Function, compiler: str, flags: tuple[str, ...], directory) -> Path:
+    gen = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
+    gen.add(fn)
+    return build_library(gen.dump(), fn.name(), compiler, flags, directory)
+
+
+def build_library(source: str, name: str, compiler: str = "gcc", flags: tuple[str, ...] = ("-O2",),
+                  directory: str | Path | None = None) -> Path:
+    """Compile C ``source`` to a shared library cached under ``directory`` by a hash of source and flags.
+
+    Returns the library path; raises ``RuntimeError`` when the compiler is missing or fails.
+    """
     if shutil.which(compiler) is None:
         raise RuntimeError(f"C compiler {compiler!r} not found on PATH")
-    key = hashlib.sha1((fn.serialize() + compiler + " ".join(flags)).encode()).hexdigest()[:16]
+    key = hashlib.sha1((source + compiler + " ".join(flags)).encode()).hexdigest()[:16]
     root = Path(directory) if directory is not None else cache_directory()
     root.mkdir(parents=True, exist_ok=True)
-    library = root / f"{fn.name()}_{key}.so"
+    library = root / f"{name}_{key}.so"
     if library.exists():
         return library
     with tempfile.TemporaryDirectory(dir=root) as tmp:
-        source = Path(tmp) / f"{fn.name()}.c"
-        gen = ca.CodeGenerator(source.name, {"with_header": False})
-        gen.add(fn)
-        gen.generate(tmp + "/")
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source)
         built = Path(tmp) / library.name
-        cmd = [compiler, "-fPIC", "-shared", *flags, str(source), "-o", str(built)]
+        cmd = [compiler, "-fPIC", "-shared", *flags, str(src), "-o", str(built), "-lm"]
         proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if proc.returncode != 0:
-            raise RuntimeError(f"compiling {fn.name()!r} failed ({' '.join(cmd)}):\n{proc.stderr}")
+            raise RuntimeError(f"compiling {name!r} failed ({' '.join(cmd)}):\n{proc.stderr}")
         os.replace(built, library)   # atomic: concurrent builders never see a partial library
     return library

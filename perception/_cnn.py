@@ -9,7 +9,7 @@ __all__ = ["ImageRegressor"]
 
 
 class ImageRegressor(nn.Module):
-    """Conv encoder, global max-pool, optional LSTM, MLP head (the reference BarrierNet/VISTA perception trunk).
+    """Conv encoder, spatial pooling, optional LSTM, MLP head (after the reference BarrierNet/VISTA trunk).
 
     Parameters
     ----------
@@ -18,6 +18,11 @@ class ImageRegressor(nn.Module):
     channels, kernels, strides : sequence of int
         Conv layers (default 24-36-48-64-64 channels, kernels 5-5-3-3-3, strides 2-2-2-1-1), each followed by
         batch-norm and ReLU; padding ``kernel // 2``.
+    grid : (int, int) or None
+        Max-pool the feature map to a ``rows x columns`` grid, flatten it and project it to ``channels[-1]``
+        features (default ``(2, 4)``). ``None`` is the reference trunk's global max-pool, which forgets *where*
+        a feature is in the image, yet the lateral offset ``d`` and the obstacle offset ``d_obs`` are exactly
+        positions of lane markings and cars in the image (with it, MAE(d) stalled at 0.31 m on the vehicle data).
     dropout : float
         Dropout after the pooled features and between head layers.
     recurrent : bool
@@ -41,6 +46,7 @@ class ImageRegressor(nn.Module):
         channels=(24, 36, 48, 64, 64),
         kernels=(5, 5, 3, 3, 3),
         strides=(2, 2, 2, 1, 1),
+        grid: tuple[int, int] | None = (2, 4),
         dropout: float = 0.3,
         recurrent: bool = False,
         hidden: int = 64,
@@ -55,6 +61,15 @@ class ImageRegressor(nn.Module):
             layers += [nn.Conv2d(c_in, c, k, s, padding=k // 2, bias=False), nn.BatchNorm2d(c), nn.ReLU()]
             c_in = c
         self.encoder = nn.Sequential(*layers)
+        if grid is None:
+            self.pool = nn.AdaptiveMaxPool2d(1)
+            self.project = nn.Flatten()
+        else:
+            rows, cols = (int(v) for v in grid)
+            if rows < 1 or cols < 1:
+                raise ValueError(f"grid must be two positive integers (rows, columns) or None, got {grid!r}")
+            self.pool = nn.AdaptiveMaxPool2d((rows, cols))
+            self.project = nn.Sequential(nn.Flatten(), nn.Linear(c_in * rows * cols, c_in), nn.ReLU())
         self.drop = nn.Dropout(dropout)
         self.recurrent = bool(recurrent)
         self.lstm = nn.LSTM(c_in, hidden, batch_first=True) if recurrent else None
@@ -70,8 +85,8 @@ class ImageRegressor(nn.Module):
         self.register_buffer("target_scale", torch.ones(n_out))
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        """``(N, 3, H, W)`` -> globally max-pooled features ``(N, C)``."""
-        return self.drop(torch.amax(self.encoder(x - self.pixel_mean), dim=(-2, -1)))
+        """``(N, 3, H, W)`` -> pooled features ``(N, C)``."""
+        return self.drop(self.project(self.pool(self.encoder(x - self.pixel_mean))))
 
     def forward(self, x: torch.Tensor, state=None):
         if not self.recurrent:

@@ -37,7 +37,7 @@ class LearnedEstimator:
         torch device.
     **network
         Passed to :class:`perception._cnn.ImageRegressor` (``channels``, ``kernels``, ``strides``, ``dropout``,
-        ``hidden``, ``head``).
+        ``grid``, ``hidden``, ``head``).
 
     Notes
     -----
@@ -66,7 +66,7 @@ class LearnedEstimator:
         size = tuple(int(v) for v in image_size)
         if len(size) != 2 or min(size) < 1:
             raise ValueError(f"image_size must be (H, W) with positive entries; got {image_size!r}")
-        unknown = set(network) - {"channels", "kernels", "strides", "dropout", "hidden", "head"}
+        unknown = set(network) - {"channels", "kernels", "strides", "grid", "dropout", "hidden", "head"}
         if unknown:
             raise TypeError(f"unknown network keyword(s) {sorted(unknown)!r}")
         self._config = {

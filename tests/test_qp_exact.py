@@ -190,7 +190,10 @@ def test_hypothesis_integer_qps_match_clarabel(problem, method):
 
 def test_two_control_fast_path_matches_the_full_enumeration(monkeypatch):
     """Large batches row-check only dual-feasible candidates; the choice must equal the full enumeration."""
+    import hocbf.qp._planar_c as planar_c
     import hocbf.qp.planar as planar
+
+    monkeypatch.setattr(planar_c, "available", lambda *t: False)  # the torch implementation (both selections)
 
     rng = np.random.default_rng(77)
     B, m = 600, 8

@@ -382,6 +382,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="conv strides (default the reference 2 2 2 1 1; 4 2 2 1 1 is ~4x cheaper)")
     p.add_argument("--channels", type=int, nargs="+", default=None, help="conv channels (default 24 36 48 64 64)")
     p.add_argument("--kernels", type=int, nargs="+", default=None, help="conv kernel sizes (default 5 5 3 3 3)")
+    p.add_argument("--grid", type=int, nargs=2, default=None, metavar=("ROWS", "COLS"),
+                   help="feature-map pooling grid (default 2 4); 0 0 is the reference's global max-pool")
     p.add_argument("--dropout", type=float, default=None, help="dropout (default 0.3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--init", type=Path, default=None,
@@ -395,6 +397,8 @@ def run_train(args: argparse.Namespace) -> int:
     """Run the ``train-estimator`` command; prints the test MAE table, returns 0."""
     keys = ("channels", "kernels", "strides", "dropout")
     network = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
+    if args.grid is not None:
+        network["grid"] = None if tuple(args.grid) == (0, 0) else list(args.grid)
     from examples.vehicle.dataset import _command_line
 
     command = _command_line(args, "train-estimator")

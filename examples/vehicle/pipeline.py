@@ -34,6 +34,7 @@ def _train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--epochs", type=int, help="override the number of epochs")
     p.add_argument("--steps-per-epoch", type=int, help="override the optimiser steps per epoch")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init", help="warm start from the policy_<key>.pt files in this directory (fresh optimiser)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
 
 
@@ -54,7 +55,8 @@ def _run_train(args) -> int:
         base = TrainConfig.full if args.full else TrainConfig
         config = base(variant=key, seed=args.seed, **overrides)
         t0 = time.perf_counter()
-        info = train_policy(data, config, out / f"policy_{key}.pt")
+        init = Path(args.init) / f"policy_{key}.pt" if args.init else None
+        info = train_policy(data, config, out / f"policy_{key}.pt", init=init)
         summary[key] = {"wall_time_s": time.perf_counter() - t0, "final": info["history"][-1],
                         "val_episodes": len(info["val_episodes"])}
     (out / "training.json").write_text(json.dumps(summary, indent=2) + "\n")

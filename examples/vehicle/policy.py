@@ -34,7 +34,7 @@ ESTIMATED = ("d", "mu", "ds", "d_obs", "kappa")          #: quantities read from
 ESTIMATE_SCALE = (1.0, 0.2, 20.0, 1.0, 0.02)              #: their typical magnitudes (m, rad, m, m, 1/m)
 VARIANTS = ("none", "dcbf", "dcbf_gt")
 REF_DT = 0.1                   #: time constant of the derivative layer (s)
-SPATIAL_GRID = (2, 4)          #: feature-map cells kept before the LSTM (rows, columns)
+SPATIAL_GRID = (2, 4)          #: feature-map cells kept before the LSTM (rows, columns; see ImageRegressor)
 PENALTY_MAX = 4.0              #: largest penalty, as the reference code's 4 sigmoid(.)
 #: Smallest penalty. Trained with a floor of 0, the head learned p ~ 0.03 (a QP that interferes less with the
 #: labels), which puts the state outside C_2 = {b' + p1 b >= 0} while closing in on the obstacle: Theorem 1's
@@ -88,13 +88,8 @@ class DrivingPolicy(nn.Module):
         if not 0 < input_scale <= 1:
             raise ValueError(f"input_scale must be in (0, 1], got {input_scale}")
         self.variant, self.lane_cbf, self.input_scale = variant, bool(lane_cbf), float(input_scale)
-        self.trunk = ImageRegressor(1, dropout=dropout, recurrent=True, hidden=hidden)
-        self.trunk.head = nn.Identity()      # keep conv encoder + LSTM; our heads follow
-        # A global max-pool (the reference trunk) discards where things are in the image, yet d, mu and d_obs are
-        # positions of lane markings and cars: keep a coarse grid of the feature map instead.
-        cells = self.trunk.encoder[-3].out_channels * SPATIAL_GRID[0] * SPATIAL_GRID[1]
-        self.spatial = nn.Sequential(nn.AdaptiveMaxPool2d(SPATIAL_GRID), nn.Flatten(),
-                                     nn.Linear(cells, self.trunk.lstm.input_size), nn.ReLU())
+        self.trunk = ImageRegressor(1, grid=SPATIAL_GRID, dropout=dropout, recurrent=True, hidden=hidden)
+        self.trunk.head = nn.Identity()      # keep conv encoder, grid pooling and LSTM; our heads follow
         width = hidden + 2
         self.state_head = _mlp(hidden, len(ESTIMATED) + 1, dropout)
         self.control_head = _mlp(width, 2, dropout)
@@ -118,8 +113,7 @@ class DrivingPolicy(nn.Module):
         frames = images.flatten(0, 1)
         if self.input_scale != 1.0:
             frames = nn.functional.interpolate(frames, scale_factor=self.input_scale, mode="area")
-        fmap = self.trunk.encoder(frames - self.trunk.pixel_mean)
-        feats = self.trunk.drop(self.spatial(fmap)).unflatten(0, (B, T))
+        feats = self.trunk.features(frames).unflatten(0, (B, T))
         z, state = self.trunk.lstm(feats, state)
         raw = self.state_head(z)
         estimates, presence = raw[..., :-1] * self.estimate_scale, raw[..., -1]

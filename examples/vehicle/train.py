@@ -121,7 +121,8 @@ def _same_run(saved: dict, wanted: dict) -> bool:
     return {k: v for k, v in saved.items() if k != "epochs"} == {k: v for k, v in wanted.items() if k != "epochs"}
 
 
-def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progress: bool = True) -> dict:
+def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progress: bool = True,
+                 init: str | Path | None = None) -> dict:
     """Train (or resume) a policy; writes ``checkpoint`` each epoch and returns the training history.
 
     Parameters
@@ -132,6 +133,10 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
     config : TrainConfig
     checkpoint : path
         ``.pt`` file; if it exists with the same config (the number of epochs may grow), training resumes from it.
+    init : path, optional
+        Warm start when ``checkpoint`` does not exist yet: the weights, epoch count and history of this
+        checkpoint (e.g. a shipped, optimiser-free one from :func:`export_policy`; same variant) with a fresh
+        optimiser; training continues to ``config.epochs``.
     """
     from tqdm import tqdm
 
@@ -150,6 +155,14 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
             policy.load_state_dict(state["model"])
             optim.load_state_dict(state["optim"])
             history, start = state["history"], state["epoch"]
+    elif init is not None:
+        state = torch.load(Path(init), weights_only=False)
+        if state["config"]["variant"] != config.variant or state["config"]["lane_cbf"] != config.lane_cbf:
+            raise ValueError(f"init checkpoint {init} is a {state['config']['variant']!r} policy "
+                             f"(lane_cbf={state['config']['lane_cbf']}); this run trains {config.variant!r} "
+                             f"(lane_cbf={config.lane_cbf})")
+        policy.load_state_dict(state["model"])
+        history, start = [dict(r, init=str(init)) for r in state["history"]], state["epoch"]
     rng = np.random.default_rng(config.seed + start)
     batches = sequence_batches(data, train_ep, config.batch, config.seq, rng)
     val_rng = np.random.default_rng(10_000 + config.seed)

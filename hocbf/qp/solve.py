@@ -13,6 +13,7 @@ from hocbf.qp._whiten import default_tol
 from hocbf.qp.exact import MAX_EXACT_CONTROLS, solve_exact
 from hocbf.qp.general import solve_general
 from hocbf.qp.kkt import CoreSolution, QPFunction
+from hocbf.qp import _planar_c
 from hocbf.qp.planar import planar_backward, solve_planar
 from hocbf.qp.status import QPResult, Status
 
@@ -24,17 +25,21 @@ INFEASIBLE_MODES = ("raise", "flag", "relax")
 
 def _planar_core(tol: float):
     def solver(H, F, G, h) -> CoreSolution:
-        with torch.inference_mode():  # less dispatch overhead; outputs are cloned into normal tensors below
-            sol = solve_planar(None if is_identity(H) else H, F, G, h, tol)
+        Hs, m = (None if is_identity(H) else H), G.shape[1]
+        if _planar_c.available(F, G, h):  # the compiled loop (CPU float64)
+            sol = _planar_c.solve_planar_c(Hs, F, G, h, tol)
+            u, lam, idx, amask = sol.u, sol.multipliers, sol.active_index, sol.active_mask
             status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
-        u, lam, idx, amask, status = (t.clone() for t in (sol.u, sol.multipliers, sol.active_index, sol.active_mask,
-                                                          status))
-        m = G.shape[1]
-
-        def backward(grad_u):
-            return planar_backward(sol, sol.feasible, grad_u, m)
-
-        return CoreSolution(u, lam, idx, amask, sol.feasible, status, None, 0.0, backward)
+            backward = _planar_c.planar_backward_c
+        else:
+            with torch.inference_mode():  # less dispatch overhead; outputs are cloned into normal tensors below
+                sol = solve_planar(Hs, F, G, h, tol)
+                status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
+            u, lam, idx, amask, status = (t.clone() for t in (sol.u, sol.multipliers, sol.active_index,
+                                                              sol.active_mask, status))
+            backward = planar_backward
+        return CoreSolution(u, lam, idx, amask, sol.feasible, status, None, 0.0,
+                            lambda grad_u: backward(sol, sol.feasible, grad_u, m))
 
     return solver
 

@@ -1,0 +1,228 @@
+/* Exact two-control QPs, one instance at a time: the forward pass of hocbf/qp/planar.py in C.
+ *
+ * Same method and selection rule (see planar.py and exact.py): whiten with the closed-form 2x2 Cholesky factor,
+ * enumerate the candidates (unconstrained point, projection onto each row, each vertex of two rows), keep those
+ * that are primal feasible to the relative tolerance and dual feasible, prefer the cleanest (4-ulp bins of the
+ * worst row excess, up to 16 ulps), then the lowest index (smallest active set). Rows that are zero after
+ * whitening or have an infinite right-hand side are absent; a zero row with h < -tol * max|h| is infeasible.
+ *
+ * Layout: doubles, row-major, contiguous. H (nH x 2 x 2), G (nG x m x 2), h (nh x m) with nX in {1, B}
+ * (strides 0 or full); F (B x 2). identity != 0 ignores H. Work buffer: 9 * m doubles.
+ * Outputs: u (B x 2), lam (B x m), idx (B x 2, int64), slot (B x 2, uint8: active slot is real),
+ * feasible (B, uint8), rows (B x 6: a1 k1, b1 k1, a2 k2, b2 k2, n1, n2), factor (nH x 3: l11, l21, l22),
+ * pd (nH, uint8). Returns 0.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+#include <float.h>
+
+#define TIE_ULPS 16.0
+
+
+typedef struct {            /* the whitened polygon of one instance */
+    int64_t m;
+    const double *a, *b, *c, *use;
+    double x0, y0, n0, tol;
+    int64_t C;              /* number of candidates */
+} Polygon;
+
+typedef struct {            /* running selection over the candidates */
+    double best_key, best_least, best_close;
+    int64_t best, least, closest;
+    double bX, bY, lX, lY, cX, cY;
+    int any_p;
+} Pick;
+
+static double norm2(double x, double y) { return sqrt(x * x + y * y); }
+
+/* Candidate number `cand` at (X, Y): primal check against every usable row, then the selection rule. In the
+ * first pass (`full` = 0) only dual-feasible candidates are considered: the choice is among them whenever one of
+ * them is clean; otherwise the second pass (`full` = 1) sees every candidate for the fallbacks. */
+static void consider(Pick *s, const Polygon *g, int64_t cand, double X, double Y, int valid, int dual, int full)
+{
+    const double eps = DBL_EPSILON;
+    if (!valid || (!full && !dual)) return;
+    double worst = -INFINITY;
+    for (int64_t k = 0; k < g->m; ++k)
+        if (g->use[k] != 0.0) {
+            double ex = g->a[k] * X + g->b[k] * Y - g->c[k];
+            if (ex > worst) worst = ex;
+        }
+    double rel = worst / (norm2(X, Y) + g->n0);
+    if (!(rel <= g->tol)) return;
+    s->any_p = 1;
+    if (dual) {
+        if (rel <= TIE_ULPS * eps) {
+            double bin = floor(fmin(fmax(rel, 0.0), TIE_ULPS * eps) * (0.25 / eps));
+            double key = bin * (double)g->C + (double)cand;
+            if (key < s->best_key) s->best_key = key, s->best = cand, s->bX = X, s->bY = Y;
+        }
+        if (rel < s->best_least) s->best_least = rel, s->least = cand, s->lX = X, s->lY = Y;
+    }
+    double dist = norm2(X - g->x0, Y - g->y0);
+    if (dist < s->best_close) s->best_close = dist, s->closest = cand, s->cX = X, s->cY = Y;
+}
+
+int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int identity, const double *F,
+                       const double *G, int64_t nG, const double *h, int64_t nh, double tol, double *work,
+                       double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible, double *rows,
+                       double *factor, uint8_t *pd)
+{
+    double *a = work, *b = work + m, *c = work + 2 * m, *n = work + 3 * m, *r = work + 4 * m;
+    double *wa = work + 5 * m, *wb = work + 6 * m, *hf = work + 7 * m, *use = work + 8 * m;
+    for (int64_t k = 0; k < nH; ++k) {
+        double l11 = 1.0, l21 = 0.0, l22 = 1.0;
+        int ok = 1;
+        if (!identity) {
+            const double *Hk = H + 4 * k;
+            double h00 = Hk[0], h11 = Hk[3], h10 = 0.5 * (Hk[2] + Hk[1]);
+            l11 = sqrt(h00);
+            l21 = h10 / l11;
+            double d = h11 - l21 * l21;
+            ok = (d > 1e-14 * fmax(h00, h11)) && (h00 > 0);
+            l22 = sqrt(d);
+        }
+        factor[3 * k] = l11, factor[3 * k + 1] = l21, factor[3 * k + 2] = l22;
+        pd[k] = (uint8_t)ok;
+    }
+    for (int64_t e = 0; e < B; ++e) {
+        const int64_t kH = nH == 1 ? 0 : e;
+        const double l11 = factor[3 * kH], l21 = factor[3 * kH + 1], l22 = factor[3 * kH + 2];
+        const double *Ge = G + (nG == 1 ? 0 : e * 2 * m), *he = h + (nh == 1 ? 0 : e * m);
+        const double x0 = -F[2 * e] / l11;
+        const double y0 = -(F[2 * e + 1] + l21 * x0) / l22;
+        const double n0 = norm2(x0, y0);
+        double longest = 0.0, hmax = 0.0;
+        for (int64_t k = 0; k < m; ++k) {
+            wa[k] = Ge[2 * k] / l11;
+            wb[k] = (Ge[2 * k + 1] - l21 * wa[k]) / l22;
+            n[k] = norm2(wa[k], wb[k]);
+            if (n[k] > longest) longest = n[k];
+            hf[k] = isfinite(he[k]) ? he[k] : 0.0;
+            if (fabs(hf[k]) > hmax) hmax = fabs(hf[k]);
+        }
+        int zero_bad = 0;
+        double rmax = 0.0;
+        for (int64_t k = 0; k < m; ++k) {
+            int nonzero = (n[k] > tol * longest) && (n[k] > DBL_MIN);
+            use[k] = nonzero && isfinite(he[k]);
+            if (!nonzero && hf[k] < -tol * hmax) zero_bad = 1;
+            if (!nonzero) n[k] = 1.0;
+            a[k] = use[k] ? wa[k] / n[k] : 0.0;
+            b[k] = use[k] ? wb[k] / n[k] : 0.0;
+            c[k] = use[k] ? he[k] / n[k] : 0.0;
+            r[k] = a[k] * x0 + b[k] * y0 - c[k];
+            if (fabs(r[k]) > rmax) rmax = fabs(r[k]);
+        }
+        const double mtol = tol * (n0 + rmax);
+        /* the candidates in index order: 0 = v0, 1..m = single rows, then the pairs i < j row by row */
+        Pick pick;
+        const Polygon poly = {m, a, b, c, use, x0, y0, n0, tol, 1 + m + m * (m - 1) / 2};
+        for (int full = 0; full < 2; ++full) {
+            Pick fresh = {INFINITY, INFINITY, INFINITY, -1, -1, -1, x0, y0, x0, y0, x0, y0, 0};
+            pick = fresh;
+            int64_t cand = 0;
+            consider(&pick, &poly, cand++, x0, y0, 1, 1, full);
+            for (int64_t i = 0; i < m; ++i)
+                consider(&pick, &poly, cand++, x0 - r[i] * a[i], y0 - r[i] * b[i], use[i] != 0.0, r[i] >= -mtol,
+                         full);
+            for (int64_t i = 0; i < m; ++i)
+                for (int64_t j = i + 1; j < m; ++j) {
+                    double det = a[i] * b[j] - b[i] * a[j], K = a[i] * a[j] + b[i] * b[j];
+                    int valid = use[i] != 0.0 && use[j] != 0.0 && fabs(det) > tol;
+                    double lo = fmin(r[i] - K * r[j], r[j] - K * r[i]);
+                    int dual = lo >= -mtol * fabs(det);
+                    if (!valid || (!full && !dual)) { ++cand; continue; }
+                    double t = (c[j] - K * c[i]) / det;
+                    consider(&pick, &poly, cand++, c[i] * a[i] - t * b[i], c[i] * b[i] + t * a[i], valid, dual, full);
+                }
+            if (pick.best >= 0) break;
+        }
+        const int64_t best = pick.best, least = pick.least, closest = pick.closest;
+        const double bX = pick.bX, bY = pick.bY, lX = pick.lX, lY = pick.lY, cX = pick.cX, cY = pick.cY;
+        const int any_p = pick.any_p;
+        int64_t choice = best >= 0 ? best : (least >= 0 ? least : (closest >= 0 ? closest : 0));
+        double vx = best >= 0 ? bX : (least >= 0 ? lX : cX), vy = best >= 0 ? bY : (least >= 0 ? lY : cY);
+        const int feas = any_p && !zero_bad;
+        /* active slots of the choice */
+        int64_t i1 = 0, i2 = 0;
+        if (choice >= 1 && choice <= m) i1 = choice - 1;
+        else if (choice > m) {
+            int64_t p = choice - 1 - m;
+            for (i1 = 0; p >= m - 1 - i1; ++i1) p -= m - 1 - i1;
+            i2 = i1 + 1 + p;
+        }
+        const int k1 = choice >= 1 && feas, k2 = choice > m && feas;
+        double *lam_e = lam + e * m;
+        for (int64_t k = 0; k < m; ++k) lam_e[k] = 0.0;
+        if (!k1) vx = x0, vy = y0;
+        if (k1 && !k2) lam_e[i1] = r[i1] / n[i1];
+        if (k2) {
+            double det = a[i1] * b[i2] - b[i1] * a[i2], K = a[i1] * a[i2] + b[i1] * b[i2];
+            double inv = 1.0 / (det * det);
+            lam_e[i1] = (r[i1] - K * r[i2]) * inv / n[i1];
+            lam_e[i2] = (r[i2] - K * r[i1]) * inv / n[i2];
+        }
+        double u1 = vy / l22;
+        u[2 * e] = identity ? vx : (vx - l21 * u1) / l11;
+        u[2 * e + 1] = identity ? vy : u1;
+        idx[2 * e] = i1, idx[2 * e + 1] = i2;
+        slot[2 * e] = (uint8_t)k1, slot[2 * e + 1] = (uint8_t)k2;
+        feasible[e] = (uint8_t)feas;
+        double *re = rows + 6 * e;
+        re[0] = m && k1 ? a[i1] : 0.0, re[1] = m && k1 ? b[i1] : 0.0;
+        re[2] = m && k2 ? a[i2] : 0.0, re[3] = m && k2 ? b[i2] : 0.0;
+        re[4] = m ? n[i1] : 1.0, re[5] = m ? n[i2] : 1.0;
+    }
+    return 0;
+}
+
+/* Backward pass of one batch (planar.py: planar_backward): per-instance gradients of L with respect to H, F, G, h
+ * given grad_u = dL/du, at the solution written by hocbf_planar_solve. Outputs gH (B x 2 x 2), gF (B x 2),
+ * gG (B x m x 2), gh (B x m). */
+int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH, int identity, const double *u,
+                          const double *lam, const int64_t *idx, const uint8_t *slot, const uint8_t *solved,
+                          const double *rows, const double *grad_u, double *gH, double *gF, double *gG,
+                          double *gh)
+{
+    for (int64_t e = 0; e < B; ++e) {
+        const int64_t kH = nH == 1 ? 0 : e;
+        const double l11 = factor[3 * kH], l21 = factor[3 * kH + 1], l22 = factor[3 * kH + 2];
+        const double g0 = solved[e] ? grad_u[2 * e] : 0.0, g1 = solved[e] ? grad_u[2 * e + 1] : 0.0;
+        const double y0 = identity ? g0 : g0 / l11;
+        const double y1 = identity ? g1 : (g1 - l21 * y0) / l22;
+        const double *re = rows + 6 * e;
+        const double a1 = re[0], b1 = re[1], a2 = re[2], b2 = re[3], n1 = re[4], n2 = re[5];
+        const int k1 = slot[2 * e], k2 = slot[2 * e + 1], one = k1 && !k2;
+        const double s = a1 * y0 + b1 * y1;
+        double dl1 = 0.0, dl2 = 0.0, p0 = 0.0, p1 = 0.0;
+        if (k2) {                     /* a vertex: dx = 0, W_A^T dl = -y (Cramer) */
+            const double det = a1 * b2 - b1 * a2;
+            dl1 = (y1 * a2 - y0 * b2) / det;
+            dl2 = (y0 * b1 - y1 * a1) / det;
+        } else if (one) {             /* one row: project y on its line */
+            dl1 = -s;
+            p0 = y0 - s * a1, p1 = y1 - s * b1;
+        } else {
+            p0 = y0, p1 = y1;
+        }
+        const double dx1 = identity ? -p1 : -p1 / l22;
+        const double dx0 = identity ? -p0 : -(p0 + l21 * dx1) / l11;
+        const double u0 = u[2 * e], u1 = u[2 * e + 1];
+        double *ghe = gh + e * m, *gGe = gG + e * 2 * m;
+        const double *lam_e = lam + e * m;
+        for (int64_t k = 0; k < m; ++k) ghe[k] = 0.0;
+        if (k1) ghe[idx[2 * e]] -= dl1 / n1;
+        if (k2) ghe[idx[2 * e + 1]] -= dl2 / n2;
+        for (int64_t k = 0; k < m; ++k) {    /* grad_G = dlam u^T + lam dx^T with dlam = -grad_h */
+            gGe[2 * k] = -ghe[k] * u0 + lam_e[k] * dx0;
+            gGe[2 * k + 1] = -ghe[k] * u1 + lam_e[k] * dx1;
+        }
+        gF[2 * e] = dx0, gF[2 * e + 1] = dx1;
+        double *gHe = gH + 4 * e;
+        gHe[0] = dx0 * u0, gHe[3] = dx1 * u1;
+        gHe[1] = gHe[2] = 0.5 * (dx0 * u1 + dx1 * u0);
+    }
+    return 0;
+}
