@@ -7,13 +7,13 @@ import math
 import torch
 
 from hocbf.errors import InfeasibleQPError, SolverError
+from hocbf.qp import _planar_c
 from hocbf.qp._linalg import is_identity
 from hocbf.qp._validate import MESSAGES, Canonical, canonicalize, cholesky_checked, format_indices
 from hocbf.qp._whiten import default_tol
 from hocbf.qp.exact import MAX_EXACT_CONTROLS, solve_exact
 from hocbf.qp.general import solve_general
 from hocbf.qp.kkt import CoreSolution, QPFunction
-from hocbf.qp import _planar_c
 from hocbf.qp.planar import planar_backward, solve_planar
 from hocbf.qp.status import QPResult, Status
 
