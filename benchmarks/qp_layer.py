@@ -376,6 +376,25 @@ def _fmt_ms(x):
     return "—" if x is None else (f"{x * 1e3:.3g}" if x < 1 else f"{x * 1e3:,.0f}")
 
 
+def goals(results: dict) -> list[str]:
+    """The goal lines: qpth ratio at batch 1024 for 2 controls, slowest cell against qpth, accuracy, NaN."""
+    rows = [r for r in results["timing"] if r.get("hocbf") and r.get("qpth")]
+    at_1024 = [f"{r['qpth'] / r['hocbf']:.1f}x {r['size']}" for r in rows if r["size"][0] == 2 and r["batch"] == 1024]
+    worst = min(rows, key=lambda r: r["qpth"] / r["hocbf"], default=None)
+    acc = [a["hocbf"] for a in results["accuracy"].values() if a["hocbf"]["checked"]]
+    lines = [f"- >= 30x faster than qpth at batch 1024, 2 controls: {', '.join(at_1024) or 'not measured'}"]
+    if worst is not None:
+        slower = [r for r in rows if r["qpth"] < r["hocbf"]]
+        lines.append(f"- faster than qpth in every cell: {'yes' if not slower else f'no, {len(slower)} cells'}; "
+                     f"smallest ratio {worst['qpth'] / worst['hocbf']:.1f}x at {worst['size']} batch {worst['batch']}")
+    if acc:
+        lines.append(f"- max error vs the reference <= 1e-8: {max(a['err'] for a in acc):.1e}; gradient vs central "
+                     f"differences {max(a['grad'] for a in acc):.1e}; NaN {sum(a['nan'] for a in acc)}")
+    flagged = [v["hocbf"] for v in results["infeasible"].values() if "hocbf" in v]
+    lines.append(f"- infeasible instances: {'; '.join(sorted(set(flagged))) or 'not measured'}")
+    return lines
+
+
 def _table(rows, names) -> list[str]:
     lines = []
     for row in rows:
@@ -413,6 +432,7 @@ def markdown(results: dict, args, command: str) -> str:
     ]
     if results["skipped"]:
         lines.append("- skipped: " + "; ".join(f"{k}: {v}" for k, v in results["skipped"].items()))
+    lines += ["", "## Goals (DESIGN 5), computed from the tables below", ""] + goals(results)
     header = "| size (q, m) | batch | " + " | ".join(names) + " |"
     for title, key in (("CPU time (ms) and ratio to hocbf", "timing"), ("Wall time (ms) and ratio to hocbf", "wall")):
         lines += ["", f"## {title}", "", header, "|" + "---|" * (len(names) + 2)]

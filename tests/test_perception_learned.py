@@ -120,3 +120,8 @@ def test_load_rejects_foreign_file(tmp_path):
     torch.save({"hello": 1}, path)
     with pytest.raises(ValueError, match="is not a perception.LearnedEstimator"):
         LearnedEstimator.load(path)
+
+
+def test_bad_grid_is_rejected():
+    with pytest.raises(ValueError, match="grid must be two positive integers"):
+        LearnedEstimator(["x"], (H, W), grid=(0, 4))

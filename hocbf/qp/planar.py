@@ -14,6 +14,9 @@ Same method and selection rule as :mod:`hocbf.qp.exact` (see there), specialised
   only those are row-checked, compacted across the batch; instances this does not settle (infeasible, or no
   candidate that holds every row to rounding) go through the full enumeration;
 * the backward pass is the KKT solve of :mod:`hocbf.qp.kkt` in closed form for active sets of size 0, 1, 2.
+
+On CPU in float64 :mod:`hocbf.qp._planar_c` runs the same method as a compiled loop (``planar_kernel.c``);
+this module is the device- and dtype-agnostic implementation and the reference the kernel is tested against.
 """
 
 from __future__ import annotations
