@@ -86,6 +86,35 @@ def test_training_checkpoints_and_resumes(tmp_path):
         train_policy({"image": data["image"]}, config, tmp_path / "x.pt", progress=False)
 
 
+def test_pretrained_perception_initialises_and_freezes_the_encoder(tmp_path):
+    from perception import LearnedEstimator
+
+    data = fake_dataset(E=4, T=12)
+    H, W = data["image"].shape[2:4]
+    est = LearnedEstimator(["d", "mu"], (H, W), seed=3)
+    est.fit(data["image"].reshape(-1, H, W, 3), np.zeros((4 * 12, 2)), epochs=1, batch_size=16)
+    est.save(tmp_path / "estimator.pt")
+    config = TrainConfig(epochs=2, steps_per_epoch=2, batch=3, seq=6, perception=str(tmp_path / "estimator.pt"),
+                         input_scale=1.0, val_fraction=0.25)
+    info = train_policy(data, config, tmp_path / "policy.pt", progress=False)
+    assert len(info["history"]) == 2
+    policy = load_policy(tmp_path / "policy.pt")
+    trained, source = policy.trunk.state_dict(), est.network.state_dict()
+    for key in ("encoder.0.weight", "encoder.1.running_mean", "project.1.weight", "pixel_mean"):
+        assert torch.equal(trained[key], source[key]), key                     # copied, then kept fixed
+    assert not torch.equal(trained["lstm.weight_ih_l0"], DrivingPolicy("dcbf").trunk.lstm.weight_ih_l0)
+    # the cached-feature training path computes what the images path computes
+    images = torch.from_numpy(data["image"][:1, :6]).permute(0, 1, 4, 2, 3).float() / 255
+    measured = torch.tensor([[[6.0, 0.0]] * 6])
+    direct = policy.heads(images, measured)
+    cached = policy.heads(None, measured, features=policy.encode(images))
+    assert torch.allclose(direct.u_ref, cached.u_ref)
+    with pytest.raises(ValueError, match="input_scale=1.0"):
+        DrivingPolicy("dcbf", input_scale=0.5).load_perception(est)
+    with pytest.raises(ValueError, match="does not match the policy trunk"):
+        DrivingPolicy("dcbf", input_scale=1.0).load_perception(LearnedEstimator(["d"], (H, W), grid=(3, 3)))
+
+
 def test_loss_is_zero_for_a_perfect_prediction():
     data = fake_dataset(E=1, T=4)
     fields = {k: torch.from_numpy(v[:, :4]) for k, v in data.items() if k != "image"}

@@ -35,6 +35,10 @@ def _train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps-per-epoch", type=int, help="override the optimiser steps per epoch")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--init", help="warm start from the policy_<key>.pt files in this directory (fresh optimiser)")
+    p.add_argument("--perception", help="estimator.pt (from train-estimator) initialising the conv encoder; the "
+                   "policy then reads full-resolution frames and the encoder stays fixed")
+    p.add_argument("--finetune-perception", action="store_true", help="train the --perception encoder too")
+    p.add_argument("--dropout", type=float, help="dropout of the policy (default 0.3, the reference)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
 
 
@@ -51,7 +55,11 @@ def _run_train(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     summary = {"run": run_info(getattr(args, "_argv", None)), "data": str(args.data)}
     for key in args.keys:
-        overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch)) if v}
+        overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),
+                                       ("dropout", args.dropout)) if v is not None}
+        if args.perception:
+            overrides |= {"perception": str(args.perception), "input_scale": 1.0,
+                          "freeze_perception": not args.finetune_perception}
         base = TrainConfig.full if args.full else TrainConfig
         config = base(variant=key, seed=args.seed, **overrides)
         t0 = time.perf_counter()

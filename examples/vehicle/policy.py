@@ -103,17 +103,48 @@ class DrivingPolicy(nn.Module):
         return (f"variant={self.variant!r}, lane_cbf={self.lane_cbf}, input_scale={self.input_scale}, "
                 f"rows={list(self.constraints.row_names)}")
 
-    def heads(self, images: torch.Tensor, measured: torch.Tensor, state=None) -> PolicyOutput:
-        """Everything before the dCBF layer; ``u`` is the reference control (what deployment filters)."""
+    def load_perception(self, estimator) -> None:
+        """Initialise the conv encoder and grid pooling from a trained :class:`perception.LearnedEstimator`.
+
+        The estimator (issue 6's CNN, trained on the same kind of frames to regress ``d, mu, ds, d_obs, ...``)
+        is the perception level of this model; the LSTM and the heads stay as they are. ``estimator`` is the
+        object or a path to its ``estimator.pt``; its network must match the trunk (default channels, grid
+        :data:`SPATIAL_GRID`) and it must read frames at this policy's resolution (``input_scale`` 1).
+        """
+        from perception import LearnedEstimator
+
+        est = estimator if isinstance(estimator, LearnedEstimator) else LearnedEstimator.load(estimator)
+        if self.input_scale != 1.0:
+            raise ValueError(f"a pretrained estimator reads full frames; build the policy with input_scale=1.0 "
+                             f"(got {self.input_scale})")
+        source = {k: v for k, v in est.network.state_dict().items()
+                  if k.startswith(("encoder.", "project.")) or k == "pixel_mean"}
+        target = self.trunk.state_dict()
+        wrong = [k for k, v in source.items() if k not in target or target[k].shape != v.shape]
+        if wrong:
+            raise ValueError(f"estimator network does not match the policy trunk at {wrong[:3]} "
+                             f"(train it with the default channels and grid {SPATIAL_GRID})")
+        self.trunk.load_state_dict(source, strict=False)
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """Per-frame perception features ``(B, T, F)`` of images ``(B, T, 3, H, W)`` (before the LSTM)."""
         if images.ndim != 5 or images.shape[2] != 3:
             raise ValueError(f"images must have shape (B, T, 3, H, W), got {tuple(images.shape)}")
-        if measured.shape != images.shape[:2] + (2,):
-            raise ValueError(f"measured must have shape {tuple(images.shape[:2]) + (2,)}, got {tuple(measured.shape)}")
-        B, T = images.shape[:2]
         frames = images.flatten(0, 1)
         if self.input_scale != 1.0:
             frames = nn.functional.interpolate(frames, scale_factor=self.input_scale, mode="area")
-        feats = self.trunk.features(frames).unflatten(0, (B, T))
+        return self.trunk.features(frames).unflatten(0, images.shape[:2])
+
+    def heads(self, images: torch.Tensor | None, measured: torch.Tensor, state=None,
+              features: torch.Tensor | None = None) -> PolicyOutput:
+        """Everything before the dCBF layer; ``u`` is the reference control (what deployment filters).
+
+        ``features`` (B, T, F) from :meth:`encode` replace ``images`` (training on a frozen, cached encoder).
+        """
+        feats = self.encode(images) if features is None else features
+        if measured.shape != feats.shape[:2] + (2,):
+            raise ValueError(f"measured must have shape {tuple(feats.shape[:2]) + (2,)}, got {tuple(measured.shape)}")
+        B, T = feats.shape[:2]
         z, state = self.trunk.lstm(feats, state)
         raw = self.state_head(z)
         estimates, presence = raw[..., :-1] * self.estimate_scale, raw[..., -1]
@@ -124,8 +155,9 @@ class DrivingPolicy(nn.Module):
         status = torch.zeros(B, T, dtype=torch.long, device=u_ref.device)
         return PolicyOutput(u_ref, u_ref, estimates, presence, targets, penalties, status, state)
 
-    def forward(self, images: torch.Tensor, measured: torch.Tensor, truth=None, state=None) -> PolicyOutput:
-        out = self.heads(images, measured, state)
+    def forward(self, images: torch.Tensor | None, measured: torch.Tensor, truth=None, state=None,
+                features: torch.Tensor | None = None) -> PolicyOutput:
+        out = self.heads(images, measured, state, features)
         if self.variant == "none":
             return out
         if self.variant == "dcbf_gt":

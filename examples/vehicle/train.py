@@ -25,7 +25,8 @@ from torch.nn import functional as F
 
 from examples.vehicle.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
 
-__all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "sequence_batches", "policy_loss"]
+__all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "sequence_batches", "policy_loss",
+           "encode_dataset"]
 
 DT = 0.1
 LABEL_SCALE = {"v_hat": 0.5, "delta_hat": 0.05}
@@ -46,6 +47,10 @@ class TrainConfig:
     control_weight: float = 1.0
     val_fraction: float = 0.1
     seed: int = 0
+    dropout: float = 0.3
+    input_scale: float = 0.5
+    perception: str | None = None        #: estimator.pt initialising the conv encoder (then input_scale 1)
+    freeze_perception: bool = True       #: keep that encoder fixed (its features are computed once)
 
     @classmethod
     def full(cls, **kw) -> TrainConfig:
@@ -60,8 +65,13 @@ def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, 
     return np.sort(order[n_val:]), np.sort(order[:n_val])
 
 
-def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng: np.random.Generator):
-    """Random windows: yields ``(images (B, T, 3, H, W) float in [0, 1], fields dict of (B, T) tensors)``."""
+def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng: np.random.Generator,
+                     features: torch.Tensor | None = None):
+    """Random windows: yields ``(images (B, T, 3, H, W) float in [0, 1], fields dict of (B, T) tensors)``.
+
+    With ``features`` (E, T_data, F) (a frozen encoder's output for every frame) the windows of those are
+    yielded instead of images.
+    """
     valid_len = data["valid"][episodes].sum(axis=1).astype(int)
     usable = episodes[valid_len >= seq]
     if len(usable) == 0:
@@ -71,7 +81,10 @@ def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng
         pick = rng.integers(0, len(usable), batch)
         starts = rng.integers(0, lengths[pick] - seq + 1)
         idx = usable[pick][:, None], starts[:, None] + np.arange(seq)[None, :]
-        images = torch.from_numpy(data["image"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)
+        if features is not None:
+            images = features[torch.from_numpy(idx[0]), torch.from_numpy(idx[1])]
+        else:
+            images = torch.from_numpy(data["image"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)
         fields = {k: torch.from_numpy(np.nan_to_num(np.asarray(data[k][idx], dtype=np.float32))) for k in FIELDS}
         yield images, fields
 
@@ -101,11 +114,34 @@ def policy_loss(out, fields, control_weight: float = 1.0) -> tuple[torch.Tensor,
 
 
 def _forward(policy, images, fields):
+    """``images`` (B, T, 3, H, W) or cached encoder features (B, T, F)."""
     measured = torch.stack([fields["v"], fields["delta"]], -1)
     truth = None
     if policy.variant == "dcbf_gt":
         truth = (torch.stack([fields[k] for k in ESTIMATED], -1), fields["present"] > 0.5)
+    if images.ndim == 3:
+        return policy(None, measured, truth=truth, features=images)
     return policy(images, measured, truth=truth)
+
+
+def _build_policy(cfg: dict, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
+    return DrivingPolicy(variant or cfg["variant"], cfg["lane_cbf"] if lane_cbf is None else lane_cbf,
+                         dropout=cfg.get("dropout", 0.3), input_scale=cfg.get("input_scale", 0.5))
+
+
+def encode_dataset(policy: DrivingPolicy, images: np.ndarray, chunk: int = 256, progress: bool = True):
+    """The policy encoder's features of every frame, ``images`` (E, T, H, W, 3) uint8 -> (E, T, F) float32."""
+    from tqdm import tqdm
+
+    E, T = images.shape[:2]
+    flat = images.reshape(E * T, *images.shape[2:])
+    out = []
+    policy.trunk.eval()
+    with torch.no_grad():
+        for i in tqdm(range(0, len(flat), chunk), desc="encoding frames", disable=not progress, leave=False):
+            x = torch.from_numpy(flat[i:i + chunk]).permute(0, 3, 1, 2).float().div_(255.0)
+            out.append(policy.encode(x.unsqueeze(1))[:, 0])
+    return torch.cat(out).reshape(E, T, -1)
 
 
 def _save_atomic(obj, path: Path) -> None:
@@ -146,8 +182,16 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
     checkpoint = Path(checkpoint)
     torch.manual_seed(config.seed)
     train_ep, val_ep = split_episodes(len(data["image"]), config.val_fraction, config.seed)
-    policy = DrivingPolicy(config.variant, config.lane_cbf)
-    optim = torch.optim.Adam(policy.parameters(), lr=config.lr)
+    if config.perception is not None and config.input_scale != 1.0:
+        raise ValueError("a pretrained perception encoder reads full frames: set input_scale=1.0")
+    policy = _build_policy(asdict(config))
+    frozen = config.perception is not None and config.freeze_perception
+    if config.perception is not None:
+        policy.load_perception(config.perception)  # a resumed or warm-started run overwrites it below
+    encoder = [p for name, p in policy.named_parameters() if name.startswith(("trunk.encoder.", "trunk.project."))]
+    for p_ in encoder:
+        p_.requires_grad_(not frozen)
+    optim = torch.optim.Adam([p_ for p_ in policy.parameters() if p_.requires_grad], lr=config.lr)
     history, start = [], 0
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=False)
@@ -163,13 +207,16 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
                              f"(lane_cbf={config.lane_cbf})")
         policy.load_state_dict(state["model"])
         history, start = [dict(r, init=str(init)) for r in state["history"]], state["epoch"]
+    features = encode_dataset(policy, data["image"], progress=progress) if frozen else None
     rng = np.random.default_rng(config.seed + start)
-    batches = sequence_batches(data, train_ep, config.batch, config.seq, rng)
+    batches = sequence_batches(data, train_ep, config.batch, config.seq, rng, features)
     val_rng = np.random.default_rng(10_000 + config.seed)
-    val_batches = [next(sequence_batches(data, val_ep, config.batch, config.seq, val_rng)) for _ in range(4)] \
-        if len(val_ep) else []
+    val_batches = [next(sequence_batches(data, val_ep, config.batch, config.seq, val_rng, features))
+                   for _ in range(4)] if len(val_ep) else []
     for epoch in range(start, config.epochs):
         policy.train()
+        if frozen:
+            policy.trunk.encoder.eval()  # fixed batch-norm statistics (the cached features used them)
         t_epoch = time.perf_counter()
         bar = tqdm(range(config.steps_per_epoch), desc=f"{config.variant} epoch {epoch + 1}/{config.epochs}",
                    disable=not progress, leave=False)
@@ -202,8 +249,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
 def load_policy(checkpoint: str | Path, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
     """A trained policy in eval mode; ``variant``/``lane_cbf`` may differ from training (same weights)."""
     state = torch.load(Path(checkpoint), weights_only=False)
-    cfg = state["config"]
-    policy = DrivingPolicy(variant or cfg["variant"], cfg["lane_cbf"] if lane_cbf is None else lane_cbf)
+    policy = _build_policy(state["config"], variant, lane_cbf)
     policy.load_state_dict(state["model"])
     return policy.eval()
 
