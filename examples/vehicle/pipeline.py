@@ -213,10 +213,13 @@ def _run_reproduce(args) -> int:
     from examples.vehicle.cli import main
 
     out = Path(args.out)
-    data, ckpt = out / "data", out / "checkpoints"
+    data, perception, ckpt = out / "data", out / "estimator", out / "checkpoints"
     main(["generate", "--out", str(data), "--episodes", str(args.episodes), "--steps", str(args.steps),
           "--workers", str(args.workers)])
-    main(["train", "--data", str(data), "--out", str(ckpt)] + (["--full"] if args.full else []))
+    main(["train-estimator", "--data", str(data), "--out", str(perception), "--dropout", "0.1",
+          "--results", str(perception / "RESULTS_ESTIMATOR.md")])
+    main(["train", "--data", str(data), "--out", str(ckpt), "--perception", str(perception / "estimator.pt")]
+         + (["--full"] if args.full else []))
     main(["evaluate", "--checkpoints", str(ckpt), "--episodes", str(args.eval_episodes), "--workers",
           str(args.workers), "--out", str(out / "evaluation")])
     return 0
@@ -228,4 +231,5 @@ command("evaluate", "closed-loop evaluation of the vision policy variants (paper
         _evaluate_arguments, _run_evaluate)
 command("demo", "short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json",
         _demo_arguments, _run_demo)
-command("reproduce", "the full pipeline: generate, train, evaluate", _reproduce_arguments, _run_reproduce)
+command("reproduce", "the full pipeline: generate, train the estimator and the policies, evaluate",
+        _reproduce_arguments, _run_reproduce)
