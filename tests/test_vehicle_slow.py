@@ -49,3 +49,19 @@ def test_filter_zero_crashes_and_nonnegative_barriers(scenarios):
 def test_nominal_without_filter_crashes_often(scenarios):
     s = Results.from_trajectories(simulate(scenarios, LaneLQR(), steps=STEPS)).summary()
     assert s["collision_rate"] > 0.5
+
+
+def test_reproduce_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path):
+    """generate -> train-estimator -> train --perception -> evaluate (about 3 minutes)."""
+    import json
+
+    from examples.vehicle.cli import main
+
+    out = tmp_path / "run"
+    assert main(["reproduce", "--out", str(out), "--episodes", "12", "--steps", "40", "--eval-episodes", "4",
+                 "--workers", "1"]) == 0
+    metrics = json.loads((out / "estimator" / "metrics.json").read_text())
+    assert set(metrics["test"]["mae"]) >= {"d", "d_obs"}
+    results = json.loads((out / "evaluation" / "results.json").read_text())
+    assert results["variants"]["dcbf_gt"]["episodes"] == 4
+    assert results["variants"]["dcbf_gt"]["collisions"] == 0
