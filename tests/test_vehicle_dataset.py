@@ -17,6 +17,7 @@ from examples.vehicle.dataset import (
     generate,
     iterate_sequences,
     load_dataset,
+    load_datasets,
     read_card,
     shard_path,
 )
@@ -420,3 +421,28 @@ def test_cli_generate_and_train(tmp_path, capsys):
                         test_fraction=0.25, seed=3)
     with pytest.raises(ValueError, match="names has unknown"):
         train_estimator(out, tmp_path / "bad", names=("d", "speed"))
+
+
+# ---------------------------------------------------------------------- expert-action noise (DART)
+def test_action_noise_perturbs_the_path_but_labels_stay_the_experts(base, tmp_path):
+    noisy = replace(CFG, episodes=2, action_noise=(1.0, 0.8))
+    assert noisy.key != CFG.key and replace(CFG, action_noise=(0.0, 0.0)).key == CFG.key
+    generate(tmp_path, noisy)
+    clean, data = load_dataset(base[0]), load_dataset(tmp_path)
+    valid = data["valid"].astype(bool)
+    assert not np.allclose(np.nan_to_num(clean["d"][:2]), np.nan_to_num(data["d"]))  # the noise moved the car
+    # the label is the expert's intended control: a_t + dt/2 * jerk_expert (the applied jerk had noise added)
+    x_a = data["a"] - 0.05 * data["jerk"]
+    applied = np.diff(x_a[:, :2], axis=1)[:, 0] / 0.1   # a_{t+1} - a_t over dt: the applied jerk at t = 0
+    assert np.all(np.abs(applied - data["jerk"][:, 0]) > 1e-6) and valid[:, :2].all()
+    with pytest.raises(ValueError, match="action_noise"):
+        replace(CFG, action_noise=(-1.0, 0.0))
+
+
+def test_load_datasets_concatenates_and_checks_shapes(base, tmp_path):
+    both = load_datasets([base[0], base[0]], ["d", "image"])
+    one = load_dataset(base[0], ["d", "image"])
+    np.testing.assert_array_equal(both["d"], np.concatenate([one["d"], one["d"]]))
+    generate(tmp_path, replace(CFG, episodes=2, steps=5))
+    with pytest.raises(DatasetError, match="per-episode shape"):
+        load_datasets([base[0], tmp_path], ["d"])

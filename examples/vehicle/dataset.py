@@ -82,7 +82,7 @@ __all__ = [
     "FORMAT", "GENERATOR_VERSION", "CARD_NAME", "SIZES", "PRESENT_WINDOW", "MASK_WINDOW", "STEP_FIELDS",
     "EPISODE_FIELDS", "nearest_obstacle",
     "DatasetError", "DatasetNotFoundError", "DatasetConfig", "GenerationReport", "generate",
-    "shard_path", "code_version", "read_card", "load_dataset", "iterate_sequences", "add_generate_arguments",
+    "shard_path", "code_version", "read_card", "load_dataset", "load_datasets", "iterate_sequences", "add_generate_arguments",
     "run_generate", "register", "main",
 ]
 
@@ -96,7 +96,33 @@ SIZES = {                            #: ``--size`` presets: (episodes, steps)
     "medium": (300, 80),             # the estimator experiment: 24 000 frames
     "paper": (2000, 200),            # the paper's scale: 400 000 frames (~19 GB of raw pixels)
 }
-_MIX_STREAM, _APPEARANCE_STREAM = 1, 2   # extra seed words of the per-episode generators
+_MIX_STREAM, _APPEARANCE_STREAM, _NOISE_STREAM = 1, 2, 3   # extra seed words of the per-episode generators
+NOISE_CORRELATION = 0.9              #: AR(1) coefficient of the expert-action noise per step (about 1 s)
+
+
+class _NoisyExpert:
+    """The expert with AR(1) noise added to its applied controls; records the intended ones (``expert_u``)."""
+
+    def __init__(self, expert, std, seed: int, episodes: np.ndarray):
+        self._expert, self._std = expert, np.asarray(std, dtype=float)
+        self._rngs = [np.random.default_rng([seed, int(e), _NOISE_STREAM]) for e in episodes]
+        self._noise = np.zeros((len(episodes), 2))
+        self.name, self.status_names = expert.name, expert.status_names
+
+    @property
+    def system(self):
+        return self._expert.system
+
+    def reset(self, scenarios) -> None:
+        self._expert.reset(scenarios)
+
+    def __call__(self, x, ctx, active):
+        out = self._expert(x, ctx, active)
+        for i, e in enumerate(active):
+            eps = self._rngs[e].standard_normal(2)
+            self._noise[e] = NOISE_CORRELATION * self._noise[e] + np.sqrt(1 - NOISE_CORRELATION**2) * eps
+        return out._replace(u=out.u + self._noise[active] * self._std,
+                            extras={**out.extras, "expert_u": out.u.copy()})
 _RENDER_CHUNK = 256                      # scenes per render call (bounds the float32 frame buffer)
 
 
@@ -174,6 +200,12 @@ class DatasetConfig:
         Run the NMPC as compiled C (needs a C compiler; falls back to CasADi's virtual machine without one).
     compress : bool
         zlib-compress the shards (``numpy.savez_compressed``).
+    action_noise : (float, float)
+        Standard deviations of noise added to the expert's applied controls (jerk m/s^3, steering acceleration
+        rad/s^2), an AR(1) process with correlation :data:`NOISE_CORRELATION` per 0.1 s step, seeded per
+        episode (DART, Laskey et al. 2017). The car then leaves the expert's own path and the expert recovers,
+        so the images cover the off-nominal poses a learned policy visits; the labels ``a``, ``omega`` stay the
+        expert's *intended* controls. Default no noise.
     """
 
     episodes: int = SIZES["small"][0]
@@ -188,6 +220,7 @@ class DatasetConfig:
     nmpc_solver: str = "fatrop"
     nmpc_compiled: bool = False
     compress: bool = True
+    action_noise: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
         for name, low in (("episodes", 1), ("steps", 1), ("seed", 0), ("shard_episodes", 1)):
@@ -210,6 +243,10 @@ class DatasetConfig:
         object.__setattr__(self, "image_size", size)
         if self.nmpc_solver not in ("fatrop", "ipopt"):
             raise ValueError(f"nmpc_solver must be 'fatrop' or 'ipopt', got {self.nmpc_solver!r}")
+        noise = tuple(float(v) for v in self.action_noise)
+        if len(noise) != 2 or not all(np.isfinite(v) and v >= 0 for v in noise):
+            raise ValueError(f"action_noise must be two standard deviations >= 0, got {self.action_noise!r}")
+        object.__setattr__(self, "action_noise", noise)
 
     @property
     def n_shards(self) -> int:
@@ -227,6 +264,7 @@ class DatasetConfig:
         """JSON-friendly dict (inverse: :meth:`from_dict`)."""
         out = dataclasses.asdict(self)
         out["image_size"] = list(self.image_size)
+        out["action_noise"] = list(self.action_noise)
         if isinstance(self.n_obstacles, tuple):
             out["n_obstacles"] = list(self.n_obstacles)
         return out
@@ -236,8 +274,9 @@ class DatasetConfig:
         data = dict(data)
         if isinstance(data.get("n_obstacles"), list):
             data["n_obstacles"] = tuple(data["n_obstacles"])
-        if "image_size" in data:
-            data["image_size"] = tuple(data["image_size"])
+        for key in ("image_size", "action_noise"):
+            if key in data:
+                data[key] = tuple(data[key])
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise TypeError(f"unknown DatasetConfig keys {sorted(unknown)}")
@@ -247,6 +286,8 @@ class DatasetConfig:
     def key(self) -> str:
         """Hash of everything that determines an episode's content (all settings but ``episodes``)."""
         body = {k: v for k, v in self.to_dict().items() if k not in ("episodes", "compress")}
+        if not any(self.action_noise):
+            del body["action_noise"]  # datasets written before the option existed keep their key
         body["generator_version"] = GENERATOR_VERSION
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -342,12 +383,15 @@ def _render(cfg: DatasetConfig, scen, states: np.ndarray, valid: np.ndarray, app
 
 def _generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
     """Simulate and render shard ``index``: ``(index, arrays, timings)``; deterministic in ``(cfg, index)``."""
-    from examples.vehicle.simulate import simulate
+    from examples.vehicle.simulate import DT, simulate
 
     start, stop = cfg.shard_range(index)
     t0 = time.perf_counter()
     scen, appearance = _scenarios(cfg, start, stop)
-    traj = simulate(scen, _expert(cfg), steps=cfg.steps)
+    expert = _expert(cfg)
+    if any(cfg.action_noise):
+        expert = _NoisyExpert(expert, cfg.action_noise, cfg.seed, np.arange(start, stop))
+    traj = simulate(scen, expert, steps=cfg.steps)
     t1 = time.perf_counter()
     E, T = len(scen), cfg.steps
     x = traj.states                                                         # (E, T+1, 7), NaN after the end
@@ -362,6 +406,10 @@ def _generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
         "a": 0.5 * (x[:, :T, 5] + x[:, 1:, 5]), "omega": 0.5 * (x[:, :T, 6] + x[:, 1:, 6]),
         "jerk": traj.controls[..., 0], "steer_acc": traj.controls[..., 1],
     }
+    if "expert_u" in traj.extras:  # labels: what the expert meant to do, not the noise it was given
+        intended = traj.extras["expert_u"]
+        out.update(jerk=intended[..., 0], steer_acc=intended[..., 1],
+                   a=x[:, :T, 5] + 0.5 * DT * intended[..., 0], omega=x[:, :T, 6] + 0.5 * DT * intended[..., 1])
     arrays = {k: np.where(valid, v, np.nan).astype(np.float32) for k, v in out.items()}
     arrays["present"] = present.astype(np.uint8)
     arrays["ds_mask"] = (present & (ds >= MASK_WINDOW[0]) & (ds <= MASK_WINDOW[1])).astype(np.uint8)
@@ -895,6 +943,25 @@ def load_dataset(directory: str | os.PathLike, fields: Sequence[str] | None = No
     return {n: np.concatenate(v) for n, v in parts.items()}
 
 
+def load_datasets(directories: Sequence[str | os.PathLike], fields: Sequence[str] | None = None) -> dict:
+    """Several datasets (e.g. a clean and a noise-injected one) as one: episodes concatenated in order.
+
+    Every dataset must have the same steps per episode, image size and obstacle slots (the shapes of each field
+    past the episode axis); raises :class:`DatasetError` naming the first that differs.
+    """
+    parts = [load_dataset(d, fields) for d in directories]
+    if not parts:
+        raise ValueError("directories is empty")
+    first = parts[0]
+    for d, part in zip(directories[1:], parts[1:]):
+        for k in first:
+            if k not in part or part[k].shape[1:] != first[k].shape[1:]:
+                got = part[k].shape[1:] if k in part else "missing"
+                raise DatasetError(f"{d}: field {k!r} has per-episode shape {got}, the first dataset "
+                                   f"{directories[0]} has {first[k].shape[1:]}")
+    return {k: np.concatenate([p[k] for p in parts]) for k in first}
+
+
 def iterate_sequences(data: dict | str | os.PathLike, batch_size: int = 8, seq_len: int | None = None, *,
                       fields: Sequence[str] | None = None, episodes: Sequence[int] | np.ndarray | None = None,
                       shuffle: bool = True, seed: int = 0, drop_last: bool = False, fill_nan: float | None = 0.0,
@@ -996,6 +1063,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nmpc-solver", choices=("fatrop", "ipopt"), default="fatrop")
     p.add_argument("--nmpc-compiled", action="store_true", help="run the NMPC as compiled C (needs a C compiler)")
     p.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
+    p.add_argument("--action-noise", type=float, nargs=2, default=(0.0, 0.0), metavar=("JERK", "STEER_ACC"),
+                   help="std of AR(1) noise on the expert's applied controls (DART; labels stay the expert's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -1009,7 +1078,7 @@ def run_generate(args: argparse.Namespace) -> int:
             shard_episodes=args.shard_episodes, obstacle_fraction=args.obstacle_fraction,
             n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
             randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
-            compress=not args.no_compress)
+            compress=not args.no_compress, action_noise=tuple(args.action_noise))
     except ValueError as exc:
         raise SystemExit(f"generate: {exc}") from None
     command = _command_line(args, "generate")

@@ -26,7 +26,8 @@ TRAIN_KEYS = ("none", "dcbf")
 
 # ---------------------------------------------------------------------- train
 def _train_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="dataset directory written by `generate`")
+    p.add_argument("--data", required=True, nargs="+",
+                   help="dataset directories written by `generate` (several are concatenated)")
     p.add_argument("--out", required=True, help="directory for policy_<key>.pt and training.json")
     p.add_argument("--keys", nargs="+", default=list(TRAIN_KEYS), choices=TRAIN_KEYS,
                    help="policies to train: 'none' (no dCBF layer) and/or 'dcbf'")
@@ -45,15 +46,15 @@ def _train_arguments(p: argparse.ArgumentParser) -> None:
 def _run_train(args) -> int:
     import torch
 
-    from examples.vehicle.dataset import load_dataset
+    from examples.vehicle.dataset import load_datasets
     from examples.vehicle.train import TrainConfig, train_policy
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    data = load_dataset(args.data)
+    data = load_datasets(args.data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"run": run_info(getattr(args, "_argv", None)), "data": str(args.data)}
+    summary = {"run": run_info(getattr(args, "_argv", None)), "data": [str(d) for d in args.data]}
     for key in args.keys:
         overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),
                                        ("dropout", args.dropout)) if v is not None}
