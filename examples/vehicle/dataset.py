@@ -82,7 +82,8 @@ __all__ = [
     "FORMAT", "GENERATOR_VERSION", "CARD_NAME", "SIZES", "PRESENT_WINDOW", "MASK_WINDOW", "STEP_FIELDS",
     "EPISODE_FIELDS", "nearest_obstacle",
     "DatasetError", "DatasetNotFoundError", "DatasetConfig", "GenerationReport", "generate",
-    "shard_path", "code_version", "read_card", "load_dataset", "load_datasets", "iterate_sequences", "add_generate_arguments",
+    "shard_path", "code_version", "read_card", "load_dataset", "load_datasets", "iterate_sequences",
+    "add_generate_arguments",
     "run_generate", "register", "main",
 ]
 
@@ -118,7 +119,7 @@ class _NoisyExpert:
 
     def __call__(self, x, ctx, active):
         out = self._expert(x, ctx, active)
-        for i, e in enumerate(active):
+        for e in active:
             eps = self._rngs[e].standard_normal(2)
             self._noise[e] = NOISE_CORRELATION * self._noise[e] + np.sqrt(1 - NOISE_CORRELATION**2) * eps
         return out._replace(u=out.u + self._noise[active] * self._std,
