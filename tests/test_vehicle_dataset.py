@@ -405,7 +405,7 @@ def test_cli_generate_and_train(tmp_path, capsys):
     assert est.calibrated_std.shape == (6,)
     assert metrics["run"]["command"].startswith("python -m examples.vehicle.dataset train-estimator --data")
 
-    from examples.vehicle.estimator_training import train_estimator
+    from examples.vehicle.estimator_training import results_markdown, train_estimator
 
     rec = train_estimator(out, tmp_path / "rec", names=("d", "ds"), epochs=1, recurrent=True, seq_len=2,
                           val_fraction=0.25, test_fraction=0.25, threads=1,
@@ -421,6 +421,10 @@ def test_cli_generate_and_train(tmp_path, capsys):
                         test_fraction=0.25, seed=3)
     with pytest.raises(ValueError, match="names has unknown"):
         train_estimator(out, tmp_path / "bad", names=("d", "speed"))
+    two = train_estimator([out, out], tmp_path / "two", epochs=1, val_fraction=0.25, test_fraction=0.25, threads=1,
+                          network={"channels": (4,), "kernels": (3,), "strides": (4,)})
+    assert two["dataset"]["episodes"] == 8 and len(two["datasets"]) == 2
+    assert two["split"]["train_episodes"] == 4 and "episodes x 4 steps" in results_markdown(two)
 
 
 # ---------------------------------------------------------------------- expert-action noise (DART)
