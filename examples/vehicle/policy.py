@@ -12,6 +12,10 @@ exactly and differentiably (:func:`hocbf.qp.solve_qp`; an infeasible instance ge
 rows, the box stays hard, so the output and the loss stay bounded while the state heads are still untrained).
 Speed ``v`` and steering ``delta`` are measured (odometry).
 
+The perception level (conv encoder and grid pooling) can start from a trained :class:`perception.LearnedEstimator`
+(:meth:`DrivingPolicy.load_perception`, ``train --perception``): the shipped policies read full-resolution frames
+through the issue-6 estimator's encoder, kept fixed, and learn the LSTM and the heads on top.
+
 Variants: ``"none"`` (output = reference control, no dCBF), ``"dcbf"`` (QP on the estimated states) and
 ``"dcbf_gt"`` (QP on ground-truth states given at call time), each with or without the lane-keeping rows.
 """

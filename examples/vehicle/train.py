@@ -6,6 +6,10 @@ from the expert), on the estimated ``d``, ``mu``, ``kappa``, on ``ds``, ``d_obs`
 ``(a, omega)``. Each term is normalised by its typical magnitude. Training drops the control bounds (the labels
 satisfy them); deployment puts them back with the feasibility CBF (:mod:`examples.vehicle.deploy`).
 
+With ``perception`` (an ``estimator.pt``) the conv encoder is copied from that estimator and, by default, kept
+fixed: its features of every frame are computed once (:func:`encode_dataset`) and training runs on them, about a
+hundred steps per second on one core instead of a few.
+
 Checkpoints are written atomically after every epoch with the optimiser state, so a re-run resumes (or extends a
 run to more epochs).
 """
