@@ -143,3 +143,24 @@ def test_evaluate_writes_results_and_figures(tmp_path):
     for name in ("clearance.png", "lane_deviation.png", "crash_vs_error.png", "trajectories.png", "penalties.png",
                  "camera_overlay.png", "vision_policy.rrd", "RESULTS.md"):
         assert (tmp_path / "eval" / name).stat().st_size > 0, name
+
+
+def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
+    from examples.vehicle.vision import VisionController
+
+    x = np.array([[0.0, -1.2, 0.05, 6.0, 0.01]])
+    theta = np.array([[0.0, 15.0, 6.0, 1.5, 1.5]])   # kappa, disk centre (s, d), p1, p2
+
+    def rows(controller):
+        out = controller._rows(x, theta)
+        return dict(zip(controller.constraints.row_names, out["c"][0]))
+
+    plain = rows(VisionController(DrivingPolicy("dcbf")))
+    tight = rows(VisionController(DrivingPolicy("dcbf"), lane_margin=0.3))
+    for name in ("lane_left", "lane_right"):   # b'' + 2 b' + b: the margin enters once through b
+        assert tight[name] == pytest.approx(plain[name] - 0.3, abs=1e-12)
+    assert tight["obs0"] == pytest.approx(plain["obs0"], abs=1e-12)
+    truth = rows(VisionController(DrivingPolicy("dcbf_gt"), lane_margin=0.3))
+    assert truth["lane_left"] == pytest.approx(plain["lane_left"], abs=1e-12)   # ground truth needs no margin
+    with pytest.raises(ValueError, match="lane_margin"):
+        VisionController(DrivingPolicy("dcbf"), lane_margin=-0.1)

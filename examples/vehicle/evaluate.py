@@ -84,8 +84,8 @@ def _run_chunk(task):
     from examples.vehicle.train import load_policy
     from examples.vehicle.vision import VisionController
 
-    name, checkpoint, variant, lane_cbf, start, n, steps, seed, batch = task
-    controller = VisionController(load_policy(checkpoint, variant, lane_cbf), name=name)
+    name, checkpoint, variant, lane_cbf, start, n, steps, seed, batch, lane_margin = task
+    controller = VisionController(load_policy(checkpoint, variant, lane_cbf), lane_margin=lane_margin, name=name)
     results, diags = [], []
     for offset in range(0, n, batch):
         scenarios = sample_scenarios(min(batch, n - offset), seed, ScenarioConfig(), start=start + offset)
@@ -96,7 +96,8 @@ def _run_chunk(task):
 
 
 def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, seed: int = 1000,
-                     workers: int = 2, batch: int = 50, progress: bool = True) -> tuple[Results, EpisodeDiagnostics]:
+                     workers: int = 2, batch: int = 50, progress: bool = True,
+                     lane_margin: float = 0.0) -> tuple[Results, EpisodeDiagnostics]:
     """Run ``episodes`` closed-loop episodes of variant ``name`` (see :data:`VARIANT_SPECS`).
 
     Parameters
@@ -107,6 +108,8 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
         Scenario seed (the evaluation set; training data used other seeds).
     workers : int
         Local processes; each simulates lockstep batches of ``batch`` episodes.
+    lane_margin : float
+        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.vision.VisionController`).
     """
     from tqdm import tqdm
 
@@ -114,7 +117,7 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
         raise ValueError(f"unknown variant {name!r}; choose from {list(VARIANT_SPECS)}")
     _, variant, lane = VARIANT_SPECS[name]
     chunk = int(np.ceil(episodes / max(1, workers * 2)))
-    tasks = [(name, str(checkpoint), variant, lane, s, min(chunk, episodes - s), steps, seed, batch)
+    tasks = [(name, str(checkpoint), variant, lane, s, min(chunk, episodes - s), steps, seed, batch, lane_margin)
              for s in range(0, episodes, chunk)]
     t0 = time.perf_counter()
     if workers <= 1:
@@ -124,5 +127,6 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
             outs = list(tqdm(pool.map(_run_chunk, tasks), total=len(tasks), desc=name, disable=not progress))
     results = merge_results([o[0] for o in outs])
     results = replace(results, wall_time=time.perf_counter() - t0, meta={"variant": variant, "lane_cbf": lane,
-                                                                         "workers": workers, "seed": seed})
+                                                                         "workers": workers, "seed": seed,
+                                                                         "lane_margin": lane_margin})
     return results, EpisodeDiagnostics.concat([o[1] for o in outs])

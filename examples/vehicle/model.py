@@ -80,10 +80,11 @@ def disk_centre(d_obs, shift: float = DISK_SHIFT):
 
 
 def driving_constraints(system: ControlAffineSystem | None = None, n_obstacles: int = 1,
-                        lane_keeping: bool = True, radius: float = DISK_RADIUS) -> ConstraintSet:
-    """Obstacle rows (dCBF penalties) followed by the two lane rows, as one ConstraintSet."""
+                        lane_keeping: bool = True, radius: float = DISK_RADIUS,
+                        lane_threshold: float = LANE_THRESHOLD) -> ConstraintSet:
+    """Obstacle rows (dCBF penalties) followed by the two lane rows ``|d| <= lane_threshold``, as one set."""
     system = system or layer_model()
     rows = [obstacle_barrier(system, i, radius) for i in range(n_obstacles)]
     if lane_keeping:
-        rows += list(lane_barriers(system))
+        rows += list(lane_barriers(system, lane_threshold))
     return ConstraintSet(rows, name="driving")

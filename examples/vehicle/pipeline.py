@@ -84,6 +84,7 @@ def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1000, help="evaluation scenario seed (training used others)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", required=True)
+    _lane_margin_argument(p)
 
 
 def format_paper_table(summaries: dict) -> str:
@@ -105,7 +106,7 @@ def _fmt(v, f="{:.3f}") -> str:
 
 
 def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
-                 argv=None) -> dict:
+                 argv=None, lane_margin: float = 0.0) -> dict:
     """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``."""
     from examples.vehicle import figures
     from examples.vehicle.evaluate import VARIANT_SPECS, evaluate_variant
@@ -120,28 +121,31 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
         ckpt = checkpoints / f"policy_{VARIANT_SPECS[name][0]}.pt"
         if not ckpt.exists():
             raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
-        results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers)
+        results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers,
+                                                      lane_margin=lane_margin)
     summaries = {n: r.summary() for n, r in results.items()}
     print(format_table(list(results.values())))
     table = format_paper_table(summaries)
     print(table)
-    payload = {"run": run_info(argv), "checkpoints": str(checkpoints), "variants": summaries}
+    payload = {"run": run_info(argv), "checkpoints": str(checkpoints), "lane_margin_m": lane_margin,
+               "variants": summaries}
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),
              figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
-    paths += _episode_figures(checkpoints, variants, steps, seed, out)
+    paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin)
     payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", f"Command: `{payload['run'].get('command', '')}`  ",
              f"Machine: {payload['run'].get('machine', '')}  ", f"Date: {payload['run'].get('date', '')}  ",
-             f"Wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)", "",
+             f"Wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)  ",
+             f"Lane margin on estimated states: {lane_margin} m", "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
              *[f"- `{p.name}`" for p in paths]]
     (out / "RESULTS.md").write_text("\n".join(notes) + "\n")
     return payload
 
 
-def _episode_figures(checkpoints, variants, steps, seed, out) -> list[Path]:
+def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float = 0.0) -> list[Path]:
     """Trajectories from 10 initial states per variant, penalties near the obstacle, a camera overlay, a .rrd."""
     from examples.vehicle import figures
     from examples.vehicle.evaluate import VARIANT_SPECS
@@ -156,7 +160,8 @@ def _episode_figures(checkpoints, variants, steps, seed, out) -> list[Path]:
     trajs = {}
     for name in shown:
         key, variant, lane = VARIANT_SPECS[name]
-        controller = VisionController(load_policy(Path(checkpoints) / f"policy_{key}.pt", variant, lane), name=name)
+        controller = VisionController(load_policy(Path(checkpoints) / f"policy_{key}.pt", variant, lane),
+                                      lane_margin=lane_margin, name=name)
         trajs[name] = simulate(sample_scenarios(10, seed + 1), controller, steps=steps)
     paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
     main = trajs.get("dcbf", next(iter(trajs.values())))
@@ -180,7 +185,7 @@ def _episode_figures(checkpoints, variants, steps, seed, out) -> list[Path]:
 
 def _run_evaluate(args) -> int:
     evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
-                 getattr(args, "_argv", None))
+                 getattr(args, "_argv", None), args.lane_margin)
     return 0
 
 
@@ -190,13 +195,22 @@ def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--workers", type=int, default=2)
+    _lane_margin_argument(p)
+
+
+def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
+    from examples.vehicle.vision import LANE_MARGIN
+
+    p.add_argument("--lane-margin", type=float, default=LANE_MARGIN,
+                   help=f"lane rows tightened by this much (m) on estimated states (default {LANE_MARGIN}, chosen "
+                        "for the shipped policies on scenario seed 2000, not the evaluation seed)")
 
 
 def _run_demo(args) -> int:
     from examples.vehicle.evaluate import VARIANT_SPECS
 
     evaluate_all(ASSETS, list(VARIANT_SPECS), args.episodes, args.steps, 1000, args.workers, args.out,
-                 getattr(args, "_argv", None))
+                 getattr(args, "_argv", None), args.lane_margin)
     print(f"wrote {args.out}/results.json, RESULTS.md, figures and vision_policy.rrd")
     return 0
 

@@ -15,11 +15,17 @@ import torch
 
 from examples.vehicle.camera import Camera, Scene
 from examples.vehicle.dataset import PRESENT_WINDOW, nearest_obstacle
-from examples.vehicle.model import U_MAX, U_MIN, layer_model
+from examples.vehicle.model import LANE_THRESHOLD, U_MAX, U_MIN, driving_constraints, layer_model
 from examples.vehicle.policy import DrivingPolicy, layer_inputs
 from examples.vehicle.simulate import ControlStep, StepContext
 
-__all__ = ["true_fields", "VisionController"]
+__all__ = ["LANE_MARGIN", "true_fields", "VisionController"]
+
+#: Default lane tightening (m) on estimated states for the shipped policies: in a sweep over 0.25-0.55 m on
+#: 50 episodes of scenario seed 2000 (not the evaluation seed 1000) 0.45 m ended fewest episodes in a crash
+#: or off the lane (12 of 50; 0 m: 40 of 50): the closed-loop error of the estimated d near the lane edge
+#: is about 0.2-0.3 m, biased towards the centre (examples/vehicle/RESULTS_VISION_NOTES.md).
+LANE_MARGIN = 0.45
 
 def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth of the policy's estimates, as the dataset defines it: ``(d, mu, ds, d_obs, kappa)`` (A, 5)
@@ -42,11 +48,15 @@ class VisionController:
         Renderer (default: the dataset camera with domain randomisation).
     feasibility : bool
         Add the obstacle row's feasibility CBF (from :mod:`feasibility`) to the deployment QP.
+    lane_margin : float
+        Tighten the lane rows to ``|d| <= LANE_THRESHOLD - lane_margin`` (m) when they act on *estimated*
+        states (variant ``dcbf``): a margin for the estimation error of ``d`` (a measurement-robust CBF);
+        ground-truth states (``dcbf_gt``) keep the exact threshold.
     name : str
     """
 
     def __init__(self, policy: DrivingPolicy, camera: Camera | None = None, feasibility: bool = True,
-                 name: str | None = None):
+                 lane_margin: float = 0.0, name: str | None = None):
         from hocbf.qp import Status
 
         self.policy = policy.eval()
@@ -54,7 +64,12 @@ class VisionController:
         self.system = layer_model()
         self.name = name or policy.variant
         self.status_names = {int(s): s.name.lower() for s in Status}
-        self.constraints = _with_feasibility(policy.constraints) if feasibility else policy.constraints
+        if not 0.0 <= lane_margin < LANE_THRESHOLD:
+            raise ValueError(f"lane_margin must lie in [0, {LANE_THRESHOLD}) m, got {lane_margin}")
+        self.lane_margin = float(lane_margin) if policy.variant == "dcbf" and policy.lane_cbf else 0.0
+        rows = policy.constraints if self.lane_margin == 0.0 else driving_constraints(
+            n_obstacles=1, lane_keeping=True, lane_threshold=LANE_THRESHOLD - self.lane_margin)
+        self.constraints = _with_feasibility(rows) if feasibility else rows
         self._state = None
         self._rows = self.constraints.evaluator("numpy")
 
