@@ -22,6 +22,7 @@ __all__ = ["ASSETS", "evaluate_all", "format_paper_table"]
 
 ASSETS = Path(__file__).with_name("assets")
 TRAIN_KEYS = ("none", "dcbf")
+DART_NOISE = (1.0, 0.8)   #: expert-action noise of the second dataset (jerk m/s^3, steering acceleration rad/s^2)
 
 
 # ---------------------------------------------------------------------- train
@@ -228,13 +229,15 @@ def _run_reproduce(args) -> int:
     from examples.vehicle.cli import main
 
     out = Path(args.out)
-    data, perception, ckpt = out / "data", out / "estimator", out / "checkpoints"
-    main(["generate", "--out", str(data), "--episodes", str(args.episodes), "--steps", str(args.steps),
-          "--workers", str(args.workers)])
+    data, dart, perception, ckpt = out / "data", out / "data_dart", out / "estimator", out / "checkpoints"
+    size = ["--episodes", str(args.episodes), "--steps", str(args.steps), "--workers", str(args.workers)]
+    main(["generate", "--out", str(data), *size])
+    main(["generate", "--out", str(dart), *size, "--seed", "1", "--action-noise", *map(str, DART_NOISE)])
     main(["train-estimator", "--data", str(data), "--out", str(perception), "--dropout", "0.1",
           "--results", str(perception / "RESULTS_ESTIMATOR.md")])
-    main(["train", "--data", str(data), "--out", str(ckpt), "--perception", str(perception / "estimator.pt")]
-         + (["--full"] if args.full else []))
+    schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
+    main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),
+          *schedule])
     main(["evaluate", "--checkpoints", str(ckpt), "--episodes", str(args.eval_episodes), "--workers",
           str(args.workers), "--out", str(out / "evaluation")])
     return 0
@@ -246,5 +249,5 @@ command("evaluate", "closed-loop evaluation of the vision policy variants (paper
         _evaluate_arguments, _run_evaluate)
 command("demo", "short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json",
         _demo_arguments, _run_demo)
-command("reproduce", "the full pipeline: generate, train the estimator and the policies, evaluate",
+command("reproduce", "the full pipeline: generate (clean + DART), train the estimator and the policies, evaluate",
         _reproduce_arguments, _run_reproduce)
