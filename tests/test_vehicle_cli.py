@@ -75,3 +75,16 @@ def test_plugin_modules_are_loaded_and_missing_ones_skipped(monkeypatch):
     monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin.sub",))
     with pytest.raises(ModuleNotFoundError):
         cli.build_parser()
+
+
+def test_cli_parser_does_not_import_torch():
+    """Building every subcommand's parser (e.g. for `generate`) must not pay for torch."""
+    import subprocess
+    import sys
+
+    code = ("import sys, contextlib, io\nfrom examples.vehicle import cli\n"
+            "with contextlib.redirect_stdout(io.StringIO()):\n"
+            "    try:\n        cli.main(['--help'])\n    except SystemExit:\n        pass\n"
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr

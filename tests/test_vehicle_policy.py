@@ -98,6 +98,9 @@ def test_pretrained_perception_initialises_and_freezes_the_encoder(tmp_path):
                          input_scale=1.0, val_fraction=0.25)
     info = train_policy(data, config, tmp_path / "policy.pt", progress=False)
     assert len(info["history"]) == 2
+    (tmp_path / "estimator.pt").unlink()   # resuming restores the encoder from the checkpoint, not the estimator
+    more = train_policy(data, TrainConfig(**{**config.__dict__, "epochs": 3}), tmp_path / "policy.pt", progress=False)
+    assert more["history"][:2] == info["history"] and len(more["history"]) == 3
     policy = load_policy(tmp_path / "policy.pt")
     trained, source = policy.trunk.state_dict(), est.network.state_dict()
     for key in ("encoder.0.weight", "encoder.1.running_mean", "project.1.weight", "pixel_mean"):

@@ -17,7 +17,7 @@ from examples.vehicle.dataset import MASK_WINDOW
 from examples.vehicle.metrics import Results
 from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "merge_results",
+__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "merge_results",
            "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment)
@@ -27,6 +27,14 @@ VARIANT_SPECS = {
     "dcbf_gt": ("dcbf", "dcbf_gt", True),
     "dcbf_no_lane": ("dcbf", "dcbf", False),
 }
+#: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo`` for the shipped policies
+#: (:class:`~examples.vehicle.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
+#: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
+#: (reproduce one with ``evaluate --variants dcbf --seed 2000 --episodes 50 --lane-margin 0.45``). The closed-loop
+#: estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
+#: (``examples/vehicle/results_vision/ESTIMATE_BIAS.md``).
+LANE_MARGIN = 0.45
+
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).
 PAPER_TABLE_1 = {"no_dcbf": (0.53, 0.43), "dcbf": (0.28, 0.55), "dcbf_gt": (0.03, 0.61)}
 ERROR_NAMES = ("d", "mu", "ds", "d_obs")

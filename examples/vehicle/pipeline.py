@@ -200,7 +200,7 @@ def _demo_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
-    from examples.vehicle.vision import LANE_MARGIN
+    from examples.vehicle.evaluate import LANE_MARGIN
 
     p.add_argument("--lane-margin", type=float, default=LANE_MARGIN,
                    help=f"lane rows tightened by this much (m) on estimated states (default {LANE_MARGIN}, chosen "

@@ -190,19 +190,17 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
         raise ValueError("a pretrained perception encoder reads full frames: set input_scale=1.0")
     policy = _build_policy(asdict(config))
     frozen = config.perception is not None and config.freeze_perception
-    if config.perception is not None:
-        policy.load_perception(config.perception)  # a resumed or warm-started run overwrites it below
     encoder = [p for name, p in policy.named_parameters() if name.startswith(("trunk.encoder.", "trunk.project."))]
     for p_ in encoder:
         p_.requires_grad_(not frozen)
     optim = torch.optim.Adam([p_ for p_ in policy.parameters() if p_.requires_grad], lr=config.lr)
-    history, start = [], 0
+    history, start, restored = [], 0, False
     if checkpoint.exists():
         state = torch.load(checkpoint, weights_only=False)
         if _same_run(state["config"], asdict(config)):
             policy.load_state_dict(state["model"])
             optim.load_state_dict(state["optim"])
-            history, start = state["history"], state["epoch"]
+            history, start, restored = state["history"], state["epoch"], True
     elif init is not None:
         state = torch.load(Path(init), weights_only=False)
         if state["config"]["variant"] != config.variant or state["config"]["lane_cbf"] != config.lane_cbf:
@@ -210,7 +208,9 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
                              f"(lane_cbf={state['config']['lane_cbf']}); this run trains {config.variant!r} "
                              f"(lane_cbf={config.lane_cbf})")
         policy.load_state_dict(state["model"])
-        history, start = [dict(r, init=str(init)) for r in state["history"]], state["epoch"]
+        history, start, restored = [dict(r, init=str(init)) for r in state["history"]], state["epoch"], True
+    if config.perception is not None and not restored:
+        policy.load_perception(config.perception)
     features = encode_dataset(policy, data["image"], progress=progress) if frozen else None
     rng = np.random.default_rng(config.seed + start)
     batches = sequence_batches(data, train_ep, config.batch, config.seq, rng, features)

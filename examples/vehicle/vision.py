@@ -19,13 +19,7 @@ from examples.vehicle.model import LANE_THRESHOLD, U_MAX, U_MIN, driving_constra
 from examples.vehicle.policy import DrivingPolicy, layer_inputs
 from examples.vehicle.simulate import ControlStep, StepContext
 
-__all__ = ["LANE_MARGIN", "true_fields", "VisionController"]
-
-#: Default lane tightening (m) on estimated states for the shipped policies: in a sweep over 0.25-0.55 m on
-#: 50 episodes of scenario seed 2000 (not the evaluation seed 1000) 0.45 m ended fewest episodes in a crash
-#: or off the lane (12 of 50; 0 m: 40 of 50): the closed-loop error of the estimated d near the lane edge
-#: is about 0.2-0.3 m, biased towards the centre (README, "Vehicle case study").
-LANE_MARGIN = 0.45
+__all__ = ["true_fields", "VisionController"]
 
 def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth of the policy's estimates, as the dataset defines it: ``(d, mu, ds, d_obs, kappa)`` (A, 5)
