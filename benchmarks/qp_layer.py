@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import importlib
 import io
 import os
 import platform
@@ -79,8 +80,15 @@ class Solver:
 
     name = "?"
     grads_H = True
+    module = ""  # the peer's import; available() reports why it is missing
 
     def available(self) -> str | None:
+        if not self.module:
+            return None
+        try:
+            importlib.import_module(self.module)
+        except ImportError as exc:
+            return f"not installed ({exc})"
         return None
 
     def run(self, H, F, G, h):
@@ -100,13 +108,7 @@ class Hocbf(Solver):
 
 class Qpth(Solver):
     name = "qpth"
-
-    def available(self):
-        try:
-            from qpth.qp import QPFunction  # noqa: F401
-        except ImportError as exc:
-            return f"not installed ({exc})"
-        return None
+    module = "qpth.qp"
 
     def run(self, H, F, G, h):
         from qpth.qp import QPFunction
@@ -121,15 +123,10 @@ class Cvxpylayers(Solver):
     name = "cvxpylayers"
     grads_H = False  # parametrised by the Cholesky factor, see run()
 
+    module = "cvxpylayers.torch"
+
     def __init__(self):
         self._layers = {}
-
-    def available(self):
-        try:
-            import cvxpylayers.torch  # noqa: F401
-        except ImportError as exc:
-            return f"not installed ({exc})"
-        return None
 
     def _layer(self, q, m):
         if (q, m) not in self._layers:
@@ -150,13 +147,7 @@ class Cvxpylayers(Solver):
 
 class Proxsuite(Solver):
     name = "proxsuite"
-
-    def available(self):
-        try:
-            from proxsuite.torch.qplayer import QPFunction  # noqa: F401
-        except ImportError as exc:
-            return f"not installed ({exc})"
-        return None
+    module = "proxsuite.torch.qplayer"
 
     def run(self, H, F, G, h):
         from proxsuite.torch.qplayer import QPFunction

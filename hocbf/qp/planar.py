@@ -45,8 +45,11 @@ class PlanarSolution(NamedTuple):
     active_index: torch.Tensor  # (B, 2) rows of the active set, padded with 0
     active_mask: torch.Tensor  # (B, 2) bool
     feasible: torch.Tensor  # (B,) bool
-    factor: tuple  # (L11, L21, L22) each (Bh,), or None for H = I
-    rows: tuple  # whitened unit rows of the active slots: (a1, b1, a2, b2) each (B,), norms (n1, n2)
+    # what the backward pass of the same implementation reads: here (L11, L21, L22) each (Bh,), or None for
+    # H = I, and the whitened unit rows of the active slots (a1, b1, a2, b2) each (B,) with norms (n1, n2);
+    # the compiled kernel (hocbf.qp._planar_c) keeps them as its C arrays ((nH, 3) factor, identity flag), (B, 6)
+    factor: tuple
+    rows: tuple
 
 
 class _Rows(NamedTuple):
