@@ -167,3 +167,17 @@ def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
     assert truth["lane_left"] == pytest.approx(plain["lane_left"], abs=1e-12)   # ground truth needs no margin
     with pytest.raises(ValueError, match="lane_margin"):
         VisionController(DrivingPolicy("dcbf"), lane_margin=-0.1)
+
+
+def test_d_bias_by_bin_reports_a_pull_towards_the_centre():
+    from types import SimpleNamespace
+
+    from examples.vehicle.evaluate import d_bias_by_bin
+
+    truth = np.array([[[-2.0, 0, 0, 0, 0], [0.1, 0, 0, 0, 0], [2.0, 0, 0, 0, 0], [np.nan] * 5]])
+    est = truth.copy()
+    est[0, :, 0] = [-1.7, 0.1, 1.6, 0.0]
+    bins = d_bias_by_bin(SimpleNamespace(extras={"estimates": est, "truth": truth}), bins=(-2.5, -1.8, 1.8, 2.5))
+    assert [b["steps"] for b in bins] == [1, 1, 1]
+    assert bins[0]["bias"] == pytest.approx(0.3) and bins[2]["bias"] == pytest.approx(-0.4)
+    assert bins[1]["bias"] == pytest.approx(0.0) and bins[2]["mae"] == pytest.approx(0.4)

@@ -17,7 +17,8 @@ from examples.vehicle.dataset import MASK_WINDOW
 from examples.vehicle.metrics import Results
 from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "merge_results",
+__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "D_BINS", "d_bias_by_bin",
+           "EpisodeDiagnostics", "evaluate_variant", "merge_results",
            "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment)
@@ -53,6 +54,27 @@ class EpisodeDiagnostics:
     def concat(parts) -> EpisodeDiagnostics:
         fields = ("errors", "penalties", "ds")
         return EpisodeDiagnostics(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
+
+
+D_BINS = (-2.5, -1.8, -1.4, -0.8, 0.8, 1.4, 1.8, 2.5)  #: bins of the true lateral offset d (m)
+
+
+def d_bias_by_bin(traj, bins=D_BINS) -> list[dict]:
+    """Closed-loop error of the estimated ``d`` by bin of the true ``d``: ``[{lo, hi, steps, bias, mae}]`` (m).
+
+    Shows whether the estimate is pulled towards the lane centre near the edges (positive bias for d < 0,
+    negative for d > 0), which a lane CBF on estimated states turns into leaving the lane.
+    """
+    est, truth = traj.extras["estimates"][..., 0], traj.extras["truth"][..., 0]
+    ok = np.isfinite(est) & np.isfinite(truth)
+    err, d = (est - truth)[ok], truth[ok]
+    out = []
+    for lo, hi in zip(bins[:-1], bins[1:]):
+        sel = (d >= lo) & (d < hi)
+        out.append({"lo": lo, "hi": hi, "steps": int(sel.sum()),
+                    "bias": float(err[sel].mean()) if sel.any() else None,
+                    "mae": float(np.abs(err[sel]).mean()) if sel.any() else None})
+    return out
 
 
 def estimation_errors(traj) -> EpisodeDiagnostics:

@@ -243,11 +243,46 @@ def _run_reproduce(args) -> int:
     return 0
 
 
+def _bias_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoints", nargs="+", help="policy_dcbf.pt files to compare")
+    p.add_argument("--episodes", type=int, default=40)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--out", required=True, help="markdown report")
+    _lane_margin_argument(p)
+
+
+def _run_bias(args) -> int:
+    """Closed-loop estimate error of d by true d, for the dCBF variant and ground truth of each checkpoint."""
+    from examples.vehicle.evaluate import d_bias_by_bin
+    from examples.vehicle.scenarios import sample_scenarios
+    from examples.vehicle.simulate import simulate
+    from examples.vehicle.train import load_policy
+    from examples.vehicle.vision import VisionController
+
+    command_line = run_info(getattr(args, "_argv", None)).get("command", "")
+    lines = ["# Closed-loop estimate of d by true d", "", f"Command: `{command_line}`",
+             "", "bias = mean(estimate - truth) (m); positive for d < 0 and negative for d > 0 is a pull towards the",
+             "lane centre. dcbf_gt drives on ground truth and records the policy's estimates along the way.", ""]
+    for ckpt in args.checkpoints:
+        for variant in ("dcbf_gt", "dcbf"):
+            controller = VisionController(load_policy(ckpt, variant, True), lane_margin=args.lane_margin)
+            traj = simulate(sample_scenarios(args.episodes, args.seed), controller, progress=False)
+            lines += [f"## `{ckpt}`, {variant} ({args.episodes} episodes, seed {args.seed})", "",
+                      "| true d (m) | steps | bias (m) | MAE (m) |", "|---|---:|---:|---:|"]
+            lines += [f"| [{b['lo']}, {b['hi']}) | {b['steps']} | {_fmt(b['bias'], '{:+.3f}')} | {_fmt(b['mae'])} |"
+                      for b in d_bias_by_bin(traj)] + [""]
+    Path(args.out).write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0
+
+
 command("train", "train the vision policies (with / without dCBF) from an expert dataset", _train_arguments,
         _run_train)
 command("evaluate", "closed-loop evaluation of the vision policy variants (paper Table 1 and figures)",
         _evaluate_arguments, _run_evaluate)
 command("demo", "short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json",
         _demo_arguments, _run_demo)
+command("bias", "closed-loop estimate error of d by true d (is the estimate pulled to the lane centre?)",
+        _bias_arguments, _run_bias)
 command("reproduce", "the full pipeline: generate (clean + DART), train the estimator and the policies, evaluate",
         _reproduce_arguments, _run_reproduce)
