@@ -22,8 +22,7 @@ class ImageRegressor(nn.Module):
         Max-pool the feature map to a ``rows x columns`` grid, flatten it and project it to ``channels[-1]``
         features (default ``(2, 4)``). ``None`` is the reference trunk's global max-pool, which keeps *where*
         a feature is only through border effects, yet the lateral offset ``d`` and the obstacle offset ``d_obs``
-        are positions of lane markings and cars. On the vehicle data (160 training episodes, 4 epochs) the
-        global pool stayed at the predict-the-mean error (MAE(d) 0.67 m) while the grid reached 0.40 m.
+        are positions of lane markings and cars (on the vehicle data the global pool learned d far more slowly).
     dropout : float
         Dropout after the pooled features and between head layers.
     recurrent : bool
