@@ -16,6 +16,8 @@ __all__ = [
     "NotPositiveDefiniteError",
     "InfeasibleQPError",
     "SolverError",
+    "CompileError",
+    "CompileWarning",
 ]
 
 
@@ -60,3 +62,11 @@ class InfeasibleQPError(HocbfError, RuntimeError):
 
 class SolverError(HocbfError, RuntimeError):
     """A numerical solver failed for a reason other than infeasibility."""
+
+
+class CompileError(HocbfError, RuntimeError):
+    """Generated C could not be compiled, verified or loaded (compiler missing or failing, unusable cache)."""
+
+
+class CompileWarning(HocbfError, RuntimeWarning):
+    """Compiled code is unavailable and a documented slower path runs instead."""
