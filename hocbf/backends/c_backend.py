@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["generate_c", "compile_c"]
+from hocbf._compiled import build_library, generate_source
+from hocbf.errors import CompileError
+
+__all__ = ["generate_c", "compile_c", "MESSAGES"]
+
+MESSAGES = {
+    "external": "CasADi could not load the compiled library {path} for {name!r} ({detail})",
+}
 
 
 def generate_c(fn: ca.Function, directory: str | Path, with_header: bool = True) -> Path:
@@ -23,24 +27,43 @@ def generate_c(fn: ca.Function, directory: str | Path, with_header: bool = True)
     return directory / name
 
 
-def compile_c(fn: ca.Function, directory: str | Path | None = None, compiler: str = "gcc",
+def compile_c(fn: ca.Function, directory: str | Path | None = None, compiler: str | None = None,
               flags: tuple[str, ...] = ("-O2",)) -> ca.Function:
     """Generate C for ``fn``, compile it into a shared library and load it as a CasADi Function.
 
-    The returned Function has the same name, inputs and outputs as ``fn`` and runs the compiled code.
+    The library is built by the package's one compiler driver (:func:`hocbf._compiled.build_library`): in the
+    private per-user cache (``$HOCBF_CACHE_DIR``, ``$XDG_CACHE_HOME/hocbf`` or ``~/.cache/hocbf``), named by
+    the sha256 of source, compiler and flags, and loaded only once its sha256 matches the one recorded when it
+    was built.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The Function to compile.
+    directory : path, optional
+        Where to also write the generated ``<fn.name()>.c`` and ``.h`` for inspection (default: nowhere); the
+        library itself always lives in the cache.
+    compiler : str, optional
+        C compiler (``gcc``, ``clang``, ``cc`` or a path); default ``$HOCBF_CC`` or ``gcc``.
+    flags : tuple of str
+        Compiler flags.
+
+    Returns
+    -------
+    casadi.Function
+        Same name, inputs and outputs as ``fn``, running the compiled code.
 
     Raises
     ------
-    RuntimeError
-        If the compiler is missing or fails (its stderr is included).
+    hocbf.errors.CompileError
+        A ``RuntimeError``: the compiler is missing or fails (its stderr is included), the cache is unusable
+        or read-only, the library does not verify, or CasADi cannot load it. Unlike the package's internal
+        compiled paths this does not fall back to uncompiled code: the caller asked for C.
     """
-    if shutil.which(compiler) is None:
-        raise RuntimeError(f"C compiler {compiler!r} not found on PATH")
-    directory = Path(directory) if directory is not None else Path(tempfile.mkdtemp(prefix="hocbf_c_"))
-    source = generate_c(fn, directory)
-    library = source.with_suffix(".so")
-    cmd = [compiler, "-fPIC", "-shared", *flags, str(source), "-o", str(library)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise RuntimeError(f"compiling {source} failed ({' '.join(cmd)}):\n{proc.stderr}")
-    return ca.external(fn.name(), str(library))
+    if directory is not None:
+        generate_c(fn, directory)
+    library = build_library(generate_source(fn), fn.name(), compiler, flags)
+    try:
+        return ca.external(fn.name(), str(library))
+    except RuntimeError as exc:
+        raise CompileError(MESSAGES["external"].format(path=library, name=fn.name(), detail=exc)) from exc

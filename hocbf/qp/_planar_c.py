@@ -2,9 +2,14 @@
 
 Same method, tie rule and outputs as :func:`hocbf.qp.planar.solve_planar`, one instance at a time in a C loop
 instead of ~150 batched tensor operations: at BarrierNet batch sizes the torch version is bound by operator
-dispatch, the C loop by arithmetic. The library is compiled on first use with the project's cached builder
-(:func:`hocbf._compiled.build_library`); without a C compiler, or with ``HOCBF_QP_KERNEL=torch`` in the
-environment, :func:`available` is False and the torch version runs instead.
+dispatch, the C loop by arithmetic. The library is compiled on first use with the project's verified cached
+builder (:func:`hocbf._compiled.build_library`). When it cannot be built or verified (no or a failing compiler,
+an unusable or read-only cache), one :class:`~hocbf.errors.CompileWarning` says so and :func:`available` is
+False: the torch version runs instead. ``HOCBF_QP_KERNEL=torch`` in the environment switches the kernel off
+without a warning.
+
+The kernel reads and writes raw pointers, so both wrappers check every tensor's dtype, device, shape and
+layout before the call (a few attribute reads; a wrong tensor raises instead of reading out of bounds).
 """
 
 from __future__ import annotations
@@ -16,34 +21,68 @@ from pathlib import Path
 
 import torch
 
-from hocbf.errors import NotPositiveDefiniteError
+from hocbf.errors import CompileError, NotPositiveDefiniteError, ShapeError
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.planar import PlanarSolution
 
-__all__ = ["available", "solve_planar_c", "planar_backward_c"]
+__all__ = ["available", "solve_planar_c", "planar_backward_c", "KERNEL_MESSAGES"]
 
 _SOURCE = Path(__file__).with_name("planar_kernel.c")
 _P = ctypes.c_void_p
 _I = ctypes.c_int64
 
+KERNEL_MESSAGES = {
+    "type": ("{name} must be a torch.Tensor of dtype {dtype} for the compiled kernel, got {got}; the torch "
+             "implementation (hocbf.qp.planar) handles other dtypes"),
+    "device": ("{name} must be on the CPU for the compiled kernel, got {device}; the torch implementation "
+               "(hocbf.qp.planar) handles other devices"),
+    "shape": "{name} must have shape {expected} for the compiled kernel, got {shape}",
+    "layout": "{name} must be contiguous for the compiled kernel (strides {strides}); pass {name}.contiguous()",
+}
+
 
 @lru_cache(maxsize=1)
 def _library():
-    """The loaded ``(solve, backward)`` kernels, or None when it cannot be built (no compiler) or is switched off."""
+    """The loaded ``(solve, backward)`` kernels, or None (one warning) when they cannot be built, or switched off."""
     if os.environ.get("HOCBF_QP_KERNEL", "c").lower() == "torch":
         return None
-    from hocbf._compiled import build_library, compiler_available
+    from hocbf._compiled import load_library, warn_fallback
 
-    if not compiler_available():
+    try:
+        # no -ffast-math: the selection compares excesses at the ulp level
+        lib = load_library(_SOURCE.read_text(), "hocbf_planar", flags=("-O2",))
+    except CompileError as exc:
+        warn_fallback(exc, purpose="the compiled two-control QP kernel", fallback="the batched torch implementation",
+                      stacklevel=5)
         return None
-    # no -ffast-math: the selection compares excesses at the ulp level
-    lib = ctypes.CDLL(str(build_library(_SOURCE.read_text(), "hocbf_planar", flags=("-O2",))))
     solve, backward = lib.hocbf_planar_solve, lib.hocbf_planar_backward
     solve.restype = backward.restype = ctypes.c_int
     solve.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _P,
                       _P, _P, _P, _P, _P, _P, _P, _P]
     backward.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P]
     return solve, backward
+
+
+def _check(t, name: str, shapes: tuple, dtype: torch.dtype = torch.float64, contiguous: bool = True) -> None:
+    """Raise unless ``t`` is a CPU tensor of ``dtype`` with one of ``shapes`` (-1: a size not known), contiguous
+    when asked; one cheap test, the detailed diagnosis only on failure."""
+    if (isinstance(t, torch.Tensor) and t.dtype is dtype and t.is_cpu and t.shape in shapes
+            and (not contiguous or t.is_contiguous())):
+        return
+    if not isinstance(t, torch.Tensor) or t.dtype is not dtype:
+        raise TypeError(KERNEL_MESSAGES["type"].format(name=name, dtype=dtype,
+                                                       got=getattr(t, "dtype", type(t).__name__)))
+    if not t.is_cpu:
+        raise ValueError(KERNEL_MESSAGES["device"].format(name=name, device=t.device))
+    if t.shape not in shapes:
+        expected = " or ".join("(" + ", ".join("any" if d < 0 else str(d) for d in s) + ")" for s in shapes)
+        raise ShapeError(KERNEL_MESSAGES["shape"].format(name=name, expected=expected, shape=tuple(t.shape)))
+    raise ValueError(KERNEL_MESSAGES["layout"].format(name=name, strides=t.stride()))
+
+
+def _size(t, ndim: int, dim: int) -> int:
+    """``t.shape[dim]`` when ``t`` is a tensor with ``ndim`` dimensions, else -1 (the check then names it)."""
+    return t.shape[dim] if isinstance(t, torch.Tensor) and t.dim() == ndim else -1
 
 
 def available(*tensors: torch.Tensor) -> bool:
@@ -59,10 +98,15 @@ def solve_planar_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: 
     the layouts :func:`planar_backward_c` reads (the torch version keeps tuples of (B,) tensors).
     """
     fn = _library()[0]
-    B, m = F.shape[0], G.shape[-2]
+    B, m = _size(F, 2, 0), _size(G, 3, 1)
+    _check(F, "F", ((B, 2),), contiguous=False)
+    _check(G, "G", ((1, m, 2), (B, m, 2)), contiguous=False)
+    _check(h, "h", ((1, m), (B, m)), contiguous=False)
     identity = H is None
+    if not identity:
+        _check(H, "H", ((1, 2, 2), (B, 2, 2)), contiguous=False)
     Hc = F.new_zeros(1, 2, 2) if identity else H.contiguous()
-    Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()
+    Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()  # no copies when already contiguous
     nH = Hc.shape[0]
     work = F.new_empty(max(9 * m, 1))
     u, lam, rows = F.new_empty(B, 2), F.new_empty(B, m), F.new_empty(B, 6)
@@ -82,10 +126,19 @@ def solve_planar_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: 
 def planar_backward_c(sol: PlanarSolution, solved: torch.Tensor, grad_u: torch.Tensor, m: int):
     """:func:`hocbf.qp.planar.planar_backward` in C for a :func:`solve_planar_c` solution."""
     fn = _library()[1]
-    B = sol.u.shape[0]
-    g = grad_u.to(torch.float64).contiguous()
-    gH, gF, gG, gh = g.new_empty(B, 2, 2), g.new_empty(B, 2), g.new_empty(B, m, 2), g.new_empty(B, m)
+    B = _size(sol.u, 2, 0)
     factor, identity = sol.factor
+    _check(sol.u, "sol.u", ((B, 2),))
+    _check(sol.multipliers, "sol.multipliers", ((B, m),))
+    _check(sol.active_index, "sol.active_index", ((B, 2),), torch.long)
+    _check(sol.active_mask, "sol.active_mask", ((B, 2),), torch.bool)
+    _check(sol.rows, "sol.rows", ((B, 6),))
+    _check(factor, "sol.factor", ((1, 3), (B, 3)))
+    _check(solved, "solved", ((B,),), torch.bool, contiguous=False)
+    g = grad_u.to(torch.float64)
+    _check(g, "grad_u", ((B, 2),), contiguous=False)
+    g = g.contiguous()
+    gH, gF, gG, gh = g.new_empty(B, 2, 2), g.new_empty(B, 2), g.new_empty(B, m, 2), g.new_empty(B, m)
     fn(B, m, factor.data_ptr(), factor.shape[0], int(identity), sol.u.data_ptr(), sol.multipliers.data_ptr(),
        sol.active_index.data_ptr(), sol.active_mask.data_ptr(), solved.contiguous().data_ptr(), sol.rows.data_ptr(),
        g.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr())
