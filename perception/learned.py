@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import re
 from collections.abc import Sequence
 
 import numpy as np
@@ -18,6 +19,15 @@ from perception.errors import NotFittedError, ObservationError
 __all__ = ["LearnedEstimator"]
 
 _FORMAT = "perception.LearnedEstimator/1"
+_MESSAGES = {   # errors of LearnedEstimator.load, each naming the file
+    "not_file": "{path!r} is not an estimator file (missing or a directory); give the path of an estimator.pt",
+    "unsafe": "{path!r} was refused: it holds {what}, which an estimator file never contains and which would run "
+              "code if loaded; use only files written by LearnedEstimator.save",
+    "unreadable": "{path!r} is not a readable torch.save file ({why}): it is truncated or corrupt; delete it and "
+                  "train the estimator again",
+    "format": "{path!r} is not a " + _FORMAT + " file (format {found!r})",
+    "entries": "{path!r} has malformed entries ({why}); delete it and train the estimator again",
+}
 
 
 class LearnedEstimator:
@@ -308,26 +318,51 @@ class LearnedEstimator:
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str = "cpu") -> LearnedEstimator:
-        """Read an estimator written by :meth:`save` (safe ``weights_only`` loading)."""
+        """Read an estimator written by :meth:`save`; never runs code from the file.
+
+        ``torch.load(weights_only=True)`` rebuilds tensors, containers and numbers only. A missing file, a
+        directory, truncated or crafted bytes, another format or malformed entries raise ``ValueError`` naming
+        ``path``.
+        """
+        import pickle
+
         import torch
 
-        payload = torch.load(os.fspath(path), map_location=device, weights_only=True)
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise ValueError(_MESSAGES["not_file"].format(path=path))
+        try:
+            payload = torch.load(path, map_location=device, weights_only=True)
+        except (pickle.UnpicklingError, OSError, EOFError, RuntimeError, ValueError, TypeError, KeyError,
+                IndexError) as exc:
+            refused = re.search(r"GLOBAL (\S+)", str(exc)) if isinstance(exc, pickle.UnpicklingError) else None
+            if refused:                             # the restricted unpickler stopped an import of code
+                raise ValueError(_MESSAGES["unsafe"].format(path=path, what=f"the global {refused.group(1)}")) from None
+            detail = ("bytes that are not a pickle of tensors and plain values"
+                      if isinstance(exc, pickle.UnpicklingError) else (str(exc).splitlines() or ["no data"])[0])
+            raise ValueError(_MESSAGES["unreadable"].format(path=path, why=f"{type(exc).__name__}: {detail}")) from None
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-            raise ValueError(f"{os.fspath(path)!r} is not a {_FORMAT} file")
-        cfg = payload["config"]
-        est = cls(
-            cfg["names"],
-            tuple(cfg["image_size"]),
-            recurrent=cfg["recurrent"],
-            seed=cfg["seed"],
-            device=device,
-            **cfg["network"],
-        )
-        est._net.load_state_dict(payload["state_dict"])
+            found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+            raise ValueError(_MESSAGES["format"].format(path=path, found=found))
+        try:
+            cfg = payload["config"]
+            est = cls(
+                cfg["names"],
+                tuple(cfg["image_size"]),
+                recurrent=cfg["recurrent"],
+                seed=cfg["seed"],
+                device=device,
+                **cfg["network"],
+            )
+            est._net.load_state_dict(payload["state_dict"])
+            fitted, std = bool(payload["fitted"]), payload["calibrated_std"]
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            why = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else exc!r}"
+            raise ValueError(_MESSAGES["entries"].format(path=path, why=why)) from None
         est._net.eval()
-        est._fitted = bool(payload["fitted"])
-        if payload["calibrated_std"] is not None:
-            est._calibrated_std = np.asarray(payload["calibrated_std"], dtype=float)
+        est._fitted = fitted
+        if std is not None:
+            est._calibrated_std = np.asarray(std, dtype=float)
         return est
 
     # ------------------------------------------------------------------ private

@@ -10,15 +10,14 @@ With ``perception`` (an ``estimator.pt``) the conv encoder is copied from that e
 fixed: its features of every frame are computed once (:func:`encode_dataset`) and training runs on them, about a
 hundred steps per second on one core instead of a few.
 
-Checkpoints are written atomically after every epoch with the optimiser state, so a re-run resumes (or extends a
-run to more epochs).
+Checkpoints (:mod:`examples.vehicle.checkpoint`: tensors and plain values, read without running code) are
+written atomically after every epoch with the optimiser state, so a re-run resumes (or extends a run to more
+epochs).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from examples.vehicle.checkpoint import MESSAGES, CheckpointError, read_checkpoint, write_checkpoint
 from examples.vehicle.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
 
 __all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "sequence_batches", "policy_loss",
@@ -133,6 +133,14 @@ def _build_policy(cfg: dict, variant: str | None = None, lane_cbf: bool | None =
                          dropout=cfg.get("dropout", 0.3), input_scale=cfg.get("input_scale", 0.5))
 
 
+def _restore(policy: DrivingPolicy, state: dict, path: Path) -> None:
+    """Load the checkpoint weights ``state["model"]`` into ``policy``; a mismatch names the file."""
+    try:
+        policy.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        raise CheckpointError(MESSAGES["policy"].format(path=path, why=str(exc).splitlines()[0])) from None
+
+
 def encode_dataset(policy: DrivingPolicy, images: np.ndarray, chunk: int = 256, progress: bool = True):
     """The policy encoder's features of every frame, ``images`` (E, T, H, W, 3) uint8 -> (E, T, F) float32."""
     from tqdm import tqdm
@@ -146,14 +154,6 @@ def encode_dataset(policy: DrivingPolicy, images: np.ndarray, chunk: int = 256, 
             x = torch.from_numpy(flat[i:i + chunk]).permute(0, 3, 1, 2).float().div_(255.0)
             out.append(policy.encode(x.unsqueeze(1))[:, 0])
     return torch.cat(out).reshape(E, T, -1)
-
-
-def _save_atomic(obj, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 def _same_run(saved: dict, wanted: dict) -> bool:
@@ -196,18 +196,23 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
     optim = torch.optim.Adam([p_ for p_ in policy.parameters() if p_.requires_grad], lr=config.lr)
     history, start, restored = [], 0, False
     if checkpoint.exists():
-        state = torch.load(checkpoint, weights_only=False)
+        state = read_checkpoint(checkpoint)
         if _same_run(state["config"], asdict(config)):
-            policy.load_state_dict(state["model"])
-            optim.load_state_dict(state["optim"])
+            if "optim" not in state:
+                raise CheckpointError(MESSAGES["optim"].format(path=checkpoint))
+            _restore(policy, state, checkpoint)
+            try:
+                optim.load_state_dict(state["optim"])
+            except (ValueError, KeyError, TypeError) as exc:
+                raise CheckpointError(MESSAGES["policy"].format(path=checkpoint, why=exc)) from None
             history, start, restored = state["history"], state["epoch"], True
     elif init is not None:
-        state = torch.load(Path(init), weights_only=False)
+        state = read_checkpoint(init)
         if state["config"]["variant"] != config.variant or state["config"]["lane_cbf"] != config.lane_cbf:
             raise ValueError(f"init checkpoint {init} is a {state['config']['variant']!r} policy "
                              f"(lane_cbf={state['config']['lane_cbf']}); this run trains {config.variant!r} "
                              f"(lane_cbf={config.lane_cbf})")
-        policy.load_state_dict(state["model"])
+        _restore(policy, state, Path(init))
         history, start, restored = [dict(r, init=str(init)) for r in state["history"]], state["epoch"], True
     if config.perception is not None and not restored:
         policy.load_perception(config.perception)
@@ -245,22 +250,29 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
         history.append(record)
         if progress:
             print(json.dumps(record))
-        _save_atomic({"config": asdict(config), "model": policy.state_dict(), "optim": optim.state_dict(),
-                      "history": history, "epoch": epoch + 1}, checkpoint)
+        write_checkpoint({"config": asdict(config), "model": policy.state_dict(), "optim": optim.state_dict(),
+                          "history": history, "epoch": epoch + 1}, checkpoint)
     return {"history": history, "train_episodes": train_ep.tolist(), "val_episodes": val_ep.tolist()}
 
 
 def load_policy(checkpoint: str | Path, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
-    """A trained policy in eval mode; ``variant``/``lane_cbf`` may differ from training (same weights)."""
-    state = torch.load(Path(checkpoint), weights_only=False)
-    policy = _build_policy(state["config"], variant, lane_cbf)
-    policy.load_state_dict(state["model"])
+    """A trained policy in eval mode; ``variant``/``lane_cbf`` may differ from training (same weights).
+
+    The file is read by :func:`~examples.vehicle.checkpoint.read_checkpoint` (tensors and plain values only);
+    raises :class:`~examples.vehicle.checkpoint.CheckpointError` naming it if it is unsafe, malformed or does not
+    fit the policy.
+    """
+    path = Path(checkpoint)
+    state = read_checkpoint(path)
+    try:
+        policy = _build_policy(state["config"], variant, lane_cbf)
+    except (ValueError, TypeError) as exc:
+        raise CheckpointError(MESSAGES["policy"].format(path=path, why=exc)) from None
+    _restore(policy, state, path)
     return policy.eval()
 
 
 def export_policy(checkpoint: str | Path, destination: str | Path) -> Path:
     """Copy a checkpoint without its optimiser state (what ships in ``examples/vehicle/assets``)."""
-    state = torch.load(Path(checkpoint), weights_only=False)
-    slim = {k: state[k] for k in ("config", "model", "history", "epoch")}
-    _save_atomic(slim, Path(destination))
-    return Path(destination)
+    state = read_checkpoint(checkpoint)
+    return write_checkpoint({k: state[k] for k in ("config", "model", "history", "epoch")}, destination)
