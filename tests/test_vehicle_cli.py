@@ -68,10 +68,11 @@ def test_recording_contains_scene_and_series(tmp_path):
         assert entity in printed
 
 
-def test_plugin_modules_are_loaded_and_missing_ones_skipped(monkeypatch):
+def test_plugin_modules_are_loaded_and_missing_ones_skipped(monkeypatch, tmp_path):
     monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin",))
     parser = cli.build_parser()
-    assert parser.parse_args(["report", "m.json", "--out", "x.md"]).command == "report"
+    (tmp_path / "m.json").write_text("{}")
+    assert parser.parse_args(["report", str(tmp_path / "m.json"), "--out", "x.md"]).command == "report"
     monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin.sub",))
     with pytest.raises(ModuleNotFoundError):
         cli.build_parser()

@@ -5,6 +5,13 @@ the arguments and a function that runs them), so later modules can add ``generat
 ``reproduce`` without touching the existing ones: a module that registers commands is listed in :data:`PLUGINS`
 and imported when the parser is built (a listed module that does not exist is skipped).
 
+Every argument is checked by its ``type=`` function (:func:`integer`, :func:`real`, :func:`existing_file`,
+:func:`existing_dir`, :func:`output_dir`, :func:`output_file`, :func:`obstacle_range`), and a command may add a
+``check(args)`` of its arguments together: a bad command line ends in one ``usage`` line and an ``error:`` line
+naming the argument, exit code 2. A dataset or checkpoint that cannot be used
+(:class:`~examples.vehicle.dataset.DatasetError`, :class:`~examples.vehicle.checkpoint.CheckpointError`) ends
+in one ``error:`` line naming the file, exit code 1.
+
 ``simulate`` runs controllers in lockstep on seeded scenarios and writes ``DIR/metrics.json`` (one entry per
 controller, plus a ``run`` entry with the command, machine and date), ``DIR/<controller>.csv`` (per episode),
 ``DIR/trajectories_<controller>.png``, ``DIR/clearance.png``, ``DIR/RESULTS.md`` and optionally ``.rrd``
@@ -20,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import shlex
@@ -30,28 +38,134 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import NamedTuple
 
-__all__ = ["COMMANDS", "CONTROLLERS", "PLUGINS", "Command", "command", "build_parser", "main", "make_controller"]
+__all__ = ["COMMANDS", "CONTROLLERS", "PLUGINS", "MESSAGES", "Command", "command", "build_parser", "main",
+           "make_controller", "integer", "real", "existing_file", "existing_dir", "output_dir", "output_file",
+           "obstacle_range"]
 
 CONTROLLERS = ("nmpc", "nominal", "filtered")
 PLUGINS = ("examples.vehicle.dataset", "examples.vehicle.pipeline")  #: modules that register more commands
+PROG = "python -m examples.vehicle"
+
+MESSAGES = {
+    "integer": "must be an integer >= {low}, got {text!r}",
+    "real": "must be a finite number in {interval}, got {text!r}",
+    "file": "{text!r} is not an existing file",
+    "dir": "{text!r} is not an existing directory",
+    "output_dir": "{text!r} is an existing file; give a directory (it is created if needed)",
+    "output_file": "{text!r} is an existing directory; give a file name",
+    "output_parent": "{text!r} cannot be created: {parent!r} is a file, not a directory",
+    "obstacles": "takes N or LOW-HIGH with {low} <= LOW <= HIGH, got {text!r}",
+}
 
 
 class Command(NamedTuple):
-    """A CLI subcommand: ``add_arguments(parser)`` then ``run(args) -> exit code``."""
+    """A CLI subcommand: ``add_arguments(parser)``, then ``check(args) -> message or None`` (a message is a usage
+    error), then ``run(args) -> exit code``."""
 
     help: str
     add_arguments: Callable[[argparse.ArgumentParser], None]
     run: Callable[[argparse.Namespace], int]
+    check: Callable[[argparse.Namespace], str | None] | None = None
 
 
 COMMANDS: dict[str, Command] = {}
 
 
-def command(name: str, help: str, add_arguments: Callable, run: Callable) -> None:
-    """Register subcommand ``name`` (raises ``ValueError`` if the name is taken)."""
+def command(name: str, help: str, add_arguments: Callable, run: Callable, check: Callable | None = None) -> None:
+    """Register subcommand ``name`` (raises ``ValueError`` if the name is taken); see :class:`Command`."""
     if name in COMMANDS:
         raise ValueError(f"command {name!r} is already registered")
-    COMMANDS[name] = Command(help, add_arguments, run)
+    COMMANDS[name] = Command(help, add_arguments, run, check)
+
+
+# ---------------------------------------------------------------------- argument types
+def integer(low: int) -> Callable[[str], int]:
+    """``type=`` of an integer argument ``>= low``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < low:
+            raise argparse.ArgumentTypeError(MESSAGES["integer"].format(low=low, text=text))
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
+def real(low: float, high: float = math.inf, *, open_low: bool = False, open_high: bool = True
+         ) -> Callable[[str], float]:
+    """``type=`` of a finite float in ``[low, high]`` (``open_low`` / ``open_high`` exclude the ends)."""
+    interval = f"{'(' if open_low else '['}{low:g}, {high:g}{')' if open_high else ']'}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        inside = (low < value if open_low else low <= value) and (value < high if open_high else value <= high)
+        if not (math.isfinite(value) and inside):
+            raise argparse.ArgumentTypeError(MESSAGES["real"].format(interval=interval, text=text))
+        return value
+
+    parse.__name__ = f"number in {interval}"
+    return parse
+
+
+def existing_file(text: str) -> Path:
+    """``type=`` of a path that must be an existing regular file."""
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(MESSAGES["file"].format(text=text))
+    return Path(text)
+
+
+def existing_dir(text: str) -> Path:
+    """``type=`` of a path that must be an existing directory."""
+    if not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(MESSAGES["dir"].format(text=text))
+    return Path(text)
+
+
+def output_dir(text: str) -> Path:
+    """``type=`` of an output directory: an existing directory, or a path that can be created as one."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(MESSAGES["output_dir"].format(text=text))
+    _check_parents(path, text)
+    return path
+
+
+def output_file(text: str) -> Path:
+    """``type=`` of an output file: not an existing directory, its parents directories or creatable."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(MESSAGES["output_file"].format(text=text))
+    _check_parents(path, text)
+    return path
+
+
+def _check_parents(path: Path, text: str) -> None:
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise argparse.ArgumentTypeError(MESSAGES["output_parent"].format(text=text, parent=str(parent)))
+            return
+
+
+def obstacle_range(low: int) -> Callable[[str], int | tuple[int, int]]:
+    """``type=`` of ``--obstacles``: ``"N"`` -> N, ``"LOW-HIGH"`` -> (LOW, HIGH), all ``>= low``."""
+    def parse(text: str):
+        try:
+            lo, hi = (int(v) for v in text.split("-", 1)) if "-" in text else (int(text), int(text))
+        except ValueError:
+            lo = hi = None
+        if lo is None or not low <= lo <= hi:
+            raise argparse.ArgumentTypeError(MESSAGES["obstacles"].format(low=low, text=text))
+        return (lo, hi) if "-" in text else lo
+
+    parse.__name__ = "N or LOW-HIGH"
+    return parse
 
 
 def _load_plugins() -> None:
@@ -65,58 +179,64 @@ def _load_plugins() -> None:
                 raise
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with one subparser per registered command (plugins imported first)."""
+def build_parser(names=None, prog: str = PROG) -> argparse.ArgumentParser:
+    """The top-level parser with one subparser per registered command (plugins imported first).
+
+    ``names`` restricts it to those commands (default all); ``prog`` is the program name in messages.
+    """
     _load_plugins()
-    parser = argparse.ArgumentParser(prog="python -m examples.vehicle",
-                                     description="Vehicle case study of hocbf (paper Sec. V).")
+    parser = argparse.ArgumentParser(prog=prog, description="Vehicle case study of hocbf (paper Sec. V).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, cmd in COMMANDS.items():
+        if names is not None and name not in names:
+            continue
         p = sub.add_parser(name, help=cmd.help, description=cmd.help)
         cmd.add_arguments(p)
-        p.set_defaults(_run=cmd.run)
+        p.set_defaults(_run=cmd.run, _check=cmd.check, _parser=p)
     return parser
 
 
-def main(argv=None) -> int:
-    """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen command; returns its exit code."""
+def main(argv=None, names=None, prog: str = PROG) -> int:
+    """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen command; returns its exit code.
+
+    ``names`` and ``prog`` as in :func:`build_parser`. Usage errors exit with code 2, an unusable dataset or
+    checkpoint with code 1 (one ``error:`` line naming the file).
+    """
+    from examples.vehicle.checkpoint import CheckpointError
+    from examples.vehicle.dataset import DatasetError
+
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(argv)
-    args._argv = argv
-    return int(args._run(args) or 0)
+    args = build_parser(names, prog).parse_args(argv)
+    args._argv, args._prog = argv, prog
+    problem = args._check(args) if args._check is not None else None
+    if problem:
+        args._parser.error(problem)
+    try:
+        return int(args._run(args) or 0)
+    except (CheckpointError, DatasetError) as exc:
+        args._parser.exit(1, f"{args._parser.prog}: error: {exc}\n")
 
 
 # ---------------------------------------------------------------------- simulate
-def obstacle_count(text: str):
-    """``--obstacles`` argument: ``"N"`` -> N, ``"LOW-HIGH"`` -> (LOW, HIGH)."""
-    try:
-        if "-" in text:
-            lo, hi = (int(v) for v in text.split("-", 1))
-            return (lo, hi)
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--obstacles takes N or LOW-HIGH, got {text!r}") from None
-
-
 def _simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", nargs="+", choices=CONTROLLERS, default=["filtered"],
                    help="controllers to run on the same scenarios (default: filtered)")
-    p.add_argument("--episodes", type=int, default=100, help="number of episodes (default 100)")
-    p.add_argument("--steps", type=int, default=200, help="step limit per episode, 0.1 s each (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    p.add_argument("--obstacles", type=obstacle_count, default=1, help="obstacles per episode: N or LOW-HIGH")
-    p.add_argument("--disks", type=int, default=None, help="disk HOCBF slots (default: max obstacles)")
+    p.add_argument("--episodes", type=integer(1), default=100, help="number of episodes (default 100)")
+    p.add_argument("--steps", type=integer(1), default=200, help="step limit per episode, 0.1 s each (default 200)")
+    p.add_argument("--seed", type=integer(0), default=0, help="scenario seed (default 0)")
+    p.add_argument("--out", type=output_dir, required=True, help="output directory")
+    p.add_argument("--obstacles", type=obstacle_range(0), default=1, help="obstacles per episode: N or LOW-HIGH")
+    p.add_argument("--disks", type=integer(1), default=None, help="disk HOCBF slots (default: max obstacles)")
     p.add_argument("--road", choices=("random", "straight", "s_bend", "mixed"), default="random")
-    p.add_argument("--penalties", type=float, nargs=2, default=None, metavar=("P1", "P2"),
-                   help="fixed class-K penalties of the filter's obstacle rows")
-    p.add_argument("--radius-margin", type=float, default=0.0,
-                   help="added to the filter's 7.9 m disk radius (m) against sampling effects")
+    p.add_argument("--penalties", type=real(0.0, open_low=True), nargs=2, default=None, metavar=("P1", "P2"),
+                   help="fixed class-K penalties (> 0) of the filter's obstacle rows")
+    p.add_argument("--radius-margin", type=real(0.0), default=0.0,
+                   help="added to the filter's 7.9 m disk radius (m, >= 0) against sampling effects")
     p.add_argument("--nmpc-solver", choices=("fatrop", "ipopt"), default="fatrop")
     p.add_argument("--nmpc-uncompiled", action="store_true",
                    help="run the NMPC in CasADi's virtual machine instead of compiled C (no compiler needed)")
-    p.add_argument("--record", type=int, default=0, help="write the first N episodes to DIR/<controller>.rrd")
-    p.add_argument("--plot-episodes", type=int, default=10, help="episodes drawn in the trajectory plot")
+    p.add_argument("--record", type=integer(0), default=0, help="write the first N episodes to DIR/<controller>.rrd")
+    p.add_argument("--plot-episodes", type=integer(0), default=10, help="episodes drawn in the trajectory plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -157,8 +277,6 @@ def _run_simulate(args: argparse.Namespace) -> int:
     from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
     from examples.vehicle.simulate import simulate
 
-    if args.episodes < 1 or args.steps < 1:
-        raise SystemExit(f"--episodes and --steps must be >= 1, got {args.episodes}, {args.steps}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     info = run_info(getattr(args, "_argv", None))
@@ -234,16 +352,13 @@ def results_markdown(paths, title: str = "Vehicle closed-loop results") -> str:
 
 
 def _report_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("metrics", nargs="+", type=Path, help="metrics.json files written by simulate")
-    p.add_argument("--out", type=Path, required=True, help="markdown file to write")
+    p.add_argument("metrics", nargs="+", type=existing_file, help="metrics.json files written by simulate")
+    p.add_argument("--out", type=output_file, required=True, help="markdown file to write")
     p.add_argument("--title", default="Vehicle closed-loop results")
     p.add_argument("--note", action="append", default=[], help="a line of text appended to the file")
 
 
 def _run_report(args: argparse.Namespace) -> int:
-    missing = [str(p) for p in args.metrics if not Path(p).is_file()]
-    if missing:
-        raise SystemExit(f"metrics files not found: {missing}")
     text = results_markdown(args.metrics, args.title)
     if args.note:
         text += "\n".join(args.note) + "\n"

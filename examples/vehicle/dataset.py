@@ -35,7 +35,8 @@ absent.
 Storage: ``DIR/shard-00000.npz`` with ``shard_episodes`` consecutive episodes each, written atomically (temporary
 file in ``DIR``, fsync, :func:`os.replace`), and ``DIR/card.json`` (counts, ranges, seeds, camera, field units,
 per-shard episode ranges and checksums), rewritten atomically after each shard. A re-run with the same arguments
-skips the complete shards and discards partial temporary files; a larger ``episodes`` extends the dataset.
+skips the complete shards and discards partial temporary files; a larger ``episodes`` extends the dataset. A
+missing or corrupt (truncated, hand-edited) card is rebuilt by a re-run from the shard files that match the settings.
 Episode ``i`` depends only on ``(seed, i)`` and the configuration, never on the number of workers.
 
 Example
@@ -46,7 +47,8 @@ Example
 >>> data["image"].shape, data["d"].shape                               # doctest: +SKIP
 ((4, 10, 80, 200, 3), (4, 10))
 
-Parallelism: ``workers`` local processes (``concurrent.futures``, spawn context), or Ray tasks
+Parallelism: ``workers`` local processes (:func:`examples.vehicle.pool.process_pool`: spawn context, workers end
+when the generating process dies), or Ray tasks
 (``executor="ray"``) on a fresh local instance or on a cluster (``ray_address``; every node must be able to import
 this repository, e.g. a checkout at the same path or an installed copy). Workers return shard arrays; only the
 calling process writes files, so the card has one writer.
@@ -464,12 +466,13 @@ def _run_inline(cfg: DatasetConfig, pending: list[int]) -> Iterator:
 
 
 def _run_local(cfg: DatasetConfig, pending: list[int], workers: int) -> Iterator:
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
+
+    from examples.vehicle.pool import process_pool
 
     if not pending:
         return
-    pool = ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=mp.get_context("spawn"))
+    pool = process_pool(min(workers, len(pending)))
     try:
         futures = [pool.submit(_shard_task, cfg.to_dict(), i) for i in pending]
         for fut in as_completed(futures):
@@ -708,15 +711,29 @@ def read_card(directory: str | os.PathLike) -> dict:
     if not path.is_file():
         raise DatasetNotFoundError(f"{directory} has no {CARD_NAME}: it is not a dataset (or generation never "
                                    f"finished a shard); run `python -m examples.vehicle generate --out {directory}`")
+    card, problem = _parse_card(path)
+    if problem is not None:
+        raise DatasetError(f"{path} is corrupt ({problem}); re-run generate with the same arguments: it rebuilds "
+                           f"{CARD_NAME} from the shard files")
+    if card.get("format") != FORMAT:
+        raise DatasetError(f"{path} has format {card.get('format')!r}, expected {FORMAT!r}")
+    return card
+
+
+def _parse_card(path: Path) -> tuple[dict | None, str | None]:
+    """``(card, None)``, or ``(None, what is wrong)`` if ``path`` is not a JSON object with well-formed shard
+    entries (a truncated or hand-edited card)."""
     try:
         card = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
-        raise DatasetError(f"{path} is not valid JSON ({exc}); re-run generate with the same arguments to "
-                           "rewrite it") from None
-    if not isinstance(card, dict) or card.get("format") != FORMAT:
-        found = card.get("format") if isinstance(card, dict) else type(card).__name__
-        raise DatasetError(f"{path} has format {found!r}, expected {FORMAT!r}")
-    return card
+        return None, f"not valid JSON: {exc}"
+    if not isinstance(card, dict):
+        return None, f"a JSON {type(card).__name__}, not an object"
+    shards = card.get("shards", [])
+    entry = ("index", "episodes", "file", "counts", "ranges", "sha256")
+    if not isinstance(shards, list) or not all(isinstance(e, dict) and all(k in e for k in entry) for e in shards):
+        return None, f"'shards' is not a list of entries with {list(entry)}"
+    return card, None
 
 
 # ---------------------------------------------------------------------- generation
@@ -831,12 +848,18 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
 
 
 def _previous_card(out: Path, config: DatasetConfig) -> dict | None:
-    """The card already in ``out`` (None if there is none); raises if it was made with other settings."""
+    """The card already in ``out`` (None if there is none or it is corrupt: it is then rebuilt from the shards);
+    raises if it was made with other settings."""
     path = out / CARD_NAME
     if not path.exists():
         if any(out.glob("shard-*.npz")):
             warnings.warn(f"{out} has shards but no {CARD_NAME}; shards that match the settings are reused",
                           RuntimeWarning, stacklevel=3)
+        return None
+    problem = _parse_card(path)[1]
+    if problem is not None:
+        warnings.warn(f"{path} is corrupt ({problem}); rebuilding it from the shard files (shards that match the "
+                      "settings are reused; the record of earlier runs is lost)", RuntimeWarning, stacklevel=3)
         return None
     card = read_card(out)
     if card.get("config_key") != config.key:
@@ -1043,28 +1066,28 @@ GENERATE_HELP = "Generate the NMPC-expert camera dataset (sharded, resumable)."
 
 def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``generate`` command."""
-    from examples.vehicle.cli import obstacle_count
+    from examples.vehicle.cli import integer, obstacle_range, output_dir, real
 
-    p.add_argument("--out", type=Path, required=True, help="dataset directory (resumes if it exists)")
+    p.add_argument("--out", type=output_dir, required=True, help="dataset directory (resumes if it exists)")
     p.add_argument("--size", choices=sorted(SIZES), default="small",
                    help="preset episodes x steps: " + ", ".join(f"{k} {e}x{t}" for k, (e, t) in SIZES.items()))
-    p.add_argument("--episodes", type=int, default=None, help="number of episodes (overrides --size)")
-    p.add_argument("--steps", type=int, default=None, help="steps per episode, 0.1 s each (overrides --size)")
-    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    p.add_argument("--workers", type=int, default=1, help="parallel shard generators (default 1)")
+    p.add_argument("--episodes", type=integer(1), default=None, help="number of episodes (overrides --size)")
+    p.add_argument("--steps", type=integer(1), default=None, help="steps per episode, 0.1 s each (overrides --size)")
+    p.add_argument("--seed", type=integer(0), default=0, help="base seed (default 0)")
+    p.add_argument("--workers", type=integer(1), default=1, help="parallel shard generators (default 1)")
     p.add_argument("--executor", choices=("local", "ray"), default="local")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local instance)")
-    p.add_argument("--shard-episodes", type=int, default=16, help="episodes per shard (default 16)")
-    p.add_argument("--obstacle-fraction", type=float, default=0.75,
+    p.add_argument("--shard-episodes", type=integer(1), default=16, help="episodes per shard (default 16)")
+    p.add_argument("--obstacle-fraction", type=real(0.0, 1.0, open_high=False), default=0.75,
                    help="fraction of episodes with obstacles; the rest are lane following only (default 0.75)")
-    p.add_argument("--obstacles", type=obstacle_count, default=1, help="cars per obstacle episode: N or LOW-HIGH")
+    p.add_argument("--obstacles", type=obstacle_range(1), default=1, help="cars per obstacle episode: N or LOW-HIGH")
     p.add_argument("--road", choices=("random", "straight", "s_bend", "mixed"), default="mixed")
-    p.add_argument("--image-size", type=int, nargs=2, default=(80, 200), metavar=("H", "W"))
+    p.add_argument("--image-size", type=integer(4), nargs=2, default=(80, 200), metavar=("H", "W"))
     p.add_argument("--no-randomization", action="store_true", help="nominal images (no domain randomisation)")
     p.add_argument("--nmpc-solver", choices=("fatrop", "ipopt"), default="fatrop")
     p.add_argument("--nmpc-compiled", action="store_true", help="run the NMPC as compiled C (needs a C compiler)")
     p.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
-    p.add_argument("--action-noise", type=float, nargs=2, default=(0.0, 0.0), metavar=("JERK", "STEER_ACC"),
+    p.add_argument("--action-noise", type=real(0.0), nargs=2, default=(0.0, 0.0), metavar=("JERK", "STEER_ACC"),
                    help="std of AR(1) noise on the expert's applied controls (DART; labels stay the expert's)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -1072,16 +1095,13 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
 def run_generate(args: argparse.Namespace) -> int:
     """Run the ``generate`` command; prints a summary line, returns 0."""
     episodes, steps = SIZES[args.size]
-    try:
-        cfg = DatasetConfig(
-            episodes=args.episodes if args.episodes is not None else episodes,
-            steps=args.steps if args.steps is not None else steps, seed=args.seed,
-            shard_episodes=args.shard_episodes, obstacle_fraction=args.obstacle_fraction,
-            n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
-            randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
-            compress=not args.no_compress, action_noise=tuple(args.action_noise))
-    except ValueError as exc:
-        raise SystemExit(f"generate: {exc}") from None
+    cfg = DatasetConfig(
+        episodes=args.episodes if args.episodes is not None else episodes,
+        steps=args.steps if args.steps is not None else steps, seed=args.seed,
+        shard_episodes=args.shard_episodes, obstacle_fraction=args.obstacle_fraction,
+        n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
+        randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
+        compress=not args.no_compress, action_noise=tuple(args.action_noise))
     command = _command_line(args, "generate")
     report = generate(args.out, cfg, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
                       progress=not args.no_progress, command=command)
@@ -1101,30 +1121,18 @@ def _command_line(args: argparse.Namespace, name: str) -> str:
 
 
 def register(command: Callable) -> None:
-    """Register ``generate`` and ``train-estimator`` with the vehicle CLI's ``command(name, help, add, run)``."""
+    """Register ``generate`` and ``train-estimator`` with the vehicle CLI's ``command(name, help, add, run, check)``."""
     from examples.vehicle import estimator_training as et
 
     command("generate", GENERATE_HELP, add_generate_arguments, run_generate)
-    command("train-estimator", et.TRAIN_HELP, et.add_train_arguments, et.run_train)
+    command("train-estimator", et.TRAIN_HELP, et.add_train_arguments, et.run_train, et.check_train_arguments)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m examples.vehicle.dataset {generate,train-estimator} ...`` (same as the vehicle CLI commands)."""
-    parser = argparse.ArgumentParser(prog="python -m examples.vehicle.dataset", description=__doc__.split("\n")[0])
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    commands: dict = {}
+    from examples.vehicle import cli
 
-    def command(name, help, add, run):
-        p = sub.add_parser(name, help=help, description=help)
-        add(p)
-        p.set_defaults(_run=run)
-        commands[name] = run
-
-    register(command)
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = parser.parse_args(argv)
-    args._argv, args._prog = argv, "python -m examples.vehicle.dataset"
-    return int(args._run(args) or 0)
+    return cli.main(argv, names=("generate", "train-estimator"), prog="python -m examples.vehicle.dataset")
 
 
 def _register_with_vehicle_cli() -> None:

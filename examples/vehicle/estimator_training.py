@@ -29,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
-    "ESTIMATOR_NAMES", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME", "METRICS_NAME", "split_episodes",
-    "frame_arrays", "sequence_arrays", "train_estimator", "results_markdown", "add_train_arguments", "run_train",
+    "ESTIMATOR_NAMES", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME", "METRICS_NAME", "NETWORK_DEPTH",
+    "MESSAGES", "split_episodes", "frame_arrays", "sequence_arrays", "train_estimator", "results_markdown",
+    "add_train_arguments", "check_train_arguments", "run_train",
 ]
 
 ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
@@ -39,6 +40,14 @@ TARGET_MAE = {"d": 0.15, "d_obs": 0.25}                      #: issue 6 targets 
 CHECKPOINT_NAME = "estimator.pt"
 METRICS_NAME = "metrics.json"
 _UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad"}
+NETWORK_DEPTH = 5                                            #: conv layers of the default network
+MESSAGES = {   # usage errors of the train-estimator command line
+    "fractions": "--val-fraction + --test-fraction must be < 1 (some episodes must be left to train on), got {total:g}",
+    "names": "argument --names: each name at most once, got {names}",
+    "depth": "--channels, --kernels and --strides give one entry per conv layer and must have the same length "
+             "(an omitted one has its default {default} entries), got lengths {given}",
+    "grid": "argument --grid: two positive integers, or 0 0 for the global max-pool, got {grid}",
+}
 
 
 def split_episodes(n: int, val_fraction: float = 0.1, test_fraction: float = 0.1, seed: int = 0):
@@ -373,32 +382,52 @@ TRAIN_HELP = "Train the CNN state estimator on a generated dataset; writes estim
 
 def add_train_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``train-estimator`` command."""
-    p.add_argument("--data", type=Path, required=True, nargs="+",
+    from examples.vehicle.cli import existing_dir, existing_file, integer, output_dir, output_file, real
+
+    p.add_argument("--data", type=existing_dir, required=True, nargs="+",
                    help="dataset directories (from generate; several are concatenated)")
-    p.add_argument("--out", type=Path, required=True, help="output directory for estimator.pt and metrics.json")
-    p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), help="regressed fields")
-    p.add_argument("--epochs", type=int, default=8)
-    p.add_argument("--batch-size", type=int, default=64)
-    p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--weight-decay", type=float, default=0.0)
-    p.add_argument("--frame-stride", type=int, default=1, help="train on every k-th step")
-    p.add_argument("--val-fraction", type=float, default=0.1)
-    p.add_argument("--test-fraction", type=float, default=0.1)
+    p.add_argument("--out", type=output_dir, required=True, help="output directory for estimator.pt and metrics.json")
+    p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), choices=ESTIMATOR_NAMES,
+                   help="regressed fields")
+    p.add_argument("--epochs", type=integer(1), default=8)
+    p.add_argument("--batch-size", type=integer(1), default=64)
+    p.add_argument("--lr", type=real(0.0, open_low=True), default=1e-3)
+    p.add_argument("--weight-decay", type=real(0.0), default=0.0)
+    p.add_argument("--frame-stride", type=integer(1), default=1, help="train on every k-th step")
+    p.add_argument("--val-fraction", type=real(0.0, 1.0, open_low=True), default=0.1)
+    p.add_argument("--test-fraction", type=real(0.0, 1.0, open_low=True), default=0.1)
     p.add_argument("--recurrent", action="store_true", help="train the CNN+LSTM on sequences")
-    p.add_argument("--seq-len", type=int, default=16, help="training window of the recurrent model (steps)")
-    p.add_argument("--strides", type=int, nargs="+", default=None,
+    p.add_argument("--seq-len", type=integer(1), default=16, help="training window of the recurrent model (steps)")
+    p.add_argument("--strides", type=integer(1), nargs="+", default=None,
                    help="conv strides (default the reference 2 2 2 1 1; 4 2 2 1 1 is ~4x cheaper)")
-    p.add_argument("--channels", type=int, nargs="+", default=None, help="conv channels (default 24 36 48 64 64)")
-    p.add_argument("--kernels", type=int, nargs="+", default=None, help="conv kernel sizes (default 5 5 3 3 3)")
-    p.add_argument("--grid", type=int, nargs=2, default=None, metavar=("ROWS", "COLS"),
+    p.add_argument("--channels", type=integer(1), nargs="+", default=None,
+                   help="conv channels (default 24 36 48 64 64)")
+    p.add_argument("--kernels", type=integer(1), nargs="+", default=None,
+                   help="conv kernel sizes (default 5 5 3 3 3)")
+    p.add_argument("--grid", type=integer(0), nargs=2, default=None, metavar=("ROWS", "COLS"),
                    help="feature-map pooling grid (default 2 4); 0 0 is the reference's global max-pool")
-    p.add_argument("--dropout", type=float, default=None, help="dropout (default 0.3)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--init", type=Path, default=None,
+    p.add_argument("--dropout", type=real(0.0, 1.0), default=None, help="dropout in [0, 1) (default 0.3)")
+    p.add_argument("--seed", type=integer(0), default=0)
+    p.add_argument("--init", type=existing_file, default=None,
                    help="continue training this estimator.pt (same split; its metrics.json history is carried on)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
-    p.add_argument("--results", type=Path, default=None, help="also write a markdown results file here")
+    p.add_argument("--threads", type=integer(1), default=None, help="torch threads")
+    p.add_argument("--results", type=output_file, default=None, help="also write a markdown results file here")
     p.add_argument("--no-progress", action="store_true")
+
+
+def check_train_arguments(args: argparse.Namespace) -> str | None:
+    """The ``train-estimator`` arguments together: a usage error message, or None."""
+    if args.val_fraction + args.test_fraction >= 1:
+        return MESSAGES["fractions"].format(total=args.val_fraction + args.test_fraction)
+    if len(set(args.names)) != len(args.names):
+        return MESSAGES["names"].format(names=args.names)
+    given = {k: len(getattr(args, k)) for k in ("channels", "kernels", "strides") if getattr(args, k) is not None}
+    depths = set(given.values()) | ({NETWORK_DEPTH} if len(given) < 3 else set())
+    if len(depths) > 1:
+        return MESSAGES["depth"].format(given=given, default=NETWORK_DEPTH)
+    if args.grid is not None and 0 in args.grid and tuple(args.grid) != (0, 0):
+        return MESSAGES["grid"].format(grid=" ".join(map(str, args.grid)))
+    return None
 
 
 def run_train(args: argparse.Namespace) -> int:

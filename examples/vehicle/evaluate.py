@@ -1,13 +1,12 @@
 """Closed-loop evaluation of the vision policies (paper Sec. V-C): crash rate, clearance, lane deviation.
 
-Episodes run in lockstep batches (camera, network and QP batched) and in parallel over local processes; every
-episode depends only on ``(seed, episode index)``, so results do not depend on the number of workers.
+Episodes run in lockstep batches (camera, network and QP batched) and in parallel over local processes
+(:func:`~examples.vehicle.pool.process_pool`: they end when the evaluating process dies); every episode depends
+only on ``(seed, episode index)``, so results do not depend on the number of workers.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
-import multiprocessing as mp
 import time
 from dataclasses import dataclass, replace
 
@@ -15,6 +14,7 @@ import numpy as np
 
 from examples.vehicle.dataset import MASK_WINDOW
 from examples.vehicle.metrics import Results
+from examples.vehicle.pool import process_pool
 from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "D_BINS", "d_bias_by_bin",
@@ -153,7 +153,7 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
     if workers <= 1:
         outs = [_run_chunk(t) for t in tqdm(tasks, desc=name, disable=not progress)]
     else:
-        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        with process_pool(workers) as pool:
             outs = list(tqdm(pool.map(_run_chunk, tasks), total=len(tasks), desc=name, disable=not progress))
     results = merge_results([o[0] for o in outs])
     results = replace(results, wall_time=time.perf_counter() - t0, meta={"variant": variant, "lane_cbf": lane,

@@ -16,32 +16,48 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.cli import command, run_info
+from examples.vehicle.cli import command, existing_dir, existing_file, integer, output_dir, output_file, real, run_info
 
-__all__ = ["ASSETS", "evaluate_all", "format_paper_table"]
+__all__ = ["ASSETS", "MESSAGES", "evaluate_all", "format_paper_table"]
 
 ASSETS = Path(__file__).with_name("assets")
 TRAIN_KEYS = ("none", "dcbf")
 DART_NOISE = (1.0, 0.8)   #: expert-action noise of the second dataset (jerk m/s^3, steering acceleration rad/s^2)
+MESSAGES = {   # usage errors checked over several arguments
+    "init": "argument --init: {init} lacks {missing}; give a directory with a policy_<key>.pt for every --keys",
+    "checkpoints": "argument --checkpoints: the --variants need {missing}; train them with "
+                   "`python -m examples.vehicle train`",
+}
 
 
 # ---------------------------------------------------------------------- train
 def _train_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, nargs="+",
+    p.add_argument("--data", type=existing_dir, required=True, nargs="+",
                    help="dataset directories written by `generate` (several are concatenated)")
-    p.add_argument("--out", required=True, help="directory for policy_<key>.pt and training.json")
+    p.add_argument("--out", type=output_dir, required=True, help="directory for policy_<key>.pt and training.json")
     p.add_argument("--keys", nargs="+", default=list(TRAIN_KEYS), choices=TRAIN_KEYS,
                    help="policies to train: 'none' (no dCBF layer) and/or 'dcbf'")
     p.add_argument("--full", action="store_true", help="the reference setting (batch 64 x sequence 32, long)")
-    p.add_argument("--epochs", type=int, help="override the number of epochs")
-    p.add_argument("--steps-per-epoch", type=int, help="override the optimiser steps per epoch")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--init", help="warm start from the policy_<key>.pt files in this directory (fresh optimiser)")
-    p.add_argument("--perception", help="estimator.pt (from train-estimator) initialising the conv encoder; the "
+    p.add_argument("--epochs", type=integer(1), help="override the number of epochs")
+    p.add_argument("--steps-per-epoch", type=integer(1), help="override the optimiser steps per epoch")
+    p.add_argument("--seed", type=integer(0), default=0)
+    p.add_argument("--init", type=existing_dir,
+                   help="warm start from the policy_<key>.pt files in this directory (fresh optimiser)")
+    p.add_argument("--perception", type=existing_file,
+                   help="estimator.pt (from train-estimator) initialising the conv encoder; the "
                    "policy then reads full-resolution frames and the encoder stays fixed")
     p.add_argument("--finetune-perception", action="store_true", help="train the --perception encoder too")
-    p.add_argument("--dropout", type=float, help="dropout of the policy (default 0.3, the reference)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--dropout", type=real(0.0, 1.0),
+                   help="dropout of the policy in [0, 1) (default 0.3, the reference)")
+    p.add_argument("--threads", type=integer(0), default=0, help="torch threads (0: torch's default)")
+
+
+def _train_check(args) -> str | None:
+    if args.init is not None:
+        missing = [str(args.init / f"policy_{k}.pt") for k in args.keys if not (args.init / f"policy_{k}.pt").is_file()]
+        if missing:
+            return MESSAGES["init"].format(init=args.init, missing=missing)
+    return None
 
 
 def _run_train(args) -> int:
@@ -78,14 +94,24 @@ def _run_train(args) -> int:
 def _evaluate_arguments(p: argparse.ArgumentParser) -> None:
     from examples.vehicle.evaluate import VARIANT_SPECS
 
-    p.add_argument("--checkpoints", default=str(ASSETS), help="directory with policy_none.pt and policy_dcbf.pt")
+    p.add_argument("--checkpoints", type=existing_dir, default=ASSETS,
+                   help="directory with policy_none.pt and policy_dcbf.pt")
     p.add_argument("--variants", nargs="+", default=list(VARIANT_SPECS), choices=list(VARIANT_SPECS))
-    p.add_argument("--episodes", type=int, default=1000)
-    p.add_argument("--steps", type=int, default=200)
-    p.add_argument("--seed", type=int, default=1000, help="evaluation scenario seed (training used others)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", required=True)
+    p.add_argument("--episodes", type=integer(1), default=1000)
+    p.add_argument("--steps", type=integer(1), default=200)
+    p.add_argument("--seed", type=integer(0), default=1000, help="evaluation scenario seed (training used others)")
+    p.add_argument("--workers", type=integer(1), default=2)
+    p.add_argument("--out", type=output_dir, required=True)
     _lane_margin_argument(p)
+
+
+def _evaluate_check(args) -> str | None:
+    from examples.vehicle.evaluate import VARIANT_SPECS
+
+    keys = dict.fromkeys(VARIANT_SPECS[v][0] for v in args.variants)
+    missing = [str(args.checkpoints / f"policy_{k}.pt") for k in keys
+               if not (args.checkpoints / f"policy_{k}.pt").is_file()]
+    return MESSAGES["checkpoints"].format(missing=missing) if missing else None
 
 
 def format_paper_table(summaries: dict) -> str:
@@ -112,16 +138,21 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     from examples.vehicle import figures
     from examples.vehicle.evaluate import VARIANT_SPECS, evaluate_variant
     from examples.vehicle.metrics import format_table, plot_clearance_curve
+    from examples.vehicle.train import load_policy
 
+    checkpoints = Path(checkpoints)
+    for name in variants:                           # every checkpoint is usable before any work starts
+        key, variant, lane = VARIANT_SPECS[name]
+        ckpt = checkpoints / f"policy_{key}.pt"
+        if not ckpt.exists():
+            raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
+        load_policy(ckpt, variant, lane)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    checkpoints = Path(checkpoints)
     started = time.perf_counter()
     results, diags = {}, {}
     for name in variants:
         ckpt = checkpoints / f"policy_{VARIANT_SPECS[name][0]}.pt"
-        if not ckpt.exists():
-            raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
         results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers,
                                                       lane_margin=lane_margin)
     summaries = {n: r.summary() for n, r in results.items()}
@@ -192,17 +223,17 @@ def _run_evaluate(args) -> int:
 
 # ---------------------------------------------------------------------- demo / reproduce
 def _demo_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="out/demo")
-    p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--steps", type=int, default=100)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=output_dir, default=Path("out/demo"))
+    p.add_argument("--episodes", type=integer(1), default=20)
+    p.add_argument("--steps", type=integer(1), default=100)
+    p.add_argument("--workers", type=integer(1), default=2)
     _lane_margin_argument(p)
 
 
 def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
     from examples.vehicle.evaluate import LANE_MARGIN
 
-    p.add_argument("--lane-margin", type=float, default=LANE_MARGIN,
+    p.add_argument("--lane-margin", type=real(0.0), default=LANE_MARGIN,
                    help=f"lane rows tightened by this much (m) on estimated states (default {LANE_MARGIN}, chosen "
                         "for the shipped policies on scenario seed 2000, not the evaluation seed)")
 
@@ -217,11 +248,12 @@ def _run_demo(args) -> int:
 
 
 def _reproduce_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="out/reproduce")
-    p.add_argument("--episodes", type=int, default=200, help="expert episodes to generate")
-    p.add_argument("--steps", type=int, default=100, help="steps per expert episode")
-    p.add_argument("--eval-episodes", type=int, default=1000)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=output_dir, default=Path("out/reproduce"))
+    p.add_argument("--episodes", type=integer(3), default=200,
+                   help="expert episodes to generate (>= 3: the estimator splits them into train, val and test)")
+    p.add_argument("--steps", type=integer(1), default=100, help="steps per expert episode")
+    p.add_argument("--eval-episodes", type=integer(1), default=1000)
+    p.add_argument("--workers", type=integer(1), default=2)
     p.add_argument("--full", action="store_true", help="reference training setting")
 
 
@@ -244,10 +276,10 @@ def _run_reproduce(args) -> int:
 
 
 def _bias_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoints", nargs="+", help="policy_dcbf.pt files to compare")
-    p.add_argument("--episodes", type=int, default=40)
-    p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--out", required=True, help="markdown report")
+    p.add_argument("checkpoints", nargs="+", type=existing_file, help="policy_dcbf.pt files to compare")
+    p.add_argument("--episodes", type=integer(1), default=40)
+    p.add_argument("--seed", type=integer(0), default=1000)
+    p.add_argument("--out", type=output_file, required=True, help="markdown report")
     _lane_margin_argument(p)
 
 
@@ -277,9 +309,9 @@ def _run_bias(args) -> int:
 
 
 command("train", "train the vision policies (with / without dCBF) from an expert dataset", _train_arguments,
-        _run_train)
+        _run_train, _train_check)
 command("evaluate", "closed-loop evaluation of the vision policy variants (paper Table 1 and figures)",
-        _evaluate_arguments, _run_evaluate)
+        _evaluate_arguments, _run_evaluate, _evaluate_check)
 command("demo", "short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json",
         _demo_arguments, _run_demo)
 command("bias", "closed-loop estimate error of d by true d (is the estimate pulled to the lane centre?)",
