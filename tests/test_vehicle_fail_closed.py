@@ -323,6 +323,34 @@ def test_workers_exit_when_their_parent_is_killed(job, tmp_path):
                 os.kill(pid, signal.SIGKILL)
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_portable_watchdog_and_a_parent_dead_at_start(tmp_path):
+    """Without PR_SET_PDEATHSIG the watchdog thread ends the worker; a worker whose parent is already gone exits."""
+    from examples.vehicle.pool import POLL_S
+
+    child = ("import os, time\nfrom examples.vehicle import pool\npool._parent_death_signal = lambda: False\n"
+             "pool._die_with_parent(os.getppid())\nprint('armed', flush=True)\ntime.sleep(60)\n")
+    parent_code = (f"import subprocess, sys, time\nc = subprocess.Popen([sys.executable, '-c', {child!r}])\n"
+                   "print(c.pid, flush=True)\ntime.sleep(60)\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    parent = subprocess.Popen([sys.executable, "-c", parent_code], env=env, stdout=subprocess.PIPE, text=True)
+    worker = int(parent.stdout.readline())              # the worker shares the parent's stdout
+    try:
+        assert parent.stdout.readline().strip() == "armed"
+        parent.kill()
+        parent.wait()
+        deadline = time.monotonic() + POLL_S + 3.0
+        while _alive(worker) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(worker), "the watchdog did not end the orphaned worker"
+    finally:
+        if _alive(worker):
+            os.kill(worker, signal.SIGKILL)
+    late = subprocess.run([sys.executable, "-c", "from examples.vehicle import pool\npool._die_with_parent(1)\n"
+                           "print('still running')"], env=env, capture_output=True, text=True, timeout=60)
+    assert late.returncode == 1 and "still running" not in late.stdout
+
+
 # ---------------------------------------------------------------------- command lines
 def _bad_lines(tmp: Path) -> list[tuple[list[str], str]]:
     """(argv, the error line after ``python -m examples.vehicle CMD: error: ``; ``...`` ends a prefix) for every
