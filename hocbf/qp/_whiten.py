@@ -32,7 +32,7 @@ def default_tol(dtype: torch.dtype) -> float:
     return 1e3 * torch.finfo(dtype).eps
 
 
-def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float) -> Whitened:
+def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> Whitened:
     """Whiten and normalise (trusted inputs).
 
     Parameters
@@ -43,15 +43,12 @@ def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, t
     G : torch.Tensor, shape (Bg, m, q)
     h : torch.Tensor, shape (Bh2, m)
         ``+inf`` marks a row that is absent.
-    tol : float
-        Relative tolerance; rows shorter than ``tol`` times the longest row are treated as zero.
     """
     v0 = -solve_lower(L, F)  # no-ops for H = I (the BarrierNet default)
     W = solve_lower(L, G)
     norms = torch.linalg.vector_norm(W, dim=-1)
     m = norms.shape[-1]
-    longest = norms.amax(dim=-1, keepdim=True) if m else norms
-    nonzero = (norms > tol * longest) & (norms > torch.finfo(norms.dtype).tiny)
+    nonzero = norms > torch.finfo(norms.dtype).tiny  # each row is normalised by its own norm: only zero rows drop
     usable = nonzero & torch.isfinite(h)
     safe = torch.where(nonzero, norms, torch.ones_like(norms))
     Wn = W * (nonzero / safe).unsqueeze(-1)
@@ -60,10 +57,8 @@ def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, t
     else:
         hn = torch.where(usable, h / safe, torch.zeros_like(h))
     zero_row_violated = F.new_zeros(F.shape[0], dtype=torch.bool)
-    if m and not bool(nonzero.all()):  # rows 0 u <= h: feasible iff h >= 0 (to tolerance)
-        h_fin = torch.where(torch.isfinite(h), h, torch.zeros_like(h))
-        bad = (~nonzero) & (h_fin < -tol * h_fin.abs().amax(dim=-1, keepdim=True))
-        zero_row_violated = bad.any(dim=-1).expand(F.shape[0])
+    if m and not bool(nonzero.all()):  # rows 0 u <= h: feasible iff h >= 0, whatever the other rows' scale
+        zero_row_violated = ((~nonzero) & (h < 0)).any(dim=-1).expand(F.shape[0])
     return Whitened(v0, Wn, hn, safe, usable, zero_row_violated)
 
 

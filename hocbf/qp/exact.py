@@ -1,4 +1,4 @@
-"""Exact QP solution for up to three controls by enumerating active sets (DESIGN 3.3).
+"""Exact QP solution for up to three controls by enumerating active sets.
 
 In whitened coordinates (see :mod:`hocbf.qp._whiten`) the QP is the Euclidean projection of ``v0`` onto
 ``{v : Wn v <= hn}`` with unit rows. Its solution is the equality-constrained projection onto the rows of some
@@ -9,10 +9,11 @@ rows of ``S`` hold to rounding even when they are nearly parallel (two controls:
 * ``|S| = 0``: ``v = v0``;  ``|S| = 1``: projection onto the hyperplane;
 * ``|S| = 2, q = 3``: projection onto the line where two planes meet;  ``|S| = q``: the vertex.
 
-Tests, with ``tol`` relative (default ``1000 eps``) and ``scale = ||v|| + ||v0||`` (rows near a candidate have
-``|hn| <~ ||v||``):
+Tests, with ``tol`` relative (default ``1000 eps``); each row is normalised by its own norm and tested at its own
+rounding scale, so no decision depends on the scale of another row, of ``v0`` or of ``u_ref``:
 
-* *primal feasible*: every row's excess ``w_k . v - hn_k <= tol * scale``;
+* *primal feasible*: every row's excess ``w_k . v - hn_k <= tol * (|w_k| . |v|_parts + |hn_k|)``, with
+  ``|v|_parts`` the componentwise magnitudes of the terms the candidate is built from (its rounding scale);
 * *dual feasible*: multipliers ``>= -tol`` times (distance moved) / (conditioning of ``S``);
 * *clean*: primal and dual feasible with every row held to 16 ulps of ``scale``.
 
@@ -74,11 +75,25 @@ def _safe(det: torch.Tensor, ok: torch.Tensor) -> torch.Tensor:
     return torch.where(ok, det, torch.ones_like(det))
 
 
+def _off(x: torch.Tensor, basis) -> torch.Tensor:
+    """The part of ``x`` orthogonal to the orthonormal ``basis`` (Gram-Schmidt applied twice).
+
+    A candidate written as (point of its active rows) + (this part) holds its active rows to the rounding of its
+    own scale, however far ``v0`` is.
+    """
+    p = x
+    for _ in range(2):
+        for e in basis:
+            p = p - _dot(p, e).unsqueeze(-1) * e
+    return p
+
+
 def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor, idx: torch.Tensor, tol: float):
     """Candidates with active sets of size ``k`` (any ``q`` for ``k <= 1``, ``q = 3`` for ``k = 2, 3``).
 
     Returns homogeneous points ``X`` (B, C, q + 1) (the point is ``X[..., :q] / X[..., q]``, last entry
-    > 0), validity ``ok`` (B, C), dual feasibility ``dual`` (B, C) and the distance moved from ``v0`` (B, C).
+    > 0), the componentwise magnitudes of the terms each point is built from (B, C, q: its rounding scale),
+    validity ``ok`` (B, C), dual feasibility ``dual`` (B, C) and the distance moved from ``v0`` (B, C).
     """
     v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
     B = v0.shape[0]
@@ -87,11 +102,12 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
     if k == 0:
         X = torch.cat((x0, v0.new_ones(B, 1, 1)), -1)
         true = v0.new_ones(B, 1, dtype=torch.bool)
-        return X, true, true, v0.new_zeros(B, 1)
-    if k == 1:  # projection onto each hyperplane (all rows, in order); multiplier r_i
-        X = torch.cat((x0 - r.unsqueeze(-1) * Wn, torch.ones_like(r).unsqueeze(-1)), -1)
-        dual = r >= -tol * (v0n + r.abs())
-        return X, usable.expand(B, C), dual, r.abs()
+        return X, x0.abs(), true, true, v0.new_zeros(B, 1)
+    if k == 1:  # projection onto each hyperplane (all rows, in order) as hn_i w_i + (v0 off w_i); multiplier r_i
+        on, off = hn.unsqueeze(-1) * Wn, _off(x0, (Wn,))
+        X = torch.cat(((on + off).expand(B, C, q), torch.ones_like(r).unsqueeze(-1)), -1)
+        dual = r >= -tol * (v0n + hn.abs())
+        return X, (on.abs() + off.abs()).expand(B, C, q), usable.expand(B, C), dual, r.abs()
     ok = usable[:, idx[:, 0]]
     for j in range(1, k):
         ok = ok & usable[:, idx[:, j]]
@@ -111,7 +127,8 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
     if k == 2 and q == 3:  # projection onto the line where two planes meet
         z1 = y1 - _dot(e1, x0)
         z2 = y2 - _dot(e2, x0)
-        v = x0 + z1.unsqueeze(-1) * e1 + z2.unsqueeze(-1) * e2
+        parts = (y1.unsqueeze(-1) * e1, y2.unsqueeze(-1) * e2, _off(x0, (e1, e2)))
+        v = parts[0] + parts[1] + parts[2]
         mu1, mu2 = -z1, -z2  # coordinates of v0 - v
         lam2 = mu2 / _safe(s2, ok)
         lam = torch.stack((mu1 - K12 * lam2, lam2), -1)
@@ -124,7 +141,8 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
         ok = ok & (s3 > tol)
         e3 = u3 / _safe(s3, ok).unsqueeze(-1)
         y3 = (b[2] - p1 * y1 - p2 * y2) / _safe(s3, ok)
-        v = y1.unsqueeze(-1) * e1 + y2.unsqueeze(-1) * e2 + y3.unsqueeze(-1) * e3
+        parts = (y1.unsqueeze(-1) * e1, y2.unsqueeze(-1) * e2, y3.unsqueeze(-1) * e3)
+        v = parts[0] + parts[1] + parts[2]
         e = x0 - v
         mu1, mu2, mu3 = _dot(e, e1), _dot(e, e2), _dot(e, e3)
         lam3 = mu3 / _safe(s3, ok)
@@ -134,12 +152,14 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
     else:  # pragma: no cover - guarded by solve_exact
         raise AssertionError(f"no closed form for k={k}, q={q}")
     ok = ok.expand(B, C)
-    v = torch.where(ok.unsqueeze(-1), v.expand(B, C, q), x0)
+    okx = ok.unsqueeze(-1)
+    v = torch.where(okx, v.expand(B, C, q), x0)
+    mag = torch.where(okx, sum(p_.abs() for p_ in parts).expand(B, C, q), x0.abs())
     moved = torch.linalg.vector_norm(v - x0, dim=-1)
     vn = torch.linalg.vector_norm(v, dim=-1)
     dscale = tol * (v0n + vn + moved) / torch.clamp(det.abs(), min=tol)
     dual = (lam >= -dscale.unsqueeze(-1)).all(dim=-1)
-    return torch.cat((v, torch.ones_like(vn).unsqueeze(-1)), -1), ok, dual, moved
+    return torch.cat((v, torch.ones_like(vn).unsqueeze(-1)), -1), mag, ok, dual, moved
 
 
 def _select(wh: Whitened, tables, tol: float):
@@ -149,30 +169,30 @@ def _select(wh: Whitened, tables, tol: float):
     big = torch.finfo(v0.dtype).max / 16
     r = (Wn @ v0.unsqueeze(-1)).squeeze(-1) - hn  # (B, m): row excess at v0
     v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
-    Xs, oks, duals, dists = [], [], [], []
+    Xs, mags, oks, duals, dists = [], [], [], [], []
     for k, idx in enumerate(tables):
-        X, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
-        Xs.append(X), oks.append(ok), duals.append(dual), dists.append(moved)
-    X, ok, dual, rho = torch.cat(Xs, 1), torch.cat(oks, 1), torch.cat(duals, 1), torch.cat(dists, 1)
-    # Worst row excess w_k . v - hn_k of every candidate in one matmul with homogeneous rows [w_k, -hn_k].
-    # Rows near a candidate have |hn_k| <~ ||v||, so the rounding of the excess is ~ eps (||v|| + ||v0||).
-    xn = X[..., 0] ** 2
-    for j in range(1, q):
-        xn = xn + X[..., j] ** 2
-    scale = xn.sqrt() + v0n
+        X, mag, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
+        Xs.append(X), mags.append(mag), oks.append(ok), duals.append(dual), dists.append(moved)
+    X, mag, ok = torch.cat(Xs, 1), torch.cat(mags, 1), torch.cat(oks, 1)
+    dual, rho = torch.cat(duals, 1), torch.cat(dists, 1)
+    # Row excess w_k . v - hn_k of every candidate in one matmul with homogeneous rows [w_k, -hn_k], each row
+    # relative to its own rounding scale |w_k| . mag + |hn_k| at the candidate (mag: the magnitudes of the terms
+    # the candidate is built from), never the scale of another row or of v0.
     if Wn.shape[-2]:
-        big = torch.finfo(v0.dtype).max / 16
         far = torch.where(usable, hn, torch.full_like(hn, big))  # unusable rows never bind
         rows_h = torch.cat((Wn.expand(*hn.shape, q), -far.unsqueeze(-1)), -1)
-        excess = (rows_h @ X.mT).amax(-2)
+        rows_abs = torch.cat((Wn.abs().expand(*hn.shape, q), far.abs().unsqueeze(-1)), -1)
+        scale = torch.clamp(rows_abs @ torch.cat((mag, torch.ones_like(mag[..., :1])), -1).mT,
+                            min=torch.finfo(v0.dtype).tiny)
+        excess = ((rows_h @ X.mT) / scale).amax(-2)
     else:
-        excess = torch.zeros_like(scale)
-    P = ok & (excess <= tol * scale)
+        excess = v0.new_zeros(B, X.shape[1])
+    P = ok & (excess <= tol)
     KKT = P & dual
     # Preference: KKT candidates that hold every row to rounding level, smallest active set first (ties at
     # degenerate vertices / weakly active rows); else the KKT candidate with the least excess; else the
     # primal-feasible candidate closest to v0 (rounding left no KKT candidate).
-    ulps = excess / (torch.finfo(v0.dtype).eps * scale)
+    ulps = excess / torch.finfo(v0.dtype).eps
     clean = KKT & (ulps <= _TIE_ULPS)
     C = X.shape[1]
     # within the clean ones, bins of 4 ulps of excess come first (a near-parallel row violated by 11 ulps loses
@@ -183,7 +203,7 @@ def _select(wh: Whitened, tables, tol: float):
     has_clean = clean.any(dim=1)
     if not bool(has_clean.all()):
         inf = torch.full_like(excess, float("inf"))
-        least = torch.argmin(torch.where(KKT, excess / scale, inf), dim=1)
+        least = torch.argmin(torch.where(KKT, excess, inf), dim=1)
         closest = torch.argmin(torch.where(P, rho, inf), dim=1)
         choice = torch.where(has_clean, choice, torch.where(KKT.any(dim=1), least, closest))
     feasible = P.any(dim=1) & ~wh.zero_row_violated
@@ -255,7 +275,7 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
     vs, lams, choices, feas = [], [], [], []
     for start in range(0, B, chunk):
         sl = slice(start, min(B, start + chunk))
-        wh = whiten(_rows(L, sl), F[sl], _rows(G, sl), _rows(h, sl), tol)
+        wh = whiten(_rows(L, sl), F[sl], _rows(G, sl), _rows(h, sl))
         v, r, choice, feasible = _select(wh, per_k, tol)
         idx, amask = flat.index_select(0, choice), mask.index_select(0, choice) & feasible.unsqueeze(-1)
         lam = _multipliers(wh, r, idx, amask)

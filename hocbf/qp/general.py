@@ -9,6 +9,12 @@ identified as the rows with ``z_i > s_i`` and the equality-constrained problem o
 If the re-solved point violates a row or has a negative multiplier, the active set is corrected (add
 violated rows, drop negative ones) and re-solved, up to ``polish_rounds`` times. An instance whose
 re-solve cannot be verified keeps the interior point iterate and is reported ``INACCURATE``.
+
+Every test is scale-invariant: the whitened problem is divided by its data scale ``max(||v0||, max |hn_i|)``, so
+tolerances are absolute in units of the problem (``tol * (1 + ||v||)`` for the rows), and a re-solved point more
+than ``1 / tol`` data scales away is never verified (its rounding error would reach the data scale itself). An
+instance is declared infeasible when the interior point's multipliers give ``y >= 0`` with ``hn . y < 0`` and
+``||Wn^T y|| <= |hn . y| sqrt(tol)``: then no feasible point lies within ``tol**-0.5`` data scales.
 """
 
 from __future__ import annotations
@@ -50,7 +56,7 @@ def _max_step(x: torch.Tensor, dx: torch.Tensor) -> torch.Tensor:
     return torch.clamp(ratio.amin(dim=-1), max=1.0)
 
 
-def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
+def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int, horizon: float, detect_infeasible: bool = True):
     """Mehrotra predictor-corrector on ``min 1/2||v - v0||^2 s.t. Wn v <= hn`` (all rows usable).
 
     Instances leave the working set as soon as they converge or are proven infeasible, so a few slow
@@ -85,9 +91,13 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int):
         farkas = torch.zeros_like(conv)
         if m:
             conv = conv & (rp.abs().amax(-1) <= ip_tol * scale_p)
+        if m and detect_infeasible:
+            # y >= 0 with hn . y < 0 proves every feasible point has ||v|| >= |hn . y| / ||Wn^T y||: declared
+            # infeasible once no feasible point lies within `horizon` data scales
             y = z / z.sum(-1, keepdim=True)
-            farkas = ((Wt @ y.unsqueeze(-1)).squeeze(-1).abs().amax(-1) <= 1e-3 * ip_tol**0.5) & (
-                (hn * y).sum(-1) < -(ip_tol**0.5)
+            gap = -(hn * y).sum(-1)
+            farkas = (torch.linalg.vector_norm(Wt @ y.unsqueeze(-1), dim=(-2, -1)) * horizon <= gap) & (
+                gap > ip_tol**0.5
             ) & ~conv
         done = conv | farkas
         if bool(done.any()):  # record the finished instances and drop them from the working set
@@ -157,7 +167,8 @@ def _equality_projection(v0, Wn, hn, idx, amask, delta: float, v_init, z_init):
     return sol[:, :q], sol[:, q:] * amask
 
 
-def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int = 3) -> GeneralSolution:
+def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int = 3,
+                  detect_infeasible: bool = True) -> GeneralSolution:
     """Solve a batch of QPs of any size (trusted, canonical inputs).
 
     Parameters
@@ -174,6 +185,9 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
         Interior point iteration limit.
     polish_rounds : int
         Active-set corrections after the first exact re-solve.
+    detect_infeasible : bool
+        Look for Farkas certificates (``False`` for problems feasible by construction, such as the elastic
+        relaxation: an ill-conditioned feasible problem can look like an infeasible one).
 
     Returns
     -------
@@ -184,16 +198,21 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     eps = torch.finfo(F.dtype).eps
     ip_tol = max(tol, eps**0.5)
     delta = eps**0.7
-    wh = whiten(L, F, G, h, tol)
-    v0 = wh.v0
+    wh = whiten(L, F, G, h)
     usable = wh.usable.expand(B, m)
     Wn = wh.Wn.expand(B, m, q)
-    hn = torch.where(usable, wh.hn.expand(B, m), torch.ones_like(wh.hn.expand(B, m)))
+    hn = torch.where(usable, wh.hn.expand(B, m), torch.zeros_like(wh.hn.expand(B, m)))
     Wn = Wn * usable.unsqueeze(-1)
-    v, s, z, converged, infeasible, iters = _interior_point(v0, Wn, hn, ip_tol, max_iter)
+    # unit data scale: v0 and the right-hand sides divided by the largest of them, so that every test below is
+    # absolute in units of the problem's own scale (invariant to scaling u, H or any row)
+    scale = torch.maximum(torch.linalg.vector_norm(wh.v0, dim=-1), hn.abs().amax(-1) if m else wh.v0.new_zeros(B))
+    scale = torch.where(scale > torch.finfo(F.dtype).tiny, scale, torch.ones_like(scale)).unsqueeze(-1)
+    v0, hn = wh.v0 / scale, hn / scale
+    hn = torch.where(usable, hn, torch.ones_like(hn))
+    v_cap = 1.0 / tol  # beyond this many data scales a point's rounding error reaches the data scale itself
+    v, s, z, converged, infeasible, iters = _interior_point(v0, Wn, hn, ip_tol, max_iter, tol**-0.5, detect_infeasible)
     infeasible = infeasible | wh.zero_row_violated
     active = (z > s) & usable
-    v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
     ok = torch.zeros(B, dtype=torch.bool, device=F.device)
     v_best, lam_best = v.clone(), torch.where(active, z, torch.zeros_like(z))
     act_best = active.clone()
@@ -203,11 +222,12 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
         lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
         vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
         viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn
-        thresh = tol * (hn.abs() + vn + v0n)
+        thresh = tol * (1.0 + vn)  # data scale 1 plus the rounding of the point's own size
         p_ok = ((viol <= thresh) | ~usable).all(-1)
-        dtol = tol * (v0n + vn + torch.linalg.vector_norm(vp - v0, dim=-1, keepdim=True))
+        dtol = tol * (1.0 + vn + torch.linalg.vector_norm(vp - v0, dim=-1, keepdim=True))
         d_ok = ((lam >= -dtol) | ~active).all(-1)
-        new_ok = p_ok & d_ok & ~ok & ~infeasible & torch.isfinite(vp).all(-1)
+        bounded = vn.squeeze(-1) <= v_cap
+        new_ok = p_ok & d_ok & bounded & ~ok & ~infeasible & torch.isfinite(vp).all(-1)
         v_best = torch.where(new_ok.unsqueeze(-1), vp, v_best)
         lam_best = torch.where(new_ok.unsqueeze(-1), lam, lam_best)
         act_best = torch.where(new_ok.unsqueeze(-1), active, act_best)
@@ -218,8 +238,8 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     status = torch.full((B,), int(Status.INACCURATE), dtype=torch.long, device=F.device)
     status = torch.where(ok, torch.full_like(status, int(Status.OPTIMAL)), status)
     status = torch.where(infeasible & ~ok, torch.full_like(status, int(Status.INFEASIBLE)), status)
-    v_best = torch.where((status == Status.INFEASIBLE).unsqueeze(-1), v0, v_best)
+    v_best = torch.where((status == Status.INFEASIBLE).unsqueeze(-1), v0, v_best) * scale
     act_best = act_best & (status != Status.INFEASIBLE).unsqueeze(-1)
-    lam_best = torch.where(act_best, lam_best, torch.zeros_like(lam_best)) / wh.norms.expand(B, m)
+    lam_best = torch.where(act_best, lam_best, torch.zeros_like(lam_best)) * scale / wh.norms.expand(B, m)
     idx, amask = compress(act_best)
     return GeneralSolution(unwhiten(L, v_best), lam_best, idx, amask, status, iters, delta)

@@ -96,7 +96,7 @@ def _factor(H: torch.Tensor | None):
     return (l11, l21, torch.sqrt(d)), ok
 
 
-def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float) -> _Rows:
+def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> _Rows:
     B, m = F.shape[0], G.shape[-2]
     f0, f1 = F[:, 0], F[:, 1]
     g0, g1 = G[..., 0].t(), G[..., 1].t()  # (m, Bg)
@@ -113,8 +113,7 @@ def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: floa
     if m == 0:
         empty = F.new_zeros(0, B)
         return _Rows(empty, empty, empty, empty, None, None, x0, y0)
-    longest = n.amax(0, keepdim=True)
-    nonzero = (n > tol * longest) & (n > torch.finfo(n.dtype).tiny)
+    nonzero = n > torch.finfo(n.dtype).tiny  # each row is normalised by its own norm: only zero rows drop out
     hT = h.t()
     finite = bool(torch.isfinite(hT).all())
     all_nonzero = bool(nonzero.all())
@@ -133,26 +132,30 @@ def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: floa
         usable_t = (nonzero & torch.isfinite(hT)).expand(m, B)
         c = torch.where(usable_t, hT / n, torch.zeros((), dtype=n.dtype, device=n.device)).expand(m, B).contiguous()
         usable = usable_t.contiguous()
-        if not all_nonzero:  # rows 0 u <= h: feasible iff h >= 0 (to tolerance)
-            h_fin = torch.where(torch.isfinite(hT), hT, torch.zeros_like(hT))
-            bad = (~nonzero) & (h_fin < -tol * h_fin.abs().amax(0, keepdim=True))
-            zero_bad = bad.any(0).expand(B)
+        if not all_nonzero:  # rows 0 u <= h: feasible iff h >= 0, whatever the other rows' scale
+            zero_bad = ((~nonzero) & (hT < 0)).any(0).expand(B)
     return _Rows(a, b, c, n.expand(m, B), usable, zero_bad, x0, y0)
 
 
 def _common(R: _Rows, tol: float):
-    """Row excess at v0 and the per-pair quantities shared by both selection paths."""
+    """Row excess at v0 and the per-pair quantities shared by both selection paths.
+
+    The multiplier sign tolerances are per candidate: ``tol * (|v0| + |c_i|)`` for row ``i`` and ``tol * (|v0| +
+    |c_i| + |c_j|)`` for the pair ``(i, j)``, the rounding scale of ``r_i = w_i . v0 - c_i`` (never the scale of
+    rows that are not in the candidate's active set).
+    """
     a, b, c, x0, y0 = R.a, R.b, R.c, R.x0, R.y0
     m, B = a.shape
     P_ = m * (m - 1) // 2
     r = torch.addcmul(torch.addcmul(-c, a, x0), b, y0)  # row excess at v0 = single-row multiplier
+    t = torch.addcmul(a * y0, b, x0, value=-1.0)  # coordinate of v0 along each line (w_i^perp . v0)
     n0 = torch.hypot(x0, y0)
-    mtol = tol * (n0 + r.abs().amax(0))  # (B,): tolerance of the multiplier signs
     Ii, Jj = _pair_rows(m, a.device)
     S = torch.cat((a, b, c, r), 0)
     Si, Sj = S.index_select(0, Ii), S.index_select(0, Jj)
     pi = (Si[:P_], Si[P_ : 2 * P_], Si[2 * P_ : 3 * P_], Si[3 * P_ :])  # a_i, b_i, c_i, r_i
     pj = (Sj[:P_], Sj[P_ : 2 * P_], Sj[2 * P_ : 3 * P_], Sj[3 * P_ :])
+    mtol = (tol * (n0 + c.abs()), tol * (n0 + pi[2].abs() + pj[2].abs()))  # (m, B), (P, B)
     det = torch.addcmul(pi[0] * pj[1], pi[1], pj[0], value=-1.0)
     K = torch.addcmul(pi[0] * pj[0], pi[1], pj[1])
     okp = det.abs() > tol
@@ -160,7 +163,13 @@ def _common(R: _Rows, tol: float):
         i, j = torch.triu_indices(m, m, offset=1, device=a.device)
         okp = okp & R.usable.index_select(0, i) & R.usable.index_select(0, j)
     lo_p = torch.minimum(torch.addcmul(pi[3], K, pj[3], value=-1.0), torch.addcmul(pj[3], K, pi[3], value=-1.0))
-    return r, n0, mtol, pi, pj, det, K, okp, lo_p, S
+    return r, t, mtol, pi, pj, det, K, okp, lo_p, S
+
+
+def _row_scale(a, b, c, MX, MY):
+    """Rounding scale ``|a_k| MX + |b_k| MY + |c_k|`` of row ``k``'s excess at a candidate built from terms of
+    magnitudes ``(MX, MY)`` (broadcast); never below the smallest normal number."""
+    return torch.clamp(a.abs() * MX + b.abs() * MY + c.abs(), min=torch.finfo(a.dtype).tiny)
 
 
 def _choose_full(R: _Rows, tol: float, common):
@@ -169,7 +178,7 @@ def _choose_full(R: _Rows, tol: float, common):
     m, B = a.shape
     dtype, device = a.dtype, a.device
     eps = torch.finfo(dtype).eps
-    r, n0, mtol, pi, pj, det, K, okp, lo_p, _ = common
+    r, t_line, mtol, pi, pj, det, K, okp, lo_p, _ = common
     C = 1 + m + pi[0].shape[0]
     all_ok = bool(okp.all())
     if all_ok:
@@ -177,14 +186,22 @@ def _choose_full(R: _Rows, tol: float, common):
     else:  # invalid pairs get a finite placeholder point and are masked out
         okf = okp.to(dtype)
         t = torch.addcmul(pj[2], K, pi[2], value=-1.0) / (det + (1.0 - okf)) * okf
-    X = torch.cat((x0.unsqueeze(0), torch.addcmul(x0, r, a, value=-1.0), torch.addcmul(pi[2] * pi[0], t, pi[1],
-                                                                                        value=-1.0)))
-    Y = torch.cat((y0.unsqueeze(0), torch.addcmul(y0, r, b, value=-1.0), torch.addcmul(pi[2] * pi[1], t, pi[0])))
-    dual = torch.cat((torch.ones(1, B, dtype=torch.bool, device=device), r >= -mtol, lo_p >= -mtol * det.abs()))
+    # projections and vertices are computed on their line i as c_i w_i + t w_i^perp: the rows of the active set
+    # hold to the rounding of the candidate's own scale, whatever the distance from v0
+    X = torch.cat((x0.unsqueeze(0), torch.addcmul(c * a, t_line, b, value=-1.0),
+                   torch.addcmul(pi[2] * pi[0], t, pi[1], value=-1.0)))
+    Y = torch.cat((y0.unsqueeze(0), torch.addcmul(c * b, t_line, a), torch.addcmul(pi[2] * pi[1], t, pi[0])))
+    dual = torch.cat((torch.ones(1, B, dtype=torch.bool, device=device), r >= -mtol[0],
+                      lo_p >= -mtol[1] * det.abs()))
     c_far = c if R.usable is None else torch.where(R.usable, c, torch.finfo(dtype).max / 16)
     E = torch.addcmul(-c_far.unsqueeze(1), a.unsqueeze(1), X.unsqueeze(0))  # (m, C, B)
     E = torch.addcmul(E, b.unsqueeze(1), Y.unsqueeze(0))
-    rel = E.amax(0) / (torch.hypot(X, Y) + n0)  # (C, B): worst excess relative to the candidate's scale
+    # magnitudes of the terms each candidate is built from (c_i w_i and t w_i^perp): its rounding, componentwise
+    ci_a, ci_b = (pi[2] * pi[0]).abs(), (pi[2] * pi[1]).abs()
+    MX = torch.cat((x0.abs().unsqueeze(0), (c * a).abs() + (t_line * b).abs(), ci_a + (t * pi[1]).abs()))
+    MY = torch.cat((y0.abs().unsqueeze(0), (c * b).abs() + (t_line * a).abs(), ci_b + (t * pi[0]).abs()))
+    rel = (E / _row_scale(a.unsqueeze(1), b.unsqueeze(1), c_far.unsqueeze(1), MX.unsqueeze(0),
+                          MY.unsqueeze(0))).amax(0)  # (C, B): worst excess relative to each row's rounding
     P = rel <= tol
     if not (R.usable is None and all_ok):
         us = torch.ones(m, B, dtype=torch.bool, device=device) if R.usable is None else R.usable
@@ -213,27 +230,33 @@ def _choose_compact(R: _Rows, tol: float, common):
     m, B = a.shape
     dtype, device = a.dtype, a.device
     eps = torch.finfo(dtype).eps
-    r, n0, mtol, pi, pj, det, K, okp, lo_p, _ = common
+    r, t_line, mtol, pi, pj, det, K, okp, lo_p, _ = common
     P_ = pi[0].shape[0]
     C = 1 + m + P_
-    D = torch.cat((torch.ones(1, B, dtype=torch.bool, device=device), r >= -mtol, okp & (lo_p >= -mtol * det.abs())))
+    D = torch.cat((torch.ones(1, B, dtype=torch.bool, device=device), r >= -mtol[0],
+                   okp & (lo_p >= -mtol[1] * det.abs())))
     cand, inst = D.nonzero(as_tuple=True)
     is_s = (cand >= 1) & (cand <= m)
     is_p = cand > m
     flat_s = torch.clamp(cand - 1, 0, m - 1) * B + inst
     flat_p = torch.clamp(cand - (m + 1), 0, P_ - 1) * B + inst
-    rs, as_, bs = (t_.reshape(-1).index_select(0, flat_s) for t_ in (r, a, b))
+    ts, cs, as_, bs = (t_.reshape(-1).index_select(0, flat_s) for t_ in (t_line, c, a, b))
     x0n, y0n = x0.index_select(0, inst), y0.index_select(0, inst)
     g = [t_.reshape(-1).index_select(0, flat_p) for t_ in (pi[0], pi[1], pi[2], pj[2], K, det)]
     t = torch.addcmul(g[3], g[4], g[2], value=-1.0) / torch.where(is_p, g[5], torch.ones_like(g[5]))
     X = torch.where(is_p, torch.addcmul(g[2] * g[0], t, g[1], value=-1.0),
-                    torch.where(is_s, torch.addcmul(x0n, rs, as_, value=-1.0), x0n))
-    Ys = torch.addcmul(y0n, rs, bs, value=-1.0)
+                    torch.where(is_s, torch.addcmul(cs * as_, ts, bs, value=-1.0), x0n))
+    Ys = torch.addcmul(cs * bs, ts, as_)
     Y = torch.where(is_p, torch.addcmul(g[2] * g[1], t, g[0]), torch.where(is_s, Ys, y0n))
+    MX = torch.where(is_p, (g[2] * g[0]).abs() + (t * g[1]).abs(),
+                     torch.where(is_s, (cs * as_).abs() + (ts * bs).abs(), x0n.abs()))
+    MY = torch.where(is_p, (g[2] * g[1]).abs() + (t * g[0]).abs(),
+                     torch.where(is_s, (cs * bs).abs() + (ts * as_).abs(), y0n.abs()))
     rows = torch.cat((a.t(), b.t(), -c.t()), -1).index_select(0, inst)  # (N, 3m): rows of each candidate's instance
     E = torch.addcmul(rows[:, 2 * m :], rows[:, :m], X.unsqueeze(-1))
     E = torch.addcmul(E, rows[:, m : 2 * m], Y.unsqueeze(-1))
-    rel = E.amax(-1) / (torch.hypot(X, Y) + n0.index_select(0, inst))
+    rel = (E / _row_scale(rows[:, :m], rows[:, m : 2 * m], rows[:, 2 * m :], MX.unsqueeze(-1),
+                          MY.unsqueeze(-1))).amax(-1)
     clean = rel <= _TIE_ULPS * eps
     bins = torch.floor(torch.clamp(rel, min=0.0, max=_TIE_ULPS * eps) * (0.25 / eps))
     key = bins * C + cand.to(dtype) + (~clean).to(dtype) * _NO
@@ -296,7 +319,7 @@ def solve_planar(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: to
     factor, pd = _factor(H)
     if pd is not None and not bool(pd.all()):
         raise NotPositiveDefiniteError(MESSAGES["not_pd"].format(which=format_indices(~pd)))
-    R = _whiten(factor, F, G, h, tol)
+    R = _whiten(factor, F, G, h)
     choice, feasible, common = _select(R, tol)
     table = _slot_table(m, F.device) if m else torch.zeros(1, 2, dtype=torch.long, device=F.device)
     idx = table.index_select(0, choice)  # (B, 2)
@@ -316,9 +339,9 @@ def solve_planar(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: to
         dsafe = torch.where(k2, det, torch.ones_like(det))
         K = torch.addcmul(a1 * a2, b1, b2)
         t = torch.addcmul(gc[1], K, gc[0], value=-1.0) / dsafe
-        r1 = gr[0] * single
-        vx = torch.where(k2, torch.addcmul(gc[0] * a1, t, b1, value=-1.0), torch.addcmul(x0, r1, a1, value=-1.0))
-        vy = torch.where(k2, torch.addcmul(gc[0] * b1, t, a1), torch.addcmul(y0, r1, b1, value=-1.0))
+        t = torch.where(k2, t, torch.addcmul(a1 * y0, b1, x0, value=-1.0))  # one row: v0's coordinate on it
+        vx = torch.where(k1, torch.addcmul(gc[0] * a1, t, b1, value=-1.0), x0)
+        vy = torch.where(k1, torch.addcmul(gc[0] * b1, t, a1), y0)
         inv = k2 / (dsafe * dsafe)
         lam1 = gr[0] * single + torch.addcmul(gr[0], K, gr[1], value=-1.0) * inv
         lam2 = torch.addcmul(gr[1], K, gr[0], value=-1.0) * inv

@@ -4,7 +4,9 @@
  * enumerate the candidates (unconstrained point, projection onto each row, each vertex of two rows), keep those
  * that are primal feasible to the relative tolerance and dual feasible, prefer the cleanest (4-ulp bins of the
  * worst row excess, up to 16 ulps), then the lowest index (smallest active set). Rows that are zero after
- * whitening or have an infinite right-hand side are absent; a zero row with h < -tol * max|h| is infeasible.
+ * whitening or have an infinite right-hand side are absent; a zero row with h < 0 is infeasible. Each row is
+ * normalised by its own norm and tested against its own rounding scale at the candidate, |a_k| MX + |b_k| MY + |c_k|
+ * with (MX, MY) the magnitudes of the terms the candidate is built from.
  *
  * Layout: doubles, row-major, contiguous. H (nH x 2 x 2), G (nG x m x 2), h (nh x m) with nX in {1, B}
  * (strides 0 or full); F (B x 2). identity != 0 ignores H. Work buffer: 9 * m doubles.
@@ -23,7 +25,7 @@
 typedef struct {            /* the whitened polygon of one instance */
     int64_t m;
     const double *a, *b, *c, *use;
-    double x0, y0, n0, tol;
+    double x0, y0, tol;
     int64_t C;              /* number of candidates */
 } Polygon;
 
@@ -39,17 +41,18 @@ static double norm2(double x, double y) { return sqrt(x * x + y * y); }
 /* Candidate number `cand` at (X, Y): primal check against every usable row, then the selection rule. In the
  * first pass (`full` = 0) only dual-feasible candidates are considered: the choice is among them whenever one of
  * them is clean; otherwise the second pass (`full` = 1) sees every candidate for the fallbacks. */
-static void consider(Pick *s, const Polygon *g, int64_t cand, double X, double Y, int valid, int dual, int full)
+static void consider(Pick *s, const Polygon *g, int64_t cand, double X, double Y, double MX, double MY, int valid,
+                     int dual, int full)
 {
     const double eps = DBL_EPSILON;
     if (!valid || (!full && !dual)) return;
-    double worst = -INFINITY;
+    double rel = -INFINITY;
     for (int64_t k = 0; k < g->m; ++k)
-        if (g->use[k] != 0.0) {
-            double ex = g->a[k] * X + g->b[k] * Y - g->c[k];
-            if (ex > worst) worst = ex;
+        if (g->use[k] != 0.0) {  /* each row relative to its own rounding scale |a_k| MX + |b_k| MY + |c_k| */
+            double scale = fmax(fabs(g->a[k]) * MX + fabs(g->b[k]) * MY + fabs(g->c[k]), DBL_MIN);
+            double q = (g->a[k] * X + g->b[k] * Y - g->c[k]) / scale;
+            if (q > rel) rel = q;
         }
-    double rel = worst / (norm2(X, Y) + g->n0);
     if (!(rel <= g->tol)) return;
     s->any_p = 1;
     if (dual) {
@@ -70,7 +73,7 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
                        double *factor, uint8_t *pd)
 {
     double *a = work, *b = work + m, *c = work + 2 * m, *n = work + 3 * m, *r = work + 4 * m;
-    double *wa = work + 5 * m, *wb = work + 6 * m, *hf = work + 7 * m, *use = work + 8 * m;
+    double *wa = work + 5 * m, *wb = work + 6 * m, *t = work + 7 * m, *use = work + 8 * m;
     for (int64_t k = 0; k < nH; ++k) {
         double l11 = 1.0, l21 = 0.0, l22 = 1.0;
         int ok = 1;
@@ -93,49 +96,43 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
         const double x0 = -F[2 * e] / l11;
         const double y0 = -(F[2 * e + 1] + l21 * x0) / l22;
         const double n0 = norm2(x0, y0);
-        double longest = 0.0, hmax = 0.0;
+        int zero_bad = 0;
         for (int64_t k = 0; k < m; ++k) {
             wa[k] = Ge[2 * k] / l11;
             wb[k] = (Ge[2 * k + 1] - l21 * wa[k]) / l22;
             n[k] = norm2(wa[k], wb[k]);
-            if (n[k] > longest) longest = n[k];
-            hf[k] = isfinite(he[k]) ? he[k] : 0.0;
-            if (fabs(hf[k]) > hmax) hmax = fabs(hf[k]);
-        }
-        int zero_bad = 0;
-        double rmax = 0.0;
-        for (int64_t k = 0; k < m; ++k) {
-            int nonzero = (n[k] > tol * longest) && (n[k] > DBL_MIN);
+            int nonzero = n[k] > DBL_MIN;   /* each row is normalised by its own norm: only zero rows drop out */
             use[k] = nonzero && isfinite(he[k]);
-            if (!nonzero && hf[k] < -tol * hmax) zero_bad = 1;
+            if (!nonzero && he[k] < 0.0) zero_bad = 1;
             if (!nonzero) n[k] = 1.0;
             a[k] = use[k] ? wa[k] / n[k] : 0.0;
             b[k] = use[k] ? wb[k] / n[k] : 0.0;
             c[k] = use[k] ? he[k] / n[k] : 0.0;
             r[k] = a[k] * x0 + b[k] * y0 - c[k];
-            if (fabs(r[k]) > rmax) rmax = fabs(r[k]);
+            t[k] = a[k] * y0 - b[k] * x0;   /* coordinate of v0 along line k */
         }
-        const double mtol = tol * (n0 + rmax);
         /* the candidates in index order: 0 = v0, 1..m = single rows, then the pairs i < j row by row */
         Pick pick;
-        const Polygon poly = {m, a, b, c, use, x0, y0, n0, tol, 1 + m + m * (m - 1) / 2};
+        const Polygon poly = {m, a, b, c, use, x0, y0, tol, 1 + m + m * (m - 1) / 2};
         for (int full = 0; full < 2; ++full) {
             Pick fresh = {INFINITY, INFINITY, INFINITY, -1, -1, -1, x0, y0, x0, y0, x0, y0, 0};
             pick = fresh;
             int64_t cand = 0;
-            consider(&pick, &poly, cand++, x0, y0, 1, 1, full);
+            consider(&pick, &poly, cand++, x0, y0, fabs(x0), fabs(y0), 1, 1, full);
             for (int64_t i = 0; i < m; ++i)
-                consider(&pick, &poly, cand++, x0 - r[i] * a[i], y0 - r[i] * b[i], use[i] != 0.0, r[i] >= -mtol,
-                         full);
+                consider(&pick, &poly, cand++, c[i] * a[i] - t[i] * b[i], c[i] * b[i] + t[i] * a[i],
+                         fabs(c[i] * a[i]) + fabs(t[i] * b[i]), fabs(c[i] * b[i]) + fabs(t[i] * a[i]), use[i] != 0.0,
+                         r[i] >= -tol * (n0 + fabs(c[i])), full);
             for (int64_t i = 0; i < m; ++i)
                 for (int64_t j = i + 1; j < m; ++j) {
                     double det = a[i] * b[j] - b[i] * a[j], K = a[i] * a[j] + b[i] * b[j];
                     int valid = use[i] != 0.0 && use[j] != 0.0 && fabs(det) > tol;
                     double lo = fmin(r[i] - K * r[j], r[j] - K * r[i]);
-                    int dual = lo >= -mtol * fabs(det);
+                    int dual = lo >= -tol * (n0 + fabs(c[i]) + fabs(c[j])) * fabs(det);
                     if (!valid || (!full && !dual)) { ++cand; continue; }
                     double t = (c[j] - K * c[i]) / det;
-                    consider(&pick, &poly, cand++, c[i] * a[i] - t * b[i], c[i] * b[i] + t * a[i], valid, dual, full);
+                    consider(&pick, &poly, cand++, c[i] * a[i] - t * b[i], c[i] * b[i] + t * a[i],
+                             fabs(c[i] * a[i]) + fabs(t * b[i]), fabs(c[i] * b[i]) + fabs(t * a[i]), valid, dual, full);
                 }
             if (pick.best >= 0) break;
         }

@@ -54,10 +54,10 @@ def _exact_core(tol: float):
     return solver
 
 
-def _general_core(tol: float, max_iter: int):
+def _general_core(tol: float, max_iter: int, detect_infeasible: bool = True):
     def solver(H, F, G, h) -> CoreSolution:
         L = cholesky_checked(H)
-        sol = solve_general(L, F, G, h, tol, max_iter)
+        sol = solve_general(L, F, G, h, tol, max_iter, detect_infeasible=detect_infeasible)
         solved = sol.status != int(Status.INFEASIBLE)
         return CoreSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, solved, sol.status, L,
                             sol.regularize)
@@ -81,6 +81,46 @@ def _with_bounds(c: Canonical) -> tuple[torch.Tensor, torch.Tensor]:
     G = torch.cat([g.expand(bG, -1, -1) for g in Gs], 1)
     h = torch.cat([x.expand(bh, -1) for x in hs], 1)
     return G, h
+
+
+def _working_dtype(dtype: torch.dtype) -> torch.dtype:
+    """The dtype QPs are solved in: half precision (float16, bfloat16) is solved in float32 and cast back.
+
+    At ``1000 eps`` of a half-precision type every tolerance would be ~0.1-1 relative, enough to call any QP
+    feasible; float32 keeps the decisions meaningful, and the returned ``u`` is rounded once at the end.
+    """
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
+def _verified(status: torch.Tensor, u: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float) -> torch.Tensor:
+    """Demote ``OPTIMAL`` instances whose ``u`` breaks a row to ``INACCURATE`` (the last line of defence).
+
+    Each row of ``G u <= h`` (bounds included) is checked in the original coordinates against the rounding scale
+    of its own evaluation: ``g_i . u - h_i <= tol * (|g_i| . |u| + |h_i|)``; rows with ``h_i = +inf`` are absent.
+    The test is invariant to the scale of each row and of ``u``, never relative to another row, ``u_ref`` or ``H``.
+    """
+    finite_u = torch.isfinite(u).all(-1)
+    if G.shape[1] == 0:
+        holds = finite_u
+    else:
+        present = torch.isfinite(h)
+        hf = torch.where(present, h, torch.zeros_like(h))
+        excess = (G @ u.unsqueeze(-1)).squeeze(-1) - hf
+        bound = tol * ((G.abs() @ u.abs().unsqueeze(-1)).squeeze(-1) + hf.abs())
+        holds = ((excess <= bound) | ~present).all(-1) & finite_u
+    unverified = (status == int(Status.OPTIMAL)) & ~holds
+    if bool(unverified.any()):
+        status = torch.where(unverified, torch.full_like(status, int(Status.INACCURATE)), status)
+    return status
+
+
+def _empty_result(c: Canonical, m: int, dtype: torch.dtype) -> QPResult:
+    """The result of a batch of zero instances (every output with a leading dimension 0)."""
+    q = c.F.shape[1]
+    zeros = c.F.new_zeros
+    return QPResult(zeros(0, q, dtype=dtype), torch.zeros(0, dtype=torch.long, device=c.F.device),
+                    torch.zeros(0, m, dtype=torch.bool, device=c.F.device), zeros(0, m, dtype=dtype),
+                    zeros(0, q, dtype=dtype), zeros(0, m, dtype=dtype))
 
 
 def _pick_method(method: str, q: int) -> str:
@@ -115,20 +155,25 @@ def _relax(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter:
         return None if t is None else (t.expand(c.F.shape[0], *t.shape[1:]) if t.shape[0] == 1 else t)[idx]
 
     H, F, G, h, lo, hi = take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
+    # slack s = sigma * t with sigma = sqrt(mean diag H / weight): the augmented Hessian has the scale of H
+    # whatever relax_weight and the scale of H are (a small H or a large weight stays positive definite)
+    h_scale = torch.diagonal(H, dim1=-2, dim2=-1).mean(-1)  # (n,), > 0 for a positive definite H
+    sigma = torch.sqrt(h_scale / weight)
     zeros = F.new_zeros(n, q, m)
-    slack_block = torch.diag_embed(F.new_full((n, m), weight))
+    slack_block = torch.diag_embed(h_scale.unsqueeze(-1).expand(n, m))
     Haug = torch.cat((torch.cat((H, zeros), -1), torch.cat((zeros.mT, slack_block), -1)), 1)
     Faug = torch.cat((F, F.new_zeros(n, m)), 1)
-    Gaug = torch.cat((G, -torch.eye(m, dtype=F.dtype, device=F.device).expand(n, m, m)), -1)
+    Gaug = torch.cat((G, -sigma.view(n, 1, 1) * torch.eye(m, dtype=F.dtype, device=F.device).expand(n, m, m)), -1)
     Gfull, hfull = Gaug, h
     if hi is not None or lo is not None:
         Gb, hb = _with_bounds(Canonical(H, F, G.new_zeros(n, 0, q), h.new_zeros(n, 0), lo, hi, True))
         Gb = torch.cat((Gb, Gb.new_zeros(Gb.shape[0], Gb.shape[1], m)), -1)
         Gfull = torch.cat((Gaug, Gb.expand(n, -1, -1)), 1)
         hfull = torch.cat((h, hb.expand(n, -1)), 1)
-    w, lam, idx_k, amask_k, status = QPFunction.apply(Haug, Faug, Gfull, hfull, _general_core(tol, max_iter))
+    w, lam, idx_k, amask_k, status = QPFunction.apply(Haug, Faug, Gfull, hfull,
+                                                        _general_core(tol, max_iter, detect_infeasible=False))
     active = _active_rows(idx_k, amask_k, Gfull.shape[1])[:, :m]
-    slack = torch.clamp(w[:, q:].detach(), min=0.0)
+    slack = torch.clamp(w[:, q:].detach() * sigma.detach().unsqueeze(-1), min=0.0)
     return w[:, :q], slack, lam[:, :m], lam[:, m:], active, status
 
 
@@ -187,7 +232,9 @@ def solve_qp(
     tol : float, optional
         Relative tolerance of feasibility and degeneracy tests (default ``1000 * eps`` of the solve dtype).
     solve_dtype : torch.dtype, optional
-        Solve in this dtype (e.g. ``torch.float64`` for float32 inputs); ``u`` is cast back.
+        Solve in this dtype (e.g. ``torch.float64`` for float32 inputs); ``u`` is cast back. Half precision
+        (float16, bfloat16; inputs or ``solve_dtype``) is always solved in float32: at half precision every
+        tolerance would be too coarse to tell a feasible QP from an infeasible one.
     max_iter : int
         Iteration limit of the interior point method (general method and relaxation).
 
@@ -207,6 +254,11 @@ def solve_qp(
 
     Notes
     -----
+    ``OPTIMAL`` is only reported for a ``u`` that satisfies every row and bound to its own rounding scale,
+    ``g_i . u - h_i <= tol * (|g_i| . |u| + |h_i|)``, checked in the original coordinates after the solve; an
+    instance that fails this check is ``INACCURATE``. Every feasibility and activity decision normalises each row
+    by its own norm, so scaling a row (or the whole problem) does not change the status or the solution.
+
     Gradients are the implicit KKT gradients at the identified active set (:mod:`hocbf.qp.kkt`); inputs
     broadcast over the batch receive the sum of the per-instance gradients.
 
@@ -227,10 +279,13 @@ def solve_qp(
         raise ValueError(MESSAGES["tol"].format(got=tol))
     c = canonicalize(H, F, G, h, lo, hi)
     out_dtype = c.F.dtype
-    if solve_dtype is not None and solve_dtype != out_dtype:
-        c = Canonical(*(None if t is None else t.to(solve_dtype) for t in c[:6]), c.batched)
+    work_dtype = _working_dtype(out_dtype if solve_dtype is None else solve_dtype)
+    if work_dtype != out_dtype:
+        c = Canonical(*(None if t is None else t.to(work_dtype) for t in c[:6]), c.batched)
     B, q = c.F.shape
     m = c.G.shape[1]
+    if B == 0:
+        return _empty_result(c, m, out_dtype)
     tol = default_tol(c.F.dtype) if tol is None else float(tol)
     chosen = _pick_method(method, q)
     if chosen == "exact":
@@ -239,6 +294,7 @@ def solve_qp(
         core = _general_core(tol, max_iter)
     Gf, hf = _with_bounds(c)
     u, lam, idx_k, amask_k, status = QPFunction.apply(c.H, c.F, Gf, hf, core)
+    status = _verified(status, u.detach(), Gf, hf, tol)
     lam_rows, lam_bounds = _split_rows(lam, c, m)
     active = _active_rows(idx_k, amask_k, Gf.shape[1])[:, :m]
     slack = lam_rows.new_zeros(B, m)

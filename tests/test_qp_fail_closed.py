@@ -1,0 +1,170 @@
+"""The QP paths fail closed: no ``OPTIMAL`` for a control that breaks a row, whatever the scale of the data.
+
+Each case is a concrete instance that an earlier version got wrong (a binding row dropped because another row
+was longer, a violated zero row hidden by a large right-hand side, tolerances relative to ``|u_ref|``, half
+precision, an empty batch, a relaxation that blamed a small ``H``). Every path is forced explicitly: the compiled
+two-control kernel, the torch two-control path, the ``q = 1`` and ``q = 3`` enumerations and the general method.
+"""
+
+import pytest
+import torch
+
+from hocbf.qp import Status, _planar_c, solve_qp
+
+D = torch.float64
+
+
+@pytest.fixture(params=["kernel", "torch"])
+def planar_path(request, monkeypatch):
+    """Run the two-control cases through the compiled kernel and through the torch implementation."""
+    if request.param == "torch":
+        monkeypatch.setattr(_planar_c, "available", lambda *tensors: False)
+    elif not _planar_c.available(torch.zeros(1, dtype=D)):
+        pytest.skip("no C compiler: the kernel path is not available")
+    return request.param
+
+
+def t(x, dtype=D):
+    return torch.tensor(x, dtype=dtype)
+
+
+def excess(G, h, u):
+    """Largest ``(g_i . u - h_i) / ||g_i||`` (a distance in control units)."""
+    return float(((G @ u - h) / torch.linalg.vector_norm(G, dim=-1)).max())
+
+
+@pytest.mark.parametrize("method", ["exact", "general"])
+def test_a_short_binding_row_next_to_a_unit_row_is_kept(planar_path, method):
+    # u1 <= 0.5 written with coefficients 1e-14 binds at u_ref = (1, 1); the unit row u2 <= 10 does not
+    G, h = t([[1e-14, 0.0], [0.0, 1.0]]), t([0.5e-14, 10.0])
+    res = solve_qp(None, t([-1.0, -1.0]), G, h, method=method)
+    assert int(res.status) == Status.OPTIMAL
+    assert torch.allclose(res.u, t([0.5, 1.0]), atol=1e-9)
+    assert bool(res.active[0]) and not bool(res.active[1])
+
+
+def test_a_feasible_problem_with_a_short_row_is_not_called_infeasible(planar_path):
+    # 1e-14 u1 <= -1e-14 (u1 <= -1) and u1 + u2 <= 1e-3: feasible, solution (-1, 0) from u_ref = (0, 0)... or on
+    # the second row; the short row used to count as a violated zero row next to the longer one
+    G, h = t([[1e-14, 0.0], [1.0, 1.0]]), t([-1e-14, 1e-3])
+    res = solve_qp(None, t([0.0, 0.0]), G, h, infeasible="flag")
+    assert int(res.status) == Status.OPTIMAL
+    assert torch.allclose(res.u, t([-1.0, 0.0]), atol=1e-12)
+
+
+@pytest.mark.parametrize("q", [1, 2, 3, 4])
+def test_a_violated_zero_row_is_infeasible_next_to_a_large_right_hand_side(planar_path, q):
+    G = torch.zeros(2, q, dtype=D)
+    G[1, 0] = 1.0
+    h = t([-1e-3, 1e10])  # 0 u <= -1e-3 can never hold
+    res = solve_qp(None, torch.zeros(q, dtype=D), G, h, infeasible="flag", method="auto" if q < 4 else "general")
+    assert int(res.status) == Status.INFEASIBLE
+
+
+@pytest.mark.parametrize("q", [1, 2, 3])
+@pytest.mark.parametrize("u_ref", [1e4, 1e8])
+def test_infeasible_float32_stays_infeasible_for_a_large_u_ref(planar_path, q, u_ref):
+    # u1 <= 0 and u1 >= 1: infeasible by a gap of 1, far from the unconstrained point
+    G = torch.zeros(2, q, dtype=torch.float32)
+    G[0, 0], G[1, 0] = 1.0, -1.0
+    h = t([0.0, -1.0], torch.float32)
+    F = torch.full((q,), -u_ref, dtype=torch.float32)
+    res = solve_qp(None, F, G, h, infeasible="flag")
+    assert int(res.status) == Status.INFEASIBLE
+
+
+@pytest.mark.parametrize("q,method", [(1, "exact"), (2, "exact"), (3, "exact"), (4, "general"), (6, "general")])
+@pytest.mark.parametrize("row_scale", [1e-12, 1e12])
+def test_status_and_solution_are_invariant_to_row_scaling(planar_path, q, method, row_scale):
+    gen = torch.Generator().manual_seed(q)
+    m = q + 3
+    G = torch.randn(m, q, generator=gen, dtype=D)
+    h = torch.rand(m, generator=gen, dtype=D) - 0.2
+    F = -3.0 * torch.randn(q, generator=gen, dtype=D)
+    base = solve_qp(None, F, G, h, method=method, infeasible="flag")
+    factors = torch.ones(m, dtype=D)
+    factors[::2] = row_scale  # every other row rescaled, next to unit rows
+    scaled = solve_qp(None, F, G * factors[:, None], h * factors, method=method, infeasible="flag")
+    assert int(base.status) == int(scaled.status) == Status.OPTIMAL
+    assert torch.allclose(base.u, scaled.u, rtol=1e-9, atol=1e-9)
+    assert torch.equal(base.active, scaled.active)
+
+
+@pytest.mark.parametrize("scale", [1e-8, 1e8])
+def test_general_method_is_invariant_to_the_scale_of_the_whole_problem(scale):
+    gen = torch.Generator().manual_seed(7)
+    q, m = 5, 9
+    G = torch.randn(m, q, generator=gen, dtype=D)
+    h = torch.rand(m, generator=gen, dtype=D) - 0.3
+    F = -2.0 * torch.randn(q, generator=gen, dtype=D)
+    base = solve_qp(None, F, G, h, method="general")
+    scaled = solve_qp(None, F * scale, G, h * scale, method="general")  # u -> scale * u
+    assert int(base.status) == int(scaled.status) == Status.OPTIMAL
+    assert torch.allclose(scaled.u / scale, base.u, rtol=1e-8, atol=1e-10)
+
+
+@pytest.mark.parametrize("scale", [1e-8, 1e8])
+def test_general_method_calls_an_infeasible_problem_infeasible_at_any_scale(scale):
+    gen = torch.Generator().manual_seed(3)
+    q = 4
+    g = torch.randn(q, generator=gen, dtype=D)
+    G = torch.cat((torch.randn(4, q, generator=gen, dtype=D), g[None], -g[None]))
+    h = torch.cat((torch.rand(4, generator=gen, dtype=D), t([-1.0, 0.5]))) * scale  # g.u <= -1 and g.u >= 0.5
+    res = solve_qp(None, torch.zeros(q, dtype=D), G, h, method="general", infeasible="flag")
+    assert int(res.status) == Status.INFEASIBLE
+    with pytest.raises(RuntimeError):
+        solve_qp(None, torch.zeros(q, dtype=D), G, h, method="general")
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_precision_is_solved_in_float32(planar_path, dtype):
+    G, h = t([[1.0, 0.0], [-1.0, 0.0]], dtype), t([0.0, -0.01], dtype)  # u1 <= 0 and u1 >= 0.01
+    res = solve_qp(None, t([-1.0, -1.0], dtype), G, h, infeasible="flag")
+    assert int(res.status) == Status.INFEASIBLE  # 1000 eps of bfloat16 is ~8: it used to pass as feasible
+    G2, h2 = t([[1.0, 1.0]], dtype), t([0.5], dtype)
+    ok = solve_qp(None, t([-1.0, -1.0], dtype), G2, h2)
+    assert ok.u.dtype == dtype and int(ok.status) == Status.OPTIMAL
+    assert torch.allclose(ok.u.float(), torch.tensor([0.25, 0.25]), atol=1e-2)
+
+
+@pytest.mark.parametrize("q", [1, 2, 3, 5])
+def test_an_empty_batch_gives_empty_outputs(q):
+    res = solve_qp(None, torch.zeros(0, q, dtype=D), torch.zeros(0, 4, q, dtype=D), torch.zeros(0, 4, dtype=D))
+    assert res.u.shape == (0, q) and res.status.shape == (0,) and res.multipliers.shape == (0, 4)
+    assert res.active.shape == (0, 4) and res.bound_multipliers.shape == (0, q) and res.slack.shape == (0, 4)
+
+
+@pytest.mark.parametrize("h_scale,weight", [(1e-9, 1e6), (1.0, 1e12), (1e6, 1e-3)])
+def test_the_relaxation_solves_for_a_small_h_or_a_large_weight(planar_path, h_scale, weight):
+    G, h = t([[1.0, 0.0], [-1.0, 0.0]]), t([0.0, -1.0])  # u1 <= 0 and u1 >= 1
+    H = h_scale * torch.eye(2, dtype=D)
+    F = -H @ t([3.0, 2.0])
+    res = solve_qp(H, F, G, h, infeasible="relax", relax_weight=weight)
+    assert int(res.status) == Status.RELAXED
+    # optimality of the relaxation in u1: h (u1 - 3) + weight (u1 + (u1 - 1)) = 0; u2 = 2 is free
+    u1 = (3.0 * h_scale + weight) / (h_scale + 2.0 * weight)
+    assert torch.allclose(res.u, t([u1, 2.0]), rtol=1e-8, atol=1e-10)
+    assert torch.allclose(res.slack, t([max(u1, 0.0), max(1.0 - u1, 0.0)]), rtol=1e-6, atol=1e-10)
+
+
+def test_optimal_is_never_reported_for_a_violating_point(monkeypatch):
+    """If a path returned a point that breaks a row, the final check demotes it to INACCURATE."""
+    from hocbf.qp import solve as solve_module
+
+    real = solve_module._planar_core
+
+    def broken(tol):
+        core = real(tol)
+
+        def solver(H, F, G, h):
+            sol = core(H, F, G, h)
+            return sol._replace(u=sol.u + 1.0)  # a deliberately wrong answer, still labelled optimal
+
+        return solver
+
+    monkeypatch.setattr(solve_module, "_planar_core", broken)
+    G, h = t([[1.0, 1.0]]), t([0.5])
+    res = solve_qp(None, t([-1.0, -1.0]), G, h, infeasible="flag")
+    assert int(res.status) == Status.INACCURATE
+    with pytest.raises(RuntimeError, match="without a verified optimum"):
+        solve_qp(None, t([-1.0, -1.0]), G, h)
