@@ -93,8 +93,10 @@ class HOCBF:
     def _penalty(self, p: PenaltyLike, i: int):
         if p is None:
             return ca.SX.sym(f"{self._name}_p{i}")
-        return sym.positive_or_symbol(p, f"penalty p{i} of barrier {self._name!r}",
-                                      ": a non-positive penalty flips the safety condition")
+        return sym.positive_or_symbol(p, self._penalty_label(i), sym.PENALTY_WHY)
+
+    def _penalty_label(self, i: int) -> str:
+        return f"penalty p{i} of barrier {self._name!r}"
 
     def _build_chain(self) -> None:
         sysm, m = self._system, self._rd.degree
@@ -159,6 +161,15 @@ class HOCBF:
     def penalties(self) -> tuple[float | ca.SX, ...]:
         """``p_1..p_m``: floats (fixed) or SX symbols (given at evaluation)."""
         return tuple(self._penalties)
+
+    @property
+    def positive_params(self) -> dict[str, tuple[str, str]]:
+        """The symbolic penalties, which must be > 0 when evaluated: ``{name: (what it is, why)}``."""
+        out = {}
+        for i, p in enumerate(self._penalties, start=1):
+            if isinstance(p, ca.SX):
+                out.setdefault(p.name(), (self._penalty_label(i), sym.PENALTY_WHY))
+        return out
 
     @property
     def class_k(self) -> tuple[ClassK, ...]:

@@ -12,9 +12,27 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-__all__ = ["ClassK", "linear", "power", "custom"]
+__all__ = ["ClassK", "linear", "power", "custom", "MESSAGES", "PROBE"]
 
-_PROBE = np.linspace(0.0, 2.0, 41)
+_MAGNITUDES = np.logspace(-6, 6, 49)
+#: where :func:`custom` checks a user function: 0 and +-1e-6 .. +-1e6 (four points per decade), increasing
+PROBE = np.concatenate([-_MAGNITUDES[::-1], [0.0], _MAGNITUDES])
+
+MESSAGES = {
+    "callable": "class-K function must be callable, got {got}",
+    "exponent": "power class-K needs a positive exponent, got {got}",
+    "offset": "class-K function {name!r} must satisfy alpha(0) = 0, got {value}",
+    "nonfinite": "class-K function {name!r} must be finite on +-1e6, got alpha({s:.3g}) = {value}",
+    "sign": (
+        "class-K function {name!r} must have the sign of its argument (extended class-K: it also pulls a state "
+        "outside the safe set back), got alpha({s:.3g}) = {value:.3g}; a decreasing function, or an even power such as "
+        "s**2, flips the condition (for b < 0): use power(r) (sign(s) |s|^r)"
+    ),
+    "increasing": (
+        "class-K function {name!r} must be strictly increasing through 0 (checked at 0 and +-1e-6 .. +-1e6), got "
+        "alpha({s0:.3g}) = {v0:.6g} >= alpha({s1:.3g}) = {v1:.6g} (flat or saturating to a constant)"
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -49,7 +67,7 @@ def power(exponent: float) -> ClassK:
     """
     r = float(exponent)
     if not r > 0:
-        raise ValueError(f"power class-K needs a positive exponent, got {exponent}")
+        raise ValueError(MESSAGES["exponent"].format(got=exponent))
     if r.is_integer() and int(r) % 2 == 1:
         k = int(r)
         return ClassK(f"psi^{k}", lambda psi: psi**k)
@@ -57,14 +75,37 @@ def power(exponent: float) -> ClassK:
 
 
 def custom(fn: Callable[[ca.SX], ca.SX], name: str = "custom") -> ClassK:
-    """Wrap a user callable (on casadi.SX scalars), checked to be 0 at 0 and increasing on [0, 2]."""
+    """Wrap a user callable (on casadi.SX scalars) as an extended class-K function, after checking it.
+
+    On the grid :data:`PROBE` (0 and +-1e-6 .. +-1e6, both signs) the function must be finite, vanish at 0,
+    have the sign of its argument and increase strictly. That rejects an offset (``s + 1``), an even power
+    (``s**2``, which flips the condition for ``b < 0``), a decreasing, flat or saturating function (``tanh``
+    is constant in float64 beyond ~20) and one that overflows (``sinh``).
+
+    Raises
+    ------
+    TypeError
+        ``fn`` is not callable.
+    ValueError
+        A check fails; the message names the check and the offending point.
+    """
     if not callable(fn):
-        raise TypeError(f"class-K function must be callable, got {type(fn).__name__}")
+        raise TypeError(MESSAGES["callable"].format(got=type(fn).__name__))
     s = ca.SX.sym("s")
     probe = ca.Function("alpha", [s], [ca.SX(fn(s))])
-    values = np.array([float(probe(v)) for v in _PROBE])
-    if abs(float(probe(0.0))) > 1e-12:
-        raise ValueError(f"class-K function {name!r} must satisfy alpha(0) = 0, got {float(probe(0.0))}")
-    if not np.all(np.diff(values) > 0):
-        raise ValueError(f"class-K function {name!r} must be strictly increasing (checked on [0, 2])")
+    values = np.asarray(probe.map(PROBE.size)(PROBE.reshape(1, -1))).ravel()
+    zero = PROBE.size // 2
+    bad = np.nonzero(~np.isfinite(values))[0]
+    if bad.size:
+        raise ValueError(MESSAGES["nonfinite"].format(name=name, s=PROBE[bad[0]], value=values[bad[0]]))
+    if abs(values[zero]) > 1e-12:
+        raise ValueError(MESSAGES["offset"].format(name=name, value=values[zero]))
+    bad = np.nonzero(values * PROBE < 0)[0]
+    if bad.size:
+        raise ValueError(MESSAGES["sign"].format(name=name, s=PROBE[bad[0]], value=values[bad[0]]))
+    bad = np.nonzero(~(np.diff(values) > 0))[0]
+    if bad.size:
+        i = bad[0]
+        raise ValueError(MESSAGES["increasing"].format(name=name, s0=PROBE[i], v0=values[i], s1=PROBE[i + 1],
+                                                       v1=values[i + 1]))
     return ClassK(name, fn)

@@ -105,6 +105,13 @@ class CLF:
         return self._rate
 
     @property
+    def positive_params(self) -> dict[str, tuple[str, str]]:
+        """A symbolic rate, which must be > 0 when evaluated: ``{name: (what it is, why)}`` (empty for a number)."""
+        if isinstance(self._rate, ca.SX):
+            return {self._rate.name(): (f"rate of CLF {self._name!r}", "")}
+        return {}
+
+    @property
     def slack_weight(self) -> float:
         """Weight ``w`` of the objective term ``1/2 w delta^2``."""
         return self._weight

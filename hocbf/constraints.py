@@ -13,7 +13,17 @@ from hocbf.barrier import HOCBF
 from hocbf.errors import ShapeError
 from hocbf.system import ControlAffineSystem, pack_named
 
-__all__ = ["ConstraintSet"]
+__all__ = ["ConstraintSet", "MESSAGES"]
+
+MESSAGES = {
+    "empty": "a ConstraintSet needs at least one constraint",
+    "type": "constraints must be HOCBF objects, got {got}",
+    "system": (
+        "constraint {name!r} belongs to system {got!r}, not {expected!r}: all rows must be built on the same "
+        "ControlAffineSystem object"
+    ),
+    "batch_hint": "; evaluate a batch with evaluator('numpy')",
+}
 
 
 class ConstraintSet:
@@ -41,22 +51,24 @@ class ConstraintSet:
     def __init__(self, constraints: Sequence[HOCBF], name: str = "constraints"):
         rows = list(constraints)
         if not rows:
-            raise ShapeError("a ConstraintSet needs at least one constraint")
+            raise ShapeError(MESSAGES["empty"])
         for r in rows:
             if not isinstance(r, HOCBF):
-                raise TypeError(f"constraints must be HOCBF objects, got {type(r).__name__}")
+                raise TypeError(MESSAGES["type"].format(got=type(r).__name__))
         system = rows[0].system
         for r in rows[1:]:
             if r.system is not system:
-                raise ValueError(
-                    f"constraint {r.name!r} belongs to system {r.system.name!r}, not {system.name!r}: "
-                    "all rows must be built on the same ControlAffineSystem object"
-                )
+                raise ValueError(MESSAGES["system"].format(name=r.name, got=r.system.name, expected=system.name))
         sym.check_unique([r.name for r in rows], "constraint names")
         self._theta, self._param_names = sym.merge_symbols(
             [r.theta[i] for r in rows for i in range(r.theta.shape[0])], f"parameters of {name!r}"
         )
         self._rows, self._system, self._name = tuple(rows), system, str(name)
+        positive: dict[str, tuple[str, str]] = {}
+        for r in rows:
+            for key, label in r.positive_params.items():
+                positive.setdefault(key, label)
+        self._positive = positive
 
     @property
     def name(self) -> str:
@@ -96,6 +108,11 @@ class ConstraintSet:
         return self._theta
 
     @property
+    def positive_params(self) -> dict[str, tuple[str, str]]:
+        """The symbolic class-K penalties, which must be > 0 when evaluated: ``{name: (what it is, why)}``."""
+        return dict(self._positive)
+
+    @property
     def A(self) -> ca.SX:
         return ca.vertcat(*[r.A for r in self._rows])
 
@@ -125,20 +142,65 @@ class ConstraintSet:
         """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k)."""
         return pack_named(values, self._param_names, f"params of {self._name!r}")
 
+    @cached_property
+    def _out_shapes(self) -> dict[str, tuple[int, ...]]:
+        rows = self.n_rows
+        return {"A": (rows, self.n_controls), "c": (rows,), "b": (rows,)}
+
+    @cached_property
+    def _positive_checks(self) -> dict[str, tuple[tuple[int, str, str, str], ...]]:
+        return {"theta": sym.positive_checks(self._positive, self._param_names)}
+
     @cache  # noqa: B019 - one evaluator per backend, tied to this immutable set
     def evaluator(self, backend: str = "numpy"):
         """A batched evaluator of :attr:`function` for ``backend`` in {"numpy", "torch", "casadi"}.
 
         Call it as ``ev(x, theta)`` with ``x`` (B, n) or (n,) and ``theta`` (B, k) or (k,);
         it returns a dict with ``A`` (B, rows, q), ``c`` (B, rows), ``b`` (B, rows).
+
+        Every call fails closed (one reduction over the outputs, one device synchronisation on a GPU):
+        :class:`~hocbf.errors.NonFiniteInputError` when ``x`` or ``theta`` holds NaN or inf, or when a row
+        comes out NaN or inf at finite inputs (the message names the rows and batch entries), and
+        :class:`~hocbf.errors.PenaltyError` when an entry of :attr:`positive_params` is not ``> 0``.
         """
         from hocbf.backends import evaluator
 
-        rows = self.n_rows
-        return evaluator(self.function, backend, {"A": (rows, self.n_controls), "c": (rows,), "b": (rows,)})
+        return evaluator(self.function, backend, self._out_shapes, self.row_names, self._positive_checks)
+
+    @cached_property
+    def _guard(self):
+        from hocbf.backends._batched import RowGuard
+
+        return RowGuard(self.function, self.row_names, list(self._out_shapes.values()), self._positive_checks)
 
     def evaluate(self, x, params=None) -> dict[str, np.ndarray]:
-        """``A`` (rows, q), ``c`` (rows,), ``b`` (rows,) at one state (CasADi)."""
-        x = sym.as_numeric(x, self.n_states, "x", self._system.state_names)
-        A, c, b = self.function(x, self.params_vector(params))
-        return {"A": np.asarray(A), "c": np.asarray(c).ravel(), "b": np.asarray(b).ravel()}
+        """The rows at one state (CasADi).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            One state; a batch (B, n) is refused (use :meth:`evaluator`).
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names`.
+
+        Returns
+        -------
+        dict
+            ``A`` (rows, q), ``c`` (rows,), ``b`` (rows,).
+
+        Raises
+        ------
+        ShapeError
+            ``x`` or ``params`` is not one vector of the right length.
+        NonFiniteInputError
+            ``x`` or ``params`` holds NaN or inf, or a row evaluates to NaN or inf (the message names it).
+        PenaltyError
+            A symbolic penalty (:attr:`positive_params`) is not ``> 0``.
+        """
+        hint = MESSAGES["batch_hint"]
+        x = sym.one_vector(x, self.n_states, "x", self._system.state_names, hint)
+        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names, hint)
+        A, c, b = (np.asarray(v) for v in self.function(x, theta))
+        out = {"A": A.reshape(self._out_shapes["A"]), "c": c.ravel(), "b": b.ravel()}
+        self._guard([x, theta], list(out.values()), np.isfinite, batched=False)
+        return out

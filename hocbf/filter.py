@@ -8,12 +8,22 @@
 
 Three solvers give the same answer:
 
-* ``"exact"`` (default): the active-set enumeration of DESIGN 3.3 written as one branch-free CasADi SX
-  Function together with the rows, compiled to C (cached on disk) and called through ctypes; a few
-  microseconds per call. :attr:`SafetyFilter.function` is that Function, ready for ``generate()``.
+* ``"exact"`` (default): the active-set enumeration (every active set of at most ``q + k`` rows, in whitened
+  coordinates) written as one branch-free CasADi SX Function together with the rows, compiled to C (cached on
+  disk) and called through ctypes; a few microseconds per call. :attr:`SafetyFilter.function` is that
+  Function, ready for ``generate()``.
 * ``"casadi"``: the rows' CasADi Function and a conic solver shipped with CasADi (``daqp`` by default;
-  ``qpoases``, ``osqp``), which can also be generated as C.
+  ``qpoases``, ``osqp``), which can also be generated as C. The QP is scaled before the solve (unit-diagonal
+  Hessian, every row divided by its own norm), so no row is dropped for being small and the relaxation solves
+  whatever ``H`` and ``relax_weight``.
 * ``"cvxpy"``: a cvxpy ``Parameter`` problem (OSQP with polishing, Clarabel as fallback): the reference.
+
+Every solver fails closed. A row that evaluates to NaN or inf at a finite state raises
+:class:`~hocbf.errors.NonFiniteInputError` naming the row (in every ``infeasible`` mode: there is no control
+to return); a run-time penalty that is not ``> 0`` raises :class:`~hocbf.errors.PenaltyError`. Before a
+control is reported ``"optimal"`` it is checked against every original row, each divided by its own norm
+(:data:`CHECK_TOL`); a solver answer that fails the check, or a solver that returns nothing, raises
+:class:`~hocbf.errors.SolverError`, never a stale or unchecked control.
 """
 
 from __future__ import annotations
@@ -28,19 +38,31 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
-from hocbf._small_qp import candidate_count, exact_qp_sx
+from hocbf._small_qp import candidate_count, exact_qp_sx, unit_rows
 from hocbf.barrier import HOCBF
 from hocbf.clf import CLF
 from hocbf.constraints import ConstraintSet
-from hocbf.errors import InfeasibleQPError, NameMismatchError, NonFiniteInputError, ShapeError, SolverError
+from hocbf.errors import (
+    InfeasibleQPError,
+    NameMismatchError,
+    NonFiniteInputError,
+    NotPositiveDefiniteError,
+    ShapeError,
+    SolverError,
+)
 from hocbf.system import pack_named
 
-__all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES"]
+__all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES", "CHECK_TOL"]
 
 SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
 CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
 MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
+#: The final check of an ``"optimal"`` control: row ``i`` (over ``z = (u, delta)``) must satisfy
+#: ``G_i z + c_i >= -CHECK_TOL (|G_i| (1 + |z|) + |c_i|)``, i.e. hold to ``CHECK_TOL`` in units of z after
+#: dividing the row by its (1-)norm, relative to the row's own terms, never to ``u_ref``.
+CHECK_TOL = 1e-8
+ROUNDING = 1e-12  #: relative rounding allowed in a row's margin when judging activity
 # Reference solves, in order, until one reports optimal (or infeasible where that is possible). OSQP's
 # polishing step is an exact solve on the identified active set; an interior point (Clarabel) is accurate
 # to only ~1e-5 at degenerate optima (a bound active with a zero multiplier, u_ref on a bound) and in the
@@ -60,6 +82,7 @@ MESSAGES = {
     "clf_system": "CLF {name!r} belongs to system {got!r}, not {expected!r}: build it on the constraints' system",
     "bound_shape": "{name} must be a number or have shape ({q},) (one entry per control {controls}), got {shape}",
     "bound_nan": "{name} contains NaN; use -inf / +inf for an absent bound",
+    "bound_inf": "{name} is {value} for control {control!r}, which no control satisfies; use {absent} for no bound",
     "bound_order": "u_min must not exceed u_max: control {control!r} has u_min={lo} > u_max={hi}",
     "H_shape": "H must have shape ({q}, {q}) or ({q},) (a diagonal), got {shape}",
     "H_finite": "H contains NaN or inf",
@@ -80,7 +103,20 @@ MESSAGES = {
         "A u + c: {margins}. Pass infeasible='relax' (or 'flag') for the elastic relaxation, or add a "
         "feasibility CBF (feasibility package) so the rows and the bounds stay compatible"
     ),
+    "relax_failed": (
+        "no solution returned; relax_weight |A_i|^2 / lambda_min(H) = {ratio:.3g} (beyond ~1e15 the relaxed QP is "
+        "numerically degenerate in float64: lower relax_weight, or rescale the rows)"
+    ),
     "solver_failed": "{solver} failed at x={x}: {why}",
+    "rows_nonfinite": (
+        "rows {rows} evaluate to NaN or inf at x={x} (x and params are finite): the state or a parameter is outside "
+        "a barrier's domain; the filter has no control to return"
+    ),
+    "result_nonfinite": "a NaN or inf came out of the solve although every row is finite (extreme scales?)",
+    "unverified": (
+        "{solver} returned a control that violates rows {rows} at x={x} (violation / row norm: {viol}); it is "
+        "not reported as optimal"
+    ),
 }
 
 
@@ -95,7 +131,8 @@ class FilterResult(NamedTuple):
         ``"optimal"`` (the QP as posed), ``"relaxed"`` (infeasible QP, elastic relaxation, ``infeasible="relax"``)
         or ``"infeasible"`` (same relaxed ``u``, ``infeasible="flag"``).
     active : ndarray of bool, shape (r,)
-        HOCBF rows holding with equality (margin within the activity tolerance).
+        HOCBF rows holding with equality: ``A u + c <= active_tol (|A|_1 + |c|) + 1e-12 |A| |u|`` (within
+        ``active_tol`` in units of u once the row is divided by its norm, or within rounding).
     active_bounds : ndarray of int8, shape (q,)
         ``+1`` at the upper bound, ``-1`` at the lower bound, ``0`` in between.
     margins : ndarray, shape (r,)
@@ -166,14 +203,21 @@ class SafetyFilter:
     conic : {"daqp", "qpoases", "osqp"}
         CasADi conic solver of ``solver="casadi"`` and of the relaxation of ``solver="exact"``.
     compile : {"auto", True, False}
-        ``solver="exact"``: compile the Function to C (``"auto"``: when a C compiler is found). Without it
-        the CasADi virtual machine evaluates the same Function (slower per call, same result).
+        ``solver="exact"``: compile the Function to C. ``"auto"``: compile, and when that fails (no compiler,
+        a failing compiler, an unusable cache) warn once (:class:`~hocbf.errors.CompileWarning`) and let the
+        CasADi virtual machine evaluate the same Function (slower per call, same result); ``True``: a failure
+        raises; ``False``: never compile.
     active_tol : float
-        A row is reported active when ``A u + c <= active_tol * (1 + |c| + |A| |u|)``.
+        Activity tolerance of rows and bounds (see :class:`FilterResult`).
 
     Notes
     -----
     A filter keeps fixed work buffers, so one instance must not be called from several threads at once.
+
+    Numerics are scale-invariant where it matters for safety: scaling a row (by 1e-12 or 1e12) changes no
+    status and no control beyond rounding, and no feasibility tolerance is relative to ``|u_ref|``, so an
+    infeasible QP stays infeasible when ``u_ref`` is huge. ``u_min = +inf`` or ``u_max = -inf`` (no control
+    at all) and NaN bounds are refused at construction.
 
     Examples
     --------
@@ -216,13 +260,19 @@ class SafetyFilter:
         syms = [self._cs.theta[i] for i in range(self._cs.theta.shape[0])]
         syms += [c.theta[i] for c in self._clfs for i in range(c.theta.shape[0])]
         self._theta, self._param_names = sym.merge_symbols(syms, "parameters of the safety filter")
+        positive = self._cs.positive_params
+        for c in self._clfs:
+            for key, label in c.positive_params.items():
+                positive.setdefault(key, label)
+        self._positive = sym.positive_checks(positive, self._param_names)
         self._nz = self._q + self._k
         self._P = np.zeros((self._nz, self._nz))
         self._P[: self._q, : self._q] = self._H
         self._P[self._q:, self._q:] = np.diag(self._w) if self._k else np.zeros((0, 0))
         self._build_rows()
+        self._build_checks()
         self._compiled = None
-        self._relaxer = None
+        self._relaxers: dict[str, _ConicQP] = {}
         self._conic_function = None
         if solver == "exact":
             self._build_exact(compile)
@@ -242,6 +292,28 @@ class SafetyFilter:
             [ca.densify(ca.reshape(A.T, -1, 1)), self._c_sx, ca.densify(self._cs.b), ca.densify(V)],
             ["x", "theta"], ["A", "c", "b", "V"],
         )
+
+    def _build_checks(self) -> None:
+        """``(A, c, z, u_min, u_max) -> (margins, active, bounds, verified)``: the diagnostics of every solver.
+
+        ``verified`` (per HOCBF and CLF row) is the final check of :data:`CHECK_TOL` on the original rows.
+        """
+        q, k, r = self._q, self._k, self._r
+        A, c = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k)
+        z, lo, hi = ca.SX.sym("z", q + k), ca.SX.sym("u_min", q), ca.SX.sym("u_max", q)
+        u = z[:q]
+        delta = ca.vertcat(*[z[q + j] for j in range(k)]) if k else ca.SX(0, 1)
+        slack = ca.vertcat(ca.SX.zeros(r), delta)                # CLF rows: A u + c + delta >= 0
+        slack_scale = ca.vertcat(ca.SX.zeros(r), 1 + ca.fabs(delta))
+        margin = ca.mtimes(A, u) + c + slack
+        scale = ca.mtimes(ca.fabs(A), 1 + ca.fabs(u)) + ca.fabs(c) + slack_scale
+        verified = margin + CHECK_TOL * scale >= 0
+        Ar, mr = ca.fabs(A[:r, :]), margin[:r]
+        active = mr <= self._active_tol * (ca.sum2(Ar) + ca.fabs(c[:r])) + ROUNDING * ca.mtimes(Ar, ca.fabs(u))
+        tol_b = self._active_tol * (1 + ca.fabs(u))
+        bounds = (u >= hi - tol_b) - (u <= lo + tol_b)
+        self._checks_fn = ca.Function("safety_filter_checks", [A, c, z, lo, hi], [mr, active, bounds, verified],
+                                      ["A", "c", "z", "u_min", "u_max"], ["margins", "active", "bounds", "verified"])
 
     def _qp_rows(self, A: ca.SX, c: ca.SX, lo: ca.SX, hi: ca.SX):
         """``G z <= h`` over ``z = (u, delta)``: HOCBF rows, CLF rows, finite upper then lower bounds."""
@@ -280,36 +352,38 @@ class SafetyFilter:
                                                            limit=MAX_EXACT_CANDIDATES))
         p = ca.vertcat(-ca.mtimes(ca.DM(self._H), u_ref), ca.SX.zeros(self._k, 1))
         z, found, _ = exact_qp_sx(self._P, p, G, h, exclusive)
-        q, r = self._q, self._r
+        q = self._q
         u = ca.fmin(ca.fmax(z[:q], lo), hi)      # removes rounding (~1e-12) at active bounds, nothing else
         z = ca.vertcat(u, *[z[q + j] for j in range(self._k)])
-        Ar, cr = self._A_sx[:r, :], self._c_sx[:r, 0]
-        margins = ca.mtimes(Ar, u) + cr
-        active = margins <= self._active_tol * (1 + ca.fabs(cr) + ca.mtimes(ca.fabs(Ar), ca.fabs(u)))
-        tol_b = self._active_tol * (1 + ca.fabs(u))
-        at_bounds = (u >= hi - tol_b) - (u <= lo + tol_b)
+        margins, active, at_bounds, verified = self._checks_fn(self._A_sx, self._c_sx, z, lo, hi)
         V = ca.vertcat(*[c.V for c in self._clfs]) if self._clfs else ca.SX(0, 1)
-        parts = {"z": z, "found": found, "margins": margins, "active": active, "bounds": at_bounds,
-                 "b": self._cs.b, "V": V, "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx}
+        values = ca.vertcat(ca.reshape(self._A_sx, -1, 1), self._c_sx, self._cs.b, V, z)
+        finite = ca.logic_all(ca.fabs(values) < ca.inf)       # false for NaN (every comparison with NaN is)
+        verified = ca.logic_all(verified)
+        ok = ca.logic_and(ca.logic_and(finite, found > 0.5), verified)
+        parts = {"ok": ok, "finite": finite, "found": found, "verified": verified, "z": z, "margins": margins,
+                 "active": active, "bounds": at_bounds, "b": self._cs.b, "V": V,
+                 "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx}
         self._slices, offset = {}, 0
         for name, part in parts.items():
             self._slices[name] = slice(offset, offset + part.numel())
             offset += part.numel()
+        self._ok = self._slices["ok"].start
         packed = ca.densify(ca.vertcat(*parts.values()))
         self._function = ca.Function(
-            "safety_filter", [x, theta, u_ref, lo, hi], [ca.densify(u), ca.densify(found), packed],
+            "safety_filter", [x, theta, u_ref, lo, hi], [ca.densify(u), ca.densify(ok), packed],
             ["x", "theta", "u_ref", "u_min", "u_max"], ["u", "feasible", "packed"],
         )
         self._packed_fn = ca.Function("safety_filter_packed", [x, theta, u_ref, lo, hi], [packed])
-        use_c = compile
-        if compile == "auto":
-            from hocbf._compiled import compiler_available
-
-            use_c = compiler_available()
-        if use_c:
+        if compile is True:
             from hocbf._compiled import CompiledFunction
 
             self._compiled = CompiledFunction(self._packed_fn)
+        elif compile == "auto":
+            from hocbf._compiled import compiled_or_none
+
+            self._compiled = compiled_or_none(self._packed_fn, purpose="the exact safety filter")
+        if self._compiled is not None:
             ins = self._compiled.inputs
             ins[3][:], ins[4][:] = self._lo, self._hi
             self._c_x, self._c_theta, self._c_uref = ins[0], ins[1], ins[2]
@@ -371,7 +445,9 @@ class SafetyFilter:
         """The filter as one CasADi Function, for NMPC-style embedding or C code generation.
 
         ``solver="exact"``: the branch-free SX Function
-        ``(x (n,), theta (k,), u_ref (q,), u_min (q,), u_max (q,)) -> (u (q,), feasible, packed)``;
+        ``(x (n,), theta (k,), u_ref (q,), u_min (q,), u_max (q,)) -> (u (q,), feasible, packed)``, where
+        ``feasible`` is 1 only when the QP is feasible, every row is finite and ``u`` passed the final check
+        (use ``u`` only then; the run-time penalty check of :meth:`filter` is the caller's job);
         ``function.generate()`` gives self-contained C (no solver library) for an embedded target.
         ``solver="casadi"``: an MX Function ``(x, theta, u_ref, u_min, u_max) -> u`` calling the conic solver
         (C generation then needs that solver's sources). Not available for ``solver="cvxpy"``.
@@ -415,8 +491,15 @@ class SafetyFilter:
         ------
         ShapeError, NonFiniteInputError, NameMismatchError
             Malformed ``x``, ``u_ref`` or ``params`` (the message names the argument).
+        PenaltyError
+            A run-time class-K penalty (or CLF rate) in ``params`` is not ``> 0``.
+        NonFiniteInputError
+            A row evaluates to NaN or inf at this (finite) state; raised in every ``infeasible`` mode, the
+            message names the rows.
         InfeasibleQPError
             ``infeasible="raise"`` and no control satisfies every row within the bounds.
+        SolverError
+            The solver returned nothing, or a control that fails the final check (:data:`CHECK_TOL`).
         """
         t0 = time.perf_counter()
         x = _vector(x, self._n, "x", self._cs.system.state_names)
@@ -425,7 +508,7 @@ class SafetyFilter:
         if self._solver == "exact":
             p = self._solve_exact(x, theta, u_ref)
             sl = self._slices
-            if p[self._nz] > 0.5:                       # fast path: everything came out of the C call
+            if p[self._ok] > 0.5:                       # fast path: everything came out of the C call, checked
                 z = p[sl["z"]]
                 u = z[: self._q]
                 result = FilterResult(u, "optimal", p[sl["active"]] > 0.5, p[sl["bounds"]].astype(np.int8),
@@ -433,12 +516,14 @@ class SafetyFilter:
                                       u_ref, time.perf_counter() - t0)
                 return u.copy(), result
             A = p[sl["A"]].reshape(self._r + self._k, self._q)
-            out = (p[sl["z"]], False, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
+            if p[sl["finite"]][0] < 0.5:
+                self._raise_nonfinite(x, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
+            out = (p[sl["z"]], p[sl["found"]][0] > 0.5, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
         elif self._solver == "casadi":
             out = self._solve_casadi(x, theta, u_ref)
         else:
             out = self._solve_cvxpy(x, theta, u_ref)
-        result = self._result(x, theta, u_ref, out, t0)
+        result = self._result(x, u_ref, out, t0)
         return result.u.copy(), result
 
     def __call__(self, x, u_ref, params=None) -> np.ndarray:
@@ -458,6 +543,7 @@ class SafetyFilter:
         if theta.shape != (len(names),):
             raise ShapeError(MESSAGES["params_shape"].format(size=len(names), names=list(names), shape=theta.shape))
         _check_finite(theta, "params", names)
+        sym.check_positive(theta, self._positive)
         return theta
 
     # --- solvers: each returns (z (nz,), feasible, A (r+k, q), c (r+k,), b (r,), V (k,)) ---------
@@ -472,9 +558,24 @@ class SafetyFilter:
         return np.asarray(self._packed_fn(x, theta, u_ref, self._lo, self._hi)).ravel()
 
     def _rows(self, x, theta):
-        A, c, b, V = self._rows_fn(x, theta)
-        A = np.asarray(A).reshape(self._r + self._k, self._q)
-        return A, np.asarray(c).ravel(), np.asarray(b).ravel(), np.asarray(V).ravel()
+        A, c, b, V = (np.asarray(v).ravel() for v in self._rows_fn(x, theta))
+        A = A.reshape(self._r + self._k, self._q)
+        if not math.isfinite(A.sum() + c.sum() + b.sum() + V.sum()):
+            self._raise_nonfinite(x, A, c, b, V)
+        return A, c, b, V
+
+    def _raise_nonfinite(self, x, A, c, b, V):
+        """Name the rows whose ``A``, ``c``, ``b`` (or CLF ``V``) are NaN or inf; else blame the solve."""
+        r = self._r
+        bad = ~np.isfinite(A).all(axis=1) | ~np.isfinite(c)
+        bad[:r] |= ~np.isfinite(b)
+        bad[r:] |= ~np.isfinite(V)
+        names = [n for n, flag in zip(self.row_names + self.clf_names, bad) if flag]
+        where = np.array2string(x, precision=6)
+        if names:
+            raise NonFiniteInputError(MESSAGES["rows_nonfinite"].format(rows=names, x=where))
+        raise SolverError(MESSAGES["solver_failed"].format(solver=f"solver={self._solver!r}", x=where,
+                                                           why=MESSAGES["result_nonfinite"]))
 
     def _solve_casadi(self, x, theta, u_ref):
         A, c, b, V = self._rows(x, theta)
@@ -483,43 +584,75 @@ class SafetyFilter:
 
     def _solve_cvxpy(self, x, theta, u_ref):
         A, c, b, V = self._rows(x, theta)
-        z, ok = self._cvx.solve(A, c, u_ref)
+        z, ok = self._cvx.solve(A, c, u_ref, lambda z: bool(self._checks(A, c, z)[3].all()),
+                                np.array2string(x, precision=6))
         return z, ok, A, c, b, V
 
-    def _relaxed(self, A, c, u_ref):
-        if self._solver == "cvxpy":
-            return self._cvx.solve_relaxed(A, c, u_ref)
-        if self._relaxer is None:
-            P = np.zeros((self._nz + self._r,) * 2)
-            P[: self._nz, : self._nz] = self._P
-            P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
-            self._relaxer = _ConicQP(P, self._q, self._k, self._r, self._conic_name, relax=True)
-        z, ok = self._relaxer.solve(A, c, -self._H @ u_ref, self._lo, self._hi)
-        if not ok:
-            raise SolverError(MESSAGES["solver_failed"].format(solver=f"the {self._conic_name} relaxation",
-                                                               x=None, why="no solution returned"))
-        return z[: self._nz]
+    def _checks(self, A, c, z) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``margins (r,), active (r,) bool, bounds (q,) int8, verified (r + k,) bool`` of ``z`` (u clipped)."""
+        m, act, bnd, ver = self._checks_fn(A, c, z, self._lo, self._hi)
+        return (np.asarray(m).ravel(), np.asarray(act).ravel() > 0.5, np.asarray(bnd).ravel().astype(np.int8),
+                np.asarray(ver).ravel() > 0.5)
 
-    def _result(self, x, theta, u_ref, out, t0) -> FilterResult:
+    def _relaxed(self, x, A, c, u_ref):
+        """The elastic relaxation (always feasible): the conic solvers in turn, ``conic`` first, until one solves.
+
+        At ``relax_weight / H`` beyond ~1e12 the relaxed QP is numerically near-degenerate (the slack barely
+        moves a row in the ``H`` metric); the dual active set of daqp can then stop where qpOASES still solves.
+        """
+        if self._solver == "cvxpy":
+            return self._cvx.solve_relaxed(A, c, u_ref, np.array2string(x, precision=6))
+        for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
+            if name not in self._relaxers:                  # built on first need
+                P = np.zeros((self._nz + self._r,) * 2)
+                P[: self._nz, : self._nz] = self._P
+                P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
+                self._relaxers[name] = _ConicQP(P, self._q, self._k, self._r, name, relax=True)
+            z, ok = self._relaxers[name].solve(A, c, -self._H @ u_ref, self._lo, self._hi)
+            if ok:
+                return z[: self._nz]
+        ratio = self._relax_weight * float(np.max(np.sum(A[: self._r] ** 2, axis=1))) / np.linalg.eigvalsh(self._H)[0]
+        raise SolverError(MESSAGES["solver_failed"].format(solver=f"the relaxation ({', '.join(CONIC_SOLVERS)})",
+                                                           x=np.array2string(x, precision=6),
+                                                           why=MESSAGES["relax_failed"].format(ratio=ratio)))
+
+    def _raise_infeasible(self, x, A, c, u_ref):
+        """:class:`InfeasibleQPError` with the least-violation margins (or why they are unavailable)."""
+        try:
+            z = self._relaxed(x, A, c, u_ref)
+        except SolverError as exc:
+            text = f"unavailable ({exc})"
+        else:
+            margins = A[: self._r] @ np.clip(z[: self._q], self._lo, self._hi) + c[: self._r]
+            text = ", ".join(f"{n}={m:.4g}" for n, m in zip(self.row_names, margins))
+        raise InfeasibleQPError(MESSAGES["infeasible_qp"].format(x=np.array2string(x, precision=4), margins=text))
+
+    def _raise_unverified(self, x, A, c, z, verified):
+        q, r = self._q, self._r
+        names = self.row_names + self.clf_names
+        slack = np.concatenate([np.zeros(r), z[q:]])
+        norms = np.abs(A).sum(axis=1) + (np.arange(r + self._k) >= r)
+        viol = -(A @ z[:q] + c + slack) / np.where(norms > 0, norms, 1.0)
+        bad = np.nonzero(~verified)[0]
+        raise SolverError(MESSAGES["unverified"].format(
+            solver=f"solver={self._solver!r}", rows=[names[i] for i in bad], x=np.array2string(x, precision=6),
+            viol=", ".join(f"{names[i]}={viol[i]:.3g}" for i in bad)))
+
+    def _result(self, x, u_ref, out, t0) -> FilterResult:
         z, ok, A, c, b, V = out
         q, r = self._q, self._r
         status = "optimal"
         if not ok:
-            z = self._relaxed(A, c, u_ref)
             if self._mode == "raise":
-                margins = A[:r] @ z[:q] + c[:r]
-                text = ", ".join(f"{n}={m:.4g}" for n, m in zip(self.row_names, margins))
-                raise InfeasibleQPError(MESSAGES["infeasible_qp"].format(x=np.array2string(x, precision=4),
-                                                                         margins=text))
+                self._raise_infeasible(x, A, c, u_ref)
+            z = self._relaxed(x, A, c, u_ref)
             status = "relaxed" if self._mode == "relax" else "infeasible"
-        u = z[:q]
-        Ar, cr = A[:r], c[:r]
-        margins = Ar @ u + cr
-        scale = 1.0 + np.abs(cr) + np.abs(Ar) @ np.abs(u)
-        active = margins <= self._active_tol * scale
-        tol_b = self._active_tol * (1.0 + np.abs(u))
-        active_bounds = (u >= self._hi - tol_b).astype(np.int8) - (u <= self._lo + tol_b).astype(np.int8)
+        z = np.concatenate([np.clip(z[:q], self._lo, self._hi), z[q:]])
+        margins, active, active_bounds, verified = self._checks(A, c, z)
+        if status == "optimal" and not verified.all():
+            self._raise_unverified(x, A, c, z, verified)
         slack = np.maximum(-margins, 0.0) if status != "optimal" else np.zeros(r)
+        u = z[:q]
         return FilterResult(u, status, active, active_bounds, margins, b, slack, V, z[q:], u_ref,
                             time.perf_counter() - t0)
 
@@ -559,6 +692,10 @@ def _bounds(u_min, u_max, controls) -> tuple[np.ndarray, np.ndarray]:
             raise ShapeError(MESSAGES["bound_shape"].format(name=name, q=q, controls=list(controls), shape=arr.shape))
         if np.isnan(arr).any():
             raise NonFiniteInputError(MESSAGES["bound_nan"].format(name=name))
+        wrong = np.nonzero(arr == -fill)[0]
+        if wrong.size:
+            raise NonFiniteInputError(MESSAGES["bound_inf"].format(name=name, value=-fill, control=controls[wrong[0]],
+                                                                   absent=f"{fill} (or None)"))
         out.append(arr.copy())
     lo, hi = out
     bad = np.nonzero(lo > hi)[0]
@@ -581,9 +718,10 @@ def _weight(H, q: int) -> np.ndarray:
     if not np.isfinite(arr).all():
         raise NonFiniteInputError(MESSAGES["H_finite"])
     arr = 0.5 * (arr + arr.T)
-    eig = float(np.linalg.eigvalsh(arr).min())
-    if not eig > 0:
-        raise ValueError(MESSAGES["H_pd"].format(eig=eig))
+    try:
+        np.linalg.cholesky(arr)
+    except np.linalg.LinAlgError:
+        raise NotPositiveDefiniteError(MESSAGES["H_pd"].format(eig=float(np.linalg.eigvalsh(arr).min()))) from None
     return arr
 
 
@@ -608,91 +746,111 @@ def _vector(value, size: int, name: str, names) -> np.ndarray:
 
 
 class _ConicQP:
-    """A CasADi conic solve of the filter QP over ``z = (u, delta[, s])`` with the rows as linear constraints."""
+    """A CasADi conic solve of the filter QP over ``z = (u, delta[, s])`` with the rows as linear constraints.
+
+    The QP is solved scaled, keeping ``u`` in its own units: the objective is divided by ``h``, the mean of
+    ``diag H``, and each slack (CLF ``delta``, relaxation ``s``) is measured in units that give it the Hessian
+    entry 1 (``z = d * w``, ``d = 1`` on ``u``), so a small ``H`` or a large relaxation weight leave the
+    Hessian well scaled; every row is divided by its own norm over ``z``. A row of 1e-8 is then not dropped by
+    the solver's absolute tolerances, which act in units of ``u``, like the bounds and the final check. A zero
+    row with ``c < 0`` is infeasible before any solve.
+    """
 
     def __init__(self, P: np.ndarray, q: int, k: int, r: int, solver: str, relax: bool):
         self._q, self._k, self._r, self._relax = q, k, r, relax
         nz = P.shape[0]
-        self._P, self._Pnp, self._nz = ca.DM(P), np.asarray(P, dtype=float), nz
-        self._dscale = 1.0 / np.sqrt(np.diag(P))
+        self._h = float(np.mean(np.diag(P)[:q]))
+        self._d = np.ones(nz)
+        self._d[q:] = np.sqrt(self._h / np.diag(P)[q:])
+        Pw = P * np.outer(self._d, self._d) / self._h
+        self._P, self._Pnp, self._nz = ca.DM(Pw), Pw, nz
+        fixed = np.zeros((r + k, nz - q))                   # slack columns: CLF deltas, then relaxation slacks
+        for j in range(k):
+            fixed[r + j, j] = 1.0
+        if relax:
+            fixed[:r, k:] = np.eye(r)
+        A, c = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k)
+        a, c_unit, _ = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
+        a = ca.mtimes(a, ca.diag(ca.DM(self._d)))                       # ... written over w
+        self._scaled_rows = ca.Function("safety_filter_qp_rows", [A, c], [a, -c_unit], ["A", "c"], ["a", "lba"])
         opts = {"error_on_fail": False}
-        if solver == "qpoases":
+        if solver == "daqp":
+            opts["daqp"] = {"primal_tol": 1e-10}            # units of z (rows are unit); default 1e-6
+        elif solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
         elif solver == "osqp":
             opts["osqp"] = {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 20000}
         self._solver = ca.conic("safety_filter_qp", solver, {"h": ca.Sparsity.dense(nz, nz),
                                                              "a": ca.Sparsity.dense(r + k, nz)}, opts)
-        self._a = np.zeros((r + k, nz))
-        for j in range(k):
-            self._a[r + j, q + j] = 1.0
-        if relax:
-            self._a[:r, q + k:] = np.eye(r)
         self._lbx, self._ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
+        if relax:
+            self._lbx[q + k:] = 0.0
         self._g = np.zeros(nz)
 
     def solve(self, A, c, g_u, lo, hi) -> tuple[np.ndarray, bool]:
+        """``(z, feasible)`` for rows ``A u + c (+ delta) >= 0``, linear term ``g_u`` of u and the bounds."""
         q = self._q
-        self._a[:, :q] = A
-        self._g[:q] = g_u
+        a, lba = (np.asarray(v) for v in self._scaled_rows(A, c))
+        lba = lba.ravel()
+        if np.any(lba[~a.any(axis=1)] > 0):                 # 0 u >= -c with c < 0: the solvers skip such rows
+            return np.zeros(self._nz), False
+        self._g[:q] = g_u / self._h
         self._lbx[:q], self._ubx[:q] = lo, hi
-        if self._relax:
-            self._lbx[q + self._k:] = 0.0
-        sol = self._solver(h=self._P, g=self._g, a=self._a, lba=-c, uba=np.inf, lbx=self._lbx, ubx=self._ubx)
+        sol = self._solver(h=self._P, g=self._g, a=a, lba=lba, uba=np.inf, lbx=self._lbx, ubx=self._ubx)
         ok = bool(self._solver.stats()["success"])
-        z = np.asarray(sol["x"]).ravel()
+        w = np.asarray(sol["x"]).ravel()
         if ok:
-            z = self._polish(z, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), c)
-            # the solvers skip rows that are identically zero; such a row with c < 0 is infeasible
-            ok = bool(np.all(self._a @ z + c >= -1e-7 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(z))))
-        return z, ok
+            w = self._polish(w, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), a, lba)
+        return self._d * w, ok
 
     def function(self, rows_fn: ca.Function, H: np.ndarray, q: int, k: int, r: int) -> ca.Function:
-        """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this conic solver."""
+        """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this (scaled) conic solve."""
         n, p = rows_fn.size1_in(0), rows_fn.size1_in(1)
         x, theta = ca.MX.sym("x", n), ca.MX.sym("theta", p)
         u_ref, lo, hi = ca.MX.sym("u_ref", q), ca.MX.sym("u_min", q), ca.MX.sym("u_max", q)
         A_flat, c, _, _ = rows_fn(x, theta)
-        A = ca.reshape(A_flat, q, r + k).T
-        a = ca.horzcat(A, ca.DM(self._a[:, q:]))
-        g = ca.vertcat(-ca.mtimes(ca.DM(H), u_ref), ca.DM.zeros(self._nz - q))
+        a, lba = self._scaled_rows(ca.reshape(A_flat, q, r + k).T, c)
+        g = ca.vertcat(-ca.mtimes(ca.DM(H / self._h), u_ref), ca.DM.zeros(self._nz - q))
         free = ca.DM(self._nz - q, 1)
-        sol = self._solver(h=self._P, g=g, a=a, lba=-c, uba=ca.inf, lbx=ca.vertcat(lo, free - ca.inf),
+        sol = self._solver(h=self._P, g=g, a=a, lba=lba, uba=ca.inf, lbx=ca.vertcat(lo, free - ca.inf),
                            ubx=ca.vertcat(hi, free + ca.inf))
-        return ca.Function("safety_filter_conic", [x, theta, u_ref, lo, hi], [sol["x"][:q]],
+        u = ca.fmin(ca.fmax(sol["x"][:q], lo), hi)
+        return ca.Function("safety_filter_conic", [x, theta, u_ref, lo, hi], [u],
                            ["x", "theta", "u_ref", "u_min", "u_max"], ["u"])
 
-    def _polish(self, z, lam_a, lam_x, c):
-        """Re-solve exactly on the solver's active set (bounds fixed, scaled KKT); keep ``z`` if that fails."""
+    def _polish(self, w, lam_a, lam_x, a, lba):
+        """Re-solve exactly on the solver's active set (bounds fixed, scaled KKT); keep ``w`` if that fails."""
         fixed, rows = lam_x != 0, lam_a != 0
         n_fixed, m = int(fixed.sum()), int(rows.sum())
         if n_fixed + m > self._nz:
-            return z
+            return w
         cand = np.where(lam_x > 0, self._ubx, np.where(lam_x < 0, self._lbx, 0.0))
         free = ~fixed
         if n_fixed < self._nz:
             P = self._Pnp
-            Pff = P[free][:, free]
-            d = self._dscale[free]                              # symmetric diagonal scaling z_f = d * y
-            g = d * (self._g[free] + P[free] @ cand)
-            E = self._a[rows][:, free] * d
-            e = -c[rows] - self._a[rows] @ cand
+            g = self._g[free] + P[free] @ cand
+            E = a[rows][:, free]
+            e = lba[rows] - a[rows] @ cand
             norm = np.sqrt(np.einsum("ij,ij->i", E, E))
             norm[norm == 0] = 1.0
             E, e = E / norm[:, None], e / norm
             nf = self._nz - n_fixed
             K = np.zeros((nf + m, nf + m))
-            K[:nf, :nf] = Pff * np.outer(d, d)
+            K[:nf, :nf] = P[free][:, free]
             K[:nf, nf:], K[nf:, :nf] = E.T, E
             try:
-                w = np.linalg.solve(K, np.concatenate([-g, e]))
+                cand[free] = np.linalg.solve(K, np.concatenate([-g, e]))[:nf]
+                # one correction from the rows' residual at cand itself: the solve above rounds relative to
+                # the gradient (huge when u_ref is), the residual only relative to cand
+                rr = (a[rows] @ cand - lba[rows]) / norm
+                cand[free] -= np.linalg.solve(K, np.concatenate([np.zeros(nf), rr]))[:nf]
             except np.linalg.LinAlgError:
-                return z
-            cand[free] = d * w[:nf]
+                return w
         tol = 1e-9 * (1.0 + np.abs(cand))
-        feasible = (self._a @ cand + c >= -1e-9 * (1.0 + np.abs(c) + np.abs(self._a) @ np.abs(cand))).all()
+        feasible = (a @ cand - lba >= -1e-9 * (1.0 + np.abs(lba) + np.abs(a) @ np.abs(cand))).all()
         feasible = feasible and (cand >= self._lbx - tol).all() and (cand <= self._ubx + tol).all()
-        close = (np.abs(cand - z) <= 1e-4 * (1.0 + np.abs(z))).all()
-        return cand if (feasible and close) else z
+        close = (np.abs(cand - w) <= 1e-4 * (1.0 + np.abs(w))).all()
+        return cand if (feasible and close) else w
 
 
 class _CvxpyQP:
@@ -700,7 +858,9 @@ class _CvxpyQP:
 
     The same QP, diagonally preconditioned so that badly scaled models (forces in kN with ``H = 2/m^2``)
     stay well posed for the conic solvers: ``u = y / s`` with ``s = sqrt(diag H)``, each CLF slack scaled by
-    ``sqrt(w)``, and every row (with its relaxation slack) divided by its norm.
+    ``sqrt(w)``, and every row (with its relaxation slack) divided by its norm. Each solve attempt is read right
+    after it runs and accepted only when it is optimal and passes the caller's check, or infeasible; when none
+    is, :class:`~hocbf.errors.SolverError`.
     """
 
     def __init__(self, H, w, q, r, lo, hi, relax_weight):
@@ -727,7 +887,6 @@ class _CvxpyQP:
         e = cp.Variable(k, name="e") if k else None
         cost = 0.5 * cp.quad_form(y, cp.psd_wrap(self._Hs)) + self._g @ y
         rows = self._A[:r] @ y + self._c[:r]
-        sigma = None
         if relax:
             sigma = cp.Variable(r, name="sigma")              # slack / row norm
             cost = cost + 0.5 * cp.sum(cp.multiply(self._sweight, cp.square(sigma)))
@@ -744,42 +903,67 @@ class _CvxpyQP:
                 cons.append(y[j] <= hi[j])
         return cp.Problem(cp.Minimize(cost), cons), y, e
 
-    def _run(self, built, A, c, u_ref, can_be_infeasible: bool):
+    def _run(self, built, A, c, u_ref, verify, where: str):
+        """``z``, or None when infeasible (only without ``verify``: the relaxation is always feasible)."""
         problem, y, e = built
         r = self._r
         As = A / self._s
         norms = np.linalg.norm(As, axis=1)
         if self._k:
             norms[r:] = np.hypot(norms[r:], 1.0 / self._sw)
+        if verify is None:                                  # the relaxation: rows over (y, slack)
+            norms[:r] = np.hypot(norms[:r], 1.0)
         norms = np.where(norms > 0, norms, 1.0)
         self._A.value, self._c.value = As / norms[:, None], c / norms
         self._g.value = -(self._H @ u_ref) / self._s
         if self._k:
             self._dcoef.value = 1.0 / (self._sw * norms[r:])
         self._sweight.value = self._relax_weight * norms[:r] ** 2
+        tried, infeasible = [], False
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": retried below
+            warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": checked below
             for solver, options in _CVXPY_ATTEMPTS:
                 try:
                     problem.solve(solver=solver, **options)
-                except self._cp.error.SolverError:
+                except self._cp.error.SolverError as exc:
+                    tried.append(f"{solver}: {exc}")
                     continue
-                if problem.status == "optimal" or (problem.status == "infeasible" and can_be_infeasible):
-                    break
-        if problem.status in ("infeasible", "infeasible_inaccurate") and can_be_infeasible:
+                status = problem.status
+                if status in ("optimal", "optimal_inaccurate") and y.value is not None:
+                    z = np.concatenate([y.value / self._s] + ([e.value / self._sw] if self._k else []))
+                    if verify is None or verify(z):
+                        return z
+                    status += ", failing the final check"
+                elif status == "infeasible" and verify is not None:
+                    return None
+                infeasible |= status == "infeasible_inaccurate" and verify is not None
+                tried.append(f"{solver}: {status}")
+            if verify is not None and not infeasible:
+                infeasible = self._infeasible(problem)
+        if infeasible:
             return None
-        if problem.status not in ("optimal", "optimal_inaccurate"):
-            raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy", x=None, why=problem.status))
-        parts = [y.value / self._s] + ([e.value / self._sw] if self._k else [])
-        return np.concatenate(parts)
+        raise SolverError(MESSAGES["solver_failed"].format(solver="cvxpy", x=where, why="; ".join(tried)))
 
-    def solve(self, A, c, u_ref) -> tuple[np.ndarray, bool]:
-        z = self._run(self._problem, A, c, u_ref, can_be_infeasible=True)
+    def _infeasible(self, problem) -> bool:
+        """Feasibility does not depend on ``u_ref``: decide it with ``u_ref = 0`` when a huge one defeats the solves."""
+        g = self._g.value
+        self._g.value = np.zeros(self._q)
+        try:
+            problem.solve(solver="CLARABEL")
+        except self._cp.error.SolverError:
+            return False
+        finally:
+            self._g.value = g
+        return problem.status in ("infeasible", "infeasible_inaccurate")
+
+    def solve(self, A, c, u_ref, verify, where: str) -> tuple[np.ndarray, bool]:
+        """``(z, feasible)``; ``verify(z)`` is the final check an optimal answer must pass."""
+        z = self._run(self._problem, A, c, u_ref, verify, where)
         if z is None:
             return np.zeros(self._q + self._k), False
         return z, True
 
-    def solve_relaxed(self, A, c, u_ref) -> np.ndarray:
+    def solve_relaxed(self, A, c, u_ref, where: str) -> np.ndarray:
         if self._relaxed is None:
             self._relaxed = self._build(relax=True)
-        return self._run(self._relaxed, A, c, u_ref, can_be_infeasible=False)
+        return self._run(self._relaxed, A, c, u_ref, None, where)

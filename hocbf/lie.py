@@ -10,7 +10,14 @@ from hocbf import _symbols as sym
 from hocbf.errors import RelativeDegreeError, ShapeError
 from hocbf.system import ControlAffineSystem
 
-__all__ = ["lie_f", "lie_g", "lie_f_power", "RelativeDegree", "relative_degree"]
+__all__ = ["lie_f", "lie_g", "lie_f_power", "RelativeDegree", "relative_degree", "MESSAGES"]
+
+MESSAGES = {
+    "max_order": (
+        "max_order must be an integer >= 1 (the highest time derivative searched for a control), got {got!r}; "
+        "leave it None to search up to the number of states"
+    ),
+}
 
 
 def _scalar(expr, what: str) -> ca.SX:
@@ -84,12 +91,14 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
     output : casadi.SX
         Scalar expression in the states and parameters.
     max_order : int, optional
-        Highest order searched; defaults to the number of states ``n``.
+        Highest order searched, ``>= 1``; defaults to the number of states ``n``.
     params : sequence of casadi.SX, optional
         Extra time-invariant symbols the output may use besides the system parameters.
 
     Raises
     ------
+    ValueError
+        If ``max_order`` is not an integer ``>= 1``.
     RelativeDegreeError
         If no control appears within ``max_order`` derivatives.
     """
@@ -101,7 +110,11 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
     )
     if ca.depends_on(output, system.u):
         raise RelativeDegreeError("the output depends on the controls directly (relative degree 0)")
-    max_order = system.n_states if max_order is None else int(max_order)
+    if max_order is None:
+        max_order = system.n_states
+    elif isinstance(max_order, bool) or int(max_order) != max_order or max_order < 1:
+        raise ValueError(MESSAGES["max_order"].format(got=max_order))
+    max_order = int(max_order)
     per_input: list[int | None] = [None] * system.n_controls
     lf_k = output
     for k in range(1, max_order + 1):

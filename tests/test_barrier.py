@@ -93,12 +93,28 @@ def test_fractional_power_is_sign_preserving():
         power(0)
 
 
-def test_custom_class_k_is_checked():
-    assert custom(lambda s: ca.atan(s), "atan").name == "atan"
-    with pytest.raises(ValueError, match="alpha\\(0\\) = 0"):
-        custom(lambda s: s + 1)
-    with pytest.raises(ValueError, match="strictly increasing"):
-        custom(lambda s: -s)
+@pytest.mark.parametrize("fn", [lambda s: ca.atan(s), lambda s: s**3, lambda s: s / (1 + ca.fabs(s)),
+                                lambda s: ca.sign(s) * ca.fabs(s) ** 0.5, lambda s: 2 * s])
+def test_custom_class_k_accepts_extended_class_k(fn):
+    assert custom(fn, "alpha").name == "alpha"
+
+
+CUSTOM_ERRORS = [
+    (lambda s: s + 1, r"must satisfy alpha\(0\) = 0, got 1\.0"),                               # offset
+    (lambda s: s**2, r"must have the sign of its argument .* got alpha\(-1e\+06\) = 1e\+12"),   # even power
+    (lambda s: s**4 + s, r"must have the sign of its argument"),        # increasing on [0, 2], wrong for s < -1
+    (lambda s: -s, r"must have the sign of its argument"),                                     # decreasing
+    (lambda s: 0 * s, r"strictly increasing through 0 .* alpha\(-1e\+06\) = 0 >= alpha"),      # flat
+    (lambda s: ca.fmax(s, 0), r"strictly increasing through 0"),                                # flat for s < 0
+    (lambda s: ca.tanh(s), r"strictly increasing through 0 .* = -1 >= .* = -1 \(flat or saturating"),
+    (lambda s: ca.sinh(s), r"must be finite on \+-1e6, got alpha\(-1e\+06\) = -inf"),          # overflows
+]
+
+
+@pytest.mark.parametrize("fn, match", CUSTOM_ERRORS)
+def test_custom_class_k_rejects(fn, match):
+    with pytest.raises(ValueError, match=match):
+        custom(fn)
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])

@@ -33,3 +33,5 @@ class NumpyFunction(BatchedFunction):
     @staticmethod
     def _transpose(a):
         return np.moveaxis(a, -1, 0)
+
+    _isfinite = staticmethod(np.isfinite)

@@ -75,3 +75,5 @@ class TorchFunction(BatchedFunction):
     @staticmethod
     def _transpose(a):
         return a.movedim(-1, 0)
+
+    _isfinite = staticmethod(torch.isfinite)

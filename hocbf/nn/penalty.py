@@ -4,9 +4,15 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["positive_penalty", "PENALTY_KINDS"]
+__all__ = ["positive_penalty", "PENALTY_KINDS", "MESSAGES"]
 
 PENALTY_KINDS = ("sigmoid", "softplus")
+
+MESSAGES = {
+    "kind": "kind must be one of {choices}, got {got!r}",
+    "scale": "scale must be > 0, got {got!r}",
+    "minimum": "minimum must be >= 0, got {got!r}",
+}
 
 
 def positive_penalty(z: torch.Tensor, kind: str = "sigmoid", scale: float = 4.0, minimum: float = 0.0) -> torch.Tensor:
@@ -27,7 +33,10 @@ def positive_penalty(z: torch.Tensor, kind: str = "sigmoid", scale: float = 4.0,
     Returns
     -------
     torch.Tensor, shape (B, k)
-        Penalties, ``> minimum``; differentiable.
+        Penalties, ``> minimum``; differentiable. Strictly positive in every floating dtype: where
+        ``scale * sigmoid(z)`` (or ``softplus``) underflows to 0 (``z`` of about -90 in float32, -17 in
+        float16), the smallest normal number of the dtype (``torch.finfo(dtype).tiny``) keeps the penalty
+        above 0; it is added, so it changes no representable value elsewhere and leaves the gradient as is.
 
     Examples
     --------
@@ -36,10 +45,10 @@ def positive_penalty(z: torch.Tensor, kind: str = "sigmoid", scale: float = 4.0,
     tensor([[2., 2.]])
     """
     if kind not in PENALTY_KINDS:
-        raise ValueError(f"kind must be one of {PENALTY_KINDS}, got {kind!r}")
+        raise ValueError(MESSAGES["kind"].format(choices=PENALTY_KINDS, got=kind))
     if not scale > 0:
-        raise ValueError(f"scale must be > 0, got {scale!r}")
+        raise ValueError(MESSAGES["scale"].format(got=scale))
     if not minimum >= 0:
-        raise ValueError(f"minimum must be >= 0, got {minimum!r}")
+        raise ValueError(MESSAGES["minimum"].format(got=minimum))
     base = torch.sigmoid(z) if kind == "sigmoid" else torch.nn.functional.softplus(z)
-    return minimum + scale * base
+    return (minimum + scale * base) + torch.finfo(base.dtype).tiny
