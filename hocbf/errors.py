@@ -18,6 +18,9 @@ __all__ = [
     "SolverError",
     "CompileError",
     "CompileWarning",
+    "IntervalUnsupportedError",
+    "UncertaintyError",
+    "EnclosureError",
 ]
 
 
@@ -70,3 +73,15 @@ class CompileError(HocbfError, RuntimeError):
 
 class CompileWarning(HocbfError, RuntimeWarning):
     """Compiled code is unavailable and a documented slower path runs instead."""
+
+
+class IntervalUnsupportedError(HocbfError, NotImplementedError):
+    """An expression uses a CasADi operation the interval evaluator has no enclosure for."""
+
+
+class UncertaintyError(HocbfError, ValueError):
+    """An error model is invalid (negative bound, covariance not positive semidefinite, level outside (0, 1))."""
+
+
+class EnclosureError(HocbfError, ValueError):
+    """An interval enclosure a guarantee rests on is unbounded, undefined, or leaves its declared region."""
