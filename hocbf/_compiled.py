@@ -123,29 +123,34 @@ def cache_directory() -> Path:
 
 
 def usable_directory(directory: str | Path | None = None) -> Path:
-    """The cache directory, created (mode 0700) if missing and checked to be private; returns its real path.
+    """The cache directory, created (mode 0700, missing parents too) if missing and checked to be private.
 
     ``directory`` (default :func:`cache_directory`) must be a directory, not a symbolic link, owned by the
     current user and not writable by group or others. Every directory above its real path must belong to the
     user or root and be unwritable by others, and by its group unless that is the user's private group,
     except when sticky (``/tmp``): otherwise another user could move the cache aside and put their own in its
-    place. The real path is returned so that later accesses do not go through symbolic links again.
+    place. Its real path is returned, so that later accesses do not go through symbolic links again.
 
     Raises
     ------
     CompileError
         If the directory cannot be created or fails a check (the message names the path and how to fix it).
     """
-    path = Path(directory if directory is not None else cache_directory()).expanduser().absolute()
-    parent = Path(os.path.realpath(path.parent))
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        os.mkdir(parent / path.name, 0o700)
-        os.chmod(parent / path.name, 0o700)  # the umask may have removed more than asked
-    except FileExistsError:
-        pass
+        path = Path(directory if directory is not None else cache_directory()).expanduser().absolute()
+    except RuntimeError as exc:  # no home directory to expand
+        raise CompileError(MESSAGES["dir_create"].format(path=directory or "~/.cache/hocbf", detail=exc)) from exc
+    missing = [d for d in (path, *path.parents) if not os.path.lexists(d)]
+    try:
+        for d in reversed(missing):  # as the XDG specification asks: every directory created 0700
+            try:
+                os.mkdir(d, 0o700)
+            except FileExistsError:  # created concurrently: checked below like any existing one
+                continue
+            os.chmod(d, 0o700)  # the umask may have removed more than asked, or less
     except OSError as exc:
         raise CompileError(MESSAGES["dir_create"].format(path=path, detail=exc)) from exc
+    parent = Path(os.path.realpath(path.parent))
     path = parent / path.name
     me = _uid()
     try:
@@ -215,7 +220,8 @@ def _compiler_version(path: str) -> str:
     except (OSError, subprocess.SubprocessError) as exc:
         raise CompileError(MESSAGES["version"].format(compiler=path, detail=exc)) from exc
     if proc.returncode != 0 or not proc.stdout.strip():
-        detail = f"exit status {proc.returncode}: {(proc.stderr or proc.stdout).strip()[-300:]}"
+        said = (proc.stderr.strip() or proc.stdout.strip() or "no output").splitlines()[0][:200]
+        detail = f"exit status {proc.returncode}: {said}"
         raise CompileError(MESSAGES["version"].format(compiler=path, detail=detail))
     return proc.stdout
 

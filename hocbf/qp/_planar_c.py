@@ -52,8 +52,7 @@ def _library():
         # no -ffast-math: the selection compares excesses at the ulp level
         lib = load_library(_SOURCE.read_text(), "hocbf_planar", flags=("-O2",))
     except CompileError as exc:
-        warn_fallback(exc, purpose="the compiled two-control QP kernel", fallback="the batched torch implementation",
-                      stacklevel=5)
+        warn_fallback(exc, purpose="the compiled two-control QP kernel", fallback="the batched torch implementation")
         return None
     solve, backward = lib.hocbf_planar_solve, lib.hocbf_planar_backward
     solve.restype = backward.restype = ctypes.c_int
@@ -75,7 +74,8 @@ def _check(t, name: str, shapes: tuple, dtype: torch.dtype = torch.float64, cont
     if not t.is_cpu:
         raise ValueError(KERNEL_MESSAGES["device"].format(name=name, device=t.device))
     if t.shape not in shapes:
-        expected = " or ".join("(" + ", ".join("any" if d < 0 else str(d) for d in s) + ")" for s in shapes)
+        expected = " or ".join("(" + ", ".join("any" if d < 0 else str(d) for d in s) + ")"
+                               for s in dict.fromkeys(shapes))
         raise ShapeError(KERNEL_MESSAGES["shape"].format(name=name, expected=expected, shape=tuple(t.shape)))
     raise ValueError(KERNEL_MESSAGES["layout"].format(name=name, strides=t.stride()))
 
