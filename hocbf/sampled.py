@@ -1,0 +1,319 @@
+"""Sampled-data HOCBF rows: a margin that keeps the continuous-time barrier safe under a zero-order hold.
+
+A digital controller measures ``x_k = x(t_k)`` and holds ``u_k`` on ``[t_k, t_k + T)``. Enforcing the row
+``psi(x_k, u_k) = A(x_k) u_k + c(x_k) >= 0`` at the samples does not keep ``psi(x(t), u_k) >= 0`` in between,
+and the HOCBF guarantee needs it at every time.
+
+**Theorem (sampled-data margin).** Let ``f``, ``g`` be locally Lipschitz, ``U = [u_min, u_max]`` a bounded
+control box, ``X_k`` a box known to contain ``x(t_k)`` (a point, or the error box of an estimate), and ``R_k``
+a box with ``X_k + [0, T] F(R_k, U) ⊂ interior(R_k)``, where ``F`` is an interval enclosure of ``f + g u``
+(:mod:`hocbf.interval`). Then every solution from ``X_k`` under any control in ``U`` stays in
+``R_k`` on ``[t_k, t_k + T]`` (a priori enclosure: the solution cannot reach the boundary of ``R_k`` first). Let
+``psi_dot(x, u) = grad_x psi(x, u) . (f(x) + g(x) u)`` (``u`` held) and
+``nu_k = T max(0, -min_{R_k x U} psi_dot)``, the minimum taken from an interval enclosure. If
+``psi(x(t_k), u_k) >= nu_k`` then ``psi(x(t), u_k) >= 0`` for all ``t`` in ``[t_k, t_k + T]``. If this holds at
+every sample and ``x(0)`` lies in every ``C_i = {psi_i >= 0}``, then ``b(x(t)) >= 0`` for all ``t >= 0``
+(the HOCBF theorem applied to the piecewise-constant control).
+
+``nu_k`` is the margin of Breeden, Garg and Panagou (2022) with the product of Lipschitz constants and the drift
+bound replaced by one enclosure of ``psi_dot`` over the reachable box (never larger). It is computed per sample
+over the a priori enclosure of the reachable set (:meth:`SampledDataMargin.margin`), or once over a declared
+region (``region=``: then each call only checks that the reachable box stays inside it). With an estimate,
+pass the error box as ``X_k`` and add ``nu_k`` to the measurement-robust rows
+(:meth:`hocbf.robust.RobustRows.filter` ``margin=``): they then give ``psi(x, u_k) >= nu_k`` at the true state.
+
+A discrete-time HOCBF on the integrator step (``h(x_{k+1}) >= (1 - gamma) h(x_k)``, Agrawal and Sreenath 2017)
+is the alternative; it constrains the samples only, so it needs the same kind of bound between them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from hocbf import _symbols as sym
+from hocbf.constraints import ConstraintSet
+from hocbf.errors import EnclosureError, NonFiniteInputError, ShapeError
+from hocbf.interval import IntervalFunction
+from hocbf.system import pack_named
+
+__all__ = ["SampledDataMargin", "MESSAGES"]
+
+_GROWTH = 0.1      #: relative inflation of a candidate enclosure between a priori iterations
+_PAD = 1e-9        #: absolute inflation (state units, relative to 1 + |x|) so the inclusion can be strict
+
+MESSAGES = {
+    "constraints": "constraints must be a ConstraintSet, got {got}",
+    "period": "period must be a finite number of seconds > 0, got {got!r}",
+    "box": (
+        "the sampled-data margin needs a bounded control box: control {control!r} has bounds [{lo}, {hi}]; the "
+        "held control could be anything, so nothing bounds psi between samples"
+    ),
+    "box_shape": "{name} must be a number or have shape ({q},) ({controls}), got shape {shape}",
+    "box_order": "u_min must not exceed u_max: control {control!r} has u_min={lo} > u_max={hi}",
+    "max_iter": "max_iter must be an int >= 1, got {got!r}",
+    "x_shape": "{name} must have shape (n,) or (B, n) with n = {n} ({names}), got shape {shape}",
+    "x_nan": "{name} contains NaN or inf at batch entries {where}",
+    "x_order": "x_lo exceeds x_hi at batch entries {where}",
+    "params_shape": "params must have shape ({k},) or (B, {k}) ordered like {names}, got shape {shape}",
+    "params_nan": "params contain NaN or inf",
+    "region_shape": "region must be a pair (lo, hi) of arrays of shape ({n},) ({names})",
+    "region_order": "region: lower end exceeds upper end for state {state!r}",
+    "reach": (
+        "no a priori enclosure of the states reachable within T = {period} s (batch entries {where}) after "
+        "{iters} rounds: the dynamics leave every candidate box (fast growth, or the state leaves the domain of "
+        "f and g); shorten the period or shrink the control box"
+    ),
+    "outside": (
+        "the states reachable within T = {period} s from batch entries {where} leave the declared region (state "
+        "{state!r}); the region's margin bounds nothing there: widen the region or use region=None"
+    ),
+    "region_params": "params differ from those the region's margin was computed for; build one per parameter value",
+    "psi_dot": (
+        "the enclosure of d psi / dt of row {row!r} over the reachable set is unbounded or undefined (batch "
+        "entries {where}); shorten the period or shrink the region"
+    ),
+}
+
+
+class SampledDataMargin:
+    """The zero-order-hold margin ``nu_k`` of each row (see the module docstring for the theorem).
+
+    Parameters
+    ----------
+    constraints : ConstraintSet
+        The rows ``psi = A(x, theta) u + c(x, theta) >= 0``.
+    period : float
+        Hold period ``T`` (s).
+    u_min, u_max : float or array_like, shape (q,)
+        The control box; every entry finite.
+    region : tuple of array_like, shape (n,) each, optional
+        ``(lo, hi)`` of a declared state box. Given, the enclosures over ``region x U`` are computed once and
+        every call checks that the reachable box from the sample stays strictly inside it; omitted, each call
+        encloses the reachable set of its own sample.
+    params : mapping or array_like, shape (k,), optional
+        Parameter values for the region's one-off enclosure (required with ``region`` when the rows have
+        parameters); per-call ``params`` must then equal them.
+    max_iter : int
+        Rounds of the a priori enclosure before giving up (:class:`~hocbf.errors.EnclosureError`).
+
+    Examples
+    --------
+    >>> import casadi as ca
+    >>> from hocbf import ControlAffineSystem, HOCBF, ConstraintSet
+    >>> p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
+    >>> di = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+    >>> rows = ConstraintSet([HOCBF(di, 1 - p, penalties=[1.0, 1.0], name="wall")])   # psi = -a - 2 v + 1 - p
+    >>> zoh = SampledDataMargin(rows, period=0.1, u_min=-2.0, u_max=2.0)
+    >>> nu = zoh.margin([0.0, 1.0])       # psi_dot = -v - 2 a >= -1.2 - 4 over the reachable box
+    >>> round(float(nu[0, 0]), 3)         # T * 5.2, and a little for the enclosure of v
+    0.52
+    """
+
+    def __init__(self, constraints: ConstraintSet, period: float, u_min, u_max, region=None, params=None,
+                 max_iter: int = 30):
+        if not isinstance(constraints, ConstraintSet):
+            raise TypeError(MESSAGES["constraints"].format(got=type(constraints).__name__))
+        if not (isinstance(period, (int, float)) and math.isfinite(period) and period > 0):
+            raise ValueError(MESSAGES["period"].format(got=period))
+        if not (isinstance(max_iter, int) and max_iter >= 1):
+            raise ValueError(MESSAGES["max_iter"].format(got=max_iter))
+        self._cs, self._T, self._max_iter = constraints, float(period), max_iter
+        system = constraints.system
+        self._n, self._q = system.n_states, system.n_controls
+        self._lo, self._hi = self._box(u_min, u_max)
+        x, u, theta = system.x, system.u, constraints.theta
+        psi = ca.densify(ca.mtimes(constraints.A, u) + constraints.c)
+        psi_dot = ca.mtimes(ca.jacobian(psi, x), system.x_dot)
+        self._xdot = IntervalFunction(ca.Function("x_dot", [x, u, theta], [ca.densify(system.x_dot)]))
+        self._psidot = IntervalFunction(ca.Function("psi_dot", [x, u, theta], [psi_dot]))
+        self._region = None
+        if region is not None:
+            self._region = self._declared(region, params)
+
+    def _box(self, u_min, u_max) -> tuple[np.ndarray, np.ndarray]:
+        names = self._cs.system.control_names
+        out = []
+        for name, value in (("u_min", u_min), ("u_max", u_max)):
+            arr = np.asarray(value, dtype=float)
+            if arr.shape not in ((), (self._q,)):
+                raise ShapeError(MESSAGES["box_shape"].format(name=name, q=self._q, controls=list(names),
+                                                              shape=arr.shape))
+            out.append(np.array(np.broadcast_to(arr, (self._q,))))
+        lo, hi = out
+        for j in range(self._q):
+            if not (np.isfinite(lo[j]) and np.isfinite(hi[j])):
+                raise EnclosureError(MESSAGES["box"].format(control=names[j], lo=lo[j], hi=hi[j]))
+            if lo[j] > hi[j]:
+                raise ValueError(MESSAGES["box_order"].format(control=names[j], lo=lo[j], hi=hi[j]))
+        return lo, hi
+
+    @property
+    def period(self) -> float:
+        """``T`` (s)."""
+        return self._T
+
+    @property
+    def constraints(self) -> ConstraintSet:
+        return self._cs
+
+    @cached_property
+    def _u_box(self):
+        return self._lo[None], self._hi[None]
+
+    # --- inputs ------------------------------------------------------------------------------------
+    def _states(self, x, name: str) -> np.ndarray:
+        arr = np.array(x, dtype=float)
+        arr = arr[None] if arr.ndim == 1 else arr
+        names = self._cs.system.state_names
+        if arr.ndim != 2 or arr.shape[1] != self._n:
+            raise ShapeError(MESSAGES["x_shape"].format(name=name, n=self._n, names=list(names), shape=np.shape(x)))
+        bad = ~np.isfinite(arr).all(axis=1)
+        if bad.any():
+            raise NonFiniteInputError(MESSAGES["x_nan"].format(name=name, where=np.nonzero(bad)[0][:10].tolist()))
+        return arr
+
+    def _params(self, params, B: int) -> np.ndarray:
+        names = self._cs.param_names
+        theta = pack_named(params, names, "params") if isinstance(params, Mapping) or params is None \
+            else np.asarray(params, dtype=float)
+        theta = np.atleast_1d(theta)
+        if theta.shape[-1:] != (len(names),) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
+            raise ShapeError(MESSAGES["params_shape"].format(k=len(names), names=list(names), shape=theta.shape))
+        if not np.isfinite(theta).all():
+            raise NonFiniteInputError(MESSAGES["params_nan"])
+        theta = np.array(np.broadcast_to(theta, (B, len(names))))
+        sym.check_positive(theta, sym.positive_checks(self._cs.positive_params, names))
+        return theta
+
+    def _declared(self, region, params):
+        names = self._cs.system.state_names
+        try:
+            lo, hi = (np.asarray(a, dtype=float).reshape(self._n) for a in region)
+        except (TypeError, ValueError):
+            raise ShapeError(MESSAGES["region_shape"].format(n=self._n, names=list(names))) from None
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+            raise NonFiniteInputError(MESSAGES["x_nan"].format(name="region", where=[0]))
+        if (lo > hi).any():
+            raise ValueError(MESSAGES["region_order"].format(state=names[int(np.argmax(lo > hi))]))
+        theta = self._params(params, 1)
+        (f_lo, f_hi), = self._xdot([lo[None], self._u_box[0], theta], [hi[None], self._u_box[1], theta])
+        nu = self._nu(lo[None], hi[None], theta)
+        return lo, hi, theta, f_lo[0], f_hi[0], nu[0]
+
+    # --- enclosures --------------------------------------------------------------------------------
+    def reach(self, x_lo, x_hi=None, params=None) -> tuple[np.ndarray, np.ndarray]:
+        """An a priori enclosure of the states reachable within ``T`` from the box ``[x_lo, x_hi]``.
+
+        Parameters
+        ----------
+        x_lo, x_hi : array_like, shape (n,) or (B, n)
+            The box of initial states (``x_hi`` omitted: the point ``x_lo``).
+        params : mapping or array_like, optional
+            Row parameters (system parameters among them).
+
+        Returns
+        -------
+        lo, hi : ndarray, shape (B, n)
+            Every solution from the box under any control in ``U`` stays in ``[lo, hi]`` on ``[0, T]``.
+
+        Raises
+        ------
+        EnclosureError
+            No enclosure within ``max_iter`` rounds.
+        """
+        x_lo, x_hi, theta = self._sample(x_lo, x_hi, params)
+        return self._reach(x_lo, x_hi, theta)
+
+    def _sample(self, x_lo, x_hi, params):
+        x_lo = self._states(x_lo, "x_lo")
+        x_hi = x_lo if x_hi is None else self._states(x_hi, "x_hi")
+        if x_hi.shape != x_lo.shape:
+            raise ShapeError(MESSAGES["x_shape"].format(name="x_hi", n=self._n, names=list(self._cs.system.state_names),
+                                                        shape=x_hi.shape))
+        if (x_lo > x_hi).any():
+            raise ValueError(MESSAGES["x_order"].format(where=np.nonzero((x_lo > x_hi).any(1))[0][:10].tolist()))
+        return x_lo, x_hi, self._params(params, x_lo.shape[0])
+
+    def _step(self, x_lo, x_hi, f_lo, f_hi) -> tuple[np.ndarray, np.ndarray]:
+        """``X + [0, T] F``: the Euler hull of one period, rounded outward."""
+        with np.errstate(invalid="ignore"):
+            lo = x_lo + self._T * np.minimum(f_lo, 0.0)
+            hi = x_hi + self._T * np.maximum(f_hi, 0.0)
+        return lo - 4 * np.spacing(np.abs(lo)), hi + 4 * np.spacing(np.abs(hi))
+
+    def _reach(self, x_lo, x_hi, theta) -> tuple[np.ndarray, np.ndarray]:
+        B = x_lo.shape[0]
+        u_lo, u_hi = (np.broadcast_to(a, (B, self._q)) for a in self._u_box)
+        r_lo, r_hi = x_lo.copy(), x_hi.copy()
+        out_lo, out_hi = np.empty_like(x_lo), np.empty_like(x_hi)
+        todo = np.arange(B)
+        for _ in range(self._max_iter):
+            # candidate R: the last Euler hull, inflated so that the next hull can fit strictly inside
+            pad = _GROWTH * (r_hi - r_lo) + _PAD * (1.0 + np.abs(r_lo) + np.abs(r_hi))
+            r_lo, r_hi = r_lo - pad, r_hi + pad
+            (f_lo, f_hi), = self._xdot([r_lo, u_lo[todo], theta[todo]], [r_hi, u_hi[todo], theta[todo]])
+            n_lo, n_hi = self._step(x_lo[todo], x_hi[todo], f_lo, f_hi)
+            inside = ((n_lo > r_lo) & (n_hi < r_hi)).all(axis=1)        # NaN or inf: never inside
+            out_lo[todo[inside]], out_hi[todo[inside]] = n_lo[inside], n_hi[inside]
+            keep = ~inside
+            todo = todo[keep]
+            if not todo.size:
+                return out_lo, out_hi
+            r_lo = np.fmin(r_lo[keep], np.nan_to_num(n_lo[keep], nan=-np.inf))
+            r_hi = np.fmax(r_hi[keep], np.nan_to_num(n_hi[keep], nan=np.inf))
+            if not (np.isfinite(r_lo).all() and np.isfinite(r_hi).all()):
+                break
+        raise EnclosureError(MESSAGES["reach"].format(period=self._T, where=todo[:10].tolist(), iters=self._max_iter))
+
+    def _nu(self, r_lo, r_hi, theta) -> np.ndarray:
+        B = r_lo.shape[0]
+        u_lo, u_hi = (np.broadcast_to(a, (B, self._q)) for a in self._u_box)
+        (d_lo, _), = self._psidot([r_lo, u_lo, theta], [r_hi, u_hi, theta])
+        bad = np.isnan(d_lo) | np.isinf(d_lo)
+        if bad.any():
+            k = int(np.argwhere(bad)[0][1])
+            raise EnclosureError(MESSAGES["psi_dot"].format(row=self._cs.row_names[k],
+                                                            where=np.nonzero(bad.any(1))[0][:10].tolist()))
+        nu = self._T * np.maximum(-d_lo, 0.0)
+        return nu + 4 * np.spacing(nu)
+
+    def margin(self, x_lo, x_hi=None, params=None) -> np.ndarray:
+        """``nu_k`` for samples in the box ``[x_lo, x_hi]`` (a point when ``x_hi`` is omitted), shape (B, r).
+
+        Parameters
+        ----------
+        x_lo, x_hi : array_like, shape (n,) or (B, n)
+            A box known to contain the sampled state (an estimate's error box), or the state itself.
+        params : mapping or array_like, optional
+            Row parameters.
+
+        Returns
+        -------
+        ndarray, shape (B, r)
+            Enforce ``psi_k(x_k, u_k) >= nu_k`` (at the true state) to keep ``psi_k >= 0`` until the next sample.
+
+        Raises
+        ------
+        EnclosureError
+            No enclosure of the reachable set, an unbounded ``psi_dot`` enclosure, or (``region`` given) a
+            reachable box that leaves the region.
+        """
+        x_lo, x_hi, theta = self._sample(x_lo, x_hi, params)
+        if self._region is None:
+            r_lo, r_hi = self._reach(x_lo, x_hi, theta)
+            return self._nu(r_lo, r_hi, theta)
+        lo, hi, theta0, f_lo, f_hi, nu = self._region
+        if not np.array_equal(theta, np.broadcast_to(theta0, theta.shape)):
+            raise ValueError(MESSAGES["region_params"])
+        n_lo, n_hi = self._step(x_lo, x_hi, f_lo[None], f_hi[None])
+        bad = (n_lo <= lo) | (n_hi >= hi)
+        if bad.any():
+            where = np.nonzero(bad.any(1))[0][:10].tolist()
+            state = self._cs.system.state_names[int(np.argwhere(bad)[0][1])]
+            raise EnclosureError(MESSAGES["outside"].format(period=self._T, where=where, state=state))
+        return np.broadcast_to(nu, (x_lo.shape[0], nu.size)).copy()
