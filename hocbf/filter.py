@@ -63,6 +63,7 @@ MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver 
 #: dividing the row by its (1-)norm, relative to the row's own terms, never to ``u_ref``.
 CHECK_TOL = 1e-8
 ROUNDING = 1e-12  #: relative rounding allowed in a row's margin when judging activity
+MAX_RELAX_RATIO = 1e10  #: fallback cap of ``relax_weight |A_i|^2 / lambda_min(H)`` when the relaxation does not solve
 # Reference solves, in order, until one reports optimal (or infeasible where that is possible). OSQP's
 # polishing step is an exact solve on the identified active set; an interior point (Clarabel) is accurate
 # to only ~1e-5 at degenerate optima (a bound active with a zero multiplier, u_ref on a bound) and in the
@@ -597,24 +598,27 @@ class SafetyFilter:
     def _relaxed(self, x, A, c, u_ref):
         """The elastic relaxation (always feasible): the conic solvers in turn, ``conic`` first, until one solves.
 
-        At ``relax_weight / H`` beyond ~1e12 the relaxed QP is numerically near-degenerate (the slack barely
-        moves a row in the ``H`` metric); the dual active set of daqp can then stop where qpOASES still solves.
+        Where ``relax_weight |A_i|^2 / lambda_min(H)`` is huge the relaxed QP is numerically near-degenerate (the
+        slack barely moves a row in the ``H`` metric) and the solvers may stop; the relaxation is then solved
+        once more with each row's weight capped at that ratio :data:`MAX_RELAX_RATIO`: the least-violation point
+        to about ``1 / MAX_RELAX_RATIO`` relative, all that float64 resolves of the weighted problem there.
         """
         if self._solver == "cvxpy":
             return self._cvx.solve_relaxed(A, c, u_ref, np.array2string(x, precision=6))
-        for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
-            if name not in self._relaxers:                  # built on first need
-                P = np.zeros((self._nz + self._r,) * 2)
-                P[: self._nz, : self._nz] = self._P
-                P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
-                self._relaxers[name] = _ConicQP(P, self._q, self._k, self._r, name, relax=True)
-            z, ok = self._relaxers[name].solve(A, c, -self._H @ u_ref, self._lo, self._hi)
-            if ok:
-                return z[: self._nz]
-        ratio = self._relax_weight * float(np.max(np.sum(A[: self._r] ** 2, axis=1))) / np.linalg.eigvalsh(self._H)[0]
-        raise SolverError(MESSAGES["solver_failed"].format(solver=f"the relaxation ({', '.join(CONIC_SOLVERS)})",
-                                                           x=np.array2string(x, precision=6),
-                                                           why=MESSAGES["relax_failed"].format(ratio=ratio)))
+        stiffness = np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(self._H)[0]
+        for weight in (None, np.minimum(self._relax_weight, MAX_RELAX_RATIO / np.maximum(stiffness, 1e-300))):
+            for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
+                if name not in self._relaxers:                  # built on first need
+                    P = np.zeros((self._nz + self._r,) * 2)
+                    P[: self._nz, : self._nz] = self._P
+                    P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
+                    self._relaxers[name] = _ConicQP(P, self._q, self._k, self._r, name, relax=True)
+                z, ok = self._relaxers[name].solve(A, c, -self._H @ u_ref, self._lo, self._hi, weight)
+                if ok:
+                    return z[: self._nz]
+        raise SolverError(MESSAGES["solver_failed"].format(
+            solver=f"the relaxation ({', '.join(CONIC_SOLVERS)})", x=np.array2string(x, precision=6),
+            why=MESSAGES["relax_failed"].format(ratio=self._relax_weight * float(stiffness.max()))))
 
     def _raise_infeasible(self, x, A, c, u_ref):
         """:class:`InfeasibleQPError` with the least-violation margins (or why they are unavailable)."""
@@ -769,10 +773,11 @@ class _ConicQP:
             fixed[r + j, j] = 1.0
         if relax:
             fixed[:r, k:] = np.eye(r)
-        A, c = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k)
+        A, c, d = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k), ca.SX.sym("d", nz)
         a, c_unit, _ = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
-        a = ca.mtimes(a, ca.diag(ca.DM(self._d)))                       # ... written over w
-        self._scaled_rows = ca.Function("safety_filter_qp_rows", [A, c], [a, -c_unit], ["A", "c"], ["a", "lba"])
+        a = ca.mtimes(a, ca.diag(d))                                    # ... written over w
+        self._scaled_rows = ca.Function("safety_filter_qp_rows", [A, c, d], [a, -c_unit], ["A", "c", "d"],
+                                        ["a", "lba"])
         opts = {"error_on_fail": False}
         if solver == "daqp":
             opts["daqp"] = {"primal_tol": 1e-10}            # units of z (rows are unit); default 1e-6
@@ -787,10 +792,17 @@ class _ConicQP:
             self._lbx[q + k:] = 0.0
         self._g = np.zeros(nz)
 
-    def solve(self, A, c, g_u, lo, hi) -> tuple[np.ndarray, bool]:
-        """``(z, feasible)`` for rows ``A u + c (+ delta) >= 0``, linear term ``g_u`` of u and the bounds."""
+    def solve(self, A, c, g_u, lo, hi, slack_weight=None) -> tuple[np.ndarray, bool]:
+        """``(z, feasible)`` for rows ``A u + c (+ delta) >= 0``, linear term ``g_u`` of u and the bounds.
+
+        ``slack_weight`` (r,), relaxation only: per-row weights replacing ``relax_weight`` for this solve.
+        """
         q = self._q
-        a, lba = (np.asarray(v) for v in self._scaled_rows(A, c))
+        d = self._d
+        if slack_weight is not None:
+            d = d.copy()
+            d[q + self._k:] = np.sqrt(self._h / slack_weight)
+        a, lba = (np.asarray(v) for v in self._scaled_rows(A, c, d))
         lba = lba.ravel()
         if np.any(lba[~a.any(axis=1)] > 0):                 # 0 u >= -c with c < 0: the solvers skip such rows
             return np.zeros(self._nz), False
@@ -801,7 +813,7 @@ class _ConicQP:
         w = np.asarray(sol["x"]).ravel()
         if ok:
             w = self._polish(w, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), a, lba)
-        return self._d * w, ok
+        return d * w, ok
 
     def function(self, rows_fn: ca.Function, H: np.ndarray, q: int, k: int, r: int) -> ca.Function:
         """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this (scaled) conic solve."""
@@ -809,7 +821,7 @@ class _ConicQP:
         x, theta = ca.MX.sym("x", n), ca.MX.sym("theta", p)
         u_ref, lo, hi = ca.MX.sym("u_ref", q), ca.MX.sym("u_min", q), ca.MX.sym("u_max", q)
         A_flat, c, _, _ = rows_fn(x, theta)
-        a, lba = self._scaled_rows(ca.reshape(A_flat, q, r + k).T, c)
+        a, lba = self._scaled_rows(ca.reshape(A_flat, q, r + k).T, c, self._d)
         g = ca.vertcat(-ca.mtimes(ca.DM(H / self._h), u_ref), ca.DM.zeros(self._nz - q))
         free = ca.DM(self._nz - q, 1)
         sol = self._solver(h=self._P, g=g, a=a, lba=lba, uba=ca.inf, lbx=ca.vertcat(lo, free - ca.inf),
@@ -903,8 +915,11 @@ class _CvxpyQP:
                 cons.append(y[j] <= hi[j])
         return cp.Problem(cp.Minimize(cost), cons), y, e
 
-    def _run(self, built, A, c, u_ref, verify, where: str):
-        """``z``, or None when infeasible (only without ``verify``: the relaxation is always feasible)."""
+    def _run(self, built, A, c, u_ref, verify, where: str, cap: float = np.inf):
+        """``z``, or None when infeasible (only with ``verify``: the relaxation is always feasible).
+
+        ``cap``: largest slack weight in the scaled coordinates (relaxation only).
+        """
         problem, y, e = built
         r = self._r
         As = A / self._s
@@ -918,7 +933,7 @@ class _CvxpyQP:
         self._g.value = -(self._H @ u_ref) / self._s
         if self._k:
             self._dcoef.value = 1.0 / (self._sw * norms[r:])
-        self._sweight.value = self._relax_weight * norms[:r] ** 2
+        self._sweight.value = np.minimum(self._relax_weight * norms[:r] ** 2, cap)
         tried, infeasible = [], False
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": checked below
@@ -964,6 +979,11 @@ class _CvxpyQP:
         return z, True
 
     def solve_relaxed(self, A, c, u_ref, where: str) -> np.ndarray:
+        """The relaxation; when no attempt solves, once more with the weights capped (see ``SafetyFilter._relaxed``)."""
         if self._relaxed is None:
             self._relaxed = self._build(relax=True)
-        return self._run(self._relaxed, A, c, u_ref, None, where)
+        try:
+            return self._run(self._relaxed, A, c, u_ref, None, where)
+        except SolverError:
+            cap = MAX_RELAX_RATIO * float(np.linalg.eigvalsh(self._Hs)[0])
+            return self._run(self._relaxed, A, c, u_ref, None, where, cap)

@@ -59,3 +59,11 @@ def test_lie_derivatives_of_unicycle_match_hand():
     assert float(lf) == 0.0
     rd = relative_degree(sys, b)
     assert rd.per_input == (1, None) and rd.degree == 1
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_relative_degree_refuses_a_max_order_below_one(bad):
+    sys = chain(2)
+    with pytest.raises(ValueError, match=rf"max_order must be an integer >= 1 .* got {bad!r}"):
+        relative_degree(sys, sys.x[0], max_order=bad)
+    assert relative_degree(sys, sys.x[0], max_order=2).degree == 2

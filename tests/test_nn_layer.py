@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 
 import casadi as ca
@@ -185,6 +186,23 @@ def test_positive_penalty():
         positive_penalty(z, scale=0.0)
     with pytest.raises(ValueError, match="minimum must be >= 0"):
         positive_penalty(z, minimum=-1.0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16, torch.float32, torch.float64])
+@pytest.mark.parametrize("kind", ["sigmoid", "softplus"])
+def test_positive_penalty_stays_positive_in_every_dtype(dtype, kind):
+    """sigmoid / softplus of a very negative input underflow to 0; the penalty must not (0 turns the row off)."""
+    z = torch.tensor([[-1e4, -200.0, -60.0, -8.0, 0.0]], dtype=dtype, requires_grad=True)
+    p = positive_penalty(z, kind=kind)
+    values = p.detach()
+    assert p.dtype == dtype and bool((values > 0).all())
+    assert float(values[0, 0]) == torch.finfo(dtype).tiny              # the floor, exactly where it is needed
+    assert float(values[0, 4]) == (2.0 if kind == "sigmoid" else pytest.approx(4 * math.log(2.0), rel=1e-2))
+    (grad,) = torch.autograd.grad(p.sum(), z)
+    assert bool(torch.isfinite(grad).all())
+    # where the value is representable the gradient is the unfloored one: 4 sigmoid'(z), softplus' = sigmoid
+    s = 1 / (1 + math.exp(8.0))
+    assert float(grad[0, 3]) == pytest.approx(4 * s * (1 - s) if kind == "sigmoid" else 4 * s, rel=1e-2)
 
 
 def test_extra_repr(cs):
