@@ -13,8 +13,9 @@ Numerics, each chosen so that the answer does not depend on how the problem is s
 * each candidate is refined once on its active rows (the residual is recomputed from the candidate itself),
   so its rows hold to the rounding of the candidate, not of the unconstrained minimiser ``y0`` (which can be
   far away when ``u_ref`` is large);
-* feasibility is tested on rows divided by their Euclidean norm, with a tolerance in units of ``z`` relative
-  to the row's own terms, never to ``y0``: scaling a row, or moving ``u_ref``, changes no verdict;
+* feasibility is tested on rows divided by their Euclidean norm, with a tolerance relative to the row's own
+  terms (``|h_i| + |G_i| |z|``, the rounding scale of ``G_i z - h_i``), never to ``y0`` or to another row:
+  scaling a row, the units of ``z``, or moving ``u_ref`` changes no verdict;
 * candidates are compared by ``|y - y0|^2``, computed without the cancellation of the objective's two terms.
 """
 
@@ -28,7 +29,7 @@ import numpy as np
 
 __all__ = ["exact_qp_sx", "candidate_count", "FEAS_TOL", "TIE_TOL", "DET_TOL"]
 
-FEAS_TOL = 1e-9     #: violation allowed on a unit row, in units of z, times ``1 + |h_i| + |G_i| |z|`` (no 1: zero row)
+FEAS_TOL = 1e-9     #: violation allowed on a unit row relative to its own terms, ``|h_i| + |G_i| |z|``
 TIE_TOL = 1e-12     #: a candidate must be closer to ``y0`` by this relative margin to replace the best one
 DET_TOL = 1e-10     #: whitened active rows with Gram determinant below this are taken as linearly dependent
 _BIG = 1e300
@@ -51,12 +52,12 @@ def _inverse(M: ca.SX, k: int) -> tuple[ca.SX, ca.SX]:
 
 
 def unit_rows(G, h) -> tuple:
-    """``(G_i / |G_i|, h_i / |G_i|, 1)`` per row (SX or MX); a zero row stays ``(0, h_i, 0)``.
+    """``(G_i / |G_i|, h_i / |G_i|)`` per row (SX or MX); a zero row stays ``(0, h_i)``.
 
     The norm is taken of the row divided by its largest entry, so rows of 1e-200 or 1e200 neither underflow
-    nor overflow. The third output flags the non-zero rows.
+    nor overflow.
     """
-    rows, cols, nonzero = [], [], []
+    rows, cols = [], []
     for i in range(G.shape[0]):
         g = G[i, :]
         big = ca.mmax(ca.fabs(g))
@@ -65,8 +66,7 @@ def unit_rows(G, h) -> tuple:
         scale = ca.if_else(big > 0, 1 / norm, 1)
         rows.append(g * scale)
         cols.append(h[i] * scale)
-        nonzero.append(big > 0)
-    return ca.vertcat(*rows), ca.vertcat(*cols), ca.vertcat(*nonzero)
+    return ca.vertcat(*rows), ca.vertcat(*cols)
 
 
 def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset()
@@ -98,12 +98,12 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
     L = np.linalg.cholesky(0.5 * (P + P.T))
     W = ca.sparsify(ca.DM(np.linalg.inv(L).T))    # z = W y (diagonal when P is)
     y0 = -ca.mtimes(W.T, p)                       # unconstrained minimiser, whitened
-    Gw, hw, _ = unit_rows(ca.mtimes(G, W), h)     # whitened unit rows: Gw y <= hw
-    Ge, he, nonzero = unit_rows(G, h)             # Euclidean unit rows: feasibility is judged on these
+    Gw, hw = unit_rows(ca.mtimes(G, W), h)        # whitened unit rows: Gw y <= hw
+    Ge, he = unit_rows(G, h)                      # Euclidean unit rows: feasibility is judged on these
     gram = ca.mtimes(Gw, Gw.T)                    # (r, r), unit diagonal (zero for a zero row)
     gy0 = ca.mtimes(Gw, y0) - hw                  # (r, 1): residual of the unconstrained minimiser
 
-    limit = he + FEAS_TOL * (nonzero + ca.fabs(he))     # a zero row 0 <= h_i needs h_i >= 0
+    limit = he + FEAS_TOL * ca.fabs(he)           # a zero row 0 <= h_i needs h_i >= 0
     abs_Ge = FEAS_TOL * ca.fabs(Ge)
 
     def feasible(y):

@@ -59,9 +59,9 @@ INFEASIBLE_MODES = ("raise", "flag", "relax")
 CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
 MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
 #: The final check of an ``"optimal"`` control: row ``i`` (over ``z = (u, delta)``) must satisfy
-#: ``G_i z + c_i >= -CHECK_TOL (|G_i| (1 + |z|) + |c_i|)``, i.e. hold to ``CHECK_TOL`` in units of z after
-#: dividing the row by its (1-)norm, relative to the row's own terms, never to ``u_ref``.
-CHECK_TOL = 1e-8
+#: ``G_i z + c_i >= -CHECK_TOL (|G_i| |z| + |c_i|)``: hold to ``CHECK_TOL`` relative to the row's own terms
+#: (the rounding scale of its evaluation), whatever the scale of the row, of ``u`` or of ``u_ref``.
+CHECK_TOL = 2e-9
 ROUNDING = 1e-12  #: relative rounding allowed in a row's margin when judging activity
 MAX_RELAX_RATIO = 1e10  #: fallback cap of ``relax_weight |A_i|^2 / lambda_min(H)`` when the relaxation does not solve
 # Reference solves, in order, until one reports optimal (or infeasible where that is possible). OSQP's
@@ -305,9 +305,8 @@ class SafetyFilter:
         u = z[:q]
         delta = ca.vertcat(*[z[q + j] for j in range(k)]) if k else ca.SX(0, 1)
         slack = ca.vertcat(ca.SX.zeros(r), delta)                # CLF rows: A u + c + delta >= 0
-        slack_scale = ca.vertcat(ca.SX.zeros(r), 1 + ca.fabs(delta))
         margin = ca.mtimes(A, u) + c + slack
-        scale = ca.mtimes(ca.fabs(A), 1 + ca.fabs(u)) + ca.fabs(c) + slack_scale
+        scale = ca.mtimes(ca.fabs(A), ca.fabs(u)) + ca.fabs(c) + ca.fabs(slack)
         verified = margin + CHECK_TOL * scale >= 0
         Ar, mr = ca.fabs(A[:r, :]), margin[:r]
         active = mr <= self._active_tol * (ca.sum2(Ar) + ca.fabs(c[:r])) + ROUNDING * ca.mtimes(Ar, ca.fabs(u))
@@ -605,8 +604,8 @@ class SafetyFilter:
         """
         if self._solver == "cvxpy":
             return self._cvx.solve_relaxed(A, c, u_ref, np.array2string(x, precision=6))
-        stiffness = np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(self._H)[0]
-        for weight in (None, np.minimum(self._relax_weight, MAX_RELAX_RATIO / np.maximum(stiffness, 1e-300))):
+        ratio = self._relax_weight * np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(self._H)[0]
+        for weight in (None, self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)):
             for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
                 if name not in self._relaxers:                  # built on first need
                     P = np.zeros((self._nz + self._r,) * 2)
@@ -618,7 +617,7 @@ class SafetyFilter:
                     return z[: self._nz]
         raise SolverError(MESSAGES["solver_failed"].format(
             solver=f"the relaxation ({', '.join(CONIC_SOLVERS)})", x=np.array2string(x, precision=6),
-            why=MESSAGES["relax_failed"].format(ratio=self._relax_weight * float(stiffness.max()))))
+            why=MESSAGES["relax_failed"].format(ratio=float(ratio.max()))))
 
     def _raise_infeasible(self, x, A, c, u_ref):
         """:class:`InfeasibleQPError` with the least-violation margins (or why they are unavailable)."""
@@ -774,7 +773,7 @@ class _ConicQP:
         if relax:
             fixed[:r, k:] = np.eye(r)
         A, c, d = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k), ca.SX.sym("d", nz)
-        a, c_unit, _ = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
+        a, c_unit = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
         a = ca.mtimes(a, ca.diag(d))                                    # ... written over w
         self._scaled_rows = ca.Function("safety_filter_qp_rows", [A, c, d], [a, -c_unit], ["A", "c", "d"],
                                         ["a", "lba"])
@@ -858,8 +857,8 @@ class _ConicQP:
                 cand[free] -= np.linalg.solve(K, np.concatenate([np.zeros(nf), rr]))[:nf]
             except np.linalg.LinAlgError:
                 return w
-        tol = 1e-9 * (1.0 + np.abs(cand))
-        feasible = (a @ cand - lba >= -1e-9 * (1.0 + np.abs(lba) + np.abs(a) @ np.abs(cand))).all()
+        tol = 1e-9 * np.abs(cand)
+        feasible = (a @ cand - lba >= -1e-9 * (np.abs(lba) + np.abs(a) @ np.abs(cand))).all()
         feasible = feasible and (cand >= self._lbx - tol).all() and (cand <= self._ubx + tol).all()
         close = (np.abs(cand - w) <= 1e-4 * (1.0 + np.abs(w))).all()
         return cand if (feasible and close) else w
