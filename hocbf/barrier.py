@@ -201,9 +201,10 @@ class HOCBF:
         return pack_named(values, self._param_names, f"params of {self._name!r}")
 
     def evaluate(self, x, params=None) -> tuple[np.ndarray, float, np.ndarray]:
-        """``(A (q,), c, psi (m,))`` at one state."""
-        x = sym.as_numeric(x, self._system.n_states, "x", self._system.state_names)
-        A, c, psi = self.function(x, self.params_vector(params))
+        """``(A (q,), c, psi (m,))`` at one state ``x`` (n,); a batch is refused (:class:`~hocbf.errors.ShapeError`)."""
+        x = sym.one_vector(x, self._system.n_states, "x", self._system.state_names)
+        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
+        A, c, psi = self.function(x, theta)
         return np.asarray(A).ravel(), float(c), np.asarray(psi).ravel()
 
     def in_safe_sets(self, x, params=None, tol: float = 0.0) -> np.ndarray:

@@ -151,7 +151,8 @@ class CLF:
         return pack_named(values, self._param_names, f"params of CLF {self._name!r}")
 
     def evaluate(self, x, params=None) -> tuple[np.ndarray, float, float]:
-        """``(A (q,), c, V)`` at one state."""
-        x = sym.as_numeric(x, self._system.n_states, "x", self._system.state_names)
-        A, c, V = self.function(x, self.params_vector(params))
+        """``(A (q,), c, V)`` at one state ``x`` (n,); a batch is refused (:class:`~hocbf.errors.ShapeError`)."""
+        x = sym.one_vector(x, self._system.n_states, "x", self._system.state_names)
+        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
+        A, c, V = self.function(x, theta)
         return np.asarray(A).ravel(), float(c), float(V)

@@ -194,10 +194,11 @@ class ControlAffineSystem:
         return pack_named(values, self._param_names, "params")
 
     def evaluate(self, x, u, params=None) -> np.ndarray:
-        """``x_dot`` at one state, shape (n,)."""
-        x = sym.as_numeric(x, self.n_states, "x", self._state_names)
-        u = sym.as_numeric(u, self.n_controls, "u", self._control_names)
-        out = self.dynamics_function(x, u, self.params_vector(params))[0]
+        """``x_dot`` (n,) at one state ``x`` (n,) and control ``u`` (q,); a batch is refused (ShapeError)."""
+        x = sym.one_vector(x, self.n_states, "x", self._state_names)
+        u = sym.one_vector(u, self.n_controls, "u", self._control_names)
+        theta = sym.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
+        out = self.dynamics_function(x, u, theta)[0]
         return np.asarray(out).ravel()
 
     def rk4_step(self, dt: float, substeps: int = 1) -> ca.Function:
@@ -233,9 +234,10 @@ class ControlAffineSystem:
             "lin", [self._x, self._u, self._theta],
             [ca.jacobian(self.x_dot, self._x), ca.jacobian(self.x_dot, self._u)],
         )
-        x0 = sym.as_numeric(x0, self.n_states, "x0", self._state_names)
-        u0 = sym.as_numeric(u0, self.n_controls, "u0", self._control_names)
-        a, b = jac(x0, u0, self.params_vector(params))
+        x0 = sym.one_vector(x0, self.n_states, "x0", self._state_names)
+        u0 = sym.one_vector(u0, self.n_controls, "u0", self._control_names)
+        theta = sym.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
+        a, b = jac(x0, u0, theta)
         return np.asarray(a), np.asarray(b)
 
     # --- transformations -----------------------------------------------------------------------

@@ -63,8 +63,28 @@ def test_params_by_name_and_errors():
     assert sys.evaluate([2.0], [1.0], {"k": 3.0})[0] == pytest.approx(-5.0)
     with pytest.raises(NameMismatchError, match=r"missing names \['k'\]"):
         sys.evaluate([2.0], [1.0], {"kk": 3.0})
-    with pytest.raises(ShapeError, match="x must have 1 entries"):
+    with pytest.raises(ShapeError, match=r"x must have shape \(1,\) \(x\), got shape \(2,\)"):
         sys.evaluate([2.0, 1.0], [1.0], {"k": 3.0})
+
+
+def test_one_state_evaluations_refuse_a_batch():
+    """CasADi would evaluate a square (B, n) batch column-wise, silently: every one-state door refuses it."""
+    from hocbf import HOCBF
+    from hocbf.clf import CLF
+
+    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
+    di = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+    batch = np.array([[0.0, 1.0], [0.5, 2.0]])
+    match = r"x must have shape \(2,\) \(p, v\), got shape \(2, 2\)"
+    with pytest.raises(ShapeError, match=match):
+        di.evaluate(batch, [1.0])
+    with pytest.raises(ShapeError, match=r"x0 must have shape \(2,\)"):
+        di.linearize(batch, [1.0])
+    with pytest.raises(ShapeError, match=match):
+        HOCBF(di, 1 - p, penalties=[1.0, 1.0]).evaluate(batch)
+    with pytest.raises(ShapeError, match=match):
+        CLF(di, (v - 1) ** 2).evaluate(batch)
+    np.testing.assert_allclose(di.evaluate([0.5, 2.0], [1.0]), [2.0, 1.0])
 
 
 def test_rk4_matches_exact_solution_of_linear_system():
