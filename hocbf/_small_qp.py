@@ -27,7 +27,7 @@ from math import comb
 import casadi as ca
 import numpy as np
 
-__all__ = ["exact_qp_sx", "candidate_count", "FEAS_TOL", "TIE_TOL", "DET_TOL"]
+__all__ = ["exact_qp_sx", "candidate_count", "unit_rows", "FEAS_TOL", "TIE_TOL", "DET_TOL"]
 
 FEAS_TOL = 1e-9     #: violation allowed on a unit row relative to its own terms, ``|h_i| + |G_i| |z|``
 TIE_TOL = 1e-12     #: a candidate must be closer to ``y0`` by this relative margin to replace the best one

@@ -11,9 +11,14 @@ import casadi as ca
 
 from hocbf.backends.c_backend import compile_c, generate_c
 
-__all__ = ["evaluator", "generate_c", "compile_c", "BACKENDS"]
+__all__ = ["evaluator", "generate_c", "compile_c", "BACKENDS", "MESSAGES"]
 
 BACKENDS = ("numpy", "torch", "casadi")
+
+MESSAGES = {
+    "backend": "unknown backend {got!r}; choose one of {choices}",
+    "positive": "positive checks need row_names: pass the names of the rows the outputs hold",
+}
 
 
 def evaluator(fn: ca.Function, backend: str = "numpy", shapes: dict[str, tuple[int, ...]] | None = None,
@@ -50,7 +55,7 @@ def evaluator(fn: ca.Function, backend: str = "numpy", shapes: dict[str, tuple[i
     The checks cost one reduction per output per call; on a GPU that is one device synchronisation.
     """
     if positive and row_names is None:
-        raise ValueError("positive checks need row_names: pass the names of the rows the outputs hold")
+        raise ValueError(MESSAGES["positive"])
     if backend == "numpy":
         from hocbf.backends.numpy_backend import NumpyFunction
 
@@ -63,4 +68,4 @@ def evaluator(fn: ca.Function, backend: str = "numpy", shapes: dict[str, tuple[i
         from hocbf.backends.casadi_backend import CasadiMapFunction
 
         return CasadiMapFunction(fn, shapes, row_names=row_names, positive=positive)
-    raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+    raise ValueError(MESSAGES["backend"].format(got=backend, choices=BACKENDS))

@@ -12,6 +12,7 @@ from hocbf.backends._pysource import NUMPY_NAMESPACE, generate_source, output_sh
 from hocbf.errors import NonFiniteInputError, ShapeError
 
 MESSAGES = {
+    "function": "expected a casadi.Function, got {got}",
     "n_inputs": "{fn} takes {count} inputs {names}, got {got}",
     "input_shape": "input {name!r} must have shape (B, {size}) or ({size},), got {shape}",
     "batch": "input {name!r} has batch size {got}, others have {expected}",
@@ -145,7 +146,7 @@ class BatchedFunction:
     def __init__(self, fn: ca.Function, shapes: dict[str, tuple[int, ...]] | None = None,
                  row_names: Sequence[str] | None = None, positive: PositiveChecks | None = None):
         if not isinstance(fn, ca.Function):
-            raise TypeError(f"expected a casadi.Function, got {type(fn).__name__}")
+            raise TypeError(MESSAGES["function"].format(got=type(fn).__name__))
         if not fn.is_a("SXFunction"):
             fn = fn.expand()
         self._fn = fn
