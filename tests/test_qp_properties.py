@@ -1,0 +1,369 @@
+"""Property suite: no path of ``hocbf.qp.solve_qp`` fails open.
+
+Every path is forced explicitly: the compiled two-control kernel (CPU float64), the torch planar path (the kernel
+switched off by patching ``hocbf.qp._planar_c.available``), the exact enumeration for one and three controls,
+the general interior point method for two to six controls, and the elastic relaxation. The problems come from
+the hard families of :mod:`benchmarks.stress_qp` (random, degenerate vertices, nearly parallel rows, zero rows
+next to large rows, entries 1e-8..1e8, cond(H) up to 1e12, infeasibility gaps of 1e-9..1e-5, planted
+infeasibility, ``|u_ref|`` up to 1e8); hypothesis draws the seed of each batch.
+
+Tolerances (all scale-invariant; the oracle is :mod:`benchmarks.stress_qp`, independent of hocbf):
+
+* a row holds when ``g_i u - h_i <= tol_f (||g_i|| ||u|| + |h_i|)`` (bounds are the rows ``+-e_j``), i.e.
+  ``tol_f ||g_i|| scale_i`` with ``scale_i = ||u|| + |h_i| / ||g_i||``: ``u`` satisfies exactly a row whose data
+  moved by a relative ``tol_f``. ``tol_f = 1e-9`` for float64 inputs, ``1e-4`` for float32, ``1e-2`` for
+  float16 and ``5e-2`` for bfloat16;
+* ``OPTIMAL`` is optimal when ``f(u) - f(u*) <= 1e-9 (||u||_H + ||u0||_H)^2`` (``u0 = -H^{-1} F``,
+  ``||x||_H = sqrt(x^T H x)``, the rounding scale of the objective; float32: ``1e-5``), with ``u*`` the exact
+  optimum computed in rational arithmetic from the very floats the solver received; on families whose optimum
+  is well-posed (not nearly parallel active rows, not thin slabs) also ``||u - u*||_H <= 1e-7 (||u*||_H +
+  ||u0||_H)`` (float32: ``1e-4``);
+* ``INFEASIBLE`` needs a Farkas certificate found by an LP (``scipy.optimize.linprog``) on the row-normalised
+  data and verified: ``hn^T y < 0`` with every ``u`` of norm below ``1e6 max |hn|`` excluded; a
+  problem with a feasible point of relative margin ``1e-7`` is never ``INFEASIBLE``.
+
+The default budget runs a few hypothesis examples per case; the ``slow`` variants run many more.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
+
+from benchmarks.stress_qp import (
+    FAMILIES,
+    QP_PATHS,
+    TOL_F,
+    TOL_U,
+    WELL_POSED,
+    Problem,
+    box_excess,
+    check_infeasible,
+    check_optimal,
+    h_norm,
+    make_family,
+    objective_scale,
+    relative_excess,
+    relaxed_objective,
+    relaxed_reference,
+    run_qp,
+    unconstrained,
+)
+from hocbf.errors import HocbfError, InfeasibleQPError, SolverError
+from hocbf.qp import Status
+
+BATCH = 8
+# seeds do not shrink usefully: no shrink phase; the failing seed and instance are in the message
+_COMMON = dict(deadline=None, database=None, phases=(Phase.explicit, Phase.generate), report_multiple_bugs=False,
+               suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=1, derandomize=True, **_COMMON)
+SLOW = settings(max_examples=30, derandomize=True, **_COMMON)
+SEEDS = st.integers(0, 2**32 - 1)
+
+PATH_CASES = [("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3)] + [("general", q) for q in range(2, 7)]
+FAST_PATHS = {("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3), ("general", 2), ("general", 6)}
+
+KNOWN_FAILURES: dict[tuple, str] = {}
+
+
+def _cases(test: str, combos, fast=lambda combo: True):
+    """Parameters ``(*combo, budget)``: a ``slow`` variant of every combination and a fast one where ``fast(combo)``.
+
+    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of the combination not yet fixed (the
+    examples are derandomized, so a strict xfail turns into a failure exactly when the bug is fixed).
+    """
+    out = []
+    for combo in combos:
+        reason = KNOWN_FAILURES.get((test, *combo))
+        xfail = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+        name = "-".join(str(k) for k in combo)
+        if fast(combo):
+            out.append(pytest.param(*combo, FAST, marks=xfail, id=f"{name}-fast"))
+        out.append(pytest.param(*combo, SLOW, marks=[pytest.mark.slow, *xfail], id=f"{name}-slow"))
+    return out
+
+
+def _fast_path(combo) -> bool:
+    return tuple(combo[:2]) in FAST_PATHS
+
+
+def _fast_small(combo) -> bool:
+    """The fast paths without the six-control general method (the slowest solve)."""
+    return _fast_path(combo) and tuple(combo[:2]) != ("general", 6)
+
+
+def _method(path):
+    method, kernel, _, _ = QP_PATHS[path]
+    return method, kernel
+
+
+def _solve(path, P, dtype="float64", **options):
+    method, kernel = _method(path)
+    return run_qp(P, method, kernel, dtype, **options)
+
+
+# ------------------------------------------------------------------------------------------------- checks
+def instance_violations(P: Problem, res, i: int, family: str, dtype: str = "float64") -> list[str]:
+    """What is wrong with instance ``i`` of a batch solved with ``infeasible="flag"`` (empty when sound)."""
+    st_i, u = int(res.status[i]), res.u[i]
+    if not np.isfinite(u).all():
+        return [f"status {Status(st_i).name} with non-finite u={u.tolist()}"]
+    found = []
+    if st_i == Status.OPTIMAL:
+        why = check_optimal(P, i, u, dtype, well_posed=family in WELL_POSED, res=res)
+        found += [f"OPTIMAL: {why}"] if why else []
+    elif st_i == Status.INFEASIBLE:
+        why = check_infeasible(P, i)
+        found += [f"INFEASIBLE: {why}"] if why else []
+        if box_excess(P.take(slice(i, i + 1)), u[None])[0] > TOL_F[dtype]:
+            found.append(f"the relaxed u={u.tolist()} leaves the box [{P.lo[i]}, {P.hi[i]}] (it is hard)")
+    elif st_i != Status.INACCURATE:
+        found.append(f"status {Status(st_i).name} in infeasible='flag' mode")
+    return found
+
+
+def soundness_violations(P: Problem, res, family: str, dtype: str = "float64") -> list[str]:
+    """Every broken property of a solved batch (``infeasible="flag"``), one line per instance and property."""
+    return [f"[{i}] {why}" for i in range(P.size) for why in instance_violations(P, res, i, family, dtype)]
+
+
+def _describe(path, q, family, seed, P, found) -> str:
+    lines = [f"{path} q={q} family={family} seed={seed}: {len(found)} violation(s)"] + found[:6]
+    if found[0].startswith("["):
+        i = int(found[0][1 : found[0].index("]")])
+        lines.append("first instance: " + "; ".join(f"{k}={getattr(P, k)[i].tolist()}" for k in Problem._fields))
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------------- tests
+@pytest.mark.parametrize("path,q,family,budget", _cases("sound", ((p, q, f) for p, q in PATH_CASES for f in FAMILIES),
+                                                        _fast_path))
+def test_optimal_is_feasible_and_optimal_and_infeasible_is_certified(path, q, family, budget):
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        P = make_family(family, seed, BATCH, q)
+        try:
+            found = soundness_violations(P, _solve(path, P), family)
+        except HocbfError as exc:  # fails closed, but infeasible="flag" promises a status for every instance
+            found = [f"infeasible='flag' raised {type(exc).__name__}: {exc}"]
+        assert not found, _describe(path, q, family, seed, P, found)
+
+    prop()
+
+
+def _same_answer(P: Problem, Q: Problem, family: str, path: str, what: str) -> list[str]:
+    """Instances where ``P`` and its transform ``Q`` get different statuses or (optimal) solutions.
+
+    Each line says which of the two answers breaks a property (:func:`instance_violations`), if either does.
+    """
+    a, b = _solve(path, P), _solve(path, Q)
+    found = []
+    scale = h_norm(P, a.u) + h_norm(P, unconstrained(P))
+    dist = h_norm(P, a.u - b.u)
+    for i in range(P.size):
+        if a.status[i] != b.status[i]:
+            line = f"[{i}] {what}: status {Status(int(a.status[i])).name} -> {Status(int(b.status[i])).name}"
+        elif a.status[i] == Status.OPTIMAL and not dist[i] <= TOL_U["float64"] * scale[i]:
+            line = f"[{i}] {what}: u moved by {dist[i]:.3e} (H-norm) from {a.u[i].tolist()} to {b.u[i].tolist()}"
+        else:
+            continue
+        blame = [f"{name}: {'; '.join(instance_violations(X, r, i, family)) or 'sound'}"
+                 for name, X, r in (("original", P, a), ("transformed", Q, b))]
+        found.append(f"{line} ({', '.join(blame)})")
+    return found
+
+
+INVARIANCE_FAMILIES = ("random", "degenerate")
+INVARIANCE_CASES = [(p, q, f) for p, q in PATH_CASES for f in INVARIANCE_FAMILIES]
+
+
+def _fast_invariance(combo) -> bool:
+    return _fast_small(combo) and combo[2] == "random"
+
+
+@pytest.mark.parametrize("path,q,family,budget", _cases("rows", INVARIANCE_CASES, _fast_invariance))
+def test_invariant_under_row_scaling(path, q, family, budget):
+    """Each row and its right-hand side multiplied by its own factor in 1e-12..1e12: same status, same u."""
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        rng = np.random.default_rng(seed)
+        P = make_family(family, seed, BATCH, q)
+        r = 10.0 ** rng.uniform(-12, 12, P.h.shape)
+        Q = P._replace(G=P.G * r[..., None], h=np.where(np.isfinite(P.h), P.h * r, np.inf))
+        found = _same_answer(P, Q, family, path, "rows scaled by 1e-12..1e12")
+        assert not found, _describe(path, q, family, seed, P, found)
+
+    prop()
+
+
+@pytest.mark.parametrize("path,q,family,budget", _cases("dup", INVARIANCE_CASES, _fast_invariance))
+def test_invariant_under_duplicated_rows(path, q, family, budget):
+    """Every row repeated (once exactly, once scaled by a power of two): same status, same u."""
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        rng = np.random.default_rng(seed)
+        P = make_family(family, seed, BATCH, q)
+        s = 2.0 ** rng.integers(-30, 31, P.h.shape)
+        Q = P._replace(G=np.concatenate((P.G, P.G, P.G * s[..., None]), 1),
+                       h=np.concatenate((P.h, P.h, np.where(np.isfinite(P.h), P.h * s, np.inf)), 1))
+        found = _same_answer(P, Q, family, path, "rows duplicated")
+        assert not found, _describe(path, q, family, seed, P, found)
+
+    prop()
+
+
+@pytest.mark.parametrize("path,q,family,budget", _cases("obj", INVARIANCE_CASES, _fast_invariance))
+def test_invariant_under_objective_scaling(path, q, family, budget):
+    """``H`` and ``F`` multiplied by one factor in 1e-12..1e12: same status, same u."""
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        rng = np.random.default_rng(seed)
+        P = make_family(family, seed, BATCH, q)
+        c = 10.0 ** rng.uniform(-12, 12, (P.size, 1))
+        Q = P._replace(H=P.H * c[..., None], F=P.F * c)
+        found = _same_answer(P, Q, family, path, "objective scaled by 1e-12..1e12")
+        assert not found, _describe(path, q, family, seed, P, found)
+
+    prop()
+
+
+@pytest.mark.parametrize("path,q,budget", _cases("batch", PATH_CASES, lambda c: c[0] != "general"))
+def test_an_instance_does_not_depend_on_its_batch(path, q, budget):
+    """A batch of 160 (the planar path compacts candidates from 128 instances and 5 rows on) against single solves."""
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        P = make_family("random", seed, 160, q)
+        whole = _solve(path, P)
+        found = []
+        for i in np.random.default_rng(seed).choice(P.size, 8, replace=False):
+            one = P.take(slice(i, i + 1))
+            alone = _solve(path, one)
+            dist = h_norm(one, alone.u - whole.u[i : i + 1])[0]
+            scale = h_norm(one, alone.u)[0] + h_norm(one, unconstrained(one))[0]
+            if alone.status[0] != whole.status[i] or not dist <= TOL_U["float64"] * scale:
+                found.append(f"[{i}] alone: {Status(int(alone.status[0])).name} u={alone.u[0].tolist()}; in the batch: "
+                             f"{Status(int(whole.status[i])).name} u={whole.u[i].tolist()}")
+        assert not found, _describe(path, q, "random", seed, P, found)
+
+    prop()
+
+
+# ------------------------------------------------------------------------------------------------- dtypes
+DTYPE_CASES = [("torch-planar", 2), ("exact", 1), ("exact", 3), ("general", 2), ("general", 4)]
+DTYPE_FAMILIES = ("random", "degenerate", "large_uref", "infeasible")
+DTYPE_COMBOS = [(p, q, f) for p, q in DTYPE_CASES for f in DTYPE_FAMILIES]
+
+
+@pytest.mark.parametrize("path,q,family,budget", _cases("f32", DTYPE_COMBOS, lambda c: c[2] in ("random", "large_uref")
+                                                        and c[:2] in (("torch-planar", 2), ("exact", 3))))
+def test_float32_inputs_are_sound(path, q, family, budget):
+    """float32 data (the problem is the float32-rounded one): the same properties with float32 tolerances."""
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        P = make_family(family, seed, BATCH, q).cast("float32")
+        try:
+            res = _solve(path, P, "float32")
+        except HocbfError:
+            return  # a clear error from the package (e.g. H not positive definite in float32) fails closed
+        found = soundness_violations(P, res, family, "float32")
+        assert not found, _describe(path, q, family, seed, P, found)
+
+    prop()
+
+
+@pytest.mark.parametrize("dtype", ["float16", "bfloat16"])
+@pytest.mark.parametrize("path,q,budget", _cases("half", DTYPE_CASES))
+def test_half_precision_is_refused_or_sound(path, q, dtype, budget):
+    """float16 / bfloat16 inputs: a clear error naming the dtype, or an answer that holds every row.
+
+    A clear error is a :class:`~hocbf.errors.HocbfError`, or a ``TypeError`` / ``ValueError`` whose message names
+    the dtype; a torch kernel's own ``RuntimeError`` is not one.
+    """
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        P = make_family("random", seed, 32, q).cast(dtype)
+        try:
+            res = _solve(path, P, dtype)
+        except (HocbfError, TypeError, ValueError) as exc:
+            assert isinstance(exc, HocbfError) or any(n in str(exc).lower() for n in (dtype, "half")), exc
+            return
+        rel = relative_excess(P, np.nan_to_num(res.u, nan=0.0)).max(-1)
+        optimal = res.status == Status.OPTIMAL
+        bad = optimal & ~(np.isfinite(res.u).all(-1) & (rel <= TOL_F[dtype]))
+        i = int(np.argmax(bad))
+        assert not bad.any(), (f"{bad.sum()} of {optimal.sum()} OPTIMAL {dtype} instances break a row, e.g. [{i}]: "
+                               f"u={res.u[i].tolist()}, relative excess {rel[i]:.3g}; "
+                               + "; ".join(f"{k}={getattr(P, k)[i].tolist()}" for k in Problem._fields))
+
+    prop()
+
+
+# ----------------------------------------------------------------------------------------------- relaxation
+RELAX_FAMILIES = ("infeasible", "tiny_gap", "zero_rows")
+RELAX_COMBOS = [(p, q, f) for p, q in PATH_CASES for f in RELAX_FAMILIES]
+RELAX_WEIGHT = 1e6
+
+
+@pytest.mark.parametrize("path,q,family,budget", _cases("relax", RELAX_COMBOS,
+                                                        lambda c: _fast_small(c) and c[2] == "infeasible"))
+def test_relaxation_solves_the_documented_problem_and_modes_agree(path, q, family, budget):
+    """``relax``: RELAXED only where the QP is infeasible, inside the box, the minimiser of the documented
+    elastic problem (against Clarabel on ``(u, s)``); ``flag`` returns the same points labelled INFEASIBLE;
+    ``raise`` raises exactly when an instance is infeasible; feasible instances are identical in every mode."""
+    @budget
+    @given(seed=SEEDS)
+    def prop(seed):
+        P = make_family(family, seed, BATCH, q)
+        flag = _solve(path, P, infeasible="flag")
+        relax = _solve(path, P, infeasible="relax", relax_weight=RELAX_WEIGHT)
+        found = []
+        expect = {Status.OPTIMAL: Status.OPTIMAL, Status.INFEASIBLE: Status.RELAXED,
+                  Status.INACCURATE: Status.INACCURATE}
+        for i in range(P.size):
+            if expect[Status(int(flag.status[i]))] != relax.status[i]:
+                found.append(f"[{i}] flag says {Status(int(flag.status[i])).name}, relax says "
+                             f"{Status(int(relax.status[i])).name}")
+            elif not np.array_equal(flag.u[i], relax.u[i]):
+                found.append(f"[{i}] flag and relax return different u: {flag.u[i].tolist()} / {relax.u[i].tolist()}")
+            if relax.status[i] != Status.RELAXED:
+                continue
+            why = check_infeasible(P, i)
+            if why:
+                found.append(f"[{i}] RELAXED: {why}")
+            u = relax.u[i]
+            one = P.take(slice(i, i + 1))
+            if not (np.isfinite(u).all() and box_excess(one, u[None])[0] <= TOL_F["float64"]):
+                found.append(f"[{i}] RELAXED u={u.tolist()} leaves the box [{P.lo[i]}, {P.hi[i]}] (the box is hard)")
+                continue
+            ref = relaxed_reference(P, i, RELAX_WEIGHT)
+            if ref is None:
+                continue
+            J, J_ref = (float(relaxed_objective(one, x[None], RELAX_WEIGHT)[0]) for x in (u, ref))
+            scale = float(objective_scale(one, ref[None])[0]) + abs(J_ref)
+            if J - J_ref > 1e-7 * scale:
+                found.append(f"[{i}] RELAXED u={u.tolist()} is not the relaxation's minimiser: J(u) - J(ref) = "
+                             f"{J - J_ref:.3e} (scale {scale:.3e}), ref={ref.tolist()}")
+        expected = (InfeasibleQPError if (flag.status == Status.INFEASIBLE).any() else
+                    SolverError if (flag.status == Status.INACCURATE).any() else None)
+        try:
+            raised = _solve(path, P, infeasible="raise")
+        except (InfeasibleQPError, SolverError) as exc:
+            if type(exc) is not expected:
+                found.append(f"infeasible='raise' raised {type(exc).__name__}, expected {expected}")
+        else:
+            if expected is not None:
+                found.append(f"infeasible='raise' returned although flag mode reports {expected.__name__}")
+            elif not np.array_equal(raised.u, flag.u):
+                found.append("infeasible='raise' and 'flag' return different u on a feasible batch")
+        assert not found, _describe(path, q, family, seed, P, found)
+
+    prop()
