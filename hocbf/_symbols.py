@@ -140,9 +140,11 @@ def check_positive(theta: np.ndarray, checks: Sequence[tuple[int, str, str, str]
     ``theta`` has shape (k,) or (B, k); the message names the parameter and its first offending value.
     """
     for i, name, what, why in checks:
-        column = theta[..., i]
-        if not (column > 0 if column.ndim == 0 else np.all(column > 0)):
-            value = np.ravel(column)[np.argmax(~(np.ravel(column) > 0))]
+        if theta.ndim == 1 and theta.item(i) > 0:         # the one-state fast path: no array temporaries
+            continue
+        column = np.ravel(theta[..., i])
+        if not np.all(column > 0):
+            value = column[np.argmax(~(column > 0))]
             raise PenaltyError(MESSAGES["positive_param"].format(name=name, what=what, value=float(value), why=why))
 
 
