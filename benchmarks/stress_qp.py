@@ -40,7 +40,6 @@ import os
 import platform
 import sys
 import time
-import traceback
 from collections import Counter
 from fractions import Fraction
 from pathlib import Path
@@ -785,6 +784,7 @@ OUTCOMES = (
     "INFEASIBLE BUT FEASIBLE (false alarm)",
     "inaccurate",
     "relaxed output violates the box",
+    "error raised (fail-closed)",
     "NaN",
     "crash",
 )
@@ -904,18 +904,28 @@ def filter_problem(P: Problem, H: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
     return problem, u_ref
 
 
-def classify_filter(P: Problem, u_ref: np.ndarray, flt: LinearRowsFilter, rng, sample: float,
-                    budget: Counter) -> list[str]:
-    """Outcome of each instance of a :func:`filter_problem` through one filter backend (per-instance calls)."""
+def _exception_outcome(exc: Exception, messages: dict) -> str:
+    """``"error raised (fail-closed)"`` for the package's own errors, else ``"crash"``; keeps the first message."""
     from hocbf.errors import HocbfError
 
+    outcome = "error raised (fail-closed)" if isinstance(exc, HocbfError) else "crash"
+    messages.setdefault(outcome, f"{type(exc).__name__}: {exc}")
+    return outcome
+
+
+def classify_filter(P: Problem, u_ref: np.ndarray, flt: LinearRowsFilter, rng, sample: float,
+                    budget: Counter, messages: dict) -> list[str]:
+    """Outcome of each instance of a :func:`filter_problem` through one filter backend (per-instance calls).
+
+    ``messages`` receives the first message of each exception outcome.
+    """
     tol_f = TOL_F["float64"]
     out = []
     for i in range(P.size):
         try:
             _, res = flt.solve(P.G[i], P.h[i], u_ref[i])
-        except HocbfError as exc:
-            out.append("crash" if "infeasible" not in type(exc).__name__.lower() else "infeasible, not checked")
+        except Exception as exc:  # noqa: BLE001 - every exception is a finding
+            out.append(_exception_outcome(exc, messages))
             continue
         one = P.take(slice(i, i + 1))
         u = res.u[None]
@@ -948,37 +958,52 @@ def _batch_sizes(total: int, batch: int):
         yield min(batch, total - start)
 
 
+def _classify_batch(P: Problem, path: str, rng, args, budget: Counter, messages: dict) -> list[str]:
+    """Solve a batch on ``path`` and classify it; a batch that raises is re-solved instance by instance."""
+    method, kernel, dtype, _ = QP_PATHS[path]
+    try:
+        return classify(P, run_qp(P, method, kernel, dtype), dtype, rng, args.sample, budget)
+    except Exception:  # noqa: BLE001 - attributed instance by instance below
+        pass
+    out = []
+    for i in range(P.size):
+        one = P.take(slice(i, i + 1))
+        try:
+            res = run_qp(one, method, kernel, dtype)
+        except Exception as exc:  # noqa: BLE001 - every exception is a finding
+            out.append(_exception_outcome(exc, messages))
+            continue
+        out += classify(one, res, dtype, rng, args.sample, budget)
+    return out
+
+
 def run(args) -> dict:
-    """Every path x family; returns ``{(path, q, family): Counter(outcome -> count)}`` and crash examples."""
+    """Every path x family: ``{"counts": {(path, q, family): Counter(outcome -> count)}, "messages": {...}}``."""
     rng = np.random.default_rng(args.seed)
     counts: dict[tuple[str, int, str], Counter] = {}
-    crashes: dict[tuple[str, int, str], str] = {}
+    messages: dict[tuple[str, int, str], dict] = {}
     per_family = max(1, args.instances // len(FAMILIES))
-    for path, (method, kernel, dtype, qs) in QP_PATHS.items():
+    for path, (_, _, dtype, qs) in QP_PATHS.items():
         if args.paths and path not in args.paths:
             continue
         for q in qs:
             for fam in FAMILIES:
                 key = (path, q, fam)
-                counts[key] = Counter()
+                counts[key], messages[key] = Counter(), {}
                 budget = Counter(reference=args.references, farkas=args.references)
-                n_q = max(1, per_family // len(qs))
-                for n in _batch_sizes(n_q, args.batch):
+                for n in _batch_sizes(max(1, per_family // len(qs)), args.batch):
                     P = make_family(fam, int(rng.integers(2**63)), n, q).cast(dtype)
-                    try:
-                        res = run_qp(P, method, kernel, dtype)
-                    except Exception:  # noqa: BLE001 - every exception is a finding
-                        crashes.setdefault(key, traceback.format_exc(limit=1).strip().splitlines()[-1])
-                        counts[key]["crash"] += n
-                        continue
-                    for outcome in classify(P, res, dtype, rng, args.sample, budget):
-                        counts[key][outcome] += 1
+                    counts[key].update(_classify_batch(P, path, rng, args, budget, messages[key]))
                 print(f"{path:18s} q={q} {fam:16s} {dict(counts[key])}", flush=True)
-    run_filters(args, rng, counts, crashes)
-    return {"counts": counts, "crashes": crashes}
+    run_filters(args, rng, counts, messages)
+    return {"counts": counts, "messages": messages}
 
 
-def run_filters(args, rng, counts, crashes) -> None:
+#: rows of the benchmark's filters (the two-control families have at most six)
+FILTER_ROWS = 6
+
+
+def run_filters(args, rng, counts, messages) -> None:
     """The SafetyFilter backends on the two-control families (identity weight, box of half-width 3)."""
     total = args.filter_instances
     if total <= 0:
@@ -988,20 +1013,32 @@ def run_filters(args, rng, counts, crashes) -> None:
     for path in FILTER_PATHS:
         if args.paths and path not in args.paths:
             continue
-        flt = LinearRowsFilter(5, path.split("-")[1], H=H, u_min=lo, u_max=hi)
+        flt = LinearRowsFilter(FILTER_ROWS, path.split("-")[1], H=H, u_min=lo, u_max=hi)
         for fam in FAMILIES:
             key = (path, 2, fam)
-            counts[key] = Counter()
+            messages[key] = {}
             budget = Counter(reference=args.references, farkas=args.references)
             n = per_family if path != "filter-cvxpy" else max(1, per_family // 10)
             P, u_ref = filter_problem(make_family(fam, int(rng.integers(2**63)), n, 2, hessian=H), H, lo, hi)
-            try:
-                outcomes = classify_filter(P, u_ref, flt, rng, args.sample, budget)
-            except Exception:  # noqa: BLE001 - every exception is a finding
-                crashes.setdefault(key, traceback.format_exc(limit=1).strip().splitlines()[-1])
-                outcomes = ["crash"] * n
-            counts[key].update(outcomes)
+            counts[key] = Counter(classify_filter(P, u_ref, flt, rng, 1.0, budget, messages[key]))
             print(f"{path:18s} q=2 {fam:16s} {dict(counts[key])}", flush=True)
+
+
+def _code_state() -> str:
+    """The commit of the hocbf being measured and whether its ``hocbf/`` differs from it."""
+    import subprocess
+
+    import hocbf
+
+    root = Path(hocbf.__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--", "hocbf"], capture_output=True,
+                               text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return f"hocbf from {root} (not a git checkout)"
+    return f"hocbf at commit {head}" + (" with uncommitted changes in hocbf/" if dirty else "")
 
 
 def _versions() -> str:
@@ -1016,8 +1053,13 @@ def _versions() -> str:
             f"SciPy {scipy.__version__}")
 
 
+def _cell(c: Counter, outcome: str, bad) -> str:
+    return f"**{c[outcome]}**" if outcome in bad and c[outcome] else str(c[outcome])
+
+
 def markdown(results: dict, args, command: str, wall: float) -> str:
-    counts, crashes = results["counts"], results["crashes"]
+    """The results file: provenance, goal, totals per path, the path x family x outcome table, exceptions."""
+    counts, messages = results["counts"], results["messages"]
     bad = ("OPTIMAL BUT VIOLATING (fail-open)", "NaN", "crash")
     totals = Counter()
     for c in counts.values():
@@ -1032,28 +1074,44 @@ def markdown(results: dict, args, command: str, wall: float) -> str:
         f"- machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} CPUs visible (shared)",
         f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
+        f"- code: {_code_state()}",
         f"- versions: {_versions()}",
         f"- wall time: {wall:.0f} s",
         f"- instances: {sum(totals.values())} (QP paths: {args.instances} per path, filter paths: "
-        f"{args.filter_instances} per backend, cvxpy a tenth of it); reference solves per cell at most "
-        f"{args.references}, sample rate of certified instances {args.sample}",
-        f"- tolerances: feasibility `tol_f` {TOL_F}, objective {TOL_OBJ}, "
-        f"infeasibility margin {MARGIN} (see the module docstring of `benchmarks/stress_qp.py`)",
+        f"{args.filter_instances} per backend, cvxpy a tenth of it); exact-reference and Farkas solves per cell "
+        f"at most {args.references}; certified QP instances re-checked against the exact reference at rate "
+        f"{args.sample}, filter instances (no multipliers to certify) all up to the cap",
+        f"- tolerances: feasibility `tol_f` {TOL_F}, objective {TOL_OBJ}, infeasibility margin {MARGIN}",
+        "",
+        "Outcomes: *optimal, verified*: every row holds to `tol_f` and the weak-duality bound from the solver's "
+        "multipliers, or the exact rational optimum, puts the objective within `TOL_OBJ`; *not checked*: beyond "
+        "the cap of reference solves; *fail-open*: OPTIMAL with a row broken beyond `tol_f`; *suboptimal*: "
+        "feasible, objective above the exact optimum's; *infeasible, verified*: an LP Farkas certificate; "
+        "*borderline*: neither a certificate nor a feasible point with margin; *false alarm*: a feasible point "
+        "(the flagged relaxation's own, or one with margin) exists; *error raised*: a `hocbf.errors` exception "
+        "(fails closed, but `infeasible='flag'` promises a status); *crash*: any other exception. Definitions "
+        "in the module docstring of `benchmarks/stress_qp.py`.",
         "",
         "Totals: " + ", ".join(f"{o}: {totals[o]}" for o in used),
         "",
         "Goal met: " + ("**yes**" if not any(totals[o] for o in bad) else
                         "**no** (" + ", ".join(f"{totals[o]} {o}" for o in bad if totals[o]) + ")"),
         "",
-        "| path | q | family | " + " | ".join(used) + " |",
-        "|---|---|---|" + "---|" * len(used),
+        "| path | " + " | ".join(used) + " |",
+        "|---|" + "---|" * len(used),
     ]
+    per_path: dict[str, Counter] = {}
+    for (path, _, _), c in counts.items():
+        per_path.setdefault(path, Counter()).update(c)
+    for path, c in per_path.items():
+        lines.append(f"| {path} | " + " | ".join(_cell(c, o, bad) for o in used) + " |")
+    lines += ["", "| path | q | family | " + " | ".join(used) + " |", "|---|---|---|" + "---|" * len(used)]
     for (path, q, fam), c in counts.items():
-        cells = [(f"**{c[o]}**" if o in bad and c[o] else str(c[o])) for o in used]
-        lines.append(f"| {path} | {q} | {fam} | " + " | ".join(cells) + " |")
-    if crashes:
-        lines += ["", "Crashes (first exception per cell):", ""]
-        lines += [f"- {path} q={q} {fam}: `{msg}`" for (path, q, fam), msg in crashes.items()]
+        lines.append(f"| {path} | {q} | {fam} | " + " | ".join(_cell(c, o, bad) for o in used) + " |")
+    raised = [(key, outcome, msg) for key, per in messages.items() for outcome, msg in per.items()]
+    if raised:
+        lines += ["", "Exceptions (the first of each kind per cell):", ""]
+        lines += [f"- {path} q={q} {fam}, {outcome}: `{msg}`" for (path, q, fam), outcome, msg in raised]
     return "\n".join(lines) + "\n"
 
 
