@@ -52,7 +52,8 @@ from hocbf.errors import (
 )
 from hocbf.system import pack_named
 
-__all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES", "CHECK_TOL"]
+__all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES", "CHECK_TOL",
+           "MAX_RELAX_RATIO"]
 
 SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
@@ -200,9 +201,12 @@ class SafetyFilter:
     clf : CLF or sequence of CLF, optional
         Relaxed CLF rows; each adds a slack variable to the QP.
     relax_weight : float
-        Weight of the squared row violation in the relaxation.
+        Weight of the squared row violation in the relaxation (violations in row units). Any ``H`` and weight
+        solve (the relaxed QP is scaled); where ``relax_weight |A_i|^2 / lambda_min(H)`` is beyond what float64
+        resolves and no solver succeeds, the row's weight is capped at the ratio :data:`MAX_RELAX_RATIO`.
     conic : {"daqp", "qpoases", "osqp"}
-        CasADi conic solver of ``solver="casadi"`` and of the relaxation of ``solver="exact"``.
+        CasADi conic solver of ``solver="casadi"`` and the first one tried for the relaxation of
+        ``solver="exact"`` (then the others).
     compile : {"auto", True, False}
         ``solver="exact"``: compile the Function to C. ``"auto"``: compile, and when that fails (no compiler,
         a failing compiler, an unusable cache) warn once (:class:`~hocbf.errors.CompileWarning`) and let the
@@ -216,9 +220,10 @@ class SafetyFilter:
     A filter keeps fixed work buffers, so one instance must not be called from several threads at once.
 
     Numerics are scale-invariant where it matters for safety: scaling a row (by 1e-12 or 1e12) changes no
-    status and no control beyond rounding, and no feasibility tolerance is relative to ``|u_ref|``, so an
-    infeasible QP stays infeasible when ``u_ref`` is huge. ``u_min = +inf`` or ``u_max = -inf`` (no control
-    at all) and NaN bounds are refused at construction.
+    status and no control of a feasible QP beyond rounding (a relaxed control does change: violations are
+    weighed in row units), the exact solver's answers do not depend on the conditioning of ``H``, and no
+    feasibility tolerance is relative to ``|u_ref|``, so an infeasible QP stays infeasible when ``u_ref`` is
+    huge. ``u_min = +inf`` or ``u_max = -inf`` (no control at all) and NaN bounds are refused at construction.
 
     Examples
     --------
