@@ -32,13 +32,9 @@ whose result violates the constraints is reported as failed even if the solver c
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 import time
-import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -48,6 +44,8 @@ import casadi as ca
 import numpy as np
 
 from examples.vehicle.model import U_MAX, expert_model
+from hocbf._compiled import build_library, compiler_available, warn_fallback
+from hocbf.errors import CompileError
 
 __all__ = [
     "HORIZON", "DT", "EXPERT_RADIUS", "HARD_RADIUS", "LANE_BOUND", "SPEED_REF", "V_MAX", "DELTA_MAX",
@@ -73,7 +71,6 @@ PASS_RAMP = 2.0         #: length scale of its smooth on/off ramps (m)
 VIOLATION_TOL = 1e-5    #: largest accepted constraint violation of a returned solution
 SOLVERS = ("fatrop", "ipopt")
 
-CACHE_ENV = "HOCBF_CACHE"  #: environment variable overriding the cache folder of compiled NMPC solvers
 _CFLAGS = ("-O1",)      # keeps the one-off compile of the NMPC's functions at about 20 s
 
 _NX, _NU = 7, 2         # expert model states (s, d, mu, v, delta, a, omega), controls (jerk, steer_acc)
@@ -326,7 +323,7 @@ class NMPC:
     @property
     def compiled(self) -> bool:
         """Whether the fast path runs generated C code (falls back to the virtual machine without a compiler)."""
-        return self._compiled and _compiler() is not None
+        return self._compiled and compiler_available()
 
     # ------------------------------------------------------------------ guesses
     def initial_guess(self, x0, kappa=0.0) -> np.ndarray:
@@ -455,21 +452,13 @@ class NMPC:
         return disks
 
 
-def _compiler() -> str | None:
-    return shutil.which("gcc") or shutil.which("cc")
-
-
 def _compiled_library(solver: ca.Function, cache_dir) -> Path | None:
-    """Generate C for the NLP functions of ``solver``, compile once, cache by the hash of the source.
+    """Generate C for the NLP functions of ``solver`` and build it with the package's verified compiler driver.
 
-    Returns None (and warns) when no C compiler is available or compiling fails.
+    The library lives in the private per-user cache of :func:`hocbf._compiled.build_library` (or ``cache_dir``,
+    which must be private too), named by the sha256 of source, compiler and flags, and verified before it is used.
+    Returns None after one warning when no compiler is available, compiling fails or the cache is unusable.
     """
-    compiler = _compiler()
-    if compiler is None:
-        warnings.warn("no C compiler found: the NMPC runs uncompiled", RuntimeWarning, stacklevel=3)
-        return None
-    root = Path(cache_dir or os.environ.get(CACHE_ENV) or Path.home() / ".cache" / "hocbf") / "nmpc"
-    root.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         source = Path(tmp) / "nmpc_nlp.c"
         cwd = os.getcwd()
@@ -478,17 +467,9 @@ def _compiled_library(solver: ca.Function, cache_dir) -> Path | None:
             solver.generate_dependencies(source.name)
         finally:
             os.chdir(cwd)
-        text = source.read_bytes()
-        key = hashlib.sha256(text + ca.__version__.encode() + " ".join(_CFLAGS).encode()).hexdigest()[:16]
-        library = root / f"nmpc_{key}.so"
-        if library.is_file():
-            return library
-        partial = root / f"nmpc_{key}.{os.getpid()}.so"
-        cmd = [compiler, "-fPIC", "-shared", *_CFLAGS, str(source), "-o", str(partial)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if proc.returncode != 0:
-            warnings.warn(f"compiling the NMPC failed, running uncompiled: {proc.stderr[-500:]}", RuntimeWarning,
-                          stacklevel=3)
-            return None
-        partial.replace(library)                                 # atomic: concurrent builders agree
-    return library
+        text = source.read_text()
+    try:
+        return build_library(text, "nmpc_nlp", flags=_CFLAGS, directory=cache_dir)
+    except CompileError as error:
+        warn_fallback(error, purpose="the compiled NMPC", fallback="the CasADi virtual machine", stacklevel=4)
+        return None
