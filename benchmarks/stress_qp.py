@@ -51,6 +51,7 @@ __all__ = [
     "Problem",
     "FAMILIES",
     "make_family",
+    "planted_degenerate",
     "TOL_F",
     "TOL_OBJ",
     "TOL_U",
@@ -176,11 +177,12 @@ def family_random(rng, B: int, q: int, hessian=None) -> Problem:
     return _random(rng, B, q, hessian=hessian)
 
 
-def family_degenerate(rng, B: int, q: int, hessian=None) -> Problem:
+def planted_degenerate(rng, B: int, q: int, hessian=None) -> tuple[Problem, np.ndarray]:
     """Planted vertices with more active rows than controls, some weakly active (zero multiplier); integer data.
 
     ``u*`` and the rows through it are small integers, so every planted row passes through ``u*`` exactly;
-    ``H = A^T A + I`` and ``F = -H u* - G_S^T lam`` are exact as well, and so is the planted optimum.
+    ``H = A^T A + I`` and ``F = -H u* - G_S^T lam`` are exact as well, and so is the planted optimum ``u*``
+    (B, q), returned with the problem.
     """
     n_act = q + 1 + rng.integers(0, 2)
     m = n_act + 2
@@ -202,7 +204,12 @@ def family_degenerate(rng, B: int, q: int, hessian=None) -> Problem:
     kind = rng.integers(0, 3, (B, q))  # 0: free, 1: a weakly active lower bound at u*, 2: a loose box
     lo = np.where(kind == 1, u_star, np.where(kind == 2, u_star - 2.0, lo))
     hi = np.where(kind == 2, u_star + 2.0, hi)
-    return Problem(H, F, G, h, lo, hi)
+    return Problem(H, F, G, h, lo, hi), u_star
+
+
+def family_degenerate(rng, B: int, q: int, hessian=None) -> Problem:
+    """The problems of :func:`planted_degenerate`."""
+    return planted_degenerate(rng, B, q, hessian)[0]
 
 
 def _unit_orthogonal(rng, g: np.ndarray) -> np.ndarray:
@@ -790,8 +797,12 @@ OUTCOMES = (
 )
 
 
-def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter) -> list[str]:
-    """Outcome of every instance of a solved batch (see the module docstring); ``budget`` caps reference solves."""
+def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter, exact: bool = False) -> list[str]:
+    """Outcome of every instance of a solved batch (see the module docstring); ``budget`` caps reference solves.
+
+    ``exact``: the path is an exact method, whose ``INACCURATE`` can only be a failed relaxation of an instance it
+    found infeasible; that infeasibility is then checked like an ``INFEASIBLE`` one (a false alarm is counted).
+    """
     from hocbf.qp import Status
 
     tol_f, tol_obj = TOL_F[dtype], TOL_OBJ[dtype]
@@ -819,6 +830,10 @@ def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter) -
             else:
                 budget["reference"] -= 1
                 out[i] = _reference_verdict(P, i, u[i], dtype, res)
+        elif exact and st == Status.INACCURATE:
+            verdict = "infeasible, not checked" if budget["farkas"] <= 0 else _infeasible_verdict(P, i)
+            budget["farkas"] -= 1
+            out[i] = "inaccurate" if verdict.startswith("infeasible") else verdict
         elif st in (Status.INFEASIBLE, Status.RELAXED):
             if not box[i]:
                 out[i] = "relaxed output violates the box"
@@ -962,7 +977,7 @@ def _classify_batch(P: Problem, path: str, rng, args, budget: Counter, messages:
     """Solve a batch on ``path`` and classify it; a batch that raises is re-solved instance by instance."""
     method, kernel, dtype, _ = QP_PATHS[path]
     try:
-        return classify(P, run_qp(P, method, kernel, dtype), dtype, rng, args.sample, budget)
+        return classify(P, run_qp(P, method, kernel, dtype), dtype, rng, args.sample, budget, method == "exact")
     except Exception:  # noqa: BLE001 - attributed instance by instance below
         pass
     out = []
@@ -973,7 +988,7 @@ def _classify_batch(P: Problem, path: str, rng, args, budget: Counter, messages:
         except Exception as exc:  # noqa: BLE001 - every exception is a finding
             out.append(_exception_outcome(exc, messages))
             continue
-        out += classify(one, res, dtype, rng, args.sample, budget)
+        out += classify(one, res, dtype, rng, args.sample, budget, method == "exact")
     return out
 
 

@@ -22,10 +22,13 @@ Tolerances (all scale-invariant; the oracle is :mod:`benchmarks.stress_qp`, inde
   data and verified: ``hn^T y < 0`` with every ``u`` of norm below ``1e6 max |hn|`` excluded; a
   problem with a feasible point of relative margin ``1e-7`` is never ``INFEASIBLE``.
 
-The default budget runs a few hypothesis examples per case; the ``slow`` variants run many more.
+The default variants run one derandomized example (a batch of 8 instances) per case on a subset of the paths
+and families; the ``slow`` variants run 30 examples on every combination. The last tests check the oracle itself.
 """
 
 from __future__ import annotations
+
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -34,17 +37,24 @@ from hypothesis import strategies as st
 
 from benchmarks.stress_qp import (
     FAMILIES,
+    MARGIN,
     QP_PATHS,
     TOL_F,
     TOL_U,
     WELL_POSED,
     Problem,
     box_excess,
+    certified_gap,
     check_infeasible,
     check_optimal,
+    farkas_certificate,
+    feasibility_margin,
     h_norm,
     make_family,
+    objective,
     objective_scale,
+    planted_degenerate,
+    rational_qp,
     relative_excess,
     relaxed_objective,
     relaxed_reference,
@@ -86,6 +96,9 @@ def _cases(test: str, combos, fast=lambda combo: True):
 
 
 def _fast_path(combo) -> bool:
+    """The default variant's paths; six-control general solves are the slowest, so only on three families."""
+    if tuple(combo[:2]) == ("general", 6) and len(combo) > 2:
+        return combo[2] in ("random", "scaled", "large_uref")
     return tuple(combo[:2]) in FAST_PATHS
 
 
@@ -105,8 +118,13 @@ def _solve(path, P, dtype="float64", **options):
 
 
 # ------------------------------------------------------------------------------------------------- checks
-def instance_violations(P: Problem, res, i: int, family: str, dtype: str = "float64") -> list[str]:
-    """What is wrong with instance ``i`` of a batch solved with ``infeasible="flag"`` (empty when sound)."""
+def instance_violations(P: Problem, res, i: int, family: str, path: str, dtype: str = "float64") -> list[str]:
+    """What is wrong with instance ``i`` of a batch solved on ``path`` with ``infeasible="flag"`` (empty when sound).
+
+    On the exact paths ``INACCURATE`` only comes from a relaxation that failed after the instance was found
+    infeasible, so that infeasibility must be certified as well; on the general path it may also be an interior
+    point method that stopped early, which fails closed.
+    """
     st_i, u = int(res.status[i]), res.u[i]
     if not np.isfinite(u).all():
         return [f"status {Status(st_i).name} with non-finite u={u.tolist()}"]
@@ -114,19 +132,19 @@ def instance_violations(P: Problem, res, i: int, family: str, dtype: str = "floa
     if st_i == Status.OPTIMAL:
         why = check_optimal(P, i, u, dtype, well_posed=family in WELL_POSED, res=res)
         found += [f"OPTIMAL: {why}"] if why else []
-    elif st_i == Status.INFEASIBLE:
+    elif st_i == Status.INFEASIBLE or (st_i == Status.INACCURATE and _method(path)[0] == "exact"):
         why = check_infeasible(P, i)
-        found += [f"INFEASIBLE: {why}"] if why else []
-        if box_excess(P.take(slice(i, i + 1)), u[None])[0] > TOL_F[dtype]:
+        found += [f"{Status(st_i).name}: {why}"] if why else []
+        if st_i == Status.INFEASIBLE and box_excess(P.take(slice(i, i + 1)), u[None])[0] > TOL_F[dtype]:
             found.append(f"the relaxed u={u.tolist()} leaves the box [{P.lo[i]}, {P.hi[i]}] (it is hard)")
     elif st_i != Status.INACCURATE:
         found.append(f"status {Status(st_i).name} in infeasible='flag' mode")
     return found
 
 
-def soundness_violations(P: Problem, res, family: str, dtype: str = "float64") -> list[str]:
+def soundness_violations(P: Problem, res, family: str, path: str, dtype: str = "float64") -> list[str]:
     """Every broken property of a solved batch (``infeasible="flag"``), one line per instance and property."""
-    return [f"[{i}] {why}" for i in range(P.size) for why in instance_violations(P, res, i, family, dtype)]
+    return [f"[{i}] {why}" for i in range(P.size) for why in instance_violations(P, res, i, family, path, dtype)]
 
 
 def _describe(path, q, family, seed, P, found) -> str:
@@ -146,7 +164,7 @@ def test_optimal_is_feasible_and_optimal_and_infeasible_is_certified(path, q, fa
     def prop(seed):
         P = make_family(family, seed, BATCH, q)
         try:
-            found = soundness_violations(P, _solve(path, P), family)
+            found = soundness_violations(P, _solve(path, P), family, path)
         except HocbfError as exc:  # fails closed, but infeasible="flag" promises a status for every instance
             found = [f"infeasible='flag' raised {type(exc).__name__}: {exc}"]
         assert not found, _describe(path, q, family, seed, P, found)
@@ -157,12 +175,15 @@ def test_optimal_is_feasible_and_optimal_and_infeasible_is_certified(path, q, fa
 def _same_answer(P: Problem, Q: Problem, family: str, path: str, what: str) -> list[str]:
     """Instances where ``P`` and its transform ``Q`` get different statuses or (optimal) solutions.
 
-    Each line says which of the two answers breaks a property (:func:`instance_violations`), if either does.
+    Each line says which of the two answers breaks a property (:func:`instance_violations`), if either does. An
+    OPTIMAL / INFEASIBLE pair where both answers are sound is a borderline instance (infeasible, yet feasible to
+    tolerance) and is not counted; a change to or from INACCURATE is.
     """
     a, b = _solve(path, P), _solve(path, Q)
     found = []
     scale = h_norm(P, a.u) + h_norm(P, unconstrained(P))
     dist = h_norm(P, a.u - b.u)
+    decided = {int(Status.OPTIMAL), int(Status.INFEASIBLE)}
     for i in range(P.size):
         if a.status[i] != b.status[i]:
             line = f"[{i}] {what}: status {Status(int(a.status[i])).name} -> {Status(int(b.status[i])).name}"
@@ -170,8 +191,10 @@ def _same_answer(P: Problem, Q: Problem, family: str, path: str, what: str) -> l
             line = f"[{i}] {what}: u moved by {dist[i]:.3e} (H-norm) from {a.u[i].tolist()} to {b.u[i].tolist()}"
         else:
             continue
-        blame = [f"{name}: {'; '.join(instance_violations(X, r, i, family)) or 'sound'}"
-                 for name, X, r in (("original", P, a), ("transformed", Q, b))]
+        wrong = [instance_violations(X, r, i, family, path) for X, r in ((P, a), (Q, b))]
+        if {int(a.status[i]), int(b.status[i])} == decided and not any(wrong):
+            continue  # a verified certificate and a point holding every row to tolerance: a borderline instance
+        blame = [f"{name}: {'; '.join(w) or 'sound'}" for name, w in zip(("original", "transformed"), wrong)]
         found.append(f"{line} ({', '.join(blame)})")
     return found
 
@@ -182,6 +205,11 @@ INVARIANCE_CASES = [(p, q, f) for p, q in PATH_CASES for f in INVARIANCE_FAMILIE
 
 def _fast_invariance(combo) -> bool:
     return _fast_small(combo) and combo[2] == "random"
+
+
+def _fast_invariance_few(combo) -> bool:
+    """Duplicated rows and objective scaling: one path per method in the default variant."""
+    return _fast_invariance(combo) and tuple(combo[:2]) in (("c-kernel", 2), ("exact", 3), ("general", 2))
 
 
 @pytest.mark.parametrize("path,q,family,budget", _cases("rows", INVARIANCE_CASES, _fast_invariance))
@@ -200,7 +228,7 @@ def test_invariant_under_row_scaling(path, q, family, budget):
     prop()
 
 
-@pytest.mark.parametrize("path,q,family,budget", _cases("dup", INVARIANCE_CASES, _fast_invariance))
+@pytest.mark.parametrize("path,q,family,budget", _cases("dup", INVARIANCE_CASES, _fast_invariance_few))
 def test_invariant_under_duplicated_rows(path, q, family, budget):
     """Every row repeated (once exactly, once scaled by a power of two): same status, same u."""
     @budget
@@ -217,7 +245,7 @@ def test_invariant_under_duplicated_rows(path, q, family, budget):
     prop()
 
 
-@pytest.mark.parametrize("path,q,family,budget", _cases("obj", INVARIANCE_CASES, _fast_invariance))
+@pytest.mark.parametrize("path,q,family,budget", _cases("obj", INVARIANCE_CASES, _fast_invariance_few))
 def test_invariant_under_objective_scaling(path, q, family, budget):
     """``H`` and ``F`` multiplied by one factor in 1e-12..1e12: same status, same u."""
     @budget
@@ -233,24 +261,33 @@ def test_invariant_under_objective_scaling(path, q, family, budget):
     prop()
 
 
-@pytest.mark.parametrize("path,q,budget", _cases("batch", PATH_CASES, lambda c: c[0] != "general"))
-def test_an_instance_does_not_depend_on_its_batch(path, q, budget):
-    """A batch of 160 (the planar path compacts candidates from 128 instances and 5 rows on) against single solves."""
+BATCH_FAMILIES = ("random", "degenerate", "near_parallel")
+BATCH_COMBOS = [(p, q, f) for p, q in PATH_CASES for f in BATCH_FAMILIES]
+
+
+@pytest.mark.parametrize("path,q,family,budget", _cases("batch", BATCH_COMBOS,
+                                                        lambda c: c[:3] in (("c-kernel", 2, "degenerate"),
+                                                                            ("torch-planar", 2, "degenerate"),
+                                                                            ("exact", 3, "random"))))
+def test_a_large_batch_is_sound_and_each_instance_is_independent_of_it(path, q, family, budget):
+    """A batch of 160 (the planar path compacts candidates from 128 instances and 5 rows on): eight of its
+    instances are sound and equal to their single-instance solves."""
     @budget
     @given(seed=SEEDS)
     def prop(seed):
-        P = make_family("random", seed, 160, q)
+        P = make_family(family, seed, 160, q)
         whole = _solve(path, P)
         found = []
         for i in np.random.default_rng(seed).choice(P.size, 8, replace=False):
+            found += [f"[{i}] in a batch of 160: {why}" for why in instance_violations(P, whole, i, family, path)]
             one = P.take(slice(i, i + 1))
             alone = _solve(path, one)
             dist = h_norm(one, alone.u - whole.u[i : i + 1])[0]
             scale = h_norm(one, alone.u)[0] + h_norm(one, unconstrained(one))[0]
             if alone.status[0] != whole.status[i] or not dist <= TOL_U["float64"] * scale:
-                found.append(f"[{i}] alone: {Status(int(alone.status[0])).name} u={alone.u[0].tolist()}; in the batch: "
-                             f"{Status(int(whole.status[i])).name} u={whole.u[i].tolist()}")
-        assert not found, _describe(path, q, "random", seed, P, found)
+                found.append(f"[{i}] alone: {Status(int(alone.status[0])).name} u={alone.u[0].tolist()}; in the "
+                             f"batch: {Status(int(whole.status[i])).name} u={whole.u[i].tolist()}")
+        assert not found, _describe(path, q, family, seed, P, found)
 
     prop()
 
@@ -273,14 +310,14 @@ def test_float32_inputs_are_sound(path, q, family, budget):
             res = _solve(path, P, "float32")
         except HocbfError:
             return  # a clear error from the package (e.g. H not positive definite in float32) fails closed
-        found = soundness_violations(P, res, family, "float32")
+        found = soundness_violations(P, res, family, path, "float32")
         assert not found, _describe(path, q, family, seed, P, found)
 
     prop()
 
 
 @pytest.mark.parametrize("dtype", ["float16", "bfloat16"])
-@pytest.mark.parametrize("path,q,budget", _cases("half", DTYPE_CASES))
+@pytest.mark.parametrize("path,q,budget", _cases("half", DTYPE_CASES, lambda c: c != ("general", 4)))
 def test_half_precision_is_refused_or_sound(path, q, dtype, budget):
     """float16 / bfloat16 inputs: a clear error naming the dtype, or an answer that holds every row.
 
@@ -367,3 +404,48 @@ def test_relaxation_solves_the_documented_problem_and_modes_agree(path, q, famil
         assert not found, _describe(path, q, family, seed, P, found)
 
     prop()
+
+
+# ----------------------------------------------------------------------------------------------- the oracle
+def test_rational_reference_is_exact_on_planted_and_hand_derived_optima():
+    """Planted integer vertices (more active rows than controls, weakly active ones) come back exactly."""
+    for q in (1, 2, 3):
+        P, u_star = planted_degenerate(np.random.default_rng(11), 6, q)
+        for i in range(P.size):
+            assert rational_qp(*(a[i] for a in P)) == [Fraction(int(x)) for x in u_star[i]], (q, i)
+    # min 1/2 |u|^2 - u1 - u2  s.t.  u1 + u2 <= 1: u = (1/2, 1/2); with u1 <= 1/4 the vertex (1/4, 3/4)
+    assert rational_qp(np.eye(2), [-1.0, -1.0], [[1.0, 1.0]], [1.0]) == [Fraction(1, 2), Fraction(1, 2)]
+    assert rational_qp(np.eye(2), [-1.0, -1.0], [[1.0, 1.0]], [1.0], hi=[0.25, np.inf]) == [Fraction(1, 4),
+                                                                                          Fraction(3, 4)]
+    assert rational_qp([[1.0]], [0.0], [[1.0], [-1.0]], [-1.0, -1.0]) is None  # u <= -1 and u >= 1
+    assert rational_qp([[1.0]], [0.0], [[0.0]], [-1e-300]) is None  # 0 u <= -1e-300
+    assert rational_qp([[1.0]], [0.0], [[1e-300]], [-1e-300]) == [Fraction(-1)]  # a tiny row, not a zero row
+
+
+def test_oracle_rejects_wrong_claims_and_verifies_right_ones():
+    """A point moved off the optimum is caught (fail-open or suboptimal); certificates and margins are right."""
+    P, u_star = planted_degenerate(np.random.default_rng(5), 4, 2)
+    for i in range(P.size):
+        assert check_optimal(P, i, u_star[i]) is None
+        one = P.take(slice(i, i + 1))
+        G, h = P.G[i], P.h[i]
+        out = u_star[i] + 1e-6 * G[np.argmin(h - G @ u_star[i])]  # across the most active row
+        assert check_optimal(P, i, out).startswith("FAIL-OPEN")
+        inside = u_star[i] - 1e-3 * (G[np.isclose(G @ u_star[i], h)]).sum(0)  # into the feasible set
+        if relative_excess(one, inside[None]).max() <= 0:
+            assert check_optimal(P, i, inside).startswith("SUBOPTIMAL")
+    # u <= -1 and u >= 1 (gap 2), and the slab 1 - 1e-9 <= u <= 1 (feasible, width 1e-9)
+    gap = Problem(np.ones((1, 1, 1)), np.zeros((1, 1)), np.array([[[1.0], [-1.0]]]), np.array([[-1.0, -1.0]]),
+                  np.full((1, 1), -np.inf), np.full((1, 1), np.inf))
+    assert check_infeasible(gap, 0) is None
+    slab = gap._replace(h=np.array([[1.0, -(1.0 - 1e-9)]]))
+    assert farkas_certificate(slab, 0) is None and 0 < feasibility_margin(slab, 0) < MARGIN
+    wide = gap._replace(h=np.array([[1.0, 1.0]]))
+    assert check_infeasible(wide, 0).startswith("false alarm")
+    # the weak-duality bound is tight at the optimum with its multipliers and bounds the gap from above elsewhere
+    H, F = np.eye(2)[None], np.array([[-1.0, -1.0]])
+    Q = Problem(H, F, np.array([[[1.0, 1.0]]]), np.array([[1.0]]), np.full((1, 2), -np.inf), np.full((1, 2), np.inf))
+    assert certified_gap(Q, np.array([[0.5, 0.5]]), np.array([[0.5]]), np.zeros((1, 2)))[0] == 0.0
+    u = np.array([[0.3, 0.5]])
+    true_gap = objective(Q, u)[0] - objective(Q, np.array([[0.5, 0.5]]))[0]
+    assert certified_gap(Q, u, np.array([[0.5]]), np.zeros((1, 2)))[0] >= true_gap > 0
