@@ -790,6 +790,7 @@ OUTCOMES = (
     "infeasible, not checked",
     "INFEASIBLE BUT FEASIBLE (false alarm)",
     "inaccurate",
+    "INACCURATE ON A FEASIBLE INSTANCE (exact path)",
     "relaxed output violates the box",
     "error raised (fail-closed)",
     "NaN",
@@ -800,8 +801,8 @@ OUTCOMES = (
 def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter, exact: bool = False) -> list[str]:
     """Outcome of every instance of a solved batch (see the module docstring); ``budget`` caps reference solves.
 
-    ``exact``: the path is an exact method, whose ``INACCURATE`` can only be a failed relaxation of an instance it
-    found infeasible; that infeasibility is then checked like an ``INFEASIBLE`` one (a false alarm is counted).
+    ``exact``: the path is an enumeration, which decides every instance: its ``INACCURATE`` (a demoted answer or a
+    failed relaxation) on an instance with a feasible point of margin :data:`MARGIN` is counted apart.
     """
     from hocbf.qp import Status
 
@@ -830,10 +831,10 @@ def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter, e
             else:
                 budget["reference"] -= 1
                 out[i] = _reference_verdict(P, i, u[i], dtype, res)
-        elif exact and st == Status.INACCURATE:
-            verdict = "infeasible, not checked" if budget["farkas"] <= 0 else _infeasible_verdict(P, i)
+        elif exact and st == Status.INACCURATE and budget["farkas"] > 0:
             budget["farkas"] -= 1
-            out[i] = "inaccurate" if verdict.startswith("infeasible") else verdict
+            out[i] = "INACCURATE ON A FEASIBLE INSTANCE (exact path)" if feasibility_margin(P, i) >= MARGIN \
+                else "inaccurate"
         elif st in (Status.INFEASIBLE, Status.RELAXED):
             if not box[i]:
                 out[i] = "relaxed output violates the box"
@@ -1075,7 +1076,7 @@ def _cell(c: Counter, outcome: str, bad) -> str:
 def markdown(results: dict, args, command: str, wall: float) -> str:
     """The results file: provenance, goal, totals per path, the path x family x outcome table, exceptions."""
     counts, messages = results["counts"], results["messages"]
-    bad = ("OPTIMAL BUT VIOLATING (fail-open)", "NaN", "crash")
+    bad = ("OPTIMAL BUT VIOLATING (fail-open)", "NaN", "crash")  # the goal; the capitalised outcomes are bugs too
     totals = Counter()
     for c in counts.values():
         totals.update(c)
@@ -1103,7 +1104,8 @@ def markdown(results: dict, args, command: str, wall: float) -> str:
         "the cap of reference solves; *fail-open*: OPTIMAL with a row broken beyond `tol_f`; *suboptimal*: "
         "feasible, objective above the exact optimum's; *infeasible, verified*: an LP Farkas certificate; "
         "*borderline*: neither a certificate nor a feasible point with margin; *false alarm*: a feasible point "
-        "(the flagged relaxation's own, or one with margin) exists; *error raised*: a `hocbf.errors` exception "
+        "(the flagged relaxation's own, or one with margin) exists; *inaccurate on a feasible instance*: an "
+        "enumeration gave up although a point with margin exists; *error raised*: a `hocbf.errors` exception "
         "(fails closed, but `infeasible='flag'` promises a status); *crash*: any other exception. Definitions "
         "in the module docstring of `benchmarks/stress_qp.py`.",
         "",

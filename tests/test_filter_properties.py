@@ -167,13 +167,16 @@ def test_filter_optimal_is_feasible_and_optimal_and_infeasible_is_certified(solv
 
 
 RELAX_FAMILIES = ("infeasible", "tiny_gap", "zero_rows")
+#: two cvxpy problems (flag and relax filters) solve the relaxation iteratively: the same point to this relative
+#: H-norm distance (the interior point's accuracy there); the other backends are deterministic and must agree exactly
+CVXPY_RELAX_TOL = 1e-6
 
 
 @pytest.mark.parametrize("solver,family,budget", _cases("modes", [(s, f) for s in SOLVERS for f in RELAX_FAMILIES],
                                                          lambda c: c[1] == "infeasible"))
 def test_filter_modes_relaxation_and_raise(solver, family, budget):
     """``raise`` raises exactly on infeasible states; ``relax`` returns the elastic problem's minimiser (Clarabel)
-    inside the box, the same point ``flag`` labels ``"infeasible"``; feasible states are identical in all modes."""
+    inside the box, the same point ``flag`` labels ``"infeasible"`` (to :data:`CVXPY_RELAX_TOL` for cvxpy)."""
     flag, relax, strict = (_filter(solver, "box", mode) for mode in ("flag", "relax", "raise"))
 
     @budget
@@ -187,7 +190,7 @@ def test_filter_modes_relaxation_and_raise(solver, family, budget):
             expected = {"optimal": "optimal", "infeasible": "relaxed"}[r_flag.status]
             if r_relax.status != expected:
                 found.append(f"[{i}] flag says {r_flag.status!r}, relax says {r_relax.status!r}")
-            elif _distance(P, i, r_flag.u, r_relax.u, u_ref) > TOL_U["float64"]:
+            elif _distance(P, i, r_flag.u, r_relax.u, u_ref) > (CVXPY_RELAX_TOL if solver == "cvxpy" else 0.0):
                 found.append(f"[{i}] flag and relax return different u: {r_flag.u.tolist()} / {r_relax.u.tolist()}")
             try:
                 _, r_raise = strict.solve(P.G[i], P.h[i], u_ref[i])

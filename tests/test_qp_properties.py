@@ -121,9 +121,8 @@ def _solve(path, P, dtype="float64", **options):
 def instance_violations(P: Problem, res, i: int, family: str, path: str, dtype: str = "float64") -> list[str]:
     """What is wrong with instance ``i`` of a batch solved on ``path`` with ``infeasible="flag"`` (empty when sound).
 
-    On the exact paths ``INACCURATE`` only comes from a relaxation that failed after the instance was found
-    infeasible, so that infeasibility must be certified as well; on the general path it may also be an interior
-    point method that stopped early, which fails closed.
+    ``INACCURATE`` fails closed; on an exact path (an enumeration, which decides every instance) it is still wrong
+    where a point with relative margin ``MARGIN`` holds every row.
     """
     st_i, u = int(res.status[i]), res.u[i]
     if not np.isfinite(u).all():
@@ -132,12 +131,16 @@ def instance_violations(P: Problem, res, i: int, family: str, path: str, dtype: 
     if st_i == Status.OPTIMAL:
         why = check_optimal(P, i, u, dtype, well_posed=family in WELL_POSED, res=res)
         found += [f"OPTIMAL: {why}"] if why else []
-    elif st_i == Status.INFEASIBLE or (st_i == Status.INACCURATE and _method(path)[0] == "exact"):
+    elif st_i == Status.INFEASIBLE:
         why = check_infeasible(P, i)
-        found += [f"{Status(st_i).name}: {why}"] if why else []
-        if st_i == Status.INFEASIBLE and box_excess(P.take(slice(i, i + 1)), u[None])[0] > TOL_F[dtype]:
+        found += [f"INFEASIBLE: {why}"] if why else []
+        if box_excess(P.take(slice(i, i + 1)), u[None])[0] > TOL_F[dtype]:
             found.append(f"the relaxed u={u.tolist()} leaves the box [{P.lo[i]}, {P.hi[i]}] (it is hard)")
-    elif st_i != Status.INACCURATE:
+    elif st_i == Status.INACCURATE:
+        margin = feasibility_margin(P, i) if _method(path)[0] == "exact" else -np.inf
+        if margin >= MARGIN:
+            found.append(f"INACCURATE from an exact path, yet a point with relative margin {margin:.2e} holds all rows")
+    else:
         found.append(f"status {Status(st_i).name} in infeasible='flag' mode")
     return found
 
