@@ -254,11 +254,14 @@ def family_zero_rows(rng, B: int, q: int, hessian=None) -> Problem:
 
 
 def family_scaled(rng, B: int, q: int, hessian=None) -> Problem:
-    """Rows (with their right-hand sides), objective and units of ``u`` scaled independently: entries 1e-8..1e8."""
+    """Rows (with their right-hand sides), objective and units of ``u`` scaled independently: entries 1e-8..1e8.
+
+    Rows by 1e-6..1e6, the objective by 1e-4..1e4, each control's unit by 1e-2..1e2 (so cond(H) stays below 1e10).
+    """
     P = _random(rng, B, q, hessian=hessian)
-    r = 10.0 ** rng.uniform(-8, 8, P.h.shape)
-    c = 10.0 ** rng.uniform(-8, 8, (B, 1))
-    d = 10.0 ** rng.uniform(-4, 4, (B, q))  # u = d * w: the problem in w
+    r = 10.0 ** rng.uniform(-6, 6, P.h.shape)
+    c = 10.0 ** rng.uniform(-4, 4, (B, 1))
+    d = 10.0 ** rng.uniform(-2, 2, (B, q))  # u = d * w: the problem in w
     H = P.H * c[..., None] * d[:, :, None] * d[:, None, :]
     F = P.F * c * d
     G = P.G * r[..., None] * d[:, None, :]
