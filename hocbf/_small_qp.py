@@ -7,9 +7,10 @@ function that CasADi can evaluate, differentiate and generate as plain C, with n
 
 Numerics, each chosen so that the answer does not depend on how the problem is scaled:
 
-* the candidates are computed in whitened coordinates ``y = L^T z`` (``P = L L^T``), where the objective is
-  ``1/2 |y - y0|^2`` and each row is divided by its whitened norm: the Gram matrix of an active set has a unit
-  diagonal, so its linear-dependence test is an angle between rows whatever ``P``'s conditioning;
+* a vertex (``nz`` active rows) is solved from the rows divided by their Euclidean norm, so its accuracy and its
+  linear-dependence test (an angle between rows) do not depend on ``P``; a face (fewer rows) is the projection
+  of the unconstrained minimiser in whitened coordinates ``y = L^T z`` (``P = L L^T``), where the objective is
+  ``1/2 |y - y0|^2`` and each row is divided by its whitened norm (a unit-diagonal Gram matrix);
 * each candidate is refined once on its active rows (the residual is recomputed from the candidate itself),
   so its rows hold to the rounding of the candidate, not of the unconstrained minimiser ``y0`` (which can be
   far away when ``u_ref`` is large);
@@ -27,9 +28,12 @@ from math import comb
 import casadi as ca
 import numpy as np
 
-__all__ = ["exact_qp_sx", "candidate_count", "unit_rows", "FEAS_TOL", "TIE_TOL", "DET_TOL"]
+__all__ = ["exact_qp_sx", "candidate_count", "unit_rows", "FEAS_TOL", "PROPAGATION_TOL", "TIE_TOL", "DET_TOL"]
 
 FEAS_TOL = 1e-9     #: violation allowed on a unit row relative to its own terms, ``|h_i| + |G_i| |z|``
+#: ... plus this much of the active general rows' terms: a vertex inherits their rounding, so a third row
+#: through it (``u_2 <= 0`` at a vertex with ``u_2 = 0``) holds only to that
+PROPAGATION_TOL = 1e-12
 TIE_TOL = 1e-12     #: a candidate must be closer to ``y0`` by this relative margin to replace the best one
 DET_TOL = 1e-10     #: whitened active rows with Gram determinant below this are taken as linearly dependent
 _BIG = 1e300
@@ -41,7 +45,7 @@ def candidate_count(n_rows: int, nz: int) -> int:
 
 
 def _inverse(M: ca.SX, k: int) -> tuple[ca.SX, ca.SX]:
-    """``(adj(M), det(M))`` for a small symmetric matrix, closed form."""
+    """``(adj(M), det(M))`` for a small square matrix, closed form."""
     if k == 1:
         return ca.SX.ones(1, 1), M[0, 0]
     if k == 2:
@@ -49,6 +53,28 @@ def _inverse(M: ca.SX, k: int) -> tuple[ca.SX, ca.SX]:
         return adj, M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
     det = ca.det(M)
     return ca.inv_minor(M) * det, det
+
+
+def _refined_solve(E: ca.SX, e: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(E^-1 e, valid)`` for square unit rows ``E``, refined once from the residual; invalid when dependent."""
+    adj, det = _inverse(E, E.shape[0])
+    valid = ca.fabs(det) > DET_TOL
+    inv_det = 1 / ca.if_else(valid, det, 1)
+    z = ca.mtimes(adj, e) * inv_det
+    return z - ca.mtimes(adj, ca.mtimes(E, z) - e) * inv_det, valid
+
+
+def _projection(M: ca.SX, GS: ca.SX, hS: ca.SX, gS: ca.SX, y0: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(y, valid)``: ``y0`` projected onto ``GS y = hS`` (whitened unit rows, Gram ``M``, residual ``gS`` at y0).
+
+    The projection is refined once from the residual at ``y`` itself, free of the rounding of a far ``y0``.
+    """
+    k = M.shape[0]
+    adj, det = _inverse(M, k)
+    valid = M[0, 0] > 0.5 if k == 1 else ca.fabs(det) > DET_TOL
+    inv_det = 1 / ca.if_else(valid, det, 1)
+    y = y0 - ca.mtimes(GS.T, ca.mtimes(adj, gS) * inv_det)
+    return y - ca.mtimes(GS.T, ca.mtimes(adj, ca.mtimes(GS, y) - hS) * inv_det), valid
 
 
 def unit_rows(G, h) -> tuple:
@@ -69,8 +95,8 @@ def unit_rows(G, h) -> tuple:
     return ca.vertcat(*rows), ca.vertcat(*cols)
 
 
-def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset()
-                ) -> tuple[ca.SX, ca.SX, ca.SX]:
+def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset(),
+                general: int | None = None) -> tuple[ca.SX, ca.SX, ca.SX]:
     """Symbolic exact solution of a small strictly convex QP.
 
     Parameters
@@ -84,6 +110,9 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
     h : casadi.SX, shape (r, 1)
     exclusive : set of frozenset of int
         Pairs of rows that can never be active together (e.g. the lower and upper bound of one variable).
+    general : int, optional
+        The first ``general`` rows are general, the others bounds (unit rows, whose rounding reaches another
+        row only through its own ``|G_i| |z|``). Default: all rows are general.
 
     Returns
     -------
@@ -96,6 +125,7 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
     """
     nz, r = P.shape[0], G.shape[0]
     L = np.linalg.cholesky(0.5 * (P + P.T))
+    Lt = ca.sparsify(ca.DM(L.T))                  # y = L^T z
     W = ca.sparsify(ca.DM(np.linalg.inv(L).T))    # z = W y (diagonal when P is)
     y0 = -ca.mtimes(W.T, p)                       # unconstrained minimiser, whitened
     Gw, hw = unit_rows(ca.mtimes(G, W), h)        # whitened unit rows: Gw y <= hw
@@ -103,36 +133,38 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
     gram = ca.mtimes(Gw, Gw.T)                    # (r, r), unit diagonal (zero for a zero row)
     gy0 = ca.mtimes(Gw, y0) - hw                  # (r, 1): residual of the unconstrained minimiser
 
-    limit = he + FEAS_TOL * ca.fabs(he)           # a zero row 0 <= h_i needs h_i >= 0
-    abs_Ge = FEAS_TOL * ca.fabs(Ge)
+    general = r if general is None else general
+    abs_he, abs_Ge = ca.fabs(he), ca.fabs(Ge)
 
-    def feasible(y):
-        z = ca.mtimes(W, y)
-        return ca.mmax(ca.mtimes(Ge, z) - ca.mtimes(abs_Ge, ca.fabs(z)) - limit) <= 0
+    def feasible(z, S=()):
+        """Every unit row holds to ``FEAS_TOL`` of its terms plus ``PROPAGATION_TOL`` of the active rows' terms."""
+        terms = abs_he + ca.mtimes(abs_Ge, ca.fabs(z))            # rounding scale of each G_i z - h_i
+        inherited = [terms[i] for i in S if i < general]
+        slack = FEAS_TOL * terms + (PROPAGATION_TOL * ca.mmax(ca.vertcat(*inherited)) if inherited else 0)
+        return ca.mmax(ca.mtimes(Ge, z) - he - slack) <= 0      # a zero row 0 <= h_i needs h_i >= 0
 
-    found = ca.if_else(feasible(y0), 1, 0)
-    best_y, best_d = y0, ca.if_else(found, 0, _BIG)
+    z0 = ca.mtimes(W, y0)
+    found = ca.if_else(feasible(z0), 1, 0)
+    best_z, best_d = z0, ca.if_else(found, 0, _BIG)
     best_active = ca.SX.zeros(r, 1)
     for k in range(1, min(nz, r) + 1):
         for S in combinations(range(r), k):
             if any(pair <= set(S) for pair in exclusive):
                 continue
             idx = list(S)
-            M = gram[idx, idx]
-            adj, det = _inverse(M, k)
-            valid = M[0, 0] > 0.5 if k == 1 else ca.fabs(det) > DET_TOL
-            inv_det = 1 / ca.if_else(valid, det, 1)
-            GS = Gw[idx, :]
-            y = y0 - ca.mtimes(GS.T, ca.mtimes(adj, gy0[idx]) * inv_det)
-            residual = ca.mtimes(GS, y) - hw[idx]         # from y itself: free of y0's rounding
-            y = y - ca.mtimes(GS.T, ca.mtimes(adj, residual) * inv_det)
+            if k == nz:     # a vertex: solved from the unit rows themselves, whatever the conditioning of P
+                z, valid = _refined_solve(Ge[idx, :], he[idx])
+                y = ca.mtimes(Lt, z)
+            else:           # a face: the P-projection of z0, in whitened coordinates
+                y, valid = _projection(gram[idx, idx], Gw[idx, :], hw[idx], gy0[idx], y0)
+                z = ca.mtimes(W, y)
             d = ca.sumsqr(y - y0)
-            better = ca.logic_and(valid, feasible(y))
+            better = ca.logic_and(valid, feasible(z, S))
             better = ca.logic_and(better, ca.logic_or(found == 0, d < best_d * (1 - TIE_TOL)))
-            best_y = ca.if_else(better, y, best_y)
+            best_z = ca.if_else(better, z, best_z)
             best_d = ca.if_else(better, d, best_d)
             ind = np.zeros((r, 1))
             ind[idx] = 1.0
             best_active = ca.if_else(better, ca.SX(ca.DM(ind)), best_active)
             found = ca.if_else(better, 1, found)
-    return ca.mtimes(W, best_y), found, best_active
+    return best_z, found, best_active

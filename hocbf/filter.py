@@ -53,16 +53,19 @@ from hocbf.errors import (
 from hocbf.system import pack_named
 
 __all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES", "CHECK_TOL",
-           "MAX_RELAX_RATIO"]
+           "CHECK_PROPAGATION", "MAX_RELAX_RATIO"]
 
 SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
 CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
 MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
 #: The final check of an ``"optimal"`` control: row ``i`` (over ``z = (u, delta)``) must satisfy
-#: ``G_i z + c_i >= -CHECK_TOL (|G_i| |z| + |c_i|)``: hold to ``CHECK_TOL`` relative to the row's own terms
-#: (the rounding scale of its evaluation), whatever the scale of the row, of ``u`` or of ``u_ref``.
+#: ``G_i z + c_i >= -CHECK_TOL (|G_i| |z| + |c_i|) - CHECK_PROPAGATION |G_i|_1 e``: hold to ``CHECK_TOL``
+#: relative to the row's own terms (the rounding scale of its evaluation), plus a little of ``e``, the largest
+#: ``(|G_j| |z| + |c_j|) / |G_j|_1`` of the active rows ``j`` (the vertex's own rounding); whatever the scale
+#: of the row, of ``u`` or of ``u_ref``.
 CHECK_TOL = 2e-9
+CHECK_PROPAGATION = 1e-11
 ROUNDING = 1e-12  #: relative rounding allowed in a row's margin when judging activity
 MAX_RELAX_RATIO = 1e10  #: fallback cap of ``relax_weight |A_i|^2 / lambda_min(H)`` when the relaxation does not solve
 # Reference solves, in order, until one reports optimal (or infeasible where that is possible). OSQP's
@@ -133,7 +136,7 @@ class FilterResult(NamedTuple):
         ``"optimal"`` (the QP as posed), ``"relaxed"`` (infeasible QP, elastic relaxation, ``infeasible="relax"``)
         or ``"infeasible"`` (same relaxed ``u``, ``infeasible="flag"``).
     active : ndarray of bool, shape (r,)
-        HOCBF rows holding with equality: ``A u + c <= active_tol (|A|_1 + |c|) + 1e-12 |A| |u|`` (within
+        HOCBF rows holding with equality: ``A u + c <= active_tol (|A|_1 + |c|) + 1e-12 (|A| |u| + |c|)`` (within
         ``active_tol`` in units of u once the row is divided by its norm, or within rounding).
     active_bounds : ndarray of int8, shape (q,)
         ``+1`` at the upper bound, ``-1`` at the lower bound, ``0`` in between.
@@ -311,10 +314,12 @@ class SafetyFilter:
         delta = ca.vertcat(*[z[q + j] for j in range(k)]) if k else ca.SX(0, 1)
         slack = ca.vertcat(ca.SX.zeros(r), delta)                # CLF rows: A u + c + delta >= 0
         margin = ca.mtimes(A, u) + c + slack
-        scale = ca.mtimes(ca.fabs(A), ca.fabs(u)) + ca.fabs(c) + ca.fabs(slack)
-        verified = margin + CHECK_TOL * scale >= 0
-        Ar, mr = ca.fabs(A[:r, :]), margin[:r]
-        active = mr <= self._active_tol * (ca.sum2(Ar) + ca.fabs(c[:r])) + ROUNDING * ca.mtimes(Ar, ca.fabs(u))
+        terms = ca.mtimes(ca.fabs(A), ca.fabs(u)) + ca.fabs(c) + ca.fabs(slack)
+        norm = ca.sum2(ca.fabs(A)) + ca.vertcat(ca.SX.zeros(r), ca.SX.ones(k))
+        near = margin <= self._active_tol * (norm + ca.fabs(c)) + ROUNDING * terms
+        inherited = ca.mmax(ca.if_else(ca.logic_and(near, norm > 0), terms / ca.fmax(norm, 1e-300), 0))
+        verified = margin + CHECK_TOL * terms + CHECK_PROPAGATION * norm * inherited >= 0
+        mr, active = margin[:r], near[:r]
         tol_b = self._active_tol * (1 + ca.fabs(u))
         bounds = (u >= hi - tol_b) - (u <= lo + tol_b)
         self._checks_fn = ca.Function("safety_filter_checks", [A, c, z, lo, hi], [mr, active, bounds, verified],
@@ -356,7 +361,7 @@ class SafetyFilter:
             raise ValueError(MESSAGES["exact_size"].format(count=count, nz=self._nz, rows=G.shape[0],
                                                            limit=MAX_EXACT_CANDIDATES))
         p = ca.vertcat(-ca.mtimes(ca.DM(self._H), u_ref), ca.SX.zeros(self._k, 1))
-        z, found, _ = exact_qp_sx(self._P, p, G, h, exclusive)
+        z, found, _ = exact_qp_sx(self._P, p, G, h, exclusive, general=self._r + self._k)
         q = self._q
         u = ca.fmin(ca.fmax(z[:q], lo), hi)      # removes rounding (~1e-12) at active bounds, nothing else
         z = ca.vertcat(u, *[z[q + j] for j in range(self._k)])

@@ -343,6 +343,23 @@ def test_exact_filter_is_optimal_at_cond_H_1e8(rotation):
     assert checked > 150
 
 
+def test_exact_vertex_with_four_rows_at_cond_H_1e10():
+    """Four integer rows through the optimum (3, 0), u_ref far along H's weak direction, cond(H) = 1e10.
+
+    Vertices once came from the whitened Gram matrix, whose determinant is ~1e-10 here: the vertex lost
+    ~1e-8 and the row ``2 u_2 <= 0`` through it rejected every candidate (a false 'infeasible').
+    """
+    G = np.array([[-1.0, 2.0], [0.0, 2.0], [1.0, -2.0], [3.0, 0.0], [-1.0, 1.0], [3.0, -3.0]])
+    h = np.array([-1.0, 0.0, 4.0, 9.0, -3.0, 9.0])
+    H = np.array([[91266.78074635722, 28232.12366692855], [28232.12366692855, 8733.21926364276]])
+    u_ref = np.array([180764.79832723885, -584353.7524445876])
+    sf = SafetyFilter(linear_rows(6), H=H, infeasible="flag")
+    u, res = sf.filter(np.zeros(2), u_ref, np.column_stack([-G, h]).ravel())
+    assert res.status == "optimal"
+    np.testing.assert_allclose(u, [3.0, 0.0], atol=1e-12)
+    assert res.active.tolist() == [False, True, False, True, True, True]
+
+
 # --- 7. smaller ones -------------------------------------------------------------------------------------------------
 def test_constraint_set_evaluate_refuses_a_batch():
     cs = nan_rows()
