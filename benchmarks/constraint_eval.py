@@ -8,9 +8,7 @@ Run from the repository root: ``python -m benchmarks.constraint_eval [--quick]``
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import platform
 import time
 from functools import partial
 from pathlib import Path
@@ -20,6 +18,7 @@ import torch
 
 from examples.vehicle.model import L_F, L_R, layer_model, obstacle_barrier
 from hocbf import ConstraintSet
+from hocbf._provenance import command_line, markdown_lines, run_info
 
 RESULTS = Path(__file__).with_name("CONSTRAINT_EVAL_RESULTS.md")
 LRF = L_R / (L_R + L_F)
@@ -95,11 +94,10 @@ def write(rows, command):
     lines = [
         "# Constraint evaluation benchmark",
         "",
-        f"Command: `{command}`  ",
-        f"Machine: {platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, "
-        f"torch {torch.__version__}, float64, CPU  ",
-        f"Date: {datetime.date.today().isoformat()}; load average (1, 5, 15 min) {os.getloadavg()} on a shared "
-        "2-core machine: absolute times vary, the calls are timed round-robin so the ratios compare like with like",
+        *markdown_lines(run_info(command, packages=("torch", "numpy", "casadi"))),
+        f"- setting: {torch.get_num_threads()} torch threads, float64, CPU; load average (1, 5, 15 min) "
+        f"{os.getloadavg()} on a shared machine: absolute times vary, the calls are timed round-robin so the ratios "
+        "compare like with like",
         "",
         "Vehicle obstacle HOCBF row (A: (B, 2), c: (B,)), median wall time per batched call.",
         "",
@@ -116,16 +114,16 @@ def write(rows, command):
     print(f"wrote {RESULTS}")
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats, no results file")
     parser.add_argument("--threads", type=int, default=1,
                         help="torch intra-op threads (1 by default: OpenMP spinning on a shared 2-core box is erratic)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     rows = run([1, 1024, 65536], repeats=20 if args.quick else 200)
     if not args.quick:
-        write(rows, "python -m benchmarks.constraint_eval")
+        write(rows, command_line("python -m benchmarks.constraint_eval", argv))
 
 
 if __name__ == "__main__":

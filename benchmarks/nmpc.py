@@ -17,10 +17,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 import casadi as ca
@@ -32,6 +30,7 @@ from examples.vehicle.controllers import NMPCExpert  # noqa: E402
 from examples.vehicle.nmpc import NMPC, VIOLATION_TOL, NMPCSolution, SolveStatus  # noqa: E402
 from examples.vehicle.scenarios import sample_scenarios  # noqa: E402
 from examples.vehicle.simulate import simulate  # noqa: E402
+from hocbf._provenance import command_line, markdown_lines, run_info  # noqa: E402
 
 _NX, _NU = 7, 2
 
@@ -152,11 +151,8 @@ def report(out: dict, args) -> str:
     lines = [
         "# NMPC expert: fast path vs plain Opti + IPOPT",
         "",
-        f"- command: `python benchmarks/nmpc.py --episodes {args.episodes} --steps {args.steps} --seed {args.seed}"
-        f" --out {args.out}`",
-        f"- date: {datetime.now(timezone.utc):%Y-%m-%d %H:%M UTC}",
-        f"- machine: {platform.machine()}, {platform.system()}, python {platform.python_version()}, "
-        f"casadi {ca.__version__} (2 shared CPU cores, single-threaded solves)",
+        *markdown_lines(run_info(args.command, packages=("casadi", "numpy"))),
+        "- solves: single-threaded, on CPU cores shared with other jobs",
         f"- problem: horizon 20, dt 0.1 s, 7 states, 2 controls + 1 slack per stage, 1 obstacle disk; "
         f"{args.episodes} seeded closed-loop episodes x {args.steps} steps, every solve warm-started from the "
         "shifted previous solution; both formulations built from the same `stage_functions`.",
@@ -198,6 +194,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="write the markdown results here")
     args = parser.parse_args(argv)
+    args.command = command_line("python -m benchmarks.nmpc", sys.argv[1:] if argv is None else argv)
     text = report(run(args.episodes, args.steps, args.seed), args)
     print(text)
     if args.out:

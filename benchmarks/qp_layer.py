@@ -14,11 +14,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime
 import importlib
 import io
 import os
-import platform
 import statistics
 import sys
 import time
@@ -30,6 +28,7 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
 
+from hocbf._provenance import command_line, markdown_lines, run_info  # noqa: E402
 from hocbf.qp import Status, solve_qp  # noqa: E402
 
 SIZES = ((2, 3), (2, 6), (2, 8), (4, 8), (10, 20))
@@ -353,16 +352,6 @@ def infeasible_behaviour(s: Solver, H, F, G, h, bad) -> str:
 
 
 # ------------------------------------------------------------------------------------------------- report
-def machine() -> str:
-    cpu = platform.processor() or "?"
-    with contextlib.suppress(OSError):
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    return f"{cpu}, {os.cpu_count()} cores visible (shared with other jobs), torch {torch.__version__}"
-
-
 def _fmt_ms(x):
     return "—" if x is None else (f"{x * 1e3:.3g}" if x < 1 else f"{x * 1e3:,.0f}")
 
@@ -409,9 +398,8 @@ def markdown(results: dict, args, command: str) -> str:
     lines = [
         "# QP layer benchmark (forward + backward, float64, CPU)" + (", H = I" if args.hessian == "identity" else ""),
         "",
-        f"- command: `{command}`",
-        f"- date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}",
-        f"- machine: {machine()}; torch threads: {args.threads}",
+        *markdown_lines(run_info(command, packages=("torch", "numpy", "qpth", "cvxpylayers", "proxsuite"))),
+        f"- torch threads: {args.threads} (the CPU cores are shared with other jobs)",
         f"- total run time: {results['elapsed']:.0f} s",
         ("- instances: random feasible QPs, SPD `H` per instance (condition <= 10)" if args.hessian == "random" else
          "- instances: random feasible QPs, `H = I` shared by the batch (BarrierNet)") +
@@ -423,7 +411,7 @@ def markdown(results: dict, args, command: str) -> str:
     ]
     if results["skipped"]:
         lines.append("- skipped: " + "; ".join(f"{k}: {v}" for k, v in results["skipped"].items()))
-    lines += ["", "## Goals (DESIGN 5), computed from the tables below", ""] + goals(results)
+    lines += ["", "## Goals, computed from the tables below", ""] + goals(results)
     header = "| size (q, m) | batch | " + " | ".join(names) + " |"
     for title, key in (("CPU time (ms) and ratio to hocbf", "timing"), ("Wall time (ms) and ratio to hocbf", "wall")):
         lines += ["", f"## {title}", "", header, "|" + "---|" * (len(names) + 2)]
@@ -472,8 +460,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="", help="write the Markdown report here")
     args = parser.parse_args(argv)
     results = run(args)
-    text = markdown(results, args, "python benchmarks/qp_layer.py " + " ".join(argv if argv is not None
-                                                                                 else sys.argv[1:]))
+    text = markdown(results, args, command_line("python -m benchmarks.qp_layer", argv))
     print(text)
     if args.out:
         with open(args.out, "w") as fh:

@@ -16,15 +16,15 @@ are compared pixel by pixel. Reported: medians over repeats of wall-clock and CP
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+
+from hocbf._provenance import command_line, markdown_lines, run_info
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 SIZES = [(80, 200), (64, 160), (120, 320)]
@@ -131,17 +131,6 @@ def _checkout(rev: str, into: str) -> None:
     subprocess.run(["tar", "-x", "-C", into], input=archive, check=True)
 
 
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def _cases(images: int) -> list[dict]:
     cases = []
     for size, ss in [(s, 2) for s in SIZES] + [(SIZES[0], 1)]:
@@ -201,10 +190,8 @@ def main(argv=None) -> int:
 
 
 def _write(args, argv, rows, load0) -> None:
-    import cv2
-    import numpy as np
 
-    cmd = "python benchmarks/render.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    info = run_info(command_line("python -m benchmarks.render", argv), packages=("numpy", "cv2"))
     baseline = f"; `before`: the renderer of `{args.baseline}`, `after`: the working tree, timed alternately"
     baseline = baseline if args.baseline else ""
     names = list(rows[0][1])
@@ -213,13 +200,10 @@ def _write(args, argv, rows, load0) -> None:
     lines = [
         "# Camera rendering throughput",
         "",
-        f"- Command: `{cmd.strip()}`",
-        f"- Date: {datetime.datetime.now(datetime.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}",
-        f"- Machine: {_cpu()}, {os.cpu_count()} logical CPUs (shared with other jobs), one process per renderer, "
-        "NumPy/BLAS/OpenCV threads pinned to 1",
+        *markdown_lines(info),
+        "- Processes: one per renderer, NumPy/BLAS/OpenCV threads pinned to 1",
         f"- Load average before/after: {load0[0]:.1f} / {os.getloadavg()[0]:.1f} (other jobs share these cores: wall "
         "figures move with the load, CPU-time figures less so)",
-        f"- Python {platform.python_version()}, NumPy {np.__version__}, OpenCV {cv2.__version__}",
         f"- Images per second, median of {args.repeats} repeats of {args.images} images" + baseline,
         "",
         f"| image (HxW) | supersampling | appearance | workload | {head}{extra}",

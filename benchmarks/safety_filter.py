@@ -13,18 +13,14 @@ of ``|u - u_cvxpy|_inf``. Run ``python -m benchmarks.safety_filter [--states 200
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
-import sys
 import time
 import warnings
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
 
 from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
+from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.filter import SafetyFilter
 
 RESULTS = Path(__file__).with_name("SAFETY_FILTER_RESULTS.md")
@@ -119,30 +115,11 @@ def run(n_states: int, rounds: int) -> dict:
             "base_vs_tight": base_vs_tight}
 
 
-def _machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    load = ", ".join(f"{v:.2f}" for v in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
-    return f"{os.cpu_count()}-core CPU ({model}), shared; load average {load}"
-
-
 def report(res: dict, command: str) -> str:
-    import cvxpy
-
     lines = [
         "# Safety filter benchmark: one state at a time",
         "",
-        f"- Command: `{command}`",
-        f"- Machine: {_machine()}",
-        f"- Date: {datetime.datetime.now().strftime('%Y-%m-%d %H:%M')}",
-        f"- Versions: Python {platform.python_version()}, numpy {np.__version__}, casadi {ca.__version__}, "
-        f"cvxpy {cvxpy.__version__}",
+        *markdown_lines(run_info(command, packages=("numpy", "casadi", "cvxpy", "clarabel"))),
         f"- Problem: vehicle layer model, `driving_constraints()` (obstacle disk + 2 lanes, dCBF penalties), "
         f"bounds |a| <= 7, |omega| <= 1, H = I; {res['n']} random feasible states ({res['active']} with an active "
         f"row or bound), each timed {res['rounds']} times; medians per call.",
@@ -177,8 +154,7 @@ def main(argv=None) -> None:
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
     args = parser.parse_args(argv)
     res = run(args.states, args.rounds)
-    command = "python -m benchmarks.safety_filter " + " ".join(sys.argv[1:] if argv is None else argv)
-    text = report(res, command.strip())
+    text = report(res, command_line("python -m benchmarks.safety_filter", argv))
     print(text)
     if not args.no_write:
         RESULTS.write_text(text)

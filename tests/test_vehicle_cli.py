@@ -21,6 +21,8 @@ def test_simulate_smoke_run_writes_metrics_plots_and_recordings(tmp_path, capsys
     data = json.loads((out / "metrics.json").read_text())
     assert list(data) == ["run", "nmpc", "nominal", "filtered"]
     assert data["run"]["episodes"] == 2 and data["run"]["steps"] == 20 and "simulate" in data["run"]["command"]
+    assert {"date", "machine", "git"} <= set(data["run"]) and set(data["run"]["versions"]) == {"python", "casadi",
+                                                                                                "numpy"}
     for name in ("nmpc", "nominal", "filtered"):
         assert data[name]["episodes"] == 2
         assert (out / f"{name}.csv").is_file() and (out / f"trajectories_{name}.png").stat().st_size > 1000

@@ -28,13 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import platform
-import shlex
 import sys
 import time
 from collections.abc import Callable
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import NamedTuple
 
@@ -204,10 +200,11 @@ def main(argv=None, names=None, prog: str = PROG) -> int:
     """
     from examples.vehicle.checkpoint import CheckpointError
     from examples.vehicle.dataset import DatasetError
+    from hocbf._provenance import command_line
 
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(names, prog).parse_args(argv)
-    args._argv, args._prog = argv, prog
+    args._command = command_line(prog, argv)          # recorded by the commands that write results
     problem = args._check(args) if args._check is not None else None
     if problem:
         args._parser.error(problem)
@@ -255,31 +252,15 @@ def make_controller(name: str, args: argparse.Namespace):
     raise ValueError(f"unknown controller {name!r}; choose one of {CONTROLLERS}")
 
 
-def run_info(argv=None) -> dict:
-    """Command, date, machine and library versions of this run (for metrics.json and results files)."""
-    import casadi
-    import numpy
-
-    argv = sys.argv[1:] if argv is None else argv
-    return {
-        "command": "python -m examples.vehicle " + " ".join(shlex.quote(a) for a in argv),
-        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": f"{platform.machine()} {platform.processor() or ''} {os.cpu_count()} cpus, {platform.system()}"
-                   .replace("  ", " "),
-        "python": platform.python_version(),
-        "casadi": casadi.__version__,
-        "numpy": numpy.__version__,
-    }
-
-
 def _run_simulate(args: argparse.Namespace) -> int:
     from examples.vehicle import metrics as mx
     from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
     from examples.vehicle.simulate import simulate
+    from hocbf._provenance import run_info
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    info = run_info(getattr(args, "_argv", None))
+    info = run_info(getattr(args, "_command", None), packages=("casadi", "numpy"))
     config = ScenarioConfig(n_obstacles=args.obstacles, n_disks=args.disks, road=args.road)
     t0 = time.perf_counter()
     scenarios = sample_scenarios(args.episodes, args.seed, config)
@@ -324,8 +305,8 @@ def results_markdown(paths, title: str = "Vehicle closed-loop results") -> str:
         data = json.loads(Path(path).read_text())
         run = data.get("run", {})
         lines += [f"## {Path(path).parent.name or path}", "", f"- command: `{run.get('command', '?')}`",
-                  f"- date: {run.get('date', '?')}; machine: {run.get('machine', '?')}; "
-                  f"python {run.get('python', '?')}, casadi {run.get('casadi', '?')}",
+                  f"- date: {run.get('date', '?')}; machine: {run.get('machine', '?')}; git {run.get('git', '?')}; "
+                  + ", ".join(f"{k} {v}" for k, v in run.get("versions", {}).items()),
                   f"- scenarios: seed {run.get('seed', '?')}, obstacles {run.get('obstacles', '?')}, "
                   f"disk slots {run.get('disks', '?')}, road {run.get('road', '?')}", ""]
         lines.append("| " + " | ".join(h for h, _ in cols) + " |")

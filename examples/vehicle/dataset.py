@@ -74,11 +74,12 @@ import warnings
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from hocbf._provenance import run_info, utc_timestamp
 
 __all__ = [
     "FORMAT", "GENERATOR_VERSION", "CARD_NAME", "SIZES", "PRESENT_WINDOW", "MASK_WINDOW", "STEP_FIELDS",
@@ -652,7 +653,7 @@ def _card(cfg: DatasetConfig, entries: dict, runs: list, created: str) -> dict:
         "generator_version": GENERATOR_VERSION,
         "complete": len(done) == cfg.n_shards,
         "created": created,
-        "updated": _now(),
+        "updated": utc_timestamp(),
         "config": cfg.to_dict(),
         "config_key": cfg.key,
         "code_version": code_version(),
@@ -687,10 +688,6 @@ def _jsonable(obj):
     if isinstance(obj, (tuple, list)):
         return [_jsonable(v) for v in obj]
     return obj
-
-
-def _now() -> str:
-    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def read_card(directory: str | os.PathLike) -> dict:
@@ -762,7 +759,8 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
     on_shard : callable(index, path), optional
         Called after each shard and the card are written.
     command : str, optional
-        Command line recorded in the card's ``runs``.
+        Command line recorded in the card's ``runs`` with the machine, code and versions (default this
+        process's command line).
 
     Returns
     -------
@@ -800,9 +798,11 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
             else:
                 entries.pop(i, None)
         pending = [i for i in range(config.n_shards) if i not in entries]
-        created = (old or {}).get("created", _now())
+        created = (old or {}).get("created", utc_timestamp())
         runs = list((old or {}).get("runs", []))
-        run = {"started": _now(), "command": command, "executor": executor, "workers": int(workers),
+        info = run_info(command, packages=("casadi", "numpy", "cv2"))
+        run = {"started": utc_timestamp(), **{k: info[k] for k in ("command", "machine", "git", "versions")},
+               "executor": executor, "workers": int(workers),
                "shards_generated": 0, "images_generated": 0, "wall_s": 0.0, "images_per_s": None}
         runs.append(run)
         _write_json(out / CARD_NAME, _card(config, entries, runs, created))
@@ -841,7 +841,7 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
             close = getattr(results, "close", None)
             if close is not None:
                 close()
-        run["finished"] = _now()
+        run["finished"] = utc_timestamp()
         card = _card(config, entries, runs, created)
         _write_json(out / CARD_NAME, card)
     return GenerationReport(card, generated, skipped, time.perf_counter() - start)
@@ -1102,22 +1102,14 @@ def run_generate(args: argparse.Namespace) -> int:
         n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
         randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
         compress=not args.no_compress, action_noise=tuple(args.action_noise))
-    command = _command_line(args, "generate")
     report = generate(args.out, cfg, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
-                      progress=not args.no_progress, command=command)
+                      progress=not args.no_progress, command=getattr(args, "_command", None))
     c = report.card["counts"]
     run = report.card["runs"][-1]
     print(f"{args.out}: {c['shards_complete']}/{c['shards_total']} shards, {c['episodes']} episodes, "
           f"{c['images']} images; this run wrote {len(report.generated)} shards ({run['images_generated']} images, "
           f"{run['images_per_s']} images/s) and skipped {len(report.skipped)}", file=sys.stderr)
     return 0
-
-
-def _command_line(args: argparse.Namespace, name: str) -> str:
-    """The command line that ran ``name`` (for the card and results files)."""
-    prog = getattr(args, "_prog", "python -m examples.vehicle")
-    argv = getattr(args, "_argv", None)                   # the whole argv, command name first (as cli.main)
-    return f"{prog} " + " ".join(argv if argv is not None else [name, *sys.argv[2:]])
 
 
 def register(command: Callable) -> None:

@@ -19,14 +19,14 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import time
 from collections.abc import Sequence
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+
+from hocbf._provenance import markdown_lines, run_info
 
 __all__ = [
     "ESTIMATOR_NAMES", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME", "METRICS_NAME", "NETWORK_DEPTH",
@@ -299,10 +299,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
                                      for k, v in history.items()}},
         "timings_s": {"load": round(t_loaded - t_start, 1), "fit": round(t_fit - t_loaded, 1),
                       "evaluate": round(t_eval - t_fit, 1), "total": round(time.perf_counter() - t_start, 1)},
-        "run": {"command": command, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                "machine": f"{platform.machine()}, {os.cpu_count()} cpus (shared), {platform.system()}",
-                "load_average": [round(v, 2) for v in os.getloadavg()] if hasattr(os, "getloadavg") else None,
-                "python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__},
+        "run": run_info(command, packages=("torch", "numpy")),
     }
     text = json.dumps(metrics, indent=1, allow_nan=True) + "\n"
     tmp = out_dir / f".{METRICS_NAME}.tmp{os.getpid()}"
@@ -331,9 +328,8 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
             lines.append(f"  - generation: `{r.get('command')}`: {r['images_generated']} images in {r['wall_s']} s "
                          f"= **{r['images_per_s']} images/s** ({r['executor']} executor, {r['workers']} workers)")
     lines += ["", "## Training", "",
-              f"- command: `{metrics['run'].get('command')}`",
-              f"- date: {metrics['run']['date']}; machine: {metrics['run']['machine']}; load average at the end: "
-              f"{metrics['run'].get('load_average')}; torch {metrics['run']['torch']}, {tr['threads']} threads",
+              *markdown_lines(metrics["run"]),
+              f"- torch threads: {tr['threads']}",
               f"- split by episode (seed {sp['seed']}): {sp['train_episodes']} train / {sp['val_episodes']} "
               f"validation (model selection, std calibration) / {sp['test_episodes']} test episodes; "
               f"{sp['train_samples']} training {'sequences' if tr['recurrent'] else 'frames'}, "
@@ -436,14 +432,11 @@ def run_train(args: argparse.Namespace) -> int:
     network = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
     if args.grid is not None:
         network["grid"] = None if tuple(args.grid) == (0, 0) else list(args.grid)
-    from examples.vehicle.dataset import _command_line
-
-    command = _command_line(args, "train-estimator")
     m = train_estimator(args.data, args.out, names=args.names, epochs=args.epochs, batch_size=args.batch_size,
                         lr=args.lr, weight_decay=args.weight_decay, frame_stride=args.frame_stride,
                         val_fraction=args.val_fraction, test_fraction=args.test_fraction, recurrent=args.recurrent,
                         seq_len=args.seq_len, seed=args.seed, network=network, init=args.init, threads=args.threads,
-                        progress=not args.no_progress, command=command)
+                        progress=not args.no_progress, command=getattr(args, "_command", None))
     if args.results is not None:
         args.results.parent.mkdir(parents=True, exist_ok=True)
         args.results.write_text(results_markdown(m))

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.cli import command, existing_dir, existing_file, integer, output_dir, output_file, real, run_info
+from examples.vehicle.cli import command, existing_dir, existing_file, integer, output_dir, output_file, real
 
 __all__ = ["ASSETS", "MESSAGES", "evaluate_all", "format_paper_table"]
 
 ASSETS = Path(__file__).with_name("assets")
 TRAIN_KEYS = ("none", "dcbf")
+_PACKAGES = ("torch", "casadi", "numpy", "cv2")   #: versions recorded with the results
 DART_NOISE = (1.0, 0.8)   #: expert-action noise of the second dataset (jerk m/s^3, steering acceleration rad/s^2)
 MESSAGES = {   # usage errors checked over several arguments
     "init": "argument --init: {init} lacks {missing}; give a directory with a policy_<key>.pt for every --keys",
@@ -65,13 +66,15 @@ def _run_train(args) -> int:
 
     from examples.vehicle.dataset import load_datasets
     from examples.vehicle.train import TrainConfig, train_policy
+    from hocbf._provenance import run_info
 
     if args.threads:
         torch.set_num_threads(args.threads)
     data = load_datasets(args.data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"run": run_info(getattr(args, "_argv", None)), "data": [str(d) for d in args.data]}
+    summary = {"run": run_info(getattr(args, "_command", None), packages=_PACKAGES),
+               "data": [str(d) for d in args.data]}
     for key in args.keys:
         overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),
                                        ("dropout", args.dropout)) if v is not None}
@@ -133,12 +136,16 @@ def _fmt(v, f="{:.3f}") -> str:
 
 
 def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
-                 argv=None, lane_margin: float = 0.0) -> dict:
-    """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``."""
+                 command: str | None = None, lane_margin: float = 0.0) -> dict:
+    """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``.
+
+    ``command`` is the command line recorded in the results (default this process's).
+    """
     from examples.vehicle import figures
     from examples.vehicle.evaluate import VARIANT_SPECS, evaluate_variant
     from examples.vehicle.metrics import format_table, plot_clearance_curve
     from examples.vehicle.train import load_policy
+    from hocbf._provenance import markdown_lines, run_info
 
     checkpoints = Path(checkpoints)
     for name in variants:                           # every checkpoint is usable before any work starts
@@ -159,18 +166,17 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     print(format_table(list(results.values())))
     table = format_paper_table(summaries)
     print(table)
-    payload = {"run": run_info(argv), "checkpoints": str(checkpoints), "lane_margin_m": lane_margin,
-               "variants": summaries}
+    payload = {"run": run_info(command, packages=_PACKAGES), "checkpoints": str(checkpoints),
+               "lane_margin_m": lane_margin, "variants": summaries}
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),
              figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
     paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin)
     payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
-    notes = ["# Vision policy: closed-loop results", "", f"Command: `{payload['run'].get('command', '')}`  ",
-             f"Machine: {payload['run'].get('machine', '')}  ", f"Date: {payload['run'].get('date', '')}  ",
-             f"Wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)  ",
-             f"Lane margin on estimated states: {lane_margin} m", "",
+    notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
+             f"- wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)",
+             f"- lane margin on estimated states: {lane_margin} m", "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
              *[f"- `{p.name}`" for p in paths]]
     (out / "RESULTS.md").write_text("\n".join(notes) + "\n")
@@ -217,7 +223,7 @@ def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float
 
 def _run_evaluate(args) -> int:
     evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
-                 getattr(args, "_argv", None), args.lane_margin)
+                 getattr(args, "_command", None), args.lane_margin)
     return 0
 
 
@@ -242,7 +248,7 @@ def _run_demo(args) -> int:
     from examples.vehicle.evaluate import VARIANT_SPECS
 
     evaluate_all(ASSETS, list(VARIANT_SPECS), args.episodes, args.steps, 1000, args.workers, args.out,
-                 getattr(args, "_argv", None), args.lane_margin)
+                 getattr(args, "_command", None), args.lane_margin)
     print(f"wrote {args.out}/results.json, RESULTS.md, figures and vision_policy.rrd")
     return 0
 
@@ -290,9 +296,10 @@ def _run_bias(args) -> int:
     from examples.vehicle.simulate import simulate
     from examples.vehicle.train import load_policy
     from examples.vehicle.vision import VisionController
+    from hocbf._provenance import markdown_lines, run_info
 
-    command_line = run_info(getattr(args, "_argv", None)).get("command", "")
-    lines = ["# Closed-loop estimate of d by true d", "", f"Command: `{command_line}`",
+    info = run_info(getattr(args, "_command", None), packages=_PACKAGES)
+    lines = ["# Closed-loop estimate of d by true d", "", *markdown_lines(info),
              "", "bias = mean(estimate - truth) (m); positive for d < 0 and negative for d > 0 is a pull towards the",
              "lane centre. dcbf_gt drives on ground truth and records the policy's estimates along the way.", ""]
     for ckpt in args.checkpoints:
