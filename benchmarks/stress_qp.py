@@ -4,8 +4,9 @@ A safety filter must never return a control that breaks a row and call it optima
 batches of hard QPs ``min 1/2 u^T H u + F^T u  s.t.  G u <= h,  lo <= u <= hi`` (:data:`FAMILIES`), runs
 them through every solver path (:data:`QP_PATHS`: the compiled two-control kernel, the torch planar path, the
 exact enumeration for one and three controls, the general interior point method for two to six controls,
-float32 inputs; :data:`FILTER_PATHS`: the three :class:`hocbf.SafetyFilter` backends) and classifies every
-instance (:data:`OUTCOMES`) with checks that do not trust the solver:
+float32 inputs; :data:`FILTER_PATHS`: the three :class:`hocbf.SafetyFilter` backends, with ``H = I`` and a box
+and with an ill-conditioned ``H``) and classifies every instance (:data:`OUTCOMES`) with checks that do not trust
+the solver:
 
 * **feasibility** of a returned ``u``, row by row, as a backward error: row ``i`` holds when
   ``g_i u - h_i <= tol_f (||g_i|| ||u|| + |h_i|)`` (bounds are rows ``+-e_j``). This is invariant under
@@ -83,6 +84,8 @@ __all__ = [
     "classify",
     "classify_filter",
     "FILTER_PATHS",
+    "FILTER_CONFIGS",
+    "rotated_weight",
     "OUTCOMES",
 ]
 
@@ -398,9 +401,10 @@ def certified_gap(P: Problem, u: np.ndarray, lam: np.ndarray, lam_bounds: np.nda
     finite = np.isfinite(h)
     y = np.where(finite, y, 0.0)
     slack = np.where(finite, h - np.einsum("bmq,bq->bm", G, u), 0.0)
-    r = np.einsum("bij,bj->bi", P.H, u) + P.F + np.einsum("bmq,bm->bq", G, y)
-    dual = 0.5 * (r * np.linalg.solve(P.H, r[..., None])[..., 0]).sum(-1)
-    return (y * slack).sum(-1) + dual
+    with np.errstate(invalid="ignore", over="ignore"):  # non-finite multipliers give NaN: never certified
+        r = np.einsum("bij,bj->bi", P.H, u) + P.F + np.einsum("bmq,bm->bq", G, y)
+        dual = 0.5 * (r * np.linalg.solve(P.H, r[..., None])[..., 0]).sum(-1)
+        return (y * slack).sum(-1) + dual
 
 
 # -------------------------------------------------------------------------------------- exact reference
@@ -740,7 +744,24 @@ QP_PATHS = {
     "general": ("general", None, "float64", (2, 3, 4, 5, 6)),
     "general-f32": ("general", None, "float32", (2, 4)),
 }
-FILTER_PATHS = ("filter-exact", "filter-casadi", "filter-cvxpy")
+
+
+def rotated_weight(cond: float = 1e10, angle: float = 0.3) -> np.ndarray:
+    """A 2x2 symmetric positive definite weight with condition number ``cond``, eigenvectors turned by ``angle``."""
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    H = (R * np.array([cond**0.5, cond**-0.5])) @ R.T
+    return 0.5 * (H + H.T)
+
+
+#: SafetyFilter configurations: weight ``H`` and box ``(u_min, u_max)`` fixed when a filter is built
+FILTER_CONFIGS = {
+    "box": (np.eye(2), np.full(2, -3.0), np.full(2, 3.0)),
+    "ill": (rotated_weight(), np.full(2, -np.inf), np.full(2, np.inf)),
+}
+#: filter path name -> (backend, configuration)
+FILTER_PATHS = {f"filter-{s}{'' if c == 'box' else '-ill'}": (s, c) for s in ("exact", "casadi", "cvxpy")
+                for c in FILTER_CONFIGS}
 
 
 @contextlib.contextmanager
@@ -1023,21 +1044,21 @@ FILTER_ROWS = 6
 
 
 def run_filters(args, rng, counts, messages) -> None:
-    """The SafetyFilter backends on the two-control families (identity weight, box of half-width 3)."""
+    """The SafetyFilter backends on the two-control families, in each of :data:`FILTER_CONFIGS`."""
     total = args.filter_instances
     if total <= 0:
         return
     per_family = max(1, total // len(FAMILIES))
-    lo, hi, H = np.full(2, -3.0), np.full(2, 3.0), np.eye(2)
-    for path in FILTER_PATHS:
+    for path, (solver, config) in FILTER_PATHS.items():
         if args.paths and path not in args.paths:
             continue
-        flt = LinearRowsFilter(FILTER_ROWS, path.split("-")[1], H=H, u_min=lo, u_max=hi)
+        H, lo, hi = FILTER_CONFIGS[config]
+        flt = LinearRowsFilter(FILTER_ROWS, solver, H=H, u_min=lo, u_max=hi)
         for fam in FAMILIES:
             key = (path, 2, fam)
             messages[key] = {}
             budget = Counter(reference=args.references, farkas=args.references)
-            n = per_family if path != "filter-cvxpy" else max(1, per_family // 10)
+            n = per_family if solver != "cvxpy" else max(1, per_family // 10)
             P, u_ref = filter_problem(make_family(fam, int(rng.integers(2**63)), n, 2, hessian=H), H, lo, hi)
             counts[key] = Counter(classify_filter(P, u_ref, flt, rng, 1.0, budget, messages[key]))
             print(f"{path:18s} q=2 {fam:16s} {dict(counts[key])}", flush=True)
@@ -1097,9 +1118,9 @@ def markdown(results: dict, args, command: str, wall: float) -> str:
         f"- versions: {_versions()}",
         f"- wall time: {wall:.0f} s",
         f"- instances: {sum(totals.values())} (QP paths: {args.instances} per path, filter paths: "
-        f"{args.filter_instances} per backend, cvxpy a tenth of it); exact-reference and Farkas solves per cell "
-        f"at most {args.references}; certified QP instances re-checked against the exact reference at rate "
-        f"{args.sample}, filter instances (no multipliers to certify) all up to the cap",
+        f"{args.filter_instances} per backend and configuration, cvxpy a tenth of it); exact-reference and "
+        f"Farkas solves per cell at most {args.references}; certified QP instances re-checked against the exact "
+        f"reference at rate {args.sample}, filter instances (no multipliers to certify) all up to the cap",
         f"- tolerances: feasibility `tol_f` {TOL_F}, objective {TOL_OBJ}, infeasibility margin {MARGIN}",
         "",
         "Outcomes: *optimal, verified*: every row holds to `tol_f` and the weak-duality bound from the solver's "

@@ -27,6 +27,7 @@ from hypothesis import strategies as st
 
 from benchmarks.stress_qp import (
     FAMILIES,
+    FILTER_CONFIGS,
     TOL_F,
     TOL_U,
     WELL_POSED,
@@ -53,19 +54,6 @@ FAST = settings(max_examples=1, derandomize=True, **_COMMON)
 SLOW = settings(max_examples=30, derandomize=True, **_COMMON)
 SEEDS = st.integers(0, 2**32 - 1)
 
-
-def _ill_weight() -> np.ndarray:
-    c, s = np.cos(0.3), np.sin(0.3)
-    R = np.array([[c, -s], [s, c]])
-    H = (R * np.array([1e5, 1e-5])) @ R.T
-    return 0.5 * (H + H.T)
-
-
-#: weight and box of each filter configuration
-CONFIGS = {
-    "box": (np.eye(2), np.full(2, -3.0), np.full(2, 3.0)),
-    "ill": (_ill_weight(), np.full(2, -np.inf), np.full(2, np.inf)),
-}
 
 KNOWN_FAILURES: dict[tuple, str] = {}
 
@@ -94,14 +82,14 @@ def _filter(solver: str, config: str, mode: str = "flag") -> LinearRowsFilter:
     """One filter per (backend, configuration, infeasibility mode), built on first use (compiling takes seconds)."""
     key = (solver, config, mode)
     if key not in _FILTERS:
-        H, lo, hi = CONFIGS[config]
+        H, lo, hi = FILTER_CONFIGS[config]
         _FILTERS[key] = LinearRowsFilter(N_ROWS, solver, H=H, u_min=lo, u_max=hi, infeasible=mode,
                                          relax_weight=RELAX_WEIGHT)
     return _FILTERS[key]
 
 
 def _problem(family: str, seed: int, config: str):
-    H, lo, hi = CONFIGS[config]
+    H, lo, hi = FILTER_CONFIGS[config]
     return filter_problem(make_family(family, seed, BATCH, 2, hessian=H), H, lo, hi)
 
 
@@ -120,7 +108,7 @@ def _distance(P, i: int, a: np.ndarray, b: np.ndarray, u_ref: np.ndarray) -> flo
     return float(h_norm(one, (a - b)[None])[0]) / max(scale, np.finfo(float).tiny)
 
 
-SOUND_COMBOS = [(s, c, f) for s in SOLVERS for c in CONFIGS for f in FAMILIES]
+SOUND_COMBOS = [(s, c, f) for s in SOLVERS for c in FILTER_CONFIGS for f in FAMILIES]
 
 
 def _result_violations(P, i, res, family) -> list[str]:
@@ -217,7 +205,7 @@ def test_filter_modes_relaxation_and_raise(solver, family, budget):
     prop()
 
 
-@pytest.mark.parametrize("solver,config,budget", _cases("rows", [(s, c) for s in SOLVERS for c in CONFIGS]))
+@pytest.mark.parametrize("solver,config,budget", _cases("rows", [(s, c) for s in SOLVERS for c in FILTER_CONFIGS]))
 def test_filter_invariant_under_row_scaling(solver, config, budget):
     """Each row's parameters ``(a_i, d_i)`` multiplied by its own factor in 1e-12..1e12: same status, same u."""
     flt = _filter(solver, config)
