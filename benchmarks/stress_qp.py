@@ -34,11 +34,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime
 import itertools
 import math
-import os
-import platform
 import sys
 import time
 from collections import Counter
@@ -47,6 +44,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+
+from hocbf._provenance import command_line, markdown_lines, run_info
 
 __all__ = [
     "Problem",
@@ -1064,35 +1063,6 @@ def run_filters(args, rng, counts, messages) -> None:
             print(f"{path:18s} q=2 {fam:16s} {dict(counts[key])}", flush=True)
 
 
-def _code_state() -> str:
-    """The commit of the hocbf being measured and whether its ``hocbf/`` differs from it."""
-    import subprocess
-
-    import hocbf
-
-    root = Path(hocbf.__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--", "hocbf"], capture_output=True,
-                               text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return f"hocbf from {root} (not a git checkout)"
-    return f"hocbf at commit {head}" + (" with uncommitted changes in hocbf/" if dirty else "")
-
-
-def _versions() -> str:
-    import casadi
-    import clarabel
-    import cvxpy
-    import scipy
-    import torch
-
-    return (f"Python {platform.python_version()}, NumPy {np.__version__}, torch {torch.__version__}, "
-            f"CasADi {casadi.__version__}, cvxpy {cvxpy.__version__}, Clarabel {clarabel.__version__}, "
-            f"SciPy {scipy.__version__}")
-
-
 def _cell(c: Counter, outcome: str, bad) -> str:
     return f"**{c[outcome]}**" if outcome in bad and c[outcome] else str(c[outcome])
 
@@ -1110,13 +1080,8 @@ def markdown(results: dict, args, command: str, wall: float) -> str:
         "",
         "**Goal: zero fail-open, zero NaN, zero crashes.**",
         "",
-        f"- command: `{command}`",
-        f"- machine: {platform.platform()}, {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} CPUs visible (shared)",
-        f"- date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}",
-        f"- code: {_code_state()}",
-        f"- versions: {_versions()}",
-        f"- wall time: {wall:.0f} s",
+        *markdown_lines(run_info(command, packages=("numpy", "torch", "casadi", "cvxpy", "clarabel", "scipy"))),
+        f"- wall time: {wall:.0f} s (the CPUs are shared with other jobs)",
         f"- instances: {sum(totals.values())} (QP paths: {args.instances} per path, filter paths: "
         f"{args.filter_instances} per backend and configuration, cvxpy a tenth of it); exact-reference and "
         f"Farkas solves per cell at most {args.references}; certified QP instances re-checked against the exact "
@@ -1170,7 +1135,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.filter_instances is None:
         args.filter_instances = min(20000, args.instances // 10)
-    command = "python -m benchmarks.stress_qp " + " ".join(argv if argv is not None else sys.argv[1:])
+    command = command_line("python -m benchmarks.stress_qp", argv)
     t0 = time.perf_counter()
     results = run(args)
     text = markdown(results, args, command, time.perf_counter() - t0)
