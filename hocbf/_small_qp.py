@@ -1,6 +1,6 @@
 """Private: the exact active-set enumeration of a small QP as one branch-free CasADi SX graph.
 
-For ``min 1/2 z^T P z + p^T z  s.t.  G z <= h`` with a constant positive definite ``P`` and few variables,
+For ``min 1/2 (z - z0)^T P (z - z0)  s.t.  G z <= h`` with a constant positive definite ``P`` and few variables,
 the optimum is the primal-feasible equality-constrained candidate of least objective among all active
 sets of size ``<= nz``. Writing that as an SX expression (``if_else`` selects, no branches) gives a
 function that CasADi can evaluate, differentiate and generate as plain C, with no solver library.
@@ -78,10 +78,10 @@ def _projection(M: ca.SX, GS: ca.SX, hS: ca.SX, gS: ca.SX, y0: ca.SX) -> tuple[c
 
 
 def unit_rows(G, h) -> tuple:
-    """``(G_i / |G_i|, h_i / |G_i|)`` per row (SX or MX); a zero row stays ``(0, h_i)``.
+    """``(G_i / |G_i|, h_i / |G_i|)`` per row (SX or MX); a zero row becomes ``(0, sign(h_i))``.
 
     The norm is taken of the row divided by its largest entry, so rows of 1e-200 or 1e200 neither underflow
-    nor overflow.
+    nor overflow; a zero row keeps only what decides it (``0 <= h_i`` holds iff ``h_i >= 0``).
     """
     rows, cols = [], []
     for i in range(G.shape[0]):
@@ -89,13 +89,13 @@ def unit_rows(G, h) -> tuple:
         big = ca.mmax(ca.fabs(g))
         safe = ca.if_else(big > 0, big, 1)
         norm = safe * ca.sqrt(ca.sumsqr(g / safe))
-        scale = ca.if_else(big > 0, 1 / norm, 1)
+        scale = ca.if_else(big > 0, 1 / norm, 1 / ca.if_else(h[i] != 0, ca.fabs(h[i]), 1))
         rows.append(g * scale)
         cols.append(h[i] * scale)
     return ca.vertcat(*rows), ca.vertcat(*cols)
 
 
-def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset(),
+def exact_qp_sx(P: np.ndarray, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset(),
                 general: int | None = None) -> tuple[ca.SX, ca.SX, ca.SX]:
     """Symbolic exact solution of a small strictly convex QP.
 
@@ -103,8 +103,9 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
     ----------
     P : ndarray, shape (nz, nz)
         Constant symmetric positive definite Hessian.
-    p : casadi.SX, shape (nz, 1)
-        Linear term.
+    z0 : casadi.SX, shape (nz, 1)
+        Unconstrained minimiser (the linear term is ``-P z0``; passing ``z0`` spares the cancellation of
+        forming ``P z0`` when it is large along a weak direction of an ill-conditioned ``P``).
     G : casadi.SX, shape (r, nz)
         Inequality rows ``G z <= h``.
     h : casadi.SX, shape (r, 1)
@@ -127,7 +128,7 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
     L = np.linalg.cholesky(0.5 * (P + P.T))
     Lt = ca.sparsify(ca.DM(L.T))                  # y = L^T z
     W = ca.sparsify(ca.DM(np.linalg.inv(L).T))    # z = W y (diagonal when P is)
-    y0 = -ca.mtimes(W.T, p)                       # unconstrained minimiser, whitened
+    y0 = ca.mtimes(Lt, z0)                        # unconstrained minimiser, whitened
     Gw, hw = unit_rows(ca.mtimes(G, W), h)        # whitened unit rows: Gw y <= hw
     Ge, he = unit_rows(G, h)                      # Euclidean unit rows: feasibility is judged on these
     gram = ca.mtimes(Gw, Gw.T)                    # (r, r), unit diagonal (zero for a zero row)
@@ -143,7 +144,6 @@ def exact_qp_sx(P: np.ndarray, p: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[froz
         slack = FEAS_TOL * terms + (PROPAGATION_TOL * ca.mmax(ca.vertcat(*inherited)) if inherited else 0)
         return ca.mmax(ca.mtimes(Ge, z) - he - slack) <= 0      # a zero row 0 <= h_i needs h_i >= 0
 
-    z0 = ca.mtimes(W, y0)
     found = ca.if_else(feasible(z0), 1, 0)
     best_z, best_d = z0, ca.if_else(found, 0, _BIG)
     best_active = ca.SX.zeros(r, 1)

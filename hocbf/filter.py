@@ -281,12 +281,12 @@ class SafetyFilter:
         self._build_rows()
         self._build_checks()
         self._compiled = None
-        self._relaxers: dict[str, _ConicQP] = {}
+        self._conic_qps: dict[tuple[str, bool], _ConicQP] = {}
         self._conic_function = None
         if solver == "exact":
             self._build_exact(compile)
         elif solver == "casadi":
-            self._qp_conic = _ConicQP(self._P, self._q, self._k, self._r, conic, relax=False)
+            self._qp_conic = next(self._conics(relax=False))
         else:
             self._cvx = _CvxpyQP(self._H, self._w, self._q, self._r, self._lo, self._hi, self._relax_weight)
 
@@ -360,8 +360,8 @@ class SafetyFilter:
         if count > MAX_EXACT_CANDIDATES:
             raise ValueError(MESSAGES["exact_size"].format(count=count, nz=self._nz, rows=G.shape[0],
                                                            limit=MAX_EXACT_CANDIDATES))
-        p = ca.vertcat(-ca.mtimes(ca.DM(self._H), u_ref), ca.SX.zeros(self._k, 1))
-        z, found, _ = exact_qp_sx(self._P, p, G, h, exclusive, general=self._r + self._k)
+        z0 = ca.vertcat(u_ref, ca.SX.zeros(self._k, 1))
+        z, found, _ = exact_qp_sx(self._P, z0, G, h, exclusive, general=self._r + self._k)
         q = self._q
         u = ca.fmin(ca.fmax(z[:q], lo), hi)      # removes rounding (~1e-12) at active bounds, nothing else
         z = ca.vertcat(u, *[z[q + j] for j in range(self._k)])
@@ -466,7 +466,7 @@ class SafetyFilter:
             return self._function
         if self._solver == "casadi":
             if self._conic_function is None:
-                self._conic_function = self._qp_conic.function(self._rows_fn, self._H, self._q, self._k, self._r)
+                self._conic_function = self._qp_conic.function(self._rows_fn, self._q, self._k, self._r)
             return self._conic_function
         raise AttributeError("SafetyFilter.function exists for solver='exact' or 'casadi', not 'cvxpy'")
 
@@ -587,10 +587,35 @@ class SafetyFilter:
         raise SolverError(MESSAGES["solver_failed"].format(solver=f"solver={self._solver!r}", x=where,
                                                            why=MESSAGES["result_nonfinite"]))
 
+    def _conics(self, relax: bool):
+        """The conic solvers in turn, ``conic`` first, each built on first need (for the QP or its relaxation)."""
+        for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
+            if (name, relax) not in self._conic_qps:
+                P = self._P
+                if relax:
+                    P = np.zeros((self._nz + self._r,) * 2)
+                    P[: self._nz, : self._nz] = self._P
+                    P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
+                self._conic_qps[name, relax] = _ConicQP(P, self._q, self._k, self._r, name, relax)
+            yield self._conic_qps[name, relax]
+
     def _solve_casadi(self, x, theta, u_ref):
+        """The first conic solver whose answer passes the final check; infeasible when none does and one said so.
+
+        A solver that stops or misjudges (a far ``u_ref`` along a weak direction of ``H``) is followed by the
+        next one, so the status does not hang on one solver's tolerances.
+        """
         A, c, b, V = self._rows(x, theta)
-        z, ok = self._qp_conic.solve(A, c, -self._H @ u_ref, self._lo, self._hi)
-        return z, ok, A, c, b, V
+        said_infeasible, z = False, None
+        for qp in self._conics(relax=False):
+            z, ok = qp.solve(A, c, u_ref, self._lo, self._hi)
+            if not ok:
+                said_infeasible = True
+                continue
+            z = np.concatenate([np.clip(z[: self._q], self._lo, self._hi), z[self._q:]])
+            if self._checks(A, c, z)[3].all():
+                return z, True, A, c, b, V
+        return z, not said_infeasible, A, c, b, V      # unverified: the final check raises on it
 
     def _solve_cvxpy(self, x, theta, u_ref):
         A, c, b, V = self._rows(x, theta)
@@ -616,13 +641,8 @@ class SafetyFilter:
             return self._cvx.solve_relaxed(A, c, u_ref, np.array2string(x, precision=6))
         ratio = self._relax_weight * np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(self._H)[0]
         for weight in (None, self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)):
-            for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
-                if name not in self._relaxers:                  # built on first need
-                    P = np.zeros((self._nz + self._r,) * 2)
-                    P[: self._nz, : self._nz] = self._P
-                    P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
-                    self._relaxers[name] = _ConicQP(P, self._q, self._k, self._r, name, relax=True)
-                z, ok = self._relaxers[name].solve(A, c, -self._H @ u_ref, self._lo, self._hi, weight)
+            for qp in self._conics(relax=True):
+                z, ok = qp.solve(A, c, u_ref, self._lo, self._hi, weight)
                 if ok:
                     return z[: self._nz]
         raise SolverError(MESSAGES["solver_failed"].format(
@@ -761,30 +781,35 @@ def _vector(value, size: int, name: str, names) -> np.ndarray:
 class _ConicQP:
     """A CasADi conic solve of the filter QP over ``z = (u, delta[, s])`` with the rows as linear constraints.
 
-    The QP is solved scaled, keeping ``u`` in its own units: the objective is divided by ``h``, the mean of
-    ``diag H``, and each slack (CLF ``delta``, relaxation ``s``) is measured in units that give it the Hessian
-    entry 1 (``z = d * w``, ``d = 1`` on ``u``), so a small ``H`` or a large relaxation weight leave the
-    Hessian well scaled; every row is divided by its own norm over ``z``. A row of 1e-8 is then not dropped by
-    the solver's absolute tolerances, which act in units of ``u``, like the bounds and the final check. A zero
-    row with ``c < 0`` is infeasible before any solve.
+    The QP is solved whitened, ``z = T w`` with an identity Hessian over ``w``: ``u = L^-T w_u`` where
+    ``H / h = L L^T`` (``h`` the mean of ``diag H``) and each slack (CLF ``delta``, relaxation ``s``) scaled to
+    the Hessian entry 1, so neither the conditioning of ``H``, nor a small ``H``, nor a large relaxation weight
+    reach the solver. Every row is divided by its own norm over ``z``, so a row of 1e-8 is not dropped by the
+    solver's absolute tolerances, which then act in units of ``z``, like the final check. The bounds of ``u``
+    stay simple bounds when ``L`` is diagonal and become rows (unit over ``z``) otherwise. A zero row with
+    ``c < 0`` is infeasible before any solve.
     """
 
     def __init__(self, P: np.ndarray, q: int, k: int, r: int, solver: str, relax: bool):
         self._q, self._k, self._r, self._relax = q, k, r, relax
         nz = P.shape[0]
         self._h = float(np.mean(np.diag(P)[:q]))
-        self._d = np.ones(nz)
-        self._d[q:] = np.sqrt(self._h / np.diag(P)[q:])
-        Pw = P * np.outer(self._d, self._d) / self._h
-        self._P, self._Pnp, self._nz = ca.DM(Pw), Pw, nz
+        L = np.linalg.cholesky(P[:q, :q] / self._h)
+        self._Lt, self._Tu = L.T, np.linalg.inv(L).T                 # w_u = L^T u, u = Tu w_u
+        self._diagonal = bool(np.all(self._Tu == np.diag(np.diag(self._Tu))))
+        self._d = np.sqrt(self._h / np.diag(P)[q:])                  # slack = d * w_slack
+        self._P, self._nz = ca.DM.eye(nz), nz
         fixed = np.zeros((r + k, nz - q))                   # slack columns: CLF deltas, then relaxation slacks
         for j in range(k):
             fixed[r + j, j] = 1.0
         if relax:
             fixed[:r, k:] = np.eye(r)
-        A, c, d = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k), ca.SX.sym("d", nz)
+        m = r + k + (0 if self._diagonal else q)
+        A, c, d = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k), ca.SX.sym("d", nz - q)
         a, c_unit = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
-        a = ca.mtimes(a, ca.diag(d))                                    # ... written over w
+        a = ca.horzcat(ca.mtimes(a[:, :q], ca.DM(self._Tu)), ca.mtimes(a[:, q:], ca.diag(d)))   # ... over w
+        if not self._diagonal:                                      # u = Tu w_u within the bounds: q rows
+            a = ca.vertcat(a, ca.horzcat(ca.DM(self._Tu), ca.DM.zeros(q, nz - q)))
         self._scaled_rows = ca.Function("safety_filter_qp_rows", [A, c, d], [a, -c_unit], ["A", "c", "d"],
                                         ["a", "lba"])
         opts = {"error_on_fail": False}
@@ -795,80 +820,98 @@ class _ConicQP:
         elif solver == "osqp":
             opts["osqp"] = {"verbose": False, "eps_abs": 1e-10, "eps_rel": 1e-10, "polish": True, "max_iter": 20000}
         self._solver = ca.conic("safety_filter_qp", solver, {"h": ca.Sparsity.dense(nz, nz),
-                                                             "a": ca.Sparsity.dense(r + k, nz)}, opts)
+                                                             "a": ca.Sparsity.dense(m, nz)}, opts)
         self._lbx, self._ubx = np.full(nz, -np.inf), np.full(nz, np.inf)
         if relax:
             self._lbx[q + k:] = 0.0
+        self._lba, self._uba = np.full(m, -np.inf), np.full(m, np.inf)
         self._g = np.zeros(nz)
 
-    def solve(self, A, c, g_u, lo, hi, slack_weight=None) -> tuple[np.ndarray, bool]:
-        """``(z, feasible)`` for rows ``A u + c (+ delta) >= 0``, linear term ``g_u`` of u and the bounds.
+    def _bounds(self, lo, hi):
+        """Bounds of ``u`` over ``w``: simple bounds (diagonal ``Tu``) or the last ``q`` rows (returned as such)."""
+        if self._diagonal:
+            scale = np.diag(self._Tu)
+            return lo / scale, hi / scale, None
+        return np.full(self._q, -np.inf), np.full(self._q, np.inf), (lo, hi)
+
+    def solve(self, A, c, u_ref, lo, hi, slack_weight=None) -> tuple[np.ndarray, bool]:
+        """``(z, feasible)`` for rows ``A u + c (+ delta) >= 0``, the objective's ``u_ref`` and the bounds.
 
         ``slack_weight`` (r,), relaxation only: per-row weights replacing ``relax_weight`` for this solve.
         """
-        q = self._q
+        q, rk = self._q, self._r + self._k
         d = self._d
         if slack_weight is not None:
             d = d.copy()
-            d[q + self._k:] = np.sqrt(self._h / slack_weight)
+            d[self._k:] = np.sqrt(self._h / slack_weight)
         a, lba = (np.asarray(v) for v in self._scaled_rows(A, c, d))
-        lba = lba.ravel()
-        if np.any(lba[~a.any(axis=1)] > 0):                 # 0 u >= -c with c < 0: the solvers skip such rows
+        self._lba[:rk] = lba.ravel()
+        if np.any(self._lba[:rk][~a[:rk].any(axis=1)] > 0):   # 0 u >= -c with c < 0: the solvers skip such rows
             return np.zeros(self._nz), False
-        self._g[:q] = g_u / self._h
-        self._lbx[:q], self._ubx[:q] = lo, hi
-        sol = self._solver(h=self._P, g=self._g, a=a, lba=lba, uba=np.inf, lbx=self._lbx, ubx=self._ubx)
+        self._g[:q] = -(self._Lt @ u_ref)                   # = Tu^T (-H u_ref) / h, without forming H u_ref
+        self._lbx[:q], self._ubx[:q], rows = self._bounds(lo, hi)
+        if rows is not None:
+            self._lba[rk:], self._uba[rk:] = rows
+        sol = self._solver(h=self._P, g=self._g, a=a, lba=self._lba, uba=self._uba, lbx=self._lbx, ubx=self._ubx)
         ok = bool(self._solver.stats()["success"])
         w = np.asarray(sol["x"]).ravel()
         if ok:
-            w = self._polish(w, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), a, lba)
-        return d * w, ok
+            w = self._polish(w, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), a)
+        return np.concatenate([self._Tu @ w[:q], d * w[q:]]), ok
 
-    def function(self, rows_fn: ca.Function, H: np.ndarray, q: int, k: int, r: int) -> ca.Function:
-        """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this (scaled) conic solve."""
+    def function(self, rows_fn: ca.Function, q: int, k: int, r: int) -> ca.Function:
+        """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this (whitened) conic solve."""
         n, p = rows_fn.size1_in(0), rows_fn.size1_in(1)
         x, theta = ca.MX.sym("x", n), ca.MX.sym("theta", p)
         u_ref, lo, hi = ca.MX.sym("u_ref", q), ca.MX.sym("u_min", q), ca.MX.sym("u_max", q)
         A_flat, c, _, _ = rows_fn(x, theta)
         a, lba = self._scaled_rows(ca.reshape(A_flat, q, r + k).T, c, self._d)
-        g = ca.vertcat(-ca.mtimes(ca.DM(H / self._h), u_ref), ca.DM.zeros(self._nz - q))
+        g = ca.vertcat(-ca.mtimes(ca.DM(self._Lt), u_ref), ca.DM.zeros(self._nz - q))
         free = ca.DM(self._nz - q, 1)
-        sol = self._solver(h=self._P, g=g, a=a, lba=lba, uba=ca.inf, lbx=ca.vertcat(lo, free - ca.inf),
-                           ubx=ca.vertcat(hi, free + ca.inf))
-        u = ca.fmin(ca.fmax(sol["x"][:q], lo), hi)
+        if self._diagonal:
+            scale = ca.DM(np.diag(self._Tu))
+            lbx, ubx, uba = ca.vertcat(lo / scale, free - ca.inf), ca.vertcat(hi / scale, free + ca.inf), ca.inf
+        else:
+            lbx, ubx = ca.DM(self._nz, 1) - ca.inf, ca.DM(self._nz, 1) + ca.inf
+            lba, uba = ca.vertcat(lba, lo), ca.vertcat(ca.DM(r + k, 1) + ca.inf, hi)
+        sol = self._solver(h=self._P, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        u = ca.fmin(ca.fmax(ca.mtimes(ca.DM(self._Tu), sol["x"][:q]), lo), hi)
         return ca.Function("safety_filter_conic", [x, theta, u_ref, lo, hi], [u],
                            ["x", "theta", "u_ref", "u_min", "u_max"], ["u"])
 
-    def _polish(self, w, lam_a, lam_x, a, lba):
-        """Re-solve exactly on the solver's active set (bounds fixed, scaled KKT); keep ``w`` if that fails."""
+    def _polish(self, w, lam_a, lam_x, a):
+        """Re-solve exactly on the solver's active set (identity Hessian); keep ``w`` if that fails or moves far.
+
+        The KKT solve is followed by one correction from the active rows' residual at the new point itself:
+        the first solve rounds relative to the gradient (huge when ``u_ref`` is), the residual only relative to
+        the point.
+        """
         fixed, rows = lam_x != 0, lam_a != 0
         n_fixed, m = int(fixed.sum()), int(rows.sum())
         if n_fixed + m > self._nz:
             return w
         cand = np.where(lam_x > 0, self._ubx, np.where(lam_x < 0, self._lbx, 0.0))
+        target = np.where(lam_a > 0, self._uba, self._lba)[rows]
         free = ~fixed
         if n_fixed < self._nz:
-            P = self._Pnp
-            g = self._g[free] + P[free] @ cand
             E = a[rows][:, free]
-            e = lba[rows] - a[rows] @ cand
             norm = np.sqrt(np.einsum("ij,ij->i", E, E))
             norm[norm == 0] = 1.0
-            E, e = E / norm[:, None], e / norm
             nf = self._nz - n_fixed
             K = np.zeros((nf + m, nf + m))
-            K[:nf, :nf] = P[free][:, free]
-            K[:nf, nf:], K[nf:, :nf] = E.T, E
+            K[:nf, :nf] = np.eye(nf)
+            K[:nf, nf:], K[nf:, :nf] = (E / norm[:, None]).T, E / norm[:, None]
             try:
-                cand[free] = np.linalg.solve(K, np.concatenate([-g, e]))[:nf]
-                # one correction from the rows' residual at cand itself: the solve above rounds relative to
-                # the gradient (huge when u_ref is), the residual only relative to cand
-                rr = (a[rows] @ cand - lba[rows]) / norm
+                cand[free] = np.linalg.solve(K, np.concatenate([-self._g[free], (target - a[rows] @ cand) / norm]))[:nf]
+                rr = (a[rows] @ cand - target) / norm
                 cand[free] -= np.linalg.solve(K, np.concatenate([np.zeros(nf), rr]))[:nf]
             except np.linalg.LinAlgError:
                 return w
         tol = 1e-9 * np.abs(cand)
-        feasible = (a @ cand - lba >= -1e-9 * (np.abs(lba) + np.abs(a) @ np.abs(cand))).all()
+        value, terms = a @ cand, np.abs(a) @ np.abs(cand)
+        lower = value - self._lba >= -1e-9 * (terms + np.where(np.isfinite(self._lba), np.abs(self._lba), 0.0))
+        upper = value - self._uba <= 1e-9 * (terms + np.where(np.isfinite(self._uba), np.abs(self._uba), 0.0))
+        feasible = lower.all() and upper.all()
         feasible = feasible and (cand >= self._lbx - tol).all() and (cand <= self._ubx + tol).all()
         close = (np.abs(cand - w) <= 1e-4 * (1.0 + np.abs(w))).all()
         return cand if (feasible and close) else w
@@ -877,11 +920,13 @@ class _ConicQP:
 class _CvxpyQP:
     """The filter QP as a cvxpy Parameter problem (compiled once, re-solved with new parameter values).
 
-    The same QP, diagonally preconditioned so that badly scaled models (forces in kN with ``H = 2/m^2``)
-    stay well posed for the conic solvers: ``u = y / s`` with ``s = sqrt(diag H)``, each CLF slack scaled by
-    ``sqrt(w)``, and every row (with its relaxation slack) divided by its norm. Each solve attempt is read right
-    after it runs and accepted only when it is optimal and passes the caller's check, or infeasible; when none
-    is, :class:`~hocbf.errors.SolverError`.
+    The same QP, whitened so that badly scaled or conditioned models (forces in kN with ``H = 2/m^2``,
+    ``cond(H) = 1e10``) stay well posed for the conic solvers: ``u = T y`` with ``T = L^-T``, ``H = L L^T``
+    (bounds of ``u`` become rows of ``y`` unless ``T`` is diagonal), each CLF slack scaled by ``sqrt(w)``, and
+    every row (with its relaxation slack) divided by its norm. Each solve attempt is read right
+    after it runs and accepted only when it is optimal and passes the caller's check; the QP is infeasible when
+    no attempt is and one of them (or, when a huge ``u_ref`` defeats every attempt, a solve with ``u_ref = 0``,
+    on which feasibility does not depend) says so; otherwise :class:`~hocbf.errors.SolverError`.
     """
 
     def __init__(self, H, w, q, r, lo, hi, relax_weight):
@@ -889,16 +934,15 @@ class _CvxpyQP:
 
         self._cp, self._q, self._r, self._k = cp, q, r, len(w)
         k = self._k
-        self._s = np.sqrt(np.diag(H))
-        self._Hs = H / np.outer(self._s, self._s)
+        L = np.linalg.cholesky(H)
+        self._Lt, self._T = L.T, np.linalg.inv(L).T           # y = L^T u, u = T y
         self._sw, self._relax_weight = np.sqrt(w), relax_weight
-        self._H = H
-        self._A = cp.Parameter((r + k, q), name="A")       # rows of A / s, normalised
+        self._A = cp.Parameter((r + k, q), name="A")       # rows of A T, normalised
         self._c = cp.Parameter(r + k, name="c")
-        self._g = cp.Parameter(q, name="g")                # -(H u_ref) / s: linear term (keeps the problem DPP)
+        self._g = cp.Parameter(q, name="g")                # -L^T u_ref: linear term (keeps the problem DPP)
         self._dcoef = cp.Parameter(k, name="delta_coef") if k else None
         self._sweight = cp.Parameter(r, name="slack_weight", nonneg=True)   # relax_weight * row norm^2
-        self._bounds = (lo * self._s, hi * self._s)
+        self._bounds = (lo, hi)
         self._problem = self._build(relax=False)
         self._relaxed = None
 
@@ -906,7 +950,7 @@ class _CvxpyQP:
         cp, q, r, k = self._cp, self._q, self._r, self._k
         y = cp.Variable(q, name="y")
         e = cp.Variable(k, name="e") if k else None
-        cost = 0.5 * cp.quad_form(y, cp.psd_wrap(self._Hs)) + self._g @ y
+        cost = 0.5 * cp.sum_squares(y) + self._g @ y
         rows = self._A[:r] @ y + self._c[:r]
         if relax:
             sigma = cp.Variable(r, name="sigma")              # slack / row norm
@@ -918,10 +962,11 @@ class _CvxpyQP:
             cons.append(self._A[r:] @ y + self._c[r:] + cp.multiply(self._dcoef, e) >= 0)
         lo, hi = self._bounds
         for j in range(q):
+            u_j = self._T[j, j] * y[j] if np.count_nonzero(self._T[j]) == 1 else self._T[j] @ y
             if np.isfinite(lo[j]):
-                cons.append(y[j] >= lo[j])
+                cons.append(u_j >= lo[j])
             if np.isfinite(hi[j]):
-                cons.append(y[j] <= hi[j])
+                cons.append(u_j <= hi[j])
         return cp.Problem(cp.Minimize(cost), cons), y, e
 
     def _run(self, built, A, c, u_ref, verify, where: str, cap: float = np.inf):
@@ -931,15 +976,15 @@ class _CvxpyQP:
         """
         problem, y, e = built
         r = self._r
-        As = A / self._s
+        As = A @ self._T
         norms = np.linalg.norm(As, axis=1)
         if self._k:
             norms[r:] = np.hypot(norms[r:], 1.0 / self._sw)
         if verify is None:                                  # the relaxation: rows over (y, slack)
             norms[:r] = np.hypot(norms[:r], 1.0)
-        norms = np.where(norms > 0, norms, 1.0)
+        norms = np.where(norms > 0, norms, np.where(c != 0, np.abs(c), 1.0))     # a zero row: only sign(c)
         self._A.value, self._c.value = As / norms[:, None], c / norms
-        self._g.value = -(self._H @ u_ref) / self._s
+        self._g.value = -(self._Lt @ u_ref)                 # = T^T (-H u_ref), without forming H u_ref
         if self._k:
             self._dcoef.value = 1.0 / (self._sw * norms[r:])
         self._sweight.value = np.minimum(self._relax_weight * norms[:r] ** 2, cap)
@@ -954,14 +999,12 @@ class _CvxpyQP:
                     continue
                 status = problem.status
                 if status in ("optimal", "optimal_inaccurate") and y.value is not None:
-                    z = np.concatenate([y.value / self._s] + ([e.value / self._sw] if self._k else []))
+                    z = np.concatenate([self._T @ y.value] + ([e.value / self._sw] if self._k else []))
                     if verify is None or verify(z):
                         return z
                     status += ", failing the final check"
-                elif status == "infeasible" and verify is not None:
-                    return None
-                infeasible |= status == "infeasible_inaccurate" and verify is not None
-                tried.append(f"{solver}: {status}")
+                infeasible |= status in ("infeasible", "infeasible_inaccurate") and verify is not None
+                tried.append(f"{solver}: {status}")      # an infeasible verdict too: OSQP's can be false
             if verify is not None and not infeasible:
                 infeasible = self._infeasible(problem)
         if infeasible:
@@ -994,5 +1037,5 @@ class _CvxpyQP:
         try:
             return self._run(self._relaxed, A, c, u_ref, None, where)
         except SolverError:
-            cap = MAX_RELAX_RATIO * float(np.linalg.eigvalsh(self._Hs)[0])
+            cap = MAX_RELAX_RATIO
             return self._run(self._relaxed, A, c, u_ref, None, where, cap)

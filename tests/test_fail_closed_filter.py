@@ -176,8 +176,11 @@ def test_cvxpy_answer_that_violates_a_row_is_not_optimal(monkeypatch):
 
 
 def test_casadi_answer_that_violates_a_row_is_not_optimal(monkeypatch):
+    """Every conic solver in turn claims success with a violating point: no answer passes the final check."""
+    from hocbf.filter import _ConicQP
+
     sf = SafetyFilter(wall(double_integrator()), u_min=-5, u_max=5, solver="casadi")
-    monkeypatch.setattr(sf._qp_conic, "solve", lambda *args: (np.array([3.0]), True))
+    monkeypatch.setattr(_ConicQP, "solve", lambda self, *args: (np.array([3.0]), True))
     with pytest.raises(SolverError, match=r"solver='casadi' returned a control that violates rows \['wall'\] at "
                                           r"x=\[0\.2 0\.3\] \(violation / row norm: wall=2\.8\)"):
         sf.filter([0.2, 0.3], [3.0])
