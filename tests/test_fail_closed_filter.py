@@ -363,6 +363,27 @@ def test_exact_vertex_with_four_rows_at_cond_H_1e10():
     assert res.active.tolist() == [False, True, False, True, True, True]
 
 
+@pytest.mark.parametrize("solver", ["casadi", "cvxpy"])
+@pytest.mark.parametrize("scale", [1.0, 1e-12, 1e12])
+def test_conic_backends_at_cond_H_1e10_with_scaled_rows(solver, scale):
+    """cond(H) = 1e10 (a rotated weight): the conic backends solve whitened and agree with the exact filter,
+    rows scaled by 1e-12 or 1e12 and a zero row with a huge ``c`` included (OSQP once called it infeasible)."""
+    c, s = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s], [s, c]])
+    H = (R * np.array([1e5, 1e-5])) @ R.T
+    G = np.array([[-2.3250307746388343, -0.21879166393254573], [-1.2459109472530652, -0.7322673547034516],
+                  [-0.5442589828573099, -0.31630015636915454], [0.4116305363741328, 1.0425133694426776], [0.0, 0.0]])
+    h = np.array([1.5039615758421696, -0.11790704470760083, 2.3220113633283233, -0.8204309700132935, 1.0])
+    u_ref = np.array([0.3771907035594294, -0.3963147200857691])
+    factors = np.array([1.9e3, 3e-6, scale, scale, 3.3e7])
+    theta = np.column_stack([-G, h]) * factors[:, None]
+    u_exact, res_exact = SafetyFilter(linear_rows(5), H=H, infeasible="flag").filter(np.zeros(2), u_ref, theta.ravel())
+    u, res = SafetyFilter(linear_rows(5), H=H, solver=solver, infeasible="flag").filter(np.zeros(2), u_ref,
+                                                                                       theta.ravel())
+    assert res_exact.status == res.status == "optimal"
+    np.testing.assert_allclose(u, u_exact, rtol=1e-6)
+
+
 # --- 7. smaller ones -------------------------------------------------------------------------------------------------
 def test_constraint_set_evaluate_refuses_a_batch():
     cs = nan_rows()
