@@ -4,7 +4,7 @@ Variants: the expert's default fast path (fatrop, NLP functions generated as C a
 same uncompiled (CasADi virtual machine), IPOPT on the same expanded SX problem, and the baseline written the
 plain way with ``casadi.Opti`` (MX graph, not expanded) and IPOPT.
 
-Both formulations are built from the same named stage Functions (:func:`examples.vehicle.nmpc.stage_functions`),
+Both formulations are built from the same named stage Functions (:func:`examples.vehicle.expert.nmpc.stage_functions`),
 so they pose the same problem: same variables, dynamics, cost, constraints and bounds. The benchmark runs the
 same seeded closed-loop episodes with each solver as the expert's engine (every solve warm-started from the
 shifted previous solution) and reports the median and p95 wall time per solve, the speed-up, and how far the
@@ -26,10 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from examples.vehicle.controllers import NMPCExpert  # noqa: E402
-from examples.vehicle.nmpc import NMPC, VIOLATION_TOL, NMPCSolution, SolveStatus  # noqa: E402
-from examples.vehicle.scenarios import sample_scenarios  # noqa: E402
-from examples.vehicle.simulate import simulate  # noqa: E402
+from examples.vehicle.expert.nmpc import NMPC, VIOLATION_TOL, NMPCSolution, SolveStatus  # noqa: E402
+from examples.vehicle.expert.nmpc_expert import NMPCExpert  # noqa: E402
+from examples.vehicle.sim.scenarios import sample_scenarios  # noqa: E402
+from examples.vehicle.sim.simulate import simulate  # noqa: E402
 from hocbf._provenance import command_line, markdown_lines, run_info  # noqa: E402
 
 _NX, _NU = 7, 2

@@ -16,6 +16,7 @@ are compared pixel by pixel. Reported: medians over repeats of wall-clock and CP
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import statistics
@@ -66,15 +67,29 @@ def _episode_frames(rd, Scene, batch: int, steps: int, seed: int):
     return frames
 
 
+def _renderer():
+    """``road`` module, ``Camera``, ``CameraConfig``, ``Scene``, ``Randomization`` of the ``examples`` package on the
+    path: the subpackage layout, or the flat one of revisions before it (for ``--baseline``)."""
+    try:
+        from examples.vehicle.camera.appearance import Randomization
+        from examples.vehicle.camera.geometry import CameraConfig
+        from examples.vehicle.camera.renderer import Camera
+        from examples.vehicle.camera.scene import Scene
+        from examples.vehicle.sim import road
+    except ModuleNotFoundError:                  # a revision with the flat layout
+        camera = importlib.import_module("examples.vehicle.camera")
+        road = importlib.import_module("examples.vehicle.road")
+        Randomization = importlib.import_module("examples.vehicle.render").Randomization
+        return road, camera.Camera, camera.CameraConfig, camera.Scene, Randomization
+    return road, Camera, CameraConfig, Scene, Randomization
+
+
 def _worker() -> None:
     """Answer one JSON case per stdin line with ``{"wall": img/s, "cpu": img/s}`` on stdout."""
     import cv2
     import numpy as np
 
-    from examples.vehicle import road as rd
-    from examples.vehicle.camera import Camera, CameraConfig, Scene
-    from examples.vehicle.render import Randomization
-
+    rd, Camera, CameraConfig, Scene, Randomization = _renderer()
     cv2.setNumThreads(1)
     last = None
     for line in sys.stdin:

@@ -9,9 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from examples.vehicle import road as rd
-from examples.vehicle.camera import Camera, CameraConfig, Scene, clip_near, world_to_camera
-from examples.vehicle.render import Randomization, sample_appearance
+from examples.vehicle.camera.appearance import Randomization, sample_appearance
+from examples.vehicle.camera.geometry import CameraConfig, clip_near, world_to_camera
+from examples.vehicle.camera.renderer import Camera
+from examples.vehicle.camera.scene import Scene
+from examples.vehicle.sim import road as rd
 
 NOMINAL = Camera(randomization=Randomization.none())
 ROAD = rd.straight(300.0)
@@ -219,7 +221,7 @@ def test_bad_arguments(call, exc, match):
 
 
 def test_montage_cli(tmp_path):
-    from examples.vehicle.camera import main
+    from examples.vehicle.camera.montage import main
 
     out = tmp_path / "m.png"
     assert main(["--montage", str(out), "--rows", "2", "--cols", "2", "--scale", "1"]) == 0
@@ -277,7 +279,7 @@ def test_reproduces_the_reference_images(name):
 
 
 def test_render_scene_is_the_nominal_image_before_quantisation():
-    from examples.vehicle.render import render_scene
+    from examples.vehicle.camera.painter import render_scene
 
     scene = _reference_scenes()[2]
     ap = sample_appearance(scene.seed, scene.road, Randomization.none())

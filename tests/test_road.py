@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from examples.vehicle import road as rd
+from examples.vehicle.sim import road as rd
 
 ROADS = {
     "straight": lambda: rd.straight(200.0),

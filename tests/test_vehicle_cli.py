@@ -1,4 +1,4 @@
-"""CLI smoke run (2 episodes x 20 steps, every controller), the report command, the command registry, recordings."""
+"""CLI smoke run (2 episodes x 20 steps, every controller), the report command, the command table, recordings."""
 
 import json
 import shutil
@@ -7,10 +7,10 @@ import subprocess
 import pytest
 
 from examples.vehicle import cli
-from examples.vehicle.controllers import SafetyFiltered
-from examples.vehicle.recording import record_episodes
-from examples.vehicle.scenarios import sample_scenarios
-from examples.vehicle.simulate import simulate
+from examples.vehicle.expert.filtered import SafetyFiltered
+from examples.vehicle.sim.recording import record_episodes
+from examples.vehicle.sim.scenarios import sample_scenarios
+from examples.vehicle.sim.simulate import simulate
 
 
 def test_simulate_smoke_run_writes_metrics_plots_and_recordings(tmp_path, capsys):
@@ -51,9 +51,12 @@ def test_parser_has_subcommands_and_rejects_bad_input(tmp_path):
         cli.main(["report", str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.md")])
 
 
-def test_commands_register_once():
-    with pytest.raises(ValueError, match="already registered"):
-        cli.command("simulate", "again", lambda p: None, lambda a: 0)
+def test_the_command_table_is_the_parser():
+    """One explicit table: every command, in the order of ``--help``, each with its own subparser."""
+    names = ["simulate", "report", "generate", "train-estimator", "train", "evaluate", "demo", "bias", "reproduce"]
+    assert list(cli.COMMANDS) == names
+    choices = cli.build_parser()._subparsers._group_actions[0].choices
+    assert list(choices) == names and all(choices[n].prog == f"python -m examples.vehicle {n}" for n in names)
 
 
 def test_recording_contains_scene_and_series(tmp_path):
@@ -68,16 +71,6 @@ def test_recording_contains_scene_and_series(tmp_path):
     for entity in ("episode_1/scene/ego", "episode_1/scene/disks", "episode_1/controls/a",
                    "episode_1/barriers/obstacle0", "episode_1/penalties/p1"):
         assert entity in printed
-
-
-def test_plugin_modules_are_loaded_and_missing_ones_skipped(monkeypatch, tmp_path):
-    monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin",))
-    parser = cli.build_parser()
-    (tmp_path / "m.json").write_text("{}")
-    assert parser.parse_args(["report", str(tmp_path / "m.json"), "--out", "x.md"]).command == "report"
-    monkeypatch.setattr(cli, "PLUGINS", ("examples.vehicle.no_such_plugin.sub",))
-    with pytest.raises(ModuleNotFoundError):
-        cli.build_parser()
 
 
 def test_cli_parser_does_not_import_torch():

@@ -9,19 +9,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from examples.vehicle import dataset as ds
-from examples.vehicle.dataset import (
-    DatasetConfig,
-    DatasetError,
-    DatasetNotFoundError,
-    generate,
-    iterate_sequences,
-    load_dataset,
-    load_datasets,
-    read_card,
-    shard_path,
-)
-from examples.vehicle.simulate import DT
+from examples.vehicle.data import schema, shard
+from examples.vehicle.data.card import read_card
+from examples.vehicle.data.config import DatasetConfig
+from examples.vehicle.data.generate import generate
+from examples.vehicle.data.loader import iterate_sequences, load_dataset, load_datasets
+from examples.vehicle.data.schema import DatasetError, DatasetNotFoundError, shard_path
+from examples.vehicle.data.store import sha256_of
+from examples.vehicle.sim.simulate import DT
 
 CFG = DatasetConfig(episodes=5, steps=8, seed=1, shard_episodes=2, obstacle_fraction=0.6)
 
@@ -166,7 +161,8 @@ def test_card_contents(base):
     out, _ = base
     card = read_card(out)
     data = load_dataset(out)
-    assert card["format"] == ds.FORMAT and card["generator_version"] == ds.GENERATOR_VERSION and card["complete"]
+    assert card["format"] == schema.FORMAT and card["generator_version"] == schema.GENERATOR_VERSION
+    assert card["complete"]
     assert card["config"] == CFG.to_dict() and card["config_key"] == CFG.key
     assert [e["episodes"] for e in card["shards"]] == [[0, 2], [2, 4], [4, 5]]
     assert [e["file"] for e in card["shards"]] == ["shard-00000.npz", "shard-00001.npz", "shard-00002.npz"]
@@ -175,7 +171,7 @@ def test_card_contents(base):
     assert c["images"] == int(data["valid"].sum()) and c["frames_stored"] == 40
     assert c["episodes_with_obstacles"] == int((data["n_obstacles"] > 0).sum())
     assert c["ds_mask_steps"] == int(data["ds_mask"].sum())
-    assert set(card["fields"]) == set(ds.STEP_FIELDS) | set(ds.EPISODE_FIELDS)
+    assert set(card["fields"]) == set(schema.STEP_FIELDS) | set(schema.EPISODE_FIELDS)
     assert card["fields"]["d_obs"]["unit"] == "m" and card["fields"]["image"]["dtype"] == "uint8"
     assert card["camera"]["image_size"] == [80, 200] and card["randomization"]["gamma"] == [0.5, 1.5]
     assert card["seeds"]["base"] == 1 and card["dt_s"] == DT
@@ -183,7 +179,7 @@ def test_card_contents(base):
     for name in ("d", "v", "a", "omega", "kappa"):
         assert card["ranges"][name] == pytest.approx([data[name][valid].min(), data[name][valid].max()])
     for e in card["shards"]:
-        assert e["sha256"] == ds._sha256(out / e["file"]) and e["bytes"] == (out / e["file"]).stat().st_size
+        assert e["sha256"] == sha256_of(out / e["file"]) and e["bytes"] == (out / e["file"]).stat().st_size
     json.dumps(card, allow_nan=False)
 
 
@@ -192,7 +188,7 @@ def test_fields_shapes_and_dtypes(base):
     data = load_dataset(base[0])
     E, T = CFG.episodes, CFG.steps
     assert data["image"].shape == (E, T, 80, 200, 3) and data["image"].dtype == np.uint8
-    for name, spec in ds.STEP_FIELDS.items():
+    for name, spec in schema.STEP_FIELDS.items():
         assert data[name].dtype == np.dtype(spec.dtype), name
         if name != "image":
             assert data[name].shape == (E, T), name
@@ -247,7 +243,7 @@ class _OffRoad:
         pass
 
     def __call__(self, x, ctx, active):
-        from examples.vehicle.simulate import ControlStep
+        from examples.vehicle.sim.simulate import ControlStep
 
         n = len(active)
         u = np.tile([0.0, 10.0], (n, 1))
@@ -255,7 +251,7 @@ class _OffRoad:
 
 
 def test_ended_episodes_are_marked_invalid(monkeypatch, tmp_path):
-    monkeypatch.setattr(ds, "_expert", lambda cfg: _OffRoad())
+    monkeypatch.setattr(shard, "_expert", lambda cfg: _OffRoad())
     cfg = DatasetConfig(episodes=2, steps=30, seed=0, obstacle_fraction=0.0)
     generate(tmp_path, cfg)
     data = load_dataset(tmp_path)
@@ -389,7 +385,7 @@ def test_cli_generate_and_train(tmp_path, capsys):
                                            "--seed 5 --shard-episodes 2 --obstacle-fraction 1 --no-progress")
     assert "4 episodes" in capsys.readouterr().err
     est_dir, results = tmp_path / "est", tmp_path / "RESULTS.md"
-    assert ds.main(["train-estimator", "--data", str(out), "--out", str(est_dir), "--epochs", "1",
+    assert cli.main(["train-estimator", "--data", str(out), "--out", str(est_dir), "--epochs", "1",
                     "--channels", "4", "4", "--kernels", "3", "3", "--strides", "4", "2", "--val-fraction", "0.25",
                     "--test-fraction", "0.25", "--threads", "1", "--results", str(results), "--no-progress"]) == 0
     metrics = json.loads((est_dir / "metrics.json").read_text())
@@ -403,9 +399,9 @@ def test_cli_generate_and_train(tmp_path, capsys):
 
     est = LearnedEstimator.load(est_dir / "estimator.pt")
     assert est.calibrated_std.shape == (6,)
-    assert metrics["run"]["command"].startswith("python -m examples.vehicle.dataset train-estimator --data")
+    assert metrics["run"]["command"].startswith("python -m examples.vehicle train-estimator --data")
 
-    from examples.vehicle.estimator_training import results_markdown, train_estimator
+    from examples.vehicle.learn.estimator import results_markdown, train_estimator
 
     rec = train_estimator(out, tmp_path / "rec", names=("d", "ds"), epochs=1, recurrent=True, seq_len=2,
                           val_fraction=0.25, test_fraction=0.25, threads=1,

@@ -7,8 +7,8 @@ import pytest
 pytest.importorskip("torch")
 
 from examples.vehicle.cli import main  # noqa: E402
-from examples.vehicle.evaluate import VARIANT_SPECS  # noqa: E402
-from examples.vehicle.pipeline import ASSETS  # noqa: E402
+from examples.vehicle.evaluation.commands import ASSETS  # noqa: E402
+from examples.vehicle.evaluation.evaluate import VARIANT_SPECS  # noqa: E402
 
 
 def test_shipped_checkpoints_exist_and_are_small():

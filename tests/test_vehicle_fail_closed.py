@@ -18,11 +18,16 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from examples.vehicle import cli  # noqa: E402
-from examples.vehicle import pipeline as pl  # noqa: E402
-from examples.vehicle.checkpoint import FORMAT, CheckpointError, read_checkpoint  # noqa: E402
-from examples.vehicle.dataset import DatasetConfig, DatasetError, generate, load_dataset, read_card  # noqa: E402
-from examples.vehicle.evaluate import evaluate_variant  # noqa: E402
-from examples.vehicle.train import FIELDS, TrainConfig, export_policy, load_policy, train_policy  # noqa: E402
+from examples.vehicle.data.card import read_card  # noqa: E402
+from examples.vehicle.data.config import DatasetConfig  # noqa: E402
+from examples.vehicle.data.generate import generate  # noqa: E402
+from examples.vehicle.data.loader import load_dataset  # noqa: E402
+from examples.vehicle.data.schema import DatasetError  # noqa: E402
+from examples.vehicle.evaluation import commands as pl  # noqa: E402
+from examples.vehicle.evaluation.evaluate import evaluate_variant  # noqa: E402
+from examples.vehicle.learn.batches import FIELDS  # noqa: E402
+from examples.vehicle.learn.checkpoint import FORMAT, CheckpointError, read_checkpoint  # noqa: E402
+from examples.vehicle.learn.train import TrainConfig, export_policy, load_policy, train_policy  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = pl.ASSETS / "policy_dcbf.pt"
@@ -283,11 +288,12 @@ def _is_worker(pid: int) -> bool:
 
 PARENTS = {
     "generate": """
-        from examples.vehicle.dataset import DatasetConfig, generate
+        from examples.vehicle.data.config import DatasetConfig
+        from examples.vehicle.data.generate import generate
         generate({out!r}, DatasetConfig(episodes=4, steps=400, shard_episodes=1, image_size=(16, 40)), workers=2)
     """,
     "evaluate": """
-        from examples.vehicle.evaluate import evaluate_variant
+        from examples.vehicle.evaluation.evaluate import evaluate_variant
         evaluate_variant("dcbf", {ckpt!r}, episodes=4, steps=400, workers=2, batch=1, progress=False)
     """,
 }
@@ -326,9 +332,9 @@ def test_workers_exit_when_their_parent_is_killed(job, tmp_path):
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_the_portable_watchdog_and_a_parent_dead_at_start(tmp_path):
     """Without PR_SET_PDEATHSIG the watchdog thread ends the worker; a worker whose parent is already gone exits."""
-    from examples.vehicle.pool import POLL_S
+    from examples.vehicle.sim.pool import POLL_S
 
-    child = ("import os, time\nfrom examples.vehicle import pool\npool._parent_death_signal = lambda: False\n"
+    child = ("import os, time\nfrom examples.vehicle.sim import pool\npool._parent_death_signal = lambda: False\n"
              "pool._die_with_parent(os.getppid())\nprint('armed', flush=True)\ntime.sleep(60)\n")
     parent_code = (f"import subprocess, sys, time\nc = subprocess.Popen([sys.executable, '-c', {child!r}])\n"
                    "print(c.pid, flush=True)\ntime.sleep(60)\n")
@@ -346,7 +352,7 @@ def test_the_portable_watchdog_and_a_parent_dead_at_start(tmp_path):
     finally:
         if _alive(worker):
             os.kill(worker, signal.SIGKILL)
-    late = subprocess.run([sys.executable, "-c", "from examples.vehicle import pool\npool._die_with_parent(1)\n"
+    late = subprocess.run([sys.executable, "-c", "from examples.vehicle.sim import pool\npool._die_with_parent(1)\n"
                            "print('still running')"], env=env, capture_output=True, text=True, timeout=60)
     assert late.returncode == 1 and "still running" not in late.stdout
 
@@ -480,7 +486,7 @@ def test_good_arguments_parse_to_their_values(tmp_path):
 def test_the_default_network_depth_is_perceptions():
     import inspect
 
-    from examples.vehicle.estimator_training import NETWORK_DEPTH
+    from examples.vehicle.learn.estimator import NETWORK_DEPTH
     from perception._cnn import ImageRegressor
 
     defaults = inspect.signature(ImageRegressor).parameters

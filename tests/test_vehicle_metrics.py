@@ -5,19 +5,18 @@ import json
 import numpy as np
 import pytest
 
-from examples.vehicle import road as rd
-from examples.vehicle.geometry import overlap_and_clearance
-from examples.vehicle.metrics import (
+from examples.vehicle.sim import road as rd
+from examples.vehicle.sim.geometry import overlap_and_clearance
+from examples.vehicle.sim.metrics import (
     Results,
     format_table,
     lane_barrier_values,
     obstacle_barriers,
-    plot_clearance_curve,
-    plot_trajectories,
     save_json,
 )
-from examples.vehicle.scenarios import ScenarioBatch
-from examples.vehicle.simulate import Trajectories
+from examples.vehicle.sim.plots import plot_clearance_curve, plot_trajectories
+from examples.vehicle.sim.scenarios import ScenarioBatch
+from examples.vehicle.sim.simulate import Trajectories
 
 
 def _box(cx, cy, length, width, angle=0.0):

@@ -9,10 +9,10 @@
 
 import numpy as np
 
-from examples.vehicle import road as rd
 from examples.vehicle.model import L_F, L_R, expert_model, layer_model
-from examples.vehicle.scenarios import ScenarioBatch
-from examples.vehicle.simulate import _Integrator
+from examples.vehicle.sim import road as rd
+from examples.vehicle.sim.scenarios import ScenarioBatch
+from examples.vehicle.sim.simulate import _Integrator
 
 
 def _eq12(x, u, kappa):

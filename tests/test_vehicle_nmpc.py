@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from examples.vehicle.nmpc import (
+from examples.vehicle.expert.nmpc import (
     DELTA_MAX,
     HARD_RADIUS,
     LANE_BOUND,

@@ -7,8 +7,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from examples.vehicle.policy import DrivingPolicy  # noqa: E402
-from examples.vehicle.train import FIELDS, TrainConfig, load_policy, policy_loss, train_policy  # noqa: E402
+from examples.vehicle.learn.batches import FIELDS  # noqa: E402
+from examples.vehicle.learn.policy import DrivingPolicy  # noqa: E402
+from examples.vehicle.learn.train import TrainConfig, load_policy, policy_loss, train_policy  # noqa: E402
 
 
 def near_obstacle_inputs(B=6):
@@ -121,7 +122,7 @@ def test_pretrained_perception_initialises_and_freezes_the_encoder(tmp_path):
 def test_loss_is_zero_for_a_perfect_prediction():
     data = fake_dataset(E=1, T=4)
     fields = {k: torch.from_numpy(v[:, :4]) for k, v in data.items() if k != "image"}
-    from examples.vehicle.policy import ESTIMATED, PolicyOutput
+    from examples.vehicle.learn.policy import ESTIMATED, PolicyOutput
 
     est = torch.stack([fields[k] for k in ESTIMATED], -1)
     u = torch.stack([fields["a"], fields["omega"]], -1)
@@ -133,7 +134,7 @@ def test_loss_is_zero_for_a_perfect_prediction():
 
 
 def test_evaluate_writes_results_and_figures(tmp_path):
-    from examples.vehicle.pipeline import evaluate_all
+    from examples.vehicle.evaluation.report import evaluate_all
 
     data = fake_dataset(H=80, W=200)
     for key in ("none", "dcbf"):
@@ -149,7 +150,7 @@ def test_evaluate_writes_results_and_figures(tmp_path):
 
 
 def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
-    from examples.vehicle.vision import VisionController
+    from examples.vehicle.evaluation.vision import VisionController
 
     x = np.array([[0.0, -1.2, 0.05, 6.0, 0.01]])
     theta = np.array([[0.0, 15.0, 6.0, 1.5, 1.5]])   # kappa, disk centre (s, d), p1, p2
@@ -172,7 +173,7 @@ def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
 def test_d_bias_by_bin_reports_a_pull_towards_the_centre():
     from types import SimpleNamespace
 
-    from examples.vehicle.evaluate import d_bias_by_bin
+    from examples.vehicle.evaluation.bias import d_bias_by_bin
 
     truth = np.array([[[-2.0, 0, 0, 0, 0], [0.1, 0, 0, 0, 0], [2.0, 0, 0, 0, 0], [np.nan] * 5]])
     est = truth.copy()

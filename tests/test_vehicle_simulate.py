@@ -3,11 +3,13 @@
 import numpy as np
 import pytest
 
-from examples.vehicle import road as rd
-from examples.vehicle.controllers import LaneLQR, NMPCExpert, SafetyFiltered
+from examples.vehicle.expert.filtered import SafetyFiltered
+from examples.vehicle.expert.lqr import LaneLQR
+from examples.vehicle.expert.nmpc_expert import NMPCExpert
 from examples.vehicle.model import layer_model
-from examples.vehicle.scenarios import ScenarioBatch, sample_scenarios
-from examples.vehicle.simulate import END_REASONS, ControlStep, simulate
+from examples.vehicle.sim import road as rd
+from examples.vehicle.sim.scenarios import ScenarioBatch, sample_scenarios
+from examples.vehicle.sim.simulate import END_REASONS, ControlStep, simulate
 
 
 class _Constant:

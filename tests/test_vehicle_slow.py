@@ -11,10 +11,12 @@ import os
 import numpy as np
 import pytest
 
-from examples.vehicle.controllers import LaneLQR, NMPCExpert, SafetyFiltered
-from examples.vehicle.metrics import Results
-from examples.vehicle.scenarios import sample_scenarios
-from examples.vehicle.simulate import simulate
+from examples.vehicle.expert.filtered import SafetyFiltered
+from examples.vehicle.expert.lqr import LaneLQR
+from examples.vehicle.expert.nmpc_expert import NMPCExpert
+from examples.vehicle.sim.metrics import Results
+from examples.vehicle.sim.scenarios import sample_scenarios
+from examples.vehicle.sim.simulate import simulate
 
 EPISODES = 1000
 STEPS = 200

@@ -1,7 +1,7 @@
 """Closed-loop evaluation of the vision policies (paper Sec. V-C): crash rate, clearance, lane deviation.
 
 Episodes run in lockstep batches (camera, network and QP batched) and in parallel over local processes
-(:func:`~examples.vehicle.pool.process_pool`: they end when the evaluating process dies); every episode depends
+(:func:`~examples.vehicle.sim.pool.process_pool`: they end when the evaluating process dies); every episode depends
 only on ``(seed, episode index)``, so results do not depend on the number of workers.
 """
 
@@ -12,14 +12,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from examples.vehicle.dataset import MASK_WINDOW
-from examples.vehicle.metrics import Results
-from examples.vehicle.pool import process_pool
-from examples.vehicle.scenarios import ScenarioConfig, sample_scenarios
+from examples.vehicle.data.labels import MASK_WINDOW
+from examples.vehicle.sim.metrics import Results
+from examples.vehicle.sim.pool import process_pool
+from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "D_BINS", "d_bias_by_bin",
-           "EpisodeDiagnostics", "evaluate_variant", "merge_results",
-           "estimation_errors"]
+__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant",
+           "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment)
 VARIANT_SPECS = {
@@ -29,7 +28,7 @@ VARIANT_SPECS = {
     "dcbf_no_lane": ("dcbf", "dcbf", False),
 }
 #: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo`` for the shipped policies
-#: (:class:`~examples.vehicle.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
+#: (:class:`~examples.vehicle.evaluation.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
 #: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
 #: (reproduce one with ``evaluate --variants dcbf --seed 2000 --episodes 50 --lane-margin 0.45``). The closed-loop
 #: estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
@@ -54,27 +53,6 @@ class EpisodeDiagnostics:
     def concat(parts) -> EpisodeDiagnostics:
         fields = ("errors", "penalties", "ds")
         return EpisodeDiagnostics(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
-
-
-D_BINS = (-2.5, -1.8, -1.4, -0.8, 0.8, 1.4, 1.8, 2.5)  #: bins of the true lateral offset d (m)
-
-
-def d_bias_by_bin(traj, bins=D_BINS) -> list[dict]:
-    """Closed-loop error of the estimated ``d`` by bin of the true ``d``: ``[{lo, hi, steps, bias, mae}]`` (m).
-
-    Shows whether the estimate is pulled towards the lane centre near the edges (positive bias for d < 0,
-    negative for d > 0), which a lane CBF on estimated states turns into leaving the lane.
-    """
-    est, truth = traj.extras["estimates"][..., 0], traj.extras["truth"][..., 0]
-    ok = np.isfinite(est) & np.isfinite(truth)
-    err, d = (est - truth)[ok], truth[ok]
-    out = []
-    for lo, hi in zip(bins[:-1], bins[1:]):
-        sel = (d >= lo) & (d < hi)
-        out.append({"lo": lo, "hi": hi, "steps": int(sel.sum()),
-                    "bias": float(err[sel].mean()) if sel.any() else None,
-                    "mae": float(np.abs(err[sel]).mean()) if sel.any() else None})
-    return out
 
 
 def estimation_errors(traj) -> EpisodeDiagnostics:
@@ -110,9 +88,9 @@ def _run_chunk(task):
     import torch
 
     torch.set_num_threads(1)
-    from examples.vehicle.simulate import simulate
-    from examples.vehicle.train import load_policy
-    from examples.vehicle.vision import VisionController
+    from examples.vehicle.evaluation.vision import VisionController
+    from examples.vehicle.learn.train import load_policy
+    from examples.vehicle.sim.simulate import simulate
 
     name, checkpoint, variant, lane_cbf, start, n, steps, seed, batch, lane_margin = task
     controller = VisionController(load_policy(checkpoint, variant, lane_cbf), lane_margin=lane_margin, name=name)
@@ -139,7 +117,7 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
     workers : int
         Local processes; each simulates lockstep batches of ``batch`` episodes.
     lane_margin : float
-        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.vision.VisionController`).
+        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`).
     """
     from tqdm import tqdm
 

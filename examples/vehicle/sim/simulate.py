@@ -13,8 +13,8 @@ for ego/obstacle pairs within ``NEAR_DISTANCE`` along the road, which also bound
 
 Example
 -------
->>> from examples.vehicle.scenarios import sample_scenarios
->>> from examples.vehicle.controllers import LaneLQR
+>>> from examples.vehicle.sim.scenarios import sample_scenarios
+>>> from examples.vehicle.expert.lqr import LaneLQR
 >>> traj = simulate(sample_scenarios(4, seed=0), LaneLQR(), steps=20)
 >>> traj.states.shape
 (4, 21, 5)
@@ -29,8 +29,8 @@ from typing import NamedTuple, Protocol
 import casadi as ca
 import numpy as np
 
-from examples.vehicle.geometry import CRASH_OVERLAP, overlap_and_clearance
-from examples.vehicle.scenarios import ScenarioBatch
+from examples.vehicle.sim.geometry import CRASH_OVERLAP, overlap_and_clearance
+from examples.vehicle.sim.scenarios import ScenarioBatch
 
 __all__ = [
     "DT", "NEAR_DISTANCE", "END_REASONS", "ControlStep", "Controller", "StepContext", "Trajectories", "simulate",

@@ -10,28 +10,27 @@ RMS error to it, and the fraction of test errors within one and two ``std``).
 Writes ``OUT/estimator.pt`` (:meth:`~perception.LearnedEstimator.save`) and ``OUT/metrics.json`` beside it, and
 optionally a markdown results file (:func:`results_markdown`).
 
-Command line: ``python -m examples.vehicle train-estimator --data DIR --out DIR [--results FILE.md]``.
+Command line (:mod:`examples.vehicle.learn.commands`): ``python -m examples.vehicle train-estimator --data DIR --out DIR
+[--results FILE.md]``.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from examples.vehicle.learn.splits import train_val_test_split
 from hocbf._provenance import markdown_lines, run_info
 
 __all__ = [
     "ESTIMATOR_NAMES", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME", "METRICS_NAME", "NETWORK_DEPTH",
-    "MESSAGES", "split_episodes", "frame_arrays", "sequence_arrays", "train_estimator", "results_markdown",
-    "add_train_arguments", "check_train_arguments", "run_train",
+    "frame_arrays", "sequence_arrays", "train_estimator", "results_markdown",
 ]
 
 ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
@@ -41,39 +40,6 @@ CHECKPOINT_NAME = "estimator.pt"
 METRICS_NAME = "metrics.json"
 _UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad"}
 NETWORK_DEPTH = 5                                            #: conv layers of the default network
-MESSAGES = {   # usage errors of the train-estimator command line
-    "fractions": "--val-fraction + --test-fraction must be < 1 (some episodes must be left to train on), got {total:g}",
-    "names": "argument --names: each name at most once, got {names}",
-    "depth": "--channels, --kernels and --strides give one entry per conv layer and must have the same length "
-             "(an omitted one has its default {default} entries), got lengths {given}",
-    "grid": "argument --grid: two positive integers, or 0 0 for the global max-pool, got {grid}",
-}
-
-
-def split_episodes(n: int, val_fraction: float = 0.1, test_fraction: float = 0.1, seed: int = 0):
-    """Random disjoint episode indices ``(train, val, test)``, each sorted; val and test get at least one.
-
-    Parameters
-    ----------
-    n : int
-        Number of episodes (>= 3).
-    val_fraction, test_fraction : float
-        Shares of the episodes, each in (0, 1), together below 1.
-    seed : int
-    """
-    if n < 3:
-        raise ValueError(f"n must be >= 3 episodes to split into train/val/test, got {n}")
-    for name, f in (("val_fraction", val_fraction), ("test_fraction", test_fraction)):
-        if not 0 < f < 1:
-            raise ValueError(f"{name} must lie in (0, 1), got {f}")
-    if val_fraction + test_fraction >= 1:
-        raise ValueError(f"val_fraction + test_fraction must be < 1, got {val_fraction + test_fraction}")
-    order = np.random.default_rng([seed, 7]).permutation(n)
-    n_val = max(1, round(val_fraction * n))
-    n_test = max(1, round(test_fraction * n))
-    if n_val + n_test >= n:
-        raise ValueError(f"{n} episodes leave no training episode with these fractions")
-    return np.sort(order[n_val + n_test:]), np.sort(order[:n_val]), np.sort(order[n_val: n_val + n_test])
 
 
 def _targets(data: dict, names: Sequence[str]):
@@ -182,8 +148,8 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     Parameters
     ----------
     data_dir : path or sequence of paths
-        A dataset from :func:`examples.vehicle.dataset.generate`, or several (episodes concatenated in order,
-        :func:`examples.vehicle.dataset.load_datasets`; the split is over all of them).
+        A dataset from :func:`examples.vehicle.data.generate.generate`, or several (episodes concatenated in order,
+        :func:`examples.vehicle.data.loader.load_datasets`; the split is over all of them).
     out_dir : path
         Where ``estimator.pt`` and ``metrics.json`` go (created if needed).
     names : sequence of str
@@ -220,7 +186,8 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     """
     import torch
 
-    from examples.vehicle.dataset import load_datasets, read_card
+    from examples.vehicle.data.card import read_card
+    from examples.vehicle.data.loader import load_datasets
     from perception import LearnedEstimator
 
     names = tuple(names)
@@ -236,7 +203,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     cards = [read_card(d) for d in dirs]
     data = load_datasets(dirs, ["image", "valid", "ds_mask", *names])
     E, T = data["valid"].shape
-    train, val, test = split_episodes(E, val_fraction, test_fraction, seed)
+    train, val, test = train_val_test_split(E, val_fraction, test_fraction, seed)
     H, W = data["image"].shape[2:4]
     network = dict(network or {})
     previous = None
@@ -372,75 +339,3 @@ def _resumed(tr: dict) -> str:
         f" ({tr['epochs_this_run']} from checkpoint {init['checkpoint']})"
 
 
-# ---------------------------------------------------------------------- command line
-TRAIN_HELP = "Train the CNN state estimator on a generated dataset; writes estimator.pt and metrics.json."
-
-
-def add_train_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of the ``train-estimator`` command."""
-    from examples.vehicle.cli import existing_dir, existing_file, integer, output_dir, output_file, real
-
-    p.add_argument("--data", type=existing_dir, required=True, nargs="+",
-                   help="dataset directories (from generate; several are concatenated)")
-    p.add_argument("--out", type=output_dir, required=True, help="output directory for estimator.pt and metrics.json")
-    p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), choices=ESTIMATOR_NAMES,
-                   help="regressed fields")
-    p.add_argument("--epochs", type=integer(1), default=8)
-    p.add_argument("--batch-size", type=integer(1), default=64)
-    p.add_argument("--lr", type=real(0.0, open_low=True), default=1e-3)
-    p.add_argument("--weight-decay", type=real(0.0), default=0.0)
-    p.add_argument("--frame-stride", type=integer(1), default=1, help="train on every k-th step")
-    p.add_argument("--val-fraction", type=real(0.0, 1.0, open_low=True), default=0.1)
-    p.add_argument("--test-fraction", type=real(0.0, 1.0, open_low=True), default=0.1)
-    p.add_argument("--recurrent", action="store_true", help="train the CNN+LSTM on sequences")
-    p.add_argument("--seq-len", type=integer(1), default=16, help="training window of the recurrent model (steps)")
-    p.add_argument("--strides", type=integer(1), nargs="+", default=None,
-                   help="conv strides (default the reference 2 2 2 1 1; 4 2 2 1 1 is ~4x cheaper)")
-    p.add_argument("--channels", type=integer(1), nargs="+", default=None,
-                   help="conv channels (default 24 36 48 64 64)")
-    p.add_argument("--kernels", type=integer(1), nargs="+", default=None,
-                   help="conv kernel sizes (default 5 5 3 3 3)")
-    p.add_argument("--grid", type=integer(0), nargs=2, default=None, metavar=("ROWS", "COLS"),
-                   help="feature-map pooling grid (default 2 4); 0 0 is the reference's global max-pool")
-    p.add_argument("--dropout", type=real(0.0, 1.0), default=None, help="dropout in [0, 1) (default 0.3)")
-    p.add_argument("--seed", type=integer(0), default=0)
-    p.add_argument("--init", type=existing_file, default=None,
-                   help="continue training this estimator.pt (same split; its metrics.json history is carried on)")
-    p.add_argument("--threads", type=integer(1), default=None, help="torch threads")
-    p.add_argument("--results", type=output_file, default=None, help="also write a markdown results file here")
-    p.add_argument("--no-progress", action="store_true")
-
-
-def check_train_arguments(args: argparse.Namespace) -> str | None:
-    """The ``train-estimator`` arguments together: a usage error message, or None."""
-    if args.val_fraction + args.test_fraction >= 1:
-        return MESSAGES["fractions"].format(total=args.val_fraction + args.test_fraction)
-    if len(set(args.names)) != len(args.names):
-        return MESSAGES["names"].format(names=args.names)
-    given = {k: len(getattr(args, k)) for k in ("channels", "kernels", "strides") if getattr(args, k) is not None}
-    depths = set(given.values()) | ({NETWORK_DEPTH} if len(given) < 3 else set())
-    if len(depths) > 1:
-        return MESSAGES["depth"].format(given=given, default=NETWORK_DEPTH)
-    if args.grid is not None and 0 in args.grid and tuple(args.grid) != (0, 0):
-        return MESSAGES["grid"].format(grid=" ".join(map(str, args.grid)))
-    return None
-
-
-def run_train(args: argparse.Namespace) -> int:
-    """Run the ``train-estimator`` command; prints the test MAE table, returns 0."""
-    keys = ("channels", "kernels", "strides", "dropout")
-    network = {k: getattr(args, k) for k in keys if getattr(args, k) is not None}
-    if args.grid is not None:
-        network["grid"] = None if tuple(args.grid) == (0, 0) else list(args.grid)
-    m = train_estimator(args.data, args.out, names=args.names, epochs=args.epochs, batch_size=args.batch_size,
-                        lr=args.lr, weight_decay=args.weight_decay, frame_stride=args.frame_stride,
-                        val_fraction=args.val_fraction, test_fraction=args.test_fraction, recurrent=args.recurrent,
-                        seq_len=args.seq_len, seed=args.seed, network=network, init=args.init, threads=args.threads,
-                        progress=not args.no_progress, command=getattr(args, "_command", None))
-    if args.results is not None:
-        args.results.parent.mkdir(parents=True, exist_ok=True)
-        args.results.write_text(results_markdown(m))
-    for n in m["names"]:
-        print(f"{n}: test MAE {m['test']['mae'][n]:.4g} {m['units'][n]}, calibrated std "
-              f"{m['calibrated_std'][n]:.4g}", file=sys.stderr)
-    return 0

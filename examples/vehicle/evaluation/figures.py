@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from examples.vehicle.camera.geometry import world_to_camera
+
 __all__ = ["plot_lane_deviation", "plot_crash_vs_error", "plot_trajectory_pairs", "plot_penalties",
            "camera_overlay"]
 
@@ -117,8 +119,6 @@ def camera_overlay(camera, scene, estimate: np.ndarray, truth: np.ndarray, radiu
     ``estimate`` and ``truth`` are ``(ds, d_disk_centre)`` relative to the ego (m).
     """
     import cv2
-
-    from examples.vehicle.camera import world_to_camera
 
     cfg = camera.config
     image = camera.render([scene])[0]

@@ -1,16 +1,17 @@
-"""Train the driving policy (:class:`examples.vehicle.policy.DrivingPolicy`) from NMPC-expert data.
+"""Train the driving policy (:class:`examples.vehicle.learn.policy.DrivingPolicy`) from NMPC-expert data.
 
 Losses (paper Sec. V, reference code): MSE on ``v_hat``, ``delta_hat`` (targets ``v + dt a``, ``delta + dt omega``
 from the expert), on the estimated ``d``, ``mu``, ``kappa``, on ``ds``, ``d_obs`` only inside the obstacle window
 (``ds_mask``), a logistic loss on obstacle presence, and MSE of the layer output against the expert's
 ``(a, omega)``. Each term is normalised by its typical magnitude. Training drops the control bounds (the labels
-satisfy them); deployment puts them back with the feasibility CBF (:mod:`examples.vehicle.deploy`).
+satisfy them); deployment puts them back with the feasibility CBF
+(:class:`examples.vehicle.evaluation.vision.VisionController`).
 
 With ``perception`` (an ``estimator.pt``) the conv encoder is copied from that estimator and, by default, kept
 fixed: its features of every frame are computed once (:func:`encode_dataset`) and training runs on them, about a
 hundred steps per second on one core instead of a few.
 
-Checkpoints (:mod:`examples.vehicle.checkpoint`: tensors and plain values, read without running code) are
+Checkpoints (:mod:`examples.vehicle.learn.checkpoint`: tensors and plain values, read without running code) are
 written atomically after every epoch with the optimiser state, so a re-run resumes (or extends a run to more
 epochs).
 """
@@ -26,15 +27,15 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from examples.vehicle.checkpoint import MESSAGES, CheckpointError, read_checkpoint, write_checkpoint
-from examples.vehicle.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
+from examples.vehicle.learn.batches import FIELDS, sequence_batches
+from examples.vehicle.learn.checkpoint import MESSAGES, CheckpointError, read_checkpoint, write_checkpoint
+from examples.vehicle.learn.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
+from examples.vehicle.learn.splits import train_val_split
 
-__all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "sequence_batches", "policy_loss",
-           "encode_dataset"]
+__all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "policy_loss", "encode_dataset"]
 
 DT = 0.1
 LABEL_SCALE = {"v_hat": 0.5, "delta_hat": 0.05}
-FIELDS = ("d", "mu", "ds", "d_obs", "kappa", "v", "delta", "present", "ds_mask", "a", "omega", "valid")
 
 
 @dataclass
@@ -60,37 +61,6 @@ class TrainConfig:
     def full(cls, **kw) -> TrainConfig:
         """The reference setting: batch 64 x sequence 32, many more steps."""
         return cls(**({"epochs": 40, "steps_per_epoch": 400, "batch": 64, "seq": 32} | kw))
-
-
-def split_episodes(n: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Held-out validation *episodes* (never frames of training episodes)."""
-    order = np.random.default_rng(seed).permutation(n)
-    n_val = max(1, int(round(val_fraction * n))) if n > 1 else 0
-    return np.sort(order[n_val:]), np.sort(order[:n_val])
-
-
-def sequence_batches(data: dict, episodes: np.ndarray, batch: int, seq: int, rng: np.random.Generator,
-                     features: torch.Tensor | None = None):
-    """Random windows: yields ``(images (B, T, 3, H, W) float in [0, 1], fields dict of (B, T) tensors)``.
-
-    With ``features`` (E, T_data, F) (a frozen encoder's output for every frame) the windows of those are
-    yielded instead of images.
-    """
-    valid_len = data["valid"][episodes].sum(axis=1).astype(int)
-    usable = episodes[valid_len >= seq]
-    if len(usable) == 0:
-        raise ValueError(f"no episode has {seq} valid steps; lower seq or generate longer episodes")
-    lengths = data["valid"][usable].sum(axis=1).astype(int)
-    while True:
-        pick = rng.integers(0, len(usable), batch)
-        starts = rng.integers(0, lengths[pick] - seq + 1)
-        idx = usable[pick][:, None], starts[:, None] + np.arange(seq)[None, :]
-        if features is not None:
-            images = features[torch.from_numpy(idx[0]), torch.from_numpy(idx[1])]
-        else:
-            images = torch.from_numpy(data["image"][idx]).permute(0, 1, 4, 2, 3).float().div_(255.0)
-        fields = {k: torch.from_numpy(np.nan_to_num(np.asarray(data[k][idx], dtype=np.float32))) for k in FIELDS}
-        yield images, fields
 
 
 def policy_loss(out, fields, control_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
@@ -168,7 +138,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
     Parameters
     ----------
     data : dict of arrays
-        ``image`` (E, T, H, W, 3) uint8 and the per-step fields (E, T) of :mod:`examples.vehicle.dataset`
+        ``image`` (E, T, H, W, 3) uint8 and the per-step fields (E, T) of :mod:`examples.vehicle.data.schema`
         (NaN entries, e.g. ``ds`` without an obstacle, count as 0 and are masked by ``ds_mask`` / ``valid``).
     config : TrainConfig
     checkpoint : path
@@ -185,7 +155,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
         raise KeyError(f"dataset lacks fields {missing}")
     checkpoint = Path(checkpoint)
     torch.manual_seed(config.seed)
-    train_ep, val_ep = split_episodes(len(data["image"]), config.val_fraction, config.seed)
+    train_ep, val_ep = train_val_split(len(data["image"]), config.val_fraction, config.seed)
     if config.perception is not None and config.input_scale != 1.0:
         raise ValueError("a pretrained perception encoder reads full frames: set input_scale=1.0")
     policy = _build_policy(asdict(config))
@@ -258,8 +228,8 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
 def load_policy(checkpoint: str | Path, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
     """A trained policy in eval mode; ``variant``/``lane_cbf`` may differ from training (same weights).
 
-    The file is read by :func:`~examples.vehicle.checkpoint.read_checkpoint` (tensors and plain values only);
-    raises :class:`~examples.vehicle.checkpoint.CheckpointError` naming it if it is unsafe, malformed or does not
+    The file is read by :func:`~examples.vehicle.learn.checkpoint.read_checkpoint` (tensors and plain values only);
+    raises :class:`~examples.vehicle.learn.checkpoint.CheckpointError` naming it if it is unsafe, malformed or does not
     fit the policy.
     """
     path = Path(checkpoint)

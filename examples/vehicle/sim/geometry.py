@@ -15,7 +15,7 @@ def overlap_and_clearance(ego, other) -> tuple[np.ndarray, np.ndarray]:
     Parameters
     ----------
     ego, other : array_like, shape (K, 4, 2)
-        World corners (m), e.g. from :meth:`examples.vehicle.road.Road.car_corners`.
+        World corners (m), e.g. from :meth:`examples.vehicle.sim.road.Road.car_corners`.
 
     Returns
     -------

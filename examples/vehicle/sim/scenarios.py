@@ -27,8 +27,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from examples.vehicle import road as rd
 from examples.vehicle.model import DISK_RADIUS, DISK_SHIFT, disk_centre
+from examples.vehicle.sim import road as rd
 
 __all__ = [
     "EGO_SPEED", "AHEAD", "LATERAL", "SPACING", "PARK_GAP", "ROAD_LENGTH", "KAPPA_MAX",

@@ -13,17 +13,18 @@ import time
 import numpy as np
 import torch
 
-from examples.vehicle.camera import Camera, Scene
-from examples.vehicle.dataset import PRESENT_WINDOW, nearest_obstacle
+from examples.vehicle.camera.renderer import Camera
+from examples.vehicle.camera.scene import Scene
+from examples.vehicle.data.labels import PRESENT_WINDOW, nearest_obstacle
+from examples.vehicle.learn.policy import DrivingPolicy, layer_inputs
 from examples.vehicle.model import LANE_THRESHOLD, U_MAX, U_MIN, driving_constraints, layer_model
-from examples.vehicle.policy import DrivingPolicy, layer_inputs
-from examples.vehicle.simulate import ControlStep, StepContext
+from examples.vehicle.sim.simulate import ControlStep, StepContext
 
 __all__ = ["true_fields", "VisionController"]
 
 def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth of the policy's estimates, as the dataset defines it: ``(d, mu, ds, d_obs, kappa)`` (A, 5)
-    and presence (A,) bool (:func:`examples.vehicle.dataset.nearest_obstacle`, ``PRESENT_WINDOW``); ``ds`` and
+    and presence (A,) bool (:func:`examples.vehicle.data.labels.nearest_obstacle`, ``PRESENT_WINDOW``); ``ds`` and
     ``d_obs`` are 0 without an obstacle."""
     ds, d_obs = (v[:, 0] for v in nearest_obstacle(x[:, :1], scenarios.obstacles, scenarios.present))
     present = (ds >= PRESENT_WINDOW[0]) & (ds <= PRESENT_WINDOW[1])          # NaN compares False
@@ -32,7 +33,7 @@ def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class VisionController:
-    """A :class:`~examples.vehicle.simulate.Controller` that sees the road only through the camera.
+    """A :class:`~examples.vehicle.sim.simulate.Controller` that sees the road only through the camera.
 
     Parameters
     ----------

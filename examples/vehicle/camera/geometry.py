@@ -1,6 +1,6 @@
-"""Synthetic pinhole front camera: geometry, scenes, and the batched renderer entry point.
+"""Geometry of the synthetic pinhole front camera: intrinsics, mounting, frames, projection and clipping.
 
-Frames and signs (see also :mod:`examples.vehicle.road`):
+Frames and signs (see also :mod:`examples.vehicle.sim.road`):
 
 - World: ``X`` east, ``Y`` north, ``Z`` up (m). Ego pose from the curvilinear state ``(s, d, mu)``:
   ``d > 0`` is to the **left** of the centreline, ``mu`` is the heading relative to the road tangent,
@@ -16,31 +16,16 @@ Frames and signs (see also :mod:`examples.vehicle.road`):
   ``principal_row = 0.35`` keeps most of the picture on the road: the render is the lower part of a taller
   sensor image, as the reference network saw a crop of its camera's render. The horizon is at
   ``row = cy - fy tan(pitch)``.
-
-Example
--------
->>> from examples.vehicle.road import s_bend
->>> from examples.vehicle.camera import Camera, Scene
->>> cam = Camera()
->>> images = cam.render([Scene(s_bend(), ego=(10.0, 0.5, 0.0), obstacles=[(30.0, 1.2)], seed=0)])
->>> images.shape
-(1, 80, 200, 3)
-
-Run ``python -m examples.vehicle.camera --montage docs/camera_montage.png`` for a sheet of sample frames.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from examples.vehicle.road import Road
-
-__all__ = ["CameraConfig", "Scene", "Camera", "camera_rotation", "world_to_camera", "clip_near", "main"]
+__all__ = ["CameraConfig", "camera_rotation", "world_to_camera", "clip_near"]
 
 
 @dataclass(frozen=True)
@@ -184,136 +169,3 @@ def clip_near(poly_cam: np.ndarray, near: float) -> np.ndarray:
     cand = np.stack([p, hit], axis=1).reshape(-1, 3)
     keep = np.stack([inside, cross], axis=1).reshape(-1)
     return cand[keep]
-
-
-@dataclass(frozen=True, eq=False)
-class Scene:
-    """One frame to render.
-
-    Parameters
-    ----------
-    road : Road
-        The road.
-    ego : (float, float, float)
-        Ego ``(s, d, mu)``: arc length (m), lateral offset (m, left positive), relative heading (rad, CCW).
-    obstacles : array_like, shape (n, 2) or (n, 3)
-        Static cars ``(s, d[, mu])`` in the same frame; ``mu`` defaults to 0 (aligned with the road).
-    seed : int
-        Episode appearance seed (colours, weather, camera jitter, world-anchored details); keep it fixed over
-        an episode so a sequence looks consistent.
-    frame : int
-        Frame index; seeds the per-frame randomness (sensor noise, snowflakes).
-    """
-
-    road: Road
-    ego: tuple[float, float, float]
-    obstacles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    seed: int = 0
-    frame: int = 0
-
-    def __post_init__(self):
-        if not isinstance(self.road, Road):
-            raise TypeError(f"road must be a Road; got {type(self.road).__name__}")
-        ego = np.asarray(self.ego, dtype=float).ravel()
-        if ego.shape != (3,) or not np.all(np.isfinite(ego)):
-            raise ValueError(f"ego must be three finite numbers (s, d, mu); got {self.ego!r}")
-        object.__setattr__(self, "ego", tuple(float(v) for v in ego))
-        obs = np.asarray(self.obstacles, dtype=float)
-        if obs.size == 0:
-            obs = np.zeros((0, 3))
-        if obs.ndim != 2 or obs.shape[1] not in (2, 3):
-            raise ValueError(f"obstacles must have shape (n, 2) or (n, 3); got {obs.shape}")
-        if not np.all(np.isfinite(obs)):
-            raise ValueError("obstacles must be finite")
-        if obs.shape[1] == 2:
-            obs = np.column_stack([obs, np.zeros(len(obs))])
-        obs.flags.writeable = False
-        object.__setattr__(self, "obstacles", obs)
-        for name in ("seed", "frame"):
-            v = getattr(self, name)
-            if int(v) != v or v < 0:
-                raise ValueError(f"{name} must be a non-negative integer; got {v!r}")
-            object.__setattr__(self, name, int(v))
-
-
-class Camera:
-    """Front camera renderer: scenes -> RGB images, batched, seeded and deterministic.
-
-    Parameters
-    ----------
-    config : CameraConfig, optional
-        Geometry and rendering settings.
-    randomization : examples.vehicle.render.Randomization, optional
-        Domain-randomisation ranges; default the full ranges, ``Randomization.none()`` for nominal images.
-
-    Notes
-    -----
-    The same ``(scene, config, randomization)`` always gives the same image, independent of the batch it is
-    rendered in.
-    """
-
-    def __init__(self, config: CameraConfig | None = None, randomization=None):
-        from examples.vehicle.render import Randomization
-
-        self._config = CameraConfig() if config is None else config
-        if not isinstance(self._config, CameraConfig):
-            raise TypeError(f"config must be a CameraConfig; got {type(self._config).__name__}")
-        self._rand = Randomization() if randomization is None else randomization
-        if not isinstance(self._rand, Randomization):
-            raise TypeError(f"randomization must be a Randomization; got {type(self._rand).__name__}")
-
-    @property
-    def config(self) -> CameraConfig:
-        """Camera settings."""
-        return self._config
-
-    @property
-    def randomization(self):
-        """Domain-randomisation ranges."""
-        return self._rand
-
-    def __repr__(self) -> str:
-        return f"Camera({self._config!r}, {self._rand!r})"
-
-    def render(self, scenes: Sequence[Scene]) -> np.ndarray:
-        """Render a batch of scenes.
-
-        Parameters
-        ----------
-        scenes : sequence of Scene, length B
-
-        Returns
-        -------
-        ndarray of uint8, shape (B, H, W, 3)
-            RGB images.
-        """
-        from examples.vehicle import render as _render
-
-        scenes = list(scenes)
-        for i, sc in enumerate(scenes):
-            if not isinstance(sc, Scene):
-                raise TypeError(f"scenes[{i}] must be a Scene; got {type(sc).__name__}")
-        H, W = self._config.image_size
-        if not scenes:
-            return np.zeros((0, H, W, 3), np.uint8)
-        return _render.render_batch(scenes, self._config, self._rand)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """CLI: ``python -m examples.vehicle.camera --montage PATH [--rows R --cols C --seed S]``."""
-    parser = argparse.ArgumentParser(prog="python -m examples.vehicle.camera", description=main.__doc__)
-    parser.add_argument("--montage", required=True, help="output PNG path")
-    parser.add_argument("--rows", type=int, default=6)
-    parser.add_argument("--cols", type=int, default=4)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scale", type=int, default=2, help="nearest-neighbour upscaling of each frame")
-    args = parser.parse_args(argv)
-    from examples.vehicle import render as _render
-
-    _render.write_montage(args.montage, rows=args.rows, cols=args.cols, seed=args.seed, scale=args.scale)
-    print(f"wrote {args.montage}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -6,7 +6,7 @@ A checkpoint is one ``torch.save`` file holding a dict:
 key        value
 =========  ============================================================================================
 format     :data:`FORMAT`
-config     dict of str -> str, int, float, bool or None: the :class:`~examples.vehicle.train.TrainConfig`
+config     dict of str -> str, int, float, bool or None: the :class:`~examples.vehicle.learn.train.TrainConfig`
 model      dict of str -> Tensor: the policy's ``state_dict``
 history    list of dicts: one training record per epoch
 epoch      int >= 0: epochs trained

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.metrics import lane_barrier_values, obstacle_barriers
 from examples.vehicle.model import DISK_RADIUS, disk_centre
+from examples.vehicle.sim.metrics import lane_barrier_values, obstacle_barriers
 
 __all__ = ["APPLICATION_ID", "record_episodes"]
 
@@ -29,7 +29,7 @@ _DISK_COLOUR = (214, 39, 40)
 
 
 def record_episodes(traj, path, episodes=(0,), penalties: tuple[float, float] | None = None) -> Path:
-    """Write the chosen episodes of a :class:`~examples.vehicle.simulate.Trajectories` to a ``.rrd`` file.
+    """Write the chosen episodes of a :class:`~examples.vehicle.sim.simulate.Trajectories` to a ``.rrd`` file.
 
     Parameters
     ----------

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from examples.vehicle.model import DISK_RADIUS, DISK_SHIFT, LANE_THRESHOLD, U_MAX, driving_constraints
-from examples.vehicle.scenarios import PARK_GAP
+from examples.vehicle.sim.scenarios import PARK_GAP
 from hocbf.qp import solve_qp
 from perception._cnn import ImageRegressor
 

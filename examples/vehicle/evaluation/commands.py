@@ -1,0 +1,112 @@
+"""The ``evaluate``, ``demo`` and ``bias`` commands of :mod:`examples.vehicle.cli`.
+
+- ``evaluate``: closed-loop variants (:data:`examples.vehicle.evaluation.evaluate.VARIANT_SPECS`) ->
+  ``results.json``, the table next to the paper's Table 1, figures and a ``.rrd`` recording
+  (:func:`examples.vehicle.evaluation.report.evaluate_all`).
+- ``demo``: ``evaluate`` on the small checkpoints shipped in ``examples/vehicle/assets`` (:data:`ASSETS`) with a
+  short run.
+- ``bias``: the closed-loop estimate error of ``d`` by true ``d`` of one or more checkpoints.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
+from examples.vehicle.evaluation.evaluate import LANE_MARGIN, VARIANT_SPECS
+
+__all__ = ["ASSETS", "MESSAGES", "add_evaluate_arguments", "check_evaluate_arguments", "run_evaluate",
+           "add_demo_arguments", "run_demo", "add_bias_arguments", "run_bias"]
+
+ASSETS = Path(__file__).resolve().parents[1] / "assets"   #: the shipped policies, policy_none.pt and policy_dcbf.pt
+
+MESSAGES = {   # usage errors checked over several arguments
+    "checkpoints": "argument --checkpoints: the --variants need {missing}; train them with "
+                   "`python -m examples.vehicle train`",
+}
+
+
+def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoints", type=existing_dir, default=ASSETS,
+                   help="directory with policy_none.pt and policy_dcbf.pt")
+    p.add_argument("--variants", nargs="+", default=list(VARIANT_SPECS), choices=list(VARIANT_SPECS))
+    p.add_argument("--episodes", type=integer(1), default=1000)
+    p.add_argument("--steps", type=integer(1), default=200)
+    p.add_argument("--seed", type=integer(0), default=1000, help="evaluation scenario seed (training used others)")
+    p.add_argument("--workers", type=integer(1), default=2)
+    p.add_argument("--out", type=output_dir, required=True)
+    _lane_margin_argument(p)
+
+
+def check_evaluate_arguments(args) -> str | None:
+    keys = dict.fromkeys(VARIANT_SPECS[v][0] for v in args.variants)
+    missing = [str(args.checkpoints / f"policy_{k}.pt") for k in keys
+               if not (args.checkpoints / f"policy_{k}.pt").is_file()]
+    return MESSAGES["checkpoints"].format(missing=missing) if missing else None
+
+
+def run_evaluate(args) -> int:
+    from examples.vehicle.evaluation.report import evaluate_all
+
+    evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
+                 getattr(args, "_command", None), args.lane_margin)
+    return 0
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=output_dir, default=Path("out/demo"))
+    p.add_argument("--episodes", type=integer(1), default=20)
+    p.add_argument("--steps", type=integer(1), default=100)
+    p.add_argument("--workers", type=integer(1), default=2)
+    _lane_margin_argument(p)
+
+
+def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--lane-margin", type=real(0.0), default=LANE_MARGIN,
+                   help=f"lane rows tightened by this much (m) on estimated states (default {LANE_MARGIN}, chosen "
+                        "for the shipped policies on scenario seed 2000, not the evaluation seed)")
+
+
+def run_demo(args) -> int:
+    from examples.vehicle.evaluation.report import evaluate_all
+
+    evaluate_all(ASSETS, list(VARIANT_SPECS), args.episodes, args.steps, 1000, args.workers, args.out,
+                 getattr(args, "_command", None), args.lane_margin)
+    print(f"wrote {args.out}/results.json, RESULTS.md, figures and vision_policy.rrd")
+    return 0
+
+
+def add_bias_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoints", nargs="+", type=existing_file, help="policy_dcbf.pt files to compare")
+    p.add_argument("--episodes", type=integer(1), default=40)
+    p.add_argument("--seed", type=integer(0), default=1000)
+    p.add_argument("--out", type=output_file, required=True, help="markdown report")
+    _lane_margin_argument(p)
+
+
+def run_bias(args) -> int:
+    """Closed-loop estimate error of d by true d, for the dCBF variant and ground truth of each checkpoint."""
+    from examples.vehicle.evaluation.bias import d_bias_by_bin
+    from examples.vehicle.evaluation.report import RECORDED_PACKAGES, format_number
+    from examples.vehicle.evaluation.vision import VisionController
+    from examples.vehicle.learn.train import load_policy
+    from examples.vehicle.sim.scenarios import sample_scenarios
+    from examples.vehicle.sim.simulate import simulate
+    from hocbf._provenance import markdown_lines, run_info
+
+    info = run_info(getattr(args, "_command", None), packages=RECORDED_PACKAGES)
+    lines = ["# Closed-loop estimate of d by true d", "", *markdown_lines(info),
+             "", "bias = mean(estimate - truth) (m); positive for d < 0 and negative for d > 0 is a pull towards the",
+             "lane centre. dcbf_gt drives on ground truth and records the policy's estimates along the way.", ""]
+    for ckpt in args.checkpoints:
+        for variant in ("dcbf_gt", "dcbf"):
+            controller = VisionController(load_policy(ckpt, variant, True), lane_margin=args.lane_margin)
+            traj = simulate(sample_scenarios(args.episodes, args.seed), controller, progress=False)
+            lines += [f"## `{ckpt}`, {variant} ({args.episodes} episodes, seed {args.seed})", "",
+                      "| true d (m) | steps | bias (m) | MAE (m) |", "|---|---:|---:|---:|"]
+            lines += [f"| [{b['lo']}, {b['hi']}) | {b['steps']} | {format_number(b['bias'], '{:+.3f}')} | "
+                      f"{format_number(b['mae'])} |" for b in d_bias_by_bin(traj)] + [""]
+    Path(args.out).write_text("\n".join(lines))
+    print(f"wrote {args.out}")
+    return 0

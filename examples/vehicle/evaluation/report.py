@@ -1,0 +1,115 @@
+"""Evaluate the vision-policy variants and write what the paper reports: ``results.json``, ``RESULTS.md`` (our
+table next to the paper's Table 1), figures and a ``.rrd`` recording."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from examples.vehicle.camera.renderer import Camera
+from examples.vehicle.camera.scene import Scene
+from examples.vehicle.evaluation import figures
+from examples.vehicle.evaluation.evaluate import PAPER_TABLE_1, VARIANT_SPECS, evaluate_variant
+from examples.vehicle.evaluation.vision import VisionController
+from examples.vehicle.learn.train import load_policy
+from examples.vehicle.model import DISK_RADIUS, disk_centre
+from examples.vehicle.sim.metrics import format_table
+from examples.vehicle.sim.plots import plot_clearance_curve
+from examples.vehicle.sim.recording import record_episodes
+from examples.vehicle.sim.scenarios import sample_scenarios
+from examples.vehicle.sim.simulate import simulate
+from hocbf._provenance import markdown_lines, run_info
+
+__all__ = ["RECORDED_PACKAGES", "format_paper_table", "format_number", "evaluate_all"]
+
+RECORDED_PACKAGES = ("torch", "casadi", "numpy", "cv2")   #: versions recorded with the results
+
+
+def format_paper_table(summaries: dict) -> str:
+    """Markdown table of our crash rate, clearance and lane deviation next to the paper's Table 1."""
+    lines = ["| variant | episodes | crash rate | paper crash rate | min clearance mean (m) | paper clearance (m) | "
+             "P(\\|d\\| > 1 m) | collisions | off lane |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, s in summaries.items():
+        paper = PAPER_TABLE_1.get(name, (None, None))
+        lines.append(f"| {name} | {s['episodes']} | {format_number(s['crash_rate'])} | "
+                     f"{format_number(paper[0], '{:.2f}')} | {format_number(s['min_clearance_mean_m'])} | "
+                     f"{format_number(paper[1], '{:.2f}')} | {format_number(s['p_lane_deviation'])} | "
+                     f"{s['collisions']} | {s['off_lane']} |")
+    return "\n".join(lines)
+
+
+def format_number(v, f="{:.3f}") -> str:
+    """``v`` formatted with ``f``, or ``-`` for None (a missing value in a table)."""
+    return "-" if v is None else f.format(v)
+
+
+def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
+                 command: str | None = None, lane_margin: float = 0.0) -> dict:
+    """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``.
+
+    ``command`` is the command line recorded in the results (default this process's).
+    """
+    checkpoints = Path(checkpoints)
+    for name in variants:                           # every checkpoint is usable before any work starts
+        key, variant, lane = VARIANT_SPECS[name]
+        ckpt = checkpoints / f"policy_{key}.pt"
+        if not ckpt.exists():
+            raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
+        load_policy(ckpt, variant, lane)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    results, diags = {}, {}
+    for name in variants:
+        ckpt = checkpoints / f"policy_{VARIANT_SPECS[name][0]}.pt"
+        results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers,
+                                                      lane_margin=lane_margin)
+    summaries = {n: r.summary() for n, r in results.items()}
+    print(format_table(list(results.values())))
+    table = format_paper_table(summaries)
+    print(table)
+    payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
+               "lane_margin_m": lane_margin, "variants": summaries}
+    paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
+             figures.plot_lane_deviation(results, out / "lane_deviation.png"),
+             figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
+    paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin)
+    payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
+    (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
+    notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
+             f"- wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)",
+             f"- lane margin on estimated states: {lane_margin} m", "",
+             table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
+             *[f"- `{p.name}`" for p in paths]]
+    (out / "RESULTS.md").write_text("\n".join(notes) + "\n")
+    return payload
+
+
+def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float = 0.0) -> list[Path]:
+    """Trajectories from 10 initial states per variant, penalties near the obstacle, a camera overlay, a .rrd."""
+    shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
+    trajs = {}
+    for name in shown:
+        key, variant, lane = VARIANT_SPECS[name]
+        controller = VisionController(load_policy(Path(checkpoints) / f"policy_{key}.pt", variant, lane),
+                                      lane_margin=lane_margin, name=name)
+        trajs[name] = simulate(sample_scenarios(10, seed + 1), controller, steps=steps)
+    paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
+    main = trajs.get("dcbf", next(iter(trajs.values())))
+    paths.append(figures.plot_penalties(main, out / "penalties.png"))
+    paths.append(record_episodes(main, out / "vision_policy.rrd", episodes=range(min(3, main.n_episodes))))
+    # camera view with the estimated and true disks, at the step closest to 12 m before the obstacle
+    truth, est = main.extras["truth"], main.extras["estimates"]
+    e = 0
+    t = int(np.nanargmin(np.abs(truth[e, :, 2] - 12.0)))
+    sc = main.scenarios
+    x = main.states[e, t]
+    scene = Scene(sc.roads[e], (x[0], x[1], x[2]), sc.obstacles[e][sc.present[e]],
+                  seed=int(sc.episode_ids[e]) + 7919 * sc.seed, frame=t)
+    paths.append(figures.camera_overlay(Camera(), scene, (est[e, t, 2], float(disk_centre(est[e, t, 3]))),
+                                        (truth[e, t, 2], float(disk_centre(truth[e, t, 3]))), DISK_RADIUS,
+                                        out / "camera_overlay.png"))
+    return paths
