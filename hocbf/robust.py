@@ -101,6 +101,12 @@ MESSAGES = {
         "{count} of {batch} robust QP instance(s) are infeasible (indices {which}): no control in the box meets "
         "the robust rows; pass infeasible='flag' or 'relax', shrink the error model, or add a feasibility CBF"
     ),
+    "hold_type": "hold must be a hocbf.sampled.HoldBounds (SampledDataMargin.bounds), got {got}",
+    "hold_shape": "hold must hold bounds for ({B}, {r}) samples and rows, got {got}",
+    "hold_box": (
+        "the hold bounds were computed for the control box [{lo}, {hi}], which does not contain this filter's "
+        "[{own_lo}, {own_hi}]; build the SampledDataMargin with (at least) this box"
+    ),
     "qp_norm": "qp() builds the auxiliary-variable form of a box; a Gaussian's cone has none (use filter())",
     "H_shape": "H must be finite with shape ({q}, {q}) or ({q},) (a diagonal), got shape {shape}",
     "H_pd": "H must be symmetric positive definite (smallest eigenvalue {eig:.3g}); the QP must be strictly convex",
@@ -180,6 +186,8 @@ class RobustResult(NamedTuple):
     lower : ndarray, shape (B, r)
         Box: a certified lower bound of the nominal row ``psi_k(x, u)`` over every state of the error box
         (``>= margin`` when optimal); Gaussian: the linearised ``delta``-quantile of ``psi_k(x, u)``.
+    held : ndarray, shape (B, r), or None
+        With ``hold``: the lower bound ``min(L_k, L_k + T m_k(u))`` of the row over the whole hold interval.
     nominal : ndarray, shape (B, r)
         ``psi_k(x_hat, u)``, the nominal row at the estimate.
     form : str
@@ -189,6 +197,7 @@ class RobustResult(NamedTuple):
     u: np.ndarray
     status: np.ndarray
     lower: np.ndarray
+    held: np.ndarray | None
     nominal: np.ndarray
     form: str
 
@@ -576,7 +585,7 @@ class RobustRows:
         return u.expand(B, self._q)
 
     def filter(self, x_hat, u_ref, error: ErrorModel, params=None, form: str = "tight", margin=None,
-               infeasible: str = "flag", max_cuts: int = 50) -> RobustResult:
+               hold=None, infeasible: str = "flag", max_cuts: int = 50) -> RobustResult:
         """The control closest to ``u_ref`` that satisfies every robust row and the control box.
 
         ``form="tight"`` solves the per-state form exactly by cutting planes: each robust row ``L_k(u) >= 0`` is
@@ -597,7 +606,13 @@ class RobustRows:
             Row parameters.
         form : {"tight", "lipschitz"}
         margin : array_like, shape (r,) or (B, r), optional
-            Extra margin each row keeps at the true state (e.g. :meth:`hocbf.sampled.SampledDataMargin.margin`).
+            Extra margin ``nu_k >= 0`` each row keeps at the true state (e.g. the constant sampled-data margin
+            :meth:`hocbf.sampled.SampledDataMargin.margin`).
+        hold : hocbf.sampled.HoldBounds, optional
+            Bounds of ``d psi / dt`` over the states reachable under the held control, computed from the error
+            box (:meth:`hocbf.sampled.SampledDataMargin.bounds`). Adds the rows ``L_k(u) - nu_k + T m_k(u) >= 0``
+            (Lipschitz form: the constant :meth:`~hocbf.sampled.HoldBounds.worst`), so that the true row stays
+            ``>= nu_k`` over the whole hold. Its control box must contain this one's.
         infeasible : {"flag", "relax", "raise"}
             As in :func:`hocbf.qp.solve_qp`; infeasible instances are never ``OPTIMAL`` (``"flag"``/``"relax"``:
             the relaxation of the pieces met so far).
@@ -628,6 +643,7 @@ class RobustRows:
         B = bounds.c.shape[0]
         u_ref = self._u_ref(u_ref, B).numpy()
         nu = self._margin(margin, B)
+        self._check_hold(hold, B)
         mode = "flag" if infeasible == "raise" else infeasible
         H, lo, hi = (torch.as_tensor(a, dtype=torch.float64) for a in (self._H, self._lo, self._hi))
         method = "auto" if self._q <= 3 else "general"
@@ -641,7 +657,7 @@ class RobustRows:
         u = np.clip(u_ref, self._lo, self._hi)
         status = np.full(B, int(Status.INACCURATE))
         if form == "lipschitz":
-            m = self.lipschitz_margin(bounds)
+            m = self.lipschitz_margin(bounds) + (0.0 if hold is None else hold.worst())
             u, status = solve(np.arange(B), -bounds.A, bounds.c - nu - m)
             status = status.copy()
         else:
@@ -650,23 +666,41 @@ class RobustRows:
                 coef, off = self._piece(bounds, u, nu)
                 coefs.append(coef)
                 offs.append(off)
+                if hold is not None:
+                    h_coef, h_off = hold.piece(u)
+                    coefs.append(coef + hold.period * h_coef)
+                    offs.append(off + hold.period * h_off)
                 G, h = -np.concatenate(coefs, 1), np.concatenate(offs, 1)
                 u_new, st = solve(todo, G[todo], h[todo])
                 u[todo] = u_new
-                broken = self._verify(_take(bounds, todo), u_new, nu[todo])[1]
+                part = None if hold is None else hold.take(todo)
+                broken = self._verify(_take(bounds, todo), u_new, nu[todo], part)[2]
                 finished = ~broken | (st != int(Status.OPTIMAL))
                 status[todo[finished]] = st[finished]
                 todo = todo[~finished]
                 if not todo.size:
                     break
-        lower, broken = self._verify(bounds, u, nu)
+        lower, held, broken = self._verify(bounds, u, nu, hold)
         status[(status == int(Status.OPTIMAL)) & broken] = int(Status.INACCURATE)
         if infeasible == "raise" and (status == int(Status.INFEASIBLE)).any():
             which = np.nonzero(status == int(Status.INFEASIBLE))[0]
             raise InfeasibleQPError(MESSAGES["infeasible_qp"].format(count=which.size, batch=B,
                                                                      which=which[:10].tolist()))
         nominal = (bounds.A @ u[..., None])[..., 0] + bounds.c
-        return RobustResult(u, status, lower, nominal, form)
+        return RobustResult(u, status, lower, held, nominal, form)
+
+    def _check_hold(self, hold, B: int) -> None:
+        from hocbf.sampled import HoldBounds
+
+        if hold is None:
+            return
+        if not isinstance(hold, HoldBounds):
+            raise TypeError(MESSAGES["hold_type"].format(got=type(hold).__name__))
+        if hold.d0.shape != (B, self._r) or hold.d1_lo.shape != (B, self._r, self._q):
+            raise ShapeError(MESSAGES["hold_shape"].format(B=B, r=self._r, got=hold.d0.shape))
+        if (self._lo < hold.u_min).any() or (self._hi > hold.u_max).any():
+            raise ValueError(MESSAGES["hold_box"].format(lo=hold.u_min.tolist(), hi=hold.u_max.tolist(),
+                                                         own_lo=self._lo.tolist(), own_hi=self._hi.tolist()))
 
     def _piece(self, bounds: RowBounds, u: np.ndarray, nu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The linear piece of ``L_k - nu_k`` active at ``u``: coefficients (B, r, q), offsets (B, r).
@@ -684,12 +718,22 @@ class RobustRows:
         coef = bounds.A - np.einsum("brl,brlj->brj", direction, bounds.proj_A)
         return coef, bounds.c - nu - (direction * bounds.proj_c).sum(2)
 
-    def _verify(self, bounds: RowBounds, u: np.ndarray, nu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``L(u)`` (B, r) and whether some row breaks ``L_k(u) >= nu_k`` beyond :data:`CHECK_TOL` (B,)."""
+    def _verify(self, bounds: RowBounds, u: np.ndarray, nu: np.ndarray, hold=None):
+        """``L(u)`` (B, r), the lower bound over the hold (B, r) or None, and whether a row breaks (B,).
+
+        A row breaks when ``L_k(u) < nu_k`` (or, with ``hold``, ``L_k(u) + T m_k(u) < nu_k``) beyond
+        :data:`CHECK_TOL` times the scale of its terms.
+        """
         lower = self.lower_bound(bounds, u)
         nominal = (bounds.A @ u[..., None])[..., 0] + bounds.c
         scale = (np.abs(bounds.A) @ np.abs(u)[..., None])[..., 0] + np.abs(bounds.c) + np.abs(nominal - lower) + nu
-        return lower, (lower - nu < -CHECK_TOL * scale).any(axis=1)
+        broken = (lower - nu < -CHECK_TOL * scale).any(axis=1)
+        if hold is None:
+            return lower, None, broken
+        drift = hold.period * hold.rate(u)
+        held = np.minimum(lower, lower + drift)
+        broken |= (held - nu < -CHECK_TOL * (scale + np.abs(drift))).any(axis=1)
+        return lower, held, broken
 
     # --- Theorem 1 ---------------------------------------------------------------------------------
     @cached_property
@@ -953,7 +997,7 @@ def _like(a, ref):
         return np.asarray(_numpy(a), dtype=float)
     import torch
 
-    return a.to(ref.dtype) if isinstance(a, torch.Tensor) else torch.as_tensor(np.asarray(a, dtype=float),
+    return a.to(ref.dtype) if isinstance(a, torch.Tensor) else torch.as_tensor(np.array(a, dtype=float),
                                                                               dtype=ref.dtype)
 
 

@@ -4,23 +4,35 @@ A digital controller measures ``x_k = x(t_k)`` and holds ``u_k`` on ``[t_k, t_k 
 ``psi(x_k, u_k) = A(x_k) u_k + c(x_k) >= 0`` at the samples does not keep ``psi(x(t), u_k) >= 0`` in between,
 and the HOCBF guarantee needs it at every time.
 
-**Theorem (sampled-data margin).** Let ``f``, ``g`` be locally Lipschitz, ``U = [u_min, u_max]`` a bounded
+**Theorem (sampled-data rows).** Let ``f``, ``g`` be locally Lipschitz, ``U = [u_min, u_max]`` a bounded
 control box, ``X_k`` a box known to contain ``x(t_k)`` (a point, or the error box of an estimate), and ``R_k``
 a box with ``X_k + [0, T] F(R_k, U) ⊂ interior(R_k)``, where ``F`` is an interval enclosure of ``f + g u``
-(:mod:`hocbf.interval`). Then every solution from ``X_k`` under any control in ``U`` stays in
-``R_k`` on ``[t_k, t_k + T]`` (a priori enclosure: the solution cannot reach the boundary of ``R_k`` first). Let
-``psi_dot(x, u) = grad_x psi(x, u) . (f(x) + g(x) u)`` (``u`` held) and
-``nu_k = T max(0, -min_{R_k x U} psi_dot)``, the minimum taken from an interval enclosure. If
-``psi(x(t_k), u_k) >= nu_k`` then ``psi(x(t), u_k) >= 0`` for all ``t`` in ``[t_k, t_k + T]``. If this holds at
-every sample and ``x(0)`` lies in every ``C_i = {psi_i >= 0}``, then ``b(x(t)) >= 0`` for all ``t >= 0``
-(the HOCBF theorem applied to the piecewise-constant control).
+(:mod:`hocbf.interval`). Then every solution from ``X_k`` under any control in ``U`` stays in ``R_k`` on
+``[t_k, t_k + T]`` (a priori enclosure: the solution cannot reach the boundary of ``R_k`` first). With ``u``
+held, ``psi_dot(x, u) = grad_x psi(x, u) . (f(x) + g(x) u) = d0(x) + d1(x) . u + u^T D2(x) u`` exactly (``psi``
+is affine and ``f``, ``g`` do not depend on ``u``); enclosing ``d0``, ``d1``, ``D2`` over ``R_k`` gives, for every
+``xi`` in ``R_k`` and every ``u`` in ``U``,
 
-``nu_k`` is the margin of Breeden, Garg and Panagou (2022) with the product of Lipschitz constants and the drift
-bound replaced by one enclosure of ``psi_dot`` over the reachable box (never larger). It is computed per sample
-over the a priori enclosure of the reachable set (:meth:`SampledDataMargin.margin`), or once over a declared
-region (``region=``: then each call only checks that the reachable box stays inside it). With an estimate,
-pass the error box as ``X_k`` and add ``nu_k`` to the measurement-robust rows
-(:meth:`hocbf.robust.RobustRows.filter` ``margin=``): they then give ``psi(x, u_k) >= nu_k`` at the true state.
+``psi_dot(xi, u) >= m_k(u) := d0_lo + sum_j min(d1_lo_j u_j, d1_hi_j u_j) - sum_j w_j |u_j|``,
+
+with ``w_j = max(0, -D2_lo_jj) u_bar_j + sum_{l != j} max|D2_jl| u_bar_l`` (``u_bar = max(|u_min|, |u_max|)``)
+bounding the quadratic term. Since ``psi(x(t), u_k) >= psi(x_k, u_k) + (t - t_k) m_k(u_k)``, the two rows
+
+``psi(x_k, u_k) >= 0``  and  ``psi(x_k, u_k) + T m_k(u_k) >= 0``
+
+give ``psi(x(t), u_k) >= 0`` for all ``t`` in ``[t_k, t_k + T]``. If they hold at every sample and ``x(0)``
+lies in every ``C_i = {psi_i >= 0}``, then ``b(x(t)) >= 0`` for all ``t >= 0`` (the HOCBF theorem applied to the
+piecewise-constant control). ``m_k`` is concave and piecewise linear in ``u``, so the second row is linear pieces
+that the cutting planes of :meth:`hocbf.robust.RobustRows.filter` (``hold=``) enforce exactly; the constant
+margin ``nu_k = T max(0, -min_U m_k)`` (:meth:`SampledDataMargin.margin`) enforces it for any held control,
+as one tightened row.
+
+This is the margin of Breeden, Garg and Panagou (2022) with the product of Lipschitz constants and the drift
+bound replaced by enclosures over the reachable box, and its dependence on the held control kept (braking
+is rewarded). It is computed per sample over the a priori enclosure of the reachable set, or once over a
+declared region (``region=``: then each call only checks that the reachable box stays inside it). With an
+estimate, pass the error box as ``X_k`` and the bounds to the measurement-robust rows: they then give
+``psi(x, u_k) >= 0`` at the true state over the whole hold.
 
 A discrete-time HOCBF on the integrator step (``h(x_{k+1}) >= (1 - gamma) h(x_k)``, Agrawal and Sreenath 2017)
 is the alternative; it constrains the samples only, so it needs the same kind of bound between them.
@@ -31,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from functools import cached_property
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -41,7 +54,7 @@ from hocbf.errors import EnclosureError, NonFiniteInputError, ShapeError
 from hocbf.interval import IntervalFunction
 from hocbf.system import pack_named
 
-__all__ = ["SampledDataMargin", "MESSAGES"]
+__all__ = ["SampledDataMargin", "HoldBounds", "MESSAGES"]
 
 _GROWTH = 0.1      #: relative inflation of a candidate enclosure between a priori iterations
 _PAD = 1e-9        #: absolute inflation (state units, relative to 1 + |x|) so the inclusion can be strict
@@ -128,9 +141,17 @@ class SampledDataMargin:
         self._lo, self._hi = self._box(u_min, u_max)
         x, u, theta = system.x, system.u, constraints.theta
         psi = ca.densify(ca.mtimes(constraints.A, u) + constraints.c)
-        psi_dot = ca.mtimes(ca.jacobian(psi, x), system.x_dot)
+        psi_dot = ca.mtimes(ca.jacobian(psi, x), system.x_dot)                 # quadratic in u
+        zero = ca.DM.zeros(self._q)
+        d0 = ca.substitute(psi_dot, u, zero)
+        d1 = ca.substitute(ca.jacobian(psi_dot, u), u, zero)                     # (r, q)
+        r, q = constraints.n_rows, self._q
+        d2 = [ca.hessian(psi_dot[k], u)[0] / 2 for k in range(r)]                # q x q each, constant in u
+        flat = ca.vertcat(d0, *[d1[k, j] for k in range(r) for j in range(q)],
+                          *[d2[k][j, m] for k in range(r) for j in range(q) for m in range(q)])
         self._xdot = IntervalFunction(ca.Function("x_dot", [x, u, theta], [ca.densify(system.x_dot)]))
-        self._psidot = IntervalFunction(ca.Function("psi_dot", [x, u, theta], [psi_dot]))
+        self._rate = IntervalFunction(ca.Function("psi_dot_terms", [x, theta], [ca.densify(flat)]))
+        self._u_bar = np.maximum(np.abs(self._lo), np.abs(self._hi))
         self._region = None
         if region is not None:
             self._region = self._declared(region, params)
@@ -202,8 +223,7 @@ class SampledDataMargin:
             raise ValueError(MESSAGES["region_order"].format(state=names[int(np.argmax(lo > hi))]))
         theta = self._params(params, 1)
         (f_lo, f_hi), = self._xdot([lo[None], self._u_box[0], theta], [hi[None], self._u_box[1], theta])
-        nu = self._nu(lo[None], hi[None], theta)
-        return lo, hi, theta, f_lo[0], f_hi[0], nu[0]
+        return lo, hi, theta, f_lo[0], f_hi[0], self._terms(lo[None], hi[None], theta)
 
     # --- enclosures --------------------------------------------------------------------------------
     def reach(self, x_lo, x_hi=None, params=None) -> tuple[np.ndarray, np.ndarray]:
@@ -264,50 +284,57 @@ class SampledDataMargin:
             todo = todo[keep]
             if not todo.size:
                 return out_lo, out_hi
-            r_lo = np.fmin(r_lo[keep], np.nan_to_num(n_lo[keep], nan=-np.inf))
-            r_hi = np.fmax(r_hi[keep], np.nan_to_num(n_hi[keep], nan=np.inf))
+            r_lo, r_hi = n_lo[keep], n_hi[keep]                      # the next candidate: this hull, inflated
             if not (np.isfinite(r_lo).all() and np.isfinite(r_hi).all()):
                 break
         raise EnclosureError(MESSAGES["reach"].format(period=self._T, where=todo[:10].tolist(), iters=self._max_iter))
 
-    def _nu(self, r_lo, r_hi, theta) -> np.ndarray:
-        B = r_lo.shape[0]
-        u_lo, u_hi = (np.broadcast_to(a, (B, self._q)) for a in self._u_box)
-        (d_lo, _), = self._psidot([r_lo, u_lo, theta], [r_hi, u_hi, theta])
-        bad = np.isnan(d_lo) | np.isinf(d_lo)
+    def _terms(self, r_lo, r_hi, theta) -> HoldBounds:
+        """Enclose ``d0``, ``d1``, ``D2`` of ``psi_dot`` over the boxes ``[r_lo, r_hi]``."""
+        B, r, q = r_lo.shape[0], self._cs.n_rows, self._q
+        (lo, hi), = self._rate([r_lo, theta], [r_hi, theta])
+        bad = ~(np.isfinite(lo) & np.isfinite(hi))
         if bad.any():
-            k = int(np.argwhere(bad)[0][1])
+            entry = int(np.argwhere(bad)[0][1])
+            k = entry if entry < r else (entry - r) // q if entry < r + r * q else (entry - r - r * q) // (q * q)
             raise EnclosureError(MESSAGES["psi_dot"].format(row=self._cs.row_names[k],
                                                             where=np.nonzero(bad.any(1))[0][:10].tolist()))
-        nu = self._T * np.maximum(-d_lo, 0.0)
-        return nu + 4 * np.spacing(nu)
+        d0 = lo[:, :r]
+        d1_lo, d1_hi = lo[:, r: r + r * q].reshape(B, r, q), hi[:, r: r + r * q].reshape(B, r, q)
+        d2_lo, d2_hi = lo[:, r + r * q:].reshape(B, r, q, q), hi[:, r + r * q:].reshape(B, r, q, q)
+        size = np.maximum(np.abs(d2_lo), np.abs(d2_hi))
+        diag = np.arange(q)
+        size[:, :, diag, diag] = np.maximum(-d2_lo[:, :, diag, diag], 0.0)
+        weight = size @ self._u_bar                                               # (B, r, q)
+        return HoldBounds(d0, d1_lo, d1_hi, weight, self._T, self._lo.copy(), self._hi.copy())
 
-    def margin(self, x_lo, x_hi=None, params=None) -> np.ndarray:
-        """``nu_k`` for samples in the box ``[x_lo, x_hi]`` (a point when ``x_hi`` is omitted), shape (B, r).
+    def bounds(self, x_lo, x_hi=None, params=None) -> HoldBounds:
+        """The bounds ``m_k(u)`` of ``psi_dot`` over the states reachable within ``T`` from ``[x_lo, x_hi]``.
 
         Parameters
         ----------
         x_lo, x_hi : array_like, shape (n,) or (B, n)
-            A box known to contain the sampled state (an estimate's error box), or the state itself.
+            A box known to contain the sampled state (an estimate's error box), or the state itself
+            (``x_hi`` omitted).
         params : mapping or array_like, optional
             Row parameters.
 
         Returns
         -------
-        ndarray, shape (B, r)
-            Enforce ``psi_k(x_k, u_k) >= nu_k`` (at the true state) to keep ``psi_k >= 0`` until the next sample.
+        HoldBounds
+            Pass it to :meth:`hocbf.robust.RobustRows.filter` (``hold=``), or take :meth:`HoldBounds.worst`.
 
         Raises
         ------
         EnclosureError
-            No enclosure of the reachable set, an unbounded ``psi_dot`` enclosure, or (``region`` given) a
+            No enclosure of the reachable set, an unbounded enclosure of ``psi_dot``, or (``region`` given) a
             reachable box that leaves the region.
         """
         x_lo, x_hi, theta = self._sample(x_lo, x_hi, params)
         if self._region is None:
             r_lo, r_hi = self._reach(x_lo, x_hi, theta)
-            return self._nu(r_lo, r_hi, theta)
-        lo, hi, theta0, f_lo, f_hi, nu = self._region
+            return self._terms(r_lo, r_hi, theta)
+        lo, hi, theta0, f_lo, f_hi, terms = self._region
         if not np.array_equal(theta, np.broadcast_to(theta0, theta.shape)):
             raise ValueError(MESSAGES["region_params"])
         n_lo, n_hi = self._step(x_lo, x_hi, f_lo[None], f_hi[None])
@@ -316,4 +343,68 @@ class SampledDataMargin:
             where = np.nonzero(bad.any(1))[0][:10].tolist()
             state = self._cs.system.state_names[int(np.argwhere(bad)[0][1])]
             raise EnclosureError(MESSAGES["outside"].format(period=self._T, where=where, state=state))
-        return np.broadcast_to(nu, (x_lo.shape[0], nu.size)).copy()
+        B = x_lo.shape[0]
+        return terms._replace(**{f: np.repeat(getattr(terms, f), B, axis=0)
+                                 for f in ("d0", "d1_lo", "d1_hi", "weight")})
+
+    def margin(self, x_lo, x_hi=None, params=None) -> np.ndarray:
+        """The constant margin ``nu_k = T max(0, -min_U m_k)`` for any held control, shape (B, r).
+
+        ``psi_k(x_k, u) >= nu_k`` at the true state keeps ``psi_k >= 0`` until the next sample, whatever ``u`` in
+        the box is held. Arguments and errors as :meth:`bounds`.
+        """
+        return self.bounds(x_lo, x_hi, params).worst()
+
+
+class HoldBounds(NamedTuple):
+    """``m_k(u) = d0_k + sum_j min(d1_lo_kj u_j, d1_hi_kj u_j) - sum_j weight_kj |u_j|``: a lower bound of
+    ``d psi_k / dt`` under a held ``u`` over the reachable set (``B`` samples, ``r`` rows, ``q`` controls).
+
+    Attributes
+    ----------
+    d0 : ndarray, shape (B, r)
+        Lower end of the drift part ``grad psi . f`` (row units per second).
+    d1_lo, d1_hi : ndarray, shape (B, r, q)
+        Ends of the linear coefficient of ``u``.
+    weight : ndarray, shape (B, r, q)
+        Bound of the quadratic term per ``|u_j|``.
+    period : float
+        ``T`` (s).
+    u_min, u_max : ndarray, shape (q,)
+        The control box the bounds hold for.
+    """
+
+    d0: np.ndarray
+    d1_lo: np.ndarray
+    d1_hi: np.ndarray
+    weight: np.ndarray
+    period: float
+    u_min: np.ndarray
+    u_max: np.ndarray
+
+    def rate(self, u) -> np.ndarray:
+        """``m_k(u)`` for controls ``u`` (B, q) in the box: shape (B, r)."""
+        u = np.asarray(u, dtype=float)[:, None, :]
+        linear = np.minimum(self.d1_lo * u, self.d1_hi * u).sum(2)
+        return self.d0 + linear - (self.weight * np.abs(u)).sum(2)
+
+    def piece(self, u) -> tuple[np.ndarray, np.ndarray]:
+        """The linear piece of ``m_k`` active at ``u`` (B, q): coefficients (B, r, q) and offsets (B, r).
+
+        The piece majorises ``m_k`` and equals it at ``u``.
+        """
+        u = np.asarray(u, dtype=float)[:, None, :]
+        coef = np.where(u >= 0, self.d1_lo, self.d1_hi) - self.weight * np.where(u >= 0, 1.0, -1.0)
+        return coef, self.d0.copy()
+
+    def worst(self) -> np.ndarray:
+        """``T max(0, -min_{u in U} m_k(u))`` (B, r): the margin for any held control in the box."""
+        terms = [np.minimum(self.d1_lo * v, self.d1_hi * v) - self.weight * np.abs(v)
+                 for v in (self.u_min, self.u_max)]             # concave in each u_j: the minimum is at an end
+        low = self.d0 + np.minimum(*terms).sum(2)
+        nu = self.period * np.maximum(-low, 0.0)
+        return nu + 4 * np.spacing(nu)
+
+    def take(self, idx) -> HoldBounds:
+        """The samples ``idx``."""
+        return self._replace(d0=self.d0[idx], d1_lo=self.d1_lo[idx], d1_hi=self.d1_hi[idx], weight=self.weight[idx])
