@@ -9,8 +9,10 @@ from hocbf.classk import ClassK, custom, linear, power
 from hocbf.clf import CLF
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import (
+    EnclosureError,
     HocbfError,
     InfeasibleQPError,
+    IntervalUnsupportedError,
     NameMismatchError,
     NonFiniteInputError,
     NotAffineError,
@@ -19,11 +21,15 @@ from hocbf.errors import (
     RelativeDegreeError,
     ShapeError,
     SolverError,
+    UncertaintyError,
 )
 from hocbf.filter import FilterResult, SafetyFilter
 from hocbf.interop import LQRController, closed_loop_iosystem, lqr_controller
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.robust import RobustRows
+from hocbf.sampled import SampledDataMargin
 from hocbf.system import ControlAffineSystem
+from hocbf.uncertainty import BoxError, GaussianError
 
 __version__ = "0.1.0"
 
@@ -57,4 +63,11 @@ __all__ = [
     "NotPositiveDefiniteError",
     "InfeasibleQPError",
     "SolverError",
+    "BoxError",
+    "GaussianError",
+    "RobustRows",
+    "SampledDataMargin",
+    "UncertaintyError",
+    "EnclosureError",
+    "IntervalUnsupportedError",
 ]
