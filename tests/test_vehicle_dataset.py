@@ -9,6 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from examples.vehicle.constants import DT
 from examples.vehicle.data import schema, shard
 from examples.vehicle.data.card import read_card
 from examples.vehicle.data.config import DatasetConfig
@@ -16,7 +17,6 @@ from examples.vehicle.data.generate import generate
 from examples.vehicle.data.loader import iterate_sequences, load_dataset, load_datasets
 from examples.vehicle.data.schema import DatasetError, DatasetNotFoundError, shard_path
 from examples.vehicle.data.store import sha256_of
-from examples.vehicle.sim.simulate import DT
 
 CFG = DatasetConfig(episodes=5, steps=8, seed=1, shard_episodes=2, obstacle_fraction=0.6)
 

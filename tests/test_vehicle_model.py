@@ -9,7 +9,8 @@
 
 import numpy as np
 
-from examples.vehicle.model import L_F, L_R, expert_model, layer_model
+from examples.vehicle.constants import L_F, L_R
+from examples.vehicle.model import expert_model, layer_model
 from examples.vehicle.sim import road as rd
 from examples.vehicle.sim.scenarios import ScenarioBatch
 from examples.vehicle.sim.simulate import _Integrator

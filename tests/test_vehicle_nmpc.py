@@ -3,16 +3,8 @@
 import numpy as np
 import pytest
 
-from examples.vehicle.expert.nmpc import (
-    DELTA_MAX,
-    HARD_RADIUS,
-    LANE_BOUND,
-    NMPC,
-    V_MAX,
-    VIOLATION_TOL,
-    NMPCConfig,
-    stage_functions,
-)
+from examples.vehicle.constants import DELTA_MAX, HARD_RADIUS, LANE_BOUND, V_MAX
+from examples.vehicle.expert.nmpc import NMPC, VIOLATION_TOL, NMPCConfig, stage_functions
 
 X0 = np.array([0.0, 0.5, 0.0, 6.0, 0.0, 0.0, 0.0])
 DISK = np.array([[18.0, 6.2, 0.0]])       # obstacle at d = 1.2 m, disk centre pushed to 6.2 m

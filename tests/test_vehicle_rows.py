@@ -1,4 +1,4 @@
-"""The symbolic vehicle rows equal the closed-form reference formulas (DESIGN.md section 4).
+"""The symbolic vehicle rows equal the closed-form formulas of the reference BarrierNet driving code.
 
 The obstacle row is checked against the BarrierNet reference code's hand-derived
 ``bdot``, ``Lf2b``, ``LgLfb``; the lane rows against their hand derivation
@@ -9,7 +9,8 @@ All on random states, to 1e-10.
 import numpy as np
 import pytest
 
-from examples.vehicle.model import DISK_RADIUS, L_F, L_R, LANE_THRESHOLD, driving_constraints, layer_model
+from examples.vehicle.constants import DISK_RADIUS, L_F, L_R, LANE_THRESHOLD
+from examples.vehicle.model import driving_constraints, layer_model
 
 N_SAMPLES = 200
 TOL = 1e-10

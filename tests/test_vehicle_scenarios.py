@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from examples.vehicle.model import DISK_RADIUS, disk_centre
-from examples.vehicle.sim.scenarios import PARK_GAP, ScenarioConfig, sample_scenarios
+from examples.vehicle.constants import DISK_RADIUS, PARK_GAP
+from examples.vehicle.model import disk_centre
+from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 
 def test_same_seed_same_scenarios_and_episode_independent_of_batch():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -102,3 +103,32 @@ def test_package_inits_import_nothing(init):
     tree = ast.parse((ROOT / init).read_text())
     assert ast.get_docstring(tree), f"{init} says what the package holds"
     assert not [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))], init
+
+
+def test_constants_are_defined_in_one_place():
+    """dt, bounds, radii, lane widths and speeds live in ``constants``; no other module assigns one of them."""
+    from examples.vehicle import constants
+
+    names = set(constants.__all__)
+    assert {"DT", "U_MIN", "U_MAX", "DISK_RADIUS", "LANE_HALF_WIDTH", "LANE_THRESHOLD", "SPEED_REF"} <= names
+    redefined = {}
+    for name, path in _modules(ROOT, PACKAGE).items():
+        if name == f"{PACKAGE}.constants":
+            continue
+        for node in ast.parse(path.read_text()).body:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target] \
+                if isinstance(node, ast.AnnAssign) else []
+            assigned = {n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name)}
+            if assigned & names:
+                redefined[name] = sorted(assigned & names)
+    assert not redefined, f"constants assigned outside examples.vehicle.constants: {redefined}"
+
+
+def test_no_text_cites_documents_users_cannot_see():
+    """Docstrings and comments cite the paper or say it, never an internal document or an issue number."""
+    benchmarks = [ROOT.parents[1] / "benchmarks" / f"{n}.py" for n in ("constraint_eval", "nmpc", "qp_layer",
+                                                                       "render", "safety_filter")]
+    cited = re.compile(r"DESIGN(\.md)? ?(section )?[0-9]|[Ii]ssue[ -]?[0-9]")
+    hits = [f"{p.name}:{i}" for p in [*ROOT.rglob("*.py"), *benchmarks]
+            for i, line in enumerate(p.read_text().splitlines(), 1) if cited.search(line)]
+    assert not hits, hits

@@ -14,20 +14,14 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from examples.vehicle.constants import DISK_RADIUS, DISK_SHIFT, L_F, L_R, LANE_THRESHOLD, U_MAX, U_MIN
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 
 __all__ = [
-    "L_R", "L_F", "DISK_RADIUS", "DISK_SHIFT", "LANE_THRESHOLD", "U_MIN", "U_MAX",
     "layer_model", "expert_model", "lane_barriers", "obstacle_barrier", "disk_centre", "driving_constraints",
+    # the sizes and bounds of these rows, re-exported from examples.vehicle.constants
+    "L_R", "L_F", "DISK_RADIUS", "DISK_SHIFT", "LANE_THRESHOLD", "U_MIN", "U_MAX",
 ]
-
-L_R = 2.78            #: rear axle to centre of mass (m), as the reference code
-L_F = 2.78            #: front axle to centre of mass (m); l_r / (l_r + l_f) = 0.5
-DISK_RADIUS = 7.9     #: obstacle disk radius r_D (m)
-DISK_SHIFT = 5.0      #: disk centre pushed this far away from the lane centre (m)
-LANE_THRESHOLD = 2.0  #: lane-keeping barrier |d| <= 2 m
-U_MIN = np.array([-7.0, -1.0])  #: (a m/s^2, omega rad/s) lower bounds
-U_MAX = np.array([7.0, 1.0])    #: upper bounds
 
 
 def layer_model(l_r: float = L_R, l_f: float = L_F) -> ControlAffineSystem:

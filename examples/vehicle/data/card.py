@@ -17,6 +17,7 @@ import numpy as np
 
 from examples.vehicle.camera.appearance import Randomization
 from examples.vehicle.camera.geometry import CameraConfig
+from examples.vehicle.constants import DT
 from examples.vehicle.data.config import APPEARANCE_STREAM, MIX_STREAM, DatasetConfig
 from examples.vehicle.data.labels import MASK_WINDOW, PRESENT_WINDOW
 from examples.vehicle.data.schema import (
@@ -31,7 +32,7 @@ from examples.vehicle.data.schema import (
     shard_path,
 )
 from examples.vehicle.data.store import sha256_of, shard_meta
-from examples.vehicle.sim.simulate import DT, END_REASONS
+from examples.vehicle.sim.simulate import END_REASONS
 from hocbf._provenance import utc_timestamp
 
 __all__ = ["shard_summary", "build_card", "read_card", "previous_card", "shard_complete"]

@@ -16,13 +16,14 @@ from examples.vehicle.camera.appearance import Randomization
 from examples.vehicle.camera.geometry import CameraConfig
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
+from examples.vehicle.constants import DT
 from examples.vehicle.data.config import APPEARANCE_STREAM, MIX_STREAM, DatasetConfig
 from examples.vehicle.data.dart import NoisyExpert
 from examples.vehicle.data.labels import MASK_WINDOW, PRESENT_WINDOW, nearest_obstacle
 from examples.vehicle.data.schema import FORMAT, GENERATOR_VERSION, code_version
 from examples.vehicle.expert.nmpc_expert import NMPCExpert
 from examples.vehicle.sim.scenarios import ScenarioBatch, ScenarioConfig, sample_scenarios
-from examples.vehicle.sim.simulate import DT, simulate
+from examples.vehicle.sim.simulate import simulate
 
 __all__ = ["generate_shard", "shard_task"]
 

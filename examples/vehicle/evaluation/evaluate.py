@@ -32,7 +32,7 @@ VARIANT_SPECS = {
 #: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
 #: (reproduce one with ``evaluate --variants dcbf --seed 2000 --episodes 50 --lane-margin 0.45``). The closed-loop
 #: estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
-#: (``examples/vehicle/results_vision/ESTIMATE_BIAS.md``).
+#: (``docs/results/vehicle/vision/ESTIMATE_BIAS.md``).
 LANE_MARGIN = 0.45
 
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from examples.vehicle.camera.geometry import world_to_camera
+from examples.vehicle.constants import CAR_LENGTH, CAR_WIDTH, LANE_THRESHOLD
 
 __all__ = ["plot_lane_deviation", "plot_crash_vs_error", "plot_trajectory_pairs", "plot_penalties",
            "camera_overlay"]
@@ -87,8 +88,9 @@ def plot_trajectory_pairs(trajectories: dict, path) -> Path:
             ax.plot(x[0, 0] - ref, flip * x[0, 1], "k.", ms=4)
             if sc.present[e, 0]:
                 d_obs = flip * sc.obstacles[e, 0, 1]
-                ax.add_patch(plt.Rectangle((-2.5, d_obs - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.3))
-        for y in (-2.0, 2.0):
+                ax.add_patch(plt.Rectangle((-CAR_LENGTH / 2, d_obs - CAR_WIDTH / 2), CAR_LENGTH, CAR_WIDTH, fc="0.6",
+                                           ec="k", alpha=0.3))
+        for y in (-LANE_THRESHOLD, LANE_THRESHOLD):
             ax.axhline(y, color="k", ls="--", lw=0.8)
         failures = int((traj.crashed | traj.off_lane).sum())
         ax.set(xlabel="s - s_obstacle (m)", title=f"{name}: {failures} failures", ylim=(-3.5, 3.5), xlim=(-30, 30))

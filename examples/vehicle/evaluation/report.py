@@ -11,11 +11,12 @@ import numpy as np
 
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
+from examples.vehicle.constants import DISK_RADIUS
 from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import PAPER_TABLE_1, VARIANT_SPECS, evaluate_variant
 from examples.vehicle.evaluation.vision import VisionController
 from examples.vehicle.learn.train import load_policy
-from examples.vehicle.model import DISK_RADIUS, disk_centre
+from examples.vehicle.model import disk_centre
 from examples.vehicle.sim.metrics import format_table
 from examples.vehicle.sim.plots import plot_clearance_curve
 from examples.vehicle.sim.recording import record_episodes

@@ -15,9 +15,10 @@ import torch
 
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
+from examples.vehicle.constants import LANE_THRESHOLD, U_MAX, U_MIN
 from examples.vehicle.data.labels import PRESENT_WINDOW, nearest_obstacle
 from examples.vehicle.learn.policy import DrivingPolicy, layer_inputs
-from examples.vehicle.model import LANE_THRESHOLD, U_MAX, U_MIN, driving_constraints, layer_model
+from examples.vehicle.model import driving_constraints, layer_model
 from examples.vehicle.sim.simulate import ControlStep, StepContext
 
 __all__ = ["true_fields", "VisionController"]

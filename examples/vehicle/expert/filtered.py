@@ -12,8 +12,9 @@ import time
 
 import numpy as np
 
+from examples.vehicle.constants import DISK_RADIUS, LANE_THRESHOLD, U_MAX, U_MIN
 from examples.vehicle.expert.lqr import LaneLQR
-from examples.vehicle.model import DISK_RADIUS, LANE_THRESHOLD, U_MAX, U_MIN, lane_barriers, obstacle_barrier
+from examples.vehicle.model import lane_barriers, obstacle_barrier
 from examples.vehicle.sim.simulate import ControlStep, StepContext
 
 __all__ = ["FILTER_PENALTIES", "SafetyFiltered"]

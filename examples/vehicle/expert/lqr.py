@@ -7,12 +7,12 @@ import time
 
 import numpy as np
 
-from examples.vehicle.model import L_F, L_R, U_MAX, U_MIN, layer_model
+from examples.vehicle.constants import L_F, L_R, SPEED_REF, U_MAX, U_MIN
+from examples.vehicle.model import layer_model
 from examples.vehicle.sim.simulate import ControlStep, StepContext
 
-__all__ = ["SPEED_REF", "LaneLQR"]
+__all__ = ["LaneLQR"]
 
-SPEED_REF = 6.0                 #: reference speed of the nominal controllers (m/s)
 
 
 class LaneLQR:

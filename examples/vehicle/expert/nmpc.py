@@ -43,26 +43,28 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from examples.vehicle.model import U_MAX, expert_model
+from examples.vehicle.constants import (
+    DELTA_MAX,
+    DT,
+    EXPERT_RADIUS,
+    HARD_RADIUS,
+    JERK_MAX,
+    LANE_BOUND,
+    SPEED_REF,
+    STEER_ACC_MAX,
+    U_MAX,
+    V_MAX,
+)
+from examples.vehicle.model import expert_model
 from hocbf._compiled import build_library, compiler_available, warn_fallback
 from hocbf.errors import CompileError
 
 __all__ = [
-    "HORIZON", "DT", "EXPERT_RADIUS", "HARD_RADIUS", "LANE_BOUND", "SPEED_REF", "V_MAX", "DELTA_MAX",
-    "JERK_MAX", "STEER_ACC_MAX", "SOLVERS",
+    "HORIZON", "SLACK_WEIGHT", "VIOLATION_TOL", "SOLVERS",
     "NMPCWeights", "NMPCConfig", "SolveStatus", "NMPCSolution", "NMPC", "stage_functions",
 ]
 
 HORIZON = 20            #: prediction steps
-DT = 0.1                #: step (s), 10 Hz
-EXPERT_RADIUS = 8.0     #: expert disk radius (m), soft
-HARD_RADIUS = 7.92      #: hard disk radius (m): the CBF's 7.9 m plus 2 cm
-LANE_BOUND = 1.97       #: hard |d| bound (m): the 2 m off-lane threshold minus 3 cm
-SPEED_REF = 6.0         #: reference speed (m/s)
-V_MAX = 15.0            #: speed bound (m/s), 0 <= v <= V_MAX
-DELTA_MAX = 0.75        #: steering bound (rad)
-JERK_MAX = 20.0         #: |jerk| bound (m/s^3)
-STEER_ACC_MAX = 10.0    #: |steering acceleration| bound (rad/s^2)
 SLACK_WEIGHT = 20.0     #: L1 weight of the expert-disk slack (per m^2); low enough that passing beats stopping
 PASS_MARGIN = 0.05      #: lateral reference clears the expert disk by this much where the lane allows (m)
 PASS_BEFORE = 25.0      #: the passing reference starts this far before an obstacle (m)
@@ -93,7 +95,7 @@ class NMPCWeights:
 
 @dataclass(frozen=True)
 class NMPCConfig:
-    """Problem size, bounds and weights of the expert NMPC (see the module constants for units)."""
+    """Problem size, bounds and weights of the expert NMPC (defaults and units: :mod:`examples.vehicle.constants`)."""
 
     horizon: int = HORIZON
     dt: float = DT

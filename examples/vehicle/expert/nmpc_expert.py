@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from examples.vehicle.expert.nmpc import NMPC, SPEED_REF, NMPCConfig
+from examples.vehicle.constants import SPEED_REF
+from examples.vehicle.expert.nmpc import NMPC, NMPCConfig
 from examples.vehicle.sim.simulate import ControlStep, StepContext
 
 __all__ = ["NMPC_STATUS", "NMPCExpert"]

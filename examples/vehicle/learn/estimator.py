@@ -35,7 +35,7 @@ __all__ = [
 
 ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
 MASKED_BY_OBSTACLE = ("ds", "d_obs")                         #: these count only where ``ds_mask`` is 1
-TARGET_MAE = {"d": 0.15, "d_obs": 0.25}                      #: issue 6 targets on held-out episodes (m)
+TARGET_MAE = {"d": 0.15, "d_obs": 0.25}                      #: accuracy targets on held-out episodes (m)
 CHECKPOINT_NAME = "estimator.pt"
 METRICS_NAME = "metrics.json"
 _UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad"}
@@ -318,7 +318,7 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
                      f"{c.get('within_2std', math.nan):.3f} | {te['count'][n]} |")
     lines += ["", "`ds`, `d_obs` count only where an obstacle car is within ds in [-5, 40] m (`ds_mask`). A Gaussian "
               "error with a matching std has RMSE / std = 1 and 68.3 % / 95.4 % within 1 / 2 std.", "",
-              "## Targets (issue 6)", ""]
+              "## Targets", ""]
     for n, t in metrics["targets"].items():
         lines.append(f"- MAE({n}) < {t['mae_below']} m: measured {t['test_mae']:.4g} m -> "
                      f"**{'met' if t['met'] else 'NOT met'}**")

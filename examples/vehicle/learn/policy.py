@@ -14,7 +14,8 @@ Speed ``v`` and steering ``delta`` are measured (odometry).
 
 The perception level (conv encoder and grid pooling) can start from a trained :class:`perception.LearnedEstimator`
 (:meth:`DrivingPolicy.load_perception`, ``train --perception``): the shipped policies read full-resolution frames
-through the issue-6 estimator's encoder, kept fixed, and learn the LSTM and the heads on top.
+through the encoder of the CNN state estimator (:mod:`examples.vehicle.learn.estimator`), kept fixed, and learn
+the LSTM and the heads on top.
 
 Variants: ``"none"`` (output = reference control, no dCBF), ``"dcbf"`` (QP on the estimated states) and
 ``"dcbf_gt"`` (QP on ground-truth states given at call time), each with or without the lane-keeping rows.
@@ -27,8 +28,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from examples.vehicle.model import DISK_RADIUS, DISK_SHIFT, LANE_THRESHOLD, U_MAX, driving_constraints
-from examples.vehicle.sim.scenarios import PARK_GAP
+from examples.vehicle.constants import DISK_RADIUS, DISK_SHIFT, DT, LANE_THRESHOLD, PARK_GAP, U_MAX
+from examples.vehicle.model import driving_constraints
 from hocbf.qp import solve_qp
 from perception._cnn import ImageRegressor
 
@@ -37,7 +38,7 @@ __all__ = ["ESTIMATED", "ESTIMATE_SCALE", "VARIANTS", "PolicyOutput", "DrivingPo
 ESTIMATED = ("d", "mu", "ds", "d_obs", "kappa")          #: quantities read from the image
 ESTIMATE_SCALE = (1.0, 0.2, 20.0, 1.0, 0.02)              #: their typical magnitudes (m, rad, m, m, 1/m)
 VARIANTS = ("none", "dcbf", "dcbf_gt")
-REF_DT = 0.1                   #: time constant of the derivative layer (s)
+REF_DT = DT                    #: time constant of the derivative layer (s): the control period
 SPATIAL_GRID = (2, 4)          #: feature-map cells kept before the LSTM (rows, columns; see ImageRegressor)
 PENALTY_MAX = 4.0              #: largest penalty, as the reference code's 4 sigmoid(.)
 #: Smallest penalty. Trained with a floor of 0, the head learned p ~ 0.03 (a QP that interferes less with the
@@ -110,7 +111,8 @@ class DrivingPolicy(nn.Module):
     def load_perception(self, estimator) -> None:
         """Initialise the conv encoder and grid pooling from a trained :class:`perception.LearnedEstimator`.
 
-        The estimator (issue 6's CNN, trained on the same kind of frames to regress ``d, mu, ds, d_obs, ...``)
+        The estimator (the CNN of :func:`~examples.vehicle.learn.estimator.train_estimator`, trained on the same
+        kind of frames to regress ``d, mu, ds, d_obs, ...``)
         is the perception level of this model; the LSTM and the heads stay as they are. ``estimator`` is the
         object or a path to its ``estimator.pt``; its network must match the trunk (default channels, grid
         :data:`SPATIAL_GRID`) and it must read frames at this policy's resolution (``input_scale`` 1).

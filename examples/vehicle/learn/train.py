@@ -27,6 +27,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from examples.vehicle.constants import DT, U_MAX
 from examples.vehicle.learn.batches import FIELDS, sequence_batches
 from examples.vehicle.learn.checkpoint import MESSAGES, CheckpointError, read_checkpoint, write_checkpoint
 from examples.vehicle.learn.policy import ESTIMATE_SCALE, ESTIMATED, DrivingPolicy
@@ -34,7 +35,6 @@ from examples.vehicle.learn.splits import train_val_split
 
 __all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "policy_loss", "encode_dataset"]
 
-DT = 0.1
 LABEL_SCALE = {"v_hat": 0.5, "delta_hat": 0.05}
 
 
@@ -82,7 +82,7 @@ def policy_loss(out, fields, control_weight: float = 1.0) -> tuple[torch.Tensor,
     parts["targets"] = mean(((out.targets[..., 0] - v_lab) / LABEL_SCALE["v_hat"]) ** 2
                             + ((out.targets[..., 1] - d_lab) / LABEL_SCALE["delta_hat"]) ** 2, valid) / 2
     u_lab = torch.stack([fields["a"], fields["omega"]], -1)
-    parts["control"] = mean((((out.u - u_lab) / torch.tensor([7.0, 1.0])) ** 2).mean(-1), valid)
+    parts["control"] = mean((((out.u - u_lab) / torch.tensor(U_MAX, dtype=torch.float32)) ** 2).mean(-1), valid)
     total = sum(v for k, v in parts.items() if k != "control") + control_weight * parts["control"]
     return total, {k: float(v.detach()) for k, v in parts.items()}
 

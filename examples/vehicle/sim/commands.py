@@ -8,7 +8,7 @@ recordings. ``report`` turns one or more ``metrics.json`` files into a markdown 
 Examples
 --------
 ``python -m examples.vehicle simulate --controller nominal filtered --episodes 1000 --steps 200 --seed 0 --out out``
-``python -m examples.vehicle report out/metrics.json --out examples/vehicle/RESULTS_SIM.md``
+``python -m examples.vehicle report out/metrics.json --out docs/results/vehicle/RESULTS_SIM.md``
 """
 
 from __future__ import annotations
@@ -51,10 +51,10 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
 
 def make_controller(name: str, args: argparse.Namespace):
     """Build controller ``name`` from the simulate arguments."""
+    from examples.vehicle.constants import DISK_RADIUS
     from examples.vehicle.expert.filtered import FILTER_PENALTIES, SafetyFiltered
     from examples.vehicle.expert.lqr import LaneLQR
     from examples.vehicle.expert.nmpc_expert import NMPCExpert
-    from examples.vehicle.model import DISK_RADIUS
 
     if name == "nmpc":
         return NMPCExpert(solver=args.nmpc_solver, compiled=not args.nmpc_uncompiled)

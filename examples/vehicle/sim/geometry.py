@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CRASH_OVERLAP", "overlap_and_clearance"]
-
-CRASH_OVERLAP = 0.05  #: a crash is an ego/obstacle overlap above this fraction of the ego's area (paper protocol)
+__all__ = ["overlap_and_clearance"]
 
 
 def overlap_and_clearance(ego, other) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.model import DISK_RADIUS, LANE_THRESHOLD, disk_centre
+from examples.vehicle.constants import DISK_RADIUS, LANE_THRESHOLD
+from examples.vehicle.model import disk_centre
 
 __all__ = [
     "LANE_DEVIATION", "CLEARANCE_GRID", "Results", "obstacle_barriers", "lane_barrier_values", "format_table",

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.model import LANE_THRESHOLD
+from examples.vehicle.constants import CAR_LENGTH, CAR_WIDTH, LANE_THRESHOLD
 
 __all__ = ["plot_trajectories", "plot_clearance_curve"]
 
@@ -33,7 +33,8 @@ def plot_trajectories(traj, path, n_episodes: int = 10) -> Path:
         ax_c.plot(x[:, 0] - ref, side * x[:, 1], color=colour, lw=1, alpha=0.8)
         for j in np.flatnonzero(sc.present[e]):
             ds, dd = sc.obstacles[e, j, 0] - ref, side * sc.obstacles[e, j, 1]
-            ax_c.add_patch(plt.Rectangle((ds - 2.5, dd - 1.0), 5.0, 2.0, fc="0.6", ec="k", alpha=0.3))
+            ax_c.add_patch(plt.Rectangle((ds - CAR_LENGTH / 2, dd - CAR_WIDTH / 2), CAR_LENGTH, CAR_WIDTH, fc="0.6",
+                                          ec="k", alpha=0.3))
     for y in (-LANE_THRESHOLD, LANE_THRESHOLD):
         ax_c.axhline(y, color="k", ls="--", lw=0.8)
     ax_c.set(xlabel="s - s_obstacle (m)", ylabel="d, obstacle side positive (m)", ylim=(-3.5, 3.5),

@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.model import DISK_RADIUS, disk_centre
+from examples.vehicle.constants import DISK_RADIUS
+from examples.vehicle.model import disk_centre
 from examples.vehicle.sim.metrics import lane_barrier_values, obstacle_barriers
 
 __all__ = ["APPLICATION_ID", "record_episodes"]

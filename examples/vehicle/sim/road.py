@@ -30,11 +30,9 @@ from functools import cached_property
 
 import numpy as np
 
+from examples.vehicle.constants import CAR_LENGTH, CAR_WIDTH, EDGE_HALF_WIDTH, LANE_HALF_WIDTH
+
 __all__ = [
-    "LANE_HALF_WIDTH",
-    "EDGE_HALF_WIDTH",
-    "CAR_LENGTH",
-    "CAR_WIDTH",
     "CurvatureProfile",
     "Road",
     "straight",
@@ -44,11 +42,6 @@ __all__ = [
     "car_corners",
     "car_polygons",
 ]
-
-LANE_HALF_WIDTH = 2.0  # m, |d| > 2 m ends an episode (paper protocol)
-EDGE_HALF_WIDTH = 3.0  # m, asphalt edge used for rendering
-CAR_LENGTH = 5.0  # m
-CAR_WIDTH = 2.0  # m
 
 # 3-point Gauss-Legendre nodes/weights on [-1, 1]
 _GL_X = np.array([-math.sqrt(3.0 / 5.0), 0.0, math.sqrt(3.0 / 5.0)])

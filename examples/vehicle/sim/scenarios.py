@@ -27,11 +27,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from examples.vehicle.model import DISK_RADIUS, DISK_SHIFT, disk_centre
+from examples.vehicle.constants import DISK_RADIUS, DISK_SHIFT, PARK_GAP
+from examples.vehicle.model import disk_centre
 from examples.vehicle.sim import road as rd
 
 __all__ = [
-    "EGO_SPEED", "AHEAD", "LATERAL", "SPACING", "PARK_GAP", "ROAD_LENGTH", "KAPPA_MAX",
+    "EGO_SPEED", "AHEAD", "LATERAL", "SPACING", "ROAD_LENGTH", "KAPPA_MAX",
     "ScenarioConfig", "ScenarioBatch", "Disks", "sample_scenarios", "make_road",
 ]
 
@@ -42,7 +43,6 @@ EGO_START = (5.0, 40.0)       #: initial arc length s range (m)
 AHEAD = (15.0, 25.0)          #: first obstacle this far ahead of the ego (m)
 LATERAL = (1.0, 1.5)          #: obstacle |d| range (m); the side (left/right) is random
 SPACING = (35.0, 50.0)        #: arc-length gap between consecutive obstacles (m)
-PARK_GAP = 0.5                #: a parked disk's edge lies this far outside the lane (m)
 ROAD_LENGTH = 300.0           #: generated road length (m); roads continue as their end arcs beyond
 KAPPA_MAX = 0.02              #: peak curvature of random roads (1/m), i.e. radius >= 50 m
 _KAPPA_GRID = 0.5             #: grid step of the batched curvature table (m)

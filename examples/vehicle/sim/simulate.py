@@ -29,14 +29,14 @@ from typing import NamedTuple, Protocol
 import casadi as ca
 import numpy as np
 
-from examples.vehicle.sim.geometry import CRASH_OVERLAP, overlap_and_clearance
+from examples.vehicle.constants import CRASH_OVERLAP, DT
+from examples.vehicle.sim.geometry import overlap_and_clearance
 from examples.vehicle.sim.scenarios import ScenarioBatch
 
 __all__ = [
-    "DT", "NEAR_DISTANCE", "END_REASONS", "ControlStep", "Controller", "StepContext", "Trajectories", "simulate",
+    "NEAR_DISTANCE", "END_REASONS", "ControlStep", "Controller", "StepContext", "Trajectories", "simulate",
 ]
 
-DT = 0.1                #: control period and integration step (s), 10 Hz
 NEAR_DISTANCE = 8.0     #: polygon tests for |s_ego - s_obs| below this (m): beyond, 5 m boxes are >= 3 m apart
 END_REASONS = ("steps", "crash", "off_lane")  #: codes 0, 1, 2 of Trajectories.end_reason
 
