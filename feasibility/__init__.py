@@ -41,14 +41,6 @@ from feasibility.regularity import (
 )
 from feasibility.report import FeasibilityReport
 from feasibility.signs import EntrySign, SignAnalysis, analyze_signs
-from feasibility.vehicle import (
-    VEHICLE_U_MAX,
-    VEHICLE_U_MIN,
-    VISITED_STATES,
-    VehicleFeasibility,
-    vehicle_obstacle_feasibility,
-    vehicle_region,
-)
 from feasibility.verify import RegionVerification, verify_region
 
 __all__ = [
@@ -92,13 +84,6 @@ __all__ = [
     "slice_grid",
     "plot_region_slice",
     "plot_monitors",
-    # vehicle case study
-    "VEHICLE_U_MIN",
-    "VEHICLE_U_MAX",
-    "VISITED_STATES",
-    "vehicle_region",
-    "VehicleFeasibility",
-    "vehicle_obstacle_feasibility",
     # errors
     "FeasibilityError",
     "BoundsError",

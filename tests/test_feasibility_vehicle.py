@@ -1,10 +1,14 @@
 """The vehicle obstacle HOCBF under |a| <= 7, |omega| <= 1: sign change refused, smooth b_F, region report."""
 
+import importlib.util
+
 import numpy as np
 import pytest
 
 import feasibility as fz
-from examples.vehicle.model import U_MAX, U_MIN, lane_barriers, layer_model, obstacle_barrier
+from examples.vehicle.constants import U_MAX, U_MIN
+from examples.vehicle.feasibility_rows import VISITED_STATES, vehicle_obstacle_feasibility, vehicle_region
+from examples.vehicle.model import lane_barriers, layer_model, obstacle_barrier
 from hocbf.errors import NameMismatchError
 
 
@@ -16,18 +20,19 @@ def rows():
 
 def test_corner_form_refused_for_the_obstacle_row(rows):
     obs, _ = rows
-    region = fz.vehicle_region(obs)
-    assert np.array_equal(fz.VEHICLE_U_MIN, U_MIN) and np.array_equal(fz.VEHICLE_U_MAX, U_MAX)
+    region = vehicle_region(obs)
+    assert region.states["v"] == (0.0, 15.0) and region.states["d"] == (-2.0, 2.0)
+    assert VISITED_STATES["delta"] == (-0.75, 0.75)
     with pytest.raises(fz.SignChangeError, match=r"a: CHANGES SIGN.*omega: CHANGES SIGN"):
         fz.feasibility_constraint(obs, (U_MIN, U_MAX), region=region)
     # ahead of the obstacle and steering straight, the acceleration entry keeps its sign
-    ahead = fz.vehicle_region(obs, s_rel=(2.0, 40.0), mu=(-0.1, 0.1), delta=(-0.1, 0.1), v=(1.0, 15.0))
+    ahead = vehicle_region(obs, s_rel=(2.0, 40.0), mu=(-0.1, 0.1), delta=(-0.1, 0.1), v=(1.0, 15.0))
     assert fz.analyze_signs(obs, ahead).entries[0].sign == 1
 
 
 def test_vehicle_report(rows):
     obs, lanes = rows
-    res = fz.vehicle_obstacle_feasibility(obs, lanes, n_samples=3000, certify=False)
+    res = vehicle_obstacle_feasibility(obs, lanes, n_samples=3000, certify=False)
     assert res.constraint.method == "lse" and not res.constraint.is_exact
     assert not res.signs.constant_signs and res.regularity.regular
     assert 0.9 < res.verification.fraction_feasible < 1.0                 # p1, p2 in [0.2, 4]: some conflicts
@@ -45,15 +50,15 @@ def test_vehicle_report(rows):
 def test_vehicle_region_names(rows):
     obs, lanes = rows
     with pytest.raises(NameMismatchError, match="must have parameters"):
-        fz.vehicle_region(lanes[0])
+        vehicle_region(lanes[0])
     fixed = obstacle_barrier(layer_model(), 0, penalties=[1.0, 1.0])
-    region = fz.vehicle_region(fixed, disk_d=6.25)
+    region = vehicle_region(fixed, disk_d=6.25)
     assert set(region.params) == {"obs0_s", "obs0_d", "kappa"}
 
 
 def test_vehicle_enlarged_filter_runs(rows):
     obs, lanes = rows
-    region = fz.vehicle_region(obs)
+    region = vehicle_region(obs)
     enl = fz.enlarge([obs, *lanes], (U_MIN, U_MAX), rows=["obs0"], region=region, method="lse", lse_tolerance=1.0,
                      stop_when_conflict_free=False, n_samples=500)
     sf = enl.filter(compile=False, infeasible="flag")
@@ -63,3 +68,9 @@ def test_vehicle_enlarged_filter_runs(rows):
     assert res.status == "optimal" and np.all(np.abs(u) <= U_MAX + 1e-9)
     with pytest.raises(NameMismatchError, match="unknown row names"):
         fz.enlarge([obs, *lanes], (U_MIN, U_MAX), rows=["obs9"])
+
+
+def test_feasibility_exports_only_general_tools():
+    """The case study's analysis lives in the case study; the library knows nothing of the vehicle."""
+    assert not [name for name in fz.__all__ if "vehicle" in name.lower() or "VISITED" in name]
+    assert importlib.util.find_spec("feasibility.vehicle") is None

@@ -1,11 +1,18 @@
-"""Ready-made feasibility analysis of the vehicle obstacle HOCBF under the actuator bounds (case study).
+"""Feasibility of the deployed obstacle HOCBF under the actuator bounds, with the general tools of :mod:`feasibility`.
 
 The paper's layer model (states ``(s, d, mu, v, delta)``, controls ``(a, omega)``) with the off-centre obstacle
 disk ``(s - s_c)^2 + (d - d_c)^2 - r^2 >= 0`` and ``|a| <= 7 m/s^2``, ``|omega| <= 1 rad/s``. Both entries of
 ``L_g L_f b`` change sign over the states a closed loop visits (ahead of / beside / past the obstacle), so the
 corner form is refused and the smooth log-sum-exp under-approximation is used (see
 :mod:`feasibility.constraint`). The functions take the rows as arguments (build them with
-``examples.vehicle.model``), so this module does not depend on the example code.
+:mod:`examples.vehicle.model`).
+
+Example
+-------
+>>> from examples.vehicle.model import lane_barriers, layer_model, obstacle_barrier   # doctest: +SKIP
+>>> system = layer_model()                                                             # doctest: +SKIP
+>>> result = vehicle_obstacle_feasibility(obstacle_barrier(system, 0), lane_barriers(system))   # doctest: +SKIP
+>>> print(result.report.summary())                                                     # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -14,28 +21,33 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
-from feasibility.box import ControlBox, as_box
-from feasibility.chain import Enlargement, enlarge
-from feasibility.constraint import FeasibilityConstraint, feasibility_constraint
-from feasibility.region import Region
-from feasibility.regularity import RegularityReport, check_regularity
-from feasibility.report import FeasibilityReport
-from feasibility.signs import SignAnalysis, analyze_signs
-from feasibility.verify import RegionVerification, verify_region
+from examples.vehicle.constants import DELTA_MAX, LANE_THRESHOLD, U_MAX, U_MIN, V_MAX
+from feasibility import (
+    ControlBox,
+    Enlargement,
+    FeasibilityConstraint,
+    FeasibilityReport,
+    Region,
+    RegionVerification,
+    RegularityReport,
+    SignAnalysis,
+    analyze_signs,
+    as_box,
+    check_regularity,
+    enlarge,
+    feasibility_constraint,
+    verify_region,
+)
 from hocbf.barrier import HOCBF
 from hocbf.classk import ClassK
 from hocbf.errors import NameMismatchError
 
-__all__ = ["VEHICLE_U_MIN", "VEHICLE_U_MAX", "VISITED_STATES", "vehicle_region", "VehicleFeasibility",
-           "vehicle_obstacle_feasibility"]
+__all__ = ["VISITED_STATES", "vehicle_region", "VehicleFeasibility", "vehicle_obstacle_feasibility"]
 
-VEHICLE_U_MIN = np.array([-7.0, -1.0])  #: (a m/s^2, omega rad/s) lower bounds (DESIGN 4, simulator limits)
-VEHICLE_U_MAX = np.array([7.0, 1.0])    #: upper bounds
 #: States a closed loop visits: ``s - s_c`` (m), ``d`` (m), ``mu`` (rad), ``v`` (m/s), ``delta`` (rad)
-VISITED_STATES = {"s_rel": (-20.0, 40.0), "d": (-2.0, 2.0), "mu": (-0.5, 0.5), "v": (0.0, 15.0),
-                  "delta": (-0.75, 0.75)}
+VISITED_STATES = {"s_rel": (-20.0, 40.0), "d": (-LANE_THRESHOLD, LANE_THRESHOLD), "mu": (-0.5, 0.5),
+                  "v": (0.0, V_MAX), "delta": (-DELTA_MAX, DELTA_MAX)}
 
 
 def vehicle_region(row: HOCBF, *, s_rel=VISITED_STATES["s_rel"], d=VISITED_STATES["d"], mu=VISITED_STATES["mu"],
@@ -149,7 +161,7 @@ def vehicle_obstacle_feasibility(obstacle: HOCBF, lane_rows: Sequence[HOCBF] = (
     -------
     VehicleFeasibility
     """
-    box = as_box(box if box is not None else (VEHICLE_U_MIN, VEHICLE_U_MAX), names=obstacle.system.control_names,
+    box = as_box(box if box is not None else (U_MIN, U_MAX), names=obstacle.system.control_names,
                  n_controls=obstacle.system.n_controls)
     region = region if region is not None else vehicle_region(obstacle)
     rows = [obstacle, *lane_rows]
