@@ -206,7 +206,8 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     # unit data scale: v0 and the right-hand sides divided by the largest of them, so that every test below is
     # absolute in units of the problem's own scale (invariant to scaling u, H or any row)
     scale = torch.maximum(torch.linalg.vector_norm(wh.v0, dim=-1), hn.abs().amax(-1) if m else wh.v0.new_zeros(B))
-    scale = torch.where(scale > torch.finfo(F.dtype).tiny, scale, torch.ones_like(scale)).unsqueeze(-1)
+    no_data = scale <= torch.finfo(F.dtype).tiny  # v0 = 0 and every hn = 0: v = 0 is the exact solution
+    scale = torch.where(no_data, torch.ones_like(scale), scale).unsqueeze(-1)
     v0, hn = wh.v0 / scale, hn / scale
     hn = torch.where(usable, hn, torch.ones_like(hn))
     v_cap = 1.0 / tol  # beyond this many data scales a point's rounding error reaches the data scale itself
@@ -238,6 +239,10 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     status = torch.full((B,), int(Status.INACCURATE), dtype=torch.long, device=F.device)
     status = torch.where(ok, torch.full_like(status, int(Status.OPTIMAL)), status)
     status = torch.where(infeasible & ~ok, torch.full_like(status, int(Status.INFEASIBLE)), status)
+    trivial = no_data & ~wh.zero_row_violated
+    status = torch.where(trivial, torch.full_like(status, int(Status.OPTIMAL)), status)
+    v_best = torch.where(trivial.unsqueeze(-1), torch.zeros_like(v_best), v_best)
+    act_best = act_best & ~trivial.unsqueeze(-1)
     v_best = torch.where((status == Status.INFEASIBLE).unsqueeze(-1), v0, v_best) * scale
     act_best = act_best & (status != Status.INFEASIBLE).unsqueeze(-1)
     lam_best = torch.where(act_best, lam_best, torch.zeros_like(lam_best)) * scale / wh.norms.expand(B, m)

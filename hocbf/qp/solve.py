@@ -20,6 +20,7 @@ from hocbf.qp.status import QPResult, Status
 __all__ = ["solve_qp", "METHODS", "INFEASIBLE_MODES"]
 
 METHODS = ("auto", "exact", "general")
+MAX_RELAX_RATIO = 1e10  #: cap of ``relax_weight ||g_i||^2 / lambda_min(H)`` when the relaxation does not solve
 INFEASIBLE_MODES = ("raise", "flag", "relax")
 
 
@@ -92,12 +93,15 @@ def _working_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
-def _verified(status: torch.Tensor, u: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float) -> torch.Tensor:
+def _verified(status: torch.Tensor, u: torch.Tensor, H: torch.Tensor, F: torch.Tensor, G: torch.Tensor,
+              h: torch.Tensor, tol: float) -> torch.Tensor:
     """Demote ``OPTIMAL`` instances whose ``u`` breaks a row to ``INACCURATE`` (the last line of defence).
 
     Each row of ``G u <= h`` (bounds included) is checked in the original coordinates against the rounding scale
-    of its own evaluation: ``g_i . u - h_i <= tol * (|g_i| . |u| + |h_i|)``; rows with ``h_i = +inf`` are absent.
-    The test is invariant to the scale of each row and of ``u``, never relative to another row, ``u_ref`` or ``H``.
+    of its evaluation: ``g_i . u - h_i <= tol * (||g_i|| (||u|| + ||F|| / max_j H_jj) + |h_i|)``; rows with
+    ``h_i = +inf`` are absent. The test is invariant to the scale of each row and of the problem, never relative
+    to another row. It is a backstop against gross errors (a wrong active set, a diverged iterate); the solvers'
+    own feasibility decisions are made per row at the candidate's own rounding scale, independent of ``u_ref``.
     """
     finite_u = torch.isfinite(u).all(-1)
     if G.shape[1] == 0:
@@ -106,7 +110,11 @@ def _verified(status: torch.Tensor, u: torch.Tensor, G: torch.Tensor, h: torch.T
         present = torch.isfinite(h)
         hf = torch.where(present, h, torch.zeros_like(h))
         excess = (G @ u.unsqueeze(-1)).squeeze(-1) - hf
-        bound = tol * ((G.abs() @ u.abs().unsqueeze(-1)).squeeze(-1) + hf.abs())
+        # ||g_i|| (||u|| + ||F|| / max H_jj), not |g_i| . |u|: each entry of a computed u carries the rounding of the
+        # whole vector, and of the data it was computed from (the unconstrained minimiser's scale)
+        u_scale = torch.linalg.vector_norm(u, dim=-1, keepdim=True) + torch.linalg.vector_norm(
+            F, dim=-1, keepdim=True) / torch.diagonal(H, dim1=-2, dim2=-1).abs().amax(-1, keepdim=True)
+        bound = tol * (torch.linalg.vector_norm(G, dim=-1) * u_scale + hf.abs())
         holds = ((excess <= bound) | ~present).all(-1) & finite_u
     unverified = (status == int(Status.OPTIMAL)) & ~holds
     if bool(unverified.any()):
@@ -146,24 +154,45 @@ def _split_rows(lam: torch.Tensor, c: Canonical, m: int) -> tuple[torch.Tensor, 
     return rows, bound
 
 
-def _relax(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter: int):
-    """Elastic relaxation of instances ``idx``: rows of G get a slack ``s`` with cost ``weight/2 ||s||^2``."""
-    n, q = idx.numel(), c.F.shape[1]
-    m = c.G.shape[1]
+def _take(c: Canonical, idx: torch.Tensor):
+    """``(H, F, G, h, lo, hi)`` of instances ``idx`` (broadcast inputs expanded first)."""
 
     def take(t):
         return None if t is None else (t.expand(c.F.shape[0], *t.shape[1:]) if t.shape[0] == 1 else t)[idx]
 
-    H, F, G, h, lo, hi = take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
+    return take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
+
+
+def _capped_weights(c: Canonical, idx: torch.Tensor, weight: float) -> torch.Tensor:
+    """Per-row weights (n, m) of the relaxation retry: ``weight`` capped where ``weight ||g_i||^2 / lambda_min(H)``
+    exceeds :data:`MAX_RELAX_RATIO` (there the slack barely moves the row in the metric of ``H`` and the relaxed QP
+    is numerically degenerate; the cap keeps the least-violation point to about ``1 / MAX_RELAX_RATIO`` relative)."""
+    H, _, G, *_ = (t.to(torch.float64) for t in _take(c, idx)[:3])
+    lam_min = torch.linalg.eigvalsh(0.5 * (H + H.mT))[:, :1]
+    ratio = weight * (G * G).sum(-1) / lam_min
+    return weight / torch.clamp(ratio / MAX_RELAX_RATIO, min=1.0)
+
+
+def _relax(c: Canonical, idx: torch.Tensor, weight, tol: float, max_iter: int):
+    """Elastic relaxation of instances ``idx``: rows of G get a slack ``s`` with cost ``weight/2 ||s||^2``
+    (``weight`` a number, or per-row weights of shape (n, m))."""
+    n, q = idx.numel(), c.F.shape[1]
+    m = c.G.shape[1]
+    dtype = c.F.dtype
+    # the relaxation is solved in float64: it is rare, and badly scaled in lower precision (large slack)
+    H, F, G, h, lo, hi = (None if t is None else t.to(torch.float64) for t in _take(c, idx))
+    if isinstance(weight, torch.Tensor):
+        weight = weight.to(torch.float64)
+    tol = min(tol, default_tol(torch.float64))
     # slack s = sigma * t with sigma = sqrt(mean diag H / weight): the augmented Hessian has the scale of H
     # whatever relax_weight and the scale of H are (a small H or a large weight stays positive definite)
-    h_scale = torch.diagonal(H, dim1=-2, dim2=-1).mean(-1)  # (n,), > 0 for a positive definite H
-    sigma = torch.sqrt(h_scale / weight)
+    h_scale = torch.diagonal(H, dim1=-2, dim2=-1).mean(-1, keepdim=True)  # (n, 1), > 0 for a positive definite H
+    sigma = torch.sqrt(h_scale / weight).expand(n, m)
     zeros = F.new_zeros(n, q, m)
-    slack_block = torch.diag_embed(h_scale.unsqueeze(-1).expand(n, m))
+    slack_block = torch.diag_embed(h_scale.expand(n, m))
     Haug = torch.cat((torch.cat((H, zeros), -1), torch.cat((zeros.mT, slack_block), -1)), 1)
     Faug = torch.cat((F, F.new_zeros(n, m)), 1)
-    Gaug = torch.cat((G, -sigma.view(n, 1, 1) * torch.eye(m, dtype=F.dtype, device=F.device).expand(n, m, m)), -1)
+    Gaug = torch.cat((G, -torch.diag_embed(sigma)), -1)
     Gfull, hfull = Gaug, h
     if hi is not None or lo is not None:
         Gb, hb = _with_bounds(Canonical(H, F, G.new_zeros(n, 0, q), h.new_zeros(n, 0), lo, hi, True))
@@ -173,8 +202,8 @@ def _relax(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter:
     w, lam, idx_k, amask_k, status = QPFunction.apply(Haug, Faug, Gfull, hfull,
                                                         _general_core(tol, max_iter, detect_infeasible=False))
     active = _active_rows(idx_k, amask_k, Gfull.shape[1])[:, :m]
-    slack = torch.clamp(w[:, q:].detach() * sigma.detach().unsqueeze(-1), min=0.0)
-    return w[:, :q], slack, lam[:, :m], lam[:, m:], active, status
+    slack = torch.clamp(w[:, q:].detach() * sigma.detach(), min=0.0)
+    return w[:, :q].to(dtype), slack.to(dtype), lam[:, :m].to(dtype), lam[:, m:].to(dtype), active, status
 
 
 def _active_rows(idx: torch.Tensor, amask: torch.Tensor, m: int) -> torch.Tensor:
@@ -226,7 +255,10 @@ def solve_qp(
 
         (equivalently the objective plus ``relax_weight/2 * sum_i max(0, g_i^T u - h_i)^2``; the box stays
         hard), differentiable through its own KKT system; ``"flag"`` reports them as ``INFEASIBLE``,
-        ``"relax"`` as ``RELAXED``. Feasible instances are always solved exactly as posed.
+        ``"relax"`` as ``RELAXED``. Where ``relax_weight ||g_i||^2 / lambda_min(H)`` is so large that this
+        relaxation does not solve to a verified optimum, it is solved once more with that row's weight capped
+        at the ratio :data:`MAX_RELAX_RATIO` (what float64 resolves); if that fails too the instance is
+        ``INACCURATE``. Feasible instances are always solved exactly as posed.
     relax_weight : float
         Weight of the squared violation in the relaxation (absolute, in units of the objective).
     tol : float, optional
@@ -255,7 +287,8 @@ def solve_qp(
     Notes
     -----
     ``OPTIMAL`` is only reported for a ``u`` that satisfies every row and bound to its own rounding scale,
-    ``g_i . u - h_i <= tol * (|g_i| . |u| + |h_i|)``, checked in the original coordinates after the solve; an
+    ``g_i . u - h_i <= tol * (||g_i|| (||u|| + ||F|| / max_j H_jj) + |h_i|)``, checked in the original
+    coordinates after the solve (the scale of the point and of the unconstrained minimiser); an
     instance that fails this check is ``INACCURATE``. Every feasibility and activity decision normalises each row
     by its own norm, so scaling a row (or the whole problem) does not change the status or the solution.
 
@@ -294,7 +327,7 @@ def solve_qp(
         core = _general_core(tol, max_iter)
     Gf, hf = _with_bounds(c)
     u, lam, idx_k, amask_k, status = QPFunction.apply(c.H, c.F, Gf, hf, core)
-    status = _verified(status, u.detach(), Gf, hf, tol)
+    status = _verified(status, u.detach(), c.H, c.F, Gf, hf, tol)
     lam_rows, lam_bounds = _split_rows(lam, c, m)
     active = _active_rows(idx_k, amask_k, Gf.shape[1])[:, :m]
     slack = lam_rows.new_zeros(B, m)
@@ -310,6 +343,12 @@ def solve_qp(
     elif bad.any():
         idx = bad.nonzero().flatten()
         u_r, s_r, lam_r, lam_b, act_r, st_r = _relax(c, idx, float(relax_weight), tol, max_iter)
+        retry = (st_r != Status.OPTIMAL).nonzero().flatten()
+        if retry.numel():  # a numerically degenerate relaxation: once more with the row weights capped
+            weights = _capped_weights(c, idx[retry], float(relax_weight))
+            again = _relax(c, idx[retry], weights, tol, max_iter)
+            u_r, s_r, lam_r, lam_b, act_r, st_r = (t.index_put((retry,), t2) for t, t2 in zip(
+                (u_r, s_r, lam_r, lam_b, act_r, st_r), again))
         u = u.index_put((idx,), u_r)
         slack = slack.index_put((idx,), s_r)
         lam_rows = lam_rows.index_put((idx,), lam_r)
