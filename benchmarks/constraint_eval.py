@@ -1,8 +1,8 @@
 """Batched evaluation of the vehicle obstacle HOCBF row: generated torch vs hand-written torch vs CasADi map.
 
-The hand-written formula is the closed form of the reference BarrierNet driving code (DESIGN.md section 4).
+The hand-written formula is the closed form of the reference BarrierNet driving code, written out by hand.
 Run from the repository root: ``python -m benchmarks.constraint_eval [--quick]``; writes
-``benchmarks/CONSTRAINT_EVAL_RESULTS.md``.
+``docs/results/benchmarks/CONSTRAINT_EVAL_RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -11,16 +11,17 @@ import argparse
 import os
 import time
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from examples.vehicle.model import L_F, L_R, layer_model, obstacle_barrier
+from benchmarks import RESULTS_DIR
+from examples.vehicle.constants import DISK_RADIUS, L_F, L_R
+from examples.vehicle.model import layer_model, obstacle_barrier
 from hocbf import ConstraintSet
 from hocbf._provenance import command_line, markdown_lines, run_info
 
-RESULTS = Path(__file__).with_name("CONSTRAINT_EVAL_RESULTS.md")
+RESULTS = RESULTS_DIR / "CONSTRAINT_EVAL_RESULTS.md"
 LRF = L_R / (L_R + L_F)
 
 
@@ -77,12 +78,12 @@ def run(batches, repeats):
         x, theta = random_batch(batch, rng)
         xt, tt = torch.tensor(x), torch.tensor(theta)
         out = gen(xt, tt)
-        A_h, c_h = hand_written_row(xt, tt, 7.9)
+        A_h, c_h = hand_written_row(xt, tt, DISK_RADIUS)
         ref = cmap(x, theta)
         err_hand = max(_rel_err(out["A"][:, 0], A_h), _rel_err(out["c"][:, 0], c_h))
         err_map = max(_rel_err(out["A"], torch.tensor(ref["A"])), _rel_err(out["c"], torch.tensor(ref["c"])))
         reps = repeats if batch < 10_000 else max(5, repeats // 10)
-        calls = [partial(gen, xt, tt), partial(hand_written_row, xt, tt, 7.9), partial(cmap, x, theta)]
+        calls = [partial(gen, xt, tt), partial(hand_written_row, xt, tt, DISK_RADIUS), partial(cmap, x, theta)]
         t_gen, t_hand, t_map = paired_medians(calls, reps)
         rows.append((batch, t_gen, t_hand, t_map, err_hand, err_map))
         print(f"B={batch:6d}  generated {t_gen * 1e3:8.3f} ms  hand {t_hand * 1e3:8.3f} ms  "

@@ -1,4 +1,5 @@
-"""Camera rendering throughput (images per second, one process), written to ``benchmarks/RENDER_RESULTS.md``.
+"""Camera rendering throughput (images per second, one process), written to
+``docs/results/benchmarks/RENDER_RESULTS.md``.
 
 Run: ``python benchmarks/render.py [--images 256] [--repeats 5] [--baseline REV] [--out PATH]``.
 
@@ -169,12 +170,16 @@ def main(argv=None) -> int:
     p.add_argument("--images", type=int, default=256)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--baseline", help="git revision whose renderer is measured alongside the working tree's")
-    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "RENDER_RESULTS.md"))
+    p.add_argument("--out", default=None, help="results file (default docs/results/benchmarks/RENDER_RESULTS.md)")
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         _worker()
         return 0
+    if args.out is None:
+        from benchmarks import RESULTS_DIR  # not at the top: the worker runs without the package
+
+        args.out = str(RESULTS_DIR / "RENDER_RESULTS.md")
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         roots = {"after": ROOT}

@@ -1,13 +1,13 @@
 """Safety filter, one state at a time: the vehicle's 3-row QP with bounds, hocbf's filter vs a cvxpy re-solve.
 
-The QP (DESIGN 3.2, 4): ``min 1/2 |u - u_ref|^2  s.t.  A(x, theta) u + c(x, theta) >= 0`` (obstacle disk and two
+The QP: ``min 1/2 |u - u_ref|^2  s.t.  A(x, theta) u + c(x, theta) >= 0`` (obstacle disk and two
 lanes, ``examples.vehicle.model.driving_constraints()``), ``|a| <= 7 m/s^2``, ``|omega| <= 1 rad/s``.
 
 Baseline: the same QP as a cvxpy ``Parameter`` problem (built once, DPP), re-solved with Clarabel for every
 state after evaluating the rows with the ConstraintSet's CasADi Function. Each call of every method is timed
 separately (``time.perf_counter``), medians are reported; the solution difference is the max over the states
 of ``|u - u_cvxpy|_inf``. Run ``python -m benchmarks.safety_filter [--states 200 --rounds 5]``; results go to
-``benchmarks/SAFETY_FILTER_RESULTS.md``.
+``docs/results/benchmarks/SAFETY_FILTER_RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -15,15 +15,16 @@ from __future__ import annotations
 import argparse
 import time
 import warnings
-from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
+from benchmarks import RESULTS_DIR
+from examples.vehicle.constants import U_MAX, U_MIN
+from examples.vehicle.model import driving_constraints
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.filter import SafetyFilter
 
-RESULTS = Path(__file__).with_name("SAFETY_FILTER_RESULTS.md")
+RESULTS = RESULTS_DIR / "SAFETY_FILTER_RESULTS.md"
 
 
 def sample_states(cs, n: int, seed: int = 0):
