@@ -44,7 +44,8 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.robust import RobustRows
 from hocbf.sampled import SampledDataMargin
 from hocbf.uncertainty import BoxError, GaussianError, estimate_states
-from perception import NoisyEstimator, Observation, audit_episodes, calibrate_episodes, wilson_interval
+from perception import NoisyEstimator, Observation
+from perception.conformal import audit_episodes, calibrate_episodes, wilson_interval
 
 RESULTS = Path(__file__).with_name("ROBUST_ROWS_RESULTS.md")
 

@@ -13,16 +13,6 @@ Example
 """
 
 from perception.base import Estimate, Estimator, Observation
-from perception.conformal import (
-    CalibrationError,
-    ConformalBound,
-    CoverageAudit,
-    audit,
-    audit_episodes,
-    calibrate,
-    calibrate_episodes,
-    wilson_interval,
-)
 from perception.errors import NotFittedError, ObservationError, PerceptionError
 from perception.ground_truth import GroundTruthEstimator
 from perception.learned import LearnedEstimator
@@ -38,12 +28,4 @@ __all__ = [
     "PerceptionError",
     "ObservationError",
     "NotFittedError",
-    "ConformalBound",
-    "CoverageAudit",
-    "CalibrationError",
-    "calibrate",
-    "calibrate_episodes",
-    "audit",
-    "audit_episodes",
-    "wilson_interval",
 ]

@@ -7,18 +7,17 @@ import numpy as np
 import pytest
 
 from hocbf.uncertainty import BoxError
-from perception import (
+from perception import Estimate, NoisyEstimator, Observation
+from perception.conformal import (
+    MESSAGES,
     CalibrationError,
-    Estimate,
-    NoisyEstimator,
-    Observation,
     audit,
     audit_episodes,
     calibrate,
     calibrate_episodes,
+    scores,
     wilson_interval,
 )
-from perception.conformal import MESSAGES, scores
 
 
 def test_quantile_is_the_finite_sample_order_statistic():

@@ -28,7 +28,8 @@ from hocbf.interval import IntervalFunction
 from hocbf.robust import MESSAGES, RobustRows
 from hocbf.uncertainty import MESSAGES as UNC_MESSAGES
 from hocbf.uncertainty import BoxError, GaussianError, estimate_states
-from perception import Estimate, NoisyEstimator, Observation, wilson_interval
+from perception import Estimate, NoisyEstimator, Observation
+from perception.conformal import wilson_interval
 
 L_R = L_F = 2.78
 VEH_U_MIN, VEH_U_MAX = np.array([-7.0, -1.0]), np.array([7.0, 1.0])
