@@ -30,7 +30,7 @@ import numpy as np
 
 __all__ = ["exact_qp_sx", "candidate_count", "unit_rows", "FEAS_TOL", "PROPAGATION_TOL", "TIE_TOL", "DET_TOL"]
 
-FEAS_TOL = 1e-9     #: violation allowed on a unit row relative to its own terms, ``|h_i| + |G_i| |z|``
+FEAS_TOL = 5e-10    #: violation allowed on a unit row relative to its own terms, ``|h_i| + |G_i| |z|``
 #: ... plus this much of the active general rows' terms: a vertex inherits their rounding, so a third row
 #: through it (``u_2 <= 0`` at a vertex with ``u_2 = 0``) holds only to that
 PROPAGATION_TOL = 1e-12

@@ -64,16 +64,17 @@ MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver 
 #: relative to the row's own terms (the rounding scale of its evaluation), plus a little of ``e``, the largest
 #: ``(|G_j| |z| + |c_j|) / |G_j|_1`` of the active rows ``j`` (the vertex's own rounding); whatever the scale
 #: of the row, of ``u`` or of ``u_ref``.
-CHECK_TOL = 2e-9
+CHECK_TOL = 1e-9
 CHECK_PROPAGATION = 1e-11
 ROUNDING = 1e-12  #: relative rounding allowed in a row's margin when judging activity
-MAX_RELAX_RATIO = 1e10  #: fallback cap of ``relax_weight |A_i|^2 / lambda_min(H)`` when the relaxation does not solve
+MAX_RELAX_RATIO = 1e10  #: cap of ``relax_weight |A_i|^2 / lambda_min(H)`` in the relaxation (what float64 resolves)
 # Reference solves, in order, until one reports optimal (or infeasible where that is possible). OSQP's
 # polishing step is an exact solve on the identified active set; an interior point (Clarabel) is accurate
 # to only ~1e-5 at degenerate optima (a bound active with a zero multiplier, u_ref on a bound) and in the
 # relaxation (objective dominated by relax_weight/2 |s|^2). Clarabel is the fallback when OSQP stops early.
+# No warm start: an answer must not depend on the previous call.
 _CVXPY_ATTEMPTS = (
-    ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000}),
+    ("OSQP", {"eps_abs": 1e-10, "eps_rel": 1e-10, "polishing": True, "max_iter": 100000, "warm_start": False}),
     ("CLARABEL", {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400}),
     ("CLARABEL", {}),
 )
@@ -109,8 +110,8 @@ MESSAGES = {
         "feasibility CBF (feasibility package) so the rows and the bounds stay compatible"
     ),
     "relax_failed": (
-        "no solution returned; relax_weight |A_i|^2 / lambda_min(H) = {ratio:.3g} (beyond ~1e15 the relaxed QP is "
-        "numerically degenerate in float64: lower relax_weight, or rescale the rows)"
+        "no solution returned (largest relax_weight |A_i|^2 / lambda_min(H): {ratio:.3g}, capped at 1e10); check "
+        "the scale of the rows and of H"
     ),
     "solver_failed": "{solver} failed at x={x}: {why}",
     "rows_nonfinite": (
@@ -205,8 +206,10 @@ class SafetyFilter:
         Relaxed CLF rows; each adds a slack variable to the QP.
     relax_weight : float
         Weight of the squared row violation in the relaxation (violations in row units). Any ``H`` and weight
-        solve (the relaxed QP is scaled); where ``relax_weight |A_i|^2 / lambda_min(H)`` is beyond what float64
-        resolves and no solver succeeds, the row's weight is capped at the ratio :data:`MAX_RELAX_RATIO`.
+        solve (the relaxed QP is scaled); a row whose ``relax_weight |A_i|^2 / lambda_min(H)`` exceeds
+        :data:`MAX_RELAX_RATIO` gets the weight of that ratio instead: beyond it float64 does not resolve the
+        weighted problem (the slack barely moves the row in the ``H`` metric), and the least-violation point is
+        the same to about ``1 / MAX_RELAX_RATIO`` relative.
     conic : {"daqp", "qpoases", "osqp"}
         CasADi conic solver of ``solver="casadi"`` and the first one tried for the relaxation of
         ``solver="exact"`` (then the others).
@@ -630,21 +633,16 @@ class SafetyFilter:
                 np.asarray(ver).ravel() > 0.5)
 
     def _relaxed(self, x, A, c, u_ref):
-        """The elastic relaxation (always feasible): the conic solvers in turn, ``conic`` first, until one solves.
-
-        Where ``relax_weight |A_i|^2 / lambda_min(H)`` is huge the relaxed QP is numerically near-degenerate (the
-        slack barely moves a row in the ``H`` metric) and the solvers may stop; the relaxation is then solved
-        once more with each row's weight capped at that ratio :data:`MAX_RELAX_RATIO`: the least-violation point
-        to about ``1 / MAX_RELAX_RATIO`` relative, all that float64 resolves of the weighted problem there.
-        """
+        """The elastic relaxation (always feasible, weights capped at :data:`MAX_RELAX_RATIO`): the conic solvers
+        in turn, ``conic`` first, until one solves."""
         if self._solver == "cvxpy":
             return self._cvx.solve_relaxed(A, c, u_ref, np.array2string(x, precision=6))
         ratio = self._relax_weight * np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(self._H)[0]
-        for weight in (None, self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)):
-            for qp in self._conics(relax=True):
-                z, ok = qp.solve(A, c, u_ref, self._lo, self._hi, weight)
-                if ok:
-                    return z[: self._nz]
+        weight = self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)
+        for qp in self._conics(relax=True):
+            z, ok = qp.solve(A, c, u_ref, self._lo, self._hi, weight)
+            if ok:
+                return z[: self._nz]
         raise SolverError(MESSAGES["solver_failed"].format(
             solver=f"the relaxation ({', '.join(CONIC_SOLVERS)})", x=np.array2string(x, precision=6),
             why=MESSAGES["relax_failed"].format(ratio=float(ratio.max()))))
@@ -969,11 +967,8 @@ class _CvxpyQP:
                 cons.append(u_j <= hi[j])
         return cp.Problem(cp.Minimize(cost), cons), y, e
 
-    def _run(self, built, A, c, u_ref, verify, where: str, cap: float = np.inf):
-        """``z``, or None when infeasible (only with ``verify``: the relaxation is always feasible).
-
-        ``cap``: largest slack weight in the scaled coordinates (relaxation only).
-        """
+    def _run(self, built, A, c, u_ref, verify, where: str):
+        """``z``, or None when infeasible (only with ``verify``: the relaxation is always feasible)."""
         problem, y, e = built
         r = self._r
         As = A @ self._T
@@ -987,7 +982,7 @@ class _CvxpyQP:
         self._g.value = -(self._Lt @ u_ref)                 # = T^T (-H u_ref), without forming H u_ref
         if self._k:
             self._dcoef.value = 1.0 / (self._sw * norms[r:])
-        self._sweight.value = np.minimum(self._relax_weight * norms[:r] ** 2, cap)
+        self._sweight.value = np.minimum(self._relax_weight * norms[:r] ** 2, MAX_RELAX_RATIO)   # H is I here
         tried, infeasible = [], False
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": checked below
@@ -1031,11 +1026,7 @@ class _CvxpyQP:
         return z, True
 
     def solve_relaxed(self, A, c, u_ref, where: str) -> np.ndarray:
-        """The relaxation; when no attempt solves, once more with the weights capped (see ``SafetyFilter._relaxed``)."""
+        """The relaxation, weights capped at :data:`MAX_RELAX_RATIO` (see ``SafetyFilter``'s ``relax_weight``)."""
         if self._relaxed is None:
             self._relaxed = self._build(relax=True)
-        try:
-            return self._run(self._relaxed, A, c, u_ref, None, where)
-        except SolverError:
-            cap = MAX_RELAX_RATIO
-            return self._run(self._relaxed, A, c, u_ref, None, where, cap)
+        return self._run(self._relaxed, A, c, u_ref, None, where)
