@@ -10,7 +10,8 @@ same seeded closed-loop episodes with each solver as the expert's engine (every 
 shifted previous solution) and reports the median and p95 wall time per solve, the speed-up, and how far the
 closed-loop trajectories of the two solvers drift apart.
 
-Run: ``python benchmarks/nmpc.py --episodes 10 --steps 120 --out benchmarks/NMPC_RESULTS.md``
+Run from the repository root: ``python -m benchmarks.nmpc --episodes 10 --steps 120 --out
+docs/results/benchmarks/NMPC_RESULTS.md``.
 """
 
 from __future__ import annotations
@@ -24,13 +25,11 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from examples.vehicle.expert.nmpc import NMPC, VIOLATION_TOL, NMPCSolution, SolveStatus  # noqa: E402
-from examples.vehicle.expert.nmpc_expert import NMPCExpert  # noqa: E402
-from examples.vehicle.sim.scenarios import sample_scenarios  # noqa: E402
-from examples.vehicle.sim.simulate import simulate  # noqa: E402
-from hocbf._provenance import command_line, markdown_lines, run_info  # noqa: E402
+from examples.vehicle.expert.nmpc import NMPC, VIOLATION_TOL, NMPCSolution, SolveStatus
+from examples.vehicle.expert.nmpc_expert import NMPCExpert
+from examples.vehicle.sim.scenarios import sample_scenarios
+from examples.vehicle.sim.simulate import simulate
+from hocbf._provenance import command_line, markdown_lines, run_info
 
 _NX, _NU = 7, 2
 

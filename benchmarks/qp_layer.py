@@ -1,11 +1,12 @@
-"""Differentiable QP layer benchmark: hocbf.qp vs qpth, cvxpylayers and proxsuite's QPLayer (DESIGN 5).
+"""Differentiable QP layer benchmark: hocbf.qp vs qpth, cvxpylayers and proxsuite's QPLayer.
 
 Forward + backward of ``min 1/2 u^T H u + F^T u s.t. G u <= h`` in float64 on CPU, on the same random
 feasible instances for every solver: median wall time, ratio to hocbf, max error against a tight Clarabel
 solve, gradient error (hocbf against central finite differences, peers against hocbf), NaN count, and
 whether infeasible instances are flagged.
 
-Run ``python benchmarks/qp_layer.py`` (full, ~10 min on 2 cores) or ``--quick``; ``--out`` writes Markdown.
+Run from the repository root: ``python -m benchmarks.qp_layer`` (full, ~10 min on 2 cores) or ``--quick``;
+``--out docs/results/benchmarks/QP_LAYER_RESULTS.md`` writes Markdown.
 Peers that are not installed are skipped (``pip install qpth cvxpylayers proxsuite``; qpth pins numpy<2 in its
 metadata but runs with numpy 2: install it with ``--no-deps``).
 """
@@ -16,7 +17,6 @@ import argparse
 import contextlib
 import importlib
 import io
-import os
 import statistics
 import sys
 import time
@@ -26,10 +26,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
-
-from hocbf._provenance import command_line, markdown_lines, run_info  # noqa: E402
-from hocbf.qp import Status, solve_qp  # noqa: E402
+from hocbf._provenance import command_line, markdown_lines, run_info
+from hocbf.qp import Status, solve_qp
 
 SIZES = ((2, 3), (2, 6), (2, 8), (4, 8), (10, 20))
 BATCHES = (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536)

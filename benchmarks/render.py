@@ -1,7 +1,8 @@
 """Camera rendering throughput (images per second, one process), written to
 ``docs/results/benchmarks/RENDER_RESULTS.md``.
 
-Run: ``python benchmarks/render.py [--images 256] [--repeats 5] [--baseline REV] [--out PATH]``.
+Run from the repository root: ``python -m benchmarks.render [--images 256] [--repeats 5] [--baseline REV]
+[--out PATH]``.
 
 Cases: independent frames (a new episode seed per image: appearance sampled and world details generated every
 time) and episodes (a batch of B episodes stepped frame by frame, as the closed-loop simulator renders), each

@@ -1,0 +1,25 @@
+"""The benchmarks run as ``python -m benchmarks.<name>`` from the repository root, with no ``sys.path`` edits."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+NAMES = ("constraint_eval", "nmpc", "qp_layer", "render", "safety_filter")
+
+
+def test_benchmarks_leave_sys_path_alone():
+    edits = [n for n in NAMES if "sys.path" in (REPO / "benchmarks" / f"{n}.py").read_text()]
+    assert not edits, edits
+
+
+def test_benchmarks_import_as_modules_of_the_package():
+    code = ("import importlib, sys\nfrom pathlib import Path\n"
+            f"mods = [importlib.import_module('benchmarks.' + n) for n in {NAMES!r}]\n"
+            "print(all(hasattr(m, 'main') for m in mods),\n"
+            "      sys.modules['benchmarks'].RESULTS_DIR.relative_to(Path.cwd()))")
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "docs/results/benchmarks"]
