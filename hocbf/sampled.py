@@ -66,6 +66,7 @@ MESSAGES = {
         "the sampled-data margin needs a bounded control box: control {control!r} has bounds [{lo}, {hi}]; the "
         "held control could be anything, so nothing bounds psi between samples"
     ),
+    "box_nan": "u_min and u_max must not contain NaN",
     "box_shape": "{name} must be a number or have shape ({q},) ({controls}), got shape {shape}",
     "box_order": "u_min must not exceed u_max: control {control!r} has u_min={lo} > u_max={hi}",
     "max_iter": "max_iter must be an int >= 1, got {got!r}",
@@ -94,7 +95,10 @@ MESSAGES = {
 
 
 class SampledDataMargin:
-    """The zero-order-hold margin ``nu_k`` of each row (see the module docstring for the theorem).
+    """Sampled-data rows under a zero-order hold: bounds of ``d psi / dt`` over the reachable set, and ``nu_k``.
+
+    See the module docstring for the theorem. :meth:`bounds` gives the :class:`HoldBounds` that
+    :meth:`hocbf.robust.RobustRows.filter` turns into rows (``hold=``); :meth:`margin` the constant margin.
 
     Parameters
     ----------
@@ -123,8 +127,11 @@ class SampledDataMargin:
     >>> rows = ConstraintSet([HOCBF(di, 1 - p, penalties=[1.0, 1.0], name="wall")])   # psi = -a - 2 v + 1 - p
     >>> zoh = SampledDataMargin(rows, period=0.1, u_min=-2.0, u_max=2.0)
     >>> nu = zoh.margin([0.0, 1.0])       # psi_dot = -v - 2 a >= -1.2 - 4 over the reachable box
-    >>> round(float(nu[0, 0]), 3)         # T * 5.2, and a little for the enclosure of v
+    >>> round(float(nu[0, 0]), 3)         # T * 5.2
     0.52
+    >>> hold = zoh.bounds([0.0, 1.0])     # m(u) = -1.2 - 2 u: braking (u < 0) needs no margin at all
+    >>> round(float(hold.rate([[-2.0]])[0, 0]), 6)
+    2.8
     """
 
     def __init__(self, constraints: ConstraintSet, period: float, u_min, u_max, region=None, params=None,
@@ -166,6 +173,8 @@ class SampledDataMargin:
                                                               shape=arr.shape))
             out.append(np.array(np.broadcast_to(arr, (self._q,))))
         lo, hi = out
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            raise NonFiniteInputError(MESSAGES["box_nan"])
         for j in range(self._q):
             if not (np.isfinite(lo[j]) and np.isfinite(hi[j])):
                 raise EnclosureError(MESSAGES["box"].format(control=names[j], lo=lo[j], hi=hi[j]))

@@ -150,6 +150,8 @@ def test_bad_inputs():
     cs, rr, lo_u, hi_u, _ = _system("unicycle")
     with pytest.raises(EnclosureError, match=MESSAGES["box"].split(":")[0]):
         SampledDataMargin(cs, T, [-1.0, -np.inf], [1.0, 1.0])
+    with pytest.raises(NonFiniteInputError, match=MESSAGES["box_nan"]):
+        SampledDataMargin(cs, T, [-1.0, np.nan], [1.0, 1.0])
     with pytest.raises(ValueError, match=re.escape(MESSAGES["period"].format(got=0.0))):
         SampledDataMargin(cs, 0.0, lo_u, hi_u)
     with pytest.raises(ValueError, match=re.escape(MESSAGES["box_order"].format(control="omega", lo=2.0, hi=1.0))):
