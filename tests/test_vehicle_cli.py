@@ -21,8 +21,8 @@ def test_simulate_smoke_run_writes_metrics_plots_and_recordings(tmp_path, capsys
     data = json.loads((out / "metrics.json").read_text())
     assert list(data) == ["run", "nmpc", "nominal", "filtered"]
     assert data["run"]["episodes"] == 2 and data["run"]["steps"] == 20 and "simulate" in data["run"]["command"]
-    assert {"date", "machine", "git"} <= set(data["run"]) and set(data["run"]["versions"]) == {"python", "casadi",
-                                                                                                "numpy"}
+    assert {"date", "machine", "git"} <= set(data["run"])
+    assert set(data["run"]["versions"]) == {"python", "numpy", "casadi", "torch", "cv2"}
     for name in ("nmpc", "nominal", "filtered"):
         assert data[name]["episodes"] == 2
         assert (out / f"{name}.csv").is_file() and (out / f"trajectories_{name}.png").stat().st_size > 1000
@@ -74,13 +74,13 @@ def test_recording_contains_scene_and_series(tmp_path):
 
 
 def test_cli_parser_does_not_import_torch():
-    """Building every subcommand's parser (e.g. for `generate`) must not pay for torch."""
+    """Building every subcommand's parser (e.g. for `generate`) must not pay for torch, OpenCV or the plotters."""
     import subprocess
     import sys
 
     code = ("import sys, contextlib, io\nfrom examples.vehicle import cli\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    try:\n        cli.main(['--help'])\n    except SystemExit:\n        pass\n"
-            "print('torch' in sys.modules)")
+            "print(sorted(m for m in ('torch', 'cv2', 'matplotlib', 'rerun', 'shapely') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False", out.stderr
+    assert out.stdout.strip() == "[]", out.stderr

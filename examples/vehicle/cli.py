@@ -63,6 +63,7 @@ def _add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_reproduce(args) -> int:
+    """``generate`` (clean, then with DART noise), ``train-estimator``, ``train`` and ``evaluate`` under ``--out``."""
     out = Path(args.out)
     data, dart, perception, ckpt = out / "data", out / "data_dart", out / "estimator", out / "checkpoints"
     size = ["--episodes", str(args.episodes), "--steps", str(args.steps), "--workers", str(args.workers)]

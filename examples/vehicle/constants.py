@@ -9,7 +9,7 @@ import numpy as np
 __all__ = [
     "DT", "L_R", "L_F", "CAR_LENGTH", "CAR_WIDTH", "LANE_HALF_WIDTH", "EDGE_HALF_WIDTH", "LANE_THRESHOLD",
     "LANE_BOUND", "CRASH_OVERLAP", "U_MIN", "U_MAX", "V_MAX", "DELTA_MAX", "JERK_MAX", "STEER_ACC_MAX", "SPEED_REF",
-    "DISK_RADIUS", "DISK_SHIFT", "HARD_RADIUS", "EXPERT_RADIUS", "PARK_GAP",
+    "DISK_RADIUS", "DISK_SHIFT", "HARD_RADIUS", "EXPERT_RADIUS", "PARK_GAP", "RECORDED_PACKAGES",
 ]
 
 # time
@@ -43,3 +43,6 @@ DISK_SHIFT = 5.0        #: disk centre pushed this far away from the lane centre
 HARD_RADIUS = 7.92      #: the NMPC expert's hard disk radius (m): the CBF's 7.9 m plus 2 cm
 EXPERT_RADIUS = 8.0     #: the NMPC expert's soft disk radius (m)
 PARK_GAP = 0.5          #: a parked (absent-obstacle) disk's edge lies this far outside the lane (m)
+
+# provenance
+RECORDED_PACKAGES = ("numpy", "casadi", "torch", "cv2")   #: versions recorded with every result (hocbf._provenance)

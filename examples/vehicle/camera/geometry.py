@@ -52,7 +52,8 @@ class CameraConfig:
         Road drawn up to this arc length ahead of the ego (m).
     supersample : int
         Render at this integer multiple of the size, then area-downsample (anti-aliasing). ``1`` is the fast
-        mode: aliased edges, about 1.3-1.5x the throughput of the default ``2`` (``docs/results/benchmarks/RENDER_RESULTS.md``).
+        mode: aliased edges, about 1.3-1.5x the throughput of the default ``2``
+        (``docs/results/benchmarks/RENDER_RESULTS.md``).
     """
 
     image_size: tuple[int, int] = (80, 200)

@@ -8,7 +8,6 @@ import sys
 
 from examples.vehicle.arguments import integer, obstacle_range, output_dir, real
 from examples.vehicle.data.config import SIZES, DatasetConfig
-from examples.vehicle.data.generate import generate
 
 __all__ = ["add_generate_arguments", "run_generate"]
 
@@ -41,6 +40,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_generate(args: argparse.Namespace) -> int:
     """Run the ``generate`` command; prints a summary line, returns 0."""
+    from examples.vehicle.data.generate import generate  # the renderer and the NMPC: not for --help
+
     episodes, steps = SIZES[args.size]
     cfg = DatasetConfig(
         episodes=args.episodes if args.episodes is not None else episodes,

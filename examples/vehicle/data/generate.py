@@ -31,6 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.data.card import build_card, previous_card, shard_complete, shard_summary
 from examples.vehicle.data.config import DatasetConfig
 from examples.vehicle.data.executors import run_inline, run_local, run_ray
@@ -116,7 +117,7 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
         pending = [i for i in range(config.n_shards) if i not in entries]
         created = (old or {}).get("created", utc_timestamp())
         runs = list((old or {}).get("runs", []))
-        info = run_info(command, packages=("casadi", "numpy", "cv2"))
+        info = run_info(command, packages=RECORDED_PACKAGES)
         run = {"started": utc_timestamp(), **{k: info[k] for k in ("command", "machine", "git", "versions")},
                "executor": executor, "workers": int(workers),
                "shards_generated": 0, "images_generated": 0, "wall_s": 0.0, "images_per_s": None}

@@ -14,6 +14,7 @@ import argparse
 from pathlib import Path
 
 from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
+from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.evaluation.evaluate import LANE_MARGIN, VARIANT_SPECS
 
 __all__ = ["ASSETS", "MESSAGES", "add_evaluate_arguments", "check_evaluate_arguments", "run_evaluate",
@@ -88,7 +89,7 @@ def add_bias_arguments(p: argparse.ArgumentParser) -> None:
 def run_bias(args) -> int:
     """Closed-loop estimate error of d by true d, for the dCBF variant and ground truth of each checkpoint."""
     from examples.vehicle.evaluation.bias import d_bias_by_bin
-    from examples.vehicle.evaluation.report import RECORDED_PACKAGES, format_number
+    from examples.vehicle.evaluation.report import format_number
     from examples.vehicle.evaluation.vision import VisionController
     from examples.vehicle.learn.train import load_policy
     from examples.vehicle.sim.scenarios import sample_scenarios

@@ -11,7 +11,7 @@ import numpy as np
 
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
-from examples.vehicle.constants import DISK_RADIUS
+from examples.vehicle.constants import DISK_RADIUS, RECORDED_PACKAGES
 from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import PAPER_TABLE_1, VARIANT_SPECS, evaluate_variant
 from examples.vehicle.evaluation.vision import VisionController
@@ -24,9 +24,8 @@ from examples.vehicle.sim.scenarios import sample_scenarios
 from examples.vehicle.sim.simulate import simulate
 from hocbf._provenance import markdown_lines, run_info
 
-__all__ = ["RECORDED_PACKAGES", "format_paper_table", "format_number", "evaluate_all"]
+__all__ = ["format_paper_table", "format_number", "evaluate_all"]
 
-RECORDED_PACKAGES = ("torch", "casadi", "numpy", "cv2")   #: versions recorded with the results
 
 
 def format_paper_table(summaries: dict) -> str:

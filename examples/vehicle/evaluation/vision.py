@@ -121,7 +121,7 @@ class VisionController:
 
 def _with_feasibility(constraints):
     """The rows plus the obstacle row's feasibility CBF under the actuator bounds (smooth log-sum-exp form: the
-    signs of ``L_g L_f b`` change over the road, see :mod:`feasibility.vehicle`)."""
+    signs of ``L_g L_f b`` change over the road, see :mod:`examples.vehicle.feasibility_rows`)."""
     from feasibility import enlarge
 
     return enlarge(constraints, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0).constraints

@@ -15,13 +15,13 @@ import time
 from pathlib import Path
 
 from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
+from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.learn.estimator import ESTIMATOR_NAMES, NETWORK_DEPTH, results_markdown, train_estimator
 
 __all__ = ["TRAIN_KEYS", "MESSAGES", "add_estimator_arguments", "check_estimator_arguments", "run_estimator",
            "add_train_arguments", "check_train_arguments", "run_train"]
 
 TRAIN_KEYS = ("none", "dcbf")
-_PACKAGES = ("torch", "casadi", "numpy", "cv2")   #: versions recorded with the results
 
 MESSAGES = {   # usage errors checked over several arguments
     "fractions": "--val-fraction + --test-fraction must be < 1 (some episodes must be left to train on), got {total:g}",
@@ -142,7 +142,7 @@ def run_train(args) -> int:
     data = load_datasets(args.data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"run": run_info(getattr(args, "_command", None), packages=_PACKAGES),
+    summary = {"run": run_info(getattr(args, "_command", None), packages=RECORDED_PACKAGES),
                "data": [str(d) for d in args.data]}
     for key in args.keys:
         overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.learn.splits import train_val_test_split
 from hocbf._provenance import markdown_lines, run_info
 
@@ -266,7 +267,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
                                      for k, v in history.items()}},
         "timings_s": {"load": round(t_loaded - t_start, 1), "fit": round(t_fit - t_loaded, 1),
                       "evaluate": round(t_eval - t_fit, 1), "total": round(time.perf_counter() - t_start, 1)},
-        "run": run_info(command, packages=("torch", "numpy")),
+        "run": run_info(command, packages=RECORDED_PACKAGES),
     }
     text = json.dumps(metrics, indent=1, allow_nan=True) + "\n"
     tmp = out_dir / f".{METRICS_NAME}.tmp{os.getpid()}"

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from examples.vehicle.arguments import existing_file, integer, obstacle_range, output_dir, output_file, real
+from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.sim.report import results_markdown
 
 __all__ = ["CONTROLLERS", "make_controller", "add_simulate_arguments", "run_simulate", "add_report_arguments",
@@ -75,7 +76,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    info = run_info(getattr(args, "_command", None), packages=("casadi", "numpy"))
+    info = run_info(getattr(args, "_command", None), packages=RECORDED_PACKAGES)
     config = ScenarioConfig(n_obstacles=args.obstacles, n_disks=args.disks, road=args.road)
     t0 = time.perf_counter()
     scenarios = sample_scenarios(args.episodes, args.seed, config)
