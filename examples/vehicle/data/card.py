@@ -79,6 +79,8 @@ def _merge_ranges(entries: list[dict]) -> dict:
 
 
 def build_card(cfg: DatasetConfig, entries: dict, runs: list, created: str) -> dict:
+    """The card of ``cfg`` with the shard entries ``entries`` (index -> entry), the ``runs`` so far and the creation
+    time."""
     done = [entries[i] for i in sorted(entries)]
     counts = {k: sum(e["counts"][k] for e in done) for k in (done[0]["counts"] if done else [])}
     counts.update(shards_complete=len(done), shards_total=cfg.n_shards, episodes_total=cfg.episodes,
@@ -198,6 +200,7 @@ def previous_card(out: Path, config: DatasetConfig) -> dict | None:
 
 
 def shard_complete(out: Path, config: DatasetConfig, index: int) -> bool:
+    """Whether shard ``index`` of ``out`` is a readable shard of ``config`` (warns when other code wrote it)."""
     path = shard_path(out, index)
     if not path.exists():
         return False

@@ -19,11 +19,13 @@ __all__ = ["run_inline", "run_local", "run_ray"]
 
 
 def run_inline(cfg: DatasetConfig, pending: list[int]) -> Iterator:
+    """Shards ``pending`` computed one after the other in this process: yields ``(index, arrays, timings)``."""
     for i in pending:
         yield generate_shard(cfg, i)
 
 
 def run_local(cfg: DatasetConfig, pending: list[int], workers: int) -> Iterator:
+    """Shards ``pending`` computed by ``workers`` local processes (they die with this one), as they finish."""
     from concurrent.futures import as_completed
 
     if not pending:
@@ -42,6 +44,7 @@ def _repo_root() -> str:
 
 
 def run_ray(cfg: DatasetConfig, pending: list[int], workers: int, address: str | None) -> Iterator:
+    """Shards ``pending`` computed as Ray tasks (a fresh local instance, or the cluster at ``address``)."""
     try:
         import ray
     except ImportError:

@@ -51,11 +51,13 @@ def _umask() -> int:
 
 
 def write_shard(path: Path, arrays: dict, compress: bool) -> None:
+    """Write the shard ``arrays`` to ``path`` atomically (``compress``: ``numpy.savez_compressed``)."""
     save = np.savez_compressed if compress else np.savez
     atomic_write(path, lambda f: save(f, **arrays))
 
 
 def write_json(path: Path, data: dict) -> None:
+    """Write ``data`` to ``path`` as JSON atomically (NaN refused)."""
     text = json.dumps(data, indent=1, sort_keys=False, allow_nan=False) + "\n"
     atomic_write(path, lambda f: f.write(text.encode()))
 
@@ -80,6 +82,7 @@ def directory_lock(directory: Path):
 
 
 def sha256_of(path: Path) -> str:
+    """Hex SHA-256 of the file at ``path``."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):

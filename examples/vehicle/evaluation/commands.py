@@ -29,6 +29,7 @@ MESSAGES = {   # usage errors checked over several arguments
 
 
 def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``evaluate`` command."""
     p.add_argument("--checkpoints", type=existing_dir, default=ASSETS,
                    help="directory with policy_none.pt and policy_dcbf.pt")
     p.add_argument("--variants", nargs="+", default=list(VARIANT_SPECS), choices=list(VARIANT_SPECS))
@@ -41,6 +42,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_evaluate_arguments(args) -> str | None:
+    """The ``evaluate`` arguments together: a usage error message (a checkpoint the variants need is missing)."""
     keys = dict.fromkeys(VARIANT_SPECS[v][0] for v in args.variants)
     missing = [str(args.checkpoints / f"policy_{k}.pt") for k in keys
                if not (args.checkpoints / f"policy_{k}.pt").is_file()]
@@ -48,6 +50,7 @@ def check_evaluate_arguments(args) -> str | None:
 
 
 def run_evaluate(args) -> int:
+    """Run the ``evaluate`` command (:func:`~examples.vehicle.evaluation.report.evaluate_all`); returns 0."""
     from examples.vehicle.evaluation.report import evaluate_all
 
     evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
@@ -56,6 +59,7 @@ def run_evaluate(args) -> int:
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``demo`` command."""
     p.add_argument("--out", type=output_dir, default=Path("out/demo"))
     p.add_argument("--episodes", type=integer(1), default=20)
     p.add_argument("--steps", type=integer(1), default=100)
@@ -70,6 +74,7 @@ def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
 
 
 def run_demo(args) -> int:
+    """Run the ``demo`` command: every variant of the shipped policies on evaluation seed 1000; returns 0."""
     from examples.vehicle.evaluation.report import evaluate_all
 
     evaluate_all(ASSETS, list(VARIANT_SPECS), args.episodes, args.steps, 1000, args.workers, args.out,
@@ -79,6 +84,7 @@ def run_demo(args) -> int:
 
 
 def add_bias_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``bias`` command."""
     p.add_argument("checkpoints", nargs="+", type=existing_file, help="policy_dcbf.pt files to compare")
     p.add_argument("--episodes", type=integer(1), default=40)
     p.add_argument("--seed", type=integer(0), default=1000)

@@ -102,6 +102,7 @@ def run_estimator(args: argparse.Namespace) -> int:
 
 
 def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``train`` command."""
     p.add_argument("--data", type=existing_dir, required=True, nargs="+",
                    help="dataset directories written by `generate` (several are concatenated)")
     p.add_argument("--out", type=output_dir, required=True, help="directory for policy_<key>.pt and training.json")
@@ -123,6 +124,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_train_arguments(args) -> str | None:
+    """The ``train`` arguments together: a usage error message (``--init`` lacks a checkpoint), or None."""
     if args.init is not None:
         missing = [str(args.init / f"policy_{k}.pt") for k in args.keys if not (args.init / f"policy_{k}.pt").is_file()]
         if missing:
@@ -131,6 +133,7 @@ def check_train_arguments(args) -> str | None:
 
 
 def run_train(args) -> int:
+    """Run the ``train`` command: one policy per ``--keys``, then ``training.json``; returns 0."""
     import torch
 
     from examples.vehicle.data.loader import load_datasets

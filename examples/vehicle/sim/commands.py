@@ -29,6 +29,7 @@ CONTROLLERS = ("nmpc", "nominal", "filtered")
 
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``simulate`` command."""
     p.add_argument("--controller", nargs="+", choices=CONTROLLERS, default=["filtered"],
                    help="controllers to run on the same scenarios (default: filtered)")
     p.add_argument("--episodes", type=integer(1), default=100, help="number of episodes (default 100)")
@@ -68,6 +69,7 @@ def make_controller(name: str, args: argparse.Namespace):
 
 
 def run_simulate(args: argparse.Namespace) -> int:
+    """Run the ``simulate`` command: every ``--controller`` on the same scenarios, then the files; returns 0."""
     from examples.vehicle.sim import metrics as mx
     from examples.vehicle.sim import plots
     from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
@@ -107,6 +109,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 
 def add_report_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``report`` command."""
     p.add_argument("metrics", nargs="+", type=existing_file, help="metrics.json files written by simulate")
     p.add_argument("--out", type=output_file, required=True, help="markdown file to write")
     p.add_argument("--title", default="Vehicle closed-loop results")
@@ -114,6 +117,7 @@ def add_report_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_report(args: argparse.Namespace) -> int:
+    """Run the ``report`` command: the markdown of the ``metrics.json`` files (and notes); returns 0."""
     text = results_markdown(args.metrics, args.title)
     if args.note:
         text += "\n".join(args.note) + "\n"
