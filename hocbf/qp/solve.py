@@ -164,9 +164,10 @@ def _take(c: Canonical, idx: torch.Tensor):
 
 
 def _capped_weights(c: Canonical, idx: torch.Tensor, weight: float) -> torch.Tensor:
-    """Per-row weights (n, m) of the relaxation retry: ``weight`` capped where ``weight ||g_i||^2 / lambda_min(H)``
+    """Per-row weights (n, m) of the relaxation: ``weight``, capped where ``weight ||g_i||^2 / lambda_min(H)``
     exceeds :data:`MAX_RELAX_RATIO` (there the slack barely moves the row in the metric of ``H`` and the relaxed QP
-    is numerically degenerate; the cap keeps the least-violation point to about ``1 / MAX_RELAX_RATIO`` relative)."""
+    is numerically degenerate; the cap keeps the least-violation point to about ``1 / MAX_RELAX_RATIO`` relative,
+    all that float64 resolves, and deterministic)."""
     H, _, G, *_ = (t.to(torch.float64) for t in _take(c, idx)[:3])
     lam_min = torch.linalg.eigvalsh(0.5 * (H + H.mT))[:, :1]
     ratio = weight * (G * G).sum(-1) / lam_min
@@ -255,10 +256,10 @@ def solve_qp(
 
         (equivalently the objective plus ``relax_weight/2 * sum_i max(0, g_i^T u - h_i)^2``; the box stays
         hard), differentiable through its own KKT system; ``"flag"`` reports them as ``INFEASIBLE``,
-        ``"relax"`` as ``RELAXED``. Where ``relax_weight ||g_i||^2 / lambda_min(H)`` is so large that this
-        relaxation does not solve to a verified optimum, it is solved once more with that row's weight capped
-        at the ratio :data:`MAX_RELAX_RATIO` (what float64 resolves); if that fails too the instance is
-        ``INACCURATE``. Feasible instances are always solved exactly as posed.
+        ``"relax"`` as ``RELAXED``. Each row's weight is capped where ``relax_weight ||g_i||^2 /
+        lambda_min(H)`` exceeds :data:`MAX_RELAX_RATIO` (as :class:`~hocbf.SafetyFilter` does: beyond it float64
+        does not resolve the weighted problem); a relaxation that still does not verify is ``INACCURATE``.
+        The relaxation is solved in float64. Feasible instances are always solved exactly as posed.
     relax_weight : float
         Weight of the squared violation in the relaxation (absolute, in units of the objective).
     tol : float, optional
@@ -342,13 +343,8 @@ def solve_qp(
                                                             which=format_indices(inacc)))
     elif bad.any():
         idx = bad.nonzero().flatten()
-        u_r, s_r, lam_r, lam_b, act_r, st_r = _relax(c, idx, float(relax_weight), tol, max_iter)
-        retry = (st_r != Status.OPTIMAL).nonzero().flatten()
-        if retry.numel():  # a numerically degenerate relaxation: once more with the row weights capped
-            weights = _capped_weights(c, idx[retry], float(relax_weight))
-            again = _relax(c, idx[retry], weights, tol, max_iter)
-            u_r, s_r, lam_r, lam_b, act_r, st_r = (t.index_put((retry,), t2) for t, t2 in zip(
-                (u_r, s_r, lam_r, lam_b, act_r, st_r), again))
+        weights = _capped_weights(c, idx, float(relax_weight))
+        u_r, s_r, lam_r, lam_b, act_r, st_r = _relax(c, idx, weights, tol, max_iter)
         u = u.index_put((idx,), u_r)
         slack = slack.index_put((idx,), s_r)
         lam_rows = lam_rows.index_put((idx,), lam_r)
