@@ -62,7 +62,9 @@ class BarrierLayer(torch.nn.Module):
         Evaluate the rows and solve in this dtype (e.g. ``torch.float64`` for a float32 network); ``u`` is
         returned in the dtype of ``u_ref``.
     check_penalties : bool
-        Raise :class:`~hocbf.errors.PenaltyError` when a penalty is not strictly positive.
+        Raise :class:`~hocbf.errors.PenaltyError` when a penalty is not strictly positive. This is the layer's own
+        check, for custom evaluators; the evaluators of a :class:`hocbf.ConstraintSet` always check their
+        penalties too (a non-positive penalty flips the safety condition), whatever this flag says.
 
     Shape:
         - x: ``(B, n)``
