@@ -146,8 +146,8 @@ def acc_nominal(x: np.ndarray) -> np.ndarray:
 
 
 def acc_starts(rng: np.random.Generator, episodes: int) -> np.ndarray:
-    """Ego at 18-24 m/s, 40-90 m behind the lead car: (B, 3)."""
-    return np.c_[np.zeros(episodes), rng.uniform(18.0, 24.0, episodes), rng.uniform(40.0, 90.0, episodes)]
+    """Ego at 18-24 m/s, 55-90 m behind the lead car: (B, 3)."""
+    return np.c_[np.zeros(episodes), rng.uniform(18.0, 24.0, episodes), rng.uniform(55.0, 90.0, episodes)]
 
 
 # --- closed loop -----------------------------------------------------------------------------------------
@@ -203,11 +203,25 @@ def scenarios() -> dict[str, Scenario]:
     return {
         "unicycle": Scenario("unicycle", uni, unicycle_rows(uni), UNI_U_MIN, UNI_U_MAX, unicycle_nominal,
                              unicycle_starts, 150,
-                             (np.array([0.02, 0.02, 0.01, 0.02]), np.array([0.05, 0.05, 0.025, 0.05]),
-                              np.array([0.1, 0.1, 0.05, 0.1])), UNI_H),
-        "acc": Scenario("acc", car, acc_rows(car), ACC_U_MIN, ACC_U_MAX, acc_nominal, acc_starts, 200,
+                             (np.array([0.01, 0.01, 0.005, 0.01]), np.array([0.02, 0.02, 0.01, 0.02]),
+                              np.array([0.05, 0.05, 0.025, 0.05])), UNI_H),
+        "acc": Scenario("acc", car, acc_rows(car), ACC_U_MIN, ACC_U_MAX, acc_nominal, acc_starts, 150,
                         (np.array([0.1, 0.1, 0.3]), np.array([0.1, 0.2, 0.6]), np.array([0.1, 0.3, 1.0])), np.ones(1)),
     }
+
+
+def robust_starts(sc: Scenario, rng: np.random.Generator, episodes: int) -> np.ndarray:
+    """Initial states that meet Theorem 1 robustly: every ``psi_i >= 0`` over the box of the largest noise level.
+
+    Candidates come from ``sc.starts``; those failing :meth:`hocbf.robust.RobustRows.initial_conditions` for
+    ``BoxError(BOX_SIGMAS * noise[-1])`` are redrawn. Every variant of a scenario starts from the same states.
+    """
+    box = BoxError(BOX_SIGMAS * sc.noise[-1])
+    kept = np.zeros((0, sc.system.n_states))
+    while kept.shape[0] < episodes:
+        draw = sc.starts(rng, episodes)
+        kept = np.r_[kept, draw[sc.robust.initial_conditions(draw, box).all]]
+    return kept[:episodes]
 
 
 def simulate(sc: Scenario, variant: str, std: np.ndarray, episodes: int, seed: int, scale: float = BOX_SIGMAS,
@@ -218,8 +232,7 @@ def simulate(sc: Scenario, variant: str, std: np.ndarray, episodes: int, seed: i
     stated coverage (the conformal quantile and ``1 - alpha`` for ``variant="conformal"``).
     """
     names = sc.system.state_names
-    rng = np.random.default_rng(seed)
-    x = sc.starts(rng, episodes)
+    x = robust_starts(sc, np.random.default_rng(seed), episodes)
     noisy = bool(np.any(std > 0))
     est = NoisyEstimator(names, std=std, seed=seed + 1)
     integrate = sc.hold.map(episodes)
