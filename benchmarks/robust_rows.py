@@ -20,7 +20,8 @@ filters the nominal control with one of:
 * ``gaussian``: the linearised chance constraint at confidence 0.999 per step plus the sampled-data margin over
   ``x_hat +- 3.09 sigma``.
 
-Run ``python -m benchmarks.robust_rows [--episodes 1000]``; results go to ``benchmarks/ROBUST_ROWS_RESULTS.md``.
+Run ``python -m benchmarks.robust_rows [--episodes 1000]``; results go to
+``docs/results/benchmarks/ROBUST_ROWS_RESULTS.md`` (:data:`benchmarks.RESULTS_DIR`).
 The system definitions here are also what the tests of these modules use.
 """
 
@@ -40,6 +41,7 @@ from statistics import NormalDist
 import casadi as ca
 import numpy as np
 
+from benchmarks import RESULTS_DIR
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.robust import RobustRows
 from hocbf.sampled import SampledDataMargin
@@ -47,7 +49,7 @@ from hocbf.uncertainty import BoxError, GaussianError, estimate_states
 from perception import NoisyEstimator, Observation
 from perception.conformal import audit_episodes, calibrate_episodes, wilson_interval
 
-RESULTS = Path(__file__).with_name("ROBUST_ROWS_RESULTS.md")
+RESULTS = RESULTS_DIR / "ROBUST_ROWS_RESULTS.md"
 
 DT = 0.1           #: control period (s), the zero-order hold
 DT_SIM = 1e-3      #: integration step of the true system (s)
