@@ -67,6 +67,7 @@ from hocbf.errors import (
     UncertaintyError,
 )
 from hocbf.interval import IntervalFunction
+from hocbf.sampled import HoldBounds
 from hocbf.system import pack_named
 from hocbf.uncertainty import BoxError, ErrorModel, GaussianError
 
@@ -690,8 +691,6 @@ class RobustRows:
         return RobustResult(u, status, lower, held, nominal, form)
 
     def _check_hold(self, hold, B: int) -> None:
-        from hocbf.sampled import HoldBounds
-
         if hold is None:
             return
         if not isinstance(hold, HoldBounds):
