@@ -1,4 +1,6 @@
-"""Feasibility CBFs on the classic ACC benchmarks and on the vehicle obstacle row (DESIGN 3.4 and 4).
+"""Feasibility CBFs on the classic ACC benchmarks and on the vehicle obstacle row.
+
+Feasibility constraints after Xiao, Belta and Cassandras (Automatica 2022); the ACC of Ames et al. (2014).
 
 (a) HOCBF ACC (Xiao & Belta): ``b = z - 10`` (relative degree 2, p1 = p2 = 1), ``-c_d m g <= u <= 0.4 m g``,
     desired 24 m/s, dt = 0.1 s zero-order hold. The plain CLF-HOCBF-QP turns infeasible near t = 7.5-8 s when
@@ -11,8 +13,8 @@
 (c) Vehicle obstacle HOCBF under ``|a| <= 7``, ``|omega| <= 1`` over the states a closed loop visits, and its
     (smooth) feasibility CBF.
 
-Prints a table, writes plots and ``feasibility/RESULTS.md``. Run
-``python -m examples.acc_feasibility [--out out/feasibility] [--results feasibility/RESULTS.md]``.
+Prints a table, writes plots and ``docs/results/feasibility/RESULTS.md``. Run
+``python -m examples.acc_feasibility [--out out/feasibility] [--results docs/results/feasibility/RESULTS.md]``.
 
 The HOCBF ACC model is ``examples.acc_models.hocbf_acc``; the optimal-decay setting is built here (lead speed
 16 m/s) from ``examples.acc_models.acc_system``. The initial gap of (b), 100 m, follows the classic ACC setup.
@@ -21,9 +23,6 @@ The HOCBF ACC model is ``examples.acc_models.hocbf_acc``; the optimal-decay sett
 from __future__ import annotations
 
 import argparse
-import datetime
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -32,6 +31,7 @@ import numpy as np
 import feasibility as fz
 from examples.acc_models import GRAVITY, MASS, ACCModel, acc_system, drag, hocbf_acc
 from hocbf import HOCBF, ConstraintSet
+from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.clf import CLF
 from hocbf.filter import SafetyFilter
 
@@ -206,7 +206,7 @@ def _fmt_t(t):
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/feasibility", help="folder for the plots")
-    parser.add_argument("--results", default="feasibility/RESULTS.md", help="results file (Markdown)")
+    parser.add_argument("--results", default="docs/results/feasibility/RESULTS.md", help="results file (Markdown)")
     parser.add_argument("--no-vehicle", action="store_true", help="skip (c)")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -259,7 +259,7 @@ def main(argv=None) -> dict:
     print("  " + why_text)
     init = fz.check_initial_conditions(fail_enl.constraints, fail_model.x0)
     print("  " + init.describe())
-    # b_F symbolic vs hand derivation (DESIGN 3.4) at c_d = 0.30
+    # b_F symbolic vs hand derivation (the feasibility constraint of the ACC row) at c_d = 0.30
     model = hocbf_acc(c_a=C_A, c_d=0.30)
     fc = fz.feasibility_constraint(model.cbf, _box(model))
     print(f"  b_F (symbolic, corner form) = {fc.expr}")
@@ -322,12 +322,14 @@ def main(argv=None) -> dict:
     # ----- (c) -----
     if not args.no_vehicle:
         print("(c) vehicle obstacle HOCBF under |a| <= 7, |omega| <= 1")
+        from examples.vehicle.feasibility_rows import vehicle_obstacle_feasibility, vehicle_region
+
         obs, lanes = vehicle_rows()
-        veh = fz.vehicle_obstacle_feasibility(obs, lanes, lse_tolerance=LSE_TOLERANCE, n_samples=20000,
+        veh = vehicle_obstacle_feasibility(obs, lanes, lse_tolerance=LSE_TOLERANCE, n_samples=20000,
                                               certify=False)
         obs_fixed = _fixed_penalty_obstacle()
-        fixed = fz.vehicle_obstacle_feasibility(
-            obs_fixed, (), region=fz.vehicle_region(obs_fixed, disk_d=6.25), lse_tolerance=LSE_TOLERANCE,
+        fixed = vehicle_obstacle_feasibility(
+            obs_fixed, (), region=vehicle_region(obs_fixed, disk_d=6.25), lse_tolerance=LSE_TOLERANCE,
             n_samples=20000, certify=True, max_cells=40000)
         results["c"] = (veh, fixed)
         print(veh.report.summary())
@@ -336,10 +338,11 @@ def main(argv=None) -> dict:
         md += [
             "## (c) Vehicle obstacle HOCBF under |a| <= 7 m/s^2, |omega| <= 1 rad/s", "",
             "Layer model of `examples.vehicle.model`, obstacle disk r = 7.9 m, region = the states a closed loop "
-            "visits (`feasibility.vehicle_region`): s - s_c in [-20, 40] m, d in [-2, 2] m, mu in [-0.5, 0.5] rad, "
+            "visits (`examples.vehicle.feasibility_rows.vehicle_region`): s - s_c in [-20, 40] m, d in [-2, 2] m, "
+            "mu in [-0.5, 0.5] rad, "
             "v in [0, 15] m/s, delta in [-0.75, 0.75] rad, disk centre d_c in [6, 6.5] m, kappa = 0, dCBF penalties "
             "p1, p2 in [0.2, 4] (the network's 4 sigmoid range). Call "
-            "`feasibility.vehicle_obstacle_feasibility(obstacle_row, lane_rows)` from the case study; "
+            "`examples.vehicle.feasibility_rows.vehicle_obstacle_feasibility(obstacle_row, lane_rows)`; "
             "`result.enlargement.constraints` is the ConstraintSet with the feasibility CBF for the SafetyFilter.", "",
             _vehicle_table(veh, fixed), "", "```", veh.report.summary(), "",
             "Fixed penalties p1 = p2 = 1, d_c = 6.25 m:",
@@ -347,14 +350,11 @@ def main(argv=None) -> dict:
         ]
 
     elapsed = time.time() - t_start
-    cli = list(argv if argv is not None else sys.argv[1:])
+    info = run_info(command_line("python -m examples.acc_feasibility", argv), packages=("numpy", "casadi", "scipy"))
     head = [
         "# Feasibility CBF benchmarks", "",
         "Written by `examples/acc_feasibility.py`; every number below comes from that run.", "",
-        f"- command: `{' '.join(['python -m examples.acc_feasibility', *cli])}`",
-        f"- date: {datetime.datetime.now().isoformat(timespec='seconds')}",
-        f"- machine: {platform.machine()} {platform.system()}, Python {platform.python_version()}; "
-        f"wall time {elapsed:.1f} s", "",
+        *markdown_lines(info), f"- wall time: {elapsed:.1f} s", "",
     ]
     md += ["## Figures", ""] + [f"- `{p}`: {c}" for p, c in figures] + [""]
     res_path = Path(args.results)

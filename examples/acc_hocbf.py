@@ -3,7 +3,7 @@
 Prints the HOCBF constraint terms, then simulates the CLF-HOCBF-QP (dt = 0.1 s, zero-order hold, p1 = p2 = 1,
 desired 24 m/s, ``-c_d m g <= u <= 0.4 m g``) for several braking limits ``c_d``. With too little braking
 authority the HOCBF row and the force bounds become incompatible and the QP turns infeasible (about
-t = 7.5-7.9 s for ``c_d`` in [0.20, 0.35], DESIGN 4); the feasibility package's feasibility CBF removes that.
+t = 7.5-7.9 s for ``c_d`` in [0.20, 0.35]); the feasibility package's feasibility CBF removes that.
 Run ``python -m examples.acc_hocbf [--cd 0.2 0.3 0.4]``.
 """
 

@@ -1,4 +1,6 @@
-"""Adaptive cruise control models (DESIGN 4, classic CBF benchmarks), importable by examples and tests.
+"""Adaptive cruise control models, importable by examples and tests.
+
+The classic CBF benchmarks of Ames et al. (2014) and Xiao and Belta (2019).
 
 State ``x = (p, v, z)``: ego position (m), ego speed (m/s), gap to the lead car (m). Control ``u``: wheel
 force (N). Dynamics ``p' = v``, ``v' = (u - F_r(v)) / m``, ``z' = v0 - v`` with rolling/aerodynamic
@@ -145,7 +147,8 @@ def hocbf_acc(c_a: float = 0.4, c_d: float = 0.3, penalties=(1.0, 1.0), class_k:
 
     Notes
     -----
-    The row is ``F_r/m - u/m + (p1 + p2)(v0 - v) + p1 p2 (z - l_0) >= 0`` for the linear choice (DESIGN 3.4).
+    The row is ``F_r/m - u/m + (p1 + p2)(v0 - v) + p1 p2 (z - l_0) >= 0`` for the linear choice
+    (Xiao, Belta and Cassandras, Automatica 2022).
     """
     if class_k not in ("linear", "quadratic"):
         raise ValueError(f"class_k must be 'linear' or 'quadratic', got {class_k!r}")

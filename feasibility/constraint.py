@@ -1,4 +1,6 @@
-"""The feasibility constraint ``b_F(x, theta) >= 0`` of an HOCBF row under box control bounds (DESIGN 3.4).
+"""The feasibility constraint ``b_F(x, theta) >= 0`` of an HOCBF row.
+
+After Xiao, Belta and Cassandras (Automatica 2022), under box control bounds.
 
 For a row ``a(x) u + c(x) >= 0`` and a box ``[u_min, u_max]`` a feasible ``u`` exists iff
 

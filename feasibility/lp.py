@@ -3,7 +3,7 @@
 Both margins are LPs ``max t s.t. G [u; t] <= h`` in ``q + 1`` variables whose feasible set is pointed and
 bounded above in ``t``, so the optimum is a vertex: for ``q <= 3`` every vertex (a choice of ``q + 1`` active
 constraints) is computed at once for the whole batch and the best feasible one kept (exact, vectorised,
-branch-free, like the exact QP of DESIGN 3.3). Larger ``q`` falls back to HiGHS (``scipy.optimize.linprog``)
+branch-free, like the exact QP of :mod:`hocbf.qp.exact`). Larger ``q`` falls back to HiGHS (``scipy.optimize.linprog``)
 one instance at a time.
 
 * **slack margin** ``s*(x) = max_{u in box} min_i w_i (a_i u + c_i)`` (units of the rows times ``w``): the QP is

@@ -32,7 +32,7 @@ def test_acc_main_prints_terms_and_saves_the_plot(tmp_path, capsys):
 
 
 def test_hocbf_acc_terms_match_design_formula():
-    """DESIGN 3.4: the row is F_r/M - u/M + (p1 + p2)(v0 - v) + p1 p2 (z - l0) >= 0."""
+    """Hand derivation: the row is F_r/M - u/M + (p1 + p2)(v0 - v) + p1 p2 (z - l0) >= 0."""
     import casadi as ca
 
     p1, p2 = 0.7, 1.3
@@ -52,7 +52,7 @@ def test_hocbf_acc_terms_match_design_formula():
 
 @pytest.mark.parametrize("c_d, window", [(0.2, (7.3, 8.0)), (0.3, (7.3, 8.0)), (0.35, (7.3, 8.0)), (0.4, None)])
 def test_hocbf_acc_infeasibility_times(c_d, window):
-    """DESIGN 4: the plain HOCBF-QP turns infeasible at about 7.5-7.9 s for c_d in [0.20, 0.35]."""
+    """Published (Xiao et al. 2022): the plain HOCBF-QP turns infeasible at about 7.5-7.9 s for c_d in [0.20, 0.35]."""
     run = acc_hocbf.simulate(hocbf_acc(c_d=c_d))
     if window is None:
         assert run["first_infeasible"] is None and run["b"].min() >= 0.0

@@ -1,4 +1,7 @@
-"""The ACC benchmarks of DESIGN 4 reproduce: plain QP infeasible, feasibility CBF feasible, and why it stops helping."""
+"""The ACC benchmarks of Xiao, Belta and Cassandras (2022) reproduce.
+
+The plain QP turns infeasible, the feasibility CBF stays feasible, and the tests say why it stops helping.
+"""
 
 import numpy as np
 import pytest

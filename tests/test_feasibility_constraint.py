@@ -1,4 +1,4 @@
-"""Symbolic feasibility constraint b_F: ACC hand derivation (DESIGN 3.4), corners, signs, smooth form, errors."""
+"""Symbolic feasibility constraint b_F: ACC hand derivation, corners, signs, smooth form, errors."""
 
 import casadi as ca
 import numpy as np
@@ -17,7 +17,7 @@ def acc_box(model):
 
 
 def hand_bF(v, z, c_d, p1, p2, l0=10.0):
-    """DESIGN 3.4: b_F = F_r/M + c_d g + (p1 + p2)(v_p - v) + p1 p2 (z - l_0)."""
+    """Hand derivation: b_F = F_r/M + c_d g + (p1 + p2)(v_p - v) + p1 p2 (z - l_0)."""
     fr = F0 + F1 * v + F2 * v**2
     return fr / MASS + c_d * GRAVITY + (p1 + p2) * (LEAD_SPEED - v) + p1 * p2 * (z - l0)
 

@@ -1,4 +1,4 @@
-"""Implicit differentiation of a QP at its active set, as a ``torch.autograd.Function`` (DESIGN 3.3).
+"""Implicit differentiation of a QP at its active set, as a ``torch.autograd.Function`` (Amos and Kolter, OptNet, 2017).
 
 At a solution ``u`` with active rows ``A`` and multipliers ``lam`` the KKT system is
 ``H u + F + G_A^T lam_A = 0``, ``G_A u = h_A``. For an upstream gradient ``g = dL/du`` solve
