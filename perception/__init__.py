@@ -13,7 +13,16 @@ Example
 """
 
 from perception.base import Estimate, Estimator, Observation
-from perception.errors import NotFittedError, ObservationError, PerceptionError
+from perception.conformal import (
+    ConformalBound,
+    CoverageAudit,
+    audit,
+    audit_episodes,
+    calibrate,
+    calibrate_episodes,
+    wilson_interval,
+)
+from perception.errors import CalibrationError, NotFittedError, ObservationError, PerceptionError
 from perception.ground_truth import GroundTruthEstimator
 from perception.learned import LearnedEstimator
 from perception.noisy import NoisyEstimator
@@ -28,4 +37,12 @@ __all__ = [
     "PerceptionError",
     "ObservationError",
     "NotFittedError",
+    "CalibrationError",
+    "ConformalBound",
+    "CoverageAudit",
+    "calibrate",
+    "calibrate_episodes",
+    "audit",
+    "audit_episodes",
+    "wilson_interval",
 ]

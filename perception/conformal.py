@@ -32,7 +32,7 @@ from typing import NamedTuple
 import numpy as np
 
 from perception.base import _names
-from perception.errors import PerceptionError
+from perception.errors import CalibrationError
 
 __all__ = ["ConformalBound", "CoverageAudit", "CalibrationError", "calibrate", "calibrate_episodes", "audit",
            "audit_episodes", "scores", "wilson_interval", "MESSAGES"]
@@ -60,10 +60,6 @@ MESSAGES = {
     "bound_names": "the estimate names {got}, the bound was calibrated for {expected}",
     "n": "n must be an int >= 0 and successes an int in [0, n], got successes={s!r}, n={n!r}",
 }
-
-
-class CalibrationError(PerceptionError, ValueError):
-    """Calibration data or levels are unusable (NaN, negative std, too few scores, alpha outside (0, 1))."""
 
 
 def _level(value, key: str) -> float:

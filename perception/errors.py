@@ -3,7 +3,7 @@
 Each subclasses the built-in a caller would catch anyway (``except ValueError`` keeps working).
 """
 
-__all__ = ["PerceptionError", "ObservationError", "NotFittedError"]
+__all__ = ["PerceptionError", "ObservationError", "NotFittedError", "CalibrationError"]
 
 
 class PerceptionError(Exception):
@@ -16,3 +16,7 @@ class ObservationError(PerceptionError, ValueError):
 
 class NotFittedError(PerceptionError, RuntimeError):
     """A learned estimator was asked for something that needs training or calibration first."""
+
+
+class CalibrationError(PerceptionError, ValueError):
+    """Calibration data or levels are unusable (NaN, negative std, too few scores, alpha outside (0, 1))."""

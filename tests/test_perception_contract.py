@@ -75,6 +75,14 @@ def test_public_surface():
         "PerceptionError",
         "ObservationError",
         "NotFittedError",
+        "CalibrationError",
+        "ConformalBound",
+        "CoverageAudit",
+        "calibrate",
+        "calibrate_episodes",
+        "audit",
+        "audit_episodes",
+        "wilson_interval",
     }
     for name in perception.__all__:
         assert getattr(perception, name).__doc__
