@@ -9,6 +9,8 @@ from hocbf.classk import ClassK, custom, linear, power
 from hocbf.clf import CLF
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import (
+    CompileError,
+    CompileWarning,
     EnclosureError,
     HocbfError,
     InfeasibleQPError,
@@ -70,4 +72,6 @@ __all__ = [
     "UncertaintyError",
     "EnclosureError",
     "IntervalUnsupportedError",
+    "CompileError",
+    "CompileWarning",
 ]
