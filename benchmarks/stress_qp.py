@@ -71,12 +71,14 @@ __all__ = [
     "certified_gap",
     "farkas_certificate",
     "feasibility_margin",
+    "relaxation_weights",
     "relaxed_objective",
     "relaxed_reference",
     "check_optimal",
     "check_infeasible",
     "RADIUS",
     "run_qp",
+    "kernel_available",
     "QP_PATHS",
     "LinearRowsFilter",
     "filter_problem",
@@ -639,17 +641,33 @@ def feasibility_margin(P: Problem, i: int) -> float:
     return float(t / (np.abs(hn).max() + np.linalg.norm(u) + 1e-300))
 
 
-def relaxed_objective(P: Problem, u: np.ndarray, weight: float) -> np.ndarray:
-    """``f(u) + weight/2 sum_i max(0, g_i u - h_i)^2`` over the rows of ``G`` (B,)."""
+def relaxation_weights(P: Problem, weight: float) -> np.ndarray:
+    """The documented per-row weights (B, m) of the elastic relaxation for ``relax_weight = weight``.
+
+    ``weight``, divided by ``weight ||g_i||^2 / lambda_min(H) / MAX_RELAX_RATIO`` where that exceeds one (the cap of
+    :func:`hocbf.qp.solve_qp` and :class:`hocbf.SafetyFilter`, read from ``hocbf.qp.solve.MAX_RELAX_RATIO``; no cap
+    where that does not exist).
+    """
+    import hocbf.qp.solve as solve
+
+    cap = getattr(solve, "MAX_RELAX_RATIO", np.inf)
+    lam_min = np.linalg.eigvalsh(P.H)[:, :1]
+    ratio = weight * (P.G * P.G).sum(-1) / lam_min
+    return weight / np.maximum(ratio / cap, 1.0)
+
+
+def relaxed_objective(P: Problem, u: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``f(u) + sum_i w_i/2 max(0, g_i u - h_i)^2`` over the rows of ``G`` (B,), ``weights`` (B, m)."""
     hf = np.where(np.isfinite(P.h), P.h, np.inf)
     s = np.maximum(np.einsum("bmq,bq->bm", P.G, u) - hf, 0.0)
-    return objective(P, u) + 0.5 * weight * (s * s).sum(-1)
+    return objective(P, u) + 0.5 * (weights * s * s).sum(-1)
 
 
-def relaxed_reference(P: Problem, i: int, weight: float) -> np.ndarray | None:
+def relaxed_reference(P: Problem, i: int, weights: np.ndarray) -> np.ndarray | None:
     """Clarabel (tight tolerances) on the elastic relaxation of instance ``i`` in ``(u, s)``; ``None`` if unsolved.
 
-    ``min f(u) + weight/2 ||s||^2  s.t.  G u - s <= h,  lo <= u <= hi``.
+    ``min f(u) + sum_i w_i/2 s_i^2  s.t.  G u - s <= h,  lo <= u <= hi`` with ``weights`` (m,) (see
+    :func:`relaxation_weights`).
     """
     import clarabel
     import scipy.sparse as sp
@@ -657,10 +675,10 @@ def relaxed_reference(P: Problem, i: int, weight: float) -> np.ndarray | None:
     H, F, G, h, lo, hi = (a[i] for a in P)
     q = F.shape[0]
     keep = np.isfinite(h)
-    G, h = G[keep], h[keep]
+    G, h, w = G[keep], h[keep], np.asarray(weights, float)[keep]
     k = G.shape[0]
     Paug = np.zeros((q + k, q + k))
-    Paug[:q, :q], Paug[q:, q:] = H, weight * np.eye(k)
+    Paug[:q, :q], Paug[q:, q:] = H, np.diag(w)
     rows = [np.hstack((G, -np.eye(k)))]
     rhs = [h]
     for bound, sign in ((hi, 1.0), (lo, -1.0)):
@@ -763,12 +781,19 @@ FILTER_PATHS = {f"filter-{s}{'' if c == 'box' else '-ill'}": (s, c) for s in ("e
                 for c in FILTER_CONFIGS}
 
 
+def kernel_available() -> bool:
+    """Whether the compiled two-control kernel is built (a C compiler was found)."""
+    import hocbf.qp._planar_c as planar_c
+
+    return planar_c._library() is not None
+
+
 @contextlib.contextmanager
 def planar_kernel(kernel: str | None):
     """Force the two-control path: ``"c"`` (the compiled kernel, must be built), ``"torch"``, or leave it."""
     import hocbf.qp._planar_c as planar_c
 
-    if kernel == "c" and planar_c._library() is None:
+    if kernel == "c" and not kernel_available():
         raise RuntimeError("the compiled two-control kernel is not available (no C compiler)")
     if kernel != "torch":
         yield

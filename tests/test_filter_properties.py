@@ -39,6 +39,7 @@ from benchmarks.stress_qp import (
     h_norm,
     make_family,
     objective_scale,
+    relaxation_weights,
     relaxed_objective,
     relaxed_reference,
 )
@@ -61,18 +62,23 @@ KNOWN_FAILURES: dict[tuple, str] = {}
 def _cases(test: str, combos, fast=lambda combo: True):
     """Parameters ``(*combo, budget)``: a ``slow`` variant of every combination and a fast one where ``fast(combo)``.
 
-    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of the combination not yet fixed (the
-    examples are derandomized, so a strict xfail turns into a failure exactly when the bug is fixed).
+    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of ``(test, *combo)`` not yet fixed, the
+    slow one alone where it names ``(test, *combo, "slow")`` (the examples are derandomized, so a strict xfail turns
+    into a failure exactly when the bug is fixed).
     """
     out = []
     for combo in combos:
         reason = KNOWN_FAILURES.get((test, *combo))
-        xfail = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+        slow_reason = reason or KNOWN_FAILURES.get((test, *combo, "slow"))
         name = "-".join(str(k) for k in combo)
         if fast(combo):
-            out.append(pytest.param(*combo, FAST, marks=xfail, id=f"{name}-fast"))
-        out.append(pytest.param(*combo, SLOW, marks=[pytest.mark.slow, *xfail], id=f"{name}-slow"))
+            out.append(pytest.param(*combo, FAST, marks=_xfail(reason), id=f"{name}-fast"))
+        out.append(pytest.param(*combo, SLOW, marks=[pytest.mark.slow, *_xfail(slow_reason)], id=f"{name}-slow"))
     return out
+
+
+def _xfail(reason: str | None) -> list:
+    return [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
 
 
 _FILTERS: dict[tuple, LinearRowsFilter] = {}
@@ -191,11 +197,12 @@ def test_filter_modes_relaxation_and_raise(solver, family, budget):
             found += _result_violations(P, i, r_relax, family)
             if r_relax.status != "relaxed":
                 continue
-            ref = relaxed_reference(P, i, RELAX_WEIGHT)
+            w = relaxation_weights(P.take(slice(i, i + 1)), RELAX_WEIGHT)
+            ref = relaxed_reference(P, i, w[0])
             if ref is None:
                 continue
             one = P.take(slice(i, i + 1))
-            J, J_ref = (float(relaxed_objective(one, x[None], RELAX_WEIGHT)[0]) for x in (r_relax.u, ref))
+            J, J_ref = (float(relaxed_objective(one, x[None], w)[0]) for x in (r_relax.u, ref))
             scale = float(objective_scale(one, ref[None])[0]) + abs(J_ref)
             if J - J_ref > 1e-7 * scale:
                 found.append(f"[{i}] relaxed u={r_relax.u.tolist()} is not the relaxation's minimiser: J(u) - J(ref) "

@@ -50,12 +50,14 @@ from benchmarks.stress_qp import (
     farkas_certificate,
     feasibility_margin,
     h_norm,
+    kernel_available,
     make_family,
     objective,
     objective_scale,
     planted_degenerate,
     rational_qp,
     relative_excess,
+    relaxation_weights,
     relaxed_objective,
     relaxed_reference,
     run_qp,
@@ -76,23 +78,31 @@ PATH_CASES = [("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3)] 
 FAST_PATHS = {("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3), ("general", 2), ("general", 6)}
 
 KNOWN_FAILURES: dict[tuple, str] = {}
+NO_KERNEL = pytest.mark.skipif(not kernel_available(), reason="no C compiler: the two-control kernel is not built")
 
 
 def _cases(test: str, combos, fast=lambda combo: True):
     """Parameters ``(*combo, budget)``: a ``slow`` variant of every combination and a fast one where ``fast(combo)``.
 
-    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of the combination not yet fixed (the
-    examples are derandomized, so a strict xfail turns into a failure exactly when the bug is fixed).
+    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of ``(test, *combo)`` not yet fixed, the
+    slow one alone where it names ``(test, *combo, "slow")`` (the examples are derandomized, so a strict xfail turns
+    into a failure exactly when the bug is fixed).
     """
     out = []
     for combo in combos:
         reason = KNOWN_FAILURES.get((test, *combo))
-        xfail = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+        slow_reason = reason or KNOWN_FAILURES.get((test, *combo, "slow"))
         name = "-".join(str(k) for k in combo)
+        marks = [NO_KERNEL] if combo[0] == "c-kernel" else []
         if fast(combo):
-            out.append(pytest.param(*combo, FAST, marks=xfail, id=f"{name}-fast"))
-        out.append(pytest.param(*combo, SLOW, marks=[pytest.mark.slow, *xfail], id=f"{name}-slow"))
+            out.append(pytest.param(*combo, FAST, marks=[*marks, *_xfail(reason)], id=f"{name}-fast"))
+        out.append(pytest.param(*combo, SLOW, marks=[*marks, pytest.mark.slow, *_xfail(slow_reason)],
+                                id=f"{name}-slow"))
     return out
+
+
+def _xfail(reason: str | None) -> list:
+    return [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
 
 
 def _fast_path(combo) -> bool:
@@ -356,9 +366,10 @@ RELAX_WEIGHT = 1e6
 @pytest.mark.parametrize("path,q,family,budget", _cases("relax", RELAX_COMBOS,
                                                         lambda c: _fast_small(c) and c[2] == "infeasible"))
 def test_relaxation_solves_the_documented_problem_and_modes_agree(path, q, family, budget):
-    """``relax``: RELAXED only where the QP is infeasible, inside the box, the minimiser of the documented
-    elastic problem (against Clarabel on ``(u, s)``); ``flag`` returns the same points labelled INFEASIBLE;
-    ``raise`` raises exactly when an instance is infeasible; feasible instances are identical in every mode."""
+    """``relax``: RELAXED only where the QP is infeasible, inside the box, the minimiser of the documented elastic
+    problem with its documented (capped) row weights, against Clarabel on ``(u, s)``; ``flag`` returns the same
+    points labelled INFEASIBLE; ``raise`` raises exactly when an instance is infeasible; feasible instances are
+    identical in every mode."""
     @budget
     @given(seed=SEEDS)
     def prop(seed):
@@ -384,10 +395,11 @@ def test_relaxation_solves_the_documented_problem_and_modes_agree(path, q, famil
             if not (np.isfinite(u).all() and box_excess(one, u[None])[0] <= TOL_F["float64"]):
                 found.append(f"[{i}] RELAXED u={u.tolist()} leaves the box [{P.lo[i]}, {P.hi[i]}] (the box is hard)")
                 continue
-            ref = relaxed_reference(P, i, RELAX_WEIGHT)
+            w = relaxation_weights(P.take(slice(i, i + 1)), RELAX_WEIGHT)
+            ref = relaxed_reference(P, i, w[0])
             if ref is None:
                 continue
-            J, J_ref = (float(relaxed_objective(one, x[None], RELAX_WEIGHT)[0]) for x in (u, ref))
+            J, J_ref = (float(relaxed_objective(one, x[None], w)[0]) for x in (u, ref))
             scale = float(objective_scale(one, ref[None])[0]) + abs(J_ref)
             if J - J_ref > 1e-7 * scale:
                 found.append(f"[{i}] RELAXED u={u.tolist()} is not the relaxation's minimiser: J(u) - J(ref) = "
