@@ -664,7 +664,8 @@ def relaxed_objective(P: Problem, u: np.ndarray, weights: np.ndarray) -> np.ndar
 
 
 def relaxed_reference(P: Problem, i: int, weights: np.ndarray) -> np.ndarray | None:
-    """Clarabel (tight tolerances) on the elastic relaxation of instance ``i`` in ``(u, s)``; ``None`` if unsolved.
+    """Clarabel (tight tolerances) on the elastic relaxation of instance ``i`` in ``(u, s)``; ``None`` unless it is
+    solved and its ``u`` holds the (hard) box.
 
     ``min f(u) + sum_i w_i/2 s_i^2  s.t.  G u - s <= h,  lo <= u <= hi`` with ``weights`` (m,) (see
     :func:`relaxation_weights`).
@@ -693,9 +694,10 @@ def relaxed_reference(P: Problem, i: int, weights: np.ndarray) -> np.ndarray | N
     settings.max_iter = 400
     sol = clarabel.DefaultSolver(sp.triu(sp.csc_matrix(Paug)).tocsc(), np.concatenate((F, np.zeros(k))),
                                  sp.csc_matrix(A), b, [clarabel.NonnegativeConeT(A.shape[0])], settings).solve()
-    if str(sol.status) not in ("Solved", "AlmostSolved"):
-        return None
-    return np.asarray(sol.x[:q])
+    u = np.asarray(sol.x[:q])
+    if str(sol.status) != "Solved" or box_excess(P.take(slice(i, i + 1)), u[None])[0] > TOL_F["float64"]:
+        return None  # not solved to tolerance: no evidence either way
+    return u
 
 
 # ------------------------------------------------------------------------------------------------- claims

@@ -56,7 +56,30 @@ SLOW = settings(max_examples=30, derandomize=True, **_COMMON)
 SEEDS = st.integers(0, 2**32 - 1)
 
 
-KNOWN_FAILURES: dict[tuple, str] = {}
+_CVXPY_RAISES = ("cvxpy backend, cond(H) = 1e10: SolverError in flag mode (OSQP user_limit, 'optimal, failing the "
+                 "final check', Clarabel unbounded)")
+_CVXPY_FALSE_ALARM = "cvxpy backend, cond(H) = 1e10: 'infeasible' although a point with margin 0.23 holds every row"
+#: (test, *combination[, "slow"]) -> the bug it still finds (xfail, strict); "slow" alone marks the slow variant
+KNOWN_FAILURES: dict[tuple, str] = {
+    ("sound", "casadi", "ill", "degenerate", "slow"): "daqp, cond(H) = 1e10: SolverError in flag mode (its answer "
+                                                      "breaks rows by 6e-8..2.5e-7 of their norm)",
+    ("sound", "casadi", "ill", "near_parallel", "slow"): "daqp, cond(H) = 1e10: 'optimal' objective 1.3e-6 (relative) "
+                                                         "above the exact optimum",
+    ("sound", "casadi", "ill", "scaled", "slow"): "daqp, cond(H) = 1e10: 'infeasible' although a point with margin "
+                                                  "1.5e-6 holds every row",
+    ("sound", "casadi", "ill", "large_uref", "slow"): "daqp, cond(H) = 1e10, |u_ref| ~ 1e8: 'optimal' u = (4.4, 1.5) "
+                                                      "against u* = (-1.26, -1.23)",
+    ("sound", "cvxpy", "box", "degenerate", "slow"): "cvxpy backend: SolverError in flag mode at a degenerate vertex "
+                                                     "('optimal, failing the final check')",
+    ("sound", "cvxpy", "ill", "random", "slow"): _CVXPY_FALSE_ALARM,
+    ("sound", "cvxpy", "ill", "ill_conditioned", "slow"): _CVXPY_FALSE_ALARM,
+    ("sound", "cvxpy", "ill", "scaled", "slow"): "cvxpy backend, cond(H) = 1e10: 'infeasible' although a point with "
+                                                 "margin 1.5e-6 holds every row",
+    ("sound", "cvxpy", "ill", "degenerate", "slow"): _CVXPY_RAISES,
+    ("sound", "cvxpy", "ill", "near_parallel", "slow"): _CVXPY_RAISES,
+    ("sound", "cvxpy", "ill", "tiny_gap", "slow"): _CVXPY_RAISES,
+    ("sound", "cvxpy", "ill", "large_uref", "slow"): _CVXPY_RAISES,
+}
 
 
 def _cases(test: str, combos, fast=lambda combo: True):
