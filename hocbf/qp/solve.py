@@ -84,12 +84,17 @@ def _with_bounds(c: Canonical) -> tuple[torch.Tensor, torch.Tensor]:
     return G, h
 
 
-def _working_dtype(dtype: torch.dtype) -> torch.dtype:
-    """The dtype QPs are solved in: half precision (float16, bfloat16) is solved in float32 and cast back.
+def _working_dtype(dtype: torch.dtype, method: str) -> torch.dtype:
+    """The dtype QPs are solved in: half precision (float16, bfloat16) is solved in float32, and the general
+    method always in float64; the result is cast back.
 
     At ``1000 eps`` of a half-precision type every tolerance would be ~0.1-1 relative, enough to call any QP
-    feasible; float32 keeps the decisions meaningful, and the returned ``u`` is rounded once at the end.
+    feasible. The general method's interior point works at the scale of the whole problem: in float32, with
+    ``|u_ref|`` far above the rows' scale, its rounding alone can break a row. The exact methods build every
+    candidate from the rows themselves and keep the requested precision (at least float32).
     """
+    if method == "general" and dtype != torch.float64:
+        return torch.float64
     return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
 
 
@@ -267,7 +272,8 @@ def solve_qp(
     solve_dtype : torch.dtype, optional
         Solve in this dtype (e.g. ``torch.float64`` for float32 inputs); ``u`` is cast back. Half precision
         (float16, bfloat16; inputs or ``solve_dtype``) is always solved in float32: at half precision every
-        tolerance would be too coarse to tell a feasible QP from an infeasible one.
+        tolerance would be too coarse to tell a feasible QP from an infeasible one; the general method always
+        solves in float64.
     max_iter : int
         Iteration limit of the interior point method (general method and relaxation).
 
@@ -313,15 +319,15 @@ def solve_qp(
         raise ValueError(MESSAGES["tol"].format(got=tol))
     c = canonicalize(H, F, G, h, lo, hi)
     out_dtype = c.F.dtype
-    work_dtype = _working_dtype(out_dtype if solve_dtype is None else solve_dtype)
-    if work_dtype != out_dtype:
-        c = Canonical(*(None if t is None else t.to(work_dtype) for t in c[:6]), c.batched)
     B, q = c.F.shape
     m = c.G.shape[1]
+    chosen = _pick_method(method, q)
+    work_dtype = _working_dtype(out_dtype if solve_dtype is None else solve_dtype, chosen)
+    if work_dtype != out_dtype:
+        c = Canonical(*(None if t is None else t.to(work_dtype) for t in c[:6]), c.batched)
     if B == 0:
         return _empty_result(c, m, out_dtype)
     tol = default_tol(c.F.dtype) if tol is None else float(tol)
-    chosen = _pick_method(method, q)
     if chosen == "exact":
         core = _planar_core(tol) if q == 2 else _exact_core(tol)
     else:
