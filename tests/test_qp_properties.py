@@ -79,7 +79,6 @@ FAST_PATHS = {("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3), 
 
 _TINY_VERTEX = ("general method: the homogeneous degenerate vertex u* = 0 comes back as |u| ~ 1e-28..1e-23, which "
                 "breaks rows with h = 0 at their own scale")
-_F32_UREF = "float32, |u_ref| ~ 1e4..1e8: the general method's OPTIMAL u breaks a row by ~0.5 (relative)"
 #: (test, *combination[, "slow"]) -> the bug it still finds (xfail, strict); "slow" alone marks the slow variant
 KNOWN_FAILURES: dict[tuple, str] = {
     ("sound", "general", 2, "degenerate", "slow"): _TINY_VERTEX,
@@ -97,8 +96,6 @@ KNOWN_FAILURES: dict[tuple, str] = {
     ("obj", "general", 3, "random", "slow"): "H, F scaled by 1e-12..1e12: an INFEASIBLE instance becomes INACCURATE",
     ("f32", "exact", 1, "degenerate", "slow"): "float32: a feasible degenerate instance is INFEASIBLE without a "
                                                "Farkas certificate",
-    ("f32", "general", 2, "large_uref", "slow"): _F32_UREF,
-    ("f32", "general", 4, "large_uref", "slow"): _F32_UREF,
 }
 NO_KERNEL = pytest.mark.skipif(not kernel_available(), reason="no C compiler: the two-control kernel is not built")
 
