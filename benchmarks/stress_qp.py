@@ -26,7 +26,7 @@ the solver:
 
 The property tests (``tests/test_qp_properties.py``, ``tests/test_filter_properties.py``) use the same
 families and oracle. Run ``python -m benchmarks.stress_qp --instances 1000000 --seed 0`` (``--instances`` per
-QP path; the filter paths run ``--filter-instances``); results go to ``benchmarks/STRESS_QP_RESULTS.md``.
+QP path; the filter paths run ``--filter-instances``); results go to ``docs/results/benchmarks/STRESS_QP_RESULTS.md``.
 The goal, printed in that file: zero fail-open, zero NaN, zero crashes.
 """
 
@@ -45,6 +45,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from benchmarks import RESULTS_DIR
 from hocbf._provenance import command_line, markdown_lines, run_info
 
 __all__ = [
@@ -90,7 +91,7 @@ __all__ = [
     "OUTCOMES",
 ]
 
-RESULTS = Path(__file__).with_name("STRESS_QP_RESULTS.md")
+RESULTS = RESULTS_DIR / "STRESS_QP_RESULTS.md"
 
 #: feasibility tolerance (relative backward error of a row) by input dtype
 TOL_F = {"float64": 1e-9, "float32": 1e-4, "float16": 1e-2, "bfloat16": 5e-2}
