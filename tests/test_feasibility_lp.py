@@ -118,4 +118,10 @@ def test_diagnose_on_rows_names_conflict():
     assert d.single_row_margins["gap"] < 0 and d.certificate.verify()
     assert "INFEASIBLE" in d.describe()
     ok = fz.diagnose(model.constraints, box, [0.0, 20.0, 100.0])
-    assert ok.feasible and 0 < ok.chebyshev_radius <= 1 and "feasible" in ok.describe()
+    assert ok.feasible and "feasible" in ok.describe()
+    # far behind at a slow speed the gap row holds over the whole box: the largest ball is the box itself
+    x_far = [0.0, 20.0, 100.0]
+    for u in (model.u_min, model.u_max):
+        row = model.constraints.evaluate(x_far)
+        assert float(row["A"][0, 0] * u + row["c"][0]) > 0
+    assert ok.chebyshev_radius == pytest.approx(1.0)

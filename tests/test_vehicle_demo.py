@@ -23,7 +23,12 @@ def test_demo_writes_table_figures_recording_and_results(tmp_path, capsys):
     results = json.loads((tmp_path / "results.json").read_text())
     assert set(results["variants"]) == set(VARIANT_SPECS)
     for summary in results["variants"].values():
-        assert summary["episodes"] == 2 and 0.0 <= summary["crash_rate"] <= 1.0
+        n = summary["episodes"]
+        assert n == 2
+        # an episode ends at its first failure: collision and off-lane ends are exclusive and make up the crashes
+        assert summary["crash_rate"] == pytest.approx((summary["collisions"] + summary["off_lane"]) / n)
+        assert summary["collision_rate"] == pytest.approx(summary["collisions"] / n)
+        assert summary["off_lane_rate"] == pytest.approx(summary["off_lane"] / n)
     for name in ("clearance.png", "lane_deviation.png", "crash_vs_error.png", "trajectories.png", "penalties.png",
                  "camera_overlay.png", "vision_policy.rrd", "RESULTS.md"):
         assert (tmp_path / name).stat().st_size > 0, name
