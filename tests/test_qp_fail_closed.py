@@ -168,3 +168,18 @@ def test_optimal_is_never_reported_for_a_violating_point(monkeypatch):
     assert int(res.status) == Status.INACCURATE
     with pytest.raises(RuntimeError, match="without a verified optimum"):
         solve_qp(None, t([-1.0, -1.0]), G, h)
+
+
+def test_general_method_returns_a_degenerate_vertex_at_the_origin_exactly():
+    # five rows through u* = 0 (more than q = 4 active, one weakly), a weakly active lower bound: the optimum is
+    # the vertex 0, where any non-zero point breaks a homogeneous row by its whole (relative) size
+    H = torch.tensor([[3.0, -2.0, 1.0, -1.0], [-2.0, 8.0, 1.0, -2.0], [1.0, 1.0, 10.0, 0.0], [-1.0, -2.0, 0.0, 4.0]])
+    G = torch.tensor([[2.0, 3.0, 1.0, 2.0], [2.0, 1.0, 2.0, 2.0], [-1.0, 3.0, 0.0, 3.0], [0.0, -2.0, 0.0, -3.0],
+                      [-1.0, -2.0, -3.0, -1.0], [1.0, -1.0, -2.0, 0.0], [0.0, 3.0, 0.0, 3.0]])
+    h = torch.tensor([2.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0])
+    lo = torch.tensor([-2.0, -2.0, 0.0, 0.0])
+    hi = torch.tensor([2.0, 2.0, float("inf"), float("inf")])
+    F = torch.tensor([[2.0, 4.0, 8.0, 2.0]])
+    res = solve_qp(H.double(), F.double(), G.double(), h.double(), lo=lo.double(), hi=hi.double(), method="general")
+    assert int(res.status[0]) == Status.OPTIMAL
+    assert torch.equal(res.u[0], torch.zeros(4, dtype=torch.float64))

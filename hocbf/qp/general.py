@@ -143,6 +143,38 @@ def _interior_point(v0, Wn, hn, ip_tol: float, max_iter: int, horizon: float, de
     return out_v, out_s, out_z, converged, infeasible, it
 
 
+def _active_rows(Wn, hn, idx, amask) -> tuple[torch.Tensor, torch.Tensor]:
+    """The active rows ``W_A`` (B, k, q) and right-hand sides ``h_A`` (B, k), zero in the padded slots."""
+    B, _, q = Wn.shape
+    k = idx.shape[1]
+    Ws = torch.gather(Wn, 1, idx.unsqueeze(-1).expand(B, k, q)) * amask.unsqueeze(-1)
+    return Ws, torch.gather(hn, 1, idx) * amask
+
+
+def _vertex(Wn, hn, idx, amask, vp):
+    """Where the active rows span R^q, their common point solved for directly; ``vp`` (B, q) elsewhere.
+
+    At a vertex the projection is the unique solution of ``W_A v = h_A``: a least-squares solve on the
+    active rows gives it to the rounding of the rows themselves (``h_A = 0`` gives exactly ``v = 0``), where
+    the regularised refinement leaves a residual of its own. The solve replaces ``vp`` only where the active
+    rows are well conditioned and it satisfies them at least as closely as ``vp`` does.
+    """
+    B, q = vp.shape
+    if idx.shape[1] < q:
+        return vp
+    Ws, hs = _active_rows(Wn, hn, idx, amask)
+    sv = torch.linalg.svdvals(Ws)
+    eps = torch.finfo(vp.dtype).eps
+    well = sv[:, q - 1] > eps**0.5 * sv[:, 0]
+    sol = torch.linalg.lstsq(Ws, hs.unsqueeze(-1)).solution.squeeze(-1)
+
+    def residual(v):
+        return ((Ws @ v.unsqueeze(-1)).squeeze(-1) - hs).abs().amax(-1)
+
+    take = well & torch.isfinite(sol).all(-1) & (residual(sol) <= residual(vp))
+    return torch.where(take.unsqueeze(-1), sol, vp)
+
+
 def _equality_projection(v0, Wn, hn, idx, amask, delta: float, v_init, z_init):
     """Exact projection of ``v0`` onto ``{Wn_A v = hn_A}`` by refinement from the interior point iterate.
 
@@ -152,9 +184,7 @@ def _equality_projection(v0, Wn, hn, idx, amask, delta: float, v_init, z_init):
     jumping to the minimum-norm solution.
     """
     B, q = v0.shape
-    k = idx.shape[1]
-    Ws = torch.gather(Wn, 1, idx.unsqueeze(-1).expand(B, k, q)) * amask.unsqueeze(-1)
-    hs = torch.gather(hn, 1, idx) * amask
+    Ws, hs = _active_rows(Wn, hn, idx, amask)
     eye = torch.eye(q, dtype=v0.dtype, device=v0.device).expand(B, q, q)
     K0 = torch.cat((torch.cat((eye, Ws.mT), -1), torch.cat((Ws, torch.diag_embed((~amask).to(v0.dtype))), -1)), 1)
     K = K0 - torch.diag_embed(torch.cat((v0.new_zeros(B, q), delta * amask.to(v0.dtype)), 1))
@@ -220,6 +250,7 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     for _ in range(polish_rounds + 1):
         idx, amask = compress(active)
         vp, lam_s = _equality_projection(v0, Wn, hn, idx, amask, delta, v, z)
+        vp = _vertex(Wn, hn, idx, amask, vp)
         lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
         vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
         viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn
