@@ -21,6 +21,7 @@ __all__ = [
     "IntervalUnsupportedError",
     "UncertaintyError",
     "EnclosureError",
+    "MissingExtraError",
 ]
 
 
@@ -85,3 +86,7 @@ class UncertaintyError(HocbfError, ValueError):
 
 class EnclosureError(HocbfError, ValueError):
     """An interval enclosure a guarantee rests on is unbounded, undefined, or leaves its declared region."""
+
+
+class MissingExtraError(HocbfError, ImportError):
+    """An optional dependency is not installed; the message names the ``pip install "hocbf[extra]"`` to run."""
