@@ -183,3 +183,17 @@ def test_general_method_returns_a_degenerate_vertex_at_the_origin_exactly():
     res = solve_qp(H.double(), F.double(), G.double(), h.double(), lo=lo.double(), hi=hi.double(), method="general")
     assert int(res.status[0]) == Status.OPTIMAL
     assert torch.equal(res.u[0], torch.zeros(4, dtype=torch.float64))
+
+
+@pytest.mark.parametrize("infeasible", ["flag", "relax"])
+def test_the_relaxed_point_stays_inside_the_box(infeasible):
+    # a violated zero row (infeasible) and a row of norm 3e6 pushing u below its lower bound: the relaxation's
+    # interior point met the bound only to its tolerance and returned u 1e-8 below it
+    H = torch.tensor([[0.39983871505765056]], dtype=D)
+    F = torch.tensor([-1.4308896706362157], dtype=D)
+    G = torch.tensor([[0.0], [0.6896862473645787], [-0.8770030507700027], [2782863.6858290154]], dtype=D)
+    h = torch.tensor([-3.448932589571295e-08, float("inf"), 2.1579912134566914, -181178887.3780483], dtype=D)
+    lo = torch.tensor([-2.3602560411696842], dtype=D)
+    res = solve_qp(H, F, G, h, lo=lo, method="exact", infeasible=infeasible)
+    assert int(res.status) == (Status.RELAXED if infeasible == "relax" else Status.INFEASIBLE)
+    assert float(res.u[0]) == float(lo[0])  # on the bound, not below it

@@ -209,7 +209,14 @@ def _relax(c: Canonical, idx: torch.Tensor, weight, tol: float, max_iter: int):
                                                         _general_core(tol, max_iter, detect_infeasible=False))
     active = _active_rows(idx_k, amask_k, Gfull.shape[1])[:, :m]
     slack = torch.clamp(w[:, q:].detach() * sigma.detach(), min=0.0)
-    return w[:, :q].to(dtype), slack.to(dtype), lam[:, :m].to(dtype), lam[:, m:].to(dtype), active, status
+    # the bounds are hard in the relaxation: the interior point meets them to its tolerance only, so the point
+    # is clamped into the box (a clamped coordinate sits on its bound, where the bound takes the gradient)
+    u = w[:, :q]
+    if lo is not None:
+        u = torch.clamp(u, min=lo.expand(n, q))
+    if hi is not None:
+        u = torch.clamp(u, max=hi.expand(n, q))
+    return u.to(dtype), slack.to(dtype), lam[:, :m].to(dtype), lam[:, m:].to(dtype), active, status
 
 
 def _active_rows(idx: torch.Tensor, amask: torch.Tensor, m: int) -> torch.Tensor:
