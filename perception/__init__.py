@@ -1,6 +1,8 @@
 """Pluggable state estimators behind one protocol: ground truth, noisy, and learned from images.
 
-``import perception`` needs only NumPy; :class:`LearnedEstimator` imports torch when it is constructed.
+``import perception`` needs only NumPy; :class:`LearnedEstimator` needs torch and is imported at its first use
+(``perception.LearnedEstimator`` or ``from perception import LearnedEstimator``), which without torch raises
+:class:`hocbf.errors.MissingExtraError` naming ``pip install "hocbf[torch]"``.
 
 Example
 -------
@@ -11,6 +13,8 @@ Example
 >>> est(obs).values.shape
 (4, 2)
 """
+
+from typing import TYPE_CHECKING
 
 from perception.base import Estimate, Estimator, Observation
 from perception.conformal import (
@@ -24,8 +28,10 @@ from perception.conformal import (
 )
 from perception.errors import CalibrationError, NotFittedError, ObservationError, PerceptionError
 from perception.ground_truth import GroundTruthEstimator
-from perception.learned import LearnedEstimator
 from perception.noisy import NoisyEstimator
+
+if TYPE_CHECKING:
+    from perception.learned import LearnedEstimator
 
 __all__ = [
     "Estimate",
@@ -46,3 +52,16 @@ __all__ = [
     "audit_episodes",
     "wilson_interval",
 ]
+
+
+def __getattr__(name: str):
+    """``LearnedEstimator`` on first use, after checking that torch is installed."""
+    if name == "LearnedEstimator":
+        from hocbf._extras import require
+
+        require("torch", feature="perception.LearnedEstimator")
+        from perception.learned import LearnedEstimator
+
+        globals()["LearnedEstimator"] = LearnedEstimator     # later uses skip this function
+        return LearnedEstimator
+    raise AttributeError(f"module 'perception' has no attribute {name!r}")

@@ -32,6 +32,7 @@ import numpy as np
 from examples.vehicle.constants import CRASH_OVERLAP, DT
 from examples.vehicle.sim.geometry import overlap_and_clearance
 from examples.vehicle.sim.scenarios import ScenarioBatch
+from hocbf._extras import require
 
 __all__ = [
     "NEAR_DISTANCE", "END_REASONS", "ControlStep", "Controller", "StepContext", "Trajectories", "simulate",
@@ -207,7 +208,13 @@ def simulate(scenarios: ScenarioBatch, controller: Controller, steps: int = 200,
     Returns
     -------
     Trajectories
+
+    Raises
+    ------
+    hocbf.errors.MissingExtraError
+        shapely (the crash test's polygons) is not installed: ``pip install "hocbf[vehicle]"``.
     """
+    require("shapely", feature="examples.vehicle.sim.simulate")
     if not isinstance(scenarios, ScenarioBatch):
         raise TypeError(f"scenarios must be a ScenarioBatch, got {type(scenarios).__name__}")
     if int(steps) < 1:
