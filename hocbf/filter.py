@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
-from hocbf._small_qp import candidate_count, exact_qp_sx, unit_rows
+from hocbf.qp._enumerate import candidate_count, exact_qp_sx, unit_rows
 from hocbf.barrier import HOCBF
 from hocbf.clf import CLF
 from hocbf.constraints import ConstraintSet

@@ -200,3 +200,35 @@ def test_result_helpers():
     assert res.optimal.tolist() == [True, False, True]
     assert res.count(Status.INFEASIBLE) == 1
     assert Status(int(res.status[1])) is Status.INFEASIBLE
+
+
+STATUS_TABLE = [(Status.OPTIMAL, 0, "optimal"), (Status.INFEASIBLE, 1, "infeasible"), (Status.RELAXED, 2, "relaxed"),
+                (Status.INACCURATE, 3, "inaccurate"), (Status.NONFINITE, 4, "nonfinite")]
+
+
+@pytest.mark.parametrize("member, code, name", STATUS_TABLE, ids=[n for _, _, n in STATUS_TABLE])
+def test_status_maps_codes_and_names_both_ways(member, code, name):
+    """One type for the torch codes and the filter's names: each member equals both and is found from both."""
+    assert member == code and member == name and not (member != name) and member != "other"
+    assert Status(code) is member and Status(name) is member
+    assert str(member) == name == member.label and f"{member}" == name and int(member) == code
+    assert {name: "found"}[member] == "found"                  # dicts keyed by the old string statuses still work
+    assert torch.equal(torch.tensor([code, 5]) == member, torch.tensor([True, False]))
+
+
+def test_status_refuses_unknown_codes_and_names():
+    with pytest.raises(ValueError, match="'optimum' is not a valid Status"):
+        Status("optimum")
+    with pytest.raises(ValueError, match="7 is not a valid Status"):
+        Status(7)
+
+
+def test_status_and_the_enumeration_import_without_torch():
+    """The filter's pieces under hocbf.qp (status, symbolic enumeration) load no torch; the solvers load it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, hocbf.qp.status, hocbf.qp._enumerate; before = 'torch' in sys.modules; "
+            "from hocbf.qp import solve_qp; print(before, 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["False", "True"]

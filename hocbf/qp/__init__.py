@@ -4,13 +4,11 @@
 PyTorch (any device, float32/float64), with the exact active-set enumeration for up to three controls
 (:mod:`hocbf.qp.exact`), an interior point method with an exact active-set re-solve beyond
 (:mod:`hocbf.qp.general`), and the implicit KKT gradient (:mod:`hocbf.qp.kkt`). ``solve_qp_numpy`` is the
-NumPy front end. This subpackage needs torch; ``import hocbf`` does not import it.
+NumPy front end. The solvers need torch and load it on first use of one of these names; the torch-free
+modules (:mod:`hocbf.qp.status`, the symbolic enumeration behind the safety filter) import without it.
 """
 
-from hocbf.qp.exact import MAX_EXACT_CONTROLS, n_candidates
-from hocbf.qp.numpy_api import NumpyQPResult, solve_qp_numpy
-from hocbf.qp.solve import INFEASIBLE_MODES, METHODS, solve_qp
-from hocbf.qp.status import QPResult, Status
+import importlib
 
 __all__ = [
     "solve_qp",
@@ -23,3 +21,28 @@ __all__ = [
     "MAX_EXACT_CONTROLS",
     "n_candidates",
 ]
+
+_HOME = {
+    "solve_qp": "hocbf.qp.solve",
+    "METHODS": "hocbf.qp.solve",
+    "INFEASIBLE_MODES": "hocbf.qp.solve",
+    "solve_qp_numpy": "hocbf.qp.numpy_api",
+    "NumpyQPResult": "hocbf.qp.numpy_api",
+    "QPResult": "hocbf.qp.status",
+    "Status": "hocbf.qp.status",
+    "MAX_EXACT_CONTROLS": "hocbf.qp.exact",
+    "n_candidates": "hocbf.qp.exact",
+}
+
+
+def __getattr__(name: str):
+    """Load a public name (and torch, for the solvers) on first access."""
+    if name not in _HOME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(_HOME[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
