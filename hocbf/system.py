@@ -68,6 +68,7 @@ class ControlAffineSystem:
                 raise NotAffineError(f"g[:, {j}] (column of control {cname!r}) depends on the controls")
         sym.check_depends_only_on(g, allowed, "g", hint)
         self._f, self._g, self._name = f, g, str(name)
+        self._steps: dict[tuple[float, int], ca.Function] = {}    # rk4_step Functions of step(), by (dt, substeps)
 
     @classmethod
     def from_dynamics(cls, states, controls, x_dot, params=None, name: str = "system") -> ControlAffineSystem:
@@ -210,6 +211,10 @@ class ControlAffineSystem:
             Step length (s), > 0.
         substeps : int
             Number of RK4 sub-steps of length ``dt / substeps``.
+
+        See Also
+        --------
+        ControlAffineSystem.step : the same step on NumPy arrays, ``params`` optional when there are none.
         """
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
@@ -227,6 +232,56 @@ class ControlAffineSystem:
         return ca.Function(
             f"{self._name}_rk4", [self._x, self._u, self._theta], [x], ["x", "u", "theta"], ["x_next"]
         )
+
+    def step(self, x, u, dt: float, params=None, substeps: int = 1) -> np.ndarray:
+        """The state after one zero-order-hold RK4 step of ``dt`` seconds, NumPy in and out.
+
+        The numeric twin of :meth:`rk4_step` for one state (a batch goes through ``rk4_step(dt).map(B)``).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            State (units of the states).
+        u : array_like, shape (q,)
+            Control held over the step (units of the controls).
+        dt : float
+            Step length (s), > 0.
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names` (a mapping must name each one); leave it out when the system has none.
+        substeps : int
+            Number of RK4 sub-steps of length ``dt / substeps``.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            The next state, float64.
+
+        Raises
+        ------
+        ShapeError, NameMismatchError
+            ``x``, ``u`` or ``params`` has the wrong size or names (the message names the argument).
+        NonFiniteInputError
+            ``x``, ``u`` or ``params`` holds NaN or inf.
+
+        Examples
+        --------
+        >>> import casadi as ca
+        >>> p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
+        >>> di = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+        >>> di.step([0.0, 1.0], [2.0], dt=0.5)         # exact for a double integrator: p + v dt + a dt^2 / 2
+        array([0.75, 2.  ])
+        """
+        key = (float(dt), int(substeps))
+        if key not in self._steps:
+            self._steps[key] = self.rk4_step(dt, substeps)
+        values = {"x": (x, self.n_states, self._state_names), "u": (u, self.n_controls, self._control_names),
+                  "params": (self.params_vector(params), self.n_params, self._param_names)}
+        args = []
+        for what, (value, size, names) in values.items():
+            arr = sym.one_vector(value, size, what, names)
+            sym.check_finite(arr, what, names)
+            args.append(arr)
+        return np.asarray(self._steps[key](*args)).ravel()
 
     def linearize(self, x0, u0, params=None) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians ``(A, B) = (d x_dot/dx, d x_dot/du)`` at ``(x0, u0)``, shapes (n, n) and (n, q)."""
