@@ -1,8 +1,10 @@
-"""Argument types of the vehicle commands: every argument is checked by its ``type=`` function, so a bad command
-line ends in one ``usage`` line and an ``error:`` line naming the argument (exit code 2).
+"""Argument types and shared help texts of the vehicle commands.
 
-:func:`integer`, :func:`real`, :func:`existing_file`, :func:`existing_dir`, :func:`output_dir`, :func:`output_file`
-and :func:`obstacle_range` raise :class:`argparse.ArgumentTypeError` with a message of :data:`MESSAGES`.
+Every argument is checked by its ``type=`` function, so a bad command line ends in one ``usage`` line and an
+``error:`` line naming the argument (exit code 2). :func:`integer`, :func:`real`, :func:`existing_file`,
+:func:`existing_dir`, :func:`output_dir`, :func:`output_file` and :func:`obstacle_range` raise
+:class:`argparse.ArgumentTypeError` with a message of :data:`MESSAGES`. :data:`HELP` is the help text of an
+option that a command adds without one (``--seed``, ``--episodes``, ... mean the same in every command).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["MESSAGES", "integer", "real", "existing_file", "existing_dir", "output_dir", "output_file",
+__all__ = ["MESSAGES", "HELP", "integer", "real", "existing_file", "existing_dir", "output_dir", "output_file",
            "obstacle_range"]
 
 MESSAGES = {
@@ -24,6 +26,28 @@ MESSAGES = {
     "output_file": "{text!r} is an existing directory; give a file name",
     "output_parent": "{text!r} cannot be created: {parent!r} is a file, not a directory",
     "obstacles": "takes N or LOW-HIGH with {low} <= LOW <= HIGH, got {text!r}",
+}
+
+HELP = {    #: option -> help text, used where a command adds the option without one
+    "--out": "output directory (created if needed)",
+    "--episodes": "number of episodes",
+    "--steps": "step limit per episode, 0.1 s each",
+    "--seed": "random seed",
+    "--workers": "worker processes",
+    "--road": "road of each episode: random curvature, straight, S-bend, or a mix of the three",
+    "--nmpc-solver": "NLP solver of the NMPC expert",
+    "--executor": "run the episodes in local worker processes or on a Ray cluster",
+    "--image-size": "camera image height and width (pixels)",
+    "--title": "title of the markdown file",
+    "--epochs": "training epochs",
+    "--batch-size": "training batch size (frames)",
+    "--lr": "learning rate of the optimiser",
+    "--weight-decay": "weight decay of the optimiser",
+    "--val-fraction": "fraction of the episodes held out for validation",
+    "--test-fraction": "fraction of the episodes held out for the test",
+    "--no-progress": "no progress bars",
+    "--variants": "policy variants to evaluate",
+    "--eval-episodes": "episodes of the closed-loop evaluation per variant",
 }
 
 

@@ -13,9 +13,13 @@ naming the argument, exit code 2. A dataset or checkpoint that cannot be used
 ends in one ``error:`` line naming the file, exit code 1. Each command that writes results records the command
 line, machine, date and versions with them (:mod:`hocbf._provenance`).
 
+``python -m examples.vehicle COMMAND --help`` lists every option of a command with its default.
+
 Examples
 --------
 ``python -m examples.vehicle simulate --controller nominal filtered --episodes 1000 --steps 200 --seed 0 --out out``
+``python -m examples.vehicle report out/metrics.json --out RESULTS.md --title "LQR with and without the filter"``
+(one markdown table of the ``metrics.json`` files that ``simulate`` wrote, with their commands, dates and machines)
 ``python -m examples.vehicle demo --out out/demo``
 """
 
@@ -27,7 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
-from examples.vehicle.arguments import integer, output_dir
+from examples.vehicle.arguments import HELP, integer, output_dir
 from examples.vehicle.data import commands as data_commands
 from examples.vehicle.data.schema import DatasetError
 from examples.vehicle.evaluation import commands as evaluation_commands
@@ -36,7 +40,7 @@ from examples.vehicle.learn.checkpoint import CheckpointError
 from examples.vehicle.sim import commands as sim_commands
 from hocbf._provenance import command_line
 
-__all__ = ["PROG", "DART_NOISE", "Command", "COMMANDS", "build_parser", "main"]
+__all__ = ["PROG", "DART_NOISE", "Command", "COMMANDS", "HelpFormatter", "build_parser", "main"]
 
 PROG = "python -m examples.vehicle"
 DART_NOISE = (1.0, 0.8)   #: expert-action noise of the second dataset (jerk m/s^3, steering acceleration rad/s^2)
@@ -53,13 +57,14 @@ class Command(NamedTuple):
 
 
 def _add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=output_dir, default=Path("out/reproduce"))
+    p.add_argument("--out", type=output_dir, default=Path("out/reproduce"),
+                   help="output directory of every stage (data, estimator, checkpoints, evaluation)")
     p.add_argument("--episodes", type=integer(3), default=200,
                    help="expert episodes to generate (>= 3: the estimator splits them into train, val and test)")
     p.add_argument("--steps", type=integer(1), default=100, help="steps per expert episode")
-    p.add_argument("--eval-episodes", type=integer(1), default=1000)
-    p.add_argument("--workers", type=integer(1), default=2)
-    p.add_argument("--full", action="store_true", help="reference training setting")
+    p.add_argument("--eval-episodes", type=integer(1), default=1000, help=HELP["--eval-episodes"])
+    p.add_argument("--workers", type=integer(1), default=2, help=HELP["--workers"])
+    p.add_argument("--full", action="store_true", help="the reference training schedule instead of the shipped one")
 
 
 def _run_reproduce(args) -> int:
@@ -82,35 +87,56 @@ def _run_reproduce(args) -> int:
 COMMANDS: dict[str, Command] = {
     "simulate": Command("Closed-loop simulation of controllers on seeded scenarios; writes metrics and plots.",
                         sim_commands.add_simulate_arguments, sim_commands.run_simulate),
-    "report": Command("Write a markdown results file from metrics.json files.", sim_commands.add_report_arguments,
+    "report": Command("Write one markdown results file from the metrics.json files of simulate runs (a table per "
+                      "run with its command, date and machine).", sim_commands.add_report_arguments,
                       sim_commands.run_report),
     "generate": Command("Generate the NMPC-expert camera dataset (sharded, resumable).",
                         data_commands.add_generate_arguments, data_commands.run_generate),
     "train-estimator": Command("Train the CNN state estimator on a generated dataset; writes estimator.pt and "
                                "metrics.json.", learn_commands.add_estimator_arguments, learn_commands.run_estimator,
                                learn_commands.check_estimator_arguments),
-    "train": Command("train the vision policies (with / without dCBF) from an expert dataset",
+    "train": Command("Train the vision policies (with and without the dCBF layer) from an expert dataset.",
                      learn_commands.add_train_arguments, learn_commands.run_train,
                      learn_commands.check_train_arguments),
-    "evaluate": Command("closed-loop evaluation of the vision policy variants (paper Table 1 and figures)",
+    "evaluate": Command("Closed-loop evaluation of the vision policy variants (paper Table 1 and figures).",
                         evaluation_commands.add_evaluate_arguments, evaluation_commands.run_evaluate,
                         evaluation_commands.check_evaluate_arguments),
-    "demo": Command("short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json",
+    "demo": Command("Short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json.",
                     evaluation_commands.add_demo_arguments, evaluation_commands.run_demo),
-    "bias": Command("closed-loop estimate error of d by true d (is the estimate pulled to the lane centre?)",
+    "bias": Command("Closed-loop estimate error of d by true d (is the estimate pulled to the lane centre?).",
                     evaluation_commands.add_bias_arguments, evaluation_commands.run_bias),
-    "reproduce": Command("the full pipeline: generate (clean + DART), train the estimator and the policies, evaluate",
-                         _add_reproduce_arguments, _run_reproduce),
+    "reproduce": Command("The full pipeline: generate (clean and DART), train the estimator and the policies, "
+                         "evaluate.", _add_reproduce_arguments, _run_reproduce),
 }  #: every command, in the order of ``--help``
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` with each option's default appended, unless its help text already states it.
+
+    Required options and options whose default is ``None`` (not set) show no default.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.required or action.default is None or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with one subparser per entry of :data:`COMMANDS`."""
-    parser = argparse.ArgumentParser(prog=PROG, description="Vehicle case study of hocbf (paper Sec. V).")
+    """The top-level parser with one subparser per entry of :data:`COMMANDS`.
+
+    An option that its command adds without a help text gets the one of :data:`~examples.vehicle.arguments.HELP`.
+    """
+    parser = argparse.ArgumentParser(prog=PROG, description="Vehicle case study of hocbf (paper Sec. V).",
+                                     formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, cmd in COMMANDS.items():
-        p = sub.add_parser(name, help=cmd.help, description=cmd.help)
+        p = sub.add_parser(name, help=cmd.help, description=cmd.help, formatter_class=HelpFormatter)
         cmd.add_arguments(p)
+        for action in p._actions:
+            if not action.help and action.option_strings:
+                action.help = HELP.get(action.option_strings[0])
         p.set_defaults(_run=cmd.run, _check=cmd.check, _parser=p)
     return parser
 
