@@ -22,6 +22,7 @@ __all__ = [
     "UncertaintyError",
     "EnclosureError",
     "MissingExtraError",
+    "ExportError",
 ]
 
 
@@ -90,3 +91,7 @@ class EnclosureError(HocbfError, ValueError):
 
 class MissingExtraError(HocbfError, ImportError):
     """An optional dependency is not installed; the message names the ``pip install "hocbf[extra]"`` to run."""
+
+
+class ExportError(HocbfError, RuntimeError):
+    """A filter cannot be exported as standalone C, or its exported C failed when run."""
