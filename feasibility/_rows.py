@@ -1,4 +1,8 @@
-"""Private: normalise rows (HOCBF, sequences, ConstraintSet) and compile batched evaluators over ``z = (x, theta)``."""
+"""Private: normalise rows (HOCBF, sequences, ConstraintSet) and compile batched evaluators over ``z = (x, theta)``.
+
+The feasibility tools work on the psi chains of HOCBF rows; other :class:`hocbf.row.Row` kinds (CLFs, feasibility
+constraints, which have no chain) are refused with a message naming them.
+"""
 
 from __future__ import annotations
 
@@ -11,19 +15,31 @@ import numpy as np
 from hocbf.backends import evaluator
 from hocbf.barrier import HOCBF
 from hocbf.constraints import ConstraintSet
+from hocbf.row import Row
 
 RowsLike = HOCBF | ConstraintSet | Sequence[HOCBF]
 
+MESSAGES = {
+    "type": "{what} must be an HOCBF, a sequence of HOCBFs or a ConstraintSet, got {got}",
+    "not_hocbf": ("{what}: the feasibility tools need HOCBF rows (their psi chain), but {rows} are not; "
+                  "turn a feasibility constraint into one with to_hocbf(), and leave CLFs to the safety filter"),
+}
+
 
 def as_constraint_set(rows: RowsLike, what: str = "rows") -> ConstraintSet:
-    """A ConstraintSet from one HOCBF, a sequence of them, or a ConstraintSet."""
+    """A ConstraintSet of HOCBF rows from one HOCBF, a sequence of them, or a ConstraintSet."""
     if isinstance(rows, ConstraintSet):
-        return rows
-    if isinstance(rows, HOCBF):
-        return ConstraintSet([rows], name=rows.name)
-    if isinstance(rows, Sequence) and not isinstance(rows, str):
-        return ConstraintSet(list(rows), name=what)
-    raise TypeError(f"{what} must be an HOCBF, a sequence of HOCBFs or a ConstraintSet, got {type(rows).__name__}")
+        cs = rows
+    elif isinstance(rows, Row):
+        cs = ConstraintSet([rows], name=rows.name)
+    elif isinstance(rows, Sequence) and not isinstance(rows, str):
+        cs = ConstraintSet(list(rows), name=what)
+    else:
+        raise TypeError(MESSAGES["type"].format(what=what, got=type(rows).__name__))
+    other = [r.label for r in cs.constraints if not isinstance(r, HOCBF)]
+    if other:
+        raise TypeError(MESSAGES["not_hocbf"].format(what=what, rows=other))
+    return cs
 
 
 def flat_rowmajor(mat: ca.SX) -> ca.SX:

@@ -22,7 +22,6 @@ under-approximation per entry, in the units of the row. The result ``b_F^lse <= 
 from __future__ import annotations
 
 import warnings
-from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -31,19 +30,22 @@ from feasibility.box import ControlBox, as_box
 from feasibility.errors import FeasibilityWarning, SignChangeError, SignUndeterminedError
 from feasibility.region import Region
 from feasibility.signs import SignAnalysis, analyze_signs
-from hocbf import _symbols as sym
 from hocbf.barrier import HOCBF
 from hocbf.classk import ClassK
+from hocbf.row import Row
 
 __all__ = ["FeasibilityConstraint", "feasibility_constraint", "METHODS"]
 
 METHODS = ("corner", "lse")
 
 
-class FeasibilityConstraint:
+class FeasibilityConstraint(Row):
     """``b_F(x, theta) >= 0``: the row of ``row`` has a solution inside ``box``.
 
     Build it with :func:`feasibility_constraint`. Immutable; the expressions and the Function are built once.
+    As a hard :class:`~hocbf.row.Row` it reads ``0 u + b_F >= 0`` (a condition on the state alone, so
+    :meth:`margin` is ``b_F``), with the parameters of the source row; to enforce it through the controls, turn
+    it into an HOCBF with :meth:`to_hocbf`.
 
     Attributes
     ----------
@@ -57,7 +59,11 @@ class FeasibilityConstraint:
         Largest under-approximation per sign-changing entry (row units); None for the corner form.
     """
 
+    kind = "feasibility constraint"
+
     def __init__(self, row: HOCBF, box: ControlBox, signs: SignAnalysis, method: str, lse_tolerance: float | None):
+        super().__init__(row.system, f"{row.name}_F")
+        self._set_params([row.theta[i] for i in range(row.theta.shape[0])], row.positive_params)
         self._row, self._box, self._signs = row, box, signs
         self._method, self._tol = method, lse_tolerance
         A, c = row.A, row.c
@@ -101,8 +107,19 @@ class FeasibilityConstraint:
         return self._tol
 
     @property
-    def name(self) -> str:
-        return f"{self._row.name}_F"
+    def A(self) -> ca.SX:
+        """Zeros, shape (1, q): ``b_F >= 0`` does not involve the controls."""
+        return ca.SX.zeros(1, self._box.n_controls)
+
+    @property
+    def c(self) -> ca.SX:
+        """``b_F`` (:attr:`expr`)."""
+        return self._expr
+
+    @property
+    def value(self) -> ca.SX:
+        """``b_F`` (:attr:`expr`)."""
+        return self._expr
 
     @property
     def expr(self) -> ca.SX:
@@ -129,25 +146,9 @@ class FeasibilityConstraint:
         """Upper bound of ``b_F_exact - expr`` on the region (0 for the corner form; row units)."""
         return 0.0 if self.is_exact else float(np.isnan(self._corner).sum() * self._tol)
 
-    @property
-    def theta(self) -> ca.SX:
-        return self._row.theta
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return self._row.param_names
-
-    @cached_property
-    def function(self) -> ca.Function:
-        """CasADi Function ``(x, theta) -> (b_F, b_F_exact)``."""
-        return ca.Function(self.name, [self._row.system.x, self._row.theta], [self._expr, self._exact],
-                           ["x", "theta"], ["b_F", "b_F_exact"])
-
-    def evaluate(self, x, params=None) -> tuple[float, float]:
-        """``(b_F, b_F_exact)`` at one state (row units)."""
-        x = sym.as_numeric(x, self._row.system.n_states, "x", self._row.system.state_names)
-        out = self.function(x, self._row.params_vector(params))
-        return float(out[0]), float(out[1])
+    def _outputs(self) -> tuple[tuple[str, ca.SX, str], ...]:
+        """:attr:`function` is ``(x, theta) -> (b_F, b_F_exact)``; :meth:`evaluate` gives both (row units)."""
+        return (("b_F", self._expr, "scalar"), ("b_F_exact", self._exact, "scalar"))
 
     def to_hocbf(self, class_k: ClassK | list[ClassK] | None = None, penalties=1.0, name: str | None = None) -> HOCBF:
         """``b_F >= 0`` as an HOCBF of its own (relative degree decided structurally by :class:`hocbf.HOCBF`).

@@ -13,7 +13,8 @@ from hocbf import _symbols as sym
 from hocbf.classk import ClassK, linear
 from hocbf.errors import RelativeDegreeError, ShapeError
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
-from hocbf.system import ControlAffineSystem, pack_named
+from hocbf.row import Row
+from hocbf.system import ControlAffineSystem
 
 __all__ = ["HOCBF", "HOCBFTerms"]
 
@@ -29,12 +30,13 @@ class HOCBFTerms(NamedTuple):
     class_k: ca.SX      #: ``p_m alpha_m(psi_{m-1})``, scalar
 
 
-class HOCBF:
-    """A (differentiable) high-order CBF for a control-affine system.
+class HOCBF(Row):
+    """A (differentiable) high-order CBF for a control-affine system: a hard :class:`~hocbf.row.Row`.
 
     Builds ``psi_0 = b`` and ``psi_i = psi_{i-1}' + p_i alpha_i(psi_{i-1})`` for ``i = 1..m``, where
     ``m`` is the structural relative degree of ``b``, and the affine row
-    ``psi_m = A(x, theta) u + c(x, theta) >= 0``.
+    ``psi_m = A(x, theta) u + c(x, theta) >= 0``. Its :attr:`function` returns ``(A, c, psi)`` and
+    :meth:`evaluate` ``(A (q,), c, psi (m,))``; :attr:`value` is the barrier ``b``.
 
     Parameters
     ----------
@@ -63,11 +65,11 @@ class HOCBF:
     (2, ())
     """
 
+    kind = "barrier"
+
     def __init__(self, system: ControlAffineSystem, barrier, class_k: ClassK | Sequence[ClassK] | None = None,
                  penalties: PenaltyLike | Sequence[PenaltyLike] = 1.0, params=None, name: str = "b"):
-        if not isinstance(system, ControlAffineSystem):
-            raise TypeError(f"system must be a ControlAffineSystem, got {type(system).__name__}")
-        self._system, self._name = system, str(name)
+        super().__init__(system, name)
         self._b = ca.SX(barrier)
         if self._b.shape != (1, 1):
             raise ShapeError(f"barrier {self._name!r} must be a scalar expression, got shape {self._b.shape}")
@@ -83,11 +85,14 @@ class HOCBF:
         m = self._rd.degree
         self._alphas = _broadcast(class_k if class_k is not None else linear(), m, "class_k", ClassK)
         self._penalties = [self._penalty(p, i + 1) for i, p in enumerate(_broadcast(penalties, m, "penalties"))]
+        positive: dict[str, tuple[str, str]] = {}
+        for i, p in enumerate(self._penalties, start=1):
+            if isinstance(p, ca.SX):
+                positive.setdefault(p.name(), (self._penalty_label(i), sym.PENALTY_WHY))
         pen_syms = [p for p in self._penalties if isinstance(p, ca.SX)]
         theta = [system.theta[i] for i in range(system.n_params)]
         theta += [self._extra[i] for i in range(self._extra.shape[0])] + pen_syms
-        self._theta, self._param_names = sym.merge_symbols(theta, f"parameters of barrier {self._name!r}")
-        sym.check_unique(system.state_names + system.control_names + self._param_names, f"barrier {self._name!r}")
+        self._set_params(theta, positive)
         self._build_chain()
 
     def _penalty(self, p: PenaltyLike, i: int):
@@ -111,14 +116,6 @@ class HOCBF:
         self._lf_m_b = lie_f_power(self._b, sysm, m)
 
     # --- structure ---------------------------------------------------------------------------
-    @property
-    def name(self) -> str:
-        return self._name
-
-    @property
-    def system(self) -> ControlAffineSystem:
-        return self._system
-
     @property
     def barrier(self) -> ca.SX:
         """``b(x, theta)``."""
@@ -149,27 +146,14 @@ class HOCBF:
         return self._c
 
     @property
-    def theta(self) -> ca.SX:
-        """All parameters: system parameters, barrier parameters, symbolic penalties; shape (k, 1)."""
-        return self._theta
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return self._param_names
+    def value(self) -> ca.SX:
+        """The barrier ``b(x, theta)`` (the row keeps ``b >= 0``)."""
+        return self._b
 
     @property
     def penalties(self) -> tuple[float | ca.SX, ...]:
         """``p_1..p_m``: floats (fixed) or SX symbols (given at evaluation)."""
         return tuple(self._penalties)
-
-    @property
-    def positive_params(self) -> dict[str, tuple[str, str]]:
-        """The symbolic penalties, which must be > 0 when evaluated: ``{name: (what it is, why)}``."""
-        out = {}
-        for i, p in enumerate(self._penalties, start=1):
-            if isinstance(p, ca.SX):
-                out.setdefault(p.name(), (self._penalty_label(i), sym.PENALTY_WHY))
-        return out
 
     @property
     def class_k(self) -> tuple[ClassK, ...]:
@@ -188,24 +172,9 @@ class HOCBF:
         return f"HOCBF({self._name!r}, b={self._b}, m={self.degree}, class_k=[{alphas}], penalties=[{pens}])"
 
     # --- numeric -----------------------------------------------------------------------------
-    @cached_property
-    def function(self) -> ca.Function:
-        """CasADi Function ``(x, theta) -> (A (1, q), c, psi (m, 1))``."""
-        return ca.Function(
-            self._name, [self._system.x, self._theta], [self._A, self._c, ca.vertcat(*self._psi)],
-            ["x", "theta"], ["A", "c", "psi"],
-        )
-
-    def params_vector(self, values) -> np.ndarray:
-        """Parameter values ordered like :attr:`param_names` (a mapping must name each one)."""
-        return pack_named(values, self._param_names, f"params of {self._name!r}")
-
-    def evaluate(self, x, params=None) -> tuple[np.ndarray, float, np.ndarray]:
-        """``(A (q,), c, psi (m,))`` at one state ``x`` (n,); a batch is refused (:class:`~hocbf.errors.ShapeError`)."""
-        x = sym.one_vector(x, self._system.n_states, "x", self._system.state_names)
-        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
-        A, c, psi = self.function(x, theta)
-        return np.asarray(A).ravel(), float(c), np.asarray(psi).ravel()
+    def _outputs(self) -> tuple[tuple[str, ca.SX, str], ...]:
+        """:attr:`function` is ``(x, theta) -> (A (1, q), c, psi (m, 1))``."""
+        return (("A", self._A, "row"), ("c", self._c, "scalar"), ("psi", ca.vertcat(*self._psi), "vector"))
 
     def in_safe_sets(self, x, params=None, tol: float = 0.0) -> np.ndarray:
         """For each ``C_i``, whether ``psi_{i-1}(x) >= -tol``; shape (m,) of bool.

@@ -2,26 +2,24 @@
 
 from __future__ import annotations
 
-from functools import cached_property
-
 import casadi as ca
-import numpy as np
 
 from hocbf import _symbols as sym
 from hocbf.errors import RelativeDegreeError, ShapeError
 from hocbf.lie import lie_f, lie_g
-from hocbf.system import ControlAffineSystem, pack_named
+from hocbf.row import Row
+from hocbf.system import ControlAffineSystem
 
 __all__ = ["CLF"]
 
 
-class CLF:
+class CLF(Row):
     """A relaxed control Lyapunov function row ``L_f V + (L_g V) u + rate * V <= delta``.
 
-    In the QP of :class:`hocbf.filter.SafetyFilter` every CLF adds one free slack variable ``delta``
-    (units of V per second) with the objective term ``1/2 * slack_weight * delta^2``, so the row can
-    always be met and the CBF rows keep priority. It is stored like an HOCBF row,
-    ``A u + c + delta >= 0`` with ``A = -L_g V`` and ``c = -(L_f V + rate * V)``.
+    A relaxed :class:`~hocbf.row.Row`: in the QP of :class:`hocbf.filter.SafetyFilter` (and of any row set it is
+    stacked in) it adds one free slack variable ``delta`` (units of V per second) with the objective term
+    ``1/2 * slack_weight * delta^2``, so the row can always be met and the hard rows keep priority. It is
+    stored like an HOCBF row, ``A u + c + delta >= 0`` with ``A = -L_g V`` and ``c = -(L_f V + rate * V)``.
 
     Parameters
     ----------
@@ -50,11 +48,11 @@ class CLF:
     (array([4.]), -8.0, 4.0)
     """
 
+    kind = "CLF"
+
     def __init__(self, system: ControlAffineSystem, V, rate: float | str | ca.SX = 1.0, slack_weight: float = 1.0,
                  params=None, name: str = "clf"):
-        if not isinstance(system, ControlAffineSystem):
-            raise TypeError(f"system must be a ControlAffineSystem, got {type(system).__name__}")
-        self._system, self._name = system, str(name)
+        super().__init__(system, name)
         self._V = ca.SX(V)
         if self._V.shape != (1, 1):
             raise ShapeError(f"V of CLF {self._name!r} must be a scalar expression, got shape {self._V.shape}")
@@ -63,11 +61,8 @@ class CLF:
             self._V, system.state_names + system.param_names + extra_names, f"CLF {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",
         )
-        self._rate = self._rate_term(rate)
-        weight = float(slack_weight)
-        if not (np.isfinite(weight) and weight > 0):
-            raise ValueError(f"slack_weight of CLF {self._name!r} must be a finite number > 0, got {slack_weight}")
-        self._weight = weight
+        self._rate = sym.positive_or_symbol(rate, f"rate of CLF {self._name!r}")
+        self._set_slack_weight(slack_weight)
         self._lgV = lie_g(self._V, system)
         if sym.is_structural_zero(self._lgV):
             raise RelativeDegreeError(
@@ -77,44 +72,27 @@ class CLF:
         self._lfV = lie_f(self._V, system)
         theta = [system.theta[i] for i in range(system.n_params)]
         theta += [self._extra[i] for i in range(self._extra.shape[0])]
+        positive = {}
         if isinstance(self._rate, ca.SX):
             theta.append(self._rate)
-        self._theta, self._param_names = sym.as_symbols(theta, f"parameters of CLF {self._name!r}")
-        sym.check_unique(system.state_names + system.control_names + self._param_names, f"CLF {self._name!r}")
-
-    def _rate_term(self, rate):
-        return sym.positive_or_symbol(rate, f"rate of CLF {self._name!r}")
+            positive[self._rate.name()] = (f"rate of CLF {self._name!r}", "")
+        self._set_params(theta, positive)
 
     # --- structure ---------------------------------------------------------------------------
-    @property
-    def name(self) -> str:
-        return self._name
-
-    @property
-    def system(self) -> ControlAffineSystem:
-        return self._system
-
     @property
     def V(self) -> ca.SX:
         """``V(x, theta)``."""
         return self._V
 
     @property
+    def value(self) -> ca.SX:
+        """The Lyapunov function ``V(x, theta)`` (the row drives it down)."""
+        return self._V
+
+    @property
     def rate(self) -> float | ca.SX:
         """Decay rate (1/s): a float, or the SX symbol given at evaluation."""
         return self._rate
-
-    @property
-    def positive_params(self) -> dict[str, tuple[str, str]]:
-        """A symbolic rate, which must be > 0 when evaluated: ``{name: (what it is, why)}`` (empty for a number)."""
-        if isinstance(self._rate, ca.SX):
-            return {self._rate.name(): (f"rate of CLF {self._name!r}", "")}
-        return {}
-
-    @property
-    def slack_weight(self) -> float:
-        """Weight ``w`` of the objective term ``1/2 w delta^2``."""
-        return self._weight
 
     @property
     def A(self) -> ca.SX:
@@ -126,33 +104,11 @@ class CLF:
         """``-(L_f V + rate V)``; the row is ``A u + c + delta >= 0``."""
         return -(self._lfV + self._rate * self._V)
 
-    @property
-    def theta(self) -> ca.SX:
-        """System parameters, extra parameters, symbolic rate; shape (k, 1)."""
-        return self._theta
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        return self._param_names
-
     def __repr__(self) -> str:
         rate = self._rate.name() if isinstance(self._rate, ca.SX) else f"{self._rate:g}"
-        return f"CLF({self._name!r}, V={self._V}, rate={rate}, slack_weight={self._weight:g})"
+        return f"CLF({self._name!r}, V={self._V}, rate={rate}, slack_weight={self.slack_weight:g})"
 
     # --- numeric -----------------------------------------------------------------------------
-    @cached_property
-    def function(self) -> ca.Function:
-        """CasADi Function ``(x, theta) -> (A (1, q), c, V)``."""
-        return ca.Function(self._name, [self._system.x, self._theta], [self.A, self.c, self._V],
-                           ["x", "theta"], ["A", "c", "V"])
-
-    def params_vector(self, values) -> np.ndarray:
-        """Parameter values ordered like :attr:`param_names` (a mapping must name each one)."""
-        return pack_named(values, self._param_names, f"params of CLF {self._name!r}")
-
-    def evaluate(self, x, params=None) -> tuple[np.ndarray, float, float]:
-        """``(A (q,), c, V)`` at one state ``x`` (n,); a batch is refused (:class:`~hocbf.errors.ShapeError`)."""
-        x = sym.one_vector(x, self._system.n_states, "x", self._system.state_names)
-        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
-        A, c, V = self.function(x, theta)
-        return np.asarray(A).ravel(), float(c), float(V)
+    def _outputs(self) -> tuple[tuple[str, ca.SX, str], ...]:
+        """:attr:`function` is ``(x, theta) -> (A (1, q), c, V)``; :meth:`evaluate` gives ``(A (q,), c, V)``."""
+        return (("A", self.A, "row"), ("c", self.c, "scalar"), ("V", self._V, "scalar"))

@@ -1,4 +1,4 @@
-"""Stacks of HOCBF rows: ``A(x, theta) u + c(x, theta) >= 0`` with ``A`` of shape (rows, q)."""
+"""Stacks of rows (HOCBFs, CLFs, feasibility constraints): ``A(x, theta) u + c(x, theta) >= 0``, ``A`` (rows, q)."""
 
 from __future__ import annotations
 
@@ -9,37 +9,40 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
-from hocbf.barrier import HOCBF
+from hocbf._params import pack
+from hocbf._validation import MESSAGES as CHECKS
 from hocbf.errors import ShapeError
-from hocbf.system import ControlAffineSystem, pack_named
+from hocbf.row import Row
+from hocbf.system import ControlAffineSystem
 
 __all__ = ["ConstraintSet", "MESSAGES"]
 
 MESSAGES = {
     "empty": "a ConstraintSet needs at least one constraint",
-    "type": "constraints must be HOCBF objects, got {got}",
+    "type": "constraints must be rows (HOCBF, CLF, feasibility constraint: hocbf.row.Row), got {got}",
     "system": (
         "constraint {name!r} belongs to system {got!r}, not {expected!r}: all rows must be built on the same "
         "ControlAffineSystem object"
     ),
-    "batch_hint": "; evaluate a batch with evaluator('numpy')",
 }
 
 
 class ConstraintSet:
-    """Several HOCBFs of one system stacked into ``A u + c >= 0``.
+    """Rows of one system stacked into ``A u + c >= 0``.
 
     Parameters
     ----------
-    constraints : sequence of HOCBF
-        Rows, in order. All must belong to the same system; parameters with the same name
-        must be the same CasADi symbol (they are shared across rows).
+    constraints : sequence of Row
+        Rows, in order (:class:`~hocbf.row.Row`: HOCBFs, CLFs, feasibility constraints). All must belong to the
+        same system; parameters with the same name must be the same CasADi symbol (they are shared across rows).
     name : str
 
     Notes
     -----
     The generated Function ``constraints(x, theta) -> (A, c, b)`` is the one source for every
-    backend (:meth:`evaluator`): ``A`` (rows, q), ``c`` (rows,), ``b`` (rows,) the barrier values.
+    backend (:meth:`evaluator`): ``A`` (rows, q), ``c`` (rows,), ``b`` (rows,) the rows' :attr:`~hocbf.row.Row.value`
+    (barrier values for HOCBFs, ``V`` for CLFs). A relaxed row (a CLF) is stacked as it reads without its slack,
+    ``A u + c``; :attr:`slack_weights` says which rows a QP relaxes.
 
     Examples
     --------
@@ -48,12 +51,12 @@ class ConstraintSet:
     >>> out = ev(x, theta)   # x: (B, n), theta: (B, k) -> out["A"]: (B, 3, q)  # doctest: +SKIP
     """
 
-    def __init__(self, constraints: Sequence[HOCBF], name: str = "constraints"):
+    def __init__(self, constraints: Sequence[Row], name: str = "constraints"):
         rows = list(constraints)
         if not rows:
             raise ShapeError(MESSAGES["empty"])
         for r in rows:
-            if not isinstance(r, HOCBF):
+            if not isinstance(r, Row):
                 raise TypeError(MESSAGES["type"].format(got=type(r).__name__))
         system = rows[0].system
         for r in rows[1:]:
@@ -79,8 +82,13 @@ class ConstraintSet:
         return self._system
 
     @property
-    def constraints(self) -> tuple[HOCBF, ...]:
+    def constraints(self) -> tuple[Row, ...]:
         return self._rows
+
+    @property
+    def slack_weights(self) -> tuple[float | None, ...]:
+        """Per row, the weight of its QP slack (relaxed rows, CLFs) or None (hard rows)."""
+        return tuple(r.slack_weight for r in self._rows)
 
     @property
     def row_names(self) -> tuple[str, ...]:
@@ -109,7 +117,7 @@ class ConstraintSet:
 
     @property
     def positive_params(self) -> dict[str, tuple[str, str]]:
-        """The symbolic class-K penalties, which must be > 0 when evaluated: ``{name: (what it is, why)}``."""
+        """Parameters that must be > 0 when evaluated (symbolic penalties, CLF rates): ``{name: (what, why)}``."""
         return dict(self._positive)
 
     @property
@@ -122,7 +130,8 @@ class ConstraintSet:
 
     @property
     def b(self) -> ca.SX:
-        return ca.vertcat(*[r.barrier for r in self._rows])
+        """The rows' values (barriers ``b``, CLF ``V``), shape (rows, 1)."""
+        return ca.vertcat(*[r.value for r in self._rows])
 
     def __len__(self) -> int:
         return len(self._rows)
@@ -140,7 +149,7 @@ class ConstraintSet:
 
     def params_vector(self, values) -> np.ndarray:
         """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k)."""
-        return pack_named(values, self._param_names, f"params of {self._name!r}")
+        return pack(values, self._param_names, f"constraint set {self._name!r}")
 
     @cached_property
     def _out_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -197,7 +206,7 @@ class ConstraintSet:
         PenaltyError
             A symbolic penalty (:attr:`positive_params`) is not ``> 0``.
         """
-        hint = MESSAGES["batch_hint"]
+        hint = CHECKS["batch_hint"]
         x = sym.one_vector(x, self.n_states, "x", self._system.state_names, hint)
         theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names, hint)
         A, c, b = (np.asarray(v) for v in self.function(x, theta))

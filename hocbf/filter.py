@@ -1,10 +1,14 @@
-"""Safety filter for deployment: the CBF-QP (optionally CLF-CBF-QP) solved one state at a time.
+"""Safety filter for deployment: the CBF-QP (optionally CLF-CBF-QP), one state per call or a batch per call.
 
 ``SafetyFilter(constraints, u_min, u_max, H).filter(x, u_ref, params)`` returns the control closest to
-``u_ref`` (in the ``H`` metric) that satisfies every HOCBF row ``A(x) u + c(x) >= 0`` and the bounds:
+``u_ref`` (in the ``H`` metric) that satisfies every hard row ``A(x) u + c(x) >= 0`` (HOCBFs) and the bounds,
+each relaxed row (a :class:`~hocbf.row.Row` with a slack weight ``w_j``: CLFs) with its own slack:
 
 ``min_{u, delta} 1/2 (u - u_ref)^T H (u - u_ref) + sum_j 1/2 w_j delta_j^2``
-``s.t.  A_i u + c_i >= 0 (HOCBF rows),  A_j u + c_j + delta_j >= 0 (CLF rows),  u_min <= u <= u_max``.
+``s.t.  A_i u + c_i >= 0 (hard rows),  A_j u + c_j + delta_j >= 0 (relaxed rows),  u_min <= u <= u_max``.
+
+``filter_batch(X, U_ref, params)`` gives the same answer for ``N`` states at once (one compiled call for the
+batch with the exact solver), with a :class:`~hocbf.qp.status.Status` per state.
 
 Three solvers give the same answer:
 
@@ -28,32 +32,27 @@ control is reported ``"optimal"`` it is checked against every original row, each
 
 from __future__ import annotations
 
+import ctypes
 import math
 import time
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
-from hocbf.qp._enumerate import candidate_count, exact_qp_sx, unit_rows
-from hocbf.barrier import HOCBF
-from hocbf.clf import CLF
+from hocbf import _validation as val
+from hocbf._params import pack
 from hocbf.constraints import ConstraintSet
-from hocbf.errors import (
-    InfeasibleQPError,
-    NameMismatchError,
-    NonFiniteInputError,
-    NotPositiveDefiniteError,
-    ShapeError,
-    SolverError,
-)
-from hocbf.system import pack_named
+from hocbf.errors import CompileError, InfeasibleQPError, NonFiniteInputError, SolverError
+from hocbf.qp._enumerate import candidate_count, exact_qp_sx, unit_rows
+from hocbf.qp.status import Status
+from hocbf.row import Row
 
-__all__ = ["SafetyFilter", "FilterResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS", "MESSAGES", "CHECK_TOL",
-           "CHECK_PROPAGATION", "MAX_RELAX_RATIO"]
+__all__ = ["SafetyFilter", "FilterResult", "FilterBatchResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS",
+           "MESSAGES", "CHECK_TOL", "CHECK_PROPAGATION", "MAX_RELAX_RATIO"]
 
 SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
@@ -83,16 +82,13 @@ MESSAGES = {
     "solver": "solver must be one of {choices}, got {got!r}",
     "infeasible": "infeasible must be one of {choices}, got {got!r}",
     "conic": "conic must be one of {choices}, got {got!r}",
-    "constraints": "constraints must be a ConstraintSet, an HOCBF or a sequence of HOCBFs, got {got}",
-    "clf": "clf must be a CLF or a sequence of CLFs, got {got}",
+    "constraints": "constraints must be a ConstraintSet, a Row (an HOCBF) or a sequence of Rows, got {got}",
+    "clf": "clf must be a CLF or a sequence of CLFs (rows with a slack weight), got {got}",
     "clf_system": "CLF {name!r} belongs to system {got!r}, not {expected!r}: build it on the constraints' system",
-    "bound_shape": "{name} must be a number or have shape ({q},) (one entry per control {controls}), got {shape}",
-    "bound_nan": "{name} contains NaN; use -inf / +inf for an absent bound",
-    "bound_inf": "{name} is {value} for control {control!r}, which no control satisfies; use {absent} for no bound",
-    "bound_order": "u_min must not exceed u_max: control {control!r} has u_min={lo} > u_max={hi}",
-    "H_shape": "H must have shape ({q}, {q}) or ({q},) (a diagonal), got {shape}",
-    "H_finite": "H contains NaN or inf",
-    "H_pd": "H must be symmetric positive definite (smallest eigenvalue {eig:.3g}); the QP must be strictly convex",
+    "hard_rows": (
+        "a safety filter needs at least one hard row (an HOCBF or a feasibility constraint); {rows} all carry a "
+        "slack weight"
+    ),
     "relax_weight": "relax_weight must be a finite number > 0, got {got!r}",
     "active_tol": "active_tol must be a number in [0, 1), got {got!r}",
     "compile": "compile must be True, False or 'auto', got {got!r}",
@@ -100,10 +96,6 @@ MESSAGES = {
         "solver='exact' would enumerate {count} active sets ({nz} QP variables, {rows} rows incl. bounds); "
         "the limit is {limit}: use solver='casadi'"
     ),
-    "vector_shape": "{name} must have shape ({size},) ({names}), got shape {shape}",
-    "nonfinite": "{name} contains NaN or inf at entries {where} ({names})",
-    "params_shape": "params must have shape ({size},) ordered like {names}, got {shape}",
-    "params_missing": "params are required: this filter has parameters {names}",
     "infeasible_qp": (
         "SafetyFilter: no control within the bounds satisfies every row at x={x}; least-violation margins "
         "A u + c: {margins}. Pass infeasible='relax' (or 'flag') for the elastic relaxation, or add a "
@@ -123,34 +115,39 @@ MESSAGES = {
         "{solver} returned a control that violates rows {rows} at x={x} (violation / row norm: {viol}); it is "
         "not reported as optimal"
     ),
+    "batch_entry": "filter_batch, state {index} of {batch}: {error}",
+    "batch_run": "the compiled batch of {name!r} failed at state {index}",
 }
 
 
 class FilterResult(NamedTuple):
-    """Outcome of one :meth:`SafetyFilter.filter` call (``q`` controls, ``r`` HOCBF rows, ``k`` CLFs).
+    """Outcome of one :meth:`SafetyFilter.filter` call (``q`` controls, ``r`` hard rows, ``k`` relaxed rows).
+
+    Hard rows are the HOCBFs (and feasibility constraints), relaxed rows the CLFs.
 
     Attributes
     ----------
     u : ndarray, shape (q,)
         Safe control (units of the system's controls).
-    status : str
-        ``"optimal"`` (the QP as posed), ``"relaxed"`` (infeasible QP, elastic relaxation, ``infeasible="relax"``)
-        or ``"infeasible"`` (same relaxed ``u``, ``infeasible="flag"``).
+    status : Status
+        :class:`hocbf.qp.status.Status`, equal to its name: ``"optimal"`` (the QP as posed), ``"relaxed"``
+        (infeasible QP, elastic relaxation, ``infeasible="relax"``) or ``"infeasible"`` (same relaxed ``u``,
+        ``infeasible="flag"``).
     active : ndarray of bool, shape (r,)
-        HOCBF rows holding with equality: ``A u + c <= active_tol (|A|_1 + |c|) + 1e-12 (|A| |u| + |c|)`` (within
+        Hard rows holding with equality: ``A u + c <= active_tol (|A|_1 + |c|) + 1e-12 (|A| |u| + |c|)`` (within
         ``active_tol`` in units of u once the row is divided by its norm, or within rounding).
     active_bounds : ndarray of int8, shape (q,)
         ``+1`` at the upper bound, ``-1`` at the lower bound, ``0`` in between.
     margins : ndarray, shape (r,)
-        ``A u + c`` per HOCBF row (``psi_m`` at the returned control; ``>= 0`` unless relaxed).
+        ``A u + c`` per hard row (``psi_m`` at the returned control; ``>= 0`` unless relaxed).
     b : ndarray, shape (r,)
-        Barrier values ``b(x)``.
+        Values of the hard rows (barriers ``b(x)``).
     slack : ndarray, shape (r,)
         Violation ``max(0, -(A u + c))`` of each row in the relaxation; zeros when ``status == "optimal"``.
     clf_values : ndarray, shape (k,)
-        ``V(x)`` of each CLF.
+        Values of the relaxed rows (``V(x)`` of each CLF).
     clf_slack : ndarray, shape (k,)
-        CLF relaxation ``delta`` (units of V per second).
+        Slack ``delta`` of each relaxed row (units of V per second).
     u_ref : ndarray, shape (q,)
         The reference control that was filtered.
     solve_time : float
@@ -158,7 +155,7 @@ class FilterResult(NamedTuple):
     """
 
     u: np.ndarray
-    status: str
+    status: Status
     active: np.ndarray
     active_bounds: np.ndarray
     margins: np.ndarray
@@ -172,7 +169,7 @@ class FilterResult(NamedTuple):
     @property
     def optimal(self) -> bool:
         """True when the QP was feasible and solved as posed."""
-        return self.status == "optimal"
+        return self.status == Status.OPTIMAL
 
     @property
     def modified(self) -> bool:
@@ -180,16 +177,73 @@ class FilterResult(NamedTuple):
         return bool(np.any(np.abs(self.u - self.u_ref) > 1e-9 * (1.0 + np.abs(self.u_ref))))
 
 
+class FilterBatchResult(NamedTuple):
+    """Outcome of one :meth:`SafetyFilter.filter_batch` call over ``N`` states.
+
+    Row ``i`` of every field is the field of :class:`FilterResult` that :meth:`SafetyFilter.filter` gives at
+    state ``i``, except for states flagged :attr:`~hocbf.qp.status.Status.NONFINITE` (NaN or inf in the state,
+    the reference or a parameter, or rows that evaluate to NaN or inf there): their ``u``, ``margins``, ``b``,
+    ``slack``, ``clf_values`` and ``clf_slack`` are NaN, ``active`` is False and ``active_bounds`` 0.
+
+    Attributes
+    ----------
+    u : ndarray, shape (N, q)
+        Safe controls.
+    status : ndarray of Status, shape (N,)
+        Object array of :class:`hocbf.qp.status.Status` (``status == "optimal"`` compares elementwise;
+        ``status.astype(int)`` gives the integer codes).
+    active : ndarray of bool, shape (N, r)
+    active_bounds : ndarray of int8, shape (N, q)
+    margins : ndarray, shape (N, r)
+        ``A u + c`` per hard row.
+    b : ndarray, shape (N, r)
+    slack : ndarray, shape (N, r)
+    clf_values : ndarray, shape (N, k)
+    clf_slack : ndarray, shape (N, k)
+    u_ref : ndarray, shape (N, q)
+    solve_time : float
+        Wall time of the whole call (s).
+    """
+
+    u: np.ndarray
+    status: np.ndarray
+    active: np.ndarray
+    active_bounds: np.ndarray
+    margins: np.ndarray
+    b: np.ndarray
+    slack: np.ndarray
+    clf_values: np.ndarray
+    clf_slack: np.ndarray
+    u_ref: np.ndarray
+    solve_time: float
+
+    @property
+    def optimal(self) -> np.ndarray:
+        """Mask (N,) of the states whose QP was feasible and solved as posed."""
+        return self.status == Status.OPTIMAL
+
+    def count(self, status) -> int:
+        """Number of states with ``status`` (a :class:`~hocbf.qp.status.Status` or its name)."""
+        return int(np.count_nonzero(self.status == Status(status)))
+
+
+#: the members by code, to turn an array of codes into an array of Status
+_STATUSES = np.array(list(Status), dtype=object)
+
+
 class SafetyFilter:
     """A CBF-QP safety filter with control bounds, optional CLF rows and infeasibility handling.
 
     Everything is prepared in ``__init__`` (symbolic QP, compiled C code, solver objects); a
-    :meth:`filter` call validates its inputs and runs the prepared solver.
+    :meth:`filter` call validates its inputs and runs the prepared solver, and :meth:`filter_batch` does the
+    same for many states in one call.
 
     Parameters
     ----------
-    constraints : ConstraintSet or HOCBF or sequence of HOCBF
-        The HOCBF rows ``A(x, theta) u + c(x, theta) >= 0``.
+    constraints : ConstraintSet or Row or sequence of Row
+        The rows ``A(x, theta) u + c(x, theta) >= 0`` (:class:`~hocbf.row.Row`): hard rows (HOCBFs,
+        feasibility constraints), and relaxed rows (CLFs, rows with a :attr:`~hocbf.row.Row.slack_weight`),
+        each of which adds a slack variable to the QP. At least one row must be hard.
     u_min, u_max : float or array_like, shape (q,), optional
         Control bounds (control units); ``-inf`` / ``+inf`` entries (or None) leave a side open.
     H : array_like, shape (q, q) or (q,), optional
@@ -203,7 +257,7 @@ class SafetyFilter:
         ``min ... + relax_weight/2 ||s||^2  s.t.  A u + c + s >= 0``, bounds hard, with status
         ``"infeasible"`` or ``"relaxed"``.
     clf : CLF or sequence of CLF, optional
-        Relaxed CLF rows; each adds a slack variable to the QP.
+        More relaxed rows, appended to ``constraints`` (the same as listing them there).
     relax_weight : float
         Weight of the squared row violation in the relaxation (violations in row units). Any ``H`` and weight
         solve (the relaxed QP is scaled); a row whose ``relax_weight |A_i|^2 / lambda_min(H)`` exceeds
@@ -240,15 +294,22 @@ class SafetyFilter:
     >>> wall = HOCBF(di, 1 - p, penalties=[1.0, 1.0], name="wall")    # p <= 1
     >>> sf = SafetyFilter(ConstraintSet([wall]), u_min=-2.0, u_max=2.0)
     >>> u, res = sf.filter([0.0, 1.0], [1.0])       # row: -a - 2 v + (1 - p) >= 0  ->  a <= -1
-    >>> float(u[0]), res.status, bool(res.active[0])
+    >>> float(u[0]), str(res.status), bool(res.active[0])
     (-1.0, 'optimal', True)
     """
 
     def __init__(self, constraints, u_min=None, u_max=None, H=None, solver: str = "exact",
                  infeasible: str = "raise", clf=None, relax_weight: float = 1e6, conic: str = "daqp",
                  compile: bool | str = "auto", active_tol: float = 1e-7):
-        self._cs = _as_constraint_set(constraints)
-        self._clfs = _as_clfs(clf, self._cs)
+        rows = _as_rows(constraints, clf)
+        hard = tuple(r for r in rows.constraints if r.slack_weight is None)
+        if not hard:
+            raise ValueError(MESSAGES["hard_rows"].format(rows=list(rows.row_names)))
+        self._clfs = tuple(r for r in rows.constraints if r.slack_weight is not None)
+        if isinstance(constraints, ConstraintSet) and constraints.constraints == hard:
+            self._cs = constraints
+        else:
+            self._cs = ConstraintSet(hard, name=rows.name)
         if solver not in SOLVERS:
             raise ValueError(MESSAGES["solver"].format(choices=SOLVERS, got=solver))
         if infeasible not in INFEASIBLE_MODES:
@@ -264,19 +325,13 @@ class SafetyFilter:
         system = self._cs.system
         self._n, self._q = system.n_states, system.n_controls
         self._r, self._k = self._cs.n_rows, len(self._clfs)
-        self._lo, self._hi = _bounds(u_min, u_max, system.control_names)
-        self._H = _weight(H, self._q)
+        self._lo, self._hi = val.bounds(u_min, u_max, system.control_names)
+        self._H = val.weight(H, self._q)
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
-        syms = [self._cs.theta[i] for i in range(self._cs.theta.shape[0])]
-        syms += [c.theta[i] for c in self._clfs for i in range(c.theta.shape[0])]
-        self._theta, self._param_names = sym.merge_symbols(syms, "parameters of the safety filter")
-        positive = self._cs.positive_params
-        for c in self._clfs:
-            for key, label in c.positive_params.items():
-                positive.setdefault(key, label)
-        self._positive = sym.positive_checks(positive, self._param_names)
+        self._theta, self._param_names = rows.theta, rows.param_names
+        self._positive = sym.positive_checks(rows.positive_params, self._param_names)
         self._nz = self._q + self._k
         self._P = np.zeros((self._nz, self._nz))
         self._P[: self._q, : self._q] = self._H
@@ -284,6 +339,8 @@ class SafetyFilter:
         self._build_rows()
         self._build_checks()
         self._compiled = None
+        self._compile = compile
+        self._batch = None                   # the packed Function over a batch, built on the first filter_batch
         self._conic_qps: dict[tuple[str, bool], _ConicQP] = {}
         self._conic_function = None
         if solver == "exact":
@@ -297,7 +354,7 @@ class SafetyFilter:
     def _build_rows(self) -> None:
         A = ca.vertcat(self._cs.A, *[c.A for c in self._clfs])
         c = ca.vertcat(self._cs.c, *[c.c for c in self._clfs])
-        V = ca.vertcat(*[c.V for c in self._clfs]) if self._clfs else ca.SX(0, 1)
+        V = ca.vertcat(*[c.value for c in self._clfs]) if self._clfs else ca.SX(0, 1)
         self._A_sx, self._c_sx = ca.densify(A), ca.densify(c)
         self._rows_fn = ca.Function(
             "safety_filter_rows", [self._cs.system.x, self._theta],
@@ -369,7 +426,7 @@ class SafetyFilter:
         u = ca.fmin(ca.fmax(z[:q], lo), hi)      # removes rounding (~1e-12) at active bounds, nothing else
         z = ca.vertcat(u, *[z[q + j] for j in range(self._k)])
         margins, active, at_bounds, verified = self._checks_fn(self._A_sx, self._c_sx, z, lo, hi)
-        V = ca.vertcat(*[c.V for c in self._clfs]) if self._clfs else ca.SX(0, 1)
+        V = ca.vertcat(*[c.value for c in self._clfs]) if self._clfs else ca.SX(0, 1)
         values = ca.vertcat(ca.reshape(self._A_sx, -1, 1), self._c_sx, self._cs.b, V, z)
         finite = ca.logic_all(ca.fabs(values) < ca.inf)       # false for NaN (every comparison with NaN is)
         verified = ca.logic_all(verified)
@@ -405,10 +462,12 @@ class SafetyFilter:
     # --- read-only properties ----------------------------------------------------------------
     @property
     def constraints(self) -> ConstraintSet:
+        """The hard rows (the ``constraints`` given, when they hold no relaxed row)."""
         return self._cs
 
     @property
-    def clfs(self) -> tuple[CLF, ...]:
+    def clfs(self) -> tuple[Row, ...]:
+        """The relaxed rows (CLFs), in order."""
         return self._clfs
 
     @property
@@ -436,12 +495,12 @@ class SafetyFilter:
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        """Names of the entries of ``params`` (HOCBF parameters, then new CLF parameters)."""
+        """Names of the entries of ``params`` (the parameters of the rows in the order given, ``clf`` last)."""
         return self._param_names
 
     @property
     def row_names(self) -> tuple[str, ...]:
-        """Names of the HOCBF rows (entries of ``margins``, ``active``, ``b``, ``slack``)."""
+        """Names of the hard rows (entries of ``margins``, ``active``, ``b``, ``slack``)."""
         return self._cs.row_names
 
     @property
@@ -474,8 +533,8 @@ class SafetyFilter:
         raise AttributeError("SafetyFilter.function exists for solver='exact' or 'casadi', not 'cvxpy'")
 
     def params_vector(self, values) -> np.ndarray:
-        """Parameter values as a vector ordered like :attr:`param_names`, shape (k,)."""
-        return pack_named(values, self._param_names, "params")
+        """Parameter values ordered like :attr:`param_names`, shape (k,) (or (B, k) for a batch of values)."""
+        return pack(values, self._param_names, "this filter")
 
     def __repr__(self) -> str:
         return (f"SafetyFilter(rows={list(self.row_names)}, clf={list(self.clf_names)}, solver={self._solver!r}, "
@@ -515,19 +574,128 @@ class SafetyFilter:
             The solver returned nothing, or a control that fails the final check (:data:`CHECK_TOL`).
         """
         t0 = time.perf_counter()
-        x = _vector(x, self._n, "x", self._cs.system.state_names)
-        u_ref = _vector(u_ref, self._q, "u_ref", self._cs.system.control_names)
-        theta = self._params(params)
+        x = val.vector(x, self._n, "x", self._cs.system.state_names)
+        u_ref = val.vector(u_ref, self._q, "u_ref", self._cs.system.control_names)
+        result = self._solve(x, u_ref, self._params(params), t0)
+        return result.u.copy(), result
+
+    def __call__(self, x, u_ref, params=None) -> np.ndarray:
+        """Only the safe control of :meth:`filter`."""
+        return self.filter(x, u_ref, params)[0]
+
+    def filter_batch(self, X, U_ref, params=None) -> tuple[np.ndarray, FilterBatchResult]:
+        """The safe controls of ``N`` states at once: row ``i`` is what :meth:`filter` gives at ``X[i]``.
+
+        With ``solver="exact"`` the whole batch is one call of the compiled batched Function (C code built on the
+        first call and cached on disk; without a compiler, one evaluation of ``function.map(N)`` by the CasADi
+        virtual machine), and only the states whose QP is infeasible go through the relaxation one by one. The
+        other solvers solve the states one after the other.
+
+        Parameters
+        ----------
+        X : array_like, shape (N, n)
+            States, one per row.
+        U_ref : array_like, shape (N, q) or (q,)
+            Reference controls (one row for every state, or one for all).
+        params : mapping or array_like, optional
+            Values of :attr:`param_names`: a mapping ``name -> number or (N,) array``, or an array of shape
+            (N, k) or (k,) ordered like :attr:`param_names`.
+
+        Returns
+        -------
+        u : ndarray, shape (N, q)
+            Safe controls (a copy of ``result.u``); NaN where the state is flagged ``"nonfinite"``.
+        result : FilterBatchResult
+            Per state: the :class:`~hocbf.qp.status.Status` and the diagnostics of :class:`FilterResult`.
+
+        Raises
+        ------
+        ShapeError, NameMismatchError
+            Malformed ``X``, ``U_ref`` or ``params`` (the message names the argument).
+        PenaltyError
+            A run-time penalty (or CLF rate) is not ``> 0`` at a finite state.
+        InfeasibleQPError
+            ``infeasible="raise"`` and some state has no feasible control (the message names the first one).
+        SolverError
+            As :meth:`filter`, naming the state.
+
+        Notes
+        -----
+        NaN or inf in a state's row of ``X``, ``U_ref`` or the parameters, or rows that evaluate to NaN or inf
+        there, flag that state ``Status.NONFINITE`` (its control is NaN); the other states are filtered as
+        usual. Controls and diagnostics equal those of :meth:`filter` at each state to rounding (bit for bit
+        when both run the same compiled code).
+
+        Examples
+        --------
+        >>> import casadi as ca, numpy as np                                          # doctest: +SKIP
+        >>> u, res = sf.filter_batch(np.zeros((3, 2)), np.ones((3, 1)))               # doctest: +SKIP
+        >>> u.shape, res.status.tolist()                                              # doctest: +SKIP
+        ((3, 1), [<Status.OPTIMAL: 0>, <Status.OPTIMAL: 0>, <Status.OPTIMAL: 0>])
+        """
+        t0 = time.perf_counter()
+        system = self._cs.system
+        X = val.rows(X, self._n, "X", system.state_names)
+        N = X.shape[0]
+        U_ref = val.rows(U_ref, self._q, "U_ref", system.control_names, batch=N)
+        theta = pack(params, self._param_names, "this filter", batch=N)
+        valid = val.finite_rows(X, U_ref, theta)
+        idx = np.nonzero(valid)[0]
+        sym.check_positive(theta if idx.size == N else theta[idx], self._positive)
+        q, r, k = self._q, self._r, self._k
+        u, margins, b, slack = (np.full((N, m), np.nan) for m in (q, r, r, r))
+        values, deltas = np.full((N, k), np.nan), np.full((N, k), np.nan)
+        active, bounds = np.zeros((N, r), dtype=bool), np.zeros((N, q), dtype=np.int8)
+        codes = np.full(N, int(Status.NONFINITE))
+        slow, packed = idx, None
+        if self._solver == "exact" and idx.size:
+            sl, whole = self._slices, idx.size == N
+            packed = self._packed_batch(*(X, theta, U_ref) if whole else (X[idx], theta[idx], U_ref[idx]))
+            fast = packed[:, self._ok] > 0.5                  # feasible, finite and checked: read off the output
+            if whole and fast.all():                          # the common case: slices, no gathers
+                rows, p = slice(None), packed
+            else:
+                rows, p = idx[fast], packed[fast]
+            z = p[:, sl["z"]]
+            u[rows], deltas[rows] = z[:, :q], z[:, q:]
+            active[rows], bounds[rows] = p[:, sl["active"]] > 0.5, p[:, sl["bounds"]]
+            margins[rows], b[rows], values[rows], slack[rows] = p[:, sl["margins"]], p[:, sl["b"]], p[:, sl["V"]], 0.0
+            codes[rows] = int(Status.OPTIMAL)
+            slow, packed = idx[~fast], packed[~fast]
+        for j, i in enumerate(slow):
+            try:
+                res = self._solve(X[i], U_ref[i], theta[i], t0, None if packed is None else packed[j])
+            except NonFiniteInputError:
+                continue                                      # rows NaN or inf at this state: flagged
+            except (InfeasibleQPError, SolverError) as exc:
+                raise type(exc)(MESSAGES["batch_entry"].format(index=int(i), batch=N, error=exc)) from None
+            u[i], active[i], bounds[i], margins[i], b[i], slack[i] = (res.u, res.active, res.active_bounds,
+                                                                      res.margins, res.b, res.slack)
+            values[i], deltas[i], codes[i] = res.clf_values, res.clf_slack, int(res.status)
+        result = FilterBatchResult(u, _STATUSES[codes], active, bounds, margins, b, slack, values, deltas,
+                                   np.array(U_ref), time.perf_counter() - t0)
+        return u.copy(), result
+
+    def _params(self, params) -> np.ndarray:
+        """``params`` of one state as the vector ``theta`` (k,): packed, finite, penalties ``> 0``."""
+        theta = pack(params, self._param_names, "this filter", single=True)
+        val.finite(theta, "params", self._param_names)
+        sym.check_positive(theta, self._positive)
+        return theta
+
+    def _solve(self, x, u_ref, theta, t0: float, packed: np.ndarray | None = None) -> FilterResult:
+        """The private path of :meth:`filter` and :meth:`filter_batch` on validated inputs.
+
+        ``packed``: the exact Function's output at this state when the batch has computed it already.
+        """
         if self._solver == "exact":
-            p = self._solve_exact(x, theta, u_ref)
+            p = self._solve_exact(x, theta, u_ref) if packed is None else packed
             sl = self._slices
             if p[self._ok] > 0.5:                       # fast path: everything came out of the C call, checked
                 z = p[sl["z"]]
-                u = z[: self._q]
-                result = FilterResult(u, "optimal", p[sl["active"]] > 0.5, p[sl["bounds"]].astype(np.int8),
-                                      p[sl["margins"]], p[sl["b"]], np.zeros(self._r), p[sl["V"]], z[self._q:],
-                                      u_ref, time.perf_counter() - t0)
-                return u.copy(), result
+                return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
+                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
+                                    p[sl["V"]], z[self._q:], u_ref, time.perf_counter() - t0)
             A = p[sl["A"]].reshape(self._r + self._k, self._q)
             if p[sl["finite"]][0] < 0.5:
                 self._raise_nonfinite(x, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
@@ -536,28 +704,30 @@ class SafetyFilter:
             out = self._solve_casadi(x, theta, u_ref)
         else:
             out = self._solve_cvxpy(x, theta, u_ref)
-        result = self._result(x, u_ref, out, t0)
-        return result.u.copy(), result
+        return self._result(x, u_ref, out, t0)
 
-    def __call__(self, x, u_ref, params=None) -> np.ndarray:
-        """Only the safe control of :meth:`filter`."""
-        return self.filter(x, u_ref, params)[0]
+    def _packed_batch(self, X: np.ndarray, theta: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
+        """The exact Function's packed output at each of ``M`` states, shape (M, packed size): one call."""
+        if self._batch is None:
+            self._batch = self._batched_function()
+        if isinstance(self._batch, _BatchedFunction):
+            return self._batch(X, theta, U_ref, self._lo, self._hi)
+        out = self._packed_fn.map(X.shape[0])(X.T, theta.T, U_ref.T, self._lo, self._hi)
+        return np.asarray(out).T
 
-    def _params(self, params) -> np.ndarray:
-        names = self._param_names
-        if params is None:
-            if names:
-                raise NameMismatchError(MESSAGES["params_missing"].format(names=list(names)))
-            return np.zeros(0)
-        if isinstance(params, Mapping):
-            theta = pack_named(params, names, "params")
-        else:
-            theta = np.asarray(params, dtype=float)
-        if theta.shape != (len(names),):
-            raise ShapeError(MESSAGES["params_shape"].format(size=len(names), names=list(names), shape=theta.shape))
-        _check_finite(theta, "params", names)
-        sym.check_positive(theta, self._positive)
-        return theta
+    def _batched_function(self):
+        """The compiled batch, or (no compiler with ``compile="auto"``, or ``compile=False``) the CasADi map."""
+        if self._compile is False:
+            return "map"
+        try:
+            return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))
+        except CompileError as exc:
+            if self._compile is True:
+                raise
+            from hocbf._compiled import warn_fallback
+
+            warn_fallback(exc, purpose="the batched exact safety filter", fallback="the CasADi virtual machine")
+            return "map"
 
     # --- solvers: each returns (z (nz,), feasible, A (r+k, q), c (r+k,), b (r,), V (k,)) ---------
     def _solve_exact(self, x, theta, u_ref) -> np.ndarray:
@@ -672,108 +842,100 @@ class SafetyFilter:
     def _result(self, x, u_ref, out, t0) -> FilterResult:
         z, ok, A, c, b, V = out
         q, r = self._q, self._r
-        status = "optimal"
+        status = Status.OPTIMAL
         if not ok:
             if self._mode == "raise":
                 self._raise_infeasible(x, A, c, u_ref)
             z = self._relaxed(x, A, c, u_ref)
-            status = "relaxed" if self._mode == "relax" else "infeasible"
+            status = Status.RELAXED if self._mode == "relax" else Status.INFEASIBLE
         z = np.concatenate([np.clip(z[:q], self._lo, self._hi), z[q:]])
         margins, active, active_bounds, verified = self._checks(A, c, z)
-        if status == "optimal" and not verified.all():
+        if status == Status.OPTIMAL and not verified.all():
             self._raise_unverified(x, A, c, z, verified)
-        slack = np.maximum(-margins, 0.0) if status != "optimal" else np.zeros(r)
+        slack = np.maximum(-margins, 0.0) if status != Status.OPTIMAL else np.zeros(r)
         u = z[:q]
         return FilterResult(u, status, active, active_bounds, margins, b, slack, V, z[q:], u_ref,
                             time.perf_counter() - t0)
 
 
 # --- private helpers ---------------------------------------------------------------------------
-def _as_constraint_set(constraints) -> ConstraintSet:
+def _as_rows(constraints, clf) -> ConstraintSet:
+    """Every row of the filter, in the order given (``constraints``, then ``clf``), as one ConstraintSet."""
     if isinstance(constraints, ConstraintSet):
-        return constraints
-    if isinstance(constraints, HOCBF):
-        return ConstraintSet([constraints])
-    if isinstance(constraints, Sequence) and constraints and all(isinstance(r, HOCBF) for r in constraints):
-        return ConstraintSet(list(constraints))
-    raise TypeError(MESSAGES["constraints"].format(got=type(constraints).__name__))
-
-
-def _as_clfs(clf, cs: ConstraintSet) -> tuple[CLF, ...]:
-    if clf is None:
-        return ()
-    items = [clf] if isinstance(clf, CLF) else clf
-    if not isinstance(items, Sequence) or not all(isinstance(c, CLF) for c in items):
+        rows, name = list(constraints.constraints), constraints.name
+    elif isinstance(constraints, Row):
+        rows, name = [constraints], "constraints"
+    elif isinstance(constraints, Sequence) and constraints and all(isinstance(r, Row) for r in constraints):
+        rows, name = list(constraints), "constraints"
+    else:
+        raise TypeError(MESSAGES["constraints"].format(got=type(constraints).__name__))
+    extra = [] if clf is None else [clf] if isinstance(clf, Row) else clf
+    if not isinstance(extra, Sequence) or not all(isinstance(c, Row) and c.slack_weight is not None for c in extra):
         raise TypeError(MESSAGES["clf"].format(got=type(clf).__name__))
-    for c in items:
-        if c.system is not cs.system:
-            raise ValueError(MESSAGES["clf_system"].format(name=c.name, got=c.system.name, expected=cs.system.name))
-    sym.check_unique(list(cs.row_names) + [c.name for c in items], "row names (HOCBFs and CLFs)")
-    return tuple(items)
+    system = rows[0].system
+    for c in extra:
+        if c.system is not system:
+            raise ValueError(MESSAGES["clf_system"].format(name=c.name, got=c.system.name, expected=system.name))
+    sym.check_unique([r.name for r in rows + list(extra)], "row names (HOCBFs and CLFs)")
+    return ConstraintSet(rows + list(extra), name=name)
 
 
-def _bounds(u_min, u_max, controls) -> tuple[np.ndarray, np.ndarray]:
-    q = len(controls)
-    out = []
-    for name, value, fill in (("u_min", u_min, -np.inf), ("u_max", u_max, np.inf)):
-        arr = np.full(q, fill) if value is None else np.asarray(value, dtype=float)
-        if arr.ndim == 0:
-            arr = np.full(q, float(arr))
-        if arr.shape != (q,):
-            raise ShapeError(MESSAGES["bound_shape"].format(name=name, q=q, controls=list(controls), shape=arr.shape))
-        if np.isnan(arr).any():
-            raise NonFiniteInputError(MESSAGES["bound_nan"].format(name=name))
-        wrong = np.nonzero(arr == -fill)[0]
-        if wrong.size:
-            raise NonFiniteInputError(MESSAGES["bound_inf"].format(name=name, value=-fill, control=controls[wrong[0]],
-                                                                   absent=f"{fill} (or None)"))
-        out.append(arr.copy())
-    lo, hi = out
-    bad = np.nonzero(lo > hi)[0]
-    if bad.size:
-        j = int(bad[0])
-        raise ValueError(MESSAGES["bound_order"].format(control=controls[j], lo=lo[j], hi=hi[j]))
-    return lo, hi
+#: C loop over a batch around a generated CasADi function (inputs with stride 0 are shared by every state)
+_BATCH_LOOP = """
+/* hocbf: {name} over a batch, one call */
+CASADI_SYMBOL_EXPORT int {name}_batch(const casadi_real** in, const casadi_int* stride, casadi_int n,
+                                      casadi_real* out, casadi_int* iw, casadi_real* w) {{
+  const casadi_real* arg[{sz_arg}];
+  casadi_real* res[{sz_res}];
+  casadi_int i, j;
+  for (i = 0; i < n; ++i) {{
+    for (j = 0; j < {n_in}; ++j) arg[j] = in[j] + i * stride[j];
+    res[0] = out + i * {n_out};
+    if ({name}(arg, res, iw, w, 0)) return (int) (i + 1);
+  }}
+  return 0;
+}}
+"""
 
 
-def _weight(H, q: int) -> np.ndarray:
-    if H is None:
-        return np.eye(q)
-    arr = np.asarray(H, dtype=float)
-    if arr.shape == (q,):
-        arr = np.diag(arr)
-    elif arr.ndim == 0 and q == 1:
-        arr = arr.reshape(1, 1)
-    if arr.shape != (q, q):
-        raise ShapeError(MESSAGES["H_shape"].format(q=q, shape=np.shape(H)))
-    if not np.isfinite(arr).all():
-        raise NonFiniteInputError(MESSAGES["H_finite"])
-    arr = 0.5 * (arr + arr.T)
-    try:
-        np.linalg.cholesky(arr)
-    except np.linalg.LinAlgError:
-        raise NotPositiveDefiniteError(MESSAGES["H_pd"].format(eig=float(np.linalg.eigvalsh(arr).min()))) from None
-    return arr
+class _BatchedFunction:
+    """A one-output CasADi SX Function compiled with a C loop over a batch of states (one ctypes call per batch).
 
+    Built by the package's one compiler driver (:func:`hocbf._compiled.load_library`: verified per-user cache).
+    Inputs marked ``batched`` are (M, numel) arrays, one row per state; the others are shared by every state.
+    """
 
-def _check_finite(arr: np.ndarray, name: str, names) -> None:
-    if not math.isfinite(arr.sum()):
-        bad = np.nonzero(~np.isfinite(arr))[0]
-        if bad.size:
-            raise NonFiniteInputError(MESSAGES["nonfinite"].format(
-                name=name, where=bad.tolist(), names=", ".join(names[i] for i in bad)))
+    def __init__(self, fn: ca.Function, batched: tuple[bool, ...]):
+        from hocbf._compiled import generate_source, load_library
 
+        name = fn.name()
+        source = generate_source(fn) + _BATCH_LOOP.format(name=name, sz_arg=max(fn.sz_arg(), fn.n_in()),
+                                                          sz_res=max(fn.sz_res(), 1), n_in=fn.n_in(),
+                                                          n_out=fn.nnz_out(0))
+        lib = load_library(source, f"{name}_batch")
+        self._fn, self._batched, self._width = fn, batched, fn.nnz_out(0)
+        self._iw = np.zeros(max(fn.sz_iw(), 1), dtype=np.int64)
+        self._w = np.zeros(max(fn.sz_w(), 1))
+        self._call = getattr(lib, f"{name}_batch")
+        self._call.restype = ctypes.c_int
+        real_p = ctypes.POINTER(ctypes.c_double)
+        self._call.argtypes = [ctypes.POINTER(real_p), ctypes.POINTER(ctypes.c_longlong), ctypes.c_longlong, real_p,
+                               ctypes.POINTER(ctypes.c_longlong), real_p]
+        self._real_p = real_p
 
-def _vector(value, size: int, name: str, names) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (size,):
-        if arr.ndim == 0 and size == 1:
-            arr = arr.reshape(1)
-        else:
-            raise ShapeError(MESSAGES["vector_shape"].format(name=name, size=size, names=", ".join(names),
-                                                             shape=arr.shape))
-    _check_finite(arr, name, names)
-    return arr
+    def __call__(self, *inputs: np.ndarray) -> np.ndarray:
+        """The output at each state, shape (M, numel of the output)."""
+        M = next(a.shape[0] for a, b in zip(inputs, self._batched) if b)
+        arrays = [np.ascontiguousarray(a, dtype=float) if a.size else np.zeros(1) for a in inputs]
+        strides = [self._fn.nnz_in(i) if b else 0 for i, b in enumerate(self._batched)]
+        out = np.empty((M, self._width))
+        pointers = (self._real_p * len(arrays))(*[a.ctypes.data_as(self._real_p) for a in arrays])
+        iw = self._iw.ctypes.data_as(ctypes.POINTER(ctypes.c_longlong))
+        status = self._call(pointers, (ctypes.c_longlong * len(strides))(*strides), M,
+                            out.ctypes.data_as(self._real_p), iw, self._w.ctypes.data_as(self._real_p))
+        if status:
+            raise SolverError(MESSAGES["batch_run"].format(name=self._fn.name(), index=status - 1))
+        return out
 
 
 class _ConicQP:

@@ -1,0 +1,146 @@
+"""Private: the named-parameter packer, one for NumPy and torch.
+
+Every front end takes its parameters either by name, ``{"obs0_s": ..., "kappa": ...}`` (each value a number or
+one value per state of a batch), or as an array whose last axis is ordered like its ``param_names``; this
+module turns either form into that array (NumPy float64, or a torch tensor when the values are tensors or a
+``like`` tensor is given, differentiable with respect to them). Messages come from
+:data:`hocbf._validation.MESSAGES`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from hocbf._validation import MESSAGES
+from hocbf.errors import NameMismatchError, ShapeError
+
+__all__ = ["pack"]
+
+
+def _torch_in(values, like):
+    """The torch module when ``like`` or a value is a tensor (torch is then imported already), else None."""
+    torch = sys.modules.get("torch")
+    if torch is None:
+        return None
+    items = values.values() if isinstance(values, Mapping) else (values,)
+    if isinstance(like, torch.Tensor) or any(isinstance(v, torch.Tensor) for v in items):
+        return torch
+    return None
+
+
+def _expected(k: int, batch: int | None, single: bool) -> str:
+    if single:
+        return f"({k},)"
+    if batch is not None:
+        return f"({batch}, {k}) or ({k},)"
+    return f"({k},) or (B, {k})"
+
+
+def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, single: bool = False, like=None):
+    """Parameter values as an array ordered like ``names``.
+
+    Parameters
+    ----------
+    values : None, mapping or array_like
+        A mapping ``name -> value`` must name every entry of ``names`` and nothing else; a value is a number
+        or, for a batch, an array (or tensor) of shape (B,). An array (or tensor) is already ordered like
+        ``names`` on its last axis: shape (k,) or (B, k). None is accepted only when ``names`` is empty.
+    names : sequence of str
+        The parameter names, in order (``k`` of them).
+    owner : str
+        What the parameters belong to, named in messages (``"this filter"``, ``"barrier 'wall'"``).
+    batch : int, optional
+        Return shape (batch, k): numbers and (k,) arrays are repeated for every row.
+    single : bool
+        Return shape (k,) and refuse batches (one state).
+    like : torch.Tensor, optional
+        Return a tensor with its dtype and device.
+
+    Returns
+    -------
+    numpy.ndarray or torch.Tensor
+        Shape (k,), (B, k), or (batch, k); float64 for NumPy. A tensor when ``like`` or a value is a tensor.
+
+    Raises
+    ------
+    NameMismatchError
+        ``values`` is None but parameters exist, or a mapping misses a name or names an unknown one.
+    ShapeError
+        An array of the wrong shape, or a mapping value that is neither a number nor one value per row.
+    """
+    k = len(names)
+    if like is None and type(values) is np.ndarray and values.dtype == np.float64 and (
+            values.shape == (k,) if single else values.shape == (batch, k)):
+        return values                                   # the per-call fast path of the filter: nothing to do
+    names = tuple(names)
+    torch = _torch_in(values, like)
+    if values is None:
+        if names:
+            raise NameMismatchError(MESSAGES["params_missing"].format(owner=owner, names=list(names)))
+        shape = (0,) if batch is None else (batch, 0)
+        if torch is None:
+            return np.zeros(shape)
+        return like.new_zeros(shape)
+    if torch is None:
+        def convert(v):
+            return np.asarray(v, dtype=float)
+    else:
+        if not isinstance(like, torch.Tensor):          # the first tensor among the values decides
+            items = values.values() if isinstance(values, Mapping) else (values,)
+            like = next(v for v in items if isinstance(v, torch.Tensor))
+        dtype = like.dtype if like.is_floating_point() else torch.get_default_dtype()
+        device = like.device
+
+        def convert(v):
+            return torch.as_tensor(v, dtype=dtype, device=device)
+    if isinstance(values, Mapping):
+        unknown = sorted(set(values) - set(names))
+        missing = [n for n in names if n not in values]
+        if unknown or missing:
+            raise NameMismatchError(MESSAGES["params_names"].format(owner=owner, unknown=unknown, missing=missing,
+                                                                    names=list(names)))
+        return _stack([convert(values[n]) for n in names], names, batch, single, torch)
+    arr = convert(values)
+    shape = tuple(arr.shape)
+    if batch is not None and shape == (k,):
+        return arr.expand(batch, k) if torch is not None else np.broadcast_to(arr, (batch, k))
+    if single:
+        ok = shape == (k,)
+    elif batch is not None:
+        ok = shape == (batch, k)
+    else:
+        ok = len(shape) >= 1 and shape[-1] == k
+    if not ok:
+        raise ShapeError(MESSAGES["params_shape"].format(expected=_expected(k, batch, single), names=list(names),
+                                                         shape=shape))
+    return arr
+
+
+def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, torch):
+    """The mapping's values side by side: each a number or one value per row, ``B`` rows in all."""
+    lengths = {}
+    for name, col in zip(names, cols):
+        shape = tuple(col.shape)
+        if shape == ():
+            continue
+        if single or len(shape) != 1 or (batch is not None and shape[0] != batch):
+            entry = "" if single else f" or have shape ({batch if batch is not None else 'B'},)"
+            raise ShapeError(MESSAGES["params_entry"].format(name=name, entry=entry, shape=shape))
+        lengths.setdefault(shape[0], name)
+    if len(lengths) > 1:
+        first, second = sorted(lengths.items(), key=lambda item: names.index(item[1]))[:2]
+        raise ShapeError(MESSAGES["params_entry"].format(name=second[1], entry=f" or have shape ({first[0]},)",
+                                                         shape=(second[0],)))
+    rows = batch if batch is not None else next(iter(lengths), None)
+    lead = () if rows is None else (rows,)
+    if torch is None:
+        out = np.empty(lead + (len(cols),))
+        for j, col in enumerate(cols):
+            out[..., j] = col
+        return out
+    if not cols:
+        return torch.zeros(lead + (0,), dtype=torch.get_default_dtype())
+    return torch.stack([col.expand(lead) for col in cols], dim=-1)
