@@ -4,8 +4,8 @@ The agent's action is the reference control ``u_ref``; the environment receives 
 solution of the CBF-QP at the environment's current state. This module needs gymnasium
 (``pip install "hocbf[gym]"``); ``import hocbf`` does not import it.
 
-Example
--------
+Examples
+--------
 >>> from hocbf.gym import SafetyFilterWrapper                          # doctest: +SKIP
 >>> env = SafetyFilterWrapper(VehicleEnv(), constraints)               # doctest: +SKIP
 >>> obs, info = env.reset(seed=0)                                      # doctest: +SKIP

@@ -7,8 +7,8 @@ the road curvature looked up at every stage; crash = ego/obstacle overlap above 
 = ``|d| > 2 m``). It exposes its true state and the CBF rows' parameters in ``info``, so
 :class:`hocbf.gym.SafetyFilterWrapper` filters any agent's actions with :attr:`VehicleEnv.constraints`.
 
-Example
--------
+Examples
+--------
 >>> from hocbf.gym import SafetyFilterWrapper
 >>> env = VehicleEnv(max_steps=60)
 >>> safe = SafetyFilterWrapper(env, env.constraints)
