@@ -8,6 +8,7 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.clf import CLF
 from hocbf.errors import InfeasibleQPError, NameMismatchError, NonFiniteInputError, ShapeError
 from hocbf.filter import SOLVERS, FilterResult, SafetyFilter
+from hocbf.qp.status import Status
 
 
 def double_integrator():
@@ -101,6 +102,15 @@ def test_vertex_of_two_rows_and_a_bound(solver):
     best = g[ok][np.argmin(np.sum((g[ok] - u_ref) ** 2, axis=1))]
     np.testing.assert_allclose(u, best, atol=5e-3)
     assert np.all(res.margins >= -1e-9)
+
+
+def test_status_is_the_one_status_type_and_equals_its_name(solver):
+    """The filter reports :class:`Status` members; they still compare (and key dicts) like the old strings."""
+    sf = wall_filter(solver, u_min=-1.0, u_max=1.0, infeasible="relax")
+    feasible, relaxed = sf.filter([0.0, 0.0], [0.5])[1].status, sf.filter([0.0, 2.0], [0.0])[1].status
+    assert feasible is Status.OPTIMAL and relaxed is Status.RELAXED
+    assert feasible == "optimal" and relaxed == "relaxed" and relaxed != "optimal" and int(relaxed) == 2
+    assert {"optimal": 0, "relaxed": 1}[relaxed] == 1 and f"{feasible}" == "optimal"
 
 
 # --- infeasibility --------------------------------------------------------------------------------
