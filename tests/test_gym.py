@@ -205,3 +205,13 @@ def test_construction_errors():
     with pytest.raises(ValueError) as info:
         VehicleEnv(observation="lidar")
     assert str(info.value) == ENV_MESSAGES["observation"].format(choices=("state", "image", "both"), got="lidar")
+
+
+def test_gym_safety_example_prints_the_crash_rates(capsys):
+    from examples import gym_safety
+
+    gym_safety.main(["--episodes", "3", "--steps", "50"])
+    rows = {tuple(line.split()[:2]): line.split()[2:6] for line in capsys.readouterr().out.splitlines()[1:5]}
+    assert rows[("lqr", "no")] == ["1.000", "[0.439,", "1.000]", "3"]     # Wilson 95 % for 3 of 3
+    assert rows[("lqr", "yes")] == ["0.000", "[0.000,", "0.561]", "0"]
+    assert rows[("random", "yes")][0] == "0.000"
