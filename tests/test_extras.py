@@ -18,14 +18,14 @@ def _missing(extra: str, feature: str, module: str) -> str:
 
 
 def test_first_use_without_the_extra_names_it():
-    """torch and shapely not importable (as in a base install): each feature's first use raises the message."""
+    """torch, shapely and gymnasium not importable (a base install): each feature's first use names its extra."""
     code = textwrap.dedent(
         """
         import json, sys
 
         class NotInstalled:      # a finder that answers "No module named ..." for torch and shapely
             def find_spec(self, name, path=None, target=None):
-                if name.partition(".")[0] in ("torch", "shapely"):
+                if name.partition(".")[0] in ("torch", "shapely", "gymnasium"):
                     raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 
         sys.meta_path.insert(0, NotInstalled())
@@ -51,7 +51,11 @@ def test_first_use_without_the_extra_names_it():
             from examples.vehicle.sim.simulate import simulate
             simulate(sample_scenarios(1, seed=0), LaneLQR(), steps=2)
 
+        def gym():
+            import hocbf.gym
+
         attempt("nn", nn)
+        attempt("gym", gym)
         attempt("learned", learned)
         attempt("simulate", sim)
         print(json.dumps(out))
@@ -62,6 +66,7 @@ def test_first_use_without_the_extra_names_it():
     got = json.loads(run.stdout)
     assert got == {
         "nn": [_missing("torch", "hocbf.nn", "torch"), True],
+        "gym": [_missing("gym", "hocbf.gym", "gymnasium"), True],
         "learned": [_missing("torch", "perception.LearnedEstimator", "torch"), True],
         "simulate": [_missing("vehicle", "examples.vehicle.sim.simulate", "shapely"), True],
     }
