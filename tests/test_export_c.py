@@ -274,6 +274,25 @@ def test_c_library_is_clean_under_address_and_undefined_behaviour_sanitizers():
     np.testing.assert_array_equal(checked.u, out.u)
 
 
+@needs_cc
+def test_exported_filter_is_scale_invariant_where_the_python_relaxation_overflows():
+    """Rows ``k (-a - 2 v + 1 - p) >= 0`` and ``k (a + 2 v + 2 + p) >= 0``, ``|a| <= 2``, for k = 1e-2 .. 1e300: at
+    ``(p, v) = (0, 0)`` the row ``a <= 1`` projects ``u_ref = 1.5`` to 1; at ``(0, 3)`` it asks ``a <= -5``, the
+    QP is infeasible, and the relaxation (``rho k^2 >= 100``) brakes at the bound, -2. Beyond k ~ 1e150 the Python
+    relaxation overflows (``|A|^2``) and its conic solvers give up; the exported one does not."""
+    di = double_integrator()
+    k = ca.SX.sym("k")
+    rows = [HOCBF(di, k * (1 - di.state("p")), penalties=[1.0, 1.0], params=[k], name="wall"),
+            HOCBF(di, k * (2 + di.state("p")), penalties=[1.0, 1.0], params=[k], name="floor")]
+    sf = SafetyFilter(ConstraintSet(rows), -2.0, 2.0, infeasible="relax", compile=False)
+    scales = 10.0 ** np.arange(-2, 301, 22)
+    x = np.repeat([[0.0, 0.0], [0.0, 3.0]], len(scales), axis=0)
+    u_ref = np.repeat([[1.5], [0.0]], len(scales), axis=0)
+    out = run_c(export_c(sf, prefix="wall"), x, u_ref, np.tile(scales, 2)[:, None])
+    assert out.status.tolist() == [STATUSES["optimal"]] * len(scales) + [STATUSES["relaxed"]] * len(scales)
+    np.testing.assert_allclose(out.u[:, 0], [1.0] * len(scales) + [-2.0] * len(scales), rtol=1e-12)
+
+
 # --- the library as a C user sees it ------------------------------------------------------------------------------
 TWO_FILTERS = r"""
 #include <math.h>
