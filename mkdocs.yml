@@ -58,6 +58,7 @@ nav:
       - Perception: guide/perception.md
       - The vehicle study: guide/vehicle.md
       - Gymnasium: guide/gym.md
+      - Deploying without Python: export.md
   - API reference:
       - hocbf: api/hocbf.md
       - hocbf.qp: api/qp.md
@@ -80,4 +81,5 @@ nav:
       - Rendering: results/benchmarks/RENDER_RESULTS.md
       - Robust rows: results/benchmarks/ROBUST_ROWS_RESULTS.md
       - QP stress: results/benchmarks/STRESS_QP_RESULTS.md
+      - Filter exported to C: results/benchmarks/EXPORT_C_RESULTS.md
   - Changelog: changelog.md

@@ -79,7 +79,8 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
     -----
     ``step`` returns the environment's own ``(obs, reward, terminated, truncated, info)`` with
     ``info["safety"]`` added: a dict with ``u_ref`` (q,) the agent's action, ``u`` (q,) the applied control,
-    ``status`` (``"optimal"``, ``"relaxed"`` or ``"infeasible"``), ``modified`` (bool), ``rows`` (the row
+    ``status`` (a :class:`hocbf.qp.Status`, equal to ``"optimal"``, ``"relaxed"`` or ``"infeasible"``),
+    ``modified`` (bool), ``rows`` (the row
     names), ``barrier`` (r,) the barrier values ``b(x)``, ``margin`` (r,) ``A u + c`` at the applied control and
     ``slack`` (r,) the relaxation's row violations, all at the state before the step. Errors of the filter
     (:class:`~hocbf.errors.InfeasibleQPError` with ``infeasible="raise"``, NaN rows, a solver failure) propagate:
