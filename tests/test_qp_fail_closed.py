@@ -197,3 +197,23 @@ def test_the_relaxed_point_stays_inside_the_box(infeasible):
     res = solve_qp(H, F, G, h, lo=lo, method="exact", infeasible=infeasible)
     assert int(res.status) == (Status.RELAXED if infeasible == "relax" else Status.INFEASIBLE)
     assert float(res.u[0]) == float(lo[0])  # on the bound, not below it
+
+
+@pytest.mark.parametrize("infeasible", ["flag", "relax"])
+def test_a_relaxation_too_degenerate_at_the_largest_weight_ratio_is_solved_at_a_smaller_one(infeasible):
+    # H of size 3e-8 against relax_weight 1e6: the weight ratio is capped at 1e10, where the least-violation QP has
+    # two rows with slack ~1e-10 and its interior point does not verify; the relaxation was reported INACCURATE
+    H = torch.tensor([[3.0871009655735624e-08, -1.231054727927319e-08],
+                      [-1.231054727927319e-08, 2.909651274685811e-08]], dtype=D)
+    F = torch.tensor([-9.97732069101612e-08, 3.97290436153846e-08], dtype=D)
+    G = torch.tensor([[0.8222168012321228, 0.4668020710926987], [0.6927354255818842, -1.0185262480167616],
+                      [-0.27004113463046026, -0.8563154479346935], [-2.1986414910288317, -0.02207080800440768],
+                      [0.7121124432086906, 0.22812383304767958]], dtype=D)
+    h = torch.tensor([1.2055954795046224, 1.6748287021194488, -1.4087208336451529, -0.0894184394955645,
+                      float("inf")], dtype=D)
+    hi = torch.tensor([float("inf"), 0.63827612703249], dtype=D)
+    res = solve_qp(H, F, G, h, hi=hi, infeasible=infeasible)
+    assert int(res.status) == (Status.RELAXED if infeasible == "relax" else Status.INFEASIBLE)
+    # the least-violation point: rows 0 and 2 violated, the bound u_1 <= hi_1 active
+    assert float(res.u[1]) == float(hi[1])
+    assert torch.all(res.slack[[1, 3, 4]] <= 1e-8) and torch.all(res.slack[[0, 2]] > 0.1)

@@ -20,7 +20,9 @@ from hocbf.qp.status import QPResult, Status
 __all__ = ["solve_qp", "METHODS", "INFEASIBLE_MODES"]
 
 METHODS = ("auto", "exact", "general")
-MAX_RELAX_RATIO = 1e10  #: cap of ``relax_weight ||g_i||^2 / lambda_min(H)`` when the relaxation does not solve
+MAX_RELAX_RATIO = 1e10  #: cap of ``relax_weight ||g_i||^2 / lambda_min(H)`` in the relaxation (what float64 resolves)
+#: caps tried in turn for the instances whose relaxed QP does not verify at the previous one
+RELAX_RATIOS = (MAX_RELAX_RATIO, 1e7, 1e4)
 INFEASIBLE_MODES = ("raise", "flag", "relax")
 
 
@@ -168,15 +170,28 @@ def _take(c: Canonical, idx: torch.Tensor):
     return take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
 
 
-def _capped_weights(c: Canonical, idx: torch.Tensor, weight: float) -> torch.Tensor:
+def _capped_weights(c: Canonical, idx: torch.Tensor, weight: float, cap: float = MAX_RELAX_RATIO) -> torch.Tensor:
     """Per-row weights (n, m) of the relaxation: ``weight``, capped where ``weight ||g_i||^2 / lambda_min(H)``
-    exceeds :data:`MAX_RELAX_RATIO` (there the slack barely moves the row in the metric of ``H`` and the relaxed QP
-    is numerically degenerate; the cap keeps the least-violation point to about ``1 / MAX_RELAX_RATIO`` relative,
-    all that float64 resolves, and deterministic)."""
+    exceeds ``cap`` (there the slack barely moves the row in the metric of ``H`` and the relaxed QP is numerically
+    degenerate; the cap keeps the least-violation point to about ``1 / cap`` relative, and deterministic)."""
     H, _, G, *_ = (t.to(torch.float64) for t in _take(c, idx)[:3])
     lam_min = torch.linalg.eigvalsh(0.5 * (H + H.mT))[:, :1]
     ratio = weight * (G * G).sum(-1) / lam_min
-    return weight / torch.clamp(ratio / MAX_RELAX_RATIO, min=1.0)
+    return weight / torch.clamp(ratio / cap, min=1.0)
+
+
+def _relax_capped(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter: int):
+    """:func:`_relax` with the weights capped at each of :data:`RELAX_RATIOS` in turn, for the instances whose
+    relaxed QP has not verified yet (a least-violation problem at ratio 1e10 can be too degenerate to verify)."""
+    out = list(_relax(c, idx, _capped_weights(c, idx, weight), tol, max_iter))
+    for cap in RELAX_RATIOS[1:]:
+        retry = (out[-1] != Status.OPTIMAL).nonzero().flatten()
+        if not retry.numel():
+            break
+        again = _relax(c, idx[retry], _capped_weights(c, idx[retry], weight, cap), tol, max_iter)
+        solved = again[-1] == Status.OPTIMAL
+        out = [o.index_put((retry[solved],), a[solved]) for o, a in zip(out, again)]
+    return out
 
 
 def _relax(c: Canonical, idx: torch.Tensor, weight, tol: float, max_iter: int):
@@ -270,7 +285,9 @@ def solve_qp(
         hard), differentiable through its own KKT system; ``"flag"`` reports them as ``INFEASIBLE``,
         ``"relax"`` as ``RELAXED``. Each row's weight is capped where ``relax_weight ||g_i||^2 /
         lambda_min(H)`` exceeds :data:`MAX_RELAX_RATIO` (as :class:`~hocbf.SafetyFilter` does: beyond it float64
-        does not resolve the weighted problem); a relaxation that still does not verify is ``INACCURATE``.
+        does not resolve the weighted problem); an instance whose relaxed QP does not verify is solved again with
+        the smaller caps of :data:`RELAX_RATIOS` (a least-violation problem can be too degenerate to verify at
+        1e10); one that verifies at none of them is ``INACCURATE``.
         The relaxation is solved in float64. Feasible instances are always solved exactly as posed.
     relax_weight : float
         Weight of the squared violation in the relaxation (absolute, in units of the objective).
@@ -356,8 +373,7 @@ def solve_qp(
                                                             which=format_indices(inacc)))
     elif bad.any():
         idx = bad.nonzero().flatten()
-        weights = _capped_weights(c, idx, float(relax_weight))
-        u_r, s_r, lam_r, lam_b, act_r, st_r = _relax(c, idx, weights, tol, max_iter)
+        u_r, s_r, lam_r, lam_b, act_r, st_r = _relax_capped(c, idx, float(relax_weight), tol, max_iter)
         u = u.index_put((idx,), u_r)
         slack = slack.index_put((idx,), s_r)
         lam_rows = lam_rows.index_put((idx,), lam_r)
