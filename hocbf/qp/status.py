@@ -38,6 +38,11 @@ class Status(enum.IntEnum):
         row evaluates to NaN or inf there; there is no control, and the returned one is NaN
         (:meth:`hocbf.SafetyFilter.filter_batch`).
 
+    Notes
+    -----
+    A member hashes like its name, so a dict keyed by the names (``{"optimal": ...}``) finds it; a dict keyed by
+    the codes needs ``int(status)``.
+
     Examples
     --------
     >>> Status.RELAXED == "relaxed", Status.RELAXED == 2, Status("relaxed") is Status(2)
