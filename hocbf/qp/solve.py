@@ -170,25 +170,35 @@ def _take(c: Canonical, idx: torch.Tensor):
     return take(c.H), c.F[idx], take(c.G), take(c.h), take(c.lo), take(c.hi)
 
 
-def _capped_weights(c: Canonical, idx: torch.Tensor, weight: float, cap: float = MAX_RELAX_RATIO) -> torch.Tensor:
-    """Per-row weights (n, m) of the relaxation: ``weight``, capped where ``weight ||g_i||^2 / lambda_min(H)``
-    exceeds ``cap`` (there the slack barely moves the row in the metric of ``H`` and the relaxed QP is numerically
-    degenerate; the cap keeps the least-violation point to about ``1 / cap`` relative, and deterministic)."""
+def _weight_ratios(c: Canonical, idx: torch.Tensor, weight) -> torch.Tensor:
+    """``weight ||g_i||^2 / lambda_min(H)`` per instance ``idx`` and row (n, m); ``weight`` a number or (n, m)."""
     H, _, G, *_ = (t.to(torch.float64) for t in _take(c, idx)[:3])
     lam_min = torch.linalg.eigvalsh(0.5 * (H + H.mT))[:, :1]
-    ratio = weight * (G * G).sum(-1) / lam_min
-    return weight / torch.clamp(ratio / cap, min=1.0)
+    return weight * (G * G).sum(-1) / lam_min
+
+
+def _capped_weights(c: Canonical, idx: torch.Tensor, weight: float) -> torch.Tensor:
+    """Per-row weights (n, m) of the relaxation: ``weight``, capped where ``weight ||g_i||^2 / lambda_min(H)``
+    exceeds :data:`MAX_RELAX_RATIO` (there the slack barely moves the row in the metric of ``H`` and the relaxed QP
+    is numerically degenerate; the cap keeps the least-violation point to about ``1 / MAX_RELAX_RATIO`` relative,
+    all that float64 resolves, and deterministic)."""
+    return weight / torch.clamp(_weight_ratios(c, idx, weight) / MAX_RELAX_RATIO, min=1.0)
 
 
 def _relax_capped(c: Canonical, idx: torch.Tensor, weight: float, tol: float, max_iter: int):
-    """:func:`_relax` with the weights capped at each of :data:`RELAX_RATIOS` in turn, for the instances whose
-    relaxed QP has not verified yet (a least-violation problem at ratio 1e10 can be too degenerate to verify)."""
-    out = list(_relax(c, idx, _capped_weights(c, idx, weight), tol, max_iter))
+    """:func:`_relax` with the weights of :func:`_capped_weights`; the instances whose relaxed QP does not verify
+    are solved again with all their weights divided by one factor, so that the largest ratio is each of the smaller
+    caps of :data:`RELAX_RATIOS` in turn (the rows keep their relative weights; a least-violation QP can be too
+    degenerate to verify at 1e10)."""
+    weights = _capped_weights(c, idx, weight)
+    out = list(_relax(c, idx, weights, tol, max_iter))
     for cap in RELAX_RATIOS[1:]:
         retry = (out[-1] != Status.OPTIMAL).nonzero().flatten()
         if not retry.numel():
             break
-        again = _relax(c, idx[retry], _capped_weights(c, idx[retry], weight, cap), tol, max_iter)
+        w = weights[retry]
+        largest = _weight_ratios(c, idx[retry], w).amax(-1, keepdim=True)
+        again = _relax(c, idx[retry], w * torch.clamp(cap / largest, max=1.0), tol, max_iter)
         solved = again[-1] == Status.OPTIMAL
         out = [o.index_put((retry[solved],), a[solved]) for o, a in zip(out, again)]
     return out
@@ -286,8 +296,8 @@ def solve_qp(
         ``"relax"`` as ``RELAXED``. Each row's weight is capped where ``relax_weight ||g_i||^2 /
         lambda_min(H)`` exceeds :data:`MAX_RELAX_RATIO` (as :class:`~hocbf.SafetyFilter` does: beyond it float64
         does not resolve the weighted problem); an instance whose relaxed QP does not verify is solved again with
-        the smaller caps of :data:`RELAX_RATIOS` (a least-violation problem can be too degenerate to verify at
-        1e10); one that verifies at none of them is ``INACCURATE``.
+        its weights divided by one factor, down to the smaller caps of :data:`RELAX_RATIOS` (a least-violation
+        problem can be too degenerate to verify at 1e10); one that verifies at none of them is ``INACCURATE``.
         The relaxation is solved in float64. Feasible instances are always solved exactly as posed.
     relax_weight : float
         Weight of the squared violation in the relaxation (absolute, in units of the objective).
