@@ -29,7 +29,7 @@ def test_first_use_without_the_extra_names_it():
                     raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 
         sys.meta_path.insert(0, NotInstalled())
-        import hocbf, perception
+        import hocbf, hocbf.backends, perception
         from hocbf.errors import MissingExtraError
         out = {}
 
@@ -54,7 +54,17 @@ def test_first_use_without_the_extra_names_it():
         def gym():
             import hocbf.gym
 
+        def qp():
+            from hocbf.qp import solve_qp
+
+        def torch_evaluator():
+            import casadi as ca
+            x = ca.SX.sym("x")
+            hocbf.backends.evaluator(ca.Function("f", [x], [2 * x]), "torch")
+
         attempt("nn", nn)
+        attempt("qp", qp)
+        attempt("torch_evaluator", torch_evaluator)
         attempt("gym", gym)
         attempt("learned", learned)
         attempt("simulate", sim)
@@ -66,6 +76,8 @@ def test_first_use_without_the_extra_names_it():
     got = json.loads(run.stdout)
     assert got == {
         "nn": [_missing("torch", "hocbf.nn", "torch"), True],
+        "qp": [_missing("torch", "hocbf.qp.solve_qp", "torch"), True],
+        "torch_evaluator": [_missing("torch", 'evaluator("torch")', "torch"), True],
         "gym": [_missing("gym", "hocbf.gym", "gymnasium"), True],
         "learned": [_missing("torch", "perception.LearnedEstimator", "torch"), True],
         "simulate": [_missing("vehicle", "examples.vehicle.sim.simulate", "shapely"), True],

@@ -16,7 +16,7 @@ from examples.vehicle.sim.simulate import simulate
 def test_simulate_smoke_run_writes_metrics_plots_and_recordings(tmp_path, capsys):
     out = tmp_path / "run"
     code = cli.main(["simulate", "--controller", "nmpc", "nominal", "filtered", "--episodes", "2", "--steps", "20",
-                     "--seed", "0", "--out", str(out), "--record", "1", "--no-progress", "--nmpc-uncompiled"])
+                     "--seed", "0", "--out", str(out), "--record", "1", "--no-progress", "--no-nmpc-compiled"])
     assert code == 0
     data = json.loads((out / "metrics.json").read_text())
     assert list(data) == ["run", "nmpc", "nominal", "filtered"]

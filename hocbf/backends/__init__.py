@@ -61,6 +61,9 @@ def evaluator(fn: ca.Function, backend: str = "numpy", shapes: dict[str, tuple[i
 
         return NumpyFunction(fn, shapes, row_names, positive)
     if backend == "torch":
+        from hocbf._extras import require
+
+        require("torch", feature='evaluator("torch")')
         from hocbf.backends.torch_backend import TorchFunction
 
         return TorchFunction(fn, shapes, row_names, positive)

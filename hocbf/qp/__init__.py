@@ -39,6 +39,10 @@ def __getattr__(name: str):
     """Load a public name (and torch, for the solvers) on first access."""
     if name not in _HOME:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    if _HOME[name] != "hocbf.qp.status":
+        from hocbf._extras import require
+
+        require("torch", feature=f"hocbf.qp.{name}")
     value = getattr(importlib.import_module(_HOME[name]), name)
     globals()[name] = value
     return value

@@ -31,7 +31,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", type=integer(4), nargs=2, default=(80, 200), metavar=("H", "W"))
     p.add_argument("--no-randomization", action="store_true", help="nominal images (no domain randomisation)")
     p.add_argument("--nmpc-solver", choices=("fatrop", "ipopt"), default="fatrop")
-    p.add_argument("--nmpc-compiled", action="store_true", help="run the NMPC as compiled C (needs a C compiler)")
+    p.add_argument("--nmpc-compiled", action=argparse.BooleanOptionalAction, default=False,
+                   help="run the NMPC as compiled C (needs a C compiler; --no-nmpc-compiled: CasADi's virtual machine)")
     p.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
     p.add_argument("--action-noise", type=real(0.0), nargs=2, default=(0.0, 0.0), metavar=("JERK", "STEER_ACC"),
                    help="std of AR(1) noise on the expert's applied controls (DART; labels stay the expert's)")

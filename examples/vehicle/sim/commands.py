@@ -44,8 +44,8 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--radius-margin", type=real(0.0), default=0.0,
                    help="added to the filter's 7.9 m disk radius (m, >= 0) against sampling effects")
     p.add_argument("--nmpc-solver", choices=("fatrop", "ipopt"), default="fatrop")
-    p.add_argument("--nmpc-uncompiled", action="store_true",
-                   help="run the NMPC in CasADi's virtual machine instead of compiled C (no compiler needed)")
+    p.add_argument("--nmpc-compiled", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the NMPC as compiled C (--no-nmpc-compiled: CasADi's virtual machine, no compiler needed)")
     p.add_argument("--record", type=integer(0), default=0, help="write the first N episodes to DIR/<controller>.rrd")
     p.add_argument("--plot-episodes", type=integer(0), default=10, help="episodes drawn in the trajectory plot")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -59,7 +59,7 @@ def make_controller(name: str, args: argparse.Namespace):
     from examples.vehicle.expert.nmpc_expert import NMPCExpert
 
     if name == "nmpc":
-        return NMPCExpert(solver=args.nmpc_solver, compiled=not args.nmpc_uncompiled)
+        return NMPCExpert(solver=args.nmpc_solver, compiled=args.nmpc_compiled)
     if name == "nominal":
         return LaneLQR()
     if name == "filtered":
