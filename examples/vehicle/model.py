@@ -7,18 +7,36 @@ same ``l_r``, ``l_f``; the road curvature ``kappa`` is a parameter (piecewise co
 Barriers (paper Sec. V-B): lane keeping ``d_lane - d >= 0``, ``d_lane + d >= 0`` with fixed linear class-K
 gains (``psi_2 = b'' + 2 b' + b``), and off-centre obstacle disks
 ``(s - s_c)^2 + (d - d_c)^2 - r^2 >= 0`` whose centre ``(s_c, d_c)`` and penalties are parameters.
+
+The paper's disk does not contain every pose at which the two 5 x 2 m car boxes overlap (beside the obstacle's
+corners it lets 2-6 % overlap through); :func:`footprint_barrier` is a heading-dependent superellipse centred on
+the obstacle whose zero set contains the Minkowski sum of the two boxes for the scenarios' headings and curvatures.
 """
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
-from examples.vehicle.constants import DISK_RADIUS, DISK_SHIFT, L_F, L_R, LANE_THRESHOLD, U_MAX, U_MIN
+from examples.vehicle.constants import (
+    CAR_LENGTH,
+    CAR_WIDTH,
+    DISK_RADIUS,
+    DISK_SHIFT,
+    L_F,
+    L_R,
+    LANE_THRESHOLD,
+    U_MAX,
+    U_MIN,
+)
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 
 __all__ = [
     "layer_model", "expert_model", "lane_barriers", "obstacle_barrier", "disk_centre", "driving_constraints",
+    "FOOTPRINT_POWER", "FOOTPRINT_HEADING_SLACK", "FOOTPRINT_MARGIN", "OBSTACLE_SHAPES", "footprint_barrier",
+    "footprint_values",
     # the sizes and bounds of these rows, re-exported from examples.vehicle.constants
     "L_R", "L_F", "DISK_RADIUS", "DISK_SHIFT", "LANE_THRESHOLD", "U_MIN", "U_MAX",
 ]
@@ -67,6 +85,68 @@ def obstacle_barrier(system: ControlAffineSystem, index: int = 0, radius: float 
     return HOCBF(system, b, penalties=penalties, params=[s_c, d_c], name=f"obs{index}")
 
 
+FOOTPRINT_POWER = 8            #: exponent p of the superellipse (even); its corners reach 2^(1/p) = 1.09 x the box
+FOOTPRINT_HEADING_SLACK = 0.12  #: epsilon of |sin mu| ~ sqrt(sin^2 mu + eps^2): covers the road's turn of up to
+#:                                 0.02 1/m x 6 m between the ego and the obstacle (rad)
+FOOTPRINT_MARGIN = 0.1          #: added to both half-extents (m): the curvilinear frame's distortion on curved roads
+OBSTACLE_SHAPES = ("disk", "footprint")   #: obstacle rows of :func:`driving_constraints`
+
+
+def footprint_barrier(system: ControlAffineSystem, index: int = 0, penalties=None, length: float = CAR_LENGTH,
+                      width: float = CAR_WIDTH) -> HOCBF:
+    """Footprint HOCBF ``||(ds / A(mu), dd / B(mu))||_p - 1 >= 0`` around obstacle ``index`` (relative degree 2).
+
+    ``ds = s - s_o``, ``dd = d - d_o`` with the obstacle's centre ``(s_o, d_o)`` as parameters ``obs{i}_s``,
+    ``obs{i}_d`` (m), ``p`` = :data:`FOOTPRINT_POWER`. The half-extents are those of the bounding box of the
+    Minkowski sum of the obstacle box (aligned with the road) and the ego box turned by ``mu``,
+
+    ``A = c (L/2 + L/2 cos mu + W/2 sigma) + m``, ``B = c (W/2 + L/2 sigma + W/2 cos mu) + m``,
+
+    with ``sigma = sqrt(sin^2 mu + eps^2) >= |sin mu|`` (eps :data:`FOOTPRINT_HEADING_SLACK`), ``c = 2^(1/p)`` so
+    the superellipse contains the box's corners, and ``m`` = :data:`FOOTPRINT_MARGIN`. So ``b >= 0`` implies that
+    the two boxes do not overlap for ``|mu| <= pi/2`` on straight roads, and (tested by sampling) on the scenarios'
+    curved ones. ``b`` is dimensionless (about distance / extent), so the class-K penalties keep their units
+    (1/s). ``penalties=None`` makes them the dCBF parameters ``obs{i}_p1``, ``obs{i}_p2``.
+    """
+    s_o, d_o = ca.SX.sym(f"obs{index}_s"), ca.SX.sym(f"obs{index}_d")
+    s, d, mu = system.state("s"), system.state("d"), system.state("mu")
+    p = FOOTPRINT_POWER
+    c = 2.0 ** (1.0 / p)
+    sigma = ca.sqrt(ca.sin(mu) ** 2 + FOOTPRINT_HEADING_SLACK**2)
+    half_s = c * (length / 2 + length / 2 * ca.cos(mu) + width / 2 * sigma) + FOOTPRINT_MARGIN
+    half_d = c * (width / 2 + length / 2 * sigma + width / 2 * ca.cos(mu)) + FOOTPRINT_MARGIN
+    b = (((s - s_o) / half_s) ** p + ((d - d_o) / half_d) ** p) ** (1.0 / p) - 1.0
+    return HOCBF(system, b, penalties=penalties, params=[s_o, d_o], name=f"obs{index}")
+
+
+@functools.lru_cache(maxsize=1)
+def _footprint_evaluator():
+    from hocbf.backends import evaluator
+
+    system = layer_model()
+    row = footprint_barrier(system, 0, penalties=[1.0, 1.0])
+    s, d, mu, s_o, d_o = (ca.SX.sym(n) for n in ("s", "d", "mu", "s_o", "d_o"))
+    x = ca.vertcat(s, d, mu, 0.0, 0.0)
+    b = ca.substitute(row.value, ca.vertcat(system.x, row.theta), ca.vertcat(x, 0.0, s_o, d_o))
+    return evaluator(ca.Function("footprint", [s, d, mu, s_o, d_o], [b], ["s", "d", "mu", "s_o", "d_o"], ["b"]))
+
+
+def footprint_values(s, d, mu, s_obs, d_obs) -> np.ndarray:
+    """:func:`footprint_barrier` at ego poses ``(s, d, mu)`` and obstacle centres ``(s_obs, d_obs)`` (m, rad).
+
+    All five broadcast together; returns the barrier (dimensionless) in their broadcast shape, NaN where an
+    input is NaN (an ended step or an absent obstacle).
+    """
+    args = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (s, d, mu, s_obs, d_obs)))
+    shape = args[0].shape
+    flat = [a.reshape(-1) for a in args]
+    ok = np.all([np.isfinite(a) for a in flat], axis=0)
+    out = np.full(ok.shape, np.nan)
+    if ok.any():
+        out[ok] = np.asarray(_footprint_evaluator()(*(a[ok][:, None] for a in flat))["b"]).reshape(-1)
+    return out.reshape(shape)
+
+
 def disk_centre(d_obs, shift: float = DISK_SHIFT):
     """Lateral disk centre ``d_obs + sign(d_obs) shift``: pushed away from the lane centre (m)."""
     d_obs = np.asarray(d_obs, dtype=float)
@@ -75,10 +155,18 @@ def disk_centre(d_obs, shift: float = DISK_SHIFT):
 
 def driving_constraints(system: ControlAffineSystem | None = None, n_obstacles: int = 1,
                         lane_keeping: bool = True, radius: float = DISK_RADIUS,
-                        lane_threshold: float = LANE_THRESHOLD) -> ConstraintSet:
-    """Obstacle rows (dCBF penalties) followed by the two lane rows ``|d| <= lane_threshold``, as one set."""
+                        lane_threshold: float = LANE_THRESHOLD, obstacle: str = "disk") -> ConstraintSet:
+    """Obstacle rows (dCBF penalties) followed by the two lane rows ``|d| <= lane_threshold``, as one set.
+
+    ``obstacle`` picks the obstacle rows: ``"disk"`` (the paper's off-centre disk of ``radius``, centre parameter
+    ``obs{i}_d`` = :func:`disk_centre`) or ``"footprint"`` (:func:`footprint_barrier`, centre parameter = the
+    obstacle's own ``d``).
+    """
     system = system or layer_model()
-    rows = [obstacle_barrier(system, i, radius) for i in range(n_obstacles)]
+    if obstacle not in OBSTACLE_SHAPES:
+        raise ValueError(f"obstacle must be one of {OBSTACLE_SHAPES}, got {obstacle!r}")
+    rows = [obstacle_barrier(system, i, radius) if obstacle == "disk" else footprint_barrier(system, i)
+            for i in range(n_obstacles)]
     if lane_keeping:
         rows += list(lane_barriers(system, lane_threshold))
     return ConstraintSet(rows, name="driving")
