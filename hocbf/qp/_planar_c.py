@@ -33,9 +33,9 @@ _I = ctypes.c_int64
 
 KERNEL_MESSAGES = {
     "type": ("{name} must be a torch.Tensor of dtype {dtype} for the compiled kernel, got {got}; the torch "
-             "implementation (hocbf.qp.planar) handles other dtypes"),
+             "implementation ({module}) handles other dtypes"),
     "device": ("{name} must be on the CPU for the compiled kernel, got {device}; the torch implementation "
-               "(hocbf.qp.planar) handles other devices"),
+               "({module}) handles other devices"),
     "shape": "{name} must have shape {expected} for the compiled kernel, got {shape}",
     "layout": "{name} must be contiguous for the compiled kernel (strides {strides}); pass {name}.contiguous()",
 }
@@ -62,17 +62,19 @@ def _library():
     return solve, backward
 
 
-def _check(t, name: str, shapes: tuple, dtype: torch.dtype = torch.float64, contiguous: bool = True) -> None:
+def _check(t, name: str, shapes: tuple, dtype: torch.dtype = torch.float64, contiguous: bool = True,
+           module: str = "hocbf.qp.planar") -> None:
     """Raise unless ``t`` is a CPU tensor of ``dtype`` with one of ``shapes`` (-1: a size not known), contiguous
-    when asked; one cheap test, the detailed diagnosis only on failure."""
+    when asked; one cheap test, the detailed diagnosis only on failure. ``module`` is the torch implementation
+    the messages point to."""
     if (isinstance(t, torch.Tensor) and t.dtype is dtype and t.is_cpu and t.shape in shapes
             and (not contiguous or t.is_contiguous())):
         return
     if not isinstance(t, torch.Tensor) or t.dtype is not dtype:
-        raise TypeError(KERNEL_MESSAGES["type"].format(name=name, dtype=dtype,
+        raise TypeError(KERNEL_MESSAGES["type"].format(name=name, dtype=dtype, module=module,
                                                        got=getattr(t, "dtype", type(t).__name__)))
     if not t.is_cpu:
-        raise ValueError(KERNEL_MESSAGES["device"].format(name=name, device=t.device))
+        raise ValueError(KERNEL_MESSAGES["device"].format(name=name, device=t.device, module=module))
     if t.shape not in shapes:
         expected = " or ".join("(" + ", ".join("any" if d < 0 else str(d) for d in s) + ")"
                                for s in dict.fromkeys(shapes))

@@ -7,7 +7,7 @@ import math
 import torch
 
 from hocbf.errors import InfeasibleQPError, SolverError
-from hocbf.qp import _planar_c
+from hocbf.qp import _general_c, _planar_c
 from hocbf.qp._linalg import is_identity
 from hocbf.qp._validate import MESSAGES, Canonical, canonicalize, cholesky_checked, format_indices
 from hocbf.qp._whiten import default_tol
@@ -59,6 +59,8 @@ def _exact_core(tol: float):
 
 def _general_core(tol: float, max_iter: int, detect_infeasible: bool = True):
     def solver(H, F, G, h) -> CoreSolution:
+        if detect_infeasible and _general_c.available(H, F, G, h):  # the compiled dual active set (CPU float64)
+            return _general_c.solve(H, F, G, h, tol, max_iter, is_identity(H))
         L = cholesky_checked(H)
         sol = solve_general(L, F, G, h, tol, max_iter, detect_infeasible=detect_infeasible)
         solved = sol.status != int(Status.INFEASIBLE)

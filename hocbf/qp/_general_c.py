@@ -1,0 +1,207 @@
+"""QPs of any size on CPU in float64: a compiled dual active-set method (``general_kernel.c``) through ctypes.
+
+The kernel solves each instance with the dual active-set method of Goldfarb and Idnani in the whitened
+coordinates of :mod:`hocbf.qp.general`, then verifies the final active set with the tests of that module (rows,
+multiplier signs, the point's size); its implicit backward pass is :func:`hocbf.qp.kkt.kkt_backward` in C. Each
+instance ends in one of three ways: a verified optimum, an infeasibility proven by a Farkas vector that passes
+the test of :mod:`hocbf.qp.general`, or neither; those last instances are solved again by the torch
+implementation (:func:`hocbf.qp.general.solve_general`), so the kernel never decides a status the torch method
+would not. At small batches the torch method is bound by operator dispatch and its interior point iterates the
+whole batch; the kernel costs a few microseconds per instance.
+
+The library is compiled on first use with the verified cached builder (:func:`hocbf._compiled.load_library`);
+when it cannot be built, one :class:`~hocbf.errors.CompileWarning` says so and :func:`available` is False (the
+torch implementation runs). ``HOCBF_QP_KERNEL=torch`` switches it off, as it does the two-control kernel.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from functools import lru_cache
+from pathlib import Path
+from typing import NamedTuple
+
+import torch
+
+from hocbf.errors import CompileError, NotPositiveDefiniteError
+from hocbf.qp._planar_c import _check, _size
+from hocbf.qp._validate import MESSAGES, format_indices
+from hocbf.qp.general import solve_general
+from hocbf.qp.kkt import CoreSolution
+from hocbf.qp.status import Status
+
+__all__ = ["available", "KernelSolution", "solve_general_c", "general_backward_c", "solve"]
+
+_SOURCE = Path(__file__).with_name("general_kernel.c")
+_MODULE = "hocbf.qp.general"
+_P = ctypes.c_void_p
+_I = ctypes.c_int64
+_STEPS_PER_ROW = 4  #: active-set changes allowed per row and control before an instance is handed to torch
+_VERIFIED, _INFEASIBLE, _UNVERIFIED = 0, 1, 2  # the kernel's status codes
+
+
+@lru_cache(maxsize=1)
+def _library():
+    """The loaded ``(solve, backward)`` kernels, or None (one warning) when they cannot be built, or switched off."""
+    if os.environ.get("HOCBF_QP_KERNEL", "c").lower() == "torch":
+        return None
+    from hocbf._compiled import load_library, warn_fallback
+
+    try:
+        # no -ffast-math: the verification compares excesses at the rounding level
+        lib = load_library(_SOURCE.read_text(), "hocbf_general", flags=("-O2",))
+    except CompileError as exc:
+        warn_fallback(exc, purpose="the compiled dual active-set QP kernel", fallback="the batched torch interior point")
+        return None
+    solve, backward = lib.hocbf_general_solve, lib.hocbf_general_backward
+    solve.restype = backward.restype = ctypes.c_int
+    solve.argtypes = [_I, _I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _I,
+                      _P, _P, _P, _P, _P, _P, _P, _P, _P]
+    backward.argtypes = [_I, _I, _I, _I, _P, _I, ctypes.c_int, _P, _I, _P, _P, _P, _P, _P, _P,
+                         ctypes.c_double, _P, _P, _P, _P, _P]
+    return solve, backward
+
+
+def available(*tensors: torch.Tensor) -> bool:
+    """Whether the compiled kernel can solve a problem with these tensors (CPU float64, library built)."""
+    return all(t.device.type == "cpu" and t.dtype == torch.float64 for t in tensors) and _library() is not None
+
+
+class KernelSolution(NamedTuple):
+    """Output of :func:`solve_general_c` (batch ``B``, ``q`` controls, ``m`` rows)."""
+
+    u: torch.Tensor  # (B, q)
+    multipliers: torch.Tensor  # (B, m), original row scaling
+    active_index: torch.Tensor  # (B, q) int64, padded with 0
+    active_mask: torch.Tensor  # (B, q) bool
+    code: torch.Tensor  # (B,) int64: 0 verified optimum, 1 proven infeasible, 2 neither
+    factor: torch.Tensor  # (1 or B, q, q) lower Cholesky factor of H (the identity for H = I)
+    identity: bool  # H = I (the factor is not applied)
+
+
+def solve_general_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float,
+                    max_steps: int) -> KernelSolution:
+    """The kernel's forward pass (trusted canonical inputs, CPU float64; ``H`` None for the identity).
+
+    Parameters
+    ----------
+    H : torch.Tensor or None, shape (1 or B, q, q)
+    F : torch.Tensor, shape (B, q)
+    G : torch.Tensor, shape (1 or B, m, q)
+    h : torch.Tensor, shape (1 or B, m)
+        ``+inf`` entries are absent rows.
+    tol : float
+        Relative tolerance (see :func:`hocbf.qp._whiten.default_tol`).
+    max_steps : int
+        Active-set changes allowed per instance; an instance that needs more is reported unverified (code 2).
+
+    Returns
+    -------
+    KernelSolution
+
+    Raises
+    ------
+    NotPositiveDefiniteError
+        ``H`` is not positive definite (naming the instances).
+    """
+    fn = _library()[0]
+    B, q, m = _size(F, 2, 0), _size(F, 2, 1), _size(G, 3, 1)
+    _check(F, "F", ((B, q),), contiguous=False, module=_MODULE)
+    _check(G, "G", ((1, m, q), (B, m, q)), contiguous=False, module=_MODULE)
+    _check(h, "h", ((1, m), (B, m)), contiguous=False, module=_MODULE)
+    identity = H is None
+    if not identity:
+        _check(H, "H", ((1, q, q), (B, q, q)), contiguous=False, module=_MODULE)
+    Hc = F.new_zeros(1, q, q) if identity else H.contiguous()
+    Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()
+    nH = Hc.shape[0]
+    work = F.new_empty(m * q + 4 * m + 2 * q * q + 7 * q)
+    iwork = torch.empty(q, dtype=torch.long)
+    u, lam = F.new_empty(B, q), F.new_empty(B, m)
+    idx = torch.empty(B, q, dtype=torch.long)
+    slot = torch.empty(B, q, dtype=torch.bool)
+    code = torch.empty(B, dtype=torch.long)
+    factor = F.new_empty(nH, q, q)
+    pd = torch.empty(nH, dtype=torch.bool)
+    fn(B, q, m, Hc.data_ptr(), nH, int(identity), Fc.data_ptr(), Gc.data_ptr(), Gc.shape[0], hc.data_ptr(),
+       hc.shape[0], float(tol), int(max_steps), work.data_ptr(), iwork.data_ptr(), u.data_ptr(), lam.data_ptr(),
+       idx.data_ptr(), slot.data_ptr(), code.data_ptr(), factor.data_ptr(), pd.data_ptr())
+    if not identity and not bool(pd.all()):
+        raise NotPositiveDefiniteError(MESSAGES["not_pd"].format(which=format_indices(~pd)))
+    return KernelSolution(u, lam, idx, slot, code, factor, identity)
+
+
+def general_backward_c(factor: torch.Tensor, identity: bool, G: torch.Tensor, u: torch.Tensor, lam: torch.Tensor,
+                       idx: torch.Tensor, amask: torch.Tensor, solved: torch.Tensor, grad_u: torch.Tensor,
+                       regularize: float):
+    """:func:`hocbf.qp.kkt.kkt_backward` in C (``factor`` the lower Cholesky factor, ``identity`` for H = I).
+
+    Returns
+    -------
+    tuple of torch.Tensor
+        ``grad_H`` (B, q, q), ``grad_F`` (B, q), ``grad_G`` (B, m, q), ``grad_h`` (B, m), per instance.
+    """
+    fn = _library()[1]
+    B, q, m, k = _size(u, 2, 0), _size(u, 2, 1), _size(G, 3, 1), _size(idx, 2, 1)
+    _check(factor, "factor", ((1, q, q), (B, q, q)), module=_MODULE)
+    _check(G, "G", ((1, m, q), (B, m, q)), module=_MODULE)
+    _check(u, "u", ((B, q),), module=_MODULE)
+    _check(lam, "lam", ((B, m),), module=_MODULE)
+    _check(idx, "idx", ((B, k),), torch.long, module=_MODULE)
+    _check(amask, "amask", ((B, k),), torch.bool, module=_MODULE)
+    _check(solved, "solved", ((B,),), torch.bool, contiguous=False, module=_MODULE)
+    g = grad_u.to(torch.float64)
+    _check(g, "grad_u", ((B, q),), contiguous=False, module=_MODULE)
+    g, solved = g.contiguous(), solved.contiguous()
+    work = g.new_empty(k * q + 3 * k * k + 5 * k + 2 * q)
+    gH, gF, gG, gh = g.new_empty(B, q, q), g.new_empty(B, q), g.new_empty(B, m, q), g.new_empty(B, m)
+    fn(B, q, m, k, factor.data_ptr(), factor.shape[0], int(identity), G.data_ptr(), G.shape[0], u.data_ptr(),
+       lam.data_ptr(), idx.data_ptr(), amask.data_ptr(), solved.data_ptr(), g.data_ptr(), float(regularize),
+       work.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr())
+    return gH, gF, gG, gh
+
+
+def _pad(t: torch.Tensor, k: int) -> torch.Tensor:
+    """``t`` (B, j) padded with zeros (False) to (B, k)."""
+    return t if t.shape[1] == k else torch.cat((t, t.new_zeros(t.shape[0], k - t.shape[1])), 1)
+
+
+def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float, max_iter: int,
+          identity: bool) -> CoreSolution:
+    """The core solver of the general method with the kernel: verified instances from C, the others from torch.
+
+    Inputs are canonical CPU float64 tensors (``H`` (1 or B, q, q) ignored when ``identity``); ``max_iter`` is the
+    torch interior point's limit for the instances the kernel leaves unverified. The returned backward pass is
+    :func:`general_backward_c` with the regularisation of :func:`hocbf.qp.general.solve_general`.
+    """
+    B, q = F.shape
+    m = G.shape[1]
+    sol = solve_general_c(None if identity else H, F, G, h, tol, _STEPS_PER_ROW * (m + q) + 8)
+    u, lam, idx, amask, code = sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.code
+    status = torch.where(code == _INFEASIBLE, int(Status.INFEASIBLE), int(Status.OPTIMAL))
+    regularize = torch.finfo(F.dtype).eps ** 0.7  # as solve_general: the torch instances' rows may be dependent
+    redo = (code == _UNVERIFIED).nonzero().flatten()
+    if redo.numel():
+        def take(t):
+            return t if t.shape[0] == 1 else t.index_select(0, redo)
+
+        L = None if identity else take(sol.factor)
+        ts = solve_general(L, F.index_select(0, redo), take(G), take(h), tol, max_iter)
+        k = max(q, ts.active_index.shape[1])
+        idx, amask = _pad(idx, k), _pad(amask, k)
+        u, lam = u.index_copy(0, redo, ts.u), lam.index_copy(0, redo, ts.multipliers)
+        idx = idx.index_copy(0, redo, _pad(ts.active_index, k))
+        amask = amask.index_copy(0, redo, _pad(ts.active_mask, k))
+        status = status.index_copy(0, redo, ts.status)
+    # real slots come first in both solvers: keep the narrowest padding the active sets need (a cheaper backward)
+    width = int(amask.sum(1).max()) if B and amask.shape[1] else 0
+    idx, amask = idx[:, :width], amask[:, :width]
+    solved = status != int(Status.INFEASIBLE)
+    factor, Gc = sol.factor, G.contiguous()
+
+    def backward(grad_u):
+        return general_backward_c(factor, identity, Gc, u, lam, idx.contiguous(), amask.contiguous(), solved,
+                                  grad_u, regularize)
+
+    return CoreSolution(u, lam, idx, amask, solved, status, None, regularize, backward)
