@@ -73,8 +73,7 @@ def estimation_errors(traj) -> EpisodeDiagnostics:
 def merge_results(parts: list[Results]) -> Results:
     """Concatenate per-episode arrays of several runs of the same controller (status counts add up)."""
     first = parts[0]
-    per_episode = ("crashed", "off_lane", "end_step", "min_clearance", "deviation_fraction", "min_obstacle_barrier",
-                   "min_lane_barrier", "progress", "n_obstacles", "solve_time")
+    per_episode = Results.PER_EPISODE
     counts: dict = {}
     for p in parts:
         for k, v in p.status_counts.items():

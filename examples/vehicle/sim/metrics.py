@@ -1,10 +1,20 @@
 """The paper's closed-loop metrics, one results object, tables and files (the plots: :mod:`.plots`).
 
-Per episode: crash (ego/obstacle polygon overlap > 5 % of the ego's area) or off lane (``|d| > 2 m``), the minimum
-clearance between the ego and obstacle polygons, the fraction of steps with ``|d| > 1 m``, the minima of the
-ground-truth barriers (the CBF's 7.9 m off-centre disks of the real obstacles, and the 2 m lanes), controller
-status counts and solve times. :class:`Results` aggregates them; the paper's "crash rate" counts both crashes and
-off-lane ends.
+Per episode: crash (ego/obstacle polygon overlap > 5 % of the ego's area at a sample) or off lane (``|d| >= 2 m``
+at a sample), the minimum clearance between the ego and obstacle polygons, the fraction of steps with
+``|d| > 1 m``, the minima of the ground-truth barriers (the paper's 7.9 m off-centre disks at the samples; the
+footprint barrier and the 2 m lanes in continuous time, i.e. also between samples), controller status counts and
+solve times. :class:`Results` aggregates them; the paper's "crash rate" counts both crashes and off-lane ends.
+
+Stricter metrics, every rate with its Wilson 95 % interval (:func:`perception.wilson_interval`):
+
+- contact: any overlap of the 5 x 2 m boxes (``CAR_LENGTH`` x ``CAR_WIDTH``), at a sample or between samples;
+- crash rate under both lane rules: ``|d| >= 2`` (the simulator's end condition) and the reference code's
+  one-sided ``d >= 2`` (an episode whose first lane exit is on the right ended there and counts only under the
+  two-sided rule);
+- success: the episode ran all its steps, the ego passed every obstacle (its centre beyond the obstacle's by a
+  car length: rear bumper past the front bumper), never touched one, and stayed in the lane in continuous time;
+- the fraction of controller steps whose QP was relaxed.
 
 Example
 -------
@@ -22,12 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.constants import DISK_RADIUS, LANE_THRESHOLD
-from examples.vehicle.model import disk_centre
+from examples.vehicle.constants import CAR_LENGTH, DISK_RADIUS, LANE_THRESHOLD
+from examples.vehicle.model import disk_centre, footprint_values
 
 __all__ = [
-    "LANE_DEVIATION", "CLEARANCE_GRID", "Results", "obstacle_barriers", "lane_barrier_values", "format_table",
-    "save_json",
+    "LANE_DEVIATION", "CLEARANCE_GRID", "Results", "obstacle_barriers", "footprint_barriers", "lane_barrier_values",
+    "passed_obstacles", "format_table", "save_json",
 ]
 
 LANE_DEVIATION = 1.0                            #: the lane-keeping figure's threshold on |d| (m)
@@ -44,6 +54,25 @@ def obstacle_barriers(traj, radius: float = DISK_RADIUS) -> np.ndarray:
     s_obs = sc.obstacles[:, None, :, 0]
     d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]
     return (s - s_obs) ** 2 + (d - d_c) ** 2 - radius**2
+
+
+def footprint_barriers(traj) -> np.ndarray:
+    """Ground-truth footprint barriers (:func:`~examples.vehicle.model.footprint_values`) at the samples,
+    shape (B, T+1, M); NaN for absent obstacles and ended steps."""
+    sc = traj.scenarios
+    st = traj.states[..., None, :]                                              # (B, T+1, 1, n)
+    s_obs = np.where(sc.present, sc.obstacles[..., 0], np.nan)[:, None, :]
+    d_obs = np.where(sc.present, sc.obstacles[..., 1], np.nan)[:, None, :]
+    return footprint_values(st[..., 0], st[..., 1], st[..., 2], s_obs, d_obs)
+
+
+def passed_obstacles(traj) -> np.ndarray:
+    """Episodes whose last state is beyond every present obstacle by a car length (B,) bool (rear bumper past
+    the obstacle's front bumper); True without obstacles."""
+    sc = traj.scenarios
+    last = traj.states[np.arange(traj.n_episodes), traj.end_step, 0]
+    beyond = last[:, None] - sc.obstacles[..., 0] > CAR_LENGTH
+    return np.all(beyond | ~sc.present, axis=1)
 
 
 def lane_barrier_values(traj, threshold: float = LANE_THRESHOLD) -> np.ndarray:
@@ -74,7 +103,16 @@ class Results:
     deviation_fraction : ndarray
         Fraction of the episode's states with ``|d| > 1 m``.
     min_obstacle_barrier, min_lane_barrier : ndarray
-        Smallest ground-truth barrier values (m^2 and m); NaN where there is none.
+        Smallest ground-truth barrier values at the samples (paper disk, m^2; lanes, m); NaN where there is none.
+    contact : ndarray of bool
+        Any box overlap, at a sample or between samples.
+    off_lane_left : ndarray of bool
+        Ended off the lane on the left (``d >= 2``): the reference code's one-sided rule.
+    success : ndarray of bool
+        Ran all steps, passed every obstacle, no contact, in the lane in continuous time.
+    min_footprint_barrier, min_lane_barrier_ct : ndarray
+        Smallest footprint barrier (dimensionless) and lane barrier (m) in continuous time (samples and
+        sub-samples; samples only when the simulator ran without between-samples checks).
     progress : ndarray
         Distance travelled along the road (m).
     n_obstacles : ndarray of int
@@ -104,6 +142,16 @@ class Results:
     deviation_steps: int = 0
     total_steps: int = 0
     meta: dict = field(default_factory=dict)
+    contact: np.ndarray | None = None
+    off_lane_left: np.ndarray | None = None
+    success: np.ndarray | None = None
+    min_footprint_barrier: np.ndarray | None = None
+    min_lane_barrier_ct: np.ndarray | None = None
+
+    #: per-episode arrays, shape (B,) (concatenated by merging runs)
+    PER_EPISODE = ("crashed", "off_lane", "end_step", "min_clearance", "deviation_fraction", "min_obstacle_barrier",
+                   "min_lane_barrier", "progress", "n_obstacles", "solve_time", "contact", "off_lane_left",
+                   "success", "min_footprint_barrier", "min_lane_barrier_ct")
 
     @classmethod
     def from_trajectories(cls, traj, meta: dict | None = None) -> Results:
@@ -116,6 +164,17 @@ class Results:
         names = traj.status_names
         first = states[:, 0, 0]
         last = states[np.arange(traj.n_episodes), traj.end_step, 0]
+        overlap = traj.overlap if traj.overlap_between is None else np.concatenate(
+            [traj.overlap, traj.overlap_between], axis=1)
+        contact = np.any(np.nan_to_num(overlap) > 0.0, axis=(1, 2))
+        footprint = footprint_barriers(traj)
+        lanes = lane_barrier_values(traj).min(axis=-1)
+        if traj.footprint_between is not None:
+            footprint = np.concatenate([footprint, traj.footprint_between], axis=1)
+            lanes = np.concatenate([lanes, traj.lane_between], axis=1)
+        min_lane_ct = _nanmin(lanes, (1,))
+        end_d = states[np.arange(traj.n_episodes), traj.end_step, 1]
+        completed = traj.end_step == traj.n_steps
         return cls(
             controller=traj.controller,
             crashed=traj.crashed.copy(),
@@ -135,6 +194,11 @@ class Results:
             deviation_steps=int(far.sum()),
             total_steps=int(valid.sum()),
             meta=dict(meta or {}),
+            contact=contact,
+            off_lane_left=traj.off_lane & (end_d > 0),
+            success=completed & passed_obstacles(traj) & ~contact & (min_lane_ct > 0),
+            min_footprint_barrier=_nanmin(footprint, (1, 2)),
+            min_lane_barrier_ct=min_lane_ct,
         )
 
     # ------------------------------------------------------------------ aggregates
@@ -147,19 +211,43 @@ class Results:
         """Crash or off lane: the paper's crash criterion, shape (B,) bool."""
         return self.crashed | self.off_lane
 
+    @property
+    def failed_one_sided(self) -> np.ndarray:
+        """Crash or off lane on the left (``d >= 2``, the reference code's rule), shape (B,) bool."""
+        return self.crashed | self.off_lane_left
+
+    @property
+    def relaxed_steps(self) -> int:
+        """Controller steps whose QP was relaxed."""
+        return int(self.status_counts.get("relaxed", 0))
+
+    def rates(self) -> dict:
+        """Every episode rate with its Wilson 95 % interval: ``{name: (rate, lo, hi)}``."""
+        from perception import wilson_interval
+
+        flags = {"crash_rate": self.failed, "crash_rate_one_sided": self.failed_one_sided,
+                 "collision_rate": self.crashed, "off_lane_rate": self.off_lane,
+                 "off_lane_left_rate": self.off_lane_left, "contact_rate": self.contact,
+                 "success_rate": self.success}
+        out = {k: (float(v.mean()), *wilson_interval(int(v.sum()), int(v.size))) for k, v in flags.items()}
+        steps = int(sum(self.status_counts.values()))
+        out["relaxed_fraction"] = (self.relaxed_steps / max(steps, 1), *wilson_interval(self.relaxed_steps, steps))
+        return out
+
     def summary(self) -> dict:
-        """Aggregates as a JSON-ready dict (rates in [0, 1], distances in m, times in s)."""
+        """Aggregates as a JSON-ready dict (rates in [0, 1], distances in m, times in s).
+
+        Rates come with ``{name}_ci``, their Wilson 95 % interval ``[lo, hi]``.
+        """
         with_obstacle = np.isfinite(self.min_clearance)
         clear = self.min_clearance[with_obstacle]
         times = self.solve_time
+        rates = self.rates()
         return {
             "controller": self.controller,
             "episodes": self.n_episodes,
             "steps": self.steps,
             "dt_s": self.dt,
-            "crash_rate": float(self.failed.mean()),
-            "collision_rate": float(self.crashed.mean()),
-            "off_lane_rate": float(self.off_lane.mean()),
             "collisions": int(self.crashed.sum()),
             "off_lane": int(self.off_lane.sum()),
             "completed": int((self.end_step == self.steps).sum()),
@@ -171,6 +259,12 @@ class Results:
             if np.isfinite(self.min_obstacle_barrier).any() else None,
             "min_lane_barrier_m": _float(np.nanmin(self.min_lane_barrier)),
             "mean_progress_m": float(np.mean(self.progress)),
+            **{k: v for name, (rate, lo, hi) in rates.items() for k, v in ((name, rate), (f"{name}_ci", [lo, hi]))},
+            "contacts": int(self.contact.sum()),
+            "successes": int(self.success.sum()),
+            "min_footprint_barrier_ct": _float(np.nanmin(self.min_footprint_barrier))
+            if np.isfinite(self.min_footprint_barrier).any() else None,
+            "min_lane_barrier_ct_m": _float(np.nanmin(self.min_lane_barrier_ct)),
             "status_counts": dict(self.status_counts),
             "solve_time_median_ms": _float(np.median(times) * 1e3) if times.size else None,
             "solve_time_p95_ms": _float(np.percentile(times, 95) * 1e3) if times.size else None,
