@@ -39,7 +39,8 @@ def _expected(k: int, batch: int | None, single: bool) -> str:
     return f"({k},) or (B, {k})"
 
 
-def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, single: bool = False, like=None):
+def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, single: bool = False, like=None,
+         arg: str = "params"):
     """Parameter values as an array ordered like ``names``.
 
     Parameters
@@ -58,6 +59,8 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
         Return shape (k,) and refuse batches (one state).
     like : torch.Tensor, optional
         Return a tensor with its dtype and device.
+    arg : str
+        The argument's name in messages (``"params"``, ``"penalties"``, ``"param_lo"``).
 
     Returns
     -------
@@ -79,7 +82,7 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
     torch = _torch_in(values, like)
     if values is None:
         if names:
-            raise NameMismatchError(MESSAGES["params_missing"].format(owner=owner, names=list(names)))
+            raise NameMismatchError(MESSAGES["params_missing"].format(arg=arg, owner=owner, names=list(names)))
         shape = (0,) if batch is None else (batch, 0)
         if torch is None:
             return np.zeros(shape)
@@ -100,9 +103,9 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
         unknown = sorted(set(values) - set(names))
         missing = [n for n in names if n not in values]
         if unknown or missing:
-            raise NameMismatchError(MESSAGES["params_names"].format(owner=owner, unknown=unknown, missing=missing,
-                                                                    names=list(names)))
-        return _stack([convert(values[n]) for n in names], names, batch, single, torch)
+            raise NameMismatchError(MESSAGES["params_names"].format(arg=arg, owner=owner, unknown=unknown,
+                                                                    missing=missing, names=list(names)))
+        return _stack([convert(values[n]) for n in names], names, batch, single, torch, arg)
     arr = convert(values)
     shape = tuple(arr.shape)
     if batch is not None and shape == (k,):
@@ -114,12 +117,12 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
     else:
         ok = len(shape) >= 1 and shape[-1] == k
     if not ok:
-        raise ShapeError(MESSAGES["params_shape"].format(expected=_expected(k, batch, single), names=list(names),
-                                                         shape=shape))
+        raise ShapeError(MESSAGES["params_shape"].format(arg=arg, expected=_expected(k, batch, single),
+                                                         names=list(names), shape=shape))
     return arr
 
 
-def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, torch):
+def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, torch, arg: str):
     """The mapping's values side by side: each a number or one value per row, ``B`` rows in all."""
     lengths = {}
     for name, col in zip(names, cols):
@@ -128,11 +131,11 @@ def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, 
             continue
         if single or len(shape) != 1 or (batch is not None and shape[0] != batch):
             entry = "" if single else f" or have shape ({batch if batch is not None else 'B'},)"
-            raise ShapeError(MESSAGES["params_entry"].format(name=name, entry=entry, shape=shape))
+            raise ShapeError(MESSAGES["params_entry"].format(arg=arg, name=name, entry=entry, shape=shape))
         lengths.setdefault(shape[0], name)
     if len(lengths) > 1:
         first, second = sorted(lengths.items(), key=lambda item: names.index(item[1]))[:2]
-        raise ShapeError(MESSAGES["params_entry"].format(name=second[1], entry=f" or have shape ({first[0]},)",
+        raise ShapeError(MESSAGES["params_entry"].format(arg=arg, name=second[1], entry=f" or have shape ({first[0]},)",
                                                          shape=(second[0],)))
     rows = batch if batch is not None else next(iter(lengths), None)
     lead = () if rows is None else (rows,)

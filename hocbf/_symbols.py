@@ -7,16 +7,13 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from hocbf.errors import NameMismatchError, NonFiniteInputError, PenaltyError, ShapeError
+from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
 
 SymbolsLike = ca.SX | Sequence[ca.SX] | None
 
 MESSAGES = {
     "positive": "{what} must be a finite number > 0, got {value}{why}",
-    "positive_param": "params[{name!r}] ({what}) must be a finite number > 0, got {value}{why}",
     "positive_symbol": "{what} must be a scalar symbol or a number, got {value}",
-    "one_vector": "{what} must have shape ({length},){label}{hint}, got shape {shape}",
-    "nonfinite": "{what} contains NaN or inf at entries {where}{label}",
 }
 PENALTY_WHY = ": a non-positive penalty flips the safety condition"
 
@@ -134,20 +131,6 @@ def positive_checks(positive: dict[str, tuple[str, str]],
     return tuple((names.index(n), n, what, why) for n, (what, why) in positive.items() if n in names)
 
 
-def check_positive(theta: np.ndarray, checks: Sequence[tuple[int, str, str, str]]) -> None:
-    """Raise :class:`PenaltyError` unless ``theta[..., i] > 0`` for every check ``(i, name, what, why)``.
-
-    ``theta`` has shape (k,) or (B, k); the message names the parameter and its first offending value.
-    """
-    for i, name, what, why in checks:
-        if theta.ndim == 1 and theta.item(i) > 0:         # the one-state fast path: no array temporaries
-            continue
-        column = np.ravel(theta[..., i])
-        if not np.all(column > 0):
-            value = column[np.argmax(~(column > 0))]
-            raise PenaltyError(MESSAGES["positive_param"].format(name=name, what=what, value=float(value), why=why))
-
-
 def as_numeric(values, length: int, what: str, names: Sequence[str] = ()) -> np.ndarray:
     """Validate a numeric array whose last axis has ``length`` entries; returns float64."""
     arr = np.asarray(values, dtype=float)
@@ -157,26 +140,3 @@ def as_numeric(values, length: int, what: str, names: Sequence[str] = ()) -> np.
         label = f" ({', '.join(names)})" if names else ""
         raise ShapeError(f"{what} must have {length} entries{label} on its last axis, got shape {arr.shape}")
     return arr
-
-
-def one_vector(values, length: int, what: str, names: Sequence[str] = (), hint: str = "") -> np.ndarray:
-    """Validate one numeric vector of shape (length,) (a scalar when ``length == 1``); returns float64.
-
-    A 2-D batch is refused rather than evaluated column-wise; ``hint`` says where batches go.
-    """
-    arr = np.asarray(values, dtype=float)
-    if arr.ndim == 0 and length == 1:
-        arr = arr.reshape(1)
-    if arr.shape != (length,):
-        label = f" ({', '.join(names)})" if names else ""
-        raise ShapeError(MESSAGES["one_vector"].format(what=what, length=length, label=label, hint=hint,
-                                                       shape=arr.shape))
-    return arr
-
-
-def check_finite(arr: np.ndarray, what: str, names: Sequence[str] = ()) -> None:
-    """Raise :class:`NonFiniteInputError` naming the entries of a 1-D ``arr`` that are NaN or inf."""
-    bad = np.nonzero(~np.isfinite(arr))[0]
-    if bad.size:
-        label = f" ({', '.join(names[i] for i in bad)})" if len(names) == arr.size else ""
-        raise NonFiniteInputError(MESSAGES["nonfinite"].format(what=what, where=bad.tolist(), label=label))

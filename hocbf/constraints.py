@@ -9,8 +9,8 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
+from hocbf import _validation as val
 from hocbf._params import pack
-from hocbf._validation import MESSAGES as CHECKS
 from hocbf.errors import ShapeError
 from hocbf.row import Row
 from hocbf.system import ControlAffineSystem
@@ -206,9 +206,9 @@ class ConstraintSet:
         PenaltyError
             A symbolic penalty (:attr:`positive_params`) is not ``> 0``.
         """
-        hint = CHECKS["batch_hint"]
-        x = sym.one_vector(x, self.n_states, "x", self._system.state_names, hint)
-        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names, hint)
+        hint = val.MESSAGES["batch_hint"]
+        x = val.one_vector(x, self.n_states, "x", self._system.state_names, hint)
+        theta = val.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names, hint)
         A, c, b = (np.asarray(v) for v in self.function(x, theta))
         out = {"A": A.reshape(self._out_shapes["A"]), "c": c.ravel(), "b": b.ravel()}
         self._guard([x, theta], list(out.values()), np.isfinite, batched=False)

@@ -641,7 +641,7 @@ class SafetyFilter:
         theta = pack(params, self._param_names, "this filter", batch=N)
         valid = val.finite_rows(X, U_ref, theta)
         idx = np.nonzero(valid)[0]
-        sym.check_positive(theta if idx.size == N else theta[idx], self._positive)
+        val.positive(theta if idx.size == N else theta[idx], self._positive)
         q, r, k = self._q, self._r, self._k
         u, margins, b, slack = (np.full((N, m), np.nan) for m in (q, r, r, r))
         values, deltas = np.full((N, k), np.nan), np.full((N, k), np.nan)
@@ -680,7 +680,7 @@ class SafetyFilter:
         """``params`` of one state as the vector ``theta`` (k,): packed, finite, penalties ``> 0``."""
         theta = pack(params, self._param_names, "this filter", single=True)
         val.finite(theta, "params", self._param_names)
-        sym.check_positive(theta, self._positive)
+        val.positive(theta, self._positive)
         return theta
 
     def _solve(self, x, u_ref, theta, t0: float, packed: np.ndarray | None = None) -> FilterResult:

@@ -57,6 +57,8 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
+from hocbf import _validation as val
+from hocbf._params import pack
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import (
     EnclosureError,
@@ -68,7 +70,6 @@ from hocbf.errors import (
 )
 from hocbf.interval import IntervalFunction
 from hocbf.sampled import HoldBounds
-from hocbf.system import pack_named
 from hocbf.uncertainty import BoxError, ErrorModel, GaussianError
 
 __all__ = ["RobustRows", "RowBounds", "RobustResult", "InitialConditionBounds", "TightenedRows", "FORMS",
@@ -344,8 +345,8 @@ class RobustRows:
         if bad.any():
             raise NonFiniteInputError(MESSAGES["x_nan"].format(where=np.nonzero(bad)[0][:10].tolist()))
         B, pnames = x.shape[0], self._cs.param_names
-        theta = pack_named(params, pnames, "params") if isinstance(params, Mapping) or params is None \
-            else np.array(_numpy(params), dtype=float)
+        theta = np.array(_numpy(pack(params, pnames, "these robust rows") if isinstance(params, Mapping)
+                                or params is None else params), dtype=float)
         theta = np.atleast_1d(theta) if theta.ndim == 0 else theta
         if theta.shape[-1:] != (len(pnames),) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
             raise ShapeError(MESSAGES["params_shape"].format(k=len(pnames), names=list(pnames), shape=theta.shape))
@@ -353,7 +354,7 @@ class RobustRows:
         bad = ~np.isfinite(theta).all(axis=1)
         if bad.any():
             raise NonFiniteInputError(MESSAGES["params_nan"].format(where=np.nonzero(bad)[0][:10].tolist()))
-        sym.check_positive(theta, self._positive["theta"])
+        val.positive(theta, self._positive["theta"])
         return x, theta
 
     def _margin(self, margin, B: int) -> np.ndarray:
@@ -843,10 +844,10 @@ class TightenedRows:
         pnames = cs.param_names
         if pnames and (param_lo is None or param_hi is None):
             raise NameMismatchError(MESSAGES["region_missing"].format(names=list(pnames)))
-        self._plo = _region(pack_named(param_lo, pnames, "param_lo") if isinstance(param_lo, Mapping)
-                            else (param_lo if pnames else []), pnames, "param_lo")
-        self._phi = _region(pack_named(param_hi, pnames, "param_hi") if isinstance(param_hi, Mapping)
-                            else (param_hi if pnames else []), pnames, "param_hi")
+        self._plo = _region(pack(param_lo, pnames, "the tightened rows", single=True, arg="param_lo")
+                            if isinstance(param_lo, Mapping) else (param_lo if pnames else []), pnames, "param_lo")
+        self._phi = _region(pack(param_hi, pnames, "the tightened rows", single=True, arg="param_hi")
+                            if isinstance(param_hi, Mapping) else (param_hi if pnames else []), pnames, "param_hi")
         _order(self._plo, self._phi, pnames, "param box")
         r, n, q = cs.n_rows, system.n_states, system.n_controls
         (c_lo, c_hi), (a_lo, a_hi) = robust._intervals([self._lo[None], self._plo[None]],

@@ -21,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
+from hocbf import _validation as val
 from hocbf._params import pack
 from hocbf.system import ControlAffineSystem
 
@@ -151,8 +152,8 @@ class Row(ABC):
 
     def _point(self, x, params) -> tuple[np.ndarray, np.ndarray]:
         system = self._system
-        x = sym.one_vector(x, system.n_states, "x", system.state_names)
-        theta = sym.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
+        x = val.one_vector(x, system.n_states, "x", system.state_names)
+        theta = val.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
         return x, theta
 
     def evaluate(self, x, params=None) -> tuple:
@@ -181,5 +182,5 @@ class Row(ABC):
         For a relaxed row, ``max(0, -margin)`` is the slack ``delta`` the control needs.
         """
         x, theta = self._point(x, params)
-        u = sym.one_vector(u, self._system.n_controls, "u", self._system.control_names)
+        u = val.one_vector(u, self._system.n_controls, "u", self._system.control_names)
         return float(self._margin_function(x, u, theta))

@@ -49,10 +49,11 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
+from hocbf import _validation as val
+from hocbf._params import pack
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import EnclosureError, NonFiniteInputError, ShapeError
 from hocbf.interval import IntervalFunction
-from hocbf.system import pack_named
 
 __all__ = ["SampledDataMargin", "HoldBounds", "MESSAGES"]
 
@@ -209,7 +210,7 @@ class SampledDataMargin:
 
     def _params(self, params, B: int) -> np.ndarray:
         names = self._cs.param_names
-        theta = pack_named(params, names, "params") if isinstance(params, Mapping) or params is None \
+        theta = pack(params, names, "this sampled-data margin") if isinstance(params, Mapping) or params is None \
             else np.asarray(params, dtype=float)
         theta = np.atleast_1d(theta)
         if theta.shape[-1:] != (len(names),) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
@@ -217,7 +218,7 @@ class SampledDataMargin:
         if not np.isfinite(theta).all():
             raise NonFiniteInputError(MESSAGES["params_nan"])
         theta = np.array(np.broadcast_to(theta, (B, len(names))))
-        sym.check_positive(theta, sym.positive_checks(self._cs.positive_params, names))
+        val.positive(theta, sym.positive_checks(self._cs.positive_params, names))
         return theta
 
     def _declared(self, region, params):

@@ -9,6 +9,8 @@ import casadi as ca
 import numpy as np
 
 from hocbf import _symbols as sym
+from hocbf import _validation as val
+from hocbf._params import pack
 from hocbf.errors import NameMismatchError, NotAffineError, ShapeError
 
 __all__ = ["ControlAffineSystem"]
@@ -192,13 +194,13 @@ class ControlAffineSystem:
 
     def params_vector(self, values: Mapping[str, float] | Sequence[float] | np.ndarray | None) -> np.ndarray:
         """Parameter values as a vector ordered like :attr:`param_names` (a mapping must name each one)."""
-        return pack_named(values, self._param_names, "params")
+        return pack(values, self._param_names, f"system {self._name!r}")
 
     def evaluate(self, x, u, params=None) -> np.ndarray:
         """``x_dot`` (n,) at one state ``x`` (n,) and control ``u`` (q,); a batch is refused (ShapeError)."""
-        x = sym.one_vector(x, self.n_states, "x", self._state_names)
-        u = sym.one_vector(u, self.n_controls, "u", self._control_names)
-        theta = sym.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
+        x = val.one_vector(x, self.n_states, "x", self._state_names)
+        u = val.one_vector(u, self.n_controls, "u", self._control_names)
+        theta = val.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
         out = self.dynamics_function(x, u, theta)[0]
         return np.asarray(out).ravel()
 
@@ -278,8 +280,8 @@ class ControlAffineSystem:
                   "params": (self.params_vector(params), self.n_params, self._param_names)}
         args = []
         for what, (value, size, names) in values.items():
-            arr = sym.one_vector(value, size, what, names)
-            sym.check_finite(arr, what, names)
+            arr = val.one_vector(value, size, what, names)
+            val.finite(arr, what, names)
             args.append(arr)
         return np.asarray(self._steps[key](*args)).ravel()
 
@@ -289,9 +291,9 @@ class ControlAffineSystem:
             "lin", [self._x, self._u, self._theta],
             [ca.jacobian(self.x_dot, self._x), ca.jacobian(self.x_dot, self._u)],
         )
-        x0 = sym.one_vector(x0, self.n_states, "x0", self._state_names)
-        u0 = sym.one_vector(u0, self.n_controls, "u0", self._control_names)
-        theta = sym.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
+        x0 = val.one_vector(x0, self.n_states, "x0", self._state_names)
+        u0 = val.one_vector(u0, self.n_controls, "u0", self._control_names)
+        theta = val.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
         a, b = jac(x0, u0, theta)
         return np.asarray(a), np.asarray(b)
 
@@ -332,23 +334,3 @@ class ControlAffineSystem:
             name=name or f"{self._name}_extended",
         )
 
-
-def pack_named(values, names: Sequence[str], what: str) -> np.ndarray:
-    """Order ``values`` (mapping name -> array, or an array whose last axis follows ``names``) by ``names``.
-
-    Mapping values may be scalars or arrays of shape (B,); the result has shape (k,) or (B, k).
-    """
-    if values is None:
-        if names:
-            raise NameMismatchError(f"{what}: values required for {list(names)}")
-        return np.zeros(0)
-    if isinstance(values, Mapping):
-        unknown = sorted(set(values) - set(names))
-        missing = [nm for nm in names if nm not in values]
-        if unknown or missing:
-            raise NameMismatchError(f"{what}: unknown names {unknown}, missing names {missing}; expected {list(names)}")
-        cols = [np.asarray(values[nm], dtype=float) for nm in names]
-        if not cols:
-            return np.zeros(0)
-        return np.stack(np.broadcast_arrays(*cols), axis=-1)
-    return sym.as_numeric(values, len(names), what, names)

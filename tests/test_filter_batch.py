@@ -200,13 +200,13 @@ BATCH_ERRORS = [
      CHECKS["rows_shape"].format(name="U_ref", size=2, label=" (omega, a)", extra=" (or (2,) for all of them)",
                                  shape=(40, 1))),
     (lambda X, U, P: (X, U, None), NameMismatchError,
-     CHECKS["params_missing"].format(owner="this filter", names=["obs_s"])),
+     CHECKS["params_missing"].format(arg="params", owner="this filter", names=["obs_s"])),
     (lambda X, U, P: (X, U, {"obs": 1.0}), NameMismatchError,
-     CHECKS["params_names"].format(owner="this filter", unknown=["obs"], missing=["obs_s"], names=["obs_s"])),
+     CHECKS["params_names"].format(arg="params", owner="this filter", unknown=["obs"], missing=["obs_s"], names=["obs_s"])),
     (lambda X, U, P: (X, U, np.zeros((39, 1))), ShapeError,
-     CHECKS["params_shape"].format(expected="(40, 1) or (1,)", names=["obs_s"], shape=(39, 1))),
+     CHECKS["params_shape"].format(arg="params", expected="(40, 1) or (1,)", names=["obs_s"], shape=(39, 1))),
     (lambda X, U, P: (X, U, {"obs_s": np.zeros(3)}), ShapeError,
-     CHECKS["params_entry"].format(name="obs_s", entry=" or have shape (40,)", shape=(3,))),
+     CHECKS["params_entry"].format(arg="params", name="obs_s", entry=" or have shape (40,)", shape=(3,))),
 ]
 
 

@@ -36,23 +36,23 @@ def test_no_parameters():
 
 
 ERRORS = [
-    (dict(values=None), NameMismatchError, MESSAGES["params_missing"].format(owner="f", names=list(NAMES))),
+    (dict(values=None), NameMismatchError, MESSAGES["params_missing"].format(arg="params", owner="f", names=list(NAMES))),
     (dict(values={"obs0_s": 1.0, "kappa": 2.0, "p2": 1.0}), NameMismatchError,
-     MESSAGES["params_names"].format(unknown=["p2"], missing=["p1"], names=list(NAMES), owner="f")),
+     MESSAGES["params_names"].format(arg="params", unknown=["p2"], missing=["p1"], names=list(NAMES), owner="f")),
     (dict(values=[1.0, 2.0]), ShapeError,
-     MESSAGES["params_shape"].format(expected="(3,) or (B, 3)", names=list(NAMES), shape=(2,))),
+     MESSAGES["params_shape"].format(arg="params", expected="(3,) or (B, 3)", names=list(NAMES), shape=(2,))),
     (dict(values=np.zeros((2, 3)), single=True), ShapeError,
-     MESSAGES["params_shape"].format(expected="(3,)", names=list(NAMES), shape=(2, 3))),
+     MESSAGES["params_shape"].format(arg="params", expected="(3,)", names=list(NAMES), shape=(2, 3))),
     (dict(values=np.zeros((2, 3)), batch=4), ShapeError,
-     MESSAGES["params_shape"].format(expected="(4, 3) or (3,)", names=list(NAMES), shape=(2, 3))),
+     MESSAGES["params_shape"].format(arg="params", expected="(4, 3) or (3,)", names=list(NAMES), shape=(2, 3))),
     (dict(values={"obs0_s": [1.0, 2.0], "kappa": 0.0, "p1": 1.0}, single=True), ShapeError,
-     MESSAGES["params_entry"].format(name="obs0_s", entry="", shape=(2,))),
+     MESSAGES["params_entry"].format(arg="params", name="obs0_s", entry="", shape=(2,))),
     (dict(values={"obs0_s": [1.0, 2.0], "kappa": [0.0, 1.0, 2.0], "p1": 1.0}), ShapeError,
-     MESSAGES["params_entry"].format(name="kappa", entry=" or have shape (2,)", shape=(3,))),
+     MESSAGES["params_entry"].format(arg="params", name="kappa", entry=" or have shape (2,)", shape=(3,))),
     (dict(values={"obs0_s": np.zeros((2, 2)), "kappa": 0.0, "p1": 1.0}), ShapeError,
-     MESSAGES["params_entry"].format(name="obs0_s", entry=" or have shape (B,)", shape=(2, 2))),
+     MESSAGES["params_entry"].format(arg="params", name="obs0_s", entry=" or have shape (B,)", shape=(2, 2))),
     (dict(values={"obs0_s": np.zeros(2), "kappa": 0.0, "p1": 1.0}, batch=3), ShapeError,
-     MESSAGES["params_entry"].format(name="obs0_s", entry=" or have shape (3,)", shape=(2,))),
+     MESSAGES["params_entry"].format(arg="params", name="obs0_s", entry=" or have shape (3,)", shape=(2,))),
 ]
 
 
@@ -74,7 +74,7 @@ def test_every_front_end_packs_the_same_way():
     for obj, owner in ((disk, "barrier 'disk'"), (cs, "constraint set 'rows'"), (sf, "this filter")):
         np.testing.assert_array_equal(obj.params_vector({"cy": 2.0, "cx": 1.0}), [1.0, 2.0])
         np.testing.assert_array_equal(obj.params_vector({"cy": [2.0, 3.0], "cx": 1.0}), [[1.0, 2.0], [1.0, 3.0]])
-        message = MESSAGES["params_names"].format(unknown=["cz"], missing=["cy"], names=["cx", "cy"], owner=owner)
+        message = MESSAGES["params_names"].format(arg="params", unknown=["cz"], missing=["cy"], names=["cx", "cy"], owner=owner)
         with pytest.raises(NameMismatchError, match=re.escape(message)):
             obj.params_vector({"cx": 1.0, "cz": 0.0})
 
@@ -96,6 +96,6 @@ def test_like_sets_the_dtype_and_a_batch_is_expanded():
     assert out.dtype == torch.float32 and out.shape == (5, 3)
     row = pack(np.array([1.0, 2.0, 3.0]), NAMES, "f", batch=5, like=like)
     assert torch.equal(row, out)
-    with pytest.raises(ShapeError, match=re.escape(MESSAGES["params_shape"].format(
+    with pytest.raises(ShapeError, match=re.escape(MESSAGES["params_shape"].format(arg="params", 
             expected="(5, 3) or (3,)", names=list(NAMES), shape=(4, 3)))):
         pack(torch.zeros(4, 3), NAMES, "f", batch=5)

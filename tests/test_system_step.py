@@ -1,12 +1,14 @@
 """``ControlAffineSystem.step``: the RK4 step on NumPy arrays, against closed-form solutions."""
 
 import math
+import re
 
 import casadi as ca
 import numpy as np
 import pytest
 
 from hocbf import ControlAffineSystem
+from hocbf._validation import MESSAGES
 from hocbf.errors import NameMismatchError, NonFiniteInputError, ShapeError
 
 
@@ -60,8 +62,14 @@ def test_bad_inputs_name_the_argument(double_integrator, args, error, message):
 
 
 def test_missing_params_are_named(leaky):
-    with pytest.raises(NameMismatchError, match=r"params: values required for \['k'\]"):
+    """The system packs its parameters like every front end (one message table)."""
+    message = MESSAGES["params_missing"].format(arg="params", owner=f"system {leaky.name!r}", names=["k"])
+    with pytest.raises(NameMismatchError, match=re.escape(message)):
         leaky.step([1.0], [0.0], 0.1)
+    message = MESSAGES["params_names"].format(arg="params", owner=f"system {leaky.name!r}", unknown=["kk"],
+                                              missing=["k"], names=["k"])
+    with pytest.raises(NameMismatchError, match=re.escape(message)):
+        leaky.step([1.0], [0.0], 0.1, params={"kk": 1.0})
 
 
 def test_dt_must_be_positive(double_integrator):

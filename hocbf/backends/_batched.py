@@ -7,7 +7,7 @@ from collections.abc import Callable, Mapping, Sequence
 import casadi as ca
 import numpy as np
 
-from hocbf import _symbols as sym
+from hocbf import _validation as val
 from hocbf.backends._pysource import NUMPY_NAMESPACE, generate_source, output_shapes
 from hocbf.errors import NonFiniteInputError, ShapeError
 
@@ -106,7 +106,7 @@ class RowGuard:
                 raise NonFiniteInputError(MESSAGES["input_nonfinite"].format(name=name, fn=self._fn_name,
                                                                              where=_where(bad, batched)))
         for j, checks, _ in self._positive:
-            sym.check_positive(inputs[j], checks)
+            val.positive(inputs[j], checks)
         bad_rows, where = np.zeros(len(self._rows), dtype=bool), None
         for out in outputs:
             bad = ~np.isfinite(out)
