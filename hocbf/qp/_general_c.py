@@ -31,7 +31,7 @@ from hocbf.qp.general import solve_general
 from hocbf.qp.kkt import CoreSolution
 from hocbf.qp.status import Status
 
-__all__ = ["available", "KernelSolution", "solve_general_c", "general_backward_c", "solve"]
+__all__ = ["available", "KernelSolution", "solve_general_c", "general_backward_c", "solve", "clean_c", "verified_c"]
 
 _SOURCE = Path(__file__).with_name("general_kernel.c")
 _MODULE = "hocbf.qp.general"
@@ -52,15 +52,20 @@ def _library():
         # no -ffast-math: the verification compares excesses at the rounding level
         lib = load_library(_SOURCE.read_text(), "hocbf_general", flags=("-O2",))
     except CompileError as exc:
-        warn_fallback(exc, purpose="the compiled dual active-set QP kernel", fallback="the batched torch interior point")
+        warn_fallback(exc, purpose="the compiled dual active-set QP kernel",
+                      fallback="the batched torch interior point")
         return None
     solve, backward = lib.hocbf_general_solve, lib.hocbf_general_backward
-    solve.restype = backward.restype = ctypes.c_int
+    unclean, verify = lib.hocbf_qp_unclean, lib.hocbf_qp_verify
+    solve.restype = backward.restype = unclean.restype = ctypes.c_int
+    verify.restype = _I
     solve.argtypes = [_I, _I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _I,
                       _P, _P, _P, _P, _P, _P, _P, _P, _P]
     backward.argtypes = [_I, _I, _I, _I, _P, _I, ctypes.c_int, _P, _I, _P, _P, _P, _P, _P, _P,
                          ctypes.c_double, _P, _P, _P, _P, _P]
-    return solve, backward
+    unclean.argtypes = [_I, _I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I]
+    verify.argtypes = unclean.argtypes + [_P, ctypes.c_double, _I, _I, _P]
+    return solve, backward, unclean, verify
 
 
 def available(*tensors: torch.Tensor) -> bool:
@@ -205,3 +210,39 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
                                   grad_u, regularize)
 
     return CoreSolution(u, lam, idx, amask, solved, status, None, regularize, backward)
+
+
+def _check_inputs(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> tuple:
+    """Shape checks of canonical ``(H or None, F, G, h)`` and the C arguments describing them."""
+    B, q, m = _size(F, 2, 0), _size(F, 2, 1), _size(G, 3, 1)
+    _check(F, "F", ((B, q),), module=_MODULE)
+    _check(G, "G", ((1, m, q), (B, m, q)), module=_MODULE)
+    _check(h, "h", ((1, m), (B, m)), module=_MODULE)
+    if H is not None:
+        _check(H, "H", ((1, q, q), (B, q, q)), module=_MODULE)
+    return (B, q, m, 0 if H is None else H.data_ptr(), 1 if H is None else H.shape[0], int(H is None),
+            F.data_ptr(), G.data_ptr(), G.shape[0], h.data_ptr(), h.shape[0])
+
+
+def clean_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> bool:
+    """Whether contiguous CPU float64 ``H`` (1 or B, q, q; None for the identity), ``F`` (B, q), ``G``
+    (1 or B, m, q), ``h`` (1 or B, m) are free of NaN, of infinities in ``H``, ``F``, ``G`` and of ``-inf`` in ``h``
+    (what :func:`hocbf.qp.solve_qp` accepts), in one pass."""
+    return not _library()[2](*_check_inputs(H, F, G, h))
+
+
+def verified_c(status: torch.Tensor, u: torch.Tensor, H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor,
+               h: torch.Tensor, tol: float) -> tuple[torch.Tensor, int]:
+    """The final check of :func:`hocbf.qp.solve_qp` in C: ``OPTIMAL`` instances whose ``u`` breaks a row to
+    its rounding scale become ``INACCURATE`` (the formula of ``hocbf.qp.solve._verified``).
+
+    Inputs are contiguous CPU float64 (as :func:`clean_c`), ``status`` (B,) int64 and ``u`` (B, q). Returns the
+    new status and the number of instances that are not ``OPTIMAL``.
+    """
+    args = _check_inputs(H, F, G, h)
+    _check(status, "status", ((args[0],),), torch.long, module=_MODULE)
+    _check(u, "u", ((args[0], args[1]),), module=_MODULE)
+    out = status.clone()
+    others = _library()[3](*args, u.data_ptr(), float(tol), int(Status.OPTIMAL), int(Status.INACCURATE),
+                           out.data_ptr())
+    return out, int(others)

@@ -38,31 +38,41 @@ typedef struct {            /* running selection over the candidates */
 
 static double norm2(double x, double y) { return sqrt(x * x + y * y); }
 
+/* max and min for the hot loops (fmax and fmin are library calls without -ffast-math): the larger, resp. smaller,
+ * of a and b, and b when a is NaN (as fmax and fmin); b is never NaN where they are used */
+static inline double larger(double a, double b) { return a > b ? a : b; }
+static inline double smaller(double a, double b) { return a < b ? a : b; }
+
 /* Candidate number `cand` at (X, Y): primal check against every usable row, then the selection rule. In the
  * first pass (`full` = 0) only dual-feasible candidates are considered: the choice is among them whenever one of
  * them is clean; otherwise the second pass (`full` = 1) sees every candidate for the fallbacks. */
-static void consider(Pick *s, const Polygon *g, int64_t cand, double X, double Y, double MX, double MY, int valid,
+static inline void consider(Pick *s, const Polygon *g, int64_t cand, double X, double Y, double MX, double MY, int valid,
                      int dual, int full)
 {
     const double eps = DBL_EPSILON;
     if (!valid || (!full && !dual)) return;
+    /* each row relative to its own rounding scale |a_k| MX + |b_k| MY + |c_k|; a row that holds (excess <= 0)
+     * neither rejects the candidate nor changes its bin (bin 0), so only excesses > 0 are divided, and the first
+     * one beyond tol rejects the candidate */
     double rel = -INFINITY;
-    for (int64_t k = 0; k < g->m; ++k)
-        if (g->use[k] != 0.0) {  /* each row relative to its own rounding scale |a_k| MX + |b_k| MY + |c_k| */
-            double scale = fmax(fabs(g->a[k]) * MX + fabs(g->b[k]) * MY + fabs(g->c[k]), DBL_MIN);
-            double q = (g->a[k] * X + g->b[k] * Y - g->c[k]) / scale;
-            if (q > rel) rel = q;
-        }
-    if (!(rel <= g->tol)) return;
+    for (int64_t k = 0; k < g->m; ++k) {
+        const double e = g->a[k] * X + g->b[k] * Y - g->c[k];
+        if (g->use[k] == 0.0 || e <= 0.0) continue;
+        const double q = e / larger(fabs(g->a[k]) * MX + fabs(g->b[k]) * MY + fabs(g->c[k]), DBL_MIN);
+        if (!(q <= g->tol)) return;
+        if (q > rel) rel = q;
+    }
     s->any_p = 1;
     if (dual) {
         if (rel <= TIE_ULPS * eps) {
-            double bin = floor(fmin(fmax(rel, 0.0), TIE_ULPS * eps) * (0.25 / eps));
+            /* floor of a number in [0, TIE_ULPS / 4] (rel <= TIE_ULPS eps here) */
+            double bin = (double)(int64_t)(larger(rel, 0.0) * (0.25 / eps));
             double key = bin * (double)g->C + (double)cand;
             if (key < s->best_key) s->best_key = key, s->best = cand, s->bX = X, s->bY = Y;
         }
         if (rel < s->best_least) s->best_least = rel, s->least = cand, s->lX = X, s->lY = Y;
     }
+    if (!full) return;      /* the fallbacks are only read after the second pass, which sees every candidate */
     double dist = norm2(X - g->x0, Y - g->y0);
     if (dist < s->best_close) s->best_close = dist, s->closest = cand, s->cX = X, s->cY = Y;
 }
@@ -93,21 +103,23 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
         const int64_t kH = nH == 1 ? 0 : e;
         const double l11 = factor[3 * kH], l21 = factor[3 * kH + 1], l22 = factor[3 * kH + 2];
         const double *Ge = G + (nG == 1 ? 0 : e * 2 * m), *he = h + (nh == 1 ? 0 : e * m);
-        const double x0 = -F[2 * e] / l11;
-        const double y0 = -(F[2 * e + 1] + l21 * x0) / l22;
+        /* H = I: the factor is the identity and its divisions are skipped (they would be exact) */
+        const double x0 = identity ? -F[2 * e] : -F[2 * e] / l11;
+        const double y0 = identity ? -F[2 * e + 1] : -(F[2 * e + 1] + l21 * x0) / l22;
         const double n0 = norm2(x0, y0);
         int zero_bad = 0;
         for (int64_t k = 0; k < m; ++k) {
-            wa[k] = Ge[2 * k] / l11;
-            wb[k] = (Ge[2 * k + 1] - l21 * wa[k]) / l22;
+            wa[k] = identity ? Ge[2 * k] : Ge[2 * k] / l11;
+            wb[k] = identity ? Ge[2 * k + 1] : (Ge[2 * k + 1] - l21 * wa[k]) / l22;
             n[k] = norm2(wa[k], wb[k]);
             int nonzero = n[k] > DBL_MIN;   /* each row is normalised by its own norm: only zero rows drop out */
             use[k] = nonzero && isfinite(he[k]);
             if (!nonzero && he[k] < 0.0) zero_bad = 1;
             if (!nonzero) n[k] = 1.0;
-            a[k] = use[k] ? wa[k] / n[k] : 0.0;
-            b[k] = use[k] ? wb[k] / n[k] : 0.0;
-            c[k] = use[k] ? he[k] / n[k] : 0.0;
+            const double inv = use[k] ? 1.0 / n[k] : 0.0;   /* one division per row, as planar.py whitens */
+            a[k] = wa[k] * inv;
+            b[k] = wb[k] * inv;
+            c[k] = use[k] ? he[k] * inv : 0.0;
             r[k] = a[k] * x0 + b[k] * y0 - c[k];
             t[k] = a[k] * y0 - b[k] * x0;   /* coordinate of v0 along line k */
         }
@@ -127,7 +139,7 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
                 for (int64_t j = i + 1; j < m; ++j) {
                     double det = a[i] * b[j] - b[i] * a[j], K = a[i] * a[j] + b[i] * b[j];
                     int valid = use[i] != 0.0 && use[j] != 0.0 && fabs(det) > tol;
-                    double lo = fmin(r[i] - K * r[j], r[j] - K * r[i]);
+                    double lo = smaller(r[j] - K * r[i], r[i] - K * r[j]);
                     int dual = lo >= -tol * (n0 + fabs(c[i]) + fabs(c[j])) * fabs(det);
                     if (!valid || (!full && !dual)) { ++cand; continue; }
                     double t = (c[j] - K * c[i]) / det;

@@ -254,6 +254,69 @@ def _active_rows(idx: torch.Tensor, amask: torch.Tensor, m: int) -> torch.Tensor
     return out.scatter_add_(1, idx, amask.long()) > 0
 
 
+def _fast_inputs(H, F, G, h):
+    """``(H or None, F, G, h, batched)`` with leading batch dimensions, when every input is a contiguous CPU
+    float64 tensor whose shape :func:`solve_qp` accepts without broadcasting other than a leading 1, and the
+    compiled kernels cover ``q`` (2, or 4 and more); else None (the validating path decides)."""
+    T, f64 = torch.Tensor, torch.float64
+    if not (type(F) is T and type(G) is T and type(h) is T and (H is None or type(H) is T)):
+        return None
+    if not (F.dtype is f64 and G.dtype is f64 and h.dtype is f64 and (H is None or H.dtype is f64)):
+        return None
+    if not (F.is_cpu and G.is_cpu and h.is_cpu and (H is None or H.is_cpu)):
+        return None
+    batched = F.dim() == 2
+    if batched:
+        B, q = F.shape
+    elif F.dim() == 1 and G.dim() == 2 and h.dim() == 1 and (H is None or H.dim() == 2):
+        B, q = 1, F.shape[0]
+        F = F.unsqueeze(0)
+    else:
+        return None
+    if not (q == 2 or q > MAX_EXACT_CONTROLS) or B == 0 or G.dim() not in (2, 3) or h.dim() not in (1, 2):
+        return None
+    G = G if G.dim() == 3 else G.unsqueeze(0)
+    h = h if h.dim() == 2 else h.unsqueeze(0)
+    m = G.shape[1]
+    if m == 0 or G.shape[0] not in (1, B) or G.shape[2] != q or h.shape[0] not in (1, B) or h.shape[1] != m:
+        return None
+    if H is not None:
+        H = H if H.dim() == 3 else H.unsqueeze(0)
+        if H.dim() != 3 or H.shape[0] not in (1, B) or H.shape[1:] != (q, q) or not H.is_contiguous():
+            return None
+    if not (F.is_contiguous() and G.is_contiguous() and h.is_contiguous()):
+        return None
+    return H, F, G, h, batched
+
+
+def _fast_path(H, F, G, h, tol: float | None, max_iter: int) -> QPResult | None:
+    """:func:`solve_qp` for canonical CPU float64 tensors through the compiled kernels, with few tensor operations.
+
+    The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula).
+    Returns None, and the validating path runs instead, for anything else: other types, dtypes, devices or
+    shapes, an input that is not finite, or any instance that is not a verified optimum (the validating path
+    then raises, flags or relaxes it, as the caller asked).
+    """
+    inputs = _fast_inputs(H, F, G, h)
+    if inputs is None:
+        return None
+    H, F, G, h, batched = inputs
+    q = F.shape[1]
+    kernel = _planar_c.available(F) if q == 2 else _general_c.available(F)
+    if not kernel or not _general_c.clean_c(H, F, G, h):
+        return None
+    tol = default_tol(torch.float64) if tol is None else float(tol)
+    core = _planar_core(tol) if q == 2 else _general_core(tol, max_iter)
+    Hf = torch.eye(q, dtype=torch.float64).unsqueeze(0) if H is None else H
+    u, lam, idx_k, amask_k, status = QPFunction.apply(Hf, F, G, h, core)
+    status, others = _general_c.verified_c(status, u.detach(), H, F, G, h, tol)
+    if others:
+        return None
+    B, m = lam.shape
+    result = QPResult(u, status, _active_rows(idx_k, amask_k, m), lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
+    return result if batched else QPResult(*(t.squeeze(0) for t in result))
+
+
 def solve_qp(
     H,
     F,
@@ -353,6 +416,10 @@ def solve_qp(
         raise ValueError(MESSAGES["relax_weight"].format(got=relax_weight))
     if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol < 1):
         raise ValueError(MESSAGES["tol"].format(got=tol))
+    if lo is None and hi is None and method == "auto" and solve_dtype in (None, torch.float64):
+        fast = _fast_path(H, F, G, h, tol, max_iter)
+        if fast is not None:
+            return fast
     c = canonicalize(H, F, G, h, lo, hi)
     out_dtype = c.F.dtype
     B, q = c.F.shape
