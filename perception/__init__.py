@@ -27,6 +27,7 @@ from perception.conformal import (
     wilson_interval,
 )
 from perception.errors import CalibrationError, NotFittedError, ObservationError, PerceptionError
+from perception.filtered import FilteredEstimator
 from perception.ground_truth import GroundTruthEstimator
 from perception.noisy import NoisyEstimator
 
@@ -39,6 +40,7 @@ __all__ = [
     "Observation",
     "GroundTruthEstimator",
     "NoisyEstimator",
+    "FilteredEstimator",
     "LearnedEstimator",
     "PerceptionError",
     "ObservationError",

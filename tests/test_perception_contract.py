@@ -7,6 +7,7 @@ import perception
 from perception import (
     Estimate,
     Estimator,
+    FilteredEstimator,
     GroundTruthEstimator,
     LearnedEstimator,
     NoisyEstimator,
@@ -51,7 +52,20 @@ def _learned(recurrent: bool) -> LearnedEstimator:
     return est
 
 
+def _filtered() -> FilteredEstimator:
+    """An EKF of a toy unicycle-like model on the three names, fed the columns s, delta as controls."""
+    import casadi as ca
+
+    from hocbf import ControlAffineSystem
+
+    d, mu, v, omega, a = (ca.SX.sym(n) for n in ("d", "mu", "v", "omega", "a"))
+    toy = ControlAffineSystem.from_dynamics([d, mu, v], [omega, a], [v * ca.sin(mu), omega, a])
+    return FilteredEstimator(toy, 0.1, measured={n: n for n in NAMES}, controls=["s", "delta"],
+                             process_std=0.1, measurement_std=[0.2, 0.05, 0.3])
+
+
 FACTORIES = {
+    "filtered": _filtered,
     "ground_truth": lambda: GroundTruthEstimator(NAMES),
     "noisy": lambda: NoisyEstimator(NAMES, std=[0.1, 0.01, 0.5], bias=0.05, drop_prob=0.3, seed=7),
     "learned": lambda: _learned(False),
@@ -71,6 +85,7 @@ def test_public_surface():
         "Observation",
         "GroundTruthEstimator",
         "NoisyEstimator",
+        "FilteredEstimator",
         "LearnedEstimator",
         "PerceptionError",
         "ObservationError",

@@ -1,9 +1,16 @@
-"""Closed-loop controller: camera images -> trained DrivingPolicy -> deployment CBF-QP -> (a, omega).
+"""Closed-loop controller: camera images -> trained DrivingPolicy -> estimator -> deployment CBF-QP -> (a, omega).
 
-At deployment the policy's reference control, penalties and (estimated or true) states feed the same HOCBF rows
-as in training, now *with* the actuator bounds ``U_MIN <= u <= U_MAX`` and the feasibility constraint of the
-obstacle row (:mod:`feasibility`), solved exactly for all active episodes at once; nothing is clipped after the
-QP. An infeasible instance gets the documented elastic relaxation and the status ``relaxed``.
+At every step the camera frames go through the policy, whose control head gives the reference control and whose
+penalty head gives the dCBF penalties. The states the barrier rows see come from a :class:`perception.Estimator`
+fed one :class:`perception.Observation` per step that carries everything a state estimator may use
+(:data:`OBSERVED`): the privileged true quantities (for ground truth and noisy estimators), the policy's own
+state head (``net_*``), the measured speed and steering, the control applied at the previous step, and the
+frames. The variants of the evaluation are (estimator, policy) pairs.
+
+The deployment QP has the footprint obstacle row (:func:`examples.vehicle.model.footprint_barrier`, the default)
+or the paper's disk, the lane rows, the actuator bounds ``U_MIN <= u <= U_MAX`` and, optionally, the obstacle
+row's feasibility constraint (:mod:`feasibility`), solved exactly for all active episodes at once; nothing is
+clipped after the QP. An infeasible instance gets the documented elastic relaxation and the status ``relaxed``.
 """
 
 from __future__ import annotations
@@ -15,13 +22,27 @@ import torch
 
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
-from examples.vehicle.constants import LANE_THRESHOLD, U_MAX, U_MIN
+from examples.vehicle.constants import DISK_SHIFT, LANE_THRESHOLD, U_MAX, U_MIN
 from examples.vehicle.data.labels import PRESENT_WINDOW, nearest_obstacle
-from examples.vehicle.learn.policy import DrivingPolicy, layer_inputs
-from examples.vehicle.model import driving_constraints, layer_model
+from examples.vehicle.learn.policy import PARKED_D, DrivingPolicy
+from examples.vehicle.model import OBSTACLE_SHAPES, driving_constraints, layer_model
 from examples.vehicle.sim.simulate import ControlStep, StepContext
+from perception import Estimator, Observation
 
-__all__ = ["true_fields", "VisionController"]
+__all__ = ["ROW_INPUTS", "OBSERVED", "PARKED_FOOTPRINT_D", "MESSAGES", "true_fields", "row_inputs",
+           "VisionController"]
+
+ROW_INPUTS = ("d", "mu", "ds", "d_obs", "kappa", "present")   #: what the rows read from the estimator (m, rad, 1/m)
+#: columns of the controller's Observation.state: truth, the policy's state head, odometry, previous control
+OBSERVED = ROW_INPUTS + tuple(f"net_{n}" for n in ROW_INPUTS) + ("v", "delta", "a", "omega")
+PARKED_FOOTPRINT_D = 50.0     #: lateral centre of an absent obstacle's footprint row (m): far off the road, inactive
+
+MESSAGES = {
+    "lane_margin": "lane_margin must lie in [0, {lane}) m, got {got}",
+    "obstacle": "obstacle must be one of {shapes}, got {got!r}",
+    "estimator": "estimator must be a perception.Estimator estimating {names}; got {got}",
+}
+
 
 def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Ground truth of the policy's estimates, as the dataset defines it: ``(d, mu, ds, d_obs, kappa)`` (A, 5)
@@ -33,46 +54,89 @@ def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack([x[:, 1], x[:, 2], np.nan_to_num(ds), np.nan_to_num(d_obs), kappa]), present
 
 
+def row_inputs(estimate: np.ndarray, v: np.ndarray, delta: np.ndarray, penalties: np.ndarray,
+               obstacle: str = "footprint") -> tuple[np.ndarray, np.ndarray]:
+    """The deployment rows' inputs ``x = (0, d, mu, v, delta)`` (A, 5) and ``theta = (kappa, s_o, d_o, p1, p2)``.
+
+    ``estimate`` (A, 6) holds :data:`ROW_INPUTS` (``present`` > 0.5 means an obstacle is in view), ``v``,
+    ``delta`` (A,) the measured speed and steering, ``penalties`` (A, 2) the policy's. The obstacle centre is
+    the estimated one for the footprint row, the off-centre disk centre for the disk; an absent obstacle's row is
+    parked far beside the road (footprint) or beside the ego (disk, where it acts as lane keeping).
+    """
+    d, mu, ds, d_obs, kappa, present = estimate.T
+    present = present > 0.5
+    x = np.column_stack([np.zeros_like(d), d, mu, v, delta])
+    if obstacle == "footprint":
+        centre, parked = d_obs, PARKED_FOOTPRINT_D
+    else:
+        centre, parked = d_obs + np.where(d_obs >= 0, 1.0, -1.0) * DISK_SHIFT, PARKED_D
+    theta = np.column_stack([kappa, np.where(present, ds, 0.0), np.where(present, centre, parked),
+                             penalties[:, 0], penalties[:, 1]])
+    return x, theta
+
+
 class VisionController:
     """A :class:`~examples.vehicle.sim.simulate.Controller` that sees the road only through the camera.
 
     Parameters
     ----------
     policy : DrivingPolicy
-        Trained, any variant (``none`` drives on the reference control; ``dcbf`` / ``dcbf_gt`` through the QP).
+        Trained; variant ``none`` drives on its reference control, ``dcbf`` / ``dcbf_gt`` through the QP.
+    estimator : perception.Estimator, optional
+        Supplies :data:`ROW_INPUTS` for the rows from the step's Observation (columns :data:`OBSERVED`, images
+        of every episode of the batch: ended episodes hold their last values). Default: the policy's own state
+        head for ``dcbf`` (:class:`~examples.vehicle.evaluation.estimators.HeadEstimator`) and the true
+        quantities for ``dcbf_gt`` (:class:`perception.GroundTruthEstimator`).
     camera : Camera, optional
         Renderer (default: the dataset camera with domain randomisation).
     feasibility : bool
         Add the obstacle row's feasibility CBF (from :mod:`feasibility`) to the deployment QP.
     lane_margin : float
-        Tighten the lane rows to ``|d| <= LANE_THRESHOLD - lane_margin`` (m) when they act on *estimated*
-        states (variant ``dcbf``): a margin for the estimation error of ``d`` (a measurement-robust CBF);
-        ground-truth states (``dcbf_gt``) keep the exact threshold.
+        Tighten the lane rows to ``|d| <= LANE_THRESHOLD - lane_margin`` (m): a margin for the estimation error
+        of ``d``. Applied whatever the estimator (0 for ground truth).
+    obstacle : {"footprint", "disk"}
+        The obstacle row (:func:`examples.vehicle.model.driving_constraints`).
     name : str
     """
 
-    def __init__(self, policy: DrivingPolicy, camera: Camera | None = None, feasibility: bool = True,
-                 lane_margin: float = 0.0, name: str | None = None):
+    def __init__(self, policy: DrivingPolicy, estimator: Estimator | None = None, camera: Camera | None = None,
+                 feasibility: bool = True, lane_margin: float = 0.0, obstacle: str = "footprint",
+                 name: str | None = None):
+        from examples.vehicle.evaluation.estimators import HeadEstimator
         from hocbf.qp import Status
+        from perception import GroundTruthEstimator
 
+        if not 0.0 <= lane_margin < LANE_THRESHOLD:
+            raise ValueError(MESSAGES["lane_margin"].format(lane=LANE_THRESHOLD, got=lane_margin))
+        if obstacle not in OBSTACLE_SHAPES:
+            raise ValueError(MESSAGES["obstacle"].format(shapes=OBSTACLE_SHAPES, got=obstacle))
+        if estimator is None:
+            estimator = GroundTruthEstimator(ROW_INPUTS) if policy.variant == "dcbf_gt" else HeadEstimator()
+        if not isinstance(estimator, Estimator) or tuple(estimator.names) != ROW_INPUTS:
+            raise TypeError(MESSAGES["estimator"].format(names=ROW_INPUTS, got=estimator))
         self.policy = policy.eval()
+        self.estimator = estimator
         self.camera = camera or Camera()
         self.system = layer_model()
         self.name = name or policy.variant
         self.status_names = {int(s): s.name.lower() for s in Status}
-        if not 0.0 <= lane_margin < LANE_THRESHOLD:
-            raise ValueError(f"lane_margin must lie in [0, {LANE_THRESHOLD}) m, got {lane_margin}")
-        self.lane_margin = float(lane_margin) if policy.variant == "dcbf" and policy.lane_cbf else 0.0
-        rows = policy.constraints if self.lane_margin == 0.0 else driving_constraints(
-            n_obstacles=1, lane_keeping=True, lane_threshold=LANE_THRESHOLD - self.lane_margin)
+        self.lane_margin = float(lane_margin) if policy.lane_cbf else 0.0
+        self.obstacle = obstacle
+        rows = driving_constraints(n_obstacles=1, lane_keeping=policy.lane_cbf, obstacle=obstacle,
+                                   lane_threshold=LANE_THRESHOLD - self.lane_margin)
         self.constraints = _with_feasibility(rows) if feasibility else rows
-        self._state = None
         self._rows = self.constraints.evaluator("numpy")
+        self._state = None
+        self._observed = None
+        self._frames = None
 
     def reset(self, scenarios) -> None:
         hidden = self.policy.trunk.lstm.hidden_size
         zeros = torch.zeros(1, len(scenarios), hidden)
         self._state = (zeros, zeros.clone())
+        self._observed = None
+        self._frames = None
+        self.estimator.reset()
 
     def __call__(self, x: np.ndarray, ctx: StepContext, active: np.ndarray) -> ControlStep:
         start = time.perf_counter()
@@ -82,36 +146,44 @@ class VisionController:
                   seed=int(sc.episode_ids[i]) + 7919 * sc.seed, frame=ctx.step)
             for i in range(len(x))
         ]
-        images = torch.from_numpy(self.camera.render(scenes)).permute(0, 3, 1, 2).float().div_(255.0)[:, None]
+        frames = self.camera.render(scenes)
+        images = torch.from_numpy(frames).permute(0, 3, 1, 2).float().div_(255.0)[:, None]
         measured = torch.from_numpy(x[:, 3:5]).float()[:, None]
         truth_np, present_np = true_fields(sc, x)
         h, c = (s[:, active] for s in self._state)
         with torch.no_grad():
             out = self.policy.heads(images, measured, state=(h, c))
         self._state[0][:, active], self._state[1][:, active] = out.state
-        estimates = out.estimates[:, 0].double().numpy()
+        head = np.column_stack([out.estimates[:, 0].double().numpy(), out.presence[:, 0].double().numpy() > 0])
         u_ref = out.u_ref[:, 0].double().numpy()
         penalties = out.penalties[:, 0].double().numpy()
-        extras = {"u_ref": u_ref, "penalties": penalties, "estimates": estimates, "truth": truth_np,
-                  "present_true": present_np.astype(float)}
+        estimate = self._estimate(active, np.column_stack([truth_np, present_np]), head, x[:, 3:5], frames)
+        extras = {"u_ref": u_ref, "penalties": penalties, "estimates": estimate[:, :5], "truth": truth_np,
+                  "present_true": present_np.astype(float), "present_estimated": estimate[:, 5]}
         if self.policy.variant == "none":
             u, status = u_ref, np.zeros(len(x), dtype=np.int64)
         else:
-            if self.policy.variant == "dcbf_gt":
-                states, present = truth_np, present_np
-            else:
-                states, present = estimates, out.presence[:, 0].numpy() > 0
-            u, status, margin = self._deploy(x, states, present, u_ref, penalties)
+            u, status, margin = self._deploy(x, estimate, u_ref, penalties)
             extras["margin"] = margin
+        self._observed[active, -2:] = u                      # the control applied at this step, seen next step
         elapsed = np.full(len(x), (time.perf_counter() - start) / len(x))
         return ControlStep(u, status, elapsed, extras)
 
-    def _deploy(self, x, states, present, u_ref, penalties):
+    def _estimate(self, active, truth, head, measured, frames) -> np.ndarray:
+        """Update the full-batch Observation with the active episodes' signals; the estimate (A, 6)."""
+        if self._observed is None:
+            B = self._state[0].shape[1]
+            self._observed = np.zeros((B, len(OBSERVED)))
+            self._frames = np.zeros((B,) + frames.shape[1:], dtype=frames.dtype)
+        self._observed[active, :-2] = np.column_stack([truth, head, measured])
+        self._frames[active] = frames
+        est = self.estimator(Observation(state=self._observed, state_names=OBSERVED, image=self._frames))
+        return np.asarray(est.values)[active]
+
+    def _deploy(self, x, estimate, u_ref, penalties):
         from hocbf.qp import solve_qp_numpy
 
-        layer_x, theta = (t.numpy() for t in layer_inputs(
-            torch.from_numpy(states), torch.from_numpy(present), torch.from_numpy(x[:, 3]),
-            torch.from_numpy(x[:, 4]), torch.from_numpy(penalties)))
+        layer_x, theta = row_inputs(estimate, x[:, 3], x[:, 4], penalties, self.obstacle)
         rows = self._rows(layer_x, theta)
         A, c = rows["A"], rows["c"]
         res = solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")
