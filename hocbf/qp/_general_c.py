@@ -37,7 +37,6 @@ _SOURCE = Path(__file__).with_name("general_kernel.c")
 _MODULE = "hocbf.qp.general"
 _P = ctypes.c_void_p
 _I = ctypes.c_int64
-_STEPS_PER_ROW = 4  #: active-set changes allowed per row and control before an instance is handed to torch
 _VERIFIED, _INFEASIBLE, _UNVERIFIED = 0, 1, 2  # the kernel's status codes
 
 
@@ -176,13 +175,14 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
           identity: bool) -> CoreSolution:
     """The core solver of the general method with the kernel: verified instances from C, the others from torch.
 
-    Inputs are canonical CPU float64 tensors (``H`` (1 or B, q, q) ignored when ``identity``); ``max_iter`` is the
-    torch interior point's limit for the instances the kernel leaves unverified. The returned backward pass is
+    Inputs are canonical CPU float64 tensors (``H`` (1 or B, q, q) ignored when ``identity``); ``max_iter`` limits
+    the kernel's active-set changes per instance and the torch interior point's iterations for the instances the
+    kernel leaves unverified. The returned backward pass is
     :func:`general_backward_c` with the regularisation of :func:`hocbf.qp.general.solve_general`.
     """
     B, q = F.shape
     m = G.shape[1]
-    sol = solve_general_c(None if identity else H, F, G, h, tol, _STEPS_PER_ROW * (m + q) + 8)
+    sol = solve_general_c(None if identity else H, F, G, h, tol, max_iter)
     u, lam, idx, amask, code = sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.code
     status = torch.where(code == _INFEASIBLE, int(Status.INFEASIBLE), int(Status.OPTIMAL))
     regularize = torch.finfo(F.dtype).eps ** 0.7  # as solve_general: the torch instances' rows may be dependent

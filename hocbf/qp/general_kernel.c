@@ -15,7 +15,7 @@
  *   summing to 1, and -hn . y > max(tol, eps^(1/2))^(1/2)).
  *
  * The point and multipliers of the final active set are then recomputed from the orthonormal basis (the active
- * rows hold to the rounding of the point's own scale) and verified as general.py verifies its re-solve: every
+ * rows hold to the rounding of the point's own scale; at a vertex the point is the basis part alone) and verified as general.py verifies its re-solve: every
  * usable row within tol (1 + ||v||), every multiplier >= -tol (1 + ||v|| + ||v - v0||), ||v|| <= 1 / tol, all
  * finite. Status 0 (verified optimum), 1 (infeasible, certificate accepted) or 2 (neither: the caller re-solves
  * the instance with the torch implementation). Rows that are zero after whitening or have h = +inf are absent; a
@@ -139,6 +139,46 @@ static void back_substitute(const Active *A, const double *c, double *r)
     }
 }
 
+/* A degenerate vertex (general.py: _vertex): when the active rows and the other rows that hold v with equality
+ * (|excess| <= tol (1 + ||v||)) span R^q, v becomes the common point of q well-conditioned ones among them (rows
+ * with h = 0 give v = 0 exactly), where it holds those rows at least as closely as v does. The active set and its
+ * multipliers are unchanged (the other rows' multipliers are 0). Scratch u, c, r (q each). */
+static void vertex(int64_t q, int64_t m, const double *Wn, const double *hn, const double *use, double tol,
+                   Active *A, double *v, double *u, double *c, double *r)
+{
+    const int64_t k0 = A->k;
+    if (k0 == q || k0 == 0) return;
+    const double near = tol * (1.0 + sqrt(dot(v, v, q))), well = sqrt(DBL_EPSILON);
+    for (int64_t k = 0; k < m && A->k < q; ++k) {
+        if (use[k] == 0.0 || !(fabs(dot(Wn + k * q, v, q) - hn[k]) <= near)) continue;
+        int member = 0;
+        for (int64_t i = 0; i < k0; ++i) member |= A->act[i] == k;
+        if (member) continue;
+        const double nz = residual(A, Wn + k * q, u, c);
+        if (nz > well) append(A, k, u, c, nz);
+    }
+    if (A->k == q) {                                 /* u = E^T a with R^T a = hn_A */
+        for (int64_t i = 0; i < q; ++i) {
+            double s = hn[A->act[i]];
+            for (int64_t j = 0; j < i; ++j) s -= A->R[j * q + i] * r[j];
+            r[i] = s / A->R[i * q + i];
+        }
+        memset(u, 0, (size_t)q * sizeof(double));
+        for (int64_t i = 0; i < q; ++i)
+            for (int64_t j = 0; j < q; ++j) u[j] += r[i] * A->E[i * q + j];
+        double res_u = 0.0, res_v = 0.0;
+        for (int64_t i = 0; i < q; ++i) {
+            const double *w = Wn + A->act[i] * q;
+            res_u = fmax(res_u, fabs(dot(w, u, q) - hn[A->act[i]]));
+            res_v = fmax(res_v, fabs(dot(w, v, q) - hn[A->act[i]]));
+        }
+        int finite = 1;
+        for (int64_t j = 0; j < q; ++j) finite = finite && isfinite(u[j]);
+        if (finite && res_u <= res_v) memcpy(v, u, (size_t)q * sizeof(double));
+    }
+    A->k = k0;                                       /* the basis beyond k0 is scratch from here on */
+}
+
 enum { OPTIMAL = 0, INFEASIBLE = 1, UNVERIFIED = 2 };
 
 /* One instance in whitened, unit-scale coordinates: v0 (q), Wn (m x q), hn (m), use (m). Writes v (q), lam (m,
@@ -215,6 +255,7 @@ static int dual_active_set(int64_t q, int64_t m, const double *v0, const double 
         c[i] = s / A->R[i * q + i];                 /* a */
     }
     residual(A, v0, v, r);                          /* v = v0 off E, r = E v0 */
+    if (A->k == q) memset(v, 0, (size_t)q * sizeof(double));   /* a vertex: nothing is off E (h_A = 0 gives v = 0) */
     for (int64_t i = 0; i < A->k; ++i) {
         for (int64_t j = 0; j < q; ++j) v[j] += c[i] * A->E[i * q + j];
         r[i] -= c[i];
@@ -222,6 +263,7 @@ static int dual_active_set(int64_t q, int64_t m, const double *v0, const double 
     back_substitute(A, r, c);
     for (int64_t k = 0; k < m; ++k) lam[k] = 0.0;
     for (int64_t i = 0; i < A->k; ++i) lam[A->act[i]] = c[i];
+    vertex(q, m, Wn, hn, use, tol, A, v, u, c, r);
     /* verification, as general.py verifies its re-solve */
     const double vn = sqrt(dot(v, v, q));
     double moved = 0.0;
@@ -231,7 +273,7 @@ static int dual_active_set(int64_t q, int64_t m, const double *v0, const double 
     for (int64_t k = 0; k < m; ++k)
         if (use[k] != 0.0 && !(dot(Wn + k * q, v, q) - hn[k] <= thresh)) return UNVERIFIED;
     for (int64_t i = 0; i < A->k; ++i)
-        if (!(c[i] >= -dtol)) return UNVERIFIED;
+        if (!(lam[A->act[i]] >= -dtol)) return UNVERIFIED;
     return OPTIMAL;
 }
 

@@ -348,7 +348,9 @@ def solve_qp(
         Box bounds (``-inf`` / ``+inf`` entries mean unbounded); they become extra rows.
     method : {"auto", "exact", "general"}
         ``"exact"``: active-set enumeration, ``q <= 3`` (:mod:`hocbf.qp.exact`); ``"general"``: interior point
-        plus exact active-set re-solve (:mod:`hocbf.qp.general`); ``"auto"`` picks exact for ``q <= 3``.
+        plus exact active-set re-solve (:mod:`hocbf.qp.general`), on CPU in float64 a compiled dual active-set
+        method whose unverified instances go to the interior point (:mod:`hocbf.qp._general_c`); ``"auto"`` picks
+        exact for ``q <= 3``. Every path runs on any device (torch), the compiled ones on CPU in float64 only.
     infeasible : {"raise", "flag", "relax"}
         What to do with infeasible instances. ``"raise"``: :class:`~hocbf.errors.InfeasibleQPError` naming
         them (and :class:`~hocbf.errors.SolverError` for unverified ``INACCURATE`` instances). ``"flag"`` and
@@ -374,7 +376,8 @@ def solve_qp(
         tolerance would be too coarse to tell a feasible QP from an infeasible one; the general method always
         solves in float64.
     max_iter : int
-        Iteration limit of the interior point method (general method and relaxation).
+        Iteration limit of the interior point method (general method and relaxation), and of the active-set
+        changes per instance of the compiled general method (CPU float64).
 
     Returns
     -------
