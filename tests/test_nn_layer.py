@@ -6,12 +6,15 @@ import math
 import re
 
 import casadi as ca
+import numpy as np
 import pytest
 import torch
 
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
-from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
+from hocbf._validation import MESSAGES as CHECKS
+from hocbf.errors import NameMismatchError, NonFiniteInputError, NotPositiveDefiniteError, PenaltyError, ShapeError
 from hocbf.nn import BarrierLayer, BarrierOutput, barrier_qp, positive_penalty
+from hocbf.nn.functional import MESSAGES as FUNCTIONAL
 from hocbf.qp import Status, solve_qp
 
 
@@ -139,16 +142,16 @@ def test_float32_network_with_float64_solve(cs):
 
 
 def test_bounds_buffers_and_per_call_overrides(cs):
-    layer = BarrierLayer.from_constraints(cs, lo=[-1.0, -1.0], hi=[1.0, 1.0])
+    layer = BarrierLayer.from_constraints(cs, u_min=[-1.0, -1.0], u_max=[1.0, 1.0])
     assert "bounds=on" in layer.extra_repr()
-    assert set(dict(layer.named_buffers())) >= {"H", "lo", "hi"}
+    assert set(dict(layer.named_buffers())) >= {"H", "u_min", "u_max"}
     x, u_ref, pen, params = _inputs(seed=5)
     out = layer(x, u_ref, pen, params)
     assert (out.u.abs() <= 1 + 1e-12).all()
-    wide = layer(x, u_ref, pen, params, lo=torch.full((2,), -50.0), hi=torch.full((2,), 50.0))
+    wide = layer(x, u_ref, pen, params, u_min=torch.full((2,), -50.0), u_max=torch.full((2,), 50.0))
     assert (wide.u.abs() > 1).any()
     H = torch.diag(torch.tensor([1.0, 10.0])).expand(16, 2, 2)
-    weighted = layer(x, u_ref, pen, params, H=H, lo=torch.full((2,), -50.0), hi=torch.full((2,), 50.0))
+    weighted = layer(x, u_ref, pen, params, H=H, u_min=torch.full((2,), -50.0), u_max=torch.full((2,), 50.0))
     assert not torch.allclose(weighted.u, wide.u)
 
 
@@ -216,13 +219,18 @@ def test_layer_errors(cs):
     x, u_ref, pen, params = _inputs(B=3)
     cases = [
         (lambda: layer(x, u_ref, -pen, params), PenaltyError, "penalties ['obs_p1', 'obs_p2'] must be > 0"),
-        (lambda: layer(x, u_ref, pen[:, :1], params), ShapeError, "penalties must have shape (3, 2)"),
-        (lambda: layer(x, u_ref, None, params), ValueError, "penalties are required for ['obs_p1', 'obs_p2']"),
-        (lambda: layer(x, u_ref, pen, {"ox": params["ox"]}), NameMismatchError, "missing ['oy']"),
-        (lambda: layer(x, u_ref, pen, {**params, "r": 1.0}), NameMismatchError, "unknown ['r']"),
+        (lambda: layer(x, u_ref, pen[:, :1], params), ShapeError, CHECKS["params_shape"].format(
+            arg="penalties", expected="(3, 2) or (2,)", names=["obs_p1", "obs_p2"], shape=(3, 1))),
+        (lambda: layer(x, u_ref, None, params), NameMismatchError, CHECKS["params_missing"].format(
+            arg="penalties", owner="this layer", names=["obs_p1", "obs_p2"])),
+        (lambda: layer(x, u_ref, pen, {"ox": params["ox"]}), NameMismatchError, CHECKS["params_names"].format(
+            arg="params", owner="this layer", unknown=[], missing=["oy"], names=["ox", "oy"])),
+        (lambda: layer(x, u_ref, pen, {**params, "r": 1.0}), NameMismatchError, CHECKS["params_names"].format(
+            arg="params", owner="this layer", unknown=["r"], missing=[], names=["ox", "oy"])),
         (lambda: layer(x, u_ref, pen, {"ox": torch.zeros(2), "oy": params["oy"]}), ShapeError,
-         "params['ox'] must be a scalar or have shape (3,)"),
-        (lambda: layer(x, u_ref, pen, None), ValueError, "params are required for ['ox', 'oy']"),
+         CHECKS["params_entry"].format(arg="params", name="ox", entry=" or have shape (3,)", shape=(2,))),
+        (lambda: layer(x, u_ref, pen, None), NameMismatchError, CHECKS["params_missing"].format(
+            arg="params", owner="this layer", names=["ox", "oy"])),
         (lambda: layer(x[:, :3], u_ref, pen, params), ShapeError, "x must have 4 columns"),
         (lambda: layer(x, u_ref[:, :1], pen, params), ShapeError, "u_ref must have shape (B, 2)"),
         (lambda: layer(x[:2], u_ref, pen, params), ShapeError, "x has batch 2 but u_ref has batch 3"),
@@ -241,7 +249,8 @@ def test_layer_errors(cs):
         (lambda: BarrierLayer(2, 1, infeasible="skip"), ValueError, "infeasible must be one of"),
         (lambda: BarrierLayer(2, 1, H=torch.eye(3)), ShapeError, "H must have shape (2, 2)"),
         (lambda: BarrierLayer(2, 2, _hand_evaluator, param_names=cs.param_names, penalty_names=["obs_p1"]).rows(
-            x, pen[:, :1], torch.zeros(3, 2)), ShapeError, "params must have shape (3, 3)"),
+            x, pen[:, :1], torch.zeros(3, 2)), ShapeError, CHECKS["params_shape"].format(
+            arg="params", expected="(3, 3) or (3,)", names=["ox", "oy", "obs_p2"], shape=(3, 2))),
         (lambda: barrier_qp(u_ref, torch.zeros(3, 1, 3), torch.zeros(3, 1)), ShapeError, "A must have shape (r, 2)"),
         (lambda: barrier_qp(u_ref, torch.zeros(3, 1, 2), torch.zeros(3, 2)), ShapeError, "c must have shape (1,)"),
         (lambda: barrier_qp(u_ref, torch.zeros(3, 1, 2), torch.zeros(3, 1), H=torch.eye(3)), ShapeError,
@@ -281,3 +290,108 @@ def test_a_training_step_reduces_the_imitation_loss(cs):
         value.backward()
         opt.step()
     assert loss() < before
+
+
+def test_bounds_are_u_min_u_max_and_lo_hi_are_deprecated_aliases(cs):
+    x, u_ref, pen, params = _inputs(seed=7)
+    layer = BarrierLayer.from_constraints(cs, u_min=[-1.0, -0.5], u_max=[1.0, 0.5])
+    out = layer(x, u_ref, pen, params)
+    assert (out.u[:, 1].abs() <= 0.5 + 1e-12).all() and (out.u[:, 1].abs() > 0.5 - 1e-9).any()
+    with pytest.warns(DeprecationWarning) as record:
+        old = BarrierLayer.from_constraints(cs, lo=[-1.0, -0.5], hi=[1.0, 0.5])
+    assert [str(w.message) for w in record] == [FUNCTIONAL["alias"].format(old="lo", new="u_min"),
+                                                FUNCTIONAL["alias"].format(old="hi", new="u_max")]
+    assert torch.equal(old(x, u_ref, pen, params).u, out.u)
+    wide = layer(x, u_ref, pen, params, u_min=torch.full((2,), -50.0), u_max=torch.full((2,), 50.0))
+    with pytest.warns(DeprecationWarning, match="is deprecated: pass u_m"):
+        old_wide = layer(x, u_ref, pen, params, lo=torch.full((2,), -50.0), hi=torch.full((2,), 50.0))
+    assert torch.equal(old_wide.u, wide.u)
+    A, c = layer.rows(x, pen, params)
+    with pytest.warns(DeprecationWarning, match="lo is deprecated: pass u_min"):
+        assert torch.equal(barrier_qp(u_ref, A, c, lo=torch.full((2,), -1.0)).u,
+                           barrier_qp(u_ref, A, c, u_min=torch.full((2,), -1.0)).u)
+    with pytest.raises(TypeError, match=re.escape(FUNCTIONAL["alias_both"].format(new="u_min", old="lo"))):
+        BarrierLayer(2, 1, u_min=0.0, lo=0.0)
+    # a checkpoint written with the old buffer names loads into the new ones
+    state = {("lo" if k == "u_min" else "hi" if k == "u_max" else k): v for k, v in layer.state_dict().items()}
+    fresh = BarrierLayer.from_constraints(cs, u_min=[0.0, 0.0], u_max=[2.0, 2.0])
+    fresh.load_state_dict(state)
+    assert torch.equal(fresh.u_min, layer.u_min) and torch.equal(fresh(x, u_ref, pen, params).u, out.u)
+
+
+def test_parameters_by_name_or_ordered_like_their_names(cs):
+    layer = BarrierLayer.from_constraints(cs)
+    x, u_ref, pen, params = _inputs(seed=8)
+    ref = layer(x, u_ref, pen, params).u
+    ordered = torch.stack((params["ox"], params["oy"]), 1)              # like layer.other_names
+    assert layer.other_names == ("ox", "oy")
+    assert torch.equal(layer(x, u_ref, pen, ordered).u, ref)
+    by_name = {"obs_p2": pen[:, 1], "obs_p1": pen[:, 0]}
+    assert torch.equal(layer(x, u_ref, by_name, {"oy": params["oy"], "ox": 0.0}).u, ref)
+    one = layer(x, u_ref, torch.tensor([0.5, 2.0]), torch.tensor([0.0, 0.1])).u     # one row for every state
+    assert torch.equal(one, layer(x, u_ref, torch.tensor([[0.5, 2.0]]).expand(16, 2),
+                                  {"ox": torch.zeros(16), "oy": torch.full((16,), 0.1)}).u)
+
+
+def test_weight_and_bounds_are_checked_by_the_validation_table(cs):
+    x, u_ref, pen, params = _inputs(B=3)
+    layer = BarrierLayer.from_constraints(cs, u_min=-2.0)
+    cases = [
+        (lambda: BarrierLayer(2, 1, H=[[1.0, 2.0], [2.0, 1.0]]), NotPositiveDefiniteError,
+         CHECKS["H_pd"].format(eig=-1.0)),
+        (lambda: BarrierLayer(2, 1, H=[[1.0, float("nan")], [0.0, 1.0]]), NonFiniteInputError, CHECKS["H_finite"]),
+        (lambda: BarrierLayer.from_constraints(cs, u_min=[0.0, 1.0], u_max=[1.0, 0.0]), ValueError,
+         CHECKS["bound_order"].format(control="ay", lo=1.0, hi=0.0)),
+        (lambda: BarrierLayer.from_constraints(cs, u_max=[1.0, float("nan")]), NonFiniteInputError,
+         CHECKS["bound_nan"].format(name="u_max")),
+        (lambda: BarrierLayer.from_constraints(cs, u_min=[0.0, 0.0, 0.0]), ShapeError,
+         CHECKS["bound_shape"].format(name="u_min", q=2, batch="", controls=["ax", "ay"], shape=(3,))),
+        (lambda: layer(x, u_ref, pen, params, u_max=torch.tensor([[1.0, 1.0], [1.0, -3.0], [1.0, 1.0]])), ValueError,
+         CHECKS["bound_order"].format(control="ay", lo=-2.0, hi=-3.0)),
+        (lambda: layer(x, u_ref, pen, params, u_min=torch.tensor([float("inf"), 0.0])), NonFiniteInputError,
+         CHECKS["bound_inf"].format(name="u_min", value=float("inf"), control="ax", absent="-inf (or None)")),
+    ]
+    for call, exc, message in cases:
+        with pytest.raises(exc, match=re.escape(message)):
+            call()
+    assert torch.equal(BarrierLayer(2, 1, H=[1.0, 4.0]).H, torch.diag(torch.tensor([1.0, 4.0])))   # a diagonal
+    assert BarrierLayer(2, 1, u_min=[-np.inf, -np.inf]).u_min is None        # an open side stays open
+
+
+def test_nan_inputs_are_named_by_their_argument(cs):
+    layer = BarrierLayer.from_constraints(cs)
+    x, u_ref, pen, params = _inputs(B=4)
+    nan = float("nan")
+
+    def poke(t, index):
+        t = t.clone()
+        t[index] = nan
+        return t
+
+    def message(what, where, label=""):
+        return CHECKS["batch_nonfinite"].format(what=what, where=where, label=label)
+
+    cases = [
+        (lambda: layer(poke(x, (2, 1)), u_ref, pen, params), message("x", [2])),
+        (lambda: layer(x, poke(u_ref, (1, 0)), pen, params), message("u_ref", [1], " (columns ['ax'])")),
+        (lambda: layer(x, u_ref, poke(pen, (3, 1)), params), message("penalties", [3], " (columns ['obs_p2'])")),
+        (lambda: layer(x, u_ref, pen, {"ox": params["ox"], "oy": poke(params["oy"], 0)}),
+         message("params", [0], " (columns ['oy'])")),
+        (lambda: layer.rows(poke(x, (0, 0)), pen, params), message("x", [0])),
+        (lambda: BarrierLayer(2, 1)(None, u_ref, rows=(torch.zeros(4, 1, 2), poke(torch.zeros(4, 1), (3, 0)))),
+         message("c", [3])),
+        (lambda: barrier_qp(poke(u_ref, (0, 1)), torch.zeros(1, 2), torch.zeros(1)), message("u_ref", [0])),
+        (lambda: barrier_qp(u_ref, poke(torch.zeros(4, 1, 2), (2, 0, 0)), torch.zeros(4, 1)), message("A", [2])),
+    ]
+    for call, text in cases:
+        with pytest.raises(NonFiniteInputError, match=re.escape(text)):
+            call()
+
+
+def test_rows_that_are_nan_at_finite_inputs_are_the_rows_own():
+    def log_barrier(x, theta):                  # b = log(x): outside its domain for x <= 0
+        return {"A": torch.ones(x.shape[0], 1, 1), "c": torch.log(x)}
+
+    layer = BarrierLayer(1, 1, log_barrier)
+    with pytest.raises(NonFiniteInputError, match=re.escape(FUNCTIONAL["rows_nonfinite"].format(where=[1]))):
+        layer(torch.tensor([[1.0], [-1.0]]), torch.zeros(2, 1))

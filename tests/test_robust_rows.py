@@ -367,8 +367,8 @@ def test_tightened_rows_in_barrier_layer_gradcheck():
 
     cs, rr, *_ = _system("unicycle")
     tight = rr.lipschitz_rows([0.5, -0.5, -0.5, 0.0], [2.5, 1.0, 0.5, 1.5])
-    layer = BarrierLayer.from_constraints(tight, penalty_names=[], lo=torch.tensor(UNI_U_MIN),
-                                          hi=torch.tensor(UNI_U_MAX), solve_dtype=torch.float64)
+    layer = BarrierLayer.from_constraints(tight, penalty_names=[], u_min=torch.tensor(UNI_U_MIN),
+                                          u_max=torch.tensor(UNI_U_MAX), solve_dtype=torch.float64)
     x = torch.tensor([[1.3, 0.2, 0.1, 0.6]], dtype=torch.float64, requires_grad=True)
     u_ref = torch.tensor([[0.3, 1.2]], dtype=torch.float64, requires_grad=True)
     eps = torch.tensor([[0.05, 0.04, 0.02, 0.03]], dtype=torch.float64, requires_grad=True)

@@ -4,16 +4,43 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 
+import numpy as np
 import torch
 
+from hocbf import _validation as val
+from hocbf._params import pack
 from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
-from hocbf.nn.functional import BarrierOutput, barrier_qp
+from hocbf.nn.functional import BarrierOutput, _check_finite, _checked_bounds, _deprecated_bounds, _solve, _weight
 from hocbf.qp import INFEASIBLE_MODES, METHODS
 
-__all__ = ["BarrierLayer", "RowEvaluator"]
+__all__ = ["BarrierLayer", "RowEvaluator", "MESSAGES"]
 
 RowEvaluator = Callable[[torch.Tensor, torch.Tensor], Mapping[str, torch.Tensor]]
 """``evaluator(x (B, n), theta (B, k)) -> {"A": (B, r, q), "c": (B, r), ...}`` with rows ``A u + c >= 0``."""
+
+MESSAGES = {
+    "sizes": "n_controls must be >= 1 and n_rows >= 0, got {q}, {r}",
+    "method": "method must be one of {choices}, got {got!r}",
+    "infeasible": "infeasible must be one of {choices}, got {got!r}",
+    "evaluator": "evaluator must be callable (x, theta) -> dict, got {got}",
+    "duplicates": "param_names has duplicates: {names}",
+    "penalty_names": "penalty_names {unknown} are not in param_names {names}",
+    "no_evaluator_params": "param_names need an evaluator to consume them; pass evaluator=...",
+    "control_names": "control_names must name the {q} controls once each, got {got}",
+    "penalties_nonpositive": ("penalties {names} must be > 0 (a non-positive penalty flips the safety condition); "
+                              "build them with hocbf.nn.positive_penalty"),
+    "no_penalties": "this layer has no penalty_names, but penalties were given",
+    "no_params": "this layer has no parameters besides the penalties, but params were given",
+    "no_evaluator": "this layer has no evaluator; pass rows=(A, c) to forward",
+    "x_shape": "x must be a tensor of shape (B, n), got {got}",
+    "x_states": "x must have {n} columns (states), got {got}",
+    "evaluated": "the evaluator returned A {A} and c {c}; expected ({B}, {r}, {q}) and ({B}, {r})",
+    "u_ref": "u_ref must have shape (B, {q}), got {got}",
+    "x_required": "x is required (or pass rows=(A, c))",
+    "batch": "x has batch {x} but u_ref has batch {u}",
+    "own_rows": "this layer evaluates its own rows; do not pass rows=",
+    "rows_shape": "rows A must have shape (B, {r}, {q}), got {got}",
+}
 
 
 def _symbolic_penalty_names(constraints) -> tuple[str, ...]:
@@ -33,8 +60,10 @@ class BarrierLayer(torch.nn.Module):
     For each instance the layer evaluates the HOCBF rows ``A(x, theta) u + c(x, theta) >= 0`` with
     ``evaluator`` (where ``theta`` stacks the penalties ``p_i`` and the other parameters in the order of
     ``param_names``), then solves ``min 1/2 (u - u_ref)^T H (u - u_ref)`` subject to the rows and optional
-    bounds with :func:`hocbf.nn.barrier_qp` (exact for up to three controls), and differentiates through the
-    QP's KKT system with respect to ``x``, ``u_ref``, the penalties, the parameters and ``H``.
+    bounds ``u_min <= u <= u_max`` with :func:`hocbf.nn.barrier_qp` (exact for up to three controls), and
+    differentiates through the QP's KKT system with respect to ``x``, ``u_ref``, the penalties, the parameters
+    and ``H``. Parameters are passed by name (or as an array ordered like their names), as to
+    :class:`hocbf.SafetyFilter`; a NaN or inf input is refused with a message that names the argument.
 
     Parameters
     ----------
@@ -52,10 +81,15 @@ class BarrierLayer(torch.nn.Module):
         :func:`hocbf.nn.positive_penalty`); the others are passed as ``params``.
     n_states : int, optional
         ``n``; checked against ``x`` when given.
-    H : torch.Tensor, optional, shape (q, q)
-        Default QP weight (identity); a per-call ``H`` (B, q, q) overrides it (e.g. ``H(z)`` from a network).
-    lo, hi : torch.Tensor, optional, shape (q,)
-        Default control bounds (none: training usually drops them); per-call values override.
+    control_names : sequence of str, optional
+        Names of the controls, used in messages (``u0``, ``u1``, ... by default; :meth:`from_constraints` takes
+        the system's).
+    H : array_like, optional, shape (q, q) or (q,)
+        Default QP weight, symmetric positive definite (a diagonal when 1-D; identity by default); a per-call
+        ``H`` of shape (B, q, q) overrides it (e.g. ``H(z)`` from a network).
+    u_min, u_max : float or array_like, optional, shape (q,)
+        Default control bounds (units of the controls; none by default: training usually drops them; ``-inf`` /
+        ``+inf`` entries leave a side open); per-call values override.
     method, infeasible, relax_weight
         As in :func:`hocbf.qp.solve_qp`; ``infeasible`` defaults to ``"relax"``.
     solve_dtype : torch.dtype, optional
@@ -65,12 +99,23 @@ class BarrierLayer(torch.nn.Module):
         Raise :class:`~hocbf.errors.PenaltyError` when a penalty is not strictly positive. This is the layer's own
         check, for custom evaluators; the evaluators of a :class:`hocbf.ConstraintSet` always check their
         penalties too (a non-positive penalty flips the safety condition), whatever this flag says.
+    lo, hi : array_like, optional
+        Deprecated aliases of ``u_min`` and ``u_max`` (a :class:`DeprecationWarning`).
+
+    Raises
+    ------
+    ShapeError, NameMismatchError
+        Inconsistent sizes or names.
+    NonFiniteInputError, NotPositiveDefiniteError, ValueError
+        ``H`` or the bounds are refused by :mod:`hocbf._validation` (NaN, not positive definite,
+        ``u_min > u_max``), or an unknown ``method`` / ``infeasible``.
 
     Shape:
         - x: ``(B, n)``
         - u_ref: ``(B, q)``
-        - penalties: ``(B, len(penalty_names))``
-        - params: mapping name -> ``(B,)`` or scalar, or a tensor ``(B, len(other_names))``
+        - penalties: ``(B, len(penalty_names))``, or a mapping name -> ``(B,)`` or scalar
+        - params: mapping name -> ``(B,)`` or scalar, or a tensor ``(B, len(other_names))`` or
+          ``(len(other_names),)`` ordered like :attr:`other_names`
         - output ``u``: ``(B, q)``; diagnostics ``(B,)`` / ``(B, r)`` (see :class:`hocbf.nn.BarrierOutput`)
 
     Examples
@@ -83,51 +128,55 @@ class BarrierLayer(torch.nn.Module):
 
     def __init__(self, n_controls: int, n_rows: int, evaluator: RowEvaluator | None = None, *,
                  param_names: Sequence[str] = (), penalty_names: Sequence[str] = (), n_states: int | None = None,
-                 H=None, lo=None, hi=None, method: str = "auto", infeasible: str = "relax",
-                 relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None, check_penalties: bool = True):
+                 control_names: Sequence[str] | None = None, H=None, u_min=None, u_max=None, method: str = "auto",
+                 infeasible: str = "relax", relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None,
+                 check_penalties: bool = True, lo=None, hi=None):
         super().__init__()
+        u_min, u_max = _deprecated_bounds(u_min, u_max, lo, hi)
         if int(n_controls) < 1 or int(n_rows) < 0:
-            raise ShapeError(f"n_controls must be >= 1 and n_rows >= 0, got {n_controls}, {n_rows}")
+            raise ShapeError(MESSAGES["sizes"].format(q=n_controls, r=n_rows))
         if method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+            raise ValueError(MESSAGES["method"].format(choices=METHODS, got=method))
         if infeasible not in INFEASIBLE_MODES:
-            raise ValueError(f"infeasible must be one of {INFEASIBLE_MODES}, got {infeasible!r}")
+            raise ValueError(MESSAGES["infeasible"].format(choices=INFEASIBLE_MODES, got=infeasible))
         if evaluator is not None and not callable(evaluator):
-            raise TypeError(f"evaluator must be callable (x, theta) -> dict, got {type(evaluator).__name__}")
+            raise TypeError(MESSAGES["evaluator"].format(got=type(evaluator).__name__))
         param_names, penalty_names = tuple(param_names), tuple(penalty_names)
         if len(set(param_names)) != len(param_names):
-            raise NameMismatchError(f"param_names has duplicates: {list(param_names)}")
+            raise NameMismatchError(MESSAGES["duplicates"].format(names=list(param_names)))
         unknown = [p for p in penalty_names if p not in param_names]
         if unknown:
-            raise NameMismatchError(f"penalty_names {unknown} are not in param_names {list(param_names)}")
+            raise NameMismatchError(MESSAGES["penalty_names"].format(unknown=unknown, names=list(param_names)))
         if evaluator is None and param_names:
-            raise ValueError("param_names need an evaluator to consume them; pass evaluator=...")
-        self.n_controls, self.n_rows, self.n_states = int(n_controls), int(n_rows), n_states
+            raise ValueError(MESSAGES["no_evaluator_params"])
+        q = int(n_controls)
+        controls = tuple(f"u{j}" for j in range(q)) if control_names is None else tuple(control_names)
+        if len(controls) != q or len(set(controls)) != q:
+            raise NameMismatchError(MESSAGES["control_names"].format(q=q, got=list(controls)))
+        self.n_controls, self.n_rows, self.n_states = q, int(n_rows), n_states
+        self.control_names = controls
         self.evaluator = evaluator
         self.param_names, self.penalty_names = param_names, penalty_names
         self.other_names = tuple(p for p in param_names if p not in penalty_names)
         self.method, self.infeasible, self.relax_weight = method, infeasible, float(relax_weight)
         self.solve_dtype, self.check_penalties = solve_dtype, bool(check_penalties)
-        q = self.n_controls
         # column of theta that each penalty / other parameter fills
         self.register_buffer("_penalty_cols", torch.tensor([param_names.index(p) for p in penalty_names],
                                                            dtype=torch.long), persistent=False)
         self.register_buffer("_other_cols", torch.tensor([param_names.index(p) for p in self.other_names],
                                                          dtype=torch.long), persistent=False)
-        self.register_buffer("H", self._vector_or_matrix(H, (q, q), "H", torch.eye(q)))
-        self.register_buffer("lo", self._vector_or_matrix(lo, (q,), "lo", None))
-        self.register_buffer("hi", self._vector_or_matrix(hi, (q,), "hi", None))
+        dtype = torch.get_default_dtype()
+        self.register_buffer("H", torch.as_tensor(val.weight(H, q), dtype=dtype))
+        lo_, hi_ = val.bounds(u_min, u_max, controls)
+        self.register_buffer("u_min", None if np.isneginf(lo_).all() else torch.as_tensor(lo_, dtype=dtype))
+        self.register_buffer("u_max", None if np.isposinf(hi_).all() else torch.as_tensor(hi_, dtype=dtype))
 
-    @staticmethod
-    def _vector_or_matrix(value, shape, name, default):
-        if value is None:
-            return default
-        t = torch.as_tensor(value, dtype=torch.get_default_dtype()).clone()
-        if t.dim() == 0 and len(shape) == 1:
-            t = t.expand(shape).clone()
-        if tuple(t.shape) != shape:
-            raise ShapeError(f"{name} must have shape {shape}, got {tuple(t.shape)}")
-        return t
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Read checkpoints written before the bounds were named ``u_min`` / ``u_max`` (buffers ``lo`` / ``hi``)."""
+        for old, new in (("lo", "u_min"), ("hi", "u_max")):
+            if prefix + old in state_dict and prefix + new not in state_dict:
+                state_dict[prefix + new] = state_dict.pop(prefix + old)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @classmethod
     def from_constraints(cls, constraints, penalty_names: Sequence[str] | None = None, **kwargs) -> BarrierLayer:
@@ -136,83 +185,94 @@ class BarrierLayer(torch.nn.Module):
         Parameters
         ----------
         constraints : hocbf.ConstraintSet
-            Needs ``n_states``, ``n_controls``, ``n_rows``, ``param_names`` and ``evaluator("torch")``.
+            Needs ``n_states``, ``n_controls``, ``n_rows``, ``param_names`` and ``evaluator("torch")``; its
+            ``system.control_names``, when it has them, name the controls in messages.
         penalty_names : sequence of str, optional
             Parameters passed as ``penalties``; by default the symbolic penalties of the set's HOCBFs.
         **kwargs
             Other keywords of :class:`BarrierLayer`.
+
+        Returns
+        -------
+        BarrierLayer
         """
         if penalty_names is None:
             penalty_names = _symbolic_penalty_names(constraints)
+        kwargs.setdefault("control_names", getattr(getattr(constraints, "system", None), "control_names", None))
         return cls(constraints.n_controls, constraints.n_rows, constraints.evaluator("torch"),
                    param_names=constraints.param_names, penalty_names=penalty_names,
                    n_states=constraints.n_states, **kwargs)
 
-    def _theta(self, B: int, penalties, params, like: torch.Tensor) -> torch.Tensor:
-        k = len(self.param_names)
-        theta = like.new_zeros(B, k)
+    def _theta(self, B: int, penalties, params, like: torch.Tensor) -> tuple[torch.Tensor, dict]:
+        """``theta`` (B, k) ordered like :attr:`param_names`, and the packed inputs by argument name."""
+        theta = like.new_zeros(B, len(self.param_names))
+        inputs = {}
         if self.penalty_names:
-            if penalties is None:
-                raise ValueError(f"penalties are required for {list(self.penalty_names)}")
-            p = torch.as_tensor(penalties, dtype=like.dtype, device=like.device)
-            p = p.unsqueeze(0).expand(B, -1) if p.dim() == 1 else p
-            if p.shape != (B, len(self.penalty_names)):
-                raise ShapeError(f"penalties must have shape ({B}, {len(self.penalty_names)}) for "
-                                 f"{list(self.penalty_names)}, got {tuple(p.shape)}")
+            p = pack(penalties, self.penalty_names, "this layer", batch=B, like=like, arg="penalties")
+            inputs["penalties"] = (p, self.penalty_names)
             if self.check_penalties and not bool((p > 0).all()):
+                _check_finite(inputs)
                 bad = [self.penalty_names[j] for j in (p <= 0).any(0).nonzero().flatten().tolist()]
-                raise PenaltyError(f"penalties {bad} must be > 0 (a non-positive penalty flips the safety "
-                                   "condition); build them with hocbf.nn.positive_penalty")
+                raise PenaltyError(MESSAGES["penalties_nonpositive"].format(names=bad))
             theta = theta.index_copy(1, self._penalty_cols, p)
         elif penalties is not None:
-            raise ValueError("this layer has no penalty_names, but penalties were given")
+            raise ValueError(MESSAGES["no_penalties"])
         if self.other_names:
-            theta = theta.index_copy(1, self._other_cols, self._params(B, params, like))
+            v = pack(params, self.other_names, "this layer", batch=B, like=like)
+            inputs["params"] = (v, self.other_names)
+            theta = theta.index_copy(1, self._other_cols, v)
         elif params is not None and len(params):
-            raise ValueError("this layer has no parameters besides the penalties, but params were given")
-        return theta
+            raise ValueError(MESSAGES["no_params"])
+        return theta, inputs
 
-    def _params(self, B: int, params, like: torch.Tensor) -> torch.Tensor:
-        names = self.other_names
-        if params is None:
-            raise ValueError(f"params are required for {list(names)}")
-        if isinstance(params, Mapping):
-            missing = [n for n in names if n not in params]
-            extra = [n for n in params if n not in names]
-            if missing or extra:
-                raise NameMismatchError(f"params must name exactly {list(names)}; missing {missing}, unknown {extra}")
-            cols = []
-            for n in names:
-                v = torch.as_tensor(params[n], dtype=like.dtype, device=like.device)
-                if v.dim() > 1 or (v.dim() == 1 and v.shape[0] not in (1, B)):
-                    raise ShapeError(f"params[{n!r}] must be a scalar or have shape ({B},), got {tuple(v.shape)}")
-                cols.append(v.expand(B))
-            return torch.stack(cols, 1)
-        v = torch.as_tensor(params, dtype=like.dtype, device=like.device)
-        v = v.unsqueeze(0).expand(B, -1) if v.dim() == 1 else v
-        if v.shape != (B, len(names)):
-            raise ShapeError(f"params must have shape ({B}, {len(names)}) for {list(names)}, got {tuple(v.shape)}")
-        return v
-
-    def rows(self, x: torch.Tensor, penalties=None, params=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Evaluate the rows ``A`` (B, r, q) and ``c`` (B, r) at ``x`` (B, n)."""
+    def _evaluate(self, x, penalties, params, **inputs) -> tuple[torch.Tensor, torch.Tensor]:
+        """The rows ``A`` (B, r, q), ``c`` (B, r) at ``x``, after checking that ``x``, the parameters and ``inputs``
+        (argument name -> (tensor (B, ...), column names)) are finite and that the rows are too."""
         if self.evaluator is None:
-            raise ValueError("this layer has no evaluator; pass rows=(A, c) to forward")
+            raise ValueError(MESSAGES["no_evaluator"])
         if not isinstance(x, torch.Tensor) or x.dim() != 2:
-            raise ShapeError(f"x must be a tensor of shape (B, n), got {getattr(x, 'shape', type(x))}")
+            raise ShapeError(MESSAGES["x_shape"].format(got=getattr(x, "shape", type(x))))
         if self.n_states is not None and x.shape[1] != self.n_states:
-            raise ShapeError(f"x must have {self.n_states} columns (states), got {x.shape[1]}")
+            raise ShapeError(MESSAGES["x_states"].format(n=self.n_states, got=x.shape[1]))
         B = x.shape[0]
-        theta = self._theta(B, penalties, params, x)
+        theta, packed = self._theta(B, penalties, params, x)
+        _check_finite({"x": (x, ()), **packed, **inputs})
         out = self.evaluator(x, theta)
         A, c = out["A"], out["c"]
         if A.shape != (B, self.n_rows, self.n_controls) or c.shape != (B, self.n_rows):
-            raise ShapeError(f"the evaluator returned A {tuple(A.shape)} and c {tuple(c.shape)}; expected "
-                             f"({B}, {self.n_rows}, {self.n_controls}) and ({B}, {self.n_rows})")
+            raise ShapeError(MESSAGES["evaluated"].format(A=tuple(A.shape), c=tuple(c.shape), B=B, r=self.n_rows,
+                                                          q=self.n_controls))
+        _check_finite({}, (A, c))
         return A, c
 
+    def rows(self, x: torch.Tensor, penalties=None, params=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Evaluate the rows ``A u + c >= 0`` at a batch of states.
+
+        Parameters
+        ----------
+        x : torch.Tensor, shape (B, n)
+            States.
+        penalties : torch.Tensor or mapping, optional, shape (B, len(penalty_names)) or (len(penalty_names),)
+            Strictly positive class-K penalties, ordered like :attr:`penalty_names` (or a mapping by name).
+        params : mapping or torch.Tensor, optional
+            The other parameters (see the class docstring).
+
+        Returns
+        -------
+        tuple of torch.Tensor
+            ``A`` of shape (B, r, q) and ``c`` of shape (B, r).
+
+        Raises
+        ------
+        NonFiniteInputError
+            ``x``, ``penalties`` or ``params`` holds NaN or inf (the message names the argument, the instances and
+            the parameters), or the rows do at finite inputs.
+        """
+        return self._evaluate(x, penalties, params)
+
     def forward(self, x: torch.Tensor | None, u_ref: torch.Tensor, penalties=None, params=None, *,
-                rows: tuple[torch.Tensor, torch.Tensor] | None = None, H=None, lo=None, hi=None) -> BarrierOutput:
+                rows: tuple[torch.Tensor, torch.Tensor] | None = None, H=None, u_min=None, u_max=None, lo=None,
+                hi=None) -> BarrierOutput:
         """Safe control for each instance.
 
         Parameters
@@ -221,48 +281,63 @@ class BarrierLayer(torch.nn.Module):
             State estimate (ignored, may be ``None``, when ``rows`` is given).
         u_ref : torch.Tensor, shape (B, q)
             Reference control.
-        penalties : torch.Tensor, shape (B, len(penalty_names)), optional
-            Strictly positive class-K penalties.
+        penalties : torch.Tensor or mapping, optional, shape (B, len(penalty_names)) or (len(penalty_names),)
+            Strictly positive class-K penalties, ordered like :attr:`penalty_names` (or a mapping by name).
         params : mapping or torch.Tensor, optional
             The other parameters (see the class docstring).
         rows : tuple of torch.Tensor, optional
             ``(A (B, r, q), c (B, r))`` for a layer without evaluator.
         H : torch.Tensor, optional, shape (q, q) or (B, q, q)
             Overrides the default weight.
-        lo, hi : torch.Tensor, optional, shape (q,) or (B, q)
-            Override the default bounds.
+        u_min, u_max : torch.Tensor, optional, shape (q,) or (B, q)
+            Override the default bounds (checked by :mod:`hocbf._validation`; tensors stay differentiable).
+        lo, hi : torch.Tensor, optional
+            Deprecated aliases of ``u_min`` and ``u_max`` (a :class:`DeprecationWarning`).
 
         Returns
         -------
         BarrierOutput
+
+        Raises
+        ------
+        NonFiniteInputError
+            An input holds NaN or inf (the message names the argument), or the rows do at finite inputs.
         """
+        u_min, u_max = _deprecated_bounds(u_min, u_max, lo, hi)
         if not isinstance(u_ref, torch.Tensor) or u_ref.dim() != 2 or u_ref.shape[1] != self.n_controls:
-            raise ShapeError(f"u_ref must have shape (B, {self.n_controls}), got {getattr(u_ref, 'shape', None)}")
+            raise ShapeError(MESSAGES["u_ref"].format(q=self.n_controls, got=getattr(u_ref, "shape", None)))
         work = self.solve_dtype or u_ref.dtype
+        u_ref_w = u_ref.to(work)
+        named_u_ref = {"u_ref": (u_ref_w, self.control_names)}
         if rows is None:
             if x is None:
-                raise ValueError("x is required (or pass rows=(A, c))")
+                raise ValueError(MESSAGES["x_required"])
             if x.shape[0] != u_ref.shape[0]:
-                raise ShapeError(f"x has batch {x.shape[0]} but u_ref has batch {u_ref.shape[0]}")
-            A, c = self.rows(x.to(work), penalties, params)
+                raise ShapeError(MESSAGES["batch"].format(x=x.shape[0], u=u_ref.shape[0]))
+            A, c = self._evaluate(x.to(work), penalties, params, **named_u_ref)
         else:
             if self.evaluator is not None:
-                raise ValueError("this layer evaluates its own rows; do not pass rows=")
+                raise ValueError(MESSAGES["own_rows"])
             A, c = rows
             if A.shape[-2:] != (self.n_rows, self.n_controls):
-                raise ShapeError(f"rows A must have shape (B, {self.n_rows}, {self.n_controls}), got {tuple(A.shape)}")
-        H = self.H if H is None else H
-        lo = self.lo if lo is None else lo
-        hi = self.hi if hi is None else hi
-        out = barrier_qp(u_ref.to(work), A.to(work), c.to(work), H=torch.as_tensor(H).to(work),
-                         lo=None if lo is None else torch.as_tensor(lo).to(work),
-                         hi=None if hi is None else torch.as_tensor(hi).to(work),
-                         method=self.method, infeasible=self.infeasible, relax_weight=self.relax_weight)
+                raise ShapeError(MESSAGES["rows_shape"].format(r=self.n_rows, q=self.n_controls, got=tuple(A.shape)))
+            _check_finite({"A": (A, ()), "c": (c, ()), **named_u_ref})
+        A, c = A.to(work), c.to(work)
+        H = _weight(self.H if H is None else H, self.n_controls, u_ref_w)
+        if u_min is None and u_max is None:
+            u_min, u_max = self.u_min, self.u_max
+        else:
+            u_min, u_max = _checked_bounds(self.u_min if u_min is None else u_min,
+                                           self.u_max if u_max is None else u_max, self.control_names)
+        out = _solve(u_ref_w, A, c, H, None if u_min is None else torch.as_tensor(u_min).to(work),
+                     None if u_max is None else torch.as_tensor(u_max).to(work), method=self.method,
+                     infeasible=self.infeasible, relax_weight=self.relax_weight)
         if out.u.dtype != u_ref.dtype:
             out = out._replace(u=out.u.to(u_ref.dtype), margins=out.margins.to(u_ref.dtype))
         return out
 
     def extra_repr(self) -> str:
+        """The sizes, parameter names, solver options and whether bounds are set (printed by ``repr``)."""
         parts = [f"n_controls={self.n_controls}", f"n_rows={self.n_rows}"]
         if self.n_states is not None:
             parts.append(f"n_states={self.n_states}")
@@ -271,7 +346,7 @@ class BarrierLayer(torch.nn.Module):
         if self.other_names:
             parts.append(f"params={list(self.other_names)}")
         parts.append(f"method={self.method!r}, infeasible={self.infeasible!r}")
-        if self.lo is not None or self.hi is not None:
+        if self.u_min is not None or self.u_max is not None:
             parts.append("bounds=on")
         if self.solve_dtype is not None:
             parts.append(f"solve_dtype={self.solve_dtype}")
