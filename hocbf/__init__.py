@@ -25,10 +25,12 @@ from hocbf.errors import (
     SolverError,
     UncertaintyError,
 )
-from hocbf.filter import FilterResult, SafetyFilter
+from hocbf.filter import FilterBatchResult, FilterResult, SafetyFilter
 from hocbf.interop import LQRController, closed_loop_iosystem, lqr_controller
 from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.qp.status import Status
 from hocbf.robust import RobustRows
+from hocbf.row import Row
 from hocbf.sampled import SampledDataMargin
 from hocbf.system import ControlAffineSystem
 from hocbf.uncertainty import BoxError, GaussianError
@@ -39,10 +41,13 @@ __all__ = [
     "ControlAffineSystem",
     "HOCBF",
     "HOCBFTerms",
+    "Row",
     "ConstraintSet",
     "CLF",
     "SafetyFilter",
     "FilterResult",
+    "FilterBatchResult",
+    "Status",
     "LQRController",
     "lqr_controller",
     "closed_loop_iosystem",

@@ -15,6 +15,18 @@ def test_every_public_name_exists_and_is_documented():
             assert inspect.getdoc(obj), f"hocbf.{name} has no docstring"
 
 
+def test_the_one_path_from_rows_to_control_is_exported():
+    """The row base, the status every front end reports and the batched filter's result are top-level names."""
+    from hocbf.filter import FilterBatchResult
+    from hocbf.qp.status import Status
+    from hocbf.row import Row
+
+    assert {"Row", "Status", "FilterBatchResult"} <= set(hocbf.__all__)
+    assert hocbf.Row is Row and hocbf.Status is Status and hocbf.FilterBatchResult is FilterBatchResult
+    assert issubclass(hocbf.HOCBF, hocbf.Row) and issubclass(hocbf.CLF, hocbf.Row)
+    assert hocbf.Status.OPTIMAL == "optimal"
+
+
 def test_errors_subclass_builtins():
     assert issubclass(hocbf.NotAffineError, ValueError)
     assert issubclass(hocbf.RelativeDegreeError, ValueError)
