@@ -22,7 +22,19 @@ PenaltyLike = float | str | ca.SX | None
 
 
 class HOCBFTerms(NamedTuple):
-    """The terms of ``L_f^m b + (L_g L_f^{m-1} b) u + O(b) + p_m alpha_m(psi_{m-1}) >= 0``."""
+    """The terms of ``L_f^m b + (L_g L_f^{m-1} b) u + O(b) + p_m alpha_m(psi_{m-1}) >= 0``.
+
+    Attributes
+    ----------
+    lf_m_b : casadi.SX
+        ``L_f^m b``.
+    lg_lf_b : casadi.SX, shape (1, q)
+        ``L_g L_f^{m-1} b``, the coefficients of ``u``.
+    lower_order : casadi.SX
+        ``O(b)``, the lower-order Lie derivative terms.
+    class_k : casadi.SX
+        ``p_m alpha_m(psi_{m-1})``.
+    """
 
     lf_m_b: ca.SX       #: ``L_f^m b``, scalar
     lg_lf_b: ca.SX      #: ``L_g L_f^{m-1} b``, row (1, q)
@@ -180,6 +192,15 @@ class HOCBF(Row):
         """For each ``C_i``, whether ``psi_{i-1}(x) >= -tol``; shape (m,) of bool.
 
         Theorem 1 (forward invariance) needs the initial state in every ``C_i``.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            One state.
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names`.
+        tol : float
+            Tolerance (units of each ``psi``).
         """
         return self.evaluate(x, params)[2] >= -tol
 

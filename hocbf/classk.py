@@ -64,6 +64,11 @@ def power(exponent: float) -> ClassK:
 
     ``r > 0``. Both are extended class-K (defined for negative ``psi`` too, so the chain also
     pulls a state that starts outside the safe set back in).
+
+    Parameters
+    ----------
+    exponent : float
+        ``r > 0``.
     """
     r = float(exponent)
     if not r > 0:
@@ -81,6 +86,13 @@ def custom(fn: Callable[[ca.SX], ca.SX], name: str = "custom") -> ClassK:
     have the sign of its argument and increase strictly. That rejects an offset (``s + 1``), an even power
     (``s**2``, which flips the condition for ``b < 0``), a decreasing, flat or saturating function (``tanh``
     is constant in float64 beyond ~20) and one that overflows (``sinh``).
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(psi) -> SX`` on a casadi.SX scalar: strictly increasing with ``fn(0) = 0``.
+    name : str
+        Name shown in ``repr`` and messages.
 
     Raises
     ------

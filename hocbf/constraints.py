@@ -148,7 +148,13 @@ class ConstraintSet:
         )
 
     def params_vector(self, values) -> np.ndarray:
-        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k)."""
+        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k).
+
+        Parameters
+        ----------
+        values : None, mapping or array_like, shape (k,) or (B, k)
+            By name (a number or one value per state each), or ordered like :attr:`param_names`.
+        """
         return pack(values, self._param_names, f"constraint set {self._name!r}")
 
     @cached_property

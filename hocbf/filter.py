@@ -223,7 +223,13 @@ class FilterBatchResult(NamedTuple):
         return self.status == Status.OPTIMAL
 
     def count(self, status) -> int:
-        """Number of states with ``status`` (a :class:`~hocbf.qp.status.Status` or its name)."""
+        """Number of states with ``status`` (a :class:`~hocbf.qp.status.Status` or its name).
+
+        Parameters
+        ----------
+        status : Status or str
+            The status to count.
+        """
         return int(np.count_nonzero(self.status == Status(status)))
 
 
@@ -533,7 +539,13 @@ class SafetyFilter:
         raise AttributeError("SafetyFilter.function exists for solver='exact' or 'casadi', not 'cvxpy'")
 
     def params_vector(self, values) -> np.ndarray:
-        """Parameter values ordered like :attr:`param_names`, shape (k,) (or (B, k) for a batch of values)."""
+        """Parameter values ordered like :attr:`param_names`, shape (k,) (or (B, k) for a batch of values).
+
+        Parameters
+        ----------
+        values : None, mapping or array_like, shape (k,) or (B, k)
+            By name (a number or one value per state each), or ordered like :attr:`param_names`.
+        """
         return pack(values, self._param_names, "this filter")
 
     def __repr__(self) -> str:

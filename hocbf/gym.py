@@ -117,13 +117,27 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
         return self._filter
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """Reset the environment; its ``info`` is kept as the source of ``state`` and ``params``."""
+        """Reset the environment; its ``info`` is kept as the source of ``state`` and ``params``.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Passed to the environment's ``reset``.
+        options : dict, optional
+            Passed to the environment's ``reset``.
+        """
         obs, info = self.env.reset(seed=seed, options=options)
         self._info = info
         return obs, info
 
     def step(self, action):
-        """Filter ``action`` (the agent's ``u_ref``, shape (q,)) at the current state and step with the result."""
+        """Filter ``action`` (the agent's ``u_ref``, shape (q,)) at the current state and step with the result.
+
+        Parameters
+        ----------
+        action : array_like, shape (q,)
+            The agent's reference control (units of the controls).
+        """
         u_ref = self._action(action)
         u, result = self._filter.filter(self._state(), u_ref, self._params())
         obs, reward, terminated, truncated, info = self.env.step(u.astype(self.action_space.dtype))

@@ -28,19 +28,45 @@ def _scalar(expr, what: str) -> ca.SX:
 
 
 def lie_f(expr, system: ControlAffineSystem) -> ca.SX:
-    """``L_f h = (dh/dx) f``, a scalar SX (parameters have zero time derivative)."""
+    """``L_f h = (dh/dx) f``, a scalar SX (parameters have zero time derivative).
+
+    Parameters
+    ----------
+    expr : casadi.SX
+        A scalar function ``h(x, theta)`` of the system's states and parameters.
+    system : ControlAffineSystem
+        The system whose drift ``f`` is used.
+    """
     expr = _scalar(expr, "expr")
     return ca.mtimes(ca.jacobian(expr, system.x), system.f)
 
 
 def lie_g(expr, system: ControlAffineSystem) -> ca.SX:
-    """``L_g h = (dh/dx) g``, an SX row of shape (1, q)."""
+    """``L_g h = (dh/dx) g``, an SX row of shape (1, q).
+
+    Parameters
+    ----------
+    expr : casadi.SX
+        A scalar function ``h(x, theta)`` of the system's states and parameters.
+    system : ControlAffineSystem
+        The system whose input matrix ``g`` is used.
+    """
     expr = _scalar(expr, "expr")
     return ca.mtimes(ca.jacobian(expr, system.x), system.g)
 
 
 def lie_f_power(expr, system: ControlAffineSystem, order: int) -> ca.SX:
-    """``L_f^order h`` (``order >= 0``)."""
+    """``L_f^order h`` (``order >= 0``).
+
+    Parameters
+    ----------
+    expr : casadi.SX
+        A scalar function ``h(x, theta)`` of the system's states and parameters.
+    system : ControlAffineSystem
+        The system whose drift ``f`` is used.
+    order : int
+        How many times to differentiate along ``f`` (``>= 0``).
+    """
     if order < 0:
         raise ValueError(f"order must be >= 0, got {order}")
     out = _scalar(expr, "expr")

@@ -472,6 +472,11 @@ class RobustRows:
 
         ``A_k u + c_k - m_k >= 0`` at ``x_hat`` implies the nominal row at every state of the error box (box) or
         the linearised chance constraint (Gaussian), for every ``u`` in the control box.
+
+        Parameters
+        ----------
+        bounds : RowBounds
+            Bounds of the rows over the error sets (from :meth:`bounds`).
         """
         mod = _module(bounds.proj_c)
         if bounds.norm == "l1":
@@ -488,6 +493,13 @@ class RobustRows:
 
         Box: ``psi_k(x, u) >= L_k(u)`` for every state ``x`` of the error box. Gaussian: the linearised
         ``delta``-quantile ``psi_k(x_hat, u) - z ||S (a_k + B_k u)||_2``.
+
+        Parameters
+        ----------
+        bounds : RowBounds
+            Bounds of the rows over the error sets (from :meth:`bounds`).
+        u : array_like, shape (B, q)
+            Controls (units of the controls).
         """
         mod = _module(bounds.proj_c)
         u = _like(u, bounds.c)
@@ -832,6 +844,17 @@ class TightenedRows:
     reads (``n_states``, ``n_controls``, ``n_rows``, ``row_names``, ``param_names``, ``constraints``,
     ``evaluator``), so the layer runs the robust rows unchanged, gradients through ``eps`` included.
     ``param_names`` are the rows' parameters followed by ``eps_{state}`` for each state.
+
+    Parameters
+    ----------
+    robust : RobustRows
+        The robust rows being tightened.
+    region_lo, region_hi : array_like, shape (n,)
+        The state region over which the weights hold.
+    param_lo, param_hi : array_like, shape (k,)
+        The parameter box over which the weights hold.
+    offset : array_like, shape (r,)
+        Constant margin per row.
     """
 
     def __init__(self, robust: RobustRows, region_lo, region_hi, param_lo, param_hi, offset):
@@ -921,7 +944,13 @@ class TightenedRows:
         return self._eps_names
 
     def margin(self, eps) -> np.ndarray:
-        """``W eps + offset`` for error bounds ``eps`` (B, n) or (n,): shape (B, r) or (r,)."""
+        """``W eps + offset`` for error bounds ``eps`` (B, n) or (n,): shape (B, r) or (r,).
+
+        Parameters
+        ----------
+        eps : array_like, shape (B, n) or (n,)
+            Error bounds per state (units of the states).
+        """
         return np.asarray(eps, dtype=float) @ self._W.T + self._offset
 
     def evaluator(self, backend: str = "numpy"):
@@ -929,6 +958,11 @@ class TightenedRows:
 
         Raises :class:`~hocbf.errors.EnclosureError` when an error box ``[x - eps, x + eps]`` leaves the region,
         a parameter leaves its box, or an ``eps`` is negative; otherwise as :meth:`ConstraintSet.evaluator`.
+
+        Parameters
+        ----------
+        backend : str
+            ``"numpy"`` or ``"torch"``.
         """
         if backend not in self._evaluators:
             inner = _row_evaluator(self._function, backend, None, self.row_names, self._positive)

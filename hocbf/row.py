@@ -147,7 +147,13 @@ class Row(ABC):
                            ["x", "u", "theta"], ["margin"])
 
     def params_vector(self, values):
-        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k) (a mapping names each one)."""
+        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k) (a mapping names each one).
+
+        Parameters
+        ----------
+        values : None, mapping or array_like, shape (k,) or (B, k)
+            By name (a number or one value per state each), or ordered like :attr:`param_names`.
+        """
         return pack(values, self._param_names, self.label)
 
     def _point(self, x, params) -> tuple[np.ndarray, np.ndarray]:
@@ -180,6 +186,15 @@ class Row(ABC):
         """``A(x) u + c(x)`` at one state and control: ``>= 0`` when ``u`` satisfies the row (row units).
 
         For a relaxed row, ``max(0, -margin)`` is the slack ``delta`` the control needs.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            One state.
+        u : array_like, shape (q,)
+            One control (units of the controls).
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names`.
         """
         x, theta = self._point(x, params)
         u = val.one_vector(u, self._system.n_controls, "u", self._system.control_names)

@@ -362,6 +362,15 @@ class SampledDataMargin:
 
         ``psi_k(x_k, u) >= nu_k`` at the true state keeps ``psi_k >= 0`` until the next sample, whatever ``u`` in
         the box is held. Arguments and errors as :meth:`bounds`.
+
+        Parameters
+        ----------
+        x_lo : array_like, shape (B, n)
+            Lower corners of the state boxes (or the sampled states when ``x_hi`` is None).
+        x_hi : array_like, shape (B, n), optional
+            Upper corners of the state boxes.
+        params : mapping or array_like, shape (k,) or (B, k), optional
+            Values of the constraint set's ``param_names``.
         """
         return self.bounds(x_lo, x_hi, params).worst()
 
@@ -393,7 +402,13 @@ class HoldBounds(NamedTuple):
     u_max: np.ndarray
 
     def rate(self, u) -> np.ndarray:
-        """``m_k(u)`` for controls ``u`` (B, q) in the box: shape (B, r)."""
+        """``m_k(u)`` for controls ``u`` (B, q) in the box: shape (B, r).
+
+        Parameters
+        ----------
+        u : array_like, shape (B, q)
+            Held controls in the box.
+        """
         u = np.asarray(u, dtype=float)[:, None, :]
         linear = np.minimum(self.d1_lo * u, self.d1_hi * u).sum(2)
         return self.d0 + linear - (self.weight * np.abs(u)).sum(2)
@@ -402,6 +417,11 @@ class HoldBounds(NamedTuple):
         """The linear piece of ``m_k`` active at ``u`` (B, q): coefficients (B, r, q) and offsets (B, r).
 
         The piece majorises ``m_k`` and equals it at ``u``.
+
+        Parameters
+        ----------
+        u : array_like, shape (B, q)
+            Held controls in the box.
         """
         u = np.asarray(u, dtype=float)[:, None, :]
         coef = np.where(u >= 0, self.d1_lo, self.d1_hi) - self.weight * np.where(u >= 0, 1.0, -1.0)
@@ -416,5 +436,11 @@ class HoldBounds(NamedTuple):
         return nu + 4 * np.spacing(nu)
 
     def take(self, idx) -> HoldBounds:
-        """The samples ``idx``."""
+        """The samples ``idx``.
+
+        Parameters
+        ----------
+        idx : array_like of int
+            Indices of the samples to keep.
+        """
         return self._replace(d0=self.d0[idx], d1_lo=self.d1_lo[idx], d1_hi=self.d1_hi[idx], weight=self.weight[idx])

@@ -76,6 +76,19 @@ class ControlAffineSystem:
     def from_dynamics(cls, states, controls, x_dot, params=None, name: str = "system") -> ControlAffineSystem:
         """Split a full ``x_dot(x, u, theta)`` into ``f + g u``, verifying that it is affine in ``u``.
 
+        Parameters
+        ----------
+        states : sequence of casadi.SX
+            Distinct scalar state symbols.
+        controls : sequence of casadi.SX
+            Distinct scalar control symbols.
+        x_dot : sequence of casadi.SX
+            ``x_dot(x, u, theta)``, one entry per state.
+        params : sequence of casadi.SX, optional
+            Parameter symbols ``theta``.
+        name : str
+            Name of the system.
+
         Raises
         ------
         NotAffineError
@@ -157,15 +170,33 @@ class ControlAffineSystem:
         return self._theta.shape[0]
 
     def state(self, name: str) -> ca.SX:
-        """The symbol of state ``name``."""
+        """The symbol of state ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A state name.
+        """
         return self._x[self._index(name, self._state_names, "state")]
 
     def control(self, name: str) -> ca.SX:
-        """The symbol of control ``name``."""
+        """The symbol of control ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A control name.
+        """
         return self._u[self._index(name, self._control_names, "control")]
 
     def param(self, name: str) -> ca.SX:
-        """The symbol of parameter ``name``."""
+        """The symbol of parameter ``name``.
+
+        Parameters
+        ----------
+        name : str
+            A parameter name.
+        """
         return self._theta[self._index(name, self._param_names, "parameter")]
 
     @staticmethod
@@ -193,11 +224,27 @@ class ControlAffineSystem:
         )
 
     def params_vector(self, values: Mapping[str, float] | Sequence[float] | np.ndarray | None) -> np.ndarray:
-        """Parameter values as a vector ordered like :attr:`param_names` (a mapping must name each one)."""
+        """Parameter values as a vector ordered like :attr:`param_names` (a mapping must name each one).
+
+        Parameters
+        ----------
+        values : None, mapping or array_like, shape (k,)
+            By name, or ordered like :attr:`param_names`; None when the system has no parameters.
+        """
         return pack(values, self._param_names, f"system {self._name!r}")
 
     def evaluate(self, x, u, params=None) -> np.ndarray:
-        """``x_dot`` (n,) at one state ``x`` (n,) and control ``u`` (q,); a batch is refused (ShapeError)."""
+        """``x_dot`` (n,) at one state ``x`` (n,) and control ``u`` (q,); a batch is refused (ShapeError).
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            State (units of the states).
+        u : array_like, shape (q,)
+            Control (units of the controls).
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names`.
+        """
         x = val.one_vector(x, self.n_states, "x", self._state_names)
         u = val.one_vector(u, self.n_controls, "u", self._control_names)
         theta = val.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
@@ -286,7 +333,17 @@ class ControlAffineSystem:
         return np.asarray(self._steps[key](*args)).ravel()
 
     def linearize(self, x0, u0, params=None) -> tuple[np.ndarray, np.ndarray]:
-        """Jacobians ``(A, B) = (d x_dot/dx, d x_dot/du)`` at ``(x0, u0)``, shapes (n, n) and (n, q)."""
+        """Jacobians ``(A, B) = (d x_dot/dx, d x_dot/du)`` at ``(x0, u0)``, shapes (n, n) and (n, q).
+
+        Parameters
+        ----------
+        x0 : array_like, shape (n,)
+            State to linearise at.
+        u0 : array_like, shape (q,)
+            Control to linearise at.
+        params : mapping or array_like, shape (k,), optional
+            Values of :attr:`param_names`.
+        """
         jac = ca.Function(
             "lin", [self._x, self._u, self._theta],
             [ca.jacobian(self.x_dot, self._x), ca.jacobian(self.x_dot, self._u)],
@@ -312,6 +369,8 @@ class ControlAffineSystem:
             Names of the controls that become states.
         new_controls : sequence of str
             Names for their derivatives, one per entry of ``controls``.
+        name : str, optional
+            Name of the extended system (``<name>_extended`` by default).
         """
         controls, new_controls = list(controls), list(new_controls)
         if len(controls) != len(new_controls) or not controls:

@@ -179,7 +179,13 @@ class BoxError(ErrorModel):
         return self._coverage
 
     def resolve(self, batch: int) -> np.ndarray:
-        """Half-widths for ``batch`` estimates, shape (B, n)."""
+        """Half-widths for ``batch`` estimates, shape (B, n).
+
+        Parameters
+        ----------
+        batch : int
+            Number of estimates ``B``.
+        """
         return np.broadcast_to(self._eps, (batch, self._n))
 
     def __repr__(self) -> str:
@@ -285,7 +291,13 @@ class GaussianError(ErrorModel):
         return self._z
 
     def resolve(self, batch: int) -> np.ndarray:
-        """The square root :attr:`root` for ``batch`` estimates, shape (B, n, n)."""
+        """The square root :attr:`root` for ``batch`` estimates, shape (B, n, n).
+
+        Parameters
+        ----------
+        batch : int
+            Number of estimates ``B``.
+        """
         return np.broadcast_to(self._root, (batch, self._n, self._n))
 
     def __repr__(self) -> str:

@@ -36,7 +36,8 @@ def test_no_parameters():
 
 
 ERRORS = [
-    (dict(values=None), NameMismatchError, MESSAGES["params_missing"].format(arg="params", owner="f", names=list(NAMES))),
+    (dict(values=None), NameMismatchError,
+     MESSAGES["params_missing"].format(arg="params", owner="f", names=list(NAMES))),
     (dict(values={"obs0_s": 1.0, "kappa": 2.0, "p2": 1.0}), NameMismatchError,
      MESSAGES["params_names"].format(arg="params", unknown=["p2"], missing=["p1"], names=list(NAMES), owner="f")),
     (dict(values=[1.0, 2.0]), ShapeError,
@@ -74,7 +75,8 @@ def test_every_front_end_packs_the_same_way():
     for obj, owner in ((disk, "barrier 'disk'"), (cs, "constraint set 'rows'"), (sf, "this filter")):
         np.testing.assert_array_equal(obj.params_vector({"cy": 2.0, "cx": 1.0}), [1.0, 2.0])
         np.testing.assert_array_equal(obj.params_vector({"cy": [2.0, 3.0], "cx": 1.0}), [[1.0, 2.0], [1.0, 3.0]])
-        message = MESSAGES["params_names"].format(arg="params", unknown=["cz"], missing=["cy"], names=["cx", "cy"], owner=owner)
+        message = MESSAGES["params_names"].format(arg="params", unknown=["cz"], missing=["cy"], names=["cx", "cy"],
+                                                  owner=owner)
         with pytest.raises(NameMismatchError, match=re.escape(message)):
             obj.params_vector({"cx": 1.0, "cz": 0.0})
 
@@ -96,6 +98,15 @@ def test_like_sets_the_dtype_and_a_batch_is_expanded():
     assert out.dtype == torch.float32 and out.shape == (5, 3)
     row = pack(np.array([1.0, 2.0, 3.0]), NAMES, "f", batch=5, like=like)
     assert torch.equal(row, out)
-    with pytest.raises(ShapeError, match=re.escape(MESSAGES["params_shape"].format(arg="params", 
+    with pytest.raises(ShapeError, match=re.escape(MESSAGES["params_shape"].format(arg="params",
             expected="(5, 3) or (3,)", names=list(NAMES), shape=(4, 3)))):
         pack(torch.zeros(4, 3), NAMES, "f", batch=5)
+
+
+def test_messages_name_the_argument_that_was_passed():
+    """A packer call for another argument (penalties, a parameter box) names that argument, not ``params``."""
+    message = MESSAGES["params_names"].format(arg="param_lo", owner="f", unknown=["p2"], missing=["p1"],
+                                              names=list(NAMES))
+    with pytest.raises(NameMismatchError, match=re.escape(message)):
+        pack({"obs0_s": 1.0, "kappa": 2.0, "p2": 1.0}, NAMES, "f", single=True, arg="param_lo")
+    assert message.startswith("param_lo: unknown names ['p2']")

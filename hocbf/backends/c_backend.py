@@ -17,7 +17,17 @@ MESSAGES = {
 
 
 def generate_c(fn: ca.Function, directory: str | Path, with_header: bool = True) -> Path:
-    """Write ``<directory>/<fn.name()>.c`` (and ``.h``); returns the path of the C file."""
+    """Write ``<directory>/<fn.name()>.c`` (and ``.h``); returns the path of the C file.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The Function to generate.
+    directory : str or pathlib.Path
+        Where the files go (created if missing).
+    with_header : bool
+        Also write ``<fn.name()>.h``.
+    """
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     name = f"{fn.name()}.c"

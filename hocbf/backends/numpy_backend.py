@@ -23,6 +23,18 @@ class NumpyFunction(BatchedFunction):
 
     ``NumpyFunction(fn)(x, theta)`` with ``x`` (B, n) or (n,), ``theta`` (B, k) or (k,) returns a
     dict of outputs shaped (B, ...) (no batch axis when no input is batched).
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The Function to evaluate.
+    shapes : dict of str to tuple of int, optional
+        Output name -> per-instance shape of that output (flat outputs reshaped to it).
+    row_names : sequence of str, optional
+        Names of the rows, used in the message when an output is NaN or inf.
+    positive : dict, optional
+        Input name -> ``(index, name, what, why)`` entries that must be ``> 0``
+        (see ``hocbf._symbols.positive_checks``).
     """
 
     _namespace = {**NUMPY_NAMESPACE, "stack": _stack, "full": _full}

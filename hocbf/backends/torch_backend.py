@@ -59,6 +59,18 @@ class TorchFunction(BatchedFunction):
 
     ``TorchFunction(fn)(x, theta)`` with ``x`` (B, n) or (n,), ``theta`` (B, k) or (k,) returns a dict
     of tensors shaped (B, ...). Every input is cast to the dtype and device of the first one.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        The Function to translate to torch operations.
+    shapes : dict of str to tuple of int, optional
+        Output name -> per-instance shape of that output (flat outputs reshaped to it).
+    row_names : sequence of str, optional
+        Names of the rows, used in the message when an output is NaN or inf.
+    positive : dict, optional
+        Input name -> ``(index, name, what, why)`` entries that must be ``> 0``
+        (see ``hocbf._symbols.positive_checks``).
     """
 
     _namespace = _NAMESPACE

@@ -14,7 +14,23 @@ __all__ = ["NumpyQPResult", "solve_qp_numpy"]
 
 
 class NumpyQPResult(NamedTuple):
-    """:class:`hocbf.qp.QPResult` with NumPy arrays (same fields and shapes)."""
+    """:class:`hocbf.qp.QPResult` with NumPy arrays (same fields and shapes).
+
+    Attributes
+    ----------
+    u : ndarray, shape (B, q)
+        Solution.
+    status : ndarray of int, shape (B,)
+        :class:`hocbf.qp.Status` per instance.
+    active : ndarray of bool, shape (B, m)
+        Rows in the active set.
+    multipliers : ndarray, shape (B, m)
+        Multipliers of the rows.
+    bound_multipliers : ndarray, shape (B, q)
+        Multipliers of the bounds (upper minus lower).
+    slack : ndarray, shape (B, m)
+        Elastic slack of relaxed instances (zero elsewhere).
+    """
 
     u: np.ndarray
     status: np.ndarray

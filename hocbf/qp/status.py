@@ -134,5 +134,11 @@ class QPResult(NamedTuple):
         return self.status == Status.OPTIMAL
 
     def count(self, status: Status) -> int:
-        """Number of instances with the given status."""
+        """Number of instances with the given status.
+
+        Parameters
+        ----------
+        status : Status
+            The status to count.
+        """
         return int((self.status == int(status)).sum())
