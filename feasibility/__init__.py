@@ -7,15 +7,20 @@
 * :func:`feasibility_cbf`, :func:`enlarge`: enforce ``b_F >= 0`` with further HOCBFs, iterate while the new rows
   conflict, report where the enlarged QP is guaranteed feasible.
 * :func:`diagnose` (one state: LP margins, conflicting rows, verified Farkas certificate),
-  :func:`verify_region` (sampled/gridded feasibility and certified cells), :func:`check_regularity`,
+  :func:`verify_region` (sampled/gridded feasibility), :func:`check_regularity`,
   :func:`check_initial_conditions` (Theorem 1), :class:`SimulationMonitor`, :class:`FeasibilityReport`, plots.
+* :func:`certify`: sound verification over a whole region -- QP feasibility (and with it the feasibility-CBF
+  chain's guarantee), Theorem 1's initial condition, regularity, class-K terms -- by branch and bound on
+  outward-rounded interval enclosures; every cell ends certified, refuted (with a checked counterexample) or
+  unknown, in a replayable :class:`Certificate` (JSON), mapped by :func:`plot_certificate`.
 
 Everything takes the rows of :mod:`hocbf` (HOCBF, ConstraintSet) and a :class:`ControlBox`; matplotlib is only
 imported by the plotting functions.
 """
 
 from feasibility.box import ControlBox, as_box
-from feasibility.certify import CellCertificate, certify_cells
+from feasibility.certificate import Certificate, Counterexample
+from feasibility.certify import certify
 from feasibility.chain import ChainLink, Enlargement, LevelCheck, enlarge, feasibility_cbf
 from feasibility.constraint import FeasibilityConstraint, feasibility_constraint
 from feasibility.diagnosis import Diagnosis, FarkasCertificate, diagnose, diagnose_rows, farkas_certificate
@@ -31,7 +36,7 @@ from feasibility.errors import (
 from feasibility.interval import IntervalFunction, interval_eval
 from feasibility.lp import chebyshev_margin, slack_margin
 from feasibility.monitor import SimulationMonitor
-from feasibility.plots import plot_monitors, plot_region_slice, slice_grid
+from feasibility.plots import plot_certificate, plot_monitors, plot_region_slice, slice_grid
 from feasibility.region import Region, ResolvedRegion
 from feasibility.regularity import (
     InitialConditionReport,
@@ -70,8 +75,9 @@ __all__ = [
     "chebyshev_margin",
     "RegionVerification",
     "verify_region",
-    "CellCertificate",
-    "certify_cells",
+    "certify",
+    "Certificate",
+    "Counterexample",
     "IntervalFunction",
     "interval_eval",
     "RegularityReport",
@@ -83,6 +89,7 @@ __all__ = [
     "FeasibilityReport",
     "slice_grid",
     "plot_region_slice",
+    "plot_certificate",
     "plot_monitors",
     # errors
     "FeasibilityError",

@@ -70,10 +70,8 @@ def _enumerate(G, h, subsets):
     Gs = G[:, subsets, :]                                    # (n, C, d, d)
     hs = h[:, subsets]                                       # (n, C, d)
     norms = np.linalg.norm(Gs, axis=-1).prod(axis=-1)        # (n, C)
-    det = np.linalg.det(Gs)
+    det, v = _solve_small(Gs, hs)
     regular = np.abs(det) > 1e-12 * np.maximum(norms, 1e-300)
-    safe = np.where(regular[..., None, None], Gs, np.eye(d))
-    v = np.linalg.solve(safe, hs[..., None])[..., 0]          # (n, C, d)
     resid = np.einsum("nmd,ncd->ncm", G, v) - h[:, None, :]   # (n, C, m)
     scale = 1.0 + np.abs(h)[:, None, :] + np.linalg.norm(G, axis=-1)[:, None, :] * np.linalg.norm(v, axis=-1)[..., None]
     feasible = regular & np.all(resid <= _REL_TOL * scale, axis=-1)
@@ -83,6 +81,30 @@ def _enumerate(G, h, subsets):
     v_best = v[np.arange(n), best]
     v_best[~np.isfinite(t_best)] = np.nan
     return t_best, v_best
+
+
+def _solve_small(M, b):
+    """Determinants and solutions of batched ``M v = b`` (M (..., d, d)); Cramer's rule for d <= 3 (fast and
+    branch-free), LAPACK beyond. Singular systems give a zero determinant and a finite placeholder solution."""
+    d = M.shape[-1]
+    if d == 2:
+        a, bb, c, e = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+        det = a * e - bb * c
+        safe = np.where(det != 0, det, 1.0)
+        v = np.stack([(b[..., 0] * e - bb * b[..., 1]) / safe, (a * b[..., 1] - c * b[..., 0]) / safe], axis=-1)
+        return det, v
+    if d == 3:
+        c0 = np.cross(M[..., 1, :], M[..., 2, :])
+        c1 = np.cross(M[..., 2, :], M[..., 0, :])
+        c2 = np.cross(M[..., 0, :], M[..., 1, :])
+        det = np.einsum("...i,...i->...", M[..., 0, :], c0)
+        safe = np.where(det != 0, det, 1.0)
+        v = (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / safe[..., None]
+        return det, v
+    det = np.linalg.det(M)
+    eye = np.eye(d)
+    v = np.linalg.solve(np.where((np.abs(det) > 0)[..., None, None], M, eye), b[..., None])[..., 0]
+    return det, v
 
 
 def _max_t_highs(G, h):
@@ -108,8 +130,8 @@ def slack_margin(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndar
     A : numpy.ndarray, shape (N, R, q)
     c : numpy.ndarray, shape (N, R)
     u_min, u_max : numpy.ndarray, shape (q,)
-    weights : numpy.ndarray, shape (R,), optional
-        Positive row weights ``w`` (default 1).
+    weights : numpy.ndarray, shape (R,) or (N, R), optional
+        Positive row weights ``w`` (default 1), shared or one set per instance.
 
     Returns
     -------
@@ -118,14 +140,14 @@ def slack_margin(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndar
     """
     A, c = np.asarray(A, dtype=float), np.asarray(c, dtype=float)
     n, r, q = A.shape
-    w = np.ones(r) if weights is None else np.asarray(weights, dtype=float)
+    w = np.broadcast_to(np.ones(r) if weights is None else np.asarray(weights, dtype=float), (n, r))
     eye = np.eye(q)
     G = np.concatenate([
-        np.concatenate([-w[None, :, None] * A, np.ones((n, r, 1))], axis=2),
+        np.concatenate([-w[:, :, None] * A, np.ones((n, r, 1))], axis=2),
         np.broadcast_to(np.concatenate([eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
         np.broadcast_to(np.concatenate([-eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
     ], axis=1)
-    hvec = np.concatenate([w[None, :] * c, np.broadcast_to(u_max, (n, q)), np.broadcast_to(-u_min, (n, q))], axis=1)
+    hvec = np.concatenate([w * c, np.broadcast_to(u_max, (n, q)), np.broadcast_to(-u_min, (n, q))], axis=1)
     t, v = max_t_lp(G, hvec)
     return t, v[:, :q]
 

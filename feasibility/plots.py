@@ -1,4 +1,4 @@
-"""Plots of feasibility results: feasible-region maps of 2-D slices, and closed-loop monitors.
+"""Plots of feasibility results: feasible-region maps and certificate maps of 2-D slices, closed-loop monitors.
 
 matplotlib is imported lazily (inside the functions, with the non-interactive Agg backend when no backend
 was chosen), so ``import feasibility`` never needs it.
@@ -16,7 +16,10 @@ from feasibility.box import as_box
 from feasibility.lp import slack_margin
 from feasibility.region import Region
 
-__all__ = ["slice_grid", "plot_region_slice", "plot_monitors"]
+__all__ = ["slice_grid", "plot_region_slice", "plot_certificate", "plot_monitors", "CERTIFICATE_COLOURS"]
+
+#: colours of the certificate map: certified (proved), certified outside the safe set, refuted, unknown
+CERTIFICATE_COLOURS = {"certified": "#8fd18b", "outside": "#d9d9d9", "refuted": "#e8787a", "unknown": "#f5d76e"}
 
 
 def _pyplot():
@@ -149,6 +152,84 @@ def plot_region_slice(constraints, box, region: Region, axes: Sequence[str], pat
     ax.set_xlabel(lab[0])
     ax.set_ylabel(lab[1])
     fixed_txt = ", ".join(f"{k}={v:.3g}" for k, v in data["fixed"].items() if k not in axes and k in data["varying"])
+    ax.set_title((title + "\n" if title else "") + fixed_txt, fontsize=8)
+    if path is not None and own:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=130)
+        plt.close(fig)
+    return fig
+
+
+def plot_certificate(certificate, axes: Sequence[str], path: str | Path | None = None, *,
+                     fixed: Mapping[str, float] | None = None, title: str | None = None,
+                     labels: Sequence[str] | None = None, ax=None):
+    """Map of a :class:`feasibility.Certificate` on a 2-D slice: certified, refuted and unknown cells.
+
+    Every leaf whose box contains the slice (the other coordinates at ``fixed``, default the middle of their
+    range) is drawn as a rectangle: green = certified, grey = certified because it lies outside the safe set,
+    red = refuted (holds a checked counterexample; the crosses mark counterexamples near the slice), yellow =
+    unknown.
+
+    Parameters
+    ----------
+    certificate : Certificate
+    axes : (str, str)
+        Coordinates (varying in the certificate's region) for the horizontal and vertical axes.
+    path : str or Path, optional
+        Where to save the figure (PNG); parent folders are created.
+    fixed : mapping, optional
+        Values of the other coordinates (inside the region).
+    title : str, optional
+    labels : (str, str), optional
+        Axis labels (with units).
+    ax : matplotlib Axes, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = _pyplot()
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Patch, Rectangle
+
+    from feasibility.claims import OUTSIDE
+
+    names = list(certificate.names)
+    if len(axes) != 2 or not all(a in names for a in axes):
+        raise ValueError(f"axes must name two coordinates of the certificate {names}, got {axes!r}")
+    ix, iy = names.index(axes[0]), names.index(axes[1])
+    base = 0.5 * (certificate.lo + certificate.hi)
+    for name, value in (fixed or {}).items():
+        if name not in names:
+            raise ValueError(f"fixed names an unknown coordinate {name!r}; known: {names}")
+        base[names.index(name)] = float(value)
+    lo, hi = certificate.leaf_boxes()
+    others = [k for k in range(len(names)) if k not in (ix, iy)]
+    hit = np.all((lo[:, others] <= base[others]) & (base[others] <= hi[:, others]), axis=1)
+    verdict, kind = certificate.verdict[hit], certificate.kind[hit]
+    cls = np.where(verdict == 1, "refuted", np.where(verdict == 2, "unknown",
+                                                      np.where(kind == OUTSIDE, "outside", "certified")))
+    own = ax is None
+    if own:
+        fig, ax = plt.subplots(figsize=(6.0, 4.6), constrained_layout=True)
+    else:
+        fig = ax.figure
+    rects = [Rectangle((a[ix], a[iy]), b[ix] - a[ix], b[iy] - a[iy]) for a, b in zip(lo[hit], hi[hit])]
+    ax.add_collection(PatchCollection(rects, facecolor=[CERTIFICATE_COLOURS[c] for c in cls], edgecolor="none"))
+    pts = np.array([c.point for c in certificate.counterexamples]).reshape(-1, len(names))
+    if pts.size:
+        span = np.where(certificate.hi > certificate.lo, certificate.hi - certificate.lo, 1.0)
+        near = np.all(np.abs(pts[:, others] - base[others]) <= 0.1 * span[others], axis=1)
+        ax.plot(pts[near, ix], pts[near, iy], "x", color="#7a0b0b", ms=4, mew=1.0, label="counterexamples")
+    ax.set_xlim(certificate.lo[ix], certificate.hi[ix])
+    ax.set_ylim(certificate.lo[iy], certificate.hi[iy])
+    handles = [Patch(color=CERTIFICATE_COLOURS[k], label=k if k != "outside" else "certified (outside safe set)")
+               for k in ("certified", "outside", "refuted", "unknown")]
+    ax.legend(handles=handles + ax.get_legend_handles_labels()[0], loc="best", fontsize=7, framealpha=0.85)
+    lab = labels or axes
+    ax.set_xlabel(lab[0])
+    ax.set_ylabel(lab[1])
+    fixed_txt = ", ".join(f"{names[k]}={base[k]:.3g}" for k in others if certificate.hi[k] > certificate.lo[k])
     ax.set_title((title + "\n" if title else "") + fixed_txt, fontsize=8)
     if path is not None and own:
         Path(path).parent.mkdir(parents=True, exist_ok=True)

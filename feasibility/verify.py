@@ -1,4 +1,4 @@
-"""Feasibility of the CBF-QP over a region of states and parameters: sampled/gridded, and certified cells."""
+"""Feasibility of the CBF-QP over a region of states and parameters: sampled or gridded, optionally certified."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import numpy as np
 
 from feasibility._rows import CompiledRows, as_constraint_set
 from feasibility.box import ControlBox, as_box
-from feasibility.certify import CellCertificate, certify_cells
+from feasibility.certificate import Certificate
+from feasibility.certify import certify as certify_region
 from feasibility.diagnosis import Diagnosis, diagnose_rows
 from feasibility.lp import chebyshev_margin, slack_margin
 from feasibility.region import Region, ResolvedRegion
@@ -39,7 +40,8 @@ class RegionVerification:
     counterexamples : tuple of Diagnosis
         Diagnoses (with Farkas certificates) of the worst infeasible points in scope.
     counterexample_points : numpy.ndarray, shape (K, n + k)
-    certificate : CellCertificate or None
+    certificate : Certificate or None
+        Cell-by-cell proof of feasibility (``certify=True``).
     """
 
     row_names: tuple[str, ...]
@@ -52,7 +54,7 @@ class RegionVerification:
     in_scope: np.ndarray
     counterexamples: tuple[Diagnosis, ...]
     counterexample_points: np.ndarray
-    certificate: CellCertificate | None
+    certificate: Certificate | None
     scope: str
 
     @property
@@ -131,7 +133,7 @@ def evaluate_margins(rows: CompiledRows, box: ControlBox, points: np.ndarray) ->
 def verify_region(constraints, box, region: Region, *, n_samples: int = 20000,
                   grid: int | dict | None = None, rng: int | None = 0, scope: str | Callable = "safe",
                   n_counterexamples: int = 3, certify: bool = False, divisions: int = 4,
-                  max_cells: int = 20000) -> RegionVerification:
+                  max_cells: int = 20000, time_limit: float = 60.0) -> RegionVerification:
     """Check feasibility of the CBF-QP (all rows + box) over a region.
 
     Parameters
@@ -153,9 +155,12 @@ def verify_region(constraints, box, region: Region, *, n_samples: int = 20000,
     n_counterexamples : int
         Number of worst infeasible points diagnosed (with Farkas certificates).
     certify : bool
-        Also prove feasibility on cells (:func:`feasibility.certify.certify_cells`).
+        Also prove feasibility cell by cell (:func:`feasibility.certify`, claim ``"feasible"``; scope
+        ``"safe"`` unless ``scope="all"``).
     divisions, max_cells : int
         Initial cells per varying coordinate and the cell budget of the certificate.
+    time_limit : float
+        Wall-clock budget of the certificate (s).
 
     Returns
     -------
@@ -185,8 +190,8 @@ def verify_region(constraints, box, region: Region, *, n_samples: int = 20000,
     diags = tuple(diagnose_rows(out["A"][i], out["c"][i], box, cs.row_names) for i in worst)
     certificate = None
     if certify:
-        certificate = certify_cells(rows, box, resolved, divisions=divisions, max_cells=max_cells,
-                                    restrict_to_safe=(scope == "safe"))
+        certificate = certify_region(cs, region, "feasible", box=box, scope="all" if scope == "all" else "safe",
+                                     divisions=divisions, max_cells=max_cells, time_limit=time_limit)
     return RegionVerification(cs.row_names, box, resolved, points, out["margin"], out["chebyshev"],
                               out["single_row"], mask, diags, points[worst], certificate, str(scope))
 

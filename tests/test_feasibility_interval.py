@@ -66,3 +66,98 @@ def test_unsupported_operation_is_named():
     fn = ca.Function("f", [X], [ca.erf(x0)])
     with pytest.raises(fz.IntervalUnsupportedError, match="OP_ERF"):
         fz.IntervalFunction(fn)
+
+
+# --- outward rounding ------------------------------------------------------------------------------------------
+
+from fractions import Fraction  # noqa: E402
+
+from hocbf import interval as core  # noqa: E402
+from hocbf.errors import NonFiniteInputError  # noqa: E402
+
+A, B = ca.SX.sym("a"), ca.SX.sym("b")
+IEEE_OPS = {"add": (A + B, lambda x, y: x + y), "sub": (A - B, lambda x, y: x - y),
+            "mul": (A * B, lambda x, y: x * y), "div": (A / B, lambda x, y: x / y)}
+
+
+@pytest.mark.parametrize("name", list(IEEE_OPS))
+def test_ieee_operations_enclose_the_exact_result_within_five_ulp(name):
+    """The exact rational result of ``a op b`` on floats lies in the enclosure (no widening fails this), which
+    reaches at most 5 ulp beyond it at each end (the directed bound ``|x| 2^-51``: 2 to 4 ulp, plus rounding)."""
+    expr, exact = IEEE_OPS[name]
+    fn = core.IntervalFunction(ca.Function(name, [ca.vertcat(A, B)], [expr]))
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-1e3, 1e3, 4000) * 10.0 ** rng.integers(-8, 8, 4000)
+    y = rng.uniform(-1e3, 1e3, 4000) * 10.0 ** rng.integers(-8, 8, 4000)
+    z = np.c_[x, y]
+    (lo, hi), = fn([z], [z])
+    for xi, yi, l, h in zip(x, y, lo[:, 0], hi[:, 0]):
+        value = exact(Fraction(float(xi)), Fraction(float(yi)))
+        assert Fraction(float(l)) <= value <= Fraction(float(h)), (name, xi, yi)
+        rounded = float(value)
+        assert h - rounded <= 5 * np.spacing(abs(rounded)) and rounded - l <= 5 * np.spacing(abs(rounded))
+
+
+def test_composite_power_is_sound_where_one_final_widening_was_not():
+    """``10^300.5`` runs exp(300.5 log 10): the rounding of the logarithm is amplified 700-fold, so a final
+    4-ulp widening missed the true value by 147 ulp; widening every step keeps it inside."""
+    x = ca.SX.sym("x")
+    (lo, hi), = core.IntervalFunction(ca.Function("p", [x], [x ** 300.5]))([np.array([[10.0]])],
+                                                                          [np.array([[10.0]])])
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.prec = 200
+    true = mpmath.power(10, mpmath.mpf(300.5))
+    assert lo[0, 0] <= true <= hi[0, 0]
+
+
+def test_log1p_near_zero_keeps_its_upper_bound():
+    """log1p over [0, 1e-20] reaches 1e-20 - 5e-41; evaluating log(1 + x) rounded 1 + 1e-20 to 1 and gave an
+    upper bound of 2e-323."""
+    x = ca.SX.sym("x")
+    (lo, hi), = core.IntervalFunction(ca.Function("l", [x], [ca.log1p(x)]))([np.array([[0.0]])],
+                                                                           [np.array([[1e-20]])])
+    assert lo[0, 0] <= 0.0 and hi[0, 0] >= 1e-20 - 5e-41 and hi[0, 0] < 1.1e-20
+
+
+def test_nan_boxes_raise_and_strict_domains_give_no_enclosure():
+    x = ca.SX.sym("x")
+    fn = ca.Function("s", [x], [ca.sqrt(x)])
+    with pytest.raises(NonFiniteInputError, match=r"input 0 of 's' contains NaN in the boxes \[0\]"):
+        core.IntervalFunction(fn)([np.array([[np.nan]])], [np.array([[1.0]])])
+    (lo, hi), = core.IntervalFunction(fn)([np.array([[-1.0]])], [np.array([[4.0]])])
+    assert lo[0, 0] == 0.0 and 2.0 <= hi[0, 0] <= 2.0 + 1e-15                  # clip: the part inside the domain
+    (lo, hi), = core.IntervalFunction(fn, domain="strict")([np.array([[-1.0]])], [np.array([[4.0]])])
+    assert np.isnan(lo[0, 0]) and np.isnan(hi[0, 0])
+    with pytest.raises(ValueError, match="domain must be one of"):
+        core.IntervalFunction(fn, domain="wide")
+
+
+def test_elementary_functions_meet_the_accuracy_the_rounding_assumes():
+    """The widening after elementary functions assumes errors below ELEMENTARY_ULPS ulp; measured here against
+    mpmath on this machine (worst error must stay below half the budget)."""
+    mpmath = pytest.importorskip("mpmath")
+    mpmath.mp.prec = 120
+    rng = np.random.default_rng(2)
+    x = np.concatenate([rng.uniform(-10, 10, 400), np.arange(1, 60) * np.pi, rng.normal(0, 1e-4, 40)])
+    pos = np.concatenate([rng.uniform(1e-3, 50, 400), 1 + rng.normal(0, 1e-7, 40)])
+    cases = [(np.sin, mpmath.sin, x), (np.cos, mpmath.cos, x), (np.tan, mpmath.tan, x[:400]),
+             (np.arctan, mpmath.atan, x), (np.exp, mpmath.exp, x), (np.log, mpmath.log, pos),
+             (np.log1p, mpmath.log1p, pos - 0.5), (np.tanh, mpmath.tanh, x), (np.sinh, mpmath.sinh, x[:400]),
+             (np.cosh, mpmath.cosh, x[:400]), (np.arcsinh, mpmath.asinh, x), (np.expm1, mpmath.expm1, x)]
+    for fn, ref, pts in cases:
+        vals = fn(pts)
+        for p, v in zip(pts, vals):
+            true = ref(mpmath.mpf(float(p)))
+            ulp = np.spacing(abs(float(true))) if float(true) != 0 else 5e-324
+            assert float(abs(mpmath.mpf(float(v)) - true) / ulp) < core.ELEMENTARY_ULPS / 2, (fn.__name__, p)
+
+
+def test_branch_tracking_reports_switching_boxes():
+    x = ca.SX.sym("x")
+    fn = core.IntervalFunction(ca.Function("g", [x], [ca.sign(x) * x + ca.if_else(x > 1, x, 0)]))
+    lo, hi = np.array([[-1.0], [0.5], [2.0], [0.0]]), np.array([[1.0], [0.9], [3.0], [0.0]])
+    (v_lo, v_hi), = fn([lo], [hi])
+    outs, branch_free, (s_lo, s_hi) = fn.with_branches([lo], [hi])
+    assert np.array_equal(outs[0][0], v_lo) and np.array_equal(outs[0][1], v_hi)
+    assert branch_free.tolist() == [False, True, True, True] and fn.n_switching == s_lo.shape[1] >= 2
+    assert s_lo[0, 0] == -1.0 and s_hi[0, 0] == 1.0 and s_lo[2, 0] == s_hi[2, 0] == 1.0   # sign(x) on each box

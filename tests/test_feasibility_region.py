@@ -39,23 +39,29 @@ def test_verify_region_matches_the_closed_form_bF():
 
 
 def test_certified_cells_are_sound():
+    """Every certified leaf is feasible (closed-form b_F at random points of it), every refuted leaf holds an
+    infeasible counterexample inside the safe set, and the leaves tile the region."""
     model, box = acc()
-    ver = fz.verify_region(model.constraints, box, REGION, n_samples=10, certify=True, divisions=6, max_cells=6000)
+    ver = fz.verify_region(model.constraints, box, REGION, n_samples=10, certify=True, divisions=4, max_cells=6000)
     cert = ver.certificate
-    assert cert.certified > 0.5 and cert.refuted > 0
-    total = cert.certified + cert.refuted + cert.excluded + cert.undecided
-    assert total == pytest.approx(1.0)
+    assert cert.certified > 0.9 and cert.refuted > 0 and cert.status == "refuted"
+    assert cert.certified + cert.refuted + cert.unknown == pytest.approx(1.0, abs=1e-12)
+    assert cert.volumes().sum() == pytest.approx(1.0, abs=1e-12)
     fc = fz.feasibility_constraint(model.cbf, box)
     rng = np.random.default_rng(3)
-    lo, hi = cert.cells["certified"]
-    pts = lo + (hi - lo) * rng.random(lo.shape)
-    assert all(fc.evaluate(z[:3])[1] >= 0 for z in pts[:2000])      # every certified point is feasible
-    lo, hi = cert.cells["excluded"]
-    if lo.shape[0]:
-        pts = lo + (hi - lo) * rng.random(lo.shape)
-        psi = np.array([model.cbf.evaluate(z[:3])[2] for z in pts[:500]])
-        assert np.all(np.any(psi < 0, axis=1))                     # excluded cells are outside the safe set
-    assert "certified cells" in cert.describe()
+    lo, hi = cert.leaf_boxes()
+    good = np.repeat(np.flatnonzero((cert.verdict == 0) & (cert.kind == 2)), 60)     # certified by a control
+    pts = lo[good] + (hi[good] - lo[good]) * rng.random(lo[good].shape)
+    inside = [z for z in pts[:3000] if np.all(model.cbf.evaluate(z[:3])[2] >= 0)]   # the claim's scope
+    assert len(inside) > 1000 and all(fc.evaluate(z[:3])[1] >= 0 for z in inside)
+    out = (cert.verdict == 0) & (cert.kind == 1)                       # certified: outside the safe set
+    pts = lo[out] + (hi[out] - lo[out]) * rng.random(lo[out].shape)
+    psi = np.array([model.cbf.evaluate(z[:3])[2] for z in pts[:500]])
+    assert np.all(np.any(psi < 0, axis=1))
+    for c in cert.counterexamples[:20]:
+        assert fc.evaluate(c.point[:3])[1] < 0 and np.all(model.cbf.evaluate(c.point[:3])[2] >= 0)
+        assert c.filter_status == "infeasible" and c.filter_agrees
+    assert "refuted" in ver.describe().lower()
 
 
 def test_certified_cells_for_two_controls_are_sound():
@@ -67,11 +73,14 @@ def test_certified_cells_for_two_controls_are_sound():
     region = fz.Region({"x": (-3, 3), "y": (-3, 3)})
     ver = fz.verify_region([disk, wall], box, region, n_samples=500, certify=True, max_cells=8000)
     cert = ver.certificate
-    lo, hi = cert.cells["certified"]
-    assert lo.shape[0] > 0
+    lo, hi = cert.leaf_boxes()
+    good = np.repeat(np.flatnonzero((cert.verdict == 0) & (cert.kind == 2)), 30)
+    assert good.size > 0
     rng = np.random.default_rng(0)
-    pts = lo + (hi - lo) * rng.random(lo.shape)
-    for z in pts[:300]:
+    pts = lo[good] + (hi[good] - lo[good]) * rng.random(lo[good].shape)
+    inside = [z for z in pts[:600] if np.all(disk.evaluate(z)[2] >= 0) and np.all(wall.evaluate(z)[2] >= 0)]
+    assert len(inside) > 100
+    for z in inside[:300]:
         assert fz.diagnose([disk, wall], box, z).feasible
 
 

@@ -1,0 +1,232 @@
+"""Branch and bound over a box of states and parameters: every cell ends certified, refuted or unknown.
+
+Cells are dyadic sub-boxes of the region (integer coordinates ``index``, ``level`` per axis, edges from
+:func:`feasibility.certificate.edges`), processed breadth first in batches: the claim assesses a batch (interval
+bounds; certified cells keep their witness), looks for a counterexample in each open cell (a cell holding a
+checked one is refuted once it is ``refute_depth`` bisections deep; a coarser one is bisected on, the half holding
+the point inheriting it without a new assessment -- it cannot be certified), and the rest are bisected along the
+coordinate the claim scores highest, until the cell budget, the time limit or the depth limit leaves them
+unknown. The bisection tree is returned in pre-order, so the leaves
+tile the region by construction.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from feasibility.certificate import CERTIFIED, REFUTED, UNKNOWN, Counterexample, cell_boxes, encode_tree
+
+__all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL"]
+
+#: most bisections of one coordinate (below that a cell's edges would be a few ulp apart)
+MAX_LEVEL = 44
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """What :func:`branch_and_bound` found; leaf arrays are in the tree's pre-order.
+
+    Attributes
+    ----------
+    tree : numpy.ndarray, dtype uint8
+    verdict, kind, index : numpy.ndarray, shape (L,)
+    data : numpy.ndarray, shape (L, d)
+    counterexamples : tuple of Counterexample
+    cells_assessed : int
+    wall_s : float
+    stopped : str
+        Why the search ended.
+    """
+
+    tree: np.ndarray
+    verdict: np.ndarray
+    kind: np.ndarray
+    index: np.ndarray
+    data: np.ndarray
+    counterexamples: tuple[Counterexample, ...]
+    cells_assessed: int
+    wall_s: float
+    stopped: str
+
+
+def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_depth: int = 200,
+                     refute_depth: int = 12, time_limit: float = 60.0, tolerance: float = 0.0, batch: int = 4096,
+                     seed: int = 0) -> SearchResult:
+    """Decide ``claim`` (a :class:`feasibility.claims.Claim`) on cells of its region.
+
+    Parameters
+    ----------
+    claim : Claim
+    divisions : int
+        Initial cells per varying coordinate (rounded up to a power of two).
+    max_cells : int
+        Most cells assessed (initial and bisected ones).
+    max_depth : int
+        Most bisections of one cell (over all coordinates).
+    refute_depth : int
+        Bisections a cell needs before a counterexample makes it a refuted leaf (coarser cells holding one are
+        bisected on, the half holding the counterexample inheriting it, so refuted leaves resolve where the claim
+        fails to cells of ``2^-refute_depth`` of the region).
+    time_limit : float
+        Wall-clock budget (s); checked between batches.
+    tolerance : float
+        Stop once the open cells (neither certified nor refuted yet) hold at most this fraction of the region's
+        volume; they end unknown.
+    batch : int
+        Cells assessed together (vectorised).
+    seed : int
+        Seed of the counterexample search.
+    """
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    n, var = claim.lo.size, claim.varying
+    axis, children = {}, {}
+    next_id = [1]
+
+    def split(ids, idx, lev, ax):
+        """Bisect cells along ``ax`` (one per cell); returns the children, left then right."""
+        k = ids.size
+        left = np.arange(next_id[0], next_id[0] + k)
+        right = left + k
+        next_id[0] += 2 * k
+        for p, a, lc, rc in zip(ids.tolist(), ax.tolist(), left.tolist(), right.tolist()):
+            axis[p], children[p] = a, (lc, rc)
+        rows = np.arange(k)
+        idx2, lev2 = np.repeat(idx[None], 2, 0), np.repeat(lev[None], 2, 0)
+        idx2[0, rows, ax] = 2 * idx[rows, ax]
+        idx2[1, rows, ax] = 2 * idx[rows, ax] + 1
+        lev2[:, rows, ax] += 1
+        return np.concatenate([left, right]), idx2.reshape(2 * k, n), lev2.reshape(2 * k, n)
+
+    ids, idx, lev = np.zeros(1, np.int64), np.zeros((1, n), np.int64), np.zeros((1, n), np.int64)
+    levels = int(np.ceil(np.log2(max(int(divisions), 1))))
+    for a in var:
+        for _ in range(levels):
+            ids, idx, lev = split(ids, idx, lev, np.full(ids.size, a))
+    queue = [(ids, idx, lev, np.full(ids.size, -1, np.int64))]
+    leaves: dict[int, tuple] = {}
+    ces: list[Counterexample] = []
+    width = claim.n_data
+    assessed, stopped = 0, "every cell decided"
+    is_var = np.isin(np.arange(n), var)[None]
+
+    def close(ids_, verdict, kind=None, index=None, data=None):
+        k = ids_.size
+        kind = np.zeros(k, np.uint8) if kind is None else kind
+        index = np.full(k, -1, np.int64) if index is None else index
+        data = np.full((k, width), np.nan) if data is None else data
+        for j, cid in enumerate(ids_.tolist()):
+            leaves[cid] = (verdict, int(kind[j]), int(index[j]), data[j])
+
+    def widest(idx_, lev_):
+        lo_, hi_ = cell_boxes(claim.lo, claim.hi, idx_, lev_)
+        rel = np.where(is_var & (lev_ < MAX_LEVEL), (hi_ - lo_) / claim.width, -np.inf)
+        return np.argmax(rel, axis=1)
+
+    def split_holding(ids_, idx_, lev_, cex_):
+        """Bisect cells holding counterexamples ``cex_``; the half holding the point inherits it."""
+        ax = widest(idx_, lev_)
+        kids, kidx, klev = split(ids_, idx_, lev_, ax)
+        k = ids_.size
+        pts = np.array([ces[c].point for c in cex_.tolist()])
+        lo_r, hi_r = cell_boxes(claim.lo, claim.hi, kidx[k:], klev[k:])          # right halves
+        in_right = pts[np.arange(k), ax] > lo_r[np.arange(k), ax]
+        kcex = np.concatenate([np.where(in_right, -1, cex_), np.where(in_right, cex_, -1)])
+        del hi_r
+        queue.append((kids, kidx, klev, kcex))
+
+    def open_volume():
+        """Volume fraction of the queued cells that hold no counterexample."""
+        return sum(float(np.ldexp(1.0, -np.where(is_var, lev_, 0).sum(axis=1))[cex_ < 0].sum())
+                   for _, _, lev_, cex_ in queue)
+
+    while queue:
+        tol_hit = tolerance > 0 and open_volume() <= tolerance
+        ids, idx, lev, cex = _take(queue, batch)
+        if tol_hit or time.perf_counter() - t0 > time_limit or assessed + ids.size > max_cells:
+            stopped = ("tolerance reached" if tol_hit else
+                       "time limit" if time.perf_counter() - t0 > time_limit else "cell budget")
+            for q_ids, _, _, q_cex in [(ids, idx, lev, cex)] + queue:
+                close(q_ids[q_cex >= 0], REFUTED, index=q_cex[q_cex >= 0])
+                close(q_ids[q_cex < 0], UNKNOWN)
+            queue.clear()
+            break
+        depth = np.where(is_var, lev, 0).sum(axis=1)
+        held = cex >= 0
+        final = held & ((depth >= refute_depth) | (depth >= max_depth))
+        close(ids[final], REFUTED, index=cex[final])
+        carry = held & ~final
+        if carry.any():
+            split_holding(ids[carry], idx[carry], lev[carry], cex[carry])
+        todo = np.flatnonzero(~held)
+        if not todo.size:
+            continue
+        ids, idx, lev, depth = ids[todo], idx[todo], lev[todo], depth[todo]
+        assessed += ids.size
+        lo, hi = cell_boxes(claim.lo, claim.hi, idx, lev)
+        a = claim.assess(lo, hi)
+        close(ids[a.certified], CERTIFIED, a.kind[a.certified], a.index[a.certified], a.data[a.certified])
+        open_ = np.flatnonzero(~a.certified)
+        if not open_.size:
+            continue
+        found = claim.refute(lo[open_], hi[open_], _subset(a, open_), rng)
+        refuted = np.array([c is not None for c in found], dtype=bool)
+        if refuted.any():
+            pos = np.arange(len(ces), len(ces) + int(refuted.sum()))
+            ces += [c for c in found if c is not None]
+            cells = open_[refuted]
+            final = (depth[cells] >= refute_depth) | (depth[cells] >= max_depth)
+            close(ids[cells[final]], REFUTED, index=pos[final])
+            if (~final).any():
+                split_holding(ids[cells[~final]], idx[cells[~final]], lev[cells[~final]], pos[~final])
+        rest = open_[~refuted]
+        if not rest.size:
+            continue
+        score = np.where(np.isfinite(a.score[rest]), a.score[rest], -np.inf)
+        score = np.where(is_var & (lev[rest] < MAX_LEVEL), score, -np.inf)
+        ax = np.argmax(score, axis=1)
+        flat = ~(score[np.arange(rest.size), ax] > 0)
+        ax = np.where(flat, widest(idx[rest], lev[rest]), ax)
+        deep = (depth[rest] >= max_depth) | np.all(~is_var | (lev[rest] >= MAX_LEVEL), axis=1)
+        close(ids[rest[deep]], UNKNOWN)
+        go = rest[~deep]
+        if go.size:
+            queue.append(split(ids[go], idx[go], lev[go], ax[~deep]) + (np.full(2 * go.size, -1, np.int64),))
+    order: list[int] = []
+    tree = encode_tree(0, axis, children, order)
+    verdict = np.array([leaves[i][0] for i in order], dtype=np.uint8)
+    kind = np.array([leaves[i][1] for i in order], dtype=np.uint8)
+    index = np.array([leaves[i][2] for i in order], dtype=np.int64)
+    data = np.array([leaves[i][3] for i in order]).reshape(len(order), width)
+    if stopped == "every cell decided" and np.any(verdict == UNKNOWN):
+        stopped = "depth limit"
+    return SearchResult(tree, verdict, kind, index, data, tuple(ces), assessed, time.perf_counter() - t0, stopped)
+
+
+def _take(queue: list, batch: int):
+    """Pop up to ``batch`` cells from the front of the queue of (ids, index, level, counterexample) chunks."""
+    head = queue[0]
+    if head[0].size <= batch:
+        queue.pop(0)
+        return head
+    queue[0] = tuple(a[batch:] for a in head)
+    return tuple(a[:batch] for a in head)
+
+
+def _subset(a, sel):
+    """The assessment of the cells ``sel`` (indices into the batch)."""
+    from feasibility.claims import Assessment
+
+    aux = dict(a.aux)
+    grad = aux.get("grad")
+    if grad is not None:
+        rows, g, cols = grad
+        pos = np.full(a.certified.size, -1)
+        pos[rows] = np.arange(rows.size)
+        p = pos[sel]
+        keep = p >= 0
+        aux["grad"] = (np.flatnonzero(keep), g[p[keep]], cols)
+    return Assessment(a.certified[sel], a.kind[sel], a.index[sel], a.data[sel], a.score[sel], aux)

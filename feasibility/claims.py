@@ -1,0 +1,958 @@
+"""Claims over regions, decided cell by cell with outward-rounded enclosures (the tests behind :func:`certify`).
+
+Every claim is a statement ``for every z = (x, theta) in a cell Z: P(z)``; for a batch of cells it returns
+certified cells with a **witness** (re-checked by :meth:`Claim.recheck` from the stored witness alone), proposes
+candidate counterexample points, and **confirms** a candidate with interval arithmetic at that point and with the
+safety filter. A "certified" verdict follows from interval bounds only, never from samples.
+
+``feasible``: the QP ``A(z) u + c(z) >= 0, u in U`` has a solution at every ``z`` of the cell inside the scope
+``S = {psi_i(z) >= 0 for every psi of every row}`` (or everywhere, ``scope="all"``). Witnesses:
+
+* *outside*: the upper bound of some ``psi_i`` over the cell is ``< 0`` (the claim holds vacuously);
+* *control*: one control ``u`` in the box and multipliers ``lambda >= 0`` with
+  ``a_k(z) u + c_k(z) - sum_i lambda_ki psi_i(z) >= 0`` on the whole cell for every row ``k`` (lower bounds from the
+  natural and the centred forms): inside ``S`` every ``psi_i >= 0``, so every row holds at ``u`` (an S-procedure;
+  ``lambda = 0`` is the plain fixed-control test). The control comes from the LP at the cell centre and from the
+  same LP shifted by each row's variation over the cell (an interval-linearised LP); only its check counts.
+
+A counterexample is a point with every ``psi_i >= 0`` (interval lower bounds at the point) and a Farkas
+certificate: multipliers ``y >= 0`` with ``sup_{u in U} y^T (A u + c) < 0`` in interval arithmetic, so no control
+of the box satisfies the rows there; the safety filter (``infeasible="flag"``) must report the QP infeasible.
+
+``initial`` (Theorem 1): every ``psi_i(z) >= 0`` on the cell (each ``C_i`` of every row contains it). A
+counterexample has some ``psi_i < 0`` (interval upper bound at the point).
+
+``regular``: for every row, at every point of ``C_row = {psi_0, ..., psi_{m-1} >= 0}`` either some entry of
+``L_g L_f^{m-1} b`` is nonzero or ``c > 0`` (the control enters the row wherever the row does not already hold
+strictly without it). Witness per row: a set ``C_i`` the cell lies outside of, an entry with a constant sign, or
+``c > 0``. A counterexample lies on a segment inside the cell along which ``C_row`` holds, ``c <= 0``, every other
+entry is zero structurally and the remaining entry changes sign strictly (so it vanishes on the segment).
+
+``class_k``: every term ``p_i alpha_i(s)`` of the chains is non-decreasing in ``s`` over the values
+``s = psi_{i-1}(z) >= 0`` the cell takes, vanishes at ``s = 0``, and its penalty is ``> 0``. A counterexample
+has a penalty ``<= 0`` or a decreasing term at a point.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from feasibility._rows import CompiledRows, as_constraint_set
+from feasibility.box import as_box
+from feasibility.certificate import Counterexample
+from feasibility.enclosure import Enclosure, centred_sum, intersect
+from feasibility.lp import slack_margin
+from hocbf import interval
+from hocbf.errors import HocbfError, NameMismatchError
+from hocbf.interval import IntervalFunction
+
+__all__ = ["Claim", "Assessment", "Feasible", "InitialConditions", "Regularity", "ClassKCondition", "CLAIMS",
+           "SCOPES", "KINDS", "build_claim", "MESSAGES"]
+
+#: claim names of :func:`feasibility.certify`
+CLAIMS = ("feasible", "initial", "regular", "class_k")
+#: where ``feasible`` must hold
+SCOPES = ("safe", "all")
+#: witness kinds of certified cells (codes stored in certificates)
+KINDS = {1: "outside the safe set", 2: "fixed control", 3: "inside every C_i", 4: "control enters every row",
+         5: "class-K terms increasing"}
+OUTSIDE, CONTROL, INSIDE, ENTERS, CLASS_K = 1, 2, 3, 4, 5
+
+MESSAGES = {
+    "claim": "claim must be one of {choices}, got {got!r}",
+    "scope": "scope must be one of {choices}, got {got!r}",
+    "box": "claim {claim!r} needs the control box (box=ControlBox(...) or (u_min, u_max))",
+    "names": "the region's coordinates {got} differ from the rows' states and parameters {want}",
+    "tol": "{name} must be a finite number >= 0, got {got!r}",
+}
+
+_ASSUMPTIONS = (
+    "IEEE-754 binary64 arithmetic, round to nearest; NumPy's elementary functions accurate to < 4 ulp "
+    "(hocbf.interval rounds every operation outward under these)",
+    "the rows, psi functions and barriers are the CasADi SX graphs fingerprinted here; a model error (dynamics, "
+    "parameters outside their declared ranges) is outside the proof",
+    "centred forms: the functions are locally Lipschitz on each cell where their Jacobian enclosure is finite "
+    "(only smooth operations and fabs/fmin/fmax; discontinuous operations disable the centred form)",
+)
+
+
+@dataclass
+class Assessment:
+    """Per-cell result of :meth:`Claim.assess` for a batch of B cells.
+
+    Attributes
+    ----------
+    certified : numpy.ndarray, shape (B,), bool
+    kind : numpy.ndarray, shape (B,), int
+        Witness kind (:data:`KINDS`) of certified cells.
+    index : numpy.ndarray, shape (B,), int
+        Witness index (e.g. of the ``psi`` the cell lies outside of).
+    data : numpy.ndarray, shape (B, d)
+        Witness numbers (e.g. the control and the multipliers).
+    score : numpy.ndarray, shape (B, n + k)
+        Split priority of each coordinate (the largest is bisected); 0 for fixed coordinates.
+    aux : dict
+        Claim-private values reused by :meth:`Claim.search`.
+    """
+
+    certified: np.ndarray
+    kind: np.ndarray
+    index: np.ndarray
+    data: np.ndarray
+    score: np.ndarray
+    aux: dict = field(default_factory=dict)
+
+    @classmethod
+    def empty(cls, batch: int, n: int, width: int) -> Assessment:
+        return cls(np.zeros(batch, bool), np.zeros(batch, np.uint8), np.zeros(batch, np.int64),
+                   np.full((batch, width), np.nan), np.zeros((batch, n)))
+
+
+class Claim:
+    """A claim over a region of ``z = (x, theta)``, decided on cells (base class; see the module docstring).
+
+    Parameters
+    ----------
+    constraints : hocbf.HOCBF, sequence of HOCBF, or hocbf.ConstraintSet
+    box : ControlBox or (u_min, u_max) or None
+    lo, hi : numpy.ndarray, shape (n + k,)
+        The region (states then parameters, in the rows' order).
+    """
+
+    name = ""
+    n_data = 0
+
+    def __init__(self, constraints, box, lo: np.ndarray, hi: np.ndarray):
+        self.cs = as_constraint_set(constraints, "constraints")
+        sysm = self.cs.system
+        self.box = None if box is None else as_box(box, names=sysm.control_names, n_controls=sysm.n_controls)
+        self.rows = CompiledRows(self.cs)
+        self.names = self.rows.names
+        self.lo, self.hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+        self.varying = np.flatnonzero(self.hi > self.lo)
+        self.width = np.where(self.hi > self.lo, self.hi - self.lo, 1.0)
+        self.n_states = self.rows.n_states
+
+    # --- description -----------------------------------------------------------------------------
+    @property
+    def statement(self) -> str:
+        raise NotImplementedError
+
+    @property
+    def options(self) -> dict:
+        return {}
+
+    @property
+    def assumptions(self) -> tuple[str, ...]:
+        return _ASSUMPTIONS
+
+    @property
+    def method(self) -> dict:
+        return {"enclosures": "natural interval extension and centred (mean-value) form with interval Jacobians "
+                              "of the CasADi graph, outward rounded, intersected",
+                "centred_form": self.enclosure.has_centred_form,
+                "operations": sorted(self.enclosure.operations)}
+
+    @cached_property
+    def fingerprint(self) -> str:
+        """SHA-256 of the rows' instruction streams, the box and the claim's name and options."""
+        h = hashlib.sha256()
+        h.update(repr((self.name, sorted(self.options.items()), self.names)).encode())
+        h.update(_function_digest(self.rows.rows_function).encode())
+        if self.box is not None:
+            h.update(self.box.u_min.tobytes() + self.box.u_max.tobytes())
+        return h.hexdigest()
+
+    @cached_property
+    def enclosure(self) -> Enclosure:
+        """Enclosures of ``(A (R*q, row-major), c (R,), psi (P,))`` over cells."""
+        return Enclosure(self.rows.rows_function, columns=self.varying)
+
+    # --- cell tests (overridden) -----------------------------------------------------------------
+    def assess(self, lo: np.ndarray, hi: np.ndarray) -> Assessment:
+        raise NotImplementedError
+
+    def refute(self, lo: np.ndarray, hi: np.ndarray, assessment: Assessment, rng: np.random.Generator
+               ) -> list[Counterexample | None]:
+        """Look for a counterexample in each cell: cheap floating-point candidates, then :meth:`confirm`."""
+        return self._confirm_best(self._search_points(lo, hi, assessment, rng), self._candidate_scores)
+
+    def confirm(self, points: np.ndarray) -> list[Counterexample | None]:
+        """Prove the claim false at each point (N, n + k) with interval arithmetic there, and check it with the
+        rows and the safety filter; None where it does not hold."""
+        raise NotImplementedError
+
+    def reconfirm(self, counterexamples) -> list[bool]:
+        """Whether each stored counterexample still proves the claim false (replay)."""
+        if not counterexamples:
+            return []
+        return [c is not None for c in self.confirm(np.array([c.point for c in counterexamples]))]
+
+    def recheck(self, lo, hi, kind, index, data) -> np.ndarray:
+        """Re-prove certified cells from their stored witnesses alone; True where the proof holds, shape (B,)."""
+        raise NotImplementedError
+
+    # --- shared helpers --------------------------------------------------------------------------
+    def _candidate_scores(self, points: np.ndarray) -> np.ndarray:
+        """How badly each point (N, n + k) seems to violate the claim in floating point (negative), NaN if not."""
+        raise NotImplementedError
+
+    def _search_points(self, lo, hi, assessment, rng, n_random: int = 2) -> np.ndarray:
+        """Centre, random points, and the corner (and half-way point) downhill of the worst function, (B, K, n + k)."""
+        centre = 0.5 * lo + 0.5 * hi
+        pts = [centre] + [lo + (hi - lo) * rng.random(lo.shape) for _ in range(n_random)]
+        grad = assessment.aux.get("grad")
+        if grad is not None:
+            sel, g, cols = grad
+            step = np.zeros_like(lo)
+            step[np.ix_(sel, cols)] = -np.sign(g) * 0.5 * (hi - lo)[np.ix_(sel, cols)]
+            pts += [np.clip(centre + step, lo, hi), centre + 0.5 * step]
+        return np.stack(pts, axis=1)
+
+    def _confirm_best(self, points: np.ndarray, scores) -> list[Counterexample | None]:
+        """Confirm, per cell, its most violating candidate of ``points`` (B, K, n + k)."""
+        B, K, n = points.shape
+        val = scores(points.reshape(-1, n)).reshape(B, K)
+        has = np.isfinite(val).any(axis=1)
+        out: list[Counterexample | None] = [None] * B
+        if has.any():
+            cells = np.flatnonzero(has)
+            best = np.nanargmin(np.where(np.isfinite(val[cells]), val[cells], np.inf), axis=1)
+            for cell, c in zip(cells, self.confirm(points[cells, best])):
+                out[cell] = c
+        return out
+
+    def _split_relative(self, lo, hi) -> np.ndarray:
+        rel = (hi - lo) / self.width
+        out = np.zeros_like(rel)
+        out[:, self.varying] = rel[:, self.varying]
+        return out
+
+    def _unpack(self, out):
+        """``(A (B, R, q), c (B, R), psi (B, P))`` pairs from the rows' enclosure outputs."""
+        R, q = self.rows.n_rows, self.rows.n_controls
+        (a_lo, a_hi), c, psi = out
+        return (a_lo.reshape(-1, R, q), a_hi.reshape(-1, R, q)), c, psi
+
+    def _point_values(self, z):
+        """Outward-rounded ``A, c, psi`` at points ``z`` (N, n + k)."""
+        return self._unpack(self.enclosure.point(z))
+
+    @cached_property
+    def filter(self):
+        """The deployed safety filter of these rows (``infeasible="flag"``), built on first use."""
+        from hocbf.filter import SafetyFilter
+
+        return SafetyFilter(self.cs, u_min=self.box.u_min, u_max=self.box.u_max, infeasible="flag")
+
+    def _filter_status(self, z) -> tuple[str, object]:
+        """The filter's status at ``z`` (or the error it raises) and the control it returns."""
+        if self.box is None:
+            return "no control box", None
+        x, theta = z[: self.n_states], z[self.n_states:]
+        try:
+            u, info = self.filter.filter(x, self.box.mid, theta)
+        except HocbfError as err:
+            return f"{type(err).__name__}: {err}", None
+        return info.status, u
+
+    def _counterexample(self, z, reason, evidence, agrees_if) -> Counterexample:
+        status, _ = self._filter_status(z)
+        return Counterexample(np.array(z, dtype=float), self.names, reason, evidence, status, agrees_if(status))
+
+
+class Feasible(Claim):
+    """QP feasibility on the cells (see the module docstring); ``scope`` is ``"safe"`` or ``"all"``.
+
+    Witness of a *control* cell: an affine control law ``u(z) = u_c + K (z - m)`` (``m`` the cell centre, ``K = 0``
+    for a fixed control) inside the box on the whole cell, and multipliers ``lambda >= 0``, such that every row
+    ``a_k(z) u(z) + c_k(z) - sum_i lambda_ki psi_i(z)`` is ``>= 0`` on the cell. ``K`` cancels the first-order
+    variation of the tight rows (least squares at the centre), so near the edge of feasibility the enclosure's
+    over-estimation shrinks quadratically with the cell. Data layout: ``u_c`` (q), ``K`` (q x k, row-major, k the
+    region's varying coordinates), ``lambda`` (R x P, row-major).
+    """
+
+    name = "feasible"
+
+    def __init__(self, constraints, box, lo, hi, scope: str = "safe"):
+        super().__init__(constraints, box, lo, hi)
+        if self.box is None:
+            raise TypeError(MESSAGES["box"].format(claim=self.name))
+        if scope not in SCOPES:
+            raise ValueError(MESSAGES["scope"].format(choices=SCOPES, got=scope))
+        self.scope = scope
+        R, q = self.rows.n_rows, self.rows.n_controls
+        self.P = self.rows.psi_expr.shape[0] if scope == "safe" else 0
+        self.k = self.varying.size
+        self.n_data = q + q * self.k + R * self.P
+
+    @property
+    def statement(self) -> str:
+        where = "every point of the region inside every C_i of every row" if self.scope == "safe" else \
+            "every point of the region"
+        return f"the QP of rows {list(self.cs.row_names)} with {self.box!r} has a solution at {where}"
+
+    @property
+    def options(self) -> dict:
+        return {"scope": self.scope}
+
+    # --- enclosure data of a batch ---------------------------------------------------------------
+    def _enclose(self, lo, hi) -> dict:
+        """Natural bounds (with their trace) and outward-rounded centre values of a batch of cells."""
+        e = self.enclosure
+        nat, trace = e.natural(lo, hi, trace=True)
+        nat_A, nat_c, nat_psi = self._unpack(nat)
+        m = e.centre(lo, hi)
+        pt_A, pt_c, pt_psi = self._point_values(m)
+        D = np.zeros((lo.shape[0], 0))
+        return {"nat_A": nat_A, "nat_c": nat_c, "nat_psi": nat_psi, "pt_A": pt_A, "pt_c": pt_c, "pt_psi": pt_psi,
+                "m": m, "trace": trace, "lo": lo, "hi": hi, "D": (D, D), "jac": None}
+
+    def _add_jacobian(self, E) -> dict:
+        """Add the centred form's pieces to ``E`` (in place): values at the expansion point, interval Jacobians
+        (B, R, q, K), (B, R, K), (B, P, K) and offsets (B, K) over the K = k + S columns (varying coordinates, then
+        lifted discontinuous operations); returns ``E``."""
+        ex = self.enclosure.expansion(E["lo"], E["hi"], E["trace"])
+        if ex is not None:
+            jA, jc, jpsi = ex.jacobian
+            R, q = self.rows.n_rows, self.rows.n_controls
+            width = jc[0].shape[-1]
+            E["val_A"], E["val_c"], E["val_psi"] = self._unpack(ex.value)
+            E["jac"] = ((jA[0].reshape(-1, R, q, width), jA[1].reshape(-1, R, q, width)), jc, jpsi)
+            E["D"] = ex.offsets
+        return E
+
+    def _scope_bounds(self, E) -> tuple[np.ndarray, np.ndarray]:
+        if E["jac"] is None:
+            return E["nat_psi"]
+        D = E["D"]
+        return intersect(E["nat_psi"], centred_sum(E["val_psi"], E["jac"][2], (D[0][:, None], D[1][:, None])))
+
+    def _bounds(self, E, u: np.ndarray, K: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lower bounds over the cells of ``a_k(z) u(z) + c_k(z) - sum_i lam_ki psi_i(z)`` (B, R), and the interval
+        gradients of those functions over the cells (B, R, K) (None without Jacobians).
+
+        ``u`` (B, q), ``K`` (B, q, k), ``lam`` (B, R, P) >= 0; cells where ``u(z)`` may leave the box get ``-inf``.
+        The larger of the natural and the centred bound (see the class docstring).
+        """
+        k = self.k
+        uZ = (u, u)
+        if k and np.any(K != 0):
+            Dz = (E["D"][0][:, :k], E["D"][1][:, :k])                                          # Z - m, outward
+            du = _sum_last(interval.mul((K, K), (Dz[0][:, None, :], Dz[1][:, None, :])))          # (B, q)
+            moving = np.any(K != 0, axis=2)                  # a fixed control component stays exact
+            uZ = tuple(np.where(moving, v, u) for v in interval.add((u, u), du))
+        in_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
+        uZ3 = (uZ[0][:, None, :], uZ[1][:, None, :])
+        nat = interval.add(_sum_last(interval.mul(E["nat_A"], uZ3)), E["nat_c"])
+        if self.P:
+            ll = (lam, lam)
+            nat = interval.sub(nat, _sum_last(interval.mul(ll, (E["nat_psi"][0][:, None], E["nat_psi"][1][:, None]))))
+        best, grad = nat[0], None
+        if E["jac"] is not None:
+            jA, jc, jpsi = E["jac"]
+            D = E["D"]
+            val = interval.add(_sum_last(interval.mul(E["val_A"], (u[:, None, :], u[:, None, :]))), E["val_c"])
+            uZ4 = (uZ[0][:, None, :, None], uZ[1][:, None, :, None])
+            grad = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))                       # (B, R, K)
+            width = jc[0].shape[-1]
+            if k and np.any(K != 0):
+                Kf = np.concatenate([K, np.zeros(K.shape[:2] + (width - k,))], axis=2)[:, None]   # (B, 1, q, K)
+                nA4 = (E["nat_A"][0][..., None], E["nat_A"][1][..., None])                      # (B, R, q, 1)
+                grad = interval.add(grad, _sum_axis(interval.mul(nA4, (Kf, Kf)), 2))
+            if self.P:
+                ll = (lam, lam)
+                val = interval.sub(val, _sum_last(interval.mul(ll, (E["val_psi"][0][:, None],
+                                                                    E["val_psi"][1][:, None]))))
+                l4 = (lam[..., None], lam[..., None])
+                grad = interval.sub(grad, _sum_axis(interval.mul(l4, (jpsi[0][:, None], jpsi[1][:, None])), 2))
+            cen = centred_sum(val, grad, (D[0][:, None, :], D[1][:, None, :]))
+            best = np.fmax(best, cen[0])
+            best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best))
+        best = np.where(np.isnan(nat[0]), np.nan, best)
+        return np.where(in_box[:, None], best, -np.inf), grad
+
+    def _monotone_bounds(self, E, u, K, lam, grad, best) -> np.ndarray:
+        """Lower bounds from the monotonicity test: where row k's gradient has a constant sign in a coordinate over
+        the cell (and its lifted switches), the row's minimum lies on the face in that coordinate; the natural
+        enclosure of the lifted function over the reduced box bounds it (B, R; ``-inf`` where not tried)."""
+        out = np.full(best.shape, -np.inf)
+        todo = np.argwhere(~(best >= 0) & np.isfinite(grad[0][..., 0]))
+        if not todo.size or not self.k:
+            return out
+        b, r = todo[:, 0], todo[:, 1]
+        cols = self.varying
+        g_lo, g_hi = grad[0][b, r, :self.k], grad[1][b, r, :self.k]
+        lo, hi = E["lo"][b].copy(), E["hi"][b].copy()
+        up, down = g_lo >= 0, g_hi <= 0                     # non-decreasing: minimum at the lower face
+        sub_lo, sub_hi = lo[:, cols], hi[:, cols]
+        lo[:, cols] = np.where(down & ~up, sub_hi, sub_lo)
+        hi[:, cols] = np.where(up, sub_lo, sub_hi)
+        switches = (E["trace"][1][0][b], E["trace"][1][1][b])
+        A, c, psi = self._unpack(self.enclosure.lifted_natural(lo, hi, switches))
+        q = self.rows.n_controls
+        uZ = (u[b], u[b])
+        if np.any(K[b] != 0):
+            m = E["m"][b][:, cols]
+            d = interval.sub((lo[:, cols], hi[:, cols]), (m, m))
+            du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
+            moving = np.any(K[b] != 0, axis=2)
+            uZ = tuple(np.where(moving, v, u[b]) for v in interval.add(uZ, du))
+        rows = np.arange(b.size)
+        a_r = (A[0][rows, r], A[1][rows, r])                                                   # (T, q)
+        val = interval.add(_sum_last(interval.mul(a_r, uZ)), (c[0][rows, r], c[1][rows, r]))
+        if self.P:
+            l = (lam[b, r], lam[b, r])                                                         # (T, P)
+            val = interval.sub(val, _sum_last(interval.mul(l, psi)))
+        ok_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
+        out[b, r] = np.where(ok_box & ~np.isnan(val[0]), val[0], -np.inf)
+        del q
+        return out
+
+    # --- candidate witnesses ---------------------------------------------------------------------
+    def _centre_lp(self, E, weights, shift=None) -> np.ndarray:
+        """The control maximising the smallest weighted row at the centre (each row optionally lowered by
+        ``shift``: the interval-linearised LP)."""
+        c = _mid(E["pt_c"]) if shift is None else _mid(E["pt_c"]) - shift
+        with np.errstate(all="ignore"):
+            _, u = slack_margin(_mid(E["pt_A"]), c, self.box.u_min, self.box.u_max, weights)
+        return np.clip(np.nan_to_num(u, nan=0.0), self.box.u_min, self.box.u_max)
+
+    def _gains(self, E, u, weights, at_risk) -> np.ndarray:
+        """``K`` (B, q, k): least-squares cancellation of the gradients of the rows ``at_risk`` (B, R) at the
+        centre (the others weigh 1e-4), kept in the box."""
+        B, q = u.shape
+        if E["jac"] is None or not self.k:
+            return np.zeros((B, q, self.k))
+        jA, jc, _ = E["jac"]
+        k = self.k
+        A_m = _mid(E["pt_A"])
+        g = np.nan_to_num(_mid(jc)[..., :k] + np.einsum("brqk,bq->brk", _mid(jA)[..., :k], u))  # (B, R, k)
+        omega = np.where(at_risk, 1.0, 1e-4) * np.nan_to_num(weights, nan=0.0) ** 2           # (B, R)
+        A_m = np.nan_to_num(A_m)
+        M = np.einsum("br,brq,brp->bqp", omega, A_m, A_m)
+        M += (1e-9 * np.trace(M, axis1=1, axis2=2) + 1e-300)[:, None, None] * np.eye(q)
+        rhs = -np.einsum("br,brq,brk->bqk", omega, A_m, g)
+        K = np.linalg.solve(M, rhs)
+        rad = 0.5 * (E["D"][1] - E["D"][0])[:, :k]
+        spread = np.einsum("bqk,bk->bq", np.abs(K), rad)
+        room = np.minimum(self.box.u_max - u, u - self.box.u_min) * (1.0 - 1e-9)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = np.where(spread > room, room / spread, 1.0)
+        K = K * np.clip(np.nan_to_num(scale, nan=0.0), 0.0, 1.0)[..., None]
+        return np.nan_to_num(K)
+
+    def _multipliers(self, E, u, K) -> np.ndarray:
+        """One multiplier per row on the psi that best cancels the row's variation over the cell, shape (B, R, P)."""
+        B = u.shape[0]
+        R, P = self.rows.n_rows, self.P
+        lam = np.zeros((B, R, P))
+        if not P or E["jac"] is None:
+            return lam
+        jA, jc, jpsi = E["jac"]
+        rad = 0.5 * (E["D"][1] - E["D"][0])                                                   # (B, k)
+        A_m = np.nan_to_num(_mid(E["pt_A"]))
+        Kf = np.concatenate([K, np.zeros(K.shape[:2] + (rad.shape[1] - self.k,))], axis=2)
+        g_row = np.nan_to_num(_mid(jc) + np.einsum("brqk,bq->brk", _mid(jA), u)) + np.einsum("brq,bqk->brk", A_m, Kf)
+        g_psi = np.nan_to_num(_mid(jpsi))                                                     # (B, P, k)
+        w = rad**2
+        num = np.einsum("brk,bpk,bk->brp", g_row, g_psi, w)
+        den = np.einsum("bpk,bpk,bk->bp", g_psi, g_psi, w)[:, None, :]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cand = np.nan_to_num(np.where(den > 0, np.maximum(num / den, 0.0), 0.0), nan=0.0, posinf=0.0)
+        r_m = np.nan_to_num(np.einsum("brq,bq->br", A_m, u) + _mid(E["pt_c"]))
+        psi_m = np.nan_to_num(_mid(E["pt_psi"]))
+        base = r_m - np.einsum("brk,bk->br", np.abs(g_row), rad)
+        est = (r_m[:, :, None] - cand * psi_m[:, None, :]
+               - np.einsum("brpk,bk->brp", np.abs(g_row[:, :, None, :] - cand[..., None] * g_psi[:, None]), rad))
+        best = np.argmax(est, axis=2)                                                         # (B, R)
+        use = np.take_along_axis(est, best[..., None], axis=2)[..., 0] > base
+        b_idx, r_idx = np.nonzero(use)
+        lam[b_idx, r_idx, best[b_idx, r_idx]] = cand[b_idx, r_idx, best[b_idx, r_idx]]
+        return lam
+
+    # --- assess ----------------------------------------------------------------------------------
+    def assess(self, lo, hi):
+        B, n = lo.shape
+        R, q, P = self.rows.n_rows, self.rows.n_controls, self.P
+        out = Assessment.empty(B, n, self.n_data)
+        out.score = self._split_relative(lo, hi)
+        E = self._enclose(lo, hi)
+        if P:
+            self._mark_outside(out, np.arange(B), E["nat_psi"][1] < 0)
+        weights = _row_weights(_mid(E["pt_A"]), _mid(E["pt_c"]), self.box.half_width)
+        u0 = self._centre_lp(E, weights)
+        K0, lam0 = np.zeros((B, q, self.k)), np.zeros((B, R, P))
+        b0, _ = self._bounds(E, u0, K0, lam0)
+        self._mark_control(out, np.arange(B), np.all(b0 >= 0, axis=1), u0, K0, lam0)
+        rest = np.flatnonzero(~out.certified)
+        if rest.size and self.enclosure.has_centred_form:
+            sub = {key: (v if key == "jac" else _take_cells(v, rest)) for key, v in E.items()}
+            self._assess_centred(self._add_jacobian(sub), rest, out, u0[rest], weights[rest])
+        return out
+
+    def _assess_centred(self, E, sel, out, u0, weights):
+        B, q = u0.shape
+        if self.P:
+            self._mark_outside(out, sel, self._scope_bounds(E)[1] < 0)
+        cands = []
+        K0 = np.zeros((B, q, self.k))
+        lam = self._multipliers(E, u0, K0)
+        b, _ = self._bounds(E, u0, K0, lam)
+        cands.append((u0, K0, lam, b))
+        _, grad0 = self._bounds(E, u0, K0, np.zeros_like(lam))       # the rows' own variation, for the split
+        # interval-linearised LP: the centre LP with each row lowered by its variation over the cell at u0
+        r0 = np.einsum("brq,bq->br", _mid(E["pt_A"]), u0) + _mid(E["pt_c"])
+        shift = np.where(np.isfinite(b), np.maximum(r0 - b, 0.0), 0.0)
+        u1 = self._centre_lp(E, weights, shift=shift)
+        lam = self._multipliers(E, u1, K0)
+        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam)[0]))
+        # affine control law, cancelling the variation of the rows the fixed control does not prove
+        at_risk = ~(b >= 0)
+        for uc in (u0, u1):
+            K = self._gains(E, uc, weights, at_risk)
+            lam = self._multipliers(E, uc, K)
+            cands.append((uc, K, lam, self._bounds(E, uc, K, lam)[0]))
+        worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
+        pick = np.argmax(worth, axis=0)
+        rows = np.arange(B)
+        u = np.stack([c[0] for c in cands])[pick, rows]
+        K = np.stack([c[1] for c in cands])[pick, rows]
+        lam = np.stack([c[2] for c in cands])[pick, rows]
+        bounds, _ = self._bounds(E, u, K, lam)
+        self._mark_control(out, sel, np.all(bounds >= 0, axis=1), u, K, lam)
+        # split where the worst row (box-normalised) varies most at a fixed control; search downhill of it
+        grad = grad0
+        mag = np.maximum(np.abs(grad[0]), np.abs(grad[1]))                                  # (B, R, k)
+        worst = np.argmin(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
+        contrib = (mag[rows, worst] * (E["D"][1] - E["D"][0]))[:, :self.k]                  # (B, k)
+        score = np.zeros((B, self.lo.size))
+        score[:, self.enclosure.columns] = np.nan_to_num(contrib, nan=np.inf, posinf=np.inf)
+        good = np.isfinite(score).all(axis=1) & (score.max(axis=1) > 0)
+        out.score[sel] = np.where(good[:, None], score, out.score[sel])
+        g = _mid(grad)[rows, worst][:, :self.k]
+        out.aux["grad"] = (sel, np.nan_to_num(g), self.enclosure.columns)
+
+    def _mark_outside(self, out, cells, outside):
+        """Certify (kind outside) the ``cells`` (indices) where some ``psi`` is proved negative."""
+        hit = np.any(outside, axis=1) & ~out.certified[cells]
+        out.certified[cells[hit]] = True
+        out.kind[cells[hit]] = OUTSIDE
+        out.index[cells[hit]] = np.argmax(outside[hit], axis=1)
+
+    def _mark_control(self, out, cells, ok, u, K, lam):
+        """Certify (kind control) the ``cells`` (indices) where ``ok``, with their witness."""
+        new = ok & ~out.certified[cells]
+        c = cells[new]
+        out.certified[c] = True
+        out.kind[c] = CONTROL
+        out.data[c] = np.concatenate([u[new], K[new].reshape(c.size, K[0].size), lam[new].reshape(c.size, lam[0].size)],
+                                     axis=1)
+
+    def _witness(self, data):
+        B = data.shape[0]
+        q, k, R, P = self.rows.n_controls, self.k, self.rows.n_rows, self.P
+        return data[:, :q], data[:, q:q + q * k].reshape(B, q, k), data[:, q + q * k:].reshape(B, R, P)
+
+    # --- recheck ---------------------------------------------------------------------------------
+    def recheck(self, lo, hi, kind, index, data):
+        B = lo.shape[0]
+        E = self._add_jacobian(self._enclose(lo, hi))
+        ok = np.zeros(B, bool)
+        if self.P and np.any(kind == OUTSIDE):
+            psi_hi = self._scope_bounds(E)[1]
+            i = np.clip(index, 0, self.P - 1)
+            ok |= (kind == OUTSIDE) & (index >= 0) & (index < self.P) & (psi_hi[np.arange(B), i] < 0)
+        ctl = kind == CONTROL
+        if ctl.any():
+            u, K, lam = self._witness(data)
+            valid = np.all(np.isfinite(data), axis=1) & np.all(lam >= 0, axis=(1, 2))
+            u, K, lam = (np.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0) for a in (u, K, lam))
+            u = np.where(valid[:, None], u, self.box.mid)
+            bounds, _ = self._bounds(E, u, K, lam)
+            ok |= ctl & valid & np.all(bounds >= 0, axis=1)
+        return ok
+
+    # --- counterexamples -------------------------------------------------------------------------
+    def _candidate_scores(self, points):
+        """The LP margin where a point looks infeasible in floating point (in scope, margin < 0), NaN elsewhere."""
+        ev = self.rows.evaluate(points)
+        margin, _ = slack_margin(ev["A"], ev["c"], self.box.u_min, self.box.u_max)
+        inside = np.all(ev["psi"] >= 0, axis=1) if self.P else np.ones(points.shape[0], bool)
+        return np.where(inside & np.isfinite(margin) & (margin < 0), margin, np.nan)
+
+    def confirm(self, points):
+        from scipy.optimize import linprog
+
+        (A_lo, A_hi), (c_lo, c_hi), (p_lo, _) = self._point_values(points)
+        R, q = self.rows.n_rows, self.rows.n_controls
+        bounds = [(a, b) for a, b in zip(self.box.u_min, self.box.u_max)] + [(None, None)]
+        out = []
+        for i, z in enumerate(points):
+            if self.P and not np.all(p_lo[i] >= 0):
+                out.append(None)
+                continue
+            A, c = _mid((A_lo[i], A_hi[i])), _mid((c_lo[i], c_hi[i]))
+            # max t s.t. A u + c >= t, u in the box: where t < 0 the row duals are Farkas multipliers
+            res = linprog(np.r_[np.zeros(q), -1.0], A_ub=np.c_[-A, np.ones(R)], b_ub=c, bounds=bounds, method="highs")
+            if res.status != 0 or not res.x[-1] < 0:
+                out.append(None)
+                continue
+            y = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=float), 0.0)
+            ya = _sum_axis(interval.mul((y[:, None], y[:, None]), (A_lo[i], A_hi[i])), 0)       # (q,)
+            yc = _sum_axis(interval.mul((y, y), (c_lo[i], c_hi[i])), 0)
+            sup = interval.add(_sum_axis(interval.mul(ya, (self.box.u_min, self.box.u_max)), 0), yc)[1]
+            if not (np.any(y > 0) and sup < 0):
+                out.append(None)
+                continue
+            evidence = {"lp_margin": float(res.x[-1]), "farkas_y": y.tolist(), "farkas_sup_upper_bound": float(sup),
+                        "psi_lower_min": float(np.min(p_lo[i])) if self.P else None}
+            reason = (f"no control in the box satisfies the rows: y^T (A u + c) <= {sup:.4g} < 0 for every u "
+                      f"(LP margin {res.x[-1]:.4g})")
+            out.append(self._counterexample(z, reason, evidence, lambda status: status == "infeasible"))
+        return out
+
+
+class InitialConditions(Claim):
+    """Theorem 1's initial condition: every point of the region lies in every ``C_i`` of every row."""
+
+    name = "initial"
+
+    @property
+    def statement(self) -> str:
+        return f"every point of the region lies in every C_i = {{psi_(i-1) >= 0}} of rows {list(self.cs.row_names)}"
+
+    def _psi(self, lo, hi):
+        """Bounds of every psi over the cells and, with a centred form, ``(jacobian, offsets)`` (B, P, K), (B, K)."""
+        e = self.enclosure
+        out, trace = e.natural(lo, hi, trace=True)
+        nat = self._unpack(out)[2]
+        ex = e.expansion(lo, hi, trace)
+        if ex is None:
+            return nat, None
+        jpsi, D = ex.jacobian[2], ex.offsets
+        psi = intersect(nat, centred_sum(ex.value[2], jpsi, (D[0][:, None], D[1][:, None])))
+        return psi, (jpsi, D)
+
+    def assess(self, lo, hi):
+        B, n = lo.shape
+        out = Assessment.empty(B, n, 0)
+        psi, extra = self._psi(lo, hi)
+        ok = np.all(psi[0] >= 0, axis=1)
+        out.certified, out.kind[ok] = ok, INSIDE
+        out.score = self._split_relative(lo, hi)
+        if extra is not None:
+            jpsi, D = extra
+            worst = np.argmin(np.nan_to_num(psi[0], nan=-np.inf), axis=1)
+            k = self.enclosure.columns.size
+            mag = (np.maximum(np.abs(jpsi[0]), np.abs(jpsi[1]))[np.arange(B), worst] * (D[1] - D[0]))[:, :k]
+            score = np.zeros((B, n))
+            score[:, self.enclosure.columns] = mag
+            good = np.isfinite(score).all(axis=1) & (score.max(axis=1) > 0)
+            out.score = np.where(good[:, None], score, out.score)
+            g = _mid(jpsi)[np.arange(B), worst][:, :k]
+            out.aux["grad"] = (np.arange(B), np.nan_to_num(g), self.enclosure.columns)
+        return out
+
+    def recheck(self, lo, hi, kind, index, data):
+        psi, _ = self._psi(lo, hi)
+        return (kind == INSIDE) & np.all(psi[0] >= 0, axis=1)
+
+    def _candidate_scores(self, points):
+        worst = np.min(self.rows.evaluate(points)["psi"], axis=1)
+        return np.where(worst < 0, worst, np.nan)
+
+    def confirm(self, points):
+        p_hi = self._point_values(points)[2][1]
+        labels = self.rows.psi_labels
+        out = []
+        for i, z in enumerate(points):
+            bad = np.flatnonzero(p_hi[i] < 0)
+            if not bad.size:
+                out.append(None)
+                continue
+            j = int(bad[np.argmin(p_hi[i][bad])])
+            evidence = {"set": labels[j], "psi_upper_bounds": {labels[k]: float(p_hi[i][k]) for k in bad}}
+            out.append(self._counterexample(z, f"outside {labels[j]}: psi <= {p_hi[i][j]:.4g} < 0", evidence,
+                                            lambda status: True))
+        return out
+
+
+class Regularity(Claim):
+    """``L_g L_f^{m-1} b != 0`` where needed (see the module docstring), row by row."""
+
+    name = "regular"
+
+    def __init__(self, constraints, box, lo, hi):
+        super().__init__(constraints, box, lo, hi)
+        R, q = self.rows.n_rows, self.rows.n_controls
+        self.n_data = R
+        self._own = [np.flatnonzero(self.rows.psi_owner == r) for r in range(R)]
+        A = ca.SX(self.cs.A)
+        self._live = [np.flatnonzero([not A[r, j].is_zero() for j in range(q)]) for r in range(R)]
+
+    @property
+    def statement(self) -> str:
+        return (f"inside each row's C_1..C_m, L_g L_f^(m-1) b != 0 or c > 0 for rows {list(self.cs.row_names)} "
+                "(the control enters every row that the drift does not satisfy strictly)")
+
+    def _bounds(self, lo, hi):
+        """Bounds over the cells of ``A`` (B, R, q), ``c`` (B, R) and ``psi`` (B, P): natural and centred."""
+        e = self.enclosure
+        nat, trace = e.natural(lo, hi, trace=True)
+        ex = e.expansion(lo, hi, trace)
+        if ex is None:
+            return self._unpack(nat)
+        return self._unpack([intersect(n_, c_) for n_, c_ in zip(nat, ex.centred())])
+
+    def _codes(self, A, c, psi) -> np.ndarray:
+        """Witness per row: ``-1 - i`` (outside psi i), ``j`` (entry j sign-definite), ``q`` (c > 0), NaN (open)."""
+        R, q = self.rows.n_rows, self.rows.n_controls
+        codes = np.full(c[0].shape, np.nan)
+        for r in range(R):
+            codes[:, r] = np.where(c[0][:, r] > 0, q, codes[:, r])
+            for j in range(q - 1, -1, -1):
+                codes[:, r] = np.where((A[0][:, r, j] > 0) | (A[1][:, r, j] < 0), j, codes[:, r])
+            for i in self._own[r][::-1]:
+                codes[:, r] = np.where(psi[1][:, i] < 0, -1 - i, codes[:, r])
+        return codes
+
+    def _check_codes(self, A, c, psi, codes) -> np.ndarray:
+        B = codes.shape[0]
+        R, q = self.rows.n_rows, self.rows.n_controls
+        ok = np.ones(B, bool)
+        b = np.arange(B)
+        for r in range(R):
+            code = codes[:, r]
+            ci = np.where(np.isfinite(code), code, q + 1).astype(int)
+            i = np.clip(-1 - ci, 0, psi[1].shape[1] - 1)
+            j = np.clip(ci, 0, q - 1)
+            outside = (ci < 0) & np.isin(-1 - ci, self._own[r]) & (psi[1][b, i] < 0)
+            enters = (ci >= 0) & (ci < q) & ((A[0][b, r, j] > 0) | (A[1][b, r, j] < 0))
+            strict = (ci == q) & (c[0][:, r] > 0)
+            ok &= outside | enters | strict
+        return ok
+
+    def assess(self, lo, hi):
+        B, n = lo.shape
+        out = Assessment.empty(B, n, self.n_data)
+        codes = self._codes(*self._bounds(lo, hi))
+        ok = np.all(np.isfinite(codes), axis=1)
+        out.certified, out.kind[ok] = ok, ENTERS
+        out.data[ok] = codes[ok]
+        out.score = self._split_relative(lo, hi)
+        return out
+
+    def recheck(self, lo, hi, kind, index, data):
+        return (kind == ENTERS) & self._check_codes(*self._bounds(lo, hi), data)
+
+    def refute(self, lo, hi, assessment, rng):
+        """A segment through the centre along a coordinate, inside the cell, on which a row's only live entry
+        changes sign strictly while the cell lies in the row's ``C`` with ``c <= 0`` throughout."""
+        A, c, psi = self._bounds(lo, hi)
+        centre = 0.5 * lo + 0.5 * hi
+        out = []
+        for b in range(lo.shape[0]):
+            found = None
+            for r in range(self.rows.n_rows):
+                if self._live[r].size != 1 or not (np.all(psi[0][b, self._own[r]] >= 0) and c[1][b, r] <= 0):
+                    continue
+                for col in self.varying:
+                    ends = np.tile(centre[b], (2, 1))
+                    ends[:, col] = lo[b, col], hi[b, col]
+                    found = self._bracket(ends, r)
+                    if found is not None:
+                        break
+                if found is not None:
+                    break
+            out.append(found)
+        return out
+
+    def _bracket(self, ends, r) -> Counterexample | None:
+        """A counterexample from a segment ``ends`` (2, n + k) if it proves a zero of row ``r``'s live entry."""
+        j = int(self._live[r][0])
+        (A_lo, A_hi), _, _ = self._point_values(ends)
+        lo_a, hi_a = A_lo[:, r, j], A_hi[:, r, j]
+        if not ((lo_a[0] > 0 and hi_a[1] < 0) or (hi_a[0] < 0 and lo_a[1] > 0)):
+            return None
+        seg_lo, seg_hi = np.minimum(ends[0], ends[1])[None], np.maximum(ends[0], ends[1])[None]
+        _, c, psi = self._bounds(seg_lo, seg_hi)
+        if not (np.all(psi[0][0, self._own[r]] >= 0) and c[1][0, r] <= 0):
+            return None
+        a, b = ends
+        s_a = np.sign(lo_a[0])
+        for _ in range(60):                                # bisect towards the zero; the bracket is the proof
+            m = 0.5 * a + 0.5 * b
+            val = self.rows.evaluate(m[None])["A"][0, r, j]
+            if not np.isfinite(val) or val == 0:
+                break
+            a, b = (m, b) if np.sign(val) == s_a else (a, m)
+        z = 0.5 * a + 0.5 * b
+        evidence = {"row": self.cs.row_names[r], "control": self.cs.system.control_names[j],
+                    "bracket": [ends[0].tolist(), ends[1].tolist()],
+                    "entry_at_ends": [float(_mid((lo_a[0], hi_a[0]))), float(_mid((lo_a[1], hi_a[1])))],
+                    "c_upper_on_segment": float(c[1][0, r])}
+        reason = (f"L_g L_f^(m-1) b of {self.cs.row_names[r]!r} ({self.cs.system.control_names[j]!r}) changes "
+                  f"sign along the bracket, inside C with c <= {c[1][0, r]:.4g}: it vanishes where the row needs the "
+                  "control")
+        return self._counterexample(z, reason, evidence, lambda status: True)
+
+    def reconfirm(self, counterexamples):
+        out = []
+        for cex in counterexamples:
+            ends = np.array(cex.evidence.get("bracket", []), dtype=float)
+            row = cex.evidence.get("row")
+            ok = ends.shape == (2, self.lo.size) and row in self.cs.row_names
+            ok = ok and self._live[self.cs.row_names.index(row)].size == 1
+            ok = ok and self._bracket(ends, self.cs.row_names.index(row)) is not None
+            seg_lo, seg_hi = np.minimum(ends[0], ends[1]), np.maximum(ends[0], ends[1]) if ok else (None, None)
+            out.append(bool(ok and np.all(cex.point >= seg_lo) and np.all(cex.point <= seg_hi)))
+        return out
+
+
+class ClassKCondition(Claim):
+    """The class-K terms ``p_i alpha_i(s)`` of every chain (see the module docstring)."""
+
+    name = "class_k"
+
+    def __init__(self, constraints, box, lo, hi):
+        super().__init__(constraints, box, lo, hi)
+        s = ca.SX.sym("s")
+        slopes, zeros, penalties, owners, labels = [], [], [], [], []
+        first = 0
+        for row in self.cs.constraints:
+            for i, (p, alpha) in enumerate(zip(row.penalties, row.class_k)):
+                term = p * alpha(s)
+                slopes.append(ca.jacobian(term, s))
+                zeros.append(ca.substitute(term, s, ca.SX(0.0)))
+                penalties.append(ca.SX(p))
+                owners.append(first + i)
+                labels.append(f"{row.name}: p{i + 1} alpha{i + 1}")
+            first += len(row.psi)
+        self._owner, self._labels = np.array(owners), tuple(labels)
+        fn = ca.Function("class_k_terms", [s, self.rows.z],
+                         [ca.vertcat(*slopes), ca.vertcat(*zeros), ca.vertcat(*penalties)])
+        self._terms = IntervalFunction(fn, domain="strict")
+
+    @property
+    def statement(self) -> str:
+        return (f"every class-K term p_i alpha_i(s) of rows {list(self.cs.row_names)} is non-decreasing in "
+                "s = psi_(i-1) >= 0, vanishes at s = 0, and has p_i > 0")
+
+    def _terms_over(self, s_lo, s_hi, lo, hi):
+        """Bounds of (slope, value at 0, penalty) of every term, each a (lo, hi) pair of shape (B, T)."""
+        T = self._owner.size
+        out = [(np.empty((lo.shape[0], T)), np.empty((lo.shape[0], T))) for _ in range(3)]
+        for t in range(T):
+            res = self._terms([s_lo[:, t:t + 1], lo], [s_hi[:, t:t + 1], hi])
+            for k in range(3):
+                out[k][0][:, t], out[k][1][:, t] = res[k][0][:, t], res[k][1][:, t]
+        return out
+
+    def _check(self, lo, hi) -> np.ndarray:
+        psi = self._unpack(self.enclosure.natural(lo, hi))[2]
+        s_hi = psi[1][:, self._owner]
+        never = s_hi < 0                                   # the cell never has psi_(i-1) >= 0
+        s_lo, s_hi = np.maximum(psi[0][:, self._owner], 0.0), np.maximum(s_hi, 0.0)
+        slope, zero, pen = self._terms_over(s_lo, s_hi, lo, hi)
+        return never | ((slope[0] >= 0) & (zero[0] == 0) & (zero[1] == 0) & (pen[0] > 0))
+
+    def assess(self, lo, hi):
+        B, n = lo.shape
+        out = Assessment.empty(B, n, 0)
+        ok = np.all(self._check(lo, hi), axis=1)
+        out.certified, out.kind[ok] = ok, CLASS_K
+        out.score = self._split_relative(lo, hi)
+        return out
+
+    def recheck(self, lo, hi, kind, index, data):
+        return (kind == CLASS_K) & np.all(self._check(lo, hi), axis=1)
+
+    def _candidate_scores(self, points):
+        return np.zeros(points.shape[0])
+
+    def confirm(self, points):
+        p_lo = self._point_values(points)[2][0]
+        s0 = np.maximum(p_lo[:, self._owner], 0.0)
+        slope, zero, pen = self._terms_over(s0, s0, points, points)
+        out = []
+        for i, z in enumerate(points):
+            found = None
+            for t in range(self._owner.size):
+                if pen[1][i, t] <= 0:
+                    found = (t, f"the penalty of {self._labels[t]} is <= {pen[1][i, t]:.4g} <= 0",
+                             {"penalty_upper_bound": float(pen[1][i, t])}, lambda status: "PenaltyError" in status)
+                elif slope[1][i, t] < 0:
+                    found = (t, f"{self._labels[t]} decreases at s = {s0[i, t]:.4g} (slope <= {slope[1][i, t]:.4g})",
+                             {"s": float(s0[i, t]), "slope_upper_bound": float(slope[1][i, t])}, lambda status: True)
+                elif zero[0][i, t] > 0 or zero[1][i, t] < 0:
+                    found = (t, f"{self._labels[t]} is not 0 at s = 0", {"value_at_0": float(zero[0][i, t])},
+                             lambda status: True)
+                if found:
+                    break
+            if found is None:
+                out.append(None)
+                continue
+            t, reason, evidence, agrees = found
+            evidence["term"] = self._labels[t]
+            out.append(self._counterexample(z, reason, evidence, agrees))
+        return out
+
+
+def build_claim(name: str, constraints, box, names, lo, hi, options: dict | None = None) -> Claim:
+    """The claim ``name`` (:data:`CLAIMS`) over the box ``[lo, hi]`` of coordinates ``names`` (the rows' z)."""
+    options = dict(options or {})
+    cls = {"feasible": Feasible, "initial": InitialConditions, "regular": Regularity, "class_k": ClassKCondition}
+    if name not in cls:
+        raise ValueError(MESSAGES["claim"].format(choices=CLAIMS, got=name))
+    claim = cls[name](constraints, box, lo, hi, **options)
+    if tuple(names) != claim.names:
+        raise NameMismatchError(MESSAGES["names"].format(got=list(names), want=list(claim.names)))
+    return claim
+
+
+def _take_cells(value, sel):
+    """Rows ``sel`` of an array or of every array in a (lo, hi) pair / nested tuple."""
+    if isinstance(value, tuple):
+        return tuple(_take_cells(v, sel) for v in value)
+    return value[sel]
+
+
+def _mid(pair):
+    return 0.5 * pair[0] + 0.5 * pair[1]
+
+
+def _sum_last(pair):
+    return _sum_axis(pair, -1)
+
+
+def _sum_axis(pair, axis):
+    lo, hi = np.moveaxis(pair[0], axis, 0), np.moveaxis(pair[1], axis, 0)
+    total = (lo[0], hi[0])
+    for k in range(1, lo.shape[0]):
+        total = interval.add(total, (lo[k], hi[k]))
+    return total
+
+
+def _row_weights(A, c, half) -> np.ndarray:
+    """Box-normalised row weights ``1 / sum_j |a_kj| h_j`` (capped), shape (B, R); only steer the LP."""
+    scale = np.einsum("brq,q->br", np.abs(A), half)
+    floor = 1e-12 * (1.0 + np.abs(c))
+    return 1.0 / np.maximum(np.nan_to_num(scale, nan=1.0), floor)
+
+
+def _function_digest(fn: ca.Function) -> str:
+    """SHA-256 of a Function's input/output sizes and instruction stream (constants bit for bit)."""
+    h = hashlib.sha256()
+    h.update(repr([fn.sparsity_in(i).numel() for i in range(fn.n_in())]).encode())
+    h.update(repr([fn.sparsity_out(i).size() for i in range(fn.n_out())]).encode())
+    for k in range(fn.n_instructions()):
+        op = fn.instruction_id(k)
+        const = float(fn.instruction_constant(k)).hex() if op == ca.OP_CONST else ""
+        h.update(f"{op}:{list(fn.instruction_input(k))}:{list(fn.instruction_output(k))}:{const};".encode())
+    return h.hexdigest()
