@@ -120,7 +120,7 @@ def solve_general_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h:
     Hc = F.new_zeros(1, q, q) if identity else H.contiguous()
     Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()
     nH = Hc.shape[0]
-    work = F.new_empty(m * q + 4 * m + 2 * q * q + 7 * q)
+    work = F.new_empty(m * q + 4 * m + 2 * q * q + 8 * q)
     iwork = torch.empty(q, dtype=torch.long)
     u, lam = F.new_empty(B, q), F.new_empty(B, m)
     idx = torch.empty(B, q, dtype=torch.long)
@@ -158,7 +158,7 @@ def general_backward_c(factor: torch.Tensor, identity: bool, G: torch.Tensor, u:
     g = grad_u.to(torch.float64)
     _check(g, "grad_u", ((B, q),), contiguous=False, module=_MODULE)
     g, solved = g.contiguous(), solved.contiguous()
-    work = g.new_empty(k * q + 3 * k * k + 5 * k + 2 * q)
+    work = g.new_empty(k * q + 3 * k * k + 6 * k + 3 * q)
     gH, gF, gG, gh = g.new_empty(B, q, q), g.new_empty(B, q), g.new_empty(B, m, q), g.new_empty(B, m)
     fn(B, q, m, k, factor.data_ptr(), factor.shape[0], int(identity), G.data_ptr(), G.shape[0], u.data_ptr(),
        lam.data_ptr(), idx.data_ptr(), amask.data_ptr(), solved.data_ptr(), g.data_ptr(), float(regularize),

@@ -22,7 +22,7 @@
  * zero row with h < 0 makes the instance infeasible.
  *
  * Layout: doubles, row-major, contiguous. H (nH x q x q), G (nG x m x q), h (nh x m) with nX in {1, B}; F (B x q).
- * identity != 0 ignores H. Work: m * q + 4 * m + 2 * q * q + 7 * q doubles and q int64.
+ * identity != 0 ignores H. Work: m * q + 4 * m + 2 * q * q + 8 * q doubles and q int64.
  * Outputs: u (B x q), lam (B x m), idx (B x q, int64, padded with 0), slot (B x q, uint8: the slot is real),
  * status (B, int64: 0, 1, 2), factor (nH x q x q: the lower Cholesky factor, identity when identity != 0),
  * pd (nH, uint8: H positive definite, the test of hocbf/qp/_linalg.py). Returns 0.
@@ -33,20 +33,28 @@
 #include <float.h>
 
 static double dot(const double *x, const double *y, int64_t q)
-{
-    double s = 0.0;
-    for (int64_t i = 0; i < q; ++i) s += x[i] * y[i];
-    return s;
+{   /* four partial sums: the additions of a short dot product overlap instead of waiting on each other */
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    int64_t i = 0;
+    for (; i + 4 <= q; i += 4) s0 += x[i] * y[i], s1 += x[i + 1] * y[i + 1], s2 += x[i + 2] * y[i + 2],
+                                s3 += x[i + 3] * y[i + 3];
+    for (; i < q; ++i) s0 += x[i] * y[i];
+    return (s0 + s1) + (s2 + s3);
 }
 
-/* x <- L^{-1} x (L lower triangular, q x q) */
-static void solve_lower(const double *L, double *x, int64_t q)
+/* x <- L^{-1} x (L lower triangular, q x q; dinv its inverse diagonal: a product per entry, not a division) */
+static void solve_lower(const double *L, const double *dinv, double *x, int64_t q)
 {
     for (int64_t i = 0; i < q; ++i) {
         double s = x[i];
         for (int64_t j = 0; j < i; ++j) s -= L[i * q + j] * x[j];
-        x[i] = s / L[i * q + i];
+        x[i] = s * dinv[i];
     }
+}
+
+static void inverse_diagonal(const double *L, double *dinv, int64_t q)
+{
+    for (int64_t i = 0; i < q; ++i) dinv[i] = 1.0 / L[i * q + i];
 }
 
 /* x <- L^{-T} x */
@@ -284,7 +292,7 @@ int hocbf_general_solve(int64_t B, int64_t q, int64_t m, const double *H, int64_
 {
     double *Wn = work, *hn = Wn + m * q, *n = hn + m, *use = n + m, *lw = use + m;
     double *E = lw + m, *R = E + q * q, *v0 = R + q * q, *v = v0 + q, *tu = v + q, *tc = tu + q, *tr = tc + q;
-    double *x = tr + q;
+    double *x = tr + q, *dinv = x + q;
     Active A = {0, q, iwork, E, R};
     for (int64_t k = 0; k < nH; ++k) {
         double *L = factor + k * q * q;
@@ -299,14 +307,15 @@ int hocbf_general_solve(int64_t B, int64_t q, int64_t m, const double *H, int64_
     for (int64_t e = 0; e < B; ++e) {
         const double *L = factor + (nH == 1 ? 0 : e * q * q);
         const double *Ge = G + (nG == 1 ? 0 : e * m * q), *he = h + (nh == 1 ? 0 : e * m);
+        if (!identity && (e == 0 || nH != 1)) inverse_diagonal(L, dinv, q);
         for (int64_t j = 0; j < q; ++j) v0[j] = -F[e * q + j];
-        if (!identity) solve_lower(L, v0, q);
+        if (!identity) solve_lower(L, dinv, v0, q);
         int zero_bad = 0;
         double scale = sqrt(dot(v0, v0, q));
         for (int64_t k = 0; k < m; ++k) {
             double *w = Wn + k * q;
             memcpy(w, Ge + k * q, (size_t)q * sizeof(double));
-            if (!identity) solve_lower(L, w, q);
+            if (!identity) solve_lower(L, dinv, w, q);
             n[k] = sqrt(dot(w, w, q));
             const int nonzero = n[k] > DBL_MIN;     /* each row is normalised by its own norm: only zero rows drop */
             use[k] = nonzero && isfinite(he[k]);
@@ -362,16 +371,17 @@ int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t k, const dou
                            double regularize, double *work, double *gH, double *gF, double *gG, double *gh)
 {
     double *Ws = work, *K0 = Ws + k * q, *K = K0 + k * k, *C = K + k * k, *rhs = C + k * k, *t = rhs + k;
-    double *live = t + k, *sc = live + k, *y = sc + k, *dx = y + q, *p = dx + q;
+    double *live = t + k, *sc = live + k, *y = sc + k, *dx = y + q, *p = dx + q, *dinv = p + k, *cinv = dinv + q;
     for (int64_t e = 0; e < B; ++e) {
         const double *L = factor + (nH == 1 ? 0 : e * q * q);
         const double *Ge = G + (nG == 1 ? 0 : e * m * q);
+        if (!identity && (e == 0 || nH != 1)) inverse_diagonal(L, dinv, q);
         for (int64_t j = 0; j < q; ++j) y[j] = solved[e] ? grad_u[e * q + j] : 0.0;
-        if (!identity) solve_lower(L, y, q);
+        if (!identity) solve_lower(L, dinv, y, q);
         for (int64_t i = 0; i < k; ++i) {
             double *w = Ws + i * q;
             memcpy(w, Ge + idx[e * k + i] * q, (size_t)q * sizeof(double));
-            if (!identity) solve_lower(L, w, q);
+            if (!identity) solve_lower(L, dinv, w, q);
             const double nw = sqrt(dot(w, w, q));
             live[i] = slot[e * k + i] && nw > 0.0;
             sc[i] = live[i] != 0.0 ? nw : 1.0;
@@ -392,6 +402,7 @@ int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t k, const dou
             for (int64_t l = 0; l < j; ++l) d -= C[j * k + l] * C[j * k + l];
             const double cjj = sqrt(fmax(d, DBL_MIN));
             C[j * k + j] = cjj;
+            cinv[j] = 1.0 / cjj;
             for (int64_t i = j + 1; i < k; ++i) {
                 double s = K[i * k + j];
                 for (int64_t l = 0; l < j; ++l) s -= C[i * k + l] * C[j * k + l];
@@ -407,7 +418,7 @@ int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t k, const dou
                 for (int64_t j = 0; j < k; ++j) s -= K0[i * k + j] * t[j];
                 p[i] = s;
             }
-            solve_lower(C, p, k);
+            solve_lower(C, cinv, p, k);
             solve_upper_t(C, p, k);
             for (int64_t i = 0; i < k; ++i) t[i] += p[i];
         }
