@@ -53,10 +53,11 @@ def test_footprint_barrier_nonnegative_implies_no_overlap(name):
 
 
 def test_footprint_barrier_is_not_vacuous_beside_the_obstacle():
-    """Straight road, heading 0: at the obstacle's s the ego may pass 2.61 m beside it (the boxes need 2 m),
-    5.68 m behind or ahead of it (they need 5 m); the barrier is 0 there to 1e-3."""
-    b = footprint_values([S_OBS, S_OBS - 5.68, S_OBS + 5.68], [-1.61, 1.0, 1.0], 0.0, S_OBS, 1.0)
-    np.testing.assert_allclose(b, 0.0, atol=1e-3)
+    """Straight road, heading 0: at the obstacle's s the ego may pass 2^(1/16) (1 + 2.5 x 0.12 + 1) + 0.05
+    = 2.452 m beside it (the boxes need 2 m), 2^(1/16) (5 + 0.12) + 0.05 = 5.397 m behind or ahead of it (they
+    need 5 m); the barrier is 0 there to 1e-4."""
+    b = footprint_values([S_OBS, S_OBS - 5.397, S_OBS + 5.397], [1.0 - 2.452, 1.0, 1.0], 0.0, S_OBS, 1.0)
+    np.testing.assert_allclose(b, 0.0, atol=1e-4)
 
 
 def test_paper_disk_lets_overlap_through():

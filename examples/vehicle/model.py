@@ -85,19 +85,19 @@ def obstacle_barrier(system: ControlAffineSystem, index: int = 0, radius: float 
     return HOCBF(system, b, penalties=penalties, params=[s_c, d_c], name=f"obs{index}")
 
 
-FOOTPRINT_POWER = 8            #: exponent p of the superellipse (even); its corners reach 2^(1/p) = 1.09 x the box
+FOOTPRINT_POWER = 16           #: exponent p of the superellipse (even); it reaches 2^(1/p) = 1.044 x the box extents
 FOOTPRINT_HEADING_SLACK = 0.12  #: epsilon of |sin mu| ~ sqrt(sin^2 mu + eps^2): covers the road's turn of up to
 #:                                 0.02 1/m x 6 m between the ego and the obstacle (rad)
-FOOTPRINT_MARGIN = 0.1          #: added to both half-extents (m): the curvilinear frame's distortion on curved roads
-OBSTACLE_SHAPES = ("disk", "footprint")   #: obstacle rows of :func:`driving_constraints`
+FOOTPRINT_MARGIN = 0.05         #: added to both half-extents (m): the curvilinear frame's distortion on curved roads
+OBSTACLE_SHAPES = ("disk", "footprint", "both")   #: obstacle rows of :func:`driving_constraints`
 
 
 def footprint_barrier(system: ControlAffineSystem, index: int = 0, penalties=None, length: float = CAR_LENGTH,
-                      width: float = CAR_WIDTH) -> HOCBF:
+                      width: float = CAR_WIDTH, prefix: str = "obs", offset: float = 0.0) -> HOCBF:
     """Footprint HOCBF ``||(ds / A(mu), dd / B(mu))||_p - 1 >= 0`` around obstacle ``index`` (relative degree 2).
 
     ``ds = s - s_o``, ``dd = d - d_o`` with the obstacle's centre ``(s_o, d_o)`` as parameters ``obs{i}_s``,
-    ``obs{i}_d`` (m), ``p`` = :data:`FOOTPRINT_POWER`. The half-extents are those of the bounding box of the
+    ``obs{i}_d`` (m; ``prefix`` replaces ``obs``), ``p`` = :data:`FOOTPRINT_POWER`. The half-extents are those of the bounding box of the
     Minkowski sum of the obstacle box (aligned with the road) and the ego box turned by ``mu``,
 
     ``A = c (L/2 + L/2 cos mu + W/2 sigma) + m``, ``B = c (W/2 + L/2 sigma + W/2 cos mu) + m``,
@@ -106,17 +106,18 @@ def footprint_barrier(system: ControlAffineSystem, index: int = 0, penalties=Non
     the superellipse contains the box's corners, and ``m`` = :data:`FOOTPRINT_MARGIN`. So ``b >= 0`` implies that
     the two boxes do not overlap for ``|mu| <= pi/2`` on straight roads, and (tested by sampling) on the scenarios'
     curved ones. ``b`` is dimensionless (about distance / extent), so the class-K penalties keep their units
-    (1/s). ``penalties=None`` makes them the dCBF parameters ``obs{i}_p1``, ``obs{i}_p2``.
+    (1/s). ``penalties=None`` makes them the dCBF parameters ``obs{i}_p1``, ``obs{i}_p2``. ``offset`` > 0 keeps
+    the row ``b - offset >= 0``: a margin for what the barrier can lose between samples of a held control.
     """
-    s_o, d_o = ca.SX.sym(f"obs{index}_s"), ca.SX.sym(f"obs{index}_d")
+    s_o, d_o = ca.SX.sym(f"{prefix}{index}_s"), ca.SX.sym(f"{prefix}{index}_d")
     s, d, mu = system.state("s"), system.state("d"), system.state("mu")
     p = FOOTPRINT_POWER
     c = 2.0 ** (1.0 / p)
     sigma = ca.sqrt(ca.sin(mu) ** 2 + FOOTPRINT_HEADING_SLACK**2)
     half_s = c * (length / 2 + length / 2 * ca.cos(mu) + width / 2 * sigma) + FOOTPRINT_MARGIN
     half_d = c * (width / 2 + length / 2 * sigma + width / 2 * ca.cos(mu)) + FOOTPRINT_MARGIN
-    b = (((s - s_o) / half_s) ** p + ((d - d_o) / half_d) ** p) ** (1.0 / p) - 1.0
-    return HOCBF(system, b, penalties=penalties, params=[s_o, d_o], name=f"obs{index}")
+    b = (((s - s_o) / half_s) ** p + ((d - d_o) / half_d) ** p) ** (1.0 / p) - 1.0 - offset
+    return HOCBF(system, b, penalties=penalties, params=[s_o, d_o], name=f"{prefix}{index}")
 
 
 @functools.lru_cache(maxsize=1)
@@ -155,18 +156,27 @@ def disk_centre(d_obs, shift: float = DISK_SHIFT):
 
 def driving_constraints(system: ControlAffineSystem | None = None, n_obstacles: int = 1,
                         lane_keeping: bool = True, radius: float = DISK_RADIUS,
-                        lane_threshold: float = LANE_THRESHOLD, obstacle: str = "disk") -> ConstraintSet:
+                        lane_threshold: float = LANE_THRESHOLD, obstacle: str = "disk",
+                        footprint_offset: float = 0.0) -> ConstraintSet:
     """Obstacle rows (dCBF penalties) followed by the two lane rows ``|d| <= lane_threshold``, as one set.
 
     ``obstacle`` picks the obstacle rows: ``"disk"`` (the paper's off-centre disk of ``radius``, centre parameter
-    ``obs{i}_d`` = :func:`disk_centre`) or ``"footprint"`` (:func:`footprint_barrier`, centre parameter = the
-    obstacle's own ``d``).
+    ``obs{i}_d`` = :func:`disk_centre`), ``"footprint"`` (:func:`footprint_barrier`, centre parameter = the
+    obstacle's own ``d``), or ``"both"``: each disk row followed by a footprint row ``fp{i}`` (parameters
+    ``fp{i}_s``, ``fp{i}_d``, own penalties ``fp{i}_p1``, ``fp{i}_p2``). The disk's off-centre gradient steers the
+    ego around the obstacle (the paper's reason for the shift); the footprint row guarantees no overlap.
+    ``footprint_offset`` is the footprint rows' sampled-data margin (:func:`footprint_barrier`).
     """
     system = system or layer_model()
     if obstacle not in OBSTACLE_SHAPES:
         raise ValueError(f"obstacle must be one of {OBSTACLE_SHAPES}, got {obstacle!r}")
-    rows = [obstacle_barrier(system, i, radius) if obstacle == "disk" else footprint_barrier(system, i)
-            for i in range(n_obstacles)]
+    rows = []
+    for i in range(n_obstacles):
+        if obstacle in ("disk", "both"):
+            rows.append(obstacle_barrier(system, i, radius))
+        if obstacle in ("footprint", "both"):
+            rows.append(footprint_barrier(system, i, prefix="fp" if obstacle == "both" else "obs",
+                                          offset=footprint_offset))
     if lane_keeping:
         rows += list(lane_barriers(system, lane_threshold))
     return ConstraintSet(rows, name="driving")

@@ -6,24 +6,33 @@ from the controller's Observation (columns :data:`~examples.vehicle.evaluation.v
 - :class:`perception.GroundTruthEstimator` on the true columns (the paper's "ground-truth states" row);
 - :func:`noisy` -- :class:`perception.NoisyEstimator` on the true columns, the error-level sweep;
 - :class:`HeadEstimator` -- the end-to-end policy's own state head (the paper's setting);
-- :func:`filtered_head` -- the state head fused with the applied controls through the vehicle model
-  (:class:`perception.FilteredEstimator`).
+- :class:`FilteredHead` -- the state head fused with the applied controls through the vehicle model
+  (:class:`perception.FilteredEstimator` on the layer model with the obstacle's lateral offset as a static state).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from examples.vehicle.constants import DT
 from examples.vehicle.evaluation.vision import ROW_INPUTS
-from perception import Estimate, NoisyEstimator, Observation
+from perception import Estimate, FilteredEstimator, NoisyEstimator, Observation
 from perception.errors import ObservationError
 
-__all__ = ["HEAD_COLUMNS", "NOISE_UNIT", "HeadEstimator", "noisy"]
+__all__ = ["HEAD_COLUMNS", "NOISE_UNIT", "HEAD_STD", "PROCESS_STD", "HeadEstimator", "FilteredHead", "noisy",
+           "relative_model"]
 
 HEAD_COLUMNS = tuple(f"net_{n}" for n in ROW_INPUTS)    #: the policy state head's columns of the Observation
 #: Noise of :func:`noisy` at level 1, per row input: the policy head's typical closed-loop error scale
 #: (m, rad, m, m, 1/m; presence is never corrupted).
 NOISE_UNIT = (0.2, 0.03, 2.0, 0.3, 0.002, 0.0)
+#: RMS error of the shipped policy's state head in closed loop (d, mu, ds, d_obs: m, rad, m, m), measured on 50
+#: episodes of the tuning seed 2000 (``ds``, ``d_obs`` while the obstacle is in view): the filter's measurement std
+HEAD_STD = (0.25, 0.035, 2.5, 0.3)
+#: process noise of the filter per step for (s, d, mu, v, delta, d_obs) (m, m, rad, m/s, rad, m): the model is
+#: driven by the estimated curvature, whose error moves mu and d; chosen on the tuning seed 2000
+PROCESS_STD = (0.05, 0.02, 0.005, 0.01, 0.005, 0.01)
+ODOMETRY_STD = 1e-3             #: v (m/s) and delta (rad) are measured; a small std keeps the filter well posed
 
 
 class HeadEstimator:
@@ -59,3 +68,72 @@ class HeadEstimator:
 def noisy(level: float, seed: int = 0) -> NoisyEstimator:
     """True row inputs plus Gaussian noise of ``level`` x :data:`NOISE_UNIT` (seeded)."""
     return NoisyEstimator(ROW_INPUTS, std=float(level) * np.asarray(NOISE_UNIT), seed=seed)
+
+
+def relative_model():
+    """The layer model in the obstacle's frame plus its lateral offset: states ``(s, d, mu, v, delta, d_obs)``
+    with ``s = s_ego - s_obs = -ds`` (m) and ``d_obs' = 0``; controls ``(a, omega)``; parameter ``kappa``."""
+    import casadi as ca
+
+    from examples.vehicle.model import layer_model
+    from hocbf import ControlAffineSystem
+
+    system = layer_model()
+    d_obs = ca.SX.sym("d_obs")
+    states = [system.x[i] for i in range(system.n_states)] + [d_obs]
+    x_dot = ca.vertcat(system.x_dot, 0.0)
+    return ControlAffineSystem.from_dynamics(states, [system.u[i] for i in range(system.n_controls)], x_dot,
+                                             params=[system.theta[0]], name="vehicle_relative")
+
+
+class FilteredHead:
+    """The policy's state head fused with the applied controls and odometry by an EKF on :func:`relative_model`.
+
+    ``d``, ``mu`` are measured every step, ``ds`` and ``d_obs`` while the head sees an obstacle (a new one
+    restarts them), ``v`` and ``delta`` by odometry; the curvature and presence pass through from the head.
+    The reported ``std`` is the filter's posterior (``kappa``: 0.002 1/m, presence 0).
+
+    Parameters
+    ----------
+    head_std : array_like, shape (4,)
+        Measurement std of the head's ``d, mu, ds, d_obs`` (:data:`HEAD_STD`).
+    process_std : array_like, shape (6,)
+        :data:`PROCESS_STD`.
+    """
+
+    _COLUMNS = ("z_s", "net_d", "net_mu", "v", "delta", "net_d_obs", "a", "omega", "net_kappa", "net_present")
+
+    def __init__(self, head_std=HEAD_STD, process_std=PROCESS_STD):
+        std = np.asarray(head_std, dtype=float)
+        measured = {"s": "z_s", "d": "net_d", "mu": "net_mu", "v": "v", "delta": "delta", "d_obs": "net_d_obs"}
+        self._ekf = FilteredEstimator(
+            relative_model(), DT, measured, controls=["a", "omega"], process_std=process_std,
+            measurement_std=[std[2], std[0], std[1], ODOMETRY_STD, ODOMETRY_STD, std[3]], params=["net_kappa"],
+            available={"s": "net_present", "d_obs": "net_present"})
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The row inputs, :data:`~examples.vehicle.evaluation.vision.ROW_INPUTS`."""
+        return ROW_INPUTS
+
+    def __repr__(self) -> str:
+        return f"FilteredHead({self._ekf!r})"
+
+    def reset(self) -> None:
+        """Forget the filter's posterior."""
+        self._ekf.reset()
+
+    def __call__(self, observation: Observation) -> Estimate:
+        """Filter the head's columns; returns the row inputs (B, 6) with the posterior std."""
+        if not isinstance(observation, Observation):
+            raise ObservationError(f"observation must be a perception.Observation; got {type(observation).__name__}")
+        cols = observation.columns(self._COLUMNS[1:])
+        derived = Observation(state=np.column_stack([-observation.columns(["net_ds"])[:, 0], cols]),
+                              state_names=self._COLUMNS)
+        est = self._ekf(derived)
+        s, d, mu, _, _, d_obs = est.values.T
+        kappa, present = cols[:, -2], cols[:, -1]
+        values = np.column_stack([d, mu, -s, d_obs, kappa, present])
+        sd = est.std
+        std = np.column_stack([sd[:, 1], sd[:, 2], sd[:, 0], sd[:, 5], np.full_like(d, 0.002), np.zeros_like(d)])
+        return Estimate(ROW_INPUTS, values, std=std)

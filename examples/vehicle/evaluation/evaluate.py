@@ -1,4 +1,8 @@
-"""Closed-loop evaluation of the vision policies (paper Sec. V-C): crash rate, clearance, lane deviation.
+"""Closed-loop evaluation of the vision policies (paper Sec. V-C): crash rate, clearance, lane deviation, and
+the stricter metrics of :mod:`examples.vehicle.sim.metrics` (contact, success, both lane rules, intervals).
+
+A variant is an (estimator, policy) pair (:data:`VARIANT_SPECS`, :func:`make_estimator`), deployed with the
+rows of :data:`DEPLOYMENT`.
 
 Episodes run in lockstep batches (camera, network and QP batched) and in parallel over local processes
 (:func:`~examples.vehicle.sim.pool.process_pool`: they end when the evaluating process dies); every episode depends
@@ -17,16 +21,28 @@ from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.pool import process_pool
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant",
+__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "DEPLOYMENT", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS",
+           "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "make_estimator", "noisy_variant",
            "merge_results", "estimation_errors"]
 
-#: name -> (checkpoint key, policy variant, lane CBF at deployment)
+#: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`)
 VARIANT_SPECS = {
-    "no_dcbf": ("none", "none", False),
-    "dcbf": ("dcbf", "dcbf", True),
-    "dcbf_gt": ("dcbf", "dcbf_gt", True),
-    "dcbf_no_lane": ("dcbf", "dcbf", False),
+    "no_dcbf": ("none", "none", False, "head"),
+    "dcbf": ("dcbf", "dcbf", True, "head"),
+    "dcbf_filtered": ("dcbf", "dcbf", True, "filtered"),
+    "dcbf_gt": ("dcbf", "dcbf_gt", True, "truth"),
+    "dcbf_no_lane": ("dcbf", "dcbf", False, "head"),
 }
+TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
+FRESH_SEED = 3000       #: a scenario seed used for nothing before the final report
+NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estimators.NOISE_UNIT
+#: Deployment rows of every dCBF variant (:class:`~examples.vehicle.evaluation.vision.VisionController`): the
+#: paper's policy was trained with the 7.9 m disk shifted 5 m; with the footprint row beside it that disk steers
+#: too late (the ego stops behind the obstacle's corner), so the disk is widened to radius 33 m shifted 30 m
+#: (the same 3 m gap beside the obstacle, flatter ends). On 6 episodes x 120 steps of the tuning seed, ground
+#: truth passed 1 / 3 / 3 of 6 with (7.9, 5) / (23.1, 20) / (33, 30). The footprint row keeps 0.02 (barrier
+#: units) for the time between samples: without it the continuous-time minimum was -0.004 on 50 tuning episodes.
+DEPLOYMENT = {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02}
 #: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo`` for the shipped policies
 #: (:class:`~examples.vehicle.evaluation.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
 #: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
@@ -70,6 +86,38 @@ def estimation_errors(traj) -> EpisodeDiagnostics:
     return EpisodeDiagnostics(out, traj.extras["penalties"], truth[..., 2])
 
 
+def noisy_variant(level: float) -> str:
+    """Name of the noisy-estimator variant at ``level`` x NOISE_UNIT (:func:`make_estimator` key ``noisy:level``)."""
+    return f"dcbf_noisy_{level:g}"
+
+
+def make_estimator(key: str):
+    """The estimator of a variant: ``truth``, ``head``, ``filtered`` or ``noisy:LEVEL``; see
+    :mod:`examples.vehicle.evaluation.estimators`."""
+    from examples.vehicle.evaluation import estimators
+    from examples.vehicle.evaluation.vision import ROW_INPUTS
+    from perception import GroundTruthEstimator
+
+    if key == "truth":
+        return GroundTruthEstimator(ROW_INPUTS)
+    if key == "head":
+        return estimators.HeadEstimator()
+    if key == "filtered":
+        return estimators.FilteredHead()
+    if key.startswith("noisy:"):
+        return estimators.noisy(float(key.split(":", 1)[1]))
+    raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered or noisy:LEVEL")
+
+
+def _spec(name: str):
+    """``(checkpoint key, policy variant, lane CBF, estimator key)`` of a variant name (noisy ones included)."""
+    if name in VARIANT_SPECS:
+        return VARIANT_SPECS[name]
+    if name.startswith("dcbf_noisy_"):
+        return ("dcbf", "dcbf", True, "noisy:" + name[len("dcbf_noisy_"):])
+    raise ValueError(f"unknown variant {name!r}; choose from {list(VARIANT_SPECS)} or dcbf_noisy_LEVEL")
+
+
 def merge_results(parts: list[Results]) -> Results:
     """Concatenate per-episode arrays of several runs of the same controller (status counts add up)."""
     first = parts[0]
@@ -91,8 +139,11 @@ def _run_chunk(task):
     from examples.vehicle.learn.train import load_policy
     from examples.vehicle.sim.simulate import simulate
 
-    name, checkpoint, variant, lane_cbf, start, n, steps, seed, batch, lane_margin = task
-    controller = VisionController(load_policy(checkpoint, variant, lane_cbf), lane_margin=lane_margin, name=name)
+    name, checkpoint, start, n, steps, seed, batch, lane_margin = task
+    _, variant, lane_cbf, estimator = _spec(name)
+    margin = 0.0 if estimator == "truth" else lane_margin
+    controller = VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
+                                  lane_margin=margin, name=name, **DEPLOYMENT)
     results, diags = [], []
     for offset in range(0, n, batch):
         scenarios = sample_scenarios(min(batch, n - offset), seed, ScenarioConfig(), start=start + offset)
@@ -105,7 +156,7 @@ def _run_chunk(task):
 def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, seed: int = 1000,
                      workers: int = 2, batch: int = 50, progress: bool = True,
                      lane_margin: float = 0.0) -> tuple[Results, EpisodeDiagnostics]:
-    """Run ``episodes`` closed-loop episodes of variant ``name`` (see :data:`VARIANT_SPECS`).
+    """Run ``episodes`` closed-loop episodes of variant ``name`` (:data:`VARIANT_SPECS` or :func:`noisy_variant`).
 
     Parameters
     ----------
@@ -116,15 +167,14 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
     workers : int
         Local processes; each simulates lockstep batches of ``batch`` episodes.
     lane_margin : float
-        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`).
+        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`);
+        ground truth keeps the exact lanes.
     """
     from tqdm import tqdm
 
-    if name not in VARIANT_SPECS:
-        raise ValueError(f"unknown variant {name!r}; choose from {list(VARIANT_SPECS)}")
-    _, variant, lane = VARIANT_SPECS[name]
+    _, variant, lane, estimator = _spec(name)
     chunk = int(np.ceil(episodes / max(1, workers * 2)))
-    tasks = [(name, str(checkpoint), variant, lane, s, min(chunk, episodes - s), steps, seed, batch, lane_margin)
+    tasks = [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin)
              for s in range(0, episodes, chunk)]
     t0 = time.perf_counter()
     if workers <= 1:
@@ -133,7 +183,7 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
         with process_pool(workers) as pool:
             outs = list(tqdm(pool.map(_run_chunk, tasks), total=len(tasks), desc=name, disable=not progress))
     results = merge_results([o[0] for o in outs])
-    results = replace(results, wall_time=time.perf_counter() - t0, meta={"variant": variant, "lane_cbf": lane,
-                                                                         "workers": workers, "seed": seed,
-                                                                         "lane_margin": lane_margin})
+    meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers, "seed": seed,
+            "lane_margin": 0.0 if estimator == "truth" else lane_margin, "deployment": DEPLOYMENT}
+    results = replace(results, wall_time=time.perf_counter() - t0, meta=meta)
     return results, EpisodeDiagnostics.concat([o[1] for o in outs])

@@ -13,7 +13,13 @@ from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
 from examples.vehicle.constants import DISK_RADIUS, RECORDED_PACKAGES
 from examples.vehicle.evaluation import figures
-from examples.vehicle.evaluation.evaluate import PAPER_TABLE_1, VARIANT_SPECS, evaluate_variant
+from examples.vehicle.evaluation.evaluate import (
+    DEPLOYMENT,
+    PAPER_TABLE_1,
+    VARIANT_SPECS,
+    evaluate_variant,
+    make_estimator,
+)
 from examples.vehicle.evaluation.vision import VisionController
 from examples.vehicle.learn.train import load_policy
 from examples.vehicle.model import disk_centre
@@ -24,8 +30,7 @@ from examples.vehicle.sim.scenarios import sample_scenarios
 from examples.vehicle.sim.simulate import simulate
 from hocbf._provenance import markdown_lines, run_info
 
-__all__ = ["format_paper_table", "format_number", "evaluate_all"]
-
+__all__ = ["format_paper_table", "format_strict_table", "format_number", "evaluate_all"]
 
 
 def format_paper_table(summaries: dict) -> str:
@@ -38,6 +43,24 @@ def format_paper_table(summaries: dict) -> str:
                      f"{format_number(paper[0], '{:.2f}')} | {format_number(s['min_clearance_mean_m'])} | "
                      f"{format_number(paper[1], '{:.2f}')} | {format_number(s['p_lane_deviation'])} | "
                      f"{s['collisions']} | {s['off_lane']} |")
+    return "\n".join(lines)
+
+
+def _rate(s: dict, key: str) -> str:
+    lo, hi = s[f"{key}_ci"]
+    return f"{s[key]:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def format_strict_table(summaries: dict) -> str:
+    """Markdown table of the stricter metrics, each rate with its Wilson 95 % interval ``[lo, hi]``."""
+    lines = ["| variant | episodes | crash (\\|d\\| >= 2) | crash (d >= 2, reference) | contact | success | "
+             "mean progress (m) | relaxed QPs | min barrier (footprint, continuous) | min lane barrier (m) |",
+             "|---|---:|---|---|---|---|---:|---|---:|---:|"]
+    for name, s in summaries.items():
+        lines.append(f"| {name} | {s['episodes']} | {_rate(s, 'crash_rate')} | {_rate(s, 'crash_rate_one_sided')} | "
+                     f"{_rate(s, 'contact_rate')} | {_rate(s, 'success_rate')} | {s['mean_progress_m']:.1f} | "
+                     f"{_rate(s, 'relaxed_fraction')} | {format_number(s['min_footprint_barrier_ct'], '{:.4f}')} | "
+                     f"{format_number(s['min_lane_barrier_ct_m'])} |")
     return "\n".join(lines)
 
 
@@ -54,7 +77,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     """
     checkpoints = Path(checkpoints)
     for name in variants:                           # every checkpoint is usable before any work starts
-        key, variant, lane = VARIANT_SPECS[name]
+        key, variant, lane, _ = VARIANT_SPECS[name]
         ckpt = checkpoints / f"policy_{key}.pt"
         if not ckpt.exists():
             raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
@@ -70,9 +93,11 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     summaries = {n: r.summary() for n, r in results.items()}
     print(format_table(list(results.values())))
     table = format_paper_table(summaries)
+    strict = format_strict_table(summaries)
     print(table)
+    print(strict)
     payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
-               "lane_margin_m": lane_margin, "variants": summaries}
+               "lane_margin_m": lane_margin, "deployment": DEPLOYMENT, "variants": summaries}
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),
              figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
@@ -81,8 +106,10 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
              f"- wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)",
-             f"- lane margin on estimated states: {lane_margin} m", "",
+             f"- lane margin on estimated states: {lane_margin} m; deployment rows: {DEPLOYMENT}", "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
+             "Stricter metrics (Wilson 95 % intervals; contact and barriers checked every 1 ms between samples):",
+             "", strict, "",
              *[f"- `{p.name}`" for p in paths]]
     (out / "RESULTS.md").write_text("\n".join(notes) + "\n")
     return payload
@@ -93,9 +120,10 @@ def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float
     shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
     trajs = {}
     for name in shown:
-        key, variant, lane = VARIANT_SPECS[name]
+        key, variant, lane, estimator = VARIANT_SPECS[name]
         controller = VisionController(load_policy(Path(checkpoints) / f"policy_{key}.pt", variant, lane),
-                                      lane_margin=lane_margin, name=name)
+                                      make_estimator(estimator), name=name, **DEPLOYMENT,
+                                      lane_margin=0.0 if estimator == "truth" else lane_margin)
         trajs[name] = simulate(sample_scenarios(10, seed + 1), controller, steps=steps)
     paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
     main = trajs.get("dcbf", next(iter(trajs.values())))

@@ -22,7 +22,7 @@ import torch
 
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
-from examples.vehicle.constants import DISK_SHIFT, LANE_THRESHOLD, U_MAX, U_MIN
+from examples.vehicle.constants import DISK_RADIUS, DISK_SHIFT, LANE_THRESHOLD, PARK_GAP, U_MAX, U_MIN
 from examples.vehicle.data.labels import PRESENT_WINDOW, nearest_obstacle
 from examples.vehicle.learn.policy import PARKED_D, DrivingPolicy
 from examples.vehicle.model import OBSTACLE_SHAPES, driving_constraints, layer_model
@@ -55,24 +55,27 @@ def true_fields(scenarios, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def row_inputs(estimate: np.ndarray, v: np.ndarray, delta: np.ndarray, penalties: np.ndarray,
-               obstacle: str = "footprint") -> tuple[np.ndarray, np.ndarray]:
-    """The deployment rows' inputs ``x = (0, d, mu, v, delta)`` (A, 5) and ``theta = (kappa, s_o, d_o, p1, p2)``.
+               obstacle: str = "both", disk_shift: float = DISK_SHIFT,
+               parked_disk: float = PARKED_D) -> tuple[np.ndarray, np.ndarray]:
+    """The deployment rows' inputs ``x = (0, d, mu, v, delta)`` (A, 5) and their parameters ``theta``.
 
     ``estimate`` (A, 6) holds :data:`ROW_INPUTS` (``present`` > 0.5 means an obstacle is in view), ``v``,
-    ``delta`` (A,) the measured speed and steering, ``penalties`` (A, 2) the policy's. The obstacle centre is
-    the estimated one for the footprint row, the off-centre disk centre for the disk; an absent obstacle's row is
-    parked far beside the road (footprint) or beside the ego (disk, where it acts as lane keeping).
+    ``delta`` (A,) the measured speed and steering, ``penalties`` (A, 2) the policy's (shared by the obstacle
+    rows). ``theta`` is ``(kappa, s_o, d_c, p1, p2)`` for one obstacle row and ``(kappa, s_o, d_c, p1, p2, s_o,
+    d_o, p1, p2)`` for ``"both"`` (disk, then footprint): the footprint row is centred on the estimated
+    obstacle, the disk on its off-centre point (``disk_shift`` m outwards). An absent obstacle's rows are parked
+    far beside the road (footprint) or beside the ego (disk at ``parked_disk`` m, where it acts as lane keeping).
     """
     d, mu, ds, d_obs, kappa, present = estimate.T
     present = present > 0.5
     x = np.column_stack([np.zeros_like(d), d, mu, v, delta])
-    if obstacle == "footprint":
-        centre, parked = d_obs, PARKED_FOOTPRINT_D
-    else:
-        centre, parked = d_obs + np.where(d_obs >= 0, 1.0, -1.0) * DISK_SHIFT, PARKED_D
-    theta = np.column_stack([kappa, np.where(present, ds, 0.0), np.where(present, centre, parked),
-                             penalties[:, 0], penalties[:, 1]])
-    return x, theta
+    s_o = np.where(present, ds, 0.0)
+    disk = np.where(present, d_obs + np.where(d_obs >= 0, 1.0, -1.0) * disk_shift, parked_disk)
+    foot = np.where(present, d_obs, PARKED_FOOTPRINT_D)
+    p1, p2 = penalties[:, 0], penalties[:, 1]
+    blocks = {"disk": [s_o, disk, p1, p2], "footprint": [s_o, foot, p1, p2],
+              "both": [s_o, disk, p1, p2, s_o, foot, p1, p2]}
+    return x, np.column_stack([kappa, *blocks[obstacle]])
 
 
 class VisionController:
@@ -94,13 +97,19 @@ class VisionController:
     lane_margin : float
         Tighten the lane rows to ``|d| <= LANE_THRESHOLD - lane_margin`` (m): a margin for the estimation error
         of ``d``. Applied whatever the estimator (0 for ground truth).
-    obstacle : {"footprint", "disk"}
-        The obstacle row (:func:`examples.vehicle.model.driving_constraints`).
+    obstacle : {"both", "footprint", "disk"}
+        The obstacle rows (:func:`examples.vehicle.model.driving_constraints`): by default the paper's disk,
+        which steers, and the footprint row, which guarantees that the boxes never overlap.
+    disk : (float, float)
+        Radius and outward shift of the disk row (m); default the paper's 7.9 m and 5 m.
+    footprint_offset : float
+        Sampled-data margin of the footprint row (:func:`examples.vehicle.model.footprint_barrier`).
     name : str
     """
 
     def __init__(self, policy: DrivingPolicy, estimator: Estimator | None = None, camera: Camera | None = None,
-                 feasibility: bool = True, lane_margin: float = 0.0, obstacle: str = "footprint",
+                 feasibility: bool = True, lane_margin: float = 0.0, obstacle: str = "both",
+                 disk: tuple[float, float] = (DISK_RADIUS, DISK_SHIFT), footprint_offset: float = 0.0,
                  name: str | None = None):
         from examples.vehicle.evaluation.estimators import HeadEstimator
         from hocbf.qp import Status
@@ -122,8 +131,10 @@ class VisionController:
         self.status_names = {int(s): s.name.lower() for s in Status}
         self.lane_margin = float(lane_margin) if policy.lane_cbf else 0.0
         self.obstacle = obstacle
+        self.disk = (float(disk[0]), float(disk[1]))
         rows = driving_constraints(n_obstacles=1, lane_keeping=policy.lane_cbf, obstacle=obstacle,
-                                   lane_threshold=LANE_THRESHOLD - self.lane_margin)
+                                   radius=self.disk[0], lane_threshold=LANE_THRESHOLD - self.lane_margin,
+                                   footprint_offset=footprint_offset)
         self.constraints = _with_feasibility(rows) if feasibility else rows
         self._rows = self.constraints.evaluator("numpy")
         self._state = None
@@ -183,7 +194,9 @@ class VisionController:
     def _deploy(self, x, estimate, u_ref, penalties):
         from hocbf.qp import solve_qp_numpy
 
-        layer_x, theta = row_inputs(estimate, x[:, 3], x[:, 4], penalties, self.obstacle)
+        radius, shift = self.disk
+        layer_x, theta = row_inputs(estimate, x[:, 3], x[:, 4], penalties, self.obstacle, shift,
+                                    LANE_THRESHOLD + PARK_GAP + radius)
         rows = self._rows(layer_x, theta)
         A, c = rows["A"], rows["c"]
         res = solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")
