@@ -1,0 +1,74 @@
+"""The vehicle's estimators and deployment inputs: the policy-head estimator, the EKF on the vehicle model (it
+beats the raw per-frame measurements it fuses), the rows' parameters, and the controller's estimator check."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from examples.vehicle.constants import DISK_SHIFT  # noqa: E402
+from examples.vehicle.evaluation.estimators import HEAD_STD, FilteredHead, HeadEstimator, relative_model  # noqa: E402
+from examples.vehicle.evaluation.vision import OBSERVED, PARKED_FOOTPRINT_D, ROW_INPUTS, row_inputs  # noqa: E402
+from perception import NoisyEstimator, Observation  # noqa: E402
+
+
+def _observed(**columns):
+    B = len(next(iter(columns.values())))
+    state = np.zeros((B, len(OBSERVED)))
+    for name, value in columns.items():
+        state[:, OBSERVED.index(name)] = value
+    return Observation(state=state, state_names=OBSERVED)
+
+
+def test_head_estimator_reads_the_policy_head_columns():
+    obs = _observed(d=[9.0], net_d=[0.4], net_mu=[0.1], net_ds=[12.0], net_d_obs=[1.2], net_kappa=[0.01],
+                    net_present=[1.0])
+    est = HeadEstimator(std=[0.2, 0.03, 2.0, 0.3, 0.002, 0.0])(obs)
+    assert est.names == ROW_INPUTS
+    np.testing.assert_allclose(est.values, [[0.4, 0.1, 12.0, 1.2, 0.01, 1.0]])
+    np.testing.assert_allclose(est.std[0, :2], [0.2, 0.03])
+
+
+def test_filtered_head_beats_the_raw_head_on_model_trajectories():
+    """200 episodes x 40 steps of the relative model under random held controls; the head's measurements are
+    truth plus white noise of HEAD_STD. The EKF's RMS error of d, mu and ds is below the raw measurements'."""
+    rng = np.random.default_rng(0)
+    system, B, T, dt = relative_model(), 200, 40, 0.1
+    x = np.column_stack([rng.uniform(-25, -15, B), rng.uniform(-1, 1, B), rng.uniform(-0.1, 0.1, B),
+                         rng.uniform(5, 7, B), np.zeros(B), rng.uniform(1, 1.5, B)])
+    kappa = rng.uniform(-0.02, 0.02, B)
+    filt, raw_err, filt_err = FilteredHead(), [], []
+    u = np.zeros((B, 2))
+    for t in range(T):
+        noise = rng.normal(size=(B, 4)) * HEAD_STD
+        z = {"net_d": x[:, 1] + noise[:, 0], "net_mu": x[:, 2] + noise[:, 1], "net_ds": -x[:, 0] + noise[:, 2],
+             "net_d_obs": x[:, 5] + noise[:, 3]}
+        est = filt(_observed(**z, v=x[:, 3], delta=x[:, 4], a=u[:, 0], omega=u[:, 1], net_kappa=kappa,
+                             net_present=np.ones(B)))
+        truth = np.column_stack([x[:, 1], x[:, 2], -x[:, 0]])
+        if t >= 10:
+            raw_err.append(np.column_stack([z["net_d"], z["net_mu"], z["net_ds"]]) - truth)
+            filt_err.append(est.values[:, :3] - truth)
+        u = np.column_stack([rng.uniform(-1, 1, B), rng.uniform(-0.2, 0.2, B)])
+        x = np.stack([system.step(x[b], u[b], dt, [kappa[b]]) for b in range(B)])
+    raw = np.sqrt(np.mean(np.concatenate(raw_err) ** 2, axis=0))
+    filtered = np.sqrt(np.mean(np.concatenate(filt_err) ** 2, axis=0))
+    assert np.all(filtered < 0.7 * raw), (filtered, raw)
+
+
+def test_row_inputs_centres_and_parks_the_obstacle_rows():
+    est = np.array([[0.5, 0.1, 12.0, 1.2, 0.01, 1.0], [0.0, 0.0, 30.0, -1.1, 0.0, 0.0]])
+    x, theta = row_inputs(est, np.array([6.0, 5.0]), np.array([0.0, 0.1]), np.array([[1.0, 2.0], [3.0, 4.0]]))
+    np.testing.assert_allclose(x[:, 0], 0.0)
+    np.testing.assert_allclose(theta[0], [0.01, 12.0, 1.2 + DISK_SHIFT, 1.0, 2.0, 12.0, 1.2, 1.0, 2.0])
+    assert theta[1, 1] == 0.0 and theta[1, 6] == PARKED_FOOTPRINT_D       # absent: parked rows
+    _, foot = row_inputs(est, np.array([6.0, 5.0]), np.zeros(2), np.ones((2, 2)), obstacle="footprint")
+    assert foot.shape == (2, 5) and foot[0, 2] == 1.2
+
+
+def test_controller_refuses_an_estimator_of_other_quantities():
+    from examples.vehicle.evaluation.vision import VisionController
+    from examples.vehicle.learn.policy import DrivingPolicy
+
+    with pytest.raises(TypeError, match="estimator must be a perception.Estimator estimating"):
+        VisionController(DrivingPolicy("dcbf"), NoisyEstimator(["d", "mu"]), feasibility=False)
