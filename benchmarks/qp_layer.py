@@ -1,4 +1,4 @@
-"""Differentiable QP layer benchmark: hocbf.qp vs qpth, cvxpylayers and proxsuite's QPLayer.
+"""Differentiable QP layer benchmark: hocbf.qp vs qpth, cvxpylayers, proxsuite's QPLayer and ABNet's eBQP.
 
 Forward + backward of ``min 1/2 u^T H u + F^T u s.t. G u <= h`` in float64 on CPU, on the same random
 feasible instances for every solver: median wall time, ratio to hocbf, max error against a tight Clarabel
@@ -8,7 +8,9 @@ whether infeasible instances are flagged.
 Run from the repository root: ``python -m benchmarks.qp_layer`` (full, ~10 min on 2 cores) or ``--quick``;
 ``--out docs/results/benchmarks/QP_LAYER_RESULTS.md`` writes Markdown.
 Peers that are not installed are skipped (``pip install qpth cvxpylayers proxsuite``; qpth pins numpy<2 in its
-metadata but runs with numpy 2: install it with ``--no-deps``).
+metadata but runs with numpy 2: install it with ``--no-deps``). ``ebqp`` is ABNet's closed-form solution of a
+two-row QP with ``H = I`` (its eBQP method), written here in torch; it runs only in the cells it covers
+(2 controls, 2 rows, ``--hessian identity``).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import torch
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.qp import Status, solve_qp
 
-SIZES = ((2, 3), (2, 6), (2, 8), (4, 8), (10, 20))
+SIZES = ((2, 3), (2, 6), (2, 8), (4, 8), (6, 12), (10, 20))
 BATCHES = (1, 4, 16, 64, 256, 1024, 4096, 16384, 65536)
 QUICK_SIZES = ((2, 3), (2, 8), (10, 20))
 QUICK_BATCHES = (1, 64, 1024)
@@ -78,6 +80,10 @@ class Solver:
     name = "?"
     grads_H = True
     module = ""  # the peer's import; available() reports why it is missing
+
+    def covers(self, q: int, m: int, hessian: str) -> bool:
+        """Whether the solver handles ``q`` controls, ``m`` rows and this Hessian kind."""
+        return True
 
     def available(self) -> str | None:
         if not self.module:
@@ -154,7 +160,36 @@ class Proxsuite(Solver):
         return QPFunction()(H, F, e, e, G, lower, h)[0]
 
 
-PEERS: dict[str, Callable[[], Solver]] = {"qpth": Qpth, "cvxpylayers": Cvxpylayers, "proxsuite": Proxsuite}
+class Ebqp(Solver):
+    """ABNet's eBQP: ``min 1/2 ||u - u_ref||^2`` under two rows in closed form, case by case (``H = I``).
+
+    The unconstrained point if both rows hold; else the projection onto a violated row if it satisfies the other;
+    else the vertex of the two rows. Differentiable through torch autograd; it has no infeasibility flag and
+    assumes the two rows are not parallel.
+    """
+
+    name = "ebqp"
+    grads_H = False  # H = I is assumed, not read
+
+    def covers(self, q, m, hessian):
+        return q == 2 and m == 2 and hessian == "identity"
+
+    def run(self, H, F, G, h):
+        u0 = -F
+        g1, g2, h1, h2 = G[:, 0], G[:, 1], h[:, 0], h[:, 1]
+        s1, s2 = (g1 * u0).sum(-1) - h1, (g2 * u0).sum(-1) - h2
+        u1 = u0 - (s1 / (g1 * g1).sum(-1)).unsqueeze(-1) * g1  # on row 1
+        u2 = u0 - (s2 / (g2 * g2).sum(-1)).unsqueeze(-1) * g2  # on row 2
+        det = g1[:, 0] * g2[:, 1] - g1[:, 1] * g2[:, 0]
+        vertex = torch.stack(((h1 * g2[:, 1] - h2 * g1[:, 1]) / det, (g1[:, 0] * h2 - g2[:, 0] * h1) / det), -1)
+        free = ((s1 <= 0) & (s2 <= 0)).unsqueeze(-1)
+        on1 = ((s1 > 0) & ((g2 * u1).sum(-1) <= h2)).unsqueeze(-1)
+        on2 = ((s2 > 0) & ((g1 * u2).sum(-1) <= h1)).unsqueeze(-1)
+        return torch.where(free, u0, torch.where(on1, u1, torch.where(on2, u2, vertex)))
+
+
+PEERS: dict[str, Callable[[], Solver]] = {"qpth": Qpth, "cvxpylayers": Cvxpylayers, "proxsuite": Proxsuite,
+                                          "ebqp": Ebqp}
 
 
 # --------------------------------------------------------------------------------------------- references
@@ -270,7 +305,7 @@ def run(args) -> dict:
             outputs: dict[str, tuple] = {}
             for s in solvers:  # each solver's repeats back to back (warm caches), first one a warm-up
                 for rep in range(reps + 1):
-                    if s.name in stopped:
+                    if s.name in stopped or not s.covers(q, m, args.hessian):
                         break
                     try:
                         t, u, grads = forward_backward(s, H, F, G, h, w)
@@ -323,7 +358,8 @@ def run(args) -> dict:
         H, F, G, h, bad = make_infeasible(q, m, 16, seed=args.seed + 7, hessian=args.hessian)
         inf = {}
         for s in solvers:
-            inf[s.name] = infeasible_behaviour(s, H, F, G, h, bad)
+            if s.covers(q, m, args.hessian):
+                inf[s.name] = infeasible_behaviour(s, H, F, G, h, bad)
         results["infeasible"][(q, m)] = inf
     results["elapsed"] = time.perf_counter() - start
     return results
@@ -354,17 +390,39 @@ def _fmt_ms(x):
     return "—" if x is None else (f"{x * 1e3:.3g}" if x < 1 else f"{x * 1e3:,.0f}")
 
 
+def _slower(rows, peer: str) -> str:
+    """Whether hocbf is faster than ``peer`` in every cell where both ran, and the smallest ratio."""
+    rows = [r for r in rows if r.get("hocbf") and r.get(peer)]
+    if not rows:
+        return "not measured"
+    worst = min(rows, key=lambda r: r[peer] / r["hocbf"])
+    slower = [f"{r['size']} batch {r['batch']}" for r in rows if r[peer] < r["hocbf"]]
+    verdict = "yes" if not slower else f"no, {len(slower)} of {len(rows)} cells ({'; '.join(slower)})"
+    return f"{verdict}; smallest ratio {worst[peer] / worst['hocbf']:.2f}x at {worst['size']} batch {worst['batch']}"
+
+
 def goals(results: dict) -> list[str]:
-    """The goal lines: qpth ratio at batch 1024 for 2 controls, slowest cell against qpth, accuracy, NaN."""
-    rows = [r for r in results["timing"] if r.get("hocbf") and r.get("qpth")]
-    at_1024 = [f"{r['qpth'] / r['hocbf']:.1f}x {r['size']}" for r in rows if r["size"][0] == 2 and r["batch"] == 1024]
-    worst = min(rows, key=lambda r: r["qpth"] / r["hocbf"], default=None)
+    """The goal lines: qpth ratios at batch 1024 and at batch 1 and 64, proxsuite and eBQP in every cell, the
+    two-control cost at batch 1 and per instance at the largest batch, accuracy, NaN, infeasibility."""
+    rows = [r for r in results["timing"] if r.get("hocbf")]
+    lines = []
+    for label, wide in (("2 controls", False), ("4-10 controls", True)):
+        sub = [r for r in rows if (r["size"][0] > 3) == wide]
+        if not sub:
+            continue
+        at_1024 = [f"{r['qpth'] / r['hocbf']:.1f}x {r['size']}" for r in sub if r["batch"] == 1024 and r.get("qpth")]
+        small = [r for r in sub if r["batch"] in (1, 64)]
+        lines.append(f"- {label}: >= 30x faster than qpth at batch 1024: {', '.join(at_1024) or 'not measured'}")
+        lines.append(f"- {label}: faster than qpth at batch 1 and 64: {_slower(small, 'qpth')}")
+        lines.append(f"- {label}: faster than proxsuite in every cell: {_slower(sub, 'proxsuite')}")
+        if not wide:
+            lines.append(f"- {label}: faster than eBQP in every cell: {_slower(sub, 'ebqp')}")
+            one = [f"{r['hocbf'] * 1e3:.3f} ms {r['size']}" for r in sub if r["batch"] == 1]
+            big = max((r["batch"] for r in sub), default=0)
+            per = [f"{r['hocbf'] / big * 1e9:.0f} ns {r['size']}" for r in sub if r["batch"] == big]
+            lines.append(f"- {label}: batch 1 (<= 0.1 ms): {', '.join(one) or 'not measured'}; per instance at "
+                         f"batch {big} (<= 150 ns): {', '.join(per) or 'not measured'}")
     acc = [a["hocbf"] for a in results["accuracy"].values() if a["hocbf"]["checked"]]
-    lines = [f"- >= 30x faster than qpth at batch 1024, 2 controls: {', '.join(at_1024) or 'not measured'}"]
-    if worst is not None:
-        slower = [r for r in rows if r["qpth"] < r["hocbf"]]
-        lines.append(f"- faster than qpth in every cell: {'yes' if not slower else f'no, {len(slower)} cells'}; "
-                     f"smallest ratio {worst['qpth'] / worst['hocbf']:.1f}x at {worst['size']} batch {worst['batch']}")
     if acc:
         lines.append(f"- max error vs the reference <= 1e-8: {max(a['err'] for a in acc):.1e}; gradient vs central "
                      f"differences {max(a['grad'] for a in acc):.1e}; NaN {sum(a['nan'] for a in acc)}")
@@ -391,7 +449,7 @@ def _table(rows, names) -> list[str]:
 
 
 def markdown(results: dict, args, command: str) -> str:
-    names = ["hocbf"] + [n for n in ("qpth", "cvxpylayers", "proxsuite") if n in args.peers.split(",")
+    names = ["hocbf"] + [n for n in ("qpth", "cvxpylayers", "proxsuite", "ebqp") if n in args.peers.split(",")
                          and n not in results["skipped"]]
     lines = [
         "# QP layer benchmark (forward + backward, float64, CPU)" + (", H = I" if args.hessian == "identity" else ""),
@@ -446,7 +504,7 @@ def main(argv=None) -> int:
     parser.add_argument("--quick", action="store_true", help="few sizes and batches (about a minute)")
     parser.add_argument("--sizes", default="", help="e.g. 2x3,2x8 (controls x rows)")
     parser.add_argument("--batches", default="", help="e.g. 1,64,1024")
-    parser.add_argument("--peers", default="qpth,cvxpylayers,proxsuite")
+    parser.add_argument("--peers", default="qpth,cvxpylayers,proxsuite,ebqp")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads (the 2 cores are shared)")
     parser.add_argument("--cell-budget", type=float, default=20.0, help="seconds per (size, solver) before "
