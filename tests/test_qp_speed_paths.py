@@ -1,0 +1,133 @@
+"""The fast path of solve_qp (contiguous CPU float64 tensors, compiled kernels) against the validating path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_qp_reference import random_spd
+
+import hocbf.qp._general_c as general_c
+import hocbf.qp.solve as solve_module
+from hocbf.errors import InfeasibleQPError, NonFiniteInputError
+from hocbf.qp import Status, solve_qp
+
+pytestmark = pytest.mark.skipif(general_c._library() is None, reason="no C compiler: the kernels are not built")
+D = torch.float64
+TOL = 1e3 * torch.finfo(D).eps
+
+
+def _problem(rng, B, q, m, batched_rows=True):
+    H = torch.tensor(np.stack([random_spd(rng, q, 100.0) for _ in range(B)]))
+    F = torch.tensor(3 * rng.standard_normal((B, q)))
+    shape = (B, m) if batched_rows else (m,)
+    G = torch.tensor(rng.standard_normal((*shape, q)))
+    h = torch.tensor(rng.random(shape))
+    return H, F, G, h
+
+
+def _both(monkeypatch, *args, **kw):
+    """solve_qp through the fast path (asserted taken) and through the validating path, with gradients."""
+    out = []
+    for fast in (True, False):
+        with monkeypatch.context() as mp:
+            calls: list[bool] = []
+
+            def spy(*a, fast=fast, calls=calls, original=solve_module._fast_path, **k):
+                res = original(*a, **k) if fast else None
+                calls.append(res is not None)
+                return res
+
+            mp.setattr(solve_module, "_fast_path", spy)
+            leaves = [None if a is None else a.detach().clone().requires_grad_(True) for a in args]
+            res = solve_qp(*leaves, **kw)
+            w = torch.linspace(-1.0, 2.0, res.u.numel(), dtype=D).reshape(res.u.shape)
+            (res.u * w).sum().backward()
+            assert calls == [fast]
+            out.append((res, [None if a is None else a.grad for a in leaves]))
+    return out
+
+
+@pytest.mark.parametrize("q", [2, 4, 7])
+@pytest.mark.parametrize("batched_rows", [True, False])
+def test_fast_path_returns_what_the_validating_path_returns(monkeypatch, q, batched_rows):
+    rng = np.random.default_rng(q + 10 * batched_rows)
+    H, F, G, h = _problem(rng, 50, q, 2 * q + 1, batched_rows)
+    (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h)
+    assert torch.equal(fast.status, slow.status) and (fast.status == Status.OPTIMAL).all()
+    for a, b in zip(fast, slow):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (a - b).abs().max() < 1e-12
+    for a, b in zip(g_fast, g_slow):
+        assert a.shape == b.shape and (a - b).abs().max() < 1e-10
+
+
+@pytest.mark.parametrize("q", [2, 5])
+def test_fast_path_keeps_unbatched_shapes_and_the_identity_hessian(monkeypatch, q):
+    rng = np.random.default_rng(q)
+    F, G, h = torch.tensor(rng.standard_normal(q)), torch.tensor(rng.standard_normal((3, q))), torch.ones(3, dtype=D)
+    (fast, g_fast), (slow, g_slow) = _both(monkeypatch, None, F, G, h)
+    assert fast.u.shape == (q,) and fast.active.shape == (3,) and fast.status.shape == ()
+    assert (fast.u - slow.u).abs().max() < 1e-13 and torch.equal(fast.active, slow.active)
+    assert all((a - b).abs().max() < 1e-12 for a, b in zip(g_fast[1:], g_slow[1:]))
+
+
+@pytest.mark.parametrize("q", [2, 4])
+@pytest.mark.parametrize("name, bad, message", [
+    ("F", float("nan"), "F contains NaN"),
+    ("G", float("inf"), "G contains infinite entries; only h (+inf: absent row), lo (-inf) and hi (+inf) may"),
+    ("h", float("-inf"), "h contains -inf; use +inf for an absent row"),
+    ("H", float("nan"), "H contains NaN"),
+])
+def test_non_finite_inputs_leave_the_fast_path_and_are_reported(q, name, bad, message):
+    rng = np.random.default_rng(1)
+    args = dict(zip("HFGh", _problem(rng, 4, q, 3)))
+    args[name].view(-1)[5] = bad
+    with pytest.raises(NonFiniteInputError) as info:
+        solve_qp(args["H"], args["F"], args["G"], args["h"])
+    assert str(info.value) == message
+
+
+def test_infeasible_instances_leave_the_fast_path_and_follow_the_mode(monkeypatch):
+    rng = np.random.default_rng(2)
+    H, F, G, h = _problem(rng, 6, 4, 5)
+    G[3, 1], h[3, :2] = -G[3, 0], -1.0
+    with pytest.raises(InfeasibleQPError, match=r"indices \[3\]"):
+        solve_qp(H, F, G, h)
+    flagged = solve_qp(H, F, G, h, infeasible="flag")
+    relaxed = solve_qp(H, F, G, h, infeasible="relax")
+    assert flagged.status.tolist() == [0, 0, 0, int(Status.INFEASIBLE), 0, 0]
+    assert int(relaxed.status[3]) == Status.RELAXED and float(relaxed.slack[3].max()) > 0.5
+
+
+def test_final_check_in_c_matches_the_torch_one():
+    # points moved off the optimum by amounts around the tolerance: the C check and _verified demote the same ones
+    rng = np.random.default_rng(7)
+    for q, m, identity in ((2, 3, True), (5, 9, False)):
+        H, F, G, h = _problem(rng, 400, q, m)
+        H = torch.eye(q, dtype=D).unsqueeze(0) if identity else H
+        u = solve_qp(H, F, G, h).u
+        scale = torch.logspace(-16, -8, 400, dtype=D).unsqueeze(-1)
+        u = u + scale * torch.tensor(rng.standard_normal((400, q)))
+        h[::37, 0] = float("inf")  # absent rows are skipped by both
+        status = torch.zeros(400, dtype=torch.long)
+        status[::50] = int(Status.INFEASIBLE)  # only OPTIMAL instances are checked
+        ours, others = general_c.verified_c(status, u, None if identity else H, F, G, h, TOL)
+        torch_check = solve_module._verified(status, u, H, F, G, h, TOL)
+        assert torch.equal(ours, torch_check)
+        assert 50 < others < 390 and others == int((ours != Status.OPTIMAL).sum())
+
+
+def test_inputs_check_in_c():
+    F, G, h = torch.zeros(2, 3, dtype=D), torch.zeros(1, 4, 3, dtype=D), torch.zeros(1, 4, dtype=D)
+    assert general_c.clean_c(None, F, G, h)
+    h[0, 1] = float("inf")
+    assert general_c.clean_c(None, F, G, h)  # +inf: an absent row
+    for t, bad in ((h, float("-inf")), (h, float("nan")), (G, float("inf")), (F, float("nan"))):
+        keep = t.view(-1)[0].item()
+        t.view(-1)[0] = bad
+        assert not general_c.clean_c(None, F, G, h)
+        t.view(-1)[0] = keep
+    H = torch.eye(3, dtype=D).unsqueeze(0)
+    H[0, 2, 2] = float("inf")
+    assert not general_c.clean_c(H, F, G, h)
