@@ -12,7 +12,7 @@ import numpy as np
 from hocbf import _symbols as sym
 from hocbf.classk import ClassK, linear
 from hocbf.errors import RelativeDegreeError, ShapeError
-from hocbf.lie import RelativeDegree, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.lie import RelativeDegree, check_time, lie_f, lie_f_power, lie_g, relative_degree
 from hocbf.row import Row
 from hocbf.system import ControlAffineSystem
 
@@ -65,6 +65,12 @@ class HOCBF(Row):
         Extra symbols used in ``barrier`` that are not system parameters (obstacle position, radius...).
     name : str
         Name of the row and prefix of generated penalty parameters.
+    time : casadi.SX, optional
+        The clock symbol ``t`` (s) of a time-varying barrier ``b(x, t, theta)`` (a moving obstacle, a time
+        window). Every ``psi_i`` then uses the total derivative ``psi' = (dpsi/dx) f + dpsi/dt``, and ``t`` is
+        a parameter of the row under its own name (given at evaluation time like any other, e.g.
+        ``params={"t": 1.5}`` in :meth:`hocbf.SafetyFilter.filter` and the layer). It may also be a system
+        parameter, for dynamics ``f(x, t)``, ``g(x, t)``.
 
     Examples
     --------
@@ -80,18 +86,22 @@ class HOCBF(Row):
     kind = "barrier"
 
     def __init__(self, system: ControlAffineSystem, barrier, class_k: ClassK | Sequence[ClassK] | None = None,
-                 penalties: PenaltyLike | Sequence[PenaltyLike] = 1.0, params=None, name: str = "b"):
+                 penalties: PenaltyLike | Sequence[PenaltyLike] = 1.0, params=None, name: str = "b", time=None):
         super().__init__(system, name)
+        self._time = check_time(time, system)
         self._b = ca.SX(barrier)
         if self._b.shape != (1, 1):
             raise ShapeError(f"barrier {self._name!r} must be a scalar expression, got shape {self._b.shape}")
         self._extra, extra_names = sym.as_symbols(params, f"params of barrier {self._name!r}")
+        clock = self._time is not None and self._time.name() not in system.param_names + extra_names
+        if clock:
+            self._extra, extra_names = ca.vertcat(self._extra, self._time), extra_names + (self._time.name(),)
         sym.check_depends_only_on(
             self._b, system.state_names + system.param_names + extra_names, f"barrier {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",
         )
         try:
-            self._rd = relative_degree(system, self._b, params=self._extra)
+            self._rd = relative_degree(system, self._b, params=self._extra, time=self._time)
         except RelativeDegreeError as err:
             raise RelativeDegreeError(f"barrier {self._name!r}: {err}") from None
         m = self._rd.degree
@@ -116,16 +126,16 @@ class HOCBF(Row):
         return f"penalty p{i} of barrier {self._name!r}"
 
     def _build_chain(self) -> None:
-        sysm, m = self._system, self._rd.degree
+        sysm, m, t = self._system, self._rd.degree, self._time
         psi = [self._b]
         for i in range(1, m):
-            psi.append(lie_f(psi[-1], sysm) + self._penalties[i - 1] * self._alphas[i - 1](psi[-1]))
+            psi.append(lie_f(psi[-1], sysm, t) + self._penalties[i - 1] * self._alphas[i - 1](psi[-1]))
         last = psi[-1]
         self._psi = tuple(psi)
         self._A = lie_g(last, sysm)
         self._class_k_term = self._penalties[m - 1] * self._alphas[m - 1](last)
-        self._c = lie_f(last, sysm) + self._class_k_term
-        self._lf_m_b = lie_f_power(self._b, sysm, m)
+        self._c = lie_f(last, sysm, t) + self._class_k_term
+        self._lf_m_b = lie_f_power(self._b, sysm, m, t)
 
     # --- structure ---------------------------------------------------------------------------
     @property
@@ -136,6 +146,11 @@ class HOCBF(Row):
     @property
     def relative_degree(self) -> RelativeDegree:
         return self._rd
+
+    @property
+    def time(self) -> ca.SX | None:
+        """The clock symbol ``t`` of a time-varying barrier (a parameter of the row), or None."""
+        return self._time
 
     @property
     def degree(self) -> int:
@@ -174,7 +189,7 @@ class HOCBF(Row):
     @cached_property
     def terms(self) -> HOCBFTerms:
         """The four terms of the paper's eq. (NCBF); ``A == lg_lf_b`` and ``c == lf_m_b + lower_order + class_k``."""
-        lg_lf_b = lie_g(lie_f_power(self._b, self._system, self.degree - 1), self._system)
+        lg_lf_b = lie_g(lie_f_power(self._b, self._system, self.degree - 1, self._time), self._system)
         lower = ca.simplify(self._c - self._class_k_term - self._lf_m_b)
         return HOCBFTerms(self._lf_m_b, lg_lf_b, lower, self._class_k_term)
 

@@ -1,4 +1,9 @@
-"""Lie derivatives and the structural relative degree of an output of a control-affine system."""
+"""Lie derivatives and the structural relative degree of an output of a control-affine system.
+
+Every function takes an optional ``time`` symbol ``t``: an expression may then depend on ``t`` explicitly
+(a moving obstacle, a time window) and the derivative along the flow is the total one,
+``dh/dt = (dh/dx) f + dh/dt|_x`` (the partial time derivative joins the drift term; ``g`` is unchanged).
+"""
 
 from __future__ import annotations
 
@@ -7,16 +12,21 @@ from dataclasses import dataclass
 import casadi as ca
 
 from hocbf import _symbols as sym
-from hocbf.errors import RelativeDegreeError, ShapeError
+from hocbf.errors import NameMismatchError, RelativeDegreeError, ShapeError
 from hocbf.system import ControlAffineSystem
 
-__all__ = ["lie_f", "lie_g", "lie_f_power", "RelativeDegree", "relative_degree", "MESSAGES"]
+__all__ = ["lie_f", "lie_g", "lie_f_power", "RelativeDegree", "relative_degree", "check_time", "MESSAGES"]
 
 MESSAGES = {
     "max_order": (
         "max_order must be an integer >= 1 (the highest time derivative searched for a control), got {got!r}; "
         "leave it None to search up to the number of states"
     ),
+    "time": (
+        "time must be one scalar casadi.SX.sym symbol (the clock t, s), got {got}; pass the symbol itself, "
+        "not an expression of it"
+    ),
+    "time_state": "time symbol {name!r} is a state or a control of the system; give the clock its own symbol",
 }
 
 
@@ -27,18 +37,48 @@ def _scalar(expr, what: str) -> ca.SX:
     return expr
 
 
-def lie_f(expr, system: ControlAffineSystem) -> ca.SX:
-    """``L_f h = (dh/dx) f``, a scalar SX (parameters have zero time derivative).
+def check_time(time, system: ControlAffineSystem) -> ca.SX | None:
+    """``time`` as a scalar SX symbol (or None), refused when it is not one or is a state or control.
+
+    Parameters
+    ----------
+    time : casadi.SX or None
+        The clock symbol ``t`` (s).
+    system : ControlAffineSystem
+        The system whose states and controls it must not be.
+
+    Raises
+    ------
+    TypeError
+        ``time`` is not one scalar symbol.
+    NameMismatchError
+        ``time`` is named like a state or a control.
+    """
+    if time is None:
+        return None
+    if not (isinstance(time, ca.SX) and time.shape == (1, 1) and time.is_symbolic()):
+        raise TypeError(MESSAGES["time"].format(got=time))
+    if time.name() in system.state_names + system.control_names:
+        raise NameMismatchError(MESSAGES["time_state"].format(name=time.name()))
+    return time
+
+
+def lie_f(expr, system: ControlAffineSystem, time=None) -> ca.SX:
+    """``L_f h = (dh/dx) f`` (plus ``dh/dt`` with ``time``), a scalar SX (parameters have zero time derivative).
 
     Parameters
     ----------
     expr : casadi.SX
-        A scalar function ``h(x, theta)`` of the system's states and parameters.
+        A scalar function ``h(x, theta)`` (or ``h(x, t, theta)``) of the system's states and parameters.
     system : ControlAffineSystem
         The system whose drift ``f`` is used.
+    time : casadi.SX, optional
+        The clock symbol ``t`` (s); its partial derivative ``dh/dt`` is added.
     """
     expr = _scalar(expr, "expr")
-    return ca.mtimes(ca.jacobian(expr, system.x), system.f)
+    out = ca.mtimes(ca.jacobian(expr, system.x), system.f)
+    time = check_time(time, system)
+    return out if time is None else out + ca.jacobian(expr, time)
 
 
 def lie_g(expr, system: ControlAffineSystem) -> ca.SX:
@@ -55,8 +95,8 @@ def lie_g(expr, system: ControlAffineSystem) -> ca.SX:
     return ca.mtimes(ca.jacobian(expr, system.x), system.g)
 
 
-def lie_f_power(expr, system: ControlAffineSystem, order: int) -> ca.SX:
-    """``L_f^order h`` (``order >= 0``).
+def lie_f_power(expr, system: ControlAffineSystem, order: int, time=None) -> ca.SX:
+    """``L_f^order h`` (``order >= 0``; with ``time``, the total derivative ``order`` times).
 
     Parameters
     ----------
@@ -66,12 +106,14 @@ def lie_f_power(expr, system: ControlAffineSystem, order: int) -> ca.SX:
         The system whose drift ``f`` is used.
     order : int
         How many times to differentiate along ``f`` (``>= 0``).
+    time : casadi.SX, optional
+        The clock symbol ``t`` (s).
     """
     if order < 0:
         raise ValueError(f"order must be >= 0, got {order}")
     out = _scalar(expr, "expr")
     for _ in range(order):
-        out = lie_f(out, system)
+        out = lie_f(out, system, time)
     return out
 
 
@@ -105,11 +147,12 @@ class RelativeDegree:
 
 
 def relative_degree(system: ControlAffineSystem, output, max_order: int | None = None,
-                    params=None) -> RelativeDegree:
+                    params=None, time=None) -> RelativeDegree:
     """Decide the relative degree of ``output`` structurally, from the symbolic expressions.
 
     A control ``u_j`` appears at order ``k`` when ``L_{g_j} L_f^{k-1} h`` is not identically zero
-    (checked on the simplified SX graph, never by sampling states).
+    (checked on the simplified SX graph, never by sampling states); with ``time``, ``L_f`` is the total
+    derivative ``(d/dx) f + d/dt``.
 
     Parameters
     ----------
@@ -120,6 +163,8 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
         Highest order searched, ``>= 1``; defaults to the number of states ``n``.
     params : sequence of casadi.SX, optional
         Extra time-invariant symbols the output may use besides the system parameters.
+    time : casadi.SX, optional
+        The clock symbol ``t`` (s) the output may depend on.
 
     Raises
     ------
@@ -130,8 +175,10 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
     """
     output = _scalar(output, "output")
     _, extra = sym.as_symbols(params, "params")
+    time = check_time(time, system)
+    clock = () if time is None else (time.name(),)
     sym.check_depends_only_on(
-        output, system.state_names + system.param_names + extra, "the output",
+        output, system.state_names + system.param_names + extra + clock, "the output",
         "an output may only use the system's states and parameters (pass others as params=[...])",
     )
     if ca.depends_on(output, system.u):
@@ -150,7 +197,7 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
                 per_input[j] = k
         if all(p is not None for p in per_input):
             break
-        lf_k = lie_f(lf_k, system)
+        lf_k = lie_f(lf_k, system, time)
     found = [k for k in per_input if k is not None]
     if not found:
         raise RelativeDegreeError(

@@ -1,0 +1,145 @@
+"""Time-varying barriers b(x, t): the psi chain against a hand derivation and a clock state, every backend, the
+filter and the layer with t by name, a moving-obstacle closed loop, the errors for a bad clock."""
+
+import re
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from examples import moving_obstacle as mo
+from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, NameMismatchError, RelativeDegreeError
+from hocbf.filter import SafetyFilter
+from hocbf.lie import MESSAGES, lie_f, relative_degree
+
+rng = np.random.default_rng(7)
+P1, P2 = mo.PENALTIES
+
+
+def hand_row(x, t):
+    """The moving-disk row by hand (module docstring of examples.moving_obstacle): A (2,), c, psi (2,)."""
+    d = x[:2] - mo.centre(t)
+    w = x[2:] - np.asarray(mo.OBSTACLE_VELOCITY)
+    b = d @ d - mo.RADIUS**2
+    psi1 = 2 * d @ w + P1 * b
+    return 2 * d, 2 * w @ w + 2 * P1 * d @ w + P2 * psi1, np.array([b, psi1])
+
+
+def random_points(n):
+    return rng.uniform(-5, 5, (n, 4)), rng.uniform(0, 5, n)
+
+
+def test_row_matches_the_hand_derivation():
+    di, t = mo.system()
+    row = mo.moving_row(di, t)
+    assert row.param_names == ("t",) and row.degree == 2 and row.time is t
+    for x, tk in zip(*random_points(20)):
+        A, c, psi = row.evaluate(x, {"t": tk})
+        A_h, c_h, psi_h = hand_row(x, tk)
+        np.testing.assert_allclose(A, A_h, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(c, c_h, rtol=1e-12, atol=1e-10)
+        np.testing.assert_allclose(psi, psi_h, rtol=1e-12, atol=1e-10)
+
+
+def test_row_matches_a_clock_state():
+    """The same barrier on the system extended by a clock state tau' = 1 (a time-invariant HOCBF) gives the same row."""
+    di, _ = mo.system()
+    tau = ca.SX.sym("tau")
+    ext = ControlAffineSystem(ca.vertcat(di.x, tau), di.u, ca.vertcat(di.f, 1), ca.vertcat(di.g, ca.SX.zeros(1, 2)))
+    p = ca.vertcat(ext.state("px"), ext.state("py"))
+    c = ca.DM(mo.CENTRE0) + ca.DM(mo.OBSTACLE_VELOCITY) * tau
+    clock_row = HOCBF(ext, ca.sumsqr(p - c) - mo.RADIUS**2, penalties=list(mo.PENALTIES), name="disk")
+    di2, t = mo.system()
+    row = mo.moving_row(di2, t)
+    for x, tk in zip(*random_points(10)):
+        for got, want in zip(row.evaluate(x, {"t": tk}), clock_row.evaluate(np.append(x, tk))):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-10)
+
+
+def test_every_backend_takes_t_by_name():
+    di, t = mo.system()
+    cs = ConstraintSet([mo.moving_row(di, t)])
+    X, T = random_points(6)
+    want_A = np.stack([hand_row(x, tk)[0] for x, tk in zip(X, T)])[:, None, :]
+    want_c = np.array([hand_row(x, tk)[1] for x, tk in zip(X, T)])[:, None]
+    theta = cs.params_vector({"t": T})
+    for backend in ("numpy", "casadi", "torch"):
+        if backend == "torch":
+            torch = pytest.importorskip("torch")
+            out = cs.evaluator("torch")(torch.as_tensor(X), torch.as_tensor(theta))
+            out = {k: v.numpy() for k, v in out.items()}
+        else:
+            out = cs.evaluator(backend)(X, theta)
+        np.testing.assert_allclose(np.asarray(out["A"]).reshape(want_A.shape), want_A, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(out["c"]).reshape(want_c.shape), want_c, rtol=1e-12, atol=1e-9)
+
+
+def test_filter_and_layer_agree_on_t():
+    torch = pytest.importorskip("torch")
+    from hocbf.nn import BarrierLayer
+
+    di, t = mo.system()
+    cs = ConstraintSet([mo.moving_row(di, t)])
+    safe = SafetyFilter(cs, solver="exact")
+    layer = BarrierLayer.from_constraints(cs)
+    X, T = random_points(5)
+    U = rng.uniform(-3, 3, (5, 2))
+    got = layer(torch.as_tensor(X), torch.as_tensor(U), params={"t": torch.as_tensor(T)}).u.numpy()
+    for x, tk, u_ref, u_layer in zip(X, T, U, got):
+        u, _ = safe.filter(x, u_ref, {"t": tk})
+        A, c, _ = hand_row(x, tk)
+        # one row, no bounds: the projection onto the half-plane, by hand
+        want = u_ref + max(0.0, -(A @ u_ref + c)) / (A @ A) * A
+        np.testing.assert_allclose(u, want, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(u_layer, want, rtol=1e-9, atol=1e-9)
+
+
+def test_moving_obstacle_closed_loop_stays_safe_only_with_the_time_terms():
+    moving = mo.simulate(moving=True, duration=4.0, dt=2e-3)
+    assert set(moving.statuses) == {"optimal"}
+    assert moving.b.min() >= 0.0
+    assert moving.b.min() < 0.6        # the row was active: the disk came close
+    static = mo.simulate(moving=False, duration=4.0, dt=2e-3)
+    assert static.b.min() < -0.1       # ignoring dc/dt lets the disk run into the vehicle
+
+
+def test_time_dependent_dynamics_through_a_system_parameter():
+    """x' = -t x + u, b = 1 - x: psi_1 = -(-t x + u) + p (1 - x); t is a system parameter, named once."""
+    x, u, t = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("t")
+    sys = ControlAffineSystem.from_dynamics([x], [u], [-t * x + u], params=[t])
+    row = HOCBF(sys, 1 - x, penalties=3.0, name="wall", time=t)
+    assert row.param_names == ("t",)
+    A, c, _ = row.evaluate([0.4], {"t": 2.0})
+    np.testing.assert_allclose([A[0], c], [-1.0, 2.0 * 0.4 + 3.0 * 0.6], rtol=1e-14)
+
+
+def test_relative_degree_uses_the_total_derivative():
+    """b = t - x1 for x1' = x2, x2' = u: degree 2 with the clock (db/dt = 1 - x2), and lie_f adds d/dt."""
+    x1, x2, u, t = ca.SX.sym("x1"), ca.SX.sym("x2"), ca.SX.sym("u"), ca.SX.sym("t")
+    sys = ControlAffineSystem.from_dynamics([x1, x2], [u], [x2, u])
+    assert relative_degree(sys, t - x1, time=t).degree == 2
+    fn = ca.Function("lf", [sys.x, t], [lie_f(t**2 - x1, sys, t)])
+    assert float(fn([0.0, 3.0], 2.0)) == pytest.approx(2 * 2.0 - 3.0)
+    with pytest.raises(RelativeDegreeError, match="no control"):
+        HOCBF(sys, 5 - t, name="deadline", time=t)
+
+
+@pytest.mark.parametrize("bad, exc, message", [
+    ("twice", TypeError, re.escape(MESSAGES["time"].format(got="(2.*t)"))),
+    ("state", NameMismatchError, "is a state or a control"),
+    ("number", TypeError, re.escape(MESSAGES["time"].format(got=1.0))),
+])
+def test_bad_clock_is_refused(bad, exc, message):
+    di, t = mo.system()
+    clock = {"twice": 2 * t, "state": di.state("px"), "number": 1.0}[bad]
+    with pytest.raises(exc, match=message):
+        HOCBF(di, 1 - di.state("px"), penalties=[1.0, 1.0], name="w", time=clock)
+
+
+def test_filter_needs_t_and_refuses_nan():
+    di, t = mo.system()
+    safe = SafetyFilter(ConstraintSet([mo.moving_row(di, t)]))
+    with pytest.raises(NameMismatchError, match="t"):
+        safe.filter(np.zeros(4), np.zeros(2), {})
+    with pytest.raises(ValueError, match="params"):
+        safe.filter(np.zeros(4), np.zeros(2), {"t": float("nan")})
