@@ -128,17 +128,16 @@ def _problems(obj) -> list[str]:
                     problems.append(f"{section} {entry.name!r}: write shapes as 'shape {match.group(0)}', got "
                                     f"{entry.type!r}")
                     break
-    signature = _signature_names(obj)
     documented = _documented(doc["Parameters"]) + _documented(doc["Other Parameters"])
-    if inspect.isclass(obj) and _record_fields(obj):
-        signature = list(_record_fields(obj))
-        documented += _documented(doc["Attributes"])
+    record = inspect.isclass(obj) and _record_fields(obj)
+    signature = list(_record_fields(obj)) if record else _signature_names(obj)
     if signature is not None:
-        missing = [n for n in signature if n not in documented]
         unknown = [n for n in documented if n not in signature]
+        documented += _documented(doc["Attributes"]) if record else []    # fields may be documented as Attributes
+        missing = [n for n in signature if n not in documented]
         if missing:
             problems.append(f"parameters not documented: {missing}")
-        if unknown and not inspect.isclass(obj) or unknown and not _record_fields(obj):
+        if unknown:
             problems.append(f"documented but not in the signature: {unknown}")
     return problems
 
