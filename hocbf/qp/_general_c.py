@@ -120,7 +120,7 @@ def solve_general_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h:
     Hc = F.new_zeros(1, q, q) if identity else H.contiguous()
     Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()
     nH = Hc.shape[0]
-    work = F.new_empty(m * q + 4 * m + 2 * q * q + 8 * q)
+    work = F.new_empty(2 * m * q + 4 * m + 2 * q * q + 8 * q)
     iwork = torch.empty(q, dtype=torch.long)
     u, lam = F.new_empty(B, q), F.new_empty(B, m)
     idx = torch.empty(B, q, dtype=torch.long)
@@ -185,8 +185,10 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
     sol = solve_general_c(None if identity else H, F, G, h, tol, max_iter)
     u, lam, idx, amask, code = sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.code
     status = torch.where(code == _INFEASIBLE, int(Status.INFEASIBLE), int(Status.OPTIMAL))
-    regularize = torch.finfo(F.dtype).eps ** 0.7  # as solve_general: the torch instances' rows may be dependent
     redo = (code == _UNVERIFIED).nonzero().flatten()
+    # the kernel's active rows are independent; those of the torch instances may not be: then the regularised
+    # backward of solve_general for the whole batch
+    regularize = torch.finfo(F.dtype).eps ** 0.7 if redo.numel() else 0.0
     if redo.numel():
         def take(t):
             return t if t.shape[0] == 1 else t.index_select(0, redo)

@@ -22,7 +22,7 @@
  * zero row with h < 0 makes the instance infeasible.
  *
  * Layout: doubles, row-major, contiguous. H (nH x q x q), G (nG x m x q), h (nh x m) with nX in {1, B}; F (B x q).
- * identity != 0 ignores H. Work: m * q + 4 * m + 2 * q * q + 8 * q doubles and q int64.
+ * identity != 0 ignores H. Work: 2 * m * q + 4 * m + 2 * q * q + 8 * q doubles and q int64.
  * Outputs: u (B x q), lam (B x m), idx (B x q, int64, padded with 0), slot (B x q, uint8: the slot is real),
  * status (B, int64: 0, 1, 2), factor (nH x q x q: the lower Cholesky factor, identity when identity != 0),
  * pd (nH, uint8: H positive definite, the test of hocbf/qp/_linalg.py). Returns 0.
@@ -292,7 +292,7 @@ int hocbf_general_solve(int64_t B, int64_t q, int64_t m, const double *H, int64_
 {
     double *Wn = work, *hn = Wn + m * q, *n = hn + m, *use = n + m, *lw = use + m;
     double *E = lw + m, *R = E + q * q, *v0 = R + q * q, *v = v0 + q, *tu = v + q, *tc = tu + q, *tr = tc + q;
-    double *x = tr + q, *dinv = x + q;
+    double *x = tr + q, *dinv = x + q, *T = dinv + q;
     Active A = {0, q, iwork, E, R};
     for (int64_t k = 0; k < nH; ++k) {
         double *L = factor + k * q * q;
@@ -312,11 +312,25 @@ int hocbf_general_solve(int64_t B, int64_t q, int64_t m, const double *H, int64_
         if (!identity) solve_lower(L, dinv, v0, q);
         int zero_bad = 0;
         double scale = sqrt(dot(v0, v0, q));
+        /* the rows L^{-1} g_k column by column (T is q x m), so that the loops over the rows vectorise */
+        for (int64_t i = 0; i < q; ++i)
+            for (int64_t k = 0; k < m; ++k) T[i * m + k] = Ge[k * q + i];
+        if (!identity)
+            for (int64_t i = 0; i < q; ++i) {
+                double *Ti = T + i * m;
+                for (int64_t j = 0; j < i; ++j) {
+                    const double lij = L[i * q + j], *Tj = T + j * m;
+                    for (int64_t k = 0; k < m; ++k) Ti[k] -= lij * Tj[k];
+                }
+                for (int64_t k = 0; k < m; ++k) Ti[k] *= dinv[i];
+            }
+        for (int64_t k = 0; k < m; ++k) n[k] = 0.0;
+        for (int64_t i = 0; i < q; ++i)
+            for (int64_t k = 0; k < m; ++k) n[k] += T[i * m + k] * T[i * m + k];
         for (int64_t k = 0; k < m; ++k) {
             double *w = Wn + k * q;
-            memcpy(w, Ge + k * q, (size_t)q * sizeof(double));
-            if (!identity) solve_lower(L, dinv, w, q);
-            n[k] = sqrt(dot(w, w, q));
+            for (int64_t i = 0; i < q; ++i) w[i] = T[i * m + k];
+            n[k] = sqrt(n[k]);
             const int nonzero = n[k] > DBL_MIN;     /* each row is normalised by its own norm: only zero rows drop */
             use[k] = nonzero && isfinite(he[k]);
             if (!nonzero && he[k] < 0.0) zero_bad = 1;
