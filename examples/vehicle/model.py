@@ -36,7 +36,7 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 __all__ = [
     "layer_model", "expert_model", "lane_barriers", "obstacle_barrier", "disk_centre", "driving_constraints",
     "FOOTPRINT_POWER", "FOOTPRINT_HEADING_SLACK", "FOOTPRINT_MARGIN", "OBSTACLE_SHAPES", "footprint_barrier",
-    "footprint_values",
+    "footprint_values", "footprint_expression",
     # the sizes and bounds of these rows, re-exported from examples.vehicle.constants
     "L_R", "L_F", "DISK_RADIUS", "DISK_SHIFT", "LANE_THRESHOLD", "U_MIN", "U_MAX",
 ]
@@ -97,8 +97,9 @@ def footprint_barrier(system: ControlAffineSystem, index: int = 0, penalties=Non
     """Footprint HOCBF ``||(ds / A(mu), dd / B(mu))||_p - 1 >= 0`` around obstacle ``index`` (relative degree 2).
 
     ``ds = s - s_o``, ``dd = d - d_o`` with the obstacle's centre ``(s_o, d_o)`` as parameters ``obs{i}_s``,
-    ``obs{i}_d`` (m; ``prefix`` replaces ``obs``), ``p`` = :data:`FOOTPRINT_POWER`. The half-extents are those of the bounding box of the
-    Minkowski sum of the obstacle box (aligned with the road) and the ego box turned by ``mu``,
+    ``obs{i}_d`` (m; ``prefix`` replaces ``obs``), ``p`` = :data:`FOOTPRINT_POWER`. The half-extents are those
+    of the bounding box of the Minkowski sum of the obstacle box (aligned with the road) and the ego box turned
+    by ``mu`` (:func:`footprint_expression`),
 
     ``A = c (L/2 + L/2 cos mu + W/2 sigma) + m``, ``B = c (W/2 + L/2 sigma + W/2 cos mu) + m``,
 
@@ -111,13 +112,19 @@ def footprint_barrier(system: ControlAffineSystem, index: int = 0, penalties=Non
     """
     s_o, d_o = ca.SX.sym(f"{prefix}{index}_s"), ca.SX.sym(f"{prefix}{index}_d")
     s, d, mu = system.state("s"), system.state("d"), system.state("mu")
+    b = footprint_expression(s - s_o, d - d_o, mu, length, width) - offset
+    return HOCBF(system, b, penalties=penalties, params=[s_o, d_o], name=f"{prefix}{index}")
+
+
+def footprint_expression(ds, dd, mu, length: float = CAR_LENGTH, width: float = CAR_WIDTH):
+    """The footprint barrier of :func:`footprint_barrier` as a CasADi expression of the ego's offset from the
+    obstacle ``(ds, dd)`` (m) and heading ``mu`` (rad)."""
     p = FOOTPRINT_POWER
     c = 2.0 ** (1.0 / p)
     sigma = ca.sqrt(ca.sin(mu) ** 2 + FOOTPRINT_HEADING_SLACK**2)
     half_s = c * (length / 2 + length / 2 * ca.cos(mu) + width / 2 * sigma) + FOOTPRINT_MARGIN
     half_d = c * (width / 2 + length / 2 * sigma + width / 2 * ca.cos(mu)) + FOOTPRINT_MARGIN
-    b = (((s - s_o) / half_s) ** p + ((d - d_o) / half_d) ** p) ** (1.0 / p) - 1.0 - offset
-    return HOCBF(system, b, penalties=penalties, params=[s_o, d_o], name=f"{prefix}{index}")
+    return ((ds / half_s) ** p + (dd / half_d) ** p) ** (1.0 / p) - 1.0
 
 
 @functools.lru_cache(maxsize=1)

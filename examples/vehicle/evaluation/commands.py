@@ -1,6 +1,7 @@
 """The ``evaluate``, ``demo`` and ``bias`` commands of :mod:`examples.vehicle.cli`.
 
-- ``evaluate``: closed-loop variants (:data:`examples.vehicle.evaluation.evaluate.VARIANT_SPECS`) ->
+- ``evaluate``: closed-loop variants (:data:`examples.vehicle.evaluation.evaluate.VARIANT_SPECS`, by default
+  ``TABLE_VARIANTS``) ->
   ``results.json``, the table next to the paper's Table 1, figures and a ``.rrd`` recording
   (:func:`examples.vehicle.evaluation.report.evaluate_all`).
 - ``demo``: ``evaluate`` on the small checkpoints shipped in ``examples/vehicle/assets`` (:data:`ASSETS`) with a
@@ -15,7 +16,7 @@ from pathlib import Path
 
 from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
 from examples.vehicle.constants import RECORDED_PACKAGES
-from examples.vehicle.evaluation.evaluate import LANE_MARGIN, VARIANT_SPECS
+from examples.vehicle.evaluation.evaluate import LANE_MARGIN, TABLE_VARIANTS, VARIANT_CHOICES, variant_spec
 
 __all__ = ["ASSETS", "MESSAGES", "add_evaluate_arguments", "check_evaluate_arguments", "run_evaluate",
            "add_demo_arguments", "run_demo", "add_bias_arguments", "run_bias"]
@@ -32,7 +33,8 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``evaluate`` command."""
     p.add_argument("--checkpoints", type=existing_dir, default=ASSETS,
                    help="directory with policy_none.pt and policy_dcbf.pt")
-    p.add_argument("--variants", nargs="+", default=list(VARIANT_SPECS), choices=list(VARIANT_SPECS))
+    p.add_argument("--variants", nargs="+", default=list(TABLE_VARIANTS), choices=list(VARIANT_CHOICES),
+                   help="(estimator, policy) pairs; dcbf_noisy_LEVEL: true states plus noise of LEVEL x NOISE_UNIT")
     p.add_argument("--episodes", type=integer(1), default=1000)
     p.add_argument("--steps", type=integer(1), default=200)
     p.add_argument("--seed", type=integer(0), default=1000, help="evaluation scenario seed (training used others)")
@@ -43,7 +45,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
 
 def check_evaluate_arguments(args) -> str | None:
     """The ``evaluate`` arguments together: a usage error message (a checkpoint the variants need is missing)."""
-    keys = dict.fromkeys(VARIANT_SPECS[v][0] for v in args.variants)
+    keys = dict.fromkeys(variant_spec(v)[0] for v in args.variants)
     missing = [str(args.checkpoints / f"policy_{k}.pt") for k in keys
                if not (args.checkpoints / f"policy_{k}.pt").is_file()]
     return MESSAGES["checkpoints"].format(missing=missing) if missing else None
@@ -77,7 +79,7 @@ def run_demo(args) -> int:
     """Run the ``demo`` command: every variant of the shipped policies on evaluation seed 1000; returns 0."""
     from examples.vehicle.evaluation.report import evaluate_all
 
-    evaluate_all(ASSETS, list(VARIANT_SPECS), args.episodes, args.steps, 1000, args.workers, args.out,
+    evaluate_all(ASSETS, list(TABLE_VARIANTS), args.episodes, args.steps, 1000, args.workers, args.out,
                  getattr(args, "_command", None), args.lane_margin)
     print(f"wrote {args.out}/results.json, RESULTS.md, figures and vision_policy.rrd")
     return 0

@@ -1,8 +1,8 @@
 """Closed-loop evaluation of the vision policies (paper Sec. V-C): crash rate, clearance, lane deviation, and
 the stricter metrics of :mod:`examples.vehicle.sim.metrics` (contact, success, both lane rules, intervals).
 
-A variant is an (estimator, policy) pair (:data:`VARIANT_SPECS`, :func:`make_estimator`), deployed with the
-rows of :data:`DEPLOYMENT`.
+A variant is an (estimator, policy) pair (:data:`VARIANT_SPECS`, :func:`make_estimator`), deployed with one of
+the row sets of :data:`DEPLOYMENTS`.
 
 Episodes run in lockstep batches (camera, network and QP batched) and in parallel over local processes
 (:func:`~examples.vehicle.sim.pool.process_pool`: they end when the evaluating process dies); every episode depends
@@ -21,28 +21,38 @@ from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.pool import process_pool
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "LANE_MARGIN", "DEPLOYMENT", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS",
-           "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "make_estimator", "noisy_variant",
+__all__ = ["VARIANT_SPECS", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED",
+           "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "make_estimator",
+           "make_controller", "noisy_variant", "variant_spec",
            "merge_results", "estimation_errors"]
 
-#: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`)
+#: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
+#: deployment key of :data:`DEPLOYMENTS`)
 VARIANT_SPECS = {
-    "no_dcbf": ("none", "none", False, "head"),
-    "dcbf": ("dcbf", "dcbf", True, "head"),
-    "dcbf_filtered": ("dcbf", "dcbf", True, "filtered"),
-    "dcbf_gt": ("dcbf", "dcbf_gt", True, "truth"),
-    "dcbf_no_lane": ("dcbf", "dcbf", False, "head"),
+    "no_dcbf": ("none", "none", False, "head", "paper"),
+    "dcbf": ("dcbf", "dcbf", True, "head", "paper"),
+    "dcbf_filtered": ("dcbf", "dcbf", True, "filtered", "paper"),
+    "dcbf_gt": ("dcbf", "dcbf_gt", True, "truth", "footprint"),
+    "dcbf_no_lane": ("dcbf", "dcbf", False, "head", "paper"),
+    "dcbf_footprint": ("dcbf", "dcbf", True, "head", "footprint"),
+    "dcbf_gt_paper": ("dcbf", "dcbf_gt", True, "truth", "paper"),
 }
+#: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
+TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_filtered", "dcbf_gt")
 TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
 FRESH_SEED = 3000       #: a scenario seed used for nothing before the final report
 NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estimators.NOISE_UNIT
-#: Deployment rows of every dCBF variant (:class:`~examples.vehicle.evaluation.vision.VisionController`): the
-#: paper's policy was trained with the 7.9 m disk shifted 5 m; with the footprint row beside it that disk steers
-#: too late (the ego stops behind the obstacle's corner), so the disk is widened to radius 33 m shifted 30 m
-#: (the same 3 m gap beside the obstacle, flatter ends). On 6 episodes x 120 steps of the tuning seed, ground
-#: truth passed 1 / 3 / 3 of 6 with (7.9, 5) / (23.1, 20) / (33, 30). The footprint row keeps 0.02 (barrier
-#: units) for the time between samples: without it the continuous-time minimum was -0.004 on 50 tuning episodes.
-DEPLOYMENT = {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02}
+#: Deployment rows (:class:`~examples.vehicle.evaluation.vision.VisionController` arguments), chosen on the tuning
+#: seed. ``footprint``: the footprint row, which guarantees no box overlap, beside a disk that steers. The policy
+#: was trained with the paper's 7.9 m disk shifted 5 m; beside the footprint row that disk steers too late (the
+#: ego stops behind the obstacle's corner), so it is widened to radius 33 m shifted 30 m (the same 3 m gap
+#: beside the obstacle, flatter ends): on 6 episodes x 120 steps ground truth passed 1 / 3 / 3 of 6 with
+#: (7.9, 5) / (23.1, 20) / (33, 30). The footprint row keeps 0.02 (barrier units) for the time between samples:
+#: without it the continuous-time minimum was -0.004 on 50 tuning episodes. ``paper``: the paper's disk alone.
+#: On the policy's own estimates the footprint rows made things worse on 16 tuning episodes (crash 0.69 with the
+#: head, 0.50 filtered, against 0.19 / 0.25 with the paper's disk and lane margin 0.45 m).
+DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
+               "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0}}
 #: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo`` for the shipped policies
 #: (:class:`~examples.vehicle.evaluation.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
 #: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
@@ -91,6 +101,10 @@ def noisy_variant(level: float) -> str:
     return f"dcbf_noisy_{level:g}"
 
 
+#: every variant name the commands accept: :data:`VARIANT_SPECS` and the noisy sweep
+VARIANT_CHOICES = (*VARIANT_SPECS, *(noisy_variant(level) for level in NOISE_LEVELS))
+
+
 def make_estimator(key: str):
     """The estimator of a variant: ``truth``, ``head``, ``filtered`` or ``noisy:LEVEL``; see
     :mod:`examples.vehicle.evaluation.estimators`."""
@@ -109,13 +123,25 @@ def make_estimator(key: str):
     raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered or noisy:LEVEL")
 
 
-def _spec(name: str):
+def variant_spec(name: str):
     """``(checkpoint key, policy variant, lane CBF, estimator key)`` of a variant name (noisy ones included)."""
     if name in VARIANT_SPECS:
         return VARIANT_SPECS[name]
     if name.startswith("dcbf_noisy_"):
-        return ("dcbf", "dcbf", True, "noisy:" + name[len("dcbf_noisy_"):])
+        return ("dcbf", "dcbf", True, "noisy:" + name[len("dcbf_noisy_"):], "footprint")
     raise ValueError(f"unknown variant {name!r}; choose from {list(VARIANT_SPECS)} or dcbf_noisy_LEVEL")
+
+
+def make_controller(name: str, checkpoint, lane_margin: float):
+    """The :class:`~examples.vehicle.evaluation.vision.VisionController` of variant ``name`` (ground truth and
+    noisy truth keep the exact lanes; the others tighten them by ``lane_margin`` m)."""
+    from examples.vehicle.evaluation.vision import VisionController
+    from examples.vehicle.learn.train import load_policy
+
+    _, variant, lane_cbf, estimator, deployment = variant_spec(name)
+    margin = lane_margin if estimator in ("head", "filtered") else 0.0
+    return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
+                            lane_margin=margin, name=name, **DEPLOYMENTS[deployment])
 
 
 def merge_results(parts: list[Results]) -> Results:
@@ -135,15 +161,10 @@ def _run_chunk(task):
     import torch
 
     torch.set_num_threads(1)
-    from examples.vehicle.evaluation.vision import VisionController
-    from examples.vehicle.learn.train import load_policy
     from examples.vehicle.sim.simulate import simulate
 
     name, checkpoint, start, n, steps, seed, batch, lane_margin = task
-    _, variant, lane_cbf, estimator = _spec(name)
-    margin = 0.0 if estimator == "truth" else lane_margin
-    controller = VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
-                                  lane_margin=margin, name=name, **DEPLOYMENT)
+    controller = make_controller(name, checkpoint, lane_margin)
     results, diags = [], []
     for offset in range(0, n, batch):
         scenarios = sample_scenarios(min(batch, n - offset), seed, ScenarioConfig(), start=start + offset)
@@ -172,7 +193,7 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
     """
     from tqdm import tqdm
 
-    _, variant, lane, estimator = _spec(name)
+    _, variant, lane, estimator, deployment = variant_spec(name)
     chunk = int(np.ceil(episodes / max(1, workers * 2)))
     tasks = [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin)
              for s in range(0, episodes, chunk)]
@@ -184,6 +205,7 @@ def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, see
             outs = list(tqdm(pool.map(_run_chunk, tasks), total=len(tasks), desc=name, disable=not progress))
     results = merge_results([o[0] for o in outs])
     meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers, "seed": seed,
-            "lane_margin": 0.0 if estimator == "truth" else lane_margin, "deployment": DEPLOYMENT}
+            "lane_margin": lane_margin if estimator in ("head", "filtered") else 0.0,
+            "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
     results = replace(results, wall_time=time.perf_counter() - t0, meta=meta)
     return results, EpisodeDiagnostics.concat([o[1] for o in outs])

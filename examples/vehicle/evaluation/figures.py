@@ -9,8 +9,8 @@ import numpy as np
 from examples.vehicle.camera.geometry import world_to_camera
 from examples.vehicle.constants import CAR_LENGTH, CAR_WIDTH, LANE_THRESHOLD
 
-__all__ = ["plot_lane_deviation", "plot_crash_vs_error", "plot_trajectory_pairs", "plot_penalties",
-           "camera_overlay"]
+__all__ = ["plot_lane_deviation", "plot_crash_vs_error", "plot_noise_sweep", "plot_trajectory_pairs",
+           "plot_penalties", "camera_overlay"]
 
 ERROR_LABELS = ("d (m)", "mu (rad)", "ds (m)", "d_obs (m)")
 
@@ -42,6 +42,24 @@ def plot_lane_deviation(results: dict, path) -> Path:
     bars = ax.bar(names, values, color=["tab:blue" if "no_lane" not in n else "tab:orange" for n in names])
     ax.bar_label(bars, fmt="%.3f")
     ax.set(ylabel="P(|d| > 1 m)", title="lane deviation")
+    return _save(fig, path)
+
+
+def plot_noise_sweep(summaries: dict, levels: dict, path) -> Path:
+    """Crash and contact rates (Wilson 95 % bars) against the noisy estimator's level.
+
+    ``summaries`` maps variant names to :meth:`~examples.vehicle.sim.metrics.Results.summary` dicts and
+    ``levels`` the noisy variants among them to their noise level (x NOISE_UNIT).
+    """
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    x = np.array([levels[n] for n in levels])
+    for key, label in (("crash_rate", "crash (|d| >= 2 or overlap > 5 %)"), ("contact_rate", "contact")):
+        y = np.array([summaries[n][key] for n in levels])
+        ci = np.array([summaries[n][f"{key}_ci"] for n in levels])
+        ax.errorbar(x, y, yerr=[y - ci[:, 0], ci[:, 1] - y], marker="o", capsize=3, label=label)
+    ax.set(xlabel="state-estimation noise (x NOISE_UNIT)", ylabel="rate", title="dCBF on noisy states")
+    ax.legend()
     return _save(fig, path)
 
 

@@ -14,13 +14,12 @@ from examples.vehicle.camera.scene import Scene
 from examples.vehicle.constants import DISK_RADIUS, RECORDED_PACKAGES
 from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import (
-    DEPLOYMENT,
+    DEPLOYMENTS,
     PAPER_TABLE_1,
-    VARIANT_SPECS,
     evaluate_variant,
-    make_estimator,
+    make_controller,
+    variant_spec,
 )
-from examples.vehicle.evaluation.vision import VisionController
 from examples.vehicle.learn.train import load_policy
 from examples.vehicle.model import disk_centre
 from examples.vehicle.sim.metrics import format_table
@@ -77,7 +76,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     """
     checkpoints = Path(checkpoints)
     for name in variants:                           # every checkpoint is usable before any work starts
-        key, variant, lane, _ = VARIANT_SPECS[name]
+        key, variant, lane, _, _ = variant_spec(name)
         ckpt = checkpoints / f"policy_{key}.pt"
         if not ckpt.exists():
             raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
@@ -87,7 +86,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     started = time.perf_counter()
     results, diags = {}, {}
     for name in variants:
-        ckpt = checkpoints / f"policy_{VARIANT_SPECS[name][0]}.pt"
+        ckpt = checkpoints / f"policy_{variant_spec(name)[0]}.pt"
         results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers,
                                                       lane_margin=lane_margin)
     summaries = {n: r.summary() for n, r in results.items()}
@@ -97,16 +96,19 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     print(table)
     print(strict)
     payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
-               "lane_margin_m": lane_margin, "deployment": DEPLOYMENT, "variants": summaries}
+               "lane_margin_m": lane_margin, "deployments": DEPLOYMENTS, "variants": summaries}
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),
              figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
+    levels = {n: float(variant_spec(n)[3].split(":")[1]) for n in variants if variant_spec(n)[3].startswith("noisy:")}
+    if levels:
+        paths.append(figures.plot_noise_sweep(summaries, levels, out / "noise_sweep.png"))
     paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin)
     payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
              f"- wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)",
-             f"- lane margin on estimated states: {lane_margin} m; deployment rows: {DEPLOYMENT}", "",
+             f"- lane margin on the policy's estimates: {lane_margin} m; deployment rows: {DEPLOYMENTS}", "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
              "Stricter metrics (Wilson 95 % intervals; contact and barriers checked every 1 ms between samples):",
              "", strict, "",
@@ -120,10 +122,7 @@ def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float
     shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
     trajs = {}
     for name in shown:
-        key, variant, lane, estimator = VARIANT_SPECS[name]
-        controller = VisionController(load_policy(Path(checkpoints) / f"policy_{key}.pt", variant, lane),
-                                      make_estimator(estimator), name=name, **DEPLOYMENT,
-                                      lane_margin=0.0 if estimator == "truth" else lane_margin)
+        controller = make_controller(name, Path(checkpoints) / f"policy_{variant_spec(name)[0]}.pt", lane_margin)
         trajs[name] = simulate(sample_scenarios(10, seed + 1), controller, steps=steps)
     paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
     main = trajs.get("dcbf", next(iter(trajs.values())))
