@@ -23,6 +23,7 @@ __all__ = [
     "EnclosureError",
     "MissingExtraError",
     "ExportError",
+    "NotPolynomialError",
 ]
 
 
@@ -95,3 +96,7 @@ class MissingExtraError(HocbfError, ImportError):
 
 class ExportError(HocbfError, RuntimeError):
     """A filter cannot be exported as standalone C, or its exported C failed when run."""
+
+
+class NotPolynomialError(HocbfError, ValueError):
+    """An expression uses an operation outside polynomial arithmetic, so it has no exact SMT-LIB (QF_NRA) form."""
