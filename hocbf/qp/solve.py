@@ -32,7 +32,7 @@ def _planar_core(tol: float):
         if _planar_c.available(F, G, h):  # the compiled loop (CPU float64)
             sol = _planar_c.solve_planar_c(Hs, F, G, h, tol)
             u, lam, idx, amask = sol.u, sol.multipliers, sol.active_index, sol.active_mask
-            status = (~sol.feasible).to(torch.long) * int(Status.INFEASIBLE)
+            status = torch.where(sol.feasible, int(Status.OPTIMAL), int(Status.INFEASIBLE))
             backward = _planar_c.planar_backward_c
         else:
             with torch.inference_mode():  # less dispatch overhead; outputs are cloned into normal tensors below
