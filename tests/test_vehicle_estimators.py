@@ -7,8 +7,15 @@ import pytest
 pytest.importorskip("torch")
 
 from examples.vehicle.constants import DISK_SHIFT  # noqa: E402
-from examples.vehicle.evaluation.estimators import HEAD_STD, FilteredHead, HeadEstimator, relative_model  # noqa: E402
-from examples.vehicle.evaluation.vision import OBSERVED, PARKED_FOOTPRINT_D, ROW_INPUTS, row_inputs  # noqa: E402
+from examples.vehicle.evaluation.estimators import (  # noqa: E402
+    HEAD_STD,
+    OBSERVED,
+    ROW_INPUTS,
+    FilteredHead,
+    HeadEstimator,
+    relative_model,
+)
+from examples.vehicle.evaluation.vision import PARKED_FOOTPRINT_D, row_inputs  # noqa: E402
 from perception import NoisyEstimator, Observation  # noqa: E402
 
 

@@ -1,7 +1,7 @@
 """Estimators of the rows' inputs for :class:`~examples.vehicle.evaluation.vision.VisionController`.
 
-Each is a :class:`perception.Estimator` with names :data:`~examples.vehicle.evaluation.vision.ROW_INPUTS` read
-from the controller's Observation (columns :data:`~examples.vehicle.evaluation.vision.OBSERVED`):
+Each is a :class:`perception.Estimator` with names :data:`ROW_INPUTS` read
+from the controller's Observation (columns :data:`OBSERVED`):
 
 - :class:`perception.GroundTruthEstimator` on the true columns (the paper's "ground-truth states" row);
 - :func:`noisy` -- :class:`perception.NoisyEstimator` on the true columns, the error-level sweep;
@@ -15,14 +15,16 @@ from __future__ import annotations
 import numpy as np
 
 from examples.vehicle.constants import DT
-from examples.vehicle.evaluation.vision import ROW_INPUTS
 from perception import Estimate, FilteredEstimator, NoisyEstimator, Observation
 from perception.errors import ObservationError
 
-__all__ = ["HEAD_COLUMNS", "NOISE_UNIT", "HEAD_STD", "PROCESS_STD", "HeadEstimator", "FilteredHead", "noisy",
-           "relative_model"]
+__all__ = ["ROW_INPUTS", "OBSERVED", "HEAD_COLUMNS", "NOISE_UNIT", "HEAD_STD", "PROCESS_STD", "HeadEstimator",
+           "FilteredHead", "noisy", "relative_model"]
 
+ROW_INPUTS = ("d", "mu", "ds", "d_obs", "kappa", "present")   #: what the rows read from the estimator (m, rad, 1/m)
 HEAD_COLUMNS = tuple(f"net_{n}" for n in ROW_INPUTS)    #: the policy state head's columns of the Observation
+#: columns of the controller's Observation.state: truth, the policy's state head, odometry, previous control
+OBSERVED = ROW_INPUTS + HEAD_COLUMNS + ("v", "delta", "a", "omega")
 #: Noise of :func:`noisy` at level 1, per row input: the policy head's typical closed-loop error scale
 #: (m, rad, m, m, 1/m; presence is never corrupted).
 NOISE_UNIT = (0.2, 0.03, 2.0, 0.3, 0.002, 0.0)
@@ -49,7 +51,7 @@ class HeadEstimator:
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The row inputs, :data:`~examples.vehicle.evaluation.vision.ROW_INPUTS`."""
+        """The row inputs, :data:`ROW_INPUTS`."""
         return ROW_INPUTS
 
     def __repr__(self) -> str:
@@ -113,7 +115,7 @@ class FilteredHead:
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The row inputs, :data:`~examples.vehicle.evaluation.vision.ROW_INPUTS`."""
+        """The row inputs, :data:`ROW_INPUTS`."""
         return ROW_INPUTS
 
     def __repr__(self) -> str:

@@ -109,11 +109,10 @@ def make_estimator(key: str):
     """The estimator of a variant: ``truth``, ``head``, ``filtered`` or ``noisy:LEVEL``; see
     :mod:`examples.vehicle.evaluation.estimators`."""
     from examples.vehicle.evaluation import estimators
-    from examples.vehicle.evaluation.vision import ROW_INPUTS
     from perception import GroundTruthEstimator
 
     if key == "truth":
-        return GroundTruthEstimator(ROW_INPUTS)
+        return GroundTruthEstimator(estimators.ROW_INPUTS)
     if key == "head":
         return estimators.HeadEstimator()
     if key == "filtered":

@@ -3,12 +3,13 @@
 At every step the camera frames go through the policy, whose control head gives the reference control and whose
 penalty head gives the dCBF penalties. The states the barrier rows see come from a :class:`perception.Estimator`
 fed one :class:`perception.Observation` per step that carries everything a state estimator may use
-(:data:`OBSERVED`): the privileged true quantities (for ground truth and noisy estimators), the policy's own
+(``OBSERVED``): the privileged true quantities (for ground truth and noisy estimators), the policy's own
 state head (``net_*``), the measured speed and steering, the control applied at the previous step, and the
 frames. The variants of the evaluation are (estimator, policy) pairs.
 
-The deployment QP has the footprint obstacle row (:func:`examples.vehicle.model.footprint_barrier`, the default)
-or the paper's disk, the lane rows, the actuator bounds ``U_MIN <= u <= U_MAX`` and, optionally, the obstacle
+The deployment QP has the footprint obstacle row (:func:`examples.vehicle.model.footprint_barrier`) beside a disk
+that steers (the default), or the paper's disk alone, the lane rows, the actuator bounds ``U_MIN <= u <= U_MAX``
+and, optionally, the obstacle
 row's feasibility constraint (:mod:`feasibility`), solved exactly for all active episodes at once; nothing is
 clipped after the QP. An infeasible instance gets the documented elastic relaxation and the status ``relaxed``.
 """
@@ -24,17 +25,15 @@ from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
 from examples.vehicle.constants import DISK_RADIUS, DISK_SHIFT, LANE_THRESHOLD, PARK_GAP, U_MAX, U_MIN
 from examples.vehicle.data.labels import PRESENT_WINDOW, nearest_obstacle
+from examples.vehicle.evaluation.estimators import OBSERVED, ROW_INPUTS, HeadEstimator
 from examples.vehicle.learn.policy import PARKED_D, DrivingPolicy
 from examples.vehicle.model import OBSTACLE_SHAPES, driving_constraints, layer_model
 from examples.vehicle.sim.simulate import ControlStep, StepContext
 from perception import Estimator, Observation
 
-__all__ = ["ROW_INPUTS", "OBSERVED", "PARKED_FOOTPRINT_D", "MESSAGES", "true_fields", "row_inputs",
+__all__ = ["PARKED_FOOTPRINT_D", "MESSAGES", "true_fields", "row_inputs",
            "VisionController"]
 
-ROW_INPUTS = ("d", "mu", "ds", "d_obs", "kappa", "present")   #: what the rows read from the estimator (m, rad, 1/m)
-#: columns of the controller's Observation.state: truth, the policy's state head, odometry, previous control
-OBSERVED = ROW_INPUTS + tuple(f"net_{n}" for n in ROW_INPUTS) + ("v", "delta", "a", "omega")
 PARKED_FOOTPRINT_D = 50.0     #: lateral centre of an absent obstacle's footprint row (m): far off the road, inactive
 
 MESSAGES = {
@@ -59,7 +58,7 @@ def row_inputs(estimate: np.ndarray, v: np.ndarray, delta: np.ndarray, penalties
                parked_disk: float = PARKED_D) -> tuple[np.ndarray, np.ndarray]:
     """The deployment rows' inputs ``x = (0, d, mu, v, delta)`` (A, 5) and their parameters ``theta``.
 
-    ``estimate`` (A, 6) holds :data:`ROW_INPUTS` (``present`` > 0.5 means an obstacle is in view), ``v``,
+    ``estimate`` (A, 6) holds ``ROW_INPUTS`` (``present`` > 0.5 means an obstacle is in view), ``v``,
     ``delta`` (A,) the measured speed and steering, ``penalties`` (A, 2) the policy's (shared by the obstacle
     rows). ``theta`` is ``(kappa, s_o, d_c, p1, p2)`` for one obstacle row and ``(kappa, s_o, d_c, p1, p2, s_o,
     d_o, p1, p2)`` for ``"both"`` (disk, then footprint): the footprint row is centred on the estimated
@@ -86,7 +85,7 @@ class VisionController:
     policy : DrivingPolicy
         Trained; variant ``none`` drives on its reference control, ``dcbf`` / ``dcbf_gt`` through the QP.
     estimator : perception.Estimator, optional
-        Supplies :data:`ROW_INPUTS` for the rows from the step's Observation (columns :data:`OBSERVED`, images
+        Supplies ``ROW_INPUTS`` for the rows from the step's Observation (columns ``OBSERVED``, images
         of every episode of the batch: ended episodes hold their last values). Default: the policy's own state
         head for ``dcbf`` (:class:`~examples.vehicle.evaluation.estimators.HeadEstimator`) and the true
         quantities for ``dcbf_gt`` (:class:`perception.GroundTruthEstimator`).
@@ -111,7 +110,6 @@ class VisionController:
                  feasibility: bool = True, lane_margin: float = 0.0, obstacle: str = "both",
                  disk: tuple[float, float] = (DISK_RADIUS, DISK_SHIFT), footprint_offset: float = 0.0,
                  name: str | None = None):
-        from examples.vehicle.evaluation.estimators import HeadEstimator
         from hocbf.qp import Status
         from perception import GroundTruthEstimator
 
