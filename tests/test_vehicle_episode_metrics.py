@@ -95,3 +95,15 @@ def test_relaxed_fraction_counts_controller_steps():
     s = Results.from_trajectories(simulate(sc, _Hold(relaxed_every=4), steps=20)).summary()
     assert s["relaxed_fraction"] == pytest.approx(10 / 40)                  # steps 0, 4, .., 16 of 2 episodes
     assert s["relaxed_fraction_ci"] == list(wilson_interval(10, 40))
+
+
+def test_between_samples_checks_only_record():
+    """The checks integrate the held control again on the side: states, ends and sample metrics are unchanged."""
+    sc = _batch([[0, -1.95, 0, 120, 0], [0, 1.5, 0.2, 6, 0]], [(18.0, 0.0), None])
+    checked, plain = simulate(sc, _Hold(), steps=6), simulate(sc, _Hold(), steps=6, check_dt=None)
+    np.testing.assert_array_equal(checked.states, plain.states)
+    np.testing.assert_array_equal(checked.end_step, plain.end_step)
+    np.testing.assert_array_equal(checked.overlap, plain.overlap)
+    assert plain.overlap_between is None and checked.lane_between.shape == (2, 6)
+    with pytest.raises(ValueError, match="check_dt must be None or in"):
+        simulate(sc, _Hold(), steps=2, check_dt=0.1)
