@@ -4,9 +4,11 @@ Define a control-affine system and barriers once in CasADi; get every Lie deriva
 constraint rows, and fast evaluators in CasADi, NumPy, C and batched PyTorch.
 """
 
+from hocbf.adaptive import AdaptiveHOCBF, with_gains
 from hocbf.barrier import HOCBF, HOCBFTerms
 from hocbf.classk import ClassK, custom, linear, power
 from hocbf.clf import CLF
+from hocbf.compose import Polytope, smooth_max, smooth_min
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import (
     CompileError,
@@ -32,6 +34,7 @@ from hocbf.qp.status import Status
 from hocbf.robust import RobustRows
 from hocbf.row import Row
 from hocbf.sampled import SampledDataMargin
+from hocbf.stochastic import StochasticCBF, exit_probability_bound
 from hocbf.system import ControlAffineSystem
 from hocbf.uncertainty import BoxError, GaussianError
 
@@ -79,4 +82,11 @@ __all__ = [
     "IntervalUnsupportedError",
     "CompileError",
     "CompileWarning",
+    "Polytope",
+    "smooth_min",
+    "smooth_max",
+    "StochasticCBF",
+    "exit_probability_bound",
+    "AdaptiveHOCBF",
+    "with_gains",
 ]

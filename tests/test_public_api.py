@@ -39,3 +39,9 @@ def test_import_loads_no_optional_dependency():
             "print(sorted(m for m in ('torch', 'cv2', 'rerun', 'matplotlib', 'control') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_the_row_kinds_beyond_hocbf_are_exported():
+    assert {"Polytope", "smooth_min", "smooth_max", "StochasticCBF", "exit_probability_bound", "AdaptiveHOCBF",
+            "with_gains"} <= set(hocbf.__all__)
+    assert issubclass(hocbf.StochasticCBF, hocbf.Row) and issubclass(hocbf.AdaptiveHOCBF, hocbf.Row)
