@@ -77,23 +77,10 @@ SEEDS = st.integers(0, 2**32 - 1)
 PATH_CASES = [("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3)] + [("general", q) for q in range(2, 7)]
 FAST_PATHS = {("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3), ("general", 2), ("general", 6)}
 
-_TINY_VERTEX = ("general method: the homogeneous degenerate vertex u* = 0 comes back as |u| ~ 1e-28..1e-23, which "
-                "breaks rows with h = 0 at their own scale")
 #: (test, *combination[, "slow"]) -> the bug it still finds (xfail, strict); "slow" alone marks the slow variant
 KNOWN_FAILURES: dict[tuple, str] = {
-    ("sound", "general", 2, "degenerate", "slow"): _TINY_VERTEX,
-    ("batch", "general", 2, "degenerate", "slow"): _TINY_VERTEX,
-    ("f32", "general", 2, "degenerate", "slow"): _TINY_VERTEX,
-    ("sound", "general", 2, "ill_conditioned", "slow"): "general method, cond(H) ~ 1e12: OPTIMAL objective 2.4e-9 "
-                                                        "(relative) above the exact optimum",
-    ("sound", "general", 5, "ill_conditioned", "slow"): "general method, cond(H) ~ 1e12: OPTIMAL objective 5e-9 "
-                                                        "(relative) above the exact optimum",
-    ("dup", "general", 5, "degenerate", "slow"): "rows duplicated at a degenerate vertex: OPTIMAL becomes INACCURATE",
-    ("dup", "general", 6, "degenerate", "slow"): "rows duplicated at a degenerate vertex: OPTIMAL becomes INACCURATE",
     ("obj", "exact", 1, "degenerate", "slow"): "H, F scaled by 1e-12..1e12: a degenerate vertex becomes INFEASIBLE "
                                                "without a Farkas certificate",
-    ("obj", "exact", 3, "random", "slow"): "H, F scaled by 1e-12..1e12: an INFEASIBLE instance becomes INACCURATE",
-    ("obj", "general", 3, "random", "slow"): "H, F scaled by 1e-12..1e12: an INFEASIBLE instance becomes INACCURATE",
     ("f32", "exact", 1, "degenerate", "slow"): "float32: a feasible degenerate instance is INFEASIBLE without a "
                                                "Farkas certificate",
 }
