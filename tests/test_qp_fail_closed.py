@@ -217,3 +217,14 @@ def test_a_relaxation_too_degenerate_at_the_largest_weight_ratio_is_solved_at_a_
     # the least-violation point: rows 0 and 2 violated, the bound u_1 <= hi_1 active
     assert float(res.u[1]) == float(hi[1])
     assert torch.all(res.slack[[1, 3, 4]] <= 1e-8) and torch.all(res.slack[[0, 2]] > 0.1)
+
+
+def test_one_control_degenerate_point_is_feasible_whatever_the_scale_of_h():
+    # rows u >= -1, u >= 0, u <= 0, u <= 3: the feasible set is the point u = 0. Whitened by sqrt(H) the row
+    # normals are 1 only to rounding, and the projection of v0 left v0 (1 - w^2) ~ 1e-16 off the point, which broke
+    # the rows through it: INFEASIBLE
+    H, F = torch.tensor([[2.4302225879894204]], dtype=D), torch.tensor([2.4302225879894204], dtype=D)
+    G, h = torch.tensor([[-3.0], [-1.0], [1.0], [1.0]], dtype=D), torch.tensor([3.0, 0.0, 0.0, 3.0], dtype=D)
+    res = solve_qp(H, F, G, h, lo=t([-2.0]), hi=t([2.0]), method="exact", infeasible="flag")
+    assert int(res.status) == Status.OPTIMAL
+    assert float(res.u[0]) == 0.0

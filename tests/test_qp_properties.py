@@ -78,12 +78,7 @@ PATH_CASES = [("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3)] 
 FAST_PATHS = {("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3), ("general", 2), ("general", 6)}
 
 #: (test, *combination[, "slow"]) -> the bug it still finds (xfail, strict); "slow" alone marks the slow variant
-KNOWN_FAILURES: dict[tuple, str] = {
-    ("obj", "exact", 1, "degenerate", "slow"): "H, F scaled by 1e-12..1e12: a degenerate vertex becomes INFEASIBLE "
-                                               "without a Farkas certificate",
-    ("f32", "exact", 1, "degenerate", "slow"): "float32: a feasible degenerate instance is INFEASIBLE without a "
-                                               "Farkas certificate",
-}
+KNOWN_FAILURES: dict[tuple, str] = {}
 NO_KERNEL = pytest.mark.skipif(not kernel_available(), reason="no C compiler: the two-control kernel is not built")
 
 

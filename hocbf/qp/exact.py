@@ -104,7 +104,10 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
         true = v0.new_ones(B, 1, dtype=torch.bool)
         return X, x0.abs(), true, true, v0.new_zeros(B, 1)
     if k == 1:  # projection onto each hyperplane (all rows, in order) as hn_i w_i + (v0 off w_i); multiplier r_i
-        on, off = hn.unsqueeze(-1) * Wn, _off(x0, (Wn,))
+        # with one control the hyperplane is the point hn_i w_i: the part of v0 off w_i is exactly 0 (computed,
+        # it is v0 (1 - w_i^2), a rounding residue of the scale of v0 that breaks rows through the point)
+        on = hn.unsqueeze(-1) * Wn
+        off = _off(x0, (Wn,)) if q > 1 else torch.zeros_like(x0)
         X = torch.cat(((on + off).expand(B, C, q), torch.ones_like(r).unsqueeze(-1)), -1)
         dual = r >= -tol * (v0n + hn.abs())
         return X, (on.abs() + off.abs()).expand(B, C, q), usable.expand(B, C), dual, r.abs()
