@@ -20,13 +20,13 @@ import numpy as np
 
 from benchmarks import RESULTS_DIR
 from benchmarks.safety_filter import sample_states
-from examples.acc_models import ames_acc
 from examples.vehicle.constants import U_MAX, U_MIN
 from examples.vehicle.model import driving_constraints
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.errors import InfeasibleQPError
 from hocbf.export import STRICT_FLAGS, export_c, run_c
 from hocbf.filter import SafetyFilter
+from hocbf.models import ames_acc
 
 __all__ = ["RESULTS", "GOAL_S", "vehicle_states", "acc_states", "time_python", "run", "report", "main"]
 

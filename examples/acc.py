@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.acc_models import DESIRED_SPEED, LEAD_SPEED, ACCModel, ames_acc
 from hocbf.filter import SafetyFilter
+from hocbf.models import DESIRED_SPEED, LEAD_SPEED, ACCModel, ames_acc
 
 __all__ = ["DURATION", "DT", "simulate", "print_terms", "plot", "main"]
 

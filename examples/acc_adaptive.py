@@ -1,6 +1,6 @@
 """The optimal-decay HOCBF (the last class-K gain chosen by the QP) against the feasibility CBF on the HOCBF ACC.
 
-Xiao & Belta's ACC (``examples.acc_models.hocbf_acc``): ``b = z - l_0`` (relative degree 2), ``p1 = 1`` fixed,
+Xiao & Belta's ACC (``hocbf.models.hocbf_acc``): ``b = z - l_0`` (relative degree 2), ``p1 = 1`` fixed,
 ``-c_d m g <= u <= c_a m g``, the speed CLF, dt = 0.1 s zero-order hold, 20 s. The adaptive row is
 ``L_f psi_1 + L_g psi_1 u + omega psi_1 >= 0`` with the gain ``omega`` a QP variable: cost
 ``W_OMEGA (omega - 1)^2 / 2`` (``omega = 1`` is the fixed ``p2`` of the plain QP) and bounds
@@ -18,12 +18,12 @@ from pathlib import Path
 from typing import NamedTuple
 
 from examples.acc_feasibility import C_A, CD_VALUES, DT_A, DURATION_A, MIN_GAP, hocbf_acc_run
-from examples.acc_models import DESIRED_SPEED, GRAVITY, MASS, X0, acc_system, drag
 from hocbf import ConstraintSet
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.adaptive import AdaptiveHOCBF, with_gains
 from hocbf.clf import CLF
 from hocbf.filter import SafetyFilter
+from hocbf.models import DESIRED_SPEED, GRAVITY, MASS, X0, acc_system, drag
 
 __all__ = ["OMEGA_REF", "OMEGA_MAX_VALUES", "W_OMEGA", "AdaptiveRun", "adaptive_filter", "adaptive_run", "main"]
 

@@ -16,8 +16,8 @@ Feasibility constraints after Xiao, Belta and Cassandras (Automatica 2022); the 
 Prints a table, writes plots and ``docs/results/feasibility/RESULTS.md``. Run
 ``python -m examples.acc_feasibility [--out out/feasibility] [--results docs/results/feasibility/RESULTS.md]``.
 
-The HOCBF ACC model is ``examples.acc_models.hocbf_acc``; the optimal-decay setting is built here (lead speed
-16 m/s) from ``examples.acc_models.acc_system``. The initial gap of (b), 100 m, follows the classic ACC setup.
+The HOCBF ACC model is ``hocbf.models.hocbf_acc``; the optimal-decay setting is built here (lead speed
+16 m/s) from ``hocbf.models.acc_system``. The initial gap of (b), 100 m, follows the classic ACC setup.
 """
 
 from __future__ import annotations
@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 
 import feasibility as fz
-from examples.acc_models import GRAVITY, MASS, ACCModel, acc_system, drag, hocbf_acc
 from hocbf import HOCBF, ConstraintSet
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.clf import CLF
 from hocbf.filter import SafetyFilter
+from hocbf.models import GRAVITY, MASS, ACCModel, acc_system, drag, hocbf_acc
 
 __all__ = [
     "CD_VALUES", "FCBF_PENALTY", "V0_VALUES", "Run", "simulate", "hocbf_acc_run", "threshold_cd",
@@ -280,7 +280,7 @@ def main(argv=None) -> dict:
     md += [
         "## (a) HOCBF ACC (Xiao & Belta)", "",
         f"x0 = (0, 20, 100), b = z - 10, p1 = p2 = 1, c_a = {C_A}, dt = {DT_A} s ZOH, {DURATION_A:g} s, CLF-HOCBF-QP "
-        "of `examples.acc_models.hocbf_acc`, `SafetyFilter(infeasible='flag')`. Cells: first infeasible time (s) / "
+        "of `hocbf.models.hocbf_acc`, `SafetyFilter(infeasible='flag')`. Cells: first infeasible time (s) / "
         "minimum gap z (m).", "", *rows_a, "",
         f"The feasibility CBF (depth 1, k_F = {FCBF_PENALTY:g}) stops helping between c_d = {bad_cd:.3f} "
         "(infeasible) and "

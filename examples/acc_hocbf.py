@@ -14,8 +14,8 @@ import argparse
 import numpy as np
 
 from examples.acc import print_terms
-from examples.acc_models import ACCModel, hocbf_acc
 from hocbf.filter import SafetyFilter
+from hocbf.models import ACCModel, hocbf_acc
 
 __all__ = ["DT", "DURATION", "simulate", "main"]
 

@@ -6,10 +6,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples.acc_models import GRAVITY, LEAD_SPEED, MASS, acc_system, drag
 from hocbf import HOCBF, ConstraintSet, InfeasibleQPError, NameMismatchError
 from hocbf.adaptive import AdaptiveHOCBF, with_gains
 from hocbf.filter import SafetyFilter
+from hocbf.models import GRAVITY, LEAD_SPEED, MASS, acc_system, drag
 
 rng = np.random.default_rng(9)
 L0, U_MIN, U_MAX = 10.0, -0.25 * MASS * GRAVITY, 0.4 * MASS * GRAVITY

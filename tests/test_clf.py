@@ -4,11 +4,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples.acc_models import MASS, ames_acc, drag
 from hocbf import HOCBF, ControlAffineSystem
 from hocbf.clf import CLF
 from hocbf.errors import NameMismatchError, PenaltyError, RelativeDegreeError, ShapeError
 from hocbf.filter import SOLVERS, SafetyFilter
+from hocbf.models import MASS, ames_acc, drag
 
 
 def double_integrator():

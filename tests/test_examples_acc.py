@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from examples import acc, acc_hocbf
-from examples.acc_models import GRAVITY, LEAD_SPEED, MASS, ames_acc, drag, hocbf_acc
 from hocbf.filter import SafetyFilter
+from hocbf.models import GRAVITY, LEAD_SPEED, MASS, ames_acc, drag, hocbf_acc
 
 
 def test_ames_acc_barrier_stays_nonnegative_for_20_s():

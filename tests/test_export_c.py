@@ -21,7 +21,6 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples.acc_models import ames_acc, hocbf_acc
 from examples.vehicle.constants import U_MAX, U_MIN
 from examples.vehicle.model import driving_constraints
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
@@ -36,6 +35,7 @@ from hocbf.errors import (
 )
 from hocbf.export import STATUSES, STRICT_FLAGS, export_c, harness, library, run_c
 from hocbf.filter import SafetyFilter
+from hocbf.models import ames_acc, hocbf_acc
 
 REPO = Path(__file__).resolve().parents[1]
 COMPILER = os.environ.get("HOCBF_CC") or "cc"

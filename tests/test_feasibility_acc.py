@@ -48,7 +48,7 @@ def test_where_the_feasibility_cbf_stops_helping_and_why():
 
 
 def test_iteration_stops_when_conflict_free_on_the_region():
-    model = __import__("examples.acc_models", fromlist=["hocbf_acc"]).hocbf_acc(c_d=0.2)
+    model = __import__("hocbf.models", fromlist=["hocbf_acc"]).hocbf_acc(c_d=0.2)
     box = fz.ControlBox([model.u_min], [model.u_max])
     region = fz.Region({"p": 0.0, "v": (13.89, 24.0), "z": (10.0, 100.0)})
     enl = fz.enlarge(model.constraints, box, max_depth=6, region=region, n_samples=3000)
@@ -73,7 +73,7 @@ def test_optimal_decay_acc(v0, plain_infeasible):
 
 
 def test_acc_region_is_for_iterates():
-    model = __import__("examples.acc_models", fromlist=["hocbf_acc"]).hocbf_acc(c_d=0.3)
+    model = __import__("hocbf.models", fromlist=["hocbf_acc"]).hocbf_acc(c_d=0.3)
     box = fz.ControlBox([model.u_min], [model.u_max])
     h1 = fz.feasibility_cbf(model.cbf, box)
     with pytest.raises(fz.SignUndeterminedError):
@@ -82,7 +82,7 @@ def test_acc_region_is_for_iterates():
 
 
 def test_enlargement_filter_is_a_safety_filter():
-    from examples.acc_models import hocbf_acc
+    from hocbf.models import hocbf_acc
 
     model = hocbf_acc(c_d=0.3)
     box = fz.ControlBox([model.u_min], [model.u_max])

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import feasibility as fz
-from examples.acc_models import F0, F1, F2, GRAVITY, LEAD_SPEED, MASS, hocbf_acc
 from hocbf import HOCBF, ControlAffineSystem
 from hocbf.errors import NameMismatchError
+from hocbf.models import F0, F1, F2, GRAVITY, LEAD_SPEED, MASS, hocbf_acc
 
 RNG = np.random.default_rng(7)
 

@@ -109,7 +109,7 @@ def test_zero_row_with_negative_constant_is_infeasible():
 
 
 def test_diagnose_on_rows_names_conflict():
-    from examples.acc_models import hocbf_acc
+    from hocbf.models import hocbf_acc
 
     model = hocbf_acc(c_d=0.2)
     box = fz.ControlBox([model.u_min], [model.u_max])

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import feasibility as fz
-from examples.acc_models import hocbf_acc
 from hocbf import HOCBF, ControlAffineSystem
 from hocbf.errors import NameMismatchError
+from hocbf.models import hocbf_acc
 
 
 def acc(c_d=0.3):

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from examples.acc_models import ames_acc, hocbf_acc
 from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
 from hocbf.filter import SOLVERS, SafetyFilter
+from hocbf.models import ames_acc, hocbf_acc
 
 TOL = 1e-6
 

@@ -1,6 +1,7 @@
-"""Adaptive cruise control models, importable by examples and tests.
+"""Reference models: the adaptive cruise control benchmarks of the CBF literature, ready to filter.
 
-The classic CBF benchmarks of Ames et al. (2014) and Xiao and Belta (2019).
+The classic CBF benchmarks of Ames et al. (2014) and Xiao and Belta (2019), as the examples and tests use them
+and as a user can start from (``from hocbf.models import hocbf_acc``).
 
 State ``x = (p, v, z)``: ego position (m), ego speed (m/s), gap to the lead car (m). Control ``u``: wheel
 force (N). Dynamics ``p' = v``, ``v' = (u - F_r(v)) / m``, ``z' = v0 - v`` with rolling/aerodynamic
@@ -18,8 +19,11 @@ from typing import NamedTuple
 import casadi as ca
 import numpy as np
 
-from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, linear, power
+from hocbf.barrier import HOCBF
+from hocbf.classk import linear, power
 from hocbf.clf import CLF
+from hocbf.constraints import ConstraintSet
+from hocbf.system import ControlAffineSystem
 
 __all__ = [
     "MASS", "GRAVITY", "F0", "F1", "F2", "LEAD_SPEED", "DESIRED_SPEED", "X0",
