@@ -106,12 +106,13 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
     for a in var:
         for _ in range(levels):
             ids, idx, lev = split(ids, idx, lev, np.full(ids.size, a))
-    queue = [(ids, idx, lev, np.full(ids.size, -1, np.int64))]
+    is_var = np.isin(np.arange(n), var)[None]
+    queue = _Queue(is_var)
+    queue.append((ids, idx, lev, np.full(ids.size, -1, np.int64)))
     leaves: dict[int, tuple] = {}
     ces: list[Counterexample] = []
     width = claim.n_data
     assessed, stopped = 0, "every cell decided"
-    is_var = np.isin(np.arange(n), var)[None]
 
     def close(ids_, verdict, kind=None, index=None, data=None):
         k = ids_.size
@@ -138,21 +139,15 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         del hi_r
         queue.append((kids, kidx, klev, kcex))
 
-    def open_volume():
-        """Volume fraction of the queued cells that hold no counterexample."""
-        return sum(float(np.ldexp(1.0, -np.where(is_var, lev_, 0).sum(axis=1))[cex_ < 0].sum())
-                   for _, _, lev_, cex_ in queue)
-
     while queue:
-        tol_hit = tolerance > 0 and open_volume() <= tolerance
-        ids, idx, lev, cex = _take(queue, batch)
+        tol_hit = tolerance > 0 and queue.open_volume <= tolerance
+        ids, idx, lev, cex = queue.take(batch)
         if tol_hit or time.perf_counter() - t0 > time_limit or assessed + ids.size > max_cells:
             stopped = ("tolerance reached" if tol_hit else
                        "time limit" if time.perf_counter() - t0 > time_limit else "cell budget")
-            for q_ids, _, _, q_cex in [(ids, idx, lev, cex)] + queue:
+            for q_ids, _, _, q_cex in [(ids, idx, lev, cex)] + queue.drain():
                 close(q_ids[q_cex >= 0], REFUTED, index=q_cex[q_cex >= 0])
                 close(q_ids[q_cex < 0], UNKNOWN)
-            queue.clear()
             break
         depth = np.where(is_var, lev, 0).sum(axis=1)
         held = cex >= 0
@@ -206,14 +201,44 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
     return SearchResult(tree, verdict, kind, index, data, tuple(ces), assessed, time.perf_counter() - t0, stopped)
 
 
-def _take(queue: list, batch: int):
-    """Pop up to ``batch`` cells from the front of the queue of (ids, index, level, counterexample) chunks."""
-    head = queue[0]
-    if head[0].size <= batch:
-        queue.pop(0)
-        return head
-    queue[0] = tuple(a[batch:] for a in head)
-    return tuple(a[:batch] for a in head)
+class _Queue:
+    """First-in first-out chunks of cells ``(ids, index, level, counterexample)``, with the open volume."""
+
+    def __init__(self, is_var):
+        self._chunks: list = []
+        self._is_var = is_var
+        self.open_volume = 0.0
+
+    def __bool__(self) -> bool:
+        return bool(self._chunks)
+
+    def _volume(self, lev, cex) -> float:
+        return float(np.ldexp(1.0, -np.where(self._is_var, lev, 0).sum(axis=1))[cex < 0].sum())
+
+    def append(self, chunk) -> None:
+        if chunk[0].size:
+            self._chunks.append(chunk)
+            self.open_volume += self._volume(chunk[2], chunk[3])
+
+    def take(self, batch: int):
+        """Up to ``batch`` cells from the front (chunks are merged)."""
+        parts, count = [], 0
+        while self._chunks and count < batch:
+            head = self._chunks[0]
+            room = batch - count
+            if head[0].size <= room:
+                parts.append(self._chunks.pop(0))
+            else:
+                parts.append(tuple(a[:room] for a in head))
+                self._chunks[0] = tuple(a[room:] for a in head)
+            count += parts[-1][0].size
+        out = tuple(np.concatenate([p[k] for p in parts]) for k in range(4))
+        self.open_volume = max(0.0, self.open_volume - self._volume(out[2], out[3]))
+        return out
+
+    def drain(self) -> list:
+        chunks, self._chunks, self.open_volume = self._chunks, [], 0.0
+        return chunks
 
 
 def _subset(a, sel):

@@ -349,8 +349,8 @@ class Certificate:
                 inside = np.all((pts >= lo[refuted]) & (pts <= hi[refuted]), axis=1)
                 failures += [f"refuted leaf {int(i)} does not contain its counterexample" for i in refuted[~inside][:5]]
         if self.counterexamples:
-            checked = claim.confirm(np.array([c.point for c in self.counterexamples]))
-            failures += [f"counterexample {k} no longer checks" for k, c in enumerate(checked) if c is None][:5]
+            checked = claim.reconfirm(self.counterexamples)
+            failures += [f"counterexample {k} no longer checks" for k, ok in enumerate(checked) if not ok][:5]
         if failures:
             raise CertificateError(MESSAGES["replay"].format(failures="; ".join(failures)))
         return {"certified_leaves": int(cert.size), "counterexamples": len(self.counterexamples),

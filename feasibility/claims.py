@@ -46,7 +46,7 @@ from feasibility._rows import CompiledRows, as_constraint_set
 from feasibility.box import as_box
 from feasibility.certificate import Counterexample
 from feasibility.enclosure import Enclosure, centred_sum, intersect
-from feasibility.lp import slack_margin
+from feasibility.lp import slack_margin, slack_multipliers
 from hocbf import interval
 from hocbf.errors import HocbfError, NameMismatchError
 from hocbf.interval import IntervalFunction
@@ -202,7 +202,7 @@ class Claim:
         """How badly each point (N, n + k) seems to violate the claim in floating point (negative), NaN if not."""
         raise NotImplementedError
 
-    def _search_points(self, lo, hi, assessment, rng, n_random: int = 2) -> np.ndarray:
+    def _search_points(self, lo, hi, assessment, rng, n_random: int = 6) -> np.ndarray:
         """Centre, random points, and the corner (and half-way point) downhill of the worst function, (B, K, n + k)."""
         centre = 0.5 * lo + 0.5 * hi
         pts = [centre] + [lo + (hi - lo) * rng.random(lo.shape) for _ in range(n_random)]
@@ -238,6 +238,20 @@ class Claim:
         R, q = self.rows.n_rows, self.rows.n_controls
         (a_lo, a_hi), c, psi = out
         return (a_lo.reshape(-1, R, q), a_hi.reshape(-1, R, q)), c, psi
+
+    def _faces(self, lo, hi, g_lo, g_hi, lowest: bool):
+        """Monotonicity test: the sub-box of each cell (T, n + k) where a function whose gradient over the cell is
+        ``[g_lo, g_hi]`` (T, k) (varying coordinates) takes its smallest (``lowest``) or largest values. Where a
+        partial derivative has a constant sign, the extreme lies on a face, so that coordinate is fixed there."""
+        cols = self.varying
+        lo, hi = lo.copy(), hi.copy()
+        inc, dec = g_lo >= 0, g_hi <= 0
+        to_lo = (inc & lowest) | (dec & ~inc & ~lowest)            # extreme at the lower face
+        to_hi = (dec & ~inc & lowest) | (inc & ~lowest)            # extreme at the upper face
+        sub_lo, sub_hi = lo[:, cols], hi[:, cols]
+        lo[:, cols] = np.where(to_hi, sub_hi, sub_lo)
+        hi[:, cols] = np.where(to_lo, sub_lo, sub_hi)
+        return lo, hi
 
     def _point_values(self, z):
         """Outward-rounded ``A, c, psi`` at points ``z`` (N, n + k)."""
@@ -328,17 +342,34 @@ class Feasible(Claim):
         return E
 
     def _scope_bounds(self, E) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of every psi over the cells: natural, centred, and for the psi with the smallest upper bound the
+        monotonicity test (its largest values lie on a face box)."""
         if E["jac"] is None:
             return E["nat_psi"]
         D = E["D"]
-        return intersect(E["nat_psi"], centred_sum(E["val_psi"], E["jac"][2], (D[0][:, None], D[1][:, None])))
+        jpsi = E["jac"][2]
+        lo, hi = intersect(E["nat_psi"], centred_sum(E["val_psi"], jpsi, (D[0][:, None], D[1][:, None])))
+        if not self.k:
+            return lo, hi
+        cells = np.flatnonzero(np.all(~(hi < 0), axis=1) & np.all(np.isfinite(jpsi[0][..., 0]), axis=1))
+        if cells.size:
+            i = np.argmin(np.where(np.isnan(hi[cells]), np.inf, hi[cells]), axis=1)
+            g_lo, g_hi = jpsi[0][cells, i, :self.k], jpsi[1][cells, i, :self.k]
+            f_lo, f_hi = self._faces(E["lo"][cells], E["hi"][cells], g_lo, g_hi, False)
+            switches = (E["trace"][1][0][cells], E["trace"][1][1][cells])
+            face = self._unpack(self.enclosure.lifted_natural(f_lo, f_hi, switches))[2]
+            hi = hi.copy()
+            hi[cells, i] = np.fmin(hi[cells, i], face[1][np.arange(cells.size), i])
+        return lo, hi
 
-    def _bounds(self, E, u: np.ndarray, K: np.ndarray, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, E, u: np.ndarray, K: np.ndarray, lam: np.ndarray, faces: bool = False
+                ) -> tuple[np.ndarray, np.ndarray]:
         """Lower bounds over the cells of ``a_k(z) u(z) + c_k(z) - sum_i lam_ki psi_i(z)`` (B, R), and the interval
         gradients of those functions over the cells (B, R, K) (None without Jacobians).
 
         ``u`` (B, q), ``K`` (B, q, k), ``lam`` (B, R, P) >= 0; cells where ``u(z)`` may leave the box get ``-inf``.
-        The larger of the natural and the centred bound (see the class docstring).
+        The larger of the natural and the centred bound (see the class docstring) and, with ``faces``, of the
+        monotonicity test's.
         """
         k = self.k
         uZ = (u, u)
@@ -373,45 +404,36 @@ class Feasible(Claim):
                 grad = interval.sub(grad, _sum_axis(interval.mul(l4, (jpsi[0][:, None], jpsi[1][:, None])), 2))
             cen = centred_sum(val, grad, (D[0][:, None, :], D[1][:, None, :]))
             best = np.fmax(best, cen[0])
-            best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best))
+            if faces:
+                best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best))
         best = np.where(np.isnan(nat[0]), np.nan, best)
         return np.where(in_box[:, None], best, -np.inf), grad
 
     def _monotone_bounds(self, E, u, K, lam, grad, best) -> np.ndarray:
-        """Lower bounds from the monotonicity test: where row k's gradient has a constant sign in a coordinate over
-        the cell (and its lifted switches), the row's minimum lies on the face in that coordinate; the natural
-        enclosure of the lifted function over the reduced box bounds it (B, R; ``-inf`` where not tried)."""
+        """Lower bounds from the monotonicity test (:meth:`Claim._faces`) for the rows not yet proved: the natural
+        enclosure of the lifted function over each row's face box, with the cell's switches (B, R; ``-inf``
+        where not tried)."""
         out = np.full(best.shape, -np.inf)
         todo = np.argwhere(~(best >= 0) & np.isfinite(grad[0][..., 0]))
         if not todo.size or not self.k:
             return out
         b, r = todo[:, 0], todo[:, 1]
-        cols = self.varying
-        g_lo, g_hi = grad[0][b, r, :self.k], grad[1][b, r, :self.k]
-        lo, hi = E["lo"][b].copy(), E["hi"][b].copy()
-        up, down = g_lo >= 0, g_hi <= 0                     # non-decreasing: minimum at the lower face
-        sub_lo, sub_hi = lo[:, cols], hi[:, cols]
-        lo[:, cols] = np.where(down & ~up, sub_hi, sub_lo)
-        hi[:, cols] = np.where(up, sub_lo, sub_hi)
+        lo, hi = self._faces(E["lo"][b], E["hi"][b], grad[0][b, r, :self.k], grad[1][b, r, :self.k], True)
         switches = (E["trace"][1][0][b], E["trace"][1][1][b])
         A, c, psi = self._unpack(self.enclosure.lifted_natural(lo, hi, switches))
-        q = self.rows.n_controls
         uZ = (u[b], u[b])
         if np.any(K[b] != 0):
-            m = E["m"][b][:, cols]
-            d = interval.sub((lo[:, cols], hi[:, cols]), (m, m))
+            m = E["m"][b][:, self.varying]
+            d = interval.sub((lo[:, self.varying], hi[:, self.varying]), (m, m))
             du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
             moving = np.any(K[b] != 0, axis=2)
             uZ = tuple(np.where(moving, v, u[b]) for v in interval.add(uZ, du))
         rows = np.arange(b.size)
-        a_r = (A[0][rows, r], A[1][rows, r])                                                   # (T, q)
-        val = interval.add(_sum_last(interval.mul(a_r, uZ)), (c[0][rows, r], c[1][rows, r]))
+        val = interval.add(_sum_last(interval.mul((A[0][rows, r], A[1][rows, r]), uZ)), (c[0][rows, r], c[1][rows, r]))
         if self.P:
-            l = (lam[b, r], lam[b, r])                                                         # (T, P)
-            val = interval.sub(val, _sum_last(interval.mul(l, psi)))
+            val = interval.sub(val, _sum_last(interval.mul((lam[b, r], lam[b, r]), psi)))
         ok_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
         out[b, r] = np.where(ok_box & ~np.isnan(val[0]), val[0], -np.inf)
-        del q
         return out
 
     # --- candidate witnesses ---------------------------------------------------------------------
@@ -524,7 +546,7 @@ class Feasible(Claim):
         u = np.stack([c[0] for c in cands])[pick, rows]
         K = np.stack([c[1] for c in cands])[pick, rows]
         lam = np.stack([c[2] for c in cands])[pick, rows]
-        bounds, _ = self._bounds(E, u, K, lam)
+        bounds, _ = self._bounds(E, u, K, lam, faces=True)
         self._mark_control(out, sel, np.all(bounds >= 0, axis=1), u, K, lam)
         # split where the worst row (box-normalised) varies most at a fixed control; search downhill of it
         grad = grad0
@@ -574,7 +596,7 @@ class Feasible(Claim):
             valid = np.all(np.isfinite(data), axis=1) & np.all(lam >= 0, axis=(1, 2))
             u, K, lam = (np.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, 0.0) for a in (u, K, lam))
             u = np.where(valid[:, None], u, self.box.mid)
-            bounds, _ = self._bounds(E, u, K, lam)
+            bounds, _ = self._bounds(E, u, K, lam, faces=True)
             ok |= ctl & valid & np.all(bounds >= 0, axis=1)
         return ok
 
@@ -587,35 +609,41 @@ class Feasible(Claim):
         return np.where(inside & np.isfinite(margin) & (margin < 0), margin, np.nan)
 
     def confirm(self, points):
-        from scipy.optimize import linprog
-
         (A_lo, A_hi), (c_lo, c_hi), (p_lo, _) = self._point_values(points)
-        R, q = self.rows.n_rows, self.rows.n_controls
-        bounds = [(a, b) for a, b in zip(self.box.u_min, self.box.u_max)] + [(None, None)]
+        A, c = _mid((A_lo, A_hi)), _mid((c_lo, c_hi))
+        t, y = slack_multipliers(A, c, self.box.u_min, self.box.u_max)
+        for i in np.flatnonzero(~np.isfinite(y[:, 0]) & (t < 0)):   # degenerate vertex: ask HiGHS for the duals
+            y[i] = self._highs_multipliers(A[i], c[i])
+        # sup_{u in box} y^T (A u + c), outward rounded: < 0 proves that no control of the box satisfies the rows
+        yy = (np.nan_to_num(y)[..., None], np.nan_to_num(y)[..., None])
+        ya = _sum_axis(interval.mul(yy, (A_lo, A_hi)), 1)                                   # (N, q)
+        yc = _sum_axis(interval.mul((yy[0][..., 0], yy[1][..., 0]), (c_lo, c_hi)), 1)       # (N,)
+        box = (np.broadcast_to(self.box.u_min, ya[0].shape), np.broadcast_to(self.box.u_max, ya[0].shape))
+        sup = interval.add(_sum_last(interval.mul(ya, box)), yc)[1]
+        inside = np.all(p_lo >= 0, axis=1) if self.P else np.ones(points.shape[0], bool)
+        proved = inside & (t < 0) & np.all(np.isfinite(y), axis=1) & np.any(y > 0, axis=1) & (sup < 0)
         out = []
         for i, z in enumerate(points):
-            if self.P and not np.all(p_lo[i] >= 0):
+            if not proved[i]:
                 out.append(None)
                 continue
-            A, c = _mid((A_lo[i], A_hi[i])), _mid((c_lo[i], c_hi[i]))
-            # max t s.t. A u + c >= t, u in the box: where t < 0 the row duals are Farkas multipliers
-            res = linprog(np.r_[np.zeros(q), -1.0], A_ub=np.c_[-A, np.ones(R)], b_ub=c, bounds=bounds, method="highs")
-            if res.status != 0 or not res.x[-1] < 0:
-                out.append(None)
-                continue
-            y = np.maximum(-np.asarray(res.ineqlin.marginals, dtype=float), 0.0)
-            ya = _sum_axis(interval.mul((y[:, None], y[:, None]), (A_lo[i], A_hi[i])), 0)       # (q,)
-            yc = _sum_axis(interval.mul((y, y), (c_lo[i], c_hi[i])), 0)
-            sup = interval.add(_sum_axis(interval.mul(ya, (self.box.u_min, self.box.u_max)), 0), yc)[1]
-            if not (np.any(y > 0) and sup < 0):
-                out.append(None)
-                continue
-            evidence = {"lp_margin": float(res.x[-1]), "farkas_y": y.tolist(), "farkas_sup_upper_bound": float(sup),
+            evidence = {"lp_margin": float(t[i]), "farkas_y": y[i].tolist(), "farkas_sup_upper_bound": float(sup[i]),
                         "psi_lower_min": float(np.min(p_lo[i])) if self.P else None}
-            reason = (f"no control in the box satisfies the rows: y^T (A u + c) <= {sup:.4g} < 0 for every u "
-                      f"(LP margin {res.x[-1]:.4g})")
+            reason = (f"no control in the box satisfies the rows: y^T (A u + c) <= {sup[i]:.4g} < 0 for every u "
+                      f"(LP margin {t[i]:.4g})")
             out.append(self._counterexample(z, reason, evidence, lambda status: status == "infeasible"))
         return out
+
+    def _highs_multipliers(self, A, c) -> np.ndarray:
+        """Row duals of ``max t s.t. A u + c >= t, u in the box`` from HiGHS (NaN if it fails)."""
+        from scipy.optimize import linprog
+
+        R, q = A.shape
+        bounds = [(a, b) for a, b in zip(self.box.u_min, self.box.u_max)] + [(None, None)]
+        res = linprog(np.r_[np.zeros(q), -1.0], A_ub=np.c_[-A, np.ones(R)], b_ub=c, bounds=bounds, method="highs")
+        if res.status != 0:
+            return np.full(R, np.nan)
+        return np.maximum(-np.asarray(res.ineqlin.marginals, dtype=float), 0.0)
 
 
 class InitialConditions(Claim):
@@ -807,11 +835,12 @@ class Regularity(Claim):
         for cex in counterexamples:
             ends = np.array(cex.evidence.get("bracket", []), dtype=float)
             row = cex.evidence.get("row")
-            ok = ends.shape == (2, self.lo.size) and row in self.cs.row_names
-            ok = ok and self._live[self.cs.row_names.index(row)].size == 1
-            ok = ok and self._bracket(ends, self.cs.row_names.index(row)) is not None
-            seg_lo, seg_hi = np.minimum(ends[0], ends[1]), np.maximum(ends[0], ends[1]) if ok else (None, None)
-            out.append(bool(ok and np.all(cex.point >= seg_lo) and np.all(cex.point <= seg_hi)))
+            if ends.shape != (2, self.lo.size) or row not in self.cs.row_names:
+                out.append(False)
+                continue
+            r = self.cs.row_names.index(row)
+            inside = np.all(cex.point >= ends.min(axis=0)) and np.all(cex.point <= ends.max(axis=0))
+            out.append(bool(inside and self._live[r].size == 1 and self._bracket(ends, r) is not None))
         return out
 
 

@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["max_t_lp", "slack_margin", "chebyshev_margin", "MAX_ENUMERATED_CONTROLS"]
+__all__ = ["max_t_lp", "slack_margin", "slack_multipliers", "chebyshev_margin", "MAX_ENUMERATED_CONTROLS"]
 
 MAX_ENUMERATED_CONTROLS = 3
 _CHUNK = 1 << 22
@@ -61,8 +61,51 @@ def max_t_lp(G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     t_out, v_out = np.empty(n), np.empty((n, d))
     for start in range(0, n, step):
         sl = slice(start, min(n, start + step))
-        t_out[sl], v_out[sl] = _enumerate(G[sl], h[sl], subsets)
+        t_out[sl], v_out[sl], _ = _enumerate(G[sl], h[sl], subsets)
     return t_out, v_out
+
+
+def slack_multipliers(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """The slack margin and the LP's dual multipliers of the rows at the optimal vertex, batched.
+
+    Where the margin ``t < 0`` the multipliers ``y >= 0`` (sum 1) are a Farkas certificate of the rows with the
+    box: ``sup_{u in box} y^T (A u + c) = t < 0``. They are only a candidate: check it before relying on it.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (N, R, q)
+    c : numpy.ndarray, shape (N, R)
+    u_min, u_max : numpy.ndarray, shape (q,)
+
+    Returns
+    -------
+    t : numpy.ndarray, shape (N,)
+    y : numpy.ndarray, shape (N, R)
+        NaN where no vertex is optimal, the vertex is degenerate (a negative multiplier), or ``q > 3``.
+    """
+    A, c = np.asarray(A, dtype=float), np.asarray(c, dtype=float)
+    n, r, q = A.shape
+    if q > MAX_ENUMERATED_CONTROLS:
+        return slack_margin(A, c, u_min, u_max)[0], np.full((n, r), np.nan)
+    eye = np.eye(q)
+    G = np.concatenate([
+        np.concatenate([-A, np.ones((n, r, 1))], axis=2),
+        np.broadcast_to(np.concatenate([eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
+        np.broadcast_to(np.concatenate([-eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
+    ], axis=1)
+    h = np.concatenate([c, np.broadcast_to(u_max, (n, q)), np.broadcast_to(-u_min, (n, q))], axis=1)
+    subsets = _subsets(r + 2 * q, q + 1)
+    t, _, best = _enumerate(G, h, subsets)
+    S = subsets[best]                                                     # (N, q + 1) active constraints
+    Gs = np.take_along_axis(G, S[..., None], axis=1)                      # (N, q + 1, q + 1)
+    e_t = np.zeros((n, q + 1))
+    e_t[:, -1] = 1.0
+    _, y_s = _solve_small(np.swapaxes(Gs, 1, 2), e_t)                     # G_S^T y_S = e_t
+    y = np.zeros((n, r + 2 * q))
+    np.put_along_axis(y, S, y_s, axis=1)
+    valid = np.isfinite(t) & np.all(y_s >= -1e-12, axis=1)
+    return t, np.where(valid[:, None], np.maximum(y[:, :r], 0.0), np.nan)
 
 
 def _enumerate(G, h, subsets):
@@ -80,7 +123,7 @@ def _enumerate(G, h, subsets):
     t_best = t[np.arange(n), best]
     v_best = v[np.arange(n), best]
     v_best[~np.isfinite(t_best)] = np.nan
-    return t_best, v_best
+    return t_best, v_best, best
 
 
 def _solve_small(M, b):
