@@ -156,7 +156,8 @@ def smtlib_query(constraints, claim: str, lo, hi, box=None, scope: str = "safe")
     lines = ["(set-logic QF_NRA)", *(f"; {c} = {n}" for c, n in zip(coords, rows.names))]
     for c, a, b in zip(coords, lo, hi):
         lines.append(f"(declare-const {c} Real)")
-        lines.append(f"(assert (= {c} {_real(a)}))" if a == b else f"(assert (and (<= {_real(a)} {c}) (<= {c} {_real(b)})))")
+        bound = f"(= {c} {_real(a)})" if a == b else f"(and (<= {_real(a)} {c}) (<= {c} {_real(b)}))"
+        lines.append(f"(assert {bound})")
     defs, (A, c, psi) = _expressions(rows.rows_function, coords)
     lines += defs
     R, q = rows.n_rows, rows.n_controls
