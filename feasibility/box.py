@@ -101,14 +101,35 @@ class ControlBox:
         return np.where(signs > 0, self._hi, self._lo)
 
     def support(self, a) -> np.ndarray:
-        """Support function ``sum_j max(a_j u_min_j, a_j u_max_j)`` of the box, for ``a`` of shape (..., q)."""
+        """Support function ``sum_j max(a_j u_min_j, a_j u_max_j)`` of the box.
+
+        Parameters
+        ----------
+        a : array_like, shape (..., q)
+            Row coefficients (row units per control unit).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...)
+        """
         a = np.asarray(a, dtype=float)
         if a.shape[-1:] != self._lo.shape:
             raise ShapeError(f"a must have {self.n_controls} entries on its last axis, got shape {a.shape}")
         return np.maximum(a * self._lo, a * self._hi).sum(axis=-1)
 
     def contains(self, u, tol: float = 0.0) -> np.ndarray:
-        """Whether ``u`` (shape (..., q)) lies in the box up to ``tol``."""
+        """Whether controls lie in the box up to ``tol``.
+
+        Parameters
+        ----------
+        u : array_like, shape (..., q)
+        tol : float
+            Slack allowed beyond each bound (control units).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), bool
+        """
         u = np.asarray(u, dtype=float)
         return np.all((u >= self._lo - tol) & (u <= self._hi + tol), axis=-1)
 

@@ -77,11 +77,20 @@ class Counterexample:
     filter_agrees: bool = True
 
     def as_dict(self) -> dict:
+        """The counterexample as JSON-ready data."""
         return {"point": [float(v) for v in self.point], "names": list(self.names), "reason": self.reason,
                 "evidence": self.evidence, "filter_status": self.filter_status, "filter_agrees": self.filter_agrees}
 
     @classmethod
     def from_dict(cls, d: dict, path: str = "<dict>") -> Counterexample:
+        """A counterexample from :meth:`as_dict` data, validated.
+
+        Parameters
+        ----------
+        d : dict
+        path : str
+            Where the data came from (for messages).
+        """
         point = _float_list(d.get("point"), f"{path}: counterexample point")
         names = d.get("names")
         if not (isinstance(names, list) and all(isinstance(n, str) for n in names) and len(names) == len(point)):
@@ -91,6 +100,7 @@ class Counterexample:
                    d.get("filter_status"), bool(d.get("filter_agrees", True)))
 
     def describe(self) -> str:
+        """One line: the point, what fails there, the filter's answer."""
         pt = ", ".join(f"{n}={v:.5g}" for n, v in zip(self.names, self.point))
         agree = "" if self.filter_agrees else " -- THE FILTER DISAGREES"
         return f"({pt}): {self.reason}; filter: {self.filter_status}{agree}"
@@ -196,7 +206,12 @@ class Certificate:
 
     # --- results ---------------------------------------------------------------------------------
     def fraction(self, verdict: str) -> float:
-        """Volume fraction of the region with ``verdict`` in :data:`VERDICTS`."""
+        """Volume fraction of the region with a verdict.
+
+        Parameters
+        ----------
+        verdict : {"certified", "refuted", "unknown"}
+        """
         code = VERDICTS.index(verdict)
         return float(self.volumes()[self.verdict == code].sum())
 
@@ -225,6 +240,7 @@ class Certificate:
         return "certified" if self.holds else "unknown"
 
     def describe(self) -> str:
+        """Status, statement, region, volume fractions and the first counterexamples, in a few lines."""
         by_kind = ", ".join(f"{k} {100 * v:.2f}%" for k, v in self.stats.get("by_kind", {}).items())
         lines = [
             f"{self.status.upper()}: {self.statement}",
@@ -245,6 +261,7 @@ class Certificate:
 
     # --- files -----------------------------------------------------------------------------------
     def as_dict(self) -> dict:
+        """The certificate as JSON-ready data (leaf arrays as zlib-compressed base64)."""
         return {
             "format": FORMAT[0], "version": FORMAT[1],
             "claim": {"name": self.claim, "statement": self.statement, "options": self.options},
@@ -261,7 +278,13 @@ class Certificate:
         }
 
     def to_json(self, path: str | Path) -> Path:
-        """Write the certificate as JSON (cells as zlib-compressed base64 arrays); returns the path."""
+        """Write the certificate as JSON (cells as zlib-compressed base64 arrays); returns the path.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file (parent folders are created).
+        """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.as_dict(), indent=1))
@@ -269,7 +292,17 @@ class Certificate:
 
     @classmethod
     def from_json(cls, path: str | Path) -> Certificate:
-        """Read a certificate written by :meth:`to_json`. Nothing is trusted: :meth:`replay` re-checks it."""
+        """Read a certificate written by :meth:`to_json`. Nothing is trusted: :meth:`replay` re-checks it.
+
+        Parameters
+        ----------
+        path : str or Path
+
+        Raises
+        ------
+        CertificateError
+            Not a certificate file, or a malformed field (the message names it).
+        """
         path = Path(path)
         d = json.loads(path.read_text())
         if not isinstance(d, dict) or (d.get("format"), d.get("version")) != FORMAT:

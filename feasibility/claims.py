@@ -109,6 +109,12 @@ class Assessment:
 
     @classmethod
     def empty(cls, batch: int, n: int, width: int) -> Assessment:
+        """Nothing certified yet, for ``batch`` cells of ``n`` coordinates and ``width`` witness numbers.
+
+        Parameters
+        ----------
+        batch, n, width : int
+        """
         return cls(np.zeros(batch, bool), np.zeros(batch, np.uint8), np.zeros(batch, np.int64),
                    np.full((batch, width), np.nan), np.zeros((batch, n)))
 
@@ -175,26 +181,84 @@ class Claim:
 
     # --- cell tests (overridden) -----------------------------------------------------------------
     def assess(self, lo: np.ndarray, hi: np.ndarray) -> Assessment:
+        """Certify what interval bounds prove in a batch of cells, with witnesses, and score the others' splits.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n + k)
+            The cells.
+
+        Returns
+        -------
+        Assessment
+        """
         raise NotImplementedError
 
     def refute(self, lo: np.ndarray, hi: np.ndarray, assessment: Assessment, rng: np.random.Generator
                ) -> list[Counterexample | None]:
-        """Look for a counterexample in each cell: cheap floating-point candidates, then :meth:`confirm`."""
+        """Look for a counterexample in each cell: cheap floating-point candidates, then :meth:`confirm`.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n + k)
+            The open cells.
+        assessment : Assessment
+            Their assessment (its ``aux`` steers the search).
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        list of Counterexample or None
+            One entry per cell.
+        """
         return self._confirm_best(self._search_points(lo, hi, assessment, rng), self._candidate_scores)
 
     def confirm(self, points: np.ndarray) -> list[Counterexample | None]:
-        """Prove the claim false at each point (N, n + k) with interval arithmetic there, and check it with the
-        rows and the safety filter; None where it does not hold."""
+        """Prove the claim false at points with interval arithmetic there, and check it with the rows and the filter.
+
+        Parameters
+        ----------
+        points : numpy.ndarray, shape (N, n + k)
+
+        Returns
+        -------
+        list of Counterexample or None
+            None where the claim is not proved false at the point.
+        """
         raise NotImplementedError
 
     def reconfirm(self, counterexamples) -> list[bool]:
-        """Whether each stored counterexample still proves the claim false (replay)."""
+        """Whether each stored counterexample still proves the claim false (replay).
+
+        Parameters
+        ----------
+        counterexamples : sequence of Counterexample
+
+        Returns
+        -------
+        list of bool
+        """
         if not counterexamples:
             return []
         return [c is not None for c in self.confirm(np.array([c.point for c in counterexamples]))]
 
     def recheck(self, lo, hi, kind, index, data) -> np.ndarray:
-        """Re-prove certified cells from their stored witnesses alone; True where the proof holds, shape (B,)."""
+        """Re-prove certified cells from their stored witnesses alone.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n + k)
+            The cells.
+        kind, index : numpy.ndarray, shape (B,)
+            Witness kinds (:data:`KINDS`) and indices.
+        data : numpy.ndarray, shape (B, d)
+            Witness numbers.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B,), bool
+            True where the witness proves the claim on the cell.
+        """
         raise NotImplementedError
 
     # --- shared helpers --------------------------------------------------------------------------
@@ -281,8 +345,19 @@ class Claim:
 
 
 class Feasible(Claim):
-    """QP feasibility on the cells (see the module docstring); ``scope`` is ``"safe"`` or ``"all"``.
+    """QP feasibility on the cells (see the module docstring).
 
+    Parameters
+    ----------
+    constraints : hocbf.HOCBF, sequence of HOCBF, or hocbf.ConstraintSet
+    box : ControlBox or (u_min, u_max)
+    lo, hi : numpy.ndarray, shape (n + k,)
+        The region.
+    scope : {"safe", "all"}
+        Where the QP must be feasible: inside every ``C_i`` of every row, or everywhere.
+
+    Notes
+    -----
     Witness of a *control* cell: an affine control law ``u(z) = u_c + K (z - m)`` (``m`` the cell centre, ``K = 0``
     for a fixed control) inside the box on the whole cell, and multipliers ``lambda >= 0``, such that every row
     ``a_k(z) u(z) + c_k(z) - sum_i lambda_ki psi_i(z)`` is ``>= 0`` on the cell. ``K`` cancels the first-order
@@ -647,7 +722,16 @@ class Feasible(Claim):
 
 
 class InitialConditions(Claim):
-    """Theorem 1's initial condition: every point of the region lies in every ``C_i`` of every row."""
+    """Theorem 1's initial condition: every point of the region lies in every ``C_i`` of every row.
+
+    Parameters
+    ----------
+    constraints : hocbf.HOCBF, sequence of HOCBF, or hocbf.ConstraintSet
+    box : ControlBox or (u_min, u_max) or None
+        Used by the filter check of counterexamples.
+    lo, hi : numpy.ndarray, shape (n + k,)
+        The region (of initial states).
+    """
 
     name = "initial"
 
@@ -712,7 +796,16 @@ class InitialConditions(Claim):
 
 
 class Regularity(Claim):
-    """``L_g L_f^{m-1} b != 0`` where needed (see the module docstring), row by row."""
+    """``L_g L_f^{m-1} b != 0`` where needed (see the module docstring), row by row.
+
+    Parameters
+    ----------
+    constraints : hocbf.HOCBF, sequence of HOCBF, or hocbf.ConstraintSet
+    box : ControlBox or (u_min, u_max) or None
+        Used by the filter check of counterexamples.
+    lo, hi : numpy.ndarray, shape (n + k,)
+        The region.
+    """
 
     name = "regular"
 
@@ -781,7 +874,21 @@ class Regularity(Claim):
 
     def refute(self, lo, hi, assessment, rng):
         """A segment through the centre along a coordinate, inside the cell, on which a row's only live entry
-        changes sign strictly while the cell lies in the row's ``C`` with ``c <= 0`` throughout."""
+        changes sign strictly while the cell lies in the row's ``C`` with ``c <= 0`` throughout.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n + k)
+            The open cells.
+        assessment : Assessment
+            Unused (the segments follow the coordinates).
+        rng : numpy.random.Generator
+            Unused.
+
+        Returns
+        -------
+        list of Counterexample or None
+        """
         A, c, psi = self._bounds(lo, hi)
         centre = 0.5 * lo + 0.5 * hi
         out = []
@@ -845,7 +952,16 @@ class Regularity(Claim):
 
 
 class ClassKCondition(Claim):
-    """The class-K terms ``p_i alpha_i(s)`` of every chain (see the module docstring)."""
+    """The class-K terms ``p_i alpha_i(s)`` of every chain (see the module docstring).
+
+    Parameters
+    ----------
+    constraints : hocbf.HOCBF, sequence of HOCBF, or hocbf.ConstraintSet
+    box : ControlBox or (u_min, u_max) or None
+        Used by the filter check of counterexamples.
+    lo, hi : numpy.ndarray, shape (n + k,)
+        The region.
+    """
 
     name = "class_k"
 
@@ -934,7 +1050,29 @@ class ClassKCondition(Claim):
 
 
 def build_claim(name: str, constraints, box, names, lo, hi, options: dict | None = None) -> Claim:
-    """The claim ``name`` (:data:`CLAIMS`) over the box ``[lo, hi]`` of coordinates ``names`` (the rows' z)."""
+    """The claim ``name`` over the box ``[lo, hi]`` of the rows' coordinates.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`CLAIMS`.
+    constraints : hocbf.HOCBF, sequence of HOCBF, or hocbf.ConstraintSet
+    box : ControlBox or (u_min, u_max) or None
+    names : sequence of str
+        Coordinate names of ``lo``, ``hi``; must be the rows' states then parameters.
+    lo, hi : numpy.ndarray, shape (n + k,)
+    options : dict, optional
+        The claim's options (``{"scope": ...}`` for ``"feasible"``).
+
+    Returns
+    -------
+    Claim
+
+    Raises
+    ------
+    NameMismatchError
+        ``names`` differ from the rows' coordinates.
+    """
     options = dict(options or {})
     cls = {"feasible": Feasible, "initial": InitialConditions, "regular": Regularity, "class_k": ClassKCondition}
     if name not in cls:

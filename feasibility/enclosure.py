@@ -148,8 +148,13 @@ class Enclosure:
     def natural(self, lo: np.ndarray, hi: np.ndarray, trace: bool = False):
         """Natural enclosures over the boxes: one ``(lo, hi)`` pair of shape (B, m_o) per output.
 
-        With ``trace=True`` returns ``(outputs, trace)``; ``trace`` feeds :meth:`expansion` (the enclosures of the
-        discontinuous operations' outputs, and whether none switches).
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n)
+            The boxes.
+        trace : bool
+            Also return the trace that :meth:`expansion` needs (the enclosures of the discontinuous operations'
+            outputs, and whether none switches): ``(outputs, trace)``.
         """
         lo, hi = self._boxes(lo, hi)
         if trace:
@@ -158,17 +163,41 @@ class Enclosure:
         return self._natural([lo], [hi])
 
     def point(self, z: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Outward-rounded enclosures of the values at points ``z`` (B, n) (the rounding of the evaluation)."""
+        """Outward-rounded enclosures of the values at points (the rounding of the evaluation).
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (B, n)
+        """
         z, _ = self._boxes(z, z)
         return self._natural([z], [z])
 
     def centre(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """The centres ``lo / 2 + hi / 2`` (B, n): inside every box, exact where ``lo == hi``."""
+        """The centres ``lo / 2 + hi / 2``: inside every box, exact where ``lo == hi``.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n)
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n)
+        """
         return np.where(lo == hi, lo, 0.5 * lo + 0.5 * hi)
 
     def expansion(self, lo: np.ndarray, hi: np.ndarray, trace=None) -> Expansion | None:
-        """The centred form's pieces over the boxes (``trace`` from :meth:`natural`, computed when not given);
-        None without columns."""
+        """The centred form's pieces over the boxes; None without columns.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n)
+        trace : tuple, optional
+            From :meth:`natural` (``trace=True``) on the same boxes; computed when not given.
+
+        Returns
+        -------
+        Expansion or None
+        """
         if self._jac is None:
             return None
         lo, hi = self._boxes(lo, hi)
@@ -193,21 +222,38 @@ class Enclosure:
 
     def lifted_natural(self, lo: np.ndarray, hi: np.ndarray, switches: tuple[np.ndarray, np.ndarray]
                        ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Natural enclosures of the lifted function ``G`` over boxes ``[lo, hi] x switches`` (each (B, n), (B, S)).
+        """Natural enclosures of the lifted function ``G`` over boxes ``[lo, hi] x switches``.
 
         With ``switches`` from the trace of a cell holding ``[lo, hi]``, this encloses ``f`` over the sub-box (see
         the module docstring), and stays valid for ``G(z', sigma)`` with ``sigma`` the cell's switches.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n)
+        switches : (numpy.ndarray, numpy.ndarray), each of shape (B, S)
         """
         lo, hi = self._boxes(lo, hi)
         return self._lifted([lo, switches[0]], [hi, switches[1]])
 
     def centred(self, lo: np.ndarray, hi: np.ndarray, trace=None) -> list[tuple[np.ndarray, np.ndarray]] | None:
-        """Centred-form enclosures of every output (see the module docstring); None without columns."""
+        """Centred-form enclosures of every output (see the module docstring); None without columns.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n)
+        trace : tuple, optional
+            From :meth:`natural` on the same boxes.
+        """
         ex = self.expansion(lo, hi, trace)
         return None if ex is None else ex.centred()
 
     def bounds(self, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-        """The intersection of the natural and the centred enclosures (the natural one alone without columns)."""
+        """The intersection of the natural and the centred enclosures (the natural one alone without columns).
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n)
+        """
         nat, trace = self.natural(lo, hi, trace=True)
         cen = self.centred(lo, hi, trace)
         if cen is None:
@@ -268,5 +314,10 @@ def centred_sum(value: tuple[np.ndarray, np.ndarray], jac: tuple[np.ndarray, np.
 
 
 def intersect(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Intersection of two enclosures of the same values; NaN (no enclosure) in either stays NaN (fails closed)."""
+    """Intersection of two enclosures of the same values; NaN (no enclosure) in either stays NaN (fails closed).
+
+    Parameters
+    ----------
+    a, b : (lo, hi)
+    """
     return np.maximum(a[0], b[0]), np.minimum(a[1], b[1])

@@ -199,7 +199,17 @@ def chebyshev_margin(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Chebyshev radius (box-normalised, dimensionless) and centre ``u`` (control units), batched.
 
-    Shapes as :func:`slack_margin`; the radius is at most 1 (the box itself).
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (N, R, q)
+    c : numpy.ndarray, shape (N, R)
+    u_min, u_max : numpy.ndarray, shape (q,)
+
+    Returns
+    -------
+    radius : numpy.ndarray, shape (N,)
+        At most 1 (the box itself).
+    centre : numpy.ndarray, shape (N, q)
     """
     A, c = np.asarray(A, dtype=float), np.asarray(c, dtype=float)
     n, r, q = A.shape

@@ -55,7 +55,12 @@ class Region:
 
     def with_ranges(self, states: Mapping[str, RangeLike] | None = None,
                     params: Mapping[str, RangeLike] | None = None) -> Region:
-        """A copy with some ranges replaced (names must already exist)."""
+        """A copy with some ranges replaced (names must already exist).
+
+        Parameters
+        ----------
+        states, params : mapping str -> float or (lo, hi), optional
+        """
         new_s, new_p = dict(self._states), dict(self._params)
         for src, dst, what in ((states or {}, new_s, "state"), (params or {}, new_p, "parameter")):
             for k, v in src.items():
@@ -65,7 +70,17 @@ class Region:
         return Region(new_s, new_p)
 
     def resolve(self, state_names: Sequence[str], param_names: Sequence[str]) -> ResolvedRegion:
-        """Order the ranges like ``(states, params)`` of the rows, checking every name."""
+        """Order the ranges like ``(states, params)`` of the rows, checking every name.
+
+        Parameters
+        ----------
+        state_names, param_names : sequence of str
+            The rows' states and parameters.
+
+        Returns
+        -------
+        ResolvedRegion
+        """
         state_names, param_names = tuple(state_names), tuple(param_names)
         _check_names(self._states, state_names, "states", "state")
         _check_names(self._params, param_names, "params", "parameter")
@@ -84,7 +99,7 @@ class Region:
 class ResolvedRegion:
     """A region as arrays over the stacked coordinates ``z = (x, theta)`` of a set of rows.
 
-    Attributes
+    Parameters
     ----------
     lo, hi : numpy.ndarray, shape (n + k,)
         Bounds of ``z``; equal where a coordinate is fixed.
@@ -113,16 +128,45 @@ class ResolvedRegion:
         return tuple(self.names[i] for i in self.varying)
 
     def index(self, name: str) -> int:
+        """Position of coordinate ``name`` in ``z``.
+
+        Parameters
+        ----------
+        name : str
+        """
         if name not in self.names:
             raise NameMismatchError(f"unknown coordinate {name!r}; known: {list(self.names)}")
         return self.names.index(name)
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(x (..., n), theta (..., k))`` from stacked points ``z`` (..., n + k)."""
+        """States and parameters of stacked points.
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (..., n + k)
+
+        Returns
+        -------
+        x : numpy.ndarray, shape (..., n)
+        theta : numpy.ndarray, shape (..., k)
+        """
         return z[..., : self.n_states], z[..., self.n_states:]
 
     def sample(self, n: int, rng: np.random.Generator | int | None = 0, include_corners: bool = True) -> np.ndarray:
-        """``n`` points, uniform in the box (plus its corners when few coordinates vary); shape (N, n + k)."""
+        """Uniform random points of the box (plus its corners when few coordinates vary).
+
+        Parameters
+        ----------
+        n : int
+            Random points.
+        rng : numpy.random.Generator or int, optional
+        include_corners : bool
+            Prepend the ``2^v`` corners when ``v <= 10`` coordinates vary.
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, n + k)
+        """
         if int(n) < 1:
             raise ValueError(f"n must be >= 1, got {n}")
         rng = np.random.default_rng(rng)
@@ -136,7 +180,17 @@ class ResolvedRegion:
         return z
 
     def grid(self, points: int | Mapping[str, int]) -> np.ndarray:
-        """A tensor grid: ``points`` per varying coordinate (an int, or per name); shape (N, n + k)."""
+        """A tensor grid over the varying coordinates.
+
+        Parameters
+        ----------
+        points : int or mapping str -> int
+            Points per varying coordinate (an int, or per name; 1 for names not given).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N, n + k)
+        """
         var = self.varying
         counts = []
         for i in var:
@@ -153,7 +207,17 @@ class ResolvedRegion:
         return z
 
     def cells(self, divisions: int | Mapping[str, int]) -> tuple[np.ndarray, np.ndarray]:
-        """Split the box into cells: ``divisions`` per varying coordinate; returns ``(lo, hi)``, each (C, n + k)."""
+        """Split the box into cells.
+
+        Parameters
+        ----------
+        divisions : int or mapping str -> int
+            Cells per varying coordinate.
+
+        Returns
+        -------
+        lo, hi : numpy.ndarray, shape (C, n + k)
+        """
         var = self.varying
         edges = []
         for i in var:

@@ -42,6 +42,8 @@ class RegionVerification:
     counterexample_points : numpy.ndarray, shape (K, n + k)
     certificate : Certificate or None
         Cell-by-cell proof of feasibility (``certify=True``).
+    scope : str
+        Which points count (``"safe"``, ``"all"``, or the callable's name).
     """
 
     row_names: tuple[str, ...]
@@ -94,7 +96,12 @@ class RegionVerification:
         return self.point(idx)
 
     def point(self, index: int) -> dict:
-        """Point ``index`` as ``{name: value}`` over the varying coordinates."""
+        """A sampled point as ``{name: value}`` over the varying coordinates.
+
+        Parameters
+        ----------
+        index : int
+        """
         return {self.region.names[i]: float(self.points[index, i]) for i in self.region.varying}
 
     def row_fraction_feasible(self) -> dict:
@@ -105,6 +112,7 @@ class RegionVerification:
         return {n: float(v) for n, v in zip(self.row_names, ok)}
 
     def describe(self) -> str:
+        """Fractions, worst margin, per-row fractions, counterexamples and the certificate, in a few lines."""
         lines = [
             f"QP feasibility over {self.region!r} with rows {list(self.row_names)} and {self.box!r}:",
             f"  {self.n_points} points, {self.n_in_scope} in scope ({self.scope}); feasible: "
@@ -121,7 +129,19 @@ class RegionVerification:
 
 
 def evaluate_margins(rows: CompiledRows, box: ControlBox, points: np.ndarray) -> dict[str, np.ndarray]:
-    """Margins at points ``z`` (N, n + k): ``margin``, ``chebyshev`` (N,), ``single_row`` (N, R), ``psi`` (N, P)."""
+    """The QP's margins at points.
+
+    Parameters
+    ----------
+    rows : CompiledRows
+    box : ControlBox
+    points : numpy.ndarray, shape (N, n + k)
+
+    Returns
+    -------
+    dict
+        ``margin``, ``chebyshev`` (N,), ``single_row`` (N, R), ``psi`` (N, P), ``A`` (N, R, q), ``c`` (N, R).
+    """
     ev = rows.evaluate(points)
     margin, _ = slack_margin(ev["A"], ev["c"], box.u_min, box.u_max)
     radius, _ = chebyshev_margin(ev["A"], ev["c"], box.u_min, box.u_max)

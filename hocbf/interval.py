@@ -518,6 +518,11 @@ class IntervalFunction:
         operation and ``if_else`` condition is decided. On such a box the function is a composition of smooth
         operations and the Lipschitz ``fabs``, ``fmin``, ``fmax``.
 
+        Parameters
+        ----------
+        lo, hi : sequence of numpy.ndarray, each of shape (B, n_i)
+            As for :meth:`__call__`.
+
         Returns
         -------
         outputs : list of (lo, hi)
@@ -591,23 +596,44 @@ class IntervalFunction:
 
 
 def add(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Outward-rounded ``a + b`` of intervals ``(lo, hi)`` (arrays broadcast)."""
+    """Outward-rounded ``a + b`` of intervals ``(lo, hi)`` (arrays broadcast).
+
+    Parameters
+    ----------
+    a, b : (numpy.ndarray, numpy.ndarray)
+    """
     with np.errstate(all="ignore"):
         return _BINARY[ca.OP_ADD](a, b)
 
 
 def sub(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Outward-rounded ``a - b`` of intervals ``(lo, hi)`` (arrays broadcast)."""
+    """Outward-rounded ``a - b`` of intervals ``(lo, hi)`` (arrays broadcast).
+
+    Parameters
+    ----------
+    a, b : (numpy.ndarray, numpy.ndarray)
+    """
     with np.errstate(all="ignore"):
         return _BINARY[ca.OP_SUB](a, b)
 
 
 def mul(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Outward-rounded ``a * b`` of intervals ``(lo, hi)`` (arrays broadcast; ``0 * inf = 0``)."""
+    """Outward-rounded ``a * b`` of intervals ``(lo, hi)`` (arrays broadcast; ``0 * inf = 0``).
+
+    Parameters
+    ----------
+    a, b : (numpy.ndarray, numpy.ndarray)
+    """
     with np.errstate(all="ignore"):
         return _BINARY[ca.OP_MUL](a, b)
 
 
 def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Enclosures of the outputs of a one-input SX Function over boxes ``[lo, hi]`` of shape (B, n)."""
+    """Enclosures of the outputs of a one-input SX Function over boxes ``[lo, hi]``.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+    lo, hi : numpy.ndarray, shape (B, n)
+    """
     return IntervalFunction(fn)([lo], [hi])
