@@ -300,7 +300,9 @@ def run(args) -> dict:
         acc = {s.name: {"err": 0.0, "grad": 0.0, "nan": 0, "checked": 0} for s in solvers}
         for B in batches:
             H, F, G, h, w = make_problems(q, m, B, seed=args.seed + B, hessian=args.hessian)
-            reps = args.repeats if B <= 4096 else max(1, args.repeats // 2)
+            # small batches cost ~1 ms: five times the repeats, so that the median is not one busy moment of the
+            # shared cores
+            reps = args.repeats * (5 if B <= 64 else 1) if B <= 4096 else max(1, args.repeats // 2)
             times: dict[str, list[tuple[float, float]]] = {s.name: [] for s in solvers}
             outputs: dict[str, tuple] = {}
             for s in solvers:  # each solver's repeats back to back (warm caches), first one a warm-up
@@ -461,7 +463,8 @@ def markdown(results: dict, args, command: str) -> str:
          "- instances: random feasible QPs, `H = I` shared by the batch (BarrierNet)") +
         ", `G ~ N(0, 1)`, `h = G u_f + U(0, 1)`;",
         "  loss `sum(w * u)` backpropagated to `H, F, G, h`; the same tensors for every solver.",
-        "- times: median over repeats (run back to back after one warm-up) of the CPU time of forward + backward in ms",
+        "- times: median over repeats (run back to back after one warm-up; five times as many at batch <= 64) of "
+        "the CPU time of forward + backward in ms",
         "  (process time: robust to the other jobs on the shared cores); wall-clock medians in the second table;",
         "  ratio = peer / hocbf.",
     ]
