@@ -54,11 +54,13 @@ nav:
       - Safety filters and layers: guide/filter.md
       - Feasibility: guide/feasibility.md
       - Verification: guide/verification.md
+      - "Verification: method and soundness": verification.md
       - Robust and sampled-data rows: robust_rows.md
       - Perception: guide/perception.md
       - The vehicle study: guide/vehicle.md
       - Gymnasium: guide/gym.md
       - Deploying without Python: export.md
+      - Feature breadth (vs CBFKit, cbfpy): features.md
   - API reference:
       - hocbf: api/hocbf.md
       - hocbf.qp: api/qp.md
@@ -74,6 +76,7 @@ nav:
       - Vehicle, estimator: results/vehicle/RESULTS_ESTIMATOR.md
       - Vehicle, estimator (clean data): results/vehicle/RESULTS_ESTIMATOR_CLEAN.md
       - Feasibility: results/feasibility/RESULTS.md
+      - Adaptive class-K gains: results/feasibility/ADAPTIVE_RESULTS.md
       - Constraint evaluation: results/benchmarks/CONSTRAINT_EVAL_RESULTS.md
       - QP layer: results/benchmarks/QP_LAYER_RESULTS.md
       - Safety filter: results/benchmarks/SAFETY_FILTER_RESULTS.md
