@@ -245,7 +245,8 @@ def _subset(a, sel):
     """The assessment of the cells ``sel`` (indices into the batch)."""
     from feasibility.claims import Assessment
 
-    aux = dict(a.aux)
+    B = a.certified.size
+    aux = {k: (v[sel] if isinstance(v, np.ndarray) and v.shape[:1] == (B,) else v) for k, v in a.aux.items()}
     grad = aux.get("grad")
     if grad is not None:
         rows, g, cols = grad

@@ -454,29 +454,34 @@ class Feasible(Claim):
             moving = np.any(K != 0, axis=2)                  # a fixed control component stays exact
             uZ = tuple(np.where(moving, v, u) for v in interval.add((u, u), du))
         in_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
+        fixed_u = not (k and np.any(K != 0))
         uZ3 = (uZ[0][:, None, :], uZ[1][:, None, :])
-        nat = interval.add(_sum_last(interval.mul(E["nat_A"], uZ3)), E["nat_c"])
+        if fixed_u:
+            nat = interval.add(_sum_last(interval.scale(E["nat_A"], u[:, None, :])), E["nat_c"])
+        else:
+            nat = interval.add(_sum_last(interval.mul(E["nat_A"], uZ3)), E["nat_c"])
         if self.P:
-            ll = (lam, lam)
-            nat = interval.sub(nat, _sum_last(interval.mul(ll, (E["nat_psi"][0][:, None], E["nat_psi"][1][:, None]))))
+            psi = (E["nat_psi"][0][:, None], E["nat_psi"][1][:, None])
+            nat = interval.sub(nat, _sum_last(interval.scale(psi, lam)))
         best, grad = nat[0], None
         if E["jac"] is not None:
             jA, jc, jpsi = E["jac"]
             D = E["D"]
-            val = interval.add(_sum_last(interval.mul(E["val_A"], (u[:, None, :], u[:, None, :]))), E["val_c"])
-            uZ4 = (uZ[0][:, None, :, None], uZ[1][:, None, :, None])
-            grad = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))                       # (B, R, K)
-            width = jc[0].shape[-1]
-            if k and np.any(K != 0):
+            val = interval.add(_sum_last(interval.scale(E["val_A"], u[:, None, :])), E["val_c"])
+            if fixed_u:
+                grad = interval.add(jc, _sum_axis(interval.scale(jA, u[:, None, :, None]), 2))   # (B, R, K)
+            else:
+                uZ4 = (uZ[0][:, None, :, None], uZ[1][:, None, :, None])
+                grad = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))
+                width = jc[0].shape[-1]
                 Kf = np.concatenate([K, np.zeros(K.shape[:2] + (width - k,))], axis=2)[:, None]   # (B, 1, q, K)
                 nA4 = (E["nat_A"][0][..., None], E["nat_A"][1][..., None])                      # (B, R, q, 1)
-                grad = interval.add(grad, _sum_axis(interval.mul(nA4, (Kf, Kf)), 2))
+                grad = interval.add(grad, _sum_axis(interval.scale(nA4, Kf), 2))
             if self.P:
-                ll = (lam, lam)
-                val = interval.sub(val, _sum_last(interval.mul(ll, (E["val_psi"][0][:, None],
-                                                                    E["val_psi"][1][:, None]))))
-                l4 = (lam[..., None], lam[..., None])
-                grad = interval.sub(grad, _sum_axis(interval.mul(l4, (jpsi[0][:, None], jpsi[1][:, None])), 2))
+                val = interval.sub(val, _sum_last(interval.scale((E["val_psi"][0][:, None], E["val_psi"][1][:, None]),
+                                                                 lam)))
+                grad = interval.sub(grad, _sum_axis(interval.scale((jpsi[0][:, None], jpsi[1][:, None]),
+                                                                   lam[..., None]), 2))
             cen = centred_sum(val, grad, (D[0][:, None, :], D[1][:, None, :]))
             best = np.fmax(best, cen[0])
             if faces:
@@ -587,6 +592,7 @@ class Feasible(Claim):
         K0, lam0 = np.zeros((B, q, self.k)), np.zeros((B, R, P))
         b0, _ = self._bounds(E, u0, K0, lam0)
         self._mark_control(out, np.arange(B), np.all(b0 >= 0, axis=1), u0, K0, lam0)
+        out.aux["u0"] = u0
         rest = np.flatnonzero(~out.certified)
         if rest.size and self.enclosure.has_centred_form:
             sub = {key: (v if key == "jac" else _take_cells(v, rest)) for key, v in E.items()}
@@ -676,11 +682,24 @@ class Feasible(Claim):
         return ok
 
     # --- counterexamples -------------------------------------------------------------------------
-    def _candidate_scores(self, points):
-        """The LP margin where a point looks infeasible in floating point (in scope, margin < 0), NaN elsewhere."""
+    def refute(self, lo, hi, assessment, rng):
+        points = self._search_points(lo, hi, assessment, rng)
+        u0 = assessment.aux.get("u0")
+        hint = None if u0 is None else np.repeat(u0, points.shape[1], axis=0)
+        return self._confirm_best(points, lambda z: self._candidate_scores(z, hint))
+
+    def _candidate_scores(self, points, controls=None):
+        """The LP margin where a point looks infeasible in floating point (in scope, margin < 0), NaN elsewhere.
+
+        ``controls`` (N, q), optional: a control per point (its cell's centre LP); where it meets every row the
+        point is feasible and the LP is skipped."""
         ev = self.rows.evaluate(points)
-        margin, _ = slack_margin(ev["A"], ev["c"], self.box.u_min, self.box.u_max)
         inside = np.all(ev["psi"] >= 0, axis=1) if self.P else np.ones(points.shape[0], bool)
+        if controls is not None:
+            inside &= ~np.all(np.einsum("nrq,nq->nr", ev["A"], controls) + ev["c"] >= 0, axis=1)
+        margin = np.full(points.shape[0], np.nan)
+        if inside.any():
+            margin[inside], _ = slack_margin(ev["A"][inside], ev["c"][inside], self.box.u_min, self.box.u_max)
         return np.where(inside & np.isfinite(margin) & (margin < 0), margin, np.nan)
 
     def confirm(self, points):
@@ -916,6 +935,11 @@ class Regularity(Claim):
         if not ((lo_a[0] > 0 and hi_a[1] < 0) or (hi_a[0] < 0 and lo_a[1] > 0)):
             return None
         seg_lo, seg_hi = np.minimum(ends[0], ends[1])[None], np.maximum(ends[0], ends[1])[None]
+        outs, (branch_free, _) = self.enclosure.natural(seg_lo, seg_hi, trace=True)
+        (A_seg, _, _), branch_free = self._unpack(outs), bool(branch_free[0])
+        entry = A_seg[0][0, r, j], A_seg[1][0, r, j]
+        if not (branch_free and np.isfinite(entry[0]) and np.isfinite(entry[1])):
+            return None                                    # the entry must be continuous on the segment (IVT)
         _, c, psi = self._bounds(seg_lo, seg_hi)
         if not (np.all(psi[0][0, self._own[r]] >= 0) and c[1][0, r] <= 0):
             return None
@@ -1022,9 +1046,10 @@ class ClassKCondition(Claim):
         return np.zeros(points.shape[0])
 
     def confirm(self, points):
-        p_lo = self._point_values(points)[2][0]
-        s0 = np.maximum(p_lo[:, self._owner], 0.0)
-        slope, zero, pen = self._terms_over(s0, s0, points, points)
+        p_lo, p_hi = self._point_values(points)[2]
+        s_lo, s_hi = p_lo[:, self._owner], p_hi[:, self._owner]      # s = psi_(i-1) at the point, enclosed
+        slope, zero, pen = self._terms_over(np.maximum(s_lo, 0.0), np.maximum(s_hi, 0.0), points, points)
+        s0 = s_lo
         out = []
         for i, z in enumerate(points):
             found = None
@@ -1032,7 +1057,7 @@ class ClassKCondition(Claim):
                 if pen[1][i, t] <= 0:
                     found = (t, f"the penalty of {self._labels[t]} is <= {pen[1][i, t]:.4g} <= 0",
                              {"penalty_upper_bound": float(pen[1][i, t])}, lambda status: "PenaltyError" in status)
-                elif slope[1][i, t] < 0:
+                elif s_lo[i, t] >= 0 and slope[1][i, t] < 0:
                     found = (t, f"{self._labels[t]} decreases at s = {s0[i, t]:.4g} (slope <= {slope[1][i, t]:.4g})",
                              {"s": float(s0[i, t]), "slope_upper_bound": float(slope[1][i, t])}, lambda status: True)
                 elif zero[0][i, t] > 0 or zero[1][i, t] < 0:

@@ -112,11 +112,12 @@ def _enumerate(G, h, subsets):
     n, m, d = G.shape
     Gs = G[:, subsets, :]                                    # (n, C, d, d)
     hs = h[:, subsets]                                       # (n, C, d)
-    norms = np.linalg.norm(Gs, axis=-1).prod(axis=-1)        # (n, C)
+    row_norms = np.sqrt(np.einsum("nmd,nmd->nm", G, G))      # (n, m)
+    norms = row_norms[:, subsets].prod(axis=-1)              # (n, C)
     det, v = _solve_small(Gs, hs)
     regular = np.abs(det) > 1e-12 * np.maximum(norms, 1e-300)
-    resid = np.einsum("nmd,ncd->ncm", G, v) - h[:, None, :]   # (n, C, m)
-    scale = 1.0 + np.abs(h)[:, None, :] + np.linalg.norm(G, axis=-1)[:, None, :] * np.linalg.norm(v, axis=-1)[..., None]
+    resid = np.matmul(v, np.swapaxes(G, 1, 2)) - h[:, None, :]   # (n, C, m)
+    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(np.einsum("ncd,ncd->nc", v, v))[..., None]
     feasible = regular & np.all(resid <= _REL_TOL * scale, axis=-1)
     t = np.where(feasible, v[..., -1], -np.inf)
     best = np.argmax(t, axis=1)

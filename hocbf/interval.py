@@ -37,7 +37,7 @@ import numpy as np
 
 from hocbf.errors import IntervalUnsupportedError, NonFiniteInputError, ShapeError
 
-__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "IEEE_ULPS", "ELEMENTARY_ULPS",
+__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "IEEE_ULPS", "ELEMENTARY_ULPS",
            "MAX_PERIODIC_ARGUMENT", "DOMAINS", "SWITCHING", "MESSAGES"]
 
 #: least outward widening (ulp) after a correctly rounded operation (``+ - * / sqrt``)
@@ -81,12 +81,24 @@ def _down(x, steps):
     power of two) moves ``x`` by at least ``2 steps`` ulp before the subtraction's own rounding, which costs at most
     one ulp of a result up to twice as large: at least ``steps`` ulp remain. ``-inf`` stays; ``+inf`` gives NaN.
     """
-    return x - (np.abs(x) * _REL[steps] + _ABS[steps])
+    d = _step(x, steps)
+    return np.subtract(x, d, out=d) if isinstance(d, np.ndarray) else x - d
 
 
 def _up(x, steps):
     """``x`` moved up by at least ``steps`` ulp (see :func:`_down`)."""
-    return x + (np.abs(x) * _REL[steps] + _ABS[steps])
+    d = _step(x, steps)
+    return np.add(x, d, out=d) if isinstance(d, np.ndarray) else x + d
+
+
+def _step(x, steps):
+    """``|x| 2 steps 2^-52 + 2 steps 2^-1074``, in a fresh array (in place, for speed)."""
+    d = np.abs(x)
+    if not isinstance(d, np.ndarray):
+        return d * _REL[steps] + _ABS[steps]
+    d *= _REL[steps]
+    d += _ABS[steps]
+    return d
 
 
 def _out(r, steps):
@@ -626,6 +638,21 @@ def mul(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> t
     """
     with np.errstate(all="ignore"):
         return _BINARY[ca.OP_MUL](a, b)
+
+
+def scale(a: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward-rounded ``a * x`` of intervals ``a = (lo, hi)`` and exact numbers ``x`` (arrays broadcast).
+
+    Two products instead of four; a NaN (``0 * inf`` included) gives no enclosure.
+
+    Parameters
+    ----------
+    a : (numpy.ndarray, numpy.ndarray)
+    x : numpy.ndarray
+    """
+    with np.errstate(all="ignore"):
+        p, q = a[0] * x, a[1] * x
+        return _out((np.minimum(p, q), np.maximum(p, q)), IEEE_ULPS)
 
 
 def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
