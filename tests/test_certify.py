@@ -221,3 +221,34 @@ def test_outward_rounding_is_what_makes_a_tight_claim_certified_honestly():
     cert = fz.certify([row], fz.Region({"x": (0.0, 1.0)}), box=([-1.0], [1.0]), time_limit=10)
     assert cert.status == "certified" and cert.certified == 1.0
     assert cert.replay([row])["certified_leaves"] == cert.n_leaves
+
+
+def test_a_jumping_entry_is_not_taken_for_a_zero():
+    """``x' = 1 + s(y) u`` with ``s = +-1`` jumping at ``y = 0.3``: the control always enters (|L_g b| = 1), so the
+    regularity claim must not be refuted, although the entry changes sign across every cell holding the jump
+    (the intermediate value theorem needs continuity, which the bracket now checks)."""
+    x, y, u = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("u")
+    jump = 2 * ca.if_else(y > 0.3, 1.0, 0.0) - 1
+    system = ControlAffineSystem.from_dynamics([x, y], [u], [1 + jump * u, ca.SX(0)], name="jumping")
+    row = HOCBF(system, 1 - x, penalties=2.0, name="edge")
+    cert = fz.certify([row], fz.Region({"x": (-1.0, 1.5), "y": (-1.0, 1.0)}), "regular", box=([-1.0], [1.0]),
+                      time_limit=5, max_depth=30)
+    assert not cert.counterexamples and cert.status == "unknown" and cert.certified > 0.9
+
+
+def test_exact_scaling_of_intervals_rounds_outward():
+    from fractions import Fraction
+
+    from hocbf import interval
+
+    rng = np.random.default_rng(4)
+    a = rng.uniform(-1e3, 1e3, 2000)
+    x = rng.uniform(-1e3, 1e3, 2000)
+    lo, hi = interval.scale((a, a), x)
+    for ai, xi, l, h in zip(a, x, lo, hi):
+        exact = Fraction(float(ai)) * Fraction(float(xi))
+        assert Fraction(float(l)) <= exact <= Fraction(float(h))
+    lo, hi = interval.scale((np.array([-1.0]), np.array([2.0])), np.array([-3.0]))
+    assert lo[0] <= -6.0 <= -6.0 + 1e-12 and 3.0 <= hi[0] < 3.0 + 1e-12
+    lo, hi = interval.scale((np.array([0.0]), np.array([0.0])), np.array([np.inf]))
+    assert np.isnan(lo[0]) and np.isnan(hi[0])                        # 0 * inf: no enclosure
