@@ -150,6 +150,8 @@ def test_evaluate_writes_results_and_figures(tmp_path):
 
 
 def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
+    from examples.vehicle.evaluation.commands import ASSETS
+    from examples.vehicle.evaluation.evaluate import make_controller
     from examples.vehicle.evaluation.vision import VisionController
 
     x = np.array([[0.0, -1.2, 0.05, 6.0, 0.01]])
@@ -159,13 +161,16 @@ def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
         out = controller._rows(x, theta)
         return dict(zip(controller.constraints.row_names, out["c"][0]))
 
-    plain = rows(VisionController(DrivingPolicy("dcbf")))
-    tight = rows(VisionController(DrivingPolicy("dcbf"), lane_margin=0.3))
+    plain = rows(VisionController(DrivingPolicy("dcbf"), obstacle="disk"))
+    tight = rows(VisionController(DrivingPolicy("dcbf"), obstacle="disk", lane_margin=0.3))
     for name in ("lane_left", "lane_right"):   # b'' + 2 b' + b: the margin enters once through b
         assert tight[name] == pytest.approx(plain[name] - 0.3, abs=1e-12)
     assert tight["obs0"] == pytest.approx(plain["obs0"], abs=1e-12)
-    truth = rows(VisionController(DrivingPolicy("dcbf_gt"), lane_margin=0.3))
-    assert truth["lane_left"] == pytest.approx(plain["lane_left"], abs=1e-12)   # ground truth needs no margin
+    # the variants on true (or noisy true) states keep the exact lanes, the policy's estimates get the margin
+    ckpt = ASSETS / "policy_dcbf.pt"
+    assert make_controller("dcbf_gt", ckpt, 0.3).lane_margin == 0.0
+    assert make_controller("dcbf_noisy_1", ckpt, 0.3).lane_margin == 0.0
+    assert make_controller("dcbf", ckpt, 0.3).lane_margin == 0.3
     with pytest.raises(ValueError, match="lane_margin"):
         VisionController(DrivingPolicy("dcbf"), lane_margin=-0.1)
 
