@@ -181,7 +181,6 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
     :func:`general_backward_c` with the regularisation of :func:`hocbf.qp.general.solve_general`.
     """
     B, q = F.shape
-    m = G.shape[1]
     sol = solve_general_c(None if identity else H, F, G, h, tol, max_iter)
     u, lam, idx, amask, code = sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.code
     status = torch.where(code == _INFEASIBLE, int(Status.INFEASIBLE), int(Status.OPTIMAL))
