@@ -14,7 +14,13 @@ SymbolsLike = ca.SX | Sequence[ca.SX] | None
 MESSAGES = {
     "positive": "{what} must be a finite number > 0, got {value}{why}",
     "positive_symbol": "{what} must be a scalar symbol or a number, got {value}",
+    "mx": "{what}: casadi.MX symbols are not supported; create them with casadi.SX.sym (hocbf builds SX graphs)",
+    "control": (
+        "{what} uses the control(s) {controls}: it must be a function of the states and parameters only (the "
+        "controls enter its row through the Lie derivatives of the chain)"
+    ),
 }
+_NAMED: dict[str, ca.SX] = {}  #: parameters named by a string: one symbol per name, shared by every row
 PENALTY_WHY = ": a non-positive penalty flips the safety condition"
 
 
@@ -25,11 +31,13 @@ def as_column(value, what: str) -> ca.SX:
     if isinstance(value, ca.SX):
         expr = value
     elif isinstance(value, ca.MX):
-        raise TypeError(f"{what}: MX expressions are not supported; build the model with casadi.SX")
+        raise TypeError(MESSAGES["mx"].format(what=what))
     else:
         items = list(value)
         if not items:
             return ca.SX(0, 1)
+        if any(isinstance(v, ca.MX) for v in items):
+            raise TypeError(MESSAGES["mx"].format(what=what))
         expr = ca.vertcat(*[ca.SX(v) for v in items])
     if expr.is_empty():
         return ca.SX(0, 1)
@@ -46,7 +54,7 @@ def as_matrix(value, what: str) -> ca.SX:
     if isinstance(value, ca.SX):
         return value
     if isinstance(value, ca.MX):
-        raise TypeError(f"{what}: MX expressions are not supported; build the model with casadi.SX")
+        raise TypeError(MESSAGES["mx"].format(what=what))
     if isinstance(value, (int, float, np.ndarray, ca.DM)):
         return ca.SX(value)
     rows = list(value)
@@ -95,6 +103,13 @@ def free_symbol_names(expr: ca.SX) -> set[str]:
     return {s.name() for s in ca.symvar(expr)}
 
 
+def check_no_controls(expr: ca.SX, control_names: Sequence[str], what: str) -> None:
+    """Raise if ``expr`` (a barrier or a Lyapunov function) uses a control symbol."""
+    used = sorted(free_symbol_names(expr) & set(control_names))
+    if used:
+        raise NameMismatchError(MESSAGES["control"].format(what=what, controls=used))
+
+
 def check_depends_only_on(expr: ca.SX, allowed: Sequence[str], what: str, hint: str) -> None:
     """Raise if ``expr`` uses a symbol whose name is not in ``allowed``."""
     unknown = sorted(free_symbol_names(expr) - set(allowed))
@@ -112,9 +127,13 @@ def is_structural_zero(expr: ca.SX) -> bool:
 
 
 def positive_or_symbol(value, what: str, why: str = ""):
-    """A gain given as a number (must be finite and > 0), a parameter name (-> new symbol) or a scalar SX symbol."""
+    """A gain given as a number (must be finite and > 0), a parameter name or a scalar SX symbol.
+
+    A name is the same symbol wherever it is used (every order of a chain, every row), so one name is one
+    parameter with one value.
+    """
     if isinstance(value, str):
-        return ca.SX.sym(value)
+        return _NAMED.setdefault(value, ca.SX.sym(value))
     if isinstance(value, ca.SX):
         if value.shape != (1, 1) or not value.is_symbolic():
             raise PenaltyError(MESSAGES["positive_symbol"].format(what=what, value=value))

@@ -59,7 +59,8 @@ class HOCBF(Row):
         ``alpha_1..alpha_m`` (one is repeated). Default: linear.
     penalties : float, str, casadi.SX, None, or a sequence of them
         ``p_1..p_m`` (one is repeated). A float is a fixed penalty (must be > 0); a str names a
-        symbolic parameter (dCBF: the value comes at evaluation time, e.g. from a network);
+        symbolic parameter (dCBF: the value comes at evaluation time, e.g. from a network; one name is one
+        parameter, shared by every order and row that names it);
         an SX symbol is used as such; None makes a symbolic parameter named ``{name}_p{i}``.
     params : sequence of casadi.SX, optional
         Extra symbols used in ``barrier`` that are not system parameters (obstacle position, radius...).
@@ -96,6 +97,7 @@ class HOCBF(Row):
         clock = self._time is not None and self._time.name() not in system.param_names + extra_names
         if clock:
             self._extra, extra_names = ca.vertcat(self._extra, self._time), extra_names + (self._time.name(),)
+        sym.check_no_controls(self._b, system.control_names, f"barrier {self._name!r}")
         sym.check_depends_only_on(
             self._b, system.state_names + system.param_names + extra_names, f"barrier {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",

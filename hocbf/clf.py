@@ -57,6 +57,7 @@ class CLF(Row):
         if self._V.shape != (1, 1):
             raise ShapeError(f"V of CLF {self._name!r} must be a scalar expression, got shape {self._V.shape}")
         self._extra, extra_names = sym.as_symbols(params, f"params of CLF {self._name!r}")
+        sym.check_no_controls(self._V, system.control_names, f"CLF {self._name!r}")
         sym.check_depends_only_on(
             self._V, system.state_names + system.param_names + extra_names, f"CLF {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",

@@ -24,6 +24,10 @@ MESSAGES = {
         "constraint {name!r} belongs to system {got!r}, not {expected!r}: all rows must be built on the same "
         "ControlAffineSystem object"
     ),
+    "same_name": (
+        "constraint {name!r} belongs to another system object also named {got!r}: all rows must be built on the same "
+        "ControlAffineSystem object (give systems distinct names with name=... to tell them apart)"
+    ),
 }
 
 
@@ -61,7 +65,8 @@ class ConstraintSet:
         system = rows[0].system
         for r in rows[1:]:
             if r.system is not system:
-                raise ValueError(MESSAGES["system"].format(name=r.name, got=r.system.name, expected=system.name))
+                key = "same_name" if r.system.name == system.name else "system"
+                raise ValueError(MESSAGES[key].format(name=r.name, got=r.system.name, expected=system.name))
         sym.check_unique([r.name for r in rows], "constraint names")
         self._theta, self._param_names = sym.merge_symbols(
             [r.theta[i] for r in rows for i in range(r.theta.shape[0])], f"parameters of {name!r}"
