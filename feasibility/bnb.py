@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from feasibility.certificate import CERTIFIED, REFUTED, UNKNOWN, Counterexample, cell_boxes, encode_tree
+from feasibility.certificate import CERTIFIED, LEAF, REFUTED, UNKNOWN, Counterexample, cell_boxes
 
 __all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL"]
 
@@ -33,7 +33,8 @@ class SearchResult:
     ----------
     tree : numpy.ndarray, dtype uint8
     verdict, kind, index : numpy.ndarray, shape (L,)
-    data : numpy.ndarray, shape (L, d)
+    witness : (numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        The certified leaves' witness numbers, sparse: leaf positions, columns and values (zeros left out).
     counterexamples : tuple of Counterexample
     cells_assessed : int
     wall_s : float
@@ -45,7 +46,7 @@ class SearchResult:
     verdict: np.ndarray
     kind: np.ndarray
     index: np.ndarray
-    data: np.ndarray
+    witness: tuple
     counterexamples: tuple[Counterexample, ...]
     cells_assessed: int
     wall_s: float
@@ -83,23 +84,18 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     n, var = claim.lo.size, claim.varying
-    axis, children = {}, {}
-    next_id = [1]
+    nodes = _Nodes()
 
     def split(ids, idx, lev, ax):
         """Bisect cells along ``ax`` (one per cell); returns the children, left then right."""
         k = ids.size
-        left = np.arange(next_id[0], next_id[0] + k)
-        right = left + k
-        next_id[0] += 2 * k
-        for p, a, lc, rc in zip(ids.tolist(), ax.tolist(), left.tolist(), right.tolist()):
-            axis[p], children[p] = a, (lc, rc)
+        left = nodes.split(ids, ax)
         rows = np.arange(k)
         idx2, lev2 = np.repeat(idx[None], 2, 0), np.repeat(lev[None], 2, 0)
         idx2[0, rows, ax] = 2 * idx[rows, ax]
         idx2[1, rows, ax] = 2 * idx[rows, ax] + 1
         lev2[:, rows, ax] += 1
-        return np.concatenate([left, right]), idx2.reshape(2 * k, n), lev2.reshape(2 * k, n)
+        return np.concatenate([left, left + k]), idx2.reshape(2 * k, n), lev2.reshape(2 * k, n)
 
     ids, idx, lev = np.zeros(1, np.int64), np.zeros((1, n), np.int64), np.zeros((1, n), np.int64)
     levels = int(np.ceil(np.log2(max(int(divisions), 1))))
@@ -109,18 +105,21 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
     is_var = np.isin(np.arange(n), var)[None]
     queue = _Queue(is_var)
     queue.append((ids, idx, lev, np.full(ids.size, -1, np.int64)))
-    leaves: dict[int, tuple] = {}
+    leaves: list[tuple] = []            # chunks (ids, verdict, kind, index)
+    sparse: list[tuple] = []            # chunks (ids, column, value) of the certified leaves' witnesses
     ces: list[Counterexample] = []
-    width = claim.n_data
     assessed, stopped = 0, "every cell decided"
 
     def close(ids_, verdict, kind=None, index=None, data=None):
         k = ids_.size
-        kind = np.zeros(k, np.uint8) if kind is None else kind
-        index = np.full(k, -1, np.int64) if index is None else index
-        data = np.full((k, width), np.nan) if data is None else data
-        for j, cid in enumerate(ids_.tolist()):
-            leaves[cid] = (verdict, int(kind[j]), int(index[j]), data[j])
+        if not k:
+            return
+        kind = np.zeros(k, np.uint8) if kind is None else kind.astype(np.uint8)
+        index = np.full(k, -1, np.int64) if index is None else index.astype(np.int64)
+        leaves.append((ids_, np.full(k, verdict, np.uint8), kind, index))
+        if data is not None and data.size:
+            rows, cols = np.nonzero(np.nan_to_num(data, nan=0.0))
+            sparse.append((ids_[rows], cols.astype(np.int16), data[rows, cols]))
 
     def widest(idx_, lev_):
         lo_, hi_ = cell_boxes(claim.lo, claim.hi, idx_, lev_)
@@ -190,15 +189,58 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         go = rest[~deep]
         if go.size:
             queue.append(split(ids[go], idx[go], lev[go], ax[~deep]) + (np.full(2 * go.size, -1, np.int64),))
-    order: list[int] = []
-    tree = encode_tree(0, axis, children, order)
-    verdict = np.array([leaves[i][0] for i in order], dtype=np.uint8)
-    kind = np.array([leaves[i][1] for i in order], dtype=np.uint8)
-    index = np.array([leaves[i][2] for i in order], dtype=np.int64)
-    data = np.array([leaves[i][3] for i in order]).reshape(len(order), width)
+    tree, order = nodes.encode()
+    ids_all = np.concatenate([c[0] for c in leaves])
+    position = np.full(nodes.size, -1, np.int64)
+    position[order] = np.arange(order.size)
+    rows = position[ids_all]
+    verdict, kind, index = (np.empty(order.size, dt) for dt in (np.uint8, np.uint8, np.int64))
+    for arr, k in ((verdict, 1), (kind, 2), (index, 3)):
+        arr[rows] = np.concatenate([c[k] for c in leaves])
+    if sparse:
+        witness = (position[np.concatenate([c[0] for c in sparse])], np.concatenate([c[1] for c in sparse]),
+                   np.concatenate([c[2] for c in sparse]))
+    else:
+        witness = (np.zeros(0, np.int64), np.zeros(0, np.int16), np.zeros(0))
     if stopped == "every cell decided" and np.any(verdict == UNKNOWN):
         stopped = "depth limit"
-    return SearchResult(tree, verdict, kind, index, data, tuple(ces), assessed, time.perf_counter() - t0, stopped)
+    return SearchResult(tree, verdict, kind, index, witness, tuple(ces), assessed, time.perf_counter() - t0,
+                        stopped)
+
+
+class _Nodes:
+    """The bisection tree: split axis and children of every node (ids are allocated in increasing order)."""
+
+    def __init__(self):
+        self._axis = np.full(1024, -1, np.int16)
+        self._kids = np.full((1024, 2), -1, np.int64)
+        self.size = 1                                 # node 0 is the root
+
+    def split(self, ids: np.ndarray, axes: np.ndarray) -> np.ndarray:
+        """Give the nodes ``ids`` children ``left`` and ``left + len(ids)``; returns ``left``."""
+        k = ids.size
+        left = np.arange(self.size, self.size + k)
+        self.size += 2 * k
+        while self._axis.size < self.size:
+            self._axis = np.concatenate([self._axis, np.full(self._axis.size, -1, np.int16)])
+            self._kids = np.concatenate([self._kids, np.full(self._kids.shape, -1, np.int64)])
+        self._axis[ids] = axes
+        self._kids[ids, 0], self._kids[ids, 1] = left, left + k
+        return left
+
+    def encode(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pre-order code (split axis per internal node, 255 per leaf) and the leaf ids in that order."""
+        axis, left, right = self._axis.tolist(), self._kids[:, 0].tolist(), self._kids[:, 1].tolist()
+        code, order, stack = [], [], [0]
+        while stack:
+            node = stack.pop()
+            if axis[node] >= 0:
+                code.append(axis[node])
+                stack += [right[node], left[node]]
+            else:
+                code.append(LEAF)
+                order.append(node)
+        return np.array(code, dtype=np.uint8), np.array(order, dtype=np.int64)
 
 
 class _Queue:

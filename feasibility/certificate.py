@@ -139,8 +139,11 @@ class Certificate:
     verdict, kind, index : numpy.ndarray, shape (L,)
         Per leaf (pre-order): verdict code (0 certified, 1 refuted, 2 unknown), witness kind, witness index
         (the counterexample's position for refuted leaves).
-    data : numpy.ndarray, shape (L, d)
-        Per-leaf witness numbers (e.g. the control and the multipliers).
+    witness : (numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        The certified leaves' witness numbers (the control, gains and multipliers), sparse: leaf positions, columns
+        and values; entries left out are 0. :meth:`witness_rows` gives them dense.
+    width : int
+        Witness numbers per leaf.
     counterexamples : tuple of Counterexample
     budget : dict
         ``max_cells``, ``max_depth``, ``time_limit_s``, and what stopped the search.
@@ -167,7 +170,8 @@ class Certificate:
     verdict: np.ndarray
     kind: np.ndarray
     index: np.ndarray
-    data: np.ndarray
+    witness: tuple
+    width: int
     counterexamples: tuple[Counterexample, ...]
     budget: dict
     seed: int
@@ -203,6 +207,27 @@ class Certificate:
         _, lev = self.leaf_coordinates()
         return np.ldexp(1.0, -lev[:, self.varying].sum(axis=1).astype(int)) if self.varying.size else \
             np.ones(self.n_leaves)
+
+    def witness_rows(self, leaves: np.ndarray) -> np.ndarray:
+        """The witness numbers of some leaves, dense.
+
+        Parameters
+        ----------
+        leaves : numpy.ndarray, shape (m,)
+            Leaf positions (pre-order), distinct.
+
+        Returns
+        -------
+        numpy.ndarray, shape (m, width)
+        """
+        leaves = np.asarray(leaves, dtype=np.int64)
+        out = np.zeros((leaves.size, self.width))
+        where = np.full(self.n_leaves, -1, np.int64)
+        where[leaves] = np.arange(leaves.size)
+        rows = where[self.witness[0]]
+        keep = rows >= 0
+        out[rows[keep], self.witness[1][keep].astype(np.int64)] = self.witness[2][keep]
+        return out
 
     # --- results ---------------------------------------------------------------------------------
     def fraction(self, verdict: str) -> float:
@@ -270,7 +295,8 @@ class Certificate:
             "region": {"names": list(self.names), "lo": self.lo.tolist(), "hi": self.hi.tolist()},
             "cells": {"tree": _pack(self.tree, "u1"), "verdict": _pack(self.verdict, "u1"),
                       "kind": _pack(self.kind, "u1"), "index": _pack(self.index, "<i8"),
-                      "data": _pack(self.data, "<f8"), "data_columns": int(self.data.shape[1])},
+                      "witness_leaf": _pack(self.witness[0], "<i8"), "witness_column": _pack(self.witness[1], "<i2"),
+                      "witness_value": _pack(self.witness[2], "<f8"), "witness_width": int(self.width)},
             "counterexamples": [c.as_dict() for c in self.counterexamples],
             "result": {"certified": self.certified, "refuted": self.refuted, "unknown": self.unknown,
                        "status": self.status},
@@ -316,20 +342,24 @@ class Certificate:
             tree = _unpack(cells["tree"], "u1")
             verdict, kind = _unpack(cells["verdict"], "u1"), _unpack(cells["kind"], "u1")
             index = _unpack(cells["index"], "<i8")
-            width = int(cells["data_columns"])
-            data = _unpack(cells["data"], "<f8").reshape(-1, width) if width else np.zeros((verdict.size, 0))
+            width = int(cells["witness_width"])
+            witness = (_unpack(cells["witness_leaf"], "<i8"), _unpack(cells["witness_column"], "<i2"),
+                       _unpack(cells["witness_value"], "<f8"))
         except (KeyError, TypeError, ValueError, zlib.error) as err:
             raise CertificateError(MESSAGES["field"].format(path=path, field="cells/region",
                                                             why=f"is invalid ({err})")) from None
         if not (lo.size == hi.size == len(names)) or np.any(lo > hi):
             raise CertificateError(MESSAGES["field"].format(path=path, field="region", why="has inconsistent bounds"))
-        if not (verdict.size == kind.size == index.size == data.shape[0]) or np.any(verdict > UNKNOWN):
+        good = (witness[0].size == witness[1].size == witness[2].size and np.all((witness[0] >= 0)
+                & (witness[0] < verdict.size)) and np.all((witness[1] >= 0) & (witness[1] < max(width, 1))))
+        if not (verdict.size == kind.size == index.size and good) or np.any(verdict > UNKNOWN):
             raise CertificateError(MESSAGES["field"].format(path=path, field="cells", why="has inconsistent leaves"))
         ces = tuple(Counterexample.from_dict(c, str(path)) for c in d.get("counterexamples", []))
         return cls(str(claim["name"]), str(claim["statement"]), dict(claim.get("options") or {}),
                    tuple(str(a) for a in d.get("assumptions", [])), dict(d.get("method") or {}),
                    dict(d.get("system") or {}), tuple(str(r) for r in d.get("rows", [])), str(d["fingerprint"]),
-                   d.get("box"), names, lo, hi, tree, verdict, kind, index, data, ces, dict(d.get("budget") or {}),
+                   d.get("box"), names, lo, hi, tree, verdict, kind, index, witness, width, ces,
+                   dict(d.get("budget") or {}),
                    int(d.get("seed", 0)), dict(d.get("stats") or {}), dict(d.get("provenance") or {}))
 
     # --- replay ----------------------------------------------------------------------------------
@@ -370,7 +400,7 @@ class Certificate:
         cert = np.flatnonzero(self.verdict == CERTIFIED)
         for start in range(0, cert.size, int(batch)):
             sel = cert[start:start + int(batch)]
-            ok = claim.recheck(lo[sel], hi[sel], self.kind[sel], self.index[sel], self.data[sel])
+            ok = claim.recheck(lo[sel], hi[sel], self.kind[sel], self.index[sel], self.witness_rows(sel))
             failures += [f"certified leaf {int(i)} no longer proved" for i in sel[~ok][:5]]
         refuted = np.flatnonzero(self.verdict == REFUTED)
         if refuted.size:
@@ -407,23 +437,8 @@ def cell_boxes(lo: np.ndarray, hi: np.ndarray, index: np.ndarray, level: np.ndar
     return edges(lo, hi, index, level), edges(lo, hi, index + 1, level)
 
 
-def encode_tree(root: int, axis: dict, children: dict, leaf_order: list) -> np.ndarray:
-    """Pre-order code of a bisection tree; ``leaf_order`` receives the leaf ids in that order."""
-    code, stack = [], [root]
-    while stack:
-        node = stack.pop()
-        if node in axis:
-            code.append(axis[node])
-            left, right = children[node]
-            stack += [right, left]
-        else:
-            code.append(LEAF)
-            leaf_order.append(node)
-    return np.array(code, dtype=np.uint8)
-
-
 def decode_tree(tree: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Leaf coordinates ``(index, level)`` (L, n) of a pre-order tree code (see :func:`encode_tree`)."""
+    """Leaf coordinates ``(index, level)`` (L, n) of a pre-order tree code (split axis per node, 255 per leaf)."""
     idx_out, lev_out = [], []
     stack = [(np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64))]
     for pos, code in enumerate(tree.tolist()):

@@ -120,7 +120,7 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         rows=cs.row_names, fingerprint=the_claim.fingerprint,
         box=None if b is None else {"u_min": b.u_min.tolist(), "u_max": b.u_max.tolist()},
         names=resolved.names, lo=resolved.lo, hi=resolved.hi, tree=res.tree, verdict=res.verdict, kind=res.kind,
-        index=res.index, data=res.data, counterexamples=res.counterexamples,
+        index=res.index, witness=res.witness, width=the_claim.n_data, counterexamples=res.counterexamples,
         budget={"divisions": divisions, "max_cells": max_cells, "max_depth": max_depth, "refute_depth": refute_depth,
                 "time_limit_s": time_limit, "tolerance": tolerance, "batch": batch, "stopped": res.stopped},
         seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s},

@@ -67,11 +67,15 @@ def test_certificate_json_round_trip_and_replay(acc_certificate, tmp_path):
 
 def test_replay_refuses_tampered_certificates_and_other_rows(acc_certificate, tmp_path):
     model, box, cert = acc_certificate
-    data = cert.data.copy()
-    ctl = (cert.verdict == 0) & (cert.kind == 2)
-    data[ctl, 0] = box.u_max[0]                       # full acceleration cannot certify the braking cells
+    rows, cols, vals = (a.copy() for a in cert.witness)
+    ctl = np.flatnonzero((cert.verdict == 0) & (cert.kind == 2))
+    keep = ~np.isin(rows, ctl) | (cols != 0)
+    rows, cols, vals = (np.concatenate([a[keep], b]) for a, b in
+                        ((rows, ctl), (cols, np.zeros(ctl.size, np.int16)), (vals, np.full(ctl.size, box.u_max[0]))))
+    forged = dataclasses.replace(cert, witness=(rows, cols, vals))  # full acceleration cannot certify braking cells
+    assert np.all(forged.witness_rows(ctl)[:, 0] == box.u_max[0])
     with pytest.raises(CertificateError, match=r"certified leaf \d+ no longer proved"):
-        dataclasses.replace(cert, data=data).replay(model.constraints)
+        forged.replay(model.constraints)
     verdict = cert.verdict.copy()
     cell = int(np.flatnonzero(cert.verdict == 1)[0])
     verdict[cell] = 0                                  # a refuted leaf claimed certified (it has no witness)
