@@ -46,6 +46,8 @@ from hocbf.interval import SWITCHING, IntervalFunction
 
 __all__ = ["Enclosure", "Expansion", "centred_sum", "intersect", "MESSAGES"]
 
+_EQUAL_DEPTH = 10**6                  # structural comparison depth of lifted operations' arguments (the whole graph)
+
 MESSAGES = {
     "fn": "fn must be a casadi.Function with one dense vector input z, got {got}",
     "columns": "columns must be distinct indices in [0, {n}) of the coordinates of z that vary, got {got}",
@@ -95,7 +97,8 @@ class Enclosure:
     has_centred_form : bool
         False when no coordinate varies (``columns`` empty).
     n_lifted : int
-        Discontinuous operations lifted into free variables (see the module docstring).
+        Free variables the discontinuous operations are lifted into (see the module docstring; operations on
+        structurally equal arguments share one).
 
     Examples
     --------
@@ -120,14 +123,16 @@ class Enclosure:
         self._fn, self._n, self._cols = fn, n, cols
         self._sizes = [fn.sparsity_out(i).numel() for i in range(fn.n_out())]
         self.has_centred_form = bool(cols.size)
-        self.n_lifted = self._natural.n_switching
+        self.n_lifted = 0
         self._lifted = self._jac = None
+        self._owner = np.zeros(0, np.int64)
         if self.has_centred_form:
-            z, sigma, outs = _lift(fn)
+            z, sigma, outs, self._owner = _lift(fn)
             wrt = ca.vertcat(*[z[int(i)] for i in cols], sigma)
             lifted = ca.Function(f"{fn.name()}_lifted", [z, sigma], [ca.vec(ca.densify(o)) for o in outs])
             jac = [ca.vec(ca.jacobian(ca.vec(ca.densify(o)), wrt).T) for o in outs]     # row-major (m_o, k + S)
             self._lifted = IntervalFunction(lifted, domain="strict")
+            self.n_lifted = int(sigma.shape[0])
             self._jac = IntervalFunction(ca.Function(f"{fn.name()}_jacobian", [z, sigma], jac), domain="strict")
 
     @property
@@ -208,7 +213,7 @@ class Enclosure:
                                                       where=np.flatnonzero(varied)[:10].tolist()))
         if trace is None:
             trace = self.natural(lo, hi, trace=True)[1]
-        s_lo, s_hi = trace[1]
+        s_lo, s_hi = self._switch_intervals(trace[1])
         m = self.centre(lo, hi)
         s = np.where(s_lo == s_hi, s_lo, 0.5 * s_lo + 0.5 * s_hi)
         value = self._lifted([m, s], [m, s])
@@ -220,6 +225,16 @@ class Enclosure:
         offsets = (np.concatenate([d_z[0], d_s[0]], axis=1), np.concatenate([d_z[1], d_s[1]], axis=1))
         return Expansion(value, jac, offsets)
 
+    def _switch_intervals(self, switches):
+        """The lifted symbols' intervals (B, S): the intersection over the instructions sharing each symbol."""
+        lo, hi = switches
+        S = self.n_lifted
+        out_lo, out_hi = np.full((lo.shape[0], S), -np.inf), np.full((lo.shape[0], S), np.inf)
+        for k, j in enumerate(self._owner.tolist()):
+            out_lo[:, j] = np.maximum(out_lo[:, j], lo[:, k])
+            out_hi[:, j] = np.minimum(out_hi[:, j], hi[:, k])
+        return out_lo, out_hi
+
     def lifted_natural(self, lo: np.ndarray, hi: np.ndarray, switches: tuple[np.ndarray, np.ndarray]
                        ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Natural enclosures of the lifted function ``G`` over boxes ``[lo, hi] x switches``.
@@ -230,10 +245,12 @@ class Enclosure:
         Parameters
         ----------
         lo, hi : numpy.ndarray, shape (B, n)
-        switches : (numpy.ndarray, numpy.ndarray), each of shape (B, S)
+        switches : (numpy.ndarray, numpy.ndarray), each of shape (B, T)
+            The trace's enclosures of the T discontinuous instructions (from :meth:`natural`).
         """
         lo, hi = self._boxes(lo, hi)
-        return self._lifted([lo, switches[0]], [hi, switches[1]])
+        s_lo, s_hi = self._switch_intervals(switches)
+        return self._lifted([lo, s_lo], [hi, s_hi])
 
     def centred(self, lo: np.ndarray, hi: np.ndarray, trace=None) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """Centred-form enclosures of every output (see the module docstring); None without columns.
@@ -268,16 +285,17 @@ class Enclosure:
         return lo, hi
 
 
-def _lift(fn: ca.Function) -> tuple[ca.SX, ca.SX, list[ca.SX]]:
+def _lift(fn: ca.Function) -> tuple[ca.SX, ca.SX, list[ca.SX], np.ndarray]:
     """Rebuild ``fn``'s outputs from its instructions with every discontinuous operation's output a free symbol.
 
-    Returns ``z`` (n,), ``sigma`` (S,) (one symbol per discontinuous instruction, in program order) and the outputs
-    as expressions of ``(z, sigma)``.
+    Returns ``z`` (n,), ``sigma`` (S,), the outputs as expressions of ``(z, sigma)``, and for each discontinuous
+    instruction (in program order) the index of its symbol: instructions computing the same operation of
+    structurally equal arguments share one (their enclosures can then be intersected).
     """
     z = ca.SX.sym("z", fn.sparsity_in(0).numel())
     work: list = [None] * fn.sz_w()
     outs = [ca.SX(fn.sparsity_out(i)) for i in range(fn.n_out())]
-    sigma = []
+    sigma, keys, owner = [], [], []
     for k in range(fn.n_instructions()):
         op = fn.instruction_id(k)
         ins, res = fn.instruction_input(k), fn.instruction_output(k)
@@ -288,13 +306,20 @@ def _lift(fn: ca.Function) -> tuple[ca.SX, ca.SX, list[ca.SX]]:
         elif op == ca.OP_OUTPUT:
             outs[res[0]].nz[res[1]] = work[ins[0]]
         elif op in SWITCHING:
-            sigma.append(ca.SX.sym(f"sigma_{len(sigma)}"))
-            work[res[0]] = sigma[-1]
+            args = [work[i] for i in ins if i >= 0]
+            same = next((j for j, (o, a) in enumerate(keys) if o == op and len(a) == len(args)
+                         and all(ca.is_equal(x, y, _EQUAL_DEPTH) for x, y in zip(a, args))), None)
+            if same is None:
+                sigma.append(ca.SX.sym(f"sigma_{len(sigma)}"))
+                keys.append((op, args))
+                same = len(sigma) - 1
+            owner.append(same)
+            work[res[0]] = sigma[same]
         elif len(ins) == 1 or ins[1] < 0:
             work[res[0]] = ca.SX.unary(op, work[ins[0]])
         else:
             work[res[0]] = ca.SX.binary(op, work[ins[0]], work[ins[1]])
-    return z, ca.vertcat(*sigma) if sigma else ca.SX(0, 1), outs
+    return z, ca.vertcat(*sigma) if sigma else ca.SX(0, 1), outs, np.array(owner, dtype=np.int64)
 
 
 def centred_sum(value: tuple[np.ndarray, np.ndarray], jac: tuple[np.ndarray, np.ndarray],
