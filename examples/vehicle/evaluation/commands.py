@@ -63,7 +63,7 @@ def run_evaluate(args) -> int:
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``demo`` command."""
     p.add_argument("--out", type=output_dir, default=Path("out/demo"))
-    p.add_argument("--episodes", type=integer(1), default=20)
+    p.add_argument("--episodes", type=integer(1), default=6)
     p.add_argument("--steps", type=integer(1), default=100)
     p.add_argument("--workers", type=integer(1), default=2)
     _lane_margin_argument(p)

@@ -103,7 +103,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     levels = {n: float(variant_spec(n)[3].split(":")[1]) for n in variants if variant_spec(n)[3].startswith("noisy:")}
     if levels:
         paths.append(figures.plot_noise_sweep(summaries, levels, out / "noise_sweep.png"))
-    paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin)
+    paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin, min(10, episodes))
     payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
@@ -117,13 +117,15 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     return payload
 
 
-def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float = 0.0) -> list[Path]:
-    """Trajectories from 10 initial states per variant, penalties near the obstacle, a camera overlay, a .rrd."""
+def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float = 0.0,
+                     episodes: int = 10) -> list[Path]:
+    """Trajectories from ``episodes`` initial states per variant, penalties near the obstacle, a camera overlay,
+    a .rrd."""
     shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
     trajs = {}
     for name in shown:
         controller = make_controller(name, Path(checkpoints) / f"policy_{variant_spec(name)[0]}.pt", lane_margin)
-        trajs[name] = simulate(sample_scenarios(10, seed + 1), controller, steps=steps)
+        trajs[name] = simulate(sample_scenarios(episodes, seed + 1), controller, steps=steps)
     paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
     main = trajs.get("dcbf", next(iter(trajs.values())))
     paths.append(figures.plot_penalties(main, out / "penalties.png"))
