@@ -1120,15 +1120,11 @@ def _mid(pair):
 
 
 def _sum_last(pair):
-    return _sum_axis(pair, -1)
+    return interval.total(pair, -1)
 
 
 def _sum_axis(pair, axis):
-    lo, hi = np.moveaxis(pair[0], axis, 0), np.moveaxis(pair[1], axis, 0)
-    total = (lo[0], hi[0])
-    for k in range(1, lo.shape[0]):
-        total = interval.add(total, (lo[k], hi[k]))
-    return total
+    return interval.total(pair, axis)
 
 
 def _row_weights(A, c, half) -> np.ndarray:

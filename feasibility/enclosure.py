@@ -331,11 +331,7 @@ def centred_sum(value: tuple[np.ndarray, np.ndarray], jac: tuple[np.ndarray, np.
     value : (lo, hi), each of shape (...)
     jac, offset : (lo, hi), each broadcasting to shape (..., k)
     """
-    prod = interval.mul(jac, offset)
-    total = value
-    for k in range(prod[0].shape[-1]):
-        total = interval.add(total, (prod[0][..., k], prod[1][..., k]))
-    return total
+    return interval.add(value, interval.total(interval.mul(jac, offset), -1))
 
 
 def intersect(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -37,7 +37,7 @@ import numpy as np
 
 from hocbf.errors import IntervalUnsupportedError, NonFiniteInputError, ShapeError
 
-__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "IEEE_ULPS", "ELEMENTARY_ULPS",
+__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "total", "IEEE_ULPS", "ELEMENTARY_ULPS",
            "MAX_PERIODIC_ARGUMENT", "DOMAINS", "SWITCHING", "MESSAGES"]
 
 #: least outward widening (ulp) after a correctly rounded operation (``+ - * / sqrt``)
@@ -653,6 +653,25 @@ def scale(a: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> tuple[np.ndarray, 
     with np.errstate(all="ignore"):
         p, q = a[0] * x, a[1] * x
         return _out((np.minimum(p, q), np.maximum(p, q)), IEEE_ULPS)
+
+
+def total(a: tuple[np.ndarray, np.ndarray], axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Outward-rounded sum of intervals along ``axis``, widened once.
+
+    Any order of ``k`` floating-point additions errs by at most ``(k - 1) 2^-53 sum |x_i|`` (additions with a
+    subnormal result are exact), so each end moves by ``k 2^-52 sum |x_i|``.
+
+    Parameters
+    ----------
+    a : (numpy.ndarray, numpy.ndarray)
+    axis : int
+    """
+    k = a[0].shape[axis]
+    gamma = k * _STEP
+    with np.errstate(all="ignore"):
+        lo = np.sum(a[0], axis=axis) - gamma * np.sum(np.abs(a[0]), axis=axis)
+        hi = np.sum(a[1], axis=axis) + gamma * np.sum(np.abs(a[1]), axis=axis)
+    return lo, hi
 
 
 def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:

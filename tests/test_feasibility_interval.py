@@ -161,3 +161,14 @@ def test_branch_tracking_reports_switching_boxes():
     assert np.array_equal(outs[0][0], v_lo) and np.array_equal(outs[0][1], v_hi)
     assert branch_free.tolist() == [False, True, True, True] and fn.n_switching == s_lo.shape[1] >= 2
     assert s_lo[0, 0] == -1.0 and s_hi[0, 0] == 1.0 and s_lo[2, 0] == s_hi[2, 0] == 1.0   # sign(x) on each box
+
+
+def test_sums_of_intervals_are_widened_once_and_soundly():
+    """``total`` sums k intervals with one widening of ``k 2^-52 sum |x|``: the exact rational sum stays inside,
+    across magnitudes from 1e-10 to 1e10 (cancellation included)."""
+    rng = np.random.default_rng(8)
+    x = rng.normal(size=(500, 9)) * 10.0 ** rng.integers(-10, 10, (500, 9))
+    lo, hi = core.total((x, x + np.abs(x) * 1e-3), -1)
+    for row, up, low, high in zip(x, x + np.abs(x) * 1e-3, lo, hi):
+        assert Fraction(float(low)) <= sum(Fraction(float(v)) for v in row)
+        assert sum(Fraction(float(v)) for v in up) <= Fraction(float(high))
