@@ -32,7 +32,19 @@ __all__ = ["ChainLink", "LevelCheck", "Enlargement", "enlarge", "feasibility_cbf
 
 @dataclass(frozen=True)
 class ChainLink:
-    """One feasibility CBF: ``constraint`` (``b_F`` of row ``source``) enforced by the HOCBF ``hocbf``."""
+    """One feasibility CBF: ``constraint`` (``b_F`` of row ``source``) enforced by the HOCBF ``hocbf``.
+
+    Attributes
+    ----------
+    level : int
+        Level of the chain that added it (1 protects the original rows, 2 the rows of level 1, ...).
+    source : str
+        Name of the row whose feasibility constraint this is.
+    constraint : FeasibilityConstraint
+        ``b_F`` of row ``source`` under the box.
+    hocbf : hocbf.HOCBF
+        The new row that enforces ``b_F >= 0``.
+    """
 
     level: int
     source: str
@@ -72,6 +84,7 @@ class LevelCheck:
         return bool(np.all(v.margin[v.in_scope] >= 0))
 
     def describe(self) -> str:
+        """One line: the level, its rows, the common corner, the guaranteed and feasible fractions, the worst margin."""
         v = self.verification
         corner = ("no common corner (sign patterns differ): guarantee only by the LP" if self.common_corner is None
                   else f"common corner {dict(zip(v.box.names, self.common_corner.tolist()))}")
@@ -118,7 +131,14 @@ class Enlargement:
         return tuple(lk.hocbf for lk in self.links)
 
     def filter(self, **kwargs):
-        """A :class:`hocbf.filter.SafetyFilter` on :attr:`constraints` with this box (``kwargs`` passed on)."""
+        """A :class:`hocbf.filter.SafetyFilter` on :attr:`constraints` with this box.
+
+        Parameters
+        ----------
+        **kwargs
+            Further keyword arguments of :class:`hocbf.filter.SafetyFilter` (``u_min`` and ``u_max`` come from
+            :attr:`box`).
+        """
         try:
             from hocbf.filter import SafetyFilter
         except ImportError as err:  # the filter lives in the core package
@@ -126,6 +146,7 @@ class Enlargement:
         return SafetyFilter(self.constraints, u_min=self.box.u_min, u_max=self.box.u_max, **kwargs)
 
     def describe(self) -> str:
+        """The chain level by level, the region checks, and what is left after the last level, in a few lines."""
         lines = [f"feasibility CBF chain on rows {list(self.base.row_names)} under {self.box!r}: "
                  f"{self.depth} level(s); stopped: {self.stop_reason}"]
         for lk in self.links:
