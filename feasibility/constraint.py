@@ -45,16 +45,19 @@ class FeasibilityConstraint(Row):
     Build it with :func:`feasibility_constraint`. Immutable; the expressions and the Function are built once.
     As a hard :class:`~hocbf.row.Row` it reads ``0 u + b_F >= 0`` (a condition on the state alone, so
     :meth:`margin` is ``b_F``), with the parameters of the source row; to enforce it through the controls, turn
-    it into an HOCBF with :meth:`to_hocbf`.
+    it into an HOCBF with :meth:`to_hocbf`. Each parameter is kept as the read-only property of the same name.
 
-    Attributes
+    Parameters
     ----------
     row : hocbf.HOCBF
-        The source row ``A u + c >= 0``.
+        The source row ``A u + c >= 0`` (one row, ``A`` of shape (1, q)).
     box : ControlBox
+        The control bounds ``u_min <= u <= u_max`` (q controls, control units).
     signs : SignAnalysis
-        Sign of each entry of ``A = L_g L_f^{m-1} b`` on the region.
+        Sign of each entry of ``A = L_g L_f^{m-1} b`` on the region (from :func:`feasibility.analyze_signs`).
     method : {"corner", "lse"}
+        ``"corner"``: the exact support function at the optimal corner (every sign constant); ``"lse"``: a smooth
+        log-sum-exp under-approximation for the sign-changing entries.
     lse_tolerance : float or None
         Largest under-approximation per sign-changing entry (row units); None for the corner form.
     """
@@ -172,6 +175,7 @@ class FeasibilityConstraint(Row):
                      name=name or self.name)
 
     def describe(self) -> str:
+        """One line: the source row and the form of ``b_F`` (the corner, or the smoothed entries and their error)."""
         if self.is_exact:
             form = f"corner form, u* = {dict(zip(self._box.names, self._corner.tolist()))}"
         else:
