@@ -65,7 +65,20 @@ class FarkasCertificate:
         return tuple(lab for lab, yi in zip(self.labels, self.y) if yi > 1e-9 * ymax)
 
     def verify(self, tol: float = 1e-12, raise_on_failure: bool = False) -> bool:
-        """Check ``y >= 0`` and ``gap > tol * scale``; optionally raise :class:`CertificateError`."""
+        """Check ``y >= 0`` and ``gap > tol * scale``; optionally raise :class:`CertificateError`.
+
+        Parameters
+        ----------
+        tol : float
+            Relative tolerance (dimensionless): the gap must exceed ``tol * |h|^T |y|``.
+        raise_on_failure : bool
+            Raise :class:`CertificateError` (naming the smallest ``y`` and the gap) instead of returning False.
+
+        Returns
+        -------
+        bool
+            True when the certificate proves infeasibility.
+        """
         scale = float(np.abs(self.h) @ np.abs(self.y)) + 1e-300
         ok = bool(np.all(self.y >= 0) and np.all(np.isfinite(self.y)) and self.gap > tol * scale)
         if not ok and raise_on_failure:
@@ -111,6 +124,7 @@ class Diagnosis:
     control_names: tuple[str, ...]
 
     def describe(self) -> str:
+        """One line: feasible or not, the margins, the binding or conflicting rows and bounds, the certificate."""
         singles = ", ".join(f"{k}: {v:.4g}" for k, v in self.single_row_margins.items())
         if self.feasible:
             centre = ", ".join(f"{n}={u:.4g}" for n, u in zip(self.control_names, self.chebyshev_centre))
@@ -182,10 +196,28 @@ def farkas_certificate(A, c, box: ControlBox, row_names=None) -> FarkasCertifica
 
 
 def diagnose_rows(A, c, box: ControlBox, row_names=None, tol: float = 1e-9) -> Diagnosis:
-    """Diagnose numeric rows ``A u + c >= 0`` (A (R, q), c (R,), row units) with the box.
+    """Diagnose numeric rows ``A u + c >= 0`` with the box.
 
     Uses the exact vertex LPs of :mod:`feasibility.lp` for the margins (cvxpy only for the Chebyshev centre
     when ``q > 3``) and cvxpy for the Farkas certificate.
+
+    Parameters
+    ----------
+    A : array_like, shape (R, q)
+        Row coefficients (row units per control unit).
+    c : array_like, shape (R,)
+        Row offsets (row units).
+    box : ControlBox
+        The bounds ``u_min <= u <= u_max`` (control units).
+    row_names : sequence of str, optional
+        One name per row (default ``row0, row1, ...``), used in the labels of the binding and conflicting sets.
+    tol : float
+        Relative feasibility tolerance (dimensionless): feasible when the slack margin is
+        ``>= -tol * (1 + max_i |c_i|)``.
+
+    Returns
+    -------
+    Diagnosis
     """
     A, c = np.atleast_2d(np.asarray(A, dtype=float)), np.asarray(c, dtype=float).reshape(-1)
     if A.shape != (c.size, box.n_controls):
