@@ -18,7 +18,19 @@ __all__ = ["IntervalFunction", "interval_eval"]
 
 
 class IntervalFunction(core.IntervalFunction):
-    """:class:`hocbf.interval.IntervalFunction` raising :class:`feasibility.IntervalUnsupportedError`."""
+    """:class:`hocbf.interval.IntervalFunction` raising :class:`feasibility.IntervalUnsupportedError`.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX function whose inputs are dense column vectors (its domain handling is the core's default,
+        ``"clip"``).
+
+    Raises
+    ------
+    IntervalUnsupportedError
+        If the function uses an operation with no enclosure (the message names it).
+    """
 
     def __init__(self, fn: ca.Function):
         try:
@@ -28,5 +40,19 @@ class IntervalFunction(core.IntervalFunction):
 
 
 def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Enclosures of the outputs of a one-input SX Function over boxes ``[lo, hi]`` of shape (B, n)."""
+    """Enclosures of the outputs of a one-input SX Function over boxes ``[lo, hi]``.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+        An SX function of one dense column-vector input of size ``n``.
+    lo, hi : numpy.ndarray, shape (B, n)
+        Lower and upper ends of a batch of ``B`` boxes (input units; infinite ends allowed).
+
+    Returns
+    -------
+    list of (lo, hi)
+        One pair per output, each of shape (B, rows * cols) in column-major order; NaN marks an entry with no
+        enclosure.
+    """
     return IntervalFunction(fn)([lo], [hi])
