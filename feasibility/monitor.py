@@ -143,6 +143,7 @@ class SimulationMonitor:
         return int(np.flatnonzero(self._rows.psi_owner == row)[0])
 
     def describe(self) -> str:
+        """Steps recorded, the first infeasible time, and per row the least ``b``, largest slack and least ``b_F``."""
         if not self._t:
             return f"monitor {self._name!r}: no steps recorded"
         a = self.arrays()
