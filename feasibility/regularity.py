@@ -72,6 +72,7 @@ class RegularityReport:
         return self.n_boundary > 0 and self.min_norm > self.tol and self.relative_degree.is_uniform
 
     def describe(self) -> str:
+        """The relative degree, ``||L_g L_f^(m-1) b||`` on the boundary states, a singular point, the signs."""
         lines = [f"regularity of {self.row!r}: {self.relative_degree.describe()}"]
         if not self.n_boundary:
             lines.append("  no boundary state of C found in the region (C covers it, or misses it)")
@@ -166,6 +167,7 @@ class InitialConditionReport:
         return [(r, i + 1, float(p)) for r, v in self.values.items() for i, p in enumerate(v) if p < -self.tol]
 
     def describe(self) -> str:
+        """One line: ``x0`` lies in every ``C_i`` (with the least ``psi`` per row), or which sets miss it."""
         if self.ok:
             return "Theorem 1 initial condition: x0 lies in every C_i of every row " + ", ".join(
                 f"{r}: min psi {float(np.min(v)):.4g}" for r, v in self.values.items())
