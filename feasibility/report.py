@@ -44,14 +44,40 @@ class FeasibilityReport:
         return tuple(self._figures)
 
     def add(self, heading: str, item) -> FeasibilityReport:
-        """Append a section: a result with ``describe()``, a string, or a list of them."""
+        """Append a section: a result with ``describe()``, a string, or a list of them.
+
+        Parameters
+        ----------
+        heading : str
+            Title of the section.
+        item : str, object with ``describe()``, or list or tuple of those
+            The content; a list gives one paragraph per element.
+
+        Returns
+        -------
+        FeasibilityReport
+            This report (calls chain).
+        """
         if not (isinstance(item, str) or hasattr(item, "describe") or isinstance(item, (list, tuple))):
             raise TypeError(f"item must be a str, have describe(), or be a list of those; got {type(item).__name__}")
         self._sections.append((str(heading), item))
         return self
 
     def add_figure(self, path, caption: str) -> FeasibilityReport:
-        """Record a figure written elsewhere (e.g. by :func:`feasibility.plot_region_slice`)."""
+        """Record a figure written elsewhere (e.g. by :func:`feasibility.plot_region_slice`).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            Where the figure file is (it is listed, not read or copied).
+        caption : str
+            One line describing the figure.
+
+        Returns
+        -------
+        FeasibilityReport
+            This report (calls chain).
+        """
         self._figures.append((Path(path), str(caption)))
         return self
 
@@ -77,7 +103,18 @@ class FeasibilityReport:
         return self.summary()
 
     def save(self, path) -> Path:
-        """Write :meth:`summary` to ``path`` (parent folders created)."""
+        """Write :meth:`summary` to ``path`` (parent folders created).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The text file to write (overwritten if it exists).
+
+        Returns
+        -------
+        pathlib.Path
+            The path written.
+        """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(self.summary() + "\n")
