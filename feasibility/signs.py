@@ -72,6 +72,7 @@ class EntrySign:
         return self.status in _CERTAIN
 
     def describe(self) -> str:
+        """One line: the control, the sign and how it is known (or the witnesses of a sign change)."""
         rng = "" if np.isnan(self.lower) else f" in [{self.lower:.4g}, {self.upper:.4g}]"
         if self.status == "zero":
             return f"{self.control}: identically zero (does not enter the row)"
@@ -89,7 +90,17 @@ class EntrySign:
 
 @dataclass(frozen=True)
 class SignAnalysis:
-    """Signs of every entry of one row's ``L_g L_f^{m-1} b`` (see :func:`analyze_signs`)."""
+    """Signs of every entry of one row's ``L_g L_f^{m-1} b`` (see :func:`analyze_signs`).
+
+    Attributes
+    ----------
+    row : str
+        Name of the analysed row.
+    entries : tuple of EntrySign
+        One per control, in the order of the system's controls (q entries).
+    region : Region or None
+        The region the signs hold on; None when no region was given (only structural signs are known).
+    """
 
     row: str
     entries: tuple[EntrySign, ...]
@@ -119,6 +130,7 @@ class SignAnalysis:
         return tuple(e.control for e in self.entries if e.sign is None)
 
     def describe(self) -> str:
+        """The row, then one line per entry (:meth:`EntrySign.describe`)."""
         lines = [f"sign of L_g L_f^(m-1) b for row {self.row!r}:"]
         lines += [f"  {e.describe()}" for e in self.entries]
         return "\n".join(lines)
