@@ -71,17 +71,37 @@ class ACCModel(NamedTuple):
     x0: np.ndarray
 
     def nominal(self, x) -> np.ndarray:
-        """Reference force ``F_r(v)`` (N), shape (1,): the force that holds the current speed."""
+        """Reference force ``F_r(v)`` (N), shape (1,): the force that holds the current speed.
+
+        Parameters
+        ----------
+        x : array_like, shape (3,)
+            State ``(p, v, z)`` (m, m/s, m); only the speed ``v`` is used.
+        """
         return np.array([drag(np.asarray(x, dtype=float)[1])])
 
 
 def drag(v):
-    """``F_r(v) = f0 + f1 v + f2 v^2`` (N); works on floats, arrays and casadi.SX."""
+    """``F_r(v) = f0 + f1 v + f2 v^2`` (N); works on floats, arrays and casadi.SX.
+
+    Parameters
+    ----------
+    v : float, numpy.ndarray or casadi.SX
+        Ego speed (m/s); an array is evaluated elementwise.
+    """
     return F0 + F1 * v + F2 * v**2
 
 
 def acc_system(lead_speed: float = LEAD_SPEED, mass: float = MASS) -> ControlAffineSystem:
-    """The ACC dynamics with states ``(p, v, z)`` and force ``u``."""
+    """The ACC dynamics with states ``(p, v, z)`` and force ``u``.
+
+    Parameters
+    ----------
+    lead_speed : float
+        Constant speed ``v0`` of the lead car (m/s), in ``z' = v0 - v``.
+    mass : float
+        Ego vehicle mass ``m`` (kg), in ``v' = (u - F_r(v)) / m``.
+    """
     p, v, z, u = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("z"), ca.SX.sym("u")
     x_dot = [
         v,                          # p' (m/s)
