@@ -44,13 +44,27 @@ _TIE_ULPS = 16  # excess below this many ulps (of the candidate's scale) counts 
 
 
 class ExactSolution(NamedTuple):
-    """Output of :func:`solve_exact` (batch ``B``, ``q`` controls, ``m`` rows)."""
+    """Output of :func:`solve_exact` (batch ``B``, ``q`` controls, ``m`` rows).
 
-    u: torch.Tensor  # (B, q)
-    multipliers: torch.Tensor  # (B, m), original row scaling
-    active_index: torch.Tensor  # (B, q) int64 row indices of the active set, padded with 0
-    active_mask: torch.Tensor  # (B, q) bool, which entries of active_index are real
-    feasible: torch.Tensor  # (B,) bool
+    Attributes
+    ----------
+    u : torch.Tensor, shape (B, q)
+        The minimiser (control units).
+    multipliers : torch.Tensor, shape (B, m)
+        KKT multiplier of each row of ``G u <= h``, in the rows' original scaling (zero for inactive rows).
+    active_index : torch.Tensor, shape (B, q), int64
+        Row indices of the active set, padded with 0.
+    active_mask : torch.Tensor, shape (B, q), bool
+        Which entries of ``active_index`` are real rows (none where the QP is infeasible).
+    feasible : torch.Tensor, shape (B,), bool
+        False where no candidate satisfies the rows (the QP is infeasible).
+    """
+
+    u: torch.Tensor
+    multipliers: torch.Tensor
+    active_index: torch.Tensor
+    active_mask: torch.Tensor
+    feasible: torch.Tensor
 
 
 @lru_cache(maxsize=64)
@@ -59,7 +73,20 @@ def _subsets(m: int, k: int) -> tuple[tuple[int, ...], ...]:
 
 
 def n_candidates(q: int, m: int) -> int:
-    """Number of active sets enumerated for ``q`` controls and ``m`` rows."""
+    """Number of active sets enumerated for ``q`` controls and ``m`` rows.
+
+    Parameters
+    ----------
+    q : int
+        Number of controls (at most :data:`MAX_EXACT_CONTROLS` for :func:`solve_exact`).
+    m : int
+        Number of rows of ``G u <= h``.
+
+    Returns
+    -------
+    int
+        ``sum_{k <= min(q, m)} C(m, k)``: every subset of at most ``q`` rows, the empty set included.
+    """
     return sum(len(_subsets(m, k)) for k in range(min(q, m) + 1))
 
 
