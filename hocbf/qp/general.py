@@ -30,19 +30,51 @@ __all__ = ["GeneralSolution", "solve_general", "compress"]
 
 
 class GeneralSolution(NamedTuple):
-    """Output of :func:`solve_general` (batch ``B``, ``m`` rows, ``k`` active slots)."""
+    """Output of :func:`solve_general` (batch ``B``, ``q`` controls, ``m`` rows, ``k`` active slots).
 
-    u: torch.Tensor  # (B, q)
-    multipliers: torch.Tensor  # (B, m), original row scaling
-    active_index: torch.Tensor  # (B, k)
-    active_mask: torch.Tensor  # (B, k)
-    status: torch.Tensor  # (B,) int64
+    Attributes
+    ----------
+    u : torch.Tensor, shape (B, q)
+        The minimiser (control units), verified where ``status`` is ``OPTIMAL``; the last interior-point iterate
+        where it is ``INACCURATE``; the unconstrained minimiser where it is ``INFEASIBLE``.
+    multipliers : torch.Tensor, shape (B, m)
+        KKT multiplier of each row of ``G u <= h``, in the rows' original scaling (zero for inactive rows).
+    active_index : torch.Tensor, shape (B, k), int64
+        Row indices of the active set (see :func:`compress`), padded.
+    active_mask : torch.Tensor, shape (B, k), bool
+        Which entries of ``active_index`` are real rows.
+    status : torch.Tensor, shape (B,), int64
+        A :class:`hocbf.qp.status.Status` code per instance: ``OPTIMAL``, ``INFEASIBLE`` or ``INACCURATE``.
+    iterations : int
+        Interior-point iterations run for the batch.
+    regularize : float
+        Relative regularisation for the backward solve (:func:`hocbf.qp.kkt.kkt_backward`), dimensionless.
+    """
+
+    u: torch.Tensor
+    multipliers: torch.Tensor
+    active_index: torch.Tensor
+    active_mask: torch.Tensor
+    status: torch.Tensor
     iterations: int
     regularize: float
 
 
 def compress(mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Indices (B, k) of the ``True`` entries of ``mask`` (B, m), padded, with ``k`` the largest count."""
+    """Indices of the ``True`` entries of ``mask`` per instance, padded, with ``k`` the largest count.
+
+    Parameters
+    ----------
+    mask : torch.Tensor, shape (B, m), bool
+        Which rows of each instance are selected (e.g. active).
+
+    Returns
+    -------
+    index : torch.Tensor, shape (B, k), int64
+        The selected rows first, in row order, then padding.
+    real : torch.Tensor, shape (B, k), bool
+        Which entries of ``index`` are selected rows (False on padding).
+    """
     k = int(mask.sum(dim=1).max()) if mask.numel() else 0
     order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :k]
     return order, torch.gather(mask, 1, order)
