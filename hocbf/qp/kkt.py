@@ -23,17 +23,40 @@ __all__ = ["CoreSolution", "QPFunction", "kkt_backward"]
 
 
 class CoreSolution(NamedTuple):
-    """What a core solver returns to :class:`QPFunction` (batch ``B``, ``k`` active slots)."""
+    """What a core solver returns to :class:`QPFunction` (batch ``B``, ``q`` controls, ``m`` rows, ``k`` slots).
 
-    u: torch.Tensor  # (B, q)
-    multipliers: torch.Tensor  # (B, m)
-    active_index: torch.Tensor  # (B, k) int64 row indices, padding entries arbitrary
-    active_mask: torch.Tensor  # (B, k) bool
-    solved: torch.Tensor  # (B,) bool: u is an optimum (gradients flow)
-    status: torch.Tensor  # (B,) int64
-    chol: torch.Tensor | None  # (1 or B, q, q) lower Cholesky factor of H, None for H = I
-    regularize: float  # relative regularisation of the backward solve (0: active rows independent)
-    backward: Callable | None = None  # grad_u -> per-instance (grad_H, grad_F, grad_G, grad_h), replaces kkt_backward
+    Attributes
+    ----------
+    u : torch.Tensor, shape (B, q)
+        The solution (control units).
+    multipliers : torch.Tensor, shape (B, m)
+        KKT multiplier of each row of ``G u <= h``.
+    active_index : torch.Tensor, shape (B, k), int64
+        Row indices of the active set; padding entries arbitrary.
+    active_mask : torch.Tensor, shape (B, k), bool
+        Which entries of ``active_index`` are real rows.
+    solved : torch.Tensor, shape (B,), bool
+        Where ``u`` is an optimum (gradients flow there; elsewhere they are zero).
+    status : torch.Tensor, shape (B,), int64
+        A :class:`hocbf.qp.status.Status` code per instance.
+    chol : torch.Tensor or None, shape (1 or B, q, q)
+        Lower Cholesky factor of ``H``; None for ``H = I``.
+    regularize : float
+        Relative regularisation of the backward solve (0: the active rows are independent).
+    backward : callable or None
+        ``grad_u -> (grad_H, grad_F, grad_G, grad_h)`` per instance, used instead of :func:`kkt_backward`;
+        None to use :func:`kkt_backward`.
+    """
+
+    u: torch.Tensor
+    multipliers: torch.Tensor
+    active_index: torch.Tensor
+    active_mask: torch.Tensor
+    solved: torch.Tensor
+    status: torch.Tensor
+    chol: torch.Tensor | None
+    regularize: float
+    backward: Callable | None = None
 
 
 def kkt_backward(L, G, u, lam, idx, amask, solved, grad_u, regularize: float = 0.0):
@@ -116,6 +139,29 @@ class QPFunction(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, H, F, G, h, solver: Callable[..., CoreSolution]):
+        """Solve the batch with ``solver`` and keep what the backward pass needs.
+
+        Parameters
+        ----------
+        ctx : torch.autograd.function.FunctionCtx
+            The autograd context (passed by ``apply``).
+        H : torch.Tensor, shape (1 or B, q, q)
+            Symmetric positive definite cost matrix.
+        F : torch.Tensor, shape (B, q)
+            Linear cost.
+        G : torch.Tensor, shape (1 or B, m, q)
+            Row coefficients of ``G u <= h``.
+        h : torch.Tensor, shape (1 or B, m)
+            Right-hand sides of ``G u <= h``.
+        solver : callable
+            ``(H, F, G, h) -> CoreSolution``.
+
+        Returns
+        -------
+        tuple of torch.Tensor
+            ``(u, multipliers, active_index, active_mask, status)`` as in :class:`CoreSolution`; only ``u`` is
+            differentiable.
+        """
         sol = solver(H, F, G, h)
         ctx.lead = (H.shape[0], G.shape[0], h.shape[0])
         ctx.custom = sol.backward
@@ -127,6 +173,23 @@ class QPFunction(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_u, *unused):
+        """Gradients with respect to ``(H, F, G, h)`` from ``grad_u`` (the solver gets none).
+
+        Parameters
+        ----------
+        ctx : torch.autograd.function.FunctionCtx
+            The context filled by :meth:`forward`.
+        grad_u : torch.Tensor or None, shape (B, q)
+            ``dL/du``; None gives no gradients.
+        *unused
+            Gradients of the non-differentiable outputs (ignored).
+
+        Returns
+        -------
+        tuple
+            ``(grad_H, grad_F, grad_G, grad_h, None)``, each None where its input needs no gradient; inputs
+            broadcast over the batch get the sum over the batch.
+        """
         if grad_u is None:
             return None, None, None, None, None
         if ctx.custom is not None:
