@@ -38,16 +38,34 @@ _COMPACT_MIN_BATCH = 128
 
 
 class PlanarSolution(NamedTuple):
-    """Forward result and what the backward pass needs (batch ``B``, ``m`` rows)."""
+    """Forward result and what the backward pass needs (batch ``B``, ``m`` rows).
 
-    u: torch.Tensor  # (B, 2)
-    multipliers: torch.Tensor  # (B, m), original row scaling
-    active_index: torch.Tensor  # (B, 2) rows of the active set, padded with 0
-    active_mask: torch.Tensor  # (B, 2) bool
-    feasible: torch.Tensor  # (B,) bool
-    # what the backward pass of the same implementation reads: here (L11, L21, L22) each (Bh,), or None for
-    # H = I, and the whitened unit rows of the active slots (a1, b1, a2, b2) each (B,) with norms (n1, n2);
-    # the compiled kernel (hocbf.qp._planar_c) keeps them as its C arrays ((nH, 3) factor, identity flag), (B, 6)
+    Attributes
+    ----------
+    u : torch.Tensor, shape (B, 2)
+        The minimiser (control units).
+    multipliers : torch.Tensor, shape (B, m)
+        KKT multiplier of each row of ``G u <= h``, in the rows' original scaling (zero for inactive rows).
+    active_index : torch.Tensor, shape (B, 2), int64
+        Rows of the active set, padded with 0.
+    active_mask : torch.Tensor, shape (B, 2), bool
+        Which entries of ``active_index`` are real rows.
+    feasible : torch.Tensor, shape (B,), bool
+        False where the QP is infeasible.
+    factor : tuple or None
+        What the backward pass of the same implementation reads of ``H``: here ``(L11, L21, L22)``, each of
+        shape (Bh,), or None for ``H = I``; the compiled kernel (:mod:`hocbf.qp._planar_c`) keeps its C arrays,
+        ``(factor, identity)`` with a factor of shape (nH, 3) and the identity flag.
+    rows : tuple
+        The whitened unit rows of the active slots ``(a1, b1, a2, b2)`` with their norms ``(n1, n2)``, each of
+        shape (B,); the compiled kernel keeps one array of shape (B, 6).
+    """
+
+    u: torch.Tensor
+    multipliers: torch.Tensor
+    active_index: torch.Tensor
+    active_mask: torch.Tensor
+    feasible: torch.Tensor
     factor: tuple
     rows: tuple
 
@@ -371,6 +389,22 @@ def planar_backward(sol: PlanarSolution, solved: torch.Tensor, grad_u: torch.Ten
     With ``y = L^{-1} g`` and unit whitened active rows ``w``: no active row, ``dx = -L^{-T} y``; one,
     ``dx = -L^{-T} (y - (w . y) w)`` and ``dlam = -(w . y) / n``; two (a vertex), ``dx = 0`` and
     ``dlam = -W_A^{-T} y / n``.
+
+    Parameters
+    ----------
+    sol : PlanarSolution
+        The forward result of :func:`solve_planar` (its factor and active rows).
+    solved : torch.Tensor, shape (B,), bool
+        Instances whose gradient is propagated (others get zero).
+    grad_u : torch.Tensor, shape (B, 2)
+        ``dL/du``.
+    m : int
+        Number of rows of ``G`` (width of ``grad_G`` and ``grad_h``).
+
+    Returns
+    -------
+    tuple of torch.Tensor
+        ``grad_H`` (B, 2, 2), ``grad_F`` (B, 2), ``grad_G`` (B, m, 2), ``grad_h`` (B, m), per instance.
     """
     g = grad_u * solved.unsqueeze(-1)
     g0, g1 = g[:, 0], g[:, 1]
