@@ -48,6 +48,12 @@ class Observation:
     image : ndarray, shape (B, H, W, 3) or (H, W, 3), optional
         Camera images, RGB ``uint8`` (or float in ``[0, 1]``); ``(H, W, 3)`` means ``B = 1``.
 
+    Attributes
+    ----------
+    _index : dict
+        Column of each state name, ``{name: column}``; filled by the constructor (not an argument), empty
+        without a state.
+
     Notes
     -----
     Arrays are validated for shape only here; finiteness is checked by the estimator that reads them, so an
@@ -101,6 +107,16 @@ class Observation:
 
     def columns(self, names: Sequence[str]) -> np.ndarray:
         """True state columns ``names`` -> (B, k), checked finite.
+
+        Parameters
+        ----------
+        names : sequence of str
+            The ``k`` state names to read, in the order of the returned columns.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, k)
+            The columns (SI units).
 
         Raises
         ------
@@ -189,7 +205,23 @@ class Estimate:
         return {n: self.values[:, i] for i, n in enumerate(self.names)}
 
     def select(self, names: Sequence[str]) -> Estimate:
-        """A new estimate with only ``names`` (in that order), keeping std/cov/fresh."""
+        """A new estimate with only ``names`` (in that order), keeping std/cov/fresh.
+
+        Parameters
+        ----------
+        names : sequence of str
+            The estimated quantities to keep, each one of :attr:`names`.
+
+        Returns
+        -------
+        Estimate
+            Values and std of shape (B, len(names)), cov of shape (B, len(names), len(names)), the same ``fresh``.
+
+        Raises
+        ------
+        KeyError
+            If a name is not estimated here (the message lists the names there are).
+        """
         try:
             idx = [self.names.index(n) for n in names]
         except ValueError:
@@ -213,11 +245,18 @@ class Estimator(Protocol):
     with ``estimate.names == names`` and ``values.shape == (B, len(names))``. Implementations raise
     :class:`perception.ObservationError` (a ``ValueError``) on observations of the wrong shape, missing fields,
     or NaN/infinity.
+
+    Parameters
+    ----------
+    *args, **kwargs
+        None: a protocol is not instantiated (``Estimator()`` raises ``TypeError``); write a class with these
+        members (subclassing ``Estimator`` or not) and ``isinstance(obj, Estimator)`` checks them.
     """
 
     @property
     def names(self) -> tuple[str, ...]: ...
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Start new episodes: clear recurrent state and held frames, restart seeded noise."""
 
     def __call__(self, observation: Observation) -> Estimate: ...
