@@ -126,6 +126,25 @@ def scores(residuals, std, groups=None) -> np.ndarray:
     """Scores ``max_i |e_i| / sigma_i`` per row (N,), or per group (the worst row of each, in sorted id order).
 
     A residual of 0 where ``sigma_i = 0`` scores 0; a nonzero one scores ``inf``.
+
+    Parameters
+    ----------
+    residuals : array_like, shape (N, k)
+        ``x_hat - x`` (units of each quantity).
+    std : array_like, shape (N, k)
+        The standard deviations reported for those estimates, ``>= 0``.
+    groups : array_like, shape (N,), optional
+        Episode id per row: each group is scored by its worst row.
+
+    Returns
+    -------
+    numpy.ndarray, shape (N,) or (G,)
+        One score per row, or per group in sorted id order (``G`` distinct ids); dimensionless.
+
+    Raises
+    ------
+    CalibrationError
+        Shapes that disagree, NaN or inf data, a negative std, ``groups`` not of shape (N,).
     """
     e, s = _arrays(residuals, std, None, None)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -183,7 +202,23 @@ class ConformalBound:
         return self.guarantee, min(1.0, self.guarantee + 1.0 / (self.n + 1))
 
     def bounds(self, std) -> np.ndarray:
-        """``eps = quantile * std``, shape like ``std`` (B, k); an Estimate's ``std`` is used when given one."""
+        """``eps = quantile * std``, the half-widths of the box; an Estimate's ``std`` is used when given one.
+
+        Parameters
+        ----------
+        std : array_like, shape (B, k), or Estimate
+            Reported standard deviations (units of each quantity), or an estimate whose names are :attr:`names`.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, k)
+            Half-widths ``eps_i`` (units of each quantity), shaped like ``std``.
+
+        Raises
+        ------
+        CalibrationError
+            If an estimate's names differ from :attr:`names`.
+        """
         if hasattr(std, "names"):
             if tuple(std.names) != self.names:
                 raise CalibrationError(MESSAGES["bound_names"].format(got=list(std.names), expected=list(self.names)))
@@ -191,7 +226,22 @@ class ConformalBound:
         return self.quantile * np.asarray(std, dtype=float)
 
     def covered(self, residuals, std, groups=None) -> np.ndarray:
-        """Whether each row (or group) lies in the box: bool (N,) or (number of groups,)."""
+        """Whether each row (or group) lies in the box ``|e_i| <= quantile * sigma_i``.
+
+        Parameters
+        ----------
+        residuals : array_like, shape (N, k)
+            ``x_hat - x`` (units of each quantity), columns in the order of :attr:`names`.
+        std : array_like, shape (N, k)
+            The standard deviations reported for those estimates, ``>= 0``.
+        groups : array_like, shape (N,), optional
+            Episode id per row: a group is covered when every one of its rows is.
+
+        Returns
+        -------
+        numpy.ndarray of bool, shape (N,) or (G,)
+            Per row, or per group in sorted id order (``G`` distinct ids).
+        """
         _arrays(residuals, std, len(self.names), self.names)
         return scores(residuals, std, groups) <= self.quantile
 
@@ -345,6 +395,23 @@ def _beta_binomial_cdf(k: int, m: int, a: float, b: float) -> float:
 
 
 def audit_episodes(bound: ConformalBound, estimates, truth, confidence: float = 0.95) -> CoverageAudit:
-    """:func:`audit` on per-step estimates of B episodes (each episode audited as a whole)."""
+    """:func:`audit` on per-step estimates of B episodes (each episode audited as a whole).
+
+    Parameters
+    ----------
+    bound : ConformalBound
+        The calibrated box (its names must be those of the estimates).
+    estimates : sequence of Estimate
+        One per step ``t``, each with ``values`` and ``std`` of shape (B, k) and the names of ``bound``.
+    truth : array_like, shape (T, B, k)
+        The true values (units of each quantity).
+    confidence : float
+        Level of the Wilson interval, in (0, 1).
+
+    Returns
+    -------
+    CoverageAudit
+        ``n = B`` episodes.
+    """
     _, res, std, groups = _episodes(estimates, truth, bound.names)
     return audit(bound, res, std, groups, confidence)
