@@ -161,7 +161,25 @@ class LearnedEstimator:
 
     # ------------------------------------------------------------------ offline use
     def predict(self, images, batch_size: int = 256) -> np.ndarray:
-        """Images ``(N, H, W, 3)`` (or, recurrent, sequences ``(N, T, H, W, 3)``) -> ``(N, k)`` / ``(N, T, k)``."""
+        """Images ``(N, H, W, 3)`` (or, recurrent, sequences ``(N, T, H, W, 3)``) -> ``(N, k)`` / ``(N, T, k)``.
+
+        Parameters
+        ----------
+        images : ndarray, shape (N, H, W, 3) or, recurrent, (N, T, H, W, 3)
+            uint8 RGB (or float in ``[0, 1]``) of the estimator's :attr:`image_size`.
+        batch_size : int
+            Images (or sequences) per forward pass (memory only; the result does not depend on it).
+
+        Returns
+        -------
+        ndarray, shape (N, k) or (N, T, k)
+            Estimates in column order :attr:`names` (SI units).
+
+        Raises
+        ------
+        NotFittedError
+            Before :meth:`fit` or :meth:`load`.
+        """
         import torch
 
         imgs = self._check_images("images", images)
@@ -271,6 +289,17 @@ class LearnedEstimator:
     def validate(self, images, targets, mask=None, batch_size: int = 256) -> dict[str, dict[str, float]]:
         """Errors on held-out data, per name, in SI units.
 
+        Parameters
+        ----------
+        images : ndarray, shape (N, H, W, 3) or, recurrent, (N, T, H, W, 3)
+            uint8 RGB (or float in ``[0, 1]``) of the estimator's :attr:`image_size`.
+        targets : ndarray, shape (N, k) or (N, T, k)
+            True values in column order :attr:`names` (SI units).
+        mask : ndarray of bool, shape of ``targets``, optional
+            ``False`` entries are left out of the errors (default: every entry counts).
+        batch_size : int
+            Images per forward pass (memory only; the result does not depend on it).
+
         Returns
         -------
         dict
@@ -290,7 +319,29 @@ class LearnedEstimator:
         return out
 
     def calibrate(self, images, targets, mask=None, batch_size: int = 256) -> np.ndarray:
-        """Set the reported ``std`` per output to the RMS error on held-out data; returns it, shape (k,)."""
+        """Set the reported ``std`` per output to the RMS error on held-out data; returns it, shape (k,).
+
+        Parameters
+        ----------
+        images : ndarray, shape (N, H, W, 3) or, recurrent, (N, T, H, W, 3)
+            uint8 RGB (or float in ``[0, 1]``) of the estimator's :attr:`image_size`.
+        targets : ndarray, shape (N, k) or (N, T, k)
+            True values in column order :attr:`names` (SI units).
+        mask : ndarray of bool, shape of ``targets``, optional
+            ``False`` entries are left out of the errors (default: every entry counts).
+        batch_size : int
+            Images per forward pass (memory only; the result does not depend on it).
+
+        Returns
+        -------
+        ndarray, shape (k,)
+            The new per-output ``std`` (SI units), in column order :attr:`names`.
+
+        Raises
+        ------
+        ValueError
+            If some output has no unmasked sample (its RMS error is undefined).
+        """
         rmse = self.validate(images, targets, mask, batch_size)["rmse"]
         std = np.array([rmse[n] for n in self._names])
         if not np.all(np.isfinite(std)):
@@ -301,7 +352,13 @@ class LearnedEstimator:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> None:
-        """Write config, weights, normalisation and calibration to ``path`` (atomically)."""
+        """Write config, weights, normalisation and calibration to ``path`` (atomically).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The file to write (conventionally ``estimator.pt``); an existing file is replaced in one step.
+        """
         import torch
 
         payload = {
@@ -323,6 +380,18 @@ class LearnedEstimator:
         ``torch.load(weights_only=True)`` rebuilds tensors, containers and numbers only. A missing file, a
         directory, truncated or crafted bytes, another format or malformed entries raise ``ValueError`` naming
         ``path``.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A file written by :meth:`save`.
+        device : str
+            torch device to load the weights onto.
+
+        Returns
+        -------
+        LearnedEstimator
+            Fitted (and calibrated) as it was saved.
         """
         import pickle
 
