@@ -186,7 +186,6 @@ def test_the_checks_catch_what_they_should():
     assert _problems(g) == ["numpydoc: Unknown section Shapes", "no summary line"]
 
 
-@pytest.mark.xfail(strict=False, reason="docstrings of modules being edited")
 def test_every_public_docstring_documents_its_signature():
     report = {key: problems for key, obj in sorted(PUBLIC.items()) if (problems := _problems(obj))}
     lines = [f"{inspect.getsourcefile(PUBLIC[key])}:{key}: {problem}" for key, ps in report.items() for problem in ps]
