@@ -244,13 +244,8 @@ class Estimator(Protocol):
     frames, and restarts seeded noise); calling it with an :class:`Observation` returns an :class:`Estimate`
     with ``estimate.names == names`` and ``values.shape == (B, len(names))``. Implementations raise
     :class:`perception.ObservationError` (a ``ValueError``) on observations of the wrong shape, missing fields,
-    or NaN/infinity.
-
-    Parameters
-    ----------
-    *args, **kwargs
-        None: a protocol is not instantiated (``Estimator()`` raises ``TypeError``); write a class with these
-        members (subclassing ``Estimator`` or not) and ``isinstance(obj, Estimator)`` checks them.
+    or NaN/infinity. A protocol is not instantiated: write a class with these members (subclassing ``Estimator``
+    or not) and ``isinstance(obj, Estimator)`` checks them.
     """
 
     @property

@@ -87,8 +87,8 @@ def _record_fields(cls) -> tuple[str, ...]:
 def _signature_names(obj) -> list[str] | None:
     """Parameters a docstring must document (``*args`` as ``*args``); None where the signature is not ours."""
     if inspect.isclass(obj):
-        if issubclass(obj, (enum.Enum, BaseException)) or _record_fields(obj):
-            return None
+        if issubclass(obj, (enum.Enum, BaseException)) or _record_fields(obj) or getattr(obj, "_is_protocol", False):
+            return None  # enums, errors and records have generated signatures; a protocol is never instantiated
         init = obj.__dict__.get("__init__") or next(
             (vars(base)["__init__"] for base in obj.__mro__[1:] if "__init__" in vars(base) and _ours(base)), None)
         if init is None:
