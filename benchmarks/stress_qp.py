@@ -762,6 +762,7 @@ QP_PATHS = {
     "exact": ("exact", None, "float64", (1, 3)),
     "exact-f32": ("exact", None, "float32", (1, 3)),
     "general": ("general", None, "float64", (2, 3, 4, 5, 6)),
+    "general-torch": ("general", "torch", "float64", (4, 5, 6)),
     "general-f32": ("general", None, "float32", (2, 4)),
 }
 
@@ -793,7 +794,9 @@ def kernel_available() -> bool:
 
 @contextlib.contextmanager
 def planar_kernel(kernel: str | None):
-    """Force the two-control path: ``"c"`` (the compiled kernel, must be built), ``"torch"``, or leave it."""
+    """Force the path: ``"c"`` (the compiled two-control kernel, must be built), ``"torch"`` (the torch methods,
+    no compiled kernel: neither the two-control nor the general one), or leave it."""
+    import hocbf.qp._general_c as general_c
     import hocbf.qp._planar_c as planar_c
 
     if kernel == "c" and not kernel_available():
@@ -801,12 +804,12 @@ def planar_kernel(kernel: str | None):
     if kernel != "torch":
         yield
         return
-    saved = planar_c.available
-    planar_c.available = lambda *tensors: False
+    saved = planar_c.available, general_c.available
+    planar_c.available = general_c.available = lambda *tensors: False
     try:
         yield
     finally:
-        planar_c.available = saved
+        planar_c.available, general_c.available = saved
 
 
 def run_qp(P: Problem, method: str = "exact", kernel: str | None = None, dtype: str = "float64", **options):
