@@ -599,74 +599,47 @@ class Feasible(Claim):
             self._assess_centred(self._add_jacobian(sub), rest, out, u0[rest], weights[rest])
         return out
 
-    def _estimate(self, E, u, K, lam) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Floating-point estimates of the centred row bounds (B, R) of a candidate witness, for choosing one
-        (midpoint-radius arithmetic, no outward rounding: the chosen witness is then proved by :meth:`_bounds`);
-        also the midpoints and radii of the rows' gradients at a fixed control (B, R, K)."""
-        jA, jc, jpsi = E["jac"]
-        mA, rA = _mid(jA), 0.5 * (jA[1] - jA[0])
-        mc, rc = _mid(jc), 0.5 * (jc[1] - jc[0])
-        g_mid = mc + np.einsum("brqk,bq->brk", mA, u)
-        g_rad = rc + np.einsum("brqk,bq->brk", rA, np.abs(u))
-        width = g_mid.shape[-1]
-        if np.any(K != 0):
-            Kf = np.concatenate([K, np.zeros(K.shape[:2] + (width - self.k,))], axis=2)
-            nA = E["nat_A"]
-            g_mid = g_mid + np.einsum("brq,bqk->brk", _mid(nA), Kf)
-            g_rad = g_rad + np.einsum("brq,bqk->brk", 0.5 * (nA[1] - nA[0]), np.abs(Kf))
-        value = np.einsum("brq,bq->br", _mid(E["val_A"]), u) + _mid(E["val_c"])
-        if self.P:
-            g_mid = g_mid - np.einsum("brp,bpk->brk", lam, _mid(jpsi))
-            g_rad = g_rad + np.einsum("brp,bpk->brk", lam, 0.5 * (jpsi[1] - jpsi[0]))
-            value = value - np.einsum("brp,bp->br", lam, _mid(E["val_psi"]))
-        rad = 0.5 * (E["D"][1] - E["D"][0])
-        est = value - np.einsum("brk,bk->br", np.abs(g_mid) + g_rad, rad)
-        return np.nan_to_num(est, nan=-np.inf), g_mid, g_rad
-
     def _assess_centred(self, E, sel, out, u0, weights):
         B, q = u0.shape
-        rows = np.arange(B)
         if self.P:
             self._mark_outside(out, sel, self._scope_bounds(E)[1] < 0)
+        cands = []
         K0 = np.zeros((B, q, self.k))
-        lam0 = self._multipliers(E, u0, K0)
-        est0, g0_mid, g0_rad = self._estimate(E, u0, K0, np.zeros_like(lam0))  # the rows' own variation (split)
-        cands = [(u0, K0, lam0, self._estimate(E, u0, K0, lam0)[0])]
-        weak = np.flatnonzero(~np.all(cands[0][3] >= 0, axis=1))
-        if weak.size:
-            sub = {key: (_take_cells(v, weak) if key != "jac" else tuple(_take_cells(j, weak) for j in v))
-                   for key, v in E.items()}
-            # interval-linearised LP: the centre LP with each row lowered by its variation over the cell at u0
-            r0 = np.einsum("brq,bq->br", _mid(sub["pt_A"]), u0[weak]) + _mid(sub["pt_c"])
-            shift = np.maximum(r0 - cands[0][3][weak], 0.0)
-            u1 = u0.copy()
-            u1[weak] = self._centre_lp(sub, weights[weak], shift=np.where(np.isfinite(shift), shift, 0.0))
-            lam1 = lam0.copy()
-            lam1[weak] = self._multipliers(sub, u1[weak], K0[weak])
-            cands.append((u1, K0, lam1, self._estimate(E, u1, K0, lam1)[0]))
-            # affine control laws, cancelling the variation of the rows the fixed control does not prove
-            at_risk = ~(cands[0][3] >= 0)
-            for uc in (u0, u1):
-                K = K0.copy()
-                K[weak] = self._gains(sub, uc[weak], weights[weak], at_risk[weak])
-                lam = self._multipliers(E, uc, K)
-                cands.append((uc, K, lam, self._estimate(E, uc, K, lam)[0]))
-        worth = np.stack([np.min(c[3] * weights, axis=1) for c in cands])
-        pick = np.argmax(np.nan_to_num(worth, nan=-np.inf), axis=0)
+        lam = self._multipliers(E, u0, K0)
+        b, _ = self._bounds(E, u0, K0, lam)
+        cands.append((u0, K0, lam, b))
+        _, grad0 = self._bounds(E, u0, K0, np.zeros_like(lam))       # the rows' own variation, for the split
+        # interval-linearised LP: the centre LP with each row lowered by its variation over the cell at u0
+        r0 = np.einsum("brq,bq->br", _mid(E["pt_A"]), u0) + _mid(E["pt_c"])
+        shift = np.where(np.isfinite(b), np.maximum(r0 - b, 0.0), 0.0)
+        u1 = self._centre_lp(E, weights, shift=shift)
+        lam = self._multipliers(E, u1, K0)
+        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam)[0]))
+        # affine control law, cancelling the variation of the rows the fixed control does not prove
+        at_risk = ~(b >= 0)
+        for uc in (u0, u1):
+            K = self._gains(E, uc, weights, at_risk)
+            lam = self._multipliers(E, uc, K)
+            cands.append((uc, K, lam, self._bounds(E, uc, K, lam)[0]))
+        worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
+        pick = np.argmax(worth, axis=0)
+        rows = np.arange(B)
         u = np.stack([c[0] for c in cands])[pick, rows]
         K = np.stack([c[1] for c in cands])[pick, rows]
         lam = np.stack([c[2] for c in cands])[pick, rows]
         bounds, _ = self._bounds(E, u, K, lam, faces=True)
         self._mark_control(out, sel, np.all(bounds >= 0, axis=1), u, K, lam)
         # split where the worst row (box-normalised) varies most at a fixed control; search downhill of it
-        mag = np.abs(g0_mid) + g0_rad                                                        # (B, R, K)
+        grad = grad0
+        mag = np.maximum(np.abs(grad[0]), np.abs(grad[1]))                                  # (B, R, k)
         worst = np.argmin(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
         contrib = (mag[rows, worst] * (E["D"][1] - E["D"][0]))[:, :self.k]                  # (B, k)
         score = np.zeros((B, self.lo.size))
         score[:, self.enclosure.columns] = np.nan_to_num(contrib, nan=np.inf, posinf=np.inf)
         good = np.isfinite(score).all(axis=1) & (score.max(axis=1) > 0)
         out.score[sel] = np.where(good[:, None], score, out.score[sel])
-        out.aux["grad"] = (sel, np.nan_to_num(g0_mid[rows, worst][:, :self.k]), self.enclosure.columns)
+        g = _mid(grad)[rows, worst][:, :self.k]
+        out.aux["grad"] = (sel, np.nan_to_num(g), self.enclosure.columns)
 
     def _mark_outside(self, out, cells, outside):
         """Certify (kind outside) the ``cells`` (indices) where some ``psi`` is proved negative."""
