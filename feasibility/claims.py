@@ -606,7 +606,7 @@ class Feasible(Claim):
         cands = []
         K0 = np.zeros((B, q, self.k))
         lam = self._multipliers(E, u0, K0)
-        b, _ = self._bounds(E, u0, K0, lam)
+        b, _ = self._bounds(E, u0, K0, lam, faces=True)
         cands.append((u0, K0, lam, b))
         _, grad0 = self._bounds(E, u0, K0, np.zeros_like(lam))       # the rows' own variation, for the split
         # interval-linearised LP: the centre LP with each row lowered by its variation over the cell at u0
@@ -614,13 +614,13 @@ class Feasible(Claim):
         shift = np.where(np.isfinite(b), np.maximum(r0 - b, 0.0), 0.0)
         u1 = self._centre_lp(E, weights, shift=shift)
         lam = self._multipliers(E, u1, K0)
-        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam)[0]))
+        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam, faces=True)[0]))
         # affine control law, cancelling the variation of the rows the fixed control does not prove
         at_risk = ~(b >= 0)
         for uc in (u0, u1):
             K = self._gains(E, uc, weights, at_risk)
             lam = self._multipliers(E, uc, K)
-            cands.append((uc, K, lam, self._bounds(E, uc, K, lam)[0]))
+            cands.append((uc, K, lam, self._bounds(E, uc, K, lam, faces=True)[0]))
         worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
         pick = np.argmax(worth, axis=0)
         rows = np.arange(B)
