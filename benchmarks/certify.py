@@ -430,8 +430,11 @@ def run_vehicle(seconds: float, episodes: int = 200) -> dict:
     cert = fz.certify(deployed.constraints, region, box=box, time_limit=seconds, max_cells=50_000_000,
                       refute_depth=14, batch=8192)
     wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    replay = cert.replay(deployed.constraints)
     return {"certificate": cert, "seconds": wall, "region": region, "ranges": ranges, "sim_seconds": sim_seconds,
-            "constraints": deployed.constraints, "box": box,
+            "constraints": deployed.constraints, "box": box, "replay": replay,
+            "replay_seconds": time.perf_counter() - t1,
             "sampled_violation": _sampled_violation(deployed.constraints, box, region)}
 
 
@@ -507,8 +510,30 @@ def _figures(veh, acc, uni) -> list[str]:
     return made
 
 
-def report(planted, acc, uni, veh, figures, command: str, wall: float) -> str:
-    """The results file (markdown)."""
+def _vehicle_remarks(cert) -> list[str]:
+    """Where the vehicle's unknown volume lies: the finest level reached per coordinate, by verdict."""
+    _, lev = cert.leaf_coordinates()
+    vol = cert.volumes()
+    lines = ["Where the unknown volume lies: mean bisections per coordinate, volume-weighted, of the leaves of each "
+             "verdict (a coordinate bisected k times is resolved to 2^-k of its range):", "",
+             "| verdict | " + " | ".join(cert.names[i] for i in cert.varying) + " |",
+             "|---|" + "---|" * cert.varying.size]
+    for code, name in enumerate(("certified", "refuted", "unknown")):
+        sel = cert.verdict == code
+        if sel.any():
+            mean = (lev[sel][:, cert.varying] * vol[sel, None]).sum(axis=0) / vol[sel].sum()
+            lines.append(f"| {name} | " + " | ".join(f"{m:.1f}" for m in mean) + " |")
+    return lines
+
+
+def _save(certs: dict) -> list[str]:
+    """Write the certificates to ``out/certify`` (not committed: they are reproduced by this command)."""
+    folder = RESULTS.parents[3] / "out" / "certify"
+    return [str(c.to_json(folder / f"{name}.json").relative_to(RESULTS.parents[3])) for name, c in certs.items()]
+
+
+def report(planted, acc, uni, veh, figures, command: str, wall: float, saved=()) -> str:
+    """The results file (markdown); ``saved`` lists the certificate files the run wrote."""
     info = run_info(command, packages=("numpy", "scipy", "casadi", "z3-solver"))
     invalid = [r for c, r in planted if not c.valid]
     valid = [r for c, r in planted if c.valid]
@@ -569,8 +594,15 @@ def report(planted, acc, uni, veh, figures, command: str, wall: float) -> str:
     for key, count, ranges in _conflicts(cv, veh["constraints"].row_names)[:6]:
         lines.append(f"- **{key}** with the bounds: {count} counterexamples, {_fmt_ranges(ranges)}")
     disagree = [c for c in cv.counterexamples if not c.filter_agrees]
-    lines += ["", f"Counterexamples where the filter disagrees: {len(disagree)}.", "", "## Figures", ""]
+    lines += ["", f"Counterexamples where the filter disagrees: {len(disagree)}. Replay re-proved "
+              f"{veh['replay']['certified_leaves']} certified leaves and re-checked "
+              f"{veh['replay']['counterexamples']} counterexamples in {veh['replay_seconds']:.0f} s.", "",
+              *_vehicle_remarks(cv), "", "## Figures", ""]
     lines += [f"- `{name}`" for name in figures]
+    if saved:
+        lines += ["", "Certificates (JSON, replayable with `feasibility.Certificate.from_json(path).replay(rows)`) "
+                  "were written to " + ", ".join(f"`{p}`" for p in saved) + " (not committed; this command "
+                  "reproduces them)."]
     lines.append("")
     return "\n".join(lines)
 
@@ -590,9 +622,13 @@ def main(argv=None) -> int:
     print("ACC and unicycle done", time.perf_counter() - t0)
     veh = run_vehicle(args.vehicle_seconds)
     print("vehicle done", time.perf_counter() - t0)
-    figures = [] if args.no_write else _figures(veh, acc, uni)
+    figures, saved = [], []
+    if not args.no_write:
+        figures = _figures(veh, acc, uni)
+        saved = _save({"acc_1_level": acc[1]["certificate"], "acc_2_levels": acc[2]["certificate"],
+                       "unicycle": uni["certificate"], "vehicle": veh["certificate"]})
     text = report(planted, acc, uni, veh, figures, command_line("python -m benchmarks.certify", argv),
-                  time.perf_counter() - t0)
+                  time.perf_counter() - t0, saved)
     print(text)
     if not args.no_write:
         RESULTS.write_text(text)
