@@ -510,6 +510,38 @@ def _figures(veh, acc, uni) -> list[str]:
     return made
 
 
+def _targets(planted, acc, uni, veh) -> list[str]:
+    """The requirements of this verifier against what the run measured."""
+    invalid = [r for c, r in planted if not c.valid]
+    valid = [r for c, r in planted if c.valid]
+    false_cert = sum(r["false_certified"] for _, r in planted) + sum(r["status"] == "certified" for r in invalid)
+    all_refuted = all(r["status"] == "refuted" and r["counterexamples_confirmed"] == r["counterexamples"] > 0
+                      for r in invalid)
+    worst_unknown = max(r["unknown"] for r in valid)
+    cv = veh["certificate"]
+    rows = [
+        ("zero false certified on >= 50 invalid candidates, each refuted with checked counterexamples",
+         f"{len(invalid)} invalid: {false_cert} false certified, all refuted and confirmed: {all_refuted}",
+         len(invalid) >= 50 and false_cert == 0 and all_refuted),
+        ("<= 5 % unknown volume on >= 50 valid candidates",
+         f"{len(valid)} valid: worst unknown {100 * worst_unknown:.2f}%", len(valid) >= 50 and worst_unknown <= 0.05),
+    ]
+    for depth in (1, 2):
+        c = acc[depth]["certificate"]
+        rows.append((f"ACC with its feasibility CBF ({depth} level{'s' if depth > 1 else ''}): >= 99 % certified "
+                     "in < 60 s", f"{100 * c.certified:.2f}% in {acc[depth]['seconds']:.1f} s",
+                     c.certified >= 0.99 and acc[depth]["seconds"] < 60))
+    cu = uni["certificate"]
+    rows.append(("unicycle with a disk: >= 99 % certified in < 60 s",
+                 f"{100 * cu.certified:.2f}% in {uni['seconds']:.1f} s", cu.certified >= 0.99 and uni["seconds"] < 60))
+    rows.append(("vehicle: >= 95 % certified or refuted, <= 5 % unknown, <= 10 min",
+                 f"{100 * (cv.certified + cv.refuted):.2f}% certified or refuted, {100 * cv.unknown:.2f}% unknown, "
+                 f"{veh['seconds']:.0f} s", cv.certified + cv.refuted >= 0.95 and cv.unknown <= 0.05
+                 and veh["seconds"] <= 600))
+    return ["## Requirements", "", "| requirement | measured | met |", "|---|---|---|",
+            *(f"| {a} | {b} | {'yes' if ok else '**no**'} |" for a, b, ok in rows), ""]
+
+
 def _vehicle_remarks(cert) -> list[str]:
     """Where the vehicle's unknown volume lies: the finest level reached per coordinate, by verdict."""
     _, lev = cert.leaf_coordinates()
@@ -557,6 +589,7 @@ def report(planted, acc, uni, veh, figures, command: str, wall: float, saved=())
              f"candidates with more than 5 % unknown: {sum(r['unknown'] > 0.05 for r in valid)}. False certified: "
              "points sampled in certified leaves (8 per leaf) where the closed form says the claim fails.", ""]
     a1, a2 = acc[1], acc[2]
+    lines += _targets(planted, acc, uni, veh)
     lines += ["## ACC with its feasibility CBF, c_d as a parameter", "",
               f"Region {acc['region']!r}; control normalised to s in [-1, 1] "
               "(`benchmarks.certify.acc_braking_range`), gap HOCBF b = z - 10, p1 = p2 = 1, feasibility CBFs from "

@@ -132,10 +132,9 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         kids, kidx, klev = split(ids_, idx_, lev_, ax)
         k = ids_.size
         pts = np.array([ces[c].point for c in cex_.tolist()])
-        lo_r, hi_r = cell_boxes(claim.lo, claim.hi, kidx[k:], klev[k:])          # right halves
-        in_right = pts[np.arange(k), ax] > lo_r[np.arange(k), ax]
+        lo_right = cell_boxes(claim.lo, claim.hi, kidx[k:], klev[k:])[0]           # the right halves' lower edges
+        in_right = pts[np.arange(k), ax] > lo_right[np.arange(k), ax]
         kcex = np.concatenate([np.where(in_right, -1, cex_), np.where(in_right, cex_, -1)])
-        del hi_r
         queue.append((kids, kidx, klev, kcex))
 
     while queue:
