@@ -228,3 +228,13 @@ def test_one_control_degenerate_point_is_feasible_whatever_the_scale_of_h():
     res = solve_qp(H, F, G, h, lo=t([-2.0]), hi=t([2.0]), method="exact", infeasible="flag")
     assert int(res.status) == Status.OPTIMAL
     assert float(res.u[0]) == 0.0
+
+
+def test_three_control_degenerate_point_on_two_homogeneous_rows_is_exact():
+    # u_1 <= u_2 and u_1 >= 0 with F = (0, 0, 1): the optimum 0 lies where both rows meet; v0 is in their span,
+    # so the part of v0 off the rows is a pure rounding residue (1e-32) that broke them: INFEASIBLE (exact)
+    G = torch.tensor([[0.0, 1.0, -1.0], [0.0, -1.0, 0.0]], dtype=D)
+    res = solve_qp(torch.eye(3, dtype=D), t([0.0, 0.0, 1.0]), G, torch.zeros(2, dtype=D), method="exact",
+                   infeasible="flag")
+    assert int(res.status) == Status.OPTIMAL
+    assert bool((G @ res.u <= 0).all())

@@ -106,13 +106,26 @@ def _off(x: torch.Tensor, basis) -> torch.Tensor:
     """The part of ``x`` orthogonal to the orthonormal ``basis`` (Gram-Schmidt applied twice).
 
     A candidate written as (point of its active rows) + (this part) holds its active rows to the rounding of its
-    own scale, however far ``v0`` is.
+    own scale, however far ``v0`` is. A part within a few ulps of ``|x|`` is the rounding residue of ``x`` lying
+    in the span of the basis (with one control, always): it is exactly 0.
     """
     p = x
     for _ in range(2):
         for e in basis:
             p = p - _dot(p, e).unsqueeze(-1) * e
-    return p
+    eps = torch.finfo(x.dtype).eps
+    residue = torch.linalg.vector_norm(p, dim=-1, keepdim=True) <= 4 * eps * torch.linalg.vector_norm(x, dim=-1,
+                                                                                                      keepdim=True)
+    return torch.where(residue, torch.zeros_like(p), p)
+
+
+def _off_rounding(off: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """The magnitude of :func:`_off` ``(x, ...)`` as a rounding scale: ``|off| + eps |x|``.
+
+    Where ``x`` lies (nearly) in the span of the basis, ``off`` is itself a rounding residue of the scale of ``x``
+    and points anywhere, also along the active rows; ``eps |x|`` is the rounding of the subtraction that made it.
+    """
+    return off.abs() + torch.finfo(x.dtype).eps * x.abs()
 
 
 def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor, idx: torch.Tensor, tol: float):
@@ -131,13 +144,10 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
         true = v0.new_ones(B, 1, dtype=torch.bool)
         return X, x0.abs(), true, true, v0.new_zeros(B, 1)
     if k == 1:  # projection onto each hyperplane (all rows, in order) as hn_i w_i + (v0 off w_i); multiplier r_i
-        # with one control the hyperplane is the point hn_i w_i: the part of v0 off w_i is exactly 0 (computed,
-        # it is v0 (1 - w_i^2), a rounding residue of the scale of v0 that breaks rows through the point)
-        on = hn.unsqueeze(-1) * Wn
-        off = _off(x0, (Wn,)) if q > 1 else torch.zeros_like(x0)
+        on, off = hn.unsqueeze(-1) * Wn, _off(x0, (Wn,))
         X = torch.cat(((on + off).expand(B, C, q), torch.ones_like(r).unsqueeze(-1)), -1)
         dual = r >= -tol * (v0n + hn.abs())
-        return X, (on.abs() + off.abs()).expand(B, C, q), usable.expand(B, C), dual, r.abs()
+        return X, (on.abs() + _off_rounding(off, x0)).expand(B, C, q), usable.expand(B, C), dual, r.abs()
     ok = usable[:, idx[:, 0]]
     for j in range(1, k):
         ok = ok & usable[:, idx[:, j]]
@@ -157,8 +167,9 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
     if k == 2 and q == 3:  # projection onto the line where two planes meet
         z1 = y1 - _dot(e1, x0)
         z2 = y2 - _dot(e2, x0)
-        parts = (y1.unsqueeze(-1) * e1, y2.unsqueeze(-1) * e2, _off(x0, (e1, e2)))
-        v = parts[0] + parts[1] + parts[2]
+        off = _off(x0, (e1, e2))
+        parts = (y1.unsqueeze(-1) * e1, y2.unsqueeze(-1) * e2, _off_rounding(off, x0))
+        v = parts[0] + parts[1] + off
         mu1, mu2 = -z1, -z2  # coordinates of v0 - v
         lam2 = mu2 / _safe(s2, ok)
         lam = torch.stack((mu1 - K12 * lam2, lam2), -1)
