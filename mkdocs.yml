@@ -77,6 +77,7 @@ nav:
       - Vehicle, estimator (clean data): results/vehicle/RESULTS_ESTIMATOR_CLEAN.md
       - Feasibility: results/feasibility/RESULTS.md
       - Adaptive class-K gains: results/feasibility/ADAPTIVE_RESULTS.md
+      - Sound verification: results/feasibility/CERTIFY_RESULTS.md
       - Constraint evaluation: results/benchmarks/CONSTRAINT_EVAL_RESULTS.md
       - QP layer: results/benchmarks/QP_LAYER_RESULTS.md
       - Safety filter: results/benchmarks/SAFETY_FILTER_RESULTS.md
