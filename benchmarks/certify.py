@@ -510,6 +510,27 @@ def _figures(veh, acc, uni) -> list[str]:
     return made
 
 
+def _explain(rows: str) -> str:
+    """What a conflict between the vehicle's rows and the bounds means."""
+    names = set(rows.split(" + "))
+    lanes = {n for n in names if n.startswith("lane")}
+    if "obs0" in names and lanes:
+        return ("The disk row asks for more swerving or braking than the bounds give without breaking the "
+                f"{' and '.join(sorted(lanes))} row: at high dCBF penalties the obstacle's HOCBF reacts late and "
+                "hard, and the lane row forbids the swerve it needs.")
+    if names == {"obs0_F1"}:
+        return ("The feasibility CBF's own row needs more than the bounds: one level keeps the disk row's b_F >= 0 "
+                "but not its own feasibility (a second level would protect it), at high penalties and speed just "
+                "before the obstacle.")
+    if "obs0_F1" in names:
+        return ("The feasibility CBF's row and the lane row pull apart: keeping the disk row feasible needs a "
+                "steering the lane row forbids.")
+    if lanes and len(names) == len(lanes):
+        return ("A lane row alone cannot be met within the steering-rate bound: at the region's edge (top speed, "
+                "largest steering angle, heading out) the car cannot unsteer fast enough.")
+    return "These rows conflict with the bounds there."
+
+
 def _targets(planted, acc, uni, veh) -> list[str]:
     """The requirements of this verifier against what the run measured."""
     invalid = [r for c, r in planted if not c.valid]
@@ -625,7 +646,8 @@ def report(planted, acc, uni, veh, figures, command: str, wall: float, saved=())
               "Refuted regions, by the rows the Farkas multipliers combine (each counterexample is a state where no "
               "control of the box meets those rows; the filter reports the QP infeasible there):", ""]
     for key, count, ranges in _conflicts(cv, veh["constraints"].row_names)[:6]:
-        lines.append(f"- **{key}** with the bounds: {count} counterexamples, {_fmt_ranges(ranges)}")
+        lines.append(f"- **{key}** with the bounds: {count} counterexamples, {_fmt_ranges(ranges)}. "
+                     + _explain(key))
     disagree = [c for c in cv.counterexamples if not c.filter_agrees]
     lines += ["", f"Counterexamples where the filter disagrees: {len(disagree)}. Replay re-proved "
               f"{veh['replay']['certified_leaves']} certified leaves and re-checked "
@@ -643,7 +665,8 @@ def report(planted, acc, uni, veh, figures, command: str, wall: float, saved=())
 def main(argv=None) -> int:
     """Run every benchmark of this module and write :data:`RESULTS`; returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--vehicle-seconds", type=float, default=600.0, help="time budget of the vehicle (s)")
+    parser.add_argument("--vehicle-seconds", type=float, default=570.0,
+                        help="time budget of the vehicle's branch and bound (s; the last batch may run over)")
     parser.add_argument("--seconds", type=float, default=60.0, help="time budget of the ACC and the unicycle (s)")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
     args = parser.parse_args(argv)
