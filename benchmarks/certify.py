@@ -585,9 +585,9 @@ def _save(certs: dict) -> list[str]:
     return [str(c.to_json(folder / f"{name}.json").relative_to(RESULTS.parents[3])) for name, c in certs.items()]
 
 
-def report(planted, acc, uni, veh, figures, command: str, wall: float, saved=()) -> str:
-    """The results file (markdown); ``saved`` lists the certificate files the run wrote."""
-    info = run_info(command, packages=("numpy", "scipy", "casadi", "z3-solver"))
+def report(planted, acc, uni, veh, figures, info: dict, wall: float, saved=()) -> str:
+    """The results file (markdown): ``info`` from :func:`hocbf._provenance.run_info` at the start of the run,
+    ``saved`` the certificate files the run wrote."""
     invalid = [r for c, r in planted if not c.valid]
     valid = [r for c, r in planted if c.valid]
     lines = ["# Sound region verification (feasibility.certify)", "", *markdown_lines(info),
@@ -671,6 +671,8 @@ def main(argv=None) -> int:
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
+    info = run_info(command_line("python -m benchmarks.certify", argv),
+                    packages=("numpy", "scipy", "casadi", "z3-solver"))
     planted = [(c, check_candidate(c)) for c in planted_suite(0)]
     print("planted suites done", time.perf_counter() - t0)
     acc = run_acc(args.seconds)
@@ -683,8 +685,7 @@ def main(argv=None) -> int:
         figures = _figures(veh, acc, uni)
         saved = _save({"acc_1_level": acc[1]["certificate"], "acc_2_levels": acc[2]["certificate"],
                        "unicycle": uni["certificate"], "vehicle": veh["certificate"]})
-    text = report(planted, acc, uni, veh, figures, command_line("python -m benchmarks.certify", argv),
-                  time.perf_counter() - t0, saved)
+    text = report(planted, acc, uni, veh, figures, info, time.perf_counter() - t0, saved)
     print(text)
     if not args.no_write:
         RESULTS.write_text(text)
