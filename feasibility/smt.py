@@ -26,7 +26,8 @@ import numpy as np
 
 from feasibility._rows import CompiledRows, as_constraint_set
 from feasibility.box import as_box
-from hocbf.errors import MissingExtraError, NotPolynomialError
+from hocbf._extras import require
+from hocbf.errors import NotPolynomialError
 
 __all__ = ["smtlib_query", "z3_check", "cross_check", "SMT_CLAIMS", "MESSAGES"]
 
@@ -40,8 +41,6 @@ MESSAGES = {
     "divisor": "{name!r} divides by a non-constant expression, which has no exact QF_NRA form",
     "power": "{name!r} raises to the power {p}, which is not a non-negative integer",
     "box": "lo and hi must be vectors of the {n} coordinates {names}, lo <= hi, got shapes {lo} and {hi}",
-    "z3": 'the z3 cross-check needs the z3-solver package, which is not installed; install it with: pip install '
-          '"hocbf[verify]"',
 }
 
 _OP_NAMES = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
@@ -192,13 +191,7 @@ def smtlib_query(constraints, claim: str, lo, hi, box=None, scope: str = "safe")
 
 
 def _z3():
-    try:
-        import z3
-    except ModuleNotFoundError as exc:
-        if exc.name != "z3":
-            raise
-        raise MissingExtraError(MESSAGES["z3"]) from exc
-    return z3
+    return require("z3", feature="the z3 cross-check (feasibility.smt)")
 
 
 def z3_check(script: str, timeout_ms: int = 10000) -> tuple[str, dict | None]:

@@ -21,6 +21,7 @@ EXTRAS = {          #: top-level module -> the extra of ``pyproject.toml`` that 
     "shapely": "vehicle",
     "gymnasium": "gym",
     "ray": "ray",
+    "z3": "verify",
 }
 
 MESSAGES = {

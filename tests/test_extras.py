@@ -25,7 +25,7 @@ def test_first_use_without_the_extra_names_it():
 
         class NotInstalled:      # a finder that answers "No module named ..." for torch and shapely
             def find_spec(self, name, path=None, target=None):
-                if name.partition(".")[0] in ("torch", "shapely", "gymnasium"):
+                if name.partition(".")[0] in ("torch", "shapely", "gymnasium", "z3"):
                     raise ModuleNotFoundError(f"No module named {name!r}", name=name)
 
         sys.meta_path.insert(0, NotInstalled())
@@ -62,6 +62,11 @@ def test_first_use_without_the_extra_names_it():
             x = ca.SX.sym("x")
             hocbf.backends.evaluator(ca.Function("f", [x], [2 * x]), "torch")
 
+        def z3_check():
+            from feasibility.smt import z3_check
+            z3_check("(check-sat)")
+
+        attempt("z3", z3_check)
         attempt("nn", nn)
         attempt("qp", qp)
         attempt("torch_evaluator", torch_evaluator)
@@ -76,6 +81,7 @@ def test_first_use_without_the_extra_names_it():
     got = json.loads(run.stdout)
     assert got == {
         "nn": [_missing("torch", "hocbf.nn", "torch"), True],
+        "z3": [_missing("verify", "the z3 cross-check (feasibility.smt)", "z3"), True],
         "qp": [_missing("torch", "hocbf.qp.solve_qp", "torch"), True],
         "torch_evaluator": [_missing("torch", 'evaluator("torch")', "torch"), True],
         "gym": [_missing("gym", "hocbf.gym", "gymnasium"), True],
