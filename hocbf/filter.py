@@ -22,6 +22,12 @@ Three solvers give the same answer:
   whatever ``H`` and ``relax_weight``.
 * ``"cvxpy"``: a cvxpy ``Parameter`` problem (OSQP with polishing, Clarabel as fallback): the reference.
 
+With ``"casadi"`` and ``"cvxpy"``, a ``u_ref`` inside the bounds that passes the final check of every row is
+returned as it is (it is the optimum), not an iterative solver's approximation of it. These two are references
+for ``H`` of moderate conditioning: from ``cond(H)`` of about 1e10 their iterative solvers can miss the optimum by
+more than 1e-6 (relative), call a feasible QP infeasible, or fail to solve it (:class:`~hocbf.errors.SolverError`),
+though never report a control that breaks a row as optimal; ``"exact"`` has no such limit.
+
 Every solver fails closed. A row that evaluates to NaN or inf at a finite state raises
 :class:`~hocbf.errors.NonFiniteInputError` naming the row (in every ``infeasible`` mode: there is no control
 to return); a run-time penalty that is not ``> 0`` raises :class:`~hocbf.errors.PenaltyError`. Before a
@@ -712,10 +718,16 @@ class SafetyFilter:
             if p[sl["finite"]][0] < 0.5:
                 self._raise_nonfinite(x, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
             out = (p[sl["z"]], p[sl["found"]][0] > 0.5, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
-        elif self._solver == "casadi":
-            out = self._solve_casadi(x, theta, u_ref)
         else:
-            out = self._solve_cvxpy(x, theta, u_ref)
+            rows = self._rows(x, theta)
+            z_ref = np.concatenate([u_ref, np.zeros(self._k)])
+            if (np.all(u_ref >= self._lo) and np.all(u_ref <= self._hi)
+                    and self._checks(rows[0], rows[1], z_ref)[3].all()):
+                out = (z_ref, True, *rows)               # u_ref holds every row: it is the optimum, exactly
+            elif self._solver == "casadi":
+                out = self._solve_casadi(x, u_ref, *rows)
+            else:
+                out = self._solve_cvxpy(x, u_ref, *rows)
         return self._result(x, u_ref, out, t0)
 
     def _packed_batch(self, X: np.ndarray, theta: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
@@ -784,13 +796,12 @@ class SafetyFilter:
                 self._conic_qps[name, relax] = _ConicQP(P, self._q, self._k, self._r, name, relax)
             yield self._conic_qps[name, relax]
 
-    def _solve_casadi(self, x, theta, u_ref):
+    def _solve_casadi(self, x, u_ref, A, c, b, V):
         """The first conic solver whose answer passes the final check; infeasible when none does and one said so.
 
         A solver that stops or misjudges (a far ``u_ref`` along a weak direction of ``H``) is followed by the
         next one, so the status does not hang on one solver's tolerances.
         """
-        A, c, b, V = self._rows(x, theta)
         said_infeasible, z = False, None
         for qp in self._conics(relax=False):
             z, ok = qp.solve(A, c, u_ref, self._lo, self._hi)
@@ -802,8 +813,7 @@ class SafetyFilter:
                 return z, True, A, c, b, V
         return z, not said_infeasible, A, c, b, V      # unverified: the final check raises on it
 
-    def _solve_cvxpy(self, x, theta, u_ref):
-        A, c, b, V = self._rows(x, theta)
+    def _solve_cvxpy(self, x, u_ref, A, c, b, V):
         z, ok = self._cvx.solve(A, c, u_ref, lambda z: bool(self._checks(A, c, z)[3].all()),
                                 np.array2string(x, precision=6))
         return z, ok, A, c, b, V
@@ -976,6 +986,7 @@ class _ConicQP:
             fixed[r + j, j] = 1.0
         if relax:
             fixed[:r, k:] = np.eye(r)
+        self._fixed = fixed
         m = r + k + (0 if self._diagonal else q)
         A, c, d = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k), ca.SX.sym("d", nz - q)
         a, c_unit = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
@@ -1027,9 +1038,31 @@ class _ConicQP:
         sol = self._solver(h=self._P, g=self._g, a=a, lba=self._lba, uba=self._uba, lbx=self._lbx, ubx=self._ubx)
         ok = bool(self._solver.stats()["success"])
         w = np.asarray(sol["x"]).ravel()
-        if ok:
-            w = self._polish(w, np.asarray(sol["lam_a"]).ravel(), np.asarray(sol["lam_x"]).ravel(), a)
-        return np.concatenate([self._Tu @ w[:q], d * w[q:]]), ok
+        if not ok:
+            return np.concatenate([self._Tu @ w[:q], d * w[q:]]), False
+        lam_a = np.asarray(sol["lam_a"]).ravel()
+        w = self._polish(w, lam_a, np.asarray(sol["lam_x"]).ravel(), a)
+        z = np.concatenate([self._Tu @ w[:q], d * w[q:]])
+        scale = np.concatenate([np.abs(self._Tu) @ np.abs(w[:q]), np.abs(z[q:])])
+        return self._onto_active_rows(z, scale, A, c, lam_a[:rk] != 0), True
+
+    def _onto_active_rows(self, z, scale, A, c, active):
+        """``z`` moved onto the active rows it holds with equality: ``z - pinv(M) (M z + c_A)`` in original units.
+
+        ``u = Tu w`` rounds relative to ``scale = |Tu| |w|``, which a coupled ``H`` makes much larger than ``|u|``:
+        a homogeneous row through a small ``u`` then keeps a residue of its own size. Over the active rows that
+        ``z`` holds to 1e-9 of that scale, the minimum-norm correction leaves only the rounding of
+        ``|M| |z| + |c|``; it is kept where it holds those rows at least as closely.
+        """
+        M = np.hstack([A, self._fixed])
+        residual = M @ z + c
+        active = active & (np.abs(residual) <= 1e-9 * (np.abs(M) @ scale + np.abs(c)))   # held with equality
+        if not active.any():
+            return z
+        M, residual = M[active], residual[active]
+        moved = z - np.linalg.pinv(M, rcond=np.sqrt(np.finfo(float).eps)) @ residual
+        better = np.isfinite(moved).all() and np.abs(M @ moved + c[active]).max() <= np.abs(residual).max()
+        return moved if better else z
 
     def function(self, rows_fn: ca.Function, q: int, k: int, r: int) -> ca.Function:
         """MX Function ``(x, theta, u_ref, u_min, u_max) -> u``: rows, then this (whitened) conic solve."""
@@ -1052,11 +1085,13 @@ class _ConicQP:
                            ["x", "theta", "u_ref", "u_min", "u_max"], ["u"])
 
     def _polish(self, w, lam_a, lam_x, a):
-        """Re-solve exactly on the solver's active set (identity Hessian); keep ``w`` if that fails or moves far.
+        """Re-solve exactly on the solver's active set (identity Hessian); keep ``w`` if that fails.
 
         The KKT solve is followed by one correction from the active rows' residual at the new point itself:
         the first solve rounds relative to the gradient (huge when ``u_ref`` is), the residual only relative to
-        the point.
+        the point. The re-solved point replaces ``w`` when it is primal feasible and either close to ``w`` or
+        dual feasible (its multipliers have the signs of the solver's, to 1e-9 of the gradient): it is then the
+        optimum itself (the KKT conditions of a strictly convex QP), however far the solver stopped from it.
         """
         fixed, rows = lam_x != 0, lam_a != 0
         n_fixed, m = int(fixed.sum()), int(rows.sum())
@@ -1065,6 +1100,7 @@ class _ConicQP:
         cand = np.where(lam_x > 0, self._ubx, np.where(lam_x < 0, self._lbx, 0.0))
         target = np.where(lam_a > 0, self._uba, self._lba)[rows]
         free = ~fixed
+        mult = np.zeros(m)
         if n_fixed < self._nz:
             E = a[rows][:, free]
             norm = np.sqrt(np.einsum("ij,ij->i", E, E))
@@ -1074,7 +1110,8 @@ class _ConicQP:
             K[:nf, :nf] = np.eye(nf)
             K[:nf, nf:], K[nf:, :nf] = (E / norm[:, None]).T, E / norm[:, None]
             try:
-                cand[free] = np.linalg.solve(K, np.concatenate([-self._g[free], (target - a[rows] @ cand) / norm]))[:nf]
+                sol = np.linalg.solve(K, np.concatenate([-self._g[free], (target - a[rows] @ cand) / norm]))
+                cand[free], mult = sol[:nf], sol[nf:] / norm
                 rr = (a[rows] @ cand - target) / norm
                 cand[free] -= np.linalg.solve(K, np.concatenate([np.zeros(nf), rr]))[:nf]
             except np.linalg.LinAlgError:
@@ -1086,7 +1123,10 @@ class _ConicQP:
         feasible = lower.all() and upper.all()
         feasible = feasible and (cand >= self._lbx - tol).all() and (cand <= self._ubx + tol).all()
         close = (np.abs(cand - w) <= 1e-4 * (1.0 + np.abs(w))).all()
-        return cand if (feasible and close) else w
+        grad = cand + self._g + a[rows].T @ mult                   # = -lam_x on the fixed variables
+        dtol = 1e-9 * (1.0 + np.abs(self._g).max(initial=0.0) + np.abs(cand).max(initial=0.0))
+        dual = (mult * np.sign(lam_a[rows]) >= -dtol).all() and (-grad[fixed] * np.sign(lam_x[fixed]) >= -dtol).all()
+        return cand if (feasible and (close or dual)) else w
 
 
 class _CvxpyQP:

@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-NAMES = ("constraint_eval", "nmpc", "qp_layer", "render", "safety_filter", "robust_rows", "stress_qp", "export_c", "certify")
+NAMES = ("constraint_eval", "nmpc", "qp_layer", "render", "safety_filter", "robust_rows", "stress_qp", "export_c",
+         "certify")
 
 
 def test_benchmarks_leave_sys_path_alone():

@@ -243,9 +243,9 @@ def test_c_library_matches_the_python_filter_on_random_states(name):
 
 
 @needs_cc
-@pytest.mark.xfail(strict=True, reason="SafetyFilter's relaxation (daqp, its polishing rejected) stops 1.1e-6 short of "
-                                       "the exact optimum on 1 of the 10^4 vehicle states here")
 def test_python_relaxation_agrees_with_the_exact_export():
+    """On one of these relaxed vehicle states daqp stops with a slack 1.6e-4 (relative) off the optimum; the re-solve
+    on its active set is the optimum (KKT verified) and must be kept, though it moved that far."""
     _, _, out, expected = comparison("vehicle")
     assert disagreements(out, expected) == []
 

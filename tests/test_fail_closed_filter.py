@@ -157,7 +157,7 @@ def test_cvxpy_failure_raises_instead_of_reusing_the_previous_control(monkeypatc
 
         monkeypatch.setattr(problem, "solve", broken)
         with pytest.raises(SolverError, match=r"cvxpy failed at x=\[0\. 0\.\]: OSQP: planted failure; CLARABEL"):
-            sf.filter([0.0, 0.0], [0.5])                         # the stale answer would be 0.2
+            sf.filter([0.0, 0.0], [3.0])                         # a <= 1; the stale answer would be 0.2
 
 
 def test_cvxpy_answer_that_violates_a_row_is_not_optimal(monkeypatch):

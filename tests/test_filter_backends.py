@@ -127,3 +127,20 @@ def test_random_planar_qps_agree(h_name, x, u_ref):
     np.testing.assert_allclose(casadi.u, exact.u, atol=1e-8)
     # the relaxation's weight (1e6) leaves an interior point about 1e-6 relative accuracy on u
     np.testing.assert_allclose(cvx.u, exact.u, atol=TOL if exact.optimal else 1e-5)
+
+
+@pytest.mark.parametrize("x, u_ref, u_star", [
+    ([3.0, 0.0], [3.0, 2.0], [0.0, 2.27]),
+    ([3.0 - 2**-51, 0.0], [1.0, 2.0], [2**-51, 2.09 - 0.09 * 2**-51]),
+])
+def test_every_backend_holds_a_row_through_a_small_control_with_coupled_H(x, u_ref, u_star):
+    """On the wall (x = 3, or one ulp inside) the optimum has ``u_x`` of 0 or 4e-16; ``u = L^-T w`` rounds relative
+    to ``|L^-T| |w|``, far above that, and the wall row was broken by 5.6e-17 of its norm: casadi raised a
+    SolverError, and the exact solver judged the true face broken and returned the vertex on ``u_y = 4`` (an
+    objective 8 times the optimum's). ``u*``: ``u_x`` on the wall, ``u_y = u_ref_y - H_yx (u_x - u_ref_x) / H_yy``."""
+    results = [sf.filter(x, u_ref, [0.5, 0.0]) for sf in planar_filters("coupled")]
+    (u_exact, exact), (u_casadi, casadi), (u_cvx, cvx) = results
+    assert exact.status == casadi.status == cvx.status == "optimal"
+    np.testing.assert_allclose(u_exact, u_star, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(u_casadi, u_exact, atol=1e-8)
+    np.testing.assert_allclose(u_cvx, u_exact, atol=TOL)

@@ -65,6 +65,9 @@ KNOWN_FAILURES: dict[tuple, str] = {
                                                       "breaks rows by 6e-8..2.5e-7 of their norm)",
     ("sound", "casadi", "ill", "near_parallel", "slow"): "daqp, cond(H) = 1e10: 'optimal' objective 1.3e-6 (relative) "
                                                          "above the exact optimum",
+    ("sound", "casadi", "ill", "infeasible", "slow"): "daqp, cond(H) = 1e10: its 'optimal' answer breaks a row by "
+                                                      "3e3, qpoases stops at its iteration limit: 'infeasible' "
+                                                      "although a point with margin 3.3e-3 holds every row",
     ("sound", "casadi", "ill", "scaled", "slow"): "daqp, cond(H) = 1e10: 'infeasible' although a point with margin "
                                                   "1.5e-6 holds every row",
     ("sound", "casadi", "ill", "large_uref", "slow"): "daqp, cond(H) = 1e10, |u_ref| ~ 1e8: 'optimal' u = (4.4, 1.5) "
@@ -75,6 +78,8 @@ KNOWN_FAILURES: dict[tuple, str] = {
     ("sound", "cvxpy", "ill", "ill_conditioned", "slow"): _CVXPY_FALSE_ALARM,
     ("sound", "cvxpy", "ill", "scaled", "slow"): "cvxpy backend, cond(H) = 1e10: 'infeasible' although a point with "
                                                  "margin 1.5e-6 holds every row",
+    ("sound", "cvxpy", "ill", "zero_rows", "slow"): "cvxpy backend, cond(H) = 1e10: 'infeasible' although a point "
+                                                    "with margin 3.9e-2 holds every row",
     ("sound", "cvxpy", "ill", "degenerate", "slow"): _CVXPY_RAISES,
     ("sound", "cvxpy", "ill", "near_parallel", "slow"): _CVXPY_RAISES,
     ("sound", "cvxpy", "ill", "tiny_gap", "slow"): _CVXPY_RAISES,
@@ -147,7 +152,9 @@ def _result_violations(P, i, res, family) -> list[str]:
     margins = -P.G[i] @ u + P.h[i]
     if not np.isfinite(u).all():
         return [f"[{i}] status {res.status!r} with non-finite u={u.tolist()}"]
-    if not np.allclose(res.margins[: P.G.shape[1]], margins, rtol=1e-9, atol=1e-9 * (1 + np.abs(P.h[i]).max())):
+    rounding = 1e-13 * float((np.abs(P.G[i]) @ np.abs(u)).max(initial=0.0))     # of A u itself (|u| ~ 1e8)
+    if not np.allclose(res.margins[: P.G.shape[1]], margins, rtol=1e-9,
+                       atol=1e-9 * (1 + np.abs(P.h[i]).max()) + rounding):
         found.append(f"[{i}] reported margins {res.margins.tolist()} differ from A u + c = {margins.tolist()}")
     if res.status == "optimal":
         why = check_optimal(P, i, u, well_posed=family in WELL_POSED)

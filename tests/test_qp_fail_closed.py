@@ -6,10 +6,11 @@ precision, an empty batch, a relaxation that blamed a small ``H``). Every path i
 two-control kernel, the torch two-control path, the ``q = 1`` and ``q = 3`` enumerations and the general method.
 """
 
+import numpy as np
 import pytest
 import torch
 
-from hocbf.qp import Status, _planar_c, solve_qp
+from hocbf.qp import Status, _general_c, _planar_c, solve_qp
 
 D = torch.float64
 
@@ -185,6 +186,38 @@ def test_general_method_returns_a_degenerate_vertex_at_the_origin_exactly():
     assert torch.equal(res.u[0], torch.zeros(4, dtype=torch.float64))
 
 
+def _homogeneous_face(seed: int):
+    """``k < q`` rows through 0 (one duplicated) and a linear term pressing ``u`` onto them, with a small component
+    along the face on odd seeds: the optimum lies on rows that do not span R^q, so no vertex solve applies."""
+    g = torch.Generator().manual_seed(seed)
+    q = int(torch.randint(3, 7, (1,), generator=g))
+    k = int(torch.randint(1, q, (1,), generator=g))
+    G = torch.randn(k, q, generator=g, dtype=D)
+    F = -(G.T @ (torch.rand(k, generator=g, dtype=D) + 0.1))
+    if seed % 2:
+        face = torch.linalg.qr(G.T, mode="complete").Q[:, k:]
+        F = F - face @ torch.randn(q - k, generator=g, dtype=D) * 1e-3
+    return F, torch.cat([G, 3.0 * G[:1]])
+
+
+@pytest.mark.parametrize("path", ["kernel", "torch"])
+def test_general_method_holds_homogeneous_rows_that_do_not_span_at_their_own_scale(monkeypatch, path):
+    # u2 <= u3, u2 >= 0, minimise |u|^2 / 2 + u3 (optimum 0), then random faces of 1-5 homogeneous rows in R^3..R^6:
+    # the projection onto such rows left a residue of the size of v0 (1e-32 .. 1e-17 here), which broke them by
+    # many times their relative tolerance (the kernel at the first instance, the torch path at 78 of 300 faces)
+    if path == "torch":
+        monkeypatch.setattr(_general_c, "available", lambda *args: False)
+    cases = [(torch.tensor([0.0, 0.0, 1.0], dtype=D), torch.tensor([[0.0, 1.0, -1.0], [0.0, -1.0, 0.0]], dtype=D))]
+    cases += [_homogeneous_face(seed) for seed in range(60)]
+    for F, G in cases:
+        res = solve_qp(None, F, G, torch.zeros(G.shape[0], dtype=D), method="general")
+        assert int(res.status) == Status.OPTIMAL
+        u = res.u.reshape(-1)
+        excess = G @ u
+        assert bool((excess <= 1e-12 * torch.linalg.vector_norm(G, dim=1) * torch.linalg.vector_norm(u)).all()), (
+            F, G, excess)
+
+
 @pytest.mark.parametrize("infeasible", ["flag", "relax"])
 def test_the_relaxed_point_stays_inside_the_box(infeasible):
     # a violated zero row (infeasible) and a row of norm 3e6 pushing u below its lower bound: the relaxation's
@@ -238,3 +271,26 @@ def test_three_control_degenerate_point_on_two_homogeneous_rows_is_exact():
                    infeasible="flag")
     assert int(res.status) == Status.OPTIMAL
     assert bool((G @ res.u <= 0).all())
+
+
+@pytest.mark.parametrize("q", [3, 5])
+def test_a_plain_relaxation_is_solved_as_posed_not_with_reduced_weights(q):
+    """The relaxation of these infeasible instances (weight 1e6, well-conditioned H, unit-size rows) did not verify
+    on the torch path at the documented weights, so the smaller weight caps took over and the returned point
+    minimised a different problem (relative objective excess up to 1e-4). Each relaxed point must be the minimiser
+    of the documented problem, against Clarabel on ``(u, s)``."""
+    from benchmarks.stress_qp import make_family, relaxation_weights, relaxed_objective, relaxed_reference, run_qp
+
+    P = make_family("infeasible", {3: 30444092, 5: 346}[q], 8, q)
+    res = run_qp(P, "exact" if q == 3 else "general", infeasible="relax", relax_weight=1e6)
+    checked = 0
+    for i in np.nonzero(res.status == Status.RELAXED)[0]:
+        one = P.take(slice(i, i + 1))
+        w = relaxation_weights(one, 1e6)
+        ref = relaxed_reference(P, i, w[0])
+        if ref is None:
+            continue
+        J, J_ref = (float(relaxed_objective(one, x[None], w)[0]) for x in (res.u[i], ref))
+        assert J - J_ref <= 1e-9 * abs(J_ref), (i, res.u[i], ref)
+        checked += 1
+    assert checked >= 1

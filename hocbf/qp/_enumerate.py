@@ -13,7 +13,8 @@ Numerics, each chosen so that the answer does not depend on how the problem is s
   ``1/2 |y - y0|^2`` and each row is divided by its whitened norm (a unit-diagonal Gram matrix);
 * each candidate is refined once on its active rows (the residual is recomputed from the candidate itself),
   so its rows hold to the rounding of the candidate, not of the unconstrained minimiser ``y0`` (which can be
-  far away when ``u_ref`` is large);
+  far away when ``u_ref`` is large); a face is refined once more on its Euclidean unit rows after ``z = W y``,
+  whose rounding is relative to ``|W| |y|``, not to ``|z|``;
 * feasibility is tested on rows divided by their Euclidean norm, with a tolerance relative to the row's own
   terms (``|h_i| + |G_i| |z|``, the rounding scale of ``G_i z - h_i``), never to ``y0`` or to another row:
   scaling a row, the units of ``z``, or moving ``u_ref`` changes no verdict;
@@ -77,6 +78,21 @@ def _projection(M: ca.SX, GS: ca.SX, hS: ca.SX, gS: ca.SX, y0: ca.SX) -> tuple[c
     return y - ca.mtimes(GS.T, ca.mtimes(adj, ca.mtimes(GS, y) - hS) * inv_det), valid
 
 
+def _onto_rows(M: ca.SX, GS: ca.SX, hS: ca.SX, z: ca.SX) -> ca.SX:
+    """``z`` moved onto ``GS z = hS`` (Euclidean unit rows, Gram ``M``) by the minimum-norm correction.
+
+    A face is found in whitened coordinates, and ``z = W y`` rounds relative to ``|W| |y|``, which a coupled
+    ``P`` makes much larger than ``|z|``: a row through a small ``z`` (a wall the state sits on) then keeps a
+    residue of the size of ``z`` itself and is judged broken. The correction leaves only the rounding of the row's
+    own terms; dependent rows (Gram determinant below :data:`DET_TOL`) keep ``z``.
+    """
+    k = M.shape[0]
+    adj, det = _inverse(M, k)
+    valid = M[0, 0] > 0.5 if k == 1 else ca.fabs(det) > DET_TOL
+    step = ca.mtimes(GS.T, ca.mtimes(adj, ca.mtimes(GS, z) - hS) / ca.if_else(valid, det, 1))
+    return ca.if_else(valid, z - step, z)
+
+
 def unit_rows(G, h) -> tuple:
     """``(G_i / |G_i|, h_i / |G_i|)`` per row (SX or MX); a zero row becomes ``(0, sign(h_i))``.
 
@@ -133,6 +149,7 @@ def exact_qp_sx(P: np.ndarray, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[fro
     Ge, he = unit_rows(G, h)                      # Euclidean unit rows: feasibility is judged on these
     gram = ca.mtimes(Gw, Gw.T)                    # (r, r), unit diagonal (zero for a zero row)
     gy0 = ca.mtimes(Gw, y0) - hw                  # (r, 1): residual of the unconstrained minimiser
+    gram_e = ca.mtimes(Ge, Ge.T)                  # (r, r): of the Euclidean unit rows
 
     general = r if general is None else general
     abs_he, abs_Ge = ca.fabs(he), ca.fabs(Ge)
@@ -157,7 +174,7 @@ def exact_qp_sx(P: np.ndarray, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[fro
                 y = ca.mtimes(Lt, z)
             else:           # a face: the P-projection of z0, in whitened coordinates
                 y, valid = _projection(gram[idx, idx], Gw[idx, :], hw[idx], gy0[idx], y0)
-                z = ca.mtimes(W, y)
+                z = _onto_rows(gram_e[idx, idx], Ge[idx, :], he[idx], ca.mtimes(W, y))
             d = ca.sumsqr(y - y0)
             better = ca.logic_and(valid, feasible(z, S))
             better = ca.logic_and(better, ca.logic_or(found == 0, d < best_d * (1 - TIE_TOL)))

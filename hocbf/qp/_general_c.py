@@ -172,19 +172,22 @@ def _pad(t: torch.Tensor, k: int) -> torch.Tensor:
 
 
 def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, tol: float, max_iter: int,
-          identity: bool) -> CoreSolution:
+          identity: bool, detect_infeasible: bool = True) -> CoreSolution:
     """The core solver of the general method with the kernel: verified instances from C, the others from torch.
 
     Inputs are canonical CPU float64 tensors (``H`` (1 or B, q, q) ignored when ``identity``); ``max_iter`` limits
     the kernel's active-set changes per instance and the torch interior point's iterations for the instances the
-    kernel leaves unverified. The returned backward pass is
+    kernel leaves unverified. With ``detect_infeasible=False`` (problems feasible by construction, such as the
+    elastic relaxation) an instance the kernel proves infeasible goes to the torch path as well, which then looks
+    for no certificate. The returned backward pass is
     :func:`general_backward_c` with the regularisation of :func:`hocbf.qp.general.solve_general`.
     """
     B, q = F.shape
     sol = solve_general_c(None if identity else H, F, G, h, tol, max_iter)
     u, lam, idx, amask, code = sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.code
     status = torch.where(code == _INFEASIBLE, int(Status.INFEASIBLE), int(Status.OPTIMAL))
-    redo = (code == _UNVERIFIED).nonzero().flatten()
+    unsettled = (code == _UNVERIFIED) if detect_infeasible else (code != _VERIFIED)
+    redo = unsettled.nonzero().flatten()
     # the kernel's active rows are independent; those of the torch instances may not be: then the regularised
     # backward of solve_general for the whole batch
     regularize = torch.finfo(F.dtype).eps ** 0.7 if redo.numel() else 0.0
@@ -193,7 +196,8 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
             return t if t.shape[0] == 1 else t.index_select(0, redo)
 
         L = None if identity else take(sol.factor)
-        ts = solve_general(L, F.index_select(0, redo), take(G), take(h), tol, max_iter)
+        ts = solve_general(L, F.index_select(0, redo), take(G), take(h), tol, max_iter,
+                           detect_infeasible=detect_infeasible)
         k = max(q, ts.active_index.shape[1])
         idx, amask = _pad(idx, k), _pad(amask, k)
         u, lam = u.index_copy(0, redo, ts.u), lam.index_copy(0, redo, ts.multipliers)

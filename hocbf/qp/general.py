@@ -183,28 +183,36 @@ def _active_rows(Wn, hn, idx, amask) -> tuple[torch.Tensor, torch.Tensor]:
     return Ws, torch.gather(hn, 1, idx) * amask
 
 
-def _vertex(Wn, hn, idx, amask, vp):
-    """Where the active rows span R^q, their common point solved for directly; ``vp`` (B, q) elsewhere.
+def _onto_active(v0, Wn, hn, idx, amask, vp):
+    """The projection of ``v0`` (B, q) onto the active rows ``W_A v = h_A``, to the rounding of the rows themselves.
 
-    At a vertex the projection is the unique solution of ``W_A v = h_A``: a least-squares solve on the
-    active rows gives it to the rounding of the rows themselves (``h_A = 0`` gives exactly ``v = 0``), where
-    the regularised refinement leaves a residual of its own. The solve replaces ``vp`` only where the active
-    rows are well conditioned and it satisfies them at least as closely as ``vp`` does.
+    With ``W_A = U S V^T`` (singular values below ``sqrt(eps)`` of the largest count as zero), the projection is
+    ``pinv(W_A) h_A + N^T N v0``, ``N`` the rows of ``V^T`` of the zero singular values. At a vertex (the active
+    rows span R^q) ``N`` is empty and ``h_A = 0`` gives exactly ``v = 0``; elsewhere the part of ``v0`` kept lies
+    along ``N`` itself, so the rows hold it to the rounding of its own size (``v0`` minus its part along the rows
+    keeps a residue of the size of ``v0``, as large as the point itself at a homogeneous point). The regularised
+    refinement ``vp`` (B, q) is replaced only where the projection is finite, within ``sqrt(eps)`` of it (in units
+    of the data scale: a rounding correction, not the other point that treating weakly independent rows, such as
+    the relaxation's heavily weighted slacks, as dependent would give) and satisfies the active rows at least as
+    closely as ``vp`` does.
     """
     B, q = vp.shape
-    if idx.shape[1] < q:
+    if idx.shape[1] == 0:
         return vp
     Ws, hs = _active_rows(Wn, hn, idx, amask)
-    sv = torch.linalg.svdvals(Ws)
-    eps = torch.finfo(vp.dtype).eps
-    well = sv[:, q - 1] > eps**0.5 * sv[:, 0]
-    sol = torch.linalg.lstsq(Ws, hs.unsqueeze(-1)).solution.squeeze(-1)
+    _, sv, Vh = torch.linalg.svd(Ws, full_matrices=True)
+    sv = torch.cat((sv, sv.new_zeros(B, max(q - sv.shape[1], 0))), 1)[:, :q]
+    null = (sv <= torch.finfo(vp.dtype).eps ** 0.5 * sv[:, :1]).to(vp.dtype)       # (B, q): rows of Vh off W_A
+    kept = (Vh.mT @ ((Vh @ v0.unsqueeze(-1)) * null.unsqueeze(-1))).squeeze(-1)
+    rtol = torch.finfo(vp.dtype).eps ** 0.5
+    proj = kept + (torch.linalg.pinv(Ws, rtol=rtol) @ hs.unsqueeze(-1)).squeeze(-1)
 
     def residual(v):
         return ((Ws @ v.unsqueeze(-1)).squeeze(-1) - hs).abs().amax(-1)
 
-    take = well & torch.isfinite(sol).all(-1) & (residual(sol) <= residual(vp))
-    return torch.where(take.unsqueeze(-1), sol, vp)
+    near = torch.linalg.vector_norm(proj - vp, dim=-1) <= rtol * (torch.linalg.vector_norm(vp, dim=-1) + 1.0)
+    take = torch.isfinite(proj).all(-1) & near & (residual(proj) <= residual(vp))
+    return torch.where(take.unsqueeze(-1), proj, vp)
 
 
 def _equality_projection(v0, Wn, hn, idx, amask, delta: float, v_init, z_init):
@@ -282,7 +290,7 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     for _ in range(polish_rounds + 1):
         idx, amask = compress(active)
         vp, lam_s = _equality_projection(v0, Wn, hn, idx, amask, delta, v, z)
-        vp = _vertex(Wn, hn, idx, amask, vp)
+        vp = _onto_active(v0, Wn, hn, idx, amask, vp)
         lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
         vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
         viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn

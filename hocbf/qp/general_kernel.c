@@ -147,12 +147,16 @@ static void back_substitute(const Active *A, const double *c, double *r)
     }
 }
 
-/* A degenerate vertex (general.py: _vertex): when the active rows and the other rows that hold v with equality
- * (|excess| <= tol (1 + ||v||)) span R^q, v becomes the common point of q well-conditioned ones among them (rows
- * with h = 0 give v = 0 exactly), where it holds those rows at least as closely as v does. The active set and its
- * multipliers are unchanged (the other rows' multipliers are 0). Scratch u, c, r (q each). */
-static void vertex(int64_t q, int64_t m, const double *Wn, const double *hn, const double *use, double tol,
-                   Active *A, double *v, double *u, double *c, double *r)
+/* The point onto its active rows (general.py: _onto_active), v = E^T a + N^T N v0: a the solution of R^T a = hn_A
+ * over the active rows and the other rows that hold v with equality (|excess| <= tol (1 + ||v||)), N an orthonormal
+ * basis of the rest of R^q (unit vectors orthogonalised against E). At a vertex (those rows span R^q) N is empty and
+ * rows with h = 0 give v = 0 exactly; elsewhere the part of v0 kept lies along N itself, so the active rows hold it
+ * to the rounding of its own size (v0 minus its part along E keeps a residue of the size of v0, as large as v
+ * itself at a homogeneous point). v is replaced where the new point holds those rows at least as closely as v
+ * does. The active set and its multipliers are unchanged (the other rows' multipliers are 0). Scratch u, c, r (q
+ * each). */
+static void onto_active(int64_t q, int64_t m, const double *v0, const double *Wn, const double *hn, const double *use,
+                        double tol, Active *A, double *v, double *u, double *c, double *r)
 {
     const int64_t k0 = A->k;
     if (k0 == q || k0 == 0) return;
@@ -165,25 +169,31 @@ static void vertex(int64_t q, int64_t m, const double *Wn, const double *hn, con
         const double nz = residual(A, Wn + k * q, u, c);
         if (nz > well) append(A, k, u, c, nz);
     }
-    if (A->k == q) {                                 /* u = E^T a with R^T a = hn_A */
-        for (int64_t i = 0; i < q; ++i) {
-            double s = hn[A->act[i]];
-            for (int64_t j = 0; j < i; ++j) s -= A->R[j * q + i] * r[j];
-            r[i] = s / A->R[i * q + i];
-        }
-        memset(u, 0, (size_t)q * sizeof(double));
-        for (int64_t i = 0; i < q; ++i)
-            for (int64_t j = 0; j < q; ++j) u[j] += r[i] * A->E[i * q + j];
-        double res_u = 0.0, res_v = 0.0;
-        for (int64_t i = 0; i < q; ++i) {
-            const double *w = Wn + A->act[i] * q;
-            res_u = fmax(res_u, fabs(dot(w, u, q) - hn[A->act[i]]));
-            res_v = fmax(res_v, fabs(dot(w, v, q) - hn[A->act[i]]));
-        }
-        int finite = 1;
-        for (int64_t j = 0; j < q; ++j) finite = finite && isfinite(u[j]);
-        if (finite && res_u <= res_v) memcpy(v, u, (size_t)q * sizeof(double));
+    const int64_t rows = A->k;
+    for (int64_t j = 0; j < q && A->k < q; ++j) {   /* N: the unit vectors off E, in turn */
+        memset(r, 0, (size_t)q * sizeof(double));
+        r[j] = 1.0;
+        const double nz = residual(A, r, u, c);
+        if (nz > well) append(A, -1, u, c, nz);
     }
+    for (int64_t i = 0; i < rows; ++i) {             /* R^T a = hn_A */
+        double s = hn[A->act[i]];
+        for (int64_t j = 0; j < i; ++j) s -= A->R[j * q + i] * r[j];
+        r[i] = s / A->R[i * q + i];
+    }
+    for (int64_t i = rows; i < A->k; ++i) r[i] = dot(A->E + i * q, v0, q);
+    memset(u, 0, (size_t)q * sizeof(double));
+    for (int64_t i = 0; i < A->k; ++i)
+        for (int64_t j = 0; j < q; ++j) u[j] += r[i] * A->E[i * q + j];
+    double res_u = 0.0, res_v = 0.0;
+    for (int64_t i = 0; i < rows; ++i) {
+        const double *w = Wn + A->act[i] * q;
+        res_u = fmax(res_u, fabs(dot(w, u, q) - hn[A->act[i]]));
+        res_v = fmax(res_v, fabs(dot(w, v, q) - hn[A->act[i]]));
+    }
+    int finite = 1;
+    for (int64_t j = 0; j < q; ++j) finite = finite && isfinite(u[j]);
+    if (finite && res_u <= res_v) memcpy(v, u, (size_t)q * sizeof(double));
     A->k = k0;                                       /* the basis beyond k0 is scratch from here on */
 }
 
@@ -271,7 +281,7 @@ static int dual_active_set(int64_t q, int64_t m, const double *v0, const double 
     back_substitute(A, r, c);
     for (int64_t k = 0; k < m; ++k) lam[k] = 0.0;
     for (int64_t i = 0; i < A->k; ++i) lam[A->act[i]] = c[i];
-    vertex(q, m, Wn, hn, use, tol, A, v, u, c, r);
+    onto_active(q, m, v0, Wn, hn, use, tol, A, v, u, c, r);
     /* verification, as general.py verifies its re-solve */
     const double vn = sqrt(dot(v, v, q));
     double moved = 0.0;

@@ -59,8 +59,8 @@ def _exact_core(tol: float):
 
 def _general_core(tol: float, max_iter: int, detect_infeasible: bool = True):
     def solver(H, F, G, h) -> CoreSolution:
-        if detect_infeasible and _general_c.available(H, F, G, h):  # the compiled dual active set (CPU float64)
-            return _general_c.solve(H, F, G, h, tol, max_iter, is_identity(H))
+        if _general_c.available(H, F, G, h):  # the compiled dual active set (CPU float64)
+            return _general_c.solve(H, F, G, h, tol, max_iter, is_identity(H), detect_infeasible)
         L = cholesky_checked(H)
         sol = solve_general(L, F, G, h, tol, max_iter, detect_infeasible=detect_infeasible)
         solved = sol.status != int(Status.INFEASIBLE)
