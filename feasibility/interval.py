@@ -23,8 +23,11 @@ class IntervalFunction(core.IntervalFunction):
     Parameters
     ----------
     fn : casadi.Function
-        An SX function whose inputs are dense column vectors (its domain handling is the core's default,
-        ``"clip"``).
+        An SX function whose inputs are dense column vectors.
+    domain : {"clip", "strict"}
+        ``"clip"``: a box partly outside an operation's domain gives the enclosure over the part inside it;
+        ``"strict"``: it gives NaN (no enclosure), so a finite enclosure also proves the expression defined on the
+        whole box (see :class:`hocbf.interval.IntervalFunction`).
 
     Raises
     ------
@@ -32,14 +35,15 @@ class IntervalFunction(core.IntervalFunction):
         If the function uses an operation with no enclosure (the message names it).
     """
 
-    def __init__(self, fn: ca.Function):
+    def __init__(self, fn: ca.Function, domain: str = "clip"):
         try:
-            super().__init__(fn)
+            super().__init__(fn, domain)
         except core_errors.IntervalUnsupportedError as err:
             raise IntervalUnsupportedError(str(err)) from None
 
 
-def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray,
+                  domain: str = "clip") -> list[tuple[np.ndarray, np.ndarray]]:
     """Enclosures of the outputs of a one-input SX Function over boxes ``[lo, hi]``.
 
     Parameters
@@ -48,6 +52,8 @@ def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple
         An SX function of one dense column-vector input of size ``n``.
     lo, hi : numpy.ndarray, shape (B, n)
         Lower and upper ends of a batch of ``B`` boxes (input units; infinite ends allowed).
+    domain : {"clip", "strict"}
+        As in :class:`IntervalFunction`.
 
     Returns
     -------
@@ -55,4 +61,4 @@ def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple
         One pair per output, each of shape (B, rows * cols) in column-major order; NaN marks an entry with no
         enclosure.
     """
-    return IntervalFunction(fn)([lo], [hi])
+    return IntervalFunction(fn, domain)([lo], [hi])

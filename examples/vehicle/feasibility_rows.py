@@ -153,7 +153,8 @@ def vehicle_obstacle_feasibility(obstacle: HOCBF, lane_rows: Sequence[HOCBF] = (
         (m^2/s^2, the units of the obstacle row).
     n_samples : int
     certify : bool
-        Certified cells for the obstacle row alone (Lipschitz bound).
+        Also prove feasibility of the obstacle row alone cell by cell (:func:`feasibility.certify`: branch and
+        bound on outward-rounded interval enclosures).
     max_cells : int
     rng : int, optional
 
