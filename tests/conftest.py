@@ -1,8 +1,12 @@
-"""Test-session hygiene shared by every test module."""
+"""Test-session hygiene and the repository root, shared by every test module."""
 
 import sys
+from pathlib import Path
 
 import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+"""The repository root (the folder holding ``pyproject.toml``), whatever the depth of the test module."""
 
 
 @pytest.fixture(autouse=True)

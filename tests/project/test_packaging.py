@@ -17,14 +17,16 @@ from pathlib import Path
 import pytest
 
 import hocbf
+from tests.conftest import REPO_ROOT
 
 pytest.importorskip("build")
 pytest.importorskip("twine")
 
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).parents[1]
-LIBRARY_TESTS = ("test_system.py", "test_system_step.py", "test_lie.py", "test_barrier.py", "test_public_api.py")
+ROOT = REPO_ROOT
+LIBRARY_TESTS = tuple(f"hocbf/{name}" for name in ("test_system.py", "test_system_step.py", "test_lie.py",
+                                                    "test_barrier.py", "test_public_api.py"))
 
 
 def _run(*args, cwd=None, env=None):
@@ -72,7 +74,7 @@ def test_the_installed_wheel_runs_and_passes_its_tests(dist, tmp_path):
     work = tmp_path / "work"                          # no source tree here: imports find the installed copy
     (work / "tests").mkdir(parents=True)
     for name in ("conftest.py", *LIBRARY_TESTS):
-        shutil.copy2(ROOT / "tests" / name, work / "tests" / name)
+        shutil.copy2(ROOT / "tests" / name, work / "tests" / Path(name).name)
     smoke = textwrap.dedent(
         f"""
         import importlib.metadata, pathlib

@@ -3,9 +3,10 @@
 import os
 import subprocess
 import sys
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.conftest import REPO_ROOT
+
+REPO = REPO_ROOT
 NAMES = ("constraint_eval", "nmpc", "qp_layer", "render", "safety_filter", "robust_rows", "stress_qp", "export_c",
          "certify")
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_qp_reference import planted_qp
 
 from hocbf.qp import Status, solve_qp
+from tests.hocbf.qp.test_reference import planted_qp
 
 
 @pytest.fixture(autouse=True)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_qp_reference import clarabel_qp, planted_qp, random_spd
 
 import hocbf.qp._planar_c as planar_c
 from hocbf.errors import NotPositiveDefiniteError
 from hocbf.qp import Status, solve_qp
+from tests.hocbf.qp.test_reference import clarabel_qp, planted_qp, random_spd
 
 pytestmark = pytest.mark.skipif(planar_c._library() is None, reason="no C compiler: the kernel is not built")
 

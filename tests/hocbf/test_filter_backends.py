@@ -107,7 +107,7 @@ _PLANAR = {}
 
 def planar_filters(name):
     if name not in _PLANAR:
-        from test_filter import planar
+        from tests.hocbf.test_filter import planar
 
         _, cs = planar()
         _PLANAR[name] = [SafetyFilter(cs, u_min=-4, u_max=4, H=PLANAR_H[name], solver=s, infeasible="flag")

@@ -14,7 +14,7 @@ from hocbf.errors import EnclosureError, NonFiniteInputError, ShapeError
 from hocbf.robust import RobustRows
 from hocbf.sampled import MESSAGES, HoldBounds, SampledDataMargin
 from hocbf.uncertainty import BoxError
-from tests.test_robust_rows import SYSTEMS, _system
+from tests.hocbf.test_robust_rows import SYSTEMS, _system
 
 T = 0.1
 

@@ -4,13 +4,13 @@ import json
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 import tomllib
 
 from hocbf import _extras
 from hocbf.errors import HocbfError, MissingExtraError
+from tests.conftest import REPO_ROOT
 
 
 def _missing(extra: str, feature: str, module: str) -> str:
@@ -117,6 +117,6 @@ def test_error_is_an_import_error_of_the_package():
 
 
 def test_every_extra_named_exists_in_pyproject():
-    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())["project"][
+    extras = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"][
         "optional-dependencies"]
     assert set(_extras.EXTRAS.values()) <= set(extras)

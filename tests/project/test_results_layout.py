@@ -2,11 +2,12 @@
 and every link of the README to a local file resolving."""
 
 import re
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.conftest import REPO_ROOT
+
+REPO = REPO_ROOT
 RESULTS = REPO / "docs" / "results"
 FILES = sorted(p for p in RESULTS.rglob("*.md") if p.name != "README.md")
 

@@ -8,8 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import REPO_ROOT
+
 PACKAGE = "examples.vehicle"
-ROOT = Path(__file__).resolve().parents[1] / "examples" / "vehicle"
+ROOT = REPO_ROOT / "examples" / "vehicle"
 
 
 def _modules(root: Path, package: str) -> dict[str, Path]:
@@ -126,7 +128,7 @@ def test_constants_are_defined_in_one_place():
 
 def test_no_text_cites_documents_users_cannot_see():
     """Docstrings and comments cite the paper or say it, never an internal document or an issue number."""
-    benchmarks = [ROOT.parents[1] / "benchmarks" / f"{n}.py" for n in ("constraint_eval", "nmpc", "qp_layer",
+    benchmarks = [REPO_ROOT / "benchmarks" / f"{n}.py" for n in ("constraint_eval", "nmpc", "qp_layer",
                                                                        "render", "safety_filter")]
     cited = re.compile(r"DESIGN(\.md)? ?(section )?[0-9]|[Ii]ssue[ -]?[0-9]")
     hits = [f"{p.name}:{i}" for p in [*ROOT.rglob("*.py"), *benchmarks]

@@ -36,8 +36,9 @@ from hocbf.errors import (
 from hocbf.export import STATUSES, STRICT_FLAGS, export_c, harness, library, run_c
 from hocbf.filter import SafetyFilter
 from hocbf.models import ames_acc, hocbf_acc
+from tests.conftest import REPO_ROOT
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = REPO_ROOT
 COMPILER = os.environ.get("HOCBF_CC") or "cc"
 needs_cc = pytest.mark.skipif(shutil.which(COMPILER) is None,
                               reason=f"no C compiler {COMPILER!r} on PATH: the exported library cannot be built")

@@ -4,15 +4,15 @@ The strict build itself (``mkdocs build --strict``: API pages from the docstring
 """
 
 import re
-from pathlib import Path
 
 import pytest
 
 from hocbf.errors import MissingExtraError
+from tests.conftest import REPO_ROOT
 
 yaml = pytest.importorskip("yaml")
 
-ROOT = Path(__file__).parents[1]
+ROOT = REPO_ROOT
 DOCS = ROOT / "docs"
 GUIDE = sorted((DOCS / "guide").glob("*.md"))
 
