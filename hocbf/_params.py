@@ -1,23 +1,33 @@
 """Private: the named-parameter packer, one for NumPy and torch.
 
-Every front end takes its parameters either by name, ``{"obs0_s": ..., "kappa": ...}`` (each value a number or
-one value per state of a batch), or as an array whose last axis is ordered like its ``param_names``; this
-module turns either form into that array (NumPy float64, or a torch tensor when the values are tensors or a
-``like`` tensor is given, differentiable with respect to them). Messages come from
-:data:`hocbf._validation.MESSAGES`.
+Every front end takes its parameters either by name, ``{"obs0_s": ..., "obstacles": ...}`` (each value a number,
+or an array of the parameter's shape for a vector or matrix parameter, with a leading axis of one value per state
+for a batch), or as one flat array whose last axis is ordered like its ``param_names``, each vector and matrix
+flattened row-major (C order); this module turns either form into that flat array (NumPy float64, or a torch
+tensor when the values are tensors or a ``like`` tensor is given, differentiable with respect to them). The
+messages of scalar parameters come from :data:`hocbf._validation.MESSAGES`, those of vector and matrix parameters
+from :data:`MESSAGES`.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from hocbf._validation import MESSAGES
+from hocbf._validation import MESSAGES as CHECKS
 from hocbf.errors import NameMismatchError, ShapeError
 
-__all__ = ["pack"]
+__all__ = ["pack", "MESSAGES"]
+
+MESSAGES = {
+    "value_shape": "{arg}[{name!r}] must have shape {shape}{batch} (the shape of that parameter), got shape {got}",
+    "flat_shape": ("{arg} must have shape {expected}: the {k} entries of {layout} side by side, each vector or matrix "
+                   "flattened row-major (numpy.ravel order); got shape {shape}"),
+    "shapes": "{owner}: {count} parameter shapes given for the {names} parameters {names_list}",
+}
 
 
 def _torch_in(values, like):
@@ -40,17 +50,19 @@ def _expected(k: int, batch: int | None, single: bool) -> str:
 
 
 def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, single: bool = False, like=None,
-         arg: str = "params"):
+         arg: str = "params", shapes: Sequence[tuple[int, ...]] | None = None):
     """Parameter values as an array ordered like ``names``.
 
     Parameters
     ----------
     values : None, mapping or array_like
-        A mapping ``name -> value`` must name every entry of ``names`` and nothing else; a value is a number
-        or, for a batch, an array (or tensor) of shape (B,). An array (or tensor) is already ordered like
-        ``names`` on its last axis: shape (k,) or (B, k). None is accepted only when ``names`` is empty.
+        A mapping ``name -> value`` must name every entry of ``names`` and nothing else; a value has the
+        parameter's shape (a number for a scalar) or, for a batch, that shape after a leading axis of ``B``: (B,)
+        for a scalar, (B, r, c) for an (r, c) matrix. An array (or tensor) is already flat and ordered like
+        ``names`` on its last axis (each vector or matrix row-major): shape (k,) or (B, k). None is accepted only
+        when ``names`` is empty.
     names : sequence of str
-        The parameter names, in order (``k`` of them).
+        The parameter names, in order.
     owner : str
         What the parameters belong to, named in messages (``"this filter"``, ``"barrier 'wall'"``).
     batch : int, optional
@@ -61,6 +73,9 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
         Return a tensor with its dtype and device.
     arg : str
         The argument's name in messages (``"params"``, ``"penalties"``, ``"param_lo"``).
+    shapes : sequence of tuple of int, optional
+        The shape of each parameter's value, ordered like ``names``: ``()`` (a scalar, the default for all),
+        ``(n,)`` or ``(r, c)``; ``k`` is the total number of entries.
 
     Returns
     -------
@@ -72,17 +87,21 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
     NameMismatchError
         ``values`` is None but parameters exist, or a mapping misses a name or names an unknown one.
     ShapeError
-        An array of the wrong shape, or a mapping value that is neither a number nor one value per row.
+        An array of the wrong shape, or a mapping value that is neither of the parameter's shape nor a batch of it.
     """
-    k = len(names)
+    names = tuple(names)
+    shapes = ((),) * len(names) if shapes is None else tuple(tuple(s) for s in shapes)
+    if len(shapes) != len(names):
+        raise ShapeError(MESSAGES["shapes"].format(owner=owner, count=len(shapes), names=len(names),
+                                                   names_list=list(names)))
+    k = sum(math.prod(s) for s in shapes)
     if like is None and type(values) is np.ndarray and values.dtype == np.float64 and (
             values.shape == (k,) if single else values.shape == (batch, k)):
         return values                                   # the per-call fast path of the filter: nothing to do
-    names = tuple(names)
     torch = _torch_in(values, like)
     if values is None:
         if names:
-            raise NameMismatchError(MESSAGES["params_missing"].format(arg=arg, owner=owner, names=list(names)))
+            raise NameMismatchError(CHECKS["params_missing"].format(arg=arg, owner=owner, names=list(names)))
         shape = (0,) if batch is None else (batch, 0)
         if torch is None:
             return np.zeros(shape)
@@ -103,9 +122,12 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
         unknown = sorted(set(values) - set(names))
         missing = [n for n in names if n not in values]
         if unknown or missing:
-            raise NameMismatchError(MESSAGES["params_names"].format(arg=arg, owner=owner, unknown=unknown,
-                                                                    missing=missing, names=list(names)))
-        return _stack([convert(values[n]) for n in names], names, batch, single, torch, arg)
+            raise NameMismatchError(CHECKS["params_names"].format(arg=arg, owner=owner, unknown=unknown,
+                                                                  missing=missing, names=list(names)))
+        cols = [convert(values[n]) for n in names]
+        if all(s == () for s in shapes):
+            return _stack(cols, names, batch, single, torch, arg)
+        return _concatenate(cols, names, shapes, batch, single, torch, arg)
     arr = convert(values)
     shape = tuple(arr.shape)
     if batch is not None and shape == (k,):
@@ -117,8 +139,12 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
     else:
         ok = len(shape) >= 1 and shape[-1] == k
     if not ok:
-        raise ShapeError(MESSAGES["params_shape"].format(arg=arg, expected=_expected(k, batch, single),
-                                                         names=list(names), shape=shape))
+        expected = _expected(k, batch, single)
+        if any(s != () for s in shapes):
+            layout = [n if s == () else f"{n} {s}" for n, s in zip(names, shapes)]
+            raise ShapeError(MESSAGES["flat_shape"].format(arg=arg, expected=expected, k=k, layout=layout,
+                                                           shape=shape))
+        raise ShapeError(CHECKS["params_shape"].format(arg=arg, expected=expected, names=list(names), shape=shape))
     return arr
 
 
@@ -131,12 +157,12 @@ def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, 
             continue
         if single or len(shape) != 1 or (batch is not None and shape[0] != batch):
             entry = "" if single else f" or have shape ({batch if batch is not None else 'B'},)"
-            raise ShapeError(MESSAGES["params_entry"].format(arg=arg, name=name, entry=entry, shape=shape))
+            raise ShapeError(CHECKS["params_entry"].format(arg=arg, name=name, entry=entry, shape=shape))
         lengths.setdefault(shape[0], name)
     if len(lengths) > 1:
         first, second = sorted(lengths.items(), key=lambda item: names.index(item[1]))[:2]
-        raise ShapeError(MESSAGES["params_entry"].format(arg=arg, name=second[1], entry=f" or have shape ({first[0]},)",
-                                                         shape=(second[0],)))
+        raise ShapeError(CHECKS["params_entry"].format(arg=arg, name=second[1], entry=f" or have shape ({first[0]},)",
+                                                       shape=(second[0],)))
     rows = batch if batch is not None else next(iter(lengths), None)
     lead = () if rows is None else (rows,)
     if torch is None:
@@ -147,3 +173,35 @@ def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, 
     if not cols:
         return torch.zeros(lead + (0,), dtype=torch.get_default_dtype())
     return torch.stack([col.expand(lead) for col in cols], dim=-1)
+
+
+def _concatenate(cols: list, names: tuple[str, ...], shapes: tuple[tuple[int, ...], ...], batch: int | None,
+                 single: bool, torch, arg: str):
+    """The mapping's values flattened row-major and side by side: each of its parameter's shape, or a batch of it."""
+    rows, first, flat = batch, None, []
+    for name, col, shape in zip(names, cols, shapes):
+        got = tuple(col.shape)
+        size = math.prod(shape)
+        if got == shape:
+            flat.append((col.reshape(size), False))
+            continue
+        lead = got[:1]
+        if single or got[1:] != shape or len(got) != len(shape) + 1 or (rows is not None and lead != (rows,)):
+            if single:
+                more = ""
+            elif rows is not None:
+                more = f" or {(rows,) + shape}" + (f" (the batch of {first!r})" if first else "")
+            else:
+                more = f" or {('B',) + shape}".replace("'", "")
+            if shape == ():
+                entry = "" if single else f" or have shape ({rows if rows is not None else 'B'},)"
+                raise ShapeError(CHECKS["params_entry"].format(arg=arg, name=name, entry=entry, shape=got))
+            raise ShapeError(MESSAGES["value_shape"].format(arg=arg, name=name, shape=shape, batch=more, got=got))
+        rows, first = lead[0], first or name
+        flat.append((col.reshape(rows, size), True))
+    lead = () if rows is None else (rows,)
+    if torch is None:
+        parts = [np.broadcast_to(v, lead + v.shape[-1:]) if not batched else v for v, batched in flat]
+        return np.concatenate(parts, axis=-1) if parts else np.zeros(lead + (0,))
+    parts = [v.expand(lead + v.shape[-1:]) if not batched else v for v, batched in flat]
+    return torch.cat(parts, dim=-1)

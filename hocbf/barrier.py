@@ -16,9 +16,14 @@ from hocbf.lie import RelativeDegree, check_time, lie_f, lie_f_power, lie_g, rel
 from hocbf.row import Row
 from hocbf.system import ControlAffineSystem
 
-__all__ = ["HOCBF", "HOCBFTerms"]
+__all__ = ["HOCBF", "HOCBFTerms", "MESSAGES"]
 
 PenaltyLike = float | str | ca.SX | None
+
+MESSAGES = {
+    "orders": "{what} needs {m} entries (one per relative-degree order), got {got}",
+    "entry_type": "{what} entries must be {kind}, got {got}",
+}
 
 
 class HOCBFTerms(NamedTuple):
@@ -62,8 +67,10 @@ class HOCBF(Row):
         symbolic parameter (dCBF: the value comes at evaluation time, e.g. from a network; one name is one
         parameter, shared by every order and row that names it);
         an SX symbol is used as such; None makes a symbolic parameter named ``{name}_p{i}``.
-    params : sequence of casadi.SX, optional
-        Extra symbols used in ``barrier`` that are not system parameters (obstacle position, radius...).
+    params : casadi.SX or sequence of casadi.SX, optional
+        Extra symbols used in ``barrier`` that are not system parameters (obstacle position, radius...): scalar
+        symbols, or vector and matrix symbols (``casadi.SX.sym("obstacles", 3, 2)``), each one parameter passed
+        by its name as an array of its shape (see :attr:`~hocbf.row.Row.param_shapes`).
     name : str
         Name of the row and prefix of generated penalty parameters.
     time : casadi.SX, optional
@@ -93,17 +100,18 @@ class HOCBF(Row):
         self._b = ca.SX(barrier)
         if self._b.shape != (1, 1):
             raise ShapeError(f"barrier {self._name!r} must be a scalar expression, got shape {self._b.shape}")
-        self._extra, extra_names = sym.as_symbols(params, f"params of barrier {self._name!r}")
-        clock = self._time is not None and self._time.name() not in system.param_names + extra_names
-        if clock:
-            self._extra, extra_names = ca.vertcat(self._extra, self._time), extra_names + (self._time.name(),)
+        extra = sym.as_params(params, f"params of barrier {self._name!r}")
+        extra_names = tuple(n for p in extra for n in p.entry_names())
+        if self._time is not None and self._time.name() not in system.param_names + extra_names:
+            extra, extra_names = extra + sym.as_params(self._time, "time"), extra_names + (self._time.name(),)
         sym.check_no_controls(self._b, system.control_names, f"barrier {self._name!r}")
         sym.check_depends_only_on(
             self._b, system.state_names + system.param_names + extra_names, f"barrier {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",
         )
+        flat = ca.vertcat(*[p.flat for p in extra]) if extra else None
         try:
-            self._rd = relative_degree(system, self._b, params=self._extra, time=self._time)
+            self._rd = relative_degree(system, self._b, params=flat, time=self._time)
         except RelativeDegreeError as err:
             raise RelativeDegreeError(f"barrier {self._name!r}: {err}") from None
         m = self._rd.degree
@@ -114,8 +122,7 @@ class HOCBF(Row):
             if isinstance(p, ca.SX):
                 positive.setdefault(p.name(), (self._penalty_label(i), sym.PENALTY_WHY))
         pen_syms = [p for p in self._penalties if isinstance(p, ca.SX)]
-        theta = [system.theta[i] for i in range(system.n_params)]
-        theta += [self._extra[i] for i in range(self._extra.shape[0])] + pen_syms
+        theta = [system.theta[i] for i in range(system.n_params)] + list(extra) + pen_syms
         self._set_params(theta, positive)
         self._build_chain()
 
@@ -128,16 +135,10 @@ class HOCBF(Row):
         return f"penalty p{i} of barrier {self._name!r}"
 
     def _build_chain(self) -> None:
-        sysm, m, t = self._system, self._rd.degree, self._time
-        psi = [self._b]
-        for i in range(1, m):
-            psi.append(lie_f(psi[-1], sysm, t) + self._penalties[i - 1] * self._alphas[i - 1](psi[-1]))
-        last = psi[-1]
-        self._psi = tuple(psi)
-        self._A = lie_g(last, sysm)
-        self._class_k_term = self._penalties[m - 1] * self._alphas[m - 1](last)
-        self._c = lie_f(last, sysm, t) + self._class_k_term
-        self._lf_m_b = lie_f_power(self._b, sysm, m, t)
+        self._psi, lg, lf, self._class_k_term = psi_chain(self._system, self._b, self._penalties, self._alphas,
+                                                          self._time)
+        self._A, self._c = lg, lf + self._class_k_term
+        self._lf_m_b = lie_f_power(self._b, self._system, self._rd.degree, self._time)
 
     # --- structure ---------------------------------------------------------------------------
     @property
@@ -222,13 +223,44 @@ class HOCBF(Row):
         return self.evaluate(x, params)[2] >= -tol
 
 
+def psi_chain(system: ControlAffineSystem, output: ca.SX, penalties: Sequence, alphas: Sequence[ClassK],
+              time: ca.SX | None = None) -> tuple[tuple[ca.SX, ...], ca.SX, ca.SX, ca.SX]:
+    """The chain ``psi_0 = output``, ``psi_i = psi_{i-1}' + p_i alpha_i(psi_{i-1})`` up to its last, affine order.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    output : casadi.SX
+        Scalar ``psi_0`` (a barrier ``b``, a Lyapunov function ``V``) of relative degree ``m = len(penalties)``.
+    penalties : sequence of float or casadi.SX
+        ``p_1..p_m``.
+    alphas : sequence of ClassK
+        ``alpha_1..alpha_m``.
+    time : casadi.SX, optional
+        The clock symbol: ``'`` is then the total derivative ``(d/dx) f + d/dt``.
+
+    Returns
+    -------
+    tuple
+        ``(psi_0..psi_{m-1}, L_g psi_{m-1} (1, q), L_f psi_{m-1}, p_m alpha_m(psi_{m-1}))``, so that
+        ``psi_m = L_f psi_{m-1} + (L_g psi_{m-1}) u + p_m alpha_m(psi_{m-1})``.
+    """
+    m = len(penalties)
+    psi = [output]
+    for i in range(1, m):
+        psi.append(lie_f(psi[-1], system, time) + penalties[i - 1] * alphas[i - 1](psi[-1]))
+    last = psi[-1]
+    return tuple(psi), lie_g(last, system), lie_f(last, system, time), penalties[m - 1] * alphas[m - 1](last)
+
+
 def _broadcast(value, m: int, what: str, kind: type | None = None) -> list:
+    """``value`` as ``m`` entries, one per relative-degree order (a single value is repeated)."""
     is_seq = isinstance(value, Sequence) and not isinstance(value, str)
     items = list(value) if is_seq else [value] * m
     if len(items) != m:
-        raise ShapeError(f"{what} needs {m} entries (one per relative-degree order), got {len(items)}")
+        raise ShapeError(MESSAGES["orders"].format(what=what, m=m, got=len(items)))
     if kind is not None:
         for item in items:
             if not isinstance(item, kind):
-                raise TypeError(f"{what} entries must be {kind.__name__}, got {type(item).__name__}")
+                raise TypeError(MESSAGES["entry_type"].format(what=what, kind=kind.__name__, got=type(item).__name__))
     return items

@@ -68,9 +68,8 @@ class ConstraintSet:
                 key = "same_name" if r.system.name == system.name else "system"
                 raise ValueError(MESSAGES[key].format(name=r.name, got=r.system.name, expected=system.name))
         sym.check_unique([r.name for r in rows], "constraint names")
-        self._theta, self._param_names = sym.merge_symbols(
-            [r.theta[i] for r in rows for i in range(r.theta.shape[0])], f"parameters of {name!r}"
-        )
+        self._layout = sym.merge_params([p for r in rows for p in sym.as_params(list(r.param_symbols), r.label)],
+                                        f"parameters of {name!r}")
         self._rows, self._system, self._name = tuple(rows), system, str(name)
         positive: dict[str, tuple[str, str]] = {}
         for r in rows:
@@ -113,12 +112,23 @@ class ConstraintSet:
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        return self._param_names
+        """One name per parameter of the rows: the scalars first, then the vectors and matrices."""
+        return self._layout.names
+
+    @property
+    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar)."""
+        return self._layout.shapes
+
+    @property
+    def param_symbols(self) -> tuple[ca.SX, ...]:
+        """The parameter symbols (scalar, vector or matrix), ordered like :attr:`param_names`."""
+        return self._layout.symbols
 
     @property
     def theta(self) -> ca.SX:
-        """All parameters, shape (k, 1), ordered like :attr:`param_names`."""
-        return self._theta
+        """All parameter entries, shape (k, 1): ordered like :attr:`param_names`, each flattened row-major."""
+        return self._layout.theta
 
     @property
     def positive_params(self) -> dict[str, tuple[str, str]]:
@@ -142,25 +152,29 @@ class ConstraintSet:
         return len(self._rows)
 
     def __repr__(self) -> str:
-        return f"ConstraintSet({self._name!r}, rows={list(self.row_names)}, params={list(self._param_names)})"
+        return f"ConstraintSet({self._name!r}, rows={list(self.row_names)}, params={list(self.param_names)})"
 
     @cached_property
     def function(self) -> ca.Function:
         """CasADi Function ``(x (n,), theta (k,)) -> (A (rows, q), c (rows,), b (rows,))``."""
         return ca.Function(
-            self._name, [self._system.x, self._theta], [self.A, self.c, self.b],
+            self._name, [self._system.x, self.theta], [self.A, self.c, self.b],
             ["x", "theta"], ["A", "c", "b"],
         )
 
     def params_vector(self, values) -> np.ndarray:
-        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k).
+        """Parameter values as the flat ``theta`` of :attr:`function` and the evaluators: shape (k,) or (B, k).
+
+        A mapping of torch tensors gives a tensor, differentiable with respect to them (the input of
+        ``evaluator("torch")``).
 
         Parameters
         ----------
         values : None, mapping or array_like, shape (k,) or (B, k)
-            By name (a number or one value per state each), or ordered like :attr:`param_names`.
+            By name (a value of the parameter's shape each, :attr:`param_shapes`, or a batch of them with a leading
+            axis), or already flat, ordered like :attr:`param_names` with each vector and matrix row-major.
         """
-        return pack(values, self._param_names, f"constraint set {self._name!r}")
+        return pack(values, self._layout.names, f"constraint set {self._name!r}", shapes=self._layout.shapes)
 
     @cached_property
     def _out_shapes(self) -> dict[str, tuple[int, ...]]:
@@ -169,7 +183,7 @@ class ConstraintSet:
 
     @cached_property
     def _positive_checks(self) -> dict[str, tuple[tuple[int, str, str, str], ...]]:
-        return {"theta": sym.positive_checks(self._positive, self._param_names)}
+        return {"theta": sym.positive_checks(self._positive, self._layout.names)}
 
     @cache  # noqa: B019 - one evaluator per backend, tied to this immutable set
     def evaluator(self, backend: str = "numpy"):
@@ -219,7 +233,8 @@ class ConstraintSet:
         """
         hint = val.MESSAGES["batch_hint"]
         x = val.one_vector(x, self.n_states, "x", self._system.state_names, hint)
-        theta = val.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names, hint)
+        theta = val.one_vector(self.params_vector(params), self.theta.shape[0], "params",
+                               sym.entry_labels(self._layout), hint)
         A, c, b = (np.asarray(v) for v in self.function(x, theta))
         out = {"A": A.reshape(self._out_shapes["A"]), "c": c.ravel(), "b": b.ravel()}
         self._guard([x, theta], list(out.values()), np.isfinite, batched=False)

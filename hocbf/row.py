@@ -6,6 +6,11 @@ build their expressions and fill three hooks, :attr:`Row.A`, :attr:`Row.c` and :
 function the row protects or drives), plus :meth:`Row._outputs` (what :attr:`Row.function` returns); the base
 derives the CasADi Function, the parameter packing, :meth:`Row.evaluate` and :meth:`Row.margin` from them.
 
+A row's parameters are declared symbols, each passed by its own name: scalars, vectors and matrices
+(``casadi.SX.sym("obstacles", 3, 2)`` is one parameter ``"obstacles"`` whose value is a (3, 2) array);
+:attr:`Row.param_names` has one entry per parameter, :attr:`Row.param_shapes` the shape of each, and
+:attr:`Row.theta` stacks their entries into one flat vector, the scalars first, each vector and matrix row-major.
+
 A row is *hard* (``slack_weight is None``: HOCBFs, feasibility constraints) or *relaxed* (a CLF: the QP adds a
 slack ``delta >= 0`` with the objective term ``1/2 slack_weight delta^2`` and the row reads
 ``A u + c + delta >= 0``). :class:`hocbf.ConstraintSet` stacks any rows of one system; the safety filter relaxes
@@ -46,7 +51,8 @@ class Row(ABC):
     Notes
     -----
     A subclass calls ``super().__init__(system, name)`` first, builds its expressions, then
-    :meth:`_set_params` with every symbol they use besides the states; it implements :attr:`A`, :attr:`c`,
+    :meth:`_set_params` with every parameter symbol they use besides the states (scalars, or vector and
+    matrix symbols declared whole); it implements :attr:`A`, :attr:`c`,
     :attr:`value` and, when its Function returns more than ``(A, c, value)``, :meth:`_outputs`. Rows are
     immutable: the Functions are built once, on first use.
     """
@@ -58,7 +64,7 @@ class Row(ABC):
         if not isinstance(system, ControlAffineSystem):
             raise TypeError(MESSAGES["system"].format(got=type(system).__name__))
         self._system, self._name = system, str(name)
-        self._theta, self._param_names = ca.SX(0, 1), ()
+        self._layout = sym.merge_params((), self.label)
         self._positive: dict[str, tuple[str, str]] = {}
         self._slack_weight: float | None = None
 
@@ -87,9 +93,13 @@ class Row(ABC):
 
     # --- set-up for subclasses ---------------------------------------------------------------------
     def _set_params(self, symbols, positive: dict[str, tuple[str, str]] | None = None) -> None:
-        """Declare the parameters (scalar SX symbols; one name means one symbol) and those that must be > 0."""
-        self._theta, self._param_names = sym.merge_symbols(symbols, f"parameters of {self.label}")
-        sym.check_unique(self._system.state_names + self._system.control_names + self._param_names, self.label)
+        """Declare the parameters and those that must be > 0 (scalars, named in ``positive``).
+
+        ``symbols``: scalar SX symbols, vector or matrix symbols made by ``casadi.SX.sym(name, r, c)`` (one
+        parameter each) or :class:`hocbf._symbols.Param` entries; one name means one symbol.
+        """
+        self._layout = sym.merge_params(sym.as_params(list(symbols), self.label), f"parameters of {self.label}")
+        sym.check_unique(self._system.state_names + self._system.control_names + self._layout.names, self.label)
         self._positive = dict(positive or {})
 
     def _set_slack_weight(self, weight) -> None:
@@ -115,12 +125,23 @@ class Row(ABC):
 
     @property
     def theta(self) -> ca.SX:
-        """Every parameter of the row, shape (k, 1), ordered like :attr:`param_names`."""
-        return self._theta
+        """Every parameter entry, shape (k, 1): ordered like :attr:`param_names`, each flattened row-major."""
+        return self._layout.theta
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        return self._param_names
+        """One name per parameter: the scalars first, then the vectors and matrices."""
+        return self._layout.names
+
+    @property
+    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar)."""
+        return self._layout.shapes
+
+    @property
+    def param_symbols(self) -> tuple[ca.SX, ...]:
+        """The parameter symbols (scalar, vector or matrix), ordered like :attr:`param_names`."""
+        return self._layout.symbols
 
     @property
     def positive_params(self) -> dict[str, tuple[str, str]]:
@@ -137,29 +158,31 @@ class Row(ABC):
     def function(self) -> ca.Function:
         """CasADi Function ``(x (n,), theta (k,)) -> outputs`` (by default ``A (1, q), c, value``)."""
         outputs = self._outputs()
-        return ca.Function(self._name, [self._system.x, self._theta], [expr for _, expr, _ in outputs],
+        return ca.Function(self._name, [self._system.x, self.theta], [expr for _, expr, _ in outputs],
                            ["x", "theta"], [name for name, _, _ in outputs])
 
     @cached_property
     def _margin_function(self) -> ca.Function:
         u = self._system.u
-        return ca.Function(f"{self._name}_margin", [self._system.x, u, self._theta], [ca.mtimes(self.A, u) + self.c],
+        return ca.Function(f"{self._name}_margin", [self._system.x, u, self.theta], [ca.mtimes(self.A, u) + self.c],
                            ["x", "u", "theta"], ["margin"])
 
     def params_vector(self, values):
-        """Parameter values ordered like :attr:`param_names`: shape (k,) or (B, k) (a mapping names each one).
+        """Parameter values as the flat ``theta``: shape (k,) or (B, k) (a mapping names each parameter).
 
         Parameters
         ----------
         values : None, mapping or array_like, shape (k,) or (B, k)
-            By name (a number or one value per state each), or ordered like :attr:`param_names`.
+            By name (a value of the parameter's shape each, :attr:`param_shapes`, or a batch of them with a leading
+            axis), or already flat, ordered like :attr:`param_names` with each vector and matrix row-major.
         """
-        return pack(values, self._param_names, self.label)
+        return pack(values, self._layout.names, self.label, shapes=self._layout.shapes)
 
     def _point(self, x, params) -> tuple[np.ndarray, np.ndarray]:
         system = self._system
         x = val.one_vector(x, system.n_states, "x", system.state_names)
-        theta = val.one_vector(self.params_vector(params), len(self._param_names), "params", self._param_names)
+        theta = self.params_vector(params)
+        theta = val.one_vector(theta, self.theta.shape[0], "params", sym.entry_labels(self._layout))
         return x, theta
 
     def evaluate(self, x, params=None) -> tuple:
