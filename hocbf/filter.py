@@ -342,7 +342,7 @@ class SafetyFilter:
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
-        self._theta, self._param_names = rows.theta, rows.param_names
+        self._theta, self._param_names, self._param_shapes = rows.theta, rows.param_names, rows.param_shapes
         self._positive = sym.positive_checks(rows.positive_params, self._param_names)
         self._nz = self._q + self._k
         self._P = np.zeros((self._nz, self._nz))
@@ -507,8 +507,13 @@ class SafetyFilter:
 
     @property
     def param_names(self) -> tuple[str, ...]:
-        """Names of the entries of ``params`` (the parameters of the rows in the order given, ``clf`` last)."""
+        """Names of the entries of ``params`` (the rows' scalar parameters, then their vectors and matrices)."""
         return self._param_names
+
+    @property
+    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar)."""
+        return self._param_shapes
 
     @property
     def row_names(self) -> tuple[str, ...]:
@@ -545,14 +550,15 @@ class SafetyFilter:
         raise AttributeError("SafetyFilter.function exists for solver='exact' or 'casadi', not 'cvxpy'")
 
     def params_vector(self, values) -> np.ndarray:
-        """Parameter values ordered like :attr:`param_names`, shape (k,) (or (B, k) for a batch of values).
+        """Parameter values as the flat ``theta``, shape (k,) (or (B, k) for a batch of values).
 
         Parameters
         ----------
         values : None, mapping or array_like, shape (k,) or (B, k)
-            By name (a number or one value per state each), or ordered like :attr:`param_names`.
+            By name (a value of the parameter's shape each, :attr:`param_shapes`, or a batch of them with a leading
+            axis), or already flat, ordered like :attr:`param_names` with each vector and matrix row-major.
         """
-        return pack(values, self._param_names, "this filter")
+        return pack(values, self._param_names, "this filter", shapes=self._param_shapes)
 
     def __repr__(self) -> str:
         return (f"SafetyFilter(rows={list(self.row_names)}, clf={list(self.clf_names)}, solver={self._solver!r}, "
@@ -656,7 +662,7 @@ class SafetyFilter:
         X = val.rows(X, self._n, "X", system.state_names)
         N = X.shape[0]
         U_ref = val.rows(U_ref, self._q, "U_ref", system.control_names, batch=N)
-        theta = pack(params, self._param_names, "this filter", batch=N)
+        theta = pack(params, self._param_names, "this filter", batch=N, shapes=self._param_shapes)
         valid = val.finite_rows(X, U_ref, theta)
         idx = np.nonzero(valid)[0]
         val.positive(theta if idx.size == N else theta[idx], self._positive)
@@ -696,7 +702,7 @@ class SafetyFilter:
 
     def _params(self, params) -> np.ndarray:
         """``params`` of one state as the vector ``theta`` (k,): packed, finite, penalties ``> 0``."""
-        theta = pack(params, self._param_names, "this filter", single=True)
+        theta = pack(params, self._param_names, "this filter", single=True, shapes=self._param_shapes)
         val.finite(theta, "params", self._param_names)
         val.positive(theta, self._positive)
         return theta

@@ -25,6 +25,8 @@ MESSAGES = {
     "evaluator": "evaluator must be callable (x, theta) -> dict, got {got}",
     "duplicates": "param_names has duplicates: {names}",
     "penalty_names": "penalty_names {unknown} are not in param_names {names}",
+    "param_shapes": "param_shapes has {got} shapes for the {k} param_names {names}; give one shape per name",
+    "penalty_shape": "penalty_names {names} name vector or matrix parameters; a class-K penalty is a scalar",
     "no_evaluator_params": "param_names need an evaluator to consume them; pass evaluator=...",
     "control_names": "control_names must name the {q} controls once each, got {got}",
     "penalties_nonpositive": ("penalties {names} must be > 0 (a non-positive penalty flips the safety condition); "
@@ -75,7 +77,10 @@ class BarrierLayer(torch.nn.Module):
         ``evaluator(x (B, n), theta (B, k)) -> {"A": (B, r, q), "c": (B, r)}``, e.g.
         ``ConstraintSet.evaluator("torch")``. Without one, :meth:`forward` takes the rows as ``rows=(A, c)``.
     param_names : sequence of str
-        Names of the columns of ``theta`` the evaluator expects.
+        Names of the parameters whose entries make the columns of ``theta`` the evaluator expects.
+    param_shapes : sequence of tuple of int, optional
+        The shape of each parameter's value, ordered like ``param_names`` (default: all scalars); a vector or
+        matrix parameter fills its entries of ``theta`` row-major (:attr:`hocbf.ConstraintSet.param_shapes`).
     penalty_names : sequence of str
         The subset of ``param_names`` passed as ``penalties`` (positive by construction, see
         :func:`hocbf.nn.positive_penalty`); the others are passed as ``params``.
@@ -114,8 +119,9 @@ class BarrierLayer(torch.nn.Module):
         - x: ``(B, n)``
         - u_ref: ``(B, q)``
         - penalties: ``(B, len(penalty_names))``, or a mapping name -> ``(B,)`` or scalar
-        - params: mapping name -> ``(B,)`` or scalar, or a tensor ``(B, len(other_names))`` or
-          ``(len(other_names),)`` ordered like :attr:`other_names`
+        - params: mapping name -> ``(B,)`` or scalar (``(B, *shape)`` or ``shape`` for a vector or matrix
+          parameter), or a flat tensor ``(B, k)`` or ``(k,)`` ordered like :attr:`other_names`, each vector and
+          matrix row-major
         - output ``u``: ``(B, q)``; diagnostics ``(B,)`` / ``(B, r)`` (see :class:`hocbf.nn.BarrierOutput`)
 
     Examples
@@ -127,7 +133,8 @@ class BarrierLayer(torch.nn.Module):
     """
 
     def __init__(self, n_controls: int, n_rows: int, evaluator: RowEvaluator | None = None, *,
-                 param_names: Sequence[str] = (), penalty_names: Sequence[str] = (), n_states: int | None = None,
+                 param_names: Sequence[str] = (), penalty_names: Sequence[str] = (),
+                 param_shapes: Sequence[tuple[int, ...]] | None = None, n_states: int | None = None,
                  control_names: Sequence[str] | None = None, H=None, u_min=None, u_max=None, method: str = "auto",
                  infeasible: str = "relax", relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None,
                  check_penalties: bool = True, lo=None, hi=None):
@@ -149,6 +156,10 @@ class BarrierLayer(torch.nn.Module):
             raise NameMismatchError(MESSAGES["penalty_names"].format(unknown=unknown, names=list(param_names)))
         if evaluator is None and param_names:
             raise ValueError(MESSAGES["no_evaluator_params"])
+        shapes = ((),) * len(param_names) if param_shapes is None else tuple(tuple(s) for s in param_shapes)
+        if len(shapes) != len(param_names):
+            raise ShapeError(MESSAGES["param_shapes"].format(got=len(shapes), k=len(param_names),
+                                                             names=list(param_names)))
         q = int(n_controls)
         controls = tuple(f"u{j}" for j in range(q)) if control_names is None else tuple(control_names)
         if len(controls) != q or len(set(controls)) != q:
@@ -158,13 +169,25 @@ class BarrierLayer(torch.nn.Module):
         self.evaluator = evaluator
         self.param_names, self.penalty_names = param_names, penalty_names
         self.other_names = tuple(p for p in param_names if p not in penalty_names)
+        self.param_shapes = shapes
+        shape_of = dict(zip(param_names, shapes))
+        self._penalty_shapes = tuple(shape_of[p] for p in penalty_names)
+        if any(self._penalty_shapes):
+            raise ShapeError(MESSAGES["penalty_shape"].format(names=[p for p in penalty_names if shape_of[p]]))
+        self._other_shapes = tuple(shape_of[p] for p in self.other_names)
+        sizes = [int(np.prod(s)) for s in shapes]
+        starts = dict(zip(param_names, np.cumsum([0] + sizes[:-1]).tolist()))
+        self._k = sum(sizes)
+
+        def columns(names):
+            return [j for p in names for j in range(starts[p], starts[p] + sizes[param_names.index(p)])]
         self.method, self.infeasible, self.relax_weight = method, infeasible, float(relax_weight)
         self.solve_dtype, self.check_penalties = solve_dtype, bool(check_penalties)
         # column of theta that each penalty / other parameter fills
-        self.register_buffer("_penalty_cols", torch.tensor([param_names.index(p) for p in penalty_names],
-                                                           dtype=torch.long), persistent=False)
-        self.register_buffer("_other_cols", torch.tensor([param_names.index(p) for p in self.other_names],
-                                                         dtype=torch.long), persistent=False)
+        self.register_buffer("_penalty_cols", torch.tensor(columns(penalty_names), dtype=torch.long),
+                             persistent=False)
+        self.register_buffer("_other_cols", torch.tensor(columns(self.other_names), dtype=torch.long),
+                             persistent=False)
         dtype = torch.get_default_dtype()
         self.register_buffer("H", torch.as_tensor(val.weight(H, q), dtype=dtype))
         lo_, hi_ = val.bounds(u_min, u_max, controls)
@@ -201,14 +224,15 @@ class BarrierLayer(torch.nn.Module):
         kwargs.setdefault("control_names", getattr(getattr(constraints, "system", None), "control_names", None))
         return cls(constraints.n_controls, constraints.n_rows, constraints.evaluator("torch"),
                    param_names=constraints.param_names, penalty_names=penalty_names,
-                   n_states=constraints.n_states, **kwargs)
+                   param_shapes=getattr(constraints, "param_shapes", None), n_states=constraints.n_states, **kwargs)
 
     def _theta(self, B: int, penalties, params, like: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """``theta`` (B, k) ordered like :attr:`param_names`, and the packed inputs by argument name."""
-        theta = like.new_zeros(B, len(self.param_names))
+        theta = like.new_zeros(B, self._k)
         inputs = {}
         if self.penalty_names:
-            p = pack(penalties, self.penalty_names, "this layer", batch=B, like=like, arg="penalties")
+            p = pack(penalties, self.penalty_names, "this layer", batch=B, like=like, arg="penalties",
+                     shapes=self._penalty_shapes)
             inputs["penalties"] = (p, self.penalty_names)
             if self.check_penalties and not bool((p > 0).all()):
                 _check_finite(inputs)
@@ -218,7 +242,7 @@ class BarrierLayer(torch.nn.Module):
         elif penalties is not None:
             raise ValueError(MESSAGES["no_penalties"])
         if self.other_names:
-            v = pack(params, self.other_names, "this layer", batch=B, like=like)
+            v = pack(params, self.other_names, "this layer", batch=B, like=like, shapes=self._other_shapes)
             inputs["params"] = (v, self.other_names)
             theta = theta.index_copy(1, self._other_cols, v)
         elif params is not None and len(params):
