@@ -100,7 +100,8 @@ class HOCBF(Row):
         self._b = ca.SX(barrier)
         if self._b.shape != (1, 1):
             raise ShapeError(f"barrier {self._name!r} must be a scalar expression, got shape {self._b.shape}")
-        extra = sym.as_params(params, f"params of barrier {self._name!r}")
+        what = f"params of barrier {self._name!r}"
+        extra = sym.merge_params(sym.as_params(params, what), what).params
         extra_names = tuple(n for p in extra for n in p.entry_names())
         if self._time is not None and self._time.name() not in system.param_names + extra_names:
             extra, extra_names = extra + sym.as_params(self._time, "time"), extra_names + (self._time.name(),)

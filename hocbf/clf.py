@@ -126,7 +126,8 @@ class CLF(Row):
         self._V = ca.SX(V)
         if self._V.shape != (1, 1):
             raise ShapeError(MESSAGES["scalar"].format(name=self._name, shape=self._V.shape))
-        extra = sym.as_params(params, f"params of CLF {self._name!r}")
+        what = f"params of CLF {self._name!r}"
+        extra = sym.merge_params(sym.as_params(params, what), what).params
         extra_names = tuple(n for p in extra for n in p.entry_names())
         sym.check_no_controls(self._V, system.control_names, f"CLF {self._name!r}")
         sym.check_depends_only_on(
