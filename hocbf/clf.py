@@ -4,8 +4,9 @@ Relative degree 1 is the exponentially stabilising CLF of the CLF-CBF-QP (Ames, 
 function based quadratic programs with application to adaptive cruise control", CDC 2014):
 ``L_f V + (L_g V) u + rate V <= delta``. A ``V`` of relative degree ``m > 1`` (the position error of a double
 integrator) gets the HOCBF's chain (Xiao and Belta, "High-order control barrier functions", IEEE TAC 2022) with
-``psi_0 = V`` and the inequality reversed, as in the high-order CLFs of Xiao, Belta and Cassandras ("High order
-control Lyapunov-barrier functions for temporal logic specifications", ACC 2021)::
+``psi_0 = V`` and the inequality reversed: the high-order CLF (HOCLF), which Xiao, Belta and Cassandras combine with
+barriers in "High order control Lyapunov-barrier functions for temporal logic specifications" (ACC 2021,
+arXiv:2102.06787)::
 
     psi_0 = V,    psi_i = psi_{i-1}' + p_i alpha_i(psi_{i-1})   (i = 1..m),    psi_m <= delta,
 
