@@ -331,3 +331,21 @@ def test_layer_refuses_inconsistent_shapes():
         BarrierLayer(1, 1, ev, param_names=["a", "b"], param_shapes=[(2,)])
     with pytest.raises(ShapeError, match=re.escape(LAYER["penalty_shape"].format(names=["a"]))):
         BarrierLayer(1, 1, ev, param_names=["a"], penalty_names=["a"], param_shapes=[(2,)])
+
+
+def test_nan_in_a_matrix_entry_fails_closed(worked):
+    from hocbf.errors import NonFiniteInputError
+    from hocbf.qp.status import Status
+
+    _, cs = worked
+    sf = SafetyFilter(cs)
+    v = values()
+    v["obstacles"][1, 0] = np.nan
+    with pytest.raises(NonFiniteInputError, match=re.escape("params contains NaN or inf at entries [3]")):
+        sf.filter(np.zeros(2), np.zeros(2), v)
+    with pytest.raises(NonFiniteInputError, match="input 'theta'"):
+        cs.evaluate(np.zeros(2), v)
+    batch = values(3)
+    batch["obstacles"][1, 2, 1] = np.inf
+    u, res = sf.filter_batch(rng.uniform(5, 6, (3, 2)), np.zeros(2), batch)
+    assert res.status.tolist() == [Status.OPTIMAL, Status.NONFINITE, Status.OPTIMAL] and np.isnan(u[1]).all()
