@@ -4,8 +4,13 @@
 ``u_ref`` (in the ``H`` metric) that satisfies every hard row ``A(x) u + c(x) >= 0`` (HOCBFs) and the bounds,
 each relaxed row (a :class:`~hocbf.row.Row` with a slack weight ``w_j``: CLFs) with its own slack:
 
-``min_{u, delta} 1/2 (u - u_ref)^T H (u - u_ref) + sum_j 1/2 w_j delta_j^2``
+``min_{u, delta} 1/2 (u - u_ref)^T H (u - u_ref) + F^T u + sum_j 1/2 w_j delta_j^2``
 ``s.t.  A_i u + c_i >= 0 (hard rows),  A_j u + c_j + delta_j >= 0 (relaxed rows),  u_min <= u <= u_max``.
+
+The cost may depend on the state: ``H(x, theta)`` (symmetric positive definite, checked at every call) and the
+linear term ``F(x, theta)`` are CasADi expressions of the states and parameters (``F = 0`` by default). With a
+linear term the cost can say it all, ``1/2 u^T H u + F^T u`` (the ACC's ``(u - F_r(v))^2 / m^2`` is
+``H = 2 / m^2``, ``F = -2 F_r(v) / m^2``), and ``filter(x, params=...)`` needs no ``u_ref`` (it is 0).
 
 ``filter_batch(X, U_ref, params)`` gives the same answer for ``N`` states at once (one compiled call for the
 batch with the exact solver), with a :class:`~hocbf.qp.status.Status` per state.
@@ -52,8 +57,16 @@ from hocbf import _symbols as sym
 from hocbf import _validation as val
 from hocbf._params import pack
 from hocbf.constraints import ConstraintSet
-from hocbf.errors import CompileError, InfeasibleQPError, NonFiniteInputError, SolverError
-from hocbf.qp._enumerate import candidate_count, exact_qp_sx, unit_rows
+from hocbf.errors import (
+    CompileError,
+    InfeasibleQPError,
+    NameMismatchError,
+    NonFiniteInputError,
+    NotPositiveDefiniteError,
+    ShapeError,
+    SolverError,
+)
+from hocbf.qp._enumerate import PIVOT_TOL, candidate_count, exact_qp_sx, unit_rows
 from hocbf.qp.status import Status
 from hocbf.row import Row
 
@@ -123,6 +136,29 @@ MESSAGES = {
     ),
     "batch_entry": "filter_batch, state {index} of {batch}: {error}",
     "batch_run": "the compiled batch of {name!r} failed at state {index}",
+    "u_ref_required": (
+        "{arg} is required: this filter's cost is 1/2 (u - u_ref)^T H (u - u_ref); pass {arg}, or build the filter "
+        "with a linear term F (then the cost says it all and {arg} defaults to 0)"
+    ),
+    "cost_shape": "{name} must have shape {expected}, got shape {shape}",
+    "cost_symbols": "declare them in cost_params=[...] (or as parameters of the system or of a row)",
+    "cost_param_twice": (
+        "cost_params: a different symbol is already named {name!r} (a parameter of the rows); reuse that symbol or "
+        "rename one"
+    ),
+    "cost_nonfinite": (
+        "the cost's {what} evaluates to NaN or inf at x={x} (x and params are finite): the state or a parameter is "
+        "outside the domain of its expression; the filter has no QP to solve"
+    ),
+    "cost_not_pd": (
+        "H(x, theta) is not symmetric positive definite at x={x} (smallest eigenvalue {eig:.3g}; a Cholesky pivot "
+        "must exceed {tol:g} of its diagonal entry): the QP must be strictly convex; fix the expression of H"
+    ),
+    "conic_function_cost": (
+        "SafetyFilter.function of solver='casadi' calls the conic solver with a constant cost; this filter's cost "
+        "has a state-dependent H or a linear term F: use solver='exact', whose Function carries the cost and its "
+        "run-time checks"
+    ),
 }
 
 
@@ -258,9 +294,20 @@ class SafetyFilter:
         each of which adds a slack variable to the QP. At least one row must be hard.
     u_min, u_max : float or array_like, shape (q,), optional
         Control bounds (control units); ``-inf`` / ``+inf`` entries (or None) leave a side open.
-    H : array_like, shape (q, q) or (q,), optional
+    H : array_like or casadi.SX, shape (q, q) or (q,), optional
         Symmetric positive definite weight of ``1/2 (u - u_ref)^T H (u - u_ref)``; a vector is a diagonal.
-        Default identity.
+        Default identity. A CasADi SX expression of the states and parameters is a state-dependent weight
+        ``H(x, theta)``: only its symmetric part is used, and at every call it must pass a Cholesky pivot test
+        (each pivot above ``1e-13`` of its diagonal entry), or the call raises
+        :class:`~hocbf.errors.NotPositiveDefiniteError` (in every ``infeasible`` mode: there is no QP to solve).
+    F : array_like or casadi.SX, shape (q,), optional
+        Linear term ``F(x, theta)^T u`` of the cost (units of the objective per control unit), a constant or an
+        SX expression of the states and parameters. With it ``u_ref`` may be omitted (it is 0) and the cost is
+        ``1/2 u^T H u + F^T u``; :attr:`FilterResult.u_ref` is then the cost's unconstrained minimiser
+        ``u_ref - H^-1 F``.
+    cost_params : casadi.SX or sequence of casadi.SX, optional
+        Scalar symbols that ``H`` or ``F`` use besides the states and the parameters of the system and the rows;
+        they are appended to :attr:`param_names`.
     solver : {"exact", "casadi", "cvxpy"}
         See the module docstring. ``"exact"`` needs few QP variables (controls plus CLFs, about 3).
     infeasible : {"raise", "flag", "relax"}
@@ -312,7 +359,7 @@ class SafetyFilter:
 
     def __init__(self, constraints, u_min=None, u_max=None, H=None, solver: str = "exact",
                  infeasible: str = "raise", clf=None, relax_weight: float = 1e6, conic: str = "daqp",
-                 compile: bool | str = "auto", active_tol: float = 1e-7):
+                 compile: bool | str = "auto", active_tol: float = 1e-7, *, F=None, cost_params=None):
         rows = _as_rows(constraints, clf)
         hard = tuple(r for r in rows.constraints if r.slack_weight is None)
         if not hard:
@@ -338,16 +385,23 @@ class SafetyFilter:
         self._n, self._q = system.n_states, system.n_controls
         self._r, self._k = self._cs.n_rows, len(self._clfs)
         self._lo, self._hi = val.bounds(u_min, u_max, system.control_names)
-        self._H = val.weight(H, self._q)
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
         self._theta, self._param_names, self._param_shapes = rows.theta, rows.param_names, rows.param_shapes
         self._positive = sym.positive_checks(rows.positive_params, self._param_names)
+        self._cost = _cost_terms(H, F, cost_params, system, self._theta)
+        if self._cost.names:                 # the cost's own parameters come last
+            self._theta = ca.vertcat(self._theta, self._cost.symbols)
+            self._param_names = self._param_names + self._cost.names
+            self._param_shapes = self._param_shapes + ((),) * len(self._cost.names)
+        self._H = self._cost.H               # None when H depends on the state or the parameters
         self._nz = self._q + self._k
-        self._P = np.zeros((self._nz, self._nz))
-        self._P[: self._q, : self._q] = self._H
-        self._P[self._q:, self._q:] = np.diag(self._w) if self._k else np.zeros((0, 0))
+        self._P = None
+        if self._H is not None:
+            self._P = np.zeros((self._nz, self._nz))
+            self._P[: self._q, : self._q] = self._H
+            self._P[self._q:, self._q:] = np.diag(self._w) if self._k else np.zeros((0, 0))
         self._build_rows()
         self._build_checks()
         self._compiled = None
@@ -373,6 +427,14 @@ class SafetyFilter:
             [ca.densify(ca.reshape(A.T, -1, 1)), self._c_sx, ca.densify(self._cs.b), ca.densify(V)],
             ["x", "theta"], ["A", "c", "b", "V"],
         )
+        cost = self._cost
+        self._cost_fn = None
+        if cost.varies:                      # H and F at a state, for the reference solvers and the relaxation
+            H = ca.SX(ca.DM(self._H)) if cost.H_sx is None else cost.H_sx
+            F = ca.SX.zeros(self._q, 1) if cost.F_sx is None else cost.F_sx
+            self._cost_fn = ca.Function("safety_filter_cost", [self._cs.system.x, self._theta],
+                                        [ca.densify(ca.reshape(H, -1, 1)), ca.densify(F)], ["x", "theta"],
+                                        ["H", "F"])
 
     def _build_checks(self) -> None:
         """``(A, c, z, u_min, u_max) -> (margins, active, bounds, verified)``: the diagnostics of every solver.
@@ -433,24 +495,35 @@ class SafetyFilter:
             raise ValueError(MESSAGES["exact_size"].format(count=count, nz=self._nz, rows=G.shape[0],
                                                            limit=MAX_EXACT_CANDIDATES))
         z0 = ca.vertcat(u_ref, ca.SX.zeros(self._k, 1))
-        z, found, _ = exact_qp_sx(self._P, z0, G, h, exclusive, general=self._r + self._k)
+        cost, k = self._cost, self._k
+        P = self._P if cost.H_sx is None else ca.diagcat(cost.H_sx, ca.DM(np.diag(self._w)) if k else ca.DM(0, 0))
+        f = None if cost.F_sx is None else ca.vertcat(cost.F_sx, ca.SX.zeros(k, 1))
+        qp = exact_qp_sx(P, z0, G, h, exclusive, general=self._r + k, f=f)
+        z, found = qp.z, qp.found
         q = self._q
         u = ca.fmin(ca.fmax(z[:q], lo), hi)      # removes rounding (~1e-12) at active bounds, nothing else
         z = ca.vertcat(u, *[z[q + j] for j in range(self._k)])
         margins, active, at_bounds, verified = self._checks_fn(self._A_sx, self._c_sx, z, lo, hi)
         V = ca.vertcat(*[c.value for c in self._clfs]) if self._clfs else ca.SX(0, 1)
-        values = ca.vertcat(ca.reshape(self._A_sx, -1, 1), self._c_sx, self._cs.b, V, z)
+        terms = {} if cost.H_sx is None else {"H": ca.reshape(cost.H_sx, -1, 1)}
+        if cost.F_sx is not None:
+            terms.update(F=cost.F_sx, u_free=qp.z_free[:q])
+        values = ca.vertcat(ca.reshape(self._A_sx, -1, 1), self._c_sx, self._cs.b, V, z, *terms.values())
         finite = ca.logic_all(ca.fabs(values) < ca.inf)       # false for NaN (every comparison with NaN is)
         verified = ca.logic_all(verified)
         ok = ca.logic_and(ca.logic_and(finite, found > 0.5), verified)
+        if cost.H_sx is not None:                             # H(x, theta) passed the pivot test
+            terms["pd"] = qp.positive_definite
+            ok = ca.logic_and(ok, qp.positive_definite)
         parts = {"ok": ok, "finite": finite, "found": found, "verified": verified, "z": z, "margins": margins,
                  "active": active, "bounds": at_bounds, "b": self._cs.b, "V": V,
-                 "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx}
+                 "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx, **terms}
         self._slices, offset = {}, 0
         for name, part in parts.items():
             self._slices[name] = slice(offset, offset + part.numel())
             offset += part.numel()
         self._ok = self._slices["ok"].start
+        self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
         packed = ca.densify(ca.vertcat(*parts.values()))
         self._function = ca.Function(
             "safety_filter", [x, theta, u_ref, lo, hi], [ca.densify(u), ca.densify(ok), packed],
@@ -501,9 +574,14 @@ class SafetyFilter:
         return self._hi.copy()
 
     @property
-    def H(self) -> np.ndarray:
-        """Objective weight, shape (q, q)."""
-        return self._H.copy()
+    def H(self) -> np.ndarray | ca.SX:
+        """Objective weight: an array (q, q), or the SX expression (q, q) (symmetric part) of a state-dependent one."""
+        return self._cost.H_sx if self._H is None else self._H.copy()
+
+    @property
+    def F(self) -> ca.SX | None:
+        """Linear term of the cost, an SX expression of shape (q, 1) (None without one)."""
+        return self._cost.F_sx
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -544,6 +622,8 @@ class SafetyFilter:
         if self._solver == "exact":
             return self._function
         if self._solver == "casadi":
+            if self._cost.varies:
+                raise AttributeError(MESSAGES["conic_function_cost"])
             if self._conic_function is None:
                 self._conic_function = self._qp_conic.function(self._rows_fn, self._q, self._k, self._r)
             return self._conic_function
@@ -565,15 +645,15 @@ class SafetyFilter:
                 f"infeasible={self._mode!r}, u_min={self._lo.tolist()}, u_max={self._hi.tolist()})")
 
     # --- filtering ---------------------------------------------------------------------------
-    def filter(self, x, u_ref, params=None) -> tuple[np.ndarray, FilterResult]:
-        """The safe control closest to ``u_ref`` at state ``x``.
+    def filter(self, x, u_ref=None, params=None) -> tuple[np.ndarray, FilterResult]:
+        """The safe control closest to ``u_ref`` at state ``x`` (the minimiser of the cost, in general).
 
         Parameters
         ----------
         x : array_like, shape (n,)
             State (units of the system's states).
-        u_ref : array_like, shape (q,)
-            Reference (nominal) control.
+        u_ref : array_like, shape (q,), optional
+            Reference (nominal) control; required unless the filter has a linear term ``F`` (then 0 by default).
         params : mapping or array_like, shape (k,), optional
             Values of :attr:`param_names` (a mapping must name each one); an array is fastest.
 
@@ -585,13 +665,17 @@ class SafetyFilter:
 
         Raises
         ------
+        TypeError
+            ``u_ref`` is missing and the cost has no linear term.
         ShapeError, NonFiniteInputError, NameMismatchError
             Malformed ``x``, ``u_ref`` or ``params`` (the message names the argument).
         PenaltyError
             A run-time class-K penalty (or CLF rate) in ``params`` is not ``> 0``.
         NonFiniteInputError
-            A row evaluates to NaN or inf at this (finite) state; raised in every ``infeasible`` mode, the
-            message names the rows.
+            A row (or the cost's ``H`` or ``F``) evaluates to NaN or inf at this (finite) state; raised in every
+            ``infeasible`` mode, the message names the rows.
+        NotPositiveDefiniteError
+            A state-dependent ``H`` is not positive definite at this state (every ``infeasible`` mode).
         InfeasibleQPError
             ``infeasible="raise"`` and no control satisfies every row within the bounds.
         SolverError
@@ -599,15 +683,33 @@ class SafetyFilter:
         """
         t0 = time.perf_counter()
         x = val.vector(x, self._n, "x", self._cs.system.state_names)
-        u_ref = val.vector(u_ref, self._q, "u_ref", self._cs.system.control_names)
+        u_ref = val.vector(self._reference(u_ref, "u_ref"), self._q, "u_ref", self._cs.system.control_names)
         result = self._solve(x, u_ref, self._params(params), t0)
         return result.u.copy(), result
 
-    def __call__(self, x, u_ref, params=None) -> np.ndarray:
-        """Only the safe control of :meth:`filter`."""
+    def __call__(self, x, u_ref=None, params=None) -> np.ndarray:
+        """Only the safe control of :meth:`filter`.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            State.
+        u_ref : array_like, shape (q,), optional
+            Reference control (see :meth:`filter`).
+        params : mapping or array_like, optional
+            Values of :attr:`param_names`.
+        """
         return self.filter(x, u_ref, params)[0]
 
-    def filter_batch(self, X, U_ref, params=None) -> tuple[np.ndarray, FilterBatchResult]:
+    def _reference(self, u_ref, arg: str):
+        """``u_ref`` as given, or 0 when it is omitted and the cost has a linear term."""
+        if u_ref is not None:
+            return u_ref
+        if self._cost.F_sx is None:
+            raise TypeError(MESSAGES["u_ref_required"].format(arg=arg))
+        return np.zeros(self._q)
+
+    def filter_batch(self, X, U_ref=None, params=None) -> tuple[np.ndarray, FilterBatchResult]:
         """The safe controls of ``N`` states at once: row ``i`` is what :meth:`filter` gives at ``X[i]``.
 
         With ``solver="exact"`` the whole batch is one call of the compiled batched Function (C code built on the
@@ -619,8 +721,9 @@ class SafetyFilter:
         ----------
         X : array_like, shape (N, n)
             States, one per row.
-        U_ref : array_like, shape (N, q) or (q,)
-            Reference controls (one row for every state, or one for all).
+        U_ref : array_like, shape (N, q) or (q,), optional
+            Reference controls (one row for every state, or one for all); required unless the filter has a linear
+            term ``F`` (then 0 by default).
         params : mapping or array_like, optional
             Values of :attr:`param_names`: a mapping ``name -> number or (N,) array``, or an array of shape
             (N, k) or (k,) ordered like :attr:`param_names`.
@@ -661,7 +764,7 @@ class SafetyFilter:
         system = self._cs.system
         X = val.rows(X, self._n, "X", system.state_names)
         N = X.shape[0]
-        U_ref = val.rows(U_ref, self._q, "U_ref", system.control_names, batch=N)
+        U_ref = val.rows(self._reference(U_ref, "U_ref"), self._q, "U_ref", system.control_names, batch=N)
         theta = pack(params, self._param_names, "this filter", batch=N, shapes=self._param_shapes)
         valid = val.finite_rows(X, U_ref, theta)
         idx = np.nonzero(valid)[0]
@@ -671,6 +774,7 @@ class SafetyFilter:
         values, deltas = np.full((N, k), np.nan), np.full((N, k), np.nan)
         active, bounds = np.zeros((N, r), dtype=bool), np.zeros((N, q), dtype=np.int8)
         codes = np.full(N, int(Status.NONFINITE))
+        references = np.array(U_ref)
         slow, packed = idx, None
         if self._solver == "exact" and idx.size:
             sl, whole = self._slices, idx.size == N
@@ -684,6 +788,8 @@ class SafetyFilter:
             u[rows], deltas[rows] = z[:, :q], z[:, q:]
             active[rows], bounds[rows] = p[:, sl["active"]] > 0.5, p[:, sl["bounds"]]
             margins[rows], b[rows], values[rows], slack[rows] = p[:, sl["margins"]], p[:, sl["b"]], p[:, sl["V"]], 0.0
+            if self._free is not None:
+                references[rows] = p[:, self._free]
             codes[rows] = int(Status.OPTIMAL)
             slow, packed = idx[~fast], packed[~fast]
         for j, i in enumerate(slow):
@@ -691,13 +797,13 @@ class SafetyFilter:
                 res = self._solve(X[i], U_ref[i], theta[i], t0, None if packed is None else packed[j])
             except NonFiniteInputError:
                 continue                                      # rows NaN or inf at this state: flagged
-            except (InfeasibleQPError, SolverError) as exc:
+            except (InfeasibleQPError, SolverError, NotPositiveDefiniteError) as exc:
                 raise type(exc)(MESSAGES["batch_entry"].format(index=int(i), batch=N, error=exc)) from None
             u[i], active[i], bounds[i], margins[i], b[i], slack[i] = (res.u, res.active, res.active_bounds,
                                                                       res.margins, res.b, res.slack)
-            values[i], deltas[i], codes[i] = res.clf_values, res.clf_slack, int(res.status)
+            values[i], deltas[i], codes[i], references[i] = res.clf_values, res.clf_slack, int(res.status), res.u_ref
         result = FilterBatchResult(u, _STATUSES[codes], active, bounds, margins, b, slack, values, deltas,
-                                   np.array(U_ref), time.perf_counter() - t0)
+                                   references, time.perf_counter() - t0)
         return u.copy(), result
 
     def _params(self, params) -> np.ndarray:
@@ -719,22 +825,30 @@ class SafetyFilter:
                 z = p[sl["z"]]
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
                                     p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
-                                    p[sl["V"]], z[self._q:], u_ref, time.perf_counter() - t0)
-            A = p[sl["A"]].reshape(self._r + self._k, self._q)
+                                    p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
+                                    time.perf_counter() - t0)
+            A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]
+            H = p[sl["H"]].reshape(self._q, self._q) if "H" in sl else self._H
             if p[sl["finite"]][0] < 0.5:
-                self._raise_nonfinite(x, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
-            out = (p[sl["z"]], p[sl["found"]][0] > 0.5, A, p[sl["c"]], p[sl["b"]], p[sl["V"]])
+                self._raise_nonfinite(x, A, c, b, V, H, p[sl["F"]] if "F" in sl else None)
+            if "pd" in sl and p[sl["pd"]][0] < 0.5:
+                self._raise_not_pd(x, H)
+            u_free = u_ref if self._free is None else p[self._free]
+            out = _Posed(p[sl["z"]], p[sl["found"]][0] > 0.5, A, c, b, V, H, u_free)
         else:
-            rows = self._rows(x, theta)
-            z_ref = np.concatenate([u_ref, np.zeros(self._k)])
-            if (np.all(u_ref >= self._lo) and np.all(u_ref <= self._hi)
-                    and self._checks(rows[0], rows[1], z_ref)[3].all()):
-                out = (z_ref, True, *rows)               # u_ref holds every row: it is the optimum, exactly
+            A, c, b, V = self._rows(x, theta)
+            H, u_free = self._cost_at(x, theta, u_ref)
+            z_free = np.concatenate([u_free, np.zeros(self._k)])
+            if (np.all(u_free >= self._lo) and np.all(u_free <= self._hi)
+                    and self._checks(A, c, z_free)[3].all()):
+                z, feasible = z_free, True             # the cost's minimiser holds every row: it is the optimum
             elif self._solver == "casadi":
-                out = self._solve_casadi(x, u_ref, *rows)
+                z, feasible = self._solve_casadi(A, c, H, u_free)
             else:
-                out = self._solve_cvxpy(x, u_ref, *rows)
-        return self._result(x, u_ref, out, t0)
+                z, feasible = self._cvx.solve(A, c, H, u_free, lambda z: bool(self._checks(A, c, z)[3].all()),
+                                              np.array2string(x, precision=6))
+            out = _Posed(z, feasible, A, c, b, V, H, u_free)
+        return self._result(x, out, t0)
 
     def _packed_batch(self, X: np.ndarray, theta: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
         """The exact Function's packed output at each of ``M`` states, shape (M, packed size): one call."""
@@ -759,7 +873,7 @@ class SafetyFilter:
             warn_fallback(exc, purpose="the batched exact safety filter", fallback="the CasADi virtual machine")
             return "map"
 
-    # --- solvers: each returns (z (nz,), feasible, A (r+k, q), c (r+k,), b (r,), V (k,)) ---------
+    # --- solvers -----------------------------------------------------------------------------
     def _solve_exact(self, x, theta, u_ref) -> np.ndarray:
         """The packed output of the exact Function (layout in ``self._slices``)."""
         if self._compiled is not None:
@@ -777,8 +891,9 @@ class SafetyFilter:
             self._raise_nonfinite(x, A, c, b, V)
         return A, c, b, V
 
-    def _raise_nonfinite(self, x, A, c, b, V):
-        """Name the rows whose ``A``, ``c``, ``b`` (or CLF ``V``) are NaN or inf; else blame the solve."""
+    def _raise_nonfinite(self, x, A, c, b, V, H=None, F=None):
+        """Name the rows whose ``A``, ``c``, ``b`` (or CLF ``V``) are NaN or inf, else the cost's ``H`` or ``F``;
+        else blame the solve."""
         r = self._r
         bad = ~np.isfinite(A).all(axis=1) | ~np.isfinite(c)
         bad[:r] |= ~np.isfinite(b)
@@ -787,42 +902,65 @@ class SafetyFilter:
         where = np.array2string(x, precision=6)
         if names:
             raise NonFiniteInputError(MESSAGES["rows_nonfinite"].format(rows=names, x=where))
+        self._raise_cost_nonfinite(x, H, F)
         raise SolverError(MESSAGES["solver_failed"].format(solver=f"solver={self._solver!r}", x=where,
                                                            why=MESSAGES["result_nonfinite"]))
+
+    @staticmethod
+    def _raise_cost_nonfinite(x, H, F) -> None:
+        """Raise :class:`~hocbf.errors.NonFiniteInputError` naming ``H`` or ``F`` when either holds NaN or inf."""
+        terms = [name for name, v in (("H", H), ("F", F)) if v is not None and not np.isfinite(v).all()]
+        if terms:
+            raise NonFiniteInputError(MESSAGES["cost_nonfinite"].format(what=" and ".join(terms),
+                                                                        x=np.array2string(x, precision=6)))
+
+    def _raise_not_pd(self, x, H):
+        eig = float(np.linalg.eigvalsh(0.5 * (H + H.T))[0])
+        raise NotPositiveDefiniteError(MESSAGES["cost_not_pd"].format(x=np.array2string(x, precision=6), eig=eig,
+                                                                      tol=PIVOT_TOL))
+
+    def _cost_at(self, x, theta, u_ref) -> tuple[np.ndarray, np.ndarray]:
+        """``(H (q, q), u_free (q,))`` at one state: the weight, checked, and the cost's unconstrained minimiser.
+
+        ``1/2 (u - u_ref)^T H (u - u_ref) + F^T u`` equals ``1/2 (u - u_free)^T H (u - u_free)`` up to a constant,
+        ``u_free = u_ref - H^-1 F``, so the solvers and the relaxation are posed on ``u_free`` and ``H`` alone.
+        """
+        if self._cost_fn is None:
+            return self._H, u_ref
+        H, F = (np.asarray(v).ravel() for v in self._cost_fn(x, theta))
+        H = H.reshape(self._q, self._q)
+        self._raise_cost_nonfinite(x, H, F)
+        H = 0.5 * (H + H.T)
+        L = _cholesky(H)
+        if L is None:
+            self._raise_not_pd(x, H)
+        return H, u_ref - np.linalg.solve(L.T, np.linalg.solve(L, F))
 
     def _conics(self, relax: bool):
         """The conic solvers in turn, ``conic`` first, each built on first need (for the QP or its relaxation)."""
         for name in [self._conic_name] + [n for n in CONIC_SOLVERS if n != self._conic_name]:
             if (name, relax) not in self._conic_qps:
-                P = self._P
-                if relax:
-                    P = np.zeros((self._nz + self._r,) * 2)
-                    P[: self._nz, : self._nz] = self._P
-                    P[self._nz:, self._nz:] = self._relax_weight * np.eye(self._r)
-                self._conic_qps[name, relax] = _ConicQP(P, self._q, self._k, self._r, name, relax)
+                slacks = np.concatenate([self._w, np.full(self._r if relax else 0, self._relax_weight)])
+                self._conic_qps[name, relax] = _ConicQP(self._H, slacks, self._q, self._k, self._r, name, relax)
             yield self._conic_qps[name, relax]
 
-    def _solve_casadi(self, x, u_ref, A, c, b, V):
-        """The first conic solver whose answer passes the final check; infeasible when none does and one said so.
+    def _solve_casadi(self, A, c, H, u_free) -> tuple[np.ndarray, bool]:
+        """``(z, feasible)`` of the first conic solver whose answer passes the final check; infeasible when none
+        does and one said so.
 
         A solver that stops or misjudges (a far ``u_ref`` along a weak direction of ``H``) is followed by the
         next one, so the status does not hang on one solver's tolerances.
         """
         said_infeasible, z = False, None
         for qp in self._conics(relax=False):
-            z, ok = qp.solve(A, c, u_ref, self._lo, self._hi)
+            z, ok = qp.solve(A, c, u_free, self._lo, self._hi, None, H)
             if not ok:
                 said_infeasible = True
                 continue
             z = np.concatenate([np.clip(z[: self._q], self._lo, self._hi), z[self._q:]])
             if self._checks(A, c, z)[3].all():
-                return z, True, A, c, b, V
-        return z, not said_infeasible, A, c, b, V      # unverified: the final check raises on it
-
-    def _solve_cvxpy(self, x, u_ref, A, c, b, V):
-        z, ok = self._cvx.solve(A, c, u_ref, lambda z: bool(self._checks(A, c, z)[3].all()),
-                                np.array2string(x, precision=6))
-        return z, ok, A, c, b, V
+                return z, True
+        return z, not said_infeasible                  # unverified: the final check raises on it
 
     def _checks(self, A, c, z) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``margins (r,), active (r,) bool, bounds (q,) int8, verified (r + k,) bool`` of ``z`` (u clipped)."""
@@ -830,25 +968,27 @@ class SafetyFilter:
         return (np.asarray(m).ravel(), np.asarray(act).ravel() > 0.5, np.asarray(bnd).ravel().astype(np.int8),
                 np.asarray(ver).ravel() > 0.5)
 
-    def _relaxed(self, x, A, c, u_ref):
+    def _relaxed(self, x, posed: _Posed):
         """The elastic relaxation (always feasible, weights capped at :data:`MAX_RELAX_RATIO`): the conic solvers
         in turn, ``conic`` first, until one solves."""
+        A, c, H, u_free = posed.A, posed.c, posed.H, posed.u_free
         if self._solver == "cvxpy":
-            return self._cvx.solve_relaxed(A, c, u_ref, np.array2string(x, precision=6))
-        ratio = self._relax_weight * np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(self._H)[0]
+            return self._cvx.solve_relaxed(A, c, H, u_free, np.array2string(x, precision=6))
+        ratio = self._relax_weight * np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(H)[0]
         weight = self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)
         for qp in self._conics(relax=True):
-            z, ok = qp.solve(A, c, u_ref, self._lo, self._hi, weight)
+            z, ok = qp.solve(A, c, u_free, self._lo, self._hi, weight, H)
             if ok:
                 return z[: self._nz]
         raise SolverError(MESSAGES["solver_failed"].format(
             solver=f"the relaxation ({', '.join(CONIC_SOLVERS)})", x=np.array2string(x, precision=6),
             why=MESSAGES["relax_failed"].format(ratio=float(ratio.max()))))
 
-    def _raise_infeasible(self, x, A, c, u_ref):
+    def _raise_infeasible(self, x, posed: _Posed):
         """:class:`InfeasibleQPError` with the least-violation margins (or why they are unavailable)."""
+        A, c = posed.A, posed.c
         try:
-            z = self._relaxed(x, A, c, u_ref)
+            z = self._relaxed(x, posed)
         except SolverError as exc:
             text = f"unavailable ({exc})"
         else:
@@ -867,14 +1007,14 @@ class SafetyFilter:
             solver=f"solver={self._solver!r}", rows=[names[i] for i in bad], x=np.array2string(x, precision=6),
             viol=", ".join(f"{names[i]}={viol[i]:.3g}" for i in bad)))
 
-    def _result(self, x, u_ref, out, t0) -> FilterResult:
-        z, ok, A, c, b, V = out
+    def _result(self, x, posed: _Posed, t0) -> FilterResult:
+        z, A, c, b, V = posed.z, posed.A, posed.c, posed.b, posed.V
         q, r = self._q, self._r
         status = Status.OPTIMAL
-        if not ok:
+        if not posed.feasible:
             if self._mode == "raise":
-                self._raise_infeasible(x, A, c, u_ref)
-            z = self._relaxed(x, A, c, u_ref)
+                self._raise_infeasible(x, posed)
+            z = self._relaxed(x, posed)
             status = Status.RELAXED if self._mode == "relax" else Status.INFEASIBLE
         z = np.concatenate([np.clip(z[:q], self._lo, self._hi), z[q:]])
         margins, active, active_bounds, verified = self._checks(A, c, z)
@@ -882,11 +1022,99 @@ class SafetyFilter:
             self._raise_unverified(x, A, c, z, verified)
         slack = np.maximum(-margins, 0.0) if status != Status.OPTIMAL else np.zeros(r)
         u = z[:q]
-        return FilterResult(u, status, active, active_bounds, margins, b, slack, V, z[q:], u_ref,
+        return FilterResult(u, status, active, active_bounds, margins, b, slack, V, z[q:], posed.u_free,
                             time.perf_counter() - t0)
 
 
 # --- private helpers ---------------------------------------------------------------------------
+class _Posed(NamedTuple):
+    """The QP at one state as a solver met it, and its answer (``q`` controls, ``r`` hard and ``k`` relaxed rows)."""
+
+    z: np.ndarray           # (q + k,): the solver's answer
+    feasible: bool
+    A: np.ndarray           # (r + k, q)
+    c: np.ndarray           # (r + k,)
+    b: np.ndarray           # (r,)
+    V: np.ndarray           # (k,)
+    H: np.ndarray           # (q, q): the weight at this state
+    u_free: np.ndarray      # (q,): the cost's unconstrained minimiser, u_ref - H^-1 F
+
+
+class _Cost(NamedTuple):
+    """The filter's cost ``1/2 (u - u_ref)^T H (u - u_ref) + F^T u``."""
+
+    H: np.ndarray | None    # (q, q) constant weight; None when it depends on the state or the parameters
+    H_sx: ca.SX | None      # (q, q) symmetric part of a state-dependent weight
+    F_sx: ca.SX | None      # (q, 1) linear term; None without one
+    symbols: ca.SX          # (p, 1) the cost's own parameters (besides the rows')
+    names: tuple[str, ...]
+
+    @property
+    def varies(self) -> bool:
+        """True when the cost is not the constant ``1/2 |u - u_ref|_H^2``."""
+        return self.H_sx is not None or self.F_sx is not None
+
+
+def _cost_terms(H, F, cost_params, system, theta: ca.SX) -> _Cost:
+    """The cost's terms, checked: shapes, no controls, only known symbols; constants evaluated once."""
+    q = system.n_controls
+    own, names = sym.as_symbols(cost_params, "cost_params")
+    known = {theta[i].name(): theta[i] for i in range(theta.numel())}
+    new = []
+    for i, name in enumerate(names):
+        if name in known and not ca.is_equal(known[name], own[i]):
+            raise NameMismatchError(MESSAGES["cost_param_twice"].format(name=name))
+        if name not in known:
+            new.append(i)
+    allowed = system.state_names + tuple(known) + names
+    terms = {}
+    for name, value in (("H", H), ("F", F)):
+        if isinstance(value, ca.MX):
+            raise TypeError(sym.MESSAGES["mx"].format(what=name))
+        if isinstance(value, ca.SX) and ca.symvar(value):
+            sym.check_no_controls(value, system.control_names, name)
+            sym.check_depends_only_on(value, allowed, name, MESSAGES["cost_symbols"])
+            terms[name] = _cost_shape(value, name, q)
+        elif value is None or name == "H":
+            terms[name] = _constant(value) if isinstance(value, ca.SX) else value
+        else:                                                 # a constant linear term
+            constant = np.array(ca.evalf(value)) if isinstance(value, ca.SX) else np.asarray(value, dtype=float)
+            val.finite(constant.ravel(), "F")
+            terms[name] = _cost_shape(ca.SX(ca.DM(constant)), name, q)
+    H_sx = terms["H"] if isinstance(terms["H"], ca.SX) else None
+    return _Cost(None if H_sx is not None else val.weight(terms["H"], q), H_sx, terms["F"],
+                 ca.vertcat(*[own[i] for i in new]) if new else ca.SX(0, 1), tuple(names[i] for i in new))
+
+
+def _constant(expr: ca.SX) -> np.ndarray:
+    """The value of an SX expression free of symbols; a column or a row flat (a diagonal weight)."""
+    value = np.array(ca.evalf(expr))
+    return value.ravel() if min(value.shape) == 1 else value
+
+
+def _cost_shape(expr: ca.SX, name: str, q: int) -> ca.SX:
+    """``H`` as (q, q) (a (q,) expression is a diagonal; the symmetric part is kept) or ``F`` as (q, 1)."""
+    if name == "F":
+        if expr.numel() != q or not (expr.is_column() or expr.is_row()):
+            raise ShapeError(MESSAGES["cost_shape"].format(name="F", expected=f"({q},)", shape=expr.shape))
+        return ca.reshape(expr, q, 1)
+    if expr.shape != (q, q) and expr.numel() == q and (expr.is_column() or expr.is_row()):
+        expr = ca.diag(ca.reshape(expr, q, 1))
+    if expr.shape != (q, q):
+        raise ShapeError(MESSAGES["cost_shape"].format(name="H", expected=f"({q}, {q}) or ({q},)", shape=expr.shape))
+    return 0.5 * (expr + expr.T)
+
+
+def _cholesky(H: np.ndarray) -> np.ndarray | None:
+    """Lower Cholesky factor of a symmetric ``H``, or None when a pivot fails the test of the exact solver's graph
+    (each pivot above :data:`~hocbf.qp._enumerate.PIVOT_TOL` of its diagonal entry)."""
+    try:
+        L = np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return None
+    return L if np.all(np.diag(L) ** 2 > PIVOT_TOL * np.abs(np.diag(H))) else None
+
+
 def _as_rows(constraints, clf) -> ConstraintSet:
     """Every row of the filter, in the order given (``constraints``, then ``clf``), as one ConstraintSet."""
     if isinstance(constraints, ConstraintSet):
@@ -976,16 +1204,18 @@ class _ConicQP:
     solver's absolute tolerances, which then act in units of ``z``, like the final check. The bounds of ``u``
     stay simple bounds when ``L`` is diagonal and become rows (unit over ``z``) otherwise. A zero row with
     ``c < 0`` is infeasible before any solve.
+
+    A constant ``H`` is factorised once; a state-dependent one (``H=None`` here) at every solve, its whitening an
+    input of the scaled rows, the bounds always rows.
     """
 
-    def __init__(self, P: np.ndarray, q: int, k: int, r: int, solver: str, relax: bool):
+    def __init__(self, H: np.ndarray | None, slacks: np.ndarray, q: int, k: int, r: int, solver: str, relax: bool):
         self._q, self._k, self._r, self._relax = q, k, r, relax
-        nz = P.shape[0]
-        self._h = float(np.mean(np.diag(P)[:q]))
-        L = np.linalg.cholesky(P[:q, :q] / self._h)
-        self._Lt, self._Tu = L.T, np.linalg.inv(L).T                 # w_u = L^T u, u = Tu w_u
-        self._diagonal = bool(np.all(self._Tu == np.diag(np.diag(self._Tu))))
-        self._d = np.sqrt(self._h / np.diag(P)[q:])                  # slack = d * w_slack
+        nz = q + slacks.size
+        self._slacks, self._variable = slacks, H is None
+        if H is not None:
+            self._whiten(H)
+        self._diagonal = not self._variable and bool(np.all(self._Tu == np.diag(np.diag(self._Tu))))
         self._P, self._nz = ca.DM.eye(nz), nz
         fixed = np.zeros((r + k, nz - q))                   # slack columns: CLF deltas, then relaxation slacks
         for j in range(k):
@@ -995,12 +1225,13 @@ class _ConicQP:
         self._fixed = fixed
         m = r + k + (0 if self._diagonal else q)
         A, c, d = ca.SX.sym("A", r + k, q), ca.SX.sym("c", r + k), ca.SX.sym("d", nz - q)
+        Tu = ca.SX.sym("Tu", q, q) if self._variable else ca.DM(self._Tu)
         a, c_unit = unit_rows(ca.horzcat(A, ca.DM(fixed)), c)       # unit rows over z: residuals in z units
-        a = ca.horzcat(ca.mtimes(a[:, :q], ca.DM(self._Tu)), ca.mtimes(a[:, q:], ca.diag(d)))   # ... over w
+        a = ca.horzcat(ca.mtimes(a[:, :q], Tu), ca.mtimes(a[:, q:], ca.diag(d)))   # ... over w
         if not self._diagonal:                                      # u = Tu w_u within the bounds: q rows
-            a = ca.vertcat(a, ca.horzcat(ca.DM(self._Tu), ca.DM.zeros(q, nz - q)))
-        self._scaled_rows = ca.Function("safety_filter_qp_rows", [A, c, d], [a, -c_unit], ["A", "c", "d"],
-                                        ["a", "lba"])
+            a = ca.vertcat(a, ca.horzcat(Tu, ca.DM.zeros(q, nz - q)))
+        ins, names = ([A, c, d, Tu], ["A", "c", "d", "Tu"]) if self._variable else ([A, c, d], ["A", "c", "d"])
+        self._scaled_rows = ca.Function("safety_filter_qp_rows", ins, [a, -c_unit], names, ["a", "lba"])
         opts = {"error_on_fail": False}
         if solver == "daqp":
             opts["daqp"] = {"primal_tol": 1e-10}            # units of z (rows are unit); default 1e-6
@@ -1016,6 +1247,13 @@ class _ConicQP:
         self._lba, self._uba = np.full(m, -np.inf), np.full(m, np.inf)
         self._g = np.zeros(nz)
 
+    def _whiten(self, H: np.ndarray) -> None:
+        """``H / h = L L^T`` (``h`` the mean of ``diag H``): ``w_u = L^T u``, ``u = Tu w_u``; slack scales ``d``."""
+        self._h = float(np.mean(np.diag(H)))
+        L = np.linalg.cholesky(H / self._h)
+        self._Lt, self._Tu = L.T, np.linalg.inv(L).T
+        self._d = np.sqrt(self._h / self._slacks)                   # slack = d * w_slack
+
     def _bounds(self, lo, hi):
         """Bounds of ``u`` over ``w``: simple bounds (diagonal ``Tu``) or the last ``q`` rows (returned as such)."""
         if self._diagonal:
@@ -1023,17 +1261,21 @@ class _ConicQP:
             return lo / scale, hi / scale, None
         return np.full(self._q, -np.inf), np.full(self._q, np.inf), (lo, hi)
 
-    def solve(self, A, c, u_ref, lo, hi, slack_weight=None) -> tuple[np.ndarray, bool]:
+    def solve(self, A, c, u_ref, lo, hi, slack_weight=None, H=None) -> tuple[np.ndarray, bool]:
         """``(z, feasible)`` for rows ``A u + c (+ delta) >= 0``, the objective's ``u_ref`` and the bounds.
 
         ``slack_weight`` (r,), relaxation only: per-row weights replacing ``relax_weight`` for this solve.
+        ``H`` (q, q): the weight at this state, used when it is state-dependent (ignored for a constant one).
         """
         q, rk = self._q, self._r + self._k
+        if self._variable:
+            self._whiten(H)
         d = self._d
         if slack_weight is not None:
             d = d.copy()
             d[self._k:] = np.sqrt(self._h / slack_weight)
-        a, lba = (np.asarray(v) for v in self._scaled_rows(A, c, d))
+        scaled = self._scaled_rows(A, c, d, self._Tu) if self._variable else self._scaled_rows(A, c, d)
+        a, lba = (np.asarray(v) for v in scaled)
         self._lba[:rk] = lba.ravel()
         if np.any(self._lba[:rk][~a[:rk].any(axis=1)] > 0):   # 0 u >= -c with c < 0: the solvers skip such rows
             return np.zeros(self._nz), False
@@ -1145,6 +1387,9 @@ class _CvxpyQP:
     after it runs and accepted only when it is optimal and passes the caller's check; the QP is infeasible when
     no attempt is and one of them (or, when a huge ``u_ref`` defeats every attempt, a solve with ``u_ref = 0``,
     on which feasibility does not depend) says so; otherwise :class:`~hocbf.errors.SolverError`.
+
+    A state-dependent ``H`` (``H=None`` here) is factorised at every solve; ``T`` is then a parameter of the
+    bounds' rows.
     """
 
     def __init__(self, H, w, q, r, lo, hi, relax_weight):
@@ -1152,8 +1397,9 @@ class _CvxpyQP:
 
         self._cp, self._q, self._r, self._k = cp, q, r, len(w)
         k = self._k
-        L = np.linalg.cholesky(H)
-        self._Lt, self._T = L.T, np.linalg.inv(L).T           # y = L^T u, u = T y
+        self._Tp = cp.Parameter((q, q), name="T") if H is None else None
+        if H is not None:
+            self._whiten(H)
         self._sw, self._relax_weight = np.sqrt(w), relax_weight
         self._A = cp.Parameter((r + k, q), name="A")       # rows of A T, normalised
         self._c = cp.Parameter(r + k, name="c")
@@ -1180,17 +1426,28 @@ class _CvxpyQP:
             cons.append(self._A[r:] @ y + self._c[r:] + cp.multiply(self._dcoef, e) >= 0)
         lo, hi = self._bounds
         for j in range(q):
-            u_j = self._T[j, j] * y[j] if np.count_nonzero(self._T[j]) == 1 else self._T[j] @ y
+            if self._Tp is not None:
+                u_j = self._Tp[j, :] @ y
+            else:
+                u_j = self._T[j, j] * y[j] if np.count_nonzero(self._T[j]) == 1 else self._T[j] @ y
             if np.isfinite(lo[j]):
                 cons.append(u_j >= lo[j])
             if np.isfinite(hi[j]):
                 cons.append(u_j <= hi[j])
         return cp.Problem(cp.Minimize(cost), cons), y, e
 
-    def _run(self, built, A, c, u_ref, verify, where: str):
+    def _whiten(self, H) -> None:
+        L = np.linalg.cholesky(H)
+        self._Lt, self._T = L.T, np.linalg.inv(L).T           # y = L^T u, u = T y
+        if self._Tp is not None:
+            self._Tp.value = self._T
+
+    def _run(self, built, A, c, H, u_ref, verify, where: str):
         """``z``, or None when infeasible (only with ``verify``: the relaxation is always feasible)."""
         problem, y, e = built
         r = self._r
+        if self._Tp is not None:
+            self._whiten(H)
         As = A @ self._T
         norms = np.linalg.norm(As, axis=1)
         if self._k:
@@ -1238,15 +1495,16 @@ class _CvxpyQP:
             self._g.value = g
         return problem.status in ("infeasible", "infeasible_inaccurate")
 
-    def solve(self, A, c, u_ref, verify, where: str) -> tuple[np.ndarray, bool]:
-        """``(z, feasible)``; ``verify(z)`` is the final check an optimal answer must pass."""
-        z = self._run(self._problem, A, c, u_ref, verify, where)
+    def solve(self, A, c, H, u_ref, verify, where: str) -> tuple[np.ndarray, bool]:
+        """``(z, feasible)``; ``verify(z)`` is the final check an optimal answer must pass; ``H`` the weight at this
+        state (used when it is state-dependent)."""
+        z = self._run(self._problem, A, c, H, u_ref, verify, where)
         if z is None:
             return np.zeros(self._q + self._k), False
         return z, True
 
-    def solve_relaxed(self, A, c, u_ref, where: str) -> np.ndarray:
+    def solve_relaxed(self, A, c, H, u_ref, where: str) -> np.ndarray:
         """The relaxation, weights capped at :data:`MAX_RELAX_RATIO` (see ``SafetyFilter``'s ``relax_weight``)."""
         if self._relaxed is None:
             self._relaxed = self._build(relax=True)
-        return self._run(self._relaxed, A, c, u_ref, None, where)
+        return self._run(self._relaxed, A, c, H, u_ref, None, where)

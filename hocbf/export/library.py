@@ -80,6 +80,11 @@ MESSAGES = {
         "the packed output of SafetyFilter.function has no readable layout ({detail}); hocbf.export and "
         "hocbf.filter are out of step"
     ),
+    "cost": (
+        "export_c writes the default cost 1/2 (u - u_ref)^T H (u - u_ref) with a constant H (its relaxation and its "
+        "statuses are written for it); this filter's cost has {what}: export a filter with the default cost, or "
+        "generate the exact QP alone with SafetyFilter.function.generate() (no statuses, no relaxation)"
+    ),
     "relax_size": (
         "the exported relaxation of infeasible QPs would solve {count} candidates (2^{rows} sets of violated "
         "rows times the bound sides of {q} controls); the limit is {limit}: export a filter built with "
@@ -164,8 +169,9 @@ def export_c(safety_filter: SafetyFilter, directory: str | os.PathLike | None = 
     TypeError
         If ``safety_filter`` is not a :class:`~hocbf.SafetyFilter`.
     ValueError
-        If the solver is not ``"exact"``, the prefix is not a valid one, ``directory`` is a file, or the
-        relaxation would solve more than :data:`MAX_RELAX_CANDIDATES` candidates.
+        If the solver is not ``"exact"``, the cost is not the default ``1/2 (u - u_ref)^T H (u - u_ref)`` with a
+        constant ``H``, the prefix is not a valid one, ``directory`` is a file, or the relaxation would solve more
+        than :data:`MAX_RELAX_CANDIDATES` candidates.
     ExportError
         If the filter's Function does not have the documented form, or a file cannot be written.
 
@@ -180,6 +186,10 @@ def export_c(safety_filter: SafetyFilter, directory: str | os.PathLike | None = 
         raise TypeError(MESSAGES["filter"].format(got=type(safety_filter).__name__))
     if safety_filter.solver != "exact":
         raise ValueError(MESSAGES["solver"].format(got=safety_filter.solver))
+    terms = [what for what, present in (("a state-dependent H(x, theta)", not isinstance(safety_filter.H, np.ndarray)),
+                                        ("a linear term F", safety_filter.F is not None)) if present]
+    if terms:
+        raise ValueError(MESSAGES["cost"].format(what=" and ".join(terms)))
     if not isinstance(prefix, str) or not _PREFIX.fullmatch(prefix) or prefix.startswith("casadi"):
         raise ValueError(MESSAGES["prefix"].format(got=prefix))
     target = None if directory is None else Path(directory)

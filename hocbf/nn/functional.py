@@ -1,4 +1,5 @@
-"""Stateless BarrierNet QP: ``u* = argmin 1/2 (u - u_ref)^T H (u - u_ref)  s.t.  A u + c >= 0, u_min <= u <= u_max``.
+"""Stateless BarrierNet QP: ``u* = argmin 1/2 (u - u_ref)^T H (u - u_ref) + F^T u  s.t.  A u + c >= 0,
+u_min <= u <= u_max`` (``F = 0`` unless given: then ``u_ref`` may be omitted and the cost is ``1/2 u^T H u + F^T u``).
 
 The bounds speak the vocabulary of :class:`hocbf.SafetyFilter` (``u_min``, ``u_max``; ``lo`` and ``hi`` are
 deprecated aliases) and are checked by :mod:`hocbf._validation`, like every other front end's.
@@ -24,6 +25,11 @@ MESSAGES = {
     "A_shape": "A must have shape (r, {q}) or (B, r, {q}) to match u_ref, got {shape}",
     "c_shape": "c must have shape ({r},) or (B, {r}) to match A, got {shape}",
     "H_shape": "H must have shape ({q}, {q}) or (B, {q}, {q}), got {shape}",
+    "F_shape": "F must have shape ({q},) or (B, {q}), got {shape}",
+    "u_ref_required": (
+        "u_ref is required: the cost is 1/2 (u - u_ref)^T H (u - u_ref) without a linear term; pass u_ref, or a "
+        "linear term F (then the cost says it all and u_ref defaults to 0)"
+    ),
     "alias": "{old} is deprecated: pass {new} (the same bound, the name SafetyFilter uses)",
     "alias_both": "pass {new} or its deprecated alias {old}, not both",
     "rows_nonfinite": (
@@ -60,17 +66,18 @@ class BarrierOutput(NamedTuple):
     slack: torch.Tensor
 
 
-def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, method: str = "auto", infeasible: str = "relax",
-               relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None, lo=None, hi=None) -> BarrierOutput:
+def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, F=None, method: str = "auto",
+               infeasible: str = "relax", relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None, lo=None,
+               hi=None) -> BarrierOutput:
     """Project a reference control onto the safe set of CBF rows ``A u + c >= 0`` (paper eq. 9-10).
 
-    Solves ``min 1/2 u^T H u + F^T u`` with ``F = -H u_ref``, ``G = -A``, ``h = c`` via
-    :func:`hocbf.qp.solve_qp`, with its implicit KKT gradient.
+    Solves ``min 1/2 u^T H u + (F - H u_ref)^T u`` with ``G = -A``, ``h = c`` via :func:`hocbf.qp.solve_qp`, with
+    its implicit KKT gradient (with respect to ``H`` and ``F`` too).
 
     Parameters
     ----------
-    u_ref : torch.Tensor, shape (B, q)
-        Reference control (e.g. the network's head).
+    u_ref : torch.Tensor or None, shape (B, q)
+        Reference control (e.g. the network's head); None (0) when ``F`` is given.
     A : torch.Tensor, shape (B, r, q)
         Row coefficients ``L_g L_f^{m-1} b`` (or broadcast, shape (r, q)).
     c : torch.Tensor, shape (B, r)
@@ -79,6 +86,8 @@ def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, method: str = "au
         Positive definite weight; identity by default.
     u_min, u_max : torch.Tensor, optional, shape (q,) or (B, q)
         Control bounds (units of the controls; ``-inf`` / ``+inf`` entries leave a side open).
+    F : torch.Tensor, optional, shape (q,) or (B, q)
+        Linear term of the cost (e.g. ``-H u_nominal`` of a state-dependent nominal).
     method, infeasible, relax_weight, solve_dtype
         As in :func:`hocbf.qp.solve_qp`; here ``infeasible`` defaults to ``"relax"`` (training must not stop).
     lo, hi : torch.Tensor, optional
@@ -91,10 +100,14 @@ def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, method: str = "au
     Raises
     ------
     ShapeError
-        ``u_ref``, ``A``, ``c``, ``H`` or a bound has the wrong shape.
+        ``u_ref``, ``A``, ``c``, ``H``, ``F`` or a bound has the wrong shape.
+    ValueError
+        ``u_ref`` and ``F`` are both missing.
     NonFiniteInputError
-        ``u_ref``, ``A`` or ``c`` holds NaN or inf (the message names the argument and the instances), or a bound
-        holds NaN.
+        ``u_ref``, ``A``, ``c`` or ``F`` holds NaN or inf (the message names the argument and the instances), or a
+        bound holds NaN.
+    NotPositiveDefiniteError
+        ``H`` is not positive definite (the message names the instances).
     ValueError
         ``u_min > u_max`` for some control.
 
@@ -106,6 +119,11 @@ def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, method: str = "au
     tensor([[0.5000, 0.5000]])
     """
     u_min, u_max = _deprecated_bounds(u_min, u_max, lo, hi)
+    if u_ref is None:
+        if F is None:
+            raise ValueError(MESSAGES["u_ref_required"])
+        F = F if isinstance(F, torch.Tensor) else torch.as_tensor(F, dtype=torch.get_default_dtype())
+        u_ref = torch.zeros_like(F)
     if not isinstance(u_ref, torch.Tensor) or u_ref.dim() not in (1, 2):
         raise ShapeError(MESSAGES["u_ref"].format(got=getattr(u_ref, "shape", type(u_ref))))
     q = u_ref.shape[-1]
@@ -116,11 +134,12 @@ def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, method: str = "au
     r = A.shape[-2]
     if c.shape[-1:] != (r,):
         raise ShapeError(MESSAGES["c_shape"].format(r=r, shape=tuple(c.shape)))
-    H = _weight(H, q, u_ref)
-    _check_finite({"u_ref": (u_ref.reshape(-1, q), ()), "A": (A.reshape(-1, r, q), ()), "c": (c.reshape(-1, r), ())})
+    H, F = _weight(H, q, u_ref), _linear(F, q, u_ref)
+    _check_finite({"u_ref": (u_ref.reshape(-1, q), ()), "A": (A.reshape(-1, r, q), ()), "c": (c.reshape(-1, r), ()),
+                   **({} if F is None else {"F": (F.reshape(-1, q), ())})})
     u_min, u_max = _checked_bounds(u_min, u_max, tuple(f"u{j}" for j in range(q)))
-    return _solve(u_ref, A, c, H, u_min, u_max, method=method, infeasible=infeasible, relax_weight=relax_weight,
-                   solve_dtype=solve_dtype)
+    return _solve(u_ref, A, c, H, F, u_min, u_max, method=method, infeasible=infeasible, relax_weight=relax_weight,
+                  solve_dtype=solve_dtype)
 
 
 def _deprecated_bounds(u_min, u_max, lo, hi, stacklevel: int = 3):
@@ -145,6 +164,16 @@ def _weight(H, q: int, like: torch.Tensor) -> torch.Tensor | None:
     if H.dim() not in (2, 3) or H.shape[-2:] != (q, q):
         raise ShapeError(MESSAGES["H_shape"].format(q=q, shape=tuple(H.shape)))
     return H
+
+
+def _linear(F, q: int, like: torch.Tensor) -> torch.Tensor | None:
+    """``F`` as a tensor like ``like`` (shape (q,) or (B, q); None stays None: no linear term)."""
+    if F is None:
+        return None
+    F = torch.as_tensor(F, dtype=like.dtype, device=like.device)
+    if F.dim() not in (1, 2) or F.shape[-1] != q:
+        raise ShapeError(MESSAGES["F_shape"].format(q=q, shape=tuple(F.shape)))
+    return F
 
 
 def _numpy(t) -> np.ndarray:
@@ -188,9 +217,11 @@ def _check_finite(inputs: Mapping[str, tuple[torch.Tensor, Sequence[str]]],
     raise NonFiniteInputError(MESSAGES["rows_nonfinite"].format(where=np.nonzero(bad)[0][:10].tolist()))
 
 
-def _solve(u_ref, A, c, H, u_min, u_max, **options) -> BarrierOutput:
+def _solve(u_ref, A, c, H, F, u_min, u_max, **options) -> BarrierOutput:
     """The QP on validated tensors: :func:`hocbf.qp.solve_qp` with ``G = -A``, ``h = c``, and the margins."""
-    F = -u_ref if H is None else -(H @ u_ref.unsqueeze(-1)).squeeze(-1)
-    res = solve_qp(H, F, -A, c, lo=u_min, hi=u_max, **options)
+    linear = -u_ref if H is None else -(H @ u_ref.unsqueeze(-1)).squeeze(-1)
+    if F is not None:
+        linear = linear + F
+    res = solve_qp(H, linear, -A, c, lo=u_min, hi=u_max, **options)
     margins = (A @ res.u.unsqueeze(-1)).squeeze(-1) + c
     return BarrierOutput(res.u, res.status, res.active, res.multipliers, margins, res.slack)

@@ -10,13 +10,22 @@ import torch
 from hocbf import _validation as val
 from hocbf._params import pack
 from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
-from hocbf.nn.functional import BarrierOutput, _check_finite, _checked_bounds, _deprecated_bounds, _solve, _weight
+from hocbf.nn.functional import (
+    BarrierOutput,
+    _check_finite,
+    _checked_bounds,
+    _deprecated_bounds,
+    _linear,
+    _solve,
+    _weight,
+)
 from hocbf.qp import INFEASIBLE_MODES, METHODS
 
 __all__ = ["BarrierLayer", "RowEvaluator", "MESSAGES"]
 
 RowEvaluator = Callable[[torch.Tensor, torch.Tensor], Mapping[str, torch.Tensor]]
-"""``evaluator(x (B, n), theta (B, k)) -> {"A": (B, r, q), "c": (B, r), ...}`` with rows ``A u + c >= 0``."""
+"""``evaluator(x (B, n), theta (B, k)) -> {"A": (B, r, q), "c": (B, r), ...}`` with rows ``A u + c >= 0``; it may
+also return the cost's terms at each state, ``"H"`` (B, q, q) and ``"F"`` (B, q)."""
 
 MESSAGES = {
     "sizes": "n_controls must be >= 1 and n_rows >= 0, got {q}, {r}",
@@ -42,6 +51,11 @@ MESSAGES = {
     "batch": "x has batch {x} but u_ref has batch {u}",
     "own_rows": "this layer evaluates its own rows; do not pass rows=",
     "rows_shape": "rows A must have shape (B, {r}, {q}), got {got}",
+    "cost_shape": "the evaluator returned {name} of shape {got}; expected {expected}",
+    "u_ref_required": (
+        "u_ref is required: this layer's cost has no linear term F; pass u_ref, or build the layer with F (then the "
+        "cost says it all and u_ref defaults to 0)"
+    ),
 }
 
 
@@ -61,11 +75,13 @@ class BarrierLayer(torch.nn.Module):
 
     For each instance the layer evaluates the HOCBF rows ``A(x, theta) u + c(x, theta) >= 0`` with
     ``evaluator`` (where ``theta`` stacks the penalties ``p_i`` and the other parameters in the order of
-    ``param_names``), then solves ``min 1/2 (u - u_ref)^T H (u - u_ref)`` subject to the rows and optional
+    ``param_names``), then solves ``min 1/2 (u - u_ref)^T H (u - u_ref) + F^T u`` subject to the rows and optional
     bounds ``u_min <= u <= u_max`` with :func:`hocbf.nn.barrier_qp` (exact for up to three controls), and
-    differentiates through the QP's KKT system with respect to ``x``, ``u_ref``, the penalties, the parameters
-    and ``H``. Parameters are passed by name (or as an array ordered like their names), as to
-    :class:`hocbf.SafetyFilter`; a NaN or inf input is refused with a message that names the argument.
+    differentiates through the QP's KKT system with respect to ``x``, ``u_ref``, the penalties, the parameters,
+    ``H`` and ``F``. The cost may depend on the state (``H(x, theta)``, ``F(x, theta)``: returned by the
+    evaluator, see :meth:`from_constraints`); with a linear term ``u_ref`` may be omitted. Parameters are passed
+    by name (or as an array ordered like their names), as to :class:`hocbf.SafetyFilter`; a NaN or inf input is
+    refused with a message that names the argument.
 
     Parameters
     ----------
@@ -202,7 +218,8 @@ class BarrierLayer(torch.nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @classmethod
-    def from_constraints(cls, constraints, penalty_names: Sequence[str] | None = None, **kwargs) -> BarrierLayer:
+    def from_constraints(cls, constraints, penalty_names: Sequence[str] | None = None, *, H=None, F=None,
+                         cost_params=None, **kwargs) -> BarrierLayer:
         """Build the layer from a :class:`hocbf.ConstraintSet` (or any object with its interface).
 
         Parameters
@@ -212,6 +229,17 @@ class BarrierLayer(torch.nn.Module):
             ``system.control_names``, when it has them, name the controls in messages.
         penalty_names : sequence of str, optional
             Parameters passed as ``penalties``; by default the symbolic penalties of the set's HOCBFs.
+        H : array_like or casadi.SX, optional
+            The weight, as for :class:`hocbf.SafetyFilter`: a constant, or a CasADi SX expression ``H(x, theta)``
+            of the states and parameters (then evaluated with the rows at every call, differentiably; only its
+            symmetric part is used, and a value that is not positive definite raises
+            :class:`~hocbf.errors.NotPositiveDefiniteError` naming the instances).
+        F : array_like or casadi.SX, shape (q,), optional
+            Linear term ``F(x, theta)`` of the cost (a constant or an SX expression); with it ``u_ref`` may be
+            omitted.
+        cost_params : casadi.SX or sequence of casadi.SX, optional
+            Scalar symbols of ``H`` and ``F`` besides the states and the set's parameters; appended to
+            :attr:`param_names` (passed in ``params`` by name).
         **kwargs
             Other keywords of :class:`BarrierLayer`.
 
@@ -222,9 +250,21 @@ class BarrierLayer(torch.nn.Module):
         if penalty_names is None:
             penalty_names = _symbolic_penalty_names(constraints)
         kwargs.setdefault("control_names", getattr(getattr(constraints, "system", None), "control_names", None))
-        return cls(constraints.n_controls, constraints.n_rows, constraints.evaluator("torch"),
-                   param_names=constraints.param_names, penalty_names=penalty_names,
-                   param_shapes=getattr(constraints, "param_shapes", None), n_states=constraints.n_states, **kwargs)
+        evaluator, names = constraints.evaluator("torch"), tuple(constraints.param_names)
+        shapes = getattr(constraints, "param_shapes", None)
+        if F is None and cost_params is None and not _is_expression(H):
+            return cls(constraints.n_controls, constraints.n_rows, evaluator, param_names=names,
+                       penalty_names=penalty_names, param_shapes=shapes, n_states=constraints.n_states, H=H,
+                       **kwargs)
+        from hocbf.filter import _cost_terms
+
+        cost = _cost_terms(H, F, cost_params, constraints.system, constraints.theta)
+        if cost.varies:
+            evaluator = _RowsAndCost(evaluator, _cost_evaluator(constraints, cost), constraints.theta.numel())
+        shapes = None if shapes is None else tuple(shapes) + ((),) * len(cost.names)
+        return cls(constraints.n_controls, constraints.n_rows, evaluator, param_names=names + cost.names,
+                   penalty_names=penalty_names, param_shapes=shapes, n_states=constraints.n_states, H=cost.H,
+                   **kwargs)
 
     def _theta(self, B: int, penalties, params, like: torch.Tensor) -> tuple[torch.Tensor, dict]:
         """``theta`` (B, k) ordered like :attr:`param_names`, and the packed inputs by argument name."""
@@ -249,9 +289,10 @@ class BarrierLayer(torch.nn.Module):
             raise ValueError(MESSAGES["no_params"])
         return theta, inputs
 
-    def _evaluate(self, x, penalties, params, **inputs) -> tuple[torch.Tensor, torch.Tensor]:
-        """The rows ``A`` (B, r, q), ``c`` (B, r) at ``x``, after checking that ``x``, the parameters and ``inputs``
-        (argument name -> (tensor (B, ...), column names)) are finite and that the rows are too."""
+    def _evaluate(self, x, penalties, params, **inputs) -> tuple[torch.Tensor, torch.Tensor, dict]:
+        """The rows ``A`` (B, r, q), ``c`` (B, r) at ``x`` and the cost's terms the evaluator returns (``"H"``,
+        ``"F"``), after checking that ``x``, the parameters and ``inputs`` (argument name -> (tensor (B, ...), column
+        names)) are finite and that the rows and the cost's terms are too."""
         if self.evaluator is None:
             raise ValueError(MESSAGES["no_evaluator"])
         if not isinstance(x, torch.Tensor) or x.dim() != 2:
@@ -267,7 +308,14 @@ class BarrierLayer(torch.nn.Module):
             raise ShapeError(MESSAGES["evaluated"].format(A=tuple(A.shape), c=tuple(c.shape), B=B, r=self.n_rows,
                                                           q=self.n_controls))
         _check_finite({}, (A, c))
-        return A, c
+        q = self.n_controls
+        cost = {name: out[name] for name in ("H", "F") if name in out}
+        for name, shape in (("H", (B, q, q)), ("F", (B, q))):
+            if name in cost and tuple(cost[name].shape) != shape:
+                raise ShapeError(MESSAGES["cost_shape"].format(name=name, got=tuple(cost[name].shape),
+                                                               expected=shape))
+        _check_finite({f"{name}(x, theta)": (value, ()) for name, value in cost.items()})
+        return A, c, cost
 
     def rows(self, x: torch.Tensor, penalties=None, params=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Evaluate the rows ``A u + c >= 0`` at a batch of states.
@@ -292,19 +340,19 @@ class BarrierLayer(torch.nn.Module):
             ``x``, ``penalties`` or ``params`` holds NaN or inf (the message names the argument, the instances and
             the parameters), or the rows do at finite inputs.
         """
-        return self._evaluate(x, penalties, params)
+        return self._evaluate(x, penalties, params)[:2]
 
-    def forward(self, x: torch.Tensor | None, u_ref: torch.Tensor, penalties=None, params=None, *,
-                rows: tuple[torch.Tensor, torch.Tensor] | None = None, H=None, u_min=None, u_max=None, lo=None,
-                hi=None) -> BarrierOutput:
+    def forward(self, x: torch.Tensor | None, u_ref: torch.Tensor | None = None, penalties=None, params=None, *,
+                rows: tuple[torch.Tensor, torch.Tensor] | None = None, H=None, F=None, u_min=None, u_max=None,
+                lo=None, hi=None) -> BarrierOutput:
         """Safe control for each instance.
 
         Parameters
         ----------
         x : torch.Tensor, shape (B, n)
             State estimate (ignored, may be ``None``, when ``rows`` is given).
-        u_ref : torch.Tensor, shape (B, q)
-            Reference control.
+        u_ref : torch.Tensor, shape (B, q), optional
+            Reference control; required unless the cost has a linear term ``F`` (then 0 by default).
         penalties : torch.Tensor or mapping, optional, shape (B, len(penalty_names)) or (len(penalty_names),)
             Strictly positive class-K penalties, ordered like :attr:`penalty_names` (or a mapping by name).
         params : mapping or torch.Tensor, optional
@@ -312,7 +360,9 @@ class BarrierLayer(torch.nn.Module):
         rows : tuple of torch.Tensor, optional
             ``(A (B, r, q), c (B, r))`` for a layer without evaluator.
         H : torch.Tensor, optional, shape (q, q) or (B, q, q)
-            Overrides the default weight.
+            Overrides the weight (the default one, or the evaluator's ``H(x, theta)``).
+        F : torch.Tensor, optional, shape (q,) or (B, q)
+            Overrides the linear term (the evaluator's ``F(x, theta)``; none by default).
         u_min, u_max : torch.Tensor, optional, shape (q,) or (B, q)
             Override the default bounds (checked by :mod:`hocbf._validation`; tensors stay differentiable).
         lo, hi : torch.Tensor, optional
@@ -324,40 +374,56 @@ class BarrierLayer(torch.nn.Module):
 
         Raises
         ------
+        ValueError
+            ``u_ref`` is missing and the cost has no linear term.
         NonFiniteInputError
-            An input holds NaN or inf (the message names the argument), or the rows do at finite inputs.
+            An input holds NaN or inf (the message names the argument), or the rows or the cost's terms do at
+            finite inputs.
+        NotPositiveDefiniteError
+            The weight is not positive definite at some instances (the message names them).
         """
         u_min, u_max = _deprecated_bounds(u_min, u_max, lo, hi)
-        if not isinstance(u_ref, torch.Tensor) or u_ref.dim() != 2 or u_ref.shape[1] != self.n_controls:
-            raise ShapeError(MESSAGES["u_ref"].format(q=self.n_controls, got=getattr(u_ref, "shape", None)))
-        work = self.solve_dtype or u_ref.dtype
-        u_ref_w = u_ref.to(work)
-        named_u_ref = {"u_ref": (u_ref_w, self.control_names)}
+        q = self.n_controls
+        if u_ref is not None and (not isinstance(u_ref, torch.Tensor) or u_ref.dim() != 2 or u_ref.shape[1] != q):
+            raise ShapeError(MESSAGES["u_ref"].format(q=q, got=getattr(u_ref, "shape", None)))
+        like = u_ref if u_ref is not None else x if rows is None else rows[0]
+        work = self.solve_dtype or like.dtype
+        named_u_ref = {} if u_ref is None else {"u_ref": (u_ref.to(work), self.control_names)}
         if rows is None:
             if x is None:
                 raise ValueError(MESSAGES["x_required"])
-            if x.shape[0] != u_ref.shape[0]:
+            if u_ref is not None and x.shape[0] != u_ref.shape[0]:
                 raise ShapeError(MESSAGES["batch"].format(x=x.shape[0], u=u_ref.shape[0]))
-            A, c = self._evaluate(x.to(work), penalties, params, **named_u_ref)
+            A, c, cost = self._evaluate(x.to(work), penalties, params, **named_u_ref)
         else:
             if self.evaluator is not None:
                 raise ValueError(MESSAGES["own_rows"])
             A, c = rows
-            if A.shape[-2:] != (self.n_rows, self.n_controls):
-                raise ShapeError(MESSAGES["rows_shape"].format(r=self.n_rows, q=self.n_controls, got=tuple(A.shape)))
+            if A.shape[-2:] != (self.n_rows, q):
+                raise ShapeError(MESSAGES["rows_shape"].format(r=self.n_rows, q=q, got=tuple(A.shape)))
             _check_finite({"A": (A, ()), "c": (c, ()), **named_u_ref})
+            cost = {}
         A, c = A.to(work), c.to(work)
-        H = _weight(self.H if H is None else H, self.n_controls, u_ref_w)
+        H = _weight(cost.get("H", self.H) if H is None else H, q, A)
+        F = _linear(cost.get("F") if F is None else F, q, A)
+        if F is not None:
+            _check_finite({"F": (F.reshape(-1, q), ())})
+        if u_ref is None:
+            if F is None:
+                raise ValueError(MESSAGES["u_ref_required"])
+            u_ref_w = A.new_zeros(A.shape[0], q)
+        else:
+            u_ref_w = named_u_ref["u_ref"][0]
         if u_min is None and u_max is None:
             u_min, u_max = self.u_min, self.u_max
         else:
             u_min, u_max = _checked_bounds(self.u_min if u_min is None else u_min,
                                            self.u_max if u_max is None else u_max, self.control_names)
-        out = _solve(u_ref_w, A, c, H, None if u_min is None else torch.as_tensor(u_min).to(work),
+        out = _solve(u_ref_w, A, c, H, F, None if u_min is None else torch.as_tensor(u_min).to(work),
                      None if u_max is None else torch.as_tensor(u_max).to(work), method=self.method,
                      infeasible=self.infeasible, relax_weight=self.relax_weight)
-        if out.u.dtype != u_ref.dtype:
-            out = out._replace(u=out.u.to(u_ref.dtype), margins=out.margins.to(u_ref.dtype))
+        if out.u.dtype != like.dtype:
+            out = out._replace(u=out.u.to(like.dtype), margins=out.margins.to(like.dtype))
         return out
 
     def extra_repr(self) -> str:
@@ -375,3 +441,37 @@ class BarrierLayer(torch.nn.Module):
         if self.solve_dtype is not None:
             parts.append(f"solve_dtype={self.solve_dtype}")
         return ", ".join(parts)
+
+
+def _is_expression(value) -> bool:
+    """True for a CasADi object (an SX, MX or DM weight), which :func:`hocbf.filter._cost_terms` sorts out."""
+    return type(value).__module__.split(".")[0] == "casadi"
+
+
+def _cost_evaluator(constraints, cost):
+    """The torch evaluator ``(x, theta) -> {"H": (B, q, q), "F": (B, q)}`` of the cost's state-dependent terms."""
+    import casadi as ca
+
+    from hocbf.backends import evaluator
+
+    q = constraints.n_controls
+    terms = {name: expr for name, expr in (("H", cost.H_sx), ("F", cost.F_sx)) if expr is not None}
+    fn = ca.Function("barrier_layer_cost", [constraints.system.x, ca.vertcat(constraints.theta, cost.symbols)],
+                     list(terms.values()), ["x", "theta"], list(terms))
+    return evaluator(fn, "torch", shapes={name: (q, q) if name == "H" else (q,) for name in terms})
+
+
+class _RowsAndCost:
+    """An evaluator of the rows and of the cost: ``(x, theta) -> {"A", "c", ..., "H", "F"}``.
+
+    The rows read the first ``n_theta`` columns of ``theta`` (the constraint set's parameters), the cost all of them
+    (the cost's own parameters follow).
+    """
+
+    def __init__(self, rows, cost, n_theta: int):
+        self._rows, self._cost, self._n_theta = rows, cost, n_theta
+
+    def __call__(self, x, theta):
+        out = dict(self._rows(x, theta[..., : self._n_theta]))
+        out.update(self._cost(x, theta))
+        return out

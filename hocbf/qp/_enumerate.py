@@ -1,9 +1,13 @@
 """Private: the exact active-set enumeration of a small QP as one branch-free CasADi SX graph.
 
-For ``min 1/2 (z - z0)^T P (z - z0)  s.t.  G z <= h`` with a constant positive definite ``P`` and few variables,
+For ``min 1/2 (z - z0)^T P (z - z0) + f^T z  s.t.  G z <= h`` with a positive definite ``P`` and few variables,
 the optimum is the primal-feasible equality-constrained candidate of least objective among all active
 sets of size ``<= nz``. Writing that as an SX expression (``if_else`` selects, no branches) gives a
 function that CasADi can evaluate, differentiate and generate as plain C, with no solver library.
+
+``P`` is a constant matrix, factorised once, or an SX expression (a state-dependent weight ``H(x, theta)``),
+factorised inside the graph by the closed-form Cholesky of :func:`cholesky_sx`, which also flags a value that
+is not positive definite; every guarantee below holds for either, since each is stated in terms of the factor.
 
 Numerics, each chosen so that the answer does not depend on how the problem is scaled:
 
@@ -25,11 +29,13 @@ from __future__ import annotations
 
 from itertools import combinations
 from math import comb
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["exact_qp_sx", "candidate_count", "unit_rows", "FEAS_TOL", "PROPAGATION_TOL", "TIE_TOL", "DET_TOL"]
+__all__ = ["exact_qp_sx", "ExactQP", "cholesky_sx", "lower_inverse_sx", "candidate_count", "unit_rows", "FEAS_TOL",
+           "PROPAGATION_TOL", "TIE_TOL", "DET_TOL", "PIVOT_TOL"]
 
 FEAS_TOL = 5e-10    #: violation allowed on a unit row relative to its own terms, ``|h_i| + |G_i| |z|``
 #: ... plus this much of the active general rows' terms: a vertex inherits their rounding, so a third row
@@ -37,7 +43,36 @@ FEAS_TOL = 5e-10    #: violation allowed on a unit row relative to its own terms
 PROPAGATION_TOL = 1e-12
 TIE_TOL = 1e-12     #: a candidate must be closer to ``y0`` by this relative margin to replace the best one
 DET_TOL = 1e-10     #: whitened active rows with Gram determinant below this are taken as linearly dependent
+#: a Cholesky pivot must exceed this much of its diagonal entry: a smaller one is within the rounding of the
+#: elimination (a few ulps of ``P_jj``) and the matrix is not positive definite to float64's resolution
+#: (semidefinite, indefinite, or ``cond(P)`` beyond about ``1 / PIVOT_TOL``)
+PIVOT_TOL = 1e-13
 _BIG = 1e300
+
+
+class ExactQP(NamedTuple):
+    """The outputs of :func:`exact_qp_sx` (SX expressions).
+
+    Attributes
+    ----------
+    z : casadi.SX, shape (nz, 1)
+        Minimiser (the unconstrained minimiser when no candidate is feasible).
+    found : casadi.SX, scalar
+        1 when a feasible candidate exists (the QP is feasible), else 0.
+    active : casadi.SX, shape (r, 1)
+        Indicator of the chosen active set.
+    positive_definite : casadi.SX, scalar
+        1 when ``P`` passed the pivot test of :func:`cholesky_sx` (constant 1 for a constant ``P``); where it is
+        0 the other outputs are finite but meaningless.
+    z_free : casadi.SX, shape (nz, 1)
+        The unconstrained minimiser ``z0 - P^-1 f``.
+    """
+
+    z: ca.SX
+    found: ca.SX
+    active: ca.SX
+    positive_definite: ca.SX
+    z_free: ca.SX
 
 
 def candidate_count(n_rows: int, nz: int) -> int:
@@ -93,6 +128,50 @@ def _onto_rows(M: ca.SX, GS: ca.SX, hS: ca.SX, z: ca.SX) -> ca.SX:
     return ca.if_else(valid, z - step, z)
 
 
+def cholesky_sx(P: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(L, positive_definite)``: the lower Cholesky factor of the symmetric part of a small SX matrix, closed form.
+
+    The elimination is unrolled (``n^3 / 6`` operations; structural zeros, such as the blocks of a block-diagonal
+    ``P``, stay zeros). ``positive_definite`` is 1 when every pivot exceeds :data:`PIVOT_TOL` times its diagonal
+    entry; where it is 0 the failing pivots are replaced by 1, so that ``L`` stays finite and the graph never
+    divides by zero (the caller must not use the result then). NaN entries give 0.
+
+    Parameters
+    ----------
+    P : casadi.SX, shape (n, n)
+        Only its symmetric part ``(P + P^T) / 2`` is used.
+    """
+    n = P.shape[0]
+    S = 0.5 * (P + P.T)
+    L = [[ca.SX(0)] * n for _ in range(n)]
+    ok = ca.SX(1)
+    for j in range(n):
+        pivot = S[j, j] - sum((L[j][k] ** 2 for k in range(j)), ca.SX(0))
+        good = pivot > PIVOT_TOL * ca.fabs(S[j, j])
+        ok = ca.logic_and(ok, good)
+        L[j][j] = ca.sqrt(ca.if_else(good, pivot, 1))
+        for i in range(j + 1, n):
+            L[i][j] = (S[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))) / L[j][j]
+    return ca.vertcat(*[ca.horzcat(*row) for row in L]), ok
+
+
+def lower_inverse_sx(L: ca.SX) -> ca.SX:
+    """The inverse of a lower-triangular SX matrix with nonzero diagonal, by unrolled forward substitution.
+
+    Parameters
+    ----------
+    L : casadi.SX, shape (n, n)
+        Lower triangular (entries above the diagonal are ignored).
+    """
+    n = L.shape[0]
+    M = [[ca.SX(0)] * n for _ in range(n)]
+    for j in range(n):
+        M[j][j] = 1 / L[j, j]
+        for i in range(j + 1, n):
+            M[i][j] = -sum((L[i, k] * M[k][j] for k in range(j, i)), ca.SX(0)) / L[i, i]
+    return ca.vertcat(*[ca.horzcat(*row) for row in M])
+
+
 def unit_rows(G, h) -> tuple:
     """``(G_i / |G_i|, h_i / |G_i|)`` per row (SX or MX); a zero row becomes ``(0, sign(h_i))``.
 
@@ -111,17 +190,19 @@ def unit_rows(G, h) -> tuple:
     return ca.vertcat(*rows), ca.vertcat(*cols)
 
 
-def exact_qp_sx(P: np.ndarray, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset(),
-                general: int | None = None) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """Symbolic exact solution of a small strictly convex QP.
+def exact_qp_sx(P, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[frozenset[int]] = frozenset(),
+                general: int | None = None, f: ca.SX | None = None) -> ExactQP:
+    """Symbolic exact solution of a small strictly convex QP ``min 1/2 (z - z0)^T P (z - z0) + f^T z, G z <= h``.
 
     Parameters
     ----------
-    P : ndarray, shape (nz, nz)
-        Constant symmetric positive definite Hessian.
+    P : ndarray or casadi.SX, shape (nz, nz)
+        Symmetric positive definite Hessian: a constant (factorised here, once), or an SX expression of the
+        Function's inputs (factorised in the graph by :func:`cholesky_sx`, which flags a value that is not
+        positive definite).
     z0 : casadi.SX, shape (nz, 1)
-        Unconstrained minimiser (the linear term is ``-P z0``; passing ``z0`` spares the cancellation of
-        forming ``P z0`` when it is large along a weak direction of an ill-conditioned ``P``).
+        The reference point of the quadratic term (the linear term is ``-P z0 + f``; passing ``z0`` spares the
+        cancellation of forming ``P z0`` when it is large along a weak direction of an ill-conditioned ``P``).
     G : casadi.SX, shape (r, nz)
         Inequality rows ``G z <= h``.
     h : casadi.SX, shape (r, 1)
@@ -130,21 +211,30 @@ def exact_qp_sx(P: np.ndarray, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[fro
     general : int, optional
         The first ``general`` rows are general, the others bounds (unit rows, whose rounding reaches another
         row only through its own ``|G_i| |z|``). Default: all rows are general.
+    f : casadi.SX, shape (nz, 1), optional
+        A linear term beyond ``-P z0``. It enters whitened, ``y0 = L^T z0 - L^-1 f`` (``P = L L^T``), so the
+        unconstrained minimiser is never formed through ``P^-1``.
 
     Returns
     -------
-    z : casadi.SX, shape (nz, 1)
-        Minimiser (the unconstrained minimiser when no candidate is feasible).
-    found : casadi.SX, scalar
-        1 when a feasible candidate exists (the QP is feasible), else 0.
-    active : casadi.SX, shape (r, 1)
-        Indicator of the chosen active set.
+    ExactQP
+        The minimiser, the feasibility and positive-definiteness flags, the active set and the unconstrained
+        minimiser.
     """
     nz, r = P.shape[0], G.shape[0]
-    L = np.linalg.cholesky(0.5 * (P + P.T))
-    Lt = ca.sparsify(ca.DM(L.T))                  # y = L^T z
-    W = ca.sparsify(ca.DM(np.linalg.inv(L).T))    # z = W y (diagonal when P is)
+    if isinstance(P, ca.SX):
+        L, positive_definite = cholesky_sx(P)
+        Linv = lower_inverse_sx(L)
+        Lt, W = L.T, Linv.T                       # y = L^T z, z = W y
+    else:
+        L = np.linalg.cholesky(0.5 * (P + P.T))
+        Lt = ca.sparsify(ca.DM(L.T))              # y = L^T z
+        W = ca.sparsify(ca.DM(np.linalg.inv(L).T))    # z = W y (diagonal when P is)
+        positive_definite = ca.SX(1)
     y0 = ca.mtimes(Lt, z0)                        # unconstrained minimiser, whitened
+    if f is not None:
+        y0 = y0 - ca.mtimes(W.T, f)
+        z0 = ca.mtimes(W, y0)
     Gw, hw = unit_rows(ca.mtimes(G, W), h)        # whitened unit rows: Gw y <= hw
     Ge, he = unit_rows(G, h)                      # Euclidean unit rows: feasibility is judged on these
     gram = ca.mtimes(Gw, Gw.T)                    # (r, r), unit diagonal (zero for a zero row)
@@ -184,4 +274,4 @@ def exact_qp_sx(P: np.ndarray, z0: ca.SX, G: ca.SX, h: ca.SX, exclusive: set[fro
             ind[idx] = 1.0
             best_active = ca.if_else(better, ca.SX(ca.DM(ind)), best_active)
             found = ca.if_else(better, 1, found)
-    return best_z, found, best_active
+    return ExactQP(best_z, found, best_active, positive_definite, z0)
