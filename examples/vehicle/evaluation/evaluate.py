@@ -11,7 +11,7 @@ only on ``(seed, episode index)``, so results do not depend on the number of wor
 
 from __future__ import annotations
 
-import time
+import concurrent.futures as cf
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -22,9 +22,8 @@ from examples.vehicle.sim.pool import process_pool
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED",
-           "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "make_estimator",
-           "make_controller", "noisy_variant", "variant_spec",
-           "merge_results", "estimation_errors"]
+           "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants",
+           "make_estimator", "make_controller", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -157,54 +156,108 @@ def merge_results(parts: list[Results]) -> Results:
 
 
 def _run_chunk(task):
+    """Simulate one chunk of episodes; ``(Results, EpisodeDiagnostics, Trajectories or None)``.
+
+    The trajectories come back only for a chunk marked ``keep`` (it is simulated as one batch then).
+    """
     import torch
 
     torch.set_num_threads(1)
     from examples.vehicle.sim.simulate import simulate
 
-    name, checkpoint, start, n, steps, seed, batch, lane_margin = task
+    name, checkpoint, start, n, steps, seed, batch, lane_margin, keep = task
     controller = make_controller(name, checkpoint, lane_margin)
-    results, diags = [], []
-    for offset in range(0, n, batch):
-        scenarios = sample_scenarios(min(batch, n - offset), seed, ScenarioConfig(), start=start + offset)
+    results, diags, traj = [], [], None
+    for offset in range(0, n, n if keep else batch):
+        scenarios = sample_scenarios(n if keep else min(batch, n - offset), seed, ScenarioConfig(),
+                                     start=start + offset)
         traj = simulate(scenarios, controller, steps=steps, progress=False)
         results.append(Results.from_trajectories(traj))
         diags.append(estimation_errors(traj))
-    return merge_results(results), EpisodeDiagnostics.concat(diags)
+    return merge_results(results), EpisodeDiagnostics.concat(diags), traj if keep else None
+
+
+def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: int = 1000, workers: int = 2,
+                      batch: int = 50, progress: bool = True, lane_margin: float = 0.0, keep: dict | None = None,
+                      ) -> dict[str, tuple[Results, EpisodeDiagnostics, object]]:
+    """Run ``episodes`` closed-loop episodes of each variant, every variant's chunks in one process pool.
+
+    Parameters
+    ----------
+    checkpoints : dict of str -> path
+        Variant name (:data:`VARIANT_SPECS` or :func:`noisy_variant`) -> policy checkpoint of its training key.
+    episodes, steps : int
+        Episodes per variant (scenario indices ``0 .. episodes - 1`` of ``seed``) and steps per episode.
+    seed : int
+        Scenario seed (the evaluation set; training data used other seeds).
+    workers : int
+        Local processes (one pool for all variants, so it starts once); each simulates lockstep batches of
+        ``batch`` episodes.
+    progress : bool
+        One progress bar over the episodes of all variants.
+    lane_margin : float
+        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`);
+        ground truth keeps the exact lanes.
+    keep : dict of str -> int, optional
+        Variant -> number of its first episodes whose trajectories are returned (for figures: they are the
+        evaluated episodes themselves, counted like the table).
+
+    Returns
+    -------
+    dict of str -> (Results, EpisodeDiagnostics, Trajectories or None)
+        ``Results.wall_time`` is the simulation time summed over the variant's chunks (worker seconds).
+    """
+    from tqdm import tqdm
+
+    keep = keep or {}
+    chunk = int(np.ceil(episodes / max(1, workers * 2)))
+    tasks = []
+    for name, checkpoint in checkpoints.items():
+        first = min(keep.get(name, 0), episodes)
+        if first:
+            tasks.append((name, str(checkpoint), 0, first, steps, seed, batch, lane_margin, True))
+        tasks += [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin, False)
+                  for s in range(first, episodes, chunk)]
+    outs = {}
+    with tqdm(total=episodes * len(checkpoints), desc="evaluate", unit="episode", disable=not progress) as bar:
+        if workers <= 1:
+            for task in tasks:
+                outs[task[:3]] = _run_chunk(task)
+                bar.update(task[3])
+        else:
+            with process_pool(workers) as pool:
+                futures = {pool.submit(_run_chunk, task): task for task in tasks}
+                for future in cf.as_completed(futures):
+                    task = futures[future]
+                    outs[task[:3]] = future.result()
+                    bar.update(task[3])
+    evaluated = {}
+    for name in checkpoints:
+        parts = [outs[t[:3]] for t in tasks if t[0] == name]
+        _, variant, lane, estimator, deployment = variant_spec(name)
+        meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers, "seed": seed,
+                "lane_margin": lane_margin if estimator in ("head", "filtered") else 0.0,
+                "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
+        results = replace(merge_results([p[0] for p in parts]), meta=meta)
+        kept = parts[0][2] if keep.get(name) else None
+        evaluated[name] = (results, EpisodeDiagnostics.concat([p[1] for p in parts]), kept)
+    return evaluated
 
 
 def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, seed: int = 1000,
                      workers: int = 2, batch: int = 50, progress: bool = True,
                      lane_margin: float = 0.0) -> tuple[Results, EpisodeDiagnostics]:
-    """Run ``episodes`` closed-loop episodes of variant ``name`` (:data:`VARIANT_SPECS` or :func:`noisy_variant`).
+    """Run ``episodes`` closed-loop episodes of variant ``name``: :func:`evaluate_variants` for one variant.
 
     Parameters
     ----------
+    name : str
+        A variant of :data:`VARIANT_SPECS` or :func:`noisy_variant`.
     checkpoint : path
         Policy checkpoint for this variant's training key.
-    seed : int
-        Scenario seed (the evaluation set; training data used other seeds).
-    workers : int
-        Local processes; each simulates lockstep batches of ``batch`` episodes.
-    lane_margin : float
-        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`);
-        ground truth keeps the exact lanes.
+    episodes, steps, seed, workers, batch, progress, lane_margin
+        As in :func:`evaluate_variants`.
     """
-    from tqdm import tqdm
-
-    _, variant, lane, estimator, deployment = variant_spec(name)
-    chunk = int(np.ceil(episodes / max(1, workers * 2)))
-    tasks = [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin)
-             for s in range(0, episodes, chunk)]
-    t0 = time.perf_counter()
-    if workers <= 1:
-        outs = [_run_chunk(t) for t in tqdm(tasks, desc=name, disable=not progress)]
-    else:
-        with process_pool(workers) as pool:
-            outs = list(tqdm(pool.map(_run_chunk, tasks), total=len(tasks), desc=name, disable=not progress))
-    results = merge_results([o[0] for o in outs])
-    meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers, "seed": seed,
-            "lane_margin": lane_margin if estimator in ("head", "filtered") else 0.0,
-            "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
-    results = replace(results, wall_time=time.perf_counter() - t0, meta=meta)
-    return results, EpisodeDiagnostics.concat([o[1] for o in outs])
+    results, diags, _ = evaluate_variants({name: checkpoint}, episodes, steps, seed, workers, batch, progress,
+                                          lane_margin)[name]
+    return results, diags

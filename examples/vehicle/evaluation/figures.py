@@ -111,8 +111,17 @@ def plot_trajectory_pairs(trajectories: dict, path) -> Path:
         for y in (-LANE_THRESHOLD, LANE_THRESHOLD):
             ax.axhline(y, color="k", ls="--", lw=0.8)
         failures = int((traj.crashed | traj.off_lane).sum())
-        ax.set(xlabel="s - s_obstacle (m)", title=f"{name}: {failures} failures", ylim=(-3.5, 3.5), xlim=(-30, 30))
+        first = int(traj.scenarios.episode_ids.min()), int(traj.scenarios.episode_ids.max())
+        ax.set(xlabel="s - s_obstacle (m)", ylim=(-3.5, 4.5), xlim=(-30, 30),
+               title=f"{name}: {failures} of {traj.n_episodes} failed (crash or off lane)\n"
+                     f"episodes {first[0]}-{first[1]} of seed {traj.scenarios.seed}")
     axes[0, 0].set_ylabel("d, mirrored (m)")
+    handles = [plt.Line2D([], [], color="tab:blue", lw=1, label="completed"),
+               plt.Line2D([], [], color="tab:red", lw=1, label="crash or off lane (as the table counts)"),
+               plt.Line2D([], [], color="k", marker=".", ls="", label="start"),
+               plt.Rectangle((0, 0), 1, 1, fc="0.6", ec="k", alpha=0.3, label="obstacle car"),
+               plt.Line2D([], [], color="k", ls="--", lw=0.8, label=f"lane limit |d| = {LANE_THRESHOLD:g} m")]
+    axes[0, 0].legend(handles=handles, loc="upper left", fontsize=7, ncol=3, framealpha=0.9)
     return _save(fig, path)
 
 

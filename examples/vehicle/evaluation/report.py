@@ -16,8 +16,7 @@ from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import (
     DEPLOYMENTS,
     PAPER_TABLE_1,
-    evaluate_variant,
-    make_controller,
+    evaluate_variants,
     variant_spec,
 )
 from examples.vehicle.learn.train import load_policy
@@ -25,8 +24,6 @@ from examples.vehicle.model import disk_centre
 from examples.vehicle.sim.metrics import format_table
 from examples.vehicle.sim.plots import plot_clearance_curve
 from examples.vehicle.sim.recording import record_episodes
-from examples.vehicle.sim.scenarios import sample_scenarios
-from examples.vehicle.sim.simulate import simulate
 from hocbf._provenance import markdown_lines, run_info
 
 __all__ = ["format_paper_table", "format_strict_table", "format_number", "evaluate_all"]
@@ -68,6 +65,10 @@ def format_number(v, f="{:.3f}") -> str:
     return "-" if v is None else f.format(v)
 
 
+#: evaluated episodes per shown variant (the first ones of the evaluation seed) in the trajectory figures
+SHOWN_EPISODES = 10
+
+
 def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
                  command: str | None = None, lane_margin: float = 0.0) -> dict:
     """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``.
@@ -84,11 +85,12 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    results, diags = {}, {}
-    for name in variants:
-        ckpt = checkpoints / f"policy_{variant_spec(name)[0]}.pt"
-        results[name], diags[name] = evaluate_variant(name, ckpt, episodes, steps, seed, workers,
-                                                      lane_margin=lane_margin)
+    shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
+    evaluated = evaluate_variants({n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}, episodes,
+                                  steps, seed, workers, lane_margin=lane_margin,
+                                  keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)))
+    results = {n: e[0] for n, e in evaluated.items()}
+    diags = {n: e[1] for n, e in evaluated.items()}
     summaries = {n: r.summary() for n, r in results.items()}
     print(format_table(list(results.values())))
     table = format_paper_table(summaries)
@@ -103,7 +105,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     levels = {n: float(variant_spec(n)[3].split(":")[1]) for n in variants if variant_spec(n)[3].startswith("noisy:")}
     if levels:
         paths.append(figures.plot_noise_sweep(summaries, levels, out / "noise_sweep.png"))
-    paths += _episode_figures(checkpoints, variants, steps, seed, out, lane_margin, min(10, episodes))
+    paths += _episode_figures({n: evaluated[n][2] for n in shown}, out)
     payload["run"]["wall_time_s"] = time.perf_counter() - started      # evaluation + figures + recording
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
@@ -117,15 +119,9 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     return payload
 
 
-def _episode_figures(checkpoints, variants, steps, seed, out, lane_margin: float = 0.0,
-                     episodes: int = 10) -> list[Path]:
-    """Trajectories from ``episodes`` initial states per variant, penalties near the obstacle, a camera overlay,
-    a .rrd."""
-    shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
-    trajs = {}
-    for name in shown:
-        controller = make_controller(name, Path(checkpoints) / f"policy_{variant_spec(name)[0]}.pt", lane_margin)
-        trajs[name] = simulate(sample_scenarios(episodes, seed + 1), controller, steps=steps)
+def _episode_figures(trajs: dict, out: Path) -> list[Path]:
+    """Trajectories of the first evaluated episodes of each shown variant, penalties near the obstacle, a camera
+    overlay, a .rrd."""
     paths = [figures.plot_trajectory_pairs(trajs, out / "trajectories.png")]
     main = trajs.get("dcbf", next(iter(trajs.values())))
     paths.append(figures.plot_penalties(main, out / "penalties.png"))
