@@ -1,5 +1,7 @@
-"""Test-session hygiene and the repository root, shared by every test module."""
+"""Test-session hygiene, the repository root and the C compiler, shared by every test module."""
 
+import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -7,6 +9,10 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 """The repository root (the folder holding ``pyproject.toml``), whatever the depth of the test module."""
+COMPILER = os.environ.get("HOCBF_CC") or "cc"
+"""The C compiler the exported filters are built with (``HOCBF_CC``, as :mod:`hocbf.export`'s harness uses)."""
+needs_cc = pytest.mark.skipif(shutil.which(COMPILER) is None,
+                              reason=f"no C compiler {COMPILER!r} on PATH: the exported library cannot be built")
 
 
 @pytest.fixture(autouse=True)

@@ -1,8 +1,9 @@
-"""The paper's vehicle: curvilinear kinematic bicycle (eq. 12), defined once with hocbf.
+"""The paper's vehicle: curvilinear kinematic bicycle (eq. 12), defined once in :mod:`hocbf.models`.
 
-Layer model (5 states ``(s, d, mu, v, delta)``, controls ``(a, omega)``) and, by dynamic extension, the
-expert model (7 states ``(s, d, mu, v, delta, a, omega)``, controls ``(jerk, steer_acc)``). Both share the
-same ``l_r``, ``l_f``; the road curvature ``kappa`` is a parameter (piecewise constant over a QP step).
+Layer model (5 states ``(s, d, mu, v, delta)``, controls ``(a, omega)``: :func:`hocbf.models.bicycle_system` with
+the case study's ``l_r``, ``l_f``) and, by dynamic extension, the expert model (7 states
+``(s, d, mu, v, delta, a, omega)``, controls ``(jerk, steer_acc)``). The road curvature ``kappa`` is a parameter
+(piecewise constant over a QP step).
 
 Barriers (paper Sec. V-B): lane keeping ``d_lane - d >= 0``, ``d_lane + d >= 0`` with fixed linear class-K
 gains (``psi_2 = b'' + 2 b' + b``), and off-centre obstacle disks
@@ -31,7 +32,7 @@ from examples.vehicle.constants import (
     U_MAX,
     U_MIN,
 )
-from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
+from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, models
 
 __all__ = [
     "layer_model", "expert_model", "lane_barriers", "obstacle_barrier", "disk_centre", "driving_constraints",
@@ -44,18 +45,7 @@ __all__ = [
 
 def layer_model(l_r: float = L_R, l_f: float = L_F) -> ControlAffineSystem:
     """Curvilinear bicycle with states ``(s, d, mu, v, delta)``, controls ``(a, omega)``, parameter ``kappa``."""
-    s, d, mu, v, delta = (ca.SX.sym(n) for n in ("s", "d", "mu", "v", "delta"))
-    a, omega, kappa = ca.SX.sym("a"), ca.SX.sym("omega"), ca.SX.sym("kappa")
-    beta = ca.atan(l_r / (l_r + l_f) * ca.tan(delta))
-    metric = 1 - d * kappa
-    x_dot = [
-        v * ca.cos(mu + beta) / metric,                                        # s'
-        v * ca.sin(mu + beta),                                                 # d'
-        v / l_r * ca.sin(beta) - kappa * v * ca.cos(mu + beta) / metric,       # mu'
-        a,                                                                     # v'
-        omega,                                                                 # delta'
-    ]
-    return ControlAffineSystem.from_dynamics([s, d, mu, v, delta], [a, omega], x_dot, params=[kappa], name="vehicle")
+    return models.bicycle_system(l_r, l_f)
 
 
 def expert_model(l_r: float = L_R, l_f: float = L_F) -> ControlAffineSystem:
@@ -65,24 +55,18 @@ def expert_model(l_r: float = L_R, l_f: float = L_F) -> ControlAffineSystem:
 
 def lane_barriers(system: ControlAffineSystem, threshold: float = LANE_THRESHOLD,
                   penalties=(1.0, 1.0)) -> tuple[HOCBF, HOCBF]:
-    """Left and right lane-keeping HOCBFs ``threshold -/+ d >= 0`` (relative degree 2)."""
-    d = system.state("d")
-    return (
-        HOCBF(system, threshold - d, penalties=penalties, name="lane_left"),
-        HOCBF(system, threshold + d, penalties=penalties, name="lane_right"),
-    )
+    """Left and right lane-keeping HOCBFs ``threshold -/+ d >= 0`` (:func:`hocbf.models.lane_barriers`)."""
+    return models.lane_barriers(system, threshold, penalties)
 
 
 def obstacle_barrier(system: ControlAffineSystem, index: int = 0, radius: float = DISK_RADIUS,
                      penalties=None) -> HOCBF:
-    """Disk HOCBF ``(s - s_c)^2 + (d - d_c)^2 - r^2 >= 0`` with parameters ``obs{i}_s``, ``obs{i}_d``.
+    """Disk HOCBF ``(s - s_c)^2 + (d - d_c)^2 - r^2 >= 0`` with parameters ``obs{i}_s``, ``obs{i}_d``
+    (:func:`hocbf.models.obstacle_barrier`).
 
     ``penalties=None`` makes them the dCBF parameters ``obs{i}_p1``, ``obs{i}_p2``.
     """
-    s_c, d_c = ca.SX.sym(f"obs{index}_s"), ca.SX.sym(f"obs{index}_d")
-    s, d = system.state("s"), system.state("d")
-    b = (s - s_c) ** 2 + (d - d_c) ** 2 - radius**2
-    return HOCBF(system, b, penalties=penalties, params=[s_c, d_c], name=f"obs{index}")
+    return models.obstacle_barrier(system, index, radius, penalties)
 
 
 FOOTPRINT_POWER = 16           #: exponent p of the superellipse (even); it reaches 2^(1/p) = 1.044 x the box extents

@@ -11,11 +11,12 @@ import pytest
 import feasibility as fz
 from benchmarks.certify import acc_braking_range, check_candidate, planted_suite
 from feasibility.certificate import MESSAGES as CERT_MESSAGES
+from feasibility.certificate import Counterexample
 from feasibility.certify import MESSAGES
 from feasibility.errors import CertificateError
-from hocbf import HOCBF, ControlAffineSystem
+from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.errors import NameMismatchError, NotPolynomialError
-from hocbf.models import hocbf_acc
+from hocbf.models import hocbf_acc, unicycle_system
 
 ACC_REGION = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
 
@@ -81,7 +82,7 @@ def test_replay_refuses_tampered_certificates_and_other_rows(acc_certificate, tm
     verdict[cell] = 0                                  # a refuted leaf claimed certified (it has no witness)
     with pytest.raises(CertificateError, match=f"certified leaf {cell} no longer proved"):
         dataclasses.replace(cert, verdict=verdict).replay(model.constraints)
-    moved = tuple(fz.Counterexample(c.point + np.array([0.0, -5.0, 40.0]), c.names, c.reason, c.evidence,
+    moved = tuple(Counterexample(c.point + np.array([0.0, -5.0, 40.0]), c.names, c.reason, c.evidence,
                                     c.filter_status) for c in cert.counterexamples)
     with pytest.raises(CertificateError, match="does not contain its counterexample"):
         dataclasses.replace(cert, counterexamples=moved).replay(model.constraints)
@@ -170,8 +171,14 @@ def test_z3_cross_check_agrees_on_polynomial_rows(acc_certificate):
     assert cross_check(cert3, ic.constraints, max_leaves=40)["disagreements"] == []
 
 
+def _unicycle_disk() -> ConstraintSet:
+    """A disk HOCBF on the unicycle with dCBF penalties: its psi chain has ``cos(theta)`` (not polynomial)."""
+    uni = unicycle_system()
+    px, py = uni.state("px"), uni.state("py")
+    return ConstraintSet([HOCBF(uni, (px - 4.5) ** 2 + (py - 3.8) ** 2 - 1.5**2, penalties=None, name="obstacle")])
+
+
 def test_smt_export_is_exact_and_refuses_non_polynomial_rows():
-    from examples.robot_barriernet import obstacle_constraints, unicycle
     from feasibility.smt import smtlib_query
 
     model = hocbf_acc()
@@ -179,7 +186,7 @@ def test_smt_export_is_exact_and_refuses_non_polynomial_rows():
     assert "(declare-const z1 Real)" in text and "(/ t10 1650.0)" in text and text.rstrip().endswith("(check-sat)")
     assert "(/ 977421856627753.0 70368744177664.0)" in text            # 13.89 as its exact binary value
     with pytest.raises(NotPolynomialError, match="OP_COS"):
-        smtlib_query(obstacle_constraints(unicycle()), "initial", np.zeros(6), np.ones(6))
+        smtlib_query(_unicycle_disk(), "initial", np.zeros(6), np.ones(6))
     with pytest.raises(ValueError, match="claim must be one of"):
         smtlib_query(model.constraints, "class_k", [0, 0, 0], [1, 1, 1])
 

@@ -5,6 +5,8 @@ import numpy as np
 import pytest
 
 import feasibility as fz
+from feasibility.chain import feasibility_cbf
+from feasibility.signs import analyze_signs
 from hocbf import HOCBF, ControlAffineSystem
 from hocbf.errors import NameMismatchError
 from hocbf.models import F0, F1, F2, GRAVITY, LEAD_SPEED, MASS, hocbf_acc
@@ -49,7 +51,7 @@ def test_acc_bF_with_symbolic_penalties():
 
 def test_feasibility_cbf_relative_degree_found_structurally():
     model = hocbf_acc(c_d=0.3)
-    h = fz.feasibility_cbf(model.cbf, acc_box(model), penalties=0.5, name="gap_F")
+    h = feasibility_cbf(model.cbf, acc_box(model), penalties=0.5, name="gap_F")
     assert h.degree == 1 and h.relative_degree.is_uniform
     # its row: L_g b_F = ((f1 + 2 f2 v)/M - (p1 + p2)) / M
     v = 20.0
@@ -71,7 +73,7 @@ def test_sign_change_refused_with_witnesses_and_lse_offered():
     region = fz.Region({"x": (-3, 3), "y": (-3, 3)}, {"cx": 0.0})
     with pytest.raises(fz.SignChangeError, match=r"ux: CHANGES SIGN.*method='lse'"):
         fz.feasibility_constraint(row, ([-1, -1], [1, 1]), region=region)
-    sa = fz.analyze_signs(row, region)
+    sa = analyze_signs(row, region)
     wit = sa.entries[0].witnesses
     assert wit["positive"]["x"] > 0 > wit["negative"]["x"]
     tol = 0.05
@@ -89,7 +91,7 @@ def test_sign_change_refused_with_witnesses_and_lse_offered():
 def test_sign_certified_on_a_region_where_it_is_constant():
     s, row = planar_row()
     region = fz.Region({"x": (1.5, 3), "y": (-3, 3)}, {"cx": (-0.5, 0.5)})
-    sa = fz.analyze_signs(row, region)
+    sa = analyze_signs(row, region)
     assert sa.entries[0].status == "certified" and sa.entries[0].sign == 1
     assert sa.entries[1].status == "changes"
     assert sa.changing == ("uy",)
@@ -105,7 +107,7 @@ def test_zero_entry_and_sampled_warning():
     x, y, ux, uy = (ca.SX.sym(n) for n in ("x", "y", "ux", "uy"))
     s = ControlAffineSystem.from_dynamics([x, y], [ux, uy], [ux * (2 + ca.sin(x) * ca.sin(y)), 0 * uy], name="s")
     row = HOCBF(s, 1 - x, penalties=1.0, name="wall")
-    sa = fz.analyze_signs(row, fz.Region({"x": (-1, 1), "y": (-1, 1)}))
+    sa = analyze_signs(row, fz.Region({"x": (-1, 1), "y": (-1, 1)}))
     assert [e.status for e in sa.entries] == ["certified", "zero"]
     assert sa.signs.tolist() == [-1, 0]
     # A = -((x - 1)^2 + 0.5) < 0, but its natural interval extension on x in [-1, 1] is [-4.5, 0.5]: only
@@ -113,7 +115,7 @@ def test_zero_entry_and_sampled_warning():
     s2 = ControlAffineSystem.from_dynamics([x, y], [ux, uy], [ux * (x**2 - 2 * x + 1.5), uy], name="s2")
     row2 = HOCBF(s2, 1 - x, penalties=1.0, name="wall2")
     region = fz.Region({"x": (-1, 1), "y": (-3, 3)})
-    assert fz.analyze_signs(row2, region).entries[0].status == "certified"
+    assert analyze_signs(row2, region).entries[0].status == "certified"
     with pytest.warns(fz.FeasibilityWarning, match="not proved"):
         fz.feasibility_constraint(row2, ([-1, -1], [1, 1]), region=region, max_boxes=1)
     with pytest.raises(fz.SignUndeterminedError, match="require_certified"):
@@ -148,9 +150,9 @@ def test_bad_method_arguments(kwargs, exc, match):
 def test_bad_region_names_and_ranges():
     s, row = planar_row()
     with pytest.raises(NameMismatchError, match=r"unknown state names \['q'\], missing state names \['y'\]"):
-        fz.analyze_signs(row, fz.Region({"x": (0, 1), "q": (0, 1)}, {"cx": 0.0}))
+        analyze_signs(row, fz.Region({"x": (0, 1), "q": (0, 1)}, {"cx": 0.0}))
     with pytest.raises(NameMismatchError, match=r"unknown parameter names \['cz'\]"):
-        fz.analyze_signs(row, fz.Region({"x": (0, 1), "y": (0, 1)}, {"cx": 0.0, "cz": 1.0}))
+        analyze_signs(row, fz.Region({"x": (0, 1), "y": (0, 1)}, {"cx": 0.0, "cz": 1.0}))
     with pytest.raises(fz.BoundsError, match=r"states\['x'\] = \(2.0, 1.0\) has lo > hi"):
         fz.Region({"x": (2, 1), "y": 0.0})
     with pytest.raises(TypeError, match="box must be a ControlBox or a pair"):

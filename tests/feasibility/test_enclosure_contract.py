@@ -10,8 +10,11 @@ import pytest
 import feasibility as fz
 from feasibility._rows import CompiledRows
 from feasibility.enclosure import Enclosure
+from hocbf import HOCBF, ConstraintSet
 from hocbf.backends import evaluator
 from hocbf.interval import IntervalFunction
+from hocbf.models import BICYCLE_U_MAX, BICYCLE_U_MIN, hocbf_acc, unicycle_system
+from tests._systems import driving_rows
 
 X = ca.SX.sym("x", 2)
 x0, x1 = X[0], X[1]
@@ -35,22 +38,23 @@ OPERATIONS = {
 }
 
 
-def _emitted_operations() -> set[str]:
-    """The operations of the rows (and their lifted Jacobians) the case studies build."""
-    from examples.robot_barriernet import U_MAX as R_MAX
-    from examples.robot_barriernet import U_MIN as R_MIN
-    from examples.robot_barriernet import obstacle_constraints, unicycle
-    from examples.vehicle.constants import U_MAX, U_MIN
-    from examples.vehicle.model import driving_constraints
-    from hocbf.models import hocbf_acc
+def _unicycle_disk() -> ConstraintSet:
+    """The robot study's row: a disk HOCBF on the unicycle with dCBF penalties."""
+    uni = unicycle_system()
+    px, py = uni.state("px"), uni.state("py")
+    return ConstraintSet([HOCBF(uni, (px - 4.5) ** 2 + (py - 3.8) ** 2 - 1.5**2, penalties=None, name="obstacle")])
 
+
+def _emitted_operations() -> set[str]:
+    """The operations of the rows (and their lifted Jacobians) the case studies build: the ACC, a unicycle's disk and
+    the vehicle's obstacle and lanes, each enlarged by feasibility CBFs."""
     acc = hocbf_acc()
     sets = [
         fz.enlarge(acc.constraints, ([acc.u_min], [acc.u_max]), max_depth=2, stop_when_conflict_free=False,
                    region=fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 150.0)}), n_samples=500).constraints,
-        fz.enlarge(obstacle_constraints(unicycle()), (R_MIN, R_MAX), max_depth=1, method="lse",
+        fz.enlarge(_unicycle_disk(), ([-3.0, -2.0], [3.0, 2.0]), max_depth=1, method="lse",
                    lse_tolerance=0.1).constraints,
-        fz.enlarge(driving_constraints(), (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse",
+        fz.enlarge(driving_rows(), (BICYCLE_U_MIN, BICYCLE_U_MAX), rows=["obs0"], max_depth=1, method="lse",
                    lse_tolerance=1.0).constraints,
     ]
     ops: set[str] = set()
@@ -93,16 +97,17 @@ def test_enclosures_contain_the_values_at_random_points_and_corners(name):
 
 def test_the_vehicle_rows_are_enclosed_over_random_boxes():
     """The deployed vehicle rows (lse feasibility CBF: sign, fabs, log1p, exp, trig): 2000 boxes x 50 points plus
-    the box corners of 40 boxes (2^8 each), every output, natural and centred forms."""
-    from examples.vehicle.constants import U_MAX, U_MIN
-    from examples.vehicle.feasibility_rows import vehicle_region
-    from examples.vehicle.model import driving_constraints
-
-    cs = driving_constraints()
-    deployed = fz.enlarge(cs, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0)
+    the box corners of 40 boxes (2^8 each), every output, natural and centred forms, over the states a closed loop
+    visits (``s - s_c`` in [-20, 40] m, ``|d| <= 2`` m, ``|mu| <= 0.5`` rad, ``v`` in [0, 15] m/s, ``|delta| <= 0.75``
+    rad) beside a disk pushed out to ``d_c`` in [6, 6.5] m, dCBF penalties in [0.2, 4]."""
+    cs = driving_rows()
+    deployed = fz.enlarge(cs, (BICYCLE_U_MIN, BICYCLE_U_MAX), rows=["obs0"], max_depth=1, method="lse",
+                          lse_tolerance=1.0)
     rows = CompiledRows(deployed.constraints)
-    region = vehicle_region(cs.constraints[0]).resolve(deployed.constraints.system.state_names,
-                                                       deployed.constraints.param_names)
+    states = {"s": (-20.0, 40.0), "d": (-2.0, 2.0), "mu": (-0.5, 0.5), "v": (0.0, 15.0), "delta": (-0.75, 0.75)}
+    params = {"obs0_s": 0.0, "obs0_d": (6.0, 6.5), "kappa": 0.0, "obs0_p1": (0.2, 4.0), "obs0_p2": (0.2, 4.0)}
+    visited = fz.Region(states, params)
+    region = visited.resolve(deployed.constraints.system.state_names, deployed.constraints.param_names)
     enc = Enclosure(rows.rows_function, columns=region.varying)
     assert enc.n_lifted > 0                                      # the lse form's sign() is lifted
     rng = np.random.default_rng(3)

@@ -8,6 +8,8 @@ import pytest
 from scipy.optimize import linprog
 
 import feasibility as fz
+from feasibility.diagnosis import FarkasCertificate, diagnose_rows, farkas_certificate
+from feasibility.lp import chebyshev_margin, slack_margin
 
 
 def brute_force_feasible(A, c, lo, hi, tol=1e-9):
@@ -42,7 +44,7 @@ def test_diagnosis_agrees_with_brute_force_on_random_2d_cases():
     for _ in range(300):
         A, c, lo, hi = random_case(rng)
         box = fz.ControlBox(lo, hi, names=["u1", "u2"])
-        d = fz.diagnose_rows(A, c, box)
+        d = diagnose_rows(A, c, box)
         if abs(d.slack_margin) < 1e-7:
             continue                              # on the boundary: either answer is right
         n_checked += 1
@@ -66,13 +68,13 @@ def test_margins_match_highs_and_cvxpy():
     rng = np.random.default_rng(5)
     for _ in range(60):
         A, c, lo, hi = random_case(rng)
-        slack, u = fz.slack_margin(A[None], c[None], lo, hi)
+        slack, u = slack_margin(A[None], c[None], lo, hi)
         G = np.hstack([-A, np.ones((len(c), 1))])
         res = linprog([0, 0, -1], A_ub=G, b_ub=c, bounds=[(lo[0], hi[0]), (lo[1], hi[1]), (None, None)],
                       method="highs")
         assert slack[0] == pytest.approx(res.x[-1], abs=1e-9)
         assert np.min(A @ u[0] + c) == pytest.approx(slack[0], abs=1e-9)
-        radius, centre = fz.chebyshev_margin(A[None], c[None], lo, hi)
+        radius, centre = chebyshev_margin(A[None], c[None], lo, hi)
         mid, half = (lo + hi) / 2, (hi - lo) / 2
         s, r = cp.Variable(2), cp.Variable()
         a_s = A * half
@@ -85,25 +87,25 @@ def test_margins_match_highs_and_cvxpy():
 def test_farkas_certificate_verifies_and_tampering_is_caught():
     box = fz.ControlBox([-1.0, -1.0], [1.0, 1.0], names=["a", "b"])
     A, c = np.array([[1.0, 1.0]]), np.array([-2.5])                  # a + b >= 2.5 impossible in the box
-    cert = fz.farkas_certificate(A, c, box, ["sum"])
+    cert = farkas_certificate(A, c, box, ["sum"])
     assert cert.verify() and cert.gap > 0
     assert set(cert.support) == {"sum", "u_max[a]", "u_max[b]"}
     y = cert.y.copy()
     assert np.all(y >= 0) and np.allclose(cert.G.T @ y, 0, atol=1e-9) and cert.h @ y < 0
     # the residual G^T y is charged against the box, so the row's multiplier alone is a proof as well ...
-    assert fz.FarkasCertificate(np.array([1.0, 0, 0, 0, 0]), cert.labels, cert.G, cert.h, box).verify()
+    assert FarkasCertificate(np.array([1.0, 0, 0, 0, 0]), cert.labels, cert.G, cert.h, box).verify()
     # ... but a bound alone, or a negative multiplier, proves nothing
-    assert not fz.FarkasCertificate(np.array([0, 1.0, 0, 0, 0]), cert.labels, cert.G, cert.h, box).verify()
-    assert not fz.FarkasCertificate(-cert.y, cert.labels, cert.G, cert.h, box).verify()
-    bad = fz.FarkasCertificate(np.array([0, 1.0, 0, 0, 0]), cert.labels, cert.G, cert.h, box)
+    assert not FarkasCertificate(np.array([0, 1.0, 0, 0, 0]), cert.labels, cert.G, cert.h, box).verify()
+    assert not FarkasCertificate(-cert.y, cert.labels, cert.G, cert.h, box).verify()
+    bad = FarkasCertificate(np.array([0, 1.0, 0, 0, 0]), cert.labels, cert.G, cert.h, box)
     with pytest.raises(fz.CertificateError, match="does not verify"):
         bad.verify(raise_on_failure=True)
-    assert fz.farkas_certificate(A, np.array([-1.5]), box, ["sum"]) is None     # feasible: no certificate
+    assert farkas_certificate(A, np.array([-1.5]), box, ["sum"]) is None     # feasible: no certificate
 
 
 def test_zero_row_with_negative_constant_is_infeasible():
     box = fz.ControlBox([-1.0], [1.0])
-    d = fz.diagnose_rows(np.array([[0.0]]), np.array([-1.0]), box, ["dead"])
+    d = diagnose_rows(np.array([[0.0]]), np.array([-1.0]), box, ["dead"])
     assert not d.feasible and d.chebyshev_radius == -np.inf
     assert d.conflicting == ("dead",) and d.certificate.verify()
 

@@ -7,9 +7,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples.vehicle.model import driving_constraints
 from hocbf import ShapeError
 from hocbf.backends import compile_c, evaluator
+from tests._systems import driving_rows
 
 torch = pytest.importorskip("torch")
 rng = np.random.default_rng(1)
@@ -17,7 +17,7 @@ rng = np.random.default_rng(1)
 
 @pytest.fixture(scope="module")
 def vehicle_rows():
-    return driving_constraints(n_obstacles=2)
+    return driving_rows(n_obstacles=2)
 
 
 def random_inputs(cs, batch):

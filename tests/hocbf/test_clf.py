@@ -4,16 +4,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hocbf import HOCBF, ControlAffineSystem
+from hocbf import HOCBF
 from hocbf.clf import CLF
-from hocbf.errors import NameMismatchError, PenaltyError, RelativeDegreeError, ShapeError
+from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
 from hocbf.filter import SOLVERS, SafetyFilter
-from hocbf.models import MASS, ames_acc, drag
-
-
-def double_integrator():
-    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
-    return ControlAffineSystem.from_dynamics([p, v], [a], [v, a], name="di")
+from hocbf.models import MASS, ames_acc, double_integrator_system, drag
 
 
 def test_acc_speed_clf_row_matches_hand_derivation():
@@ -32,7 +27,7 @@ def test_acc_speed_clf_row_matches_hand_derivation():
 
 
 def test_symbolic_rate_and_extra_parameters():
-    di = double_integrator()
+    di = double_integrator_system()
     target = ca.SX.sym("v_target")
     clf = CLF(di, (di.state("v") - target) ** 2, rate="lam", params=[target], name="track")
     assert clf.param_names == ("v_target", "lam")
@@ -48,7 +43,6 @@ CLF_ERRORS = [
     (lambda di: CLF(di, di.state("v") ** 2, rate=float("nan")), PenaltyError, "finite number > 0"),
     (lambda di: CLF(di, di.state("v") ** 2, rate=ca.SX(2.0) * 3), PenaltyError, "scalar symbol or a number"),
     (lambda di: CLF(di, di.state("v") ** 2, slack_weight=-1.0), ValueError, "slack_weight of CLF 'clf'"),
-    (lambda di: CLF(di, (di.state("p") - 1) ** 2), RelativeDegreeError, "L_g V is identically zero"),
     (lambda di: CLF("di", di.state("v") ** 2), TypeError, "system must be a ControlAffineSystem"),
 ]
 
@@ -56,13 +50,13 @@ CLF_ERRORS = [
 @pytest.mark.parametrize("build, exc, match", CLF_ERRORS)
 def test_clf_errors(build, exc, match):
     with pytest.raises(exc, match=match):
-        build(double_integrator())
+        build(double_integrator_system())
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_relaxed_clf_closed_form(solver):
     """Only a far-away wall (never active) and ``V = (v - 3)^2``: the 2-variable QP has a closed form."""
-    di = double_integrator()
+    di = double_integrator_system()
     wall = HOCBF(di, 100 - di.state("p"), penalties=[1.0, 1.0], name="wall")
     rate, w, H = 2.0, 0.5, 3.0
     clf = CLF(di, (di.state("v") - 3) ** 2, rate=rate, slack_weight=w, name="speed")

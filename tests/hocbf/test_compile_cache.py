@@ -22,36 +22,19 @@ import hocbf.qp._planar_c as planar_c
 from hocbf.backends import compile_c
 from hocbf.errors import CompileError, CompileWarning, ShapeError
 from hocbf.qp import Status, solve_qp
+from tests.conftest import REPO_ROOT
+from tests.hocbf._cache_cases import U_REF, U_SAFE, projection, qp
 
 pytestmark = pytest.mark.skipif(not compiled.compiler_available(), reason="no C compiler")
-
-# a one-row safety filter in closed form: u = u_ref + max(0, -(a . u_ref + c)) / |a|^2 a, with a = (1, 2), c = 1
-_U_REF = np.array([-3.0, 0.0])
-_U_SAFE = np.array([-2.6, 0.8])  # a . u_ref + c = -2, so u = u_ref + (2 / 5) a
-
-
-def _projection() -> ca.Function:
-    u_ref = ca.SX.sym("u_ref", 2)
-    a = ca.DM([1.0, 2.0])
-    step = ca.fmax(0, -(ca.dot(a, u_ref) + 1.0)) / ca.dot(a, a)
-    return ca.Function("cache_probe", [u_ref], [u_ref + step * a], ["u_ref"], ["u"])
-
 
 def _filter_output(fn: ca.Function) -> np.ndarray:
     """What a safety filter built with compiled_or_none computes: the library when there is one, else the VM."""
     lib = compiled.compiled_or_none(fn, purpose="the test filter")
-    return lib(_U_REF)[0] if lib is not None else np.asarray(fn(_U_REF)).ravel()
-
-
-def _qp():
-    """min 1/2 |u|^2 - 2 u1 - 2 u2 s.t. u1 + u2 <= 1: u = (0.5, 0.5), multiplier 1.5 (u = -F - G^T lam)."""
-    f64 = torch.float64
-    return (torch.eye(2, dtype=f64)[None], torch.tensor([[-2.0, -2.0]], dtype=f64),
-            torch.tensor([[[1.0, 1.0]]], dtype=f64), torch.tensor([[1.0]], dtype=f64))
+    return lib(U_REF)[0] if lib is not None else np.asarray(fn(U_REF)).ravel()
 
 
 def _assert_qp_solved():
-    res = solve_qp(*_qp())
+    res = solve_qp(*qp())
     assert int(res.status[0]) == Status.OPTIMAL
     torch.testing.assert_close(res.u, torch.tensor([[0.5, 0.5]], dtype=torch.float64), rtol=0, atol=1e-14)
     torch.testing.assert_close(res.multipliers, torch.tensor([[1.5]], dtype=torch.float64), rtol=0, atol=1e-13)
@@ -84,8 +67,8 @@ def _fallback_everywhere(fn: ca.Function, reason: str) -> None:
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         for _ in range(3):
-            np.testing.assert_allclose(_filter_output(fn), _U_SAFE, rtol=0, atol=1e-15)
-            assert not planar_c.available(*_qp())
+            np.testing.assert_allclose(_filter_output(fn), U_SAFE, rtol=0, atol=1e-15)
+            assert not planar_c.available(*qp())
             _assert_qp_solved()
     messages = _compile_warnings(record)
     assert len(messages) == 2, messages
@@ -152,7 +135,7 @@ def test_unsafe_cache_directory_is_refused_and_the_fallback_is_correct(cache, mo
     reason = make(cache, monkeypatch)
     with pytest.raises(CompileError, match="cache directory"):
         compiled.usable_directory()
-    _fallback_everywhere(_projection(), reason)
+    _fallback_everywhere(projection(), reason)
     assert not list(cache.parent.rglob("*.so"))  # nothing was built or loaded there
 
 
@@ -208,7 +191,7 @@ def _reload_in_subprocess(path) -> None:
 
 @pytest.mark.parametrize("sidecar", ["stale", "missing", "forged but group-writable", "forged but foreign"])
 def test_planted_library_is_never_loaded(cache, tmp_path, sidecar):
-    fn = _projection()
+    fn = projection()
     library = compiled.build_library(compiled.generate_source(fn), fn.name())
     note = library.with_name(library.name + ".sha256")
     mark = _plant(tmp_path, library)
@@ -224,7 +207,7 @@ def test_planted_library_is_never_loaded(cache, tmp_path, sidecar):
             pytest.skip("giving a file to another user needs root")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        np.testing.assert_allclose(_filter_output(fn), _U_SAFE, rtol=0, atol=1e-15)  # rebuilt, then loaded
+        np.testing.assert_allclose(_filter_output(fn), U_SAFE, rtol=0, atol=1e-15)  # rebuilt, then loaded
     assert not mark.exists()
     st = os.lstat(library)
     assert st.st_uid == os.geteuid() and not st.st_mode & 0o022
@@ -240,24 +223,24 @@ _SURVIVOR = textwrap.dedent("""
     import hocbf._compiled as compiled
     import hocbf.qp._planar_c as planar_c
     from hocbf.qp import solve_qp
-    from test_compile_cache import _U_REF, _projection, _qp
-    probe = compiled.compiled_or_none(_projection(), purpose="probe")
-    print(json.dumps([probe(_U_REF)[0].tolist(), planar_c.available(*_qp()), solve_qp(*_qp()).u.tolist()]))
+    from tests.hocbf._cache_cases import U_REF, projection, qp
+    probe = compiled.compiled_or_none(projection(), purpose="probe")
+    print(json.dumps([probe(U_REF)[0].tolist(), planar_c.available(*qp()), solve_qp(*qp()).u.tolist()]))
 """)
 
 
 @pytest.mark.parametrize("damage", ["truncated", "empty"])
 def test_damaged_library_is_rebuilt_and_the_interpreter_survives(cache, damage):
-    fn = _projection()
+    fn = projection()
     libraries = [compiled.build_library(compiled.generate_source(fn), fn.name()),
                  compiled.build_library(planar_c._SOURCE.read_text(), "hocbf_planar")]
     for library in libraries:
         os.truncate(library, library.stat().st_size // 3 if damage == "truncated" else 0)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), *sys.path])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *sys.path])}
     proc = subprocess.run([sys.executable, "-c", _SURVIVOR], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     probe, kernel_built, u = json.loads(proc.stdout)
-    np.testing.assert_allclose(probe, _U_SAFE, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(probe, U_SAFE, rtol=0, atol=1e-15)
     assert kernel_built
     np.testing.assert_allclose(u, [[0.5, 0.5]], rtol=0, atol=1e-14)
     for library in libraries:
@@ -267,7 +250,7 @@ def test_damaged_library_is_rebuilt_and_the_interpreter_survives(cache, damage):
 
 def test_same_inputs_build_the_same_bytes(tmp_path):
     """Concurrent builders of one key write identical files, so a racing reader always verifies."""
-    source = compiled.generate_source(_projection())
+    source = compiled.generate_source(projection())
     a = compiled.build_library(source, "cache_probe", directory=tmp_path / "a")
     b = compiled.build_library(source, "cache_probe", directory=tmp_path / "b")
     assert a.name == b.name and a.read_bytes() == b.read_bytes()
@@ -289,32 +272,32 @@ def _broken_compiler(tmp_path) -> tuple[str, object]:
 def test_failing_compiler_falls_back_with_one_warning(cache, tmp_path, monkeypatch):
     cc, log = _broken_compiler(tmp_path)
     monkeypatch.setenv(compiled.COMPILER_ENV, cc)
-    _fallback_everywhere(_projection(), "broken-cc: boom")
+    _fallback_everywhere(projection(), "broken-cc: boom")
     builds = [line for line in log.read_text().splitlines() if line != "--version"]
     assert len(builds) == 2  # the filter's and the kernel's library, each tried once in this process
     with pytest.raises(CompileError, match="broken-cc: boom"):  # the explicit C backend raises instead
-        compile_c(_projection())
+        compile_c(projection())
 
 
 def test_compiler_that_does_not_run_falls_back_with_one_warning(cache, monkeypatch):
     monkeypatch.setenv(compiled.COMPILER_ENV, "false")
-    _fallback_everywhere(_projection(), "does not answer --version")
+    _fallback_everywhere(projection(), "does not answer --version")
 
 
 def test_missing_compiler_falls_back_with_one_warning(cache, monkeypatch):
     monkeypatch.setenv(compiled.COMPILER_ENV, "no-such-cc-anywhere")
-    _fallback_everywhere(_projection(), "C compiler 'no-such-cc-anywhere' not found on PATH")
+    _fallback_everywhere(projection(), "C compiler 'no-such-cc-anywhere' not found on PATH")
     with pytest.raises(RuntimeError, match="not found on PATH"):
-        compile_c(_projection())
+        compile_c(projection())
 
 
 def test_read_only_cache_falls_back_but_still_loads_verified_libraries(cache, tmp_path):
     cache.mkdir(mode=0o700)
     os.chmod(cache, 0o500)
-    _fallback_everywhere(_projection(), "is read-only (mode 500)")
+    _fallback_everywhere(projection(), "is read-only (mode 500)")
     assert not list(cache.iterdir())
     ready = tmp_path / "ready"  # a read-only cache whose libraries were built and verified before
-    source = compiled.generate_source(_projection())
+    source = compiled.generate_source(projection())
     built = compiled.build_library(source, "cache_probe", directory=ready)
     os.chmod(ready, 0o500)
     try:
@@ -325,11 +308,11 @@ def test_read_only_cache_falls_back_but_still_loads_verified_libraries(cache, tm
 
 
 def test_compile_c_builds_in_the_cache_and_loads_with_casadi(cache, tmp_path):
-    fn = _projection()
+    fn = projection()
     ext = compile_c(fn, tmp_path / "src")
     assert (tmp_path / "src" / "cache_probe.c").exists()
     assert len(list(cache.glob("cache_probe_*.so"))) == 1
-    np.testing.assert_allclose(np.asarray(ext(_U_REF)).ravel(), _U_SAFE, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(ext(U_REF)).ravel(), U_SAFE, rtol=0, atol=1e-15)
 
 
 def test_library_name_must_be_an_identifier(cache):
@@ -348,7 +331,7 @@ def kernel():
 
 
 def _inputs(**change):
-    H, F, G, h = _qp()
+    H, F, G, h = qp()
     args = {"H": H, "F": F, "G": G, "h": h, **change}
     return args["H"], args["F"], args["G"], args["h"]
 
@@ -380,7 +363,7 @@ def test_kernel_forward_rejects_tensors_it_cannot_read(kernel, change, exc, mess
 
 def _batched(B: int):
     """The hand-solved QP repeated over a batch of ``B`` (contiguous tensors)."""
-    return tuple(t.repeat(B, *([1] * (t.dim() - 1))) for t in _qp())
+    return tuple(t.repeat(B, *([1] * (t.dim() - 1))) for t in qp())
 
 
 def test_kernel_forward_reads_non_contiguous_inputs_correctly(kernel):

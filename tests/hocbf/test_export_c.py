@@ -21,8 +21,6 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples.vehicle.constants import U_MAX, U_MIN
-from examples.vehicle.model import driving_constraints
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.errors import (
     CompileError,
@@ -35,13 +33,11 @@ from hocbf.errors import (
 )
 from hocbf.export import STATUSES, STRICT_FLAGS, export_c, harness, library, run_c
 from hocbf.filter import SafetyFilter
-from hocbf.models import ames_acc, hocbf_acc
-from tests.conftest import REPO_ROOT
+from hocbf.models import BICYCLE_U_MAX, BICYCLE_U_MIN, ames_acc, double_integrator_system, hocbf_acc
+from tests._systems import driving_rows
+from tests.conftest import COMPILER, REPO_ROOT, needs_cc
 
 REPO = REPO_ROOT
-COMPILER = os.environ.get("HOCBF_CC") or "cc"
-needs_cc = pytest.mark.skipif(shutil.which(COMPILER) is None,
-                              reason=f"no C compiler {COMPILER!r} on PATH: the exported library cannot be built")
 N_STATES = 10_000
 CORRUPT = 0.02  #: fraction of inputs with one NaN or inf entry
 RELAX_WEIGHT = 1e6  #: relax_weight of every filter here
@@ -76,7 +72,7 @@ def hocbf_acc_filter() -> SafetyFilter:
 
 
 def vehicle_filter() -> SafetyFilter:
-    return SafetyFilter(driving_constraints(), U_MIN, U_MAX, infeasible="relax", relax_weight=RELAX_WEIGHT)
+    return SafetyFilter(driving_rows(), BICYCLE_U_MIN, BICYCLE_U_MAX, infeasible="relax", relax_weight=RELAX_WEIGHT)
 
 
 def _uniform(rng, lo, hi, n):
@@ -281,7 +277,7 @@ def test_exported_filter_is_scale_invariant_where_the_python_relaxation_overflow
     ``(p, v) = (0, 0)`` the row ``a <= 1`` projects ``u_ref = 1.5`` to 1; at ``(0, 3)`` it asks ``a <= -5``, the
     QP is infeasible, and the relaxation (``rho k^2 >= 100``) brakes at the bound, -2. Beyond k ~ 1e150 the Python
     relaxation overflows (``|A|^2``) and its conic solvers give up; the exported one does not."""
-    di = double_integrator()
+    di = double_integrator_system()
     k = ca.SX.sym("k")
     rows = [HOCBF(di, k * (1 - di.state("p")), penalties=[1.0, 1.0], params=[k], name="wall"),
             HOCBF(di, k * (2 + di.state("p")), penalties=[1.0, 1.0], params=[k], name="floor")]
@@ -351,19 +347,6 @@ def test_the_makefile_builds_the_library_and_the_harness(tmp_path):
 
 
 @needs_cc
-def test_vehicle_example_passes_the_obstacle_in_c(tmp_path):
-    from examples.vehicle_export.generate import MAIN, generate
-
-    generate(tmp_path)
-    subprocess.run([COMPILER, "-std=c99", "-O2", f"-I{tmp_path}", str(MAIN), "vehicle_filter.c", "vehicle_rk4.c",
-                    "-o", "demo", "-lm"], cwd=tmp_path, check=True, capture_output=True, timeout=300)  # as documented
-    last = subprocess.run(["./demo"], cwd=tmp_path, check=True, capture_output=True, text=True).stdout.splitlines()[-1]
-    steps, clearance = last.split(";")[0], float(last.split("disk ")[1].split(" m")[0])
-    assert steps == "150 steps: 150 optimal, 0 relaxed, 0 infeasible"
-    assert 0.0 < clearance < 0.5        # the filter brings the car close to the disk, never into it
-
-
-@needs_cc
 def test_harness_times_every_call():
     sf = acc_filter()
     inputs = [a[:200] for a in random_inputs("acc")]
@@ -377,10 +360,10 @@ def test_harness_times_every_call():
 SUBPROCESS = """
 import sys
 import hocbf.export
-from examples.vehicle.constants import U_MAX, U_MIN
-from examples.vehicle.model import driving_constraints
 from hocbf.filter import SafetyFilter
-sf = SafetyFilter(driving_constraints(), U_MIN, U_MAX, infeasible="relax", compile=False)
+from hocbf.models import BICYCLE_U_MAX, BICYCLE_U_MIN
+from tests._systems import driving_rows
+sf = SafetyFilter(driving_rows(), BICYCLE_U_MIN, BICYCLE_U_MAX, infeasible="relax", compile=False)
 hocbf.export.export_c(sf, sys.argv[1], prefix="veh")
 """
 
@@ -409,15 +392,10 @@ def test_files_are_replaced_not_written_through_links(tmp_path):
     assert lib.paths == tuple(out / name for name in lib.files)
 
 
-def double_integrator():
-    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
-    return ControlAffineSystem.from_dynamics([p, v], [a], [v, a], name="di")
-
-
 @functools.cache
 def wall_filter(rows: int = 1, infeasible: str = "raise", solver: str = "exact") -> SafetyFilter:
     """``p <= 1 + i / 10`` for ``rows`` rows, ``|a| <= 2``."""
-    di = double_integrator()
+    di = double_integrator_system()
     walls = [HOCBF(di, 1 + i / 10 - di.state("p"), penalties=[1.0, 1.0], name=f"wall{i}") for i in range(rows)]
     return SafetyFilter(ConstraintSet(walls), -2.0, 2.0, solver=solver, infeasible=infeasible, compile=False)
 

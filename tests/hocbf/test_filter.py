@@ -4,33 +4,21 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
+from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, models
 from hocbf.clf import CLF
 from hocbf.errors import InfeasibleQPError, NameMismatchError, NonFiniteInputError, ShapeError
 from hocbf.filter import SOLVERS, FilterResult, SafetyFilter
+from hocbf.models import double_integrator_system
 from hocbf.qp.status import Status
-
-
-def double_integrator():
-    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
-    return ControlAffineSystem.from_dynamics([p, v], [a], [v, a], name="di")
+from tests._systems import driving_rows
+from tests.hocbf._systems import planar
 
 
 def wall_filter(solver="exact", **kw):
     """``p <= 1`` with p1 = p2 = 1: the row is ``-a - 2 v + (1 - p) >= 0``, i.e. ``a <= 1 - p - 2 v``."""
-    di = double_integrator()
+    di = double_integrator_system()
     wall = HOCBF(di, 1 - di.state("p"), penalties=[1.0, 1.0], name="wall")
     return SafetyFilter(ConstraintSet([wall]), solver=solver, **kw)
-
-
-def planar():
-    """Single integrator in the plane with a symbolic obstacle centre: ``x' = u``, ``u = (ux, uy)``."""
-    x, y, ux, uy = (ca.SX.sym(n) for n in ("x", "y", "ux", "uy"))
-    sys2 = ControlAffineSystem.from_dynamics([x, y], [ux, uy], [ux, uy], name="planar")
-    cx, cy = ca.SX.sym("cx"), ca.SX.sym("cy")
-    disk = HOCBF(sys2, (x - cx) ** 2 + (y - cy) ** 2 - 1.0, penalties=2.0, params=[cx, cy], name="disk")
-    wall = HOCBF(sys2, 3.0 - x, penalties=1.0, name="wall")
-    return sys2, ConstraintSet([disk, wall])
 
 
 @pytest.fixture(params=SOLVERS)
@@ -176,16 +164,14 @@ def test_exact_function_is_one_branch_free_casadi_function():
 
 
 def test_casadi_function_embeds_the_conic_solver(tmp_path):
-    from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
-
-    cs = driving_constraints()
-    sf = SafetyFilter(cs, U_MIN, U_MAX, solver="casadi")
+    cs, lo, hi = driving_rows(), models.BICYCLE_U_MIN, models.BICYCLE_U_MAX
+    sf = SafetyFilter(cs, lo, hi, solver="casadi")
     fn = sf.function
     assert fn.name_in() == ["x", "theta", "u_ref", "u_min", "u_max"] and fn.name_out() == ["u"]
     x, theta, u_ref = [10.0, 0.5, 0.05, 8.0, 0.02], [0.0, 25.0, 5.5, 1.0, 1.0], [1.0, 0.8]
-    u = np.asarray(fn(x, theta, u_ref, U_MIN, U_MAX)).ravel()
+    u = np.asarray(fn(x, theta, u_ref, lo, hi)).ravel()
     np.testing.assert_allclose(u, sf.filter(x, u_ref, theta)[0], atol=1e-8)
-    np.testing.assert_allclose(u, SafetyFilter(cs, U_MIN, U_MAX).filter(x, u_ref, theta)[0], atol=1e-8)
+    np.testing.assert_allclose(u, SafetyFilter(cs, lo, hi).filter(x, u_ref, theta)[0], atol=1e-8)
     from hocbf.backends import generate_c
 
     source = generate_c(fn, tmp_path)                   # C source for deployment (links against the solver)
@@ -203,7 +189,7 @@ def test_call_returns_only_the_control_and_params_by_name():
 
 
 def test_accepts_hocbf_or_list_and_reports_properties():
-    di = double_integrator()
+    di = double_integrator_system()
     wall = HOCBF(di, 1 - di.state("p"), penalties=[1.0, 1.0], name="wall")
     for rows in (wall, [wall]):
         sf = SafetyFilter(rows, u_min=-1, u_max=2, H=[3.0])
@@ -260,8 +246,8 @@ def test_constructor_type_errors():
         SafetyFilter("wall")
     with pytest.raises(TypeError, match="clf must be a CLF"):
         wall_filter(clf="speed")
-    di = double_integrator()
-    other = double_integrator()
+    di = double_integrator_system()
+    other = double_integrator_system()
     with pytest.raises(ValueError, match="build it on the constraints' system"):
         wall_filter(clf=CLF(other, (other.state("v") - 1) ** 2))
     wall = HOCBF(di, 1 - di.state("p"), penalties=[1.0, 1.0], name="wall")

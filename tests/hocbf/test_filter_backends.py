@@ -5,17 +5,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from examples.vehicle.model import U_MAX, U_MIN, driving_constraints
 from hocbf.filter import SOLVERS, SafetyFilter
-from hocbf.models import ames_acc, hocbf_acc
+from hocbf.models import BICYCLE_U_MAX, BICYCLE_U_MIN, ames_acc, hocbf_acc
+from tests._systems import driving_rows
+from tests.hocbf._systems import planar
 
 TOL = 1e-6
 
 
 @pytest.fixture(scope="module")
 def vehicle_filters():
-    cs = driving_constraints()
-    return {s: SafetyFilter(cs, U_MIN, U_MAX, solver=s, infeasible="relax") for s in SOLVERS}
+    cs = driving_rows()
+    return {s: SafetyFilter(cs, BICYCLE_U_MIN, BICYCLE_U_MAX, solver=s, infeasible="relax") for s in SOLVERS}
 
 
 def vehicle_samples(n, seed=0):
@@ -40,20 +41,20 @@ def test_vehicle_backends_agree_feasible_and_relaxed(vehicle_filters):
             np.testing.assert_allclose(res[s].slack, ref.slack, atol=1e-4, rtol=1e-6, err_msg=s)
         np.testing.assert_array_equal(res["casadi"].active, ref.active)   # both exact to ~1e-12
         if ref.optimal:
-            assert np.all(ref.margins >= -1e-9) and np.all(ref.u >= U_MIN) and np.all(ref.u <= U_MAX)
+            assert np.all(ref.margins >= -1e-9) and np.all(ref.u >= BICYCLE_U_MIN) and np.all(ref.u <= BICYCLE_U_MAX)
     assert seen == {"optimal", "relaxed"}   # both branches exercised
 
 
 def test_vehicle_exact_equals_a_fresh_cvxpy_problem(vehicle_filters):
     """Independent of the filter's own cvxpy backend: a plain cvxpy problem per state, Clarabel/OSQP."""
     cp = pytest.importorskip("cvxpy")
-    cs = driving_constraints()
+    cs = driving_rows()
     count = 0
     for x, theta, u_ref in vehicle_samples(60, seed=1):
         ev = cs.evaluate(x, theta)
         u = cp.Variable(2)
         prob = cp.Problem(cp.Minimize(0.5 * cp.sum_squares(u - u_ref)),
-                          [ev["A"] @ u + ev["c"] >= 0, u >= U_MIN, u <= U_MAX])
+                          [ev["A"] @ u + ev["c"] >= 0, u >= BICYCLE_U_MIN, u <= BICYCLE_U_MAX])
         prob.solve(solver="OSQP", eps_abs=1e-10, eps_rel=1e-10, polishing=True, max_iter=100000)
         if prob.status != "optimal":
             continue
@@ -67,11 +68,12 @@ def test_exact_filter_equals_hocbf_qp():
     pytest.importorskip("torch")
     from hocbf.qp import solve_qp_numpy
 
-    cs = driving_constraints()
-    sf = SafetyFilter(cs, U_MIN, U_MAX, infeasible="relax")
+    cs = driving_rows()
+    sf = SafetyFilter(cs, BICYCLE_U_MIN, BICYCLE_U_MAX, infeasible="relax")
     for x, theta, u_ref in vehicle_samples(40, seed=2):
         ev = cs.evaluate(x, theta)
-        ref = solve_qp_numpy(np.eye(2), -u_ref, -ev["A"], ev["c"], lo=U_MIN, hi=U_MAX, infeasible="relax")
+        ref = solve_qp_numpy(np.eye(2), -u_ref, -ev["A"], ev["c"], lo=BICYCLE_U_MIN, hi=BICYCLE_U_MAX,
+                             infeasible="relax")
         u, res = sf.filter(x, u_ref, theta)
         np.testing.assert_allclose(u, ref.u, atol=TOL)
         assert res.optimal == (int(ref.status) == 0)
@@ -107,8 +109,6 @@ _PLANAR = {}
 
 def planar_filters(name):
     if name not in _PLANAR:
-        from tests.hocbf.test_filter import planar
-
         _, cs = planar()
         _PLANAR[name] = [SafetyFilter(cs, u_min=-4, u_max=4, H=PLANAR_H[name], solver=s, infeasible="flag")
                          for s in SOLVERS]

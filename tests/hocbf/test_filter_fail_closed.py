@@ -19,16 +19,12 @@ from hocbf.errors import (
     SolverError,
 )
 from hocbf.filter import CONIC_SOLVERS, SOLVERS, SafetyFilter
+from hocbf.models import double_integrator_system
 
 torch = pytest.importorskip("torch")
 
 PENALTY_MESSAGE = (r"params\['wall_p2'\] \(penalty p2 of barrier 'wall'\) must be a finite number > 0, got {value}: "
                    r"a non-positive penalty flips the safety condition")
-
-
-def double_integrator():
-    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
-    return ControlAffineSystem.from_dynamics([p, v], [a], [v, a], name="di")
 
 
 def wall(di, scale=1.0, penalties=(1.0, 1.0), name="wall"):
@@ -38,7 +34,7 @@ def wall(di, scale=1.0, penalties=(1.0, 1.0), name="wall"):
 
 def nan_rows():
     """A wall and a square-root wall: the second row is NaN for p > 1 (outside its barrier's domain)."""
-    di = double_integrator()
+    di = double_integrator_system()
     return ConstraintSet([wall(di), HOCBF(di, ca.sqrt(1 - di.state("p")), penalties=[1.0, 1.0], name="sqrtwall")])
 
 
@@ -65,7 +61,7 @@ def test_nan_row_raises_naming_the_row(solver, mode):
 
 
 def test_nan_clf_row_is_named(solver):
-    di = double_integrator()
+    di = double_integrator_system()
     speed = CLF(di, ca.log(di.state("v")), rate=1.0, name="logspeed")      # log(v): NaN for v < 0
     sf = SafetyFilter(wall(di), u_min=-5, u_max=5, clf=speed, solver=solver)
     with pytest.raises(NonFiniteInputError, match=r"rows \['logspeed'\] evaluate to NaN or inf"):
@@ -109,7 +105,7 @@ def test_constraint_set_evaluate_raises_naming_the_row():
 # --- 2. run-time penalties are checked like construction-time ones -----------------------------------------
 @pytest.mark.parametrize("bad", [-1.0, 0.0])
 def test_filter_rejects_non_positive_runtime_penalties(solver, bad):
-    di = double_integrator()
+    di = double_integrator_system()
     sf = SafetyFilter(wall(di, penalties=(1.0, None)), u_min=-5, u_max=5, solver=solver)
     with pytest.raises(PenaltyError, match=PENALTY_MESSAGE.format(value=bad)):
         sf.filter([0.5, 0.0], [0.5], {"wall_p2": bad})
@@ -118,7 +114,7 @@ def test_filter_rejects_non_positive_runtime_penalties(solver, bad):
 
 
 def test_filter_rejects_a_non_positive_clf_rate():
-    di = double_integrator()
+    di = double_integrator_system()
     speed = CLF(di, (di.state("v") - 1) ** 2, rate="lam", name="speed")
     sf = SafetyFilter(wall(di), clf=speed)
     with pytest.raises(PenaltyError, match=r"params\['lam'\] \(rate of CLF 'speed'\) must be a finite number > 0"):
@@ -128,7 +124,7 @@ def test_filter_rejects_a_non_positive_clf_rate():
 @pytest.mark.parametrize("backend", ["numpy", "torch", "casadi"])
 def test_evaluators_and_evaluate_reject_non_positive_penalties(backend):
     """The batched evaluators check the penalties in the same single reduction as the finiteness of the rows."""
-    cs = ConstraintSet([wall(double_integrator(), penalties=(1.0, None))])
+    cs = ConstraintSet([wall(double_integrator_system(), penalties=(1.0, None))])
     assert cs.positive_params == {"wall_p2": ("penalty p2 of barrier 'wall'", ": a non-positive penalty flips the "
                                                                              "safety condition")}
     with pytest.raises(PenaltyError, match=PENALTY_MESSAGE.format(value=-1.0)):
@@ -145,7 +141,7 @@ def test_evaluators_and_evaluate_reject_non_positive_penalties(backend):
 # --- 3. cvxpy never returns a stale control -------------------------------------------------------------------
 def test_cvxpy_failure_raises_instead_of_reusing_the_previous_control(monkeypatch):
     cp = pytest.importorskip("cvxpy")
-    di = double_integrator()
+    di = double_integrator_system()
     for mode in ("raise", "flag", "relax"):
         sf = SafetyFilter(wall(di), u_min=-5, u_max=5, solver="cvxpy", infeasible=mode)
         u, res = sf.filter([0.2, 0.3], [3.0])                  # a <= 0.2
@@ -163,7 +159,7 @@ def test_cvxpy_failure_raises_instead_of_reusing_the_previous_control(monkeypatc
 def test_cvxpy_answer_that_violates_a_row_is_not_optimal(monkeypatch):
     """A solver that reports optimal with a violating point (as OSQP does at |u_ref| = 1e8) is rejected."""
     pytest.importorskip("cvxpy")
-    sf = SafetyFilter(wall(double_integrator()), u_min=-5, u_max=5, solver="cvxpy")
+    sf = SafetyFilter(wall(double_integrator_system()), u_min=-5, u_max=5, solver="cvxpy")
     problem, y, _ = sf._cvx._problem
 
     def lying(*args, **kwargs):
@@ -179,7 +175,7 @@ def test_casadi_answer_that_violates_a_row_is_not_optimal(monkeypatch):
     """Every conic solver in turn claims success with a violating point: no answer passes the final check."""
     from hocbf.filter import _ConicQP
 
-    sf = SafetyFilter(wall(double_integrator()), u_min=-5, u_max=5, solver="casadi")
+    sf = SafetyFilter(wall(double_integrator_system()), u_min=-5, u_max=5, solver="casadi")
     monkeypatch.setattr(_ConicQP, "solve", lambda self, *args: (np.array([3.0]), True))
     with pytest.raises(SolverError, match=r"solver='casadi' returned a control that violates rows \['wall'\] at "
                                           r"x=\[0\.2 0\.3\] \(violation / row norm: wall=2\.8\)"):
@@ -189,7 +185,7 @@ def test_casadi_answer_that_violates_a_row_is_not_optimal(monkeypatch):
 # --- 4 and 6. row scaling: no row dropped, same status and u ---------------------------------------------------
 @pytest.mark.parametrize("scale", [1e-12, 1e-8, 1e-7, 1e12])
 def test_row_scale_changes_nothing(solver, scale):
-    di = double_integrator()
+    di = double_integrator_system()
     conics = CONIC_SOLVERS if solver == "casadi" else ("daqp",)
     for conic in conics:
         ref = SafetyFilter(wall(di), u_min=-5, u_max=5, solver=solver, conic=conic, infeasible="flag")
@@ -203,7 +199,7 @@ def test_row_scale_changes_nothing(solver, scale):
 
 
 def test_row_scale_keeps_an_infeasible_qp_infeasible(solver):
-    di = double_integrator()
+    di = double_integrator_system()
     for scale in (1e-12, 1.0, 1e6):
         sf = SafetyFilter(wall(di, scale), u_min=-1, u_max=1, solver=solver, infeasible="flag")
         u, res = sf.filter([0.0, 2.0], [0.0])                   # needs a <= -3
@@ -280,7 +276,7 @@ def test_relaxation_solves_with_small_H_or_large_weight(solver, kwargs):
     H, w = kwargs.get("H", 1.0), kwargs.get("relax_weight", 1e6)
     a = max(-1.0, -3 * w / (w + H))
     for conic in (CONIC_SOLVERS if solver != "cvxpy" else ("daqp",)):
-        sf = SafetyFilter(wall(double_integrator()), u_min=-1, u_max=1, solver=solver, conic=conic,
+        sf = SafetyFilter(wall(double_integrator_system()), u_min=-1, u_max=1, solver=solver, conic=conic,
                           infeasible="relax", **kwargs)
         u, res = sf.filter([0.0, 2.0], [0.0])
         assert res.status == "relaxed"
@@ -289,7 +285,7 @@ def test_relaxation_solves_with_small_H_or_large_weight(solver, kwargs):
 
 
 def test_only_a_truly_non_positive_definite_H_is_an_error():
-    di = double_integrator()
+    di = double_integrator_system()
     for H in ([[-1.0]], [[0.0]]):
         with pytest.raises(NotPositiveDefiniteError, match="H must be symmetric positive definite"):
             SafetyFilter(wall(di), H=H)
@@ -393,7 +389,7 @@ def test_constraint_set_evaluate_refuses_a_batch():
 
 
 def test_casadi_evaluator_refuses_a_short_theta():
-    cs = ConstraintSet([wall(double_integrator(), penalties=(None, None))])
+    cs = ConstraintSet([wall(double_integrator_system(), penalties=(None, None))])
     ev = cs.evaluator("casadi")
     with pytest.raises(ShapeError, match=r"input 'theta' must have shape \(B, 2\) or \(2,\), got \(1,\)"):
         ev(np.zeros(2), np.ones(1))
@@ -408,14 +404,14 @@ def test_casadi_evaluator_refuses_a_short_theta():
 ])
 def test_bounds_that_admit_no_control_are_refused(kwargs, match):
     with pytest.raises(NonFiniteInputError, match=match):
-        SafetyFilter(wall(double_integrator()), **kwargs)
+        SafetyFilter(wall(double_integrator_system()), **kwargs)
 
 
 def test_exact_filter_falls_back_to_the_casadi_vm_when_compilation_fails(monkeypatch):
     import hocbf._compiled as compiled
 
     monkeypatch.setattr(compiled, "compiled_or_none", lambda fn, *, purpose: None)
-    sf = SafetyFilter(wall(double_integrator()), u_min=-5, u_max=5)
+    sf = SafetyFilter(wall(double_integrator_system()), u_min=-5, u_max=5)
     assert not sf.compiled
     u, res = sf.filter([0.2, 0.3], [3.0])
     assert res.optimal and u[0] == pytest.approx(0.2, abs=1e-12)

@@ -20,10 +20,11 @@ Tolerances (scale-invariant; the oracle is :mod:`benchmarks.stress_qp`, independ
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
-from hypothesis import strategies as st
+from hypothesis import given
 
 from benchmarks.stress_qp import (
     FAMILIES,
@@ -45,15 +46,11 @@ from benchmarks.stress_qp import (
 )
 from hocbf.errors import HocbfError, InfeasibleQPError
 from hocbf.filter import SOLVERS
+from tests.hocbf._properties import SEEDS, cases
 
 N_ROWS = 6
 BATCH = 6
 RELAX_WEIGHT = 1e6
-_COMMON = dict(deadline=None, database=None, phases=(Phase.explicit, Phase.generate), report_multiple_bugs=False,
-               suppress_health_check=[HealthCheck.too_slow])
-FAST = settings(max_examples=1, derandomize=True, **_COMMON)
-SLOW = settings(max_examples=30, derandomize=True, **_COMMON)
-SEEDS = st.integers(0, 2**32 - 1)
 
 
 _CVXPY_RAISES = ("cvxpy backend, cond(H) = 1e10: SolverError in flag mode (OSQP user_limit, 'optimal, failing the "
@@ -87,26 +84,7 @@ KNOWN_FAILURES: dict[tuple, str] = {
 }
 
 
-def _cases(test: str, combos, fast=lambda combo: True):
-    """Parameters ``(*combo, budget)``: a ``slow`` variant of every combination and a fast one where ``fast(combo)``.
-
-    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of ``(test, *combo)`` not yet fixed, the
-    slow one alone where it names ``(test, *combo, "slow")`` (the examples are derandomized, so a strict xfail turns
-    into a failure exactly when the bug is fixed).
-    """
-    out = []
-    for combo in combos:
-        reason = KNOWN_FAILURES.get((test, *combo))
-        slow_reason = reason or KNOWN_FAILURES.get((test, *combo, "slow"))
-        name = "-".join(str(k) for k in combo)
-        if fast(combo):
-            out.append(pytest.param(*combo, FAST, marks=_xfail(reason), id=f"{name}-fast"))
-        out.append(pytest.param(*combo, SLOW, marks=[pytest.mark.slow, *_xfail(slow_reason)], id=f"{name}-slow"))
-    return out
-
-
-def _xfail(reason: str | None) -> list:
-    return [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+_cases = functools.partial(cases, known_failures=KNOWN_FAILURES)
 
 
 _FILTERS: dict[tuple, LinearRowsFilter] = {}

@@ -4,16 +4,12 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hocbf import HOCBF, ControlAffineSystem, NameMismatchError, ShapeError
+from hocbf import HOCBF, ControlAffineSystem, NameMismatchError, ShapeError, models
 from hocbf.filter import SafetyFilter
 from hocbf.interop import LQRController, closed_loop_iosystem, lqr_controller
+from hocbf.models import double_integrator_system
 
 control = pytest.importorskip("control")
-
-
-def double_integrator():
-    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
-    return ControlAffineSystem.from_dynamics([p, v], [a], [v, a], name="di")
 
 
 def wall_filter(di, **kw):
@@ -36,7 +32,7 @@ def test_lqr_matches_control_lqr_on_the_hand_linearisation():
 
 
 def test_lqr_errors():
-    di = double_integrator()
+    di = double_integrator_system()
     with pytest.raises(ValueError, match=r"not an equilibrium: x_dot = \[1.0, 0.0\]"):
         lqr_controller(di, [0.0, 1.0], [0.0], np.eye(2), [1.0])
     lqr_controller(di, [0.0, 1.0], [0.0], np.eye(2), [1.0], equilibrium_tol=None)   # allowed when asked
@@ -54,7 +50,7 @@ def test_lqr_errors():
 
 def test_filtered_lqr_closed_loop_stops_at_the_wall():
     """LQR drives to p = 2 beyond the wall p <= 1; the filtered loop approaches the wall and never crosses."""
-    di = double_integrator()
+    di = double_integrator_system()
     sf = wall_filter(di)
     ctrl = lqr_controller(di, [2.0, 0.0], [0.0], Q=[1.0, 1.0], R=[1.0])
     cl = closed_loop_iosystem(di, ctrl, sf)
@@ -77,7 +73,7 @@ def wall_filter_far(di):
 
 
 def test_filtered_plant_with_reference_inputs():
-    di = double_integrator()
+    di = double_integrator_system()
     plant = closed_loop_iosystem(di, None, wall_filter(di))
     assert plant.input_labels == ["a_ref"]
     T = np.linspace(0.0, 10.0, 201)
@@ -87,10 +83,8 @@ def test_filtered_plant_with_reference_inputs():
 
 def test_system_parameters_are_taken_from_the_filter_parameters():
     """Vehicle (parameter kappa) with lane rows: a steering reference towards the left lane edge is stopped."""
-    from examples.vehicle.model import U_MAX, U_MIN, lane_barriers, layer_model
-
-    car = layer_model()
-    sf = SafetyFilter(list(lane_barriers(car)), U_MIN, U_MAX)
+    car = models.bicycle_system()
+    sf = SafetyFilter(list(models.lane_barriers(car)), models.BICYCLE_U_MIN, models.BICYCLE_U_MAX)
     assert sf.param_names == ("kappa",)
     cl = closed_loop_iosystem(car, lambda x: np.array([0.0, 1.0]), sf, params={"kappa": 0.01})
     T = np.linspace(0.0, 4.0, 81)
@@ -100,12 +94,12 @@ def test_system_parameters_are_taken_from_the_filter_parameters():
 
 
 def test_closed_loop_errors():
-    di = double_integrator()
+    di = double_integrator_system()
     sf = wall_filter(di)
     with pytest.raises(TypeError, match="safety_filter must be a SafetyFilter"):
         closed_loop_iosystem(di, None, "filter")
     with pytest.raises(ValueError, match="safety_filter's rows belong to system"):
-        closed_loop_iosystem(double_integrator(), None, sf)
+        closed_loop_iosystem(double_integrator_system(), None, sf)
     with pytest.raises(TypeError, match="controller must be callable"):
         closed_loop_iosystem(di, 3.0, sf)
     with pytest.raises(TypeError, match="system must be a ControlAffineSystem"):

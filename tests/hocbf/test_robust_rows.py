@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from benchmarks.robust_rows import ACC_U_MAX, ACC_U_MIN, UNI_U_MAX, UNI_U_MIN, acc, acc_rows, unicycle, unicycle_rows
+from benchmarks.robust_rows import UNI_U_MAX, UNI_U_MIN
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.errors import (
     EnclosureError,
@@ -30,65 +30,7 @@ from hocbf.uncertainty import MESSAGES as UNC_MESSAGES
 from hocbf.uncertainty import BoxError, GaussianError, estimate_states
 from perception import Estimate, NoisyEstimator, Observation
 from perception.conformal import wilson_interval
-
-L_R = L_F = 2.78
-VEH_U_MIN, VEH_U_MAX = np.array([-7.0, -1.0]), np.array([7.0, 1.0])
-
-
-def vehicle():
-    """The paper's 5-state curvilinear bicycle (layer model), controls (a, omega), curvature kappa."""
-    s, d, mu, v, delta = (ca.SX.sym(n) for n in ("s", "d", "mu", "v", "delta"))
-    a, omega, kappa = ca.SX.sym("a"), ca.SX.sym("omega"), ca.SX.sym("kappa")
-    beta = ca.atan(L_R / (L_R + L_F) * ca.tan(delta))
-    metric = 1 - d * kappa
-    x_dot = [v * ca.cos(mu + beta) / metric, v * ca.sin(mu + beta),
-             v / L_R * ca.sin(beta) - kappa * v * ca.cos(mu + beta) / metric, a, omega]
-    return ControlAffineSystem.from_dynamics([s, d, mu, v, delta], [a, omega], x_dot, params=[kappa], name="vehicle")
-
-
-def vehicle_rows(system):
-    """An obstacle disk (centre and dCBF penalties as parameters) and the two lanes |d| <= 2."""
-    s_c, d_c = ca.SX.sym("obs_s"), ca.SX.sym("obs_d")
-    s, d = system.state("s"), system.state("d")
-    obstacle = HOCBF(system, (s - s_c) ** 2 + (d - d_c) ** 2 - 7.9**2, penalties=None, params=[s_c, d_c], name="obs")
-    left = HOCBF(system, 2.0 - d, penalties=[1.0, 1.0], name="left")
-    right = HOCBF(system, 2.0 + d, penalties=[1.0, 1.0], name="right")
-    return ConstraintSet([obstacle, left, right], name="driving")
-
-
-def _unicycle_case(rng, B):
-    x = np.c_[rng.uniform(1.0, 2.2, B), rng.uniform(-0.4, 0.8, B), rng.uniform(-0.4, 0.4, B), rng.uniform(0.3, 1.2, B)]
-    return x, np.zeros((B, 0)), np.array([0.04, 0.04, 0.03, 0.05]), rng.uniform(UNI_U_MIN, UNI_U_MAX, (B, 2))
-
-
-def _acc_case(rng, B):
-    x = np.c_[np.zeros(B), rng.uniform(16, 24, B), rng.uniform(20, 40, B)]
-    return x, np.zeros((B, 0)), np.array([0.5, 0.3, 1.0]), rng.uniform(ACC_U_MIN, ACC_U_MAX, (B, 1))
-
-
-def _vehicle_case(rng, B):
-    x = np.c_[rng.uniform(0, 6, B), rng.uniform(-1.2, 1.2, B), rng.uniform(-0.2, 0.2, B), rng.uniform(4, 10, B),
-              rng.uniform(-0.2, 0.2, B)]
-    theta = np.c_[rng.uniform(-0.01, 0.01, B), rng.uniform(18, 24, B), rng.uniform(-6.5, -5.5, B),
-                  rng.uniform(0.5, 2, B), rng.uniform(0.5, 2, B)]       # kappa, obs_s, obs_d, obs_p1, obs_p2
-    u_ref = rng.uniform(VEH_U_MIN, VEH_U_MAX, (B, 2))
-    return x, theta, np.array([0.3, 0.1, 0.03, 0.2, 0.02]), u_ref
-
-
-SYSTEMS = {
-    "unicycle": (lambda: unicycle_rows(unicycle()), UNI_U_MIN, UNI_U_MAX, _unicycle_case),
-    "acc": (lambda: acc_rows(acc()), ACC_U_MIN, ACC_U_MAX, _acc_case),
-    "vehicle": (lambda: vehicle_rows(vehicle()), VEH_U_MIN, VEH_U_MAX, _vehicle_case),
-}
-_BUILT = {}
-
-
-def _system(name):
-    if name not in _BUILT:
-        make, lo, hi, case = SYSTEMS[name]
-        cs = make()
-        _BUILT[name] = (cs, RobustRows(cs, lo, hi), lo, hi, case)
-    return _BUILT[name]
+from tests.hocbf._systems import ROBUST_SYSTEMS, acc_case, robust_system, unicycle_case
 
 
 class Nominal:
@@ -156,9 +98,9 @@ def _vertices(lo, hi):
 
 
 # --- the generated Jacobians ------------------------------------------------------------------------
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", list(ROBUST_SYSTEMS))
 def test_jacobians_match_finite_differences(name):
-    cs, rr, *_, case = _system(name)
+    cs, rr, *_, case = robust_system(name)
     x, theta, _, _ = case(np.random.default_rng(1), 4)
     fn = cs.function
     r, n, q = cs.n_rows, cs.n_states, cs.n_controls
@@ -181,9 +123,9 @@ def test_jacobians_match_finite_differences(name):
 
 # --- the theorem: robust row at x_hat => nominal row over the box ------------------------------------
 @pytest.mark.parametrize("form", ["tight", "lipschitz"])
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", list(ROBUST_SYSTEMS))
 def test_robust_row_implies_nominal_row_over_the_box(name, form):
-    cs, rr, *_, case = _system(name)
+    cs, rr, *_, case = robust_system(name)
     rng = np.random.default_rng(7)
     x, theta, eps, u_ref = case(rng, 24)
     res = rr.filter(x, u_ref, BoxError(eps), theta, form=form)
@@ -206,10 +148,10 @@ def test_robust_row_implies_nominal_row_over_the_box(name, form):
     assert checked >= 6 and certified >= checked - 1
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", list(ROBUST_SYSTEMS))
 def test_lower_bound_holds_for_any_control(name):
     """L_k(u) <= min over the box of psi_k(x, u) for random u, not only the optimum."""
-    cs, rr, *_, case = _system(name)
+    cs, rr, *_, case = robust_system(name)
     rng = np.random.default_rng(3)
     x, theta, eps, u = case(rng, 10)
     bounds = rr.bounds(x, BoxError(eps), theta)
@@ -227,9 +169,9 @@ def test_lower_bound_holds_for_any_control(name):
 
 def test_the_nominal_filter_is_not_robust():
     """Without the robust terms the optimum sits on psi(x_hat, u) = 0 and some state of the box breaks the row."""
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     rng = np.random.default_rng(7)
-    x, theta, eps, u_ref = _unicycle_case(rng, 24)
+    x, theta, eps, u_ref = unicycle_case(rng, 24)
     plain = rr.filter(x, u_ref, BoxError(np.zeros(4)))
     exact = SafetyFilter(cs, UNI_U_MIN, UNI_U_MAX, infeasible="flag")
     nominal = Nominal(cs)
@@ -251,7 +193,7 @@ def test_cutting_planes_match_the_auxiliary_variable_qp(name):
     """The exact cutting-plane solution equals the auxiliary-variable QP solved by the interior point method."""
     from hocbf.qp import solve_qp
 
-    cs, rr, *_, case = _system(name)
+    cs, rr, *_, case = robust_system(name)
     x, theta, eps, u_ref = case(np.random.default_rng(11), 16)
     res = rr.filter(x, u_ref, BoxError(eps), theta)
     prob = rr.qp(rr.bounds(x, BoxError(eps), theta), u_ref)
@@ -263,8 +205,8 @@ def test_cutting_planes_match_the_auxiliary_variable_qp(name):
 
 
 def test_acc_forms_coincide_when_A_does_not_depend_on_the_state():
-    cs, rr, *_ = _system("acc")
-    x, theta, eps, u_ref = _acc_case(np.random.default_rng(5), 32)
+    cs, rr, *_ = robust_system("acc")
+    x, theta, eps, u_ref = acc_case(np.random.default_rng(5), 32)
     tight = rr.filter(x, u_ref, BoxError(eps), form="tight")
     lip = rr.filter(x, u_ref, BoxError(eps), form="lipschitz")
     assert np.allclose(tight.u, lip.u, atol=1e-9) and (tight.status == lip.status).all()
@@ -301,9 +243,9 @@ def test_gaussian_rate_is_exact_for_a_row_linear_in_the_state():
 
 
 def test_gaussian_rate_holds_on_the_unicycle():
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     rng = np.random.default_rng(2)
-    x_hat, _, _, u_ref = _unicycle_case(rng, 6)
+    x_hat, _, _, u_ref = unicycle_case(rng, 6)
     cov = np.diag([0.03, 0.03, 0.02, 0.03]) ** 2
     conf = 0.95
     res = rr.filter(x_hat, u_ref, GaussianError(cov, conf))
@@ -318,9 +260,9 @@ def test_gaussian_rate_holds_on_the_unicycle():
 
 # --- Theorem 1, robustly ----------------------------------------------------------------------------------
 def test_initial_conditions_are_bounded_over_the_box():
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     rng = np.random.default_rng(4)
-    x, _, eps, _ = _unicycle_case(rng, 40)
+    x, _, eps, _ = unicycle_case(rng, 40)
     report = rr.initial_conditions(x, BoxError(eps))
     assert report.labels == ("disk0.psi0", "disk0.psi1", "disk1.psi0", "disk1.psi1")
     psi = ca.Function("psi", [cs.system.x], [ca.vertcat(*[p for row in cs.constraints for p in row.psi])])
@@ -339,7 +281,7 @@ def test_initial_conditions_are_bounded_over_the_box():
 
 # --- estimates plug in ----------------------------------------------------------------------------------
 def test_perception_estimate_plugs_in():
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     names = cs.system.state_names
     est = NoisyEstimator(list(reversed(names)), std=[0.05, 0.02, 0.03, 0.04], seed=0)   # columns in another order
     x = np.array([[1.0, 0.0, 0.1, 0.5], [0.8, -0.5, -0.1, 0.6]])
@@ -365,7 +307,7 @@ def test_tightened_rows_in_barrier_layer_gradcheck():
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     tight = rr.lipschitz_rows([0.5, -0.5, -0.5, 0.0], [2.5, 1.0, 0.5, 1.5])
     layer = BarrierLayer.from_constraints(tight, penalty_names=[], u_min=torch.tensor(UNI_U_MIN),
                                           u_max=torch.tensor(UNI_U_MAX), solve_dtype=torch.float64)
@@ -395,7 +337,7 @@ def test_tight_qp_gradcheck_through_the_margins():
     torch = pytest.importorskip("torch")
     from hocbf.qp import solve_qp
 
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     x = np.array([[1.7, 0.2, 0.1, 0.9]])
     bounds = rr.bounds(x, BoxError([0.05, 0.04, 0.02, 0.03]), backend="torch")
     u_ref = torch.tensor([[0.3, 1.2]], dtype=torch.float64, requires_grad=True)
@@ -442,7 +384,7 @@ def test_bad_error_models(make, error, message):
 
 
 def test_bad_inputs_of_the_robust_rows():
-    cs, rr, *_ = _system("unicycle")
+    cs, rr, *_ = robust_system("unicycle")
     x = np.array([1.5, 0.0, 0.0, 0.5])
     names = list(cs.system.state_names)
     with pytest.raises(ShapeError, match=_msg(UNC_MESSAGES, "size", got=3, expected=4, names=names)):
@@ -470,7 +412,7 @@ def test_bad_inputs_of_the_robust_rows():
         open_box.filter(x, [0.0, 0.0], BoxError([0.1] * 4), form="lipschitz")
     assert open_box.filter(x, [0.0, 0.0], BoxError([0.1] * 4)).optimal[0]     # the tight form needs none
     with pytest.raises(NameMismatchError, match="param_lo/param_hi"):
-        _system("vehicle")[1].lipschitz_rows(np.zeros(5), np.ones(5))
+        robust_system("vehicle")[1].lipschitz_rows(np.zeros(5), np.ones(5))
 
 
 def test_enclosure_through_a_pole_fails_closed():

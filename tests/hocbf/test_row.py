@@ -9,14 +9,10 @@ import pytest
 from feasibility import feasibility_constraint
 from feasibility._rows import MESSAGES as FZ_MESSAGES
 from feasibility._rows import as_constraint_set
-from hocbf import CLF, HOCBF, ConstraintSet, ControlAffineSystem, SafetyFilter
+from hocbf import CLF, HOCBF, ConstraintSet, SafetyFilter
 from hocbf.filter import MESSAGES as FILTER_MESSAGES
+from hocbf.models import double_integrator_system
 from hocbf.row import MESSAGES, Row
-
-
-def double_integrator():
-    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
-    return ControlAffineSystem.from_dynamics([p, v], [a], [v, a], name="di")
 
 
 def wall(di):
@@ -46,7 +42,7 @@ CASES = {
 def test_every_row_kind_meets_the_row_contract(kind):
     """margin = A u + c by hand; a one-row ConstraintSet gives A, c and the value; evaluate is the Function."""
     build, hand, weight = CASES[kind]
-    row = build(double_integrator())
+    row = build(double_integrator_system())
     assert isinstance(row, Row) and row.slack_weight == weight
     assert row.function.name_in() == ["x", "theta"]
     params = {"k": 1.5} if row.param_names else None
@@ -66,7 +62,7 @@ def test_every_row_kind_meets_the_row_contract(kind):
 
 def test_row_is_abstract_and_checks_its_system():
     with pytest.raises(TypeError, match="abstract"):
-        Row(double_integrator(), "r")
+        Row(double_integrator_system(), "r")
     with pytest.raises(TypeError, match=re.escape(MESSAGES["system"].format(got="str"))):
         HOCBF("di", ca.SX.sym("p"))
 
@@ -97,7 +93,7 @@ class SpeedLimit(Row):
 
 def test_a_new_row_kind_stacks_and_filters_like_the_built_in_ones():
     """Wall and speed limit at ``x = (0, 0.5)``, k = 1: ``a <= 1 - 0.5 - 0.5 = 0`` (wall), ``a <= 2 (1 - 0.5)``."""
-    di = double_integrator()
+    di = double_integrator_system()
     limit = SpeedLimit(di, v_max=1.0, gain=2.0)
     cs = ConstraintSet([wall(di), limit])
     out = cs.evaluate([0.0, 0.5], {"k": 1.0})
@@ -111,7 +107,7 @@ def test_a_new_row_kind_stacks_and_filters_like_the_built_in_ones():
 
 
 def test_a_clf_inside_the_constraint_set_is_relaxed_like_clf_given_apart():
-    di = double_integrator()
+    di = double_integrator_system()
     w, s = wall(di), speed(di)
     mixed = ConstraintSet([s, w])
     assert mixed.slack_weights == (0.5, None) and mixed.row_names == ("speed", "wall")
@@ -129,14 +125,14 @@ def test_a_clf_inside_the_constraint_set_is_relaxed_like_clf_given_apart():
 
 
 def test_a_filter_needs_a_hard_row():
-    di = double_integrator()
+    di = double_integrator_system()
     with pytest.raises(ValueError, match=re.escape(FILTER_MESSAGES["hard_rows"].format(rows=["speed"]))):
         SafetyFilter(ConstraintSet([speed(di)]))
 
 
 def test_a_feasibility_constraint_is_a_hard_row_on_the_state():
     """``b_F = 2 - v + (1 - p - v)`` with k = 1: where it is negative no bounded control meets the wall row."""
-    di = double_integrator()
+    di = double_integrator_system()
     fc = wall_F(di)
     sf = SafetyFilter(fc, u_min=-2, u_max=2, infeasible="flag")
     u, res = sf.filter([0.0, 0.5], [1.5], {"k": 1.0})          # b_F = -0.5 + 0.5 + 2 = 2 > 0: u_ref kept
@@ -150,7 +146,7 @@ def test_a_feasibility_constraint_is_a_hard_row_on_the_state():
 
 
 def test_feasibility_tools_refuse_rows_without_a_psi_chain():
-    di = double_integrator()
+    di = double_integrator_system()
     message = FZ_MESSAGES["not_hocbf"].format(what="constraints", rows=["CLF 'speed'"])
     with pytest.raises(TypeError, match=re.escape(message)):
         as_constraint_set([wall(di), speed(di)], "constraints")

@@ -14,7 +14,7 @@ from hocbf.errors import EnclosureError, NonFiniteInputError, ShapeError
 from hocbf.robust import RobustRows
 from hocbf.sampled import MESSAGES, HoldBounds, SampledDataMargin
 from hocbf.uncertainty import BoxError
-from tests.hocbf.test_robust_rows import SYSTEMS, _system
+from tests.hocbf._systems import ROBUST_SYSTEMS, robust_system
 
 T = 0.1
 
@@ -60,9 +60,9 @@ def test_double_integrator_bounds_by_hand():
     assert np.isclose(hold.worst()[0, 0], T * 8.4, rtol=1e-9)
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", list(ROBUST_SYSTEMS))
 def test_reach_encloses_the_flows_and_psi_dot_is_bounded(name):
-    cs, _, lo_u, hi_u, case = _system(name)
+    cs, _, lo_u, hi_u, case = robust_system(name)
     zoh = SampledDataMargin(cs, T, lo_u, hi_u)
     rng = np.random.default_rng(0)
     x, theta, eps, _ = case(rng, 12)
@@ -90,11 +90,11 @@ def test_reach_encloses_the_flows_and_psi_dot_is_bounded(name):
         assert (values >= bound - 1e-9 * (1 + np.abs(values))).all()
 
 
-@pytest.mark.parametrize("name", list(SYSTEMS))
+@pytest.mark.parametrize("name", list(ROBUST_SYSTEMS))
 def test_hold_rows_keep_psi_nonnegative_between_samples(name):
     """With the hold rows the true row stays >= 0 over the hold from every state of the error box; the plain
     rows at the same samples dip below zero in between (fine-step integration at 1 ms)."""
-    cs, rr, lo_u, hi_u, case = _system(name)
+    cs, rr, lo_u, hi_u, case = robust_system(name)
     zoh = SampledDataMargin(cs, T, lo_u, hi_u)
     rng = np.random.default_rng(3)
     x, theta, eps, u_ref = case(rng, 30)
@@ -117,7 +117,7 @@ def test_hold_rows_keep_psi_nonnegative_between_samples(name):
 
 
 def test_constant_margin_and_region():
-    cs, rr, lo_u, hi_u, _ = _system("unicycle")
+    cs, rr, lo_u, hi_u, _ = robust_system("unicycle")
     region = (np.array([-1.0, -2.0, -np.pi, -0.5]), np.array([4.0, 2.0, np.pi, 2.0]))
     local = SampledDataMargin(cs, T, lo_u, hi_u)
     declared = SampledDataMargin(cs, T, lo_u, hi_u, region=region)
@@ -147,7 +147,7 @@ def test_finite_escape_time_has_no_enclosure():
 
 
 def test_bad_inputs():
-    cs, rr, lo_u, hi_u, _ = _system("unicycle")
+    cs, rr, lo_u, hi_u, _ = robust_system("unicycle")
     with pytest.raises(EnclosureError, match=MESSAGES["box"].split(":")[0]):
         SampledDataMargin(cs, T, [-1.0, -np.inf], [1.0, 1.0])
     with pytest.raises(NonFiniteInputError, match=MESSAGES["box_nan"]):

@@ -1,5 +1,5 @@
 """Stochastic CBFs: the generator row against hand derivations, the layer and the filter, the exit-probability bound
-against a seeded Monte Carlo (fast here, a larger run marked slow), the errors for bad inputs."""
+by hand, the errors for bad inputs (the Monte Carlo check of the bound runs the example, in ``tests/vehicle``)."""
 
 import re
 
@@ -7,22 +7,31 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples import stochastic_cbf as ex
 from hocbf import ConstraintSet, ControlAffineSystem, NotAffineError, PenaltyError, RelativeDegreeError, ShapeError
 from hocbf.filter import SafetyFilter
 from hocbf.stochastic import MESSAGES, StochasticCBF, exit_probability_bound
 
 rng = np.random.default_rng(3)
+RADIUS = 1.0        #: r of the safe disk h = r^2 - |x|^2 (m)
+NOISE = 0.5         #: s, noise intensity per axis (m / sqrt(s))
+RATE = 1.0          #: lambda of the linear class-K term (1/s)
+PUSH = (2.0, 0.0)   #: u_ref (m/s), towards the boundary
+
+
+def single_integrator() -> ControlAffineSystem:
+    """``x' = u`` in the plane (``f = 0``, ``g = I``); the noise enters through the row's sigma."""
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 2)
+    return ControlAffineSystem(x, u, ca.SX.zeros(2), ca.SX.eye(2), name="si2")
 
 
 def test_row_matches_the_hand_generator():
-    si = ex.system()
-    row = ex.row(si)
+    si = single_integrator()
+    row = StochasticCBF(si, RADIUS**2 - ca.sumsqr(si.x), sigma=NOISE * ca.SX.eye(2), penalty=RATE, name="disk")
     for x in rng.uniform(-1, 1, (10, 2)):
         A, c, h = row.evaluate(x)
-        h_hand = ex.RADIUS**2 - x @ x
+        h_hand = RADIUS**2 - x @ x
         np.testing.assert_allclose(A, -2 * x, rtol=1e-14, atol=1e-15)
-        np.testing.assert_allclose([c, h], [-2 * ex.NOISE**2 + ex.RATE * h_hand, h_hand], rtol=1e-13, atol=1e-14)
+        np.testing.assert_allclose([c, h], [-2 * NOISE**2 + RATE * h_hand, h_hand], rtol=1e-13, atol=1e-14)
 
 
 def test_state_dependent_sigma_and_a_drift():
@@ -47,17 +56,17 @@ def test_filter_and_layer_solve_the_generator_row():
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
-    si = ex.system()
-    row = StochasticCBF(si, ex.RADIUS**2 - ca.sumsqr(si.x), sigma=ex.NOISE, penalty="lam", name="disk")
+    si = single_integrator()
+    row = StochasticCBF(si, RADIUS**2 - ca.sumsqr(si.x), sigma=NOISE, penalty="lam", name="disk")
     cs = ConstraintSet([row])
     layer = BarrierLayer.from_constraints(cs)
     assert layer.penalty_names == ("lam",)
     X = rng.uniform(-0.99, 0.99, (6, 2))
-    U = np.tile(ex.PUSH, (6, 1))
+    U = np.tile(PUSH, (6, 1))
     got = layer(torch.as_tensor(X), torch.as_tensor(U), torch.full((6, 1), 2.0, dtype=torch.float64)).u.numpy()
     safe = SafetyFilter(cs)
     for x, u_ref, u_layer in zip(X, U, got):
-        A, c = -2 * x, -2 * ex.NOISE**2 + 2.0 * (1 - x @ x)
+        A, c = -2 * x, -2 * NOISE**2 + 2.0 * (1 - x @ x)
         want = u_ref + max(0.0, -(A @ u_ref + c)) / (A @ A) * A
         np.testing.assert_allclose(safe.filter(x, u_ref, {"lam": 2.0})[0], want, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(u_layer, want, rtol=1e-9, atol=1e-12)
@@ -67,20 +76,6 @@ def test_exit_probability_bound_values():
     assert exit_probability_bound(1.0, 1.0, 1.0, 1.0) == pytest.approx(1 - np.exp(-1.0), rel=1e-15)
     assert exit_probability_bound(0.5, 2.0, 0.0, 3.0) == pytest.approx(0.75, rel=1e-15)
     assert exit_probability_bound(0.0, 2.0, 1.0, 3.0) == 1.0
-
-
-@pytest.mark.parametrize("x0", [(0.0, 0.0), (0.5, 0.0)])
-def test_monte_carlo_exit_fraction_is_within_the_bound(x0):
-    mc = ex.monte_carlo(paths=2000, dt=2e-3, x0=x0, seed=11)
-    assert mc.statuses == {"optimal"}
-    assert mc.exit_fraction + 3 * mc.stderr <= mc.bound
-    assert mc.exit_fraction > 0.2          # the noise does carry paths out: the check is not vacuous
-
-
-@pytest.mark.slow
-def test_monte_carlo_large():
-    mc = ex.monte_carlo(paths=20000, dt=5e-4, seed=12)
-    assert mc.exit_fraction + 4 * mc.stderr <= mc.bound
 
 
 @pytest.mark.parametrize("bad, exc, message", [

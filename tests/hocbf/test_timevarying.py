@@ -1,5 +1,6 @@
 """Time-varying barriers b(x, t): the psi chain against a hand derivation and a clock state, every backend, the
-filter and the layer with t by name, a moving-obstacle closed loop, the errors for a bad clock."""
+filter and the layer with t by name, the errors for a bad clock (the moving-obstacle closed loop runs the example, in
+``tests/vehicle``)."""
 
 import re
 
@@ -7,20 +8,37 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from examples import moving_obstacle as mo
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, NameMismatchError, RelativeDegreeError
 from hocbf.filter import SafetyFilter
 from hocbf.lie import MESSAGES, lie_f, relative_degree
 
 rng = np.random.default_rng(7)
-P1, P2 = mo.PENALTIES
+RADIUS = 1.0                      #: disk radius R (m)
+CENTRE0 = (4.0, 0.3)              #: its centre at t = 0 (m)
+OBSTACLE_VELOCITY = (-1.0, 0.0)   #: its velocity v_o (m/s)
+P1, P2 = 2.0, 2.0                 #: penalties of the HOCBF (1/s)
+
+
+def clocked_system() -> tuple[ControlAffineSystem, ca.SX]:
+    """``p'' = a`` in the plane (states ``px, py, vx, vy``; controls ``ax, ay``; ``f = (v, 0)``, ``g = (0, I)``) and
+    the clock ``t``."""
+    px, py, vx, vy, ax, ay = (ca.SX.sym(n) for n in ("px", "py", "vx", "vy", "ax", "ay"))
+    f, g = ca.vertcat(vx, vy, 0, 0), ca.vertcat(ca.SX.zeros(2, 2), ca.SX.eye(2))
+    return ControlAffineSystem(ca.vertcat(px, py, vx, vy), ca.vertcat(ax, ay), f, g), ca.SX.sym("t")
+
+
+def moving_row(di: ControlAffineSystem, t: ca.SX) -> HOCBF:
+    """``b(x, t) = |p - c(t)|^2 - R^2`` with ``c(t) = c0 + v_o t``, time-varying (parameter ``t``)."""
+    centre = ca.DM(CENTRE0) + ca.DM(OBSTACLE_VELOCITY) * t
+    return HOCBF(di, ca.sumsqr(di.x[:2] - centre) - RADIUS**2, penalties=[P1, P2], name="disk", time=t)
 
 
 def hand_row(x, t):
-    """The moving-disk row by hand (module docstring of examples.moving_obstacle): A (2,), c, psi (2,)."""
-    d = x[:2] - mo.centre(t)
-    w = x[2:] - np.asarray(mo.OBSTACLE_VELOCITY)
-    b = d @ d - mo.RADIUS**2
+    """The moving-disk row by hand: A (2,), c, psi (2,). With ``d = p - c(t)``, ``w = v - v_o``: ``psi_1 = 2 d.w +
+    p1 b`` and ``psi_2 = 2 |w|^2 + 2 d.a + 2 p1 d.w + p2 psi_1``."""
+    d = x[:2] - (np.asarray(CENTRE0) + np.asarray(OBSTACLE_VELOCITY) * t)
+    w = x[2:] - np.asarray(OBSTACLE_VELOCITY)
+    b = d @ d - RADIUS**2
     psi1 = 2 * d @ w + P1 * b
     return 2 * d, 2 * w @ w + 2 * P1 * d @ w + P2 * psi1, np.array([b, psi1])
 
@@ -30,8 +48,8 @@ def random_points(n):
 
 
 def test_row_matches_the_hand_derivation():
-    di, t = mo.system()
-    row = mo.moving_row(di, t)
+    di, t = clocked_system()
+    row = moving_row(di, t)
     assert row.param_names == ("t",) and row.degree == 2 and row.time is t
     for x, tk in zip(*random_points(20)):
         A, c, psi = row.evaluate(x, {"t": tk})
@@ -43,22 +61,22 @@ def test_row_matches_the_hand_derivation():
 
 def test_row_matches_a_clock_state():
     """The same barrier on the system extended by a clock state tau' = 1 (a time-invariant HOCBF) gives the same row."""
-    di, _ = mo.system()
+    di, _ = clocked_system()
     tau = ca.SX.sym("tau")
     ext = ControlAffineSystem(ca.vertcat(di.x, tau), di.u, ca.vertcat(di.f, 1), ca.vertcat(di.g, ca.SX.zeros(1, 2)))
     p = ca.vertcat(ext.state("px"), ext.state("py"))
-    c = ca.DM(mo.CENTRE0) + ca.DM(mo.OBSTACLE_VELOCITY) * tau
-    clock_row = HOCBF(ext, ca.sumsqr(p - c) - mo.RADIUS**2, penalties=list(mo.PENALTIES), name="disk")
-    di2, t = mo.system()
-    row = mo.moving_row(di2, t)
+    c = ca.DM(CENTRE0) + ca.DM(OBSTACLE_VELOCITY) * tau
+    clock_row = HOCBF(ext, ca.sumsqr(p - c) - RADIUS**2, penalties=[P1, P2], name="disk")
+    di2, t = clocked_system()
+    row = moving_row(di2, t)
     for x, tk in zip(*random_points(10)):
         for got, want in zip(row.evaluate(x, {"t": tk}), clock_row.evaluate(np.append(x, tk))):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-10)
 
 
 def test_every_backend_takes_t_by_name():
-    di, t = mo.system()
-    cs = ConstraintSet([mo.moving_row(di, t)])
+    di, t = clocked_system()
+    cs = ConstraintSet([moving_row(di, t)])
     X, T = random_points(6)
     want_A = np.stack([hand_row(x, tk)[0] for x, tk in zip(X, T)])[:, None, :]
     want_c = np.array([hand_row(x, tk)[1] for x, tk in zip(X, T)])[:, None]
@@ -78,8 +96,8 @@ def test_filter_and_layer_agree_on_t():
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
-    di, t = mo.system()
-    cs = ConstraintSet([mo.moving_row(di, t)])
+    di, t = clocked_system()
+    cs = ConstraintSet([moving_row(di, t)])
     safe = SafetyFilter(cs, solver="exact")
     layer = BarrierLayer.from_constraints(cs)
     X, T = random_points(5)
@@ -92,15 +110,6 @@ def test_filter_and_layer_agree_on_t():
         want = u_ref + max(0.0, -(A @ u_ref + c)) / (A @ A) * A
         np.testing.assert_allclose(u, want, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(u_layer, want, rtol=1e-9, atol=1e-9)
-
-
-def test_moving_obstacle_closed_loop_stays_safe_only_with_the_time_terms():
-    moving = mo.simulate(moving=True, duration=4.0, dt=2e-3)
-    assert set(moving.statuses) == {"optimal"}
-    assert moving.b.min() >= 0.0
-    assert moving.b.min() < 0.6        # the row was active: the disk came close
-    static = mo.simulate(moving=False, duration=4.0, dt=2e-3)
-    assert static.b.min() < -0.1       # ignoring dc/dt lets the disk run into the vehicle
 
 
 def test_time_dependent_dynamics_through_a_system_parameter():
@@ -130,15 +139,15 @@ def test_relative_degree_uses_the_total_derivative():
     ("number", TypeError, re.escape(MESSAGES["time"].format(got=1.0))),
 ])
 def test_bad_clock_is_refused(bad, exc, message):
-    di, t = mo.system()
+    di, t = clocked_system()
     clock = {"twice": 2 * t, "state": di.state("px"), "number": 1.0}[bad]
     with pytest.raises(exc, match=message):
         HOCBF(di, 1 - di.state("px"), penalties=[1.0, 1.0], name="w", time=clock)
 
 
 def test_filter_needs_t_and_refuses_nan():
-    di, t = mo.system()
-    safe = SafetyFilter(ConstraintSet([mo.moving_row(di, t)]))
+    di, t = clocked_system()
+    safe = SafetyFilter(ConstraintSet([moving_row(di, t)]))
     with pytest.raises(NameMismatchError, match="t"):
         safe.filter(np.zeros(4), np.zeros(2), {})
     with pytest.raises(ValueError, match="params"):

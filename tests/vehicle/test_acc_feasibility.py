@@ -8,6 +8,8 @@ import pytest
 
 import feasibility as fz
 from examples.acc_feasibility import ACC_REGION, explain_failure, hocbf_acc_run, optimal_decay_run
+from feasibility.chain import feasibility_cbf
+from hocbf.models import hocbf_acc
 
 NO_C = False   # the CasADi VM: no C compilation in the unit tests
 
@@ -48,7 +50,7 @@ def test_where_the_feasibility_cbf_stops_helping_and_why():
 
 
 def test_iteration_stops_when_conflict_free_on_the_region():
-    model = __import__("hocbf.models", fromlist=["hocbf_acc"]).hocbf_acc(c_d=0.2)
+    model = hocbf_acc(c_d=0.2)
     box = fz.ControlBox([model.u_min], [model.u_max])
     region = fz.Region({"p": 0.0, "v": (13.89, 24.0), "z": (10.0, 100.0)})
     enl = fz.enlarge(model.constraints, box, max_depth=6, region=region, n_samples=3000)
@@ -73,17 +75,15 @@ def test_optimal_decay_acc(v0, plain_infeasible):
 
 
 def test_acc_region_is_for_iterates():
-    model = __import__("hocbf.models", fromlist=["hocbf_acc"]).hocbf_acc(c_d=0.3)
+    model = hocbf_acc(c_d=0.3)
     box = fz.ControlBox([model.u_min], [model.u_max])
-    h1 = fz.feasibility_cbf(model.cbf, box)
+    h1 = feasibility_cbf(model.cbf, box)
     with pytest.raises(fz.SignUndeterminedError):
         fz.feasibility_constraint(h1, box)
     assert fz.feasibility_constraint(h1, box, region=ACC_REGION).signs.certain
 
 
 def test_enlargement_filter_is_a_safety_filter():
-    from hocbf.models import hocbf_acc
-
     model = hocbf_acc(c_d=0.3)
     box = fz.ControlBox([model.u_min], [model.u_max])
     enl = fz.enlarge(model.constraints, box)
@@ -92,3 +92,18 @@ def test_enlargement_filter_is_a_safety_filter():
     assert np.allclose(sf.u_min, box.u_min) and np.allclose(sf.u_max, box.u_max)
     u, res = sf.filter(model.x0, model.nominal(model.x0))
     assert res.status == "optimal" and box.contains(u)
+
+
+def test_monitor_records_and_finds_first_infeasible_time():
+    run, _, _ = hocbf_acc_run(0.2, 0, compile=False)
+    mon = run.monitor
+    a = mon.arrays()
+    assert mon.first_infeasible_time == pytest.approx(7.5) and mon.n_infeasible > 0
+    k = mon.first_infeasible_index
+    assert a["status"][k] == "infeasible" and a["margin"][k] < 0 <= a["margin"][k - 1]
+    assert a["slack"][k, 0] > 0 and np.all(a["slack"][:k] == 0)
+    assert np.allclose(a["b"][:, 0], a["x"][:, 2] - 10.0)
+    assert "first at t = 7.5 s" in mon.describe()
+    empty = fz.SimulationMonitor(hocbf_acc().constraints)
+    with pytest.raises(ValueError, match="no step"):
+        empty.arrays()

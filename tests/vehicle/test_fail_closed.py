@@ -28,7 +28,7 @@ from examples.vehicle.evaluation.evaluate import evaluate_variant  # noqa: E402
 from examples.vehicle.learn.batches import FIELDS  # noqa: E402
 from examples.vehicle.learn.checkpoint import FORMAT, CheckpointError, read_checkpoint  # noqa: E402
 from examples.vehicle.learn.train import TrainConfig, export_policy, load_policy, train_policy  # noqa: E402
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT  # noqa: E402
 
 REPO = REPO_ROOT
 SHIPPED = pl.ASSETS / "policy_dcbf.pt"

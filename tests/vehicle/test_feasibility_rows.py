@@ -9,6 +9,7 @@ import feasibility as fz
 from examples.vehicle.constants import U_MAX, U_MIN
 from examples.vehicle.feasibility_rows import VISITED_STATES, vehicle_obstacle_feasibility, vehicle_region
 from examples.vehicle.model import lane_barriers, layer_model, obstacle_barrier
+from feasibility.signs import analyze_signs
 from hocbf.errors import NameMismatchError
 
 
@@ -27,7 +28,7 @@ def test_corner_form_refused_for_the_obstacle_row(rows):
         fz.feasibility_constraint(obs, (U_MIN, U_MAX), region=region)
     # ahead of the obstacle and steering straight, the acceleration entry keeps its sign
     ahead = vehicle_region(obs, s_rel=(2.0, 40.0), mu=(-0.1, 0.1), delta=(-0.1, 0.1), v=(1.0, 15.0))
-    assert fz.analyze_signs(obs, ahead).entries[0].sign == 1
+    assert analyze_signs(obs, ahead).entries[0].sign == 1
 
 
 def test_vehicle_report(rows):

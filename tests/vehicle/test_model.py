@@ -4,16 +4,18 @@
   integrations (Richardson-extrapolated) of paper eq. 12 written out by hand in NumPy;
 - the curvilinear model against the road geometry: finite differences of the world position of a simulated
   trajectory give speed ``v`` and direction ``heading(s) + mu + beta``;
-- the 7-state expert model is the dynamic extension of the 5-state layer model.
+- the 7-state expert model is the dynamic extension of the 5-state layer model;
+- the layer model and its rows are :mod:`hocbf.models`' bicycle at the case study's constants.
 """
 
 import numpy as np
 
-from examples.vehicle.constants import L_F, L_R
-from examples.vehicle.model import expert_model, layer_model
+from examples.vehicle.constants import DISK_RADIUS, L_F, L_R, LANE_THRESHOLD
+from examples.vehicle.model import expert_model, lane_barriers, layer_model, obstacle_barrier
 from examples.vehicle.sim import road as rd
 from examples.vehicle.sim.scenarios import ScenarioBatch
 from examples.vehicle.sim.simulate import _Integrator
+from hocbf import ConstraintSet, models
 
 
 def _eq12(x, u, kappa):
@@ -82,3 +84,24 @@ def test_expert_model_is_the_dynamic_extension():
         full = expert.evaluate(np.concatenate([x, ua]), v, kappa)
         np.testing.assert_allclose(full[:5], layer.evaluate(x, ua, kappa), atol=1e-12)
         np.testing.assert_allclose(full[5:], v, atol=1e-15)
+
+
+def test_the_layer_model_and_its_rows_are_the_library_bicycle_at_the_case_study_constants():
+    """One definition: the case study's model and rows equal :mod:`hocbf.models`' built with L_R, L_F, the lane
+    threshold and the disk radius, at random states, controls and parameters."""
+    car, ref = layer_model(), models.bicycle_system(L_R, L_F)
+    ours = ConstraintSet([obstacle_barrier(car, 0), *lane_barriers(car)])
+    theirs = ConstraintSet([models.obstacle_barrier(ref, 0, DISK_RADIUS), *models.lane_barriers(ref, LANE_THRESHOLD)])
+    assert ours.param_names == theirs.param_names == ("kappa", "obs0_s", "obs0_d", "obs0_p1", "obs0_p2")
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        x = np.r_[rng.uniform(0, 50), rng.uniform(-2, 2), rng.uniform(-0.5, 0.5), rng.uniform(0, 15),
+                  rng.uniform(-0.7, 0.7)]
+        u = rng.uniform(-3, 3, 2)
+        theta = np.r_[rng.uniform(-0.05, 0.05), rng.uniform(0, 50), rng.uniform(-7, 7), rng.uniform(0.1, 4, 2)]
+        kappa = {"kappa": theta[0]}
+        np.testing.assert_array_equal(car.evaluate(x, u, kappa), ref.evaluate(x, u, kappa))
+        np.testing.assert_allclose(car.evaluate(x, u, kappa), _eq12(x, u, theta[0]), rtol=1e-12, atol=1e-12)
+        got, want = ours.evaluate(x, theta), theirs.evaluate(x, theta)
+        for key in ("A", "c", "b"):
+            np.testing.assert_array_equal(got[key], want[key])

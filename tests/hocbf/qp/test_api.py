@@ -12,7 +12,7 @@ import hocbf.qp as qp
 from hocbf.errors import InfeasibleQPError, NonFiniteInputError, NotPositiveDefiniteError, ShapeError, SolverError
 from hocbf.qp import QPResult, Status, solve_qp, solve_qp_numpy
 from hocbf.qp._validate import MESSAGES
-from tests.hocbf.qp.test_reference import clarabel_qp
+from tests.hocbf.qp._reference import clarabel_qp
 
 
 @pytest.fixture(autouse=True)

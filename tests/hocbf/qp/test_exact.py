@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hocbf.qp import Status, n_candidates, solve_qp
-from tests.hocbf.qp.test_reference import clarabel_qp, kkt_residuals, planted_qp, random_spd
+from tests.hocbf.qp._reference import clarabel_qp, kkt_residuals, planted_qp, random_spd
 
 TOL = 1e-8
 METHODS_FOR = {1: ("exact", "general"), 2: ("exact", "general"), 3: ("exact", "general"), 4: ("general",),

@@ -12,7 +12,7 @@ import hocbf._compiled as compiled
 import hocbf.qp._general_c as general_c
 from hocbf.errors import CompileWarning, NotPositiveDefiniteError
 from hocbf.qp import Status, solve_qp
-from tests.hocbf.qp.test_reference import clarabel_qp, planted_qp, random_spd
+from tests.hocbf.qp._reference import clarabel_qp, planted_qp, random_spd
 
 pytestmark = pytest.mark.skipif(general_c._library() is None, reason="no C compiler: the kernel is not built")
 D = torch.float64

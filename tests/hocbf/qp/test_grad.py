@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from hocbf.qp import Status, solve_qp
-from tests.hocbf.qp.test_reference import planted_qp
+from tests.hocbf.qp._reference import planted_qp
 
 
 @pytest.fixture(autouse=True)

@@ -9,7 +9,7 @@ import torch
 import hocbf.qp._planar_c as planar_c
 from hocbf.errors import NotPositiveDefiniteError
 from hocbf.qp import Status, solve_qp
-from tests.hocbf.qp.test_reference import clarabel_qp, planted_qp, random_spd
+from tests.hocbf.qp._reference import clarabel_qp, planted_qp, random_spd
 
 pytestmark = pytest.mark.skipif(planar_c._library() is None, reason="no C compiler: the kernel is not built")
 

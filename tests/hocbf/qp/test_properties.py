@@ -28,12 +28,12 @@ and families; the ``slow`` variants run 30 examples on every combination. The la
 
 from __future__ import annotations
 
+import functools
 from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
-from hypothesis import strategies as st
+from hypothesis import given
 
 from benchmarks.stress_qp import (
     FAMILIES,
@@ -65,14 +65,9 @@ from benchmarks.stress_qp import (
 )
 from hocbf.errors import HocbfError, InfeasibleQPError, SolverError
 from hocbf.qp import Status
+from tests.hocbf._properties import SEEDS, cases
 
 BATCH = 8
-# seeds do not shrink usefully: no shrink phase; the failing seed and instance are in the message
-_COMMON = dict(deadline=None, database=None, phases=(Phase.explicit, Phase.generate), report_multiple_bugs=False,
-               suppress_health_check=[HealthCheck.too_slow])
-FAST = settings(max_examples=1, derandomize=True, **_COMMON)
-SLOW = settings(max_examples=30, derandomize=True, **_COMMON)
-SEEDS = st.integers(0, 2**32 - 1)
 
 PATH_CASES = [("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3)] + [("general", q) for q in range(2, 7)]
 FAST_PATHS = {("c-kernel", 2), ("torch-planar", 2), ("exact", 1), ("exact", 3), ("general", 2), ("general", 6)}
@@ -82,28 +77,8 @@ KNOWN_FAILURES: dict[tuple, str] = {}
 NO_KERNEL = pytest.mark.skipif(not kernel_available(), reason="no C compiler: the two-control kernel is not built")
 
 
-def _cases(test: str, combos, fast=lambda combo: True):
-    """Parameters ``(*combo, budget)``: a ``slow`` variant of every combination and a fast one where ``fast(combo)``.
-
-    Both are ``xfail(strict=True)`` where :data:`KNOWN_FAILURES` names a bug of ``(test, *combo)`` not yet fixed, the
-    slow one alone where it names ``(test, *combo, "slow")`` (the examples are derandomized, so a strict xfail turns
-    into a failure exactly when the bug is fixed).
-    """
-    out = []
-    for combo in combos:
-        reason = KNOWN_FAILURES.get((test, *combo))
-        slow_reason = reason or KNOWN_FAILURES.get((test, *combo, "slow"))
-        name = "-".join(str(k) for k in combo)
-        marks = [NO_KERNEL] if combo[0] == "c-kernel" else []
-        if fast(combo):
-            out.append(pytest.param(*combo, FAST, marks=[*marks, *_xfail(reason)], id=f"{name}-fast"))
-        out.append(pytest.param(*combo, SLOW, marks=[*marks, pytest.mark.slow, *_xfail(slow_reason)],
-                                id=f"{name}-slow"))
-    return out
-
-
-def _xfail(reason: str | None) -> list:
-    return [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+_cases = functools.partial(cases, known_failures=KNOWN_FAILURES,
+                           marks=lambda combo: [NO_KERNEL] if combo[0] == "c-kernel" else [])
 
 
 def _fast_path(combo) -> bool:

@@ -10,7 +10,7 @@ import hocbf.qp._general_c as general_c
 import hocbf.qp.solve as solve_module
 from hocbf.errors import InfeasibleQPError, NonFiniteInputError
 from hocbf.qp import Status, solve_qp
-from tests.hocbf.qp.test_reference import random_spd
+from tests.hocbf.qp._reference import random_spd
 
 pytestmark = pytest.mark.skipif(general_c._library() is None, reason="no C compiler: the kernels are not built")
 D = torch.float64
