@@ -1,29 +1,34 @@
 """feasibility: conflicts between HOCBF constraints and control bounds, found, resolved and verified.
 
 * :func:`feasibility_constraint`: the symbolic feasibility constraint ``b_F(x, theta) >= 0`` of an HOCBF row
-  under box bounds (support function), with a sign analysis of ``L_g L_f^{m-1} b`` (:func:`analyze_signs`):
-  the smooth corner form where the signs are constant, a refused constraint or a documented smooth
-  under-approximation where they change.
-* :func:`feasibility_cbf`, :func:`enlarge`: enforce ``b_F >= 0`` with further HOCBFs, iterate while the new rows
-  conflict, report where the enlarged QP is guaranteed feasible.
+  under box bounds (support function), with a sign analysis of ``L_g L_f^{m-1} b``: the smooth corner form where
+  the signs are constant, a refused constraint or a documented smooth under-approximation where they change.
+* :func:`enlarge`: enforce ``b_F >= 0`` with further HOCBFs, iterate while the new rows conflict, report where the
+  enlarged QP is guaranteed feasible (an :class:`Enlargement`, whose ``filter()`` is a safety filter).
 * :func:`diagnose` (one state: LP margins, conflicting rows, verified Farkas certificate),
   :func:`verify_region` (sampled/gridded feasibility), :func:`check_regularity`,
-  :func:`check_initial_conditions` (Theorem 1), :class:`SimulationMonitor`, :class:`FeasibilityReport`, plots.
+  :func:`check_initial_conditions` (Theorem 1), :class:`SimulationMonitor` (a closed loop's margins).
 * :func:`certify`: sound verification over a whole region -- QP feasibility (and with it the feasibility-CBF
   chain's guarantee), Theorem 1's initial condition, regularity, class-K terms -- by branch and bound on
-  outward-rounded interval enclosures; every cell ends certified, refuted (with a checked counterexample) or
-  unknown, in a replayable :class:`Certificate` (JSON), mapped by :func:`plot_certificate`.
+  outward-rounded interval enclosures (:class:`IntervalFunction`, :func:`interval_eval`); every cell ends
+  certified, refuted (with a checked counterexample) or unknown, in a replayable :class:`Certificate` (JSON).
+* Plots: :func:`plot_region_slice`, :func:`plot_certificate`, :func:`plot_monitors` (matplotlib is only imported
+  when one is called).
 
-Everything takes the rows of :mod:`hocbf` (HOCBF, ConstraintSet) and a :class:`ControlBox`; matplotlib is only
-imported by the plotting functions.
+Everything takes the rows of :mod:`hocbf` (HOCBF, ConstraintSet), a :class:`ControlBox` and, where a region is
+needed, a :class:`Region`. The result types and the lower-level tools (sign analysis, the feasibility CBF of one
+row, LP margins, Farkas certificates, reports, the plotting grid) are importable from their modules:
+:mod:`feasibility.signs`, :mod:`feasibility.constraint`, :mod:`feasibility.chain`, :mod:`feasibility.diagnosis`,
+:mod:`feasibility.lp`, :mod:`feasibility.verify`, :mod:`feasibility.regularity`, :mod:`feasibility.report`,
+:mod:`feasibility.certificate`, :mod:`feasibility.region`, :mod:`feasibility.box`, :mod:`feasibility.plots`.
 """
 
-from feasibility.box import ControlBox, as_box
-from feasibility.certificate import Certificate, Counterexample
+from feasibility.box import ControlBox
+from feasibility.certificate import Certificate
 from feasibility.certify import certify
-from feasibility.chain import ChainLink, Enlargement, LevelCheck, enlarge, feasibility_cbf
-from feasibility.constraint import FeasibilityConstraint, feasibility_constraint
-from feasibility.diagnosis import Diagnosis, FarkasCertificate, diagnose, diagnose_rows, farkas_certificate
+from feasibility.chain import Enlargement, enlarge
+from feasibility.constraint import feasibility_constraint
+from feasibility.diagnosis import diagnose
 from feasibility.errors import (
     BoundsError,
     CertificateError,
@@ -34,60 +39,42 @@ from feasibility.errors import (
     SignUndeterminedError,
 )
 from feasibility.interval import IntervalFunction, interval_eval
-from feasibility.lp import chebyshev_margin, slack_margin
 from feasibility.monitor import SimulationMonitor
-from feasibility.plots import plot_certificate, plot_monitors, plot_region_slice, slice_grid
-from feasibility.region import Region, ResolvedRegion
-from feasibility.regularity import (
-    InitialConditionReport,
-    RegularityReport,
-    check_initial_conditions,
-    check_regularity,
-)
-from feasibility.report import FeasibilityReport
-from feasibility.signs import EntrySign, SignAnalysis, analyze_signs
-from feasibility.verify import RegionVerification, verify_region
+from feasibility.plots import plot_certificate, plot_monitors, plot_region_slice
+from feasibility.region import Region
+from feasibility.regularity import check_initial_conditions, check_regularity
+from feasibility.verify import verify_region
+
+# isort: split
+# Not public (absent from __all__; their home is their module): still importable from the package while the vehicle
+# case study's feasibility rows import them from here.
+from feasibility.box import as_box  # noqa: F401
+from feasibility.constraint import FeasibilityConstraint  # noqa: F401
+from feasibility.regularity import RegularityReport  # noqa: F401
+from feasibility.report import FeasibilityReport  # noqa: F401
+from feasibility.signs import SignAnalysis, analyze_signs  # noqa: F401
+from feasibility.verify import RegionVerification  # noqa: F401
 
 __all__ = [
     # bounds and regions
     "ControlBox",
-    "as_box",
     "Region",
-    "ResolvedRegion",
     # feasibility constraints and CBFs
-    "EntrySign",
-    "SignAnalysis",
-    "analyze_signs",
-    "FeasibilityConstraint",
     "feasibility_constraint",
-    "feasibility_cbf",
-    "ChainLink",
-    "LevelCheck",
-    "Enlargement",
     "enlarge",
+    "Enlargement",
     # diagnosis and verification
-    "Diagnosis",
-    "FarkasCertificate",
     "diagnose",
-    "diagnose_rows",
-    "farkas_certificate",
-    "slack_margin",
-    "chebyshev_margin",
-    "RegionVerification",
     "verify_region",
+    "check_regularity",
+    "check_initial_conditions",
+    "SimulationMonitor",
+    # sound verification over regions
     "certify",
     "Certificate",
-    "Counterexample",
     "IntervalFunction",
     "interval_eval",
-    "RegularityReport",
-    "check_regularity",
-    "InitialConditionReport",
-    "check_initial_conditions",
-    # simulation, reports, plots
-    "SimulationMonitor",
-    "FeasibilityReport",
-    "slice_grid",
+    # plots
     "plot_region_slice",
     "plot_certificate",
     "plot_monitors",
