@@ -41,6 +41,8 @@ RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "feasibilit
 FIGURES = RESULTS.parent
 PLANTED_BUDGET = {"time_limit": 20.0, "tolerance": 0.02, "refute_depth": 8}
 VEHICLE_PENALTIES = (0.2, 4.0)      #: the dCBF penalty range (the network's 4 sigmoid, floored)
+#: queue order of the vehicle's branch and bound (levels of priority per doubling of a cell's shortfall)
+VEHICLE_FOCUS = 2.0
 
 
 @dataclass(frozen=True)
@@ -414,8 +416,18 @@ def vehicle_operating_region(episodes: int = 200, seed: int = 0, margin: float =
     return ranges, time.perf_counter() - t0
 
 
-def run_vehicle(seconds: float, episodes: int = 200) -> dict:
-    """The obstacle and lane rows with the deployed feasibility CBF over the operating region."""
+def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCUS) -> dict:
+    """The obstacle and lane rows with the deployed feasibility CBF over the operating region.
+
+    Parameters
+    ----------
+    seconds : float
+        Time limit of the branch and bound (s).
+    episodes : int
+        Closed-loop scenarios behind the operating region.
+    focus : float
+        Queue order (:func:`feasibility.certify`'s ``focus``).
+    """
     from examples.vehicle.constants import U_MAX, U_MIN
     from examples.vehicle.feasibility_rows import vehicle_region
     from examples.vehicle.model import driving_constraints
@@ -428,7 +440,7 @@ def run_vehicle(seconds: float, episodes: int = 200) -> dict:
     box = fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
     t0 = time.perf_counter()
     cert = fz.certify(deployed.constraints, region, box=box, time_limit=seconds, max_cells=50_000_000,
-                      refute_depth=14, batch=8192)
+                      refute_depth=14, batch=8192, focus=focus)
     wall = time.perf_counter() - t0
     t1 = time.perf_counter()
     replay = cert.replay(deployed.constraints)
@@ -563,6 +575,15 @@ def _targets(planted, acc, uni, veh) -> list[str]:
             *(f"| {a} | {b} | {'yes' if ok else '**no**'} |" for a, b, ok in rows), ""]
 
 
+def _vehicle_summary(veh: dict) -> list[str]:
+    """The vehicle's region, verdict fractions and sampled violation (markdown list items)."""
+    cv = veh["certificate"]
+    return [f"- region: {cv.describe().splitlines()[1].strip()}",
+            f"- result: {_fraction_line(cv)}; queue order focus = {cv.budget.get('focus', 0.0)}",
+            f"- certified or refuted: {100 * (cv.certified + cv.refuted):.2f}% of the volume; unknown "
+            f"{100 * cv.unknown:.2f}%; sampled violation {100 * veh['sampled_violation']:.3f}% of the volume"]
+
+
 def _vehicle_remarks(cert) -> list[str]:
     """Where the vehicle's unknown volume lies: the finest level reached per coordinate, by verdict."""
     _, lev = cert.leaf_coordinates()
@@ -639,10 +660,7 @@ def report(planted, acc, uni, veh, figures, info: dict, wall: float, saved=()) -
               f"(+10 %) of the states the filtered closed loop visits within 40 m of its obstacle in 200 seeded "
               f"scenarios (`benchmarks.certify.vehicle_operating_region`, {veh['sim_seconds']:.0f} s), disk centre "
               f"d_c in [6, 6.5] m, dCBF penalties p1, p2 in {list(VEHICLE_PENALTIES)}:", "",
-              f"- region: {cv.describe().splitlines()[1].strip()}",
-              f"- result: {_fraction_line(cv)}",
-              f"- certified or refuted: {100 * (cv.certified + cv.refuted):.2f}% of the volume; unknown "
-              f"{100 * cv.unknown:.2f}%; sampled violation {100 * veh['sampled_violation']:.3f}% of the volume", "",
+              *_vehicle_summary(veh), "",
               "Refuted regions, by the rows the Farkas multipliers combine (each counterexample is a state where no "
               "control of the box meets those rows; the filter reports the QP infeasible there):", ""]
     for key, count, ranges in _conflicts(cv, veh["constraints"].row_names)[:6]:
@@ -669,7 +687,15 @@ def main(argv=None) -> int:
                         help="time budget of the vehicle's branch and bound (s; the last batch may run over)")
     parser.add_argument("--seconds", type=float, default=60.0, help="time budget of the ACC and the unicycle (s)")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
+    parser.add_argument("--vehicle-only", action="store_true",
+                        help="run only the vehicle case and print its result (writes nothing)")
+    parser.add_argument("--vehicle-focus", type=float, default=VEHICLE_FOCUS,
+                        help="queue order of the vehicle's branch and bound (0: breadth first)")
     args = parser.parse_args(argv)
+    if args.vehicle_only:
+        veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus)
+        print("\n".join(_vehicle_summary(veh)))
+        return 0
     t0 = time.perf_counter()
     info = run_info(command_line("python -m benchmarks.certify", argv),
                     packages=("numpy", "scipy", "casadi", "z3-solver"))
@@ -678,7 +704,7 @@ def main(argv=None) -> int:
     acc = run_acc(args.seconds)
     uni = run_unicycle(args.seconds)
     print("ACC and unicycle done", time.perf_counter() - t0)
-    veh = run_vehicle(args.vehicle_seconds)
+    veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus)
     print("vehicle done", time.perf_counter() - t0)
     figures, saved = [], []
     if not args.no_write:

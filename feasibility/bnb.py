@@ -19,10 +19,13 @@ import numpy as np
 
 from feasibility.certificate import CERTIFIED, LEAF, REFUTED, UNKNOWN, Counterexample, cell_boxes
 
-__all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL"]
+__all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL", "MAX_SHRINK_LEVELS"]
 
 #: most bisections of one coordinate (below that a cell's edges would be a few ulp apart)
 MAX_LEVEL = 44
+#: most levels of priority a cell's shrink factor costs, in units of ``focus`` (a cell the centre decides nothing
+#: about gets this)
+MAX_SHRINK_LEVELS = 8.0
 
 
 @dataclass(frozen=True)
@@ -55,7 +58,7 @@ class SearchResult:
 
 def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_depth: int = 200,
                      refute_depth: int = 12, time_limit: float = 60.0, tolerance: float = 0.0, batch: int = 4096,
-                     seed: int = 0) -> SearchResult:
+                     seed: int = 0, focus: float = 0.0) -> SearchResult:
     """Decide ``claim`` (a :class:`feasibility.claims.Claim`) on cells of its region.
 
     Parameters
@@ -80,6 +83,12 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         Cells assessed together (vectorised).
     seed : int
         Seed of the counterexample search.
+    focus : float
+        Order of the queue: a cell's key is its depth (bisections) plus ``focus * log2(shrink)``, ``shrink`` its
+        parent's estimate (the claim's ``aux["shrink"]``, >= 1) of how much the enclosures must shrink before it
+        is decided, smallest key first. ``0`` is breadth first; ``focus > 0`` refines first the cells close to
+        being decided (the key estimates the depth where a cell is decided), so a time limit leaves the hardest
+        cells unknown rather than the coarsest. The order never changes how a verdict is proved.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -103,8 +112,12 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         for _ in range(levels):
             ids, idx, lev = split(ids, idx, lev, np.full(ids.size, a))
     is_var = np.isin(np.arange(n), var)[None]
+
+    def _depth(lev_):
+        return np.where(is_var, lev_, 0).sum(axis=1)
+
     queue = _Queue(is_var)
-    queue.append((ids, idx, lev, np.full(ids.size, -1, np.int64)))
+    queue.append((ids, idx, lev, np.full(ids.size, -1, np.int64)), _depth(lev))
     leaves: list[tuple] = []            # chunks (ids, verdict, kind, index)
     sparse: list[tuple] = []            # chunks (ids, column, value) of the certified leaves' witnesses
     ces: list[Counterexample] = []
@@ -135,7 +148,7 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         lo_right = cell_boxes(claim.lo, claim.hi, kidx[k:], klev[k:])[0]           # the right halves' lower edges
         in_right = pts[np.arange(k), ax] > lo_right[np.arange(k), ax]
         kcex = np.concatenate([np.where(in_right, -1, cex_), np.where(in_right, cex_, -1)])
-        queue.append((kids, kidx, klev, kcex))
+        queue.append((kids, kidx, klev, kcex), _depth(klev))
 
     while queue:
         tol_hit = tolerance > 0 and queue.open_volume <= tolerance
@@ -147,7 +160,7 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
                 close(q_ids[q_cex >= 0], REFUTED, index=q_cex[q_cex >= 0])
                 close(q_ids[q_cex < 0], UNKNOWN)
             break
-        depth = np.where(is_var, lev, 0).sum(axis=1)
+        depth = _depth(lev)
         held = cex >= 0
         final = held & ((depth >= refute_depth) | (depth >= max_depth))
         close(ids[final], REFUTED, index=cex[final])
@@ -187,7 +200,8 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         close(ids[rest[deep]], UNKNOWN)
         go = rest[~deep]
         if go.size:
-            queue.append(split(ids[go], idx[go], lev[go], ax[~deep]) + (np.full(2 * go.size, -1, np.int64),))
+            kids = split(ids[go], idx[go], lev[go], ax[~deep]) + (np.full(2 * go.size, -1, np.int64),)
+            queue.append(kids, _depth(kids[2]) + np.tile(_focus_levels(a.aux.get("shrink"), rest[~deep], focus), 2))
     tree, order = nodes.encode()
     ids_all = np.concatenate([c[0] for c in leaves])
     position = np.full(nodes.size, -1, np.int64)
@@ -243,43 +257,63 @@ class _Nodes:
 
 
 class _Queue:
-    """First-in first-out chunks of cells ``(ids, index, level, counterexample)``, with the open volume."""
+    """Cells ``(ids, index, level, counterexample)`` in buckets by an integer priority key (smallest first, first in
+    first out within a bucket), with the open volume."""
 
     def __init__(self, is_var):
-        self._chunks: list = []
+        self._buckets: dict[int, list] = {}
         self._is_var = is_var
         self.open_volume = 0.0
 
     def __bool__(self) -> bool:
-        return bool(self._chunks)
+        return bool(self._buckets)
 
     def _volume(self, lev, cex) -> float:
         return float(np.ldexp(1.0, -np.where(self._is_var, lev, 0).sum(axis=1))[cex < 0].sum())
 
-    def append(self, chunk) -> None:
-        if chunk[0].size:
-            self._chunks.append(chunk)
-            self.open_volume += self._volume(chunk[2], chunk[3])
+    def append(self, chunk, key: np.ndarray) -> None:
+        """Queue the cells of ``chunk`` under their keys ``key`` (one int per cell)."""
+        if not chunk[0].size:
+            return
+        self.open_volume += self._volume(chunk[2], chunk[3])
+        for k in np.unique(key).tolist():
+            part = key == k
+            self._buckets.setdefault(k, []).append(tuple(a[part] for a in chunk))
 
     def take(self, batch: int):
-        """Up to ``batch`` cells from the front (chunks are merged)."""
+        """Up to ``batch`` cells of the smallest keys (chunks are merged)."""
         parts, count = [], 0
-        while self._chunks and count < batch:
-            head = self._chunks[0]
-            room = batch - count
+        while self._buckets and count < batch:
+            k = min(self._buckets)
+            chunks = self._buckets[k]
+            head, room = chunks[0], batch - count
             if head[0].size <= room:
-                parts.append(self._chunks.pop(0))
+                parts.append(chunks.pop(0))
+                if not chunks:
+                    del self._buckets[k]
             else:
                 parts.append(tuple(a[:room] for a in head))
-                self._chunks[0] = tuple(a[room:] for a in head)
+                chunks[0] = tuple(a[room:] for a in head)
             count += parts[-1][0].size
         out = tuple(np.concatenate([p[k] for p in parts]) for k in range(4))
         self.open_volume = max(0.0, self.open_volume - self._volume(out[2], out[3]))
         return out
 
     def drain(self) -> list:
-        chunks, self._chunks, self.open_volume = self._chunks, [], 0.0
+        chunks = [c for k in sorted(self._buckets) for c in self._buckets[k]]
+        self._buckets, self.open_volume = {}, 0.0
         return chunks
+
+
+def _focus_levels(shrink, sel, focus: float) -> np.ndarray:
+    """Integer priority levels of the cells ``sel`` from their shrink factors (see ``focus``; NaN counts as
+    ``inf``); zeros without them."""
+    if shrink is None or focus <= 0:
+        return np.zeros(sel.size, np.int64)
+    factor = np.nan_to_num(shrink[sel], nan=np.inf, posinf=np.inf)
+    with np.errstate(divide="ignore"):
+        levels = np.minimum(np.log2(np.maximum(factor, 1.0)), MAX_SHRINK_LEVELS)
+    return np.floor(focus * levels).astype(np.int64)
 
 
 def _subset(a, sel):

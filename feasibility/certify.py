@@ -34,13 +34,15 @@ MESSAGES = {
     "positive_int": "{name} must be an int >= 1, got {got!r}",
     "time_limit": "time_limit must be a finite number of seconds > 0, got {got!r}",
     "tolerance": "tolerance must be a volume fraction in [0, 1), got {got!r}",
+    "focus": "focus must be a finite number of priority levels >= 0 (0: breadth first), got {got!r}",
     "scope": "scope is an option of claim='feasible' only (got claim={claim!r})",
 }
 
 
 def certify(constraints, region: Region, claim: str = "feasible", *, box=None, scope: str = "safe",
             divisions: int = 2, max_cells: int = 200000, max_depth: int = 200, refute_depth: int = 12,
-            time_limit: float = 60.0, tolerance: float = 0.0, batch: int = 4096, seed: int = 0) -> Certificate:
+            time_limit: float = 60.0, tolerance: float = 0.0, batch: int = 4096, seed: int = 0,
+            focus: float = 0.0) -> Certificate:
     """Prove or refute ``claim`` over ``region``, cell by cell.
 
     Parameters
@@ -73,6 +75,11 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         Cells assessed together.
     seed : int
         Seed of the counterexample search (recorded).
+    focus : float
+        Queue order: ``0`` bisects breadth first; ``focus > 0`` refines first the cells whose worst row falls
+        short by least (``focus`` levels of priority per doubling of the shortfall, see
+        :func:`feasibility.bnb.branch_and_bound`), so a time limit leaves the hardest cells unknown. It changes
+        which cells are decided within the budget, never how a verdict is proved.
 
     Returns
     -------
@@ -101,6 +108,8 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         raise ValueError(MESSAGES["time_limit"].format(got=time_limit))
     if not (isinstance(tolerance, (int, float)) and 0 <= tolerance < 1):
         raise ValueError(MESSAGES["tolerance"].format(got=tolerance))
+    if not (isinstance(focus, (int, float)) and not isinstance(focus, bool) and math.isfinite(focus) and focus >= 0):
+        raise ValueError(MESSAGES["focus"].format(got=focus))
     if claim != "feasible" and scope != "safe":
         raise ValueError(MESSAGES["scope"].format(claim=claim))
     cs = as_constraint_set(constraints, "constraints")
@@ -109,7 +118,7 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
     the_claim = build_claim(claim, cs, box, resolved.names, resolved.lo, resolved.hi, options)
     res = branch_and_bound(the_claim, divisions=divisions, max_cells=max_cells, max_depth=max_depth,
                            refute_depth=refute_depth, time_limit=float(time_limit), tolerance=float(tolerance),
-                           batch=batch, seed=seed)
+                           batch=batch, seed=seed, focus=float(focus))
     sysm = cs.system
     b = the_claim.box
     cert = Certificate(
@@ -122,7 +131,8 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         names=resolved.names, lo=resolved.lo, hi=resolved.hi, tree=res.tree, verdict=res.verdict, kind=res.kind,
         index=res.index, witness=res.witness, width=the_claim.n_data, counterexamples=res.counterexamples,
         budget={"divisions": divisions, "max_cells": max_cells, "max_depth": max_depth, "refute_depth": refute_depth,
-                "time_limit_s": time_limit, "tolerance": tolerance, "batch": batch, "stopped": res.stopped},
+                "time_limit_s": time_limit, "tolerance": tolerance, "batch": batch, "focus": focus,
+                "stopped": res.stopped},
         seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s},
         provenance=run_info(packages=("numpy", "scipy", "casadi")),
     )

@@ -469,7 +469,7 @@ class Feasible(Claim):
             D = E["D"]
             val = interval.add(_sum_last(interval.scale(E["val_A"], u[:, None, :])), E["val_c"])
             if fixed_u:
-                grad = interval.add(jc, _sum_axis(interval.scale(jA, u[:, None, :, None]), 2))   # (B, R, K)
+                grad = self._row_gradients(E, u)                                               # (B, R, K)
             else:
                 uZ4 = (uZ[0][:, None, :, None], uZ[1][:, None, :, None])
                 grad = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))
@@ -488,6 +488,12 @@ class Feasible(Claim):
                 best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best))
         best = np.where(np.isnan(nat[0]), np.nan, best)
         return np.where(in_box[:, None], best, -np.inf), grad
+
+    def _row_gradients(self, E, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Interval gradients (B, R, K) over the cells of the rows ``a_k(z) u + c_k(z)`` at fixed controls ``u``
+        (B, q)."""
+        jA, jc, _ = E["jac"]
+        return interval.add(jc, _sum_axis(interval.scale(jA, u[:, None, :, None]), 2))
 
     def _monotone_bounds(self, E, u, K, lam, grad, best) -> np.ndarray:
         """Lower bounds from the monotonicity test (:meth:`Claim._faces`) for the rows not yet proved: the natural
@@ -595,42 +601,30 @@ class Feasible(Claim):
         out.aux["u0"] = u0
         rest = np.flatnonzero(~out.certified)
         if rest.size and self.enclosure.has_centred_form:
-            sub = {key: (v if key == "jac" else _take_cells(v, rest)) for key, v in E.items()}
+            sub = {key: _take_cells(v, rest) for key, v in E.items()}
             self._assess_centred(self._add_jacobian(sub), rest, out, u0[rest], weights[rest])
         return out
 
     def _assess_centred(self, E, sel, out, u0, weights):
         B, q = u0.shape
+        psi_hi = self._scope_bounds(E)[1] if self.P else np.zeros((B, 0))
         if self.P:
-            self._mark_outside(out, sel, self._scope_bounds(E)[1] < 0)
-        cands = []
+            self._mark_outside(out, sel, psi_hi < 0)
         K0 = np.zeros((B, q, self.k))
-        lam = self._multipliers(E, u0, K0)
-        b, _ = self._bounds(E, u0, K0, lam, faces=True)
-        cands.append((u0, K0, lam, b))
-        _, grad0 = self._bounds(E, u0, K0, np.zeros_like(lam))       # the rows' own variation, for the split
-        # interval-linearised LP: the centre LP with each row lowered by its variation over the cell at u0
-        r0 = np.einsum("brq,bq->br", _mid(E["pt_A"]), u0) + _mid(E["pt_c"])
-        shift = np.where(np.isfinite(b), np.maximum(r0 - b, 0.0), 0.0)
-        u1 = self._centre_lp(E, weights, shift=shift)
-        lam = self._multipliers(E, u1, K0)
-        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam, faces=True)[0]))
-        # affine control law, cancelling the variation of the rows the fixed control does not prove
-        at_risk = ~(b >= 0)
-        for uc in (u0, u1):
-            K = self._gains(E, uc, weights, at_risk)
-            lam = self._multipliers(E, uc, K)
-            cands.append((uc, K, lam, self._bounds(E, uc, K, lam, faces=True)[0]))
-        worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
-        pick = np.argmax(worth, axis=0)
-        rows = np.arange(B)
-        u = np.stack([c[0] for c in cands])[pick, rows]
-        K = np.stack([c[1] for c in cands])[pick, rows]
-        lam = np.stack([c[2] for c in cands])[pick, rows]
-        bounds, _ = self._bounds(E, u, K, lam, faces=True)
+        lam0 = self._multipliers(E, u0, K0)
+        b0, _ = self._bounds(E, u0, K0, lam0, faces=True)
+        u, K, lam, bounds = u0.copy(), K0, lam0, b0.copy()
+        todo = np.flatnonzero(~np.all(b0 >= 0, axis=1))     # the other candidates only where the first fails
+        if todo.size:
+            sub = {key: _take_cells(v, todo) for key, v in E.items()}
+            pick = self._other_candidates(sub, u0[todo], weights[todo], b0[todo], lam0[todo])
+            for whole, part in zip((u, K, lam, bounds), pick):
+                whole[todo] = part
         self._mark_control(out, sel, np.all(bounds >= 0, axis=1), u, K, lam)
+        out.aux.setdefault("shrink", np.full(out.certified.size, np.nan))[sel] = self._shrink(E, u, lam, bounds, psi_hi)
         # split where the worst row (box-normalised) varies most at a fixed control; search downhill of it
-        grad = grad0
+        rows = np.arange(B)
+        grad = self._row_gradients(E, u0)                   # the rows' own variation at the centre's control
         mag = np.maximum(np.abs(grad[0]), np.abs(grad[1]))                                  # (B, R, k)
         worst = np.argmin(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
         contrib = (mag[rows, worst] * (E["D"][1] - E["D"][0]))[:, :self.k]                  # (B, k)
@@ -640,6 +634,47 @@ class Feasible(Claim):
         out.score[sel] = np.where(good[:, None], score, out.score[sel])
         g = _mid(grad)[rows, worst][:, :self.k]
         out.aux["grad"] = (sel, np.nan_to_num(g), self.enclosure.columns)
+
+    def _other_candidates(self, E, u0, weights, b0, lam0):
+        """Witness candidates beyond the centre LP's control ``u0`` (with its bounds ``b0`` and multipliers
+        ``lam0``) for cells it does not prove: the interval-linearised LP's control and affine laws around both;
+        returns the best per cell (the largest worst weighted row bound) as ``(u, K, lam, bounds)``."""
+        B, q = u0.shape
+        K0 = np.zeros((B, q, self.k))
+        cands = [(u0, K0, lam0, b0)]
+        # interval-linearised LP: the centre LP with each row lowered by its variation over the cell at u0
+        r0 = np.einsum("brq,bq->br", _mid(E["pt_A"]), u0) + _mid(E["pt_c"])
+        shift = np.where(np.isfinite(b0), np.maximum(r0 - b0, 0.0), 0.0)
+        u1 = self._centre_lp(E, weights, shift=shift)
+        lam = self._multipliers(E, u1, K0)
+        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam, faces=True)[0]))
+        # affine control law, cancelling the variation of the rows the fixed control does not prove
+        at_risk = ~(b0 >= 0)
+        for uc in (u0, u1):
+            K = self._gains(E, uc, weights, at_risk)
+            lam = self._multipliers(E, uc, K)
+            cands.append((uc, K, lam, self._bounds(E, uc, K, lam, faces=True)[0]))
+        worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
+        pick, rows = np.argmax(worth, axis=0), np.arange(B)
+        return tuple(np.stack([c[j] for c in cands])[pick, rows] for j in range(4))
+
+    def _shrink(self, E, u, lam, bounds, psi_hi) -> np.ndarray:
+        """Factor (B,) by which the enclosures of each cell must shrink before it is decided, estimated from its
+        centre: ``max_k (v_k - b_k) / v_k`` over the rows whose lower bound ``b_k`` at the witness is negative
+        (``v_k`` the row at the centre), or ``(p_hi - p) / -p`` for a psi negative at the centre (``p``) but not
+        on the cell (``p_hi``), whichever is smaller; 1 where decided, ``inf`` where the centre decides nothing.
+        Only orders the queue (:func:`feasibility.bnb.branch_and_bound`'s ``focus``)."""
+        value = np.einsum("brq,bq->br", _mid(E["pt_A"]), u) + _mid(E["pt_c"])
+        if self.P:
+            value = value - np.einsum("brp,bp->br", lam, _mid(E["pt_psi"]))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            need = np.where(bounds >= 0, 1.0, np.where(value > 0, (value - bounds) / value, np.inf))
+            rows = np.max(np.nan_to_num(need, nan=np.inf), axis=1)
+            if not self.P:
+                return rows
+            p = _mid(E["pt_psi"])
+            out = np.where(p < 0, (psi_hi - p) / -p, np.inf)
+            return np.minimum(rows, np.min(np.nan_to_num(out, nan=np.inf), axis=1))
 
     def _mark_outside(self, out, cells, outside):
         """Certify (kind outside) the ``cells`` (indices) where some ``psi`` is proved negative."""
@@ -1109,7 +1144,9 @@ def build_claim(name: str, constraints, box, names, lo, hi, options: dict | None
 
 
 def _take_cells(value, sel):
-    """Rows ``sel`` of an array or of every array in a (lo, hi) pair / nested tuple."""
+    """Rows ``sel`` of an array or of every array in a (lo, hi) pair / nested tuple; None stays None."""
+    if value is None:
+        return None
     if isinstance(value, tuple):
         return tuple(_take_cells(v, sel) for v in value)
     return value[sel]
