@@ -85,6 +85,14 @@ MESSAGES = {
         "statuses are written for it); this filter's cost has {what}: export a filter with the default cost, or "
         "generate the exact QP alone with SafetyFilter.function.generate() (no statuses, no relaxation)"
     ),
+    "vector_params": (
+        "export_c writes one double per parameter (N_PARAMS, PARAM_NAMES); this filter has vector or matrix "
+        "parameters {names}: declare their entries as scalar parameters to export it"
+    ),
+    "relaxation": (
+        "export_c writes the default relaxation of infeasible QPs (every row, L2 penalty, bounds hard); this filter "
+        "relaxes with options {options}: export it with infeasible='raise', or without the relaxation options"
+    ),
     "relax_size": (
         "the exported relaxation of infeasible QPs would solve {count} candidates (2^{rows} sets of violated "
         "rows times the bound sides of {q} controls); the limit is {limit}: export a filter built with "
@@ -170,8 +178,9 @@ def export_c(safety_filter: SafetyFilter, directory: str | os.PathLike | None = 
         If ``safety_filter`` is not a :class:`~hocbf.SafetyFilter`.
     ValueError
         If the solver is not ``"exact"``, the cost is not the default ``1/2 (u - u_ref)^T H (u - u_ref)`` with a
-        constant ``H``, the prefix is not a valid one, ``directory`` is a file, or the relaxation would solve more
-        than :data:`MAX_RELAX_CANDIDATES` candidates.
+        constant ``H``, the filter relaxes infeasible QPs with options (``relax_rows``, ``max_slack``,
+        ``relax_penalty``, ``relax_side``), the prefix is not a valid one, ``directory`` is a file, or the
+        relaxation would solve more than :data:`MAX_RELAX_CANDIDATES` candidates.
     ExportError
         If the filter's Function does not have the documented form, or a file cannot be written.
 
@@ -190,6 +199,11 @@ def export_c(safety_filter: SafetyFilter, directory: str | os.PathLike | None = 
                                         ("a linear term F", safety_filter.F is not None)) if present]
     if terms:
         raise ValueError(MESSAGES["cost"].format(what=" and ".join(terms)))
+    if safety_filter.infeasible != "raise" and safety_filter.relaxation is not None:
+        raise ValueError(MESSAGES["relaxation"].format(options=safety_filter.relaxation))
+    shaped = [n for n, shape in zip(safety_filter.param_names, safety_filter.param_shapes) if shape != ()]
+    if shaped:
+        raise ValueError(MESSAGES["vector_params"].format(names=shaped))
     if not isinstance(prefix, str) or not _PREFIX.fullmatch(prefix) or prefix.startswith("casadi"):
         raise ValueError(MESSAGES["prefix"].format(got=prefix))
     target = None if directory is None else Path(directory)
