@@ -38,10 +38,12 @@ def plot_lane_deviation(results: dict, path) -> Path:
     plt = _plt()
     names = list(results)
     values = [results[n].summary()["p_lane_deviation"] for n in names]
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    bars = ax.bar(names, values, color=["tab:blue" if "no_lane" not in n else "tab:orange" for n in names])
+    labels = [f"{n}\n{results[n].total_steps} states\n{results[n].n_episodes} episodes" for n in names]
+    fig, ax = plt.subplots(figsize=(1.6 * len(names) + 2.5, 3.8))
+    bars = ax.bar(labels, values, color=["tab:blue" if "no_lane" not in n else "tab:orange" for n in names])
     ax.bar_label(bars, fmt="%.3f")
-    ax.set(ylabel="P(|d| > 1 m)", title="lane deviation")
+    ax.set(ylabel="P(|d| > 1 m)", title="lane deviation: share of all simulated states with |d| > 1 m")
+    ax.tick_params(axis="x", labelsize=8)
     return _save(fig, path)
 
 
@@ -78,13 +80,16 @@ def plot_crash_vs_error(results: dict, diagnostics: dict, path, n_bins: int = 4)
             which = np.clip(np.digitize(e[ok], edges[1:-1]), 0, len(edges) - 2)
             centres = [(edges[k] + edges[k + 1]) / 2 for k in range(len(edges) - 1)]
             rates = [failed[ok][which == k].mean() if (which == k).any() else np.nan for k in range(len(centres))]
-            ax.plot(centres, rates, "o-", label=name)
+            ax.plot(centres, rates, "o-", label=f"{name} ({int(ok.sum())} episodes)")
     for j, ax in enumerate(axes):
-        ax.set(xlabel=f"mean |error| of {ERROR_LABELS[j]}", title=ERROR_LABELS[j].split()[0])
+        ax.set(xlabel=f"mean |error| of {ERROR_LABELS[j]}",
+               title=f"{ERROR_LABELS[j].split()[0]}: episodes in {n_bins} quantile bins")
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("crash rate")
+    axes[0].set_ylabel("crash rate per bin (crash or off lane)")
     if axes[0].get_legend_handles_labels()[0]:
-        axes[0].legend()
+        axes[0].legend(fontsize=7)
+    fig.suptitle(f"each point: one bin's crash rate, over about 1/{n_bins} of the variant's episodes (legend); "
+                 "ground truth has no estimation error, so no points", fontsize=9)
     return _save(fig, path)
 
 
@@ -131,14 +136,19 @@ def plot_penalties(traj, path, n_episodes: int = 8) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharex=True)
     pen, ds = traj.extras["penalties"], traj.extras["truth"][..., 2]
     present = traj.extras["present_true"] > 0.5
-    for e in range(min(n_episodes, traj.n_episodes)):
+    shown = min(n_episodes, traj.n_episodes)
+    for e in range(shown):
         m = present[e] & np.isfinite(ds[e])
+        outcome = "crash" if traj.crashed[e] else "off lane" if traj.off_lane[e] else "completed"
         for k, ax in enumerate(axes):
-            ax.plot(ds[e][m], pen[e, m, k], lw=1)
+            ax.plot(ds[e][m], pen[e, m, k], lw=1, label=f"episode {int(traj.scenarios.episode_ids[e])} ({outcome})")
     for k, ax in enumerate(axes):
-        ax.set(xlabel="s_obs - s_ego (m)", ylabel=f"p{k + 1}", title=f"penalty p{k + 1}(z) near the obstacle")
+        ax.set(xlabel="s_obs - s_ego (m)", ylabel=f"p{k + 1}",
+               title=f"{traj.controller}: penalty p{k + 1}(z) near the obstacle, {shown} of {traj.n_episodes} "
+                     "episodes")
         ax.invert_xaxis()
         ax.grid(alpha=0.3)
+    axes[-1].legend(fontsize=7)
     return _save(fig, path)
 
 

@@ -74,8 +74,10 @@ def plot_clearance_curve(results, path) -> Path:
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for res in results:
         lam, p = res.clearance_curve()
-        ax.plot(lam, p, label=res.controller)
-    ax.set(xlabel="lambda (m)", ylabel="P(clearance > lambda)", ylim=(-0.02, 1.02), title="clearance")
+        tested = int(np.isfinite(np.where(res.crashed, 0.0, res.min_clearance)).sum())
+        ax.plot(lam, p, label=f"{res.controller} ({tested} episodes)")
+    ax.set(xlabel="lambda (m)", ylabel="P(min clearance > lambda)", ylim=(-0.02, 1.02),
+           title="clearance: episodes with a tested obstacle\n(a crash counts as 0 m)")
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
