@@ -4,7 +4,7 @@ The classic adaptive cruise control benchmarks of Ames et al. (2014) and Xiao an
 and tests use them and as a user can start from (``from hocbf.models import hocbf_acc``), and the small systems the
 other case studies are built on.
 
-State ``x = (p, v, z)``: ego position (m), ego speed (m/s), gap to the lead car (m). Control ``u``: wheel
+ACC state ``x = (p, v, z)``: ego position (m), ego speed (m/s), gap to the lead car (m). Control ``u``: wheel
 force (N). Dynamics ``p' = v``, ``v' = (u - F_r(v)) / m``, ``z' = v0 - v`` with rolling/aerodynamic
 resistance ``F_r = f0 + f1 v + f2 v^2`` and a lead car at constant speed ``v0``.
 
