@@ -45,16 +45,6 @@ from feasibility.region import Region
 from feasibility.regularity import check_initial_conditions, check_regularity
 from feasibility.verify import verify_region
 
-# isort: split
-# Not public (absent from __all__; their home is their module): still importable from the package while the vehicle
-# case study's feasibility rows import them from here.
-from feasibility.box import as_box  # noqa: F401
-from feasibility.constraint import FeasibilityConstraint  # noqa: F401
-from feasibility.regularity import RegularityReport  # noqa: F401
-from feasibility.report import FeasibilityReport  # noqa: F401
-from feasibility.signs import SignAnalysis, analyze_signs  # noqa: F401
-from feasibility.verify import RegionVerification  # noqa: F401
-
 __all__ = [
     # bounds and regions
     "ControlBox",

@@ -26,19 +26,18 @@ from examples.vehicle.constants import DELTA_MAX, LANE_THRESHOLD, U_MAX, U_MIN, 
 from feasibility import (
     ControlBox,
     Enlargement,
-    FeasibilityConstraint,
-    FeasibilityReport,
     Region,
-    RegionVerification,
-    RegularityReport,
-    SignAnalysis,
-    analyze_signs,
-    as_box,
     check_regularity,
     enlarge,
     feasibility_constraint,
     verify_region,
 )
+from feasibility.box import as_box
+from feasibility.constraint import FeasibilityConstraint
+from feasibility.regularity import RegularityReport
+from feasibility.report import FeasibilityReport
+from feasibility.signs import SignAnalysis, analyze_signs
+from feasibility.verify import RegionVerification
 from hocbf.barrier import HOCBF
 from hocbf.classk import ClassK
 from hocbf.errors import NameMismatchError
