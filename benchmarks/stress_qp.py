@@ -24,7 +24,7 @@ the solver:
   ``u`` satisfies every row is a false alarm outright, one with a feasible point of relative margin
   :data:`MARGIN` (:func:`feasibility_margin`) too.
 
-The property tests (``tests/test_qp_properties.py``, ``tests/test_filter_properties.py``) use the same
+The property tests (``tests/hocbf/qp/test_properties.py``, ``tests/hocbf/test_filter_properties.py``) use the same
 families and oracle. Run ``python -m benchmarks.stress_qp --instances 1000000 --seed 0`` (``--instances`` per
 QP path; the filter paths run ``--filter-instances``); results go to ``docs/results/benchmarks/STRESS_QP_RESULTS.md``.
 The goal, printed in that file: zero fail-open, zero NaN, zero crashes.

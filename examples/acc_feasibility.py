@@ -286,7 +286,7 @@ def main(argv=None) -> dict:
         "(infeasible) and "
         f"{good_cd:.3f} (feasible), grid step 0.005.", "", why_text, "", init.describe(), "",
         f"Symbolic b_F at c_d = 0.30: `{fc.expr}` (equal to F_r/M + c_d g + (p1+p2)(v_p - v) + p1 p2 (z - l_0); "
-        "tested in tests/test_feasibility_constraint.py).", "",
+        "tested in tests/feasibility/test_constraint.py).", "",
     ]
 
     # ----- (b) -----
