@@ -1,10 +1,12 @@
 """Units and bounds of the vehicle case study, in one place (SI units; ``d > 0`` is left of the centreline).
 
-Every module of the case study takes these from here: the model, the simulator and metrics, the NMPC expert, the
-nominal and filtered controllers, the camera's cars, the policy and its deployment.
+The car's geometry, the control bounds, the lane threshold and the disk radius are those of the layer model in
+:mod:`hocbf.models`, defined there once. Every module of the case study takes these from here: the model, the
+simulator and metrics, the NMPC expert, the nominal and filtered controllers, the camera's cars, the policy and its
+deployment.
 """
 
-import numpy as np
+from hocbf import models
 
 __all__ = [
     "DT", "L_R", "L_F", "CAR_LENGTH", "CAR_WIDTH", "LANE_HALF_WIDTH", "EDGE_HALF_WIDTH", "LANE_THRESHOLD",
@@ -16,21 +18,21 @@ __all__ = [
 DT = 0.1                #: control period, integration step and NMPC stage (s), 10 Hz
 
 # the car (paper eq. 12, as the reference code)
-L_R = 2.78              #: rear axle to centre of mass (m)
-L_F = 2.78              #: front axle to centre of mass (m); l_r / (l_r + l_f) = 0.5
+L_R = models.BICYCLE_L_R   #: rear axle to centre of mass (m), 2.78
+L_F = models.BICYCLE_L_F   #: front axle to centre of mass (m), 2.78; l_r / (l_r + l_f) = 0.5
 CAR_LENGTH = 5.0        #: length of the ego and obstacle boxes (m)
 CAR_WIDTH = 2.0         #: their width (m)
 
 # the road and the episode protocol
-LANE_HALF_WIDTH = 2.0   #: |d| > 2 m ends an episode off the lane (paper protocol)
+LANE_HALF_WIDTH = models.LANE_THRESHOLD   #: |d| > 2 m ends an episode off the lane (paper protocol)
 EDGE_HALF_WIDTH = 3.0   #: asphalt edge used for rendering (m)
 LANE_THRESHOLD = LANE_HALF_WIDTH   #: the lane-keeping barriers keep |d| <= 2 m
 LANE_BOUND = 1.97       #: the NMPC expert's hard |d| bound (m): the off-lane threshold minus 3 cm
 CRASH_OVERLAP = 0.05    #: a crash is an ego/obstacle overlap above this fraction of the ego's area (paper protocol)
 
 # controls and states
-U_MIN = np.array([-7.0, -1.0])  #: layer-model control lower bounds (a m/s^2, omega rad/s)
-U_MAX = np.array([7.0, 1.0])    #: upper bounds
+U_MIN = models.BICYCLE_U_MIN   #: layer-model control lower bounds (-7 m/s^2, -1 rad/s)
+U_MAX = models.BICYCLE_U_MAX   #: upper bounds (7 m/s^2, 1 rad/s)
 V_MAX = 15.0            #: speed bound (m/s), 0 <= v <= V_MAX
 DELTA_MAX = 0.75        #: steering bound (rad)
 JERK_MAX = 20.0         #: |jerk| bound of the expert model (m/s^3)
@@ -38,7 +40,7 @@ STEER_ACC_MAX = 10.0    #: |steering acceleration| bound of the expert model (ra
 SPEED_REF = 6.0         #: reference speed of the expert and the nominal controllers (m/s)
 
 # obstacle disks
-DISK_RADIUS = 7.9       #: radius r_D of the obstacle disk of the CBFs (m)
+DISK_RADIUS = models.OBSTACLE_RADIUS   #: radius r_D of the obstacle disk of the CBFs (m), 7.9
 DISK_SHIFT = 5.0        #: disk centre pushed this far away from the lane centre (m)
 HARD_RADIUS = 7.92      #: the NMPC expert's hard disk radius (m): the CBF's 7.9 m plus 2 cm
 EXPERT_RADIUS = 8.0     #: the NMPC expert's soft disk radius (m)
