@@ -15,6 +15,11 @@ linear term the cost can say it all, ``1/2 u^T H u + F^T u`` (the ACC's ``(u - F
 ``filter_batch(X, U_ref, params)`` gives the same answer for ``N`` states at once (one compiled call for the
 batch with the exact solver), with a :class:`~hocbf.qp.status.Status` per state.
 
+An infeasible QP is relaxed (``infeasible="flag"`` or ``"relax"``): by default every hard row gets a slack with the
+penalty ``relax_weight/2 s^2`` and the bounds stay hard. The relaxation options choose which rows give way
+(``relax_rows``), bound their slack (``max_slack``), take the L1 exact penalty (``relax_penalty="l1"``), or let the
+bounds give way instead of the rows (``relax_side="bounds"``); see :class:`SafetyFilter`.
+
 Three solvers give the same answer:
 
 * ``"exact"`` (default): the active-set enumeration (every active set of at most ``q + k`` rows, in whitened
@@ -71,10 +76,12 @@ from hocbf.qp.status import Status
 from hocbf.row import Row
 
 __all__ = ["SafetyFilter", "FilterResult", "FilterBatchResult", "SOLVERS", "INFEASIBLE_MODES", "CONIC_SOLVERS",
-           "MESSAGES", "CHECK_TOL", "CHECK_PROPAGATION", "MAX_RELAX_RATIO"]
+           "RELAX_PENALTIES", "RELAX_SIDES", "MESSAGES", "CHECK_TOL", "CHECK_PROPAGATION", "MAX_RELAX_RATIO"]
 
 SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
+RELAX_PENALTIES = ("l2", "l1")   #: penalties of a slack: ``relax_weight/2 s^2`` or the exact penalty ``relax_weight s``
+RELAX_SIDES = ("rows", "bounds")  #: what gives way in the relaxation: the hard rows, or the control bounds
 CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
 MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
 #: The final check of an ``"optimal"`` control: row ``i`` (over ``z = (u, delta)``) must satisfy
@@ -154,6 +161,17 @@ MESSAGES = {
         "H(x, theta) is not symmetric positive definite at x={x} (smallest eigenvalue {eig:.3g}; a Cholesky pivot "
         "must exceed {tol:g} of its diagonal entry): the QP must be strictly convex; fix the expression of H"
     ),
+    "relax_penalty": "relax_penalty must be one of {choices}, got {got!r}",
+    "relax_side": "relax_side must be one of {choices}, got {got!r}",
+    "relax_rows": "relax_rows must name hard rows of this filter, once each, out of {names}; got {got!r}",
+    "relax_rows_side": (
+        "relax_rows chooses the rows that give way; with relax_side='bounds' the bounds give way and every row "
+        "stays hard: drop relax_rows (or use relax_side='rows')"
+    ),
+    "relax_no_bounds": "relax_side='bounds' needs a finite u_min or u_max that can give way",
+    "max_slack": (
+        "max_slack must be a number > 0 (+inf: unbounded), or one per {what} ({count} of them), got {got!r}"
+    ),
     "conic_function_cost": (
         "SafetyFilter.function of solver='casadi' calls the conic solver with a constant cost; this filter's cost "
         "has a state-dependent H or a linear term F: use solver='exact', whose Function carries the cost and its "
@@ -174,7 +192,8 @@ class FilterResult(NamedTuple):
     status : Status
         :class:`hocbf.qp.status.Status`, equal to its name: ``"optimal"`` (the QP as posed), ``"relaxed"``
         (infeasible QP, elastic relaxation, ``infeasible="relax"``) or ``"infeasible"`` (same relaxed ``u``,
-        ``infeasible="flag"``).
+        ``infeasible="flag"``; or, in either mode, a relaxation with options that has no point itself, with the
+        default relaxation's ``u``).
     active : ndarray of bool, shape (r,)
         Hard rows holding with equality: ``A u + c <= active_tol (|A|_1 + |c|) + 1e-12 (|A| |u| + |c|)`` (within
         ``active_tol`` in units of u once the row is divided by its norm, or within rounding).
@@ -186,6 +205,9 @@ class FilterResult(NamedTuple):
         Values of the hard rows (barriers ``b(x)``).
     slack : ndarray, shape (r,)
         Violation ``max(0, -(A u + c))`` of each row in the relaxation; zeros when ``status == "optimal"``.
+    bound_slack : ndarray, shape (q,)
+        Violation ``max(0, u - u_max, u_min - u)`` of the bounds (nonzero only when the bounds gave way,
+        ``relax_side="bounds"``).
     clf_values : ndarray, shape (k,)
         Values of the relaxed rows (``V(x)`` of each CLF).
     clf_slack : ndarray, shape (k,)
@@ -207,6 +229,7 @@ class FilterResult(NamedTuple):
     clf_slack: np.ndarray
     u_ref: np.ndarray
     solve_time: float
+    bound_slack: np.ndarray
 
     @property
     def optimal(self) -> bool:
@@ -225,7 +248,8 @@ class FilterBatchResult(NamedTuple):
     Row ``i`` of every field is the field of :class:`FilterResult` that :meth:`SafetyFilter.filter` gives at
     state ``i``, except for states flagged :attr:`~hocbf.qp.status.Status.NONFINITE` (NaN or inf in the state,
     the reference or a parameter, or rows that evaluate to NaN or inf there): their ``u``, ``margins``, ``b``,
-    ``slack``, ``clf_values`` and ``clf_slack`` are NaN, ``active`` is False and ``active_bounds`` 0.
+    ``slack``, ``clf_values``, ``clf_slack`` and ``bound_slack`` are NaN, ``active`` is False and ``active_bounds``
+    0.
 
     Attributes
     ----------
@@ -245,6 +269,7 @@ class FilterBatchResult(NamedTuple):
     u_ref : ndarray, shape (N, q)
     solve_time : float
         Wall time of the whole call (s).
+    bound_slack : ndarray, shape (N, q)
     """
 
     u: np.ndarray
@@ -258,6 +283,7 @@ class FilterBatchResult(NamedTuple):
     clf_slack: np.ndarray
     u_ref: np.ndarray
     solve_time: float
+    bound_slack: np.ndarray
 
     @property
     def optimal(self) -> np.ndarray:
@@ -308,6 +334,19 @@ class SafetyFilter:
     cost_params : casadi.SX or sequence of casadi.SX, optional
         Scalar symbols that ``H`` or ``F`` use besides the states and the parameters of the system and the rows;
         they are appended to :attr:`param_names`.
+    relax_rows : sequence of str, optional
+        Names of the hard rows that may give way in the relaxation; the others stay hard. Default: every hard row.
+    relax_penalty : {"l2", "l1"}
+        Penalty of a slack ``s`` in the relaxation: ``relax_weight/2 s^2`` (default) or the exact penalty
+        ``relax_weight s`` (see Notes).
+    max_slack : float or array_like, optional
+        Bound ``0 <= s_i <= max_slack_i`` of each slack (row units; control units for the bounds), ``> 0``: one
+        number, or one per relaxed row (in the order of ``relax_rows``), or with ``relax_side="bounds"`` one per
+        control (both of its bounds). Default: unbounded.
+    relax_side : {"rows", "bounds"}
+        What gives way when the QP is infeasible: the rows (default; the bounds stay hard, as an actuator's limits
+        do), or the bounds (every row stays hard and ``u`` may leave the box by a penalised slack, reported in
+        :attr:`FilterResult.bound_slack`: for bounds that are comfort or soft limits, with rows that must hold).
     solver : {"exact", "casadi", "cvxpy"}
         See the module docstring. ``"exact"`` needs few QP variables (controls plus CLFs, about 3).
     infeasible : {"raise", "flag", "relax"}
@@ -338,6 +377,24 @@ class SafetyFilter:
     -----
     A filter keeps fixed work buffers, so one instance must not be called from several threads at once.
 
+    **Relaxation options.** With ``relax_rows``, ``max_slack``, ``relax_penalty="l1"`` or ``relax_side="bounds"``
+    an infeasible QP solves
+
+    ``min_{u, delta, s} cost(u, delta) + sum_{i in R} pen(s_i)  s.t.  A_i u + c_i + s_i >= 0,  0 <= s_i <=
+    max_slack_i (i in R),  the other rows and bounds as posed``
+
+    with ``R`` the rows that give way (or the bounds, as rows ``u_max - u >= 0``, ``u - u_min >= 0``) and
+    ``pen(s) = relax_weight/2 s^2`` (L2, capped as the default relaxation's) or ``relax_weight s`` (L1), by
+    the cvxpy reference (OSQP, then Clarabel), its answer accepted only when every row and bound that stays hard
+    (and every slack bound) passes the final check of :data:`CHECK_TOL`. Its status is ``"relaxed"``
+    (``infeasible="relax"``) or ``"infeasible"`` (``"flag"``). When this relaxation has no point itself (the rows
+    that stay hard conflict with each other or with the bounds, or ``max_slack`` is too small) the status is
+    ``"infeasible"`` in either mode and ``u`` is the default relaxation's (every hard row, L2, bounds hard): a
+    documented fallback, flagged. The L1 penalty is exact (the exact-penalty theorem): where the QP with the rows
+    of ``R`` hard is feasible and ``relax_weight`` exceeds the largest of their Lagrange multipliers, the L1
+    relaxation has the same solution, so a row gives way only when it must and the others keep their margins; the
+    L2 penalty moves every active row a little (``s_i = lambda_i / relax_weight``).
+
     Numerics are scale-invariant where it matters for safety: scaling a row (by 1e-12 or 1e12) changes no
     status and no control of a feasible QP beyond rounding (a relaxed control does change: violations are
     weighed in row units), the exact solver's answers do not depend on the conditioning of ``H``, and no
@@ -359,7 +416,8 @@ class SafetyFilter:
 
     def __init__(self, constraints, u_min=None, u_max=None, H=None, solver: str = "exact",
                  infeasible: str = "raise", clf=None, relax_weight: float = 1e6, conic: str = "daqp",
-                 compile: bool | str = "auto", active_tol: float = 1e-7, *, F=None, cost_params=None):
+                 compile: bool | str = "auto", active_tol: float = 1e-7, *, F=None, cost_params=None,
+                 relax_rows=None, relax_penalty: str = "l2", max_slack=None, relax_side: str = "rows"):
         rows = _as_rows(constraints, clf)
         hard = tuple(r for r in rows.constraints if r.slack_weight is None)
         if not hard:
@@ -385,6 +443,11 @@ class SafetyFilter:
         self._n, self._q = system.n_states, system.n_controls
         self._r, self._k = self._cs.n_rows, len(self._clfs)
         self._lo, self._hi = val.bounds(u_min, u_max, system.control_names)
+        self._relax = self._relaxation(relax_rows, relax_penalty, max_slack, relax_side)
+        self._relax_given = None if self._relax is None else {
+            "relax_rows": tuple(self._cs.row_names[i] for i in self._relax.rows) if relax_side == "rows" else None,
+            "relax_penalty": relax_penalty, "max_slack": max_slack, "relax_side": relax_side}
+        self._options_qp = None              # the cvxpy problem of the relaxation with options, built on first need
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
@@ -417,6 +480,37 @@ class SafetyFilter:
             self._cvx = _CvxpyQP(self._H, self._w, self._q, self._r, self._lo, self._hi, self._relax_weight)
 
     # --- construction ------------------------------------------------------------------------
+    def _relaxation(self, rows, penalty: str, max_slack, side: str) -> _Relaxation | None:
+        """The relaxation options, checked against the hard rows and the bounds; None for the default relaxation."""
+        if penalty not in RELAX_PENALTIES:
+            raise ValueError(MESSAGES["relax_penalty"].format(choices=RELAX_PENALTIES, got=penalty))
+        if side not in RELAX_SIDES:
+            raise ValueError(MESSAGES["relax_side"].format(choices=RELAX_SIDES, got=side))
+        if rows is None and penalty == "l2" and max_slack is None and side == "rows":
+            return None
+        upper, lower = np.isfinite(self._hi), np.isfinite(self._lo)
+        if side == "bounds":
+            if rows is not None:
+                raise ValueError(MESSAGES["relax_rows_side"])
+            if not (upper.any() or lower.any()):
+                raise ValueError(MESSAGES["relax_no_bounds"])
+            index, what, count = (), "control (both of its bounds)", len(self._hi)
+        else:
+            names = self._cs.row_names
+            chosen = list(names) if rows is None else [rows] if isinstance(rows, str) else list(rows)
+            if not chosen or len(set(chosen)) != len(chosen) or not all(n in names for n in chosen):
+                raise ValueError(MESSAGES["relax_rows"].format(names=list(names), got=rows))
+            index, what = tuple(names.index(n) for n in chosen), "relaxed row (in the order of relax_rows)"
+            count = len(index)
+        cap = None
+        if max_slack is not None:
+            values = np.asarray(max_slack, dtype=float)
+            values = np.full(count, float(values)) if values.ndim == 0 else values
+            if values.shape != (count,) or not np.all(values > 0):
+                raise ValueError(MESSAGES["max_slack"].format(what=what, count=count, got=max_slack))
+            cap = np.concatenate([values[upper], values[lower]]) if side == "bounds" else values.copy()
+        return _Relaxation(index, penalty == "l1", cap, side)
+
     def _build_rows(self) -> None:
         A = ca.vertcat(self._cs.A, *[c.A for c in self._clfs])
         c = ca.vertcat(self._cs.c, *[c.c for c in self._clfs])
@@ -582,6 +676,12 @@ class SafetyFilter:
     def F(self) -> ca.SX | None:
         """Linear term of the cost, an SX expression of shape (q, 1) (None without one)."""
         return self._cost.F_sx
+
+    @property
+    def relaxation(self) -> dict | None:
+        """The relaxation options (``relax_rows``, ``relax_penalty``, ``max_slack``, ``relax_side``) as given; None
+        for the default relaxation (every hard row, L2, the bounds hard)."""
+        return None if self._relax_given is None else dict(self._relax_given)
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -770,7 +870,7 @@ class SafetyFilter:
         idx = np.nonzero(valid)[0]
         val.positive(theta if idx.size == N else theta[idx], self._positive)
         q, r, k = self._q, self._r, self._k
-        u, margins, b, slack = (np.full((N, m), np.nan) for m in (q, r, r, r))
+        u, margins, b, slack, beyond = (np.full((N, m), np.nan) for m in (q, r, r, r, q))
         values, deltas = np.full((N, k), np.nan), np.full((N, k), np.nan)
         active, bounds = np.zeros((N, r), dtype=bool), np.zeros((N, q), dtype=np.int8)
         codes = np.full(N, int(Status.NONFINITE))
@@ -788,6 +888,7 @@ class SafetyFilter:
             u[rows], deltas[rows] = z[:, :q], z[:, q:]
             active[rows], bounds[rows] = p[:, sl["active"]] > 0.5, p[:, sl["bounds"]]
             margins[rows], b[rows], values[rows], slack[rows] = p[:, sl["margins"]], p[:, sl["b"]], p[:, sl["V"]], 0.0
+            beyond[rows] = 0.0
             if self._free is not None:
                 references[rows] = p[:, self._free]
             codes[rows] = int(Status.OPTIMAL)
@@ -802,8 +903,9 @@ class SafetyFilter:
             u[i], active[i], bounds[i], margins[i], b[i], slack[i] = (res.u, res.active, res.active_bounds,
                                                                       res.margins, res.b, res.slack)
             values[i], deltas[i], codes[i], references[i] = res.clf_values, res.clf_slack, int(res.status), res.u_ref
+            beyond[i] = res.bound_slack
         result = FilterBatchResult(u, _STATUSES[codes], active, bounds, margins, b, slack, values, deltas,
-                                   references, time.perf_counter() - t0)
+                                   references, time.perf_counter() - t0, beyond)
         return u.copy(), result
 
     def _params(self, params) -> np.ndarray:
@@ -826,7 +928,7 @@ class SafetyFilter:
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
                                     p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
                                     p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
-                                    time.perf_counter() - t0)
+                                    time.perf_counter() - t0, np.zeros(self._q))
             A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]
             H = p[sl["H"]].reshape(self._q, self._q) if "H" in sl else self._H
             if p[sl["finite"]][0] < 0.5:
@@ -1010,20 +1112,66 @@ class SafetyFilter:
     def _result(self, x, posed: _Posed, t0) -> FilterResult:
         z, A, c, b, V = posed.z, posed.A, posed.c, posed.b, posed.V
         q, r = self._q, self._r
-        status = Status.OPTIMAL
+        status, options = Status.OPTIMAL, None
         if not posed.feasible:
             if self._mode == "raise":
                 self._raise_infeasible(x, posed)
-            z = self._relaxed(x, posed)
-            status = Status.RELAXED if self._mode == "relax" else Status.INFEASIBLE
-        z = np.concatenate([np.clip(z[:q], self._lo, self._hi), z[q:]])
+            z, solved = self._relax_point(x, posed)
+            status = Status.RELAXED if self._mode == "relax" and solved else Status.INFEASIBLE
+            options = self._relax if solved else None           # None: every hard row was relaxed
+        outside = options is not None and options.side == "bounds"   # the bounds gave way
+        if not outside:
+            z = np.concatenate([np.clip(z[:q], self._lo, self._hi), z[q:]])
         margins, active, active_bounds, verified = self._checks(A, c, z)
         if status == Status.OPTIMAL and not verified.all():
             self._raise_unverified(x, A, c, z, verified)
         slack = np.maximum(-margins, 0.0) if status != Status.OPTIMAL else np.zeros(r)
+        if options is not None:                                 # rows that stayed hard have no slack
+            given = np.zeros(r, dtype=bool)
+            given[list(options.rows)] = True
+            slack[~given] = 0.0
         u = z[:q]
+        beyond = np.maximum(np.maximum(u - self._hi, self._lo - u), 0.0) if outside else np.zeros(q)
         return FilterResult(u, status, active, active_bounds, margins, b, slack, V, z[q:], posed.u_free,
-                            time.perf_counter() - t0)
+                            time.perf_counter() - t0, beyond)
+
+    def _relax_point(self, x, posed: _Posed) -> tuple[np.ndarray, bool]:
+        """``(z, solved)``: the relaxation's point, or the default relaxation's (``solved`` False) when the
+        relaxation with options has none."""
+        spec = self._relax
+        if spec is None:
+            return self._relaxed(x, posed), True
+        if self._options_qp is None:
+            self._options_qp = self._cvx if self._solver == "cvxpy" else _CvxpyQP(
+                self._H, self._w, self._q, self._r, self._lo, self._hi, self._relax_weight)
+        z = self._options_qp.solve_options(posed.A, posed.c, posed.H, posed.u_free, spec,
+                                           lambda z: self._holds_hard(posed.A, posed.c, z),
+                                           np.array2string(x, precision=6))
+        return (self._relaxed(x, posed), False) if z is None else (z, True)
+
+    def _holds_hard(self, A, c, z) -> bool:
+        """The final check of what stays hard in the relaxation with options: the rows that do not give way, the
+        CLF rows, the bounds (clipped to) or the bounds' slack bounds, and the rows' slack bounds."""
+        spec, q = self._relax, self._q
+        checked, shifted = np.ones(A.shape[0], dtype=bool), c.copy()
+        if spec.side == "rows":
+            z = np.concatenate([np.clip(z[:q], self._lo, self._hi), z[q:]])
+            given = list(spec.rows)
+            if spec.max_slack is None:
+                checked[given] = False
+            else:
+                shifted[given] += spec.max_slack
+            return bool(self._checks(A, shifted, z)[3][checked].all())
+        if not self._checks(A, c, z)[3].all():
+            return False
+        if spec.max_slack is None:
+            return True
+        u, upper, lower = z[:q], np.isfinite(self._hi), np.isfinite(self._lo)
+        cap_hi, cap_lo = np.zeros(q), np.zeros(q)
+        cap_hi[upper], cap_lo[lower] = spec.max_slack[: upper.sum()], spec.max_slack[upper.sum():]
+        above = u - (self._hi + cap_hi) <= CHECK_TOL * (np.abs(u) + np.abs(self._hi) + cap_hi)
+        below = (self._lo - cap_lo) - u <= CHECK_TOL * (np.abs(u) + np.abs(self._lo) + cap_lo)
+        return bool((above | ~upper).all() and (below | ~lower).all())
 
 
 # --- private helpers ---------------------------------------------------------------------------
@@ -1038,6 +1186,15 @@ class _Posed(NamedTuple):
     V: np.ndarray           # (k,)
     H: np.ndarray           # (q, q): the weight at this state
     u_free: np.ndarray      # (q,): the cost's unconstrained minimiser, u_ref - H^-1 F
+
+
+class _Relaxation(NamedTuple):
+    """The relaxation options of a filter, resolved against its rows and bounds."""
+
+    rows: tuple[int, ...]           # the hard rows that give way (relax_side="rows")
+    l1: bool
+    max_slack: np.ndarray | None    # (p,): one per relaxed row, or per finite bound (upper ones first)
+    side: str
 
 
 class _Cost(NamedTuple):
@@ -1389,7 +1546,8 @@ class _CvxpyQP:
     on which feasibility does not depend) says so; otherwise :class:`~hocbf.errors.SolverError`.
 
     A state-dependent ``H`` (``H=None`` here) is factorised at every solve; ``T`` is then a parameter of the
-    bounds' rows.
+    bounds' rows. :meth:`solve_options` solves the relaxation with options (:class:`_Relaxation`) as a problem of
+    its own, built on first use.
     """
 
     def __init__(self, H, w, q, r, lo, hi, relax_weight):
@@ -1408,24 +1566,32 @@ class _CvxpyQP:
         self._sweight = cp.Parameter(r, name="slack_weight", nonneg=True)   # relax_weight * row norm^2
         self._bounds = (lo, hi)
         self._problem = self._build(relax=False)
-        self._relaxed = None
+        self._relaxed = self._options = None
 
     def _build(self, relax: bool):
-        cp, q, r, k = self._cp, self._q, self._r, self._k
+        cp, q, r = self._cp, self._q, self._r
         y = cp.Variable(q, name="y")
-        e = cp.Variable(k, name="e") if k else None
         cost = 0.5 * cp.sum_squares(y) + self._g @ y
         rows = self._A[:r] @ y + self._c[:r]
         if relax:
             sigma = cp.Variable(r, name="sigma")              # slack / row norm
             cost = cost + 0.5 * cp.sum(cp.multiply(self._sweight, cp.square(sigma)))
             rows = rows + sigma
-        cons = [rows >= 0]
+        return self._problem_of(y, cost, [rows >= 0] + self._box(y))
+
+    def _problem_of(self, y, cost, cons):
+        """``(problem, y, e)``: the CLF rows (slack ``e``, scaled by ``sqrt(w)``) added to ``cost`` and ``cons``."""
+        cp, r, k = self._cp, self._r, self._k
+        e = cp.Variable(k, name="e") if k else None
         if k:
             cost = cost + 0.5 * cp.sum_squares(e)
-            cons.append(self._A[r:] @ y + self._c[r:] + cp.multiply(self._dcoef, e) >= 0)
-        lo, hi = self._bounds
-        for j in range(q):
+            cons = cons + [self._A[r:] @ y + self._c[r:] + cp.multiply(self._dcoef, e) >= 0]
+        return cp.Problem(cp.Minimize(cost), cons), y, e
+
+    def _box(self, y) -> list:
+        """``u_min <= T y <= u_max`` on the finite bounds."""
+        lo, hi, cons = *self._bounds, []
+        for j in range(self._q):
             if self._Tp is not None:
                 u_j = self._Tp[j, :] @ y
             else:
@@ -1434,7 +1600,34 @@ class _CvxpyQP:
                 cons.append(u_j >= lo[j])
             if np.isfinite(hi[j]):
                 cons.append(u_j <= hi[j])
-        return cp.Problem(cp.Minimize(cost), cons), y, e
+        return cons
+
+    def _build_options(self, spec: _Relaxation):
+        """The relaxation with options: the rows that give way (of ``A``, or the bounds as rows ``-u + u_max >= 0``,
+        ``u - u_min >= 0``) get a slack ``sigma >= 0`` in units of their normalised row, penalised linearly (L1) or
+        quadratically (L2) with per-row weights, capped by ``max_slack`` when it is given; the others stay hard."""
+        cp, q = self._cp, self._q
+        y = cp.Variable(q, name="y")
+        cost = 0.5 * cp.sum_squares(y) + self._g @ y
+        if spec.side == "rows":
+            hard = [i for i in range(self._r) if i not in spec.rows]
+            given = list(spec.rows)
+            relaxed, cons = (self._A[given, :], self._c[given]), self._box(y)
+            p = len(given)
+        else:
+            hard, p = list(range(self._r)), int(np.isfinite(self._bounds[0]).sum() + np.isfinite(self._bounds[1]).sum())
+            self._Ab, self._cb = cp.Parameter((p, q), name="A_bounds"), cp.Parameter(p, name="c_bounds")
+            relaxed, cons = (self._Ab, self._cb), []
+        if hard:
+            cons.append(self._A[hard, :] @ y + self._c[hard] >= 0)
+        sigma = cp.Variable(p, name="sigma", nonneg=True)
+        self._oweight = cp.Parameter(p, name="option_weight", nonneg=True)
+        cons.append(relaxed[0] @ y + relaxed[1] + sigma >= 0)
+        if spec.max_slack is not None:
+            self._ocap = cp.Parameter(p, name="option_cap", nonneg=True)
+            cons.append(sigma <= self._ocap)
+        penalty = self._oweight @ sigma if spec.l1 else 0.5 * cp.sum(cp.multiply(self._oweight, cp.square(sigma)))
+        return self._problem_of(y, cost + penalty, cons)
 
     def _whiten(self, H) -> None:
         L = np.linalg.cholesky(H)
@@ -1442,9 +1635,9 @@ class _CvxpyQP:
         if self._Tp is not None:
             self._Tp.value = self._T
 
-    def _run(self, built, A, c, H, u_ref, verify, where: str):
-        """``z``, or None when infeasible (only with ``verify``: the relaxation is always feasible)."""
-        problem, y, e = built
+    def _set(self, A, c, H, u_ref, relaxed) -> np.ndarray:
+        """Set the rows (``A T``, each normalised; the ``relaxed`` ones over ``(y, slack)``), ``g`` and the CLF
+        coefficients for one solve; return the row norms (r + k,)."""
         r = self._r
         if self._Tp is not None:
             self._whiten(H)
@@ -1452,14 +1645,24 @@ class _CvxpyQP:
         norms = np.linalg.norm(As, axis=1)
         if self._k:
             norms[r:] = np.hypot(norms[r:], 1.0 / self._sw)
-        if verify is None:                                  # the relaxation: rows over (y, slack)
-            norms[:r] = np.hypot(norms[:r], 1.0)
+        norms[:r] = np.where(relaxed, np.hypot(norms[:r], 1.0), norms[:r])
         norms = np.where(norms > 0, norms, np.where(c != 0, np.abs(c), 1.0))     # a zero row: only sign(c)
         self._A.value, self._c.value = As / norms[:, None], c / norms
         self._g.value = -(self._Lt @ u_ref)                 # = T^T (-H u_ref), without forming H u_ref
         if self._k:
             self._dcoef.value = 1.0 / (self._sw * norms[r:])
-        self._sweight.value = np.minimum(self._relax_weight * norms[:r] ** 2, MAX_RELAX_RATIO)   # H is I here
+        return norms
+
+    def _slack_weights(self, norms: np.ndarray, l1: bool) -> np.ndarray:
+        """Weights of the normalised slacks ``sigma = s / norm``: ``relax_weight norm`` (L1) or ``relax_weight
+        norm^2`` (L2), capped at :data:`MAX_RELAX_RATIO` (``H`` is the identity here)."""
+        if l1:
+            return self._relax_weight * norms
+        return np.minimum(self._relax_weight * norms**2, MAX_RELAX_RATIO)
+
+    def _run(self, built, verify, where: str):
+        """``z`` of the attempts in turn, or None when infeasible (only with ``verify``)."""
+        problem, y, e = built
         tried, infeasible = [], False
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)     # "solution may be inaccurate": checked below
@@ -1498,7 +1701,8 @@ class _CvxpyQP:
     def solve(self, A, c, H, u_ref, verify, where: str) -> tuple[np.ndarray, bool]:
         """``(z, feasible)``; ``verify(z)`` is the final check an optimal answer must pass; ``H`` the weight at this
         state (used when it is state-dependent)."""
-        z = self._run(self._problem, A, c, H, u_ref, verify, where)
+        self._set(A, c, H, u_ref, np.zeros(self._r, dtype=bool))
+        z = self._run(self._problem, verify, where)
         if z is None:
             return np.zeros(self._q + self._k), False
         return z, True
@@ -1507,4 +1711,27 @@ class _CvxpyQP:
         """The relaxation, weights capped at :data:`MAX_RELAX_RATIO` (see ``SafetyFilter``'s ``relax_weight``)."""
         if self._relaxed is None:
             self._relaxed = self._build(relax=True)
-        return self._run(self._relaxed, A, c, H, u_ref, None, where)
+        norms = self._set(A, c, H, u_ref, np.ones(self._r, dtype=bool))
+        self._sweight.value = self._slack_weights(norms[: self._r], l1=False)
+        return self._run(self._relaxed, None, where)
+
+    def solve_options(self, A, c, H, u_ref, spec: _Relaxation, verify, where: str) -> np.ndarray | None:
+        """The relaxation with options: ``z``, or None when it has no point; ``verify(z)`` checks what stays hard."""
+        if self._options is None:
+            self._options = self._build_options(spec)
+        relaxed = np.zeros(self._r, dtype=bool)
+        if spec.side == "rows":
+            relaxed[list(spec.rows)] = True
+            norms = self._set(A, c, H, u_ref, relaxed)[list(spec.rows)]
+        else:                                               # the bounds as rows -u + u_max >= 0, u - u_min >= 0
+            self._set(A, c, H, u_ref, relaxed)
+            lo, hi = self._bounds
+            upper, lower = np.isfinite(hi), np.isfinite(lo)
+            Ab = np.vstack([-self._T[upper], self._T[lower]])
+            cb = np.concatenate([hi[upper], -lo[lower]])
+            norms = np.hypot(np.linalg.norm(Ab, axis=1), 1.0)
+            self._Ab.value, self._cb.value = Ab / norms[:, None], cb / norms
+        self._oweight.value = self._slack_weights(norms, spec.l1)
+        if spec.max_slack is not None:
+            self._ocap.value = spec.max_slack / norms
+        return self._run(self._options, verify, where)

@@ -67,7 +67,8 @@ class BarrierOutput(NamedTuple):
 
 
 def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, F=None, method: str = "auto",
-               infeasible: str = "relax", relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None, lo=None,
+               infeasible: str = "relax", relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None,
+               relax_rows=None, relax_penalty: str = "l2", max_slack=None, relax_side: str = "rows", lo=None,
                hi=None) -> BarrierOutput:
     """Project a reference control onto the safe set of CBF rows ``A u + c >= 0`` (paper eq. 9-10).
 
@@ -90,6 +91,10 @@ def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, F=None, method: s
         Linear term of the cost (e.g. ``-H u_nominal`` of a state-dependent nominal).
     method, infeasible, relax_weight, solve_dtype
         As in :func:`hocbf.qp.solve_qp`; here ``infeasible`` defaults to ``"relax"`` (training must not stop).
+    relax_rows, relax_penalty, max_slack, relax_side
+        The relaxation options of :func:`hocbf.qp.solve_qp` (``relax_rows`` indexes the rows of ``A``): which rows
+        give way, the L1 or L2 penalty, bounded slack, or the bounds giving way instead; each relaxed instance
+        keeps its KKT gradient.
     lo, hi : torch.Tensor, optional
         Deprecated aliases of ``u_min`` and ``u_max`` (a :class:`DeprecationWarning`).
 
@@ -139,7 +144,8 @@ def barrier_qp(u_ref, A, c, H=None, u_min=None, u_max=None, *, F=None, method: s
                    **({} if F is None else {"F": (F.reshape(-1, q), ())})})
     u_min, u_max = _checked_bounds(u_min, u_max, tuple(f"u{j}" for j in range(q)))
     return _solve(u_ref, A, c, H, F, u_min, u_max, method=method, infeasible=infeasible, relax_weight=relax_weight,
-                  solve_dtype=solve_dtype)
+                  solve_dtype=solve_dtype, relax_rows=relax_rows, relax_penalty=relax_penalty, max_slack=max_slack,
+                  relax_side=relax_side)
 
 
 def _deprecated_bounds(u_min, u_max, lo, hi, stacklevel: int = 3):

@@ -20,6 +20,8 @@ from hocbf.nn.functional import (
     _weight,
 )
 from hocbf.qp import INFEASIBLE_MODES, METHODS
+from hocbf.qp.solve import MESSAGES as QP_MESSAGES
+from hocbf.qp.solve import RELAX_PENALTIES, RELAX_SIDES
 
 __all__ = ["BarrierLayer", "RowEvaluator", "MESSAGES"]
 
@@ -52,6 +54,7 @@ MESSAGES = {
     "own_rows": "this layer evaluates its own rows; do not pass rows=",
     "rows_shape": "rows A must have shape (B, {r}, {q}), got {got}",
     "cost_shape": "the evaluator returned {name} of shape {got}; expected {expected}",
+    "relax_rows": "relax_rows names {unknown} that are not rows of the constraint set {names}",
     "u_ref_required": (
         "u_ref is required: this layer's cost has no linear term F; pass u_ref, or build the layer with F (then the "
         "cost says it all and u_ref defaults to 0)"
@@ -113,6 +116,10 @@ class BarrierLayer(torch.nn.Module):
         ``+inf`` entries leave a side open); per-call values override.
     method, infeasible, relax_weight
         As in :func:`hocbf.qp.solve_qp`; ``infeasible`` defaults to ``"relax"``.
+    relax_rows, relax_penalty, max_slack, relax_side
+        The relaxation options of :func:`hocbf.qp.solve_qp`: the rows that give way (indices or a boolean mask of
+        the ``n_rows`` rows; names with :meth:`from_constraints`), the ``"l2"`` or ``"l1"`` penalty, a bound of
+        each slack, and whether the rows or the bounds give way. Every relaxed instance keeps its KKT gradient.
     solve_dtype : torch.dtype, optional
         Evaluate the rows and solve in this dtype (e.g. ``torch.float64`` for a float32 network); ``u`` is
         returned in the dtype of ``u_ref``.
@@ -153,7 +160,8 @@ class BarrierLayer(torch.nn.Module):
                  param_shapes: Sequence[tuple[int, ...]] | None = None, n_states: int | None = None,
                  control_names: Sequence[str] | None = None, H=None, u_min=None, u_max=None, method: str = "auto",
                  infeasible: str = "relax", relax_weight: float = 1e6, solve_dtype: torch.dtype | None = None,
-                 check_penalties: bool = True, lo=None, hi=None):
+                 check_penalties: bool = True, relax_rows=None, relax_penalty: str = "l2", max_slack=None,
+                 relax_side: str = "rows", lo=None, hi=None):
         super().__init__()
         u_min, u_max = _deprecated_bounds(u_min, u_max, lo, hi)
         if int(n_controls) < 1 or int(n_rows) < 0:
@@ -162,6 +170,10 @@ class BarrierLayer(torch.nn.Module):
             raise ValueError(MESSAGES["method"].format(choices=METHODS, got=method))
         if infeasible not in INFEASIBLE_MODES:
             raise ValueError(MESSAGES["infeasible"].format(choices=INFEASIBLE_MODES, got=infeasible))
+        if relax_penalty not in RELAX_PENALTIES:
+            raise ValueError(QP_MESSAGES["relax_penalty"].format(choices=RELAX_PENALTIES, got=relax_penalty))
+        if relax_side not in RELAX_SIDES:
+            raise ValueError(QP_MESSAGES["relax_side"].format(choices=RELAX_SIDES, got=relax_side))
         if evaluator is not None and not callable(evaluator):
             raise TypeError(MESSAGES["evaluator"].format(got=type(evaluator).__name__))
         param_names, penalty_names = tuple(param_names), tuple(penalty_names)
@@ -198,6 +210,8 @@ class BarrierLayer(torch.nn.Module):
         def columns(names):
             return [j for p in names for j in range(starts[p], starts[p] + sizes[param_names.index(p)])]
         self.method, self.infeasible, self.relax_weight = method, infeasible, float(relax_weight)
+        self.relaxation = {"relax_rows": relax_rows, "relax_penalty": relax_penalty, "max_slack": max_slack,
+                           "relax_side": relax_side}
         self.solve_dtype, self.check_penalties = solve_dtype, bool(check_penalties)
         # column of theta that each penalty / other parameter fills
         self.register_buffer("_penalty_cols", torch.tensor(columns(penalty_names), dtype=torch.long),
@@ -250,6 +264,13 @@ class BarrierLayer(torch.nn.Module):
         if penalty_names is None:
             penalty_names = _symbolic_penalty_names(constraints)
         kwargs.setdefault("control_names", getattr(getattr(constraints, "system", None), "control_names", None))
+        given = kwargs.get("relax_rows")
+        if given is not None and not isinstance(given, str) and all(isinstance(n, str) for n in given):
+            rows = tuple(constraints.row_names)
+            unknown = [n for n in given if n not in rows]
+            if unknown:
+                raise NameMismatchError(MESSAGES["relax_rows"].format(unknown=unknown, names=list(rows)))
+            kwargs["relax_rows"] = [rows.index(n) for n in given]
         evaluator, names = constraints.evaluator("torch"), tuple(constraints.param_names)
         shapes = getattr(constraints, "param_shapes", None)
         if F is None and cost_params is None and not _is_expression(H):
@@ -421,7 +442,7 @@ class BarrierLayer(torch.nn.Module):
                                            self.u_max if u_max is None else u_max, self.control_names)
         out = _solve(u_ref_w, A, c, H, F, None if u_min is None else torch.as_tensor(u_min).to(work),
                      None if u_max is None else torch.as_tensor(u_max).to(work), method=self.method,
-                     infeasible=self.infeasible, relax_weight=self.relax_weight)
+                     infeasible=self.infeasible, relax_weight=self.relax_weight, **self.relaxation)
         if out.u.dtype != like.dtype:
             out = out._replace(u=out.u.to(like.dtype), margins=out.margins.to(like.dtype))
         return out
@@ -436,6 +457,10 @@ class BarrierLayer(torch.nn.Module):
         if self.other_names:
             parts.append(f"params={list(self.other_names)}")
         parts.append(f"method={self.method!r}, infeasible={self.infeasible!r}")
+        options = {k: v for k, v in self.relaxation.items()
+                   if (v is not None if k in ("relax_rows", "max_slack") else v not in ("l2", "rows"))}
+        if options:
+            parts.append(", ".join(f"{k}={v!r}" for k, v in options.items()))
         if self.u_min is not None or self.u_max is not None:
             parts.append("bounds=on")
         if self.solve_dtype is not None:

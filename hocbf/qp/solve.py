@@ -1,15 +1,28 @@
-"""Public entry point: batched, differentiable QP solve with per-instance status and infeasibility modes."""
+"""Public entry point: batched, differentiable QP solve with per-instance status and infeasibility modes.
+
+An infeasible instance is relaxed (``infeasible="flag"`` or ``"relax"``). By default every row of ``G`` gets a slack
+with the quadratic penalty ``relax_weight/2 ||s||^2`` and the bounds stay hard. The relaxation options choose
+otherwise: slack on chosen rows only (``relax_rows``), bounded slack (``max_slack``), the L1 exact penalty
+(``relax_penalty="l1"``), and which side gives way (``relax_side``: the rows, or the bounds). A relaxation with
+options is solved exactly by enumerating its partitions: for each set ``V`` of relaxed rows taken as violated, the
+QP on the region where exactly those rows are violated is strictly convex (its penalty is linear or quadratic
+there), and the relaxation's minimiser is the least objective over the partitions' minimisers; each is solved by
+the exact (or general) method in one batch, and the chosen one carries its KKT gradient.
+"""
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from hocbf.errors import InfeasibleQPError, SolverError
 from hocbf.qp import _general_c, _planar_c
 from hocbf.qp._linalg import is_identity
-from hocbf.qp._validate import MESSAGES, Canonical, canonicalize, cholesky_checked, format_indices
+from hocbf.qp._validate import MESSAGES as CHECKS
+from hocbf.qp._validate import Canonical, canonicalize, cholesky_checked, format_indices
 from hocbf.qp._whiten import default_tol
 from hocbf.qp.exact import MAX_EXACT_CONTROLS, solve_exact
 from hocbf.qp.general import solve_general
@@ -17,13 +30,38 @@ from hocbf.qp.kkt import CoreSolution, QPFunction
 from hocbf.qp.planar import planar_backward, solve_planar
 from hocbf.qp.status import QPResult, Status
 
-__all__ = ["solve_qp", "METHODS", "INFEASIBLE_MODES"]
+__all__ = ["solve_qp", "METHODS", "INFEASIBLE_MODES", "RELAX_PENALTIES", "RELAX_SIDES", "MAX_RELAX_PARTITIONS",
+           "MESSAGES"]
 
 METHODS = ("auto", "exact", "general")
 MAX_RELAX_RATIO = 1e10  #: cap of ``relax_weight ||g_i||^2 / lambda_min(H)`` in the relaxation (what float64 resolves)
 #: caps tried in turn for the instances whose relaxed QP does not verify at the previous one
 RELAX_RATIOS = (MAX_RELAX_RATIO, 1e7, 1e4)
 INFEASIBLE_MODES = ("raise", "flag", "relax")
+RELAX_PENALTIES = ("l2", "l1")   #: penalties of the slack: ``relax_weight/2 s^2`` or ``relax_weight s``
+RELAX_SIDES = ("rows", "bounds")  #: what gives way in the relaxation: the rows of G, or the box
+MAX_RELAX_PARTITIONS = 4096  #: most partitions (sets of violated rows) a relaxation with options enumerates
+
+MESSAGES = {
+    "relax_penalty": "relax_penalty must be one of {choices}, got {got!r}",
+    "relax_side": "relax_side must be one of {choices}, got {got!r}",
+    "relax_rows": (
+        "relax_rows must be a boolean mask of the {m} rows of G or a sequence of distinct row indices in [0, {m}), "
+        "selecting at least one row; got {got}"
+    ),
+    "relax_rows_side": (
+        "relax_rows chooses rows of G that give way; with relax_side='bounds' the bounds give way and every row stays "
+        "hard: drop relax_rows (or use relax_side='rows')"
+    ),
+    "relax_no_bounds": "relax_side='bounds' needs bounds that can give way: pass lo and/or hi",
+    "max_slack": (
+        "max_slack must be a number > 0 (+inf: unbounded) or one per relaxed {what} ({count} of them), got {got}"
+    ),
+    "partitions": (
+        "the relaxation would enumerate {count} partitions (the sets of violated ones among {p} relaxed rows or "
+        "bounds); the limit is {limit}: relax fewer rows (relax_rows=...)"
+    ),
+}
 
 
 def _planar_core(tol: float):
@@ -142,9 +180,9 @@ def _empty_result(c: Canonical, m: int, dtype: torch.dtype) -> QPResult:
 
 def _pick_method(method: str, q: int) -> str:
     if method not in METHODS:
-        raise ValueError(MESSAGES["method"].format(got=method))
+        raise ValueError(CHECKS["method"].format(got=method))
     if method == "exact" and q > MAX_EXACT_CONTROLS:
-        raise ValueError(MESSAGES["exact_q"].format(max=MAX_EXACT_CONTROLS, q=q))
+        raise ValueError(CHECKS["exact_q"].format(max=MAX_EXACT_CONTROLS, q=q))
     if method == "auto":
         return "exact" if q <= MAX_EXACT_CONTROLS else "general"
     return method
@@ -246,6 +284,167 @@ def _relax(c: Canonical, idx: torch.Tensor, weight, tol: float, max_iter: int):
     return u.to(dtype), slack.to(dtype), lam[:, :m].to(dtype), lam[:, m:].to(dtype), active, status
 
 
+class _Relaxation(NamedTuple):
+    """A relaxation with options, resolved against one problem's rows (``G`` then the bounds, as stacked)."""
+
+    rows: tuple[int, ...]                 # the rows that give way, indices into [G; hi; lo]
+    exclusive: tuple[tuple[int, int], ...]  # positions in ``rows`` that cannot both be violated (two sides of a box)
+    l1: bool
+    max_slack: torch.Tensor | None        # (p,) bound of each relaxed row's slack; None: unbounded
+    partitions: torch.Tensor              # (P, p) bool: each set of violated rows
+
+
+def _relaxation(relax_rows, penalty: str, max_slack, side: str, c: Canonical) -> _Relaxation | None:
+    """The relaxation options, checked against the rows and bounds of ``c``; None for the default relaxation."""
+    if penalty not in RELAX_PENALTIES:
+        raise ValueError(MESSAGES["relax_penalty"].format(choices=RELAX_PENALTIES, got=penalty))
+    if side not in RELAX_SIDES:
+        raise ValueError(MESSAGES["relax_side"].format(choices=RELAX_SIDES, got=side))
+    if relax_rows is None and penalty == "l2" and max_slack is None and side == "rows":
+        return None
+    m, q = c.G.shape[1], c.F.shape[1]
+    if side == "bounds":
+        if relax_rows is not None:
+            raise ValueError(MESSAGES["relax_rows_side"])
+        blocks = [b for b in (c.hi, c.lo) if b is not None]
+        if not blocks:
+            raise ValueError(MESSAGES["relax_no_bounds"])
+        rows = tuple(range(m, m + q * len(blocks)))
+        exclusive = tuple((j, q + j) for j in range(q)) if len(blocks) == 2 else ()
+        what = "control (both of its bounds)"
+    else:
+        rows = _chosen_rows(range(m) if relax_rows is None else relax_rows, m)
+        exclusive, what = (), "row"
+    p = len(rows)
+    slack = None
+    if max_slack is not None:
+        values = np.asarray(max_slack, dtype=float)
+        count = q if side == "bounds" else p
+        values = np.full(count, float(values)) if values.ndim == 0 else values
+        if values.shape != (count,) or not np.all(values > 0):
+            raise ValueError(MESSAGES["max_slack"].format(what=what, count=count, got=max_slack))
+        values = np.tile(values, p // count)                   # a control's value serves both of its bounds
+        slack = torch.as_tensor(values.copy(), dtype=torch.float64, device=c.F.device)
+    count = 2**p if not exclusive else 3**len(exclusive) * 2 ** (p - 2 * len(exclusive))
+    if count > MAX_RELAX_PARTITIONS:
+        raise ValueError(MESSAGES["partitions"].format(count=count, p=p, limit=MAX_RELAX_PARTITIONS))
+    bits = (torch.arange(2**p, device=c.F.device)[:, None] >> torch.arange(p, device=c.F.device)) & 1 > 0
+    for a, b in exclusive:
+        bits = bits[~(bits[:, a] & bits[:, b])]
+    return _Relaxation(rows, exclusive, penalty == "l1", slack, bits)
+
+
+def _chosen_rows(relax_rows, m: int) -> tuple[int, ...]:
+    """Row indices from a boolean mask (m,) or a sequence of distinct indices in [0, m)."""
+    values = relax_rows.detach().cpu().numpy() if isinstance(relax_rows, torch.Tensor) else np.asarray(
+        list(relax_rows) if isinstance(relax_rows, range) else relax_rows)
+    if values.dtype == bool and values.shape == (m,):
+        rows = tuple(int(i) for i in np.nonzero(values)[0])
+    elif values.ndim == 1 and values.dtype.kind in "iu":
+        rows = tuple(int(i) for i in values)
+    else:
+        rows = ()
+    if not rows or len(set(rows)) != len(rows) or not all(0 <= i < m for i in rows):
+        raise ValueError(MESSAGES["relax_rows"].format(m=m, got=relax_rows))
+    return rows
+
+
+def _solve_rows(H, F, G, h, chosen: str, tol: float, max_iter: int):
+    """``(u, multipliers, active index, active mask, status)`` of the posed QPs ``G u <= h``, verified."""
+    q = F.shape[1]
+    if chosen == "exact":
+        core = _planar_core(tol) if q == 2 else _exact_core(tol)
+    else:
+        core = _general_core(tol, max_iter)
+    u, lam, idx_k, amask_k, status = QPFunction.apply(H, F, G, h, core)
+    return u, lam, idx_k, amask_k, _verified(status, u.detach(), H, F, G, h, tol)
+
+
+def _relax_partitions(c: Canonical, idx: torch.Tensor, spec: _Relaxation, weight: float, tol: float, max_iter: int,
+                      chosen: str):
+    """The relaxation with options of instances ``idx``, exactly: the least objective over its partitions.
+
+    For the relaxed rows ``R`` (of ``[G; hi; lo]``), violation ``t_i = g_i u - h_i`` and penalty ``pen(t) = weight
+    t`` (L1) or ``weight_i / 2 t^2`` (L2, weights capped as in the default relaxation), the relaxation is
+    ``min 1/2 u^T H u + F^T u + sum_{i in R} pen(max(0, t_i))`` over the other rows (hard) and ``t_i <= max_slack_i``.
+    On the region where exactly the rows ``V`` are violated the objective is quadratic: the partition's QP has
+    ``H + sum_V w_i g_i g_i^T`` and ``F - sum_V w_i h_i g_i`` (L2) or ``F + weight sum_V g_i`` (L1), the rows of
+    ``V`` flipped (``t_i >= 0``) and capped, the others kept. Every partition's region lies in the relaxation's
+    feasible set and their union covers it, so the partition minimiser of least objective is the relaxation's.
+    Returns what :func:`_relax` returns, with status ``OPTIMAL`` where the relaxation was solved and
+    ``INFEASIBLE`` where it has no point (hard rows in conflict, slack bounds too tight): there the default
+    relaxation's point is returned (or ``INACCURATE`` when that does not verify).
+    """
+    n, m, q = idx.numel(), c.G.shape[1], c.F.shape[1]
+    dtype = c.F.dtype
+    H, F, G, h, lo, hi = (None if t is None else t.to(torch.float64) for t in _take(c, idx))
+    Gf, hf = _with_bounds(Canonical(H, F, G, h, lo, hi, True))
+    Gf, hf = Gf.expand(n, -1, -1), hf.expand(n, -1)
+    mf = Gf.shape[1]
+    rows = torch.tensor(spec.rows, device=Gf.device)
+    V = spec.partitions.to(torch.float64)                            # (P, p)
+    P, p = V.shape
+    violated = spec.partitions
+    gR, hR = Gf[:, rows], hf[:, rows]                               # (n, p, q), (n, p)
+    present = torch.isfinite(hR)
+    hR0 = torch.where(present, hR, torch.zeros_like(hR))
+    sign = torch.ones(P, mf, dtype=torch.float64, device=Gf.device)
+    sign[:, rows] = 1.0 - 2.0 * V
+    Gp = sign[None, :, :, None] * Gf[:, None]                        # (n, P, mf, q): violated rows flipped
+    hp = torch.where(sign[None] > 0, hf[:, None], -torch.where(torch.isfinite(hf), hf, torch.zeros_like(hf))[:, None])
+    invalid = (violated[None] & ~present[:, None]).any(-1)          # an absent bound cannot be violated
+    if spec.max_slack is not None:
+        cap = torch.where(violated[None], hR[:, None] + spec.max_slack, torch.full_like(hR[:, None], math.inf))
+        Gp = torch.cat((Gp, gR[:, None].expand(n, P, p, q)), 2)
+        hp = torch.cat((hp, cap.expand(n, P, p)), 2)
+    if spec.l1:
+        w = torch.full_like(hR, float(weight))
+        Hp = H[:, None].expand(n, P, q, q)
+        Fp = F[:, None] + weight * torch.einsum("Pp,npq->nPq", V, gR)
+    else:
+        lam_min = torch.linalg.eigvalsh(0.5 * (H + H.mT))[:, :1]
+        w = weight / torch.clamp(weight * (gR * gR).sum(-1) / lam_min / MAX_RELAX_RATIO, min=1.0)
+        Hp = H[:, None] + torch.einsum("Pp,np,npq,npr->nPqr", V, w, gR, gR)
+        Fp = F[:, None] - torch.einsum("Pp,np,npq->nPq", V, w * hR0, gR)
+    flat = (Hp.reshape(n * P, q, q), Fp.reshape(n * P, q), Gp.reshape(n * P, -1, q), hp.reshape(n * P, -1))
+    u, lam, idx_k, amask_k, status = _solve_rows(*flat, chosen, min(tol, default_tol(torch.float64)), max_iter)
+    ok = (status == int(Status.OPTIMAL)).reshape(n, P) & ~invalid
+    uu = u.detach().reshape(n, P, q)
+    t = torch.einsum("npq,nPq->nPp", gR, uu) - hR[:, None]           # -inf on an absent bound
+    excess = torch.clamp(t, min=0.0)
+    penalty = w[:, None] * excess if spec.l1 else 0.5 * w[:, None] * excess**2
+    objective = (0.5 * torch.einsum("nPq,nqr,nPr->nP", uu, H, uu) + torch.einsum("nPq,nq->nP", uu, F)
+                 + penalty.sum(-1))
+    objective = torch.where(ok, objective, torch.full_like(objective, math.inf))
+    best = objective.argmin(-1)
+    solved = ok.any(-1)
+    chosen_rows = torch.arange(n, device=Gf.device) * P + best
+    u_best, lam_best = u[chosen_rows], lam[chosen_rows]
+    taken, t_best = violated[best], t[torch.arange(n), best]
+    rate = w if spec.l1 else w * torch.clamp(t_best, min=0.0)        # d pen / dt on a violated row
+    capped = lam_best[:, mf:] if spec.max_slack is not None else 0.0
+    mult = lam_best[:, :mf].clone()
+    mult[:, rows] = torch.where(taken, rate - lam_best[:, rows] + capped, lam_best[:, rows])
+    active = _active_rows(idx_k[chosen_rows], amask_k[chosen_rows], flat[2].shape[1])[:, :mf]
+    active[:, rows] |= taken
+    slack = u_best.new_zeros(n, m)
+    in_g = rows < m
+    slack[:, rows[in_g]] = torch.clamp(t_best[:, in_g], min=0.0).to(slack.dtype)
+    if lo is not None and spec.rows[0] < m:        # rows give way, the box is hard: remove its rounding
+        u_best = torch.maximum(u_best, lo.expand(n, q))
+    if hi is not None and spec.rows[0] < m:
+        u_best = torch.minimum(u_best, hi.expand(n, q))
+    status = torch.where(solved, int(Status.OPTIMAL), int(Status.INFEASIBLE)).to(torch.long)
+    out = [u_best, slack, mult[:, :m], mult[:, m:], active[:, :m], status]
+    fallback = (~solved).nonzero().flatten()
+    if fallback.numel():                           # no point of the relaxation: the default relaxation's, flagged
+        again = _relax_capped(c, idx[fallback], float(weight), tol, max_iter)
+        again[-1] = torch.where(again[-1] == int(Status.OPTIMAL), int(Status.INFEASIBLE),
+                                int(Status.INACCURATE)).to(torch.long)
+        out = [o.index_put((fallback,), a.to(o.dtype)) for o, a in zip(out, again)]
+    return [o.to(dtype) for o in out[:4]] + out[4:]
+
+
 def _active_rows(idx: torch.Tensor, amask: torch.Tensor, m: int) -> torch.Tensor:
     """Boolean (B, m) active-row mask from padded indices (B, k) and their validity mask."""
     out = torch.zeros(idx.shape[0], m, dtype=torch.long, device=idx.device)
@@ -331,6 +530,10 @@ def solve_qp(
     tol: float | None = None,
     solve_dtype: torch.dtype | None = None,
     max_iter: int = 50,
+    relax_rows=None,
+    relax_penalty: str = "l2",
+    max_slack=None,
+    relax_side: str = "rows",
 ) -> QPResult:
     """Solve ``min 1/2 u^T H u + F^T u  s.t.  G u <= h, lo <= u <= hi`` for a batch, differentiably.
 
@@ -365,9 +568,11 @@ def solve_qp(
         does not resolve the weighted problem); an instance whose relaxed QP does not verify is solved again with
         its weights divided by one factor, down to the smaller caps of :data:`RELAX_RATIOS` (a least-violation
         problem can be too degenerate to verify at 1e10); one that verifies at none of them is ``INACCURATE``.
-        The relaxation is solved in float64. Feasible instances are always solved exactly as posed.
+        The relaxation is solved in float64. Feasible instances are always solved exactly as posed. The options
+        below pose another relaxation (see Notes).
     relax_weight : float
-        Weight of the squared violation in the relaxation (absolute, in units of the objective).
+        Weight of the violation in the relaxation (absolute, in units of the objective): of its square with the
+        L2 penalty, of the violation itself with the L1 penalty.
     tol : float, optional
         Relative tolerance of feasibility and degeneracy tests (default ``1000 * eps`` of the solve dtype).
     solve_dtype : torch.dtype, optional
@@ -378,6 +583,17 @@ def solve_qp(
     max_iter : int
         Iteration limit of the interior point method (general method and relaxation), and of the active-set
         changes per instance of the compiled general method (CPU float64).
+    relax_rows : array_like of bool, shape (m,), or sequence of int, optional
+        The rows of ``G`` that may give way in the relaxation (a mask or their indices); the others stay hard.
+        Default: every row.
+    relax_penalty : {"l2", "l1"}
+        Penalty of each slack: ``relax_weight/2 s^2`` (default) or the exact penalty ``relax_weight s``.
+    max_slack : float or array_like, shape (p,) or (q,), optional
+        Bound ``s_i <= max_slack_i`` of each slack, ``> 0`` (``+inf``: unbounded): one number for all, one per
+        relaxed row in order, or with ``relax_side="bounds"`` one per control (both of its bounds).
+    relax_side : {"rows", "bounds"}
+        What gives way: the rows (default; the box stays hard) or the bounds (every row stays hard, ``u`` may leave
+        the box by the slack, in control units).
 
     Returns
     -------
@@ -404,6 +620,25 @@ def solve_qp(
     Gradients are the implicit KKT gradients at the identified active set (:mod:`hocbf.qp.kkt`); inputs
     broadcast over the batch receive the sum of the per-instance gradients.
 
+    **Relaxation options.** With any of ``relax_rows``, ``max_slack``, ``relax_penalty="l1"`` or
+    ``relax_side="bounds"``, an infeasible instance solves
+
+    ``min_{u,s} 1/2 u^T H u + F^T u + sum_{i in R} pen(s_i)  s.t.  g_i u - s_i <= h_i,  0 <= s_i <= max_slack_i
+    (i in R),  g_j u <= h_j (the other rows and bounds)``,
+
+    where ``R`` is the relaxed set (the chosen rows of ``G``, or the bounds) and ``pen(s) = relax_weight/2 s^2``
+    (L2, each row's weight capped as above) or ``relax_weight s`` (L1). It is solved exactly, by enumerating the
+    partitions of ``R`` into violated and satisfied rows (at most :data:`MAX_RELAX_PARTITIONS`): on each the
+    problem is a strictly convex QP, solved by ``method``, and the least objective wins; its KKT gradient is the
+    relaxation's. The L1 penalty is exact: where the QP with the rows of ``R`` hard is feasible and
+    ``relax_weight`` exceeds the largest multiplier of those rows, its solution is the relaxation's (no row of
+    ``R`` gives way that need not), so only the rows that must give way get slack. Status: ``RELAXED``
+    (``"relax"``) or ``INFEASIBLE`` (``"flag"``) with that point; ``INFEASIBLE`` in either mode when the
+    relaxation itself has no point (the hard rows conflict, or ``max_slack`` is too small), with the point of the
+    default relaxation (every row, L2, box hard) as a documented fallback; ``INACCURATE`` if that does not verify.
+    ``slack`` holds the slack of the relaxed rows of ``G`` (zero on hard rows and, with ``relax_side="bounds"``,
+    everywhere: the box's violation is ``u - hi`` or ``lo - u`` where positive).
+
     Examples
     --------
     >>> import torch
@@ -414,16 +649,18 @@ def solve_qp(
     tensor([0.5000, 0.5000], dtype=torch.float64)
     """
     if infeasible not in INFEASIBLE_MODES:
-        raise ValueError(MESSAGES["infeasible_mode"].format(got=infeasible))
+        raise ValueError(CHECKS["infeasible_mode"].format(got=infeasible))
     if not (isinstance(relax_weight, (int, float)) and math.isfinite(relax_weight) and relax_weight > 0):
-        raise ValueError(MESSAGES["relax_weight"].format(got=relax_weight))
+        raise ValueError(CHECKS["relax_weight"].format(got=relax_weight))
     if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol < 1):
-        raise ValueError(MESSAGES["tol"].format(got=tol))
-    if lo is None and hi is None and method == "auto" and solve_dtype in (None, torch.float64):
+        raise ValueError(CHECKS["tol"].format(got=tol))
+    options = not (relax_rows is None and relax_penalty == "l2" and max_slack is None and relax_side == "rows")
+    if lo is None and hi is None and method == "auto" and solve_dtype in (None, torch.float64) and not options:
         fast = _fast_path(H, F, G, h, tol, max_iter)
         if fast is not None:
             return fast
     c = canonicalize(H, F, G, h, lo, hi)
+    spec = _relaxation(relax_rows, relax_penalty, max_slack, relax_side, c)
     out_dtype = c.F.dtype
     B, q = c.F.shape
     m = c.G.shape[1]
@@ -434,28 +671,27 @@ def solve_qp(
     if B == 0:
         return _empty_result(c, m, out_dtype)
     tol = default_tol(c.F.dtype) if tol is None else float(tol)
-    if chosen == "exact":
-        core = _planar_core(tol) if q == 2 else _exact_core(tol)
-    else:
-        core = _general_core(tol, max_iter)
     Gf, hf = _with_bounds(c)
-    u, lam, idx_k, amask_k, status = QPFunction.apply(c.H, c.F, Gf, hf, core)
-    status = _verified(status, u.detach(), c.H, c.F, Gf, hf, tol)
+    u, lam, idx_k, amask_k, status = _solve_rows(c.H, c.F, Gf, hf, chosen, tol, max_iter)
     lam_rows, lam_bounds = _split_rows(lam, c, m)
     active = _active_rows(idx_k, amask_k, Gf.shape[1])[:, :m]
     slack = lam_rows.new_zeros(B, m)
     bad = status == Status.INFEASIBLE
     if infeasible == "raise":
         if bad.any():
-            raise InfeasibleQPError(MESSAGES["infeasible"].format(count=int(bad.sum()), batch=B,
+            raise InfeasibleQPError(CHECKS["infeasible"].format(count=int(bad.sum()), batch=B,
                                                                   which=format_indices(bad)))
         inacc = status == Status.INACCURATE
         if inacc.any():
-            raise SolverError(MESSAGES["inaccurate"].format(count=int(inacc.sum()), batch=B,
+            raise SolverError(CHECKS["inaccurate"].format(count=int(inacc.sum()), batch=B,
                                                             which=format_indices(inacc)))
     elif bad.any():
         idx = bad.nonzero().flatten()
-        u_r, s_r, lam_r, lam_b, act_r, st_r = _relax_capped(c, idx, float(relax_weight), tol, max_iter)
+        if spec is None:
+            u_r, s_r, lam_r, lam_b, act_r, st_r = _relax_capped(c, idx, float(relax_weight), tol, max_iter)
+        else:
+            u_r, s_r, lam_r, lam_b, act_r, st_r = _relax_partitions(c, idx, spec, float(relax_weight), tol,
+                                                                    max_iter, chosen)
         u = u.index_put((idx,), u_r)
         slack = slack.index_put((idx,), s_r)
         lam_rows = lam_rows.index_put((idx,), lam_r)
@@ -463,7 +699,9 @@ def solve_qp(
         lam_bounds = lam_bounds.index_put((idx,), lam_bb)
         active = active.index_put((idx,), act_r)
         label = Status.RELAXED if infeasible == "relax" else Status.INFEASIBLE
-        new = torch.where(st_r == Status.OPTIMAL, int(label), int(Status.INACCURATE)).to(status.dtype)
+        kept = int(Status.INFEASIBLE) if spec is not None else int(Status.INACCURATE)     # a fallback stays flagged
+        new = torch.where(st_r == Status.OPTIMAL, int(label),
+                          torch.where(st_r == kept, kept, int(Status.INACCURATE))).to(status.dtype)
         status = status.index_put((idx,), new)
     if out_dtype != u.dtype:
         u = u.to(out_dtype)
