@@ -163,6 +163,32 @@ class ParamLayout(NamedTuple):
         return tuple(n for p in self.params for n in p.entry_names())
 
 
+class Parametrised:
+    """The read-only parameter properties of an object holding its :class:`ParamLayout` as ``_layout``."""
+
+    _layout: ParamLayout
+
+    @property
+    def theta(self) -> ca.SX:
+        """Every parameter entry, shape (k, 1): ordered like :attr:`param_names`, each flattened row-major."""
+        return self._layout.theta
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """One name per parameter: the scalars first, then the vectors and matrices."""
+        return self._layout.names
+
+    @property
+    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar)."""
+        return self._layout.shapes
+
+    @property
+    def param_symbols(self) -> tuple[ca.SX, ...]:
+        """The parameter symbols (scalar, vector or matrix), ordered like :attr:`param_names`."""
+        return self._layout.symbols
+
+
 def entry_labels(layout: ParamLayout) -> tuple[str, ...]:
     """A label per entry of ``layout.theta`` for messages: ``"r"`` for a scalar, ``"obstacles[1,0]"`` for an entry."""
     labels: list[str] = []

@@ -31,7 +31,7 @@ MESSAGES = {
 }
 
 
-class ConstraintSet:
+class ConstraintSet(sym.Parametrised):
     """Rows of one system stacked into ``A u + c >= 0``.
 
     Parameters
@@ -109,26 +109,6 @@ class ConstraintSet:
     @property
     def n_rows(self) -> int:
         return len(self._rows)
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        """One name per parameter of the rows: the scalars first, then the vectors and matrices."""
-        return self._layout.names
-
-    @property
-    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
-        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar)."""
-        return self._layout.shapes
-
-    @property
-    def param_symbols(self) -> tuple[ca.SX, ...]:
-        """The parameter symbols (scalar, vector or matrix), ordered like :attr:`param_names`."""
-        return self._layout.symbols
-
-    @property
-    def theta(self) -> ca.SX:
-        """All parameter entries, shape (k, 1): ordered like :attr:`param_names`, each flattened row-major."""
-        return self._layout.theta
 
     @property
     def positive_params(self) -> dict[str, tuple[str, str]]:

@@ -38,7 +38,7 @@ MESSAGES = {
 }
 
 
-class Row(ABC):
+class Row(sym.Parametrised, ABC):
     """One row ``A(x, theta) u + c(x, theta) >= 0`` of a control-affine system (abstract).
 
     Parameters
@@ -122,26 +122,6 @@ class Row(ABC):
     @property
     def system(self) -> ControlAffineSystem:
         return self._system
-
-    @property
-    def theta(self) -> ca.SX:
-        """Every parameter entry, shape (k, 1): ordered like :attr:`param_names`, each flattened row-major."""
-        return self._layout.theta
-
-    @property
-    def param_names(self) -> tuple[str, ...]:
-        """One name per parameter: the scalars first, then the vectors and matrices."""
-        return self._layout.names
-
-    @property
-    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
-        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar)."""
-        return self._layout.shapes
-
-    @property
-    def param_symbols(self) -> tuple[ca.SX, ...]:
-        """The parameter symbols (scalar, vector or matrix), ordered like :attr:`param_names`."""
-        return self._layout.symbols
 
     @property
     def positive_params(self) -> dict[str, tuple[str, str]]:
