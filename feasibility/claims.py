@@ -62,6 +62,9 @@ SCOPES = ("safe", "all")
 KINDS = {1: "outside the safe set", 2: "fixed control", 3: "inside every C_i", 4: "control enters every row",
          5: "class-K terms increasing"}
 OUTSIDE, CONTROL, INSIDE, ENTERS, CLASS_K = 1, 2, 3, 4, 5
+#: box-normalised shortfall of a row beyond which assessment skips the monotonicity test on its cell (measured on
+#: the vehicle: it keeps 99 % of the cells the test decides and a third of its work; replay tries every row)
+FACE_REACH = 1.0
 
 MESSAGES = {
     "claim": "claim must be one of {choices}, got {got!r}",
@@ -437,14 +440,15 @@ class Feasible(Claim):
             hi[cells, i] = np.fmin(hi[cells, i], face[1][np.arange(cells.size), i])
         return lo, hi
 
-    def _bounds(self, E, u: np.ndarray, K: np.ndarray, lam: np.ndarray, faces: bool = False
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, E, u: np.ndarray, K: np.ndarray, lam: np.ndarray, faces: bool = False,
+                weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Lower bounds over the cells of ``a_k(z) u(z) + c_k(z) - sum_i lam_ki psi_i(z)`` (B, R), and the interval
         gradients of those functions over the cells (B, R, K) (None without Jacobians).
 
         ``u`` (B, q), ``K`` (B, q, k), ``lam`` (B, R, P) >= 0; cells where ``u(z)`` may leave the box get ``-inf``.
         The larger of the natural and the centred bound (see the class docstring) and, with ``faces``, of the
-        monotonicity test's.
+        monotonicity test's; given the row ``weights`` (B, R), the test is only tried on the cells whose every
+        unproved row's weighted bound is within :data:`FACE_REACH` of 0 (elsewhere it would not decide the cell).
         """
         k = self.k
         uZ = (u, u)
@@ -485,7 +489,7 @@ class Feasible(Claim):
             cen = centred_sum(val, grad, (D[0][:, None, :], D[1][:, None, :]))
             best = np.fmax(best, cen[0])
             if faces:
-                best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best))
+                best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best, weights))
         best = np.where(np.isnan(nat[0]), np.nan, best)
         return np.where(in_box[:, None], best, -np.inf), grad
 
@@ -495,12 +499,15 @@ class Feasible(Claim):
         jA, jc, _ = E["jac"]
         return interval.add(jc, _sum_axis(interval.scale(jA, u[:, None, :, None]), 2))
 
-    def _monotone_bounds(self, E, u, K, lam, grad, best) -> np.ndarray:
+    def _monotone_bounds(self, E, u, K, lam, grad, best, weights=None) -> np.ndarray:
         """Lower bounds from the monotonicity test (:meth:`Claim._faces`) for the rows not yet proved: the natural
         enclosure of the lifted function over each row's face box, with the cell's switches (B, R; ``-inf``
         where not tried)."""
         out = np.full(best.shape, -np.inf)
-        todo = np.argwhere(~(best >= 0) & np.isfinite(grad[0][..., 0]))
+        todo = ~(best >= 0) & np.isfinite(grad[0][..., 0])
+        if weights is not None:
+            todo &= np.all((best >= 0) | (best * weights >= -FACE_REACH), axis=1)[:, None]
+        todo = np.argwhere(todo)
         if not todo.size or not self.k:
             return out
         b, r = todo[:, 0], todo[:, 1]
@@ -612,7 +619,7 @@ class Feasible(Claim):
             self._mark_outside(out, sel, psi_hi < 0)
         K0 = np.zeros((B, q, self.k))
         lam0 = self._multipliers(E, u0, K0)
-        b0, _ = self._bounds(E, u0, K0, lam0, faces=True)
+        b0, _ = self._bounds(E, u0, K0, lam0, faces=True, weights=weights)
         u, K, lam, bounds = u0.copy(), K0, lam0, b0.copy()
         todo = np.flatnonzero(~np.all(b0 >= 0, axis=1))     # the other candidates only where the first fails
         if todo.size:
@@ -624,7 +631,7 @@ class Feasible(Claim):
         out.aux.setdefault("shrink", np.full(out.certified.size, np.nan))[sel] = self._shrink(E, u, lam, bounds, psi_hi)
         # split where the worst row (box-normalised) varies most at a fixed control; search downhill of it
         rows = np.arange(B)
-        grad = self._row_gradients(E, u0)                   # the rows' own variation at the centre's control
+        grad = self._row_gradients(E, u)                    # the rows' own variation at the witness's control
         mag = np.maximum(np.abs(grad[0]), np.abs(grad[1]))                                  # (B, R, k)
         worst = np.argmin(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
         contrib = (mag[rows, worst] * (E["D"][1] - E["D"][0]))[:, :self.k]                  # (B, k)
@@ -647,13 +654,13 @@ class Feasible(Claim):
         shift = np.where(np.isfinite(b0), np.maximum(r0 - b0, 0.0), 0.0)
         u1 = self._centre_lp(E, weights, shift=shift)
         lam = self._multipliers(E, u1, K0)
-        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam, faces=True)[0]))
+        cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam, faces=True, weights=weights)[0]))
         # affine control law, cancelling the variation of the rows the fixed control does not prove
         at_risk = ~(b0 >= 0)
         for uc in (u0, u1):
             K = self._gains(E, uc, weights, at_risk)
             lam = self._multipliers(E, uc, K)
-            cands.append((uc, K, lam, self._bounds(E, uc, K, lam, faces=True)[0]))
+            cands.append((uc, K, lam, self._bounds(E, uc, K, lam, faces=True, weights=weights)[0]))
         worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
         pick, rows = np.argmax(worth, axis=0), np.arange(B)
         return tuple(np.stack([c[j] for c in cands])[pick, rows] for j in range(4))
