@@ -448,6 +448,8 @@ class SafetyFilter:
             "relax_rows": tuple(self._cs.row_names[i] for i in self._relax.rows) if relax_side == "rows" else None,
             "relax_penalty": relax_penalty, "max_slack": max_slack, "relax_side": relax_side}
         self._options_qp = None              # the cvxpy problem of the relaxation with options, built on first need
+        self._inside = np.zeros(self._q)     # bound_slack of a control within the bounds, shared and read-only
+        self._inside.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
@@ -783,7 +785,8 @@ class SafetyFilter:
         """
         t0 = time.perf_counter()
         x = val.vector(x, self._n, "x", self._cs.system.state_names)
-        u_ref = val.vector(self._reference(u_ref, "u_ref"), self._q, "u_ref", self._cs.system.control_names)
+        u_ref = val.vector(self._reference("u_ref") if u_ref is None else u_ref, self._q, "u_ref",
+                           self._cs.system.control_names)
         result = self._solve(x, u_ref, self._params(params), t0)
         return result.u.copy(), result
 
@@ -801,10 +804,8 @@ class SafetyFilter:
         """
         return self.filter(x, u_ref, params)[0]
 
-    def _reference(self, u_ref, arg: str):
-        """``u_ref`` as given, or 0 when it is omitted and the cost has a linear term."""
-        if u_ref is not None:
-            return u_ref
+    def _reference(self, arg: str) -> np.ndarray:
+        """The ``u_ref`` of a call that omits it: 0 when the cost has a linear term."""
         if self._cost.F_sx is None:
             raise TypeError(MESSAGES["u_ref_required"].format(arg=arg))
         return np.zeros(self._q)
@@ -864,7 +865,8 @@ class SafetyFilter:
         system = self._cs.system
         X = val.rows(X, self._n, "X", system.state_names)
         N = X.shape[0]
-        U_ref = val.rows(self._reference(U_ref, "U_ref"), self._q, "U_ref", system.control_names, batch=N)
+        U_ref = val.rows(self._reference("U_ref") if U_ref is None else U_ref, self._q, "U_ref", system.control_names,
+                         batch=N)
         theta = pack(params, self._param_names, "this filter", batch=N, shapes=self._param_shapes)
         valid = val.finite_rows(X, U_ref, theta)
         idx = np.nonzero(valid)[0]
@@ -928,7 +930,7 @@ class SafetyFilter:
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
                                     p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
                                     p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
-                                    time.perf_counter() - t0, np.zeros(self._q))
+                                    time.perf_counter() - t0, self._inside)
             A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]
             H = p[sl["H"]].reshape(self._q, self._q) if "H" in sl else self._H
             if p[sl["finite"]][0] < 0.5:
