@@ -715,11 +715,13 @@ class SafetyFilter:
 
         ``solver="exact"``: the branch-free SX Function
         ``(x (n,), theta (k,), u_ref (q,), u_min (q,), u_max (q,)) -> (u (q,), feasible, packed)``, where
-        ``feasible`` is 1 only when the QP is feasible, every row is finite and ``u`` passed the final check
-        (use ``u`` only then; the run-time penalty check of :meth:`filter` is the caller's job);
+        ``feasible`` is 1 only when the QP is feasible, every row (and the cost) is finite, a state-dependent
+        ``H`` passed its pivot test and ``u`` passed the final check (use ``u`` only then; the run-time penalty
+        check of :meth:`filter` is the caller's job); the cost ``H(x, theta)``, ``F(x, theta)`` is inside it.
         ``function.generate()`` gives self-contained C (no solver library) for an embedded target.
         ``solver="casadi"``: an MX Function ``(x, theta, u_ref, u_min, u_max) -> u`` calling the conic solver
-        (C generation then needs that solver's sources). Not available for ``solver="cvxpy"``.
+        (C generation then needs that solver's sources); with the default cost only. Not available for
+        ``solver="cvxpy"``.
         """
         if self._solver == "exact":
             return self._function
