@@ -126,18 +126,20 @@ def _with_bounds(c: Canonical) -> tuple[torch.Tensor, torch.Tensor]:
     return G, h
 
 
-def _working_dtype(dtype: torch.dtype, method: str) -> torch.dtype:
-    """The dtype QPs are solved in: half precision (float16, bfloat16) is solved in float32, and the general
-    method always in float64; the result is cast back.
+def _working_dtype(requested: torch.dtype | None, method: str) -> torch.dtype:
+    """The dtype QPs are solved in (the result is cast back to the inputs' dtype).
 
-    At ``1000 eps`` of a half-precision type every tolerance would be ~0.1-1 relative, enough to call any QP
-    feasible. The general method's interior point works at the scale of the whole problem: in float32, with
-    ``|u_ref|`` far above the rows' scale, its rounding alone can break a row. The exact methods build every
-    candidate from the rows themselves and keep the requested precision (at least float32).
+    By default (``requested`` None) every QP is solved in float64: in float32 the feasibility tolerance
+    ``1000 eps`` is 1.2e-4 relative, so a returned control could break a row by that much and a QP infeasible by
+    less would be called feasible. A ``requested`` float32 is honoured by the exact methods (their candidates are
+    built from the rows themselves); half precision (float16, bfloat16) is solved in float32 at least (at
+    ``1000 eps`` of a half-precision type every QP would look feasible), and the general method always in float64
+    (its interior point works at the scale of the whole problem: with ``|u_ref|`` far above the rows' scale, its
+    rounding alone can break a row in float32).
     """
-    if method == "general" and dtype != torch.float64:
+    if requested is None or method == "general":
         return torch.float64
-    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+    return torch.float32 if requested in (torch.float16, torch.bfloat16) else requested
 
 
 def _verified(status: torch.Tensor, u: torch.Tensor, H: torch.Tensor, F: torch.Tensor, G: torch.Tensor,
@@ -576,10 +578,13 @@ def solve_qp(
     tol : float, optional
         Relative tolerance of feasibility and degeneracy tests (default ``1000 * eps`` of the solve dtype).
     solve_dtype : torch.dtype, optional
-        Solve in this dtype (e.g. ``torch.float64`` for float32 inputs); ``u`` is cast back. Half precision
-        (float16, bfloat16; inputs or ``solve_dtype``) is always solved in float32: at half precision every
-        tolerance would be too coarse to tell a feasible QP from an infeasible one; the general method always
-        solves in float64.
+        The dtype the QPs are solved in; ``u`` and the other outputs are cast back to the inputs' dtype. Default
+        float64 whatever the inputs' dtype: each returned row then holds to float64 rounding (plus the final cast)
+        and infeasibility is decided in float64. ``torch.float32`` (faster on some GPUs) is honoured by the exact
+        methods, with their float32 tolerance ``1000 eps`` = 1.2e-4 relative: a returned row can break by that
+        much, and a QP infeasible by less can be called feasible. Half precision is solved in float32 at least (at
+        half precision every tolerance would be too coarse to tell a feasible QP from an infeasible one); the
+        general method always solves in float64.
     max_iter : int
         Iteration limit of the interior point method (general method and relaxation), and of the active-set
         changes per instance of the compiled general method (CPU float64).
@@ -665,7 +670,7 @@ def solve_qp(
     B, q = c.F.shape
     m = c.G.shape[1]
     chosen = _pick_method(method, q)
-    work_dtype = _working_dtype(out_dtype if solve_dtype is None else solve_dtype, chosen)
+    work_dtype = _working_dtype(solve_dtype, chosen)
     if work_dtype != out_dtype:
         c = Canonical(*(None if t is None else t.to(work_dtype) for t in c[:6]), c.batched)
     if B == 0:

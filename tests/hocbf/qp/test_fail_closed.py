@@ -294,3 +294,36 @@ def test_a_plain_relaxation_is_solved_as_posed_not_with_reduced_weights(q):
         assert J - J_ref <= 1e-9 * abs(J_ref), (i, res.u[i], ref)
         checked += 1
     assert checked >= 1
+
+
+def _float32_scaled_instance():
+    """An instance of the stress benchmark's ``scaled`` family (rows of norm 1e-5 .. 90), cast to float32: in
+    float64 it is infeasible (the last row cannot hold with the others and the box)."""
+    f32 = torch.float32
+    H = torch.tensor([[19.226749420166016, 44.902748107910156], [44.902748107910156, 251.6642303466797]], dtype=f32)
+    F = torch.tensor([681.6945190429688, 2564.99853515625], dtype=f32)
+    G = torch.tensor([[-0.000328138645272702, -0.004439882002770901], [-3.614090474002296e-06, 1.6588573998888023e-05],
+                      [-3.2549760931033234e-07, 8.069994692050386e-06], [15.772165298461914, 89.49036407470703],
+                      [-0.03277478367090225, -0.04224875569343567]], dtype=f32)
+    h = torch.tensor([0.013508685864508152, -8.405392691201996e-06, 1.4756910786672961e-05, -159.5596923828125,
+                      -0.08831632137298584], dtype=f32)
+    lo = torch.tensor([-float("inf"), -2.993602991104126], dtype=f32)
+    hi = torch.tensor([6.458899021148682, float("inf")], dtype=f32)
+    return H, F, G, h, lo, hi
+
+
+def test_float32_inputs_are_decided_in_float64_by_default():
+    """Solved in float32, this infeasible QP came back OPTIMAL with its last row broken by 1.06e-4 of its terms
+    (the float32 tolerance is 1000 eps = 1.2e-4); by default every dtype is solved in float64 and cast back."""
+    H, F, G, h, lo, hi = _float32_scaled_instance()
+    res64 = solve_qp(H.double(), F.double(), G.double(), h.double(), lo=lo.double(), hi=hi.double(), infeasible="flag")
+    res32 = solve_qp(H, F, G, h, lo=lo, hi=hi, infeasible="flag")
+    assert int(res64.status) == int(res32.status) == Status.INFEASIBLE
+    assert res32.u.dtype == torch.float32
+    torch.testing.assert_close(res32.u.double(), res64.u, atol=1e-6, rtol=1e-6)
+    # asked for, float32 is honoured, with its documented tolerance: this instance is then called feasible
+    opt = solve_qp(H, F, G, h, lo=lo, hi=hi, infeasible="flag", solve_dtype=torch.float32)
+    assert int(opt.status) == Status.OPTIMAL
+    u = opt.u.double().reshape(-1)
+    excess = (G.double() @ u - h.double()) / (torch.linalg.vector_norm(G.double(), dim=1) * u.norm() + h.double().abs())
+    assert 1e-4 < float(excess.max()) < 1.2e-4
