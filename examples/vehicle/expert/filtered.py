@@ -2,8 +2,8 @@
 :func:`examples.vehicle.sim.simulate.simulate`.
 
 The lane and sorted-disk HOCBF rows of :func:`~examples.vehicle.model.driving_constraints`, fixed penalties, control
-bounds, solved for all episodes at once with the exact batched solver :func:`hocbf.qp.solve_qp_numpy` (or one
-:class:`hocbf.filter.SafetyFilter` call per episode, as deployed).
+bounds, filtered by one :class:`hocbf.SafetyFilter` per number of disks: all episodes at once
+(:meth:`~hocbf.SafetyFilter.filter_batch`) or one episode at a time (:meth:`~hocbf.SafetyFilter.filter`, as deployed).
 """
 
 from __future__ import annotations
@@ -25,9 +25,10 @@ FILTER_PENALTIES = (1.0, 1.0)   #: fixed class-K penalties (p1, p2) of the filte
 class SafetyFiltered:
     """A layer-model controller followed by the CBF-QP safety filter, with ground-truth states.
 
-    ``min 1/2 |u - u_ref|^2  s.t.  A u + c >= 0 (obstacle disks and lanes),  U_MIN <= u <= U_MAX``, solved for all
-    active episodes at once (exact active-set enumeration, :func:`hocbf.qp.solve_qp_numpy`); an infeasible instance
-    gets the documented elastic relaxation and status ``relaxed`` (never silently).
+    ``min 1/2 |u - u_ref|^2  s.t.  A u + c >= 0 (obstacle disks and lanes),  U_MIN <= u <= U_MAX``, solved by the
+    exact solver of :class:`hocbf.SafetyFilter`; an infeasible instance gets the filter's elastic relaxation (every
+    row, ``relax_weight/2 s^2``, the bounds hard: the relaxation of :func:`hocbf.qp.solve_qp`) and status
+    ``relaxed`` (never silently).
 
     Parameters
     ----------
@@ -41,8 +42,8 @@ class SafetyFiltered:
     relax_weight : float
         Weight of the elastic relaxation of infeasible QPs.
     engine : {"batched", "filter"}
-        ``"batched"``: one :func:`hocbf.qp.solve_qp_numpy` call for all episodes; ``"filter"``: a
-        :class:`hocbf.filter.SafetyFilter` (compiled exact solver) called one episode at a time, as deployed.
+        ``"batched"``: one :meth:`hocbf.SafetyFilter.filter_batch` call for all active episodes; ``"filter"``: one
+        :meth:`hocbf.SafetyFilter.filter` call per episode, as deployed. Both give the same controls.
     """
 
     def __init__(self, nominal=None, penalties=FILTER_PENALTIES, radius: float = DISK_RADIUS,
@@ -79,7 +80,7 @@ class SafetyFiltered:
         return self._sets[n_disks]
 
     def safety_filter(self, n_disks: int):
-        """The :class:`hocbf.filter.SafetyFilter` of engine ``"filter"`` for ``n_disks`` disk rows."""
+        """The :class:`hocbf.SafetyFilter` for ``n_disks`` disk rows (built once, on first need)."""
         if n_disks not in self._filters:
             from hocbf.filter import SafetyFilter
 
@@ -89,35 +90,26 @@ class SafetyFiltered:
 
     def reset(self, scenarios) -> None:
         self.nominal.reset(scenarios)
-        self.constraints(scenarios.n_disks).evaluator("numpy")
-        if self._engine == "filter":
-            self.safety_filter(scenarios.n_disks)
+        self.safety_filter(scenarios.n_disks)
 
     def __call__(self, x: np.ndarray, ctx: StepContext, active: np.ndarray) -> ControlStep:
         ref = self.nominal(x, ctx, active)
         start = time.perf_counter()
         sc = ctx.scenarios
-        cs = self.constraints(sc.n_disks)
+        sf = self.safety_filter(sc.n_disks)
         disks = sc.disks(x[:, 0])
         values = {"kappa": sc.kappa(x[:, 0])}
         for i in range(sc.n_disks):
             values[f"obs{i}_s"], values[f"obs{i}_d"] = disks.s[:, i], disks.d[:, i]
-        theta = cs.params_vector(values)
-        rows = cs.evaluator("numpy")(x, theta)
-        A, c = rows["A"], rows["c"]
         if self._engine == "batched":
-            from hocbf.qp import solve_qp_numpy
-
-            res = solve_qp_numpy(None, -ref.u, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax",
-                                 relax_weight=self._relax_weight)
-            u, status = res.u, res.status.astype(np.int64)
+            u, res = sf.filter_batch(x, ref.u, values)
+            status, barrier, margin = res.status.astype(np.int64), res.b, res.margins
         else:
-            sf, codes = self.safety_filter(sc.n_disks), {v: k for k, v in self.status_names.items()}
-            u, status = np.empty_like(ref.u), np.empty(len(active), dtype=np.int64)
-            for i in range(len(active)):
-                u[i], out = sf.filter(x[i], ref.u[i], theta[i])
-                status[i] = codes[out.status]
-        n = len(active)
-        elapsed = (time.perf_counter() - start) / n
-        extras = {"u_ref": ref.u, "barrier": rows["b"], "margin": np.einsum("bij,bj->bi", A, u) + c}
+            theta = sf.params_vector(values)
+            results = [sf.filter(x[i], ref.u[i], theta[i])[1] for i in range(len(active))]
+            u = np.array([r.u for r in results])
+            status = np.array([int(r.status) for r in results], dtype=np.int64)
+            barrier, margin = np.array([r.b for r in results]), np.array([r.margins for r in results])
+        elapsed = (time.perf_counter() - start) / len(active)
+        extras = {"u_ref": ref.u, "barrier": barrier, "margin": margin}
         return ControlStep(u, status, ref.solve_time + elapsed, extras)
