@@ -1,9 +1,9 @@
 """The vehicle case study reaches its controls through the library's doors and gets the controls it got by hand.
 
-Before, the filtered expert called the generic QP solver itself: ``solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN,
-hi=U_MAX, infeasible="relax")`` on rows ``A u + c >= 0`` (``_old_qp_numpy`` below). Now it holds a
-:class:`hocbf.SafetyFilter` (``filter_batch``). On recorded closed-loop states, feasible and relaxed, the new path
-gives the old controls and statuses (float64: 1e-10).
+Before, the vision controller and the filtered expert called the generic QP solver themselves:
+``solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")`` on rows ``A u + c >= 0``
+(``_old_qp_numpy`` below). Now they hold a :class:`hocbf.SafetyFilter` (``filter_batch``). On recorded closed-loop
+states, feasible and relaxed, each new path gives the old controls and statuses (float64: 1e-10).
 """
 
 import ast
@@ -12,12 +12,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from examples.vehicle.constants import U_MAX, U_MIN
-from examples.vehicle.expert.filtered import SafetyFiltered
-from examples.vehicle.expert.lqr import LaneLQR
-from examples.vehicle.sim.scenarios import sample_scenarios
-from examples.vehicle.sim.simulate import simulate
-from hocbf.qp import Status, solve_qp_numpy
+torch = pytest.importorskip("torch")
+
+from examples.vehicle.constants import LANE_THRESHOLD, PARK_GAP, U_MAX, U_MIN  # noqa: E402
+from examples.vehicle.evaluation.commands import ASSETS  # noqa: E402
+from examples.vehicle.evaluation.evaluate import DEPLOYMENTS, LANE_MARGIN, make_controller  # noqa: E402
+from examples.vehicle.evaluation.vision import row_inputs  # noqa: E402
+from examples.vehicle.expert.filtered import SafetyFiltered  # noqa: E402
+from examples.vehicle.expert.lqr import LaneLQR  # noqa: E402
+from examples.vehicle.sim.scenarios import sample_scenarios  # noqa: E402
+from examples.vehicle.sim.simulate import simulate  # noqa: E402
+from hocbf.qp import Status, solve_qp_numpy  # noqa: E402
 
 OPTIMAL, RELAXED = int(Status.OPTIMAL), int(Status.RELAXED)
 TOL = 1e-10          #: float64 agreement of the controls (m/s^2, rad/s; |u| <= 7)
@@ -37,7 +42,7 @@ def _names(path: Path):
             yield from (alias.name for alias in node.names)
 
 
-@pytest.mark.parametrize("module", ["expert/filtered.py"])
+@pytest.mark.parametrize("module", ["expert/filtered.py", "evaluation/vision.py"])
 def test_the_case_study_calls_no_generic_qp_solver(module):
     """The filtered expert, the vision controller and the policy name neither solve_qp nor solve_qp_numpy."""
     path = Path(__file__).resolve().parents[2] / "examples" / "vehicle" / module
@@ -101,3 +106,57 @@ def test_the_filtered_expert_gives_the_old_qp_on_recorded_and_relaxed_states(rel
     counts = _counts(np.concatenate(outcomes))
     assert counts[OPTIMAL] >= 300 and counts.get(RELAXED, 0) >= 40, counts
     assert set(np.unique(traj.status[traj.status >= 0])) == {OPTIMAL}
+
+
+@pytest.fixture(scope="module")
+def vision_run():
+    """A short closed-loop run of the shipped dCBF policy (paper deployment, policy's own state head): the
+    controller's inputs and outputs at every recorded step, one row per (episode, step)."""
+    controller = make_controller("dcbf", ASSETS / "policy_dcbf.pt", LANE_MARGIN)
+    traj = simulate(sample_scenarios(4, 1000), controller, steps=30, progress=False)
+    live = traj.status >= 0
+    ex = traj.extras
+    return controller, {
+        "x": traj.states[:, :-1][live], "u": traj.controls[live], "status": traj.status[live],
+        "estimate": np.column_stack([ex["estimates"][live], ex["present_estimated"][live]]),
+        "u_ref": ex["u_ref"][live], "penalties": ex["penalties"][live],
+    }
+
+
+def _deployed_rows(controller, x, estimate, penalties):
+    """``(x, theta, A, c)`` of the controller's deployment rows, evaluated here with the constraint set alone."""
+    radius, shift = controller.disk
+    layer_x, theta = row_inputs(estimate, x[:, 3], x[:, 4], penalties, controller.obstacle, shift,
+                                LANE_THRESHOLD + PARK_GAP + radius)
+    rows = controller.constraints.evaluator("numpy")(layer_x, theta)
+    return layer_x, theta, rows["A"], rows["c"]
+
+
+def test_the_vision_controller_deployed_the_old_qp_controls_in_closed_loop(vision_run):
+    controller, run = vision_run
+    assert len(run["x"]) == 120
+    _, _, A, c = _deployed_rows(controller, run["x"], run["estimate"], run["penalties"])
+    u, status = _old_qp_numpy(run["u_ref"], A, c)
+    np.testing.assert_array_equal(run["status"], status)
+    np.testing.assert_allclose(run["u"], u, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("deployment", ["paper", "footprint"])
+def test_the_deployment_filter_gives_the_old_qp_on_recorded_and_relaxed_states(vision_run, deployment):
+    recorded, run = vision_run
+    controller = recorded if deployment == "paper" else make_controller("dcbf_gt", ASSETS / "policy_dcbf.pt",
+                                                                        LANE_MARGIN)
+    assert controller.obstacle == DEPLOYMENTS[deployment]["obstacle"]
+    x = np.concatenate([run["x"], run["x"] + [0.0, 0.0, 0.0, SPEED_UP, 0.0]])
+    estimate, u_ref, penalties = (np.concatenate([run[k]] * 2) for k in ("estimate", "u_ref", "penalties"))
+    layer_x, theta, A, c = _deployed_rows(controller, x, estimate, penalties)
+    assert controller.constraints.param_names == (("kappa", "obs0_s", "obs0_d", "obs0_p1", "obs0_p2")
+                                                  + (("fp0_s", "fp0_d", "fp0_p1", "fp0_p2")
+                                                     if deployment == "footprint" else ()))
+    u_old, status_old = _old_qp_numpy(u_ref, A, c)
+    u, res = controller.safety_filter.filter_batch(layer_x, u_ref, theta)
+    counts = _counts(status_old)
+    assert set(counts) == {OPTIMAL, RELAXED} and counts[OPTIMAL] >= 100 and counts[RELAXED] >= 40, counts
+    np.testing.assert_array_equal(res.status.astype(int), status_old)
+    np.testing.assert_allclose(u, u_old, rtol=0, atol=TOL)
+    np.testing.assert_allclose(res.margins, np.einsum("bij,bj->bi", A, u_old) + c, rtol=0, atol=1e-8)

@@ -9,9 +9,10 @@ frames. The variants of the evaluation are (estimator, policy) pairs.
 
 The deployment QP has the footprint obstacle row (:func:`examples.vehicle.model.footprint_barrier`) beside a disk
 that steers (the default), or the paper's disk alone, the lane rows, the actuator bounds ``U_MIN <= u <= U_MAX``
-and, optionally, the obstacle
-row's feasibility constraint (:mod:`feasibility`), solved exactly for all active episodes at once; nothing is
-clipped after the QP. An infeasible instance gets the documented elastic relaxation and the status ``relaxed``.
+and, optionally, the obstacle row's feasibility constraint (:func:`feasibility.enlarge`). One
+:class:`hocbf.SafetyFilter` per controller solves it exactly for all active episodes at once
+(:meth:`~hocbf.SafetyFilter.filter_batch`); nothing is clipped after the QP. An infeasible instance gets the
+filter's elastic relaxation (every row, ``relax_weight/2 s^2``, the bounds hard) and the status ``relaxed``.
 """
 
 from __future__ import annotations
@@ -104,12 +105,20 @@ class VisionController:
     footprint_offset : float
         Sampled-data margin of the footprint row (:func:`examples.vehicle.model.footprint_barrier`).
     name : str
+
+    Attributes
+    ----------
+    constraints : hocbf.ConstraintSet
+        The deployment rows; ``theta`` of :func:`row_inputs` is ordered like their ``param_names``.
+    safety_filter : hocbf.SafetyFilter
+        The deployment QP on ``constraints`` (bounds ``U_MIN``, ``U_MAX``; ``infeasible="relax"``).
     """
 
     def __init__(self, policy: DrivingPolicy, estimator: Estimator | None = None, camera: Camera | None = None,
                  feasibility: bool = True, lane_margin: float = 0.0, obstacle: str = "both",
                  disk: tuple[float, float] = (DISK_RADIUS, DISK_SHIFT), footprint_offset: float = 0.0,
                  name: str | None = None):
+        from hocbf.filter import SafetyFilter
         from hocbf.qp import Status
         from perception import GroundTruthEstimator
 
@@ -134,7 +143,8 @@ class VisionController:
                                    radius=self.disk[0], lane_threshold=LANE_THRESHOLD - self.lane_margin,
                                    footprint_offset=footprint_offset)
         self.constraints = _with_feasibility(rows) if feasibility else rows
-        self._rows = self.constraints.evaluator("numpy")
+        self.safety_filter = SafetyFilter(self.constraints, U_MIN, U_MAX, infeasible="relax")
+        self._rows = self.constraints.evaluator("numpy")    # the rows alone, for tests that read them
         self._state = None
         self._observed = None
         self._frames = None
@@ -190,16 +200,11 @@ class VisionController:
         return np.asarray(est.values)[active]
 
     def _deploy(self, x, estimate, u_ref, penalties):
-        from hocbf.qp import solve_qp_numpy
-
         radius, shift = self.disk
         layer_x, theta = row_inputs(estimate, x[:, 3], x[:, 4], penalties, self.obstacle, shift,
                                     LANE_THRESHOLD + PARK_GAP + radius)
-        rows = self._rows(layer_x, theta)
-        A, c = rows["A"], rows["c"]
-        res = solve_qp_numpy(None, -u_ref, -A, c, lo=U_MIN, hi=U_MAX, infeasible="relax")
-        margin = np.einsum("bij,bj->bi", A, res.u) + c
-        return res.u, res.status.astype(np.int64), margin
+        u, res = self.safety_filter.filter_batch(layer_x, u_ref, theta)
+        return u, res.status.astype(np.int64), res.margins
 
 
 def _with_feasibility(constraints):
