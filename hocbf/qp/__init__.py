@@ -1,11 +1,12 @@
 """Batched, exact, differentiable quadratic programs for CBF-QPs and BarrierNet layers.
 
 ``solve_qp`` solves ``min 1/2 u^T H u + F^T u  s.t.  G u <= h, lo <= u <= hi`` for a batch of instances in
-PyTorch (any device, float32/float64), with the exact active-set enumeration for up to three controls
-(:mod:`hocbf.qp.exact`), an interior point method with an exact active-set re-solve beyond
-(:mod:`hocbf.qp.general`), and the implicit KKT gradient (:mod:`hocbf.qp.kkt`). ``solve_qp_numpy`` is the
-NumPy front end. The solvers need torch and load it on first use of one of these names; the torch-free
-modules (:mod:`hocbf.qp.status`, the symbolic enumeration behind the safety filter) import without it.
+PyTorch (any device; solved in float64 by default, whatever the inputs' dtype), with the exact active-set
+enumeration for up to three controls (:mod:`hocbf.qp.exact`), an interior point method with an exact active-set
+re-solve beyond (:mod:`hocbf.qp.general`), and the implicit KKT gradient (:mod:`hocbf.qp.kkt`).
+``solve_qp_numpy`` is the NumPy front end. The solvers need torch and load it on first use of one of these names;
+the torch-free modules (:mod:`hocbf.qp.status`, the symbolic enumeration behind the safety filter) import without
+it.
 """
 
 import importlib
@@ -18,6 +19,9 @@ __all__ = [
     "Status",
     "METHODS",
     "INFEASIBLE_MODES",
+    "RELAX_PENALTIES",
+    "RELAX_SIDES",
+    "MAX_RELAX_PARTITIONS",
     "MAX_EXACT_CONTROLS",
     "n_candidates",
 ]
@@ -26,6 +30,9 @@ _HOME = {
     "solve_qp": "hocbf.qp.solve",
     "METHODS": "hocbf.qp.solve",
     "INFEASIBLE_MODES": "hocbf.qp.solve",
+    "RELAX_PENALTIES": "hocbf.qp.solve",
+    "RELAX_SIDES": "hocbf.qp.solve",
+    "MAX_RELAX_PARTITIONS": "hocbf.qp.solve",
     "solve_qp_numpy": "hocbf.qp.numpy_api",
     "NumpyQPResult": "hocbf.qp.numpy_api",
     "QPResult": "hocbf.qp.status",

@@ -29,7 +29,8 @@ h2 = torch.tensor([1.0], dtype=torch.float64)
 
 def test_public_names():
     assert set(qp.__all__) == {"solve_qp", "solve_qp_numpy", "QPResult", "NumpyQPResult", "Status", "METHODS",
-                               "INFEASIBLE_MODES", "MAX_EXACT_CONTROLS", "n_candidates"}
+                               "INFEASIBLE_MODES", "RELAX_PENALTIES", "RELAX_SIDES", "MAX_RELAX_PARTITIONS",
+                               "MAX_EXACT_CONTROLS", "n_candidates"}
     for name in qp.__all__:
         assert getattr(qp, name) is not None
 
