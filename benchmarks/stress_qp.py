@@ -21,8 +21,9 @@ the solver:
   ``f(u) - f(u*) <= TOL_OBJ[dtype] * S``);
 * **infeasibility**: a Farkas certificate from a linear program (:func:`farkas_certificate`, HiGHS through
   ``scipy.optimize.linprog``) on the row-normalised data, verified; a flagged instance whose own relaxed
-  ``u`` satisfies every row is a false alarm outright, one with a feasible point of relative margin
-  :data:`MARGIN` (:func:`feasibility_margin`) too.
+  ``u`` satisfies every row (to the float64 ``tol_f``: the solvers decide feasibility in float64 whatever the
+  input dtype) is a false alarm outright, one with a feasible point of relative margin :data:`MARGIN`
+  (:func:`feasibility_margin`) too.
 
 The property tests (``tests/hocbf/qp/test_properties.py``, ``tests/hocbf/test_filter_properties.py``) use the same
 families and oracle. Run ``python -m benchmarks.stress_qp --instances 1000000 --seed 0`` (``--instances`` per
@@ -867,6 +868,9 @@ def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter, e
     finite = np.isfinite(u).all(-1)
     rel = relative_excess(P, np.where(finite[:, None], u, 0.0)).max(-1, initial=-np.inf)
     feasible = rel <= tol_f
+    # a flagged instance was decided in float64 (the solvers' default for every input dtype): its relaxed point
+    # proves a false alarm when it holds every row to the float64 tolerance
+    holds = rel <= TOL_F["float64"]
     scale = objective_scale(P, np.where(finite[:, None], u, 0.0))
     gap = certified_gap(P, np.where(finite[:, None], u, 0.0), res.multipliers, res.bound_multipliers)
     certified = gap <= tol_obj * scale
@@ -892,7 +896,7 @@ def classify(P: Problem, res, dtype: str, rng, sample: float, budget: Counter, e
         elif st in (Status.INFEASIBLE, Status.RELAXED):
             if not box[i]:
                 out[i] = "relaxed output violates the box"
-            elif feasible[i]:  # the relaxed point itself satisfies every row
+            elif holds[i]:  # the relaxed point itself satisfies every row
                 out[i] = "INFEASIBLE BUT FEASIBLE (false alarm)"
             elif budget["farkas"] <= 0:
                 out[i] = "infeasible, not checked"
