@@ -24,8 +24,10 @@ __all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL", "MAX_SHRINK_LEVELS"]
 #: most bisections of one coordinate (below that a cell's edges would be a few ulp apart)
 MAX_LEVEL = 44
 #: most levels of priority a cell's shrink factor costs, in units of ``focus`` (a cell the centre decides nothing
-#: about gets this)
-MAX_SHRINK_LEVELS = 8.0
+#: about gets this). Measured on the vehicle (450k cells, focus 2): a cap of 2 decides 64.7 % of the volume, 1
+#: 61.7 %, 3 63.0 %, 8 53.8 %, breadth first 56.7 %: a loose cap lets cells that keep failing be refined far
+#: below the coarse cells
+MAX_SHRINK_LEVELS = 2.0
 
 
 @dataclass(frozen=True)

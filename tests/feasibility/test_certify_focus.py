@@ -38,8 +38,9 @@ def test_focus_levels_follow_the_shrink_factor():
     sel = np.arange(shrink.size)
     # floor(focus * log2(shrink)), at least 0, capped at focus * MAX_SHRINK_LEVELS; unknown (NaN) = the cap
     cap = int(2 * MAX_SHRINK_LEVELS)
-    assert _focus_levels(shrink, sel, 2.0).tolist() == [0, 0, 2, 6, 3, cap, cap, cap]
-    assert _focus_levels(shrink, sel[2:4], 1.5).tolist() == [1, 4]
+    assert cap == 4
+    assert _focus_levels(shrink, sel, 2.0).tolist() == [0, 0, 2, 4, 3, cap, cap, cap]    # log2 3 = 1.58: 3
+    assert _focus_levels(shrink, sel[2:5], 1.5).tolist() == [1, 3, 2]
     assert _focus_levels(shrink, sel, 0.0).tolist() == [0] * shrink.size
     assert _focus_levels(None, sel, 2.0).tolist() == [0] * shrink.size
 
