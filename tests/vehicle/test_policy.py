@@ -158,7 +158,7 @@ def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
     theta = np.array([[0.0, 15.0, 6.0, 1.5, 1.5]])   # kappa, disk centre (s, d), p1, p2
 
     def rows(controller):
-        out = controller._rows(x, theta)
+        out = controller.constraints.evaluator("numpy")(x, theta)
         return dict(zip(controller.constraints.row_names, out["c"][0]))
 
     plain = rows(VisionController(DrivingPolicy("dcbf"), obstacle="disk"))

@@ -144,7 +144,6 @@ class VisionController:
                                    footprint_offset=footprint_offset)
         self.constraints = _with_feasibility(rows) if feasibility else rows
         self.safety_filter = SafetyFilter(self.constraints, U_MIN, U_MAX, infeasible="relax")
-        self._rows = self.constraints.evaluator("numpy")    # the rows alone, for tests that read them
         self._state = None
         self._observed = None
         self._frames = None
