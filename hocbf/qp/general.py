@@ -290,7 +290,11 @@ def solve_general(L, F, G, h, tol: float, max_iter: int = 50, polish_rounds: int
     for _ in range(polish_rounds + 1):
         idx, amask = compress(active)
         vp, lam_s = _equality_projection(v0, Wn, hn, idx, amask, delta, v, z)
-        vp = _onto_active(v0, Wn, hn, idx, amask, vp)
+        # onto the active rows and every other row the point holds with equality (a degenerate vertex the interior
+        # point's active set misses): the optimum lies on all of them, so it is also their projection of v0
+        held = ((Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn).abs() <= tol * (1.0 + torch.linalg.vector_norm(
+            vp, dim=-1, keepdim=True))
+        vp = _onto_active(v0, Wn, hn, *compress(active | (held & usable)), vp)
         lam = torch.zeros_like(z).scatter_add_(1, idx, lam_s)
         vn = torch.linalg.vector_norm(vp, dim=-1, keepdim=True)
         viol = (Wn @ vp.unsqueeze(-1)).squeeze(-1) - hn

@@ -327,3 +327,21 @@ def test_float32_inputs_are_decided_in_float64_by_default():
     u = opt.u.double().reshape(-1)
     excess = (G.double() @ u - h.double()) / (torch.linalg.vector_norm(G.double(), dim=1) * u.norm() + h.double().abs())
     assert 1e-4 < float(excess.max()) < 1.2e-4
+
+
+def test_torch_general_path_solves_a_degenerate_vertex_its_active_set_misses(monkeypatch):
+    """An instance of the stress benchmark's ``degenerate`` family (q = 4): the optimum 0 lies on more homogeneous
+    rows than the interior point's active set holds; the torch path returned 1.8e-17 off it (breaking a row by a
+    quarter of its relative size) where the compiled kernel gives 0. Rows held with equality join the projection."""
+    monkeypatch.setattr(_general_c, "available", lambda *args: False)
+    H = torch.tensor([[7.0, 5.0, -2.0, -1.0], [5.0, 7.0, -5.0, -3.0], [-2.0, -5.0, 11.0, 0.0], [-1.0, -3.0, 0.0, 10.0]],
+                     dtype=D)
+    F = torch.tensor([-1.0, -2.0, 1.0, 0.0], dtype=D)
+    G = torch.tensor([[1.0, 0.0, -3.0, -3.0], [1.0, -2.0, 1.0, 2.0], [3.0, -1.0, 2.0, 3.0], [3.0, -3.0, 3.0, -2.0],
+                      [3.0, -2.0, 1.0, 0.0], [1.0, 2.0, -1.0, 0.0], [2.0, -2.0, 1.0, -1.0]], dtype=D)
+    h = torch.tensor([1.0, 0.0, 3.0, 0.0, 0.0, 0.0, 0.0], dtype=D)
+    inf = float("inf")
+    res = solve_qp(H, F, G, h, lo=torch.tensor([-2.0, -2.0, -inf, 0.0], dtype=D),
+                   hi=torch.tensor([2.0, 2.0, inf, inf], dtype=D), method="general", infeasible="flag")
+    assert int(res.status) == Status.OPTIMAL
+    assert torch.equal(res.u.reshape(-1), torch.zeros(4, dtype=D))
