@@ -99,6 +99,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     print(strict)
     payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
                "lane_margin_m": lane_margin, "deployments": DEPLOYMENTS, "variants": summaries}
+    print(f"writing the figures and the recording to {out} ...", flush=True)
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),
              figures.plot_crash_vs_error(results, diags, out / "crash_vs_error.png")]
