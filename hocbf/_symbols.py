@@ -188,6 +188,11 @@ class Parametrised:
         """The parameter symbols (scalar, vector or matrix), ordered like :attr:`param_names`."""
         return self._layout.symbols
 
+    @property
+    def param_entry_names(self) -> tuple[str, ...]:
+        """Names of the scalar symbols the parameters are made of (``M_0``, ``M_1``, ... of a matrix ``M``)."""
+        return self._layout.entry_names()
+
 
 def entry_labels(layout: ParamLayout) -> tuple[str, ...]:
     """A label per entry of ``layout.theta`` for messages: ``"r"`` for a scalar, ``"obstacles[1,0]"`` for an entry."""
@@ -263,6 +268,15 @@ def merge_params(params: Sequence[Param], what: str) -> ParamLayout:
             owner[entry] = label
     theta = ca.vertcat(*[p.flat for p in ordered]) if ordered else ca.SX(0, 1)
     return ParamLayout(theta, ordered)
+
+
+def declared_params(params, what: str) -> tuple[tuple[Param, ...], tuple[str, ...]]:
+    """A row's own parameters (None, a symbol or a list, as :func:`as_params`) merged by name, and their entry names.
+
+    The entry names are those of the scalar symbols an expression using the parameters depends on.
+    """
+    layout = merge_params(as_params(params, what), what)
+    return layout.params, layout.entry_names()
 
 
 def check_unique(names: Sequence[str], what: str) -> None:

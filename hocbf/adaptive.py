@@ -61,13 +61,13 @@ def with_gains(system: ControlAffineSystem, gains: Sequence[str], name: str | No
         ``gains`` is empty, repeats a name or reuses one of the system's names.
     """
     gains = [gains] if isinstance(gains, str) else list(gains)
-    taken = system.state_names + system.control_names + system.param_names
+    taken = system.state_names + system.control_names + system.param_names + system.param_entry_names
     if not gains or len(set(gains)) != len(gains) or any(not isinstance(g, str) or g in taken for g in gains):
         raise NameMismatchError(MESSAGES["names"].format(got=gains))
     omega = [ca.SX.sym(g) for g in gains]
     u = ca.vertcat(system.u, *omega)
     g = ca.horzcat(system.g, ca.SX.zeros(system.n_states, len(gains)))
-    return ControlAffineSystem(system.x, u, system.f, g, params=system.theta,
+    return ControlAffineSystem(system.x, u, system.f, g, params=list(system.param_symbols),
                                name=name or f"{system.name}_adaptive")
 
 
@@ -117,9 +117,9 @@ class AdaptiveHOCBF(HOCBF):
             raise NameMismatchError(MESSAGES["gain"].format(gain=gain, label=f"barrier {name!r}",
                                                             controls=list(system.control_names)))
         self._gain_index = system.control_names.index(gain)
-        extra, _ = sym.as_symbols(params, f"params of barrier {name!r}")
+        extra, _ = sym.declared_params(params, f"params of barrier {name!r}")
         try:
-            m = relative_degree(system, ca.SX(barrier), params=extra, time=check_time(time, system)).degree
+            m = relative_degree(system, ca.SX(barrier), params=list(extra), time=check_time(time, system)).degree
         except RelativeDegreeError as err:
             raise RelativeDegreeError(f"barrier {name!r}: {err}") from None
         lower = _broadcast(penalties, m - 1, "penalties") if m > 1 else []

@@ -70,7 +70,8 @@ class HOCBF(Row):
     params : casadi.SX or sequence of casadi.SX, optional
         Extra symbols used in ``barrier`` that are not system parameters (obstacle position, radius...): scalar
         symbols, or vector and matrix symbols (``casadi.SX.sym("obstacles", 3, 2)``), each one parameter passed
-        by its name as an array of its shape (see :attr:`~hocbf.row.Row.param_shapes`).
+        by its name as an array of its shape (see :attr:`~hocbf.row.Row.param_shapes`). The system's parameters
+        (scalars, vectors, matrices) are parameters of the row too, under their own names.
     name : str
         Name of the row and prefix of generated penalty parameters.
     time : casadi.SX, optional
@@ -101,18 +102,16 @@ class HOCBF(Row):
         if self._b.shape != (1, 1):
             raise ShapeError(f"barrier {self._name!r} must be a scalar expression, got shape {self._b.shape}")
         what = f"params of barrier {self._name!r}"
-        extra = sym.merge_params(sym.as_params(params, what), what).params
-        extra_names = tuple(n for p in extra for n in p.entry_names())
-        if self._time is not None and self._time.name() not in system.param_names + extra_names:
+        extra, extra_names = sym.declared_params(params, what)
+        if self._time is not None and self._time.name() not in system.param_entry_names + extra_names:
             extra, extra_names = extra + sym.as_params(self._time, "time"), extra_names + (self._time.name(),)
         sym.check_no_controls(self._b, system.control_names, f"barrier {self._name!r}")
         sym.check_depends_only_on(
-            self._b, system.state_names + system.param_names + extra_names, f"barrier {self._name!r}",
+            self._b, system.state_names + system.param_entry_names + extra_names, f"barrier {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",
         )
-        flat = ca.vertcat(*[p.flat for p in extra]) if extra else None
         try:
-            self._rd = relative_degree(system, self._b, params=flat, time=self._time)
+            self._rd = relative_degree(system, self._b, params=list(extra), time=self._time)
         except RelativeDegreeError as err:
             raise RelativeDegreeError(f"barrier {self._name!r}: {err}") from None
         m = self._rd.degree
@@ -123,8 +122,7 @@ class HOCBF(Row):
             if isinstance(p, ca.SX):
                 positive.setdefault(p.name(), (self._penalty_label(i), sym.PENALTY_WHY))
         pen_syms = [p for p in self._penalties if isinstance(p, ca.SX)]
-        theta = [system.theta[i] for i in range(system.n_params)] + list(extra) + pen_syms
-        self._set_params(theta, positive)
+        self._set_params(list(system.param_symbols) + list(extra) + pen_syms, positive)
         self._build_chain()
 
     def _penalty(self, p: PenaltyLike, i: int):

@@ -128,15 +128,14 @@ class CLF(Row):
         if self._V.shape != (1, 1):
             raise ShapeError(MESSAGES["scalar"].format(name=self._name, shape=self._V.shape))
         what = f"params of CLF {self._name!r}"
-        extra = sym.merge_params(sym.as_params(params, what), what).params
-        extra_names = tuple(n for p in extra for n in p.entry_names())
+        extra, extra_names = sym.declared_params(params, what)
         sym.check_no_controls(self._V, system.control_names, f"CLF {self._name!r}")
         sym.check_depends_only_on(
-            self._V, system.state_names + system.param_names + extra_names, f"CLF {self._name!r}",
+            self._V, system.state_names + system.param_entry_names + extra_names, f"CLF {self._name!r}",
             "pass its symbols as params=[...] or declare them as system parameters",
         )
         try:
-            self._rd = relative_degree(system, self._V, params=ca.vertcat(*[p.flat for p in extra]) if extra else None)
+            self._rd = relative_degree(system, self._V, params=list(extra))
         except RelativeDegreeError:
             raise RelativeDegreeError(MESSAGES["undefined"].format(
                 name=self._name, controls=list(system.control_names), n=system.n_states, V=self._V)) from None
@@ -152,7 +151,7 @@ class CLF(Row):
             if isinstance(r, ca.SX):
                 positive.setdefault(r.name(), (self._rate_label(i, m), ""))
         symbolic = [r for r in self._rates if isinstance(r, ca.SX)]
-        self._set_params([system.theta[i] for i in range(system.n_params)] + list(extra) + symbolic, positive)
+        self._set_params(list(system.param_symbols) + list(extra) + symbolic, positive)
 
     def _rate_label(self, i: int, m: int) -> str:
         return f"rate of CLF {self._name!r}" if m == 1 else f"rate p{i} of CLF {self._name!r}"

@@ -161,8 +161,9 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
         Scalar expression in the states and parameters.
     max_order : int, optional
         Highest order searched, ``>= 1``; defaults to the number of states ``n``.
-    params : sequence of casadi.SX, optional
-        Extra time-invariant symbols the output may use besides the system parameters.
+    params : casadi.SX or sequence of casadi.SX, optional
+        Extra time-invariant symbols the output may use besides the system parameters: scalars, vectors and
+        matrices (``casadi.SX.sym("c", 2)``).
     time : casadi.SX, optional
         The clock symbol ``t`` (s) the output may depend on.
 
@@ -174,11 +175,11 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
         If no control appears within ``max_order`` derivatives.
     """
     output = _scalar(output, "output")
-    _, extra = sym.as_symbols(params, "params")
+    _, extra = sym.declared_params(params, "params")
     time = check_time(time, system)
     clock = () if time is None else (time.name(),)
     sym.check_depends_only_on(
-        output, system.state_names + system.param_names + extra + clock, "the output",
+        output, system.state_names + system.param_entry_names + extra + clock, "the output",
         "an output may only use the system's states and parameters (pass others as params=[...])",
     )
     if ca.depends_on(output, system.u):

@@ -73,8 +73,9 @@ class StochasticCBF(Row):
         ``p`` (1/s): a number > 0, or the name of a symbolic parameter (checked > 0 at evaluation).
     class_k : ClassK, optional
         ``alpha``; linear by default (the case :func:`exit_probability_bound` covers).
-    params : sequence of casadi.SX, optional
-        Extra symbols used in ``barrier`` or ``sigma`` that are not system parameters.
+    params : casadi.SX or sequence of casadi.SX, optional
+        Extra symbols used in ``barrier`` or ``sigma`` that are not system parameters: scalars, or vector and
+        matrix symbols, each one parameter (see :attr:`~hocbf.row.Row.param_shapes`).
     name : str
         Row name.
 
@@ -114,8 +115,8 @@ class StochasticCBF(Row):
             raise ShapeError(MESSAGES["sigma"].format(label=self.label, n=system.n_states, got=sigma.shape))
         if ca.depends_on(sigma, system.u):
             raise NotAffineError(MESSAGES["sigma_u"].format(label=self.label))
-        extra, extra_names = sym.as_symbols(params, f"params of {self.label}")
-        allowed = system.state_names + system.param_names + extra_names
+        extra, extra_names = sym.declared_params(params, f"params of {self.label}")
+        allowed = system.state_names + system.param_entry_names + extra_names
         hint = "pass its symbols as params=[...] or declare them as system parameters"
         sym.check_depends_only_on(self._h, allowed, self.label, hint)
         sym.check_depends_only_on(sigma, allowed, f"sigma of {self.label}", hint)
@@ -131,7 +132,7 @@ class StochasticCBF(Row):
         self._generator = 0.5 * ca.trace(ca.mtimes([sigma.T, hess, sigma]))
         self._c = lie_f(self._h, system) + self._generator + self._p * self._alpha(self._h)
         positive = {}
-        symbols = [system.theta[i] for i in range(system.n_params)] + [extra[i] for i in range(extra.shape[0])]
+        symbols = list(system.param_symbols) + list(extra)
         if isinstance(self._p, ca.SX):
             positive[self._p.name()] = (f"penalty of {self.label}", sym.PENALTY_WHY)
             symbols.append(self._p)

@@ -16,7 +16,7 @@ from hocbf.errors import NameMismatchError, NotAffineError, ShapeError
 __all__ = ["ControlAffineSystem"]
 
 
-class ControlAffineSystem:
+class ControlAffineSystem(sym.Parametrised):
     """A control-affine system ``x' = f(x, theta) + g(x, theta) u`` in CasADi SX.
 
     Parameters
@@ -28,7 +28,12 @@ class ControlAffineSystem:
     g : casadi.SX, shape (n, q)
         Input matrix. It may depend on the states and parameters, never on the controls.
     params : casadi.SX or sequence of casadi.SX, optional
-        Time-invariant parameters ``theta`` (masses, curvature, obstacle data, ...).
+        Time-invariant parameters (masses, curvature, a wind vector, a mixing matrix, ...): scalar symbols
+        (``casadi.SX.sym("m")``), vector and matrix symbols (``casadi.SX.sym("w", 2)``,
+        ``casadi.SX.sym("M", 2, 2)``), each one parameter passed by its name as a number or an array of its shape
+        (:attr:`param_shapes`), or a list of them. A ``casadi.vertcat`` of scalar symbols is a list of scalars.
+        The flat :attr:`theta` holds the scalars first, then each vector and matrix row-major; the rows built
+        on the system carry these parameters under the same names.
     name : str
         Name used for generated CasADi functions.
 
@@ -44,13 +49,26 @@ class ControlAffineSystem:
     >>> sys = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
     >>> sys.state_names, sys.control_names
     (('p', 'v'), ('a',))
+
+    A planar double integrator ``x'' = M u + w`` with a (2, 2) input matrix and a wind vector as parameters:
+
+    >>> q, v, u = ca.SX.sym("q", 2), ca.SX.sym("v", 2), ca.SX.sym("u", 2)
+    >>> M, w = ca.SX.sym("M", 2, 2), ca.SX.sym("w", 2)
+    >>> plane = ControlAffineSystem(ca.vertcat(q, v), u, ca.vertcat(v, w), ca.vertcat(ca.SX(2, 2), M), params=[M, w])
+    >>> plane.param_names, plane.param_shapes
+    (('M', 'w'), ((2, 2), (2,)))
+    >>> plane.evaluate([0, 0, 1, 0], [1, 2], {"M": [[1, 0], [0, 2]], "w": [0.5, 0]})
+    array([1. , 0. , 1.5, 4. ])
     """
 
     def __init__(self, states, controls, f, g, params=None, name: str = "system"):
         self._x, self._state_names = sym.as_symbols(states, "states")
         self._u, self._control_names = sym.as_symbols(controls, "controls")
-        self._theta, self._param_names = sym.as_symbols(params, "params")
-        sym.check_unique(self._state_names + self._control_names + self._param_names, "states/controls/params")
+        declared = sym.as_params(params, "params")
+        entries = tuple(e for p in declared if p.shape != () for e in p.entry_names())
+        sym.check_unique(self._state_names + self._control_names + tuple(p.name for p in declared) + entries,
+                         "states/controls/params")
+        self._layout = sym.merge_params(declared, "params")
         n, q = self.n_states, self.n_controls
         if n == 0 or q == 0:
             raise ShapeError(f"a system needs at least one state and one control, got n={n}, q={q}")
@@ -62,7 +80,7 @@ class ControlAffineSystem:
             g = g.T
         if g.shape != (n, q):
             raise ShapeError(f"g must have shape ({n}, {q}) (states x controls), got {g.shape}")
-        allowed = self._state_names + self._param_names
+        allowed = self._state_names + self.param_entry_names
         hint = "declare it as a state or a parameter"
         sym.check_depends_only_on(f, allowed, "f", hint)
         for j, cname in enumerate(self._control_names):
@@ -84,8 +102,8 @@ class ControlAffineSystem:
             Distinct scalar control symbols.
         x_dot : sequence of casadi.SX
             ``x_dot(x, u, theta)``, one entry per state.
-        params : sequence of casadi.SX, optional
-            Parameter symbols ``theta``.
+        params : casadi.SX or sequence of casadi.SX, optional
+            Parameter symbols: scalars, vectors and matrices, as in :class:`ControlAffineSystem`.
         name : str
             Name of the system.
 
@@ -126,11 +144,6 @@ class ControlAffineSystem:
         return self._u
 
     @property
-    def theta(self) -> ca.SX:
-        """Parameter symbols, shape (k, 1)."""
-        return self._theta
-
-    @property
     def f(self) -> ca.SX:
         """Drift, shape (n, 1)."""
         return self._f
@@ -154,10 +167,6 @@ class ControlAffineSystem:
         return self._control_names
 
     @property
-    def param_names(self) -> tuple[str, ...]:
-        return self._param_names
-
-    @property
     def n_states(self) -> int:
         return self._x.shape[0]
 
@@ -167,7 +176,8 @@ class ControlAffineSystem:
 
     @property
     def n_params(self) -> int:
-        return self._theta.shape[0]
+        """``k``, the number of entries of :attr:`theta` (a (2, 2) matrix parameter counts 4)."""
+        return self.theta.shape[0]
 
     def state(self, name: str) -> ca.SX:
         """The symbol of state ``name``.
@@ -190,14 +200,14 @@ class ControlAffineSystem:
         return self._u[self._index(name, self._control_names, "control")]
 
     def param(self, name: str) -> ca.SX:
-        """The symbol of parameter ``name``.
+        """The symbol of parameter ``name``: scalar, or the whole vector or matrix symbol.
 
         Parameters
         ----------
         name : str
-            A parameter name.
+            A parameter name (one of :attr:`param_names`).
         """
-        return self._theta[self._index(name, self._param_names, "parameter")]
+        return self.param_symbols[self._index(name, self.param_names, "parameter")]
 
     @staticmethod
     def _index(name: str, names: Sequence[str], kind: str) -> int:
@@ -208,7 +218,7 @@ class ControlAffineSystem:
     def __repr__(self) -> str:
         return (
             f"ControlAffineSystem({self._name!r}, states={list(self._state_names)}, "
-            f"controls={list(self._control_names)}, params={list(self._param_names)})"
+            f"controls={list(self._control_names)}, params={list(self.param_names)})"
         )
 
     # --- numeric evaluation ------------------------------------------------------------------
@@ -217,21 +227,27 @@ class ControlAffineSystem:
         """CasADi Function ``(x, u, theta) -> (x_dot, f, g)``."""
         return ca.Function(
             f"{self._name}_dynamics",
-            [self._x, self._u, self._theta],
+            [self._x, self._u, self.theta],
             [self.x_dot, self._f, self._g],
             ["x", "u", "theta"],
             ["x_dot", "f", "g"],
         )
 
-    def params_vector(self, values: Mapping[str, float] | Sequence[float] | np.ndarray | None) -> np.ndarray:
-        """Parameter values as a vector ordered like :attr:`param_names` (a mapping must name each one).
+    def params_vector(self, values: Mapping[str, object] | Sequence[float] | np.ndarray | None) -> np.ndarray:
+        """Parameter values as the flat :attr:`theta`, shape (k,) (a mapping must name each parameter).
 
         Parameters
         ----------
         values : None, mapping or array_like, shape (k,)
-            By name, or ordered like :attr:`param_names`; None when the system has no parameters.
+            By name (a number for a scalar, an array of the parameter's shape, :attr:`param_shapes`, for a vector
+            or a matrix), or already flat, ordered like :attr:`param_names` with each vector and matrix
+            row-major; None when the system has no parameters.
         """
-        return pack(values, self._param_names, f"system {self._name!r}")
+        return pack(values, self.param_names, f"system {self._name!r}", shapes=self.param_shapes)
+
+    def _theta_value(self, params) -> np.ndarray:
+        """``params`` as one flat float64 ``theta`` (k,), its entries named in messages."""
+        return val.one_vector(self.params_vector(params), self.n_params, "params", sym.entry_labels(self._layout))
 
     def evaluate(self, x, u, params=None) -> np.ndarray:
         """``x_dot`` (n,) at one state ``x`` (n,) and control ``u`` (q,); a batch is refused (ShapeError).
@@ -243,16 +259,15 @@ class ControlAffineSystem:
         u : array_like, shape (q,)
             Control (units of the controls).
         params : mapping or array_like, shape (k,), optional
-            Values of :attr:`param_names`.
+            Values of :attr:`param_names`, by name or flat (:meth:`params_vector`).
         """
         x = val.one_vector(x, self.n_states, "x", self._state_names)
         u = val.one_vector(u, self.n_controls, "u", self._control_names)
-        theta = val.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
-        out = self.dynamics_function(x, u, theta)[0]
+        out = self.dynamics_function(x, u, self._theta_value(params))[0]
         return np.asarray(out).ravel()
 
     def rk4_step(self, dt: float, substeps: int = 1) -> ca.Function:
-        """A zero-order-hold RK4 step ``(x, u, theta) -> x_next`` over ``dt`` seconds.
+        """A zero-order-hold RK4 step ``(x, u, theta) -> x_next`` over ``dt`` seconds (``theta`` flat, (k,)).
 
         Parameters
         ----------
@@ -270,16 +285,17 @@ class ControlAffineSystem:
         if int(substeps) < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         h = dt / int(substeps)
-        dyn = ca.Function("xdot", [self._x, self._u, self._theta], [self.x_dot])
+        theta = self.theta
+        dyn = ca.Function("xdot", [self._x, self._u, theta], [self.x_dot])
         x = self._x
         for _ in range(int(substeps)):
-            k1 = dyn(x, self._u, self._theta)
-            k2 = dyn(x + h / 2 * k1, self._u, self._theta)
-            k3 = dyn(x + h / 2 * k2, self._u, self._theta)
-            k4 = dyn(x + h * k3, self._u, self._theta)
+            k1 = dyn(x, self._u, theta)
+            k2 = dyn(x + h / 2 * k1, self._u, theta)
+            k3 = dyn(x + h / 2 * k2, self._u, theta)
+            k4 = dyn(x + h * k3, self._u, theta)
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         return ca.Function(
-            f"{self._name}_rk4", [self._x, self._u, self._theta], [x], ["x", "u", "theta"], ["x_next"]
+            f"{self._name}_rk4", [self._x, self._u, theta], [x], ["x", "u", "theta"], ["x_next"]
         )
 
     def step(self, x, u, dt: float, params=None, substeps: int = 1) -> np.ndarray:
@@ -296,7 +312,8 @@ class ControlAffineSystem:
         dt : float
             Step length (s), > 0.
         params : mapping or array_like, shape (k,), optional
-            Values of :attr:`param_names` (a mapping must name each one); leave it out when the system has none.
+            Values of :attr:`param_names`, by name or flat (:meth:`params_vector`); leave it out when the system
+            has none.
         substeps : int
             Number of RK4 sub-steps of length ``dt / substeps``.
 
@@ -323,11 +340,13 @@ class ControlAffineSystem:
         key = (float(dt), int(substeps))
         if key not in self._steps:
             self._steps[key] = self.rk4_step(dt, substeps)
-        values = {"x": (x, self.n_states, self._state_names), "u": (u, self.n_controls, self._control_names),
-                  "params": (self.params_vector(params), self.n_params, self._param_names)}
         args = []
-        for what, (value, size, names) in values.items():
-            arr = val.one_vector(value, size, what, names)
+        for what, check, names in (("x", lambda: val.one_vector(x, self.n_states, "x", self._state_names),
+                                    self._state_names),
+                                   ("u", lambda: val.one_vector(u, self.n_controls, "u", self._control_names),
+                                    self._control_names),
+                                   ("params", lambda: self._theta_value(params), sym.entry_labels(self._layout))):
+            arr = check()
             val.finite(arr, what, names)
             args.append(arr)
         return np.asarray(self._steps[key](*args)).ravel()
@@ -342,16 +361,15 @@ class ControlAffineSystem:
         u0 : array_like, shape (q,)
             Control to linearise at.
         params : mapping or array_like, shape (k,), optional
-            Values of :attr:`param_names`.
+            Values of :attr:`param_names`, by name or flat (:meth:`params_vector`).
         """
         jac = ca.Function(
-            "lin", [self._x, self._u, self._theta],
+            "lin", [self._x, self._u, self.theta],
             [ca.jacobian(self.x_dot, self._x), ca.jacobian(self.x_dot, self._u)],
         )
         x0 = val.one_vector(x0, self.n_states, "x0", self._state_names)
         u0 = val.one_vector(u0, self.n_controls, "u0", self._control_names)
-        theta = val.one_vector(self.params_vector(params), self.n_params, "params", self._param_names)
-        a, b = jac(x0, u0, theta)
+        a, b = jac(x0, u0, self._theta_value(params))
         return np.asarray(a), np.asarray(b)
 
     # --- transformations -----------------------------------------------------------------------
@@ -389,7 +407,7 @@ class ControlAffineSystem:
         g_v = ca.vertcat(ca.SX(self.n_states, len(idx)), ca.SX.eye(len(idx)))
         u_new = [self._u[j] for j in keep] + v
         return ControlAffineSystem(
-            x_new, u_new, f_new, ca.horzcat(g_keep, g_v), params=self._theta,
+            x_new, u_new, f_new, ca.horzcat(g_keep, g_v), params=list(self.param_symbols),
             name=name or f"{self._name}_extended",
         )
 
