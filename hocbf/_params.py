@@ -20,7 +20,7 @@ import numpy as np
 from hocbf._validation import MESSAGES as CHECKS
 from hocbf.errors import NameMismatchError, ShapeError
 
-__all__ = ["pack", "MESSAGES"]
+__all__ = ["pack", "unpack", "layout", "MESSAGES"]
 
 MESSAGES = {
     "value_shape": "{arg}[{name!r}] must have shape {shape}{batch} (the shape of that parameter), got shape {got}",
@@ -141,11 +141,48 @@ def pack(values, names: Sequence[str], owner: str, *, batch: int | None = None, 
     if not ok:
         expected = _expected(k, batch, single)
         if any(s != () for s in shapes):
-            layout = [n if s == () else f"{n} {s}" for n, s in zip(names, shapes)]
-            raise ShapeError(MESSAGES["flat_shape"].format(arg=arg, expected=expected, k=k, layout=layout,
-                                                           shape=shape))
+            raise ShapeError(MESSAGES["flat_shape"].format(arg=arg, expected=expected, k=k,
+                                                           layout=layout(names, shapes), shape=shape))
         raise ShapeError(CHECKS["params_shape"].format(arg=arg, expected=expected, names=list(names), shape=shape))
     return arr
+
+
+def layout(names: Sequence[str], shapes: Sequence[tuple[int, ...]]) -> list[str]:
+    """The parameters for messages: ``"r"`` for a scalar, ``"obstacles (3, 2)"`` for a vector or matrix.
+
+    Parameters
+    ----------
+    names : sequence of str
+        The parameter names, in order.
+    shapes : sequence of tuple of int
+        The shape of each parameter's value, ordered like ``names``.
+    """
+    return [n if tuple(s) == () else f"{n} {tuple(s)}" for n, s in zip(names, shapes)]
+
+
+def unpack(theta: np.ndarray, names: Sequence[str], shapes: Sequence[tuple[int, ...]]) -> dict[str, np.ndarray]:
+    """The inverse of :func:`pack` for one flat ``theta`` (k,): each parameter's value by name, of its shape.
+
+    Parameters
+    ----------
+    theta : numpy.ndarray, shape (k,)
+        Flat values ordered like ``names``, each vector and matrix row-major (already validated by :func:`pack`).
+    names : sequence of str
+        The parameter names, in order.
+    shapes : sequence of tuple of int
+        The shape of each parameter's value, ordered like ``names``.
+
+    Returns
+    -------
+    dict
+        ``name -> value``: a 0-d array for a scalar, an array of the parameter's shape otherwise (views of ``theta``).
+    """
+    out, start = {}, 0
+    for name, shape in zip(names, shapes):
+        size = math.prod(shape)
+        out[name] = theta[start: start + size].reshape(shape)
+        start += size
+    return out
 
 
 def _stack(cols: list, names: tuple[str, ...], batch: int | None, single: bool, torch, arg: str):

@@ -193,6 +193,11 @@ class Parametrised:
         """Names of the scalar symbols the parameters are made of (``M_0``, ``M_1``, ... of a matrix ``M``)."""
         return self._layout.entry_names()
 
+    @property
+    def param_entry_labels(self) -> tuple[str, ...]:
+        """A label per entry of :attr:`theta` for messages: ``"r"`` for a scalar, ``"M[0,1]"`` for an entry."""
+        return entry_labels(self._layout)
+
 
 def entry_labels(layout: ParamLayout) -> tuple[str, ...]:
     """A label per entry of ``layout.theta`` for messages: ``"r"`` for a scalar, ``"obstacles[1,0]"`` for an entry."""

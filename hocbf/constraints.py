@@ -214,7 +214,7 @@ class ConstraintSet(sym.Parametrised):
         hint = val.MESSAGES["batch_hint"]
         x = val.one_vector(x, self.n_states, "x", self._system.state_names, hint)
         theta = val.one_vector(self.params_vector(params), self.theta.shape[0], "params",
-                               sym.entry_labels(self._layout), hint)
+                               self.param_entry_labels, hint)
         A, c, b = (np.asarray(v) for v in self.function(x, theta))
         out = {"A": A.reshape(self._out_shapes["A"]), "c": c.ravel(), "b": b.ravel()}
         self._guard([x, theta], list(out.values()), np.isfinite, batched=False)

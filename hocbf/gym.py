@@ -69,8 +69,9 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
     params : callable, optional
         ``params(env) -> mapping or array (k,)``: the filter's parameter values at the current state. Default:
         ``info["params"]`` of the last ``reset`` or ``step``, a mapping from which the filter's
-        ``param_names`` are taken (other keys are ignored), or an array ordered like them. Not needed when the
-        filter has no parameters.
+        ``param_names`` are taken (other keys are ignored; a vector or matrix parameter as an array of its
+        shape), or the flat array of :meth:`hocbf.SafetyFilter.params_vector`. Not needed when the filter has no
+        parameters.
     **filter_options
         Passed to :class:`~hocbf.SafetyFilter` when it is built here (``H``, ``solver``, ``infeasible``, ...);
         with a ready filter they raise :class:`TypeError`.
@@ -182,4 +183,4 @@ class SafetyFilterWrapper(gymnasium.Wrapper):
         missing = [n for n in names if n not in values]
         if missing:
             raise NameMismatchError(MESSAGES["params_missing"].format(missing=missing, got=sorted(values)))
-        return np.array([values[n] for n in names], dtype=float)
+        return self._filter.params_vector({n: values[n] for n in names})

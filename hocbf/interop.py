@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hocbf import _symbols as sym
+from hocbf._params import unpack
 from hocbf.errors import NameMismatchError, ShapeError
 from hocbf.system import ControlAffineSystem
 
@@ -61,7 +62,8 @@ def lqr_controller(system: ControlAffineSystem, x_eq, u_eq, Q, R, params=None,
     R : array_like, shape (q, q) or (q,)
         Control weight.
     params : mapping or array_like, optional
-        Values of ``system.param_names``.
+        Values of ``system.param_names``, by name (arrays for vector and matrix parameters) or flat
+        (:meth:`ControlAffineSystem.params_vector`).
     equilibrium_tol : float or None
         Raise ``ValueError`` when ``|x_dot(x_eq, u_eq)|`` exceeds this (``None`` skips the check, e.g. to
         linearise along a trajectory).
@@ -114,7 +116,8 @@ def closed_loop_iosystem(system: ControlAffineSystem, controller: Callable | Non
         ``<control>_ref``), so the filtered plant can be interconnected with other python-control systems.
     safety_filter : SafetyFilter
     params : mapping or array_like, optional
-        Values of ``safety_filter.param_names``; the system's own parameters are taken from them by name.
+        Values of ``safety_filter.param_names``; the system's own parameters (scalars, vectors, matrices) are taken
+        from them by name.
     name : str
         Name of the I/O system.
 
@@ -144,7 +147,8 @@ def closed_loop_iosystem(system: ControlAffineSystem, controller: Callable | Non
     missing = [p for p in system.param_names if p not in names]
     if missing:
         raise NameMismatchError(f"params: system parameters {missing} are not parameters of the safety filter")
-    sys_theta = np.array([theta[names.index(p)] for p in system.param_names])
+    by_name = unpack(theta, names, safety_filter.param_shapes)
+    sys_theta = system.params_vector({p: by_name[p] for p in system.param_names})
     dynamics = system.dynamics_function
     q = system.n_controls
 

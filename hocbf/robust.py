@@ -58,7 +58,7 @@ import numpy as np
 
 from hocbf import _symbols as sym
 from hocbf import _validation as val
-from hocbf._params import pack
+from hocbf._params import layout, pack
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import (
     EnclosureError,
@@ -344,13 +344,15 @@ class RobustRows:
         bad = ~np.isfinite(x).all(axis=1)
         if bad.any():
             raise NonFiniteInputError(MESSAGES["x_nan"].format(where=np.nonzero(bad)[0][:10].tolist()))
-        B, pnames = x.shape[0], self._cs.param_names
-        theta = np.array(_numpy(pack(params, pnames, "these robust rows") if isinstance(params, Mapping)
-                                or params is None else params), dtype=float)
+        cs = self._cs
+        B, pnames, k = x.shape[0], cs.param_names, cs.theta.shape[0]
+        theta = np.array(_numpy(pack(params, pnames, "these robust rows", shapes=cs.param_shapes)
+                                if isinstance(params, Mapping) or params is None else params), dtype=float)
         theta = np.atleast_1d(theta) if theta.ndim == 0 else theta
-        if theta.shape[-1:] != (len(pnames),) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
-            raise ShapeError(MESSAGES["params_shape"].format(k=len(pnames), names=list(pnames), shape=theta.shape))
-        theta = np.array(np.broadcast_to(theta, (B, len(pnames))))
+        if theta.shape[-1:] != (k,) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
+            raise ShapeError(MESSAGES["params_shape"].format(k=k, names=layout(pnames, cs.param_shapes),
+                                                             shape=theta.shape))
+        theta = np.array(np.broadcast_to(theta, (B, k)))
         bad = ~np.isfinite(theta).all(axis=1)
         if bad.any():
             raise NonFiniteInputError(MESSAGES["params_nan"].format(where=np.nonzero(bad)[0][:10].tolist()))
@@ -407,7 +409,7 @@ class RobustRows:
             xt = x_hat if isinstance(x_hat, torch.Tensor) else torch.as_tensor(x, dtype=torch.float64)
             xt = xt.reshape(B, self._n).to(torch.float64)
             tt = params if isinstance(params, torch.Tensor) else torch.as_tensor(theta, dtype=torch.float64)
-            tt = tt.to(torch.float64).expand(B, len(self._cs.param_names))
+            tt = tt.to(torch.float64).expand(B, self._cs.theta.shape[0])
             point = self._evaluator("torch")(xt, tt)
             einsum = torch.einsum
         elif backend == "numpy":
@@ -841,9 +843,9 @@ class TightenedRows:
     """The Lipschitz form of :meth:`RobustRows.lipschitz_rows`: rows ``A u + c - W eps - offset >= 0``.
 
     Duck-types the parts of :class:`~hocbf.ConstraintSet` that :meth:`hocbf.nn.BarrierLayer.from_constraints`
-    reads (``n_states``, ``n_controls``, ``n_rows``, ``row_names``, ``param_names``, ``constraints``,
-    ``evaluator``), so the layer runs the robust rows unchanged, gradients through ``eps`` included.
-    ``param_names`` are the rows' parameters followed by ``eps_{state}`` for each state.
+    reads (``n_states``, ``n_controls``, ``n_rows``, ``row_names``, ``param_names``, ``param_shapes``,
+    ``constraints``, ``evaluator``), so the layer runs the robust rows unchanged, gradients through ``eps``
+    included. ``param_names`` are the rows' parameters followed by ``eps_{state}`` for each state.
 
     Parameters
     ----------
@@ -851,8 +853,9 @@ class TightenedRows:
         The robust rows being tightened.
     region_lo, region_hi : array_like, shape (n,)
         The state region over which the weights hold.
-    param_lo, param_hi : array_like, shape (k,)
-        The parameter box over which the weights hold.
+    param_lo, param_hi : mapping or array_like, shape (k,)
+        The parameter box over which the weights hold: by name (arrays of a vector or matrix parameter's shape)
+        or flat, ordered like the rows' ``param_names`` with each vector and matrix row-major.
     offset : array_like, shape (r,)
         Constant margin per row.
     """
@@ -864,14 +867,14 @@ class TightenedRows:
         self._lo = _region(region_lo, system.state_names, "region_lo")
         self._hi = _region(region_hi, system.state_names, "region_hi")
         _order(self._lo, self._hi, system.state_names, "region")
-        pnames = cs.param_names
+        pnames, labels = cs.param_names, cs.param_entry_labels
         if pnames and (param_lo is None or param_hi is None):
             raise NameMismatchError(MESSAGES["region_missing"].format(names=list(pnames)))
-        self._plo = _region(pack(param_lo, pnames, "the tightened rows", single=True, arg="param_lo")
-                            if isinstance(param_lo, Mapping) else (param_lo if pnames else []), pnames, "param_lo")
-        self._phi = _region(pack(param_hi, pnames, "the tightened rows", single=True, arg="param_hi")
-                            if isinstance(param_hi, Mapping) else (param_hi if pnames else []), pnames, "param_hi")
-        _order(self._plo, self._phi, pnames, "param box")
+        self._plo, self._phi = (
+            _region(pack(value, pnames, "the tightened rows", single=True, arg=arg, shapes=cs.param_shapes)
+                    if isinstance(value, Mapping) else (value if pnames else []), labels, arg)
+            for arg, value in (("param_lo", param_lo), ("param_hi", param_hi)))
+        _order(self._plo, self._phi, labels, "param box")
         r, n, q = cs.n_rows, system.n_states, system.n_controls
         (c_lo, c_hi), (a_lo, a_hi) = robust._intervals([self._lo[None], self._plo[None]],
                                                        [self._hi[None], self._phi[None]])
@@ -887,7 +890,7 @@ class TightenedRows:
         self._offset = robust._margin(offset, 1)[0]
         self._eps_names = tuple(f"eps_{s}" for s in system.state_names)
         for name in self._eps_names:
-            if name in pnames:
+            if name in pnames + cs.param_entry_names:
                 raise NameMismatchError(MESSAGES["eps_name"].format(name=name))
         eps = ca.vertcat(*[ca.SX.sym(nm) for nm in self._eps_names])
         self._theta = ca.vertcat(cs.theta, eps)
@@ -938,6 +941,11 @@ class TightenedRows:
     def param_names(self) -> tuple[str, ...]:
         """The rows' parameters, then ``eps_{state}`` per state."""
         return self._param_names
+
+    @property
+    def param_shapes(self) -> tuple[tuple[int, ...], ...]:
+        """The shape of each parameter's value, ordered like :attr:`param_names` (``()`` for a scalar and each eps)."""
+        return self._cs.param_shapes + ((),) * len(self._eps_names)
 
     @property
     def eps_names(self) -> tuple[str, ...]:

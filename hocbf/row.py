@@ -162,7 +162,7 @@ class Row(sym.Parametrised, ABC):
         system = self._system
         x = val.one_vector(x, system.n_states, "x", system.state_names)
         theta = self.params_vector(params)
-        theta = val.one_vector(theta, self.theta.shape[0], "params", sym.entry_labels(self._layout))
+        theta = val.one_vector(theta, self.theta.shape[0], "params", self.param_entry_labels)
         return x, theta
 
     def evaluate(self, x, params=None) -> tuple:

@@ -50,7 +50,7 @@ import numpy as np
 
 from hocbf import _symbols as sym
 from hocbf import _validation as val
-from hocbf._params import pack
+from hocbf._params import layout, pack
 from hocbf.constraints import ConstraintSet
 from hocbf.errors import EnclosureError, NonFiniteInputError, ShapeError
 from hocbf.interval import IntervalFunction
@@ -209,15 +209,17 @@ class SampledDataMargin:
         return arr
 
     def _params(self, params, B: int) -> np.ndarray:
-        names = self._cs.param_names
-        theta = pack(params, names, "this sampled-data margin") if isinstance(params, Mapping) or params is None \
-            else np.asarray(params, dtype=float)
+        cs = self._cs
+        names, k = cs.param_names, cs.theta.shape[0]
+        theta = pack(params, names, "this sampled-data margin", shapes=cs.param_shapes) \
+            if isinstance(params, Mapping) or params is None else np.asarray(params, dtype=float)
         theta = np.atleast_1d(theta)
-        if theta.shape[-1:] != (len(names),) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
-            raise ShapeError(MESSAGES["params_shape"].format(k=len(names), names=list(names), shape=theta.shape))
+        if theta.shape[-1:] != (k,) or theta.ndim > 2 or (theta.ndim == 2 and theta.shape[0] not in (1, B)):
+            raise ShapeError(MESSAGES["params_shape"].format(k=k, names=layout(names, cs.param_shapes),
+                                                             shape=theta.shape))
         if not np.isfinite(theta).all():
             raise NonFiniteInputError(MESSAGES["params_nan"])
-        theta = np.array(np.broadcast_to(theta, (B, len(names))))
+        theta = np.array(np.broadcast_to(theta, (B, k)))
         val.positive(theta, sym.positive_checks(self._cs.positive_params, names))
         return theta
 

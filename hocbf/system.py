@@ -247,7 +247,7 @@ class ControlAffineSystem(sym.Parametrised):
 
     def _theta_value(self, params) -> np.ndarray:
         """``params`` as one flat float64 ``theta`` (k,), its entries named in messages."""
-        return val.one_vector(self.params_vector(params), self.n_params, "params", sym.entry_labels(self._layout))
+        return val.one_vector(self.params_vector(params), self.n_params, "params", self.param_entry_labels)
 
     def evaluate(self, x, u, params=None) -> np.ndarray:
         """``x_dot`` (n,) at one state ``x`` (n,) and control ``u`` (q,); a batch is refused (ShapeError).
@@ -345,7 +345,7 @@ class ControlAffineSystem(sym.Parametrised):
                                     self._state_names),
                                    ("u", lambda: val.one_vector(u, self.n_controls, "u", self._control_names),
                                     self._control_names),
-                                   ("params", lambda: self._theta_value(params), sym.entry_labels(self._layout))):
+                                   ("params", lambda: self._theta_value(params), self.param_entry_labels)):
             arr = check()
             val.finite(arr, what, names)
             args.append(arr)

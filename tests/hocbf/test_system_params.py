@@ -378,3 +378,93 @@ def test_a_name_clash_between_a_system_and_a_row_parameter_is_refused():
     with pytest.raises(NameMismatchError, match=re.escape("states/controls/params: the name 'M_0' is used twice")):
         ControlAffineSystem([px, py, vx, ca.SX.sym("M_0")], u, ca.vertcat(vx, vy, 0, 0), ca.vertcat(ca.SX(2, 2), M),
                             params=[M])
+
+
+# --- the modules that take the rows' parameters by name -------------------------------------------------------
+@pytest.fixture(scope="module")
+def twin_rows(twin):
+    system, row = twin
+    return ConstraintSet([row, HOCBF(system, 3.0 - system.state("py"), penalties=[1.0, 2.0], name="wall")])
+
+
+def near_disk(B):
+    """States moving towards the disk, and their parameters (one value of each)."""
+    v = values()
+    X = np.concatenate([rng.uniform(0.0, 1.0, (B, 2)), rng.uniform(0.0, 1.0, (B, 2))], axis=1)
+    return X, 3.0 * (v["c"] - X[:, :2]), v
+
+
+def test_closed_loop_iosystem_takes_the_system_matrix_from_the_filter_params(rows, twin_rows):
+    pytest.importorskip("control")
+    from hocbf.interop import closed_loop_iosystem
+
+    system = rows.system
+    sf, sf_twin = SafetyFilter(rows, u_min=-U_MAX, u_max=U_MAX), SafetyFilter(twin_rows, u_min=-U_MAX, u_max=U_MAX)
+    X, U, v = near_disk(4)
+    loop = closed_loop_iosystem(system, None, sf, params=v)
+    loop_twin = closed_loop_iosystem(twin_rows.system, None, sf_twin, params=twin_values(v))
+    for x, u_ref in zip(X, U):
+        u_safe = sf.filter(x, u_ref, v)[0]
+        np.testing.assert_allclose(loop.dynamics(0.0, x, u_ref), system.evaluate(x, u_safe, system_values(v)),
+                                   rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(loop.dynamics(0.0, x, u_ref), loop_twin.dynamics(0.0, x, u_ref), rtol=1e-10,
+                                   atol=1e-10)
+
+
+def test_gym_wrapper_takes_the_matrix_from_info(rows):
+    gymnasium = pytest.importorskip("gymnasium")
+    from hocbf.gym import SafetyFilterWrapper
+
+    system = rows.system
+    X, U, v = near_disk(1)
+
+    class Plane(gymnasium.Env):
+        action_space = gymnasium.spaces.Box(-U_MAX, U_MAX, (2,), dtype=np.float64)
+        observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (4,), dtype=np.float64)
+
+        def reset(self, *, seed=None, options=None):
+            self.x = X[0].copy()
+            return self.x, {"state": self.x, "params": {**v, "unused": 1.0}}
+
+        def step(self, action):
+            self.x = system.step(self.x, action, 0.05, system_values(v))
+            return self.x, 0.0, False, False, {"state": self.x, "params": v}
+
+    env = SafetyFilterWrapper(Plane(), rows, infeasible="raise")
+    env.reset()
+    sf = env.safety_filter
+    for _ in range(3):
+        x = env.unwrapped.x.copy()
+        _, _, _, _, info = env.step(U[0])
+        np.testing.assert_array_equal(info["safety"]["u"], sf.filter(x, U[0], v)[0])
+
+
+def test_robust_rows_sampled_margin_and_tightened_rows_equal_the_scalar_twin(rows, twin_rows):
+    from hocbf.robust import MESSAGES as ROBUST
+    from hocbf.robust import RobustRows
+    from hocbf.sampled import SampledDataMargin
+    from hocbf.uncertainty import BoxError
+
+    X, U, v = near_disk(4)
+    eps = BoxError([0.02, 0.02, 0.01, 0.01])
+    robust, robust_twin = (RobustRows(cs, u_min=-U_MAX, u_max=U_MAX) for cs in (rows, twin_rows))
+    res, ref = robust.filter(X, U, eps, v), robust_twin.filter(X, U, eps, twin_values(v))
+    np.testing.assert_allclose(res.u, ref.u, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(res.status, ref.status)
+    flat = rows.params_vector(v)                                   # the flat row-major form gives the same
+    np.testing.assert_array_equal(robust.filter(X, U, eps, flat).u, res.u)
+    zoh, zoh_twin = (SampledDataMargin(cs, period=0.05, u_min=-U_MAX, u_max=U_MAX) for cs in (rows, twin_rows))
+    np.testing.assert_allclose(zoh.margin(X, params=v), zoh_twin.margin(X, params=twin_values(v)), rtol=1e-12,
+                               atol=1e-12)
+    np.testing.assert_array_equal(zoh.margin(X, params=flat), zoh.margin(X, params=v))
+    lo, hi = {**v, "k2": 1.0, "M": v["M"] - 0.05, "w": v["w"] - 0.05}, {**v, "k2": 3.0, "M": v["M"] + 0.05,
+                                                                         "w": v["w"] + 0.05}
+    region = ([0.0, 0.0, -1.0, -1.0], [1.0, 1.0, 1.0, 1.0])
+    tight = robust.lipschitz_rows(*region, param_lo=lo, param_hi=hi)
+    tight_twin = robust_twin.lipschitz_rows(*region, param_lo=twin_values(lo), param_hi=twin_values(hi))
+    np.testing.assert_allclose(tight.weights, tight_twin.weights, rtol=1e-12)
+    assert tight.param_shapes == rows.param_shapes + ((),) * 4
+    labels = ["r", "k2", "M[0,0]", "M[0,1]", "M[1,0]", "M[1,1]", "w[0]", "w[1]", "c[0]", "c[1]"]
+    with pytest.raises(ShapeError, match=re.escape(ROBUST["region_shape"].format(name="param_lo", size=10,
+                                                                                  names=labels, shape=(9,)))):
+        robust.lipschitz_rows(*region, param_lo=np.zeros(9), param_hi=hi)
