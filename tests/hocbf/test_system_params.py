@@ -468,3 +468,23 @@ def test_robust_rows_sampled_margin_and_tightened_rows_equal_the_scalar_twin(row
     with pytest.raises(ShapeError, match=re.escape(ROBUST["region_shape"].format(name="param_lo", size=10,
                                                                                   names=labels, shape=(9,)))):
         robust.lipschitz_rows(*region, param_lo=np.zeros(9), param_hi=hi)
+
+
+def test_tightened_rows_in_the_layer_take_the_matrix_by_name(rows, twin_rows):
+    torch = pytest.importorskip("torch")
+    from hocbf.nn import BarrierLayer
+    from hocbf.robust import RobustRows
+
+    X, U, v = near_disk(3)
+    lo, hi = {**v, "k2": 1.0, "M": v["M"] - 0.05}, {**v, "k2": 3.0, "M": v["M"] + 0.05}
+    region = ([-0.5, -0.5, -0.5, -0.5], [1.5, 1.5, 1.5, 1.5])
+    layers = [BarrierLayer.from_constraints(RobustRows(cs, u_min=-U_MAX, u_max=U_MAX).lipschitz_rows(
+        *region, param_lo=a, param_hi=b), u_min=-U_MAX, u_max=U_MAX)
+        for cs, a, b in ((rows, lo, hi), (twin_rows, twin_values(lo), twin_values(hi)))]
+    eps = {f"eps_{s}": torch.full((3,), 0.01, dtype=torch.float64) for s in ("px", "py", "vx", "vy")}
+    x, u_ref, k2 = torch.as_tensor(X), torch.as_tensor(U), torch.full((3, 1), float(v["k2"]), dtype=torch.float64)
+    params = {k: torch.as_tensor(np.broadcast_to(v[k], (3,) + np.shape(v[k])).copy()) for k in ("r", "M", "w", "c")}
+    twin = {k: torch.as_tensor(np.broadcast_to(val, (3,)).copy()) for k, val in twin_values(v).items() if k != "k2"}
+    out, ref = layers[0](x, u_ref, k2, {**params, **eps}), layers[1](x, u_ref, k2, {**twin, **eps})
+    np.testing.assert_allclose(out.u.numpy(), ref.u.numpy(), rtol=1e-10, atol=1e-10)
+    assert bool(out.active[:, 0].any())
