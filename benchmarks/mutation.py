@@ -1,0 +1,705 @@
+"""Mutation score: do the tests catch small, realistic changes to the code? A benchmark, not a CI gate.
+
+Each mutant is one change to one module of a *copy* of the committed code (never the working tree), tested with
+that module's own test files only (:data:`MODULES`). Python mutants come from the module's syntax tree
+(:func:`python_mutants`): comparison swaps at the boundary (``<``/``<=``, ``>``/``>=``, ``==``/``!=``, ``is``,
+``in``), ``and``/``or``, a dropped ``not``, ``+``/``-``, ``*``/``/``, numeric constants ``c -> 10 c``, ``c -> 0``,
+``1 -> 2``, ``True``/``False``, ``return x -> return None``, a guard ``if cond: raise`` that never fires and
+``min``/``max`` swaps. The compiled QP kernels get hand-written text mutants (:data:`C_MUTANTS`). Each module's
+mutants are a seeded random sample (``random.Random(f"{seed}:{module}")``).
+
+Running: a parent process imports the heavy third-party libraries once and forks one child per mutant; the child
+puts the copy first on ``sys.path``, checks that ``hocbf`` resolves there and runs ``pytest -x -q -p no:cacheprovider``
+on the module's tests (hypothesis derandomised, no example database) under a timeout; a failing run *kills* the
+mutant, a timeout counts as killed and is reported apart. Before the mutants, one traced run of the unmutated
+module records the lines its tests execute: a mutant on a line they never execute survives without a run
+(reported as ``not executed``). :data:`EQUIVALENT` names the mutants that cannot change behaviour, with the
+argument, by file and text (not line), so re-runs recognise them.
+
+Run from the repository root::
+
+    python -m benchmarks.mutation run --tree /tmp/mut/tree --json /tmp/mut/before.json
+    python -m benchmarks.mutation run --tree /tmp/mut/tree --json /tmp/mut/after.json --rerun /tmp/mut/before.json
+    python -m benchmarks.mutation report --before /tmp/mut/before.json --after /tmp/mut/after.json
+
+``run`` makes the copy with ``git archive HEAD`` when ``--tree`` does not exist; ``--rerun`` re-runs only the
+mutants that survived the earlier run (killing is monotone in the tests: a mutant an unchanged test kills stays
+killed). ``report`` writes ``docs/results/benchmarks/MUTATION_RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import math
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from benchmarks import RESULTS_DIR
+
+__all__ = ["MODULES", "C_MUTANTS", "EQUIVALENT", "Mutant", "python_mutants", "c_mutants", "sample", "wilson",
+           "main"]
+
+REPO = Path(__file__).resolve().parents[1]
+SEED = 20261217                    #: default sampling seed
+PER_MODULE = 30                    #: default sample size per module
+OUT = RESULTS_DIR / "MUTATION_RESULTS.md"
+#: third-party libraries the parent imports once so that each forked child starts warm (never the project's own)
+WARM_IMPORTS = ("numpy", "scipy", "scipy.sparse", "scipy.linalg", "scipy.optimize", "casadi", "torch", "clarabel",
+                "cvxpy", "hypothesis", "hypothesis.extra.numpy", "pytest")
+OWN_PACKAGES = ("hocbf", "feasibility", "perception", "examples", "benchmarks", "tests")
+
+_Q = "tests/hocbf/qp/"
+#: module -> (files mutated, test files run); test files missing from the copy are left out of the run
+MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "hocbf/classk": (("hocbf/classk.py",), ("tests/hocbf/test_barrier.py", "tests/hocbf/test_higher_order_clf.py",
+                                            "tests/hocbf/test_first_hour_errors.py",
+                                            "tests/hocbf/test_guards_classk.py")),
+    "hocbf/lie": (("hocbf/lie.py",), ("tests/hocbf/test_lie.py", "tests/hocbf/test_timevarying.py",
+                                      "tests/hocbf/test_guards_lie.py")),
+    "hocbf/barrier": (("hocbf/barrier.py",), ("tests/hocbf/test_barrier.py", "tests/hocbf/test_timevarying.py",
+                                              "tests/hocbf/test_guards_barrier.py")),
+    "hocbf/clf": (("hocbf/clf.py",), ("tests/hocbf/test_clf.py", "tests/hocbf/test_higher_order_clf.py",
+                                      "tests/hocbf/test_guards_clf.py")),
+    "hocbf/constraints": (("hocbf/constraints.py",), ("tests/hocbf/test_backends.py", "tests/hocbf/test_row.py",
+                                                      "tests/hocbf/test_guards_constraints.py")),
+    "hocbf/system": (("hocbf/system.py",), ("tests/hocbf/test_system.py", "tests/hocbf/test_system_step.py",
+                                            "tests/hocbf/test_guards_system.py")),
+    "hocbf/filter": (("hocbf/filter.py",), ("tests/hocbf/test_filter.py", "tests/hocbf/test_filter_fail_closed.py",
+                                            "tests/hocbf/test_filter_batch.py", "tests/hocbf/test_guards_filter.py")),
+    "hocbf/backends/torch": (("hocbf/backends/torch_backend.py",), ("tests/hocbf/test_backends.py",
+                                                                    "tests/hocbf/test_guards_torch_backend.py")),
+    "hocbf/qp/exact": (("hocbf/qp/exact.py",), (_Q + "test_exact.py", _Q + "test_guards_exact.py")),
+    "hocbf/qp/planar": (("hocbf/qp/planar.py",), (_Q + "test_planar_kernel.py", _Q + "test_exact.py",
+                                                  _Q + "test_guards_exact.py")),
+    "hocbf/qp/general": (("hocbf/qp/general.py",), (_Q + "test_general_kernel.py", _Q + "test_exact.py",
+                                                    _Q + "test_guards_general.py")),
+    "hocbf/qp/solve": (("hocbf/qp/solve.py",), (_Q + "test_api.py", _Q + "test_fail_closed.py",
+                                                _Q + "test_guards_solve.py")),
+    "hocbf/qp/kkt": (("hocbf/qp/kkt.py",), (_Q + "test_grad.py", _Q + "test_guards_kkt.py")),
+    "hocbf/qp/kernels.c": (("hocbf/qp/planar_kernel.c", "hocbf/qp/general_kernel.c"),
+                           (_Q + "test_planar_kernel.py", _Q + "test_general_kernel.py", _Q + "test_grad.py",
+                            _Q + "test_guards_exact.py")),
+    "hocbf/interval": (("hocbf/interval.py",), ("tests/feasibility/test_interval.py",
+                                                "tests/feasibility/test_enclosure_contract.py",
+                                                "tests/hocbf/test_guards_interval.py")),
+    "hocbf/robust": (("hocbf/robust.py",), ("tests/hocbf/test_robust_rows.py", "tests/hocbf/test_guards_robust.py")),
+    "hocbf/sampled": (("hocbf/sampled.py",), ("tests/hocbf/test_sampled_data.py",
+                                              "tests/hocbf/test_guards_sampled.py")),
+    "feasibility/constraint": (("feasibility/constraint.py",), ("tests/feasibility/test_constraint.py",
+                                                                "tests/feasibility/test_guards_constraint.py")),
+    "feasibility/chain": (("feasibility/chain.py",), ("tests/feasibility/test_constraint.py",
+                                                      "tests/feasibility/test_guards_chain.py")),
+    "feasibility/certify": (("feasibility/certify.py",), ("tests/feasibility/test_certify.py",
+                                                          "tests/feasibility/test_guards_certify.py")),
+    "feasibility/bnb": (("feasibility/bnb.py",), ("tests/feasibility/test_certify.py",
+                                                  "tests/feasibility/test_certify_focus.py",
+                                                  "tests/feasibility/test_guards_bnb.py")),
+    "feasibility/enclosure": (("feasibility/enclosure.py",), ("tests/feasibility/test_enclosure_contract.py",
+                                                              "tests/feasibility/test_guards_enclosure.py")),
+    "feasibility/lp": (("feasibility/lp.py",), ("tests/feasibility/test_lp.py", "tests/feasibility/test_guards_lp.py")),
+    "perception": (("perception/base.py", "perception/noisy.py", "perception/filtered.py", "perception/conformal.py",
+                    "perception/ground_truth.py"),
+                   ("tests/perception/test_contract.py", "tests/perception/test_filtered.py",
+                    "tests/perception/test_conformal.py", "tests/perception/test_guards_perception.py")),
+    "vehicle/sim/metrics": (("examples/vehicle/sim/metrics.py",), ("tests/vehicle/test_metrics.py",
+                                                                   "tests/vehicle/test_episode_metrics.py",
+                                                                   "tests/vehicle/test_guards_metrics.py")),
+    "vehicle/sim/simulate": (("examples/vehicle/sim/simulate.py",), ("tests/vehicle/test_simulate.py",
+                                                                     "tests/vehicle/test_episode_metrics.py",
+                                                                     "tests/vehicle/test_guards_simulate.py")),
+    "vehicle/model": (("examples/vehicle/model.py",), ("tests/vehicle/test_model.py", "tests/vehicle/test_rows.py",
+                                                       "tests/vehicle/test_guards_model.py")),
+}
+
+#: hand-written mutants of the compiled kernels: (file, text, replacement, what the change breaks)
+C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
+    ("hocbf/qp/planar_kernel.c", "if (!(q <= g->tol)) return;", "if (!(q >= g->tol)) return;",
+     "feasibility check flipped: rows beyond the tolerance accepted"),
+    ("hocbf/qp/planar_kernel.c", "fabs(g->a[k]) * MX + fabs(g->b[k]) * MY + fabs(g->c[k])",
+     "fabs(g->a[k]) * MX + fabs(g->b[k]) * MY", "rounding scale without |c_k|"),
+    ("hocbf/qp/planar_kernel.c", "r[i] >= -tol * (n0 + fabs(c[i]))", "r[i] >= tol * (n0 + fabs(c[i]))",
+     "single-row dual test shifted to the wrong side of 0"),
+    ("hocbf/qp/planar_kernel.c", "if (!nonzero && he[k] < 0.0) zero_bad = 1;", ";",
+     "a zero row with h < 0 no longer proves infeasibility"),
+    ("hocbf/qp/planar_kernel.c", "const int feas = any_p && !zero_bad;", "const int feas = 1;",
+     "every instance reported feasible"),
+    ("hocbf/qp/planar_kernel.c", "dl1 = -s;", "dl1 = s;", "backward: wrong sign of the one-row multiplier"),
+    ("hocbf/qp/planar_kernel.c", "gHe[1] = gHe[2] = 0.5 * (dx0 * u1 + dx1 * u0);",
+     "gHe[1] = gHe[2] = 0.5 * (dx0 * u1 - dx1 * u0);", "backward: wrong sign in the off-diagonal of grad H"),
+    ("hocbf/qp/planar_kernel.c", "ok = (d > 1e-14 * fmax(h00, h11)) && (h00 > 0);", "ok = (h00 > 0);",
+     "a singular H passes the positive-definite check"),
+    ("hocbf/qp/general_kernel.c", "!(dot(Wn + k * q, v, q) - hn[k] <= thresh)",
+     "!(dot(Wn + k * q, v, q) - hn[k] >= thresh)", "final feasibility verification flipped"),
+    ("hocbf/qp/general_kernel.c", "<= tol * (sqrt(dot(g, g, q)) * u_scale + fabs(he[i]));",
+     "<= tol * (sqrt(dot(g, g, q)) * u_scale);", "row check without the |h_i| rounding scale"),
+    ("hocbf/qp/general_kernel.c", "x[j] = v[j] * scale;", "x[j] = v[j];", "the data scale is not undone"),
+    ("hocbf/qp/general_kernel.c", "if (!(lam[A->act[i]] >= -dtol)) return UNVERIFIED;",
+     "if (!(lam[A->act[i]] >= dtol)) return UNVERIFIED;", "multiplier check shifted to the wrong side of 0"),
+    ("hocbf/qp/general_kernel.c", "(wnorm * horizon <= gap && gap > min_gap)",
+     "(wnorm * horizon <= gap || gap > min_gap)", "Farkas test accepts a weak certificate"),
+    ("hocbf/qp/general_kernel.c", "ghe[idx[e * k + i]] += t[i] / sc[i];", "ghe[idx[e * k + i]] -= t[i] / sc[i];",
+     "backward: wrong sign of grad h"),
+    ("hocbf/qp/general_kernel.c", "gHe[i * q + j] = 0.5 * (dx[i] * ue[j] + ue[i] * dx[j]);",
+     "gHe[i * q + j] = dx[i] * ue[j];", "backward: grad H not symmetrised"),
+)
+
+#: mutants that cannot change behaviour: (file, original line stripped, original text, mutated text) -> why
+EQUIVALENT: dict[tuple[str, str, str, str], str] = {}
+
+
+@dataclass(frozen=True)
+class Mutant:
+    """One change to one file: bytes ``[start, end)`` of the UTF-8 source replaced by ``replacement``.
+
+    Attributes
+    ----------
+    file : str
+        Path relative to the repository root.
+    line : int
+        1-based line of the change.
+    kind : str
+        The mutation operator, e.g. ``"compare"``, ``"constant"``, ``"c-text"``.
+    start, end : int
+        Byte offsets of the replaced text in the file.
+    original, replacement : str
+        The replaced text and the text put in its place.
+    context : str
+        The original source line, stripped.
+    """
+
+    file: str
+    line: int
+    kind: str
+    start: int
+    end: int
+    original: str
+    replacement: str
+    context: str
+
+    @property
+    def key(self) -> str:
+        """A stable name: file, line, byte offset, operator and the new text."""
+        return f"{self.file}:{self.line}:{self.start}:{self.kind}:{self.replacement}"
+
+    def apply(self, source: bytes) -> bytes:
+        """The mutated file (``source`` is the unmutated file as bytes)."""
+        return source[: self.start] + self.replacement.encode() + source[self.end:]
+
+    def equivalent(self) -> str | None:
+        """Why this mutant is equivalent (:data:`EQUIVALENT`), or None."""
+        return EQUIVALENT.get((self.file, self.context, self.original, self.replacement))
+
+
+_COMPARE_SWAPS = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
+                  ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}
+_BINOP_SWAPS = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult}
+_MINMAX = {"min": "max", "max": "min", "minimum": "maximum", "maximum": "minimum", "amin": "amax", "amax": "amin",
+           "fmin": "fmax", "fmax": "fmin", "argmin": "argmax", "argmax": "argmin"}
+_SKIP_KEYWORDS = {"stacklevel"}     # where a warning points: not behaviour a test can pin
+#: axes, indices and shapes: a changed one breaks the shapes at once (a crash, not a question of the tests)
+_SHAPE_KEYWORDS = {"dim", "axis", "dims", "keepdim", "keepdims", "start_dim", "end_dim", "ndmin", "shape"}
+_SHAPE_CALLS = {"unsqueeze", "squeeze", "reshape", "view", "stack", "cat", "concatenate", "flatten", "expand",
+                "transpose", "permute", "movedim", "swapaxes", "new_zeros", "new_ones", "new_full", "new_empty",
+                "zeros", "ones", "empty", "full", "size", "split", "chunk", "narrow", "select", "diagonal",
+                "diag_embed", "index_select", "gather", "repeat", "tile", "broadcast_to", "moveaxis", "expand_dims",
+                "take_along_axis"}
+
+
+def _is_text(node: ast.AST) -> bool:
+    return isinstance(node, ast.JoinedStr) or (isinstance(node, ast.Constant) and isinstance(node.value, (str, bytes)))
+
+
+def _skipped_subtrees(tree: ast.Module) -> set[int]:
+    """ids of nodes whose subtrees get no mutants: annotations, ``__all__``, f-strings, ``stacklevel``, axes,
+    indices and shapes (:data:`_SHAPE_KEYWORDS`, :data:`_SHAPE_CALLS`, subscripts), ``if TYPE_CHECKING`` blocks and
+    tables of messages."""
+    skip = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            skip.update(id(a.annotation) for a in (*node.args.args, *node.args.kwonlyargs, *node.args.posonlyargs,
+                                                   node.args.vararg, node.args.kwarg) if a and a.annotation)
+            if node.returns is not None:
+                skip.add(id(node.returns))
+        elif isinstance(node, ast.AnnAssign):
+            skip.add(id(node.annotation))
+        elif isinstance(node, ast.JoinedStr):
+            skip.add(id(node))
+        elif isinstance(node, ast.keyword) and node.arg in _SKIP_KEYWORDS | _SHAPE_KEYWORDS:
+            skip.add(id(node.value))
+        elif isinstance(node, ast.Subscript):
+            parts = node.slice.elts if isinstance(node.slice, ast.Tuple) else [node.slice]
+            for part in parts:
+                bounds = [part.lower, part.upper, part.step] if isinstance(part, ast.Slice) else [part]
+                skip.update(id(b) for b in bounds if b is not None and _is_number(b))
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in _SHAPE_CALLS:
+            skip.update(id(a) for a in node.args if _is_number(a))
+        elif isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            skip.add(id(node))
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if any(isinstance(t, ast.Name) and (t.id in ("__all__", "MESSAGES") or t.id.isupper()) and
+                   isinstance(node.value, (ast.Dict, ast.List, ast.Tuple)) and
+                   all(_is_text(v) or isinstance(v, (ast.Tuple, ast.BinOp)) for v in _values(node.value))
+                   for t in targets):
+                skip.add(id(node))
+    return skip
+
+
+def _is_number(node: ast.AST) -> bool:
+    """A number literal, possibly negated (``-1``)."""
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+        node = node.operand
+    return isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and not isinstance(node.value, bool)
+
+
+def _values(node: ast.AST) -> list[ast.AST]:
+    return list(node.values) if isinstance(node, ast.Dict) else list(node.elts)
+
+
+def _walk(tree: ast.Module):
+    """Every node outside the skipped subtrees."""
+    skip = _skipped_subtrees(tree)
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if id(node) in skip:
+            continue
+        yield node
+        stack.extend(reversed(list(ast.iter_child_nodes(node))))
+
+
+def _offsets(source: bytes) -> list[int]:
+    starts, pos = [0], 0
+    for line in source.splitlines(keepends=True):
+        pos += len(line)
+        starts.append(pos)
+    return starts
+
+
+def _swapped(node: ast.AST, **changes) -> str:
+    """``ast.unparse`` of a shallow copy of ``node`` with ``changes``, in parentheses."""
+    copy = type(node)(**{f: getattr(node, f) for f in node._fields})
+    for field, value in changes.items():
+        setattr(copy, field, value)
+    return f"({ast.unparse(copy)})"
+
+
+def _changes(node: ast.AST, source: bytes, starts: list[int]):
+    """``(kind, start, end, replacement)`` for every mutant of ``node`` (byte offsets)."""
+
+    def span(n):
+        return starts[n.lineno - 1] + n.col_offset, starts[n.end_lineno - 1] + n.end_col_offset
+
+    if isinstance(node, ast.Compare):
+        for i, op in enumerate(node.ops):
+            if type(op) in _COMPARE_SWAPS:
+                ops = list(node.ops)
+                ops[i] = _COMPARE_SWAPS[type(op)]()
+                yield ("compare", *span(node), _swapped(node, ops=ops))
+    elif isinstance(node, ast.BoolOp):
+        yield ("boolop", *span(node), _swapped(node, op=ast.Or() if isinstance(node.op, ast.And) else ast.And()))
+    elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+        a, b = span(node.operand)
+        yield ("not", *span(node), "(" + source[a:b].decode() + ")")
+    elif isinstance(node, ast.BinOp) and type(node.op) in _BINOP_SWAPS:
+        if not (_is_text(node.left) or _is_text(node.right)):
+            yield ("binop", *span(node), _swapped(node, op=_BINOP_SWAPS[type(node.op)]()))
+    elif isinstance(node, ast.Constant) and isinstance(node.value, bool):
+        yield ("bool", *span(node), str(not node.value))
+    elif isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) and node.value != 0:
+        c = node.value
+        yield ("constant", *span(node), repr(type(c)(c * 10)))
+        yield ("constant", *span(node), repr(type(c)(0)))
+        if c == 1:
+            yield ("constant", *span(node), repr(type(c)(2)))
+    elif isinstance(node, ast.Return) and node.value is not None and not (
+            isinstance(node.value, ast.Constant) and node.value.value is None):
+        yield ("return", *span(node), "return None")
+    elif isinstance(node, ast.If) and node.body and isinstance(node.body[0], ast.Raise):
+        yield ("guard", *span(node.test), "False")
+    elif isinstance(node, ast.Call):
+        f = node.func
+        if isinstance(f, ast.Name) and f.id in ("min", "max"):
+            yield ("minmax", *span(f), _MINMAX[f.id])
+        elif isinstance(f, ast.Attribute) and f.attr in _MINMAX:
+            a, b = span(f)
+            yield ("minmax", b - len(f.attr), b, _MINMAX[f.attr])
+
+
+def python_mutants(path: str, root: Path) -> list[Mutant]:
+    """Every mutant of the Python file ``root / path`` that still compiles, in source order, without duplicates.
+
+    Parameters
+    ----------
+    path : str
+        File relative to ``root``.
+    root : Path
+        The tree to read it from.
+
+    Returns
+    -------
+    list of Mutant
+    """
+    source = (root / path).read_bytes()
+    tree = ast.parse(source)
+    starts = _offsets(source)
+    lines = source.decode().splitlines()
+    out, seen = [], set()
+    for node in _walk(tree):
+        for kind, a, b, new in _changes(node, source, starts):
+            mutated = source[:a] + new.encode() + source[b:]
+            if mutated in seen or mutated == source:
+                continue
+            try:
+                compile(mutated, path, "exec", dont_inherit=True)
+            except SyntaxError:
+                continue
+            seen.add(mutated)
+            line = source[:a].count(b"\n") + 1
+            out.append(Mutant(path, line, kind, a, b, source[a:b].decode(), new, lines[line - 1].strip()))
+    return sorted(out, key=lambda m: (m.start, m.kind, m.replacement))
+
+
+def c_mutants(root: Path) -> list[Mutant]:
+    """The mutants of :data:`C_MUTANTS` located in ``root``; a text that is not found exactly once raises."""
+    out = []
+    for path, text, new, _ in C_MUTANTS:
+        source = (root / path).read_bytes()
+        if source.count(text.encode()) != 1:
+            raise ValueError(f"C mutant text {text!r} occurs {source.count(text.encode())} times in {path}, not once:"
+                             " update C_MUTANTS to the kernel's current source")
+        a = source.index(text.encode())
+        line = source[:a].count(b"\n") + 1
+        out.append(Mutant(path, line, "c-text", a, a + len(text), text, new,
+                          source.decode().splitlines()[line - 1].strip()))
+    return out
+
+
+def sample(mutants: list[Mutant], n: int, seed: int, module: str) -> list[Mutant]:
+    """At most ``n`` of ``mutants``, drawn with ``random.Random(f"{seed}:{module}")``, in source order."""
+    chosen = random.Random(f"{seed}:{module}").sample(mutants, min(n, len(mutants)))
+    return sorted(chosen, key=lambda m: (m.file, m.start, m.kind, m.replacement))
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of ``k`` successes in ``n`` trials (95 % for ``z = 1.96``); ``(0, 1)`` if n = 0."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+# ---------------------------------------------------------------------------------------------------- the runner
+
+def _child(tree: Path, tests: list[str], log: Path, trace: tuple[set[str], Path] | None) -> None:
+    """In the forked child: run pytest on ``tests`` in ``tree`` and exit with its status (never returns)."""
+    code = 70
+    try:
+        os.setpgid(0, 0)
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.dup2(fd, 1), os.dup2(fd, 2)
+        os.chdir(tree)
+        for name in [m for m in sys.modules if m.split(".")[0] in OWN_PACKAGES]:
+            del sys.modules[name]
+        sys.path[:] = [str(tree)] + [p for p in sys.path if p not in ("", str(REPO))]
+        import importlib.util
+
+        origin = importlib.util.find_spec("hocbf").origin
+        if not origin.startswith(str(tree) + os.sep):
+            raise RuntimeError(f"hocbf resolves to {origin}, not to the copy {tree}")
+        import hypothesis
+        import pytest
+
+        hypothesis.settings.register_profile("mutation", derandomize=True, database=None)
+        hypothesis.settings.load_profile("mutation")
+        hits: set[tuple[str, int]] = set()
+        if trace is not None:
+            _start_trace(trace[0], hits)
+        code = int(pytest.main(["-x", "-q", "-p", "no:cacheprovider", *tests]))
+        if trace is not None:
+            sys.settrace(None)
+            trace[1].write_text(json.dumps(sorted(hits)))
+        sys.stdout.flush(), sys.stderr.flush()
+    except BaseException as exc:  # noqa: BLE001 -- the child reports every failure through its exit status
+        print(f"mutation child failed: {exc!r}", file=sys.stderr, flush=True)
+    os._exit(code)
+
+
+def _start_trace(files: set[str], hits: set[tuple[str, int]]) -> None:
+    import threading
+
+    def local(frame, event, arg):
+        if event == "line":
+            hits.add((frame.f_code.co_filename, frame.f_lineno))
+        return local
+
+    def call(frame, event, arg):
+        if frame.f_code.co_filename in files:
+            hits.add((frame.f_code.co_filename, frame.f_lineno))
+            return local
+        return None
+
+    threading.settrace(call)
+    sys.settrace(call)
+
+
+def _run(tree: Path, tests: list[str], log: Path, timeout: float,
+         trace: tuple[set[str], Path] | None = None) -> tuple[str, float]:
+    """Fork a child that runs ``tests``; ``("passed" | "failed" | "timeout", seconds)``."""
+    t0 = time.monotonic()
+    pid = os.fork()
+    if pid == 0:
+        _child(tree, tests, log, trace)
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            code = os.waitstatus_to_exitcode(status)
+            return ("passed" if code == 0 else "failed"), time.monotonic() - t0
+        if time.monotonic() - t0 > timeout:
+            for target in (-pid, pid):
+                try:
+                    os.kill(target, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            os.waitpid(pid, 0)
+            return "timeout", time.monotonic() - t0
+        time.sleep(0.05)
+
+
+def _killer(log: Path) -> str:
+    """The first failing or erroring test named in a pytest log, else the last line of the log."""
+    text = log.read_text(errors="replace") if log.exists() else ""
+    found = re.search(r"^(?:FAILED|ERROR) (\S+)", text, re.M)
+    if found:
+        return found.group(1)
+    tail = [t for t in text.strip().splitlines() if t.strip()]
+    return tail[-1][:160] if tail else ""
+
+
+def _make_tree(tree: Path) -> str:
+    """Copy the committed code (``git archive HEAD``) to ``tree`` unless it exists; returns the commit it holds."""
+    stamp = tree / ".mutation-commit"
+    if tree.exists():
+        return stamp.read_text().strip() if stamp.exists() else "unknown"
+    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True,
+                            check=True).stdout.strip()
+    tree.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+    stamp.write_text(commit + "\n")
+    return commit
+
+
+def _warm() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import importlib
+
+    for name in WARM_IMPORTS:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def _module_mutants(name: str, tree: Path) -> list[Mutant]:
+    files, _ = MODULES[name]
+    if all(f.endswith(".c") for f in files):
+        return c_mutants(tree)
+    return [m for f in files for m in python_mutants(f, tree)]
+
+
+def run(args) -> int:
+    """The ``run`` command: sample, run and record every module's mutants in ``args.json`` (written as it goes)."""
+    tree = args.tree.resolve()
+    commit = _make_tree(tree)
+    cache = Path(args.cache).resolve()
+    cache.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.environ["HOCBF_CACHE_DIR"] = str(cache)
+    logs = args.json.with_suffix(".logs")
+    logs.mkdir(parents=True, exist_ok=True)
+    previous = json.loads(args.rerun.read_text()) if args.rerun else None
+    data = json.loads(args.json.read_text()) if args.json.exists() and args.resume else {}
+    load_before = os.getloadavg()
+    data.update({"seed": args.seed, "per_module": args.per_module, "commit": commit, "tree": str(tree),
+                 "rerun_of": str(args.rerun) if args.rerun else None, "load_average_start": load_before,
+                 "started": data.get("started") or time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
+    data.setdefault("modules", {})
+    _warm()
+    names = args.modules or list(MODULES)
+    for name in names:
+        files, tests = MODULES[name]
+        tests = [t for t in tests if (tree / t).exists()]
+        record = data["modules"].setdefault(name, {"files": list(files), "tests": tests, "mutants": {}})
+        record["tests"] = tests
+        mutants = sample(_module_mutants(name, tree), args.per_module, args.seed, name)
+        record["population"] = len(_module_mutants(name, tree))
+        old = (previous or {}).get("modules", {}).get(name, {}).get("mutants", {})
+        todo = [m for m in mutants if m.key not in record["mutants"]]
+        if previous is not None:
+            for m in todo:
+                if m.key in old and old[m.key]["outcome"] in ("killed", "timeout"):
+                    record["mutants"][m.key] = {**old[m.key], "carried": True}
+            todo = [m for m in todo if m.key not in record["mutants"]]
+        if not todo:
+            continue
+        sources = {f: (tree / f).read_bytes() for f in files}
+        trace_out = logs / f"{name.replace('/', '_')}.lines.json"
+        status, seconds = _run(tree, tests, logs / f"{name.replace('/', '_')}.baseline.log", args.max_baseline,
+                               trace=({str(tree / f) for f in files if f.endswith(".py")}, trace_out))
+        record["baseline"] = {"status": status, "seconds": round(seconds, 1)}
+        print(f"{name}: baseline {status} in {seconds:.1f} s, {len(todo)} mutants to run", flush=True)
+        if status != "passed":
+            continue
+        hit = {(f, n) for f, n in map(tuple, json.loads(trace_out.read_text()))} if trace_out.exists() else set()
+        timeout = args.timeout_factor * seconds + 15.0
+        for i, m in enumerate(todo):
+            entry = {**asdict(m), "equivalent": m.equivalent()}
+            ran = m.file.endswith(".c") or any((str(tree / m.file), n) in hit
+                                               for n in range(m.line, m.line + m.original.count("\n") + 1))
+            if not ran:
+                entry.update(outcome="not executed", seconds=0.0, killer="")
+            else:
+                log = logs / f"{name.replace('/', '_')}.{i}.log"
+                (tree / m.file).write_bytes(m.apply(sources[m.file]))
+                try:
+                    outcome, seconds = _run(tree, tests, log, timeout)
+                finally:
+                    (tree / m.file).write_bytes(sources[m.file])
+                entry.update(outcome={"failed": "killed", "passed": "survived", "timeout": "timeout"}[outcome],
+                             seconds=round(seconds, 1), killer=_killer(log) if outcome == "failed" else "")
+            record["mutants"][m.key] = entry
+            print(f"  {entry['outcome']:>12} {m.file}:{m.line} {m.original[:50]!r} -> {m.replacement[:50]!r}",
+                  flush=True)
+            args.json.write_text(json.dumps(data, indent=1))
+        args.json.write_text(json.dumps(data, indent=1))
+    data["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    data["load_average_end"] = os.getloadavg()
+    args.json.write_text(json.dumps(data, indent=1))
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------- the report
+
+def _score(mutants: dict) -> dict:
+    live = [m for m in mutants.values() if not m.get("equivalent")]
+    killed = sum(m["outcome"] in ("killed", "timeout") for m in live)
+    lo, hi = wilson(killed, len(live))
+    return {"n": len(mutants), "equivalent": len(mutants) - len(live), "killed": killed,
+            "timeout": sum(m["outcome"] == "timeout" for m in live), "survived": len(live) - killed,
+            "not_executed": sum(m["outcome"] == "not executed" for m in live),
+            "score": killed / len(live) if live else float("nan"), "lo": lo, "hi": hi}
+
+
+def _cell(text: str) -> str:
+    text = " ".join(text.split())
+    return "`" + (text if len(text) <= 70 else text[:67] + "...").replace("`", "'").replace("|", "\\|") + "`"
+
+
+def report(args) -> int:
+    """The ``report`` command: the results file from a ``run`` (and its ``--rerun`` after new tests)."""
+    from hocbf._provenance import command_line, markdown_lines, run_info
+
+    before = json.loads(args.before.read_text())
+    after = json.loads(args.after.read_text()) if args.after else None
+    final = after or before
+    for data in filter(None, (before, after)):   # equivalence is judged now, with the table as it stands
+        for record in data["modules"].values():
+            for m in record["mutants"].values():
+                m["equivalent"] = EQUIVALENT.get((m["file"], m["context"], m["original"], m["replacement"]))
+    info = run_info(command_line("python -m benchmarks.mutation", sys.argv[1:]),
+                    packages=("numpy", "torch", "casadi", "pytest", "hypothesis"))
+    lines = ["# Mutation score", "",
+             "Produced by `benchmarks/mutation.py` (its docstring says how mutants are made and run). A mutant is "
+             "*killed* when the module's own tests fail on it (a timeout counts as killed and is counted apart); the "
+             "score is killed / (sampled - equivalent), with a 95 % Wilson interval. A mutant on a line the tests "
+             "never execute in-process is a survivor without a run (`not executed`).", "",
+             *markdown_lines(info),
+             f"- mutated code: git {before['commit']} (a `git archive` copy in `{before['tree']}`); seed "
+             f"{before['seed']}, up to {before['per_module']} mutants per module",
+             f"- before: `run` started {before['started']}, finished {before.get('finished')}, load average "
+             f"{before.get('load_average_start')} at the start"]
+    if after:
+        lines.append(f"- after: the same sample re-run with the new `test_guards_*` tests copied into that tree "
+                     f"(survivors only), started {after['started']}, finished {after.get('finished')}, load average "
+                     f"{after.get('load_average_start')}")
+    lines += ["", "## Score per module", "",
+              "| module | population | sampled | equivalent | before: killed (timeouts) | before: score [95 % CI] |"
+              + (" after: killed (timeouts) | after: score [95 % CI] |" if after else ""),
+              "|---|---|---|---|---|---|" + ("---|---|" if after else "")]
+    for name, record in before["modules"].items():
+        b = _score(record["mutants"])
+        row = (f"| {name} | {record.get('population', '')} | {b['n']} | {b['equivalent']} | {b['killed']} "
+               f"({b['timeout']}) | {b['score']:.0%} [{b['lo']:.0%}, {b['hi']:.0%}] |")
+        if after and name in after["modules"]:
+            a = _score(after["modules"][name]["mutants"])
+            row += f" {a['killed']} ({a['timeout']}) | {a['score']:.0%} [{a['lo']:.0%}, {a['hi']:.0%}] |"
+        lines.append(row)
+    total = {k: sum(_score(r["mutants"])[k] for r in final["modules"].values()) for k in ("n", "equivalent", "killed")}
+    lines += ["", f"Overall ({'after' if after else 'before'}): {total['killed']} of "
+              f"{total['n'] - total['equivalent']} non-equivalent mutants killed.", "",
+              f"## Surviving mutants ({'after' if after else 'before'} the new tests)", "",
+              "| module | file:line | outcome | original | mutated |", "|---|---|---|---|---|"]
+    for name, record in final["modules"].items():
+        for m in sorted(record["mutants"].values(), key=lambda m: (m["file"], m["line"])):
+            if m["outcome"] in ("survived", "not executed") and not m["equivalent"]:
+                lines.append(f"| {name} | {m['file']}:{m['line']} | {m['outcome']} | {_cell(m['original'])} | "
+                             f"{_cell(m['replacement'])} |")
+    lines += ["", "## Equivalent mutants", "", "| file:line | original | mutated | why it is equivalent |",
+              "|---|---|---|---|"]
+    for record in final["modules"].values():
+        for m in sorted(record["mutants"].values(), key=lambda m: (m["file"], m["line"])):
+            if m["equivalent"]:
+                lines.append(f"| {m['file']}:{m['line']} | {_cell(m['original'])} | {_cell(m['replacement'])} | "
+                             f"{m['equivalent']} |")
+    if after:
+        lines += ["", "## Killed by the new tests", "", "| file:line | original | mutated | killed by |",
+                  "|---|---|---|---|"]
+        for record in after["modules"].values():
+            for m in sorted(record["mutants"].values(), key=lambda m: (m["file"], m["line"])):
+                if not m.get("carried") and m["outcome"] in ("killed", "timeout"):
+                    lines.append(f"| {m['file']}:{m['line']} | {_cell(m['original'])} | {_cell(m['replacement'])} | "
+                                 f"`{m['killer'] or m['outcome']}` |")
+    args.out.write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Command line: ``run`` (mutants into a JSON file) and ``report`` (the results file)."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="sample and run the mutants")
+    r.add_argument("--tree", type=Path, default=Path("/tmp/mut/tree"), help="the copy to mutate (made if absent)")
+    r.add_argument("--json", type=Path, default=Path("/tmp/mut/before.json"), help="results, written as it goes")
+    r.add_argument("--cache", default="/tmp/mut/cache", help="HOCBF_CACHE_DIR of the children")
+    r.add_argument("--seed", type=int, default=SEED)
+    r.add_argument("--per-module", type=int, default=PER_MODULE)
+    r.add_argument("--modules", nargs="*", choices=list(MODULES), help="default: all of MODULES")
+    r.add_argument("--timeout-factor", type=float, default=2.0, help="timeout = factor x traced baseline + 15 s")
+    r.add_argument("--max-baseline", type=float, default=900.0, help="timeout of the traced baseline run, s")
+    r.add_argument("--rerun", type=Path, help="an earlier run's JSON: re-run only its survivors")
+    r.add_argument("--resume", action="store_true", help="keep the mutants already in --json")
+    p = sub.add_parser("report", help="write the results file")
+    p.add_argument("--before", type=Path, default=Path("/tmp/mut/before.json"))
+    p.add_argument("--after", type=Path)
+    p.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args(argv)
+    return run(args) if args.command == "run" else report(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
