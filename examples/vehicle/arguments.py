@@ -15,7 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 __all__ = ["MESSAGES", "HELP", "integer", "real", "existing_file", "existing_dir", "output_dir", "output_file",
-           "obstacle_range"]
+           "obstacle_range", "add_executor_arguments"]
 
 MESSAGES = {
     "integer": "must be an integer >= {low}, got {text!r}",
@@ -37,6 +37,7 @@ HELP = {    #: option -> help text, used where a command adds the option without
     "--road": "road of each episode: random curvature, straight, S-bend, or a mix of the three",
     "--nmpc-solver": "NLP solver of the NMPC expert",
     "--executor": "run the episodes in local worker processes or on a Ray cluster",
+    "--ray-address": "Ray cluster address, e.g. auto or host:6379 (default: start a local instance)",
     "--image-size": "camera image height and width (pixels)",
     "--title": "title of the markdown file",
     "--epochs": "training epochs",
@@ -138,3 +139,11 @@ def obstacle_range(low: int) -> Callable[[str], int | tuple[int, int]]:
 
     parse.__name__ = "N or LOW-HIGH"
     return parse
+
+
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """``--executor {local,ray}`` and ``--ray-address`` (:func:`examples.vehicle.sim.executors.run_tasks`)."""
+    from examples.vehicle.sim.executors import EXECUTORS
+
+    p.add_argument("--executor", choices=EXECUTORS, default="local", help=HELP["--executor"])
+    p.add_argument("--ray-address", default=None, help=HELP["--ray-address"])

@@ -51,6 +51,16 @@ def test_parser_has_subcommands_and_rejects_bad_input(tmp_path):
         cli.main(["report", str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.md")])
 
 
+@pytest.mark.parametrize("command", [["generate"], ["evaluate", "--checkpoints", "."]])
+def test_generate_and_evaluate_take_the_same_executor_options(tmp_path, command):
+    parser = cli.build_parser()
+    args = parser.parse_args([*command, "--out", str(tmp_path), "--executor", "ray", "--ray-address", "auto"])
+    assert (args.executor, args.ray_address) == ("ray", "auto")
+    assert parser.parse_args([*command, "--out", str(tmp_path)]).executor == "local"
+    with pytest.raises(SystemExit):
+        parser.parse_args([*command, "--out", str(tmp_path), "--executor", "dask"])
+
+
 def test_the_command_table_is_the_parser():
     """One explicit table: every command, in the order of ``--help``, each with its own subparser."""
     names = ["simulate", "report", "generate", "train-estimator", "train", "evaluate", "demo", "bias", "reproduce"]

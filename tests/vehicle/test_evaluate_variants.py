@@ -44,3 +44,16 @@ def test_one_pool_gives_the_same_episodes_as_one_process_and_as_one_variant(one_
         for field in ("crashed", "off_lane", "end_step"):
             np.testing.assert_array_equal(getattr(one, field), getattr(two, field), err_msg=f"{name}.{field}")
         np.testing.assert_allclose(one.min_clearance, two.min_clearance, atol=1e-3, err_msg=name)
+
+
+def test_ray_executor_gives_the_same_episodes_as_local_processes(one_process):
+    # one worker either way: the same chunks, so the same lockstep batches and bit-identical episodes
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'ray[default]')")
+    on_ray = evaluate_variants(CHECKPOINTS, episodes=5, steps=30, workers=1, batch=2, progress=False,
+                               keep={"no_dcbf": 3}, executor="ray")
+    for name in CHECKPOINTS:
+        local, ray = one_process[name][0], on_ray[name][0]
+        for field in ("crashed", "off_lane", "end_step", "min_clearance"):
+            np.testing.assert_array_equal(getattr(local, field), getattr(ray, field), err_msg=f"{name}.{field}")
+        assert ray.meta["executor"] == "ray"
+    np.testing.assert_array_equal(on_ray["no_dcbf"][2].end_step, one_process["no_dcbf"][2].end_step)

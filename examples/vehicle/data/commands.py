@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from examples.vehicle.arguments import integer, obstacle_range, output_dir, real
+from examples.vehicle.arguments import add_executor_arguments, integer, obstacle_range, output_dir, real
 from examples.vehicle.data.config import SIZES, DatasetConfig
 
 __all__ = ["add_generate_arguments", "run_generate"]
@@ -21,8 +21,7 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=integer(1), default=None, help="steps per episode, 0.1 s each (overrides --size)")
     p.add_argument("--seed", type=integer(0), default=0, help="base seed (default 0)")
     p.add_argument("--workers", type=integer(1), default=1, help="parallel shard generators (default 1)")
-    p.add_argument("--executor", choices=("local", "ray"), default="local")
-    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: start a local instance)")
+    add_executor_arguments(p)
     p.add_argument("--shard-episodes", type=integer(1), default=16, help="episodes per shard (default 16)")
     p.add_argument("--obstacle-fraction", type=real(0.0, 1.0, open_high=False), default=0.75,
                    help="fraction of episodes with obstacles; the rest are lane following only (default 0.75)")

@@ -34,7 +34,7 @@ import numpy as np
 from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.data.card import build_card, previous_card, shard_complete, shard_summary
 from examples.vehicle.data.config import DatasetConfig
-from examples.vehicle.data.executors import run_inline, run_local, run_ray
+from examples.vehicle.data.executors import run_shards
 from examples.vehicle.data.schema import CARD_NAME, shard_path
 from examples.vehicle.data.store import directory_lock, write_json, write_shard
 from hocbf._provenance import run_info, utc_timestamp
@@ -123,12 +123,7 @@ def generate(out: str | os.PathLike, config: DatasetConfig | None = None, *, wor
                "shards_generated": 0, "images_generated": 0, "wall_s": 0.0, "images_per_s": None}
         runs.append(run)
         write_json(out / CARD_NAME, build_card(config, entries, runs, created))
-        if executor == "ray":
-            results = run_ray(config, pending, int(workers), ray_address)
-        elif workers == 1:
-            results = run_inline(config, pending)
-        else:
-            results = run_local(config, pending, int(workers))
+        results = run_shards(config, pending, int(workers), executor, ray_address)
         bar = None
         if progress and pending:
             from tqdm.auto import tqdm

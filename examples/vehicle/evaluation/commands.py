@@ -14,7 +14,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
+from examples.vehicle.arguments import (
+    add_executor_arguments,
+    existing_dir,
+    existing_file,
+    integer,
+    output_dir,
+    output_file,
+    real,
+)
 from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.evaluation.evaluate import LANE_MARGIN, TABLE_VARIANTS, VARIANT_CHOICES, variant_spec
 
@@ -39,6 +47,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=integer(1), default=200)
     p.add_argument("--seed", type=integer(0), default=1000, help="evaluation scenario seed (training used others)")
     p.add_argument("--workers", type=integer(1), default=2)
+    add_executor_arguments(p)
     p.add_argument("--out", type=output_dir, required=True)
     _lane_margin_argument(p)
 
@@ -56,7 +65,7 @@ def run_evaluate(args) -> int:
     from examples.vehicle.evaluation.report import evaluate_all
 
     evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
-                 getattr(args, "_command", None), args.lane_margin)
+                 getattr(args, "_command", None), args.lane_margin, args.executor, args.ray_address)
     return 0
 
 

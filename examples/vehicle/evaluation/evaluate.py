@@ -4,21 +4,20 @@ the stricter metrics of :mod:`examples.vehicle.sim.metrics` (contact, success, b
 A variant is an (estimator, policy) pair (:data:`VARIANT_SPECS`, :func:`make_estimator`), deployed with one of
 the row sets of :data:`DEPLOYMENTS`.
 
-Episodes run in lockstep batches (camera, network and QP batched) and in parallel over local processes
-(:func:`~examples.vehicle.sim.pool.process_pool`: they end when the evaluating process dies); every episode depends
-only on ``(seed, episode index)``, so results do not depend on the number of workers.
+Episodes run in lockstep batches (camera, network and QP batched) and in parallel, in chunks, over local processes
+or Ray tasks (:func:`~examples.vehicle.sim.executors.run_tasks`); every episode depends only on
+``(seed, episode index)``, so results do not depend on the number of workers or on where they run.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from examples.vehicle.data.labels import MASK_WINDOW
+from examples.vehicle.sim.executors import run_tasks
 from examples.vehicle.sim.metrics import Results
-from examples.vehicle.sim.pool import process_pool
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED",
@@ -155,7 +154,7 @@ def merge_results(parts: list[Results]) -> Results:
                    deviation_steps=sum(p.deviation_steps for p in parts), total_steps=sum(p.total_steps for p in parts))
 
 
-def _run_chunk(task):
+def _run_chunk(*task):
     """Simulate one chunk of episodes; ``(Results, EpisodeDiagnostics, Trajectories or None)``.
 
     The trajectories come back only for a chunk marked ``keep`` (it is simulated as one batch then).
@@ -179,8 +178,9 @@ def _run_chunk(task):
 
 def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: int = 1000, workers: int = 2,
                       batch: int = 50, progress: bool = True, lane_margin: float = 0.0, keep: dict | None = None,
+                      executor: str = "local", ray_address: str | None = None,
                       ) -> dict[str, tuple[Results, EpisodeDiagnostics, object]]:
-    """Run ``episodes`` closed-loop episodes of each variant, every variant's chunks in one process pool.
+    """Run ``episodes`` closed-loop episodes of each variant, every variant's chunks in one pool of workers.
 
     Parameters
     ----------
@@ -191,8 +191,8 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     seed : int
         Scenario seed (the evaluation set; training data used other seeds).
     workers : int
-        Local processes (one pool for all variants, so it starts once); each simulates lockstep batches of
-        ``batch`` episodes.
+        Local processes, or the CPUs of a fresh local Ray instance (one pool for all variants, so it starts once);
+        each simulates lockstep batches of ``batch`` episodes.
     progress : bool
         One progress bar over the episodes of all variants.
     lane_margin : float
@@ -201,6 +201,10 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     keep : dict of str -> int, optional
         Variant -> number of its first episodes whose trajectories are returned (for figures: they are the
         evaluated episodes themselves, counted like the table).
+    executor : {"local", "ray"}
+        Where the chunks run (:func:`~examples.vehicle.sim.executors.run_tasks`): the results are the same.
+    ray_address : str, optional
+        The Ray cluster to join (``executor="ray"``); None starts a fresh local instance.
 
     Returns
     -------
@@ -220,22 +224,15 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
                   for s in range(first, episodes, chunk)]
     outs = {}
     with tqdm(total=episodes * len(checkpoints), desc="evaluate", unit="episode", disable=not progress) as bar:
-        if workers <= 1:
-            for task in tasks:
-                outs[task[:3]] = _run_chunk(task)
-                bar.update(task[3])
-        else:
-            with process_pool(workers) as pool:
-                futures = {pool.submit(_run_chunk, task): task for task in tasks}
-                for future in cf.as_completed(futures):
-                    task = futures[future]
-                    outs[task[:3]] = future.result()
-                    bar.update(task[3])
+        for i, out in run_tasks(_run_chunk, tasks, workers=workers, executor=executor, address=ray_address):
+            outs[tasks[i][:3]] = out
+            bar.update(tasks[i][3])
     evaluated = {}
     for name in checkpoints:
         parts = [outs[t[:3]] for t in tasks if t[0] == name]
         _, variant, lane, estimator, deployment = variant_spec(name)
-        meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers, "seed": seed,
+        meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers,
+                "executor": executor, "seed": seed,
                 "lane_margin": lane_margin if estimator in ("head", "filtered") else 0.0,
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)

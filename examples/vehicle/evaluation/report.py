@@ -70,10 +70,12 @@ SHOWN_EPISODES = 10
 
 
 def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
-                 command: str | None = None, lane_margin: float = 0.0) -> dict:
+                 command: str | None = None, lane_margin: float = 0.0, executor: str = "local",
+                 ray_address: str | None = None) -> dict:
     """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``.
 
-    ``command`` is the command line recorded in the results (default this process's).
+    ``command`` is the command line recorded in the results (default this process's); ``executor`` and
+    ``ray_address`` say where the episodes run (:func:`~examples.vehicle.evaluation.evaluate.evaluate_variants`).
     """
     checkpoints = Path(checkpoints)
     for name in variants:                           # every checkpoint is usable before any work starts
@@ -88,7 +90,8 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
     evaluated = evaluate_variants({n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}, episodes,
                                   steps, seed, workers, lane_margin=lane_margin,
-                                  keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)))
+                                  keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)), executor=executor,
+                                  ray_address=ray_address)
     results = {n: e[0] for n, e in evaluated.items()}
     diags = {n: e[1] for n, e in evaluated.items()}
     summaries = {n: r.summary() for n, r in results.items()}
