@@ -488,3 +488,12 @@ def test_tightened_rows_in_the_layer_take_the_matrix_by_name(rows, twin_rows):
     out, ref = layers[0](x, u_ref, k2, {**params, **eps}), layers[1](x, u_ref, k2, {**twin, **eps})
     np.testing.assert_allclose(out.u.numpy(), ref.u.numpy(), rtol=1e-10, atol=1e-10)
     assert bool(out.active[:, 0].any())
+
+
+def test_export_c_refuses_the_system_matrix_by_name(rows):
+    from hocbf.export import export_c
+    from hocbf.export.library import MESSAGES as EXPORT
+
+    sf = SafetyFilter(rows, u_min=-U_MAX, u_max=U_MAX, compile=False)
+    with pytest.raises(ValueError, match=re.escape(EXPORT["vector_params"].format(names=["M", "w", "c"]))):
+        export_c(sf, prefix="plane")
