@@ -13,7 +13,7 @@ linear term the cost can say it all, ``1/2 u^T H u + F^T u`` (the ACC's ``(u - F
 ``H = 2 / m^2``, ``F = -2 F_r(v) / m^2``), and ``filter(x, params=...)`` needs no ``u_ref`` (it is 0).
 
 ``filter_batch(X, U_ref, params)`` gives the same answer for ``N`` states at once (one compiled call for the
-batch with the exact solver), with a :class:`~hocbf.qp.status.Status` per state.
+batch with the exact solver, and one for its relaxed states), with a :class:`~hocbf.qp.status.Status` per state.
 
 An infeasible QP is relaxed (``infeasible="flag"`` or ``"relax"``): by default every hard row gets a slack with the
 penalty ``relax_weight/2 s^2`` and the bounds stay hard. The relaxation options choose which rows give way
@@ -363,8 +363,9 @@ class SafetyFilter:
         weighted problem (the slack barely moves the row in the ``H`` metric), and the least-violation point is
         the same to about ``1 / MAX_RELAX_RATIO`` relative.
     conic : {"daqp", "qpoases", "osqp"}
-        CasADi conic solver of ``solver="casadi"`` and the first one tried for the relaxation of
-        ``solver="exact"`` (then the others).
+        CasADi conic solver of ``solver="casadi"`` and the first one tried (then the others) for the relaxation of
+        ``solver="exact"`` where the compiled dual active-set kernel of :mod:`hocbf.qp._general_c` does not verify
+        its answer or is unavailable (no torch, no compiler).
     compile : {"auto", True, False}
         ``solver="exact"``: compile the Function to C. ``"auto"``: compile, and when that fails (no compiler,
         a failing compiler, an unusable cache) warn once (:class:`~hocbf.errors.CompileWarning`) and let the
@@ -472,6 +473,7 @@ class SafetyFilter:
         self._compiled = None
         self._compile = compile
         self._batch = None                   # the packed Function over a batch, built on the first filter_batch
+        self._checks_batched = None          # the checks over a batch, built on the first relaxed state of one
         self._conic_qps: dict[tuple[str, bool], _ConicQP] = {}
         self._conic_function = None
         if solver == "exact":
@@ -817,8 +819,10 @@ class SafetyFilter:
 
         With ``solver="exact"`` the whole batch is one call of the compiled batched Function (C code built on the
         first call and cached on disk; without a compiler, one evaluation of ``function.map(N)`` by the CasADi
-        virtual machine), and only the states whose QP is infeasible go through the relaxation one by one. The
-        other solvers solve the states one after the other.
+        virtual machine), and the states whose QP is infeasible are relaxed together by one call of the compiled
+        dual active-set kernel (:mod:`hocbf.qp._general_c`, with torch installed; the default relaxation). Only
+        the states it leaves unverified, and every relaxation with options, are solved one by one. The other
+        solvers solve the states one after the other.
 
         Parameters
         ----------
@@ -897,6 +901,27 @@ class SafetyFilter:
                 references[rows] = p[:, self._free]
             codes[rows] = int(Status.OPTIMAL)
             slow, packed = idx[~fast], packed[~fast]
+        if slow.size and self._mode != "raise" and self._solver == "exact":
+            sl = self._slices
+            posed = np.nonzero((packed[:, sl["finite"]][:, 0] > 0.5) & (packed[:, sl["found"]][:, 0] < 0.5))[0]
+            if "pd" in sl:
+                posed = posed[packed[posed, sl["pd"]][:, 0] > 0.5]
+            p = packed[posed]
+            A, c = p[:, sl["A"]].reshape(-1, r + k, q), p[:, sl["c"]]
+            H = p[:, sl["H"]].reshape(-1, q, q) if "H" in sl else self._H
+            u_free = U_ref[slow[posed]] if self._free is None else p[:, self._free]
+            relaxed = self._relaxed_batch(A, c, H, u_free) if posed.size else None
+            if relaxed is not None:
+                z, solved = relaxed
+                rows, p = slow[posed[solved]], p[solved]
+                m, act, bnd = self._checks_batch(A[solved], c[solved], z[solved])
+                u[rows], deltas[rows], margins[rows], slack[rows] = z[solved, :q], z[solved, q:], m, np.maximum(-m, 0)
+                active[rows], bounds[rows], b[rows], values[rows] = act, bnd, p[:, sl["b"]], p[:, sl["V"]]
+                references[rows], beyond[rows] = u_free[solved], 0.0
+                codes[rows] = int(Status.RELAXED if self._mode == "relax" else Status.INFEASIBLE)
+                left = np.ones(slow.size, dtype=bool)
+                left[posed[solved]] = False
+                slow, packed = slow[left], packed[left]
         for j, i in enumerate(slow):
             try:
                 res = self._solve(X[i], U_ref[i], theta[i], t0, None if packed is None else packed[j])
@@ -959,25 +984,108 @@ class SafetyFilter:
     def _packed_batch(self, X: np.ndarray, theta: np.ndarray, U_ref: np.ndarray) -> np.ndarray:
         """The exact Function's packed output at each of ``M`` states, shape (M, packed size): one call."""
         if self._batch is None:
-            self._batch = self._batched_function()
-        if isinstance(self._batch, _BatchedFunction):
-            return self._batch(X, theta, U_ref, self._lo, self._hi)
-        out = self._packed_fn.map(X.shape[0])(X.T, theta.T, U_ref.T, self._lo, self._hi)
-        return np.asarray(out).T
+            self._batch = self._batched_function(self._packed_fn, "the batched exact safety filter")
+        return self._call_batched(self._batch, X, theta, U_ref)
 
-    def _batched_function(self):
-        """The compiled batch, or (no compiler with ``compile="auto"``, or ``compile=False``) the CasADi map."""
+    def _batched_function(self, fn: ca.Function, purpose: str):
+        """``fn`` (inputs: three per state, then ``u_min``, ``u_max``) compiled over a batch, or (no compiler with
+        ``compile="auto"``, or ``compile=False``) ``fn`` itself, for the CasADi map."""
         if self._compile is False:
-            return "map"
+            return fn
         try:
-            return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))
+            return _BatchedFunction(fn, batched=(True, True, True, False, False))
         except CompileError as exc:
             if self._compile is True:
                 raise
             from hocbf._compiled import warn_fallback
 
-            warn_fallback(exc, purpose="the batched exact safety filter", fallback="the CasADi virtual machine")
-            return "map"
+            warn_fallback(exc, purpose=purpose, fallback="the CasADi virtual machine")
+            return fn
+
+    def _call_batched(self, batched, *per_state: np.ndarray) -> np.ndarray:
+        """The output (M, width) of :meth:`_batched_function`'s result at ``M`` states (rows of ``per_state``)."""
+        if isinstance(batched, _BatchedFunction):
+            return batched(*per_state, self._lo, self._hi)
+        M = per_state[0].shape[0]
+        return np.asarray(batched.map(M)(*(a.T for a in per_state), self._lo, self._hi)).T.reshape(M, -1)
+
+    def _relaxed_batch(self, A: np.ndarray, c: np.ndarray, H: np.ndarray, u_free: np.ndarray):
+        """The default relaxation at ``M`` states whose QP is infeasible, solved together: ``(z (M, q + k), solved
+        (M,) bool)``, or None when this filter solves its relaxation one state at a time.
+
+        The relaxed QP of :meth:`_relaxed` (every hard row with a slack of weight ``W_i``, capped as there, the
+        bounds hard) over ``(u, delta, t)``, the slack ``s_i = d_i t_i`` scaled to the Hessian's mean diagonal
+        ``h`` (``d_i = sqrt(h / W_i)``, as the conic solve scales it), in one call of the compiled dual active-set
+        kernel of :mod:`hocbf.qp._general_c`; ``solved`` marks the instances it verified (rows, multiplier signs),
+        the others go to the conic solves of :meth:`_relaxed`. ``s >= 0`` needs no row: a negative slack only adds
+        to the penalty. None without torch or the kernel, and for relaxation options.
+
+        Parameters
+        ----------
+        A : ndarray, shape (M, r + k, q)
+        c : ndarray, shape (M, r + k)
+        H : ndarray, shape (q, q) or (M, q, q)
+        u_free : ndarray, shape (M, q)
+        """
+        if self._relax is not None:
+            return None
+        try:
+            import torch
+
+            from hocbf.qp import _general_c
+            from hocbf.qp._whiten import default_tol
+        except ImportError:
+            return None
+        f64 = torch.float64
+        if not _general_c.available(torch.zeros(1, dtype=f64)):
+            return None
+        M, q, k, r = A.shape[0], self._q, self._k, self._r
+        H = np.broadcast_to(H, (M, q, q))
+        weight = self._relax_weights(A, H)[1]
+        scale = np.trace(H, axis1=1, axis2=2)[:, None] / q
+        nz, upper, lower = q + k + r, np.isfinite(self._hi), np.isfinite(self._lo)
+        P = np.zeros((M, nz, nz))
+        P[:, :q, :q] = H
+        P[:, q:, q:] = np.diag(np.concatenate([self._w, np.zeros(r)]))
+        P[:, np.arange(q + k, nz), np.arange(q + k, nz)] = scale
+        G = np.zeros((M, r + k + upper.sum() + lower.sum(), nz))
+        G[:, : r + k, :q] = -A
+        G[:, np.arange(r), q + k + np.arange(r)] = -np.sqrt(scale / weight)
+        G[:, np.arange(r, r + k), q + np.arange(k)] = -1.0
+        eye = np.eye(q)
+        G[:, r + k:, :q] = np.vstack([eye[upper], -eye[lower]])
+        h = np.concatenate([c, np.broadcast_to(np.concatenate([self._hi[upper], -self._lo[lower]]),
+                                               (M, upper.sum() + lower.sum()))], axis=1)
+        F = np.zeros((M, nz))
+        F[:, :q] = -np.einsum("bij,bj->bi", H, u_free)
+        sol = _general_c.solve_general_c(*(torch.from_numpy(np.ascontiguousarray(v)) for v in (P, F, G, h)),
+                                         default_tol(f64), 50)
+        w = sol.u.numpy()
+        z = np.concatenate([np.clip(w[:, :q], self._lo, self._hi), w[:, q: q + k]], axis=1)
+        return z, (sol.code.numpy() == 0) & np.isfinite(z).all(axis=1)
+
+    def _relax_weights(self, A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(ratio, weight)``, each (M, r): ``relax_weight |A_i|^2 / lambda_min(H)`` and the relaxation's weight of
+        each hard row, ``relax_weight`` capped where that ratio exceeds :data:`MAX_RELAX_RATIO` (A (M, r + k, q),
+        H (M, q, q))."""
+        ratio = self._relax_weight * np.sum(A[:, : self._r] ** 2, axis=2) / np.linalg.eigvalsh(H)[:, :1]
+        return ratio, self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)
+
+    def _checks_batch(self, A: np.ndarray, c: np.ndarray, z: np.ndarray):
+        """:meth:`_checks` at ``M`` states at once, one compiled call: ``margins (M, r), active (M, r) bool,
+        bounds (M, q) int8``."""
+        if self._checks_batched is None:
+            r, q = self._r, self._q
+            A_s, c_s, z_s = ca.SX.sym("A", (r + self._k) * q), ca.SX.sym("c", r + self._k), ca.SX.sym("z", self._nz)
+            lo, hi = ca.SX.sym("u_min", q), ca.SX.sym("u_max", q)
+            m, act, bnd, _ = self._checks_fn(ca.reshape(A_s, r + self._k, q), c_s, z_s, lo, hi)
+            self._checks_batched = self._batched_function(ca.Function(
+                "safety_filter_checks_batch", [A_s, c_s, z_s, lo, hi], [ca.vertcat(m, act, bnd)]),
+                "the batched checks of the relaxation")
+        # A (M, r + k, q) as the column-major (r + k, q) matrix of each state, one row per state
+        out = self._call_batched(self._checks_batched, A.transpose(0, 2, 1).reshape(A.shape[0], -1), c, z)
+        r = self._r
+        return out[:, :r], out[:, r: 2 * r] > 0.5, out[:, 2 * r:].astype(np.int8)
 
     # --- solvers -----------------------------------------------------------------------------
     def _solve_exact(self, x, theta, u_ref) -> np.ndarray:
@@ -1080,8 +1188,12 @@ class SafetyFilter:
         A, c, H, u_free = posed.A, posed.c, posed.H, posed.u_free
         if self._solver == "cvxpy":
             return self._cvx.solve_relaxed(A, c, H, u_free, np.array2string(x, precision=6))
-        ratio = self._relax_weight * np.sum(A[: self._r] ** 2, axis=1) / np.linalg.eigvalsh(H)[0]
-        weight = self._relax_weight / np.clip(ratio / MAX_RELAX_RATIO, 1.0, 1e300)
+        if self._solver == "exact":
+            kernel = self._relaxed_batch(A[None], c[None], H, u_free[None])
+            if kernel is not None and kernel[1][0]:
+                return kernel[0][0]
+        ratio, weight = self._relax_weights(A[None], np.asarray(H)[None])
+        ratio, weight = ratio[0], weight[0]
         for qp in self._conics(relax=True):
             z, ok = qp.solve(A, c, u_free, self._lo, self._hi, weight, H)
             if ok:
