@@ -14,7 +14,12 @@ __all__ = ["clarabel_qp", "planted_qp", "kkt_residuals", "random_spd"]
 
 
 def clarabel_qp(H, F, G=None, h=None, lo=None, hi=None, tol=1e-12):
-    """Solve one QP with Clarabel at tight tolerances; returns ``(u, status)`` with ``u=None`` unless solved."""
+    """Solve one QP with Clarabel at tight tolerances; returns ``(u, status)`` with ``u=None`` unless ``Solved``.
+
+    Only ``Solved`` is a reference: ``AlmostSolved`` (reduced accuracy), ``MaxIterations``, ``InsufficientProgress``
+    and the like give ``u=None`` with that status, so a caller tells "infeasible" (``"Infeasible" in status``) from
+    "no evidence" (any other status with ``u=None``) and skips or redraws the instance instead of comparing.
+    """
     H, F = np.asarray(H, float), np.asarray(F, float)
     q = F.shape[0]
     rows, rhs = [], []
@@ -39,7 +44,7 @@ def clarabel_qp(H, F, G=None, h=None, lo=None, hi=None, tol=1e-12):
     cones = [clarabel.NonnegativeConeT(A.shape[0])] if A.shape[0] else []
     solution = clarabel.DefaultSolver(P, F, sp.csc_matrix(A), b, cones, settings).solve()
     status = str(solution.status)
-    return (np.array(solution.x) if status in ("Solved", "AlmostSolved") else None), status
+    return (np.array(solution.x) if status == "Solved" else None), status
 
 
 def random_spd(rng, q, cond=10.0):

@@ -1,0 +1,77 @@
+"""Relative degree with mixed degrees: a control that reappears at a higher order keeps its first order."""
+
+import casadi as ca
+import pytest
+
+from hocbf import ControlAffineSystem, lie_f_power, relative_degree
+from hocbf.errors import NameMismatchError
+from hocbf.lie import MESSAGES
+
+
+def _staircase():
+    """x1' = x2 + x1^2 + u1, x2' = x3 + x2^2 + u2, x3' = u3; h = x1.
+
+    By hand: L_g h = (1, 0, 0); L_f h = x2 + x1^2, L_g L_f h = (2 x1, 1, 0) (u1 reappears, u2 first);
+    L_f^2 h = 2 x1 (x2 + x1^2) + x3 + x2^2, L_g L_f^2 h = (.., 2 x2 + 2 x1, 1) (u3 first at order 3).
+    """
+    x1, x2, x3 = (ca.SX.sym(n) for n in ("x1", "x2", "x3"))
+    u1, u2, u3 = (ca.SX.sym(n) for n in ("u1", "u2", "u3"))
+    sys = ControlAffineSystem.from_dynamics([x1, x2, x3], [u1, u2, u3], [x2 + x1**2 + u1, x3 + x2**2 + u2, u3])
+    return sys, x1
+
+
+def test_a_control_that_reappears_keeps_the_order_it_first_appeared_at():
+    sys, h = _staircase()
+    rd = relative_degree(sys, h)
+    assert rd.per_input == (1, 2, 3)
+    assert rd.degree == 1 and not rd.is_uniform
+    assert rd.describe() == "relative degree 1 (mixed; u1: 1, u2: 2, u3: 3)"
+
+
+def test_the_search_stops_at_max_order_and_reports_the_rest_as_never():
+    sys, h = _staircase()
+    rd = relative_degree(sys, h, max_order=2)
+    assert rd.per_input == (1, 2, None)
+    assert rd.describe() == "relative degree 1 (mixed; u1: 1, u2: 2, u3: never)"
+
+
+def test_the_degree_is_the_lowest_order_whatever_the_control_order():
+    # the same staircase with the controls listed the other way round: the degree is still the first order
+    x1, x2, x3 = (ca.SX.sym(n) for n in ("x1", "x2", "x3"))
+    u1, u2, u3 = (ca.SX.sym(n) for n in ("u1", "u2", "u3"))
+    sys = ControlAffineSystem.from_dynamics([x1, x2, x3], [u3, u2, u1], [x2 + x1**2 + u1, x3 + x2**2 + u2, u3])
+    rd = relative_degree(sys, x1)
+    assert rd.per_input == (3, 2, 1) and rd.degree == 1
+
+
+def test_uniform_degree_when_every_control_first_appears_at_the_same_order():
+    x, v, u1, u2 = (ca.SX.sym(n) for n in ("x", "v", "u1", "u2"))
+    sys = ControlAffineSystem.from_dynamics([x, v], [u1, u2], [v, u1 - u2])
+    rd = relative_degree(sys, x)
+    assert rd.per_input == (2, 2) and rd.degree == 2 and rd.is_uniform
+    assert rd.describe() == "relative degree 2 (uniform; u1: 2, u2: 2)"
+
+
+def test_an_output_of_a_control_is_refused_naming_it():
+    sys, _ = _staircase()
+    with pytest.raises(NameMismatchError, match=r"the output depends on unknown symbol\(s\) \['u2'\]"):
+        relative_degree(sys, sys.x[0] + sys.u[1])
+
+
+@pytest.mark.parametrize("bad", [True, 1.5, 0])
+def test_max_order_message(bad):
+    sys, h = _staircase()
+    with pytest.raises(ValueError) as err:
+        relative_degree(sys, h, max_order=bad)
+    assert str(err.value) == MESSAGES["max_order"].format(got=bad)
+
+
+def test_lie_f_power_orders():
+    sys, h = _staircase()
+    fn = ca.Function("l", [sys.x], [lie_f_power(h, sys, 0), lie_f_power(h, sys, 2)])
+    x = [0.5, -1.0, 2.0]
+    l0, l2 = (float(v) for v in fn(x))
+    assert l0 == 0.5
+    assert l2 == pytest.approx(2 * 0.5 * (-1.0 + 0.25) + 2.0 + 1.0, abs=1e-15)
+    with pytest.raises(ValueError, match="order must be >= 0, got -1"):
+        lie_f_power(h, sys, -1)
