@@ -3,8 +3,8 @@
 import casadi as ca
 import pytest
 
-from hocbf import ControlAffineSystem, lie_f_power, relative_degree
-from hocbf.errors import NameMismatchError
+from hocbf import ControlAffineSystem, lie_f, lie_f_power, relative_degree
+from hocbf.errors import NameMismatchError, ShapeError
 from hocbf.lie import MESSAGES
 
 
@@ -75,3 +75,16 @@ def test_lie_f_power_orders():
     assert l2 == pytest.approx(2 * 0.5 * (-1.0 + 0.25) + 2.0 + 1.0, abs=1e-15)
     with pytest.raises(ValueError, match="order must be >= 0, got -1"):
         lie_f_power(h, sys, -1)
+
+
+def test_max_order_one_searches_the_first_derivative_only():
+    sys, h = _staircase()
+    assert relative_degree(sys, h, max_order=1).per_input == (1, None, None)
+
+
+def test_a_vector_output_is_refused_with_its_shape():
+    sys, _ = _staircase()
+    with pytest.raises(ShapeError, match=r"^expr must be a scalar expression, got shape \(2, 1\)$"):
+        lie_f(sys.x[:2], sys)
+    with pytest.raises(ShapeError, match=r"^output must be a scalar expression, got shape \(3, 1\)$"):
+        relative_degree(sys, sys.x)

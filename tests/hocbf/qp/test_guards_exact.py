@@ -1,0 +1,99 @@
+"""The exact QP at its tolerances: infeasible by 1e-11, feasible to rounding, the rounding fallback, and the
+two-control vertex of nearly parallel rows (compiled kernel and torch path side by side)."""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import hocbf.qp._planar_c as planar_c  # noqa: E402
+from hocbf.qp import Status, solve_qp  # noqa: E402
+
+EPS = np.finfo(np.float64).eps
+
+
+def _solve(H, F, G, h, **kw):
+    res = solve_qp(*(torch.tensor(np.asarray(t, float)) for t in (H, F, G, h)), method="exact", infeasible="flag",
+                   **kw)
+    return res.u.numpy(), int(res.status), res.multipliers.numpy()
+
+
+def _slab(q, gap, scale):
+    """``u_1 <= scale`` and ``u_1 >= scale (1 + gap)`` (infeasible by the relative gap), plus loose rows on the
+    other coordinates; ``u_ref = 0``."""
+    G = np.zeros((2 + (q - 1), q))
+    G[0, 0], G[1, 0] = 1.0, -1.0
+    h = [scale, -scale * (1 + gap)]
+    for j in range(1, q):
+        G[1 + j, j] = 1.0
+        h.append(5.0 * scale)
+    return np.eye(q), np.zeros(q), G, np.array(h)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+@pytest.mark.parametrize("q", [1, 3])
+def test_infeasible_by_a_relative_gap_of_1e_11_is_infeasible(q, scale):
+    _, status, _ = _solve(*_slab(q, 1e-11, scale))
+    assert status == Status.INFEASIBLE
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+@pytest.mark.parametrize("q", [1, 3])
+def test_a_gap_of_rounding_size_is_feasible_at_the_tighter_row(q, scale):
+    # u_1 >= scale (1 + 1e-14) and u_1 <= scale: 45 ulps apart, within the 1000 eps tolerance; the closest point to
+    # u_ref = 0 on the tighter row is u_1 = scale (1 + 1e-14), the other coordinates stay 0
+    u, status, lam = _solve(*_slab(q, 1e-14, scale))
+    assert status == Status.OPTIMAL
+    assert abs(u[0] - scale * (1 + 1e-14)) <= 4 * EPS * scale and np.all(u[1:] == 0.0)
+    assert lam[0] == 0.0 and lam[1] == pytest.approx(scale * (1 + 1e-14), rel=1e-12)
+
+
+@pytest.mark.parametrize("u_ref, expected, lam", [(0.0, 1 + 1e-9, [0.0, 1 + 1e-9]), (3.0, 1.0, [2.0, 0.0])])
+def test_no_clean_candidate_falls_back_to_the_dual_feasible_one(u_ref, expected, lam):
+    # with tol = 1e-6, u <= 1 and u >= 1 + 1e-9 are both held by u = 1 and by u = 1 + 1e-9 (each breaks the other
+    # row by 1e-9: not clean, but within tol): the answer is the one whose multiplier is >= 0
+    u, status, got = _solve([[1.0]], [-u_ref], [[1.0], [-1.0]], [1.0, -(1 + 1e-9)], tol=1e-6)
+    assert status == Status.OPTIMAL
+    assert u[0] == pytest.approx(expected, abs=4 * EPS)
+    np.testing.assert_allclose(got, lam, rtol=1e-12, atol=1e-15)
+
+
+def _nearly_parallel(delta, y=0.5):
+    """Rows u_1 <= 1 and u_1 + delta u_2 <= 1 + delta y meet at (1, y); u_ref = (3, y + delta) = (1, y) + g_1 + g_2,
+    so the vertex is the solution with multipliers (1, 1) (by hand: u - u_ref + G^T lam = 0)."""
+    return np.eye(2), -np.array([3.0, y + delta]), np.array([[1.0, 0.0], [1.0, delta]]), np.array([1.0, 1 + delta * y])
+
+
+@pytest.mark.parametrize("delta", [1e-4, 1e-7, 1e-10, 1e-13, 1e-15])
+def test_two_controls_nearly_parallel_rows_kernel_and_torch_agree(monkeypatch, delta):
+    problem = _nearly_parallel(delta)
+    u_c, status_c, lam_c = _solve(*problem)
+    monkeypatch.setattr(planar_c, "available", lambda *t: False)
+    u_t, status_t, lam_t = _solve(*problem)
+    assert status_c == status_t == Status.OPTIMAL
+    assert np.abs(u_c - u_t).max() <= 2 * EPS
+    # the vertex (1, 0.5) to the conditioning of the rows (eps / delta); for rows parallel to rounding the
+    # projection on either row is as good: within delta of the vertex
+    assert u_c[0] == pytest.approx(1.0, abs=2 * EPS)
+    assert abs(u_c[1] - 0.5) <= 10 * EPS / delta + 2 * delta
+    G, h = problem[2], problem[3]
+    assert np.all(G @ u_c - h <= 1000 * EPS * (np.abs(G) @ np.abs(u_c) + np.abs(h)))
+    assert np.all(lam_c >= 0) and np.all(lam_t >= 0)
+
+
+def test_two_controls_well_separated_vertex_multipliers():
+    u, status, lam = _solve(*_nearly_parallel(1e-4))
+    assert status == Status.OPTIMAL
+    np.testing.assert_allclose(u, [1.0, 0.5], atol=1e-11)
+    np.testing.assert_allclose(lam, [1.0, 1.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("q", [1, 2, 3])
+def test_unconstrained_point_when_no_row_binds(q):
+    # u_ref = 0.75 inside every row: u = u_ref exactly, no multiplier
+    H, _, G, h = _slab(q, -0.5, 1.0)   # 0.5 <= u_1 <= 1, u_j <= 5
+    u_ref = np.full(q, 0.75)
+    u, status, lam = _solve(H, -u_ref, G, h)
+    assert status == Status.OPTIMAL
+    np.testing.assert_array_equal(u, u_ref)
+    assert np.all(lam == 0.0)
