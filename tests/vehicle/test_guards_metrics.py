@@ -105,10 +105,9 @@ def test_clearance_curve_and_aggregates_without_crashes():
     assert s["crash_rate"] == 0.0 and s["completed"] == 3
 
 
-def test_passing_an_obstacle_needs_a_car_length_beyond_it():
-    # 10 m/s for 3 steps from s = 0: the ego ends at s = 3; obstacles 1 m beside the lane centre line behind it
-    sc = _batch([[0, 0.0, 0, 10, 0], [0, 0.0, 0, 10, 0], [0, 0.0, 0, 10, 0]],
-                [(-2.5, 1.9 + 2.5), (-1.5, 1.9 + 2.5), None])
-    traj = simulate(sc, _Hold(), steps=3)
-    # 3 - (-2.5) = 5.5 > 5 m passed; 3 - (-1.5) = 4.5 m not yet
-    np.testing.assert_array_equal(passed_obstacles(traj), [True, False, True])
+def test_passing_an_obstacle_needs_its_front_bumper_behind_the_rear_bumper():
+    # at rest at s = 3 on the centre line, obstacles 4.4 m to the side and 5.5, 5 and 4.5 m behind (centre to centre)
+    sc = _batch([[3, 0.0, 0, 0, 0]] * 4, [(-2.5, 4.4), (-2.0, 4.4), (-1.5, 4.4), None])
+    traj = simulate(sc, _Hold(), steps=2)
+    # 5.5 m > 5 m: passed; exactly a car length (the bumpers touch) or less: not passed; no obstacle: passed
+    np.testing.assert_array_equal(passed_obstacles(traj), [True, False, False, True])
