@@ -103,6 +103,18 @@ def test_clearance_curve_and_aggregates_without_crashes():
     np.testing.assert_allclose(res.deviation_fraction, [0.0, 0.0, 1.0])
     assert s["min_lane_barrier_m"] == pytest.approx(2.0 - 1.5)
     assert s["crash_rate"] == 0.0 and s["completed"] == 3
+    # the footprint barrier per episode: positive beside the obstacles (no contact), NaN without one
+    assert res.min_footprint_barrier.shape == (3,)
+    assert np.all(res.min_footprint_barrier[:2] > 0) and np.isnan(res.min_footprint_barrier[2])
+
+
+def test_an_episode_ended_at_step_0_counts_its_one_state():
+    # |d| = 2 at the start: off the lane at step 0, its only state has |d| > 1
+    sc = _batch([[0, 2.0, 0, 6, 0], [0, 0.0, 0, 6, 0]], [None, None])
+    res = Results.from_trajectories(simulate(sc, _Hold(), steps=4))
+    np.testing.assert_array_equal(res.end_step, [0, 4])
+    np.testing.assert_allclose(res.deviation_fraction, [1.0, 0.0])
+    assert res.summary()["p_lane_deviation"] == pytest.approx(1 / 6)
 
 
 def test_passing_an_obstacle_needs_its_front_bumper_behind_the_rear_bumper():
