@@ -451,10 +451,13 @@ class SafetyFilter:
         self._options_qp = None              # the cvxpy problem of the relaxation with options, built on first need
         self._inside = np.zeros(self._q)     # bound_slack of a control within the bounds, shared and read-only
         self._inside.flags.writeable = False
+        self._no_slack = np.zeros(self._cs.n_rows)   # slack of an optimal control, shared and read-only
+        self._no_slack.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
         self._theta, self._param_names, self._param_shapes = rows.theta, rows.param_names, rows.param_shapes
+        self._scalar_params = all(shape == () for shape in self._param_shapes)
         self._positive = sym.positive_checks(rows.positive_params, self._param_names)
         self._cost = _cost_terms(H, F, cost_params, system, self._theta)
         if self._cost.names:                 # the cost's own parameters come last
@@ -610,6 +613,9 @@ class SafetyFilter:
         finite = ca.logic_all(ca.fabs(values) < ca.inf)       # false for NaN (every comparison with NaN is)
         verified = ca.logic_all(verified)
         ok = ca.logic_and(ca.logic_and(finite, found > 0.5), verified)
+        # the inputs finite and every run-time penalty > 0: ``ok`` alone then clears a call (see _filter_compiled)
+        admissible = [ca.fabs(ca.vertcat(x, theta, u_ref)) < ca.inf] + [theta[i] > 0 for i, *_ in self._positive]
+        ok = ca.logic_and(ok, ca.logic_all(ca.vertcat(*admissible)))
         if cost.H_sx is not None:                             # H(x, theta) passed the pivot test
             terms["pd"] = qp.positive_definite
             ok = ca.logic_and(ok, qp.positive_definite)
@@ -717,9 +723,10 @@ class SafetyFilter:
 
         ``solver="exact"``: the branch-free SX Function
         ``(x (n,), theta (k,), u_ref (q,), u_min (q,), u_max (q,)) -> (u (q,), feasible, packed)``, where
-        ``feasible`` is 1 only when the QP is feasible, every row (and the cost) is finite, a state-dependent
-        ``H`` passed its pivot test and ``u`` passed the final check (use ``u`` only then; the run-time penalty
-        check of :meth:`filter` is the caller's job); the cost ``H(x, theta)``, ``F(x, theta)`` is inside it.
+        ``feasible`` is 1 only when ``x``, ``theta`` and ``u_ref`` are finite, every run-time penalty (and CLF
+        rate) in ``theta`` is ``> 0``, the QP is feasible, every row (and the cost) is finite, a state-dependent
+        ``H`` passed its pivot test and ``u`` passed the final check (use ``u`` only then); the cost
+        ``H(x, theta)``, ``F(x, theta)`` is inside it.
         ``function.generate()`` gives self-contained C (no solver library) for an embedded target.
         ``solver="casadi"``: an MX Function ``(x, theta, u_ref, u_min, u_max) -> u`` calling the conic solver
         (C generation then needs that solver's sources); with the default cost only. Not available for
@@ -788,11 +795,44 @@ class SafetyFilter:
             The solver returned nothing, or a control that fails the final check (:data:`CHECK_TOL`).
         """
         t0 = time.perf_counter()
+        if self._compiled is not None:
+            result = self._filter_compiled(x, u_ref, params, t0)
+            if result is not None:
+                return result.u.copy(), result
         x = val.vector(x, self._n, "x", self._cs.system.state_names)
         u_ref = val.vector(self._reference("u_ref") if u_ref is None else u_ref, self._q, "u_ref",
                            self._cs.system.control_names)
         result = self._solve(x, u_ref, self._params(params), t0)
         return result.u.copy(), result
+
+    def _filter_compiled(self, x, u_ref, params, t0: float) -> FilterResult | None:
+        """:meth:`filter`'s common case in one compiled call: the inputs written straight into the C buffers, the
+        result read off when the Function clears it (``ok``: inputs finite, penalties ``> 0``, rows finite, QP
+        feasible, final check passed); None, and the validating path runs, for anything else (another input type
+        or shape, a mapping that does not name exactly the scalar parameters, a NaN, an infeasible QP, ...)."""
+        if not (_plain(x, self._n) and _plain(u_ref, self._q)):
+            return None
+        try:
+            self._c_x[:] = x
+            self._c_uref[:] = u_ref
+            if type(params) is dict and self._scalar_params and len(params) == self._c_theta.size:
+                self._c_theta[:] = [params[name] for name in self._param_names]
+            elif _plain(params, self._c_theta.size):
+                self._c_theta[:] = params
+            elif not (params is None and self._c_theta.size == 0):
+                return None
+        except (KeyError, ValueError, TypeError):
+            return None
+        self._compiled.run()
+        if self._c_out[self._ok] < 0.5:
+            return None
+        p, sl, q, r = self._c_out.copy(), self._slices, self._q, self._r
+        flags = p[sl["active"].start: sl["bounds"].stop].astype(np.int8)     # active (0/1), then bounds (-1/0/1)
+        z = p[sl["z"]]
+        return FilterResult(z[:q], Status.OPTIMAL, flags[:r].view(np.bool_), flags[r:], p[sl["margins"]], p[sl["b"]],
+                            self._no_slack, p[sl["V"]], z[q:],
+                            self._c_uref.copy() if self._free is None else p[self._free], time.perf_counter() - t0,
+                            self._inside)
 
     def __call__(self, x, u_ref=None, params=None) -> np.ndarray:
         """Only the safe control of :meth:`filter`.
@@ -955,7 +995,7 @@ class SafetyFilter:
             if p[self._ok] > 0.5:                       # fast path: everything came out of the C call, checked
                 z = p[sl["z"]]
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
-                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
+                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], self._no_slack,
                                     p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
                                     time.perf_counter() - t0, self._inside)
             A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]
@@ -1060,8 +1100,15 @@ class SafetyFilter:
         F[:, :q] = -np.einsum("bij,bj->bi", H, u_free)
         sol = _general_c.solve_general_c(*(torch.from_numpy(np.ascontiguousarray(v)) for v in (P, F, G, h)),
                                          default_tol(f64), 50)
-        w = sol.u.numpy()
-        z = np.concatenate([np.clip(w[:, :q], self._lo, self._hi), w[:, q: q + k]], axis=1)
+        w, m = sol.u.numpy(), G.shape[1]
+        active = np.zeros((M, m + 1), dtype=bool)          # the kernel's active rows (its padding lands in column m)
+        np.put_along_axis(active, np.where(sol.active_mask.numpy(), sol.active_index.numpy(), m), True, axis=1)
+        u = np.clip(w[:, :q], self._lo, self._hi)
+        n_up = int(upper.sum())
+        for cols, side, bound in ((np.nonzero(upper)[0], active[:, r + k: r + k + n_up], self._hi),
+                                  (np.nonzero(lower)[0], active[:, r + k + n_up: m], self._lo)):
+            u[:, cols] = np.where(side, bound[cols], u[:, cols])     # an active bound holds exactly, not to rounding
+        z = np.concatenate([u, w[:, q: q + k]], axis=1)
         return z, (sol.code.numpy() == 0) & np.isfinite(z).all(axis=1)
 
     def _relax_weights(self, A: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1291,6 +1338,15 @@ class SafetyFilter:
 
 
 # --- private helpers ---------------------------------------------------------------------------
+def _plain(value, size: int) -> bool:
+    """Whether ``value`` can go straight into a C buffer of ``size`` entries: a float64 array of shape (size,), or a
+    list or tuple of ``size`` entries (anything else, a 0-d or (1,) array that would broadcast included, is
+    validated first)."""
+    if type(value) is np.ndarray:
+        return value.shape == (size,) and value.dtype == np.float64
+    return type(value) in (list, tuple) and len(value) == size
+
+
 class _Posed(NamedTuple):
     """The QP at one state as a solver met it, and its answer (``q`` controls, ``r`` hard and ``k`` relaxed rows)."""
 
