@@ -76,3 +76,9 @@ def test_class_k_functions_are_immutable():
     assert [float(v) for v in f(-2.0)] == [-4.0, -2.0, -8.0, -4.0]
     assert (linear().name, power(3).name, power(2).name, power(0.5).name) == ("psi", "psi^3", "sign(psi)|psi|^2",
                                                                              "sign(psi)|psi|^0.5")
+
+
+def test_a_drop_between_two_probes_is_reported_at_those_two():
+    # s below 1, s - 1/2 from 1 on: increasing except from the probe 10^-0.25 to the probe 1 (0.56 -> 0.5)
+    fn = lambda s: ca.if_else(s < 1, s, s - 0.5)  # noqa: E731
+    assert _message(fn) == MESSAGES["increasing"].format(name="alpha", s0=10**-0.25, v0=10**-0.25, s1=1.0, v1=0.5)
