@@ -152,8 +152,39 @@ C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
      "gHe[i * q + j] = dx[i] * ue[j];", "backward: grad H not symmetrised"),
 )
 
+_TB = "hocbf/backends/torch_backend.py"
+_BOOL_TO_FLOAT = "a bool tensor divided by 1.0 is the same float tensor as one multiplied by 1.0"
 #: mutants that cannot change behaviour: (file, original line stripped, original text, mutated text) -> why
-EQUIVALENT: dict[tuple[str, str, str, str], str] = {}
+EQUIVALENT: dict[tuple[str, str, str, str], str] = {
+    ("hocbf/lie.py", "if ca.depends_on(output, system.u):", "ca.depends_on(output, system.u)", "False"):
+        "unreachable: check_depends_only_on just above already refuses an output that uses a control (controls are "
+        "not among the allowed names), with a NameMismatchError",
+    (_TB, "if len(items) == 1:", "1", "10"): "torch.stack of one tensor along -1 equals its unsqueeze(-1)",
+    (_TB, "if len(items) == 1:", "1", "0"): "torch.stack of one tensor along -1 equals its unsqueeze(-1)",
+    (_TB, "if len(items) == 1:", "1", "2"): "torch.stack of one tensor along -1 equals its unsqueeze(-1)",
+    (_TB, '"lt": lambda a, b: (a < b) * 1.0, "le": lambda a, b: (a <= b) * 1.0,', "(a < b) * 1.0",
+     "((a < b) / 1.0)"): _BOOL_TO_FLOAT,
+    (_TB, '"lt": lambda a, b: (a < b) * 1.0, "le": lambda a, b: (a <= b) * 1.0,', "(a <= b) * 1.0",
+     "((a <= b) / 1.0)"): _BOOL_TO_FLOAT,
+    (_TB, '"eq": lambda a, b: (a == b) * 1.0, "ne": lambda a, b: (a != b) * 1.0,', "(a == b) * 1.0",
+     "((a == b) / 1.0)"): _BOOL_TO_FLOAT,
+    (_TB, '"eq": lambda a, b: (a == b) * 1.0, "ne": lambda a, b: (a != b) * 1.0,', "(a != b) * 1.0",
+     "((a != b) / 1.0)"): _BOOL_TO_FLOAT,
+    (_TB, '"logical_not": lambda a: (a == 0) * 1.0,', "(a == 0) * 1.0", "((a == 0) / 1.0)"): _BOOL_TO_FLOAT,
+    (_TB, '"logical_and": lambda a, b: ((a != 0) & (b != 0)) * 1.0,', "((a != 0) & (b != 0)) * 1.0",
+     "(((a != 0) & (b != 0)) / 1.0)"): _BOOL_TO_FLOAT,
+    (_TB, '"logical_or": lambda a, b: ((a != 0) | (b != 0)) * 1.0,', "((a != 0) | (b != 0)) * 1.0",
+     "(((a != 0) | (b != 0)) / 1.0)"): _BOOL_TO_FLOAT,
+    ("hocbf/qp/exact.py", "elif k == 3 and q == 3:  # vertex of three planes", "k == 3 and q == 3",
+     "(k == 3 or q == 3)"):
+        "reached only with k >= 2, which needs q = 3 (q = 1 has k <= 1, q = 2 takes the planar path); k = 2 takes "
+        "the branch above, so k = q = 3 here and both forms are true",
+    ("hocbf/qp/exact.py", "chunk = max(64, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))", "1", "10"):
+        "only the chunk size changes; every instance is solved on its own, whatever chunk it falls in",
+    ("examples/vehicle/sim/metrics.py",
+     "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
+     "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
+}
 
 
 @dataclass(frozen=True)
@@ -531,11 +562,11 @@ def run(args) -> int:
     os.environ["HOCBF_CACHE_DIR"] = str(cache)
     logs = args.json.with_suffix(".logs")
     logs.mkdir(parents=True, exist_ok=True)
-    previous = json.loads(args.rerun.read_text()) if args.rerun else None
+    previous = _load(args.rerun) if args.rerun else None
     data = json.loads(args.json.read_text()) if args.json.exists() and args.resume else {}
     load_before = os.getloadavg()
     data.update({"seed": args.seed, "per_module": args.per_module, "commit": commit, "tree": str(tree),
-                 "rerun_of": str(args.rerun) if args.rerun else None, "load_average_start": load_before,
+                 "rerun_of": [str(p) for p in args.rerun] if args.rerun else None, "load_average_start": load_before,
                  "started": data.get("started") or time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())})
     data.setdefault("modules", {})
     _warm()
@@ -545,9 +576,18 @@ def run(args) -> int:
         tests = [t for t in tests if (tree / t).exists()]
         record = data["modules"].setdefault(name, {"files": list(files), "tests": tests, "mutants": {}})
         record["tests"] = tests
-        mutants = sample(_module_mutants(name, tree), args.per_module, args.seed, name)
-        record["population"] = len(_module_mutants(name, tree))
+        if previous is not None and name not in previous["modules"]:
+            continue
         old = (previous or {}).get("modules", {}).get(name, {}).get("mutants", {})
+        if previous is not None:     # the very mutants of the earlier run, whatever its sample size
+            fields = Mutant.__dataclass_fields__
+            mutants = [Mutant(**{k: v for k, v in m.items() if k in fields}) for m in old.values()]
+            record["population"] = previous["modules"][name].get("population")
+        else:
+            population = _module_mutants(name, tree)
+            mutants = sample(population, args.per_module, args.seed, name)
+            record["population"] = len(population)
+        record.setdefault("sample_size", len(mutants))
         todo = [m for m in mutants if m.key not in record["mutants"]]
         if previous is not None:
             for m in todo:
@@ -594,6 +634,16 @@ def run(args) -> int:
 
 # ---------------------------------------------------------------------------------------------------- the report
 
+def _load(paths: list[Path]) -> dict:
+    """The runs in ``paths`` (workers on disjoint modules) as one: the first file's header, every file's modules."""
+    runs = [json.loads(Path(p).read_text()) for p in paths]
+    merged = dict(runs[0], modules={})
+    for run_ in runs:
+        merged["modules"].update(run_["modules"])
+    merged["finished"] = max((r.get("finished") or "") for r in runs) or None
+    return merged
+
+
 def _score(mutants: dict) -> dict:
     live = [m for m in mutants.values() if not m.get("equivalent")]
     killed = sum(m["outcome"] in ("killed", "timeout") for m in live)
@@ -613,8 +663,8 @@ def report(args) -> int:
     """The ``report`` command: the results file from a ``run`` (and its ``--rerun`` after new tests)."""
     from hocbf._provenance import command_line, markdown_lines, run_info
 
-    before = json.loads(args.before.read_text())
-    after = json.loads(args.after.read_text()) if args.after else None
+    before = _load(args.before)
+    after = _load(args.after) if args.after else None
     final = after or before
     for data in filter(None, (before, after)):   # equivalence is judged now, with the table as it stands
         for record in data["modules"].values():
@@ -629,7 +679,8 @@ def report(args) -> int:
              "never execute in-process is a survivor without a run (`not executed`).", "",
              *markdown_lines(info),
              f"- mutated code: git {before['commit']} (a `git archive` copy in `{before['tree']}`); seed "
-             f"{before['seed']}, up to {before['per_module']} mutants per module",
+             f"{before['seed']} (`random.Random(f\"{{seed}}:{{module}}\")`), the sample size of each module in the "
+             "table",
              f"- before: `run` started {before['started']}, finished {before.get('finished')}, load average "
              f"{before.get('load_average_start')} at the start"]
     if after:
@@ -691,11 +742,11 @@ def main(argv=None) -> int:
     r.add_argument("--modules", nargs="*", choices=list(MODULES), help="default: all of MODULES")
     r.add_argument("--timeout-factor", type=float, default=2.0, help="timeout = factor x traced baseline + 15 s")
     r.add_argument("--max-baseline", type=float, default=900.0, help="timeout of the traced baseline run, s")
-    r.add_argument("--rerun", type=Path, help="an earlier run's JSON: re-run only its survivors")
+    r.add_argument("--rerun", type=Path, nargs="+", help="earlier runs' JSON files: re-run only their survivors")
     r.add_argument("--resume", action="store_true", help="keep the mutants already in --json")
     p = sub.add_parser("report", help="write the results file")
-    p.add_argument("--before", type=Path, default=Path("/tmp/mut/before.json"))
-    p.add_argument("--after", type=Path)
+    p.add_argument("--before", type=Path, nargs="+", default=[Path("/tmp/mut/before.json")])
+    p.add_argument("--after", type=Path, nargs="+")
     p.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args(argv)
     return run(args) if args.command == "run" else report(args)
