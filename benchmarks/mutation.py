@@ -610,7 +610,9 @@ def run(args) -> int:
             entry = {**asdict(m), "equivalent": m.equivalent()}
             ran = m.file.endswith(".c") or any((str(tree / m.file), n) in hit
                                                for n in range(m.line, m.line + m.original.count("\n") + 1))
-            if not ran:
+            if entry["equivalent"]:
+                entry.update(outcome="equivalent", seconds=0.0, killer="")
+            elif not ran:
                 entry.update(outcome="not executed", seconds=0.0, killer="")
             else:
                 log = logs / f"{name.replace('/', '_')}.{i}.log"
@@ -654,6 +656,10 @@ def _score(mutants: dict) -> dict:
             "score": killed / len(live) if live else float("nan"), "lo": lo, "hi": hi}
 
 
+def _rounded(load) -> list | None:
+    return None if load is None else [round(v, 1) for v in load]
+
+
 def _cell(text: str) -> str:
     text = " ".join(text.split())
     return "`" + (text if len(text) <= 70 else text[:67] + "...").replace("`", "'").replace("|", "\\|") + "`"
@@ -665,7 +671,8 @@ def report(args) -> int:
 
     before = _load(args.before)
     after = _load(args.after) if args.after else None
-    final = after or before
+    # the latest word on each module: its re-run after the new tests where there is one
+    final = dict(before, modules={**before["modules"], **(after["modules"] if after else {})})
     for data in filter(None, (before, after)):   # equivalence is judged now, with the table as it stands
         for record in data["modules"].values():
             for m in record["mutants"].values():
@@ -682,11 +689,11 @@ def report(args) -> int:
              f"{before['seed']} (`random.Random(f\"{{seed}}:{{module}}\")`), the sample size of each module in the "
              "table",
              f"- before: `run` started {before['started']}, finished {before.get('finished')}, load average "
-             f"{before.get('load_average_start')} at the start"]
+             f"{_rounded(before.get('load_average_start'))} at the start"]
     if after:
         lines.append(f"- after: the same sample re-run with the new `test_guards_*` tests copied into that tree "
                      f"(survivors only), started {after['started']}, finished {after.get('finished')}, load average "
-                     f"{after.get('load_average_start')}")
+                     f"{_rounded(after.get('load_average_start'))} at the start")
     lines += ["", "## Score per module", "",
               "| module | population | sampled | equivalent | before: killed (timeouts) | before: score [95 % CI] |"
               + (" after: killed (timeouts) | after: score [95 % CI] |" if after else ""),
@@ -698,6 +705,8 @@ def report(args) -> int:
         if after and name in after["modules"]:
             a = _score(after["modules"][name]["mutants"])
             row += f" {a['killed']} ({a['timeout']}) | {a['score']:.0%} [{a['lo']:.0%}, {a['hi']:.0%}] |"
+        elif after:
+            row += " not re-run | |"
         lines.append(row)
     total = {k: sum(_score(r["mutants"])[k] for r in final["modules"].values()) for k in ("n", "equivalent", "killed")}
     lines += ["", f"Overall ({'after' if after else 'before'}): {total['killed']} of "
