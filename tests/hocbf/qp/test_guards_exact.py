@@ -97,3 +97,32 @@ def test_unconstrained_point_when_no_row_binds(q):
     assert status == Status.OPTIMAL
     np.testing.assert_array_equal(u, u_ref)
     assert np.all(lam == 0.0)
+
+
+@pytest.fixture(params=["kernel", "torch"])
+def planar_path(request, monkeypatch):
+    """The two-control method through the compiled kernel, or through its torch implementation."""
+    if request.param == "torch":
+        monkeypatch.setattr(planar_c, "available", lambda *t: False)
+    return request.param
+
+
+@pytest.mark.parametrize("u_ref, expected, lam", [((0.0, 0.3), (1 + 1e-9, 0.3), [0.0, 1 + 1e-9, 0.0]),
+                                                  ((3.0, 0.3), (1.0, 0.3), [2.0, 0.0, 0.0])])
+def test_two_controls_no_clean_candidate_falls_back_to_the_dual_feasible_one(planar_path, u_ref, expected, lam):
+    # u_1 <= 1 and u_1 >= 1 + 1e-9 (within tol = 1e-6 of each other), u_2 <= 5 loose: as with one control
+    u, status, got = _solve(np.eye(2), -np.array(u_ref), [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0]],
+                            [1.0, -(1 + 1e-9), 5.0], tol=1e-6)
+    assert status == Status.OPTIMAL
+    np.testing.assert_allclose(u, expected, rtol=0, atol=4 * EPS)
+    np.testing.assert_allclose(got, lam, rtol=1e-12, atol=1e-15)
+
+
+def test_two_controls_a_dual_feasible_vertex_that_breaks_a_third_row_is_not_chosen(planar_path):
+    # u_1 <= 1, u_2 <= 1, u_1 + u_2 <= 1.5 and u_ref = (5, 2). By hand: the vertex of rows 0 and 1, (1, 1), has
+    # multipliers (4, 1) >= 0 but breaks row 2 by 0.5; the projections on single rows break other rows; the
+    # solution is the vertex of rows 0 and 2, (1, 0.5), with multipliers (2.5, 0, 1.5)
+    u, status, lam = _solve(np.eye(2), [-5.0, -2.0], [[1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], [1.0, 1.0, 1.5])
+    assert status == Status.OPTIMAL
+    np.testing.assert_allclose(u, [1.0, 0.5], atol=4 * EPS)
+    np.testing.assert_allclose(lam, [2.5, 0.0, 1.5], atol=1e-12)
