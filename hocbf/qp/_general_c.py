@@ -217,34 +217,39 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
     return CoreSolution(u, lam, idx, amask, solved, status, None, regularize, backward)
 
 
-def _check_inputs(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> tuple:
-    """Shape checks of canonical ``(H or None, F, G, h)`` and the C arguments describing them."""
-    B, q, m = _size(F, 2, 0), _size(F, 2, 1), _size(G, 3, 1)
-    _check(F, "F", ((B, q),), module=_MODULE)
-    _check(G, "G", ((1, m, q), (B, m, q)), module=_MODULE)
-    _check(h, "h", ((1, m), (B, m)), module=_MODULE)
-    if H is not None:
-        _check(H, "H", ((1, q, q), (B, q, q)), module=_MODULE)
+def _check_inputs(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor,
+                  trusted: bool = False) -> tuple:
+    """Shape checks of canonical ``(H or None, F, G, h)`` (skipped when ``trusted``: the caller has made them) and
+    the C arguments describing them."""
+    B, q, m = F.shape[0], F.shape[1], G.shape[1]
+    if not trusted:
+        B, q, m = _size(F, 2, 0), _size(F, 2, 1), _size(G, 3, 1)
+        _check(F, "F", ((B, q),), module=_MODULE)
+        _check(G, "G", ((1, m, q), (B, m, q)), module=_MODULE)
+        _check(h, "h", ((1, m), (B, m)), module=_MODULE)
+        if H is not None:
+            _check(H, "H", ((1, q, q), (B, q, q)), module=_MODULE)
     return (B, q, m, 0 if H is None else H.data_ptr(), 1 if H is None else H.shape[0], int(H is None),
             F.data_ptr(), G.data_ptr(), G.shape[0], h.data_ptr(), h.shape[0])
 
 
-def clean_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> bool:
+def clean_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, trusted: bool = False) -> bool:
     """Whether contiguous CPU float64 ``H`` (1 or B, q, q; None for the identity), ``F`` (B, q), ``G``
     (1 or B, m, q), ``h`` (1 or B, m) are free of NaN, of infinities in ``H``, ``F``, ``G`` and of ``-inf`` in ``h``
-    (what :func:`hocbf.qp.solve_qp` accepts), in one pass."""
-    return not _library()[2](*_check_inputs(H, F, G, h))
+    (what :func:`hocbf.qp.solve_qp` accepts), in one pass (``trusted``: their layout is checked already)."""
+    return not _library()[2](*_check_inputs(H, F, G, h, trusted))
 
 
 def verified_c(status: torch.Tensor, u: torch.Tensor, H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor,
-               h: torch.Tensor, tol: float) -> tuple[torch.Tensor, int]:
+               h: torch.Tensor, tol: float, trusted: bool = False) -> tuple[torch.Tensor, int]:
     """The final check of :func:`hocbf.qp.solve_qp` in C: ``OPTIMAL`` instances whose ``u`` breaks a row to
     its rounding scale become ``INACCURATE`` (the formula of ``hocbf.qp.solve._verified``).
 
-    Inputs are contiguous CPU float64 (as :func:`clean_c`), ``status`` (B,) int64 and ``u`` (B, q). Returns the
+    Inputs are contiguous CPU float64 (as :func:`clean_c`), ``status`` (B,) int64 and ``u`` (B, q); ``trusted``:
+    ``H``, ``F``, ``G``, ``h`` are checked already (``status`` and ``u`` are checked in any case). Returns the
     new status and the number of instances that are not ``OPTIMAL``.
     """
-    args = _check_inputs(H, F, G, h)
+    args = _check_inputs(H, F, G, h, trusted)
     _check(status, "status", ((args[0],),), torch.long, module=_MODULE)
     _check(u, "u", ((args[0], args[1]),), module=_MODULE)
     out = status.clone()

@@ -82,6 +82,12 @@ def _check(t, name: str, shapes: tuple, dtype: torch.dtype = torch.float64, cont
     raise ValueError(KERNEL_MESSAGES["layout"].format(name=name, strides=t.stride()))
 
 
+@lru_cache(maxsize=1)
+def _zeros_h() -> torch.Tensor:
+    """The (1, 2, 2) zeros passed for ``H`` when it is the identity (the kernel does not read it), one constant."""
+    return torch.zeros(1, 2, 2, dtype=torch.float64)
+
+
 def _size(t, ndim: int, dim: int) -> int:
     """``t.shape[dim]`` when ``t`` is a tensor with ``ndim`` dimensions, else -1 (the check then names it)."""
     return t.shape[dim] if isinstance(t, torch.Tensor) and t.dim() == ndim else -1
@@ -107,7 +113,7 @@ def solve_planar_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: 
     identity = H is None
     if not identity:
         _check(H, "H", ((1, 2, 2), (B, 2, 2)), contiguous=False)
-    Hc = F.new_zeros(1, 2, 2) if identity else H.contiguous()
+    Hc = _zeros_h() if identity else H.contiguous()
     Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()  # no copies when already contiguous
     nH = Hc.shape[0]
     work = F.new_empty(max(9 * m, 1))
@@ -125,18 +131,20 @@ def solve_planar_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: 
     return PlanarSolution(u, lam, idx, slot, feasible, (factor, identity), rows)
 
 
-def planar_backward_c(sol: PlanarSolution, solved: torch.Tensor, grad_u: torch.Tensor, m: int):
-    """:func:`hocbf.qp.planar.planar_backward` in C for a :func:`solve_planar_c` solution."""
+def planar_backward_c(sol: PlanarSolution, solved: torch.Tensor, grad_u: torch.Tensor, m: int, trusted: bool = False):
+    """:func:`hocbf.qp.planar.planar_backward` in C for a :func:`solve_planar_c` solution (``trusted``: ``sol`` and
+    ``solved`` are that call's own outputs, unchanged; ``grad_u`` is checked in any case)."""
     fn = _library()[1]
     B = _size(sol.u, 2, 0)
     factor, identity = sol.factor
-    _check(sol.u, "sol.u", ((B, 2),))
-    _check(sol.multipliers, "sol.multipliers", ((B, m),))
-    _check(sol.active_index, "sol.active_index", ((B, 2),), torch.long)
-    _check(sol.active_mask, "sol.active_mask", ((B, 2),), torch.bool)
-    _check(sol.rows, "sol.rows", ((B, 6),))
-    _check(factor, "sol.factor", ((1, 3), (B, 3)))
-    _check(solved, "solved", ((B,),), torch.bool, contiguous=False)
+    if not trusted:
+        _check(sol.u, "sol.u", ((B, 2),))
+        _check(sol.multipliers, "sol.multipliers", ((B, m),))
+        _check(sol.active_index, "sol.active_index", ((B, 2),), torch.long)
+        _check(sol.active_mask, "sol.active_mask", ((B, 2),), torch.bool)
+        _check(sol.rows, "sol.rows", ((B, 6),))
+        _check(factor, "sol.factor", ((1, 3), (B, 3)))
+        _check(solved, "solved", ((B,),), torch.bool, contiguous=False)
     g = grad_u.to(torch.float64)
     _check(g, "grad_u", ((B, 2),), contiguous=False)
     g = g.contiguous()

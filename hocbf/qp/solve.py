@@ -13,6 +13,7 @@ the exact (or general) method in one batch, and the chosen one carries its KKT g
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -66,12 +67,14 @@ MESSAGES = {
 
 def _planar_core(tol: float):
     def solver(H, F, G, h) -> CoreSolution:
-        Hs, m = (None if is_identity(H) else H), G.shape[1]
+        Hs, m = (None if H is _identity(2) or is_identity(H) else H), G.shape[1]
         if _planar_c.available(F, G, h):  # the compiled loop (CPU float64)
             sol = _planar_c.solve_planar_c(Hs, F, G, h, tol)
             u, lam, idx, amask = sol.u, sol.multipliers, sol.active_index, sol.active_mask
             status = torch.where(sol.feasible, int(Status.OPTIMAL), int(Status.INFEASIBLE))
-            backward = _planar_c.planar_backward_c
+
+            def backward(sol, solved, grad_u, m):      # sol and solved: this call's own outputs
+                return _planar_c.planar_backward_c(sol, solved, grad_u, m, trusted=True)
         else:
             with torch.inference_mode():  # less dispatch overhead; outputs are cloned into normal tensors below
                 sol = solve_planar(Hs, F, G, h, tol)
@@ -98,7 +101,8 @@ def _exact_core(tol: float):
 def _general_core(tol: float, max_iter: int, detect_infeasible: bool = True):
     def solver(H, F, G, h) -> CoreSolution:
         if _general_c.available(H, F, G, h):  # the compiled dual active set (CPU float64)
-            return _general_c.solve(H, F, G, h, tol, max_iter, is_identity(H), detect_infeasible)
+            identity = H is _identity(H.shape[-1]) or is_identity(H)
+            return _general_c.solve(H, F, G, h, tol, max_iter, identity, detect_infeasible)
         L = cholesky_checked(H)
         sol = solve_general(L, F, G, h, tol, max_iter, detect_infeasible=detect_infeasible)
         solved = sol.status != int(Status.INFEASIBLE)
@@ -504,18 +508,25 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int) -> QPResult | None:
     H, F, G, h, batched = inputs
     q = F.shape[1]
     kernel = _planar_c.available(F) if q == 2 else _general_c.available(F)
-    if not kernel or not _general_c.clean_c(H, F, G, h):
+    if not kernel or not _general_c.clean_c(H, F, G, h, trusted=True):
         return None
     tol = default_tol(torch.float64) if tol is None else float(tol)
     core = _planar_core(tol) if q == 2 else _general_core(tol, max_iter)
-    Hf = torch.eye(q, dtype=torch.float64).unsqueeze(0) if H is None else H
-    u, lam, idx_k, amask_k, status = QPFunction.apply(Hf, F, G, h, core)
-    status, others = _general_c.verified_c(status, u.detach(), H, F, G, h, tol)
+    u, lam, idx_k, amask_k, status = QPFunction.apply(_identity(q) if H is None else H, F, G, h, core)
+    status, others = _general_c.verified_c(status, u.detach(), H, F, G, h, tol, trusted=True)
     if others:
         return None
     B, m = lam.shape
     result = QPResult(u, status, _active_rows(idx_k, amask_k, m), lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
     return result if batched else QPResult(*(t.squeeze(0) for t in result))
+
+
+@lru_cache(maxsize=8)
+def _identity(q: int) -> torch.Tensor:
+    """The identity (1, q, q) in float64 on the CPU, one constant per ``q``: the ``H`` of ``H=None`` for
+    :class:`~hocbf.qp.kkt.QPFunction` (it needs no gradient; no kernel writes to it), which the cores recognise
+    without comparing it to an identity."""
+    return torch.eye(q, dtype=torch.float64).unsqueeze(0)
 
 
 def solve_qp(
