@@ -1080,11 +1080,11 @@ class SafetyFilter:
         if not _general_c.available(torch.zeros(1, dtype=f64)):
             return None
         M, q, k, r = A.shape[0], self._q, self._k, self._r
-        H = np.broadcast_to(H, (M, q, q))
-        weight = self._relax_weights(A, H)[1]
+        H = H.reshape(-1, q, q)                             # (1, q, q) when constant: factorised once for the batch
+        weight = self._relax_weights(A, np.broadcast_to(H, (M, q, q)))[1]
         scale = np.trace(H, axis1=1, axis2=2)[:, None] / q
         nz, upper, lower = q + k + r, np.isfinite(self._hi), np.isfinite(self._lo)
-        P = np.zeros((M, nz, nz))
+        P = np.zeros((H.shape[0], nz, nz))
         P[:, :q, :q] = H
         P[:, q:, q:] = np.diag(np.concatenate([self._w, np.zeros(r)]))
         P[:, np.arange(q + k, nz), np.arange(q + k, nz)] = scale
@@ -1097,7 +1097,7 @@ class SafetyFilter:
         h = np.concatenate([c, np.broadcast_to(np.concatenate([self._hi[upper], -self._lo[lower]]),
                                                (M, upper.sum() + lower.sum()))], axis=1)
         F = np.zeros((M, nz))
-        F[:, :q] = -np.einsum("bij,bj->bi", H, u_free)
+        F[:, :q] = -np.einsum("bij,bj->bi", np.broadcast_to(H, (M, q, q)), u_free)
         sol = _general_c.solve_general_c(*(torch.from_numpy(np.ascontiguousarray(v)) for v in (P, F, G, h)),
                                          default_tol(f64), 50)
         w, m = sol.u.numpy(), G.shape[1]
