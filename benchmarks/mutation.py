@@ -83,7 +83,7 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "hocbf/qp/general": (("hocbf/qp/general.py",), (_Q + "test_general_kernel.py", _Q + "test_exact.py",
                                                     _Q + "test_guards_general.py")),
     "hocbf/qp/solve": (("hocbf/qp/solve.py",), (_Q + "test_api.py", _Q + "test_fail_closed.py",
-                                                _Q + "test_guards_solve.py")),
+                                                "tests/hocbf/test_relaxation_options.py", _Q + "test_guards_solve.py")),
     "hocbf/qp/kkt": (("hocbf/qp/kkt.py",), (_Q + "test_grad.py", _Q + "test_guards_kkt.py")),
     "hocbf/qp/kernels.c": (("hocbf/qp/planar_kernel.c", "hocbf/qp/general_kernel.c"),
                            (_Q + "test_planar_kernel.py", _Q + "test_general_kernel.py", _Q + "test_grad.py",
@@ -181,6 +181,15 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
         "the branch above, so k = q = 3 here and both forms are true",
     ("hocbf/qp/exact.py", "chunk = max(64, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))", "1", "10"):
         "only the chunk size changes; every instance is solved on its own, whatever chunk it falls in",
+    ("hocbf/qp/exact.py", "if q == 2:  # the two-control fast path", "2", "20"):
+        "unreachable with q = 2: solve_qp sends two controls to the planar core (hocbf/qp/solve.py), never to "
+        "solve_exact, whose only caller is the exact core for q = 1 and 3",
+    ("hocbf/qp/exact.py", "return torch.linalg.cross(a, b, dim=-1)", "return torch.linalg.cross(a, b, dim=-1)",
+     "return None"): "_cross is defined but never called (dead code)",
+    ("hocbf/qp/planar.py", "if m < _COMPACT_MIN_ROWS or B < _COMPACT_MIN_BATCH or R.usable is not None:",
+     "m < _COMPACT_MIN_ROWS", "(m <= _COMPACT_MIN_ROWS)"):
+        "moves the switch between the full and the compact selection by one row; both choose the same candidate "
+        "(tests/hocbf/qp/test_exact.py::test_two_control_fast_path_matches_the_full_enumeration)",
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
