@@ -35,7 +35,8 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.classk import ClassK
 
-__all__ = ["Candidate", "planted_suite", "check_candidate", "acc_braking_range", "main", "RESULTS", "FIGURES"]
+__all__ = ["Candidate", "planted_suite", "check_candidate", "acc_braking_range", "unknown_diagnosis", "main", "RESULTS",
+           "FIGURES"]
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "feasibility" / "CERTIFY_RESULTS.md"
 FIGURES = RESULTS.parent
@@ -447,7 +448,8 @@ def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCU
     return {"certificate": cert, "seconds": wall, "region": region, "ranges": ranges, "sim_seconds": sim_seconds,
             "constraints": deployed.constraints, "box": box, "replay": replay,
             "replay_seconds": time.perf_counter() - t1,
-            "sampled_violation": _sampled_violation(deployed.constraints, box, region)}
+            "sampled_violation": _sampled_violation(deployed.constraints, box, region),
+            "diagnosis": unknown_diagnosis(cert, deployed.constraints, box)}
 
 
 def _conflicts(cert, row_names) -> list[tuple[str, int, dict]]:
@@ -600,6 +602,101 @@ def _vehicle_remarks(cert) -> list[str]:
     return lines
 
 
+def unknown_diagnosis(cert, constraints, box, leaves: int = 400, samples: int = 64, seed: int = 0) -> dict:
+    """Why the unknown leaves of a ``"feasible"`` certificate are unknown, measured on a volume-weighted sample.
+
+    Each sampled leaf is assessed again (as the branch and bound would): ``budget`` is the share the assessment
+    now certifies (cells the budget never reached); on the others, each row's lower bound at the picked witness
+    (box-normalised: 1 is the whole control authority over the box) tells how far the enclosures are from a proof,
+    and ``samples`` random points per leaf tell what the truth looks like there (floating point, not proofs).
+
+    Parameters
+    ----------
+    cert : feasibility.Certificate
+    constraints : hocbf.ConstraintSet
+        The certificate's rows.
+    box : feasibility.ControlBox
+    leaves, samples, seed : int
+
+    Returns
+    -------
+    dict
+        ``budget`` (fraction), ``failing`` (row -> fraction of the assessed leaves where its bound is < 0),
+        ``shortfall`` (quantiles 10/25/50/75/90 % of the worst normalised bound), ``refutable`` (a sample in the safe
+        set with no control), ``outside`` (no sample in the safe set), ``fixed_control`` (one control meets every
+        row at every sample in the safe set), ``margin`` (median normalised LP margin of that control).
+    """
+    from scipy.optimize import linprog
+
+    from feasibility.certificate import UNKNOWN
+    from feasibility.claims import _row_weights, build_claim
+    from feasibility.lp import slack_margin
+
+    unknown = np.flatnonzero(cert.verdict == UNKNOWN)
+    if not unknown.size:
+        return {}
+    lo_all, hi_all = cert.leaf_boxes()
+    vol = cert.volumes()[unknown]
+    rng = np.random.default_rng(seed)
+    pick = unknown[rng.choice(unknown.size, size=min(leaves, unknown.size), replace=False, p=vol / vol.sum())]
+    lo, hi = lo_all[pick], hi_all[pick]
+    claim = build_claim("feasible", constraints, box, cert.names, cert.lo, cert.hi, cert.options)
+    a = claim.assess(lo, hi)
+    rest = np.flatnonzero(~a.certified)
+    bounds, weights = a.aux["bounds"][rest], a.aux["weights"][rest]
+    reached = np.all(np.isfinite(weights), axis=1)
+    bounds, weights, rest = bounds[reached], weights[reached], rest[reached]
+    worst = np.min(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
+    refutable = outside = fixed = 0
+    margins = []
+    for b in rest:
+        z = lo[b] + (hi[b] - lo[b]) * rng.random((samples, lo.shape[1]))
+        ev = claim.rows.evaluate(z)
+        inside = np.all(ev["psi"] >= 0, axis=1)
+        if not inside.any():
+            outside += 1
+            continue
+        A, c = ev["A"][inside], ev["c"][inside]
+        w = _row_weights(A, c, box.half_width)
+        lp_a, lp_c = (w[..., None] * A).reshape(-1, A.shape[2]), (w * c).reshape(-1)
+        point, _ = slack_margin(A, c, box.u_min, box.u_max, w)
+        refutable += bool(np.any(point < 0))
+        res = linprog(np.r_[np.zeros(A.shape[2]), -1.0], A_ub=np.c_[-lp_a, np.ones(lp_c.size)], b_ub=lp_c,
+                      bounds=[*zip(box.u_min, box.u_max), (None, None)], method="highs")
+        if res.status == 0 and -res.fun >= 0:
+            fixed += 1
+            margins.append(-res.fun)
+    n = max(rest.size, 1)
+    return {"leaves": int(pick.size), "budget": float(a.certified.mean()),
+            "failing": {name: float(np.mean(~(bounds[:, r] >= 0))) for r, name in enumerate(claim.cs.row_names)},
+            "shortfall": np.quantile(worst, [0.1, 0.25, 0.5, 0.75, 0.9]).tolist() if rest.size else [],
+            "refutable": refutable / n, "outside": outside / n, "fixed_control": fixed / n,
+            "margin": float(np.median(margins)) if margins else float("nan")}
+
+
+def _diagnosis_lines(diag: dict) -> list[str]:
+    """The unknown-volume diagnosis as markdown."""
+    if not diag:
+        return []
+    failing = ", ".join(f"{name} {100 * f:.0f} %" for name, f in diag["failing"].items())
+    q = ", ".join(f"{v:.2f}" for v in diag["shortfall"])
+    lines = [f"Why the unknown leaves are unknown (`benchmarks.certify.unknown_diagnosis`, {diag['leaves']} leaves "
+             "sampled by volume, each assessed again, 64 random points each):", "",
+             f"- {100 * diag['budget']:.0f} % are certified by a new assessment: the budget ended before them;",
+             f"- on the others, rows whose lower bound at the picked witness is negative: {failing}; the worst row's "
+             f"box-normalised bound (1 = the whole control authority over the box), quantiles 10/25/50/75/90 %: {q}",
+             f"- the truth at the samples: in {100 * diag['fixed_control']:.0f} % one control meets every row at "
+             f"every sample in the safe set (median normalised margin {diag['margin']:.2f}); "
+             f"{100 * diag['refutable']:.1f} % hold a sample in the safe set with no control (refutable, the search "
+             f"did not find it); {100 * diag['outside']:.0f} % have no sample in the safe set."]
+    if diag["fixed_control"] >= 0.5:
+        lines.append("- So most of the unknown volume is feasible with margin: its enclosures over-estimate the rows' "
+                     "variation over cells this wide (8 varying coordinates) by more than the margin the control "
+                     "leaves; they shrink with bisection, so the budget (cells per second) decides how much of it is "
+                     "resolved.")
+    return lines
+
+
 def _save(certs: dict) -> list[str]:
     """Write the certificates to ``out/certify`` (not committed: they are reproduced by this command)."""
     folder = RESULTS.parents[3] / "out" / "certify"
@@ -670,7 +767,7 @@ def report(planted, acc, uni, veh, figures, info: dict, wall: float, saved=()) -
     lines += ["", f"Counterexamples where the filter disagrees: {len(disagree)}. Replay re-proved "
               f"{veh['replay']['certified_leaves']} certified leaves and re-checked "
               f"{veh['replay']['counterexamples']} counterexamples in {veh['replay_seconds']:.0f} s.", "",
-              *_vehicle_remarks(cv), "", "## Figures", ""]
+              *_vehicle_remarks(cv), "", *_diagnosis_lines(veh.get("diagnosis", {})), "", "## Figures", ""]
     lines += [f"- `{name}`" for name in figures]
     if saved:
         lines += ["", "Certificates (JSON, replayable with `feasibility.Certificate.from_json(path).replay(rows)`) "
@@ -694,7 +791,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.vehicle_only:
         veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus)
-        print("\n".join(_vehicle_summary(veh)))
+        print("\n".join(_vehicle_summary(veh) + _diagnosis_lines(veh["diagnosis"])))
         return 0
     t0 = time.perf_counter()
     info = run_info(command_line("python -m benchmarks.certify", argv),

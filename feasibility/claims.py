@@ -100,7 +100,9 @@ class Assessment:
     score : numpy.ndarray, shape (B, n + k)
         Split priority of each coordinate (the largest is bisected); 0 for fixed coordinates.
     aux : dict
-        Claim-private values reused by :meth:`Claim.search`.
+        Claim-private values reused by :meth:`Claim.refute` (``feasible`` also keeps, on the cells its centred
+        form reached, each row's lower bound at the picked witness ``"bounds"`` (B, R) and the rows'
+        box-normalising ``"weights"`` (B, R), for diagnosis).
     """
 
     certified: np.ndarray
@@ -417,6 +419,7 @@ class Feasible(Claim):
             E["val_A"], E["val_c"], E["val_psi"] = self._unpack(ex.value)
             E["jac"] = ((jA[0].reshape(-1, R, q, width), jA[1].reshape(-1, R, q, width)), jc, jpsi)
             E["D"] = ex.offsets
+            E["sigma"] = ex.sigma
         return E
 
     def _scope_bounds(self, E) -> tuple[np.ndarray, np.ndarray]:
@@ -438,7 +441,38 @@ class Feasible(Claim):
             face = self._unpack(self.enclosure.lifted_natural(f_lo, f_hi, switches))[2]
             hi = hi.copy()
             hi[cells, i] = np.fmin(hi[cells, i], face[1][np.arange(cells.size), i])
+            # and the centred form expanded at the point that minimises its upper bound
+            z = self._optimal_centre(E, cells, (jpsi[0][cells, i], jpsi[1][cells, i]), lowest=False)
+            val = self._unpack(self.enclosure.lifted_point(z, E["sigma"][cells]))[2]
+            rows = np.arange(cells.size)
+            top = centred_sum((val[0][rows, i], val[1][rows, i]), (jpsi[0][cells, i], jpsi[1][cells, i]),
+                              self._offsets(E, cells, z))[1]
+            hi[cells, i] = np.fmin(hi[cells, i], top)
         return lo, hi
+
+    def _optimal_centre(self, E, cells, grad, lowest: bool) -> np.ndarray:
+        """Expansion points (T, n + k) inside the ``cells`` (indices into ``E``) that optimise the centred form's
+        lower (``lowest``) or upper bound of functions with gradient enclosures ``grad`` (T, K) (Baumann's optimal
+        centre): per varying coordinate over ``[l, h]`` with gradient ``[g_lo, g_hi]``, the face where the
+        function is smallest (largest) if the sign is constant, else ``(g_hi l - g_lo h) / (g_hi - g_lo)`` (for the
+        upper bound ``(g_hi h - g_lo l) / (g_hi - g_lo)``). Any point of the cell is a valid expansion point (the
+        mean-value theorem), so rounding here never matters for soundness."""
+        k, cols = self.k, self.varying
+        g_lo, g_hi = grad[0][:, :k], grad[1][:, :k]
+        lo, hi = E["lo"][cells][:, cols], E["hi"][cells][:, cols]
+        first, second = (lo, hi) if lowest else (hi, lo)
+        with np.errstate(all="ignore"):
+            inner = np.nan_to_num((g_hi * first - g_lo * second) / (g_hi - g_lo))
+        c = np.where(g_lo >= 0, first, np.where(g_hi <= 0, second, inner))
+        z = E["m"][cells].copy()
+        z[:, cols] = np.clip(c, lo, hi)
+        return z
+
+    def _offsets(self, E, cells, z):
+        """``[Z - z, S - s]`` (T, K) of the ``cells`` about expansion points ``z`` (T, n + k), outward."""
+        cols, k = self.varying, self.k
+        off_z = interval.sub((E["lo"][cells][:, cols], E["hi"][cells][:, cols]), (z[:, cols], z[:, cols]))
+        return tuple(np.concatenate([o, d[cells][:, k:]], axis=1) for o, d in zip(off_z, E["D"]))
 
     def _bounds(self, E, u: np.ndarray, K: np.ndarray, lam: np.ndarray, faces: bool = False,
                 weights: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -489,9 +523,40 @@ class Feasible(Claim):
             cen = centred_sum(val, grad, (D[0][:, None, :], D[1][:, None, :]))
             best = np.fmax(best, cen[0])
             if faces:
+                best = np.fmax(best, self._lower_centred_bounds(E, u, K, lam, grad, best))
+            if faces:
                 best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best, weights))
         best = np.where(np.isnan(nat[0]), np.nan, best)
         return np.where(in_box[:, None], best, -np.inf), grad
+
+    def _lower_centred_bounds(self, E, u, K, lam, grad, best) -> np.ndarray:
+        """Lower bounds (B, R; ``-inf`` where not tried) of the rows not yet proved at the control law
+        ``u + K (z - m)`` with interval gradients ``grad`` (B, R, K) over the cells, from the centred form expanded
+        at the point of the cell that maximises its lower bound (:meth:`_optimal_centre`); the lifted symbols stay
+        at the expansion's."""
+        out = np.full(best.shape, -np.inf)
+        todo = np.argwhere(~(best >= 0) & np.all(np.isfinite(grad[0]) & np.isfinite(grad[1]), axis=2))
+        if not todo.size or not self.k:
+            return out
+        b, r = todo[:, 0], todo[:, 1]
+        g = grad[0][b, r], grad[1][b, r]                                                     # (T, K)
+        z = self._optimal_centre(E, b, g, lowest=True)
+        A, c, psi = self._unpack(self.enclosure.lifted_point(z, E["sigma"][b]))
+        rows = np.arange(b.size)
+        uz = (u[b], u[b])
+        if np.any(K[b] != 0):                                           # the law's control at the expansion point
+            m, zc = E["m"][b][:, self.varying], z[:, self.varying]
+            d = interval.sub((zc, zc), (m, m))
+            du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
+            moving = np.any(K[b] != 0, axis=2)
+            uz = tuple(np.where(moving, v, u[b]) for v in interval.add(uz, du))
+        val = interval.add(_sum_last(interval.mul((A[0][rows, r], A[1][rows, r]), uz)),
+                           (c[0][rows, r], c[1][rows, r]))
+        if self.P:
+            val = interval.sub(val, _sum_last(interval.scale(psi, lam[b, r])))
+        low = centred_sum(val, g, self._offsets(E, b, z))[0]
+        out[b, r] = np.where(np.isnan(low), -np.inf, low)
+        return out
 
     def _row_gradients(self, E, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Interval gradients (B, R, K) over the cells of the rows ``a_k(z) u + c_k(z)`` at fixed controls ``u``
@@ -629,6 +694,9 @@ class Feasible(Claim):
                 whole[todo] = part
         self._mark_control(out, sel, np.all(bounds >= 0, axis=1), u, K, lam)
         out.aux.setdefault("shrink", np.full(out.certified.size, np.nan))[sel] = self._shrink(E, u, lam, bounds, psi_hi)
+        R = self.rows.n_rows
+        out.aux.setdefault("bounds", np.full((out.certified.size, R), np.nan))[sel] = bounds
+        out.aux.setdefault("weights", np.full((out.certified.size, R), np.nan))[sel] = weights
         # split where the worst row (box-normalised) varies most at a fixed control; search downhill of it
         rows = np.arange(B)
         grad = self._row_gradients(E, u)                    # the rows' own variation at the witness's control

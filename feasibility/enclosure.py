@@ -69,11 +69,14 @@ class Expansion:
         ``[J_z, J_sigma]`` over ``Z x S``, each end of shape (B, m_o, k + S).
     offsets : (lo, hi)
         ``[Z - m, S - s]`` over the Jacobian's columns, each end of shape (B, k + S).
+    sigma : numpy.ndarray, shape (B, S)
+        ``s``: the lifted symbols' values at the expansion point (inside ``S``).
     """
 
     value: list
     jacobian: list
     offsets: tuple[np.ndarray, np.ndarray]
+    sigma: np.ndarray
 
     def centred(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """``value + jacobian . offsets`` per output."""
@@ -223,7 +226,21 @@ class Enclosure:
         d_z = interval.sub((lo[:, self._cols], hi[:, self._cols]), (m[:, self._cols], m[:, self._cols]))
         d_s = interval.sub((s_lo, s_hi), (s, s))
         offsets = (np.concatenate([d_z[0], d_s[0]], axis=1), np.concatenate([d_z[1], d_s[1]], axis=1))
-        return Expansion(value, jac, offsets)
+        return Expansion(value, jac, offsets, s)
+
+    def lifted_point(self, z: np.ndarray, sigma: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Outward-rounded values of the lifted function ``G`` at points ``(z, sigma)``.
+
+        With ``sigma`` an expansion's :attr:`Expansion.sigma` and ``z`` inside its box, ``G(z, sigma)`` is a valid
+        expansion point of the centred form (any point of ``Z x S`` is, by the mean-value theorem).
+
+        Parameters
+        ----------
+        z : numpy.ndarray, shape (B, n)
+        sigma : numpy.ndarray, shape (B, S)
+        """
+        z, _ = self._boxes(z, z)
+        return self._lifted([z, sigma], [z, sigma])
 
     def _switch_intervals(self, switches):
         """The lifted symbols' intervals (B, S): the intersection over the instructions sharing each symbol."""

@@ -120,6 +120,9 @@ def _mul(a, b):
     alo, ahi = a
     blo, bhi = b
     p1, p2, p3, p4 = alo * blo, alo * bhi, ahi * blo, ahi * bhi
+    lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))      # NaN if any corner is NaN
+    if not np.isnan(lo).any():                                   # then no operand is NaN and no corner is 0 * inf
+        return lo, np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
     lo, hi = np.fmin(np.fmin(p1, p2), np.fmin(p3, p4)), np.fmax(np.fmax(p1, p2), np.fmax(p3, p4))
     undefined = np.isnan(alo) | np.isnan(ahi) | np.isnan(blo) | np.isnan(bhi)
     if undefined.any():
