@@ -10,13 +10,20 @@ the exact filter with the parameters as an array and as the README's dict. Batch
 mode) over the feasible sample states and over states drawn the same way with no feasibility filter (a third of
 them infeasible and relaxed), in states per second of process CPU time, side by side with the same batch's
 relaxation one state at a time (the conic solves) and with the cvxpy baseline. The solution difference is the max
-over the states of ``|u - u_cvxpy|_inf``. Run ``python -m benchmarks.safety_filter [--states 200 --rounds 5
---batch 100000]``; results go to ``docs/results/benchmarks/SAFETY_FILTER_RESULTS.md``.
+over the states of ``|u - u_cvxpy|_inf``. ``--against TREE`` (a checkout of another commit, e.g. from ``git
+archive``) adds that tree's exact filter, measured by this script in a subprocess on the same states right after,
+so two versions are compared at the same load. Run ``python -m benchmarks.safety_filter [--states 200 --rounds 5
+--batch 100000 --against TREE --against-label NAME]``; results go to
+``docs/results/benchmarks/SAFETY_FILTER_RESULTS.md``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
 import time
 import warnings
 from unittest import mock
@@ -171,6 +178,36 @@ def run(n_states: int, rounds: int, n_batch: int) -> dict:
             "base_vs_tight": base_vs_tight, "batches": batches}
 
 
+def exact_only(n_states: int, rounds: int, n_batch: int) -> dict:
+    """The exact filter's single-call timings (array and dict params) and batch rates (feasible states,
+    ``n_batch``; drawn states, ``n_batch // 50``): what :func:`against` measures in another source tree."""
+    cs = driving_constraints()
+    samples = sample_states(cs, n_states)
+    exact = SafetyFilter(cs, U_MIN, U_MAX, solver="exact")
+    single = {label: _time_calls(_caller(exact.filter, names), samples, rounds)[0]
+              for label, names in (("array", None), ("dict", exact.param_names))}
+    sf = SafetyFilter(cs, U_MIN, U_MAX, infeasible="relax")
+    reps = -(-n_batch // len(samples))
+    feasible = [np.concatenate([np.array([s[i] for s in samples])] * reps)[:n_batch] for i in range(3)]
+    n_slow = max(n_batch // 50, 200)
+    drawn = [a[:n_slow] for a in draw_states(n_batch, np.random.default_rng(1))]
+    batches = []
+    for label, (X, theta, U_ref), repeats in (("feasible sample states", feasible, 3), ("drawn states", drawn, 1)):
+        rate, res = _states_per_second(sf, X, theta, U_ref, repeats)
+        batches.append((label, rate, res.count(Status.RELAXED) / X.shape[0], X.shape[0]))
+    return {"single": single, "batches": batches}
+
+
+def against(tree: str, n_states: int, rounds: int, n_batch: int) -> dict:
+    """:func:`exact_only` run by this script in a subprocess whose ``hocbf`` (and ``examples``) come from ``tree``,
+    a checkout of another commit: the two versions side by side on the same machine at the same load."""
+    env = {**os.environ, "PYTHONPATH": os.path.abspath(tree)}
+    out = subprocess.run([sys.executable, os.path.abspath(__file__), "--exact-only", "--states", str(n_states),
+                          "--rounds", str(rounds), "--batch", str(n_batch)], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def report(res: dict, command: str) -> str:
     t_base = res["t_base"]
     lines = [
@@ -224,6 +261,26 @@ def report(res: dict, command: str) -> str:
         "process CPU time, best of 3 calls (1 for the last row).",
         "",
     ]
+    if res.get("against"):
+        label, other = res["against"]
+        lines += [
+            "",
+            f"## Side by side with {label}",
+            "",
+            f"The exact filter of {label} (its `hocbf` and `examples`, run by this script in a subprocess right "
+            "after the rows above, same states), against this tree's rows above:",
+            "",
+            "| tree | call | wall p50 (us) | wall p99 (us) | CPU p50 (us) | CPU p99 (us) |",
+            "|---|---|---:|---:|---:|---:|",
+        ]
+        ours = {"array": res["rows"][0][1], "dict": res["rows"][1][1]}
+        for tree, single in (("this tree", ours), (label, other["single"])):
+            for call, t in single.items():
+                lines.append(f"| {tree} | `filter`, params as {'an array' if call == 'array' else 'a dict'} "
+                             f"| {t[0] * 1e6:.1f} | {t[1] * 1e6:.1f} | {t[2] * 1e6:.1f} | {t[3] * 1e6:.1f} |")
+        lines += ["", "| tree | batch | states | share relaxed | states per CPU second |", "|---|---|---:|---:|---:|"]
+        for name, rate, share, n in other["batches"]:
+            lines.append(f"| {label} | filter_batch, {name} | {n} | {share * 100:.1f} % | {rate:,.0f} |")
     return "\n".join(lines)
 
 
@@ -233,8 +290,17 @@ def main(argv=None) -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--batch", type=int, default=100000, help="states of each filter_batch call")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
+    parser.add_argument("--against", default="", help="a source tree of another commit to measure side by side")
+    parser.add_argument("--against-label", default="", help="its name in the report (default: the path)")
+    parser.add_argument("--exact-only", action="store_true", help=argparse.SUPPRESS)   # the --against subprocess
     args = parser.parse_args(argv)
+    if args.exact_only:
+        print(json.dumps(exact_only(args.states, args.rounds, args.batch)))
+        return
     res = run(args.states, args.rounds, args.batch)
+    if args.against:
+        res["against"] = (args.against_label or args.against, against(args.against, args.states, args.rounds,
+                                                                      args.batch))
     text = report(res, command_line("python -m benchmarks.safety_filter", argv))
     print(text)
     if not args.no_write:
