@@ -171,3 +171,14 @@ def test_a_clf_row_and_a_badly_scaled_cost_agree_with_one_by_one():
     np.testing.assert_allclose(res.u, np.array([one.u for one in singles]), rtol=0, atol=TOL * scale)
     np.testing.assert_allclose(res.clf_slack, np.array([one.clf_slack for one in singles]), rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(res.slack, np.array([one.slack for one in singles]), rtol=0, atol=TOL * scale)
+
+
+def test_without_torch_the_relaxation_falls_back_to_the_conic_solves(vehicle_batch, monkeypatch):
+    """torch is optional: where it cannot be imported, the relaxed states go one by one, with the same answers."""
+    import sys
+
+    sf, X, U, theta, singles = vehicle_batch
+    monkeypatch.setitem(sys.modules, "torch", None)          # "import torch" now raises ImportError
+    _, res = sf.filter_batch(X[:60], U[:60], theta[:60])
+    assert res.count(Status.RELAXED) >= 10
+    assert_same_as_one_by_one(res, singles[:60])
