@@ -126,3 +126,17 @@ def test_two_controls_a_dual_feasible_vertex_that_breaks_a_third_row_is_not_chos
     assert status == Status.OPTIMAL
     np.testing.assert_allclose(u, [1.0, 0.5], atol=4 * EPS)
     np.testing.assert_allclose(lam, [2.5, 0.0, 1.5], atol=1e-12)
+
+
+@pytest.mark.parametrize("excess", [2e-14, 1e-13, 2e-13])
+@pytest.mark.parametrize("q", [1, 2, 3])
+def test_a_reference_outside_a_row_by_less_than_tol_is_projected_onto_it(excess, q, planar_path):
+    # u_ref breaks u_1 <= 1 by 90 .. 900 ulps (within the 1000 eps tolerance, but not rounding): the projection,
+    # which holds the row exactly, is returned, with the multiplier u_ref_1 - 1
+    u_ref = np.full(q, 0.5)
+    u_ref[0] = 1 + excess
+    G = np.eye(q)
+    u, status, lam = _solve(np.eye(q), -u_ref, G, np.ones(q))
+    assert status == Status.OPTIMAL
+    assert u[0] == 1.0 and np.all(u[1:] == 0.5)
+    assert lam[0] == pytest.approx(excess, rel=0.02) and np.all(lam[1:] == 0.0)
