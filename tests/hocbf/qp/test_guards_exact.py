@@ -140,3 +140,12 @@ def test_a_reference_outside_a_row_by_less_than_tol_is_projected_onto_it(excess,
     assert status == Status.OPTIMAL
     assert u[0] == 1.0 and np.all(u[1:] == 0.5)
     assert lam[0] == pytest.approx(excess, rel=0.02) and np.all(lam[1:] == 0.0)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+@pytest.mark.parametrize("q", [1, 2, 3])
+def test_the_feasibility_boundary_is_tol_times_the_rows_rounding_scale(q, scale, planar_path):
+    # at the candidate u_1 = scale (1 + gap) the broken row u_1 <= scale has rounding scale |g| |u| + |h| = 2 scale:
+    # a relative gap up to 2 tol = 4.4e-13 is rounding (feasible), beyond it the QP is infeasible
+    assert _solve(*_slab(q, 4.0e-13, scale))[1] == Status.OPTIMAL
+    assert _solve(*_slab(q, 4.6e-13, scale))[1] == Status.INFEASIBLE
