@@ -712,7 +712,8 @@ def report(planted, acc, uni, veh, figures, info: dict, wall: float, saved=()) -
              f"- wall time of the whole run: {wall:.0f} s on the 2 shared cores (the load average above is the "
              "machine's when the run started; other jobs ran beside it)", "",
              "Every verdict below comes from `feasibility.certify` (branch and bound on outward-rounded natural and "
-             "centred interval enclosures, see `docs/verification.md`): a **certified** cell is proved by interval "
+             "centred interval enclosures, the latter expanded at the cell's centre and at its optimal point, see "
+             "`docs/verification.md`): a **certified** cell is proved by interval "
              "bounds only; a **refuted** cell holds a counterexample proved at that point (interval Farkas bound "
              "or interval values) and checked with the rows and the safety filter; **unknown** cells ran out of "
              "budget. Refuted cells are bisected until they are 2^-refute_depth of the region, so the refuted "

@@ -395,6 +395,14 @@ class Feasible(Claim):
     def options(self) -> dict:
         return {"scope": self.scope}
 
+    @property
+    def method(self) -> dict:
+        out = super().method
+        out["expansion_points"] = ("the cell's centre; for the rows a witness does not yet prove, the point of the "
+                                   "cell that maximises the centred form's lower bound, and for the tightest psi the "
+                                   "one that minimises its upper bound (Baumann's optimal centres)")
+        return out
+
     # --- enclosure data of a batch ---------------------------------------------------------------
     def _enclose(self, lo, hi) -> dict:
         """Natural bounds (with their trace) and outward-rounded centre values of a batch of cells."""
