@@ -6,7 +6,7 @@ import pytest
 
 from examples.vehicle.model import layer_model
 from examples.vehicle.sim import road as rd
-from examples.vehicle.sim.metrics import Results, passed_obstacles
+from examples.vehicle.sim.metrics import Results, format_table, passed_obstacles
 from examples.vehicle.sim.scenarios import ScenarioBatch
 from examples.vehicle.sim.simulate import ControlStep, simulate
 
@@ -123,3 +123,29 @@ def test_passing_an_obstacle_needs_its_front_bumper_behind_the_rear_bumper():
     traj = simulate(sc, _Hold(), steps=2)
     # 5.5 m > 5 m: passed; exactly a car length (the bumpers touch) or less: not passed; no obstacle: passed
     np.testing.assert_array_equal(passed_obstacles(traj), [True, False, False, True])
+
+
+class _RelaxEvery(_Hold):
+    """Zero control, status "relaxed" at every other step."""
+
+    name, status_names = "relax", {0: "optimal", 1: "relaxed"}
+
+    def __call__(self, x, ctx, active):
+        out = super().__call__(x, ctx, active)
+        return ControlStep(out.u, np.full(len(active), ctx.step % 2), out.solve_time, {})
+
+
+def test_a_run_without_obstacles_has_no_clearance_and_says_so():
+    # one episode, 3 steps, no obstacle: the relaxed steps are 1 of 3 (steps 0, 1, 2: step 1)
+    res = Results.from_trajectories(simulate(_batch([[0, 0.0, 0, 6, 0]], [None]), _RelaxEvery(), steps=3))
+    lam, p = res.clearance_curve([0.0, 1.0])
+    np.testing.assert_array_equal(lam, [0.0, 1.0])
+    assert np.all(np.isnan(p))
+    s = res.summary()
+    assert s["relaxed_fraction"] == pytest.approx(1 / 3) and s["status_counts"] == {"optimal": 2, "relaxed": 1}
+    assert s["min_clearance_mean_m"] is None and s["episodes_with_clearance"] == 0
+    table = format_table([res]).splitlines()
+    header, row = table[0].split(), table[2].split()
+    assert header[:3] == ["controller", "episodes", "crash"] and row[:3] == ["relax", "1", "0.000"]
+    assert row[5:7] == ["-", "-"]          # the clearance columns: no obstacle
+    assert table[3] == "relax: status {'optimal': 2, 'relaxed': 1}"
