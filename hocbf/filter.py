@@ -1230,8 +1230,9 @@ class SafetyFilter:
                 np.asarray(ver).ravel() > 0.5)
 
     def _relaxed(self, x, posed: _Posed):
-        """The elastic relaxation (always feasible, weights capped at :data:`MAX_RELAX_RATIO`): the conic solvers
-        in turn, ``conic`` first, until one solves."""
+        """The elastic relaxation (always feasible, weights capped at :data:`MAX_RELAX_RATIO`): with
+        ``solver="exact"`` the compiled kernel of :meth:`_relaxed_batch` when it verifies its answer, else (and for
+        ``"casadi"``) the conic solvers in turn, ``conic`` first, until one solves."""
         A, c, H, u_free = posed.A, posed.c, posed.H, posed.u_free
         if self._solver == "cvxpy":
             return self._cvx.solve_relaxed(A, c, H, u_free, np.array2string(x, precision=6))
