@@ -43,3 +43,23 @@ def test_a_feasible_region_far_from_v0_is_solved_not_declared_infeasible():
     np.testing.assert_allclose(res.u.numpy(), [0.0, -1.0 / d, 0.0, 0.0], atol=1e-9)
     # stationarity by hand: u + G^T lam = 0 -> lam_1 = lam_2 = 1 / (2 d^2)
     np.testing.assert_allclose(res.multipliers.numpy(), [0.5 / d**2] * 2, rtol=1e-9)
+
+
+def _slab4(gap, scale):
+    """Four controls: u_1 <= scale and u_1 >= scale (1 + gap), u_j <= 5 scale for the others; u_ref = 0."""
+    G = np.zeros((5, 4))
+    G[0, 0], G[1, 0] = 1.0, -1.0
+    G[2:, 1:] = np.eye(3)
+    h = np.array([scale, -scale * (1 + gap), 5 * scale, 5 * scale, 5 * scale])
+    return [torch.tensor(x) for x in (np.eye(4), np.zeros(4), G, h)]
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+def test_a_gap_within_the_rows_rounding_scale_is_optimal_and_beyond_it_is_flagged(scale):
+    # the final check holds a row to tol (|g| (|u| + |F| / max H_jj) + |h|) = 2 tol scale here: 4e-13 is rounding
+    res = solve_qp(*_slab4(4e-13, scale), method="general", infeasible="flag")
+    assert int(res.status) == Status.OPTIMAL
+    assert abs(res.u[0].item() - scale * (1 + 4e-13)) <= 1e-15 * scale and torch.all(res.u[1:] == 0)
+    # 1e-11 is no rounding: never optimal (too small a gap for a Farkas certificate: flagged inaccurate)
+    res = solve_qp(*_slab4(1e-11, scale), method="general", infeasible="flag")
+    assert int(res.status) in (Status.INFEASIBLE, Status.INACCURATE)
