@@ -153,6 +153,8 @@ C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
 )
 
 _TB = "hocbf/backends/torch_backend.py"
+_DECLINE = ("_fast_inputs only declines more inputs: the validating path then solves the same QP (the two agree: "
+            "tests/hocbf/qp/test_speed_paths.py)")
 _BOOL_TO_FLOAT = "a bool tensor divided by 1.0 is the same float tensor as one multiplied by 1.0"
 #: mutants that cannot change behaviour: (file, original line stripped, original text, mutated text) -> why
 EQUIVALENT: dict[tuple[str, str, str, str], str] = {
@@ -190,6 +192,16 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
      "m < _COMPACT_MIN_ROWS", "(m <= _COMPACT_MIN_ROWS)"):
         "moves the switch between the full and the compact selection by one row; both choose the same candidate "
         "(tests/hocbf/qp/test_exact.py::test_two_control_fast_path_matches_the_full_enumeration)",
+    ("hocbf/qp/solve.py",
+     "if not (q == 2 or q > MAX_EXACT_CONTROLS) or B == 0 or G.dim() not in (2, 3) or h.dim() not in (1, 2):", "2",
+     "0"): _DECLINE,
+    ("hocbf/qp/solve.py",
+     "if m == 0 or G.shape[0] not in (1, B) or G.shape[2] != q or h.shape[0] not in (1, B) or h.shape[1] != m:",
+     "1", "10"): _DECLINE,
+    ("hocbf/interval.py", "out_hi = np.where(wide | _may_contain(lo, hi, 0.5 * np.pi, _TWO_PI), 1.0, r[1])", "1.0",
+     "2.0"): "the bound is clipped to [-1, 1] on the return line, so 2.0 becomes 1.0 again",
+    ("hocbf/interval.py", "o_hi = np.sign(hi) * np.abs(hi) ** np.where(odd, n, 1.0)", "1.0", "0.0"):
+        "the placeholder exponent of the entries that are not odd powers, whose values np.where(odd, ...) discards",
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
