@@ -657,12 +657,16 @@ def run(args) -> int:
 
 # ---------------------------------------------------------------------------------------------------- the report
 
-def _load(paths: list[Path]) -> dict:
-    """The runs in ``paths`` (workers on disjoint modules) as one: the first file's header, every file's modules."""
+def _load(paths: list[Path], base: dict | None = None) -> dict:
+    """The runs in ``paths`` as one, mutant by mutant: a later file's outcome of a mutant replaces an earlier one's
+    (workers on disjoint modules, re-runs of survivors), and ``base`` (an earlier merge) is the starting point."""
     runs = [json.loads(Path(p).read_text()) for p in paths]
     merged = dict(runs[0], modules={})
-    for run_ in runs:
-        merged["modules"].update(run_["modules"])
+    for run_ in ([base] if base else []) + runs:
+        for name, record in run_["modules"].items():
+            into = merged["modules"].setdefault(name, {**record, "mutants": {}})
+            into["mutants"].update(record["mutants"])
+            into["population"] = into.get("population") or record.get("population")
     merged["finished"] = max((r.get("finished") or "") for r in runs) or None
     return merged
 
@@ -692,9 +696,8 @@ def report(args) -> int:
 
     before = _load(args.before)
     after = _load(args.after) if args.after else None
-    # the latest word on each module: its re-run after the new tests where there is one
-    final = dict(before, modules={**before["modules"], **(after["modules"] if after else {})})
-    for data in filter(None, (before, after)):   # equivalence is judged now, with the table as it stands
+    final = _load(args.after, base=before) if args.after else before
+    for data in filter(None, (before, after, final)):   # equivalence is judged now, with the table as it stands
         for record in data["modules"].values():
             for m in record["mutants"].values():
                 m["equivalent"] = EQUIVALENT.get((m["file"], m["context"], m["original"], m["replacement"]))
@@ -724,7 +727,7 @@ def report(args) -> int:
         row = (f"| {name} | {record.get('population', '')} | {b['n']} | {b['equivalent']} | {b['killed']} "
                f"({b['timeout']}) | {b['score']:.0%} [{b['lo']:.0%}, {b['hi']:.0%}] |")
         if after and name in after["modules"]:
-            a = _score(after["modules"][name]["mutants"])
+            a = _score(final["modules"][name]["mutants"])
             row += f" {a['killed']} ({a['timeout']}) | {a['score']:.0%} [{a['lo']:.0%}, {a['hi']:.0%}] |"
         elif after:
             row += " not re-run | |"
