@@ -1,0 +1,36 @@
+"""Interval enclosures of comparisons at equality: touching boxes give "maybe", not a certain answer."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from hocbf.interval import IntervalFunction
+
+A, B = ca.SX.sym("a"), ca.SX.sym("b")
+FN = ca.Function("cmp", [ca.vertcat(A, B)], [ca.vertcat(A < B, A <= B, A == B, A != B, A > B, A >= B)])
+NAMES = ("a < b", "a <= b", "a == b", "a != b", "a > b", "a >= b")
+MAYBE, TRUE, FALSE = (0.0, 1.0), (1.0, 1.0), (0.0, 0.0)
+
+CASES = [  # (a box, b box, expected enclosure of each comparison, in NAMES order)
+    ((0.0, 1.0), (1.0, 2.0), [MAYBE, TRUE, MAYBE, MAYBE, FALSE, MAYBE]),    # touching at a = b = 1
+    ((1.0, 2.0), (0.0, 1.0), [FALSE, MAYBE, MAYBE, MAYBE, MAYBE, TRUE]),    # touching the other way
+    ((1.0, 1.0), (1.0, 1.0), [FALSE, TRUE, TRUE, FALSE, FALSE, TRUE]),      # the same point
+    ((0.0, 1.0), (1.5, 2.0), [TRUE, TRUE, FALSE, TRUE, FALSE, FALSE]),      # apart
+    ((0.0, 2.0), (1.0, 1.0), [MAYBE] * 6),                                  # a point inside the other box
+]
+
+
+@pytest.mark.parametrize("a, b, expected", CASES)
+def test_comparisons_of_touching_and_apart_boxes(a, b, expected):
+    (lo, hi), = IntervalFunction(FN)([np.array([[a[0], b[0]]])], [np.array([[a[1], b[1]]])])
+    got = list(zip(lo[0], hi[0]))
+    assert got == expected, dict(zip(NAMES, got))
+
+
+@pytest.mark.parametrize("a, b, expected", CASES)
+def test_every_point_value_lies_in_the_enclosure(a, b, expected):
+    # the ends and the middles of both boxes
+    for x in (a[0], 0.5 * (a[0] + a[1]), a[1]):
+        for y in (b[0], 0.5 * (b[0] + b[1]), b[1]):
+            value = np.asarray(FN([x, y])).ravel()
+            assert all(lo <= v <= hi for v, (lo, hi) in zip(value, expected)), (x, y)
