@@ -202,6 +202,11 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
      "2.0"): "the bound is clipped to [-1, 1] on the return line, so 2.0 becomes 1.0 again",
     ("hocbf/interval.py", "o_hi = np.sign(hi) * np.abs(hi) ** np.where(odd, n, 1.0)", "1.0", "0.0"):
         "the placeholder exponent of the entries that are not odd powers, whose values np.where(odd, ...) discards",
+    ("hocbf/qp/kkt.py", "if regularize > 0:", "regularize > 0", "(regularize >= 0)"):
+        "with regularize = 0 the branch solves K0 t = rhs and refines twice with that same matrix: the same t",
+    ("hocbf/qp/kkt.py", "if lead == 1 and grad.shape[0] != 1:", "1", "0"):
+        "torch autograd itself sums a gradient over a leading dimension its input was broadcast along (sum_to); "
+        "tests/hocbf/qp/test_guards_kkt.py checks the sum",
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
