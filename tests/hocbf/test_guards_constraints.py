@@ -5,7 +5,7 @@ import pytest
 
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.constraints import MESSAGES
-from hocbf.errors import ShapeError
+from hocbf.errors import NonFiniteInputError, ShapeError
 
 
 def _system(name="system"):
@@ -33,3 +33,18 @@ def test_rows_of_two_systems_are_refused():
     with pytest.raises(ValueError) as err:
         ConstraintSet([a, b])
     assert str(err.value) == MESSAGES["system"].format(name="b", got="other", expected="one")
+
+
+def test_a_row_outside_its_domain_is_named_with_the_state():
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    sys = ControlAffineSystem.from_dynamics([x], [u], [u])
+    cs = ConstraintSet([HOCBF(sys, ca.sqrt(x) - 1, penalties=1.0, name="root")])
+    with pytest.raises(NonFiniteInputError) as err:
+        cs.evaluate([-1.0])
+    assert str(err.value) == (
+        "rows ['root'] of 'constraints' evaluate to NaN or inf (at x=[-1.], theta=[]) although every input is finite: "
+        "the state or a parameter is outside a barrier's domain (a square root of a negative number, a division by "
+        "zero, ...)")
+    with pytest.raises(NonFiniteInputError) as err:
+        cs.evaluate([float("nan")])
+    assert str(err.value) == "input 'x' of 'constraints' contains NaN or inf (entries [0])"

@@ -4,7 +4,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hocbf.interval import IntervalFunction
+from hocbf.errors import ShapeError
+from hocbf.interval import MESSAGES, IntervalFunction
 
 A, B = ca.SX.sym("a"), ca.SX.sym("b")
 FN = ca.Function("cmp", [ca.vertcat(A, B)], [ca.vertcat(A < B, A <= B, A == B, A != B, A > B, A >= B)])
@@ -34,3 +35,9 @@ def test_every_point_value_lies_in_the_enclosure(a, b, expected):
         for y in (b[0], 0.5 * (b[0] + b[1]), b[1]):
             value = np.asarray(FN([x, y])).ravel()
             assert all(lo <= v <= hi for v, (lo, hi) in zip(value, expected)), (x, y)
+
+
+def test_the_number_of_input_boxes_must_match_the_function():
+    with pytest.raises(ShapeError) as err:
+        IntervalFunction(FN)([np.zeros((1, 2)), np.zeros((1, 2))], [np.zeros((1, 2))])
+    assert str(err.value) == MESSAGES["n_inputs"].format(name="cmp", n=1, lo=2, hi=1)
