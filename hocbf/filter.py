@@ -451,8 +451,6 @@ class SafetyFilter:
         self._options_qp = None              # the cvxpy problem of the relaxation with options, built on first need
         self._inside = np.zeros(self._q)     # bound_slack of a control within the bounds, shared and read-only
         self._inside.flags.writeable = False
-        self._no_slack = np.zeros(self._cs.n_rows)   # slack of an optimal control, shared and read-only
-        self._no_slack.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
@@ -830,7 +828,7 @@ class SafetyFilter:
         flags = p[sl["active"].start: sl["bounds"].stop].astype(np.int8)     # active (0/1), then bounds (-1/0/1)
         z = p[sl["z"]]
         return FilterResult(z[:q], Status.OPTIMAL, flags[:r].view(np.bool_), flags[r:], p[sl["margins"]], p[sl["b"]],
-                            self._no_slack, p[sl["V"]], z[q:],
+                            np.zeros(r), p[sl["V"]], z[q:],
                             self._c_uref.copy() if self._free is None else p[self._free], time.perf_counter() - t0,
                             self._inside)
 
@@ -995,7 +993,7 @@ class SafetyFilter:
             if p[self._ok] > 0.5:                       # fast path: everything came out of the C call, checked
                 z = p[sl["z"]]
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
-                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], self._no_slack,
+                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
                                     p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
                                     time.perf_counter() - t0, self._inside)
             A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]

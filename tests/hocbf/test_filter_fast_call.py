@@ -141,3 +141,14 @@ def test_the_functions_feasible_flag_needs_finite_inputs_and_positive_penalties(
     assert float(sf.function([0.0, 0.0, 0.0], [1.0, 1.0], [0.5], [-2.0], [2.0])[1]) == 1.0
     with pytest.raises((NonFiniteInputError, PenaltyError)):
         sf.filter(x, [0.5], theta)
+
+
+def test_two_calls_share_no_writable_array(filters):
+    """A caller keeps what it gets (the gym wrapper's infos do): nothing writable is reused by the next call."""
+    sf, _ = filters
+    first = sf.filter(GOOD_X, GOOD_U, GOOD_TH)[1]
+    second = sf.filter(GOOD_X, GOOD_U, named())[1]
+    for name in first._fields:
+        a, b = getattr(first, name), getattr(second, name)
+        if isinstance(a, np.ndarray) and (a.flags.writeable or b.flags.writeable):
+            assert not np.shares_memory(a, b), name
