@@ -5,7 +5,8 @@ batches of hard QPs ``min 1/2 u^T H u + F^T u  s.t.  G u <= h,  lo <= u <= hi`` 
 them through every solver path (:data:`QP_PATHS`: the compiled two-control kernel, the torch planar path, the
 exact enumeration for one and three controls, the general interior point method for two to six controls,
 float32 inputs; :data:`FILTER_PATHS`: the three :class:`hocbf.SafetyFilter` backends, with ``H = I`` and a box
-and with an ill-conditioned ``H``) and classifies every instance (:data:`OUTCOMES`) with checks that do not trust
+and with an ill-conditioned ``H``, one state per call, and the exact backend's ``filter_batch`` too, flagging or
+relaxing infeasible states) and classifies every instance (:data:`OUTCOMES`) with checks that do not trust
 the solver:
 
 * **feasibility** of a returned ``u``, row by row, as a backward error: row ``i`` holds when
@@ -781,9 +782,13 @@ FILTER_CONFIGS = {
     "box": (np.eye(2), np.full(2, -3.0), np.full(2, 3.0)),
     "ill": (rotated_weight(), np.full(2, -np.inf), np.full(2, np.inf)),
 }
-#: filter path name -> (backend, configuration)
-FILTER_PATHS = {f"filter-{s}{'' if c == 'box' else '-ill'}": (s, c) for s in ("exact", "casadi", "cvxpy")
+#: filter path name -> (backend, configuration, call): ``"single"`` is one ``filter`` call per state with
+#: ``infeasible="flag"``, ``"batch"`` one ``filter_batch`` call per family, ``"relax"`` the same with
+#: ``infeasible="relax"`` (a relaxed state must be an infeasible instance: on a feasible one it is a false alarm)
+FILTER_PATHS = {f"filter-{s}{'' if c == 'box' else '-ill'}": (s, c, "single") for s in ("exact", "casadi", "cvxpy")
                 for c in FILTER_CONFIGS}
+FILTER_PATHS |= {f"filter-exact{'' if c == 'box' else '-ill'}-{call}": ("exact", c, call)
+                 for call in ("batch", "relax") for c in FILTER_CONFIGS}
 
 
 def kernel_available() -> bool:
@@ -961,6 +966,18 @@ class LinearRowsFilter:
             values.update({f"a1_{i}": A[i, 0], f"a2_{i}": A[i, 1], f"d_{i}": c[i]})
         return self.filter.filter(np.zeros(2), u_ref, self.filter.params_vector(values))
 
+    def solve_batch(self, G: np.ndarray, h: np.ndarray, u_ref: np.ndarray):
+        """:meth:`solve` for ``N`` instances in one ``filter_batch`` call: ``G`` (N, m, 2), ``h`` (N, m), ``u_ref``
+        (N, 2)."""
+        N, m = h.shape
+        A = np.zeros((N, self.n_rows, 2))
+        c = np.ones((N, self.n_rows))
+        A[:, :m], c[:, :m] = -G, h
+        theta = np.stack([A[:, :, 0], A[:, :, 1], c], axis=2).reshape(N, 3 * self.n_rows)   # (a1_i, a2_i, d_i)
+        names = [f"{n}{i}" for i in range(self.n_rows) for n in ("a1_", "a2_", "d_")]
+        values = {name: theta[:, j] for j, name in enumerate(names)}
+        return self.filter.filter_batch(np.zeros((N, 2)), u_ref, values)
+
 
 def filter_problem(P: Problem, H: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[Problem, np.ndarray]:
     """``P`` as a filter built with ``H`` and the box ``[lo, hi]`` sees it: ``(problem, u_ref)``.
@@ -987,32 +1004,51 @@ def _exception_outcome(exc: Exception, messages: dict) -> str:
     return outcome
 
 
+def _filter_answers(P: Problem, u_ref: np.ndarray, flt: LinearRowsFilter, batch: bool, messages: dict):
+    """``(u (2,), status)`` of each instance, or the outcome string of the exception it raised."""
+    if batch:
+        try:
+            _, res = flt.solve_batch(P.G, P.h, u_ref)
+        except Exception as exc:  # noqa: BLE001 - every exception is a finding
+            return [_exception_outcome(exc, messages)] * P.size
+        return list(zip(res.u, res.status))
+    answers = []
+    for i in range(P.size):
+        try:
+            _, res = flt.solve(P.G[i], P.h[i], u_ref[i])
+        except Exception as exc:  # noqa: BLE001 - every exception is a finding
+            answers.append(_exception_outcome(exc, messages))
+            continue
+        answers.append((res.u, res.status))
+    return answers
+
+
 def classify_filter(P: Problem, u_ref: np.ndarray, flt: LinearRowsFilter, rng, sample: float,
-                    budget: Counter, messages: dict) -> list[str]:
-    """Outcome of each instance of a :func:`filter_problem` through one filter backend (per-instance calls).
+                    budget: Counter, messages: dict, batch: bool = False) -> list[str]:
+    """Outcome of each instance of a :func:`filter_problem` through one filter backend (one call per instance, or
+    one ``filter_batch`` call for all with ``batch``).
 
     ``messages`` receives the first message of each exception outcome.
     """
     tol_f = TOL_F["float64"]
     out = []
-    for i in range(P.size):
-        try:
-            _, res = flt.solve(P.G[i], P.h[i], u_ref[i])
-        except Exception as exc:  # noqa: BLE001 - every exception is a finding
-            out.append(_exception_outcome(exc, messages))
+    for i, answer in enumerate(_filter_answers(P, u_ref, flt, batch, messages)):
+        if isinstance(answer, str):
+            out.append(answer)
             continue
+        res_u, status = answer
         one = P.take(slice(i, i + 1))
-        u = res.u[None]
+        u = res_u[None]
         if not np.isfinite(u).all():
             out.append("NaN")
             continue
         rel = float(relative_excess(one, u).max())
-        if res.status == "optimal":
+        if status == "optimal":
             if rel > tol_f:
                 out.append("OPTIMAL BUT VIOLATING (fail-open)")
             elif budget["reference"] > 0 and rng.random() < sample:
                 budget["reference"] -= 1
-                out.append(_reference_verdict(P, i, res.u, "float64"))
+                out.append(_reference_verdict(P, i, res_u, "float64"))
             else:
                 out.append("optimal, not checked")
         elif rel <= tol_f:
@@ -1083,18 +1119,19 @@ def run_filters(args, rng, counts, messages) -> None:
     if total <= 0:
         return
     per_family = max(1, total // len(FAMILIES))
-    for path, (solver, config) in FILTER_PATHS.items():
+    for path, (solver, config, call) in FILTER_PATHS.items():
         if args.paths and path not in args.paths:
             continue
         H, lo, hi = FILTER_CONFIGS[config]
-        flt = LinearRowsFilter(FILTER_ROWS, solver, H=H, u_min=lo, u_max=hi)
+        flt = LinearRowsFilter(FILTER_ROWS, solver, H=H, u_min=lo, u_max=hi,
+                               infeasible="relax" if call == "relax" else "flag")
         for fam in FAMILIES:
             key = (path, 2, fam)
             messages[key] = {}
             budget = Counter(reference=args.references, farkas=args.references)
             n = per_family if solver != "cvxpy" else max(1, per_family // 10)
             P, u_ref = filter_problem(make_family(fam, int(rng.integers(2**63)), n, 2, hessian=H), H, lo, hi)
-            counts[key] = Counter(classify_filter(P, u_ref, flt, rng, 1.0, budget, messages[key]))
+            counts[key] = Counter(classify_filter(P, u_ref, flt, rng, 1.0, budget, messages[key], call != "single"))
             print(f"{path:18s} q=2 {fam:16s} {dict(counts[key])}", flush=True)
 
 

@@ -248,3 +248,17 @@ def test_filter_invariant_under_row_scaling(solver, config, budget):
         assert not found, _describe(solver, config, "random", seed, P, u_ref, found)
 
     prop()
+
+
+@pytest.mark.parametrize("mode", ["flag", "relax"])
+@pytest.mark.parametrize("config", list(FILTER_CONFIGS))
+def test_the_stress_benchmarks_batch_call_gives_the_single_calls_answers(config, mode):
+    # the stress benchmark's filter_batch paths classify the same controls and statuses as one call per state
+    flt = _filter("exact", config, mode)
+    for family in ("random", "tiny_gap", "infeasible"):
+        P, u_ref = _problem(family, 7, config)
+        _, batch = flt.solve_batch(P.G, P.h, u_ref)
+        for i in range(P.size):
+            _, one = flt.solve(P.G[i], P.h[i], u_ref[i])
+            assert batch.status[i] == one.status, (family, i)
+            np.testing.assert_allclose(batch.u[i], one.u, rtol=0, atol=1e-12 * (1 + np.abs(one.u).max()))
