@@ -766,7 +766,8 @@ class SafetyFilter:
         u_ref : array_like, shape (q,), optional
             Reference (nominal) control; required unless the filter has a linear term ``F`` (then 0 by default).
         params : mapping or array_like, shape (k,), optional
-            Values of :attr:`param_names` (a mapping must name each one); an array is fastest.
+            Values of :attr:`param_names` (a mapping must name each one). With the compiled exact solver a float64
+            array, a list, or a dict naming exactly the scalar parameters goes straight into the compiled call.
 
         Returns
         -------
