@@ -1,0 +1,37 @@
+"""RobustRows' extra margin: one entry per row, given as (r,), (1, r) or (B, r), tightens the filter."""
+
+import numpy as np
+import pytest
+
+from hocbf.errors import ShapeError
+from hocbf.robust import MESSAGES
+from hocbf.uncertainty import BoxError
+from tests.hocbf._systems import robust_system
+
+X = np.array([1.5, 0.0, 0.0, 0.5])
+
+
+@pytest.fixture(scope="module")
+def unicycle():
+    cs, rr, *_ = robust_system("unicycle")
+    return cs, rr
+
+
+def test_a_margin_of_shape_r_1_r_and_b_r_is_the_same_margin(unicycle):
+    cs, rr = unicycle
+    r = len(cs.row_names)
+    box = BoxError([0.1] * 4)
+    base = np.asarray(rr.filter(X, [0.0, 0.0], box).u)
+    per_row = np.asarray(rr.filter(X, [0.0, 0.0], box, margin=np.full(r, 0.05)).u)
+    assert not np.allclose(per_row, base)          # a margin of 0.05 on both rows moves the filtered control
+    for shape in [(1, r), (2, r)]:
+        xs = X if shape[0] == 1 else np.tile(X, (2, 1))
+        got = np.asarray(rr.filter(xs, [0.0, 0.0], box, margin=np.full(shape, 0.05)).u)
+        np.testing.assert_allclose(got, np.broadcast_to(per_row, got.shape), rtol=1e-12, atol=1e-14)
+
+
+def test_a_margin_of_another_shape_is_refused_naming_the_rows(unicycle):
+    cs, rr = unicycle
+    with pytest.raises(ShapeError) as err:
+        rr.filter(X, [0.0, 0.0], BoxError([0.1] * 4), margin=np.full(3, 0.05))
+    assert str(err.value) == MESSAGES["margin"].format(r=2, rows=["disk0", "disk1"], why="shape (3,)")
