@@ -35,3 +35,11 @@ def test_a_margin_of_another_shape_is_refused_naming_the_rows(unicycle):
     with pytest.raises(ShapeError) as err:
         rr.filter(X, [0.0, 0.0], BoxError([0.1] * 4), margin=np.full(3, 0.05))
     assert str(err.value) == MESSAGES["margin"].format(r=2, rows=["disk0", "disk1"], why="shape (3,)")
+
+
+@pytest.mark.parametrize("bad", [np.ones(4), [0.1] * 4, None])
+def test_initial_conditions_need_an_error_model(unicycle, bad):
+    _, rr = unicycle
+    with pytest.raises(TypeError) as err:
+        rr.initial_conditions(X, bad)
+    assert str(err.value) == MESSAGES["error_type"].format(got=type(bad).__name__)
