@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from hocbf.errors import ShapeError
-from hocbf.robust import MESSAGES
+from hocbf.errors import NotPositiveDefiniteError, ShapeError
+from hocbf.robust import MESSAGES, RobustRows
 from hocbf.uncertainty import BoxError
 from tests.hocbf._systems import robust_system
 
@@ -43,3 +43,11 @@ def test_initial_conditions_need_an_error_model(unicycle, bad):
     with pytest.raises(TypeError) as err:
         rr.initial_conditions(X, bad)
     assert str(err.value) == MESSAGES["error_type"].format(got=type(bad).__name__)
+
+
+@pytest.mark.parametrize("H, eig", [([1.0, 0.0], 0.0), ([[1.0, 2.0], [2.0, 1.0]], -1.0)])
+def test_a_weight_that_is_not_positive_definite_is_refused(unicycle, H, eig):
+    cs, rr = unicycle
+    with pytest.raises(NotPositiveDefiniteError) as err:
+        RobustRows(cs, rr.u_min, rr.u_max, H=H)
+    assert str(err.value) == MESSAGES["H_pd"].format(eig=eig)
