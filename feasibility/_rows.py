@@ -15,6 +15,7 @@ import numpy as np
 from hocbf.backends import evaluator
 from hocbf.barrier import HOCBF
 from hocbf.constraints import ConstraintSet
+from hocbf.errors import ShapeError
 from hocbf.row import Row
 
 RowsLike = HOCBF | ConstraintSet | Sequence[HOCBF]
@@ -23,7 +24,18 @@ MESSAGES = {
     "type": "{what} must be an HOCBF, a sequence of HOCBFs or a ConstraintSet, got {got}",
     "not_hocbf": ("{what}: the feasibility tools need HOCBF rows (their psi chain), but {rows} are not; "
                   "turn a feasibility constraint into one with to_hocbf(), and leave CLFs to the safety filter"),
+    "shaped": ("{what}: the feasibility tools take scalar parameters only (a region gives one range per name), but "
+               "{shaped} are vector or matrix parameters; declare their entries as scalar symbols "
+               "(casadi.SX.sym('c_0'), ...) to verify these rows"),
 }
+
+
+def check_scalar_params(rows, what: str) -> None:
+    """Refuse rows (a Row or a ConstraintSet) with vector or matrix parameters, naming them and their shapes."""
+    shaped = {n: s for n, s in zip(rows.param_names, rows.param_shapes) if s != ()}
+    if shaped:
+        raise ShapeError(MESSAGES["shaped"].format(what=what, shaped=", ".join(f"{n!r} {s}" for n, s in
+                                                                                 shaped.items())))
 
 
 def as_constraint_set(rows: RowsLike, what: str = "rows") -> ConstraintSet:
@@ -39,6 +51,7 @@ def as_constraint_set(rows: RowsLike, what: str = "rows") -> ConstraintSet:
     other = [r.label for r in cs.constraints if not isinstance(r, HOCBF)]
     if other:
         raise TypeError(MESSAGES["not_hocbf"].format(what=what, rows=other))
+    check_scalar_params(cs, what)
     return cs
 
 

@@ -66,7 +66,7 @@ class FeasibilityConstraint(Row):
 
     def __init__(self, row: HOCBF, box: ControlBox, signs: SignAnalysis, method: str, lse_tolerance: float | None):
         super().__init__(row.system, f"{row.name}_F")
-        self._set_params([row.theta[i] for i in range(row.theta.shape[0])], row.positive_params)
+        self._set_params(list(row.param_symbols), row.positive_params)
         self._row, self._box, self._signs = row, box, signs
         self._method, self._tol = method, lse_tolerance
         A, c = row.A, row.c
@@ -170,8 +170,8 @@ class FeasibilityConstraint(Row):
         The new row treats every parameter (including the source row's penalties) as constant in time,
         like every HOCBF; with penalties that vary (dCBF), the guarantee holds between their changes.
         """
-        theta = [self._row.theta[i] for i in range(self._row.theta.shape[0])]
-        return HOCBF(self._row.system, self._expr, class_k=class_k, penalties=penalties, params=theta or None,
+        params = list(self._row.param_symbols)
+        return HOCBF(self._row.system, self._expr, class_k=class_k, penalties=penalties, params=params or None,
                      name=name or self.name)
 
     def describe(self) -> str:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from feasibility._rows import check_scalar_params
 from feasibility.interval import IntervalFunction
 from feasibility.region import Region, ResolvedRegion
 from hocbf import _symbols as sym
@@ -163,6 +164,8 @@ def analyze_signs(row: HOCBF, region: Region | None = None, n_samples: int = 409
         raise TypeError(f"row must be an HOCBF, got {type(row).__name__}")
     sysm = row.system
     A = row.A if entries is None else ca.SX(entries)
+    if region is not None:
+        check_scalar_params(row, f"row {row.name!r}")
     resolved = region.resolve(sysm.state_names, row.param_names) if region is not None else None
     z = ca.vertcat(sysm.x, row.theta)
     samples = None
