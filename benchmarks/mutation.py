@@ -207,6 +207,9 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
     ("hocbf/qp/kkt.py", "if lead == 1 and grad.shape[0] != 1:", "1", "0"):
         "torch autograd itself sums a gradient over a leading dimension its input was broadcast along (sum_to); "
         "tests/hocbf/qp/test_guards_kkt.py checks the sum",
+    ("hocbf/filter.py", "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))",
+     "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))", "return None"):
+        "without the compiled batch the filter maps the same CasADi Function (_packed_batch): the same outputs",
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
