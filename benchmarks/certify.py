@@ -643,7 +643,8 @@ def unknown_diagnosis(cert, constraints, box, leaves: int = 400, samples: int = 
     claim = build_claim("feasible", constraints, box, cert.names, cert.lo, cert.hi, cert.options)
     a = claim.assess(lo, hi)
     rest = np.flatnonzero(~a.certified)
-    bounds, weights = a.aux["bounds"][rest], a.aux["weights"][rest]
+    missing = np.full((a.certified.size, claim.rows.n_rows), np.nan)       # cells the centred form never reached
+    bounds, weights = a.aux.get("bounds", missing)[rest], a.aux.get("weights", missing)[rest]
     reached = np.all(np.isfinite(weights), axis=1)
     bounds, weights, rest = bounds[reached], weights[reached], rest[reached]
     worst = np.min(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
@@ -668,7 +669,8 @@ def unknown_diagnosis(cert, constraints, box, leaves: int = 400, samples: int = 
             margins.append(-res.fun)
     n = max(rest.size, 1)
     return {"leaves": int(pick.size), "budget": float(a.certified.mean()),
-            "failing": {name: float(np.mean(~(bounds[:, r] >= 0))) for r, name in enumerate(claim.cs.row_names)},
+            "failing": {name: float(np.mean(~(bounds[:, r] >= 0))) if rest.size else float("nan")
+                        for r, name in enumerate(claim.cs.row_names)},
             "shortfall": np.quantile(worst, [0.1, 0.25, 0.5, 0.75, 0.9]).tolist() if rest.size else [],
             "refutable": refutable / n, "outside": outside / n, "fixed_control": fixed / n,
             "margin": float(np.median(margins)) if margins else float("nan")}
