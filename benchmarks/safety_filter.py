@@ -138,8 +138,9 @@ def run_batches(cs, samples, n: int, n_slow: int) -> list:
         rate, res = _states_per_second(sf, X, theta, U_ref)
         rows.append((f"filter_batch, {label}", rate, res.count(Status.RELAXED) / n, n))
     X, theta, U_ref = (a[:n_slow] for a in drawn)
-    with mock.patch.object(_general_c, "available", lambda *tensors: False):   # the relaxation one state at a time
-        rate, res = _states_per_second(sf, X, theta, U_ref, repeats=1)
+    with mock.patch.object(_general_c, "available", lambda *tensors: False):   # no kernel: one state at a time
+        one_by_one = SafetyFilter(cs, U_MIN, U_MAX, infeasible="relax")
+    rate, res = _states_per_second(one_by_one, X, theta, U_ref, repeats=1)
     rows.append(("filter_batch, drawn states, relaxation one state at a time (conic solves)", rate,
                  res.count(Status.RELAXED) / n_slow, n_slow))
     return rows

@@ -376,7 +376,9 @@ class SafetyFilter:
 
     Notes
     -----
-    A filter keeps fixed work buffers, so one instance must not be called from several threads at once.
+    A filter keeps fixed work buffers, so one instance must not be called from several threads at once. An exact
+    filter with the default relaxation loads the relaxation's compiled kernel at construction (it imports torch
+    when torch is installed), so that no call, the first relaxed one included, pays for loading it.
 
     **Relaxation options.** With ``relax_rows``, ``max_slack``, ``relax_penalty="l1"`` or ``relax_side="bounds"``
     an infeasible QP solves
@@ -473,6 +475,8 @@ class SafetyFilter:
         self._build_checks()
         self._compiled = None
         self._compile = compile
+        # the relaxation's compiled kernel, loaded here so that no call pays for loading it (torch, the library)
+        self._kernel = _relaxation_kernel() if solver == "exact" and self._relax is None else None
         self._batch = None                   # the packed Function over a batch, built on the first filter_batch
         self._checks_batched = None          # the checks over a batch, built on the first relaxed state of one
         self._conic_qps: dict[tuple[str, bool], _ConicQP] = {}
@@ -1057,7 +1061,7 @@ class SafetyFilter:
         ``h`` (``d_i = sqrt(h / W_i)``, as the conic solve scales it), in one call of the compiled dual active-set
         kernel of :mod:`hocbf.qp._general_c`; ``solved`` marks the instances it verified (rows, multiplier signs),
         the others go to the conic solves of :meth:`_relaxed`. ``s >= 0`` needs no row: a negative slack only adds
-        to the penalty. None without torch or the kernel, and for relaxation options.
+        to the penalty. None when the filter holds no kernel (see :func:`_relaxation_kernel`).
 
         Parameters
         ----------
@@ -1066,18 +1070,12 @@ class SafetyFilter:
         H : ndarray, shape (q, q) or (M, q, q)
         u_free : ndarray, shape (M, q)
         """
-        if self._relax is not None:
+        if self._kernel is None:
             return None
-        try:
-            import torch
+        import torch
 
-            from hocbf.qp import _general_c
-            from hocbf.qp._whiten import default_tol
-        except ImportError:
-            return None
-        f64 = torch.float64
-        if not _general_c.available(torch.zeros(1, dtype=f64)):
-            return None
+        from hocbf.qp._whiten import default_tol
+
         M, q, k, r = A.shape[0], self._q, self._k, self._r
         H = H.reshape(-1, q, q)                             # (1, q, q) when constant: factorised once for the batch
         weight = self._relax_weights(A, np.broadcast_to(H, (M, q, q)))[1]
@@ -1097,8 +1095,8 @@ class SafetyFilter:
                                                (M, upper.sum() + lower.sum()))], axis=1)
         F = np.zeros((M, nz))
         F[:, :q] = -np.einsum("bij,bj->bi", np.broadcast_to(H, (M, q, q)), u_free)
-        sol = _general_c.solve_general_c(*(torch.from_numpy(np.ascontiguousarray(v)) for v in (P, F, G, h)),
-                                         default_tol(f64), 50)
+        sol = self._kernel.solve_general_c(*(torch.from_numpy(np.ascontiguousarray(v)) for v in (P, F, G, h)),
+                                           default_tol(torch.float64), 50)
         w, m = sol.u.numpy(), G.shape[1]
         active = np.zeros((M, m + 1), dtype=bool)          # the kernel's active rows (its padding lands in column m)
         np.put_along_axis(active, np.where(sol.active_mask.numpy(), sol.active_index.numpy(), m), True, axis=1)
@@ -1338,6 +1336,18 @@ class SafetyFilter:
 
 
 # --- private helpers ---------------------------------------------------------------------------
+def _relaxation_kernel():
+    """:mod:`hocbf.qp._general_c`, the compiled dual active-set kernel that solves the exact filter's relaxation,
+    or None (the relaxation then goes to the conic solves) without torch or when the kernel cannot be built."""
+    try:
+        import torch
+
+        from hocbf.qp import _general_c
+    except ImportError:
+        return None
+    return _general_c if _general_c.available(torch.zeros(1, dtype=torch.float64)) else None
+
+
 def _plain(value, size: int) -> bool:
     """Whether ``value`` can go straight into a C buffer of ``size`` entries: a float64 array of shape (size,), or a
     list or tuple of ``size`` entries (anything else, a 0-d or (1,) array that would broadcast included, is

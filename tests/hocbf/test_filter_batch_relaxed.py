@@ -40,11 +40,14 @@ def vehicle_states(n: int, seed: int = 0):
     return X, rng.normal(size=(n, 2)) * [3.0, 0.5], theta
 
 
-def one_by_one(sf, X, U, theta):
-    """:meth:`SafetyFilter.filter` at each state, its relaxation the one-state conic solve (the kernel off)."""
+def one_by_one(make, X, U, theta):
+    """:meth:`SafetyFilter.filter` at each state of the filter ``make()`` builds without the compiled kernel: its
+    relaxation the one-state conic solve."""
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(_general_c, "available", lambda *tensors: False)
-        return [sf.filter(x, u, th)[1] for x, u, th in zip(X, U, theta)]
+        sf = make()
+    assert sf._kernel is None
+    return [sf.filter(x, u, th)[1] for x, u, th in zip(X, U, theta)]
 
 
 def assert_same_as_one_by_one(res, singles):
@@ -83,7 +86,7 @@ def relaxed_reference(A, c, u_ref, lo, hi, H, weights, clf_w=()):
 def vehicle_batch():
     sf = vehicle_filter()
     X, U, theta = vehicle_states(N_STATES)
-    return sf, X, U, theta, one_by_one(sf, X, U, theta)
+    return sf, X, U, theta, one_by_one(vehicle_filter, X, U, theta)
 
 
 def test_the_batch_gives_the_one_by_one_statuses_controls_and_slacks(vehicle_batch):
@@ -96,7 +99,7 @@ def test_the_batch_gives_the_one_by_one_statuses_controls_and_slacks(vehicle_bat
 
 
 def test_the_relaxed_states_are_solved_together_not_one_by_one(vehicle_batch, monkeypatch):
-    """No relaxed state of the batch reaches the one-state conic relaxation (~2 ms each)."""
+    """No relaxed state of the batch, nor a single relaxed call, reaches the one-state conic relaxation (~2 ms)."""
     sf, X, U, theta, singles = vehicle_batch
 
     def refuse(*args, **kwargs):
@@ -106,6 +109,22 @@ def test_the_relaxed_states_are_solved_together_not_one_by_one(vehicle_batch, mo
     _, res = sf.filter_batch(X, U, theta)
     assert res.count(Status.RELAXED) >= 150
     np.testing.assert_allclose(res.u, np.array([one.u for one in singles]), rtol=0, atol=TOL)
+    i = int(np.argmax(res.status == Status.RELAXED))
+    assert sf.filter(X[i], U[i], theta[i])[1].status == Status.RELAXED
+
+
+def test_the_kernel_is_loaded_at_construction_not_at_the_first_relaxed_call(monkeypatch):
+    """A deployed filter's first infeasible state must not pay for importing torch and loading the library."""
+    sf = vehicle_filter()
+    assert sf._kernel is _general_c
+
+    def refuse(*tensors):
+        raise AssertionError("the kernel was looked up during a call")
+
+    monkeypatch.setattr(_general_c, "available", refuse)
+    X, U, theta = vehicle_states(20, seed=4)
+    _, res = sf.filter_batch(X, U, theta)
+    assert res.count(Status.RELAXED) >= 3
 
 
 def test_the_relaxed_controls_are_the_relaxed_qps_solution(vehicle_batch):
@@ -134,7 +153,7 @@ def test_flag_mode_and_another_weight_agree_with_one_by_one(mode, relax_weight):
     sf = vehicle_filter(mode, relax_weight)
     X, U, theta = vehicle_states(200, seed=1)
     _, res = sf.filter_batch(X, U, theta)
-    assert_same_as_one_by_one(res, one_by_one(sf, X, U, theta))
+    assert_same_as_one_by_one(res, one_by_one(lambda: vehicle_filter(mode, relax_weight), X, U, theta))
     relaxed = Status.INFEASIBLE if mode == "flag" else Status.RELAXED
     assert res.count(relaxed) >= 40 and res.count(Status.RELAXED if mode == "flag" else Status.INFEASIBLE) == 0
 
@@ -159,12 +178,14 @@ def test_a_clf_row_and_a_badly_scaled_cost_agree_with_one_by_one():
     sys = ControlAffineSystem.from_dynamics([p, v, z], [u], [v, (u - drag) / mass, 13.89 - v], name="acc")
     gap = HOCBF(sys, z - 10, penalties=[1.0, 2.0], name="gap")
     speed = CLF(sys, (v - 24) ** 2, rate=5.0, slack_weight=2e-2, name="speed")
-    sf = SafetyFilter([gap], -0.3 * mass * g, 0.4 * mass * g, H=[2 / mass**2], clf=speed, infeasible="relax")
+    def make():
+        return SafetyFilter([gap], -0.3 * mass * g, 0.4 * mass * g, H=[2 / mass**2], clf=speed, infeasible="relax")
+
     rng = np.random.default_rng(1)
     X = np.column_stack([np.zeros(80), rng.uniform(10, 30, 80), rng.uniform(8, 80, 80)])
     U = rng.uniform(-5000, 8000, (80, 1))
-    _, res = sf.filter_batch(X, U)
-    singles = one_by_one(sf, X, U, [None] * 80)
+    _, res = make().filter_batch(X, U)
+    singles = one_by_one(make, X, U, [None] * 80)
     assert [str(s) for s in res.status] == [str(one.status) for one in singles]
     assert res.count(Status.RELAXED) >= 10
     scale = 0.4 * mass * g            # forces (N): agreement relative to the bound
@@ -177,8 +198,10 @@ def test_without_torch_the_relaxation_falls_back_to_the_conic_solves(vehicle_bat
     """torch is optional: where it cannot be imported, the relaxed states go one by one, with the same answers."""
     import sys
 
-    sf, X, U, theta, singles = vehicle_batch
+    _, X, U, theta, singles = vehicle_batch
     monkeypatch.setitem(sys.modules, "torch", None)          # "import torch" now raises ImportError
+    sf = vehicle_filter()
+    assert sf._kernel is None
     _, res = sf.filter_batch(X[:60], U[:60], theta[:60])
     assert res.count(Status.RELAXED) >= 10
     assert_same_as_one_by_one(res, singles[:60])
