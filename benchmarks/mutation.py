@@ -207,6 +207,11 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
     ("hocbf/qp/kkt.py", "if lead == 1 and grad.shape[0] != 1:", "1", "0"):
         "torch autograd itself sums a gradient over a leading dimension its input was broadcast along (sum_to); "
         "tests/hocbf/qp/test_guards_kkt.py checks the sum",
+    ("hocbf/qp/kkt.py", "for _ in range(2):", "2", "20"):
+        "more rounds of iterative refinement of the same regularised solve: each round only shrinks the residual",
+    ("hocbf/qp/kkt.py", "return None, None, None, None, None", "return None, None, None, None, None", "return None"):
+        "unreachable: QPFunction keeps torch's default set_materialize_grads(True), so backward gets zeros, never "
+        "None, for grad_u (its other outputs are marked non-differentiable)",
     ("hocbf/filter.py", "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))",
      "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))", "return None"):
         "without the compiled batch the filter maps the same CasADi Function (_packed_batch): the same outputs",
