@@ -378,7 +378,8 @@ class SafetyFilter:
     -----
     A filter keeps fixed work buffers, so one instance must not be called from several threads at once. An exact
     filter with the default relaxation loads the relaxation's compiled kernel at construction (it imports torch
-    when torch is installed), so that no call, the first relaxed one included, pays for loading it.
+    when torch is installed; not with ``compile=False``), so that no call, the first relaxed one included, pays
+    for loading it.
 
     **Relaxation options.** With ``relax_rows``, ``max_slack``, ``relax_penalty="l1"`` or ``relax_side="bounds"``
     an infeasible QP solves
@@ -475,8 +476,10 @@ class SafetyFilter:
         self._build_checks()
         self._compiled = None
         self._compile = compile
-        # the relaxation's compiled kernel, loaded here so that no call pays for loading it (torch, the library)
-        self._kernel = _relaxation_kernel() if solver == "exact" and self._relax is None else None
+        # the relaxation's compiled kernel, loaded here so that no call pays for loading it (torch, the library);
+        # compile=False compiles nothing: the relaxation then goes to the conic solves
+        self._kernel = (_relaxation_kernel() if solver == "exact" and self._relax is None and compile is not False
+                        else None)
         self._batch = None                   # the packed Function over a batch, built on the first filter_batch
         self._checks_batched = None          # the checks over a batch, built on the first relaxed state of one
         self._conic_qps: dict[tuple[str, bool], _ConicQP] = {}

@@ -205,3 +205,12 @@ def test_without_torch_the_relaxation_falls_back_to_the_conic_solves(vehicle_bat
     _, res = sf.filter_batch(X[:60], U[:60], theta[:60])
     assert res.count(Status.RELAXED) >= 10
     assert_same_as_one_by_one(res, singles[:60])
+
+
+def test_compile_false_loads_no_kernel_and_relaxes_by_the_conic_solves():
+    sf = SafetyFilter(vehicle_filter().constraints, models.BICYCLE_U_MIN, models.BICYCLE_U_MAX, infeasible="relax",
+                      compile=False)
+    assert sf._kernel is None
+    X, U, theta = vehicle_states(30, seed=5)
+    _, res = sf.filter_batch(X, U, theta)
+    assert res.count(Status.RELAXED) >= 5
