@@ -1,11 +1,12 @@
 """ConstraintSet refuses what is not a set of rows of one system, with its table's messages."""
 
 import casadi as ca
+import numpy as np
 import pytest
 
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.constraints import MESSAGES
-from hocbf.errors import NonFiniteInputError, ShapeError
+from hocbf.errors import NonFiniteInputError, PenaltyError, ShapeError
 
 
 def _system(name="system"):
@@ -48,3 +49,24 @@ def test_a_row_outside_its_domain_is_named_with_the_state():
     with pytest.raises(NonFiniteInputError) as err:
         cs.evaluate([float("nan")])
     assert str(err.value) == "input 'x' of 'constraints' contains NaN or inf (entries [0])"
+
+
+def _two_rows():
+    sys = _system()
+    return ConstraintSet([HOCBF(sys, sys.x[0], penalties=1.0, name="a"),
+                          HOCBF(sys, 2 - sys.x[0], penalties=None, name="b")])
+
+
+def test_repr_names_the_rows_and_the_parameters():
+    assert repr(_two_rows()) == "ConstraintSet('constraints', rows=['a', 'b'], params=['b_p1'])"
+
+
+def test_the_batched_evaluator_checks_symbolic_penalties_per_instance():
+    ev = _two_rows().evaluator("numpy")
+    out = ev(np.array([[0.5], [1.0]]), np.array([[2.0], [3.0]]))
+    # rows x >= 0 and 2 - x >= 0 of x' = u: A = (1, -1), c = (1 * x, b_p1 (2 - x))
+    np.testing.assert_array_equal(out["c"], [[0.5, 3.0], [1.0, 3.0]])
+    with pytest.raises(PenaltyError) as err:
+        ev(np.array([[0.5], [1.0]]), np.array([[2.0], [-3.0]]))
+    assert str(err.value) == ("params['b_p1'] (penalty p1 of barrier 'b') must be a finite number > 0, got -3.0: a "
+                              "non-positive penalty flips the safety condition")
