@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from hocbf.errors import ShapeError
-from hocbf.interval import MESSAGES, IntervalFunction
+from hocbf.interval import MESSAGES, IntervalFunction, scale
 
 A, B = ca.SX.sym("a"), ca.SX.sym("b")
 FN = ca.Function("cmp", [ca.vertcat(A, B)], [ca.vertcat(A < B, A <= B, A == B, A != B, A > B, A >= B)])
@@ -41,3 +41,18 @@ def test_the_number_of_input_boxes_must_match_the_function():
     with pytest.raises(ShapeError) as err:
         IntervalFunction(FN)([np.zeros((1, 2)), np.zeros((1, 2))], [np.zeros((1, 2))])
     assert str(err.value) == MESSAGES["n_inputs"].format(name="cmp", n=1, lo=2, hi=1)
+
+
+def test_a_matrix_input_is_refused_with_its_shape():
+    m = ca.SX.sym("m", 2, 2)
+    fn = ca.Function("mat", [m], [ca.trace(m)])
+    with pytest.raises(ShapeError) as err:
+        IntervalFunction(fn)
+    assert str(err.value) == MESSAGES["input_shape"].format(i=0, name="mat", shape=(2, 2))
+
+
+@pytest.mark.parametrize("x, expected", [(2.0, (-2.0, 6.0)), (-2.0, (-6.0, 2.0)), (0.0, (0.0, 0.0))])
+def test_scale_encloses_x_times_the_interval(x, expected):
+    lo, hi = scale((np.array([-1.0]), np.array([3.0])), np.array([x]))
+    assert lo[0] <= expected[0] and hi[0] >= expected[1]                  # outward rounded
+    assert lo[0] == pytest.approx(expected[0], abs=1e-14) and hi[0] == pytest.approx(expected[1], abs=1e-14)
