@@ -720,7 +720,8 @@ def report(args) -> int:
              "Produced by `benchmarks/mutation.py` (its docstring says how mutants are made and run). A mutant is "
              "*killed* when the module's own tests fail on it (a timeout counts as killed and is counted apart); the "
              "score is killed / (sampled - equivalent), with a 95 % Wilson interval. A mutant on a line the tests "
-             "never execute in-process is a survivor without a run (`not executed`).", "",
+             "never execute in-process is a survivor without a run (`not executed`). A module marked *partial* ran "
+             "out of time: its mutants are the first of its sample in source order, not a random subset.", "",
              *markdown_lines(info),
              f"- mutated code: git {before['commit']} (a `git archive` copy in `{before['tree']}`); seed "
              f"{before['seed']} (`random.Random(f\"{{seed}}:{{module}}\")`), the sample size of each module in the "
@@ -737,7 +738,9 @@ def report(args) -> int:
               "|---|---|---|---|---|---|" + ("---|---|" if after else "")]
     for name, record in before["modules"].items():
         b = _score(record["mutants"])
-        row = (f"| {name} | {record.get('population', '')} | {b['n']} | {b['equivalent']} | {b['killed']} "
+        size = record.get("sample_size") or b["n"]
+        drawn = f"{b['n']}" if b["n"] >= size else f"{b['n']} of {size} (partial)"
+        row = (f"| {name} | {record.get('population', '')} | {drawn} | {b['equivalent']} | {b['killed']} "
                f"({b['timeout']}) | {b['score']:.0%} [{b['lo']:.0%}, {b['hi']:.0%}] |")
         if after and name in after["modules"]:
             a = _score(final["modules"][name]["mutants"])
