@@ -212,6 +212,8 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
     ("hocbf/qp/kkt.py", "return None, None, None, None, None", "return None, None, None, None, None", "return None"):
         "unreachable: QPFunction keeps torch's default set_materialize_grads(True), so backward gets zeros, never "
         "None, for grad_u (its other outputs are marked non-differentiable)",
+    ("hocbf/system.py", "if q == 1 and g.shape == (1, n) and n != 1:", "1", "0"):
+        "as n != 0: it also transposes a (1, 1) g for n = 1, which changes nothing (the other two 1s are killed)",
     ("hocbf/filter.py", "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))",
      "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))", "return None"):
         "without the compiled batch the filter maps the same CasADi Function (_packed_batch): the same outputs",
@@ -748,6 +750,8 @@ def report(args) -> int:
         elif after:
             row += " not re-run | |"
         lines.append(row)
+    for name in (n for n in MODULES if n not in before["modules"]):
+        lines.append(f"| {name} | | 0 | | not measured (out of time) | |" + (" | |" if after else ""))
     total = {k: sum(_score(r["mutants"])[k] for r in final["modules"].values()) for k in ("n", "equivalent", "killed")}
     lines += ["", f"Overall ({'after' if after else 'before'}): {total['killed']} of "
               f"{total['n'] - total['equivalent']} non-equivalent mutants killed.", "",

@@ -24,9 +24,8 @@ def test_a_margin_of_shape_r_1_r_and_b_r_is_the_same_margin(unicycle):
     base = np.asarray(rr.filter(X, [0.0, 0.0], box).u)
     per_row = np.asarray(rr.filter(X, [0.0, 0.0], box, margin=np.full(r, 0.05)).u)
     assert not np.allclose(per_row, base)          # a margin of 0.05 on both rows moves the filtered control
-    for shape in [(1, r), (2, r)]:
-        xs = X if shape[0] == 1 else np.tile(X, (2, 1))
-        got = np.asarray(rr.filter(xs, [0.0, 0.0], box, margin=np.full(shape, 0.05)).u)
+    for shape in [(1, r), (2, r)]:          # for a batch of two states: one row shared, or one row each
+        got = np.asarray(rr.filter(np.tile(X, (2, 1)), [0.0, 0.0], box, margin=np.full(shape, 0.05)).u)
         np.testing.assert_allclose(got, np.broadcast_to(per_row, got.shape), rtol=1e-12, atol=1e-14)
 
 
