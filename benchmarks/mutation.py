@@ -646,9 +646,7 @@ def run(args) -> int:
             entry = {**asdict(m), "equivalent": m.equivalent()}
             ran = m.file.endswith(".c") or any((str(tree / m.file), n) in hit
                                                for n in range(m.line, m.line + m.original.count("\n") + 1))
-            if entry["equivalent"]:
-                entry.update(outcome="equivalent", seconds=0.0, killer="")
-            elif not ran:
+            if not ran:
                 entry.update(outcome="not executed", seconds=0.0, killer="")
             else:
                 log = logs / f"{name.replace('/', '_')}.{i}.log"
@@ -714,8 +712,9 @@ def report(args) -> int:
     final = _load(args.after, base=before) if args.after else before
     for data in filter(None, (before, after, final)):   # equivalence is judged now, with the table as it stands
         for record in data["modules"].values():
-            for m in record["mutants"].values():
-                m["equivalent"] = EQUIVALENT.get((m["file"], m["context"], m["original"], m["replacement"]))
+            for m in record["mutants"].values():      # a killed mutant is not equivalent, whatever its key
+                m["equivalent"] = None if m["outcome"] in ("killed", "timeout") else EQUIVALENT.get(
+                    (m["file"], m["context"], m["original"], m["replacement"]))
     info = run_info(command_line("python -m benchmarks.mutation", sys.argv[1:]),
                     packages=("numpy", "torch", "casadi", "pytest", "hypothesis"))
     lines = ["# Mutation score", "",
