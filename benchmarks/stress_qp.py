@@ -1139,8 +1139,9 @@ def _cell(c: Counter, outcome: str, bad) -> str:
     return f"**{c[outcome]}**" if outcome in bad and c[outcome] else str(c[outcome])
 
 
-def markdown(results: dict, args, command: str, wall: float) -> str:
-    """The results file: provenance, goal, totals per path, the path x family x outcome table, exceptions."""
+def markdown(results: dict, args, info: dict, wall: float) -> str:
+    """The results file: provenance (``info`` of :func:`hocbf._provenance.run_info`, taken when the run started:
+    the code that ran), goal, totals per path, the path x family x outcome table, exceptions."""
     counts, messages = results["counts"], results["messages"]
     bad = ("OPTIMAL BUT VIOLATING (fail-open)", "NaN", "crash")  # the goal; the capitalised outcomes are bugs too
     totals = Counter()
@@ -1152,7 +1153,7 @@ def markdown(results: dict, args, command: str, wall: float) -> str:
         "",
         "**Goal: zero fail-open, zero NaN, zero crashes.**",
         "",
-        *markdown_lines(run_info(command, packages=("numpy", "torch", "casadi", "cvxpy", "clarabel", "scipy"))),
+        *markdown_lines(info),
         f"- wall time: {wall:.0f} s (the CPUs are shared with other jobs)",
         f"- instances: {sum(totals.values())} (QP paths: {args.instances} per path, filter paths: "
         f"{args.filter_instances} per backend and configuration, cvxpy a tenth of it); exact-reference and "
@@ -1208,9 +1209,10 @@ def main(argv=None) -> int:
     if args.filter_instances is None:
         args.filter_instances = min(20000, args.instances // 10)
     command = command_line("python -m benchmarks.stress_qp", argv)
+    info = run_info(command, packages=("numpy", "torch", "casadi", "cvxpy", "clarabel", "scipy"))   # the code run
     t0 = time.perf_counter()
     results = run(args)
-    text = markdown(results, args, command, time.perf_counter() - t0)
+    text = markdown(results, args, info, time.perf_counter() - t0)
     args.out.write_text(text)
     print(text)
     return 0
