@@ -56,7 +56,9 @@ def test_the_monotonicity_test_is_skipped_only_where_it_cannot_decide(monkeypatc
         monkeypatch.setattr(claims_module, "FACE_REACH", reach)
         got[reach] = claim.assess(lo, hi)
     everywhere, skipped, never = got[np.inf].certified, got[default].certified, got[0.0].certified
-    assert never.sum() < 0.92 * everywhere.sum()                     # the face test decides cells here
+    # the face test still decides cells the other forms leave (15 of 1500 here: the centred form at the optimal
+    # expansion point now certifies most of the cells it used to add)
+    assert everywhere.sum() - never.sum() >= 10
     assert skipped.sum() >= 0.95 * everywhere.sum()
     for a in got.values():
         c = np.flatnonzero(a.certified)
