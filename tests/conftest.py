@@ -6,6 +6,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("derandomized", derandomize=True)
+settings.load_profile("derandomized")      # every @given test draws the same examples in every run (no flaky draws)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 """The repository root (the folder holding ``pyproject.toml``), whatever the depth of the test module."""
