@@ -778,6 +778,8 @@ def report(args) -> int:
                 if not m.get("carried") and m["outcome"] in ("killed", "timeout"):
                     lines.append(f"| {m['file']}:{m['line']} | {_cell(m['original'])} | {_cell(m['replacement'])} | "
                                  f"`{m['killer'] or m['outcome']}` |")
+    if args.notes:
+        lines += ["", "## Notes on this run", "", Path(args.notes).read_text().strip()]
     args.out.write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
     return 0
@@ -802,6 +804,7 @@ def main(argv=None) -> int:
     p.add_argument("--before", type=Path, nargs="+", default=[Path("/tmp/mut/before.json")])
     p.add_argument("--after", type=Path, nargs="+")
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--notes", type=Path, help="markdown appended as the run's notes (how the workers were split)")
     args = parser.parse_args(argv)
     return run(args) if args.command == "run" else report(args)
 
