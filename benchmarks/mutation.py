@@ -19,12 +19,14 @@ argument, by file and text (not line), so re-runs recognise them.
 Run from the repository root::
 
     python -m benchmarks.mutation run --tree /tmp/mut/tree --json /tmp/mut/before.json
-    python -m benchmarks.mutation run --tree /tmp/mut/tree --json /tmp/mut/after.json --rerun /tmp/mut/before.json
+    python -m benchmarks.mutation run --tree /tmp/mut/after --json /tmp/mut/after.json --rerun /tmp/mut/before.json
     python -m benchmarks.mutation report --before /tmp/mut/before.json --after /tmp/mut/after.json
 
-``run`` makes the copy with ``git archive HEAD`` when ``--tree`` does not exist; ``--rerun`` re-runs only the
-mutants that survived the earlier run (killing is monotone in the tests: a mutant an unchanged test kills stays
-killed). ``report`` writes ``docs/results/benchmarks/MUTATION_RESULTS.md``.
+``run`` makes the copy with ``git archive HEAD`` when ``--tree`` does not exist (never point it at a working
+tree: it rewrites files there); ``--rerun`` re-runs only the mutants that survived the earlier runs (killing is
+monotone in the tests: a mutant an unchanged test kills stays killed), on a copy of the same commit with the new
+tests in it. Several workers (``--modules``, each with its own ``--tree`` and ``--json``) may share a sweep;
+``report`` merges their files mutant by mutant and writes ``docs/results/benchmarks/MUTATION_RESULTS.md``.
 """
 
 from __future__ import annotations
