@@ -596,6 +596,9 @@ def _module_mutants(name: str, tree: Path) -> list[Mutant]:
 def run(args) -> int:
     """The ``run`` command: sample, run and record every module's mutants in ``args.json`` (written as it goes)."""
     tree = args.tree.resolve()
+    if tree == REPO or REPO in tree.parents or (tree / ".git").exists():
+        raise SystemExit(f"--tree {tree} is (inside) a git checkout: mutants are written into the tree, so give a "
+                         "copy outside it (made with git archive when the folder does not exist)")
     commit = _make_tree(tree)
     cache = Path(args.cache).resolve()
     cache.mkdir(mode=0o700, parents=True, exist_ok=True)
