@@ -120,6 +120,8 @@ def test_infeasible_instances_are_flagged_not_solved(q, method):
     assert torch.isfinite(res.u).all()
     for p, u, flag in zip(problems, res.u.numpy(), infeasible):
         ref, status = clarabel_qp(*p)
+        if ref is None and "Infeasible" not in status:
+            continue                                            # Clarabel did not solve it: no reference
         assert (ref is None) == flag, status
         if not flag:
             assert np.abs(u - ref).max() < TOL
@@ -141,6 +143,8 @@ def test_exact_and_general_agree_on_random_problems(q):
     assert (ex.u[ok] - ge.u[ok]).abs().max() < 1e-9
     for b in range(B):
         ref, status = clarabel_qp(H[b].numpy(), F[b].numpy(), G[b].numpy(), h[b].numpy())
+        if ref is None and "Infeasible" not in status:
+            continue                                            # Clarabel did not solve it: no reference
         assert (ref is None) == (not bool(ok[b])), status
         if ref is not None:
             assert np.abs(ex.u[b].numpy() - ref).max() < TOL
@@ -213,6 +217,8 @@ def test_two_control_fast_path_matches_the_full_enumeration(monkeypatch):
     assert (fast.u - full.u).abs().max() < 1e-12
     for b in range(0, B, 37):
         ref, status = clarabel_qp(H[b].numpy(), F[b].numpy(), G[b].numpy(), h[b].numpy())
+        if ref is None and "Infeasible" not in status:
+            continue                                            # Clarabel did not solve it: no reference
         assert (ref is None) == (int(fast.status[b]) != Status.OPTIMAL), status
         if ref is not None:
             assert np.abs(fast.u[b].numpy() - ref).max() < TOL
