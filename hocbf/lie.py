@@ -178,12 +178,13 @@ def relative_degree(system: ControlAffineSystem, output, max_order: int | None =
     _, extra = sym.declared_params(params, "params")
     time = check_time(time, system)
     clock = () if time is None else (time.name(),)
+    read = [n for j, n in enumerate(system.control_names) if ca.depends_on(output, system.u[j])]
+    if read:
+        raise RelativeDegreeError(f"the output depends on the controls {read} directly (relative degree 0)")
     sym.check_depends_only_on(
         output, system.state_names + system.param_entry_names + extra + clock, "the output",
         "an output may only use the system's states and parameters (pass others as params=[...])",
     )
-    if ca.depends_on(output, system.u):
-        raise RelativeDegreeError("the output depends on the controls directly (relative degree 0)")
     if max_order is None:
         max_order = system.n_states
     elif isinstance(max_order, bool) or int(max_order) != max_order or max_order < 1:

@@ -34,7 +34,6 @@ import torch
 
 from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
 from hocbf.qp._whiten import Whitened, whiten
-from hocbf.qp.planar import solve_planar
 
 __all__ = ["MAX_EXACT_CONTROLS", "ExactSolution", "solve_exact", "n_candidates"]
 
@@ -88,10 +87,6 @@ def n_candidates(q: int, m: int) -> int:
         ``sum_{k <= min(q, m)} C(m, k)``: every subset of at most ``q`` rows, the empty set included.
     """
     return sum(len(_subsets(m, k)) for k in range(min(q, m) + 1))
-
-
-def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    return torch.linalg.cross(a, b, dim=-1)
 
 
 def _dot(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -302,9 +297,6 @@ def solve_exact(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tens
     m = G.shape[-2]
     if q > MAX_EXACT_CONTROLS:
         raise ValueError(f"the exact method handles at most {MAX_EXACT_CONTROLS} controls, got {q}")
-    if q == 2:  # the two-control fast path
-        sol = solve_planar(None if L is None else L @ L.mT, F, G, h, tol)
-        return ExactSolution(sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.feasible)
     if m == 0:
         u = solve_upper_t(L, solve_lower(L, -F))
         empty = torch.zeros(B, 0, dtype=torch.long, device=F.device)

@@ -4,7 +4,7 @@ import casadi as ca
 import pytest
 
 from hocbf import ControlAffineSystem, lie_f, lie_f_power, relative_degree
-from hocbf.errors import NameMismatchError, ShapeError
+from hocbf.errors import RelativeDegreeError, ShapeError
 from hocbf.lie import MESSAGES
 
 
@@ -54,7 +54,7 @@ def test_uniform_degree_when_every_control_first_appears_at_the_same_order():
 
 def test_an_output_of_a_control_is_refused_naming_it():
     sys, _ = _staircase()
-    with pytest.raises(NameMismatchError, match=r"the output depends on unknown symbol\(s\) \['u2'\]"):
+    with pytest.raises(RelativeDegreeError, match=r"depends on the controls \['u2'\] directly \(relative degree 0\)"):
         relative_degree(sys, sys.x[0] + sys.u[1])
 
 

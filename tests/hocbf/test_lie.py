@@ -37,6 +37,12 @@ def test_unreachable_output_raises():
         relative_degree(sys, y)
 
 
+def test_an_output_that_reads_a_control_has_relative_degree_zero():
+    sys = chain(2)
+    with pytest.raises(RelativeDegreeError, match=r"depends on the controls \['u'\] directly \(relative degree 0\)"):
+        relative_degree(sys, sys.x[0] + sys.u[0])
+
+
 def test_structural_not_sampled():
     # L_g b = cos(x)^2 + sin(x)^2 - 1 vanishes numerically everywhere but is not a structural zero;
     # a structural zero from cancellation x - x is detected.
