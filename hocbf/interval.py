@@ -111,6 +111,11 @@ def _clip(r, lo, hi):
     return np.maximum(r[0], lo), np.minimum(r[1], hi)
 
 
+def _undefined(*ends) -> np.ndarray:
+    """Where any of the interval ends is NaN (not ``isnan`` of their sum: ``-inf + inf`` is NaN too)."""
+    return np.logical_or.reduce([np.isnan(e) for e in ends])
+
+
 def _nan_like(mask, r):
     return np.where(mask, np.nan, r[0]), np.where(mask, np.nan, r[1])
 
@@ -294,7 +299,7 @@ def _compare(kind):
         else:  # ne
             true, false = (ahi < blo) | (bhi < alo), (alo == ahi) & (blo == bhi) & (alo == blo)
         out = np.where(false, 0.0, np.where(true, 1.0, 0.0)), np.where(true, 1.0, np.where(false, 0.0, 1.0))
-        return _nan_like(np.isnan(alo + ahi + blo + bhi), out)
+        return _nan_like(_undefined(alo, ahi, blo, bhi), out)
     return op
 
 
@@ -309,11 +314,11 @@ def _logic(kind):
         ta, fa = _truth(a)
         if kind == "not":
             t, f = fa, ta
-            undefined = np.isnan(a[0] + a[1])
+            undefined = _undefined(a[0], a[1])
         else:
             tb, fb = _truth(b)
             t, f = ((ta & tb), (fa | fb)) if kind == "and" else ((ta | tb), (fa & fb))
-            undefined = np.isnan(a[0] + a[1] + b[0] + b[1])
+            undefined = _undefined(a[0], a[1], b[0], b[1])
         return _nan_like(undefined, (np.where(t, 1.0, 0.0), np.where(f, 0.0, 1.0)))
     return op
 
@@ -322,7 +327,7 @@ def _if_else_zero(c, x):
     t, f = _truth(c)
     lo = np.where(t, x[0], np.where(f, 0.0, np.minimum(x[0], 0.0)))
     hi = np.where(t, x[1], np.where(f, 0.0, np.maximum(x[1], 0.0)))
-    return _nan_like(np.isnan(c[0] + c[1]), (lo, hi))
+    return _nan_like(_undefined(c[0], c[1]), (lo, hi))
 
 
 def _atan2(y, x):
@@ -332,7 +337,7 @@ def _atan2(y, x):
     r = _out((vals.min(axis=0), vals.max(axis=0)), ELEMENTARY_ULPS)
     right = xlo > 0                       # atan2 is monotone in each argument on the right half-plane
     out = np.where(right, r[0], -_PI_HI), np.where(right, r[1], _PI_HI)
-    return _nan_like(np.isnan(ylo + yhi + xlo + xhi), _clip(out, -_PI_HI, _PI_HI))
+    return _nan_like(_undefined(ylo, yhi, xlo, xhi), _clip(out, -_PI_HI, _PI_HI))
 
 
 def _hypot(a, b):

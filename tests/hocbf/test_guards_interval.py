@@ -56,3 +56,20 @@ def test_scale_encloses_x_times_the_interval(x, expected):
     lo, hi = scale((np.array([-1.0]), np.array([3.0])), np.array([x]))
     assert lo[0] <= expected[0] and hi[0] >= expected[1]                  # outward rounded
     assert lo[0] == pytest.approx(expected[0], abs=1e-14) and hi[0] == pytest.approx(expected[1], abs=1e-14)
+
+
+LOGIC = ca.Function("logic", [ca.vertcat(A, B)], [ca.vertcat(ca.logic_and(A > 0, B > 0), ca.logic_or(A > 0, B > 0),
+                                                              ca.logic_not(B > 0), A < B, ca.if_else(B > 0, A, 0),
+                                                              ca.atan2(B, A + 2))])
+
+
+def test_unbounded_boxes_give_unbounded_answers_not_nan():
+    # a in [1, 2], b in [-inf, inf]: "a > 0 and b > 0", "not b > 0", "a < b" are "maybe" ([0, 1]), "a > 0 or
+    # b > 0" is surely true; -inf + inf is not a NaN input
+    (lo, hi), = IntervalFunction(LOGIC)([np.array([[1.0, -np.inf]])], [np.array([[2.0, np.inf]])])
+    assert not np.isnan(lo).any() and not np.isnan(hi).any()
+    np.testing.assert_array_equal(lo[0, :4], [0.0, 1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(hi[0, :4], 1.0)
+    assert lo[0, 4] <= 0.0 and hi[0, 4] >= 2.0                 # if_else(b > 0, a, 0) with a in [1, 2]
+    assert lo[0, 5] <= -np.pi / 2 and hi[0, 5] >= np.pi / 2      # atan2(b, a + 2) over the right half-plane
+
