@@ -162,9 +162,6 @@ _DECLINE = ("_fast_inputs only declines more inputs: the validating path then so
 _BOOL_TO_FLOAT = "a bool tensor divided by 1.0 is the same float tensor as one multiplied by 1.0"
 #: mutants that cannot change behaviour: (file, original line stripped, original text, mutated text) -> why
 EQUIVALENT: dict[tuple[str, str, str, str], str] = {
-    ("hocbf/lie.py", "if ca.depends_on(output, system.u):", "ca.depends_on(output, system.u)", "False"):
-        "unreachable: check_depends_only_on just above already refuses an output that uses a control (controls are "
-        "not among the allowed names), with a NameMismatchError",
     (_TB, "if len(items) == 1:", "1", "10"): "torch.stack of one tensor along -1 equals its unsqueeze(-1)",
     (_TB, "if len(items) == 1:", "1", "0"): "torch.stack of one tensor along -1 equals its unsqueeze(-1)",
     (_TB, "if len(items) == 1:", "1", "2"): "torch.stack of one tensor along -1 equals its unsqueeze(-1)",
@@ -187,11 +184,6 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
         "the branch above, so k = q = 3 here and both forms are true",
     ("hocbf/qp/exact.py", "chunk = max(64, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))", "1", "10"):
         "only the chunk size changes; every instance is solved on its own, whatever chunk it falls in",
-    ("hocbf/qp/exact.py", "if q == 2:  # the two-control fast path", "2", "20"):
-        "unreachable with q = 2: solve_qp sends two controls to the planar core (hocbf/qp/solve.py), never to "
-        "solve_exact, whose only caller is the exact core for q = 1 and 3",
-    ("hocbf/qp/exact.py", "return torch.linalg.cross(a, b, dim=-1)", "return torch.linalg.cross(a, b, dim=-1)",
-     "return None"): "_cross is defined but never called (dead code)",
     ("hocbf/qp/planar.py", "if m < _COMPACT_MIN_ROWS or B < _COMPACT_MIN_BATCH or R.usable is not None:",
      "m < _COMPACT_MIN_ROWS", "(m <= _COMPACT_MIN_ROWS)"):
         "moves the switch between the full and the compact selection by one row; both choose the same candidate "

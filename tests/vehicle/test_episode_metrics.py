@@ -5,11 +5,10 @@ import numpy as np
 import pytest
 
 from examples.vehicle.model import layer_model
-from examples.vehicle.sim import road as rd
 from examples.vehicle.sim.metrics import Results
-from examples.vehicle.sim.scenarios import ScenarioBatch
 from examples.vehicle.sim.simulate import ControlStep, simulate
 from perception import wilson_interval
+from tests.vehicle._batches import straight_batch
 
 
 class _Hold:
@@ -29,17 +28,8 @@ class _Hold:
         return ControlStep(np.zeros((n, 2)), np.full(n, int(bool(relaxed))), np.zeros(n), {})
 
 
-def _batch(x0, obstacles):
-    """Straight 400 m roads, one obstacle per episode (None: absent)."""
-    n = len(x0)
-    obs = np.array([[o if o is not None else (np.nan, np.nan)] for o in obstacles], dtype=float)
-    present = np.array([[o is not None] for o in obstacles])
-    return ScenarioBatch(tuple(rd.straight(400.0) for _ in range(n)), np.array(x0, dtype=float), obs, present, 1,
-                         0, np.arange(n))
-
-
 def test_lane_rules_end_episodes_at_the_sample_where_abs_d_reaches_2():
-    sc = _batch([[0, 2.0, 0, 6, 0], [0, -2.0, 0, 6, 0], [0, 1.99, 0, 6, 0], [0, 1.5, 0.2, 6, 0]], [None] * 4)
+    sc = straight_batch([[0, 2.0, 0, 6, 0], [0, -2.0, 0, 6, 0], [0, 1.99, 0, 6, 0], [0, 1.5, 0.2, 6, 0]], [None] * 4)
     traj = simulate(sc, _Hold(), steps=10)
     res = Results.from_trajectories(traj)
     # |d| = 2 at the start ends at step 0; 1.99 m with heading 0 never leaves; heading 0.2 rad at 6 m/s moves
@@ -56,7 +46,7 @@ def test_lane_rules_end_episodes_at_the_sample_where_abs_d_reaches_2():
 
 def test_clearance_uses_5_by_2_m_boxes():
     """Ego at rest beside (3 m to the right: 1 m gap) and behind (7 m back: 2 m gap) an obstacle at (20, 0)."""
-    sc = _batch([[20, -3.0, 0, 0, 0], [13, 0.0, 0, 0, 0]], [(20.0, 0.0), (20.0, 0.0)])
+    sc = straight_batch([[20, -3.0, 0, 0, 0], [13, 0.0, 0, 0, 0]], [(20.0, 0.0), (20.0, 0.0)])
     traj = simulate(sc, _Hold(), steps=2)
     np.testing.assert_allclose(traj.clearance[:, 0, 0], [1.0, 2.0], atol=1e-12)
     res = Results.from_trajectories(traj)
@@ -68,7 +58,7 @@ def test_clearance_uses_5_by_2_m_boxes():
 def test_contact_between_samples_counts_but_is_not_a_crash():
     """120 m/s at d = -1.95 past an obstacle at (18, 0): the samples s = 12, 24 are 6 m from it (no overlap),
     but between them the boxes overlap by 0.05 m laterally for 10 m of travel."""
-    sc = _batch([[0, -1.95, 0, 120, 0]], [(18.0, 0.0)])
+    sc = straight_batch([[0, -1.95, 0, 120, 0]], [(18.0, 0.0)])
     traj = simulate(sc, _Hold(), steps=3)
     assert np.nanmax(traj.overlap) == 0.0                                  # no overlap at any sample
     assert np.nanmax(traj.overlap_between) == pytest.approx(0.05 * 5 / 10, rel=1e-3)   # Δs = 0 at 1 ms sub-step
@@ -82,7 +72,7 @@ def test_contact_between_samples_counts_but_is_not_a_crash():
 
 def test_success_needs_passing_every_obstacle_and_no_contact():
     """6 m/s from s = 0 at d = -1.5 past an obstacle at (30, 1.5) (3 m lateral gap): passed after s > 35 m."""
-    sc = _batch([[0, -1.5, 0, 6, 0], [0, -1.5, 0, 6, 0], [0, 0.0, 0, 6, 0]], [(30.0, 1.5), (80.0, 1.5), None])
+    sc = straight_batch([[0, -1.5, 0, 6, 0], [0, -1.5, 0, 6, 0], [0, 0.0, 0, 6, 0]], [(30.0, 1.5), (80.0, 1.5), None])
     res = Results.from_trajectories(simulate(sc, _Hold(), steps=100))       # 60 m travelled
     np.testing.assert_array_equal(res.success, [True, False, True])        # the second obstacle is 80 m ahead
     s = res.summary()
@@ -91,7 +81,7 @@ def test_success_needs_passing_every_obstacle_and_no_contact():
 
 
 def test_relaxed_fraction_counts_controller_steps():
-    sc = _batch([[0, 0.0, 0, 6, 0]] * 2, [None] * 2)
+    sc = straight_batch([[0, 0.0, 0, 6, 0]] * 2, [None] * 2)
     s = Results.from_trajectories(simulate(sc, _Hold(relaxed_every=4), steps=20)).summary()
     assert s["relaxed_fraction"] == pytest.approx(10 / 40)                  # steps 0, 4, .., 16 of 2 episodes
     assert s["relaxed_fraction_ci"] == list(wilson_interval(10, 40))
@@ -99,7 +89,7 @@ def test_relaxed_fraction_counts_controller_steps():
 
 def test_between_samples_checks_only_record():
     """The checks integrate the held control again on the side: states, ends and sample metrics are unchanged."""
-    sc = _batch([[0, -1.95, 0, 120, 0], [0, 1.5, 0.2, 6, 0]], [(18.0, 0.0), None])
+    sc = straight_batch([[0, -1.95, 0, 120, 0], [0, 1.5, 0.2, 6, 0]], [(18.0, 0.0), None])
     checked, plain = simulate(sc, _Hold(), steps=6), simulate(sc, _Hold(), steps=6, check_dt=None)
     np.testing.assert_array_equal(checked.states, plain.states)
     np.testing.assert_array_equal(checked.end_step, plain.end_step)

@@ -5,10 +5,9 @@ import numpy as np
 import pytest
 
 from examples.vehicle.model import layer_model
-from examples.vehicle.sim import road as rd
 from examples.vehicle.sim.metrics import Results, format_table, passed_obstacles
-from examples.vehicle.sim.scenarios import ScenarioBatch
 from examples.vehicle.sim.simulate import ControlStep, simulate
+from tests.vehicle._batches import straight_batch
 
 
 class _Hold:
@@ -27,15 +26,6 @@ class _Hold:
         return ControlStep(np.zeros((n, 2)), np.zeros(n, dtype=int), np.zeros(n), {})
 
 
-def _batch(x0, obstacles):
-    """Straight 400 m roads, one obstacle per episode (None: absent)."""
-    n = len(x0)
-    obs = np.array([[o if o is not None else (np.nan, np.nan)] for o in obstacles], dtype=float)
-    present = np.array([[o is not None] for o in obstacles])
-    return ScenarioBatch(tuple(rd.straight(400.0) for _ in range(n)), np.array(x0, dtype=float), obs, present, 1,
-                         0, np.arange(n))
-
-
 @pytest.fixture(scope="module")
 def run():
     """Four episodes of 12 steps at 0.1 s, obstacles 5 x 2 m like the ego:
@@ -46,7 +36,7 @@ def run():
     2. at rest beside an obstacle at (10, 1.92): 0.08 m of the 2 m width, 4 % of the ego's area: contact, no crash;
     3. at rest beside one at (10, 1.88): 6 %, a crash at step 0.
     """
-    sc = _batch([[-1, 0, 0, 10, 0], [0, 0, 0, 10, 0], [10, 0, 0, 0, 0], [10, 0, 0, 0, 0]],
+    sc = straight_batch([[-1, 0, 0, 10, 0], [0, 0, 0, 10, 0], [10, 0, 0, 0, 0], [10, 0, 0, 0, 0]],
                 [(10.0, 0.0), (10.0, 0.0), (10.0, 1.92), (10.0, 1.88)])
     traj = simulate(sc, _Hold(), steps=12)
     return traj, Results.from_trajectories(traj)
@@ -89,7 +79,7 @@ def test_progress_and_end_states(run):
 def test_clearance_curve_and_aggregates_without_crashes():
     """At rest on the centre line 3 m beside (1 m gap) and 4 m beside (2 m gap) an obstacle; a third episode at
     d = 1.5 m without one."""
-    sc = _batch([[10, 0.0, 0, 0, 0], [10, 0.0, 0, 0, 0], [0, 1.5, 0, 0, 0]], [(10.0, 3.0), (10.0, -4.0), None])
+    sc = straight_batch([[10, 0.0, 0, 0, 0], [10, 0.0, 0, 0, 0], [0, 1.5, 0, 0, 0]], [(10.0, 3.0), (10.0, -4.0), None])
     res = Results.from_trajectories(simulate(sc, _Hold(), steps=3))
     np.testing.assert_allclose(res.min_clearance[:2], [1.0, 2.0], atol=1e-12)
     assert np.isnan(res.min_clearance[2])
@@ -110,7 +100,7 @@ def test_clearance_curve_and_aggregates_without_crashes():
 
 def test_an_episode_ended_at_step_0_counts_its_one_state():
     # |d| = 2 at the start: off the lane at step 0, its only state has |d| > 1
-    sc = _batch([[0, 2.0, 0, 6, 0], [0, 0.0, 0, 6, 0]], [None, None])
+    sc = straight_batch([[0, 2.0, 0, 6, 0], [0, 0.0, 0, 6, 0]], [None, None])
     res = Results.from_trajectories(simulate(sc, _Hold(), steps=4))
     np.testing.assert_array_equal(res.end_step, [0, 4])
     np.testing.assert_allclose(res.deviation_fraction, [1.0, 0.0])
@@ -119,7 +109,7 @@ def test_an_episode_ended_at_step_0_counts_its_one_state():
 
 def test_passing_an_obstacle_needs_its_front_bumper_behind_the_rear_bumper():
     # at rest at s = 3 on the centre line, obstacles 4.4 m to the side and 5.5, 5 and 4.5 m behind (centre to centre)
-    sc = _batch([[3, 0.0, 0, 0, 0]] * 4, [(-2.5, 4.4), (-2.0, 4.4), (-1.5, 4.4), None])
+    sc = straight_batch([[3, 0.0, 0, 0, 0]] * 4, [(-2.5, 4.4), (-2.0, 4.4), (-1.5, 4.4), None])
     traj = simulate(sc, _Hold(), steps=2)
     # 5.5 m > 5 m: passed; exactly a car length (the bumpers touch) or less: not passed; no obstacle: passed
     np.testing.assert_array_equal(passed_obstacles(traj), [True, False, False, True])
@@ -137,7 +127,7 @@ class _RelaxEvery(_Hold):
 
 def test_a_run_without_obstacles_has_no_clearance_and_says_so():
     # one episode, 3 steps, no obstacle: the relaxed steps are 1 of 3 (steps 0, 1, 2: step 1)
-    res = Results.from_trajectories(simulate(_batch([[0, 0.0, 0, 6, 0]], [None]), _RelaxEvery(), steps=3))
+    res = Results.from_trajectories(simulate(straight_batch([[0, 0.0, 0, 6, 0]], [None]), _RelaxEvery(), steps=3))
     lam, p = res.clearance_curve([0.0, 1.0])
     np.testing.assert_array_equal(lam, [0.0, 1.0])
     assert np.all(np.isnan(p))
