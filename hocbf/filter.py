@@ -72,6 +72,8 @@ from hocbf.errors import (
     SolverError,
 )
 from hocbf.qp._enumerate import PIVOT_TOL, candidate_count, exact_qp_sx, unit_rows
+from hocbf.qp._relax_choices import MESSAGES as CHOICES
+from hocbf.qp._relax_choices import RELAX_PENALTIES, RELAX_SIDES, check_choices
 from hocbf.qp.status import Status
 from hocbf.row import Row
 
@@ -80,8 +82,6 @@ __all__ = ["SafetyFilter", "FilterResult", "FilterBatchResult", "SOLVERS", "INFE
 
 SOLVERS = ("exact", "casadi", "cvxpy")
 INFEASIBLE_MODES = ("raise", "flag", "relax")
-RELAX_PENALTIES = ("l2", "l1")   #: penalties of a slack: ``relax_weight/2 s^2`` or the exact penalty ``relax_weight s``
-RELAX_SIDES = ("rows", "bounds")  #: what gives way in the relaxation: the hard rows, or the control bounds
 CONIC_SOLVERS = ("daqp", "qpoases", "osqp")
 MAX_EXACT_CANDIDATES = 5000  #: largest active-set enumeration the exact solver builds
 #: The final check of an ``"optimal"`` control: row ``i`` (over ``z = (u, delta)``) must satisfy
@@ -161,8 +161,7 @@ MESSAGES = {
         "H(x, theta) is not symmetric positive definite at x={x} (smallest eigenvalue {eig:.3g}; a Cholesky pivot "
         "must exceed {tol:g} of its diagonal entry): the QP must be strictly convex; fix the expression of H"
     ),
-    "relax_penalty": "relax_penalty must be one of {choices}, got {got!r}",
-    "relax_side": "relax_side must be one of {choices}, got {got!r}",
+    **CHOICES,
     "relax_rows": "relax_rows must name hard rows of this filter, once each, out of {names}; got {got!r}",
     "relax_rows_side": (
         "relax_rows chooses the rows that give way; with relax_side='bounds' the bounds give way and every row "
@@ -494,10 +493,7 @@ class SafetyFilter:
     # --- construction ------------------------------------------------------------------------
     def _relaxation(self, rows, penalty: str, max_slack, side: str) -> _Relaxation | None:
         """The relaxation options, checked against the hard rows and the bounds; None for the default relaxation."""
-        if penalty not in RELAX_PENALTIES:
-            raise ValueError(MESSAGES["relax_penalty"].format(choices=RELAX_PENALTIES, got=penalty))
-        if side not in RELAX_SIDES:
-            raise ValueError(MESSAGES["relax_side"].format(choices=RELAX_SIDES, got=side))
+        check_choices(penalty, side)
         if rows is None and penalty == "l2" and max_slack is None and side == "rows":
             return None
         upper, lower = np.isfinite(self._hi), np.isfinite(self._lo)

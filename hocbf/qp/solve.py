@@ -22,6 +22,8 @@ import torch
 from hocbf.errors import InfeasibleQPError, SolverError
 from hocbf.qp import _general_c, _planar_c
 from hocbf.qp._linalg import is_identity
+from hocbf.qp._relax_choices import MESSAGES as CHOICES
+from hocbf.qp._relax_choices import RELAX_PENALTIES, RELAX_SIDES, check_choices
 from hocbf.qp._validate import MESSAGES as CHECKS
 from hocbf.qp._validate import Canonical, canonicalize, cholesky_checked, format_indices
 from hocbf.qp._whiten import default_tol
@@ -39,13 +41,10 @@ MAX_RELAX_RATIO = 1e10  #: cap of ``relax_weight ||g_i||^2 / lambda_min(H)`` in 
 #: caps tried in turn for the instances whose relaxed QP does not verify at the previous one
 RELAX_RATIOS = (MAX_RELAX_RATIO, 1e7, 1e4)
 INFEASIBLE_MODES = ("raise", "flag", "relax")
-RELAX_PENALTIES = ("l2", "l1")   #: penalties of the slack: ``relax_weight/2 s^2`` or ``relax_weight s``
-RELAX_SIDES = ("rows", "bounds")  #: what gives way in the relaxation: the rows of G, or the box
 MAX_RELAX_PARTITIONS = 4096  #: most partitions (sets of violated rows) a relaxation with options enumerates
 
 MESSAGES = {
-    "relax_penalty": "relax_penalty must be one of {choices}, got {got!r}",
-    "relax_side": "relax_side must be one of {choices}, got {got!r}",
+    **CHOICES,
     "relax_rows": (
         "relax_rows must be a boolean mask of the {m} rows of G or a sequence of distinct row indices in [0, {m}), "
         "selecting at least one row; got {got}"
@@ -302,10 +301,7 @@ class _Relaxation(NamedTuple):
 
 def _relaxation(relax_rows, penalty: str, max_slack, side: str, c: Canonical) -> _Relaxation | None:
     """The relaxation options, checked against the rows and bounds of ``c``; None for the default relaxation."""
-    if penalty not in RELAX_PENALTIES:
-        raise ValueError(MESSAGES["relax_penalty"].format(choices=RELAX_PENALTIES, got=penalty))
-    if side not in RELAX_SIDES:
-        raise ValueError(MESSAGES["relax_side"].format(choices=RELAX_SIDES, got=side))
+    check_choices(penalty, side)
     if relax_rows is None and penalty == "l2" and max_slack is None and side == "rows":
         return None
     m, q = c.G.shape[1], c.F.shape[1]
