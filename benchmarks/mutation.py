@@ -16,6 +16,9 @@ module records the lines its tests execute: a mutant on a line they never execut
 (reported as ``not executed``). :data:`EQUIVALENT` names the mutants that cannot change behaviour, with the
 argument, by file and text (not line), so re-runs recognise them.
 
+Writing tests for the survivors: ``try --json <runs> --tree <a folder of your own> --tests <files>`` applies each
+survivor to a copy of the runs' commit holding the working tree's ``tests/`` and runs only those files.
+
 Run from the repository root::
 
     python -m benchmarks.mutation run --tree /tmp/mut/tree --json /tmp/mut/before.json
@@ -38,6 +41,7 @@ import math
 import os
 import random
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -579,12 +583,21 @@ def _killer(log: Path) -> str:
     return tail[-1][:160] if tail else ""
 
 
-def _make_tree(tree: Path) -> str:
-    """Copy the committed code (``git archive HEAD``) to ``tree`` unless it exists; returns the commit it holds."""
+def _checked(tree: Path) -> Path:
+    """``tree`` resolved, refused when it is (inside) a git checkout: mutants are written into it."""
+    tree = tree.resolve()
+    if tree == REPO or REPO in tree.parents or (tree / ".git").exists():
+        raise SystemExit(f"--tree {tree} is (inside) a git checkout: mutants are written into the tree, so give a "
+                         "copy outside it (made with git archive when the folder does not exist)")
+    return tree
+
+
+def _make_tree(tree: Path, rev: str = "HEAD") -> str:
+    """Copy the committed code (``git archive rev``) to ``tree`` unless it exists; returns the commit it holds."""
     stamp = tree / ".mutation-commit"
     if tree.exists():
         return stamp.read_text().strip() if stamp.exists() else "unknown"
-    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True,
+    commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", rev], capture_output=True, text=True,
                             check=True).stdout.strip()
     tree.mkdir(parents=True)
     archive = subprocess.run(["git", "-C", str(REPO), "archive", commit], capture_output=True, check=True).stdout
@@ -616,10 +629,7 @@ def _module_mutants(name: str, tree: Path) -> list[Mutant]:
 
 def run(args) -> int:
     """The ``run`` command: sample, run and record every module's mutants in ``args.json`` (written as it goes)."""
-    tree = args.tree.resolve()
-    if tree == REPO or REPO in tree.parents or (tree / ".git").exists():
-        raise SystemExit(f"--tree {tree} is (inside) a git checkout: mutants are written into the tree, so give a "
-                         "copy outside it (made with git archive when the folder does not exist)")
+    tree = _checked(args.tree)
     commit = _make_tree(tree)
     cache = Path(args.cache).resolve()
     cache.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -693,6 +703,42 @@ def run(args) -> int:
     data["finished"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     data["load_average_end"] = os.getloadavg()
     args.json.write_text(json.dumps(data, indent=1))
+    return 0
+
+
+def try_tests(args) -> int:
+    """The ``try`` command: which survivors of earlier runs do the given tests kill? Records nothing.
+
+    The copy holds the code of the earlier runs' commit and the working tree's ``tests/`` (so that tests being
+    written are tried against the very mutants that survived); each survivor of ``--modules`` is applied in turn
+    and only ``--tests`` run.
+    """
+    previous = _load(args.json)
+    tree = _checked(args.tree)
+    commit = _make_tree(tree, previous["commit"])
+    if commit != previous["commit"]:
+        raise SystemExit(f"--tree {tree} holds {commit}, the runs mutated {previous['commit']}: give a new folder")
+    shutil.rmtree(tree / "tests")
+    shutil.copytree(REPO / "tests", tree / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+    os.environ["HOCBF_CACHE_DIR"] = str(Path(args.cache).resolve())
+    _warm()
+    fields = Mutant.__dataclass_fields__
+    for name in args.modules or list(previous["modules"]):
+        for entry in previous["modules"].get(name, {}).get("mutants", {}).values():
+            if entry["outcome"] not in ("survived", "not executed") or entry.get("equivalent"):
+                continue
+            m = Mutant(**{k: v for k, v in entry.items() if k in fields})
+            source = (tree / m.file).read_bytes()
+            (tree / m.file).write_bytes(m.apply(source))
+            log = tree / ".try.log"
+            try:
+                outcome, seconds = _run(tree, args.tests, log, args.timeout)
+            finally:
+                (tree / m.file).write_bytes(source)
+            verdict = {"failed": "killed", "passed": "survived", "timeout": "timeout"}[outcome]
+            killer = _killer(log) if outcome == "failed" else ""
+            print(f"{verdict:>9} {seconds:6.1f} s {m.file}:{m.line} {m.original[:60]!r} -> {m.replacement[:60]!r} "
+                  f"{killer}", flush=True)
     return 0
 
 
@@ -812,7 +858,7 @@ def report(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Command line: ``run`` (mutants into a JSON file) and ``report`` (the results file)."""
+    """Command line: ``run`` (mutants into a JSON file), ``report`` (the results file), ``try`` (tests on survivors)."""
     parser = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="sample and run the mutants")
@@ -831,8 +877,15 @@ def main(argv=None) -> int:
     p.add_argument("--after", type=Path, nargs="+")
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--notes", type=Path, help="markdown appended as the run's notes (how the workers were split)")
+    t = sub.add_parser("try", help="apply each survivor of earlier runs and run only the given tests")
+    t.add_argument("--json", type=Path, nargs="+", required=True, help="the earlier runs (one commit)")
+    t.add_argument("--tree", type=Path, required=True, help="a folder of your own (made if absent)")
+    t.add_argument("--tests", nargs="+", required=True, help="test files or node ids, relative to the root")
+    t.add_argument("--modules", nargs="*", choices=list(MODULES), help="default: every module of the runs")
+    t.add_argument("--cache", default="/tmp/mut/cache-try", help="HOCBF_CACHE_DIR of the children")
+    t.add_argument("--timeout", type=float, default=300.0, help="per mutant, s")
     args = parser.parse_args(argv)
-    return run(args) if args.command == "run" else report(args)
+    return {"run": run, "report": report, "try": try_tests}[args.command](args)
 
 
 if __name__ == "__main__":
