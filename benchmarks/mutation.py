@@ -725,9 +725,9 @@ def try_tests(args) -> int:
     fields = Mutant.__dataclass_fields__
     for name in args.modules or list(previous["modules"]):
         for entry in previous["modules"].get(name, {}).get("mutants", {}).values():
-            if entry["outcome"] not in ("survived", "not executed") or entry.get("equivalent"):
-                continue
             m = Mutant(**{k: v for k, v in entry.items() if k in fields})
+            if entry["outcome"] not in ("survived", "not executed") or m.equivalent():
+                continue
             source = (tree / m.file).read_bytes()
             (tree / m.file).write_bytes(m.apply(source))
             log = tree / ".try.log"
