@@ -1,0 +1,51 @@
+"""The branch and bound's stopping rules: tolerance 0 decides every cell, the reason names the budget that stopped."""
+
+import types
+
+import casadi as ca
+import pytest
+
+import feasibility as fz
+import feasibility.bnb as bnb
+from hocbf import HOCBF, ControlAffineSystem
+
+LINE_REGION = fz.Region({"x": (0.0, 1.0)})
+
+
+@pytest.fixture(scope="module")
+def far():
+    """b = 1 - 2^-20 - x on the single integrator x' = u: C_1 misses only (1 - 2^-20, 1]."""
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    line = ControlAffineSystem.from_dynamics([x], [u], [u], name="line")
+    return HOCBF(line, 1.0 - 2.0**-20 - x, penalties=1.0, name="far")
+
+
+def test_tolerance_zero_decides_every_cell_even_when_only_counterexample_cells_are_queued(far):
+    """One cell per batch: after the root, the open left half is taken first and certified, leaving only the right
+    half (it holds the counterexample x = 1) in the queue, with no open volume. Tolerance 0 must still bisect it
+    down to the refute depth: the refuted leaf is [1 - 2^-4, 1]."""
+    cert = fz.certify(far, LINE_REGION, "initial", divisions=1, batch=1, refute_depth=4, tolerance=0.0)
+    assert cert.budget["stopped"] == "every cell decided"
+    assert cert.refuted == 2.0**-4 and cert.certified == 1.0 - 2.0**-4 and cert.unknown == 0.0
+    lo, hi = cert.leaf_boxes()
+    assert [lo[cert.verdict == 1, 0].tolist(), hi[cert.verdict == 1, 0].tolist()] == [[1.0 - 2.0**-4], [1.0]]
+
+
+def test_a_cell_budget_stop_is_not_reported_as_the_time_limit(far, monkeypatch):
+    """A clock standing exactly at the time limit has not passed it: the search goes on until the cell budget
+    stops it, and says so."""
+    ticks = iter([0.0])
+    clock = types.SimpleNamespace(perf_counter=lambda: next(ticks, 2.0))
+    monkeypatch.setattr(bnb, "time", clock)
+    cert = fz.certify(far, LINE_REGION, "initial", divisions=1, max_cells=2, time_limit=2.0)
+    assert cert.budget["stopped"] == "cell budget"
+    assert cert.stats["cells_assessed"] == 1          # the root; its two halves would pass the budget of 2
+
+
+def test_a_clock_past_the_limit_stops_the_search_on_time(far, monkeypatch):
+    ticks = iter([0.0])
+    clock = types.SimpleNamespace(perf_counter=lambda: next(ticks, 2.5))
+    monkeypatch.setattr(bnb, "time", clock)
+    cert = fz.certify(far, LINE_REGION, "initial", divisions=1, time_limit=2.0)
+    assert cert.budget["stopped"] == "time limit"
+    assert cert.stats["cells_assessed"] == 0 and cert.unknown == 1.0
