@@ -73,3 +73,46 @@ def test_unbounded_boxes_give_unbounded_answers_not_nan():
     assert lo[0, 4] <= 0.0 and hi[0, 4] >= 2.0                 # if_else(b > 0, a, 0) with a in [1, 2]
     assert lo[0, 5] <= -np.pi / 2 and hi[0, 5] >= np.pi / 2      # atan2(b, a + 2) over the right half-plane
 
+
+
+X = ca.SX.sym("x")
+UNARY = ca.Function("unary", [X], [ca.vertcat(ca.sin(X), ca.cos(X), ca.atan(X), X**3, ca.logic_not(X),
+                                              ca.if_else(X, 1, 0), ca.logic_and(X, 1))])
+BOXES = [(3.0, 3.5), (-1.0, 0.0), (0.0, 1.0), (-2.0, 1.0), (0.0, 100.0), (-7.0, -6.5)]
+
+
+@pytest.mark.parametrize("box", BOXES)
+def test_every_point_value_of_the_unary_operations_lies_in_the_enclosure(box):
+    """A box that touches 0 is a condition that may be false ("maybe"), not surely true."""
+    (lo, hi), = IntervalFunction(UNARY)([np.array([[box[0]]])], [np.array([[box[1]]])])
+    for x in np.linspace(box[0], box[1], 41):
+        value = np.asarray(UNARY(x)).ravel()
+        assert (lo[0] <= value).all() and (value <= hi[0]).all(), (x, value, lo[0], hi[0])
+
+
+@pytest.mark.parametrize("box, expected", [((3.0, 3.5), (np.sin(3.5), np.sin(3.0))),
+                                           ((-7.0, -6.5), (np.sin(-7.0), np.sin(-6.5)))])
+def test_sin_over_a_short_box_is_the_range_of_its_ends(box, expected):
+    """sin is monotone on [3, 3.5] and on [-7, -6.5] (no multiple of pi/2 + k pi inside): no widening to
+    [-1, 1]."""
+    (lo, hi), = IntervalFunction(UNARY)([np.array([[box[0]]])], [np.array([[box[1]]])])
+    assert lo[0, 0] == pytest.approx(expected[0], abs=1e-12) and hi[0, 0] == pytest.approx(expected[1], abs=1e-12)
+
+
+def test_atan_of_a_wide_box_reaches_towards_half_pi():
+    (lo, hi), = IntervalFunction(UNARY)([np.array([[0.0]])], [np.array([[np.inf]])])
+    assert lo[0, 2] <= 0.0 and np.pi / 2 <= hi[0, 2] <= np.nextafter(np.pi / 2, 4.0)
+
+
+def test_a_function_of_no_inputs_is_one_box():
+    (lo, hi), = IntervalFunction(ca.Function("two", [], [ca.DM([2.0])]))([], [])
+    np.testing.assert_array_equal(lo, [[2.0]])
+    np.testing.assert_array_equal(hi, [[2.0]])
+
+
+@pytest.mark.parametrize("lo, hi", [(np.zeros((2, 2)), np.zeros((2, 3))), (np.zeros((2, 3)), np.zeros((2, 3)))],
+                         ids=["hi of another shape", "three entries for two"])
+def test_boxes_of_the_wrong_shape_are_refused(lo, hi):
+    with pytest.raises(ShapeError) as err:
+        IntervalFunction(FN)([lo], [hi])
+    assert str(err.value) == MESSAGES["box_shape"].format(i=0, batch=2, n=2, lo=lo.shape, hi=hi.shape)
