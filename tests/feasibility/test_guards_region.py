@@ -2,13 +2,19 @@
 
 import itertools
 
+import casadi as ca
 import numpy as np
 import pytest
 
 import feasibility as fz
+from feasibility.signs import analyze_signs
+from hocbf import HOCBF, ControlAffineSystem
 
 PLANE = fz.Region({"x": (0.0, 2.0), "y": (-1.0, 1.0), "p": 3.0}, {"k": (0.5, 1.5)})
 NAMES = (("x", "y", "p"), ("k",))
+
+
+UNIT = fz.Region({"x": (0.0, 1.0)})
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +71,42 @@ def test_cells_tile_the_box(plane):
     lo1, hi1 = plane.cells(1)
     np.testing.assert_array_equal(lo1, [plane.lo])
     np.testing.assert_array_equal(hi1, [plane.hi])
+
+
+def _entry_row(g):
+    """The HOCBF of b = x on x' = g(x) u: its one entry L_g b is g(x)."""
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    return HOCBF(ControlAffineSystem.from_dynamics([x], [u], [g(x) * u], name="scaled"), x, penalties=1.0, name="b")
+
+
+def _entry(row, point):
+    return float(row.evaluate([point["x"]])[0][0])
+
+
+def test_the_sign_proof_keeps_to_its_box_budget():
+    """a = x^2 - x + 0.6 >= 0.35 on [0, 1]. Natural bounds: [0, 1] gives [-0.4, 1.6]; [0, 1/2] gives [0.1, 0.85]
+    (proved), [1/2, 1] gives [-0.15, 1.1]; its halves give [0.1, 0.6625] and [0.1625, 0.85]. Five boxes prove the
+    sign; with four the root and its halves are evaluated and [1/2, 1] (half the region) is left unproved."""
+    row = _entry_row(lambda x: x * x - x + 0.6)
+    four, five = (analyze_signs(row, UNIT, max_boxes=k).entries[0] for k in (4, 5))
+    assert (four.status, four.sign, four.uncertified_fraction) == ("sampled", 1, 0.5)
+    assert (five.status, five.sign, five.uncertified_fraction) == ("certified", 1, 0.0)
+    assert five.lower == pytest.approx(0.1, abs=1e-12) and five.upper == pytest.approx(0.85, abs=1e-12)
+
+
+def test_an_entry_vanishing_at_a_fixed_point_is_only_sampled():
+    """a = x - 1 at the single point x = 1: zero there, so its sign cannot be proved; the whole region is left
+    unproved and the entry counts as sampled nonnegative."""
+    e = analyze_signs(_entry_row(lambda x: x - 1.0), fz.Region({"x": 1.0})).entries[0]
+    assert (e.status, e.sign, e.uncertified_fraction, e.lower, e.upper) == ("sampled", 1, 1.0, 0.0, 0.0)
+
+
+def test_a_sign_change_the_samples_miss_has_witnesses_of_both_strict_signs():
+    """a = x ((x - 1/2)^2 - 1e-6) is negative only on |x - 1/2| < 1e-3, which the samples (the corners x = 0, where
+    a = 0, and x = 1, and one random point) miss; the bisection's first centre x = 1/2 finds it. The positive
+    witness is a sample where a > 0 strictly."""
+    row = _entry_row(lambda x: x * ((x - 0.5) ** 2 - 1e-6))
+    e = analyze_signs(row, UNIT, n_samples=1).entries[0]
+    assert e.status == "changes" and e.sign is None
+    assert e.witnesses["negative"] == {"x": 0.5}
+    assert _entry(row, e.witnesses["negative"]) < 0 < _entry(row, e.witnesses["positive"])
