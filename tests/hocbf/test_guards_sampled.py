@@ -82,3 +82,16 @@ def test_an_unbounded_psi_dot_names_its_row():
     with pytest.raises(EnclosureError) as err:
         zoh.margin([0.05, 0.0])
     assert str(err.value) == MESSAGES["psi_dot"].format(row="root", where=[0])
+
+
+def test_the_a_priori_enclosure_by_hand(wall):
+    """From ``(p, v) = (0, 1)`` with ``|a| <= 2`` over ``T = 0.1``: every Euler hull has ``v`` in [0.8, 1.2]. Each
+    candidate is the last hull inflated by a tenth of its width plus ``1e-9 (1 + |lo| + |hi|)``; the third
+    candidate, ``v`` in [0.76 - 3e-9, 1.24 + 3e-9], holds its hull strictly, whose ``p`` reaches
+    ``T (1.24 + 3e-9)``: as tight as the construction allows, and sound (the flow reaches ``p = 0.11``)."""
+    zoh = SampledDataMargin(wall, T, -2.0, 2.0, max_iter=3)
+    lo, hi = zoh.reach([0.0, 1.0], params=[1.0])
+    assert hi[0, 0] == pytest.approx(T * (1.24 + 3e-9), abs=1e-15) and 0.0 >= lo[0, 0] >= -1e-300
+    assert lo[0, 1] == pytest.approx(0.8, abs=1e-15) and hi[0, 1] == pytest.approx(1.2, abs=1e-15)
+    with pytest.raises(EnclosureError):
+        SampledDataMargin(wall, T, -2.0, 2.0, max_iter=2).reach([0.0, 1.0], params=[1.0])
