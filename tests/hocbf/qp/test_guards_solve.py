@@ -9,6 +9,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 import hocbf.qp.solve as qp_solve  # noqa: E402
+from hocbf.errors import ShapeError  # noqa: E402
 from hocbf.qp import Status, solve_qp  # noqa: E402
 from hocbf.qp._validate import MESSAGES  # noqa: E402
 from hocbf.qp.solve import MAX_RELAX_PARTITIONS  # noqa: E402
@@ -83,3 +84,39 @@ def test_a_relaxation_with_exactly_the_partition_limit_is_solved():
     assert int(res.status) == Status.RELAXED
     torch.testing.assert_close(res.u, torch.tensor([0.5, 0.3], dtype=D), rtol=0, atol=1e-12)
     torch.testing.assert_close(res.slack, torch.tensor([1.5, 0.5] + [0.0] * 10, dtype=D), rtol=0, atol=1e-12)
+
+
+FAST = dict(H=torch.eye(2, dtype=D), F=torch.zeros(2, 2, dtype=D), G=torch.ones(1, 1, 2, dtype=D),
+            h=torch.ones(1, 1, dtype=D))     # CPU float64, two controls: the compiled fast path's inputs
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(h=torch.ones(1, 1, 1, dtype=D)), MESSAGES["h_shape"].format(m=1, shape=(1, 1, 1))),
+    (dict(h=torch.ones(1, 3, dtype=D)), MESSAGES["h_shape"].format(m=1, shape=(1, 3))),
+    (dict(G=torch.ones(3, 1, 2, dtype=D)), MESSAGES["batch"].format(name="F", got=2, batch=3)),
+    (dict(G=torch.ones(1, 1, 3, dtype=D)), MESSAGES["g_shape"].format(q=2, shape=(1, 1, 3))),
+])
+def test_inputs_the_fast_path_cannot_take_get_the_validating_paths_message(change, message):
+    # the fast path reads G and h as (1 or B, m, q) and (1 or B, m) blocks: anything else must reach the checks
+    with pytest.raises(ShapeError) as err:
+        solve_qp(**{**FAST, **change})
+    assert str(err.value) == message
+
+
+def test_a_relaxed_row_at_its_slack_cap_reports_the_sensitivity_of_the_optimal_value():
+    # u <= h_0 = -1 may give way by at most 2.5 (weight 1), u >= 1 is hard, u_ref = 10: the relaxed point sits at
+    # the cap, u = h_0 + 2.5 = 1.5; its value 1/2 u^2 - 10 u + 1/2 2.5^2 has d/dh_0 = u - 10 = -8.5, so the row's
+    # multiplier is 8.5 (penalty rate 2.5 plus the cap's multiplier 6 from u - 10 + 2.5 + lam_cap = 0)
+    def relaxed(h0):
+        res = solve_qp(torch.eye(1, dtype=D), torch.tensor([-10.0], dtype=D), torch.tensor([[1.0], [-1.0]], dtype=D),
+                       torch.tensor([h0, -1.0], dtype=D), infeasible="relax", relax_rows=[0], max_slack=2.5,
+                       relax_weight=1.0)
+        u = float(res.u[0])
+        return res, 0.5 * u * u - 10.0 * u + 0.5 * float(res.slack[0]) ** 2
+
+    res, value = relaxed(-1.0)
+    assert int(res.status) == Status.RELAXED and float(res.u[0]) == 1.5 and float(res.slack[0]) == 2.5
+    torch.testing.assert_close(res.multipliers, torch.tensor([8.5, 0.0], dtype=D), rtol=0, atol=1e-12)
+    step = 1e-6
+    slope = (relaxed(-1.0 + step)[1] - relaxed(-1.0 - step)[1]) / (2 * step)
+    assert float(res.multipliers[0]) == pytest.approx(-slope, rel=1e-6)
