@@ -1,11 +1,14 @@
-"""Relative degree with mixed degrees: a control that reappears at a higher order keeps its first order."""
+"""Relative degree with mixed degrees: a control that reappears at a higher order keeps its first order; Lie
+derivatives by hand, with and without a clock, and the clock's refusals."""
+
+import re
 
 import casadi as ca
 import pytest
 
-from hocbf import ControlAffineSystem, lie_f, lie_f_power, relative_degree
-from hocbf.errors import RelativeDegreeError, ShapeError
-from hocbf.lie import MESSAGES
+from hocbf import ControlAffineSystem, lie_f, lie_f_power, lie_g, relative_degree
+from hocbf.errors import NameMismatchError, RelativeDegreeError, ShapeError
+from hocbf.lie import MESSAGES, check_time
 
 
 def _staircase():
@@ -88,3 +91,33 @@ def test_a_vector_output_is_refused_with_its_shape():
         lie_f(sys.x[:2], sys)
     with pytest.raises(ShapeError, match=r"^output must be a scalar expression, got shape \(3, 1\)$"):
         relative_degree(sys, sys.x)
+
+
+def test_lie_g_by_hand():
+    """``h = x1 x2`` on the staircase: ``L_g h = (dh/dx) g = (x2, x1, 0)``."""
+    sys, _ = _staircase()
+    fn = ca.Function("lg", [sys.x], [lie_g(sys.x[0] * sys.x[1], sys)])
+    assert [float(v) for v in fn([0.5, -1.0, 2.0]).full().ravel()] == [-1.0, 0.5, 0.0]
+
+
+def test_a_clock_adds_the_partial_time_derivative():
+    """``h = x1 - t^2``: ``L_f h = x2 + x1^2 - 2 t`` with the clock ``t``; without it the clock would be a stray
+    symbol, so the total derivative needs ``time``."""
+    sys, h = _staircase()
+    t = ca.SX.sym("t")
+    fn = ca.Function("lf", [sys.x, t], [lie_f(h - t**2, sys, time=t)])
+    assert float(fn([0.5, -1.0, 2.0], 3.0)) == pytest.approx(-1.0 + 0.25 - 6.0, abs=1e-15)
+
+
+@pytest.mark.parametrize("make", [lambda t: 2 * t, lambda t: ca.vertcat(t, t), lambda t: 1.0])
+def test_a_clock_that_is_not_one_symbol_is_refused(make):
+    sys, h = _staircase()
+    bad = make(ca.SX.sym("t"))
+    with pytest.raises(TypeError, match=re.escape(MESSAGES["time"].format(got=bad))):
+        check_time(bad, sys)
+
+
+def test_a_clock_named_like_a_state_is_refused():
+    sys, h = _staircase()
+    with pytest.raises(NameMismatchError, match=re.escape(MESSAGES["time_state"].format(name="x2"))):
+        lie_f(h, sys, time=ca.SX.sym("x2"))
