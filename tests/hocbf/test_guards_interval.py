@@ -116,3 +116,18 @@ def test_boxes_of_the_wrong_shape_are_refused(lo, hi):
     with pytest.raises(ShapeError) as err:
         IntervalFunction(FN)([lo], [hi])
     assert str(err.value) == MESSAGES["box_shape"].format(i=0, batch=2, n=2, lo=lo.shape, hi=hi.shape)
+
+
+N = ca.SX.sym("n")
+POWER = ca.Function("power", [ca.vertcat(X, N)], [X**N])
+
+
+@pytest.mark.parametrize("n", [2.0, 3.0, 4.0, 5.0])
+@pytest.mark.parametrize("box", [(-2.0, 1.0), (-1.0, 3.0), (-3.0, -1.0)])
+def test_integer_powers_enclose_every_point_value_tightly(n, box):
+    """``x ** n`` with the exponent a point box: an odd power keeps the sign of ``x`` (monotone), an even one is
+    ``>= 0``; the enclosure is the exact range, rounded outward."""
+    (lo, hi), = IntervalFunction(POWER)([np.array([[box[0], n]])], [np.array([[box[1], n]])])
+    values = np.r_[np.linspace(box[0], box[1], 41), np.clip(0.0, *box)] ** n       # 0 too, where the box holds it
+    assert lo[0, 0] <= values.min() and values.max() <= hi[0, 0]
+    assert lo[0, 0] == pytest.approx(values.min(), rel=1e-12) and hi[0, 0] == pytest.approx(values.max(), rel=1e-12)
