@@ -1,5 +1,6 @@
 """The exact QP at its tolerances: infeasible by 1e-11, feasible to rounding, the rounding fallback, and the
-two-control vertex of nearly parallel rows (compiled kernel and torch path side by side)."""
+two-control vertex of nearly parallel rows (compiled kernel and torch path side by side); with three controls the
+smallest optimal active set at weakly active rows, absent rows, many rows and a batch split into chunks."""
 
 import numpy as np
 import pytest
@@ -8,6 +9,7 @@ torch = pytest.importorskip("torch")
 
 import hocbf.qp._planar_c as planar_c  # noqa: E402
 from hocbf.qp import Status, solve_qp  # noqa: E402
+from tests.hocbf.qp._reference import clarabel_qp, planted_qp  # noqa: E402
 
 EPS = np.finfo(np.float64).eps
 
@@ -149,3 +151,53 @@ def test_the_feasibility_boundary_is_tol_times_the_rows_rounding_scale(q, scale,
     # a relative gap up to 2 tol = 4.4e-13 is rounding (feasible), beyond it the QP is infeasible
     assert _solve(*_slab(q, 4.0e-13, scale))[1] == Status.OPTIMAL
     assert _solve(*_slab(q, 4.6e-13, scale))[1] == Status.INFEASIBLE
+
+
+def _planted_batch(problems):
+    return [torch.tensor(np.stack([p[j] for p in problems])) for j in range(4)]
+
+
+@pytest.mark.parametrize("n_active, weak", [(3, 0), (2, 1), (1, 1), (1, 2)])
+def test_the_active_set_is_the_strictly_active_rows(n_active, weak):
+    # vertices, and rows through the optimum with zero multiplier: the candidates with and without those are the
+    # same point to rounding, and the smallest set, the strictly active rows, is the answer (its KKT gradient is the
+    # one at a point where the weak rows could be dropped)
+    rng = np.random.default_rng(30 + 3 * n_active + weak)
+    problems = [planted_qp(rng, 3, 5, n_active, weak=weak) for _ in range(32)]
+    res = solve_qp(*_planted_batch(problems), method="exact", infeasible="flag")
+    assert torch.all(res.status == Status.OPTIMAL)
+    for b, (_, _, _, _, u_star, lam, active) in enumerate(problems):
+        assert res.active[b].tolist() == active.tolist(), b
+        np.testing.assert_allclose(res.u[b].numpy(), u_star, rtol=0, atol=1e-12 * (1 + np.abs(u_star).max()))
+        np.testing.assert_allclose(res.multipliers[b].numpy(), lam, rtol=0, atol=1e-10)
+
+
+def test_an_absent_row_never_binds():
+    # u_1 <= 0.5 and an absent row (h = +inf) on u_2: u_ref = (1, 1, 1) goes to (0.5, 1, 1)
+    res = solve_qp(torch.eye(3, dtype=torch.float64), -torch.ones(3, dtype=torch.float64),
+                   torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64),
+                   torch.tensor([0.5, float("inf")], dtype=torch.float64), method="exact", infeasible="flag")
+    assert int(res.status) == Status.OPTIMAL
+    assert res.u.tolist() == [0.5, 1.0, 1.0] and res.active.tolist() == [True, False]
+
+
+def test_sixty_rows_beyond_the_chunk_budget_are_solved():
+    # 60 rows: 36051 candidates x 60 rows exceed the chunk budget of 2^21 entries for a single instance, which is
+    # still solved (against Clarabel)
+    rng = np.random.default_rng(7)
+    H, F, G, h, u_star, _, _ = planted_qp(rng, 3, 60, 2)
+    res = solve_qp(*(torch.tensor(x) for x in (H, F, G, h)), method="exact")
+    ref, status = clarabel_qp(H, F, G, h)
+    assert status == "Solved" and int(res.status) == Status.OPTIMAL
+    np.testing.assert_allclose(res.u.numpy(), u_star, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.u.numpy(), ref, rtol=0, atol=1e-7)
+
+
+def test_a_batch_split_into_chunks_is_solved_instance_by_instance():
+    # 20 rows (1351 candidates): 77 instances per chunk, so 80 instances take two chunks
+    rng = np.random.default_rng(8)
+    problems = [planted_qp(rng, 3, 20, 2) for _ in range(80)]
+    res = solve_qp(*_planted_batch(problems), method="exact")
+    assert torch.all(res.status == Status.OPTIMAL)
+    np.testing.assert_allclose(res.u.numpy(), np.stack([p[4] for p in problems]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.multipliers.numpy(), np.stack([p[5] for p in problems]), rtol=0, atol=1e-10)
