@@ -120,3 +120,11 @@ def test_a_relaxed_row_at_its_slack_cap_reports_the_sensitivity_of_the_optimal_v
     step = 1e-6
     slope = (relaxed(-1.0 + step)[1] - relaxed(-1.0 - step)[1]) / (2 * step)
     assert float(res.multipliers[0]) == pytest.approx(-slope, rel=1e-6)
+
+
+@pytest.mark.parametrize("relax_rows", [[5], [0, 0], []])
+def test_bad_relax_rows_are_refused_even_when_the_qp_is_feasible(relax_rows):
+    # FAST is feasible (u = 0): the relaxation is never needed, but the argument is still wrong and must say so
+    with pytest.raises(ValueError) as err:
+        solve_qp(**FAST, infeasible="relax", relax_rows=relax_rows)
+    assert str(err.value) == qp_solve.MESSAGES["relax_rows"].format(m=1, got=relax_rows)
