@@ -49,3 +49,16 @@ def test_a_clock_past_the_limit_stops_the_search_on_time(far, monkeypatch):
     cert = fz.certify(far, LINE_REGION, "initial", divisions=1, time_limit=2.0)
     assert cert.budget["stopped"] == "time limit"
     assert cert.stats["cells_assessed"] == 0 and cert.unknown == 1.0
+
+
+def test_an_open_cell_is_bisected_along_the_coordinate_its_claim_depends_on():
+    """psi = x^2 - x + 0.6 >= 0.35 on [0, 1]^2 of (y, x), y irrelevant: the root is undecided (centred bounds
+    [-0.15, 0.85]), no point refutes it, and it is bisected along x, not along y (listed first, as wide): the halves'
+    centred bounds [0.1625, 0.6625] prove both. Three cells, two leaves spanning the whole y range."""
+    y, x, u = ca.SX.sym("y"), ca.SX.sym("x"), ca.SX.sym("u")
+    plane = ControlAffineSystem.from_dynamics([y, x], [u], [0 * y, u], name="plane")
+    row = HOCBF(plane, x * x - x + 0.6, penalties=1.0, name="bowl")
+    cert = fz.certify(row, fz.Region({"y": (0.0, 1.0), "x": (0.0, 1.0)}), "initial", divisions=1)
+    assert cert.holds and cert.stats["cells_assessed"] == 3
+    lo, hi = cert.leaf_boxes()
+    assert lo.tolist() == [[0.0, 0.0], [0.0, 0.5]] and hi.tolist() == [[1.0, 0.5], [1.0, 1.0]]
