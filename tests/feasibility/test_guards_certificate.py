@@ -4,6 +4,7 @@ import dataclasses
 import json
 
 import casadi as ca
+import numpy as np
 import pytest
 
 import feasibility as fz
@@ -76,3 +77,13 @@ def test_a_file_with_other_counterexample_names_is_refused(refuted, tmp_path):
     with pytest.raises(CertificateError, match="counterexample names"):
         fz.Certificate.from_json(path)
     assert Counterexample.from_dict(cert.counterexamples[0].as_dict()).names == ("x", "y")
+
+
+@pytest.mark.parametrize("axis", [2, 3])
+def test_a_split_axis_past_the_coordinates_is_a_malformed_tree(refuted, axis):
+    """Two coordinates (x, y): a tree splitting axis 2 or beyond names no coordinate."""
+    _, cert = refuted
+    tree = np.array([axis, 255, 255], dtype=np.uint8)
+    with pytest.raises(CertificateError) as err:
+        dataclasses.replace(cert, tree=tree).leaf_boxes()
+    assert str(err.value) == MESSAGES["tree"].format(why=f"split axis {axis} out of range at 0")
