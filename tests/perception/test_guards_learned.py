@@ -27,7 +27,7 @@ def _one_torch_thread():
 
 
 def _data(n: int, seed: int = 0):
-    """Random uint8 images (n, 8, 8, 3); targets (mean brightness, 10 x the red channel's mean) in SI-free units."""
+    """Random uint8 images (n, 8, 8, 3); targets (mean brightness, 10 x the red channel's mean), dimensionless."""
     rng = np.random.default_rng(seed)
     imgs = rng.integers(0, 256, size=(n, H, W, 3), dtype=np.uint8)
     x = imgs / 255.0

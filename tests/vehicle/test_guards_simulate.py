@@ -46,13 +46,13 @@ def _exact_lateral(traj, t, times):
 
 def test_between_samples_lane_margin_follows_the_exact_path():
     """At the default 1 ms sub-step the between-samples margin ``2 - max |d|`` is the exact path's to 1e-9 m (the
-    knots' Hermite error is ~1e-11 m); the peak of |d| lies strictly between the samples, 0.04 mm past them."""
+    knots' Hermite error is ~1e-11 m); the peak of |d| lies strictly between the samples, about 4 mm past them."""
     traj = simulate(_SWERVE, _Hold([0.0, 0.5]), steps=2)
     inside = _exact_lateral(traj, 1, np.arange(1, 100) * 1e-3)
     d = np.concatenate([traj.states[0, 1:2, 1], inside, traj.states[0, 2:3, 1]])
     assert np.argmax(np.abs(d)) not in (0, d.size - 1)
     assert abs(traj.lane_between[0, 1] - (2.0 - np.abs(d).max())) < 1e-9
-    assert 2.0 - np.abs(traj.states[0, 1:3, 1]).max() - traj.lane_between[0, 1] > 1e-6
+    assert 2.0 - np.abs(traj.states[0, 1:3, 1]).max() - traj.lane_between[0, 1] > 3e-3
 
 
 def test_a_sub_step_coarser_than_the_knots_still_checks_between_samples():
@@ -61,7 +61,7 @@ def test_a_sub_step_coarser_than_the_knots_still_checks_between_samples():
     d = _exact_lateral(traj, 1, np.arange(1, 10) * 1e-2)
     expected = min(2.0 - np.abs(d).max(), 2.0 - np.abs(traj.states[0, 1:3, 1]).max())
     assert abs(traj.lane_between[0, 1] - expected) < 1e-9
-    assert expected < 2.0 - np.abs(traj.states[0, 1:3, 1]).max()
+    assert expected < 2.0 - np.abs(traj.states[0, 1:3, 1]).max() - 3e-3
 
 
 def test_a_model_whose_road_parameter_is_not_kappa_is_refused():
