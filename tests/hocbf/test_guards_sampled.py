@@ -71,17 +71,20 @@ def test_the_margin_is_rounded_outward():
     assert nu - float(exact) <= 1e-13
 
 
-def test_an_unbounded_psi_dot_names_its_row():
-    """``x' = u`` in the plane; the second row's ``h = sqrt(x)`` has ``d psi / dt = 2 grad(h) u + ...`` with
-    ``|grad h|`` unbounded on a reachable box that touches ``x = 0``: the message names that row."""
+@pytest.mark.parametrize("h, name", [(lambda x: ca.sqrt(x), "root"), (lambda x: x**1.5, "corner")],
+                         ids=["gradient", "hessian"])
+def test_an_unbounded_psi_dot_names_its_row(h, name):
+    """``x' = u`` in the plane: ``d psi / dt = u^T hess(h) u + grad(h) . u`` for the second row. On a reachable
+    box that touches ``x = 0``, ``sqrt(x)`` has an unbounded gradient (the linear term) and ``x^1.5`` a bounded
+    gradient but an unbounded Hessian (the quadratic term): either way the message names that row."""
     x, y, ux, uy = (ca.SX.sym(n) for n in ("x", "y", "ux", "uy"))
     plane = ControlAffineSystem.from_dynamics([x, y], [ux, uy], [ux, uy])
     rows = ConstraintSet([HOCBF(plane, 3.0 - y, penalties=[1.0], name="ceiling"),
-                          HOCBF(plane, ca.sqrt(x), penalties=[1.0], name="root")])
+                          HOCBF(plane, h(x), penalties=[1.0], name=name)])
     zoh = SampledDataMargin(rows, T, -1.0, 1.0)
     with pytest.raises(EnclosureError) as err:
         zoh.margin([0.05, 0.0])
-    assert str(err.value) == MESSAGES["psi_dot"].format(row="root", where=[0])
+    assert str(err.value) == MESSAGES["psi_dot"].format(row=name, where=[0])
 
 
 def test_the_a_priori_enclosure_by_hand(wall):
