@@ -87,3 +87,19 @@ def test_a_split_axis_past_the_coordinates_is_a_malformed_tree(refuted, axis):
     with pytest.raises(CertificateError) as err:
         dataclasses.replace(cert, tree=tree).leaf_boxes()
     assert str(err.value) == MESSAGES["tree"].format(why=f"split axis {axis} out of range at 0")
+
+
+def test_replay_refuses_a_tree_with_another_number_of_leaves(refuted):
+    rows, cert = refuted
+    one_leaf = np.array([255], dtype=np.uint8)
+    with pytest.raises(CertificateError) as err:
+        dataclasses.replace(cert, tree=one_leaf).replay(rows)
+    assert str(err.value) == MESSAGES["tree"].format(why=f"1 leaves for {cert.n_leaves} verdicts")
+
+
+@pytest.mark.parametrize("point", [[True, 0.0], [0.0, "1"], "01"])
+def test_a_counterexample_point_must_be_a_list_of_numbers(point):
+    """Booleans and strings are not coordinates (a file could smuggle True in as 1.0)."""
+    with pytest.raises(CertificateError) as err:
+        Counterexample.from_dict({"point": point, "names": ["x", "y"], "reason": "r"}, "cert.json")
+    assert str(err.value) == "cert.json: counterexample point must be a list of numbers"
