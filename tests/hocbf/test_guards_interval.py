@@ -1,4 +1,5 @@
-"""Interval enclosures of comparisons at equality: touching boxes give "maybe", not a certain answer."""
+"""Interval enclosures: comparisons at equality ("maybe" for touching boxes), conditions on boxes touching 0, sin and
+atan ranges, integer powers, functions of no inputs, and the box checks."""
 
 import casadi as ca
 import numpy as np
