@@ -201,3 +201,21 @@ def test_a_batch_split_into_chunks_is_solved_instance_by_instance():
     assert torch.all(res.status == Status.OPTIMAL)
     np.testing.assert_allclose(res.u.numpy(), np.stack([p[4] for p in problems]), rtol=0, atol=1e-12)
     np.testing.assert_allclose(res.multipliers.numpy(), np.stack([p[5] for p in problems]), rtol=0, atol=1e-10)
+
+
+def test_random_qps_at_a_loose_tolerance_are_solved_to_their_optimum():
+    # tol = 1e-2 widens every primal and dual test: on these 400 random QPs (3 controls, 5 rows) every instance
+    # Clarabel solves is still OPTIMAL at Clarabel's point, and every instance it proves infeasible is flagged
+    rng = np.random.default_rng(7000)
+    F, G, h = rng.standard_normal((400, 3)) * 3, rng.standard_normal((400, 5, 3)), rng.standard_normal((400, 5))
+    res = solve_qp(None, *(torch.tensor(x) for x in (F, G, h)), method="exact", infeasible="flag", tol=1e-2)
+    compared = 0
+    for b in range(400):
+        ref, status = clarabel_qp(np.eye(3), F[b], G[b], h[b])
+        if ref is None:
+            assert "Infeasible" not in status or int(res.status[b]) == Status.INFEASIBLE, b
+            continue
+        assert int(res.status[b]) == Status.OPTIMAL, b
+        np.testing.assert_allclose(res.u[b].numpy(), ref, rtol=0, atol=1e-8, err_msg=str(b))
+        compared += 1
+    assert compared > 300

@@ -1,0 +1,40 @@
+"""A bug found while testing the exact method: at a loose tolerance, an answer with a strongly negative multiplier is
+reported as the optimum.
+
+The dual test accepts a candidate's multipliers down to ``-tol (||v0|| + ||v|| + ||v - v0||) / max(det, tol)``
+(``det`` the conditioning of the active rows). With ``tol = 1e-2`` and an active set whose ``det`` is near ``tol``,
+that is a multiplier of the size of the point itself: the instance below is returned ``OPTIMAL`` with a multiplier
+of -28 and twice the optimal objective, 3.4 away from the optimum (Clarabel and the general method agree on it).
+The rows hold (the control is safe), but it is not the optimum the status claims.
+"""
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hocbf.qp import Status, solve_qp  # noqa: E402
+from tests.hocbf.qp._reference import clarabel_qp  # noqa: E402
+
+D = torch.float64
+F = [-0.33934660818495005, -2.0969648889547106, -1.7883918605381686]
+G = [[-0.8141824175951572, 1.1681351996413725, 0.7187066598443508],
+     [0.01649562880702954, -1.80898486390768, 0.9287906245040053],
+     [-0.055414237817782104, -0.23130402687805704, -1.5272809683564323],
+     [-0.42359504597117587, -2.3421783563336858, -1.2062292566034531],
+     [0.23424141465662981, 1.3622568556407517, 1.9702222385607937]]
+h = [0.5926724725255998, 0.22692703420307903, 1.937219705366725, -0.6411879318380463, -1.5885478563604256]
+
+
+@pytest.mark.xfail(strict=True, reason="exact method: at tol=1e-2 the dual tolerance, scaled by 1/max(det, tol), "
+                                       "accepts a multiplier of -28; the OPTIMAL answer is 3.4 from the optimum")
+def test_an_optimal_answer_at_a_loose_tolerance_is_the_optimum():
+    ref, status = clarabel_qp(np.eye(3), np.array(F), np.array(G), np.array(h))
+    assert status == "Solved"
+    general = solve_qp(None, torch.tensor(F, dtype=D), torch.tensor(G, dtype=D), torch.tensor(h, dtype=D),
+                       method="general", tol=1e-2)
+    np.testing.assert_allclose(general.u.numpy(), ref, rtol=0, atol=1e-7)
+    res = solve_qp(None, torch.tensor(F, dtype=D), torch.tensor(G, dtype=D), torch.tensor(h, dtype=D),
+                   method="exact", infeasible="flag", tol=1e-2)
+    assert int(res.status) != Status.OPTIMAL or np.abs(res.u.numpy() - ref).max() <= 1e-7
+    assert int(res.status) != Status.OPTIMAL or float(res.multipliers.min()) >= -1e-2
