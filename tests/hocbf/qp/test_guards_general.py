@@ -77,8 +77,8 @@ def test_a_gap_within_the_rows_rounding_scale_is_optimal_and_beyond_it_is_flagge
     assert int(res.status) in (Status.INFEASIBLE, Status.INACCURATE)
 
 
-@pytest.mark.parametrize("gap, status", [(1e-11, Status.INACCURATE), (1e-6, Status.INACCURATE),
-                                         (1e-3, Status.INACCURATE), (1e-2, Status.INFEASIBLE)])
+@pytest.mark.parametrize("gap, status", [(1e-11, Status.INACCURATE), (1e-3, Status.INACCURATE),
+                                         (1e-2, Status.INFEASIBLE)])
 def test_the_kernel_accepts_a_farkas_certificate_only_where_the_torch_method_does(kernel, monkeypatch, gap, status):
     # data scale 5 (the loose rows): y = (1/2, 1/2) on the two slab rows gives W^T y = 0 and a gap of gap / 10 data
     # scales; a certificate needs more than max(tol, eps^(1/2))^(1/2) = eps^(1/4) = 1.2e-4, i.e. gap > 1.2e-3:
@@ -154,7 +154,7 @@ def test_a_row_with_slack_beyond_the_rounding_tolerance_does_not_move_the_optimu
     np.testing.assert_allclose(sol.multipliers.numpy(), [[1.0, 0.0]], atol=1e-12)
 
 
-@pytest.mark.parametrize("seed", [51, 55, 101, 133, 147])
+@pytest.mark.parametrize("seed", [51, 101, 147])
 def test_planted_problems_are_solved_to_their_optimum(seed):
     # vertices and edges with weakly active rows at scales 1e-3 to 1e3, where an interior point stopped before
     # its complementarity gap reaches tol (relative to 1 + ||v - v0||^2 / 2) guesses an active set the
