@@ -10,7 +10,10 @@ rows of ``S`` hold to rounding even when they are nearly parallel (two controls:
 * ``|S| = 2, q = 3``: projection onto the line where two planes meet;  ``|S| = q``: the vertex.
 
 Tests, with ``tol`` relative (default ``1000 eps``); each row is normalised by its own norm and tested at its own
-rounding scale, so no decision depends on the scale of another row, of ``v0`` or of ``u_ref``:
+rounding scale, so no decision depends on the scale of another row, of ``v0`` or of ``u_ref``. A ``tol`` looser
+than the default loosens the primal test only: the dual and degeneracy tests stay at ``min(tol, 1000 eps)``, the
+rounding level of the closed forms (at ``tol = 1e-2`` a dual test scaled by ``tol`` would accept a wrongly active
+row whose multiplier is as large as the point):
 
 * *primal feasible*: every row's excess ``w_k . v - hn_k <= tol * (|w_k| . |v|_parts + |hn_k|)``, with
   ``|v|_parts`` the componentwise magnitudes of the terms the candidate is built from (its rounding scale);
@@ -33,7 +36,7 @@ from typing import NamedTuple
 import torch
 
 from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
-from hocbf.qp._whiten import Whitened, whiten
+from hocbf.qp._whiten import Whitened, default_tol, whiten
 
 __all__ = ["MAX_EXACT_CONTROLS", "ExactSolution", "solve_exact", "n_candidates"]
 
@@ -128,7 +131,8 @@ def _candidates(k: int, q: int, wh: Whitened, r: torch.Tensor, v0n: torch.Tensor
 
     Returns homogeneous points ``X`` (B, C, q + 1) (the point is ``X[..., :q] / X[..., q]``, last entry
     > 0), the componentwise magnitudes of the terms each point is built from (B, C, q: its rounding scale),
-    validity ``ok`` (B, C), dual feasibility ``dual`` (B, C) and the distance moved from ``v0`` (B, C).
+    validity ``ok`` (B, C), dual feasibility ``dual`` (B, C) and the distance moved from ``v0`` (B, C); ``tol`` is
+    the relative tolerance of the dual and degeneracy tests.
     """
     v0, Wn, hn, usable = wh.v0, wh.Wn, wh.hn, wh.usable
     B = v0.shape[0]
@@ -205,9 +209,10 @@ def _select(wh: Whitened, tables, tol: float):
     big = torch.finfo(v0.dtype).max / 16
     r = (Wn @ v0.unsqueeze(-1)).squeeze(-1) - hn  # (B, m): row excess at v0
     v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
+    rounding = min(tol, default_tol(v0.dtype))  # dual and degeneracy tests: the closed forms' rounding level
     Xs, mags, oks, duals, dists = [], [], [], [], []
     for k, idx in enumerate(tables):
-        X, mag, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, tol)
+        X, mag, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, rounding)
         Xs.append(X), mags.append(mag), oks.append(ok), duals.append(dual), dists.append(moved)
     X, mag, ok = torch.cat(Xs, 1), torch.cat(mags, 1), torch.cat(oks, 1)
     dual, rho = torch.cat(duals, 1), torch.cat(dists, 1)

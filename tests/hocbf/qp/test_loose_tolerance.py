@@ -1,11 +1,8 @@
-"""A bug found while testing the exact method: at a loose tolerance, an answer with a strongly negative multiplier is
-reported as the optimum.
+"""A loose ``tol`` loosens the exact method's primal test only: an OPTIMAL answer stays the optimum.
 
-The dual test accepts a candidate's multipliers down to ``-tol (||v0|| + ||v|| + ||v - v0||) / max(det, tol)``
-(``det`` the conditioning of the active rows). With ``tol = 1e-2`` and an active set whose ``det`` is near ``tol``,
-that is a multiplier of the size of the point itself: the instance below is returned ``OPTIMAL`` with a multiplier
-of -28 and twice the optimal objective, 3.4 away from the optimum (Clarabel and the general method agree on it).
-The rows hold (the control is safe), but it is not the optimum the status claims.
+The instance below has an active set whose conditioning is near ``1e-2``. With the dual test scaled by ``tol``, the
+exact method at ``tol = 1e-2`` accepted a multiplier of -28 there and returned, as OPTIMAL, a point 3.4 from the
+optimum with twice its objective (Clarabel and the general method agree on the optimum).
 """
 
 import numpy as np
@@ -26,8 +23,6 @@ G = [[-0.8141824175951572, 1.1681351996413725, 0.7187066598443508],
 h = [0.5926724725255998, 0.22692703420307903, 1.937219705366725, -0.6411879318380463, -1.5885478563604256]
 
 
-@pytest.mark.xfail(strict=True, reason="exact method: at tol=1e-2 the dual tolerance, scaled by 1/max(det, tol), "
-                                       "accepts a multiplier of -28; the OPTIMAL answer is 3.4 from the optimum")
 def test_an_optimal_answer_at_a_loose_tolerance_is_the_optimum():
     ref, status = clarabel_qp(np.eye(3), np.array(F), np.array(G), np.array(h))
     assert status == "Solved"
@@ -36,5 +31,6 @@ def test_an_optimal_answer_at_a_loose_tolerance_is_the_optimum():
     np.testing.assert_allclose(general.u.numpy(), ref, rtol=0, atol=1e-7)
     res = solve_qp(None, torch.tensor(F, dtype=D), torch.tensor(G, dtype=D), torch.tensor(h, dtype=D),
                    method="exact", infeasible="flag", tol=1e-2)
-    assert int(res.status) != Status.OPTIMAL or np.abs(res.u.numpy() - ref).max() <= 1e-7
-    assert int(res.status) != Status.OPTIMAL or float(res.multipliers.min()) >= -1e-2
+    assert int(res.status) == Status.OPTIMAL
+    np.testing.assert_allclose(res.u.numpy(), ref, rtol=0, atol=1e-7)
+    assert float(res.multipliers.min()) >= -1e-9
