@@ -122,7 +122,7 @@ class Enclosure:
         n = fn.sparsity_in(0).numel()
         cols = np.arange(n) if columns is None else np.asarray(list(columns), dtype=int)
         if cols.ndim != 1 or np.unique(cols).size != cols.size or np.any((cols < 0) | (cols >= n)):
-            raise ValueError(MESSAGES["columns"].format(n=n, got=list(np.atleast_1d(cols))))
+            raise ValueError(MESSAGES["columns"].format(n=n, got=np.atleast_1d(cols).tolist()))
         self._fn, self._n, self._cols = fn, n, cols
         self._sizes = [fn.sparsity_out(i).numel() for i in range(fn.n_out())]
         self.has_centred_form = bool(cols.size)
