@@ -249,6 +249,73 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
+    ('hocbf/qp/solve.py',
+     'identity = H is _identity(H.shape[-1]) or is_identity(H)',
+     'H is _identity(H.shape[-1]) or is_identity(H)',
+     '(H is _identity(H.shape[-1]) and is_identity(H))'):
+        "the mutant passes a caller's exact identity H (is_identity: torch.equal to eye) to the kernel as a matrix: "
+        'its Cholesky factor is exactly I (sqrt(1) = 1, off-diagonals 0.5 (0 + 0) / 1 = 0), and every use of that '
+        'factor (x - 0 * y, x * 1, x / 1 in whitening, un-whitening, the torch re-solve with L = I and the backward) '
+        'returns x bitwise for the finite H, F, G that solve_qp admits; h is never multiplied by the factor, so its '
+        '+inf entries do not meet a 0. Only the speed differs',
+    ('hocbf/qp/exact.py', 'chunk = max(64, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))', '1', '2'):
+        'm >= 1 here (m = 0 returns earlier) and C >= m + 1 candidates, so C * max(m, 1) >= 2 and max(2, .) = max(1, '
+        '.); the inner max(m, 2) only halves the chunk for m = 1: only the chunk size changes, and every instance is '
+        "solved on its own whatever chunk it falls in (the '1' -> '10' entry's argument)",
+    ('feasibility/bnb.py',
+     'kcex = np.concatenate([np.where(in_right, -1, cex_), np.where(in_right, cex_, -1)])',
+     '1',
+     '2'):
+        "-1 and -2 both mean 'no counterexample': every reader of a queued cell's counterexample index tests only its"
+        ' sign (held = cex >= 0 in the loop, cex < 0 in _Queue._volume and in the drain on stopping); held cells are '
+        'the only ones whose index is used',
+    ('feasibility/claims.py', 'ci = np.where(np.isfinite(code), code, q + 1).astype(int)', '1', '10'):
+        'q + 1 and q + 10 are both codes no witness uses (codes are -1 - i < 0, j < q, or q): for either, outside '
+        'needs ci < 0, enters ci < q and strict ci == q, all false, and i and j are clipped into range before '
+        'indexing, so an open (NaN) code fails the check the same way',
+    ('feasibility/lp.py', 'step = max(1, _CHUNK // max(per_point, 1))', '1', '10'):
+        'only the chunk size changes (per_point >= 1 here, as an empty subset list returned above): _enumerate solves'
+        ' every instance on its own rows, so each instance gets the same t and v whatever chunk it falls in',
+    ('feasibility/enclosure.py',
+     "_EQUAL_DEPTH = 10**6                  # structural comparison depth of lifted operations' arguments "
+     "(the whole graph)",
+     '10',
+     '100'):
+        'casadi.is_equal(x, y, depth) recurses one level per unit of depth and stops at the leaves, so any depth at '
+        "least the arguments' graph depth compares the whole graph: 10**6 and 100**6 differ only for arguments more "
+        'than a million operations deep, where the recursion (one C++ frame per level) exhausts the stack before '
+        'either limit is reached',
+    ('feasibility/bnb.py', 'if shrink is None or focus <= 0:', 'focus <= 0', '(focus < 0)'):
+        'differs only at focus == 0 with shrink factors given: then the levels are floor(0 * min(log2(max(f, 1)), '
+        'MAX_SHRINK_LEVELS)) with f from nan_to_num (NaN and +inf become inf, so log2 is capped at MAX_SHRINK_LEVELS;'
+        ' -inf becomes the most negative float, raised to 1 by np.maximum), a finite number in [0, 2] times 0: zeros,'
+        ' as the early return gives',
+    ('hocbf/_params.py',
+     'return np.concatenate(parts, axis=-1) if parts else np.zeros(lead + (0,))',
+     'lead + (0,)',
+     '(lead - (0,))'):
+        '_concatenate is called only when some parameter has a shape other than (), so names (and with them parts, '
+        'one entry per name) is never empty: the else branch is never evaluated',
+    ('hocbf/interval.py', 'out_lo = np.where(wide | _may_contain(lo, hi, np.pi, _TWO_PI), -1.0, r[0])', '1.0', '2.0'):
+        'the lower bound of cos is clipped to [-1, 1] on the return line, so -2.0 becomes -1.0 again (the twin of the'
+        ' listed sin entry)',
+    ('hocbf/_compiled.py', 'for block in iter(lambda: fh.read(1 << 20), b""):', '1', '2'):
+        'only the size of the blocks read changes (2 MiB instead of 1 MiB); sha256 of the concatenated blocks is the '
+        'same digest whatever the block size',
+    ('hocbf/_compiled.py', 'sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)', '1', '10'):
+        'only raises the floor of the work-array sizes: the generated code reads and writes at most the sizes its '
+        '_work function reports, so larger (zero-initialised, NULL-padded) buffers give the same outputs',
+    ('hocbf/_compiled.py', 'sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)', '1', '2'):
+        'only raises the floor of the work-array sizes: the generated code reads and writes at most the sizes its '
+        '_work function reports, so larger (zero-initialised, NULL-padded) buffers give the same outputs',
+    ('perception/learned.py', 'def predict(self, images, batch_size: int = 256) -> np.ndarray:', '256', '2560'):
+        'the default chunk size of predict only sets how many images go through the network per forward pass: in eval'
+        ' mode (batch norm on its running statistics, dropout off) no operation mixes images, and the chunks are '
+        'concatenated in order, so only peak memory changes (the docstring: the result does not depend on it)',
+    ('examples/vehicle/model.py', 'row = footprint_barrier(system, 0, penalties=[1.0, 1.0])', '1.0', '2.0'):
+        '_footprint_evaluator reads only row.value (the barrier b, independent of the class-K penalties) and '
+        'row.theta (kappa, obs0_s, obs0_d: fixed penalties add no parameter); any positive fixed penalties give the '
+        'same Function',
 }
 
 
