@@ -243,9 +243,6 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
         "None, for grad_u (its other outputs are marked non-differentiable)",
     ("hocbf/system.py", "if q == 1 and g.shape == (1, n) and n != 1:", "1", "0"):
         "as n != 0: it also transposes a (1, 1) g for n = 1, which changes nothing (the other two 1s are killed)",
-    ("hocbf/filter.py", "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))",
-     "return _BatchedFunction(self._packed_fn, batched=(True, True, True, False, False))", "return None"):
-        "without the compiled batch the filter maps the same CasADi Function (_packed_batch): the same outputs",
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
