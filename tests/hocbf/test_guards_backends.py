@@ -32,8 +32,11 @@ def test_comparisons_and_logic_at_equality_match_casadi():
 def test_an_mx_function_is_expanded_and_evaluated():
     x = ca.MX.sym("x", 2)
     fn = ca.Function("mx", [x], [ca.sin(x[0]) * x[1]], ["x"], ["out"])
-    got = evaluator(fn, "numpy")(np.array([[0.5, 2.0], [1.0, -1.0]]))["out"]
+    ev = evaluator(fn, "numpy")
+    got = ev(np.array([[0.5, 2.0], [1.0, -1.0]]))["out"]
     assert np.allclose(got, [np.sin(0.5) * 2.0, -np.sin(1.0)], rtol=1e-15, atol=0)
+    assert ev.function.is_a("SXFunction") and ev.function.name_in() == ["x"]     # the expansion it runs
+    assert float(ev.function([0.5, 2.0])) == pytest.approx(np.sin(0.5) * 2.0, rel=1e-15)
 
 
 def test_repr_names_the_function_and_its_inputs_and_outputs():
