@@ -28,6 +28,7 @@ import torch
 
 from hocbf.errors import NotPositiveDefiniteError
 from hocbf.qp._validate import MESSAGES, format_indices
+from hocbf.qp._whiten import default_tol
 
 __all__ = ["PlanarSolution", "solve_planar", "planar_backward"]
 
@@ -158,9 +159,10 @@ def _whiten(factor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> _Rows:
 def _common(R: _Rows, tol: float):
     """Row excess at v0 and the per-pair quantities shared by both selection paths.
 
-    The multiplier sign tolerances are per candidate: ``tol * (|v0| + |c_i|)`` for row ``i`` and ``tol * (|v0| +
+    The multiplier sign tolerances are per candidate: ``rt * (|v0| + |c_i|)`` for row ``i`` and ``rt * (|v0| +
     |c_i| + |c_j|)`` for the pair ``(i, j)``, the rounding scale of ``r_i = w_i . v0 - c_i`` (never the scale of
-    rows that are not in the candidate's active set).
+    rows that are not in the candidate's active set), with ``rt = min(tol, 1000 eps)``: a ``tol`` looser than the
+    default loosens the primal test only, never the dual and degeneracy tests of the closed forms.
     """
     a, b, c, x0, y0 = R.a, R.b, R.c, R.x0, R.y0
     m, B = a.shape
@@ -173,10 +175,11 @@ def _common(R: _Rows, tol: float):
     Si, Sj = S.index_select(0, Ii), S.index_select(0, Jj)
     pi = (Si[:P_], Si[P_ : 2 * P_], Si[2 * P_ : 3 * P_], Si[3 * P_ :])  # a_i, b_i, c_i, r_i
     pj = (Sj[:P_], Sj[P_ : 2 * P_], Sj[2 * P_ : 3 * P_], Sj[3 * P_ :])
-    mtol = (tol * (n0 + c.abs()), tol * (n0 + pi[2].abs() + pj[2].abs()))  # (m, B), (P, B)
+    rt = min(tol, default_tol(a.dtype))  # dual and degeneracy tests: the closed forms' rounding level
+    mtol = (rt * (n0 + c.abs()), rt * (n0 + pi[2].abs() + pj[2].abs()))  # (m, B), (P, B)
     det = torch.addcmul(pi[0] * pj[1], pi[1], pj[0], value=-1.0)
     K = torch.addcmul(pi[0] * pj[0], pi[1], pj[1])
-    okp = det.abs() > tol
+    okp = det.abs() > rt
     if R.usable is not None:
         i, j = torch.triu_indices(m, m, offset=1, device=a.device)
         okp = okp & R.usable.index_select(0, i) & R.usable.index_select(0, j)

@@ -6,7 +6,8 @@
  * worst row excess, up to 16 ulps), then the lowest index (smallest active set). Rows that are zero after
  * whitening or have an infinite right-hand side are absent; a zero row with h < 0 is infeasible. Each row is
  * normalised by its own norm and tested against its own rounding scale at the candidate, |a_k| MX + |b_k| MY + |c_k|
- * with (MX, MY) the magnitudes of the terms the candidate is built from.
+ * with (MX, MY) the magnitudes of the terms the candidate is built from. A tol looser than the default 1000 eps
+ * loosens that primal test only: the dual and degeneracy tests stay at min(tol, 1000 eps).
  *
  * Layout: doubles, row-major, contiguous. H (nH x 2 x 2), G (nG x m x 2), h (nh x m) with nX in {1, B}
  * (strides 0 or full); F (B x 2). identity != 0 ignores H. Work buffer: 9 * m doubles.
@@ -84,6 +85,7 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
 {
     double *a = work, *b = work + m, *c = work + 2 * m, *n = work + 3 * m, *r = work + 4 * m;
     double *wa = work + 5 * m, *wb = work + 6 * m, *t = work + 7 * m, *use = work + 8 * m;
+    const double rt = fmin(tol, 1000.0 * DBL_EPSILON);   /* dual and degeneracy tests: the rounding level */
     for (int64_t k = 0; k < nH; ++k) {
         double l11 = 1.0, l21 = 0.0, l22 = 1.0;
         int ok = 1;
@@ -134,13 +136,13 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
             for (int64_t i = 0; i < m; ++i)
                 consider(&pick, &poly, cand++, c[i] * a[i] - t[i] * b[i], c[i] * b[i] + t[i] * a[i],
                          fabs(c[i] * a[i]) + fabs(t[i] * b[i]), fabs(c[i] * b[i]) + fabs(t[i] * a[i]), use[i] != 0.0,
-                         r[i] >= -tol * (n0 + fabs(c[i])), full);
+                         r[i] >= -rt * (n0 + fabs(c[i])), full);
             for (int64_t i = 0; i < m; ++i)
                 for (int64_t j = i + 1; j < m; ++j) {
                     double det = a[i] * b[j] - b[i] * a[j], K = a[i] * a[j] + b[i] * b[j];
-                    int valid = use[i] != 0.0 && use[j] != 0.0 && fabs(det) > tol;
+                    int valid = use[i] != 0.0 && use[j] != 0.0 && fabs(det) > rt;
                     double lo = smaller(r[j] - K * r[i], r[i] - K * r[j]);
-                    int dual = lo >= -tol * (n0 + fabs(c[i]) + fabs(c[j])) * fabs(det);
+                    int dual = lo >= -rt * (n0 + fabs(c[i]) + fabs(c[j])) * fabs(det);
                     if (!valid || (!full && !dual)) { ++cand; continue; }
                     double t = (c[j] - K * c[i]) / det;
                     consider(&pick, &poly, cand++, c[i] * a[i] - t * b[i], c[i] * b[i] + t * a[i],

@@ -204,7 +204,7 @@ def test_a_batch_split_into_chunks_is_solved_instance_by_instance():
 
 
 def test_random_qps_at_a_loose_tolerance_are_solved_to_their_optimum():
-    # tol = 1e-2 widens every primal and dual test: on these 400 random QPs (3 controls, 5 rows) every instance
+    # tol = 1e-2 widens the primal test: on these 400 random QPs (3 controls, 5 rows) every instance
     # Clarabel solves is still OPTIMAL at Clarabel's point, and every instance it proves infeasible is flagged
     rng = np.random.default_rng(7000)
     F, G, h = rng.standard_normal((400, 3)) * 3, rng.standard_normal((400, 5, 3)), rng.standard_normal((400, 5))

@@ -1,8 +1,9 @@
-"""A loose ``tol`` loosens the exact method's primal test only: an OPTIMAL answer stays the optimum.
+"""A loose ``tol`` loosens the exact methods' primal test only: OPTIMAL stays the optimum, vertices stay candidates.
 
-The instance below has an active set whose conditioning is near ``1e-2``. With the dual test scaled by ``tol``, the
-exact method at ``tol = 1e-2`` accepted a multiplier of -28 there and returned, as OPTIMAL, a point 3.4 from the
-optimum with twice its objective (Clarabel and the general method agree on the optimum).
+The three-control instance below has an active set whose conditioning is near ``1e-2``. With the dual test scaled
+by ``tol``, the exact method at ``tol = 1e-2`` accepted a multiplier of -28 there and returned, as OPTIMAL, a point
+3.4 from the optimum with twice its objective (Clarabel and the general method agree on the optimum). With two
+controls, vertices of rows nearer parallel than ``tol`` were dropped and feasible QPs flagged infeasible.
 """
 
 import numpy as np
@@ -34,3 +35,31 @@ def test_an_optimal_answer_at_a_loose_tolerance_is_the_optimum():
     assert int(res.status) == Status.OPTIMAL
     np.testing.assert_allclose(res.u.numpy(), ref, rtol=0, atol=1e-7)
     assert float(res.multipliers.min()) >= -1e-9
+
+
+def _two_control_instances():
+    """Seven random two-control QPs (5 rows) whose optimum is a vertex of two rows with |det| 1e-3 to 7e-3."""
+    rng = np.random.default_rng(1)
+    F, G, h = 3 * rng.standard_normal((3000, 2)), rng.standard_normal((3000, 5, 2)), rng.standard_normal((3000, 5))
+    pick = [148, 710, 1007, 1080, 1377, 2328, 2737]
+    return F[pick], G[pick], h[pick]
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "torch"])
+def test_two_controls_at_a_loose_tolerance_keep_vertices_of_nearly_parallel_rows(kernel, monkeypatch):
+    """A vertex whose rows' determinant is below ``tol = 1e-2`` is still a candidate: the QPs are solved to
+    Clarabel's optimum, not flagged infeasible."""
+    import hocbf.qp._planar_c as planar_c
+
+    if kernel == "torch":
+        monkeypatch.setattr(planar_c, "available", lambda *t: False)
+    elif planar_c._library() is None:
+        pytest.skip("no C compiler: the kernel is not built")
+    F, G, h = _two_control_instances()
+    res = solve_qp(None, torch.tensor(F, dtype=D), torch.tensor(G, dtype=D), torch.tensor(h, dtype=D),
+                   method="exact", infeasible="flag", tol=1e-2)
+    assert (res.status == Status.OPTIMAL).all()
+    for i in range(len(F)):
+        ref, status = clarabel_qp(np.eye(2), F[i], G[i], h[i])
+        assert status == "Solved"
+        np.testing.assert_allclose(res.u[i].numpy(), ref, rtol=0, atol=1e-7)
