@@ -52,8 +52,8 @@ def test_a_switch_computed_twice_is_lifted_into_one_symbol():
 def test_columns_must_be_distinct_coordinates_of_z(columns):
     with pytest.raises(ValueError) as err:
         Enclosure(PRODUCT, columns=columns)
-    # the message names the argument and the valid range (the offending list follows it)
-    assert str(err.value).startswith(MESSAGES["columns"].format(n=2, got=""))
+    # the message names the argument, the valid range and the offending list as plain ints
+    assert str(err.value) == MESSAGES["columns"].format(n=2, got=columns)
 
 
 def test_the_operations_include_those_of_the_jacobian():

@@ -4,11 +4,9 @@ the tightened rows by hand on a wall, the cutting planes of the tight form, the 
 import casadi as ca
 import numpy as np
 import pytest
-import torch
 
 from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf.errors import NonFiniteInputError, NotPositiveDefiniteError, ShapeError
-from hocbf.qp import solve_qp
 from hocbf.robust import MESSAGES, RobustRows
 from hocbf.uncertainty import BoxError
 from tests.hocbf._systems import robust_system
@@ -76,6 +74,9 @@ def test_the_wall_by_hand(wall, form):
 
 
 def test_the_lipschitz_qp_by_hand(wall):
+    pytest.importorskip("torch")
+    from hocbf.qp import solve_qp
+
     prob = wall.qp(wall.bounds([0.0, 1.0], BoxError([0.1, 0.05])), [1.0], form="lipschitz", margin=[0.1])
     np.testing.assert_allclose(prob["h"].numpy(), [[-1.0 - 0.1 - 0.2]], atol=1e-12)    # -A u <= c - nu - m
     out = solve_qp(prob["H"], prob["F"], prob["G"], prob["h"], lo=prob["lo"], hi=prob["hi"])
@@ -130,6 +131,9 @@ def test_a_cutting_plane_equals_the_robust_bound_at_its_control_and_lies_above_i
 def test_the_auxiliary_weight_moves_the_control_by_about_its_size(unicycle):
     """The tight QP's auxiliary variables carry ``aux_weight/2 (|t|^2 + |s|^2)``: with the default weight its
     control is the robust optimum (the cutting planes) to a few 1e-6, and a tenth of it moves it ten times less."""
+    torch = pytest.importorskip("torch")
+    from hocbf.qp import solve_qp
+
     cs, rr = unicycle
     x, theta, eps, u_ref = robust_system("unicycle")[4](np.random.default_rng(11), 16)
     exact = rr.filter(x, u_ref, BoxError(eps), theta)

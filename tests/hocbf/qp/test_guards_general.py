@@ -154,12 +154,11 @@ def test_a_row_with_slack_beyond_the_rounding_tolerance_does_not_move_the_optimu
     np.testing.assert_allclose(sol.multipliers.numpy(), [[1.0, 0.0]], atol=1e-12)
 
 
-@pytest.mark.parametrize("seed", [51, 101, 147])
-def test_planted_problems_are_solved_to_their_optimum(seed):
+@pytest.mark.parametrize("q, m, n_active, weak, seed", [(6, 20, 4, 2, 51), (8, 24, 5, 2, 101), (6, 20, 4, 2, 147)])
+def test_planted_problems_are_solved_to_their_optimum(q, m, n_active, weak, seed):
     # vertices and edges with weakly active rows at scales 1e-3 to 1e3, where an interior point stopped before
     # its complementarity gap reaches tol (relative to 1 + ||v - v0||^2 / 2) guesses an active set the
     # corrections cannot repair
-    q, m, n_active, weak = [(10, 30, 7, 2), (8, 24, 5, 2), (10, 30, 9, 1), (6, 20, 4, 2)][seed % 4]
     rng = np.random.default_rng(seed)
     problem = planted_qp(rng, q, m, n_active, weak=weak, scale=10.0 ** rng.uniform(-3, 3))
     sol = solve_general(*_batch([problem]), TOL)
