@@ -212,6 +212,8 @@ C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
 _TB = "hocbf/backends/torch_backend.py"
 _DECLINE = ("_fast_inputs only declines more inputs: the validating path then solves the same QP (the two agree: "
             "tests/hocbf/qp/test_speed_paths.py)")
+_NP_BOOL_TO_FLOAT = ("a NumPy bool array (np.bool_ for 0-d inputs) divided by 1.0 is the same float64 array as one "
+                     "multiplied by 1.0 (the twin of the torch backend's entries)")
 _BOOL_TO_FLOAT = "a bool tensor divided by 1.0 is the same float tensor as one multiplied by 1.0"
 #: mutants that cannot change behaviour: (file, original line stripped, original text, mutated text) -> why
 EQUIVALENT: dict[tuple[str, str, str, str], str] = {
@@ -328,11 +330,35 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
     ('perception/learned.py', 'def predict(self, images, batch_size: int = 256) -> np.ndarray:', '256', '2560'):
         'the default chunk size of predict only sets how many images go through the network per forward pass: in eval'
         ' mode (batch norm on its running statistics, dropout off) no operation mixes images, and the chunks are '
-        'concatenated in order, so only peak memory changes (the docstring: the result does not depend on it)',
+        'concatenated in order, so only peak memory changes and the estimates agree to rounding (the convolution '
+        'kernels may block a larger batch differently)',
     ('examples/vehicle/model.py', 'row = footprint_barrier(system, 0, penalties=[1.0, 1.0])', '1.0', '2.0'):
         '_footprint_evaluator reads only row.value (the barrier b, independent of the class-K penalties) and '
         'row.theta (kappa, obs0_s, obs0_d: fixed penalties add no parameter); any positive fixed penalties give the '
         'same Function',
+    ('hocbf/qp/_enumerate.py', '_BIG = 1e300', '1e300', '1e+301'):
+        'best_d starts at _BIG only when found == 0, and it is read only in logic_or(found == 0, d < best_d * (1 - '
+        'TIE_TOL)), which is true while found == 0 whatever best_d is; the first feasible candidate sets found = 1 '
+        'and best_d = d, and best_d is no output: any finite starting value gives the same graph outputs',
+    ('hocbf/qp/_general_c.py', 'work = g.new_empty(k * q + 3 * k * k + 6 * k + 3 * q)', '3', '30'):
+        'only the workspace of the backward kernel grows (30 k^2 instead of 3 k^2 doubles): hocbf_general_backward is'
+        ' not told the size, carves its arrays from the start of work at fixed offsets (Ws, K0, K, C, rhs, t, ... in '
+        'general_kernel.c) and never reads the tail; the buffer is new_empty and written before it is read',
+    ('hocbf/backends/_pysource.py',
+     '"lt": lambda a, b: np.less(a, b) * 1.0, "le": lambda a, b: np.less_equal(a, b) * 1.0,',
+     'np.less(a, b) * 1.0',
+     '(np.less(a, b) / 1.0)'):
+        _NP_BOOL_TO_FLOAT,
+    ('hocbf/backends/_pysource.py',
+     '"eq": lambda a, b: np.equal(a, b) * 1.0, "ne": lambda a, b: np.not_equal(a, b) * 1.0,',
+     'np.equal(a, b) * 1.0',
+     '(np.equal(a, b) / 1.0)'):
+        _NP_BOOL_TO_FLOAT,
+    ('hocbf/backends/_pysource.py',
+     '"logical_or": lambda a, b: np.logical_or(a, b) * 1.0,',
+     'np.logical_or(a, b) * 1.0',
+     '(np.logical_or(a, b) / 1.0)'):
+        _NP_BOOL_TO_FLOAT,
 }
 
 
@@ -806,6 +832,9 @@ def try_tests(args) -> int:
     shutil.copytree(REPO / "tests", tree / "tests", ignore=shutil.ignore_patterns("__pycache__"))
     os.environ["HOCBF_CACHE_DIR"] = str(Path(args.cache).resolve())
     _warm()
+    status, _ = _run(tree, args.tests, tree / ".try.log", args.timeout)
+    if status != "passed":     # else every mutant would read "killed"
+        raise SystemExit(f"the tests do not pass on the unmutated copy ({status}): see {tree / '.try.log'}")
     fields = Mutant.__dataclass_fields__
     for name in args.modules or list(previous["modules"]):
         for entry in previous["modules"].get(name, {}).get("mutants", {}).values():
