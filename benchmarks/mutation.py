@@ -214,6 +214,8 @@ _DECLINE = ("_fast_inputs only declines more inputs: the validating path then so
             "tests/hocbf/qp/test_speed_paths.py)")
 _NP_BOOL_TO_FLOAT = ("a NumPy bool array (np.bool_ for 0-d inputs) divided by 1.0 is the same float64 array as one "
                      "multiplied by 1.0 (the twin of the torch backend's entries)")
+_WORK_FLOOR = ("only raises the floor of the work-array sizes: the generated code reads and writes at most the sizes "
+               "its _work function reports, so larger (zero-initialised, NULL-padded) buffers give the same outputs")
 _BOOL_TO_FLOAT = "a bool tensor divided by 1.0 is the same float tensor as one multiplied by 1.0"
 #: mutants that cannot change behaviour: (file, original line stripped, original text, mutated text) -> why
 EQUIVALENT: dict[tuple[str, str, str, str], str] = {
@@ -322,11 +324,9 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
         'only the size of the blocks read changes (2 MiB instead of 1 MiB); sha256 of the concatenated blocks is the '
         'same digest whatever the block size',
     ('hocbf/_compiled.py', 'sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)', '1', '10'):
-        'only raises the floor of the work-array sizes: the generated code reads and writes at most the sizes its '
-        '_work function reports, so larger (zero-initialised, NULL-padded) buffers give the same outputs',
+        _WORK_FLOOR,
     ('hocbf/_compiled.py', 'sz_arg, sz_res, sz_iw, sz_w = (max(int(s.value), 1) for s in sizes)', '1', '2'):
-        'only raises the floor of the work-array sizes: the generated code reads and writes at most the sizes its '
-        '_work function reports, so larger (zero-initialised, NULL-padded) buffers give the same outputs',
+        _WORK_FLOOR,
     ('perception/learned.py', 'def predict(self, images, batch_size: int = 256) -> np.ndarray:', '256', '2560'):
         'the default chunk size of predict only sets how many images go through the network per forward pass: in eval'
         ' mode (batch norm on its running statistics, dropout off) no operation mixes images, and the chunks are '
