@@ -8,16 +8,13 @@ import pytest
 import feasibility as fz
 import feasibility.bnb as bnb
 from hocbf import HOCBF, ControlAffineSystem
-
-LINE_REGION = fz.Region({"x": (0.0, 1.0)})
+from tests.feasibility._lines import LINE_REGION, line_row
 
 
 @pytest.fixture(scope="module")
 def far():
     """b = 1 - 2^-20 - x on the single integrator x' = u: C_1 misses only (1 - 2^-20, 1]."""
-    x, u = ca.SX.sym("x"), ca.SX.sym("u")
-    line = ControlAffineSystem.from_dynamics([x], [u], [u], name="line")
-    return HOCBF(line, 1.0 - 2.0**-20 - x, penalties=1.0, name="far")
+    return line_row(lambda x: 1.0 - 2.0**-20 - x, "far")
 
 
 def test_tolerance_zero_decides_every_cell_even_when_only_counterexample_cells_are_queued(far):

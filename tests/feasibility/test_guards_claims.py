@@ -12,14 +12,9 @@ from feasibility.certificate import MESSAGES as CERT_MESSAGES
 from feasibility.certificate import Counterexample
 from feasibility.errors import CertificateError
 from hocbf import HOCBF, ControlAffineSystem
+from tests.feasibility._lines import line
 
 BOX = ([-1.0], [1.0])
-
-
-def _line(drift, name):
-    """The scalar system x' = drift(x) + u and its state symbol."""
-    x, u = ca.SX.sym("x"), ca.SX.sym("u")
-    return ControlAffineSystem.from_dynamics([x], [u], [drift(x) + u], name=name), x
 
 
 def _moved(cert, k, point):
@@ -38,8 +33,8 @@ def _replay_failure(failures):
 @pytest.fixture(scope="module")
 def near():
     """Claim "initial" for b = x - 2^-20 on x in [0, 1]: refuted only on the leaf [0, 2^-12], at x = 0."""
-    line, x = _line(lambda x: 0 * x, "line")
-    row = HOCBF(line, x - 2.0**-20, penalties=1.0, name="near")
+    system, x = line(lambda x: 0 * x, "line")
+    row = HOCBF(system, x - 2.0**-20, penalties=1.0, name="near")
     return row, fz.certify(row, fz.Region({"x": (0.0, 1.0)}), "initial", time_limit=5.0)
 
 
@@ -72,8 +67,8 @@ def test_a_cell_outside_the_safe_set_is_proved_whole_by_the_monotone_face():
     """psi = x - x^2 on [1.5, 2.5]: the natural bound [1.5, 2.5] - [2.25, 6.25] reaches 0.25, but psi decreases
     (psi' = 1 - 2x < 0) so its largest value is psi(1.5) = -0.75 < 0: one cell, certified outside. The drift 10 makes
     the row unsatisfiable there (L_f b + L_g b u <= -16), so nothing else could certify it."""
-    line, x = _line(lambda x: 10 + 0 * x, "drift")
-    row = HOCBF(line, x - x**2, penalties=1.0, name="hump")
+    system, x = line(lambda x: 10 + 0 * x, "drift")
+    row = HOCBF(system, x - x**2, penalties=1.0, name="hump")
     cert = fz.certify(row, fz.Region({"x": (1.5, 2.5)}), box=BOX, divisions=1)
     assert cert.holds and cert.n_leaves == 1 and cert.stats["cells_assessed"] == 1
     assert cert.stats["by_kind"] == {"outside the safe set": 1.0}
@@ -84,9 +79,9 @@ def test_an_affine_control_law_certifies_a_band_no_fixed_control_can():
     """Rows u + x + eps >= 0 and -u - x + eps >= 0 (x' = u, eps = 0.01) leave u in [-x - eps, -x + eps]: no fixed
     control serves x in [-0.5, 0.5], the law u = -x does and stays in the box (|u| <= 0.5 <= 1): one cell, with
     the witness u_c = 0, K = -1."""
-    line, x = _line(lambda x: 0 * x, "line")
+    system, x = line(lambda x: 0 * x, "line")
     eps = 0.01
-    rows = [HOCBF(line, x + eps, penalties=1.0, name="lower"), HOCBF(line, eps - x, penalties=1.0, name="upper")]
+    rows = [HOCBF(system, x + eps, penalties=1.0, name="lower"), HOCBF(system, eps - x, penalties=1.0, name="upper")]
     cert = fz.certify(rows, fz.Region({"x": (-0.5, 0.5)}), box=BOX, divisions=1, scope="all")
     assert cert.holds and cert.n_leaves == 1
     np.testing.assert_allclose(cert.witness_rows(np.array([0]))[0], [0.0, -1.0], atol=1e-9)
@@ -95,8 +90,8 @@ def test_an_affine_control_law_certifies_a_band_no_fixed_control_can():
 def test_a_feasibility_counterexample_records_the_smallest_psi_lower_bound():
     """x' = -2 + u, rows of b = x and b = 5 - x: u >= 2 - x cannot hold with u <= 1 for x < 1. At a
     counterexample x the psi are x and 5 - x; the evidence that x lies in the safe set is min(x, 5 - x) = x >= 0."""
-    line, x = _line(lambda x: -2 + 0 * x, "drift")
-    rows = [HOCBF(line, x, penalties=1.0, name="low"), HOCBF(line, 5 - x, penalties=1.0, name="high")]
+    system, x = line(lambda x: -2 + 0 * x, "drift")
+    rows = [HOCBF(system, x, penalties=1.0, name="low"), HOCBF(system, 5 - x, penalties=1.0, name="high")]
     cert = fz.certify(rows, fz.Region({"x": (0.0, 0.5)}), box=BOX, refute_depth=1)
     assert cert.status == "refuted" and cert.counterexamples
     for c in cert.counterexamples:
