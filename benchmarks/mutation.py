@@ -359,6 +359,14 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
      'np.logical_or(a, b) * 1.0',
      '(np.logical_or(a, b) / 1.0)'):
         _NP_BOOL_TO_FLOAT,
+    ('feasibility/smt.py',
+     'term = "1.0" if p == 0 else "(* " + " ".join([a] * int(p)) + ")" if p > 1 else a',
+     '1',
+     '10'):
+        'the rows Function is always an SX Function (CompiledRows.rows_function), and CasADi SX expands every integer'
+        ' power of magnitude <= 100 into products of sq/mul when the expression is built (OP_CONSTPOW and OP_POW with'
+        ' a constant integer exponent appear only for |p| >= 101, checked for p in 0..2000 on both operators); an '
+        'integer p with 1 < p <= 10, the only values on which p > 1 and p > 10 differ, never reaches this line',
 }
 
 
