@@ -175,6 +175,19 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
                           ("tests/feasibility/test_public_api.py", "tests/feasibility/test_region.py",
                            "tests/feasibility/test_lp.py", "tests/feasibility/test_certify.py",
                            "tests/feasibility/test_guards_tools.py")),
+    "hocbf/qp/linalg": (("hocbf/qp/_linalg.py", "hocbf/qp/_whiten.py", "hocbf/qp/_relax_choices.py",
+                         "hocbf/qp/numpy_api.py"),
+                        (_Q + "test_exact.py", _Q + "test_api.py", "tests/hocbf/test_relaxation_options.py",
+                         _Q + "test_guards_linalg.py")),
+    "hocbf/backends/evaluators": (("hocbf/backends/c_backend.py", "hocbf/backends/casadi_backend.py",
+                                   "hocbf/backends/numpy_backend.py", "hocbf/nn/penalty.py"),
+                                  ("tests/hocbf/test_backends.py", "tests/hocbf/test_filter_backends.py",
+                                   "tests/hocbf/test_nn_layer.py", "tests/hocbf/test_guards_evaluators.py")),
+    "feasibility/report": (("feasibility/report.py", "feasibility/_rows.py", "feasibility/interval.py",
+                            "feasibility/plots.py"),
+                           ("tests/feasibility/test_region.py", "tests/feasibility/test_public_api.py",
+                            "tests/feasibility/test_shaped_params.py", "tests/feasibility/test_interval_domain.py",
+                            "tests/feasibility/test_guards_report.py")),
 }
 
 #: hand-written mutants of the compiled kernels: (file, text, replacement, what the change breaks)
