@@ -1,8 +1,8 @@
 """The feasibility report's text and the figures it lists: what the plots draw (artists' data, styles, colours by
-verdict, saved size), on a two-state system whose feasible region is known in closed form.
+verdict, saved size), on a system whose feasible region is known in closed form.
 
-The row ``b = x`` (penalty ``p``) on ``x' = u, y' = 0`` is ``u + p x >= 0``; with ``u in [-1, -0.5]`` the QP is
-feasible exactly where ``p x >= 0.5`` and the safe set is ``x >= 0``.
+The row ``b = x`` (penalty ``p``) on ``x' = u`` (the other states constant) is ``u + p x >= 0``; with
+``u in [-1, -0.5]`` the QP is feasible exactly where ``p x >= 0.5`` and the safe set is ``x >= 0``.
 """
 
 import struct
@@ -25,10 +25,10 @@ BOX = ([-1.0], [-0.5])
 PLANE = fz.Region({"x": (-0.5, 1.0), "y": (0.0, 1.0)})
 
 
-def _wall(penalty=1.0):
-    """The HOCBF of ``b = x`` with the given penalty on ``x' = u, y' = 0``."""
-    x, y, u = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("u")
-    system = ControlAffineSystem.from_dynamics([x, y], [u], [u, 0 * y], name="wall")
+def _wall(penalty=1.0, idle=("y",)):
+    """The HOCBF of ``b = x`` with the given penalty on ``x' = u`` and constant states ``idle``."""
+    x, u, rest = ca.SX.sym("x"), ca.SX.sym("u"), [ca.SX.sym(n) for n in idle]
+    system = ControlAffineSystem.from_dynamics([x, *rest], [u], [u, *(0 * s for s in rest)], name="wall")
     return HOCBF(system, x, penalties=penalty, name="b")
 
 
@@ -73,11 +73,11 @@ def certificate():
 def test_the_certificate_map_colours_each_leaf_by_its_verdict(certificate):
     fig = fz.plot_certificate(certificate, ("x", "y"))
     (leaves,) = [c for c in fig.axes[0].collections if isinstance(c, PatchCollection)]
-    lo, hi = certificate.leaf_boxes()
-    seen = set()
     drawn = {(round(p.vertices[0, 0], 9), round(p.vertices[0, 1], 9)): tuple(f)
              for p, f in zip(leaves.get_paths(), leaves.get_facecolors())}
     assert len(drawn) == certificate.n_leaves
+    lo, hi = certificate.leaf_boxes()
+    seen = set()
     for a, b, verdict in zip(lo, hi, certificate.verdict):
         if verdict == 2:
             want = "unknown"
@@ -96,11 +96,8 @@ def test_the_certificate_map_colours_each_leaf_by_its_verdict(certificate):
 
 
 def test_the_default_certificate_slice_is_the_middle_of_the_other_coordinates():
-    x, y, w, u = (ca.SX.sym(n) for n in ("x", "y", "w", "u"))
-    system = ControlAffineSystem.from_dynamics([x, y, w], [u], [u, 0 * y, 0 * w], name="wall3")
-    row = HOCBF(system, x, penalties=1.0, name="b")
-    cert = fz.certify(row, fz.Region({"x": (-0.5, 1.0), "y": (0.0, 1.0), "w": (0.0, 2.0)}), box=BOX, divisions=2,
-                      max_cells=16, refute_depth=4)
+    region = fz.Region({"x": (-0.5, 1.0), "y": (0.0, 1.0), "w": (0.0, 2.0)})
+    cert = fz.certify(_wall(idle=("y", "w")), region, box=BOX, divisions=2, max_cells=16, refute_depth=4)
     default = fz.plot_certificate(cert, ("x", "y"), title="ACC")
     assert default.axes[0].get_title() == "ACC\nw=1"
     lo, hi = cert.leaf_boxes()
@@ -139,11 +136,17 @@ def test_the_monitor_figure_draws_the_scaled_control_and_saves_at_130_dpi(tmp_pa
     fig = fz.plot_monitors(mons, states=("x",), control_scale=2.0, control_label="u (g)")
     assert len(fig.axes) == 3
     state_ax, control_ax, barrier_ax = fig.axes
-    assert [ln.get_ydata().tolist() for ln in control_ax.get_lines()[:1]] == [[-0.25, -0.4, -0.5]]
+    np.testing.assert_allclose(control_ax.get_lines()[0].get_ydata(), [-0.25, -0.4, -0.5])   # u / 2
     bounds = sorted(ln.get_ydata()[0] for ln in control_ax.get_lines() if ln.get_linestyle() == "--")
     assert bounds == pytest.approx([-0.5, -0.5, -0.25, -0.25])           # the box divided by the scale, per run
     np.testing.assert_allclose(state_ax.get_lines()[0].get_ydata(), [0.6, 0.55, 0.5])
     assert control_ax.get_ylabel() == "u (g)" and barrier_ax.get_ylabel() == "b = b"
+    # the barrier b = x, a dot at the one infeasible step (t = 0.2 s) and a dotted line there on every panel
+    np.testing.assert_allclose(barrier_ax.get_lines()[0].get_ydata(), [0.6, 0.55, 0.5])
+    dots = [ln for ln in barrier_ax.get_lines() if ln.get_marker() == "."]
+    assert [(ln.get_xdata().tolist(), ln.get_ydata().tolist()) for ln in dots] == [([0.2], [0.5])]
+    for ax in fig.axes:
+        assert [ln.get_xdata()[0] for ln in ax.get_lines() if ln.get_linestyle() == ":"] == [0.2]
     matplotlib.pyplot.close(fig)
     path = tmp_path / "sub" / "monitors.png"
     fz.plot_monitors(mons, path, states=("x",))
