@@ -178,7 +178,7 @@ def plot_certificate(certificate, axes: Sequence[str], path: str | Path | None =
     path : str or Path, optional
         Where to save the figure (PNG); parent folders are created.
     fixed : mapping, optional
-        Values of the other coordinates (inside the region).
+        Values of the other coordinates, each inside the region (else ValueError); the default is the middle.
     title : str, optional
     labels : (str, str), optional
         Axis labels (with units).
@@ -202,7 +202,12 @@ def plot_certificate(certificate, axes: Sequence[str], path: str | Path | None =
     for name, value in (fixed or {}).items():
         if name not in names:
             raise ValueError(f"fixed names an unknown coordinate {name!r}; known: {names}")
-        base[names.index(name)] = float(value)
+        k = names.index(name)
+        if not certificate.lo[k] <= float(value) <= certificate.hi[k]:
+            raise ValueError(f"fixed[{name!r}] = {float(value)!r} lies outside the certificate's region "
+                             f"[{float(certificate.lo[k])!r}, {float(certificate.hi[k])!r}]: the slice would draw "
+                             "no leaf")
+        base[k] = float(value)
     lo, hi = certificate.leaf_boxes()
     others = [k for k in range(len(names)) if k not in (ix, iy)]
     hit = np.all((lo[:, others] <= base[others]) & (base[others] <= hi[:, others]), axis=1)
@@ -218,7 +223,7 @@ def plot_certificate(certificate, axes: Sequence[str], path: str | Path | None =
     ax.add_collection(PatchCollection(rects, facecolor=[CERTIFICATE_COLOURS[c] for c in cls], edgecolor="none"))
     pts = np.array([c.point for c in certificate.counterexamples]).reshape(-1, len(names))
     if pts.size:
-        span = np.where(certificate.hi > certificate.lo, certificate.hi - certificate.lo, 1.0)
+        span = certificate.hi - certificate.lo   # 0 where the region fixes a coordinate: points and slice share it
         near = np.all(np.abs(pts[:, others] - base[others]) <= 0.1 * span[others], axis=1)
         ax.plot(pts[near, ix], pts[near, iy], "x", color="#7a0b0b", ms=4, mew=1.0, label="counterexamples")
     ax.set_xlim(certificate.lo[ix], certificate.hi[ix])

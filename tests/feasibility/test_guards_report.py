@@ -116,6 +116,30 @@ def test_the_default_certificate_slice_is_the_middle_of_the_other_coordinates():
     matplotlib.pyplot.close(at_w0)
 
 
+@pytest.mark.parametrize("w", [2.0 + 1e-9, -0.5, float("nan")])
+def test_a_slice_outside_the_region_is_refused(w):
+    """The slice must lie inside the certificate's region (w in [0, 2]): outside it no leaf would be drawn."""
+    region = fz.Region({"x": (-0.5, 1.0), "y": (0.0, 1.0), "w": (0.0, 2.0)})
+    cert = fz.certify(_wall(idle=("y", "w")), region, box=BOX, max_cells=8)
+    with pytest.raises(ValueError, match=r"fixed\['w'\] = .* lies outside the certificate's region \[0.0, 2.0\]"):
+        fz.plot_certificate(cert, ("x", "y"), fixed={"w": w})
+    edge = fz.plot_certificate(cert, ("x", "y"), fixed={"w": 2.0})     # the boundary is inside
+    assert edge.axes[0].get_title() == "w=2"
+    matplotlib.pyplot.close(edge)
+
+
+def test_a_coordinate_the_region_fixes_keeps_its_counterexamples_on_the_slice():
+    """With ``w`` fixed by the region at 0.75 every counterexample has w = 0.75 and all are drawn as crosses."""
+    region = fz.Region({"x": (-0.5, 1.0), "y": (0.0, 1.0), "w": 0.75})
+    cert = fz.certify(_wall(idle=("y", "w")), region, box=BOX, max_cells=8, refute_depth=3)
+    pts = np.array([c.point for c in cert.counterexamples])
+    assert len(pts) and (pts[:, 2] == 0.75).all()
+    fig = fz.plot_certificate(cert, ("x", "y"))
+    (crosses,) = fig.axes[0].get_lines()
+    np.testing.assert_array_equal(crosses.get_xdata(), pts[:, 0])
+    matplotlib.pyplot.close(fig)
+
+
 def _monitor(u, status):
     mon = fz.SimulationMonitor(_wall(), BOX, name="run")
     for k, (uk, sk) in enumerate(zip(u, status)):
