@@ -140,6 +140,25 @@ def test_a_coordinate_the_region_fixes_keeps_its_counterexamples_on_the_slice():
     matplotlib.pyplot.close(fig)
 
 
+def test_the_certificate_map_is_saved_at_6_by_4_6_inches_and_130_dpi(certificate, tmp_path):
+    fz.plot_certificate(certificate, ("x", "y"), tmp_path / "map.png")
+    assert _png_size(tmp_path / "map.png") == (780, 598)
+
+
+def test_counterexample_crosses_lie_within_a_tenth_of_the_range_of_the_slice():
+    """w ranges over [1, 3] (range 2): the crosses are the counterexamples with |w - w0| <= 0.2, not 0.4."""
+    region = fz.Region({"x": (-0.5, 1.0), "y": (0.0, 1.0), "w": (1.0, 3.0)})
+    cert = fz.certify(_wall(idle=("y", "w")), region, box=BOX, divisions=2, max_cells=16, refute_depth=4)
+    pts = np.array([c.point for c in cert.counterexamples])
+    w0 = float(pts[0, 2])
+    dist = np.abs(pts[:, 2] - w0)
+    assert ((dist > 0.2) & (dist <= 0.4)).any()      # points the wrong range would draw
+    fig = fz.plot_certificate(cert, ("x", "y"), fixed={"w": w0})
+    (crosses,) = fig.axes[0].get_lines()
+    np.testing.assert_array_equal(crosses.get_xdata(), pts[dist <= 0.2, 0])
+    matplotlib.pyplot.close(fig)
+
+
 def _monitor(u, status):
     mon = fz.SimulationMonitor(_wall(), BOX, name="run")
     for k, (uk, sk) in enumerate(zip(u, status)):
