@@ -412,6 +412,11 @@ class Mutant:
     replacement: str
     context: str
 
+    @classmethod
+    def from_entry(cls, entry: dict) -> Mutant:
+        """The mutant of a recorded run's entry (its other fields, outcome and the like, are dropped)."""
+        return cls(**{k: entry[k] for k in cls.__dataclass_fields__})
+
     @property
     def key(self) -> str:
         """A stable name: file, line, byte offset, operator and the new text."""
@@ -704,6 +709,24 @@ def _run(tree: Path, tests: list[str], log: Path, timeout: float,
         time.sleep(0.05)
 
 
+def _run_mutant(tree: Path, m: Mutant, source: bytes, tests: list[str], log: Path,
+                timeout: float) -> tuple[str, float, str]:
+    """``tests`` on ``tree`` with ``m`` applied to ``source`` (its file, restored afterwards, also when the run is
+    stopped with SIGTERM): ``("killed" | "survived" | "timeout", seconds, the killing test or "")``."""
+    (tree / m.file).write_bytes(m.apply(source))
+    try:
+        outcome, seconds = _run(tree, tests, log, timeout)
+    finally:
+        (tree / m.file).write_bytes(source)
+    verdict = {"failed": "killed", "passed": "survived", "timeout": "timeout"}[outcome]
+    return verdict, seconds, _killer(log) if outcome == "failed" else ""
+
+
+def _stop_on_term() -> None:
+    """SIGTERM raises SystemExit in the parent, so that a stopped run restores the mutated file (``finally``)."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+
+
 def _killer(log: Path) -> str:
     """The first failing or erroring test named in a pytest log, else the last line of the log."""
     text = log.read_text(errors="replace") if log.exists() else ""
@@ -761,6 +784,7 @@ def _module_mutants(name: str, tree: Path) -> list[Mutant]:
 def run(args) -> int:
     """The ``run`` command: sample, run and record every module's mutants in ``args.json`` (written as it goes)."""
     tree = _checked(args.tree)
+    _stop_on_term()
     commit = _make_tree(tree)
     cache = Path(args.cache).resolve()
     cache.mkdir(mode=0o700, parents=True, exist_ok=True)
@@ -785,8 +809,7 @@ def run(args) -> int:
             continue
         old = (previous or {}).get("modules", {}).get(name, {}).get("mutants", {})
         if previous is not None:     # the very mutants of the earlier run, whatever its sample size
-            fields = Mutant.__dataclass_fields__
-            mutants = [Mutant(**{k: v for k, v in m.items() if k in fields}) for m in old.values()]
+            mutants = [Mutant.from_entry(m) for m in old.values()]
             record["population"] = previous["modules"][name].get("population")
         else:
             population = _module_mutants(name, tree)
@@ -818,14 +841,9 @@ def run(args) -> int:
             if not ran:
                 entry.update(outcome="not executed", seconds=0.0, killer="")
             else:
-                log = logs / f"{name.replace('/', '_')}.{i}.log"
-                (tree / m.file).write_bytes(m.apply(sources[m.file]))
-                try:
-                    outcome, seconds = _run(tree, tests, log, timeout)
-                finally:
-                    (tree / m.file).write_bytes(sources[m.file])
-                entry.update(outcome={"failed": "killed", "passed": "survived", "timeout": "timeout"}[outcome],
-                             seconds=round(seconds, 1), killer=_killer(log) if outcome == "failed" else "")
+                outcome, seconds, killer = _run_mutant(tree, m, sources[m.file], tests,
+                                                       logs / f"{name.replace('/', '_')}.{i}.log", timeout)
+                entry.update(outcome=outcome, seconds=round(seconds, 1), killer=killer)
             record["mutants"][m.key] = entry
             print(f"  {entry['outcome']:>12} {m.file}:{m.line} {m.original[:50]!r} -> {m.replacement[:50]!r}",
                   flush=True)
@@ -846,6 +864,7 @@ def try_tests(args) -> int:
     """
     previous = _load(args.json)
     tree = _checked(args.tree)
+    _stop_on_term()
     commit = _make_tree(tree, previous["commit"])
     if commit != previous["commit"]:
         raise SystemExit(f"--tree {tree} holds {commit}, the runs mutated {previous['commit']}: give a new folder")
@@ -856,21 +875,13 @@ def try_tests(args) -> int:
     status, _ = _run(tree, args.tests, tree / ".try.log", args.timeout)
     if status != "passed":     # else every mutant would read "killed"
         raise SystemExit(f"the tests do not pass on the unmutated copy ({status}): see {tree / '.try.log'}")
-    fields = Mutant.__dataclass_fields__
     for name in args.modules or list(previous["modules"]):
         for entry in previous["modules"].get(name, {}).get("mutants", {}).values():
-            m = Mutant(**{k: v for k, v in entry.items() if k in fields})
+            m = Mutant.from_entry(entry)
             if entry["outcome"] not in ("survived", "not executed") or m.equivalent():
                 continue
-            source = (tree / m.file).read_bytes()
-            (tree / m.file).write_bytes(m.apply(source))
-            log = tree / ".try.log"
-            try:
-                outcome, seconds = _run(tree, args.tests, log, args.timeout)
-            finally:
-                (tree / m.file).write_bytes(source)
-            verdict = {"failed": "killed", "passed": "survived", "timeout": "timeout"}[outcome]
-            killer = _killer(log) if outcome == "failed" else ""
+            verdict, seconds, killer = _run_mutant(tree, m, (tree / m.file).read_bytes(), args.tests,
+                                                   tree / ".try.log", args.timeout)
             print(f"{verdict:>9} {seconds:6.1f} s {m.file}:{m.line} {m.original[:60]!r} -> {m.replacement[:60]!r} "
                   f"{killer}", flush=True)
     return 0
