@@ -32,6 +32,16 @@ def default_tol(dtype: torch.dtype) -> float:
     return 1e3 * torch.finfo(dtype).eps
 
 
+def rounding_tol(tol: float, dtype: torch.dtype) -> float:
+    """The relative tolerance of the closed forms' dual and degeneracy tests: ``min(tol, default_tol(dtype))``.
+
+    A ``tol`` looser than the default loosens the primal test only; the dual and degeneracy tests stay at the
+    rounding level, or a loose ``tol`` would accept a wrongly active row (a multiplier as large as the point) or
+    drop a vertex of nearly parallel rows. The C kernel of the two-control method applies the same rule.
+    """
+    return min(tol, default_tol(dtype))
+
+
 def whiten(L: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor) -> Whitened:
     """Whiten and normalise (trusted inputs).
 

@@ -36,7 +36,7 @@ from typing import NamedTuple
 import torch
 
 from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
-from hocbf.qp._whiten import Whitened, default_tol, whiten
+from hocbf.qp._whiten import Whitened, rounding_tol, whiten
 
 __all__ = ["MAX_EXACT_CONTROLS", "ExactSolution", "solve_exact", "n_candidates"]
 
@@ -209,7 +209,7 @@ def _select(wh: Whitened, tables, tol: float):
     big = torch.finfo(v0.dtype).max / 16
     r = (Wn @ v0.unsqueeze(-1)).squeeze(-1) - hn  # (B, m): row excess at v0
     v0n = torch.linalg.vector_norm(v0, dim=-1, keepdim=True)
-    rounding = min(tol, default_tol(v0.dtype))  # dual and degeneracy tests: the closed forms' rounding level
+    rounding = rounding_tol(tol, v0.dtype)
     Xs, mags, oks, duals, dists = [], [], [], [], []
     for k, idx in enumerate(tables):
         X, mag, ok, dual, moved = _candidates(k, q, wh, r, v0n, idx, rounding)

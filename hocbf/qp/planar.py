@@ -28,7 +28,7 @@ import torch
 
 from hocbf.errors import NotPositiveDefiniteError
 from hocbf.qp._validate import MESSAGES, format_indices
-from hocbf.qp._whiten import default_tol
+from hocbf.qp._whiten import rounding_tol
 
 __all__ = ["PlanarSolution", "solve_planar", "planar_backward"]
 
@@ -175,7 +175,7 @@ def _common(R: _Rows, tol: float):
     Si, Sj = S.index_select(0, Ii), S.index_select(0, Jj)
     pi = (Si[:P_], Si[P_ : 2 * P_], Si[2 * P_ : 3 * P_], Si[3 * P_ :])  # a_i, b_i, c_i, r_i
     pj = (Sj[:P_], Sj[P_ : 2 * P_], Sj[2 * P_ : 3 * P_], Sj[3 * P_ :])
-    rt = min(tol, default_tol(a.dtype))  # dual and degeneracy tests: the closed forms' rounding level
+    rt = rounding_tol(tol, a.dtype)
     mtol = (rt * (n0 + c.abs()), rt * (n0 + pi[2].abs() + pj[2].abs()))  # (m, B), (P, B)
     det = torch.addcmul(pi[0] * pj[1], pi[1], pj[0], value=-1.0)
     K = torch.addcmul(pi[0] * pj[0], pi[1], pj[1])

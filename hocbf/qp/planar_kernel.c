@@ -85,7 +85,7 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
 {
     double *a = work, *b = work + m, *c = work + 2 * m, *n = work + 3 * m, *r = work + 4 * m;
     double *wa = work + 5 * m, *wb = work + 6 * m, *t = work + 7 * m, *use = work + 8 * m;
-    const double rt = fmin(tol, 1000.0 * DBL_EPSILON);   /* dual and degeneracy tests: the rounding level */
+    const double rt = fmin(tol, 1000.0 * DBL_EPSILON);   /* dual and degeneracy tests: _whiten.rounding_tol */
     for (int64_t k = 0; k < nH; ++k) {
         double l11 = 1.0, l21 = 0.0, l22 = 1.0;
         int ok = 1;

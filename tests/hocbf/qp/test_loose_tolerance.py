@@ -63,3 +63,13 @@ def test_two_controls_at_a_loose_tolerance_keep_vertices_of_nearly_parallel_rows
         ref, status = clarabel_qp(np.eye(2), F[i], G[i], h[i])
         assert status == "Solved"
         np.testing.assert_allclose(res.u[i].numpy(), ref, rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_the_dual_and_degeneracy_tolerance_is_the_tighter_of_tol_and_the_default(dtype):
+    from hocbf.qp._whiten import default_tol, rounding_tol
+
+    default = default_tol(dtype)
+    assert rounding_tol(default, dtype) == default           # the default tol: every test as before
+    assert rounding_tol(1e-2, dtype) == default              # a looser tol leaves these tests at the default
+    assert rounding_tol(default / 8, dtype) == default / 8   # a tighter tol tightens them
