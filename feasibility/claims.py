@@ -532,7 +532,6 @@ class Feasible(Claim):
             best = np.fmax(best, cen[0])
             if faces:
                 best = np.fmax(best, self._lower_centred_bounds(E, u, K, lam, grad, best))
-            if faces:
                 best = np.fmax(best, self._monotone_bounds(E, u, K, lam, grad, best, weights))
         best = np.where(np.isnan(nat[0]), np.nan, best)
         return np.where(in_box[:, None], best, -np.inf), grad
