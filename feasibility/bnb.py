@@ -16,7 +16,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
+from feasibility._parallel import ParallelAssess
 from feasibility.certificate import CERTIFIED, LEAF, REFUTED, UNKNOWN, Counterexample, cell_boxes
 
 __all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL", "MAX_SHRINK_LEVELS"]
@@ -60,7 +62,7 @@ class SearchResult:
 
 def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_depth: int = 200,
                      refute_depth: int = 12, time_limit: float = 60.0, tolerance: float = 0.0, batch: int = 4096,
-                     seed: int = 0, focus: float = 0.0) -> SearchResult:
+                     seed: int = 0, focus: float = 0.0, workers: int = 1) -> SearchResult:
     """Decide ``claim`` (a :class:`feasibility.claims.Claim`) on cells of its region.
 
     Parameters
@@ -91,7 +93,19 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         is decided, smallest key first. ``0`` is breadth first; ``focus > 0`` refines first the cells close to
         being decided (the key estimates the depth where a cell is decided), so a time limit leaves the hardest
         cells unknown rather than the coarsest. The order never changes how a verdict is proved.
+    workers : int
+        Processes that assess each batch (forked, :class:`feasibility._parallel.ParallelAssess`); the verdicts
+        are those of one process, reached sooner.
     """
+    # one BLAS thread per process while several assess (more would oversubscribe the cores)
+    with threadpool_limits(1 if workers > 1 else None), ParallelAssess(claim, workers) as assess:
+        return _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch,
+                       seed, focus)
+
+
+def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch, seed,
+            focus) -> SearchResult:
+    """The search of :func:`branch_and_bound`, assessing batches with ``assess(lo, hi)``."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     n, var = claim.lo.size, claim.varying
@@ -175,7 +189,7 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         ids, idx, lev, depth = ids[todo], idx[todo], lev[todo], depth[todo]
         assessed += ids.size
         lo, hi = cell_boxes(claim.lo, claim.hi, idx, lev)
-        a = claim.assess(lo, hi)
+        a = assess(lo, hi)
         close(ids[a.certified], CERTIFIED, a.kind[a.certified], a.index[a.certified], a.data[a.certified])
         open_ = np.flatnonzero(~a.certified)
         if not open_.size:

@@ -19,7 +19,9 @@ JSON and re-checkable with :meth:`Certificate.replay`.
 from __future__ import annotations
 
 import math
+import warnings
 
+from feasibility._parallel import fork_available
 from feasibility._rows import as_constraint_set
 from feasibility.bnb import branch_and_bound
 from feasibility.certificate import Certificate
@@ -36,13 +38,14 @@ MESSAGES = {
     "tolerance": "tolerance must be a volume fraction in [0, 1), got {got!r}",
     "focus": "focus must be a finite number of priority levels >= 0 (0: breadth first), got {got!r}",
     "scope": "scope is an option of claim='feasible' only (got claim={claim!r})",
+    "no_fork": "workers={workers} needs forked processes, which this platform lacks; certifying in one process",
 }
 
 
 def certify(constraints, region: Region, claim: str = "feasible", *, box=None, scope: str = "safe",
             divisions: int = 2, max_cells: int = 200000, max_depth: int = 200, refute_depth: int = 12,
             time_limit: float = 60.0, tolerance: float = 0.0, batch: int = 4096, seed: int = 0,
-            focus: float = 0.0) -> Certificate:
+            focus: float = 0.0, workers: int = 1) -> Certificate:
     """Prove or refute ``claim`` over ``region``, cell by cell.
 
     Parameters
@@ -80,6 +83,11 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         short by least (``focus`` levels of priority per doubling of the shortfall, see
         :func:`feasibility.bnb.branch_and_bound`), so a time limit leaves the hardest cells unknown. It changes
         which cells are decided within the budget, never how a verdict is proved.
+    workers : int
+        Processes that assess the cells of each batch (``workers - 1`` are forked from this one). The verdicts are
+        those of one process; more cells fit in the time limit. Forking needs a platform that has it (Linux);
+        elsewhere the search runs in this process, with a ``RuntimeWarning``. The number used is in
+        ``stats["workers"]``.
 
     Returns
     -------
@@ -101,7 +109,7 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
     if not isinstance(region, Region):
         raise TypeError(MESSAGES["region"].format(got=type(region).__name__))
     for name, value in (("divisions", divisions), ("max_cells", max_cells), ("max_depth", max_depth),
-                        ("refute_depth", refute_depth), ("batch", batch)):
+                        ("refute_depth", refute_depth), ("batch", batch), ("workers", workers)):
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
             raise ValueError(MESSAGES["positive_int"].format(name=name, got=value))
     if not (isinstance(time_limit, (int, float)) and math.isfinite(time_limit) and time_limit > 0):
@@ -116,9 +124,12 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
     resolved = region.resolve(cs.system.state_names, cs.param_names)
     options = {"scope": scope} if claim == "feasible" else {}
     the_claim = build_claim(claim, cs, box, resolved.names, resolved.lo, resolved.hi, options)
+    if workers > 1 and not fork_available():
+        warnings.warn(MESSAGES["no_fork"].format(workers=workers), RuntimeWarning, stacklevel=2)
+        workers = 1
     res = branch_and_bound(the_claim, divisions=divisions, max_cells=max_cells, max_depth=max_depth,
                            refute_depth=refute_depth, time_limit=float(time_limit), tolerance=float(tolerance),
-                           batch=batch, seed=seed, focus=float(focus))
+                           batch=batch, seed=seed, focus=float(focus), workers=workers)
     sysm = cs.system
     b = the_claim.box
     cert = Certificate(
@@ -133,7 +144,7 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         budget={"divisions": divisions, "max_cells": max_cells, "max_depth": max_depth, "refute_depth": refute_depth,
                 "time_limit_s": time_limit, "tolerance": tolerance, "batch": batch, "focus": focus,
                 "stopped": res.stopped},
-        seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s},
+        seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s, "workers": workers},
         provenance=run_info(packages=("numpy", "scipy", "casadi")),
     )
     volumes = cert.volumes()

@@ -65,6 +65,10 @@ OUTSIDE, CONTROL, INSIDE, ENTERS, CLASS_K = 1, 2, 3, 4, 5
 #: box-normalised shortfall of a row beyond which assessment skips the monotonicity test on its cell (measured on
 #: the vehicle: it keeps 99 % of the cells the test decides and a third of its work; replay tries every row)
 FACE_REACH = 1.0
+#: box-normalised shortfall of a cell's best fixed control beyond which assessment tries no affine control law on it
+#: (measured on the vehicle: every cell that only an affine law certified fell short by less than 0.45 at a fixed
+#: control; the laws are then computed on about half the cells; replay checks any stored law)
+AFFINE_REACH = 0.5
 
 MESSAGES = {
     "claim": "claim must be one of {choices}, got {got!r}",
@@ -122,6 +126,34 @@ class Assessment:
         """
         return cls(np.zeros(batch, bool), np.zeros(batch, np.uint8), np.zeros(batch, np.int64),
                    np.full((batch, width), np.nan), np.zeros((batch, n)))
+
+    @classmethod
+    def concatenate(cls, parts: list[Assessment]) -> Assessment:
+        """One assessment of the batches of ``parts``, in order (as if assessed together).
+
+        Per-cell ``aux`` arrays are stacked (NaN for the cells of a part that lacks the key); the sparse
+        ``aux["grad"]`` ``(cells, gradients, columns)`` has its cell indices moved to the joined batch.
+
+        Parameters
+        ----------
+        parts : list of Assessment
+        """
+        sizes = [p.certified.size for p in parts]
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        joined = {f: np.concatenate([getattr(p, f) for p in parts]) for f in ("certified", "kind", "index", "data",
+                                                                             "score")}
+        aux: dict = {}
+        for key in dict.fromkeys(k for p in parts for k in p.aux):
+            have = [p.aux[key] for p in parts if key in p.aux]
+            if key == "grad":
+                grads = [(p.aux[key], s) for p, s in zip(parts, starts) if key in p.aux]
+                aux[key] = (np.concatenate([g[0] + s for g, s in grads]), np.concatenate([g[1] for g, _ in grads]),
+                            grads[0][0][2])
+                continue
+            tail = have[0].shape[1:]
+            aux[key] = np.concatenate([p.aux[key] if key in p.aux else np.full((b,) + tail, np.nan)
+                                       for p, b in zip(parts, sizes)])
+        return cls(aux=aux, **joined)
 
 
 class Claim:
@@ -730,14 +762,33 @@ class Feasible(Claim):
         u1 = self._centre_lp(E, weights, shift=shift)
         lam = self._multipliers(E, u1, K0)
         cands.append((u1, K0, lam, self._bounds(E, u1, K0, lam, faces=True, weights=weights)[0]))
-        # affine control law, cancelling the variation of the rows the fixed control does not prove
-        at_risk = ~(b0 >= 0)
-        for uc in (u0, u1):
-            K = self._gains(E, uc, weights, at_risk)
-            lam = self._multipliers(E, uc, K)
-            cands.append((uc, K, lam, self._bounds(E, uc, K, lam, faces=True, weights=weights)[0]))
-        worth = np.stack([np.min(np.where(np.isnan(c[3]), -np.inf, c[3] * weights), axis=1) for c in cands])
-        pick, rows = np.argmax(worth, axis=0), np.arange(B)
+        # affine control laws, cancelling the variation of the rows the fixed control does not prove, on the cells
+        # whose best fixed control falls short by at most AFFINE_REACH (box-normalised)
+        fixed = self._pick(cands, weights)
+        near = np.flatnonzero(self._worth(fixed[3], weights) >= -AFFINE_REACH)
+        if not near.size:
+            return fixed
+        sub = {key: _take_cells(v, near) for key, v in E.items()}
+        at_risk = ~(b0[near] >= 0)
+        laws = [tuple(part[near] for part in fixed)]
+        for uc in (u0[near], u1[near]):
+            K = self._gains(sub, uc, weights[near], at_risk)
+            lam = self._multipliers(sub, uc, K)
+            laws.append((uc, K, lam, self._bounds(sub, uc, K, lam, faces=True, weights=weights[near])[0]))
+        best = self._pick(laws, weights[near])
+        for whole, part in zip(fixed, best):
+            whole[near] = part
+        return fixed
+
+    @staticmethod
+    def _worth(bounds, weights) -> np.ndarray:
+        """The worst box-normalised row bound of each cell (B,); NaN counts as ``-inf``."""
+        return np.min(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
+
+    def _pick(self, cands, weights):
+        """The candidate ``(u, K, lam, bounds)`` with the largest worth per cell, as fresh arrays."""
+        worth = np.stack([self._worth(c[3], weights) for c in cands])
+        pick, rows = np.argmax(worth, axis=0), np.arange(weights.shape[0])
         return tuple(np.stack([c[j] for c in cands])[pick, rows] for j in range(4))
 
     def _shrink(self, E, u, lam, bounds, psi_hi) -> np.ndarray:

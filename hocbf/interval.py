@@ -488,6 +488,19 @@ class IntervalFunction:
                                                                                op=_OP_NAMES.get(op, op)))
         self._program = program
         self._work = fn.sz_w()
+        self._compiled = False            # the kernel encoding (hocbf._interval_c), built on the first evaluation
+
+    def _kernel_program(self):
+        """The program in the compiled kernel's encoding, or None (an operation it lacks, or no kernel)."""
+        if self._compiled is False:
+            from hocbf import _interval_c
+
+            self._compiled = None
+            if _interval_c.available():
+                self._compiled = _interval_c.compile_program(
+                    self._program, self._work, self._in_sizes, [r * c for r, c in self._out_shapes], self._out_nz,
+                    SWITCHING)
+        return self._compiled
 
     @property
     def function(self) -> ca.Function:
@@ -579,6 +592,9 @@ class IntervalFunction:
         return lo, hi, batch
 
     def _run(self, lo, hi, batch, track):
+        kernel = self._kernel_program()
+        if kernel is not None:
+            return self._run_compiled(kernel, lo, hi, batch, track)
         with np.errstate(all="ignore"):
             w_lo = [None] * self._work
             w_hi = [None] * self._work
@@ -612,6 +628,21 @@ class IntervalFunction:
             return outs, None, None
         switches = (np.stack(sw_lo, axis=1) if sw_lo else np.zeros((batch, 0)),
                     np.stack(sw_hi, axis=1) if sw_hi else np.zeros((batch, 0)))
+        return outs, smooth, switches
+
+
+    def _run_compiled(self, kernel, lo, hi, batch, track):
+        """:meth:`_run` on the compiled kernel (the same enclosures, box by box in C)."""
+        flat_lo = np.concatenate(lo, axis=1) if len(lo) > 1 else lo[0] if lo else np.zeros((batch, 0))
+        flat_hi = np.concatenate(hi, axis=1) if len(hi) > 1 else hi[0] if hi else np.zeros((batch, 0))
+        out_lo, out_hi, smooth, switches = kernel.run(flat_lo, flat_hi, self._strict, track)
+        outs, start = [], 0
+        for r, c in self._out_shapes:
+            stop = start + r * c
+            outs.append((np.ascontiguousarray(out_lo[:, start:stop]), np.ascontiguousarray(out_hi[:, start:stop])))
+            start = stop
+        if not track:
+            return outs, None, None
         return outs, smooth, switches
 
 

@@ -87,6 +87,20 @@ def test_an_affine_control_law_certifies_a_band_no_fixed_control_can():
     np.testing.assert_allclose(cert.witness_rows(np.array([0]))[0], [0.0, -1.0], atol=1e-9)
 
 
+def test_affine_laws_are_tried_only_where_a_fixed_control_falls_short_by_at_most_affine_reach():
+    """The band of the test above over ``x in [-h, h]``: the best fixed control (u = 0) falls short by ``h - eps``
+    (box-normalised, the box half-width is 1). Within AFFINE_REACH one cell holds with the law; beyond it the root
+    gets no law and is bisected (its halves are within reach), still certified."""
+    from feasibility.claims import AFFINE_REACH
+
+    system, x = line(lambda x: 0 * x, "line")
+    eps = 0.01
+    rows = [HOCBF(system, x + eps, penalties=1.0, name="lower"), HOCBF(system, eps - x, penalties=1.0, name="upper")]
+    for h, leaves in ((AFFINE_REACH - 0.05, 1), (AFFINE_REACH + 0.05, 2)):
+        cert = fz.certify(rows, fz.Region({"x": (-h, h)}), box=BOX, divisions=1, scope="all")
+        assert cert.holds and cert.n_leaves == leaves, h
+
+
 def test_a_feasibility_counterexample_records_the_smallest_psi_lower_bound():
     """x' = -2 + u, rows of b = x and b = 5 - x: u >= 2 - x cannot hold with u <= 1 for x < 1. At a
     counterexample x the psi are x and 5 - x; the evidence that x lies in the safe set is min(x, 5 - x) = x >= 0."""

@@ -1,0 +1,112 @@
+"""Private: a claim's cell assessment split over worker processes (one batch, several cores).
+
+The workers are forked from the calling process, so they share its claim (the compiled enclosures) without
+pickling it; each receives a slice of the batch's cells and returns its :class:`feasibility.claims.Assessment`.
+A claim assesses every cell on its own, so the joined result is the one a single process computes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import traceback
+
+import numpy as np
+
+from feasibility.claims import Assessment
+
+MESSAGES = {
+    "workers": "workers must be an int >= 1, got {got!r}",
+    "failed": "a certification worker failed while assessing cells:\n{detail}",
+    "died": "a certification worker process ended unexpectedly (exit code {code}) while assessing cells",
+}
+
+
+def fork_available() -> bool:
+    """Whether worker processes can be forked here (Linux; not Windows, and not the default on macOS)."""
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+def _serve(claim, conn) -> None:
+    """Worker loop: assess the cells received until ``None`` arrives."""
+    while True:
+        job = conn.recv()
+        if job is None:
+            return
+        try:
+            conn.send(("ok", claim.assess(*job)))
+        except BaseException:                                        # report, then keep serving
+            conn.send(("error", traceback.format_exc()))
+
+
+class ParallelAssess:
+    """``claim.assess`` over a batch, split into ``workers`` slices: ``workers - 1`` forked processes and this one.
+
+    Parameters
+    ----------
+    claim : feasibility.claims.Claim
+    workers : int
+        Processes in all (1: no worker is started).
+
+    Raises
+    ------
+    RuntimeError
+        From a call, if a worker raised (its traceback in the message) or died.
+    """
+
+    def __init__(self, claim, workers: int):
+        if not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
+            raise ValueError(MESSAGES["workers"].format(got=workers))
+        self._claim = claim
+        self._procs, self._conns = [], []
+        if workers > 1:
+            ctx = multiprocessing.get_context("fork")
+            for _ in range(workers - 1):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_serve, args=(claim, child), daemon=True)
+                proc.start()
+                child.close()
+                self._procs.append(proc)
+                self._conns.append(parent)
+
+    @property
+    def workers(self) -> int:
+        return len(self._procs) + 1
+
+    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> Assessment:
+        """The claim's assessment of the cells ``[lo, hi]`` (B, n), as one process computes it."""
+        if not self._procs or lo.shape[0] < 2 * self.workers:
+            return self._claim.assess(lo, hi)
+        cuts = np.array_split(np.arange(lo.shape[0]), self.workers)
+        for conn, part in zip(self._conns, cuts[1:]):
+            conn.send((lo[part], hi[part]))
+        parts = [self._claim.assess(lo[cuts[0]], hi[cuts[0]])]
+        for conn, proc in zip(self._conns, self._procs):
+            try:
+                status, value = conn.recv()
+            except EOFError:
+                proc.join(1.0)
+                raise RuntimeError(MESSAGES["died"].format(code=proc.exitcode)) from None
+            if status != "ok":
+                raise RuntimeError(MESSAGES["failed"].format(detail=value))
+            parts.append(value)
+        return Assessment.concatenate(parts)
+
+    def close(self) -> None:
+        """Stop the workers (idempotent)."""
+        for conn in self._conns:
+            try:
+                conn.send(None)
+                conn.close()
+            except OSError:
+                pass
+        for proc in self._procs:
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+        self._procs, self._conns = [], []
+
+    def __enter__(self) -> ParallelAssess:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,137 @@
+"""Private: the interval evaluator of :mod:`hocbf.interval` compiled from ``interval_kernel.c`` (ctypes).
+
+The kernel replays a program box by box with the operations, order and outward widening of the NumPy
+evaluator, so both give the same enclosures (bit for bit on ``+ - * /``, ``sqrt``, ``x^2`` and the exact
+operations; the elementary functions come from the C library instead of NumPy, both within the documented
+:data:`hocbf.interval.ELEMENTARY_ULPS`). Programs with an operation the kernel lacks (powers, comparisons and
+logic, ``if_else``, ``floor``/``ceil``, ``atan2``, the inverse trigonometric and hyperbolic functions but
+``asinh``) use the NumPy evaluator. The library is built on first use with the project's verified cached builder
+(:func:`hocbf._compiled.build_library`); when it cannot be built, one :class:`~hocbf.errors.CompileWarning` says
+so and the NumPy evaluator runs. ``HOCBF_INTERVAL_KERNEL=numpy`` in the environment switches the kernel off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from hocbf.errors import CompileError
+
+__all__ = ["Program", "compile_program", "available"]
+
+_SOURCE = Path(__file__).with_name("interval_kernel.c")
+_P = ctypes.c_void_p
+_I = ctypes.c_int64
+#: CasADi operation -> kernel opcode (the enum of interval_kernel.c, in order)
+_CODES = {op: k for k, op in enumerate([
+    ca.OP_CONST, ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_NEG, ca.OP_TWICE, ca.OP_SQ, ca.OP_SQRT, ca.OP_EXP, ca.OP_LOG,
+    ca.OP_LOG1P, ca.OP_SIN, ca.OP_COS, ca.OP_TAN, ca.OP_ATAN, ca.OP_TANH, ca.OP_SINH, ca.OP_ASINH, ca.OP_EXPM1,
+    ca.OP_FABS, ca.OP_SIGN, ca.OP_INV, ca.OP_ASSIGN, ca.OP_ADD, ca.OP_SUB, ca.OP_MUL, ca.OP_DIV, ca.OP_FMIN,
+    ca.OP_FMAX])}
+
+
+@lru_cache(maxsize=1)
+def _kernel():
+    """The loaded kernel function, or None (one warning) when it cannot be built, or switched off."""
+    if os.environ.get("HOCBF_INTERVAL_KERNEL", "c").lower() == "numpy":
+        return None
+    from hocbf._compiled import load_library, warn_fallback
+
+    try:
+        # no -ffast-math, no contraction into fused multiply-adds: every expression rounds as written
+        lib = load_library(_SOURCE.read_text(), "hocbf_interval", flags=("-O3", "-ffp-contract=off"))
+    except CompileError as exc:
+        warn_fallback(exc, purpose="the compiled interval evaluator", fallback="the NumPy interval evaluator")
+        return None
+    run = lib.hocbf_interval_run
+    run.restype = ctypes.c_int
+    run.argtypes = [_I, _I, _P, _P, _I, _I, _P, _P, _I, _P, _P, ctypes.c_int, ctypes.c_int, _P, _I, _P, _P, _P]
+    return run
+
+
+def available() -> bool:
+    """Whether the compiled kernel is loaded (building it on the first call)."""
+    return _kernel() is not None
+
+
+class Program:
+    """An :class:`hocbf.interval.IntervalFunction` program in the kernel's encoding.
+
+    Parameters
+    ----------
+    code : numpy.ndarray, shape (n_instructions, 4), int32
+    consts : numpy.ndarray, float64
+    switching : numpy.ndarray, shape (n_instructions,), uint8
+        1 where the instruction is a discontinuous operation (tracked in ``with_branches`` mode).
+    n_work, n_in, n_out : int
+        Work slots, flattened input and output columns.
+    """
+
+    def __init__(self, code, consts, switching, n_work, n_in, n_out):
+        self.code, self.consts, self.switching = code, consts, switching
+        self.n_work, self.n_in, self.n_out = n_work, n_in, n_out
+        self.n_switching = int(switching.sum())
+
+    def run(self, lo: np.ndarray, hi: np.ndarray, strict: bool, track: bool):
+        """Enclosures over boxes ``lo, hi`` (B, n_in): ``(out_lo, out_hi)`` (B, n_out), and when ``track`` the
+        smooth flags (B,) and switch enclosures (B, S) each; raises RuntimeError if the kernel refuses."""
+        run = _kernel()
+        batch = lo.shape[0]
+        lo, hi = np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64)
+        out_lo, out_hi = np.zeros((batch, self.n_out)), np.zeros((batch, self.n_out))
+        S = self.n_switching if track else 0
+        sw_lo, sw_hi = np.zeros((batch, S)), np.zeros((batch, S))
+        smooth = np.ones(batch, np.uint8)
+        ptr = lambda a: a.ctypes.data                                                            # noqa: E731
+        status = run(batch, self.code.shape[0], ptr(self.code), ptr(self.consts), self.n_work, self.n_in, ptr(lo),
+                     ptr(hi), self.n_out, ptr(out_lo), ptr(out_hi), int(strict), int(track), ptr(self.switching),
+                     S, ptr(sw_lo), ptr(sw_hi), ptr(smooth))
+        if status != 0:
+            raise RuntimeError(f"the compiled interval evaluator failed (status {status})")
+        return out_lo, out_hi, smooth.astype(bool), (sw_lo, sw_hi)
+
+
+def compile_program(program, n_work: int, in_sizes, out_sizes, out_nz, switching_ops) -> Program | None:
+    """The kernel encoding of an evaluator program, or None when an operation is not in the kernel.
+
+    Parameters
+    ----------
+    program : list of (op, dst, args)
+        As built by :class:`hocbf.interval.IntervalFunction`.
+    n_work : int
+    in_sizes : sequence of int
+        Sizes of the inputs (flattened side by side).
+    out_sizes : sequence of int
+        Dense sizes of the outputs (flattened side by side).
+    out_nz : list of numpy.ndarray
+        For each output, the position of each of its nonzeros in its dense block.
+    switching_ops : frozenset
+        The discontinuous operations (:data:`hocbf.interval.SWITCHING`).
+    """
+    if any(op not in _CODES for op, _, _ in program):
+        return None
+    in_offset = np.concatenate([[0], np.cumsum(in_sizes)]).astype(np.int64)
+    out_offset = np.concatenate([[0], np.cumsum(out_sizes)]).astype(np.int64)
+    code, consts, switching = [], [], []
+    for op, dst, args in program:
+        a = b = 0
+        if op == ca.OP_CONST:
+            a = len(consts)
+            consts.append(float(args))
+        elif op == ca.OP_INPUT:
+            a = int(in_offset[args[0]] + args[1])
+        elif op == ca.OP_OUTPUT:
+            o, nz = args
+            a = int(out_offset[o] + out_nz[o][nz])
+        else:
+            a = int(args[0])
+            b = int(args[1]) if len(args) > 1 else 0
+        code.append((_CODES[op], int(dst), a, b))
+        switching.append(op in switching_ops)
+    return Program(np.array(code, dtype=np.int32).reshape(-1, 4), np.array(consts + [0.0]),
+                   np.array(switching, dtype=np.uint8), max(int(n_work), 1), int(in_offset[-1]), int(out_offset[-1]))

@@ -1,0 +1,147 @@
+"""Certification on several processes: the same certificate as one process, worker failures surface as errors."""
+
+import importlib
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+import feasibility as fz
+from feasibility._parallel import MESSAGES, ParallelAssess, fork_available
+from feasibility.claims import Assessment, build_claim
+from hocbf.models import hocbf_acc
+
+certify_module = importlib.import_module("feasibility.certify")   # the module, not the function of that name
+ACC_REGION = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
+needs_fork = pytest.mark.skipif(not fork_available(), reason="forked worker processes need the fork start method")
+
+
+@pytest.fixture(scope="module")
+def acc():
+    model = hocbf_acc(c_d=0.3)
+    return model.constraints, fz.ControlBox([model.u_min], [model.u_max])
+
+
+def _cells(n, seed=0):
+    rng = np.random.default_rng(seed)
+    lo = np.c_[np.zeros(n), rng.uniform(0, 27, n), rng.uniform(0, 108, n)]
+    return lo, lo + np.c_[np.zeros(n), rng.uniform(0.5, 3, n), rng.uniform(1, 12, n)]
+
+
+def _assert_same(a: Assessment, b: Assessment):
+    for field in ("certified", "kind", "index", "data", "score"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    assert a.aux.keys() == b.aux.keys()
+    for key in a.aux:
+        if key == "grad":
+            for x, y in zip(a.aux[key], b.aux[key]):
+                np.testing.assert_array_equal(x, y, err_msg=key)
+        else:
+            np.testing.assert_array_equal(a.aux[key], b.aux[key], err_msg=key)
+
+
+def test_assessments_of_slices_join_into_the_assessment_of_the_batch(acc):
+    """Cells are assessed independently, so the joined slices equal the whole batch, aux included (the sparse
+    gradient's cell indices moved to the joined batch)."""
+    rows, box = acc
+    res = ACC_REGION.resolve(rows.system.state_names, rows.param_names)
+    claim = build_claim("feasible", rows, box, res.names, res.lo, res.hi, {"scope": "safe"})
+    lo, hi = _cells(300)
+    whole = claim.assess(lo, hi)
+    assert whole.certified.any() and not whole.certified.all() and whole.aux["grad"][0].size > 10
+    cuts = [slice(0, 7), slice(7, 160), slice(160, 300)]
+    _assert_same(Assessment.concatenate([claim.assess(lo[c], hi[c]) for c in cuts]), whole)
+
+
+def test_a_key_one_slice_lacks_is_nan_on_its_cells():
+    a = Assessment.empty(2, 3, 1)
+    b = Assessment.empty(3, 3, 1)
+    b.aux["bounds"] = np.ones((3, 4))
+    joined = Assessment.concatenate([a, b])
+    assert joined.aux["bounds"].shape == (5, 4)
+    assert np.isnan(joined.aux["bounds"][:2]).all() and (joined.aux["bounds"][2:] == 1).all()
+
+
+@needs_fork
+def test_two_workers_give_the_certificate_of_one_process(acc):
+    """Under a cell budget (not a time limit) the search is the same: tree, verdicts, witnesses, counterexamples."""
+    rows, box = acc
+    kw = {"box": box, "max_cells": 1500, "batch": 64, "time_limit": 600.0, "refute_depth": 16}
+    one = fz.certify(rows, ACC_REGION, **kw)
+    two = fz.certify(rows, ACC_REGION, workers=2, **kw)
+    assert one.stats["workers"] == 1 and two.stats["workers"] == 2
+    assert one.refuted > 0 and one.certified > 0.5 and one.unknown > 0 and one.stats["cells_assessed"] > 1400
+    for field in ("tree", "verdict", "kind", "index"):
+        np.testing.assert_array_equal(getattr(one, field), getattr(two, field), err_msg=field)
+    for x, y in zip(one.witness, two.witness):
+        np.testing.assert_array_equal(x, y)
+    assert [c.point.tolist() for c in one.counterexamples] == [c.point.tolist() for c in two.counterexamples]
+    assert two.replay(rows)["certified_leaves"] == int((two.verdict == 0).sum())
+
+
+class _Claim:
+    """A stand-in claim: fails (raises, or ends its process) on cells whose first lower edge is >= 0.5."""
+
+    def __init__(self, how):
+        self.how = how
+
+    def assess(self, lo, hi):
+        if lo[0, 0] >= 0.5:
+            if self.how == "exit":
+                os._exit(3)
+            raise ZeroDivisionError("assessment failed on purpose")
+        out = Assessment.empty(lo.shape[0], lo.shape[1], 1)
+        out.certified[:] = True
+        return out
+
+
+def _batch(n=8):
+    lo = np.c_[np.linspace(0.0, 1.0, n), np.zeros(n)]
+    return lo, lo + 0.1
+
+
+@needs_fork
+def test_a_worker_that_raises_reports_its_traceback():
+    lo, hi = _batch()
+    with ParallelAssess(_Claim("raise"), 2) as assess:
+        assert assess.workers == 2
+        assert assess(lo[:4], hi[:4]).certified.all()           # both halves below 0.5: served
+        with pytest.raises(RuntimeError) as info:
+            assess(lo, hi)                                       # the worker's half starts at 4/7
+    assert "a certification worker failed" in str(info.value) and "ZeroDivisionError" in str(info.value)
+
+
+@needs_fork
+def test_a_worker_that_dies_is_an_error_not_a_hang():
+    lo, hi = _batch()
+    with ParallelAssess(_Claim("exit"), 2) as assess, pytest.raises(RuntimeError) as info:
+        assess(lo, hi)
+    assert str(info.value) == MESSAGES["died"].format(code=3)
+
+
+def test_one_worker_assesses_in_this_process():
+    lo, hi = _batch()
+    with ParallelAssess(_Claim("raise"), 1) as assess:
+        assert assess.workers == 1 and assess(lo, hi).certified.all()      # the whole batch: its first cell < 0.5
+        with pytest.raises(ZeroDivisionError):
+            assess(lo[4:], hi[4:])
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])
+def test_workers_is_checked(acc, bad):
+    rows, box = acc
+    with pytest.raises(ValueError) as info:
+        fz.certify(rows, ACC_REGION, box=box, workers=bad)
+    assert str(info.value) == certify_module.MESSAGES["positive_int"].format(name="workers", got=bad)
+
+
+def test_without_fork_certify_warns_and_uses_one_process(acc, monkeypatch):
+    rows, box = acc
+    monkeypatch.setattr(certify_module, "fork_available", lambda: False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cert = fz.certify(rows, ACC_REGION, box=box, workers=2, max_cells=200)
+    assert cert.stats["workers"] == 1
+    assert [str(w.message) for w in caught if w.category is RuntimeWarning] == [
+        certify_module.MESSAGES["no_fork"].format(workers=2)]
