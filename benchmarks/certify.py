@@ -44,6 +44,9 @@ PLANTED_BUDGET = {"time_limit": 20.0, "tolerance": 0.02, "refute_depth": 8}
 VEHICLE_PENALTIES = (0.2, 4.0)      #: the dCBF penalty range (the network's 4 sigmoid, floored)
 #: queue order of the vehicle's branch and bound (levels of priority per doubling of a cell's shortfall)
 VEHICLE_FOCUS = 2.0
+#: processes of the vehicle's branch and bound (the 2 cores) and cells per batch (measured over 60 s on 2 workers:
+#: 8192 assessed 441k cells, 32768 485k, 65536 503k, 131072 454k)
+VEHICLE_WORKERS, VEHICLE_BATCH = 2, 65536
 
 
 @dataclass(frozen=True)
@@ -441,7 +444,7 @@ def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCU
     box = fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
     t0 = time.perf_counter()
     cert = fz.certify(deployed.constraints, region, box=box, time_limit=seconds, max_cells=50_000_000,
-                      refute_depth=14, batch=8192, focus=focus)
+                      refute_depth=14, batch=VEHICLE_BATCH, focus=focus, workers=VEHICLE_WORKERS)
     wall = time.perf_counter() - t0
     t1 = time.perf_counter()
     replay = cert.replay(deployed.constraints)
@@ -581,7 +584,8 @@ def _vehicle_summary(veh: dict) -> list[str]:
     """The vehicle's region, verdict fractions and sampled violation (markdown list items)."""
     cv = veh["certificate"]
     return [f"- region: {cv.describe().splitlines()[1].strip()}",
-            f"- result: {_fraction_line(cv)}; queue order focus = {cv.budget.get('focus', 0.0)}",
+            f"- result: {_fraction_line(cv)}; queue order focus = {cv.budget.get('focus', 0.0)}; "
+            f"{cv.stats.get('workers', 1)} processes, batches of {cv.budget['batch']} cells",
             f"- certified or refuted: {100 * (cv.certified + cv.refuted):.2f}% of the volume; unknown "
             f"{100 * cv.unknown:.2f}%; sampled violation {100 * veh['sampled_violation']:.3f}% of the volume"]
 

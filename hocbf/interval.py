@@ -26,6 +26,14 @@ elementary functions accurate to fewer than :data:`ELEMENTARY_ULPS` ulp. Under t
 guaranteed; it over-estimates the true range (dependency effect) but shrinks with the box, so bisection sharpens
 it. This is what makes the measurement-robust and sampled-data margins of :mod:`hocbf` and the sign analysis and
 region certificates of :mod:`feasibility` proofs rather than samples.
+
+Where a C compiler is available, programs made only of the arithmetic, ``sqrt``, ``exp``/``log``/``log1p``/
+``expm1``, trigonometric (``sin``, ``cos``, ``tan``, ``atan``), ``tanh``/``sinh``/``asinh``, ``fabs``, ``sign``,
+``fmin``/``fmax`` operations are replayed by a compiled kernel (``hocbf/interval_kernel.c``, box by box in chunks)
+with the same operations, order and widening, so the enclosures are the same: bit for bit on the IEEE-754
+operations, and within the same ulp bound on the elementary functions, which come from the C library. Other
+programs, and every program when ``HOCBF_INTERVAL_KERNEL=numpy`` is set or the kernel cannot be built (one
+:class:`~hocbf.errors.CompileWarning`), run on NumPy.
 """
 
 from __future__ import annotations
