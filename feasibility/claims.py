@@ -535,17 +535,17 @@ class Feasible(Claim):
         fixed_u = not (k and np.any(K != 0))
         uZ3 = (uZ[0][:, None, :], uZ[1][:, None, :])
         if fixed_u:
-            nat = interval.add(_sum_last(interval.scale(E["nat_A"], u[:, None, :])), E["nat_c"])
+            nat = interval.add(interval.scaled_total(E["nat_A"], u[:, None, :]), E["nat_c"])
         else:
             nat = interval.add(_sum_last(interval.mul(E["nat_A"], uZ3)), E["nat_c"])
         if self.P:
             psi = (E["nat_psi"][0][:, None], E["nat_psi"][1][:, None])
-            nat = interval.sub(nat, _sum_last(interval.scale(psi, lam)))
+            nat = interval.sub(nat, interval.scaled_total(psi, lam))
         best, grad = nat[0], None
         if E["jac"] is not None:
             jA, jc, jpsi = E["jac"]
             D = E["D"]
-            val = interval.add(_sum_last(interval.scale(E["val_A"], u[:, None, :])), E["val_c"])
+            val = interval.add(interval.scaled_total(E["val_A"], u[:, None, :]), E["val_c"])
             if fixed_u:
                 grad = self._row_gradients(E, u)                                               # (B, R, K)
             else:
@@ -554,12 +554,12 @@ class Feasible(Claim):
                 width = jc[0].shape[-1]
                 Kf = np.concatenate([K, np.zeros(K.shape[:2] + (width - k,))], axis=2)[:, None]   # (B, 1, q, K)
                 nA4 = (E["nat_A"][0][..., None], E["nat_A"][1][..., None])                      # (B, R, q, 1)
-                grad = interval.add(grad, _sum_axis(interval.scale(nA4, Kf), 2))
+                grad = interval.add(grad, interval.scaled_total(nA4, Kf, 2))
             if self.P:
-                val = interval.sub(val, _sum_last(interval.scale((E["val_psi"][0][:, None], E["val_psi"][1][:, None]),
-                                                                 lam)))
-                grad = interval.sub(grad, _sum_axis(interval.scale((jpsi[0][:, None], jpsi[1][:, None]),
-                                                                   lam[..., None]), 2))
+                val = interval.sub(val, interval.scaled_total((E["val_psi"][0][:, None], E["val_psi"][1][:, None]),
+                                                              lam))
+                grad = interval.sub(grad, interval.scaled_total((jpsi[0][:, None], jpsi[1][:, None]),
+                                                                lam[..., None], 2))
             cen = centred_sum(val, grad, (D[0][:, None, :], D[1][:, None, :]))
             best = np.fmax(best, cen[0])
             if faces:
@@ -592,7 +592,7 @@ class Feasible(Claim):
         val = interval.add(_sum_last(interval.mul((A[0][rows, r], A[1][rows, r]), uz)),
                            (c[0][rows, r], c[1][rows, r]))
         if self.P:
-            val = interval.sub(val, _sum_last(interval.scale(psi, lam[b, r])))
+            val = interval.sub(val, interval.scaled_total(psi, lam[b, r]))
         low = centred_sum(val, g, self._offsets(E, b, z))[0]
         out[b, r] = np.where(np.isnan(low), -np.inf, low)
         return out
@@ -601,7 +601,7 @@ class Feasible(Claim):
         """Interval gradients (B, R, K) over the cells of the rows ``a_k(z) u + c_k(z)`` at fixed controls ``u``
         (B, q)."""
         jA, jc, _ = E["jac"]
-        return interval.add(jc, _sum_axis(interval.scale(jA, u[:, None, :, None]), 2))
+        return interval.add(jc, interval.scaled_total(jA, u[:, None, :, None], 2))
 
     def _monotone_bounds(self, E, u, K, lam, grad, best, weights=None) -> np.ndarray:
         """Lower bounds from the monotonicity test (:meth:`Claim._faces`) for the rows not yet proved: the natural

@@ -45,8 +45,8 @@ import numpy as np
 
 from hocbf.errors import IntervalUnsupportedError, NonFiniteInputError, ShapeError
 
-__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "total", "IEEE_ULPS", "ELEMENTARY_ULPS",
-           "MAX_PERIODIC_ARGUMENT", "DOMAINS", "SWITCHING", "MESSAGES"]
+__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "total", "scaled_total", "IEEE_ULPS",
+           "ELEMENTARY_ULPS", "MAX_PERIODIC_ARGUMENT", "DOMAINS", "SWITCHING", "MESSAGES"]
 
 #: least outward widening (ulp) after a correctly rounded operation (``+ - * / sqrt``)
 IEEE_ULPS = 1
@@ -718,6 +718,31 @@ def total(a: tuple[np.ndarray, np.ndarray], axis: int = -1) -> tuple[np.ndarray,
     with np.errstate(all="ignore"):
         lo = np.sum(a[0], axis=axis) - gamma * np.sum(np.abs(a[0]), axis=axis)
         hi = np.sum(a[1], axis=axis) + gamma * np.sum(np.abs(a[1]), axis=axis)
+    return lo, hi
+
+
+def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
+    """Outward-rounded ``sum(a * x)`` along ``axis`` of intervals ``a = (lo, hi)`` times exact numbers ``x``: the
+    same enclosure as ``total(scale(a, x), axis)`` in one pass, widened once.
+
+    Each of the ``k`` products errs by at most ``2^-53 |p| + 2^-1075`` and the additions by ``(k - 1) 2^-53
+    sum |p_i|``, so each end moves by ``(k + 1) 2^-52 sum |p_i| + k 2^-1073`` (twice the bound, which also covers
+    the rounding of the widening itself). A NaN product (``0 * inf``) gives no enclosure, as in :func:`scale`.
+
+    Parameters
+    ----------
+    a : (numpy.ndarray, numpy.ndarray)
+    x : numpy.ndarray
+        Broadcasting against ``a``'s ends.
+    axis : int
+    """
+    with np.errstate(all="ignore"):
+        p, q = a[0] * x, a[1] * x
+        lo_terms, hi_terms = np.minimum(p, q), np.maximum(p, q)
+        k = lo_terms.shape[axis]
+        gamma, floor = (k + 1) * _STEP, 4 * k * _TINY                 # k 2^-1072 >= k 2^-1073
+        lo = np.sum(lo_terms, axis=axis) - (gamma * np.sum(np.abs(lo_terms), axis=axis) + floor)
+        hi = np.sum(hi_terms, axis=axis) + (gamma * np.sum(np.abs(hi_terms), axis=axis) + floor)
     return lo, hi
 
 

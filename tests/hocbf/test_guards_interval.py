@@ -132,3 +132,32 @@ def test_integer_powers_enclose_every_point_value_tightly(n, box):
     values = np.r_[np.linspace(box[0], box[1], 41), np.clip(0.0, *box)] ** n       # 0 too, where the box holds it
     assert lo[0, 0] <= values.min() and values.max() <= hi[0, 0]
     assert lo[0, 0] == pytest.approx(values.min(), rel=1e-12) and hi[0, 0] == pytest.approx(values.max(), rel=1e-12)
+
+
+def test_scaled_total_encloses_the_exact_sum_of_products():
+    """``scaled_total`` against exact rational arithmetic (products and sums of the floats, no rounding), and no
+    wider than ``total(scale(...))`` by more than its own widening; ``0 * inf`` gives no enclosure."""
+    from fractions import Fraction
+
+    from hocbf.interval import scale, scaled_total, total
+
+    rng = np.random.default_rng(5)
+    mag = 10.0 ** rng.integers(-300, 300, (400, 7))
+    a_lo = rng.normal(0, 1, (400, 7)) * mag
+    a_hi = a_lo + np.abs(rng.normal(0, 1, (400, 7))) * mag
+    a_hi[::9, 3] = a_lo[::9, 3]                                      # point intervals
+    x = rng.normal(0, 1, (400, 7)) * 10.0 ** rng.integers(-20, 20, (400, 7))
+    lo, hi = scaled_total((a_lo, a_hi), x)
+    ref_lo, ref_hi = total(scale((a_lo, a_hi), x))
+    for i in range(400):
+        exact_lo = sum(min(Fraction(a_lo[i, j]) * Fraction(x[i, j]), Fraction(a_hi[i, j]) * Fraction(x[i, j]))
+                       for j in range(7))
+        exact_hi = sum(max(Fraction(a_lo[i, j]) * Fraction(x[i, j]), Fraction(a_hi[i, j]) * Fraction(x[i, j]))
+                       for j in range(7))
+        if np.isfinite(lo[i]) and np.isfinite(hi[i]):
+            assert Fraction(lo[i]) <= exact_lo and exact_hi <= Fraction(hi[i]), i
+    finite = np.isfinite(ref_lo) & np.isfinite(ref_hi)
+    assert finite.mean() > 0.9
+    assert np.all(hi[finite] - lo[finite] <= 1.001 * (ref_hi[finite] - ref_lo[finite]) + 1e-300)
+    nan_lo, nan_hi = scaled_total((np.array([[0.0, 1.0]]), np.array([[0.0, 2.0]])), np.array([[np.inf, 1.0]]))
+    assert np.isnan(nan_lo[0]) and np.isnan(nan_hi[0])

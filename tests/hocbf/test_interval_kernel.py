@@ -115,3 +115,4 @@ def test_the_kernel_can_be_switched_off(monkeypatch):
         monkeypatch.delenv("HOCBF_INTERVAL_KERNEL")
         _interval_c._kernel.cache_clear()
     assert _interval_c.available()
+
