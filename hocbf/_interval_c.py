@@ -54,6 +54,11 @@ def _kernel():
     return run
 
 
+def _ptr(array: np.ndarray) -> int:
+    """The address of a C-contiguous array's data."""
+    return array.ctypes.data
+
+
 def available() -> bool:
     """Whether the compiled kernel is loaded (building it on the first call)."""
     return _kernel() is not None
@@ -87,10 +92,9 @@ class Program:
         S = self.n_switching if track else 0
         sw_lo, sw_hi = np.zeros((batch, S)), np.zeros((batch, S))
         smooth = np.ones(batch, np.uint8)
-        ptr = lambda a: a.ctypes.data                                                            # noqa: E731
-        status = run(batch, self.code.shape[0], ptr(self.code), ptr(self.consts), self.n_work, self.n_in, ptr(lo),
-                     ptr(hi), self.n_out, ptr(out_lo), ptr(out_hi), int(strict), int(track), ptr(self.switching),
-                     S, ptr(sw_lo), ptr(sw_hi), ptr(smooth))
+        status = run(batch, self.code.shape[0], _ptr(self.code), _ptr(self.consts), self.n_work, self.n_in,
+                     _ptr(lo), _ptr(hi), self.n_out, _ptr(out_lo), _ptr(out_hi), int(strict), int(track),
+                     _ptr(self.switching), S, _ptr(sw_lo), _ptr(sw_hi), _ptr(smooth))
         if status != 0:
             raise RuntimeError(f"the compiled interval evaluator failed (status {status})")
         return out_lo, out_hi, smooth.astype(bool), (sw_lo, sw_hi)
