@@ -15,13 +15,14 @@
   bounding box of the states the filtered closed loop visits in seeded scenarios, obstacle offsets, the dCBF
   penalty range).
 
-Run ``python -m benchmarks.certify [--vehicle-seconds 600]``; results go to
+Run ``python -m benchmarks.certify [--vehicle-seconds 550]``; results go to
 ``docs/results/feasibility/CERTIFY_RESULTS.md`` with the figures next to it.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -612,7 +613,8 @@ def unknown_diagnosis(cert, constraints, box, leaves: int = 400, samples: int = 
     Each sampled leaf is assessed again (as the branch and bound would): ``budget`` is the share the assessment
     now certifies (cells the budget never reached); on the others, each row's lower bound at the picked witness
     (box-normalised: 1 is the whole control authority over the box) tells how far the enclosures are from a proof,
-    and ``samples`` random points per leaf tell what the truth looks like there (floating point, not proofs).
+    and ``samples`` random points plus the leaf's corners (of its varying coordinates) tell what the truth looks
+    like there (floating point, not proofs).
 
     Parameters
     ----------
@@ -654,8 +656,10 @@ def unknown_diagnosis(cert, constraints, box, leaves: int = 400, samples: int = 
     worst = np.min(np.where(np.isnan(bounds), -np.inf, bounds * weights), axis=1)
     refutable = outside = fixed = 0
     margins = []
+    corners = np.array(list(itertools.product((0.0, 1.0), repeat=cert.varying.size)))      # (2^k, k)
     for b in rest:
-        z = lo[b] + (hi[b] - lo[b]) * rng.random((samples, lo.shape[1]))
+        z = lo[b] + (hi[b] - lo[b]) * rng.random((samples + corners.shape[0], lo.shape[1]))
+        z[samples:, cert.varying] = lo[b, cert.varying] + (hi[b] - lo[b])[cert.varying] * corners
         ev = claim.rows.evaluate(z)
         inside = np.all(ev["psi"] >= 0, axis=1)
         if not inside.any():
@@ -687,7 +691,8 @@ def _diagnosis_lines(diag: dict) -> list[str]:
     failing = ", ".join(f"{name} {100 * f:.0f} %" for name, f in diag["failing"].items())
     q = ", ".join(f"{v:.2f}" for v in diag["shortfall"])
     lines = [f"Why the unknown leaves are unknown (`benchmarks.certify.unknown_diagnosis`, {diag['leaves']} leaves "
-             "sampled by volume, each assessed again, 64 random points each):", "",
+             "sampled by volume, each assessed again, 64 random points and every corner each: a row that varies "
+             "monotonically is lowest at a corner, which random points in 8 dimensions rarely come near):", "",
              f"- {100 * diag['budget']:.0f} % are certified by a new assessment: the budget ended before them;",
              f"- on the others, rows whose lower bound at the picked witness is negative: {failing}; the worst row's "
              f"box-normalised bound (1 = the whole control authority over the box), quantiles 10/25/50/75/90 %: {q}",
@@ -787,8 +792,9 @@ def report(planted, acc, uni, veh, figures, info: dict, wall: float, saved=()) -
 def main(argv=None) -> int:
     """Run every benchmark of this module and write :data:`RESULTS`; returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--vehicle-seconds", type=float, default=570.0,
-                        help="time budget of the vehicle's branch and bound (s; the last batch may run over)")
+    parser.add_argument("--vehicle-seconds", type=float, default=550.0,
+                        help="time budget of the vehicle's branch and bound (s; the last batch, about 7 s, may run "
+                             "over, and building the certificate of some 4 M leaves takes about 20 s more)")
     parser.add_argument("--seconds", type=float, default=60.0, help="time budget of the ACC and the unicycle (s)")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
     parser.add_argument("--vehicle-only", action="store_true",
