@@ -8,6 +8,7 @@ A claim assesses every cell on its own, so the joined result is the one a single
 from __future__ import annotations
 
 import multiprocessing
+import sys
 import traceback
 
 import numpy as np
@@ -22,8 +23,15 @@ MESSAGES = {
 
 
 def fork_available() -> bool:
-    """Whether worker processes can be forked here (Linux; not Windows, and not the default on macOS)."""
-    return "fork" in multiprocessing.get_all_start_methods()
+    """Whether worker processes are forked here: on Linux (Windows has no fork; on macOS forking a process with
+    system libraries loaded is unsafe, and Python does not use it by default)."""
+    return sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods()
+
+
+def _died(proc) -> RuntimeError:
+    """The error for a worker whose process ended (its exit code once it has been reaped)."""
+    proc.join(5.0)
+    return RuntimeError(MESSAGES["died"].format(code=proc.exitcode))
 
 
 def _serve(claim, conn) -> None:
@@ -50,7 +58,8 @@ class ParallelAssess:
     Raises
     ------
     RuntimeError
-        From a call, if a worker raised (its traceback in the message) or died.
+        From a call, if a worker raised (its traceback in the message) or died. The workers are then stopped, and
+        later calls assess in this process.
     """
 
     def __init__(self, claim, workers: int):
@@ -70,6 +79,7 @@ class ParallelAssess:
 
     @property
     def workers(self) -> int:
+        """Processes that assess a batch (this one included); 1 once closed."""
         return len(self._procs) + 1
 
     def __call__(self, lo: np.ndarray, hi: np.ndarray) -> Assessment:
@@ -77,19 +87,30 @@ class ParallelAssess:
         if not self._procs or lo.shape[0] < 2 * self.workers:
             return self._claim.assess(lo, hi)
         cuts = np.array_split(np.arange(lo.shape[0]), self.workers)
-        for conn, part in zip(self._conns, cuts[1:]):
-            conn.send((lo[part], hi[part]))
-        parts = [self._claim.assess(lo[cuts[0]], hi[cuts[0]])]
-        for conn, proc in zip(self._conns, self._procs):
-            try:
-                status, value = conn.recv()
-            except EOFError:
-                proc.join(1.0)
-                raise RuntimeError(MESSAGES["died"].format(code=proc.exitcode)) from None
-            if status != "ok":
-                raise RuntimeError(MESSAGES["failed"].format(detail=value))
-            parts.append(value)
-        return Assessment.concatenate(parts)
+        try:
+            for conn, proc, part in zip(self._conns, self._procs, cuts[1:]):
+                try:
+                    conn.send((lo[part], hi[part]))
+                except OSError:
+                    raise _died(proc) from None
+            parts = [self._claim.assess(lo[cuts[0]], hi[cuts[0]])]
+            replies = [self._reply(conn, proc) for conn, proc in zip(self._conns, self._procs)]
+        except BaseException:
+            self.close()                      # a worker may still owe a reply: never read it as the next one's
+            raise
+        failed = [value for status, value in replies if status != "ok"]
+        if failed:
+            self.close()
+            raise RuntimeError(MESSAGES["failed"].format(detail=failed[0]))
+        return Assessment.concatenate(parts + [value for _, value in replies])
+
+    @staticmethod
+    def _reply(conn, proc):
+        """A worker's ``(status, value)``; RuntimeError if its process ended."""
+        try:
+            return conn.recv()
+        except (EOFError, OSError):
+            raise _died(proc) from None
 
     def close(self) -> None:
         """Stop the workers (idempotent)."""

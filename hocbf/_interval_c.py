@@ -4,8 +4,8 @@ The kernel replays a program box by box with the operations, order and outward w
 evaluator, so both give the same enclosures (bit for bit on ``+ - * /``, ``sqrt``, ``x^2`` and the exact
 operations; the elementary functions come from the C library instead of NumPy, both within the documented
 :data:`hocbf.interval.ELEMENTARY_ULPS`). Programs with an operation the kernel lacks (powers, comparisons and
-logic, ``if_else``, ``floor``/``ceil``, ``atan2``, the inverse trigonometric and hyperbolic functions but
-``asinh``) use the NumPy evaluator. The library is built on first use with the project's verified cached builder
+logic, ``if_else``, ``floor``/``ceil``, ``atan2``, ``hypot``, ``asin``/``acos``, ``cosh``, ``acosh``,
+``atanh``) use the NumPy evaluator. The library is built on first use with the project's verified cached builder
 (:func:`hocbf._compiled.build_library`); when it cannot be built, one :class:`~hocbf.errors.CompileWarning` says
 so and the NumPy evaluator runs. ``HOCBF_INTERVAL_KERNEL=numpy`` in the environment switches the kernel off.
 """
@@ -22,7 +22,10 @@ import numpy as np
 
 from hocbf.errors import CompileError
 
-__all__ = ["Program", "compile_program", "available"]
+__all__ = ["Program", "compile_program", "available", "MESSAGES"]
+
+MESSAGES = {"status": "the compiled interval evaluator failed with status {status} (1: out of memory, 2: an opcode "
+                      "it does not know); set HOCBF_INTERVAL_KERNEL=numpy to use the NumPy evaluator"}
 
 _SOURCE = Path(__file__).with_name("interval_kernel.c")
 _P = ctypes.c_void_p
@@ -83,8 +86,30 @@ class Program:
         self.n_switching = int(switching.sum())
 
     def run(self, lo: np.ndarray, hi: np.ndarray, strict: bool, track: bool):
-        """Enclosures over boxes ``lo, hi`` (B, n_in): ``(out_lo, out_hi)`` (B, n_out), and when ``track`` the
-        smooth flags (B,) and switch enclosures (B, S) each; raises RuntimeError if the kernel refuses."""
+        """Enclosures of the flattened outputs over boxes.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n_in)
+            The boxes of the flattened inputs.
+        strict : bool
+            The ``"strict"`` domain mode (else ``"clip"``).
+        track : bool
+            Also record the discontinuous operations (``with_branches``).
+
+        Returns
+        -------
+        out_lo, out_hi : numpy.ndarray, shape (B, n_out)
+        smooth : numpy.ndarray, shape (B,), bool
+            No discontinuous operation may switch in the box (all True unless ``track``).
+        switches : (numpy.ndarray, numpy.ndarray), each of shape (B, S)
+            Enclosures of the discontinuous operations' outputs (S = 0 unless ``track``).
+
+        Raises
+        ------
+        RuntimeError
+            If the kernel refuses the program (an unknown opcode) or cannot allocate its work arrays.
+        """
         run = _kernel()
         batch = lo.shape[0]
         lo, hi = np.ascontiguousarray(lo, dtype=np.float64), np.ascontiguousarray(hi, dtype=np.float64)
@@ -96,7 +121,7 @@ class Program:
                      _ptr(lo), _ptr(hi), self.n_out, _ptr(out_lo), _ptr(out_hi), int(strict), int(track),
                      _ptr(self.switching), S, _ptr(sw_lo), _ptr(sw_hi), _ptr(smooth))
         if status != 0:
-            raise RuntimeError(f"the compiled interval evaluator failed (status {status})")
+            raise RuntimeError(MESSAGES["status"].format(status=status))
         return out_lo, out_hi, smooth.astype(bool), (sw_lo, sw_hi)
 
 

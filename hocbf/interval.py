@@ -138,12 +138,9 @@ def _mul(a, b):
         return lo, np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
     lo, hi = np.fmin(np.fmin(p1, p2), np.fmin(p3, p4)), np.fmax(np.fmax(p1, p2), np.fmax(p3, p4))
     undefined = np.isnan(alo) | np.isnan(ahi) | np.isnan(blo) | np.isnan(bhi)
-    if undefined.any():
-        return np.where(undefined, np.nan, lo), np.where(undefined, np.nan, hi)
-    nan = np.isnan(lo)
-    if nan.any():     # every corner 0 * inf ([0, 0] times an unbounded interval): the product is 0
-        lo, hi = np.where(nan, 0.0, lo), np.where(nan, 0.0, hi)
-    return lo, hi
+    zero = np.isnan(lo) & ~undefined  # every corner 0 * inf ([0, 0] times an unbounded interval): the product is 0
+    lo, hi = np.where(zero, 0.0, lo), np.where(zero, 0.0, hi)
+    return np.where(undefined, np.nan, lo), np.where(undefined, np.nan, hi)
 
 
 def _div(a, b):
@@ -638,7 +635,6 @@ class IntervalFunction:
                     np.stack(sw_hi, axis=1) if sw_hi else np.zeros((batch, 0)))
         return outs, smooth, switches
 
-
     def _run_compiled(self, kernel, lo, hi, batch, track):
         """:meth:`_run` on the compiled kernel (the same enclosures, box by box in C)."""
         flat_lo = np.concatenate(lo, axis=1) if len(lo) > 1 else lo[0] if lo else np.zeros((batch, 0))
@@ -722,12 +718,13 @@ def total(a: tuple[np.ndarray, np.ndarray], axis: int = -1) -> tuple[np.ndarray,
 
 
 def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
-    """Outward-rounded ``sum(a * x)`` along ``axis`` of intervals ``a = (lo, hi)`` times exact numbers ``x``: the
-    same enclosure as ``total(scale(a, x), axis)`` in one pass, widened once.
+    """Outward-rounded ``sum(a * x)`` along ``axis`` of intervals ``a = (lo, hi)`` times exact numbers ``x``: an
+    enclosure of the same quantity as ``total(scale(a, x), axis)``, in one pass and widened once.
 
     Each of the ``k`` products errs by at most ``2^-53 |p| + 2^-1075`` and the additions by ``(k - 1) 2^-53
-    sum |p_i|``, so each end moves by ``(k + 1) 2^-52 sum |p_i| + k 2^-1073`` (twice the bound, which also covers
-    the rounding of the widening itself). A NaN product (``0 * inf``) gives no enclosure, as in :func:`scale`.
+    sum |p_i|``, so a widening of ``k 2^-53 sum |p_i| + k 2^-1075`` suffices; each end moves by
+    ``(k + 1) 2^-52 sum |p_i| + k 2^-1072``, more than twice that, which also covers the rounding of the widening
+    itself. A NaN product (``0 * inf``) gives no enclosure, as in :func:`scale`.
 
     Parameters
     ----------
@@ -740,7 +737,7 @@ def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int = -1
         p, q = a[0] * x, a[1] * x
         lo_terms, hi_terms = np.minimum(p, q), np.maximum(p, q)
         k = lo_terms.shape[axis]
-        gamma, floor = (k + 1) * _STEP, 4 * k * _TINY                 # k 2^-1072 >= k 2^-1073
+        gamma, floor = (k + 1) * _STEP, 4 * k * _TINY                 # k 2^-1072
         lo = np.sum(lo_terms, axis=axis) - (gamma * np.sum(np.abs(lo_terms), axis=axis) + floor)
         hi = np.sum(hi_terms, axis=axis) + (gamma * np.sum(np.abs(hi_terms), axis=axis) + floor)
     return lo, hi

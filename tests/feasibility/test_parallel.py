@@ -113,6 +113,26 @@ def test_a_worker_that_raises_reports_its_traceback():
 
 
 @needs_fork
+def test_after_a_failure_the_workers_are_stopped_and_no_stale_reply_is_read():
+    """Three workers, the middle slice fails: the last slice's reply is never read as the next call's."""
+
+    class Scored(_Claim):
+        def assess(self, lo, hi):
+            out = super().assess(lo, hi)
+            out.score[:, 0] = lo[:, 0]
+            return out
+
+    lo = np.c_[np.array([0.0, 0.1, 0.6, 0.7, 0.2, 0.3]), np.zeros(6)]
+    assess = ParallelAssess(Scored("raise"), 3)
+    with pytest.raises(RuntimeError):
+        assess(lo, lo + 0.1)                            # slices [0, 0.1], [0.6, 0.7] (fails), [0.2, 0.3]
+    assert assess.workers == 1
+    fresh = np.c_[np.array([0.01, 0.02, 0.03, 0.04, 0.05, 0.06]), np.zeros(6)]
+    np.testing.assert_array_equal(assess(fresh, fresh + 0.1).score[:, 0], fresh[:, 0])
+    assess.close()
+
+
+@needs_fork
 def test_a_worker_that_dies_is_an_error_not_a_hang():
     lo, hi = _batch()
     with ParallelAssess(_Claim("exit"), 2) as assess, pytest.raises(RuntimeError) as info:

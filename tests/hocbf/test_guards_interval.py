@@ -159,5 +159,23 @@ def test_scaled_total_encloses_the_exact_sum_of_products():
     finite = np.isfinite(ref_lo) & np.isfinite(ref_hi)
     assert finite.mean() > 0.9
     assert np.all(hi[finite] - lo[finite] <= 1.001 * (ref_hi[finite] - ref_lo[finite]) + 1e-300)
+    tiny = 2.0**-1074                  # a subnormal product rounds by up to half of it: the floor must cover it
+    lo, hi = scaled_total((np.array([[3 * tiny]]), np.array([[3 * tiny]])), np.array([[0.5]]))
+    assert lo[0] <= 1.5 * tiny <= hi[0] and lo[0] < tiny
+    big = 2.0**60                      # cancellation: (2^60 + 1) - 2^60 with products that round
+    lo, hi = scaled_total((np.array([[big + 256.0, -big]]), np.array([[big + 256.0, -big]])), np.array([[1.1, 1.1]]))
+    exact = (Fraction(big + 256.0) - Fraction(big)) * Fraction(1.1)
+    assert Fraction(lo[0]) <= exact <= Fraction(hi[0])
     nan_lo, nan_hi = scaled_total((np.array([[0.0, 1.0]]), np.array([[0.0, 2.0]])), np.array([[np.inf, 1.0]]))
     assert np.isnan(nan_lo[0]) and np.isnan(nan_hi[0])
+
+
+def test_a_zero_times_unbounded_product_does_not_depend_on_the_other_boxes():
+    """``[0, 0] * [-inf, inf]`` is 0 (widened by the rounding step) whether or not another box of the batch has an
+    undefined operand: each box's enclosure is its own."""
+    from hocbf.interval import mul
+
+    alone = mul((np.array([0.0]), np.array([0.0])), (np.array([-np.inf]), np.array([np.inf])))
+    lo, hi = mul((np.array([0.0, np.nan]), np.array([0.0, np.nan])), (np.array([-np.inf, 1.0]), np.array([np.inf, 1.0])))
+    assert (lo[0], hi[0]) == (alone[0][0], alone[1][0]) and alone[0][0] <= 0.0 <= alone[1][0]
+    assert abs(alone[0][0]) < 1e-320 and np.isnan(lo[1]) and np.isnan(hi[1])

@@ -40,9 +40,9 @@ def _same(compiled, reference, exact):
             np.testing.assert_array_equal(np.isnan(c), np.isnan(n))
             if exact:
                 np.testing.assert_array_equal(c, n)
-            else:                    # both within ELEMENTARY_ULPS of the truth: a few ulp apart at most
+            else:       # libm and NumPy within an ulp of each other: closer than the 4-ulp widening
                 ok = ~np.isnan(n)
-                np.testing.assert_allclose(c[ok], n[ok], rtol=2.0**-48, atol=1e-300)
+                np.testing.assert_allclose(c[ok], n[ok], rtol=2.0**-51, atol=1e-300)
 
 
 def _evaluate(fn, lo, hi, domain, compiled):
