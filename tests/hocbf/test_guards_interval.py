@@ -176,6 +176,7 @@ def test_a_zero_times_unbounded_product_does_not_depend_on_the_other_boxes():
     from hocbf.interval import mul
 
     alone = mul((np.array([0.0]), np.array([0.0])), (np.array([-np.inf]), np.array([np.inf])))
-    lo, hi = mul((np.array([0.0, np.nan]), np.array([0.0, np.nan])), (np.array([-np.inf, 1.0]), np.array([np.inf, 1.0])))
+    lo, hi = mul((np.array([0.0, np.nan]), np.array([0.0, np.nan])),
+                 (np.array([-np.inf, 1.0]), np.array([np.inf, 1.0])))
     assert (lo[0], hi[0]) == (alone[0][0], alone[1][0]) and alone[0][0] <= 0.0 <= alone[1][0]
     assert abs(alone[0][0]) < 1e-320 and np.isnan(lo[1]) and np.isnan(hi[1])
