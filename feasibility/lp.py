@@ -32,7 +32,17 @@ def _subsets(m: int, d: int) -> np.ndarray:
     return np.array(list(itertools.combinations(range(m), d)), dtype=int)
 
 
-def max_t_lp(G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@lru_cache(maxsize=64)
+def _box_subsets(r: int, q: int) -> np.ndarray:
+    """The active sets worth solving in the slack LP of ``r`` rows and a ``q``-box (constraints: the rows, then the
+    ``q`` upper and the ``q`` lower faces): ``q + 1`` constraints with at least one row (the box faces alone leave
+    ``t`` free) and never both faces of one control (parallel: singular)."""
+    keep = [s for s in itertools.combinations(range(r + 2 * q), q + 1)
+            if min(s) < r and not any(r + j in s and r + q + j in s for j in range(q))]
+    return np.array(keep, dtype=int).reshape(-1, q + 1)
+
+
+def max_t_lp(G: np.ndarray, h: np.ndarray, subsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Solve ``max t s.t. G v <= h`` for ``v = (u, t)``, batched.
 
     Parameters
@@ -41,6 +51,9 @@ def max_t_lp(G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Constraint matrices; the last column multiplies ``t``. The LP must be pointed and bounded above in ``t``
         (true for the margins of this module).
     h : numpy.ndarray, shape (N, m)
+    subsets : numpy.ndarray, shape (C, d), optional
+        The active sets to try (default every choice of ``d`` constraints); leaving out only sets that are singular
+        for every instance keeps the result.
 
     Returns
     -------
@@ -53,7 +66,7 @@ def max_t_lp(G: np.ndarray, h: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n, m, d = G.shape
     if d - 1 > MAX_ENUMERATED_CONTROLS:
         return _max_t_highs(G, h)
-    subsets = _subsets(m, d)
+    subsets = _subsets(m, d) if subsets is None else subsets
     if subsets.size == 0:
         return np.full(n, -np.inf), np.full((n, d), np.nan)
     per_point = subsets.shape[0] * m * d
@@ -95,7 +108,7 @@ def slack_multipliers(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np
         np.broadcast_to(np.concatenate([-eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
     ], axis=1)
     h = np.concatenate([c, np.broadcast_to(u_max, (n, q)), np.broadcast_to(-u_min, (n, q))], axis=1)
-    subsets = _subsets(r + 2 * q, q + 1)
+    subsets = _box_subsets(r, q)
     t, _, best = _enumerate(G, h, subsets)
     S = subsets[best]                                                     # (N, q + 1) active constraints
     Gs = np.take_along_axis(G, S[..., None], axis=1)                      # (N, q + 1, q + 1)
@@ -192,7 +205,7 @@ def slack_margin(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np.ndar
         np.broadcast_to(np.concatenate([-eye, np.zeros((q, 1))], axis=1), (n, q, q + 1)),
     ], axis=1)
     hvec = np.concatenate([w * c, np.broadcast_to(u_max, (n, q)), np.broadcast_to(-u_min, (n, q))], axis=1)
-    t, v = max_t_lp(G, hvec)
+    t, v = max_t_lp(G, hvec, _box_subsets(r, q) if q <= MAX_ENUMERATED_CONTROLS else None)
     return t, v[:, :q]
 
 

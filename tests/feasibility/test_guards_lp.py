@@ -54,3 +54,23 @@ def test_a_vertex_violating_a_row_by_more_than_the_tolerance_is_not_taken():
     c = np.array([[0.0, 0.0, -1.5e-9]])
     t, _ = slack_margin(A, c, np.array([-1.0]), np.array([1.0]))
     assert t[0] == pytest.approx(-1.5e-9, rel=1e-6) and t[0] < 0
+
+
+def test_the_slack_lp_skips_only_active_sets_that_are_always_singular(monkeypatch):
+    """Rows first, then the q upper and q lower faces: every kept set has a row and no two faces of one control;
+    the pruned enumeration gives the same margins, controls and multipliers as every set."""
+    import feasibility.lp as lp_module
+
+    kept = lp_module._box_subsets(4, 2)
+    assert len(kept) == 44 and len(lp_module._subsets(8, 3)) == 56
+    assert all(min(s) < 4 and not ({4, 6} <= set(s) or {5, 7} <= set(s)) for s in kept.tolist())
+    rng = np.random.default_rng(3)
+    A, c = rng.normal(size=(3000, 4, 2)), rng.normal(size=(3000, 4))
+    box = (np.array([-1.0, -2.0]), np.array([1.0, 0.5]))
+    pruned = lp_module.slack_margin(A, c, *box), lp_module.slack_multipliers(A, c, *box)
+    monkeypatch.setattr(lp_module, "_box_subsets", lambda r, q: lp_module._subsets(r + 2 * q, q + 1))
+    full = lp_module.slack_margin(A, c, *box), lp_module.slack_multipliers(A, c, *box)
+    for got, want in zip(pruned, full):
+        for x, y in zip(got, want):
+            np.testing.assert_array_equal(x, y)
+    assert np.isfinite(pruned[0][0]).all() and (pruned[0][0] < 0).any() and (pruned[0][0] > 0).any()
