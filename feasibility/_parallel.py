@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing
 import sys
 import traceback
+import warnings
 
 import numpy as np
 
@@ -19,6 +20,7 @@ MESSAGES = {
     "workers": "workers must be an int >= 1, got {got!r}",
     "failed": "a certification worker failed while assessing cells:\n{detail}",
     "died": "a certification worker process ended unexpectedly (exit code {code}) while assessing cells",
+    "no_fork": "workers={workers} needs forked processes, which this platform lacks; certifying in one process",
 }
 
 
@@ -53,7 +55,8 @@ class ParallelAssess:
     ----------
     claim : feasibility.claims.Claim
     workers : int
-        Processes in all (1: no worker is started).
+        Processes in all (1: no worker is started). Where :func:`fork_available` is False, one process, with a
+        ``RuntimeWarning``.
 
     Raises
     ------
@@ -67,6 +70,9 @@ class ParallelAssess:
             raise ValueError(MESSAGES["workers"].format(got=workers))
         self._claim = claim
         self._procs, self._conns = [], []
+        if workers > 1 and not fork_available():
+            warnings.warn(MESSAGES["no_fork"].format(workers=workers), RuntimeWarning, stacklevel=3)
+            workers = 1
         if workers > 1:
             ctx = multiprocessing.get_context("fork")
             for _ in range(workers - 1):

@@ -13,7 +13,7 @@ tile the region by construction.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -47,6 +47,8 @@ class SearchResult:
     wall_s : float
     stopped : str
         Why the search ended.
+    workers : int
+        Processes that assessed the batches.
     """
 
     tree: np.ndarray
@@ -58,6 +60,7 @@ class SearchResult:
     cells_assessed: int
     wall_s: float
     stopped: str
+    workers: int = 1
 
 
 def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_depth: int = 200,
@@ -99,8 +102,10 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
     """
     # one BLAS thread per process while several assess (more would oversubscribe the cores)
     with threadpool_limits(1 if workers > 1 else None), ParallelAssess(claim, workers) as assess:
-        return _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch,
-                       seed, focus)
+        used = assess.workers
+        result = _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch,
+                         seed, focus)
+    return replace(result, workers=used)
 
 
 def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch, seed,

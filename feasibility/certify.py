@@ -19,9 +19,7 @@ JSON and re-checkable with :meth:`Certificate.replay`.
 from __future__ import annotations
 
 import math
-import warnings
 
-from feasibility._parallel import fork_available
 from feasibility._rows import as_constraint_set
 from feasibility.bnb import branch_and_bound
 from feasibility.certificate import Certificate
@@ -38,7 +36,6 @@ MESSAGES = {
     "tolerance": "tolerance must be a volume fraction in [0, 1), got {got!r}",
     "focus": "focus must be a finite number of priority levels >= 0 (0: breadth first), got {got!r}",
     "scope": "scope is an option of claim='feasible' only (got claim={claim!r})",
-    "no_fork": "workers={workers} needs forked processes, which this platform lacks; certifying in one process",
 }
 
 
@@ -124,9 +121,6 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
     resolved = region.resolve(cs.system.state_names, cs.param_names)
     options = {"scope": scope} if claim == "feasible" else {}
     the_claim = build_claim(claim, cs, box, resolved.names, resolved.lo, resolved.hi, options)
-    if workers > 1 and not fork_available():
-        warnings.warn(MESSAGES["no_fork"].format(workers=workers), RuntimeWarning, stacklevel=2)
-        workers = 1
     res = branch_and_bound(the_claim, divisions=divisions, max_cells=max_cells, max_depth=max_depth,
                            refute_depth=refute_depth, time_limit=float(time_limit), tolerance=float(tolerance),
                            batch=batch, seed=seed, focus=float(focus), workers=workers)
@@ -144,7 +138,7 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         budget={"divisions": divisions, "max_cells": max_cells, "max_depth": max_depth, "refute_depth": refute_depth,
                 "time_limit_s": time_limit, "tolerance": tolerance, "batch": batch, "focus": focus,
                 "stopped": res.stopped},
-        seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s, "workers": workers},
+        seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s, "workers": res.workers},
         provenance=run_info(packages=("numpy", "scipy", "casadi")),
     )
     volumes = cert.volumes()

@@ -637,8 +637,8 @@ class IntervalFunction:
 
     def _run_compiled(self, kernel, lo, hi, batch, track):
         """:meth:`_run` on the compiled kernel (the same enclosures, box by box in C)."""
-        flat_lo = np.concatenate(lo, axis=1) if len(lo) > 1 else lo[0] if lo else np.zeros((batch, 0))
-        flat_hi = np.concatenate(hi, axis=1) if len(hi) > 1 else hi[0] if hi else np.zeros((batch, 0))
+        flat_lo = np.concatenate(lo, axis=1) if lo else np.zeros((batch, 0))
+        flat_hi = np.concatenate(hi, axis=1) if hi else np.zeros((batch, 0))
         out_lo, out_hi, smooth, switches = kernel.run(flat_lo, flat_hi, self._strict, track)
         outs, start = [], 0
         for r, c in self._out_shapes:

@@ -13,6 +13,7 @@ from feasibility.claims import Assessment, build_claim
 from hocbf.models import hocbf_acc
 
 certify_module = importlib.import_module("feasibility.certify")   # the module, not the function of that name
+parallel_module = importlib.import_module("feasibility._parallel")
 ACC_REGION = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
 needs_fork = pytest.mark.skipif(not fork_available(), reason="forked worker processes need the fork start method")
 
@@ -158,10 +159,10 @@ def test_workers_is_checked(acc, bad):
 
 def test_without_fork_certify_warns_and_uses_one_process(acc, monkeypatch):
     rows, box = acc
-    monkeypatch.setattr(certify_module, "fork_available", lambda: False)
+    monkeypatch.setattr(parallel_module, "fork_available", lambda: False)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cert = fz.certify(rows, ACC_REGION, box=box, workers=2, max_cells=200)
     assert cert.stats["workers"] == 1
     assert [str(w.message) for w in caught if w.category is RuntimeWarning] == [
-        certify_module.MESSAGES["no_fork"].format(workers=2)]
+        MESSAGES["no_fork"].format(workers=2)]
