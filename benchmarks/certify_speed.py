@@ -1,0 +1,143 @@
+"""Certification speed: the compiled interval kernel against NumPy, and one process against two.
+
+* **Interval kernel**: the enclosures :func:`feasibility.certify` evaluates on the vehicle (the natural form of the
+  rows of ``driving_constraints()`` with the deployed feasibility CBF, and the centred form's Jacobian program)
+  over the same random sub-boxes of the operating region, compiled kernel against the NumPy evaluator
+  (``HOCBF_INTERVAL_KERNEL`` switched in process), median of 5 calls. The enclosures are compared bit for bit.
+* **Workers**: :func:`feasibility.certify` on that region under a cell budget (not a time limit), ``workers=1``
+  against ``workers=2``: wall time, and whether the certificates agree leaf for leaf.
+
+Run ``python -m benchmarks.certify_speed``; results go to ``docs/results/benchmarks/CERTIFY_SPEED_RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import feasibility as fz
+from benchmarks import RESULTS_DIR
+from hocbf._provenance import command_line, markdown_lines, run_info
+
+RESULTS = RESULTS_DIR / "CERTIFY_SPEED_RESULTS.md"
+#: the operating region of the last certify benchmark (``benchmarks.certify.vehicle_operating_region``)
+RANGES = {"s": (-31.46, 46.49), "d": (-2.0, 1.298), "mu": (-0.3261, 0.2729), "v": (0.541, 7.035),
+          "delta": (-0.3384, 0.4592)}
+
+
+def vehicle_problem():
+    """The vehicle's rows with the deployed feasibility CBF, its region and control box (as ``benchmarks.certify``)."""
+    from benchmarks.certify import VEHICLE_PENALTIES
+    from examples.vehicle.constants import U_MAX, U_MIN
+    from examples.vehicle.feasibility_rows import vehicle_region
+    from examples.vehicle.model import driving_constraints
+
+    cs = driving_constraints()
+    deployed = fz.enlarge(cs, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0)
+    region = vehicle_region(cs.constraints[0], s_rel=RANGES["s"], d=RANGES["d"], mu=RANGES["mu"], v=RANGES["v"],
+                            delta=RANGES["delta"], penalties=VEHICLE_PENALTIES)
+    return deployed.constraints, region, fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
+
+
+def _timed(program, args, rounds: int = 5):
+    """Median seconds of ``rounds`` calls ``program(*args)``, and the last call's enclosures."""
+    times = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        result = program(*args)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), result
+
+
+def time_kernel(boxes: int = 8192, seed: int = 0) -> list[dict]:
+    """Seconds per call of each enclosure program, compiled and NumPy, and whether they agree bit for bit."""
+    from feasibility._rows import as_constraint_set
+    from feasibility.claims import build_claim
+
+    rows, region, box = vehicle_problem()
+    cs = as_constraint_set(rows)
+    res = region.resolve(cs.system.state_names, cs.param_names)
+    claim = build_claim("feasible", cs, box, res.names, res.lo, res.hi, {"scope": "safe"})
+    enc = claim.enclosure
+    rng = np.random.default_rng(seed)
+    width = (res.hi - res.lo) * 2.0 ** -rng.integers(2, 6, (boxes, res.lo.size))
+    lo = res.lo + (res.hi - res.lo - width) * rng.random((boxes, res.lo.size))
+    hi = lo + width
+    sigma = np.zeros((boxes, enc.n_lifted))
+    out = []
+    for name, program, args in (("natural form", enc._natural, ([lo], [hi])),
+                                ("centred form's Jacobian", enc._jac, ([lo, sigma - 1.0], [hi, sigma + 1.0]))):
+        kernel = program._kernel_program()
+        compiled_s, compiled = _timed(program, args)
+        program._compiled = None                                             # the NumPy evaluator
+        numpy_s, reference = _timed(program, args)
+        program._compiled = kernel
+        same = all(np.array_equal(a, b, equal_nan=True) for x, y in zip(compiled, reference) for a, b in zip(x, y))
+        out.append({"program": name, "instructions": program.function.n_instructions(), "compiled_s": compiled_s,
+                    "numpy_s": numpy_s, "identical": same, "boxes": boxes, "kernel": kernel is not None})
+    return out
+
+
+def time_workers(max_cells: int = 200_000) -> list[dict]:
+    """:func:`feasibility.certify` on the vehicle under a cell budget with one and two processes."""
+    rows, region, box = vehicle_problem()
+    out, certs = [], {}
+    for workers in (1, 2):
+        t0 = time.perf_counter()
+        cert = fz.certify(rows, region, box=box, time_limit=3600.0, max_cells=max_cells, refute_depth=14,
+                          batch=65536, focus=2.0, workers=workers)
+        certs[workers] = cert
+        out.append({"workers": cert.stats["workers"], "seconds": time.perf_counter() - t0,
+                    "cells": cert.stats["cells_assessed"], "certified": cert.certified, "refuted": cert.refuted,
+                    "unknown": cert.unknown})
+    one, two = certs[1], certs[2]
+    same = (all(np.array_equal(getattr(one, f), getattr(two, f)) for f in ("tree", "verdict", "kind", "index"))
+            and [c.point.tolist() for c in one.counterexamples] == [c.point.tolist() for c in two.counterexamples])
+    for row in out:
+        row["same_certificate"] = same
+    return out
+
+
+def report(kernel: list[dict], workers: list[dict], info: dict) -> str:
+    """The results file (markdown)."""
+    lines = ["# Certification speed: compiled interval kernel, one and two processes", "", *markdown_lines(info), "",
+             "## Interval kernel (vehicle rows with the deployed feasibility CBF)", "",
+             "| program | instructions | boxes | compiled (s) | NumPy (s) | speed-up | enclosures identical |",
+             "|---|---:|---:|---:|---:|---:|---|"]
+    for k in kernel:
+        lines.append(f"| {k['program']} | {k['instructions']} | {k['boxes']} | {k['compiled_s']:.4f} | "
+                     f"{k['numpy_s']:.4f} | {k['numpy_s'] / k['compiled_s']:.2f}x | {k['identical']} |")
+    if not all(k["kernel"] for k in kernel):
+        lines += ["", "The compiled kernel was not available in this run: both columns are the NumPy evaluator."]
+    lines += ["", "Median of 5 calls each; the sub-boxes are random, 1/4 to 1/32 of the region per coordinate.", "",
+              "## One process against two (`certify(..., workers=N)`, cell budget)", "",
+              "| processes | wall (s) | cells assessed | certified | refuted | unknown | same certificate |",
+              "|---:|---:|---:|---:|---:|---:|---|"]
+    for w in workers:
+        lines.append(f"| {w['workers']} | {w['seconds']:.1f} | {w['cells']} | {100 * w['certified']:.2f} % | "
+                     f"{100 * w['refuted']:.2f} % | {100 * w['unknown']:.2f} % | {w['same_certificate']} |")
+    lines += ["", f"Speed-up of two processes: {workers[0]['seconds'] / workers[1]['seconds']:.2f}x on the 2 cores "
+              "(tree, verdicts, witness kinds and counterexamples compared).", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    """Run both measurements and write :data:`RESULTS`; returns 0."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--max-cells", type=int, default=200_000, help="cell budget of the workers comparison")
+    parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
+    args = parser.parse_args(argv)
+    info = run_info(command_line("python -m benchmarks.certify_speed", argv),
+                    packages=("numpy", "scipy", "casadi"))
+    text = report(time_kernel(), time_workers(args.max_cells), info)
+    print(text)
+    if not args.no_write:
+        RESULTS.write_text(text)
+        print(f"written to {RESULTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
