@@ -36,8 +36,8 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem
 from hocbf._provenance import command_line, markdown_lines, run_info
 from hocbf.classk import ClassK
 
-__all__ = ["Candidate", "planted_suite", "check_candidate", "acc_braking_range", "unknown_diagnosis", "main", "RESULTS",
-           "FIGURES"]
+__all__ = ["Candidate", "planted_suite", "check_candidate", "acc_braking_range", "unknown_diagnosis", "vehicle_problem",
+           "main", "RESULTS", "FIGURES"]
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "feasibility" / "CERTIFY_RESULTS.md"
 FIGURES = RESULTS.parent
@@ -421,6 +421,27 @@ def vehicle_operating_region(episodes: int = 200, seed: int = 0, margin: float =
     return ranges, time.perf_counter() - t0
 
 
+def vehicle_problem(ranges: dict):
+    """The vehicle's obstacle and lane rows with the deployed feasibility CBF, the region over the state ranges
+    ``ranges`` (as from :func:`vehicle_operating_region`) and the control box.
+
+    Returns
+    -------
+    rows : hocbf.ConstraintSet
+    region : feasibility.Region
+    box : feasibility.ControlBox
+    """
+    from examples.vehicle.constants import U_MAX, U_MIN
+    from examples.vehicle.feasibility_rows import vehicle_region
+    from examples.vehicle.model import driving_constraints
+
+    cs = driving_constraints()
+    deployed = fz.enlarge(cs, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0)
+    region = vehicle_region(cs.constraints[0], s_rel=ranges["s"], d=ranges["d"], mu=ranges["mu"], v=ranges["v"],
+                            delta=ranges["delta"], penalties=VEHICLE_PENALTIES)
+    return deployed.constraints, region, fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
+
+
 def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCUS) -> dict:
     """The obstacle and lane rows with the deployed feasibility CBF over the operating region.
 
@@ -433,27 +454,19 @@ def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCU
     focus : float
         Queue order (:func:`feasibility.certify`'s ``focus``).
     """
-    from examples.vehicle.constants import U_MAX, U_MIN
-    from examples.vehicle.feasibility_rows import vehicle_region
-    from examples.vehicle.model import driving_constraints
-
     ranges, sim_seconds = vehicle_operating_region(episodes)
-    cs = driving_constraints()
-    deployed = fz.enlarge(cs, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0)
-    region = vehicle_region(cs.constraints[0], s_rel=ranges["s"], d=ranges["d"], mu=ranges["mu"], v=ranges["v"],
-                            delta=ranges["delta"], penalties=VEHICLE_PENALTIES)
-    box = fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
+    rows, region, box = vehicle_problem(ranges)
     t0 = time.perf_counter()
-    cert = fz.certify(deployed.constraints, region, box=box, time_limit=seconds, max_cells=50_000_000,
+    cert = fz.certify(rows, region, box=box, time_limit=seconds, max_cells=50_000_000,
                       refute_depth=14, batch=VEHICLE_BATCH, focus=focus, workers=VEHICLE_WORKERS)
     wall = time.perf_counter() - t0
     t1 = time.perf_counter()
-    replay = cert.replay(deployed.constraints)
+    replay = cert.replay(rows)
     return {"certificate": cert, "seconds": wall, "region": region, "ranges": ranges, "sim_seconds": sim_seconds,
-            "constraints": deployed.constraints, "box": box, "replay": replay,
+            "constraints": rows, "box": box, "replay": replay,
             "replay_seconds": time.perf_counter() - t1,
-            "sampled_violation": _sampled_violation(deployed.constraints, box, region),
-            "diagnosis": unknown_diagnosis(cert, deployed.constraints, box)}
+            "sampled_violation": _sampled_violation(rows, box, region),
+            "diagnosis": unknown_diagnosis(cert, rows, box)}
 
 
 def _conflicts(cert, row_names) -> list[tuple[str, int, dict]]:

@@ -28,17 +28,10 @@ RANGES = {"s": (-31.46, 46.49), "d": (-2.0, 1.298), "mu": (-0.3261, 0.2729), "v"
 
 
 def vehicle_problem():
-    """The vehicle's rows with the deployed feasibility CBF, its region and control box (as ``benchmarks.certify``)."""
-    from benchmarks.certify import VEHICLE_PENALTIES
-    from examples.vehicle.constants import U_MAX, U_MIN
-    from examples.vehicle.feasibility_rows import vehicle_region
-    from examples.vehicle.model import driving_constraints
+    """The vehicle's rows, region (over :data:`RANGES`) and box, as :func:`benchmarks.certify.vehicle_problem`."""
+    from benchmarks.certify import vehicle_problem as rows_region_box
 
-    cs = driving_constraints()
-    deployed = fz.enlarge(cs, (U_MIN, U_MAX), rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0)
-    region = vehicle_region(cs.constraints[0], s_rel=RANGES["s"], d=RANGES["d"], mu=RANGES["mu"], v=RANGES["v"],
-                            delta=RANGES["delta"], penalties=VEHICLE_PENALTIES)
-    return deployed.constraints, region, fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
+    return rows_region_box(RANGES)
 
 
 def _timed(program, args, rounds: int = 5):
