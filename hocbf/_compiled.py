@@ -443,9 +443,9 @@ class CompiledFunction:
         self._w = (ctypes.c_double * sz_w)()
         self._call = _symbol(self._lib, name)
         self._call.restype = ctypes.c_int
-        self._call.argtypes = [ctypes.POINTER(_REAL_P), ctypes.POINTER(_REAL_P), ctypes.POINTER(_CASADI_INT),
-                               ctypes.POINTER(ctypes.c_double), ctypes.c_int]
-        self._args = (self._arg, self._res, self._iw, self._w, 0)
+        # no argtypes: the arguments are ctypes objects of the exact C types already (arrays pass as pointers),
+        # which spares ctypes a conversion of each one on every call (~1.5 us of a ~3 us call)
+        self._args = (self._arg, self._res, self._iw, self._w, ctypes.c_int(0))
 
     @property
     def function(self) -> ca.Function:

@@ -453,6 +453,10 @@ class SafetyFilter:
         self._options_qp = None              # the cvxpy problem of the relaxation with options, built on first need
         self._inside = np.zeros(self._q)     # bound_slack of a control within the bounds, shared and read-only
         self._inside.flags.writeable = False
+        self._no_slack = np.zeros(self._cs.n_rows)        # slack of an optimal result, shared and read-only
+        self._no_slack.flags.writeable = False
+        self._no_clf = np.zeros(0)                        # clf_values and clf_slack without relaxed rows
+        self._no_clf.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
@@ -628,6 +632,9 @@ class SafetyFilter:
             self._slices[name] = slice(offset, offset + part.numel())
             offset += part.numel()
         self._ok = self._slices["ok"].start
+        sl = self._slices
+        self._fast = (self._q, self._r, self._k, sl["z"].start, sl["active"].start, sl["margins"].start, sl["b"].start,
+                      sl["V"].start, None if "u_free" not in sl else sl["u_free"].start)
         self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
         packed = ca.densify(ca.vertcat(*parts.values()))
         self._function = ca.Function(
@@ -811,29 +818,36 @@ class SafetyFilter:
         """:meth:`filter`'s common case in one compiled call: the inputs written straight into the C buffers, the
         result read off when the Function clears it (``ok``: inputs finite, penalties ``> 0``, rows finite, QP
         feasible, final check passed); None, and the validating path runs, for anything else (another input type
-        or shape, a mapping that does not name exactly the scalar parameters, a NaN, an infeasible QP, ...)."""
+        or shape, a mapping that does not name exactly the scalar parameters, a NaN, an infeasible QP, ...).
+
+        Every microsecond of this path is per control step, so the layout is read from :attr:`_fast` (offsets
+        into the packed output, fixed when the filter is built) and the result holds views of one copy of it."""
         if not (_plain(x, self._n) and _plain(u_ref, self._q)):
             return None
+        theta = self._c_theta
         try:
             self._c_x[:] = x
             self._c_uref[:] = u_ref
-            if type(params) is dict and self._scalar_params and len(params) == self._c_theta.size:
-                self._c_theta[:] = [params[name] for name in self._param_names]
-            elif _plain(params, self._c_theta.size):
-                self._c_theta[:] = params
-            elif not (params is None and self._c_theta.size == 0):
+            if type(params) is dict and self._scalar_params and len(params) == theta.size:
+                for i, name in enumerate(self._param_names):
+                    theta[i] = params[name]
+            elif _plain(params, theta.size):
+                theta[:] = params
+            elif not (params is None and theta.size == 0):
                 return None
         except (KeyError, ValueError, TypeError):
             return None
         self._compiled.run()
-        if self._c_out[self._ok] < 0.5:
+        out = self._c_out
+        if out[self._ok] < 0.5:
             return None
-        p, sl, q, r = self._c_out.copy(), self._slices, self._q, self._r
-        flags = p[sl["active"].start: sl["bounds"].stop].astype(np.int8)     # active (0/1), then bounds (-1/0/1)
-        z = p[sl["z"]]
-        return FilterResult(z[:q], Status.OPTIMAL, flags[:r].view(np.bool_), flags[r:], p[sl["margins"]], p[sl["b"]],
-                            np.zeros(r), p[sl["V"]], z[q:],
-                            self._c_uref.copy() if self._free is None else p[self._free], time.perf_counter() - t0,
+        q, r, k, z, flags, margins, b, V, free = self._fast
+        p = out.copy()
+        f = p[flags:flags + r + q].astype(np.int8)     # active (0/1), then bounds (-1/0/1)
+        return FilterResult(p[z:z + q], Status.OPTIMAL, f[:r].view(np.bool_), f[r:], p[margins:margins + r],
+                            p[b:b + r], self._no_slack, p[V:V + k] if k else self._no_clf,
+                            p[z + q:z + q + k] if k else self._no_clf,
+                            self._c_uref.copy() if free is None else p[free:free + q], time.perf_counter() - t0,
                             self._inside)
 
     def __call__(self, x, u_ref=None, params=None) -> np.ndarray:
@@ -997,7 +1011,7 @@ class SafetyFilter:
             if p[self._ok] > 0.5:                       # fast path: everything came out of the C call, checked
                 z = p[sl["z"]]
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
-                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
+                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], self._no_slack,
                                     p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
                                     time.perf_counter() - t0, self._inside)
             A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]

@@ -11,7 +11,6 @@ from hocbf.adaptive import AdaptiveHOCBF, with_gains
 from hocbf.filter import SafetyFilter
 from hocbf.models import GRAVITY, LEAD_SPEED, MASS, acc_system, drag
 
-rng = np.random.default_rng(9)
 L0, U_MIN, U_MAX = 10.0, -0.25 * MASS * GRAVITY, 0.4 * MASS * GRAVITY
 
 
@@ -31,6 +30,7 @@ def test_row_matches_the_hand_row():
     system, row = adaptive_acc()
     assert system.control_names == ("u", "omega") and row.param_names == () and row.penalties == (1.0,)
     assert row.gain.name() == "omega"
+    rng = np.random.default_rng(9)
     for x in rng.uniform([0, 10, 5], [100, 30, 120], (10, 3)):
         A, c, psi = row.evaluate(x)
         A_h, c_h, psi1 = hand_row(x)
@@ -42,16 +42,23 @@ def test_filter_over_u_and_omega_matches_cvxpy():
     cp = pytest.importorskip("cvxpy")
     _, row = adaptive_acc()
     H = np.array([2 / MASS**2, 1e-2])
-    safe = SafetyFilter(ConstraintSet([row]), u_min=[U_MIN, 0.0], u_max=[U_MAX, 50.0], H=H)
-    for x in rng.uniform([0, 15, 20], [0, 28, 60], (8, 3)):
+    safe = SafetyFilter(ConstraintSet([row]), u_min=[U_MIN, 0.0], u_max=[U_MAX, 50.0], H=H, infeasible="flag")
+    solved = 0
+    for x in np.random.default_rng(9).uniform([0, 15, 20], [0, 28, 60], (12, 3)):
         u_ref = np.array([drag(x[1]) + 2000.0, 1.0])
         A, c, _ = hand_row(x)
         z = cp.Variable(2)
-        cp.Problem(cp.Minimize(0.5 * cp.sum(cp.multiply(H, cp.square(z - u_ref)))),
-                   [A @ z + c >= 0, z >= [U_MIN, 0.0], z <= [U_MAX, 50.0]]).solve(solver="CLARABEL")
+        problem = cp.Problem(cp.Minimize(0.5 * cp.sum(cp.multiply(H, cp.square(z - u_ref)))),
+                             [A @ z + c >= 0, z >= [U_MIN, 0.0], z <= [U_MAX, 50.0]])
+        problem.solve(solver="CLARABEL")
         got, info = safe.filter(x, u_ref)
+        if problem.status != "optimal":                 # close behind the leader: no (u, omega) keeps the gap
+            assert problem.status == "infeasible" and info.status == "infeasible"
+            continue
+        solved += 1
         assert info.status == "optimal"
         np.testing.assert_allclose(got, z.value, rtol=1e-5, atol=1e-3)
+    assert solved >= 6
 
 
 def test_gain_restores_pointwise_feasibility_where_the_fixed_gain_fails():
@@ -75,6 +82,7 @@ def test_pinned_gain_equals_the_plain_hocbf():
     plain = SafetyFilter(ConstraintSet([HOCBF(plant, plant.state("z") - L0, penalties=[1.0, 1.0], name="gap")]),
                          u_min=[U_MIN], u_max=[U_MAX], infeasible="flag")
     pinned = SafetyFilter(ConstraintSet([row]), u_min=[U_MIN, 1.0], u_max=[U_MAX, 1.0], infeasible="flag")
+    rng = np.random.default_rng(9)
     for x in rng.uniform([0, 10, 15], [0, 28, 100], (10, 3)):
         u_ref = rng.uniform(U_MIN, U_MAX)
         u_plain, r_plain = plain.filter(x, [u_ref])

@@ -152,3 +152,35 @@ def test_two_calls_share_no_writable_array(filters):
         a, b = getattr(first, name), getattr(second, name)
         if isinstance(a, np.ndarray) and (a.flags.writeable or b.flags.writeable):
             assert not np.shares_memory(a, b), name
+
+
+
+@pytest.mark.parametrize("options", ["clf", "linear_cost"])
+def test_relaxed_rows_and_a_linear_cost_come_out_of_the_one_call_path(options, monkeypatch):
+    """The one-call path reads CLF values and slacks, and the cost's own minimiser as ``u_ref``, off the packed
+    output: every field equals the validating path's, and the validating path never runs."""
+    from hocbf.clf import CLF
+
+    p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
+    di = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
+    wall = HOCBF(di, 3 - p, penalties=[1.0, 1.0], name="wall")
+    if options == "clf":
+        extra = {"clf": CLF(di, p**2, rate=[1.0, 2.0], slack_weight=0.5, name="goal"), "H": [2.0]}
+    else:
+        extra = {"F": ca.vertcat(0.3 * v - 0.1), "H": [1.0]}
+    sf, reference = (SafetyFilter(wall, -2.0, 2.0, compile=c, **extra) for c in ("auto", False))
+    if not sf.compiled:
+        pytest.skip("no C compiler: the one-call path needs the compiled Function")
+    monkeypatch.setattr(sf, "_solve", lambda *args: pytest.fail("the validating path ran"))
+    rng = np.random.default_rng(3)
+    for x, u in zip(rng.uniform([-2, -1], [2, 1], (20, 2)), rng.uniform(-1, 1, (20, 1))):
+        got, res = sf.filter(x, u)
+        expected = reference.filter(x, u)[1]
+        assert res.status == expected.status == "optimal"
+        for name in res._fields:
+            if name != "solve_time":
+                np.testing.assert_allclose(getattr(res, name), getattr(expected, name), rtol=0, atol=1e-12,
+                                           err_msg=name)
+        np.testing.assert_array_equal(got, res.u)
+        assert not np.shares_memory(got, res.u)
+    assert res.clf_values.shape == res.clf_slack.shape == ((1,) if options == "clf" else (0,))
