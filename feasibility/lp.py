@@ -20,6 +20,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from feasibility._lp_c import enumerate_vertices
+
 __all__ = ["max_t_lp", "slack_margin", "slack_multipliers", "chebyshev_margin", "MAX_ENUMERATED_CONTROLS"]
 
 MAX_ENUMERATED_CONTROLS = 3
@@ -69,6 +71,9 @@ def max_t_lp(G: np.ndarray, h: np.ndarray, subsets: np.ndarray | None = None) ->
     subsets = _subsets(m, d) if subsets is None else subsets
     if subsets.size == 0:
         return np.full(n, -np.inf), np.full((n, d), np.nan)
+    done = enumerate_vertices(G, h, subsets)
+    if done is not None:
+        return done[:2]
     per_point = subsets.shape[0] * m * d
     step = max(1, _CHUNK // max(per_point, 1))
     t_out, v_out = np.empty(n), np.empty((n, d))
@@ -122,15 +127,21 @@ def slack_multipliers(A: np.ndarray, c: np.ndarray, u_min: np.ndarray, u_max: np
 
 
 def _enumerate(G, h, subsets):
+    """``(t, v, best)`` over the active sets ``subsets``: the compiled kernel where it applies, else NumPy."""
+    done = enumerate_vertices(G, h, subsets)
+    return done if done is not None else _enumerate_numpy(G, h, subsets)
+
+
+def _enumerate_numpy(G, h, subsets):
     n, m, d = G.shape
     Gs = G[:, subsets, :]                                    # (n, C, d, d)
     hs = h[:, subsets]                                       # (n, C, d)
-    row_norms = np.sqrt(np.einsum("nmd,nmd->nm", G, G))      # (n, m)
+    row_norms = np.sqrt(_dot(G, G))                           # (n, m)
     norms = row_norms[:, subsets].prod(axis=-1)              # (n, C)
     det, v = _solve_small(Gs, hs)
     regular = np.abs(det) > 1e-12 * np.maximum(norms, 1e-300)
-    resid = np.matmul(v, np.swapaxes(G, 1, 2)) - h[:, None, :]   # (n, C, m)
-    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(np.einsum("ncd,ncd->nc", v, v))[..., None]
+    resid = _dot(v[:, :, None, :], G[:, None, :, :]) - h[:, None, :]   # (n, C, m)
+    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(_dot(v, v))[..., None]
     feasible = regular & np.all(resid <= _REL_TOL * scale, axis=-1)
     t = np.where(feasible, v[..., -1], -np.inf)
     best = np.argmax(t, axis=1)
@@ -138,6 +149,15 @@ def _enumerate(G, h, subsets):
     v_best = v[np.arange(n), best]
     v_best[~np.isfinite(t_best)] = np.nan
     return t_best, v_best, best
+
+
+def _dot(a, b):
+    """``sum_k a[..., k] b[..., k]`` added left to right (the compiled kernel's order; ``einsum`` and ``matmul``
+    may pair the terms differently)."""
+    out = a[..., 0] * b[..., 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., k] * b[..., k]
+    return out
 
 
 def _solve_small(M, b):
@@ -154,7 +174,7 @@ def _solve_small(M, b):
         c0 = np.cross(M[..., 1, :], M[..., 2, :])
         c1 = np.cross(M[..., 2, :], M[..., 0, :])
         c2 = np.cross(M[..., 0, :], M[..., 1, :])
-        det = np.einsum("...i,...i->...", M[..., 0, :], c0)
+        det = _dot(M[..., 0, :], c0)
         safe = np.where(det != 0, det, 1.0)
         v = (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / safe[..., None]
         return det, v

@@ -22,7 +22,7 @@ import numpy as np
 
 from hocbf.errors import CompileError
 
-__all__ = ["Program", "compile_program", "available", "MESSAGES"]
+__all__ = ["Program", "compile_program", "available", "scaled_total", "MESSAGES"]
 
 MESSAGES = {"status": "the compiled interval evaluator failed with status {status} (1: out of memory, 2: an opcode "
                       "it does not know); set HOCBF_INTERVAL_KERNEL=numpy to use the NumPy evaluator"}
@@ -39,8 +39,9 @@ _CODES = {op: k for k, op in enumerate([
 
 
 @lru_cache(maxsize=1)
-def _kernel():
-    """The loaded kernel function, or None (one warning) when it cannot be built, or switched off."""
+def _functions():
+    """``(run, scaled_total)`` of the loaded kernel, or None (one warning) when it cannot be built, or switched
+    off."""
     if os.environ.get("HOCBF_INTERVAL_KERNEL", "c").lower() == "numpy":
         return None
     from hocbf._compiled import load_library, warn_fallback
@@ -54,7 +55,16 @@ def _kernel():
     run = lib.hocbf_interval_run
     run.restype = ctypes.c_int
     run.argtypes = [_I, _I, _P, _P, _I, _I, _P, _P, _I, _P, _P, ctypes.c_int, ctypes.c_int, _P, _I, _P, _P, _P]
-    return run
+    total = lib.hocbf_interval_scaled_total
+    total.restype = ctypes.c_int
+    total.argtypes = [_I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
+    return run, total
+
+
+def _kernel():
+    """The loaded program evaluator, or None (see :func:`_functions`)."""
+    functions = _functions()
+    return None if functions is None else functions[0]
 
 
 def _ptr(array: np.ndarray) -> int:
@@ -164,3 +174,40 @@ def compile_program(program, n_work: int, in_sizes, out_sizes, out_nz, switching
         switching.append(op in switching_ops)
     return Program(np.array(code, dtype=np.int32).reshape(-1, 4), np.array(consts + [0.0]),
                    np.array(switching, dtype=np.uint8), max(int(n_work), 1), int(in_offset[-1]), int(out_offset[-1]))
+
+
+#: fewer terms than this stay with NumPy (the call's own cost would dominate)
+_SCALED_MIN = 64
+
+
+def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`hocbf.interval.scaled_total` from the kernel (the same terms, order and widening, so the same
+    enclosure bit for bit), or None where it does not apply (not built, float inputs that are not float64, more
+    than 8 axes, fewer than :data:`_SCALED_MIN` terms).
+
+    Parameters
+    ----------
+    a : (numpy.ndarray, numpy.ndarray)
+    x : numpy.ndarray
+        Broadcasting against ``a``'s ends.
+    axis : int
+    """
+    functions = _functions()
+    if functions is None:
+        return None
+    try:
+        lo, hi, xs = np.broadcast_arrays(*a, x)
+    except ValueError:
+        return None
+    if lo.size < _SCALED_MIN or lo.ndim > 8 or not all(v.dtype == np.float64 for v in (lo, hi, xs)):
+        return None
+    lo, hi, xs = (np.moveaxis(v, axis, -1) for v in (lo, hi, xs))
+    shape = np.array(lo.shape, dtype=np.int64)
+    strides = [np.array(v.strides, dtype=np.int64) // 8 for v in (lo, hi, xs)]
+    if any(np.any(np.array(v.strides) % 8) for v in (lo, hi, xs)):
+        return None
+    out_lo, out_hi = np.empty(lo.shape[:-1]), np.empty(lo.shape[:-1])
+    status = functions[1](lo.ndim, _ptr(shape), lo.ctypes.data, _ptr(strides[0]), hi.ctypes.data, _ptr(strides[1]),
+                          xs.ctypes.data, _ptr(strides[2]), _ptr(out_lo), _ptr(out_hi))
+    return (out_lo, out_hi) if status == 0 else None

@@ -733,14 +733,30 @@ def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int = -1
         Broadcasting against ``a``'s ends.
     axis : int
     """
+    from hocbf import _interval_c
+
+    done = _interval_c.scaled_total(a, x, axis)
+    if done is not None:
+        return done
     with np.errstate(all="ignore"):
         p, q = a[0] * x, a[1] * x
         lo_terms, hi_terms = np.minimum(p, q), np.maximum(p, q)
         k = lo_terms.shape[axis]
         gamma, floor = (k + 1) * _STEP, 4 * k * _TINY                 # k 2^-1072
-        lo = np.sum(lo_terms, axis=axis) - (gamma * np.sum(np.abs(lo_terms), axis=axis) + floor)
-        hi = np.sum(hi_terms, axis=axis) + (gamma * np.sum(np.abs(hi_terms), axis=axis) + floor)
+        lo = _sum_in_order(lo_terms, axis) - (gamma * _sum_in_order(np.abs(lo_terms), axis) + floor)
+        hi = _sum_in_order(hi_terms, axis) + (gamma * _sum_in_order(np.abs(hi_terms), axis) + floor)
     return lo, hi
+
+
+def _sum_in_order(terms: np.ndarray, axis: int) -> np.ndarray:
+    """The sum along ``axis`` added left to right (the compiled kernel's order; ``numpy.sum`` pairs terms)."""
+    terms = np.moveaxis(terms, axis, -1)
+    if terms.shape[-1] == 0:
+        return np.zeros(terms.shape[:-1])
+    out = terms[..., 0].copy()
+    for j in range(1, terms.shape[-1]):
+        out += terms[..., j]
+    return out
 
 
 def interval_eval(fn: ca.Function, lo: np.ndarray, hi: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:

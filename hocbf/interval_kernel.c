@@ -248,3 +248,45 @@ int hocbf_interval_run(int64_t n_cells, int64_t n_instr, const int32_t *code, co
     free(wh);
     return 0;
 }
+
+/* Outward-rounded sum over the last axis of intervals [alo, ahi] times numbers x (hocbf.interval.scaled_total):
+ * each term is [min(alo x, ahi x), max(alo x, ahi x)], the terms are added left to right and each end moves by
+ * (k + 1) 2^-52 sum |term| + 4 k 2^-1074 once. The operands are strided views (strides in doubles, 0 where
+ * broadcast) of shape `shape` (ndim <= 8, the summed axis last); the outputs are contiguous over the other axes.
+ * Returns 0, or 1 for more than 8 axes. */
+int hocbf_interval_scaled_total(int64_t ndim, const int64_t *shape, const double *alo, const int64_t *salo,
+                                const double *ahi, const int64_t *sahi, const double *x, const int64_t *sx,
+                                double *out_lo, double *out_hi)
+{
+    if (ndim < 1 || ndim > 8)
+        return 1;
+    int64_t outer = 1, idx[8] = {0};
+    for (int64_t d = 0; d < ndim - 1; d++)
+        outer *= shape[d];
+    const int64_t k = shape[ndim - 1], last = ndim - 1;
+    const double gamma = (double)(k + 1) * STEP, floor_ = 4.0 * (double)k * TINY;
+    int64_t oa = 0, ob = 0, ox = 0;            /* offsets of the current outer index */
+    for (int64_t o = 0; o < outer; o++) {
+        double slo = 0.0, shi = 0.0, alo_sum = 0.0, ahi_sum = 0.0;
+        for (int64_t j = 0; j < k; j++) {
+            double xv = x[ox + j * sx[last]];
+            double p = alo[oa + j * salo[last]] * xv, q = ahi[ob + j * sahi[last]] * xv;
+            double lo = mn(p, q), hi = mx(p, q);
+            slo = j ? slo + lo : lo;
+            shi = j ? shi + hi : hi;
+            alo_sum = j ? alo_sum + fabs(lo) : fabs(lo);
+            ahi_sum = j ? ahi_sum + fabs(hi) : fabs(hi);
+        }
+        out_lo[o] = slo - (gamma * alo_sum + floor_);
+        out_hi[o] = shi + (gamma * ahi_sum + floor_);
+        for (int64_t d = ndim - 2; d >= 0; d--) {          /* odometer over the outer axes */
+            if (++idx[d] < shape[d]) {
+                oa += salo[d]; ob += sahi[d]; ox += sx[d];
+                break;
+            }
+            oa -= salo[d] * (shape[d] - 1); ob -= sahi[d] * (shape[d] - 1); ox -= sx[d] * (shape[d] - 1);
+            idx[d] = 0;
+        }
+    }
+    return 0;
+}

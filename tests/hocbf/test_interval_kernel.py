@@ -106,13 +106,56 @@ def test_an_operation_the_kernel_lacks_uses_numpy():
 
 def test_the_kernel_can_be_switched_off(monkeypatch):
     monkeypatch.setenv("HOCBF_INTERVAL_KERNEL", "numpy")
-    _interval_c._kernel.cache_clear()
+    _interval_c._functions.cache_clear()
     try:
         assert not _interval_c.available()
         x = ca.SX.sym("x")
         assert IntervalFunction(ca.Function("f", [x], [x * x]))._kernel_program() is None
     finally:
         monkeypatch.delenv("HOCBF_INTERVAL_KERNEL")
-        _interval_c._kernel.cache_clear()
+        _interval_c._functions.cache_clear()
     assert _interval_c.available()
 
+
+
+@pytest.mark.parametrize("a_shape, x_shape, axis", [((600, 4, 2), (600, 1, 2), -1), ((600, 1, 9), (600, 4, 9), -1),
+                                                    ((300, 4, 2, 10), (300, 1, 2, 1), 2), ((5, 70), (70,), 0),
+                                                    ((300, 3, 0), (300, 3, 0), -1)])
+def test_scaled_totals_are_numpys_bit_for_bit(monkeypatch, a_shape, x_shape, axis):
+    """The kernel's ``sum(a * x)`` (broadcast, strided, any axis) equals the NumPy twin's, non-finite and
+    subnormal terms included; both enclose the exact sum."""
+    from fractions import Fraction
+
+    from hocbf.interval import scaled_total
+
+    rng = np.random.default_rng(5)
+    lo = rng.normal(size=a_shape)
+    hi = lo + np.abs(rng.normal(size=a_shape))
+    lo.flat[::97], hi.flat[::89], lo.flat[::83] = np.nan, np.inf, -np.inf
+    x = rng.normal(size=x_shape)
+    x.flat[::7], x.flat[::31] = 0.0, 1e-310
+    assert _interval_c.scaled_total((lo, hi), x, axis) is not None or lo.size < _interval_c._SCALED_MIN
+    got = scaled_total((lo, hi), x, axis)
+    monkeypatch.setenv("HOCBF_INTERVAL_KERNEL", "numpy")
+    _interval_c._functions.cache_clear()
+    try:
+        want = scaled_total((lo, hi), x, axis)
+    finally:
+        monkeypatch.delenv("HOCBF_INTERVAL_KERNEL")
+        _interval_c._functions.cache_clear()
+    for g, w in zip(got, want):
+        np.testing.assert_array_equal(g, w)
+    a_lo, a_hi, xs = (np.moveaxis(v, axis, -1) for v in np.broadcast_arrays(lo, hi, x))
+    for i in list(np.ndindex(*a_lo.shape[:-1]))[:40]:
+        terms = [sorted(Fraction(p) * Fraction(q) for p in (a_lo[i][j], a_hi[i][j]))
+                 for j, q in enumerate(xs[i]) if np.isfinite([a_lo[i][j], a_hi[i][j]]).all()]
+        if len(terms) == a_lo.shape[-1] and not np.isnan(got[0][i]):
+            assert got[0][i] <= sum(t[0] for t in terms) and got[1][i] >= sum(t[1] for t in terms)
+
+
+def test_scaled_totals_the_kernel_cannot_take_use_numpy():
+    few = (np.zeros((2, 3)), np.ones((2, 3)))
+    assert _interval_c.scaled_total(few, np.ones(3), -1) is None                  # fewer terms than the call costs
+    assert _interval_c.scaled_total((np.zeros(100, np.float32), np.ones(100, np.float32)), np.ones(100), 0) is None
+    deep = np.zeros((1,) * 9 + (100,))
+    assert _interval_c.scaled_total((deep, deep), deep, -1) is None
