@@ -680,15 +680,18 @@ class Feasible(Claim):
         g_row = np.nan_to_num(_mid(jc) + np.einsum("brqk,bq->brk", _mid(jA), u)) + np.einsum("brq,bqk->brk", A_m, Kf)
         g_psi = np.nan_to_num(_mid(jpsi))                                                     # (B, P, k)
         w = rad**2
-        num = np.einsum("brk,bpk,bk->brp", g_row, g_psi, w)
-        den = np.einsum("bpk,bpk,bk->bp", g_psi, g_psi, w)[:, None, :]
+        num = np.matmul(g_row * w[:, None, :], np.swapaxes(g_psi, 1, 2))                       # (B, R, P)
+        den = np.sum(g_psi * g_psi * w[:, None, :], axis=2)[:, None, :]
         with np.errstate(invalid="ignore", divide="ignore"):
             cand = np.nan_to_num(np.where(den > 0, np.maximum(num / den, 0.0), 0.0), nan=0.0, posinf=0.0)
         r_m = np.nan_to_num(np.einsum("brq,bq->br", A_m, u) + _mid(E["pt_c"]))
         psi_m = np.nan_to_num(_mid(E["pt_psi"]))
-        base = r_m - np.einsum("brk,bk->br", np.abs(g_row), rad)
-        est = (r_m[:, :, None] - cand * psi_m[:, None, :]
-               - np.einsum("brpk,bk->brp", np.abs(g_row[:, :, None, :] - cand[..., None] * g_psi[:, None]), rad))
+        rad3 = rad[:, :, None]
+        base = r_m - np.matmul(np.abs(g_row), rad3)[..., 0]
+        est = np.empty((B, R, P))
+        for p in range(P):          # the row's variation left after cancelling psi_p, one psi at a time (B, R, k)
+            left = np.abs(g_row - cand[:, :, p, None] * g_psi[:, None, p, :])
+            est[:, :, p] = r_m - cand[:, :, p] * psi_m[:, None, p] - np.matmul(left, rad3)[..., 0]
         best = np.argmax(est, axis=2)                                                         # (B, R)
         use = np.take_along_axis(est, best[..., None], axis=2)[..., 0] > base
         b_idx, r_idx = np.nonzero(use)
