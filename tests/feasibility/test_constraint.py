@@ -11,7 +11,11 @@ from hocbf import HOCBF, ControlAffineSystem
 from hocbf.errors import NameMismatchError
 from hocbf.models import F0, F1, F2, GRAVITY, LEAD_SPEED, MASS, hocbf_acc
 
-RNG = np.random.default_rng(7)
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(7)
 
 
 def acc_box(model):
@@ -25,14 +29,14 @@ def hand_bF(v, z, c_d, p1, p2, l0=10.0):
 
 
 @pytest.mark.parametrize("c_d, p1, p2", [(0.3, 1.0, 1.0), (0.2, 0.5, 2.0), (0.4, 3.0, 0.7)])
-def test_acc_bF_equals_hand_derivation(c_d, p1, p2):
+def test_acc_bF_equals_hand_derivation(c_d, p1, p2, rng):
     model = hocbf_acc(c_d=c_d, penalties=(p1, p2))
     fc = fz.feasibility_constraint(model.cbf, acc_box(model))
     assert fc.is_exact and fc.max_error == 0.0
     assert fc.corner[0] == pytest.approx(-c_d * MASS * GRAVITY)          # L_g L_f b = -1/M < 0 -> u_min
     assert fc.signs.entries[0].status == "constant" and fc.signs.entries[0].sign == -1
     for _ in range(50):
-        x = np.array([RNG.uniform(0, 100), RNG.uniform(0, 40), RNG.uniform(-20, 150)])
+        x = np.array([rng.uniform(0, 100), rng.uniform(0, 40), rng.uniform(-20, 150)])
         smooth, exact = fc.evaluate(x)
         assert smooth == pytest.approx(hand_bF(x[1], x[2], c_d, p1, p2), rel=1e-12, abs=1e-10)
         assert exact == pytest.approx(smooth, rel=1e-12, abs=1e-10)

@@ -12,7 +12,12 @@ from hocbf.backends import compile_c, evaluator
 from tests._systems import driving_rows
 
 torch = pytest.importorskip("torch")
-rng = np.random.default_rng(1)
+
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(1)
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +25,7 @@ def vehicle_rows():
     return driving_rows(n_obstacles=2)
 
 
-def random_inputs(cs, batch):
+def random_inputs(rng, cs, batch):
     lo = np.array([0.0, -2.0, -0.5, 0.0, -0.75])
     hi = np.array([50.0, 2.0, 0.5, 15.0, 0.75])
     x = rng.uniform(lo, hi, (batch, cs.n_states))
@@ -42,8 +47,8 @@ def casadi_reference(cs, x, theta):
 
 
 @pytest.mark.parametrize("backend", ["numpy", "torch", "casadi"])
-def test_backend_values_equal_casadi(vehicle_rows, backend):
-    x, theta = random_inputs(vehicle_rows, 64)
+def test_backend_values_equal_casadi(vehicle_rows, backend, rng):
+    x, theta = random_inputs(rng, vehicle_rows, 64)
     ref = casadi_reference(vehicle_rows, x, theta)
     ev = vehicle_rows.evaluator(backend)
     args = (torch.tensor(x), torch.tensor(theta)) if backend == "torch" else (x, theta)
@@ -54,8 +59,8 @@ def test_backend_values_equal_casadi(vehicle_rows, backend):
         np.testing.assert_allclose(got, ref[key], rtol=1e-12, atol=1e-10)
 
 
-def test_torch_gradients_equal_casadi_jacobians(vehicle_rows):
-    x, theta = random_inputs(vehicle_rows, 8)
+def test_torch_gradients_equal_casadi_jacobians(vehicle_rows, rng):
+    x, theta = random_inputs(rng, vehicle_rows, 8)
     ev = vehicle_rows.evaluator("torch")
     xt = torch.tensor(x, requires_grad=True)
     tt = torch.tensor(theta, requires_grad=True)
@@ -71,16 +76,16 @@ def test_torch_gradients_equal_casadi_jacobians(vehicle_rows):
         np.testing.assert_allclose(tt.grad[i].numpy(), g[x.shape[1]:], rtol=1e-10, atol=1e-10)
 
 
-def test_torch_gradcheck(vehicle_rows):
-    x, theta = random_inputs(vehicle_rows, 3)
+def test_torch_gradcheck(vehicle_rows, rng):
+    x, theta = random_inputs(rng, vehicle_rows, 3)
     ev = vehicle_rows.evaluator("torch")
     xt = torch.tensor(x, requires_grad=True)
     tt = torch.tensor(theta, requires_grad=True)
     assert torch.autograd.gradcheck(lambda a, b: tuple(ev(a, b).values()), (xt, tt))
 
 
-def test_torch_follows_dtype_and_broadcasts_parameters(vehicle_rows):
-    x, theta = random_inputs(vehicle_rows, 5)
+def test_torch_follows_dtype_and_broadcasts_parameters(vehicle_rows, rng):
+    x, theta = random_inputs(rng, vehicle_rows, 5)
     ev = vehicle_rows.evaluator("torch")
     out = ev(torch.tensor(x, dtype=torch.float32), torch.tensor(theta[0]))
     assert out["A"].dtype == torch.float32 and out["A"].shape == (5, vehicle_rows.n_rows, 2)
@@ -90,9 +95,9 @@ def test_torch_follows_dtype_and_broadcasts_parameters(vehicle_rows):
     assert single["A"].shape == (vehicle_rows.n_rows, 2)
 
 
-def test_numpy_backend_shape_errors(vehicle_rows):
+def test_numpy_backend_shape_errors(vehicle_rows, rng):
     ev = vehicle_rows.evaluator("numpy")
-    x, theta = random_inputs(vehicle_rows, 4)
+    x, theta = random_inputs(rng, vehicle_rows, 4)
     with pytest.raises(ShapeError, match=r"input 'x' must have shape \(B, 5\)"):
         ev(x[:, :4], theta)
     with pytest.raises(ShapeError, match="batch size 3"):
@@ -103,7 +108,7 @@ def test_numpy_backend_shape_errors(vehicle_rows):
         evaluator(vehicle_rows.function, "jax")
 
 
-def test_translation_covers_many_operations():
+def test_translation_covers_many_operations(rng):
     a, b = ca.SX.sym("a"), ca.SX.sym("b")
     exprs = [ca.exp(a), ca.log(b), ca.sqrt(b), ca.tanh(a), ca.fabs(a), ca.fmin(a, b), ca.fmax(a, 0.3),
              ca.atan2(a, b), b**a, ca.sinh(a), ca.cosh(a), ca.asin(a / 3), ca.acos(a / 3), ca.if_else(a > 0, b, 0),
@@ -115,10 +120,10 @@ def test_translation_covers_many_operations():
     np.testing.assert_allclose(evaluator(fn, "torch")(torch.tensor(pts))["o0"].numpy(), ref, rtol=1e-13)
 
 
-def test_compiled_c_equals_python(vehicle_rows, tmp_path):
+def test_compiled_c_equals_python(vehicle_rows, tmp_path, rng):
     compiled = compile_c(vehicle_rows.function, tmp_path)
     assert (tmp_path / "driving.c").exists()
-    x, theta = random_inputs(vehicle_rows, 10)
+    x, theta = random_inputs(rng, vehicle_rows, 10)
     for xi, ti in zip(x, theta):
         for got, ref in zip(compiled(xi, ti), vehicle_rows.function(xi, ti)):
             np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-14, atol=1e-14)

@@ -18,7 +18,12 @@ from hocbf import (
 )
 
 M, F0, F1, F2, V0 = 1650.0, 0.1, 5.0, 0.25, 13.89
-rng = np.random.default_rng(0)
+
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(0)
 
 
 def acc_system():
@@ -31,7 +36,7 @@ def drag(v):
     return F0 + F1 * v + F2 * v**2
 
 
-def test_ames_acc_relative_degree_one_row():
+def test_ames_acc_relative_degree_one_row(rng):
     sys = acc_system()
     v, z = sys.state("v"), sys.state("z")
     cbf = HOCBF(sys, z - 1.8 * v, penalties=0.7, name="h")
@@ -45,7 +50,7 @@ def test_ames_acc_relative_degree_one_row():
         np.testing.assert_allclose(psi, [h], rtol=1e-14)
 
 
-def test_hocbf_acc_relative_degree_two_row_with_symbolic_penalties():
+def test_hocbf_acc_relative_degree_two_row_with_symbolic_penalties(rng):
     sys = acc_system()
     cbf = HOCBF(sys, sys.state("z") - 10, penalties=None, name="gap")
     assert cbf.degree == 2 and cbf.param_names == ("gap_p1", "gap_p2")
@@ -60,7 +65,7 @@ def test_hocbf_acc_relative_degree_two_row_with_symbolic_penalties():
         np.testing.assert_allclose(psi, [z - 10, (V0 - v) + p1 * (z - 10)], rtol=1e-13)
 
 
-def test_terms_add_up_to_the_row():
+def test_terms_add_up_to_the_row(rng):
     sys = acc_system()
     cbf = HOCBF(sys, sys.state("z") - 10, penalties=[0.5, 2.0])
     t = cbf.terms
@@ -73,7 +78,7 @@ def test_terms_add_up_to_the_row():
     assert float(lf2) == pytest.approx(drag(v) / M, rel=1e-13)  # L_f^2 (z - 10) = -v' = F_r / M
 
 
-def test_power_class_k_on_double_integrator():
+def test_power_class_k_on_double_integrator(rng):
     p, v, a = ca.SX.sym("p"), ca.SX.sym("v"), ca.SX.sym("a")
     sys = ControlAffineSystem.from_dynamics([p, v], [a], [v, a])
     cbf = HOCBF(sys, 1 - p, class_k=[power(3), linear()], penalties=[2.0, 3.0])

@@ -13,7 +13,11 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, ShapeError
 from hocbf.compose import MESSAGES, Polytope, box, smooth_max, smooth_min
 from hocbf.filter import SafetyFilter
 
-rng = np.random.default_rng(5)
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(5)
 
 
 def planar_integrator():
@@ -26,7 +30,7 @@ def evaluate(expr, symbols, values):
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e3, 1e-3])
-def test_smooth_min_and_max_match_logsumexp_and_keep_their_bounds(scale):
+def test_smooth_min_and_max_match_logsumexp_and_keep_their_bounds(scale, rng):
     s = ca.SX.sym("s", 4)
     kappa = 3.0 / scale
     smin = smooth_min([s[i] for i in range(4)], kappa)
@@ -40,7 +44,7 @@ def test_smooth_min_and_max_match_logsumexp_and_keep_their_bounds(scale):
         assert v.min() - gap <= lo <= v.min() and v.max() - gap <= hi <= v.max()
 
 
-def test_smooth_min_row_is_the_softmin_weighted_gradient():
+def test_smooth_min_row_is_the_softmin_weighted_gradient(rng):
     """For x' = u and b = smooth_min(b_i): A = sum_i w_i grad b_i with w = softmax(-kappa b), c = p b."""
     si = planar_integrator()
     x, y = si.state("x"), si.state("y")
@@ -73,7 +77,7 @@ def test_closed_loop_of_a_smooth_min_stays_in_the_intersection():
     assert worst < np.log(3) / 10.0 + 1e-3   # it got as close as the log(N) / kappa gap allows
 
 
-def test_polytope_rows_match_the_hand_rows_and_box_faces():
+def test_polytope_rows_match_the_hand_rows_and_box_faces(rng):
     """Double integrator, z = position, a triangle: b_i = h_i - H_i p, A_i = -H_i, c_i = -2 H_i v + h_i - H_i p
     for p1 = p2 = 1 (psi_1 = -H_i v + b_i)."""
     px, py, vx, vy, ax, ay = (ca.SX.sym(n) for n in ("px", "py", "vx", "vy", "ax", "ay"))
@@ -94,7 +98,7 @@ def test_polytope_rows_match_the_hand_rows_and_box_faces():
     np.testing.assert_array_equal(bx.h, [2.0, 3.0, 1.0])
 
 
-def test_filter_on_a_box_matches_cvxpy():
+def test_filter_on_a_box_matches_cvxpy(rng):
     cp = pytest.importorskip("cvxpy")
     px, py, vx, vy, ax, ay = (ca.SX.sym(n) for n in ("px", "py", "vx", "vy", "ax", "ay"))
     di = ControlAffineSystem.from_dynamics([px, py, vx, vy], [ax, ay], [vx, vy, ax, ay])

@@ -13,7 +13,11 @@ from hocbf.classk import power
 from hocbf.clf import CLF, MESSAGES
 from hocbf.errors import PenaltyError, RelativeDegreeError, ShapeError
 
-rng = np.random.default_rng(7)
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(7)
 
 
 def double_integrator():
@@ -29,7 +33,7 @@ def hand_row(x, goal, p1, p2, alpha2=lambda s: s):
     return np.array([-2 * e]), -(2 * v**2 + 2 * p1 * e * v + p2 * alpha2(psi1)), e**2, psi1
 
 
-def test_position_error_has_relative_degree_2_and_the_row_of_the_hand_derivation():
+def test_position_error_has_relative_degree_2_and_the_row_of_the_hand_derivation(rng):
     di = double_integrator()
     goal = ca.SX.sym("goal")
     clf = CLF(di, (di.state("p") - goal) ** 2, rate=[1.5, 4.0], slack_weight=3.0, params=[goal], name="goal")
@@ -45,7 +49,7 @@ def test_position_error_has_relative_degree_2_and_the_row_of_the_hand_derivation
         np.testing.assert_allclose(float(ca.Function("psi1", [di.x, goal], [clf.psi[1]])(x, g)), psi1, rtol=1e-13)
 
 
-def test_each_order_has_its_own_class_k_and_symbolic_rates():
+def test_each_order_has_its_own_class_k_and_symbolic_rates(rng):
     di = double_integrator()
     clf = CLF(di, di.state("p") ** 2, rate=[2.0, "k2"], class_k=[power(1), power(3)], name="cubic")
     assert clf.param_names == ("k2",) and clf.positive_params == {"k2": ("rate p2 of CLF 'cubic'", "")}
@@ -60,7 +64,7 @@ def test_each_order_has_its_own_class_k_and_symbolic_rates():
             [0.0, 0.0], [0.0], {"k2": -1.0})
 
 
-def test_relative_degree_1_with_its_own_class_k():
+def test_relative_degree_1_with_its_own_class_k(rng):
     """``V = (v - 3)^2``, ``alpha(s) = s^3``: ``A = -2 (v - 3)``, ``c = -rate V^3``; linear class-K: the classic row."""
     di = double_integrator()
     V = (di.state("v") - 3) ** 2
@@ -77,26 +81,27 @@ def test_relative_degree_1_with_its_own_class_k():
     assert "class_k=[psi^3]" in repr(cubic) and "class_k" not in repr(classic)
 
 
-def test_filter_solves_the_relaxed_row_in_closed_form():
+def test_filter_solves_the_relaxed_row_in_closed_form(rng):
     """A far-away wall (never active), the relative-degree-2 CLF violated by ``u_ref``: the two-variable QP
-    ``min 1/2 H (a - u_ref)^2 + 1/2 w delta^2  s.t.  A a + c + delta >= 0`` splits the violation by the weights."""
+    ``min 1/2 H (a - u_ref)^2 + 1/2 w delta^2  s.t.  A a + c + delta >= 0`` splits the violation by the weights;
+    where ``u_ref`` keeps the row, it passes unchanged. ``u_ref`` is placed so that five draws break the row and five
+    keep it (with ``|p| >= 1``, ``|u_ref| <= 48``: the wall, ``a <= 100 - p - 2 v``, stays inactive)."""
     di = double_integrator()
     wall = HOCBF(di, 100 - di.state("p"), penalties=[1.0, 1.0], name="wall")
     H, w = 2.0, 0.5
     clf = CLF(di, di.state("p") ** 2, rate=[1.0, 2.0], slack_weight=w, name="goal")
     sf = SafetyFilter(wall, H=[H], clf=clf)
-    relaxed = 0
-    for _ in range(10):
-        x, u_ref = rng.uniform(-3, 3, 2), rng.uniform(-1, 1, 1)
+    for broken in [True, False] * 5:
+        x = np.array([rng.choice([-1.0, 1.0]) * rng.uniform(1, 3), rng.uniform(-3, 3)])     # |A| = 2 |p| >= 2
         A, c, V, _ = hand_row(x, 0.0, 1.0, 2.0)
-        violation = -(A @ u_ref + c)
+        violation = rng.uniform(0.5, 5.0) * (1.0 if broken else -1.0)
+        u_ref = -(c + violation) / A                                # A u_ref + c = -violation
         lam = max(violation, 0.0) / (A @ A / H + 1.0 / w)
         u, res = sf.filter(x, u_ref)
         np.testing.assert_allclose(u, u_ref + lam * A / H, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(res.clf_slack, [lam / w], rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(res.clf_values, [V], rtol=1e-14)
-        relaxed += int(lam > 0)
-    assert 2 <= relaxed <= 8                                       # both cases occur
+        assert (res.clf_slack[0] > 0) == broken and res.active.tolist() == [False]
 
 
 def closed_loop(rows, clf, x0, seconds, dt=0.01):

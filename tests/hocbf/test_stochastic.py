@@ -11,11 +11,16 @@ from hocbf import ConstraintSet, ControlAffineSystem, NotAffineError, PenaltyErr
 from hocbf.filter import SafetyFilter
 from hocbf.stochastic import MESSAGES, StochasticCBF, exit_probability_bound
 
-rng = np.random.default_rng(3)
 RADIUS = 1.0        #: r of the safe disk h = r^2 - |x|^2 (m)
 NOISE = 0.5         #: s, noise intensity per axis (m / sqrt(s))
 RATE = 1.0          #: lambda of the linear class-K term (1/s)
 PUSH = (2.0, 0.0)   #: u_ref (m/s), towards the boundary
+
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(3)
 
 
 def single_integrator() -> ControlAffineSystem:
@@ -24,7 +29,7 @@ def single_integrator() -> ControlAffineSystem:
     return ControlAffineSystem(x, u, ca.SX.zeros(2), ca.SX.eye(2), name="si2")
 
 
-def test_row_matches_the_hand_generator():
+def test_row_matches_the_hand_generator(rng):
     si = single_integrator()
     row = StochasticCBF(si, RADIUS**2 - ca.sumsqr(si.x), sigma=NOISE * ca.SX.eye(2), penalty=RATE, name="disk")
     for x in rng.uniform(-1, 1, (10, 2)):
@@ -34,7 +39,7 @@ def test_row_matches_the_hand_generator():
         np.testing.assert_allclose([c, h], [-2 * NOISE**2 + RATE * h_hand, h_hand], rtol=1e-13, atol=1e-14)
 
 
-def test_state_dependent_sigma_and_a_drift():
+def test_state_dependent_sigma_and_a_drift(rng):
     """dx1 = (x2 + u) dt + a x1 dW1, dx2 = -x1 dt + b dW2, h = 1 - x1^2 - x2^2 / 4:
     L_f h = -2 x1 x2 + x1 x2 / 2, generator 1/2 (a^2 x1^2 (-2) + b^2 (-1/2))."""
     x1, x2, u, a, b = (ca.SX.sym(n) for n in ("x1", "x2", "u", "a", "b"))
@@ -52,7 +57,7 @@ def test_state_dependent_sigma_and_a_drift():
         ConstraintSet([row]).evaluate([0.1, 0.2], {"a": 0.3, "b": 0.7, "k": -1.0})
 
 
-def test_filter_and_layer_solve_the_generator_row():
+def test_filter_and_layer_solve_the_generator_row(rng):
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 

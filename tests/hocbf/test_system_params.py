@@ -32,7 +32,12 @@ from tests.hocbf.qp._reference import clarabel_qp
 
 P1 = 1.5                                              #: fixed first penalty of the disk (1/s)
 U_MAX = 4.0                                           #: control box |u_j| <= U_MAX
-rng = np.random.default_rng(2020)
+
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(2020)
 
 
 def states():
@@ -78,7 +83,7 @@ def twin():
     return system, HOCBF(system, disk(system, (cx, cy), r), penalties=[P1, "k2"], params=[cx, cy, r], name="disk")
 
 
-def values(B=None):
+def values(rng, B=None):
     lead = () if B is None else (B,)
     M = np.eye(2) + rng.uniform(-0.3, 0.3, lead + (2, 2))
     return {"M": M, "w": rng.uniform(-0.5, 0.5, lead + (2,)), "c": rng.uniform(2.0, 3.0, lead + (2,)), "r": 1.0,
@@ -107,7 +112,7 @@ def hand_disk(x, v):
 
 
 # --- the system ---------------------------------------------------------------------------------------------
-def test_a_matrix_and_a_vector_are_one_parameter_each():
+def test_a_matrix_and_a_vector_are_one_parameter_each(rng):
     system = plane()
     assert system.param_names == ("M", "w") and system.param_shapes == ((2, 2), (2,))
     assert system.n_params == 6 and system.param_symbols[0].shape == (2, 2)
@@ -116,7 +121,7 @@ def test_a_matrix_and_a_vector_are_one_parameter_each():
     # theta is flat, row-major: M[0, 0], M[0, 1], M[1, 0], M[1, 1], w[0], w[1]
     assert [system.theta[i].name() for i in range(6)] == [M[i, j].name() for i in range(2) for j in range(2)] + \
         ["w_0", "w_1"]
-    v = values()
+    v = values(rng)
     np.testing.assert_array_equal(system.params_vector(system_values(v)), np.concatenate([v["M"].ravel(), v["w"]]))
     assert repr(system) == ("ControlAffineSystem('plane', states=['px', 'py', 'vx', 'vy'], controls=['ux', 'uy'], "
                             "params=['M', 'w'])")
@@ -129,10 +134,10 @@ def test_a_scalar_only_system_keeps_its_order_and_names():
     assert [system.theta[i].name() for i in range(6)] == list(system.param_names)
 
 
-def test_evaluate_step_and_linearize_by_name_flat_and_against_the_hand_derivation():
+def test_evaluate_step_and_linearize_by_name_flat_and_against_the_hand_derivation(rng):
     system, scalars = plane(), plane_scalars()
     for _ in range(10):
-        x, u, v = rng.uniform(-2, 2, 4), rng.uniform(-2, 2, 2), values()
+        x, u, v = rng.uniform(-2, 2, 4), rng.uniform(-2, 2, 2), values(rng)
         sv, flat = system_values(v), system.params_vector(system_values(v))
         acc = v["M"] @ u + v["w"]
         np.testing.assert_allclose(system.evaluate(x, u, sv), np.concatenate([x[2:], acc]), rtol=1e-14, atol=1e-14)
@@ -149,11 +154,11 @@ def test_evaluate_step_and_linearize_by_name_flat_and_against_the_hand_derivatio
         np.testing.assert_allclose(B, np.vstack([np.zeros((2, 2)), v["M"]]), rtol=1e-15)
 
 
-def test_dynamic_extension_and_gains_keep_the_shaped_parameters():
+def test_dynamic_extension_and_gains_keep_the_shaped_parameters(rng):
     system = plane()
     extended = system.dynamic_extension(["ux"], ["jx"])
     assert extended.param_names == ("M", "w") and extended.param_shapes == ((2, 2), (2,))
-    v = system_values(values())
+    v = system_values(values(rng))
     x, u = rng.uniform(-1, 1, 4), rng.uniform(-1, 1, 2)
     np.testing.assert_allclose(extended.evaluate(np.append(x, u[0]), [u[1], 0.0], v)[:4], system.evaluate(x, u, v),
                                rtol=1e-15)
@@ -164,14 +169,14 @@ def test_dynamic_extension_and_gains_keep_the_shaped_parameters():
 
 
 # --- rows on the system -------------------------------------------------------------------------------------
-def test_the_disk_row_carries_the_system_parameters_and_matches_the_hand_derivation(worked, twin):
+def test_the_disk_row_carries_the_system_parameters_and_matches_the_hand_derivation(worked, twin, rng):
     system, row = worked
     assert row.param_names == ("r", "k2", "M", "w", "c")           # scalars first, then vectors and matrices
     assert row.param_shapes == ((), (), (2, 2), (2,), (2,))
     assert row.degree == 2 and row.relative_degree.per_input == (2, 2)
     assert relative_degree(system, row.barrier, params=[ca.SX.sym("c", 2), ca.SX.sym("r")]).degree == 2
     for _ in range(20):
-        x, v = rng.uniform(-2, 2, 4), values()
+        x, v = rng.uniform(-2, 2, 4), values(rng)
         A, c, psi = row.evaluate(x, v)
         hand_A, hand_c, lf2, lglf = hand_disk(x, v)
         np.testing.assert_allclose(A, hand_A, rtol=1e-12, atol=1e-12)
@@ -185,7 +190,7 @@ def test_the_disk_row_carries_the_system_parameters_and_matches_the_hand_derivat
         np.testing.assert_allclose(np.asarray(lg_lf_b).ravel(), lglf, rtol=1e-12, atol=1e-12)
 
 
-def test_clf_adaptive_stochastic_and_box_rows_carry_the_matrix():
+def test_clf_adaptive_stochastic_and_box_rows_carry_the_matrix(rng):
     system = plane()
     vx, vy = system.state("vx"), system.state("vy")
     vel = ca.vertcat(vx, vy)
@@ -200,7 +205,7 @@ def test_clf_adaptive_stochastic_and_box_rows_carry_the_matrix():
     adaptive = AdaptiveHOCBF(gains, disk(gains, c, r), gain="omega", penalties=P1, params=[c, r], name="disk")
     assert adaptive.param_names == ("r", "M", "w", "c")
     for _ in range(10):
-        x, v = rng.uniform(-2, 2, 4), values()
+        x, v = rng.uniform(-2, 2, 4), values(rng)
         sv, vel_x = system_values(v), x[2:]
         e = vel_x - np.array([0.5, -0.5])
         A, c_clf, V = clf.evaluate(x, {**sv, "goal": [0.5, -0.5]})
@@ -228,11 +233,11 @@ def rows(worked):
     return ConstraintSet([row, wall], name="plane_rows")
 
 
-def test_set_evaluators_take_batches_of_matrices_by_name(rows):
+def test_set_evaluators_take_batches_of_matrices_by_name(rows, rng):
     torch = pytest.importorskip("torch")
     assert rows.param_names == ("r", "k2", "M", "w", "c") and rows.param_shapes[2] == (2, 2)
     B = 6
-    X, v = rng.uniform(-2, 2, (B, 4)), values(B)
+    X, v = rng.uniform(-2, 2, (B, 4)), values(rng, B)
     theta = rows.params_vector(v)
     assert theta.shape == (B, 2 + 4 + 2 + 2)
     one = [rows.evaluate(X[i], {k: (val[i] if np.ndim(val) else val) for k, val in v.items()}) for i in range(B)]
@@ -248,7 +253,7 @@ def test_set_evaluators_take_batches_of_matrices_by_name(rows):
         np.testing.assert_allclose(out["A"][i, 0].numpy(), hand_A, rtol=1e-12, atol=1e-12)
 
 
-def test_compiled_c_rows_take_the_flat_row_major_theta(rows, tmp_path):
+def test_compiled_c_rows_take_the_flat_row_major_theta(rows, tmp_path, rng):
     from hocbf.backends.c_backend import compile_c
     from hocbf.errors import CompileError
 
@@ -256,21 +261,21 @@ def test_compiled_c_rows_take_the_flat_row_major_theta(rows, tmp_path):
         fn = compile_c(rows.function, tmp_path)
     except CompileError as err:
         pytest.skip(f"no working C compiler: {err}")
-    x, v = rng.uniform(-2, 2, 4), values()
+    x, v = rng.uniform(-2, 2, 4), values(rng)
     theta = rows.params_vector(v)
     for got, ref in zip(fn(x, theta), rows.function(x, theta)):
         np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-14, atol=1e-14)
     np.testing.assert_allclose(np.asarray(fn(x, theta)[1]).ravel()[0], hand_disk(x, v)[1], rtol=1e-12)
 
 
-def test_filter_takes_the_matrix_by_name_and_matches_clarabel_and_the_scalar_twin(rows, twin):
+def test_filter_takes_the_matrix_by_name_and_matches_clarabel_and_the_scalar_twin(rows, twin, rng):
     sf = SafetyFilter(rows, u_min=-U_MAX, u_max=U_MAX)
     twin_rows = ConstraintSet([twin[1], HOCBF(twin[0], 3.0 - twin[0].state("py"), penalties=[1.0, 2.0], name="wall")])
     sf_twin = SafetyFilter(twin_rows, u_min=-U_MAX, u_max=U_MAX)
     assert sf.param_names == rows.param_names and sf.param_shapes == rows.param_shapes
     active = 0
     for _ in range(20):
-        v = values()
+        v = values(rng)
         x = np.concatenate([rng.uniform(0.0, 1.0, 2), rng.uniform(0.0, 1.0, 2)])    # moving towards the disk
         u_ref = 3.0 * (v["c"] - x[:2])
         u, res = sf.filter(x, u_ref, v)
@@ -283,7 +288,7 @@ def test_filter_takes_the_matrix_by_name_and_matches_clarabel_and_the_scalar_twi
         active += int(res.active[0])
     assert active >= 5                                             # the disk mattered
     B = 5
-    v, X = values(B), np.concatenate([rng.uniform(0.0, 1.0, (B, 2)), rng.uniform(0.0, 1.0, (B, 2))], axis=1)
+    v, X = values(rng, B), np.concatenate([rng.uniform(0.0, 1.0, (B, 2)), rng.uniform(0.0, 1.0, (B, 2))], axis=1)
     U = 3.0 * (v["c"] - X[:, :2])
     u, res = sf.filter_batch(X, U, v)
     for i in range(B):
@@ -291,14 +296,14 @@ def test_filter_takes_the_matrix_by_name_and_matches_clarabel_and_the_scalar_twi
         np.testing.assert_allclose(u[i], sf.filter(X[i], U[i], one)[0], rtol=1e-10, atol=1e-10)
 
 
-def test_layer_takes_the_matrix_and_differentiates_with_respect_to_it(rows):
+def test_layer_takes_the_matrix_and_differentiates_with_respect_to_it(rows, rng):
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
     layer = BarrierLayer.from_constraints(rows, u_min=-U_MAX, u_max=U_MAX)
     assert layer.penalty_names == ("k2",) and layer.other_names == ("r", "M", "w", "c")
     B = 3
-    v = values(B)
+    v = values(rng, B)
     x = torch.as_tensor(np.concatenate([rng.uniform(0.5, 1.0, (B, 2)), rng.uniform(0.5, 1.0, (B, 2))], axis=1))
     u_ref = torch.as_tensor(3.0 * v["c"]) - 3.0 * x[:, :2]
     k2 = torch.as_tensor(v["k2"])[:, None]
@@ -328,9 +333,9 @@ def test_layer_takes_the_matrix_and_differentiates_with_respect_to_it(rows):
 
 
 # --- errors ----------------------------------------------------------------------------------------------------
-def test_a_wrong_shape_a_missing_name_and_a_wrong_flat_length_are_refused_by_name():
+def test_a_wrong_shape_a_missing_name_and_a_wrong_flat_length_are_refused_by_name(rng):
     system = plane()
-    x, u, v = np.zeros(4), np.zeros(2), system_values(values())
+    x, u, v = np.zeros(4), np.zeros(2), system_values(values(rng))
     cases = [
         ({**v, "M": np.eye(3)}, ShapeError,
          PACK["value_shape"].format(arg="params", name="M", shape=(2, 2), batch=" or (B, 2, 2)", got=(3, 3))),
@@ -387,20 +392,20 @@ def twin_rows(twin):
     return ConstraintSet([row, HOCBF(system, 3.0 - system.state("py"), penalties=[1.0, 2.0], name="wall")])
 
 
-def near_disk(B):
+def near_disk(rng, B):
     """States moving towards the disk, and their parameters (one value of each)."""
-    v = values()
+    v = values(rng)
     X = np.concatenate([rng.uniform(0.0, 1.0, (B, 2)), rng.uniform(0.0, 1.0, (B, 2))], axis=1)
     return X, 3.0 * (v["c"] - X[:, :2]), v
 
 
-def test_closed_loop_iosystem_takes_the_system_matrix_from_the_filter_params(rows, twin_rows):
+def test_closed_loop_iosystem_takes_the_system_matrix_from_the_filter_params(rows, twin_rows, rng):
     pytest.importorskip("control")
     from hocbf.interop import closed_loop_iosystem
 
     system = rows.system
     sf, sf_twin = SafetyFilter(rows, u_min=-U_MAX, u_max=U_MAX), SafetyFilter(twin_rows, u_min=-U_MAX, u_max=U_MAX)
-    X, U, v = near_disk(4)
+    X, U, v = near_disk(rng, 4)
     loop = closed_loop_iosystem(system, None, sf, params=v)
     loop_twin = closed_loop_iosystem(twin_rows.system, None, sf_twin, params=twin_values(v))
     for x, u_ref in zip(X, U):
@@ -411,12 +416,12 @@ def test_closed_loop_iosystem_takes_the_system_matrix_from_the_filter_params(row
                                    atol=1e-10)
 
 
-def test_gym_wrapper_takes_the_matrix_from_info(rows):
+def test_gym_wrapper_takes_the_matrix_from_info(rows, rng):
     gymnasium = pytest.importorskip("gymnasium")
     from hocbf.gym import SafetyFilterWrapper
 
     system = rows.system
-    X, U, v = near_disk(1)
+    X, U, v = near_disk(rng, 1)
 
     class Plane(gymnasium.Env):
         action_space = gymnasium.spaces.Box(-U_MAX, U_MAX, (2,), dtype=np.float64)
@@ -439,13 +444,13 @@ def test_gym_wrapper_takes_the_matrix_from_info(rows):
         np.testing.assert_array_equal(info["safety"]["u"], sf.filter(x, U[0], v)[0])
 
 
-def test_robust_rows_sampled_margin_and_tightened_rows_equal_the_scalar_twin(rows, twin_rows):
+def test_robust_rows_sampled_margin_and_tightened_rows_equal_the_scalar_twin(rows, twin_rows, rng):
     from hocbf.robust import MESSAGES as ROBUST
     from hocbf.robust import RobustRows
     from hocbf.sampled import SampledDataMargin
     from hocbf.uncertainty import BoxError
 
-    X, U, v = near_disk(4)
+    X, U, v = near_disk(rng, 4)
     eps = BoxError([0.02, 0.02, 0.01, 0.01])
     robust, robust_twin = (RobustRows(cs, u_min=-U_MAX, u_max=U_MAX) for cs in (rows, twin_rows))
     res, ref = robust.filter(X, U, eps, v), robust_twin.filter(X, U, eps, twin_values(v))
@@ -470,12 +475,12 @@ def test_robust_rows_sampled_margin_and_tightened_rows_equal_the_scalar_twin(row
         robust.lipschitz_rows(*region, param_lo=np.zeros(9), param_hi=hi)
 
 
-def test_tightened_rows_in_the_layer_take_the_matrix_by_name(rows, twin_rows):
+def test_tightened_rows_in_the_layer_take_the_matrix_by_name(rows, twin_rows, rng):
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
     from hocbf.robust import RobustRows
 
-    X, U, v = near_disk(3)
+    X, U, v = near_disk(rng, 3)
     lo, hi = {**v, "k2": 1.0, "M": v["M"] - 0.05}, {**v, "k2": 3.0, "M": v["M"] + 0.05}
     region = ([-0.5, -0.5, -0.5, -0.5], [1.5, 1.5, 1.5, 1.5])
     layers = [BarrierLayer.from_constraints(RobustRows(cs, u_min=-U_MAX, u_max=U_MAX).lipschitz_rows(

@@ -12,11 +12,16 @@ from hocbf import HOCBF, ConstraintSet, ControlAffineSystem, NameMismatchError, 
 from hocbf.filter import SafetyFilter
 from hocbf.lie import MESSAGES, lie_f, relative_degree
 
-rng = np.random.default_rng(7)
 RADIUS = 1.0                      #: disk radius R (m)
 CENTRE0 = (4.0, 0.3)              #: its centre at t = 0 (m)
 OBSTACLE_VELOCITY = (-1.0, 0.0)   #: its velocity v_o (m/s)
 P1, P2 = 2.0, 2.0                 #: penalties of the HOCBF (1/s)
+
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(7)
 
 
 def clocked_system() -> tuple[ControlAffineSystem, ca.SX]:
@@ -43,15 +48,15 @@ def hand_row(x, t):
     return 2 * d, 2 * w @ w + 2 * P1 * d @ w + P2 * psi1, np.array([b, psi1])
 
 
-def random_points(n):
+def random_points(rng, n):
     return rng.uniform(-5, 5, (n, 4)), rng.uniform(0, 5, n)
 
 
-def test_row_matches_the_hand_derivation():
+def test_row_matches_the_hand_derivation(rng):
     di, t = clocked_system()
     row = moving_row(di, t)
     assert row.param_names == ("t",) and row.degree == 2 and row.time is t
-    for x, tk in zip(*random_points(20)):
+    for x, tk in zip(*random_points(rng, 20)):
         A, c, psi = row.evaluate(x, {"t": tk})
         A_h, c_h, psi_h = hand_row(x, tk)
         np.testing.assert_allclose(A, A_h, rtol=1e-12, atol=1e-12)
@@ -59,7 +64,7 @@ def test_row_matches_the_hand_derivation():
         np.testing.assert_allclose(psi, psi_h, rtol=1e-12, atol=1e-10)
 
 
-def test_row_matches_a_clock_state():
+def test_row_matches_a_clock_state(rng):
     """The same barrier on the system extended by a clock state tau' = 1 (a time-invariant HOCBF) gives the same row."""
     di, _ = clocked_system()
     tau = ca.SX.sym("tau")
@@ -69,15 +74,15 @@ def test_row_matches_a_clock_state():
     clock_row = HOCBF(ext, ca.sumsqr(p - c) - RADIUS**2, penalties=[P1, P2], name="disk")
     di2, t = clocked_system()
     row = moving_row(di2, t)
-    for x, tk in zip(*random_points(10)):
+    for x, tk in zip(*random_points(rng, 10)):
         for got, want in zip(row.evaluate(x, {"t": tk}), clock_row.evaluate(np.append(x, tk))):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-10)
 
 
-def test_every_backend_takes_t_by_name():
+def test_every_backend_takes_t_by_name(rng):
     di, t = clocked_system()
     cs = ConstraintSet([moving_row(di, t)])
-    X, T = random_points(6)
+    X, T = random_points(rng, 6)
     want_A = np.stack([hand_row(x, tk)[0] for x, tk in zip(X, T)])[:, None, :]
     want_c = np.array([hand_row(x, tk)[1] for x, tk in zip(X, T)])[:, None]
     theta = cs.params_vector({"t": T})
@@ -92,7 +97,7 @@ def test_every_backend_takes_t_by_name():
         np.testing.assert_allclose(np.asarray(out["c"]).reshape(want_c.shape), want_c, rtol=1e-12, atol=1e-9)
 
 
-def test_filter_and_layer_agree_on_t():
+def test_filter_and_layer_agree_on_t(rng):
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
@@ -100,7 +105,7 @@ def test_filter_and_layer_agree_on_t():
     cs = ConstraintSet([moving_row(di, t)])
     safe = SafetyFilter(cs, solver="exact")
     layer = BarrierLayer.from_constraints(cs)
-    X, T = random_points(5)
+    X, T = random_points(rng, 5)
     U = rng.uniform(-3, 3, (5, 2))
     got = layer(torch.as_tensor(X), torch.as_tensor(U), params={"t": torch.as_tensor(T)}).u.numpy()
     for x, tk, u_ref, u_layer in zip(X, T, U, got):

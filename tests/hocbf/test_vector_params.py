@@ -18,7 +18,12 @@ from hocbf._validation import MESSAGES as CHECKS
 from hocbf.errors import NameMismatchError, PenaltyError, ShapeError
 
 N = 3                                                   # obstacles
-rng = np.random.default_rng(20)
+
+
+@pytest.fixture
+def rng():
+    """A generator seeded afresh for each test: its draws do not depend on which tests ran before it."""
+    return np.random.default_rng(20)
 
 
 def plane():
@@ -52,7 +57,7 @@ def scalar_twin(worked):
     return ConstraintSet(rows, name="scalars")
 
 
-def values(B=None):
+def values(rng, B=None):
     lead = () if B is None else (B,)
     return {"gain": 1.5, "obstacles": rng.uniform(-3, 3, lead + (N, 2)), "radii": rng.uniform(0.3, 1.0, lead + (N,))}
 
@@ -65,7 +70,7 @@ def twin_values(v):
     return out
 
 
-def test_one_name_per_parameter_scalars_first_then_row_major_entries(worked):
+def test_one_name_per_parameter_scalars_first_then_row_major_entries(worked, rng):
     _, cs = worked
     assert cs.param_names == ("gain", "obstacles", "radii")
     assert cs.param_shapes == ((), (N, 2), (N,))
@@ -74,17 +79,17 @@ def test_one_name_per_parameter_scalars_first_then_row_major_entries(worked):
     assert obstacles.shape == (N, 2)
     # row-major: obstacles[0, 0], obstacles[0, 1], obstacles[1, 0], ...
     assert [cs.theta[1 + j].name() for j in range(2 * N)] == [obstacles[i, k].name() for i in range(N) for k in (0, 1)]
-    v = values()
+    v = values(rng)
     flat = cs.params_vector(v)
     np.testing.assert_array_equal(flat, np.concatenate([[v["gain"]], v["obstacles"].ravel(), v["radii"]]))
     assert cs.positive_params == {"gain": ("penalty p1 of barrier 'obs0'", ": a non-positive penalty flips the "
                                            "safety condition")}
 
 
-def test_rows_equal_the_scalar_twin_and_the_hand_derivation(worked, scalar_twin):
+def test_rows_equal_the_scalar_twin_and_the_hand_derivation(worked, scalar_twin, rng):
     system, cs = worked
     for _ in range(20):
-        x, v = rng.uniform(-4, 4, 2), values()
+        x, v = rng.uniform(-4, 4, 2), values(rng)
         out, ref = cs.evaluate(x, v), scalar_twin.evaluate(x, twin_values(v))
         np.testing.assert_allclose(out["A"], ref["A"], rtol=1e-14, atol=1e-14)
         np.testing.assert_allclose(out["c"], ref["c"], rtol=1e-14, atol=1e-14)
@@ -96,11 +101,11 @@ def test_rows_equal_the_scalar_twin_and_the_hand_derivation(worked, scalar_twin)
         np.testing.assert_allclose(cs.constraints[0].evaluate(x, v)[1], out["c"][0], rtol=1e-15)
 
 
-def test_batches_by_name_in_every_backend(worked, scalar_twin):
+def test_batches_by_name_in_every_backend(worked, scalar_twin, rng):
     torch = pytest.importorskip("torch")
     _, cs = worked
     B = 7
-    X, v = rng.uniform(-4, 4, (B, 2)), values(B)
+    X, v = rng.uniform(-4, 4, (B, 2)), values(rng, B)
     theta = cs.params_vector(v)
     assert theta.shape == (B, 1 + 3 * N)
     np.testing.assert_array_equal(theta, scalar_twin_order(scalar_twin, cs, twin_values(v)))
@@ -122,12 +127,12 @@ def scalar_twin_order(scalar_twin, cs, twin):
     return flat[..., [names.index(n) for n in order]]
 
 
-def test_torch_evaluator_is_differentiable_wrt_the_matrix(worked):
+def test_torch_evaluator_is_differentiable_wrt_the_matrix(worked, rng):
     torch = pytest.importorskip("torch")
     _, cs = worked
     ev = cs.evaluator("torch")
     X = torch.as_tensor(rng.uniform(-4, 4, (4, 2)))
-    v = values(4)
+    v = values(rng, 4)
     radii = torch.as_tensor(v["radii"])
 
     def rows(obstacles):
@@ -138,7 +143,7 @@ def test_torch_evaluator_is_differentiable_wrt_the_matrix(worked):
     assert torch.autograd.gradcheck(rows, (obstacles,))
 
 
-def test_filter_takes_the_matrix_and_matches_clarabel(worked, scalar_twin):
+def test_filter_takes_the_matrix_and_matches_clarabel(worked, scalar_twin, rng):
     cp = pytest.importorskip("cvxpy")
     _, cs = worked
     sf, twin = SafetyFilter(cs, u_min=-3.0, u_max=3.0), SafetyFilter(scalar_twin, u_min=-3.0, u_max=3.0)
@@ -163,11 +168,11 @@ def test_filter_takes_the_matrix_and_matches_clarabel(worked, scalar_twin):
     assert active >= 5                                             # the obstacles did matter
 
 
-def test_filter_batch_takes_a_batch_of_matrices(worked):
+def test_filter_batch_takes_a_batch_of_matrices(worked, rng):
     _, cs = worked
     sf = SafetyFilter(cs, u_min=-3.0, u_max=3.0)
     B = 6
-    v = values(B)
+    v = values(rng, B)
     v["obstacles"][:, :, :] += 10.0                                  # away from the states
     v["obstacles"][:, 0, :] = rng.uniform(0.8, 1.2, (B, 2))         # one obstacle near each state
     X, U = rng.uniform(-0.3, 0.3, (B, 2)), np.ones((B, 2))
@@ -178,11 +183,11 @@ def test_filter_batch_takes_a_batch_of_matrices(worked):
     assert res.active.any()
 
 
-def test_a_non_positive_penalty_is_refused_although_it_is_declared_after_the_matrix(worked):
+def test_a_non_positive_penalty_is_refused_although_it_is_declared_after_the_matrix(worked, rng):
     """The scalars come first in theta, so the penalty check reads the penalty, not an obstacle coordinate."""
     _, cs = worked
     sf = SafetyFilter(cs)
-    v = values()
+    v = values(rng)
     v["obstacles"][0, 0] = -1.0
     message = CHECKS["positive_param"].format(name="gain", what="penalty p1 of barrier 'obs0'", value=-2.0,
                                               why=": a non-positive penalty flips the safety condition")
@@ -193,7 +198,7 @@ def test_a_non_positive_penalty_is_refused_although_it_is_declared_after_the_mat
             call()
 
 
-def test_layer_takes_the_matrix_and_its_gradient_matches_finite_differences(worked):
+def test_layer_takes_the_matrix_and_its_gradient_matches_finite_differences(worked, rng):
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
@@ -201,7 +206,8 @@ def test_layer_takes_the_matrix_and_its_gradient_matches_finite_differences(work
     layer = BarrierLayer.from_constraints(cs, u_min=-3.0, u_max=3.0)
     assert layer.penalty_names == ("gain",) and layer.other_names == ("obstacles", "radii")
     B = 4
-    v = values(B)
+    v = values(rng, B)
+    v["obstacles"][:, 1:, :] += 10.0                                 # the others away from the states
     v["obstacles"][:, 0, :] = rng.uniform(0.8, 1.2, (B, 2))
     v["radii"][:, 0] = 0.5
     x = torch.as_tensor(rng.uniform(-0.2, 0.2, (B, 2)))
@@ -216,7 +222,7 @@ def test_layer_takes_the_matrix_and_its_gradient_matches_finite_differences(work
 
     obstacles = torch.as_tensor(v["obstacles"]).requires_grad_(True)
     out = layer(x, u_ref, gain, {"obstacles": obstacles, "radii": radii})
-    assert bool(out.active[:, 0].all())
+    assert bool(out.active[:, 0].all()) and not bool(out.active[:, 1:].any())
     sf = SafetyFilter(cs, u_min=-3.0, u_max=3.0)
     for i in range(B):
         one = {"gain": 1.5, "obstacles": v["obstacles"][i], "radii": v["radii"][i]}
@@ -232,13 +238,13 @@ def test_layer_takes_the_matrix_and_its_gradient_matches_finite_differences(work
     np.testing.assert_allclose(grad.numpy(), fd, rtol=1e-6, atol=1e-8)
 
 
-def test_layer_flat_params_are_row_major(worked):
+def test_layer_flat_params_are_row_major(worked, rng):
     torch = pytest.importorskip("torch")
     from hocbf.nn import BarrierLayer
 
     _, cs = worked
     layer = BarrierLayer.from_constraints(cs)
-    v = values(2)
+    v = values(rng, 2)
     x, u_ref = torch.zeros(2, 2, dtype=torch.float64), torch.ones(2, 2, dtype=torch.float64)
     gain = torch.full((2, 1), 1.5, dtype=torch.float64)
     by_name = layer.rows(x, gain, {k: torch.as_tensor(v[k]) for k in ("obstacles", "radii")})
@@ -249,8 +255,8 @@ def test_layer_flat_params_are_row_major(worked):
 
 
 def shape_errors():
-    v = values()
-    base = {"gain": 1.0, "obstacles": v["obstacles"], "radii": v["radii"]}
+    """Built at collection, before any fixture: fixed values of the right shapes (only the shapes matter)."""
+    base = {"gain": 1.0, "obstacles": np.arange(2.0 * N).reshape(N, 2), "radii": np.full(N, 0.5)}
     flat = "(10,) or (B, 10)"
     layout = ["gain", f"obstacles {(N, 2)}", f"radii {(N,)}"]
     return [
@@ -333,19 +339,19 @@ def test_layer_refuses_inconsistent_shapes():
         BarrierLayer(1, 1, ev, param_names=["a"], penalty_names=["a"], param_shapes=[(2,)])
 
 
-def test_nan_in_a_matrix_entry_fails_closed(worked):
+def test_nan_in_a_matrix_entry_fails_closed(worked, rng):
     from hocbf.errors import NonFiniteInputError
     from hocbf.qp.status import Status
 
     _, cs = worked
     sf = SafetyFilter(cs)
-    v = values()
+    v = values(rng)
     v["obstacles"][1, 0] = np.nan
     with pytest.raises(NonFiniteInputError, match=re.escape("params contains NaN or inf at entries [3]")):
         sf.filter(np.zeros(2), np.zeros(2), v)
     with pytest.raises(NonFiniteInputError, match="input 'theta'"):
         cs.evaluate(np.zeros(2), v)
-    batch = values(3)
+    batch = values(rng, 3)
     batch["obstacles"][1, 2, 1] = np.inf
     u, res = sf.filter_batch(rng.uniform(5, 6, (3, 2)), np.zeros(2), batch)
     assert res.status.tolist() == [Status.OPTIMAL, Status.NONFINITE, Status.OPTIMAL] and np.isnan(u[1]).all()
