@@ -478,12 +478,13 @@ class Feasible(Claim):
             g_lo, g_hi = jpsi[0][cells, i, :self.k], jpsi[1][cells, i, :self.k]
             f_lo, f_hi = self._faces(E["lo"][cells], E["hi"][cells], g_lo, g_hi, False)
             switches = (E["trace"][1][0][cells], E["trace"][1][1][cells])
-            face = self._unpack(self.enclosure.lifted_natural(f_lo, f_hi, switches))[2]
+            psi_only = ((), (), range(self.P))
+            face = self.enclosure.lifted_natural(f_lo, f_hi, switches, psi_only)[2]
             hi = hi.copy()
             hi[cells, i] = np.fmin(hi[cells, i], face[1][np.arange(cells.size), i])
             # and the centred form expanded at the point that minimises its upper bound
             z = self._optimal_centre(E, cells, (jpsi[0][cells, i], jpsi[1][cells, i]), lowest=False)
-            val = self._unpack(self.enclosure.lifted_point(z, E["sigma"][cells]))[2]
+            val = self.enclosure.lifted_point(z, E["sigma"][cells], psi_only)[2]
             rows = np.arange(cells.size)
             top = centred_sum((val[0][rows, i], val[1][rows, i]), (jpsi[0][cells, i], jpsi[1][cells, i]),
                               self._offsets(E, cells, z))[1]
@@ -577,25 +578,30 @@ class Feasible(Claim):
         todo = np.argwhere(~(best >= 0) & np.all(np.isfinite(grad[0]) & np.isfinite(grad[1]), axis=2))
         if not todo.size or not self.k:
             return out
-        b, r = todo[:, 0], todo[:, 1]
-        g = grad[0][b, r], grad[1][b, r]                                                     # (T, K)
-        z = self._optimal_centre(E, b, g, lowest=True)
-        A, c, psi = self._unpack(self.enclosure.lifted_point(z, E["sigma"][b]))
-        rows = np.arange(b.size)
-        uz = (u[b], u[b])
-        if np.any(K[b] != 0):                                           # the law's control at the expansion point
-            m, zc = E["m"][b][:, self.varying], z[:, self.varying]
-            d = interval.sub((zc, zc), (m, m))
-            du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
-            moving = np.any(K[b] != 0, axis=2)
-            uz = tuple(np.where(moving, v, u[b]) for v in interval.add(uz, du))
-        val = interval.add(_sum_last(interval.mul((A[0][rows, r], A[1][rows, r]), uz)),
-                           (c[0][rows, r], c[1][rows, r]))
-        if self.P:
-            val = interval.sub(val, interval.scaled_total(psi, lam[b, r]))
-        low = centred_sum(val, g, self._offsets(E, b, z))[0]
-        out[b, r] = np.where(np.isnan(low), -np.inf, low)
+        for row in np.unique(todo[:, 1]).tolist():          # one row's outputs at a time: a smaller program
+            b = todo[todo[:, 1] == row, 0]
+            g = grad[0][b, row], grad[1][b, row]                                             # (T, K)
+            z = self._optimal_centre(E, b, g, lowest=True)
+            (a_lo, a_hi), c, psi = self.enclosure.lifted_point(z, E["sigma"][b], self._row_entries(row))
+            uz = (u[b], u[b])
+            if np.any(K[b] != 0):                                       # the law's control at the expansion point
+                m, zc = E["m"][b][:, self.varying], z[:, self.varying]
+                d = interval.sub((zc, zc), (m, m))
+                du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
+                moving = np.any(K[b] != 0, axis=2)
+                uz = tuple(np.where(moving, v, u[b]) for v in interval.add(uz, du))
+            val = interval.add(_sum_last(interval.mul((a_lo, a_hi), uz)), (c[0][:, 0], c[1][:, 0]))
+            if self.P:
+                val = interval.sub(val, interval.scaled_total(psi, lam[b, row]))
+            low = centred_sum(val, g, self._offsets(E, b, z))[0]
+            out[b, row] = np.where(np.isnan(low), -np.inf, low)
         return out
+
+    def _row_entries(self, row: int) -> tuple[range, range, range]:
+        """The entries of the rows' outputs ``(A, c, psi)`` that row ``row``'s bound reads: its ``A`` row, its
+        ``c`` and (scope ``"safe"``) every psi."""
+        q = self.rows.n_controls
+        return range(row * q, (row + 1) * q), range(row, row + 1), range(self.P)
 
     def _row_gradients(self, E, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Interval gradients (B, R, K) over the cells of the rows ``a_k(z) u + c_k(z)`` at fixed controls ``u``
@@ -614,23 +620,23 @@ class Feasible(Claim):
         todo = np.argwhere(todo)
         if not todo.size or not self.k:
             return out
-        b, r = todo[:, 0], todo[:, 1]
-        lo, hi = self._faces(E["lo"][b], E["hi"][b], grad[0][b, r, :self.k], grad[1][b, r, :self.k], True)
-        switches = (E["trace"][1][0][b], E["trace"][1][1][b])
-        A, c, psi = self._unpack(self.enclosure.lifted_natural(lo, hi, switches))
-        uZ = (u[b], u[b])
-        if np.any(K[b] != 0):
-            m = E["m"][b][:, self.varying]
-            d = interval.sub((lo[:, self.varying], hi[:, self.varying]), (m, m))
-            du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
-            moving = np.any(K[b] != 0, axis=2)
-            uZ = tuple(np.where(moving, v, u[b]) for v in interval.add(uZ, du))
-        rows = np.arange(b.size)
-        val = interval.add(_sum_last(interval.mul((A[0][rows, r], A[1][rows, r]), uZ)), (c[0][rows, r], c[1][rows, r]))
-        if self.P:
-            val = interval.sub(val, _sum_last(interval.mul((lam[b, r], lam[b, r]), psi)))
-        ok_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
-        out[b, r] = np.where(ok_box & ~np.isnan(val[0]), val[0], -np.inf)
+        for row in np.unique(todo[:, 1]).tolist():          # one row's outputs at a time: a smaller program
+            b = todo[todo[:, 1] == row, 0]
+            lo, hi = self._faces(E["lo"][b], E["hi"][b], grad[0][b, row, :self.k], grad[1][b, row, :self.k], True)
+            switches = (E["trace"][1][0][b], E["trace"][1][1][b])
+            (a_lo, a_hi), c, psi = self.enclosure.lifted_natural(lo, hi, switches, self._row_entries(row))
+            uZ = (u[b], u[b])
+            if np.any(K[b] != 0):
+                m = E["m"][b][:, self.varying]
+                d = interval.sub((lo[:, self.varying], hi[:, self.varying]), (m, m))
+                du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
+                moving = np.any(K[b] != 0, axis=2)
+                uZ = tuple(np.where(moving, v, u[b]) for v in interval.add(uZ, du))
+            val = interval.add(_sum_last(interval.mul((a_lo, a_hi), uZ)), (c[0][:, 0], c[1][:, 0]))
+            if self.P:
+                val = interval.sub(val, _sum_last(interval.mul((lam[b, row], lam[b, row]), psi)))
+            ok_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
+            out[b, row] = np.where(ok_box & ~np.isnan(val[0]), val[0], -np.inf)
         return out
 
     # --- candidate witnesses ---------------------------------------------------------------------

@@ -128,6 +128,7 @@ class Enclosure:
         self.has_centred_form = bool(cols.size)
         self.n_lifted = 0
         self._lifted = self._jac = None
+        self._parts: dict = {}              # restrictions of the lifted function to some entries, by selection
         self._owner = np.zeros(0, np.int64)
         if self.has_centred_form:
             z, sigma, outs, self._owner = _lift(fn)
@@ -228,7 +229,7 @@ class Enclosure:
         offsets = (np.concatenate([d_z[0], d_s[0]], axis=1), np.concatenate([d_z[1], d_s[1]], axis=1))
         return Expansion(value, jac, offsets, s)
 
-    def lifted_point(self, z: np.ndarray, sigma: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    def lifted_point(self, z: np.ndarray, sigma: np.ndarray, entries=None) -> list[tuple[np.ndarray, np.ndarray]]:
         """Outward-rounded values of the lifted function ``G`` at points ``(z, sigma)``.
 
         With ``sigma`` an expansion's :attr:`Expansion.sigma` and ``z`` inside its box, ``G(z, sigma)`` is a valid
@@ -238,9 +239,28 @@ class Enclosure:
         ----------
         z : numpy.ndarray, shape (B, n)
         sigma : numpy.ndarray, shape (B, S)
+        entries : tuple of sequences of int, optional
+            Only these entries of each output (one sequence per output, indices into its flattened values): the
+            instructions the others alone need are skipped, the selected values are the same.
         """
         z, _ = self._boxes(z, z)
-        return self._lifted([z, sigma], [z, sigma])
+        return self._lifted_part(entries)([z, sigma], [z, sigma])
+
+    def _lifted_part(self, entries) -> IntervalFunction:
+        """The lifted function restricted to ``entries`` (see :meth:`lifted_point`), built once per selection."""
+        if entries is None:
+            return self._lifted
+        key = tuple(tuple(int(i) for i in e) for e in entries)
+        part = self._parts.get(key)
+        if part is None:
+            fn = self._lifted.function
+            z, sigma = ca.SX.sym("z", fn.sparsity_in(0).numel()), ca.SX.sym("sigma", fn.sparsity_in(1).numel())
+            outs = fn(z, sigma)
+            outs = [outs] if fn.n_out() == 1 else outs
+            picked = [ca.vertcat(*[o[i] for i in e]) if e else ca.SX(0, 1) for o, e in zip(outs, key)]
+            part = self._parts[key] = IntervalFunction(ca.Function(f"{fn.name()}_part", [z, sigma], picked),
+                                                       domain="strict")
+        return part
 
     def _switch_intervals(self, switches):
         """The lifted symbols' intervals (B, S): the intersection over the instructions sharing each symbol."""
@@ -252,7 +272,7 @@ class Enclosure:
             out_hi[:, j] = np.minimum(out_hi[:, j], hi[:, k])
         return out_lo, out_hi
 
-    def lifted_natural(self, lo: np.ndarray, hi: np.ndarray, switches: tuple[np.ndarray, np.ndarray]
+    def lifted_natural(self, lo: np.ndarray, hi: np.ndarray, switches: tuple[np.ndarray, np.ndarray], entries=None
                        ) -> list[tuple[np.ndarray, np.ndarray]]:
         """Natural enclosures of the lifted function ``G`` over boxes ``[lo, hi] x switches``.
 
@@ -264,10 +284,12 @@ class Enclosure:
         lo, hi : numpy.ndarray, shape (B, n)
         switches : (numpy.ndarray, numpy.ndarray), each of shape (B, T)
             The trace's enclosures of the T discontinuous instructions (from :meth:`natural`).
+        entries : tuple of sequences of int, optional
+            Only these entries of each output (see :meth:`lifted_point`).
         """
         lo, hi = self._boxes(lo, hi)
         s_lo, s_hi = self._switch_intervals(switches)
-        return self._lifted([lo, s_lo], [hi, s_hi])
+        return self._lifted_part(entries)([lo, s_lo], [hi, s_hi])
 
     def centred(self, lo: np.ndarray, hi: np.ndarray, trace=None) -> list[tuple[np.ndarray, np.ndarray]] | None:
         """Centred-form enclosures of every output (see the module docstring); None without columns.

@@ -187,3 +187,28 @@ def test_enclosure_arguments_are_checked():
         enc.centred(np.zeros((1, 2)), np.ones((1, 2)))
     with pytest.raises(ValueError, match=r"lo and hi must both have shape \(B, 2\)"):
         enc.natural(np.zeros((1, 3)), np.ones((1, 3)))
+
+
+def test_the_lifted_function_restricted_to_some_entries_gives_those_entries_bit_for_bit():
+    """A selection runs fewer instructions (only what the chosen outputs need) and returns exactly the full
+    evaluation's values of those entries, at points and over boxes, branches lifted included."""
+    z = ca.SX.sym("z", 3)
+    shared = ca.sin(z[0]) * ca.fabs(z[1] - 0.2)
+    fn = ca.Function("f", [z], [ca.vertcat(shared + z[2], ca.exp(z[1]) * shared, z[0] ** 2),
+                                ca.vertcat(ca.fmax(z[0], z[2]) * shared, ca.atan(z[1]))])
+    enc = Enclosure(fn)
+    rng = np.random.default_rng(1)
+    lo = rng.uniform(-1, 1, (500, 3))
+    hi = lo + rng.uniform(0, 0.5, (500, 3))
+    ex = enc.expansion(lo, hi)
+    trace = enc.natural(lo, hi, trace=True)[1]
+    entries = ([0, 2], [1])
+    part = enc._lifted_part(entries).function
+    assert part.n_instructions() < enc._lifted.function.n_instructions()
+    m = enc.centre(lo, hi)
+    for full, some in ((enc.lifted_point(m, ex.sigma), enc.lifted_point(m, ex.sigma, entries)),
+                       (enc.lifted_natural(lo, hi, trace[1]), enc.lifted_natural(lo, hi, trace[1], entries))):
+        for out, sel, got in zip(full, entries, some):
+            for end in (0, 1):
+                np.testing.assert_array_equal(got[end], out[end][:, sel])
+    assert [o[0].shape[1] for o in enc.lifted_point(m, ex.sigma, ([], [0, 1]))] == [0, 2]
