@@ -42,6 +42,7 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
+from feasibility import _witness_c
 from feasibility._rows import CompiledRows, as_constraint_set
 from feasibility.box import as_box
 from feasibility.certificate import Counterexample
@@ -49,7 +50,7 @@ from feasibility.enclosure import Enclosure, centred_sum, intersect
 from feasibility.lp import slack_margin, slack_multipliers
 from hocbf import interval
 from hocbf.errors import HocbfError, NameMismatchError
-from hocbf.interval import IntervalFunction
+from hocbf.interval import IntervalFunction, sum_in_order
 
 __all__ = ["Claim", "Assessment", "Feasible", "InitialConditions", "Regularity", "ClassKCondition", "CLAIMS",
            "SCOPES", "KINDS", "build_claim", "MESSAGES"]
@@ -673,36 +674,22 @@ class Feasible(Claim):
         return np.nan_to_num(K)
 
     def _multipliers(self, E, u, K) -> np.ndarray:
-        """One multiplier per row on the psi that best cancels the row's variation over the cell, shape (B, R, P)."""
+        """One multiplier per row on the psi that best cancels the row's variation over the cell, shape (B, R, P)
+        (see :func:`_multipliers_numpy`)."""
         B = u.shape[0]
         R, P = self.rows.n_rows, self.P
-        lam = np.zeros((B, R, P))
         if not P or E["jac"] is None:
-            return lam
+            return np.zeros((B, R, P))
         jA, jc, jpsi = E["jac"]
         rad = 0.5 * (E["D"][1] - E["D"][0])                                                   # (B, k)
         A_m = np.nan_to_num(_mid(E["pt_A"]))
         Kf = np.concatenate([K, np.zeros(K.shape[:2] + (rad.shape[1] - self.k,))], axis=2)
         g_row = np.nan_to_num(_mid(jc) + np.einsum("brqk,bq->brk", _mid(jA), u)) + np.einsum("brq,bqk->brk", A_m, Kf)
         g_psi = np.nan_to_num(_mid(jpsi))                                                     # (B, P, k)
-        w = rad**2
-        num = np.matmul(g_row * w[:, None, :], np.swapaxes(g_psi, 1, 2))                       # (B, R, P)
-        den = np.sum(g_psi * g_psi * w[:, None, :], axis=2)[:, None, :]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cand = np.nan_to_num(np.where(den > 0, np.maximum(num / den, 0.0), 0.0), nan=0.0, posinf=0.0)
         r_m = np.nan_to_num(np.einsum("brq,bq->br", A_m, u) + _mid(E["pt_c"]))
         psi_m = np.nan_to_num(_mid(E["pt_psi"]))
-        rad3 = rad[:, :, None]
-        base = r_m - np.matmul(np.abs(g_row), rad3)[..., 0]
-        est = np.empty((B, R, P))
-        for p in range(P):          # the row's variation left after cancelling psi_p, one psi at a time (B, R, k)
-            left = np.abs(g_row - cand[:, :, p, None] * g_psi[:, None, p, :])
-            est[:, :, p] = r_m - cand[:, :, p] * psi_m[:, None, p] - np.matmul(left, rad3)[..., 0]
-        best = np.argmax(est, axis=2)                                                         # (B, R)
-        use = np.take_along_axis(est, best[..., None], axis=2)[..., 0] > base
-        b_idx, r_idx = np.nonzero(use)
-        lam[b_idx, r_idx, best[b_idx, r_idx]] = cand[b_idx, r_idx, best[b_idx, r_idx]]
-        return lam
+        done = _witness_c.multipliers(g_row, g_psi, rad, r_m, psi_m)
+        return done if done is not None else _multipliers_numpy(g_row, g_psi, rad, r_m, psi_m)
 
     # --- assess ----------------------------------------------------------------------------------
     def assess(self, lo, hi):
@@ -1283,6 +1270,31 @@ def build_claim(name: str, constraints, box, names, lo, hi, options: dict | None
     if tuple(names) != claim.names:
         raise NameMismatchError(MESSAGES["names"].format(got=list(names), want=list(claim.names)))
     return claim
+
+
+def _multipliers_numpy(g_row, g_psi, rad, r_m, psi_m) -> np.ndarray:
+    """The multipliers' heuristic (B, R, P): per row, the least-squares multiplier of each psi,
+    ``max(0, <g_row, g_psi>_w / <g_psi, g_psi>_w)`` (``w = rad^2``), and the row's estimated lower bound after
+    cancelling it, ``r_m - lam psi_m - sum_k |g_row - lam g_psi| rad``; the best psi is used where it beats the
+    row's own estimate. Sums run left to right, as in the compiled twin (``witness_kernel.c``)."""
+    B, R, _ = g_row.shape
+    P = g_psi.shape[1]
+    w = rad**2
+    num = sum_in_order(g_row[:, :, None, :] * w[:, None, None, :] * g_psi[:, None, :, :])         # (B, R, P)
+    den = sum_in_order(g_psi * g_psi * w[:, None, :])[:, None, :]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cand = np.nan_to_num(np.where(den > 0, np.maximum(num / den, 0.0), 0.0), nan=0.0, posinf=0.0)
+    base = r_m - sum_in_order(np.abs(g_row) * rad[:, None, :])
+    est = np.empty((B, R, P))
+    for p in range(P):          # the row's variation left after cancelling psi_p, one psi at a time (B, R, k)
+        left = sum_in_order(np.abs(g_row - cand[:, :, p, None] * g_psi[:, None, p, :]) * rad[:, None, :])
+        est[:, :, p] = r_m - cand[:, :, p] * psi_m[:, None, p] - left
+    best = np.argmax(est, axis=2)                                                         # (B, R)
+    use = np.take_along_axis(est, best[..., None], axis=2)[..., 0] > base
+    b_idx, r_idx = np.nonzero(use)
+    lam = np.zeros((B, R, P))
+    lam[b_idx, r_idx, best[b_idx, r_idx]] = cand[b_idx, r_idx, best[b_idx, r_idx]]
+    return lam
 
 
 def _take_cells(value, sel):

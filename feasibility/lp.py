@@ -20,7 +20,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from feasibility._lp_c import enumerate_vertices
+from feasibility._witness_c import enumerate_vertices
+from hocbf.interval import sum_in_order
 
 __all__ = ["max_t_lp", "slack_margin", "slack_multipliers", "chebyshev_margin", "MAX_ENUMERATED_CONTROLS"]
 
@@ -136,12 +137,12 @@ def _enumerate_numpy(G, h, subsets):
     n, m, d = G.shape
     Gs = G[:, subsets, :]                                    # (n, C, d, d)
     hs = h[:, subsets]                                       # (n, C, d)
-    row_norms = np.sqrt(_dot(G, G))                           # (n, m)
+    row_norms = np.sqrt(_products_sum(G, G))                           # (n, m)
     norms = row_norms[:, subsets].prod(axis=-1)              # (n, C)
     det, v = _solve_small(Gs, hs)
     regular = np.abs(det) > 1e-12 * np.maximum(norms, 1e-300)
-    resid = _dot(v[:, :, None, :], G[:, None, :, :]) - h[:, None, :]   # (n, C, m)
-    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(_dot(v, v))[..., None]
+    resid = _products_sum(v[:, :, None, :], G[:, None, :, :]) - h[:, None, :]   # (n, C, m)
+    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(_products_sum(v, v))[..., None]
     feasible = regular & np.all(resid <= _REL_TOL * scale, axis=-1)
     t = np.where(feasible, v[..., -1], -np.inf)
     best = np.argmax(t, axis=1)
@@ -151,13 +152,9 @@ def _enumerate_numpy(G, h, subsets):
     return t_best, v_best, best
 
 
-def _dot(a, b):
-    """``sum_k a[..., k] b[..., k]`` added left to right (the compiled kernel's order; ``einsum`` and ``matmul``
-    may pair the terms differently)."""
-    out = a[..., 0] * b[..., 0]
-    for k in range(1, a.shape[-1]):
-        out = out + a[..., k] * b[..., k]
-    return out
+def _products_sum(a, b):
+    """``sum_k a[..., k] b[..., k]`` added left to right (the compiled kernel's order)."""
+    return sum_in_order(a * b)
 
 
 def _solve_small(M, b):
@@ -174,7 +171,7 @@ def _solve_small(M, b):
         c0 = np.cross(M[..., 1, :], M[..., 2, :])
         c1 = np.cross(M[..., 2, :], M[..., 0, :])
         c2 = np.cross(M[..., 0, :], M[..., 1, :])
-        det = _dot(M[..., 0, :], c0)
+        det = _products_sum(M[..., 0, :], c0)
         safe = np.where(det != 0, det, 1.0)
         v = (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / safe[..., None]
         return det, v

@@ -45,7 +45,8 @@ import numpy as np
 
 from hocbf.errors import IntervalUnsupportedError, NonFiniteInputError, ShapeError
 
-__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "total", "scaled_total", "IEEE_ULPS",
+__all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "total", "scaled_total", "sum_in_order",
+           "IEEE_ULPS",
            "ELEMENTARY_ULPS", "MAX_PERIODIC_ARGUMENT", "DOMAINS", "SWITCHING", "MESSAGES"]
 
 #: least outward widening (ulp) after a correctly rounded operation (``+ - * / sqrt``)
@@ -743,13 +744,20 @@ def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int = -1
         lo_terms, hi_terms = np.minimum(p, q), np.maximum(p, q)
         k = lo_terms.shape[axis]
         gamma, floor = (k + 1) * _STEP, 4 * k * _TINY                 # k 2^-1072
-        lo = _sum_in_order(lo_terms, axis) - (gamma * _sum_in_order(np.abs(lo_terms), axis) + floor)
-        hi = _sum_in_order(hi_terms, axis) + (gamma * _sum_in_order(np.abs(hi_terms), axis) + floor)
+        lo = sum_in_order(lo_terms, axis) - (gamma * sum_in_order(np.abs(lo_terms), axis) + floor)
+        hi = sum_in_order(hi_terms, axis) + (gamma * sum_in_order(np.abs(hi_terms), axis) + floor)
     return lo, hi
 
 
-def _sum_in_order(terms: np.ndarray, axis: int) -> np.ndarray:
-    """The sum along ``axis`` added left to right (the compiled kernel's order; ``numpy.sum`` pairs terms)."""
+def sum_in_order(terms: np.ndarray, axis: int = -1) -> np.ndarray:
+    """The sum along ``axis`` of plain numbers, added left to right: the order of the compiled kernels
+    (``numpy.sum``, ``einsum`` and ``matmul`` may pair the terms differently), so NumPy and C give the same bits.
+
+    Parameters
+    ----------
+    terms : numpy.ndarray
+    axis : int
+    """
     terms = np.moveaxis(terms, axis, -1)
     if terms.shape[-1] == 0:
         return np.zeros(terms.shape[:-1])

@@ -101,3 +101,62 @@ int hocbf_lp_enumerate(int64_t n, int64_t m, int64_t d, const double *G, const d
     }
     return 0;
 }
+
+/* The S-procedure multipliers' heuristic of feasibility.claims (Feasible._multipliers), cell by cell: for each row
+ * r and psi p, the least-squares multiplier cand = max(0, <g_r, g_p>_w / <g_p, g_p>_w) (w = rad^2; 0 where the
+ * denominator is not > 0 or the ratio is not finite) and the estimate of the row's lower bound after cancelling
+ * cand psi_p, est = r_m - cand psi_m - sum_k |g_r - cand g_p| rad; the best psi (first among equals) is used when
+ * its estimate beats the row's own, r_m - sum_k |g_r| rad. Sums run left to right. A NaN estimate makes no
+ * multiplier (as numpy.argmax, which stops at the first NaN).
+ *
+ * Layout: doubles, row-major, contiguous. g_row (B x R x K), g_psi (B x P x K), rad (B x K), r_m (B x R),
+ * psi_m (B x P). Output: lam (B x R x P), zero but for the chosen entries. Returns 0. */
+int hocbf_multipliers(int64_t B, int64_t R, int64_t P, int64_t K, const double *g_row, const double *g_psi,
+                      const double *rad, const double *r_m, const double *psi_m, double *lam)
+{
+    for (int64_t b = 0; b < B; b++) {
+        const double *gp = g_psi + b * P * K, *rd = rad + b * K;
+        for (int64_t r = 0; r < R; r++) {
+            const double *gr = g_row + (b * R + r) * K;
+            double *out = lam + (b * R + r) * P;
+            double rm = r_m[b * R + r], base = 0.0;
+            for (int64_t p = 0; p < P; p++)
+                out[p] = 0.0;
+            for (int64_t k = 0; k < K; k++)
+                base = k ? base + fabs(gr[k]) * rd[k] : fabs(gr[k]) * rd[k];
+            base = rm - base;
+            double best_est = -INFINITY, best_cand = 0.0;
+            int64_t best = -1;
+            int nan_seen = 0;
+            for (int64_t p = 0; p < P && !nan_seen; p++) {
+                const double *g = gp + p * K;
+                double num = 0.0, den = 0.0, left = 0.0;
+                for (int64_t k = 0; k < K; k++) {
+                    double w = rd[k] * rd[k];
+                    num = k ? num + gr[k] * w * g[k] : gr[k] * w * g[k];
+                    den = k ? den + g[k] * g[k] * w : g[k] * g[k] * w;
+                }
+                double cand = 0.0;
+                if (den > 0.0) {
+                    double ratio = num / den;
+                    cand = isnan(ratio) ? 0.0 : (ratio > 0.0 ? ratio : 0.0);
+                    if (isinf(cand))
+                        cand = 0.0;
+                }
+                for (int64_t k = 0; k < K; k++)
+                    left = k ? left + fabs(gr[k] - cand * g[k]) * rd[k] : fabs(gr[k] - cand * g[k]) * rd[k];
+                double est = rm - cand * psi_m[b * P + p] - left;
+                if (isnan(est))
+                    nan_seen = 1;
+                else if (best < 0 || est > best_est) {
+                    best = p;
+                    best_est = est;
+                    best_cand = cand;
+                }
+            }
+            if (!nan_seen && best >= 0 && best_est > base)
+                out[best] = best_cand;
+        }
+    }
+    return 0;
+}

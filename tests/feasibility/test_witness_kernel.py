@@ -1,0 +1,138 @@
+"""The compiled vertex enumeration of feasibility.lp against its NumPy twin: the same optimum, maximiser and active
+set bit for bit (degenerate, tied, NaN and infinite instances included), the slack margins it feeds against HiGHS,
+and the fallbacks (switched off, sizes it lacks, no compiler)."""
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from feasibility import _witness_c, lp
+from hocbf.errors import CompileError, CompileWarning
+
+
+@pytest.fixture(autouse=True)
+def fresh_kernel():
+    _witness_c._functions.cache_clear()
+    yield
+    _witness_c._functions.cache_clear()
+
+
+def lps(d, m, n=4000, seed=0):
+    """Random LPs ``max t s.t. G v <= h`` with duplicated rows (singular vertices), zero rows, exact ties, NaN and
+    infinite entries."""
+    rng = np.random.default_rng(seed)
+    G, h = rng.normal(size=(n, m, d)), rng.normal(size=(n, m))
+    G[:, :, -1] = np.abs(G[:, :, -1])
+    G[::7, 1], h[::7, 1] = G[::7, 0], h[::7, 0]             # a duplicated constraint: every vertex on it is singular
+    G[::11, 2] = 0.0
+    G[::5] = np.round(G[::5] * 2) / 2                         # small integers: exactly tied vertices
+    h[::5] = np.round(h[::5] * 2) / 2
+    G[::13, 0, 0] = np.nan
+    h[::17, 1] = np.inf
+    G[::19, 2, 1] = -np.inf
+    return G, h
+
+
+@pytest.mark.parametrize("d, m", [(2, 3), (2, 6), (3, 5), (3, 8), (3, 12)])
+def test_the_kernel_enumerates_as_numpy_does(d, m):
+    if not _witness_c.available():
+        pytest.skip("no C compiler")
+    G, h = lps(d, m)
+    subsets = lp._subsets(m, d)
+    with np.errstate(all="ignore"):
+        t, v, best = lp._enumerate_numpy(G, h, subsets)
+    kt, kv, kbest = _witness_c.enumerate_vertices(G, h, subsets)
+    np.testing.assert_array_equal(kt, t)
+    np.testing.assert_array_equal(kv, v)
+    np.testing.assert_array_equal(kbest, best)
+    assert 0.5 < np.isfinite(t).mean() < 1                    # both feasible and infeasible instances
+
+
+def test_slack_margins_from_the_kernel_match_highs():
+    if not _witness_c.available():
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(4)
+    A, c = rng.normal(size=(300, 4, 2)), rng.normal(size=(300, 4))
+    u_min, u_max = np.array([-7.0, -1.0]), np.array([7.0, 1.0])
+    t, u = lp.slack_margin(A, c, u_min, u_max)
+    for i in range(0, 300, 10):                  # max s s.t. s <= a_k u + c_k, u in the box
+        res = linprog([0, 0, -1], A_ub=np.c_[-A[i], np.ones(4)], b_ub=c[i],
+                      bounds=[(u_min[0], u_max[0]), (u_min[1], u_max[1]), (None, None)], method="highs")
+        assert t[i] == pytest.approx(res.x[2], abs=1e-9)
+        assert np.min(A[i] @ u[i] + c[i]) == pytest.approx(t[i], abs=1e-9)
+
+
+def test_the_kernel_can_be_switched_off(monkeypatch):
+    G, h = lps(3, 6, n=50)
+    monkeypatch.setenv("HOCBF_WITNESS_KERNEL", "numpy")
+    assert not _witness_c.available()
+    assert _witness_c.enumerate_vertices(G, h, lp._subsets(6, 3)) is None
+    with np.errstate(all="ignore"):
+        t, _ = lp.max_t_lp(G, h)                               # the NumPy enumeration answers
+    monkeypatch.delenv("HOCBF_WITNESS_KERNEL")
+    _witness_c._functions.cache_clear()
+    if _witness_c.available():
+        np.testing.assert_array_equal(lp.max_t_lp(G, h)[0], t)
+
+
+def test_sizes_the_kernel_lacks_use_numpy():
+    G, h = lps(4, 6, n=20)                                     # three controls: d = 4
+    assert _witness_c.enumerate_vertices(G, h, lp._subsets(6, 4)) is None
+    G, h = lps(3, 65, n=2)
+    assert _witness_c.enumerate_vertices(G, h, lp._subsets(65, 3)[:10]) is None
+
+
+def test_active_sets_outside_the_constraints_are_refused():
+    if not _witness_c.available():
+        pytest.skip("no C compiler")
+    G, h = lps(3, 5, n=3)
+    with pytest.raises(IndexError, match=r"constraints 0\.\.4; got indices 0\.\.5"):
+        _witness_c.enumerate_vertices(G, h, np.array([[0, 1, 5]]))
+
+
+def test_a_failing_compiler_warns_once_and_numpy_answers(monkeypatch):
+    import hocbf._compiled as compiled
+
+    def refuse(*args, **kwargs):
+        raise CompileError("no compiler here")
+
+    monkeypatch.setattr(compiled, "load_library", refuse)
+    monkeypatch.setattr(compiled, "_WARNED", set())
+    G, h = lps(2, 5, n=40)
+    with pytest.warns(CompileWarning, match="the compiled witness search.*its NumPy twin"):
+        assert _witness_c.enumerate_vertices(G, h, lp._subsets(5, 2)) is None
+    with np.errstate(all="ignore"):
+        t, v = lp.max_t_lp(G, h)
+    assert t.shape == (40,) and np.isfinite(t).any()
+
+
+def test_a_certificate_does_not_depend_on_which_twin_ran(monkeypatch):
+    """The ACC with a speed-dependent bound, certified with the compiled kernels and with their NumPy twins: the
+    same leaves, verdicts and witnesses."""
+    import feasibility as fz
+    from hocbf import _interval_c
+    from hocbf.models import hocbf_acc
+
+    if not (_witness_c.available() and _interval_c.available()):
+        pytest.skip("no C compiler")
+    model = hocbf_acc(c_d=0.3)
+    region = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
+    box = fz.ControlBox([model.u_min], [model.u_max])
+
+    def run():
+        cert = fz.certify(model.constraints, region, box=box, max_cells=6000, time_limit=60.0)
+        return cert.tree, cert.verdict, *cert.witness
+
+    compiled = run()
+    monkeypatch.setenv("HOCBF_WITNESS_KERNEL", "numpy")
+    monkeypatch.setenv("HOCBF_INTERVAL_KERNEL", "numpy")
+    _witness_c._functions.cache_clear()
+    _interval_c._functions.cache_clear()
+    try:
+        twins = run()
+    finally:
+        monkeypatch.undo()
+        _interval_c._functions.cache_clear()
+    assert compiled[1].size > 200 and compiled[2].size > 100          # leaves, and witness entries
+    for a, b in zip(compiled, twins):
+        np.testing.assert_array_equal(a, b)
