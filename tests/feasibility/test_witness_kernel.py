@@ -106,33 +106,66 @@ def test_a_failing_compiler_warns_once_and_numpy_answers(monkeypatch):
     assert t.shape == (40,) and np.isfinite(t).any()
 
 
-def test_a_certificate_does_not_depend_on_which_twin_ran(monkeypatch):
-    """The ACC with a speed-dependent bound, certified with the compiled kernels and with their NumPy twins: the
-    same leaves, verdicts and witnesses."""
-    import feasibility as fz
+def _twins(monkeypatch, run):
+    """``run()`` with the compiled kernels, then with their NumPy twins."""
     from hocbf import _interval_c
-    from hocbf.models import hocbf_acc
 
     if not (_witness_c.available() and _interval_c.available()):
         pytest.skip("no C compiler")
-    model = hocbf_acc(c_d=0.3)
-    region = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
-    box = fz.ControlBox([model.u_min], [model.u_max])
-
-    def run():
-        cert = fz.certify(model.constraints, region, box=box, max_cells=6000, time_limit=60.0)
-        return cert.tree, cert.verdict, *cert.witness
-
     compiled = run()
     monkeypatch.setenv("HOCBF_WITNESS_KERNEL", "numpy")
     monkeypatch.setenv("HOCBF_INTERVAL_KERNEL", "numpy")
     _witness_c._functions.cache_clear()
     _interval_c._functions.cache_clear()
     try:
-        twins = run()
+        return compiled, run()
     finally:
         monkeypatch.undo()
         _interval_c._functions.cache_clear()
-    assert compiled[1].size > 200 and compiled[2].size > 100          # leaves, and witness entries
+
+
+def test_a_certificate_does_not_depend_on_which_twin_ran(monkeypatch):
+    """A unicycle with a disk HOCBF (its dCBF penalties as ranges) certified with the compiled kernels and with
+    their NumPy twins: the same leaves, verdicts and witnesses."""
+    import feasibility as fz
+    from examples.robot_barriernet import U_MAX, U_MIN, obstacle_constraints, unicycle
+
+    cs = obstacle_constraints(unicycle())
+    region = fz.Region({"px": (0.0, 9.0), "py": (0.0, 9.0), "theta": (-np.pi, np.pi), "v": (0.0, 2.0)},
+                       {"obstacle_p1": (0.5, 2.0), "obstacle_p2": (1.0, 3.0)})
+
+    def run():
+        cert = fz.certify(cs, region, box=(U_MIN, U_MAX), max_cells=8000, time_limit=120.0)
+        return cert.tree, cert.verdict, *cert.witness
+
+    compiled, twins = _twins(monkeypatch, run)
+    assert compiled[1].size > 2000 and compiled[2].size > 1000          # leaves, and witness entries
     for a, b in zip(compiled, twins):
         np.testing.assert_array_equal(a, b)
+
+
+def test_an_assessment_does_not_depend_on_which_twin_ran(monkeypatch):
+    """The vehicle's rows with the deployed feasibility CBF on random sub-cells of its operating region: the same
+    verdicts, witnesses (controls, affine laws, S-procedure multipliers), split scores and diagnostics."""
+    from benchmarks.certify import vehicle_problem
+    from feasibility.claims import build_claim
+
+    rows, region, box = vehicle_problem({"s": (-31.5, 46.5), "d": (-2.0, 1.3), "mu": (-0.33, 0.27),
+                                         "v": (0.54, 7.04), "delta": (-0.34, 0.46)})
+    resolved = region.resolve(rows.system.state_names, rows.param_names)
+    lo, hi = resolved.lo, resolved.hi
+    rng = np.random.default_rng(8)
+    width = (hi - lo) * rng.choice([1 / 8, 1 / 16, 1 / 32], size=(3000, lo.size))
+    cell_lo = lo + rng.random((3000, lo.size)) * (hi - lo - width)
+
+    def run():                          # a fresh claim: its evaluators pick the kernels (or not) when built
+        claim = build_claim("feasible", rows, box, resolved.names, lo, hi, {"scope": "safe"})
+        return claim.assess(cell_lo, cell_lo + width)
+
+    compiled, twins = _twins(monkeypatch, run)
+    q = 2
+    assert compiled.certified.mean() > 0.1 and np.any(compiled.data[compiled.certified, q:] != 0)
+    for field in ("certified", "kind", "index", "data", "score"):
+        np.testing.assert_array_equal(getattr(compiled, field), getattr(twins, field), err_msg=field)
+    for key in ("u0", "bounds", "shrink"):
+        np.testing.assert_array_equal(compiled.aux[key], twins.aux[key], err_msg=key)
