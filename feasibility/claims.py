@@ -584,19 +584,25 @@ class Feasible(Claim):
             g = grad[0][b, row], grad[1][b, row]                                             # (T, K)
             z = self._optimal_centre(E, b, g, lowest=True)
             (a_lo, a_hi), c, psi = self.enclosure.lifted_point(z, E["sigma"][b], self._row_entries(row))
-            uz = (u[b], u[b])
-            if np.any(K[b] != 0):                                       # the law's control at the expansion point
-                m, zc = E["m"][b][:, self.varying], z[:, self.varying]
-                d = interval.sub((zc, zc), (m, m))
-                du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
-                moving = np.any(K[b] != 0, axis=2)
-                uz = tuple(np.where(moving, v, u[b]) for v in interval.add(uz, du))
+            uz = self._law_control(E, u, K, b, z, z)                    # the law's control at the expansion point
             val = interval.add(_sum_last(interval.mul((a_lo, a_hi), uz)), (c[0][:, 0], c[1][:, 0]))
             if self.P:
                 val = interval.sub(val, interval.scaled_total(psi, lam[b, row]))
             low = centred_sum(val, g, self._offsets(E, b, z))[0]
             out[b, row] = np.where(np.isnan(low), -np.inf, low)
         return out
+
+    def _law_control(self, E, u, K, cells, lo, hi) -> tuple[np.ndarray, np.ndarray]:
+        """Enclosure (T, q) of the control law ``u + K (z - m)`` of the ``cells`` (indices into ``E``) over boxes
+        ``[lo, hi]`` (T, n + k) inside them (points where ``lo == hi``); a fixed control stays exact."""
+        uZ = (u[cells], u[cells])
+        if np.any(K[cells] != 0):
+            m = E["m"][cells][:, self.varying]
+            d = interval.sub((lo[:, self.varying], hi[:, self.varying]), (m, m))
+            du = _sum_last(interval.mul((K[cells], K[cells]), (d[0][:, None, :], d[1][:, None, :])))
+            moving = np.any(K[cells] != 0, axis=2)
+            uZ = tuple(np.where(moving, v, u[cells]) for v in interval.add(uZ, du))
+        return uZ
 
     def _row_entries(self, row: int) -> tuple[range, range, range]:
         """The entries of the rows' outputs ``(A, c, psi)`` that row ``row``'s bound reads: its ``A`` row, its
@@ -626,13 +632,7 @@ class Feasible(Claim):
             lo, hi = self._faces(E["lo"][b], E["hi"][b], grad[0][b, row, :self.k], grad[1][b, row, :self.k], True)
             switches = (E["trace"][1][0][b], E["trace"][1][1][b])
             (a_lo, a_hi), c, psi = self.enclosure.lifted_natural(lo, hi, switches, self._row_entries(row))
-            uZ = (u[b], u[b])
-            if np.any(K[b] != 0):
-                m = E["m"][b][:, self.varying]
-                d = interval.sub((lo[:, self.varying], hi[:, self.varying]), (m, m))
-                du = _sum_last(interval.mul((K[b], K[b]), (d[0][:, None, :], d[1][:, None, :])))
-                moving = np.any(K[b] != 0, axis=2)
-                uZ = tuple(np.where(moving, v, u[b]) for v in interval.add(uZ, du))
+            uZ = self._law_control(E, u, K, b, lo, hi)
             val = interval.add(_sum_last(interval.mul((a_lo, a_hi), uZ)), (c[0][:, 0], c[1][:, 0]))
             if self.P:
                 val = interval.sub(val, _sum_last(interval.mul((lam[b, row], lam[b, row]), psi)))
