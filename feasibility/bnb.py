@@ -49,6 +49,8 @@ class SearchResult:
         Why the search ended.
     workers : int
         Processes that assessed the batches.
+    depth : numpy.ndarray, shape (L,), optional
+        Bisections of each leaf (its volume is ``2^-depth`` of the region).
     """
 
     tree: np.ndarray
@@ -61,6 +63,7 @@ class SearchResult:
     wall_s: float
     stopped: str
     workers: int = 1
+    depth: np.ndarray | None = None
 
 
 def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_depth: int = 200,
@@ -223,7 +226,7 @@ def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_l
         if go.size:
             kids = split(ids[go], idx[go], lev[go], ax[~deep]) + (np.full(2 * go.size, -1, np.int64),)
             queue.append(kids, _depth(kids[2]) + np.tile(_focus_levels(a.aux.get("shrink"), rest[~deep], focus), 2))
-    tree, order = nodes.encode()
+    tree, order, depth = nodes.encode()
     ids_all = np.concatenate([c[0] for c in leaves])
     position = np.full(nodes.size, -1, np.int64)
     position[order] = np.arange(order.size)
@@ -239,7 +242,7 @@ def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_l
     if stopped == "every cell decided" and np.any(verdict == UNKNOWN):
         stopped = "depth limit"
     return SearchResult(tree, verdict, kind, index, witness, tuple(ces), assessed, time.perf_counter() - t0,
-                        stopped)
+                        stopped, depth=depth)
 
 
 class _Nodes:
@@ -262,19 +265,38 @@ class _Nodes:
         self._kids[ids, 0], self._kids[ids, 1] = left, left + k
         return left
 
-    def encode(self) -> tuple[np.ndarray, np.ndarray]:
-        """Pre-order code (split axis per internal node, 255 per leaf) and the leaf ids in that order."""
-        axis, left, right = self._axis.tolist(), self._kids[:, 0].tolist(), self._kids[:, 1].tolist()
-        code, order, stack = [], [], [0]
-        while stack:
-            node = stack.pop()
-            if axis[node] >= 0:
-                code.append(axis[node])
-                stack += [right[node], left[node]]
-            else:
-                code.append(LEAF)
-                order.append(node)
-        return np.array(code, dtype=np.uint8), np.array(order, dtype=np.int64)
+    def encode(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pre-order code (split axis per internal node, 255 per leaf), the leaf ids in that order and their depths
+        (bisections from the root).
+
+        Vectorised one depth at a time: each node's depth and subtree size, then its pre-order position (a left
+        child follows its parent, a right child follows the left subtree).
+        """
+        n = self.size
+        axis, kids = self._axis[:n], self._kids[:n]
+        inner = axis >= 0
+        depth = np.zeros(n, np.int64)
+        levels, frontier = [], np.zeros(1, np.int64)
+        while frontier.size:
+            levels.append(frontier)
+            parents = frontier[inner[frontier]]
+            frontier = kids[parents].ravel()
+            depth[frontier] = len(levels)
+        size = np.ones(n, np.int64)
+        for nodes in reversed(levels):
+            par = nodes[inner[nodes]]
+            size[par] += size[kids[par, 0]] + size[kids[par, 1]]
+        pos = np.zeros(n, np.int64)
+        for nodes in levels:
+            par = nodes[inner[nodes]]
+            pos[kids[par, 0]] = pos[par] + 1
+            pos[kids[par, 1]] = pos[par] + 1 + size[kids[par, 0]]
+        code = np.full(n, LEAF, np.uint8)
+        code[pos[inner]] = axis[inner]
+        order = np.empty(n, np.int64)
+        order[pos] = np.arange(n)
+        order = order[~inner[order]]
+        return code, order, depth[order]
 
 
 class _Queue:

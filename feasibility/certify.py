@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from feasibility._rows import as_constraint_set
 from feasibility.bnb import branch_and_bound
 from feasibility.certificate import Certificate
@@ -141,7 +143,7 @@ def certify(constraints, region: Region, claim: str = "feasible", *, box=None, s
         seed=seed, stats={"cells_assessed": res.cells_assessed, "wall_s": res.wall_s, "workers": res.workers},
         provenance=run_info(packages=("numpy", "scipy", "casadi")),
     )
-    volumes = cert.volumes()
+    volumes = np.ldexp(1.0, -res.depth)                 # the search's leaf depths: no decoding of the tree
     by_kind = {KINDS[k]: float(volumes[(cert.verdict == 0) & (cert.kind == k)].sum())
                for k in sorted(set(cert.kind[cert.verdict == 0].tolist()))}
     cert.stats["by_kind"] = by_kind

@@ -3,6 +3,7 @@
 import types
 
 import casadi as ca
+import numpy as np
 import pytest
 
 import feasibility as fz
@@ -59,3 +60,31 @@ def test_an_open_cell_is_bisected_along_the_coordinate_its_claim_depends_on():
     assert cert.holds and cert.stats["cells_assessed"] == 3
     lo, hi = cert.leaf_boxes()
     assert lo.tolist() == [[0.0, 0.0], [0.0, 0.5]] and hi.tolist() == [[1.0, 0.5], [1.0, 1.0]]
+
+
+def test_the_tree_code_is_the_pre_order_walk_and_the_depths_are_the_decoded_levels():
+    """The vectorised encoding against a plain pre-order walk of random trees, and the leaf depths against the
+    levels the certificate decodes from the code."""
+    from feasibility.bnb import _Nodes
+    from feasibility.certificate import LEAF, decode_tree
+
+    rng = np.random.default_rng(0)
+    nodes, open_ = _Nodes(), np.zeros(1, np.int64)
+    for _ in range(14):
+        take = open_[rng.random(open_.size) < 0.75]
+        left = nodes.split(take, rng.integers(0, 5, take.size))
+        open_ = np.concatenate([open_[~np.isin(open_, take)], left, left + take.size])
+    code, order, depth = nodes.encode()
+    axis, kids = nodes._axis[:nodes.size], nodes._kids[:nodes.size]
+    walk, leaves, stack = [], [], [0]
+    while stack:
+        node = stack.pop()
+        walk.append(int(axis[node]) if axis[node] >= 0 else LEAF)
+        if axis[node] >= 0:
+            stack += [int(kids[node, 1]), int(kids[node, 0])]
+        else:
+            leaves.append(node)
+    assert len(leaves) > 300 and depth.max() > 10
+    np.testing.assert_array_equal(code, walk)
+    np.testing.assert_array_equal(order, leaves)
+    np.testing.assert_array_equal(depth, decode_tree(code, 5)[1].sum(axis=1))
