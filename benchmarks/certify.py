@@ -15,7 +15,7 @@
   bounding box of the states the filtered closed loop visits in seeded scenarios, obstacle offsets, the dCBF
   penalty range).
 
-Run ``python -m benchmarks.certify [--vehicle-seconds 550]``; results go to
+Run ``python -m benchmarks.certify [--vehicle-seconds 580]``; results go to
 ``docs/results/feasibility/CERTIFY_RESULTS.md`` with the figures next to it.
 """
 
@@ -45,9 +45,9 @@ PLANTED_BUDGET = {"time_limit": 20.0, "tolerance": 0.02, "refute_depth": 8}
 VEHICLE_PENALTIES = (0.2, 4.0)      #: the dCBF penalty range (the network's 4 sigmoid, floored)
 #: queue order of the vehicle's branch and bound (levels of priority per doubling of a cell's shortfall)
 VEHICLE_FOCUS = 2.0
-#: processes of the vehicle's branch and bound (the 2 cores) and cells per batch (measured over 60 s on 2 workers:
-#: 8192 assessed 441k cells, 32768 485k, 65536 503k, 131072 454k)
-VEHICLE_WORKERS, VEHICLE_BATCH = 2, 65536
+#: processes of the vehicle's branch and bound (the 2 cores) and cells per batch (unknown volume after 90 s on 2
+#: workers: batches of 16384 left 13.66 %, 32768 13.26 %, 65536 13.67 %, 131072 14.55 %)
+VEHICLE_WORKERS, VEHICLE_BATCH = 2, 32768
 
 
 @dataclass(frozen=True)
@@ -805,9 +805,9 @@ def report(planted, acc, uni, veh, figures, info: dict, wall: float, saved=()) -
 def main(argv=None) -> int:
     """Run every benchmark of this module and write :data:`RESULTS`; returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--vehicle-seconds", type=float, default=550.0,
-                        help="time budget of the vehicle's branch and bound (s; the last batch, about 7 s, may run "
-                             "over, and building the certificate of some 4 M leaves takes about 20 s more)")
+    parser.add_argument("--vehicle-seconds", type=float, default=580.0,
+                        help="time budget of the vehicle's branch and bound (s; the last batch, a few seconds, may "
+                             "run over, building the certificate takes under a second)")
     parser.add_argument("--seconds", type=float, default=60.0, help="time budget of the ACC and the unicycle (s)")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
     parser.add_argument("--vehicle-only", action="store_true",

@@ -1,9 +1,13 @@
-"""Certification speed: the compiled interval kernel against NumPy, and one process against two.
+"""Certification speed: the compiled kernels against their NumPy twins, and one process against two.
 
 * **Interval kernel**: the enclosures :func:`feasibility.certify` evaluates on the vehicle (the natural form of the
   rows of ``driving_constraints()`` with the deployed feasibility CBF, and the centred form's Jacobian program)
   over the same random sub-boxes of the operating region, compiled kernel against the NumPy evaluator
   (``HOCBF_INTERVAL_KERNEL`` switched in process), median of 5 calls. The enclosures are compared bit for bit.
+* **All kernels**: :func:`feasibility.certify` on that region under a cell budget, one process, with every compiled
+  kernel (interval evaluation and sums, the witnesses' LP and multipliers) against their NumPy twins
+  (``HOCBF_INTERVAL_KERNEL=numpy``, ``HOCBF_WITNESS_KERNEL=numpy``): wall time, and whether the certificates agree
+  leaf for leaf.
 * **Workers**: :func:`feasibility.certify` on that region under a cell budget (not a time limit), ``workers=1``
   against ``workers=2``: wall time, and whether the certificates agree leaf for leaf.
 
@@ -19,6 +23,7 @@ import numpy as np
 
 import feasibility as fz
 from benchmarks import RESULTS_DIR
+from benchmarks.certify import VEHICLE_BATCH, VEHICLE_FOCUS
 from hocbf._provenance import command_line, markdown_lines, run_info
 
 RESULTS = RESULTS_DIR / "CERTIFY_SPEED_RESULTS.md"
@@ -73,29 +78,63 @@ def time_kernel(boxes: int = 8192, seed: int = 0) -> list[dict]:
     return out
 
 
-def time_workers(max_cells: int = 200_000) -> list[dict]:
-    """:func:`feasibility.certify` on the vehicle under a cell budget with one and two processes."""
-    rows, region, box = vehicle_problem()
-    out, certs = [], {}
-    for workers in (1, 2):
-        t0 = time.perf_counter()
-        cert = fz.certify(rows, region, box=box, time_limit=3600.0, max_cells=max_cells, refute_depth=14,
-                          batch=65536, focus=2.0, workers=workers)
-        certs[workers] = cert
-        out.append({"workers": cert.stats["workers"], "seconds": time.perf_counter() - t0,
-                    "cells": cert.stats["cells_assessed"], "certified": cert.certified, "refuted": cert.refuted,
-                    "unknown": cert.unknown})
-    one, two = certs[1], certs[2]
-    same = (all(np.array_equal(getattr(one, f), getattr(two, f)) for f in ("tree", "verdict", "kind", "index"))
+def _same(one, two) -> bool:
+    """Whether two certificates agree leaf for leaf (tree, verdicts, witness kinds, counterexamples)."""
+    return (all(np.array_equal(getattr(one, f), getattr(two, f)) for f in ("tree", "verdict", "kind", "index"))
             and [c.point.tolist() for c in one.counterexamples] == [c.point.tolist() for c in two.counterexamples])
+
+
+def _certify(max_cells: int, workers: int):
+    """The vehicle's certificate under a cell budget, and its wall time (s)."""
+    rows, region, box = vehicle_problem()
+    t0 = time.perf_counter()
+    cert = fz.certify(rows, region, box=box, time_limit=3600.0, max_cells=max_cells, refute_depth=14,
+                      batch=VEHICLE_BATCH, focus=VEHICLE_FOCUS, workers=workers)
+    return cert, time.perf_counter() - t0
+
+
+def time_kernels(max_cells: int = 150_000) -> list[dict]:
+    """:func:`feasibility.certify` on the vehicle under a cell budget, one process, kernels on and off."""
+    import os
+
+    from feasibility import _witness_c
+    from hocbf import _interval_c
+
+    out, certs = [], []
+    for label, mode in (("compiled kernels", "c"), ("NumPy twins", "numpy")):
+        os.environ["HOCBF_INTERVAL_KERNEL"] = os.environ["HOCBF_WITNESS_KERNEL"] = mode
+        _interval_c._functions.cache_clear()
+        _witness_c._functions.cache_clear()
+        try:
+            cert, seconds = _certify(max_cells, 1)
+        finally:
+            del os.environ["HOCBF_INTERVAL_KERNEL"], os.environ["HOCBF_WITNESS_KERNEL"]
+            _interval_c._functions.cache_clear()
+            _witness_c._functions.cache_clear()
+        certs.append(cert)
+        out.append({"label": label, "seconds": seconds, "cells": cert.stats["cells_assessed"],
+                    "certified": cert.certified, "unknown": cert.unknown})
     for row in out:
-        row["same_certificate"] = same
+        row["same_certificate"] = _same(*certs)
     return out
 
 
-def report(kernel: list[dict], workers: list[dict], info: dict) -> str:
+def time_workers(max_cells: int = 200_000) -> list[dict]:
+    """:func:`feasibility.certify` on the vehicle under a cell budget with one and two processes."""
+    out, certs = [], {}
+    for workers in (1, 2):
+        cert, seconds = _certify(max_cells, workers)
+        certs[workers] = cert
+        out.append({"workers": cert.stats["workers"], "seconds": seconds, "cells": cert.stats["cells_assessed"],
+                    "certified": cert.certified, "refuted": cert.refuted, "unknown": cert.unknown})
+    for row in out:
+        row["same_certificate"] = _same(certs[1], certs[2])
+    return out
+
+
+def report(kernel: list[dict], kernels: list[dict], workers: list[dict], info: dict) -> str:
     """The results file (markdown)."""
-    lines = ["# Certification speed: compiled interval kernel, one and two processes", "", *markdown_lines(info), "",
+    lines = ["# Certification speed: compiled kernels, one and two processes", "", *markdown_lines(info), "",
              "## Interval kernel (vehicle rows with the deployed feasibility CBF)", "",
              "| program | instructions | boxes | compiled (s) | NumPy (s) | speed-up | enclosures identical |",
              "|---|---:|---:|---:|---:|---:|---|"]
@@ -105,6 +144,15 @@ def report(kernel: list[dict], workers: list[dict], info: dict) -> str:
     if not all(k["kernel"] for k in kernel):
         lines += ["", "The compiled kernel was not available in this run: both columns are the NumPy evaluator."]
     lines += ["", "Median of 5 calls each; the sub-boxes are random, 1/4 to 1/32 of the region per coordinate.", "",
+              "## Every compiled kernel against its NumPy twin (`certify`, one process, cell budget)", "",
+              "| evaluation | wall (s) | cells assessed | certified | unknown | same certificate |",
+              "|---|---:|---:|---:|---:|---|"]
+    for k in kernels:
+        lines.append(f"| {k['label']} | {k['seconds']:.1f} | {k['cells']} | {100 * k['certified']:.2f} % | "
+                     f"{100 * k['unknown']:.2f} % | {k['same_certificate']} |")
+    lines += ["", f"Speed-up of the kernels: {kernels[1]['seconds'] / kernels[0]['seconds']:.2f}x (interval "
+              "evaluation and sums, the witnesses' LP and multipliers; tree, verdicts, witness kinds and "
+              "counterexamples compared).", "",
               "## One process against two (`certify(..., workers=N)`, cell budget)", "",
               "| processes | wall (s) | cells assessed | certified | refuted | unknown | same certificate |",
               "|---:|---:|---:|---:|---:|---:|---|"]
@@ -120,11 +168,12 @@ def main(argv=None) -> int:
     """Run both measurements and write :data:`RESULTS`; returns 0."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-cells", type=int, default=200_000, help="cell budget of the workers comparison")
+    parser.add_argument("--kernel-cells", type=int, default=150_000, help="cell budget of the kernels comparison")
     parser.add_argument("--no-write", action="store_true", help="print only, do not write the results file")
     args = parser.parse_args(argv)
     info = run_info(command_line("python -m benchmarks.certify_speed", argv),
                     packages=("numpy", "scipy", "casadi"))
-    text = report(time_kernel(), time_workers(args.max_cells), info)
+    text = report(time_kernel(), time_kernels(args.kernel_cells), time_workers(args.max_cells), info)
     print(text)
     if not args.no_write:
         RESULTS.write_text(text)

@@ -4,7 +4,7 @@
 Same method, tolerances and order of operations as the NumPy versions (so the same bits), one instance at a time
 and without their large temporaries. Built on first use with the project's verified cached builder
 (:func:`hocbf._compiled.build_library`); when it cannot be built, one :class:`~hocbf.errors.CompileWarning` says
-so and the NumPy enumeration runs. ``HOCBF_WITNESS_KERNEL=numpy`` in the environment switches the kernel off.
+so and the NumPy twins run. ``HOCBF_WITNESS_KERNEL=numpy`` in the environment switches the kernel off.
 """
 
 from __future__ import annotations
@@ -78,8 +78,8 @@ def enumerate_vertices(G: np.ndarray, h: np.ndarray, subsets: np.ndarray
     if subsets.size and (subsets.min() < 0 or subsets.max() >= m):
         raise IndexError(MESSAGES["subsets"].format(last=m - 1, low=int(subsets.min()), high=int(subsets.max())))
     t, v, best = np.empty(n), np.empty((n, d)), np.empty(n, np.int64)
-    status = functions[0](n, m, d, G.ctypes.data, h.ctypes.data, subsets.shape[0], subsets.ctypes.data, t.ctypes.data,
-                 v.ctypes.data, best.ctypes.data)
+    status = functions[0](n, m, d, G.ctypes.data, h.ctypes.data, subsets.shape[0], subsets.ctypes.data,
+                          t.ctypes.data, v.ctypes.data, best.ctypes.data)
     if status != 0:
         return None
     return t, v, best
