@@ -124,34 +124,45 @@ def _twins(monkeypatch, run):
         _interval_c._functions.cache_clear()
 
 
-def test_a_certificate_does_not_depend_on_which_twin_ran(monkeypatch):
-    """A unicycle with a disk HOCBF (its dCBF penalties as ranges) certified with the compiled kernels and with
-    their NumPy twins: the same leaves, verdicts and witnesses."""
+def _vehicle():
+    """The bicycle's obstacle disk (dCBF penalties) and lane rows with the obstacle's feasibility CBF, over an
+    operating region of the vehicle study (obstacle 6-6.5 m to the side, penalties 0.2-4), and the control box."""
     import feasibility as fz
-    from examples.robot_barriernet import U_MAX, U_MIN, obstacle_constraints, unicycle
+    from hocbf import models
+    from tests._systems import driving_rows
 
-    cs = obstacle_constraints(unicycle())
-    region = fz.Region({"px": (0.0, 9.0), "py": (0.0, 9.0), "theta": (-np.pi, np.pi), "v": (0.0, 2.0)},
-                       {"obstacle_p1": (0.5, 2.0), "obstacle_p2": (1.0, 3.0)})
+    box = (models.BICYCLE_U_MIN, models.BICYCLE_U_MAX)
+    rows = fz.enlarge(driving_rows(), box, rows=["obs0"], max_depth=1, method="lse", lse_tolerance=1.0).constraints
+    region = fz.Region({"s": (-31.5, 46.5), "d": (-2.0, 1.3), "mu": (-0.33, 0.27), "v": (0.54, 7.04),
+                        "delta": (-0.34, 0.46)},
+                       {"kappa": 0.0, "obs0_s": 0.0, "obs0_d": (6.0, 6.5), "obs0_p1": (0.2, 4.0),
+                        "obs0_p2": (0.2, 4.0)})
+    return rows, region, fz.ControlBox(*box)
+
+
+def test_a_certificate_does_not_depend_on_which_twin_ran(monkeypatch):
+    """The vehicle certified with the compiled kernels and with their NumPy twins under one cell budget: the same
+    leaves, verdicts, witnesses and counterexamples."""
+    import feasibility as fz
+
+    rows, region, box = _vehicle()
 
     def run():
-        cert = fz.certify(cs, region, box=(U_MIN, U_MAX), max_cells=8000, time_limit=120.0)
-        return cert.tree, cert.verdict, *cert.witness
+        cert = fz.certify(rows, region, box=box, max_cells=4000, batch=1024, focus=2.0, time_limit=120.0)
+        return cert.tree, cert.verdict, *cert.witness, np.array([c.point for c in cert.counterexamples])
 
     compiled, twins = _twins(monkeypatch, run)
-    assert compiled[1].size > 2000 and compiled[2].size > 1000          # leaves, and witness entries
+    assert compiled[1].size > 2000 and compiled[2].size > 30 and compiled[5].shape[0] > 10
     for a, b in zip(compiled, twins):
         np.testing.assert_array_equal(a, b)
 
 
 def test_an_assessment_does_not_depend_on_which_twin_ran(monkeypatch):
-    """The vehicle's rows with the deployed feasibility CBF on random sub-cells of its operating region: the same
-    verdicts, witnesses (controls, affine laws, S-procedure multipliers), split scores and diagnostics."""
-    from benchmarks.certify import vehicle_problem
+    """Random sub-cells of the vehicle's region: the same verdicts, witnesses (controls, affine laws, S-procedure
+    multipliers), split scores and diagnostics with the kernels and with their twins."""
     from feasibility.claims import build_claim
 
-    rows, region, box = vehicle_problem({"s": (-31.5, 46.5), "d": (-2.0, 1.3), "mu": (-0.33, 0.27),
-                                         "v": (0.54, 7.04), "delta": (-0.34, 0.46)})
+    rows, region, box = _vehicle()
     resolved = region.resolve(rows.system.state_names, rows.param_names)
     lo, hi = resolved.lo, resolved.hi
     rng = np.random.default_rng(8)
