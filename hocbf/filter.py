@@ -453,8 +453,6 @@ class SafetyFilter:
         self._options_qp = None              # the cvxpy problem of the relaxation with options, built on first need
         self._inside = np.zeros(self._q)     # bound_slack of a control within the bounds, shared and read-only
         self._inside.flags.writeable = False
-        self._no_slack = np.zeros(self._cs.n_rows)        # slack of an optimal result, shared and read-only
-        self._no_slack.flags.writeable = False
         self._no_clf = np.zeros(0)                        # clf_values and clf_slack without relaxed rows
         self._no_clf.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
@@ -845,7 +843,7 @@ class SafetyFilter:
         p = out.copy()
         f = p[flags:flags + r + q].astype(np.int8)     # active (0/1), then bounds (-1/0/1)
         return FilterResult(p[z:z + q], Status.OPTIMAL, f[:r].view(np.bool_), f[r:], p[margins:margins + r],
-                            p[b:b + r], self._no_slack, p[V:V + k] if k else self._no_clf,
+                            p[b:b + r], np.zeros(r), p[V:V + k] if k else self._no_clf,
                             p[z + q:z + q + k] if k else self._no_clf,
                             self._c_uref.copy() if free is None else p[free:free + q], time.perf_counter() - t0,
                             self._inside)
@@ -1011,7 +1009,7 @@ class SafetyFilter:
             if p[self._ok] > 0.5:                       # fast path: everything came out of the C call, checked
                 z = p[sl["z"]]
                 return FilterResult(z[: self._q], Status.OPTIMAL, p[sl["active"]] > 0.5,
-                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], self._no_slack,
+                                    p[sl["bounds"]].astype(np.int8), p[sl["margins"]], p[sl["b"]], np.zeros(self._r),
                                     p[sl["V"]], z[self._q:], u_ref if self._free is None else p[self._free],
                                     time.perf_counter() - t0, self._inside)
             A, c, b, V = p[sl["A"]].reshape(self._r + self._k, self._q), p[sl["c"]], p[sl["b"]], p[sl["V"]]
