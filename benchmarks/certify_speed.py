@@ -79,8 +79,9 @@ def time_kernel(boxes: int = 8192, seed: int = 0) -> list[dict]:
 
 
 def _same(one, two) -> bool:
-    """Whether two certificates agree leaf for leaf (tree, verdicts, witness kinds, counterexamples)."""
+    """Whether two certificates agree leaf for leaf (tree, verdicts, witness kinds and numbers, counterexamples)."""
     return (all(np.array_equal(getattr(one, f), getattr(two, f)) for f in ("tree", "verdict", "kind", "index"))
+            and all(np.array_equal(a, b) for a, b in zip(one.witness, two.witness))
             and [c.point.tolist() for c in one.counterexamples] == [c.point.tolist() for c in two.counterexamples])
 
 
@@ -100,15 +101,22 @@ def time_kernels(max_cells: int = 150_000) -> list[dict]:
     from feasibility import _witness_c
     from hocbf import _interval_c
 
+    names = ("HOCBF_INTERVAL_KERNEL", "HOCBF_WITNESS_KERNEL")
+    saved = {name: os.environ.get(name) for name in names}
     out, certs = [], []
     for label, mode in (("compiled kernels", "c"), ("NumPy twins", "numpy")):
-        os.environ["HOCBF_INTERVAL_KERNEL"] = os.environ["HOCBF_WITNESS_KERNEL"] = mode
+        os.environ.update(dict.fromkeys(names, mode))
         _interval_c._functions.cache_clear()
         _witness_c._functions.cache_clear()
+        _interval_c.available(), _witness_c.available()          # built (or loaded) before the clock starts
         try:
             cert, seconds = _certify(max_cells, 1)
         finally:
-            del os.environ["HOCBF_INTERVAL_KERNEL"], os.environ["HOCBF_WITNESS_KERNEL"]
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
             _interval_c._functions.cache_clear()
             _witness_c._functions.cache_clear()
         certs.append(cert)

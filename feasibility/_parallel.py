@@ -2,16 +2,13 @@
 
 The workers are forked from the calling process, so they share its claim (the compiled enclosures) without
 pickling it; each receives a slice of the batch's cells and returns its :class:`feasibility.claims.Assessment`.
-A claim assesses every cell on its own, so the joined result is the one a single process computes, however the
-batch is split. The caller's process also does the search's own work between batches (the counterexample search,
-the queue), so its slice is made smaller by that time (measured on the previous batches) and no process waits.
+A claim assesses every cell on its own, so the joined result is the one a single process computes.
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import sys
-import time
 import traceback
 import warnings
 
@@ -73,9 +70,6 @@ class ParallelAssess:
             raise ValueError(MESSAGES["workers"].format(got=workers))
         self._claim = claim
         self._procs, self._conns = [], []
-        self._per_cell = None               # seconds per cell of this process's last slice
-        self._between = 0.0                 # seconds this process spent between the last two calls
-        self._last_end = None
         if workers > 1 and not fork_available():
             warnings.warn(MESSAGES["no_fork"].format(workers=workers), RuntimeWarning, stacklevel=3)
             workers = 1
@@ -98,39 +92,23 @@ class ParallelAssess:
         """The claim's assessment of the cells ``[lo, hi]`` (B, n), as one process computes it."""
         if not self._procs or lo.shape[0] < 2 * self.workers:
             return self._claim.assess(lo, hi)
-        if self._last_end is not None:
-            self._between = time.perf_counter() - self._last_end
-        cuts = self._cuts(lo.shape[0])
+        cuts = np.array_split(np.arange(lo.shape[0]), self.workers)
         try:
             for conn, proc, part in zip(self._conns, self._procs, cuts[1:]):
                 try:
                     conn.send((lo[part], hi[part]))
                 except OSError:
                     raise _died(proc) from None
-            t0 = time.perf_counter()
             parts = [self._claim.assess(lo[cuts[0]], hi[cuts[0]])]
-            self._per_cell = (time.perf_counter() - t0) / cuts[0].size
             replies = [self._reply(conn, proc) for conn, proc in zip(self._conns, self._procs)]
         except BaseException:
             self.close()                      # a worker may still owe a reply: never read it as the next one's
             raise
-        self._last_end = time.perf_counter()
         failed = [value for status, value in replies if status != "ok"]
         if failed:
             self.close()
             raise RuntimeError(MESSAGES["failed"].format(detail=failed[0]))
         return Assessment.concatenate(parts + [value for _, value in replies])
-
-    def _cuts(self, n: int) -> list[np.ndarray]:
-        """The slices of a batch of ``n`` cells: this process's first, smaller by the time it spends between
-        calls (at the last call's rate), the rest equal; equal slices until a rate is known."""
-        W = self.workers
-        if self._per_cell is None or self._per_cell <= 0:
-            return np.array_split(np.arange(n), W)
-        # this process: f n a + between; each worker: (1 - f) n a / (W - 1); equal when f = (1 - (W - 1) b / (n a)) / W
-        share = (1.0 - (W - 1) * self._between / (n * self._per_cell)) / W
-        first = int(np.clip(round(share * n), max(1, n // (4 * W)), n // W))
-        return [np.arange(first)] + np.array_split(np.arange(first, n), W - 1)
 
     @staticmethod
     def _reply(conn, proc):

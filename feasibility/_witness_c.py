@@ -20,7 +20,10 @@ from hocbf.errors import CompileError
 
 __all__ = ["enumerate_vertices", "multipliers", "available", "MESSAGES"]
 
-MESSAGES = {"subsets": "the active sets must name constraints 0..{last}; got indices {low}..{high}"}
+MESSAGES = {"subsets": "the active sets must name constraints 0..{last}; got indices {low}..{high}",
+            "subsets_shape": "the active sets must be an array (C, {d}) of constraint indices, got shape {got}",
+            "shapes": "multipliers need g_row (B, R, K), g_psi (B, P, K), rad (B, K), r_m (B, R), psi_m (B, P); got "
+                      "{got}"}
 
 _SOURCE = Path(__file__).with_name("witness_kernel.c")
 _P = ctypes.c_void_p
@@ -73,8 +76,10 @@ def enumerate_vertices(G: np.ndarray, h: np.ndarray, subsets: np.ndarray
     if functions is None:
         return None
     G = np.ascontiguousarray(G, dtype=np.float64)
-    h = np.ascontiguousarray(h, dtype=np.float64)
+    h = np.ascontiguousarray(np.broadcast_to(h, (n, m)), dtype=np.float64)
     subsets = np.ascontiguousarray(subsets, dtype=np.int64)
+    if subsets.ndim != 2 or subsets.shape[1] != d:
+        raise ValueError(MESSAGES["subsets_shape"].format(d=d, got=subsets.shape))
     if subsets.size and (subsets.min() < 0 or subsets.max() >= m):
         raise IndexError(MESSAGES["subsets"].format(last=m - 1, low=int(subsets.min()), high=int(subsets.max())))
     t, v, best = np.empty(n), np.empty((n, d)), np.empty(n, np.int64)
@@ -107,6 +112,9 @@ def multipliers(g_row: np.ndarray, g_psi: np.ndarray, rad: np.ndarray, r_m: np.n
     B, R, K = g_row.shape
     P = g_psi.shape[1]
     args = [np.ascontiguousarray(a, dtype=np.float64) for a in (g_row, g_psi, rad, r_m, psi_m)]
+    if [a.shape for a in args] != [(B, R, K), (B, P, K), (B, K), (B, R), (B, P)]:
+        raise ValueError(MESSAGES["shapes"].format(got=[a.shape for a in args]))
     lam = np.empty((B, R, P))
-    functions[1](B, R, P, K, *(a.ctypes.data for a in args), lam.ctypes.data)
+    if functions[1](B, R, P, K, *(a.ctypes.data for a in args), lam.ctypes.data) != 0:
+        return None
     return lam

@@ -226,7 +226,7 @@ def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_l
         if go.size:
             kids = split(ids[go], idx[go], lev[go], ax[~deep]) + (np.full(2 * go.size, -1, np.int64),)
             queue.append(kids, _depth(kids[2]) + np.tile(_focus_levels(a.aux.get("shrink"), rest[~deep], focus), 2))
-    tree, order, depth = nodes.encode()
+    tree, order, depth = nodes.encode(is_var[0])
     ids_all = np.concatenate([c[0] for c in leaves])
     position = np.full(nodes.size, -1, np.int64)
     position[order] = np.arange(order.size)
@@ -265,9 +265,9 @@ class _Nodes:
         self._kids[ids, 0], self._kids[ids, 1] = left, left + k
         return left
 
-    def encode(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def encode(self, varying: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Pre-order code (split axis per internal node, 255 per leaf), the leaf ids in that order and their depths
-        (bisections from the root).
+        (bisections from the root along the ``varying`` axes, a bool mask: a leaf is ``2^-depth`` of the region).
 
         Vectorised one depth at a time: each node's depth and subtree size, then its pre-order position (a left
         child follows its parent, a right child follows the left subtree).
@@ -281,7 +281,7 @@ class _Nodes:
             levels.append(frontier)
             parents = frontier[inner[frontier]]
             frontier = kids[parents].ravel()
-            depth[frontier] = len(levels)
+            depth[frontier] = np.repeat(depth[parents] + varying[axis[parents]], 2)
         size = np.ones(n, np.int64)
         for nodes in reversed(levels):
             par = nodes[inner[nodes]]

@@ -377,8 +377,27 @@ class Claim:
             return f"{type(err).__name__}: {err}", None
         return info.status, u
 
-    def _counterexample(self, z, reason, evidence, agrees_if) -> Counterexample:
-        status, _ = self._filter_status(z)
+    def _filter_statuses(self, points: np.ndarray) -> list:
+        """:meth:`_filter_status`'s status at each of the points (N, n + k), from one batched call of the filter
+        (the same status per point); one call per point where the batch cannot answer (a point it flags
+        non-finite, or an error)."""
+        from hocbf.qp.status import Status
+
+        one = [lambda z=z: self._filter_status(z)[0] for z in points]
+        if self.box is None or not len(points):
+            return [f() for f in one]
+        x, theta = points[:, : self.n_states], points[:, self.n_states:]
+        try:
+            _, res = self.filter.filter_batch(x, np.broadcast_to(self.box.mid, (len(points), self.box.mid.size)),
+                                              theta)
+        except HocbfError:
+            return [f() for f in one]
+        statuses = [Status(int(s)) for s in np.asarray(res.status).tolist()]
+        return [f() if s == Status.NONFINITE else s for f, s in zip(one, statuses)]
+
+    def _counterexample(self, z, reason, evidence, agrees_if, status=None) -> Counterexample:
+        if status is None:
+            status, _ = self._filter_status(z)
         return Counterexample(np.array(z, dtype=float), self.names, reason, evidence, status, agrees_if(status))
 
 
@@ -880,6 +899,7 @@ class Feasible(Claim):
         sup = interval.add(_sum_last(interval.mul(ya, box)), yc)[1]
         inside = np.all(p_lo >= 0, axis=1) if self.P else np.ones(points.shape[0], bool)
         proved = inside & (t < 0) & np.all(np.isfinite(y), axis=1) & np.any(y > 0, axis=1) & (sup < 0)
+        statuses = iter(self._filter_statuses(points[proved]))
         out = []
         for i, z in enumerate(points):
             if not proved[i]:
@@ -889,7 +909,8 @@ class Feasible(Claim):
                         "psi_lower_min": float(np.min(p_lo[i])) if self.P else None}
             reason = (f"no control in the box satisfies the rows: y^T (A u + c) <= {sup[i]:.4g} < 0 for every u "
                       f"(LP margin {t[i]:.4g})")
-            out.append(self._counterexample(z, reason, evidence, lambda status: status == "infeasible"))
+            out.append(self._counterexample(z, reason, evidence, lambda status: status == "infeasible",
+                                            next(statuses)))
         return out
 
     def _highs_multipliers(self, A, c) -> np.ndarray:

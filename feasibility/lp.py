@@ -80,7 +80,7 @@ def max_t_lp(G: np.ndarray, h: np.ndarray, subsets: np.ndarray | None = None) ->
     t_out, v_out = np.empty(n), np.empty((n, d))
     for start in range(0, n, step):
         sl = slice(start, min(n, start + step))
-        t_out[sl], v_out[sl], _ = _enumerate(G[sl], h[sl], subsets)
+        t_out[sl], v_out[sl], _ = _enumerate_numpy(G[sl], h[sl], subsets)
     return t_out, v_out
 
 

@@ -8,6 +8,9 @@ logic, ``if_else``, ``floor``/``ceil``, ``atan2``, ``hypot``, ``asin``/``acos``,
 ``atanh``) use the NumPy evaluator. The library is built on first use with the project's verified cached builder
 (:func:`hocbf._compiled.build_library`); when it cannot be built, one :class:`~hocbf.errors.CompileWarning` says
 so and the NumPy evaluator runs. ``HOCBF_INTERVAL_KERNEL=numpy`` in the environment switches the kernel off.
+
+The same library sums intervals times numbers (:func:`scaled_total`, behind :func:`hocbf.interval.scaled_total`)
+with the NumPy version's terms, order and widening.
 """
 
 from __future__ import annotations

@@ -598,8 +598,10 @@ class IntervalFunction:
         return lo, hi, batch
 
     def _run(self, lo, hi, batch, track):
+        from hocbf import _interval_c
+
         kernel = self._kernel_program()
-        if kernel is not None:
+        if kernel is not None and _interval_c.available():          # (it may have been switched off since)
             return self._run_compiled(kernel, lo, hi, batch, track)
         with np.errstate(all="ignore"):
             w_lo = [None] * self._work

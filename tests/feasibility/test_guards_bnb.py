@@ -64,7 +64,7 @@ def test_an_open_cell_is_bisected_along_the_coordinate_its_claim_depends_on():
 
 def test_the_tree_code_is_the_pre_order_walk_and_the_depths_are_the_decoded_levels():
     """The vectorised encoding against a plain pre-order walk of random trees, and the leaf depths against the
-    levels the certificate decodes from the code."""
+    levels the certificate decodes from the code (along the varying axes only, as its volumes)."""
     from feasibility.bnb import _Nodes
     from feasibility.certificate import LEAF, decode_tree
 
@@ -74,7 +74,8 @@ def test_the_tree_code_is_the_pre_order_walk_and_the_depths_are_the_decoded_leve
         take = open_[rng.random(open_.size) < 0.75]
         left = nodes.split(take, rng.integers(0, 5, take.size))
         open_ = np.concatenate([open_[~np.isin(open_, take)], left, left + take.size])
-    code, order, depth = nodes.encode()
+    varying = np.array([True, True, False, True, True])         # axis 2 is fixed: its splits halve no volume
+    code, order, depth = nodes.encode(varying)
     axis, kids = nodes._axis[:nodes.size], nodes._kids[:nodes.size]
     walk, leaves, stack = [], [], [0]
     while stack:
@@ -87,4 +88,4 @@ def test_the_tree_code_is_the_pre_order_walk_and_the_depths_are_the_decoded_leve
     assert len(leaves) > 300 and depth.max() > 10
     np.testing.assert_array_equal(code, walk)
     np.testing.assert_array_equal(order, leaves)
-    np.testing.assert_array_equal(depth, decode_tree(code, 5)[1].sum(axis=1))
+    np.testing.assert_array_equal(depth, decode_tree(code, 5)[1][:, varying].sum(axis=1))

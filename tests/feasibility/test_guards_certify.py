@@ -50,3 +50,19 @@ def test_the_certified_volume_is_split_by_witness_kind():
     assert cert.holds and cert.n_leaves == 2
     assert cert.stats["by_kind"] == {"outside the safe set": 0.5, "fixed control": 0.5}
     assert "(outside the safe set 50.00%, fixed control 50.00%)" in cert.describe()
+
+
+def test_the_volumes_by_witness_kind_are_the_certificates_own():
+    """``stats["by_kind"]`` (from the search's leaf depths) equals the volumes the certificate decodes, per kind."""
+    import numpy as np
+
+    from feasibility.claims import KINDS
+    from hocbf.models import hocbf_acc
+
+    model = hocbf_acc(c_d=0.3)
+    region = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
+    cert = fz.certify(model.constraints, region, box=([model.u_min], [model.u_max]), max_cells=3000)
+    volumes, certified = cert.volumes(), cert.verdict == 0
+    want = {KINDS[k]: float(volumes[certified & (cert.kind == k)].sum()) for k in set(cert.kind[certified].tolist())}
+    assert len(want) == 2 and cert.stats["by_kind"] == want
+    assert math.isclose(sum(want.values()), cert.certified) and np.isclose(volumes.sum(), 1.0)

@@ -134,3 +134,23 @@ def test_a_regularity_counterexample_must_lie_on_its_bracket():
     with pytest.raises(CertificateError) as err:
         _moved(cert, 0, [c.point[0], y_off]).replay(row)
     assert str(err.value) == _replay_failure("counterexample 0 no longer checks")
+
+
+def test_counterexamples_get_the_filters_status_from_one_batched_call(monkeypatch):
+    """The filter statuses of a refuted ACC region's counterexamples, batched, are those of one call per point."""
+    import numpy as np
+
+    import feasibility as fz
+    from feasibility.claims import Claim
+    from hocbf.models import hocbf_acc
+
+    model = hocbf_acc(c_d=0.3)
+    region = fz.Region({"p": 0.0, "v": (0.0, 30.0), "z": (0.0, 120.0)})
+    box = ([model.u_min], [model.u_max])
+    batched = fz.certify(model.constraints, region, box=box, max_cells=1500)
+    monkeypatch.setattr(Claim, "_filter_statuses", lambda self, pts: [self._filter_status(z)[0] for z in pts])
+    single = fz.certify(model.constraints, region, box=box, max_cells=1500)
+    assert len(batched.counterexamples) > 20
+    assert [c.filter_status for c in batched.counterexamples] == [c.filter_status for c in single.counterexamples]
+    assert all(c.filter_status == "infeasible" and c.filter_agrees for c in batched.counterexamples)
+    np.testing.assert_array_equal([c.point for c in batched.counterexamples], [c.point for c in single.counterexamples])

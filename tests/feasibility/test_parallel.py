@@ -103,26 +103,6 @@ def _batch(n=8):
 
 
 @needs_fork
-def test_the_callers_slice_shrinks_by_the_time_it_spends_between_batches(acc):
-    """This process also runs the search between batches: its slice is smaller by that time at its own rate
-    (within [n / 4W, n / W]), and the joined assessment is still the batch's."""
-    rows, box = acc
-    res = ACC_REGION.resolve(rows.system.state_names, rows.param_names)
-    claim = build_claim("feasible", rows, box, res.names, res.lo, res.hi, {"scope": "safe"})
-    with ParallelAssess(claim, 2) as pool:
-        assert [c.size for c in pool._cuts(10_000)] == [5000, 5000]           # no rate known yet
-        pool._per_cell = 1e-4                                                 # 1 s for the batch
-        for between, first in ((0.0, 5000), (0.5, 2500), (0.8, 1250), (50.0, 1250)):
-            pool._between = between
-            cuts = pool._cuts(10_000)
-            assert cuts[0].size == first and np.array_equal(np.concatenate(cuts), np.arange(10_000))
-        pool._between = 0.5
-        lo, hi = _cells(300)
-        _assert_same(pool(lo, hi), claim.assess(lo, hi))
-        assert pool._per_cell > 0 and pool._last_end is not None
-
-
-@needs_fork
 def test_a_worker_that_raises_reports_its_traceback():
     lo, hi = _batch()
     with ParallelAssess(_Claim("raise"), 2) as assess:
