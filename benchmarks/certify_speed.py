@@ -159,7 +159,7 @@ def report(kernel: list[dict], kernels: list[dict], workers: list[dict], info: d
         lines.append(f"| {k['label']} | {k['seconds']:.1f} | {k['cells']} | {100 * k['certified']:.2f} % | "
                      f"{100 * k['unknown']:.2f} % | {k['same_certificate']} |")
     lines += ["", f"Speed-up of the kernels: {kernels[1]['seconds'] / kernels[0]['seconds']:.2f}x (interval "
-              "evaluation and sums, the witnesses' LP and multipliers; tree, verdicts, witness kinds and "
+              "evaluation and sums, the witnesses' LP and multipliers; tree, verdicts, witnesses and "
               "counterexamples compared).", "",
               "## One process against two (`certify(..., workers=N)`, cell budget)", "",
               "| processes | wall (s) | cells assessed | certified | refuted | unknown | same certificate |",
@@ -168,7 +168,7 @@ def report(kernel: list[dict], kernels: list[dict], workers: list[dict], info: d
         lines.append(f"| {w['workers']} | {w['seconds']:.1f} | {w['cells']} | {100 * w['certified']:.2f} % | "
                      f"{100 * w['refuted']:.2f} % | {100 * w['unknown']:.2f} % | {w['same_certificate']} |")
     lines += ["", f"Speed-up of two processes: {workers[0]['seconds'] / workers[1]['seconds']:.2f}x on the 2 cores "
-              "(tree, verdicts, witness kinds and counterexamples compared).", ""]
+              "(tree, verdicts, witnesses and counterexamples compared).", ""]
     return "\n".join(lines)
 
 
