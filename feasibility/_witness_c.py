@@ -10,13 +10,10 @@ so and the NumPy twins run. ``HOCBF_WITNESS_KERNEL=numpy`` in the environment sw
 from __future__ import annotations
 
 import ctypes
-import os
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-
-from hocbf.errors import CompileError
 
 __all__ = ["enumerate_vertices", "multipliers", "available", "MESSAGES"]
 
@@ -36,23 +33,12 @@ MAX_CONSTRAINTS = 64    #: and the most constraints
 def _functions():
     """``(enumerate, multipliers)`` of the loaded kernel, or None (one warning) when it cannot be built, or
     switched off."""
-    if os.environ.get("HOCBF_WITNESS_KERNEL", "c").lower() == "numpy":
-        return None
-    from hocbf._compiled import load_library, warn_fallback
+    from hocbf._compiled import load_kernel
 
-    try:
-        # no -ffast-math, no contraction into fused multiply-adds: every expression rounds as written
-        lib = load_library(_SOURCE.read_text(), "hocbf_witness", flags=("-O3", "-ffp-contract=off"))
-    except CompileError as exc:
-        warn_fallback(exc, purpose="the compiled witness search", fallback="its NumPy twin")
-        return None
-    run = lib.hocbf_lp_enumerate
-    run.restype = ctypes.c_int
-    run.argtypes = [_I, _I, _I, _P, _P, _I, _P, _P, _P, _P]
-    mult = lib.hocbf_multipliers
-    mult.restype = ctypes.c_int
-    mult.argtypes = [_I, _I, _I, _I, _P, _P, _P, _P, _P, _P]
-    return run, mult
+    return load_kernel(_SOURCE, "hocbf_witness", "HOCBF_WITNESS_KERNEL",
+                       {"hocbf_lp_enumerate": [_I, _I, _I, _P, _P, _I, _P, _P, _P, _P],
+                        "hocbf_multipliers": [_I, _I, _I, _I, _P, _P, _P, _P, _P, _P]},
+                       purpose="the compiled witness search", fallback="its NumPy twin")
 
 
 def available() -> bool:

@@ -369,6 +369,46 @@ def load_library(source: str, name: str, compiler: str | None = None, flags: tup
         raise CompileError(MESSAGES["load"].format(path=library, detail=exc)) from exc
 
 
+def load_kernel(source: Path, name: str, switch: str, signatures: dict, purpose: str, fallback: str):
+    """The functions of a hand-written C kernel, or None: switched off (``$switch`` is ``numpy``) or not built (one
+    :class:`~hocbf.errors.CompileWarning` naming ``purpose`` and ``fallback``).
+
+    Built with :func:`load_library` without ``-ffast-math`` and without contraction into fused multiply-adds, so
+    every expression rounds as written (the kernels' NumPy twins rely on it).
+
+    Parameters
+    ----------
+    source : pathlib.Path
+        The C file.
+    name : str
+        Library name in the cache.
+    switch : str
+        Environment variable that switches the kernel off.
+    signatures : dict
+        C function name -> ctypes argument types (each returns ``int``).
+    purpose, fallback : str
+        What the kernel is for, and what runs without it (the warning's words).
+
+    Returns
+    -------
+    tuple or None
+        The ctypes functions, in the order of ``signatures``.
+    """
+    if os.environ.get(switch, "c").lower() == "numpy":
+        return None
+    try:
+        lib = load_library(source.read_text(), name, flags=("-O3", "-ffp-contract=off"))
+    except CompileError as exc:
+        warn_fallback(exc, purpose=purpose, fallback=fallback)
+        return None
+    functions = []
+    for symbol, argtypes in signatures.items():
+        fn = _symbol(lib, symbol)
+        fn.restype, fn.argtypes = ctypes.c_int, argtypes
+        functions.append(fn)
+    return tuple(functions)
+
+
 def generate_source(fn: ca.Function, with_header: bool = False) -> str:
     """The C source CasADi generates for ``fn`` (one translation unit).
 

@@ -16,14 +16,11 @@ with the NumPy version's terms, order and widening.
 from __future__ import annotations
 
 import ctypes
-import os
 from functools import lru_cache
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
-
-from hocbf.errors import CompileError
 
 __all__ = ["Program", "compile_program", "available", "scaled_total", "MESSAGES"]
 
@@ -45,23 +42,13 @@ _CODES = {op: k for k, op in enumerate([
 def _functions():
     """``(run, scaled_total)`` of the loaded kernel, or None (one warning) when it cannot be built, or switched
     off."""
-    if os.environ.get("HOCBF_INTERVAL_KERNEL", "c").lower() == "numpy":
-        return None
-    from hocbf._compiled import load_library, warn_fallback
+    from hocbf._compiled import load_kernel
 
-    try:
-        # no -ffast-math, no contraction into fused multiply-adds: every expression rounds as written
-        lib = load_library(_SOURCE.read_text(), "hocbf_interval", flags=("-O3", "-ffp-contract=off"))
-    except CompileError as exc:
-        warn_fallback(exc, purpose="the compiled interval evaluator", fallback="the NumPy interval evaluator")
-        return None
-    run = lib.hocbf_interval_run
-    run.restype = ctypes.c_int
-    run.argtypes = [_I, _I, _P, _P, _I, _I, _P, _P, _I, _P, _P, ctypes.c_int, ctypes.c_int, _P, _I, _P, _P, _P]
-    total = lib.hocbf_interval_scaled_total
-    total.restype = ctypes.c_int
-    total.argtypes = [_I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
-    return run, total
+    return load_kernel(_SOURCE, "hocbf_interval", "HOCBF_INTERVAL_KERNEL",
+                       {"hocbf_interval_run": [_I, _I, _P, _P, _I, _I, _P, _P, _I, _P, _P, ctypes.c_int, ctypes.c_int,
+                                               _P, _I, _P, _P, _P],
+                        "hocbf_interval_scaled_total": [_I, _P, _P, _P, _P, _P, _P, _P, _P, _P]},
+                       purpose="the compiled interval evaluator", fallback="the NumPy interval evaluator")
 
 
 def _kernel():
