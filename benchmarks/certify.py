@@ -46,7 +46,8 @@ VEHICLE_PENALTIES = (0.2, 4.0)      #: the dCBF penalty range (the network's 4 s
 #: queue order of the vehicle's branch and bound (levels of priority per doubling of a cell's shortfall)
 VEHICLE_FOCUS = 2.0
 #: processes of the vehicle's branch and bound (the 2 cores) and cells per batch (unknown volume after 90 s on 2
-#: workers: batches of 16384 left 13.66 %, 32768 13.26 %, 65536 13.67 %, 131072 14.55 %)
+#: workers: batches of 16384 left 13.66 %, 32768 13.26 %, 65536 13.67 %, 131072 14.55 %; reproduce with
+#: ``python -m benchmarks.certify --vehicle-only --vehicle-seconds 90 --vehicle-batch N``)
 VEHICLE_WORKERS, VEHICLE_BATCH = 2, 32768
 
 
@@ -442,7 +443,8 @@ def vehicle_problem(ranges: dict):
     return deployed.constraints, region, fz.ControlBox(U_MIN, U_MAX, names=cs.system.control_names)
 
 
-def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCUS) -> dict:
+def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCUS, batch: int = VEHICLE_BATCH
+                ) -> dict:
     """The obstacle and lane rows with the deployed feasibility CBF over the operating region.
 
     Parameters
@@ -453,12 +455,14 @@ def run_vehicle(seconds: float, episodes: int = 200, focus: float = VEHICLE_FOCU
         Closed-loop scenarios behind the operating region.
     focus : float
         Queue order (:func:`feasibility.certify`'s ``focus``).
+    batch : int
+        Cells per batch.
     """
     ranges, sim_seconds = vehicle_operating_region(episodes)
     rows, region, box = vehicle_problem(ranges)
     t0 = time.perf_counter()
     cert = fz.certify(rows, region, box=box, time_limit=seconds, max_cells=50_000_000,
-                      refute_depth=14, batch=VEHICLE_BATCH, focus=focus, workers=VEHICLE_WORKERS)
+                      refute_depth=14, batch=batch, focus=focus, workers=VEHICLE_WORKERS)
     wall = time.perf_counter() - t0
     t1 = time.perf_counter()
     replay = cert.replay(rows)
@@ -814,9 +818,10 @@ def main(argv=None) -> int:
                         help="run only the vehicle case and print its result (writes nothing)")
     parser.add_argument("--vehicle-focus", type=float, default=VEHICLE_FOCUS,
                         help="queue order of the vehicle's branch and bound (0: breadth first)")
+    parser.add_argument("--vehicle-batch", type=int, default=VEHICLE_BATCH, help="cells per batch of the vehicle")
     args = parser.parse_args(argv)
     if args.vehicle_only:
-        veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus)
+        veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus, batch=args.vehicle_batch)
         print("\n".join(_vehicle_summary(veh) + _diagnosis_lines(veh["diagnosis"])))
         return 0
     t0 = time.perf_counter()
@@ -827,7 +832,7 @@ def main(argv=None) -> int:
     acc = run_acc(args.seconds)
     uni = run_unicycle(args.seconds)
     print("ACC and unicycle done", time.perf_counter() - t0)
-    veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus)
+    veh = run_vehicle(args.vehicle_seconds, focus=args.vehicle_focus, batch=args.vehicle_batch)
     print("vehicle done", time.perf_counter() - t0)
     figures, saved = [], []
     if not args.no_write:

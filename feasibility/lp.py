@@ -137,12 +137,12 @@ def _enumerate_numpy(G, h, subsets):
     n, m, d = G.shape
     Gs = G[:, subsets, :]                                    # (n, C, d, d)
     hs = h[:, subsets]                                       # (n, C, d)
-    row_norms = np.sqrt(_products_sum(G, G))                           # (n, m)
+    row_norms = np.sqrt(sum_in_order(G * G))     # (n, m), summed as the kernel does
     norms = row_norms[:, subsets].prod(axis=-1)              # (n, C)
     det, v = _solve_small(Gs, hs)
     regular = np.abs(det) > 1e-12 * np.maximum(norms, 1e-300)
-    resid = _products_sum(v[:, :, None, :], G[:, None, :, :]) - h[:, None, :]   # (n, C, m)
-    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(_products_sum(v, v))[..., None]
+    resid = sum_in_order(v[:, :, None, :] * G[:, None, :, :]) - h[:, None, :]   # (n, C, m)
+    scale = 1.0 + np.abs(h)[:, None, :] + row_norms[:, None, :] * np.sqrt(sum_in_order(v * v))[..., None]
     feasible = regular & np.all(resid <= _REL_TOL * scale, axis=-1)
     t = np.where(feasible, v[..., -1], -np.inf)
     best = np.argmax(t, axis=1)
@@ -150,11 +150,6 @@ def _enumerate_numpy(G, h, subsets):
     v_best = v[np.arange(n), best]
     v_best[~np.isfinite(t_best)] = np.nan
     return t_best, v_best, best
-
-
-def _products_sum(a, b):
-    """``sum_k a[..., k] b[..., k]`` added left to right (the compiled kernel's order)."""
-    return sum_in_order(a * b)
 
 
 def _solve_small(M, b):
@@ -171,7 +166,7 @@ def _solve_small(M, b):
         c0 = np.cross(M[..., 1, :], M[..., 2, :])
         c1 = np.cross(M[..., 2, :], M[..., 0, :])
         c2 = np.cross(M[..., 0, :], M[..., 1, :])
-        det = _products_sum(M[..., 0, :], c0)
+        det = sum_in_order(M[..., 0, :] * c0)
         safe = np.where(det != 0, det, 1.0)
         v = (c0 * b[..., 0:1] + c1 * b[..., 1:2] + c2 * b[..., 2:3]) / safe[..., None]
         return det, v

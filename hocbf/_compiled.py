@@ -484,7 +484,7 @@ class CompiledFunction:
         self._call = _symbol(self._lib, name)
         self._call.restype = ctypes.c_int
         # no argtypes: the arguments are ctypes objects of the exact C types already (arrays pass as pointers),
-        # which spares ctypes a conversion of each one on every call (~1.5 us of a ~3 us call)
+        # which spares ctypes a conversion of each one on every call
         self._args = (self._arg, self._res, self._iw, self._w, ctypes.c_int(0))
 
     @property

@@ -43,6 +43,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from hocbf import _interval_c
 from hocbf.errors import IntervalUnsupportedError, NonFiniteInputError, ShapeError
 
 __all__ = ["IntervalFunction", "interval_eval", "add", "sub", "mul", "scale", "total", "scaled_total", "sum_in_order",
@@ -499,8 +500,6 @@ class IntervalFunction:
     def _kernel_program(self):
         """The program in the compiled kernel's encoding, or None (an operation it lacks, or no kernel)."""
         if self._compiled is False:
-            from hocbf import _interval_c
-
             self._compiled = None
             if _interval_c.available():
                 self._compiled = _interval_c.compile_program(
@@ -598,8 +597,6 @@ class IntervalFunction:
         return lo, hi, batch
 
     def _run(self, lo, hi, batch, track):
-        from hocbf import _interval_c
-
         kernel = self._kernel_program()
         if kernel is not None and _interval_c.available():          # (it may have been switched off since)
             return self._run_compiled(kernel, lo, hi, batch, track)
@@ -736,8 +733,6 @@ def scaled_total(a: tuple[np.ndarray, np.ndarray], x: np.ndarray, axis: int = -1
         Broadcasting against ``a``'s ends.
     axis : int
     """
-    from hocbf import _interval_c
-
     done = _interval_c.scaled_total(a, x, axis)
     if done is not None:
         return done

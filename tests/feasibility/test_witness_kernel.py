@@ -180,3 +180,18 @@ def test_an_assessment_does_not_depend_on_which_twin_ran(monkeypatch):
         np.testing.assert_array_equal(getattr(compiled, field), getattr(twins, field), err_msg=field)
     for key in ("u0", "bounds", "shrink"):
         np.testing.assert_array_equal(compiled.aux[key], twins.aux[key], err_msg=key)
+
+
+def test_shapes_the_kernels_cannot_read_are_refused():
+    """Arrays the C loops would read past are refused with the shapes named, never passed on."""
+    if not _witness_c.available():
+        pytest.skip("no C compiler")
+    G, h = lps(3, 5, n=4)
+    with pytest.raises(ValueError, match=r"active sets must be an array \(C, 3\).*got shape \(3,\)"):
+        _witness_c.enumerate_vertices(G, h, np.array([0, 1, 2]))
+    t, _, _ = _witness_c.enumerate_vertices(G, h[:1], lp._subsets(5, 3))      # one h for every instance
+    with np.errstate(all="ignore"):
+        np.testing.assert_array_equal(t, lp._enumerate_numpy(G, np.broadcast_to(h[:1], h.shape), lp._subsets(5, 3))[0])
+    g = np.zeros((2, 3, 4))
+    with pytest.raises(ValueError, match="multipliers need"):
+        _witness_c.multipliers(g, np.zeros((2, 5, 4)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 5)))
