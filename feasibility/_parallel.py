@@ -1,8 +1,10 @@
-"""Private: a claim's cell assessment split over worker processes (one batch, several cores).
+"""Private: a claim's cell assessment and counterexample search split over worker processes (one batch, several
+cores).
 
 The workers are forked from the calling process, so they share its claim (the compiled enclosures) without
-pickling it; each receives a slice of the batch's cells and returns its :class:`feasibility.claims.Assessment`.
-A claim assesses every cell on its own, so the joined result is the one a single process computes.
+pickling it; each receives a slice of the batch's cells with their random numbers and returns what
+:meth:`feasibility.claims.Claim.examine` finds there. A claim examines every cell on its own, so the joined result
+is the one a single process computes.
 """
 
 from __future__ import annotations
@@ -37,19 +39,19 @@ def _died(proc) -> RuntimeError:
 
 
 def _serve(claim, conn) -> None:
-    """Worker loop: assess the cells received until ``None`` arrives."""
+    """Worker loop: examine the cells received until ``None`` arrives."""
     while True:
         job = conn.recv()
         if job is None:
             return
         try:
-            conn.send(("ok", claim.assess(*job)))
+            conn.send(("ok", claim.examine(*job)))
         except BaseException:                                        # report, then keep serving
             conn.send(("error", traceback.format_exc()))
 
 
 class ParallelAssess:
-    """``claim.assess`` over a batch, split into ``workers`` slices: ``workers - 1`` forked processes and this one.
+    """``claim.examine`` over a batch, split into ``workers`` slices: ``workers - 1`` forked processes and this one.
 
     Parameters
     ----------
@@ -88,18 +90,19 @@ class ParallelAssess:
         """Processes that assess a batch (this one included); 1 once closed."""
         return len(self._procs) + 1
 
-    def __call__(self, lo: np.ndarray, hi: np.ndarray) -> Assessment:
-        """The claim's assessment of the cells ``[lo, hi]`` (B, n), as one process computes it."""
+    def __call__(self, lo: np.ndarray, hi: np.ndarray, uniform: np.ndarray) -> tuple[Assessment, list]:
+        """``claim.examine(lo, hi, uniform)`` of the cells ``[lo, hi]`` (B, n), as one process computes it: the
+        assessment and the counterexample found in each cell (or None)."""
         if not self._procs or lo.shape[0] < 2 * self.workers:
-            return self._claim.assess(lo, hi)
+            return self._claim.examine(lo, hi, uniform)
         cuts = np.array_split(np.arange(lo.shape[0]), self.workers)
         try:
             for conn, proc, part in zip(self._conns, self._procs, cuts[1:]):
                 try:
-                    conn.send((lo[part], hi[part]))
+                    conn.send((lo[part], hi[part], uniform[part]))
                 except OSError:
                     raise _died(proc) from None
-            parts = [self._claim.assess(lo[cuts[0]], hi[cuts[0]])]
+            parts = [self._claim.examine(lo[cuts[0]], hi[cuts[0]], uniform[cuts[0]])]
             replies = [self._reply(conn, proc) for conn, proc in zip(self._conns, self._procs)]
         except BaseException:
             self.close()                      # a worker may still owe a reply: never read it as the next one's
@@ -108,7 +111,8 @@ class ParallelAssess:
         if failed:
             self.close()
             raise RuntimeError(MESSAGES["failed"].format(detail=failed[0]))
-        return Assessment.concatenate(parts + [value for _, value in replies])
+        parts += [value for _, value in replies]
+        return Assessment.concatenate([a for a, _ in parts]), [c for _, found in parts for c in found]
 
     @staticmethod
     def _reply(conn, proc):

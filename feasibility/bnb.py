@@ -20,6 +20,7 @@ from threadpoolctl import threadpool_limits
 
 from feasibility._parallel import ParallelAssess
 from feasibility.certificate import CERTIFIED, LEAF, REFUTED, UNKNOWN, Counterexample, cell_boxes
+from feasibility.claims import SEARCH_POINTS
 
 __all__ = ["SearchResult", "branch_and_bound", "MAX_LEVEL", "MAX_SHRINK_LEVELS"]
 
@@ -104,16 +105,17 @@ def branch_and_bound(claim, *, divisions: int = 1, max_cells: int = 100000, max_
         are those of one process, reached sooner.
     """
     # one BLAS thread per process while several assess (more would oversubscribe the cores)
-    with threadpool_limits(1 if workers > 1 else None), ParallelAssess(claim, workers) as assess:
-        used = assess.workers
-        result = _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch,
+    with threadpool_limits(1 if workers > 1 else None), ParallelAssess(claim, workers) as examine:
+        used = examine.workers
+        result = _search(claim, examine, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch,
                          seed, focus)
     return replace(result, workers=used)
 
 
-def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch, seed,
+def _search(claim, examine, divisions, max_cells, max_depth, refute_depth, time_limit, tolerance, batch, seed,
             focus) -> SearchResult:
-    """The search of :func:`branch_and_bound`, assessing batches with ``assess(lo, hi)``."""
+    """The search of :func:`branch_and_bound`, assessing and refuting batches with ``examine(lo, hi, uniform)``
+    (:meth:`feasibility.claims.Claim.examine`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     n, var = claim.lo.size, claim.varying
@@ -197,12 +199,12 @@ def _search(claim, assess, divisions, max_cells, max_depth, refute_depth, time_l
         ids, idx, lev, depth = ids[todo], idx[todo], lev[todo], depth[todo]
         assessed += ids.size
         lo, hi = cell_boxes(claim.lo, claim.hi, idx, lev)
-        a = assess(lo, hi)
+        a, found = examine(lo, hi, rng.random((ids.size, SEARCH_POINTS, n)))
         close(ids[a.certified], CERTIFIED, a.kind[a.certified], a.index[a.certified], a.data[a.certified])
         open_ = np.flatnonzero(~a.certified)
         if not open_.size:
             continue
-        found = claim.refute(lo[open_], hi[open_], _subset(a, open_), rng)
+        found = [found[i] for i in open_.tolist()]
         refuted = np.array([c is not None for c in found], dtype=bool)
         if refuted.any():
             pos = np.arange(len(ces), len(ces) + int(refuted.sum()))
@@ -357,20 +359,3 @@ def _focus_levels(shrink, sel, focus: float) -> np.ndarray:
     with np.errstate(divide="ignore"):
         levels = np.minimum(np.log2(np.maximum(factor, 1.0)), MAX_SHRINK_LEVELS)
     return np.floor(focus * levels).astype(np.int64)
-
-
-def _subset(a, sel):
-    """The assessment of the cells ``sel`` (indices into the batch)."""
-    from feasibility.claims import Assessment
-
-    B = a.certified.size
-    aux = {k: (v[sel] if isinstance(v, np.ndarray) and v.shape[:1] == (B,) else v) for k, v in a.aux.items()}
-    grad = aux.get("grad")
-    if grad is not None:
-        rows, g, cols = grad
-        pos = np.full(a.certified.size, -1)
-        pos[rows] = np.arange(rows.size)
-        p = pos[sel]
-        keep = p >= 0
-        aux["grad"] = (np.flatnonzero(keep), g[p[keep]], cols)
-    return Assessment(a.certified[sel], a.kind[sel], a.index[sel], a.data[sel], a.score[sel], aux)

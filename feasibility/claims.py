@@ -53,7 +53,7 @@ from hocbf.errors import HocbfError, NameMismatchError
 from hocbf.interval import IntervalFunction, sum_in_order
 
 __all__ = ["Claim", "Assessment", "Feasible", "InitialConditions", "Regularity", "ClassKCondition", "CLAIMS",
-           "SCOPES", "KINDS", "build_claim", "MESSAGES"]
+           "SCOPES", "KINDS", "SEARCH_POINTS", "build_claim", "MESSAGES"]
 
 #: claim names of :func:`feasibility.certify`
 CLAIMS = ("feasible", "initial", "regular", "class_k")
@@ -63,6 +63,8 @@ SCOPES = ("safe", "all")
 KINDS = {1: "outside the safe set", 2: "fixed control", 3: "inside every C_i", 4: "control enters every row",
          5: "class-K terms increasing"}
 OUTSIDE, CONTROL, INSIDE, ENTERS, CLASS_K = 1, 2, 3, 4, 5
+#: random candidates per cell of the counterexample search (:meth:`Claim.refute`)
+SEARCH_POINTS = 6
 #: box-normalised shortfall of a row beyond which assessment skips the monotonicity test on its cell (measured on
 #: the vehicle: it keeps 99 % of the cells the test decides and a third of its work; replay tries every row)
 FACE_REACH = 1.0
@@ -156,6 +158,25 @@ class Assessment:
                                        for p, b in zip(parts, sizes)])
         return cls(aux=aux, **joined)
 
+    def take(self, sel: np.ndarray) -> Assessment:
+        """The assessment of the cells ``sel`` (indices into the batch), aux included.
+
+        Parameters
+        ----------
+        sel : numpy.ndarray of int
+        """
+        B = self.certified.size
+        aux = {k: (v[sel] if isinstance(v, np.ndarray) and v.shape[:1] == (B,) else v) for k, v in self.aux.items()}
+        grad = aux.get("grad")
+        if grad is not None:
+            rows, g, cols = grad
+            pos = np.full(B, -1)
+            pos[rows] = np.arange(rows.size)
+            p = pos[sel]
+            keep = p >= 0
+            aux["grad"] = (np.flatnonzero(keep), g[p[keep]], cols)
+        return Assessment(self.certified[sel], self.kind[sel], self.index[sel], self.data[sel], self.score[sel], aux)
+
 
 class Claim:
     """A claim over a region of ``z = (x, theta)``, decided on cells (base class; see the module docstring).
@@ -232,7 +253,7 @@ class Claim:
         """
         raise NotImplementedError
 
-    def refute(self, lo: np.ndarray, hi: np.ndarray, assessment: Assessment, rng: np.random.Generator
+    def refute(self, lo: np.ndarray, hi: np.ndarray, assessment: Assessment, uniform: np.ndarray
                ) -> list[Counterexample | None]:
         """Look for a counterexample in each cell: cheap floating-point candidates, then :meth:`confirm`.
 
@@ -242,14 +263,40 @@ class Claim:
             The open cells.
         assessment : Assessment
             Their assessment (its ``aux`` steers the search).
-        rng : numpy.random.Generator
+        uniform : numpy.ndarray, shape (B, SEARCH_POINTS, n + k)
+            Numbers in [0, 1) that place the random candidates in each cell.
 
         Returns
         -------
         list of Counterexample or None
             One entry per cell.
         """
-        return self._confirm_best(self._search_points(lo, hi, assessment, rng), self._candidate_scores)
+        return self._confirm_best(self._search_points(lo, hi, assessment, uniform), self._candidate_scores)
+
+    def examine(self, lo: np.ndarray, hi: np.ndarray, uniform: np.ndarray
+                ) -> tuple[Assessment, list[Counterexample | None]]:
+        """:meth:`assess` the cells, then :meth:`refute` on those it does not certify.
+
+        Parameters
+        ----------
+        lo, hi : numpy.ndarray, shape (B, n + k)
+            The cells.
+        uniform : numpy.ndarray, shape (B, SEARCH_POINTS, n + k)
+            As :meth:`refute` takes them, one row per cell.
+
+        Returns
+        -------
+        assessment : Assessment
+        found : list of Counterexample or None
+            One entry per cell (None on the certified ones).
+        """
+        a = self.assess(lo, hi)
+        found: list[Counterexample | None] = [None] * lo.shape[0]
+        open_ = np.flatnonzero(~a.certified)
+        if open_.size:
+            for cell, c in zip(open_.tolist(), self.refute(lo[open_], hi[open_], a.take(open_), uniform[open_])):
+                found[cell] = c
+        return a, found
 
     def confirm(self, points: np.ndarray) -> list[Counterexample | None]:
         """Prove the claim false at points with interval arithmetic there, and check it with the rows and the filter.
@@ -304,10 +351,11 @@ class Claim:
         """How badly each point (N, n + k) seems to violate the claim in floating point (negative), NaN if not."""
         raise NotImplementedError
 
-    def _search_points(self, lo, hi, assessment, rng, n_random: int = 6) -> np.ndarray:
-        """Centre, random points, and the corner (and half-way point) downhill of the worst function, (B, K, n + k)."""
+    def _search_points(self, lo, hi, assessment, uniform) -> np.ndarray:
+        """Centre, random points (placed by ``uniform``), and the corner (and half-way point) downhill of the worst
+        function, (B, K, n + k)."""
         centre = 0.5 * lo + 0.5 * hi
-        pts = [centre] + [lo + (hi - lo) * rng.random(lo.shape) for _ in range(n_random)]
+        pts = [centre] + [lo + (hi - lo) * uniform[:, j] for j in range(uniform.shape[1])]
         grad = assessment.aux.get("grad")
         if grad is not None:
             sel, g, cols = grad
@@ -865,8 +913,8 @@ class Feasible(Claim):
         return ok
 
     # --- counterexamples -------------------------------------------------------------------------
-    def refute(self, lo, hi, assessment, rng):
-        points = self._search_points(lo, hi, assessment, rng)
+    def refute(self, lo, hi, assessment, uniform):
+        points = self._search_points(lo, hi, assessment, uniform)
         u0 = assessment.aux.get("u0")
         hint = None if u0 is None else np.repeat(u0, points.shape[1], axis=0)
         return self._confirm_best(points, lambda z: self._candidate_scores(z, hint))
@@ -1076,7 +1124,7 @@ class Regularity(Claim):
     def recheck(self, lo, hi, kind, index, data):
         return (kind == ENTERS) & self._check_codes(*self._bounds(lo, hi), data)
 
-    def refute(self, lo, hi, assessment, rng):
+    def refute(self, lo, hi, assessment, uniform):
         """A segment through the centre along a coordinate, inside the cell, on which a row's only live entry
         changes sign strictly while the cell lies in the row's ``C`` with ``c <= 0`` throughout.
 
@@ -1086,7 +1134,7 @@ class Regularity(Claim):
             The open cells.
         assessment : Assessment
             Unused (the segments follow the coordinates).
-        rng : numpy.random.Generator
+        uniform : numpy.ndarray
             Unused.
 
         Returns

@@ -8,7 +8,8 @@ builds through :func:`build_library`:
   directory owned by the current user and writable by nobody else, below directories that only the user or
   root can change;
 * a library is named by the sha256 of its source, the compiler's resolved path and ``--version`` output, and
-  the flags; it is compiled in a private temporary directory inside the cache and moved into place with
+  the flags (with ``-march=native``, also this machine's CPU model and feature flags, so a cache shared between
+  machines never hands one a library built for another CPU); it is compiled in a private temporary directory inside the cache and moved into place with
   ``os.replace``, then a sidecar ``<library>.sha256`` with the digest of the built file is moved into place;
 * a library is loaded only after verification (a regular file owned by the user, writable by nobody else,
   whose sha256 equals its sidecar's), so a planted, truncated or empty file is never mapped: it is rebuilt
@@ -58,6 +59,7 @@ __all__ = [
 ]
 
 CACHE_ENV = "HOCBF_CACHE_DIR"  # overrides the cache directory
+NATIVE_FLAG = "-march=native"  # builds for this machine's CPU (see build_library)
 COMPILER_ENV = "HOCBF_CC"  # overrides the default compiler ("gcc")
 _DEFAULT_COMPILER = "gcc"
 _VERSION_TIMEOUT_S = 30.0
@@ -89,6 +91,7 @@ MESSAGES = {
     "unverified": ("library {path} does not verify after a rebuild ({detail}); remove it and its .sha256 sidecar, "
                    "or set " + CACHE_ENV + " to another directory"),
     "load": "loading {path} failed ({detail})",
+    "native": "-march=native needs this machine's CPU model (from /proc/cpuinfo) for the library's name; it is unknown",
     "symbol": "library {path} lacks the symbol {symbol!r}",
     "work": "{name}_work failed (status {status}): the generated code does not match this CasADi",
     "run": "compiled function {name!r} returned an error",
@@ -335,7 +338,13 @@ def build_library(source: str, name: str, compiler: str | None = None, flags: tu
         raise CompileError(MESSAGES["name"].format(name=name))
     root = usable_directory(directory)
     cc = _resolve_compiler(compiler)
-    identity = json.dumps([source, cc, _compiler_version(cc), list(flags)])
+    parts = [source, cc, _compiler_version(cc), list(flags)]
+    if NATIVE_FLAG in flags:
+        cpu = host_cpu()
+        if cpu is None:
+            raise CompileError(MESSAGES["native"])
+        parts.append(cpu)
+    identity = json.dumps(parts)
     library = root / f"{name}_{hashlib.sha256(identity.encode()).hexdigest()}.so"
     if library in _FAILED:
         raise _FAILED[library]
@@ -369,12 +378,29 @@ def load_library(source: str, name: str, compiler: str | None = None, flags: tup
         raise CompileError(MESSAGES["load"].format(path=library, detail=exc)) from exc
 
 
+@functools.lru_cache(maxsize=1)
+def host_cpu() -> str | None:
+    """This machine's CPU model and feature flags (the first processor of ``/proc/cpuinfo``), or None where that
+    file cannot be read (then nothing is built for the CPU: :data:`NATIVE_FLAG` is not used)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text(encoding="ascii", errors="replace")
+    except OSError:
+        return None
+    first = text.split("\n\n")[0]
+    keep = [line for line in first.splitlines()
+            if line.split(":")[0].strip() in {"vendor_id", "model name", "flags", "CPU implementer", "CPU part",
+                                                "Features"}]
+    return "\n".join(keep) if keep else None
+
+
 def load_kernel(source: Path, name: str, switch: str, signatures: dict, purpose: str, fallback: str):
     """The functions of a hand-written C kernel, or None: switched off (``$switch`` is ``numpy``) or not built (one
     :class:`~hocbf.errors.CompileWarning` naming ``purpose`` and ``fallback``).
 
     Built with :func:`load_library` without ``-ffast-math`` and without contraction into fused multiply-adds, so
-    every expression rounds as written (the kernels' NumPy twins rely on it).
+    every expression rounds as written (the kernels' NumPy twins rely on it); for this machine's CPU
+    (:data:`NATIVE_FLAG`, wider vector instructions, the same results) where :func:`host_cpu` knows it and the
+    compiler accepts the flag, else for any CPU of the architecture.
 
     Parameters
     ----------
@@ -396,8 +422,16 @@ def load_kernel(source: Path, name: str, switch: str, signatures: dict, purpose:
     """
     if os.environ.get(switch, "c").lower() == "numpy":
         return None
+    portable = ("-O3", "-ffp-contract=off")
+    text = source.read_text()
     try:
-        lib = load_library(source.read_text(), name, flags=("-O3", "-ffp-contract=off"))
+        lib = None
+        if host_cpu() is not None:
+            try:
+                lib = load_library(text, name, flags=portable + (NATIVE_FLAG,))
+            except CompileError:
+                lib = None                                  # e.g. a compiler without the flag: build portably
+        lib = lib or load_library(text, name, flags=portable)
     except CompileError as exc:
         warn_fallback(exc, purpose=purpose, fallback=fallback)
         return None

@@ -55,6 +55,24 @@ def test_assessments_of_slices_join_into_the_assessment_of_the_batch(acc):
     _assert_same(Assessment.concatenate([claim.assess(lo[c], hi[c]) for c in cuts]), whole)
 
 
+@needs_fork
+def test_workers_find_the_counterexamples_one_process_finds(acc):
+    """The counterexample search runs in the workers too, on each slice's own random numbers: the same points."""
+    rows, box = acc
+    res = ACC_REGION.resolve(rows.system.state_names, rows.param_names)
+    claim = build_claim("feasible", rows, box, res.names, res.lo, res.hi, {"scope": "safe"})
+    lo, hi = _cells(300)
+    uniform = np.random.default_rng(1).random((300, 6, 3))
+    a1, found1 = claim.examine(lo, hi, uniform)
+    with ParallelAssess(claim, 2) as examine:
+        a2, found2 = examine(lo, hi, uniform)
+    _assert_same(a1, a2)
+    points = [None if c is None else c.point.tolist() for c in found1]
+    assert sum(p is not None for p in points) > 5
+    assert points == [None if c is None else c.point.tolist() for c in found2]
+    assert all(found1[i] is None for i in np.flatnonzero(a1.certified))
+
+
 def test_a_key_one_slice_lacks_is_nan_on_its_cells():
     a = Assessment.empty(2, 3, 1)
     b = Assessment.empty(3, 3, 1)
@@ -96,20 +114,23 @@ class _Claim:
         out.certified[:] = True
         return out
 
+    def examine(self, lo, hi, uniform):
+        return self.assess(lo, hi), [None] * lo.shape[0]
+
 
 def _batch(n=8):
     lo = np.c_[np.linspace(0.0, 1.0, n), np.zeros(n)]
-    return lo, lo + 0.1
+    return lo, lo + 0.1, np.zeros((n, 1, 2))
 
 
 @needs_fork
 def test_a_worker_that_raises_reports_its_traceback():
-    lo, hi = _batch()
+    lo, hi, uniform = _batch()
     with ParallelAssess(_Claim("raise"), 2) as assess:
         assert assess.workers == 2
-        assert assess(lo[:4], hi[:4]).certified.all()           # both halves below 0.5: served
+        assert assess(lo[:4], hi[:4], uniform[:4])[0].certified.all()      # both halves below 0.5: served
     with ParallelAssess(_Claim("raise"), 2) as assess, pytest.raises(RuntimeError) as info:
-        assess(lo, hi)                          # a first call, in equal halves: the worker's starts at 4/7
+        assess(lo, hi, uniform)                 # a first call, in equal halves: the worker's starts at 4/7
     assert "a certification worker failed" in str(info.value) and "ZeroDivisionError" in str(info.value)
 
 
@@ -124,29 +145,30 @@ def test_after_a_failure_the_workers_are_stopped_and_no_stale_reply_is_read():
             return out
 
     lo = np.c_[np.array([0.0, 0.1, 0.6, 0.7, 0.2, 0.3]), np.zeros(6)]
+    uniform = np.zeros((6, 1, 2))
     assess = ParallelAssess(Scored("raise"), 3)
     with pytest.raises(RuntimeError):
-        assess(lo, lo + 0.1)                            # slices [0, 0.1], [0.6, 0.7] (fails), [0.2, 0.3]
+        assess(lo, lo + 0.1, uniform)                   # slices [0, 0.1], [0.6, 0.7] (fails), [0.2, 0.3]
     assert assess.workers == 1
     fresh = np.c_[np.array([0.01, 0.02, 0.03, 0.04, 0.05, 0.06]), np.zeros(6)]
-    np.testing.assert_array_equal(assess(fresh, fresh + 0.1).score[:, 0], fresh[:, 0])
+    np.testing.assert_array_equal(assess(fresh, fresh + 0.1, uniform)[0].score[:, 0], fresh[:, 0])
     assess.close()
 
 
 @needs_fork
 def test_a_worker_that_dies_is_an_error_not_a_hang():
-    lo, hi = _batch()
+    lo, hi, uniform = _batch()
     with ParallelAssess(_Claim("exit"), 2) as assess, pytest.raises(RuntimeError) as info:
-        assess(lo, hi)
+        assess(lo, hi, uniform)
     assert str(info.value) == MESSAGES["died"].format(code=3)
 
 
 def test_one_worker_assesses_in_this_process():
-    lo, hi = _batch()
+    lo, hi, uniform = _batch()
     with ParallelAssess(_Claim("raise"), 1) as assess:
-        assert assess.workers == 1 and assess(lo, hi).certified.all()      # the whole batch: its first cell < 0.5
+        assert assess.workers == 1 and assess(lo, hi, uniform)[0].certified.all()   # the whole batch: first cell < 0.5
         with pytest.raises(ZeroDivisionError):
-            assess(lo[4:], hi[4:])
+            assess(lo[4:], hi[4:], uniform[4:])
 
 
 @pytest.mark.parametrize("bad", [0, -1, 1.5, True, "2"])

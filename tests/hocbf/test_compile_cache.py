@@ -258,6 +258,44 @@ def test_same_inputs_build_the_same_bytes(tmp_path):
     assert c != a  # the flags are part of the name
 
 
+def test_builds_for_this_cpu_are_named_by_the_cpu(tmp_path, monkeypatch):
+    """A library built with -march=native is never handed to a machine with another CPU (a cache shared between
+    machines), and is not built where the CPU is unknown."""
+    source = compiled.generate_source(projection())
+    flags = ("-O2", compiled.NATIVE_FLAG)
+    monkeypatch.setattr(compiled, "host_cpu", lambda: "model name: cpu A\nflags: sse2 avx2")
+    a = compiled.build_library(source, "cache_probe", flags=flags, directory=tmp_path)
+    monkeypatch.setattr(compiled, "host_cpu", lambda: "model name: cpu B\nflags: sse2")
+    b = compiled.build_library(source, "cache_probe", flags=flags, directory=tmp_path)
+    assert a != b and a.is_file() and b.is_file()
+    monkeypatch.setattr(compiled, "host_cpu", lambda: None)
+    with pytest.raises(CompileError, match="CPU model"):
+        compiled.build_library(source, "cache_probe", flags=flags, directory=tmp_path)
+
+
+def test_a_compiler_without_the_cpu_flag_builds_the_kernels_portably(cache, tmp_path, monkeypatch):
+    """The hand-written kernels are built for this CPU where the compiler can; a compiler that refuses
+    -march=native gets a portable build, without a warning, and the kernel answers."""
+    from feasibility import _witness_c
+
+    log = tmp_path / "cc.log"
+    cc = tmp_path / "no-native-cc"
+    cc.write_text(f'#!/bin/sh\necho "$@" >> "{log}"\ncase " $* " in *" -march=native "*) echo "no" >&2; exit 1;; esac\n'
+                  'exec gcc "$@"\n')
+    os.chmod(cc, 0o755)
+    monkeypatch.setenv(compiled.COMPILER_ENV, str(cc))
+    monkeypatch.setattr(compiled, "host_cpu", lambda: "model name: some cpu")
+    _witness_c._functions.cache_clear()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", CompileWarning)
+            assert _witness_c.available()
+    finally:
+        _witness_c._functions.cache_clear()
+    builds = [line for line in log.read_text().splitlines() if line != "--version"]
+    assert len(builds) == 2 and "-march=native" in builds[0] and "-march=native" not in builds[1]
+
+
 # --- failing compilers and read-only caches ---------------------------------------------------------------
 def _broken_compiler(tmp_path) -> tuple[str, object]:
     """A compiler that answers --version but fails every build; returns its path and its call log."""
