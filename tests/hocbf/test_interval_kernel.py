@@ -73,6 +73,20 @@ def test_a_binary_operation_encloses_as_numpy_does(name):
     _same(_evaluate(fn, lo, hi, "strict", True), _evaluate(fn, lo, hi, "strict", False), True)
 
 
+@pytest.mark.parametrize("name", ["mul", "div"])
+def test_products_of_nan_intervals_inside_a_program_match_numpy(name):
+    """Products and quotients whose operand is already NaN inside the program (inf - inf upstream), mixed in one
+    chunk with ordinary boxes and with 0 x inf: the compiled fast path hands exactly those chunks to the exact
+    rule."""
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    fn = ca.Function("f", [ca.vertcat(x, y)], [BINARY[name](x + y, y), BINARY[name](y, x - y)])
+    (a_lo, a_hi), (b_lo, b_hi) = _boxes(3000, 4), _boxes(3000, 5)
+    lo, hi = np.c_[a_lo, b_lo], np.c_[a_hi, b_hi]
+    got, want = _evaluate(fn, lo, hi, "strict", True), _evaluate(fn, lo, hi, "strict", False)
+    assert np.isnan(want[0][0]).any() and not np.isnan(want[0][0]).all()
+    _same(got, want, True)
+
+
 def test_a_program_with_several_inputs_outputs_and_switches_matches_numpy():
     """Inputs side by side, a sparse output (structural zeros stay 0), and the sign switches of ``with_branches``."""
     x, y = ca.SX.sym("x", 2), ca.SX.sym("y")
