@@ -526,6 +526,7 @@ class Feasible(Claim):
             width = jc[0].shape[-1]
             E["val_A"], E["val_c"], E["val_psi"] = self._unpack(ex.value)
             E["jac"] = ((jA[0].reshape(-1, R, q, width), jA[1].reshape(-1, R, q, width)), jc, jpsi)
+            E["jac_mid"] = tuple(_mid(j) for j in E["jac"])             # the witness heuristics' gradients
             E["D"] = ex.offsets
             E["sigma"] = ex.sigma
         return E
@@ -652,7 +653,7 @@ class Feasible(Claim):
             z = self._optimal_centre(E, b, g, lowest=True)
             (a_lo, a_hi), c, psi = self.enclosure.lifted_point(z, E["sigma"][b], self._row_entries(row))
             uz = self._law_control(E, u, K, b, z, z)                    # the law's control at the expansion point
-            val = interval.add(_sum_last(interval.mul((a_lo, a_hi), uz)), (c[0][:, 0], c[1][:, 0]))
+            val = interval.add(_times_control((a_lo, a_hi), uz), (c[0][:, 0], c[1][:, 0]))
             if self.P:
                 val = interval.sub(val, interval.scaled_total(psi, lam[b, row]))
             low = centred_sum(val, g, self._offsets(E, b, z))[0]
@@ -700,9 +701,9 @@ class Feasible(Claim):
             switches = (E["trace"][1][0][b], E["trace"][1][1][b])
             (a_lo, a_hi), c, psi = self.enclosure.lifted_natural(lo, hi, switches, self._row_entries(row))
             uZ = self._law_control(E, u, K, b, lo, hi)
-            val = interval.add(_sum_last(interval.mul((a_lo, a_hi), uZ)), (c[0][:, 0], c[1][:, 0]))
+            val = interval.add(_times_control((a_lo, a_hi), uZ), (c[0][:, 0], c[1][:, 0]))
             if self.P:
-                val = interval.sub(val, _sum_last(interval.mul((lam[b, row], lam[b, row]), psi)))
+                val = interval.sub(val, interval.scaled_total(psi, lam[b, row]))
             ok_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
             out[b, row] = np.where(ok_box & ~np.isnan(val[0]), val[0], -np.inf)
         return out
@@ -722,10 +723,10 @@ class Feasible(Claim):
         B, q = u.shape
         if E["jac"] is None or not self.k:
             return np.zeros((B, q, self.k))
-        jA, jc, _ = E["jac"]
         k = self.k
         A_m = _mid(E["pt_A"])
-        g = np.nan_to_num(_mid(jc)[..., :k] + np.einsum("brqk,bq->brk", _mid(jA)[..., :k], u))  # (B, R, k)
+        mA, mc, _ = E["jac_mid"]
+        g = np.nan_to_num(mc[..., :k] + np.einsum("brqk,bq->brk", mA[..., :k], u))             # (B, R, k)
         omega = np.where(at_risk, 1.0, 1e-4) * np.nan_to_num(weights, nan=0.0) ** 2           # (B, R)
         A_m = np.nan_to_num(A_m)
         M = np.einsum("br,brq,brp->bqp", omega, A_m, A_m)
@@ -747,12 +748,12 @@ class Feasible(Claim):
         R, P = self.rows.n_rows, self.P
         if not P or E["jac"] is None:
             return np.zeros((B, R, P))
-        jA, jc, jpsi = E["jac"]
         rad = 0.5 * (E["D"][1] - E["D"][0])                                                   # (B, k)
         A_m = np.nan_to_num(_mid(E["pt_A"]))
         Kf = np.concatenate([K, np.zeros(K.shape[:2] + (rad.shape[1] - self.k,))], axis=2)
-        g_row = np.nan_to_num(_mid(jc) + np.einsum("brqk,bq->brk", _mid(jA), u)) + np.einsum("brq,bqk->brk", A_m, Kf)
-        g_psi = np.nan_to_num(_mid(jpsi))                                                     # (B, P, k)
+        mA, mc, mpsi = E["jac_mid"]
+        g_row = np.nan_to_num(mc + np.einsum("brqk,bq->brk", mA, u)) + np.einsum("brq,bqk->brk", A_m, Kf)
+        g_psi = np.nan_to_num(mpsi)                                                           # (B, P, k)
         r_m = np.nan_to_num(np.einsum("brq,bq->br", A_m, u) + _mid(E["pt_c"]))
         psi_m = np.nan_to_num(_mid(E["pt_psi"]))
         done = _witness_c.multipliers(g_row, g_psi, rad, r_m, psi_m)
@@ -1373,6 +1374,14 @@ def _take_cells(value, sel):
     if isinstance(value, tuple):
         return tuple(_take_cells(v, sel) for v in value)
     return value[sel]
+
+
+def _times_control(a, u):
+    """``sum_j a_j u_j`` over the last axis of intervals ``a`` and a control enclosure ``u`` (lo, hi), outward; a
+    control that is exact (a fixed control: ``lo == hi``) multiplies as numbers (two products, not four)."""
+    if np.array_equal(u[0], u[1]):
+        return interval.scaled_total(a, u[0])
+    return _sum_last(interval.mul(a, u))
 
 
 def _mid(pair):
