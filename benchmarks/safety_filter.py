@@ -5,8 +5,9 @@ lanes, ``examples.vehicle.model.driving_constraints()``), ``|a| <= 7 m/s^2``, ``
 
 Baseline: the same QP as a cvxpy ``Parameter`` problem (built once, DPP), re-solved with Clarabel for every
 state after evaluating the rows with the ConstraintSet's CasADi Function. Single calls: each call of every method
-is timed separately, wall (``perf_counter_ns``) and CPU (``process_time_ns``, this process only), p50 and p99;
-the exact filter with the parameters as an array and as the README's dict. Batches: ``filter_batch`` (relaxed
+is timed separately, wall (``perf_counter_ns``) and CPU (``process_time_ns``, this process only; read outside the
+wall clock's window), p50 and p99; the exact filter with the parameters as an array and as the README's dict
+(built before the call). Batches: ``filter_batch`` (relaxed
 mode) over the feasible sample states and over states drawn the same way with no feasibility filter (a third of
 them infeasible and relaxed), in states per second of process CPU time, side by side with the same batch's
 relaxation one state at a time (the conic solves) and with the cvxpy baseline. The solution difference is the max
@@ -97,9 +98,12 @@ def _time_calls(fn, samples, rounds: int):
         fn(x, theta, u_ref)
     for r in range(rounds):
         for x, theta, u_ref in samples:
-            t0, c0 = time.perf_counter_ns(), time.process_time_ns()
+            # the CPU clock (a system call, ~0.35 us) is read outside the wall clock's window
+            c0 = time.process_time_ns()
+            t0 = time.perf_counter_ns()
             u = fn(x, theta, u_ref)
-            c1, t1 = time.process_time_ns(), time.perf_counter_ns()
+            t1 = time.perf_counter_ns()
+            c1 = time.process_time_ns()
             wall.append(t1 - t0)
             cpu.append(c1 - c0)
             if r == 0:
@@ -108,12 +112,18 @@ def _time_calls(fn, samples, rounds: int):
     return (*np.percentile(wall, [50, 99]), *np.percentile(cpu, [50, 99])), sols
 
 
-def _caller(filter_fn, names=None):
-    """``(x, theta, u_ref) -> u`` of ``filter_fn``, the parameters as an array, or as a dict by ``names``."""
-    def call(x, theta, u_ref):
-        return filter_fn(x, u_ref, theta if names is None else dict(zip(names, theta.tolist())))[0]
+def _caller(filter_fn):
+    """``(x, params, u_ref) -> u`` of ``filter_fn``."""
+    def call(x, params, u_ref):
+        return filter_fn(x, u_ref, params)[0]
 
     return call
+
+
+def _with_dicts(samples, names):
+    """The samples with their parameters as dicts by ``names`` (built before the calls are timed, as a controller
+    holds its parameters)."""
+    return [(x, dict(zip(names, theta.tolist())), u_ref) for x, theta, u_ref in samples]
 
 
 def _states_per_second(sf, X, theta, U_ref, repeats: int = 3):
@@ -165,7 +175,8 @@ def run(n_states: int, rounds: int, n_batch: int) -> dict:
     base_vs_tight = max(float(np.max(np.abs(u - ut))) for u, ut, a, b in zip(u_base, u_tight, ok, ok_tight) if a and b)
     rows = []
     for name, fn in methods.items():
-        t, us = _time_calls(_caller(fn, exact.param_names if "dict" in name else None), samples, rounds)
+        t, us = _time_calls(_caller(fn), _with_dicts(samples, exact.param_names) if "dict" in name else samples,
+                            rounds)
         diff = max(float(np.max(np.abs(u - ub))) for u, ub, good in zip(us, u_base, ok) if good)
         diff_tight = max(float(np.max(np.abs(u - ut))) for u, ut, good in zip(us, u_tight, ok_tight) if good)
         rows.append((name, t, t_base[0] / t[0], diff, diff_tight))
@@ -185,8 +196,8 @@ def exact_only(n_states: int, rounds: int, n_batch: int) -> dict:
     cs = driving_constraints()
     samples = sample_states(cs, n_states)
     exact = SafetyFilter(cs, U_MIN, U_MAX, solver="exact")
-    single = {label: _time_calls(_caller(exact.filter, names), samples, rounds)[0]
-              for label, names in (("array", None), ("dict", exact.param_names))}
+    single = {label: _time_calls(_caller(exact.filter), calls, rounds)[0]
+              for label, calls in (("array", samples), ("dict", _with_dicts(samples, exact.param_names)))}
     sf = SafetyFilter(cs, U_MIN, U_MAX, infeasible="relax")
     reps = -(-n_batch // len(samples))
     feasible = [np.concatenate([np.array([s[i] for s in samples])] * reps)[:n_batch] for i in range(3)]

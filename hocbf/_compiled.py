@@ -98,6 +98,15 @@ MESSAGES = {
     "fallback": "{purpose}: {reason}; falling back to {fallback}",
 }
 
+#: appended to the generated source of a CompiledFunction: the function called with its four work pointers in one
+#: array, so a call passes one argument
+_ONE_POINTER_CALL = """
+/* hocbf: {name} with (arg, res, iw, w) in one array */
+CASADI_SYMBOL_EXPORT int {name}_one_pointer(void** p) {{
+  return {name}((const casadi_real**) p[0], (casadi_real**) p[1], (casadi_int*) p[2], (casadi_real*) p[3], 0);
+}}
+"""
+
 _FAILED: dict[Path, CompileError] = {}  # libraries whose build failed in this process: not retried
 _WARNED: set[tuple[str, str]] = set()  # (purpose, reason) pairs already warned about
 
@@ -443,6 +452,17 @@ def load_kernel(source: Path, name: str, switch: str, signatures: dict, purpose:
     return tuple(functions)
 
 
+def function_source(fn: ca.Function) -> str:
+    """The C source of a :class:`CompiledFunction` of ``fn``: CasADi's, and the call with one pointer argument.
+
+    Raises
+    ------
+    CompileError
+        If CasADi cannot generate code for ``fn``.
+    """
+    return generate_source(fn) + _ONE_POINTER_CALL.format(name=fn.name())
+
+
 def generate_source(fn: ca.Function, with_header: bool = False) -> str:
     """The C source CasADi generates for ``fn`` (one translation unit).
 
@@ -502,7 +522,7 @@ class CompiledFunction:
                 raise ValueError(MESSAGES["dense_out"].format(name=fn.name_out(i), fn=fn.name()))
         self._fn = fn
         name = fn.name()
-        self._lib = load_library(generate_source(fn), name, compiler, flags, directory)
+        self._lib = load_library(function_source(fn), name, compiler, flags, directory)
         work = _symbol(self._lib, f"{name}_work")
         sizes = [_CASADI_INT() for _ in range(4)]
         status = work(*[ctypes.byref(s) for s in sizes])
@@ -515,11 +535,11 @@ class CompiledFunction:
         self._res = (_REAL_P * sz_res)(*[r.ctypes.data_as(_REAL_P) for r in self.outputs])
         self._iw = (_CASADI_INT * sz_iw)()
         self._w = (ctypes.c_double * sz_w)()
-        self._call = _symbol(self._lib, name)
+        self._call = _symbol(self._lib, f"{name}_one_pointer")
         self._call.restype = ctypes.c_int
-        # no argtypes: the arguments are ctypes objects of the exact C types already (arrays pass as pointers),
-        # which spares ctypes a conversion of each one on every call
-        self._args = (self._arg, self._res, self._iw, self._w, ctypes.c_int(0))
+        # one argument, no argtypes: ctypes converts nothing on a call (each argument costs it ~0.05 us)
+        self._context = (ctypes.c_void_p * 4)(*[ctypes.cast(a, ctypes.c_void_p)
+                                                for a in (self._arg, self._res, self._iw, self._w)])
 
     @property
     def function(self) -> ca.Function:
@@ -528,7 +548,7 @@ class CompiledFunction:
 
     def run(self) -> None:
         """Evaluate on the current contents of :attr:`inputs`; results land in :attr:`outputs`."""
-        if self._call(*self._args) != 0:
+        if self._call(self._context) != 0:
             raise RuntimeError(MESSAGES["run"].format(name=self._fn.name()))
 
     def __call__(self, *arrays) -> tuple[np.ndarray, ...]:

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import operator
 import time
 import warnings
 from collections.abc import Sequence
@@ -455,6 +456,8 @@ class SafetyFilter:
         self._inside.flags.writeable = False
         self._no_clf = np.zeros(0)                        # clf_values and clf_slack without relaxed rows
         self._no_clf.flags.writeable = False
+        self._no_slack = np.zeros(self._r)                # slack of an optimal (unrelaxed) solution
+        self._no_slack.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
@@ -634,12 +637,16 @@ class SafetyFilter:
         self._fast = (self._q, self._r, self._k, sl["z"].start, sl["active"].start, sl["margins"].start, sl["b"].start,
                       sl["V"].start, None if "u_free" not in sl else sl["u_free"].start)
         self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
+        names = self._param_names                           # a dict's values in the order of theta
+        self._param_values = operator.itemgetter(*names) if len(names) > 1 else (
+            (lambda params: params[names[0]]) if names else (lambda params: ()))
         packed = ca.densify(ca.vertcat(*parts.values()))
+        # common subexpressions merged (the candidate solutions share most of their terms; the same values)
         self._function = ca.Function(
             "safety_filter", [x, theta, u_ref, lo, hi], [ca.densify(u), ca.densify(ok), packed],
-            ["x", "theta", "u_ref", "u_min", "u_max"], ["u", "feasible", "packed"],
+            ["x", "theta", "u_ref", "u_min", "u_max"], ["u", "feasible", "packed"], {"cse": True},
         )
-        self._packed_fn = ca.Function("safety_filter_packed", [x, theta, u_ref, lo, hi], [packed])
+        self._packed_fn = ca.Function("safety_filter_packed", [x, theta, u_ref, lo, hi], [packed], {"cse": True})
         if compile is True:
             from hocbf._compiled import CompiledFunction
 
@@ -823,14 +830,13 @@ class SafetyFilter:
         if not (_plain(x, self._n) and _plain(u_ref, self._q)):
             return None
         theta = self._c_theta
-        try:
-            self._c_x[:] = x
-            self._c_uref[:] = u_ref
+        try:                                                # [...] = copies into the buffer in place, fastest
+            self._c_x[...] = x
+            self._c_uref[...] = u_ref
             if type(params) is dict and self._scalar_params and len(params) == theta.size:
-                for i, name in enumerate(self._param_names):
-                    theta[i] = params[name]
+                theta[...] = self._param_values(params)         # KeyError if a name is missing
             elif _plain(params, theta.size):
-                theta[:] = params
+                theta[...] = params
             elif not (params is None and theta.size == 0):
                 return None
         except (KeyError, ValueError, TypeError):
@@ -841,12 +847,12 @@ class SafetyFilter:
             return None
         q, r, k, z, flags, margins, b, V, free = self._fast
         p = out.copy()
-        f = p[flags:flags + r + q].astype(np.int8)     # active (0/1), then bounds (-1/0/1)
-        return FilterResult(p[z:z + q], Status.OPTIMAL, f[:r].view(np.bool_), f[r:], p[margins:margins + r],
-                            p[b:b + r], np.zeros(r), p[V:V + k] if k else self._no_clf,
+        f = p[flags:flags + r + q].astype(_INT8)       # active (0/1), then bounds (-1/0/1)
+        return _new_result((p[z:z + q], Status.OPTIMAL, f[:r].view(_BOOL), f[r:], p[margins:margins + r],
+                            p[b:b + r], self._no_slack, p[V:V + k] if k else self._no_clf,
                             p[z + q:z + q + k] if k else self._no_clf,
                             self._c_uref.copy() if free is None else p[free:free + q], time.perf_counter() - t0,
-                            self._inside)
+                            self._inside))
 
     def __call__(self, x, u_ref=None, params=None) -> np.ndarray:
         """Only the safe control of :meth:`filter`.
@@ -1364,8 +1370,16 @@ def _plain(value, size: int) -> bool:
     list or tuple of ``size`` entries (anything else, a 0-d or (1,) array that would broadcast included, is
     validated first)."""
     if type(value) is np.ndarray:
-        return value.shape == (size,) and value.dtype == np.float64
+        return value.dtype is _F64 and value.shape == (size,)     # NumPy's built-in dtypes are singletons
     return type(value) in (list, tuple) and len(value) == size
+
+
+_F64, _INT8, _BOOL = np.dtype(np.float64), np.dtype(np.int8), np.dtype(np.bool_)
+
+
+def _new_result(fields: tuple) -> FilterResult:
+    """A FilterResult from its fields in order, without the keyword handling of its constructor."""
+    return tuple.__new__(FilterResult, fields)
 
 
 class _Posed(NamedTuple):

@@ -192,7 +192,7 @@ def _reload_in_subprocess(path) -> None:
 @pytest.mark.parametrize("sidecar", ["stale", "missing", "forged but group-writable", "forged but foreign"])
 def test_planted_library_is_never_loaded(cache, tmp_path, sidecar):
     fn = projection()
-    library = compiled.build_library(compiled.generate_source(fn), fn.name())
+    library = compiled.build_library(compiled.function_source(fn), fn.name())    # CompiledFunction's library
     note = library.with_name(library.name + ".sha256")
     mark = _plant(tmp_path, library)
     if sidecar == "missing":
@@ -232,7 +232,7 @@ _SURVIVOR = textwrap.dedent("""
 @pytest.mark.parametrize("damage", ["truncated", "empty"])
 def test_damaged_library_is_rebuilt_and_the_interpreter_survives(cache, damage):
     fn = projection()
-    libraries = [compiled.build_library(compiled.generate_source(fn), fn.name()),
+    libraries = [compiled.build_library(compiled.function_source(fn), fn.name()),
                  compiled.build_library(planar_c._SOURCE.read_text(), "hocbf_planar")]
     for library in libraries:
         os.truncate(library, library.stat().st_size // 3 if damage == "truncated" else 0)
