@@ -456,8 +456,6 @@ class SafetyFilter:
         self._inside.flags.writeable = False
         self._no_clf = np.zeros(0)                        # clf_values and clf_slack without relaxed rows
         self._no_clf.flags.writeable = False
-        self._no_slack = np.zeros(self._r)                # slack of an optimal (unrelaxed) solution
-        self._no_slack.flags.writeable = False
         self._solver, self._mode, self._conic_name = solver, infeasible, conic
         self._relax_weight, self._active_tol = float(relax_weight), float(active_tol)
         self._w = np.array([c.slack_weight for c in self._clfs])
@@ -627,7 +625,10 @@ class SafetyFilter:
             ok = ca.logic_and(ok, qp.positive_definite)
         parts = {"ok": ok, "finite": finite, "found": found, "verified": verified, "z": z, "margins": margins,
                  "active": active, "bounds": at_bounds, "b": self._cs.b, "V": V,
-                 "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx, **terms}
+                 "A": ca.reshape(self._A_sx.T, -1, 1), "c": self._c_sx, **terms,
+                 # for a single call's result: the control once more (the caller's copy), the reference and the
+                 # slack of an optimal solution, each then a view of that call's own copy of the output
+                 "u_copy": u, "u_ref": u_ref, "no_slack": ca.DM.zeros(self._r, 1)}
         self._slices, offset = {}, 0
         for name, part in parts.items():
             self._slices[name] = slice(offset, offset + part.numel())
@@ -635,7 +636,8 @@ class SafetyFilter:
         self._ok = self._slices["ok"].start
         sl = self._slices
         self._fast = (self._q, self._r, self._k, sl["z"].start, sl["active"].start, sl["margins"].start, sl["b"].start,
-                      sl["V"].start, None if "u_free" not in sl else sl["u_free"].start)
+                      sl["V"].start, sl["u_ref" if "u_free" not in sl else "u_free"].start, sl["u_copy"].start,
+                      sl["no_slack"].start)
         self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
         names = self._param_names                           # a dict's values in the order of theta
         self._param_values = operator.itemgetter(*names) if len(names) > 1 else (
@@ -810,20 +812,20 @@ class SafetyFilter:
         """
         t0 = time.perf_counter()
         if self._compiled is not None:
-            result = self._filter_compiled(x, u_ref, params, t0)
-            if result is not None:
-                return result.u.copy(), result
+            done = self._filter_compiled(x, u_ref, params, t0)
+            if done is not None:
+                return done
         x = val.vector(x, self._n, "x", self._cs.system.state_names)
         u_ref = val.vector(self._reference("u_ref") if u_ref is None else u_ref, self._q, "u_ref",
                            self._cs.system.control_names)
         result = self._solve(x, u_ref, self._params(params), t0)
         return result.u.copy(), result
 
-    def _filter_compiled(self, x, u_ref, params, t0: float) -> FilterResult | None:
-        """:meth:`filter`'s common case in one compiled call: the inputs written straight into the C buffers, the
-        result read off when the Function clears it (``ok``: inputs finite, penalties ``> 0``, rows finite, QP
-        feasible, final check passed); None, and the validating path runs, for anything else (another input type
-        or shape, a mapping that does not name exactly the scalar parameters, a NaN, an infeasible QP, ...).
+    def _filter_compiled(self, x, u_ref, params, t0: float) -> tuple[np.ndarray, FilterResult] | None:
+        """:meth:`filter`'s common case in one compiled call, ``(u, result)``: the inputs written straight into the C
+        buffers, the result read off when the Function clears it (``ok``: inputs finite, penalties ``> 0``, rows
+        finite, QP feasible, final check passed); None, and the validating path runs, for anything else (another
+        input type or shape, a mapping that does not name exactly the scalar parameters, a NaN, an infeasible QP).
 
         Every microsecond of this path is per control step, so the layout is read from :attr:`_fast` (offsets
         into the packed output, fixed when the filter is built) and the result holds views of one copy of it."""
@@ -845,14 +847,13 @@ class SafetyFilter:
         out = self._c_out
         if out[self._ok] < 0.5:
             return None
-        q, r, k, z, flags, margins, b, V, free = self._fast
+        q, r, k, z, flags, margins, b, V, ref, u_copy, no_slack = self._fast
         p = out.copy()
         f = p[flags:flags + r + q].astype(_INT8)       # active (0/1), then bounds (-1/0/1)
-        return _new_result((p[z:z + q], Status.OPTIMAL, f[:r].view(_BOOL), f[r:], p[margins:margins + r],
-                            p[b:b + r], self._no_slack, p[V:V + k] if k else self._no_clf,
-                            p[z + q:z + q + k] if k else self._no_clf,
-                            self._c_uref.copy() if free is None else p[free:free + q], time.perf_counter() - t0,
-                            self._inside))
+        return p[u_copy:u_copy + q], _new_result((
+            p[z:z + q], Status.OPTIMAL, f[:r].view(_BOOL), f[r:], p[margins:margins + r], p[b:b + r],
+            p[no_slack:no_slack + r], p[V:V + k] if k else self._no_clf, p[z + q:z + q + k] if k else self._no_clf,
+            p[ref:ref + q], time.perf_counter() - t0, self._inside))
 
     def __call__(self, x, u_ref=None, params=None) -> np.ndarray:
         """Only the safe control of :meth:`filter`.
