@@ -9,8 +9,9 @@ builds through :func:`build_library`:
   root can change;
 * a library is named by the sha256 of its source, the compiler's resolved path and ``--version`` output, and
   the flags (with ``-march=native``, also this machine's CPU model and feature flags, so a cache shared between
-  machines never hands one a library built for another CPU); it is compiled in a private temporary directory inside the cache and moved into place with
-  ``os.replace``, then a sidecar ``<library>.sha256`` with the digest of the built file is moved into place;
+  machines never hands one a library built for another CPU); it is compiled in a private temporary directory
+  inside the cache and moved into place with ``os.replace``, then a sidecar ``<library>.sha256`` with the digest
+  of the built file is moved into place;
 * a library is loaded only after verification (a regular file owned by the user, writable by nobody else,
   whose sha256 equals its sidecar's), so a planted, truncated or empty file is never mapped: it is rebuilt
   once, and if the rebuilt file does not verify either the build fails with :class:`~hocbf.errors.CompileError`.
