@@ -76,6 +76,9 @@ class ParallelAssess:
             warnings.warn(MESSAGES["no_fork"].format(workers=workers), RuntimeWarning, stacklevel=3)
             workers = 1
         if workers > 1:
+            prepare = getattr(claim, "prepare", None)
+            if prepare is not None:                         # the workers inherit what it builds
+                prepare()
             ctx = multiprocessing.get_context("fork")
             for _ in range(workers - 1):
                 parent, child = ctx.Pipe()

@@ -407,6 +407,14 @@ class Claim:
         """Outward-rounded ``A, c, psi`` at points ``z`` (N, n + k)."""
         return self._unpack(self.enclosure.point(z))
 
+    def prepare(self) -> None:
+        """Build now what :meth:`examine` builds on first use (the enclosures and, with a control box, the filter the
+        counterexamples are checked with), e.g. before worker processes are forked, so each does not build it
+        again and a compiler warning reaches the calling process."""
+        _ = self.enclosure
+        if self.box is not None:
+            _ = self.filter
+
     @cached_property
     def filter(self):
         """The deployed safety filter of these rows (``infeasible="flag"``), built on first use."""
@@ -602,12 +610,13 @@ class Feasible(Claim):
             moving = np.any(K != 0, axis=2)                  # a fixed control component stays exact
             uZ = tuple(np.where(moving, v, u) for v in interval.add((u, u), du))
         in_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
-        fixed_u = not (k and np.any(K != 0))
-        uZ3 = (uZ[0][:, None, :], uZ[1][:, None, :])
-        if fixed_u:
-            nat = interval.add(interval.scaled_total(E["nat_A"], u[:, None, :]), E["nat_c"])
-        else:
-            nat = interval.add(_sum_last(interval.mul(E["nat_A"], uZ3)), E["nat_c"])
+        # a cell's bound depends on its own witness only (not on the batch it is in): per cell, a fixed control
+        # multiplies as numbers, a law as intervals
+        fixed = ~np.any(K != 0, axis=(1, 2)) if k else np.ones(u.shape[0], bool)
+        nat = interval.scaled_total(E["nat_A"], u[:, None, :])
+        if not fixed.all():
+            nat = _per_cell(fixed, nat, _sum_last(interval.mul(E["nat_A"], (uZ[0][:, None, :], uZ[1][:, None, :]))))
+        nat = interval.add(nat, E["nat_c"])
         if self.P:
             psi = (E["nat_psi"][0][:, None], E["nat_psi"][1][:, None])
             nat = interval.sub(nat, interval.scaled_total(psi, lam))
@@ -616,15 +625,14 @@ class Feasible(Claim):
             jA, jc, jpsi = E["jac"]
             D = E["D"]
             val = interval.add(interval.scaled_total(E["val_A"], u[:, None, :]), E["val_c"])
-            if fixed_u:
-                grad = self._row_gradients(E, u)                                               # (B, R, K)
-            else:
+            grad = self._row_gradients(E, u)                                                   # (B, R, K)
+            if not fixed.all():
                 uZ4 = (uZ[0][:, None, :, None], uZ[1][:, None, :, None])
-                grad = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))
+                law = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))
                 width = jc[0].shape[-1]
                 Kf = np.concatenate([K, np.zeros(K.shape[:2] + (width - k,))], axis=2)[:, None]   # (B, 1, q, K)
                 nA4 = (E["nat_A"][0][..., None], E["nat_A"][1][..., None])                      # (B, R, q, 1)
-                grad = interval.add(grad, interval.scaled_total(nA4, Kf, 2))
+                grad = _per_cell(fixed, grad, interval.add(law, interval.scaled_total(nA4, Kf, 2)))
             if self.P:
                 val = interval.sub(val, interval.scaled_total((E["val_psi"][0][:, None], E["val_psi"][1][:, None]),
                                                               lam))
@@ -1377,11 +1385,18 @@ def _take_cells(value, sel):
 
 
 def _times_control(a, u):
-    """``sum_j a_j u_j`` over the last axis of intervals ``a`` and a control enclosure ``u`` (lo, hi), outward; a
-    control that is exact (a fixed control: ``lo == hi``) multiplies as numbers (two products, not four)."""
-    if np.array_equal(u[0], u[1]):
-        return interval.scaled_total(a, u[0])
-    return _sum_last(interval.mul(a, u))
+    """``sum_j a_j u_j`` over the last axis of intervals ``a`` and control enclosures ``u`` (lo, hi), both (T, q),
+    outward; per cell, a control that is exact (a fixed control: ``lo == hi``) multiplies as numbers (two products,
+    not four), so a cell's result does not depend on the other cells."""
+    exact = np.all(u[0] == u[1], axis=-1)
+    scaled = interval.scaled_total(a, u[0])
+    return scaled if exact.all() else _per_cell(exact, scaled, _sum_last(interval.mul(a, u)))
+
+
+def _per_cell(first: np.ndarray, a, b):
+    """Interval pair ``a`` on the cells where ``first`` (T,), ``b`` on the others (pairs of (T, ...) arrays)."""
+    mask = first.reshape(first.shape + (1,) * (a[0].ndim - 1))
+    return np.where(mask, a[0], b[0]), np.where(mask, a[1], b[1])
 
 
 def _mid(pair):

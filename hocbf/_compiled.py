@@ -349,7 +349,7 @@ def build_library(source: str, name: str, compiler: str | None = None, flags: tu
     root = usable_directory(directory)
     cc = _resolve_compiler(compiler)
     parts = [source, cc, _compiler_version(cc), list(flags)]
-    if NATIVE_FLAG in flags:
+    if any(flag.endswith("=native") for flag in flags):            # -march=native, -mcpu=native, -mtune=native
         cpu = host_cpu()
         if cpu is None:
             raise CompileError(MESSAGES["native"])
@@ -390,16 +390,14 @@ def load_library(source: str, name: str, compiler: str | None = None, flags: tup
 
 @functools.lru_cache(maxsize=1)
 def host_cpu() -> str | None:
-    """This machine's CPU model and feature flags (the first processor of ``/proc/cpuinfo``), or None where that
-    file cannot be read (then nothing is built for the CPU: :data:`NATIVE_FLAG` is not used)."""
+    """This machine's CPU models and feature flags (every distinct one in ``/proc/cpuinfo``: cores may differ), or
+    None where that file cannot be read (then nothing is built for the CPU: :data:`NATIVE_FLAG` is not used)."""
     try:
         text = Path("/proc/cpuinfo").read_text(encoding="ascii", errors="replace")
     except OSError:
         return None
-    first = text.split("\n\n")[0]
-    keep = [line for line in first.splitlines()
-            if line.split(":")[0].strip() in {"vendor_id", "model name", "flags", "CPU implementer", "CPU part",
-                                                "Features"}]
+    fields = {"vendor_id", "model name", "flags", "CPU implementer", "CPU part", "Features"}
+    keep = sorted({line.strip() for line in text.splitlines() if line.split(":")[0].strip() in fields})
     return "\n".join(keep) if keep else None
 
 

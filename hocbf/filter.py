@@ -640,8 +640,8 @@ class SafetyFilter:
                       sl["no_slack"].start)
         self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
         names = self._param_names                           # a dict's values in the order of theta
-        self._param_values = operator.itemgetter(*names) if len(names) > 1 else (
-            (lambda params: params[names[0]]) if names else (lambda params: ()))
+        self._param_values = operator.itemgetter(*names) if len(names) > 1 else (   # always a tuple: a value that
+            (lambda params: (params[names[0]],)) if names else (lambda params: ()))  # is an array cannot broadcast
         packed = ca.densify(ca.vertcat(*parts.values()))
         # common subexpressions merged (the candidate solutions share most of their terms; the same values)
         self._function = ca.Function(
@@ -817,7 +817,7 @@ class SafetyFilter:
                 return done
         x = val.vector(x, self._n, "x", self._cs.system.state_names)
         u_ref = val.vector(self._reference("u_ref") if u_ref is None else u_ref, self._q, "u_ref",
-                           self._cs.system.control_names)
+                           self._cs.system.control_names).copy()      # the result's u_ref: never the caller's array
         result = self._solve(x, u_ref, self._params(params), t0)
         return result.u.copy(), result
 

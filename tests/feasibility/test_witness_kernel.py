@@ -195,3 +195,38 @@ def test_shapes_the_kernels_cannot_read_are_refused():
     g = np.zeros((2, 3, 4))
     with pytest.raises(ValueError, match="multipliers need"):
         _witness_c.multipliers(g, np.zeros((2, 5, 4)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 5)))
+
+
+def test_a_cell_is_assessed_alike_in_any_batch():
+    """Fixed controls and affine laws in one batch: each cell's bounds and verdict are those of its own slice (a
+    fixed control multiplies as numbers, a law as intervals, decided per cell), so neither the worker count nor
+    replay's batching can change a marginal cell."""
+    from feasibility.claims import build_claim
+
+    rows, region, box = _vehicle()
+    resolved = region.resolve(rows.system.state_names, rows.param_names)
+    lo, hi = resolved.lo, resolved.hi
+    rng = np.random.default_rng(11)
+    width = (hi - lo) * rng.choice([1 / 16, 1 / 32, 1 / 64], size=(2000, lo.size))
+    cell_lo = lo + rng.random((2000, lo.size)) * (hi - lo - width)
+    claim = build_claim("feasible", rows, box, resolved.names, lo, hi, {"scope": "safe"})
+    whole = claim.assess(cell_lo, cell_lo + width)
+    q, k = 2, claim.k
+    laws = np.flatnonzero(whole.certified & np.any(whole.data[:, q:q + q * k] != 0, axis=1))
+    assert laws.size > 3 and np.sum(whole.certified) - laws.size > 100        # both kinds of witness in the batch
+    for part in (np.arange(0, 1000), np.arange(1000, 2000)):
+        alone = claim.assess(cell_lo[part], cell_lo[part] + width[part])
+        for field in ("certified", "data"):
+            np.testing.assert_array_equal(getattr(alone, field), getattr(whole, field)[part], err_msg=field)
+        np.testing.assert_array_equal(alone.aux["bounds"], whole.aux["bounds"][part])
+    # replay's batches mix the kinds too: a fixed control's bounds are the same beside laws as alone
+    cert = np.flatnonzero(whole.certified & (whole.kind == 2))
+    fixed = cert[~np.isin(cert, laws)]
+
+    def bounds(cells):
+        E = claim._add_jacobian(claim._enclose(cell_lo[cells], cell_lo[cells] + width[cells]))
+        return claim._bounds(E, *claim._witness(whole.data[cells]), faces=True)[0]
+
+    np.testing.assert_array_equal(bounds(np.r_[fixed, laws])[:fixed.size], bounds(fixed))
+    assert claim.recheck(cell_lo[cert], cell_lo[cert] + width[cert], whole.kind[cert], whole.index[cert],
+                         whole.data[cert]).all()

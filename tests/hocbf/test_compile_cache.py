@@ -258,11 +258,12 @@ def test_same_inputs_build_the_same_bytes(tmp_path):
     assert c != a  # the flags are part of the name
 
 
-def test_builds_for_this_cpu_are_named_by_the_cpu(tmp_path, monkeypatch):
-    """A library built with -march=native is never handed to a machine with another CPU (a cache shared between
-    machines), and is not built where the CPU is unknown."""
+@pytest.mark.parametrize("native", [compiled.NATIVE_FLAG, "-mtune=native"])
+def test_builds_for_this_cpu_are_named_by_the_cpu(tmp_path, monkeypatch, native):
+    """A library built for this CPU (any ``...=native`` flag) is never handed to a machine with another CPU (a
+    cache shared between machines), and is not built where the CPU is unknown."""
     source = compiled.generate_source(projection())
-    flags = ("-O2", compiled.NATIVE_FLAG)
+    flags = ("-O2", native)
     monkeypatch.setattr(compiled, "host_cpu", lambda: "model name: cpu A\nflags: sse2 avx2")
     a = compiled.build_library(source, "cache_probe", flags=flags, directory=tmp_path)
     monkeypatch.setattr(compiled, "host_cpu", lambda: "model name: cpu B\nflags: sse2")

@@ -144,14 +144,34 @@ def test_the_functions_feasible_flag_needs_finite_inputs_and_positive_penalties(
 
 
 def test_two_calls_share_no_writable_array(filters):
-    """A caller keeps what it gets (the gym wrapper's infos do): nothing writable is reused by the next call."""
-    sf, _ = filters
-    first = sf.filter(GOOD_X, GOOD_U, GOOD_TH)[1]
-    second = sf.filter(GOOD_X, GOOD_U, named())[1]
-    for name in first._fields:
-        a, b = getattr(first, name), getattr(second, name)
-        if isinstance(a, np.ndarray) and (a.flags.writeable or b.flags.writeable):
-            assert not np.shares_memory(a, b), name
+    """A caller keeps what it gets (the gym wrapper's infos do): nothing writable is reused by the next call, the
+    control returned is independent of ``result.u``, and neither path hands back the caller's own u_ref."""
+    for sf in filters:                                  # the one-call path, then the validating path
+        u_ref = GOOD_U.copy()
+        u1, first = sf.filter(GOOD_X, u_ref, GOOD_TH)
+        u2, second = sf.filter(GOOD_X, GOOD_U, named())
+        for name in first._fields:
+            a, b = getattr(first, name), getattr(second, name)
+            if isinstance(a, np.ndarray) and (a.flags.writeable or b.flags.writeable):
+                assert not np.shares_memory(a, b), name
+        assert not np.shares_memory(u1, first.u) and not np.shares_memory(u1, u2)
+        assert not np.shares_memory(first.u_ref, u_ref)
+
+
+def test_a_single_parameter_given_as_an_array_in_a_dict_is_refused():
+    """With one scalar parameter, ``{"name": [value]}`` would broadcast into the buffer: it takes the validating
+    path, which refuses it as a filter with several parameters does."""
+    di = models.double_integrator_system()
+    wall = ca.SX.sym("wall")
+    rows = ConstraintSet([HOCBF(di, wall - di.state("p"), penalties=[1.0, 1.0], params=[wall], name="wall")])
+    sf = SafetyFilter(rows, [-1.0], [1.0])
+    if not sf.compiled:
+        pytest.skip("no C compiler: the one-call path needs the compiled Function")
+    x, u_ref = np.array([0.0, 0.5]), np.array([1.0])
+    # at p = 0, v = 0.5 below a wall at 1: the row -u - 2 v + (1 - p) >= 0 caps u at 0
+    np.testing.assert_allclose(sf.filter(x, u_ref, {"wall": 1.0})[0], [0.0], atol=1e-12)
+    with pytest.raises(ShapeError):
+        sf.filter(x, u_ref, {"wall": [1.0]})
 
 
 
