@@ -140,6 +140,17 @@ def _vehicle():
     return rows, region, fz.ControlBox(*box)
 
 
+def _vehicle_cells(n, fractions, seed):
+    """The vehicle's rows, box and resolved region, and ``n`` random sub-cells (lower corners, widths) whose sides
+    are the given fractions of the region's."""
+    rows, region, box = _vehicle()
+    resolved = region.resolve(rows.system.state_names, rows.param_names)
+    lo, hi = resolved.lo, resolved.hi
+    rng = np.random.default_rng(seed)
+    width = (hi - lo) * rng.choice(fractions, size=(n, lo.size))
+    return rows, box, resolved, lo + rng.random((n, lo.size)) * (hi - lo - width), width
+
+
 def test_a_certificate_does_not_depend_on_which_twin_ran(monkeypatch):
     """The vehicle certified with the compiled kernels and with their NumPy twins under one cell budget: the same
     leaves, verdicts, witnesses and counterexamples."""
@@ -162,12 +173,8 @@ def test_an_assessment_does_not_depend_on_which_twin_ran(monkeypatch):
     multipliers), split scores and diagnostics with the kernels and with their twins."""
     from feasibility.claims import build_claim
 
-    rows, region, box = _vehicle()
-    resolved = region.resolve(rows.system.state_names, rows.param_names)
+    rows, box, resolved, cell_lo, width = _vehicle_cells(3000, [1 / 8, 1 / 16, 1 / 32], seed=8)
     lo, hi = resolved.lo, resolved.hi
-    rng = np.random.default_rng(8)
-    width = (hi - lo) * rng.choice([1 / 8, 1 / 16, 1 / 32], size=(3000, lo.size))
-    cell_lo = lo + rng.random((3000, lo.size)) * (hi - lo - width)
 
     def run():                          # a fresh claim: its evaluators pick the kernels (or not) when built
         claim = build_claim("feasible", rows, box, resolved.names, lo, hi, {"scope": "safe"})
@@ -203,12 +210,8 @@ def test_a_cell_is_assessed_alike_in_any_batch():
     replay's batching can change a marginal cell."""
     from feasibility.claims import build_claim
 
-    rows, region, box = _vehicle()
-    resolved = region.resolve(rows.system.state_names, rows.param_names)
+    rows, box, resolved, cell_lo, width = _vehicle_cells(2000, [1 / 16, 1 / 32, 1 / 64], seed=11)
     lo, hi = resolved.lo, resolved.hi
-    rng = np.random.default_rng(11)
-    width = (hi - lo) * rng.choice([1 / 16, 1 / 32, 1 / 64], size=(2000, lo.size))
-    cell_lo = lo + rng.random((2000, lo.size)) * (hi - lo - width)
     claim = build_claim("feasible", rows, box, resolved.names, lo, hi, {"scope": "safe"})
     whole = claim.assess(cell_lo, cell_lo + width)
     q, k = 2, claim.k
