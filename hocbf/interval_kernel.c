@@ -39,6 +39,18 @@ static iv widen(iv r, int k) { iv o = {down(r.lo, k), up(r.hi, k)}; return o; }
 static iv clip(iv r, double lo, double hi) { iv o = {mx(r.lo, lo), mn(r.hi, hi)}; return o; }
 static iv nan_iv(void) { iv o = {NAN, NAN}; return o; }
 
+/* [min, max] of four products (or quotients) of interval ends, outward by one step, written to *lo and *hi. Plain
+ * comparisons, so the loops around it vectorise; they are the exact hull unless one of the four is NaN (0 x inf, a
+ * NaN operand), which shows in their sum: then 1 is returned and the caller redoes the box with the exact rule. */
+static int hull4(double p1, double p2, double p3, double p4, double *lo, double *hi) {
+    double l12 = p1 < p2 ? p1 : p2, l34 = p3 < p4 ? p3 : p4;
+    double h12 = p1 > p2 ? p1 : p2, h34 = p3 > p4 ? p3 : p4;
+    double sum = (p1 + p2) + (p3 + p4);
+    *lo = down(l12 < l34 ? l12 : l34, 1);
+    *hi = up(h12 > h34 ? h12 : h34, 1);
+    return sum != sum;
+}
+
 static iv mul(iv a, iv b) {
     double p1 = a.lo * b.lo, p2 = a.lo * b.hi, p3 = a.hi * b.lo, p4 = a.hi * b.hi;
     iv o;
@@ -180,17 +192,9 @@ int hocbf_interval_run(int64_t n_cells, int64_t n_instr, const int32_t *code, co
             case K_FMIN: for (int i = 0; i < m; ++i) { tl[i] = mn(al[i], bl[i]); th[i] = mn(ah[i], bh[i]); } break;
             case K_FMAX: for (int i = 0; i < m; ++i) { tl[i] = mx(al[i], bl[i]); th[i] = mx(ah[i], bh[i]); } break;
             case K_MUL: {
-                /* the four products with plain minima and maxima (they vectorise); a NaN among them (0 x inf, a NaN
-                   operand) shows in their sum, and then the chunk is redone with the exact rule */
                 int slow = 0;
-                for (int i = 0; i < m; ++i) {
-                    double p1 = al[i] * bl[i], p2 = al[i] * bh[i], p3 = ah[i] * bl[i], p4 = ah[i] * bh[i];
-                    double l12 = p1 < p2 ? p1 : p2, l34 = p3 < p4 ? p3 : p4;
-                    double h12 = p1 > p2 ? p1 : p2, h34 = p3 > p4 ? p3 : p4;
-                    double sum = (p1 + p2) + (p3 + p4);
-                    tl[i] = down(l12 < l34 ? l12 : l34, 1); th[i] = up(h12 > h34 ? h12 : h34, 1);
-                    slow |= (sum != sum);
-                }
+                for (int i = 0; i < m; ++i)
+                    slow |= hull4(al[i] * bl[i], al[i] * bh[i], ah[i] * bl[i], ah[i] * bh[i], &tl[i], &th[i]);
                 if (slow) for (int i = 0; i < m; ++i) {
                     iv a = {al[i], ah[i]}, b = {bl[i], bh[i]};
                     iv r = widen(mul(a, b), 1);
@@ -200,14 +204,9 @@ int hocbf_interval_run(int64_t n_cells, int64_t n_instr, const int32_t *code, co
             }
             case K_DIV: {
                 int slow = 0;
-                for (int i = 0; i < m; ++i) {       /* a divisor away from 0: the four quotients (as for K_MUL) */
-                    double q1 = al[i] / bl[i], q2 = al[i] / bh[i], q3 = ah[i] / bl[i], q4 = ah[i] / bh[i];
-                    double l12 = q1 < q2 ? q1 : q2, l34 = q3 < q4 ? q3 : q4;
-                    double h12 = q1 > q2 ? q1 : q2, h34 = q3 > q4 ? q3 : q4;
-                    double sum = (q1 + q2) + (q3 + q4);
-                    tl[i] = down(l12 < l34 ? l12 : l34, 1); th[i] = up(h12 > h34 ? h12 : h34, 1);
-                    slow |= !((bl[i] > 0) | (bh[i] < 0)) | (sum != sum);
-                }
+                for (int i = 0; i < m; ++i)         /* a divisor away from 0: the four quotients */
+                    slow |= hull4(al[i] / bl[i], al[i] / bh[i], ah[i] / bl[i], ah[i] / bh[i], &tl[i], &th[i])
+                            | !((bl[i] > 0) | (bh[i] < 0));
                 if (slow) for (int i = 0; i < m; ++i) {
                     iv a = {al[i], ah[i]}, b = {bl[i], bh[i]};
                     iv r = widen(divide(a, b), 1);
