@@ -612,11 +612,7 @@ class Feasible(Claim):
         in_box = np.all((uZ[0] >= self.box.u_min) & (uZ[1] <= self.box.u_max), axis=1)
         # a cell's bound depends on its own witness only (not on the batch it is in): per cell, a fixed control
         # multiplies as numbers, a law as intervals
-        fixed = ~np.any(K != 0, axis=(1, 2)) if k else np.ones(u.shape[0], bool)
-        nat = interval.scaled_total(E["nat_A"], u[:, None, :])
-        if not fixed.all():
-            nat = _per_cell(fixed, nat, _sum_last(interval.mul(E["nat_A"], (uZ[0][:, None, :], uZ[1][:, None, :]))))
-        nat = interval.add(nat, E["nat_c"])
+        nat = interval.add(_times_control(E["nat_A"], (uZ[0][:, None, :], uZ[1][:, None, :])), E["nat_c"])
         if self.P:
             psi = (E["nat_psi"][0][:, None], E["nat_psi"][1][:, None])
             nat = interval.sub(nat, interval.scaled_total(psi, lam))
@@ -626,13 +622,15 @@ class Feasible(Claim):
             D = E["D"]
             val = interval.add(interval.scaled_total(E["val_A"], u[:, None, :]), E["val_c"])
             grad = self._row_gradients(E, u)                                                   # (B, R, K)
-            if not fixed.all():
+            law_cells = np.any(K != 0, axis=(1, 2)) if k else np.zeros(u.shape[0], bool)
+            if law_cells.any():
                 uZ4 = (uZ[0][:, None, :, None], uZ[1][:, None, :, None])
                 law = interval.add(jc, _sum_axis(interval.mul(jA, uZ4), 2))
                 width = jc[0].shape[-1]
                 Kf = np.concatenate([K, np.zeros(K.shape[:2] + (width - k,))], axis=2)[:, None]   # (B, 1, q, K)
                 nA4 = (E["nat_A"][0][..., None], E["nat_A"][1][..., None])                      # (B, R, q, 1)
-                grad = _per_cell(fixed, grad, interval.add(law, interval.scaled_total(nA4, Kf, 2)))
+                law = interval.add(law, interval.scaled_total(nA4, Kf, 2))
+                grad = tuple(np.where(law_cells[:, None, None], w, g) for w, g in zip(law, grad))
             if self.P:
                 val = interval.sub(val, interval.scaled_total((E["val_psi"][0][:, None], E["val_psi"][1][:, None]),
                                                               lam))
@@ -1385,18 +1383,15 @@ def _take_cells(value, sel):
 
 
 def _times_control(a, u):
-    """``sum_j a_j u_j`` over the last axis of intervals ``a`` and control enclosures ``u`` (lo, hi), both (T, q),
-    outward; per cell, a control that is exact (a fixed control: ``lo == hi``) multiplies as numbers (two products,
-    not four), so a cell's result does not depend on the other cells."""
+    """``sum_j a_j u_j`` over the last axis of intervals ``a`` and control enclosures ``u`` (lo, hi), broadcast
+    against each other, outward; per cell, a control that is exact (a fixed control: ``lo == hi``) multiplies as
+    numbers (two products, not four), so a cell's result does not depend on the other cells."""
     exact = np.all(u[0] == u[1], axis=-1)
     scaled = interval.scaled_total(a, u[0])
-    return scaled if exact.all() else _per_cell(exact, scaled, _sum_last(interval.mul(a, u)))
-
-
-def _per_cell(first: np.ndarray, a, b):
-    """Interval pair ``a`` on the cells where ``first`` (T,), ``b`` on the others (pairs of (T, ...) arrays)."""
-    mask = first.reshape(first.shape + (1,) * (a[0].ndim - 1))
-    return np.where(mask, a[0], b[0]), np.where(mask, a[1], b[1])
+    if exact.all():
+        return scaled
+    law = _sum_last(interval.mul(a, u))
+    return np.where(exact, scaled[0], law[0]), np.where(exact, scaled[1], law[1])
 
 
 def _mid(pair):
