@@ -639,9 +639,7 @@ class SafetyFilter:
                       sl["V"].start, sl["u_ref" if "u_free" not in sl else "u_free"].start, sl["u_copy"].start,
                       sl["no_slack"].start)
         self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
-        names = self._param_names                           # a dict's values in the order of theta
-        self._param_values = operator.itemgetter(*names) if len(names) > 1 else (   # always a tuple: a value that
-            (lambda params: (params[names[0]],)) if names else (lambda params: ()))  # is an array cannot broadcast
+        self._param_values = _values_of(self._param_names)    # a dict's values in the order of theta
         packed = ca.densify(ca.vertcat(*parts.values()))
         # common subexpressions merged (the candidate solutions share most of their terms; the same values)
         self._function = ca.Function(
@@ -1376,6 +1374,14 @@ def _plain(value, size: int) -> bool:
 
 
 _F64, _INT8, _BOOL = np.dtype(np.float64), np.dtype(np.int8), np.dtype(np.bool_)
+
+
+def _values_of(names: Sequence[str]):
+    """``params -> tuple`` of the values of ``names`` in order (KeyError if one is missing). Always a tuple, so a
+    value that is an array cannot broadcast into a one-parameter buffer; ``itemgetter`` for two or more names."""
+    if len(names) > 1:
+        return operator.itemgetter(*names)
+    return lambda params: tuple(params[name] for name in names)
 
 
 def _new_result(fields: tuple) -> FilterResult:
