@@ -92,7 +92,8 @@ MESSAGES = {
     "unverified": ("library {path} does not verify after a rebuild ({detail}); remove it and its .sha256 sidecar, "
                    "or set " + CACHE_ENV + " to another directory"),
     "load": "loading {path} failed ({detail})",
-    "native": "-march=native needs this machine's CPU model (from /proc/cpuinfo) for the library's name; it is unknown",
+    "native": "a build for this machine's CPU (an '=native' flag) needs the CPU model from /proc/cpuinfo for the "
+              "library's name; it is unknown",
     "symbol": "library {path} lacks the symbol {symbol!r}",
     "work": "{name}_work failed (status {status}): the generated code does not match this CasADi",
     "run": "compiled function {name!r} returned an error",
@@ -433,13 +434,10 @@ def load_kernel(source: Path, name: str, switch: str, signatures: dict, purpose:
     portable = ("-O3", "-ffp-contract=off")
     text = source.read_text()
     try:
-        lib = None
-        if host_cpu() is not None:
-            try:
-                lib = load_library(text, name, flags=portable + (NATIVE_FLAG,))
-            except CompileError:
-                lib = None                                  # e.g. a compiler without the flag: build portably
-        lib = lib or load_library(text, name, flags=portable)
+        try:
+            lib = load_library(text, name, flags=portable + (NATIVE_FLAG,))
+        except CompileError:                            # the CPU unknown, or a compiler without the flag
+            lib = load_library(text, name, flags=portable)
     except CompileError as exc:
         warn_fallback(exc, purpose=purpose, fallback=fallback)
         return None
