@@ -94,6 +94,12 @@ def _certify(max_cells: int, workers: int):
     return cert, time.perf_counter() - t0
 
 
+def _run_row(label: str, cert, seconds: float) -> dict:
+    """A certify run's figures for :func:`_certificate_table`."""
+    return {"label": label, "seconds": seconds, "cells": cert.stats["cells_assessed"], "certified": cert.certified,
+            "refuted": cert.refuted, "unknown": cert.unknown}
+
+
 def time_kernels(max_cells: int = 150_000) -> list[dict]:
     """:func:`feasibility.certify` on the vehicle under a cell budget, one process, kernels on and off."""
     import os
@@ -120,8 +126,7 @@ def time_kernels(max_cells: int = 150_000) -> list[dict]:
             _interval_c._functions.cache_clear()
             _witness_c._functions.cache_clear()
         certs.append(cert)
-        out.append({"label": label, "seconds": seconds, "cells": cert.stats["cells_assessed"],
-                    "certified": cert.certified, "unknown": cert.unknown})
+        out.append(_run_row(label, cert, seconds))
     for row in out:
         row["same_certificate"] = _same(*certs)
     return out
@@ -133,11 +138,20 @@ def time_workers(max_cells: int = 200_000) -> list[dict]:
     for workers in (1, 2):
         cert, seconds = _certify(max_cells, workers)
         certs[workers] = cert
-        out.append({"workers": cert.stats["workers"], "seconds": seconds, "cells": cert.stats["cells_assessed"],
-                    "certified": cert.certified, "refuted": cert.refuted, "unknown": cert.unknown})
+        out.append(_run_row(str(cert.stats["workers"]), cert, seconds))
     for row in out:
         row["same_certificate"] = _same(certs[1], certs[2])
     return out
+
+
+def _certificate_table(first: str, rows: list[dict]) -> list[str]:
+    """Markdown table of certify runs (``label``, wall, cells, verdict fractions, same certificate), one per row."""
+    lines = [f"| {first} | wall (s) | cells assessed | certified | refuted | unknown | same certificate |",
+             "|---|---:|---:|---:|---:|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['label']} | {r['seconds']:.1f} | {r['cells']} | {100 * r['certified']:.2f} % | "
+                     f"{100 * r['refuted']:.2f} % | {100 * r['unknown']:.2f} % | {r['same_certificate']} |")
+    return lines
 
 
 def report(kernel: list[dict], kernels: list[dict], workers: list[dict], info: dict) -> str:
@@ -153,20 +167,12 @@ def report(kernel: list[dict], kernels: list[dict], workers: list[dict], info: d
         lines += ["", "The compiled kernel was not available in this run: both columns are the NumPy evaluator."]
     lines += ["", "Median of 5 calls each; the sub-boxes are random, 1/4 to 1/32 of the region per coordinate.", "",
               "## Every compiled kernel against its NumPy twin (`certify`, one process, cell budget)", "",
-              "| evaluation | wall (s) | cells assessed | certified | unknown | same certificate |",
-              "|---|---:|---:|---:|---:|---|"]
-    for k in kernels:
-        lines.append(f"| {k['label']} | {k['seconds']:.1f} | {k['cells']} | {100 * k['certified']:.2f} % | "
-                     f"{100 * k['unknown']:.2f} % | {k['same_certificate']} |")
-    lines += ["", f"Speed-up of the kernels: {kernels[1]['seconds'] / kernels[0]['seconds']:.2f}x (interval "
+              *_certificate_table("evaluation", kernels),
+              "", f"Speed-up of the kernels: {kernels[1]['seconds'] / kernels[0]['seconds']:.2f}x (interval "
               "evaluation and sums, the witnesses' LP and multipliers; tree, verdicts, witnesses and "
               "counterexamples compared).", "",
               "## One process against two (`certify(..., workers=N)`, cell budget)", "",
-              "| processes | wall (s) | cells assessed | certified | refuted | unknown | same certificate |",
-              "|---:|---:|---:|---:|---:|---:|---|"]
-    for w in workers:
-        lines.append(f"| {w['workers']} | {w['seconds']:.1f} | {w['cells']} | {100 * w['certified']:.2f} % | "
-                     f"{100 * w['refuted']:.2f} % | {100 * w['unknown']:.2f} % | {w['same_certificate']} |")
+              *_certificate_table("processes", workers)]
     lines += ["", f"Speed-up of two processes: {workers[0]['seconds'] / workers[1]['seconds']:.2f}x on the 2 cores "
               "(tree, verdicts, witnesses and counterexamples compared).", ""]
     return "\n".join(lines)
