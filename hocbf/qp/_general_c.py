@@ -17,15 +17,14 @@ torch implementation runs). ``HOCBF_QP_KERNEL=torch`` switches it off, as it doe
 from __future__ import annotations
 
 import ctypes
-import os
 from functools import lru_cache
 from pathlib import Path
 from typing import NamedTuple
 
 import torch
 
-from hocbf.errors import CompileError, NotPositiveDefiniteError
-from hocbf.qp._planar_c import _check, _size
+from hocbf.errors import NotPositiveDefiniteError
+from hocbf.qp._planar_c import _check, _size, kernel_library
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.general import solve_general
 from hocbf.qp.kkt import CoreSolution
@@ -43,16 +42,9 @@ _VERIFIED, _INFEASIBLE, _UNVERIFIED = 0, 1, 2  # the kernel's status codes
 @lru_cache(maxsize=1)
 def _library():
     """The loaded ``(solve, backward)`` kernels, or None (one warning) when they cannot be built, or switched off."""
-    if os.environ.get("HOCBF_QP_KERNEL", "c").lower() == "torch":
-        return None
-    from hocbf._compiled import load_library, warn_fallback
-
-    try:
-        # no -ffast-math: the verification compares excesses at the rounding level
-        lib = load_library(_SOURCE.read_text(), "hocbf_general", flags=("-O2",))
-    except CompileError as exc:
-        warn_fallback(exc, purpose="the compiled dual active-set QP kernel",
-                      fallback="the batched torch interior point")
+    lib = kernel_library(_SOURCE, "hocbf_general", "the compiled dual active-set QP kernel",
+                         "the batched torch interior point")
+    if lib is None:
         return None
     solve, backward = lib.hocbf_general_solve, lib.hocbf_general_backward
     unclean, verify = lib.hocbf_qp_unclean, lib.hocbf_qp_verify

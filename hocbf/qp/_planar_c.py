@@ -25,9 +25,10 @@ from hocbf.errors import CompileError, NotPositiveDefiniteError, ShapeError
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.planar import PlanarSolution
 
-__all__ = ["available", "solve_planar_c", "planar_backward_c", "KERNEL_MESSAGES"]
+__all__ = ["available", "solve_planar_c", "planar_backward_c", "PlanarQP", "kernel_library", "kernel_source", "KERNEL_MESSAGES"]
 
 _SOURCE = Path(__file__).with_name("planar_kernel.c")
+_CHECKS = Path(__file__).with_name("qp_checks.c")
 _P = ctypes.c_void_p
 _I = ctypes.c_int64
 
@@ -41,25 +42,42 @@ KERNEL_MESSAGES = {
 }
 
 
-@lru_cache(maxsize=1)
-def _library():
-    """The loaded ``(solve, backward)`` kernels, or None (one warning) when they cannot be built, or switched off."""
+def kernel_source(source: Path) -> str:
+    """The C text a QP kernel's library is built from: the shared checks (``qp_checks.c``), then ``source``."""
+    return _CHECKS.read_text() + source.read_text()
+
+
+def kernel_library(source: Path, name: str, purpose: str, fallback: str) -> ctypes.CDLL | None:
+    """A compiled QP kernel (the checks of ``qp_checks.c`` built first into it), or None: switched off by
+    ``HOCBF_QP_KERNEL=torch``, or not built (one :class:`~hocbf.errors.CompileWarning` naming ``purpose`` and
+    ``fallback``). No ``-ffast-math``: the kernels compare excesses at the rounding level."""
     if os.environ.get("HOCBF_QP_KERNEL", "c").lower() == "torch":
         return None
     from hocbf._compiled import load_library, warn_fallback
 
     try:
-        # no -ffast-math: the selection compares excesses at the ulp level
-        lib = load_library(_SOURCE.read_text(), "hocbf_planar", flags=("-O2",))
+        return load_library(kernel_source(source), name, flags=("-O2",))
     except CompileError as exc:
-        warn_fallback(exc, purpose="the compiled two-control QP kernel", fallback="the batched torch implementation")
+        warn_fallback(exc, purpose=purpose, fallback=fallback)
         return None
-    solve, backward = lib.hocbf_planar_solve, lib.hocbf_planar_backward
+
+
+@lru_cache(maxsize=1)
+def _library():
+    """The loaded ``(solve, backward, fast)`` kernels, or None (one warning) when they cannot be built, or switched
+    off."""
+    lib = kernel_library(_SOURCE, "hocbf_planar", "the compiled two-control QP kernel",
+                         "the batched torch implementation")
+    if lib is None:
+        return None
+    solve, backward, fast = lib.hocbf_planar_solve, lib.hocbf_planar_backward, lib.hocbf_planar_fast
     solve.restype = backward.restype = ctypes.c_int
+    fast.restype = _I
     solve.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _P,
                       _P, _P, _P, _P, _P, _P, _P, _P]
-    backward.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P]
-    return solve, backward
+    fast.argtypes = solve.argtypes + [_P]
+    backward.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _I, _I, _I]
+    return solve, backward, fast
 
 
 def _check(t, name: str, shapes: tuple, dtype: torch.dtype = torch.float64, contiguous: bool = True,
@@ -151,5 +169,56 @@ def planar_backward_c(sol: PlanarSolution, solved: torch.Tensor, grad_u: torch.T
     gH, gF, gG, gh = g.new_empty(B, 2, 2), g.new_empty(B, 2), g.new_empty(B, m, 2), g.new_empty(B, m)
     fn(B, m, factor.data_ptr(), factor.shape[0], int(identity), sol.u.data_ptr(), sol.multipliers.data_ptr(),
        sol.active_index.data_ptr(), sol.active_mask.data_ptr(), solved.contiguous().data_ptr(), sol.rows.data_ptr(),
-       g.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr())
+       g.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), B, B, B)
     return gH, gF, gG, gh
+
+
+class PlanarQP(torch.autograd.Function):
+    """The fast path of :func:`hocbf.qp.solve_qp` for two controls: one compiled call forward (input check, solve,
+    final check, active rows: ``hocbf_planar_fast``) and one backward (inputs shared by the batch summed in C).
+
+    ``PlanarQP.apply(H, F, G, h, tol)`` with contiguous CPU float64 ``H`` (1 or B, 2, 2) or None for the
+    identity, ``F`` (B, 2), ``G`` (1 or B, m, 2), ``h`` (1 or B, m), their shapes checked by the caller. Returns
+    ``(u, multipliers, active, others)``: ``others`` is -1 when an input is not clean (NaN, an infinity where
+    none may be), -2 when an ``H`` is not positive definite, else the number of instances that are not verified
+    optima. The caller uses the outputs only when ``others`` is 0; the validating path decides otherwise.
+    """
+
+    @staticmethod
+    def forward(ctx, H, F, G, h, tol: float):
+        B, m = F.shape[0], G.shape[1]
+        identity = H is None
+        Hc = _zeros_h() if identity else H
+        nH = Hc.shape[0]
+        u, lam, active = F.new_empty(B, 2), F.new_empty(B, m), torch.empty(B, m, dtype=torch.bool)
+        # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned)
+        n_work = max(9 * m, 1)
+        scratch = torch.empty(8 * (n_work + 3 * nH + 8 * B) + 3 * B + nH, dtype=torch.uint8)
+        work = scratch.data_ptr()
+        factor = work + 8 * n_work
+        rows = factor + 24 * nH            # (B, 6) doubles
+        idx = rows + 48 * B                # (B, 2) int64
+        slot = idx + 16 * B                # (B, 2) uint8, then feasible (B) and pd (nH) uint8
+        feasible, pd = slot + 2 * B, slot + 3 * B
+        others = _library()[2](B, m, Hc.data_ptr(), nH, int(identity), F.data_ptr(), G.data_ptr(), G.shape[0],
+                               h.data_ptr(), h.shape[0], tol, work, u.data_ptr(), lam.data_ptr(), idx, slot,
+                               feasible, rows, factor, pd, active.data_ptr())
+        ctx.solution = (scratch, factor, nH, identity, u, lam, idx, slot, feasible, rows)
+        ctx.lead = (nH, G.shape[0], h.shape[0])
+        ctx.mark_non_differentiable(lam, active)
+        return u, lam, active, others
+
+    @staticmethod
+    def backward(ctx, grad_u, *unused):
+        if grad_u is None:
+            return None, None, None, None, None
+        _, factor, nH, identity, u, lam, idx, slot, feasible, rows = ctx.solution
+        g = grad_u.to(torch.float64).contiguous()
+        B, m = lam.shape
+        oH, oG, oh = ctx.lead
+        gH, gF, gG, gh = g.new_empty(oH, 2, 2), g.new_empty(B, 2), g.new_empty(oG, m, 2), g.new_empty(oh, m)
+        _library()[1](B, m, factor, nH, int(identity), u.data_ptr(), lam.data_ptr(), idx, slot, feasible, rows,
+                      g.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), oH, oG, oh)
+        needs = ctx.needs_input_grad
+        return (gH if needs[0] else None, gF if needs[1] else None, gG if needs[2] else None,
+                gh if needs[3] else None, None)

@@ -14,6 +14,9 @@
  * Outputs: u (B x 2), lam (B x m), idx (B x 2, int64), slot (B x 2, uint8: active slot is real),
  * feasible (B, uint8), rows (B x 6: a1 k1, b1 k1, a2 k2, b2 k2, n1, n2), factor (nH x 3: l11, l21, l22),
  * pd (nH, uint8). Returns 0.
+ *
+ * hocbf_planar_fast is the fast path of hocbf/qp/solve.py in one call: the input check, this solve, the final
+ * check and the active rows (qp_checks.c is built first into the same library).
  */
 #include <math.h>
 #include <stdint.h>
@@ -78,6 +81,10 @@ static inline void consider(Pick *s, const Polygon *g, int64_t cand, double X, d
     if (dist < s->best_close) s->best_close = dist, s->closest = cand, s->cX = X, s->cY = Y;
 }
 
+/* Whether the pick is final: a clean candidate (bin 0) is chosen, and every later one has a larger key (its
+ * index, or a bin of at least 1), so the rest of the pass cannot change the choice (nor are the fallbacks read) */
+static inline int clean(const Pick *s, const Polygon *g) { return s->best_key < (double)g->C; }
+
 int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int identity, const double *F,
                        const double *G, int64_t nG, const double *h, int64_t nh, double tol, double *work,
                        double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible, double *rows,
@@ -133,12 +140,12 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
             pick = fresh;
             int64_t cand = 0;
             consider(&pick, &poly, cand++, x0, y0, fabs(x0), fabs(y0), 1, 1, full);
-            for (int64_t i = 0; i < m; ++i)
+            for (int64_t i = 0; i < m && !clean(&pick, &poly); ++i)
                 consider(&pick, &poly, cand++, c[i] * a[i] - t[i] * b[i], c[i] * b[i] + t[i] * a[i],
                          fabs(c[i] * a[i]) + fabs(t[i] * b[i]), fabs(c[i] * b[i]) + fabs(t[i] * a[i]), use[i] != 0.0,
                          r[i] >= -rt * (n0 + fabs(c[i])), full);
-            for (int64_t i = 0; i < m; ++i)
-                for (int64_t j = i + 1; j < m; ++j) {
+            for (int64_t i = 0; i < m && !clean(&pick, &poly); ++i)
+                for (int64_t j = i + 1; j < m && !clean(&pick, &poly); ++j) {
                     double det = a[i] * b[j] - b[i] * a[j], K = a[i] * a[j] + b[i] * b[j];
                     int valid = use[i] != 0.0 && use[j] != 0.0 && fabs(det) > rt;
                     double lo = smaller(r[j] - K * r[i], r[i] - K * r[j]);
@@ -190,13 +197,17 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
 }
 
 /* Backward pass of one batch (planar.py: planar_backward): per-instance gradients of L with respect to H, F, G, h
- * given grad_u = dL/du, at the solution written by hocbf_planar_solve. Outputs gH (B x 2 x 2), gF (B x 2),
- * gG (B x m x 2), gh (B x m). */
+ * given grad_u = dL/du, at the solution written by hocbf_planar_solve. Outputs gH (oH x 2 x 2), gF (B x 2),
+ * gG (oG x m x 2), gh (oh x m), with oX = B (per instance) or 1 (the sum over the batch). */
 int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH, int identity, const double *u,
                           const double *lam, const int64_t *idx, const uint8_t *slot, const uint8_t *solved,
                           const double *rows, const double *grad_u, double *gH, double *gF, double *gG,
-                          double *gh)
+                          double *gh, int64_t oH, int64_t oG, int64_t oh)
 {
+    /* oX = 1: the input is shared by the batch and gets the sum of the per-instance gradients (in instance order) */
+    if (oH == 1) for (int64_t i = 0; i < 4; ++i) gH[i] = 0.0;
+    if (oG == 1) for (int64_t i = 0; i < 2 * m; ++i) gG[i] = 0.0;
+    if (oh == 1) for (int64_t i = 0; i < m; ++i) gh[i] = 0.0;
     for (int64_t e = 0; e < B; ++e) {
         const int64_t kH = nH == 1 ? 0 : e;
         const double l11 = factor[3 * kH], l21 = factor[3 * kH + 1], l22 = factor[3 * kH + 2];
@@ -221,19 +232,45 @@ int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH
         const double dx1 = identity ? -p1 : -p1 / l22;
         const double dx0 = identity ? -p0 : -(p0 + l21 * dx1) / l11;
         const double u0 = u[2 * e], u1 = u[2 * e + 1];
-        double *ghe = gh + e * m, *gGe = gG + e * 2 * m;
+        double *ghe = gh + (oh == 1 ? 0 : e * m), *gGe = gG + (oG == 1 ? 0 : e * 2 * m);
         const double *lam_e = lam + e * m;
-        for (int64_t k = 0; k < m; ++k) ghe[k] = 0.0;
-        if (k1) ghe[idx[2 * e]] -= dl1 / n1;
-        if (k2) ghe[idx[2 * e + 1]] -= dl2 / n2;
+        const int64_t i1 = k1 ? idx[2 * e] : -1, i2 = k2 ? idx[2 * e + 1] : -1;
+        const double h1 = 0.0 - dl1 / n1, h2 = 0.0 - dl2 / n2;
         for (int64_t k = 0; k < m; ++k) {    /* grad_G = dlam u^T + lam dx^T with dlam = -grad_h */
-            gGe[2 * k] = -ghe[k] * u0 + lam_e[k] * dx0;
-            gGe[2 * k + 1] = -ghe[k] * u1 + lam_e[k] * dx1;
+            const double ghk = k == i1 ? h1 : (k == i2 ? h2 : 0.0);
+            const double g0k = -ghk * u0 + lam_e[k] * dx0, g1k = -ghk * u1 + lam_e[k] * dx1;
+            if (oh == 1) ghe[k] += ghk; else ghe[k] = ghk;
+            if (oG == 1) gGe[2 * k] += g0k, gGe[2 * k + 1] += g1k; else gGe[2 * k] = g0k, gGe[2 * k + 1] = g1k;
         }
         gF[2 * e] = dx0, gF[2 * e + 1] = dx1;
-        double *gHe = gH + 4 * e;
-        gHe[0] = dx0 * u0, gHe[3] = dx1 * u1;
-        gHe[1] = gHe[2] = 0.5 * (dx0 * u1 + dx1 * u0);
+        const double h00 = dx0 * u0, h11 = dx1 * u1, h01 = 0.5 * (dx0 * u1 + dx1 * u0);
+        double *gHe = gH + (oH == 1 ? 0 : 4 * e);
+        if (oH == 1) gHe[0] += h00, gHe[1] += h01, gHe[2] += h01, gHe[3] += h11;
+        else gHe[0] = h00, gHe[1] = gHe[2] = h01, gHe[3] = h11;
     }
     return 0;
+}
+
+/* The fast path of hocbf/qp/solve.py for two controls (arguments as hocbf_planar_solve): the input check
+ * (hocbf_qp_unclean), the solve, then per instance the active rows (active, B x m, uint8) and the final check
+ * (verified_one). Returns -1 when an input is not clean (nothing is solved), -2 when an H is not positive
+ * definite, else the number of instances that are not verified optima (infeasible, or failing the check). */
+int64_t hocbf_planar_fast(int64_t B, int64_t m, const double *H, int64_t nH, int identity, const double *F,
+                          const double *G, int64_t nG, const double *h, int64_t nh, double tol, double *work,
+                          double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible, double *rows,
+                          double *factor, uint8_t *pd, uint8_t *active)
+{
+    if (hocbf_qp_unclean(B, 2, m, H, nH, identity, F, G, nG, h, nh)) return -1;
+    hocbf_planar_solve(B, m, H, nH, identity, F, G, nG, h, nh, tol, work, u, lam, idx, slot, feasible, rows,
+                       factor, pd);
+    for (int64_t k = 0; k < nH; ++k) if (!pd[k]) return -2;
+    int64_t others = 0;
+    for (int64_t e = 0; e < B; ++e) {
+        uint8_t *a = active + e * m;
+        for (int64_t k = 0; k < m; ++k) a[k] = 0;
+        if (slot[2 * e]) a[idx[2 * e]] = 1;
+        if (slot[2 * e + 1]) a[idx[2 * e + 1]] = 1;
+        if (!feasible[e] || !verified_one(e, 2, m, H, nH, identity, F, G, nG, h, nh, u, tol)) ++others;
+    }
+    return others;
 }

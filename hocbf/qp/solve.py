@@ -493,8 +493,9 @@ def _fast_inputs(H, F, G, h):
 def _fast_path(H, F, G, h, tol: float | None, max_iter: int) -> QPResult | None:
     """:func:`solve_qp` for canonical CPU float64 tensors through the compiled kernels, with few tensor operations.
 
-    The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula).
-    Returns None, and the validating path runs instead, for anything else: other types, dtypes, devices or
+    The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula);
+    for two controls both are in the solve's own compiled call (:class:`~hocbf.qp._planar_c.PlanarQP`, one call
+    each way, an ``H`` shared by the batch given the sum of its gradients in C). Returns None, and the validating path runs instead, for anything else: other types, dtypes, devices or
     shapes, an input that is not finite, or any instance that is not a verified optimum (the validating path
     then raises, flags or relaxes it, as the caller asked).
     """
@@ -503,17 +504,25 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int) -> QPResult | None:
         return None
     H, F, G, h, batched = inputs
     q = F.shape[1]
-    kernel = _planar_c.available(F) if q == 2 else _general_c.available(F)
-    if not kernel or not _general_c.clean_c(H, F, G, h, trusted=True):
-        return None
     tol = default_tol(torch.float64) if tol is None else float(tol)
-    core = _planar_core(tol) if q == 2 else _general_core(tol, max_iter)
-    u, lam, idx_k, amask_k, status = QPFunction.apply(_identity(q) if H is None else H, F, G, h, core)
-    status, others = _general_c.verified_c(status, u.detach(), H, F, G, h, tol, trusted=True)
-    if others:
-        return None
+    if q == 2:                                      # one compiled call each way
+        if not _planar_c.available(F):
+            return None
+        u, lam, active, others = _planar_c.PlanarQP.apply(H, F, G, h, tol)
+        if others:
+            return None
+        status = torch.zeros(F.shape[0], dtype=torch.long)      # Status.OPTIMAL
+    else:
+        if not _general_c.available(F) or not _general_c.clean_c(H, F, G, h, trusted=True):
+            return None
+        core = _general_core(tol, max_iter)
+        u, lam, idx_k, amask_k, status = QPFunction.apply(_identity(q) if H is None else H, F, G, h, core)
+        status, others = _general_c.verified_c(status, u.detach(), H, F, G, h, tol, trusted=True)
+        if others:
+            return None
+        active = _active_rows(idx_k, amask_k, lam.shape[1])
     B, m = lam.shape
-    result = QPResult(u, status, _active_rows(idx_k, amask_k, m), lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
+    result = QPResult(u, status, active, lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
     return result if batched else QPResult(*(t.squeeze(0) for t in result))
 
 

@@ -131,3 +131,28 @@ def test_inputs_check_in_c():
     H = torch.eye(3, dtype=D).unsqueeze(0)
     H[0, 2, 2] = float("inf")
     assert not general_c.clean_c(H, F, G, h)
+
+
+@pytest.mark.parametrize("q", [2, 4])
+@pytest.mark.parametrize("unbatched_hessian", [True, False])
+def test_a_shared_hessian_gets_the_sum_of_the_gradients(monkeypatch, q, unbatched_hessian):
+    # the two-control path sums dL/dH over the batch in C; the validating path sums the per-instance tensors
+    rng = np.random.default_rng(3 + q)
+    _, F, G, h = _problem(rng, 40, q, 2 * q + 1)
+    H = torch.tensor(random_spd(rng, q, 10.0))
+    H = H if unbatched_hessian else H.unsqueeze(0)
+    (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h)
+    assert (fast.status == Status.OPTIMAL).all() and int(fast.active.sum()) >= 20
+    assert g_fast[0].shape == H.shape
+    for a, b in zip(g_fast, g_slow):
+        assert a.shape == b.shape and (a - b).abs().max() <= 1e-11 * (1 + b.abs().max())
+
+
+def test_an_indefinite_hessian_leaves_the_two_control_fast_path_and_is_reported():
+    from hocbf.errors import NotPositiveDefiniteError
+
+    rng = np.random.default_rng(4)
+    H, F, G, h = _problem(rng, 5, 2, 3)
+    H[2] = torch.tensor([[1.0, 2.0], [2.0, 1.0]], dtype=D)
+    with pytest.raises(NotPositiveDefiniteError, match=r"\[2\]"):
+        solve_qp(H, F, G, h)
