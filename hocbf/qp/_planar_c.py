@@ -25,7 +25,8 @@ from hocbf.errors import CompileError, NotPositiveDefiniteError, ShapeError
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.planar import PlanarSolution
 
-__all__ = ["available", "solve_planar_c", "planar_backward_c", "PlanarQP", "kernel_library", "kernel_source", "KERNEL_MESSAGES"]
+__all__ = ["available", "solve_planar_c", "planar_backward_c", "PlanarQP", "kernel_library", "kernel_source",
+           "KERNEL_MESSAGES"]
 
 _SOURCE = Path(__file__).with_name("planar_kernel.c")
 _CHECKS = Path(__file__).with_name("qp_checks.c")
@@ -75,7 +76,7 @@ def _library():
     fast.restype = _I
     solve.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _P,
                       _P, _P, _P, _P, _P, _P, _P, _P]
-    fast.argtypes = solve.argtypes + [_P]
+    fast.argtypes = solve.argtypes + [_P, _P]
     backward.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _I, _I, _I]
     return solve, backward, fast
 
@@ -179,9 +180,10 @@ class PlanarQP(torch.autograd.Function):
 
     ``PlanarQP.apply(H, F, G, h, tol)`` with contiguous CPU float64 ``H`` (1 or B, 2, 2) or None for the
     identity, ``F`` (B, 2), ``G`` (1 or B, m, 2), ``h`` (1 or B, m), their shapes checked by the caller. Returns
-    ``(u, multipliers, active, others)``: ``others`` is -1 when an input is not clean (NaN, an infinity where
+    ``(u, multipliers, active, ok, others)``: ``others`` is -1 when an input is not clean (NaN, an infinity where
     none may be), -2 when an ``H`` is not positive definite, else the number of instances that are not verified
-    optima. The caller uses the outputs only when ``others`` is 0; the validating path decides otherwise.
+    optima; ``ok`` (B,) bool marks the verified ones. The caller uses only those; the validating path decides
+    the others.
     """
 
     @staticmethod
@@ -190,7 +192,8 @@ class PlanarQP(torch.autograd.Function):
         identity = H is None
         Hc = _zeros_h() if identity else H
         nH = Hc.shape[0]
-        u, lam, active = F.new_empty(B, 2), F.new_empty(B, m), torch.empty(B, m, dtype=torch.bool)
+        u, lam = F.new_empty(B, 2), F.new_empty(B, m)
+        active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
         # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned)
         n_work = max(9 * m, 1)
         scratch = torch.empty(8 * (n_work + 3 * nH + 8 * B) + 3 * B + nH, dtype=torch.uint8)
@@ -202,11 +205,11 @@ class PlanarQP(torch.autograd.Function):
         feasible, pd = slot + 2 * B, slot + 3 * B
         others = _library()[2](B, m, Hc.data_ptr(), nH, int(identity), F.data_ptr(), G.data_ptr(), G.shape[0],
                                h.data_ptr(), h.shape[0], tol, work, u.data_ptr(), lam.data_ptr(), idx, slot,
-                               feasible, rows, factor, pd, active.data_ptr())
+                               feasible, rows, factor, pd, active.data_ptr(), ok.data_ptr())
         ctx.solution = (scratch, factor, nH, identity, u, lam, idx, slot, feasible, rows)
         ctx.lead = (nH, G.shape[0], h.shape[0])
-        ctx.mark_non_differentiable(lam, active)
-        return u, lam, active, others
+        ctx.mark_non_differentiable(lam, active, ok)
+        return u, lam, active, ok, others
 
     @staticmethod
     def backward(ctx, grad_u, *unused):

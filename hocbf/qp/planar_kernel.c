@@ -253,12 +253,13 @@ int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH
 
 /* The fast path of hocbf/qp/solve.py for two controls (arguments as hocbf_planar_solve): the input check
  * (hocbf_qp_unclean), the solve, then per instance the active rows (active, B x m, uint8) and the final check
- * (verified_one). Returns -1 when an input is not clean (nothing is solved), -2 when an H is not positive
- * definite, else the number of instances that are not verified optima (infeasible, or failing the check). */
+ * (verified_one): ok (B, uint8) marks the verified optima. Returns -1 when an input is not clean (nothing is
+ * solved), -2 when an H is not positive definite, else the number of instances that are not verified optima
+ * (infeasible, or failing the check). */
 int64_t hocbf_planar_fast(int64_t B, int64_t m, const double *H, int64_t nH, int identity, const double *F,
                           const double *G, int64_t nG, const double *h, int64_t nh, double tol, double *work,
                           double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible, double *rows,
-                          double *factor, uint8_t *pd, uint8_t *active)
+                          double *factor, uint8_t *pd, uint8_t *active, uint8_t *ok)
 {
     if (hocbf_qp_unclean(B, 2, m, H, nH, identity, F, G, nG, h, nh)) return -1;
     hocbf_planar_solve(B, m, H, nH, identity, F, G, nG, h, nh, tol, work, u, lam, idx, slot, feasible, rows,
@@ -270,7 +271,8 @@ int64_t hocbf_planar_fast(int64_t B, int64_t m, const double *H, int64_t nH, int
         for (int64_t k = 0; k < m; ++k) a[k] = 0;
         if (slot[2 * e]) a[idx[2 * e]] = 1;
         if (slot[2 * e + 1]) a[idx[2 * e + 1]] = 1;
-        if (!feasible[e] || !verified_one(e, 2, m, H, nH, identity, F, G, nG, h, nh, u, tol)) ++others;
+        ok[e] = feasible[e] && verified_one(e, 2, m, H, nH, identity, F, G, nG, h, nh, u, tol);
+        others += !ok[e];
     }
     return others;
 }

@@ -490,40 +490,90 @@ def _fast_inputs(H, F, G, h):
     return H, F, G, h, batched
 
 
-def _fast_path(H, F, G, h, tol: float | None, max_iter: int) -> QPResult | None:
+def _fast_bounds(lo, hi, B: int, q: int) -> tuple | None:
+    """``(lo, hi)`` of the fast path, each None or (1 or B, q), when every given bound is a contiguous CPU float64
+    tensor of shape (q,), (1, q) or (B, q); else None (the validating path decides)."""
+    out = []
+    for b in (lo, hi):
+        if b is None:
+            out.append(None)
+            continue
+        if not (type(b) is torch.Tensor and b.dtype is torch.float64 and b.is_cpu and b.is_contiguous()):
+            return None
+        b = b.unsqueeze(0) if b.dim() == 1 else b
+        if b.dim() != 2 or b.shape[0] not in (1, B) or b.shape[1] != q:
+            return None
+        out.append(b)
+    return tuple(out)
+
+
+class _Fast(NamedTuple):
+    """What :func:`_fast_path` solved: the result, the instances it did not verify (None: every one), and the
+    canonical inputs ``(H, F, G, h, lo, hi)`` (leading size 1 or B) those are taken from."""
+
+    result: QPResult
+    redo: torch.Tensor | None
+    inputs: tuple
+
+
+def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -> _Fast | None:
     """:func:`solve_qp` for canonical CPU float64 tensors through the compiled kernels, with few tensor operations.
 
     The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula);
     for two controls both are in the solve's own compiled call (:class:`~hocbf.qp._planar_c.PlanarQP`, one call
-    each way, an ``H`` shared by the batch given the sum of its gradients in C). Returns None, and the validating path runs instead, for anything else: other types, dtypes, devices or
-    shapes, an input that is not finite, or any instance that is not a verified optimum (the validating path
-    then raises, flags or relaxes it, as the caller asked).
+    each way, an ``H`` shared by the batch given the sum of its gradients in C). A box ``lo <= u <= hi`` becomes
+    rows, stacked as the validating path stacks them. Returns None, and the validating path runs instead, for
+    anything else: other types, dtypes, devices or shapes, an input that is not finite, a Hessian that is not
+    positive definite, or an unbatched or wholly unverified batch. The instances that are not verified optima
+    are named in ``redo``: the caller solves them again through the validating path (which flags or relaxes
+    them as asked), or runs it on the whole batch (to raise).
     """
     inputs = _fast_inputs(H, F, G, h)
     if inputs is None:
         return None
     H, F, G, h, batched = inputs
-    q = F.shape[1]
+    B, q = F.shape
+    m = G.shape[1]
+    box = None
+    if lo is not None or hi is not None:
+        bounds = _fast_bounds(lo, hi, B, q)
+        if bounds is None:
+            return None
+        lo, hi = bounds
+        box = Canonical(H, F, G, h, lo, hi, True)
+    Gf, hf = (G, h) if box is None else _with_bounds(box)
     tol = default_tol(torch.float64) if tol is None else float(tol)
     if q == 2:                                      # one compiled call each way
         if not _planar_c.available(F):
             return None
-        u, lam, active, others = _planar_c.PlanarQP.apply(H, F, G, h, tol)
-        if others:
+        u, lam, active, ok, others = _planar_c.PlanarQP.apply(H, F, Gf, hf, tol)
+        if others < 0:
             return None
-        status = torch.zeros(F.shape[0], dtype=torch.long)      # Status.OPTIMAL
+        status = torch.zeros(B, dtype=torch.long)                   # Status.OPTIMAL
     else:
-        if not _general_c.available(F) or not _general_c.clean_c(H, F, G, h, trusted=True):
+        if not _general_c.available(F) or not _general_c.clean_c(H, F, Gf, hf, trusted=True):
             return None
         core = _general_core(tol, max_iter)
-        u, lam, idx_k, amask_k, status = QPFunction.apply(_identity(q) if H is None else H, F, G, h, core)
-        status, others = _general_c.verified_c(status, u.detach(), H, F, G, h, tol, trusted=True)
-        if others:
-            return None
+        u, lam, idx_k, amask_k, status = QPFunction.apply(_identity(q) if H is None else H, F, Gf, hf, core)
+        status, others = _general_c.verified_c(status, u.detach(), H, F, Gf, hf, tol, trusted=True)
+        ok = status == int(Status.OPTIMAL)
         active = _active_rows(idx_k, amask_k, lam.shape[1])
-    B, m = lam.shape
-    result = QPResult(u, status, active, lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
-    return result if batched else QPResult(*(t.squeeze(0) for t in result))
+    if others and (others == B or not batched):
+        return None
+    if box is None:
+        result = QPResult(u, status, active, lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
+    else:                                           # lo > hi is infeasible: the validating path reports it
+        rows, bound = _split_rows(lam, box, m)
+        result = QPResult(u, status, active[:, :m], rows, bound, lam.new_zeros(B, m))
+    if not batched:
+        result = QPResult(*(t.squeeze(0) for t in result))
+    return _Fast(result, (~ok).nonzero().flatten() if others else None, (H, F, G, h, lo, hi))
+
+
+def _instances(inputs: tuple, idx: torch.Tensor) -> tuple:
+    """The instances ``idx`` of canonical inputs (those of leading size 1 are shared, and stay so)."""
+    B = inputs[1].shape[0]
+    return tuple(t if t is None or t.shape[0] != B else t[idx] for t in inputs)
 
 
 @lru_cache(maxsize=8)
@@ -676,10 +726,25 @@ def solve_qp(
     if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol < 1):
         raise ValueError(CHECKS["tol"].format(got=tol))
     options = not (relax_rows is None and relax_penalty == "l2" and max_slack is None and relax_side == "rows")
-    if lo is None and hi is None and method == "auto" and solve_dtype in (None, torch.float64) and not options:
-        fast = _fast_path(H, F, G, h, tol, max_iter)
-        if fast is not None:
-            return fast
+    settings = (method, infeasible, float(relax_weight), tol, solve_dtype, max_iter, relax_rows, relax_penalty,
+                max_slack, relax_side)
+    if method == "auto" and solve_dtype in (None, torch.float64) and not options:
+        fast = _fast_path(H, F, G, h, tol, max_iter, lo, hi)
+        if fast is not None and fast.redo is None:
+            return fast.result
+        if fast is not None and infeasible != "raise":         # only the unverified instances, validated
+            try:
+                again = _validated(*_instances(fast.inputs, fast.redo), *settings)
+            except ValueError:                  # a crossed box: reported with the whole batch's instance numbers
+                again = None
+            if again is not None:
+                return QPResult(*(t.index_put((fast.redo,), a) for t, a in zip(fast.result, again)))
+    return _validated(H, F, G, h, lo, hi, *settings)
+
+
+def _validated(H, F, G, h, lo, hi, method, infeasible, relax_weight, tol, solve_dtype, max_iter, relax_rows,
+               relax_penalty, max_slack, relax_side) -> QPResult:
+    """:func:`solve_qp` through the validating path (its arguments in order, checked by it)."""
     c = canonicalize(H, F, G, h, lo, hi)
     spec = _relaxation(relax_rows, relax_penalty, max_slack, relax_side, c)
     out_dtype = c.F.dtype

@@ -58,8 +58,8 @@ def test_wheel_and_sdist_pass_twine_check(dist):
 
 def test_the_wheel_carries_the_typing_marker_and_the_kernel_source(dist):
     names = zipfile.ZipFile(next(dist.glob("*.whl"))).namelist()
-    assert {"hocbf/py.typed", "hocbf/qp/planar_kernel.c", "hocbf/qp/qp_checks.c", "feasibility/__init__.py", "perception/__init__.py"} <= set(
-        names)
+    assert {"hocbf/py.typed", "hocbf/qp/planar_kernel.c", "hocbf/qp/qp_checks.c", "feasibility/__init__.py",
+            "perception/__init__.py"} <= set(names)
     assert not [n for n in names if n.startswith(("tests/", "examples/", "benchmarks/"))]
     sdist = tarfile.open(next(dist.glob("*.tar.gz"))).getnames()
     top = f"hocbf-{hocbf.__version__}"

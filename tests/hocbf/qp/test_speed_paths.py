@@ -40,11 +40,12 @@ def _both(monkeypatch, *args, **kw):
 
             mp.setattr(solve_module, "_fast_path", spy)
             leaves = [None if a is None else a.detach().clone().requires_grad_(True) for a in args]
-            res = solve_qp(*leaves, **kw)
+            box = {k: v.detach().clone().requires_grad_(True) for k, v in kw.items()}   # lo, hi
+            res = solve_qp(*leaves, **box)
             w = torch.linspace(-1.0, 2.0, res.u.numel(), dtype=D).reshape(res.u.shape)
             (res.u * w).sum().backward()
             assert calls == [fast]
-            out.append((res, [None if a is None else a.grad for a in leaves]))
+            out.append((res, [None if a is None else a.grad for a in [*leaves, *box.values()]]))
     return out
 
 
@@ -156,3 +157,84 @@ def test_an_indefinite_hessian_leaves_the_two_control_fast_path_and_is_reported(
     H[2] = torch.tensor([[1.0, 2.0], [2.0, 1.0]], dtype=D)
     with pytest.raises(NotPositiveDefiniteError, match=r"\[2\]"):
         solve_qp(H, F, G, h)
+
+
+@pytest.mark.parametrize("q", [2, 4])
+@pytest.mark.parametrize("which", ["both", "lo", "hi", "shared"])
+def test_a_box_takes_the_fast_path_and_returns_what_the_validating_path_returns(monkeypatch, q, which):
+    rng = np.random.default_rng(5 + q)
+    H, F, G, h = _problem(rng, 60, q, q + 1)
+    F = 4.0 * F                                       # the box binds on many instances
+    lo = torch.tensor(-rng.uniform(0.2, 1.0, (60, q)))
+    hi = torch.tensor(rng.uniform(0.2, 1.0, (60, q)))
+    lo[::7, 0], hi[::5, -1] = float("-inf"), float("inf")        # unbounded entries are absent rows
+    if which == "shared":
+        lo, hi = lo[1], hi[2]
+    box = {"both": dict(lo=lo, hi=hi), "lo": dict(lo=lo), "hi": dict(hi=hi), "shared": dict(lo=lo, hi=hi)}[which]
+    (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h, **box)
+    assert (fast.status == Status.OPTIMAL).all() and int((fast.bound_multipliers != 0).sum()) >= 10
+    for a, b in zip(fast, slow):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (a - b).abs().max() < 1e-12
+    for a, b in zip(g_fast, g_slow):
+        assert a.shape == b.shape and (a - b).abs().max() <= 1e-10 * (1 + b.abs().max())
+
+
+@pytest.mark.parametrize("q", [2, 4])
+def test_a_crossed_or_wrong_box_leaves_the_fast_path_and_is_reported(q):
+    rng = np.random.default_rng(6)
+    H, F, G, h = _problem(rng, 4, q, 3)
+    lo, hi = -torch.ones(q, dtype=D), torch.ones(q, dtype=D)
+    lo[1] = 2.0
+    with pytest.raises(ValueError, match="lo must not exceed hi"):
+        solve_qp(H, F, G, h, lo=lo, hi=hi)
+    with pytest.raises(NonFiniteInputError, match="lo contains"):
+        solve_qp(H, F, G, h, lo=torch.full((q,), float("inf"), dtype=D))
+
+
+@pytest.mark.parametrize("q", [2, 4])
+@pytest.mark.parametrize("mode", ["flag", "relax"])
+@pytest.mark.parametrize("shared_rows", [False, True])
+def test_unverified_instances_alone_are_validated_again(monkeypatch, q, mode, shared_rows):
+    # a batch with a few infeasible instances: the fast path keeps its verified optima and hands only the others
+    # to the validating path; the result and the gradients are those of the validating path on the whole batch
+    rng = np.random.default_rng(8 + q)
+    H, F, G, h = _problem(rng, 30, q, q + 2, batched_rows=not shared_rows)
+    first = torch.eye(q, dtype=D)[:1]                          # one more row: u_0 <= 1
+    G = torch.cat([G, first if shared_rows else first.expand(30, 1, q)], -2)
+    h = torch.cat([h, torch.ones(1, dtype=D) if shared_rows else torch.ones(30, 1, dtype=D)], -1)
+    lo, hi = -torch.ones(30, q, dtype=D), torch.ones(30, q, dtype=D)
+    bad = [3, 17, 18]
+    lo[bad, 0], hi[bad, 0] = 2.0, 3.0                          # no control has u_0 <= 1 and u_0 >= 2
+    calls = []
+
+    def spy(*a, original=solve_module._validated, **k):
+        calls.append(a[1].shape[0])
+        return original(*a, **k)
+
+    monkeypatch.setattr(solve_module, "_validated", spy)
+    leaves = [t.detach().clone().requires_grad_(True) for t in (H, F, G, h, lo, hi)]
+    res = solve_qp(*leaves[:4], lo=leaves[4], hi=leaves[5], infeasible=mode)
+    (res.u * torch.linspace(-1.0, 2.0, 30 * q, dtype=D).reshape(30, q)).sum().backward()
+    assert calls == [len(bad)]
+    fast, g_fast = res, [t.grad for t in leaves]
+    monkeypatch.setattr(solve_module, "_fast_path", lambda *a: None)
+    leaves = [t.detach().clone().requires_grad_(True) for t in (H, F, G, h, lo, hi)]
+    slow = solve_qp(*leaves[:4], lo=leaves[4], hi=leaves[5], infeasible=mode)
+    (slow.u * torch.linspace(-1.0, 2.0, 30 * q, dtype=D).reshape(30, q)).sum().backward()
+    g_slow = [t.grad for t in leaves]
+    expected = int(Status.RELAXED if mode == "relax" else Status.INFEASIBLE)
+    assert fast.status[bad].tolist() == [expected] * 3 and int((fast.status == 0).sum()) == 27
+    for a, b in zip(fast, slow):
+        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (a - b).abs().max() < 1e-9
+    for a, b in zip(g_fast, g_slow):
+        assert a.shape == b.shape and (a - b).abs().max() <= 1e-8 * (1 + b.abs().max())
+
+
+def test_a_crossed_box_in_a_partly_verified_batch_is_reported_for_the_whole_batch():
+    rng = np.random.default_rng(9)
+    H, F, G, h = _problem(rng, 12, 2, 3)
+    lo, hi = -torch.ones(12, 2, dtype=D), torch.ones(12, 2, dtype=D)
+    lo[7, 1], hi[7, 1] = 0.5, -0.5
+    with pytest.raises(ValueError, match=r"instance 7, control 1"):
+        solve_qp(H, F, G, h, lo=lo, hi=hi, infeasible="relax")
