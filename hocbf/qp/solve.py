@@ -526,8 +526,13 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
     anything else: other types, dtypes, devices or shapes, an input that is not finite, a Hessian that is not
     positive definite, or an unbatched or wholly unverified batch. The instances that are not verified optima
     are named in ``redo``: the caller solves them again through the validating path (which flags or relaxes
-    them as asked), or runs it on the whole batch (to raise).
+    them as asked), or runs it on the whole batch (to raise). float32 inputs are solved in float64 and the result
+    cast back, as the validating path does by default.
     """
+    single = type(F) is torch.Tensor and F.dtype is torch.float32
+    if single:                                      # differentiable casts; mixed dtypes take the validating path
+        H, F, G, h, lo, hi = (t.double() if type(t) is torch.Tensor and t.dtype is torch.float32 else t
+                              for t in (H, F, G, h, lo, hi))
     inputs = _fast_inputs(H, F, G, h)
     if inputs is None:
         return None
@@ -565,6 +570,8 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
     else:                                           # lo > hi is infeasible: the validating path reports it
         rows, bound = _split_rows(lam, box, m)
         result = QPResult(u, status, active[:, :m], rows, bound, lam.new_zeros(B, m))
+    if single:
+        result = QPResult(*(t.float() if t.is_floating_point() else t for t in result))
     if not batched:
         result = QPResult(*(t.squeeze(0) for t in result))
     return _Fast(result, (~ok).nonzero().flatten() if others else None, (H, F, G, h, lo, hi))
@@ -738,7 +745,7 @@ def solve_qp(
             except ValueError:                  # a crossed box: reported with the whole batch's instance numbers
                 again = None
             if again is not None:
-                return QPResult(*(t.index_put((fast.redo,), a) for t, a in zip(fast.result, again)))
+                return QPResult(*(t.index_put((fast.redo,), a.to(t.dtype)) for t, a in zip(fast.result, again)))
     return _validated(H, F, G, h, lo, hi, *settings)
 
 

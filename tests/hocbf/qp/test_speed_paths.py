@@ -238,3 +238,17 @@ def test_a_crossed_box_in_a_partly_verified_batch_is_reported_for_the_whole_batc
     lo[7, 1], hi[7, 1] = 0.5, -0.5
     with pytest.raises(ValueError, match=r"instance 7, control 1"):
         solve_qp(H, F, G, h, lo=lo, hi=hi, infeasible="relax")
+
+
+@pytest.mark.parametrize("q", [2, 4])
+def test_float32_inputs_take_the_fast_path_and_get_the_validating_paths_float32_result(monkeypatch, q):
+    rng = np.random.default_rng(10 + q)
+    H, F, G, h = (t.float() for t in _problem(rng, 40, q, q + 2))
+    lo, hi = -torch.ones(q), torch.ones(q)
+    (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h, lo=lo, hi=hi)
+    assert (fast.status == Status.OPTIMAL).all() and fast.u.dtype == torch.float32
+    for a, b in zip(fast, slow):
+        assert a.dtype == b.dtype and (torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else
+                                       (a - b).abs().max() <= 1e-6 * (1 + b.abs().max()))
+    for a, b in zip(g_fast, g_slow):
+        assert a.dtype == torch.float32 and (a - b).abs().max() <= 1e-5 * (1 + b.abs().max())
