@@ -79,3 +79,42 @@ def test_controller_refuses_an_estimator_of_other_quantities():
 
     with pytest.raises(TypeError, match="estimator must be a perception.Estimator estimating"):
         VisionController(DrivingPolicy("dcbf"), NoisyEstimator(["d", "mu"]), feasibility=False)
+
+
+class _Regressor:
+    """A stand-in for a fitted perception.LearnedEstimator: fixed estimates and std, in its own column order."""
+
+    names = ("v", "d_obs", "d", "delta", "ds", "mu")
+
+    def __init__(self):
+        self.resets, self.seen = 0, None
+
+    def reset(self):
+        self.resets += 1
+
+    def __call__(self, observation):
+        from perception import Estimate
+
+        self.seen = observation.image
+        B = len(observation.image)
+        values = np.tile([[7.0, 1.5, 0.3, 0.01, 20.0, 0.05]], (B, 1))
+        return Estimate(self.names, values, std=np.tile([[0.1, 0.3, 0.2, 0.05, 2.5, 0.03]], (B, 1)))
+
+
+def test_learned_rows_take_the_cnn_on_the_frames_and_the_heads_curvature_and_presence():
+    from examples.vehicle.evaluation.estimators import LearnedRows
+
+    cnn = _Regressor()
+    rows = LearnedRows(cnn)
+    frames = np.zeros((2, 8, 10, 3), np.uint8)
+    obs = Observation(state=_observed(net_kappa=[0.01, -0.02], net_present=[1.0, 0.0], d=[9.0, 9.0]).state,
+                      state_names=OBSERVED, image=frames)
+    est = rows(obs)
+    assert est.names == ROW_INPUTS and cnn.seen is frames
+    np.testing.assert_allclose(est.values, [[0.3, 0.05, 20.0, 1.5, 0.01, 1.0], [0.3, 0.05, 20.0, 1.5, -0.02, 0.0]])
+    np.testing.assert_allclose(est.std[0], [0.2, 0.03, 2.5, 0.3, 0.002, 0.0])
+    rows.reset()
+    assert cnn.resets == 1
+    cnn.names = ("d", "mu", "v")
+    with pytest.raises(ValueError, match=r"lacks \['ds', 'd_obs'\]"):
+        LearnedRows(cnn)

@@ -7,7 +7,8 @@ from the controller's Observation (columns :data:`OBSERVED`):
 - :func:`noisy` -- :class:`perception.NoisyEstimator` on the true columns, the error-level sweep;
 - :class:`HeadEstimator` -- the end-to-end policy's own state head (the paper's setting);
 - :class:`FilteredHead` -- the state head fused with the applied controls through the vehicle model
-  (:class:`perception.FilteredEstimator` on the layer model with the obstacle's lateral offset as a static state).
+  (:class:`perception.FilteredEstimator` on the layer model with the obstacle's lateral offset as a static state);
+- :class:`LearnedRows` -- the standalone CNN state estimator (:class:`perception.LearnedEstimator`) on the frames.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from perception import Estimate, FilteredEstimator, NoisyEstimator, Observation
 from perception.errors import ObservationError
 
 __all__ = ["ROW_INPUTS", "OBSERVED", "HEAD_COLUMNS", "NOISE_UNIT", "HEAD_STD", "PROCESS_STD", "HeadEstimator",
-           "FilteredHead", "noisy", "relative_model"]
+           "FilteredHead", "LearnedRows", "noisy", "relative_model"]
 
 ROW_INPUTS = ("d", "mu", "ds", "d_obs", "kappa", "present")   #: what the rows read from the estimator (m, rad, 1/m)
 HEAD_COLUMNS = tuple(f"net_{n}" for n in ROW_INPUTS)    #: the policy state head's columns of the Observation
@@ -139,3 +140,51 @@ class FilteredHead:
         sd = est.std
         std = np.column_stack([sd[:, 1], sd[:, 2], sd[:, 0], sd[:, 5], np.full_like(d, 0.002), np.zeros_like(d)])
         return Estimate(ROW_INPUTS, values, std=std)
+
+
+class LearnedRows:
+    """The standalone CNN state estimator on the camera frames as the rows' estimator.
+
+    ``d``, ``mu``, ``ds``, ``d_obs`` and their calibrated std come from a fitted
+    :class:`perception.LearnedEstimator` (trained by ``python -m examples.vehicle train-estimator``) on the frames
+    of the Observation; it does not regress the curvature or whether an obstacle is in view, which come from the
+    policy's head (``net_kappa``, ``net_present``; std 0.002 1/m and 0).
+
+    Parameters
+    ----------
+    estimator : perception.LearnedEstimator
+        Fitted, with at least the names ``d``, ``mu``, ``ds``, ``d_obs``.
+    """
+
+    _OWN = ("d", "mu", "ds", "d_obs")
+
+    def __init__(self, estimator):
+        missing = [n for n in self._OWN if n not in tuple(estimator.names)]
+        if missing:
+            raise ValueError(f"the estimator must estimate {list(self._OWN)}; it lacks {missing}")
+        self._estimator = estimator
+        self._columns = [tuple(estimator.names).index(n) for n in self._OWN]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The row inputs, :data:`ROW_INPUTS`."""
+        return ROW_INPUTS
+
+    def __repr__(self) -> str:
+        return f"LearnedRows({self._estimator!r})"
+
+    def reset(self) -> None:
+        """Reset the CNN's recurrent state, if it has one."""
+        self._estimator.reset()
+
+    def __call__(self, observation: Observation) -> Estimate:
+        """The CNN's estimates on ``observation.image`` (B, H, W, 3) and the head's curvature and presence."""
+        if not isinstance(observation, Observation):
+            raise ObservationError(f"observation must be a perception.Observation; got {type(observation).__name__}")
+        est = self._estimator(Observation(image=observation.image))
+        head = observation.columns(["net_kappa", "net_present"])
+        values = np.column_stack([est.values[:, self._columns], head])
+        B = len(values)
+        own = est.std[:, self._columns] if est.std is not None else np.full((B, 4), np.nan)
+        std = np.column_stack([own, np.full(B, 0.002), np.zeros(B)])
+        return Estimate(ROW_INPUTS, values, std=None if est.std is None else std)

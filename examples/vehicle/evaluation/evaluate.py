@@ -12,6 +12,7 @@ or Ray tasks (:func:`~examples.vehicle.sim.executors.run_tasks`); every episode 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -20,9 +21,10 @@ from examples.vehicle.sim.executors import run_tasks
 from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED",
-           "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants",
-           "make_estimator", "make_controller", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
+__all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN",
+           "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics",
+           "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller", "noisy_variant",
+           "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -34,7 +36,13 @@ VARIANT_SPECS = {
     "dcbf_no_lane": ("dcbf", "dcbf", False, "head", "paper"),
     "dcbf_footprint": ("dcbf", "dcbf", True, "head", "footprint"),
     "dcbf_gt_paper": ("dcbf", "dcbf_gt", True, "truth", "paper"),
+    "dcbf_learned": ("dcbf", "dcbf", True, "learned", "paper"),
 }
+#: estimator keys whose rows see estimated states (the lane margin applies)
+ESTIMATED = ("head", "filtered", "learned")
+#: the shipped CNN state estimator of the ``learned`` estimator key (``perception.LearnedEstimator.load``), with
+#: its held-out metrics in ``metrics.json`` beside it
+ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
 TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_filtered", "dcbf_gt")
 TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
@@ -104,10 +112,10 @@ VARIANT_CHOICES = (*VARIANT_SPECS, *(noisy_variant(level) for level in NOISE_LEV
 
 
 def make_estimator(key: str):
-    """The estimator of a variant: ``truth``, ``head``, ``filtered`` or ``noisy:LEVEL``; see
-    :mod:`examples.vehicle.evaluation.estimators`."""
+    """The estimator of a variant: ``truth``, ``head``, ``filtered``, ``learned`` (the shipped :data:`ESTIMATOR`)
+    or ``noisy:LEVEL``; see :mod:`examples.vehicle.evaluation.estimators`."""
     from examples.vehicle.evaluation import estimators
-    from perception import GroundTruthEstimator
+    from perception import GroundTruthEstimator, LearnedEstimator
 
     if key == "truth":
         return GroundTruthEstimator(estimators.ROW_INPUTS)
@@ -115,9 +123,11 @@ def make_estimator(key: str):
         return estimators.HeadEstimator()
     if key == "filtered":
         return estimators.FilteredHead()
+    if key == "learned":
+        return estimators.LearnedRows(LearnedEstimator.load(ESTIMATOR))
     if key.startswith("noisy:"):
         return estimators.noisy(float(key.split(":", 1)[1]))
-    raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered or noisy:LEVEL")
+    raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered, learned or noisy:LEVEL")
 
 
 def variant_spec(name: str):
@@ -136,7 +146,7 @@ def make_controller(name: str, checkpoint, lane_margin: float):
     from examples.vehicle.learn.train import load_policy
 
     _, variant, lane_cbf, estimator, deployment = variant_spec(name)
-    margin = lane_margin if estimator in ("head", "filtered") else 0.0
+    margin = lane_margin if estimator in ESTIMATED else 0.0
     return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
                             lane_margin=margin, name=name, **DEPLOYMENTS[deployment])
 
@@ -233,7 +243,7 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         _, variant, lane, estimator, deployment = variant_spec(name)
         meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers,
                 "executor": executor, "seed": seed,
-                "lane_margin": lane_margin if estimator in ("head", "filtered") else 0.0,
+                "lane_margin": lane_margin if estimator in ESTIMATED else 0.0,
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)
         kept = parts[0][2] if keep.get(name) else None
