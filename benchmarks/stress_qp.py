@@ -4,7 +4,8 @@ A safety filter must never return a control that breaks a row and call it optima
 batches of hard QPs ``min 1/2 u^T H u + F^T u  s.t.  G u <= h,  lo <= u <= hi`` (:data:`FAMILIES`), runs
 them through every solver path (:data:`QP_PATHS`: the compiled two-control kernel, the torch planar path, the
 exact enumeration for one and three controls, the general interior point method for two to six controls,
-float32 inputs; :data:`FILTER_PATHS`: the three :class:`hocbf.SafetyFilter` backends, with ``H = I`` and a box
+float32 inputs, and the default ``method="auto"`` whose compiled fast path takes CPU float64 and float32 tensors
+with their box; :data:`FILTER_PATHS`: the three :class:`hocbf.SafetyFilter` backends, with ``H = I`` and a box
 and with an ill-conditioned ``H``, one state per call, and the exact backend's ``filter_batch`` too, flagging or
 relaxing infeasible states) and classifies every instance (:data:`OUTCOMES`) with checks that do not trust
 the solver:
@@ -766,6 +767,8 @@ QP_PATHS = {
     "general": ("general", None, "float64", (2, 3, 4, 5, 6)),
     "general-torch": ("general", "torch", "float64", (4, 5, 6)),
     "general-f32": ("general", None, "float32", (2, 4)),
+    "fast": ("auto", None, "float64", (2, 4, 5, 6)),
+    "fast-f32": ("auto", None, "float32", (2, 4)),
 }
 
 
@@ -1072,7 +1075,7 @@ def _classify_batch(P: Problem, path: str, rng, args, budget: Counter, messages:
     """Solve a batch on ``path`` and classify it; a batch that raises is re-solved instance by instance."""
     method, kernel, dtype, _ = QP_PATHS[path]
     try:
-        return classify(P, run_qp(P, method, kernel, dtype), dtype, rng, args.sample, budget, method == "exact")
+        return classify(P, run_qp(P, method, kernel, dtype), dtype, rng, args.sample, budget, _enumerates(method, P))
     except Exception:  # noqa: BLE001 - attributed instance by instance below
         pass
     out = []
@@ -1083,8 +1086,13 @@ def _classify_batch(P: Problem, path: str, rng, args, budget: Counter, messages:
         except Exception as exc:  # noqa: BLE001 - every exception is a finding
             out.append(_exception_outcome(exc, messages))
             continue
-        out += classify(one, res, dtype, rng, args.sample, budget, method == "exact")
+        out += classify(one, res, dtype, rng, args.sample, budget, _enumerates(method, one))
     return out
+
+
+def _enumerates(method: str, P: Problem) -> bool:
+    """Whether ``method`` solves ``P`` by enumeration (``auto`` picks it for up to three controls)."""
+    return method == "exact" or (method == "auto" and P.F.shape[-1] <= 3)
 
 
 def run(args) -> dict:
