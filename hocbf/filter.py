@@ -635,9 +635,11 @@ class SafetyFilter:
             offset += part.numel()
         self._ok = self._slices["ok"].start
         sl = self._slices
-        self._fast = (self._q, self._r, self._k, sl["z"].start, sl["active"].start, sl["margins"].start, sl["b"].start,
-                      sl["V"].start, sl["u_ref" if "u_free" not in sl else "u_free"].start, sl["u_copy"].start,
-                      sl["no_slack"].start)
+        q, r, k = self._q, self._r, self._k
+        z, flags, V = sl["z"].start, sl["active"].start, sl["V"].start
+        self._fast = (slice(z, z + q), slice(flags, flags + r + q), slice(0, r), slice(r, r + q), sl["margins"],
+                      sl["b"], sl["no_slack"], slice(V, V + k) if k else None, slice(z + q, z + q + k) if k else None,
+                      sl["u_ref" if "u_free" not in sl else "u_free"], sl["u_copy"])
         self._free = self._slices.get("u_free")             # the cost's unconstrained minimiser, with a linear term
         self._param_values = _values_of(self._param_names)    # a dict's values in the order of theta
         packed = ca.densify(ca.vertcat(*parts.values()))
@@ -845,13 +847,13 @@ class SafetyFilter:
         out = self._c_out
         if out[self._ok] < 0.5:
             return None
-        q, r, k, z, flags, margins, b, V, ref, u_copy, no_slack = self._fast
+        z, flags, active, bounds, margins, b, no_slack, V, clf_slack, ref, u_copy = self._fast
         p = out.copy()
-        f = p[flags:flags + r + q].astype(_INT8)       # active (0/1), then bounds (-1/0/1)
-        return p[u_copy:u_copy + q], _new_result((
-            p[z:z + q], Status.OPTIMAL, f[:r].view(_BOOL), f[r:], p[margins:margins + r], p[b:b + r],
-            p[no_slack:no_slack + r], p[V:V + k] if k else self._no_clf, p[z + q:z + q + k] if k else self._no_clf,
-            p[ref:ref + q], time.perf_counter() - t0, self._inside))
+        f = p[flags].astype(_INT8)                    # active (0/1), then bounds (-1/0/1)
+        return p[u_copy], _new_result((
+            p[z], Status.OPTIMAL, f[active].view(_BOOL), f[bounds], p[margins], p[b], p[no_slack],
+            self._no_clf if V is None else p[V], self._no_clf if V is None else p[clf_slack], p[ref],
+            time.perf_counter() - t0, self._inside))
 
     def __call__(self, x, u_ref=None, params=None) -> np.ndarray:
         """Only the safe control of :meth:`filter`.
