@@ -208,6 +208,8 @@ C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
     ("hocbf/qp/planar_kernel.c", "const int feas = any_p && !zero_bad;", "const int feas = 1;",
      "every instance reported feasible"),
     ("hocbf/qp/planar_kernel.c", "dl1 = -s;", "dl1 = s;", "backward: wrong sign of the one-row multiplier"),
+    ("hocbf/qp/planar_kernel.c", "ok[e] = feasible[e] && verified_one(", "ok[e] = feasible[e] || verified_one(",
+     "the fused call's final check no longer demotes a point it does not verify"),
     ("hocbf/qp/planar_kernel.c", "h01 = 0.5 * (dx0 * u1 + dx1 * u0);",
      "h01 = 0.5 * (dx0 * u1 - dx1 * u0);", "backward: wrong sign in the off-diagonal of grad H"),
     ("hocbf/qp/planar_kernel.c", "ok = (d > 1e-14 * fmax(h00, h11)) && (h00 > 0);", "ok = (h00 > 0);",

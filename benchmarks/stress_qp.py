@@ -1071,18 +1071,49 @@ def _batch_sizes(total: int, batch: int):
         yield min(batch, total - start)
 
 
+#: per path of ``method="auto"``: instances given to solve_qp and those its compiled fast path solved itself
+FAST_USE: dict[str, Counter] = {}
+
+
+@contextlib.contextmanager
+def _fast_use(path: str, method: str):
+    """Count, on an ``auto`` path, the instances :func:`hocbf.qp.solve._fast_path` verified itself."""
+    if method != "auto":
+        yield
+        return
+    import hocbf.qp.solve as solve_module
+
+    use, original = FAST_USE.setdefault(path, Counter()), solve_module._fast_path
+
+    def spy(H, F, *args):
+        fast = original(H, F, *args)
+        B = F.shape[0] if F.dim() == 2 else 1
+        use["instances"] += B
+        use["fast"] += 0 if fast is None else B - (0 if fast.redo is None else len(fast.redo))
+        return fast
+
+    solve_module._fast_path = spy
+    try:
+        yield
+    finally:
+        solve_module._fast_path = original
+
+
 def _classify_batch(P: Problem, path: str, rng, args, budget: Counter, messages: dict) -> list[str]:
     """Solve a batch on ``path`` and classify it; a batch that raises is re-solved instance by instance."""
     method, kernel, dtype, _ = QP_PATHS[path]
     try:
-        return classify(P, run_qp(P, method, kernel, dtype), dtype, rng, args.sample, budget, _enumerates(method, P))
+        with _fast_use(path, method):
+            res = run_qp(P, method, kernel, dtype)
+        return classify(P, res, dtype, rng, args.sample, budget, _enumerates(method, P))
     except Exception:  # noqa: BLE001 - attributed instance by instance below
         pass
     out = []
     for i in range(P.size):
         one = P.take(slice(i, i + 1))
         try:
-            res = run_qp(one, method, kernel, dtype)
+            with _fast_use(path, method):
+                res = run_qp(one, method, kernel, dtype)
         except Exception as exc:  # noqa: BLE001 - every exception is a finding
             out.append(_exception_outcome(exc, messages))
             continue
@@ -1180,6 +1211,9 @@ def markdown(results: dict, args, info: dict, wall: float) -> str:
         "in the module docstring of `benchmarks/stress_qp.py`.",
         "",
         "Totals: " + ", ".join(f"{o}: {totals[o]}" for o in used),
+        "",
+        *[f"- `{path}`: the compiled fast path of `method=\"auto\"` verified {u['fast']} of the {u['instances']} "
+          "instances itself; the others went through the validating path" for path, u in FAST_USE.items()],
         "",
         "Goal met: " + ("**yes**" if not any(totals[o] for o in bad) else
                         "**no** (" + ", ".join(f"{totals[o]} {o}" for o in bad if totals[o]) + ")"),

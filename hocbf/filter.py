@@ -827,8 +827,8 @@ class SafetyFilter:
         finite, QP feasible, final check passed); None, and the validating path runs, for anything else (another
         input type or shape, a mapping that does not name exactly the scalar parameters, a NaN, an infeasible QP).
 
-        Every microsecond of this path is per control step, so the layout is read from :attr:`_fast` (offsets
-        into the packed output, fixed when the filter is built) and the result holds views of one copy of it."""
+        Every microsecond of this path is per control step, so the layout is read from :attr:`_fast` (slices
+        of the packed output, fixed when the filter is built) and the result holds views of one copy of it."""
         if not (_plain(x, self._n) and _plain(u_ref, self._q)):
             return None
         theta = self._c_theta

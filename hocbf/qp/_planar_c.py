@@ -8,8 +8,10 @@ an unusable or read-only cache), one :class:`~hocbf.errors.CompileWarning` says 
 False: the torch version runs instead. ``HOCBF_QP_KERNEL=torch`` in the environment switches the kernel off
 without a warning.
 
-The kernel reads and writes raw pointers, so both wrappers check every tensor's dtype, device, shape and
-layout before the call (a few attribute reads; a wrong tensor raises instead of reading out of bounds).
+The kernel reads and writes raw pointers, so :func:`solve_planar_c` and :func:`planar_backward_c` check every
+tensor's dtype, device, shape and layout before the call (a few attribute reads; a wrong tensor raises instead of
+reading out of bounds). :class:`PlanarQP` checks nothing: it is the fast path of :func:`hocbf.qp.solve_qp`,
+whose caller has checked its tensors.
 """
 
 from __future__ import annotations
@@ -76,7 +78,7 @@ def _library():
     fast.restype = _I
     solve.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _P,
                       _P, _P, _P, _P, _P, _P, _P, _P]
-    fast.argtypes = solve.argtypes + [_P, _P]
+    fast.argtypes = solve.argtypes[:11] + [ctypes.c_double] + solve.argtypes[11:] + [_P, _P]
     backward.argtypes = [_I, _I, _P, _I, ctypes.c_int, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _I, _I, _I]
     return solve, backward, fast
 
@@ -204,9 +206,10 @@ class PlanarQP(torch.autograd.Function):
         slot = idx + 16 * B                # (B, 2) uint8, then feasible (B) and pd (nH) uint8
         feasible, pd = slot + 2 * B, slot + 3 * B
         others = _library()[2](B, m, Hc.data_ptr(), nH, int(identity), F.data_ptr(), G.data_ptr(), G.shape[0],
-                               h.data_ptr(), h.shape[0], tol, work, u.data_ptr(), lam.data_ptr(), idx, slot,
+                               h.data_ptr(), h.shape[0], tol, tol, work, u.data_ptr(), lam.data_ptr(), idx, slot,
                                feasible, rows, factor, pd, active.data_ptr(), ok.data_ptr())
-        ctx.solution = (scratch, factor, nH, identity, u, lam, idx, slot, feasible, rows)
+        ctx.save_for_backward(u, lam)                  # version-checked: an in-place edit of u stops the backward
+        ctx.solution = (scratch, factor, nH, identity, idx, slot, feasible, rows)
         ctx.lead = (nH, G.shape[0], h.shape[0])
         ctx.mark_non_differentiable(lam, active, ok)
         return u, lam, active, ok, others
@@ -215,7 +218,8 @@ class PlanarQP(torch.autograd.Function):
     def backward(ctx, grad_u, *unused):
         if grad_u is None:
             return None, None, None, None, None
-        _, factor, nH, identity, u, lam, idx, slot, feasible, rows = ctx.solution
+        u, lam = ctx.saved_tensors
+        _, factor, nH, identity, idx, slot, feasible, rows = ctx.solution
         g = grad_u.to(torch.float64).contiguous()
         B, m = lam.shape
         oH, oG, oh = ctx.lead

@@ -253,11 +253,12 @@ int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH
 
 /* The fast path of hocbf/qp/solve.py for two controls (arguments as hocbf_planar_solve): the input check
  * (hocbf_qp_unclean), the solve, then per instance the active rows (active, B x m, uint8) and the final check
- * (verified_one): ok (B, uint8) marks the verified optima. Returns -1 when an input is not clean (nothing is
- * solved), -2 when an H is not positive definite, else the number of instances that are not verified optima
- * (infeasible, or failing the check). */
+ * (verified_one at check_tol, the solve's tol in every call but a test's): ok (B, uint8) marks the verified
+ * optima. Returns -1 when an input is not clean (nothing is solved), -2 when an H is not positive definite, else
+ * the number of instances that are not verified optima (infeasible, or failing the check). */
 int64_t hocbf_planar_fast(int64_t B, int64_t m, const double *H, int64_t nH, int identity, const double *F,
-                          const double *G, int64_t nG, const double *h, int64_t nh, double tol, double *work,
+                          const double *G, int64_t nG, const double *h, int64_t nh, double tol, double check_tol,
+                          double *work,
                           double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible, double *rows,
                           double *factor, uint8_t *pd, uint8_t *active, uint8_t *ok)
 {
@@ -271,7 +272,7 @@ int64_t hocbf_planar_fast(int64_t B, int64_t m, const double *H, int64_t nH, int
         for (int64_t k = 0; k < m; ++k) a[k] = 0;
         if (slot[2 * e]) a[idx[2 * e]] = 1;
         if (slot[2 * e + 1]) a[idx[2 * e + 1]] = 1;
-        ok[e] = feasible[e] && verified_one(e, 2, m, H, nH, identity, F, G, nG, h, nh, u, tol);
+        ok[e] = feasible[e] && verified_one(e, 2, m, H, nH, identity, F, G, nG, h, nh, u, check_tol);
         others += !ok[e];
     }
     return others;

@@ -490,9 +490,10 @@ def _fast_inputs(H, F, G, h):
     return H, F, G, h, batched
 
 
-def _fast_bounds(lo, hi, B: int, q: int) -> tuple | None:
+def _fast_bounds(lo, hi, B: int, q: int, batched: bool) -> tuple | None:
     """``(lo, hi)`` of the fast path, each None or (1 or B, q), when every given bound is a contiguous CPU float64
-    tensor of shape (q,), (1, q) or (B, q); else None (the validating path decides)."""
+    tensor of shape (q,), or (1, q) or (B, q) in a batched call, and no ``lo`` exceeds its ``hi``; else None (the
+    validating path decides, and reports a crossed box however little it is crossed)."""
     out = []
     for b in (lo, hi):
         if b is None:
@@ -500,10 +501,14 @@ def _fast_bounds(lo, hi, B: int, q: int) -> tuple | None:
             continue
         if not (type(b) is torch.Tensor and b.dtype is torch.float64 and b.is_cpu and b.is_contiguous()):
             return None
+        if b.dim() != 1 and not batched:          # a 2-D bound makes the call batched
+            return None
         b = b.unsqueeze(0) if b.dim() == 1 else b
         if b.dim() != 2 or b.shape[0] not in (1, B) or b.shape[1] != q:
             return None
         out.append(b)
+    if out[0] is not None and out[1] is not None and bool((out[0] > out[1]).any()):
+        return None
     return tuple(out)
 
 
@@ -531,8 +536,10 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
     """
     single = type(F) is torch.Tensor and F.dtype is torch.float32
     if single:                                      # differentiable casts; mixed dtypes take the validating path
-        H, F, G, h, lo, hi = (t.double() if type(t) is torch.Tensor and t.dtype is torch.float32 else t
-                              for t in (H, F, G, h, lo, hi))
+        given = [t for t in (H, G, h, lo, hi) if t is not None]
+        if not all(type(t) is torch.Tensor and t.dtype is torch.float32 for t in given):
+            return None
+        H, F, G, h, lo, hi = (None if t is None else t.double() for t in (H, F, G, h, lo, hi))
     inputs = _fast_inputs(H, F, G, h)
     if inputs is None:
         return None
@@ -541,7 +548,7 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
     m = G.shape[1]
     box = None
     if lo is not None or hi is not None:
-        bounds = _fast_bounds(lo, hi, B, q)
+        bounds = _fast_bounds(lo, hi, B, q, batched)
         if bounds is None:
             return None
         lo, hi = bounds
@@ -554,7 +561,8 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
         u, lam, active, ok, others = _planar_c.PlanarQP.apply(H, F, Gf, hf, tol)
         if others < 0:
             return None
-        status = torch.zeros(B, dtype=torch.long)                   # Status.OPTIMAL
+        status = torch.zeros(B, dtype=torch.long) if not others else torch.where(                # Status.OPTIMAL
+            ok, int(Status.OPTIMAL), int(Status.INACCURATE))
     else:
         if not _general_c.available(F) or not _general_c.clean_c(H, F, Gf, hf, trusted=True):
             return None
@@ -567,7 +575,7 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
         return None
     if box is None:
         result = QPResult(u, status, active, lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
-    else:                                           # lo > hi is infeasible: the validating path reports it
+    else:
         rows, bound = _split_rows(lam, box, m)
         result = QPResult(u, status, active[:, :m], rows, bound, lam.new_zeros(B, m))
     if single:
@@ -740,12 +748,8 @@ def solve_qp(
         if fast is not None and fast.redo is None:
             return fast.result
         if fast is not None and infeasible != "raise":         # only the unverified instances, validated
-            try:
-                again = _validated(*_instances(fast.inputs, fast.redo), *settings)
-            except ValueError:                  # a crossed box: reported with the whole batch's instance numbers
-                again = None
-            if again is not None:
-                return QPResult(*(t.index_put((fast.redo,), a.to(t.dtype)) for t, a in zip(fast.result, again)))
+            again = _validated(*_instances(fast.inputs, fast.redo), *settings)
+            return QPResult(*(t.index_put((fast.redo,), a.to(t.dtype)) for t, a in zip(fast.result, again)))
     return _validated(H, F, G, h, lo, hi, *settings)
 
 

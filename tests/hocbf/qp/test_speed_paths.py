@@ -35,7 +35,7 @@ def _both(monkeypatch, *args, **kw):
 
             def spy(*a, fast=fast, calls=calls, original=solve_module._fast_path, **k):
                 res = original(*a, **k) if fast else None
-                calls.append(res is not None)
+                calls.append(res is not None and res.redo is None)      # the fast path solved the whole batch
                 return res
 
             mp.setattr(solve_module, "_fast_path", spy)
@@ -252,3 +252,57 @@ def test_float32_inputs_take_the_fast_path_and_get_the_validating_paths_float32_
                                        (a - b).abs().max() <= 1e-6 * (1 + b.abs().max()))
     for a, b in zip(g_fast, g_slow):
         assert a.dtype == torch.float32 and (a - b).abs().max() <= 1e-5 * (1 + b.abs().max())
+
+
+def test_a_box_crossed_by_less_than_the_tolerance_is_still_reported():
+    rng = np.random.default_rng(11)
+    H, F, G, h = _problem(rng, 6, 2, 3)
+    lo, hi = -torch.ones(6, 2, dtype=D), torch.ones(6, 2, dtype=D)
+    lo[4, 0], hi[4, 0] = 1.0 + 1e-14, 1.0            # crossed, but within the solve's rounding tolerance
+    F[4] = torch.tensor([-5.0, 0.0], dtype=D)        # pushes u_0 onto the crossed pair
+    with pytest.raises(ValueError, match=r"instance 4, control 0"):
+        solve_qp(H, F, G, h, lo=lo, hi=hi, infeasible="relax")
+
+
+def test_mixed_dtypes_and_a_batched_box_on_one_instance_are_the_validating_paths(monkeypatch):
+    rng = np.random.default_rng(12)
+    H, F, G, h = _problem(rng, 1, 2, 3)
+    res = solve_qp(H[0].float(), F[0].float(), G[0], h[0])            # float32 and float64: promoted
+    assert res.u.dtype == torch.float64 and res.u.shape == (2,)
+    boxed = solve_qp(H[0], F[0], G[0], h[0], lo=-torch.ones(1, 2, dtype=D), hi=torch.ones(1, 2, dtype=D))
+    assert boxed.u.shape == (1, 2)                                    # a 2-D bound makes the call batched
+    monkeypatch.setattr(solve_module, "_fast_path", lambda *a: None)
+    assert torch.equal(solve_qp(H[0].float(), F[0].float(), G[0], h[0]).u, res.u)
+
+
+def test_the_two_control_calls_final_check_demotes_what_it_does_not_verify():
+    """The fused call's own final check (verified_one) at a check tolerance of 0: every instance whose solution
+    breaks a row by any rounding is not ok, exactly those that the formula finds, evaluated here in NumPy."""
+    import hocbf.qp._planar_c as planar_c
+
+    if planar_c._library() is None:
+        pytest.skip("no compiled kernel")
+    rng = np.random.default_rng(13)
+    B, m = 400, 3
+    F = torch.tensor(3 * rng.standard_normal((B, 2)))
+    G = torch.tensor(rng.standard_normal((B, m, 2)))
+    h = torch.tensor(rng.random((B, m)))
+    tol = 1e3 * torch.finfo(D).eps
+    out = []
+    for check_tol in (tol, 0.0):
+        u, lam = torch.empty(B, 2, dtype=D), torch.empty(B, m, dtype=D)
+        active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
+        scratch = torch.empty(8 * (9 * m + 3 + 8 * B) + 3 * B + 1, dtype=torch.uint8)
+        w = scratch.data_ptr()
+        factor, rows = w + 8 * 9 * m, w + 8 * 9 * m + 24
+        idx, slot = rows + 48 * B, rows + 64 * B
+        others = planar_c._library()[2](B, m, planar_c._zeros_h().data_ptr(), 1, 1, F.data_ptr(), G.data_ptr(), B,
+                                        h.data_ptr(), B, tol, check_tol, w, u.data_ptr(), lam.data_ptr(), idx,
+                                        slot, slot + 2 * B, rows, factor, slot + 3 * B, active.data_ptr(),
+                                        ok.data_ptr())
+        out.append((others, ok.clone(), u.clone()))
+    (others_tol, ok_tol, u_tol), (others_0, ok_0, u_0) = out
+    assert others_tol == 0 and ok_tol.all() and torch.equal(u_tol, u_0)
+    excess = (G @ u_0.unsqueeze(-1)).squeeze(-1) - h                 # the formula at tol 0: every row <= 0
+    expected = (excess <= 0).all(1)
+    assert torch.equal(ok_0, expected) and others_0 == int((~expected).sum()) and 20 <= others_0 < B
