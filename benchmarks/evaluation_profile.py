@@ -65,10 +65,12 @@ def profile_variant(name: str, episodes: int, steps: int, seed: int) -> dict:
     setup = time.process_time() - c0
 
     def run():
-        return Results.from_trajectories(simulate(scenarios, controller, steps=steps))
+        traj = simulate(scenarios, controller, steps=steps)
+        Results.from_trajectories(traj)
+        return int(traj.end_step.sum())                                  # frames rendered: until each episode ends
 
     c0, t0 = time.process_time(), time.perf_counter()
-    run()
+    rendered = run()
     cpu, wall = time.process_time() - c0, time.perf_counter() - t0
     profiler = cProfile.Profile(time.process_time)
     profiler.runcall(run)
@@ -76,7 +78,7 @@ def profile_variant(name: str, episodes: int, steps: int, seed: int) -> dict:
     total = sum(row[2] for row in stats.stats.values())          # own times add up to the profiled total
     stages = {stage: _cumulative(stats, *where) for stage, where in STAGES.items()}
     return {"name": name, "cpu": cpu, "wall": wall, "profiled": total, "stages": stages,
-            "frames": episodes * steps, "setup": setup}
+            "frames": episodes * steps, "rendered": rendered, "setup": setup}
 
 
 def network_floor(batch: int = 50, repeats: int = 5) -> dict:
@@ -106,9 +108,10 @@ def network_floor(batch: int = 50, repeats: int = 5) -> dict:
 
 
 def report(rows: list[dict], floor: dict, args, command: str) -> str:
-    table_cpu = sum(r["cpu"] / r["frames"] for r in rows) * TABLE_EPISODES * TABLE_STEPS
-    net_share = sum(r["stages"]["policy network"] / r["profiled"] * r["cpu"] / r["frames"] for r in rows)
-    net_table = net_share * TABLE_EPISODES * TABLE_STEPS
+    nominal = TABLE_EPISODES * TABLE_STEPS                              # frames of one variant, episodes not ended
+    table_cpu = sum(r["cpu"] / r["frames"] for r in rows) * nominal
+    net_table = sum(r["stages"]["policy network"] / r["profiled"] * r["cpu"] / r["frames"] for r in rows) * nominal
+    rendered = sum(r["rendered"] / r["frames"] for r in rows) * nominal  # the frames the episodes last
     lines = [
         "# Where the closed-loop evaluation spends its time",
         "",
@@ -123,15 +126,18 @@ def report(rows: list[dict], floor: dict, args, command: str) -> str:
         "",
         "## Stages (share of the profiled CPU time)",
         "",
-        "| variant | CPU ms / frame | wall ms / frame | controller set-up (CPU s) | " + " | ".join(STAGES)
-        + " | rest |",
-        "|---|---:|---:|---:|" + "---:|" * (len(STAGES) + 1),
+        "CPU and wall ms per frame of the episodes' nominal length (episodes that end early, in a crash or off the "
+        "lane, render no more frames; the share of frames rendered is its own column).",
+        "",
+        "| variant | CPU ms / frame | wall ms / frame | frames rendered | controller set-up (CPU s) | "
+        + " | ".join(STAGES) + " | rest |",
+        "|---|---:|---:|---:|---:|" + "---:|" * (len(STAGES) + 1),
     ]
     for r in rows:
         shares = [r["stages"][s] / r["profiled"] for s in STAGES]
         rest = 1.0 - sum(shares)                        # the stages are disjoint calls
         lines.append(f"| {r['name']} | {r['cpu'] / r['frames'] * 1e3:.2f} | {r['wall'] / r['frames'] * 1e3:.2f} | "
-                     f"{r['setup']:.1f} | "
+                     f"{100 * r['rendered'] / r['frames']:.0f} % | {r['setup']:.1f} | "
                      + " | ".join(f"{100 * s:.0f} %" for s in shares) + f" | {100 * rest:.0f} % |")
     lines += [
         "",
@@ -145,8 +151,8 @@ def report(rows: list[dict], floor: dict, args, command: str) -> str:
         f"{net_table / 60 / args.cores:.0f} min wall on {args.cores} processes",
         f"- its floor: the encoder's convolutions are {floor['macs'] / 1e6:.1f} M multiply-adds per 80 x 200 "
         f"frame; on a batch of {floor['batch']} frames they run at {floor['per_frame'] * 1e3:.2f} ms per frame "
-        f"({floor['gflops']:.0f} GFLOP/s on one core of this machine), so {4 * TABLE_EPISODES * TABLE_STEPS:,} "
-        f"frames need {4 * TABLE_EPISODES * TABLE_STEPS * floor['per_frame'] / 60 / args.cores:.0f} min on "
+        f"({floor['gflops']:.0f} GFLOP/s on one core of this machine), so the {rendered:,.0f} frames Table 1 "
+        f"renders (the share above) need {rendered * floor['per_frame'] / 60 / args.cores:.1f} min on "
         f"{args.cores} cores for the encoder alone",
         "",
     ]

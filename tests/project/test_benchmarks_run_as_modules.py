@@ -40,5 +40,5 @@ def test_the_evaluation_profile_attributes_the_time_to_its_stages(tmp_path):
     rows = [line for line in text.splitlines() if line.startswith(("| no_dcbf", "| dcbf_gt"))]
     assert len(rows) == 2 and "800,000 frames" in text and "multiply-adds per 80 x 200 frame" in text
     for row in rows:
-        shares = [float(c.strip().rstrip(" %")) for c in row.strip("|").split("|")[4:]]
+        shares = [float(c.strip().rstrip(" %")) for c in row.strip("|").split("|")[5:]]
         assert len(shares) == 9 and all(s >= 0 for s in shares) and abs(sum(shares) - 100) <= 5
