@@ -110,7 +110,6 @@ def network_floor(batch: int = 50, repeats: int = 5) -> dict:
 def report(rows: list[dict], floor: dict, args, command: str) -> str:
     nominal = TABLE_EPISODES * TABLE_STEPS                              # frames of one variant, episodes not ended
     table_cpu = sum(r["cpu"] / r["frames"] for r in rows) * nominal
-    net_table = sum(r["stages"]["policy network"] / r["profiled"] * r["cpu"] / r["frames"] for r in rows) * nominal
     rendered = sum(r["rendered"] / r["frames"] for r in rows) * nominal  # the frames the episodes last
     lines = [
         "# Where the closed-loop evaluation spends its time",
@@ -147,13 +146,14 @@ def report(rows: list[dict], floor: dict, args, command: str) -> str:
         f"{4 * TABLE_EPISODES * TABLE_STEPS:,} frames: **{table_cpu / 60:.0f} CPU minutes**, "
         f"{table_cpu / 60 / args.cores:.0f} min wall on {args.cores} processes (the CPU times above, scaled; "
         "the evaluation's chunks are independent, so it divides by the processes up to the number of cores)",
-        f"- the policy network alone: {net_table / 60:.0f} CPU minutes, "
-        f"{net_table / 60 / args.cores:.0f} min wall on {args.cores} processes",
-        f"- its floor: the encoder's convolutions are {floor['macs'] / 1e6:.1f} M multiply-adds per 80 x 200 "
-        f"frame; on a batch of {floor['batch']} frames they run at {floor['per_frame'] * 1e3:.2f} ms per frame "
-        f"({floor['gflops']:.0f} GFLOP/s on one core of this machine), so the {rendered:,.0f} frames Table 1 "
-        f"renders (the share above) need {rendered * floor['per_frame'] / 60 / args.cores:.1f} min on "
-        f"{args.cores} cores for the encoder alone",
+        f"- the policy network's floor, timed on its own (no profiler): the encoder's convolutions are "
+        f"{floor['macs'] / 1e6:.1f} M multiply-adds per 80 x 200 frame and run at {floor['per_frame'] * 1e3:.2f} ms "
+        f"per frame on a batch of {floor['batch']} ({floor['gflops']:.0f} GFLOP/s on one core of this machine), so "
+        f"the {rendered:,.0f} frames Table 1 renders (the share above) need "
+        f"{rendered * floor['per_frame'] / 60 / args.cores:.1f} min on {args.cores} cores for the encoder alone",
+        "- the stage shares are of the profiled run: cProfile's per-call cost weighs on the stages made of many "
+        "Python calls (the rendering) more than on those spent in compiled code (the convolutions), so the "
+        "network's share of the unprofiled time is larger than its column says",
         "",
     ]
     return "\n".join(lines)
