@@ -85,5 +85,6 @@ nav:
       - Rendering: results/benchmarks/RENDER_RESULTS.md
       - Robust rows: results/benchmarks/ROBUST_ROWS_RESULTS.md
       - QP stress: results/benchmarks/STRESS_QP_RESULTS.md
+      - QP stress, fast paths: results/benchmarks/STRESS_QP_FAST_RESULTS.md
       - Filter exported to C: results/benchmarks/EXPORT_C_RESULTS.md
   - Changelog: changelog.md
