@@ -93,7 +93,7 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "hocbf/qp/kkt": (("hocbf/qp/kkt.py",), (_Q + "test_grad.py", _Q + "test_guards_kkt.py")),
     "hocbf/qp/kernels.c": (("hocbf/qp/planar_kernel.c", "hocbf/qp/general_kernel.c", "hocbf/qp/qp_checks.c"),
                            (_Q + "test_planar_kernel.py", _Q + "test_general_kernel.py", _Q + "test_grad.py",
-                            _Q + "test_guards_exact.py", _Q + "test_guards_general.py")),
+                            _Q + "test_guards_exact.py", _Q + "test_guards_general.py", _Q + "test_speed_paths.py")),
     "hocbf/interval": (("hocbf/interval.py",), ("tests/feasibility/test_interval.py",
                                                 "tests/feasibility/test_enclosure_contract.py",
                                                 "tests/hocbf/test_guards_interval.py",

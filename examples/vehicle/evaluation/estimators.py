@@ -38,7 +38,23 @@ PROCESS_STD = (0.05, 0.02, 0.005, 0.01, 0.005, 0.01)
 ODOMETRY_STD = 1e-3             #: v (m/s) and delta (rad) are measured; a small std keeps the filter well posed
 
 
-class HeadEstimator:
+class _RowsEstimator:
+    """What the estimators of the rows' inputs share: their names, :data:`ROW_INPUTS`, and the check that they
+    are given a :class:`perception.Observation`."""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The row inputs, :data:`ROW_INPUTS`."""
+        return ROW_INPUTS
+
+    @staticmethod
+    def _checked(observation) -> Observation:
+        if not isinstance(observation, Observation):
+            raise ObservationError(f"observation must be a perception.Observation; got {type(observation).__name__}")
+        return observation
+
+
+class HeadEstimator(_RowsEstimator):
     """The policy's state head as an estimator: the ``net_*`` columns, renamed to the row inputs.
 
     Parameters
@@ -50,11 +66,6 @@ class HeadEstimator:
     def __init__(self, std=None):
         self._std = None if std is None else np.asarray(std, dtype=float)
 
-    @property
-    def names(self) -> tuple[str, ...]:
-        """The row inputs, :data:`ROW_INPUTS`."""
-        return ROW_INPUTS
-
     def __repr__(self) -> str:
         return f"HeadEstimator(std={None if self._std is None else self._std.tolist()})"
 
@@ -63,8 +74,7 @@ class HeadEstimator:
 
     def __call__(self, observation: Observation) -> Estimate:
         """The head's columns -> :class:`perception.Estimate` (B, 6)."""
-        if not isinstance(observation, Observation):
-            raise ObservationError(f"observation must be a perception.Observation; got {type(observation).__name__}")
+        self._checked(observation)
         return Estimate(ROW_INPUTS, observation.columns(HEAD_COLUMNS), std=self._std)
 
 
@@ -89,7 +99,7 @@ def relative_model():
                                              params=[system.theta[0]], name="vehicle_relative")
 
 
-class FilteredHead:
+class FilteredHead(_RowsEstimator):
     """The policy's state head fused with the applied controls and odometry by an EKF on :func:`relative_model`.
 
     ``d``, ``mu`` are measured every step, ``ds`` and ``d_obs`` while the head sees an obstacle (a new one
@@ -114,11 +124,6 @@ class FilteredHead:
             measurement_std=[std[2], std[0], std[1], ODOMETRY_STD, ODOMETRY_STD, std[3]], params=["net_kappa"],
             available={"s": "net_present", "d_obs": "net_present"})
 
-    @property
-    def names(self) -> tuple[str, ...]:
-        """The row inputs, :data:`ROW_INPUTS`."""
-        return ROW_INPUTS
-
     def __repr__(self) -> str:
         return f"FilteredHead({self._ekf!r})"
 
@@ -128,8 +133,7 @@ class FilteredHead:
 
     def __call__(self, observation: Observation) -> Estimate:
         """Filter the head's columns; returns the row inputs (B, 6) with the posterior std."""
-        if not isinstance(observation, Observation):
-            raise ObservationError(f"observation must be a perception.Observation; got {type(observation).__name__}")
+        self._checked(observation)
         cols = observation.columns(self._COLUMNS[1:])
         derived = Observation(state=np.column_stack([-observation.columns(["net_ds"])[:, 0], cols]),
                               state_names=self._COLUMNS)
@@ -142,7 +146,7 @@ class FilteredHead:
         return Estimate(ROW_INPUTS, values, std=std)
 
 
-class LearnedRows:
+class LearnedRows(_RowsEstimator):
     """The standalone CNN state estimator on the camera frames as the rows' estimator.
 
     ``d``, ``mu``, ``ds``, ``d_obs`` and their calibrated std come from a fitted
@@ -165,11 +169,6 @@ class LearnedRows:
         self._estimator = estimator
         self._columns = [tuple(estimator.names).index(n) for n in self._OWN]
 
-    @property
-    def names(self) -> tuple[str, ...]:
-        """The row inputs, :data:`ROW_INPUTS`."""
-        return ROW_INPUTS
-
     def __repr__(self) -> str:
         return f"LearnedRows({self._estimator!r})"
 
@@ -179,8 +178,7 @@ class LearnedRows:
 
     def __call__(self, observation: Observation) -> Estimate:
         """The CNN's estimates on ``observation.image`` (B, H, W, 3) and the head's curvature and presence."""
-        if not isinstance(observation, Observation):
-            raise ObservationError(f"observation must be a perception.Observation; got {type(observation).__name__}")
+        self._checked(observation)
         est = self._estimator(Observation(image=observation.image))
         head = observation.columns(["net_kappa", "net_present"])
         values = np.column_stack([est.values[:, self._columns], head])

@@ -49,6 +49,17 @@ def _both(monkeypatch, *args, **kw):
     return out
 
 
+def _assert_same(fast, slow, grads_fast=(), grads_slow=(), value_tol=1e-12, grad_tol=1e-10):
+    """Equal results (integer and boolean fields exactly, the others to ``value_tol`` relative to 1 + |value|)
+    and gradients (to ``grad_tol``, likewise), with equal shapes and dtypes."""
+    for a, b in zip(fast, slow):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (
+            (a - b).abs().max() <= value_tol * (1 + b.abs().max()))
+    for a, b in zip(grads_fast, grads_slow):
+        assert a.shape == b.shape and a.dtype == b.dtype and (a - b).abs().max() <= grad_tol * (1 + b.abs().max())
+
+
 @pytest.mark.parametrize("q", [2, 4, 7])
 @pytest.mark.parametrize("batched_rows", [True, False])
 def test_fast_path_returns_what_the_validating_path_returns(monkeypatch, q, batched_rows):
@@ -56,11 +67,7 @@ def test_fast_path_returns_what_the_validating_path_returns(monkeypatch, q, batc
     H, F, G, h = _problem(rng, 50, q, 2 * q + 1, batched_rows)
     (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h)
     assert torch.equal(fast.status, slow.status) and (fast.status == Status.OPTIMAL).all()
-    for a, b in zip(fast, slow):
-        assert a.shape == b.shape and a.dtype == b.dtype
-        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (a - b).abs().max() < 1e-12
-    for a, b in zip(g_fast, g_slow):
-        assert a.shape == b.shape and (a - b).abs().max() < 1e-10
+    _assert_same(fast, slow, g_fast, g_slow)
 
 
 @pytest.mark.parametrize("q", [2, 5])
@@ -145,8 +152,7 @@ def test_a_shared_hessian_gets_the_sum_of_the_gradients(monkeypatch, q, unbatche
     (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h)
     assert (fast.status == Status.OPTIMAL).all() and int(fast.active.sum()) >= 20
     assert g_fast[0].shape == H.shape
-    for a, b in zip(g_fast, g_slow):
-        assert a.shape == b.shape and (a - b).abs().max() <= 1e-11 * (1 + b.abs().max())
+    _assert_same((), (), g_fast, g_slow, grad_tol=1e-11)
 
 
 def test_an_indefinite_hessian_leaves_the_two_control_fast_path_and_is_reported():
@@ -173,11 +179,7 @@ def test_a_box_takes_the_fast_path_and_returns_what_the_validating_path_returns(
     box = {"both": dict(lo=lo, hi=hi), "lo": dict(lo=lo), "hi": dict(hi=hi), "shared": dict(lo=lo, hi=hi)}[which]
     (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h, **box)
     assert (fast.status == Status.OPTIMAL).all() and int((fast.bound_multipliers != 0).sum()) >= 10
-    for a, b in zip(fast, slow):
-        assert a.shape == b.shape and a.dtype == b.dtype
-        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (a - b).abs().max() < 1e-12
-    for a, b in zip(g_fast, g_slow):
-        assert a.shape == b.shape and (a - b).abs().max() <= 1e-10 * (1 + b.abs().max())
+    _assert_same(fast, slow, g_fast, g_slow)
 
 
 @pytest.mark.parametrize("q", [2, 4])
@@ -225,10 +227,7 @@ def test_unverified_instances_alone_are_validated_again(monkeypatch, q, mode, sh
     g_slow = [t.grad for t in leaves]
     expected = int(Status.RELAXED if mode == "relax" else Status.INFEASIBLE)
     assert fast.status[bad].tolist() == [expected] * 3 and int((fast.status == 0).sum()) == 27
-    for a, b in zip(fast, slow):
-        assert torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else (a - b).abs().max() < 1e-9
-    for a, b in zip(g_fast, g_slow):
-        assert a.shape == b.shape and (a - b).abs().max() <= 1e-8 * (1 + b.abs().max())
+    _assert_same(fast, slow, g_fast, g_slow, value_tol=1e-9, grad_tol=1e-8)
 
 
 def test_a_crossed_box_in_a_partly_verified_batch_is_reported_for_the_whole_batch():
@@ -247,11 +246,8 @@ def test_float32_inputs_take_the_fast_path_and_get_the_validating_paths_float32_
     lo, hi = -torch.ones(q), torch.ones(q)
     (fast, g_fast), (slow, g_slow) = _both(monkeypatch, H, F, G, h, lo=lo, hi=hi)
     assert (fast.status == Status.OPTIMAL).all() and fast.u.dtype == torch.float32
-    for a, b in zip(fast, slow):
-        assert a.dtype == b.dtype and (torch.equal(a, b) if a.dtype in (torch.bool, torch.long) else
-                                       (a - b).abs().max() <= 1e-6 * (1 + b.abs().max()))
-    for a, b in zip(g_fast, g_slow):
-        assert a.dtype == torch.float32 and (a - b).abs().max() <= 1e-5 * (1 + b.abs().max())
+    assert all(g.dtype == torch.float32 for g in g_fast)
+    _assert_same(fast, slow, g_fast, g_slow, value_tol=1e-6, grad_tol=1e-5)
 
 
 def test_a_box_crossed_by_less_than_the_tolerance_is_still_reported():
