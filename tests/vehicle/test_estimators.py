@@ -118,3 +118,24 @@ def test_learned_rows_take_the_cnn_on_the_frames_and_the_heads_curvature_and_pre
     cnn.names = ("d", "mu", "v")
     with pytest.raises(ValueError, match=r"lacks \['ds', 'd_obs'\]"):
         LearnedRows(cnn)
+
+
+def test_the_filter_on_another_source_measures_its_estimates_not_the_heads():
+    """FilteredHead on LearnedRows: the EKF's d and d_obs follow the CNN's (0.3 m, 1.5 m), not the head's
+    columns (2.0 m, -1.0 m); curvature and presence pass through; reset reaches the source."""
+    from examples.vehicle.evaluation.estimators import LearnedRows
+
+    cnn = _Regressor()
+    cnn.calibrated_std = np.array([0.1, 0.3, 0.2, 0.05, 2.5, 0.03])
+    rows = LearnedRows(cnn)
+    np.testing.assert_allclose(rows.calibrated_std, [0.2, 0.03, 2.5, 0.3])
+    filt = FilteredHead(head_std=rows.calibrated_std, source=rows)
+    for _ in range(5):
+        obs = Observation(state=_observed(net_d=[2.0], net_mu=[0.2], net_ds=[5.0], net_d_obs=[-1.0], net_kappa=[0.01],
+                                          net_present=[1.0], v=[7.0]).state,
+                          state_names=OBSERVED, image=np.zeros((1, 8, 10, 3), np.uint8))
+        est = filt(obs)
+    assert abs(est.values[0, 0] - 0.3) < 0.15 and abs(est.values[0, 3] - 1.5) < 0.15     # the head: 2.0, -1.0
+    np.testing.assert_allclose(est.values[0, 4:], [0.01, 1.0])
+    filt.reset()
+    assert cnn.resets == 1

@@ -100,23 +100,28 @@ def relative_model():
 
 
 class FilteredHead(_RowsEstimator):
-    """The policy's state head fused with the applied controls and odometry by an EKF on :func:`relative_model`.
+    """The policy's state head (or another estimator of the rows' inputs) fused with the applied controls and
+    odometry by an EKF on :func:`relative_model`.
 
-    ``d``, ``mu`` are measured every step, ``ds`` and ``d_obs`` while the head sees an obstacle (a new one
-    restarts them), ``v`` and ``delta`` by odometry; the curvature and presence pass through from the head.
+    ``d``, ``mu`` are measured every step, ``ds`` and ``d_obs`` while an obstacle is seen (a new one restarts
+    them), ``v`` and ``delta`` by odometry; the curvature and presence pass through from the measurements.
     The reported ``std`` is the filter's posterior (``kappa``: 0.002 1/m, presence 0).
 
     Parameters
     ----------
     head_std : array_like, shape (4,)
-        Measurement std of the head's ``d, mu, ds, d_obs`` (:data:`HEAD_STD`).
+        Measurement std of the measured ``d, mu, ds, d_obs`` (:data:`HEAD_STD` for the head).
     process_std : array_like, shape (6,)
         :data:`PROCESS_STD`.
+    source : estimator of :data:`ROW_INPUTS`, optional
+        Where the measurements come from (e.g. :class:`LearnedRows`, with its calibrated std as ``head_std``);
+        default the head's ``net_*`` columns of the Observation.
     """
 
     _COLUMNS = ("z_s", "net_d", "net_mu", "v", "delta", "net_d_obs", "a", "omega", "net_kappa", "net_present")
 
-    def __init__(self, head_std=HEAD_STD, process_std=PROCESS_STD):
+    def __init__(self, head_std=HEAD_STD, process_std=PROCESS_STD, source=None):
+        self._source = source
         std = np.asarray(head_std, dtype=float)
         measured = {"s": "z_s", "d": "net_d", "mu": "net_mu", "v": "v", "delta": "delta", "d_obs": "net_d_obs"}
         self._ekf = FilteredEstimator(
@@ -125,18 +130,24 @@ class FilteredHead(_RowsEstimator):
             available={"s": "net_present", "d_obs": "net_present"})
 
     def __repr__(self) -> str:
-        return f"FilteredHead({self._ekf!r})"
+        return f"FilteredHead({self._ekf!r}, source={self._source!r})"
 
     def reset(self) -> None:
-        """Forget the filter's posterior."""
+        """Forget the filter's posterior (and the source's state)."""
         self._ekf.reset()
+        if self._source is not None:
+            self._source.reset()
 
     def __call__(self, observation: Observation) -> Estimate:
-        """Filter the head's columns; returns the row inputs (B, 6) with the posterior std."""
+        """Filter the measured row inputs; returns them (B, 6) with the posterior std."""
         self._checked(observation)
         cols = observation.columns(self._COLUMNS[1:])
-        derived = Observation(state=np.column_stack([-observation.columns(["net_ds"])[:, 0], cols]),
-                              state_names=self._COLUMNS)
+        ds = observation.columns(["net_ds"])[:, 0]
+        if self._source is not None:                # its d, mu, ds, d_obs, kappa, present in the head's places
+            d, mu, ds, d_obs, kappa, present = self._source(observation).values.T
+            cols = cols.copy()
+            cols[:, 0], cols[:, 1], cols[:, 4], cols[:, 7], cols[:, 8] = d, mu, d_obs, kappa, present
+        derived = Observation(state=np.column_stack([-ds, cols]), state_names=self._COLUMNS)
         est = self._ekf(derived)
         s, d, mu, _, _, d_obs = est.values.T
         kappa, present = cols[:, -2], cols[:, -1]
@@ -168,6 +179,14 @@ class LearnedRows(_RowsEstimator):
             raise ValueError(f"the estimator must estimate {list(self._OWN)}; it lacks {missing}")
         self._estimator = estimator
         self._columns = [tuple(estimator.names).index(n) for n in self._OWN]
+
+    @property
+    def calibrated_std(self) -> np.ndarray:
+        """The CNN's calibrated std of ``d``, ``mu``, ``ds``, ``d_obs`` (4,) (its held-out RMS error)."""
+        std = self._estimator.calibrated_std
+        if std is None:
+            raise ValueError("the estimator is not calibrated: run its calibrate() on held-out data first")
+        return np.asarray(std, dtype=float)[self._columns]
 
     def __repr__(self) -> str:
         return f"LearnedRows({self._estimator!r})"

@@ -37,9 +37,10 @@ VARIANT_SPECS = {
     "dcbf_footprint": ("dcbf", "dcbf", True, "head", "footprint"),
     "dcbf_gt_paper": ("dcbf", "dcbf_gt", True, "truth", "paper"),
     "dcbf_learned": ("dcbf", "dcbf", True, "learned", "paper"),
+    "dcbf_learned_filtered": ("dcbf", "dcbf", True, "learned_filtered", "paper"),
 }
 #: estimator keys whose rows see estimated states (the lane margin applies)
-ESTIMATED = ("head", "filtered", "learned")
+ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
 #: the shipped CNN state estimator of the ``learned`` estimator key (``perception.LearnedEstimator.load``), with
 #: its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
@@ -112,8 +113,9 @@ VARIANT_CHOICES = (*VARIANT_SPECS, *(noisy_variant(level) for level in NOISE_LEV
 
 
 def make_estimator(key: str):
-    """The estimator of a variant: ``truth``, ``head``, ``filtered``, ``learned`` (the shipped :data:`ESTIMATOR`)
-    or ``noisy:LEVEL``; see :mod:`examples.vehicle.evaluation.estimators`."""
+    """The estimator of a variant: ``truth``, ``head``, ``filtered``, ``learned`` (the shipped :data:`ESTIMATOR`),
+    ``learned_filtered`` (it, fused with the controls by the EKF, its calibrated std the measurement std) or
+    ``noisy:LEVEL``; see :mod:`examples.vehicle.evaluation.estimators`."""
     from examples.vehicle.evaluation import estimators
     from perception import GroundTruthEstimator, LearnedEstimator
 
@@ -123,11 +125,16 @@ def make_estimator(key: str):
         return estimators.HeadEstimator()
     if key == "filtered":
         return estimators.FilteredHead()
-    if key == "learned":
-        return estimators.LearnedRows(LearnedEstimator.load(ESTIMATOR))
+    if key in ("learned", "learned_filtered"):
+        rows = estimators.LearnedRows(LearnedEstimator.load(ESTIMATOR))
+        if key == "learned":
+            return rows
+        calibrated = rows.calibrated_std
+        return estimators.FilteredHead(head_std=calibrated, source=rows)
     if key.startswith("noisy:"):
         return estimators.noisy(float(key.split(":", 1)[1]))
-    raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered, learned or noisy:LEVEL")
+    raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered, learned, learned_filtered or "
+                     "noisy:LEVEL")
 
 
 def variant_spec(name: str):
