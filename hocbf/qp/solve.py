@@ -561,8 +561,9 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
         u, lam, active, ok, others = _planar_c.PlanarQP.apply(H, F, Gf, hf, tol)
         if others < 0:
             return None
-        status = torch.zeros(B, dtype=torch.long) if not others else torch.where(                # Status.OPTIMAL
-            ok, int(Status.OPTIMAL), int(Status.INACCURATE))
+        status = torch.zeros(B, dtype=torch.long)                      # Status.OPTIMAL
+        if others:                                                      # the unverified ones, until validated
+            status = torch.where(ok, int(Status.OPTIMAL), int(Status.INACCURATE))
     else:
         if not _general_c.available(F) or not _general_c.clean_c(H, F, Gf, hf, trusted=True):
             return None
