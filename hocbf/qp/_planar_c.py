@@ -27,8 +27,8 @@ from hocbf.errors import CompileError, NotPositiveDefiniteError, ShapeError
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.planar import PlanarSolution
 
-__all__ = ["available", "solve_planar_c", "planar_backward_c", "PlanarQP", "kernel_library", "kernel_source",
-           "KERNEL_MESSAGES"]
+__all__ = ["available", "solve_planar_c", "planar_backward_c", "PlanarQP", "fused_solve", "kernel_library",
+           "kernel_source", "KERNEL_MESSAGES"]
 
 _SOURCE = Path(__file__).with_name("planar_kernel.c")
 _CHECKS = Path(__file__).with_name("qp_checks.c")
@@ -190,27 +190,10 @@ class PlanarQP(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, H, F, G, h, tol: float):
-        B, m = F.shape[0], G.shape[1]
-        identity = H is None
-        Hc = _zeros_h() if identity else H
-        nH = Hc.shape[0]
-        u, lam = F.new_empty(B, 2), F.new_empty(B, m)
-        active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
-        # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned)
-        n_work = max(9 * m, 1)
-        scratch = torch.empty(8 * (n_work + 3 * nH + 8 * B) + 3 * B + nH, dtype=torch.uint8)
-        work = scratch.data_ptr()
-        factor = work + 8 * n_work
-        rows = factor + 24 * nH            # (B, 6) doubles
-        idx = rows + 48 * B                # (B, 2) int64
-        slot = idx + 16 * B                # (B, 2) uint8, then feasible (B) and pd (nH) uint8
-        feasible, pd = slot + 2 * B, slot + 3 * B
-        others = _library()[2](B, m, Hc.data_ptr(), nH, int(identity), F.data_ptr(), G.data_ptr(), G.shape[0],
-                               h.data_ptr(), h.shape[0], tol, tol, work, u.data_ptr(), lam.data_ptr(), idx, slot,
-                               feasible, rows, factor, pd, active.data_ptr(), ok.data_ptr())
+        u, lam, active, ok, others, state = fused_solve(H, F, G, h, tol)
         ctx.save_for_backward(u, lam)                  # version-checked: an in-place edit of u stops the backward
-        ctx.solution = (scratch, factor, nH, identity, idx, slot, feasible, rows)
-        ctx.lead = (nH, G.shape[0], h.shape[0])
+        ctx.solution = state
+        ctx.lead = (state[2], G.shape[0], h.shape[0])
         ctx.mark_non_differentiable(lam, active, ok)
         return u, lam, active, ok, others
 
@@ -229,3 +212,32 @@ class PlanarQP(torch.autograd.Function):
         needs = ctx.needs_input_grad
         return (gH if needs[0] else None, gF if needs[1] else None, gG if needs[2] else None,
                 gh if needs[3] else None, None)
+
+
+def fused_solve(H, F, G, h, tol: float, check_tol: float | None = None):
+    """One ``hocbf_planar_fast`` call on the trusted inputs of :class:`PlanarQP` (the same arguments); the final
+    check at ``check_tol`` (default ``tol``: a test may ask for another).
+
+    Returns ``(u, multipliers, active, ok, others, state)``, ``state`` what :meth:`PlanarQP.backward` reads: the
+    scratch buffer (it owns the memory) and the addresses in it of the factor, active slots and rows.
+    """
+    B, m = F.shape[0], G.shape[1]
+    identity = H is None
+    Hc = _zeros_h() if identity else H
+    nH = Hc.shape[0]
+    u, lam = F.new_empty(B, 2), F.new_empty(B, m)
+    active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
+    # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned)
+    n_work = max(9 * m, 1)
+    scratch = torch.empty(8 * (n_work + 3 * nH + 8 * B) + 3 * B + nH, dtype=torch.uint8)
+    work = scratch.data_ptr()
+    factor = work + 8 * n_work
+    rows = factor + 24 * nH            # (B, 6) doubles
+    idx = rows + 48 * B                # (B, 2) int64
+    slot = idx + 16 * B                # (B, 2) uint8, then feasible (B) and pd (nH) uint8
+    feasible, pd = slot + 2 * B, slot + 3 * B
+    others = _library()[2](B, m, Hc.data_ptr(), nH, int(identity), F.data_ptr(), G.data_ptr(), G.shape[0],
+                           h.data_ptr(), h.shape[0], tol, tol if check_tol is None else check_tol, work,
+                           u.data_ptr(), lam.data_ptr(), idx, slot, feasible, rows, factor, pd, active.data_ptr(),
+                           ok.data_ptr())
+    return u, lam, active, ok, others, (scratch, factor, nH, identity, idx, slot, feasible, rows)

@@ -742,15 +742,16 @@ def solve_qp(
     if tol is not None and not (isinstance(tol, (int, float)) and 0 < tol < 1):
         raise ValueError(CHECKS["tol"].format(got=tol))
     options = not (relax_rows is None and relax_penalty == "l2" and max_slack is None and relax_side == "rows")
-    settings = (method, infeasible, float(relax_weight), tol, solve_dtype, max_iter, relax_rows, relax_penalty,
-                max_slack, relax_side)
+    fast = None
     if method == "auto" and solve_dtype in (None, torch.float64) and not options:
         fast = _fast_path(H, F, G, h, tol, max_iter, lo, hi)
         if fast is not None and fast.redo is None:
             return fast.result
-        if fast is not None and infeasible != "raise":         # only the unverified instances, validated
-            again = _validated(*_instances(fast.inputs, fast.redo), *settings)
-            return QPResult(*(t.index_put((fast.redo,), a.to(t.dtype)) for t, a in zip(fast.result, again)))
+    settings = (method, infeasible, float(relax_weight), tol, solve_dtype, max_iter, relax_rows, relax_penalty,
+                max_slack, relax_side)
+    if fast is not None and infeasible != "raise":             # only the unverified instances, validated
+        again = _validated(*_instances(fast.inputs, fast.redo), *settings)
+        return QPResult(*(t.index_put((fast.redo,), a.to(t.dtype)) for t, a in zip(fast.result, again)))
     return _validated(H, F, G, h, lo, hi, *settings)
 
 

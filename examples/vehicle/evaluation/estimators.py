@@ -119,6 +119,8 @@ class FilteredHead(_RowsEstimator):
     """
 
     _COLUMNS = ("z_s", "net_d", "net_mu", "v", "delta", "net_d_obs", "a", "omega", "net_kappa", "net_present")
+    #: where a source's d, mu, d_obs, kappa, present go among the columns read (_COLUMNS[1:])
+    _SOURCE_PLACES = list(map(_COLUMNS[1:].index, ("net_d", "net_mu", "net_d_obs", "net_kappa", "net_present")))
 
     def __init__(self, head_std=HEAD_STD, process_std=PROCESS_STD, source=None):
         self._source = source
@@ -144,9 +146,9 @@ class FilteredHead(_RowsEstimator):
         cols = observation.columns(self._COLUMNS[1:])
         ds = observation.columns(["net_ds"])[:, 0]
         if self._source is not None:                # its d, mu, ds, d_obs, kappa, present in the head's places
-            d, mu, ds, d_obs, kappa, present = self._source(observation).values.T
-            cols = cols.copy()
-            cols[:, 0], cols[:, 1], cols[:, 4], cols[:, 7], cols[:, 8] = d, mu, d_obs, kappa, present
+            values = self._source(observation).values
+            ds, cols = values[:, 2], cols.copy()
+            cols[:, self._SOURCE_PLACES] = values[:, [0, 1, 3, 4, 5]]
         derived = Observation(state=np.column_stack([-ds, cols]), state_names=self._COLUMNS)
         est = self._ekf(derived)
         s, d, mu, _, _, d_obs = est.values.T
@@ -201,7 +203,8 @@ class LearnedRows(_RowsEstimator):
         est = self._estimator(Observation(image=observation.image))
         head = observation.columns(["net_kappa", "net_present"])
         values = np.column_stack([est.values[:, self._columns], head])
+        if est.std is None:
+            return Estimate(ROW_INPUTS, values)
         B = len(values)
-        own = est.std[:, self._columns] if est.std is not None else np.full((B, 4), np.nan)
-        std = np.column_stack([own, np.full(B, 0.002), np.zeros(B)])
-        return Estimate(ROW_INPUTS, values, std=None if est.std is None else std)
+        return Estimate(ROW_INPUTS, values, std=np.column_stack([est.std[:, self._columns], np.full(B, 0.002),
+                                                                 np.zeros(B)]))

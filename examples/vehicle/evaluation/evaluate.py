@@ -129,8 +129,7 @@ def make_estimator(key: str):
         rows = estimators.LearnedRows(LearnedEstimator.load(ESTIMATOR))
         if key == "learned":
             return rows
-        calibrated = rows.calibrated_std
-        return estimators.FilteredHead(head_std=calibrated, source=rows)
+        return estimators.FilteredHead(head_std=rows.calibrated_std, source=rows)
     if key.startswith("noisy:"):
         return estimators.noisy(float(key.split(":", 1)[1]))
     raise ValueError(f"unknown estimator key {key!r}; choose truth, head, filtered, learned, learned_filtered or "

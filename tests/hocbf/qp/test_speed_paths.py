@@ -273,7 +273,7 @@ def test_mixed_dtypes_and_a_batched_box_on_one_instance_are_the_validating_paths
 
 def test_the_two_control_calls_final_check_demotes_what_it_does_not_verify():
     """The fused call's own final check (verified_one) at a check tolerance of 0: every instance whose solution
-    breaks a row by any rounding is not ok, exactly those that the formula finds, evaluated here in NumPy."""
+    breaks a row by any rounding is not ok, exactly those that the formula finds, evaluated here in torch."""
     import hocbf.qp._planar_c as planar_c
 
     if planar_c._library() is None:
@@ -284,20 +284,8 @@ def test_the_two_control_calls_final_check_demotes_what_it_does_not_verify():
     G = torch.tensor(rng.standard_normal((B, m, 2)))
     h = torch.tensor(rng.random((B, m)))
     tol = 1e3 * torch.finfo(D).eps
-    out = []
-    for check_tol in (tol, 0.0):
-        u, lam = torch.empty(B, 2, dtype=D), torch.empty(B, m, dtype=D)
-        active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
-        scratch = torch.empty(8 * (9 * m + 3 + 8 * B) + 3 * B + 1, dtype=torch.uint8)
-        w = scratch.data_ptr()
-        factor, rows = w + 8 * 9 * m, w + 8 * 9 * m + 24
-        idx, slot = rows + 48 * B, rows + 64 * B
-        others = planar_c._library()[2](B, m, planar_c._zeros_h().data_ptr(), 1, 1, F.data_ptr(), G.data_ptr(), B,
-                                        h.data_ptr(), B, tol, check_tol, w, u.data_ptr(), lam.data_ptr(), idx,
-                                        slot, slot + 2 * B, rows, factor, slot + 3 * B, active.data_ptr(),
-                                        ok.data_ptr())
-        out.append((others, ok.clone(), u.clone()))
-    (others_tol, ok_tol, u_tol), (others_0, ok_0, u_0) = out
+    (u_tol, *_, ok_tol, others_tol, _), (u_0, *_, ok_0, others_0, _) = (
+        planar_c.fused_solve(None, F, G, h, tol, check_tol) for check_tol in (tol, 0.0))
     assert others_tol == 0 and ok_tol.all() and torch.equal(u_tol, u_0)
     excess = (G @ u_0.unsqueeze(-1)).squeeze(-1) - h                 # the formula at tol 0: every row <= 0
     expected = (excess <= 0).all(1)
