@@ -258,9 +258,8 @@ int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH
  * the number of instances that are not verified optima (infeasible, or failing the check). */
 int64_t hocbf_planar_fast(int64_t B, int64_t m, const double *H, int64_t nH, int identity, const double *F,
                           const double *G, int64_t nG, const double *h, int64_t nh, double tol, double check_tol,
-                          double *work,
-                          double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible, double *rows,
-                          double *factor, uint8_t *pd, uint8_t *active, uint8_t *ok)
+                          double *work, double *u, double *lam, int64_t *idx, uint8_t *slot, uint8_t *feasible,
+                          double *rows, double *factor, uint8_t *pd, uint8_t *active, uint8_t *ok)
 {
     if (hocbf_qp_unclean(B, 2, m, H, nH, identity, F, G, nG, h, nh)) return -1;
     hocbf_planar_solve(B, m, H, nH, identity, F, G, nG, h, nh, tol, work, u, lam, idx, slot, feasible, rows,
