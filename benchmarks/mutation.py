@@ -164,9 +164,10 @@ MODULES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
                   ("tests/hocbf/test_row.py", "tests/hocbf/test_params.py", "tests/hocbf/test_vector_params.py",
                    "tests/hocbf/test_system_params.py", "tests/hocbf/test_guards_row.py")),
     "hocbf/models": (("hocbf/models.py",), ("tests/hocbf/test_models.py", "tests/hocbf/test_guards_models.py")),
-    "hocbf/qp/dispatch": (("hocbf/qp/_enumerate.py", "hocbf/qp/_planar_c.py", "hocbf/qp/_general_c.py"),
+    "hocbf/qp/dispatch": (("hocbf/qp/_enumerate.py", "hocbf/qp/_planar_c.py", "hocbf/qp/_general_c.py",
+                           "hocbf/qp/_fused.py"),
                           (_Q + "test_api.py", _Q + "test_planar_kernel.py", _Q + "test_general_kernel.py",
-                           _Q + "test_guards_dispatch.py")),
+                           _Q + "test_guards_dispatch.py", _Q + "test_speed_paths.py")),
     "hocbf/export": (("hocbf/export/library.py", "hocbf/export/harness.py"),
                      ("tests/hocbf/test_export_c.py", "tests/hocbf/test_export_vector_params.py",
                       "tests/hocbf/test_guards_export.py")),
@@ -210,6 +211,12 @@ C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
     ("hocbf/qp/planar_kernel.c", "dl1 = -s;", "dl1 = s;", "backward: wrong sign of the one-row multiplier"),
     ("hocbf/qp/planar_kernel.c", "ok[e] = feasible[e] && verified_one(", "ok[e] = feasible[e] || verified_one(",
      "the fused call's final check no longer demotes a point it does not verify"),
+    ("hocbf/qp/general_kernel.c", "ok[e] = status[e] == OPTIMAL && verified_one(",
+     "ok[e] = status[e] == OPTIMAL || verified_one(",
+     "the general fused call's final check no longer demotes a point it does not verify"),
+    ("hocbf/qp/general_kernel.c", "if (oG == 1) gGe[r * q + j] += g; else gGe[r * q + j] = g;",
+     "if (oG == 1) gGe[r * q + j] = g; else gGe[r * q + j] = g;",
+     "backward: a G shared by the batch gets the last instance's gradient instead of the sum"),
     ("hocbf/qp/planar_kernel.c", "h01 = 0.5 * (dx0 * u1 + dx1 * u0);",
      "h01 = 0.5 * (dx0 * u1 - dx1 * u0);", "backward: wrong sign in the off-diagonal of grad H"),
     ("hocbf/qp/planar_kernel.c", "ok = (d > 1e-14 * fmax(h00, h11)) && (h00 > 0);", "ok = (h00 > 0);",
@@ -360,7 +367,7 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
         'best_d starts at _BIG only when found == 0, and it is read only in logic_or(found == 0, d < best_d * (1 - '
         'TIE_TOL)), which is true while found == 0 whatever best_d is; the first feasible candidate sets found = 1 '
         'and best_d = d, and best_d is no output: any finite starting value gives the same graph outputs',
-    ('hocbf/qp/_general_c.py', 'work = g.new_empty(k * q + 3 * k * k + 6 * k + 3 * q)', '3', '30'):
+    ('hocbf/qp/_general_c.py', 'return k * q + 3 * k * k + 6 * k + 3 * q + m', '3', '30'):
         'only the workspace of the backward kernel grows (30 k^2 instead of 3 k^2 doubles): hocbf_general_backward is'
         ' not told the size, carves its arrays from the start of work at fixed offsets (Ws, K0, K, C, rhs, t, ... in '
         'general_kernel.c) and never reads the tail; the buffer is new_empty and written before it is read',

@@ -24,13 +24,14 @@ from typing import NamedTuple
 import torch
 
 from hocbf.errors import NotPositiveDefiniteError
+from hocbf.qp._fused import Fused
 from hocbf.qp._planar_c import _check, _size, kernel_library
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.general import solve_general
 from hocbf.qp.kkt import CoreSolution
 from hocbf.qp.status import Status
 
-__all__ = ["available", "KernelSolution", "solve_general_c", "general_backward_c", "solve", "clean_c", "verified_c"]
+__all__ = ["available", "KernelSolution", "solve_general_c", "general_backward_c", "solve", "fused_solve"]
 
 _SOURCE = Path(__file__).with_name("general_kernel.c")
 _MODULE = "hocbf.qp.general"
@@ -46,17 +47,15 @@ def _library():
                          "the batched torch interior point")
     if lib is None:
         return None
-    solve, backward = lib.hocbf_general_solve, lib.hocbf_general_backward
-    unclean, verify = lib.hocbf_qp_unclean, lib.hocbf_qp_verify
-    solve.restype = backward.restype = unclean.restype = ctypes.c_int
-    verify.restype = _I
+    solve, backward, fast = lib.hocbf_general_solve, lib.hocbf_general_backward, lib.hocbf_general_fast
+    solve.restype = backward.restype = ctypes.c_int
+    fast.restype = _I
     solve.argtypes = [_I, _I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I, ctypes.c_double, _I,
                       _P, _P, _P, _P, _P, _P, _P, _P, _P]
+    fast.argtypes = solve.argtypes[:12] + [ctypes.c_double] + solve.argtypes[12:] + [_P, _P]
     backward.argtypes = [_I, _I, _I, _I, _P, _I, ctypes.c_int, _P, _I, _P, _P, _P, _P, _P, _P,
-                         ctypes.c_double, _P, _P, _P, _P, _P]
-    unclean.argtypes = [_I, _I, _I, _P, _I, ctypes.c_int, _P, _P, _I, _P, _I]
-    verify.argtypes = unclean.argtypes + [_P, ctypes.c_double, _I, _I, _P]
-    return solve, backward, unclean, verify
+                         ctypes.c_double, _P, _P, _P, _P, _P, _I, _I, _I]
+    return solve, backward, fast
 
 
 def available(*tensors: torch.Tensor) -> bool:
@@ -112,7 +111,7 @@ def solve_general_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h:
     Hc = F.new_zeros(1, q, q) if identity else H.contiguous()
     Fc, Gc, hc = F.contiguous(), G.contiguous(), h.contiguous()
     nH = Hc.shape[0]
-    work = F.new_empty(2 * m * q + 4 * m + 2 * q * q + 8 * q)
+    work = F.new_empty(_forward_work(q, m))
     iwork = torch.empty(q, dtype=torch.long)
     u, lam = F.new_empty(B, q), F.new_empty(B, m)
     idx = torch.empty(B, q, dtype=torch.long)
@@ -150,12 +149,22 @@ def general_backward_c(factor: torch.Tensor, identity: bool, G: torch.Tensor, u:
     g = grad_u.to(torch.float64)
     _check(g, "grad_u", ((B, q),), contiguous=False, module=_MODULE)
     g, solved = g.contiguous(), solved.contiguous()
-    work = g.new_empty(k * q + 3 * k * k + 6 * k + 3 * q)
+    work = g.new_empty(_backward_work(q, m, k))
     gH, gF, gG, gh = g.new_empty(B, q, q), g.new_empty(B, q), g.new_empty(B, m, q), g.new_empty(B, m)
     fn(B, q, m, k, factor.data_ptr(), factor.shape[0], int(identity), G.data_ptr(), G.shape[0], u.data_ptr(),
        lam.data_ptr(), idx.data_ptr(), amask.data_ptr(), solved.data_ptr(), g.data_ptr(), float(regularize),
-       work.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr())
+       work.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), B, B, B)
     return gH, gF, gG, gh
+
+
+def _forward_work(q: int, m: int) -> int:
+    """Doubles of work ``hocbf_general_solve`` needs."""
+    return 2 * m * q + 4 * m + 2 * q * q + 8 * q
+
+
+def _backward_work(q: int, m: int, k: int) -> int:
+    """Doubles of work ``hocbf_general_backward`` needs for ``k`` active slots."""
+    return k * q + 3 * k * k + 6 * k + 3 * q + m
 
 
 def _pad(t: torch.Tensor, k: int) -> torch.Tensor:
@@ -209,42 +218,47 @@ def solve(H: torch.Tensor, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, to
     return CoreSolution(u, lam, idx, amask, solved, status, None, regularize, backward)
 
 
-def _check_inputs(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor,
-                  trusted: bool = False) -> tuple:
-    """Shape checks of canonical ``(H or None, F, G, h)`` (skipped when ``trusted``: the caller has made them) and
-    the C arguments describing them."""
-    B, q, m = F.shape[0], F.shape[1], G.shape[1]
-    if not trusted:
-        B, q, m = _size(F, 2, 0), _size(F, 2, 1), _size(G, 3, 1)
-        _check(F, "F", ((B, q),), module=_MODULE)
-        _check(G, "G", ((1, m, q), (B, m, q)), module=_MODULE)
-        _check(h, "h", ((1, m), (B, m)), module=_MODULE)
-        if H is not None:
-            _check(H, "H", ((1, q, q), (B, q, q)), module=_MODULE)
-    return (B, q, m, 0 if H is None else H.data_ptr(), 1 if H is None else H.shape[0], int(H is None),
-            F.data_ptr(), G.data_ptr(), G.shape[0], h.data_ptr(), h.shape[0])
-
-
-def clean_c(H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor, h: torch.Tensor, trusted: bool = False) -> bool:
-    """Whether contiguous CPU float64 ``H`` (1 or B, q, q; None for the identity), ``F`` (B, q), ``G``
-    (1 or B, m, q), ``h`` (1 or B, m) are free of NaN, of infinities in ``H``, ``F``, ``G`` and of ``-inf`` in ``h``
-    (what :func:`hocbf.qp.solve_qp` accepts), in one pass (``trusted``: their layout is checked already)."""
-    return not _library()[2](*_check_inputs(H, F, G, h, trusted))
-
-
-def verified_c(status: torch.Tensor, u: torch.Tensor, H: torch.Tensor | None, F: torch.Tensor, G: torch.Tensor,
-               h: torch.Tensor, tol: float, trusted: bool = False) -> tuple[torch.Tensor, int]:
-    """The final check of :func:`hocbf.qp.solve_qp` in C: ``OPTIMAL`` instances whose ``u`` breaks a row to
-    its rounding scale become ``INACCURATE`` (the formula of ``hocbf.qp.solve._verified``).
-
-    Inputs are contiguous CPU float64 (as :func:`clean_c`), ``status`` (B,) int64 and ``u`` (B, q); ``trusted``:
-    ``H``, ``F``, ``G``, ``h`` are checked already (``status`` and ``u`` are checked in any case). Returns the
-    new status and the number of instances that are not ``OPTIMAL``.
+def fused_solve(H, F, G, h, tol: float, max_steps: int, check_tol: float | None = None) -> Fused:
+    """One ``hocbf_general_fast`` call (input check, solve, final check, active rows) on the trusted inputs of
+    :class:`~hocbf.qp._fused.FusedQP`, at most ``max_steps`` active-set changes per instance, the final check at
+    ``check_tol`` (default ``tol``: a test may ask for another). Instances the kernel proves infeasible or leaves
+    unverified are not ``ok`` (the caller's validating path decides them). The returned backward is one
+    ``hocbf_general_backward`` call; the scratch buffer it reads (the factor and active slots) lives as long as that
+    closure.
     """
-    args = _check_inputs(H, F, G, h, trusted)
-    _check(status, "status", ((args[0],),), torch.long, module=_MODULE)
-    _check(u, "u", ((args[0], args[1]),), module=_MODULE)
-    out = status.clone()
-    others = _library()[3](*args, u.data_ptr(), float(tol), int(Status.OPTIMAL), int(Status.INACCURATE),
-                           out.data_ptr())
-    return out, int(others)
+    B, q = F.shape
+    m = G.shape[1]
+    identity = H is None
+    nH = 1 if identity else H.shape[0]
+    u, lam = F.new_empty(B, q), F.new_empty(B, m)
+    active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
+    # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned); the
+    # backward reuses the forward's work
+    n_work = max(_forward_work(q, m), _backward_work(q, m, q))
+    scratch = torch.empty(8 * (n_work + nH * q * q + q + B * q + B) + B * q + nH, dtype=torch.uint8)
+
+    def addresses():
+        """The work, factor (nH, q, q), iwork (q), idx (B, q), status (B), slot (B, q) and pd (nH) in scratch."""
+        work = scratch.data_ptr()
+        factor = work + 8 * n_work
+        iwork = factor + 8 * nH * q * q
+        idx = iwork + 8 * q
+        status = idx + 8 * B * q
+        slot = status + 8 * B
+        return work, factor, iwork, idx, status, slot, slot + B * q
+
+    work, factor, iwork, idx, status, slot, pd = addresses()
+    others = _library()[2](B, q, m, 0 if identity else H.data_ptr(), nH, int(identity), F.data_ptr(),
+                           G.data_ptr(), G.shape[0], h.data_ptr(), h.shape[0], tol,
+                           tol if check_tol is None else check_tol, int(max_steps), work, iwork, u.data_ptr(),
+                           lam.data_ptr(), idx, slot, status, factor, pd, active.data_ptr(), ok.data_ptr())
+
+    def backward(u, lam, ok, g, oH, oG, oh):
+        work, factor, _, idx, _, slot, _ = addresses()
+        gH, gF, gG, gh = g.new_empty(oH, q, q), g.new_empty(B, q), g.new_empty(oG, m, q), g.new_empty(oh, m)
+        _library()[1](B, q, m, q, factor, nH, int(identity), G.data_ptr(), G.shape[0], u.data_ptr(),
+                      lam.data_ptr(), idx, slot, ok.data_ptr(), g.data_ptr(), 0.0, work, gH.data_ptr(),
+                      gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), oH, oG, oh)
+        return gH, gF, gG, gh
+
+    return Fused(u, lam, active, ok, others, backward)

@@ -10,7 +10,7 @@ without a warning.
 
 The kernel reads and writes raw pointers, so :func:`solve_planar_c` and :func:`planar_backward_c` check every
 tensor's dtype, device, shape and layout before the call (a few attribute reads; a wrong tensor raises instead of
-reading out of bounds). :class:`PlanarQP` checks nothing: it is the fast path of :func:`hocbf.qp.solve_qp`,
+reading out of bounds). :func:`fused_solve` checks nothing: it is the fast path of :func:`hocbf.qp.solve_qp`,
 whose caller has checked its tensors.
 """
 
@@ -24,10 +24,11 @@ from pathlib import Path
 import torch
 
 from hocbf.errors import CompileError, NotPositiveDefiniteError, ShapeError
+from hocbf.qp._fused import Fused
 from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.planar import PlanarSolution
 
-__all__ = ["available", "solve_planar_c", "planar_backward_c", "PlanarQP", "fused_solve", "kernel_library",
+__all__ = ["available", "solve_planar_c", "planar_backward_c", "fused_solve", "kernel_library",
            "kernel_source", "KERNEL_MESSAGES"]
 
 _SOURCE = Path(__file__).with_name("planar_kernel.c")
@@ -176,50 +177,11 @@ def planar_backward_c(sol: PlanarSolution, solved: torch.Tensor, grad_u: torch.T
     return gH, gF, gG, gh
 
 
-class PlanarQP(torch.autograd.Function):
-    """The fast path of :func:`hocbf.qp.solve_qp` for two controls: one compiled call forward (input check, solve,
-    final check, active rows: ``hocbf_planar_fast``) and one backward (inputs shared by the batch summed in C).
-
-    ``PlanarQP.apply(H, F, G, h, tol)`` with contiguous CPU float64 ``H`` (1 or B, 2, 2) or None for the
-    identity, ``F`` (B, 2), ``G`` (1 or B, m, 2), ``h`` (1 or B, m), their shapes checked by the caller. Returns
-    ``(u, multipliers, active, ok, others)``: ``others`` is -1 when an input is not clean (NaN, an infinity where
-    none may be), -2 when an ``H`` is not positive definite, else the number of instances that are not verified
-    optima; ``ok`` (B,) bool marks the verified ones. The caller uses only those; the validating path decides
-    the others.
-    """
-
-    @staticmethod
-    def forward(ctx, H, F, G, h, tol: float):
-        u, lam, active, ok, others, state = fused_solve(H, F, G, h, tol)
-        ctx.save_for_backward(u, lam)                  # version-checked: an in-place edit of u stops the backward
-        ctx.solution = state
-        ctx.lead = (state[2], G.shape[0], h.shape[0])
-        ctx.mark_non_differentiable(lam, active, ok)
-        return u, lam, active, ok, others
-
-    @staticmethod
-    def backward(ctx, grad_u, *unused):
-        if grad_u is None:
-            return None, None, None, None, None
-        u, lam = ctx.saved_tensors
-        _, factor, nH, identity, idx, slot, feasible, rows = ctx.solution
-        g = grad_u.to(torch.float64).contiguous()
-        B, m = lam.shape
-        oH, oG, oh = ctx.lead
-        gH, gF, gG, gh = g.new_empty(oH, 2, 2), g.new_empty(B, 2), g.new_empty(oG, m, 2), g.new_empty(oh, m)
-        _library()[1](B, m, factor, nH, int(identity), u.data_ptr(), lam.data_ptr(), idx, slot, feasible, rows,
-                      g.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), oH, oG, oh)
-        needs = ctx.needs_input_grad
-        return (gH if needs[0] else None, gF if needs[1] else None, gG if needs[2] else None,
-                gh if needs[3] else None, None)
-
-
-def fused_solve(H, F, G, h, tol: float, check_tol: float | None = None):
-    """One ``hocbf_planar_fast`` call on the trusted inputs of :class:`PlanarQP` (the same arguments); the final
-    check at ``check_tol`` (default ``tol``: a test may ask for another).
-
-    Returns ``(u, multipliers, active, ok, others, state)``, ``state`` what :meth:`PlanarQP.backward` reads: the
-    scratch buffer (it owns the memory) and the addresses in it of the factor, active slots and rows.
+def fused_solve(H, F, G, h, tol: float, check_tol: float | None = None) -> Fused:
+    """One ``hocbf_planar_fast`` call (input check, solve, final check, active rows) on the trusted inputs of
+    :class:`~hocbf.qp._fused.FusedQP`, with the final check at ``check_tol`` (default ``tol``: a test may ask for
+    another). The returned backward is one ``hocbf_planar_backward`` call; the scratch buffer it reads (the
+    factor, active slots and rows) lives as long as that closure.
     """
     B, m = F.shape[0], G.shape[1]
     identity = H is None
@@ -230,14 +192,27 @@ def fused_solve(H, F, G, h, tol: float, check_tol: float | None = None):
     # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned)
     n_work = max(9 * m, 1)
     scratch = torch.empty(8 * (n_work + 3 * nH + 8 * B) + 3 * B + nH, dtype=torch.uint8)
-    work = scratch.data_ptr()
-    factor = work + 8 * n_work
-    rows = factor + 24 * nH            # (B, 6) doubles
-    idx = rows + 48 * B                # (B, 2) int64
-    slot = idx + 16 * B                # (B, 2) uint8, then feasible (B) and pd (nH) uint8
-    feasible, pd = slot + 2 * B, slot + 3 * B
+
+    def addresses():
+        """The work, factor (nH, 3), rows (B, 6), idx (B, 2), slot (B, 2), feasible (B) and pd (nH) in scratch."""
+        work = scratch.data_ptr()
+        factor = work + 8 * n_work
+        rows = factor + 24 * nH
+        idx = rows + 48 * B
+        slot = idx + 16 * B
+        return work, factor, rows, idx, slot, slot + 2 * B, slot + 3 * B
+
+    work, factor, rows, idx, slot, feasible, pd = addresses()
     others = _library()[2](B, m, Hc.data_ptr(), nH, int(identity), F.data_ptr(), G.data_ptr(), G.shape[0],
                            h.data_ptr(), h.shape[0], tol, tol if check_tol is None else check_tol, work,
                            u.data_ptr(), lam.data_ptr(), idx, slot, feasible, rows, factor, pd, active.data_ptr(),
                            ok.data_ptr())
-    return u, lam, active, ok, others, (scratch, factor, nH, identity, idx, slot, feasible, rows)
+
+    def backward(u, lam, ok, g, oH, oG, oh):
+        _, factor, rows, idx, slot, _, _ = addresses()
+        gH, gF, gG, gh = g.new_empty(oH, 2, 2), g.new_empty(B, 2), g.new_empty(oG, m, 2), g.new_empty(oh, m)
+        _library()[1](B, m, factor, nH, int(identity), u.data_ptr(), lam.data_ptr(), idx, slot, ok.data_ptr(),
+                      rows, g.data_ptr(), gH.data_ptr(), gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), oH, oG, oh)
+        return gH, gF, gG, gh
+
+    return Fused(u, lam, active, ok, others, backward)

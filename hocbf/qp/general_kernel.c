@@ -372,30 +372,74 @@ int hocbf_general_solve(int64_t B, int64_t q, int64_t m, const double *H, int64_
     return 0;
 }
 
-/* Backward pass (kkt.py: kkt_backward) at active sets of k slots: per-instance gradients of L with respect to
- * H, F, G, h given grad_u. factor (nH x q x q) lower Cholesky factors (identity != 0: H = I), G (nG x m x q),
- * u (B x q), lam (B x m), idx (B x k), slot (B x k), solved (B), grad_u (B x q); regularize > 0 adds it to the
- * unit-diagonal Gram matrix of the active rows and refines twice. Work: k * q + 3 * k * k + 4 * k + 3 * q doubles.
- * Outputs gH (B x q x q), gF (B x q), gG (B x m x q), gh (B x m). */
-int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t k, const double *factor, int64_t nH,
+/* The fast path of hocbf/qp/solve.py for any number of controls (arguments as hocbf_general_solve): the input
+ * check (hocbf_qp_unclean), the solve, then per instance the active rows (active, B x m, uint8) and the final check
+ * (verified_one at check_tol, the solve's tol in every call but a test's): ok (B, uint8) marks the verified optima.
+ * Returns -1 when an input is not clean (nothing is solved), -2 when an H is not positive definite, else the number
+ * of instances that are not verified optima (proven infeasible, unverified by the kernel, or failing the check). */
+int64_t hocbf_general_fast(int64_t B, int64_t q, int64_t m, const double *H, int64_t nH, int identity,
+                           const double *F, const double *G, int64_t nG, const double *h, int64_t nh, double tol,
+                           double check_tol, int64_t max_steps, double *work, int64_t *iwork, double *u, double *lam,
+                           int64_t *idx, uint8_t *slot, int64_t *status, double *factor, uint8_t *pd,
+                           uint8_t *active, uint8_t *ok)
+{
+    if (hocbf_qp_unclean(B, q, m, H, nH, identity, F, G, nG, h, nh)) return -1;
+    hocbf_general_solve(B, q, m, H, nH, identity, F, G, nG, h, nh, tol, max_steps, work, iwork, u, lam, idx, slot,
+                        status, factor, pd);
+    for (int64_t k = 0; k < nH; ++k) if (!pd[k]) return -2;
+    int64_t others = 0;
+    for (int64_t e = 0; e < B; ++e) {
+        uint8_t *a = active + e * m;
+        memset(a, 0, (size_t)m);
+        for (int64_t i = 0; i < q; ++i) if (slot[e * q + i]) a[idx[e * q + i]] = 1;
+        ok[e] = status[e] == OPTIMAL && verified_one(e, q, m, H, nH, identity, F, G, nG, h, nh, u, check_tol);
+        others += !ok[e];
+    }
+    return others;
+}
+
+/* Backward pass (kkt.py: kkt_backward) at active sets of at most ks slots: per-instance gradients of L with
+ * respect to H, F, G, h given grad_u. factor (nH x q x q) lower Cholesky factors (identity != 0: H = I), G
+ * (nG x m x q), u (B x q), lam (B x m), idx (B x ks), slot (B x ks), solved (B; 0 gives the instance no gradient),
+ * grad_u (B x q); regularize > 0 adds it to the unit-diagonal Gram matrix of the active rows and refines twice.
+ * Each instance works on its slots up to its last real one (the slots after it would add exact zeros). Work:
+ * ks * q + 3 * ks * ks + 6 * ks + 3 * q + m doubles. Outputs gH (oH x q x q), gF (B x q), gG (oG x m x q), gh
+ * (oh x m), with oX = B (per instance) or 1 (the sum over the batch, in instance order). */
+int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t ks, const double *factor, int64_t nH,
                            int identity, const double *G, int64_t nG, const double *u, const double *lam,
                            const int64_t *idx, const uint8_t *slot, const uint8_t *solved, const double *grad_u,
-                           double regularize, double *work, double *gH, double *gF, double *gG, double *gh)
+                           double regularize, double *work, double *gH, double *gF, double *gG, double *gh,
+                           int64_t oH, int64_t oG, int64_t oh)
 {
-    double *Ws = work, *K0 = Ws + k * q, *K = K0 + k * k, *C = K + k * k, *rhs = C + k * k, *t = rhs + k;
-    double *live = t + k, *sc = live + k, *y = sc + k, *dx = y + q, *p = dx + q, *dinv = p + k, *cinv = dinv + q;
+    double *Ws = work, *K0 = Ws + ks * q, *K = K0 + ks * ks, *C = K + ks * ks, *rhs = C + ks * ks, *t = rhs + ks;
+    double *live = t + ks, *sc = live + ks, *y = sc + ks, *dx = y + q, *p = dx + q, *dinv = p + ks, *cinv = dinv + q;
+    double *gr = cinv + ks;                             /* grad_h of one instance */
+    if (oH == 1) memset(gH, 0, (size_t)(q * q) * sizeof(double));
+    if (oG == 1) memset(gG, 0, (size_t)(m * q) * sizeof(double));
+    if (oh == 1) memset(gh, 0, (size_t)m * sizeof(double));
     for (int64_t e = 0; e < B; ++e) {
         const double *L = factor + (nH == 1 ? 0 : e * q * q);
         const double *Ge = G + (nG == 1 ? 0 : e * m * q);
+        if (!solved[e]) {                               /* no gradient: zeros, nothing added to a sum */
+            memset(gF + e * q, 0, (size_t)q * sizeof(double));
+            if (oH != 1) memset(gH + e * q * q, 0, (size_t)(q * q) * sizeof(double));
+            if (oG != 1) memset(gG + e * m * q, 0, (size_t)(m * q) * sizeof(double));
+            if (oh != 1) memset(gh + e * m, 0, (size_t)m * sizeof(double));
+            continue;
+        }
+        const int64_t *ie = idx + e * ks;
+        const uint8_t *se = slot + e * ks;
+        int64_t k = 0;
+        for (int64_t i = 0; i < ks; ++i) if (se[i]) k = i + 1;
         if (!identity && (e == 0 || nH != 1)) inverse_diagonal(L, dinv, q);
-        for (int64_t j = 0; j < q; ++j) y[j] = solved[e] ? grad_u[e * q + j] : 0.0;
+        memcpy(y, grad_u + e * q, (size_t)q * sizeof(double));
         if (!identity) solve_lower(L, dinv, y, q);
         for (int64_t i = 0; i < k; ++i) {
             double *w = Ws + i * q;
-            memcpy(w, Ge + idx[e * k + i] * q, (size_t)q * sizeof(double));
+            memcpy(w, Ge + ie[i] * q, (size_t)q * sizeof(double));
             if (!identity) solve_lower(L, dinv, w, q);
             const double nw = sqrt(dot(w, w, q));
-            live[i] = slot[e * k + i] && nw > 0.0;
+            live[i] = se[i] && nw > 0.0;
             sc[i] = live[i] != 0.0 ? nw : 1.0;
             const double inv = live[i] != 0.0 ? 1.0 / nw : 0.0;
             for (int64_t j = 0; j < q; ++j) w[j] *= inv;
@@ -442,14 +486,23 @@ int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t k, const dou
         }
         if (!identity) solve_upper_t(L, dx, q);
         const double *ue = u + e * q, *lam_e = lam + e * m;
-        double *ghe = gh + e * m, *gGe = gG + e * m * q, *gHe = gH + e * q * q;
-        for (int64_t r = 0; r < m; ++r) ghe[r] = 0.0;
-        for (int64_t i = 0; i < k; ++i) ghe[idx[e * k + i]] += t[i] / sc[i];   /* grad_h = -dlam, dlam = -t / n */
-        for (int64_t r = 0; r < m; ++r)                  /* grad_G = dlam u^T + lam dx^T */
-            for (int64_t j = 0; j < q; ++j) gGe[r * q + j] = -ghe[r] * ue[j] + lam_e[r] * dx[j];
+        for (int64_t r = 0; r < m; ++r) gr[r] = 0.0;
+        for (int64_t i = 0; i < k; ++i) gr[ie[i]] += t[i] / sc[i];    /* grad_h = -dlam, dlam = -t / n */
+        double *ghe = gh + (oh == 1 ? 0 : e * m), *gGe = gG + (oG == 1 ? 0 : e * m * q);
+        double *gHe = gH + (oH == 1 ? 0 : e * q * q);
+        for (int64_t r = 0; r < m; ++r) {               /* grad_G = dlam u^T + lam dx^T */
+            if (oh == 1) ghe[r] += gr[r]; else ghe[r] = gr[r];
+            for (int64_t j = 0; j < q; ++j) {
+                const double g = -gr[r] * ue[j] + lam_e[r] * dx[j];
+                if (oG == 1) gGe[r * q + j] += g; else gGe[r * q + j] = g;
+            }
+        }
         for (int64_t i = 0; i < q; ++i) {
             gF[e * q + i] = dx[i];
-            for (int64_t j = 0; j < q; ++j) gHe[i * q + j] = 0.5 * (dx[i] * ue[j] + ue[i] * dx[j]);
+            for (int64_t j = 0; j < q; ++j) {
+                const double g = 0.5 * (dx[i] * ue[j] + ue[i] * dx[j]);
+                if (oH == 1) gHe[i * q + j] += g; else gHe[i * q + j] = g;
+            }
         }
     }
     return 0;

@@ -197,8 +197,9 @@ int hocbf_planar_solve(int64_t B, int64_t m, const double *H, int64_t nH, int id
 }
 
 /* Backward pass of one batch (planar.py: planar_backward): per-instance gradients of L with respect to H, F, G, h
- * given grad_u = dL/du, at the solution written by hocbf_planar_solve. Outputs gH (oH x 2 x 2), gF (B x 2),
- * gG (oG x m x 2), gh (oh x m), with oX = B (per instance) or 1 (the sum over the batch). */
+ * given grad_u = dL/du, at the solution written by hocbf_planar_solve (solved[e] = 0 gives instance e no gradient).
+ * Outputs gH (oH x 2 x 2), gF (B x 2), gG (oG x m x 2), gh (oh x m), with oX = B (per instance) or 1 (the sum over
+ * the batch). */
 int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH, int identity, const double *u,
                           const double *lam, const int64_t *idx, const uint8_t *slot, const uint8_t *solved,
                           const double *rows, const double *grad_u, double *gH, double *gF, double *gG,
@@ -211,7 +212,14 @@ int hocbf_planar_backward(int64_t B, int64_t m, const double *factor, int64_t nH
     for (int64_t e = 0; e < B; ++e) {
         const int64_t kH = nH == 1 ? 0 : e;
         const double l11 = factor[3 * kH], l21 = factor[3 * kH + 1], l22 = factor[3 * kH + 2];
-        const double g0 = solved[e] ? grad_u[2 * e] : 0.0, g1 = solved[e] ? grad_u[2 * e + 1] : 0.0;
+        if (!solved[e]) {                     /* no gradient: zeros, nothing added to a sum */
+            gF[2 * e] = gF[2 * e + 1] = 0.0;
+            if (oH != 1) for (int64_t i = 0; i < 4; ++i) gH[4 * e + i] = 0.0;
+            if (oG != 1) for (int64_t i = 0; i < 2 * m; ++i) gG[2 * m * e + i] = 0.0;
+            if (oh != 1) for (int64_t i = 0; i < m; ++i) gh[m * e + i] = 0.0;
+            continue;
+        }
+        const double g0 = grad_u[2 * e], g1 = grad_u[2 * e + 1];
         const double y0 = identity ? g0 : g0 / l11;
         const double y1 = identity ? g1 : (g1 - l21 * y0) / l22;
         const double *re = rows + 6 * e;

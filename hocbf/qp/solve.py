@@ -13,7 +13,7 @@ the exact (or general) method in one batch, and the chosen one carries its KKT g
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import NamedTuple
 
 import numpy as np
@@ -21,6 +21,7 @@ import torch
 
 from hocbf.errors import InfeasibleQPError, SolverError
 from hocbf.qp import _general_c, _planar_c
+from hocbf.qp._fused import FusedQP
 from hocbf.qp._linalg import is_identity
 from hocbf.qp._relax_choices import MESSAGES as CHOICES
 from hocbf.qp._relax_choices import RELAX_PENALTIES, RELAX_SIDES, check_choices
@@ -524,9 +525,9 @@ class _Fast(NamedTuple):
 def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -> _Fast | None:
     """:func:`solve_qp` for canonical CPU float64 tensors through the compiled kernels, with few tensor operations.
 
-    The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula);
-    for two controls both are in the solve's own compiled call (:class:`~hocbf.qp._planar_c.PlanarQP`, one call
-    each way, an ``H`` shared by the batch given the sum of its gradients in C). A box ``lo <= u <= hi`` becomes
+    The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula),
+    both in the solve's own compiled call (:class:`~hocbf.qp._fused.FusedQP`, one call each way, an input shared by
+    the batch given the sum of its gradients in C). A box ``lo <= u <= hi`` becomes
     rows, stacked as the validating path stacks them. Returns None, and the validating path runs instead, for
     anything else: other types, dtypes, devices or shapes, an input that is not finite, a Hessian that is not
     positive definite, or an unbatched or wholly unverified batch. The instances that are not verified optima
@@ -555,25 +556,19 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
         box = Canonical(H, F, G, h, lo, hi, True)
     Gf, hf = (G, h) if box is None else _with_bounds(box)
     tol = default_tol(torch.float64) if tol is None else float(tol)
-    if q == 2:                                      # one compiled call each way
-        if not _planar_c.available(F):
-            return None
-        u, lam, active, ok, others = _planar_c.PlanarQP.apply(H, F, Gf, hf, tol)
-        if others < 0:
-            return None
-        status = torch.zeros(B, dtype=torch.long)                      # Status.OPTIMAL
-        if others:                                                      # the unverified ones, until validated
-            status = torch.where(ok, int(Status.OPTIMAL), int(Status.INACCURATE))
-    else:
-        if not _general_c.available(F) or not _general_c.clean_c(H, F, Gf, hf, trusted=True):
-            return None
-        core = _general_core(tol, max_iter)
-        u, lam, idx_k, amask_k, status = QPFunction.apply(_identity(q) if H is None else H, F, Gf, hf, core)
-        status, others = _general_c.verified_c(status, u.detach(), H, F, Gf, hf, tol, trusted=True)
-        ok = status == int(Status.OPTIMAL)
-        active = _active_rows(idx_k, amask_k, lam.shape[1])
-    if others and (others == B or not batched):
+    kernel = _planar_c if q == 2 else _general_c
+    if not kernel.available(F):
         return None
+    if q == 2:
+        solve = partial(_planar_c.fused_solve, tol=tol)
+    else:
+        solve = partial(_general_c.fused_solve, tol=tol, max_steps=max_iter)
+    u, lam, active, ok, others = FusedQP.apply(H, F, Gf, hf, solve)     # one compiled call each way
+    if others < 0 or (others and (others == B or not batched)):
+        return None
+    status = torch.zeros(B, dtype=torch.long)                          # Status.OPTIMAL
+    if others:                                                          # the unverified ones, until validated
+        status = torch.where(ok, int(Status.OPTIMAL), int(Status.INACCURATE))
     if box is None:
         result = QPResult(u, status, active, lam, lam.new_zeros(B, q), lam.new_zeros(B, m))
     else:

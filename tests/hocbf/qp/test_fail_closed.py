@@ -150,8 +150,8 @@ def test_the_relaxation_solves_for_a_small_h_or_a_large_weight(planar_path, h_sc
 
 def test_optimal_is_never_reported_for_a_violating_point(monkeypatch):
     """If a path returned a point that breaks a row, the final check demotes it to INACCURATE (the validating
-    path's check; the compiled fast path runs the same formula in C, ``verified_one`` of ``qp_checks.c``, tested
-    through ``verified_c`` in test_guards_general.py)."""
+    path's check; the compiled fast path runs the same formula in C, ``verified_one`` of ``qp_checks.c``, compared
+    with it in test_speed_paths.py)."""
     from hocbf.qp import solve as solve_module
 
     real = solve_module._planar_core

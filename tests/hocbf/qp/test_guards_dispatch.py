@@ -81,4 +81,4 @@ def test_inputs_check_of_the_general_kernel_checks_shapes_by_default():
     F, G, h = torch.zeros(2, 2, dtype=D), torch.zeros(1, 4, 3, dtype=D), torch.zeros(1, 4, dtype=D)
     with pytest.raises(ShapeError, match=r"^G must have shape \(1, 4, 2\) or \(2, 4, 2\) for the compiled kernel, "
                                          r"got \(1, 4, 3\)$"):
-        general_c.clean_c(None, F, G, h)
+        general_c.solve_general_c(None, F, G, h, 1e-10, 10)

@@ -90,16 +90,15 @@ def test_the_kernel_accepts_a_farkas_certificate_only_where_the_torch_method_doe
     assert int(res.status) == int(torch_res.status) == status
 
 
-def test_the_fast_paths_final_check_is_the_validating_paths_formula(kernel):
+def test_the_final_checks_formula_at_its_rounding_boundary():
     # a row g . u <= h with g = (1, 0), h = 1, F = 0, H = I: an excess e is accepted while
-    # e <= tol (||g|| ||u|| + |h|) = tol (2 + e); tol = 2^-30 makes every number below exact
+    # e <= tol (||g|| ||u|| + |h|) = tol (2 + e); tol = 2^-30 makes every number below exact (the fused kernels
+    # evaluate the same formula: test_speed_paths.py compares them)
     t = 2.0**-30
     u = torch.tensor([[1 + 1.5 * t, 0.0], [1 + 2.5 * t, 0.0]], dtype=D)
     G, h, F = torch.tensor([[[1.0, 0.0]]], dtype=D), torch.tensor([[1.0]], dtype=D), torch.zeros(2, 2, dtype=D)
     optimal = torch.full((2,), int(Status.OPTIMAL), dtype=torch.long)
     expected = [int(Status.OPTIMAL), int(Status.INACCURATE)]
-    status, others = general_c.verified_c(optimal, u, None, F, G, h, t)
-    assert status.tolist() == expected and others == 1
     assert _verified(optimal, u, torch.eye(2, dtype=D).expand(2, 2, 2), F, G, h, t).tolist() == expected
 
 

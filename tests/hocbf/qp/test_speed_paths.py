@@ -108,37 +108,77 @@ def test_infeasible_instances_leave_the_fast_path_and_follow_the_mode(monkeypatc
     assert int(relaxed.status[3]) == Status.RELAXED and float(relaxed.slack[3].max()) > 0.5
 
 
-def test_final_check_in_c_matches_the_torch_one():
-    # points moved off the optimum by amounts around the tolerance: the C check and _verified demote the same ones
-    rng = np.random.default_rng(7)
-    for q, m, identity in ((2, 3, True), (5, 9, False)):
-        H, F, G, h = _problem(rng, 400, q, m)
-        H = torch.eye(q, dtype=D).unsqueeze(0) if identity else H
-        u = solve_qp(H, F, G, h).u
-        scale = torch.logspace(-16, -8, 400, dtype=D).unsqueeze(-1)
-        u = u + scale * torch.tensor(rng.standard_normal((400, q)))
-        h[::37, 0] = float("inf")  # absent rows are skipped by both
-        status = torch.zeros(400, dtype=torch.long)
-        status[::50] = int(Status.INFEASIBLE)  # only OPTIMAL instances are checked
-        ours, others = general_c.verified_c(status, u, None if identity else H, F, G, h, TOL)
-        torch_check = solve_module._verified(status, u, H, F, G, h, TOL)
-        assert torch.equal(ours, torch_check)
-        assert 50 < others < 390 and others == int((ours != Status.OPTIMAL).sum())
+def _fused(q, H, F, G, h, tol, check_tol=None):
+    """The fast path's compiled call for ``q`` controls (``H`` None for the identity)."""
+    import hocbf.qp._planar_c as planar_c
+
+    if q == 2:
+        return planar_c.fused_solve(H, F, G, h, tol, check_tol)
+    return general_c.fused_solve(H, F, G, h, tol, 100, check_tol)
 
 
-def test_inputs_check_in_c():
-    F, G, h = torch.zeros(2, 3, dtype=D), torch.zeros(1, 4, 3, dtype=D), torch.zeros(1, 4, dtype=D)
-    assert general_c.clean_c(None, F, G, h)
+def _c_dot(x, y):
+    """``x . y`` over the last axis in the order of ``dot`` in qp_checks.c (four partial sums; no fused
+    multiply-add, as the kernels are built), so that the check below rounds exactly as the kernel does."""
+    q, part, i = x.shape[-1], [np.zeros(x.shape[:-1]) for _ in range(4)], 0
+    for i in range(0, q - q % 4, 4):
+        for j in range(4):
+            part[j] = part[j] + x[..., i + j] * y[..., i + j]
+    for i in range(q - q % 4, q):
+        part[0] = part[0] + x[..., i] * y[..., i]
+    return (part[0] + part[1]) + (part[2] + part[3])
+
+
+def _final_check(u, H, F, G, h, tol):
+    """The validating path's final check (``_verified``), evaluated with the kernel's operations: (B,) bool."""
+    u, F, G, h = (t.numpy() for t in (u, F, G, h))
+    hmax = np.ones(len(F)) if H is None else np.abs(np.diagonal(H.numpy(), axis1=1, axis2=2)).max(1)
+    u_scale = np.sqrt(_c_dot(u, u)) + np.sqrt(_c_dot(F, F)) / hmax
+    present = h < np.inf
+    h = np.where(present, h, 0.0)
+    excess = _c_dot(G, u[:, None, :]) - h
+    bound = tol * (np.sqrt(_c_dot(G, G)) * u_scale[:, None] + np.abs(h))
+    return torch.tensor(np.isfinite(u).all(1) & ((excess <= bound) | ~present).all(1))
+
+
+@pytest.mark.parametrize("q, m, identity", [(2, 3, True), (2, 4, False), (5, 9, False), (4, 6, True)])
+def test_the_fused_calls_final_check_is_the_validating_paths_formula(q, m, identity):
+    """The fused call's own final check (verified_one) at check tolerances from 0 to the solve's: the instances it
+    finds ok are exactly those that the validating path's formula keeps OPTIMAL on the same points (evaluated with
+    the kernel's roundings); at tolerances about the rounding of a row's excess it demotes some, at 0 many."""
+    rng = np.random.default_rng(7 + q)
+    B = 400
+    H, F, G, h = _problem(rng, B, q, m)
+    h[::37, 0] = float("inf")                            # absent rows are skipped by both
+    Hk = None if identity else H
+    sol = _fused(q, Hk, F, G, h, TOL)
+    assert sol.others == 0 and sol.ok.all()
+    demoted = []
+    for check_tol in (0.0, 1e-17, 5e-17, 1e-16, 3e-16, 1e-15, TOL):
+        u, _, _, ok, others, _ = _fused(q, Hk, F, G, h, TOL, check_tol)
+        assert torch.equal(u, sol.u)
+        expected = _final_check(u, Hk, F, G, h, check_tol)
+        assert torch.equal(ok, expected) and others == int((~expected).sum())
+        demoted.append(others)
+    assert demoted[0] >= 20 and len(set(demoted)) >= 4   # the tolerances separate the points differently
+
+
+@pytest.mark.parametrize("q", [2, 5])
+def test_the_fused_calls_input_check(q):
+    F, G, h = torch.zeros(2, q, dtype=D), torch.zeros(1, 4, q, dtype=D), torch.zeros(1, 4, dtype=D)
+    assert _fused(q, None, F, G, h, TOL).others == 0
     h[0, 1] = float("inf")
-    assert general_c.clean_c(None, F, G, h)  # +inf: an absent row
+    assert _fused(q, None, F, G, h, TOL).others == 0     # +inf: an absent row
     for t, bad in ((h, float("-inf")), (h, float("nan")), (G, float("inf")), (F, float("nan"))):
         keep = t.view(-1)[0].item()
         t.view(-1)[0] = bad
-        assert not general_c.clean_c(None, F, G, h)
+        assert _fused(q, None, F, G, h, TOL).others == -1
         t.view(-1)[0] = keep
-    H = torch.eye(3, dtype=D).unsqueeze(0)
-    H[0, 2, 2] = float("inf")
-    assert not general_c.clean_c(H, F, G, h)
+    H = torch.eye(q, dtype=D).unsqueeze(0)
+    H[0, -1, -1] = float("inf")
+    assert _fused(q, H, F, G, h, TOL).others == -1
+    H[0, -1, -1] = -1.0
+    assert _fused(q, H, F, G, h, TOL).others == -2       # not positive definite
 
 
 @pytest.mark.parametrize("q", [2, 4])
@@ -269,24 +309,3 @@ def test_mixed_dtypes_and_a_batched_box_on_one_instance_are_the_validating_paths
     assert boxed.u.shape == (1, 2)                                    # a 2-D bound makes the call batched
     monkeypatch.setattr(solve_module, "_fast_path", lambda *a: None)
     assert torch.equal(solve_qp(H[0].float(), F[0].float(), G[0], h[0]).u, res.u)
-
-
-def test_the_two_control_calls_final_check_demotes_what_it_does_not_verify():
-    """The fused call's own final check (verified_one) at a check tolerance of 0: every instance whose solution
-    breaks a row by any rounding is not ok, exactly those that the formula finds, evaluated here in torch."""
-    import hocbf.qp._planar_c as planar_c
-
-    if planar_c._library() is None:
-        pytest.skip("no compiled kernel")
-    rng = np.random.default_rng(13)
-    B, m = 400, 3
-    F = torch.tensor(3 * rng.standard_normal((B, 2)))
-    G = torch.tensor(rng.standard_normal((B, m, 2)))
-    h = torch.tensor(rng.random((B, m)))
-    tol = 1e3 * torch.finfo(D).eps
-    (u_tol, *_, ok_tol, others_tol, _), (u_0, *_, ok_0, others_0, _) = (
-        planar_c.fused_solve(None, F, G, h, tol, check_tol) for check_tol in (tol, 0.0))
-    assert others_tol == 0 and ok_tol.all() and torch.equal(u_tol, u_0)
-    excess = (G @ u_0.unsqueeze(-1)).squeeze(-1) - h                 # the formula at tol 0: every row <= 0
-    expected = (excess <= 0).all(1)
-    assert torch.equal(ok_0, expected) and others_0 == int((~expected).sum()) and 20 <= others_0 < B
