@@ -230,10 +230,10 @@ C_MUTANTS: tuple[tuple[str, str, str, str], ...] = (
      "if (!(lam[A->act[i]] >= dtol)) return UNVERIFIED;", "multiplier check shifted to the wrong side of 0"),
     ("hocbf/qp/general_kernel.c", "(wnorm * horizon <= gap && gap > min_gap)",
      "(wnorm * horizon <= gap || gap > min_gap)", "Farkas test accepts a weak certificate"),
-    ("hocbf/qp/general_kernel.c", "ghe[idx[e * k + i]] += t[i] / sc[i];", "ghe[idx[e * k + i]] -= t[i] / sc[i];",
+    ("hocbf/qp/general_kernel.c", "gr[ie[i]] += t[i] / sc[i];", "gr[ie[i]] -= t[i] / sc[i];",
      "backward: wrong sign of grad h"),
-    ("hocbf/qp/general_kernel.c", "gHe[i * q + j] = 0.5 * (dx[i] * ue[j] + ue[i] * dx[j]);",
-     "gHe[i * q + j] = dx[i] * ue[j];", "backward: grad H not symmetrised"),
+    ("hocbf/qp/general_kernel.c", "const double g = 0.5 * (dx[i] * ue[j] + ue[i] * dx[j]);",
+     "const double g = dx[i] * ue[j];", "backward: grad H not symmetrised"),
 )
 
 _TB = "hocbf/backends/torch_backend.py"

@@ -7,7 +7,10 @@ instance ends in one of three ways: a verified optimum, an infeasibility proven 
 the test of :mod:`hocbf.qp.general`, or neither; those last instances are solved again by the torch
 implementation (:func:`hocbf.qp.general.solve_general`), so the kernel never decides a status the torch method
 would not. At small batches the torch method is bound by operator dispatch and its interior point iterates the
-whole batch; the kernel costs a few microseconds per instance.
+whole batch; the kernel costs a few microseconds per instance. :func:`fused_solve` is the fast path of
+:func:`hocbf.qp.solve_qp` (through :class:`~hocbf.qp._fused.FusedQP`): the input check, the solve, the active rows
+and the final check in one call, the gradients in one more; it leaves the instances it does not verify to the
+caller's validating path.
 
 The library is compiled on first use with the verified cached builder (:func:`hocbf._compiled.load_library`);
 when it cannot be built, one :class:`~hocbf.errors.CompileWarning` says so and :func:`available` is False (the

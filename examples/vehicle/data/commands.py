@@ -8,6 +8,7 @@ import sys
 
 from examples.vehicle.arguments import add_executor_arguments, integer, obstacle_range, output_dir, real
 from examples.vehicle.data.config import SIZES, DatasetConfig
+from examples.vehicle.sim.scenarios import EGO_SPEED
 
 __all__ = ["add_generate_arguments", "run_generate"]
 
@@ -35,6 +36,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-compress", action="store_true", help="store shards uncompressed")
     p.add_argument("--action-noise", type=real(0.0), nargs=2, default=(0.0, 0.0), metavar=("JERK", "STEER_ACC"),
                    help="std of AR(1) noise on the expert's applied controls (DART; labels stay the expert's)")
+    p.add_argument("--ego-speed", type=real(0.0), nargs=2, default=EGO_SPEED, metavar=("LOW", "HIGH"),
+                   help="range of the ego's initial speed, m/s (default %(default)s: about the expert's reference)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -49,7 +52,8 @@ def run_generate(args: argparse.Namespace) -> int:
         shard_episodes=args.shard_episodes, obstacle_fraction=args.obstacle_fraction,
         n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
         randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
-        compress=not args.no_compress, action_noise=tuple(args.action_noise))
+        compress=not args.no_compress, action_noise=tuple(args.action_noise),
+        ego_speed=tuple(args.ego_speed))
     report = generate(args.out, cfg, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
                       progress=not args.no_progress, command=getattr(args, "_command", None))
     c = report.card["counts"]

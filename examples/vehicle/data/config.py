@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from examples.vehicle.data.schema import GENERATOR_VERSION
+from examples.vehicle.sim.scenarios import EGO_SPEED
 
 __all__ = ["SIZES", "MIX_STREAM", "APPEARANCE_STREAM", "NOISE_STREAM", "DatasetConfig"]
 
@@ -59,6 +60,10 @@ class DatasetConfig:
         0.1 s step, seeded per episode (DART, Laskey et al. 2017). The car then leaves the expert's own path and
         the expert recovers, so the images cover the off-nominal poses a learned policy visits; the labels ``a``,
         ``omega`` stay the expert's *intended* controls. Default no noise.
+    ego_speed : (float, float)
+        Range of the ego's initial speed (m/s), default :data:`~examples.vehicle.sim.scenarios.EGO_SPEED` (about
+        the expert's reference speed). A wider range shows the expert accelerating back to that speed from below
+        (and braking from above), which a learned policy needs after a safety filter has slowed it.
     """
 
     episodes: int = SIZES["small"][0]
@@ -74,6 +79,7 @@ class DatasetConfig:
     nmpc_compiled: bool = False
     compress: bool = True
     action_noise: tuple[float, float] = (0.0, 0.0)
+    ego_speed: tuple[float, float] = EGO_SPEED
 
     def __post_init__(self):
         for name, low in (("episodes", 1), ("steps", 1), ("seed", 0), ("shard_episodes", 1)):
@@ -100,6 +106,10 @@ class DatasetConfig:
         if len(noise) != 2 or not all(np.isfinite(v) and v >= 0 for v in noise):
             raise ValueError(f"action_noise must be two standard deviations >= 0, got {self.action_noise!r}")
         object.__setattr__(self, "action_noise", noise)
+        speed = tuple(float(v) for v in self.ego_speed)
+        if len(speed) != 2 or not all(np.isfinite(v) for v in speed) or not 0.0 <= speed[0] <= speed[1]:
+            raise ValueError(f"ego_speed must be a range (low, high) with 0 <= low <= high, got {self.ego_speed!r}")
+        object.__setattr__(self, "ego_speed", speed)
 
     @property
     def n_shards(self) -> int:
@@ -118,6 +128,7 @@ class DatasetConfig:
         out = dataclasses.asdict(self)
         out["image_size"] = list(self.image_size)
         out["action_noise"] = list(self.action_noise)
+        out["ego_speed"] = list(self.ego_speed)
         if isinstance(self.n_obstacles, tuple):
             out["n_obstacles"] = list(self.n_obstacles)
         return out
@@ -127,7 +138,7 @@ class DatasetConfig:
         data = dict(data)
         if isinstance(data.get("n_obstacles"), list):
             data["n_obstacles"] = tuple(data["n_obstacles"])
-        for key in ("image_size", "action_noise"):
+        for key in ("image_size", "action_noise", "ego_speed"):
             if key in data:
                 data[key] = tuple(data[key])
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
@@ -141,5 +152,7 @@ class DatasetConfig:
         body = {k: v for k, v in self.to_dict().items() if k not in ("episodes", "compress")}
         if not any(self.action_noise):
             del body["action_noise"]  # datasets written before the option existed keep their key
+        if self.ego_speed == EGO_SPEED:
+            del body["ego_speed"]     # likewise
         body["generator_version"] = GENERATOR_VERSION
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]

@@ -49,8 +49,8 @@ def _episode_seeds(cfg: DatasetConfig, episode: int) -> tuple[bool, int]:
 def _scenarios(cfg: DatasetConfig, start: int, stop: int):
     """Scenarios of episodes ``[start, stop)`` as one batch (lane-only and obstacle episodes mixed)."""
     hi = cfg.n_obstacles if isinstance(cfg.n_obstacles, int) else cfg.n_obstacles[1]
-    with_obs = ScenarioConfig(n_obstacles=cfg.n_obstacles, n_disks=hi, road=cfg.road)
-    lane_only = ScenarioConfig(n_obstacles=0, n_disks=hi, road=cfg.road)
+    with_obs = ScenarioConfig(n_obstacles=cfg.n_obstacles, n_disks=hi, road=cfg.road, speed=cfg.ego_speed)
+    lane_only = ScenarioConfig(n_obstacles=0, n_disks=hi, road=cfg.road, speed=cfg.ego_speed)
     parts, appearance = [], []
     for ep in range(start, stop):
         has, seed = _episode_seeds(cfg, ep)

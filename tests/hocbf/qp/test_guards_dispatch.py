@@ -10,6 +10,7 @@ torch = pytest.importorskip("torch")
 
 import hocbf.qp._general_c as general_c  # noqa: E402
 import hocbf.qp._planar_c as planar_c  # noqa: E402
+from hocbf._compiled import compiler_available  # noqa: E402
 from hocbf.errors import ShapeError  # noqa: E402
 from hocbf.qp._enumerate import exact_qp_sx, lower_inverse_sx  # noqa: E402
 
@@ -82,3 +83,36 @@ def test_inputs_check_of_the_general_kernel_checks_shapes_by_default():
     with pytest.raises(ShapeError, match=r"^G must have shape \(1, 4, 2\) or \(2, 4, 2\) for the compiled kernel, "
                                          r"got \(1, 4, 3\)$"):
         general_c.solve_general_c(None, F, G, h, 1e-10, 10)
+
+
+@pytest.mark.skipif(not compiler_available(), reason="no C compiler")
+@pytest.mark.parametrize("q", [2, 4])
+def test_with_a_compiler_solve_qp_takes_the_compiled_fast_path(monkeypatch, q):
+    """Where a C compiler exists both QP kernels build (the torch fallback would pass every other test, only
+    slower), and a contiguous CPU float64 batch is solved by one fused call, with its gradients."""
+    from hocbf.qp import solve_qp
+
+    kernel = planar_c if q == 2 else general_c
+    assert planar_c._library() is not None and general_c._library() is not None
+    calls = []
+    real = kernel.fused_solve
+    monkeypatch.setattr(kernel, "fused_solve", lambda *a, **k: calls.append(1) or real(*a, **k))
+    F = torch.linspace(-1.0, 1.0, 3 * q, dtype=D).reshape(3, q).requires_grad_(True)
+    G, h = torch.eye(q, dtype=D).unsqueeze(0), torch.full((1, q), 0.5, dtype=D)
+    res = solve_qp(None, F, G, h)
+    res.u.sum().backward()
+    assert calls == [1] and torch.allclose(res.u, torch.clamp(-F.detach(), max=0.5), rtol=0, atol=1e-15)
+    assert torch.equal(F.grad, torch.where(-F.detach() < 0.5, -1.0, 0.0).to(D))
+
+
+@needs_general
+def test_the_general_kernel_copies_non_contiguous_inputs():
+    # column slices (strides 2) read as the contiguous copies they stand for, not with the wrong stride
+    rng = np.random.default_rng(3)
+    F2, G2, h2 = (torch.tensor(rng.standard_normal(s)) for s in ((5, 8), (5, 6, 8), (5, 12)))
+    F, G, h = F2[:, ::2], G2[:, :, ::2], h2.abs()[:, ::2]
+    assert not (F.is_contiguous() or G.is_contiguous() or h.is_contiguous())
+    strided = general_c.solve_general_c(None, F, G, h, 1e-10, 50)
+    copied = general_c.solve_general_c(None, F.contiguous(), G.contiguous(), h.contiguous(), 1e-10, 50)
+    assert torch.equal(strided.u, copied.u) and torch.equal(strided.code, copied.code)
+    assert (strided.code == 0).all()
