@@ -527,8 +527,8 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
 
     The inputs' finiteness is checked and the final check of :func:`_verified` is applied in C (the same formula),
     both in the solve's own compiled call (:class:`~hocbf.qp._fused.FusedQP`, one call each way, an input shared by
-    the batch given the sum of its gradients in C). A box ``lo <= u <= hi`` becomes
-    rows, stacked as the validating path stacks them. Returns None, and the validating path runs instead, for
+    the batch given the sum of its gradients in C). A box ``lo <= u <= hi`` becomes rows, stacked as the
+    validating path stacks them. Returns None, and the validating path runs instead, for
     anything else: other types, dtypes, devices or shapes, an input that is not finite, a Hessian that is not
     positive definite, or an unbatched or wholly unverified batch. The instances that are not verified optima
     are named in ``redo``: the caller solves them again through the validating path (which flags or relaxes
@@ -556,13 +556,12 @@ def _fast_path(H, F, G, h, tol: float | None, max_iter: int, lo=None, hi=None) -
         box = Canonical(H, F, G, h, lo, hi, True)
     Gf, hf = (G, h) if box is None else _with_bounds(box)
     tol = default_tol(torch.float64) if tol is None else float(tol)
-    kernel = _planar_c if q == 2 else _general_c
+    if q == 2:
+        kernel, solve = _planar_c, partial(_planar_c.fused_solve, tol=tol)
+    else:
+        kernel, solve = _general_c, partial(_general_c.fused_solve, tol=tol, max_steps=max_iter)
     if not kernel.available(F):
         return None
-    if q == 2:
-        solve = partial(_planar_c.fused_solve, tol=tol)
-    else:
-        solve = partial(_general_c.fused_solve, tol=tol, max_steps=max_iter)
     u, lam, active, ok, others = FusedQP.apply(H, F, Gf, hf, solve)     # one compiled call each way
     if others < 0 or (others and (others == B or not batched)):
         return None
