@@ -24,7 +24,7 @@ class Fused(NamedTuple):
     active: torch.Tensor  # (B, m) bool
     ok: torch.Tensor  # (B,) bool: the verified optima
     others: int  # -1: an input not clean; -2: an H not positive definite; else the instances not ok
-    backward: Callable[..., tuple]  # (u, multipliers, ok, grad_u, oH, oG, oh) -> (gH, gF, gG, gh)
+    backward: Callable[..., tuple]  # (u, multipliers, ok, G, grad_u, oH, oG, oh) -> (gH, gF, gG, gh)
 
 
 class FusedQP(torch.autograd.Function):
@@ -38,7 +38,7 @@ class FusedQP(torch.autograd.Function):
     @staticmethod
     def forward(ctx, H, F, G, h, solve: Callable[..., Fused]):
         sol = solve(H, F, G, h)
-        ctx.save_for_backward(sol.u, sol.multipliers, sol.ok)   # version-checked: an in-place edit stops backward
+        ctx.save_for_backward(sol.u, sol.multipliers, sol.ok, G)   # version-checked: an in-place edit stops backward
         ctx.kernel = sol.backward
         ctx.lead = (1 if H is None else H.shape[0], G.shape[0], h.shape[0])
         ctx.mark_non_differentiable(sol.multipliers, sol.active, sol.ok)
@@ -48,8 +48,8 @@ class FusedQP(torch.autograd.Function):
     def backward(ctx, grad_u, *unused):
         if grad_u is None:
             return None, None, None, None, None
-        u, lam, ok = ctx.saved_tensors
-        gH, gF, gG, gh = ctx.kernel(u, lam, ok, grad_u.to(torch.float64).contiguous(), *ctx.lead)
+        u, lam, ok, G = ctx.saved_tensors
+        gH, gF, gG, gh = ctx.kernel(u, lam, ok, G, grad_u.to(torch.float64).contiguous(), *ctx.lead)
         needs = ctx.needs_input_grad
         return (gH if needs[0] else None, gF if needs[1] else None, gG if needs[2] else None,
                 gh if needs[3] else None, None)

@@ -256,7 +256,7 @@ def fused_solve(H, F, G, h, tol: float, max_steps: int, check_tol: float | None 
                            tol if check_tol is None else check_tol, int(max_steps), work, iwork, u.data_ptr(),
                            lam.data_ptr(), idx, slot, status, factor, pd, active.data_ptr(), ok.data_ptr())
 
-    def backward(u, lam, ok, g, oH, oG, oh):
+    def backward(u, lam, ok, G, g, oH, oG, oh):
         work, factor, _, idx, _, slot, _ = addresses()
         gH, gF, gG, gh = g.new_empty(oH, q, q), g.new_empty(B, q), g.new_empty(oG, m, q), g.new_empty(oh, m)
         _library()[1](B, q, m, q, factor, nH, int(identity), G.data_ptr(), G.shape[0], u.data_ptr(),

@@ -208,7 +208,7 @@ def fused_solve(H, F, G, h, tol: float, check_tol: float | None = None) -> Fused
                            u.data_ptr(), lam.data_ptr(), idx, slot, feasible, rows, factor, pd, active.data_ptr(),
                            ok.data_ptr())
 
-    def backward(u, lam, ok, g, oH, oG, oh):
+    def backward(u, lam, ok, G, g, oH, oG, oh):       # G: the backward reads the rows kept in scratch
         _, factor, rows, idx, slot, _, _ = addresses()
         gH, gF, gG, gh = g.new_empty(oH, 2, 2), g.new_empty(B, 2), g.new_empty(oG, m, 2), g.new_empty(oh, m)
         _library()[1](B, m, factor, nH, int(identity), u.data_ptr(), lam.data_ptr(), idx, slot, ok.data_ptr(),

@@ -309,3 +309,16 @@ def test_mixed_dtypes_and_a_batched_box_on_one_instance_are_the_validating_paths
     assert boxed.u.shape == (1, 2)                                    # a 2-D bound makes the call batched
     monkeypatch.setattr(solve_module, "_fast_path", lambda *a: None)
     assert torch.equal(solve_qp(H[0].float(), F[0].float(), G[0], h[0]).u, res.u)
+
+
+@pytest.mark.parametrize("q", [2, 4])
+def test_an_in_place_edit_of_g_between_forward_and_backward_is_caught(q):
+    """The backward reads G (or rows cached from it): autograd's version check stops a gradient for another G."""
+    rng = np.random.default_rng(4)
+    H, F, G, h = _problem(rng, 8, q, 3)
+    G.requires_grad_(False)
+    F.requires_grad_(True)
+    res = solve_qp(H, F, G, h)
+    G.mul_(2.0)
+    with pytest.raises(RuntimeError, match="modified by an inplace operation"):
+        res.u.sum().backward()
