@@ -443,9 +443,17 @@ def test_load_datasets_concatenates_and_checks_shapes(base, tmp_path):
     both = load_datasets([base[0], base[0]], ["d", "image"])
     one = load_dataset(base[0], ["d", "image"])
     np.testing.assert_array_equal(both["d"], np.concatenate([one["d"], one["d"]]))
-    generate(tmp_path, replace(CFG, episodes=2, steps=5))
+    short = tmp_path / "short"
+    generate(short, replace(CFG, episodes=2, steps=5))
+    mixed = load_datasets([base[0], short], ["d", "valid", "expert_status", "image", "episode"])
+    part = load_dataset(short, ["d", "valid", "expert_status", "image"])
+    assert mixed["d"].shape == (7, 8) and mixed["image"].shape[:2] == (7, 8)     # padded to the longer episodes
+    np.testing.assert_array_equal(mixed["d"][5:, :5], part["d"])
+    assert np.isnan(mixed["d"][5:, 5:]).all() and not mixed["valid"][5:, 5:].any() and part["valid"].all()
+    assert (mixed["expert_status"][5:, 5:] == -1).all() and not mixed["image"][5:, 5:].any()
+    generate(tmp_path / "big", replace(CFG, episodes=2, image_size=(40, 100)))
     with pytest.raises(DatasetError, match="per-episode shape"):
-        load_datasets([base[0], tmp_path], ["d"])
+        load_datasets([base[0], tmp_path / "big"], ["image"])
 
 
 # ---------------------------------------------------------------------- initial speed, learner-driven data (DAgger)

@@ -93,20 +93,33 @@ def load_dataset(directory: str | os.PathLike, fields: Sequence[str] | None = No
 def load_datasets(directories: Sequence[str | os.PathLike], fields: Sequence[str] | None = None) -> dict:
     """Several datasets (e.g. a clean and a noise-injected one) as one: episodes concatenated in order.
 
-    Every dataset must have the same steps per episode, image size and obstacle slots (the shapes of each field
-    past the episode axis); raises :class:`DatasetError` naming the first that differs.
+    Episodes shorter than the longest are padded with ended steps (``valid`` 0, as an episode that ended early:
+    NaN in the float fields, -1 in ``expert_status``, zeros elsewhere). Every dataset must have the same image size
+    and obstacle slots (the shapes of each field past the episode and step axes); raises :class:`DatasetError`
+    naming the first that differs.
     """
     parts = [load_dataset(d, fields) for d in directories]
     if not parts:
         raise ValueError("directories is empty")
     first = parts[0]
+    steps = max(p[k].shape[1] for p in parts for k in p if k in STEP_FIELDS)
     for d, part in zip(directories[1:], parts[1:]):
         for k in first:
-            if k not in part or part[k].shape[1:] != first[k].shape[1:]:
+            cut = 2 if k in STEP_FIELDS else 1
+            if k not in part or part[k].shape[cut:] != first[k].shape[cut:]:
                 got = part[k].shape[1:] if k in part else "missing"
                 raise DatasetError(f"{d}: field {k!r} has per-episode shape {got}, the first dataset "
                                    f"{directories[0]} has {first[k].shape[1:]}")
-    return {k: np.concatenate([p[k] for p in parts]) for k in first}
+    return {k: np.concatenate([_padded(p[k], k, steps) if k in STEP_FIELDS else p[k] for p in parts]) for k in first}
+
+
+def _padded(a: np.ndarray, name: str, steps: int) -> np.ndarray:
+    """Step field ``a`` (E, T, ...) padded to ``steps`` steps with the values of ended steps."""
+    if a.shape[1] == steps:
+        return a
+    fill = np.nan if a.dtype.kind == "f" else (-1 if name == "expert_status" else 0)
+    pad = np.full((a.shape[0], steps - a.shape[1]) + a.shape[2:], fill, dtype=a.dtype)
+    return np.concatenate([a, pad], axis=1)
 
 
 def iterate_sequences(data: dict | str | os.PathLike, batch_size: int = 8, seq_len: int | None = None, *,
