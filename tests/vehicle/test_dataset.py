@@ -456,7 +456,7 @@ def test_load_datasets_concatenates_and_checks_shapes(base, tmp_path):
         load_datasets([base[0], tmp_path / "big"], ["image"])
 
 
-# ---------------------------------------------------------------------- initial speed, learner-driven data (DAgger)
+# ---------------------------------------------------------------------- initial speed
 def test_ego_speed_sets_the_initial_speeds_and_keeps_old_keys(tmp_path):
     slow = replace(CFG, episodes=2, ego_speed=(1.0, 2.0))
     assert slow.key != CFG.key and replace(CFG, ego_speed=(5.5, 6.5)).key == CFG.key
@@ -465,60 +465,3 @@ def test_ego_speed_sets_the_initial_speeds_and_keeps_old_keys(tmp_path):
     assert np.all((v0 >= 1.0 - 0.05) & (v0 <= 2.0 + 0.05))        # one step of the expert's acceleration at most
     with pytest.raises(ValueError, match="ego_speed"):
         replace(CFG, ego_speed=(2.0, 1.0))
-
-
-class _Fixed:
-    """A controller returning fixed controls (the layer model's or the expert's units)."""
-
-    def __init__(self, u, name="fixed"):
-        self.u, self.name, self.status_names, self.resets = np.asarray(u, float), name, {0: "ok"}, 0
-
-    def reset(self, scenarios):
-        self.resets += 1
-
-    def __call__(self, x, ctx, active):
-        from examples.vehicle.sim.simulate import ControlStep
-
-        return ControlStep(np.tile(self.u, (len(x), 1)), np.zeros(len(x), int), np.zeros(len(x)), {})
-
-
-def test_learner_driven_applies_the_learners_command_and_records_the_experts():
-    from examples.vehicle.data.dagger import LearnerDriven
-
-    expert, learned = _Fixed([0.3, -0.2]), _Fixed([1.0, 0.05])
-    x = np.zeros((3, 7))
-    x[:, 5], x[:, 6] = [0.0, 0.5, 1.0], [0.0, 0.05, -0.05]         # current acceleration and steering rate
-    drive = LearnerDriven(expert, learned, 0.0, 0, np.arange(3))
-    drive.reset(None)
-    out = drive(x, None, np.arange(3))
-    # the jerk and steering acceleration that reach the learner's (a, omega) = (1.0, 0.05) in one 0.1 s step
-    np.testing.assert_allclose(out.u, [[10.0, 0.5], [5.0, 0.0], [0.0, 1.0]], atol=1e-12)
-    np.testing.assert_array_equal(out.extras["expert_u"], np.tile([0.3, -0.2], (3, 1)))
-    assert expert.resets == learned.resets == 1
-    always = LearnerDriven(expert, learned, 1.0, 0, np.arange(3))    # beta = 1: the expert drives
-    np.testing.assert_array_equal(always(x, None, np.arange(3)).u, np.tile([0.3, -0.2], (3, 1)))
-
-
-def test_a_policy_driven_dataset_keys_the_checkpoint_by_content_and_labels_with_the_expert(base, tmp_path):
-    import shutil
-
-    from examples.vehicle.data.dagger import checkpoint_digest
-    from examples.vehicle.evaluation.commands import ASSETS
-
-    ckpt = tmp_path / "policy_dcbf.pt"
-    shutil.copy(ASSETS / "policy_dcbf.pt", ckpt)
-    driven = replace(CFG, episodes=2, driver=str(ckpt), driver_beta=0.0)
-    assert driven.driver_digest == checkpoint_digest(ASSETS / "policy_dcbf.pt")
-    assert driven.key == replace(driven, driver=str(ASSETS / "policy_dcbf.pt")).key != CFG.key   # content, not path
-    # beta = 1: the expert applies its own control at every step, so the episodes are the expert's own
-    generate(tmp_path / "expert", replace(driven, driver_beta=1.0))
-    _assert_same({k: v for k, v in _arrays(base[0], [0]).items() if k[1] != "_meta"},
-                 {k: v for k, v in _arrays(tmp_path / "expert", [0]).items() if k[1] != "_meta"})
-    # beta = 0: the policy drives (another path); the labels are still the expert's intended controls
-    generate(tmp_path / "driven", driven)
-    ours, theirs = load_dataset(tmp_path / "driven"), load_dataset(base[0])
-    assert not np.allclose(np.nan_to_num(ours["v"]), np.nan_to_num(theirs["v"][:2]))
-    np.testing.assert_allclose(ours["a"][:, 0], theirs["a"][:2, 0], atol=1e-6)     # same first state, same label
-    ckpt.write_bytes(ckpt.read_bytes() + b"\0")                      # the driver changed since: refused
-    with pytest.raises(ValueError, match="SHA-256"):
-        generate(tmp_path / "changed", driven)

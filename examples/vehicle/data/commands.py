@@ -6,16 +6,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from examples.vehicle.arguments import (
-    add_executor_arguments,
-    existing_file,
-    integer,
-    obstacle_range,
-    output_dir,
-    real,
-)
+from examples.vehicle.arguments import add_executor_arguments, integer, obstacle_range, output_dir, real
 from examples.vehicle.data.config import SIZES, DatasetConfig
-from examples.vehicle.evaluation.evaluate import VARIANT_CHOICES
 from examples.vehicle.sim.scenarios import EGO_SPEED
 
 __all__ = ["add_generate_arguments", "run_generate"]
@@ -46,12 +38,6 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
                    help="std of AR(1) noise on the expert's applied controls (DART; labels stay the expert's)")
     p.add_argument("--ego-speed", type=real(0.0), nargs=2, default=EGO_SPEED, metavar=("LOW", "HIGH"),
                    help="range of the ego's initial speed, m/s (default %(default)s: about the expert's reference)")
-    p.add_argument("--driver", type=existing_file, default=None, metavar="CHECKPOINT",
-                   help="a policy checkpoint that drives while the expert labels (DAgger; default: the expert drives)")
-    p.add_argument("--driver-variant", default="dcbf_gt", choices=list(VARIANT_CHOICES), metavar="VARIANT",
-                   help="the evaluation variant the --driver policy is deployed as (default %(default)s)")
-    p.add_argument("--driver-beta", type=real(0.0, 1.0, open_high=False), default=0.0,
-                   help="probability per step that the expert's control is applied instead (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -67,8 +53,7 @@ def run_generate(args: argparse.Namespace) -> int:
         n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
         randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
         compress=not args.no_compress, action_noise=tuple(args.action_noise),
-        ego_speed=tuple(args.ego_speed), driver=args.driver, driver_variant=args.driver_variant,
-        driver_beta=args.driver_beta)
+        ego_speed=tuple(args.ego_speed))
     report = generate(args.out, cfg, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
                       progress=not args.no_progress, command=getattr(args, "_command", None))
     c = report.card["counts"]

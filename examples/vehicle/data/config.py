@@ -13,7 +13,7 @@ import numpy as np
 from examples.vehicle.data.schema import GENERATOR_VERSION
 from examples.vehicle.sim.scenarios import EGO_SPEED
 
-__all__ = ["SIZES", "MIX_STREAM", "APPEARANCE_STREAM", "NOISE_STREAM", "DRIVER_STREAM", "DatasetConfig"]
+__all__ = ["SIZES", "MIX_STREAM", "APPEARANCE_STREAM", "NOISE_STREAM", "DatasetConfig"]
 
 SIZES = {                            #: ``--size`` presets: (episodes, steps)
     "small": (32, 40),               # CI: 1280 frames, about a minute on one core
@@ -21,8 +21,7 @@ SIZES = {                            #: ``--size`` presets: (episodes, steps)
     "paper": (2000, 200),            # the paper's scale: 400 000 frames (~19 GB of raw pixels)
 }
 
-#: extra seed words of the per-episode generators
-MIX_STREAM, APPEARANCE_STREAM, NOISE_STREAM, DRIVER_STREAM = 1, 2, 3, 4
+MIX_STREAM, APPEARANCE_STREAM, NOISE_STREAM = 1, 2, 3   # extra seed words of the per-episode generators
 
 
 @dataclass(frozen=True)
@@ -64,18 +63,7 @@ class DatasetConfig:
     ego_speed : (float, float)
         Range of the ego's initial speed (m/s), default :data:`~examples.vehicle.sim.scenarios.EGO_SPEED` (about
         the expert's reference speed). A wider range shows the expert accelerating back to that speed from below
-        (and braking from above), which a learned policy needs after a safety filter has slowed it.
-    driver : str, optional
-        A policy checkpoint that drives instead of the expert (:mod:`examples.vehicle.data.dagger`): the states are
-        those the deployed policy visits, the labels stay the expert's intended controls. Default the expert drives.
-    driver_digest : str, optional
-        SHA-256 of ``driver`` (computed when not given); the dataset key holds it, not the path, and every shard
-        checks the file against it.
-    driver_variant : str
-        The evaluation variant the driver is deployed as (:data:`~examples.vehicle.evaluation.evaluate.VARIANT_SPECS`;
-        default ``dcbf_gt``, its QP on the true states).
-    driver_beta : float
-        Probability in [0, 1] per step that the expert's control is applied instead of the driver's.
+        (and braking to it from above).
     """
 
     episodes: int = SIZES["small"][0]
@@ -92,10 +80,6 @@ class DatasetConfig:
     compress: bool = True
     action_noise: tuple[float, float] = (0.0, 0.0)
     ego_speed: tuple[float, float] = EGO_SPEED
-    driver: str | None = None
-    driver_digest: str | None = None
-    driver_variant: str = "dcbf_gt"
-    driver_beta: float = 0.0
 
     def __post_init__(self):
         for name, low in (("episodes", 1), ("steps", 1), ("seed", 0), ("shard_episodes", 1)):
@@ -126,17 +110,6 @@ class DatasetConfig:
         if len(speed) != 2 or not all(np.isfinite(v) for v in speed) or not 0.0 <= speed[0] <= speed[1]:
             raise ValueError(f"ego_speed must be a range (low, high) with 0 <= low <= high, got {self.ego_speed!r}")
         object.__setattr__(self, "ego_speed", speed)
-        if not 0.0 <= float(self.driver_beta) <= 1.0:
-            raise ValueError(f"driver_beta must lie in [0, 1], got {self.driver_beta!r}")
-        if self.driver is None:
-            if self.driver_digest is not None:
-                raise ValueError("driver_digest is given without a driver")
-        else:
-            from examples.vehicle.data.dagger import checkpoint_digest
-
-            object.__setattr__(self, "driver", str(self.driver))
-            if self.driver_digest is None:
-                object.__setattr__(self, "driver_digest", checkpoint_digest(self.driver))
 
     @property
     def n_shards(self) -> int:
@@ -181,9 +154,5 @@ class DatasetConfig:
             del body["action_noise"]  # datasets written before the option existed keep their key
         if self.ego_speed == EGO_SPEED:
             del body["ego_speed"]     # likewise
-        del body["driver"]            # the learner is named by its content, not its path
-        if self.driver is None:
-            for name in ("driver_digest", "driver_variant", "driver_beta"):
-                del body[name]        # likewise
         body["generator_version"] = GENERATOR_VERSION
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]

@@ -90,12 +90,6 @@ def generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
     expert = _expert(cfg)
     if any(cfg.action_noise):
         expert = NoisyExpert(expert, cfg.action_noise, cfg.seed, np.arange(start, stop))
-    if cfg.driver is not None:
-        from examples.vehicle.data.dagger import LearnerDriven, learner
-        from examples.vehicle.evaluation.evaluate import LANE_MARGIN
-
-        expert = LearnerDriven(expert, learner(cfg.driver, cfg.driver_digest, cfg.driver_variant, LANE_MARGIN),
-                               cfg.driver_beta, cfg.seed, np.arange(start, stop))
     traj = simulate(scen, expert, steps=cfg.steps)
     t1 = time.perf_counter()
     E, T = len(scen), cfg.steps
