@@ -451,6 +451,8 @@ def test_load_datasets_concatenates_and_checks_shapes(base, tmp_path):
     np.testing.assert_array_equal(mixed["d"][5:, :5], part["d"])
     assert np.isnan(mixed["d"][5:, 5:]).all() and not mixed["valid"][5:, 5:].any() and part["valid"].all()
     assert (mixed["expert_status"][5:, 5:] == -1).all() and not mixed["image"][5:, 5:].any()
+    episodes = load_datasets([base[0], short], ["episode", "end_step"])               # episode fields alone
+    assert episodes["end_step"].tolist() == [*load_dataset(base[0], ["end_step"])["end_step"], 5, 5]
     generate(tmp_path / "big", replace(CFG, episodes=2, image_size=(40, 100)))
     with pytest.raises(DatasetError, match="per-episode shape"):
         load_datasets([base[0], tmp_path / "big"], ["image"])

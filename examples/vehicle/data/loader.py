@@ -102,7 +102,7 @@ def load_datasets(directories: Sequence[str | os.PathLike], fields: Sequence[str
     if not parts:
         raise ValueError("directories is empty")
     first = parts[0]
-    steps = max(p[k].shape[1] for p in parts for k in p if k in STEP_FIELDS)
+    steps = max((p[k].shape[1] for p in parts for k in p if k in STEP_FIELDS), default=0)
     for d, part in zip(directories[1:], parts[1:]):
         for k in first:
             cut = 2 if k in STEP_FIELDS else 1
