@@ -235,9 +235,9 @@ def fused_solve(H, F, G, h, tol: float, max_steps: int, check_tol: float | None 
     nH = 1 if identity else H.shape[0]
     u, lam = F.new_empty(B, q), F.new_empty(B, m)
     active, ok = torch.empty(B, m, dtype=torch.bool), torch.empty(B, dtype=torch.bool)
-    # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned); the
-    # backward reuses the forward's work
-    n_work = max(_forward_work(q, m), _backward_work(q, m, q))
+    # what only the kernels read, in one buffer: doubles and int64 first (the buffer is 64-byte aligned); each
+    # backward call has its own work (two threads may differentiate one graph at once)
+    n_work = _forward_work(q, m)
     scratch = torch.empty(8 * (n_work + nH * q * q + q + B * q + B) + B * q + nH, dtype=torch.uint8)
 
     def addresses():
@@ -257,10 +257,11 @@ def fused_solve(H, F, G, h, tol: float, max_steps: int, check_tol: float | None 
                            lam.data_ptr(), idx, slot, status, factor, pd, active.data_ptr(), ok.data_ptr())
 
     def backward(u, lam, ok, G, g, oH, oG, oh):
-        work, factor, _, idx, _, slot, _ = addresses()
+        _, factor, _, idx, _, slot, _ = addresses()
+        work = g.new_empty(_backward_work(q, m, q))
         gH, gF, gG, gh = g.new_empty(oH, q, q), g.new_empty(B, q), g.new_empty(oG, m, q), g.new_empty(oh, m)
         _library()[1](B, q, m, q, factor, nH, int(identity), G.data_ptr(), G.shape[0], u.data_ptr(),
-                      lam.data_ptr(), idx, slot, ok.data_ptr(), g.data_ptr(), 0.0, work, gH.data_ptr(),
+                      lam.data_ptr(), idx, slot, ok.data_ptr(), g.data_ptr(), 0.0, work.data_ptr(), gH.data_ptr(),
                       gF.data_ptr(), gG.data_ptr(), gh.data_ptr(), oH, oG, oh)
         return gH, gF, gG, gh
 

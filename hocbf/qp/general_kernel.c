@@ -216,7 +216,7 @@ static int dual_active_set(int64_t q, int64_t m, const double *v0, const double 
             if (++steps > max_steps) return UNVERIFIED;
             const double nz = residual(A, np, u, c);
             back_substitute(A, c, r);
-            const int independent = nz > tol;
+            const int independent = A->k < q && nz > tol;   /* q active rows span R^q: any other depends on them */
             double t2 = INFINITY;
             int64_t block = -1;
             for (int64_t i = 0; i < A->k; ++i)
@@ -420,6 +420,7 @@ int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t ks, const do
     for (int64_t e = 0; e < B; ++e) {
         const double *L = factor + (nH == 1 ? 0 : e * q * q);
         const double *Ge = G + (nG == 1 ? 0 : e * m * q);
+        if (!identity && (e == 0 || nH != 1)) inverse_diagonal(L, dinv, q);   /* before the skip: once for a shared H */
         if (!solved[e]) {                               /* no gradient: zeros, nothing added to a sum */
             memset(gF + e * q, 0, (size_t)q * sizeof(double));
             if (oH != 1) memset(gH + e * q * q, 0, (size_t)(q * q) * sizeof(double));
@@ -431,7 +432,6 @@ int hocbf_general_backward(int64_t B, int64_t q, int64_t m, int64_t ks, const do
         const uint8_t *se = slot + e * ks;
         int64_t k = 0;
         for (int64_t i = 0; i < ks; ++i) if (se[i]) k = i + 1;
-        if (!identity && (e == 0 || nH != 1)) inverse_diagonal(L, dinv, q);
         memcpy(y, grad_u + e * q, (size_t)q * sizeof(double));
         if (!identity) solve_lower(L, dinv, y, q);
         for (int64_t i = 0; i < k; ++i) {

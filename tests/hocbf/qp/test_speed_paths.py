@@ -322,3 +322,98 @@ def test_an_in_place_edit_of_g_between_forward_and_backward_is_caught(q):
     G.mul_(2.0)
     with pytest.raises(RuntimeError, match="modified by an inplace operation"):
         res.u.sum().backward()
+
+
+def _with_infeasible(rng, B, q, m, bad):
+    """Random problems with a shared SPD H (diagonal far from 1) whose instances ``bad`` are infeasible."""
+    H = torch.tensor(random_spd(rng, q, 10.0)).unsqueeze(0) * 7.0
+    _, F, G, h = _problem(rng, B, q, m)
+    for b in bad:                                            # g_1 = -g_0, h_0 = h_1 = -1: no point holds both
+        G[b, 1] = -G[b, 0]
+        h[b, :2] = -1.0
+    return H, F, G, h
+
+
+@pytest.mark.parametrize("fast", [True, False])
+@pytest.mark.parametrize("q", [2, 4])
+def test_an_infeasible_first_instance_leaves_the_others_gradients_with_a_shared_hessian(monkeypatch, fast, q):
+    """The other instances' gradients are those of the batch without instance 0 (a shared H's factor inverse must
+    not be skipped with the instance that first needs it, in the fast path's backward and the validating path's)."""
+    H, F, G, h = _with_infeasible(np.random.default_rng(0), 6, q, 5, bad=[0])
+    if not fast:
+        monkeypatch.setattr(solve_module, "_fast_path", lambda *a, **k: None)
+
+    w = torch.linspace(-1.0, 2.0, 6 * q, dtype=D).reshape(6, q)
+
+    def grads(idx):
+        leaves = [t.detach().clone().requires_grad_(True) for t in (H, F[idx], G[idx], h[idx])]
+        res = solve_qp(*leaves, infeasible="flag")
+        (res.u * w[idx]).sum().backward()
+        return res, [t.grad for t in leaves]
+
+    full, g_full = grads(list(range(6)))
+    part, g_part = grads(list(range(1, 6)))
+    assert int(full.status[0]) == Status.INFEASIBLE and (full.status[1:] == Status.OPTIMAL).all()
+    assert torch.equal(full.u[1:], part.u)
+    for a, b in zip(g_full[1:], g_part[1:]):                 # F, G, h per instance
+        assert (a[1:] - b).abs().max() <= 1e-12 * (1 + b.abs().max())
+
+
+def test_a_tiny_tolerance_never_takes_more_active_rows_than_controls():
+    """At tol = 1e-300 rounding makes a (q+1)-th row look independent of q active ones; the kernel must not take
+    it (it would write past its active-set arrays). Instance 0's answer is known: u = (0, 1, 1, 1), row 0 active."""
+    q = 4
+    Q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((q, q)))
+    G, h, F = torch.zeros(3, q + 1, q, dtype=D), torch.zeros(3, q + 1, dtype=D), torch.zeros(3, q, dtype=D)
+    for e in (0, 2):                                         # u_0 <= 0 binding, the other rows slack
+        G[e, :q], h[e, 1:], F[e] = torch.eye(q, dtype=D), 100.0, -1.0
+    G[1] = torch.tensor(np.vstack([Q, -Q.sum(0)]))
+    h[1] = torch.tensor(np.r_[-np.ones(q), -(q + 0.5)])
+    F[1] = torch.tensor(-10.0 * Q.sum(0))
+    Fl = F.clone().requires_grad_(True)
+    res = solve_qp(None, Fl, G, h, tol=1e-300, infeasible="flag")
+    res.u[0].sum().backward()
+    assert int(res.status[0]) == Status.OPTIMAL and torch.equal(res.u[0], torch.tensor([0.0, 1, 1, 1], dtype=D))
+    assert res.active[0].tolist() == [True, False, False, False, False]
+    assert Fl.grad[0].tolist() == [0.0, -1.0, -1.0, -1.0]
+
+
+def test_two_threads_differentiating_one_graph_get_the_serial_gradients():
+    import threading
+
+    H, F, G, h = _problem(np.random.default_rng(5), 64, 6, 10)
+    F.requires_grad_(True)
+    u = solve_qp(H, F, G, h).u
+    serial = torch.autograd.grad(u.sum(), F, retain_graph=True)[0]
+    out = [None] * 16
+
+    def work(i):
+        out[i] = torch.autograd.grad(u.sum(), F, retain_graph=True)[0]
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(16)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(torch.equal(g, serial) for g in out)
+
+
+@pytest.mark.parametrize("q", [2, 4])
+def test_the_fused_backward_gives_an_instance_it_did_not_verify_no_gradient(q):
+    """Called with a gradient for every instance, the fused backward writes zeros for the not-ok one and leaves it
+    out of the sums of shared inputs: they equal the sums over the verified instances alone."""
+    H, F, G, h = _with_infeasible(np.random.default_rng(2), 6, q, 5, bad=[2])
+    Gs, hs = G[:1].clone(), h[:1].clone()                   # shared rows: instance 2 made infeasible by F instead
+    F[2] = 0.0
+    hs[0, :2], Gs[0, 1] = torch.tensor([1.0, 1.0], dtype=D), -Gs[0, 0]
+    F = F.clone()
+    sol = _fused(q, H, F, Gs, hs, TOL)
+    g = torch.ones(6, q, dtype=D)
+    keep = sol.ok.nonzero().flatten()
+    sub = _fused(q, H, F[keep], Gs, hs, TOL)
+    assert 0 < len(keep) < 6 or sol.others == 0
+    gH, gF, gG, gh = sol.backward(sol.u, sol.multipliers, sol.ok, Gs, g, 1, 1, 1)
+    sH, sF, sG, sh = sub.backward(sub.u, sub.multipliers, sub.ok, Gs, g[keep], 1, 1, 1)
+    assert not gF[~sol.ok].any() and torch.allclose(gF[keep], sF, rtol=0, atol=1e-13)
+    for a, b in ((gH, sH), (gG, sG), (gh, sh)):
+        assert torch.allclose(a, b, rtol=0, atol=1e-12)
