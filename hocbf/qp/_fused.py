@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
+from torch.autograd.function import once_differentiable
 
 __all__ = ["Fused", "FusedQP"]
 
@@ -32,7 +33,8 @@ class FusedQP(torch.autograd.Function):
     CPU float64 ``H`` (1 or B, q, q) or None for the identity, ``F`` (B, q), ``G`` (1 or B, m, q), ``h``
     (1 or B, m), their shapes checked by the caller. Returns ``(u, multipliers, active, ok, others)`` as in
     :class:`Fused`; only ``u`` is differentiable, and the instances that are not ``ok`` get no gradient (the caller
-    uses only the others; the validating path decides those).
+    uses only the others; the validating path decides those). The backward is first order only: a second
+    derivative through it raises (``torch.autograd.function.once_differentiable``) instead of coming back zero.
     """
 
     @staticmethod
@@ -45,6 +47,7 @@ class FusedQP(torch.autograd.Function):
         return sol.u, sol.multipliers, sol.active, sol.ok, sol.others
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_u, *unused):
         if grad_u is None:
             return None, None, None, None, None

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
+from torch.autograd.function import once_differentiable
 
 from hocbf.qp._linalg import solve_lower, solve_upper_t, spd_solve
 
@@ -134,7 +135,8 @@ class QPFunction(torch.autograd.Function):
     ``QPFunction.apply(H, F, G, h, solver)`` with canonical shapes ``H`` (1 or B, q, q) symmetric positive
     definite, ``F`` (B, q), ``G`` (1 or B, m, q), ``h`` (1 or B, m), and ``solver`` a callable
     ``(H, F, G, h) -> CoreSolution``. Returns ``(u, multipliers, active_index, active_mask, status)``; only
-    ``u`` is differentiable.
+    ``u`` is differentiable, to first order: a second derivative through the backward raises
+    (``torch.autograd.function.once_differentiable``) instead of coming back incomplete.
     """
 
     @staticmethod
@@ -172,6 +174,7 @@ class QPFunction(torch.autograd.Function):
         return sol.u, sol.multipliers, sol.active_index, sol.active_mask, sol.status
 
     @staticmethod
+    @once_differentiable
     def backward(ctx, grad_u, *unused):
         """Gradients with respect to ``(H, F, G, h)`` from ``grad_u`` (the solver gets none).
 

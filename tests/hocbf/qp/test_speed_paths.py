@@ -417,3 +417,17 @@ def test_the_fused_backward_gives_an_instance_it_did_not_verify_no_gradient(q):
     assert not gF[~sol.ok].any() and torch.allclose(gF[keep], sF, rtol=0, atol=1e-13)
     for a, b in ((gH, sH), (gG, sG), (gh, sh)):
         assert torch.allclose(a, b, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("fast", [True, False])
+@pytest.mark.parametrize("q", [2, 4])
+def test_a_second_derivative_through_the_qp_raises(monkeypatch, fast, q):
+    """The implicit gradient is first order (the active set and the factor are held fixed): asking for a
+    second derivative fails loudly instead of returning a wrong one."""
+    if not fast:
+        monkeypatch.setattr(solve_module, "_fast_path", lambda *a, **k: None)
+    H, F, G, h = _problem(np.random.default_rng(6), 4, q, 3)
+    F.requires_grad_(True)
+    (g,) = torch.autograd.grad(solve_qp(H, F, G, h).u.pow(2).sum(), F, create_graph=True)
+    with pytest.raises(RuntimeError, match="marked with @once_differentiable"):
+        g.sum().backward()
