@@ -54,13 +54,14 @@ def kernel_source(source: Path) -> str:
 def kernel_library(source: Path, name: str, purpose: str, fallback: str) -> ctypes.CDLL | None:
     """A compiled QP kernel (the checks of ``qp_checks.c`` built first into it), or None: switched off by
     ``HOCBF_QP_KERNEL=torch``, or not built (one :class:`~hocbf.errors.CompileWarning` naming ``purpose`` and
-    ``fallback``). No ``-ffast-math``: the kernels compare excesses at the rounding level."""
+    ``fallback``). No ``-ffast-math``: the kernels compare excesses at the rounding level; ``-ffp-contract=off``:
+    no fused multiply-adds, so the checks round as the validating path's formula does on every architecture."""
     if os.environ.get("HOCBF_QP_KERNEL", "c").lower() == "torch":
         return None
     from hocbf._compiled import load_library, warn_fallback
 
     try:
-        return load_library(kernel_source(source), name, flags=("-O2",))
+        return load_library(kernel_source(source), name, flags=("-O2", "-ffp-contract=off"))
     except CompileError as exc:
         warn_fallback(exc, purpose=purpose, fallback=fallback)
         return None
