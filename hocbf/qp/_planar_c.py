@@ -29,9 +29,11 @@ from hocbf.qp._validate import MESSAGES, format_indices
 from hocbf.qp.planar import PlanarSolution
 
 __all__ = ["available", "solve_planar_c", "planar_backward_c", "fused_solve", "kernel_library",
-           "kernel_source", "KERNEL_MESSAGES"]
+           "kernel_source", "KERNEL_FLAGS", "KERNEL_MESSAGES"]
 
 _SOURCE = Path(__file__).with_name("planar_kernel.c")
+#: compiler flags of the QP kernels (see :func:`kernel_library`)
+KERNEL_FLAGS = ("-O2", "-ffp-contract=off")
 _CHECKS = Path(__file__).with_name("qp_checks.c")
 _P = ctypes.c_void_p
 _I = ctypes.c_int64
@@ -61,7 +63,7 @@ def kernel_library(source: Path, name: str, purpose: str, fallback: str) -> ctyp
     from hocbf._compiled import load_library, warn_fallback
 
     try:
-        return load_library(kernel_source(source), name, flags=("-O2", "-ffp-contract=off"))
+        return load_library(kernel_source(source), name, flags=KERNEL_FLAGS)
     except CompileError as exc:
         warn_fallback(exc, purpose=purpose, fallback=fallback)
         return None

@@ -233,7 +233,8 @@ _SURVIVOR = textwrap.dedent("""
 def test_damaged_library_is_rebuilt_and_the_interpreter_survives(cache, damage):
     fn = projection()
     libraries = [compiled.build_library(compiled.function_source(fn), fn.name()),
-                 compiled.build_library(planar_c.kernel_source(planar_c._SOURCE), "hocbf_planar")]
+                 compiled.build_library(planar_c.kernel_source(planar_c._SOURCE), "hocbf_planar",
+                                        flags=planar_c.KERNEL_FLAGS)]
     for library in libraries:
         os.truncate(library, library.stat().st_size // 3 if damage == "truncated" else 0)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO_ROOT), *sys.path])}
