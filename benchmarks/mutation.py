@@ -302,15 +302,6 @@ EQUIVALENT: dict[tuple[str, str, str, str], str] = {
     ("examples/vehicle/sim/metrics.py",
      "d_c = np.where(sc.present, disk_centre(np.nan_to_num(sc.obstacles[..., 1], nan=1.0)), np.nan)[:, None, :]",
      "1.0", "0.0"): "the filler of absent obstacles' NaN offsets; np.where(sc.present, ..., nan) discards it",
-    ('hocbf/qp/solve.py',
-     'identity = H is _identity(H.shape[-1]) or is_identity(H)',
-     'H is _identity(H.shape[-1]) or is_identity(H)',
-     '(H is _identity(H.shape[-1]) and is_identity(H))'):
-        "the mutant passes a caller's exact identity H (is_identity: torch.equal to eye) to the kernel as a matrix: "
-        'its Cholesky factor is exactly I (sqrt(1) = 1, off-diagonals 0.5 (0 + 0) / 1 = 0), and every use of that '
-        'factor (x - 0 * y, x * 1, x / 1 in whitening, un-whitening, the torch re-solve with L = I and the backward) '
-        'returns x bitwise for the finite H, F, G that solve_qp admits; h is never multiplied by the factor, so its '
-        '+inf entries do not meet a 0. Only the speed differs',
     ('hocbf/qp/exact.py', 'chunk = max(64, _CHUNK_ELEMENTS // max(1, C * max(m, 1)))', '1', '2'):
         'm >= 1 here (m = 0 returns earlier) and C >= m + 1 candidates, so C * max(m, 1) >= 2 and max(2, .) = max(1, '
         '.); the inner max(m, 2) only halves the chunk for m = 1: only the chunk size changes, and every instance is '

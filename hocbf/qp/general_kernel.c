@@ -28,7 +28,7 @@
  * pd (nH, uint8: H positive definite, the test of hocbf/qp/_linalg.py). Returns 0.
  */
 #include <string.h>
-/* dot, hocbf_qp_unclean and hocbf_qp_verify: qp_checks.c, built first into the same library */
+/* dot, hocbf_qp_unclean and verified_one: qp_checks.c, built first into the same library */
 
 /* x <- L^{-1} x (L lower triangular, q x q; dinv its inverse diagonal: a product per entry, not a division) */
 static void solve_lower(const double *L, const double *dinv, double *x, int64_t q)

@@ -50,18 +50,3 @@ static int verified_one(int64_t e, int64_t q, int64_t m, const double *H, int64_
     }
     return holds;
 }
-
-/* The final check (verified_one) for a batch: an instance whose status is `optimal` keeps it only when it passes;
- * otherwise its status becomes `inaccurate`. status (B, int64) is updated in place. Returns the number of
- * instances whose status is not `optimal` afterwards. */
-int64_t hocbf_qp_verify(int64_t B, int64_t q, int64_t m, const double *H, int64_t nH, int identity, const double *F,
-                        const double *G, int64_t nG, const double *h, int64_t nh, const double *u, double tol,
-                        int64_t optimal, int64_t inaccurate, int64_t *status)
-{
-    int64_t others = 0;
-    for (int64_t e = 0; e < B; ++e) {
-        if (status[e] != optimal) { ++others; continue; }
-        if (!verified_one(e, q, m, H, nH, identity, F, G, nG, h, nh, u, tol)) status[e] = inaccurate, ++others;
-    }
-    return others;
-}

@@ -13,7 +13,7 @@ the exact (or general) method in one batch, and the chosen one carries its KKT g
 from __future__ import annotations
 
 import math
-from functools import lru_cache, partial
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -67,7 +67,7 @@ MESSAGES = {
 
 def _planar_core(tol: float):
     def solver(H, F, G, h) -> CoreSolution:
-        Hs, m = (None if H is _identity(2) or is_identity(H) else H), G.shape[1]
+        Hs, m = (None if is_identity(H) else H), G.shape[1]
         if _planar_c.available(F, G, h):  # the compiled loop (CPU float64)
             sol = _planar_c.solve_planar_c(Hs, F, G, h, tol)
             u, lam, idx, amask = sol.u, sol.multipliers, sol.active_index, sol.active_mask
@@ -101,7 +101,7 @@ def _exact_core(tol: float):
 def _general_core(tol: float, max_iter: int, detect_infeasible: bool = True):
     def solver(H, F, G, h) -> CoreSolution:
         if _general_c.available(H, F, G, h):  # the compiled dual active set (CPU float64)
-            identity = H is _identity(H.shape[-1]) or is_identity(H)
+            identity = is_identity(H)
             return _general_c.solve(H, F, G, h, tol, max_iter, identity, detect_infeasible)
         L = cholesky_checked(H)
         sol = solve_general(L, F, G, h, tol, max_iter, detect_infeasible=detect_infeasible)
@@ -584,14 +584,6 @@ def _instances(inputs: tuple, idx: torch.Tensor) -> tuple:
     """The instances ``idx`` of canonical inputs (those of leading size 1 are shared, and stay so)."""
     B = inputs[1].shape[0]
     return tuple(t if t is None or t.shape[0] != B else t[idx] for t in inputs)
-
-
-@lru_cache(maxsize=8)
-def _identity(q: int) -> torch.Tensor:
-    """The identity (1, q, q) in float64 on the CPU, one constant per ``q``: the ``H`` of ``H=None`` for
-    :class:`~hocbf.qp.kkt.QPFunction` (it needs no gradient; no kernel writes to it), which the cores recognise
-    without comparing it to an identity."""
-    return torch.eye(q, dtype=torch.float64).unsqueeze(0)
 
 
 def solve_qp(

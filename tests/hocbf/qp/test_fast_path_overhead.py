@@ -42,10 +42,3 @@ def test_h_none_needs_no_identity_test_and_equals_an_explicit_identity(q, m, mon
     torch.testing.assert_close(res.u, explicit.u, rtol=0, atol=1e-14)
     for g, ge in zip(grads, grads_explicit):
         torch.testing.assert_close(g, ge, rtol=0, atol=1e-12)
-
-
-def test_the_shared_identity_is_never_written():
-    F, G, h = problem(8, 2, 2)
-    solve_and_grad(None, F, G, h)
-    assert torch.equal(solve_module._identity(2), torch.eye(2, dtype=torch.float64).unsqueeze(0))
-    assert not solve_module._identity(2).requires_grad
