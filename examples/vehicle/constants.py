@@ -12,6 +12,7 @@ __all__ = [
     "DT", "L_R", "L_F", "CAR_LENGTH", "CAR_WIDTH", "LANE_HALF_WIDTH", "EDGE_HALF_WIDTH", "LANE_THRESHOLD",
     "LANE_BOUND", "CRASH_OVERLAP", "U_MIN", "U_MAX", "V_MAX", "DELTA_MAX", "JERK_MAX", "STEER_ACC_MAX", "SPEED_REF",
     "DISK_RADIUS", "DISK_SHIFT", "HARD_RADIUS", "EXPERT_RADIUS", "PARK_GAP", "RECORDED_PACKAGES",
+    "SPEED_TARGETS",
 ]
 
 # time
@@ -38,6 +39,8 @@ DELTA_MAX = 0.75        #: steering bound (rad)
 JERK_MAX = 20.0         #: |jerk| bound of the expert model (m/s^3)
 STEER_ACC_MAX = 10.0    #: |steering acceleration| bound of the expert model (rad/s^2)
 SPEED_REF = 6.0         #: reference speed of the expert and the nominal controllers (m/s)
+#: what the vision policy's speed offset is added to: the measured speed, or the cruise speed SPEED_REF
+SPEED_TARGETS = ("hold", "cruise")
 
 # obstacle disks
 DISK_RADIUS = models.OBSTACLE_RADIUS   #: radius r_D of the obstacle disk of the CBFs (m), 7.9

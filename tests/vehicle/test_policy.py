@@ -57,6 +57,44 @@ def test_penalties_positive_and_variants():
         DrivingPolicy("dcbf")(images[0], measured)
 
 
+@pytest.mark.parametrize("speed_target", ["hold", "cruise"])
+def test_a_silent_control_head_holds_the_speed_or_returns_to_cruise_speed(speed_target, tmp_path):
+    policy = DrivingPolicy("none", speed_target=speed_target)
+    torch.nn.init.zeros_(policy.control_head[-1].weight)
+    torch.nn.init.zeros_(policy.control_head[-1].bias)
+    v = torch.tensor([0.5, 3.0, 5.95, 6.0, 8.0])
+    measured = torch.stack([v, torch.full_like(v, 0.1)], -1)[:, None]
+    with torch.no_grad():
+        out = policy.eval()(torch.rand(5, 1, 3, 48, 96), measured)
+    steer = out.u_ref[:, 0, 1]
+    assert torch.equal(steer, torch.zeros(5))                      # steering always an offset from the measured
+    accel = out.u_ref[:, 0, 0]
+    if speed_target == "hold":
+        assert torch.equal(accel, torch.zeros(5))
+    else:   # 0.8 (6 - v) through the bounded derivative layer 7 tanh(. / 7): hand values
+        expected = 7.0 * torch.tanh(0.8 * (6.0 - v) / 7.0)
+        assert torch.allclose(accel, expected, atol=1e-5)
+        assert abs(float(accel[0]) - 7 * np.tanh(4.4 / 7)) < 1e-5 and abs(float(accel[2]) - 0.04) < 1e-5
+        assert accel[3] == 0 and accel[4] < -1.5
+    config = TrainConfig(variant="none", epochs=1, steps_per_epoch=1, batch=2, seq=4, val_fraction=0.25,
+                         speed_target=speed_target)
+    train_policy(fake_dataset(E=4, T=8), config, tmp_path / "p.pt", progress=False)
+    assert load_policy(tmp_path / "p.pt").speed_target == speed_target
+    with pytest.raises(ValueError, match="speed_target must be one of"):
+        DrivingPolicy("none", speed_target="stop")
+
+
+def test_checkpoints_without_a_speed_target_load_as_hold(tmp_path):
+    from examples.vehicle.learn.checkpoint import read_checkpoint, write_checkpoint
+
+    config = TrainConfig(variant="none", epochs=1, steps_per_epoch=1, batch=2, seq=4, val_fraction=0.25)
+    train_policy(fake_dataset(E=4, T=8), config, tmp_path / "p.pt", progress=False)
+    state = read_checkpoint(tmp_path / "p.pt")
+    del state["config"]["speed_target"]            # as the checkpoints written before the option
+    write_checkpoint(state, tmp_path / "old.pt")
+    assert load_policy(tmp_path / "old.pt").speed_target == "hold"
+
+
 def fake_dataset(E=4, T=20, H=48, W=96, seed=0):
     rng = np.random.default_rng(seed)
     data = {"image": rng.integers(0, 255, (E, T, H, W, 3), dtype=np.uint8)}
@@ -166,10 +204,11 @@ def test_lane_margin_tightens_only_the_lane_rows_on_estimated_states():
     for name in ("lane_left", "lane_right"):   # b'' + 2 b' + b: the margin enters once through b
         assert tight[name] == pytest.approx(plain[name] - 0.3, abs=1e-12)
     assert tight["obs0"] == pytest.approx(plain["obs0"], abs=1e-12)
-    # the variants on true (or noisy true) states keep the exact lanes, the policy's estimates get the margin
+    # the variants on true (or noisy true) states keep |d| <= 1.97 m (the expert's bound), the policy's
+    # estimates get the margin
     ckpt = ASSETS / "policy_dcbf.pt"
-    assert make_controller("dcbf_gt", ckpt, 0.3).lane_margin == 0.0
-    assert make_controller("dcbf_noisy_1", ckpt, 0.3).lane_margin == 0.0
+    assert make_controller("dcbf_gt", ckpt, 0.3).lane_margin == pytest.approx(0.03, abs=1e-12)
+    assert make_controller("dcbf_noisy_1", ckpt, 0.3).lane_margin == pytest.approx(0.03, abs=1e-12)
     assert make_controller("dcbf", ckpt, 0.3).lane_margin == 0.3
     with pytest.raises(ValueError, match="lane_margin"):
         VisionController(DrivingPolicy("dcbf"), lane_margin=-0.1)
@@ -187,3 +226,24 @@ def test_d_bias_by_bin_reports_a_pull_towards_the_centre():
     assert [b["steps"] for b in bins] == [1, 1, 1]
     assert bins[0]["bias"] == pytest.approx(0.3) and bins[2]["bias"] == pytest.approx(-0.4)
     assert bins[1]["bias"] == pytest.approx(0.0) and bins[2]["mae"] == pytest.approx(0.4)
+
+
+def test_the_estimated_states_disk_leaves_a_lane_corridor_beside_every_scenario_obstacle():
+    """At the obstacle's arc length the disk (radius r, centre shifted s outwards) needs the ego's centre at
+    ``d <= d_obs - (r - s)``, the tightened lane rows at ``d >= -(2 - margin)``: the paper's disk closes that
+    corridor for the nearer obstacles, the deployed one leaves it open for all, wider than the cars' touching
+    distance (their widths)."""
+    from examples.vehicle.constants import CAR_WIDTH, LANE_THRESHOLD
+    from examples.vehicle.evaluation.evaluate import DEPLOYMENTS, LANE_MARGIN, VARIANT_SPECS
+    from examples.vehicle.sim.scenarios import LATERAL
+
+    def corridor(deployment, d_obs):
+        radius, shift = DEPLOYMENTS[deployment]["disk"]
+        return d_obs - (radius - shift) - (-(LANE_THRESHOLD - LANE_MARGIN))
+
+    assert VARIANT_SPECS["dcbf_learned"][4] == "estimated"
+    assert corridor("paper", LATERAL[0]) == pytest.approx(-0.35)          # closed by 35 cm
+    assert corridor("paper", 1.35) == pytest.approx(0.0, abs=1e-12)
+    assert min(corridor("estimated", d) for d in np.linspace(*LATERAL, 11)) == pytest.approx(0.05)
+    radius, shift = DEPLOYMENTS["estimated"]["disk"]
+    assert radius - shift - CAR_WIDTH == pytest.approx(0.5)               # 0.5 m beyond touching at zero heading

@@ -16,14 +16,16 @@ from pathlib import Path
 
 import numpy as np
 
+from examples.vehicle.constants import LANE_BOUND, LANE_THRESHOLD
 from examples.vehicle.data.labels import MASK_WINDOW
 from examples.vehicle.sim.executors import run_tasks
 from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN",
+           "TRUE_LANE_MARGIN",
            "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics",
-           "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller", "noisy_variant",
+           "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller", "deployed_lane_margin", "noisy_variant",
            "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
@@ -36,8 +38,9 @@ VARIANT_SPECS = {
     "dcbf_no_lane": ("dcbf", "dcbf", False, "head", "paper"),
     "dcbf_footprint": ("dcbf", "dcbf", True, "head", "footprint"),
     "dcbf_gt_paper": ("dcbf", "dcbf_gt", True, "truth", "paper"),
-    "dcbf_learned": ("dcbf", "dcbf", True, "learned", "paper"),
-    "dcbf_learned_filtered": ("dcbf", "dcbf", True, "learned_filtered", "paper"),
+    "dcbf_learned": ("dcbf", "dcbf", True, "learned", "estimated"),
+    "dcbf_learned_filtered": ("dcbf", "dcbf", True, "learned_filtered", "estimated"),
+
 }
 #: estimator keys whose rows see estimated states (the lane margin applies)
 ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
@@ -45,7 +48,7 @@ ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
 #: its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
-TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_filtered", "dcbf_gt")
+TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_learned", "dcbf_gt")
 TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
 FRESH_SEED = 3000       #: a scenario seed used for nothing before the final report
 NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estimators.NOISE_UNIT
@@ -58,8 +61,15 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 #: without it the continuous-time minimum was -0.004 on 50 tuning episodes. ``paper``: the paper's disk alone.
 #: On the policy's own estimates the footprint rows made things worse on 16 tuning episodes (crash 0.69 with the
 #: head, 0.50 filtered, against 0.19 / 0.25 with the paper's disk and lane margin 0.45 m).
+#: ``estimated``: the paper's disk shifted 5.4 m instead of 5, for the CNN estimator's states. At the obstacle's
+#: arc length the paper's disk leaves the ego's centre 2.9 m beside the obstacle's (the two cars touch at 2 m),
+#: which with the lane margin 0.45 m is out of the lane for obstacles at |d| < 1.35 m: the QP relaxed and the ego
+#: stopped. The 2.5 m gap was chosen on 50 episodes of the tuning seed with the cruise-speed policies
+#: (``dcbf_learned``, lane margin 0.45: crash 0.04 -> 0.08, success 0.36 -> 0.90, relaxed QPs 12 % -> 0.9 %;
+#: the footprint deployment on these states: success 0.08).
 DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
-               "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0}}
+               "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0},
+               "estimated": {"obstacle": "disk", "disk": (7.9, 5.4), "footprint_offset": 0.0}}
 #: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo`` for the shipped policies
 #: (:class:`~examples.vehicle.evaluation.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
 #: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
@@ -67,6 +77,11 @@ DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprin
 #: estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
 #: (``docs/results/vehicle/vision/ESTIMATE_BIAS.md``).
 LANE_MARGIN = 0.45
+#: Lane tightening (m) on true and noisy-true states: the rows keep ``|d| <= 1.97`` m, the expert's bound
+#: ``LANE_BOUND``. Exact lanes (``|d| <= 2``) do not imply the episode rule ``|d| < 2``: the boundary itself counts
+#: as off the lane, and the held control moves the car between samples (a policy that returns to cruise speed
+#: touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
+TRUE_LANE_MARGIN = LANE_THRESHOLD - LANE_BOUND
 
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).
 PAPER_TABLE_1 = {"no_dcbf": (0.53, 0.43), "dcbf": (0.28, 0.55), "dcbf_gt": (0.03, 0.61)}
@@ -147,14 +162,20 @@ def variant_spec(name: str):
 
 def make_controller(name: str, checkpoint, lane_margin: float):
     """The :class:`~examples.vehicle.evaluation.vision.VisionController` of variant ``name`` (ground truth and
-    noisy truth keep the exact lanes; the others tighten them by ``lane_margin`` m)."""
+    noisy truth tighten the lanes by :data:`TRUE_LANE_MARGIN`, the others by ``lane_margin`` m)."""
     from examples.vehicle.evaluation.vision import VisionController
     from examples.vehicle.learn.train import load_policy
 
     _, variant, lane_cbf, estimator, deployment = variant_spec(name)
-    margin = lane_margin if estimator in ESTIMATED else 0.0
     return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
-                            lane_margin=margin, name=name, **DEPLOYMENTS[deployment])
+                            lane_margin=deployed_lane_margin(estimator, lane_margin), name=name,
+                            **DEPLOYMENTS[deployment])
+
+
+def deployed_lane_margin(estimator: str, lane_margin: float) -> float:
+    """The lane tightening (m) of a variant whose rows read ``estimator``: ``lane_margin`` on estimated states,
+    :data:`TRUE_LANE_MARGIN` on true or noisy-true ones."""
+    return lane_margin if estimator in ESTIMATED else TRUE_LANE_MARGIN
 
 
 def merge_results(parts: list[Results]) -> Results:
@@ -249,7 +270,7 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         _, variant, lane, estimator, deployment = variant_spec(name)
         meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers,
                 "executor": executor, "seed": seed,
-                "lane_margin": lane_margin if estimator in ESTIMATED else 0.0,
+                "lane_margin": deployed_lane_margin(estimator, lane_margin),
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)
         kept = parts[0][2] if keep.get(name) else None

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
-from examples.vehicle.constants import RECORDED_PACKAGES
+from examples.vehicle.constants import RECORDED_PACKAGES, SPEED_TARGETS
 from examples.vehicle.learn.estimator import ESTIMATOR_NAMES, NETWORK_DEPTH, results_markdown, train_estimator
 
 __all__ = ["TRAIN_KEYS", "MESSAGES", "add_estimator_arguments", "check_estimator_arguments", "run_estimator",
@@ -120,6 +120,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--finetune-perception", action="store_true", help="train the --perception encoder too")
     p.add_argument("--dropout", type=real(0.0, 1.0),
                    help="dropout of the policy in [0, 1) (default 0.3, the reference)")
+    p.add_argument("--speed-target", choices=SPEED_TARGETS,
+                   help="the control head's speed is an offset from the measured speed ('hold', the default) or "
+                   "from the expert's cruise speed ('cruise': the reference returns to it after the dCBF brakes)")
     p.add_argument("--threads", type=integer(0), default=0, help="torch threads (0: torch's default)")
 
 
@@ -149,7 +152,8 @@ def run_train(args) -> int:
                "data": [str(d) for d in args.data]}
     for key in args.keys:
         overrides = {k: v for k, v in (("epochs", args.epochs), ("steps_per_epoch", args.steps_per_epoch),
-                                       ("dropout", args.dropout)) if v is not None}
+                                       ("dropout", args.dropout),
+                                       ("speed_target", args.speed_target)) if v is not None}
         if args.perception:
             overrides |= {"perception": str(args.perception), "input_scale": 1.0,
                           "freeze_perception": not args.finetune_perception}

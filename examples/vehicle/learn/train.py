@@ -56,6 +56,7 @@ class TrainConfig:
     input_scale: float = 0.5
     perception: str | None = None        #: estimator.pt initialising the conv encoder (then input_scale 1)
     freeze_perception: bool = True       #: keep that encoder fixed (its features are computed once)
+    speed_target: str = "hold"           #: the control head's speed offset from "hold" or "cruise" speed
 
     @classmethod
     def full(cls, **kw) -> TrainConfig:
@@ -100,7 +101,8 @@ def _forward(policy, images, fields):
 
 def _build_policy(cfg: dict, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
     return DrivingPolicy(variant or cfg["variant"], cfg["lane_cbf"] if lane_cbf is None else lane_cbf,
-                         dropout=cfg.get("dropout", 0.3), input_scale=cfg.get("input_scale", 0.5))
+                         dropout=cfg.get("dropout", 0.3), input_scale=cfg.get("input_scale", 0.5),
+                         speed_target=cfg.get("speed_target", "hold"))
 
 
 def _restore(policy: DrivingPolicy, state: dict, path: Path) -> None:
