@@ -23,10 +23,9 @@ from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN",
-           "TRUE_LANE_MARGIN",
-           "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics",
-           "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller", "deployed_lane_margin", "noisy_variant",
-           "variant_spec", "merge_results", "estimation_errors"]
+           "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1",
+           "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller",
+           "deployed_lane_margin", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)

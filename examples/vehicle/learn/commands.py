@@ -121,8 +121,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dropout", type=real(0.0, 1.0),
                    help="dropout of the policy in [0, 1) (default 0.3, the reference)")
     p.add_argument("--speed-target", choices=SPEED_TARGETS,
-                   help="the control head's speed is an offset from the measured speed ('hold', the default) or "
-                   "from the expert's cruise speed ('cruise': the reference returns to it after the dCBF brakes)")
+                   help="the control head's speed is an offset from the speed that returns to the expert's cruise "
+                   "speed ('cruise', the default: the reference speeds up again after the dCBF has braked) or from "
+                   "the measured speed ('hold')")
     p.add_argument("--threads", type=integer(0), default=0, help="torch threads (0: torch's default)")
 
 

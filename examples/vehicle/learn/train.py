@@ -56,7 +56,7 @@ class TrainConfig:
     input_scale: float = 0.5
     perception: str | None = None        #: estimator.pt initialising the conv encoder (then input_scale 1)
     freeze_perception: bool = True       #: keep that encoder fixed (its features are computed once)
-    speed_target: str = "hold"           #: the control head's speed offset from "hold" or "cruise" speed
+    speed_target: str = "cruise"         #: the control head's base speed (DrivingPolicy; older checkpoints "hold")
 
     @classmethod
     def full(cls, **kw) -> TrainConfig:
