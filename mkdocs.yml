@@ -72,6 +72,7 @@ nav:
       - Overview: results/README.md
       - Vehicle, ground truth: results/vehicle/RESULTS_SIM.md
       - Vehicle, vision policy: results/vehicle/vision/RESULTS.md
+      - Vehicle, vision policy (previous policies): results/vehicle/vision/RESULTS_HOLD.md
       - Vehicle, estimate bias: results/vehicle/vision/ESTIMATE_BIAS.md
       - Vehicle, estimator: results/vehicle/RESULTS_ESTIMATOR.md
       - Vehicle, estimator (clean data): results/vehicle/RESULTS_ESTIMATOR_CLEAN.md

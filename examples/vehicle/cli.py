@@ -74,7 +74,7 @@ def _run_reproduce(args) -> int:
     size = ["--episodes", str(args.episodes), "--steps", str(args.steps), "--workers", str(args.workers)]
     main(["generate", "--out", str(data), *size])
     main(["generate", "--out", str(dart), *size, "--seed", "1", "--action-noise", *map(str, DART_NOISE)])
-    main(["train-estimator", "--data", str(data), "--out", str(perception), "--dropout", "0.1",
+    main(["train-estimator", "--data", str(data), str(dart), "--out", str(perception), "--dropout", "0.1",
           "--results", str(perception / "RESULTS_ESTIMATOR.md")])
     schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
     main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),

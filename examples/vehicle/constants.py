@@ -39,7 +39,7 @@ DELTA_MAX = 0.75        #: steering bound (rad)
 JERK_MAX = 20.0         #: |jerk| bound of the expert model (m/s^3)
 STEER_ACC_MAX = 10.0    #: |steering acceleration| bound of the expert model (rad/s^2)
 SPEED_REF = 6.0         #: reference speed of the expert and the nominal controllers (m/s)
-#: what the vision policy's speed offset is added to: the measured speed, or the cruise speed SPEED_REF
+#: the vision policy's base speed: the measured one ("hold"), or one returning to SPEED_REF ("cruise")
 SPEED_TARGETS = ("hold", "cruise")
 
 # obstacle disks

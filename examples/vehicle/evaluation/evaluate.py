@@ -39,7 +39,6 @@ VARIANT_SPECS = {
     "dcbf_gt_paper": ("dcbf", "dcbf_gt", True, "truth", "paper"),
     "dcbf_learned": ("dcbf", "dcbf", True, "learned", "estimated"),
     "dcbf_learned_filtered": ("dcbf", "dcbf", True, "learned_filtered", "estimated"),
-
 }
 #: estimator keys whose rows see estimated states (the lane margin applies)
 ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
