@@ -48,7 +48,7 @@ ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "esti
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
 TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_learned", "dcbf_gt")
 TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
-FRESH_SEED = 3000       #: a scenario seed used for nothing before the final report
+FRESH_SEED = 3000       #: a scenario seed never used to choose a setting (reported on only)
 NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estimators.NOISE_UNIT
 #: Deployment rows (:class:`~examples.vehicle.evaluation.vision.VisionController` arguments), chosen on the tuning
 #: seed. ``footprint``: the footprint row, which guarantees no box overlap, beside a disk that steers. The policy
