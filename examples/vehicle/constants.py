@@ -25,7 +25,7 @@ CAR_LENGTH = 5.0        #: length of the ego and obstacle boxes (m)
 CAR_WIDTH = 2.0         #: their width (m)
 
 # the road and the episode protocol
-LANE_HALF_WIDTH = models.LANE_THRESHOLD   #: |d| > 2 m ends an episode off the lane (paper protocol)
+LANE_HALF_WIDTH = models.LANE_THRESHOLD   #: |d| >= 2 m ends an episode off the lane (paper protocol)
 EDGE_HALF_WIDTH = 3.0   #: asphalt edge used for rendering (m)
 LANE_THRESHOLD = LANE_HALF_WIDTH   #: the lane-keeping barriers keep |d| <= 2 m
 LANE_BOUND = 1.97       #: the NMPC expert's hard |d| bound (m): the off-lane threshold minus 3 cm

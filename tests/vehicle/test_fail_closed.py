@@ -163,18 +163,20 @@ def test_a_malformed_checkpoint_gets_one_error_naming_the_file(make, message, tm
 
 def test_shipped_checkpoints_are_safe_and_drive_as_trained():
     """Estimates and controls of the shipped policies on a fixed input, recorded when the files were written
-    (equal up to float32 round-off of the platform)."""
+    (equal up to float32 round-off of the platform). At 4 m/s the cruise-speed head asks for about 0.8 (6 - 4)
+    m/s^2; read as a speed-holding policy the same weights would give about 0.01."""
     expected = {
         "none": ([-0.14228960871696472, -0.0694163367152214, 7.039861679077148, 0.6980313658714294,
-                  -0.005556126590818167], [0.011763561517000198, 0.037421368062496185]),
+                  -0.005556126590818167], [1.5824904441833496, 0.040230296552181244]),
         "dcbf": ([0.14219042658805847, -0.013639084063470364, 3.068209171295166, 0.3213370442390442,
-                  -0.0040784552693367004], [0.019669480621814728, -0.03035557270050049]),
+                  -0.0040784552693367004], [1.5865304470062256, -0.02697679214179516]),
     }
     images = (torch.arange(3 * 3 * 80 * 200) % 251 / 250.0).reshape(1, 3, 3, 80, 200).float()
-    measured = torch.tensor([[[6.0, 0.01]] * 3])
+    measured = torch.tensor([[[4.0, 0.01]] * 3])
     for key, (estimates, u) in expected.items():
         state = read_checkpoint(pl.ASSETS / f"policy_{key}.pt")
         assert state["format"] == FORMAT and "optim" not in state and state["config"]["variant"] == key
+        assert state["config"]["speed_target"] == "cruise"
         with torch.no_grad():
             out = load_policy(pl.ASSETS / f"policy_{key}.pt")(images, measured)
         np.testing.assert_allclose(out.estimates[0, -1].numpy(), estimates, rtol=1e-5, atol=1e-6)

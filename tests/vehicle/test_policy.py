@@ -93,6 +93,13 @@ def test_checkpoints_without_a_speed_target_load_as_hold(tmp_path):
     del state["config"]["speed_target"]            # as the checkpoints written before the option
     write_checkpoint(state, tmp_path / "old.pt")
     assert load_policy(tmp_path / "old.pt").speed_target == "hold"
+    # resuming it as a "hold" run continues it; a "cruise" run may not warm-start from its weights
+    old = {"speed_target": "hold", "epochs": 1}
+    more = train_policy(fake_dataset(E=4, T=8), TrainConfig(**{**config.__dict__, **old, "epochs": 2}),
+                        tmp_path / "old.pt", progress=False)
+    assert len(more["history"]) == 2 and more["history"][0] == state["history"][0]
+    with pytest.raises(ValueError, match="speed_target='hold'.*speed_target='cruise'"):
+        train_policy(fake_dataset(E=4, T=8), config, tmp_path / "new.pt", progress=False, init=tmp_path / "old.pt")
 
 
 def fake_dataset(E=4, T=20, H=48, W=96, seed=0):
@@ -241,7 +248,12 @@ def test_the_estimated_states_disk_leaves_a_lane_corridor_beside_every_scenario_
         radius, shift = DEPLOYMENTS[deployment]["disk"]
         return d_obs - (radius - shift) - (-(LANE_THRESHOLD - LANE_MARGIN))
 
+    from examples.vehicle.evaluation.commands import ASSETS
+    from examples.vehicle.evaluation.evaluate import make_controller
+
     assert VARIANT_SPECS["dcbf_learned"][4] == "estimated"
+    for name in ("dcbf_learned", "dcbf_learned_filtered"):
+        assert make_controller(name, ASSETS / "policy_dcbf.pt", LANE_MARGIN).disk == (7.9, 5.4)
     assert corridor("paper", LATERAL[0]) == pytest.approx(-0.35)          # closed by 35 cm
     assert corridor("paper", 1.35) == pytest.approx(0.0, abs=1e-12)
     assert min(corridor("estimated", d) for d in np.linspace(*LATERAL, 11)) == pytest.approx(0.05)

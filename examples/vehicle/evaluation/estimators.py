@@ -29,8 +29,9 @@ OBSERVED = ROW_INPUTS + HEAD_COLUMNS + ("v", "delta", "a", "omega")
 #: Noise of :func:`noisy` at level 1, per row input: the policy head's typical closed-loop error scale
 #: (m, rad, m, m, 1/m; presence is never corrupted).
 NOISE_UNIT = (0.2, 0.03, 2.0, 0.3, 0.002, 0.0)
-#: RMS error of the shipped policy's state head in closed loop (d, mu, ds, d_obs: m, rad, m, m), measured on 50
-#: episodes of the tuning seed 2000 (``ds``, ``d_obs`` while the obstacle is in view): the filter's measurement std
+#: RMS error of the previous (speed-holding) policy's head in closed loop (d, mu, ds, d_obs: m, rad, m, m),
+#: measured on 50 episodes of the tuning seed 2000 (``ds``, ``d_obs`` while the obstacle is in view): the
+#: filter's measurement std
 HEAD_STD = (0.25, 0.035, 2.5, 0.3)
 #: process noise of the filter per step for (s, d, mu, v, delta, d_obs) (m, m, rad, m/s, rad, m): the model is
 #: driven by the estimated curvature, whose error moves mu and d; chosen on the tuning seed 2000

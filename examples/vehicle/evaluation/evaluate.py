@@ -68,17 +68,19 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
                "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0},
                "estimated": {"obstacle": "disk", "disk": (7.9, 5.4), "footprint_offset": 0.0}}
-#: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo`` for the shipped policies
+#: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo``
 #: (:class:`~examples.vehicle.evaluation.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
-#: evaluation seed 1000: 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14 episodes in a crash or off the lane
-#: (reproduce one with ``evaluate --variants dcbf --seed 2000 --episodes 50 --lane-margin 0.45``). The closed-loop
-#: estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
+#: evaluation seed 1000, for the previous (speed-holding) policies on their own head's estimates, and kept for
+#: the CNN estimator's rows of the shipped ones (0.35 / 0.45 / 0.5 / 0.55 m: success 0.88-0.90 each, contact
+#: 0.02 / 0.04 / 0.08 / 0.10). For the previous policies 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14
+#: episodes in a crash or off the lane (reproduce one with ``evaluate --variants dcbf --seed 2000 --episodes 50
+#: --lane-margin 0.45``). The closed-loop estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
 #: (``docs/results/vehicle/vision/ESTIMATE_BIAS.md``).
 LANE_MARGIN = 0.45
 #: Lane tightening (m) on true and noisy-true states: the rows keep ``|d| <= 1.97`` m, the expert's bound
 #: ``LANE_BOUND``. Exact lanes (``|d| <= 2``) do not imply the episode rule ``|d| < 2``: the boundary itself counts
-#: as off the lane, and the held control moves the car between samples (a policy that returns to cruise speed
-#: touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
+#: as off the lane, and the held control moves the car between samples (a tuning policy that aimed at 6 m/s
+#: directly touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
 TRUE_LANE_MARGIN = LANE_THRESHOLD - LANE_BOUND
 
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).
@@ -232,7 +234,7 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         One progress bar over the episodes of all variants.
     lane_margin : float
         Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`);
-        ground truth keeps the exact lanes.
+        true and noisy-true states get :data:`TRUE_LANE_MARGIN`.
     keep : dict of str -> int, optional
         Variant -> number of its first episodes whose trajectories are returned (for figures: they are the
         evaluated episodes themselves, counted like the table).

@@ -96,7 +96,7 @@ class VisionController:
         Add the obstacle row's feasibility CBF (from :mod:`feasibility`) to the deployment QP.
     lane_margin : float
         Tighten the lane rows to ``|d| <= LANE_THRESHOLD - lane_margin`` (m): a margin for the estimation error
-        of ``d``. Applied whatever the estimator (0 for ground truth).
+        of ``d``. Applied whatever the estimator (the evaluation gives ground truth 0.03 m, the expert's bound).
     obstacle : {"both", "footprint", "disk"}
         The obstacle rows (:func:`examples.vehicle.model.driving_constraints`): by default the paper's disk,
         which steers, and the footprint row, which guarantees that the boxes never overlap.

@@ -129,7 +129,9 @@ def encode_dataset(policy: DrivingPolicy, images: np.ndarray, chunk: int = 256, 
 
 
 def _same_run(saved: dict, wanted: dict) -> bool:
-    """A checkpoint continues a run whose settings equal ``wanted`` except (possibly more) epochs."""
+    """A checkpoint continues a run whose settings equal ``wanted`` except (possibly more) epochs (a checkpoint
+    written before the speed target existed is a ``"hold"`` run)."""
+    saved = {"speed_target": "hold", **saved}
     return {k: v for k, v in saved.items() if k != "epochs"} == {k: v for k, v in wanted.items() if k != "epochs"}
 
 
@@ -180,10 +182,12 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
             history, start, restored = state["history"], state["epoch"], True
     elif init is not None:
         state = read_checkpoint(init)
-        if state["config"]["variant"] != config.variant or state["config"]["lane_cbf"] != config.lane_cbf:
-            raise ValueError(f"init checkpoint {init} is a {state['config']['variant']!r} policy "
-                             f"(lane_cbf={state['config']['lane_cbf']}); this run trains {config.variant!r} "
-                             f"(lane_cbf={config.lane_cbf})")
+        saved = {"speed_target": "hold", **state["config"]}
+        if (saved["variant"], saved["lane_cbf"], saved["speed_target"]) != (config.variant, config.lane_cbf,
+                                                                             config.speed_target):
+            raise ValueError(f"init checkpoint {init} is a {saved['variant']!r} policy (lane_cbf={saved['lane_cbf']}, "
+                             f"speed_target={saved['speed_target']!r}); this run trains {config.variant!r} "
+                             f"(lane_cbf={config.lane_cbf}, speed_target={config.speed_target!r})")
         _restore(policy, state, Path(init))
         history, start, restored = [dict(r, init=str(init)) for r in state["history"]], state["epoch"], True
     if config.perception is not None and not restored:
