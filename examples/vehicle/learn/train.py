@@ -36,6 +36,8 @@ from examples.vehicle.learn.splits import train_val_split
 __all__ = ["TrainConfig", "train_policy", "load_policy", "export_policy", "policy_loss", "encode_dataset"]
 
 LABEL_SCALE = {"v_hat": 0.5, "delta_hat": 0.05}
+#: what a checkpoint's config means by a setting it lacks (it was written before the setting existed)
+_LEGACY_CONFIG = {"speed_target": "hold"}
 
 
 @dataclass
@@ -100,9 +102,10 @@ def _forward(policy, images, fields):
 
 
 def _build_policy(cfg: dict, variant: str | None = None, lane_cbf: bool | None = None) -> DrivingPolicy:
+    cfg = {**_LEGACY_CONFIG, **cfg}
     return DrivingPolicy(variant or cfg["variant"], cfg["lane_cbf"] if lane_cbf is None else lane_cbf,
                          dropout=cfg.get("dropout", 0.3), input_scale=cfg.get("input_scale", 0.5),
-                         speed_target=cfg.get("speed_target", "hold"))
+                         speed_target=cfg["speed_target"])
 
 
 def _restore(policy: DrivingPolicy, state: dict, path: Path) -> None:
@@ -131,7 +134,7 @@ def encode_dataset(policy: DrivingPolicy, images: np.ndarray, chunk: int = 256, 
 def _same_run(saved: dict, wanted: dict) -> bool:
     """A checkpoint continues a run whose settings equal ``wanted`` except (possibly more) epochs (a checkpoint
     written before the speed target existed is a ``"hold"`` run)."""
-    saved = {"speed_target": "hold", **saved}
+    saved = {**_LEGACY_CONFIG, **saved}
     return {k: v for k, v in saved.items() if k != "epochs"} == {k: v for k, v in wanted.items() if k != "epochs"}
 
 
@@ -182,7 +185,7 @@ def train_policy(data: dict, config: TrainConfig, checkpoint: str | Path, progre
             history, start, restored = state["history"], state["epoch"], True
     elif init is not None:
         state = read_checkpoint(init)
-        saved = {"speed_target": "hold", **state["config"]}
+        saved = {**_LEGACY_CONFIG, **state["config"]}
         if (saved["variant"], saved["lane_cbf"], saved["speed_target"]) != (config.variant, config.lane_cbf,
                                                                              config.speed_target):
             raise ValueError(f"init checkpoint {init} is a {saved['variant']!r} policy (lane_cbf={saved['lane_cbf']}, "
