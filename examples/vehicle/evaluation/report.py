@@ -16,6 +16,7 @@ from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import (
     DEPLOYMENTS,
     PAPER_TABLE_1,
+    TABLE_VARIANTS,
     evaluate_variants,
     variant_spec,
 )
@@ -87,7 +88,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    shown = [v for v in ("no_dcbf", "dcbf", "dcbf_gt") if v in variants] or list(variants)[:1]
+    shown = [v for v in TABLE_VARIANTS if v in variants] or list(variants)[:1]
     evaluated = evaluate_variants({n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}, episodes,
                                   steps, seed, workers, lane_margin=lane_margin,
                                   keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)), executor=executor,
