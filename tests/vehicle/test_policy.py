@@ -259,3 +259,17 @@ def test_the_estimated_states_disk_leaves_a_lane_corridor_beside_every_scenario_
     assert min(corridor("estimated", d) for d in np.linspace(*LATERAL, 11)) == pytest.approx(0.05)
     radius, shift = DEPLOYMENTS["estimated"]["disk"]
     assert radius - shift - CAR_WIDTH == pytest.approx(0.5)               # 0.5 m beyond touching at zero heading
+
+
+def test_the_cruise_gain_is_the_experts_own_speed_recovery_rate():
+    """CRUISE_GAIN against a least-squares fit of the NMPC expert's acceleration labels on the first shard of the
+    clean dataset (``generate --episodes 400 --steps 80 --seed 0``; the whole dataset gives 0.78)."""
+    from examples.vehicle.constants import SPEED_REF
+    from examples.vehicle.data.config import DatasetConfig
+    from examples.vehicle.data.shard import generate_shard
+    from examples.vehicle.learn.policy import CRUISE_GAIN
+
+    _, arrays, _ = generate_shard(DatasetConfig(episodes=400, steps=80, seed=0), 0)
+    valid = arrays["valid"] > 0.5
+    gain, offset = np.polyfit(SPEED_REF - arrays["v"][valid], arrays["a"][valid], 1)
+    assert gain == pytest.approx(CRUISE_GAIN, abs=0.05) and abs(offset) < 0.02

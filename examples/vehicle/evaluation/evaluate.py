@@ -25,7 +25,7 @@ from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 __all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN",
            "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1",
            "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller",
-           "deployed_lane_margin", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
+           "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -168,11 +168,11 @@ def make_controller(name: str, checkpoint, lane_margin: float):
 
     _, variant, lane_cbf, estimator, deployment = variant_spec(name)
     return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
-                            lane_margin=deployed_lane_margin(estimator, lane_margin), name=name,
+                            lane_margin=_deployed_lane_margin(estimator, lane_margin), name=name,
                             **DEPLOYMENTS[deployment])
 
 
-def deployed_lane_margin(estimator: str, lane_margin: float) -> float:
+def _deployed_lane_margin(estimator: str, lane_margin: float) -> float:
     """The lane tightening (m) of a variant whose rows read ``estimator``: ``lane_margin`` on estimated states,
     :data:`TRUE_LANE_MARGIN` on true or noisy-true ones."""
     return lane_margin if estimator in ESTIMATED else TRUE_LANE_MARGIN
@@ -270,7 +270,7 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         _, variant, lane, estimator, deployment = variant_spec(name)
         meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers,
                 "executor": executor, "seed": seed,
-                "lane_margin": deployed_lane_margin(estimator, lane_margin),
+                "lane_margin": _deployed_lane_margin(estimator, lane_margin),
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)
         kept = parts[0][2] if keep.get(name) else None

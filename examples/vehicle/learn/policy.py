@@ -58,7 +58,8 @@ REF_DT = DT                    #: time constant of the derivative layer (s): the
 SPATIAL_GRID = (2, 4)          #: feature-map cells kept before the LSTM (rows, columns; see ImageRegressor)
 #: Speed-recovery gain of ``speed_target="cruise"`` (1/s): the silent head's reference acceleration is
 #: ``CRUISE_GAIN (SPEED_REF - v)``. The NMPC expert's own: a least-squares fit of its acceleration labels on the
-#: clean dataset (400 episodes, seed 0) gives ``a = 0.78 (6 - v)``, residual std 0.04 m/s^2.
+#: clean dataset (``generate --episodes 400 --steps 80 --seed 0``) gives ``a = 0.78 (6 - v)``, residual std
+#: 0.04 m/s^2; on its first shard alone 0.80 (tested).
 CRUISE_GAIN = 0.8
 PENALTY_MAX = 4.0              #: largest penalty, as the reference code's 4 sigmoid(.)
 #: Smallest penalty. Trained with a floor of 0, the head learned p ~ 0.03 (a QP that interferes less with the
