@@ -79,8 +79,8 @@ def _run_reproduce(args) -> int:
     schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
     main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),
           *schedule])
-    main(["evaluate", "--checkpoints", str(ckpt), "--episodes", str(args.eval_episodes), "--workers",
-          str(args.workers), "--out", str(out / "evaluation")])
+    main(["evaluate", "--checkpoints", str(ckpt), "--estimator", str(perception / "estimator.pt"), "--episodes",
+          str(args.eval_episodes), "--workers", str(args.workers), "--out", str(out / "evaluation")])
     return 0
 
 

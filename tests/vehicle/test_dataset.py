@@ -467,3 +467,19 @@ def test_ego_speed_sets_the_initial_speeds_and_keeps_old_keys(tmp_path):
     assert np.all((v0 >= 1.0 - 0.05) & (v0 <= 2.0 + 0.05))        # one step of the expert's acceleration at most
     with pytest.raises(ValueError, match="ego_speed"):
         replace(CFG, ego_speed=(2.0, 1.0))
+
+
+def test_presence_detection_counts_misses_and_false_alarms_by_hand():
+    """Six valid frames (one invalid): truth present 1 1 1 0 0 0, regressed 0.9 0.3 0.6 0.7 0.1 0.2 -> one of three
+    present frames missed (the near one, within ds_mask), one of three absent frames called present."""
+    from examples.vehicle.learn.estimator import _presence_detection
+
+    names = ("ds", "present")
+    truth = np.array([1, 1, 1, 0, 0, 0, 1], float)
+    said = np.array([0.9, 0.3, 0.6, 0.7, 0.1, 0.2, 0.0])
+    targets = np.column_stack([np.zeros(7), truth])
+    mask = np.column_stack([[True, True, False, False, False, False, False], [True] * 6 + [False]])
+    det = _presence_detection(np.column_stack([np.zeros(7), said - truth]), targets, mask, names)
+    assert det["frames_present"] == 3 and det["frames_absent"] == 3
+    assert det["miss_rate"] == pytest.approx(1 / 3) and det["miss_rate_near"] == pytest.approx(1 / 2)
+    assert det["false_alarm_rate"] == pytest.approx(1 / 3)

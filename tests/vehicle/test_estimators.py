@@ -139,3 +139,66 @@ def test_the_filter_on_another_source_measures_its_estimates_not_the_heads():
     np.testing.assert_allclose(est.values[0, 4:], [0.01, 1.0])
     filt.reset()
     assert cnn.resets == 1
+
+
+class _Detector(_Regressor):
+    """A stand-in CNN that also regresses whether an obstacle is in view (one value per frame)."""
+
+    names = (*_Regressor.names, "present")
+
+    def __init__(self, present):
+        super().__init__()
+        self.present = np.asarray(present, dtype=float)
+
+    def __call__(self, observation):
+        from perception import Estimate
+
+        B = len(observation.image)
+        return Estimate(self.names, np.column_stack([np.tile([[7.0, 1.5, 0.3, 0.01, 20.0, 0.05]], (B, 1)),
+                                                     self.present]))
+
+
+@pytest.mark.parametrize(("presence", "expected"), [("head", [1, 1, 0, 0]), ("estimator", [1, 0, 1, 0]),
+                                                    ("either", [1, 1, 1, 0])])
+def test_learned_rows_take_presence_from_the_head_the_cnn_or_either(presence, expected):
+    """Head says (1, 1, 0, 0), the CNN's regressed presence (0.9, 0.2, 0.7, 0.4) reads (1, 0, 1, 0) above 0.5."""
+    from examples.vehicle.evaluation.estimators import LearnedRows
+
+    rows = LearnedRows(_Detector([0.9, 0.2, 0.7, 0.4]), presence=presence)
+    obs = Observation(state=_observed(net_kappa=[0.0] * 4, net_present=[1.0, 1.0, 0.0, 0.0]).state,
+                      state_names=OBSERVED, image=np.zeros((4, 8, 10, 3), np.uint8))
+    est = rows(obs)
+    np.testing.assert_array_equal(est.values[:, 5], expected)
+    np.testing.assert_allclose(est.values[:, :4], [[0.3, 0.05, 20.0, 1.5]] * 4)   # the CNN's, unchanged
+    assert repr(rows).endswith(f"presence={presence!r})")
+
+
+def test_learned_rows_refuse_a_presence_the_cnn_does_not_estimate():
+    from examples.vehicle.evaluation.estimators import LearnedRows
+
+    with pytest.raises(ValueError, match=r"lacks \['present'\]"):
+        LearnedRows(_Regressor(), presence="either")
+    with pytest.raises(ValueError, match="presence must be one of"):
+        LearnedRows(_Detector([1.0]), presence="both")
+
+
+def test_the_learned_estimator_comes_from_the_given_checkpoint_and_sees_obstacles_by_what_it_estimates(tmp_path):
+    """make_estimator("learned", path): a CNN that regresses ``present`` is asked by LEARNED_PRESENCE, one that
+    does not by the policy's head; the EKF variant wraps the same CNN."""
+    from examples.vehicle.evaluation.evaluate import LEARNED_PRESENCE, make_estimator
+    from perception import LearnedEstimator
+
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, size=(8, 8, 10, 3), dtype=np.uint8)
+    tiny = {"channels": (4,), "kernels": (3,), "strides": (4,)}
+    rows_inputs = ("d", "mu", "ds", "d_obs")
+    for names, presence in (((*rows_inputs, "present"), LEARNED_PRESENCE), (rows_inputs, "head")):
+        cnn = LearnedEstimator(names, (8, 10), seed=1, **tiny)
+        targets = rng.normal(size=(8, len(names)))
+        cnn.fit(images, targets, epochs=1)
+        cnn.calibrate(images, targets)
+        path = tmp_path / f"{len(names)}.pt"
+        cnn.save(path)
+        rows = make_estimator("learned", path)
+        assert repr(rows).endswith(f"presence={presence!r})") and rows.calibrated_std.shape == (4,)
+        assert f"presence={presence!r}" in repr(make_estimator("learned_filtered", path))

@@ -24,7 +24,7 @@ from examples.vehicle.arguments import (
     real,
 )
 from examples.vehicle.constants import RECORDED_PACKAGES
-from examples.vehicle.evaluation.evaluate import LANE_MARGIN, TABLE_VARIANTS, VARIANT_CHOICES, variant_spec
+from examples.vehicle.evaluation.evaluate import ESTIMATOR, LANE_MARGIN, TABLE_VARIANTS, VARIANT_CHOICES, variant_spec
 
 __all__ = ["ASSETS", "MESSAGES", "add_evaluate_arguments", "check_evaluate_arguments", "run_evaluate",
            "add_demo_arguments", "run_demo", "add_bias_arguments", "run_bias"]
@@ -48,6 +48,8 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=integer(0), default=1000, help="evaluation scenario seed (training used others)")
     p.add_argument("--workers", type=integer(1), default=2)
     add_executor_arguments(p)
+    p.add_argument("--estimator", type=existing_file, default=ESTIMATOR,
+                   help="CNN state estimator checkpoint of the learned variants (default the shipped one)")
     p.add_argument("--out", type=output_dir, required=True)
     _lane_margin_argument(p)
 
@@ -65,7 +67,7 @@ def run_evaluate(args) -> int:
     from examples.vehicle.evaluation.report import evaluate_all
 
     evaluate_all(args.checkpoints, args.variants, args.episodes, args.steps, args.seed, args.workers, args.out,
-                 getattr(args, "_command", None), args.lane_margin, args.executor, args.ray_address)
+                 getattr(args, "_command", None), args.lane_margin, args.executor, args.ray_address, args.estimator)
     return 0
 
 

@@ -16,11 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from examples.vehicle.constants import DT
+from examples.vehicle.learn.estimator import PRESENT_THRESHOLD
 from perception import Estimate, FilteredEstimator, NoisyEstimator, Observation
 from perception.errors import ObservationError
 
-__all__ = ["ROW_INPUTS", "OBSERVED", "HEAD_COLUMNS", "NOISE_UNIT", "HEAD_STD", "PROCESS_STD", "HeadEstimator",
-           "FilteredHead", "LearnedRows", "noisy", "relative_model"]
+__all__ = ["ROW_INPUTS", "OBSERVED", "HEAD_COLUMNS", "NOISE_UNIT", "HEAD_STD", "PROCESS_STD", "PRESENCE_SOURCES",
+           "HeadEstimator", "FilteredHead", "LearnedRows", "noisy", "relative_model"]
 
 ROW_INPUTS = ("d", "mu", "ds", "d_obs", "kappa", "present")   #: what the rows read from the estimator (m, rad, 1/m)
 HEAD_COLUMNS = tuple(f"net_{n}" for n in ROW_INPUTS)    #: the policy state head's columns of the Observation
@@ -36,6 +37,8 @@ HEAD_STD = (0.25, 0.035, 2.5, 0.3)
 #: process noise of the filter per step for (s, d, mu, v, delta, d_obs) (m, m, rad, m/s, rad, m): the model is
 #: driven by the estimated curvature, whose error moves mu and d; chosen on the tuning seed 2000
 PROCESS_STD = (0.05, 0.02, 0.005, 0.01, 0.005, 0.01)
+#: who may say an obstacle is in view for :class:`LearnedRows`
+PRESENCE_SOURCES = ("head", "estimator", "either")
 ODOMETRY_STD = 1e-3             #: v (m/s) and delta (rad) are measured; a small std keeps the filter well posed
 
 
@@ -165,23 +168,34 @@ class LearnedRows(_RowsEstimator):
 
     ``d``, ``mu``, ``ds``, ``d_obs`` and their calibrated std come from a fitted
     :class:`perception.LearnedEstimator` (trained by ``python -m examples.vehicle train-estimator``) on the frames
-    of the Observation; it does not regress the curvature or whether an obstacle is in view, which come from the
-    policy's head (``net_kappa``, ``net_present``; std 0.002 1/m and 0).
+    of the Observation. The curvature comes from the policy's head (``net_kappa``, std 0.002 1/m); whether an
+    obstacle is in view from the head (``net_present``), from the CNN's own ``present`` output (above
+    :data:`~examples.vehicle.learn.estimator.PRESENT_THRESHOLD`), or from either (std 0).
 
     Parameters
     ----------
     estimator : perception.LearnedEstimator
-        Fitted, with at least the names ``d``, ``mu``, ``ds``, ``d_obs``.
+        Fitted, with at least the names ``d``, ``mu``, ``ds``, ``d_obs`` (and ``present`` for ``presence``
+        ``"estimator"`` or ``"either"``).
+    presence : {"head", "estimator", "either"}
+        Who says an obstacle is in view: ``"either"`` counts it as present when the head or the CNN does (a
+        missed obstacle is a crash, a phantom one only a detour).
     """
 
     _OWN = ("d", "mu", "ds", "d_obs")
 
-    def __init__(self, estimator):
-        missing = [n for n in self._OWN if n not in tuple(estimator.names)]
+    def __init__(self, estimator, presence: str = "head"):
+        names = tuple(estimator.names)
+        if presence not in PRESENCE_SOURCES:
+            raise ValueError(f"presence must be one of {PRESENCE_SOURCES}, got {presence!r}")
+        needed = self._OWN + (("present",) if presence != "head" else ())
+        missing = [n for n in needed if n not in names]
         if missing:
-            raise ValueError(f"the estimator must estimate {list(self._OWN)}; it lacks {missing}")
+            raise ValueError(f"the estimator must estimate {list(needed)}; it lacks {missing}")
         self._estimator = estimator
-        self._columns = [tuple(estimator.names).index(n) for n in self._OWN]
+        self._presence = presence
+        self._columns = [names.index(n) for n in self._OWN]
+        self._present_column = names.index("present") if presence != "head" else None
 
     @property
     def calibrated_std(self) -> np.ndarray:
@@ -192,7 +206,7 @@ class LearnedRows(_RowsEstimator):
         return np.asarray(std, dtype=float)[self._columns]
 
     def __repr__(self) -> str:
-        return f"LearnedRows({self._estimator!r})"
+        return f"LearnedRows({self._estimator!r}, presence={self._presence!r})"
 
     def reset(self) -> None:
         """Reset the CNN's recurrent state, if it has one."""
@@ -202,8 +216,11 @@ class LearnedRows(_RowsEstimator):
         """The CNN's estimates on ``observation.image`` (B, H, W, 3) and the head's curvature and presence."""
         self._checked(observation)
         est = self._estimator(Observation(image=observation.image))
-        head = observation.columns(["net_kappa", "net_present"])
-        values = np.column_stack([est.values[:, self._columns], head])
+        kappa, present = observation.columns(["net_kappa", "net_present"]).T
+        if self._presence != "head":
+            seen = est.values[:, self._present_column] > PRESENT_THRESHOLD
+            present = seen | (present > 0.5) if self._presence == "either" else seen
+        values = np.column_stack([est.values[:, self._columns], kappa, present.astype(float)])
         if est.std is None:
             return Estimate(ROW_INPUTS, values)
         B = len(values)

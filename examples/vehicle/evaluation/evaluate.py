@@ -22,10 +22,10 @@ from examples.vehicle.sim.executors import run_tasks
 from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "TABLE_VARIANTS", "VARIANT_CHOICES", "LANE_MARGIN",
-           "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1",
-           "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants", "make_estimator", "make_controller",
-           "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
+__all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "LEARNED_PRESENCE", "TABLE_VARIANTS", "VARIANT_CHOICES",
+           "LANE_MARGIN", "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS",
+           "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants", "make_estimator",
+           "make_controller", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -45,6 +45,9 @@ ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
 #: the shipped CNN state estimator of the ``learned`` estimator key (``perception.LearnedEstimator.load``), with
 #: its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
+#: who says an obstacle is in view for the ``learned`` estimators when the CNN estimates ``present``
+#: (:class:`~examples.vehicle.evaluation.estimators.LearnedRows`)
+LEARNED_PRESENCE = "either"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
 TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_learned", "dcbf_gt")
 TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
@@ -127,10 +130,12 @@ def noisy_variant(level: float) -> str:
 VARIANT_CHOICES = (*VARIANT_SPECS, *(noisy_variant(level) for level in NOISE_LEVELS))
 
 
-def make_estimator(key: str):
-    """The estimator of a variant: ``truth``, ``head``, ``filtered``, ``learned`` (the shipped :data:`ESTIMATOR`),
-    ``learned_filtered`` (it, fused with the controls by the EKF, its calibrated std the measurement std) or
-    ``noisy:LEVEL``; see :mod:`examples.vehicle.evaluation.estimators`."""
+def make_estimator(key: str, estimator=ESTIMATOR):
+    """The estimator of a variant: ``truth``, ``head``, ``filtered``, ``learned`` (the CNN state estimator
+    checkpoint ``estimator``, by default the shipped :data:`ESTIMATOR`; obstacles in view by
+    :data:`LEARNED_PRESENCE` when it estimates ``present``, else by the policy's head), ``learned_filtered`` (it,
+    fused with the controls by the EKF, its calibrated std the measurement std) or ``noisy:LEVEL``; see
+    :mod:`examples.vehicle.evaluation.estimators`."""
     from examples.vehicle.evaluation import estimators
     from perception import GroundTruthEstimator, LearnedEstimator
 
@@ -141,7 +146,8 @@ def make_estimator(key: str):
     if key == "filtered":
         return estimators.FilteredHead()
     if key in ("learned", "learned_filtered"):
-        rows = estimators.LearnedRows(LearnedEstimator.load(ESTIMATOR))
+        cnn = LearnedEstimator.load(estimator)
+        rows = estimators.LearnedRows(cnn, LEARNED_PRESENCE if "present" in cnn.names else "head")
         if key == "learned":
             return rows
         return estimators.FilteredHead(head_std=rows.calibrated_std, source=rows)
@@ -160,15 +166,16 @@ def variant_spec(name: str):
     raise ValueError(f"unknown variant {name!r}; choose from {list(VARIANT_SPECS)} or dcbf_noisy_LEVEL")
 
 
-def make_controller(name: str, checkpoint, lane_margin: float):
+def make_controller(name: str, checkpoint, lane_margin: float, estimator=ESTIMATOR):
     """The :class:`~examples.vehicle.evaluation.vision.VisionController` of variant ``name`` (ground truth and
-    noisy truth tighten the lanes by :data:`TRUE_LANE_MARGIN`, the others by ``lane_margin`` m)."""
+    noisy truth tighten the lanes by :data:`TRUE_LANE_MARGIN`, the others by ``lane_margin`` m; ``estimator``:
+    the CNN state estimator checkpoint of the ``learned`` estimators, :func:`make_estimator`)."""
     from examples.vehicle.evaluation.vision import VisionController
     from examples.vehicle.learn.train import load_policy
 
-    _, variant, lane_cbf, estimator, deployment = variant_spec(name)
-    return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(estimator),
-                            lane_margin=_deployed_lane_margin(estimator, lane_margin), name=name,
+    _, variant, lane_cbf, key, deployment = variant_spec(name)
+    return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(key, estimator),
+                            lane_margin=_deployed_lane_margin(key, lane_margin), name=name,
                             **DEPLOYMENTS[deployment])
 
 
@@ -201,8 +208,8 @@ def _run_chunk(*task):
     torch.set_num_threads(1)
     from examples.vehicle.sim.simulate import simulate
 
-    name, checkpoint, start, n, steps, seed, batch, lane_margin, keep = task
-    controller = make_controller(name, checkpoint, lane_margin)
+    name, checkpoint, start, n, steps, seed, batch, lane_margin, keep, estimator = task
+    controller = make_controller(name, checkpoint, lane_margin, estimator)
     results, diags, traj = [], [], None
     for offset in range(0, n, n if keep else batch):
         scenarios = sample_scenarios(n if keep else min(batch, n - offset), seed, ScenarioConfig(),
@@ -215,7 +222,7 @@ def _run_chunk(*task):
 
 def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: int = 1000, workers: int = 2,
                       batch: int = 50, progress: bool = True, lane_margin: float = 0.0, keep: dict | None = None,
-                      executor: str = "local", ray_address: str | None = None,
+                      executor: str = "local", ray_address: str | None = None, estimator=ESTIMATOR,
                       ) -> dict[str, tuple[Results, EpisodeDiagnostics, object]]:
     """Run ``episodes`` closed-loop episodes of each variant, every variant's chunks in one pool of workers.
 
@@ -242,6 +249,8 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         Where the chunks run (:func:`~examples.vehicle.sim.executors.run_tasks`): the results are the same.
     ray_address : str, optional
         The Ray cluster to join (``executor="ray"``); None starts a fresh local instance.
+    estimator : path
+        The CNN state estimator checkpoint of the ``learned`` estimators (default the shipped :data:`ESTIMATOR`).
 
     Returns
     -------
@@ -256,9 +265,9 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     for name, checkpoint in checkpoints.items():
         first = min(keep.get(name, 0), episodes)
         if first:
-            tasks.append((name, str(checkpoint), 0, first, steps, seed, batch, lane_margin, True))
-        tasks += [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin, False)
-                  for s in range(first, episodes, chunk)]
+            tasks.append((name, str(checkpoint), 0, first, steps, seed, batch, lane_margin, True, str(estimator)))
+        tasks += [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin, False,
+                   str(estimator)) for s in range(first, episodes, chunk)]
     outs = {}
     with tqdm(total=episodes * len(checkpoints), desc="evaluate", unit="episode", disable=not progress) as bar:
         for i, out in run_tasks(_run_chunk, tasks, workers=workers, executor=executor, address=ray_address):
@@ -267,10 +276,11 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     evaluated = {}
     for name in checkpoints:
         parts = [outs[t[:3]] for t in tasks if t[0] == name]
-        _, variant, lane, estimator, deployment = variant_spec(name)
-        meta = {"variant": variant, "lane_cbf": lane, "estimator": estimator, "workers": workers,
+        _, variant, lane, key, deployment = variant_spec(name)
+        meta = {"variant": variant, "lane_cbf": lane, "estimator": key, "workers": workers,
                 "executor": executor, "seed": seed,
-                "lane_margin": _deployed_lane_margin(estimator, lane_margin),
+                **({"estimator_checkpoint": str(estimator)} if key.startswith("learned") else {}),
+                "lane_margin": _deployed_lane_margin(key, lane_margin),
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)
         kept = parts[0][2] if keep.get(name) else None

@@ -15,6 +15,7 @@ from examples.vehicle.constants import DISK_RADIUS, RECORDED_PACKAGES
 from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import (
     DEPLOYMENTS,
+    ESTIMATOR,
     PAPER_TABLE_1,
     TABLE_VARIANTS,
     evaluate_variants,
@@ -72,11 +73,12 @@ SHOWN_EPISODES = 10
 
 def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
                  command: str | None = None, lane_margin: float = 0.0, executor: str = "local",
-                 ray_address: str | None = None) -> dict:
+                 ray_address: str | None = None, estimator=ESTIMATOR) -> dict:
     """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``.
 
     ``command`` is the command line recorded in the results (default this process's); ``executor`` and
-    ``ray_address`` say where the episodes run (:func:`~examples.vehicle.evaluation.evaluate.evaluate_variants`).
+    ``ray_address`` say where the episodes run, ``estimator`` is the CNN state estimator checkpoint of the
+    ``learned`` variants (:func:`~examples.vehicle.evaluation.evaluate.evaluate_variants`).
     """
     checkpoints = Path(checkpoints)
     for name in variants:                           # every checkpoint is usable before any work starts
@@ -92,7 +94,7 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     evaluated = evaluate_variants({n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}, episodes,
                                   steps, seed, workers, lane_margin=lane_margin,
                                   keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)), executor=executor,
-                                  ray_address=ray_address)
+                                  ray_address=ray_address, estimator=estimator)
     results = {n: e[0] for n, e in evaluated.items()}
     diags = {n: e[1] for n, e in evaluated.items()}
     summaries = {n: r.summary() for n, r in results.items()}
@@ -102,7 +104,8 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     print(table)
     print(strict)
     payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
-               "lane_margin_m": lane_margin, "deployments": DEPLOYMENTS, "variants": summaries}
+               "estimator": str(estimator), "lane_margin_m": lane_margin, "deployments": DEPLOYMENTS,
+               "variants": summaries}
     print(f"writing the figures and the recording to {out} ...", flush=True)
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),

@@ -16,7 +16,13 @@ from pathlib import Path
 
 from examples.vehicle.arguments import existing_dir, existing_file, integer, output_dir, output_file, real
 from examples.vehicle.constants import RECORDED_PACKAGES, SPEED_TARGETS
-from examples.vehicle.learn.estimator import ESTIMATOR_NAMES, NETWORK_DEPTH, results_markdown, train_estimator
+from examples.vehicle.learn.estimator import (
+    ESTIMATOR_CHOICES,
+    ESTIMATOR_NAMES,
+    NETWORK_DEPTH,
+    results_markdown,
+    train_estimator,
+)
 
 __all__ = ["TRAIN_KEYS", "MESSAGES", "add_estimator_arguments", "check_estimator_arguments", "run_estimator",
            "add_train_arguments", "check_train_arguments", "run_train"]
@@ -38,7 +44,7 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", type=existing_dir, required=True, nargs="+",
                    help="dataset directories (from generate; several are concatenated)")
     p.add_argument("--out", type=output_dir, required=True, help="output directory for estimator.pt and metrics.json")
-    p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), choices=ESTIMATOR_NAMES,
+    p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), choices=ESTIMATOR_CHOICES,
                    help="regressed fields")
     p.add_argument("--epochs", type=integer(1), default=8)
     p.add_argument("--batch-size", type=integer(1), default=64)

@@ -30,16 +30,21 @@ from examples.vehicle.learn.splits import train_val_test_split
 from hocbf._provenance import markdown_lines, run_info
 
 __all__ = [
-    "ESTIMATOR_NAMES", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME", "METRICS_NAME", "NETWORK_DEPTH",
+    "ESTIMATOR_NAMES", "ESTIMATOR_CHOICES", "PRESENT_THRESHOLD", "MASKED_BY_OBSTACLE", "TARGET_MAE", "CHECKPOINT_NAME",
+    "METRICS_NAME", "NETWORK_DEPTH",
     "frame_arrays", "sequence_arrays", "train_estimator", "results_markdown",
 ]
 
 ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
+#: every output a run may ask for: :data:`ESTIMATOR_NAMES` and ``present``, whether an obstacle is in view
+#: (the dataset's 0/1 label, regressed like the others; above 0.5 reads as present)
+ESTIMATOR_CHOICES = (*ESTIMATOR_NAMES, "present")
+PRESENT_THRESHOLD = 0.5     #: the regressed ``present`` above this reads as present
 MASKED_BY_OBSTACLE = ("ds", "d_obs")                         #: these count only where ``ds_mask`` is 1
 TARGET_MAE = {"d": 0.15, "d_obs": 0.25}                      #: accuracy targets on held-out episodes (m)
 CHECKPOINT_NAME = "estimator.pt"
 METRICS_NAME = "metrics.json"
-_UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad"}
+_UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad", "present": "-"}
 NETWORK_DEPTH = 5                                            #: conv layers of the default network
 
 
@@ -122,6 +127,22 @@ def _errors(est, images, targets, mask, names) -> dict:
         for key, val in zip(("mae", "rmse", "bias", "median_abs", "p95_abs"), stats):
             out[key][n] = float(val)
     return out, err, w
+
+
+def _presence_detection(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, names) -> dict:
+    """How the regressed ``present`` detects obstacles on held-out frames, read as present above
+    :data:`PRESENT_THRESHOLD`: the share of frames with an obstacle in view it misses, of those within
+    ``ds_mask`` (the near ones) it misses, and of frames without one it calls present."""
+    names = list(names)
+    j, k = names.index("present"), len(names)
+    valid = mask.reshape(-1, k)[:, j]
+    truth = targets.reshape(-1, k)[valid, j] > 0.5
+    said = (err[valid, j] + targets.reshape(-1, k)[valid, j]) > PRESENT_THRESHOLD
+    near = mask.reshape(-1, k)[valid, names.index("ds")] if "ds" in names else truth
+    return {"threshold": PRESENT_THRESHOLD, "frames_present": int(truth.sum()), "frames_absent": int((~truth).sum()),
+            "miss_rate": float(np.mean(~said[truth])) if truth.any() else math.nan,
+            "miss_rate_near": float(np.mean(~said[truth & near])) if (truth & near).any() else math.nan,
+            "false_alarm_rate": float(np.mean(said[~truth])) if (~truth).any() else math.nan}
 
 
 def _calibration_check(err: np.ndarray, w: np.ndarray, std: np.ndarray, names) -> dict:
@@ -235,6 +256,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     base = np.abs(test_data[1] - mean).reshape(-1, len(names))
     baseline = {n: float(base[w[:, j], j].mean()) if w[:, j].any() else math.nan for j, n in enumerate(names)}
     est.save(out_dir / CHECKPOINT_NAME)
+    detection = _presence_detection(err, *test_data[1:], names) if "present" in names else None
     metrics = {
         "format": "hocbf.vehicle.estimator_metrics/1",
         "checkpoint": CHECKPOINT_NAME,
@@ -245,6 +267,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
         "calibrated_std": {n: float(s) for n, s in zip(names, std)},
         "calibration_test": _calibration_check(err, w, std, names),
         "baseline_mae": baseline,
+        **({"presence_test": detection} if detection else {}),
         "targets": {n: {"mae_below": v, "test_mae": test_err["mae"][n], "met": bool(test_err["mae"][n] < v)}
                     for n, v in TARGET_MAE.items() if n in names},
         "dataset": {"dir": str(Path(dirs[0]).resolve()), "config": cards[0]["config"],
@@ -323,6 +346,12 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
     for n, t in metrics["targets"].items():
         lines.append(f"- MAE({n}) < {t['mae_below']} m: measured {t['test_mae']:.4g} m -> "
                      f"**{'met' if t['met'] else 'NOT met'}**")
+    det = metrics.get("presence_test")
+    if det:
+        lines += ["", "## Obstacle detection (`present` above {:g}, test episodes)".format(det["threshold"]), "",
+                  f"- missed: {det['miss_rate']:.4f} of {det['frames_present']} frames with an obstacle in view, "
+                  f"{det['miss_rate_near']:.4f} of those within `ds_mask`",
+                  f"- false alarms: {det['false_alarm_rate']:.4f} of {det['frames_absent']} frames without one"]
     hist = tr.get("history_all", tr["history"])
     if hist.get("val_loss"):
         lines += ["", "## Loss per epoch (standardised units)", "", "| epoch | train | validation |", "|---|---|---|"]
