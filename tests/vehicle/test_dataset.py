@@ -330,7 +330,8 @@ def test_config_errors():
                           ({"n_obstacles": 0}, "n_obstacles must be >= 1"),
                           ({"road": "dirt"}, "road must be"),
                           ({"image_size": (2, 200)}, "image_size must be"),
-                          ({"nmpc_solver": "osqp"}, "nmpc_solver must be")]:
+                          ({"nmpc_solver": "osqp"}, "nmpc_solver must be"),
+                          ({"pose_jitter": (-0.1, 0.0)}, "pose_jitter must be two half-widths")]:
         with pytest.raises(ValueError, match=match):
             DatasetConfig(**kwargs)
     with pytest.raises(ValueError, match="workers must be"):
@@ -483,3 +484,28 @@ def test_presence_detection_counts_misses_and_false_alarms_by_hand():
     assert det["frames_present"] == 3 and det["frames_absent"] == 3
     assert det["miss_rate"] == pytest.approx(1 / 3) and det["miss_rate_near"] == pytest.approx(1 / 2)
     assert det["false_alarm_rate"] == pytest.approx(1 / 3)
+
+
+def test_pose_jitter_renders_off_the_driven_pose_and_labels_the_rendered_one(base, tmp_path, capsys):
+    """Same seed with pose_jitter (1.0 m, 0.05 rad): the same driving (s, v, ds, d_obs, the expert's controls),
+    d and mu moved by at most the half-widths (|d| <= 2.2 m), other frames; the key changes, the unjittered
+    key does not (datasets written before the option keep theirs); the policy's train refuses the dataset."""
+    from examples.vehicle import cli
+    from examples.vehicle.data.shard import JITTER_LATERAL_LIMIT
+
+    jittered = replace(CFG, pose_jitter=(1.0, 0.05))
+    assert jittered.key != CFG.key
+    assert DatasetConfig(episodes=400, steps=80, seed=0).key == "e0f82fb3263bef99"     # /work's clean dataset
+    generate(tmp_path, jittered)
+    plain, jit = load_dataset(base[0]), load_dataset(tmp_path)
+    valid = plain["valid"].astype(bool)
+    for name in ("s", "v", "ds", "d_obs", "a", "omega", "valid", "present"):
+        np.testing.assert_array_equal(plain[name], jit[name], err_msg=name)
+    shift_d, shift_mu = (jit[n][valid] - plain[n][valid] for n in ("d", "mu"))
+    assert 0.3 < np.abs(shift_d).mean() and np.abs(shift_d).max() <= 1.0 + 1e-6
+    assert np.abs(jit["d"][valid]).max() <= JITTER_LATERAL_LIMIT + 1e-6
+    assert 0.01 < np.abs(shift_mu).mean() and np.abs(shift_mu).max() <= 0.05 + 1e-6
+    assert (plain["image"][valid] != jit["image"][valid]).any(axis=(1, 2, 3)).mean() > 0.9
+    with pytest.raises(SystemExit) as usage:
+        cli.main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "pol")])
+    assert usage.value.code == 2 and "trains the state estimator (train-estimator) only" in capsys.readouterr().err

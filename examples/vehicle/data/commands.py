@@ -38,6 +38,9 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
                    help="std of AR(1) noise on the expert's applied controls (DART; labels stay the expert's)")
     p.add_argument("--ego-speed", type=real(0.0), nargs=2, default=EGO_SPEED, metavar=("LOW", "HIGH"),
                    help="range of the ego's initial speed, m/s (default %(default)s: about the expert's reference)")
+    p.add_argument("--pose-jitter", type=real(0.0), nargs=2, default=(0.0, 0.0), metavar=("D", "MU"),
+                   help="render each frame off the driven pose by uniform offsets within +-D m, +-MU rad (labels "
+                        "d, mu follow the rendered pose): a dataset for the state estimator only")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -53,7 +56,7 @@ def run_generate(args: argparse.Namespace) -> int:
         n_obstacles=args.obstacles, road=args.road, image_size=tuple(args.image_size),
         randomize=not args.no_randomization, nmpc_solver=args.nmpc_solver, nmpc_compiled=args.nmpc_compiled,
         compress=not args.no_compress, action_noise=tuple(args.action_noise),
-        ego_speed=tuple(args.ego_speed))
+        ego_speed=tuple(args.ego_speed), pose_jitter=tuple(args.pose_jitter))
     report = generate(args.out, cfg, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
                       progress=not args.no_progress, command=getattr(args, "_command", None))
     c = report.card["counts"]

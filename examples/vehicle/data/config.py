@@ -13,7 +13,7 @@ import numpy as np
 from examples.vehicle.data.schema import GENERATOR_VERSION
 from examples.vehicle.sim.scenarios import EGO_SPEED
 
-__all__ = ["SIZES", "MIX_STREAM", "APPEARANCE_STREAM", "NOISE_STREAM", "DatasetConfig"]
+__all__ = ["SIZES", "MIX_STREAM", "APPEARANCE_STREAM", "NOISE_STREAM", "POSE_STREAM", "DatasetConfig"]
 
 SIZES = {                            #: ``--size`` presets: (episodes, steps)
     "small": (32, 40),               # CI: 1280 frames, about a minute on one core
@@ -21,7 +21,7 @@ SIZES = {                            #: ``--size`` presets: (episodes, steps)
     "paper": (2000, 200),            # the paper's scale: 400 000 frames (~19 GB of raw pixels)
 }
 
-MIX_STREAM, APPEARANCE_STREAM, NOISE_STREAM = 1, 2, 3   # extra seed words of the per-episode generators
+MIX_STREAM, APPEARANCE_STREAM, NOISE_STREAM, POSE_STREAM = 1, 2, 3, 4   # extra seed words of per-episode generators
 
 
 @dataclass(frozen=True)
@@ -64,6 +64,14 @@ class DatasetConfig:
         Range of the ego's initial speed (m/s), default :data:`~examples.vehicle.sim.scenarios.EGO_SPEED` (about
         the expert's reference speed). A wider range shows the expert accelerating back to that speed from below
         (and braking to it from above).
+    pose_jitter : (float, float)
+        Half-widths of uniform offsets added to the ego's lateral position ``d`` (m) and heading ``mu`` (rad)
+        where each frame is *rendered* (seeded per episode and step; ``|d|`` kept within 2.2 m); the labels
+        ``d`` and ``mu`` are those of the rendered pose, ``ds`` and ``d_obs`` do not change. The expert's
+        controls are labels of the driven pose, not of the rendered one, so such a dataset trains the state
+        estimator only (``train`` refuses it). It breaks the expert's correlation between where the ego drives
+        and where the obstacle is (the expert passes on the side away from it), which a CNN would otherwise
+        learn in place of the geometry. Default none.
     """
 
     episodes: int = SIZES["small"][0]
@@ -80,6 +88,7 @@ class DatasetConfig:
     compress: bool = True
     action_noise: tuple[float, float] = (0.0, 0.0)
     ego_speed: tuple[float, float] = EGO_SPEED
+    pose_jitter: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self):
         for name, low in (("episodes", 1), ("steps", 1), ("seed", 0), ("shard_episodes", 1)):
@@ -110,6 +119,10 @@ class DatasetConfig:
         if len(speed) != 2 or not all(np.isfinite(v) for v in speed) or not 0.0 <= speed[0] <= speed[1]:
             raise ValueError(f"ego_speed must be a range (low, high) with 0 <= low <= high, got {self.ego_speed!r}")
         object.__setattr__(self, "ego_speed", speed)
+        jitter = tuple(float(v) for v in self.pose_jitter)
+        if len(jitter) != 2 or not all(np.isfinite(v) and v >= 0 for v in jitter):
+            raise ValueError(f"pose_jitter must be two half-widths >= 0 (m, rad), got {self.pose_jitter!r}")
+        object.__setattr__(self, "pose_jitter", jitter)
 
     @property
     def n_shards(self) -> int:
@@ -129,6 +142,7 @@ class DatasetConfig:
         out["image_size"] = list(self.image_size)
         out["action_noise"] = list(self.action_noise)
         out["ego_speed"] = list(self.ego_speed)
+        out["pose_jitter"] = list(self.pose_jitter)
         if isinstance(self.n_obstacles, tuple):
             out["n_obstacles"] = list(self.n_obstacles)
         return out
@@ -138,7 +152,7 @@ class DatasetConfig:
         data = dict(data)
         if isinstance(data.get("n_obstacles"), list):
             data["n_obstacles"] = tuple(data["n_obstacles"])
-        for key in ("image_size", "action_noise", "ego_speed"):
+        for key in ("image_size", "action_noise", "ego_speed", "pose_jitter"):
             if key in data:
                 data[key] = tuple(data[key])
         unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
@@ -154,5 +168,7 @@ class DatasetConfig:
             del body["action_noise"]  # datasets written before the option existed keep their key
         if self.ego_speed == EGO_SPEED:
             del body["ego_speed"]     # likewise
+        if not any(self.pose_jitter):
+            del body["pose_jitter"]   # likewise
         body["generator_version"] = GENERATOR_VERSION
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]

@@ -17,7 +17,7 @@ from examples.vehicle.camera.geometry import CameraConfig
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
 from examples.vehicle.constants import DT
-from examples.vehicle.data.config import APPEARANCE_STREAM, MIX_STREAM, DatasetConfig
+from examples.vehicle.data.config import APPEARANCE_STREAM, MIX_STREAM, POSE_STREAM, DatasetConfig
 from examples.vehicle.data.dart import NoisyExpert
 from examples.vehicle.data.labels import MASK_WINDOW, PRESENT_WINDOW, nearest_obstacle
 from examples.vehicle.data.schema import FORMAT, GENERATOR_VERSION, code_version
@@ -82,6 +82,24 @@ def _render(cfg: DatasetConfig, scen, states: np.ndarray, valid: np.ndarray, app
     return images
 
 
+#: the rendered pose of a jittered frame keeps ``|d|`` within this (m): beside the lane, not in the field
+JITTER_LATERAL_LIMIT = 2.2
+
+
+def _rendered_poses(cfg: DatasetConfig, states: np.ndarray, start: int) -> np.ndarray:
+    """Where each frame is rendered, ``(s, d, mu)`` (E, T, 3): the driven pose plus ``cfg.pose_jitter``."""
+    poses = np.nan_to_num(states[:, :cfg.steps, :3]).copy()
+    half = np.asarray(cfg.pose_jitter)
+    if not half.any():
+        return poses
+    for e in range(len(poses)):
+        rng = np.random.default_rng([cfg.seed, start + e, POSE_STREAM])
+        offsets = rng.uniform(-1.0, 1.0, size=(cfg.steps, 2)) * half
+        poses[e, :, 1] = np.clip(poses[e, :, 1] + offsets[:, 0], -JITTER_LATERAL_LIMIT, JITTER_LATERAL_LIMIT)
+        poses[e, :, 2] += offsets[:, 1]
+    return poses
+
+
 def generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
     """Simulate and render shard ``index``: ``(index, arrays, timings)``; deterministic in ``(cfg, index)``."""
     start, stop = cfg.shard_range(index)
@@ -95,11 +113,12 @@ def generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
     E, T = len(scen), cfg.steps
     x = traj.states                                                         # (E, T+1, 7), NaN after the end
     valid = np.arange(T)[None, :] < traj.end_step[:, None]
+    pose = _rendered_poses(cfg, x, start)
     s = np.where(valid, x[:, :T, 0], 0.0)
     ds, d_obs = nearest_obstacle(s, scen.obstacles, scen.present)
     present = valid & (ds >= PRESENT_WINDOW[0]) & (ds <= PRESENT_WINDOW[1])     # NaN compares False
     out = {
-        "s": x[:, :T, 0], "d": x[:, :T, 1], "mu": x[:, :T, 2], "v": x[:, :T, 3], "delta": x[:, :T, 4],
+        "s": x[:, :T, 0], "d": pose[..., 1], "mu": pose[..., 2], "v": x[:, :T, 3], "delta": x[:, :T, 4],
         "kappa": scen.kappa(s),
         "ds": ds, "d_obs": d_obs,
         "a": 0.5 * (x[:, :T, 5] + x[:, 1:, 5]), "omega": 0.5 * (x[:, :T, 6] + x[:, 1:, 6]),
@@ -114,7 +133,7 @@ def generate_shard(cfg: DatasetConfig, index: int) -> tuple[int, dict, dict]:
     arrays["ds_mask"] = (present & (ds >= MASK_WINDOW[0]) & (ds <= MASK_WINDOW[1])).astype(np.uint8)
     arrays["expert_status"] = np.where(valid, traj.status, -1).astype(np.int8)
     arrays["valid"] = valid.astype(np.uint8)
-    arrays["image"] = _render(cfg, scen, np.nan_to_num(x), valid, appearance)
+    arrays["image"] = _render(cfg, scen, pose, valid, appearance)
     arrays.update(
         episode=np.arange(start, stop, dtype=np.int64), appearance_seed=appearance,
         n_obstacles=scen.n_obstacles.astype(np.int64), end_step=traj.end_step.astype(np.int64),

@@ -36,6 +36,8 @@ MESSAGES = {   # usage errors checked over several arguments
              "(an omitted one has its default {default} entries), got lengths {given}",
     "grid": "argument --grid: two positive integers, or 0 0 for the global max-pool, got {grid}",
     "init": "argument --init: {init} lacks {missing}; give a directory with a policy_<key>.pt for every --keys",
+    "jitter": "argument --data: {data} renders its frames off the driven pose (pose_jitter {jitter}), so its expert "
+              "controls do not label its frames; it trains the state estimator (train-estimator) only",
 }
 
 
@@ -134,7 +136,18 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_train_arguments(args) -> str | None:
-    """The ``train`` arguments together: a usage error message (``--init`` lacks a checkpoint), or None."""
+    """The ``train`` arguments together: a usage error message (a dataset rendered off the driven pose, ``--init``
+    lacks a checkpoint), or None."""
+    from examples.vehicle.data.card import read_card
+    from examples.vehicle.data.schema import DatasetError
+
+    for data in args.data:
+        try:
+            jitter = read_card(data)["config"].get("pose_jitter", [0.0, 0.0])
+        except DatasetError:            # no readable dataset: the loader says why
+            continue
+        if any(jitter):
+            return MESSAGES["jitter"].format(data=data, jitter=jitter)
     if args.init is not None:
         missing = [str(args.init / f"policy_{k}.pt") for k in args.keys if not (args.init / f"policy_{k}.pt").is_file()]
         if missing:
