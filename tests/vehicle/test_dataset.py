@@ -509,3 +509,19 @@ def test_pose_jitter_renders_off_the_driven_pose_and_labels_the_rendered_one(bas
     with pytest.raises(SystemExit) as usage:
         cli.main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "pol")])
     assert usage.value.code == 2 and "trains the state estimator (train-estimator) only" in capsys.readouterr().err
+
+
+def test_side_errors_count_wrong_sides_overall_and_with_the_ego_on_the_obstacles_side():
+    """Four near frames (one not near): truth (d, d_obs) = (0.5, 1.2), (-0.5, 1.2), (0.8, -1.0), (-0.3, -1.1);
+    estimated d_obs -0.9, 1.0, 0.2, -1.0 -> sides wrong in frames 1 and 3; the ego is on the obstacle's side in
+    frames 1 and 4, one of them wrong."""
+    from examples.vehicle.learn.estimator import _side_errors
+
+    names = ("d", "d_obs")
+    truth = np.array([[0.5, 1.2], [-0.5, 1.2], [0.8, -1.0], [-0.3, -1.1], [0.1, 1.0]])
+    estimate = truth.copy()
+    estimate[:, 1] = [-0.9, 1.0, 0.2, -1.0, -5.0]
+    mask = np.array([[True, True]] * 4 + [[True, False]])
+    out = _side_errors(estimate - truth, truth, mask, names)
+    assert out["frames"] == 4 and out["side_error_rate"] == pytest.approx(0.5)
+    assert out["frames_ego_on_obstacle_side"] == 2 and out["side_error_rate_ego_on_obstacle_side"] == pytest.approx(0.5)

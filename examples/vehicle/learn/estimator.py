@@ -145,6 +145,22 @@ def _presence_detection(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, 
             "false_alarm_rate": float(np.mean(said[~truth])) if (~truth).any() else math.nan}
 
 
+def _side_errors(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, names) -> dict:
+    """On held-out frames with an obstacle near (``ds_mask``): the share whose estimated ``d_obs`` is on the
+    wrong side of the lane centre, over all of them and over those where the ego is on the obstacle's side
+    (where an estimator that learned the expert's habit of passing on the far side, not the geometry, errs)."""
+    names = list(names)
+    k, j, i = len(names), names.index("d_obs"), names.index("d")
+    near = mask.reshape(-1, k)[:, j]
+    truth = targets.reshape(-1, k)[near]
+    estimate = err.reshape(-1, k)[near] + truth
+    wrong = np.sign(estimate[:, j]) != np.sign(truth[:, j])
+    same = np.sign(truth[:, i]) == np.sign(truth[:, j])
+    return {"frames": int(near.sum()), "side_error_rate": float(wrong.mean()) if wrong.size else math.nan,
+            "frames_ego_on_obstacle_side": int(same.sum()),
+            "side_error_rate_ego_on_obstacle_side": float(wrong[same].mean()) if same.any() else math.nan}
+
+
 def _calibration_check(err: np.ndarray, w: np.ndarray, std: np.ndarray, names) -> dict:
     """On held-out errors: test RMSE / calibrated std, and the share of |error| within 1 and 2 std."""
     out = {}
@@ -257,6 +273,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     baseline = {n: float(base[w[:, j], j].mean()) if w[:, j].any() else math.nan for j, n in enumerate(names)}
     est.save(out_dir / CHECKPOINT_NAME)
     detection = _presence_detection(err, *test_data[1:], names) if "present" in names else None
+    sides = _side_errors(err, *test_data[1:], names) if {"d", "d_obs"} <= set(names) else None
     metrics = {
         "format": "hocbf.vehicle.estimator_metrics/1",
         "checkpoint": CHECKPOINT_NAME,
@@ -268,6 +285,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
         "calibration_test": _calibration_check(err, w, std, names),
         "baseline_mae": baseline,
         **({"presence_test": detection} if detection else {}),
+        **({"side_test": sides} if sides else {}),
         "targets": {n: {"mae_below": v, "test_mae": test_err["mae"][n], "met": bool(test_err["mae"][n] < v)}
                     for n, v in TARGET_MAE.items() if n in names},
         "dataset": {"dir": str(Path(dirs[0]).resolve()), "config": cards[0]["config"],
@@ -346,6 +364,12 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
     for n, t in metrics["targets"].items():
         lines.append(f"- MAE({n}) < {t['mae_below']} m: measured {t['test_mae']:.4g} m -> "
                      f"**{'met' if t['met'] else 'NOT met'}**")
+    side = metrics.get("side_test")
+    if side:
+        lines += ["", "## Obstacle side (test episodes, obstacle within `ds_mask`)", "",
+                  f"- `d_obs` on the wrong side of the lane centre: {side['side_error_rate']:.4f} of {side['frames']} "
+                  f"frames; {side['side_error_rate_ego_on_obstacle_side']:.4f} of the "
+                  f"{side['frames_ego_on_obstacle_side']} where the ego is on the obstacle's side"]
     det = metrics.get("presence_test")
     if det:
         lines += ["", "## Obstacle detection (`present` above {:g}, test episodes)".format(det["threshold"]), "",
