@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -487,41 +488,42 @@ def test_presence_detection_counts_misses_and_false_alarms_by_hand():
 
 
 def test_pose_jitter_renders_off_the_driven_pose_and_labels_the_rendered_one(base, tmp_path, capsys):
-    """Same seed with pose_jitter (1.0 m, 0.05 rad): the same driving (s, v, ds, d_obs, the expert's controls),
-    d and mu moved by at most the half-widths (|d| <= 2.2 m), other frames; the key changes, the unjittered
-    key does not (datasets written before the option keep theirs); the policy's train refuses the dataset."""
+    """Same seed with pose_jitter (1.0 m, 0.05 rad): the same driving (every label but d and mu, the expert's
+    controls), d and mu moved by at most the half-widths (|d| <= 2.2 m), and the stored frames are the renders
+    of the stored (s, d, mu); the key changes; the policy's train refuses the dataset."""
     from examples.vehicle import cli
-    from examples.vehicle.data.shard import JITTER_LATERAL_LIMIT
+    from examples.vehicle.learn.estimator import train_estimator
 
     jittered = replace(CFG, pose_jitter=(1.0, 0.05))
     assert jittered.key != CFG.key
-    assert DatasetConfig(episodes=400, steps=80, seed=0).key == "e0f82fb3263bef99"     # /work's clean dataset
     generate(tmp_path, jittered)
     plain, jit = load_dataset(base[0]), load_dataset(tmp_path)
     valid = plain["valid"].astype(bool)
-    for name in ("s", "v", "ds", "d_obs", "a", "omega", "valid", "present"):
+    for name in ("s", "v", "delta", "kappa", "ds", "d_obs", "a", "omega", "jerk", "steer_acc", "valid", "present",
+                 "ds_mask", "expert_status"):
         np.testing.assert_array_equal(plain[name], jit[name], err_msg=name)
     shift_d, shift_mu = (jit[n][valid] - plain[n][valid] for n in ("d", "mu"))
     assert 0.3 < np.abs(shift_d).mean() and np.abs(shift_d).max() <= 1.0 + 1e-6
-    assert np.abs(jit["d"][valid]).max() <= JITTER_LATERAL_LIMIT + 1e-6
+    assert np.abs(jit["d"][valid]).max() <= shard._JITTER_LATERAL_LIMIT + 1e-6
     assert 0.01 < np.abs(shift_mu).mean() and np.abs(shift_mu).max() <= 0.05 + 1e-6
+    start, stop = jittered.shard_range(0)
+    scen, appearance = shard._scenarios(jittered, start, stop)
+    pose = np.stack([jit[n][start:stop] for n in ("s", "d", "mu")], axis=-1)
+    rendered = shard._render(jittered, scen, np.nan_to_num(pose), valid[start:stop], appearance)
+    np.testing.assert_array_equal(rendered, jit["image"][start:stop])
     assert (plain["image"][valid] != jit["image"][valid]).any(axis=(1, 2, 3)).mean() > 0.9
     with pytest.raises(SystemExit) as usage:
         cli.main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "pol")])
     assert usage.value.code == 2 and "trains the state estimator (train-estimator) only" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="recurrent estimator can follow"):
+        train_estimator(tmp_path, tmp_path / "rec", names=("d",), recurrent=True)
 
 
-def test_side_errors_count_wrong_sides_overall_and_with_the_ego_on_the_obstacles_side():
-    """Four near frames (one not near): truth (d, d_obs) = (0.5, 1.2), (-0.5, 1.2), (0.8, -1.0), (-0.3, -1.1);
-    estimated d_obs -0.9, 1.0, 0.2, -1.0 -> sides wrong in frames 1 and 3; the ego is on the obstacle's side in
-    frames 1 and 4, one of them wrong."""
-    from examples.vehicle.learn.estimator import _side_errors
-
-    names = ("d", "d_obs")
-    truth = np.array([[0.5, 1.2], [-0.5, 1.2], [0.8, -1.0], [-0.3, -1.1], [0.1, 1.0]])
-    estimate = truth.copy()
-    estimate[:, 1] = [-0.9, 1.0, 0.2, -1.0, -5.0]
-    mask = np.array([[True, True]] * 4 + [[True, False]])
-    out = _side_errors(estimate - truth, truth, mask, names)
-    assert out["frames"] == 4 and out["side_error_rate"] == pytest.approx(0.5)
-    assert out["frames_ego_on_obstacle_side"] == 2 and out["side_error_rate_ego_on_obstacle_side"] == pytest.approx(0.5)
+def test_datasets_written_before_an_option_keep_their_key():
+    """The clean and DART datasets the shipped estimator was trained on: their recorded configs give their
+    recorded keys (the keys decide whether generation resumes a dataset)."""
+    metrics = json.loads((Path(__file__).resolve().parents[2] / "examples/vehicle/assets/estimator/metrics.json")
+                         .read_text())
+    assert len(metrics["datasets"]) == 2
+    for part in metrics["datasets"]:
+        assert DatasetConfig.from_dict(part["config"]).key == part["config_key"]

@@ -182,6 +182,14 @@ def test_learned_rows_refuse_a_presence_the_cnn_does_not_estimate():
         LearnedRows(_Detector([1.0]), presence="both")
 
 
+def test_a_nan_presence_from_the_cnn_counts_as_an_obstacle():
+    from examples.vehicle.evaluation.estimators import LearnedRows
+
+    obs = Observation(state=_observed(net_kappa=[0.0], net_present=[0.0]).state, state_names=OBSERVED,
+                      image=np.zeros((1, 8, 10, 3), np.uint8))
+    assert LearnedRows(_Detector([np.nan]), presence="estimator")(obs).values[0, 5] == 1.0
+
+
 def test_the_learned_estimator_comes_from_the_given_checkpoint_and_sees_obstacles_by_what_it_estimates(tmp_path):
     """make_estimator("learned", path): a CNN that regresses ``present`` is asked by LEARNED_PRESENCE, one that
     does not by the policy's head; the EKF variant wraps the same CNN."""

@@ -18,7 +18,7 @@ import numpy as np
 from examples.vehicle.camera.appearance import Randomization
 from examples.vehicle.camera.geometry import CameraConfig
 from examples.vehicle.constants import DT
-from examples.vehicle.data.config import APPEARANCE_STREAM, MIX_STREAM, DatasetConfig
+from examples.vehicle.data.config import APPEARANCE_STREAM, MIX_STREAM, POSE_STREAM, DatasetConfig
 from examples.vehicle.data.labels import MASK_WINDOW, PRESENT_WINDOW
 from examples.vehicle.data.schema import (
     CARD_NAME,
@@ -103,6 +103,8 @@ def build_card(cfg: DatasetConfig, entries: dict, runs: list, created: str) -> d
             "obstacle_mix": f"episode i has obstacles iff default_rng([seed, i, {MIX_STREAM}]).random() < "
                             "obstacle_fraction",
             "appearance": f"episode i: SeedSequence([seed, i, {APPEARANCE_STREAM}]).generate_state(1)[0] >> 1",
+            **({"pose_jitter": f"episode i: default_rng([seed, i, {POSE_STREAM}]).uniform(-1, 1, (steps, 2)) x "
+                               "pose_jitter"} if any(cfg.pose_jitter) else {}),
         },
         "camera": _jsonable(dataclasses.asdict(CameraConfig(image_size=cfg.image_size))),
         "randomization": _jsonable(dataclasses.asdict(rand)),

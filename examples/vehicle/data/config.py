@@ -66,12 +66,13 @@ class DatasetConfig:
         (and braking to it from above).
     pose_jitter : (float, float)
         Half-widths of uniform offsets added to the ego's lateral position ``d`` (m) and heading ``mu`` (rad)
-        where each frame is *rendered* (seeded per episode and step; ``|d|`` kept within 2.2 m); the labels
+        where each frame is *rendered* (drawn independently per step, seeded per episode; ``|d|`` kept within
+        2.2 m; ``mu``'s half-width below 0.5 rad); the labels
         ``d`` and ``mu`` are those of the rendered pose, ``ds`` and ``d_obs`` do not change. The expert's
         controls are labels of the driven pose, not of the rendered one, so such a dataset trains the state
-        estimator only (``train`` refuses it). It breaks the expert's correlation between where the ego drives
-        and where the obstacle is (the expert passes on the side away from it), which a CNN would otherwise
-        learn in place of the geometry. Default none.
+        estimator only (``train`` refuses it, and a recurrent estimator). It breaks the expert's correlation
+        between where the ego drives and where the obstacle is (the expert passes on the side away from it),
+        which a CNN may learn in place of the geometry. Default none.
     """
 
     episodes: int = SIZES["small"][0]
@@ -120,8 +121,9 @@ class DatasetConfig:
             raise ValueError(f"ego_speed must be a range (low, high) with 0 <= low <= high, got {self.ego_speed!r}")
         object.__setattr__(self, "ego_speed", speed)
         jitter = tuple(float(v) for v in self.pose_jitter)
-        if len(jitter) != 2 or not all(np.isfinite(v) and v >= 0 for v in jitter):
-            raise ValueError(f"pose_jitter must be two half-widths >= 0 (m, rad), got {self.pose_jitter!r}")
+        if len(jitter) != 2 or not all(np.isfinite(v) and v >= 0 for v in jitter) or jitter[1] >= 0.5:
+            raise ValueError(f"pose_jitter must be two half-widths >= 0 (m, and rad below 0.5), got "
+                             f"{self.pose_jitter!r}")
         object.__setattr__(self, "pose_jitter", jitter)
 
     @property

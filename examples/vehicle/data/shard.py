@@ -83,11 +83,12 @@ def _render(cfg: DatasetConfig, scen, states: np.ndarray, valid: np.ndarray, app
 
 
 #: the rendered pose of a jittered frame keeps ``|d|`` within this (m): beside the lane, not in the field
-JITTER_LATERAL_LIMIT = 2.2
+_JITTER_LATERAL_LIMIT = 2.2
 
 
 def _rendered_poses(cfg: DatasetConfig, states: np.ndarray, start: int) -> np.ndarray:
-    """Where each frame is rendered, ``(s, d, mu)`` (E, T, 3): the driven pose plus ``cfg.pose_jitter``."""
+    """Where each frame is rendered, ``(s, d, mu)`` (E, T, 3) in m, m, rad: the driven pose plus uniform offsets
+    within ``cfg.pose_jitter`` (``default_rng([seed, episode, POSE_STREAM])``); zeros where ended."""
     poses = np.nan_to_num(states[:, :cfg.steps, :3]).copy()
     half = np.asarray(cfg.pose_jitter)
     if not half.any():
@@ -95,7 +96,7 @@ def _rendered_poses(cfg: DatasetConfig, states: np.ndarray, start: int) -> np.nd
     for e in range(len(poses)):
         rng = np.random.default_rng([cfg.seed, start + e, POSE_STREAM])
         offsets = rng.uniform(-1.0, 1.0, size=(cfg.steps, 2)) * half
-        poses[e, :, 1] = np.clip(poses[e, :, 1] + offsets[:, 0], -JITTER_LATERAL_LIMIT, JITTER_LATERAL_LIMIT)
+        poses[e, :, 1] = np.clip(poses[e, :, 1] + offsets[:, 0], -_JITTER_LATERAL_LIMIT, _JITTER_LATERAL_LIMIT)
         poses[e, :, 2] += offsets[:, 1]
     return poses
 

@@ -169,8 +169,9 @@ class LearnedRows(_RowsEstimator):
     ``d``, ``mu``, ``ds``, ``d_obs`` and their calibrated std come from a fitted
     :class:`perception.LearnedEstimator` (trained by ``python -m examples.vehicle train-estimator``) on the frames
     of the Observation. The curvature comes from the policy's head (``net_kappa``, std 0.002 1/m); whether an
-    obstacle is in view from the head (``net_present``), from the CNN's own ``present`` output (above
-    :data:`~examples.vehicle.learn.estimator.PRESENT_THRESHOLD`), or from either (std 0).
+    obstacle is near (``ds`` in the dataset's ``PRESENT_WINDOW``) from the head (``net_present``), from the
+    CNN's own ``present`` output (above :data:`~examples.vehicle.learn.estimator.PRESENT_THRESHOLD`; NaN counts
+    as present), or from either (std 0).
 
     Parameters
     ----------
@@ -178,8 +179,9 @@ class LearnedRows(_RowsEstimator):
         Fitted, with at least the names ``d``, ``mu``, ``ds``, ``d_obs`` (and ``present`` for ``presence``
         ``"estimator"`` or ``"either"``).
     presence : {"head", "estimator", "either"}
-        Who says an obstacle is in view: ``"either"`` counts it as present when the head or the CNN does (a
-        missed obstacle is a crash, a phantom one only a detour).
+        Who says an obstacle is near: ``"either"`` counts it as present when the head or the CNN does. A
+        missed obstacle parks the rows; a phantom one puts a disk where the CNN's ``ds``, ``d_obs`` say, which
+        are trained only on frames with an obstacle (it may brake the ego or relax the QP).
     """
 
     _OWN = ("d", "mu", "ds", "d_obs")
@@ -213,12 +215,12 @@ class LearnedRows(_RowsEstimator):
         self._estimator.reset()
 
     def __call__(self, observation: Observation) -> Estimate:
-        """The CNN's estimates on ``observation.image`` (B, H, W, 3) and the head's curvature and presence."""
+        """The CNN's estimates on ``observation.image`` (B, H, W, 3), the head's curvature and the presence."""
         self._checked(observation)
         est = self._estimator(Observation(image=observation.image))
         kappa, present = observation.columns(["net_kappa", "net_present"]).T
         if self._presence != "head":
-            seen = est.values[:, self._present_column] > PRESENT_THRESHOLD
+            seen = ~(est.values[:, self._present_column] <= PRESENT_THRESHOLD)      # NaN: present
             present = seen | (present > 0.5) if self._presence == "either" else seen
         values = np.column_stack([est.values[:, self._columns], kappa, present.astype(float)])
         if est.std is None:

@@ -42,8 +42,8 @@ VARIANT_SPECS = {
 }
 #: estimator keys whose rows see estimated states (the lane margin applies)
 ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
-#: the shipped CNN state estimator of the ``learned`` estimator key (``perception.LearnedEstimator.load``), with
-#: its held-out metrics in ``metrics.json`` beside it
+#: the shipped CNN state estimator, the default checkpoint of the ``learned`` estimator keys
+#: (``perception.LearnedEstimator.load``), with its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
 #: who says an obstacle is in view for the ``learned`` estimators when the CNN estimates ``present``
 #: (:class:`~examples.vehicle.evaluation.estimators.LearnedRows`)

@@ -19,6 +19,7 @@ from examples.vehicle.evaluation.evaluate import (
     PAPER_TABLE_1,
     TABLE_VARIANTS,
     evaluate_variants,
+    make_estimator,
     variant_spec,
 )
 from examples.vehicle.learn.train import load_policy
@@ -87,6 +88,9 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
         if not ckpt.exists():
             raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
         load_policy(ckpt, variant, lane)
+    learned = [n for n in variants if variant_spec(n)[3].startswith("learned")]
+    for name in learned:                            # and the CNN estimator fits the variants that read it
+        make_estimator(variant_spec(name)[3], estimator)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -104,8 +108,8 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     print(table)
     print(strict)
     payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
-               "estimator": str(estimator), "lane_margin_m": lane_margin, "deployments": DEPLOYMENTS,
-               "variants": summaries}
+               **({"estimator_checkpoint": str(estimator)} if learned else {}), "lane_margin_m": lane_margin,
+               "deployments": DEPLOYMENTS, "variants": summaries}
     print(f"writing the figures and the recording to {out} ...", flush=True)
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
              figures.plot_lane_deviation(results, out / "lane_deviation.png"),

@@ -47,7 +47,7 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
                    help="dataset directories (from generate; several are concatenated)")
     p.add_argument("--out", type=output_dir, required=True, help="output directory for estimator.pt and metrics.json")
     p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), choices=ESTIMATOR_CHOICES,
-                   help="regressed fields")
+                   help="regressed fields (present: whether an obstacle is near, the dataset's 0/1 label)")
     p.add_argument("--epochs", type=integer(1), default=8)
     p.add_argument("--batch-size", type=integer(1), default=64)
     p.add_argument("--lr", type=real(0.0, open_low=True), default=1e-3)

@@ -1,11 +1,11 @@
 """Train the CNN state estimator (:class:`perception.LearnedEstimator`) on the expert dataset, with honest metrics.
 
 Episodes (never frames) are split into train / validation / test sets, so the test frames come from roads,
-obstacles and appearances the network never saw. The network regresses ``d, mu, ds, d_obs, v, delta`` from one
-image (or, with ``recurrent=True``, from a sequence); ``ds`` and ``d_obs`` count only where ``ds_mask`` is 1, every
-output only where ``valid`` is 1. The epoch with the lowest validation loss is kept; the reported ``std`` per
-output is calibrated on the validation episodes (RMS error) and checked on the test episodes (ratio of the test
-RMS error to it, and the fraction of test errors within one and two ``std``).
+obstacles and appearances the network never saw. The network regresses ``d, mu, ds, d_obs, v, delta`` (and, if
+asked, ``present``) from one image (or, with ``recurrent=True``, from a sequence); ``ds`` and ``d_obs`` count
+only where ``ds_mask`` is 1, every output only where ``valid`` is 1. The epoch with the lowest validation loss is
+kept; the reported ``std`` per output is calibrated on the validation episodes (RMS error) and checked on the
+test episodes (ratio of the test RMS error to it, and the fraction of test errors within one and two ``std``).
 
 Writes ``OUT/estimator.pt`` (:meth:`~perception.LearnedEstimator.save`) and ``OUT/metrics.json`` beside it, and
 optionally a markdown results file (:func:`results_markdown`).
@@ -36,8 +36,8 @@ __all__ = [
 ]
 
 ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
-#: every output a run may ask for: :data:`ESTIMATOR_NAMES` and ``present``, whether an obstacle is in view
-#: (the dataset's 0/1 label, regressed like the others; above 0.5 reads as present)
+#: every output a run may ask for: :data:`ESTIMATOR_NAMES` and ``present``, whether an obstacle is near (the
+#: dataset's 0/1 label, ``ds`` in ``PRESENT_WINDOW``; regressed like the others, read against PRESENT_THRESHOLD)
 ESTIMATOR_CHOICES = (*ESTIMATOR_NAMES, "present")
 PRESENT_THRESHOLD = 0.5     #: the regressed ``present`` above this reads as present
 MASKED_BY_OBSTACLE = ("ds", "d_obs")                         #: these count only where ``ds_mask`` is 1
@@ -138,11 +138,14 @@ def _presence_detection(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, 
     valid = mask.reshape(-1, k)[:, j]
     truth = targets.reshape(-1, k)[valid, j] > 0.5
     said = (err[valid, j] + targets.reshape(-1, k)[valid, j]) > PRESENT_THRESHOLD
-    near = mask.reshape(-1, k)[valid, names.index("ds")] if "ds" in names else truth
-    return {"threshold": PRESENT_THRESHOLD, "frames_present": int(truth.sum()), "frames_absent": int((~truth).sum()),
-            "miss_rate": float(np.mean(~said[truth])) if truth.any() else math.nan,
-            "miss_rate_near": float(np.mean(~said[truth & near])) if (truth & near).any() else math.nan,
-            "false_alarm_rate": float(np.mean(said[~truth])) if (~truth).any() else math.nan}
+    out = {"threshold": PRESENT_THRESHOLD, "frames_present": int(truth.sum()), "frames_absent": int((~truth).sum()),
+           "miss_rate": float(np.mean(~said[truth])) if truth.any() else math.nan,
+           "false_alarm_rate": float(np.mean(said[~truth])) if (~truth).any() else math.nan}
+    masked = [n for n in MASKED_BY_OBSTACLE if n in names]
+    if masked:                                  # their mask is ds_mask
+        near = mask.reshape(-1, k)[valid, names.index(masked[0])]
+        out["miss_rate_near"] = float(np.mean(~said[truth & near])) if (truth & near).any() else math.nan
+    return out
 
 
 def _side_errors(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, names) -> dict:
@@ -191,7 +194,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     out_dir : path
         Where ``estimator.pt`` and ``metrics.json`` go (created if needed).
     names : sequence of str
-        Regressed fields (default :data:`ESTIMATOR_NAMES`).
+        Regressed fields, from :data:`ESTIMATOR_CHOICES` (default :data:`ESTIMATOR_NAMES`).
     epochs, batch_size, lr, weight_decay : number
         Adam settings (reference: lr 1e-3, batch 64); ``batch_size`` counts sequences when recurrent.
     frame_stride : int
@@ -199,7 +202,8 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     val_fraction, test_fraction : float
         Shares of the episodes held out for model selection + calibration, and for the reported test metrics.
     recurrent, seq_len : bool, int
-        Train the LSTM variant on windows of ``seq_len`` steps; validation/test run over whole episodes.
+        Train the LSTM variant on windows of ``seq_len`` steps; validation/test run over whole episodes (not on
+        datasets generated with ``pose_jitter``: their frames jump between poses).
     seed : int
         Split, initialisation, shuffling and dropout seed.
     network : dict, optional
@@ -220,7 +224,9 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     -------
     dict
         The content of ``metrics.json``: per-output ``test``/``val`` errors (SI), ``calibrated_std``,
-        ``calibration_test``, ``baseline_mae`` (predicting the training mean), ``targets``, split and settings.
+        ``calibration_test``, ``baseline_mae`` (predicting the training mean), ``targets``, split and settings;
+        ``side_test`` (how often ``d_obs`` is on the wrong side) when ``d`` and ``d_obs`` are regressed,
+        ``presence_test`` (missed obstacles, false alarms) when ``present`` is.
     """
     import torch
 
@@ -239,6 +245,10 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     t_start = time.perf_counter()
     dirs = [data_dir] if isinstance(data_dir, (str, os.PathLike)) else list(data_dir)
     cards = [read_card(d) for d in dirs]
+    jittered = [str(d) for d, c in zip(dirs, cards) if any(c["config"].get("pose_jitter", (0.0, 0.0)))]
+    if recurrent and jittered:
+        raise ValueError(f"{jittered} render each frame off the driven pose by an independent offset, so their "
+                         "frames do not form a motion a recurrent estimator can follow; train it without them")
     data = load_datasets(dirs, ["image", "valid", "ds_mask", *names])
     E, T = data["valid"].shape
     train, val, test = train_val_test_split(E, val_fraction, test_fraction, seed)
@@ -373,8 +383,8 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
     det = metrics.get("presence_test")
     if det:
         lines += ["", "## Obstacle detection (`present` above {:g}, test episodes)".format(det["threshold"]), "",
-                  f"- missed: {det['miss_rate']:.4f} of {det['frames_present']} frames with an obstacle in view, "
-                  f"{det['miss_rate_near']:.4f} of those within `ds_mask`",
+                  f"- missed: {det['miss_rate']:.4f} of {det['frames_present']} frames with an obstacle near"
+                  + (f", {det['miss_rate_near']:.4f} of those within `ds_mask`" if "miss_rate_near" in det else ""),
                   f"- false alarms: {det['false_alarm_rate']:.4f} of {det['frames_absent']} frames without one"]
     hist = tr.get("history_all", tr["history"])
     if hist.get("val_loss"):
