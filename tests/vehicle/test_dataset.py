@@ -472,19 +472,35 @@ def test_ego_speed_sets_the_initial_speeds_and_keeps_old_keys(tmp_path):
 
 
 def test_presence_detection_counts_misses_and_false_alarms_by_hand():
-    """Six valid frames (one invalid): truth present 1 1 1 0 0 0, regressed 0.9 0.3 0.6 0.7 0.1 0.2 -> one of three
-    present frames missed (the near one, within ds_mask), one of three absent frames called present."""
+    """Six valid frames (one invalid): truth near 1 1 1 0 0 0, regressed 0.9 0.3 NaN 0.7 0.1 0.2 -> one of three
+    near frames missed (a NaN counts as present), one of three others called present."""
     from examples.vehicle.learn.estimator import _presence_detection
 
-    names = ("ds", "present")
+    names = ("ds", "ds_mask")
     truth = np.array([1, 1, 1, 0, 0, 0, 1], float)
-    said = np.array([0.9, 0.3, 0.6, 0.7, 0.1, 0.2, 0.0])
+    said = np.array([0.9, 0.3, np.nan, 0.7, 0.1, 0.2, 0.0])
     targets = np.column_stack([np.zeros(7), truth])
-    mask = np.column_stack([[True, True, False, False, False, False, False], [True] * 6 + [False]])
+    mask = np.column_stack([[True, True, True, False, False, False, False], [True] * 6 + [False]])
     det = _presence_detection(np.column_stack([np.zeros(7), said - truth]), targets, mask, names)
     assert det["frames_present"] == 3 and det["frames_absent"] == 3
-    assert det["miss_rate"] == pytest.approx(1 / 3) and det["miss_rate_near"] == pytest.approx(1 / 2)
-    assert det["false_alarm_rate"] == pytest.approx(1 / 3)
+    assert det["miss_rate"] == pytest.approx(1 / 3) and det["false_alarm_rate"] == pytest.approx(1 / 3)
+
+
+def test_side_errors_count_wrong_sides_overall_and_with_the_ego_on_the_obstacles_side():
+    """Four near frames (one not near): truth (d, d_obs) = (0.5, 1.2), (-0.5, 1.2), (0.8, -1.0), (-0.3, -1.1);
+    estimated d_obs -0.9, 1.0, 0.2, -1.0 -> sides wrong in frames 1 and 3; the ego is on the obstacle's side in
+    frames 1 and 4, one of them wrong."""
+    from examples.vehicle.learn.estimator import _side_errors
+
+    names = ("d", "d_obs")
+    truth = np.array([[0.5, 1.2], [-0.5, 1.2], [0.8, -1.0], [-0.3, -1.1], [0.1, 1.0]])
+    estimate = truth.copy()
+    estimate[:, 1] = [-0.9, 1.0, 0.2, -1.0, -5.0]
+    mask = np.array([[True, True]] * 4 + [[True, False]])
+    out = _side_errors(estimate - truth, truth, mask, names)
+    assert out["frames"] == 4 and out["side_error_rate"] == pytest.approx(0.5)
+    assert out["frames_ego_on_obstacle_side"] == 2 and out["side_error_rate_ego_on_obstacle_side"] == pytest.approx(0.5)
+
 
 
 def test_pose_jitter_renders_off_the_driven_pose_and_labels_the_rendered_one(base, tmp_path, capsys):

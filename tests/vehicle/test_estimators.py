@@ -144,7 +144,7 @@ def test_the_filter_on_another_source_measures_its_estimates_not_the_heads():
 class _Detector(_Regressor):
     """A stand-in CNN that also regresses whether an obstacle is in view (one value per frame)."""
 
-    names = (*_Regressor.names, "present")
+    names = (*_Regressor.names, "ds_mask")
 
     def __init__(self, present):
         super().__init__()
@@ -176,7 +176,7 @@ def test_learned_rows_take_presence_from_the_head_the_cnn_or_either(presence, ex
 def test_learned_rows_refuse_a_presence_the_cnn_does_not_estimate():
     from examples.vehicle.evaluation.estimators import LearnedRows
 
-    with pytest.raises(ValueError, match=r"lacks \['present'\]"):
+    with pytest.raises(ValueError, match=r"lacks \['ds_mask'\]"):
         LearnedRows(_Regressor(), presence="either")
     with pytest.raises(ValueError, match="presence must be one of"):
         LearnedRows(_Detector([1.0]), presence="both")
@@ -191,7 +191,7 @@ def test_a_nan_presence_from_the_cnn_counts_as_an_obstacle():
 
 
 def test_the_learned_estimator_comes_from_the_given_checkpoint_and_sees_obstacles_by_what_it_estimates(tmp_path):
-    """make_estimator("learned", path): a CNN that regresses ``present`` is asked by LEARNED_PRESENCE, one that
+    """make_estimator("learned", path): a CNN that regresses ``ds_mask`` is asked by LEARNED_PRESENCE, one that
     does not by the policy's head; the EKF variant wraps the same CNN."""
     from examples.vehicle.evaluation.evaluate import LEARNED_PRESENCE, make_estimator
     from perception import LearnedEstimator
@@ -200,7 +200,7 @@ def test_the_learned_estimator_comes_from_the_given_checkpoint_and_sees_obstacle
     images = rng.integers(0, 256, size=(8, 8, 10, 3), dtype=np.uint8)
     tiny = {"channels": (4,), "kernels": (3,), "strides": (4,)}
     rows_inputs = ("d", "mu", "ds", "d_obs")
-    for names, presence in (((*rows_inputs, "present"), LEARNED_PRESENCE), (rows_inputs, "head")):
+    for names, presence in (((*rows_inputs, "ds_mask"), LEARNED_PRESENCE), (rows_inputs, "head")):
         cnn = LearnedEstimator(names, (8, 10), seed=1, **tiny)
         targets = rng.normal(size=(8, len(names)))
         cnn.fit(images, targets, epochs=1)

@@ -169,14 +169,15 @@ class LearnedRows(_RowsEstimator):
     ``d``, ``mu``, ``ds``, ``d_obs`` and their calibrated std come from a fitted
     :class:`perception.LearnedEstimator` (trained by ``python -m examples.vehicle train-estimator``) on the frames
     of the Observation. The curvature comes from the policy's head (``net_kappa``, std 0.002 1/m); whether an
-    obstacle is near (``ds`` in the dataset's ``PRESENT_WINDOW``) from the head (``net_present``), from the
-    CNN's own ``present`` output (above :data:`~examples.vehicle.learn.estimator.PRESENT_THRESHOLD`; NaN counts
-    as present), or from either (std 0).
+    obstacle is near from the head (``net_present``: ``ds`` in the dataset's ``PRESENT_WINDOW``, from 10 m
+    behind), from the CNN's own ``ds_mask`` output (``ds`` in ``MASK_WINDOW``, where it localises obstacles:
+    from 5 m behind, when the ego has passed, to 40 m ahead; above
+    :data:`~examples.vehicle.learn.estimator.PRESENT_THRESHOLD`, NaN counts as present), or from either (std 0).
 
     Parameters
     ----------
     estimator : perception.LearnedEstimator
-        Fitted, with at least the names ``d``, ``mu``, ``ds``, ``d_obs`` (and ``present`` for ``presence``
+        Fitted, with at least the names ``d``, ``mu``, ``ds``, ``d_obs`` (and ``ds_mask`` for ``presence``
         ``"estimator"`` or ``"either"``).
     presence : {"head", "estimator", "either"}
         Who says an obstacle is near: ``"either"`` counts it as present when the head or the CNN does. A
@@ -190,14 +191,14 @@ class LearnedRows(_RowsEstimator):
         names = tuple(estimator.names)
         if presence not in PRESENCE_SOURCES:
             raise ValueError(f"presence must be one of {PRESENCE_SOURCES}, got {presence!r}")
-        needed = self._OWN + (("present",) if presence != "head" else ())
+        needed = self._OWN + (("ds_mask",) if presence != "head" else ())
         missing = [n for n in needed if n not in names]
         if missing:
             raise ValueError(f"the estimator must estimate {list(needed)}; it lacks {missing}")
         self._estimator = estimator
         self._presence = presence
         self._columns = [names.index(n) for n in self._OWN]
-        self._present_column = names.index("present") if presence != "head" else None
+        self._present_column = names.index("ds_mask") if presence != "head" else None
 
     @property
     def calibrated_std(self) -> np.ndarray:

@@ -45,7 +45,7 @@ ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
 #: the shipped CNN state estimator, the default checkpoint of the ``learned`` estimator keys
 #: (``perception.LearnedEstimator.load``), with its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
-#: who says an obstacle is in view for the ``learned`` estimators when the CNN estimates ``present``
+#: who says an obstacle is near for the ``learned`` estimators when the CNN estimates ``ds_mask``
 #: (:class:`~examples.vehicle.evaluation.estimators.LearnedRows`)
 LEARNED_PRESENCE = "either"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
@@ -132,8 +132,8 @@ VARIANT_CHOICES = (*VARIANT_SPECS, *(noisy_variant(level) for level in NOISE_LEV
 
 def make_estimator(key: str, estimator=ESTIMATOR):
     """The estimator of a variant: ``truth``, ``head``, ``filtered``, ``learned`` (the CNN state estimator
-    checkpoint ``estimator``, by default the shipped :data:`ESTIMATOR`; obstacles in view by
-    :data:`LEARNED_PRESENCE` when it estimates ``present``, else by the policy's head), ``learned_filtered`` (it,
+    checkpoint ``estimator``, by default the shipped :data:`ESTIMATOR`; obstacles near by
+    :data:`LEARNED_PRESENCE` when it estimates ``ds_mask``, else by the policy's head), ``learned_filtered`` (it,
     fused with the controls by the EKF, its calibrated std the measurement std) or ``noisy:LEVEL``; see
     :mod:`examples.vehicle.evaluation.estimators`."""
     from examples.vehicle.evaluation import estimators
@@ -147,7 +147,7 @@ def make_estimator(key: str, estimator=ESTIMATOR):
         return estimators.FilteredHead()
     if key in ("learned", "learned_filtered"):
         cnn = LearnedEstimator.load(estimator)
-        rows = estimators.LearnedRows(cnn, LEARNED_PRESENCE if "present" in cnn.names else "head")
+        rows = estimators.LearnedRows(cnn, LEARNED_PRESENCE if "ds_mask" in cnn.names else "head")
         if key == "learned":
             return rows
         return estimators.FilteredHead(head_std=rows.calibrated_std, source=rows)

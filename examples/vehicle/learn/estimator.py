@@ -2,10 +2,11 @@
 
 Episodes (never frames) are split into train / validation / test sets, so the test frames come from roads,
 obstacles and appearances the network never saw. The network regresses ``d, mu, ds, d_obs, v, delta`` (and, if
-asked, ``present``) from one image (or, with ``recurrent=True``, from a sequence); ``ds`` and ``d_obs`` count
-only where ``ds_mask`` is 1, every output only where ``valid`` is 1. The epoch with the lowest validation loss is
-kept; the reported ``std`` per output is calibrated on the validation episodes (RMS error) and checked on the
-test episodes (ratio of the test RMS error to it, and the fraction of test errors within one and two ``std``).
+asked, whether an obstacle is near, ``ds_mask``) from one image (or, with ``recurrent=True``, from a sequence);
+``ds`` and ``d_obs`` count only where ``ds_mask`` is 1, every output only where ``valid`` is 1. The epoch with the
+lowest validation loss is kept; the reported ``std`` per output is calibrated on the validation episodes (RMS
+error) and checked on the test episodes (ratio of the test RMS error to it, and the fraction of test errors
+within one and two ``std``).
 
 Writes ``OUT/estimator.pt`` (:meth:`~perception.LearnedEstimator.save`) and ``OUT/metrics.json`` beside it, and
 optionally a markdown results file (:func:`results_markdown`).
@@ -36,15 +37,16 @@ __all__ = [
 ]
 
 ESTIMATOR_NAMES = ("d", "mu", "ds", "d_obs", "v", "delta")   #: regressed quantities (m, rad, m, m, m/s, rad)
-#: every output a run may ask for: :data:`ESTIMATOR_NAMES` and ``present``, whether an obstacle is near (the
-#: dataset's 0/1 label, ``ds`` in ``PRESENT_WINDOW``; regressed like the others, read against PRESENT_THRESHOLD)
-ESTIMATOR_CHOICES = (*ESTIMATOR_NAMES, "present")
-PRESENT_THRESHOLD = 0.5     #: the regressed ``present`` above this reads as present
+#: every output a run may ask for: :data:`ESTIMATOR_NAMES` and ``ds_mask``, whether an obstacle is where the
+#: network localises it (the dataset's 0/1 label: ``ds`` in ``MASK_WINDOW``, from 5 m behind, when the ego has
+#: passed it, to 40 m ahead; regressed like the others, read against :data:`PRESENT_THRESHOLD`)
+ESTIMATOR_CHOICES = (*ESTIMATOR_NAMES, "ds_mask")
+PRESENT_THRESHOLD = 0.5     #: the regressed ``ds_mask`` above this reads as an obstacle present
 MASKED_BY_OBSTACLE = ("ds", "d_obs")                         #: these count only where ``ds_mask`` is 1
 TARGET_MAE = {"d": 0.15, "d_obs": 0.25}                      #: accuracy targets on held-out episodes (m)
 CHECKPOINT_NAME = "estimator.pt"
 METRICS_NAME = "metrics.json"
-_UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad", "present": "-"}
+_UNITS = {"d": "m", "mu": "rad", "ds": "m", "d_obs": "m", "v": "m/s", "delta": "rad", "ds_mask": "-"}
 NETWORK_DEPTH = 5                                            #: conv layers of the default network
 
 
@@ -130,22 +132,17 @@ def _errors(est, images, targets, mask, names) -> dict:
 
 
 def _presence_detection(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, names) -> dict:
-    """How the regressed ``present`` detects obstacles on held-out frames, read as present above
-    :data:`PRESENT_THRESHOLD`: the share of frames with an obstacle in view it misses, of those within
-    ``ds_mask`` (the near ones) it misses, and of frames without one it calls present."""
+    """How the regressed ``ds_mask`` detects obstacles on held-out frames, read as present above
+    :data:`PRESENT_THRESHOLD`: the share of frames with an obstacle near (``ds_mask`` 1) it misses, and of frames
+    without one it calls present."""
     names = list(names)
-    j, k = names.index("present"), len(names)
+    j, k = names.index("ds_mask"), len(names)
     valid = mask.reshape(-1, k)[:, j]
     truth = targets.reshape(-1, k)[valid, j] > 0.5
-    said = (err[valid, j] + targets.reshape(-1, k)[valid, j]) > PRESENT_THRESHOLD
-    out = {"threshold": PRESENT_THRESHOLD, "frames_present": int(truth.sum()), "frames_absent": int((~truth).sum()),
-           "miss_rate": float(np.mean(~said[truth])) if truth.any() else math.nan,
-           "false_alarm_rate": float(np.mean(said[~truth])) if (~truth).any() else math.nan}
-    masked = [n for n in MASKED_BY_OBSTACLE if n in names]
-    if masked:                                  # their mask is ds_mask
-        near = mask.reshape(-1, k)[valid, names.index(masked[0])]
-        out["miss_rate_near"] = float(np.mean(~said[truth & near])) if (truth & near).any() else math.nan
-    return out
+    said = ~((err[valid, j] + targets.reshape(-1, k)[valid, j]) <= PRESENT_THRESHOLD)
+    return {"threshold": PRESENT_THRESHOLD, "frames_present": int(truth.sum()), "frames_absent": int((~truth).sum()),
+            "miss_rate": float(np.mean(~said[truth])) if truth.any() else math.nan,
+            "false_alarm_rate": float(np.mean(said[~truth])) if (~truth).any() else math.nan}
 
 
 def _side_errors(err: np.ndarray, targets: np.ndarray, mask: np.ndarray, names) -> dict:
@@ -226,7 +223,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
         The content of ``metrics.json``: per-output ``test``/``val`` errors (SI), ``calibrated_std``,
         ``calibration_test``, ``baseline_mae`` (predicting the training mean), ``targets``, split and settings;
         ``side_test`` (how often ``d_obs`` is on the wrong side) when ``d`` and ``d_obs`` are regressed,
-        ``presence_test`` (missed obstacles, false alarms) when ``present`` is.
+        ``presence_test`` (missed obstacles, false alarms) when ``ds_mask`` is.
     """
     import torch
 
@@ -249,7 +246,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     if recurrent and jittered:
         raise ValueError(f"{jittered} render each frame off the driven pose by an independent offset, so their "
                          "frames do not form a motion a recurrent estimator can follow; train it without them")
-    data = load_datasets(dirs, ["image", "valid", "ds_mask", *names])
+    data = load_datasets(dirs, list(dict.fromkeys(["image", "valid", "ds_mask", *names])))
     E, T = data["valid"].shape
     train, val, test = train_val_test_split(E, val_fraction, test_fraction, seed)
     H, W = data["image"].shape[2:4]
@@ -282,7 +279,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     base = np.abs(test_data[1] - mean).reshape(-1, len(names))
     baseline = {n: float(base[w[:, j], j].mean()) if w[:, j].any() else math.nan for j, n in enumerate(names)}
     est.save(out_dir / CHECKPOINT_NAME)
-    detection = _presence_detection(err, *test_data[1:], names) if "present" in names else None
+    detection = _presence_detection(err, *test_data[1:], names) if "ds_mask" in names else None
     sides = _side_errors(err, *test_data[1:], names) if {"d", "d_obs"} <= set(names) else None
     metrics = {
         "format": "hocbf.vehicle.estimator_metrics/1",
@@ -382,9 +379,8 @@ def results_markdown(metrics: dict, title: str = "CNN state estimator on the exp
                   f"{side['frames_ego_on_obstacle_side']} where the ego is on the obstacle's side"]
     det = metrics.get("presence_test")
     if det:
-        lines += ["", "## Obstacle detection (`present` above {:g}, test episodes)".format(det["threshold"]), "",
-                  f"- missed: {det['miss_rate']:.4f} of {det['frames_present']} frames with an obstacle near"
-                  + (f", {det['miss_rate_near']:.4f} of those within `ds_mask`" if "miss_rate_near" in det else ""),
+        lines += ["", "## Obstacle detection (`ds_mask` above {:g}, test episodes)".format(det["threshold"]), "",
+                  f"- missed: {det['miss_rate']:.4f} of {det['frames_present']} frames with an obstacle near",
                   f"- false alarms: {det['false_alarm_rate']:.4f} of {det['frames_absent']} frames without one"]
     hist = tr.get("history_all", tr["history"])
     if hist.get("val_loss"):
