@@ -40,10 +40,15 @@ from examples.vehicle.learn.checkpoint import CheckpointError
 from examples.vehicle.sim import commands as sim_commands
 from hocbf._provenance import command_line
 
-__all__ = ["PROG", "DART_NOISE", "Command", "COMMANDS", "HelpFormatter", "build_parser", "main"]
+__all__ = ["PROG", "DART_NOISE", "POSE_JITTER", "ESTIMATOR_OUTPUTS", "Command", "COMMANDS", "HelpFormatter",
+           "build_parser", "main"]
 
 PROG = "python -m examples.vehicle"
 DART_NOISE = (1.0, 0.8)   #: expert-action noise of the second dataset (jerk m/s^3, steering acceleration rad/s^2)
+#: pose jitter of the estimator's third dataset (half-widths: lateral offset m, heading rad)
+POSE_JITTER = (1.2, 0.08)
+#: what the CNN state estimator regresses: the states and whether an obstacle is where it localises obstacles
+ESTIMATOR_OUTPUTS = ("d", "mu", "ds", "d_obs", "v", "delta", "ds_mask")
 
 
 class Command(NamedTuple):
@@ -68,14 +73,17 @@ def _add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _run_reproduce(args) -> int:
-    """``generate`` (clean, then with DART noise), ``train-estimator``, ``train`` and ``evaluate`` under ``--out``."""
+    """``generate`` (clean, with DART noise, with pose jitter), ``train-estimator`` (on all three), ``train`` (on
+    the first two, the estimator's encoder frozen) and ``evaluate`` (on that estimator) under ``--out``."""
     out = Path(args.out)
-    data, dart, perception, ckpt = out / "data", out / "data_dart", out / "estimator", out / "checkpoints"
+    data, dart, jitter = out / "data", out / "data_dart", out / "data_jitter"
+    perception, ckpt = out / "estimator", out / "checkpoints"
     size = ["--episodes", str(args.episodes), "--steps", str(args.steps), "--workers", str(args.workers)]
     main(["generate", "--out", str(data), *size])
     main(["generate", "--out", str(dart), *size, "--seed", "1", "--action-noise", *map(str, DART_NOISE)])
-    main(["train-estimator", "--data", str(data), str(dart), "--out", str(perception), "--dropout", "0.1",
-          "--results", str(perception / "RESULTS_ESTIMATOR.md")])
+    main(["generate", "--out", str(jitter), *size, "--seed", "2", "--pose-jitter", *map(str, POSE_JITTER)])
+    main(["train-estimator", "--data", str(data), str(dart), str(jitter), "--out", str(perception), "--names",
+          *ESTIMATOR_OUTPUTS, "--dropout", "0.1", "--results", str(perception / "RESULTS_ESTIMATOR.md")])
     schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
     main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),
           *schedule])
@@ -105,8 +113,8 @@ COMMANDS: dict[str, Command] = {
                     evaluation_commands.add_demo_arguments, evaluation_commands.run_demo),
     "bias": Command("Closed-loop estimate error of d by true d (is the estimate pulled to the lane centre?).",
                     evaluation_commands.add_bias_arguments, evaluation_commands.run_bias),
-    "reproduce": Command("The full pipeline: generate (clean and DART), train the estimator and the policies, "
-                         "evaluate.", _add_reproduce_arguments, _run_reproduce),
+    "reproduce": Command("The full pipeline: generate (clean, DART, pose jitter), train the estimator and the "
+                         "policies, evaluate.", _add_reproduce_arguments, _run_reproduce),
 }  #: every command, in the order of ``--help``
 
 

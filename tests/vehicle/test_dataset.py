@@ -536,10 +536,11 @@ def test_pose_jitter_renders_off_the_driven_pose_and_labels_the_rendered_one(bas
 
 
 def test_datasets_written_before_an_option_keep_their_key():
-    """The clean and DART datasets the shipped estimator was trained on: their recorded configs give their
-    recorded keys (the keys decide whether generation resumes a dataset)."""
+    """The datasets the shipped estimator was trained on (the clean and DART ones written before the pose-jitter
+    option among them): their recorded configs give their recorded keys (the keys decide whether generation
+    resumes a dataset)."""
     metrics = json.loads((Path(__file__).resolve().parents[2] / "examples/vehicle/assets/estimator/metrics.json")
                          .read_text())
-    assert len(metrics["datasets"]) == 2
+    assert len(metrics["datasets"]) >= 2
     for part in metrics["datasets"]:
         assert DatasetConfig.from_dict(part["config"]).key == part["config_key"]

@@ -54,7 +54,7 @@ def test_nominal_without_filter_crashes_often(scenarios):
 
 
 def test_reproduce_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path):
-    """generate -> train-estimator -> train --perception -> evaluate (about 3 minutes)."""
+    """generate (x3) -> train-estimator -> train --perception -> evaluate (about 4 minutes)."""
     import json
 
     from examples.vehicle.cli import main
@@ -63,7 +63,8 @@ def test_reproduce_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path):
     assert main(["reproduce", "--out", str(out), "--episodes", "12", "--steps", "40", "--eval-episodes", "4",
                  "--workers", "1"]) == 0
     metrics = json.loads((out / "estimator" / "metrics.json").read_text())
-    assert set(metrics["test"]["mae"]) >= {"d", "d_obs"}
+    assert set(metrics["test"]["mae"]) >= {"d", "d_obs", "ds_mask"} and len(metrics["datasets"]) == 3
+    assert metrics["datasets"][2]["config"]["pose_jitter"] == [1.2, 0.08]
     results = json.loads((out / "evaluation" / "results.json").read_text())
     assert results["variants"]["dcbf_gt"]["episodes"] == 4
     assert results["variants"]["dcbf_gt"]["collisions"] == 0
