@@ -75,6 +75,7 @@ nav:
       - Vehicle, vision policy (previous policies): results/vehicle/vision/RESULTS_HOLD.md
       - Vehicle, estimate bias: results/vehicle/vision/ESTIMATE_BIAS.md
       - Vehicle, estimator: results/vehicle/RESULTS_ESTIMATOR.md
+      - Vehicle, estimator (the policies' encoder): results/vehicle/RESULTS_ESTIMATOR_ENCODER.md
       - Vehicle, estimator (clean data): results/vehicle/RESULTS_ESTIMATOR_CLEAN.md
       - Feasibility: results/feasibility/RESULTS.md
       - Adaptive class-K gains: results/feasibility/ADAPTIVE_RESULTS.md

@@ -27,9 +27,12 @@ def test_the_shipped_estimator_loads_with_its_metrics_beside_it():
 
 def test_on_fresh_frames_the_shipped_estimator_sees_the_offset_the_heading_and_the_obstacles_side():
     """The first frames of 40 scenarios of a seed used for nothing else (the obstacle 15-25 m ahead): d and mu
-    near their held-out errors (0.13 m, 0.024 rad) and far below predicting the training mean (0.76 m, 0.078 rad);
-    the obstacle 20 m ahead is harder than the held-out average (ds MAE 2.0 m over ds in [-5, 40] m), measured
-    4.4 m and 0.67 m here, with the side of the road right in most frames."""
+    near their held-out errors (0.12 m, 0.023 rad) and far below predicting the training mean (0.76 m, 0.078 rad);
+    the obstacle 20 m ahead is harder than the held-out average (ds MAE 1.5 m over ds in [-5, 40] m): measured
+    3.9 m and 0.41 m here, with the obstacle seen (``ds_mask``) and on the right side of the road in 37 of 40
+    frames, and in 21 of the 24 where the ego starts on the obstacle's side. The previous estimator, trained
+    without frames rendered off the expert's path, had the side right in 33 of 40 and 17 of those 24: it had
+    learned that the expert passes on the side away from the obstacle."""
     from examples.vehicle.camera.renderer import Camera
     from examples.vehicle.camera.scene import Scene
     from examples.vehicle.evaluation.vision import true_fields
@@ -45,7 +48,10 @@ def test_on_fresh_frames_the_shipped_estimator_sees_the_offset_the_heading_and_t
     assert present.all()
     assert np.abs(col["d"] - truth[:, 0]).mean() < 0.3
     assert np.abs(col["mu"] - truth[:, 1]).mean() < 0.05
-    assert np.abs(col["ds"] - truth[:, 2]).mean() < 7.0
-    assert np.abs(col["d_obs"] - truth[:, 3]).mean() < 1.0
-    assert (np.sign(col["d_obs"]) == np.sign(truth[:, 3])).mean() >= 0.7
+    assert np.abs(col["ds"] - truth[:, 2]).mean() < 6.0
+    assert np.abs(col["d_obs"] - truth[:, 3]).mean() < 0.6
+    side = np.sign(col["d_obs"]) == np.sign(truth[:, 3])
+    ego_on_its_side = np.sign(x[:, 1]) == np.sign(truth[:, 3])
+    assert side.mean() >= 0.85 and side[ego_on_its_side].mean() >= 0.8
+    assert (col["ds_mask"] > 0.5).mean() >= 0.85
     assert make_estimator("learned").names[:4] == ("d", "mu", "ds", "d_obs")

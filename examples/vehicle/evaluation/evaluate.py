@@ -46,7 +46,9 @@ ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
 #: (``perception.LearnedEstimator.load``), with its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
 #: who says an obstacle is near for the ``learned`` estimators when the CNN estimates ``ds_mask``
-#: (:class:`~examples.vehicle.evaluation.estimators.LearnedRows`)
+#: (:class:`~examples.vehicle.evaluation.estimators.LearnedRows`). On 100 episodes of the tuning seed the CNN
+#: alone and "either" drove the same episodes (crash 0.03, success 0.94); "either" is kept because an obstacle
+#: is then missed only when both the CNN and the policy's head miss it.
 LEARNED_PRESENCE = "either"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
 TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_learned", "dcbf_gt")
@@ -67,7 +69,8 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 #: which with the lane margin 0.45 m is out of the lane for obstacles at |d| < 1.35 m: the QP relaxed and the ego
 #: stopped. The 2.5 m gap was chosen on 50 episodes of the tuning seed with the cruise-speed policies
 #: (``dcbf_learned``, lane margin 0.45: crash 0.04 -> 0.08, success 0.36 -> 0.90, relaxed QPs 12 % -> 0.9 %;
-#: the footprint deployment on these states: success 0.08).
+#: the footprint deployment on these states: success 0.08), on the previous CNN estimator, and kept for the
+#: shipped one (100 tuning episodes: crash 0.03, success 0.94).
 DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
                "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0},
                "estimated": {"obstacle": "disk", "disk": (7.9, 5.4), "footprint_offset": 0.0}}
