@@ -37,7 +37,7 @@ HEAD_STD = (0.25, 0.035, 2.5, 0.3)
 #: process noise of the filter per step for (s, d, mu, v, delta, d_obs) (m, m, rad, m/s, rad, m): the model is
 #: driven by the estimated curvature, whose error moves mu and d; chosen on the tuning seed 2000
 PROCESS_STD = (0.05, 0.02, 0.005, 0.01, 0.005, 0.01)
-#: who may say an obstacle is in view for :class:`LearnedRows`
+#: who may say an obstacle is near for :class:`LearnedRows`
 PRESENCE_SOURCES = ("head", "estimator", "either")
 ODOMETRY_STD = 1e-3             #: v (m/s) and delta (rad) are measured; a small std keeps the filter well posed
 
