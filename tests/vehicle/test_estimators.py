@@ -142,7 +142,7 @@ def test_the_filter_on_another_source_measures_its_estimates_not_the_heads():
 
 
 class _Detector(_Regressor):
-    """A stand-in CNN that also regresses whether an obstacle is in view (one value per frame)."""
+    """A stand-in CNN that also regresses whether an obstacle is near (one value per frame)."""
 
     names = (*_Regressor.names, "ds_mask")
 

@@ -27,7 +27,7 @@ def test_the_shipped_estimator_loads_with_its_metrics_beside_it():
 
 def test_on_fresh_frames_the_shipped_estimator_sees_the_offset_the_heading_and_the_obstacles_side():
     """The first frames of 40 scenarios of a seed used for nothing else (the obstacle 15-25 m ahead): d and mu
-    near their held-out errors (0.12 m, 0.023 rad) and far below predicting the training mean (0.76 m, 0.078 rad);
+    near their held-out errors (0.12 m, 0.023 rad) and far below predicting the training mean (0.77 m, 0.074 rad);
     the obstacle 20 m ahead is harder than the held-out average (ds MAE 1.5 m over ds in [-5, 40] m): measured
     3.9 m and 0.41 m here, with the obstacle seen (``ds_mask``) and on the right side of the road in 37 of 40
     frames, and in 21 of the 24 where the ego starts on the obstacle's side. The previous estimator, trained

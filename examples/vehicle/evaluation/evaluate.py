@@ -47,7 +47,7 @@ ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
 #: who says an obstacle is near for the ``learned`` estimators when the CNN estimates ``ds_mask``
 #: (:class:`~examples.vehicle.evaluation.estimators.LearnedRows`). On 100 episodes of the tuning seed the CNN
-#: alone and "either" drove the same episodes (crash 0.03, success 0.94); "either" is kept because an obstacle
+#: alone and "either" had the same outcomes (crash 0.03, success 0.94); "either" is kept because an obstacle
 #: is then missed only when both the CNN and the policy's head miss it.
 LEARNED_PRESENCE = "either"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
