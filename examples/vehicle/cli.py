@@ -37,18 +37,16 @@ from examples.vehicle.data.schema import DatasetError
 from examples.vehicle.evaluation import commands as evaluation_commands
 from examples.vehicle.learn import commands as learn_commands
 from examples.vehicle.learn.checkpoint import CheckpointError
+from examples.vehicle.learn.estimator import ESTIMATOR_CHOICES
 from examples.vehicle.sim import commands as sim_commands
 from hocbf._provenance import command_line
 
-__all__ = ["PROG", "DART_NOISE", "POSE_JITTER", "ESTIMATOR_OUTPUTS", "Command", "COMMANDS", "HelpFormatter",
-           "build_parser", "main"]
+__all__ = ["PROG", "DART_NOISE", "POSE_JITTER", "Command", "COMMANDS", "HelpFormatter", "build_parser", "main"]
 
 PROG = "python -m examples.vehicle"
 DART_NOISE = (1.0, 0.8)   #: expert-action noise of the second dataset (jerk m/s^3, steering acceleration rad/s^2)
 #: pose jitter of the estimator's third dataset (half-widths: lateral offset m, heading rad)
 POSE_JITTER = (1.2, 0.08)
-#: what the CNN state estimator regresses: the states and whether an obstacle is where it localises obstacles
-ESTIMATOR_OUTPUTS = ("d", "mu", "ds", "d_obs", "v", "delta", "ds_mask")
 
 
 class Command(NamedTuple):
@@ -83,7 +81,7 @@ def _run_reproduce(args) -> int:
     main(["generate", "--out", str(dart), *size, "--seed", "1", "--action-noise", *map(str, DART_NOISE)])
     main(["generate", "--out", str(jitter), *size, "--seed", "2", "--pose-jitter", *map(str, POSE_JITTER)])
     main(["train-estimator", "--data", str(data), str(dart), str(jitter), "--out", str(perception), "--names",
-          *ESTIMATOR_OUTPUTS, "--dropout", "0.1", "--results", str(perception / "RESULTS_ESTIMATOR.md")])
+          *ESTIMATOR_CHOICES, "--dropout", "0.1", "--results", str(perception / "RESULTS_ESTIMATOR.md")])
     schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
     main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),
           *schedule])

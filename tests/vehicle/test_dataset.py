@@ -544,3 +544,13 @@ def test_datasets_written_before_an_option_keep_their_key():
     assert len(metrics["datasets"]) >= 2
     for part in metrics["datasets"]:
         assert DatasetConfig.from_dict(part["config"]).key == part["config_key"]
+
+
+def test_train_on_a_directory_without_a_dataset_card_gets_the_loaders_error(tmp_path, capsys):
+    """The policy's jitter check skips a directory it cannot read; the loader then names what is missing."""
+    from examples.vehicle import cli
+
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "pol")])
+    assert stop.value.code == 1 and "card.json" in capsys.readouterr().err

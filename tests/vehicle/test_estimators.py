@@ -210,3 +210,22 @@ def test_the_learned_estimator_comes_from_the_given_checkpoint_and_sees_obstacle
         rows = make_estimator("learned", path)
         assert repr(rows).endswith(f"presence={presence!r})") and rows.calibrated_std.shape == (4,)
         assert f"presence={presence!r}" in repr(make_estimator("learned_filtered", path))
+
+
+def test_evaluate_refuses_a_cnn_that_lacks_a_row_input_before_any_work(tmp_path):
+    """A CNN checkpoint without ``d_obs`` stops ``evaluate_all`` for a learned variant before the output folder
+    exists or an episode runs; variants that do not read the CNN do not load it."""
+    from examples.vehicle.evaluation.commands import ASSETS
+    from examples.vehicle.evaluation.evaluate import READS_CNN, VARIANT_SPECS
+    from examples.vehicle.evaluation.report import evaluate_all
+    from perception import LearnedEstimator
+
+    rng = np.random.default_rng(0)
+    images = rng.integers(0, 256, size=(8, 8, 10, 3), dtype=np.uint8)
+    cnn = LearnedEstimator(("d", "mu", "ds"), (8, 10), seed=1, channels=(4,), kernels=(3,), strides=(4,))
+    cnn.fit(images, rng.normal(size=(8, 3)), epochs=1)
+    cnn.save(tmp_path / "partial.pt")
+    assert VARIANT_SPECS["dcbf_learned"][3] in READS_CNN and VARIANT_SPECS["dcbf_gt"][3] not in READS_CNN
+    with pytest.raises(ValueError, match=r"lacks \['d_obs'\]"):
+        evaluate_all(ASSETS, ["dcbf_learned"], 1, 1, 2000, 1, tmp_path / "out", estimator=tmp_path / "partial.pt")
+    assert not (tmp_path / "out").exists()

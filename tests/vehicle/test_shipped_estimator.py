@@ -30,9 +30,9 @@ def test_on_fresh_frames_the_shipped_estimator_sees_the_offset_the_heading_and_t
     near their held-out errors (0.12 m, 0.023 rad) and far below predicting the training mean (0.77 m, 0.074 rad);
     the obstacle 20 m ahead is harder than the held-out average (ds MAE 1.5 m over ds in [-5, 40] m): measured
     3.9 m and 0.41 m here, with the obstacle seen (``ds_mask``) and on the right side of the road in 37 of 40
-    frames, and in 21 of the 24 where the ego starts on the obstacle's side. The previous estimator, trained
-    without frames rendered off the expert's path, had the side right in 33 of 40 and 17 of those 24: it had
-    learned that the expert passes on the side away from the obstacle."""
+    frames, and in 21 of the 24 where the ego starts on the obstacle's side. The previous estimator (the file at
+    commit 5c7906a), trained without frames rendered off the expert's path, had the side right in 33 of 40 and 17
+    of those 24: it had learned that the expert passes on the side away from the obstacle."""
     from examples.vehicle.camera.renderer import Camera
     from examples.vehicle.camera.scene import Scene
     from examples.vehicle.evaluation.vision import true_fields

@@ -104,7 +104,7 @@ def build_card(cfg: DatasetConfig, entries: dict, runs: list, created: str) -> d
                             "obstacle_fraction",
             "appearance": f"episode i: SeedSequence([seed, i, {APPEARANCE_STREAM}]).generate_state(1)[0] >> 1",
             **({"pose_jitter": f"episode i: default_rng([seed, i, {POSE_STREAM}]).uniform(-1, 1, (steps, 2)) x "
-                               "pose_jitter"} if any(cfg.pose_jitter) else {}),
+                               "pose_jitter"} if cfg.renders_off_path else {}),
         },
         "camera": _jsonable(dataclasses.asdict(CameraConfig(image_size=cfg.image_size))),
         "randomization": _jsonable(dataclasses.asdict(rand)),

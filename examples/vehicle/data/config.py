@@ -127,6 +127,11 @@ class DatasetConfig:
         object.__setattr__(self, "pose_jitter", jitter)
 
     @property
+    def renders_off_path(self) -> bool:
+        """Whether frames are rendered off the driven pose (``pose_jitter``): a dataset for the estimator only."""
+        return any(self.pose_jitter)
+
+    @property
     def n_shards(self) -> int:
         """Number of shards."""
         return math.ceil(self.episodes / self.shard_episodes)
@@ -170,7 +175,7 @@ class DatasetConfig:
             del body["action_noise"]  # datasets written before the option existed keep their key
         if self.ego_speed == EGO_SPEED:
             del body["ego_speed"]     # likewise
-        if not any(self.pose_jitter):
+        if not self.renders_off_path:
             del body["pose_jitter"]   # likewise
         body["generator_version"] = GENERATOR_VERSION
         return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:16]

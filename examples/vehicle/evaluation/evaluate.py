@@ -22,10 +22,10 @@ from examples.vehicle.sim.executors import run_tasks
 from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
-__all__ = ["VARIANT_SPECS", "ESTIMATED", "ESTIMATOR", "LEARNED_PRESENCE", "TABLE_VARIANTS", "VARIANT_CHOICES",
-           "LANE_MARGIN", "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS",
-           "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants", "make_estimator",
-           "make_controller", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
+__all__ = ["VARIANT_SPECS", "READS_CNN", "ESTIMATED", "ESTIMATOR", "LEARNED_PRESENCE", "TABLE_VARIANTS",
+           "VARIANT_CHOICES", "LANE_MARGIN", "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED",
+           "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants",
+           "make_estimator", "make_controller", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -40,8 +40,10 @@ VARIANT_SPECS = {
     "dcbf_learned": ("dcbf", "dcbf", True, "learned", "estimated"),
     "dcbf_learned_filtered": ("dcbf", "dcbf", True, "learned_filtered", "estimated"),
 }
+#: estimator keys that read the CNN state estimator checkpoint (``estimator`` of :func:`make_estimator`)
+READS_CNN = ("learned", "learned_filtered")
 #: estimator keys whose rows see estimated states (the lane margin applies)
-ESTIMATED = ("head", "filtered", "learned", "learned_filtered")
+ESTIMATED = ("head", "filtered", *READS_CNN)
 #: the shipped CNN state estimator, the default checkpoint of the ``learned`` estimator keys
 #: (``perception.LearnedEstimator.load``), with its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
@@ -148,7 +150,7 @@ def make_estimator(key: str, estimator=ESTIMATOR):
         return estimators.HeadEstimator()
     if key == "filtered":
         return estimators.FilteredHead()
-    if key in ("learned", "learned_filtered"):
+    if key in READS_CNN:
         cnn = LearnedEstimator.load(estimator)
         rows = estimators.LearnedRows(cnn, LEARNED_PRESENCE if "ds_mask" in cnn.names else "head")
         if key == "learned":
@@ -282,7 +284,7 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         _, variant, lane, key, deployment = variant_spec(name)
         meta = {"variant": variant, "lane_cbf": lane, "estimator": key, "workers": workers,
                 "executor": executor, "seed": seed,
-                **({"estimator_checkpoint": str(estimator)} if key.startswith("learned") else {}),
+                **({"estimator_checkpoint": str(estimator)} if key in READS_CNN else {}),
                 "lane_margin": _deployed_lane_margin(key, lane_margin),
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)

@@ -17,6 +17,7 @@ from examples.vehicle.evaluation.evaluate import (
     DEPLOYMENTS,
     ESTIMATOR,
     PAPER_TABLE_1,
+    READS_CNN,
     TABLE_VARIANTS,
     evaluate_variants,
     make_estimator,
@@ -88,9 +89,9 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
         if not ckpt.exists():
             raise FileNotFoundError(f"variant {name!r} needs {ckpt}; train it with `python -m examples.vehicle train`")
         load_policy(ckpt, variant, lane)
-    learned = [n for n in variants if variant_spec(n)[3].startswith("learned")]
-    for name in learned:                            # and the CNN estimator fits the variants that read it
-        make_estimator(variant_spec(name)[3], estimator)
+    learned = [key for key in dict.fromkeys(variant_spec(n)[3] for n in variants) if key in READS_CNN]
+    for key in learned:                             # and the CNN estimator fits the variants that read it
+        make_estimator(key, estimator)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()

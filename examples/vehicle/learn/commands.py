@@ -47,7 +47,7 @@ def add_estimator_arguments(p: argparse.ArgumentParser) -> None:
                    help="dataset directories (from generate; several are concatenated)")
     p.add_argument("--out", type=output_dir, required=True, help="output directory for estimator.pt and metrics.json")
     p.add_argument("--names", nargs="+", default=list(ESTIMATOR_NAMES), choices=ESTIMATOR_CHOICES,
-                   help="regressed fields (present: whether an obstacle is near, the dataset's 0/1 label)")
+                   help="regressed fields (ds_mask: whether an obstacle is near, the dataset's 0/1 label)")
     p.add_argument("--epochs", type=integer(1), default=8)
     p.add_argument("--batch-size", type=integer(1), default=64)
     p.add_argument("--lr", type=real(0.0, open_low=True), default=1e-3)
@@ -139,15 +139,16 @@ def check_train_arguments(args) -> str | None:
     """The ``train`` arguments together: a usage error message (a dataset rendered off the driven pose, ``--init``
     lacks a checkpoint), or None."""
     from examples.vehicle.data.card import read_card
+    from examples.vehicle.data.config import DatasetConfig
     from examples.vehicle.data.schema import DatasetError
 
     for data in args.data:
         try:
-            jitter = read_card(data)["config"].get("pose_jitter", [0.0, 0.0])
+            config = DatasetConfig.from_dict(read_card(data)["config"])
         except DatasetError:            # no readable dataset: the loader says why
             continue
-        if any(jitter):
-            return MESSAGES["jitter"].format(data=data, jitter=jitter)
+        if config.renders_off_path:
+            return MESSAGES["jitter"].format(data=data, jitter=list(config.pose_jitter))
     if args.init is not None:
         missing = [str(args.init / f"policy_{k}.pt") for k in args.keys if not (args.init / f"policy_{k}.pt").is_file()]
         if missing:

@@ -228,6 +228,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     import torch
 
     from examples.vehicle.data.card import read_card
+    from examples.vehicle.data.config import DatasetConfig
     from examples.vehicle.data.loader import load_datasets
     from perception import LearnedEstimator
 
@@ -242,7 +243,7 @@ def train_estimator(data_dir: str | os.PathLike | Sequence[str | os.PathLike], o
     t_start = time.perf_counter()
     dirs = [data_dir] if isinstance(data_dir, (str, os.PathLike)) else list(data_dir)
     cards = [read_card(d) for d in dirs]
-    jittered = [str(d) for d, c in zip(dirs, cards) if any(c["config"].get("pose_jitter", (0.0, 0.0)))]
+    jittered = [str(d) for d, c in zip(dirs, cards) if DatasetConfig.from_dict(c["config"]).renders_off_path]
     if recurrent and jittered:
         raise ValueError(f"{jittered} render each frame off the driven pose by an independent offset, so their "
                          "frames do not form a motion a recurrent estimator can follow; train it without them")
