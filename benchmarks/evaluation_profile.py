@@ -53,7 +53,7 @@ def _cumulative(stats: pstats.Stats, suffix: str, name: str) -> float:
 def profile_variant(name: str, episodes: int, steps: int, seed: int) -> dict:
     """One variant's stages (CPU seconds) over ``episodes`` x ``steps``, and its CPU and wall time unprofiled."""
     from examples.vehicle.evaluation.commands import ASSETS
-    from examples.vehicle.evaluation.evaluate import LANE_MARGIN, make_controller, variant_spec
+    from examples.vehicle.evaluation.evaluate import lane_margins_of, make_controller, variant_spec
     from examples.vehicle.sim.metrics import Results
     from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
     from examples.vehicle.sim.simulate import simulate
@@ -61,7 +61,8 @@ def profile_variant(name: str, episodes: int, steps: int, seed: int) -> dict:
     checkpoint = ASSETS / f"policy_{variant_spec(name)[0]}.pt"
     scenarios = sample_scenarios(episodes, seed, ScenarioConfig())
     c0 = time.process_time()
-    controller = make_controller(name, checkpoint, LANE_MARGIN)      # once per chunk of episodes in evaluate
+    margin = lane_margins_of({name: checkpoint})[name]                # the calibrated one, as evaluate deploys
+    controller = make_controller(name, checkpoint, margin)           # once per chunk of episodes in evaluate
     setup = time.process_time() - c0
 
     def run():

@@ -9,8 +9,9 @@ runs the others in turn, lives here.
 Every argument is checked by its ``type=`` function (:mod:`examples.vehicle.arguments`), and a command may add a
 ``check(args)`` of its arguments together: a bad command line ends in one ``usage`` line and an ``error:`` line
 naming the argument, exit code 2. A dataset or checkpoint that cannot be used
-(:class:`~examples.vehicle.data.schema.DatasetError`, :class:`~examples.vehicle.learn.checkpoint.CheckpointError`)
-ends in one ``error:`` line naming the file, exit code 1. Each command that writes results records the command
+(:class:`~examples.vehicle.data.schema.DatasetError`, :class:`~examples.vehicle.learn.checkpoint.CheckpointError`,
+:class:`~examples.vehicle.evaluation.lane_calibration.LaneCalibrationError`) ends in one ``error:`` line naming
+the file, exit code 1. Each command that writes results records the command
 line, machine, date and versions with them (:mod:`hocbf._provenance`).
 
 ``python -m examples.vehicle COMMAND --help`` lists every option of a command with its default.
@@ -35,6 +36,7 @@ from examples.vehicle.arguments import HELP, integer, output_dir
 from examples.vehicle.data import commands as data_commands
 from examples.vehicle.data.schema import DatasetError
 from examples.vehicle.evaluation import commands as evaluation_commands
+from examples.vehicle.evaluation.lane_calibration import LaneCalibrationError
 from examples.vehicle.learn import commands as learn_commands
 from examples.vehicle.learn.checkpoint import CheckpointError
 from examples.vehicle.learn.estimator import ESTIMATOR_CHOICES
@@ -66,13 +68,16 @@ def _add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
                    help="expert episodes to generate (>= 3: the estimator splits them into train, val and test)")
     p.add_argument("--steps", type=integer(1), default=100, help="steps per expert episode")
     p.add_argument("--eval-episodes", type=integer(1), default=1000, help=HELP["--eval-episodes"])
+    p.add_argument("--calibration-episodes", type=integer(1), default=200,
+                   help="tuning-seed episodes that calibrate the lane margins (>= 19 at the default alpha)")
     p.add_argument("--workers", type=integer(1), default=2, help=HELP["--workers"])
     p.add_argument("--full", action="store_true", help="the reference training schedule instead of the shipped one")
 
 
 def _run_reproduce(args) -> int:
     """``generate`` (clean, with DART noise, with pose jitter), ``train-estimator`` (on all three), ``train`` (on
-    the first two, the estimator's encoder frozen) and ``evaluate`` (on that estimator) under ``--out``."""
+    the first two, the estimator's encoder frozen), ``calibrate`` (the lane margins, on the tuning seed) and
+    ``evaluate`` (on that estimator) under ``--out``."""
     out = Path(args.out)
     data, dart, jitter = out / "data", out / "data_dart", out / "data_jitter"
     perception, ckpt = out / "estimator", out / "checkpoints"
@@ -85,6 +90,8 @@ def _run_reproduce(args) -> int:
     schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
     main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),
           *schedule])
+    main(["calibrate", "--checkpoints", str(ckpt), "--estimator", str(perception / "estimator.pt"), "--episodes",
+          str(args.calibration_episodes), "--workers", str(args.workers)])
     main(["evaluate", "--checkpoints", str(ckpt), "--estimator", str(perception / "estimator.pt"), "--episodes",
           str(args.eval_episodes), "--workers", str(args.workers), "--out", str(out / "evaluation")])
     return 0
@@ -109,10 +116,14 @@ COMMANDS: dict[str, Command] = {
                         evaluation_commands.check_evaluate_arguments),
     "demo": Command("Short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json.",
                     evaluation_commands.add_demo_arguments, evaluation_commands.run_demo),
+    "calibrate": Command("Calibrate each estimator's lane margin on closed-loop episodes of a tuning seed "
+                         "(conformal); writes lane_calibration.json beside the checkpoints.",
+                         evaluation_commands.add_calibrate_arguments, evaluation_commands.run_calibrate,
+                         evaluation_commands.check_calibrate_arguments),
     "bias": Command("Closed-loop estimate error of d by true d (is the estimate pulled to the lane centre?).",
                     evaluation_commands.add_bias_arguments, evaluation_commands.run_bias),
     "reproduce": Command("The full pipeline: generate (clean, DART, pose jitter), train the estimator and the "
-                         "policies, evaluate.", _add_reproduce_arguments, _run_reproduce),
+                         "policies, calibrate the lane margins, evaluate.", _add_reproduce_arguments, _run_reproduce),
 }  #: every command, in the order of ``--help``
 
 
@@ -150,7 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen command; returns its exit code.
 
-    Usage errors exit with code 2, an unusable dataset or checkpoint with code 1 (one ``error:`` line naming the
+    Usage errors exit with code 2, an unusable dataset, checkpoint or lane calibration with code 1 (one ``error:``
+    line naming the
     file).
     """
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -161,5 +173,5 @@ def main(argv=None) -> int:
         args._parser.error(problem)
     try:
         return int(args._run(args) or 0)
-    except (CheckpointError, DatasetError) as exc:
+    except (CheckpointError, DatasetError, LaneCalibrationError) as exc:
         args._parser.exit(1, f"{args._parser.prog}: error: {exc}\n")

@@ -63,7 +63,8 @@ def test_generate_and_evaluate_take_the_same_executor_options(tmp_path, command)
 
 def test_the_command_table_is_the_parser():
     """One explicit table: every command, in the order of ``--help``, each with its own subparser."""
-    names = ["simulate", "report", "generate", "train-estimator", "train", "evaluate", "demo", "bias", "reproduce"]
+    names = ["simulate", "report", "generate", "train-estimator", "train", "evaluate", "demo", "calibrate", "bias",
+             "reproduce"]
     assert list(cli.COMMANDS) == names
     choices = cli.build_parser()._subparsers._group_actions[0].choices
     assert list(choices) == names and all(choices[n].prog == f"python -m examples.vehicle {n}" for n in names)

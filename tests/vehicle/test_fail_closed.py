@@ -83,7 +83,7 @@ LOADERS = {
     "train resume": lambda ckpt, tmp: train_policy(_fake_data(), TINY, ckpt, progress=False),
     "train --init": lambda ckpt, tmp: train_policy(_fake_data(), TINY, tmp / "new.pt", progress=False, init=ckpt),
     "evaluate_variant": lambda ckpt, tmp: evaluate_variant("dcbf", ckpt, episodes=1, steps=1, workers=1,
-                                                           progress=False),
+                                                           progress=False, lane_margin=0.45),
     "cli bias": lambda ckpt, tmp: _cli(["bias", str(ckpt), "--episodes", "1", "--out", str(tmp / "b.md")]),
     "cli evaluate": lambda ckpt, tmp: _cli(["evaluate", "--checkpoints", str(ckpt.parent), "--variants", "dcbf",
                                             "--episodes", "1", "--steps", "1", "--workers", "1",
@@ -451,6 +451,10 @@ def _bad_lines(tmp: Path) -> list[tuple[list[str], str]]:
         (["demo", "--out", a_file], f"argument --out: {a_file!r} is an existing file; give a directory (it is "
                                     "created if needed)"),
         (["demo", "--lane-margin", "-0.1"], "argument --lane-margin: must be a finite number in [0, inf), got '-0.1'"),
+        (["calibrate", "--alpha", "1"], "argument --alpha: must be a finite number in (0, 1), got '1'"),
+        (["calibrate", "--checkpoints", a_dir],
+         f"argument --checkpoints: the --variants need [{str(tmp / 'policy_dcbf.pt')!r}]; train them with "
+         "`python -m examples.vehicle train`"),
         (["bias", nowhere, "--out", str(tmp / "b.md")], f"argument checkpoints: {nowhere!r} is not an existing file"),
         (["bias", a_file, "--out", a_dir], f"argument --out: {a_dir!r} is an existing directory; give a file name"),
         (["bias", a_file, "--out", str(tmp / "b.md"), "--episodes", "0"],

@@ -17,7 +17,7 @@ torch = pytest.importorskip("torch")
 
 from examples.vehicle.constants import DISK_SHIFT, LANE_THRESHOLD, PARK_GAP, U_MAX, U_MIN  # noqa: E402
 from examples.vehicle.evaluation.commands import ASSETS  # noqa: E402
-from examples.vehicle.evaluation.evaluate import DEPLOYMENTS, LANE_MARGIN, make_controller  # noqa: E402
+from examples.vehicle.evaluation.evaluate import DEPLOYMENTS, make_controller  # noqa: E402
 from examples.vehicle.evaluation.vision import row_inputs  # noqa: E402
 from examples.vehicle.expert.filtered import SafetyFiltered  # noqa: E402
 from examples.vehicle.expert.lqr import LaneLQR  # noqa: E402
@@ -29,6 +29,7 @@ from examples.vehicle.sim.simulate import simulate  # noqa: E402
 from hocbf.qp import Status, solve_qp, solve_qp_numpy  # noqa: E402
 
 OPTIMAL, RELAXED = int(Status.OPTIMAL), int(Status.RELAXED)
+LANE_MARGIN = 0.45   #: a lane margin on estimated states (m); any value in [0, 2) exercises the same rows
 TOL = 1e-10          #: float64 agreement of the controls (m/s^2, rad/s; |u| <= 7)
 #: float32 agreement: both paths solve in float64 and round ``u`` once to float32 (one ulp at |u| <= 7: 4.8e-7)
 TOL32 = 4.8e-7

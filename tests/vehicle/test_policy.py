@@ -186,7 +186,7 @@ def test_evaluate_writes_results_and_figures(tmp_path):
         train_policy(data, TrainConfig(variant=key, epochs=1, steps_per_epoch=1, batch=2, seq=4), tmp_path /
                      f"policy_{key}.pt", progress=False)
     payload = evaluate_all(tmp_path, ["no_dcbf", "dcbf", "dcbf_gt"], episodes=2, steps=6, seed=5, workers=1,
-                           out=tmp_path / "eval")
+                           out=tmp_path / "eval", lane_margin=0.45)
     saved = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert set(saved["variants"]) == {"no_dcbf", "dcbf", "dcbf_gt"} == set(payload["variants"])
     for name in ("clearance.png", "lane_deviation.png", "crash_vs_error.png", "trajectories.png", "penalties.png",
@@ -241,22 +241,23 @@ def test_the_estimated_states_disk_leaves_a_lane_corridor_beside_every_scenario_
     corridor for the nearer obstacles, the deployed one leaves it open for all, wider than the cars' touching
     distance (their widths)."""
     from examples.vehicle.constants import CAR_WIDTH, LANE_THRESHOLD
-    from examples.vehicle.evaluation.evaluate import DEPLOYMENTS, LANE_MARGIN, VARIANT_SPECS
+    from examples.vehicle.evaluation.commands import ASSETS
+    from examples.vehicle.evaluation.evaluate import DEPLOYMENTS, VARIANT_SPECS, lane_margins_of, make_controller
     from examples.vehicle.sim.scenarios import LATERAL
 
-    def corridor(deployment, d_obs):
-        radius, shift = DEPLOYMENTS[deployment]["disk"]
-        return d_obs - (radius - shift) - (-(LANE_THRESHOLD - LANE_MARGIN))
+    margin = lane_margins_of({"dcbf_learned": ASSETS / "policy_dcbf.pt"})["dcbf_learned"]   # the calibrated one
 
-    from examples.vehicle.evaluation.commands import ASSETS
-    from examples.vehicle.evaluation.evaluate import make_controller
+    def corridor(deployment, d_obs, lane_margin=0.45):
+        radius, shift = DEPLOYMENTS[deployment]["disk"]
+        return d_obs - (radius - shift) - (-(LANE_THRESHOLD - lane_margin))
 
     assert VARIANT_SPECS["dcbf_learned"][4] == "estimated"
     for name in ("dcbf_learned", "dcbf_learned_filtered"):
-        assert make_controller(name, ASSETS / "policy_dcbf.pt", LANE_MARGIN).disk == (7.9, 5.4)
+        assert make_controller(name, ASSETS / "policy_dcbf.pt", margin).disk == (7.9, 5.4)
     assert corridor("paper", LATERAL[0]) == pytest.approx(-0.35)          # closed by 35 cm
     assert corridor("paper", 1.35) == pytest.approx(0.0, abs=1e-12)
     assert min(corridor("estimated", d) for d in np.linspace(*LATERAL, 11)) == pytest.approx(0.05)
+    assert min(corridor("estimated", d, margin) for d in np.linspace(*LATERAL, 11)) > 0.0   # open at deployment
     radius, shift = DEPLOYMENTS["estimated"]["disk"]
     assert radius - shift - CAR_WIDTH == pytest.approx(0.5)               # 0.5 m beyond touching at zero heading
 

@@ -54,17 +54,21 @@ def test_nominal_without_filter_crashes_often(scenarios):
 
 
 def test_reproduce_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path):
-    """generate (x3) -> train-estimator -> train --perception -> evaluate (about 4 minutes)."""
+    """generate (x3) -> train-estimator -> train --perception -> calibrate -> evaluate (about 6 minutes)."""
     import json
 
     from examples.vehicle.cli import main
 
     out = tmp_path / "run"
     assert main(["reproduce", "--out", str(out), "--episodes", "12", "--steps", "40", "--eval-episodes", "4",
-                 "--workers", "1"]) == 0
+                 "--calibration-episodes", "19", "--workers", "1"]) == 0
     metrics = json.loads((out / "estimator" / "metrics.json").read_text())
     assert set(metrics["test"]["mae"]) >= {"d", "d_obs", "ds_mask"} and len(metrics["datasets"]) == 3
     assert metrics["datasets"][2]["config"]["pose_jitter"] == [1.2, 0.08]
     results = json.loads((out / "evaluation" / "results.json").read_text())
     assert results["variants"]["dcbf_gt"]["episodes"] == 4
     assert results["variants"]["dcbf_gt"]["collisions"] == 0
+    calibration = json.loads((out / "checkpoints" / "lane_calibration.json").read_text())["calibrations"]
+    assert set(calibration) == {"head", "filtered", "learned", "learned_filtered"}
+    audit = results["variants"]["dcbf_learned"]["lane_audit"]
+    assert audit["episodes"] == 4 and audit["margin_m"] == calibration["learned"]["eps"] + 0.03

@@ -6,6 +6,9 @@
   (:func:`examples.vehicle.evaluation.report.evaluate_all`).
 - ``demo``: ``evaluate`` on the small checkpoints shipped in ``examples/vehicle/assets`` (:data:`ASSETS`) with a
   short run.
+- ``calibrate``: the lane margin of each estimator on closed-loop episodes of a tuning seed ->
+  ``lane_calibration.json`` beside the checkpoints (:mod:`examples.vehicle.evaluation.lane_calibration`), which
+  ``evaluate`` and ``demo`` deploy.
 - ``bias``: the closed-loop estimate error of ``d`` by true ``d`` of one or more checkpoints.
 """
 
@@ -24,10 +27,19 @@ from examples.vehicle.arguments import (
     real,
 )
 from examples.vehicle.constants import RECORDED_PACKAGES
-from examples.vehicle.evaluation.evaluate import ESTIMATOR, LANE_MARGIN, TABLE_VARIANTS, VARIANT_CHOICES, variant_spec
+from examples.vehicle.evaluation.evaluate import (
+    CALIBRATED_VARIANTS,
+    ESTIMATOR,
+    TABLE_VARIANTS,
+    TUNING_SEED,
+    VARIANT_CHOICES,
+    variant_spec,
+)
+from examples.vehicle.evaluation.lane_calibration import ALPHA, FILENAME
 
 __all__ = ["ASSETS", "MESSAGES", "add_evaluate_arguments", "check_evaluate_arguments", "run_evaluate",
-           "add_demo_arguments", "run_demo", "add_bias_arguments", "run_bias"]
+           "add_demo_arguments", "run_demo", "add_calibrate_arguments", "check_calibrate_arguments", "run_calibrate",
+           "add_bias_arguments", "run_bias"]
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"   #: the shipped policies, policy_none.pt and policy_dcbf.pt
 
@@ -81,9 +93,9 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--lane-margin", type=real(0.0), default=LANE_MARGIN,
-                   help=f"lane rows tightened by this much (m) on estimated states (default {LANE_MARGIN}, chosen "
-                        "for the shipped policies on scenario seed 2000, not the evaluation seed)")
+    p.add_argument("--lane-margin", type=real(0.0), default=None,
+                   help=f"lane rows tightened by this much (m) on estimated states (default: each estimator's "
+                        f"margin calibrated on a tuning seed, {FILENAME} beside the checkpoints; see `calibrate`)")
 
 
 def run_demo(args) -> int:
@@ -96,13 +108,57 @@ def run_demo(args) -> int:
     return 0
 
 
+def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of the ``calibrate`` command."""
+    p.add_argument("--checkpoints", type=existing_dir, default=ASSETS, help="directory with policy_dcbf.pt")
+    p.add_argument("--variants", nargs="+", default=list(CALIBRATED_VARIANTS), choices=list(CALIBRATED_VARIANTS),
+                   help="one variant per estimator whose lane margin is calibrated")
+    p.add_argument("--episodes", type=integer(1), default=200)
+    p.add_argument("--steps", type=integer(1), default=200)
+    p.add_argument("--seed", type=integer(0), default=TUNING_SEED,
+                   help="tuning scenario seed (never the evaluation seed)")
+    p.add_argument("--alpha", type=real(0.0, 1.0, open_low=True), default=ALPHA, help="per-episode miscoverage")
+    p.add_argument("--iterations", type=integer(1), default=2, help="calibrate-and-deploy rounds")
+    p.add_argument("--workers", type=integer(1), default=2)
+    p.add_argument("--estimator", type=existing_file, default=ESTIMATOR,
+                   help="CNN state estimator checkpoint of the learned variants (default the shipped one)")
+    p.add_argument("--out", type=output_file, default=None, help=f"calibration file (default CHECKPOINTS/{FILENAME})")
+
+
+def check_calibrate_arguments(args) -> str | None:
+    """The policy checkpoint present: a usage error message, or None."""
+    if not (args.checkpoints / "policy_dcbf.pt").is_file():
+        return MESSAGES["checkpoints"].format(missing=[str(args.checkpoints / "policy_dcbf.pt")])
+    return None
+
+
+def run_calibrate(args) -> int:
+    """Run the ``calibrate`` command (:func:`~examples.vehicle.evaluation.lane_calibration.calibrate_lanes`)."""
+    from examples.vehicle.evaluation.lane_calibration import calibrate_lanes, save_calibrations
+    from hocbf._provenance import run_info
+
+    info = run_info(getattr(args, "_command", None), packages=RECORDED_PACKAGES)
+    calibrations, rounds = calibrate_lanes(args.checkpoints, args.variants, args.episodes, args.seed, args.alpha,
+                                           args.iterations, workers=args.workers, estimator=args.estimator,
+                                           steps=args.steps)
+    out = save_calibrations(args.out or args.checkpoints / FILENAME, calibrations, {**info, "rounds": rounds})
+    for r in rounds:
+        print(f"{r['variant']}: deployed {r['deployed_margin_m']:.3f} m -> eps {r['eps_m']:.3f} m (crash "
+              f"{r['crash_rate']:.3f}, success {r['success_rate']:.3f}, relaxed {r['relaxed_fraction']:.4f})")
+    for key, c in calibrations.items():
+        print(f"{key}: lane margin {c.margin:.3f} m = eps {c.eps:.3f} + sampled {c.sampled_margin:.3f} "
+              f"(alpha {c.alpha}, {c.n} episodes of seed {c.seed})")
+    print(f"wrote {out}")
+    return 0
+
+
 def add_bias_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``bias`` command."""
     p.add_argument("checkpoints", nargs="+", type=existing_file, help="policy_dcbf.pt files to compare")
     p.add_argument("--episodes", type=integer(1), default=40)
     p.add_argument("--seed", type=integer(0), default=1000)
     p.add_argument("--out", type=output_file, required=True, help="markdown report")
-    _lane_margin_argument(p)
+    p.add_argument("--lane-margin", type=real(0.0), default=0.0, help="lane rows tightened by this much (m)")
 
 
 def run_bias(args) -> int:

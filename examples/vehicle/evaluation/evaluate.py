@@ -23,9 +23,10 @@ from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "READS_CNN", "ESTIMATED", "ESTIMATOR", "LEARNED_PRESENCE", "TABLE_VARIANTS",
-           "VARIANT_CHOICES", "LANE_MARGIN", "TRUE_LANE_MARGIN", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED",
-           "NOISE_LEVELS", "PAPER_TABLE_1", "EpisodeDiagnostics", "evaluate_variant", "evaluate_variants",
-           "make_estimator", "make_controller", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
+           "VARIANT_CHOICES", "TRUE_LANE_MARGIN", "CALIBRATED_VARIANTS", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED",
+           "NOISE_LEVELS", "PAPER_TABLE_1", "LANE_EDGE", "EpisodeDiagnostics", "edge_errors", "evaluate_variant",
+           "evaluate_variants", "make_estimator", "make_controller", "lane_margins_of", "noisy_variant", "variant_spec",
+           "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -42,8 +43,11 @@ VARIANT_SPECS = {
 }
 #: estimator keys that read the CNN state estimator checkpoint (``estimator`` of :func:`make_estimator`)
 READS_CNN = ("learned", "learned_filtered")
-#: estimator keys whose rows see estimated states (the lane margin applies)
+#: estimator keys whose rows see estimated states: their lane margin is calibrated
+#: (:mod:`examples.vehicle.evaluation.lane_calibration`)
 ESTIMATED = ("head", "filtered", *READS_CNN)
+#: one variant per estimator key of :data:`ESTIMATED`, whose closed-loop episodes calibrate its lane margin
+CALIBRATED_VARIANTS = ("dcbf", "dcbf_filtered", "dcbf_learned", "dcbf_learned_filtered")
 #: the shipped CNN state estimator, the default checkpoint of the ``learned`` estimator keys
 #: (``perception.LearnedEstimator.load``), with its held-out metrics in ``metrics.json`` beside it
 ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "estimator.pt"
@@ -68,7 +72,7 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 #: head, 0.50 filtered, against 0.19 / 0.25 with the paper's disk and lane margin 0.45 m).
 #: ``estimated``: the paper's disk shifted 5.4 m instead of 5, for the CNN estimator's states. At the obstacle's
 #: arc length the paper's disk leaves the ego's centre 2.9 m beside the obstacle's (the two cars touch at 2 m),
-#: which with the lane margin 0.45 m is out of the lane for obstacles at |d| < 1.35 m: the QP relaxed and the ego
+#: which with a lane margin of 0.45 m is out of the lane for obstacles at |d| < 1.35 m: the QP relaxed and the ego
 #: stopped. The 2.5 m gap was chosen on 50 episodes of the tuning seed with the cruise-speed policies
 #: (``dcbf_learned``, lane margin 0.45: crash 0.04 -> 0.08, success 0.36 -> 0.90, relaxed QPs 12 % -> 0.9 %;
 #: the footprint deployment on these states: success 0.08), on the previous CNN estimator, and kept for the
@@ -76,16 +80,8 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
                "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0},
                "estimated": {"obstacle": "disk", "disk": (7.9, 5.4), "footprint_offset": 0.0}}
-#: Lane tightening (m) on estimated states used by ``evaluate`` and ``demo``
-#: (:class:`~examples.vehicle.evaluation.vision.VisionController`). Chosen on 50 episodes of scenario seed 2000, not the
-#: evaluation seed 1000, for the previous (speed-holding) policies on their own head's estimates, and kept for
-#: the CNN estimator's rows of the shipped ones (0.35 / 0.45 / 0.5 / 0.55 m: success 0.88-0.90 each, contact
-#: 0.02 / 0.04 / 0.08 / 0.10). For the previous policies 0.25 / 0.35 / 0.45 / 0.55 m ended 24 / 16 / 12 / 14
-#: episodes in a crash or off the lane (reproduce one with ``evaluate --variants dcbf --seed 2000 --episodes 50
-#: --lane-margin 0.45``). The closed-loop estimate of d near the lane edge is biased towards the centre by 0.2-0.3 m
-#: (``docs/results/vehicle/vision/ESTIMATE_BIAS.md``).
-LANE_MARGIN = 0.45
-#: Lane tightening (m) on true and noisy-true states: the rows keep ``|d| <= 1.97`` m, the expert's bound
+#: Lane tightening (m) on true and noisy-true states, and the sampled-data part of the calibrated margins on
+#: estimated states: the rows keep ``|d| <= 1.97`` m, the expert's bound
 #: ``LANE_BOUND``. Exact lanes (``|d| <= 2``) do not imply the episode rule ``|d| < 2``: the boundary itself counts
 #: as off the lane, and the held control moves the car between samples (a tuning policy that aimed at 6 m/s
 #: directly touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
@@ -94,25 +90,49 @@ TRUE_LANE_MARGIN = LANE_THRESHOLD - LANE_BOUND
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).
 PAPER_TABLE_1 = {"no_dcbf": (0.53, 0.43), "dcbf": (0.28, 0.55), "dcbf_gt": (0.03, 0.61)}
 ERROR_NAMES = ("d", "mu", "ds", "d_obs")
+#: |d| (m) from which the lane rows' estimation error is calibrated (:func:`edge_errors`): every step that leaves
+#: the lane lies beyond it. On 100 episodes of the tuning seed 2000 (alpha 0.05) the CNN's bound was 0.43 m from
+#: 1.4 m and 0.46 m from 1.2 m, the policy head's 0.71 m from either.
+LANE_EDGE = 1.4
 
 
 @dataclass
 class EpisodeDiagnostics:
     """Per-episode estimation errors (mean |estimate - truth|, shape (B, 4) for d, mu, ds, d_obs; ds and d_obs
-    only while the obstacle is in view) and the penalties along the episode ``(B, T, 2)``."""
+    only while the obstacle is in view), the penalties along the episode ``(B, T, 2)``, the true ``ds`` ``(B, T)``
+    and the worst pull of the ``d`` estimate towards the lane centre near the edges (:func:`edge_errors`, (B,))."""
 
     errors: np.ndarray
     penalties: np.ndarray
     ds: np.ndarray
+    edge_error: np.ndarray
 
     @staticmethod
     def concat(parts) -> EpisodeDiagnostics:
-        fields = ("errors", "penalties", "ds")
+        fields = ("errors", "penalties", "ds", "edge_error")
         return EpisodeDiagnostics(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
 
 
+def edge_errors(traj, edge: float = LANE_EDGE) -> np.ndarray:
+    """Per episode, how far the estimate of ``d`` fell short of the true ``d`` towards the lane centre at its
+    worst step with the true ``|d| >= edge``: ``max_t max(0, sign(d) (d - d_hat))`` (m), shape (B,).
+
+    0 for an episode that never came that near an edge. This is the error the lane rows on estimated states must
+    absorb: in an episode whose edge error is ``<= eps``, rows that keep ``|d_hat| <= LANE_THRESHOLD - m`` with
+    ``m > eps`` keep the true ``|d| < LANE_THRESHOLD`` at every sample (a sample with ``|d| >= LANE_THRESHOLD``
+    lies beyond ``edge <= LANE_THRESHOLD``, so there ``sign(d) d_hat >= |d| - eps > LANE_THRESHOLD - m``). A step
+    whose estimate is NaN counts as an infinite error.
+    """
+    d_hat, d = traj.extras["estimates"][..., 0], traj.extras["truth"][..., 0]
+    near = np.isfinite(d) & (np.abs(d) >= edge)
+    with np.errstate(invalid="ignore"):
+        short = np.where(np.isnan(d_hat), np.inf, np.maximum(0.0, np.sign(d) * (d - d_hat)))
+    return np.where(near, short, 0.0).max(axis=1)
+
+
 def estimation_errors(traj) -> EpisodeDiagnostics:
-    """Mean absolute estimation error per episode from the controller extras ``estimates`` and ``truth``."""
+    """Per-episode diagnostics from the controller extras ``estimates`` and ``truth``: mean absolute estimation
+    errors, penalties, true ``ds`` and :func:`edge_errors`."""
     est, truth = traj.extras["estimates"][..., :4], traj.extras["truth"][..., :4]
     present = traj.extras["present_true"] > 0.5
     window = present & (truth[..., 2] >= MASK_WINDOW[0]) & (truth[..., 2] <= MASK_WINDOW[1])
@@ -123,7 +143,7 @@ def estimation_errors(traj) -> EpisodeDiagnostics:
         with np.errstate(invalid="ignore"):
             total = np.nansum(np.where(mask, err[..., j], 0), 1)
             out[:, j] = np.where(mask.any(1), total / mask.sum(1).clip(1), np.nan)
-    return EpisodeDiagnostics(out, traj.extras["penalties"], truth[..., 2])
+    return EpisodeDiagnostics(out, traj.extras["penalties"], truth[..., 2], edge_errors(traj))
 
 
 def noisy_variant(level: float) -> str:
@@ -190,6 +210,39 @@ def _deployed_lane_margin(estimator: str, lane_margin: float) -> float:
     return lane_margin if estimator in ESTIMATED else TRUE_LANE_MARGIN
 
 
+def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR) -> dict[str, float]:
+    """The lane margin (m) each variant deploys on estimated states (ignored by the others).
+
+    Parameters
+    ----------
+    checkpoints : dict of str -> path
+        Variant name -> policy checkpoint (as :func:`evaluate_variants`).
+    lane_margin : float, dict of str -> float, or None
+        One margin for every variant, one per variant, or None: the calibrated margin of each variant's estimator
+        (:func:`~examples.vehicle.evaluation.lane_calibration.lane_margins`, from the ``lane_calibration.json``
+        beside its policy checkpoint, made with that policy and ``estimator``).
+    estimator : path
+        The CNN state estimator checkpoint of the ``learned`` estimators.
+
+    Raises
+    ------
+    examples.vehicle.evaluation.lane_calibration.LaneCalibrationError
+        ``lane_margin`` is None and a variant on estimated states with lane rows has no usable calibration.
+    """
+    from examples.vehicle.evaluation.lane_calibration import FILENAME, lane_margins
+
+    if lane_margin is not None:
+        return {n: float(lane_margin[n] if isinstance(lane_margin, dict) else lane_margin) for n in checkpoints}
+    margins = {}
+    for name, checkpoint in checkpoints.items():
+        _, _, lane, key, _ = variant_spec(name)
+        if key in ESTIMATED and lane:
+            margins |= lane_margins(Path(checkpoint).with_name(FILENAME), {name: key}, checkpoint, estimator)
+        else:
+            margins[name] = 0.0
+    return margins
+
+
 def merge_results(parts: list[Results]) -> Results:
     """Concatenate per-episode arrays of several runs of the same controller (status counts add up)."""
     first = parts[0]
@@ -226,7 +279,7 @@ def _run_chunk(*task):
 
 
 def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: int = 1000, workers: int = 2,
-                      batch: int = 50, progress: bool = True, lane_margin: float = 0.0, keep: dict | None = None,
+                      batch: int = 50, progress: bool = True, lane_margin=None, keep: dict | None = None,
                       executor: str = "local", ray_address: str | None = None, estimator=ESTIMATOR,
                       ) -> dict[str, tuple[Results, EpisodeDiagnostics, object]]:
     """Run ``episodes`` closed-loop episodes of each variant, every variant's chunks in one pool of workers.
@@ -244,9 +297,10 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         each simulates lockstep batches of ``batch`` episodes.
     progress : bool
         One progress bar over the episodes of all variants.
-    lane_margin : float
-        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`);
-        true and noisy-true states get :data:`TRUE_LANE_MARGIN`.
+    lane_margin : float, dict of str -> float, or None
+        Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`):
+        one for all variants, one per variant, or None for each estimator's calibrated margin
+        (:func:`lane_margins_of`); true and noisy-true states get :data:`TRUE_LANE_MARGIN`.
     keep : dict of str -> int, optional
         Variant -> number of its first episodes whose trajectories are returned (for figures: they are the
         evaluated episodes themselves, counted like the table).
@@ -265,13 +319,14 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     from tqdm import tqdm
 
     keep = keep or {}
+    margins = lane_margins_of(checkpoints, lane_margin, estimator)
     chunk = int(np.ceil(episodes / max(1, workers * 2)))
     tasks = []
     for name, checkpoint in checkpoints.items():
         first = min(keep.get(name, 0), episodes)
         if first:
-            tasks.append((name, str(checkpoint), 0, first, steps, seed, batch, lane_margin, True, str(estimator)))
-        tasks += [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, lane_margin, False,
+            tasks.append((name, str(checkpoint), 0, first, steps, seed, batch, margins[name], True, str(estimator)))
+        tasks += [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, margins[name], False,
                    str(estimator)) for s in range(first, episodes, chunk)]
     outs = {}
     with tqdm(total=episodes * len(checkpoints), desc="evaluate", unit="episode", disable=not progress) as bar:
@@ -285,7 +340,9 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         meta = {"variant": variant, "lane_cbf": lane, "estimator": key, "workers": workers,
                 "executor": executor, "seed": seed,
                 **({"estimator_checkpoint": str(estimator)} if key in READS_CNN else {}),
-                "lane_margin": _deployed_lane_margin(key, lane_margin),
+                "lane_margin": _deployed_lane_margin(key, margins[name]),
+                "lane_margin_source": "argument" if lane_margin is not None else "calibrated" if key in ESTIMATED
+                and lane else "none",
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)
         kept = parts[0][2] if keep.get(name) else None
@@ -295,7 +352,7 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
 
 def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, seed: int = 1000,
                      workers: int = 2, batch: int = 50, progress: bool = True,
-                     lane_margin: float = 0.0) -> tuple[Results, EpisodeDiagnostics]:
+                     lane_margin=None) -> tuple[Results, EpisodeDiagnostics]:
     """Run ``episodes`` closed-loop episodes of variant ``name``: :func:`evaluate_variants` for one variant.
 
     Parameters

@@ -20,9 +20,11 @@ from examples.vehicle.evaluation.evaluate import (
     READS_CNN,
     TABLE_VARIANTS,
     evaluate_variants,
+    lane_margins_of,
     make_estimator,
     variant_spec,
 )
+from examples.vehicle.evaluation.lane_calibration import FILENAME, audit_lane, load_calibrations
 from examples.vehicle.learn.train import load_policy
 from examples.vehicle.model import disk_centre
 from examples.vehicle.sim.metrics import format_table
@@ -30,7 +32,7 @@ from examples.vehicle.sim.plots import plot_clearance_curve
 from examples.vehicle.sim.recording import record_episodes
 from hocbf._provenance import markdown_lines, run_info
 
-__all__ = ["format_paper_table", "format_strict_table", "format_number", "evaluate_all"]
+__all__ = ["format_paper_table", "format_strict_table", "format_number", "lane_audits", "evaluate_all"]
 
 
 def format_paper_table(summaries: dict) -> str:
@@ -69,12 +71,42 @@ def format_number(v, f="{:.3f}") -> str:
     return "-" if v is None else f.format(v)
 
 
+def lane_audits(checkpoints, results: dict, diags: dict) -> dict[str, dict]:
+    """For each variant that deployed a calibrated lane margin: the calibration and its coverage on these episodes.
+
+    Returns ``{variant: {margin_m, eps_m, alpha, calibration_seed, covered, episodes, coverage, coverage_ci,
+    p_value, shifted}}`` (:func:`~examples.vehicle.evaluation.lane_calibration.audit_lane`: the share of episodes
+    whose edge error is within ``eps``; ``shifted`` flags episodes not exchangeable with the calibration ones).
+    """
+    calibrated = [n for n, r in results.items() if r.meta.get("lane_margin_source") == "calibrated"]
+    if not calibrated:
+        return {}
+    calibrations = load_calibrations(Path(checkpoints) / FILENAME)
+    out = {}
+    for name in calibrated:
+        cal = calibrations[variant_spec(name)[3]]
+        a = audit_lane(cal, diags[name].edge_error)
+        out[name] = {"margin_m": cal.margin, "eps_m": cal.eps, "alpha": cal.alpha, "calibration_seed": cal.seed,
+                     "covered": a.covered, "episodes": a.n, "coverage": a.rate, "coverage_ci": list(a.interval),
+                     "p_value": a.p_value, "shifted": bool(a.shifted)}
+    return out
+
+
+def format_lane_audits(audits: dict) -> list[str]:
+    """Markdown lines of :func:`lane_audits`."""
+    return [f"- {n}: lane margin {a['margin_m']:.3f} m (edge error bound {a['eps_m']:.3f} m at alpha {a['alpha']}, "
+            f"calibrated on seed {a['calibration_seed']}); here {a['covered']} of {a['episodes']} episodes within "
+            f"it, coverage {a['coverage']:.3f} [{a['coverage_ci'][0]:.3f}, {a['coverage_ci'][1]:.3f}] (target >= "
+            f"{1 - a['alpha']:.2f}; p = {a['p_value']:.3g}{', shifted' if a['shifted'] else ''})"
+            for n, a in audits.items()]
+
+
 #: evaluated episodes per shown variant (the first ones of the evaluation seed) in the trajectory figures
 SHOWN_EPISODES = 10
 
 
 def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, workers: int, out,
-                 command: str | None = None, lane_margin: float = 0.0, executor: str = "local",
+                 command: str | None = None, lane_margin=None, executor: str = "local",
                  ray_address: str | None = None, estimator=ESTIMATOR) -> dict:
     """Evaluate ``variants``, then write results.json, RESULTS.md, figures and a recording into ``out``.
 
@@ -92,24 +124,29 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     learned = [key for key in dict.fromkeys(variant_spec(n)[3] for n in variants) if key in READS_CNN]
     for key in learned:                             # and the CNN estimator fits the variants that read it
         make_estimator(key, estimator)
+    policies = {n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}
+    margins = lane_margins_of(policies, lane_margin, estimator)      # and each lane margin is known
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     shown = [v for v in TABLE_VARIANTS if v in variants] or list(variants)[:1]
-    evaluated = evaluate_variants({n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}, episodes,
-                                  steps, seed, workers, lane_margin=lane_margin,
+    evaluated = evaluate_variants(policies, episodes, steps, seed, workers, lane_margin=lane_margin,
                                   keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)), executor=executor,
                                   ray_address=ray_address, estimator=estimator)
     results = {n: e[0] for n, e in evaluated.items()}
     diags = {n: e[1] for n, e in evaluated.items()}
     summaries = {n: r.summary() for n, r in results.items()}
+    audits = lane_audits(checkpoints, results, diags) if lane_margin is None else {}
+    for name, a in audits.items():
+        summaries[name]["lane_audit"] = a
     print(format_table(list(results.values())))
     table = format_paper_table(summaries)
     strict = format_strict_table(summaries)
     print(table)
     print(strict)
     payload = {"run": run_info(command, packages=RECORDED_PACKAGES), "checkpoints": str(checkpoints),
-               **({"estimator_checkpoint": str(estimator)} if learned else {}), "lane_margin_m": lane_margin,
+               **({"estimator_checkpoint": str(estimator)} if learned else {}),
+               "lane_margin_m": "calibrated" if lane_margin is None else lane_margin,
                "deployments": DEPLOYMENTS, "variants": summaries}
     print(f"writing the figures and the recording to {out} ...", flush=True)
     paths = [plot_clearance_curve(list(results.values()), out / "clearance.png"),
@@ -123,7 +160,9 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
              f"- wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)",
-             f"- lane margin on the policy's estimates: {lane_margin} m; deployment rows: {DEPLOYMENTS}", "",
+             f"- lane margins on estimated states (m): { {n: round(m, 4) for n, m in margins.items() if m} } "
+             f"({'calibrated, ' + FILENAME if lane_margin is None else 'given'}); deployment rows: {DEPLOYMENTS}",
+             *format_lane_audits(audits), "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
              "Stricter metrics (Wilson 95 % intervals; contact and barriers checked every 1 ms between samples):",
              "", strict, "",
