@@ -36,7 +36,7 @@ from examples.vehicle.arguments import HELP, integer, output_dir
 from examples.vehicle.data import commands as data_commands
 from examples.vehicle.data.schema import DatasetError
 from examples.vehicle.evaluation import commands as evaluation_commands
-from examples.vehicle.evaluation.lane_calibration import LaneCalibrationError
+from examples.vehicle.evaluation.lane_calibration import ALPHA, LaneCalibrationError, min_episodes
 from examples.vehicle.learn import commands as learn_commands
 from examples.vehicle.learn.checkpoint import CheckpointError
 from examples.vehicle.learn.estimator import ESTIMATOR_CHOICES
@@ -68,8 +68,8 @@ def _add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
                    help="expert episodes to generate (>= 3: the estimator splits them into train, val and test)")
     p.add_argument("--steps", type=integer(1), default=100, help="steps per expert episode")
     p.add_argument("--eval-episodes", type=integer(1), default=1000, help=HELP["--eval-episodes"])
-    p.add_argument("--calibration-episodes", type=integer(1), default=200,
-                   help="tuning-seed episodes that calibrate the lane margins (>= 19 at the default alpha)")
+    p.add_argument("--calibration-episodes", type=integer(min_episodes(ALPHA)), default=200,
+                   help="tuning-seed episodes per round of the lane margins' calibration")
     p.add_argument("--workers", type=integer(1), default=2, help=HELP["--workers"])
     p.add_argument("--full", action="store_true", help="the reference training schedule instead of the shipped one")
 

@@ -25,8 +25,10 @@ from examples.vehicle.evaluation.lane_calibration import (
     LaneCalibrationError,
     audit_lane,
     calibrate_lane,
-    lane_margins,
     load_calibrations,
+    merge_calibrations,
+    min_episodes,
+    resolve_margins,
     save_calibrations,
     sha256,
 )
@@ -51,37 +53,38 @@ def test_edge_error_is_the_worst_shortfall_towards_the_centre_near_either_edge()
     assert edge_errors(_traj(d, d_hat), edge=1.0)[2] == pytest.approx(0.9)
 
 
-def test_rows_on_the_estimate_keep_the_true_lane_in_every_episode_within_the_bound():
-    """The implication the margin stands for: |d_hat| <= 2 - m at every sample and edge error <= eps < m
-    imply |d| < 2 at every sample; here on random estimates that obey the rows, errors of every sign and size."""
+def test_rows_on_the_estimate_keep_the_true_state_inside_the_expert_bound_within_the_bound():
+    """The implication the margin stands for: |d_hat| <= 2 - m at every sample and edge error <= eps with
+    m >= eps + 0.03 imply |d| <= 1.97 at every sample; here on random estimates that obey the rows, errors of
+    every sign and size."""
     rng = np.random.default_rng(0)
-    eps, m = 0.3, 0.3 + TRUE_LANE_MARGIN
+    eps = 0.3
+    m = eps + TRUE_LANE_MARGIN
     d_hat = rng.uniform(-(LANE_THRESHOLD - m), LANE_THRESHOLD - m, (4000, 20))
     d = d_hat + rng.normal(0.0, 0.1, d_hat.shape) + rng.choice([-1, 1], (4000, 1)) * 0.15
     inside = edge_errors(_traj(d, d_hat)) <= eps
     assert 0.2 < inside.mean() < 0.9                            # both kinds of episode occur
-    assert np.all(np.abs(d[inside]) < LANE_THRESHOLD)
-    assert np.any(np.abs(d[~inside]) >= LANE_THRESHOLD)         # and the others do leave the lane
+    assert np.abs(d[inside]).max() <= LANE_THRESHOLD - TRUE_LANE_MARGIN + 1e-12
+    assert np.abs(d[~inside]).max() > LANE_THRESHOLD            # and the others do leave the lane
 
 
 def test_the_bound_is_the_conformal_rank_of_the_episode_scores():
     scores = np.arange(1, 20) / 100                             # 19 episodes
-    assert calibrate_lane(scores, 0.05, LANE_EDGE).quantile == pytest.approx(0.19)   # rank ceil(20 * 0.95) = 19
-    assert calibrate_lane(scores, 0.1, LANE_EDGE).quantile == pytest.approx(0.18)    # rank 18
-    bound = calibrate_lane(scores, 0.1, LANE_EDGE)
+    assert calibrate_lane(scores, 0.05).quantile == pytest.approx(0.19)    # rank ceil(20 * 0.95) = 19
+    assert calibrate_lane(scores, 0.1).quantile == pytest.approx(0.18)     # rank 18
+    bound = calibrate_lane(scores, 0.1)
     assert (bound.n, bound.rank, bound.per_episode) == (19, 18, True)
+    assert (min_episodes(0.05), min_episodes(0.1), min_episodes(0.5)) == (19, 9, 1)
     with pytest.raises(CalibrationError, match="at least 19"):
-        calibrate_lane(scores[:10], 0.05, LANE_EDGE)
+        calibrate_lane(scores[:10], 0.05)
     with pytest.raises(CalibrationError, match="NaN or inf"):
-        calibrate_lane(np.r_[scores, np.inf], 0.05, LANE_EDGE)
-    with pytest.raises(CalibrationError, match="edge"):
-        calibrate_lane(scores, 0.05, LANE_THRESHOLD + 0.1)
+        calibrate_lane(np.r_[scores, np.inf], 0.05)
 
 
 def _calibration(**kw):
-    fields = dict(estimator="learned", variant="dcbf_learned", eps=0.4, edge=LANE_EDGE, sampled_margin=0.03,
-                  alpha=0.05, n=200, rank=191, seed=TUNING_SEED, deployed_margin=0.45, policy_sha256="ab",
-                  estimator_sha256="cd")
+    fields = dict(variant="dcbf_learned", estimator="learned", margin=0.45, eps=0.4, edge=LANE_EDGE,
+                  sampled_margin=TRUE_LANE_MARGIN, alpha=0.05, n=200, rank=191, seed=TUNING_SEED, start=200,
+                  steps=200, policy_sha256="ab", estimator_sha256="cd")
     return LaneCalibration(**{**fields, **kw})
 
 
@@ -91,12 +94,13 @@ def test_audit_counts_episodes_within_eps_and_flags_a_shift():
     assert (a.n, a.covered, a.rate, a.shifted) == (100, 95, 0.95, False)
     assert a.interval[0] < 0.95 < a.interval[1]
     assert audit_lane(cal, np.r_[np.zeros(70), np.full(30, 0.5)]).shifted      # 70 % covered: not exchangeable
+    a = audit_lane(cal, np.r_[np.zeros(99), np.inf])                           # a NaN estimate near an edge
+    assert (a.n, a.covered) == (100, 99)
 
 
 def test_calibration_file_round_trips_and_refuses_malformed_entries(tmp_path):
-    path = save_calibrations(tmp_path / FILENAME, {"learned": _calibration()}, {"command": "test"})
-    assert load_calibrations(path) == {"learned": _calibration()}
-    assert load_calibrations(path)["learned"].margin == pytest.approx(0.43)
+    path = save_calibrations(tmp_path / FILENAME, {"dcbf_learned": _calibration()}, {"command": "test"})
+    assert load_calibrations(path) == {"dcbf_learned": _calibration()}
     good = json.loads(path.read_text())
 
     def refused(mutate, match):
@@ -106,16 +110,23 @@ def test_calibration_file_round_trips_and_refuses_malformed_entries(tmp_path):
         with pytest.raises(LaneCalibrationError, match=match):
             load_calibrations(path)
 
-    entry = lambda p: p["calibrations"]["learned"]              # noqa: E731
-    refused(lambda p: p.update(format="other/1"), "is not a")
+    entry = lambda p: p["calibrations"]["dcbf_learned"]         # noqa: E731
+    refused(lambda p: p.update(format="examples.vehicle.LaneCalibration/1"), "is not a")
     refused(lambda p: entry(p).update(extra=1), "exactly the fields")
     refused(lambda p: entry(p).pop("eps"), "exactly the fields")
     refused(lambda p: entry(p).update(n=True), "'n' must be a finite int")
     refused(lambda p: entry(p).update(eps="0.4"), "'eps' must be a finite float")
     refused(lambda p: entry(p).update(eps=float("nan")), "'eps' must be a finite float")
-    refused(lambda p: entry(p).update(eps=-0.1), "inconsistent")
-    refused(lambda p: entry(p).update(eps=2.0), "inconsistent")
-    refused(lambda p: entry(p).update(estimator="head"), "inconsistent")
+    refused(lambda p: entry(p).update(eps=-0.1), "eps < 0")
+    refused(lambda p: entry(p).update(eps=0.43), r"margin < eps \+ sampled_margin")     # does not certify
+    refused(lambda p: entry(p).update(sampled_margin=-0.5, eps=0.6), "sampled_margin is not")
+    refused(lambda p: entry(p).update(margin=2.0), "margin >= 2")
+    refused(lambda p: entry(p).update(edge=0.0), "edge is not LANE_EDGE")
+    refused(lambda p: entry(p).update(n=0), "too few episodes")
+    refused(lambda p: entry(p).update(rank=999), "a wrong rank")
+    refused(lambda p: entry(p).update(estimator="head"), "estimator differs")
+    refused(lambda p: p["calibrations"].update(dcbf=p["calibrations"].pop("dcbf_learned")), "variant is not the key")
+    refused(lambda p: p["calibrations"].update(dcbf_gt={**entry(p), "variant": "dcbf_gt"}), "estimator differs")
     path.write_text("{not json")
     with pytest.raises(LaneCalibrationError, match="not a readable"):
         load_calibrations(path)
@@ -123,24 +134,59 @@ def test_calibration_file_round_trips_and_refuses_malformed_entries(tmp_path):
         load_calibrations(tmp_path / "missing.json")
 
 
-def test_margins_need_a_calibration_of_the_same_checkpoints(tmp_path):
+def _checkpoints(tmp_path):
     policy, estimator = tmp_path / "policy_dcbf.pt", tmp_path / "estimator.pt"
     policy.write_bytes(b"policy")
     estimator.write_bytes(b"estimator")
-    cal = _calibration(policy_sha256=sha256(policy), estimator_sha256=sha256(estimator))
-    head = _calibration(estimator="head", variant="dcbf", eps=0.7, policy_sha256=sha256(policy), estimator_sha256="")
-    path = save_calibrations(tmp_path / FILENAME, {"learned": cal, "head": head}, {})
-    margins = lane_margins(path, {"dcbf_learned": "learned", "dcbf": "head"}, policy, estimator)
-    assert margins == pytest.approx({"dcbf_learned": 0.43, "dcbf": 0.73})
-    with pytest.raises(LaneCalibrationError, match="no lane calibration for the estimator 'filtered'"):
-        lane_margins(path, {"dcbf_filtered": "filtered"}, policy, estimator)
+    learned = _calibration(policy_sha256=sha256(policy), estimator_sha256=sha256(estimator))
+    head = _calibration(variant="dcbf", estimator="head", margin=0.75, eps=0.7, policy_sha256=sha256(policy),
+                        estimator_sha256="")
+    return policy, estimator, learned, head
+
+
+def test_margins_need_a_calibration_of_the_same_variant_checkpoints_and_horizon(tmp_path):
+    policy, estimator, learned, head = _checkpoints(tmp_path)
+    path = save_calibrations(tmp_path / FILENAME, {"dcbf_learned": learned, "dcbf": head}, {})
+    assert resolve_margins(path, ["dcbf_learned", "dcbf"], policy, estimator, 200) == {"dcbf_learned": learned,
+                                                                                       "dcbf": head}
+    with pytest.raises(LaneCalibrationError, match="no lane calibration for 'dcbf_footprint'"):
+        resolve_margins(path, ["dcbf_footprint"], policy, estimator, 200)      # the head, another deployment
+    with pytest.raises(LaneCalibrationError, match="at most 200 steps, not 400"):
+        resolve_margins(path, ["dcbf"], policy, estimator, 400)
     estimator.write_bytes(b"another estimator")
     with pytest.raises(LaneCalibrationError, match="other checkpoints"):
-        lane_margins(path, {"dcbf_learned": "learned"}, policy, estimator)
-    assert lane_margins(path, {"dcbf": "head"}, policy, estimator) == pytest.approx({"dcbf": 0.73})  # head: no CNN
+        resolve_margins(path, ["dcbf_learned"], policy, estimator, 200)
+    assert resolve_margins(path, ["dcbf"], policy, estimator, 100) == {"dcbf": head}   # the head reads no CNN
     policy.write_bytes(b"another policy")
     with pytest.raises(LaneCalibrationError, match="other checkpoints"):
-        lane_margins(path, {"dcbf": "head"}, policy, estimator)
+        resolve_margins(path, ["dcbf"], policy, estimator, 200)
+
+
+def test_recalibrating_some_variants_keeps_the_others_made_with_the_same_checkpoints(tmp_path):
+    policy, estimator, learned, head = _checkpoints(tmp_path)
+    path = save_calibrations(tmp_path / FILENAME, {"dcbf_learned": learned, "dcbf": head}, {})
+    newer = _calibration(variant="dcbf", estimator="head", margin=0.8, eps=0.7, policy_sha256=sha256(policy),
+                         estimator_sha256="")
+    assert merge_calibrations(path, {"dcbf": newer}, policy, estimator) == ({"dcbf_learned": learned,
+                                                                            "dcbf": newer}, [])
+    estimator.write_bytes(b"another estimator")          # the CNN's entry no longer holds
+    assert merge_calibrations(path, {"dcbf": newer}, policy, estimator) == ({"dcbf": newer}, ["dcbf_learned"])
+    assert merge_calibrations(tmp_path / "none.json", {"dcbf": newer}, policy, estimator) == ({"dcbf": newer}, [])
+
+
+def test_lane_margins_of_gives_each_variant_what_it_deploys(tmp_path):
+    for name in ("policy_none.pt", "policy_dcbf.pt"):
+        shutil.copy(ASSETS / name, tmp_path / name)
+    with pytest.raises(LaneCalibrationError, match="not a readable lane calibration"):
+        lane_margins_of({"dcbf_learned": tmp_path / "policy_dcbf.pt"})
+    given = lane_margins_of({"dcbf_gt": tmp_path / "policy_dcbf.pt", "no_dcbf": tmp_path / "policy_none.pt",
+                             "dcbf_no_lane": tmp_path / "policy_dcbf.pt", "dcbf_noisy_1": tmp_path / "policy_dcbf.pt",
+                             "dcbf": tmp_path / "policy_dcbf.pt"}, 0.2)
+    assert {n: (m.value, m.source) for n, m in given.items()} == {
+        "dcbf_gt": (TRUE_LANE_MARGIN, "truth"), "no_dcbf": (0.0, "no lane rows"), "dcbf_no_lane": (0.0, "no lane rows"),
+        "dcbf_noisy_1": (TRUE_LANE_MARGIN, "truth"), "dcbf": (0.2, "argument")}
+    shipped = lane_margins_of({"dcbf_learned": ASSETS / "policy_dcbf.pt"})["dcbf_learned"]
+    assert shipped.source == "calibrated" and shipped.value == shipped.calibration.margin
 
 
 def test_evaluate_refuses_checkpoints_without_a_calibration(tmp_path, capsys):
@@ -148,13 +194,6 @@ def test_evaluate_refuses_checkpoints_without_a_calibration(tmp_path, capsys):
 
     for name in ("policy_none.pt", "policy_dcbf.pt"):
         shutil.copy(ASSETS / name, tmp_path / name)
-    with pytest.raises(LaneCalibrationError, match="not a readable lane calibration"):
-        lane_margins_of({"dcbf_learned": tmp_path / "policy_dcbf.pt"})
-    # variants without lane rows on estimated states need none; a given margin needs none
-    assert lane_margins_of({"dcbf_gt": tmp_path / "policy_dcbf.pt", "no_dcbf": tmp_path / "policy_none.pt",
-                            "dcbf_no_lane": tmp_path / "policy_dcbf.pt"}) == {"dcbf_gt": 0.0, "no_dcbf": 0.0,
-                                                                             "dcbf_no_lane": 0.0}
-    assert lane_margins_of({"dcbf": tmp_path / "policy_dcbf.pt"}, 0.2) == {"dcbf": 0.2}
     with pytest.raises(SystemExit) as exc:
         main(["evaluate", "--checkpoints", str(tmp_path), "--episodes", "1", "--out", str(tmp_path / "out")])
     assert exc.value.code == 1
@@ -162,28 +201,53 @@ def test_evaluate_refuses_checkpoints_without_a_calibration(tmp_path, capsys):
     assert not (tmp_path / "out" / "results.json").exists()
 
 
+def test_evaluate_deploys_the_calibrated_margin_and_audits_it(tmp_path):
+    from examples.vehicle.evaluation.report import evaluate_all
+
+    payload = evaluate_all(ASSETS, ["dcbf_learned"], episodes=2, steps=5, seed=1000, workers=1, out=tmp_path)
+    cal = load_calibrations(ASSETS / FILENAME)["dcbf_learned"]
+    summary = payload["variants"]["dcbf_learned"]
+    assert summary["meta"]["lane_margin"] == cal.margin and summary["meta"]["lane_calibration"]["eps"] == cal.eps
+    audit = summary["lane_audit"]
+    assert (audit["episodes"], audit["margin_m"], audit["same_seed"]) == (2, cal.margin, False)
+    assert "lane margin" in (tmp_path / "RESULTS.md").read_text()
+
+
 def test_the_shipped_calibration_was_made_on_the_tuning_seed_with_the_shipped_checkpoints():
     calibrations = load_calibrations(ASSETS / FILENAME)
-    assert set(calibrations) == {"head", "filtered", "learned", "learned_filtered"}
+    assert set(calibrations) == set(CALIBRATED_VARIANTS)
     for cal in calibrations.values():
         assert cal.seed == TUNING_SEED and cal.seed not in (1000, FRESH_SEED)
-        assert (cal.alpha, cal.n, cal.edge, cal.sampled_margin) == (ALPHA, 200, LANE_EDGE, TRUE_LANE_MARGIN)
-        assert cal.rank == 191                                  # ceil(201 * 0.95)
+        assert (cal.alpha, cal.n, cal.rank, cal.steps) == (ALPHA, 200, 191, 200)   # rank ceil(201 * 0.95)
+        assert cal.start % 200 == 0 and cal.margin >= cal.eps + TRUE_LANE_MARGIN
     margins = lane_margins_of(dict.fromkeys(CALIBRATED_VARIANTS, ASSETS / "policy_dcbf.pt"))
-    assert margins == pytest.approx({v: calibrations[k].margin for v, k in
-                                     zip(CALIBRATED_VARIANTS, ("head", "filtered", "learned", "learned_filtered"))})
+    assert {v: m.value for v, m in margins.items()} == {v: calibrations[v].margin for v in CALIBRATED_VARIANTS}
 
 
-def test_calibrate_command_deploys_each_round_s_margin_in_the_next(tmp_path):
+def test_calibrate_command_accepts_only_a_margin_its_own_episodes_certify(tmp_path):
     from examples.vehicle.cli import main
 
     shutil.copy(ASSETS / "policy_dcbf.pt", tmp_path / "policy_dcbf.pt")
-    assert main(["calibrate", "--checkpoints", str(tmp_path), "--variants", "dcbf_learned", "--episodes", "3",
-                 "--steps", "15", "--alpha", "0.5", "--iterations", "2", "--workers", "1"]) == 0
+    assert main(["calibrate", "--checkpoints", str(tmp_path), "--variants", "dcbf", "--episodes", "3",
+                 "--steps", "15", "--alpha", "0.5", "--rounds", "3", "--workers", "1"]) == 0
     payload = json.loads((tmp_path / FILENAME).read_text())
-    first, second = payload["run"]["rounds"]
-    assert first["deployed_margin_m"] == pytest.approx(TRUE_LANE_MARGIN)
-    assert second["deployed_margin_m"] == pytest.approx(first["eps_m"] + TRUE_LANE_MARGIN)
-    cal = load_calibrations(tmp_path / FILENAME)["learned"]
-    assert (cal.eps, cal.deployed_margin, cal.n, cal.rank) == (second["eps_m"], second["deployed_margin_m"], 3, 2)
-    assert lane_margins_of({"dcbf_learned": tmp_path / "policy_dcbf.pt"}) == {"dcbf_learned": cal.margin}
+    rounds = payload["run"]["rounds"]
+    assert rounds[0]["margin_m"] == pytest.approx(TRUE_LANE_MARGIN) and rounds[0]["start"] == 0
+    for prev, nxt in zip(rounds, rounds[1:]):           # a rejected round raises the next round's margin
+        assert not prev["accepted"]
+        assert nxt["margin_m"] == pytest.approx(max(prev["margin_m"], prev["eps_m"] + TRUE_LANE_MARGIN))
+        assert nxt["start"] == prev["start"] + 3        # on fresh scenarios
+    cal = load_calibrations(tmp_path / FILENAME)["dcbf"]
+    assert rounds[-1]["accepted"] and (cal.margin, cal.eps, cal.start) == (rounds[-1]["margin_m"],
+                                                                           rounds[-1]["eps_m"], rounds[-1]["start"])
+    assert lane_margins_of({"dcbf": tmp_path / "policy_dcbf.pt"}, steps=15)["dcbf"].value == cal.margin
+
+
+def test_calibrate_gives_up_rather_than_certify_an_unsettled_margin(tmp_path, monkeypatch):
+    from examples.vehicle.evaluation import lane_calibration
+
+    shutil.copy(ASSETS / "policy_dcbf.pt", tmp_path / "policy_dcbf.pt")
+    monkeypatch.setattr(lane_calibration, "calibrate_lane", lambda e, a: SimpleNamespace(quantile=1.0))
+    with pytest.raises(LaneCalibrationError, match="no lane margin settled in 1 rounds"):
+        lane_calibration.calibrate_lanes(tmp_path, ["dcbf"], 1, TUNING_SEED, alpha=0.5, rounds=1, workers=1,
+                                         steps=3, progress=False)

@@ -69,6 +69,7 @@ def test_reproduce_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path):
     assert results["variants"]["dcbf_gt"]["episodes"] == 4
     assert results["variants"]["dcbf_gt"]["collisions"] == 0
     calibration = json.loads((out / "checkpoints" / "lane_calibration.json").read_text())["calibrations"]
-    assert set(calibration) == {"head", "filtered", "learned", "learned_filtered"}
+    assert set(calibration) == {"dcbf", "dcbf_filtered", "dcbf_learned", "dcbf_learned_filtered"}
     audit = results["variants"]["dcbf_learned"]["lane_audit"]
-    assert audit["episodes"] == 4 and audit["margin_m"] == calibration["learned"]["eps"] + 0.03
+    assert audit["episodes"] == 4 and audit["margin_m"] == calibration["dcbf_learned"]["margin"]
+    assert results["variants"]["dcbf_learned"]["meta"]["lane_margin"] == calibration["dcbf_learned"]["margin"]

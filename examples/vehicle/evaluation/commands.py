@@ -35,7 +35,7 @@ from examples.vehicle.evaluation.evaluate import (
     VARIANT_CHOICES,
     variant_spec,
 )
-from examples.vehicle.evaluation.lane_calibration import ALPHA, FILENAME
+from examples.vehicle.evaluation.lane_calibration import ALPHA, FILENAME, ROUNDS, min_episodes
 
 __all__ = ["ASSETS", "MESSAGES", "add_evaluate_arguments", "check_evaluate_arguments", "run_evaluate",
            "add_demo_arguments", "run_demo", "add_calibrate_arguments", "check_calibrate_arguments", "run_calibrate",
@@ -112,43 +112,54 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``calibrate`` command."""
     p.add_argument("--checkpoints", type=existing_dir, default=ASSETS, help="directory with policy_dcbf.pt")
     p.add_argument("--variants", nargs="+", default=list(CALIBRATED_VARIANTS), choices=list(CALIBRATED_VARIANTS),
-                   help="one variant per estimator whose lane margin is calibrated")
-    p.add_argument("--episodes", type=integer(1), default=200)
-    p.add_argument("--steps", type=integer(1), default=200)
+                   help="variants with lane rows on estimated states to calibrate")
+    p.add_argument("--episodes", type=integer(1), default=200, help="episodes per round")
+    p.add_argument("--steps", type=integer(1), default=200, help="steps per episode (the longest it will hold for)")
     p.add_argument("--seed", type=integer(0), default=TUNING_SEED,
                    help="tuning scenario seed (never the evaluation seed)")
     p.add_argument("--alpha", type=real(0.0, 1.0, open_low=True), default=ALPHA, help="per-episode miscoverage")
-    p.add_argument("--iterations", type=integer(1), default=2, help="calibrate-and-deploy rounds")
+    p.add_argument("--rounds", type=integer(1), default=ROUNDS,
+                   help="rounds (each on fresh scenarios) before giving up on a variant")
     p.add_argument("--workers", type=integer(1), default=2)
     p.add_argument("--estimator", type=existing_file, default=ESTIMATOR,
                    help="CNN state estimator checkpoint of the learned variants (default the shipped one)")
-    p.add_argument("--out", type=output_file, default=None, help=f"calibration file (default CHECKPOINTS/{FILENAME})")
+    p.add_argument("--out", type=output_file, default=None,
+                   help=f"calibration file (default CHECKPOINTS/{FILENAME}); its entries for other variants are "
+                        "kept when they were made with the same checkpoints")
 
 
 def check_calibrate_arguments(args) -> str | None:
-    """The policy checkpoint present: a usage error message, or None."""
+    """The policy checkpoint present and enough episodes for ``--alpha``: a usage error message, or None."""
     if not (args.checkpoints / "policy_dcbf.pt").is_file():
         return MESSAGES["checkpoints"].format(missing=[str(args.checkpoints / "policy_dcbf.pt")])
+    if args.episodes < min_episodes(args.alpha):
+        return (f"argument --episodes: alpha = {args.alpha} needs at least {min_episodes(args.alpha)}, got "
+                f"{args.episodes}")
     return None
 
 
 def run_calibrate(args) -> int:
     """Run the ``calibrate`` command (:func:`~examples.vehicle.evaluation.lane_calibration.calibrate_lanes`)."""
-    from examples.vehicle.evaluation.lane_calibration import calibrate_lanes, save_calibrations
+    from examples.vehicle.evaluation.lane_calibration import calibrate_lanes, merge_calibrations, save_calibrations
     from hocbf._provenance import run_info
 
     info = run_info(getattr(args, "_command", None), packages=RECORDED_PACKAGES)
-    calibrations, rounds = calibrate_lanes(args.checkpoints, args.variants, args.episodes, args.seed, args.alpha,
-                                           args.iterations, workers=args.workers, estimator=args.estimator,
-                                           steps=args.steps)
-    out = save_calibrations(args.out or args.checkpoints / FILENAME, calibrations, {**info, "rounds": rounds})
-    for r in rounds:
-        print(f"{r['variant']}: deployed {r['deployed_margin_m']:.3f} m -> eps {r['eps_m']:.3f} m (crash "
-              f"{r['crash_rate']:.3f}, success {r['success_rate']:.3f}, relaxed {r['relaxed_fraction']:.4f})")
-    for key, c in calibrations.items():
-        print(f"{key}: lane margin {c.margin:.3f} m = eps {c.eps:.3f} + sampled {c.sampled_margin:.3f} "
-              f"(alpha {c.alpha}, {c.n} episodes of seed {c.seed})")
-    print(f"wrote {out}")
+    calibrations, history = calibrate_lanes(args.checkpoints, args.variants, args.episodes, args.seed, args.alpha,
+                                            args.rounds, workers=args.workers, estimator=args.estimator,
+                                            steps=args.steps)
+    path = args.out or args.checkpoints / FILENAME
+    merged, dropped = merge_calibrations(path, calibrations, args.checkpoints / "policy_dcbf.pt", args.estimator)
+    save_calibrations(path, merged, {**info, "rounds": history})
+    for r in history:
+        print(f"round {r['round']} {r['variant']}: margin {r['margin_m']:.3f} m -> eps {r['eps_m']:.3f} m "
+              f"({'accepted' if r['accepted'] else 'next round'}; crash {r['crash_rate']:.3f}, success "
+              f"{r['success_rate']:.3f}, relaxed {r['relaxed_fraction']:.4f})")
+    for v, c in calibrations.items():
+        print(f"{v}: lane margin {c.margin:.3f} m >= eps {c.eps:.3f} + {c.sampled_margin:.3f} (alpha {c.alpha}, "
+              f"{c.n} episodes of seed {c.seed} from {c.start})")
+    if dropped:
+        print(f"dropped the entries for {dropped}: made with other checkpoints")
+    print(f"wrote {path}")
     return 0
 
 

@@ -11,7 +11,7 @@ or Ray tasks (:func:`~examples.vehicle.sim.executors.run_tasks`); every episode 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -80,8 +80,9 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
                "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0},
                "estimated": {"obstacle": "disk", "disk": (7.9, 5.4), "footprint_offset": 0.0}}
-#: Lane tightening (m) on true and noisy-true states, and the sampled-data part of the calibrated margins on
-#: estimated states: the rows keep ``|d| <= 1.97`` m, the expert's bound
+#: Lane tightening (m) on true and noisy-true states (the calibrated margins on estimated states keep the true
+#: state within it at the samples, :mod:`examples.vehicle.evaluation.lane_calibration`): the rows keep
+#: ``|d| <= 1.97`` m, the expert's bound
 #: ``LANE_BOUND``. Exact lanes (``|d| <= 2``) do not imply the episode rule ``|d| < 2``: the boundary itself counts
 #: as off the lane, and the held control moves the car between samples (a tuning policy that aimed at 6 m/s
 #: directly touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
@@ -90,26 +91,27 @@ TRUE_LANE_MARGIN = LANE_THRESHOLD - LANE_BOUND
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).
 PAPER_TABLE_1 = {"no_dcbf": (0.53, 0.43), "dcbf": (0.28, 0.55), "dcbf_gt": (0.03, 0.61)}
 ERROR_NAMES = ("d", "mu", "ds", "d_obs")
-#: |d| (m) from which the lane rows' estimation error is calibrated (:func:`edge_errors`): every step that leaves
-#: the lane lies beyond it. On 100 episodes of the tuning seed 2000 (alpha 0.05) the CNN's bound was 0.43 m from
-#: 1.4 m and 0.46 m from 1.2 m, the policy head's 0.71 m from either.
+#: |d| (m) from which the lane rows' estimation error is calibrated (:func:`edge_errors`): the samples nearer the
+#: centre are inside the expert's bound without one
 LANE_EDGE = 1.4
 
 
 @dataclass
 class EpisodeDiagnostics:
     """Per-episode estimation errors (mean |estimate - truth|, shape (B, 4) for d, mu, ds, d_obs; ds and d_obs
-    only while the obstacle is in view), the penalties along the episode ``(B, T, 2)``, the true ``ds`` ``(B, T)``
-    and the worst pull of the ``d`` estimate towards the lane centre near the edges (:func:`edge_errors`, (B,))."""
+    only while the obstacle is in view), the penalties along the episode ``(B, T, 2)``, the true ``ds`` ``(B, T)``,
+    the worst pull of the ``d`` estimate towards the lane centre near the edges (:func:`edge_errors`, (B,), m)
+    and the largest ``|d_hat|`` the rows saw (B,) (m; inf for a NaN estimate)."""
 
     errors: np.ndarray
     penalties: np.ndarray
     ds: np.ndarray
     edge_error: np.ndarray
+    max_abs_d_hat: np.ndarray
 
     @staticmethod
     def concat(parts) -> EpisodeDiagnostics:
-        fields = ("errors", "penalties", "ds", "edge_error")
+        fields = ("errors", "penalties", "ds", "edge_error", "max_abs_d_hat")
         return EpisodeDiagnostics(*(np.concatenate([getattr(p, f) for p in parts]) for f in fields))
 
 
@@ -117,11 +119,11 @@ def edge_errors(traj, edge: float = LANE_EDGE) -> np.ndarray:
     """Per episode, how far the estimate of ``d`` fell short of the true ``d`` towards the lane centre at its
     worst step with the true ``|d| >= edge``: ``max_t max(0, sign(d) (d - d_hat))`` (m), shape (B,).
 
-    0 for an episode that never came that near an edge. This is the error the lane rows on estimated states must
-    absorb: in an episode whose edge error is ``<= eps``, rows that keep ``|d_hat| <= LANE_THRESHOLD - m`` with
-    ``m > eps`` keep the true ``|d| < LANE_THRESHOLD`` at every sample (a sample with ``|d| >= LANE_THRESHOLD``
-    lies beyond ``edge <= LANE_THRESHOLD``, so there ``sign(d) d_hat >= |d| - eps > LANE_THRESHOLD - m``). A step
-    whose estimate is NaN counts as an infinite error.
+    0 for an episode that never came that near an edge; a step whose estimate is NaN counts as an infinite
+    error. Only controlled samples are scored (the sample that ends an episode has no estimate). In an episode
+    whose edge error is ``<= eps``, at every sample where the rows kept ``|d_hat| <= LANE_THRESHOLD - m`` the
+    true ``|d| <= max(edge, LANE_THRESHOLD - m + eps)``: at a sample with ``|d| >= edge``,
+    ``|d| <= sign(d) d_hat + eps <= |d_hat| + eps``.
     """
     d_hat, d = traj.extras["estimates"][..., 0], traj.extras["truth"][..., 0]
     near = np.isfinite(d) & (np.abs(d) >= edge)
@@ -143,7 +145,9 @@ def estimation_errors(traj) -> EpisodeDiagnostics:
         with np.errstate(invalid="ignore"):
             total = np.nansum(np.where(mask, err[..., j], 0), 1)
             out[:, j] = np.where(mask.any(1), total / mask.sum(1).clip(1), np.nan)
-    return EpisodeDiagnostics(out, traj.extras["penalties"], truth[..., 2], edge_errors(traj))
+    d_hat = np.where(np.isfinite(truth[..., 0]), est[..., 0], 0.0)          # ended steps: NaN truth
+    max_abs_d_hat = np.where(np.isnan(d_hat), np.inf, np.abs(d_hat)).max(axis=1)
+    return EpisodeDiagnostics(out, traj.extras["penalties"], truth[..., 2], edge_errors(traj), max_abs_d_hat)
 
 
 def noisy_variant(level: float) -> str:
@@ -200,46 +204,48 @@ def make_controller(name: str, checkpoint, lane_margin: float, estimator=ESTIMAT
 
     _, variant, lane_cbf, key, deployment = variant_spec(name)
     return VisionController(load_policy(checkpoint, variant, lane_cbf), make_estimator(key, estimator),
-                            lane_margin=_deployed_lane_margin(key, lane_margin), name=name,
+                            lane_margin=lane_margin if key in ESTIMATED else TRUE_LANE_MARGIN, name=name,
                             **DEPLOYMENTS[deployment])
 
 
-def _deployed_lane_margin(estimator: str, lane_margin: float) -> float:
-    """The lane tightening (m) of a variant whose rows read ``estimator``: ``lane_margin`` on estimated states,
-    :data:`TRUE_LANE_MARGIN` on true or noisy-true ones."""
-    return lane_margin if estimator in ESTIMATED else TRUE_LANE_MARGIN
+def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR, steps: int = 200) -> dict:
+    """The lane margin each variant deploys, a :class:`~examples.vehicle.evaluation.lane_calibration.LaneMargin`.
 
-
-def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR) -> dict[str, float]:
-    """The lane margin (m) each variant deploys on estimated states (ignored by the others).
+    True and noisy-true states get :data:`TRUE_LANE_MARGIN`, variants without lane rows none, and the variants
+    with lane rows on estimated states ``lane_margin`` or, when it is None, their calibrated margin.
 
     Parameters
     ----------
     checkpoints : dict of str -> path
         Variant name -> policy checkpoint (as :func:`evaluate_variants`).
-    lane_margin : float, dict of str -> float, or None
-        One margin for every variant, one per variant, or None: the calibrated margin of each variant's estimator
-        (:func:`~examples.vehicle.evaluation.lane_calibration.lane_margins`, from the ``lane_calibration.json``
-        beside its policy checkpoint, made with that policy and ``estimator``).
+    lane_margin : float or None
+        One margin (m) for the variants on estimated states, or None: each one's calibration
+        (:func:`~examples.vehicle.evaluation.lane_calibration.resolve_margins`, from the ``lane_calibration.json``
+        beside its policy checkpoint, made with that policy and ``estimator`` for episodes of ``>= steps``).
     estimator : path
         The CNN state estimator checkpoint of the ``learned`` estimators.
+    steps : int
+        Steps per episode of the evaluation.
 
     Raises
     ------
     examples.vehicle.evaluation.lane_calibration.LaneCalibrationError
         ``lane_margin`` is None and a variant on estimated states with lane rows has no usable calibration.
     """
-    from examples.vehicle.evaluation.lane_calibration import FILENAME, lane_margins
+    from examples.vehicle.evaluation.lane_calibration import FILENAME, LaneMargin, resolve_margins
 
-    if lane_margin is not None:
-        return {n: float(lane_margin[n] if isinstance(lane_margin, dict) else lane_margin) for n in checkpoints}
     margins = {}
     for name, checkpoint in checkpoints.items():
         _, _, lane, key, _ = variant_spec(name)
-        if key in ESTIMATED and lane:
-            margins |= lane_margins(Path(checkpoint).with_name(FILENAME), {name: key}, checkpoint, estimator)
+        if not lane:
+            margins[name] = LaneMargin(0.0, "no lane rows")
+        elif key not in ESTIMATED:
+            margins[name] = LaneMargin(TRUE_LANE_MARGIN, "truth")
+        elif lane_margin is not None:
+            margins[name] = LaneMargin(float(lane_margin), "argument")
         else:
-            margins[name] = 0.0
+            cal = resolve_margins(Path(checkpoint).with_name(FILENAME), [name], checkpoint, estimator, steps)[name]
+            margins[name] = LaneMargin(cal.margin, "calibrated", cal)
     return margins
 
 
@@ -280,7 +286,7 @@ def _run_chunk(*task):
 
 def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: int = 1000, workers: int = 2,
                       batch: int = 50, progress: bool = True, lane_margin=None, keep: dict | None = None,
-                      executor: str = "local", ray_address: str | None = None, estimator=ESTIMATOR,
+                      executor: str = "local", ray_address: str | None = None, estimator=ESTIMATOR, start: int = 0,
                       ) -> dict[str, tuple[Results, EpisodeDiagnostics, object]]:
     """Run ``episodes`` closed-loop episodes of each variant, every variant's chunks in one pool of workers.
 
@@ -289,7 +295,8 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     checkpoints : dict of str -> path
         Variant name (:data:`VARIANT_SPECS` or :func:`noisy_variant`) -> policy checkpoint of its training key.
     episodes, steps : int
-        Episodes per variant (scenario indices ``0 .. episodes - 1`` of ``seed``) and steps per episode.
+        Episodes per variant (scenario indices ``start .. start + episodes - 1`` of ``seed``) and steps per
+        episode.
     seed : int
         Scenario seed (the evaluation set; training data used other seeds).
     workers : int
@@ -297,10 +304,10 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         each simulates lockstep batches of ``batch`` episodes.
     progress : bool
         One progress bar over the episodes of all variants.
-    lane_margin : float, dict of str -> float, or None
+    lane_margin : float, None, or dict of str -> LaneMargin
         Lane-row tightening on estimated states (m, :class:`~examples.vehicle.evaluation.vision.VisionController`):
-        one for all variants, one per variant, or None for each estimator's calibrated margin
-        (:func:`lane_margins_of`); true and noisy-true states get :data:`TRUE_LANE_MARGIN`.
+        one for all variants, None for each variant's calibrated margin (:func:`lane_margins_of`), or the
+        margins themselves; true and noisy-true states get :data:`TRUE_LANE_MARGIN`.
     keep : dict of str -> int, optional
         Variant -> number of its first episodes whose trajectories are returned (for figures: they are the
         evaluated episodes themselves, counted like the table).
@@ -310,6 +317,8 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         The Ray cluster to join (``executor="ray"``); None starts a fresh local instance.
     estimator : path
         The CNN state estimator checkpoint of the ``learned`` estimators (default the shipped :data:`ESTIMATOR`).
+    start : int
+        The first scenario index.
 
     Returns
     -------
@@ -319,15 +328,17 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     from tqdm import tqdm
 
     keep = keep or {}
-    margins = lane_margins_of(checkpoints, lane_margin, estimator)
+    margins = lane_margin if isinstance(lane_margin, dict) else lane_margins_of(checkpoints, lane_margin,
+                                                                                  estimator, steps)
     chunk = int(np.ceil(episodes / max(1, workers * 2)))
     tasks = []
     for name, checkpoint in checkpoints.items():
         first = min(keep.get(name, 0), episodes)
         if first:
-            tasks.append((name, str(checkpoint), 0, first, steps, seed, batch, margins[name], True, str(estimator)))
-        tasks += [(name, str(checkpoint), s, min(chunk, episodes - s), steps, seed, batch, margins[name], False,
-                   str(estimator)) for s in range(first, episodes, chunk)]
+            tasks.append((name, str(checkpoint), start, first, steps, seed, batch, margins[name].value, True,
+                          str(estimator)))
+        tasks += [(name, str(checkpoint), start + s, min(chunk, episodes - s), steps, seed, batch,
+                   margins[name].value, False, str(estimator)) for s in range(first, episodes, chunk)]
     outs = {}
     with tqdm(total=episodes * len(checkpoints), desc="evaluate", unit="episode", disable=not progress) as bar:
         for i, out in run_tasks(_run_chunk, tasks, workers=workers, executor=executor, address=ray_address):
@@ -337,12 +348,13 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
     for name in checkpoints:
         parts = [outs[t[:3]] for t in tasks if t[0] == name]
         _, variant, lane, key, deployment = variant_spec(name)
+        margin = margins[name]
         meta = {"variant": variant, "lane_cbf": lane, "estimator": key, "workers": workers,
                 "executor": executor, "seed": seed,
                 **({"estimator_checkpoint": str(estimator)} if key in READS_CNN else {}),
-                "lane_margin": _deployed_lane_margin(key, margins[name]),
-                "lane_margin_source": "argument" if lane_margin is not None else "calibrated" if key in ESTIMATED
-                and lane else "none",
+                "lane_margin": margin.value, "lane_margin_source": margin.source,
+                **({"lane_calibration": asdict(margin.calibration)} if margin.calibration else {}),
+                "first_episode": start,
                 "deployment": {"name": deployment, **DEPLOYMENTS[deployment]}}
         results = replace(merge_results([p[0] for p in parts]), meta=meta)
         kept = parts[0][2] if keep.get(name) else None

@@ -11,7 +11,7 @@ import numpy as np
 
 from examples.vehicle.camera.renderer import Camera
 from examples.vehicle.camera.scene import Scene
-from examples.vehicle.constants import DISK_RADIUS, RECORDED_PACKAGES
+from examples.vehicle.constants import DISK_RADIUS, LANE_THRESHOLD, RECORDED_PACKAGES
 from examples.vehicle.evaluation import figures
 from examples.vehicle.evaluation.evaluate import (
     DEPLOYMENTS,
@@ -24,7 +24,7 @@ from examples.vehicle.evaluation.evaluate import (
     make_estimator,
     variant_spec,
 )
-from examples.vehicle.evaluation.lane_calibration import FILENAME, audit_lane, load_calibrations
+from examples.vehicle.evaluation.lane_calibration import FILENAME, LaneCalibration, audit_lane
 from examples.vehicle.learn.train import load_policy
 from examples.vehicle.model import disk_centre
 from examples.vehicle.sim.metrics import format_table
@@ -71,34 +71,38 @@ def format_number(v, f="{:.3f}") -> str:
     return "-" if v is None else f.format(v)
 
 
-def lane_audits(checkpoints, results: dict, diags: dict) -> dict[str, dict]:
-    """For each variant that deployed a calibrated lane margin: the calibration and its coverage on these episodes.
+def lane_audits(results: dict, diags: dict) -> dict[str, dict]:
+    """For each variant that deployed a calibrated lane margin: its calibration and how it held on these episodes.
 
     Returns ``{variant: {margin_m, eps_m, alpha, calibration_seed, covered, episodes, coverage, coverage_ci,
-    p_value, shifted}}`` (:func:`~examples.vehicle.evaluation.lane_calibration.audit_lane`: the share of episodes
-    whose edge error is within ``eps``; ``shifted`` flags episodes not exchangeable with the calibration ones).
+    p_value, shifted, rows_held, off_lane, same_seed}}``: the episodes whose edge error is within ``eps``
+    (:func:`~examples.vehicle.evaluation.lane_calibration.audit_lane`; ``shifted`` flags episodes not exchangeable
+    with the calibration ones), those whose rows kept ``|d_hat| <= LANE_THRESHOLD - margin`` at every sample (the
+    premise of the bound), and those that left the lane (between samples, which the bound does not cover).
     """
-    calibrated = [n for n, r in results.items() if r.meta.get("lane_margin_source") == "calibrated"]
-    if not calibrated:
-        return {}
-    calibrations = load_calibrations(Path(checkpoints) / FILENAME)
     out = {}
-    for name in calibrated:
-        cal = calibrations[variant_spec(name)[3]]
+    for name, res in results.items():
+        if res.meta.get("lane_margin_source") != "calibrated":
+            continue
+        cal = LaneCalibration(**res.meta["lane_calibration"])
         a = audit_lane(cal, diags[name].edge_error)
         out[name] = {"margin_m": cal.margin, "eps_m": cal.eps, "alpha": cal.alpha, "calibration_seed": cal.seed,
                      "covered": a.covered, "episodes": a.n, "coverage": a.rate, "coverage_ci": list(a.interval),
-                     "p_value": a.p_value, "shifted": bool(a.shifted)}
+                     "p_value": a.p_value, "shifted": bool(a.shifted),
+                     "rows_held": int(np.sum(diags[name].max_abs_d_hat <= LANE_THRESHOLD - cal.margin + 1e-9)),
+                     "off_lane": int(res.off_lane.sum()), "same_seed": res.meta["seed"] == cal.seed}
     return out
 
 
 def format_lane_audits(audits: dict) -> list[str]:
     """Markdown lines of :func:`lane_audits`."""
+    same = ", this seed: not an independent audit"
     return [f"- {n}: lane margin {a['margin_m']:.3f} m (edge error bound {a['eps_m']:.3f} m at alpha {a['alpha']}, "
-            f"calibrated on seed {a['calibration_seed']}); here {a['covered']} of {a['episodes']} episodes within "
-            f"it, coverage {a['coverage']:.3f} [{a['coverage_ci'][0]:.3f}, {a['coverage_ci'][1]:.3f}] (target >= "
-            f"{1 - a['alpha']:.2f}; p = {a['p_value']:.3g}{', shifted' if a['shifted'] else ''})"
-            for n, a in audits.items()]
+            f"calibrated on seed {a['calibration_seed']}{same if a['same_seed'] else ''}); {a['covered']} of "
+            f"{a['episodes']} episodes within it, coverage {a['coverage']:.3f} "
+            f"[{a['coverage_ci'][0]:.3f}, {a['coverage_ci'][1]:.3f}] (target >= {1 - a['alpha']:.2f}; p = "
+            f"{a['p_value']:.3g}{', shifted' if a['shifted'] else ''}); the rows kept the estimate inside in "
+            f"{a['rows_held']}, {a['off_lane']} left the lane" for n, a in audits.items()]
 
 
 #: evaluated episodes per shown variant (the first ones of the evaluation seed) in the trajectory figures
@@ -125,18 +129,18 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     for key in learned:                             # and the CNN estimator fits the variants that read it
         make_estimator(key, estimator)
     policies = {n: checkpoints / f"policy_{variant_spec(n)[0]}.pt" for n in variants}
-    margins = lane_margins_of(policies, lane_margin, estimator)      # and each lane margin is known
+    margins = lane_margins_of(policies, lane_margin, estimator, steps)   # and each lane margin is known
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     shown = [v for v in TABLE_VARIANTS if v in variants] or list(variants)[:1]
-    evaluated = evaluate_variants(policies, episodes, steps, seed, workers, lane_margin=lane_margin,
+    evaluated = evaluate_variants(policies, episodes, steps, seed, workers, lane_margin=margins,
                                   keep=dict.fromkeys(shown, min(SHOWN_EPISODES, episodes)), executor=executor,
                                   ray_address=ray_address, estimator=estimator)
     results = {n: e[0] for n, e in evaluated.items()}
     diags = {n: e[1] for n, e in evaluated.items()}
     summaries = {n: r.summary() for n, r in results.items()}
-    audits = lane_audits(checkpoints, results, diags) if lane_margin is None else {}
+    audits = lane_audits(results, diags)
     for name, a in audits.items():
         summaries[name]["lane_audit"] = a
     print(format_table(list(results.values())))
@@ -160,8 +164,8 @@ def evaluate_all(checkpoints, variants, episodes: int, steps: int, seed: int, wo
     (out / "results.json").write_text(json.dumps(payload, indent=2) + "\n")
     notes = ["# Vision policy: closed-loop results", "", *markdown_lines(payload["run"]),
              f"- wall time: {payload['run']['wall_time_s']:.0f} s (all variants, figures and recording)",
-             f"- lane margins on estimated states (m): { {n: round(m, 4) for n, m in margins.items() if m} } "
-             f"({'calibrated, ' + FILENAME if lane_margin is None else 'given'}); deployment rows: {DEPLOYMENTS}",
+             f"- lane margins (m): { {n: f'{m.value:.3f} ({m.source})' for n, m in margins.items()} } "
+             f"(calibrated: {FILENAME} beside the checkpoints); deployment rows: {DEPLOYMENTS}",
              *format_lane_audits(audits), "",
              table, "", "The simulator differs from the paper's (VISTA): compare orderings, not the digits.", "",
              "Stricter metrics (Wilson 95 % intervals; contact and barriers checked every 1 ms between samples):",
