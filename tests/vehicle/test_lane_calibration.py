@@ -233,6 +233,7 @@ def test_calibrate_command_accepts_only_a_margin_its_own_episodes_certify(tmp_pa
     payload = json.loads((tmp_path / FILENAME).read_text())
     rounds = payload["run"]["rounds"]
     assert rounds[0]["margin_m"] == pytest.approx(TRUE_LANE_MARGIN) and rounds[0]["start"] == 0
+    assert len(rounds) >= 2                             # these episodes reject the first margin
     for prev, nxt in zip(rounds, rounds[1:]):           # a rejected round raises the next round's margin
         assert not prev["accepted"]
         assert nxt["margin_m"] == pytest.approx(max(prev["margin_m"], prev["eps_m"] + TRUE_LANE_MARGIN))
