@@ -61,7 +61,7 @@ def profile_variant(name: str, episodes: int, steps: int, seed: int) -> dict:
     checkpoint = ASSETS / f"policy_{variant_spec(name)[0]}.pt"
     scenarios = sample_scenarios(episodes, seed, ScenarioConfig())
     c0 = time.process_time()
-    margin = lane_margins_of({name: checkpoint})[name]                # the calibrated one, as evaluate deploys
+    margin = lane_margins_of({name: checkpoint}, steps=steps)[name].value   # the calibrated one, as evaluate deploys
     controller = make_controller(name, checkpoint, margin)           # once per chunk of episodes in evaluate
     setup = time.process_time() - c0
 
