@@ -42,6 +42,7 @@ from examples.vehicle.learn.checkpoint import CheckpointError
 from examples.vehicle.learn.estimator import ESTIMATOR_CHOICES
 from examples.vehicle.sim import commands as sim_commands
 from hocbf._provenance import command_line
+from perception.errors import CalibrationError
 
 __all__ = ["PROG", "DART_NOISE", "POSE_JITTER", "Command", "COMMANDS", "HelpFormatter", "build_parser", "main"]
 
@@ -116,7 +117,7 @@ COMMANDS: dict[str, Command] = {
                         evaluation_commands.check_evaluate_arguments),
     "demo": Command("Short closed-loop evaluation of the shipped policies: table, figures, .rrd, results.json.",
                     evaluation_commands.add_demo_arguments, evaluation_commands.run_demo),
-    "calibrate": Command("Calibrate each estimator's lane margin on closed-loop episodes of a tuning seed "
+    "calibrate": Command("Calibrate each variant's lane margin on closed-loop episodes of a tuning seed "
                          "(conformal); writes lane_calibration.json beside the checkpoints.",
                          evaluation_commands.add_calibrate_arguments, evaluation_commands.run_calibrate,
                          evaluation_commands.check_calibrate_arguments),
@@ -173,5 +174,5 @@ def main(argv=None) -> int:
         args._parser.error(problem)
     try:
         return int(args._run(args) or 0)
-    except (CheckpointError, DatasetError, LaneCalibrationError) as exc:
+    except (CheckpointError, DatasetError, LaneCalibrationError, CalibrationError) as exc:
         args._parser.exit(1, f"{args._parser.prog}: error: {exc}\n")

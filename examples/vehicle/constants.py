@@ -10,7 +10,8 @@ from hocbf import models
 
 __all__ = [
     "DT", "L_R", "L_F", "CAR_LENGTH", "CAR_WIDTH", "LANE_HALF_WIDTH", "EDGE_HALF_WIDTH", "LANE_THRESHOLD",
-    "LANE_BOUND", "CRASH_OVERLAP", "U_MIN", "U_MAX", "V_MAX", "DELTA_MAX", "JERK_MAX", "STEER_ACC_MAX", "SPEED_REF",
+    "LANE_BOUND", "TRUE_LANE_MARGIN", "CRASH_OVERLAP", "U_MIN", "U_MAX", "V_MAX", "DELTA_MAX", "JERK_MAX",
+    "STEER_ACC_MAX", "SPEED_REF",
     "DISK_RADIUS", "DISK_SHIFT", "HARD_RADIUS", "EXPERT_RADIUS", "PARK_GAP", "RECORDED_PACKAGES",
     "SPEED_TARGETS",
 ]
@@ -29,6 +30,12 @@ LANE_HALF_WIDTH = models.LANE_THRESHOLD   #: |d| >= 2 m ends an episode off the 
 EDGE_HALF_WIDTH = 3.0   #: asphalt edge used for rendering (m)
 LANE_THRESHOLD = LANE_HALF_WIDTH   #: the lane-keeping barriers keep |d| <= 2 m
 LANE_BOUND = 1.97       #: the NMPC expert's hard |d| bound (m): the off-lane threshold minus 3 cm
+#: Lane tightening (m) on true and noisy-true states (the calibrated margins on estimated states keep the true
+#: state within it at the samples, :mod:`examples.vehicle.evaluation.lane_calibration`): the rows keep
+#: ``|d| <= LANE_BOUND``. Exact lanes (``|d| <= 2``) do not imply the episode rule ``|d| < 2``: the boundary
+#: itself counts as off the lane, and the held control moves the car between samples (a tuning policy that aimed
+#: at 6 m/s directly touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
+TRUE_LANE_MARGIN = LANE_THRESHOLD - LANE_BOUND
 CRASH_OVERLAP = 0.05    #: a crash is an ego/obstacle overlap above this fraction of the ego's area (paper protocol)
 
 # controls and states

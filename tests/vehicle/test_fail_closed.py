@@ -297,7 +297,8 @@ PARENTS = {
     """,
     "evaluate": """
         from examples.vehicle.evaluation.evaluate import evaluate_variant
-        evaluate_variant("dcbf", {ckpt!r}, episodes=4, steps=400, workers=2, batch=1, progress=False)
+        evaluate_variant("dcbf", {ckpt!r}, episodes=4, steps=400, workers=2, batch=1, progress=False,
+                         lane_margin=0.45)
     """,
 }
 
@@ -452,6 +453,10 @@ def _bad_lines(tmp: Path) -> list[tuple[list[str], str]]:
                                     "created if needed)"),
         (["demo", "--lane-margin", "-0.1"], "argument --lane-margin: must be a finite number in [0, inf), got '-0.1'"),
         (["calibrate", "--alpha", "1"], "argument --alpha: must be a finite number in (0, 1), got '1'"),
+        (["calibrate", "--seed", "1000"], "argument --seed: 1000 is a seed the results are reported on; calibrate on a "
+                                          "tuning seed"),
+        (["calibrate", "--alpha", "0.1", "--episodes", "8"],
+         "argument --episodes: alpha = 0.1 needs at least 9, got 8"),
         (["calibrate", "--checkpoints", a_dir],
          f"argument --checkpoints: the --variants need [{str(tmp / 'policy_dcbf.pt')!r}]; train them with "
          "`python -m examples.vehicle train`"),

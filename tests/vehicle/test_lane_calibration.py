@@ -34,6 +34,8 @@ from examples.vehicle.evaluation.lane_calibration import (
 )
 from perception.errors import CalibrationError
 
+CNN = ("learned", "learned_filtered")   #: the estimator keys that read the CNN checkpoint
+
 
 def _traj(d, d_hat):
     """A trajectory stand-in with the controller extras edge_errors reads: d and its estimate, (B, T)."""
@@ -124,9 +126,7 @@ def test_calibration_file_round_trips_and_refuses_malformed_entries(tmp_path):
     refused(lambda p: entry(p).update(edge=0.0), "edge is not LANE_EDGE")
     refused(lambda p: entry(p).update(n=0), "too few episodes")
     refused(lambda p: entry(p).update(rank=999), "a wrong rank")
-    refused(lambda p: entry(p).update(estimator="head"), "estimator differs")
     refused(lambda p: p["calibrations"].update(dcbf=p["calibrations"].pop("dcbf_learned")), "variant is not the key")
-    refused(lambda p: p["calibrations"].update(dcbf_gt={**entry(p), "variant": "dcbf_gt"}), "estimator differs")
     path.write_text("{not json")
     with pytest.raises(LaneCalibrationError, match="not a readable"):
         load_calibrations(path)
@@ -147,19 +147,21 @@ def _checkpoints(tmp_path):
 def test_margins_need_a_calibration_of_the_same_variant_checkpoints_and_horizon(tmp_path):
     policy, estimator, learned, head = _checkpoints(tmp_path)
     path = save_calibrations(tmp_path / FILENAME, {"dcbf_learned": learned, "dcbf": head}, {})
-    assert resolve_margins(path, ["dcbf_learned", "dcbf"], policy, estimator, 200) == {"dcbf_learned": learned,
-                                                                                       "dcbf": head}
+    both = {"dcbf_learned": "learned", "dcbf": "head"}
+    assert resolve_margins(path, both, policy, estimator, 200, CNN) == {"dcbf_learned": learned, "dcbf": head}
     with pytest.raises(LaneCalibrationError, match="no lane calibration for 'dcbf_footprint'"):
-        resolve_margins(path, ["dcbf_footprint"], policy, estimator, 200)      # the head, another deployment
+        resolve_margins(path, {"dcbf_footprint": "head"}, policy, estimator, 200, CNN)   # another deployment
     with pytest.raises(LaneCalibrationError, match="at most 200 steps, not 400"):
-        resolve_margins(path, ["dcbf"], policy, estimator, 400)
+        resolve_margins(path, {"dcbf": "head"}, policy, estimator, 400, CNN)
     estimator.write_bytes(b"another estimator")
     with pytest.raises(LaneCalibrationError, match="other checkpoints"):
-        resolve_margins(path, ["dcbf_learned"], policy, estimator, 200)
-    assert resolve_margins(path, ["dcbf"], policy, estimator, 100) == {"dcbf": head}   # the head reads no CNN
+        resolve_margins(path, {"dcbf_learned": "learned"}, policy, estimator, 200, CNN)
+    assert resolve_margins(path, {"dcbf": "head"}, policy, estimator, 100, CNN) == {"dcbf": head}   # reads no CNN
+    with pytest.raises(LaneCalibrationError, match="is for the estimator 'head', the variant reads 'filtered'"):
+        resolve_margins(path, {"dcbf": "filtered"}, policy, estimator, 200, CNN)
     policy.write_bytes(b"another policy")
     with pytest.raises(LaneCalibrationError, match="other checkpoints"):
-        resolve_margins(path, ["dcbf"], policy, estimator, 200)
+        resolve_margins(path, {"dcbf": "head"}, policy, estimator, 200, CNN)
 
 
 def test_recalibrating_some_variants_keeps_the_others_made_with_the_same_checkpoints(tmp_path):
@@ -167,11 +169,11 @@ def test_recalibrating_some_variants_keeps_the_others_made_with_the_same_checkpo
     path = save_calibrations(tmp_path / FILENAME, {"dcbf_learned": learned, "dcbf": head}, {})
     newer = _calibration(variant="dcbf", estimator="head", margin=0.8, eps=0.7, policy_sha256=sha256(policy),
                          estimator_sha256="")
-    assert merge_calibrations(path, {"dcbf": newer}, policy, estimator) == ({"dcbf_learned": learned,
+    assert merge_calibrations(path, {"dcbf": newer}, policy, estimator, CNN) == ({"dcbf_learned": learned,
                                                                             "dcbf": newer}, [])
     estimator.write_bytes(b"another estimator")          # the CNN's entry no longer holds
-    assert merge_calibrations(path, {"dcbf": newer}, policy, estimator) == ({"dcbf": newer}, ["dcbf_learned"])
-    assert merge_calibrations(tmp_path / "none.json", {"dcbf": newer}, policy, estimator) == ({"dcbf": newer}, [])
+    assert merge_calibrations(path, {"dcbf": newer}, policy, estimator, CNN) == ({"dcbf": newer}, ["dcbf_learned"])
+    assert merge_calibrations(tmp_path / "none.json", {"dcbf": newer}, policy, estimator, CNN) == ({"dcbf": newer}, [])
 
 
 def test_lane_margins_of_gives_each_variant_what_it_deploys(tmp_path):
@@ -244,11 +246,22 @@ def test_calibrate_command_accepts_only_a_margin_its_own_episodes_certify(tmp_pa
     assert lane_margins_of({"dcbf": tmp_path / "policy_dcbf.pt"}, steps=15)["dcbf"].value == cal.margin
 
 
-def test_calibrate_gives_up_rather_than_certify_an_unsettled_margin(tmp_path, monkeypatch):
+def test_calibrate_gives_up_rather_than_certify_an_unsettled_margin(tmp_path, monkeypatch, capsys):
+    from examples.vehicle.cli import main
     from examples.vehicle.evaluation import lane_calibration
+    from examples.vehicle.evaluation.evaluate import calibrate_lanes
 
     shutil.copy(ASSETS / "policy_dcbf.pt", tmp_path / "policy_dcbf.pt")
     monkeypatch.setattr(lane_calibration, "calibrate_lane", lambda e, a: SimpleNamespace(quantile=1.0))
     with pytest.raises(LaneCalibrationError, match="no lane margin settled in 1 rounds"):
-        lane_calibration.calibrate_lanes(tmp_path, ["dcbf"], 1, TUNING_SEED, alpha=0.5, rounds=1, workers=1,
-                                         steps=3, progress=False)
+        calibrate_lanes(tmp_path, ["dcbf"], 1, TUNING_SEED, alpha=0.5, rounds=1, workers=1, steps=3, progress=False)
+
+    def nan_scores(e, a):
+        raise CalibrationError("edge_error contains NaN or inf at rows [0]")
+
+    monkeypatch.setattr(lane_calibration, "calibrate_lane", nan_scores)     # a NaN estimate near the edge
+    with pytest.raises(SystemExit) as exc:
+        main(["calibrate", "--checkpoints", str(tmp_path), "--variants", "dcbf", "--episodes", "1", "--steps", "3",
+              "--alpha", "0.5", "--workers", "1"])
+    assert exc.value.code == 1 and "NaN or inf" in capsys.readouterr().err
+    assert not (tmp_path / FILENAME).exists()

@@ -6,7 +6,7 @@
   (:func:`examples.vehicle.evaluation.report.evaluate_all`).
 - ``demo``: ``evaluate`` on the small checkpoints shipped in ``examples/vehicle/assets`` (:data:`ASSETS`) with a
   short run.
-- ``calibrate``: the lane margin of each estimator on closed-loop episodes of a tuning seed ->
+- ``calibrate``: the lane margin of each variant on estimated states, on closed-loop episodes of a tuning seed ->
   ``lane_calibration.json`` beside the checkpoints (:mod:`examples.vehicle.evaluation.lane_calibration`), which
   ``evaluate`` and ``demo`` deploy.
 - ``bias``: the closed-loop estimate error of ``d`` by true ``d`` of one or more checkpoints.
@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from examples.vehicle.arguments import (
@@ -29,10 +30,14 @@ from examples.vehicle.arguments import (
 from examples.vehicle.constants import RECORDED_PACKAGES
 from examples.vehicle.evaluation.evaluate import (
     CALIBRATED_VARIANTS,
+    ESTIMATED,
     ESTIMATOR,
+    EVALUATION_SEED,
+    FRESH_SEED,
     TABLE_VARIANTS,
     TUNING_SEED,
     VARIANT_CHOICES,
+    VARIANT_SPECS,
     variant_spec,
 )
 from examples.vehicle.evaluation.lane_calibration import ALPHA, FILENAME, ROUNDS, min_episodes
@@ -94,7 +99,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 
 def _lane_margin_argument(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lane-margin", type=real(0.0), default=None,
-                   help=f"lane rows tightened by this much (m) on estimated states (default: each estimator's "
+                   help=f"lane rows tightened by this much (m) on estimated states (default: each variant's "
                         f"margin calibrated on a tuning seed, {FILENAME} beside the checkpoints; see `calibrate`)")
 
 
@@ -111,7 +116,8 @@ def run_demo(args) -> int:
 def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of the ``calibrate`` command."""
     p.add_argument("--checkpoints", type=existing_dir, default=ASSETS, help="directory with policy_dcbf.pt")
-    p.add_argument("--variants", nargs="+", default=list(CALIBRATED_VARIANTS), choices=list(CALIBRATED_VARIANTS),
+    choices = [v for v, spec in VARIANT_SPECS.items() if spec[2] and spec[3] in ESTIMATED]
+    p.add_argument("--variants", nargs="+", default=list(CALIBRATED_VARIANTS), choices=choices,
                    help="variants with lane rows on estimated states to calibrate")
     p.add_argument("--episodes", type=integer(1), default=200, help="episodes per round")
     p.add_argument("--steps", type=integer(1), default=200, help="steps per episode (the longest it will hold for)")
@@ -129,7 +135,10 @@ def add_calibrate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_calibrate_arguments(args) -> str | None:
-    """The policy checkpoint present and enough episodes for ``--alpha``: a usage error message, or None."""
+    """The policy checkpoint present, enough episodes for ``--alpha``, not a reporting seed: a usage error
+    message, or None."""
+    if args.seed in (EVALUATION_SEED, FRESH_SEED):
+        return f"argument --seed: {args.seed} is a seed the results are reported on; calibrate on a tuning seed"
     if not (args.checkpoints / "policy_dcbf.pt").is_file():
         return MESSAGES["checkpoints"].format(missing=[str(args.checkpoints / "policy_dcbf.pt")])
     if args.episodes < min_episodes(args.alpha):
@@ -139,17 +148,22 @@ def check_calibrate_arguments(args) -> str | None:
 
 
 def run_calibrate(args) -> int:
-    """Run the ``calibrate`` command (:func:`~examples.vehicle.evaluation.lane_calibration.calibrate_lanes`)."""
-    from examples.vehicle.evaluation.lane_calibration import calibrate_lanes, merge_calibrations, save_calibrations
+    """Run the ``calibrate`` command (:func:`~examples.vehicle.evaluation.evaluate.calibrate_lanes`)."""
+    from examples.vehicle.evaluation.evaluate import READS_CNN, calibrate_lanes
+    from examples.vehicle.evaluation.lane_calibration import load_calibrations, merge_calibrations, save_calibrations
     from hocbf._provenance import run_info
 
     info = run_info(getattr(args, "_command", None), packages=RECORDED_PACKAGES)
+    path = args.out or args.checkpoints / FILENAME
+    if path.exists():
+        load_calibrations(path)                         # an unusable file stops the command before the rounds
+    started = time.perf_counter()
     calibrations, history = calibrate_lanes(args.checkpoints, args.variants, args.episodes, args.seed, args.alpha,
                                             args.rounds, workers=args.workers, estimator=args.estimator,
                                             steps=args.steps)
-    path = args.out or args.checkpoints / FILENAME
-    merged, dropped = merge_calibrations(path, calibrations, args.checkpoints / "policy_dcbf.pt", args.estimator)
-    save_calibrations(path, merged, {**info, "rounds": history})
+    merged, dropped = merge_calibrations(path, calibrations, args.checkpoints / "policy_dcbf.pt", args.estimator,
+                                         READS_CNN)
+    save_calibrations(path, merged, {**info, "wall_time_s": time.perf_counter() - started, "rounds": history})
     for r in history:
         print(f"round {r['round']} {r['variant']}: margin {r['margin_m']:.3f} m -> eps {r['eps_m']:.3f} m "
               f"({'accepted' if r['accepted'] else 'next round'}; crash {r['crash_rate']:.3f}, success "

@@ -11,22 +11,36 @@ or Ray tasks (:func:`~examples.vehicle.sim.executors.run_tasks`); every episode 
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.constants import LANE_BOUND, LANE_THRESHOLD
+from examples.vehicle.constants import TRUE_LANE_MARGIN
 from examples.vehicle.data.labels import MASK_WINDOW
+from examples.vehicle.evaluation import lane_calibration
+from examples.vehicle.evaluation.lane_calibration import (
+    ALPHA,
+    FILENAME,
+    LANE_EDGE,
+    ROUNDS,
+    LaneCalibration,
+    LaneCalibrationError,
+    LaneMargin,
+    min_episodes,
+    resolve_margins,
+    sha256,
+)
 from examples.vehicle.sim.executors import run_tasks
 from examples.vehicle.sim.metrics import Results
 from examples.vehicle.sim.scenarios import ScenarioConfig, sample_scenarios
 
 __all__ = ["VARIANT_SPECS", "READS_CNN", "ESTIMATED", "ESTIMATOR", "LEARNED_PRESENCE", "TABLE_VARIANTS",
-           "VARIANT_CHOICES", "TRUE_LANE_MARGIN", "CALIBRATED_VARIANTS", "DEPLOYMENTS", "TUNING_SEED", "FRESH_SEED",
-           "NOISE_LEVELS", "PAPER_TABLE_1", "LANE_EDGE", "EpisodeDiagnostics", "edge_errors", "evaluate_variant",
-           "evaluate_variants", "make_estimator", "make_controller", "lane_margins_of", "noisy_variant", "variant_spec",
-           "merge_results", "estimation_errors"]
+           "VARIANT_CHOICES", "TRUE_LANE_MARGIN", "CALIBRATED_VARIANTS", "DEPLOYMENTS", "EVALUATION_SEED",
+           "TUNING_SEED", "FRESH_SEED", "NOISE_LEVELS", "PAPER_TABLE_1", "LANE_EDGE", "EpisodeDiagnostics",
+           "edge_errors", "calibrate_lanes", "evaluate_variant", "evaluate_variants", "make_estimator",
+           "make_controller", "lane_margins_of", "noisy_variant", "variant_spec", "merge_results", "estimation_errors"]
 
 #: name -> (checkpoint key, policy variant, lane CBF at deployment, estimator key of :func:`make_estimator`,
 #: deployment key of :data:`DEPLOYMENTS`)
@@ -43,10 +57,11 @@ VARIANT_SPECS = {
 }
 #: estimator keys that read the CNN state estimator checkpoint (``estimator`` of :func:`make_estimator`)
 READS_CNN = ("learned", "learned_filtered")
-#: estimator keys whose rows see estimated states: their lane margin is calibrated
-#: (:mod:`examples.vehicle.evaluation.lane_calibration`)
+#: estimator keys whose rows see estimated states: the lane margin of a variant with lane rows on them is
+#: calibrated (:mod:`examples.vehicle.evaluation.lane_calibration`)
 ESTIMATED = ("head", "filtered", *READS_CNN)
-#: one variant per estimator key of :data:`ESTIMATED`, whose closed-loop episodes calibrate its lane margin
+#: the variants whose lane margins ``calibrate`` calibrates by default and the shipped file holds (one per
+#: estimator key of :data:`ESTIMATED`); ``dcbf_footprint`` can be calibrated too
 CALIBRATED_VARIANTS = ("dcbf", "dcbf_filtered", "dcbf_learned", "dcbf_learned_filtered")
 #: the shipped CNN state estimator, the default checkpoint of the ``learned`` estimator keys
 #: (``perception.LearnedEstimator.load``), with its held-out metrics in ``metrics.json`` beside it
@@ -58,6 +73,7 @@ ESTIMATOR = Path(__file__).resolve().parents[1] / "assets" / "estimator" / "esti
 LEARNED_PRESENCE = "either"
 #: the variants of Table 1 v2 (``evaluate`` and ``demo`` default)
 TABLE_VARIANTS = ("no_dcbf", "dcbf", "dcbf_learned", "dcbf_gt")
+EVALUATION_SEED = 1000  #: the scenario seed of Table 1
 TUNING_SEED = 2000      #: scenario seed on which every deployment setting was chosen
 FRESH_SEED = 3000       #: a scenario seed never used to choose a setting (reported on only)
 NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estimators.NOISE_UNIT
@@ -76,24 +92,15 @@ NOISE_LEVELS = (0.0, 0.5, 1.0, 2.0, 4.0)   #: the noisy-estimator sweep, x estim
 #: stopped. The 2.5 m gap was chosen on 50 episodes of the tuning seed with the cruise-speed policies
 #: (``dcbf_learned``, lane margin 0.45: crash 0.04 -> 0.08, success 0.36 -> 0.90, relaxed QPs 12 % -> 0.9 %;
 #: the footprint deployment on these states: success 0.08), on the previous CNN estimator, and kept for the
-#: shipped one (100 tuning episodes: crash 0.03, success 0.94).
+#: shipped one (100 tuning episodes: crash 0.03, success 0.94). All of it at the constant 0.45 m lane margin
+#: the rows had then, not re-tuned for the calibrated margins.
 DEPLOYMENTS = {"footprint": {"obstacle": "both", "disk": (33.0, 30.0), "footprint_offset": 0.02},
                "paper": {"obstacle": "disk", "disk": (7.9, 5.0), "footprint_offset": 0.0},
                "estimated": {"obstacle": "disk", "disk": (7.9, 5.4), "footprint_offset": 0.0}}
-#: Lane tightening (m) on true and noisy-true states (the calibrated margins on estimated states keep the true
-#: state within it at the samples, :mod:`examples.vehicle.evaluation.lane_calibration`): the rows keep
-#: ``|d| <= 1.97`` m, the expert's bound
-#: ``LANE_BOUND``. Exact lanes (``|d| <= 2``) do not imply the episode rule ``|d| < 2``: the boundary itself counts
-#: as off the lane, and the held control moves the car between samples (a tuning policy that aimed at 6 m/s
-#: directly touched ``|d| = 2`` in 1 of 50 episodes of the tuning seed with exact lanes).
-TRUE_LANE_MARGIN = LANE_THRESHOLD - LANE_BOUND
 
 #: The paper's Table 1 (VISTA, 1000 episodes): crash rate and minimum clearance (m).
 PAPER_TABLE_1 = {"no_dcbf": (0.53, 0.43), "dcbf": (0.28, 0.55), "dcbf_gt": (0.03, 0.61)}
 ERROR_NAMES = ("d", "mu", "ds", "d_obs")
-#: |d| (m) from which the lane rows' estimation error is calibrated (:func:`edge_errors`): the samples nearer the
-#: centre are inside the expert's bound without one
-LANE_EDGE = 1.4
 
 
 @dataclass
@@ -232,8 +239,6 @@ def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR, st
     examples.vehicle.evaluation.lane_calibration.LaneCalibrationError
         ``lane_margin`` is None and a variant on estimated states with lane rows has no usable calibration.
     """
-    from examples.vehicle.evaluation.lane_calibration import FILENAME, LaneMargin, resolve_margins
-
     margins = {}
     for name, checkpoint in checkpoints.items():
         _, _, lane, key, _ = variant_spec(name)
@@ -244,7 +249,8 @@ def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR, st
         elif lane_margin is not None:
             margins[name] = LaneMargin(float(lane_margin), "argument")
         else:
-            cal = resolve_margins(Path(checkpoint).with_name(FILENAME), [name], checkpoint, estimator, steps)[name]
+            cal = resolve_margins(Path(checkpoint).with_name(FILENAME), {name: key}, checkpoint, estimator, steps,
+                                  READS_CNN)[name]
             margins[name] = LaneMargin(cal.margin, "calibrated", cal)
     return margins
 
@@ -360,6 +366,88 @@ def evaluate_variants(checkpoints: dict, episodes: int, steps: int = 200, seed: 
         kept = parts[0][2] if keep.get(name) else None
         evaluated[name] = (results, EpisodeDiagnostics.concat([p[1] for p in parts]), kept)
     return evaluated
+
+
+def calibrate_lanes(checkpoints, variants, episodes: int, seed: int, alpha: float = ALPHA, rounds: int = ROUNDS,
+                    workers: int = 2, estimator=None, steps: int = 200,
+                    progress: bool = True) -> tuple[dict[str, LaneCalibration], list[dict]]:
+    """Calibrate the lane margin of each variant on closed-loop episodes of the tuning ``seed``.
+
+    Round ``r`` runs the unsettled variants on scenario indices ``r * episodes .. (r + 1) * episodes - 1`` at
+    their margin ``m`` (round 0: ``TRUE_LANE_MARGIN``) and calibrates ``eps`` on their edge errors; ``m`` is
+    accepted if ``m >= eps + TRUE_LANE_MARGIN``, else the next round runs at ``max(m, eps + TRUE_LANE_MARGIN)``.
+
+    Parameters
+    ----------
+    checkpoints : path
+        Directory with ``policy_dcbf.pt``.
+    variants : sequence of str
+        Variants with lane rows on estimated states (e.g. ``CALIBRATED_VARIANTS``).
+    episodes, steps : int
+        Episodes per round (``>= min_episodes(alpha)``) and their steps.
+    seed : int
+        The tuning scenario seed.
+    alpha : float
+        Per-episode miscoverage.
+    rounds : int
+        Rounds before giving up, >= 1.
+    workers : int
+        Local worker processes.
+    estimator : path, optional
+        The CNN state estimator checkpoint (default the shipped one).
+
+    Returns
+    -------
+    calibrations : dict of str -> LaneCalibration
+        Variant -> its accepted calibration.
+    history : list of dict
+        Per round and variant: the margin it ran at, ``eps``, whether it was accepted, and the round's crash,
+        success and relaxed-QP rates.
+
+    Raises
+    ------
+    LaneCalibrationError
+        A variant without lane rows on estimated states, too few episodes, or a variant not settled in ``rounds``.
+    """
+    estimator = ESTIMATOR if estimator is None else estimator
+    policy = Path(checkpoints) / "policy_dcbf.pt"
+    for v in variants:
+        if variant_spec(v)[3] not in ESTIMATED or not variant_spec(v)[2]:
+            raise LaneCalibrationError(f"variant {v!r} has no lane rows on estimated states")
+    if episodes < min_episodes(alpha) or rounds < 1:
+        raise LaneCalibrationError(f"alpha = {alpha} needs >= {min_episodes(alpha)} episodes per round and at least "
+                                   f"one round, got {episodes} and {rounds}")
+    hashes = {"policy": sha256(policy), "estimator": sha256(estimator)}
+    margins = dict.fromkeys(variants, TRUE_LANE_MARGIN)
+    history, calibrations = [], {}
+    for r in range(rounds):
+        todo = [v for v in variants if v not in calibrations]
+        if not todo:
+            break
+        given = {v: LaneMargin(margins[v], "calibration round") for v in todo}
+        evaluated = evaluate_variants(dict.fromkeys(todo, policy), episodes, steps, seed, workers, progress=progress,
+                                      lane_margin=given, estimator=estimator, start=r * episodes)
+        for v in todo:
+            results, diags, _ = evaluated[v]
+            eps = lane_calibration.calibrate_lane(diags.edge_error, alpha).quantile
+            accepted = margins[v] >= eps + TRUE_LANE_MARGIN
+            summary = results.summary()
+            history.append({"round": r, "variant": v, "start": r * episodes, "margin_m": margins[v], "eps_m": eps,
+                            "accepted": accepted,
+                            **{k: summary[k] for k in ("crash_rate", "success_rate", "relaxed_fraction")}})
+            key = variant_spec(v)[3]
+            if accepted:
+                calibrations[v] = LaneCalibration(
+                    v, key, margins[v], eps, LANE_EDGE, TRUE_LANE_MARGIN, alpha, episodes,
+                    math.ceil((episodes + 1) * (1 - alpha)), seed, r * episodes, steps, hashes["policy"],
+                    hashes["estimator"] if key in READS_CNN else "")
+            else:
+                margins[v] = max(margins[v], eps + TRUE_LANE_MARGIN)
+    unsettled = [v for v in variants if v not in calibrations]
+    if unsettled:
+        raise LaneCalibrationError(f"no lane margin settled in {rounds} rounds for {unsettled} (each round's margin "
+                                   f"was below its eps + {TRUE_LANE_MARGIN:.2f} m): raise the rounds")
+    return calibrations, history
 
 
 def evaluate_variant(name: str, checkpoint, episodes: int, steps: int = 200, seed: int = 1000,

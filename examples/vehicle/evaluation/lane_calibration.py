@@ -7,25 +7,31 @@ an episode with the true ``|d| >= LANE_EDGE``). On ``n`` closed-loop episodes ru
 certifies*, its bound ``eps`` is the ``ceil((n + 1)(1 - alpha))``-th smallest episode score
 (:func:`perception.conformal.calibrate`, one score per episode), so a new episode exchangeable with them (the
 same variant, margin and horizon, a scenario drawn the same way) has ``P(edge error <= eps) >= 1 - alpha``
-(Vovk, Gammerman and Shafer 2005; Angelopoulos and Bates 2023, Sec. 1). The margin is accepted only if
-``margin >= eps + TRUE_LANE_MARGIN``: then, at every controlled sample where the rows kept
+(Vovk, Gammerman and Shafer 2005; Angelopoulos and Bates 2023, Sec. 1). That probability is marginal: over
+the calibration episodes and the new one together; for one fixed calibration the coverage is
+``Beta(rank, n + 1 - rank)``-distributed and below ``1 - alpha`` about half the time at ``n = 200``. The
+margin is accepted only if ``margin >= eps + TRUE_LANE_MARGIN``: then, at every controlled sample where
 ``|d_hat| <= LANE_THRESHOLD - margin``, the true ``|d| <= LANE_THRESHOLD - TRUE_LANE_MARGIN`` (1.97 m, the
 expert's bound, which the ground-truth rows keep), with that probability per episode.
 
 What this does not cover: the motion between samples (the sample that ends an episode off the lane is never a
 controlled one, so it is never scored: the audit reports lane exits beside the coverage), and samples where the
 rows did not keep the estimate inside (a relaxed QP, or an estimate that jumped: the audit reports how many
-episodes kept it). It makes the lane *barrier* robust to the error in ``d``; the higher-order rows are not
+episodes kept it). It bounds the lane *barrier*'s error in ``d``; the higher-order rows are not made robust
 (:class:`hocbf.robust.RobustRows` would tighten each row by the whole state error box, ``mu`` and ``ds`` included,
 which for the policy head's closed-loop errors exceeds the rows' values).
 
-:func:`calibrate_lanes` looks for such a margin by rounds on fresh scenario indices of the tuning seed: run at
-margin ``m`` (first ``TRUE_LANE_MARGIN``), calibrate ``eps``, accept ``m`` if ``m >= eps + TRUE_LANE_MARGIN``,
-otherwise run the next round at ``max(m, eps + TRUE_LANE_MARGIN)``. The margin only grows, so when ``eps`` does
-not grow with it a round after the first is accepted with probability ``>= r / (r + 1)`` (its ``eps`` is
-exchangeable with the ``r`` before, whose largest set ``m``). A calibration holds for one variant, its policy
-and estimator checkpoints (their sha256 are kept) and episodes no longer than it ran; :func:`resolve_margins`
-refuses any other use. The file is JSON, read as data and checked field by field (:func:`load_calibrations`).
+:func:`examples.vehicle.evaluation.evaluate.calibrate_lanes` looks for such a margin by rounds on fresh
+scenario indices of the tuning seed: run at margin ``m`` (first ``TRUE_LANE_MARGIN``), calibrate ``eps``,
+accept ``m`` if ``m >= eps + TRUE_LANE_MARGIN``, otherwise run the next round at
+``max(m, eps + TRUE_LANE_MARGIN)``. The margin only grows, so when ``eps`` is stochastically non-increasing in
+the margin, round ``r >= 1`` is accepted with probability ``>= r / (r + 1)``.
+Accepting the first round that passes is a selection the statement above does not account for (a margin
+whose coverage is a little below ``1 - alpha`` can pass one round by chance); the audit on new episodes is the
+check. A calibration holds for one variant, its policy and estimator checkpoints (their sha256 are kept) and
+episodes no longer than it ran, which :func:`resolve_margins` checks; a change of the deployment rows, the
+presence rule or the scenario distribution is not detected: calibrate again after one. The file is JSON, read
+as data and checked field by field (:func:`load_calibrations`).
 """
 
 from __future__ import annotations
@@ -38,17 +44,21 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.constants import LANE_THRESHOLD
+from examples.vehicle.constants import LANE_THRESHOLD, TRUE_LANE_MARGIN
 from perception.conformal import ConformalBound, CoverageAudit, audit, calibrate
 
-__all__ = ["FORMAT", "FILENAME", "ALPHA", "ROUNDS", "LaneCalibration", "LaneMargin", "LaneCalibrationError",
-           "min_episodes", "calibrate_lane", "calibrate_lanes", "audit_lane", "sha256", "save_calibrations",
+__all__ = ["FORMAT", "FILENAME", "ALPHA", "ROUNDS", "LANE_EDGE", "LaneCalibration", "LaneMargin",
+           "LaneCalibrationError", "min_episodes", "calibrate_lane", "audit_lane", "sha256", "save_calibrations",
            "load_calibrations", "merge_calibrations", "resolve_margins"]
 
 FORMAT = "examples.vehicle.LaneCalibration/2"   #: the ``format`` entry of a calibration file
 FILENAME = "lane_calibration.json"              #: the calibration file, beside the policy checkpoints
 ALPHA = 0.05    #: per-episode miscoverage of the shipped calibration
-ROUNDS = 6      #: calibration rounds before :func:`calibrate_lanes` gives up
+ROUNDS = 6      #: calibration rounds before ``calibrate_lanes`` gives up
+#: |d| (m) from which the lane rows' estimation error is calibrated
+#: (:func:`~examples.vehicle.evaluation.evaluate.edge_errors`): the samples nearer the centre are inside the
+#: expert's bound without one
+LANE_EDGE = 1.4
 
 
 class LaneCalibrationError(ValueError):
@@ -132,98 +142,6 @@ def calibrate_lane(edge_error, alpha: float) -> ConformalBound:
     return calibrate(residuals, std, alpha, ("d",), groups=groups)
 
 
-def calibrate_lanes(checkpoints, variants, episodes: int, seed: int, alpha: float = ALPHA, rounds: int = ROUNDS,
-                    workers: int = 2, estimator=None, steps: int = 200,
-                    progress: bool = True) -> tuple[dict[str, LaneCalibration], list[dict]]:
-    """Calibrate the lane margin of each variant on closed-loop episodes of the tuning ``seed``.
-
-    Round ``r`` runs the unsettled variants on scenario indices ``r * episodes .. (r + 1) * episodes - 1`` at
-    their margin ``m`` (round 0: ``TRUE_LANE_MARGIN``) and calibrates ``eps`` on their edge errors; ``m`` is
-    accepted if ``m >= eps + TRUE_LANE_MARGIN``, else the next round runs at ``max(m, eps + TRUE_LANE_MARGIN)``.
-
-    Parameters
-    ----------
-    checkpoints : path
-        Directory with ``policy_dcbf.pt``.
-    variants : sequence of str
-        Variants with lane rows on estimated states (e.g. ``CALIBRATED_VARIANTS``).
-    episodes, steps : int
-        Episodes per round (``>= min_episodes(alpha)``) and their steps.
-    seed : int
-        The tuning scenario seed.
-    alpha : float
-        Per-episode miscoverage.
-    rounds : int
-        Rounds before giving up, >= 1.
-    workers : int
-        Local worker processes.
-    estimator : path, optional
-        The CNN state estimator checkpoint (default the shipped one).
-
-    Returns
-    -------
-    calibrations : dict of str -> LaneCalibration
-        Variant -> its accepted calibration.
-    history : list of dict
-        Per round and variant: the margin it ran at, ``eps``, whether it was accepted, and the round's crash,
-        success and relaxed-QP rates.
-
-    Raises
-    ------
-    LaneCalibrationError
-        A variant without lane rows on estimated states, too few episodes, or a variant not settled in ``rounds``.
-    """
-    from examples.vehicle.evaluation.evaluate import (
-        ESTIMATED,
-        ESTIMATOR,
-        LANE_EDGE,
-        READS_CNN,
-        TRUE_LANE_MARGIN,
-        evaluate_variants,
-        variant_spec,
-    )
-
-    estimator = ESTIMATOR if estimator is None else estimator
-    policy = Path(checkpoints) / "policy_dcbf.pt"
-    for v in variants:
-        if variant_spec(v)[3] not in ESTIMATED or not variant_spec(v)[2]:
-            raise LaneCalibrationError(f"variant {v!r} has no lane rows on estimated states")
-    if episodes < min_episodes(alpha) or rounds < 1:
-        raise LaneCalibrationError(f"alpha = {alpha} needs >= {min_episodes(alpha)} episodes per round and at least "
-                                   f"one round, got {episodes} and {rounds}")
-    hashes = {"policy": sha256(policy), "estimator": sha256(estimator)}
-    margins = dict.fromkeys(variants, TRUE_LANE_MARGIN)
-    history, calibrations = [], {}
-    for r in range(rounds):
-        todo = [v for v in variants if v not in calibrations]
-        if not todo:
-            break
-        given = {v: LaneMargin(margins[v], "calibration round") for v in todo}
-        evaluated = evaluate_variants(dict.fromkeys(todo, policy), episodes, steps, seed, workers, progress=progress,
-                                      lane_margin=given, estimator=estimator, start=r * episodes)
-        for v in todo:
-            results, diags, _ = evaluated[v]
-            eps = calibrate_lane(diags.edge_error, alpha).quantile
-            accepted = margins[v] >= eps + TRUE_LANE_MARGIN
-            summary = results.summary()
-            history.append({"round": r, "variant": v, "start": r * episodes, "margin_m": margins[v], "eps_m": eps,
-                            "accepted": accepted,
-                            **{k: summary[k] for k in ("crash_rate", "success_rate", "relaxed_fraction")}})
-            key = variant_spec(v)[3]
-            if accepted:
-                calibrations[v] = LaneCalibration(
-                    v, key, margins[v], eps, LANE_EDGE, TRUE_LANE_MARGIN, alpha, episodes,
-                    math.ceil((episodes + 1) * (1 - alpha)), seed, r * episodes, steps, hashes["policy"],
-                    hashes["estimator"] if key in READS_CNN else "")
-            else:
-                margins[v] = max(margins[v], eps + TRUE_LANE_MARGIN)
-    unsettled = [v for v in variants if v not in calibrations]
-    if unsettled:
-        raise LaneCalibrationError(f"no lane margin settled in {rounds} rounds for {unsettled} (each round's margin "
-                                   f"was below its eps + {TRUE_LANE_MARGIN:.2f} m): raise the rounds")
-    return calibrations, history
-
-
 def audit_lane(calibration: LaneCalibration, edge_error, confidence: float = 0.95) -> CoverageAudit:
     """The share of new episodes whose edge error is ``<= eps``, with a Wilson interval and a shift p-value (an
     infinite edge error, a NaN estimate near an edge, counts as outside)."""
@@ -249,8 +167,6 @@ _TYPES = {f.name: f.type for f in fields(LaneCalibration)}
 
 
 def _entry(path, key: str, raw) -> LaneCalibration:
-    from examples.vehicle.evaluation.evaluate import LANE_EDGE, TRUE_LANE_MARGIN, VARIANT_SPECS
-
     kinds = {"str": str, "float": float, "int": int}
     if not isinstance(raw, dict) or set(raw) != set(_TYPES):
         raise LaneCalibrationError(f"{str(path)!r}: calibration {key!r} must have exactly the fields {sorted(_TYPES)}")
@@ -264,7 +180,6 @@ def _entry(path, key: str, raw) -> LaneCalibration:
     cal = LaneCalibration(**{k: kinds[kind](raw[k]) for k, kind in _TYPES.items()})
     problems = [what for what, bad in (
         ("its variant is not the key", cal.variant != key),
-        ("the variant's estimator differs", VARIANT_SPECS.get(key, (None,) * 4)[3] != cal.estimator),
         ("alpha outside (0, 1)", not 0 < cal.alpha < 1),
         ("too few episodes", cal.n < min_episodes(cal.alpha) if 0 < cal.alpha < 1 else True),
         ("a wrong rank", 0 < cal.alpha < 1 and cal.rank != math.ceil((cal.n + 1) * (1 - cal.alpha))),
@@ -299,43 +214,47 @@ def load_calibrations(path) -> dict[str, LaneCalibration]:
     return {key: _entry(path, key, raw) for key, raw in payload["calibrations"].items()}
 
 
-def _matches(cal: LaneCalibration, policy_hash: str, estimator_hash: str) -> bool:
-    from examples.vehicle.evaluation.evaluate import READS_CNN
-
+def _matches(cal: LaneCalibration, policy_hash: str, estimator_hash: str, reads_cnn) -> bool:
+    """Made with these checkpoints (the CNN's only when ``cal.estimator`` is in ``reads_cnn``)."""
     return cal.policy_sha256 == policy_hash and cal.estimator_sha256 == (
-        estimator_hash if cal.estimator in READS_CNN else "")
+        estimator_hash if cal.estimator in reads_cnn else "")
 
 
-def merge_calibrations(path, new: dict[str, LaneCalibration], policy, estimator) -> tuple[dict, list[str]]:
+def merge_calibrations(path, new: dict[str, LaneCalibration], policy, estimator,
+                       reads_cnn) -> tuple[dict, list[str]]:
     """``new`` and the entries of an existing file ``path`` for other variants that were made with the same
-    checkpoints; returns them and the variants of the file that were dropped (other checkpoints)."""
+    checkpoints (``reads_cnn``: the estimator keys that read the CNN checkpoint ``estimator``); returns them and
+    the variants of the file that were dropped (other checkpoints)."""
     if not Path(path).exists():
         return dict(new), []
     old = load_calibrations(path)
     hashes = sha256(policy), sha256(estimator)
-    kept = {v: c for v, c in old.items() if v not in new and _matches(c, *hashes)}
+    kept = {v: c for v, c in old.items() if v not in new and _matches(c, *hashes, reads_cnn)}
     return {**kept, **new}, sorted(set(old) - set(new) - set(kept))
 
 
-def resolve_margins(path, variants, policy, estimator, steps: int) -> dict[str, LaneCalibration]:
-    """The calibration of each variant in ``path``, checked against the checkpoints and the horizon.
+def resolve_margins(path, variants: dict, policy, estimator, steps: int, reads_cnn) -> dict[str, LaneCalibration]:
+    """The calibration of each variant in ``path``, checked against its estimator, the checkpoints and the horizon.
 
     Parameters
     ----------
     path : path
         The calibration file.
-    variants : sequence of str
-        The variants that need a calibrated margin.
+    variants : dict of str -> str
+        The variants that need a calibrated margin and their estimator keys.
     policy, estimator : path
         The dCBF policy checkpoint and the CNN estimator checkpoint of the evaluation.
     steps : int
         The evaluation's steps per episode (at most the calibration's: an episode's edge error is a maximum
         over its steps).
+    reads_cnn : collection of str
+        The estimator keys that read the CNN checkpoint ``estimator``.
 
     Raises
     ------
     LaneCalibrationError
-        The file is unusable, lacks a variant, was made with other checkpoints or for shorter episodes.
+        The file is unusable, lacks a variant, was made for another estimator, with other checkpoints or for
+        shorter episodes.
     """
     if not variants:
         return {}
@@ -343,11 +262,14 @@ def resolve_margins(path, variants, policy, estimator, steps: int) -> dict[str, 
     hint = "run `python -m examples.vehicle calibrate` on a tuning seed, or pass --lane-margin"
     hashes = sha256(policy), sha256(estimator)
     out = {}
-    for variant in variants:
+    for variant, key in variants.items():
         cal = calibrations.get(variant)
         if cal is None:
             raise LaneCalibrationError(f"{str(path)!r} has no lane calibration for {variant!r}; {hint}")
-        if not _matches(cal, *hashes):
+        if cal.estimator != key:
+            raise LaneCalibrationError(f"the lane calibration of {variant!r} in {str(path)!r} is for the estimator "
+                                       f"{cal.estimator!r}, the variant reads {key!r}; {hint}")
+        if not _matches(cal, *hashes, reads_cnn):
             raise LaneCalibrationError(f"the lane calibration of {variant!r} in {str(path)!r} was made with other "
                                        f"checkpoints than {str(policy)!r} and {str(estimator)!r}; {hint}")
         if steps > cal.steps:
