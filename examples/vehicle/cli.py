@@ -32,7 +32,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
-from examples.vehicle.arguments import HELP, integer, output_dir
+from examples.vehicle.arguments import HELP, integer, output_dir, real
 from examples.vehicle.data import commands as data_commands
 from examples.vehicle.data.schema import DatasetError
 from examples.vehicle.evaluation import commands as evaluation_commands
@@ -73,12 +73,15 @@ def _add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
                    help="tuning-seed episodes per round of the lane margins' calibration")
     p.add_argument("--workers", type=integer(1), default=2, help=HELP["--workers"])
     p.add_argument("--full", action="store_true", help="the reference training schedule instead of the shipped one")
+    p.add_argument("--lane-margin", type=real(0.0), default=None,
+                   help="skip the lane calibration and deploy this margin (m) on estimated states (a smoke run: "
+                        "estimators trained on a few episodes may leave no lane to calibrate)")
 
 
 def _run_reproduce(args) -> int:
     """``generate`` (clean, with DART noise, with pose jitter), ``train-estimator`` (on all three), ``train`` (on
-    the first two, the estimator's encoder frozen), ``calibrate`` (the lane margins, on the tuning seed) and
-    ``evaluate`` (on that estimator) under ``--out``."""
+    the first two, the estimator's encoder frozen), ``calibrate`` (the lane margins, on the tuning seed; skipped
+    with ``--lane-margin``) and ``evaluate`` (on that estimator) under ``--out``."""
     out = Path(args.out)
     data, dart, jitter = out / "data", out / "data_dart", out / "data_jitter"
     perception, ckpt = out / "estimator", out / "checkpoints"
@@ -91,10 +94,12 @@ def _run_reproduce(args) -> int:
     schedule = ["--full"] if args.full else ["--epochs", "30", "--steps-per-epoch", "200"]   # the shipped policies'
     main(["train", "--data", str(data), str(dart), "--out", str(ckpt), "--perception", str(perception / "estimator.pt"),
           *schedule])
-    main(["calibrate", "--checkpoints", str(ckpt), "--estimator", str(perception / "estimator.pt"), "--episodes",
-          str(args.calibration_episodes), "--workers", str(args.workers)])
+    if args.lane_margin is None:
+        main(["calibrate", "--checkpoints", str(ckpt), "--estimator", str(perception / "estimator.pt"), "--episodes",
+              str(args.calibration_episodes), "--workers", str(args.workers)])
+    margin = [] if args.lane_margin is None else ["--lane-margin", str(args.lane_margin)]
     main(["evaluate", "--checkpoints", str(ckpt), "--estimator", str(perception / "estimator.pt"), "--episodes",
-          str(args.eval_episodes), "--workers", str(args.workers), "--out", str(out / "evaluation")])
+          str(args.eval_episodes), "--workers", str(args.workers), "--out", str(out / "evaluation"), *margin])
     return 0
 
 

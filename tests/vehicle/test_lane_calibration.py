@@ -255,6 +255,9 @@ def test_calibrate_gives_up_rather_than_certify_an_unsettled_margin(tmp_path, mo
     monkeypatch.setattr(lane_calibration, "calibrate_lane", lambda e, a: SimpleNamespace(quantile=1.0))
     with pytest.raises(LaneCalibrationError, match="no lane margin settled in 1 rounds"):
         calibrate_lanes(tmp_path, ["dcbf"], 1, TUNING_SEED, alpha=0.5, rounds=1, workers=1, steps=3, progress=False)
+    monkeypatch.setattr(lane_calibration, "calibrate_lane", lambda e, a: SimpleNamespace(quantile=2.0))
+    with pytest.raises(LaneCalibrationError, match="bound 2.000 m of round 0 leaves no lane"):
+        calibrate_lanes(tmp_path, ["dcbf"], 1, TUNING_SEED, alpha=0.5, rounds=3, workers=1, steps=3, progress=False)
 
     def nan_scores(e, a):
         raise CalibrationError("edge_error contains NaN or inf at rows [0]")

@@ -54,22 +54,21 @@ def test_nominal_without_filter_crashes_often(scenarios):
 
 
 def test_reproduce_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path):
-    """generate (x3) -> train-estimator -> train --perception -> calibrate -> evaluate (about 6 minutes)."""
+    """generate (x3) -> train-estimator -> train --perception -> evaluate (about 4 minutes); a 12-episode
+    estimator leaves no lane to calibrate (its edge errors reach 2 m), so the margin is given."""
     import json
 
     from examples.vehicle.cli import main
 
     out = tmp_path / "run"
     assert main(["reproduce", "--out", str(out), "--episodes", "12", "--steps", "40", "--eval-episodes", "4",
-                 "--calibration-episodes", "19", "--workers", "1"]) == 0
+                 "--lane-margin", "0.45", "--workers", "1"]) == 0
     metrics = json.loads((out / "estimator" / "metrics.json").read_text())
     assert set(metrics["test"]["mae"]) >= {"d", "d_obs", "ds_mask"} and len(metrics["datasets"]) == 3
     assert metrics["datasets"][2]["config"]["pose_jitter"] == [1.2, 0.08]
     results = json.loads((out / "evaluation" / "results.json").read_text())
     assert results["variants"]["dcbf_gt"]["episodes"] == 4
     assert results["variants"]["dcbf_gt"]["collisions"] == 0
-    calibration = json.loads((out / "checkpoints" / "lane_calibration.json").read_text())["calibrations"]
-    assert set(calibration) == {"dcbf", "dcbf_filtered", "dcbf_learned", "dcbf_learned_filtered"}
-    audit = results["variants"]["dcbf_learned"]["lane_audit"]
-    assert audit["episodes"] == 4 and audit["margin_m"] == calibration["dcbf_learned"]["margin"]
-    assert results["variants"]["dcbf_learned"]["meta"]["lane_margin"] == calibration["dcbf_learned"]["margin"]
+    assert results["variants"]["dcbf_learned"]["meta"]["lane_margin"] == 0.45
+    assert results["variants"]["dcbf_learned"]["meta"]["lane_margin_source"] == "argument"
+    assert not (out / "checkpoints" / "lane_calibration.json").exists()

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from examples.vehicle.constants import TRUE_LANE_MARGIN
+from examples.vehicle.constants import LANE_THRESHOLD, TRUE_LANE_MARGIN
 from examples.vehicle.data.labels import MASK_WINDOW
 from examples.vehicle.evaluation import lane_calibration
 from examples.vehicle.evaluation.lane_calibration import (
@@ -407,7 +407,8 @@ def calibrate_lanes(checkpoints, variants, episodes: int, seed: int, alpha: floa
     Raises
     ------
     LaneCalibrationError
-        A variant without lane rows on estimated states, too few episodes, or a variant not settled in ``rounds``.
+        A variant without lane rows on estimated states, too few episodes, a bound that leaves no lane, or a
+        variant not settled in ``rounds``.
     """
     estimator = ESTIMATOR if estimator is None else estimator
     policy = Path(checkpoints) / "policy_dcbf.pt"
@@ -441,6 +442,10 @@ def calibrate_lanes(checkpoints, variants, episodes: int, seed: int, alpha: floa
                     v, key, margins[v], eps, LANE_EDGE, TRUE_LANE_MARGIN, alpha, episodes,
                     math.ceil((episodes + 1) * (1 - alpha)), seed, r * episodes, steps, hashes["policy"],
                     hashes["estimator"] if key in READS_CNN else "")
+            elif eps + TRUE_LANE_MARGIN >= LANE_THRESHOLD:
+                raise LaneCalibrationError(f"{v!r}: the edge error bound {eps:.3f} m of round {r} leaves no lane "
+                                           f"(a margin >= {LANE_THRESHOLD} m): its estimates are too poor to "
+                                           "deploy lane rows on")
             else:
                 margins[v] = max(margins[v], eps + TRUE_LANE_MARGIN)
     unsettled = [v for v in variants if v not in calibrations]
