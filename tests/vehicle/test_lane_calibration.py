@@ -126,6 +126,8 @@ def test_calibration_file_round_trips_and_refuses_malformed_entries(tmp_path):
     refused(lambda p: entry(p).update(edge=0.0), "edge is not LANE_EDGE")
     refused(lambda p: entry(p).update(n=0), "too few episodes")
     refused(lambda p: entry(p).update(rank=999), "a wrong rank")
+    refused(lambda p: entry(p).update(alpha=1.0), r"alpha outside \(0, 1\)")
+    refused(lambda p: entry(p).update(start=-1), "start < 0")
     refused(lambda p: p["calibrations"].update(dcbf=p["calibrations"].pop("dcbf_learned")), "variant is not the key")
     path.write_text("{not json")
     with pytest.raises(LaneCalibrationError, match="not a readable"):

@@ -11,7 +11,6 @@ or Ray tasks (:func:`~examples.vehicle.sim.executors.run_tasks`); every episode 
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -239,7 +238,7 @@ def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR, st
     examples.vehicle.evaluation.lane_calibration.LaneCalibrationError
         ``lane_margin`` is None and a variant on estimated states with lane rows has no usable calibration.
     """
-    margins = {}
+    margins, calibrated = {}, {}
     for name, checkpoint in checkpoints.items():
         _, _, lane, key, _ = variant_spec(name)
         if not lane:
@@ -249,10 +248,12 @@ def lane_margins_of(checkpoints: dict, lane_margin=None, estimator=ESTIMATOR, st
         elif lane_margin is not None:
             margins[name] = LaneMargin(float(lane_margin), "argument")
         else:
-            cal = resolve_margins(Path(checkpoint).with_name(FILENAME), {name: key}, checkpoint, estimator, steps,
-                                  READS_CNN)[name]
+            calibrated.setdefault(Path(checkpoint), {})[name] = key
+    for checkpoint, variants in calibrated.items():     # one file read and one hash per checkpoint
+        for name, cal in resolve_margins(checkpoint.with_name(FILENAME), variants, checkpoint, estimator, steps,
+                                         READS_CNN).items():
             margins[name] = LaneMargin(cal.margin, "calibrated", cal)
-    return margins
+    return {name: margins[name] for name in checkpoints}
 
 
 def merge_results(parts: list[Results]) -> Results:
@@ -430,7 +431,8 @@ def calibrate_lanes(checkpoints, variants, episodes: int, seed: int, alpha: floa
                                       lane_margin=given, estimator=estimator, start=r * episodes)
         for v in todo:
             results, diags, _ = evaluated[v]
-            eps = lane_calibration.calibrate_lane(diags.edge_error, alpha).quantile
+            bound = lane_calibration.calibrate_lane(diags.edge_error, alpha)
+            eps = bound.quantile
             accepted = margins[v] >= eps + TRUE_LANE_MARGIN
             summary = results.summary()
             history.append({"round": r, "variant": v, "start": r * episodes, "margin_m": margins[v], "eps_m": eps,
@@ -439,9 +441,8 @@ def calibrate_lanes(checkpoints, variants, episodes: int, seed: int, alpha: floa
             key = variant_spec(v)[3]
             if accepted:
                 calibrations[v] = LaneCalibration(
-                    v, key, margins[v], eps, LANE_EDGE, TRUE_LANE_MARGIN, alpha, episodes,
-                    math.ceil((episodes + 1) * (1 - alpha)), seed, r * episodes, steps, hashes["policy"],
-                    hashes["estimator"] if key in READS_CNN else "")
+                    v, key, margins[v], eps, LANE_EDGE, TRUE_LANE_MARGIN, alpha, bound.n, bound.rank, seed,
+                    r * episodes, steps, hashes["policy"], hashes["estimator"] if key in READS_CNN else "")
             elif eps + TRUE_LANE_MARGIN >= LANE_THRESHOLD:
                 raise LaneCalibrationError(f"{v!r}: the edge error bound {eps:.3f} m of round {r} leaves no lane "
                                            f"(a margin >= {LANE_THRESHOLD} m): its estimates are too poor to "

@@ -119,9 +119,18 @@ class LaneMargin:
     calibration: LaneCalibration | None = None
 
 
+def _rank(n: int, alpha: float) -> int:
+    """The rank of the conformal bound among ``n`` scores, ``ceil((n + 1)(1 - alpha))``."""
+    return math.ceil((n + 1) * (1 - alpha))
+
+
 def min_episodes(alpha: float) -> int:
-    """The fewest calibration episodes a bound at miscoverage ``alpha`` needs, ``ceil((1 - alpha) / alpha)``."""
-    return math.ceil((1 - alpha) / alpha - 1e-12)
+    """The fewest calibration episodes a bound at miscoverage ``alpha`` needs (``rank <= n``, about
+    ``(1 - alpha) / alpha``), by the rank :func:`perception.conformal.calibrate` uses."""
+    n = max(1, math.floor((1 - alpha) / alpha) - 1)
+    while _rank(n, alpha) > n:
+        n += 1
+    return n
 
 
 def _scores(edge_error) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -178,11 +187,11 @@ def _entry(path, key: str, raw) -> LaneCalibration:
             raise LaneCalibrationError(f"{str(path)!r}: calibration {key!r} field {name!r} must be a finite "
                                        f"{kind}, got {value!r}")
     cal = LaneCalibration(**{k: kinds[kind](raw[k]) for k, kind in _TYPES.items()})
+    alpha_ok = 0 < cal.alpha < 1
     problems = [what for what, bad in (
         ("its variant is not the key", cal.variant != key),
-        ("alpha outside (0, 1)", not 0 < cal.alpha < 1),
-        ("too few episodes", cal.n < min_episodes(cal.alpha) if 0 < cal.alpha < 1 else True),
-        ("a wrong rank", 0 < cal.alpha < 1 and cal.rank != math.ceil((cal.n + 1) * (1 - cal.alpha))),
+        ("alpha outside (0, 1)", not alpha_ok),
+        ("too few episodes or a wrong rank", alpha_ok and not cal.rank == _rank(cal.n, cal.alpha) <= cal.n),
         ("edge is not LANE_EDGE", cal.edge != LANE_EDGE),
         ("sampled_margin is not TRUE_LANE_MARGIN", cal.sampled_margin != TRUE_LANE_MARGIN),
         ("eps < 0", cal.eps < 0),
